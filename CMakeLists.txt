@@ -1,0 +1,28 @@
+cmake_minimum_required(VERSION 3.18)
+
+# The version below is the single source of truth: pyproject.toml reads it with a
+# regex (scikit-build-core), CMake writes it into sasse/version.hpp, and the
+# Python package reports it from the compiled extension.
+project(sasse VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+
+option(SASSE_NATIVE "Compile everything with -march=native (not portable)" OFF)
+option(SASSE_SIMD_DISPATCH "Build AVX2/FMA/F16C kernels chosen at run time by CPUID" ON)
+if(DEFINED SKBUILD)
+  set(_sasse_py_default ON)
+else()
+  set(_sasse_py_default OFF)
+endif()
+option(SASSE_BUILD_PYTHON "Build the pybind11 extension sasse._core" ${_sasse_py_default})
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/cpp/cmake)
+include(SasseEigen)        # find_package(Eigen3), falling back to cmeel-eigen
+include(SasseFlags)        # sasse_target_flags(<target>)
+
+add_subdirectory(cpp)

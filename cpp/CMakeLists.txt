@@ -1,0 +1,81 @@
+include(GNUInstallDirs)
+if(SKBUILD)
+  # In a wheel the C++ package lives inside the Python package, so that
+  # `python -m sasse --cmake-dir` can point find_package(sasse) at it.
+  set(CMAKE_INSTALL_LIBDIR sasse/lib)
+  set(CMAKE_INSTALL_INCLUDEDIR sasse/include)
+  set(CMAKE_INSTALL_BINDIR sasse/bin)
+endif()
+include(CMakePackageConfigHelpers)
+
+configure_file(include/sasse/version.hpp.in
+               ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp @ONLY)
+
+# Public headers: the only ones installed.
+set(SASSE_PUBLIC_HEADERS
+  include/sasse/sasse.hpp
+  include/sasse/codec.hpp
+  include/sasse/model.hpp
+)
+set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
+
+add_library(sasse
+  src/codec.cpp
+  src/kernels.cpp
+  src/model.cpp)
+add_library(sasse::sasse ALIAS sasse)
+set_target_properties(sasse PROPERTIES
+  POSITION_INDEPENDENT_CODE ON
+  VERSION ${PROJECT_VERSION}
+  SOVERSION ${PROJECT_VERSION_MAJOR}
+  EXPORT_NAME sasse)
+target_compile_features(sasse PUBLIC cxx_std_17)
+target_include_directories(sasse
+  PUBLIC
+    $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+    $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>
+    $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
+  PRIVATE
+    ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(sasse PUBLIC Eigen3::Eigen)
+sasse_target_flags(sasse)
+
+if(SASSE_AVX2_FLAGS)
+  target_sources(sasse PRIVATE src/kernels_avx2.cpp)
+  set_source_files_properties(src/kernels_avx2.cpp PROPERTIES COMPILE_OPTIONS "${SASSE_AVX2_FLAGS}")
+  target_compile_definitions(sasse PRIVATE SASSE_HAVE_AVX2_KERNELS=1)
+endif()
+
+find_package(Threads REQUIRED)
+target_link_libraries(sasse PRIVATE Threads::Threads)
+
+# ---- install + export: find_package(sasse CONFIG) / sasse::sasse -------------
+set(SASSE_CMAKE_DIR ${CMAKE_INSTALL_LIBDIR}/cmake/sasse)
+install(TARGETS sasse EXPORT sasseTargets
+  ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+  LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
+  RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(FILES ${SASSE_PUBLIC_HEADERS} ${SASSE_GENERATED_HEADERS} DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/sasse)
+install(EXPORT sasseTargets NAMESPACE sasse:: DESTINATION ${SASSE_CMAKE_DIR})
+configure_package_config_file(cmake/sasseConfig.cmake.in
+  ${CMAKE_CURRENT_BINARY_DIR}/sasseConfig.cmake
+  INSTALL_DESTINATION ${SASSE_CMAKE_DIR})
+write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/sasseConfigVersion.cmake
+  VERSION ${PROJECT_VERSION} COMPATIBILITY SameMajorVersion)
+install(FILES
+  ${CMAKE_CURRENT_BINARY_DIR}/sasseConfig.cmake
+  ${CMAKE_CURRENT_BINARY_DIR}/sasseConfigVersion.cmake
+  DESTINATION ${SASSE_CMAKE_DIR})
+
+# ---- Python extension: a consumer of the same target a C++ user gets --------
+if(SASSE_BUILD_PYTHON)
+  find_package(Python 3.9 REQUIRED COMPONENTS Interpreter Development.Module)
+  find_package(pybind11 CONFIG REQUIRED)
+  pybind11_add_module(_core
+    bindings/module.cpp
+    bindings/bind_codec.cpp
+    bindings/bind_model.cpp)
+  target_link_libraries(_core PRIVATE sasse::sasse)
+  sasse_target_flags(_core)
+  install(TARGETS _core LIBRARY DESTINATION sasse)
+endif()

@@ -1,0 +1,109 @@
+#include <pybind11/numpy.h>
+
+#include <string>
+
+#include "../src/kernels.hpp"
+#include "bindings.hpp"
+#include "sasse/codec.hpp"
+
+namespace {
+
+template <class In, class Out, class F>
+py::array_t<Out> map_array(const py::array_t<In, py::array::c_style | py::array::forcecast>& a,
+                           F f) {
+  py::array_t<Out> out(a.request().shape);
+  const In* src = a.data();
+  Out* dst = out.mutable_data();
+  const auto n = static_cast<std::size_t>(a.size());
+  {
+    py::gil_scoped_release release;
+    for (std::size_t i = 0; i < n; ++i) dst[i] = f(src[i]);
+  }
+  return out;
+}
+
+const sasse::detail::Kernels& kernels_by_name(const std::string& name) {
+  if (name == "scalar") return sasse::detail::scalar_kernels();
+  if (name == "avx2") {
+    if (const auto* k = sasse::detail::avx2_kernels()) return *k;
+    throw py::value_error("kernel set 'avx2' is not available on this CPU/build");
+  }
+  if (name == "best") return sasse::detail::best_kernels();
+  throw py::value_error("kernel must be 'scalar', 'avx2' or 'best', got '" + name + "'");
+}
+
+}  // namespace
+
+void bind_codec(py::module_& m) {
+  m.def("half_to_float",
+        [](const py::array_t<std::uint16_t, py::array::c_style | py::array::forcecast>& a) {
+          return map_array<std::uint16_t, float>(a, sasse::half_to_float);
+        },
+        py::arg("bits"), "binary16 bit patterns (uint16) -> float32, elementwise.");
+  m.def("float_to_half",
+        [](const py::array_t<float, py::array::c_style | py::array::forcecast>& a) {
+          return map_array<float, std::uint16_t>(a, sasse::float_to_half);
+        },
+        py::arg("values"), "float32 -> binary16 bit patterns, round to nearest even.");
+  m.def("bits_to_float",
+        [](const py::array_t<std::uint32_t, py::array::c_style | py::array::forcecast>& a) {
+          return map_array<std::uint32_t, float>(a, sasse::bits_to_float);
+        },
+        py::arg("bits"));
+  m.def("bits_to_double",
+        [](const py::array_t<std::uint64_t, py::array::c_style | py::array::forcecast>& a) {
+          return map_array<std::uint64_t, double>(a, sasse::bits_to_double);
+        },
+        py::arg("bits"));
+  m.def("classify_half",
+        [](const py::array_t<std::uint16_t, py::array::c_style | py::array::forcecast>& a) {
+          return map_array<std::uint16_t, std::uint8_t>(
+              a, [](std::uint16_t h) { return static_cast<std::uint8_t>(sasse::classify_half(h)); });
+        },
+        py::arg("bits"), "0 zero, 1 subnormal, 2 normal, 3 infinite, 4 nan.");
+  m.def("gray_to_binary",
+        [](const py::array_t<std::uint64_t, py::array::c_style | py::array::forcecast>& a) {
+          return map_array<std::uint64_t, std::uint64_t>(a, sasse::gray_to_binary);
+        },
+        py::arg("gray"));
+  m.def("decode_ieee_word", &sasse::decode_ieee_word, py::arg("word"), py::arg("bits"));
+  m.def("decode_gray_word", &sasse::decode_gray_word, py::arg("word"), py::arg("bits"),
+        py::arg("lo"), py::arg("hi"));
+
+  // Kernel access for tests: compare the AVX2 kernels against the scalar reference.
+  m.def("_kernel_names", []() {
+    py::list names;
+    names.append("scalar");
+    if (sasse::detail::avx2_kernels()) names.append("avx2");
+    return names;
+  });
+  m.def("_kernel_gemm_nt",
+        [](const py::array_t<float, py::array::c_style | py::array::forcecast>& A,
+           const py::array_t<float, py::array::c_style | py::array::forcecast>& X,
+           const py::array_t<float, py::array::c_style | py::array::forcecast>& bias,
+           const std::string& kernel) {
+          if (A.ndim() != 2 || X.ndim() != 2 || bias.ndim() != 1 || A.shape(1) != X.shape(1) ||
+              bias.shape(0) != A.shape(0))
+            throw py::value_error("need A (m, n), X (q, n), bias (m,)");
+          const auto& K = kernels_by_name(kernel);
+          const int m_ = static_cast<int>(A.shape(0)), n = static_cast<int>(A.shape(1)),
+                    q = static_cast<int>(X.shape(0));
+          py::array_t<float> out({X.shape(0), A.shape(0)});
+          if (q == 1) {
+            K.gemv(A.data(), n, m_, n, X.data(), bias.data(), out.mutable_data());
+          } else {
+            K.gemm_nt(A.data(), n, m_, n, X.data(), n, q, bias.data(), out.mutable_data(), m_);
+          }
+          return out;
+        },
+        py::arg("A"), py::arg("X"), py::arg("bias"), py::arg("kernel"));
+  m.def("_kernel_half_to_float",
+        [](const py::array_t<std::uint16_t, py::array::c_style | py::array::forcecast>& a,
+           const std::string& kernel) {
+          const auto& K = kernels_by_name(kernel);
+          py::array_t<float> out(a.request().shape);
+          K.half_to_float(a.data(), out.mutable_data(), static_cast<std::size_t>(a.size()));
+          return out;
+        },
+        py::arg("bits"), py::arg("kernel"));
+}

@@ -1,0 +1,127 @@
+#include <pybind11/eigen.h>
+#include <pybind11/stl.h>
+
+#include <string>
+
+#include "bindings.hpp"
+#include "sasse/model.hpp"
+
+namespace {
+
+using sasse::Encoding;
+using sasse::WeightStorage;
+
+Encoding parse_encoding(const std::string& s) {
+  if (s == "ieee") return Encoding::ieee;
+  if (s == "gray") return Encoding::gray;
+  if (s == "continuous") return Encoding::continuous;
+  throw py::value_error("encoding must be 'ieee', 'gray' or 'continuous', got '" + s + "'");
+}
+
+const char* encoding_name(Encoding e) {
+  switch (e) {
+    case Encoding::ieee: return "ieee";
+    case Encoding::gray: return "gray";
+    default: return "continuous";
+  }
+}
+
+WeightStorage parse_storage(const std::string& s) {
+  if (s == "float16") return WeightStorage::float16;
+  if (s == "float32") return WeightStorage::float32;
+  throw py::value_error("storage dtype must be 'float16' or 'float32', got '" + s + "'");
+}
+
+py::dict breakdown_dict(const sasse::StorageBreakdown& b) {
+  py::dict d;
+  d["W"] = b.W;
+  d["Z"] = b.Z;
+  d["router"] = b.router;
+  d["biases"] = b.biases;
+  d["bounds"] = b.bounds;
+  d["total"] = b.total;
+  return d;
+}
+
+}  // namespace
+
+void bind_model(py::module_& m) {
+  py::class_<sasse::Part>(m, "Part", "One part (cluster): scores = Z^T (W^T x + c) + mu.")
+      .def(py::init([](sasse::RowMatrixXf W, Eigen::VectorXf c, sasse::RowMatrixXf Z,
+                       Eigen::VectorXf mu, sasse::Pose lo, sasse::Pose hi, sasse::Pose center) {
+             return sasse::Part{std::move(W), std::move(c), std::move(Z), std::move(mu),
+                                lo, hi, center};
+           }),
+           py::arg("W"), py::arg("c"), py::arg("Z"), py::arg("mu"), py::arg("lo"), py::arg("hi"),
+           py::arg("center"))
+      .def_readonly("W", &sasse::Part::W)
+      .def_readonly("c", &sasse::Part::c)
+      .def_readonly("Z", &sasse::Part::Z)
+      .def_readonly("mu", &sasse::Part::mu)
+      .def_readonly("lo", &sasse::Part::lo)
+      .def_readonly("hi", &sasse::Part::hi)
+      .def_readonly("center", &sasse::Part::center);
+
+  py::class_<sasse::Model>(m, "Model", "A SASSE model ready for inference (thread-safe).")
+      .def(py::init([](const std::string& encoding, int bits, int dim, const std::string& storage,
+                       sasse::RowMatrixXf router, std::vector<sasse::Part> parts) {
+             sasse::ModelSpec s;
+             s.encoding = parse_encoding(encoding);
+             s.bits = bits;
+             s.dim = dim;
+             s.storage = parse_storage(storage);
+             s.router = std::move(router);
+             s.parts = std::move(parts);
+             return sasse::Model(std::move(s));
+           }),
+           py::arg("encoding"), py::arg("bits"), py::arg("dim"), py::arg("storage"),
+           py::arg("router"), py::arg("parts"))
+      .def_property_readonly("dim", &sasse::Model::dim)
+      .def_property_readonly("num_parts", &sasse::Model::num_parts)
+      .def_property_readonly("bits", &sasse::Model::bits)
+      .def_property_readonly("label_dim", &sasse::Model::label_dim)
+      .def_property_readonly("encoding",
+                             [](const sasse::Model& mo) { return encoding_name(mo.encoding()); })
+      .def_property_readonly("storage",
+                             [](const sasse::Model& mo) {
+                               return mo.storage() == WeightStorage::float16 ? "float16"
+                                                                             : "float32";
+                             })
+      .def_property_readonly("kernel", &sasse::Model::kernel_name)
+      .def_property_readonly("router",
+                             [](const sasse::Model& mo) { return mo.spec().router; })
+      .def_property_readonly("parts", [](const sasse::Model& mo) { return mo.spec().parts; })
+      .def("route", &sasse::Model::route, py::arg("x"))
+      .def("scores", &sasse::Model::scores, py::arg("x"), py::arg("part"))
+      .def("predict", &sasse::Model::predict, py::arg("x"),
+           "Pose [qw qx qy qz tx ty tz] of one descriptor x (d,), float32.")
+      .def("predict_batch", &sasse::Model::predict_batch, py::arg("X"),
+           py::arg("num_threads") = 0, py::call_guard<py::gil_scoped_release>(),
+           "Poses (n, 7) of the rows of X (n, d), float32, C-contiguous.")
+      .def("decision_batch",
+           [](const sasse::Model& mo, const Eigen::Ref<const sasse::RowMatrixXf>& X) {
+             Eigen::VectorXi parts;
+             sasse::RowMatrixXf scores;
+             {
+               py::gil_scoped_release release;
+               mo.decision_batch(X, parts, scores);
+             }
+             return py::make_tuple(parts, scores);
+           },
+           py::arg("X"), "(parts (n,), scores (n, L)) for every row of X.")
+      .def("decode_scores",
+           [](const sasse::Model& mo, const Eigen::Ref<const Eigen::VectorXf>& s, int part) {
+             if (s.size() != mo.label_dim())
+               throw py::value_error("scores must have " + std::to_string(mo.label_dim()) +
+                                     " entries, got " + std::to_string(s.size()));
+             if (part < 0 || part >= mo.num_parts())
+               throw py::value_error("part out of range");
+             return mo.decode_scores(s.data(), part);
+           },
+           py::arg("scores"), py::arg("part"))
+      .def("storage_bytes",
+           [](const sasse::Model& mo, bool as_float64) {
+             return breakdown_dict(mo.storage_bytes(as_float64));
+           },
+           py::arg("as_float64") = false);
+}

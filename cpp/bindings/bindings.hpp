@@ -1,0 +1,7 @@
+#pragma once
+#include <pybind11/pybind11.h>
+
+namespace py = pybind11;
+
+void bind_codec(py::module_& m);
+void bind_model(py::module_& m);

@@ -1,0 +1,10 @@
+#include "bindings.hpp"
+
+#include "sasse/version.hpp"
+
+PYBIND11_MODULE(_core, m) {
+  m.doc() = "sasse C++ core: bit decoders, model inference";
+  m.attr("__version__") = sasse::version_string;
+  bind_codec(m);
+  bind_model(m);
+}

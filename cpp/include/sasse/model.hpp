@@ -1,0 +1,116 @@
+#pragma once
+// SASSE inference (paper Sec. "6-DOF Camera Pose Prediction" and "Partition of
+// Training Data").  A model is k parts, each a ridge regressor into r selected label
+// columns plus the projection Z back to all L label columns, and a linear router that
+// picks the part.  Training happens in Python; this is the embedded, allocation-free
+// (per query) prediction path.
+#include <Eigen/Core>
+
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "sasse/codec.hpp"
+
+namespace sasse {
+
+/// A camera pose [qw qx qy qz tx ty tz]: unit quaternion (camera-to-world rotation,
+/// qw >= 0) and camera centre in world coordinates (metres).
+using Pose = Eigen::Matrix<double, 7, 1>;
+using RowMatrixXf = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using PoseMatrix = Eigen::Matrix<double, Eigen::Dynamic, 7, Eigen::RowMajor>;
+
+/// How weights (W, Z, router) are stored.  Computation is always float32.
+enum class WeightStorage : std::uint8_t { float16 = 0, float32 = 1 };
+
+/// One part (cluster).  With L label columns (7b for ieee/gray, 7 for continuous):
+///   scores(x) = Z^T (W^T x + c) + mu,      W: d x r, c: r, Z: r x L, mu: L.
+/// mu is the part's mean label row and c = -mean_x^T W, i.e. the unregularized
+/// intercept of a ridge fit on centred data; constant label columns have zero Z columns
+/// and come back exactly from mu.  lo/hi are the per-component training range (decode
+/// clamp, and the fixed-point range of the gray code); center is the fallback pose.
+struct Part {
+  RowMatrixXf W;
+  Eigen::VectorXf c;
+  RowMatrixXf Z;
+  Eigen::VectorXf mu;
+  Pose lo;
+  Pose hi;
+  Pose center;
+};
+
+/// Everything a Model is made of.  Weights must already hold values of `storage`
+/// (for float16: exactly representable in binary16).
+struct ModelSpec {
+  Encoding encoding = Encoding::ieee;
+  int bits = 16;         ///< b: ieee 16/32/64, gray 1..32, continuous 0
+  int dim = 0;           ///< d, descriptor length
+  WeightStorage storage = WeightStorage::float32;
+  /// (k-1) x (d+1).  Router score of part j < k-1 is router.row(j) . [x; 1]; part k-1
+  /// scores 0.  The argmax (first on ties) equals one-vs-rest LinearSVC's argmax, since
+  /// the rows are the OvR hyperplanes minus the last one.  Empty when k = 1.
+  RowMatrixXf router;
+  std::vector<Part> parts;
+};
+
+/// Storage of a model in bytes.  weights_total = W + Z + router is the quantity of the
+/// paper's Eq. final_storage, S = 8 (k r (d + 7b) + (k - 1)(d + 1)), when counted as
+/// float64; biases (c, mu: float32) and bounds (lo, hi, center: float64) come on top.
+struct StorageBreakdown {
+  std::size_t W = 0, Z = 0, router = 0, biases = 0, bounds = 0, total = 0;
+};
+
+class Model {
+ public:
+  /// Validates every shape and value; throws std::invalid_argument naming the field.
+  explicit Model(ModelSpec spec);
+
+  int dim() const noexcept { return spec_.dim; }
+  int num_parts() const noexcept { return static_cast<int>(spec_.parts.size()); }
+  int bits() const noexcept { return spec_.bits; }
+  int label_dim() const noexcept { return label_dim_; }
+  Encoding encoding() const noexcept { return spec_.encoding; }
+  WeightStorage storage() const noexcept { return spec_.storage; }
+  const ModelSpec& spec() const noexcept { return spec_; }
+  /// Name of the kernel set in use ("avx2" or "scalar").
+  const char* kernel_name() const noexcept;
+
+  /// Part index for descriptor x (length d).  0 when k = 1.
+  int route(const Eigen::Ref<const Eigen::VectorXf>& x) const;
+  /// Label scores of x in part `part` (length L); bit j is 1 iff score j > 0.
+  Eigen::VectorXf scores(const Eigen::Ref<const Eigen::VectorXf>& x, int part) const;
+  /// Pose of descriptor x (length d, finite).  Never NaN: see decode_scores.
+  Pose predict(const Eigen::Ref<const Eigen::VectorXf>& x) const;
+  /// Poses of the n rows of X (n x d).  num_threads <= 0: up to hardware_concurrency.
+  PoseMatrix predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_threads = 0) const;
+  /// Route and score every row: parts (n) and scores (n x L), for testing and analysis.
+  void decision_batch(const Eigen::Ref<const RowMatrixXf>& X, Eigen::VectorXi& parts,
+                      RowMatrixXf& scores) const;
+  /// Safe decode of one score row (length L) of part `part`: sign -> bits -> value;
+  /// NaN becomes center, +-Inf and out-of-range values are clamped into [lo, hi];
+  /// the quaternion is renormalized (center's if its norm is below 1e-6), qw >= 0.
+  Pose decode_scores(const float* scores, int part) const;
+
+  /// Bytes of each stored array; as_float64 counts W, Z and router at 8 bytes each.
+  StorageBreakdown storage_bytes(bool as_float64 = false) const;
+
+ private:
+  struct Packed {         // kernel layout: rows are outputs
+    RowMatrixXf Wt;       // r x d
+    RowMatrixXf Zt;       // L x r
+  };
+  void score_into(const float* x, int part, float* y_scratch, float* s_out) const;
+  int route_ptr(const float* x) const;
+
+  ModelSpec spec_;
+  int label_dim_ = 0;
+  std::vector<Packed> packed_;
+  RowMatrixXf router_w_;               // (k-1) x d
+  Eigen::VectorXf router_b_;           // k-1
+};
+
+/// Upper bound of L, the label columns of one part: 7 * 64.
+inline constexpr int kMaxLabelDim = 7 * 64;
+
+}  // namespace sasse

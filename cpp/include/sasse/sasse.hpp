@@ -1,0 +1,5 @@
+#pragma once
+// Umbrella header of the sasse C++ library.
+#include "sasse/codec.hpp"
+#include "sasse/model.hpp"
+#include "sasse/version.hpp"
