@@ -1,0 +1,112 @@
+"""Column-subset selection of the label matrix (paper Sec. "Embedding of Label Matrix").
+
+Everything works on the Gram matrix ``G = Yc^T Yc`` of the *centred* labels
+``Yc = Y - 1 mu^T`` (L x L), so the fit needs only sufficient statistics.  Centring
+is how constant columns (the sign bit of qw, high exponent bits) are handled: they
+are zero in ``Yc``, are never worth selecting, get zero columns in ``Z`` and come
+back exactly from ``mu`` at prediction.  The objective is therefore the paper's
+Eq. label_embedding on centred labels,
+
+    ||Yc - Yc_C pinv(Yc_C) Yc||_F^2 = tr(G) - tr(G_{:C} pinv(G_CC) G_{C:}).
+
+Two strategies:
+  * ``"leverage"``: randomized leverage-score sampling (Bi & Kwok 2013, ML-CSSP):
+    with ``V_k`` the top-k eigenvectors of G (k = number of columns to choose),
+    column j is drawn with probability ``||V_k[j]||^2 / k``; ``r`` distinct columns
+    are drawn without replacement, and of ``n_trials`` seeded draws the one with the
+    smallest objective is kept.
+  * ``"qr"``: deterministic QR with column pivoting, run on ``A = S^(1/2) V^T`` (any
+    A with ``A^T A = G`` has the same column norms and inner products as Yc, hence
+    the same pivots).
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+__all__ = ["SELECTIONS", "numerical_rank", "subset_objective", "projection", "select_columns"]
+
+SELECTIONS = ("leverage", "qr")
+#: Seeded draws of the leverage sampler; the best objective wins.
+LEVERAGE_TRIALS = 16
+
+
+def _eig_desc(G: np.ndarray):
+    w, V = np.linalg.eigh((G + G.T) / 2.0)
+    order = np.argsort(w)[::-1]
+    return np.maximum(w[order], 0.0), V[:, order]
+
+
+def _rank_tol(w: np.ndarray, L: int) -> float:
+    # Eigenvalues of G are squared singular values of Yc: tolerance as in matrix_rank.
+    top = w[0] if w.size else 0.0
+    return top * L * np.finfo(np.float64).eps * 10.0
+
+
+def numerical_rank(G: np.ndarray) -> int:
+    """Rank of ``Yc`` from its Gram matrix ``G``."""
+    w, _ = _eig_desc(G)
+    if w.size == 0 or w[0] <= 0:
+        return 0
+    return int(np.sum(w > _rank_tol(w, G.shape[0])))
+
+
+def _pinv_psd(M: np.ndarray) -> np.ndarray:
+    w, V = _eig_desc(M)
+    if w.size == 0 or w[0] <= 0:
+        return np.zeros_like(M)
+    keep = w > _rank_tol(w, M.shape[0])
+    return (V[:, keep] / w[keep]) @ V[:, keep].T
+
+
+def projection(G: np.ndarray, cols) -> np.ndarray:
+    """``Z = pinv(Yc_C) Yc = pinv(G_CC) G_{C:}`` (r x L), from the Gram matrix alone."""
+    cols = np.asarray(cols, dtype=np.intp)
+    return _pinv_psd(G[np.ix_(cols, cols)]) @ G[cols, :]
+
+
+def subset_objective(G: np.ndarray, cols) -> float:
+    """``||Yc - Yc_C pinv(Yc_C) Yc||_F`` computed from ``G``."""
+    cols = np.asarray(cols, dtype=np.intp)
+    GC = G[cols, :]
+    explained = np.trace(GC.T @ _pinv_psd(G[np.ix_(cols, cols)]) @ GC)
+    return float(np.sqrt(max(np.trace(G) - explained, 0.0)))
+
+
+def select_columns(G: np.ndarray, r: int, method: str = "leverage", random_state=None):
+    """Choose up to ``r`` label columns; returns ``(sorted column indices, objective)``.
+
+    At most ``rank(Yc)`` columns are chosen: more cannot lower the objective (they
+    would be linear combinations of the chosen ones), so ``r`` larger than the
+    number of informative columns is safe and simply uses all of them.  A part
+    whose labels are all constant (rank 0) keeps one column, whose Z row is zero.
+    """
+    if method not in SELECTIONS:
+        raise ValueError(f"selection must be one of {SELECTIONS}, got {method!r}")
+    G = np.asarray(G, dtype=np.float64)
+    L = G.shape[0]
+    w, V = _eig_desc(G)
+    rank = int(np.sum(w > _rank_tol(w, L))) if w.size and w[0] > 0 else 0
+    k = min(int(r), rank)
+    if k == 0:
+        return np.array([int(np.argmax(np.diag(G)))], dtype=np.intp), subset_objective(G, [0])
+    if method == "qr":
+        A = np.sqrt(w[:rank])[:, None] * V[:, :rank].T
+        _, _, piv = scipy.linalg.qr(A, mode="economic", pivoting=True)
+        cols = np.sort(piv[:k])
+        return cols, subset_objective(G, cols)
+    lev = np.sum(V[:, :k] ** 2, axis=1)
+    lev[np.diag(G) <= 0] = 0.0          # constant columns carry no information
+    p = lev / lev.sum()
+    rng = np.random.default_rng(random_state)
+    nonzero = int(np.count_nonzero(p))
+    best, best_obj = None, np.inf
+    for _ in range(LEVERAGE_TRIALS):
+        if nonzero >= k:
+            cols = np.sort(rng.choice(L, size=k, replace=False, p=p))
+        else:  # degenerate probabilities: take every column with positive leverage
+            cols = np.flatnonzero(p)
+        obj = subset_objective(G, cols)
+        if obj < best_obj:
+            best, best_obj = cols, obj
+    return best, best_obj

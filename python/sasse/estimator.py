@@ -1,0 +1,306 @@
+"""The SASSE estimator (scikit-learn conventions): partition, router, per-part fit.
+
+Fit, per part (paper Sec. "Binary Learning for Pose Regression"):
+  1. labels ``Y = encode(poses)`` (±1 bits, or the poses for ``continuous``);
+  2. sufficient statistics of ``(X, Y)`` accumulated in chunks (:mod:`sasse.stats`);
+  3. ``r`` label columns ``C`` chosen on the centred Gram (:mod:`sasse.embedding`);
+  4. ridge ``W`` of the centred ``Y_C`` (unregularized intercept), ``Z = pinv(Yc_C) Yc``;
+  5. decode bounds: the per-component training range and a fallback pose.
+Prediction: ``scores = Z^T (W^T x + c) + mu``, bit = score > 0, safe decode (C++).
+"""
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass, field
+
+import numpy as np
+from sklearn.base import BaseEstimator
+from sklearn.cluster import KMeans
+from sklearn.exceptions import NotFittedError
+from sklearn.svm import LinearSVC
+from sklearn.utils.validation import check_array
+
+from sasse import _core, codec, embedding
+from sasse.pose import as_poses, mean_rotation
+from sasse.stats import PartStats, ridge_from_stats
+
+__all__ = ["SASSE", "FittedPart", "MIN_PART_SAMPLES", "STORAGE_DTYPES"]
+
+#: A part (cluster) needs at least this many training samples: fewer cannot support
+#: a ridge fit, a column selection and a training range worth the name.
+MIN_PART_SAMPLES = 10
+STORAGE_DTYPES = ("float16", "float32")
+CLUSTER_ON = ("descriptors", "positions")
+
+
+@dataclass
+class FittedPart:
+    """One fitted part, in float64 (rounded to the storage dtype only on export)."""
+
+    columns: np.ndarray      # (r,) selected label columns, sorted
+    W: np.ndarray            # (d, r)
+    c: np.ndarray            # (r,)
+    Z: np.ndarray            # (r, L)
+    mu: np.ndarray           # (L,) mean label row
+    lo: np.ndarray           # (7,) training range, decode clamp / gray range
+    hi: np.ndarray           # (7,)
+    center: np.ndarray       # (7,) fallback pose: mean centre, chordal-mean rotation
+    n_samples: int
+    objective: float         # ||Yc - Yc_C Z||_F
+    label_norm: float        # ||Yc||_F, so objective / label_norm is the relative residual
+    extra: dict = field(default_factory=dict)
+
+
+def _check_int(name, value, low, high=None):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if value < low or (high is not None and value > high):
+        rng = f">= {low}" if high is None else f"in [{low}, {high}]"
+        raise ValueError(f"{name} must be {rng}, got {value}")
+    return int(value)
+
+
+def _check_X(X, name="X", n_features=None):
+    """Dense, real, 2-D, finite descriptors; errors name the shape or the bad row."""
+    if np.ndim(X) != 2 and not hasattr(X, "tocsr"):
+        raise ValueError(f"{name} must have shape (n, d), got {np.shape(X)}")
+    # check_array gives scikit-learn's standard errors for sparse, complex, object
+    # and empty input; finiteness is checked below to name the offending row.
+    X = check_array(X, accept_sparse=False, dtype=[np.float64, np.float32],
+                    ensure_all_finite=False, input_name=name)
+    if n_features is not None and X.shape[1] != n_features:
+        raise ValueError(f"{name} must have shape (n, {n_features}), got {X.shape}")
+    finite = np.isfinite(X).all(axis=1)
+    if not finite.all():
+        raise ValueError(f"{name} must be finite: row {int(np.flatnonzero(~finite)[0])} holds NaN or Inf")
+    return X
+
+
+class SASSE(BaseEstimator):
+    """Storage-adaptive binary pose regressor (Le et al.).
+
+    Parameters
+    ----------
+    r : int, default 50
+        Embedding size: label columns kept per part (at most the rank of the part's
+        centred labels is used; see ``r_``).
+    n_clusters : int, default 1
+        Parts k.  k > 1 adds k-means partitioning and a one-vs-rest linear SVM router.
+    precision : int, default 16
+        Bits b per component: 16/32/64 for ``ieee``, 1..32 for ``gray``; unused by
+        ``continuous``.
+    encoding : {"ieee", "gray", "continuous"}, default "ieee"
+        ``ieee`` is the paper's bit patterns; ``gray`` fixed point over the part's
+        training range, Gray-coded; ``continuous`` regresses the 7-D pose directly.
+    alpha : float, default 0.1
+        Ridge lambda (paper: 0.1 throughout).
+    selection : {"leverage", "qr"}, default "leverage"
+        Column-subset selection, see :mod:`sasse.embedding`.
+    cluster_on : {"descriptors", "positions"}, default "descriptors"
+        What k-means partitions.  Descriptor clusters are what the router can
+        separate linearly (the paper's argument), and routed far better in tests.
+    router_C : float, default 1.0
+        LinearSVC regularization of the router.
+    chunk_size : int, default 4096
+        Rows per chunk when accumulating sufficient statistics.
+    random_state : int, RandomState, Generator or None
+        Seeds k-means, the router and the leverage sampler.
+    """
+
+    def __init__(self, r=50, n_clusters=1, precision=16, encoding="ieee", alpha=0.1,
+                 selection="leverage", cluster_on="descriptors", router_C=1.0,
+                 chunk_size=4096, random_state=None):
+        self.r = r
+        self.n_clusters = n_clusters
+        self.precision = precision
+        self.encoding = encoding
+        self.alpha = alpha
+        self.selection = selection
+        self.cluster_on = cluster_on
+        self.router_C = router_C
+        self.chunk_size = chunk_size
+        self.random_state = random_state
+
+    # ----------------------------------------------------------------- fitting
+    def _validate_params(self):
+        bits = codec.check_precision(self.encoding, self.precision)
+        r = _check_int("r", self.r, 1)
+        k = _check_int("n_clusters", self.n_clusters, 1)
+        _check_int("chunk_size", self.chunk_size, 1)
+        if self.selection not in embedding.SELECTIONS:
+            raise ValueError(f"selection must be one of {embedding.SELECTIONS}, got {self.selection!r}")
+        if self.cluster_on not in CLUSTER_ON:
+            raise ValueError(f"cluster_on must be one of {CLUSTER_ON}, got {self.cluster_on!r}")
+        for name in ("alpha", "router_C"):
+            v = getattr(self, name)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or not np.isfinite(v) or v <= 0:
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        return bits, r, k
+
+    def _seed(self):
+        rs = self.random_state
+        if isinstance(rs, np.random.RandomState):
+            return int(rs.randint(0, 2**31 - 1))
+        if isinstance(rs, np.random.Generator):
+            return int(rs.integers(0, 2**31 - 1))
+        return rs
+
+    def fit(self, X, poses):
+        """Fit on descriptors ``X (n, d)`` and poses ``(n, 7)`` or ``(n, 4, 4)``; returns self."""
+        bits, r, k = self._validate_params()
+        X = _check_X(X)
+        P = as_poses(poses)
+        n, d = X.shape
+        if P.shape[0] != n:
+            raise ValueError(f"X has {n} rows but poses has {P.shape[0]}")
+        L = codec.label_dim(self.encoding, bits)
+        r_cap = min(r, L)
+        if n <= r_cap:
+            raise ValueError(f"n_samples = {n} is too small for r = {r}: need more than {r_cap} samples")
+        if n < k * MIN_PART_SAMPLES:
+            raise ValueError(f"n_samples = {n} is too small for n_clusters = {k}: "
+                             f"need at least {k * MIN_PART_SAMPLES} ({MIN_PART_SAMPLES} per cluster)")
+        seed = self._seed()
+        ss = np.random.SeedSequence(seed if isinstance(seed, (int, np.integer)) else None)
+        part_seeds = [int(s.generate_state(1)[0]) for s in ss.spawn(k + 1)]
+
+        # Partition and router.
+        if k == 1:
+            labels = np.zeros(n, dtype=np.intp)
+            self.cluster_centers_ = X.mean(axis=0, keepdims=True) if self.cluster_on == "descriptors" \
+                else P[:, 4:].mean(axis=0, keepdims=True)
+            self.router_ = np.zeros((0, d + 1))
+        else:
+            feats = X if self.cluster_on == "descriptors" else P[:, 4:]
+            km = KMeans(n_clusters=k, n_init=3, random_state=part_seeds[k]).fit(feats)
+            labels = km.labels_.astype(np.intp)
+            self.cluster_centers_ = km.cluster_centers_
+        counts = np.bincount(labels, minlength=k)
+        if counts.min() < MIN_PART_SAMPLES:
+            j = int(np.argmin(counts))
+            raise ValueError(
+                f"cluster {j} received {counts[j]} training samples; each cluster needs at "
+                f"least {MIN_PART_SAMPLES}. Lower n_clusters (now {k}) or add data")
+        if k > 1:
+            self.router_ = self._fit_router(X, labels, part_seeds[k])
+
+        # Per-part regressors.
+        self.parts_ = []
+        for j in range(k):
+            idx = np.flatnonzero(labels == j)
+            self.parts_.append(self._fit_part(X, P, idx, bits, r, L, part_seeds[j]))
+
+        self.n_features_in_ = d
+        self.bits_ = bits
+        self.label_dim_ = L
+        self.encoding_ = self.encoding
+        self.r_ = np.array([p.columns.size for p in self.parts_])
+        self.train_parts_ = labels
+        self._core_cache = {}
+        return self
+
+    def _fit_router(self, X, labels, seed):
+        """One-vs-rest LinearSVC, stored as (k-1) x (d+1) rows ``h_j - h_{k-1}``.
+
+        Subtracting the last hyperplane from every row leaves the argmax unchanged, so
+        k-1 rows suffice (the paper's (k-1)(d+1) router storage); the last part scores 0.
+        """
+        k = int(labels.max()) + 1
+        svm = LinearSVC(C=self.router_C, dual="auto", max_iter=20000, random_state=seed)
+        svm.fit(X, labels)
+        coef = np.asarray(svm.coef_, dtype=np.float64)
+        icpt = np.asarray(svm.intercept_, dtype=np.float64)
+        H = np.concatenate([coef, icpt[:, None]], axis=1)
+        if k == 2:   # binary LinearSVC: one hyperplane, positive side = class 1
+            H = np.stack([np.zeros(H.shape[1]), H[0]])
+        self.router_svm_ = svm
+        return H[:-1] - H[-1]
+
+    def _fit_part(self, X, P, idx, bits, r, L, seed):
+        Pp = P[idx]
+        lo, hi = Pp.min(axis=0), Pp.max(axis=0)
+        center = np.concatenate([mean_rotation(Pp[:, :4]), Pp[:, 4:].mean(axis=0)])
+        center[:4] = np.clip(center[:4], lo[:4], hi[:4])
+        center[:4] /= np.linalg.norm(center[:4])
+        stats = PartStats(X.shape[1], L)
+        step = int(self.chunk_size)
+        for s in range(0, idx.size, step):
+            rows = idx[s:s + step]
+            Y = codec.encode(P[rows], self.encoding, bits, lo, hi)
+            stats.update(X[rows], Y)
+        cols, obj = embedding.select_columns(stats.Syy, r, self.selection, seed)
+        W, c = ridge_from_stats(stats, cols, self.alpha)
+        Z = embedding.projection(stats.Syy, cols)
+        return FittedPart(columns=cols, W=W, c=c, Z=Z, mu=stats.mean_y.copy(), lo=lo, hi=hi,
+                          center=center, n_samples=int(idx.size), objective=obj,
+                          label_norm=float(np.sqrt(max(np.trace(stats.Syy), 0.0))))
+
+    # -------------------------------------------------------------- inference
+    def _check_fitted(self):
+        if not hasattr(self, "parts_"):
+            raise NotFittedError("This SASSE instance is not fitted yet; call fit(X, poses) first")
+
+    def export_arrays(self, dtype: str = "float32") -> dict:
+        """The model as stored: weights (W, Z, router) rounded to ``dtype``, biases float32.
+
+        This is exactly what the C++ core computes with; :mod:`sasse.reference` and the
+        model file use the same arrays.
+        """
+        self._check_fitted()
+        if dtype not in STORAGE_DTYPES:
+            raise ValueError(f"dtype must be one of {STORAGE_DTYPES}, got {dtype!r}")
+
+        def w(a):
+            return np.ascontiguousarray(np.asarray(a).astype(dtype).astype(np.float32))
+
+        return {
+            "encoding": self.encoding_, "bits": int(self.bits_), "dim": int(self.n_features_in_),
+            "storage": dtype, "router": w(self.router_),
+            "parts": [dict(W=w(p.W), c=p.c.astype(np.float32), Z=w(p.Z),
+                           mu=p.mu.astype(np.float32), lo=p.lo.copy(), hi=p.hi.copy(),
+                           center=p.center.copy()) for p in self.parts_],
+        }
+
+    def core_model(self, dtype: str = "float32") -> "_core.Model":
+        """The C++ :class:`sasse._core.Model` of this estimator, weights stored as ``dtype``."""
+        self._check_fitted()
+        cache = self.__dict__.setdefault("_core_cache", {})
+        if dtype not in cache:
+            a = self.export_arrays(dtype)
+            parts = [_core.Part(p["W"], p["c"], p["Z"], p["mu"], p["lo"], p["hi"], p["center"])
+                     for p in a["parts"]]
+            cache[dtype] = _core.Model(a["encoding"], a["bits"], a["dim"], dtype, a["router"], parts)
+        return cache[dtype]
+
+    def predict(self, X) -> np.ndarray:
+        """Poses ``(n, 7)`` ``[qw qx qy qz tx ty tz]`` for descriptors ``X (n, d)`` (C++ core, float32)."""
+        self._check_fitted()
+        X = _check_X(X, n_features=self.n_features_in_)
+        return self.core_model("float32").predict_batch(np.ascontiguousarray(X, dtype=np.float32))
+
+    def route(self, X) -> np.ndarray:
+        """Part index of each row of ``X``."""
+        self._check_fitted()
+        X = _check_X(X, n_features=self.n_features_in_)
+        parts, _ = self.core_model("float32").decision_batch(np.ascontiguousarray(X, dtype=np.float32))
+        return parts
+
+    def storage_bytes(self, dtype: str = "float16", as_float64: bool = False) -> dict:
+        """Storage breakdown in bytes (W, Z, router, biases, bounds, total) at ``dtype``.
+
+        ``as_float64=True`` counts W, Z and the router at 8 bytes, the paper's
+        convention: then ``W + Z + router == 8 (k r (d + 7b) + (k - 1)(d + 1))``.
+        """
+        return self.core_model(dtype).storage_bytes(as_float64)
+
+    @property
+    def selection_objective_(self) -> np.ndarray:
+        """Per part: relative embedding residual ``||Yc - Yc_C Z||_F / ||Yc||_F``."""
+        self._check_fitted()
+        return np.array([p.objective / p.label_norm if p.label_norm > 0 else 0.0 for p in self.parts_])
+
+    # pybind11 objects are rebuilt on demand, never pickled.
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state.pop("_core_cache", None)
+        return state

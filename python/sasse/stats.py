@@ -1,0 +1,85 @@
+"""Sufficient statistics of one part, and the ridge solve from them.
+
+Per part the fit needs only ``n``, the means of X (d) and Y (L) and the centred
+cross-products ``Sxx = Xc^T Xc`` (d x d), ``Sxy = Xc^T Yc`` (d x L) and
+``Syy = Yc^T Yc`` (L x L).  They are accumulated in chunks and merged with the
+pairwise update of Chan, Golub & LeVeque (numerically stable: no raw ``X^T X``
+minus ``n m m^T`` cancellation), so memory does not grow with n and partial
+statistics computed elsewhere (other processes, other machines) merge exactly.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+__all__ = ["PartStats", "ridge_from_stats"]
+
+
+class PartStats:
+    """Mergeable centred second-order statistics of ``(X, Y)`` rows."""
+
+    def __init__(self, d: int, L: int):
+        self.n = 0
+        self.mean_x = np.zeros(d)
+        self.mean_y = np.zeros(L)
+        self.Sxx = np.zeros((d, d))
+        self.Sxy = np.zeros((d, L))
+        self.Syy = np.zeros((L, L))
+
+    @classmethod
+    def from_chunk(cls, X: np.ndarray, Y: np.ndarray) -> "PartStats":
+        X = np.asarray(X, dtype=np.float64)
+        Y = np.asarray(Y, dtype=np.float64)
+        s = cls(X.shape[1], Y.shape[1])
+        s.n = X.shape[0]
+        if s.n:
+            s.mean_x = X.mean(axis=0)
+            s.mean_y = Y.mean(axis=0)
+            Xc = X - s.mean_x
+            Yc = Y - s.mean_y
+            s.Sxx = Xc.T @ Xc
+            s.Sxy = Xc.T @ Yc
+            s.Syy = Yc.T @ Yc
+        return s
+
+    def merge(self, other: "PartStats") -> "PartStats":
+        """Combine in place with another part's statistics (same d, L); returns self."""
+        if other.n == 0:
+            return self
+        if self.n == 0:
+            self.__dict__.update({k: np.array(v, copy=True) if isinstance(v, np.ndarray) else v
+                                  for k, v in other.__dict__.items()})
+            return self
+        n = self.n + other.n
+        dx = other.mean_x - self.mean_x
+        dy = other.mean_y - self.mean_y
+        f = self.n * other.n / n
+        self.Sxx += other.Sxx + f * np.outer(dx, dx)
+        self.Sxy += other.Sxy + f * np.outer(dx, dy)
+        self.Syy += other.Syy + f * np.outer(dy, dy)
+        self.mean_x += dx * (other.n / n)
+        self.mean_y += dy * (other.n / n)
+        self.n = n
+        return self
+
+    def update(self, X: np.ndarray, Y: np.ndarray) -> "PartStats":
+        """Accumulate a chunk of rows; returns self."""
+        return self.merge(PartStats.from_chunk(X, Y))
+
+
+def ridge_from_stats(stats: PartStats, cols, alpha: float):
+    """Ridge regression of the selected centred label columns (paper Eq. W_solution).
+
+    ``W = (Xc^T Xc + alpha I)^-1 Xc^T Yc_C`` by a Cholesky factorization in float64
+    (never an explicit inverse).  The intercept is not regularized: the data are
+    centred, which is exactly scikit-learn's ``Ridge(fit_intercept=True)``.  Returns
+    ``(W (d x r), c (r,))`` with ``W^T x + c`` the prediction of the centred labels
+    ``Yc_C`` (so ``c = -mean_x^T W``; add ``mean_y[cols]`` for the raw labels).
+    """
+    cols = np.asarray(cols, dtype=np.intp)
+    d = stats.Sxx.shape[0]
+    A = stats.Sxx + float(alpha) * np.eye(d)
+    cf = scipy.linalg.cho_factor(A, lower=False, check_finite=False)
+    W = scipy.linalg.cho_solve(cf, stats.Sxy[:, cols], check_finite=False)
+    c = -stats.mean_x @ W
+    return W, c
