@@ -162,7 +162,7 @@ class SASSE(BaseEstimator):
                              f"need at least {k * MIN_PART_SAMPLES} ({MIN_PART_SAMPLES} per cluster)")
         seed = self._seed()
         ss = np.random.SeedSequence(seed if isinstance(seed, (int, np.integer)) else None)
-        part_seeds = [int(s.generate_state(1)[0]) for s in ss.spawn(k + 1)]
+        part_seeds = [int(s.generate_state(1)[0] % (2**31 - 2**20)) for s in ss.spawn(k + 1)]
 
         # Partition and router.
         if k == 1:
@@ -172,7 +172,7 @@ class SASSE(BaseEstimator):
             self.router_ = np.zeros((0, d + 1))
         else:
             feats = X if self.cluster_on == "descriptors" else P[:, 4:]
-            km = KMeans(n_clusters=k, n_init=3, random_state=part_seeds[k]).fit(feats)
+            km = KMeans(n_clusters=k, n_init="auto", random_state=part_seeds[k]).fit(feats)
             labels = km.labels_.astype(np.intp)
             self.cluster_centers_ = km.cluster_centers_
         counts = np.bincount(labels, minlength=k)
@@ -200,20 +200,26 @@ class SASSE(BaseEstimator):
         return self
 
     def _fit_router(self, X, labels, seed):
-        """One-vs-rest LinearSVC, stored as (k-1) x (d+1) rows ``h_j - h_{k-1}``.
+        """One-vs-rest linear SVM, stored as (k-1) x (d+1) rows ``h_j - h_{k-1}``.
 
-        Subtracting the last hyperplane from every row leaves the argmax unchanged, so
-        k-1 rows suffice (the paper's (k-1)(d+1) router storage); the last part scores 0.
+        Each part j gets a binary scikit-learn ``LinearSVC`` (part j vs the rest, dual
+        coordinate descent), trained in threads (liblinear releases the GIL); stacked,
+        their ``decision_function`` columns are the OvR scores.  Subtracting the last
+        hyperplane from every row leaves the argmax unchanged, so k-1 rows suffice
+        (the paper's (k-1)(d+1) router storage); the last part scores 0.
         """
+        from concurrent.futures import ThreadPoolExecutor
+
         k = int(labels.max()) + 1
-        svm = LinearSVC(C=self.router_C, dual="auto", max_iter=20000, random_state=seed)
-        svm.fit(X, labels)
-        coef = np.asarray(svm.coef_, dtype=np.float64)
-        icpt = np.asarray(svm.intercept_, dtype=np.float64)
-        H = np.concatenate([coef, icpt[:, None]], axis=1)
-        if k == 2:   # binary LinearSVC: one hyperplane, positive side = class 1
-            H = np.stack([np.zeros(H.shape[1]), H[0]])
-        self.router_svm_ = svm
+
+        def one(j):
+            svm = LinearSVC(C=self.router_C, dual=True, max_iter=20000, random_state=seed + j)
+            return svm.fit(X, (labels == j).astype(np.int8))
+
+        with ThreadPoolExecutor(max_workers=min(k, 2)) as pool:
+            svms = list(pool.map(one, range(k)))
+        H = np.array([np.r_[s.coef_[0], s.intercept_[0]] for s in svms], dtype=np.float64)
+        self.router_svms_ = svms
         return H[:-1] - H[-1]
 
     def _fit_part(self, X, P, idx, bits, r, L, seed):
