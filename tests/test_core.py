@@ -21,14 +21,15 @@ def fitted(scene):
 
 
 @pytest.mark.parametrize("kernel", _core._kernel_names())
-@pytest.mark.parametrize("m,n,q", [(1, 1, 1), (3, 7, 1), (50, 1024, 1), (113, 9, 5), (50, 1024, 64), (7, 8, 3), (2, 16, 4)])
-def test_kernels_match_float64_matmul(kernel, m, n, q, rng):
-    A = rng.standard_normal((m, n)).astype(np.float32)
+@pytest.mark.parametrize("n,m,q", [(1, 1, 1), (7, 3, 1), (1024, 50, 1), (9, 113, 5), (1024, 50, 64),
+                                   (8, 7, 3), (16, 2, 4), (50, 112, 4), (50, 448, 9), (3, 65, 1)])
+def test_kernels_match_float64_matmul(kernel, n, m, q, rng):
+    B = rng.standard_normal((n, m)).astype(np.float32)
     X = rng.standard_normal((q, n)).astype(np.float32)
     b = rng.standard_normal(m).astype(np.float32)
-    got = _core._kernel_gemm_nt(A, X, b, kernel)
-    ref = X.astype(np.float64) @ A.T.astype(np.float64) + b
-    bound = (n + 1) * U32 * (np.abs(X) @ np.abs(A).T + np.abs(b)) * 1.01 + 1e-30
+    got = _core._kernel_gemm(B, X, b, kernel)
+    ref = X.astype(np.float64) @ B.astype(np.float64) + b
+    bound = (n + 1) * U32 * (np.abs(X) @ np.abs(B) + np.abs(b)) * 1.01 + 1e-30
     assert np.all(np.abs(got - ref) <= bound)
 
 

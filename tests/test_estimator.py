@@ -23,18 +23,21 @@ def mean_pose_baseline(scene):
     return medians(np.tile(m, (len(scene.poses_test), 1)), scene.poses_test)
 
 
-# Measured on this scene (3000 train, d = 256, seed 0): mean pose 1.62 m / 89 deg;
-# ieee all columns 0.43 m / 10.8 deg; gray-10 r=50 0.49 m / 9.0 deg; continuous
-# (direct 7-D ridge) 0.22 m / 5.9 deg.  ieee at r = 50 reaches only 1.39 m / 16.8 deg:
-# its translation is not under half the baseline (see docs/architecture.md).
+# Measured on this scene (3000 train, d = 256, seed 0), median translation / rotation:
+# mean pose 1.62 m / 89 deg; ieee all columns 0.43 m / 10.8 deg; continuous (direct
+# 7-D ridge) 0.22 m / 5.9 deg.  With r = 50 of the columns the result depends on which
+# columns the leverage sampler draws: over random_state 0..4, ieee r=50 gave 0.73-1.58 m
+# and 13-33 deg, gray-10 r=50 0.68-1.33 m and 9-11.5 deg, so r = 50 is *not* reliably
+# under half the baseline in translation here and is not asserted (docs/architecture.md).
 @pytest.mark.parametrize("params", [
     dict(encoding="ieee", precision=16, r=112),
-    dict(encoding="gray", precision=10, r=50),
+    dict(encoding="gray", precision=10, r=70),
     dict(encoding="continuous"),
-], ids=["ieee-all-columns", "gray10-r50", "continuous"])
-def test_model_really_learns(scene, params):
+], ids=["ieee-all-columns", "gray10-all-columns", "continuous"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_model_really_learns(scene, params, seed):
     base_t, base_r = mean_pose_baseline(scene)
-    est = SASSE(random_state=0, **params).fit(scene.X_train, scene.poses_train)
+    est = SASSE(random_state=seed, **params).fit(scene.X_train, scene.poses_train)
     t, r = medians(est.predict(scene.X_test), scene.poses_test)
     assert t < 0.5 * base_t and r < 0.5 * base_r, (t, r, base_t, base_r)
 
@@ -59,7 +62,7 @@ def test_clusters_beat_one_part_on_separated_regions(regions):
     eight = SASSE(r=50, n_clusters=8, random_state=0).fit(regions.X_train, regions.poses_train)
     t1, r1 = medians(one.predict(regions.X_test), regions.poses_test)
     t8, r8 = medians(eight.predict(regions.X_test), regions.poses_test)
-    # measured: k=1 3.60 m / 24.1 deg, k=8 1.05 m / 18.4 deg
+    # measured: k=1 2.99 m / 37.1 deg, k=8 1.12 m / 19.6 deg
     assert t8 < 0.5 * t1 and r8 < r1
 
 

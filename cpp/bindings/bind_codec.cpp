@@ -1,6 +1,8 @@
 #include <pybind11/numpy.h>
 
+#include <algorithm>
 #include <string>
+#include <vector>
 
 #include "../src/kernels.hpp"
 #include "bindings.hpp"
@@ -77,26 +79,29 @@ void bind_codec(py::module_& m) {
     if (sasse::detail::avx2_kernels()) names.append("avx2");
     return names;
   });
-  m.def("_kernel_gemm_nt",
-        [](const py::array_t<float, py::array::c_style | py::array::forcecast>& A,
+  m.def("_kernel_gemm",
+        [](const py::array_t<float, py::array::c_style | py::array::forcecast>& B,
            const py::array_t<float, py::array::c_style | py::array::forcecast>& X,
            const py::array_t<float, py::array::c_style | py::array::forcecast>& bias,
            const std::string& kernel) {
-          if (A.ndim() != 2 || X.ndim() != 2 || bias.ndim() != 1 || A.shape(1) != X.shape(1) ||
-              bias.shape(0) != A.shape(0))
-            throw py::value_error("need A (m, n), X (q, n), bias (m,)");
+          if (B.ndim() != 2 || X.ndim() != 2 || bias.ndim() != 1 || X.shape(1) != B.shape(0) ||
+              bias.shape(0) != B.shape(1))
+            throw py::value_error("need B (n, m), X (q, n), bias (m,)");
           const auto& K = kernels_by_name(kernel);
-          const int m_ = static_cast<int>(A.shape(0)), n = static_cast<int>(A.shape(1)),
+          const int n = static_cast<int>(B.shape(0)), m_ = static_cast<int>(B.shape(1)),
                     q = static_cast<int>(X.shape(0));
-          py::array_t<float> out({X.shape(0), A.shape(0)});
-          if (q == 1) {
-            K.gemv(A.data(), n, m_, n, X.data(), bias.data(), out.mutable_data());
-          } else {
-            K.gemm_nt(A.data(), n, m_, n, X.data(), n, q, bias.data(), out.mutable_data(), m_);
-          }
+          const std::size_t ldb = sasse::detail::padded(static_cast<std::size_t>(m_));
+          std::vector<float> padded(static_cast<std::size_t>(n) * ldb, 0.0f);
+          for (int k = 0; k < n; ++k)
+            std::copy(B.data() + static_cast<std::size_t>(k) * m_,
+                      B.data() + static_cast<std::size_t>(k + 1) * m_, padded.data() + k * ldb);
+          py::array_t<float> out({X.shape(0), B.shape(1)});
+          K.gemm(padded.data(), ldb, n, m_, X.data(), static_cast<std::size_t>(n), q, bias.data(),
+                 out.mutable_data(), static_cast<std::size_t>(m_));
           return out;
         },
-        py::arg("A"), py::arg("X"), py::arg("bias"), py::arg("kernel"));
+        py::arg("B"), py::arg("X"), py::arg("bias"), py::arg("kernel"),
+        "X @ B + bias through one kernel set ('scalar' or 'avx2'), for tests.");
   m.def("_kernel_half_to_float",
         [](const py::array_t<std::uint16_t, py::array::c_style | py::array::forcecast>& a,
            const std::string& kernel) {

@@ -1,6 +1,8 @@
 #include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
+#include <algorithm>
 #include <string>
 
 #include "bindings.hpp"
@@ -72,7 +74,7 @@ void bind_model(py::module_& m) {
              s.storage = parse_storage(storage);
              s.router = std::move(router);
              s.parts = std::move(parts);
-             return sasse::Model(std::move(s));
+             return sasse::Model(s);
            }),
            py::arg("encoding"), py::arg("bits"), py::arg("dim"), py::arg("storage"),
            py::arg("router"), py::arg("parts"))
@@ -89,12 +91,25 @@ void bind_model(py::module_& m) {
                              })
       .def_property_readonly("kernel", &sasse::Model::kernel_name)
       .def_property_readonly("router",
-                             [](const sasse::Model& mo) { return mo.spec().router; })
-      .def_property_readonly("parts", [](const sasse::Model& mo) { return mo.spec().parts; })
+                             [](const sasse::Model& mo) { return mo.to_spec().router; })
+      .def_property_readonly("parts", [](const sasse::Model& mo) { return mo.to_spec().parts; })
+      .def("rank", &sasse::Model::rank, py::arg("part"), "r of a part.")
       .def("route", &sasse::Model::route, py::arg("x"))
       .def("scores", &sasse::Model::scores, py::arg("x"), py::arg("part"))
-      .def("predict", &sasse::Model::predict, py::arg("x"),
-           "Pose [qw qx qy qz tx ty tz] of one descriptor x (d,), float32.")
+      .def("predict",
+           // A raw array, not an Eigen::Ref: the Eigen caster costs about 1 us per call,
+           // as much as the whole d = 1024 prediction.
+           [](const sasse::Model& mo,
+              const py::array_t<float, py::array::c_style | py::array::forcecast>& x) {
+             if (x.ndim() != 1)
+               throw py::value_error("x must be a 1-D array of " + std::to_string(mo.dim()) +
+                                     " floats, got " + std::to_string(x.ndim()) + " dimensions");
+             const sasse::Pose p = mo.predict(x.data(), static_cast<std::size_t>(x.shape(0)));
+             py::array_t<double> out(7);
+             std::copy(p.data(), p.data() + 7, out.mutable_data());
+             return out;
+           },
+           py::arg("x"), "Pose [qw qx qy qz tx ty tz] of one descriptor x (d,), float32.")
       .def("predict_batch", &sasse::Model::predict_batch, py::arg("X"),
            py::arg("num_threads") = 0, py::call_guard<py::gil_scoped_release>(),
            "Poses (n, 7) of the rows of X (n, d), float32, C-contiguous.")

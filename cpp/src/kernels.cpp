@@ -10,21 +10,16 @@ const Kernels& avx2_kernel_table() noexcept;  // kernels_avx2.cpp
 
 namespace {
 
-void gemv_scalar(const float* A, std::size_t lda, int m, int n, const float* x,
-                 const float* bias, float* out) {
-  for (int i = 0; i < m; ++i) {
-    const float* a = A + static_cast<std::size_t>(i) * lda;
-    float acc = 0.0f;
-    for (int k = 0; k < n; ++k) acc += a[k] * x[k];
-    out[i] = (bias ? bias[i] : 0.0f) + acc;
-  }
-}
-
-void gemm_nt_scalar(const float* A, std::size_t lda, int m, int n, const float* X,
-                    std::size_t ldx, int nq, const float* bias, float* out, std::size_t ldo) {
+void gemm_scalar(const float* B, std::size_t ldb, int n, int m, const float* X, std::size_t ldx,
+                 int nq, const float* bias, float* out, std::size_t ldo) {
   for (int q = 0; q < nq; ++q) {
-    gemv_scalar(A, lda, m, n, X + static_cast<std::size_t>(q) * ldx, bias,
-                out + static_cast<std::size_t>(q) * ldo);
+    const float* x = X + static_cast<std::size_t>(q) * ldx;
+    float* o = out + static_cast<std::size_t>(q) * ldo;
+    for (int j = 0; j < m; ++j) {
+      float acc = 0.0f;
+      for (int k = 0; k < n; ++k) acc += x[k] * B[static_cast<std::size_t>(k) * ldb + j];
+      o[j] = (bias ? bias[j] : 0.0f) + acc;
+    }
   }
 }
 
@@ -32,7 +27,7 @@ void half_to_float_scalar(const std::uint16_t* in, float* out, std::size_t count
   for (std::size_t i = 0; i < count; ++i) out[i] = sasse::half_to_float(in[i]);
 }
 
-const Kernels kScalar{"scalar", gemv_scalar, gemm_nt_scalar, half_to_float_scalar};
+const Kernels kScalar{"scalar", gemm_scalar, half_to_float_scalar};
 
 }  // namespace
 

@@ -7,20 +7,22 @@
 
 namespace sasse::detail {
 
-/// out[i] = bias[i] + sum_k A[i*lda + k] * x[k],  i < m, k < n.  bias may be null.
-using GemvFn = void (*)(const float* A, std::size_t lda, int m, int n, const float* x,
-                        const float* bias, float* out);
-/// For q < nq: out[q*ldo + i] = bias[i] + sum_k A[i*lda + k] * X[q*ldx + k].
-using GemmNtFn = void (*)(const float* A, std::size_t lda, int m, int n, const float* X,
-                          std::size_t ldx, int nq, const float* bias, float* out,
-                          std::size_t ldo);
+/// Columns of a kernel matrix are padded to a multiple of this (zero-filled).
+inline constexpr int kLanes = 8;
+inline constexpr std::size_t padded(std::size_t m) { return (m + kLanes - 1) / kLanes * kLanes; }
+
+/// out[q*ldo + j] = bias[j] + sum_k X[q*ldx + k] * B[k*ldb + j],  q < nq, j < m, k < n.
+/// B is n x m row-major with ldb = padded(m); its padding columns are read (and must be
+/// finite) but never written to out.  bias may be null.  "axpy" order: each x[k] scales
+/// one row of B, so there are no horizontal sums and rows of B stream contiguously.
+using GemmFn = void (*)(const float* B, std::size_t ldb, int n, int m, const float* X,
+                        std::size_t ldx, int nq, const float* bias, float* out, std::size_t ldo);
 /// out[i] = half_to_float(in[i]).
 using HalfToFloatFn = void (*)(const std::uint16_t* in, float* out, std::size_t count);
 
 struct Kernels {
   const char* name;
-  GemvFn gemv;
-  GemmNtFn gemm_nt;
+  GemmFn gemm;
   HalfToFloatFn half_to_float;
 };
 

@@ -1,8 +1,12 @@
 // AVX2/FMA/F16C kernels.  This file is compiled with -mavx2 -mfma -mf16c and its
 // functions are reached only through avx2_kernels() after a CPUID check.  To keep
 // AVX code out of the rest of the library it uses intrinsics and file-local code
-// only: no Eigen and no std templates, whose instantiations the linker could share
-// with the baseline translation units.
+// only (an anonymous namespace): no Eigen and no std templates, whose instantiations
+// the linker could share with the baseline translation units.
+//
+// Weights are float32 in memory even when the model file stores float16: measured on
+// this project's 2-core AMD EPYC (Zen 1), widening float16 on every load (vcvtph2ps)
+// made a 50 x 1024 product 2x slower than float32.
 #include <immintrin.h>
 
 #include "kernels.hpp"
@@ -10,87 +14,113 @@
 namespace sasse::detail {
 namespace {
 
-inline float hsum(__m256 v) {
-  __m128 lo = _mm256_castps256_ps128(v);
-  __m128 hi = _mm256_extractf128_ps(v, 1);
-  lo = _mm_add_ps(lo, hi);
-  __m128 sh = _mm_movehdup_ps(lo);
-  __m128 s = _mm_add_ps(lo, sh);
-  sh = _mm_movehl_ps(sh, s);
-  s = _mm_add_ss(s, sh);
-  return _mm_cvtss_f32(s);
-}
-
-inline __m256i tail_mask(int rem) {
-  const __m256i idx = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-  return _mm256_cmpgt_epi32(_mm256_set1_epi32(rem), idx);
-}
-
-// res[a*NX + q] = dot(A[a], X[q]) over n floats, for a < NA, q < NX.
-template <int NA, int NX>
-inline void dot_block(const float* A, std::size_t lda, const float* X, std::size_t ldx, int n,
-                      float* res) {
-  __m256 acc[NA][NX];
-  for (int a = 0; a < NA; ++a)
-    for (int q = 0; q < NX; ++q) acc[a][q] = _mm256_setzero_ps();
+// res[q][v*8 + l] = sum_k X[q][k] * B[k][v*8 + l] for q < QB, v < NV.  With few
+// accumulators the FMA latency, not throughput, would bound the loop, so small
+// blocks keep S = 2 independent sets and add them at the end.
+template <int QB, int NV>
+inline void micro(const float* B, std::size_t ldb, int n, const float* X, std::size_t ldx,
+                  float* res) {
+  constexpr int S = (QB * NV >= 6) ? 1 : 2;
+  __m256 acc[S][QB][NV];
+  for (int s = 0; s < S; ++s)
+    for (int q = 0; q < QB; ++q)
+      for (int v = 0; v < NV; ++v) acc[s][q][v] = _mm256_setzero_ps();
   int k = 0;
-  for (; k + 8 <= n; k += 8) {
-    __m256 xv[NX];
-    for (int q = 0; q < NX; ++q) xv[q] = _mm256_loadu_ps(X + q * ldx + k);
-    for (int a = 0; a < NA; ++a) {
-      const __m256 av = _mm256_loadu_ps(A + a * lda + k);
-      for (int q = 0; q < NX; ++q) acc[a][q] = _mm256_fmadd_ps(av, xv[q], acc[a][q]);
+  for (; k + S <= n; k += S) {
+    for (int s = 0; s < S; ++s) {
+      const float* b = B + static_cast<std::size_t>(k + s) * ldb;
+      __m256 bv[NV];
+      for (int v = 0; v < NV; ++v) bv[v] = _mm256_loadu_ps(b + 8 * v);
+      for (int q = 0; q < QB; ++q) {
+        const __m256 xb = _mm256_broadcast_ss(X + q * ldx + k + s);
+        for (int v = 0; v < NV; ++v) acc[s][q][v] = _mm256_fmadd_ps(bv[v], xb, acc[s][q][v]);
+      }
     }
   }
-  if (k < n) {
-    const __m256i m = tail_mask(n - k);
-    __m256 xv[NX];
-    for (int q = 0; q < NX; ++q) xv[q] = _mm256_maskload_ps(X + q * ldx + k, m);
-    for (int a = 0; a < NA; ++a) {
-      const __m256 av = _mm256_maskload_ps(A + a * lda + k, m);
-      for (int q = 0; q < NX; ++q) acc[a][q] = _mm256_fmadd_ps(av, xv[q], acc[a][q]);
+  for (; k < n; ++k) {
+    const float* b = B + static_cast<std::size_t>(k) * ldb;
+    for (int q = 0; q < QB; ++q) {
+      const __m256 xb = _mm256_broadcast_ss(X + q * ldx + k);
+      for (int v = 0; v < NV; ++v)
+        acc[0][q][v] = _mm256_fmadd_ps(_mm256_loadu_ps(b + 8 * v), xb, acc[0][q][v]);
     }
   }
-  for (int a = 0; a < NA; ++a)
-    for (int q = 0; q < NX; ++q) res[a * NX + q] = hsum(acc[a][q]);
+  for (int q = 0; q < QB; ++q)
+    for (int v = 0; v < NV; ++v) {
+      __m256 a = acc[0][q][v];
+      if (S == 2) a = _mm256_add_ps(a, acc[S - 1][q][v]);
+      _mm256_storeu_ps(res + (q * NV + v) * 8, a);
+    }
 }
 
-// Rows of A in groups of four (x reused four times per load), two accumulators'
-// worth of independent FMA chains per group; remainder rows one at a time.
-void gemv_avx2(const float* A, std::size_t lda, int m, int n, const float* x,
-               const float* bias, float* out) {
-  float r[4];
-  int i = 0;
-  for (; i + 4 <= m; i += 4) {
-    dot_block<4, 1>(A + i * lda, lda, x, 0, n, r);
-    for (int a = 0; a < 4; ++a) out[i + a] = (bias ? bias[i + a] : 0.0f) + r[a];
-  }
-  for (; i < m; ++i) {
-    dot_block<1, 1>(A + i * lda, lda, x, 0, n, r);
-    out[i] = (bias ? bias[i] : 0.0f) + r[0];
+// out[q][col0 + j] (+)= bias + res over the n rows of B given; `accumulate` adds to
+// what out already holds (k-blocked products), otherwise bias is added.
+template <int QB, int NV>
+inline void block(const float* B, std::size_t ldb, int n, int m, int col0, const float* X,
+                  std::size_t ldx, const float* bias, float* out, std::size_t ldo,
+                  bool accumulate) {
+  float res[QB * NV * 8];
+  micro<QB, NV>(B + col0, ldb, n, X, ldx, res);
+  const int cols = (m - col0 < NV * 8) ? m - col0 : NV * 8;
+  for (int q = 0; q < QB; ++q) {
+    float* o = out + q * ldo + col0;
+    const float* rq = res + q * NV * 8;
+    if (accumulate) {
+      for (int j = 0; j < cols; ++j) o[j] += rq[j];
+    } else {
+      for (int j = 0; j < cols; ++j) o[j] = (bias ? bias[col0 + j] : 0.0f) + rq[j];
+    }
   }
 }
 
-// Register block of 2 rows of A x 4 queries: 6 loads feed 8 FMAs.
-void gemm_nt_avx2(const float* A, std::size_t lda, int m, int n, const float* X,
-                  std::size_t ldx, int nq, const float* bias, float* out, std::size_t ldo) {
-  float r[8];
-  int q = 0;
-  for (; q + 4 <= nq; q += 4) {
-    const float* xq = X + q * ldx;
-    int i = 0;
-    for (; i + 2 <= m; i += 2) {
-      dot_block<2, 4>(A + i * lda, lda, xq, ldx, n, r);
-      for (int a = 0; a < 2; ++a)
-        for (int b = 0; b < 4; ++b)
-          out[(q + b) * ldo + i + a] = (bias ? bias[i + a] : 0.0f) + r[a * 4 + b];
-    }
-    for (; i < m; ++i) {
-      dot_block<1, 4>(A + i * lda, lda, xq, ldx, n, r);
-      for (int b = 0; b < 4; ++b) out[(q + b) * ldo + i] = (bias ? bias[i] : 0.0f) + r[b];
+// One query: up to 8 vectors (64 columns) of accumulators over all n rows.
+void one_query(const float* B, std::size_t ldb, int n, int m, const float* x, const float* bias,
+               float* out) {
+  const int nvec = (m + 7) / 8;
+  for (int v0 = 0; v0 < nvec; v0 += 8) {
+    const int c = v0 * 8;
+    switch (nvec - v0 >= 8 ? 8 : nvec - v0) {
+      case 1: block<1, 1>(B, ldb, n, m, c, x, 0, bias, out, 0, false); break;
+      case 2: block<1, 2>(B, ldb, n, m, c, x, 0, bias, out, 0, false); break;
+      case 3: block<1, 3>(B, ldb, n, m, c, x, 0, bias, out, 0, false); break;
+      case 4: block<1, 4>(B, ldb, n, m, c, x, 0, bias, out, 0, false); break;
+      case 5: block<1, 5>(B, ldb, n, m, c, x, 0, bias, out, 0, false); break;
+      case 6: block<1, 6>(B, ldb, n, m, c, x, 0, bias, out, 0, false); break;
+      case 7: block<1, 7>(B, ldb, n, m, c, x, 0, bias, out, 0, false); break;
+      default: block<1, 8>(B, ldb, n, m, c, x, 0, bias, out, 0, false); break;
     }
   }
-  for (; q < nq; ++q) gemv_avx2(A, lda, m, n, X + q * ldx, bias, out + q * ldo);
+}
+
+// Several queries: the rows of B are taken in blocks that fit the L1 cache (about
+// 24 KB), and every block of four queries x three vectors (12 accumulators, each
+// loaded row of B feeding 4 FMAs) runs over that block before the next is loaded.
+void gemm_avx2(const float* B, std::size_t ldb, int n, int m, const float* X, std::size_t ldx,
+               int nq, const float* bias, float* out, std::size_t ldo) {
+  const int nvec = (m + 7) / 8;
+  const int q4 = nq / 4 * 4;
+  int kb = static_cast<int>(24 * 1024 / (sizeof(float) * ldb));
+  kb = kb < 8 ? 8 : kb;
+  for (int k0 = 0; k0 < n && q4 > 0; k0 += kb) {
+    const int nk = (n - k0 < kb) ? n - k0 : kb;
+    const float* Bk = B + static_cast<std::size_t>(k0) * ldb;
+    const bool acc = k0 > 0;
+    for (int q = 0; q < q4; q += 4) {
+      const float* xq = X + static_cast<std::size_t>(q) * ldx + k0;
+      float* oq = out + static_cast<std::size_t>(q) * ldo;
+      for (int v0 = 0; v0 < nvec; v0 += 3) {
+        const int c = v0 * 8;
+        switch (nvec - v0 >= 3 ? 3 : nvec - v0) {
+          case 1: block<4, 1>(Bk, ldb, nk, m, c, xq, ldx, bias, oq, ldo, acc); break;
+          case 2: block<4, 2>(Bk, ldb, nk, m, c, xq, ldx, bias, oq, ldo, acc); break;
+          default: block<4, 3>(Bk, ldb, nk, m, c, xq, ldx, bias, oq, ldo, acc); break;
+        }
+      }
+    }
+  }
+  for (int q = q4; q < nq; ++q)
+    one_query(B, ldb, n, m, X + static_cast<std::size_t>(q) * ldx, bias,
+              out + static_cast<std::size_t>(q) * ldo);
 }
 
 void half_to_float_f16c(const std::uint16_t* in, float* out, std::size_t count) {
@@ -102,7 +132,7 @@ void half_to_float_f16c(const std::uint16_t* in, float* out, std::size_t count) 
   for (; i < count; ++i) out[i] = _cvtsh_ss(in[i]);
 }
 
-const Kernels kAvx2{"avx2", gemv_avx2, gemm_nt_avx2, half_to_float_f16c};
+const Kernels kAvx2{"avx2", gemm_avx2, half_to_float_f16c};
 
 }  // namespace
 

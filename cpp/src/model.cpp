@@ -31,8 +31,8 @@ void check_pose_field(const Pose& p, const std::string& name) {
 
 }  // namespace
 
-Model::Model(ModelSpec spec) : spec_(std::move(spec)) {
-  const ModelSpec& s = spec_;
+Model::Model(const ModelSpec& s)
+    : encoding_(s.encoding), bits_(s.bits), dim_(s.dim), storage_(s.storage) {
   const std::string enc = s.encoding == Encoding::ieee   ? "ieee"
                           : s.encoding == Encoding::gray ? "gray"
                                                          : "continuous";
@@ -102,16 +102,71 @@ Model::Model(ModelSpec spec) : spec_(std::move(spec)) {
       fail(at + "center quaternion must have unit norm");
   }
 
-  // Kernel layout: output-major rows.
-  packed_.reserve(k);
-  for (const Part& part : s.parts) packed_.push_back({part.W.transpose(), part.Z.transpose()});
+  parts_.reserve(k);
+  for (const Part& part : s.parts) {
+    parts_.push_back({to_kernel(part.W), to_kernel(part.Z), part.c, part.mu, part.lo, part.hi,
+                      part.center});
+  }
   if (k > 1) {
-    router_w_ = s.router.leftCols(s.dim);
+    router_ = to_kernel(s.router.leftCols(s.dim).transpose());
     router_b_ = s.router.col(s.dim);
   }
 }
 
+Model::KernelMatrix Model::to_kernel(const RowMatrixXf& m) {
+  KernelMatrix k;
+  k.cols = static_cast<int>(m.cols());
+  k.data = RowMatrixXf::Zero(m.rows(), static_cast<Eigen::Index>(detail::padded(m.cols())));
+  k.data.leftCols(m.cols()) = m;
+  return k;
+}
+
+RowMatrixXf Model::from_kernel(const KernelMatrix& k) { return k.data.leftCols(k.cols); }
+
+void Model::product(const KernelMatrix& B, const float* X, std::size_t ldx, int nq,
+                    const float* bias, float* out, std::size_t ldo) {
+  detail::best_kernels().gemm(B.data.data(), static_cast<std::size_t>(B.data.cols()),
+                              static_cast<int>(B.data.rows()), B.cols, X, ldx, nq, bias, out,
+                              ldo);
+}
+
+int Model::rank(int part) const {
+  if (part < 0 || part >= num_parts())
+    fail("part must be in [0, " + std::to_string(num_parts()) + "), got " + std::to_string(part));
+  return parts_[part].W.cols;
+}
+
+ModelSpec Model::to_spec() const {
+  ModelSpec s;
+  s.encoding = encoding_;
+  s.bits = bits_;
+  s.dim = dim_;
+  s.storage = storage_;
+  if (num_parts() > 1) {
+    s.router.resize(num_parts() - 1, dim_ + 1);
+    s.router.leftCols(dim_) = from_kernel(router_).transpose();
+    s.router.col(dim_) = router_b_;
+  }
+  for (const PackedPart& p : parts_) {
+    s.parts.push_back({from_kernel(p.W), p.c, from_kernel(p.Z), p.mu, p.lo, p.hi, p.center});
+  }
+  return s;
+}
+
 const char* Model::kernel_name() const noexcept { return detail::best_kernels().name; }
+
+int Model::argmax_route(const float* sc) const {
+  const int km1 = num_parts() - 1;
+  int best = km1;  // implicit last part, score 0; first index wins ties
+  float best_s = 0.0f;
+  for (int j = 0; j < km1; ++j) {
+    if (sc[j] > best_s || (sc[j] == best_s && j < best)) {
+      best = j;
+      best_s = sc[j];
+    }
+  }
+  return best;
+}
 
 int Model::route_ptr(const float* x) const {
   const int km1 = num_parts() - 1;
@@ -123,26 +178,14 @@ int Model::route_ptr(const float* x) const {
     big.resize(km1);
     sc = big.data();
   }
-  detail::best_kernels().gemv(router_w_.data(), router_w_.cols(), km1, spec_.dim, x,
-                              router_b_.data(), sc);
-  int best = km1;  // implicit last part, score 0
-  float best_s = 0.0f;
-  for (int j = 0; j < km1; ++j) {
-    if (sc[j] > best_s || (sc[j] == best_s && j < best)) {
-      best = j;
-      best_s = sc[j];
-    }
-  }
-  return best;
+  product(router_, x, 0, 1, router_b_.data(), sc, 0);
+  return argmax_route(sc);
 }
 
 void Model::score_into(const float* x, int part, float* y, float* s_out) const {
-  const Part& p = spec_.parts[part];
-  const Packed& pk = packed_[part];
-  const auto& K = detail::best_kernels();
-  const int r = static_cast<int>(pk.Wt.rows());
-  K.gemv(pk.Wt.data(), pk.Wt.cols(), r, spec_.dim, x, p.c.data(), y);
-  K.gemv(pk.Zt.data(), pk.Zt.cols(), label_dim_, r, y, p.mu.data(), s_out);
+  const PackedPart& p = parts_[part];
+  product(p.W, x, 0, 1, p.c.data(), y, 0);
+  product(p.Z, y, 0, 1, p.mu.data(), s_out, 0);
 }
 
 namespace {
@@ -161,12 +204,12 @@ void check_batch(const Eigen::Ref<const RowMatrixXf>& X, int d) {
 }  // namespace
 
 int Model::route(const Eigen::Ref<const Eigen::VectorXf>& x) const {
-  check_vector(x, spec_.dim);
+  check_vector(x, dim_);
   return route_ptr(x.data());
 }
 
 Eigen::VectorXf Model::scores(const Eigen::Ref<const Eigen::VectorXf>& x, int part) const {
-  check_vector(x, spec_.dim);
+  check_vector(x, dim_);
   if (part < 0 || part >= num_parts())
     fail("part must be in [0, " + std::to_string(num_parts()) + "), got " +
          std::to_string(part));
@@ -177,21 +220,25 @@ Eigen::VectorXf Model::scores(const Eigen::Ref<const Eigen::VectorXf>& x, int pa
 }
 
 Pose Model::predict(const Eigen::Ref<const Eigen::VectorXf>& x) const {
-  check_vector(x, spec_.dim);
-  const int part = route_ptr(x.data());
+  return predict(x.data(), static_cast<std::size_t>(x.size()));
+}
+
+Pose Model::predict(const float* x, std::size_t size) const {
+  check_vector(Eigen::Map<const Eigen::VectorXf>(x, static_cast<Eigen::Index>(size)), dim_);
+  const int part = route_ptr(x);
   std::array<float, kMaxLabelDim> y;
   std::array<float, kMaxLabelDim> s;
-  score_into(x.data(), part, y.data(), s.data());
+  score_into(x, part, y.data(), s.data());
   return decode_scores(s.data(), part);
 }
 
 Pose Model::decode_scores(const float* s, int part) const {
-  const Part& p = spec_.parts[part];
+  const PackedPart& p = parts_[part];
   Pose v;
-  const int b = spec_.bits;
+  const int b = bits_;
   for (int c = 0; c < 7; ++c) {
     double val;
-    if (spec_.encoding == Encoding::continuous) {
+    if (encoding_ == Encoding::continuous) {
       val = static_cast<double>(s[c]);
     } else {
       // Label convention: bit = 1 iff score > 0 (labels are +-1, threshold 0; a score of
@@ -199,7 +246,7 @@ Pose Model::decode_scores(const float* s, int part) const {
       std::uint64_t word = 0;
       const float* sc = s + c * b;
       for (int j = 0; j < b; ++j) word = (word << 1) | static_cast<std::uint64_t>(sc[j] > 0.0f);
-      val = spec_.encoding == Encoding::ieee ? decode_ieee_word(word, b)
+      val = encoding_ == Encoding::ieee ? decode_ieee_word(word, b)
                                              : decode_gray_word(word, b, p.lo[c], p.hi[c]);
     }
     // Safe decode: a bit pattern may spell NaN, Inf, or a huge/tiny exponent.  NaN has
@@ -220,7 +267,7 @@ Pose Model::decode_scores(const float* s, int part) const {
 
 void Model::decision_batch(const Eigen::Ref<const RowMatrixXf>& X, Eigen::VectorXi& parts,
                            RowMatrixXf& scores) const {
-  check_batch(X, spec_.dim);
+  check_batch(X, dim_);
   parts.resize(X.rows());
   scores.resize(X.rows(), label_dim_);
   std::array<float, kMaxLabelDim> y;
@@ -231,13 +278,12 @@ void Model::decision_batch(const Eigen::Ref<const RowMatrixXf>& X, Eigen::Vector
 }
 
 PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_threads) const {
-  check_batch(X, spec_.dim);
+  check_batch(X, dim_);
   const Eigen::Index n = X.rows();
   PoseMatrix out(n, 7);
   if (n == 0) return out;
-  const auto& K = detail::best_kernels();
   const int k = num_parts();
-  const int d = spec_.dim;
+  const int d = dim_;
   const Eigen::Index ldx = X.outerStride();
 
   // Rows are processed in blocks: route the block, gather each part's rows into a
@@ -253,19 +299,9 @@ PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_
       const int nb = static_cast<int>(std::min<Eigen::Index>(kBlock, end - b0));
       const float* xb = X.data() + b0 * ldx;
       if (k > 1) {
-        K.gemm_nt(router_w_.data(), router_w_.cols(), k - 1, d, xb, ldx, nb, router_b_.data(),
-                  rsc.data(), k - 1);
-        for (int i = 0; i < nb; ++i) {
-          const float* sc = rsc.data() + static_cast<std::size_t>(i) * (k - 1);
-          int best = k - 1;
-          float best_s = 0.0f;
-          for (int j = 0; j < k - 1; ++j)
-            if (sc[j] > best_s || (sc[j] == best_s && j < best)) {
-              best = j;
-              best_s = sc[j];
-            }
-          part_of[i] = best;
-        }
+        product(router_, xb, ldx, nb, router_b_.data(), rsc.data(), k - 1);
+        for (int i = 0; i < nb; ++i)
+          part_of[i] = argmax_route(rsc.data() + static_cast<std::size_t>(i) * (k - 1));
       } else {
         std::fill(part_of.begin(), part_of.begin() + nb, 0);
       }
@@ -282,13 +318,10 @@ PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_
           src = gathered.data();
           ld = gathered.outerStride();
         }
-        const Packed& pk = packed_[p];
-        const Part& part = spec_.parts[p];
-        const int r = static_cast<int>(pk.Wt.rows());
-        K.gemm_nt(pk.Wt.data(), pk.Wt.cols(), r, d, src, ld, m, part.c.data(), ybuf.data(),
-                  ybuf.outerStride());
-        K.gemm_nt(pk.Zt.data(), pk.Zt.cols(), label_dim_, r, ybuf.data(), ybuf.outerStride(),
-                  m, part.mu.data(), sbuf.data(), sbuf.outerStride());
+        const PackedPart& part = parts_[p];
+        product(part.W, src, ld, m, part.c.data(), ybuf.data(), ybuf.outerStride());
+        product(part.Z, ybuf.data(), ybuf.outerStride(), m, part.mu.data(), sbuf.data(),
+                sbuf.outerStride());
         for (int t = 0; t < m; ++t) out.row(b0 + rows[t]) = decode_scores(sbuf.row(t).data(), p);
       }
     }
@@ -315,14 +348,18 @@ PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_
 
 StorageBreakdown Model::storage_bytes(bool as_float64) const {
   StorageBreakdown b;
-  const std::size_t w = as_float64 ? 8 : (spec_.storage == WeightStorage::float16 ? 2 : 4);
-  for (const Part& p : spec_.parts) {
-    b.W += static_cast<std::size_t>(p.W.size()) * w;
-    b.Z += static_cast<std::size_t>(p.Z.size()) * w;
+  const std::size_t w = as_float64 ? 8 : (storage_ == WeightStorage::float16 ? 2 : 4);
+  auto count = [](const KernelMatrix& m) {
+    return static_cast<std::size_t>(m.data.rows()) * static_cast<std::size_t>(m.cols);
+  };
+  for (const PackedPart& p : parts_) {
+    b.W += count(p.W) * w;
+    b.Z += count(p.Z) * w;
     b.biases += static_cast<std::size_t>(p.c.size() + p.mu.size()) * sizeof(float);
     b.bounds += 3 * 7 * sizeof(double);
   }
-  b.router = static_cast<std::size_t>(spec_.router.size()) * w;
+  // The router's bias column is part of its (k-1) x (d+1) stored matrix.
+  b.router = (count(router_) + static_cast<std::size_t>(router_b_.size())) * w;
   b.total = b.W + b.Z + b.router + b.biases + b.bounds;
   return b;
 }

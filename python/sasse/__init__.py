@@ -1,4 +1,21 @@
-"""sasse: tiny, fast, descriptor-agnostic 6-DOF camera relocalization (Le et al.)."""
-from sasse._core import __version__
+"""sasse: tiny, fast, descriptor-agnostic 6-DOF camera relocalization (Le et al.).
 
-__all__ = ["__version__"]
+>>> import sasse
+>>> model = sasse.SASSE(r=50, n_clusters=4, precision=16).fit(X, poses)   # doctest: +SKIP
+>>> model.predict(X_query)                       # (n, 7) [qw qx qy qz tx ty tz]  # doctest: +SKIP
+"""
+from sasse._core import __version__
+from sasse.estimator import SASSE
+from sasse.pose import (as_poses, matrix_to_pose, pose_to_matrix, poses_from_matrices,
+                        rotation_error_deg, translation_error)
+
+__all__ = [
+    "__version__",
+    "SASSE",
+    "as_poses",
+    "matrix_to_pose",
+    "pose_to_matrix",
+    "poses_from_matrices",
+    "rotation_error_deg",
+    "translation_error",
+]

@@ -61,18 +61,24 @@ struct StorageBreakdown {
   std::size_t W = 0, Z = 0, router = 0, biases = 0, bounds = 0, total = 0;
 };
 
+/// A loaded model.  Weights are held as float32 whatever their storage type (float16
+/// values widen exactly; on the machines measured, float32 kernels were twice as fast
+/// as widening on every load).  All const members are safe to call concurrently.
 class Model {
  public:
   /// Validates every shape and value; throws std::invalid_argument naming the field.
-  explicit Model(ModelSpec spec);
+  explicit Model(const ModelSpec& spec);
 
-  int dim() const noexcept { return spec_.dim; }
-  int num_parts() const noexcept { return static_cast<int>(spec_.parts.size()); }
-  int bits() const noexcept { return spec_.bits; }
+  int dim() const noexcept { return dim_; }
+  int num_parts() const noexcept { return static_cast<int>(parts_.size()); }
+  int bits() const noexcept { return bits_; }
   int label_dim() const noexcept { return label_dim_; }
-  Encoding encoding() const noexcept { return spec_.encoding; }
-  WeightStorage storage() const noexcept { return spec_.storage; }
-  const ModelSpec& spec() const noexcept { return spec_; }
+  /// r of part p (columns kept by the embedding).
+  int rank(int part) const;
+  Encoding encoding() const noexcept { return encoding_; }
+  WeightStorage storage() const noexcept { return storage_; }
+  /// The model's arrays back in ModelSpec form (weights widened to float32).
+  ModelSpec to_spec() const;
   /// Name of the kernel set in use ("avx2" or "scalar").
   const char* kernel_name() const noexcept;
 
@@ -82,6 +88,8 @@ class Model {
   Eigen::VectorXf scores(const Eigen::Ref<const Eigen::VectorXf>& x, int part) const;
   /// Pose of descriptor x (length d, finite).  Never NaN: see decode_scores.
   Pose predict(const Eigen::Ref<const Eigen::VectorXf>& x) const;
+  /// Same, from a raw pointer to `size` floats (size must equal dim()).
+  Pose predict(const float* x, std::size_t size) const;
   /// Poses of the n rows of X (n x d).  num_threads <= 0: up to hardware_concurrency.
   PoseMatrix predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_threads = 0) const;
   /// Route and score every row: parts (n) and scores (n x L), for testing and analysis.
@@ -96,18 +104,32 @@ class Model {
   StorageBreakdown storage_bytes(bool as_float64 = false) const;
 
  private:
-  struct Packed {         // kernel layout: rows are outputs
-    RowMatrixXf Wt;       // r x d
-    RowMatrixXf Zt;       // L x r
+  /// A weight matrix in kernel layout: n x m row-major, columns zero-padded to a
+  /// multiple of 8 (the product reads whole vectors).
+  struct KernelMatrix {
+    RowMatrixXf data;
+    int cols = 0;  // m, without padding
   };
+  struct PackedPart {
+    KernelMatrix W;  // d x r
+    KernelMatrix Z;  // r x L
+    Eigen::VectorXf c, mu;
+    Pose lo, hi, center;
+  };
+  static KernelMatrix to_kernel(const RowMatrixXf& m);
+  static RowMatrixXf from_kernel(const KernelMatrix& k);
+  static void product(const KernelMatrix& B, const float* X, std::size_t ldx, int nq,
+                      const float* bias, float* out, std::size_t ldo);
   void score_into(const float* x, int part, float* y_scratch, float* s_out) const;
   int route_ptr(const float* x) const;
+  int argmax_route(const float* router_scores) const;
 
-  ModelSpec spec_;
-  int label_dim_ = 0;
-  std::vector<Packed> packed_;
-  RowMatrixXf router_w_;               // (k-1) x d
-  Eigen::VectorXf router_b_;           // k-1
+  Encoding encoding_ = Encoding::ieee;
+  int bits_ = 0, dim_ = 0, label_dim_ = 0;
+  WeightStorage storage_ = WeightStorage::float32;
+  std::vector<PackedPart> parts_;
+  KernelMatrix router_;       // d x (k-1): router hyperplanes, transposed
+  Eigen::VectorXf router_b_;  // k-1
 };
 
 /// Upper bound of L, the label columns of one part: 7 * 64.

@@ -1,0 +1,5 @@
+import sys
+
+from sasse.cli import main
+
+sys.exit(main())
