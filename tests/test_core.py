@@ -206,3 +206,15 @@ def test_storage_matches_paper_formula(fitted):
 
 def test_kernel_in_use_is_reported(fitted):
     assert fitted["ieee"].core_model().kernel in _core._kernel_names()
+
+
+def test_predict_accepts_any_float_vector_and_rejects_matrices(fitted, scene):
+    core = fitted["ieee"].core_model("float32")
+    x32 = np.ascontiguousarray(scene.X_test[0], dtype=np.float32)
+    want = core.predict(x32)
+    np.testing.assert_array_equal(core.predict(x32.astype(np.float64)), want)
+    strided = np.zeros(512, np.float32)
+    strided[::2] = x32
+    np.testing.assert_array_equal(core.predict(strided[::2]), want)
+    with pytest.raises(ValueError, match="1-D array of 256 floats, got 2 dimensions"):
+        core.predict(np.zeros((2, 256), np.float32))

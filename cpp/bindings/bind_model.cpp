@@ -97,14 +97,23 @@ void bind_model(py::module_& m) {
       .def("route", &sasse::Model::route, py::arg("x"))
       .def("scores", &sasse::Model::scores, py::arg("x"), py::arg("part"))
       .def("predict",
-           // A raw array, not an Eigen::Ref: the Eigen caster costs about 1 us per call,
-           // as much as the whole d = 1024 prediction.
-           [](const sasse::Model& mo,
-              const py::array_t<float, py::array::c_style | py::array::forcecast>& x) {
+           // Takes a plain py::array: a float32 C-contiguous vector is read in place
+           // (the Eigen caster and array_t's PyArray_FromAny cost about 1 us per call,
+           // a quarter of a d = 1024 prediction); anything else is converted once.
+           [](const sasse::Model& mo, const py::array& x) {
+             py::array_t<float, py::array::c_style> conv;
+             const float* data;
+             if (py::dtype::of<float>().is(x.dtype()) && (x.flags() & py::array::c_style)) {
+               data = static_cast<const float*>(x.data());
+             } else {
+               conv = py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(x);
+               if (!conv) throw py::value_error("x must be convertible to float32");
+               data = conv.data();
+             }
              if (x.ndim() != 1)
                throw py::value_error("x must be a 1-D array of " + std::to_string(mo.dim()) +
                                      " floats, got " + std::to_string(x.ndim()) + " dimensions");
-             const sasse::Pose p = mo.predict(x.data(), static_cast<std::size_t>(x.shape(0)));
+             const sasse::Pose p = mo.predict(data, static_cast<std::size_t>(x.shape(0)));
              py::array_t<double> out(7);
              std::copy(p.data(), p.data() + 7, out.mutable_data());
              return out;
