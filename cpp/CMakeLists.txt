@@ -15,12 +15,14 @@ configure_file(include/sasse/version.hpp.in
 set(SASSE_PUBLIC_HEADERS
   include/sasse/sasse.hpp
   include/sasse/codec.hpp
+  include/sasse/format.hpp
   include/sasse/model.hpp
 )
 set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
 
 add_library(sasse
   src/codec.cpp
+  src/format.cpp
   src/kernels.cpp
   src/model.cpp)
 add_library(sasse::sasse ALIAS sasse)
@@ -74,6 +76,7 @@ if(SASSE_BUILD_PYTHON)
   pybind11_add_module(_core
     bindings/module.cpp
     bindings/bind_codec.cpp
+    bindings/bind_format.cpp
     bindings/bind_model.cpp)
   target_link_libraries(_core PRIVATE sasse::sasse)
   sasse_target_flags(_core)

@@ -78,6 +78,38 @@ void bind_model(py::module_& m) {
            }),
            py::arg("encoding"), py::arg("bits"), py::arg("dim"), py::arg("storage"),
            py::arg("router"), py::arg("parts"))
+      .def_static("load", &sasse::Model::load, py::arg("path"),
+                  py::call_guard<py::gil_scoped_release>(),
+                  "Load a .sasse model file; raises FormatError (a ValueError).")
+      .def_static("from_bytes",
+                  [](const py::bytes& b, const std::string& source) {
+                    const std::string s = b;
+                    py::gil_scoped_release release;
+                    return sasse::Model::from_bytes(reinterpret_cast<const std::uint8_t*>(s.data()),
+                                                    s.size(), source);
+                  },
+                  py::arg("data"), py::arg("source") = "<bytes>")
+      .def_property_readonly("metadata_json", &sasse::Model::metadata_json)
+      .def_property_readonly("metadata",
+                             [](const sasse::Model& mo) -> py::object {
+                               if (mo.metadata_json().empty()) return py::dict();
+                               return py::module_::import("json").attr("loads")(mo.metadata_json());
+                             })
+      .def_property_readonly("descriptor_kind",
+                             [](const sasse::Model& mo) {
+                               switch (mo.descriptor_kind()) {
+                                 case sasse::DescriptorKind::vlad: return "vlad";
+                                 case sasse::DescriptorKind::fisher: return "fisher";
+                                 default: return "external";
+                               }
+                             })
+      .def_property_readonly("extra_sections",
+                             [](const sasse::Model& mo) {
+                               py::dict d;
+                               for (const auto& s : mo.extra_sections())
+                                 d[py::str(s.tag)] = py::bytes(reinterpret_cast<const char*>(s.body.data()), s.body.size());
+                               return d;
+                             })
       .def_property_readonly("dim", &sasse::Model::dim)
       .def_property_readonly("num_parts", &sasse::Model::num_parts)
       .def_property_readonly("bits", &sasse::Model::bits)

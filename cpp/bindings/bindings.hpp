@@ -4,4 +4,5 @@
 namespace py = pybind11;
 
 void bind_codec(py::module_& m);
+void bind_format(py::module_& m);
 void bind_model(py::module_& m);

@@ -6,5 +6,6 @@ PYBIND11_MODULE(_core, m) {
   m.doc() = "sasse C++ core: bit decoders, model inference";
   m.attr("__version__") = sasse::version_string;
   bind_codec(m);
+  bind_format(m);
   bind_model(m);
 }

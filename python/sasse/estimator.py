@@ -299,6 +299,17 @@ class SASSE(BaseEstimator):
         """
         return self.core_model(dtype).storage_bytes(as_float64)
 
+    def save(self, path, dtype: str = "float16", metadata: dict | None = None,
+             dataset: str | None = None):
+        """Write the model file (atomically; an existing file survives a failed save).
+
+        ``dtype`` is the weight storage, "float16" (default) or "float32".
+        """
+        from sasse import model_io
+
+        self._check_fitted()
+        return model_io.save(self, path, dtype=dtype, metadata=metadata, dataset=dataset)
+
     @property
     def selection_objective_(self) -> np.ndarray:
         """Per part: relative embedding residual ``||Yc - Yc_C Z||_F / ||Yc||_F``."""

@@ -8,11 +8,14 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <string>
 #include <vector>
 
 #include "sasse/codec.hpp"
 
 namespace sasse {
+
+struct ModelFile;  // sasse/format.hpp
 
 /// A camera pose [qw qx qy qz tx ty tz]: unit quaternion (camera-to-world rotation,
 /// qw >= 0) and camera centre in world coordinates (metres).
@@ -54,6 +57,17 @@ struct ModelSpec {
   std::vector<Part> parts;
 };
 
+/// Descriptor the model expects (model-file header byte 26).  Parameters of
+/// non-external kinds live in optional sections (e.g. a VLAD codebook).
+enum class DescriptorKind : std::uint8_t { external = 0, vlad = 1, fisher = 2 };
+
+/// A model-file section that the core does not interpret (optional, kept verbatim).
+struct Section {
+  std::string tag;  ///< four ASCII characters
+  std::uint32_t flags = 0;
+  std::vector<std::uint8_t> body;
+};
+
 /// Storage of a model in bytes.  weights_total = W + Z + router is the quantity of the
 /// paper's Eq. final_storage, S = 8 (k r (d + 7b) + (k - 1)(d + 1)), when counted as
 /// float64; biases (c, mu: float32) and bounds (lo, hi, center: float64) come on top.
@@ -68,6 +82,18 @@ class Model {
  public:
   /// Validates every shape and value; throws std::invalid_argument naming the field.
   explicit Model(const ModelSpec& spec);
+
+  /// Load a .sasse file (docs/model-format.md).  Throws sasse::FormatError naming the
+  /// file, the byte offset, and what was expected vs found (sasse/format.hpp).
+  static Model load(const std::string& path);
+  /// Parse a model held in memory; `source` names it in errors.
+  static Model from_bytes(const std::uint8_t* data, std::size_t size,
+                          const std::string& source = "<memory>");
+
+  /// JSON metadata of the file ("" if none), descriptor kind, uninterpreted sections.
+  const std::string& metadata_json() const noexcept { return metadata_json_; }
+  DescriptorKind descriptor_kind() const noexcept { return descriptor_; }
+  const std::vector<Section>& extra_sections() const noexcept { return extra_; }
 
   int dim() const noexcept { return dim_; }
   int num_parts() const noexcept { return static_cast<int>(parts_.size()); }
@@ -104,6 +130,8 @@ class Model {
   StorageBreakdown storage_bytes(bool as_float64 = false) const;
 
  private:
+  static Model from_file(ModelFile&& file, const std::string& source);
+
   /// A weight matrix in kernel layout: n x m row-major, columns zero-padded to a
   /// multiple of 8 (the product reads whole vectors).
   struct KernelMatrix {
@@ -130,6 +158,9 @@ class Model {
   std::vector<PackedPart> parts_;
   KernelMatrix router_;       // d x (k-1): router hyperplanes, transposed
   Eigen::VectorXf router_b_;  // k-1
+  std::string metadata_json_;
+  DescriptorKind descriptor_ = DescriptorKind::external;
+  std::vector<Section> extra_;
 };
 
 /// Upper bound of L, the label columns of one part: 7 * 64.

@@ -1,5 +1,6 @@
 #pragma once
 // Umbrella header of the sasse C++ library.
 #include "sasse/codec.hpp"
+#include "sasse/format.hpp"
 #include "sasse/model.hpp"
 #include "sasse/version.hpp"

@@ -1,0 +1,305 @@
+#include "sasse/format.hpp"
+
+#include <algorithm>
+#include <array>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <limits>
+#include <sys/stat.h>
+
+#include "sasse/codec.hpp"
+
+namespace sasse {
+
+FormatError::FormatError(const std::string& source, std::uint64_t offset, const std::string& what)
+    : std::runtime_error(source + ": byte " + std::to_string(offset) + ": " + what),
+      source_(source),
+      offset_(offset) {}
+
+namespace {
+
+std::array<std::uint32_t, 256> make_crc_table() {
+  std::array<std::uint32_t, 256> t{};
+  for (std::uint32_t i = 0; i < 256; ++i) {
+    std::uint32_t c = i;
+    for (int k = 0; k < 8; ++k) c = (c & 1u) ? 0xEDB88320u ^ (c >> 1) : c >> 1;
+    t[i] = c;
+  }
+  return t;
+}
+
+std::string hex32(std::uint32_t v) {
+  char buf[11];
+  std::snprintf(buf, sizeof buf, "0x%08x", v);
+  return buf;
+}
+
+std::string printable_tag(const std::uint8_t* p) {
+  std::string s;
+  for (int i = 0; i < 4; ++i) {
+    const char c = static_cast<char>(p[i]);
+    if (c >= 32 && c < 127) {
+      s += c;
+    } else {
+      char buf[5];
+      std::snprintf(buf, sizeof buf, "\\x%02x", p[i]);
+      s += buf;
+    }
+  }
+  return s;
+}
+
+// Bounds-checked little-endian cursor over the input; every read names its offset.
+class Reader {
+ public:
+  Reader(const std::uint8_t* data, std::size_t size, const std::string& source)
+      : data_(data), size_(size), source_(source) {}
+
+  [[noreturn]] void fail(std::uint64_t at, const std::string& what) const {
+    throw FormatError(source_, at, what);
+  }
+  std::size_t pos() const noexcept { return pos_; }
+  std::size_t remaining() const noexcept { return size_ - pos_; }
+  void need(std::uint64_t bytes, const std::string& what) const {
+    if (bytes > remaining())
+      fail(pos_, "truncated " + what + ": expected " + std::to_string(bytes) +
+                     " bytes, found " + std::to_string(remaining()));
+  }
+  void seek(std::size_t p) { pos_ = p; }
+  const std::uint8_t* here() const noexcept { return data_ + pos_; }
+
+  template <class T>
+  T get(const std::string& what) {
+    need(sizeof(T), what);
+    T v = 0;
+    for (std::size_t i = 0; i < sizeof(T); ++i)
+      v = static_cast<T>(v | (static_cast<T>(data_[pos_ + i]) << (8 * i)));
+    pos_ += sizeof(T);
+    return v;
+  }
+  float get_f32(const std::string& what) { return bits_to_float(get<std::uint32_t>(what)); }
+  double get_f64(const std::string& what) { return bits_to_double(get<std::uint64_t>(what)); }
+
+  // n weights of the storage type, widened to float32 (row-major into dst).
+  void get_weights(WeightStorage st, float* dst, std::size_t n, const std::string& what) {
+    const std::size_t w = st == WeightStorage::float16 ? 2 : 4;
+    need(static_cast<std::uint64_t>(n) * w, what);
+    if (st == WeightStorage::float16) {
+      for (std::size_t i = 0; i < n; ++i) dst[i] = half_to_float(get<std::uint16_t>(what));
+    } else {
+      for (std::size_t i = 0; i < n; ++i) dst[i] = get_f32(what);
+    }
+  }
+
+ private:
+  const std::uint8_t* data_;
+  std::size_t size_;
+  std::string source_;
+  std::size_t pos_ = 0;
+};
+
+std::string tag_string(const char* t) { return std::string(t, 4); }
+
+}  // namespace
+
+std::uint32_t crc32(const std::uint8_t* data, std::size_t size, std::uint32_t crc) noexcept {
+  static const std::array<std::uint32_t, 256> table = make_crc_table();
+  crc = ~crc;
+  for (std::size_t i = 0; i < size; ++i) crc = table[(crc ^ data[i]) & 0xffu] ^ (crc >> 8);
+  return ~crc;
+}
+
+ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::string& source) {
+  Reader rd(data, size, source);
+  if (size == 0) rd.fail(0, "empty file: expected a " + std::to_string(kHeaderBytes) + "-byte header");
+  if (size > kMaxModelBytes)
+    rd.fail(0, "file of " + std::to_string(size) + " bytes exceeds the cap of " +
+                   std::to_string(kMaxModelBytes) + " bytes");
+  if (size < 4 || std::memcmp(data, "SASS", 4) != 0) {
+    rd.need(4, "magic");
+    rd.fail(0, "bad magic: expected \"SASS\", found \"" + printable_tag(data) + "\"");
+  }
+  rd.seek(4);
+  ModelFile mf;
+  mf.version_major = rd.get<std::uint16_t>("header (format version)");
+  mf.version_minor = rd.get<std::uint16_t>("header (format version)");
+  if (mf.version_major != kFormatVersionMajor)
+    rd.fail(4, "unsupported format version " + std::to_string(mf.version_major) + "." +
+                   std::to_string(mf.version_minor) + ": this reader supports " +
+                   std::to_string(kFormatVersionMajor) + ".x");
+  rd.need(kHeaderBytes - rd.pos(), "header");
+  const std::uint32_t header_crc_stored =
+      static_cast<std::uint32_t>(data[60]) | (static_cast<std::uint32_t>(data[61]) << 8) |
+      (static_cast<std::uint32_t>(data[62]) << 16) | (static_cast<std::uint32_t>(data[63]) << 24);
+  const std::uint32_t header_crc = crc32(data, 60);
+  if (header_crc != header_crc_stored)
+    rd.fail(60, "header checksum mismatch: expected " + hex32(header_crc_stored) +
+                    " (stored), computed " + hex32(header_crc));
+  const auto header_size = rd.get<std::uint32_t>("header");
+  const auto dim = rd.get<std::uint32_t>("header");
+  const auto parts = rd.get<std::uint32_t>("header");
+  const auto bits = rd.get<std::uint32_t>("header");
+  const auto encoding = rd.get<std::uint8_t>("header");
+  const auto storage = rd.get<std::uint8_t>("header");
+  const auto descriptor = rd.get<std::uint8_t>("header");
+  rd.get<std::uint8_t>("header");  // reserved
+  const auto num_sections = rd.get<std::uint32_t>("header");
+  const auto payload_size = rd.get<std::uint64_t>("header");
+  const auto payload_crc_stored = rd.get<std::uint32_t>("header");
+
+  if (header_size < kHeaderBytes || header_size > size)
+    rd.fail(8, "header size: expected " + std::to_string(kHeaderBytes) + " <= size <= " +
+                   std::to_string(size) + ", found " + std::to_string(header_size));
+  if (payload_size != size - header_size)
+    rd.fail(32, "payload size: header says " + std::to_string(payload_size) +
+                    " bytes, file holds " + std::to_string(size - header_size) +
+                    (payload_size > size - header_size ? " (truncated file)" : " (trailing bytes)"));
+  const std::uint32_t payload_crc = crc32(data + header_size, size - header_size);
+  if (payload_crc != payload_crc_stored)
+    rd.fail(40, "payload checksum mismatch: expected " + hex32(payload_crc_stored) +
+                    " (stored), computed " + hex32(payload_crc));
+  if (dim < 1 || dim > kMaxDim)
+    rd.fail(12, "dim: expected 1 <= d <= " + std::to_string(kMaxDim) + ", found " + std::to_string(dim));
+  if (parts < 1 || parts > kMaxParts)
+    rd.fail(16, "num_parts: expected 1 <= k <= " + std::to_string(kMaxParts) + ", found " +
+                    std::to_string(parts));
+  if (encoding > 2) rd.fail(24, "encoding: expected 0, 1 or 2, found " + std::to_string(encoding));
+  if (storage > 1) rd.fail(25, "storage dtype: expected 0 (float16) or 1 (float32), found " + std::to_string(storage));
+  if (descriptor > 2) rd.fail(26, "descriptor kind: expected 0, 1 or 2, found " + std::to_string(descriptor));
+  ModelSpec& s = mf.spec;
+  s.encoding = static_cast<Encoding>(encoding);
+  s.storage = static_cast<WeightStorage>(storage);
+  s.dim = static_cast<int>(dim);
+  mf.descriptor = static_cast<DescriptorKind>(descriptor);
+  const bool bits_ok = s.encoding == Encoding::ieee   ? (bits == 16 || bits == 32 || bits == 64)
+                       : s.encoding == Encoding::gray ? (bits >= 1 && bits <= 32)
+                                                      : bits == 0;
+  if (!bits_ok)
+    rd.fail(20, "bits: " + std::string(s.encoding == Encoding::ieee   ? "expected 16, 32 or 64"
+                                       : s.encoding == Encoding::gray ? "expected 1..32"
+                                                                      : "expected 0") +
+                    " for this encoding, found " + std::to_string(bits));
+  s.bits = static_cast<int>(bits);
+  const std::uint64_t L = s.encoding == Encoding::continuous ? 7 : 7ull * bits;
+  const std::uint64_t wbytes = s.storage == WeightStorage::float16 ? 2 : 4;
+
+  rd.seek(header_size);
+  bool have_router = false;
+  std::vector<bool> have_part(parts, false);
+  s.parts.resize(parts);
+  for (std::uint32_t i = 0; i < num_sections; ++i) {
+    const std::size_t at = rd.pos();
+    rd.need(16, "section header " + std::to_string(i));
+    const std::uint8_t* tag = rd.here();
+    const std::string tname = printable_tag(tag);
+    rd.seek(at + 4);
+    const auto flags = rd.get<std::uint32_t>("section header");
+    const auto length = rd.get<std::uint64_t>("section header");
+    const std::size_t body = rd.pos();
+    if (length > rd.remaining())
+      rd.fail(at + 8, "section '" + tname + "' length: expected at most " +
+                          std::to_string(rd.remaining()) + " bytes, found " + std::to_string(length));
+    const std::uint64_t padded_len = (length + 7) / 8 * 8;
+    const std::size_t next = body + static_cast<std::size_t>(std::min<std::uint64_t>(padded_len, rd.remaining()));
+    auto expect_len = [&](std::uint64_t want, const std::string& why) {
+      if (length != want)
+        rd.fail(at + 8, "section '" + tname + "' length: expected " + std::to_string(want) +
+                            " bytes " + why + ", found " + std::to_string(length));
+    };
+    if (std::memcmp(tag, "ROUT", 4) == 0) {
+      if (have_router) rd.fail(at, "duplicate 'ROUT' section");
+      if (parts == 1) rd.fail(at, "'ROUT' section in a model with one part");
+      const std::uint64_t n = static_cast<std::uint64_t>(parts - 1) * (dim + 1ull);
+      expect_len(n * wbytes, "for (k-1) x (d+1) = " + std::to_string(parts - 1) + " x " +
+                                 std::to_string(dim + 1ull) + " weights");
+      s.router.resize(parts - 1, dim + 1);
+      rd.get_weights(s.storage, s.router.data(), static_cast<std::size_t>(n), "router");
+      have_router = true;
+    } else if (std::memcmp(tag, "PART", 4) == 0) {
+      rd.need(16, "'PART' section header");
+      const auto index = rd.get<std::uint32_t>("part header");
+      const auto r = rd.get<std::uint32_t>("part header");
+      const auto l = rd.get<std::uint32_t>("part header");
+      rd.get<std::uint32_t>("part header");  // reserved
+      if (index >= parts) rd.fail(body, "part index: expected < " + std::to_string(parts) + ", found " + std::to_string(index));
+      if (have_part[index]) rd.fail(body, "duplicate part " + std::to_string(index));
+      if (l != L) rd.fail(body + 8, "part label dim: expected " + std::to_string(L) + ", found " + std::to_string(l));
+      if (r < 1 || r > L) rd.fail(body + 4, "part r: expected 1 <= r <= " + std::to_string(L) + ", found " + std::to_string(r));
+      const std::uint64_t want = 16 + (static_cast<std::uint64_t>(dim) * r + r * L) * wbytes +
+                                 (r + L) * 4 + 21 * 8;
+      expect_len(want, "for d = " + std::to_string(dim) + ", r = " + std::to_string(r) +
+                           ", L = " + std::to_string(L));
+      Part& p = s.parts[index];
+      p.W.resize(dim, r);
+      rd.get_weights(s.storage, p.W.data(), static_cast<std::size_t>(dim) * r, "W");
+      p.Z.resize(r, static_cast<Eigen::Index>(L));
+      rd.get_weights(s.storage, p.Z.data(), static_cast<std::size_t>(r * L), "Z");
+      p.c.resize(r);
+      for (std::uint32_t j = 0; j < r; ++j) p.c[j] = rd.get_f32("c");
+      p.mu.resize(static_cast<Eigen::Index>(L));
+      for (std::uint64_t j = 0; j < L; ++j) p.mu[static_cast<Eigen::Index>(j)] = rd.get_f32("mu");
+      for (int j = 0; j < 7; ++j) p.lo[j] = rd.get_f64("lo");
+      for (int j = 0; j < 7; ++j) p.hi[j] = rd.get_f64("hi");
+      for (int j = 0; j < 7; ++j) p.center[j] = rd.get_f64("center");
+      have_part[index] = true;
+    } else if (std::memcmp(tag, "META", 4) == 0) {
+      mf.metadata_json.assign(reinterpret_cast<const char*>(rd.here()), static_cast<std::size_t>(length));
+    } else if (flags & 1u) {
+      rd.fail(at, "unknown required section '" + tname + "' (flags " + std::to_string(flags) +
+                      "): written by a newer sasse");
+    } else {
+      Section sec;
+      sec.tag.assign(reinterpret_cast<const char*>(tag), 4);
+      sec.flags = flags;
+      sec.body.assign(rd.here(), rd.here() + length);
+      mf.extra.push_back(std::move(sec));
+    }
+    rd.seek(next);
+  }
+  if (rd.remaining() != 0)
+    rd.fail(rd.pos(), "trailing bytes after " + std::to_string(num_sections) + " sections: found " +
+                          std::to_string(rd.remaining()));
+  if (parts > 1 && !have_router) rd.fail(rd.pos(), "missing 'ROUT' section for " + std::to_string(parts) + " parts");
+  for (std::uint32_t j = 0; j < parts; ++j)
+    if (!have_part[j]) rd.fail(rd.pos(), "missing 'PART' section for part " + std::to_string(j));
+  return mf;
+}
+
+ModelFile read_model_file(const std::string& path) {
+  struct stat st {};
+  if (::stat(path.c_str(), &st) != 0) throw FormatError(path, 0, "no such file");
+  if (S_ISDIR(st.st_mode)) throw FormatError(path, 0, "is a directory, expected a model file");
+  if (!S_ISREG(st.st_mode)) throw FormatError(path, 0, "not a regular file");
+  if (static_cast<std::uint64_t>(st.st_size) > kMaxModelBytes)
+    throw FormatError(path, 0, "file of " + std::to_string(st.st_size) +
+                                   " bytes exceeds the cap of " + std::to_string(kMaxModelBytes) + " bytes");
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw FormatError(path, 0, "cannot open for reading");
+  std::vector<std::uint8_t> buf(static_cast<std::size_t>(st.st_size));
+  in.read(reinterpret_cast<char*>(buf.data()), static_cast<std::streamsize>(buf.size()));
+  if (static_cast<std::size_t>(in.gcount()) != buf.size())
+    throw FormatError(path, static_cast<std::uint64_t>(in.gcount()), "read failed");
+  return read_model(buf.data(), buf.size(), path);
+}
+
+Model Model::from_file(ModelFile&& mf, const std::string& source) {
+  try {
+    Model m(mf.spec);
+    m.metadata_json_ = std::move(mf.metadata_json);
+    m.descriptor_ = mf.descriptor;
+    m.extra_ = std::move(mf.extra);
+    return m;
+  } catch (const std::invalid_argument& e) {
+    // Well-formed sections whose values a model cannot hold (lo > hi, NaN weights, ...).
+    throw FormatError(source, kHeaderBytes, std::string("invalid model content: ") + e.what());
+  }
+}
+
+Model Model::load(const std::string& path) { return from_file(read_model_file(path), path); }
+
+Model Model::from_bytes(const std::uint8_t* data, std::size_t size, const std::string& source) {
+  return from_file(read_model(data, size, source), source);
+}
+
+}  // namespace sasse
