@@ -88,8 +88,17 @@ def _atomic_write(path: Path, data: bytes) -> None:
     A failure at any point leaves an existing file at ``path`` untouched.
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a directory, not a model file path")
+    try:
+        mode = path.stat().st_mode & 0o777          # keep an existing file's permissions
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        mode = 0o666 & ~umask                       # what open() would have given
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
