@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 from sasse import __version__
@@ -33,17 +34,53 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def _cmd_info(args) -> int:
+    from sasse.model_io import describe
+
+    info = describe(args.model)
+    st = info["storage_bytes"]
+    print(f"{info['path']}: sasse model, {info['file_bytes']:,} bytes on disk")
+    print(f"  d = {info['dim']}, k = {info['parts']}, encoding = {info['encoding']}, b = {info['bits']}, "
+          f"L = {info['label_dim']}, weights {info['storage']}, descriptor {info['descriptor']}, "
+          f"kernel {info['kernel']}")
+    print(f"  {'part':>4} {'r':>4} {'W':>10} {'Z':>10} {'biases':>8} {'bounds':>7}")
+    for p in info["per_part"]:
+        print(f"  {p['part']:>4} {p['r']:>4} {p['W']:>10,} {p['Z']:>10,} {p['biases']:>8,} {p['bounds']:>7,}")
+    print(f"  router {st['router']:,} bytes; total {st['total']:,} bytes "
+          f"(W {st['W']:,}, Z {st['Z']:,}, biases {st['biases']:,}, bounds {st['bounds']:,})")
+    print(f"  paper formula 8(k r (d+7b) + (k-1)(d+1)) = {info['paper_formula_bytes']:,} bytes at float64; "
+          f"{info['paper_formula_at_storage_dtype']:,} at {info['storage']}; file {info['file_bytes']:,}")
+    if info["extra_sections"]:
+        print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in info["extra_sections"].items()))
+    print("  metadata: " + json.dumps(info["metadata"], indent=2, sort_keys=True).replace("\n", "\n  "))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="sasse", description=__doc__)
     parser.add_argument("--version", action="version", version=f"sasse {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--cmake-dir", action="store_true",
+                        help="print the folder of sasseConfig.cmake (for -Dsasse_DIR=) and exit")
+    parser.add_argument("--cmake-prefix-path", action="store_true",
+                        help="print CMAKE_PREFIX_PATH entries for find_package(sasse) and exit")
+    sub = parser.add_subparsers(dest="command")
     demo = sub.add_parser("demo", help="train and evaluate on the built-in scene, with baselines")
     demo.add_argument("--n-train", type=int, default=3000)
     demo.add_argument("--n-test", type=int, default=1000)
     demo.add_argument("--dim", type=int, default=256, help="descriptor dimension d")
     demo.add_argument("--seed", type=int, default=0)
     demo.set_defaults(func=_cmd_demo)
+    info = sub.add_parser("info", help="dimensions, storage breakdown and metadata of a model file")
+    info.add_argument("model")
+    info.set_defaults(func=_cmd_info)
     args = parser.parse_args(argv)
+    if args.cmake_dir or args.cmake_prefix_path:
+        from sasse import cmake
+
+        print(cmake.cmake_dir() if args.cmake_dir else cmake.cmake_prefix_path())
+        return 0
+    if args.command is None:
+        parser.error("a command is required (demo, info)")
     try:
         return args.func(args)
     except ValueError as e:       # bad input: a clear message and a non-zero exit, no traceback

@@ -19,7 +19,8 @@ import numpy as np
 
 from sasse import _core
 
-__all__ = ["MAGIC", "FORMAT_VERSION", "HEADER_BYTES", "encode_model", "save", "load", "DESCRIPTOR_KINDS"]
+__all__ = ["MAGIC", "FORMAT_VERSION", "HEADER_BYTES", "DESCRIPTOR_KINDS", "encode_model", "save", "load",
+           "describe", "paper_storage_bytes"]
 
 MAGIC = b"SASS"
 FORMAT_VERSION = (1, 0)
@@ -143,6 +144,36 @@ def save(estimator, path, dtype: str = "float16", metadata: dict | None = None,
     path = Path(os.fspath(path))
     _atomic_write(path, data)
     return path
+
+
+def paper_storage_bytes(d: int, k: int, r, bits: int, label_dim: int) -> int:
+    """The paper's Eq. final_storage at 8 bytes a number, per-part r allowed:
+    ``8 (sum_j r_j (d + L) + (k - 1)(d + 1))`` with L = 7b (= ``8 (k r (d + 7b) + (k-1)(d+1))``)."""
+    return 8 * (sum(int(x) * (d + label_dim) for x in r) + (k - 1) * (d + 1))
+
+
+def describe(path) -> dict:
+    """Dimensions, per-part storage in bytes, the paper's formula and the file size."""
+    path = Path(os.fspath(path))
+    m = load(path)
+    k, d = m.num_parts, m.dim
+    w = 2 if m.storage == "float16" else 4
+    L = m.label_dim
+    parts = []
+    for j in range(k):
+        r = m.rank(j)
+        parts.append({"part": j, "r": r, "W": d * r * w, "Z": r * L * w, "biases": 4 * (r + L),
+                      "bounds": 3 * 7 * 8})
+    st = m.storage_bytes()
+    return {
+        "path": str(path), "file_bytes": path.stat().st_size, "dim": d, "parts": k,
+        "encoding": m.encoding, "bits": m.bits, "label_dim": L, "storage": m.storage,
+        "descriptor": m.descriptor_kind, "kernel": m.kernel, "storage_bytes": st, "per_part": parts,
+        "paper_formula_bytes": paper_storage_bytes(d, k, [p["r"] for p in parts], m.bits, L),
+        "paper_formula_at_storage_dtype": st["W"] + st["Z"] + st["router"],
+        "extra_sections": {t: len(b) for t, b in m.extra_sections.items()},
+        "metadata": m.metadata,
+    }
 
 
 def load(path) -> "_core.Model":
