@@ -268,3 +268,27 @@ _EXPECTED_FAILED = {name: _NEEDS_POSE_TARGETS for name in [
 @parametrize_with_checks([SASSE(r=5, random_state=0)], expected_failed_checks=lambda est: _EXPECTED_FAILED)
 def test_sklearn_estimator_checks(estimator, check):
     check(estimator)
+
+
+def test_failed_refit_leaves_no_stale_model(small_scene):
+    est = SASSE(r=10, random_state=0).fit(small_scene.X_train, small_scene.poses_train)
+    est.predict(small_scene.X_test)
+    bad = small_scene.poses_train.copy()
+    bad[0, 4] = 1e6                      # does not fit in float16
+    with pytest.raises(ValueError, match="does not fit in a 16-bit IEEE float"):
+        est.fit(small_scene.X_train, bad)
+    with pytest.raises(NotFittedError):
+        est.predict(small_scene.X_test)
+
+
+def test_float16_export_is_robust_to_a_descriptor_offset(small_scene):
+    # The intercept is re-derived from the rounded W; with c from the float64 W the
+    # rounding error would grow with the descriptor mean (here +5 on every entry).
+    X, Xq = small_scene.X_train + 5.0, small_scene.X_test + 5.0
+    est = SASSE(r=20, random_state=0).fit(X, small_scene.poses_train)
+    a16 = est.export_arrays("float16")
+    exact = reference.scores({k: est.parts_[0].__dict__[k] for k in ("W", "c", "Z", "mu")}, Xq)
+    s16 = reference.scores(a16["parts"][0], Xq)
+    flips = np.mean((exact > 0) != (s16 > 0))
+    assert flips < 2e-3, flips
+    np.testing.assert_allclose(a16["parts"][0]["c"], -(est.parts_[0].mean_x @ a16["parts"][0]["W"].astype(float)), rtol=1e-6)

@@ -90,14 +90,10 @@ void bind_codec(py::module_& m) {
           const auto& K = kernels_by_name(kernel);
           const int n = static_cast<int>(B.shape(0)), m_ = static_cast<int>(B.shape(1)),
                     q = static_cast<int>(X.shape(0));
-          const std::size_t ldb = sasse::detail::padded(static_cast<std::size_t>(m_));
-          std::vector<float> padded(static_cast<std::size_t>(n) * ldb, 0.0f);
-          for (int k = 0; k < n; ++k)
-            std::copy(B.data() + static_cast<std::size_t>(k) * m_,
-                      B.data() + static_cast<std::size_t>(k + 1) * m_, padded.data() + k * ldb);
           py::array_t<float> out({X.shape(0), B.shape(1)});
-          K.gemm(padded.data(), ldb, n, m_, X.data(), static_cast<std::size_t>(n), q, bias.data(),
-                 out.mutable_data(), static_cast<std::size_t>(m_));
+          K.gemm(B.data(), static_cast<std::size_t>(m_), n, m_, X.data(),
+                 static_cast<std::size_t>(n), q, bias.data(), out.mutable_data(),
+                 static_cast<std::size_t>(m_));
           return out;
         },
         py::arg("B"), py::arg("X"), py::arg("bias"), py::arg("kernel"),

@@ -74,7 +74,7 @@ void bind_model(py::module_& m) {
              s.storage = parse_storage(storage);
              s.router = std::move(router);
              s.parts = std::move(parts);
-             return sasse::Model(s);
+             return sasse::Model(std::move(s));
            }),
            py::arg("encoding"), py::arg("bits"), py::arg("dim"), py::arg("storage"),
            py::arg("router"), py::arg("parts"))
@@ -83,10 +83,15 @@ void bind_model(py::module_& m) {
                   "Load a .sasse model file; raises FormatError (a ValueError).")
       .def_static("from_bytes",
                   [](const py::bytes& b, const std::string& source) {
-                    const std::string s = b;
+                    // Read the bytes object in place: it is immutable and `b` keeps it
+                    // alive for the whole call, so the GIL can be released.
+                    char* data = nullptr;
+                    Py_ssize_t size = 0;
+                    if (PyBytes_AsStringAndSize(b.ptr(), &data, &size) != 0)
+                      throw py::error_already_set();
                     py::gil_scoped_release release;
-                    return sasse::Model::from_bytes(reinterpret_cast<const std::uint8_t*>(s.data()),
-                                                    s.size(), source);
+                    return sasse::Model::from_bytes(reinterpret_cast<const std::uint8_t*>(data),
+                                                    static_cast<std::size_t>(size), source);
                   },
                   py::arg("data"), py::arg("source") = "<bytes>")
       .def_property_readonly("metadata_json", &sasse::Model::metadata_json)

@@ -8,6 +8,7 @@
 #include <limits>
 #include <sys/stat.h>
 
+#include "kernels.hpp"
 #include "sasse/codec.hpp"
 
 namespace sasse {
@@ -19,13 +20,24 @@ FormatError::FormatError(const std::string& source, std::uint64_t offset, const 
 
 namespace {
 
-std::array<std::uint32_t, 256> make_crc_table() {
-  std::array<std::uint32_t, 256> t{};
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_BIG_ENDIAN__
+constexpr bool kLittleEndianHost = false;
+#else
+constexpr bool kLittleEndianHost = true;
+#endif
+
+// Slicing-by-8 tables: t[0] is the classic byte table, t[k][i] advances t[k-1][i] by
+// one more zero byte, so eight input bytes are folded per step.
+using CrcTables = std::array<std::array<std::uint32_t, 256>, 8>;
+CrcTables make_crc_tables() {
+  CrcTables t{};
   for (std::uint32_t i = 0; i < 256; ++i) {
     std::uint32_t c = i;
     for (int k = 0; k < 8; ++k) c = (c & 1u) ? 0xEDB88320u ^ (c >> 1) : c >> 1;
-    t[i] = c;
+    t[0][i] = c;
   }
+  for (std::uint32_t i = 0; i < 256; ++i)
+    for (int k = 1; k < 8; ++k) t[k][i] = (t[k - 1][i] >> 8) ^ t[0][t[k - 1][i] & 0xffu];
   return t;
 }
 
@@ -61,16 +73,18 @@ class Reader {
   }
   std::size_t pos() const noexcept { return pos_; }
   std::size_t remaining() const noexcept { return size_ - pos_; }
-  void need(std::uint64_t bytes, const std::string& what) const {
+  // `what` is a literal: strings are built only on failure (the hot path reads
+  // hundreds of thousands of weights).
+  void need(std::uint64_t bytes, const char* what) const {
     if (bytes > remaining())
-      fail(pos_, "truncated " + what + ": expected " + std::to_string(bytes) +
+      fail(pos_, std::string("truncated ") + what + ": expected " + std::to_string(bytes) +
                      " bytes, found " + std::to_string(remaining()));
   }
   void seek(std::size_t p) { pos_ = p; }
   const std::uint8_t* here() const noexcept { return data_ + pos_; }
 
   template <class T>
-  T get(const std::string& what) {
+  T get(const char* what) {
     need(sizeof(T), what);
     T v = 0;
     for (std::size_t i = 0; i < sizeof(T); ++i)
@@ -78,17 +92,35 @@ class Reader {
     pos_ += sizeof(T);
     return v;
   }
-  float get_f32(const std::string& what) { return bits_to_float(get<std::uint32_t>(what)); }
-  double get_f64(const std::string& what) { return bits_to_double(get<std::uint64_t>(what)); }
+  float get_f32(const char* what) { return bits_to_float(get<std::uint32_t>(what)); }
+  double get_f64(const char* what) { return bits_to_double(get<std::uint64_t>(what)); }
 
-  // n weights of the storage type, widened to float32 (row-major into dst).
-  void get_weights(WeightStorage st, float* dst, std::size_t n, const std::string& what) {
-    const std::size_t w = st == WeightStorage::float16 ? 2 : 4;
-    need(static_cast<std::uint64_t>(n) * w, what);
-    if (st == WeightStorage::float16) {
-      for (std::size_t i = 0; i < n; ++i) dst[i] = half_to_float(get<std::uint16_t>(what));
+  // n float32 values (little-endian) into dst.
+  void get_f32_array(float* dst, std::size_t n, const char* what) {
+    need(static_cast<std::uint64_t>(n) * 4, what);
+    if (kLittleEndianHost) {
+      std::memcpy(dst, data_ + pos_, n * 4);
+      pos_ += n * 4;
     } else {
       for (std::size_t i = 0; i < n; ++i) dst[i] = get_f32(what);
+    }
+  }
+
+  // n weights of the storage type, widened to float32 (row-major into dst).
+  void get_weights(WeightStorage st, float* dst, std::size_t n, const char* what) {
+    if (st == WeightStorage::float32) return get_f32_array(dst, n, what);
+    need(static_cast<std::uint64_t>(n) * 2, what);
+    const auto widen = detail::best_kernels().half_to_float;  // F16C where available
+    std::uint16_t h[1024];
+    for (std::size_t i0 = 0; i0 < n; i0 += 1024) {
+      const std::size_t m = std::min<std::size_t>(1024, n - i0);
+      if (kLittleEndianHost) {
+        std::memcpy(h, data_ + pos_, m * 2);
+        pos_ += m * 2;
+      } else {
+        for (std::size_t i = 0; i < m; ++i) h[i] = get<std::uint16_t>(what);
+      }
+      widen(h, dst + i0, m);
     }
   }
 
@@ -99,14 +131,47 @@ class Reader {
   std::size_t pos_ = 0;
 };
 
-std::string tag_string(const char* t) { return std::string(t, 4); }
+// Offset of the first byte that breaks UTF-8 (size if none): overlong forms,
+// surrogates and code points above U+10FFFF count as errors.
+std::size_t utf8_error(const std::uint8_t* p, std::size_t n) {
+  std::size_t i = 0;
+  while (i < n) {
+    const std::uint8_t c = p[i];
+    std::size_t len;
+    std::uint32_t cp;
+    if (c < 0x80) { ++i; continue; }
+    if ((c & 0xE0) == 0xC0) { len = 2; cp = c & 0x1Fu; }
+    else if ((c & 0xF0) == 0xE0) { len = 3; cp = c & 0x0Fu; }
+    else if ((c & 0xF8) == 0xF0) { len = 4; cp = c & 0x07u; }
+    else return i;
+    if (i + len > n) return i;
+    for (std::size_t k = 1; k < len; ++k) {
+      if ((p[i + k] & 0xC0) != 0x80) return i;
+      cp = (cp << 6) | (p[i + k] & 0x3Fu);
+    }
+    const std::uint32_t min_cp = len == 2 ? 0x80 : len == 3 ? 0x800 : 0x10000;
+    if (cp < min_cp || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return i;
+    i += len;
+  }
+  return n;
+}
 
 }  // namespace
 
 std::uint32_t crc32(const std::uint8_t* data, std::size_t size, std::uint32_t crc) noexcept {
-  static const std::array<std::uint32_t, 256> table = make_crc_table();
+  static const CrcTables t = make_crc_tables();
   crc = ~crc;
-  for (std::size_t i = 0; i < size; ++i) crc = table[(crc ^ data[i]) & 0xffu] ^ (crc >> 8);
+  std::size_t i = 0;
+  for (; i + 8 <= size; i += 8) {
+    const std::uint32_t lo = crc ^ (static_cast<std::uint32_t>(data[i]) |
+                                    (static_cast<std::uint32_t>(data[i + 1]) << 8) |
+                                    (static_cast<std::uint32_t>(data[i + 2]) << 16) |
+                                    (static_cast<std::uint32_t>(data[i + 3]) << 24));
+    crc = t[7][lo & 0xffu] ^ t[6][(lo >> 8) & 0xffu] ^ t[5][(lo >> 16) & 0xffu] ^
+          t[4][lo >> 24] ^ t[3][data[i + 4]] ^ t[2][data[i + 5]] ^ t[1][data[i + 6]] ^
+          t[0][data[i + 7]];
+  }
+  for (; i < size; ++i) crc = t[0][(crc ^ data[i]) & 0xffu] ^ (crc >> 8);
   return ~crc;
 }
 
@@ -185,12 +250,12 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
   const std::uint64_t wbytes = s.storage == WeightStorage::float16 ? 2 : 4;
 
   rd.seek(header_size);
-  bool have_router = false;
+  bool have_router = false, have_meta = false;
   std::vector<bool> have_part(parts, false);
   s.parts.resize(parts);
   for (std::uint32_t i = 0; i < num_sections; ++i) {
     const std::size_t at = rd.pos();
-    rd.need(16, "section header " + std::to_string(i));
+    rd.need(16, "section header");
     const std::uint8_t* tag = rd.here();
     const std::string tname = printable_tag(tag);
     rd.seek(at + 4);
@@ -236,15 +301,20 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
       p.Z.resize(r, static_cast<Eigen::Index>(L));
       rd.get_weights(s.storage, p.Z.data(), static_cast<std::size_t>(r * L), "Z");
       p.c.resize(r);
-      for (std::uint32_t j = 0; j < r; ++j) p.c[j] = rd.get_f32("c");
+      rd.get_f32_array(p.c.data(), r, "c");
       p.mu.resize(static_cast<Eigen::Index>(L));
-      for (std::uint64_t j = 0; j < L; ++j) p.mu[static_cast<Eigen::Index>(j)] = rd.get_f32("mu");
+      rd.get_f32_array(p.mu.data(), static_cast<std::size_t>(L), "mu");
       for (int j = 0; j < 7; ++j) p.lo[j] = rd.get_f64("lo");
       for (int j = 0; j < 7; ++j) p.hi[j] = rd.get_f64("hi");
       for (int j = 0; j < 7; ++j) p.center[j] = rd.get_f64("center");
       have_part[index] = true;
     } else if (std::memcmp(tag, "META", 4) == 0) {
+      if (have_meta) rd.fail(at, "duplicate 'META' section");
+      const std::size_t bad = utf8_error(rd.here(), static_cast<std::size_t>(length));
+      if (bad != static_cast<std::size_t>(length))
+        rd.fail(body + bad, "'META' section: expected UTF-8 JSON, found an invalid UTF-8 byte");
       mf.metadata_json.assign(reinterpret_cast<const char*>(rd.here()), static_cast<std::size_t>(length));
+      have_meta = true;
     } else if (flags & 1u) {
       rd.fail(at, "unknown required section '" + tname + "' (flags " + std::to_string(flags) +
                       "): written by a newer sasse");
@@ -285,7 +355,8 @@ ModelFile read_model_file(const std::string& path) {
 
 Model Model::from_file(ModelFile&& mf, const std::string& source) {
   try {
-    Model m(mf.spec);
+    // Weights widened from binary16 are half-exact by construction: skip that check.
+    Model m(std::move(mf.spec), /*check_half_exact=*/false);
     m.metadata_json_ = std::move(mf.metadata_json);
     m.descriptor_ = mf.descriptor;
     m.extra_ = std::move(mf.extra);

@@ -7,14 +7,11 @@
 
 namespace sasse::detail {
 
-/// Columns of a kernel matrix are padded to a multiple of this (zero-filled).
-inline constexpr int kLanes = 8;
-inline constexpr std::size_t padded(std::size_t m) { return (m + kLanes - 1) / kLanes * kLanes; }
-
 /// out[q*ldo + j] = bias[j] + sum_k X[q*ldx + k] * B[k*ldb + j],  q < nq, j < m, k < n.
-/// B is n x m row-major with ldb = padded(m); its padding columns are read (and must be
-/// finite) but never written to out.  bias may be null.  "axpy" order: each x[k] scales
-/// one row of B, so there are no horizontal sums and rows of B stream contiguously.
+/// B is n x m row-major with row stride ldb >= m; nothing outside the n x m block is read
+/// (the last partial vector of a row is a masked load).  bias may be null.  "axpy"
+/// order: each x[k] scales one row of B, so there are no horizontal sums and the rows
+/// of B stream contiguously.
 using GemmFn = void (*)(const float* B, std::size_t ldb, int n, int m, const float* X,
                         std::size_t ldx, int nq, const float* bias, float* out, std::size_t ldo);
 /// out[i] = half_to_float(in[i]).

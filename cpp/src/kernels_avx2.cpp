@@ -14,12 +14,18 @@
 namespace sasse::detail {
 namespace {
 
-// res[q][v*8 + l] = sum_k X[q][k] * B[k][v*8 + l] for q < QB, v < NV.  With few
-// accumulators the FMA latency, not throughput, would bound the loop, so small
-// blocks keep S = 2 independent sets and add them at the end.
+inline __m256i tail_mask(int lanes) {
+  return _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
+}
+
+// res[q][v*8 + l] = sum_k X[q][k] * B[k][v*8 + l] for q < QB, v < NV; the last vector
+// holds `tail` (1..8) valid lanes and is loaded under a mask, so no byte past the
+// block is read.  With few accumulators the FMA latency, not throughput, would bound
+// the loop, so small blocks keep S = 2 independent sets and add them at the end.
 template <int QB, int NV>
 inline void micro(const float* B, std::size_t ldb, int n, const float* X, std::size_t ldx,
-                  float* res) {
+                  int tail, float* res) {
+  const __m256i mask = tail_mask(tail);
   constexpr int S = (QB * NV >= 6) ? 1 : 2;
   __m256 acc[S][QB][NV];
   for (int s = 0; s < S; ++s)
@@ -30,7 +36,8 @@ inline void micro(const float* B, std::size_t ldb, int n, const float* X, std::s
     for (int s = 0; s < S; ++s) {
       const float* b = B + static_cast<std::size_t>(k + s) * ldb;
       __m256 bv[NV];
-      for (int v = 0; v < NV; ++v) bv[v] = _mm256_loadu_ps(b + 8 * v);
+      for (int v = 0; v < NV - 1; ++v) bv[v] = _mm256_loadu_ps(b + 8 * v);
+      bv[NV - 1] = _mm256_maskload_ps(b + 8 * (NV - 1), mask);
       for (int q = 0; q < QB; ++q) {
         const __m256 xb = _mm256_broadcast_ss(X + q * ldx + k + s);
         for (int v = 0; v < NV; ++v) acc[s][q][v] = _mm256_fmadd_ps(bv[v], xb, acc[s][q][v]);
@@ -39,10 +46,12 @@ inline void micro(const float* B, std::size_t ldb, int n, const float* X, std::s
   }
   for (; k < n; ++k) {
     const float* b = B + static_cast<std::size_t>(k) * ldb;
+    __m256 bv[NV];
+    for (int v = 0; v < NV - 1; ++v) bv[v] = _mm256_loadu_ps(b + 8 * v);
+    bv[NV - 1] = _mm256_maskload_ps(b + 8 * (NV - 1), mask);
     for (int q = 0; q < QB; ++q) {
       const __m256 xb = _mm256_broadcast_ss(X + q * ldx + k);
-      for (int v = 0; v < NV; ++v)
-        acc[0][q][v] = _mm256_fmadd_ps(_mm256_loadu_ps(b + 8 * v), xb, acc[0][q][v]);
+      for (int v = 0; v < NV; ++v) acc[0][q][v] = _mm256_fmadd_ps(bv[v], xb, acc[0][q][v]);
     }
   }
   for (int q = 0; q < QB; ++q)
@@ -60,8 +69,8 @@ inline void block(const float* B, std::size_t ldb, int n, int m, int col0, const
                   std::size_t ldx, const float* bias, float* out, std::size_t ldo,
                   bool accumulate) {
   float res[QB * NV * 8];
-  micro<QB, NV>(B + col0, ldb, n, X, ldx, res);
   const int cols = (m - col0 < NV * 8) ? m - col0 : NV * 8;
+  micro<QB, NV>(B + col0, ldb, n, X, ldx, cols - 8 * (NV - 1), res);
   for (int q = 0; q < QB; ++q) {
     float* o = out + q * ldo + col0;
     const float* rq = res + q * NV * 8;
@@ -99,7 +108,7 @@ void gemm_avx2(const float* B, std::size_t ldb, int n, int m, const float* X, st
                int nq, const float* bias, float* out, std::size_t ldo) {
   const int nvec = (m + 7) / 8;
   const int q4 = nq / 4 * 4;
-  int kb = static_cast<int>(24 * 1024 / (sizeof(float) * ldb));
+  int kb = static_cast<int>(24 * 1024 / (sizeof(float) * (ldb ? ldb : 1)));
   kb = kb < 8 ? 8 : kb;
   for (int k0 = 0; k0 < n && q4 > 0; k0 += kb) {
     const int nk = (n - k0 < kb) ? n - k0 : kb;

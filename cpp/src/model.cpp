@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <exception>
 #include <stdexcept>
 #include <string>
 #include <thread>
@@ -31,7 +32,9 @@ void check_pose_field(const Pose& p, const std::string& name) {
 
 }  // namespace
 
-Model::Model(const ModelSpec& s)
+Model::Model(ModelSpec spec) : Model(std::move(spec), true) {}
+
+Model::Model(ModelSpec s, bool check_half_exact)
     : encoding_(s.encoding), bits_(s.bits), dim_(s.dim), storage_(s.storage) {
   const std::string enc = s.encoding == Encoding::ieee   ? "ieee"
                           : s.encoding == Encoding::gray ? "gray"
@@ -55,7 +58,8 @@ Model::Model(const ModelSpec& s)
     default:
       fail("unknown encoding " + std::to_string(static_cast<int>(s.encoding)));
   }
-  if (s.dim < 1) fail("dim must be >= 1, got " + std::to_string(s.dim));
+  if (s.dim < 1 || s.dim > (1 << 24))
+    fail("dim must be in [1, 2^24], got " + std::to_string(s.dim));
   if (s.storage != WeightStorage::float16 && s.storage != WeightStorage::float32)
     fail("unknown weight storage " + std::to_string(static_cast<int>(s.storage)));
   const int k = static_cast<int>(s.parts.size());
@@ -66,7 +70,7 @@ Model::Model(const ModelSpec& s)
     fail("router must have shape " + shape(want_rows, k == 1 ? 0 : s.dim + 1) + " for " +
          std::to_string(k) + " parts, got " + shape(s.router.rows(), s.router.cols()));
   if (!all_finite(s.router)) fail("router must be finite");
-  const bool half = s.storage == WeightStorage::float16;
+  const bool half = check_half_exact && s.storage == WeightStorage::float16;
   auto check_storage = [&](const RowMatrixXf& m, const std::string& name) {
     if (!all_finite(m)) fail(name + " must be finite");
     if (half && !m.unaryExpr([](float v) { return is_half_exact(v) ? 0.0f : 1.0f; })
@@ -98,42 +102,33 @@ Model::Model(const ModelSpec& s)
     check_pose_field(part.hi, at + "hi");
     check_pose_field(part.center, at + "center");
     if ((part.lo.array() > part.hi.array()).any()) fail(at + "lo must be <= hi");
+    // Quaternion components of unit quaternions lie in [-1, 1]; wider bounds could only
+    // come from a corrupt file and would let the clamped quaternion overflow its norm.
+    if ((part.lo.head<4>().array() < -1.0 - 1e-6).any() ||
+        (part.hi.head<4>().array() > 1.0 + 1e-6).any())
+      fail(at + "quaternion bounds lo[0:4], hi[0:4] must lie in [-1, 1]");
     if (std::abs(part.center.head<4>().norm() - 1.0) > 1e-6)
       fail(at + "center quaternion must have unit norm");
   }
 
-  parts_.reserve(k);
-  for (const Part& part : s.parts) {
-    parts_.push_back({to_kernel(part.W), to_kernel(part.Z), part.c, part.mu, part.lo, part.hi,
-                      part.center});
-  }
   if (k > 1) {
-    router_ = to_kernel(s.router.leftCols(s.dim).transpose());
+    router_ = s.router.leftCols(s.dim).transpose();
     router_b_ = s.router.col(s.dim);
   }
+  parts_ = std::move(s.parts);
 }
 
-Model::KernelMatrix Model::to_kernel(const RowMatrixXf& m) {
-  KernelMatrix k;
-  k.cols = static_cast<int>(m.cols());
-  k.data = RowMatrixXf::Zero(m.rows(), static_cast<Eigen::Index>(detail::padded(m.cols())));
-  k.data.leftCols(m.cols()) = m;
-  return k;
-}
-
-RowMatrixXf Model::from_kernel(const KernelMatrix& k) { return k.data.leftCols(k.cols); }
-
-void Model::product(const KernelMatrix& B, const float* X, std::size_t ldx, int nq,
+void Model::product(const RowMatrixXf& B, const float* X, std::size_t ldx, int nq,
                     const float* bias, float* out, std::size_t ldo) {
-  detail::best_kernels().gemm(B.data.data(), static_cast<std::size_t>(B.data.cols()),
-                              static_cast<int>(B.data.rows()), B.cols, X, ldx, nq, bias, out,
-                              ldo);
+  detail::best_kernels().gemm(B.data(), static_cast<std::size_t>(B.cols()),
+                              static_cast<int>(B.rows()), static_cast<int>(B.cols()), X, ldx, nq,
+                              bias, out, ldo);
 }
 
 int Model::rank(int part) const {
   if (part < 0 || part >= num_parts())
     fail("part must be in [0, " + std::to_string(num_parts()) + "), got " + std::to_string(part));
-  return parts_[part].W.cols;
+  return static_cast<int>(parts_[part].W.cols());
 }
 
 ModelSpec Model::to_spec() const {
@@ -144,12 +139,10 @@ ModelSpec Model::to_spec() const {
   s.storage = storage_;
   if (num_parts() > 1) {
     s.router.resize(num_parts() - 1, dim_ + 1);
-    s.router.leftCols(dim_) = from_kernel(router_).transpose();
+    s.router.leftCols(dim_) = router_.transpose();
     s.router.col(dim_) = router_b_;
   }
-  for (const PackedPart& p : parts_) {
-    s.parts.push_back({from_kernel(p.W), p.c, from_kernel(p.Z), p.mu, p.lo, p.hi, p.center});
-  }
+  s.parts = parts_;
   return s;
 }
 
@@ -183,7 +176,7 @@ int Model::route_ptr(const float* x) const {
 }
 
 void Model::score_into(const float* x, int part, float* y, float* s_out) const {
-  const PackedPart& p = parts_[part];
+  const Part& p = parts_[part];
   product(p.W, x, 0, 1, p.c.data(), y, 0);
   product(p.Z, y, 0, 1, p.mu.data(), s_out, 0);
 }
@@ -233,7 +226,7 @@ Pose Model::predict(const float* x, std::size_t size) const {
 }
 
 Pose Model::decode_scores(const float* s, int part) const {
-  const PackedPart& p = parts_[part];
+  const Part& p = parts_[part];
   Pose v;
   const int b = bits_;
   for (int c = 0; c < 7; ++c) {
@@ -256,7 +249,7 @@ Pose Model::decode_scores(const float* s, int part) const {
     v[c] = std::min(std::max(val, p.lo[c]), p.hi[c]);
   }
   const double n = v.head<4>().norm();
-  if (n < 1e-6) {
+  if (!(n >= 1e-6) || !std::isfinite(n)) {
     v.head<4>() = p.center.head<4>();
   } else {
     v.head<4>() /= n;
@@ -318,7 +311,7 @@ PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_
           src = gathered.data();
           ld = gathered.outerStride();
         }
-        const PackedPart& part = parts_[p];
+        const Part& part = parts_[p];
         product(part.W, src, ld, m, part.c.data(), ybuf.data(), ybuf.outerStride());
         product(part.Z, ybuf.data(), ybuf.outerStride(), m, part.mu.data(), sbuf.data(),
                 sbuf.outerStride());
@@ -335,24 +328,38 @@ PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_
     work(0, n);
     return out;
   }
-  std::vector<std::thread> pool;
+  // Any exception (a thread that cannot start, bad_alloc in a worker) is carried back
+  // and rethrown after every started thread has been joined: never std::terminate.
   const Eigen::Index chunk = (n + threads - 1) / threads;
-  for (int t = 1; t < threads; ++t) {
-    const Eigen::Index b = t * chunk, e = std::min(n, b + chunk);
-    if (b < e) pool.emplace_back(work, b, e);
+  std::vector<std::exception_ptr> errors(static_cast<std::size_t>(threads));
+  auto guarded = [&](int t, Eigen::Index b, Eigen::Index e) {
+    try {
+      work(b, e);
+    } catch (...) {
+      errors[static_cast<std::size_t>(t)] = std::current_exception();
+    }
+  };
+  std::vector<std::thread> pool;
+  try {
+    for (int t = 1; t < threads; ++t) {
+      const Eigen::Index b = t * chunk, e = std::min(n, b + chunk);
+      if (b < e) pool.emplace_back(guarded, t, b, e);
+    }
+  } catch (...) {
+    errors[0] = std::current_exception();
   }
-  work(0, std::min(n, chunk));
+  if (!errors[0]) guarded(0, 0, std::min(n, chunk));
   for (auto& th : pool) th.join();
+  for (const auto& err : errors)
+    if (err) std::rethrow_exception(err);
   return out;
 }
 
 StorageBreakdown Model::storage_bytes(bool as_float64) const {
   StorageBreakdown b;
   const std::size_t w = as_float64 ? 8 : (storage_ == WeightStorage::float16 ? 2 : 4);
-  auto count = [](const KernelMatrix& m) {
-    return static_cast<std::size_t>(m.data.rows()) * static_cast<std::size_t>(m.cols);
-  };
-  for (const PackedPart& p : parts_) {
+  auto count = [](const RowMatrixXf& m) { return static_cast<std::size_t>(m.size()); };
+  for (const Part& p : parts_) {
     b.W += count(p.W) * w;
     b.Z += count(p.Z) * w;
     b.biases += static_cast<std::size_t>(p.c.size() + p.mu.size()) * sizeof(float);

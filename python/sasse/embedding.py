@@ -38,7 +38,9 @@ def _eig_desc(G: np.ndarray):
 
 
 def _rank_tol(w: np.ndarray, L: int) -> float:
-    # Eigenvalues of G are squared singular values of Yc: tolerance as in matrix_rank.
+    # Eigenvalues of G are squared singular values of Yc; this relative threshold on them
+    # keeps singular values above about sigma_max * sqrt(10 L eps), the floor a Gram
+    # matrix can resolve (a stricter matrix_rank-style threshold would count noise).
     top = w[0] if w.size else 0.0
     return top * L * np.finfo(np.float64).eps * 10.0
 
@@ -89,11 +91,12 @@ def select_columns(G: np.ndarray, r: int, method: str = "leverage", random_state
     rank = int(np.sum(w > _rank_tol(w, L))) if w.size and w[0] > 0 else 0
     k = min(int(r), rank)
     if k == 0:
-        return np.array([int(np.argmax(np.diag(G)))], dtype=np.intp), subset_objective(G, [0])
+        col = np.array([int(np.argmax(np.diag(G)))], dtype=np.intp)
+        return col, subset_objective(G, col)
     if method == "qr":
         A = np.sqrt(w[:rank])[:, None] * V[:, :rank].T
         _, _, piv = scipy.linalg.qr(A, mode="economic", pivoting=True)
-        cols = np.sort(piv[:k])
+        cols = np.sort(piv[:k]).astype(np.intp)
         return cols, subset_objective(G, cols)
     lev = np.sum(V[:, :k] ** 2, axis=1)
     lev[np.diag(G) <= 0] = 0.0          # constant columns carry no information

@@ -48,6 +48,7 @@ class FittedPart:
     n_samples: int
     objective: float         # ||Yc - Yc_C Z||_F
     label_norm: float        # ||Yc||_F, so objective / label_norm is the relative residual
+    mean_x: np.ndarray = None  # (d,) descriptor mean: c is re-derived from the rounded W
     extra: dict = field(default_factory=dict)
 
 
@@ -148,6 +149,11 @@ class SASSE(BaseEstimator):
     def fit(self, X, poses):
         """Fit on descriptors ``X (n, d)`` and poses ``(n, 7)`` or ``(n, 4, 4)``; returns self."""
         bits, r, k = self._validate_params()
+        # A refit that fails must not leave the previous model (or its cached C++
+        # model) answering predict().
+        for attr in ("parts_", "router_", "router_svms_", "cluster_centers_", "r_", "train_parts_",
+                     "n_features_in_", "bits_", "label_dim_", "encoding_", "_core_cache"):
+            self.__dict__.pop(attr, None)
         X = _check_X(X)
         P = as_poses(poses)
         n, d = X.shape
@@ -184,11 +190,10 @@ class SASSE(BaseEstimator):
         if k > 1:
             self.router_ = self._fit_router(X, labels, part_seeds[k])
 
-        # Per-part regressors.
-        self.parts_ = []
-        for j in range(k):
-            idx = np.flatnonzero(labels == j)
-            self.parts_.append(self._fit_part(X, P, idx, bits, r, L, part_seeds[j]))
+        # Per-part regressors (assigned only once all succeeded).
+        parts = [self._fit_part(X, P, np.flatnonzero(labels == j), bits, r, L, part_seeds[j])
+                 for j in range(k)]
+        self.parts_ = parts
 
         self.n_features_in_ = d
         self.bits_ = bits
@@ -239,7 +244,8 @@ class SASSE(BaseEstimator):
         Z = embedding.projection(stats.Syy, cols)
         return FittedPart(columns=cols, W=W, c=c, Z=Z, mu=stats.mean_y.copy(), lo=lo, hi=hi,
                           center=center, n_samples=int(idx.size), objective=obj,
-                          label_norm=float(np.sqrt(max(np.trace(stats.Syy), 0.0))))
+                          label_norm=float(np.sqrt(max(np.trace(stats.Syy), 0.0))),
+                          mean_x=stats.mean_x.copy())
 
     # -------------------------------------------------------------- inference
     def _check_fitted(self):
@@ -259,12 +265,18 @@ class SASSE(BaseEstimator):
         def w(a):
             return np.ascontiguousarray(np.asarray(a).astype(dtype).astype(np.float32))
 
+        def part(p):
+            W = w(p.W)
+            # The intercept is re-derived from the *rounded* W: the prediction of the
+            # centred labels is (x - mean_x)^T W, so c = -mean_x^T W must use the W that
+            # is stored, or rounding error grows with the descriptor mean.
+            c = (-(p.mean_x @ W.astype(np.float64))).astype(np.float32)
+            return dict(W=W, c=c, Z=w(p.Z), mu=p.mu.astype(np.float32), lo=p.lo.copy(),
+                        hi=p.hi.copy(), center=p.center.copy())
+
         return {
             "encoding": self.encoding_, "bits": int(self.bits_), "dim": int(self.n_features_in_),
-            "storage": dtype, "router": w(self.router_),
-            "parts": [dict(W=w(p.W), c=p.c.astype(np.float32), Z=w(p.Z),
-                           mu=p.mu.astype(np.float32), lo=p.lo.copy(), hi=p.hi.copy(),
-                           center=p.center.copy()) for p in self.parts_],
+            "storage": dtype, "router": w(self.router_), "parts": [part(p) for p in self.parts_],
         }
 
     def core_model(self, dtype: str = "float32") -> "_core.Model":

@@ -42,7 +42,7 @@ def safe_decode(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
     v = np.where(np.isnan(v), part["center"], v)
     v = np.clip(v, part["lo"], part["hi"])
     n = np.linalg.norm(v[:, :4], axis=1)
-    small = n < 1e-6
+    small = ~(n >= 1e-6) | ~np.isfinite(n)
     v[:, :4] = np.where(small[:, None], part["center"][:4], v[:, :4] / np.where(small, 1.0, n)[:, None])
     v[v[:, 0] < 0, :4] *= -1.0
     return v

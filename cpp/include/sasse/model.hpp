@@ -81,7 +81,8 @@ struct StorageBreakdown {
 class Model {
  public:
   /// Validates every shape and value; throws std::invalid_argument naming the field.
-  explicit Model(const ModelSpec& spec);
+  /// The weights are moved in (pass std::move(spec) to avoid a copy).
+  explicit Model(ModelSpec spec);
 
   /// Load a .sasse file (docs/model-format.md).  Throws sasse::FormatError naming the
   /// file, the byte offset, and what was expected vs found (sasse/format.hpp).
@@ -130,23 +131,11 @@ class Model {
   StorageBreakdown storage_bytes(bool as_float64 = false) const;
 
  private:
+  Model(ModelSpec spec, bool check_half_exact);
   static Model from_file(ModelFile&& file, const std::string& source);
 
-  /// A weight matrix in kernel layout: n x m row-major, columns zero-padded to a
-  /// multiple of 8 (the product reads whole vectors).
-  struct KernelMatrix {
-    RowMatrixXf data;
-    int cols = 0;  // m, without padding
-  };
-  struct PackedPart {
-    KernelMatrix W;  // d x r
-    KernelMatrix Z;  // r x L
-    Eigen::VectorXf c, mu;
-    Pose lo, hi, center;
-  };
-  static KernelMatrix to_kernel(const RowMatrixXf& m);
-  static RowMatrixXf from_kernel(const KernelMatrix& k);
-  static void product(const KernelMatrix& B, const float* X, std::size_t ldx, int nq,
+  /// out = bias + X B for nq rows of X (B row-major: the kernels' layout).
+  static void product(const RowMatrixXf& B, const float* X, std::size_t ldx, int nq,
                       const float* bias, float* out, std::size_t ldo);
   void score_into(const float* x, int part, float* y_scratch, float* s_out) const;
   int route_ptr(const float* x) const;
@@ -155,8 +144,8 @@ class Model {
   Encoding encoding_ = Encoding::ieee;
   int bits_ = 0, dim_ = 0, label_dim_ = 0;
   WeightStorage storage_ = WeightStorage::float32;
-  std::vector<PackedPart> parts_;
-  KernelMatrix router_;       // d x (k-1): router hyperplanes, transposed
+  std::vector<Part> parts_;
+  RowMatrixXf router_;        // d x (k-1): router hyperplanes, transposed
   Eigen::VectorXf router_b_;  // k-1
   std::string metadata_json_;
   DescriptorKind descriptor_ = DescriptorKind::external;
