@@ -18,26 +18,29 @@ inline __m256i tail_mask(int lanes) {
   return _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
 }
 
-// res[q][v*8 + l] = sum_k X[q][k] * B[k][v*8 + l] for q < QB, v < NV; the last vector
-// holds `tail` (1..8) valid lanes and is loaded under a mask, so no byte past the
-// block is read.  With few accumulators the FMA latency, not throughput, would bound
+// res[q][v*8 + l] = sum_k X[q][k] * B[k][v*8 + l] for q < QB, v < NV-1; the last
+// vector is read at column offset `last` instead of 8 (NV-1), so that a partial last
+// vector can end exactly at the row's end (an overlapping full load: no byte past the
+// block is read and no mask is needed).  Only rows narrower than 8 columns need the
+// Masked variant.  With few accumulators the FMA latency, not throughput, would bound
 // the loop, so small blocks keep S = 2 independent sets and add them at the end.
-template <int QB, int NV>
+template <int QB, int NV, bool Masked>
 inline void micro(const float* B, std::size_t ldb, int n, const float* X, std::size_t ldx,
-                  int tail, float* res) {
-  const __m256i mask = tail_mask(tail);
+                  int last, __m256i mask, float* res) {
   constexpr int S = (QB * NV >= 6) ? 1 : 2;
   __m256 acc[S][QB][NV];
   for (int s = 0; s < S; ++s)
     for (int q = 0; q < QB; ++q)
       for (int v = 0; v < NV; ++v) acc[s][q][v] = _mm256_setzero_ps();
+  auto load_row = [&](const float* b, __m256* bv) {
+    for (int v = 0; v < NV - 1; ++v) bv[v] = _mm256_loadu_ps(b + 8 * v);
+    bv[NV - 1] = Masked ? _mm256_maskload_ps(b + last, mask) : _mm256_loadu_ps(b + last);
+  };
   int k = 0;
   for (; k + S <= n; k += S) {
     for (int s = 0; s < S; ++s) {
-      const float* b = B + static_cast<std::size_t>(k + s) * ldb;
       __m256 bv[NV];
-      for (int v = 0; v < NV - 1; ++v) bv[v] = _mm256_loadu_ps(b + 8 * v);
-      bv[NV - 1] = _mm256_maskload_ps(b + 8 * (NV - 1), mask);
+      load_row(B + static_cast<std::size_t>(k + s) * ldb, bv);
       for (int q = 0; q < QB; ++q) {
         const __m256 xb = _mm256_broadcast_ss(X + q * ldx + k + s);
         for (int v = 0; v < NV; ++v) acc[s][q][v] = _mm256_fmadd_ps(bv[v], xb, acc[s][q][v]);
@@ -45,10 +48,8 @@ inline void micro(const float* B, std::size_t ldb, int n, const float* X, std::s
     }
   }
   for (; k < n; ++k) {
-    const float* b = B + static_cast<std::size_t>(k) * ldb;
     __m256 bv[NV];
-    for (int v = 0; v < NV - 1; ++v) bv[v] = _mm256_loadu_ps(b + 8 * v);
-    bv[NV - 1] = _mm256_maskload_ps(b + 8 * (NV - 1), mask);
+    load_row(B + static_cast<std::size_t>(k) * ldb, bv);
     for (int q = 0; q < QB; ++q) {
       const __m256 xb = _mm256_broadcast_ss(X + q * ldx + k);
       for (int v = 0; v < NV; ++v) acc[0][q][v] = _mm256_fmadd_ps(bv[v], xb, acc[0][q][v]);
@@ -62,22 +63,30 @@ inline void micro(const float* B, std::size_t ldb, int n, const float* X, std::s
     }
 }
 
-// out[q][col0 + j] (+)= bias + res over the n rows of B given; `accumulate` adds to
-// what out already holds (k-blocked products), otherwise bias is added.
+// out[q][col0 + j] (+)= bias + res for the cols = min(m - col0, 8 NV) columns of this
+// block, over the n rows of B given; `accumulate` adds to what out already holds
+// (k-blocked products), otherwise bias is added.
 template <int QB, int NV>
 inline void block(const float* B, std::size_t ldb, int n, int m, int col0, const float* X,
                   std::size_t ldx, const float* bias, float* out, std::size_t ldo,
                   bool accumulate) {
   float res[QB * NV * 8];
   const int cols = (m - col0 < NV * 8) ? m - col0 : NV * 8;
-  micro<QB, NV>(B + col0, ldb, n, X, ldx, cols - 8 * (NV - 1), res);
+  const int tail = cols - 8 * (NV - 1);  // 1..8 valid columns in the last vector
+  const int shift = (tail < 8 && m >= 8) ? 8 - tail : 0;
+  if (tail < 8 && m < 8) {
+    micro<QB, NV, true>(B + col0, ldb, n, X, ldx, 8 * (NV - 1), tail_mask(tail), res);
+  } else {
+    micro<QB, NV, false>(B + col0, ldb, n, X, ldx, 8 * (NV - 1) - shift, _mm256_setzero_si256(), res);
+  }
   for (int q = 0; q < QB; ++q) {
     float* o = out + q * ldo + col0;
     const float* rq = res + q * NV * 8;
-    if (accumulate) {
-      for (int j = 0; j < cols; ++j) o[j] += rq[j];
-    } else {
-      for (int j = 0; j < cols; ++j) o[j] = (bias ? bias[col0 + j] : 0.0f) + rq[j];
+    for (int j = 0; j < cols; ++j) {
+      // Columns of the last vector sit `shift` lanes further on in res.
+      const float v = rq[j < 8 * (NV - 1) ? j : j + shift];
+      if (accumulate) o[j] += v;
+      else o[j] = (bias ? bias[col0 + j] : 0.0f) + v;
     }
   }
 }
