@@ -2,6 +2,10 @@
 
 #include "sasse/codec.hpp"
 
+#if defined(SASSE_HAVE_AVX2_KERNELS) && (defined(__GNUC__) || defined(__clang__))
+#include <cpuid.h>
+#endif
+
 namespace sasse::detail {
 
 #if defined(SASSE_HAVE_AVX2_KERNELS)
@@ -33,10 +37,19 @@ const Kernels kScalar{"scalar", gemm_scalar, half_to_float_scalar};
 
 const Kernels& scalar_kernels() noexcept { return kScalar; }
 
+#if defined(SASSE_HAVE_AVX2_KERNELS) && (defined(__GNUC__) || defined(__clang__))
+// F16C is CPUID leaf 1, ECX bit 29 (older clang has no "f16c" in __builtin_cpu_supports).
+bool cpu_has_f16c() noexcept {
+  unsigned eax = 0, ebx = 0, ecx = 0, edx = 0;
+  if (!__get_cpuid(1, &eax, &ebx, &ecx, &edx)) return false;
+  return (ecx >> 29) & 1u;
+}
+#endif
+
 const Kernels* avx2_kernels() noexcept {
 #if defined(SASSE_HAVE_AVX2_KERNELS) && (defined(__GNUC__) || defined(__clang__))
-  static const bool ok = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
-                         __builtin_cpu_supports("f16c");
+  static const bool ok =
+      __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && cpu_has_f16c();
   return ok ? &avx2_kernel_table() : nullptr;
 #else
   return nullptr;
