@@ -50,6 +50,19 @@ def test_as_poses_rejects_bad_input(P, msg):
         pose.as_poses(P)
 
 
+def test_slightly_non_orthonormal_matrices_are_projected(rng):
+    # Like real 7-Scenes poses: |R^T R - I| ~ 1.5e-4, det ~ 0.9998.
+    R = Rotation.random(20, random_state=8).as_matrix()
+    noisy = R + 1e-4 * rng.standard_normal(R.shape)
+    T = np.tile(np.eye(4), (20, 1, 1))
+    T[:, :3, :3] = noisy
+    P = pose.matrix_to_pose(T)
+    assert np.all(pose.rotation_error_deg(P[:, :4], pose.rotmat_to_quat(R)) < 0.05)
+    Rn = pose.nearest_rotation(noisy)
+    np.testing.assert_allclose(np.einsum("nji,njk->nik", Rn, Rn), np.tile(np.eye(3), (20, 1, 1)), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(Rn), 1.0)
+
+
 def test_matrix_input_validation():
     T = np.tile(np.eye(4), (3, 1, 1))
     T[1, :3, :3] *= 1.1

@@ -22,13 +22,18 @@ __all__ = [
     "rotation_error_deg",
     "translation_error",
     "mean_rotation",
+    "nearest_rotation",
 ]
 
 #: Quaternions whose norm is within this of 1 are renormalized; others are rejected
 #: (a norm far from 1 means the column order or the data is wrong, not rounding).
 QUAT_NORM_TOL = 1e-3
 #: Tolerance of ``R^T R = I`` and ``det R = 1`` for rotation matrices given as input.
-ROTATION_TOL = 1e-4
+#: Real data is not exactly orthonormal: 7-Scenes' KinectFusion poses deviate by up to
+#: 1.5e-4 (det 0.9998) in the shipped fixture.  Matrices within the tolerance are
+#: projected onto the nearest rotation (SVD); a scaled matrix or a reflection is
+#: rejected.
+ROTATION_TOL = 1e-2
 
 
 def canonicalize(q: np.ndarray) -> np.ndarray:
@@ -88,6 +93,14 @@ def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
     return canonicalize(q).reshape(R.shape[:-2] + (4,))
 
 
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotations nearest (Frobenius) to matrices ``(..., 3, 3)`` with positive determinant."""
+    U, _, Vt = np.linalg.svd(np.asarray(M, dtype=np.float64))
+    D = np.ones(U.shape[:-1])
+    D[..., -1] = np.sign(np.linalg.det(U @ Vt))
+    return (U * D[..., None, :]) @ Vt
+
+
 def _check_rotations(R: np.ndarray, name: str) -> None:
     err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
     det = np.linalg.det(R)
@@ -119,7 +132,7 @@ def matrix_to_pose(T: np.ndarray, *, name: str = "T") -> np.ndarray:
         raise ValueError(f"{name}[{int(bad[0])}] last row must be [0, 0, 0, 1], "
                          f"got {T3[bad[0], 3].tolist()}")
     _check_rotations(T3[:, :3, :3], name)
-    P = np.concatenate([rotmat_to_quat(T3[:, :3, :3]), T3[:, :3, 3]], axis=1)
+    P = np.concatenate([rotmat_to_quat(nearest_rotation(T3[:, :3, :3])), T3[:, :3, 3]], axis=1)
     return P[0] if single else P
 
 

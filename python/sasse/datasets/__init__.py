@@ -1,0 +1,13 @@
+"""Dataset loaders: 7-Scenes, Cambridge Landmarks and a generic CSV/JSON list.
+
+Each returns a :class:`Dataset` of image paths (never decoded here), canonical poses
+``(n, 7)`` ``[qw qx qy qz tx ty tz]`` (camera-to-world rotation, camera centre in
+metres), sequence names, frame indices and the split of every frame.
+"""
+from sasse.datasets.base import Dataset, DatasetError
+from sasse.datasets.cambridge import load_cambridge
+from sasse.datasets.generic import load_generic
+from sasse.datasets.sevenscenes import SEVEN_SCENES_INTRINSICS, load_7scenes
+
+__all__ = ["Dataset", "DatasetError", "load_7scenes", "load_cambridge", "load_generic",
+           "SEVEN_SCENES_INTRINSICS"]

@@ -1,0 +1,67 @@
+"""The Dataset record and the loaders' error type."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Dataset", "DatasetError", "parse_floats"]
+
+
+class DatasetError(ValueError):
+    """A dataset folder or file that cannot be read as documented; names file and line."""
+
+
+@dataclass
+class Dataset:
+    """Frames of one scene.  Arrays are aligned: row i is frame i.
+
+    ``relative_poses``, when given, holds visual-odometry relative poses between
+    consecutive frames of a sequence (row i: from frame i-1 to frame i, NaN for the
+    first frame of each sequence), for pose-graph refinement.
+    """
+
+    name: str
+    root: Path
+    image_paths: list
+    poses: np.ndarray            # (n, 7)
+    sequences: np.ndarray        # (n,) sequence name of each frame
+    frames: np.ndarray           # (n,) frame index within its sequence
+    splits: np.ndarray           # (n,) "train" or "test"
+    intrinsics: dict | None = None
+    relative_poses: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.image_paths)
+
+    def subset(self, mask) -> "Dataset":
+        mask = np.asarray(mask)
+        idx = np.flatnonzero(mask) if mask.dtype == bool else mask
+        return Dataset(self.name, self.root, [self.image_paths[i] for i in idx], self.poses[idx],
+                       self.sequences[idx], self.frames[idx], self.splits[idx], self.intrinsics,
+                       None if self.relative_poses is None else self.relative_poses[idx], dict(self.info))
+
+    def split(self, which: str) -> "Dataset":
+        """The frames of one split; an empty split is an error naming the dataset."""
+        if which not in ("train", "test"):
+            raise ValueError(f"split must be 'train' or 'test', got {which!r}")
+        sub = self.subset(self.splits == which)
+        if len(sub) == 0:
+            raise DatasetError(f"{self.root}: the {which} split of {self.name} is empty")
+        return sub
+
+
+def parse_floats(text: str, count: int, path: Path, line_no: int, what: str) -> np.ndarray:
+    """``count`` floats from whitespace-separated ``text``; DatasetError naming path:line."""
+    parts = text.split()
+    if len(parts) != count:
+        raise DatasetError(f"{path}:{line_no}: expected {count} numbers ({what}), found {len(parts)}: {text.strip()!r}")
+    try:
+        vals = np.array([float(p) for p in parts])
+    except ValueError:
+        raise DatasetError(f"{path}:{line_no}: not a number in {what}: {text.strip()!r}") from None
+    if not np.all(np.isfinite(vals)):
+        raise DatasetError(f"{path}:{line_no}: NaN or Inf in {what}: {text.strip()!r}")
+    return vals

@@ -1,0 +1,84 @@
+"""Microsoft 7-Scenes.
+
+Layout: ``scene/seq-XX/frame-XXXXXX.color.png`` with ``frame-XXXXXX.pose.txt`` (a 4x4
+camera-to-world matrix, OpenCV camera axes, metres), and ``TrainSplit.txt`` /
+``TestSplit.txt`` whose lines are ``sequenceN``.  Quirks of the real files handled here:
+CRLF line endings in the split files; tab-separated pose rows with leading spaces and
+three-digit exponents (``9.3817085e-001``); rotation blocks that are orthonormal only
+to about 1.5e-4 (projected onto the nearest rotation).  Colour frames may also be
+``.color.jpg`` (re-encoded redistributions), used when the ``.png`` is absent.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from sasse.datasets.base import Dataset, DatasetError, parse_floats
+from sasse.pose import matrix_to_pose
+
+__all__ = ["SEVEN_SCENES_INTRINSICS", "load_7scenes", "read_pose_file"]
+
+#: Pinhole intrinsics of the 7-Scenes colour camera (640 x 480).
+SEVEN_SCENES_INTRINSICS = {"fx": 525.0, "fy": 525.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480}
+
+
+def read_pose_file(path: Path) -> np.ndarray:
+    """A 4x4 matrix from a 7-Scenes ``.pose.txt``; DatasetError naming file and line."""
+    try:
+        lines = [ln for ln in Path(path).read_text().splitlines() if ln.strip()]
+    except OSError as e:
+        raise DatasetError(f"{path}: cannot read pose file ({e.strerror})") from None
+    if len(lines) != 4:
+        raise DatasetError(f"{path}: expected 4 rows of a 4x4 matrix, found {len(lines)}")
+    T = np.stack([parse_floats(ln, 4, path, i + 1, "pose matrix row") for i, ln in enumerate(lines)])
+    try:
+        return matrix_to_pose(T, name=str(path))
+    except ValueError as e:
+        raise DatasetError(str(e)) from None
+
+
+def _read_split(path: Path) -> list:
+    if not path.is_file():
+        raise DatasetError(f"{path}: split file not found")
+    seqs = []
+    for i, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line:
+            continue
+        m = re.fullmatch(r"sequence(\d+)", line)
+        if not m:
+            raise DatasetError(f"{path}:{i}: expected 'sequenceN', found {line!r}")
+        seqs.append(int(m.group(1)))
+    return seqs
+
+
+def load_7scenes(root, name: str | None = None) -> Dataset:
+    """Load one 7-Scenes scene folder (both splits; use ``.split("train")``)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: no such 7-Scenes scene folder")
+    paths, poses, seqs, frames, splits = [], [], [], [], []
+    for split, fname in (("train", "TrainSplit.txt"), ("test", "TestSplit.txt")):
+        for n in _read_split(root / fname):
+            seq_dir = root / f"seq-{n:02d}"
+            if not seq_dir.is_dir():
+                raise DatasetError(f"{root / fname}: lists sequence{n} but {seq_dir} does not exist")
+            images = {p.name.split(".")[0]: p for p in sorted(seq_dir.glob("frame-*.color.jpg"))}
+            images.update({p.name.split(".")[0]: p for p in sorted(seq_dir.glob("frame-*.color.png"))})
+            if not images:
+                raise DatasetError(f"{seq_dir}: no frame-XXXXXX.color.png images")
+            for stem in sorted(images):
+                img = images[stem]
+                pf = seq_dir / f"{stem}.pose.txt"
+                if not pf.is_file():
+                    raise DatasetError(f"{pf}: pose file missing for {img.name}")
+                paths.append(img)
+                poses.append(read_pose_file(pf))
+                seqs.append(f"seq-{n:02d}")
+                frames.append(int(stem.split("-")[1]))
+                splits.append(split)
+    return Dataset(name or root.name, root, paths, np.array(poses).reshape(-1, 7), np.array(seqs),
+                   np.array(frames), np.array(splits), dict(SEVEN_SCENES_INTRINSICS),
+                   info={"layout": "7scenes"})
