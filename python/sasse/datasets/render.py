@@ -1,0 +1,294 @@
+"""The built-in demo scene: a textured room rendered on the CPU, written as 7-Scenes.
+
+A box-shaped room (walls, floor, ceiling) and a few boxes and posters, every surface
+textured with a real photograph from the images that ship inside the installed
+scikit-image package (``skimage/data``: nothing is fetched).  Each planar surface is
+drawn with the homography ``H = K R_w2c [U/w_px, V/h_px, O - C]`` that maps its texture
+pixels to the image; clipping at the near plane and a per-pixel z-buffer (the depth of
+each surface is analytic) give correct occlusion.  Camera axes are OpenCV's (x right,
+y down, z forward); world z is up; poses are camera-to-world, camera centre in metres.
+
+Trajectories are handheld-like at 30 Hz: smooth sums of sinusoids for the position,
+yaw sweeps, small pitch and roll.  Frames get photometric variation (exposure,
+Gaussian noise, mild blur).  Each sequence also gets visual-odometry relative poses
+with noise (``vo.txt``), for pose-graph refinement.
+"""
+from __future__ import annotations
+
+import functools
+import importlib.util
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sasse.pose import quat_to_rotmat, rotmat_to_quat
+
+__all__ = ["Plane", "Room", "make_room", "camera_rotation", "project", "render", "trajectory",
+           "render_dataset", "DEFAULT_K", "texture_dir"]
+
+WIDTH, HEIGHT = 640, 480
+#: Intrinsics of the demo camera (7-Scenes-like, 640 x 480).
+DEFAULT_K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+NEAR = 0.05
+
+TEXTURES = ["brick.png", "coffee.png", "chelsea.png", "astronaut.png", "rocket.jpg",
+            "motorcycle_left.png", "gravel.png", "grass.png", "camera.png", "coins.png",
+            "page.png", "hubble_deep_field.jpg", "retina.jpg", "moon.png", "ihc.png", "text.png"]
+
+
+def texture_dir() -> Path:
+    """Folder of scikit-image's bundled sample images."""
+    spec = importlib.util.find_spec("skimage")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("the demo scene needs scikit-image's bundled images: pip install scikit-image")
+    return Path(list(spec.submodule_search_locations)[0]) / "data"
+
+
+def _texture(name: str) -> np.ndarray:
+    path = texture_dir() / name
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise RuntimeError(f"{path}: cannot read texture image")
+    scale = 512.0 / max(img.shape[:2])   # bounded texture size keeps warping cache-friendly
+    if scale < 1:
+        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    return img
+
+
+@dataclass
+class Plane:
+    """A textured parallelogram ``P(u, v) = origin + u U + v V``, u, v in [0, 1]."""
+
+    origin: np.ndarray
+    U: np.ndarray
+    V: np.ndarray
+    texture: np.ndarray
+
+    def corners(self) -> np.ndarray:
+        return np.stack([self.origin, self.origin + self.U, self.origin + self.U + self.V, self.origin + self.V])
+
+
+@dataclass
+class Room:
+    planes: list
+    bounds: tuple       # ((xmin, ymin, zmin), (xmax, ymax, zmax)) of the room interior
+
+
+def _box(center, size, textures):
+    cx, cy, cz = center
+    sx, sy, sz = size
+    o = np.array([cx - sx / 2, cy - sy / 2, cz - sz / 2])
+    X, Y, Z = np.array([sx, 0, 0.0]), np.array([0, sy, 0.0]), np.array([0, 0, sz])
+    faces = [(o, X, Z), (o + Y, Z, X), (o, Z, Y), (o + X, Y, Z), (o + Z, X, Y)]  # 4 sides + top
+    return [Plane(a, b, c, textures[i % len(textures)]) for i, (a, b, c) in enumerate(faces)]
+
+
+def make_room(width: float = 6.0, depth: float = 5.0, height: float = 3.0, seed: int = 0) -> Room:
+    """The demo room: 4 walls, floor, ceiling, 3 boxes and 4 posters (photographs)."""
+    rng = np.random.default_rng(seed)
+    tex = [_texture(n) for n in TEXTURES]
+    order = rng.permutation(len(tex))
+    t = [tex[i] for i in order]
+    W, D, H = width, depth, height
+    p = [
+        Plane(np.array([0, 0, 0.0]), np.array([W, 0, 0.0]), np.array([0, 0, H]), t[0]),        # y = 0 wall
+        Plane(np.array([W, D, 0.0]), np.array([-W, 0, 0.0]), np.array([0, 0, H]), t[1]),      # y = D wall
+        Plane(np.array([0, D, 0.0]), np.array([0, -D, 0.0]), np.array([0, 0, H]), t[2]),      # x = 0 wall
+        Plane(np.array([W, 0, 0.0]), np.array([0, D, 0.0]), np.array([0, 0, H]), t[3]),       # x = W wall
+        Plane(np.array([0, 0, 0.0]), np.array([W, 0, 0.0]), np.array([0, D, 0.0]), t[4]),     # floor
+        Plane(np.array([0, 0, H]), np.array([W, 0, 0.0]), np.array([0, D, 0.0]), t[5]),       # ceiling
+    ]
+    p += _box((1.2, 1.0, 0.4), (0.8, 0.6, 0.8), t[6:9])
+    p += _box((W - 1.0, D - 1.2, 0.5), (0.7, 0.9, 1.0), t[9:12])
+    p += _box((W * 0.6, 0.8, 0.3), (1.0, 0.5, 0.6), t[12:15])
+    eps = 0.01
+    p += [
+        Plane(np.array([1.0, eps, 1.2]), np.array([1.2, 0, 0.0]), np.array([0, 0, 0.9]), t[15]),
+        Plane(np.array([W - eps, 1.5, 1.0]), np.array([0, 1.4, 0.0]), np.array([0, 0, 1.0]), t[1]),
+        Plane(np.array([eps, D - 1.0, 1.1]), np.array([0, -1.6, 0.0]), np.array([0, 0, 1.1]), t[3]),
+        Plane(np.array([W - 2.0, D - eps, 1.3]), np.array([-1.3, 0, 0.0]), np.array([0, 0, 0.8]), t[7]),
+    ]
+    return Room(p, ((0.0, 0.0, 0.0), (W, D, H)))
+
+
+def camera_rotation(yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
+    """Camera-to-world rotation (OpenCV camera axes) looking along ``yaw`` (about world z,
+    radians), tilted up by ``pitch`` and rolled by ``roll`` about the optical axis."""
+    f = np.array([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), np.sin(pitch)])
+    r = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
+    d = np.cross(f, r)
+    r2 = r * np.cos(roll) + d * np.sin(roll)
+    d2 = -r * np.sin(roll) + d * np.cos(roll)
+    return np.stack([r2, d2, f], axis=1)
+
+
+def project(points_w: np.ndarray, R_c2w: np.ndarray, C: np.ndarray, K: np.ndarray = DEFAULT_K):
+    """Pinhole projection of world points ``(n, 3)``: pixels ``(n, 2)`` and depths ``(n,)``."""
+    pc = (np.asarray(points_w, float) - C) @ R_c2w      # = R_w2c (P - C), row form
+    uvw = pc @ K.T
+    return uvw[:, :2] / uvw[:, 2:3], pc[:, 2]
+
+
+@functools.lru_cache(maxsize=4)
+def _pixel_grids(w: int, h: int):
+    gy, gx = np.mgrid[0:h, 0:w].astype(np.float32)
+    gy.flags.writeable = False
+    gx.flags.writeable = False
+    return gy, gx
+
+
+def _clip_near(poly_c: np.ndarray) -> np.ndarray:
+    """Sutherland-Hodgman clip of a camera-frame polygon against z >= NEAR."""
+    out = []
+    n = len(poly_c)
+    for i in range(n):
+        a, b = poly_c[i], poly_c[(i + 1) % n]
+        ina, inb = a[2] >= NEAR, b[2] >= NEAR
+        if ina:
+            out.append(a)
+        if ina != inb:
+            s = (NEAR - a[2]) / (b[2] - a[2])
+            out.append(a + s * (b - a))
+    return np.array(out)
+
+
+def render(room: Room, R_c2w: np.ndarray, C: np.ndarray, K: np.ndarray = DEFAULT_K,
+           size=(WIDTH, HEIGHT)) -> np.ndarray:
+    """One BGR frame (uint8) of the room from camera pose (R_c2w, C)."""
+    w, h = size
+    img = np.zeros((h, w, 3), np.uint8)
+    zbuf = np.full((h, w), np.inf, np.float32)
+    R_w2c = R_c2w.T
+    Kinv = np.linalg.inv(K)
+    gy, gx = _pixel_grids(w, h)
+    for pl in room.planes:
+        corners_c = (pl.corners() - C) @ R_c2w
+        poly = _clip_near(corners_c)
+        if len(poly) < 3:
+            continue
+        pix = poly @ K.T
+        pix = pix[:, :2] / pix[:, 2:3]
+        x0, y0 = max(int(np.floor(pix[:, 0].min())), 0), max(int(np.floor(pix[:, 1].min())), 0)
+        x1, y1 = min(int(np.ceil(pix[:, 0].max())) + 1, w), min(int(np.ceil(pix[:, 1].max())) + 1, h)
+        if x0 >= x1 or y0 >= y1:
+            continue
+        bw, bh = x1 - x0, y1 - y0           # work in the polygon's bounding box only
+        mask = np.zeros((bh, bw), np.uint8)
+        cv2.fillConvexPoly(mask, np.round((pix - [x0, y0]) * 16).astype(np.int32), 1,
+                           lineType=cv2.LINE_8, shift=4)
+        # Depth of the plane along each pixel's ray: z = (n . p0) / (n . K^-1 [x y 1]).
+        n_c = R_w2c @ np.cross(pl.U, pl.V)
+        p0_c = R_w2c @ (pl.origin - C)
+        nk = (n_c @ Kinv).astype(np.float32)
+        denom = nk[0] * gx[y0:y1, x0:x1] + nk[1] * gy[y0:y1, x0:x1] + nk[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.float32(n_c @ p0_c) / denom
+        zb = zbuf[y0:y1, x0:x1]
+        closer = mask.view(bool) & (z < zb) & (z > 0)
+        if not closer.any():
+            continue
+        # Texture row 0 is the top of the picture: it maps to origin + V ("up" edge).
+        th, tw = pl.texture.shape[:2]
+        shift = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1.0]])
+        H = shift @ K @ R_w2c @ np.stack([pl.U / tw, -pl.V / th, pl.origin + pl.V - C], axis=1)
+        warped = cv2.warpPerspective(pl.texture, H, (bw, bh), flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REPLICATE)
+        np.copyto(img[y0:y1, x0:x1], warped, where=closer[..., None])
+        np.copyto(zb, z, where=closer)
+    return img
+
+
+def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0):
+    """Handheld-like camera poses ``(n, 7)`` inside the room (0.6 m from the walls)."""
+    rng = np.random.default_rng(seed)
+    (x0, y0, _), (x1, y1, _) = room.bounds
+    m = 0.6
+    lo, hi = np.array([x0 + m, y0 + m, 1.1]), np.array([x1 - m, y1 - m, 1.8])
+    c, a = (lo + hi) / 2, (hi - lo) / 2
+    tau = np.arange(n_frames) / fps
+    pos = np.zeros((n_frames, 3))
+    for j in range(3):
+        # a slow sweep and a small sway: about 0.2-0.6 m/s, like a handheld capture
+        w1, w2 = rng.uniform(0.02, 0.05), rng.uniform(0.1, 0.2)
+        p1, p2 = rng.uniform(0, 2 * np.pi, 2)
+        pos[:, j] = c[j] + a[j] * (0.85 * np.sin(2 * np.pi * w1 * tau + p1) + 0.15 * np.sin(2 * np.pi * w2 * tau + p2))
+    yaw = rng.uniform(0, 2 * np.pi) + 0.35 * 2 * np.pi * np.sin(2 * np.pi * rng.uniform(0.02, 0.05) * tau) \
+        + 0.2 * np.sin(2 * np.pi * rng.uniform(0.1, 0.25) * tau)
+    pitch = np.radians(8) * np.sin(2 * np.pi * rng.uniform(0.1, 0.3) * tau + rng.uniform(0, 6.3)) - np.radians(5)
+    roll = np.radians(3) * np.sin(2 * np.pi * rng.uniform(0.1, 0.3) * tau + rng.uniform(0, 6.3))
+    R = np.stack([camera_rotation(y, p, r) for y, p, r in zip(yaw, pitch, roll)])
+    return np.concatenate([rotmat_to_quat(R), pos], axis=1)
+
+
+def _photometric(img: np.ndarray, rng) -> np.ndarray:
+    gain = rng.uniform(0.75, 1.25)
+    out = img.astype(np.float32) * gain + rng.normal(0, 3.0, img.shape).astype(np.float32)
+    sigma = rng.uniform(0.0, 1.2)
+    if sigma > 0.3:
+        out = cv2.GaussianBlur(out, (0, 0), sigma)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def _write_pose(path: Path, P: np.ndarray) -> None:
+    T = np.eye(4)
+    T[:3, :3] = quat_to_rotmat(P[:4])
+    T[:3, 3] = P[4:]
+    path.write_text("".join("\t".join(f"{v: .7e}" for v in row) + "\t\n" for row in T))
+
+
+def relative_poses(P: np.ndarray, rng, sigma_t: float = 0.005, sigma_r_deg: float = 0.1) -> np.ndarray:
+    """Noisy VO: row i (i >= 1) is frame i in frame i-1, ``[qw qx qy qz tx ty tz]`` with
+    ``t = R_{i-1}^T (C_i - C_{i-1}) + noise``, so that ``C_i - C_{i-1} = R_{i-1} t``."""
+    R = quat_to_rotmat(P[:, :4])
+    out = np.full((len(P), 7), np.nan)
+    for i in range(1, len(P)):
+        Rrel = R[i - 1].T @ R[i]
+        axis = rng.normal(size=3)
+        ang = np.radians(sigma_r_deg) * rng.normal()
+        k = axis / np.linalg.norm(axis)
+        Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        Rn = np.eye(3) + np.sin(ang) * Kx + (1 - np.cos(ang)) * Kx @ Kx
+        t = R[i - 1].T @ (P[i, 4:] - P[i - 1, 4:]) + rng.normal(0, sigma_t, 3)
+        out[i] = np.r_[rotmat_to_quat(Rrel @ Rn), t]
+    return out
+
+
+def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, seed: int = 0,
+                   test_sequences=None, size=(WIDTH, HEIGHT), progress=None) -> Path:
+    """Render sequences into ``out`` in the 7-Scenes layout; returns ``out``.
+
+    Writes ``seq-XX/frame-XXXXXX.color.png`` and ``.pose.txt``, ``TrainSplit.txt`` and
+    ``TestSplit.txt`` (CRLF, as the real files), and per sequence ``vo.txt`` with lines
+    ``frame qw qx qy qz tx ty tz`` (relative pose of each frame in the previous one).
+    ``test_sequences`` defaults to the last ``max(1, n_sequences // 4)`` sequences.
+    Deterministic for a seed.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    room = make_room(seed=seed)
+    if test_sequences is None:
+        test_sequences = list(range(n_sequences - max(1, n_sequences // 4) + 1, n_sequences + 1))
+    train = [s for s in range(1, n_sequences + 1) if s not in test_sequences]
+    (out / "TrainSplit.txt").write_bytes("".join(f"sequence{s}\r\n" for s in train).encode())
+    (out / "TestSplit.txt").write_bytes("".join(f"sequence{s}\r\n" for s in test_sequences).encode())
+    for s in range(1, n_sequences + 1):
+        rng = np.random.default_rng([seed, s])
+        P = trajectory(room, frames_per_sequence, seed=int(rng.integers(2**31)))
+        d = out / f"seq-{s:02d}"
+        d.mkdir(exist_ok=True)
+        vo = relative_poses(P, rng)
+        with open(d / "vo.txt", "w") as f:
+            f.write("# frame qw qx qy qz tx ty tz: pose of frame i in frame i-1 (noisy VO)\n")
+            for i in range(1, len(P)):
+                f.write(f"{i} " + " ".join(f"{v:.9g}" for v in vo[i]) + "\n")
+        for i in range(frames_per_sequence):
+            img = render(room, quat_to_rotmat(P[i, :4]), P[i, 4:], size=size)
+            img = _photometric(img, rng)
+            cv2.imwrite(str(d / f"frame-{i:06d}.color.png"), img)
+            _write_pose(d / f"frame-{i:06d}.pose.txt", P[i])
+            if progress:
+                progress(s, i)
+    return out

@@ -1,0 +1,100 @@
+"""The built-in demo scene renderer."""
+import numpy as np
+import pytest
+
+from sasse.datasets import load_7scenes
+from sasse.datasets import render as rd
+from sasse.pose import quat_to_rotmat, rotation_error_deg
+
+
+def _square_room(center, size=0.2, normal_axis="y"):
+    tex = np.full((8, 8, 3), 255, np.uint8)
+    c = np.asarray(center, float)
+    U, V = np.array([size, 0, 0.0]), np.array([0, 0, size])
+    return rd.Room([rd.Plane(c - U / 2 - V / 2, U, V, tex)], ((0, 0, 0), (1, 1, 1)))
+
+
+def test_known_point_lands_where_the_pinhole_model_says():
+    # Camera at the origin looking along world +y (yaw 90 deg), tilted and rolled a little.
+    R = rd.camera_rotation(np.radians(90) + 0.1, pitch=0.05, roll=0.03)
+    C = np.zeros(3)
+    center = np.array([0.3, 3.0, 0.2])
+    img = rd.render(_square_room(center), R, C)
+    ys, xs = np.nonzero(img[..., 0] > 128)
+    assert xs.size > 50
+    # independent pinhole: x = K R^T (P - C)
+    pc = R.T @ (center - C)
+    u = rd.DEFAULT_K @ (pc / pc[2])
+    assert abs(xs.mean() - u[0]) < 0.6 and abs(ys.mean() - u[1]) < 0.6
+    np.testing.assert_allclose(rd.project(center[None], R, C)[0][0], u[:2], atol=1e-9)
+
+
+def test_camera_axes_are_opencv():
+    R = rd.camera_rotation(0.0)           # looking along world +x
+    np.testing.assert_allclose(R[:, 2], [1, 0, 0], atol=1e-12)   # z forward
+    np.testing.assert_allclose(R[:, 1], [0, 0, -1], atol=1e-12)  # y down = -world z
+    np.testing.assert_allclose(np.linalg.det(R), 1.0)
+
+
+def test_occlusion_and_near_plane():
+    tex_w = np.full((4, 4, 3), 255, np.uint8)
+    tex_g = np.full((4, 4, 3), 100, np.uint8)
+    U, V = np.array([2.0, 0, 0]), np.array([0, 0, 2.0])
+    far = rd.Plane(np.array([-1.0, 5.0, -1.0]), U, V, tex_w)
+    near = rd.Plane(np.array([-0.1, 2.0, -0.1]), U / 10, V / 10, tex_g)   # drawn first, nearer
+    R, C = rd.camera_rotation(np.radians(90)), np.zeros(3)
+    img = rd.render(rd.Room([near, far], ((0, 0, 0), (1, 1, 1))), R, C)
+    assert img[240, 320, 0] == 100           # the nearer plane wins although drawn first
+    assert img[240, 400, 0] == 255           # beside it, the far plane
+    # a plane crossing the camera (one end behind it) is clipped, not mirrored
+    cross = rd.Plane(np.array([-0.5, -1.0, -0.2]), np.array([0, 3.0, 0]), np.array([0, 0, 0.4]), tex_w)
+    img = rd.render(rd.Room([cross], ((0, 0, 0), (1, 1, 1))), rd.camera_rotation(np.radians(90)), np.zeros(3))
+    assert img[:, 320:].max() == 0            # the plane lies left of the camera only
+    # a plane entirely behind leaves the frame black
+    behind = rd.Plane(np.array([-1.0, -5.0, -1.0]), U, V, tex_w)
+    assert rd.render(rd.Room([behind], ((0, 0, 0), (1, 1, 1))), R, C).max() == 0
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("render")
+    rd.render_dataset(out / "a", n_sequences=2, frames_per_sequence=6, seed=3, size=(160, 120))
+    rd.render_dataset(out / "b", n_sequences=2, frames_per_sequence=6, seed=3, size=(160, 120))
+    return out
+
+
+def test_render_is_deterministic_and_reads_as_7scenes(tiny):
+    a, b = tiny / "a", tiny / "b"
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
+    assert len(files) == 2 * (6 * 2 + 1) + 2
+    for f in files:
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+    ds = load_7scenes(a)
+    assert len(ds.split("train")) == 6 and len(ds.split("test")) == 6
+    assert (a / "TestSplit.txt").read_bytes() == b"sequence2\r\n"
+
+
+def test_trajectory_is_handheld_like():
+    room = rd.make_room()
+    P = rd.trajectory(room, 900, seed=5)
+    (x0, y0, _), (x1, y1, _) = room.bounds
+    assert np.all((P[:, 4] > x0 + 0.5) & (P[:, 4] < x1 - 0.5) & (P[:, 5] > y0 + 0.5) & (P[:, 5] < y1 - 0.5))
+    speed = np.linalg.norm(np.diff(P[:, 4:], axis=0), axis=1) * 30
+    assert speed.max() < 1.2 and np.median(speed) > 0.1  # m/s, a slow walk
+    turn = rotation_error_deg(P[1:, :4], P[:-1, :4]) * 30
+    assert turn.max() < 120                               # deg/s
+    assert np.ptp(np.unwrap(np.arctan2(*quat_to_rotmat(P[:, :4])[:, :2, 2].T[::-1]))) > np.radians(60)
+
+
+def test_vo_relative_poses_consistent_with_absolute_within_noise():
+    room = rd.make_room()
+    P = rd.trajectory(room, 400, seed=2)
+    vo = rd.relative_poses(P, np.random.default_rng(0), sigma_t=0.005, sigma_r_deg=0.1)
+    R = quat_to_rotmat(P[:, :4])
+    pred = np.einsum("nij,nj->ni", R[:-1], vo[1:, 4:])
+    err = pred - np.diff(P[:, 4:], axis=0)
+    assert 0.004 < np.sqrt(np.mean(err ** 2)) < 0.006           # sigma_t = 5 mm per axis
+    Rrel = np.einsum("nji,njk->nik", R[:-1], R[1:])
+    from sasse.pose import rotmat_to_quat
+    rerr = rotation_error_deg(vo[1:, :4], rotmat_to_quat(Rrel))
+    assert 0.05 < np.median(rerr) < 0.25 and rerr.max() < 0.6   # 0.1 deg per axis-angle draw
