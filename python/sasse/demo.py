@@ -1,67 +1,140 @@
-"""The demo: train and evaluate SASSE against baselines on a built-in scene.
+"""``sasse demo``: render the built-in scene, train, evaluate, compare with baselines.
 
-Until the rendered image scene lands (issue: datasets and demo scene), the built-in
-scene is synthetic *descriptors* (:mod:`sasse.synthetic`): a smooth nonlinear random
-feature map of handheld poses in a 4 m room.  Every method sees the same descriptors.
+Pipeline (every method sees the same descriptors):
+  1. render the demo room (:mod:`sasse.datasets.render`) in the 7-Scenes layout;
+  2. load it with the 7-Scenes loader; RootSIFT features, VLAD with 8 codewords
+     (d = 1024), as in the paper;
+  3. fit SASSE variants and baselines on the training sequences, predict the test
+     sequences, and refine with translation-only PGO on the rendered VO;
+  4. return one row per method: errors, accuracy shares, storage, query time.
 """
 from __future__ import annotations
 
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
+from sasse.datasets import load_7scenes
+from sasse.datasets.render import render_dataset
 from sasse.estimator import SASSE
 from sasse.evaluation import summarize
-from sasse.pose import mean_rotation
-from sasse.synthetic import make_scene
+from sasse.pose import mean_rotation, quat_to_rotmat
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "read_vo"]
+
+#: Relative weight of a VO edge against an absolute prior in the PGO: VO noise in the
+#: demo is 5 mm per frame against decimetres for a single-image prediction.
+PGO_EDGE_WEIGHT = 100.0
+PGO_WINDOW = 10
 
 
-def _timed_predict(fn, X, repeats=3):
-    best = np.inf
-    out = None
+def read_vo(seq_dir: Path, n_frames: int) -> np.ndarray:
+    """``vo.txt`` of a rendered sequence as ``(n_frames, 7)``; row 0 is NaN."""
+    out = np.full((n_frames, 7), np.nan)
+    for line in Path(seq_dir, "vo.txt").read_text().splitlines():
+        if line.startswith("#") or not line.strip():
+            continue
+        vals = line.split()
+        out[int(vals[0])] = [float(v) for v in vals[1:]]
+    return out
+
+
+def _timed(fn, X, repeats=3):
+    best, out = np.inf, None
     for _ in range(repeats):
         t0 = time.perf_counter()
         out = fn(X)
         best = min(best, time.perf_counter() - t0)
-    return out, best / len(X)
+    return out, best / max(len(X), 1)
 
 
-def run_demo(n_train: int = 3000, n_test: int = 1000, d: int = 256, seed: int = 0,
-             log=print) -> list[dict]:
-    """Train every method on one scene; returns one result row per method."""
-    log(f"scene: synthetic descriptors, {n_train} train / {n_test} test frames, d = {d}, seed {seed}")
-    sc = make_scene(n_train, n_test, d=d, seed=seed)
-    Xq = np.ascontiguousarray(sc.X_test, dtype=np.float32)
+def _pgo_online(ds, P):
+    """Causal sliding-window PGO per test sequence (what a robot would run)."""
+    from sasse.pgo import refine_online
+
+    out = P.copy()
+    for seq in np.unique(ds.sequences):
+        idx = np.flatnonzero(ds.sequences == seq)
+        idx = idx[np.argsort(ds.frames[idx])]
+        vo = read_vo(Path(ds.image_paths[idx[0]]).parent, int(ds.frames[idx].max()) + 1)[ds.frames[idx]]
+        R = quat_to_rotmat(P[idx, :4])
+        w = np.full(len(idx) - 1, PGO_EDGE_WEIGHT)
+        out[idx, 4:] = refine_online(R, P[idx, 4:], vo[1:, 4:], window=PGO_WINDOW, edge_weights=w)
+    return out
+
+
+def run_demo(out=None, n_sequences: int = 4, frames: int = 250, seed: int = 0, n_jobs: int = 2,
+             local: str = "rootsift", max_features: int = 1000, log=print) -> list[dict]:
+    """Render (into ``out``, a temporary folder if None), train, evaluate; rows per method."""
+    from sasse.features.descriptor import ImageDescriptor
+    from sasse.features.extract import extract
+    from sasse.features.local import LocalFeatures
+    from sasse.features.vlad import VLAD
+
+    tmp = None
+    if out is None:
+        tmp = tempfile.TemporaryDirectory(prefix="sasse-demo-")
+        out = tmp.name
+    out = Path(out)
+    stages = {}
+    t0 = time.perf_counter()
+    render_dataset(out, n_sequences=n_sequences, frames_per_sequence=frames, seed=seed)
+    stages["render"] = time.perf_counter() - t0
+    ds = load_7scenes(out, name="demo-room")
+    train, test = ds.split("train"), ds.split("test")
+    log(f"scene: rendered room, {len(train)} train / {len(test)} test frames "
+        f"({n_sequences} sequences of {frames}), seed {seed}; rendered in {stages['render']:.1f} s")
+
+    t0 = time.perf_counter()
+    desc = ImageDescriptor(LocalFeatures(local, max_features), VLAD(n_clusters=8, random_state=seed))
+    loc_tr = extract(train.image_paths, desc.local, n_jobs=n_jobs, progress=False).descriptors
+    loc_te = extract(test.image_paths, desc.local, n_jobs=n_jobs, progress=False).descriptors
+    stages["features"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    desc.fit(loc_tr)
+    Xtr = np.ascontiguousarray(desc.aggregator.transform(loc_tr), np.float32)
+    Xte = np.ascontiguousarray(desc.aggregator.transform(loc_te), np.float32)
+    stages["vlad"] = time.perf_counter() - t0
+    codebook_bytes = int(desc.parameter_bytes(False))
+    log(f"descriptors: {local} + VLAD-8, d = {Xtr.shape[1]}; features {stages['features']:.1f} s, "
+        f"VLAD {stages['vlad']:.1f} s")
+
     rows = []
-
-    mean = np.r_[mean_rotation(sc.poses_train[:, :4]), sc.poses_train[:, 4:].mean(0)]
-    rows.append({"method": "mean training pose", "storage_bytes": 7 * 8, "train_s": 0.0,
-                 "query_us": 0.0, **summarize(np.tile(mean, (n_test, 1)), sc.poses_test)})
-
-    # Top-1 retrieval: nearest training descriptor (float16 database), its pose.
-    db = sc.X_train.astype(np.float16).astype(np.float32)
+    Ptr, Pte = train.poses, test.poses
+    m = np.r_[mean_rotation(Ptr[:, :4]), Ptr[:, 4:].mean(0)]
+    rows.append({"method": "mean training pose", "storage_bytes": 56, "train_s": 0.0, "query_us": 0.0,
+                 **summarize(np.tile(m, (len(Pte), 1)), Pte)})
+    db = Xtr.astype(np.float16).astype(np.float32)
     def retrieve(X):
-        sims = X @ db.T - 0.5 * np.sum(db * db, axis=1)
-        return sc.poses_train[np.argmax(sims, axis=1)]
-    P, q = _timed_predict(retrieve, Xq)
-    rows.append({"method": "top-1 retrieval (fp16 db)", "storage_bytes": db.size * 2 + n_train * 7 * 4,
-                 "train_s": 0.0, "query_us": q * 1e6, **summarize(P, sc.poses_test)})
+        return Ptr[np.argmax(X @ db.T, axis=1)]          # VLAD is L2-normalized: max cosine
+    P, q = _timed(retrieve, Xte)
+    rows.append({"method": "top-1 retrieval (fp16 db)", "storage_bytes": db.size * 2 + len(Ptr) * 7 * 4,
+                 "train_s": 0.0, "query_us": q * 1e6, **summarize(P, Pte)})
 
     configs = [
-        ("sasse ieee b=16 r=50 (paper)", dict(encoding="ieee", precision=16, r=50)),
-        ("sasse ieee b=16 all columns", dict(encoding="ieee", precision=16, r=112)),
-        ("sasse gray b=10 r=50", dict(encoding="gray", precision=10, r=50)),
-        ("sasse continuous (7-D ridge)", dict(encoding="continuous")),
+        ("sasse ieee b=16 r=50 k=4 (paper)", dict(encoding="ieee", precision=16, r=50, n_clusters=4)),
+        ("sasse gray b=8 r=50 k=4", dict(encoding="gray", precision=8, r=50, n_clusters=4)),
+        ("sasse continuous k=4", dict(encoding="continuous", n_clusters=4)),
     ]
+    t_stage = time.perf_counter()
     for name, params in configs:
         t0 = time.perf_counter()
-        est = SASSE(random_state=seed, **params).fit(sc.X_train, sc.poses_train)
+        est = SASSE(random_state=seed, **params).fit(Xtr, Ptr)
         train_s = time.perf_counter() - t0
         core = est.core_model("float16")
-        P, q = _timed_predict(lambda X: core.predict_batch(X, num_threads=1), Xq)
-        rows.append({"method": name, "storage_bytes": core.storage_bytes()["total"], "train_s": train_s,
-                     "query_us": q * 1e6, **summarize(P, sc.poses_test)})
-        log(f"  trained {name} in {train_s:.2f} s")
+        P, q = _timed(lambda X: np.array([core.predict(x) for x in X]), Xte, repeats=1)
+        storage = core.storage_bytes()["total"] + codebook_bytes
+        rows.append({"method": name, "storage_bytes": storage, "train_s": train_s, "query_us": q * 1e6,
+                     **summarize(P, Pte)})
+        t0 = time.perf_counter()
+        Pg = _pgo_online(test, P)
+        pgo_us = (time.perf_counter() - t0) / len(P) * 1e6
+        rows.append({"method": name.split(" (")[0] + " + PGO", "storage_bytes": storage, "train_s": train_s,
+                     "query_us": q * 1e6 + pgo_us, **summarize(Pg, Pte)})
+    stages["train+eval"] = time.perf_counter() - t_stage
+    log("stages (s): " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()))
+    if tmp is not None:
+        tmp.cleanup()
     return rows
