@@ -3,9 +3,10 @@
 #include "sasse/version.hpp"
 
 PYBIND11_MODULE(_core, m) {
-  m.doc() = "sasse C++ core: bit decoders, model inference";
+  m.doc() = "sasse C++ core: bit decoders, model inference, VLAD aggregation";
   m.attr("__version__") = sasse::version_string;
   bind_codec(m);
   bind_format(m);
   bind_model(m);
+  bind_vlad(m);
 }

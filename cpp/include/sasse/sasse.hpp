@@ -4,3 +4,4 @@
 #include "sasse/format.hpp"
 #include "sasse/model.hpp"
 #include "sasse/version.hpp"
+#include "sasse/vlad.hpp"

@@ -1,0 +1,77 @@
+#pragma once
+// VLAD aggregation of local image descriptors (Jegou et al. 2010; intra-normalization
+// from Arandjelovic & Zisserman 2013), the global descriptor the SASSE paper evaluates
+// (K = 8 codewords of SIFT, d = K * 128 = 1024).  The codebook is fitted in Python
+// (sasse.features.VLAD) and stored in the model file's optional 'VLAD' section
+// (docs/model-format.md), so an embedded user goes from local descriptors to a pose:
+//   Model m = Model::load(path); VladEncoder v = VladEncoder::from_model(m);
+//   Pose p = m.predict(v.encode(local_descriptors));
+#include <Eigen/Core>
+
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "sasse/model.hpp"
+
+namespace sasse {
+
+/// Four-byte tag of the VLAD section in a model file.
+inline constexpr char kVladSectionTag[5] = "VLAD";
+
+/// Post-processing steps of VLAD, applied in this order after residual aggregation.
+struct VladOptions {
+  bool intra_norm = true;  ///< L2-normalize each codeword's residual block
+  bool power_norm = true;  ///< v <- sign(v) sqrt(|v|), elementwise
+  bool l2_norm = true;     ///< v <- v / ||v||_2 (skipped for the zero vector)
+};
+
+/// Local feature type the codebook was trained on (VLAD section field `local`).
+enum class LocalFeatureKind : std::uint32_t { sift = 0, rootsift = 1, orb = 2 };
+
+/// VLAD of n local descriptors X (n x D, row-major) against K codewords C (K x D):
+///   v_k = sum_{i : a(i) = k} (x_i - c_k),  a(i) = argmin_k ||x_i - c_k||^2 (lowest k on
+///   ties), then the steps of `opt`.  out: K * D floats, block k at [k D, (k+1) D).
+///   n = 0 (no keypoints) gives the zero vector.  No allocation beyond n * K floats.
+void vlad_aggregate(const float* X, std::size_t n, const float* C, int K, int D,
+                    const VladOptions& opt, float* out);
+
+/// A codebook with its options; encode() is const and thread-safe.
+class VladEncoder {
+ public:
+  /// codebook: K x D, finite, K >= 1, D >= 1.  Throws std::invalid_argument.
+  VladEncoder(RowMatrixXf codebook, VladOptions options,
+              LocalFeatureKind local = LocalFeatureKind::sift, int max_features = 0);
+
+  /// Parse a 'VLAD' section body (docs/model-format.md).  Throws std::invalid_argument
+  /// stating expected vs found.
+  static VladEncoder from_section(const std::uint8_t* body, std::size_t size);
+  /// The encoder stored in a loaded model; throws std::invalid_argument if the model
+  /// has no 'VLAD' section or its K * D differs from the model's d.
+  static VladEncoder from_model(const Model& model);
+  /// The section body that from_section() reads.
+  std::vector<std::uint8_t> to_section() const;
+
+  int num_clusters() const noexcept { return static_cast<int>(codebook_.rows()); }
+  int local_dim() const noexcept { return static_cast<int>(codebook_.cols()); }
+  int dim() const noexcept { return num_clusters() * local_dim(); }
+  const RowMatrixXf& codebook() const noexcept { return codebook_; }
+  const VladOptions& options() const noexcept { return options_; }
+  LocalFeatureKind local_kind() const noexcept { return local_; }
+  int max_features() const noexcept { return max_features_; }
+
+  /// VLAD (length K * D) of local descriptors X (n x D); see vlad_aggregate.
+  Eigen::VectorXf encode(const Eigen::Ref<const RowMatrixXf>& X) const;
+  /// Same into out (K * D floats).
+  void encode(const float* X, std::size_t n, float* out) const;
+
+ private:
+  RowMatrixXf codebook_;
+  RowMatrixXf ct_;               // D x K, codebook transposed for the scoring kernel
+  Eigen::VectorXf half_norms_;   // -||c_k||^2 / 2
+  VladOptions options_;
+  LocalFeatureKind local_;
+  int max_features_;
+};
+
+}  // namespace sasse

@@ -1,0 +1,187 @@
+#include "sasse/vlad.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <stdexcept>
+#include <string>
+#include <utility>
+
+#include "kernels.hpp"
+
+namespace sasse {
+namespace {
+
+constexpr std::size_t kVladHeaderBytes = 24;
+constexpr std::uint32_t kOptIntra = 1, kOptPower = 2, kOptL2 = 4;
+constexpr std::size_t kChunk = 256;  // rows scored per kernel call
+
+std::uint32_t read_u32(const std::uint8_t* p) {
+  return std::uint32_t{p[0]} | std::uint32_t{p[1]} << 8 | std::uint32_t{p[2]} << 16 |
+         std::uint32_t{p[3]} << 24;
+}
+void put_u32(std::vector<std::uint8_t>& out, std::uint32_t v) {
+  for (int i = 0; i < 4; ++i) out.push_back(static_cast<std::uint8_t>(v >> (8 * i)));
+}
+
+// Assign rows to codewords and accumulate residuals.  Scores x.c_k - ||c_k||^2 / 2
+// (argmax = nearest codeword) come from the shared GEMM kernel with Ct = C^T (D x K).
+void aggregate(const float* X, std::size_t n, const float* C, const float* Ct,
+               const float* half_norms, int K, int D, const VladOptions& opt, float* out) {
+  const std::size_t KD = static_cast<std::size_t>(K) * D;
+  std::fill(out, out + KD, 0.0f);
+  if (n > 0) {
+    const auto& kern = detail::best_kernels();
+    std::vector<float> scores(std::min(n, kChunk) * static_cast<std::size_t>(K));
+    for (std::size_t s = 0; s < n; s += kChunk) {
+      const int nq = static_cast<int>(std::min(kChunk, n - s));
+      const float* Xs = X + s * D;
+      kern.gemm(Ct, K, D, K, Xs, D, nq, half_norms, scores.data(), K);
+      for (int q = 0; q < nq; ++q) {
+        const float* sc = scores.data() + static_cast<std::size_t>(q) * K;
+        int best = 0;
+        for (int k = 1; k < K; ++k)
+          if (sc[k] > sc[best]) best = k;
+        const float* x = Xs + static_cast<std::size_t>(q) * D;
+        const float* c = C + static_cast<std::size_t>(best) * D;
+        float* v = out + static_cast<std::size_t>(best) * D;
+        // Residuals are summed directly (not sum(x) - n c), which would cancel.
+        for (int j = 0; j < D; ++j) v[j] += x[j] - c[j];
+      }
+    }
+  }
+  if (opt.intra_norm) {
+    for (int k = 0; k < K; ++k) {
+      float* v = out + static_cast<std::size_t>(k) * D;
+      double ss = 0;
+      for (int j = 0; j < D; ++j) ss += double(v[j]) * v[j];
+      if (ss > 0) {
+        const float inv = static_cast<float>(1.0 / std::sqrt(ss));
+        for (int j = 0; j < D; ++j) v[j] *= inv;
+      }
+    }
+  }
+  if (opt.power_norm)
+    for (std::size_t i = 0; i < KD; ++i) out[i] = std::copysign(std::sqrt(std::fabs(out[i])), out[i]);
+  if (opt.l2_norm) {
+    double ss = 0;
+    for (std::size_t i = 0; i < KD; ++i) ss += double(out[i]) * out[i];
+    if (ss > 0) {
+      const float inv = static_cast<float>(1.0 / std::sqrt(ss));
+      for (std::size_t i = 0; i < KD; ++i) out[i] *= inv;
+    }
+  }
+}
+
+void codebook_extras(const RowMatrixXf& C, RowMatrixXf& Ct, Eigen::VectorXf& half_norms) {
+  Ct = C.transpose();
+  half_norms = -0.5f * C.rowwise().squaredNorm();
+}
+
+}  // namespace
+
+void vlad_aggregate(const float* X, std::size_t n, const float* C, int K, int D,
+                    const VladOptions& opt, float* out) {
+  if (K < 1 || D < 1)
+    throw std::invalid_argument("codebook must be K x D with K, D >= 1, got " + std::to_string(K) +
+                                " x " + std::to_string(D));
+  Eigen::Map<const RowMatrixXf> Cm(C, K, D);
+  RowMatrixXf Ct;
+  Eigen::VectorXf hn;
+  codebook_extras(Cm, Ct, hn);
+  aggregate(X, n, C, Ct.data(), hn.data(), K, D, opt, out);
+}
+
+VladEncoder::VladEncoder(RowMatrixXf codebook, VladOptions options, LocalFeatureKind local,
+                         int max_features)
+    : codebook_(std::move(codebook)), options_(options), local_(local), max_features_(max_features) {
+  if (codebook_.rows() < 1 || codebook_.cols() < 1)
+    throw std::invalid_argument("codebook must have shape (K, D) with K, D >= 1, got (" +
+                                std::to_string(codebook_.rows()) + ", " +
+                                std::to_string(codebook_.cols()) + ")");
+  if (!codebook_.allFinite()) throw std::invalid_argument("codebook must be finite");
+  if (static_cast<std::uint32_t>(local) > 2)
+    throw std::invalid_argument("local feature kind must be 0 (sift), 1 (rootsift) or 2 (orb), got " +
+                                std::to_string(static_cast<std::uint32_t>(local)));
+  if (max_features < 0)
+    throw std::invalid_argument("max_features must be >= 0, got " + std::to_string(max_features));
+  codebook_extras(codebook_, ct_, half_norms_);
+}
+
+VladEncoder VladEncoder::from_section(const std::uint8_t* body, std::size_t size) {
+  if (size < kVladHeaderBytes)
+    throw std::invalid_argument("VLAD section must hold at least " + std::to_string(kVladHeaderBytes) +
+                                " bytes, found " + std::to_string(size));
+  const std::uint32_t K = read_u32(body), D = read_u32(body + 4), flags = read_u32(body + 8);
+  const std::uint32_t local = read_u32(body + 12), maxf = read_u32(body + 16);
+  if (K < 1 || K > (1u << 16) || D < 1 || D > (1u << 16))
+    throw std::invalid_argument("VLAD section: K and D must be in [1, 65536], found K = " +
+                                std::to_string(K) + ", D = " + std::to_string(D));
+  if (flags & ~(kOptIntra | kOptPower | kOptL2))
+    throw std::invalid_argument("VLAD section: unknown option bits: expected a subset of 0x7, found 0x" +
+                                std::to_string(flags));
+  if (local > 2)
+    throw std::invalid_argument("VLAD section: local feature kind must be 0, 1 or 2, found " +
+                                std::to_string(local));
+  if (maxf > static_cast<std::uint32_t>(std::numeric_limits<int>::max()))
+    throw std::invalid_argument("VLAD section: max_features out of range");
+  const std::size_t expect = kVladHeaderBytes + 4 * std::size_t{K} * D;
+  if (size != expect)
+    throw std::invalid_argument("VLAD section length must be 24 + 4 K D = " + std::to_string(expect) +
+                                " bytes, found " + std::to_string(size));
+  RowMatrixXf C(K, D);
+  for (std::size_t i = 0; i < std::size_t{K} * D; ++i) {
+    const std::uint32_t u = read_u32(body + kVladHeaderBytes + 4 * i);
+    std::memcpy(C.data() + i, &u, 4);
+  }
+  VladOptions opt{(flags & kOptIntra) != 0, (flags & kOptPower) != 0, (flags & kOptL2) != 0};
+  return VladEncoder(std::move(C), opt, static_cast<LocalFeatureKind>(local), static_cast<int>(maxf));
+}
+
+VladEncoder VladEncoder::from_model(const Model& model) {
+  for (const auto& s : model.extra_sections()) {
+    if (s.tag != kVladSectionTag) continue;
+    VladEncoder e = from_section(s.body.data(), s.body.size());
+    if (e.dim() != model.dim())
+      throw std::invalid_argument("VLAD section gives K * D = " + std::to_string(e.dim()) +
+                                  ", expected the model's d = " + std::to_string(model.dim()));
+    return e;
+  }
+  throw std::invalid_argument("model has no VLAD section (descriptor kind is not vlad)");
+}
+
+std::vector<std::uint8_t> VladEncoder::to_section() const {
+  std::vector<std::uint8_t> out;
+  out.reserve(kVladHeaderBytes + 4 * static_cast<std::size_t>(dim()));
+  put_u32(out, static_cast<std::uint32_t>(num_clusters()));
+  put_u32(out, static_cast<std::uint32_t>(local_dim()));
+  put_u32(out, (options_.intra_norm ? kOptIntra : 0) | (options_.power_norm ? kOptPower : 0) |
+                   (options_.l2_norm ? kOptL2 : 0));
+  put_u32(out, static_cast<std::uint32_t>(local_));
+  put_u32(out, static_cast<std::uint32_t>(max_features_));
+  put_u32(out, 0);
+  for (Eigen::Index i = 0; i < codebook_.size(); ++i) {
+    std::uint32_t u;
+    std::memcpy(&u, codebook_.data() + i, 4);
+    put_u32(out, u);
+  }
+  return out;
+}
+
+Eigen::VectorXf VladEncoder::encode(const Eigen::Ref<const RowMatrixXf>& X) const {
+  if (X.rows() > 0 && X.cols() != local_dim())
+    throw std::invalid_argument("local descriptors must have shape (n, " + std::to_string(local_dim()) +
+                                "), got (" + std::to_string(X.rows()) + ", " +
+                                std::to_string(X.cols()) + ")");
+  Eigen::VectorXf out(dim());
+  encode(X.data(), static_cast<std::size_t>(X.rows()), out.data());
+  return out;
+}
+
+void VladEncoder::encode(const float* X, std::size_t n, float* out) const {
+  aggregate(X, n, codebook_.data(), ct_.data(), half_norms_.data(), num_clusters(), local_dim(),
+            options_, out);
+}
+
+}  // namespace sasse

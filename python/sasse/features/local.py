@@ -1,0 +1,155 @@
+"""Local features through OpenCV: SIFT (default), RootSIFT and ORB.
+
+Every kind returns float32 descriptors ``(n, D)``:
+
+* ``sift``: OpenCV SIFT, D = 128 (values as OpenCV gives them, L2 norm about 512).
+* ``rootsift``: SIFT, L1-normalized then square-rooted elementwise (Arandjelovic &
+  Zisserman 2012), D = 128; Euclidean distance on RootSIFT is the Hellinger kernel.
+* ``orb``: OpenCV ORB, its 32 bytes unpacked to **256 bits as floats in {0, 1}**.  The
+  squared Euclidean distance of two bit vectors is their Hamming distance, so k-means
+  and nearest-codeword assignment on the unpacked bits respect ORB's metric, while
+  codewords (bit frequencies in [0, 1]) and residuals are ordinary real vectors that
+  VLAD and Fisher vectors can aggregate.
+
+Images are paths or numpy arrays: 2-D grayscale, or H x W x 3 (BGR, as ``cv2.imread``
+gives) / H x W x 4 (BGRA) colour, converted to grayscale with ``cv2.cvtColor``.  uint8
+is used as is, uint16 is scaled by 1/257, float images are taken as [0, 1].  An image
+with no keypoints gives ``(0, D)``.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["LOCAL_KINDS", "LOCAL_DIMS", "LocalFeatures", "ImageReadError", "read_image", "to_gray"]
+
+LOCAL_KINDS = ("sift", "rootsift", "orb")
+LOCAL_DIMS = {"sift": 128, "rootsift": 128, "orb": 256}
+#: Codes of the kinds in the model file (VLAD / FISH section field ``local``).
+LOCAL_CODES = {"sift": 0, "rootsift": 1, "orb": 2}
+
+
+class ImageReadError(ValueError):
+    """An image that cannot be read or decoded; ``.path`` names it."""
+
+    def __init__(self, path, reason):
+        super().__init__(f"{path}: cannot read image: {reason}")
+        self.path = str(path)
+        self.reason = reason
+
+
+def read_image(path) -> np.ndarray:
+    """Decode an image file to a grayscale uint8 array; raises :class:`ImageReadError`."""
+    import cv2
+
+    path = os.fspath(path)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as e:
+        raise ImageReadError(path, e.strerror or str(e)) from None
+    if data.size == 0:
+        raise ImageReadError(path, "empty file")
+    img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ImageReadError(path, "not a decodable image (corrupt or unsupported format)")
+    return img
+
+
+def to_gray(image) -> np.ndarray:
+    """Grayscale uint8 view of an array image (see the module docstring for the rules)."""
+    import cv2
+
+    a = np.asarray(image)
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] not in (3, 4)):
+        raise ValueError(f"image must have shape (H, W), (H, W, 3) or (H, W, 4), got {a.shape}")
+    if a.dtype == np.uint8:
+        pass
+    elif a.dtype == np.uint16:
+        a = (a.astype(np.float32) / 257.0 + 0.5).astype(np.uint8)
+    elif a.dtype.kind == "f":
+        if not np.isfinite(a).all():
+            raise ValueError("image must be finite")
+        a = (np.clip(a, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    else:
+        raise ValueError(f"image dtype must be uint8, uint16 or float, got {a.dtype}")
+    if a.ndim == 3:
+        a = cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_BGR2GRAY if a.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    return np.ascontiguousarray(a)
+
+
+def load_gray(image) -> np.ndarray:
+    """A path (str / PathLike) is read from disk, an array converted."""
+    if isinstance(image, (str, bytes, Path, os.PathLike)):
+        return read_image(image)
+    return to_gray(image)
+
+
+class LocalFeatures:
+    """Detector + descriptor of one kind, capped at ``max_features`` per image.
+
+    Parameters
+    ----------
+    kind : {"sift", "rootsift", "orb"}, default "sift"
+    max_features : int, default 1000
+        Cap on keypoints per image (the strongest are kept: SIFT's ``nfeatures``,
+        ORB's ``nfeatures``).  0 means no cap for SIFT; ORB needs a positive cap.
+    """
+
+    def __init__(self, kind: str = "sift", max_features: int = 1000):
+        if kind not in LOCAL_KINDS:
+            raise ValueError(f"kind must be one of {LOCAL_KINDS}, got {kind!r}")
+        if isinstance(max_features, bool) or not isinstance(max_features, (int, np.integer)) or max_features < 0:
+            raise ValueError(f"max_features must be an integer >= 0, got {max_features!r}")
+        if kind == "orb" and max_features == 0:
+            raise ValueError("max_features must be > 0 for orb, got 0")
+        self.kind = kind
+        self.max_features = int(max_features)
+        self._detector = None
+
+    @property
+    def dim(self) -> int:
+        return LOCAL_DIMS[self.kind]
+
+    def params(self) -> dict:
+        return {"kind": self.kind, "max_features": self.max_features}
+
+    def __repr__(self):
+        return f"LocalFeatures(kind={self.kind!r}, max_features={self.max_features})"
+
+    def __getstate__(self):             # OpenCV detectors do not pickle; rebuilt lazily
+        return {"kind": self.kind, "max_features": self.max_features}
+
+    def __setstate__(self, state):
+        self.__init__(**state)
+
+    def _get_detector(self):
+        if self._detector is None:
+            import cv2
+
+            if self.kind == "orb":
+                self._detector = cv2.ORB_create(nfeatures=self.max_features)
+            else:
+                self._detector = cv2.SIFT_create(nfeatures=self.max_features)
+        return self._detector
+
+    def compute(self, image) -> np.ndarray:
+        """Descriptors ``(n, D)`` float32 of an image (path or array); ``(0, D)`` if none."""
+        gray = load_gray(image)
+        _, desc = self._get_detector().detectAndCompute(gray, None)
+        D = self.dim
+        if desc is None or len(desc) == 0:
+            return np.zeros((0, D), np.float32)
+        if self.kind == "orb":
+            return np.unpackbits(desc, axis=1).astype(np.float32)
+        desc = desc.astype(np.float32)
+        if self.max_features and len(desc) > self.max_features:
+            # SIFT may return a few more than nfeatures (ties in response)
+            desc = desc[:self.max_features]
+        if self.kind == "rootsift":
+            desc /= np.maximum(desc.sum(axis=1, keepdims=True), np.float32(1e-12))
+            np.sqrt(desc, out=desc)
+        return np.ascontiguousarray(desc)
