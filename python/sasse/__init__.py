@@ -6,6 +6,7 @@
 """
 from sasse._core import FormatError, __version__
 from sasse.estimator import SASSE
+from sasse.localizer import Localizer
 from sasse.model_io import load
 from sasse.pose import (as_poses, matrix_to_pose, pose_to_matrix, poses_from_matrices,
                         rotation_error_deg, translation_error)
@@ -14,6 +15,7 @@ __all__ = [
     "__version__",
     "SASSE",
     "FormatError",
+    "Localizer",
     "load",
     "as_poses",
     "matrix_to_pose",

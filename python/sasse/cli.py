@@ -56,6 +56,26 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _cmd_localize(args) -> int:
+    from sasse.localizer import Localizer
+
+    loc = Localizer.load(args.model)
+    if args.descriptors is not None:
+        if args.images:
+            raise ValueError("give images or --descriptors, not both")
+        poses = loc.localize_descriptors(args.descriptors)
+        names = [f"{args.descriptors}[{i}]" for i in range(len(poses))]
+    else:
+        if not args.images:
+            raise ValueError("no images given")
+        poses = loc.localize_batch(args.images, n_jobs=args.jobs, progress=False)
+        names = args.images
+    print("# image qw qx qy qz tx ty tz")
+    for name, p in zip(names, poses):
+        print(name, " ".join(f"{v:.6f}" for v in p))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="sasse", description=__doc__)
     parser.add_argument("--version", action="version", version=f"sasse {__version__}")
@@ -73,6 +93,13 @@ def main(argv=None) -> int:
     info = sub.add_parser("info", help="dimensions, storage breakdown and metadata of a model file")
     info.add_argument("model")
     info.set_defaults(func=_cmd_info)
+    loc = sub.add_parser("localize", help="poses of images (or of user descriptors) with a model file")
+    loc.add_argument("model")
+    loc.add_argument("images", nargs="*", help="image files")
+    loc.add_argument("--descriptors", metavar="X.npy",
+                     help="(n, d) float array of descriptors computed elsewhere, instead of images")
+    loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
+    loc.set_defaults(func=_cmd_localize)
     args = parser.parse_args(argv)
     if args.cmake_dir or args.cmake_prefix_path:
         from sasse import cmake
@@ -80,7 +107,7 @@ def main(argv=None) -> int:
         print(cmake.cmake_dir() if args.cmake_dir else cmake.cmake_prefix_path())
         return 0
     if args.command is None:
-        parser.error("a command is required (demo, info)")
+        parser.error("a command is required (demo, info, localize)")
     try:
         return args.func(args)
     except ValueError as e:       # bad input: a clear message and a non-zero exit, no traceback

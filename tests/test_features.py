@@ -1,0 +1,362 @@
+"""Local features, VLAD (numpy / C++), Fisher vectors, batch extraction and its cache.
+
+Images are drawn with OpenCV (no network, no bundled photos).  References are written
+here from the formulas, independently of sasse.features.
+"""
+import logging
+import os
+import pickle
+
+import cv2
+import numpy as np
+import pytest
+from sklearn.mixture import GaussianMixture
+
+from sasse import _core
+from sasse.features import (FisherVector, ImageDescriptor, ImageReadError, LocalFeatures, VLAD, extract,
+                            load_descriptors, vlad_numpy)
+
+
+# ------------------------------------------------------------------ images
+def make_canvas(seed=0, h=360, w=480):
+    """A textured grayscale scene: random filled shapes and lines, many corners."""
+    rng = np.random.default_rng(seed)
+    img = np.full((h, w), 128, np.uint8)
+    for _ in range(260):
+        c = int(rng.integers(0, 256))
+        x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+        s = int(rng.integers(4, 30))
+        kind = rng.integers(0, 3)
+        if kind == 0:
+            cv2.rectangle(img, (x, y), (x + s, y + int(rng.integers(4, 30))), c, -1)
+        elif kind == 1:
+            cv2.circle(img, (x, y), s // 2 + 2, c, -1)
+        else:
+            cv2.line(img, (x, y), (x + int(rng.integers(-40, 40)), y + int(rng.integers(-40, 40))), c, 2)
+    return img
+
+
+def crop(canvas, x, y, h=120, w=160):
+    return np.ascontiguousarray(canvas[y:y + h, x:x + w])
+
+
+@pytest.fixture(scope="module")
+def canvas():
+    return make_canvas(0)
+
+
+@pytest.fixture(scope="module")
+def image_files(tmp_path_factory, canvas):
+    d = tmp_path_factory.mktemp("imgs")
+    paths = []
+    for i in range(12):
+        p = d / f"im{i:02d}.png"
+        cv2.imwrite(str(p), crop(canvas, 20 * i, 10 * i))
+        paths.append(str(p))
+    return paths
+
+
+# ------------------------------------------------------------- references
+def vlad_reference(X, C, intra=True, power=True, l2=True):
+    """VLAD from the formula, one descriptor and one codeword at a time."""
+    K, D = C.shape
+    V = np.zeros((K, D))
+    for x in np.asarray(X, np.float64):
+        dists = [np.sum((x - c) ** 2) for c in C.astype(np.float64)]
+        k = int(np.argmin(dists))
+        V[k] += x - C[k]
+    if intra:
+        for k in range(K):
+            n = np.sqrt(np.sum(V[k] ** 2))
+            if n > 0:
+                V[k] /= n
+    v = V.reshape(-1)
+    if power:
+        v = np.array([np.sign(t) * np.sqrt(abs(t)) for t in v])
+    if l2 and np.linalg.norm(v) > 0:
+        v = v / np.sqrt(np.sum(v ** 2))
+    return v
+
+
+OPTIONS = [(i, p, l) for i in (False, True) for p in (False, True) for l in (False, True)]
+
+
+@pytest.fixture(scope="module")
+def sift_like():
+    rng = np.random.default_rng(3)
+    C = (rng.random((8, 128)) * 60).astype(np.float32)
+    X = (C[rng.integers(0, 8, 400)] + rng.normal(0, 15, (400, 128))).clip(0, 255).astype(np.float32)
+    return X, C
+
+
+# ------------------------------------------------------------------- VLAD
+@pytest.mark.parametrize("opts", OPTIONS)
+def test_vlad_numpy_matches_the_formula(sift_like, opts):
+    X, C = sift_like
+    ref = vlad_reference(X[:120], C, *opts)
+    got = vlad_numpy(X[:120], C, *opts)
+    scale = max(1.0, np.abs(ref).max())
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6 * scale)
+
+
+@pytest.mark.parametrize("opts", OPTIONS)
+def test_vlad_cpp_agrees_with_numpy(sift_like, opts):
+    X, C = sift_like
+    a = _core.vlad_aggregate(X, C, *opts)
+    b = vlad_numpy(X, C, *opts)
+    if opts[0] or opts[2]:
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
+    else:   # unnormalized sums of 400 residuals: relative agreement
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * np.abs(b).max())
+
+
+@pytest.mark.parametrize("n,D,K", [(1, 128, 8), (7, 256, 3), (1000, 128, 8), (300, 5, 1), (600, 256, 16)])
+def test_vlad_cpp_agrees_with_numpy_on_shapes(n, D, K):
+    rng = np.random.default_rng(n + D + K)
+    X = rng.random((n, D)).astype(np.float32)
+    C = rng.random((K, D)).astype(np.float32)
+    enc = _core.VladEncoder(C)
+    np.testing.assert_allclose(enc.encode(X), vlad_numpy(X, C), rtol=0, atol=1e-5)
+    assert enc.dim == K * D
+
+
+def test_vlad_normalizations(sift_like):
+    X, C = sift_like
+    assert np.linalg.norm(_core.vlad_aggregate(X, C)) == pytest.approx(1.0, abs=1e-6)
+    intra = _core.vlad_aggregate(X, C, True, False, False).reshape(8, 128)
+    np.testing.assert_allclose(np.linalg.norm(intra, axis=1), 1.0, atol=1e-6)
+    # power normalization is invertible: sign(v) v^2 recovers the un-powered vector
+    raw = _core.vlad_aggregate(X, C, True, False, False)
+    pw = _core.vlad_aggregate(X, C, True, True, False)
+    np.testing.assert_allclose(np.sign(pw) * pw ** 2, raw, atol=1e-6)
+    assert not np.allclose(pw, raw, atol=1e-3)
+
+
+def test_vlad_no_keypoints_is_the_zero_vector(sift_like):
+    _, C = sift_like
+    empty = np.zeros((0, 128), np.float32)
+    for opts in OPTIONS:
+        assert not _core.vlad_aggregate(empty, C, *opts).any()
+        assert not vlad_numpy(empty, C, *opts).any()
+
+
+def test_vlad_ties_go_to_the_lowest_codeword():
+    C = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]], np.float32)
+    X = np.array([[2.0, 0.0]], np.float32)
+    for v in (_core.vlad_aggregate(X, C, False, False, False), vlad_numpy(X, C, False, False, False),
+              vlad_reference(X, C, False, False, False)):
+        np.testing.assert_allclose(v, [1, 0, 0, 0, 0, 0])
+
+
+def test_vlad_errors_state_expected_and_found(sift_like):
+    X, C = sift_like
+    with pytest.raises(ValueError, match=r"must have shape \(n, 128\), got \(400, 64\)"):
+        _core.vlad_aggregate(np.ascontiguousarray(X[:, :64]), C)
+    with pytest.raises(ValueError, match=r"must have shape \(n, 128\), got \(400, 64\)"):
+        VLAD().set_codebook(C).encode(X[:, :64])
+    with pytest.raises(ValueError, match="backend must be one of"):
+        VLAD(backend="gpu").set_codebook(C).encode(X)
+    with pytest.raises(ValueError, match="intra_norm must be a bool"):
+        VLAD(intra_norm="yes").fit(X)
+
+
+def test_vlad_estimator_fit_is_seeded_and_backends_agree(sift_like):
+    X, _ = sift_like
+    locs = [X[:150], X[150:300], X[300:]]
+    a = VLAD(n_clusters=8, random_state=1).fit(locs)
+    b = VLAD(n_clusters=8, random_state=1).fit(locs)
+    np.testing.assert_array_equal(a.codebook_, b.codebook_)
+    assert a.codebook_.dtype == np.float32 and a.dim == 1024
+    Va = a.transform(locs)
+    Vn = VLAD(backend="numpy").set_codebook(a.codebook_).transform(locs)
+    np.testing.assert_allclose(Va, Vn, atol=1e-5)
+    assert pickle.loads(pickle.dumps(a)).encode(X[:10]).shape == (1024,)
+
+
+def test_vlad_section_round_trip_and_validation(sift_like):
+    X, C = sift_like
+    v = VLAD(power_norm=False).set_codebook(C)
+    body = v.to_section(2, 500)
+    assert len(body) == 24 + 4 * 8 * 128
+    w, local, maxf = VLAD.from_section(body)
+    assert (local, maxf, w.power_norm, w.intra_norm, w.l2_norm) == (2, 500, False, True, True)
+    np.testing.assert_array_equal(w.codebook_, C)
+    assert _core.VladEncoder.from_section(body).to_section() == body
+    with pytest.raises(ValueError, match=r"length must be 24 \+ 4 K D = 4120 bytes, found 4116"):
+        VLAD.from_section(body[:-4])
+    with pytest.raises(ValueError, match="unknown option bits"):
+        VLAD.from_section(body[:8] + b"\x09\0\0\0" + body[12:])
+
+
+# ----------------------------------------------------------------- Fisher
+def fisher_reference(X, w, mu, var, power=True, l2=True):
+    """Fisher vector from the formula, posteriors from scikit-learn (independent)."""
+    K, D = mu.shape
+    gmm = GaussianMixture(K, covariance_type="diag")
+    gmm.weights_, gmm.means_, gmm.covariances_ = w.astype(float), mu.astype(float), var.astype(float)
+    gmm.precisions_cholesky_ = 1.0 / np.sqrt(var.astype(float))
+    g = gmm.predict_proba(X.astype(float))
+    n = len(X)
+    sd = np.sqrt(var.astype(float))
+    Gm, Gs = np.zeros((K, D)), np.zeros((K, D))
+    for k in range(K):
+        z = (X - mu[k]) / sd[k]
+        Gm[k] = (g[:, k:k + 1] * z).sum(0) / (n * np.sqrt(w[k]))
+        Gs[k] = (g[:, k:k + 1] * (z ** 2 - 1)).sum(0) / (n * np.sqrt(2 * w[k]))
+    v = np.concatenate([Gm.ravel(), Gs.ravel()])
+    if power:
+        v = np.sign(v) * np.sqrt(np.abs(v))
+    if l2:
+        v /= np.linalg.norm(v)
+    return v
+
+
+@pytest.mark.parametrize("power,l2", [(True, True), (False, False), (True, False)])
+def test_fisher_vector_matches_the_formula(sift_like, power, l2):
+    X, _ = sift_like
+    fv = FisherVector(n_components=4, power_norm=power, l2_norm=l2, random_state=0).fit(X[:300] / 50)
+    q = X[300:] / 50
+    v = fv.encode(q)
+    assert v.shape == (2 * 4 * 128,) and fv.dim == 1024
+    ref = fisher_reference(q, fv.weights_, fv.means_, fv.variances_, power, l2)
+    np.testing.assert_allclose(v, ref, rtol=1e-4, atol=1e-5 * max(1, np.abs(ref).max()))
+    if l2:
+        assert np.linalg.norm(v) == pytest.approx(1.0, abs=1e-5)
+    assert not fv.encode(np.zeros((0, 128))).any()
+
+
+def test_fisher_section_round_trip(sift_like):
+    X, _ = sift_like
+    fv = FisherVector(n_components=3, random_state=0).fit(X / 50)
+    body = fv.to_section(1, 300)
+    assert len(body) == 24 + 4 * 3 * (1 + 2 * 128)
+    g, local, maxf = FisherVector.from_section(body)
+    assert (local, maxf) == (1, 300)
+    np.testing.assert_array_equal(g.encode(X[:50] / 50), fv.encode(X[:50] / 50))
+    with pytest.raises(ValueError, match="FISH section length must be"):
+        FisherVector.from_section(body + b"\0\0\0\0")
+
+
+# ---------------------------------------------------------- local features
+def test_sift_rootsift_orb_shapes_and_cap(canvas):
+    img = crop(canvas, 0, 0, 240, 320)
+    s = LocalFeatures("sift", max_features=200).compute(img)
+    assert s.dtype == np.float32 and s.shape[1] == 128 and 50 < len(s) <= 200
+    r = LocalFeatures("rootsift", max_features=200).compute(img)
+    assert r.shape == s.shape
+    np.testing.assert_allclose(np.linalg.norm(r, axis=1), 1.0, atol=1e-5)   # sqrt of L1-normalized
+    np.testing.assert_allclose(r, np.sqrt(s / s.sum(1, keepdims=True)), atol=1e-6)
+    o = LocalFeatures("orb", max_features=150).compute(img)
+    assert o.shape[1] == 256 and 20 < len(o) <= 150 and set(np.unique(o)) <= {0.0, 1.0}
+    _, raw = cv2.ORB_create(nfeatures=150).detectAndCompute(img, None)
+    np.testing.assert_array_equal(np.packbits(o.astype(np.uint8), axis=1), raw)
+
+
+def test_color_and_gray_inputs_agree(canvas):
+    gray = crop(canvas, 40, 40)
+    f = LocalFeatures("sift", 300)
+    ref = f.compute(gray)
+    np.testing.assert_array_equal(f.compute(np.dstack([gray] * 3)), ref)
+    np.testing.assert_array_equal(f.compute(np.dstack([gray] * 3 + [np.full_like(gray, 255)])), ref)
+    np.testing.assert_array_equal(f.compute(gray[:, :, None]), ref)
+    np.testing.assert_array_equal(f.compute(gray.astype(np.float64) / 255.0), ref)
+    with pytest.raises(ValueError, match=r"image must have shape \(H, W\), \(H, W, 3\) or \(H, W, 4\), got \(4, 4, 2\)"):
+        f.compute(np.zeros((4, 4, 2), np.uint8))
+    with pytest.raises(ValueError, match="kind must be one of"):
+        LocalFeatures("surf")
+
+
+def test_image_without_keypoints_gives_zeros(sift_like):
+    flat = np.full((120, 160), 77, np.uint8)
+    for kind, D in (("sift", 128), ("orb", 256)):
+        assert LocalFeatures(kind).compute(flat).shape == (0, D)
+    _, C = sift_like
+    desc = ImageDescriptor(LocalFeatures("sift"), VLAD().set_codebook(C))
+    v = desc.compute(flat)
+    assert v.shape == (1024,) and not v.any()
+
+
+def test_corrupt_missing_and_empty_files_name_the_file(tmp_path, image_files):
+    bad = tmp_path / "corrupt.png"
+    bad.write_bytes(b"\x89PNG\r\n\x1a\n" + os.urandom(64))
+    empty = tmp_path / "empty.jpg"
+    empty.write_bytes(b"")
+    f = LocalFeatures("orb", 100)
+    for p, why in ((bad, "corrupt"), (empty, "empty file"), (tmp_path / "missing.png", "No such file")):
+        with pytest.raises(ImageReadError, match=why) as e:
+            f.compute(p)
+        assert str(p) in str(e.value) and e.value.path == str(p)
+    with pytest.raises(ImageReadError, match="corrupt.png"):
+        extract([image_files[0], str(bad)], f, progress=False)
+
+
+def test_on_error_skip_reports(tmp_path, image_files, caplog):
+    bad = tmp_path / "corrupt.png"
+    bad.write_bytes(b"garbage")
+    f = LocalFeatures("orb", 100)
+    with caplog.at_level(logging.WARNING, logger="sasse.features"):
+        res = extract([image_files[0], str(bad), image_files[1]], f, progress=False, on_error="skip")
+    assert list(res.indices) == [0, 2] and len(res.descriptors) == 2
+    assert res.skipped[0][:2] == (1, str(bad)) and "decodable" in res.skipped[0][2]
+    assert "corrupt.png" in caplog.text
+    with pytest.raises(ValueError, match="on_error must be one of"):
+        extract([], f, on_error="ignore")
+
+
+# ------------------------------------------------------ batch and the cache
+def test_cache_hits_misses_and_invalidation(tmp_path, image_files):
+    cache = tmp_path / "cache"
+    files = image_files[:4]
+    f = LocalFeatures("orb", 120)
+    first = extract(files, f, cache_dir=cache, progress=False)
+    assert (first.cache_hits, first.cache_misses) == (0, 4) and len(list(cache.glob("*.npz"))) == 4
+    again = extract(files, f, cache_dir=cache, progress=False)
+    assert (again.cache_hits, again.cache_misses) == (4, 0)
+    for a, b in zip(first.descriptors, again.descriptors):
+        np.testing.assert_array_equal(a, b)
+    # a changed parameter misses every image
+    other = extract(files, LocalFeatures("orb", 60), cache_dir=cache, progress=False)
+    assert (other.cache_hits, other.cache_misses) == (0, 4)
+    assert all(len(d) <= 60 for d in other.descriptors)
+    # a touched file (new mtime) misses only that file
+    st = os.stat(files[2])
+    os.utime(files[2], ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    touched = extract(files, f, cache_dir=cache, progress=False)
+    assert (touched.cache_hits, touched.cache_misses) == (3, 1)
+    # a damaged cache entry is a miss, not an error
+    for p in cache.glob("*.npz"):
+        p.write_bytes(b"junk")
+    assert extract(files, f, cache_dir=cache, progress=False).cache_misses == 4
+
+
+def test_global_descriptor_cache_key_includes_the_codebook(tmp_path, image_files, sift_like):
+    _, C = sift_like
+    cache = tmp_path / "c"
+    d1 = ImageDescriptor(LocalFeatures("sift", 100), VLAD().set_codebook(C))
+    d2 = ImageDescriptor(LocalFeatures("sift", 100), VLAD().set_codebook(C + 1))
+    assert extract(image_files[:2], d1, cache_dir=cache, progress=False).cache_misses == 2
+    assert extract(image_files[:2], d2, cache_dir=cache, progress=False).cache_misses == 2
+    assert extract(image_files[:2], d1, cache_dir=cache, progress=False).cache_hits == 2
+
+
+def test_process_parallel_equals_serial(image_files, capsys):
+    f = LocalFeatures("sift", 150)
+    serial = extract(image_files, f, progress=False)
+    par = extract(image_files, f, n_jobs=2, chunk_size=3, progress=True)
+    assert "12/12" in capsys.readouterr().err
+    assert len(par.descriptors) == len(serial.descriptors) == 12
+    for a, b in zip(serial.descriptors, par.descriptors):
+        np.testing.assert_array_equal(a, b)
+    capsys.readouterr()
+    extract(image_files[:2], f, progress=False)
+    assert capsys.readouterr().err == ""
+
+
+def test_user_descriptors_load(tmp_path):
+    X = np.random.default_rng(0).random((5, 16))
+    np.save(tmp_path / "X.npy", X)
+    np.testing.assert_array_equal(load_descriptors(tmp_path / "X.npy", 16), X.astype(np.float32))
+    with pytest.raises(ValueError, match=r"must have shape \(n, 32\), got \(5, 16\)"):
+        load_descriptors(X, 32)
+    with pytest.raises(ValueError, match="cannot read descriptors"):
+        load_descriptors(tmp_path / "nope.npy")
