@@ -45,8 +45,8 @@ target_link_libraries(sasse PUBLIC Eigen3::Eigen)
 sasse_target_flags(sasse)
 
 if(SASSE_AVX2_FLAGS)
-  target_sources(sasse PRIVATE src/kernels_avx2.cpp)
-  set_source_files_properties(src/kernels_avx2.cpp PROPERTIES COMPILE_OPTIONS "${SASSE_AVX2_FLAGS}")
+  target_sources(sasse PRIVATE src/kernels_avx2.cpp src/vlad_avx2.cpp)
+  set_source_files_properties(src/kernels_avx2.cpp src/vlad_avx2.cpp PROPERTIES COMPILE_OPTIONS "${SASSE_AVX2_FLAGS}")
   target_compile_definitions(sasse PRIVATE SASSE_HAVE_AVX2_KERNELS=1)
 endif()
 

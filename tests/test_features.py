@@ -120,6 +120,18 @@ def test_vlad_cpp_agrees_with_numpy_on_shapes(n, D, K):
     assert enc.dim == K * D
 
 
+@pytest.mark.parametrize("kernel", _core._vlad_kernels())
+@pytest.mark.parametrize("K,D", [(8, 128), (3, 16), (11, 256), (1, 8)])
+def test_vlad_kernels_agree_with_the_reference(kernel, K, D):
+    rng = np.random.default_rng(K * D)
+    C = rng.random((K, D)).astype(np.float32)
+    X = rng.random((257, D)).astype(np.float32)
+    want = vlad_numpy(X, C, False, False, False).reshape(K, D)
+    got = _core._vlad_accumulate(kernel, X, C)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(got, _core._vlad_accumulate("scalar", X, C), rtol=1e-5, atol=1e-4)
+
+
 def test_vlad_normalizations(sift_like):
     X, C = sift_like
     assert np.linalg.norm(_core.vlad_aggregate(X, C)) == pytest.approx(1.0, abs=1e-6)

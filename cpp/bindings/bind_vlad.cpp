@@ -6,6 +6,7 @@
 
 #include "bindings.hpp"
 #include "sasse/vlad.hpp"
+#include "../src/vlad_kernels.hpp"
 
 namespace {
 
@@ -46,6 +47,35 @@ void bind_vlad(py::module_& m) {
         py::arg("X"), py::arg("codebook"), py::arg("intra_norm") = true, py::arg("power_norm") = true,
         py::arg("l2_norm") = true,
         "VLAD (K*D,) of local descriptors X (n, D) against codebook (K, D), float32 C-contiguous.");
+
+  // Kernel access for tests: the AVX2 kernel against the scalar reference.
+  m.def("_vlad_kernels", []() {
+    py::list names;
+    names.append("scalar");
+    if (sasse::detail::vlad_accumulate_avx2()) names.append("avx2");
+    return names;
+  });
+  m.def("_vlad_accumulate",
+        [](const std::string& kernel, const Eigen::Ref<const RowMatrixXf>& X,
+           const Eigen::Ref<const RowMatrixXf>& C) {
+          sasse::detail::VladAccumulateFn f = sasse::detail::vlad_accumulate_scalar;
+          if (kernel == "avx2") {
+            f = sasse::detail::vlad_accumulate_avx2();
+            if (!f) throw py::value_error("the avx2 VLAD kernel is not available here");
+            if (C.cols() % 8) throw py::value_error("the avx2 VLAD kernel needs D % 8 == 0, got D = " +
+                                                    std::to_string(C.cols()));
+          } else if (kernel != "scalar") {
+            throw py::value_error("kernel must be 'scalar' or 'avx2', got '" + kernel + "'");
+          }
+          check_local(X, static_cast<int>(C.cols()));
+          const Eigen::VectorXf hn = -0.5f * C.rowwise().squaredNorm();
+          RowMatrixXf out = RowMatrixXf::Zero(C.rows(), C.cols());
+          f(X.data(), static_cast<std::size_t>(X.rows()), C.data(), hn.data(), static_cast<int>(C.rows()),
+            static_cast<int>(C.cols()), out.data());
+          return out;
+        },
+        py::arg("kernel"), py::arg("X"), py::arg("codebook"),
+        "Unnormalized residual sums (K, D) through one kernel, for tests.");
 
   py::class_<sasse::VladEncoder>(m, "VladEncoder", "A VLAD codebook with its options (thread-safe).")
       .def(py::init([](RowMatrixXf C, bool intra, bool power, bool l2, int local, int max_features) {

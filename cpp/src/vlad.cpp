@@ -9,13 +9,13 @@
 #include <utility>
 
 #include "kernels.hpp"
+#include "vlad_kernels.hpp"
 
 namespace sasse {
 namespace {
 
 constexpr std::size_t kVladHeaderBytes = 24;
 constexpr std::uint32_t kOptIntra = 1, kOptPower = 2, kOptL2 = 4;
-constexpr std::size_t kChunk = 256;  // rows scored per kernel call
 
 std::uint32_t read_u32(const std::uint8_t* p) {
   return std::uint32_t{p[0]} | std::uint32_t{p[1]} << 8 | std::uint32_t{p[2]} << 16 |
@@ -25,32 +25,12 @@ void put_u32(std::vector<std::uint8_t>& out, std::uint32_t v) {
   for (int i = 0; i < 4; ++i) out.push_back(static_cast<std::uint8_t>(v >> (8 * i)));
 }
 
-// Assign rows to codewords and accumulate residuals.  Scores x.c_k - ||c_k||^2 / 2
-// (argmax = nearest codeword) come from the shared GEMM kernel with Ct = C^T (D x K).
-void aggregate(const float* X, std::size_t n, const float* C, const float* Ct,
-               const float* half_norms, int K, int D, const VladOptions& opt, float* out) {
+// Residual aggregation through the kernel, then the normalization steps.
+void aggregate(const float* X, std::size_t n, const float* C, const float* half_norms, int K, int D,
+               const VladOptions& opt, float* out, detail::VladAccumulateFn accumulate) {
   const std::size_t KD = static_cast<std::size_t>(K) * D;
   std::fill(out, out + KD, 0.0f);
-  if (n > 0) {
-    const auto& kern = detail::best_kernels();
-    std::vector<float> scores(std::min(n, kChunk) * static_cast<std::size_t>(K));
-    for (std::size_t s = 0; s < n; s += kChunk) {
-      const int nq = static_cast<int>(std::min(kChunk, n - s));
-      const float* Xs = X + s * D;
-      kern.gemm(Ct, K, D, K, Xs, D, nq, half_norms, scores.data(), K);
-      for (int q = 0; q < nq; ++q) {
-        const float* sc = scores.data() + static_cast<std::size_t>(q) * K;
-        int best = 0;
-        for (int k = 1; k < K; ++k)
-          if (sc[k] > sc[best]) best = k;
-        const float* x = Xs + static_cast<std::size_t>(q) * D;
-        const float* c = C + static_cast<std::size_t>(best) * D;
-        float* v = out + static_cast<std::size_t>(best) * D;
-        // Residuals are summed directly (not sum(x) - n c), which would cancel.
-        for (int j = 0; j < D; ++j) v[j] += x[j] - c[j];
-      }
-    }
-  }
+  if (n > 0) accumulate(X, n, C, half_norms, K, D, out);
   if (opt.intra_norm) {
     for (int k = 0; k < K; ++k) {
       float* v = out + static_cast<std::size_t>(k) * D;
@@ -74,9 +54,8 @@ void aggregate(const float* X, std::size_t n, const float* C, const float* Ct,
   }
 }
 
-void codebook_extras(const RowMatrixXf& C, RowMatrixXf& Ct, Eigen::VectorXf& half_norms) {
-  Ct = C.transpose();
-  half_norms = -0.5f * C.rowwise().squaredNorm();
+Eigen::VectorXf half_norms_of(const Eigen::Ref<const RowMatrixXf>& C) {
+  return -0.5f * C.rowwise().squaredNorm();
 }
 
 }  // namespace
@@ -86,11 +65,8 @@ void vlad_aggregate(const float* X, std::size_t n, const float* C, int K, int D,
   if (K < 1 || D < 1)
     throw std::invalid_argument("codebook must be K x D with K, D >= 1, got " + std::to_string(K) +
                                 " x " + std::to_string(D));
-  Eigen::Map<const RowMatrixXf> Cm(C, K, D);
-  RowMatrixXf Ct;
-  Eigen::VectorXf hn;
-  codebook_extras(Cm, Ct, hn);
-  aggregate(X, n, C, Ct.data(), hn.data(), K, D, opt, out);
+  const Eigen::VectorXf hn = half_norms_of(Eigen::Map<const RowMatrixXf>(C, K, D));
+  aggregate(X, n, C, hn.data(), K, D, opt, out, detail::vlad_accumulate_best(D));
 }
 
 VladEncoder::VladEncoder(RowMatrixXf codebook, VladOptions options, LocalFeatureKind local,
@@ -106,7 +82,8 @@ VladEncoder::VladEncoder(RowMatrixXf codebook, VladOptions options, LocalFeature
                                 std::to_string(static_cast<std::uint32_t>(local)));
   if (max_features < 0)
     throw std::invalid_argument("max_features must be >= 0, got " + std::to_string(max_features));
-  codebook_extras(codebook_, ct_, half_norms_);
+  half_norms_ = half_norms_of(codebook_);
+  accumulate_ = detail::vlad_accumulate_best(local_dim());
 }
 
 VladEncoder VladEncoder::from_section(const std::uint8_t* body, std::size_t size) {
@@ -180,8 +157,52 @@ Eigen::VectorXf VladEncoder::encode(const Eigen::Ref<const RowMatrixXf>& X) cons
 }
 
 void VladEncoder::encode(const float* X, std::size_t n, float* out) const {
-  aggregate(X, n, codebook_.data(), ct_.data(), half_norms_.data(), num_clusters(), local_dim(),
-            options_, out);
+  aggregate(X, n, codebook_.data(), half_norms_.data(), num_clusters(), local_dim(), options_, out,
+            accumulate_);
 }
 
+namespace detail {
+
+void vlad_accumulate_scalar(const float* X, std::size_t n, const float* C, const float* hn, int K, int D,
+                            float* out) {
+  for (std::size_t i = 0; i < n; ++i) {
+    const float* x = X + i * D;
+    int best = 0;
+    float best_s = 0.0f;
+    for (int k = 0; k < K; ++k) {
+      const float* c = C + static_cast<std::size_t>(k) * D;
+      float s = 0.0f;
+      for (int j = 0; j < D; ++j) s += x[j] * c[j];
+      s += hn[k];
+      if (k == 0 || s > best_s) {
+        best_s = s;
+        best = k;
+      }
+    }
+    const float* c = C + static_cast<std::size_t>(best) * D;
+    float* v = out + static_cast<std::size_t>(best) * D;
+    // Residuals are summed directly (not sum(x) - n c, which would cancel).
+    for (int j = 0; j < D; ++j) v[j] += x[j] - c[j];
+  }
+}
+
+#ifdef SASSE_HAVE_AVX2_KERNELS
+VladAccumulateFn vlad_accumulate_avx2_impl() noexcept;  // vlad_avx2.cpp
+#endif
+
+VladAccumulateFn vlad_accumulate_avx2() noexcept {
+#ifdef SASSE_HAVE_AVX2_KERNELS
+  // avx2_kernels() is non-null only when the CPU has AVX2, FMA and F16C.
+  return avx2_kernels() ? vlad_accumulate_avx2_impl() : nullptr;
+#else
+  return nullptr;
+#endif
+}
+
+VladAccumulateFn vlad_accumulate_best(int D) noexcept {
+  const VladAccumulateFn f = vlad_accumulate_avx2();
+  return (f && D % 8 == 0) ? f : vlad_accumulate_scalar;
+}
+
+}  // namespace detail
 }  // namespace sasse

@@ -32,7 +32,7 @@ enum class LocalFeatureKind : std::uint32_t { sift = 0, rootsift = 1, orb = 2 };
 /// VLAD of n local descriptors X (n x D, row-major) against K codewords C (K x D):
 ///   v_k = sum_{i : a(i) = k} (x_i - c_k),  a(i) = argmin_k ||x_i - c_k||^2 (lowest k on
 ///   ties), then the steps of `opt`.  out: K * D floats, block k at [k D, (k+1) D).
-///   n = 0 (no keypoints) gives the zero vector.  No allocation beyond n * K floats.
+///   n = 0 (no keypoints) gives the zero vector.  Allocates only K floats.
 void vlad_aggregate(const float* X, std::size_t n, const float* C, int K, int D,
                     const VladOptions& opt, float* out);
 
@@ -67,8 +67,8 @@ class VladEncoder {
 
  private:
   RowMatrixXf codebook_;
-  RowMatrixXf ct_;               // D x K, codebook transposed for the scoring kernel
   Eigen::VectorXf half_norms_;   // -||c_k||^2 / 2
+  void (*accumulate_)(const float*, std::size_t, const float*, const float*, int, int, float*) = nullptr;
   VladOptions options_;
   LocalFeatureKind local_;
   int max_features_;
