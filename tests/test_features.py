@@ -188,16 +188,18 @@ def test_vlad_estimator_fit_is_seeded_and_backends_agree(sift_like):
 def test_vlad_section_round_trip_and_validation(sift_like):
     X, C = sift_like
     v = VLAD(power_norm=False).set_codebook(C)
-    body = v.to_section(2, 500)
+    body = v.to_section(2, 500, 4)
     assert len(body) == 24 + 4 * 8 * 128
-    w, local, maxf = VLAD.from_section(body)
-    assert (local, maxf, w.power_norm, w.intra_norm, w.l2_norm) == (2, 500, False, True, True)
+    w, local, maxf, levels = VLAD.from_section(body)
+    assert (local, maxf, levels, w.power_norm, w.intra_norm, w.l2_norm) == (2, 500, 4, False, True, True)
     np.testing.assert_array_equal(w.codebook_, C)
     assert _core.VladEncoder.from_section(body).to_section() == body
     with pytest.raises(ValueError, match=r"length must be 24 \+ 4 K D = 4120 bytes, found 4116"):
         VLAD.from_section(body[:-4])
     with pytest.raises(ValueError, match="unknown option bits"):
         VLAD.from_section(body[:8] + b"\x09\0\0\0" + body[12:])
+    with pytest.raises(ValueError, match="orb_levels must be in"):
+        VLAD.from_section(body[:20] + b"\0\0\0\0" + body[24:])
 
 
 # ----------------------------------------------------------------- Fisher
@@ -242,8 +244,8 @@ def test_fisher_section_round_trip(sift_like):
     fv = FisherVector(n_components=3, random_state=0).fit(X / 50)
     body = fv.to_section(1, 300)
     assert len(body) == 24 + 4 * 3 * (1 + 2 * 128)
-    g, local, maxf = FisherVector.from_section(body)
-    assert (local, maxf) == (1, 300)
+    g, local, maxf, levels = FisherVector.from_section(body)
+    assert (local, maxf, levels) == (1, 300, 8)
     np.testing.assert_array_equal(g.encode(X[:50] / 50), fv.encode(X[:50] / 50))
     with pytest.raises(ValueError, match="FISH section length must be"):
         FisherVector.from_section(body + b"\0\0\0\0")
@@ -276,6 +278,8 @@ def test_color_and_gray_inputs_agree(canvas):
         f.compute(np.zeros((4, 4, 2), np.uint8))
     with pytest.raises(ValueError, match="kind must be one of"):
         LocalFeatures("surf")
+    with pytest.raises(ValueError, match="orb_levels applies to orb only"):
+        LocalFeatures("sift", orb_levels=4)
 
 
 def test_image_without_keypoints_gives_zeros(sift_like):

@@ -35,7 +35,7 @@ def scene(tmp_path_factory):
 def fitted(request, scene):
     imgs, poses, _ = scene
     if request.param == "orb-vlad":
-        desc = ImageDescriptor(LocalFeatures("orb", 300), VLAD(n_clusters=8))
+        desc = ImageDescriptor(LocalFeatures("orb", 300, orb_levels=5), VLAD(n_clusters=8))
     else:
         desc = ImageDescriptor(LocalFeatures("sift", 150), FisherVector(n_components=2))
     est = sasse.SASSE(r=7, encoding="continuous", alpha=1e-3, random_state=0)
@@ -77,14 +77,16 @@ def test_save_load_round_trip(fitted, scene, tmp_path):
 
 
 def test_cpp_vlad_encoder_from_the_model_file(fitted, scene, tmp_path):
-    if fitted.descriptor.kind != "vlad":
-        pytest.skip("VLAD only")
     imgs, _, _ = scene
+    if fitted.descriptor.kind != "vlad":       # a Fisher model has no VLAD section
+        with pytest.raises(ValueError, match="model has no VLAD section"):
+            _core.VladEncoder.from_model(fitted.core)
+        return
     path = fitted.save(tmp_path / "v.sasse", dtype="float32")
     m = sasse.load(path)
     enc = _core.VladEncoder.from_model(m)
     np.testing.assert_array_equal(enc.codebook, fitted.descriptor.aggregator.codebook_)
-    assert (enc.local, enc.max_features, enc.dim) == (2, 300, m.dim)
+    assert (enc.local, enc.max_features, enc.orb_levels, enc.dim) == (2, 300, 5, m.dim)
     loc = fitted.descriptor.local.compute(imgs[80])
     # local descriptors -> pose with only the C++ objects
     np.testing.assert_allclose(m.predict(enc.encode(loc)), sasse.Localizer.load(path).localize(imgs[80]),

@@ -78,15 +78,17 @@ void bind_vlad(py::module_& m) {
         "Unnormalized residual sums (K, D) through one kernel, for tests.");
 
   py::class_<sasse::VladEncoder>(m, "VladEncoder", "A VLAD codebook with its options (thread-safe).")
-      .def(py::init([](RowMatrixXf C, bool intra, bool power, bool l2, int local, int max_features) {
+      .def(py::init([](RowMatrixXf C, bool intra, bool power, bool l2, int local, int max_features,
+                       int orb_levels) {
              if (local < 0 || local > 2)
                throw py::value_error("local must be 0 (sift), 1 (rootsift) or 2 (orb), got " +
                                      std::to_string(local));
              return sasse::VladEncoder(std::move(C), {intra, power, l2},
-                                       static_cast<sasse::LocalFeatureKind>(local), max_features);
+                                       static_cast<sasse::LocalFeatureKind>(local), max_features, orb_levels);
            }),
            py::arg("codebook"), py::arg("intra_norm") = true, py::arg("power_norm") = true,
-           py::arg("l2_norm") = true, py::arg("local") = 0, py::arg("max_features") = 0)
+           py::arg("l2_norm") = true, py::arg("local") = 0, py::arg("max_features") = 0,
+           py::arg("orb_levels") = 8)
       .def_static("from_section",
                   [](const py::bytes& b) {
                     const std::string s = b;
@@ -109,6 +111,7 @@ void bind_vlad(py::module_& m) {
       .def_property_readonly("l2_norm", [](const sasse::VladEncoder& e) { return e.options().l2_norm; })
       .def_property_readonly("local", [](const sasse::VladEncoder& e) { return static_cast<int>(e.local_kind()); })
       .def_property_readonly("max_features", &sasse::VladEncoder::max_features)
+      .def_property_readonly("orb_levels", &sasse::VladEncoder::orb_levels)
       .def("encode",
            [](const sasse::VladEncoder& e, const Eigen::Ref<const RowMatrixXf>& X) {
              check_local(X, e.local_dim());

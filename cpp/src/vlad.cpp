@@ -70,8 +70,12 @@ void vlad_aggregate(const float* X, std::size_t n, const float* C, int K, int D,
 }
 
 VladEncoder::VladEncoder(RowMatrixXf codebook, VladOptions options, LocalFeatureKind local,
-                         int max_features)
-    : codebook_(std::move(codebook)), options_(options), local_(local), max_features_(max_features) {
+                         int max_features, int orb_levels)
+    : codebook_(std::move(codebook)),
+      options_(options),
+      local_(local),
+      max_features_(max_features),
+      orb_levels_(orb_levels) {
   if (codebook_.rows() < 1 || codebook_.cols() < 1)
     throw std::invalid_argument("codebook must have shape (K, D) with K, D >= 1, got (" +
                                 std::to_string(codebook_.rows()) + ", " +
@@ -82,6 +86,8 @@ VladEncoder::VladEncoder(RowMatrixXf codebook, VladOptions options, LocalFeature
                                 std::to_string(static_cast<std::uint32_t>(local)));
   if (max_features < 0)
     throw std::invalid_argument("max_features must be >= 0, got " + std::to_string(max_features));
+  if (orb_levels < 1 || orb_levels > 32)
+    throw std::invalid_argument("orb_levels must be in [1, 32], got " + std::to_string(orb_levels));
   half_norms_ = half_norms_of(codebook_);
   accumulate_ = detail::vlad_accumulate_best(local_dim());
 }
@@ -92,6 +98,7 @@ VladEncoder VladEncoder::from_section(const std::uint8_t* body, std::size_t size
                                 " bytes, found " + std::to_string(size));
   const std::uint32_t K = read_u32(body), D = read_u32(body + 4), flags = read_u32(body + 8);
   const std::uint32_t local = read_u32(body + 12), maxf = read_u32(body + 16);
+  const std::uint32_t levels = read_u32(body + 20);
   if (K < 1 || K > (1u << 16) || D < 1 || D > (1u << 16))
     throw std::invalid_argument("VLAD section: K and D must be in [1, 65536], found K = " +
                                 std::to_string(K) + ", D = " + std::to_string(D));
@@ -101,6 +108,8 @@ VladEncoder VladEncoder::from_section(const std::uint8_t* body, std::size_t size
   if (local > 2)
     throw std::invalid_argument("VLAD section: local feature kind must be 0, 1 or 2, found " +
                                 std::to_string(local));
+  if (levels < 1 || levels > 32)
+    throw std::invalid_argument("VLAD section: orb_levels must be in [1, 32], found " + std::to_string(levels));
   if (maxf > static_cast<std::uint32_t>(std::numeric_limits<int>::max()))
     throw std::invalid_argument("VLAD section: max_features out of range");
   const std::size_t expect = kVladHeaderBytes + 4 * std::size_t{K} * D;
@@ -113,7 +122,8 @@ VladEncoder VladEncoder::from_section(const std::uint8_t* body, std::size_t size
     std::memcpy(C.data() + i, &u, 4);
   }
   VladOptions opt{(flags & kOptIntra) != 0, (flags & kOptPower) != 0, (flags & kOptL2) != 0};
-  return VladEncoder(std::move(C), opt, static_cast<LocalFeatureKind>(local), static_cast<int>(maxf));
+  return VladEncoder(std::move(C), opt, static_cast<LocalFeatureKind>(local), static_cast<int>(maxf),
+                     static_cast<int>(levels));
 }
 
 VladEncoder VladEncoder::from_model(const Model& model) {
@@ -137,7 +147,7 @@ std::vector<std::uint8_t> VladEncoder::to_section() const {
                    (options_.l2_norm ? kOptL2 : 0));
   put_u32(out, static_cast<std::uint32_t>(local_));
   put_u32(out, static_cast<std::uint32_t>(max_features_));
-  put_u32(out, 0);
+  put_u32(out, static_cast<std::uint32_t>(orb_levels_));
   for (Eigen::Index i = 0; i < codebook_.size(); ++i) {
     std::uint32_t u;
     std::memcpy(&u, codebook_.data() + i, 4);

@@ -39,9 +39,12 @@ void vlad_aggregate(const float* X, std::size_t n, const float* C, int K, int D,
 /// A codebook with its options; encode() is const and thread-safe.
 class VladEncoder {
  public:
-  /// codebook: K x D, finite, K >= 1, D >= 1.  Throws std::invalid_argument.
+  /// codebook: K x D, finite, K >= 1, D >= 1; local, max_features (0 = no cap) and
+  /// orb_levels (1..32) describe the local features the codebook was trained on (for
+  /// the caller's extractor; not used by encode).  Throws std::invalid_argument.
   VladEncoder(RowMatrixXf codebook, VladOptions options,
-              LocalFeatureKind local = LocalFeatureKind::sift, int max_features = 0);
+              LocalFeatureKind local = LocalFeatureKind::sift, int max_features = 0,
+              int orb_levels = 8);
 
   /// Parse a 'VLAD' section body (docs/model-format.md).  Throws std::invalid_argument
   /// stating expected vs found.
@@ -59,6 +62,7 @@ class VladEncoder {
   const VladOptions& options() const noexcept { return options_; }
   LocalFeatureKind local_kind() const noexcept { return local_; }
   int max_features() const noexcept { return max_features_; }
+  int orb_levels() const noexcept { return orb_levels_; }
 
   /// VLAD (length K * D) of local descriptors X (n x D); see vlad_aggregate.
   Eigen::VectorXf encode(const Eigen::Ref<const RowMatrixXf>& X) const;
@@ -72,6 +76,7 @@ class VladEncoder {
   VladOptions options_;
   LocalFeatureKind local_;
   int max_features_;
+  int orb_levels_;
 };
 
 }  // namespace sasse

@@ -59,19 +59,21 @@ class ImageDescriptor:
     def params(self) -> dict:
         """Everything the descriptor depends on, for the extraction cache key (the fitted
         parameters enter as a SHA-256 of their bytes)."""
-        body = self.aggregator.to_section(LOCAL_CODES[self.local.kind], self.local.max_features)
+        body = self.aggregator.to_section(LOCAL_CODES[self.local.kind], self.local.max_features,
+                                           self.local.orb_levels)
         return {"local": self.local.params(), "aggregator": self.aggregator.params(),
                 "fitted_sha256": hashlib.sha256(body).hexdigest()}
 
     def metadata(self) -> dict:
         return {**self.aggregator.params(), "local": self.local.kind, "max_features": self.local.max_features,
-                "dim": int(self.dim)}
+                "orb_levels": self.local.orb_levels, "dim": int(self.dim)}
 
     def section(self):
         """``(tag, body, flags)`` for :func:`sasse.model_io.save`'s ``extra_sections``
         (optional section, flags 0)."""
         return (self.aggregator.tag,
-                self.aggregator.to_section(LOCAL_CODES[self.local.kind], self.local.max_features), 0)
+                self.aggregator.to_section(LOCAL_CODES[self.local.kind], self.local.max_features,
+                                           self.local.orb_levels), 0)
 
     def parameter_bytes(self, as_float64=False) -> int:
         return self.aggregator.parameter_bytes(as_float64)
@@ -83,8 +85,8 @@ class ImageDescriptor:
         if len(found) != 1:
             raise ValueError(f"model must hold exactly one descriptor section (VLAD or FISH), "
                              f"found {sorted(t for t in sections)}")
-        agg, local, maxf = _AGGREGATORS[found[0]].from_section(sections[found[0].decode()])
-        return cls(LocalFeatures(LOCAL_KINDS[local], maxf), agg)
+        agg, local, maxf, levels = _AGGREGATORS[found[0]].from_section(sections[found[0].decode()])
+        return cls(LocalFeatures(LOCAL_KINDS[local], maxf, levels), agg)
 
     def __repr__(self):
         return f"ImageDescriptor({self.local!r}, {json.dumps(self.aggregator.params())})"

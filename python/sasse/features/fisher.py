@@ -26,7 +26,7 @@ from sasse.features.vlad import _check_flag, sample_descriptors
 __all__ = ["FisherVector", "FISHER_TAG"]
 
 FISHER_TAG = b"FISH"
-_HEAD = struct.Struct("<IIIIII")      # K, D, option bits, local kind, max_features, reserved
+_HEAD = struct.Struct("<IIIIII")      # K, D, option bits, local kind, max_features, orb_levels
 
 
 class FisherVector(BaseEstimator):
@@ -149,29 +149,29 @@ class FisherVector(BaseEstimator):
         self._check_fitted()
         return self.weights_.size * (1 + 2 * self.n_features_in_) * (8 if as_float64 else 4)
 
-    def to_section(self, local_code: int, max_features: int) -> bytes:
+    def to_section(self, local_code: int, max_features: int, orb_levels: int = 8) -> bytes:
         """Body of the model file's ``FISH`` section (docs/model-format.md)."""
         self._check_fitted()
         K, D = self.means_.shape
         bits = int(self.power_norm) | int(self.l2_norm) << 1
-        return (_HEAD.pack(K, D, bits, local_code, max_features, 0) + self.weights_.astype("<f4").tobytes()
+        return (_HEAD.pack(K, D, bits, local_code, max_features, orb_levels) + self.weights_.astype("<f4").tobytes()
                 + self.means_.astype("<f4").tobytes() + self.variances_.astype("<f4").tobytes())
 
     @classmethod
     def from_section(cls, body: bytes):
-        """(fitted FisherVector, local kind code, max_features) from a section body."""
+        """(fitted FisherVector, local kind code, max_features, orb_levels) from a section body."""
         if len(body) < _HEAD.size:
             raise ValueError(f"FISH section must hold at least {_HEAD.size} bytes, found {len(body)}")
-        K, D, bits, local, maxf, _ = _HEAD.unpack_from(body)
+        K, D, bits, local, maxf, levels = _HEAD.unpack_from(body)
         if not (1 <= K <= 65536 and 1 <= D <= 65536):
             raise ValueError(f"FISH section: K and D must be in [1, 65536], found K = {K}, D = {D}")
-        if bits & ~3 or local > 2:
-            raise ValueError(f"FISH section: option bits must be a subset of 0x3 and local kind in 0..2, "
-                             f"found 0x{bits:x} and {local}")
+        if bits & ~3 or local > 2 or not 1 <= levels <= 32:
+            raise ValueError(f"FISH section: option bits must be a subset of 0x3, local kind in 0..2 and orb_levels "
+                             f"in 1..32, found 0x{bits:x}, {local} and {levels}")
         expect = _HEAD.size + 4 * K * (1 + 2 * D)
         if len(body) != expect:
             raise ValueError(f"FISH section length must be 24 + 4 K (1 + 2 D) = {expect} bytes, found {len(body)}")
         a = np.frombuffer(body, "<f4", offset=_HEAD.size).astype(np.float32)
         fv = cls(n_components=K, power_norm=bool(bits & 1), l2_norm=bool(bits & 2))
         fv.set_gmm(a[:K], a[K:K + K * D].reshape(K, D), a[K + K * D:].reshape(K, D))
-        return fv, local, maxf
+        return fv, local, maxf, levels

@@ -30,7 +30,7 @@ __all__ = ["VLAD", "vlad_numpy", "VLAD_TAG", "sample_descriptors"]
 
 VLAD_TAG = b"VLAD"
 BACKENDS = ("cpp", "numpy")
-_HEAD = struct.Struct("<IIIIII")      # K, D, option bits, local kind, max_features, reserved
+_HEAD = struct.Struct("<IIIIII")      # K, D, option bits, local kind, max_features, orb_levels
 
 
 def vlad_numpy(X, codebook, intra_norm=True, power_norm=True, l2_norm=True) -> np.ndarray:
@@ -181,20 +181,21 @@ class VLAD(BaseEstimator):
         """Storage of the codebook: K D numbers (float32 as stored; 8 bytes if as_float64)."""
         return self.dim * (8 if as_float64 else 4)
 
-    def to_section(self, local_code: int, max_features: int) -> bytes:
+    def to_section(self, local_code: int, max_features: int, orb_levels: int = 8) -> bytes:
         """Body of the model file's ``VLAD`` section (docs/model-format.md)."""
         self._check_fitted()
         K, D = self.codebook_.shape
         bits = int(self.intra_norm) | int(self.power_norm) << 1 | int(self.l2_norm) << 2
-        return _HEAD.pack(K, D, bits, local_code, max_features, 0) + self.codebook_.astype("<f4").tobytes()
+        return _HEAD.pack(K, D, bits, local_code, max_features, orb_levels) + self.codebook_.astype("<f4").tobytes()
 
     @classmethod
     def from_section(cls, body: bytes):
-        """(fitted VLAD, local kind code, max_features) from a section body; validated by C++."""
+        """(fitted VLAD, local kind code, max_features, orb_levels) from a section body;
+        validated by C++."""
         enc = _core.VladEncoder.from_section(body)
         v = cls(n_clusters=enc.num_clusters, intra_norm=enc.intra_norm, power_norm=enc.power_norm,
                 l2_norm=enc.l2_norm).set_codebook(enc.codebook)
-        return v, enc.local, enc.max_features
+        return v, enc.local, enc.max_features, enc.orb_levels
 
     def __getstate__(self):
         state = self.__dict__.copy()
