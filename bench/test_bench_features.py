@@ -76,6 +76,7 @@ def test_fisher_1000_sift_k8(benchmark, sift_1000):
 
 LOCALIZERS = {
     "orb-vlad": lambda: ImageDescriptor(LocalFeatures("orb", 1000), VLAD(n_clusters=8)),
+    "orb500-4lev-vlad": lambda: ImageDescriptor(LocalFeatures("orb", 500, orb_levels=4), VLAD(n_clusters=8)),
     "sift-vlad": lambda: ImageDescriptor(LocalFeatures("sift", 1000), VLAD(n_clusters=8)),
 }
 
