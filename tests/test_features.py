@@ -326,6 +326,11 @@ def test_cache_hits_misses_and_invalidation(tmp_path, image_files):
     f = LocalFeatures("orb", 120)
     first = extract(files, f, cache_dir=cache, progress=False)
     assert (first.cache_hits, first.cache_misses) == (0, 4) and len(list(cache.glob("*.npz"))) == 4
+    for path, d in zip(files, first.descriptors):
+        np.testing.assert_array_equal(d, f.compute(path))
+        assert d.dtype == np.float32 and d.shape[1] == 256
+    with np.load(next(cache.glob("*.npz"))) as z:       # ORB cached packed
+        assert z["desc"].dtype == np.uint8 and z["desc"].shape[1] == 32
     again = extract(files, f, cache_dir=cache, progress=False)
     assert (again.cache_hits, again.cache_misses) == (4, 0)
     for a, b in zip(first.descriptors, again.descriptors):
@@ -362,6 +367,10 @@ def test_process_parallel_equals_serial(image_files, capsys):
     assert "12/12" in capsys.readouterr().err
     assert len(par.descriptors) == len(serial.descriptors) == 12
     for a, b in zip(serial.descriptors, par.descriptors):
+        np.testing.assert_array_equal(a, b)
+    orb = LocalFeatures("orb", 200)           # packed in the workers, unpacked here
+    for a, b in zip(extract(image_files, orb, progress=False).descriptors,
+                    extract(image_files, orb, n_jobs=2, chunk_size=4, progress=False).descriptors):
         np.testing.assert_array_equal(a, b)
     capsys.readouterr()
     extract(image_files[:2], f, progress=False)

@@ -6,7 +6,8 @@
 
 Cache: one ``.npz`` per image in ``cache_dir``, named by the SHA-256 of the key
 ``(absolute path, st_mtime_ns, st_size, fn.params())``; the key is stored in the file
-and checked on reading.  Touching or rewriting an image, or changing any descriptor
+and checked on reading.  Workers return, and the cache stores, ``fn.compute_compact``
+output where ``fn`` has one (ORB bits packed: 32 bytes a keypoint, not 1 KB).  Touching or rewriting an image, or changing any descriptor
 parameter (or the fitted codebook / GMM), changes the key: a miss.  Array images are
 not cached (they have no path).  Results of the process pool are identical to the
 serial ones (the same code on the same bytes, in input order).
@@ -118,11 +119,12 @@ def _cache_write(cache_dir, key, desc):
 
 
 def _compute_chunk(fn, images):
-    """Worker: [(True, desc) | (False, reason)] for a chunk of images."""
+    """Worker: [(True, compact desc) | (False, reason)] for a chunk of images."""
+    compute = getattr(fn, "compute_compact", fn.compute)
     out = []
     for im in images:
         try:
-            out.append((True, fn.compute(im)))
+            out.append((True, compute(im)))
         except ImageReadError as e:
             out.append((False, e.reason))
     return out
@@ -194,10 +196,11 @@ def extract(images, fn, *, n_jobs: int = 1, cache_dir=None, progress: bool = Tru
                     raise
     finally:
         bar.close()
+    expand = getattr(fn, "expand", lambda a: a)
     descs, idx, skipped = [], [], []
     for i, r in enumerate(results):
         if r[0]:
-            descs.append(r[1])
+            descs.append(expand(r[1]))
             idx.append(i)
         else:
             name = os.fspath(images[i]) if _is_path(images[i]) else f"<image {i}>"

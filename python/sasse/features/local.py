@@ -148,13 +148,23 @@ class LocalFeatures:
 
     def compute(self, image) -> np.ndarray:
         """Descriptors ``(n, D)`` float32 of an image (path or array); ``(0, D)`` if none."""
+        return self.expand(self.compute_compact(image))
+
+    def expand(self, compact) -> np.ndarray:
+        """float32 ``(n, D)`` from :meth:`compute_compact` output (ORB: unpack the bits)."""
+        if self.kind == "orb":
+            return np.unpackbits(np.asarray(compact, np.uint8).reshape(-1, 32), axis=1).astype(np.float32)
+        return compact
+
+    def compute_compact(self, image) -> np.ndarray:
+        """As :meth:`compute`, but ORB stays packed (``(n, 32)`` uint8, 32x smaller): what
+        extraction workers send back and what the cache stores."""
         gray = load_gray(image)
         _, desc = self._get_detector().detectAndCompute(gray, None)
-        D = self.dim
-        if desc is None or len(desc) == 0:
-            return np.zeros((0, D), np.float32)
         if self.kind == "orb":
-            return np.unpackbits(desc, axis=1).astype(np.float32)
+            return np.zeros((0, 32), np.uint8) if desc is None else np.ascontiguousarray(desc, np.uint8)
+        if desc is None or len(desc) == 0:
+            return np.zeros((0, self.dim), np.float32)
         desc = desc.astype(np.float32)
         if self.max_features and len(desc) > self.max_features:
             # SIFT may return a few more than nfeatures (ties in response)
