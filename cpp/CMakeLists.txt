@@ -17,6 +17,7 @@ set(SASSE_PUBLIC_HEADERS
   include/sasse/codec.hpp
   include/sasse/format.hpp
   include/sasse/model.hpp
+  include/sasse/vlad.hpp
 )
 set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
 
@@ -24,7 +25,8 @@ add_library(sasse
   src/codec.cpp
   src/format.cpp
   src/kernels.cpp
-  src/model.cpp)
+  src/model.cpp
+  src/vlad.cpp)
 add_library(sasse::sasse ALIAS sasse)
 set_target_properties(sasse PROPERTIES
   POSITION_INDEPENDENT_CODE ON
@@ -43,8 +45,8 @@ target_link_libraries(sasse PUBLIC Eigen3::Eigen)
 sasse_target_flags(sasse)
 
 if(SASSE_AVX2_FLAGS)
-  target_sources(sasse PRIVATE src/kernels_avx2.cpp)
-  set_source_files_properties(src/kernels_avx2.cpp PROPERTIES COMPILE_OPTIONS "${SASSE_AVX2_FLAGS}")
+  target_sources(sasse PRIVATE src/kernels_avx2.cpp src/vlad_avx2.cpp)
+  set_source_files_properties(src/kernels_avx2.cpp src/vlad_avx2.cpp PROPERTIES COMPILE_OPTIONS "${SASSE_AVX2_FLAGS}")
   target_compile_definitions(sasse PRIVATE SASSE_HAVE_AVX2_KERNELS=1)
 endif()
 
@@ -77,7 +79,8 @@ if(SASSE_BUILD_PYTHON)
     bindings/module.cpp
     bindings/bind_codec.cpp
     bindings/bind_format.cpp
-    bindings/bind_model.cpp)
+    bindings/bind_model.cpp
+    bindings/bind_vlad.cpp)
   target_link_libraries(_core PRIVATE sasse::sasse)
   sasse_target_flags(_core)
   install(TARGETS _core LIBRARY DESTINATION sasse)
