@@ -17,6 +17,7 @@ set(SASSE_PUBLIC_HEADERS
   include/sasse/codec.hpp
   include/sasse/format.hpp
   include/sasse/model.hpp
+  include/sasse/pgo.hpp
 )
 set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
 
@@ -24,7 +25,8 @@ add_library(sasse
   src/codec.cpp
   src/format.cpp
   src/kernels.cpp
-  src/model.cpp)
+  src/model.cpp
+  src/pgo.cpp)
 add_library(sasse::sasse ALIAS sasse)
 set_target_properties(sasse PROPERTIES
   POSITION_INDEPENDENT_CODE ON
@@ -77,7 +79,8 @@ if(SASSE_BUILD_PYTHON)
     bindings/module.cpp
     bindings/bind_codec.cpp
     bindings/bind_format.cpp
-    bindings/bind_model.cpp)
+    bindings/bind_model.cpp
+    bindings/bind_pgo.cpp)
   target_link_libraries(_core PRIVATE sasse::sasse)
   sasse_target_flags(_core)
   install(TARGETS _core LIBRARY DESTINATION sasse)

@@ -6,3 +6,4 @@ namespace py = pybind11;
 void bind_codec(py::module_& m);
 void bind_format(py::module_& m);
 void bind_model(py::module_& m);
+void bind_pgo(py::module_& m);

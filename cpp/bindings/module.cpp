@@ -3,9 +3,10 @@
 #include "sasse/version.hpp"
 
 PYBIND11_MODULE(_core, m) {
-  m.doc() = "sasse C++ core: bit decoders, model inference";
+  m.doc() = "sasse C++ core: bit decoders, model inference, pose-graph refinement";
   m.attr("__version__") = sasse::version_string;
   bind_codec(m);
   bind_format(m);
   bind_model(m);
+  bind_pgo(m);
 }

@@ -3,4 +3,5 @@
 #include "sasse/codec.hpp"
 #include "sasse/format.hpp"
 #include "sasse/model.hpp"
+#include "sasse/pgo.hpp"
 #include "sasse/version.hpp"

@@ -1,0 +1,215 @@
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include <algorithm>
+#include <cmath>
+#include <optional>
+#include <vector>
+#include <string>
+
+#include "bindings.hpp"
+#include "sasse/pgo.hpp"
+
+namespace {
+
+using DArray = py::array_t<double, py::array::c_style | py::array::forcecast>;
+using IArray = py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>;
+
+// Releasing the GIL costs more than a window solve; only sequences are "heavy work".
+constexpr py::ssize_t kReleaseGilFrames = 256;
+
+std::string shape_of(const py::array& a) {
+  std::string s = "(";
+  for (py::ssize_t k = 0; k < a.ndim(); ++k)
+    s += (k ? ", " : "") + std::to_string(a.shape(k));
+  return s + (a.ndim() == 1 ? ",)" : ")");
+}
+
+py::array as_array(const py::handle& h, const std::string& name) {
+  py::array a = py::array::ensure(h);
+  if (!a) throw py::value_error(name + " must be array-like");
+  const char kind = a.dtype().kind();
+  if (kind != 'f' && kind != 'i' && kind != 'u')
+    throw py::value_error(name + " must be numeric (float or int), got dtype " +
+                          std::string(py::str(a.dtype())));
+  return a;
+}
+
+DArray as_double(const py::handle& h, const std::string& name) {
+  return DArray::ensure(as_array(h, name));
+}
+
+bool is_shape(const py::array& a, std::initializer_list<py::ssize_t> s) {
+  if (a.ndim() != static_cast<py::ssize_t>(s.size())) return false;
+  py::ssize_t k = 0;
+  for (py::ssize_t v : s) {
+    if (v >= 0 && a.shape(k) != v) return false;
+    ++k;
+  }
+  return true;
+}
+
+// (n, 3) array, or an empty one (n = 0) of any shape when allow_empty.
+DArray rows3(const py::handle& h, const std::string& name, const char* count, bool allow_empty) {
+  DArray a = as_double(h, name);
+  if (allow_empty && a.size() == 0) return DArray(std::vector<py::ssize_t>{0, 3});
+  if (!is_shape(a, {-1, 3}))
+    throw py::value_error(name + " must have shape (" + count + ", 3), got " + shape_of(a));
+  return a;
+}
+
+// Weights: None (unit), a scalar (broadcast), (n,) scalars, (n, 3, 3) or (n, 9) matrices.
+// Returned as (0, 0), (n, 1) or (n, 9).
+DArray weights(const py::object& h, const std::string& name, const char* count,
+               py::ssize_t n) {
+  if (h.is_none()) return DArray(std::vector<py::ssize_t>{0, 0});
+  DArray a = as_double(h, name);
+  if (a.ndim() == 0) {
+    DArray b(std::vector<py::ssize_t>{n, 1});
+    std::fill(b.mutable_data(), b.mutable_data() + n, *a.data());
+    return b;
+  }
+  if (a.ndim() == 1) return a.reshape({a.shape(0), py::ssize_t{1}});
+  if (a.ndim() == 3 && a.shape(1) == 3 && a.shape(2) == 3)
+    return a.reshape({a.shape(0), py::ssize_t{9}});
+  if (is_shape(a, {-1, 9})) return a;
+  throw py::value_error(name + " must be None, a scalar, or have shape (" + count + ",) or (" +
+                        count + ", 3, 3), got " + shape_of(a));
+}
+
+sasse::PgoSolver parse_solver(const std::string& s) {
+  if (s == "auto") return sasse::PgoSolver::automatic;
+  if (s == "chain") return sasse::PgoSolver::chain;
+  if (s == "dense") return sasse::PgoSolver::dense;
+  if (s == "sparse") return sasse::PgoSolver::sparse;
+  throw py::value_error("solver must be 'auto', 'chain', 'dense' or 'sparse', got '" + s + "'");
+}
+
+Eigen::Matrix3d mat3(const py::handle& h, const std::string& name) {
+  DArray a = as_double(h, name);
+  if (!is_shape(a, {3, 3}) && !is_shape(a, {9}))
+    throw py::value_error(name + " must have shape (3, 3), got " + shape_of(a));
+  return Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(a.data());
+}
+
+Eigen::Vector3d vec3(const py::handle& h, const std::string& name) {
+  DArray a = as_double(h, name);
+  if (!is_shape(a, {3})) throw py::value_error(name + " must have shape (3,), got " + shape_of(a));
+  return Eigen::Map<const Eigen::Vector3d>(a.data());
+}
+
+// A scalar weight w (-> w I) or a (3, 3) information matrix.
+Eigen::Matrix3d info3(const py::handle& h, const std::string& name) {
+  DArray a = as_double(h, name);
+  if (a.ndim() == 0) {
+    const double w = *a.data();
+    if (!(w >= 0.0) || !std::isfinite(w))
+      throw py::value_error(name + " must be a finite weight >= 0, got " + std::to_string(w));
+    return w * Eigen::Matrix3d::Identity();
+  }
+  if (!is_shape(a, {3, 3}))
+    throw py::value_error(name + " must be a scalar or have shape (3, 3), got " + shape_of(a));
+  return Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(a.data());
+}
+
+std::optional<Eigen::Vector3d> opt_vec3(const py::object& h, const std::string& name) {
+  if (h.is_none()) return std::nullopt;
+  return vec3(h, name);
+}
+
+py::object refine(const py::object& R_in, const py::object& t_hat_in, const py::object& edges_in,
+                  const py::object& t_rel_in, const py::object& prior_in,
+                  const py::object& edge_w_in, bool estimate_scale, const std::string& solver) {
+  DArray R = as_double(R_in, "R");
+  if (R.ndim() == 3 && R.shape(1) == 3 && R.shape(2) == 3)
+    R = R.reshape({R.shape(0), py::ssize_t{9}});
+  else if (!is_shape(R, {-1, 9}))
+    throw py::value_error("R must have shape (T, 3, 3) or (T, 9), got " + shape_of(R));
+  const py::ssize_t T = R.shape(0);
+  DArray t_hat = rows3(t_hat_in, "t_hat", "T", false);
+  py::array e_raw = as_array(edges_in, "edges");
+  if (e_raw.size() != 0 && e_raw.dtype().kind() == 'f')
+    throw py::value_error("edges must be an integer array, got dtype " +
+                          std::string(py::str(e_raw.dtype())));
+  IArray edges = e_raw.size() == 0 ? IArray(std::vector<py::ssize_t>{0, 2}) : IArray::ensure(e_raw);
+  if (!is_shape(edges, {-1, 2}))
+    throw py::value_error("edges must have shape (E, 2), got " + shape_of(edges));
+  const py::ssize_t E = edges.shape(0);
+  DArray t_rel = rows3(t_rel_in, "t_rel", "E", true);
+  DArray pw = weights(prior_in, "prior_weights", "T", T);
+  DArray ew = weights(edge_w_in, "edge_weights", "E", E);
+
+  sasse::PgoOptions opt;
+  opt.estimate_scale = estimate_scale;
+  opt.solver = parse_solver(solver);
+  using WM = Eigen::Map<const sasse::WeightMatrix>;
+  const Eigen::Map<const sasse::RowMatrixX9d> Rm(R.data(), T, 9);
+  const Eigen::Map<const sasse::RowMatrixX3d> th(t_hat.data(), t_hat.shape(0), 3);
+  const Eigen::Map<const sasse::EdgeMatrix> em(edges.data(), E, 2);
+  const Eigen::Map<const sasse::RowMatrixX3d> tr(t_rel.data(), t_rel.shape(0), 3);
+  const WM pm(pw.data(), pw.shape(0), pw.shape(1));
+  const WM ewm(ew.data(), ew.shape(0), ew.shape(1));
+  sasse::PgoResult res;
+  {
+    std::optional<py::gil_scoped_release> release;
+    if (T >= kReleaseGilFrames) release.emplace();
+    res = sasse::refine_translations(Rm, th, em, tr, pm, ewm, opt);
+  }
+  py::object t = py::cast(std::move(res.t));
+  if (estimate_scale) return py::make_tuple(t, res.scale);
+  return t;
+}
+
+}  // namespace
+
+void bind_pgo(py::module_& parent) {
+  py::module_ m = parent.def_submodule(
+      "pgo", "Translation-only pose-graph refinement (paper Eq. pgo_translation)");
+
+  m.def("refine_translations", &refine, py::arg("R"), py::arg("t_hat"), py::arg("edges"),
+        py::arg("t_rel"), py::arg("prior_weights") = py::none(),
+        py::arg("edge_weights") = py::none(), py::kw_only(), py::arg("estimate_scale") = false,
+        py::arg("solver") = "auto",
+        "Refined centres t (T, 3) minimizing sum_e ||t_j - t_i - s R_i t_ij||^2_We +\n"
+        "sum_i ||t_i - t^_i||^2_Pi with R fixed.  R: (T, 3, 3) or (T, 9); t_hat: (T, 3);\n"
+        "edges: (E, 2) int; t_rel: (E, 3), t_ij in frame i; weights: None (1), scalar,\n"
+        "(n,) or (n, 3, 3) information.  estimate_scale=True returns (t, s).\n"
+        "solver: 'auto' | 'chain' | 'dense' | 'sparse'.  Raises ValueError on bad input.");
+
+  py::class_<sasse::PoseSmoother>(m, "PoseSmoother",
+                                  "Causal sliding-window translation refinement (online PGO).")
+      .def(py::init<int, bool>(), py::arg("window"), py::kw_only(),
+           py::arg("estimate_scale") = false)
+      .def("push",
+           [](sasse::PoseSmoother& s, const py::object& R, const py::object& t_hat,
+              const py::object& t_rel, const py::object& prior_weight,
+              const py::object& edge_weight) {
+             return s.push(mat3(R, "R"), vec3(t_hat, "t_hat"), opt_vec3(t_rel, "t_rel"),
+                           info3(prior_weight, "prior_weight"), info3(edge_weight, "edge_weight"));
+           },
+           py::arg("R"), py::arg("t_hat"), py::arg("t_rel") = py::none(),
+           py::arg("prior_weight") = 1.0, py::arg("edge_weight") = 1.0,
+           "Add a frame: R (3, 3), t_hat (3,), t_rel (3,) = t_{n-1,n} in frame n-1 or None;\n"
+           "weights scalar or (3, 3).  Returns the refined centre (3,) of this frame.")
+      .def("push_pose",
+           [](sasse::PoseSmoother& s, const py::object& pose, const py::object& t_rel,
+              const py::object& prior_weight, const py::object& edge_weight) {
+             DArray a = as_double(pose, "pose");
+             if (!is_shape(a, {7}))
+               throw py::value_error("pose must have shape (7,) [qw qx qy qz tx ty tz], got " +
+                                     shape_of(a));
+             return s.push_pose(Eigen::Map<const sasse::Pose>(a.data()), opt_vec3(t_rel, "t_rel"),
+                                info3(prior_weight, "prior_weight"),
+                                info3(edge_weight, "edge_weight"));
+           },
+           py::arg("pose"), py::arg("t_rel") = py::none(), py::arg("prior_weight") = 1.0,
+           py::arg("edge_weight") = 1.0,
+           "push() with a pose (7,); returns the pose with the refined centre.")
+      .def("reset", &sasse::PoseSmoother::reset)
+      .def_property_readonly("window", &sasse::PoseSmoother::window)
+      .def_property_readonly("estimate_scale", &sasse::PoseSmoother::estimate_scale)
+      .def_property_readonly("size", &sasse::PoseSmoother::size)
+      .def_property_readonly("scale", &sasse::PoseSmoother::scale)
+      .def_property_readonly("window_estimate", &sasse::PoseSmoother::window_estimate);
+}
