@@ -50,30 +50,46 @@ bool is_shape(const py::array& a, std::initializer_list<py::ssize_t> s) {
   return true;
 }
 
-// (n, 3) array, or an empty one (n = 0) of any shape when allow_empty.
-DArray rows3(const py::handle& h, const std::string& name, const char* count, bool allow_empty) {
+DArray rows3(const py::handle& h, const std::string& name, const char* count) {
   DArray a = as_double(h, name);
-  if (allow_empty && a.size() == 0) return DArray(std::vector<py::ssize_t>{0, 3});
   if (!is_shape(a, {-1, 3}))
     throw py::value_error(name + " must have shape (" + count + ", 3), got " + shape_of(a));
   return a;
 }
 
+// A read-only row-major view of an input (rows x cols), kept alive by `keep`.
+struct View {
+  py::object keep;
+  std::vector<double> own;
+  const double* data = nullptr;
+  py::ssize_t rows = 0, cols = 0;
+};
+
+View view_of(DArray a, py::ssize_t rows, py::ssize_t cols) {
+  View v;
+  v.data = a.data();
+  v.rows = rows;
+  v.cols = cols;
+  v.keep = std::move(a);
+  return v;
+}
+
 // Weights: None (unit), a scalar (broadcast), (n,) scalars, (n, 3, 3) or (n, 9) matrices.
-// Returned as (0, 0), (n, 1) or (n, 9).
-DArray weights(const py::object& h, const std::string& name, const char* count,
-               py::ssize_t n) {
-  if (h.is_none()) return DArray(std::vector<py::ssize_t>{0, 0});
+// Viewed as (0, 0), (n, 1) or (n, 9).
+View weights(const py::object& h, const std::string& name, const char* count, py::ssize_t n) {
+  if (h.is_none()) return View{};
   DArray a = as_double(h, name);
   if (a.ndim() == 0) {
-    DArray b(std::vector<py::ssize_t>{n, 1});
-    std::fill(b.mutable_data(), b.mutable_data() + n, *a.data());
-    return b;
+    View v;
+    v.own.assign(static_cast<std::size_t>(n), *a.data());
+    v.data = v.own.data();
+    v.rows = n;
+    v.cols = 1;
+    return v;
   }
-  if (a.ndim() == 1) return a.reshape({a.shape(0), py::ssize_t{1}});
-  if (a.ndim() == 3 && a.shape(1) == 3 && a.shape(2) == 3)
-    return a.reshape({a.shape(0), py::ssize_t{9}});
-  if (is_shape(a, {-1, 9})) return a;
+  if (a.ndim() == 1) return view_of(a, a.shape(0), 1);
+  if ((a.ndim() == 3 && a.shape(1) == 3 && a.shape(2) == 3) || is_shape(a, {-1, 9}))
+    return view_of(a, a.shape(0), 9);
   throw py::value_error(name + " must be None, a scalar, or have shape (" + count + ",) or (" +
                         count + ", 3, 3), got " + shape_of(a));
 }
@@ -122,23 +138,31 @@ py::object refine(const py::object& R_in, const py::object& t_hat_in, const py::
                   const py::object& t_rel_in, const py::object& prior_in,
                   const py::object& edge_w_in, bool estimate_scale, const std::string& solver) {
   DArray R = as_double(R_in, "R");
-  if (R.ndim() == 3 && R.shape(1) == 3 && R.shape(2) == 3)
-    R = R.reshape({R.shape(0), py::ssize_t{9}});
-  else if (!is_shape(R, {-1, 9}))
+  if (!(R.ndim() == 3 && R.shape(1) == 3 && R.shape(2) == 3) && !is_shape(R, {-1, 9}))
     throw py::value_error("R must have shape (T, 3, 3) or (T, 9), got " + shape_of(R));
   const py::ssize_t T = R.shape(0);
-  DArray t_hat = rows3(t_hat_in, "t_hat", "T", false);
+  DArray t_hat = rows3(t_hat_in, "t_hat", "T");
   py::array e_raw = as_array(edges_in, "edges");
-  if (e_raw.size() != 0 && e_raw.dtype().kind() == 'f')
-    throw py::value_error("edges must be an integer array, got dtype " +
-                          std::string(py::str(e_raw.dtype())));
-  IArray edges = e_raw.size() == 0 ? IArray(std::vector<py::ssize_t>{0, 2}) : IArray::ensure(e_raw);
-  if (!is_shape(edges, {-1, 2}))
-    throw py::value_error("edges must have shape (E, 2), got " + shape_of(edges));
-  const py::ssize_t E = edges.shape(0);
-  DArray t_rel = rows3(t_rel_in, "t_rel", "E", true);
-  DArray pw = weights(prior_in, "prior_weights", "T", T);
-  DArray ew = weights(edge_w_in, "edge_weights", "E", E);
+  IArray edges;
+  py::ssize_t E = 0;
+  if (e_raw.size() != 0) {
+    if (e_raw.dtype().kind() == 'f')
+      throw py::value_error("edges must be an integer array, got dtype " +
+                            std::string(py::str(e_raw.dtype())));
+    edges = IArray::ensure(e_raw);
+    if (!is_shape(edges, {-1, 2}))
+      throw py::value_error("edges must have shape (E, 2), got " + shape_of(edges));
+    E = edges.shape(0);
+  }
+  DArray t_rel = as_double(t_rel_in, "t_rel");
+  py::ssize_t E_rel = 0;
+  if (t_rel.size() != 0) {
+    if (!is_shape(t_rel, {-1, 3}))
+      throw py::value_error("t_rel must have shape (E, 3), got " + shape_of(t_rel));
+    E_rel = t_rel.shape(0);
+  }
+  const View pw = weights(prior_in, "prior_weights", "T", T);
+  const View ew = weights(edge_w_in, "edge_weights", "E", E);
 
   sasse::PgoOptions opt;
   opt.estimate_scale = estimate_scale;
@@ -146,10 +170,10 @@ py::object refine(const py::object& R_in, const py::object& t_hat_in, const py::
   using WM = Eigen::Map<const sasse::WeightMatrix>;
   const Eigen::Map<const sasse::RowMatrixX9d> Rm(R.data(), T, 9);
   const Eigen::Map<const sasse::RowMatrixX3d> th(t_hat.data(), t_hat.shape(0), 3);
-  const Eigen::Map<const sasse::EdgeMatrix> em(edges.data(), E, 2);
-  const Eigen::Map<const sasse::RowMatrixX3d> tr(t_rel.data(), t_rel.shape(0), 3);
-  const WM pm(pw.data(), pw.shape(0), pw.shape(1));
-  const WM ewm(ew.data(), ew.shape(0), ew.shape(1));
+  const Eigen::Map<const sasse::EdgeMatrix> em(E ? edges.data() : nullptr, E, 2);
+  const Eigen::Map<const sasse::RowMatrixX3d> tr(E_rel ? t_rel.data() : nullptr, E_rel, 3);
+  const WM pm(pw.data, pw.rows, pw.cols);
+  const WM ewm(ew.data, ew.rows, ew.cols);
   sasse::PgoResult res;
   {
     std::optional<py::gil_scoped_release> release;

@@ -43,26 +43,35 @@ std::string num(double v) {
   return buf;
 }
 
-void check_rotation(const Matrix3d& R, const std::string& what) {
-  if (!R.allFinite()) fail(what + " must be finite (found NaN or Inf)");
+// Names an input in error messages ("R[3]"); the string is built only on failure.
+struct Name {
+  const char* base;
+  Index index = -1;
+  std::string str() const {
+    return index < 0 ? std::string(base) : std::string(base) + "[" + std::to_string(index) + "]";
+  }
+};
+
+void check_rotation(const Matrix3d& R, const Name& what) {
+  if (!R.allFinite()) fail(what.str() + " must be finite (found NaN or Inf)");
   const double err = (R.transpose() * R - Matrix3d::Identity()).cwiseAbs().maxCoeff();
   const double det = R.determinant();
   if (err > kPgoRotationTol || std::abs(det - 1.0) > kPgoRotationTol)
-    fail(what + " is not a rotation: max |R^T R - I| = " + num(err) + ", det = " + num(det) +
+    fail(what.str() + " is not a rotation: max |R^T R - I| = " + num(err) + ", det = " + num(det) +
          " (tolerance " + num(kPgoRotationTol) + ")");
 }
 
 // A validated symmetric PSD 3x3 information matrix.
-Matrix3d information(const Matrix3d& W, const std::string& what) {
-  if (!W.allFinite()) fail(what + " must be finite (found NaN or Inf)");
+Matrix3d information(const Matrix3d& W, const Name& what) {
+  if (!W.allFinite()) fail(what.str() + " must be finite (found NaN or Inf)");
   const double scale = W.cwiseAbs().maxCoeff();
   if ((W - W.transpose()).cwiseAbs().maxCoeff() > 1e-9 * scale)
-    fail(what + " must be a symmetric 3x3 information matrix");
+    fail(what.str() + " must be a symmetric 3x3 information matrix");
   if (scale > 0.0) {
     Eigen::SelfAdjointEigenSolver<Matrix3d> es;
     es.computeDirect(W, Eigen::EigenvaluesOnly);
     if (es.eigenvalues()(0) < -1e-9 * scale)
-      fail(what + " must be positive semidefinite, got smallest eigenvalue " +
+      fail(what.str() + " must be positive semidefinite, got smallest eigenvalue " +
            num(es.eigenvalues()(0)));
   }
   return 0.5 * (W + W.transpose());
@@ -77,11 +86,12 @@ void check_weight_shape(const Eigen::Ref<const WeightMatrix>& w, Index n, const 
          shape(w.rows(), w.cols()));
 }
 
-Matrix3d weight_at(const Eigen::Ref<const WeightMatrix>& w, Index k, const std::string& what) {
+Matrix3d weight_at(const Eigen::Ref<const WeightMatrix>& w, Index k, const char* name) {
+  const Name what{name, k};
   if (w.rows() == 0) return Matrix3d::Identity();
   if (w.cols() == 1) {
     const double v = w(k, 0);
-    if (!std::isfinite(v) || v < 0.0) fail(what + " must be a finite weight >= 0, got " + num(v));
+    if (!std::isfinite(v) || v < 0.0) fail(what.str() + " must be a finite weight >= 0, got " + num(v));
     return v * Matrix3d::Identity();
   }
   return information(Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(w.data() + k * w.outerStride()),
@@ -220,8 +230,8 @@ PgoResult refine_translations(const Eigen::Ref<const RowMatrixX9d>& R,
   Eigen::VectorXd g(3 * T), u = Eigen::VectorXd::Zero(3 * T);
   for (int k = 0; k < Ti; ++k) {
     Rm[k] = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(R.row(k).data());
-    check_rotation(Rm[k], "R[" + std::to_string(k) + "]");
-    const Matrix3d P = weight_at(prior_weights, k, "prior_weights[" + std::to_string(k) + "]");
+    check_rotation(Rm[k], Name{"R", k});
+    const Matrix3d P = weight_at(prior_weights, k, "prior_weights");
     D[k] = P;
     has_prior[k] = !P.isZero(0.0);
     g.segment<3>(3 * k) = P * t_hat.row(k).transpose();
@@ -235,12 +245,12 @@ PgoResult refine_translations(const Eigen::Ref<const RowMatrixX9d>& R,
   double c = 0.0;
   for (Index e = 0; e < E; ++e) {
     const std::int64_t i = edges(e, 0), j = edges(e, 1);
-    const std::string at = "edges[" + std::to_string(e) + "]";
+    const auto at = [e] { return "edges[" + std::to_string(e) + "]"; };
     if (i < 0 || i >= T || j < 0 || j >= T)
-      fail(at + " = (" + std::to_string(i) + ", " + std::to_string(j) +
+      fail(at() + " = (" + std::to_string(i) + ", " + std::to_string(j) +
            ") must index frames in [0, " + std::to_string(T) + ")");
-    if (i == j) fail(at + " joins frame " + std::to_string(i) + " to itself");
-    const Matrix3d W = weight_at(edge_weights, e, "edge_weights[" + std::to_string(e) + "]");
+    if (i == j) fail(at() + " joins frame " + std::to_string(i) + " to itself");
+    const Matrix3d W = weight_at(edge_weights, e, "edge_weights");
     if (W.isZero(0.0)) continue;
     const int a = static_cast<int>(i), b = static_cast<int>(j);
     const Vector3d m = Rm[a] * t_rel.row(e).transpose();
@@ -321,17 +331,17 @@ void PoseSmoother::reset() {
 Vector3d PoseSmoother::push(const Matrix3d& R, const Vector3d& t_hat,
                             const std::optional<Vector3d>& t_rel, const Matrix3d& prior_info,
                             const Matrix3d& edge_info) {
-  check_rotation(R, "R");
+  check_rotation(R, Name{"R"});
   if (!t_hat.allFinite()) fail("t_hat must be finite (found NaN or Inf)");
   Frame f;
   f.t_hat = t_hat;
-  f.prior = information(prior_info, "prior_info");
+  f.prior = information(prior_info, Name{"prior_info"});
   if (t_rel) {
     if (frames_.empty())
       fail("t_rel was given but there is no previous frame (first push after "
            "construction or reset()); pass None");
     if (!t_rel->allFinite()) fail("t_rel must be finite (found NaN or Inf)");
-    f.edge_info = information(edge_info, "edge_info");
+    f.edge_info = information(edge_info, Name{"edge_info"});
     f.has_edge = !f.edge_info.isZero(0.0);
     f.m = last_R_ * *t_rel;
   }
