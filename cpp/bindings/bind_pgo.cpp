@@ -37,6 +37,7 @@ py::array as_array(const py::handle& h, const std::string& name) {
 }
 
 DArray as_double(const py::handle& h, const std::string& name) {
+  if (DArray::check_(h)) return py::reinterpret_borrow<DArray>(h);  // float64, C order
   return DArray::ensure(as_array(h, name));
 }
 
@@ -117,6 +118,12 @@ Eigen::Vector3d vec3(const py::handle& h, const std::string& name) {
 
 // A scalar weight w (-> w I) or a (3, 3) information matrix.
 Eigen::Matrix3d info3(const py::handle& h, const std::string& name) {
+  if (PyFloat_Check(h.ptr()) || PyLong_Check(h.ptr())) {
+    const double w = h.cast<double>();
+    if (!(w >= 0.0) || !std::isfinite(w))
+      throw py::value_error(name + " must be a finite weight >= 0, got " + std::to_string(w));
+    return w * Eigen::Matrix3d::Identity();
+  }
   DArray a = as_double(h, name);
   if (a.ndim() == 0) {
     const double w = *a.data();
@@ -142,14 +149,18 @@ py::object refine(const py::object& R_in, const py::object& t_hat_in, const py::
     throw py::value_error("R must have shape (T, 3, 3) or (T, 9), got " + shape_of(R));
   const py::ssize_t T = R.shape(0);
   DArray t_hat = rows3(t_hat_in, "t_hat", "T");
-  py::array e_raw = as_array(edges_in, "edges");
-  IArray edges;
   py::ssize_t E = 0;
-  if (e_raw.size() != 0) {
-    if (e_raw.dtype().kind() == 'f')
+  IArray edges = [&]() -> IArray {
+    if (IArray::check_(edges_in)) return py::reinterpret_borrow<IArray>(edges_in);
+    py::array e_raw = as_array(edges_in, "edges");
+    if (e_raw.size() != 0 && e_raw.dtype().kind() == 'f')
       throw py::value_error("edges must be an integer array, got dtype " +
                             std::string(py::str(e_raw.dtype())));
-    edges = IArray::ensure(e_raw);
+    IArray a = IArray::ensure(e_raw);
+    if (!a) throw py::value_error("edges must be convertible to int64");
+    return a;
+  }();
+  if (edges.size() != 0) {
     if (!is_shape(edges, {-1, 2}))
       throw py::value_error("edges must have shape (E, 2), got " + shape_of(edges));
     E = edges.shape(0);
@@ -180,7 +191,8 @@ py::object refine(const py::object& R_in, const py::object& t_hat_in, const py::
     if (T >= kReleaseGilFrames) release.emplace();
     res = sasse::refine_translations(Rm, th, em, tr, pm, ewm, opt);
   }
-  py::object t = py::cast(std::move(res.t));
+  py::array_t<double> t({T, py::ssize_t{3}});
+  std::copy(res.t.data(), res.t.data() + res.t.size(), t.mutable_data());
   if (estimate_scale) return py::make_tuple(t, res.scale);
   return t;
 }

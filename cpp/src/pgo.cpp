@@ -142,12 +142,17 @@ void chain_solve(const std::vector<Matrix3d>& D, const std::vector<Matrix3d>& B,
   for (Index k = 1; k < T; ++k) {
     G[k] = S[k - 1].solve(B[k - 1]);
     factor(k, D[k] - B[k - 1].transpose() * G[k]);
-    rhs.middleRows(3 * k, 3) -= G[k].transpose() * rhs.middleRows(3 * (k - 1), 3);
   }
-  rhs.middleRows(3 * (T - 1), 3) = S[T - 1].solve(rhs.middleRows(3 * (T - 1), 3));
-  for (Index k = T - 2; k >= 0; --k)
-    rhs.middleRows(3 * k, 3) =
-        S[k].solve(rhs.middleRows(3 * k, 3)) - G[k + 1] * rhs.middleRows(3 * (k + 1), 3);
+  // Fixed-size 3-vector segments per column: no dynamic-size products or temporaries.
+  for (Index c = 0; c < rhs.cols(); ++c) {
+    auto x = rhs.col(c);
+    for (Index k = 1; k < T; ++k)
+      x.segment<3>(3 * k) -= G[k].transpose() * Vector3d(x.segment<3>(3 * (k - 1)));
+    x.segment<3>(3 * (T - 1)) = S[T - 1].solve(Vector3d(x.segment<3>(3 * (T - 1))));
+    for (Index k = T - 2; k >= 0; --k)
+      x.segment<3>(3 * k) = S[k].solve(Vector3d(x.segment<3>(3 * k))) -
+                            G[k + 1] * Vector3d(x.segment<3>(3 * (k + 1)));
+  }
 }
 
 struct EdgeTerm {
