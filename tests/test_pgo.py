@@ -55,10 +55,12 @@ def sqrt_info(W):
     return np.sqrt(np.maximum(lam, 0.0))[:, None] * V.T
 
 
-def lstsq_reference(R, t_hat, edges, t_rel, pw, ew, estimate_scale=False):
-    """Dense whitened residual stack J x = b, x = [t_1..t_T (, s)], solved by lstsq."""
+def lstsq_reference(R, t_hat, edges, t_rel, pw, ew, estimate_scale=False, groups=None):
+    """Dense whitened residual stack J x = b, x = [t_1..t_T (, s_0..s_G-1)], by lstsq."""
     T, E = len(t_hat), len(edges)
-    n = 3 * T + (1 if estimate_scale else 0)
+    groups = np.zeros(E, int) if groups is None else np.asarray(groups)
+    G = (groups.max() + 1 if E else 1) if estimate_scale else 0
+    n = 3 * T + G
     J = np.zeros((3 * (T + E), n))
     b = np.zeros(3 * (T + E))
     for i in range(T):
@@ -72,12 +74,12 @@ def lstsq_reference(R, t_hat, edges, t_rel, pw, ew, estimate_scale=False):
         J[r:r + 3, 3 * j:3 * j + 3] += L
         J[r:r + 3, 3 * i:3 * i + 3] -= L
         if estimate_scale:
-            J[r:r + 3, -1] = -L @ m
+            J[r:r + 3, 3 * T + groups[e]] = -L @ m
         else:
             b[r:r + 3] = L @ m
     x = np.linalg.lstsq(J, b, rcond=None)[0]
     if estimate_scale:
-        return x[:-1].reshape(T, 3), x[-1]
+        return x[:3 * T].reshape(T, 3), (x[3 * T] if G == 1 else x[3 * T:])
     return x.reshape(T, 3)
 
 
@@ -141,6 +143,38 @@ def test_scale_matches_lstsq(rng, solver):
     t_ref, s_ref = lstsq_reference(R, t_hat, edges, t_rel, pw, ew, estimate_scale=True)
     np.testing.assert_allclose(t, t_ref, atol=1e-9)
     assert s == pytest.approx(s_ref, abs=1e-9)
+
+
+def test_scale_groups_match_lstsq(rng):
+    R, t_hat, edges, t_rel, pw, ew = random_graph(rng, 30, 60, True, zero_priors=5)
+    groups = np.arange(60) % 4
+    t, s = pgo.refine_translations(R, t_hat, edges, t_rel, pw, ew, estimate_scale=True,
+                                   scale_groups=groups)
+    t_ref, s_ref = lstsq_reference(R, t_hat, edges, t_rel, pw, ew, True, groups)
+    assert s.shape == (4,)
+    np.testing.assert_allclose(t, t_ref, atol=1e-9)
+    np.testing.assert_allclose(s, s_ref, atol=1e-9)
+    # One group equals the single-scale Schur-complement path.
+    t1, s1 = pgo.refine_translations(R, t_hat, edges, t_rel, pw, ew, estimate_scale=True,
+                                     scale_groups=np.zeros(60, int))
+    t2, s2 = pgo.refine_translations(R, t_hat, edges, t_rel, pw, ew, estimate_scale=True)
+    np.testing.assert_allclose(t1, t2, atol=1e-9)
+    assert s1[0] == pytest.approx(s2, abs=1e-9)
+
+
+def test_scale_groups_recover_drifting_scale(rng):
+    """A monocular sequence whose VO unit changes per 100-frame segment."""
+    T = 400
+    R, t_true, t_rel = trajectory(rng, T)
+    s_true = np.array([0.5, 1.0, 2.0, 4.0])
+    groups = np.arange(T - 1) // 100
+    vo = t_rel / s_true[groups][:, None]
+    t, s = pgo.refine_sequence(R, t_true, vo, estimate_scale=True, scale_groups=groups)
+    np.testing.assert_allclose(s, s_true, atol=1e-9)
+    np.testing.assert_allclose(t, t_true, atol=1e-9)
+    t_hat = t_true + rng.normal(scale=0.05, size=t_true.shape)
+    _, s = pgo.refine_sequence(R, t_hat, vo, estimate_scale=True, scale_groups=groups)
+    np.testing.assert_allclose(s, s_true, rtol=0.05)
 
 
 def trajectory(rng, T, step=0.3):
@@ -362,6 +396,22 @@ def test_bad_options_and_unobservable_scale(rng):
                                 estimate_scale=True)
     with pytest.raises(TypeError):
         pgo.refine_translations(*args, scale=True)  # unknown keyword
+    groups_bad = [
+        (dict(scale_groups=[0, 0, 1, 1]), r"scale_groups needs estimate_scale=True"),
+        (dict(estimate_scale=True, scale_groups=[0, 0, 1]), r"scale_groups must have E = 4 entries"),
+        (dict(estimate_scale=True, scale_groups=[0, 0, -1, 1]), r"scale_groups\[2\] must be in"),
+        (dict(estimate_scale=True, scale_groups=[0.0, 0, 1, 1]), r"scale_groups must be an integer"),
+        (dict(estimate_scale=True, scale_groups=[0, 0, 2, 2]), r"scale group 1 has no edge"),
+        (dict(estimate_scale=True, scale_groups=[0, 0, 1, 1], solver="chain"),
+         r"solver must be 'auto' or 'sparse'"),
+    ]
+    for kw, pattern in groups_bad:
+        with pytest.raises(ValueError, match=pattern):
+            pgo.refine_translations(*args, **kw)
+    pw = np.ones(5)
+    pw[4] = 0.0
+    with pytest.raises(ValueError, match=r"a scale of scale_groups is not observable"):
+        pgo.refine_translations(*args, pw, estimate_scale=True, scale_groups=[0, 0, 0, 1])
 
 
 def test_smoother_bad_input_leaves_state(rng):

@@ -143,7 +143,8 @@ std::optional<Eigen::Vector3d> opt_vec3(const py::object& h, const std::string& 
 
 py::object refine(const py::object& R_in, const py::object& t_hat_in, const py::object& edges_in,
                   const py::object& t_rel_in, const py::object& prior_in,
-                  const py::object& edge_w_in, bool estimate_scale, const std::string& solver) {
+                  const py::object& edge_w_in, bool estimate_scale, const std::string& solver,
+                  const py::object& groups_in) {
   DArray R = as_double(R_in, "R");
   if (!(R.ndim() == 3 && R.shape(1) == 3 && R.shape(2) == 3) && !is_shape(R, {-1, 9}))
     throw py::value_error("R must have shape (T, 3, 3) or (T, 9), got " + shape_of(R));
@@ -178,6 +179,25 @@ py::object refine(const py::object& R_in, const py::object& t_hat_in, const py::
   sasse::PgoOptions opt;
   opt.estimate_scale = estimate_scale;
   opt.solver = parse_solver(solver);
+  if (!groups_in.is_none()) {
+    py::array g_raw = as_array(groups_in, "scale_groups");
+    if (g_raw.size() != 0 && g_raw.dtype().kind() == 'f')
+      throw py::value_error("scale_groups must be an integer array, got dtype " +
+                            std::string(py::str(g_raw.dtype())));
+    IArray g = IArray::ensure(g_raw);
+    if (!g || g.ndim() != 1)
+      throw py::value_error("scale_groups must have shape (E,), got " + shape_of(g_raw));
+    opt.scale_groups.resize(static_cast<std::size_t>(g.shape(0)));
+    for (py::ssize_t e = 0; e < g.shape(0); ++e) {
+      const std::int64_t v = g.data()[e];
+      if (v < 0 || v > (1 << 30))
+        throw py::value_error("scale_groups[" + std::to_string(e) + "] must be in [0, 2^30], got " +
+                              std::to_string(v));
+      opt.scale_groups[static_cast<std::size_t>(e)] = static_cast<int>(v);
+    }
+    if (opt.scale_groups.empty() && E > 0)
+      throw py::value_error("scale_groups must have E = " + std::to_string(E) + " entries, got 0");
+  }
   using WM = Eigen::Map<const sasse::WeightMatrix>;
   const Eigen::Map<const sasse::RowMatrixX9d> Rm(R.data(), T, 9);
   const Eigen::Map<const sasse::RowMatrixX3d> th(t_hat.data(), t_hat.shape(0), 3);
@@ -193,6 +213,7 @@ py::object refine(const py::object& R_in, const py::object& t_hat_in, const py::
   }
   py::array_t<double> t({T, py::ssize_t{3}});
   std::copy(res.t.data(), res.t.data() + res.t.size(), t.mutable_data());
+  if (!groups_in.is_none()) return py::make_tuple(t, py::cast(res.scales));
   if (estimate_scale) return py::make_tuple(t, res.scale);
   return t;
 }
@@ -206,11 +227,12 @@ void bind_pgo(py::module_& parent) {
   m.def("refine_translations", &refine, py::arg("R"), py::arg("t_hat"), py::arg("edges"),
         py::arg("t_rel"), py::arg("prior_weights") = py::none(),
         py::arg("edge_weights") = py::none(), py::kw_only(), py::arg("estimate_scale") = false,
-        py::arg("solver") = "auto",
+        py::arg("solver") = "auto", py::arg("scale_groups") = py::none(),
         "Refined centres t (T, 3) minimizing sum_e ||t_j - t_i - s R_i t_ij||^2_We +\n"
         "sum_i ||t_i - t^_i||^2_Pi with R fixed.  R: (T, 3, 3) or (T, 9); t_hat: (T, 3);\n"
         "edges: (E, 2) int; t_rel: (E, 3), t_ij in frame i; weights: None (1), scalar,\n"
-        "(n,) or (n, 3, 3) information.  estimate_scale=True returns (t, s).\n"
+        "(n,) or (n, 3, 3) information.  estimate_scale=True returns (t, s); with\n"
+        "scale_groups (E,) int (one scale per group) it returns (t, s (G,)).\n"
         "solver: 'auto' | 'chain' | 'dense' | 'sparse'.  Raises ValueError on bad input.");
 
   py::class_<sasse::PoseSmoother>(m, "PoseSmoother",

@@ -158,6 +158,8 @@ void chain_solve(const std::vector<Matrix3d>& D, const std::vector<Matrix3d>& B,
 struct EdgeTerm {
   int i, j;
   Matrix3d W;
+  Vector3d Wm;    // W R_i t_ij
+  int group = 0;  // scale group
 };
 
 void dense_solve(const std::vector<Matrix3d>& D, const std::vector<EdgeTerm>& edges,
@@ -176,11 +178,14 @@ void dense_solve(const std::vector<Matrix3d>& D, const std::vector<EdgeTerm>& ed
   rhs = llt.solve(rhs);
 }
 
+// With G > 0 scale groups the unknowns are [t; s_0..s_{G-1}] and the matrix is bordered
+// by H_{t, s_g} = -u_g, H_{s_g s_g} = c_g (the normal matrix of the joint problem).
 void sparse_solve(const std::vector<Matrix3d>& D, const std::vector<EdgeTerm>& edges,
-                  Eigen::Ref<MatrixXd> rhs, double tol) {
-  const Index n = 3 * static_cast<Index>(D.size());
+                  Eigen::Ref<MatrixXd> rhs, double tol, const std::vector<double>& c_group = {}) {
+  const Index n3 = 3 * static_cast<Index>(D.size());
+  const Index n = n3 + static_cast<Index>(c_group.size());
   std::vector<Eigen::Triplet<double>> trip;
-  trip.reserve(9 * (D.size() + 2 * edges.size()));
+  trip.reserve(9 * (D.size() + 2 * edges.size()) + (c_group.empty() ? 0 : 12 * edges.size()));
   auto block = [&](Index r, Index c, const Matrix3d& M) {
     for (int a = 0; a < 3; ++a)
       for (int b = 0; b < 3; ++b)
@@ -190,11 +195,31 @@ void sparse_solve(const std::vector<Matrix3d>& D, const std::vector<EdgeTerm>& e
   for (const EdgeTerm& e : edges) {
     block(e.i, e.j, -e.W);
     block(e.j, e.i, -e.W);
+    if (c_group.empty()) continue;
+    const Index col = n3 + e.group;
+    for (int a = 0; a < 3; ++a) {
+      for (const auto& [frame, v] : {std::pair<int, double>{e.j, -e.Wm(a)}, {e.i, e.Wm(a)}}) {
+        trip.emplace_back(3 * frame + a, col, v);
+        trip.emplace_back(col, 3 * frame + a, v);
+      }
+    }
   }
+  for (std::size_t g = 0; g < c_group.size(); ++g)
+    trip.emplace_back(n3 + static_cast<Index>(g), n3 + static_cast<Index>(g), c_group[g]);
   Eigen::SparseMatrix<double> A(n, n);
   A.setFromTriplets(trip.begin(), trip.end());
   Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt(A);
-  if (ldlt.info() != Eigen::Success || ldlt.vectorD().minCoeff() <= tol) fail_singular();
+  if (ldlt.info() != Eigen::Success || ldlt.vectorD().minCoeff() <= tol) {
+    if (!c_group.empty()) {
+      // Which part is singular does not show in the pivots (they depend on the
+      // ordering): if the translation block alone is regular, a scale is undetermined.
+      MatrixXd probe = MatrixXd::Zero(n3, 1);
+      sparse_solve(D, edges, probe, tol);
+      fail("a scale of scale_groups is not observable: some group's edges can be matched "
+           "by moving frames without a prior instead of scaling");
+    }
+    fail_singular();
+  }
   rhs = ldlt.solve(rhs);
 }
 
@@ -246,6 +271,21 @@ PgoResult refine_translations(const Eigen::Ref<const RowMatrixX9d>& R,
   terms.reserve(E);
   std::vector<std::pair<int, int>> links;
   links.reserve(E);
+  const bool grouped = !options.scale_groups.empty();
+  int G = options.estimate_scale ? 1 : 0;
+  if (grouped) {
+    if (!options.estimate_scale) fail("scale_groups needs estimate_scale=True");
+    if (static_cast<Index>(options.scale_groups.size()) != E)
+      fail("scale_groups must have E = " + std::to_string(E) + " entries (rows of edges), got " +
+           std::to_string(options.scale_groups.size()));
+    for (std::size_t e = 0; e < options.scale_groups.size(); ++e) {
+      if (options.scale_groups[e] < 0)
+        fail("scale_groups[" + std::to_string(e) + "] must be >= 0, got " +
+             std::to_string(options.scale_groups[e]));
+      G = std::max(G, options.scale_groups[e] + 1);
+    }
+  }
+  std::vector<double> c_group(grouped ? G : 0, 0.0);
   bool is_chain = true;
   double c = 0.0;
   for (Index e = 0; e < E; ++e) {
@@ -265,13 +305,35 @@ PgoResult refine_translations(const Eigen::Ref<const RowMatrixX9d>& R,
     u.segment<3>(3 * b) += Wm;
     u.segment<3>(3 * a) -= Wm;
     c += m.dot(Wm);
-    terms.push_back({a, b, W});
+    const int grp = grouped ? options.scale_groups[e] : 0;
+    if (grouped) c_group[grp] += m.dot(Wm);
+    terms.push_back({a, b, W, Wm, grp});
     links.emplace_back(a, b);
     is_chain = is_chain && std::abs(a - b) == 1;
   }
   check_constrained(Ti, links, has_prior);
 
   PgoSolver solver = options.solver;
+  if (grouped) {
+    for (int grp = 0; grp < G; ++grp)
+      if (!(c_group[grp] > 0.0))
+        fail("scale group " + std::to_string(grp) +
+             " has no edge with nonzero weight and nonzero t_rel (groups are 0..G-1)");
+    if (solver != PgoSolver::automatic && solver != PgoSolver::sparse)
+      fail("scale_groups is solved as one bordered sparse system: solver must be 'auto' or "
+           "'sparse'");
+    Eigen::VectorXd x = Eigen::VectorXd::Zero(3 * T + G);
+    x.head(3 * T) = g;
+    sparse_solve(D, terms, x, kSingularTol * max_diag(D), c_group);
+    PgoResult out;
+    out.solver = PgoSolver::sparse;
+    out.scales = x.tail(G);
+    out.scale = out.scales(0);
+    out.t = Eigen::Map<const RowMatrixX3d>(x.data(), T, 3);
+    if (!out.t.allFinite() || !out.scales.allFinite())
+      fail("the solution overflowed (inputs too large): result is not finite");
+    return out;
+  }
   if (solver == PgoSolver::automatic)
     solver = is_chain ? PgoSolver::chain : T <= kDenseMaxFrames ? PgoSolver::dense
                                                                 : PgoSolver::sparse;
@@ -311,6 +373,7 @@ PgoResult refine_translations(const Eigen::Ref<const RowMatrixX9d>& R,
            "moving frames without a prior instead of scaling (Schur complement " +
            num(schur) + " of " + num(c) + ")");
     out.scale = u.dot(rhs.col(0)) / schur;
+    out.scales = Eigen::VectorXd::Constant(1, out.scale);
     rhs.col(0) += out.scale * rhs.col(1);
   }
   out.t = Eigen::Map<const RowMatrixX3d>(rhs.col(0).data(), T, 3);

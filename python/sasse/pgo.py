@@ -9,7 +9,8 @@ SASSE's rotations ``R_i`` are kept; the camera centres are refined from visual-o
 with ``||r||^2_W = r^T W r``.  Weights are per term: a scalar ``w`` (``w I``) or a
 symmetric PSD 3x3 information matrix.  ``s = 1`` unless ``estimate_scale=True``
 (monocular VO, unknown scale): then one ``s`` per call (per window for
-:class:`PoseSmoother`) is estimated jointly; the problem stays linear in ``(t, s)``.
+:class:`PoseSmoother`, per edge group with ``scale_groups``) is estimated jointly; the
+problem stays linear in ``(t, s)``.
 
 Batch mode (:func:`refine_sequence`, or :func:`refine_translations` with any edges) is one
 solve over the whole sequence: the exact minimizer of the cost on the full graph, O(T)
@@ -37,7 +38,8 @@ __all__ = [
 ]
 
 #: ``refine_translations(R, t_hat, edges, t_rel, prior_weights=None, edge_weights=None, *,
-#: estimate_scale=False, solver="auto") -> t (T, 3)`` or ``(t, s)``: the C++ solver,
+#: estimate_scale=False, solver="auto", scale_groups=None) -> t (T, 3)`` or ``(t, s)``
+#: (``(t, s (G,))`` with ``scale_groups`` (E,) int, one scale per group): the C++ solver,
 #: called directly (no Python overhead).  ``solver``: ``"auto"`` (chain when every edge
 #: joins consecutive frames, dense for T <= 32, else sparse), ``"chain"``
 #: (block-tridiagonal Cholesky), ``"dense"`` (Eigen LLT), ``"sparse"`` (SimplicialLDLT).
@@ -60,24 +62,28 @@ def chain_edges(n_frames: int) -> np.ndarray:
 
 
 def refine_sequence(R, t_hat, t_rel, prior_weights=None, edge_weights=None, *,
-                    estimate_scale: bool = False):
+                    estimate_scale: bool = False, scale_groups=None):
     """Batch mode for consecutive VO: ``t_rel`` ``(T - 1, 3)``, row ``k`` = ``t_{k,k+1}``
-    in frame ``k``.  One O(T) chain solve over the whole sequence; same returns as
-    :func:`refine_translations` (one scale for the whole sequence if estimated)."""
+    in frame ``k``.  One solve over the whole sequence (O(T) chain solver; bordered
+    sparse with ``scale_groups``, one scale per group of edges, e.g. per segment of a
+    drifting monocular VO).  Same returns as :func:`refine_translations`."""
     T = np.shape(R)[0] if np.ndim(R) >= 1 else 0
     return refine_translations(R, t_hat, chain_edges(max(T, 1)), t_rel, prior_weights,
-                               edge_weights, estimate_scale=estimate_scale, solver="chain")
+                               edge_weights, estimate_scale=estimate_scale,
+                               solver="auto" if scale_groups is not None else "chain",
+                               scale_groups=scale_groups)
 
 
 def refine_poses(poses, edges, t_rel, prior_weights=None, edge_weights=None, *,
-                 estimate_scale: bool = False, solver: str = "auto"):
+                 estimate_scale: bool = False, solver: str = "auto", scale_groups=None):
     """:func:`refine_translations` on SASSE poses ``(T, 7)`` (or ``(T, 4, 4)``): returns
     poses ``(T, 7)`` with the same rotations and refined centres (and ``s`` if
     ``estimate_scale``)."""
     P = as_poses(poses, name="poses")
     R = quat_to_rotmat(P[:, :4])
     res = refine_translations(R, P[:, 4:], edges, t_rel, prior_weights, edge_weights,
-                              estimate_scale=estimate_scale, solver=solver)
+                              estimate_scale=estimate_scale, solver=solver,
+                              scale_groups=scale_groups)
     t, s = res if estimate_scale else (res, None)
     out = P.copy()
     out[:, 4:] = t

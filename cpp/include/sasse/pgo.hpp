@@ -11,6 +11,7 @@
 #include <cstdint>
 #include <deque>
 #include <optional>
+#include <vector>
 
 #include "sasse/model.hpp"  // Pose
 
@@ -33,13 +34,19 @@ enum class PgoSolver : std::uint8_t {
 struct PgoOptions {
   /// Estimate one scale s of all relative translations jointly with t (monocular VO);
   /// otherwise s = 1.  Still linear: a bordered system solved by a Schur complement.
+  /// s is unconstrained (a negative value means VO and priors disagree in direction).
   bool estimate_scale = false;
   PgoSolver solver = PgoSolver::automatic;
+  /// With estimate_scale: group g_e in [0, G) of each edge (E entries), one scale per
+  /// group, e.g. per segment of a long monocular sequence whose VO scale drifts.  Every
+  /// group needs an edge with nonzero motion.  Solved as one bordered sparse system.
+  std::vector<int> scale_groups;
 };
 
 struct PgoResult {
   RowMatrixX3d t;        ///< T x 3 refined camera centres (metres)
-  double scale = 1.0;    ///< estimated s (1 when not estimated)
+  double scale = 1.0;    ///< estimated s (1 when not estimated; scales(0) with groups)
+  Eigen::VectorXd scales;  ///< G estimated scales (1 without scale_groups; empty if none)
   PgoSolver solver = PgoSolver::automatic;  ///< the solver that ran
 };
 
