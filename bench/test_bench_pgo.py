@@ -88,3 +88,10 @@ def test_online_sequence_5000_window10(benchmark):
     R, t_hat, t_rel = _sequence(5000)
     benchmark.extra_info["frames"] = 5000
     benchmark.pedantic(pgo.refine_online, args=(R, t_hat, t_rel, 10), rounds=5, iterations=1)
+
+
+def test_batch_5000_frames_scale_groups_50(benchmark):
+    """Monocular batch: one scale per 100-frame segment (bordered sparse solve)."""
+    R, t_hat, t_rel = _sequence(5000)
+    groups = np.arange(4999) // 100
+    benchmark(pgo.refine_sequence, R, t_hat, t_rel, estimate_scale=True, scale_groups=groups)

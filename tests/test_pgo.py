@@ -402,6 +402,8 @@ def test_bad_options_and_unobservable_scale(rng):
         (dict(estimate_scale=True, scale_groups=[0, 0, -1, 1]), r"scale_groups\[2\] must be in"),
         (dict(estimate_scale=True, scale_groups=[0.0, 0, 1, 1]), r"scale_groups must be an integer"),
         (dict(estimate_scale=True, scale_groups=[0, 0, 2, 2]), r"scale group 1 has no edge"),
+        (dict(estimate_scale=True, scale_groups=[0, 0, 1, 2**29]),
+         r"scale_groups\[3\] must be in \[0, E\) = \[0, 4\), got 536870912"),
         (dict(estimate_scale=True, scale_groups=[0, 0, 1, 1], solver="chain"),
          r"solver must be 'auto' or 'sparse'"),
     ]

@@ -279,9 +279,10 @@ PgoResult refine_translations(const Eigen::Ref<const RowMatrixX9d>& R,
       fail("scale_groups must have E = " + std::to_string(E) + " entries (rows of edges), got " +
            std::to_string(options.scale_groups.size()));
     for (std::size_t e = 0; e < options.scale_groups.size(); ++e) {
-      if (options.scale_groups[e] < 0)
-        fail("scale_groups[" + std::to_string(e) + "] must be >= 0, got " +
-             std::to_string(options.scale_groups[e]));
+      // Ids >= E would leave a group without edges; bounding them bounds the allocation.
+      if (options.scale_groups[e] < 0 || options.scale_groups[e] >= E)
+        fail("scale_groups[" + std::to_string(e) + "] must be in [0, E) = [0, " +
+             std::to_string(E) + "), got " + std::to_string(options.scale_groups[e]));
       G = std::max(G, options.scale_groups[e] + 1);
     }
   }

@@ -46,7 +46,7 @@ struct PgoOptions {
 struct PgoResult {
   RowMatrixX3d t;        ///< T x 3 refined camera centres (metres)
   double scale = 1.0;    ///< estimated s (1 when not estimated; scales(0) with groups)
-  Eigen::VectorXd scales;  ///< G estimated scales (1 without scale_groups; empty if none)
+  Eigen::VectorXd scales;  ///< the G scales (one entry without scale_groups; empty if s = 1)
   PgoSolver solver = PgoSolver::automatic;  ///< the solver that ran
 };
 
