@@ -7,3 +7,4 @@ void bind_codec(py::module_& m);
 void bind_format(py::module_& m);
 void bind_model(py::module_& m);
 void bind_vlad(py::module_& m);
+void bind_pgo(py::module_& m);

@@ -3,5 +3,6 @@
 #include "sasse/codec.hpp"
 #include "sasse/format.hpp"
 #include "sasse/model.hpp"
+#include "sasse/pgo.hpp"
 #include "sasse/version.hpp"
 #include "sasse/vlad.hpp"
