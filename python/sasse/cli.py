@@ -7,14 +7,14 @@ import sys
 
 from sasse import __version__
 
-COLUMNS = [("method", "{:<30}"), ("median_t_m", "{:>8.3f}"), ("median_r_deg", "{:>8.2f}"),
+COLUMNS = [("method", "{:<34}"), ("median_t_m", "{:>8.3f}"), ("median_r_deg", "{:>8.2f}"),
            ("within_0.5m_5deg", "{:>9.1%}"), ("storage_bytes", "{:>10,d}"), ("query_us", "{:>9.1f}"),
            ("train_s", "{:>8.2f}")]
 HEADERS = ["method", "med t m", "med r °", "≤.5m,5°", "bytes", "query µs", "train s"]
 
 
 def format_table(rows) -> str:
-    widths = [30, 8, 8, 9, 10, 9, 8]
+    widths = [34, 8, 8, 9, 10, 9, 8]
     lines = ["  ".join(h.ljust(w) if i == 0 else h.rjust(w) for i, (h, w) in enumerate(zip(HEADERS, widths)))]
     for row in rows:
         cells = []
@@ -25,12 +25,34 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
+def _check_out_dir(path, force: bool):
+    from pathlib import Path
+
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{p} exists and is not a folder")
+    if p.is_dir() and any(p.iterdir()) and not force:
+        raise ValueError(f"{p} is not empty; pass --force to write into it (files may be overwritten)")
+    return p
+
+
 def _cmd_demo(args) -> int:
     from sasse.demo import run_demo
 
-    rows = run_demo(n_train=args.n_train, n_test=args.n_test, d=args.dim, seed=args.seed)
+    out = _check_out_dir(args.out, args.force) if args.out else None
+    rows = run_demo(out=out, n_sequences=args.sequences, frames=args.frames, seed=args.seed,
+                    n_jobs=args.jobs, local=args.features)
     print()
     print(format_table(rows))
+    return 0
+
+
+def _cmd_render(args) -> int:
+    from sasse.datasets.render import render_dataset
+
+    out = _check_out_dir(args.out, args.force)
+    render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed)
+    print(f"{out}: {args.sequences} sequences x {args.frames} frames in the 7-Scenes layout")
     return 0
 
 
@@ -84,12 +106,22 @@ def main(argv=None) -> int:
     parser.add_argument("--cmake-prefix-path", action="store_true",
                         help="print CMAKE_PREFIX_PATH entries for find_package(sasse) and exit")
     sub = parser.add_subparsers(dest="command")
-    demo = sub.add_parser("demo", help="train and evaluate on the built-in scene, with baselines")
-    demo.add_argument("--n-train", type=int, default=3000)
-    demo.add_argument("--n-test", type=int, default=1000)
-    demo.add_argument("--dim", type=int, default=256, help="descriptor dimension d")
+    demo = sub.add_parser("demo", help="render the built-in scene, train, evaluate, compare with baselines")
+    demo.add_argument("--sequences", type=int, default=4, help="rendered sequences (the last is the test)")
+    demo.add_argument("--frames", type=int, default=250, help="frames per sequence (30 Hz)")
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
+    demo.add_argument("--features", default="rootsift", choices=["sift", "rootsift", "orb"])
+    demo.add_argument("--out", help="keep the rendered scene in this folder (default: a temporary one)")
+    demo.add_argument("--force", action="store_true", help="allow --out to be a non-empty folder")
     demo.set_defaults(func=_cmd_demo)
+    render = sub.add_parser("render", help="render the demo scene into a folder (7-Scenes layout)")
+    render.add_argument("out")
+    render.add_argument("--frames", type=int, default=250, help="frames per sequence (30 Hz)")
+    render.add_argument("--sequences", type=int, default=4)
+    render.add_argument("--seed", type=int, default=0)
+    render.add_argument("--force", action="store_true", help="allow a non-empty output folder")
+    render.set_defaults(func=_cmd_render)
     info = sub.add_parser("info", help="dimensions, storage breakdown and metadata of a model file")
     info.add_argument("model")
     info.set_defaults(func=_cmd_info)
@@ -107,7 +139,7 @@ def main(argv=None) -> int:
         print(cmake.cmake_dir() if args.cmake_dir else cmake.cmake_prefix_path())
         return 0
     if args.command is None:
-        parser.error("a command is required (demo, info, localize)")
+        parser.error("a command is required (demo, render, info, localize)")
     try:
         return args.func(args)
     except ValueError as e:       # bad input: a clear message and a non-zero exit, no traceback

@@ -106,6 +106,12 @@ def run_demo(out=None, n_sequences: int = 4, frames: int = 250, seed: int = 0, n
     m = np.r_[mean_rotation(Ptr[:, :4]), Ptr[:, 4:].mean(0)]
     rows.append({"method": "mean training pose", "storage_bytes": 56, "train_s": 0.0, "query_us": 0.0,
                  **summarize(np.tile(m, (len(Pte), 1)), Pte)})
+    rng = np.random.default_rng(seed)
+    q = rng.standard_normal((len(Pte), 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    rand = np.concatenate([q, rng.uniform(Ptr[:, 4:].min(0), Ptr[:, 4:].max(0), (len(Pte), 3))], axis=1)
+    rows.append({"method": "random pose", "storage_bytes": 0, "train_s": 0.0, "query_us": 0.0,
+                 **summarize(rand, Pte)})
     db = Xtr.astype(np.float16).astype(np.float32)
     def retrieve(X):
         return Ptr[np.argmax(X @ db.T, axis=1)]          # VLAD is L2-normalized: max cosine
@@ -113,10 +119,21 @@ def run_demo(out=None, n_sequences: int = 4, frames: int = 250, seed: int = 0, n
     rows.append({"method": "top-1 retrieval (fp16 db)", "storage_bytes": db.size * 2 + len(Ptr) * 7 * 4,
                  "train_s": 0.0, "query_us": q * 1e6, **summarize(P, Pte)})
 
+    # 4 descriptor-space parts; fewer on small scenes, where a k-means part can end up
+    # below the estimator's minimum size.
+    k = 4
+    while k > 1:
+        try:
+            SASSE(encoding="continuous", n_clusters=k, random_state=seed).fit(Xtr, Ptr)
+            break
+        except ValueError as e:
+            if "training samples; each cluster needs" not in str(e):
+                raise
+            k -= 1
     configs = [
-        ("sasse ieee b=16 r=50 k=4 (paper)", dict(encoding="ieee", precision=16, r=50, n_clusters=4)),
-        ("sasse gray b=8 r=50 k=4", dict(encoding="gray", precision=8, r=50, n_clusters=4)),
-        ("sasse continuous k=4", dict(encoding="continuous", n_clusters=4)),
+        (f"sasse ieee b=16 r=50 k={k} (paper)", dict(encoding="ieee", precision=16, r=50, n_clusters=k)),
+        (f"sasse gray b=8 r=50 k={k}", dict(encoding="gray", precision=8, r=50, n_clusters=k)),
+        (f"sasse continuous k={k}", dict(encoding="continuous", n_clusters=k)),
     ]
     t_stage = time.perf_counter()
     for name, params in configs:

@@ -201,22 +201,29 @@ def render(room: Room, R_c2w: np.ndarray, C: np.ndarray, K: np.ndarray = DEFAULT
     return img
 
 
-def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0):
-    """Handheld-like camera poses ``(n, 7)`` inside the room (0.6 m from the walls)."""
+def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0, phase: float | None = None):
+    """Handheld-like camera poses ``(n, 7)``: a walk around the room's centre.
+
+    Like the sequences of 7-Scenes, every sequence covers the same space: the camera
+    moves along an ellipse about the centre (0.45 m/s on average; radii a third of
+    the room) looking outwards at the walls, with per-sequence sway of the path (+-0.2 m),
+    height (1.2-1.7 m), yaw sweeps (+-35 deg), pitch and roll.  ``phase`` (radians)
+    is where on the ellipse the sequence starts (random if None).
+    """
     rng = np.random.default_rng(seed)
     (x0, y0, _), (x1, y1, _) = room.bounds
-    m = 0.6
-    lo, hi = np.array([x0 + m, y0 + m, 1.1]), np.array([x1 - m, y1 - m, 1.8])
-    c, a = (lo + hi) / 2, (hi - lo) / 2
+    c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    ax, ay = 0.33 * (x1 - x0), 0.33 * (y1 - y0)
     tau = np.arange(n_frames) / fps
-    pos = np.zeros((n_frames, 3))
-    for j in range(3):
-        # a slow sweep and a small sway: about 0.2-0.6 m/s, like a handheld capture
-        w1, w2 = rng.uniform(0.02, 0.05), rng.uniform(0.1, 0.2)
-        p1, p2 = rng.uniform(0, 2 * np.pi, 2)
-        pos[:, j] = c[j] + a[j] * (0.85 * np.sin(2 * np.pi * w1 * tau + p1) + 0.15 * np.sin(2 * np.pi * w2 * tau + p2))
-    yaw = rng.uniform(0, 2 * np.pi) + 0.35 * 2 * np.pi * np.sin(2 * np.pi * rng.uniform(0.02, 0.05) * tau) \
-        + 0.2 * np.sin(2 * np.pi * rng.uniform(0.1, 0.25) * tau)
+    start = rng.uniform(0, 2 * np.pi) if phase is None else phase
+    omega = 0.45 / np.hypot(ax, ay) * np.sqrt(2) * rng.uniform(0.85, 1.15)
+    theta = start + omega * tau + 0.05 * np.sin(2 * np.pi * rng.uniform(0.1, 0.2) * tau)
+    sway = 0.2 * np.sin(2 * np.pi * rng.uniform(0.05, 0.12) * tau + rng.uniform(0, 6.3))
+    rad = 1.0 + sway / np.hypot(ax, ay)
+    pos = np.stack([c[0] + ax * rad * np.cos(theta), c[1] + ay * rad * np.sin(theta),
+                    1.45 + 0.25 * np.sin(2 * np.pi * rng.uniform(0.03, 0.08) * tau + rng.uniform(0, 6.3))], axis=1)
+    yaw = theta + np.radians(35) * np.sin(2 * np.pi * rng.uniform(0.05, 0.12) * tau + rng.uniform(0, 6.3)) \
+        + np.radians(8) * np.sin(2 * np.pi * rng.uniform(0.3, 0.5) * tau)
     pitch = np.radians(8) * np.sin(2 * np.pi * rng.uniform(0.1, 0.3) * tau + rng.uniform(0, 6.3)) - np.radians(5)
     roll = np.radians(3) * np.sin(2 * np.pi * rng.uniform(0.1, 0.3) * tau + rng.uniform(0, 6.3))
     R = np.stack([camera_rotation(y, p, r) for y, p, r in zip(yaw, pitch, roll)])
@@ -276,7 +283,10 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
     (out / "TestSplit.txt").write_bytes("".join(f"sequence{s}\r\n" for s in test_sequences).encode())
     for s in range(1, n_sequences + 1):
         rng = np.random.default_rng([seed, s])
-        P = trajectory(room, frames_per_sequence, seed=int(rng.integers(2**31)))
+        # Starts spread over a quarter of the ellipse: the sequences revisit each other's
+        # ground (as 7-Scenes' test sequences revisit the training ones).
+        start = float(np.random.default_rng(seed).uniform(0, 2 * np.pi)) + 0.4 * (s - 1) / max(n_sequences - 1, 1)
+        P = trajectory(room, frames_per_sequence, seed=int(rng.integers(2**31)), phase=start)
         d = out / f"seq-{s:02d}"
         d.mkdir(exist_ok=True)
         vo = relative_poses(P, rng)
