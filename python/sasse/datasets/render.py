@@ -34,9 +34,10 @@ WIDTH, HEIGHT = 640, 480
 DEFAULT_K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
 NEAR = 0.05
 
+# (page.png is left out: its ICC profile makes libpng print a warning on every load.)
 TEXTURES = ["brick.png", "coffee.png", "chelsea.png", "astronaut.png", "rocket.jpg",
             "motorcycle_left.png", "gravel.png", "grass.png", "camera.png", "coins.png",
-            "page.png", "hubble_deep_field.jpg", "retina.jpg", "moon.png", "ihc.png", "text.png"]
+            "motorcycle_right.png", "hubble_deep_field.jpg", "retina.jpg", "moon.png", "ihc.png", "text.png"]
 
 
 def texture_dir() -> Path:
