@@ -40,7 +40,7 @@ def test_demo_runs_end_to_end_and_beats_a_random_pose(capsys, tmp_path):
     assert any(k.endswith("+ PGO") for k in rows)
     rand_t, rand_r = float(rows["random pose"][0]), float(rows["random pose"][1])
     t, r = float(rows[paper][0]), float(rows[paper][1])
-    # Measured on this scene (seed 0): 0.43 m / 21.6 deg against 0.73 m / 132.5 deg for
+    # Measured on this scene (seed 0): 0.40 m / 10.2 deg against 0.73 m / 132.5 deg for
     # random poses drawn in the training volume (a small one: the walk circles the room).
     assert t < 0.75 * rand_t and r < 0.25 * rand_r, (t, r, rand_t, rand_r)
     assert (tmp_path / "scene" / "TrainSplit.txt").is_file()
