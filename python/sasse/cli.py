@@ -47,6 +47,33 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def _cmd_train(args) -> int:
+    from pathlib import Path
+
+    from sasse.workflow import train
+
+    out = Path(args.output)
+    if out.exists() and not args.force:
+        raise ValueError(f"{out} exists; pass --force to overwrite it")
+    res = train(args.dataset, out, fmt=args.format, descriptor=args.descriptor, r=args.r,
+                clusters=args.clusters, precision=args.precision, encoding=args.encoding,
+                n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype)
+    print(f"{res['model']}: {res['file_bytes']:,} bytes ({res['storage_bytes']:,} of parameters incl. the "
+          f"descriptor), trained on {res['train_images']} images in {res['train_s']:.1f} s")
+    return 0
+
+
+def _cmd_eval(args) -> int:
+    from sasse.workflow import evaluate
+
+    rows = evaluate(args.model, args.dataset, fmt=args.format, pgo=args.pgo, n_jobs=args.jobs)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(format_table(rows))
+    return 0
+
+
 def _cmd_render(args) -> int:
     from sasse.datasets.render import render_dataset
 
@@ -122,6 +149,32 @@ def main(argv=None) -> int:
     render.add_argument("--seed", type=int, default=0)
     render.add_argument("--force", action="store_true", help="allow a non-empty output folder")
     render.set_defaults(func=_cmd_render)
+    from sasse.workflow import DESCRIPTORS, FORMATS
+
+    tr = sub.add_parser("train", help="fit a model on a dataset's training split and save it")
+    tr.add_argument("dataset", help="7-Scenes or Cambridge scene folder, or a .csv/.json image list")
+    tr.add_argument("-o", "--output", required=True, help="model file to write")
+    tr.add_argument("--format", default="auto", choices=FORMATS)
+    tr.add_argument("--descriptor", default="vlad-rootsift", choices=DESCRIPTORS)
+    tr.add_argument("--r", type=int, default=50, help="embedding size")
+    tr.add_argument("--clusters", type=int, default=4, help="parts k")
+    tr.add_argument("--precision", type=int, default=16, help="bits per pose component")
+    tr.add_argument("--encoding", default="ieee", choices=["ieee", "gray", "continuous"])
+    tr.add_argument("--dtype", default="float16", choices=["float16", "float32"], help="weight storage")
+    tr.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
+    tr.add_argument("--cache", help="folder of the feature cache")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--force", action="store_true", help="overwrite an existing model file")
+    tr.set_defaults(func=_cmd_train)
+    ev = sub.add_parser("eval", help="errors of a model on a dataset's test split")
+    ev.add_argument("model")
+    ev.add_argument("dataset")
+    ev.add_argument("--format", default="auto", choices=FORMATS)
+    ev.add_argument("--pgo", action="store_true",
+                    help="also refine with sliding-window PGO on each sequence's vo.txt")
+    ev.add_argument("--json", action="store_true", help="print the rows as JSON")
+    ev.add_argument("--jobs", type=int, default=2)
+    ev.set_defaults(func=_cmd_eval)
     info = sub.add_parser("info", help="dimensions, storage breakdown and metadata of a model file")
     info.add_argument("model")
     info.set_defaults(func=_cmd_info)
@@ -139,7 +192,7 @@ def main(argv=None) -> int:
         print(cmake.cmake_dir() if args.cmake_dir else cmake.cmake_prefix_path())
         return 0
     if args.command is None:
-        parser.error("a command is required (demo, render, info, localize)")
+        parser.error("a command is required (demo, render, train, eval, info, localize)")
     try:
         return args.func(args)
     except ValueError as e:       # bad input: a clear message and a non-zero exit, no traceback

@@ -20,26 +20,10 @@ from sasse.datasets import load_7scenes
 from sasse.datasets.render import render_dataset
 from sasse.estimator import SASSE
 from sasse.evaluation import summarize
-from sasse.pose import mean_rotation, quat_to_rotmat
+from sasse.pose import mean_rotation
+from sasse.workflow import pgo_refine
 
-__all__ = ["run_demo", "read_vo"]
-
-#: Relative weight of a VO edge against an absolute prior in the PGO: VO noise in the
-#: demo is 5 mm per frame against decimetres for a single-image prediction.
-PGO_EDGE_WEIGHT = 100.0
-PGO_WINDOW = 10
-
-
-def read_vo(seq_dir: Path, n_frames: int) -> np.ndarray:
-    """``vo.txt`` of a rendered sequence as ``(n_frames, 7)``; row 0 is NaN."""
-    out = np.full((n_frames, 7), np.nan)
-    for line in Path(seq_dir, "vo.txt").read_text().splitlines():
-        if line.startswith("#") or not line.strip():
-            continue
-        vals = line.split()
-        out[int(vals[0])] = [float(v) for v in vals[1:]]
-    return out
-
+__all__ = ["run_demo"]
 
 def _timed(fn, X, repeats=3):
     best, out = np.inf, None
@@ -48,21 +32,6 @@ def _timed(fn, X, repeats=3):
         out = fn(X)
         best = min(best, time.perf_counter() - t0)
     return out, best / max(len(X), 1)
-
-
-def _pgo_online(ds, P):
-    """Causal sliding-window PGO per test sequence (what a robot would run)."""
-    from sasse.pgo import refine_online
-
-    out = P.copy()
-    for seq in np.unique(ds.sequences):
-        idx = np.flatnonzero(ds.sequences == seq)
-        idx = idx[np.argsort(ds.frames[idx])]
-        vo = read_vo(Path(ds.image_paths[idx[0]]).parent, int(ds.frames[idx].max()) + 1)[ds.frames[idx]]
-        R = quat_to_rotmat(P[idx, :4])
-        w = np.full(len(idx) - 1, PGO_EDGE_WEIGHT)
-        out[idx, 4:] = refine_online(R, P[idx, 4:], vo[1:, 4:], window=PGO_WINDOW, edge_weights=w)
-    return out
 
 
 def run_demo(out=None, n_sequences: int = 4, frames: int = 250, seed: int = 0, n_jobs: int = 2,
@@ -146,7 +115,7 @@ def run_demo(out=None, n_sequences: int = 4, frames: int = 250, seed: int = 0, n
         rows.append({"method": name, "storage_bytes": storage, "train_s": train_s, "query_us": q * 1e6,
                      **summarize(P, Pte)})
         t0 = time.perf_counter()
-        Pg = _pgo_online(test, P)
+        Pg = pgo_refine(test, P)
         pgo_us = (time.perf_counter() - t0) / len(P) * 1e6
         rows.append({"method": name.split(" (")[0] + " + PGO", "storage_bytes": storage, "train_s": train_s,
                      "query_us": q * 1e6 + pgo_us, **summarize(Pg, Pte)})

@@ -1,0 +1,69 @@
+"""sasse train / sasse eval on a tiny rendered scene, and their bad-input paths."""
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from sasse.cli import main
+from sasse.datasets import DatasetError
+from sasse.datasets.render import render_dataset
+from sasse.workflow import detect_format
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("wf") / "scene"
+    render_dataset(out, n_sequences=3, frames_per_sequence=40, seed=1)
+    return out
+
+
+def test_train_then_eval_with_pgo_and_json(scene, tmp_path, capsys):
+    model = tmp_path / "m.sasse"
+    assert main(["train", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
+                 "--jobs", "1"]) == 0
+    assert model.is_file() and "trained on 80 images" in capsys.readouterr().out
+    assert main(["eval", str(model), str(scene), "--pgo", "--json", "--jobs", "1"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["method"] for r in rows] == ["sasse", "sasse + PGO"]
+    assert all(r["frames"] == 40 and np.isfinite(r["median_t_m"]) for r in rows)
+    # refusing to overwrite without --force, and leaving the file as it was
+    before = model.read_bytes()
+    assert main(["train", str(scene), "-o", str(model), "--descriptor", "vlad-orb"]) == 2
+    assert "exists; pass --force" in capsys.readouterr().err
+    assert model.read_bytes() == before
+
+
+def test_bad_datasets_exit_non_zero(tmp_path, capsys):
+    assert main(["train", str(tmp_path / "nope"), "-o", str(tmp_path / "m.sasse")]) == 2
+    assert "no such dataset folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["train", str(tmp_path / "empty"), "-o", str(tmp_path / "m.sasse")]) == 2
+    assert "not a 7-Scenes scene" in capsys.readouterr().err
+    assert not (tmp_path / "m.sasse").exists()
+
+
+def test_empty_split_mixed_sizes_and_corrupt_images(scene, tmp_path, capsys):
+    import shutil
+
+    s = tmp_path / "s"
+    shutil.copytree(scene, s)
+    (s / "TrainSplit.txt").write_text("")
+    assert main(["train", str(s), "-o", str(tmp_path / "a.sasse")]) == 2
+    assert "the train split of s is empty" in capsys.readouterr().err
+    (s / "TrainSplit.txt").write_bytes(b"sequence1\r\n")
+    img = s / "seq-01" / "frame-000005.color.png"
+    cv2.imwrite(str(img), np.zeros((100, 120, 3), np.uint8))
+    assert main(["train", str(s), "-o", str(tmp_path / "a.sasse")]) == 2
+    assert "mixed image sizes" in capsys.readouterr().err
+    img.write_bytes(b"not a png")
+    assert main(["train", str(s), "-o", str(tmp_path / "a.sasse")]) == 2
+    assert "frame-000005.color.png: unreadable or corrupt image" in capsys.readouterr().err
+
+
+def test_detect_format(scene, tmp_path):
+    assert detect_format(scene) == "7scenes"
+    (tmp_path / "dataset_train.txt").write_text("a\nb\nc\n")
+    assert detect_format(tmp_path) == "cambridge"
+    with pytest.raises(DatasetError, match="must be a .csv or .json"):
+        detect_format(tmp_path / "dataset_train.txt")
