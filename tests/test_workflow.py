@@ -34,6 +34,28 @@ def test_train_then_eval_with_pgo_and_json(scene, tmp_path, capsys):
     assert model.read_bytes() == before
 
 
+def test_eval_with_a_relative_pose_file_matches_vo_txt(scene, tmp_path, capsys):
+    model = tmp_path / "m.sasse"
+    assert main(["train", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
+                 "--jobs", "1"]) == 0
+    capsys.readouterr()
+    # the same VO as the test sequence's vo.txt, in the one-file format
+    lines = [f"seq-03 {ln}" for ln in (scene / "seq-03" / "vo.txt").read_text().splitlines()
+             if not ln.startswith("#")]
+    rel = tmp_path / "rel.txt"
+    rel.write_text("# sequence frame qw qx qy qz tx ty tz\n" + "\n".join(lines) + "\n")
+    assert main(["eval", str(model), str(scene), "--pgo", "--json", "--jobs", "1"]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert main(["eval", str(model), str(scene), "--pgo", "--relative-poses", str(rel), "--json", "--jobs", "1"]) == 0
+    b = json.loads(capsys.readouterr().out)
+    assert a[1]["median_t_m"] == b[1]["median_t_m"] and a[1]["mean_t_m"] == b[1]["mean_t_m"]
+    rel.write_text("\n".join(lines[:10]) + "\n")
+    assert main(["eval", str(model), str(scene), "--pgo", "--relative-poses", str(rel), "--jobs", "1"]) == 2
+    assert "no relative pose for frame 11 of sequence 'seq-03'" in capsys.readouterr().err
+    assert main(["eval", str(model), str(scene), "--relative-poses", str(rel)]) == 2
+    assert "--relative-poses needs --pgo" in capsys.readouterr().err
+
+
 def test_bad_datasets_exit_non_zero(tmp_path, capsys):
     assert main(["train", str(tmp_path / "nope"), "-o", str(tmp_path / "m.sasse")]) == 2
     assert "no such dataset folder" in capsys.readouterr().err

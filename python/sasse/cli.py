@@ -66,7 +66,10 @@ def _cmd_train(args) -> int:
 def _cmd_eval(args) -> int:
     from sasse.workflow import evaluate
 
-    rows = evaluate(args.model, args.dataset, fmt=args.format, pgo=args.pgo, n_jobs=args.jobs)
+    if args.relative_poses and not args.pgo:
+        raise ValueError("--relative-poses needs --pgo")
+    rows = evaluate(args.model, args.dataset, fmt=args.format, pgo=args.pgo,
+                    relative_poses=args.relative_poses, n_jobs=args.jobs)
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
@@ -172,6 +175,9 @@ def main(argv=None) -> int:
     ev.add_argument("--format", default="auto", choices=FORMATS)
     ev.add_argument("--pgo", action="store_true",
                     help="also refine with sliding-window PGO on each sequence's vo.txt")
+    ev.add_argument("--relative-poses", metavar="FILE",
+                    help="VO for --pgo: lines 'sequence frame qw qx qy qz tx ty tz' (default: "
+                         "each sequence folder's vo.txt)")
     ev.add_argument("--json", action="store_true", help="print the rows as JSON")
     ev.add_argument("--jobs", type=int, default=2)
     ev.set_defaults(func=_cmd_eval)

@@ -11,7 +11,7 @@ from sasse.evaluation import summarize
 from sasse.pose import quat_to_rotmat
 
 __all__ = ["FORMATS", "DESCRIPTORS", "detect_format", "load_dataset", "make_descriptor", "train",
-           "evaluate", "pgo_refine", "read_vo"]
+           "evaluate", "pgo_refine", "read_vo", "read_relative_poses"]
 
 FORMATS = ("auto", "7scenes", "cambridge", "generic")
 #: Descriptor names of the CLI: aggregator-localfeatures.
@@ -112,26 +112,57 @@ def read_vo(seq_dir: Path, n_frames: int) -> np.ndarray:
     return out
 
 
-def pgo_refine(ds: Dataset, P: np.ndarray) -> np.ndarray:
+def read_relative_poses(path) -> dict:
+    """A relative-pose file for ``sasse eval --pgo --relative-poses FILE``: lines
+    ``sequence frame qw qx qy qz tx ty tz`` (``#`` comments), the pose of ``frame`` in
+    the previous frame of its sequence, as ``vo.txt`` but with the sequence name first.
+    Returns ``{sequence: {frame: 7-vector}}``."""
+    f = Path(path)
+    if not f.is_file():
+        raise DatasetError(f"{f}: no such relative-pose file")
+    out: dict = {}
+    for i, line in enumerate(f.read_text().splitlines(), 1):
+        if line.startswith("#") or not line.strip():
+            continue
+        vals = line.split()
+        if len(vals) != 9:
+            raise DatasetError(f"{f}:{i}: expected 'sequence frame qw qx qy qz tx ty tz', found {line!r}")
+        try:
+            out.setdefault(vals[0], {})[int(vals[1])] = np.array([float(v) for v in vals[2:]])
+        except ValueError:
+            raise DatasetError(f"{f}:{i}: not a number in {line!r}") from None
+    return out
+
+
+def pgo_refine(ds: Dataset, P: np.ndarray, relative_poses=None) -> np.ndarray:
     """Causal sliding-window PGO (window 10) of predictions ``P`` per sequence of ``ds``,
-    with the VO of each sequence folder's ``vo.txt``."""
+    with the VO of ``relative_poses`` (a file, see :func:`read_relative_poses`) or else
+    of each sequence folder's ``vo.txt``."""
     from sasse.pgo import refine_online
 
+    rel = read_relative_poses(relative_poses) if relative_poses is not None else None
     out = P.copy()
-    for seq in np.unique(ds.sequences):
+    for seq in map(str, np.unique(ds.sequences)):
         idx = np.flatnonzero(ds.sequences == seq)
         idx = idx[np.argsort(ds.frames[idx])]
-        vo = read_vo(Path(ds.image_paths[idx[0]]).parent, int(ds.frames[idx].max()) + 1)[ds.frames[idx]]
+        if rel is None:
+            vo = read_vo(Path(ds.image_paths[idx[0]]).parent, int(ds.frames[idx].max()) + 1)[ds.frames[idx]]
+        else:
+            if seq not in rel:
+                raise DatasetError(f"{relative_poses}: no relative poses for sequence {seq!r}")
+            vo = np.array([rel[seq].get(int(f), np.full(7, np.nan)) for f in ds.frames[idx]])
         if np.isnan(vo[1:, 4:]).any():
-            raise DatasetError(f"{Path(ds.image_paths[idx[0]]).parent / 'vo.txt'}: missing relative poses "
-                               "for some consecutive frames")
+            missing = int(ds.frames[idx][1:][np.isnan(vo[1:, 4]).argmax()])
+            raise DatasetError(f"{relative_poses or Path(ds.image_paths[idx[0]]).parent / 'vo.txt'}: "
+                               f"no relative pose for frame {missing} of sequence {seq!r}")
         R = quat_to_rotmat(P[idx, :4])
         w = np.full(len(idx) - 1, PGO_EDGE_WEIGHT)
         out[idx, 4:] = refine_online(R, P[idx, 4:], vo[1:, 4:], window=PGO_WINDOW, edge_weights=w)
     return out
 
 
-def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, n_jobs=2) -> list[dict]:
+def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, relative_poses=None,
+             n_jobs=2) -> list[dict]:
     """Rows (sasse, and sasse + PGO with ``pgo``) of errors on the test split."""
     from sasse.localizer import Localizer
 
@@ -147,5 +178,5 @@ def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, n_jobs=2) -> li
              "frames": len(te), **summarize(P, te.poses)}]
     if pgo:
         rows.append({"method": "sasse + PGO", "storage_bytes": st, "train_s": 0.0,
-                     "query_us": per_frame * 1e6, "frames": len(te), **summarize(pgo_refine(te, P), te.poses)})
+                     "query_us": per_frame * 1e6, "frames": len(te), **summarize(pgo_refine(te, P, relative_poses), te.poses)})
     return rows
