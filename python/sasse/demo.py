@@ -90,13 +90,16 @@ def run_demo(out=None, n_sequences: int = 4, frames: int = 250, seed: int = 0, n
 
     # 4 descriptor-space parts; fewer on small scenes, where a k-means part can end up
     # below the estimator's minimum size.
+    # The probe is the continuous configuration itself, kept and reused below.
     k = 4
-    while k > 1:
+    while True:
+        t0 = time.perf_counter()
         try:
-            SASSE(encoding="continuous", n_clusters=k, random_state=seed).fit(Xtr, Ptr)
+            probe = SASSE(encoding="continuous", n_clusters=k, random_state=seed).fit(Xtr, Ptr)
+            probe_s = time.perf_counter() - t0
             break
         except ValueError as e:
-            if "training samples; each cluster needs" not in str(e):
+            if k == 1 or "training samples; each cluster needs" not in str(e):
                 raise
             k -= 1
     configs = [
@@ -106,9 +109,12 @@ def run_demo(out=None, n_sequences: int = 4, frames: int = 250, seed: int = 0, n
     ]
     t_stage = time.perf_counter()
     for name, params in configs:
-        t0 = time.perf_counter()
-        est = SASSE(random_state=seed, **params).fit(Xtr, Ptr)
-        train_s = time.perf_counter() - t0
+        if params["encoding"] == "continuous":
+            est, train_s = probe, probe_s
+        else:
+            t0 = time.perf_counter()
+            est = SASSE(random_state=seed, **params).fit(Xtr, Ptr)
+            train_s = time.perf_counter() - t0
         core = est.core_model("float16")
         P, q = _timed(lambda X: np.array([core.predict(x) for x in X]), Xte, repeats=1)
         storage = core.storage_bytes()["total"] + codebook_bytes
