@@ -1,0 +1,213 @@
+"""PNG figures of the demo, ``sasse eval`` and the experiments (matplotlib, no screen).
+
+Figures are built with matplotlib's object API (``matplotlib.figure.Figure``), never
+``pyplot``: no global state, no GUI backend, safe in worker processes and tests.  Every
+function writes one PNG to ``path`` and returns the path.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["error_cdf", "trajectory_topdown", "errors_along_sequence", "lines", "frontier", "boxes",
+           "topdown_axes"]
+
+_DPI = 110
+
+
+def _figure(w=6.4, h=4.2):
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(w, h), dpi=_DPI, layout="constrained")
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
+def _check_series(series: dict, what: str):
+    if not series:
+        raise ValueError(f"{what}: nothing to plot (no series given)")
+    out = {}
+    for name, v in series.items():
+        a = np.asarray(v, float).ravel()
+        if a.size == 0:
+            raise ValueError(f"{what}: series {name!r} is empty")
+        out[name] = a
+    return out
+
+
+def error_cdf(errors: dict, path, xlabel: str = "translation error (m)", xmax: float | None = None,
+              title: str | None = None) -> Path:
+    """Cumulative share of frames below each error, one line per method."""
+    errors = _check_series(errors, "error_cdf")
+    fig = _figure()
+    ax = fig.add_subplot()
+    top = xmax if xmax is not None else max(np.percentile(e[np.isfinite(e)], 95) for e in errors.values())
+    for name, e in errors.items():
+        s = np.sort(e)
+        ax.step(np.r_[0.0, s], np.r_[0.0, np.arange(1, s.size + 1) / s.size], where="post", label=name)
+    ax.set_xlim(0, top)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("share of frames")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
+
+
+def topdown_axes(centres: np.ndarray) -> tuple[int, int]:
+    """The two world axes of largest spread of the camera centres: a top-down view
+    whatever the dataset's up axis (7-Scenes' is -y, many captures' +z)."""
+    c = np.asarray(centres, float)
+    if c.ndim != 2 or c.shape[1] != 3 or len(c) == 0:
+        raise ValueError(f"centres must have shape (n, 3), got {c.shape}")
+    a, b = sorted(np.argsort(c.std(0))[::-1][:2])
+    return int(a), int(b)
+
+
+def trajectory_topdown(truth: np.ndarray, preds: dict, path, sequences=None, title: str | None = None) -> Path:
+    """Camera centres seen from above: ground truth as lines (per sequence), each
+    method's predictions as dots."""
+    truth = np.asarray(truth, float)
+    if truth.ndim != 2 or truth.shape[1] not in (3, 7):
+        raise ValueError(f"truth must have shape (n, 7) or (n, 3), got {truth.shape}")
+    T = truth[:, -3:]
+    seqs = np.zeros(len(T), int) if sequences is None else np.asarray(sequences)
+    if len(seqs) != len(T):
+        raise ValueError(f"sequences has {len(seqs)} entries but truth has {len(T)} rows")
+    a, b = topdown_axes(T)
+    fig = _figure(6.4, 5.6)
+    ax = fig.add_subplot()
+    for i, s in enumerate(np.unique(seqs)):
+        m = seqs == s
+        ax.plot(T[m, a], T[m, b], "-", color="k", lw=1.2, label="ground truth" if i == 0 else None)
+    for name, P in preds.items():
+        P = np.asarray(P, float)
+        if P.shape[0] != len(T) or P.shape[1] not in (3, 7):
+            raise ValueError(f"predictions {name!r} have shape {P.shape}; expected ({len(T)}, 7)")
+        ax.plot(P[:, -3 + a], P[:, -3 + b], ".", ms=2.5, alpha=0.6, label=name)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel(f"{'xyz'[a]} (m)")
+    ax.set_ylabel(f"{'xyz'[b]} (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, markerscale=3)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
+
+
+def errors_along_sequence(t_err: dict, r_err: dict, path, boundaries=(), title: str | None = None) -> Path:
+    """Translation and rotation errors frame by frame (test frames in sequence order);
+    ``boundaries`` are the frame indices where a new sequence starts."""
+    t_err = _check_series(t_err, "errors_along_sequence")
+    r_err = _check_series(r_err, "errors_along_sequence")
+    fig = _figure(8.0, 5.0)
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    for name, e in t_err.items():
+        ax1.plot(e, lw=0.8, label=name)
+    for name, e in r_err.items():
+        ax2.plot(e, lw=0.8, label=name)
+    for ax in (ax1, ax2):
+        for x in boundaries:
+            ax.axvline(x, color="0.6", lw=0.6, ls="--")
+        ax.grid(alpha=0.3)
+        ax.set_yscale("log")
+    ax1.set_ylabel("translation error (m)")
+    ax2.set_ylabel("rotation error (°)")
+    ax2.set_xlabel("test frame (sequence order)")
+    ax1.legend(fontsize=7)
+    if title:
+        ax1.set_title(title)
+    return _save(fig, path)
+
+
+def lines(x, ys: dict, path, xlabel: str, ylabel: str, *, y2: dict | None = None, y2label: str | None = None,
+          top_axis: tuple | None = None, logx: bool = False, logy: bool = False, title: str | None = None) -> Path:
+    """Lines of ``ys`` against ``x`` (and ``y2`` on a right axis).
+
+    ``top_axis = (ticks_x, tick_labels, label)`` adds a second x-axis on top, e.g. the
+    storage in bytes that each r of an embedding-size sweep costs.
+    """
+    x = np.asarray(x, float)
+    ys = _check_series(ys, "lines")
+    fig = _figure()
+    ax = fig.add_subplot()
+    for name, y in ys.items():
+        if y.size != x.size:
+            raise ValueError(f"lines: series {name!r} has {y.size} points but x has {x.size}")
+        ax.plot(x, y, "o-", ms=3, label=name)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if logx:
+        ax.set_xscale("log")
+    if logy:
+        ax.set_yscale("log")
+    handles, labels = ax.get_legend_handles_labels()
+    if y2:
+        axr = ax.twinx()
+        for i, (name, y) in enumerate(_check_series(y2, "lines").items()):
+            axr.plot(x, y, "s--", ms=3, color=f"C{len(ys) + i}", label=name)
+        axr.set_ylabel(y2label or "")
+        h2, l2 = axr.get_legend_handles_labels()
+        handles, labels = handles + h2, labels + l2
+    if top_axis is not None:
+        ticks, tick_labels, label = top_axis
+        axt = ax.twiny()
+        axt.set_xscale(ax.get_xscale())
+        axt.set_xlim(ax.get_xlim())
+        axt.set_xticks(np.asarray(ticks, float))
+        axt.set_xticklabels(tick_labels, fontsize=7)
+        axt.set_xlabel(label)
+    ax.grid(alpha=0.3)
+    ax.legend(handles, labels, fontsize=7)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
+
+
+def frontier(points: dict, path, ylabel: str = "median translation error (m)",
+             xlabel: str = "storage (bytes)", title: str | None = None) -> Path:
+    """Accuracy against storage: ``points[name] = (storage_bytes, error)`` arrays, one
+    marker line per method, log storage axis."""
+    if not points:
+        raise ValueError("frontier: nothing to plot (no methods given)")
+    fig = _figure(7.0, 4.6)
+    ax = fig.add_subplot()
+    for i, (name, (s, e)) in enumerate(points.items()):
+        s, e = np.asarray(s, float).ravel(), np.asarray(e, float).ravel()
+        if s.size != e.size or s.size == 0:
+            raise ValueError(f"frontier: {name!r} has {s.size} storage values and {e.size} errors")
+        o = np.argsort(s)
+        ax.plot(s[o], e[o], "o-" if s.size > 1 else "o", ms=4, color=f"C{i % 10}", label=name)
+    ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
+
+
+def boxes(samples: dict, path, ylabel: str, logy: bool = True, title: str | None = None) -> Path:
+    """One box per entry (e.g. per-frame query times), medians marked."""
+    samples = _check_series(samples, "boxes")
+    fig = _figure(max(6.4, 0.9 * len(samples) + 2), 4.4)
+    ax = fig.add_subplot()
+    ax.boxplot(list(samples.values()), showfliers=False)
+    ax.set_xticks(np.arange(1, len(samples) + 1))
+    ax.set_xticklabels(list(samples.keys()), rotation=30, ha="right", fontsize=7)
+    if logy:
+        ax.set_yscale("log")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3, axis="y", which="both")
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
