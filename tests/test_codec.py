@@ -142,7 +142,43 @@ def test_cpp_gray_word_decoder_matches_numpy(rng):
         np.testing.assert_array_equal(got, ref)
 
 
+def test_thermometer_labels_by_hand():
+    lo, hi = np.zeros(7), np.full(7, 4.0)
+    P = np.array([[0.0, 1.0, 2.0, 3.0, 4.0, 1.4, 2.6]])
+    labels = codec.encode(P, "thermometer", 4, lo, hi)
+    assert labels.dtype == np.int8 and labels.shape == (1, 28)
+    # level m of a component: the first m of its 4 bits are 1 (label +1), the rest -1.
+    want = [[-1, -1, -1, -1], [1, -1, -1, -1], [1, 1, -1, -1], [1, 1, 1, -1], [1, 1, 1, 1],
+            [1, -1, -1, -1], [1, 1, 1, -1]]
+    np.testing.assert_array_equal(labels.reshape(7, 4), want)
+    back = codec.decode_bits(codec.scores_to_bits(labels), "thermometer", 4, lo, hi)
+    np.testing.assert_array_equal(back, [[0.0, 1, 2, 3, 4, 1, 3]])
+
+
+@pytest.mark.parametrize("bits", [1, 7, 32, 64])
+def test_thermometer_roundtrip_bubbles_and_cpp(bits, rng):
+    lo, hi = -np.arange(1, 8, dtype=float), np.arange(1, 8, dtype=float) * 2
+    P = rng.uniform(lo, hi, size=(500, 7))
+    labels = codec.encode(P, "thermometer", bits, lo, hi)
+    back = codec.decode_bits(codec.scores_to_bits(labels), "thermometer", bits, lo, hi)
+    step = (hi - lo) / bits
+    assert np.all(np.abs(back - P) <= step / 2 * (1 + 1e-9))
+    # Any bit vector decodes to lo + step * (number of ones), e.g. a "bubble" 1 0 1 ...
+    b = rng.integers(0, 2, size=(200, 7 * bits)).astype(np.uint8)
+    ones = b.reshape(200, 7, bits).sum(-1)
+    np.testing.assert_allclose(codec.decode_bits(b, "thermometer", bits, lo, hi), lo + step * ones, rtol=1e-14)
+    # The C++ decoder, fed scores whose signs are these bits, agrees exactly with numpy.
+    s = np.where(b == 1, 1.0, -1.0).astype(np.float32) * rng.uniform(1e-3, 5, b.shape).astype(np.float32)
+    ref = codec.thermometer_values(b, bits, lo, hi)
+    for i in range(20):
+        for c in range(7):
+            got = _core.decode_thermometer(s[i, c * bits:(c + 1) * bits], bits, lo[c], hi[c])
+            assert got == ref[i, c]
+
+
 @pytest.mark.parametrize("enc,prec,msg", [
+    ("thermometer", 0, r"precision must be in \[1, 64\] for encoding='thermometer'"),
+    ("thermometer", 65, r"precision must be in \[1, 64\] for encoding='thermometer'"),
     ("ieee", 8, r"precision must be one of \(16, 32, 64\)"),
     ("ieee", 16.0, "precision must be an integer"),
     ("gray", 0, r"precision must be in \[1, 32\]"),

@@ -16,6 +16,8 @@ def fitted(scene):
         "ieee": SASSE(r=50, n_clusters=4, precision=16, random_state=0).fit(scene.X_train, scene.poses_train),
         "gray": SASSE(r=40, n_clusters=2, encoding="gray", precision=10, random_state=0).fit(scene.X_train, scene.poses_train),
         "continuous": SASSE(n_clusters=3, encoding="continuous", random_state=0).fit(scene.X_train, scene.poses_train),
+        "thermometer": SASSE(r=40, n_clusters=2, encoding="thermometer", precision=32,
+                             random_state=0).fit(scene.X_train, scene.poses_train),
         "ieee64": SASSE(r=60, precision=64, random_state=0).fit(scene.X_train[:800], scene.poses_train[:800]),
     }
 
@@ -47,7 +49,7 @@ def _score_error_bound(arrays, parts, X):
     return out
 
 
-@pytest.mark.parametrize("name", ["ieee", "gray", "ieee64"])
+@pytest.mark.parametrize("name", ["ieee", "gray", "ieee64", "thermometer"])
 @pytest.mark.parametrize("dtype", ["float32", "float16"])
 def test_cpp_bits_equal_numpy_reference(fitted, scene, name, dtype):
     est = fitted[name]
@@ -133,7 +135,8 @@ def test_safe_decode_nan_inf_and_zero_quaternion():
     np.testing.assert_allclose(p[:4], [np.sqrt(0.5), np.sqrt(0.5), 0, 0])
 
 
-@pytest.mark.parametrize("enc,bits", [("ieee", 16), ("ieee", 32), ("ieee", 64), ("gray", 8), ("continuous", 0)])
+@pytest.mark.parametrize("enc,bits", [("ieee", 16), ("ieee", 32), ("ieee", 64), ("gray", 8), ("continuous", 0),
+                                      ("thermometer", 64)])
 def test_decode_never_returns_nan(enc, bits, rng):
     m = _part_decoder(enc, bits)
     lo, hi = np.array([0.0, -1, -1, -1, -2, -3, -4]), np.array([1.0, 1, 1, 1, 2, 3, 4])
@@ -180,7 +183,8 @@ def _valid_part(d=4, r=2, L=112):
     (dict(storage="float16", part=dict(W=np.full((4, 2), 0.1, np.float32))), "not float16"),
     (dict(router=np.zeros((1, 5), np.float32)), r"router must have shape \(0, 0\) for 1 parts, got \(1, 5\)"),
     (dict(storage="float8"), "storage dtype must be 'float16' or 'float32'"),
-    (dict(encoding="binary"), "encoding must be 'ieee', 'gray' or 'continuous'"),
+    (dict(encoding="binary"), "encoding must be 'ieee', 'gray', 'continuous' or 'thermometer'"),
+    (dict(encoding="thermometer", bits=65), r"thermometer encoding needs bits in \[1, 64\], got 65"),
 ])
 def test_model_construction_is_validated(change, msg):
     part = {**_valid_part(), **change.get("part", {})}

@@ -33,7 +33,8 @@ def mean_pose_baseline(scene):
     dict(encoding="ieee", precision=16, r=112),
     dict(encoding="gray", precision=10, r=70),
     dict(encoding="continuous"),
-], ids=["ieee-all-columns", "gray10-all-columns", "continuous"])
+    dict(encoding="thermometer", precision=16, r=50),
+], ids=["ieee-all-columns", "gray10-all-columns", "continuous", "thermometer16-r50"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_model_really_learns(scene, params, seed):
     base_t, base_r = mean_pose_baseline(scene)
@@ -98,7 +99,7 @@ def test_constant_label_columns_come_back_exactly(scene, rng):
                                       np.broadcast_to((Y[0, const] > 0).astype(np.uint8), (sel.sum(), const.size)))
 
 
-@pytest.mark.parametrize("encoding,precision", [("ieee", 16), ("gray", 8), ("continuous", 16)])
+@pytest.mark.parametrize("encoding,precision", [("ieee", 16), ("gray", 8), ("continuous", 16), ("thermometer", 32)])
 def test_predictions_never_nan_even_far_off_distribution(scene, rng, encoding, precision):
     est = SASSE(r=40, n_clusters=3, encoding=encoding, precision=precision, random_state=0)
     est.fit(scene.X_train, scene.poses_train)

@@ -176,8 +176,8 @@ def test_golden_v1_still_loads_and_predicts(golden):
 # ---------------------------------------------------------------- 2. round trips
 @pytest.mark.parametrize("dtype", ["float32", "float16"])
 @pytest.mark.parametrize("k", [1, 3])
-@pytest.mark.parametrize("encoding,bits", [("ieee", 16), ("gray", 8), ("continuous", 0)],
-                         ids=["ieee16", "gray8", "continuous"])
+@pytest.mark.parametrize("encoding,bits", [("ieee", 16), ("gray", 8), ("continuous", 0), ("thermometer", 24)],
+                         ids=["ieee16", "gray8", "continuous", "thermometer24"])
 def test_round_trip_is_exact(fitted, queries, tmp_path, encoding, bits, k, dtype):
     est = fitted(encoding, bits or 16, k)
     path = est.save(tmp_path / "m.sasse", dtype=dtype)
@@ -542,7 +542,7 @@ def test_other_header_fields_are_checked(golden, offset, value, pattern):
 
 
 @pytest.mark.parametrize("offset,value,pattern", [
-    (24, 3, r"encoding: expected 0, 1 or 2, found 3$"),
+    (24, 4, r"encoding: expected 0, 1, 2 or 3, found 4$"),
     (25, 2, r"storage dtype: expected 0 \(float16\) or 1 \(float32\), found 2$"),
     (26, 3, r"descriptor kind: expected 0, 1 or 2, found 3$"),
 ])

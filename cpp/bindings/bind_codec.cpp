@@ -71,6 +71,17 @@ void bind_codec(py::module_& m) {
   m.def("decode_ieee_word", &sasse::decode_ieee_word, py::arg("word"), py::arg("bits"));
   m.def("decode_gray_word", &sasse::decode_gray_word, py::arg("word"), py::arg("bits"),
         py::arg("lo"), py::arg("hi"));
+  m.def(
+      "decode_thermometer",
+      [](const py::array_t<float, py::array::c_style | py::array::forcecast>& scores, int bits, double lo,
+         double hi) {
+        if (scores.ndim() != 1 || scores.shape(0) != bits)
+          throw py::value_error("scores must have " + std::to_string(bits) + " entries (bits), got shape (" +
+                                std::to_string(scores.ndim() ? scores.shape(0) : 0) + ")");
+        return sasse::decode_thermometer(scores.data(), bits, lo, hi);
+      },
+      py::arg("scores"), py::arg("bits"), py::arg("lo"), py::arg("hi"),
+      "lo + (hi - lo) * (number of scores > 0) / bits.");
 
   // Kernel access for tests: compare the AVX2 kernels against the scalar reference.
   m.def("_kernel_names", []() {

@@ -17,15 +17,8 @@ Encoding parse_encoding(const std::string& s) {
   if (s == "ieee") return Encoding::ieee;
   if (s == "gray") return Encoding::gray;
   if (s == "continuous") return Encoding::continuous;
-  throw py::value_error("encoding must be 'ieee', 'gray' or 'continuous', got '" + s + "'");
-}
-
-const char* encoding_name(Encoding e) {
-  switch (e) {
-    case Encoding::ieee: return "ieee";
-    case Encoding::gray: return "gray";
-    default: return "continuous";
-  }
+  if (s == "thermometer") return Encoding::thermometer;
+  throw py::value_error("encoding must be 'ieee', 'gray', 'continuous' or 'thermometer', got '" + s + "'");
 }
 
 WeightStorage parse_storage(const std::string& s) {

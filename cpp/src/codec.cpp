@@ -121,4 +121,23 @@ double decode_gray_word(std::uint64_t word, int bits, double lo, double hi) {
   return lo + (hi - lo) * (static_cast<double>(level) / static_cast<double>(mask));
 }
 
+double decode_thermometer(const float* scores, int bits, double lo, double hi) {
+  if (bits < 1 || bits > 64)
+    throw std::invalid_argument("thermometer precision must be in [1, 64] thresholds, got " +
+                                std::to_string(bits));
+  int count = 0;
+  for (int j = 0; j < bits; ++j) count += scores[j] > 0.0f;
+  return lo + (hi - lo) * (static_cast<double>(count) / bits);
+}
+
+const char* encoding_name(Encoding e) noexcept {
+  switch (e) {
+    case Encoding::ieee: return "ieee";
+    case Encoding::gray: return "gray";
+    case Encoding::continuous: return "continuous";
+    case Encoding::thermometer: return "thermometer";
+  }
+  return "unknown";
+}
+
 }  // namespace sasse

@@ -36,9 +36,7 @@ Model::Model(ModelSpec spec) : Model(std::move(spec), true) {}
 
 Model::Model(ModelSpec s, bool check_half_exact)
     : encoding_(s.encoding), bits_(s.bits), dim_(s.dim), storage_(s.storage) {
-  const std::string enc = s.encoding == Encoding::ieee   ? "ieee"
-                          : s.encoding == Encoding::gray ? "gray"
-                                                         : "continuous";
+  const std::string enc = encoding_name(s.encoding);
   switch (s.encoding) {
     case Encoding::ieee:
       if (s.bits != 16 && s.bits != 32 && s.bits != 64)
@@ -48,6 +46,11 @@ Model::Model(ModelSpec s, bool check_half_exact)
     case Encoding::gray:
       if (s.bits < 1 || s.bits > 32)
         fail("gray encoding needs bits in [1, 32], got " + std::to_string(s.bits));
+      label_dim_ = 7 * s.bits;
+      break;
+    case Encoding::thermometer:
+      if (s.bits < 1 || s.bits > 64)
+        fail("thermometer encoding needs bits in [1, 64], got " + std::to_string(s.bits));
       label_dim_ = 7 * s.bits;
       break;
     case Encoding::continuous:
@@ -233,6 +236,8 @@ Pose Model::decode_scores(const float* s, int part) const {
     double val;
     if (encoding_ == Encoding::continuous) {
       val = static_cast<double>(s[c]);
+    } else if (encoding_ == Encoding::thermometer) {
+      val = decode_thermometer(s + c * b, b, p.lo[c], p.hi[c]);
     } else {
       // Label convention: bit = 1 iff score > 0 (labels are +-1, threshold 0; a score of
       // exactly 0 reads as bit 0).  Bits are MSB first within each component.

@@ -18,6 +18,7 @@ __all__ = [
     "ENCODINGS",
     "IEEE_BITS",
     "GRAY_MAX_BITS",
+    "THERMOMETER_MAX_BITS",
     "check_precision",
     "label_dim",
     "bits_to_labels",
@@ -26,15 +27,20 @@ __all__ = [
     "ieee_values",
     "gray_levels",
     "gray_values",
+    "thermometer_levels",
+    "thermometer_values",
     "words_to_bits",
     "bits_to_words",
     "encode",
     "decode_bits",
 ]
 
-ENCODINGS = ("ieee", "gray", "continuous")
+ENCODINGS = ("ieee", "gray", "continuous", "thermometer")
 IEEE_BITS = (16, 32, 64)
 GRAY_MAX_BITS = 32
+#: Thresholds per component of the thermometer code; 7 x 64 = 448 labels is the
+#: core's label-dimension cap, the same as 64-bit ieee.
+THERMOMETER_MAX_BITS = 64
 
 _UINT = {16: np.uint16, 32: np.uint32, 64: np.uint64}
 _FLOAT = {16: np.float16, 32: np.float32, 64: np.float64}
@@ -57,6 +63,9 @@ def check_precision(encoding: str, precision) -> int:
         raise ValueError(f"precision must be one of {IEEE_BITS} for encoding='ieee', got {precision}")
     if encoding == "gray" and not 1 <= precision <= GRAY_MAX_BITS:
         raise ValueError(f"precision must be in [1, {GRAY_MAX_BITS}] for encoding='gray', got {precision}")
+    if encoding == "thermometer" and not 1 <= precision <= THERMOMETER_MAX_BITS:
+        raise ValueError(f"precision must be in [1, {THERMOMETER_MAX_BITS}] for encoding='thermometer', "
+                         f"got {precision}")
     return precision
 
 
@@ -128,17 +137,43 @@ def _ungray(g: np.ndarray) -> np.ndarray:
     return g
 
 
+def _levels(P, top: int, lo, hi) -> np.ndarray:
+    """Fixed-point levels ``round((v - lo) / (hi - lo) top)`` in [0, top], uint64;
+    a component with ``hi == lo`` (constant in training) is level 0."""
+    P = np.asarray(P, dtype=np.float64)
+    top = float(top)
+    span = np.asarray(hi, float) - np.asarray(lo, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(span > 0, (P - lo) / np.where(span > 0, span, 1.0), 0.0)
+    return np.rint(np.clip(u, 0.0, 1.0) * top).astype(np.uint64)
+
+
 def gray_levels(P: np.ndarray, bits: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Fixed-point levels ``round((v - lo) / (hi - lo) (2^b - 1))`` in [0, 2^b - 1], uint64.
 
     A component with ``hi == lo`` (constant in training) is level 0.
     """
-    P = np.asarray(P, dtype=np.float64)
-    top = float((1 << bits) - 1)
-    span = np.asarray(hi, float) - np.asarray(lo, float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.where(span > 0, (P - lo) / np.where(span > 0, span, 1.0), 0.0)
-    return np.rint(np.clip(u, 0.0, 1.0) * top).astype(np.uint64)
+    return _levels(P, (1 << bits) - 1, lo, hi)
+
+
+def thermometer_levels(P: np.ndarray, bits: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Levels ``round((v - lo) / (hi - lo) b)`` in [0, b] of the b-threshold thermometer code."""
+    return _levels(P, bits, lo, hi)
+
+
+def thermometer_values(b: np.ndarray, bits: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Thermometer bits ``(n, 7 b)`` to values ``lo + (hi - lo) count / b``.
+
+    Decoding counts the ones of each component instead of looking for the first zero:
+    a bit vector that is not a thermometer code (a "bubble", e.g. 1 1 0 1 0) still
+    decodes, and every wrong bit moves the value by exactly one step (hi - lo) / b.
+    Measured on the demo scene (RootSIFT VLAD-8, full ridge), counting beat the
+    maximum-agreement codeword (argmax over levels of the soft scores' agreement):
+    0.280 m / 8.42 deg against 0.289 m / 8.41 deg at b = 32.
+    """
+    b = np.asarray(b)
+    count = b.reshape(b.shape[:-1] + (b.shape[-1] // bits, bits)).sum(axis=-1).astype(np.float64)
+    return np.asarray(lo, float) + (np.asarray(hi, float) - np.asarray(lo, float)) * (count / bits)
 
 
 def gray_values(words: np.ndarray, bits: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -151,12 +186,23 @@ def gray_values(words: np.ndarray, bits: int, lo: np.ndarray, hi: np.ndarray) ->
 def encode(P: np.ndarray, encoding: str, bits: int, lo=None, hi=None) -> np.ndarray:
     """Label matrix of poses ``(n, 7)``.
 
-    ieee/gray: ±1 labels ``(n, 7 b)`` int8 (see the module's label convention).
-    continuous: the poses themselves, float64 ``(n, 7)``.
-    gray needs the fixed-point range ``lo, hi`` (7,) of the part.
+    ieee/gray/thermometer: ±1 labels ``(n, 7 b)`` int8 (see the module's label
+    convention).  continuous: the poses themselves, float64 ``(n, 7)``.
+    gray and thermometer need the fixed-point range ``lo, hi`` (7,) of the part.
+
+    thermometer (an encoding designed for this learner, not in the paper): component
+    level m in [0, b] is written as b bits, bit j (j = 0..b-1) = 1 iff j < m, i.e. "the
+    value exceeds the j-th of b evenly spaced thresholds of the training range".  Each
+    such bit is a half-space of the value, which a linear model of the descriptor can
+    learn; the bits of ieee and Gray words are parity-like functions of the value that
+    it cannot.  Never NaN, always in range, one wrong bit = one step.
     """
     if encoding == "continuous":
         return np.asarray(P, dtype=np.float64)
+    if encoding == "thermometer":
+        lev = thermometer_levels(P, bits, lo, hi).astype(np.int64)
+        b = (np.arange(bits)[None, None, :] < lev[:, :, None]).astype(np.uint8)
+        return bits_to_labels(b.reshape(lev.shape[0], 7 * bits))
     if encoding == "ieee":
         words = ieee_words(P, bits)
     elif encoding == "gray":
@@ -168,9 +214,11 @@ def encode(P: np.ndarray, encoding: str, bits: int, lo=None, hi=None) -> np.ndar
 
 def decode_bits(b: np.ndarray, encoding: str, bits: int, lo=None, hi=None) -> np.ndarray:
     """Bits ``(n, 7 b)`` to raw component values ``(n, 7)`` (no clamping; ieee may be NaN/Inf)."""
+    if encoding == "thermometer":
+        return thermometer_values(b, bits, lo, hi)
     words = bits_to_words(b, bits)
     if encoding == "ieee":
         return ieee_values(words, bits)
     if encoding == "gray":
         return gray_values(words, bits, lo, hi)
-    raise ValueError(f"decode_bits needs a bit encoding ('ieee' or 'gray'), got {encoding!r}")
+    raise ValueError(f"decode_bits needs a bit encoding ('ieee', 'gray' or 'thermometer'), got {encoding!r}")

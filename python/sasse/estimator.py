@@ -88,9 +88,11 @@ class SASSE(BaseEstimator):
     n_clusters : int, default 1
         Parts k.  k > 1 adds k-means partitioning and a one-vs-rest linear SVM router.
     precision : int, default 16
-        Bits b per component: 16/32/64 for ``ieee``, 1..32 for ``gray``; unused by
-        ``continuous``.
-    encoding : {"ieee", "gray", "continuous"}, default "ieee"
+        Bits b per component: 16/32/64 for ``ieee``, 1..32 for ``gray``, 1..64
+        thresholds for ``thermometer``; unused by ``continuous``.
+    encoding : {"ieee", "gray", "continuous", "thermometer"}, default "ieee"
+        ``thermometer``: b thresholds over the part's training range, bit j = value
+        above threshold j, decoded by counting (see :func:`sasse.codec.encode`);
         ``ieee`` is the paper's bit patterns; ``gray`` fixed point over the part's
         training range, Gray-coded; ``continuous`` regresses the 7-D pose directly.
     alpha : float, default 0.1

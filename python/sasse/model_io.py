@@ -25,7 +25,7 @@ __all__ = ["MAGIC", "FORMAT_VERSION", "HEADER_BYTES", "DESCRIPTOR_KINDS", "encod
 MAGIC = b"SASS"
 FORMAT_VERSION = (1, 0)
 HEADER_BYTES = 64
-_ENCODINGS = {"ieee": 0, "gray": 1, "continuous": 2}
+_ENCODINGS = {"ieee": 0, "gray": 1, "continuous": 2, "thermometer": 3}
 _STORAGE = {"float16": 0, "float32": 1}
 DESCRIPTOR_KINDS = {"external": 0, "vlad": 1, "fisher": 2}
 #: Section flag bit 0: a reader that does not know the tag must refuse the file.

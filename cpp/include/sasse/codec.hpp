@@ -12,7 +12,12 @@ namespace sasse {
 ///                1 <= b <= 32.  Never decodes to NaN; one flipped bit moves the value by a
 ///                bounded amount.
 ///  - continuous: no bits: the 7 pose components are regressed directly (ablation).
-enum class Encoding : std::uint8_t { ieee = 0, gray = 1, continuous = 2 };
+///  - thermometer: b thresholds evenly spaced over the part's training range; bit j of a
+///                component is 1 iff its level round((v - lo) / (hi - lo) b) exceeds j,
+///                1 <= b <= 64.  Decoded by counting ones (decode_thermometer).  Not in
+///                the paper: each bit is a half-space of the value, which the linear
+///                regressor can learn.
+enum class Encoding : std::uint8_t { ieee = 0, gray = 1, continuous = 2, thermometer = 3 };
 
 /// Class of an IEEE-754 value, identical in meaning to std::fpclassify.
 enum class FloatClass : std::uint8_t { zero, subnormal, normal, infinite, nan };
@@ -46,5 +51,14 @@ double decode_ieee_word(std::uint64_t word, int bits);
 /// Decode one b-bit Gray word to lo + (hi - lo) * level / (2^b - 1), 1 <= b <= 32.
 /// Always finite when lo and hi are.  Throws std::invalid_argument for b out of range.
 double decode_gray_word(std::uint64_t word, int bits, double lo, double hi);
+
+/// Decode b thermometer bits given as their scores (bit j = 1 iff scores[j] > 0) to
+/// lo + (hi - lo) count / b, where count is the number of ones.  Counting (rather than
+/// finding the first zero) makes a non-monotone pattern decode too, each wrong bit
+/// moving the value by one step.  Throws std::invalid_argument for b outside [1, 64].
+double decode_thermometer(const float* scores, int bits, double lo, double hi);
+
+/// Name of an encoding ("ieee", "gray", "continuous", "thermometer").
+const char* encoding_name(Encoding e) noexcept;
 
 }  // namespace sasse

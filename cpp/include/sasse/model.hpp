@@ -27,7 +27,7 @@ using PoseMatrix = Eigen::Matrix<double, Eigen::Dynamic, 7, Eigen::RowMajor>;
 /// How weights (W, Z, router) are stored.  Computation is always float32.
 enum class WeightStorage : std::uint8_t { float16 = 0, float32 = 1 };
 
-/// One part (cluster).  With L label columns (7b for ieee/gray, 7 for continuous):
+/// One part (cluster).  With L label columns (7b for ieee/gray/thermometer, 7 for continuous):
 ///   scores(x) = Z^T (W^T x + c) + mu,      W: d x r, c: r, Z: r x L, mu: L.
 /// mu is the part's mean label row and c = -mean_x^T W, i.e. the unregularized
 /// intercept of a ridge fit on centred data; constant label columns have zero Z columns
@@ -47,7 +47,7 @@ struct Part {
 /// (for float16: exactly representable in binary16).
 struct ModelSpec {
   Encoding encoding = Encoding::ieee;
-  int bits = 16;         ///< b: ieee 16/32/64, gray 1..32, continuous 0
+  int bits = 16;         ///< b: ieee 16/32/64, gray 1..32, thermometer 1..64, continuous 0
   int dim = 0;           ///< d, descriptor length
   WeightStorage storage = WeightStorage::float32;
   /// (k-1) x (d+1).  Router score of part j < k-1 is router.row(j) . [x; 1]; part k-1
