@@ -191,6 +191,9 @@ def main(argv=None) -> int:
                      help="(n, d) float array of descriptors computed elsewhere, instead of images")
     loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
     loc.set_defaults(func=_cmd_localize)
+    from sasse.experiments.cli import add_parser as add_experiment_parser
+
+    add_experiment_parser(sub)
     args = parser.parse_args(argv)
     if args.cmake_dir or args.cmake_prefix_path:
         from sasse import cmake

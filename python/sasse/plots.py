@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["error_cdf", "trajectory_topdown", "errors_along_sequence", "lines", "frontier", "boxes",
+__all__ = ["error_cdf", "trajectory_topdown", "errors_along_sequence", "lines", "sweep", "frontier", "scaling", "boxes",
            "topdown_axes"]
 
 _DPI = 110
@@ -39,6 +39,18 @@ def _check_series(series: dict, what: str):
             raise ValueError(f"{what}: series {name!r} is empty")
         out[name] = a
     return out
+
+
+def _top_axis(ax, top_axis, fontsize=7, rotation=0):
+    """A second x-axis on top of ``ax``: ``(ticks_x, tick_labels, label)``."""
+    ticks, tick_labels, label = top_axis
+    axt = ax.twiny()
+    axt.set_xscale(ax.get_xscale())
+    axt.set_xlim(ax.get_xlim())
+    axt.set_xticks(np.asarray(ticks, float))
+    axt.set_xticklabels(tick_labels, fontsize=fontsize, rotation=rotation)
+    axt.set_xlabel(label)
+    return axt
 
 
 def error_cdf(errors: dict, path, xlabel: str = "translation error (m)", xmax: float | None = None,
@@ -158,13 +170,7 @@ def lines(x, ys: dict, path, xlabel: str, ylabel: str, *, y2: dict | None = None
         h2, l2 = axr.get_legend_handles_labels()
         handles, labels = handles + h2, labels + l2
     if top_axis is not None:
-        ticks, tick_labels, label = top_axis
-        axt = ax.twiny()
-        axt.set_xscale(ax.get_xscale())
-        axt.set_xlim(ax.get_xlim())
-        axt.set_xticks(np.asarray(ticks, float))
-        axt.set_xticklabels(tick_labels, fontsize=7)
-        axt.set_xlabel(label)
+        _top_axis(ax, top_axis)
     ax.grid(alpha=0.3)
     ax.legend(handles, labels, fontsize=7)
     if title:
@@ -173,21 +179,101 @@ def lines(x, ys: dict, path, xlabel: str, ylabel: str, *, y2: dict | None = None
 
 
 def frontier(points: dict, path, ylabel: str = "median translation error (m)",
-             xlabel: str = "storage (bytes)", title: str | None = None) -> Path:
+             xlabel: str = "storage (bytes)", title: str | None = None, spread: dict | None = None,
+             logy: bool = False) -> Path:
     """Accuracy against storage: ``points[name] = (storage_bytes, error)`` arrays, one
-    marker line per method, log storage axis."""
+    marker line per method, log storage axis.  ``spread[name] = (lo, hi)`` arrays add
+    vertical bars (e.g. min and max over seeds)."""
     if not points:
         raise ValueError("frontier: nothing to plot (no methods given)")
-    fig = _figure(7.0, 4.6)
+    fig = _figure(7.4, 4.8)
     ax = fig.add_subplot()
     for i, (name, (s, e)) in enumerate(points.items()):
         s, e = np.asarray(s, float).ravel(), np.asarray(e, float).ravel()
         if s.size != e.size or s.size == 0:
             raise ValueError(f"frontier: {name!r} has {s.size} storage values and {e.size} errors")
         o = np.argsort(s)
-        ax.plot(s[o], e[o], "o-" if s.size > 1 else "o", ms=4, color=f"C{i % 10}", label=name)
+        color = f"C{i % 10}"
+        marker = "os^Dv<>ph*"[(i // 10) % 10]
+        ax.plot(s[o], e[o], marker + ("-" if s.size > 1 else ""), ms=4, color=color, label=name)
+        if spread and name in spread:
+            lo, hi = (np.asarray(v, float).ravel() for v in spread[name])
+            if lo.size != s.size or hi.size != s.size:
+                raise ValueError(f"frontier: spread of {name!r} has {lo.size}/{hi.size} values for {s.size} points")
+            ax.vlines(s, lo, hi, color=color, lw=0.8, alpha=0.6)
     ax.set_xscale("log")
+    if logy:
+        ax.set_yscale("log")
     ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=6, loc="best")
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)
+
+
+def sweep(x, t: dict, r: dict, path, xlabel: str, *, top_axis: tuple | None = None,
+          t_spread: dict | None = None, r_spread: dict | None = None, t_refs: dict | None = None,
+          r_refs: dict | None = None, logx: bool = False, title: str | None = None) -> Path:
+    """Two panels, translation and rotation error against a parameter ``x`` (the paper's
+    Fig. trans_rot_vs_r): ``t[name]``/``r[name]`` lines, ``*_spread[name] = (lo, hi)``
+    shaded bands, ``*_refs[name] = value`` dashed horizontal lines (peers), and
+    ``top_axis = (ticks_x, tick_labels, label)`` a second x-axis on top of both panels
+    (storage in bytes)."""
+    x = np.asarray(x, float)
+    t = _check_series(t, "sweep")
+    r = _check_series(r, "sweep")
+    fig = _figure(10.0, 4.4)
+    axes = fig.subplots(1, 2)
+    for ax, ys, spread, refs, ylabel in ((axes[0], t, t_spread, t_refs, "median translation error (m)"),
+                                         (axes[1], r, r_spread, r_refs, "median rotation error (°)")):
+        for i, (name, y) in enumerate(ys.items()):
+            if y.size != x.size:
+                raise ValueError(f"sweep: series {name!r} has {y.size} points but x has {x.size}")
+            ax.plot(x, y, "o-", ms=3, color=f"C{i}", label=name)
+            if spread and name in spread:
+                lo, hi = (np.asarray(v, float).ravel() for v in spread[name])
+                ax.fill_between(x, lo, hi, color=f"C{i}", alpha=0.2, lw=0)
+        for j, (name, v) in enumerate((refs or {}).items()):
+            ax.axhline(float(v), ls="--", lw=0.9, color=f"C{len(ys) + j}", label=name)
+        if logx:
+            ax.set_xscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+        if top_axis is not None:
+            _top_axis(ax, top_axis, fontsize=6, rotation=30)
+    axes[0].legend(fontsize=6)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def scaling(n, storage: dict, path, fits: dict | None = None, title: str | None = None,
+            ylabel: str = "smallest storage reaching the target (bytes)") -> Path:
+    """Storage against database size, log-log: ``storage[name]`` one value per ``n``
+    (NaN where the method never reached the target: not drawn), ``fits[name]`` a callable
+    ``S(n)`` drawn as a dashed curve over the measured range."""
+    n = np.asarray(n, float).ravel()
+    storage = _check_series(storage, "scaling")
+    fig = _figure(7.0, 4.6)
+    ax = fig.add_subplot()
+    grid = np.geomspace(n.min(), n.max(), 100) if n.min() > 0 else n
+    for i, (name, S) in enumerate(storage.items()):
+        if S.size != n.size:
+            raise ValueError(f"scaling: series {name!r} has {S.size} values but n has {n.size}")
+        ok = np.isfinite(S)
+        ax.plot(n[ok], S[ok], "o-", ms=4, color=f"C{i}", label=name if ok.any() else f"{name} (never reached)")
+        if fits and name in fits:
+            ax.plot(grid, fits[name](grid), "--", lw=0.9, color=f"C{i}")
+    ax.set_xscale("log")
+    if any(np.isfinite(S).any() for S in storage.values()):
+        ax.set_yscale("log")
+    else:
+        ax.text(0.5, 0.5, "no method reached the target at any n", transform=ax.transAxes, ha="center")
+    ax.set_xlabel("training images n")
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)

@@ -1,0 +1,18 @@
+"""``sasse experiment``: the paper's experiments, the peers, the frontier and the report.
+
+>>> from sasse.experiments import run  # doctest: +SKIP
+>>> run("all", "demo", "results")      # doctest: +SKIP
+
+Extending: register ``fn(ctx, out) -> Section`` with :func:`register`; ``ctx`` is a
+:class:`Context` (``ctx.descriptors()``, ``ctx.data(n_train=...)``,
+``ctx.evaluate_sasse(**params) -> row``, ``ctx.peer_rows()``), ``out`` the folder to
+write into.  ``all`` runs every registered experiment.
+"""
+from sasse.experiments import standard  # noqa: F401  (registers r, k, precision, descriptors, frontier, scaling)
+from sasse.experiments.context import DEFAULT_SASSE, Context, Descriptors, ExperimentError
+from sasse.experiments.fit import PowerLaw, fit_power_law
+from sasse.experiments.registry import EXPERIMENTS, Experiment, Section, register
+from sasse.experiments.runner import DEMO, open_dataset, run, run_experiment
+
+__all__ = ["EXPERIMENTS", "Experiment", "Section", "register", "Context", "Descriptors", "ExperimentError",
+           "DEFAULT_SASSE", "PowerLaw", "fit_power_law", "DEMO", "open_dataset", "run", "run_experiment"]

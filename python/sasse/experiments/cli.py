@@ -1,0 +1,64 @@
+"""``sasse experiment NAME DATASET``: the subcommand (parsing and printing only)."""
+from __future__ import annotations
+
+import shlex
+import sys
+
+from sasse.experiments.registry import EXPERIMENTS
+
+__all__ = ["add_parser"]
+
+
+def _floats(text):
+    try:
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"--sizes must be comma-separated integers, got {text!r}") from None
+
+
+def add_parser(sub):
+    """Add the ``experiment`` subparser to ``sasse``'s subparsers."""
+    from sasse.experiments.runner import experiment_names
+    from sasse.workflow import DESCRIPTORS, FORMATS
+
+    names = experiment_names()
+    p = sub.add_parser("experiment", help="the paper's experiments and the peer comparison (CSV, PNG, markdown)",
+                       description="Experiments: " + "; ".join(f"{n}: {e.summary}" for n, e in EXPERIMENTS.items())
+                       + "; all: every one of them and report.md.")
+    p.add_argument("name", metavar="NAME", help=f"one of {', '.join(names)}")
+    p.add_argument("dataset", metavar="DATASET",
+                   help="a 7-Scenes / Cambridge folder, a .csv/.json list, or 'demo' (renders the built-in scene)")
+    p.add_argument("--out", default="sasse-experiments", help="output folder (default: sasse-experiments)")
+    p.add_argument("--descriptor", default="vlad-rootsift", choices=list(DESCRIPTORS) + ["external"],
+                   help="descriptor of every experiment but 'descriptors' (default vlad-rootsift)")
+    p.add_argument("--external", help="a .npy (len(dataset), d) of your own descriptors, row i = frame i")
+    p.add_argument("--seeds", type=int, default=3, help="SASSE seeds per configuration (default 3)")
+    p.add_argument("--quick", action="store_true", help="small grids: a first look in a fraction of the time")
+    p.add_argument("--target-t", type=float, default=0.2, help="scaling target, median metres (default 0.2)")
+    p.add_argument("--target-r", type=float, default=5.0, help="scaling target, median degrees (default 5)")
+    p.add_argument("--sizes", help="scaling training sizes, e.g. 300,400,500,600,750 (default: 5 sizes)")
+    p.add_argument("--cache", help="cache folder (default OUT/cache): demo scene, local features, descriptors")
+    p.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
+    p.add_argument("--format", default="auto", choices=list(FORMATS))
+    p.add_argument("--demo-sequences", type=int, default=4, help="with DATASET=demo (default 4)")
+    p.add_argument("--demo-frames", type=int, default=250, help="with DATASET=demo, per sequence (default 250)")
+    p.set_defaults(func=_cmd_experiment)
+    return p
+
+
+def _cmd_experiment(args) -> int:
+    from sasse.experiments.runner import run
+
+    res = run(args.name, args.dataset, args.out, descriptor=args.descriptor, seeds=args.seeds, quick=args.quick,
+              cache_dir=args.cache, n_jobs=args.jobs, external=args.external,
+              target=(args.target_t, args.target_r), sizes=_floats(args.sizes) if args.sizes else None,
+              fmt=args.format, demo_sequences=args.demo_sequences, demo_frames=args.demo_frames,
+              command="sasse experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+              if len(sys.argv) > 2 else None,
+              log=lambda m: print(m, file=sys.stderr))
+    for name, sec in res["sections"].items():
+        print(f"{name}: {sec.data['seconds']:.1f} s, {len(sec.files)} files in {args.out}/{name}")
+    if res["report"] is not None:
+        print(f"report: {res['report']}")
+    print(f"total {res['timings']['total']:.1f} s")
+    return 0
