@@ -12,7 +12,7 @@ from sasse.experiments import standard  # noqa: F401  (registers r, k, precision
 from sasse.experiments.context import DEFAULT_SASSE, Context, Descriptors, ExperimentError
 from sasse.experiments.fit import PowerLaw, fit_power_law
 from sasse.experiments.registry import EXPERIMENTS, Experiment, Section, register
-from sasse.experiments.runner import DEMO, open_dataset, run, run_experiment
+from sasse.experiments.runner import DEMO, open_dataset, run, run_context, run_experiment
 
 __all__ = ["EXPERIMENTS", "Experiment", "Section", "register", "Context", "Descriptors", "ExperimentError",
-           "DEFAULT_SASSE", "PowerLaw", "fit_power_law", "DEMO", "open_dataset", "run", "run_experiment"]
+           "DEFAULT_SASSE", "PowerLaw", "fit_power_law", "DEMO", "open_dataset", "run", "run_context", "run_experiment"]

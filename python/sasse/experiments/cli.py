@@ -46,6 +46,19 @@ def add_parser(sub):
     return p
 
 
+def _command(args) -> str:
+    """The command line that reproduces this run (every option that differs from its default)."""
+    parts = ["sasse", "experiment", args.name, args.dataset, "--out", args.out]
+    for opt, default in (("descriptor", "vlad-rootsift"), ("external", None), ("seeds", 3), ("quick", False),
+                         ("target_t", 0.2), ("target_r", 5.0), ("sizes", None), ("cache", None), ("jobs", 2),
+                         ("format", "auto"), ("demo_sequences", 4), ("demo_frames", 250)):
+        v = getattr(args, opt)
+        if v != default:
+            flag = "--" + opt.replace("_", "-")
+            parts += [flag] if v is True else [flag, f"{v:g}" if isinstance(v, float) else str(v)]
+    return " ".join(shlex.quote(str(p)) for p in parts)
+
+
 def _cmd_experiment(args) -> int:
     from sasse.experiments.runner import run
 
@@ -53,8 +66,7 @@ def _cmd_experiment(args) -> int:
               cache_dir=args.cache, n_jobs=args.jobs, external=args.external,
               target=(args.target_t, args.target_r), sizes=_floats(args.sizes) if args.sizes else None,
               fmt=args.format, demo_sequences=args.demo_sequences, demo_frames=args.demo_frames,
-              command="sasse experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-              if len(sys.argv) > 2 else None,
+              command=_command(args),
               log=lambda m: print(m, file=sys.stderr))
     for name, sec in res["sections"].items():
         print(f"{name}: {sec.data['seconds']:.1f} s, {len(sec.files)} files in {args.out}/{name}")

@@ -144,9 +144,39 @@ class Context:
         self._peers: dict = {}
         self.timings: dict = {}
 
+    @classmethod
+    def from_descriptors(cls, X_train, poses_train, X_test, poses_test, *, name: str = "synthetic",
+                         descriptor: str = "vlad-rootsift", **kwargs) -> "Context":
+        """A context on descriptors computed elsewhere (no images): ``X (n, d)`` and poses
+        ``(n, 7)`` per split, stored as the descriptor ``descriptor``; the descriptor
+        comparison then compares only the descriptors given (``descriptors=`` dict of
+        ``name -> (X_train, X_test)`` adds more).  For tests and for callers with their
+        own features."""
+        from sasse.datasets import Dataset
+        from sasse.pose import as_poses
+
+        extra = kwargs.pop("descriptors", {})
+        P = np.concatenate([as_poses(poses_train), as_poses(poses_test)])
+        n_tr, n = len(X_train), len(P)
+        ds = Dataset(name=name, root=Path(f"<{name}>"), image_paths=[f"<{name} frame {i}>" for i in range(n)],
+                     poses=P, sequences=np.array(["train"] * n_tr + ["test"] * (n - n_tr)),
+                     frames=np.r_[np.arange(n_tr), np.arange(n - n_tr)],
+                     splits=np.array(["train"] * n_tr + ["test"] * (n - n_tr)))
+        ctx = cls(ds, descriptor=descriptor, **kwargs)
+        for nm, (a, b) in {descriptor: (X_train, X_test), **extra}.items():
+            X = np.ascontiguousarray(np.concatenate([a, b]), np.float32)
+            if X.ndim != 2 or len(X) != n:
+                raise ExperimentError(f"descriptors {nm!r} must have shape ({n_tr} + {n - n_tr}, d), got {X.shape}")
+            ctx._desc[nm] = Descriptors(nm, X, 0, 0.0, "given")
+        ctx._fixed = list(ctx._desc)
+        return ctx
+
     # ------------------------------------------------------------ descriptors
     def descriptor_names(self):
-        """The descriptor comparison's list: the four image descriptors and the external one."""
+        """The descriptor comparison's list: the four image descriptors and the external
+        one (a context built from descriptors: the ones it was given)."""
+        if getattr(self, "_fixed", None):
+            return list(self._fixed)
         return ["vlad-sift", "vlad-rootsift", "vlad-orb", "fisher-rootsift", EXTERNAL]
 
     def external_label(self) -> str:
@@ -156,6 +186,8 @@ class Context:
     def descriptors(self, name: str | None = None) -> Descriptors:
         """Descriptors of every frame for ``name`` (default: the context's), computed once."""
         name = name or self.descriptor
+        if name not in self._desc and getattr(self, "_fixed", None):
+            raise ExperimentError(f"descriptor {name!r} was not given to this context; it has {self._fixed}")
         if name not in self._desc:
             t0 = time.perf_counter()
             d = self._external() if name == EXTERNAL else self._image_descriptors(name)

@@ -16,7 +16,7 @@ from sasse.experiments.context import Context, ExperimentError
 from sasse.experiments.registry import EXPERIMENTS
 from sasse.report import Report
 
-__all__ = ["DEMO", "open_dataset", "run_experiment", "run", "experiment_names"]
+__all__ = ["DEMO", "open_dataset", "run_experiment", "run", "run_context", "experiment_names"]
 
 #: DATASET value that renders the built-in demo scene into the cache.
 DEMO = "demo"
@@ -79,6 +79,16 @@ def run(name: str, dataset, out, *, descriptor="vlad-rootsift", seeds=3, quick=F
     ctx = Context(ds, descriptor=descriptor, seeds=seeds, quick=quick, cache_dir=cache, n_jobs=n_jobs,
                   external=external, target=target, sizes=sizes, log=log)
     ctx.timings["dataset"] = time.perf_counter() - t_start
+    return run_context(name, ctx, out, blas_threads=blas_threads, command=command, t_start=t_start)
+
+
+def run_context(name: str, ctx: Context, out, *, blas_threads: int = 1, command: str | None = None,
+                t_start: float | None = None) -> dict:
+    """Run ``name`` (or ``all``) on a prepared :class:`Context` into ``out``."""
+    if name not in experiment_names():
+        raise ExperimentError(f"unknown experiment {name!r}; choose one of {experiment_names()}")
+    out = Path(out)
+    t_start = time.perf_counter() if t_start is None else t_start
     names = list(EXPERIMENTS) if name == "all" else [name]
     from threadpoolctl import threadpool_limits
 
@@ -90,7 +100,7 @@ def run(name: str, dataset, out, *, descriptor="vlad-rootsift", seeds=3, quick=F
     ctx.timings["total"] = time.perf_counter() - t_start
     report = None
     if name == "all":
-        rep = Report(f"sasse experiments: {ds.name}")
+        rep = Report(f"sasse experiments: {ctx.dataset.name}")
         rep.text(_preamble(ctx, command))
         for n, sec in sections.items():
             rep.text(sec.markdown(out))

@@ -209,14 +209,15 @@ def experiment_descriptors(ctx, out):
         sec.image(plots.error_cdf(r_err, out / "descriptors_cdf_r.png", xlabel="rotation error (°)",
                                   title=f"{ctx.dataset.name}: cumulative rotation error"),
                   "cumulative rotation error per descriptor")
-    ext = ctx.descriptors(EXTERNAL)
+    ext = ctx.descriptors(EXTERNAL) if EXTERNAL in ctx.descriptor_names() else None
     sec.text(f"SASSE at its default configuration (IEEE b = 16, r = 50, k = 4, lowered if a part is too "
              f"small), over seeds {list(ctx.seeds)}; CDFs pool the frames of all seeds.  Each descriptor's "
-             f"peers are fitted on that descriptor.  The external descriptor is read from a .npy with "
-             f"`features.load_descriptors` ({ext.source}); "
-             + ("the user's file." if ctx.external is not None else
-                "it is a tiny image: the grey frame resized by area averaging to 24 x 18, minus its mean, "
-                "L2-normalized (d = 432), computed by `sasse.experiments.context.tiny_image_descriptor`.")
+             f"peers are fitted on that descriptor.  "
+             + ("" if ext is None else
+                f"The external descriptor is read from a .npy with `features.load_descriptors` ({ext.source}); "
+                + ("the user's file." if ctx.external is not None else
+                   "it is a tiny image: the grey frame resized by area averaging to 24 x 18, minus its mean, "
+                   "L2-normalized (d = 432), computed by `sasse.experiments.context.tiny_image_descriptor`."))
              + "  Peer columns: median translation, rotation error (storage).")
     sec.table(compact, [("descriptor", "descriptor", "{}"), ("d", "d", "{}"), ("param", "descriptor params", "{}"),
                         ("sasse", "sasse", "{}"), ("top1", "top-1 retrieval fp16", "{}"),

@@ -1,0 +1,207 @@
+"""sasse experiment: every experiment end to end (synthetic descriptors, and a tiny
+rendered scene for the image descriptors and the CLI), the scaling fit, the crossover,
+bad input."""
+import csv
+
+import numpy as np
+import pytest
+
+from sasse.cli import main
+from sasse.experiments import Context, ExperimentError, fit_power_law, register, run_context
+from sasse.experiments.registry import EXPERIMENTS
+from sasse.experiments.standard import budget_winners, crossover, pareto_front
+from sasse.synthetic import make_scene
+
+PNG = b"\x89PNG\r\n\x1a\n"
+ROW_COLUMNS = {"experiment", "method", "family", "descriptor", "n_train", "r", "k", "b", "encoding", "seeds",
+               "median_t_m", "median_r_deg", "median_t_min", "median_t_max", "storage_bytes", "status"}
+
+
+def _png(p):
+    return p.is_file() and p.read_bytes()[:8] == PNG and p.stat().st_size > 2000
+
+
+def _csv(p):
+    with open(p) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def synthetic_all(tmp_path_factory):
+    """`all` on synthetic descriptors (two descriptors, two seeds, quick grids)."""
+    s = make_scene(240, 80, d=48, seed=3, noise=0.05)
+    rng = np.random.default_rng(0)
+    proj = rng.standard_normal((48, 32)) / 6
+    ctx = Context.from_descriptors(s.X_train, s.poses_train, s.X_test, s.poses_test, seeds=2, quick=True,
+                                   target=(1.5, 60.0), sizes=[60, 100, 140, 190, 240], log=lambda m: None,
+                                   descriptors={"external": (s.X_train @ proj, s.X_test @ proj)})
+    out = tmp_path_factory.mktemp("all")
+    return run_context("all", ctx, out), out
+
+
+def test_all_writes_every_experiment(synthetic_all):
+    res, out = synthetic_all
+    assert list(res["sections"]) == list(EXPERIMENTS)
+    for name in ("r", "k", "descriptors", "precision", "frontier"):
+        rows = _csv(out / name / f"{name}.csv")
+        assert ROW_COLUMNS <= set(rows[0]), name
+        fams = {r["family"] for r in rows}
+        assert {"sasse", "retrieval", "subsampled retrieval", "compressed retrieval", "direct ridge"} <= fams, name
+        assert (out / name / f"{name}.md").read_text().startswith("## ")
+        pngs = list((out / name).glob("*.png"))
+        assert len(pngs) >= 2 and all(_png(p) for p in pngs), name
+    r_rows = [r for r in _csv(out / "r" / "r.csv") if r["family"] == "sasse"]
+    assert [int(r["r"]) for r in r_rows] == [5, 20, 50]
+    assert all(r["seeds"] == "2" and float(r["median_t_min"]) <= float(r["median_t_m"]) <= float(r["median_t_max"])
+               for r in r_rows)
+    report = (out / "report.md").read_text()
+    for e in EXPERIMENTS.values():
+        assert f"## {e.title}" in report
+    for link in [l.split("](")[1].rstrip(")") for l in report.splitlines() if l.startswith("![")]:
+        assert (out / link).is_file(), link
+
+
+def test_scaling_outputs_and_fit(synthetic_all):
+    res, out = synthetic_all
+    rows = _csv(out / "scaling" / "scaling.csv")
+    assert {"n_train", "method", "storage_bytes", "config", "median_t_m", "median_r_deg", "reached"} <= set(rows[0])
+    assert sorted({int(r["n_train"]) for r in rows}) == [60, 100, 140, 190, 240]
+    top1 = [r for r in rows if r["method"] == "top-1 retrieval fp16"]
+    # Reached at every size with this loose target, and its storage is exactly linear in n.
+    assert all(r["reached"] == "True" for r in top1)
+    S = np.array([float(r["storage_bytes"]) for r in top1])
+    assert np.allclose(np.diff(S) / np.diff([60, 100, 140, 190, 240]), S[0] / 60)
+    fit = res["sections"]["scaling"].data["fits"]["top-1 retrieval fp16"]
+    assert fit.a == pytest.approx(1.0, abs=1e-3)
+    assert _png(out / "scaling" / "scaling.png")
+    assert "Crossover" in (out / "scaling" / "scaling.md").read_text()
+
+
+def test_scaling_says_when_nothing_reaches_the_target(tmp_path):
+    s = make_scene(120, 40, d=24, seed=1)
+    ctx = Context.from_descriptors(s.X_train, s.poses_train, s.X_test, s.poses_test, seeds=1, quick=True,
+                                   target=(1e-4, 1e-3), sizes=[40, 60, 80, 100, 120], log=lambda m: None)
+    sec = run_context("scaling", ctx, tmp_path)["sections"]["scaling"]
+    md = (tmp_path / "scaling" / "scaling.md").read_text()
+    assert md.count("not reached") >= 5 * 6
+    assert "too few to fit" in md and "no crossover" in md
+    assert sec.data["fits"] == {}
+    assert _png(tmp_path / "scaling" / "scaling.png")
+
+
+def test_power_law_fit_recovers_a_known_exponent():
+    rng = np.random.default_rng(0)
+    n = np.array([300, 400, 550, 700, 900, 1200, 1600, 2000], float)
+    S = 4000 * n ** 0.3 + 1500
+    f = fit_power_law(n, S * (1 + 0.005 * rng.standard_normal(n.size)))
+    assert f.a == pytest.approx(0.3, abs=0.05)
+    assert f.ci[0] < 0.3 < f.ci[1] and f.ci_bootstrap[0] < 0.3 < f.ci_bootstrap[1]
+    exact = fit_power_law(n, S, n_bootstrap=0)
+    assert exact.a == pytest.approx(0.3, abs=1e-4) and exact.b == pytest.approx(1500, rel=1e-3)
+    # The Wald interval covers the true exponent in most noisy replicates.
+    cover = 0
+    for k in range(40):
+        noisy = S + 60 * np.random.default_rng(k).standard_normal(n.size)
+        lo, hi = fit_power_law(n, noisy, n_bootstrap=0).ci
+        cover += lo < 0.3 < hi
+    assert cover >= 32
+
+
+def test_power_law_fit_input_errors():
+    with pytest.raises(ValueError, match="at least 3 points, got 2"):
+        fit_power_law([1, 2], [1, 2])
+    with pytest.raises(ValueError, match="same length, got 3 and 2"):
+        fit_power_law([1, 2, 3], [1, 2])
+    assert fit_power_law([1, 2, 3], [1, 2, 4]).ci is None        # 3 points, 3 parameters: no CI
+
+
+def test_crossover_cases():
+    n = [100, 200, 300, 400, 500]
+    nan = np.nan
+    c = crossover(n, [5, 5, 5, 5, 5], [2, 4, 6, 8, 10])
+    assert c["kind"] == "at" and c["n_star"] == 300 and c["n_interp"] == pytest.approx(250)
+    assert crossover(n, [1, 1, 1, 1, 1], [2, 4, 6, 8, 10])["kind"] == "below range"
+    assert crossover(n, [9, 9, 9, 9, 11], [2, 4, 6, 8, 10])["kind"] == "not in range"
+    assert crossover(n, [nan] * 5, [2, 4, 6, 8, 10])["kind"] == "none"
+    assert crossover(n, [nan, nan, 5, nan, 5], [2, 4, 6, 8, 10])["kind"] == "none"
+
+
+def test_pareto_and_budget_winners():
+    rows = [{"method": m, "family": f, "storage_bytes": s, "median_t_m": e, "status": "ok"}
+            for m, f, s, e in (("a", "sasse", 100, 0.5), ("b", "retrieval", 1000, 0.3), ("c", "sasse", 2000, 0.4),
+                               ("d", "direct ridge", 50, 0.9))]
+    assert [r["method"] for r in pareto_front(rows)] == ["d", "a", "b"]
+    w = {b["budget"]: b["winner"] for b in budget_winners(rows)}
+    assert w[50] == "peer" and w[100] == "sasse" and w[1000] == "peer"
+
+
+def test_registry_extension_point(tmp_path):
+    s = make_scene(120, 30, d=16, seed=2)
+    ctx = Context.from_descriptors(s.X_train, s.poses_train, s.X_test, s.poses_test, seeds=1, quick=True,
+                                   log=lambda m: None)
+
+    @register("_probe", "Probe")
+    def probe(ctx, out):
+        from sasse.experiments import Section
+
+        sec = Section("Probe")
+        row = ctx.evaluate_sasse(r=8, encoding="gray", precision=6)
+        sec.table([row])
+        sec.data["row"] = row
+        return sec
+
+    try:
+        res = run_context("_probe", ctx, tmp_path)
+        assert res["sections"]["_probe"].data["row"]["status"] == "ok"
+        assert (tmp_path / "_probe" / "_probe.md").read_text().startswith("## Probe")
+        with pytest.raises(ValueError, match="already registered"):
+            register("_probe", "again")(probe)
+    finally:
+        EXPERIMENTS.pop("_probe")
+    with pytest.raises(ValueError, match="'all' is reserved"):
+        register("all", "x")
+    with pytest.raises(ExperimentError, match="unknown experiment 'nope'"):
+        run_context("nope", ctx, tmp_path)
+    with pytest.raises(ExperimentError, match="descriptor 'vlad-orb' was not given"):
+        ctx.descriptors("vlad-orb")
+
+
+@pytest.fixture(scope="module")
+def tiny_scene(tmp_path_factory):
+    from sasse.datasets.render import render_dataset
+
+    return render_dataset(tmp_path_factory.mktemp("scene"), n_sequences=2, frames_per_sequence=24, size=(160, 120))
+
+
+def test_cli_descriptors_on_a_rendered_scene(tiny_scene, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["experiment", "descriptors", str(tiny_scene), "--out", str(out), "--quick", "--seeds", "1",
+                 "--jobs", "1"]) == 0
+    assert "descriptors:" in capsys.readouterr().out
+    rows = _csv(out / "descriptors" / "descriptors.csv")
+    assert {r["descriptor"] for r in rows} == {"vlad-sift", "vlad-rootsift", "vlad-orb", "fisher-rootsift",
+                                              "external"}
+    assert ROW_COLUMNS <= set(rows[0])
+    assert _png(out / "descriptors" / "descriptors_cdf_t.png") and _png(out / "descriptors" / "descriptors_cdf_r.png")
+    md = (out / "descriptors" / "descriptors.md").read_text()
+    assert "tiny image" in md and "fisher-rootsift" in md
+    assert list((out / "cache" / "descriptors").glob("tinyimage-*.npy"))
+    # A user's .npy with the wrong number of rows is a clear error and exit code 2.
+    bad = tmp_path / "bad.npy"
+    np.save(bad, np.zeros((5, 8), np.float32))
+    assert main(["experiment", "descriptors", str(tiny_scene), "--out", str(out), "--external", str(bad),
+                 "--quick", "--seeds", "1"]) == 2
+    assert "must have one row per frame of the dataset, shape (48, d); got (5, 8)" in capsys.readouterr().err
+
+
+def test_cli_bad_input(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["experiment"])
+    assert e.value.code == 2
+    capsys.readouterr()
+    assert main(["experiment", "nope", "demo", "--out", str(tmp_path)]) == 2
+    assert "unknown experiment 'nope'; choose one of ['r', 'k', 'scaling'" in capsys.readouterr().err
+    assert main(["experiment", "r", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+    assert "missing: no such dataset folder or file" in capsys.readouterr().err
+    assert main(["experiment", "r", str(tmp_path), "--out", str(tmp_path / "o"), "--sizes", "1,x"]) == 2
+    assert "--sizes must be comma-separated integers" in capsys.readouterr().err
