@@ -37,6 +37,8 @@ def test_subsampled_retrieval_keeps_every_mth():
     # A training descriptor finds itself when it is in the database.
     np.testing.assert_allclose(r.predict(X[::4]), P[::4], atol=1e-12)
     assert "every 4th" in r.name
+    assert [B.Retrieval(subsample=m).name.rsplit(" ", 1)[1] for m in (2, 3, 11, 21, 112)] == \
+        ["2nd", "3rd", "11th", "21st", "112th"]
 
 
 def test_direct_ridge_matches_sklearn_then_normalizes():

@@ -95,7 +95,7 @@ def test_power_law_fit_recovers_a_known_exponent():
     S = 4000 * n ** 0.3 + 1500
     f = fit_power_law(n, S * (1 + 0.005 * rng.standard_normal(n.size)))
     assert f.a == pytest.approx(0.3, abs=0.05)
-    assert f.ci[0] < 0.3 < f.ci[1] and f.ci_bootstrap[0] < 0.3 < f.ci_bootstrap[1]
+    assert f.ci[0] < 0.3 < f.ci[1] and f.ci_bootstrap[0] < 0.3 < f.ci_bootstrap[1] and f.determined
     exact = fit_power_law(n, S, n_bootstrap=0)
     assert exact.a == pytest.approx(0.3, abs=1e-4) and exact.b == pytest.approx(1500, rel=1e-3)
     # The Wald interval covers the true exponent in most noisy replicates.
@@ -113,6 +113,9 @@ def test_power_law_fit_input_errors():
     with pytest.raises(ValueError, match="same length, got 3 and 2"):
         fit_power_law([1, 2, 3], [1, 2])
     assert fit_power_law([1, 2, 3], [1, 2, 4]).ci is None        # 3 points, 3 parameters: no CI
+    # Storage that does not grow is said to be so, never fitted as a power law.
+    flat = fit_power_law([300, 400, 500, 600, 700], [5e5, 3e5, 5e5, 3e5, 2e5])
+    assert flat.a0 == 0 and not flat.determined and "no growth" in flat.describe()
 
 
 def test_crossover_cases():

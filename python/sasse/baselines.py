@@ -138,7 +138,7 @@ class Retrieval(_Peer):
     @property
     def name(self):
         base = f"top-1 retrieval ({'fp16' if self.dtype == 'float16' else 'fp32'} db)"
-        return base if self.subsample == 1 else f"{base}, every {self.subsample}th"
+        return base if self.subsample == 1 else f"{base}, every {_ordinal(self.subsample)}"
 
     def fit(self, X, poses):
         if isinstance(self.subsample, bool) or not isinstance(self.subsample, (int, np.integer)) \
@@ -166,6 +166,11 @@ class Retrieval(_Peer):
     def storage_bytes(self):
         self._fitted()
         return int(self.db_.size * np.dtype(self.dtype).itemsize + len(self.poses_) * POSE_BYTES)
+
+
+def _ordinal(m: int) -> str:
+    suffix = "th" if 10 <= m % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(m % 10, "th")
+    return f"{m}{suffix}"
 
 
 def faiss_available() -> bool:

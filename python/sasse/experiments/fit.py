@@ -7,6 +7,9 @@ minimizing the residual sum of squares is found on a grid and refined by a bound
 scalar search.  No iteration can fail to converge, and a nearly flat curve gives
 ``a`` near 0 instead of an error.
 
+The scale is constrained, ``a0 >= 0`` (storage that shrinks with n is no power law
+to report): a decreasing set of points fits as the constant ``a0 = 0, b = mean``.
+
 Confidence interval of ``a``: the Wald interval ``a ± t_{0.975, m-3} se(a)``, with
 ``se`` from the Jacobian at the optimum (``s^2 (J^T J)^{-1}``, ``s^2 = RSS / (m - 3)``),
 and a residual bootstrap (percentile) as a second opinion.  Both need more than 3
@@ -37,7 +40,20 @@ class PowerLaw:
     def __call__(self, n):
         return self.a0 * np.asarray(n, float) ** self.a + self.b
 
+    @property
+    def determined(self) -> bool:
+        """False when the points do not pin the exponent down: no growth (a0 = 0), the
+        best exponent at a bound of the searched range, or a 95% interval covering most
+        of that range."""
+        if self.a0 <= 0 or not (A_RANGE[0] + 1e-3 < self.a < A_RANGE[1] - 1e-3):
+            return False                 # no growth, or the best exponent is a bound of the search
+        wide = 0.9 * (A_RANGE[1] - A_RANGE[0])
+        return all(ci is None or ci[1] - ci[0] < wide for ci in (self.ci, self.ci_bootstrap))
+
     def describe(self) -> str:
+        if self.a0 <= 0:
+            return (f"no growth: the least-squares fit with a0 >= 0 is the constant S = {self.b:.4g} "
+                    f"({self.n_points} points), the exponent is not identifiable")
         s = f"S = {self.a0:.4g} n^{self.a:.3f} {'+' if self.b >= 0 else '-'} {abs(self.b):.4g}"
         if self.ci is not None:
             s += f"; exponent 95% CI [{self.ci[0]:.2f}, {self.ci[1]:.2f}] (Wald, {self.n_points} points)"
@@ -45,13 +61,17 @@ class PowerLaw:
             s += f", [{self.ci_bootstrap[0]:.2f}, {self.ci_bootstrap[1]:.2f}] (residual bootstrap)"
         if self.ci is None and self.ci_bootstrap is None:
             s += f" (no CI: {self.n_points} points for 3 parameters)"
+        elif not self.determined:
+            s += "; **the exponent is not determined by these points**"
         return s
 
 
 def _linear(n, S, a):
-    """Least-squares (a0, b) for a fixed exponent, and its RSS."""
+    """Least-squares (a0 >= 0, b) for a fixed exponent, and its RSS."""
     A = np.c_[n ** a, np.ones_like(n)]
     coef, *_ = np.linalg.lstsq(A, S, rcond=None)
+    if coef[0] < 0:
+        coef = np.array([0.0, S.mean()])
     r = S - A @ coef
     return coef, float(r @ r)
 
@@ -66,7 +86,8 @@ def _grid_rss(x, Y, grid):
     suy = Yc @ Uc.T                                       # (B, G)
     syy = (Yc * Yc).sum(1, keepdims=True)                 # (B, 1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        rss = syy - np.where(suu > 1e-300, suy ** 2 / suu, 0.0)
+        # a0 >= 0: a decreasing fit is replaced by the constant (a0 = 0, b = mean).
+        rss = syy - np.where((suu > 1e-300) & (suy > 0), suy ** 2 / suu, 0.0)
     return np.maximum(rss, 0.0)
 
 

@@ -6,6 +6,8 @@ Each function is ``fn(ctx, out) -> Section`` and is registered under its name; s
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from sasse import plots
@@ -214,7 +216,7 @@ def experiment_descriptors(ctx, out):
              f"small), over seeds {list(ctx.seeds)}; CDFs pool the frames of all seeds.  Each descriptor's "
              f"peers are fitted on that descriptor.  "
              + ("" if ext is None else
-                f"The external descriptor is read from a .npy with `features.load_descriptors` ({ext.source}); "
+                f"The external descriptor is read from a .npy with `features.load_descriptors` ({Path(ext.source).name}); "
                 + ("the user's file." if ctx.external is not None else
                    "it is a tiny image: the grey frame resized by area averaging to 24 x 18, minus its mean, "
                    "L2-normalized (d = 432), computed by `sasse.experiments.context.tiny_image_descriptor`."))
@@ -332,8 +334,13 @@ def experiment_frontier(ctx, out):
                       ("peer_r", "best peer (r)", "{}"), ("win_r", "r winner", "{}")])
     nt = sum(b["winner"] == "sasse" for b in bw)
     nr = sum(b["winner"] == "sasse" for b in bw_r.values())
-    sec.text(f"SASSE is ahead in translation at {nt} of {len(bw)} budgets and in rotation at {nr} of "
-             f"{len(bw_r)}.")
+    paper = [r for r in allrows if r["family"] != "sasse" or r.get("encoding") == "ieee"]
+    pt = sum(b["winner"] == "sasse" for b in budget_winners(paper, "median_t_m"))
+    pr = sum(b["winner"] == "sasse" for b in budget_winners(paper, "median_r_deg"))
+    sec.text(f"SASSE (any encoding) is ahead in translation at {nt} of {len(bw)} budgets and in rotation at "
+             f"{nr} of {len(bw_r)}.  Counting only the paper's IEEE encoding against the same peers: ahead "
+             f"at {pt} budgets in translation and {pr} in rotation.")
+    sec.data.update(budgets_t=nt, budgets_r=nr, budgets_ieee_t=pt, budgets_ieee_r=pr, n_budgets=len(bw))
     sec.table(table_rows(allrows), TABLE_COLUMNS)
     sec.csv(out / "frontier.csv")
     return sec
@@ -380,13 +387,14 @@ def _min_storage(candidates, target):
     then the remaining ones whose estimate is below the found storage.  Returns the
     passing row of least measured storage (or None) and the number evaluated."""
     best, n_eval = None, 0
-    for est, fn in sorted(candidates, key=lambda c: c[0]):
+    for i, (est, fn) in enumerate(sorted(candidates, key=lambda c: c[0])):
         if best is not None and est >= best["storage_bytes"]:
             break
         row = fn()
         n_eval += 1
         if _passes(row, target) and (best is None or row["storage_bytes"] < best["storage_bytes"]):
-            best = row
+            # The cheapest configuration of the search space: a smaller one might pass too.
+            best = {**row, "grid_edge": i == 0}
     return best, n_eval
 
 
@@ -449,13 +457,14 @@ def experiment_scaling(ctx, out):
         top1 = ctx.evaluate_peer(Retrieval(), family="retrieval", n_train=n)
         evaluated.append(top1)
         found["top-1 retrieval fp16"].append(top1 if _passes(top1, target) else None)
-        subs = [1, 2, 3, 4, 6, 8, 12, 16, 24, 32]
+        subs = [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128]
         cands = [((n // m + 1) * (2 * d + 28), (lambda m=m: ctx.evaluate_peer(
             Retrieval(subsample=m), family="subsampled retrieval", n_train=n))) for m in subs if n // m >= 1]
         best, _ = _min_storage(cands, target)
         found["subsampled retrieval"].append(best)
         pq = []
-        for dp, m in ((8, 2), (8, 4), (16, 4), (16, 8), (32, 8), (32, 16), (64, 16), (64, 32)):
+        for dp, m in ((4, 1), (4, 2), (8, 1), (8, 2), (8, 4), (16, 4), (16, 8), (32, 8), (32, 16), (64, 16),
+                      (64, 32)):
             c = _pq_config(n, d, dp, m)
             if c is not None and c not in [q for q, _ in pq]:
                 est = n * (c[1] * c[2] // 8 + 28) + 4 * (c[0] * d + d + 2 ** c[2] * c[0])
@@ -490,7 +499,8 @@ def experiment_scaling(ctx, out):
         for m in methods:
             r = found[m][i]
             row[m] = "not reached" if r is None else \
-                f"{fmt_bytes(r['storage_bytes'])} ({r['method'].removeprefix('sasse ')}; " \
+                f"{'≤ ' if r.get('grid_edge') else ''}{fmt_bytes(r['storage_bytes'])} " \
+                f"({r['method'].removeprefix('sasse ')}; " \
                 f"{r['median_t_m']:.3f} m, {r['median_r_deg']:.1f}°)"
         rows.append(row)
     flat = [{"n_train": int(n), "method": m, "storage_bytes": S[m][i],
@@ -512,7 +522,8 @@ def experiment_scaling(ctx, out):
              "r, k and b of the paper's IEEE encoding, `sasse (any encoding)` adds Gray b = 8 and continuous "
              "targets; subsampled retrieval searches the step m, compressed retrieval the PCA size and PQ "
              "code; top-1 retrieval and direct ridge have one configuration each.  'not reached' means no "
-             "configuration of the search space reached the target at that n.  Descriptor: "
+             "configuration of the search space reached the target at that n; '≤' marks the cheapest "
+             "configuration of the search space (a smaller one outside it might reach the target too).  Descriptor: "
              f"{ctx.descriptors().name} (d = {d}).")
     sec.table(rows, [("n_train", "n", "{}")] + [(m, m, "{}") for m in methods])
     sec.text("Fits of S = a0 n^a + b (bytes) to the sizes that reached the target (the paper reports "
