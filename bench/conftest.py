@@ -25,3 +25,40 @@ def models(big_scene):
 @pytest.fixture(scope="session")
 def queries(big_scene):
     return np.ascontiguousarray(big_scene.X_test, dtype=np.float32)
+
+
+# ---------------------------------------------------------------- demo-scene frames
+# Rendered with the demo renderer (sasse.datasets.render), 640 x 480, nothing downloaded.
+
+@pytest.fixture(scope="session")
+def demo_room():
+    from sasse.datasets import render as rd
+
+    return rd.make_room(seed=0)
+
+
+def _render_frames(room, n, seed, stride=10):
+    """``n`` BGR 640 x 480 frames and their poses (n, 7): every ``stride``-th frame of a
+    30 Hz demo trajectory, so that the frames spread around the room."""
+    from sasse.datasets import render as rd
+    from sasse.pose import quat_to_rotmat
+
+    P = rd.trajectory(room, n * stride, seed=seed)[::stride]
+    return [rd.render(room, quat_to_rotmat(p[:4]), p[4:]) for p in P], P
+
+
+@pytest.fixture(scope="session")
+def frames_of():
+    """``frames_of(room, n, seed, stride=10) -> (frames, poses)``, see ``_render_frames``."""
+    return _render_frames
+
+
+@pytest.fixture(scope="session")
+def one_cv2_thread():
+    """OpenCV on one thread, as a per-frame query would run beside other work."""
+    import cv2
+
+    n = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    yield
+    cv2.setNumThreads(n)

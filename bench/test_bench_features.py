@@ -27,14 +27,6 @@ def canvas(seed, h, w, shapes):
 
 
 @pytest.fixture(scope="module")
-def one_core():
-    n = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    yield
-    cv2.setNumThreads(n)
-
-
-@pytest.fixture(scope="module")
 def world():
     return canvas(0, 960, 1280, 2500)
 
@@ -82,7 +74,7 @@ LOCALIZERS = {
 
 
 @pytest.fixture(scope="module", params=list(LOCALIZERS))
-def localizer(request, world, one_core):
+def localizer(request, world, one_cv2_thread):
     imgs, poses = crops(world, 60, 1)
     est = sasse.SASSE(r=50, precision=16, random_state=0)
     loc = sasse.Localizer.fit(imgs, poses, LOCALIZERS[request.param](), est)
