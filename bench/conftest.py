@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 
@@ -5,6 +7,12 @@ from sasse.estimator import SASSE
 from sasse.synthetic import make_scene
 
 D, R, B = 1024, 50, 16
+
+
+def pytest_benchmark_update_machine_info(config, machine_info):
+    """Record how busy the machine was (1, 5, 15 min load averages when the JSON is
+    written): timings on a shared machine are only comparable with their load."""
+    machine_info["loadavg_at_save"] = list(os.getloadavg())
 
 
 @pytest.fixture(scope="session")

@@ -48,11 +48,11 @@ def _fmt(seconds: float) -> str:
 
 def table(samples: dict) -> str:
     ref = np.median(samples[REFERENCE]) if REFERENCE in samples else None
-    rows = ["| method | median per frame | IQR | rounds | × C++ single |", "|---|---|---|---|---|"]
+    rows = ["| method | median per frame | IQR | min | rounds | median / C++ single |", "|---|---|---|---|---|---|"]
     for label, s in samples.items():
         q1, med, q3 = np.percentile(s, [25, 50, 75])
         ratio = f"{med / ref:.2f}" if ref else "–"
-        rows.append(f"| {label} | {_fmt(med)} | {_fmt(q1)} – {_fmt(q3)} | {len(s)} | {ratio} |")
+        rows.append(f"| {label} | {_fmt(med)} | {_fmt(q1)} – {_fmt(q3)} | {_fmt(s.min())} | {len(s)} | {ratio} |")
     return "\n".join(rows)
 
 
@@ -76,6 +76,10 @@ def main(argv=None) -> int:
     title = args.title or f"query time per frame (d=1024, r=50, b=16){' — ' + machine if machine else ''}"
     path = boxes(ms, args.png, ylabel="time per frame (ms, log)", logy=True, title=title)
     print(table(samples))
+    load = doc.get("machine_info", {}).get("loadavg_at_save")
+    if load:
+        print(f"\nload average when the JSON was written (1, 5, 15 min): {', '.join(f'{v:.2f}' for v in load)} "
+              f"on {doc['machine_info'].get('cpu', {}).get('count', '?')} CPUs")
     print(f"\nwrote {path}")
     return 0
 

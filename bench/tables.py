@@ -69,10 +69,14 @@ def main(argv=None) -> int:
     ap.add_argument("json", nargs="+", help="outputs of pytest --benchmark-json")
     args = ap.parse_args(argv)
     groups = defaultdict(list)
+    loads = []
     for path in args.json:
         with open(path) as f:
-            for g, bs in _by_group(json.load(f)).items():
-                groups[g] += bs
+            doc = json.load(f)
+        for g, bs in _by_group(doc).items():
+            groups[g] += bs
+        if doc.get("machine_info", {}).get("loadavg_at_save"):
+            loads.append(f"{path}: " + ", ".join(f"{v:.2f}" for v in doc["machine_info"]["loadavg_at_save"]))
     out = []
     if groups.get("training"):
         out.append(training_table(groups["training"], "Training time, descriptors given (SASSE.fit)"))
@@ -88,6 +92,8 @@ def main(argv=None) -> int:
     if not out:
         print("tables: no training or memory benchmarks in the JSON", file=sys.stderr)
         return 2
+    if loads:
+        out.append("Load average when the JSON was written (1, 5, 15 min): " + "; ".join(loads))
     print("\n\n".join(out))
     return 0
 

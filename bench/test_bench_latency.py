@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 import sasse
 from sasse import pgo, reference
@@ -33,11 +34,17 @@ pytestmark = pytest.mark.benchmark(group="latency")
 
 
 def per_frame(benchmark, fn, inputs, label, rounds, frames_per_round=1, **info):
-    """Time ``fn(x)`` once per round, ``x`` cycling through ``inputs``."""
+    """Time ``fn(x)`` once per round, ``x`` cycling through ``inputs``.  A single-frame
+    query runs with BLAS on one thread (as the C++ single query does): a threaded BLAS
+    gemv of one query against the retrieval database measured 0.1 ms in one run and 12 ms
+    in the next on the shared machine.  Batches keep the default threads."""
     it = itertools.cycle(inputs)
-    benchmark.extra_info.update(label=label, frames_per_round=frames_per_round, **info)
-    return benchmark.pedantic(fn, setup=lambda: ((next(it),), {}), rounds=rounds,
-                              warmup_rounds=min(10, max(1, rounds // 10)))
+    blas_threads = 1 if frames_per_round == 1 else None
+    benchmark.extra_info.update(label=label, frames_per_round=frames_per_round,
+                                blas_threads=blas_threads or "default", **info)
+    with threadpool_limits(blas_threads, user_api="blas"):
+        return benchmark.pedantic(fn, setup=lambda: ((next(it),), {}), rounds=rounds,
+                                  warmup_rounds=min(10, max(1, rounds // 10)))
 
 
 @pytest.fixture(scope="module")
