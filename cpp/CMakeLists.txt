@@ -15,6 +15,7 @@ configure_file(include/sasse/version.hpp.in
 set(SASSE_PUBLIC_HEADERS
   include/sasse/sasse.hpp
   include/sasse/codec.hpp
+  include/sasse/decode.hpp
   include/sasse/format.hpp
   include/sasse/model.hpp
   include/sasse/vlad.hpp
@@ -24,6 +25,7 @@ set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.
 
 add_library(sasse
   src/codec.cpp
+  src/decode.cpp
   src/format.cpp
   src/kernels.cpp
   src/model.cpp
@@ -80,6 +82,7 @@ if(SASSE_BUILD_PYTHON)
   pybind11_add_module(_core
     bindings/module.cpp
     bindings/bind_codec.cpp
+    bindings/bind_decode.cpp
     bindings/bind_format.cpp
     bindings/bind_model.cpp
     bindings/bind_vlad.cpp

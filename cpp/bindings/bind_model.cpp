@@ -28,6 +28,12 @@ const char* encoding_name(Encoding e) {
   }
 }
 
+sasse::Decoder parse_decoder(const std::string& s) {
+  if (s == "sign") return sasse::Decoder::sign;
+  if (s == "range") return sasse::Decoder::range;
+  throw py::value_error("decoder must be 'sign' or 'range', got '" + s + "'");
+}
+
 WeightStorage parse_storage(const std::string& s) {
   if (s == "float16") return WeightStorage::float16;
   if (s == "float32") return WeightStorage::float32;
@@ -66,9 +72,11 @@ void bind_model(py::module_& m) {
 
   py::class_<sasse::Model>(m, "Model", "A SASSE model ready for inference (thread-safe).")
       .def(py::init([](const std::string& encoding, int bits, int dim, const std::string& storage,
-                       sasse::RowMatrixXf router, std::vector<sasse::Part> parts) {
+                       sasse::RowMatrixXf router, std::vector<sasse::Part> parts,
+                       const std::string& decoder) {
              sasse::ModelSpec s;
              s.encoding = parse_encoding(encoding);
+             s.decoder = parse_decoder(decoder);
              s.bits = bits;
              s.dim = dim;
              s.storage = parse_storage(storage);
@@ -77,7 +85,7 @@ void bind_model(py::module_& m) {
              return sasse::Model(std::move(s));
            }),
            py::arg("encoding"), py::arg("bits"), py::arg("dim"), py::arg("storage"),
-           py::arg("router"), py::arg("parts"))
+           py::arg("router"), py::arg("parts"), py::arg("decoder") = "sign")
       .def_static("load", &sasse::Model::load, py::arg("path"),
                   py::call_guard<py::gil_scoped_release>(),
                   "Load a .sasse model file; raises FormatError (a ValueError).")
@@ -125,6 +133,10 @@ void bind_model(py::module_& m) {
                              [](const sasse::Model& mo) {
                                return mo.storage() == WeightStorage::float16 ? "float16"
                                                                              : "float32";
+                             })
+      .def_property_readonly("decoder",
+                             [](const sasse::Model& mo) {
+                               return mo.decoder() == sasse::Decoder::range ? "range" : "sign";
                              })
       .def_property_readonly("kernel", &sasse::Model::kernel_name)
       .def_property_readonly("router",

@@ -4,6 +4,7 @@
 namespace py = pybind11;
 
 void bind_codec(py::module_& m);
+void bind_decode(py::module_& m);
 void bind_format(py::module_& m);
 void bind_model(py::module_& m);
 void bind_vlad(py::module_& m);

@@ -6,6 +6,7 @@ PYBIND11_MODULE(_core, m) {
   m.doc() = "sasse C++ core: bit decoders, model inference, VLAD aggregation, pose-graph refinement";
   m.attr("__version__") = sasse::version_string;
   bind_codec(m);
+  bind_decode(m);
   bind_format(m);
   bind_model(m);
   bind_vlad(m);

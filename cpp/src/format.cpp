@@ -208,7 +208,9 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
   const auto encoding = rd.get<std::uint8_t>("header");
   const auto storage = rd.get<std::uint8_t>("header");
   const auto descriptor = rd.get<std::uint8_t>("header");
-  rd.get<std::uint8_t>("header");  // reserved
+  // Byte 27 was reserved (zero) in 1.0 and is the decoder from 1.1 on: a 1.0 file
+  // reads as the sign decoder, which is what every 1.0 reader did.
+  const auto decoder = rd.get<std::uint8_t>("header");
   const auto num_sections = rd.get<std::uint32_t>("header");
   const auto payload_size = rd.get<std::uint64_t>("header");
   const auto payload_crc_stored = rd.get<std::uint32_t>("header");
@@ -232,9 +234,11 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
   if (encoding > 2) rd.fail(24, "encoding: expected 0, 1 or 2, found " + std::to_string(encoding));
   if (storage > 1) rd.fail(25, "storage dtype: expected 0 (float16) or 1 (float32), found " + std::to_string(storage));
   if (descriptor > 2) rd.fail(26, "descriptor kind: expected 0, 1 or 2, found " + std::to_string(descriptor));
+  if (decoder > 1) rd.fail(27, "decoder: expected 0 (sign) or 1 (range), found " + std::to_string(decoder));
   ModelSpec& s = mf.spec;
   s.encoding = static_cast<Encoding>(encoding);
   s.storage = static_cast<WeightStorage>(storage);
+  s.decoder = static_cast<Decoder>(decoder);
   s.dim = static_cast<int>(dim);
   mf.descriptor = static_cast<DescriptorKind>(descriptor);
   const bool bits_ok = s.encoding == Encoding::ieee   ? (bits == 16 || bits == 32 || bits == 64)

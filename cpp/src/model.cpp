@@ -35,7 +35,7 @@ void check_pose_field(const Pose& p, const std::string& name) {
 Model::Model(ModelSpec spec) : Model(std::move(spec), true) {}
 
 Model::Model(ModelSpec s, bool check_half_exact)
-    : encoding_(s.encoding), bits_(s.bits), dim_(s.dim), storage_(s.storage) {
+    : encoding_(s.encoding), decoder_(s.decoder), bits_(s.bits), dim_(s.dim), storage_(s.storage) {
   const std::string enc = s.encoding == Encoding::ieee   ? "ieee"
                           : s.encoding == Encoding::gray ? "gray"
                                                          : "continuous";
@@ -60,6 +60,8 @@ Model::Model(ModelSpec s, bool check_half_exact)
   }
   if (s.dim < 1 || s.dim > (1 << 24))
     fail("dim must be in [1, 2^24], got " + std::to_string(s.dim));
+  if (s.decoder != Decoder::sign && s.decoder != Decoder::range)
+    fail("unknown decoder " + std::to_string(static_cast<int>(s.decoder)));
   if (s.storage != WeightStorage::float16 && s.storage != WeightStorage::float32)
     fail("unknown weight storage " + std::to_string(static_cast<int>(s.storage)));
   const int k = static_cast<int>(s.parts.size());
@@ -116,6 +118,14 @@ Model::Model(ModelSpec s, bool check_half_exact)
     router_b_ = s.router.col(s.dim);
   }
   parts_ = std::move(s.parts);
+  // Only ieee needs the admissible words: every gray word decodes into [lo, hi], so
+  // range decoding is sign decoding there.
+  if (encoding_ == Encoding::ieee && decoder_ == Decoder::range) {
+    ranges_.resize(parts_.size());
+    for (std::size_t p = 0; p < parts_.size(); ++p)
+      for (int c = 0; c < 7; ++c)
+        ranges_[p][c] = ieee_word_range(parts_[p].lo[c], parts_[p].hi[c], bits_);
+  }
 }
 
 void Model::product(const RowMatrixXf& B, const float* X, std::size_t ldx, int nq,
@@ -135,6 +145,7 @@ ModelSpec Model::to_spec() const {
   ModelSpec s;
   s.encoding = encoding_;
   s.bits = bits_;
+  s.decoder = decoder_;
   s.dim = dim_;
   s.storage = storage_;
   if (num_parts() > 1) {
@@ -225,6 +236,15 @@ Pose Model::predict(const float* x, std::size_t size) const {
   return decode_scores(s.data(), part);
 }
 
+std::uint64_t Model::decode_word(const float* s, int part, int c) const {
+  if (encoding_ == Encoding::continuous) return 0;
+  const float* sc = s + c * bits_;
+  // Label convention: bit = 1 iff score > 0 (labels are +-1, threshold 0; a score of
+  // exactly 0 reads as bit 0).  Bits are MSB first within each component.
+  if (ranges_.empty()) return sign_word(sc, bits_);
+  return best_word_in_range(sc, bits_, ranges_[part][c]);
+}
+
 Pose Model::decode_scores(const float* s, int part) const {
   const Part& p = parts_[part];
   Pose v;
@@ -234,11 +254,7 @@ Pose Model::decode_scores(const float* s, int part) const {
     if (encoding_ == Encoding::continuous) {
       val = static_cast<double>(s[c]);
     } else {
-      // Label convention: bit = 1 iff score > 0 (labels are +-1, threshold 0; a score of
-      // exactly 0 reads as bit 0).  Bits are MSB first within each component.
-      std::uint64_t word = 0;
-      const float* sc = s + c * b;
-      for (int j = 0; j < b; ++j) word = (word << 1) | static_cast<std::uint64_t>(sc[j] > 0.0f);
+      const std::uint64_t word = decode_word(s, part, c);
       val = encoding_ == Encoding::ieee ? decode_ieee_word(word, b)
                                              : decode_gray_word(word, b, p.lo[c], p.hi[c]);
     }

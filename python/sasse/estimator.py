@@ -6,7 +6,8 @@ Fit, per part (paper Sec. "Binary Learning for Pose Regression"):
   3. ``r`` label columns ``C`` chosen on the centred Gram (:mod:`sasse.embedding`);
   4. ridge ``W`` of the centred ``Y_C`` (unregularized intercept), ``Z = pinv(Yc_C) Yc``;
   5. decode bounds: the per-component training range and a fallback pose.
-Prediction: ``scores = Z^T (W^T x + c) + mu``, bit = score > 0, safe decode (C++).
+Prediction: ``scores = Z^T (W^T x + c) + mu``, words by the decoder (bit = score > 0,
+or range decoding), safe decode (C++).
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from sklearn.exceptions import NotFittedError
 from sklearn.svm import LinearSVC
 from sklearn.utils.validation import check_array
 
-from sasse import _core, codec, embedding
+from sasse import _core, codec, decoding, embedding
 from sasse.pose import as_poses, mean_rotation
 from sasse.stats import PartStats, ridge_from_stats
 
@@ -106,11 +107,17 @@ class SASSE(BaseEstimator):
         Rows per chunk when accumulating sufficient statistics.
     random_state : int, RandomState, Generator or None
         Seeds k-means, the router and the leverage sampler.
+    decoder : {"sign", "range"}, default "sign"
+        Scores to words (:mod:`sasse.decoding`): ``sign`` takes each bit separately (the
+        paper), ``range`` the best-scoring ieee word whose value lies in the part's
+        training range.  For gray (every word is in range) and continuous (no bits) both
+        give the same poses.  An inference-time choice: it is read when predicting,
+        exporting and saving, so ``set_params(decoder=...)`` needs no refit.
     """
 
     def __init__(self, r=50, n_clusters=1, precision=16, encoding="ieee", alpha=0.1,
                  selection="leverage", cluster_on="descriptors", router_C=1.0,
-                 chunk_size=4096, random_state=None):
+                 chunk_size=4096, random_state=None, decoder="sign"):
         self.r = r
         self.n_clusters = n_clusters
         self.precision = precision
@@ -121,10 +128,12 @@ class SASSE(BaseEstimator):
         self.router_C = router_C
         self.chunk_size = chunk_size
         self.random_state = random_state
+        self.decoder = decoder
 
     # ----------------------------------------------------------------- fitting
     def _validate_params(self):
         bits = codec.check_precision(self.encoding, self.precision)
+        decoding.check_decoder(self.decoder)
         r = _check_int("r", self.r, 1)
         k = _check_int("n_clusters", self.n_clusters, 1)
         _check_int("chunk_size", self.chunk_size, 1)
@@ -276,19 +285,23 @@ class SASSE(BaseEstimator):
 
         return {
             "encoding": self.encoding_, "bits": int(self.bits_), "dim": int(self.n_features_in_),
-            "storage": dtype, "router": w(self.router_), "parts": [part(p) for p in self.parts_],
+            "storage": dtype, "decoder": decoding.check_decoder(self.decoder), "router": w(self.router_),
+            "parts": [part(p) for p in self.parts_],
         }
 
     def core_model(self, dtype: str = "float32") -> "_core.Model":
-        """The C++ :class:`sasse._core.Model` of this estimator, weights stored as ``dtype``."""
+        """The C++ :class:`sasse._core.Model` of this estimator, weights stored as ``dtype``,
+        decoding with the current ``decoder``."""
         self._check_fitted()
         cache = self.__dict__.setdefault("_core_cache", {})
-        if dtype not in cache:
+        key = (dtype, decoding.check_decoder(self.decoder))
+        if key not in cache:
             a = self.export_arrays(dtype)
             parts = [_core.Part(p["W"], p["c"], p["Z"], p["mu"], p["lo"], p["hi"], p["center"])
                      for p in a["parts"]]
-            cache[dtype] = _core.Model(a["encoding"], a["bits"], a["dim"], dtype, a["router"], parts)
-        return cache[dtype]
+            cache[key] = _core.Model(a["encoding"], a["bits"], a["dim"], dtype, a["router"], parts,
+                                     decoder=a["decoder"])
+        return cache[key]
 
     def predict(self, X) -> np.ndarray:
         """Poses ``(n, 7)`` ``[qw qx qy qz tx ty tz]`` for descriptors ``X (n, d)`` (C++ core, float32)."""

@@ -18,15 +18,18 @@ from pathlib import Path
 import numpy as np
 
 from sasse import _core
+from sasse.decoding import DECODERS
 
 __all__ = ["MAGIC", "FORMAT_VERSION", "HEADER_BYTES", "DESCRIPTOR_KINDS", "encode_model", "save", "load",
            "describe", "paper_storage_bytes"]
 
 MAGIC = b"SASS"
-FORMAT_VERSION = (1, 0)
+#: 1.1 gave header byte 27 (reserved zero in 1.0) the decoder; 1.0 files read as sign.
+FORMAT_VERSION = (1, 1)
 HEADER_BYTES = 64
 _ENCODINGS = {"ieee": 0, "gray": 1, "continuous": 2}
 _STORAGE = {"float16": 0, "float32": 1}
+_DECODERS = {name: i for i, name in enumerate(DECODERS)}
 DESCRIPTOR_KINDS = {"external": 0, "vlad": 1, "fisher": 2}
 #: Section flag bit 0: a reader that does not know the tag must refuse the file.
 REQUIRED = 1
@@ -75,7 +78,8 @@ def encode_model(arrays: dict, metadata: dict | None = None, descriptor: str = "
     payload = b"".join(sections)
     head = struct.pack("<4sHHIIIIBBBBIQI", MAGIC, version[0], version[1], HEADER_BYTES, d, k,
                        int(arrays["bits"]), _ENCODINGS[arrays["encoding"]], _STORAGE[storage],
-                       DESCRIPTOR_KINDS[descriptor], 0, len(sections), len(payload),
+                       DESCRIPTOR_KINDS[descriptor], _DECODERS[arrays.get("decoder", "sign")],
+                       len(sections), len(payload),
                        zlib.crc32(payload))
     head += b"\0" * (60 - len(head))
     head += struct.pack("<I", zlib.crc32(head))

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from sasse import codec
+from sasse import codec, decoding
 
-__all__ = ["route", "scores", "safe_decode", "predict"]
+__all__ = ["route", "scores", "decode_words", "decode_values", "safe_decode", "predict"]
 
 
 def route(arrays: dict, X: np.ndarray) -> np.ndarray:
@@ -32,13 +32,30 @@ def scores(part: dict, X: np.ndarray) -> np.ndarray:
     return y @ part["Z"].astype(np.float64) + part["mu"].astype(np.float64)
 
 
-def safe_decode(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
-    """Scores ``(n, L)`` to poses: NaN -> center, clamp to [lo, hi], renormalize q."""
+def decode_words(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
+    """Words ``(n, 7)`` of score rows ``(n, L)`` under the model's decoder (ieee, gray).
+
+    ``range`` applies to ieee only: every gray word decodes into [lo, hi], so there
+    the range decoder is the sign decoder (see :mod:`sasse.decoding`).
+    """
+    enc, bits = arrays["encoding"], arrays["bits"]
+    if enc == "ieee" and arrays.get("decoder", "sign") == "range":
+        return decoding.range_decode_words(s, bits, part["lo"], part["hi"])
+    return codec.bits_to_words(codec.scores_to_bits(s), bits)
+
+
+def decode_values(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
+    """Raw component values ``(n, 7)`` before the safe decode (may be NaN/Inf for sign)."""
     enc, bits = arrays["encoding"], arrays["bits"]
     if enc == "continuous":
-        v = np.array(s, dtype=np.float64)
-    else:
-        v = codec.decode_bits(codec.scores_to_bits(s), enc, bits, part["lo"], part["hi"])
+        return np.array(s, dtype=np.float64)
+    words = decode_words(arrays, part, s)
+    return codec.ieee_values(words, bits) if enc == "ieee" else codec.gray_values(words, bits, part["lo"], part["hi"])
+
+
+def safe_decode(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
+    """Scores ``(n, L)`` to poses: decoder, NaN -> center, clamp to [lo, hi], renormalize q."""
+    v = decode_values(arrays, part, s)
     v = np.where(np.isnan(v), part["center"], v)
     v = np.clip(v, part["lo"], part["hi"])
     n = np.linalg.norm(v[:, :4], axis=1)

@@ -6,12 +6,14 @@
 // (per query) prediction path.
 #include <Eigen/Core>
 
+#include <array>
 #include <cstddef>
 #include <cstdint>
 #include <string>
 #include <vector>
 
 #include "sasse/codec.hpp"
+#include "sasse/decode.hpp"
 
 namespace sasse {
 
@@ -48,6 +50,7 @@ struct Part {
 struct ModelSpec {
   Encoding encoding = Encoding::ieee;
   int bits = 16;         ///< b: ieee 16/32/64, gray 1..32, continuous 0
+  Decoder decoder = Decoder::sign;  ///< scores -> words (sasse/decode.hpp)
   int dim = 0;           ///< d, descriptor length
   WeightStorage storage = WeightStorage::float32;
   /// (k-1) x (d+1).  Router score of part j < k-1 is router.row(j) . [x; 1]; part k-1
@@ -103,6 +106,7 @@ class Model {
   /// r of part p (columns kept by the embedding).
   int rank(int part) const;
   Encoding encoding() const noexcept { return encoding_; }
+  Decoder decoder() const noexcept { return decoder_; }
   WeightStorage storage() const noexcept { return storage_; }
   /// The model's arrays back in ModelSpec form (weights widened to float32).
   ModelSpec to_spec() const;
@@ -122,10 +126,14 @@ class Model {
   /// Route and score every row: parts (n) and scores (n x L), for testing and analysis.
   void decision_batch(const Eigen::Ref<const RowMatrixXf>& X, Eigen::VectorXi& parts,
                       RowMatrixXf& scores) const;
-  /// Safe decode of one score row (length L) of part `part`: sign -> bits -> value;
-  /// NaN becomes center, +-Inf and out-of-range values are clamped into [lo, hi];
-  /// the quaternion is renormalized (center's if its norm is below 1e-6), qw >= 0.
+  /// Safe decode of one score row (length L) of part `part`: decoder -> words ->
+  /// values; NaN becomes center, +-Inf and out-of-range values are clamped into
+  /// [lo, hi]; the quaternion is renormalized (center's if its norm is below 1e-6),
+  /// qw >= 0.
   Pose decode_scores(const float* scores, int part) const;
+  /// Word of component c (0..6) of a score row of part `part` under the model's
+  /// decoder (ieee, gray; 0 for continuous).
+  std::uint64_t decode_word(const float* scores, int part, int c) const;
 
   /// Bytes of each stored array; as_float64 counts W, Z and router at 8 bytes each.
   StorageBreakdown storage_bytes(bool as_float64 = false) const;
@@ -142,6 +150,9 @@ class Model {
   int argmax_route(const float* router_scores) const;
 
   Encoding encoding_ = Encoding::ieee;
+  Decoder decoder_ = Decoder::sign;
+  // ieee + range decoder: the admissible words of each part's 7 components.
+  std::vector<std::array<WordRange, 7>> ranges_;
   int bits_ = 0, dim_ = 0, label_dim_ = 0;
   WeightStorage storage_ = WeightStorage::float32;
   std::vector<Part> parts_;
