@@ -3,6 +3,7 @@
 #include <pybind11/stl.h>
 
 #include <algorithm>
+#include <limits>
 #include <string>
 
 #include "bindings.hpp"
@@ -168,6 +169,41 @@ void bind_model(py::module_& m) {
              return out;
            },
            py::arg("x"), "Pose [qw qx qy qz tx ty tz] of one descriptor x (d,), float32.")
+      .def("predict_with_confidence",
+           [](const sasse::Model& mo, const Eigen::Ref<const Eigen::VectorXf>& x) {
+             const sasse::Prediction p = mo.predict_with_confidence(x);
+             return py::make_tuple(p.pose, p.confidence);
+           },
+           py::arg("x"), "(pose (7,), confidence in (0, 1]) of one descriptor x (d,).")
+      .def("predict_batch_with_confidence",
+           [](const sasse::Model& mo, const Eigen::Ref<const sasse::RowMatrixXf>& X, int num_threads) {
+             Eigen::VectorXd conf;
+             sasse::PoseMatrix poses;
+             {
+               py::gil_scoped_release release;
+               poses = mo.predict_batch_with_confidence(X, conf, num_threads);
+             }
+             return py::make_tuple(poses, conf);
+           },
+           py::arg("X"), py::arg("num_threads") = 0,
+           "(poses (n, 7), confidences (n,)) of the rows of X (n, d), float32, C-contiguous.")
+      .def("confidence",
+           [](const sasse::Model& mo, const Eigen::Ref<const Eigen::VectorXf>& s, int part,
+              double router_margin) {
+             if (s.size() != mo.label_dim())
+               throw py::value_error("scores must have " + std::to_string(mo.label_dim()) +
+                                     " entries, got " + std::to_string(s.size()));
+             if (part < 0 || part >= mo.num_parts())
+               throw py::value_error("part must be in [0, " + std::to_string(mo.num_parts()) + "), got " +
+                                     std::to_string(part));
+             if (!(router_margin >= 0.0))
+               throw py::value_error("router_margin must be >= 0 (inf for one part), got " +
+                                     std::to_string(router_margin));
+             if (!s.allFinite()) throw py::value_error("scores must be finite");
+             return mo.confidence(s.data(), part, router_margin);
+           },
+           py::arg("scores"), py::arg("part"), py::arg("router_margin") = std::numeric_limits<double>::infinity(),
+           "Confidence of one score row (L,) of a part, given the router margin.")
       .def("predict_batch", &sasse::Model::predict_batch, py::arg("X"),
            py::arg("num_threads") = 0, py::call_guard<py::gil_scoped_release>(),
            "Poses (n, 7) of the rows of X (n, d), float32, C-contiguous.")

@@ -159,7 +159,7 @@ std::uint64_t best_word_in_range(const float* s, int bits, const WordRange& rang
 }
 
 double flip_probability(float s) noexcept {
-  return 0.5 * std::max(0.0, 1.0 - std::fabs(static_cast<double>(s)));
+  return 0.5 * std::min(1.0, std::fabs(std::fabs(static_cast<double>(s)) - 1.0));
 }
 
 }  // namespace sasse

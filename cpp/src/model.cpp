@@ -4,6 +4,7 @@
 #include <array>
 #include <cmath>
 #include <exception>
+#include <limits>
 #include <stdexcept>
 #include <string>
 #include <thread>
@@ -172,9 +173,28 @@ int Model::argmax_route(const float* sc) const {
   return best;
 }
 
-int Model::route_ptr(const float* x) const {
+double Model::router_margin(const float* sc) const {
   const int km1 = num_parts() - 1;
-  if (km1 == 0) return 0;
+  if (km1 == 0) return std::numeric_limits<double>::infinity();
+  double top = 0.0, second = -std::numeric_limits<double>::infinity();  // implicit last part: 0
+  for (int j = 0; j < km1; ++j) {
+    const double v = sc[j];
+    if (v > top) {
+      second = top;
+      top = v;
+    } else if (v > second) {
+      second = v;
+    }
+  }
+  return top - second;
+}
+
+int Model::route_ptr(const float* x, double* margin) const {
+  const int km1 = num_parts() - 1;
+  if (km1 == 0) {
+    if (margin) *margin = std::numeric_limits<double>::infinity();
+    return 0;
+  }
   std::array<float, 64> small{};
   std::vector<float> big;
   float* sc = small.data();
@@ -183,6 +203,7 @@ int Model::route_ptr(const float* x) const {
     sc = big.data();
   }
   product(router_, x, 0, 1, router_b_.data(), sc, 0);
+  if (margin) *margin = router_margin(sc);
   return argmax_route(sc);
 }
 
@@ -236,6 +257,71 @@ Pose Model::predict(const float* x, std::size_t size) const {
   return decode_scores(s.data(), part);
 }
 
+Prediction Model::predict_with_confidence(const Eigen::Ref<const Eigen::VectorXf>& x) const {
+  return predict_with_confidence(x.data(), static_cast<std::size_t>(x.size()));
+}
+
+Prediction Model::predict_with_confidence(const float* x, std::size_t size) const {
+  check_vector(Eigen::Map<const Eigen::VectorXf>(x, static_cast<Eigen::Index>(size)), dim_);
+  double margin;
+  Prediction out;
+  out.part = route_ptr(x, &margin);
+  std::array<float, kMaxLabelDim> y;
+  std::array<float, kMaxLabelDim> s;
+  score_into(x, out.part, y.data(), s.data());
+  out.pose = decode_scores(s.data(), out.part);
+  out.confidence = confidence(s.data(), out.part, margin);
+  return out;
+}
+
+namespace {
+// Weight of the quaternion term against the translation term of u (both relative to
+// their range): 0.25 kept the translation-error AUC within 0.03 of translation alone
+// while raising the rotation-error AUC by 0.03-0.07 (docs/architecture.md).
+constexpr double kRotationWeight = 0.25;
+constexpr double kMinSpan = 1e-6;  // metres: a part trained on one position
+}  // namespace
+
+double Model::confidence(const float* s, int part, double margin) const {
+  const Part& p = parts_[part];
+  const double span = std::max((p.hi.tail<3>() - p.lo.tail<3>()).norm(), kMinSpan);
+  double u;
+  if (encoding_ == Encoding::continuous) {
+    double q2 = 0.0, out2 = 0.0;
+    for (int c = 0; c < 7; ++c) {
+      const double v = s[c];
+      if (c < 4) q2 += v * v;
+      const double d = v - std::min(std::max(v, p.lo[c]), p.hi[c]);
+      out2 += d * d;
+    }
+    u = std::abs(std::sqrt(q2) - 1.0) + std::sqrt(out2) / span;
+  } else {
+    const int b = bits_;
+    auto value = [&](std::uint64_t w, int c) {
+      double v = encoding_ == Encoding::ieee ? decode_ieee_word(w, b) : decode_gray_word(w, b, p.lo[c], p.hi[c]);
+      if (std::isnan(v)) v = p.center[c];
+      return std::min(std::max(v, p.lo[c]), p.hi[c]);
+    };
+    double eq2 = 0.0, et2 = 0.0;
+    for (int c = 0; c < 7; ++c) {
+      const float* sc = s + c * b;
+      const std::uint64_t w = decode_word(s, part, c);
+      const double base = value(w, c);
+      double e = 0.0;
+      for (int j = 0; j < b; ++j) {
+        const double pf = flip_probability(sc[j]);
+        if (pf > 0.0) e += pf * std::abs(value(w ^ (std::uint64_t{1} << (b - 1 - j)), c) - base);
+      }
+      (c < 4 ? eq2 : et2) += e * e;
+    }
+    u = std::sqrt(et2) / span + kRotationWeight * std::sqrt(eq2) / 2.0;
+  }
+  // A query near the router's decision boundary may be in the wrong part: at most a
+  // halving, gone by a margin of about 2 (router scores are SVM decision values).
+  const double router = std::isinf(margin) ? 1.0 : 1.0 - 0.5 * std::exp(-2.0 * margin);
+  return std::exp(-u) * router;
+}
+
 std::uint64_t Model::decode_word(const float* s, int part, int c) const {
   if (encoding_ == Encoding::continuous) return 0;
   const float* sc = s + c * bits_;
@@ -287,6 +373,17 @@ void Model::decision_batch(const Eigen::Ref<const RowMatrixXf>& X, Eigen::Vector
 }
 
 PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_threads) const {
+  return predict_rows(X, nullptr, num_threads);
+}
+
+PoseMatrix Model::predict_batch_with_confidence(const Eigen::Ref<const RowMatrixXf>& X,
+                                                Eigen::VectorXd& confidence, int num_threads) const {
+  confidence.resize(X.rows());
+  return predict_rows(X, confidence.data(), num_threads);
+}
+
+PoseMatrix Model::predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* conf,
+                               int num_threads) const {
   check_batch(X, dim_);
   const Eigen::Index n = X.rows();
   PoseMatrix out(n, 7);
@@ -304,13 +401,17 @@ PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_
     RowMatrixXf sbuf(kBlock, label_dim_);
     std::vector<float> rsc(static_cast<std::size_t>(kBlock) * std::max(k - 1, 1));
     std::vector<int> part_of(kBlock), rows(kBlock);
+    std::vector<double> margin(kBlock, std::numeric_limits<double>::infinity());
     for (Eigen::Index b0 = begin; b0 < end; b0 += kBlock) {
       const int nb = static_cast<int>(std::min<Eigen::Index>(kBlock, end - b0));
       const float* xb = X.data() + b0 * ldx;
       if (k > 1) {
         product(router_, xb, ldx, nb, router_b_.data(), rsc.data(), k - 1);
-        for (int i = 0; i < nb; ++i)
-          part_of[i] = argmax_route(rsc.data() + static_cast<std::size_t>(i) * (k - 1));
+        for (int i = 0; i < nb; ++i) {
+          const float* ri = rsc.data() + static_cast<std::size_t>(i) * (k - 1);
+          part_of[i] = argmax_route(ri);
+          if (conf) margin[i] = router_margin(ri);
+        }
       } else {
         std::fill(part_of.begin(), part_of.begin() + nb, 0);
       }
@@ -331,7 +432,10 @@ PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_
         product(part.W, src, ld, m, part.c.data(), ybuf.data(), ybuf.outerStride());
         product(part.Z, ybuf.data(), ybuf.outerStride(), m, part.mu.data(), sbuf.data(),
                 sbuf.outerStride());
-        for (int t = 0; t < m; ++t) out.row(b0 + rows[t]) = decode_scores(sbuf.row(t).data(), p);
+        for (int t = 0; t < m; ++t) {
+          out.row(b0 + rows[t]) = decode_scores(sbuf.row(t).data(), p);
+          if (conf) conf[b0 + rows[t]] = confidence(sbuf.row(t).data(), p, margin[rows[t]]);
+        }
       }
     }
   };

@@ -115,16 +115,16 @@ def _cmd_localize(args) -> int:
     if args.descriptors is not None:
         if args.images:
             raise ValueError("give images or --descriptors, not both")
-        poses = loc.localize_descriptors(args.descriptors)
+        poses, conf = loc.localize_descriptors_with_confidence(args.descriptors)
         names = [f"{args.descriptors}[{i}]" for i in range(len(poses))]
     else:
         if not args.images:
             raise ValueError("no images given")
-        poses = loc.localize_batch(args.images, n_jobs=args.jobs, progress=False)
+        poses, conf = loc.localize_batch_with_confidence(args.images, n_jobs=args.jobs, progress=False)
         names = args.images
-    print("# image qw qx qy qz tx ty tz")
-    for name, p in zip(names, poses):
-        print(name, " ".join(f"{v:.6f}" for v in p))
+    print("# image qw qx qy qz tx ty tz" + (" confidence" if args.confidence else ""))
+    for name, p, c in zip(names, poses, conf):
+        print(name, " ".join(f"{v:.6f}" for v in p) + (f" {c:.4f}" if args.confidence else ""))
     return 0
 
 
@@ -190,6 +190,8 @@ def main(argv=None) -> int:
     loc.add_argument("--descriptors", metavar="X.npy",
                      help="(n, d) float array of descriptors computed elsewhere, instead of images")
     loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
+    loc.add_argument("--confidence", action="store_true",
+                     help="append each pose's confidence in (0, 1] (higher = more trustworthy)")
     loc.set_defaults(func=_cmd_localize)
     args = parser.parse_args(argv)
     if args.cmake_dir or args.cmake_prefix_path:

@@ -309,6 +309,15 @@ class SASSE(BaseEstimator):
         X = _check_X(X, n_features=self.n_features_in_)
         return self.core_model("float32").predict_batch(np.ascontiguousarray(X, dtype=np.float32))
 
+    def predict_with_confidence(self, X):
+        """``(poses (n, 7), confidence (n,))``; confidence in (0, 1], higher = more
+        trustworthy: expected value change under bit flips of low-margin bits (ieee,
+        gray) or the quaternion norm defect and range excess (continuous), times a router
+        margin term (``sasse._core.Model.confidence``, docs/architecture.md)."""
+        self._check_fitted()
+        X = _check_X(X, n_features=self.n_features_in_)
+        return self.core_model("float32").predict_batch_with_confidence(np.ascontiguousarray(X, dtype=np.float32))
+
     def route(self, X) -> np.ndarray:
         """Part index of each row of ``X``."""
         self._check_fitted()

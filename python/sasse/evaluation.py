@@ -5,7 +5,7 @@ import numpy as np
 
 from sasse.pose import rotation_error_deg, translation_error
 
-__all__ = ["THRESHOLDS", "pose_errors", "summarize"]
+__all__ = ["THRESHOLDS", "pose_errors", "summarize", "confidence_auc"]
 
 #: (metres, degrees) accuracy thresholds reported as the share of frames within both.
 THRESHOLDS = ((0.05, 5.0), (0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
@@ -27,4 +27,41 @@ def summarize(pred: np.ndarray, truth: np.ndarray) -> dict:
            "mean_t_m": float(np.mean(t)), "mean_r_deg": float(np.mean(r))}
     for tm, rd in THRESHOLDS:
         out[f"within_{tm:g}m_{rd:g}deg"] = float(np.mean((t <= tm) & (r <= rd)))
+    return out
+
+
+def _error_vector(name, a, n=None):
+    a = np.asarray(a)
+    if a.dtype.kind not in "fiu":
+        raise TypeError(f"{name} must be a real array, got dtype {a.dtype}")
+    if a.ndim != 1 or (n is not None and a.shape[0] != n):
+        want = "(n,)" if n is None else f"({n},)"
+        raise ValueError(f"{name} must have shape {want}, got {a.shape}")
+    a = a.astype(np.float64)
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} must be finite: entry {int(np.flatnonzero(~np.isfinite(a))[0])} is {a[~np.isfinite(a)][0]}")
+    return a
+
+
+def confidence_auc(confidence, t_err, r_err=None) -> dict:
+    """ROC AUC of ``confidence`` for telling frames with an error below the median (the
+    positives) from the rest, for translation and, given ``r_err``, rotation.
+
+    All of shape ``(n,)``; 0.5 is chance, 1 a confidence that ranks every better-than-
+    median frame above every other (ties count one half).  Returns
+    ``{"translation": auc}`` plus ``"rotation"``.  Raises ValueError when all errors
+    are equal (one class only).
+    """
+    from sklearn.metrics import roc_auc_score
+
+    conf = _error_vector("confidence", confidence)
+    out = {}
+    for key, name, err in (("translation", "t_err", t_err), ("rotation", "r_err", r_err)):
+        if err is None:
+            continue
+        e = _error_vector(name, err, conf.shape[0])
+        good = e < np.median(e)
+        if good.all() or not good.any():
+            raise ValueError(f"{name} has no frame below its median (all {e.size} errors equal?): AUC undefined")
+        out[key] = float(roc_auc_score(good, conf))
     return out

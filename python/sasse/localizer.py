@@ -118,6 +118,25 @@ class Localizer:
         X = load_descriptors(X, self.core.dim)
         return self.core.predict_batch(X)
 
+    def localize_with_confidence(self, image):
+        """``(pose (7,), confidence)`` of one image; confidence in (0, 1], higher = more
+        trustworthy (:meth:`sasse.SASSE.predict_with_confidence`)."""
+        self._need_descriptor()
+        return self.core.predict_with_confidence(self.descriptor.compute(image))
+
+    def localize_batch_with_confidence(self, images, n_jobs: int = 1, progress: bool = False):
+        """``(poses (n, 7), confidences (n,))`` of a list of images."""
+        self._need_descriptor()
+        images = list(images)
+        if not images:
+            return np.zeros((0, 7)), np.zeros(0)
+        X = extract(images, self.descriptor, n_jobs=n_jobs, progress=progress).stacked()
+        return self.core.predict_batch_with_confidence(np.ascontiguousarray(X, np.float32))
+
+    def localize_descriptors_with_confidence(self, X):
+        """``(poses (n, 7), confidences (n,))`` of descriptors ``X (n, d)`` (array or .npy path)."""
+        return self.core.predict_batch_with_confidence(load_descriptors(X, self.core.dim))
+
     def storage_bytes(self, as_float64: bool = False) -> dict:
         """The model's breakdown (:meth:`sasse._core.Model.storage_bytes`) plus
         ``descriptor`` (codebook / GMM) and ``total`` including it; ``as_float64`` counts

@@ -11,7 +11,13 @@ import numpy as np
 
 from sasse import codec, decoding
 
-__all__ = ["route", "scores", "decode_words", "decode_values", "safe_decode", "predict"]
+__all__ = ["route", "scores", "decode_words", "decode_values", "safe_decode", "predict", "router_margin",
+           "flip_probability", "confidence", "predict_with_confidence", "ROTATION_WEIGHT", "MIN_SPAN"]
+
+#: Weight of the quaternion term of the confidence (``Model::confidence``).
+ROTATION_WEIGHT = 0.25
+#: Smallest translation span (metres) the confidence divides by.
+MIN_SPAN = 1e-6
 
 
 def route(arrays: dict, X: np.ndarray) -> np.ndarray:
@@ -78,3 +84,65 @@ def predict(arrays: dict, X: np.ndarray):
             S[rows] = scores(part, X[rows])
             out[rows] = safe_decode(arrays, part, S[rows])
     return out, parts, S
+
+
+def router_margin(arrays: dict, X: np.ndarray) -> np.ndarray:
+    """Top router score minus the runner-up (the implicit 0 of the last part included);
+    +Inf for every row when k = 1."""
+    X = np.asarray(X, dtype=np.float64)
+    H = np.asarray(arrays["router"], dtype=np.float64)
+    if H.shape[0] == 0:
+        return np.full(X.shape[0], np.inf)
+    s = np.concatenate([X @ H[:, :-1].T + H[:, -1], np.zeros((X.shape[0], 1))], axis=1)
+    top2 = np.sort(s, axis=1)[:, -2:]
+    return top2[:, 1] - top2[:, 0]
+
+
+def _safe_values(arrays, part, words):
+    enc, bits = arrays["encoding"], arrays["bits"]
+    v = codec.ieee_values(words, bits) if enc == "ieee" else codec.gray_values(words, bits, part["lo"], part["hi"])
+    return np.clip(np.where(np.isnan(v), part["center"], v), part["lo"], part["hi"])
+
+
+def flip_probability(s: np.ndarray) -> np.ndarray:
+    """Flip-probability proxy of bits with scores ``s``: ``0.5 min(1, ||s| - 1|)``
+    (``sasse::flip_probability``): ambiguous near 0, extrapolating beyond +-1."""
+    return 0.5 * np.minimum(1.0, np.abs(np.abs(np.asarray(s, dtype=np.float64)) - 1.0))
+
+
+def confidence(arrays: dict, part: dict, s: np.ndarray, margin: np.ndarray) -> np.ndarray:
+    """Confidences ``(n,)`` in (0, 1] of score rows ``s (n, L)`` of one part with router
+    margins ``margin (n,)``: ``exp(-u) (1 - exp(-2 m) / 2)``, u as in ``Model::confidence``
+    (expected value change under bit flips for ieee/gray, quaternion norm defect and
+    distance outside the training range for continuous)."""
+    s = np.asarray(s, dtype=np.float64)
+    span = max(float(np.linalg.norm(part["hi"][4:] - part["lo"][4:])), MIN_SPAN)
+    if arrays["encoding"] == "continuous":
+        out = s - np.clip(s, part["lo"], part["hi"])
+        u = np.abs(np.linalg.norm(s[:, :4], axis=1) - 1.0) + np.linalg.norm(out, axis=1) / span
+    else:
+        bits = arrays["bits"]
+        words = decode_words(arrays, part, s)
+        base = _safe_values(arrays, part, words)
+        p_flip = flip_probability(s).reshape(-1, 7, bits)
+        E = np.zeros((s.shape[0], 7))
+        for j in range(bits):
+            flipped = _safe_values(arrays, part, words ^ np.uint64(1 << (bits - 1 - j)))
+            E += p_flip[:, :, j] * np.abs(flipped - base)
+        u = np.linalg.norm(E[:, 4:], axis=1) / span + ROTATION_WEIGHT * np.linalg.norm(E[:, :4], axis=1) / 2.0
+    margin = np.asarray(margin, dtype=np.float64)
+    router = np.where(np.isinf(margin), 1.0, 1.0 - 0.5 * np.exp(-2.0 * np.where(np.isinf(margin), 0.0, margin)))
+    return np.exp(-u) * router
+
+
+def predict_with_confidence(arrays: dict, X: np.ndarray):
+    """Returns ``(poses (n, 7), confidence (n,))``, as ``Model::predict_batch_with_confidence``."""
+    X = np.asarray(X, dtype=np.float64)
+    poses, parts, S = predict(arrays, X)
+    margin = router_margin(arrays, X)
+    conf = np.zeros(X.shape[0])
+    for j, part in enumerate(arrays["parts"]):
+        rows = np.flatnonzero(parts == j)
+        if rows.size:
+            conf[rows] = confidence(arrays, part, S[rows], margin[rows])
+    return poses, conf

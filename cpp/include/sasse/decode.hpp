@@ -59,8 +59,11 @@ std::uint64_t best_word_in_interval(const float* s, int bits, WordInterval iv,
 /// interval, the higher score winning (ties: the smaller word).  range.count >= 1.
 std::uint64_t best_word_in_range(const float* s, int bits, const WordRange& range) noexcept;
 
-/// Flip-probability proxy of a bit with score s (labels are +-1): 0.5 at s = 0,
-/// falling linearly to 0 at |s| = 1,  p(s) = 0.5 * max(0, 1 - |s|).
+/// Flip-probability proxy of a bit with score s (labels are +-1, which the scores
+/// reconstruct):  p(s) = 0.5 * min(1, | |s| - 1 |).  0.5 at s = 0 (ambiguous) and
+/// again from |s| = 2 on: a score far beyond +-1 is extrapolation, which heavy
+/// descriptor noise produces; with max(0, 1 - |s|) / 2 alone such queries looked the
+/// most certain (measured in docs/architecture.md).
 double flip_probability(float s) noexcept;
 
 }  // namespace sasse

@@ -78,6 +78,14 @@ struct StorageBreakdown {
   std::size_t W = 0, Z = 0, router = 0, biases = 0, bounds = 0, total = 0;
 };
 
+/// A pose with its confidence in (0, 1] (higher = more trustworthy; see
+/// Model::confidence) and the part that predicted it.
+struct Prediction {
+  Pose pose;
+  double confidence = 1.0;
+  int part = 0;
+};
+
 /// A loaded model.  Weights are held as float32 whatever their storage type (float16
 /// values widen exactly; on the machines measured, float32 kernels were twice as fast
 /// as widening on every load).  All const members are safe to call concurrently.
@@ -123,6 +131,25 @@ class Model {
   Pose predict(const float* x, std::size_t size) const;
   /// Poses of the n rows of X (n x d).  num_threads <= 0: up to hardware_concurrency.
   PoseMatrix predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_threads = 0) const;
+  /// Pose and confidence of descriptor x (length d, finite).
+  Prediction predict_with_confidence(const Eigen::Ref<const Eigen::VectorXf>& x) const;
+  Prediction predict_with_confidence(const float* x, std::size_t size) const;
+  /// Poses (n x 7) of the rows of X, their confidences into `confidence` (n).
+  PoseMatrix predict_batch_with_confidence(const Eigen::Ref<const RowMatrixXf>& X,
+                                           Eigen::VectorXd& confidence, int num_threads = 0) const;
+  /// Confidence in (0, 1] of a score row (length L) of part `part`:
+  ///   exp(-u) * (1 - exp(-2 m) / 2),  m = router_margin (>= 0; +Inf when k = 1).
+  /// ieee / gray:  E_c = sum_j p(s_j) |g(w ^ bit_j) - g(w)|, the expected change of
+  ///   component c if its bits flip with p(s) = flip_probability(s) (decode.hpp), w
+  ///   the decoded word, g the safe value (NaN -> center, clamped to [lo, hi]);
+  ///   u = |E_t| / span + 0.25 |E_q| / 2.
+  /// continuous:  u = | |q| - 1 | + |v - clamp(v, lo, hi)| / span  (raw scores v).
+  /// span = |hi_t - lo_t| (at least 1e-6 m).  Measured in docs/architecture.md.
+  double confidence(const float* scores, int part, double router_margin) const;
+  /// Top router score minus the runner-up (the last part's implicit 0 included) for
+  /// router scores of length k-1; +Inf when k = 1.
+  double router_margin(const float* router_scores) const;
+
   /// Route and score every row: parts (n) and scores (n x L), for testing and analysis.
   void decision_batch(const Eigen::Ref<const RowMatrixXf>& X, Eigen::VectorXi& parts,
                       RowMatrixXf& scores) const;
@@ -146,7 +173,9 @@ class Model {
   static void product(const RowMatrixXf& B, const float* X, std::size_t ldx, int nq,
                       const float* bias, float* out, std::size_t ldo);
   void score_into(const float* x, int part, float* y_scratch, float* s_out) const;
-  int route_ptr(const float* x) const;
+  int route_ptr(const float* x, double* margin = nullptr) const;
+  PoseMatrix predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* confidence,
+                          int num_threads) const;
   int argmax_route(const float* router_scores) const;
 
   Encoding encoding_ = Encoding::ieee;
