@@ -1,7 +1,7 @@
 """Sign vs range decoding, and the ROC AUC of the per-query confidence, on the
 synthetic scene of docs/architecture.md (make_scene(3000, 1000, d=256)), five seeds.
 
-    python bench/experiment_decoder_confidence.py [--seeds 5]
+    python bench/experiment_decoder_confidence.py [--seeds 5] [--only decoders|confidence]
 
 Seed s: scene seed s and random_state s.  Prints medians over seeds (and [min, max]).
 """
@@ -22,12 +22,21 @@ def fmt(values, spec):
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--only", choices=["decoders", "confidence"])
     args = ap.parse_args()
     seeds = range(args.seeds)
     scenes = {s: make_scene(3000, 1000, d=256, seed=s) for s in seeds}
 
+    if args.only != "confidence":
+        decoders(scenes, seeds)
+    if args.only != "decoders":
+        confidence(scenes, seeds)
+
+
+def decoders(scenes, seeds):
     print("ieee b=16: median translation (m) / rotation (deg) error, median over seeds [min, max]")
-    print(f"{'r':>3} {'k':>2}  {'sign t':>22} {'range t':>22}  {'sign r':>22} {'range r':>22}  range better t/r")
+    print(f"{'r':>3} {'k':>2}  {'sign t':>22} {'range t':>22}  {'sign r':>22} {'range r':>22}  "
+          "seeds range better/worse: t, r")
     for r in (20, 50):
         for k in (1, 4):
             res = {"sign": ([], []), "range": ([], [])}
@@ -38,12 +47,17 @@ def main():
                     t, rot = pose_errors(est.set_params(decoder=dec).predict(sc.X_test), sc.poses_test)
                     res[dec][0].append(np.median(t))
                     res[dec][1].append(np.median(rot))
-            wins_t = sum(a < b for a, b in zip(res["range"][0], res["sign"][0]))
-            wins_r = sum(a < b for a, b in zip(res["range"][1], res["sign"][1]))
+            cmp = []
+            for i in (0, 1):
+                better = sum(a < b for a, b in zip(res["range"][i], res["sign"][i]))
+                worse = sum(a > b for a, b in zip(res["range"][i], res["sign"][i]))
+                cmp.append(f"{better}/{worse}")
             print(f"{r:>3} {k:>2}  {fmt(res['sign'][0], '.3f'):>22} {fmt(res['range'][0], '.3f'):>22}  "
-                  f"{fmt(res['sign'][1], '.1f'):>22} {fmt(res['range'][1], '.1f'):>22}  "
-                  f"{wins_t}/{len(seeds)}, {wins_r}/{len(seeds)}")
+                  f"{fmt(res['sign'][1], '.1f'):>22} {fmt(res['range'][1], '.1f'):>22}  {', '.join(cmp)}")
 
+
+
+def confidence(scenes, seeds):
     print("\nconfidence ROC AUC (below- vs above-median error), median over seeds [min, max]")
     print(f"{'model':<28} {'k':>2}  {'translation':>22} {'rotation':>22}")
     models = [("ieee b=16 r=50 sign", dict(r=50, precision=16)),

@@ -18,6 +18,19 @@ def test_cpp_single_query(benchmark, models, queries, k):
 
 
 @pytest.mark.parametrize("k", [1, 10])
+def test_cpp_single_query_range_decoder(benchmark, models, queries, k):
+    core = models[k].set_params(decoder="range").core_model("float16")
+    models[k].set_params(decoder="sign")
+    benchmark(core.predict, queries[0])
+
+
+@pytest.mark.parametrize("k", [1, 10])
+def test_cpp_single_query_with_confidence(benchmark, models, queries, k):
+    core = models[k].core_model("float16")
+    benchmark(core.predict_with_confidence, queries[0])
+
+
+@pytest.mark.parametrize("k", [1, 10])
 def test_numpy_reference_single_query(benchmark, models, queries, k):
     arrays = models[k].export_arrays("float16")
     x = queries[:1]

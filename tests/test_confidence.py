@@ -73,7 +73,7 @@ def mixed_scene():
     return sc, {"scaled": scaled, "noisy": noisy}
 
 
-# Measured (translation AUC): scaled 0.76 / 0.76 / 0.73 / 0.90, noisy 0.63 / 0.63 / 0.66 / 0.96.
+# Measured (translation AUC): scaled 0.76 / 0.76 / 0.73 / 0.90, noisy 0.65 / 0.66 / 0.68 / 0.98.
 @pytest.mark.parametrize("name", ["ieee", "ieee-range", "gray", "continuous"])
 @pytest.mark.parametrize("degradation,bound", [("scaled", 0.65), ("noisy", 0.55)])
 def test_confidence_ranks_errors(mixed_scene, name, degradation, bound):
@@ -88,7 +88,7 @@ def test_confidence_ranks_errors(mixed_scene, name, degradation, bound):
 def test_confidence_ranks_errors_on_the_plain_scene(fitted, scene):
     poses, conf = fitted["ieee"].predict_with_confidence(scene.X_test)
     t, _ = pose_errors(poses, scene.poses_test)
-    assert confidence_auc(conf, t)["translation"] > 0.65   # measured 0.77
+    assert confidence_auc(conf, t)["translation"] > 0.65   # measured 0.74
 
 
 # ------------------------------------------------------------ confidence_auc

@@ -240,6 +240,7 @@ def test_decoder_is_stored_in_the_file_and_loads_back(fitted, scene, tmp_path):
         assert data[27] == decoding.DECODERS.index(dec)
         m = sasse.load(path)
         assert m.decoder == dec
+        assert model_io.describe(path)["decoder"] == dec
         np.testing.assert_array_equal(m.predict_batch(X), fitted.core_model("float16").predict_batch(X))
     # What a 1.0 reader does with a range file: byte 27 ignored, i.e. sign decoding.
     as_sign = bytearray(data)

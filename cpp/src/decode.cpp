@@ -86,12 +86,6 @@ double word_score(const float* s, int bits, std::uint64_t word) noexcept {
   return t;
 }
 
-std::uint64_t sign_word(const float* s, int bits) noexcept {
-  std::uint64_t w = 0;
-  for (int j = 0; j < bits; ++j) w = (w << 1) | static_cast<std::uint64_t>(s[j] > 0.0f);
-  return w;
-}
-
 std::uint64_t best_word_in_interval(const float* s, int bits, WordInterval iv, double* score) noexcept {
   const int b = bits;
   const std::uint64_t A = iv.first, B = iv.last, free = sign_word(s, b);

@@ -276,8 +276,8 @@ Prediction Model::predict_with_confidence(const float* x, std::size_t size) cons
 
 namespace {
 // Weight of the quaternion term against the translation term of u (both relative to
-// their range): 0.25 kept the translation-error AUC within 0.03 of translation alone
-// while raising the rotation-error AUC by 0.03-0.07 (docs/architecture.md).
+// their range): 0.25 cost 0.006-0.045 translation-error AUC against translation alone
+// and added 0.01-0.07 rotation-error AUC (docs/architecture.md).
 constexpr double kRotationWeight = 0.25;
 constexpr double kMinSpan = 1e-6;  // metres: a part trained on one position
 }  // namespace

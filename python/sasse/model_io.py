@@ -171,7 +171,7 @@ def describe(path) -> dict:
     st = m.storage_bytes()
     return {
         "path": str(path), "file_bytes": path.stat().st_size, "dim": d, "parts": k,
-        "encoding": m.encoding, "bits": m.bits, "label_dim": L, "storage": m.storage,
+        "encoding": m.encoding, "bits": m.bits, "decoder": m.decoder, "label_dim": L, "storage": m.storage,
         "descriptor": m.descriptor_kind, "kernel": m.kernel, "storage_bytes": st, "per_part": parts,
         "paper_formula_bytes": paper_storage_bytes(d, k, [p["r"] for p in parts], m.bits, L),
         "paper_formula_at_storage_dtype": st["W"] + st["Z"] + st["router"],

@@ -20,15 +20,16 @@ ROTATION_WEIGHT = 0.25
 MIN_SPAN = 1e-6
 
 
-def route(arrays: dict, X: np.ndarray) -> np.ndarray:
-    """Part of each row: argmax over ``[H [x; 1], 0]``, first index on ties."""
+def _router_scores(arrays: dict, X: np.ndarray) -> np.ndarray:
+    """``[H [x; 1], 0]`` for each row: (n, k); the last part's implicit score is 0."""
     X = np.asarray(X, dtype=np.float64)
     H = np.asarray(arrays["router"], dtype=np.float64)
-    if H.shape[0] == 0:
-        return np.zeros(X.shape[0], dtype=np.intp)
-    s = X @ H[:, :-1].T + H[:, -1]
-    s = np.concatenate([s, np.zeros((X.shape[0], 1))], axis=1)
-    return np.argmax(s, axis=1)
+    return np.concatenate([X @ H[:, :-1].T + H[:, -1], np.zeros((X.shape[0], 1))], axis=1)
+
+
+def route(arrays: dict, X: np.ndarray) -> np.ndarray:
+    """Part of each row: argmax over ``[H [x; 1], 0]``, first index on ties."""
+    return np.argmax(_router_scores(arrays, X), axis=1)
 
 
 def scores(part: dict, X: np.ndarray) -> np.ndarray:
@@ -89,12 +90,9 @@ def predict(arrays: dict, X: np.ndarray):
 def router_margin(arrays: dict, X: np.ndarray) -> np.ndarray:
     """Top router score minus the runner-up (the implicit 0 of the last part included);
     +Inf for every row when k = 1."""
-    X = np.asarray(X, dtype=np.float64)
-    H = np.asarray(arrays["router"], dtype=np.float64)
-    if H.shape[0] == 0:
-        return np.full(X.shape[0], np.inf)
-    s = np.concatenate([X @ H[:, :-1].T + H[:, -1], np.zeros((X.shape[0], 1))], axis=1)
-    top2 = np.sort(s, axis=1)[:, -2:]
+    if np.asarray(arrays["router"]).shape[0] == 0:
+        return np.full(np.shape(X)[0], np.inf)
+    top2 = np.sort(_router_scores(arrays, X), axis=1)[:, -2:]
     return top2[:, 1] - top2[:, 0]
 
 

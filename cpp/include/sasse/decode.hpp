@@ -44,8 +44,13 @@ WordRange ieee_word_range(double lo, double hi, int bits);
 /// from the MSB down.
 double word_score(const float* s, int bits, std::uint64_t word) noexcept;
 
-/// Sign word: bit j = 1 iff s_j > 0 (a score of exactly 0 reads as 0).
-std::uint64_t sign_word(const float* s, int bits) noexcept;
+/// Sign word: bit j = 1 iff s_j > 0 (a score of exactly 0 reads as 0).  Inline: it is
+/// the whole decoder of the default path.
+inline std::uint64_t sign_word(const float* s, int bits) noexcept {
+  std::uint64_t w = 0;
+  for (int j = 0; j < bits; ++j) w = (w << 1) | static_cast<std::uint64_t>(s[j] > 0.0f);
+  return w;
+}
 
 /// argmax of word_score over the words of `iv` (1 <= bits <= 64), exact, O(b): below
 /// the first bit where first and last differ, the best word either equals a bound or
