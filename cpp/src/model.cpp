@@ -4,6 +4,7 @@
 #include <array>
 #include <cmath>
 #include <exception>
+#include <limits>
 #include <stdexcept>
 #include <string>
 #include <thread>
@@ -35,7 +36,7 @@ void check_pose_field(const Pose& p, const std::string& name) {
 Model::Model(ModelSpec spec) : Model(std::move(spec), true) {}
 
 Model::Model(ModelSpec s, bool check_half_exact)
-    : encoding_(s.encoding), bits_(s.bits), dim_(s.dim), storage_(s.storage) {
+    : encoding_(s.encoding), decoder_(s.decoder), bits_(s.bits), dim_(s.dim), storage_(s.storage) {
   const std::string enc = encoding_name(s.encoding);
   switch (s.encoding) {
     case Encoding::ieee:
@@ -63,6 +64,8 @@ Model::Model(ModelSpec s, bool check_half_exact)
   }
   if (s.dim < 1 || s.dim > (1 << 24))
     fail("dim must be in [1, 2^24], got " + std::to_string(s.dim));
+  if (s.decoder != Decoder::sign && s.decoder != Decoder::range)
+    fail("unknown decoder " + std::to_string(static_cast<int>(s.decoder)));
   if (s.storage != WeightStorage::float16 && s.storage != WeightStorage::float32)
     fail("unknown weight storage " + std::to_string(static_cast<int>(s.storage)));
   const int k = static_cast<int>(s.parts.size());
@@ -119,6 +122,14 @@ Model::Model(ModelSpec s, bool check_half_exact)
     router_b_ = s.router.col(s.dim);
   }
   parts_ = std::move(s.parts);
+  // Only ieee needs the admissible words: every gray word decodes into [lo, hi], so
+  // range decoding is sign decoding there.
+  if (encoding_ == Encoding::ieee && decoder_ == Decoder::range) {
+    ranges_.resize(parts_.size());
+    for (std::size_t p = 0; p < parts_.size(); ++p)
+      for (int c = 0; c < 7; ++c)
+        ranges_[p][c] = ieee_word_range(parts_[p].lo[c], parts_[p].hi[c], bits_);
+  }
 }
 
 void Model::product(const RowMatrixXf& B, const float* X, std::size_t ldx, int nq,
@@ -138,6 +149,7 @@ ModelSpec Model::to_spec() const {
   ModelSpec s;
   s.encoding = encoding_;
   s.bits = bits_;
+  s.decoder = decoder_;
   s.dim = dim_;
   s.storage = storage_;
   if (num_parts() > 1) {
@@ -164,9 +176,28 @@ int Model::argmax_route(const float* sc) const {
   return best;
 }
 
-int Model::route_ptr(const float* x) const {
+double Model::router_margin(const float* sc) const {
   const int km1 = num_parts() - 1;
-  if (km1 == 0) return 0;
+  if (km1 == 0) return std::numeric_limits<double>::infinity();
+  double top = 0.0, second = -std::numeric_limits<double>::infinity();  // implicit last part: 0
+  for (int j = 0; j < km1; ++j) {
+    const double v = sc[j];
+    if (v > top) {
+      second = top;
+      top = v;
+    } else if (v > second) {
+      second = v;
+    }
+  }
+  return top - second;
+}
+
+int Model::route_ptr(const float* x, double* margin) const {
+  const int km1 = num_parts() - 1;
+  if (km1 == 0) {
+    if (margin) *margin = std::numeric_limits<double>::infinity();
+    return 0;
+  }
   std::array<float, 64> small{};
   std::vector<float> big;
   float* sc = small.data();
@@ -175,6 +206,7 @@ int Model::route_ptr(const float* x) const {
     sc = big.data();
   }
   product(router_, x, 0, 1, router_b_.data(), sc, 0);
+  if (margin) *margin = router_margin(sc);
   return argmax_route(sc);
 }
 
@@ -228,6 +260,91 @@ Pose Model::predict(const float* x, std::size_t size) const {
   return decode_scores(s.data(), part);
 }
 
+Prediction Model::predict_with_confidence(const Eigen::Ref<const Eigen::VectorXf>& x) const {
+  return predict_with_confidence(x.data(), static_cast<std::size_t>(x.size()));
+}
+
+Prediction Model::predict_with_confidence(const float* x, std::size_t size) const {
+  check_vector(Eigen::Map<const Eigen::VectorXf>(x, static_cast<Eigen::Index>(size)), dim_);
+  double margin;
+  Prediction out;
+  out.part = route_ptr(x, &margin);
+  std::array<float, kMaxLabelDim> y;
+  std::array<float, kMaxLabelDim> s;
+  score_into(x, out.part, y.data(), s.data());
+  out.pose = decode_scores(s.data(), out.part);
+  out.confidence = confidence(s.data(), out.part, margin);
+  return out;
+}
+
+namespace {
+// Weight of the quaternion term against the translation term of u (both relative to
+// their range): 0.25 cost 0.006-0.045 translation-error AUC against translation alone
+// and added 0.01-0.07 rotation-error AUC (docs/architecture.md).
+constexpr double kRotationWeight = 0.25;
+constexpr double kMinSpan = 1e-6;  // metres: a part trained on one position
+}  // namespace
+
+double Model::confidence(const float* s, int part, double margin) const {
+  const Part& p = parts_[part];
+  const double span = std::max((p.hi.tail<3>() - p.lo.tail<3>()).norm(), kMinSpan);
+  double u;
+  if (encoding_ == Encoding::continuous) {
+    double q2 = 0.0, out2 = 0.0;
+    for (int c = 0; c < 7; ++c) {
+      const double v = s[c];
+      if (c < 4) q2 += v * v;
+      const double d = v - std::min(std::max(v, p.lo[c]), p.hi[c]);
+      out2 += d * d;
+    }
+    u = std::abs(std::sqrt(q2) - 1.0) + std::sqrt(out2) / span;
+  } else if (encoding_ == Encoding::thermometer) {
+    // Any flipped bit moves the count by one, the value by one step (hi - lo) / b.
+    const int b = bits_;
+    double eq2 = 0.0, et2 = 0.0;
+    for (int c = 0; c < 7; ++c) {
+      double e = 0.0;
+      for (int j = 0; j < b; ++j) e += flip_probability(s[c * b + j]);
+      e *= (p.hi[c] - p.lo[c]) / b;
+      (c < 4 ? eq2 : et2) += e * e;
+    }
+    u = std::sqrt(et2) / span + kRotationWeight * std::sqrt(eq2) / 2.0;
+  } else {
+    const int b = bits_;
+    auto value = [&](std::uint64_t w, int c) {
+      double v = encoding_ == Encoding::ieee ? decode_ieee_word(w, b) : decode_gray_word(w, b, p.lo[c], p.hi[c]);
+      if (std::isnan(v)) v = p.center[c];
+      return std::min(std::max(v, p.lo[c]), p.hi[c]);
+    };
+    double eq2 = 0.0, et2 = 0.0;
+    for (int c = 0; c < 7; ++c) {
+      const float* sc = s + c * b;
+      const std::uint64_t w = decode_word(s, part, c);
+      const double base = value(w, c);
+      double e = 0.0;
+      for (int j = 0; j < b; ++j) {
+        const double pf = flip_probability(sc[j]);
+        if (pf > 0.0) e += pf * std::abs(value(w ^ (std::uint64_t{1} << (b - 1 - j)), c) - base);
+      }
+      (c < 4 ? eq2 : et2) += e * e;
+    }
+    u = std::sqrt(et2) / span + kRotationWeight * std::sqrt(eq2) / 2.0;
+  }
+  // A query near the router's decision boundary may be in the wrong part: at most a
+  // halving, gone by a margin of about 2 (router scores are SVM decision values).
+  const double router = std::isinf(margin) ? 1.0 : 1.0 - 0.5 * std::exp(-2.0 * margin);
+  return std::exp(-u) * router;
+}
+
+std::uint64_t Model::decode_word(const float* s, int part, int c) const {
+  if (encoding_ == Encoding::continuous) return 0;
+  const float* sc = s + c * bits_;
+  // Label convention: bit = 1 iff score > 0 (labels are +-1, threshold 0; a score of
+  // exactly 0 reads as bit 0).  Bits are MSB first within each component.
+  if (ranges_.empty()) return sign_word(sc, bits_);
+  return best_word_in_range(sc, bits_, ranges_[part][c]);
+}
+
 Pose Model::decode_scores(const float* s, int part) const {
   const Part& p = parts_[part];
   Pose v;
@@ -239,11 +356,7 @@ Pose Model::decode_scores(const float* s, int part) const {
     } else if (encoding_ == Encoding::thermometer) {
       val = decode_thermometer(s + c * b, b, p.lo[c], p.hi[c]);
     } else {
-      // Label convention: bit = 1 iff score > 0 (labels are +-1, threshold 0; a score of
-      // exactly 0 reads as bit 0).  Bits are MSB first within each component.
-      std::uint64_t word = 0;
-      const float* sc = s + c * b;
-      for (int j = 0; j < b; ++j) word = (word << 1) | static_cast<std::uint64_t>(sc[j] > 0.0f);
+      const std::uint64_t word = decode_word(s, part, c);
       val = encoding_ == Encoding::ieee ? decode_ieee_word(word, b)
                                              : decode_gray_word(word, b, p.lo[c], p.hi[c]);
     }
@@ -276,6 +389,17 @@ void Model::decision_batch(const Eigen::Ref<const RowMatrixXf>& X, Eigen::Vector
 }
 
 PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_threads) const {
+  return predict_rows(X, nullptr, num_threads);
+}
+
+PoseMatrix Model::predict_batch_with_confidence(const Eigen::Ref<const RowMatrixXf>& X,
+                                                Eigen::VectorXd& confidence, int num_threads) const {
+  confidence.resize(X.rows());
+  return predict_rows(X, confidence.data(), num_threads);
+}
+
+PoseMatrix Model::predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* conf,
+                               int num_threads) const {
   check_batch(X, dim_);
   const Eigen::Index n = X.rows();
   PoseMatrix out(n, 7);
@@ -293,13 +417,17 @@ PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_
     RowMatrixXf sbuf(kBlock, label_dim_);
     std::vector<float> rsc(static_cast<std::size_t>(kBlock) * std::max(k - 1, 1));
     std::vector<int> part_of(kBlock), rows(kBlock);
+    std::vector<double> margin(kBlock, std::numeric_limits<double>::infinity());
     for (Eigen::Index b0 = begin; b0 < end; b0 += kBlock) {
       const int nb = static_cast<int>(std::min<Eigen::Index>(kBlock, end - b0));
       const float* xb = X.data() + b0 * ldx;
       if (k > 1) {
         product(router_, xb, ldx, nb, router_b_.data(), rsc.data(), k - 1);
-        for (int i = 0; i < nb; ++i)
-          part_of[i] = argmax_route(rsc.data() + static_cast<std::size_t>(i) * (k - 1));
+        for (int i = 0; i < nb; ++i) {
+          const float* ri = rsc.data() + static_cast<std::size_t>(i) * (k - 1);
+          part_of[i] = argmax_route(ri);
+          if (conf) margin[i] = router_margin(ri);
+        }
       } else {
         std::fill(part_of.begin(), part_of.begin() + nb, 0);
       }
@@ -320,7 +448,10 @@ PoseMatrix Model::predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_
         product(part.W, src, ld, m, part.c.data(), ybuf.data(), ybuf.outerStride());
         product(part.Z, ybuf.data(), ybuf.outerStride(), m, part.mu.data(), sbuf.data(),
                 sbuf.outerStride());
-        for (int t = 0; t < m; ++t) out.row(b0 + rows[t]) = decode_scores(sbuf.row(t).data(), p);
+        for (int t = 0; t < m; ++t) {
+          out.row(b0 + rows[t]) = decode_scores(sbuf.row(t).data(), p);
+          if (conf) conf[b0 + rows[t]] = confidence(sbuf.row(t).data(), p, margin[rows[t]]);
+        }
       }
     }
   };

@@ -9,20 +9,27 @@ from __future__ import annotations
 
 import numpy as np
 
-from sasse import codec
+from sasse import codec, decoding
 
-__all__ = ["route", "scores", "safe_decode", "predict"]
+__all__ = ["route", "scores", "decode_words", "decode_values", "safe_decode", "predict", "router_margin",
+           "flip_probability", "confidence", "predict_with_confidence", "ROTATION_WEIGHT", "MIN_SPAN"]
+
+#: Weight of the quaternion term of the confidence (``Model::confidence``).
+ROTATION_WEIGHT = 0.25
+#: Smallest translation span (metres) the confidence divides by.
+MIN_SPAN = 1e-6
+
+
+def _router_scores(arrays: dict, X: np.ndarray) -> np.ndarray:
+    """``[H [x; 1], 0]`` for each row: (n, k); the last part's implicit score is 0."""
+    X = np.asarray(X, dtype=np.float64)
+    H = np.asarray(arrays["router"], dtype=np.float64)
+    return np.concatenate([X @ H[:, :-1].T + H[:, -1], np.zeros((X.shape[0], 1))], axis=1)
 
 
 def route(arrays: dict, X: np.ndarray) -> np.ndarray:
     """Part of each row: argmax over ``[H [x; 1], 0]``, first index on ties."""
-    X = np.asarray(X, dtype=np.float64)
-    H = np.asarray(arrays["router"], dtype=np.float64)
-    if H.shape[0] == 0:
-        return np.zeros(X.shape[0], dtype=np.intp)
-    s = X @ H[:, :-1].T + H[:, -1]
-    s = np.concatenate([s, np.zeros((X.shape[0], 1))], axis=1)
-    return np.argmax(s, axis=1)
+    return np.argmax(_router_scores(arrays, X), axis=1)
 
 
 def scores(part: dict, X: np.ndarray) -> np.ndarray:
@@ -32,13 +39,32 @@ def scores(part: dict, X: np.ndarray) -> np.ndarray:
     return y @ part["Z"].astype(np.float64) + part["mu"].astype(np.float64)
 
 
-def safe_decode(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
-    """Scores ``(n, L)`` to poses: NaN -> center, clamp to [lo, hi], renormalize q."""
+def decode_words(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
+    """Words ``(n, 7)`` of score rows ``(n, L)`` under the model's decoder (ieee, gray).
+
+    ``range`` applies to ieee only: every gray word decodes into [lo, hi], so there
+    the range decoder is the sign decoder (see :mod:`sasse.decoding`).
+    """
+    enc, bits = arrays["encoding"], arrays["bits"]
+    if enc == "ieee" and arrays.get("decoder", "sign") == "range":
+        return decoding.range_decode_words(s, bits, part["lo"], part["hi"])
+    return codec.bits_to_words(codec.scores_to_bits(s), bits)
+
+
+def decode_values(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
+    """Raw component values ``(n, 7)`` before the safe decode (may be NaN/Inf for sign)."""
     enc, bits = arrays["encoding"], arrays["bits"]
     if enc == "continuous":
-        v = np.array(s, dtype=np.float64)
-    else:
-        v = codec.decode_bits(codec.scores_to_bits(s), enc, bits, part["lo"], part["hi"])
+        return np.array(s, dtype=np.float64)
+    if enc == "thermometer":       # counts, not words; every count is in range
+        return codec.thermometer_values(codec.scores_to_bits(s), bits, part["lo"], part["hi"])
+    words = decode_words(arrays, part, s)
+    return codec.ieee_values(words, bits) if enc == "ieee" else codec.gray_values(words, bits, part["lo"], part["hi"])
+
+
+def safe_decode(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
+    """Scores ``(n, L)`` to poses: decoder, NaN -> center, clamp to [lo, hi], renormalize q."""
+    v = decode_values(arrays, part, s)
     v = np.where(np.isnan(v), part["center"], v)
     v = np.clip(v, part["lo"], part["hi"])
     n = np.linalg.norm(v[:, :4], axis=1)
@@ -61,3 +87,67 @@ def predict(arrays: dict, X: np.ndarray):
             S[rows] = scores(part, X[rows])
             out[rows] = safe_decode(arrays, part, S[rows])
     return out, parts, S
+
+
+def router_margin(arrays: dict, X: np.ndarray) -> np.ndarray:
+    """Top router score minus the runner-up (the implicit 0 of the last part included);
+    +Inf for every row when k = 1."""
+    if np.asarray(arrays["router"]).shape[0] == 0:
+        return np.full(np.shape(X)[0], np.inf)
+    top2 = np.sort(_router_scores(arrays, X), axis=1)[:, -2:]
+    return top2[:, 1] - top2[:, 0]
+
+
+def _safe_values(arrays, part, words):
+    enc, bits = arrays["encoding"], arrays["bits"]
+    v = codec.ieee_values(words, bits) if enc == "ieee" else codec.gray_values(words, bits, part["lo"], part["hi"])
+    return np.clip(np.where(np.isnan(v), part["center"], v), part["lo"], part["hi"])
+
+
+def flip_probability(s: np.ndarray) -> np.ndarray:
+    """Flip-probability proxy of bits with scores ``s``: ``0.5 min(1, ||s| - 1|)``
+    (``sasse::flip_probability``): ambiguous near 0, extrapolating beyond +-1."""
+    return 0.5 * np.minimum(1.0, np.abs(np.abs(np.asarray(s, dtype=np.float64)) - 1.0))
+
+
+def confidence(arrays: dict, part: dict, s: np.ndarray, margin: np.ndarray) -> np.ndarray:
+    """Confidences ``(n,)`` in (0, 1] of score rows ``s (n, L)`` of one part with router
+    margins ``margin (n,)``: ``exp(-u) (1 - exp(-2 m) / 2)``, u as in ``Model::confidence``
+    (expected value change under bit flips for ieee/gray, quaternion norm defect and
+    distance outside the training range for continuous)."""
+    s = np.asarray(s, dtype=np.float64)
+    span = max(float(np.linalg.norm(part["hi"][4:] - part["lo"][4:])), MIN_SPAN)
+    if arrays["encoding"] == "continuous":
+        out = s - np.clip(s, part["lo"], part["hi"])
+        u = np.abs(np.linalg.norm(s[:, :4], axis=1) - 1.0) + np.linalg.norm(out, axis=1) / span
+    elif arrays["encoding"] == "thermometer":
+        # Any flipped bit moves the count by one: the value by one step (hi - lo) / b.
+        bits = arrays["bits"]
+        E = flip_probability(s).reshape(-1, 7, bits).sum(axis=2) * ((part["hi"] - part["lo"]) / bits)
+        u = np.linalg.norm(E[:, 4:], axis=1) / span + ROTATION_WEIGHT * np.linalg.norm(E[:, :4], axis=1) / 2.0
+    else:
+        bits = arrays["bits"]
+        words = decode_words(arrays, part, s)
+        base = _safe_values(arrays, part, words)
+        p_flip = flip_probability(s).reshape(-1, 7, bits)
+        E = np.zeros((s.shape[0], 7))
+        for j in range(bits):
+            flipped = _safe_values(arrays, part, words ^ np.uint64(1 << (bits - 1 - j)))
+            E += p_flip[:, :, j] * np.abs(flipped - base)
+        u = np.linalg.norm(E[:, 4:], axis=1) / span + ROTATION_WEIGHT * np.linalg.norm(E[:, :4], axis=1) / 2.0
+    margin = np.asarray(margin, dtype=np.float64)
+    router = np.where(np.isinf(margin), 1.0, 1.0 - 0.5 * np.exp(-2.0 * np.where(np.isinf(margin), 0.0, margin)))
+    return np.exp(-u) * router
+
+
+def predict_with_confidence(arrays: dict, X: np.ndarray):
+    """Returns ``(poses (n, 7), confidence (n,))``, as ``Model::predict_batch_with_confidence``."""
+    X = np.asarray(X, dtype=np.float64)
+    poses, parts, S = predict(arrays, X)
+    margin = router_margin(arrays, X)
+    conf = np.zeros(X.shape[0])
+    for j, part in enumerate(arrays["parts"]):
+        rows = np.flatnonzero(parts == j)
+        if rows.size:
+            conf[rows] = confidence(arrays, part, S[rows], margin[rows])
+    return poses, conf

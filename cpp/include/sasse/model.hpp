@@ -6,12 +6,14 @@
 // (per query) prediction path.
 #include <Eigen/Core>
 
+#include <array>
 #include <cstddef>
 #include <cstdint>
 #include <string>
 #include <vector>
 
 #include "sasse/codec.hpp"
+#include "sasse/decode.hpp"
 
 namespace sasse {
 
@@ -48,6 +50,7 @@ struct Part {
 struct ModelSpec {
   Encoding encoding = Encoding::ieee;
   int bits = 16;         ///< b: ieee 16/32/64, gray 1..32, thermometer 1..64, continuous 0
+  Decoder decoder = Decoder::sign;  ///< scores -> words (sasse/decode.hpp)
   int dim = 0;           ///< d, descriptor length
   WeightStorage storage = WeightStorage::float32;
   /// (k-1) x (d+1).  Router score of part j < k-1 is router.row(j) . [x; 1]; part k-1
@@ -73,6 +76,14 @@ struct Section {
 /// float64; biases (c, mu: float32) and bounds (lo, hi, center: float64) come on top.
 struct StorageBreakdown {
   std::size_t W = 0, Z = 0, router = 0, biases = 0, bounds = 0, total = 0;
+};
+
+/// A pose with its confidence in (0, 1] (higher = more trustworthy; see
+/// Model::confidence) and the part that predicted it.
+struct Prediction {
+  Pose pose;
+  double confidence = 1.0;
+  int part = 0;
 };
 
 /// A loaded model.  Weights are held as float32 whatever their storage type (float16
@@ -103,6 +114,7 @@ class Model {
   /// r of part p (columns kept by the embedding).
   int rank(int part) const;
   Encoding encoding() const noexcept { return encoding_; }
+  Decoder decoder() const noexcept { return decoder_; }
   WeightStorage storage() const noexcept { return storage_; }
   /// The model's arrays back in ModelSpec form (weights widened to float32).
   ModelSpec to_spec() const;
@@ -119,13 +131,36 @@ class Model {
   Pose predict(const float* x, std::size_t size) const;
   /// Poses of the n rows of X (n x d).  num_threads <= 0: up to hardware_concurrency.
   PoseMatrix predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_threads = 0) const;
+  /// Pose and confidence of descriptor x (length d, finite).
+  Prediction predict_with_confidence(const Eigen::Ref<const Eigen::VectorXf>& x) const;
+  Prediction predict_with_confidence(const float* x, std::size_t size) const;
+  /// Poses (n x 7) of the rows of X, their confidences into `confidence` (n).
+  PoseMatrix predict_batch_with_confidence(const Eigen::Ref<const RowMatrixXf>& X,
+                                           Eigen::VectorXd& confidence, int num_threads = 0) const;
+  /// Confidence in (0, 1] of a score row (length L) of part `part`:
+  ///   exp(-u) * (1 - exp(-2 m) / 2),  m = router_margin (>= 0; +Inf when k = 1).
+  /// ieee / gray:  E_c = sum_j p(s_j) |g(w ^ bit_j) - g(w)|, the expected change of
+  ///   component c if its bits flip with p(s) = flip_probability(s) (decode.hpp), w
+  ///   the decoded word, g the safe value (NaN -> center, clamped to [lo, hi]);
+  ///   u = |E_t| / span + 0.25 |E_q| / 2.
+  /// continuous:  u = | |q| - 1 | + |v - clamp(v, lo, hi)| / span  (raw scores v).
+  /// span = |hi_t - lo_t| (at least 1e-6 m).  Measured in docs/architecture.md.
+  double confidence(const float* scores, int part, double router_margin) const;
+  /// Top router score minus the runner-up (the last part's implicit 0 included) for
+  /// router scores of length k-1; +Inf when k = 1.
+  double router_margin(const float* router_scores) const;
+
   /// Route and score every row: parts (n) and scores (n x L), for testing and analysis.
   void decision_batch(const Eigen::Ref<const RowMatrixXf>& X, Eigen::VectorXi& parts,
                       RowMatrixXf& scores) const;
-  /// Safe decode of one score row (length L) of part `part`: sign -> bits -> value;
-  /// NaN becomes center, +-Inf and out-of-range values are clamped into [lo, hi];
-  /// the quaternion is renormalized (center's if its norm is below 1e-6), qw >= 0.
+  /// Safe decode of one score row (length L) of part `part`: decoder -> words ->
+  /// values; NaN becomes center, +-Inf and out-of-range values are clamped into
+  /// [lo, hi]; the quaternion is renormalized (center's if its norm is below 1e-6),
+  /// qw >= 0.
   Pose decode_scores(const float* scores, int part) const;
+  /// Word of component c (0..6) of a score row of part `part` under the model's
+  /// decoder (ieee, gray; 0 for continuous).
+  std::uint64_t decode_word(const float* scores, int part, int c) const;
 
   /// Bytes of each stored array; as_float64 counts W, Z and router at 8 bytes each.
   StorageBreakdown storage_bytes(bool as_float64 = false) const;
@@ -138,10 +173,15 @@ class Model {
   static void product(const RowMatrixXf& B, const float* X, std::size_t ldx, int nq,
                       const float* bias, float* out, std::size_t ldo);
   void score_into(const float* x, int part, float* y_scratch, float* s_out) const;
-  int route_ptr(const float* x) const;
+  int route_ptr(const float* x, double* margin = nullptr) const;
+  PoseMatrix predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* confidence,
+                          int num_threads) const;
   int argmax_route(const float* router_scores) const;
 
   Encoding encoding_ = Encoding::ieee;
+  Decoder decoder_ = Decoder::sign;
+  // ieee + range decoder: the admissible words of each part's 7 components.
+  std::vector<std::array<WordRange, 7>> ranges_;
   int bits_ = 0, dim_ = 0, label_dim_ = 0;
   WeightStorage storage_ = WeightStorage::float32;
   std::vector<Part> parts_;
