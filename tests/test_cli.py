@@ -2,6 +2,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sasse.cli import main
@@ -28,22 +29,230 @@ def test_info_on_missing_and_corrupt_files(tmp_path, capsys):
     assert 'bad magic: expected "SASS"' in capsys.readouterr().err
 
 
-def test_demo_runs_end_to_end_and_beats_a_random_pose(capsys, tmp_path):
-    # A tiny rendered scene: 4 sequences of 100 frames, ORB to keep it to seconds.
-    assert main(["demo", "--sequences", "4", "--frames", "100", "--features", "orb", "--jobs", "2",
-                 "--out", str(tmp_path / "scene")]) == 0
-    out = capsys.readouterr().out
-    rows = {line[:34].strip(): line[34:].split() for line in out.splitlines()
-            if line.startswith(("mean", "random", "sasse", "top-1"))}
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+FIGURES = ["cdf_translation.png", "cdf_rotation.png", "trajectory.png", "errors_along_sequence.png"]
+#: Median angle of a uniformly random rotation: F(t) = (t - sin t) / pi = 1/2.
+RANDOM_ROTATION_MEDIAN_DEG = 132.346
+
+
+def _read_poses(seq_dir):
+    """Camera-to-world 4x4 matrices of a rendered sequence, read with numpy only."""
+    return np.stack([np.loadtxt(f) for f in sorted(Path(seq_dir).glob("frame-*.pose.txt"))])
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    """One tiny demo (3 sequences of 40 frames, RootSIFT): seconds on a quiet machine."""
+    out = tmp_path_factory.mktemp("demo") / "run"
+    import contextlib
+    import io
+
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        code = main(["demo", "--sequences", "3", "--frames", "40", "--features", "rootsift", "--jobs", "1",
+                     "--keep-scene", "--out", str(out)])
+    return code, out, stdout.getvalue(), stderr.getvalue()
+
+
+def _csv_rows(path):
+    import csv
+
+    with open(path, newline="") as f:
+        return {r["method"]: r for r in csv.DictReader(f)}
+
+
+def test_demo_writes_report_csv_and_pngs(demo_run):
+    code, out, stdout, _ = demo_run
+    assert code == 0
+    for name in FIGURES:
+        data = (out / name).read_bytes()
+        assert data[:8] == PNG_MAGIC and len(data) > 5000, name
+    report = (out / "report.md").read_text(encoding="utf-8")
+    for name in FIGURES:
+        assert f"]({name})" in report, name                 # linked relative to report.md
+    assert "](results.csv)" in report
+    rows = _csv_rows(out / "results.csv")
+    from sasse.report import RESULT_COLUMNS
+
+    keys = [k for k, _, _ in RESULT_COLUMNS]
+    assert list(next(iter(rows.values())).keys()) == keys
     paper = next(k for k in rows if k.endswith("(paper)"))
-    assert {"mean training pose", "random pose", "top-1 retrieval (fp16 db)", paper} <= set(rows)
-    assert any(k.endswith("+ PGO") for k in rows)
-    rand_t, rand_r = float(rows["random pose"][0]), float(rows["random pose"][1])
-    t, r = float(rows[paper][0]), float(rows[paper][1])
-    # Measured on this scene (seed 0): 0.40 m / 10.2 deg against 0.73 m / 132.5 deg for
-    # random poses drawn in the training volume (a small one: the walk circles the room).
-    assert t < 0.75 * rand_t and r < 0.25 * rand_r, (t, r, rand_t, rand_r)
-    assert (tmp_path / "scene" / "TrainSplit.txt").is_file()
+    assert {"mean training pose", "random pose", "top-1 retrieval (fp16 db)", "direct ridge (7-D pose)",
+            paper, paper.replace(" (paper)", "") + " + PGO"} <= set(rows)
+    for r in rows.values():
+        assert all(r[k] != "" for k in keys), r
+        shares = [float(r[k]) for k in keys if k.startswith("within_")]
+        assert all(0 <= v <= 1 for v in shares) and shares[0] <= shares[2] <= shares[3]
+    # every row of the CSV is in the report's table and in the printed table
+    for m in rows:
+        assert f"| {m} |" in report and m in stdout
+    assert f"report: {out / 'report.md'}" in stdout
+    # the stage timings and the facts
+    for stage in ("render", "features", "vlad", "baselines", "sasse", "total"):
+        assert f"| {stage} |" in report
+    assert "80 training frames" in report and "40 test frames" in report and "d = 1024" in report
+
+
+def test_demo_beats_random_poses_by_a_wide_margin(demo_run):
+    _, out, _, _ = demo_run
+    rows = _csv_rows(out / "results.csv")
+    paper = rows[next(k for k in rows if k.endswith("(paper)"))]
+    # Chance level computed independently from the rendered ground truth: centres uniform
+    # in the training bounding box, rotations uniform on SO(3).
+    scene = out / "scene"
+    train = np.concatenate([_read_poses(scene / s) for s in ("seq-01", "seq-02")])[:, :3, 3]
+    test = _read_poses(scene / "seq-03")[:, :3, 3]
+    rng = np.random.default_rng(0)
+    draws = rng.uniform(train.min(0), train.max(0), (200, len(test), 3))
+    chance_t = float(np.median(np.linalg.norm(draws - test, axis=2)))
+    # the random-pose row is the chance level it claims to be
+    assert abs(float(rows["random pose"]["median_t_m"]) - chance_t) < 0.25 * chance_t
+    assert abs(float(rows["random pose"]["median_r_deg"]) - RANDOM_ROTATION_MEDIAN_DEG) < 15
+    # Measured (seed 0): 0.18 m / 11.4 deg against 0.59 m / 133.6 deg for random poses.
+    t, r = float(paper["median_t_m"]), float(paper["median_r_deg"])
+    assert t < 0.5 * chance_t and r < 0.25 * RANDOM_ROTATION_MEDIAN_DEG, (t, r, chance_t)
+
+
+def test_demo_report_says_where_sasse_loses(demo_run):
+    _, out, _, _ = demo_run
+    rows = _csv_rows(out / "results.csv")
+    report = (out / "report.md").read_text(encoding="utf-8")
+    paper = next(k for k in rows if k.endswith("(paper)"))
+    peers = ["mean training pose", "random pose", "top-1 retrieval (fp16 db)", "direct ridge (7-D pose)"]
+    for key, what in (("median_t_m", "translation"), ("median_r_deg", "rotation")):
+        better = [p for p in peers if float(rows[p][key]) < float(rows[paper][key])]
+        line = next((ln for ln in report.splitlines() if f"On median {what} error" in ln), "")
+        for p in peers:
+            assert (f"`{p}`" in line.split("loses to:")[-1].split(". ")[0]) == (p in better), (what, p, line)
+
+
+def test_demo_refuses_to_overwrite_without_force(demo_run, capsys):
+    _, out, _, _ = demo_run
+    before = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.iterdir() if p.is_file()}
+    assert main(["demo", "--sequences", "3", "--frames", "40", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{out} is not empty; pass --force" in err
+    after = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.iterdir() if p.is_file()}
+    assert after == before
+
+
+def _fake_result():
+    """A DemoResult with the demo's row names, from noisy copies of random poses."""
+    from sasse.demo import DemoResult
+    from sasse.evaluation import summarize
+
+    rng = np.random.default_rng(0)
+    n = 30
+    q = rng.standard_normal((n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    truth = np.c_[q, rng.uniform(0, 3, (n, 3))]
+    names = ["mean training pose", "random pose", "top-1 retrieval (fp16 db)", "direct ridge (7-D pose)",
+             "sasse ieee b=16 r=50 k=1 (paper)", "sasse ieee b=16 r=50 k=1 + PGO"]
+    preds, rows = {}, []
+    for i, m in enumerate(names):
+        P = truth.copy()
+        P[:, 4:] += rng.normal(0, 0.1 * (i + 1), (n, 3))
+        preds[m] = P
+        rows.append({"method": m, "storage_bytes": 100 * (i + 1), "train_s": 0.1, "query_us": 1.0,
+                     **summarize(P, truth)})
+    facts = dict(room="6 x 5 x 3 m", seed=0, sequences=2, frames_per_sequence=n, train_sequences=["seq-01"],
+                 test_sequences=["seq-02"], train_frames=n, test_frames=n, image_size="640 x 480",
+                 local_features="orb", max_features=10, local_per_image_median=5.0, descriptor="VLAD",
+                 dim=8, codebook_bytes=8, parts=1, jobs=1, pgo="none", machine="test")
+    return DemoResult(rows, {"render": 1.0, "features": 1.0, "vlad": 1.0, "baselines": 0.1, "sasse": 0.1},
+                      facts, truth, np.array(["seq-02"] * n), np.arange(n), preds, names[4], tuple(names[:4]))
+
+
+def test_demo_without_out_writes_a_fresh_numbered_folder(tmp_path, monkeypatch, capsys):
+    import sasse.demo
+
+    calls = []
+    monkeypatch.setattr(sasse.demo, "run_demo", lambda **kw: calls.append(kw) or _fake_result())
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sasse-demo" / "run-2").mkdir(parents=True)
+    (tmp_path / "sasse-demo" / "run-2" / "mine.txt").write_text("keep me")
+    assert main(["demo", "--quiet"]) == 0
+    assert "report: sasse-demo/run-3/report.md" in capsys.readouterr().out
+    assert main(["demo", "--quiet"]) == 0
+    assert "report: sasse-demo/run-4/report.md" in capsys.readouterr().out
+    assert (tmp_path / "sasse-demo" / "run-2" / "mine.txt").read_text() == "keep me"
+    for run in ("run-3", "run-4"):
+        assert sorted(p.name for p in (tmp_path / "sasse-demo" / run).iterdir()) == sorted(
+            FIGURES + ["report.md", "results.csv"])
+    assert calls[0]["scene_dir"] is None and calls[0]["progress"] is False     # temp scene; --quiet
+
+
+def test_demo_failure_leaves_no_empty_run_folder(tmp_path, monkeypatch, capsys):
+    import sasse.demo
+
+    def boom(**kw):
+        raise ValueError("no texture images")
+
+    monkeypatch.setattr(sasse.demo, "run_demo", boom)
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo", "--quiet"]) == 2
+    assert "sasse demo: error: no texture images" in capsys.readouterr().err
+    assert list((tmp_path / "sasse-demo").iterdir()) == []
+
+
+def _run_with_stderr_tty(args, tmp_path):
+    """Run the CLI in a subprocess whose stderr is a pseudo-terminal; returns what it drew."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))   # a 100-column terminal
+    proc = subprocess.Popen([sys.executable, "-m", "sasse", *args], stdout=subprocess.DEVNULL, stderr=slave,
+                            cwd=tmp_path)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 4096)
+        except OSError:                     # EIO: the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    assert proc.wait(timeout=120) == 0
+    return b"".join(chunks).decode(errors="replace")
+
+
+def test_progress_bar_on_a_terminal_only_and_not_with_quiet(tmp_path):
+    args = ["render", "--frames", "3", "--sequences", "1", "--jobs", "1"]
+    drawn = _run_with_stderr_tty([*args, str(tmp_path / "a")], tmp_path)
+    assert "render" in drawn and "3/3" in drawn                  # tqdm's bar on a terminal
+    assert _run_with_stderr_tty([*args, "--quiet", str(tmp_path / "b")], tmp_path) == ""
+    res = subprocess.run([sys.executable, "-m", "sasse", *args, str(tmp_path / "c")], capture_output=True,
+                         text=True)
+    assert res.returncode == 0 and res.stderr == ""              # a pipe is not a terminal: no bar
+
+
+def test_progress_bar_helper():
+    import io
+
+    from sasse.progress import ProgressBar
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty, pipe = Terminal(), io.StringIO()
+    for stream, enabled in ((tty, True), (pipe, True)):
+        with ProgressBar(4, desc="extract", enabled=enabled, stream=stream) as bar:
+            bar.update(3)
+            bar.update()
+        assert bar.n == 4
+    assert "extract" in tty.getvalue() and "4/4" in tty.getvalue()
+    assert pipe.getvalue() == ""
+    off = Terminal()
+    with ProgressBar(2, enabled=False, stream=off) as bar:
+        bar.update(2)
+    assert off.getvalue() == "" and bar.n == 2
 
 
 def test_render_refuses_a_non_empty_folder_without_force(tmp_path, capsys):

@@ -98,3 +98,45 @@ def test_vo_relative_poses_consistent_with_absolute_within_noise():
     from sasse.pose import rotmat_to_quat
     rerr = rotation_error_deg(vo[1:, :4], rotmat_to_quat(Rrel))
     assert 0.05 < np.median(rerr) < 0.25 and rerr.max() < 0.6   # 0.1 deg per axis-angle draw
+
+
+def test_two_processes_write_the_same_bytes_as_one(tmp_path, monkeypatch):
+    import concurrent.futures
+
+    used = []
+
+    class Spy(concurrent.futures.ProcessPoolExecutor):
+        def __init__(self, max_workers=None, **kw):
+            used.append(max_workers)
+            super().__init__(max_workers=max_workers, **kw)
+
+    kw = dict(n_sequences=2, frames_per_sequence=7, seed=4, size=(160, 120), chunk_size=3)
+    rd.render_dataset(tmp_path / "one", n_jobs=1, **kw)
+    assert used == []
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", Spy)
+    monkeypatch.setattr(rd, "MIN_FRAMES_PER_PROCESS", 4)      # so that 14 frames use both processes
+    rd.render_dataset(tmp_path / "two", n_jobs=2, **kw)
+    assert used == [2]
+    one = sorted(p.relative_to(tmp_path / "one") for p in (tmp_path / "one").rglob("*") if p.is_file())
+    two = sorted(p.relative_to(tmp_path / "two") for p in (tmp_path / "two").rglob("*") if p.is_file())
+    assert one == two and len(one) == 2 * (2 * 7 + 1) + 2
+    for f in one:
+        assert (tmp_path / "one" / f).read_bytes() == (tmp_path / "two" / f).read_bytes(), f
+
+
+def test_render_dataset_rejects_bad_counts(tmp_path):
+    for bad in (dict(n_jobs=0), dict(n_sequences=0), dict(frames_per_sequence=1.5), dict(chunk_size=True)):
+        with pytest.raises(ValueError, match=r"must be an integer >= 1, got"):
+            rd.render_dataset(tmp_path, **{"n_sequences": 1, "frames_per_sequence": 2, **bad})
+
+
+def test_photometric_variation_is_within_its_stated_ranges():
+    flat = np.full((120, 160, 3), 128, np.uint8)
+    gains, noise = [], []
+    for i in range(40):
+        out = rd._photometric(flat, rd._frame_rng(0, 1, i)).astype(float)
+        gains.append(out.mean() / 128)
+        noise.append(out.std())
+        assert np.array_equal(out[..., 0], out[..., 2])      # one noise draw per pixel for all channels
+    assert 0.74 < min(gains) and max(gains) < 1.26 and np.ptp(gains) > 0.2   # exposure in [0.75, 1.25]
+    assert max(noise) < 2.8 and np.median(noise) > 0.3                      # sigma 2 before blur and gain

@@ -56,6 +56,40 @@ def test_eval_with_a_relative_pose_file_matches_vo_txt(scene, tmp_path, capsys):
     assert "--relative-poses needs --pgo" in capsys.readouterr().err
 
 
+def _centres(seq_dir):
+    return np.stack([np.loadtxt(f)[:3, 3] for f in sorted(seq_dir.glob("frame-*.pose.txt"))])
+
+
+def test_eval_with_baselines_and_plots(scene, tmp_path, capsys):
+    model = tmp_path / "m.sasse"
+    assert main(["train", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
+                 "--jobs", "1", "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["eval", str(model), str(scene), "--json", "--jobs", "1"]) == 0
+    alone = json.loads(capsys.readouterr().out)
+    plots = tmp_path / "plots"
+    assert main(["eval", str(model), str(scene), "--pgo", "--baselines", "--plots", str(plots), "--json",
+                 "--jobs", "1"]) == 0
+    rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}
+    assert list(rows) == ["sasse", "sasse + PGO", "mean training pose", "random pose",
+                          "top-1 retrieval (fp16 db)", "top-1 retrieval (fp16 db) + PGO",
+                          "direct ridge (7-D pose)", "direct ridge (7-D pose) + PGO"]
+    assert rows["sasse"]["median_t_m"] == alone[0]["median_t_m"]       # the baselines change nothing of it
+    # the mean-pose peer, recomputed from the pose files: mean training centre vs test centres
+    mean_c = np.concatenate([_centres(scene / "seq-01"), _centres(scene / "seq-02")]).mean(0)
+    ref = np.median(np.linalg.norm(_centres(scene / "seq-03") - mean_c, axis=1))
+    assert rows["mean training pose"]["median_t_m"] == pytest.approx(ref, rel=1e-6)
+    # retrieval stores the 80 training descriptors (fp16, d = 2048) and poses, plus the codebook
+    assert rows["top-1 retrieval (fp16 db)"]["storage_bytes"] == 80 * 2048 * 2 + 80 * 28 + 8 * 256 * 4
+    for name in ("cdf_translation.png", "cdf_rotation.png", "trajectory.png", "errors_along_sequence.png"):
+        assert (plots / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    before = (plots / "trajectory.png").read_bytes()
+    assert main(["eval", str(model), str(scene), "--plots", str(plots), "--jobs", "1"]) == 2
+    assert "plots is not empty; pass --force" in capsys.readouterr().err
+    assert (plots / "trajectory.png").read_bytes() == before
+    assert main(["eval", str(model), str(scene), "--plots", str(plots), "--force", "--jobs", "1"]) == 0
+
+
 def test_bad_datasets_exit_non_zero(tmp_path, capsys):
     assert main(["train", str(tmp_path / "nope"), "-o", str(tmp_path / "m.sasse")]) == 2
     assert "no such dataset folder" in capsys.readouterr().err

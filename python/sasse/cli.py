@@ -11,6 +11,8 @@ COLUMNS = [("method", "{:<34}"), ("median_t_m", "{:>8.3f}"), ("median_r_deg", "{
            ("within_0.5m_5deg", "{:>9.1%}"), ("storage_bytes", "{:>10,d}"), ("query_us", "{:>9.1f}"),
            ("train_s", "{:>8.2f}")]
 HEADERS = ["method", "med t m", "med r °", "≤.5m,5°", "bytes", "query µs", "train s"]
+#: Where ``sasse demo`` writes without ``--out``: a fresh ``run-N`` inside it.
+DEMO_DIR = "sasse-demo"
 
 
 def format_table(rows) -> str:
@@ -36,14 +38,60 @@ def _check_out_dir(path, force: bool):
     return p
 
 
-def _cmd_demo(args) -> int:
-    from sasse.demo import run_demo
+def _next_run_dir(parent):
+    """Create and return ``parent/run-N`` for the smallest N above every existing run."""
+    from pathlib import Path
 
-    out = _check_out_dir(args.out, args.force) if args.out else None
-    rows = run_demo(out=out, n_sequences=args.sequences, frames=args.frames, seed=args.seed,
-                    n_jobs=args.jobs, local=args.features)
-    print()
-    print(format_table(rows))
+    parent = Path(parent)
+    if parent.exists() and not parent.is_dir():
+        raise ValueError(f"{parent} exists and is not a folder; pass --out DIR")
+    parent.mkdir(parents=True, exist_ok=True)
+    taken = [int(p.name[4:]) for p in parent.glob("run-*") if p.name[4:].isdigit()]
+    n = max(taken, default=0) + 1
+    while True:
+        try:
+            (parent / f"run-{n}").mkdir()              # atomic: concurrent runs get distinct folders
+            return parent / f"run-{n}"
+        except FileExistsError:
+            n += 1
+
+
+def _progress(args) -> bool:
+    """Progress bars unless --quiet (and then only on a terminal: sasse.progress)."""
+    return not getattr(args, "quiet", False)
+
+
+def _log(args):
+    return (lambda *a, **k: None) if getattr(args, "quiet", False) else \
+        (lambda msg: print(msg, file=sys.stderr, flush=True))
+
+
+def _cmd_demo(args) -> int:
+    import shlex
+    from pathlib import Path
+
+    from sasse.demo import run_demo, write_report
+
+    created = args.out is None or not Path(args.out).exists()
+    out = _check_out_dir(args.out, args.force) if args.out else _next_run_dir(DEMO_DIR)
+    out.mkdir(parents=True, exist_ok=True)
+    scene = out / "scene" if args.keep_scene else None
+    log = _log(args)
+    log(f"writing into {out}")
+    try:
+        res = run_demo(scene_dir=scene, n_sequences=args.sequences, frames=args.frames, seed=args.seed,
+                       n_jobs=args.jobs, local=args.features, progress=_progress(args), log=log)
+    except BaseException:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()                                  # leave nothing behind of a failed run
+        raise
+    command = "sasse demo " + " ".join(shlex.quote(a) for a in args.argv)
+    paths = write_report(res, out, command=command.strip())
+    print(format_table(res.rows))
+    print(f"\nreport: {paths['report']}  (table: {paths['csv'].name}; figures: "
+          + ", ".join(p.name for k, p in paths.items() if k not in ("report", "csv")) + ")")
+    if scene is not None:
+        print(f"scene: {scene}")
     return 0
 
 
@@ -57,7 +105,8 @@ def _cmd_train(args) -> int:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
     res = train(args.dataset, out, fmt=args.format, descriptor=args.descriptor, r=args.r,
                 clusters=args.clusters, precision=args.precision, encoding=args.encoding,
-                n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype)
+                n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
+                progress=_progress(args), log=_log(args))
     print(f"{res['model']}: {res['file_bytes']:,} bytes ({res['storage_bytes']:,} of parameters incl. the "
           f"descriptor), trained on {res['train_images']} images in {res['train_s']:.1f} s")
     return 0
@@ -68,12 +117,16 @@ def _cmd_eval(args) -> int:
 
     if args.relative_poses and not args.pgo:
         raise ValueError("--relative-poses needs --pgo")
+    plots = _check_out_dir(args.plots, args.force) if args.plots else None
     rows = evaluate(args.model, args.dataset, fmt=args.format, pgo=args.pgo,
-                    relative_poses=args.relative_poses, n_jobs=args.jobs)
+                    relative_poses=args.relative_poses, n_jobs=args.jobs, baselines=args.baselines,
+                    plots=plots, progress=_progress(args))
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
         print(format_table(rows))
+    if plots is not None and not args.json:
+        print(f"\nfigures: {plots}")
     return 0
 
 
@@ -81,7 +134,8 @@ def _cmd_render(args) -> int:
     from sasse.datasets.render import render_dataset
 
     out = _check_out_dir(args.out, args.force)
-    render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed)
+    render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed,
+                   n_jobs=args.jobs, progress=_progress(args))
     print(f"{out}: {args.sequences} sequences x {args.frames} frames in the 7-Scenes layout")
     return 0
 
@@ -136,25 +190,37 @@ def main(argv=None) -> int:
     parser.add_argument("--cmake-prefix-path", action="store_true",
                         help="print CMAKE_PREFIX_PATH entries for find_package(sasse) and exit")
     sub = parser.add_subparsers(dest="command")
-    demo = sub.add_parser("demo", help="render the built-in scene, train, evaluate, compare with baselines")
+    quiet = argparse.ArgumentParser(add_help=False)
+    quiet.add_argument("-q", "--quiet", action="store_true",
+                       help="no progress bars nor log lines (bars are drawn only on a terminal anyway)")
+    demo = sub.add_parser("demo", parents=[quiet],
+                          help="render the built-in scene, train, evaluate, compare with baselines",
+                          description="Render the built-in scene, extract descriptors, fit sasse and the "
+                                      "baselines, evaluate; print the table and write report.md, "
+                                      "results.csv and PNG figures.")
     demo.add_argument("--sequences", type=int, default=4, help="rendered sequences (the last is the test)")
     demo.add_argument("--frames", type=int, default=250, help="frames per sequence (30 Hz)")
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
+    demo.add_argument("--jobs", type=int, default=2, help="processes for rendering and feature extraction")
     demo.add_argument("--features", default="rootsift", choices=["sift", "rootsift", "orb"])
-    demo.add_argument("--out", help="keep the rendered scene in this folder (default: a temporary one)")
+    demo.add_argument("--out", metavar="DIR",
+                      help=f"folder of the report, table and figures (default: a new {DEMO_DIR}/run-N)")
     demo.add_argument("--force", action="store_true", help="allow --out to be a non-empty folder")
+    demo.add_argument("--keep-scene", action="store_true",
+                      help="keep the rendered images in OUT/scene (default: a temporary folder, deleted; "
+                           "the default scene takes about 350 MB)")
     demo.set_defaults(func=_cmd_demo)
-    render = sub.add_parser("render", help="render the demo scene into a folder (7-Scenes layout)")
+    render = sub.add_parser("render", parents=[quiet], help="render the demo scene into a folder (7-Scenes layout)")
     render.add_argument("out")
     render.add_argument("--frames", type=int, default=250, help="frames per sequence (30 Hz)")
     render.add_argument("--sequences", type=int, default=4)
     render.add_argument("--seed", type=int, default=0)
+    render.add_argument("--jobs", type=int, default=2, help="rendering processes (the output is the same)")
     render.add_argument("--force", action="store_true", help="allow a non-empty output folder")
     render.set_defaults(func=_cmd_render)
     from sasse.workflow import DESCRIPTORS, FORMATS
 
-    tr = sub.add_parser("train", help="fit a model on a dataset's training split and save it")
+    tr = sub.add_parser("train", parents=[quiet], help="fit a model on a dataset's training split and save it")
     tr.add_argument("dataset", help="7-Scenes or Cambridge scene folder, or a .csv/.json image list")
     tr.add_argument("-o", "--output", required=True, help="model file to write")
     tr.add_argument("--format", default="auto", choices=FORMATS)
@@ -169,7 +235,7 @@ def main(argv=None) -> int:
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--force", action="store_true", help="overwrite an existing model file")
     tr.set_defaults(func=_cmd_train)
-    ev = sub.add_parser("eval", help="errors of a model on a dataset's test split")
+    ev = sub.add_parser("eval", parents=[quiet], help="errors of a model on a dataset's test split")
     ev.add_argument("model")
     ev.add_argument("dataset")
     ev.add_argument("--format", default="auto", choices=FORMATS)
@@ -178,6 +244,12 @@ def main(argv=None) -> int:
     ev.add_argument("--relative-poses", metavar="FILE",
                     help="VO for --pgo: lines 'sequence frame qw qx qy qz tx ty tz' (default: "
                          "each sequence folder's vo.txt)")
+    ev.add_argument("--baselines", action="store_true",
+                    help="also fit mean pose, random pose, top-1 retrieval and direct ridge on the training "
+                         "split, with the model's own descriptor, and print them next to sasse")
+    ev.add_argument("--plots", metavar="DIR",
+                    help="write the error CDFs, top-down trajectory and errors-along-sequence PNGs into DIR")
+    ev.add_argument("--force", action="store_true", help="allow --plots to be a non-empty folder")
     ev.add_argument("--json", action="store_true", help="print the rows as JSON")
     ev.add_argument("--jobs", type=int, default=2)
     ev.set_defaults(func=_cmd_eval)
@@ -192,6 +264,7 @@ def main(argv=None) -> int:
     loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
     loc.set_defaults(func=_cmd_localize)
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[2:] if argv is None else argv[1:])
     if args.cmake_dir or args.cmake_prefix_path:
         from sasse import cmake
 

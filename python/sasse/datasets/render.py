@@ -33,6 +33,8 @@ WIDTH, HEIGHT = 640, 480
 #: Intrinsics of the demo camera (7-Scenes-like, 640 x 480).
 DEFAULT_K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
 NEAR = 0.05
+#: render_dataset starts one worker process per this many frames (at most n_jobs).
+MIN_FRAMES_PER_PROCESS = 32
 
 # (page.png is left out: its ICC profile makes libpng print a warning on every load.)
 TEXTURES = ["brick.png", "coffee.png", "chelsea.png", "astronaut.png", "rocket.jpg",
@@ -232,12 +234,19 @@ def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0, phase: f
 
 
 def _photometric(img: np.ndarray, rng) -> np.ndarray:
+    """Exposure gain in [0.75, 1.25]; Gaussian sensor noise, one draw per pixel added to
+    the three channels (sigma 2 grey levels: in the grey image the features see, as much
+    noise as sigma 3 drawn per channel, at a third of the cost); then a Gaussian blur of
+    sigma in [0.3, 1.2] for about three frames in four."""
     gain = rng.uniform(0.75, 1.25)
-    out = img.astype(np.float32) * gain + rng.normal(0, 3.0, img.shape).astype(np.float32)
+    noise = rng.standard_normal(img.shape[:2] + (1,), dtype=np.float32)
+    out = img.astype(np.float32)
+    out *= np.float32(gain)
+    out += noise * np.float32(2.0)
     sigma = rng.uniform(0.0, 1.2)
     if sigma > 0.3:
         out = cv2.GaussianBlur(out, (0, 0), sigma)
-    return np.clip(out, 0, 255).astype(np.uint8)
+    return np.clip(out, 0, 255, out=out).astype(np.uint8)
 
 
 def _write_pose(path: Path, P: np.ndarray) -> None:
@@ -264,24 +273,60 @@ def relative_poses(P: np.ndarray, rng, sigma_t: float = 0.005, sigma_r_deg: floa
     return out
 
 
+@functools.lru_cache(maxsize=2)
+def _cached_room(seed: int) -> Room:
+    return make_room(seed=seed)
+
+
+def _frame_rng(seed: int, sequence: int, frame: int):
+    """Photometric noise of one frame: its own stream (a spawned child of the sequence's
+    seed), so any split of the frames over processes gives the same bytes."""
+    return np.random.default_rng(np.random.SeedSequence([seed, sequence], spawn_key=(frame,)))
+
+
+def _render_frames(seed: int, size, frames) -> int:
+    """Worker: render and write ``frames`` = [(png path, sequence, frame, pose 7)]."""
+    room = _cached_room(seed)
+    for path, s, i, p in frames:
+        img = render(room, quat_to_rotmat(p[:4]), p[4:], size=size)
+        if not cv2.imwrite(path, _photometric(img, _frame_rng(seed, s, i))):
+            raise OSError(f"{path}: cannot write the rendered frame")
+    return len(frames)
+
+
+def _worker_init():
+    cv2.setNumThreads(1)        # processes are the parallelism
+
+
 def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, seed: int = 0,
-                   test_sequences=None, size=(WIDTH, HEIGHT), progress=None) -> Path:
+                   test_sequences=None, size=(WIDTH, HEIGHT), n_jobs: int = 1, progress: bool = False,
+                   chunk_size: int = 16) -> Path:
     """Render sequences into ``out`` in the 7-Scenes layout; returns ``out``.
 
     Writes ``seq-XX/frame-XXXXXX.color.png`` and ``.pose.txt``, ``TrainSplit.txt`` and
     ``TestSplit.txt`` (CRLF, as the real files), and per sequence ``vo.txt`` with lines
     ``frame qw qx qy qz tx ty tz`` (relative pose of each frame in the previous one).
     ``test_sequences`` defaults to the last ``max(1, n_sequences // 4)`` sequences.
-    Deterministic for a seed.
+    Deterministic for a seed, and the files are byte-identical for any ``n_jobs``: at
+    most that many processes render chunks of ``chunk_size`` frames, one process per
+    :data:`MIN_FRAMES_PER_PROCESS` frames (a worker's start costs about a second).  ``progress`` draws a
+    bar on stderr when it is a terminal (:class:`sasse.progress.ProgressBar`).
     """
+    from sasse.progress import ProgressBar
+
+    for name, v in (("n_sequences", n_sequences), ("frames_per_sequence", frames_per_sequence),
+                    ("n_jobs", n_jobs), ("chunk_size", chunk_size)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    room = make_room(seed=seed)
     if test_sequences is None:
         test_sequences = list(range(n_sequences - max(1, n_sequences // 4) + 1, n_sequences + 1))
     train = [s for s in range(1, n_sequences + 1) if s not in test_sequences]
     (out / "TrainSplit.txt").write_bytes("".join(f"sequence{s}\r\n" for s in train).encode())
     (out / "TestSplit.txt").write_bytes("".join(f"sequence{s}\r\n" for s in test_sequences).encode())
+    room = _cached_room(seed)
+    frames = []
     for s in range(1, n_sequences + 1):
         rng = np.random.default_rng([seed, s])
         # Starts spread over a quarter of the ellipse: the sequences revisit each other's
@@ -296,10 +341,27 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
             for i in range(1, len(P)):
                 f.write(f"{i} " + " ".join(f"{v:.9g}" for v in vo[i]) + "\n")
         for i in range(frames_per_sequence):
-            img = render(room, quat_to_rotmat(P[i, :4]), P[i, 4:], size=size)
-            img = _photometric(img, rng)
-            cv2.imwrite(str(d / f"frame-{i:06d}.color.png"), img)
             _write_pose(d / f"frame-{i:06d}.pose.txt", P[i])
-            if progress:
-                progress(s, i)
+            frames.append((str(d / f"frame-{i:06d}.color.png"), s, i, P[i]))
+    chunks = [frames[a:a + chunk_size] for a in range(0, len(frames), chunk_size)]
+    size = tuple(int(v) for v in size)
+    workers = min(n_jobs, len(chunks), max(1, len(frames) // MIN_FRAMES_PER_PROCESS))
+    with ProgressBar(len(frames), desc="render", enabled=progress, unit="frame") as bar:
+        if workers == 1:
+            for c in chunks:
+                bar.update(_render_frames(seed, size, c))
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                     initializer=_worker_init) as pool:
+                futs = [pool.submit(_render_frames, seed, size, c) for c in chunks]
+                try:
+                    for f in futs:
+                        bar.update(f.result())
+                except BaseException:
+                    for f in futs:
+                        f.cancel()
+                    raise
     return out

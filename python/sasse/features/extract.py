@@ -22,8 +22,6 @@ import hashlib
 import json
 import logging
 import os
-import sys
-import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from sasse.features.local import ImageReadError
+from sasse.progress import ProgressBar
 
 __all__ = ["extract", "Extraction", "ProgressBar"]
 
@@ -52,31 +51,6 @@ class Extraction:
     def stacked(self) -> np.ndarray:
         """Descriptors as one ``(n, d)`` array (for global descriptors)."""
         return np.stack(self.descriptors) if self.descriptors else np.zeros((0, 0), np.float32)
-
-
-class ProgressBar:
-    """A dependency-free progress line on stderr (``\\r``-updated, at most 10 per second)."""
-
-    def __init__(self, total, desc="extract", enabled=True, stream=None):
-        self.total, self.desc, self.enabled = total, desc, enabled
-        self.stream = stream if stream is not None else sys.stderr
-        self.n, self.t0, self.last = 0, time.perf_counter(), 0.0
-
-    def update(self, k=1):
-        self.n += k
-        now = time.perf_counter()
-        if self.enabled and (now - self.last >= 0.1 or self.n >= self.total):
-            self.last = now
-            frac = self.n / self.total if self.total else 1.0
-            bar = "#" * int(30 * frac)
-            rate = self.n / max(now - self.t0, 1e-9)
-            self.stream.write(f"\r{self.desc} [{bar:<30}] {self.n}/{self.total} {rate:.1f} img/s")
-            self.stream.flush()
-
-    def close(self):
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 def _is_path(x):
@@ -137,11 +111,13 @@ def _worker_init():
 
 
 def extract(images, fn, *, n_jobs: int = 1, cache_dir=None, progress: bool = True,
-            on_error: str = "raise", chunk_size: int = 16, mp_context: str = "spawn") -> Extraction:
+            on_error: str = "raise", chunk_size: int = 16, mp_context: str = "spawn",
+            progress_desc: str = "extract") -> Extraction:
     """``fn.compute`` over ``images`` (paths or arrays); see the module docstring.
 
     n_jobs : processes (1: in this process).  cache_dir : folder of the .npz cache, or
-    None.  progress : draw the progress bar.  on_error : "raise" or "skip".
+    None.  progress : draw a progress bar (:class:`sasse.progress.ProgressBar`: only
+    when stderr is a terminal).  on_error : "raise" or "skip".
     """
     if on_error not in ON_ERROR:
         raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
@@ -155,7 +131,7 @@ def extract(images, fn, *, n_jobs: int = 1, cache_dir=None, progress: bool = Tru
         cdir.mkdir(parents=True, exist_ok=True)
     results = [None] * len(images)
     keys = [cache_key(im, params) if cdir is not None else None for im in images]
-    bar = ProgressBar(len(images), enabled=progress)
+    bar = ProgressBar(len(images), desc=progress_desc, enabled=progress)
     hits = 0
     todo = []
     for i, k in enumerate(keys):
