@@ -208,7 +208,7 @@ def main(argv=None) -> int:
     demo.add_argument("--force", action="store_true", help="allow --out to be a non-empty folder")
     demo.add_argument("--keep-scene", action="store_true",
                       help="keep the rendered images in OUT/scene (default: a temporary folder, deleted; "
-                           "the default scene takes about 350 MB)")
+                           "the default scene takes about 370 MB)")
     demo.set_defaults(func=_cmd_demo)
     render = sub.add_parser("render", parents=[quiet], help="render the demo scene into a folder (7-Scenes layout)")
     render.add_argument("out")

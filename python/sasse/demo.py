@@ -92,8 +92,8 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
             f"({n_frames / stages['render']:.0f} frames/s, {n_jobs} process{'es' if n_jobs > 1 else ''})")
 
         t0 = time.perf_counter()
-        desc = ImageDescriptor(LocalFeatures(local, max_features), VLAD(n_clusters=8, max_samples=CODEBOOK_SAMPLES,
-                                                                            random_state=seed))
+        vlad = VLAD(n_clusters=8, max_samples=CODEBOOK_SAMPLES, random_state=seed)
+        desc = ImageDescriptor(LocalFeatures(local, max_features), vlad)
         loc_tr = extract(train.image_paths, desc.local, n_jobs=n_jobs, progress=progress,
                          progress_desc="features (train)").descriptors
         loc_te = extract(test.image_paths, desc.local, n_jobs=n_jobs, progress=progress,
@@ -182,7 +182,8 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
             "test_sequences": sorted(map(str, np.unique(test.sequences))),
             "train_frames": len(train), "test_frames": len(test), "image_size": f"{WIDTH} x {HEIGHT}",
             "local_features": local, "max_features": max_features,
-            "local_per_image_median": float(np.median(n_local)), "descriptor": f"VLAD, K = 8 (codebook from {CODEBOOK_SAMPLES:,} sampled local descriptors)",
+            "local_per_image_median": float(np.median(n_local)),
+            "descriptor": f"VLAD, K = 8 (codebook from {CODEBOOK_SAMPLES:,} sampled local descriptors)",
             "dim": int(Xtr.shape[1]), "codebook_bytes": codebook_bytes, "parts": k, "jobs": n_jobs,
             "pgo": f"causal sliding window of {PGO_WINDOW} frames, VO edge weight {PGO_EDGE_WEIGHT:g}",
             "machine": f"{platform.machine()}, {_cpu_count()} CPUs, Python {platform.python_version()}",
@@ -207,6 +208,11 @@ def _ratio(a, b):
     return a / b if b > 0 else np.inf
 
 
+def _times(r):
+    """A ratio as text: two decimals below 10, none above."""
+    return f"{r:.2f}x" if r < 10 else f"{r:,.0f}x"
+
+
 def _fmt_bytes(n):
     for unit, f in (("MB", 1e6), ("kB", 1e3)):
         if n >= f:
@@ -223,19 +229,20 @@ def compare_text(rows, name, others) -> list[str]:
     for o in others:
         r = by[o]
         parts = []
-        for key, unit, fmt in (("median_t_m", "m", "{:.3f}"), ("median_r_deg", "°", "{:.2f}")):
+        for key, unit, fmt in (("median_t_m", " m", "{:.3f}"), ("median_r_deg", "°", "{:.2f}")):
             a, b = me[key], r[key]
             what = "translation" if key == "median_t_m" else "rotation"
             if np.isclose(a, b, rtol=0.02, atol=1e-4):
                 verdict = "about equal"
             elif a < b:
-                verdict = f"sasse {_ratio(b, a):.1f}x lower"
+                verdict = f"sasse {_times(_ratio(b, a))} lower"
             else:
-                verdict = f"**{o} {_ratio(a, b):.1f}x lower**"
-            parts.append(f"median {what} {fmt.format(a)} {unit} vs {fmt.format(b)} {unit} ({verdict})")
+                verdict = f"**{o} {_times(_ratio(a, b))} lower**"
+            parts.append(f"median {what} {fmt.format(a)}{unit} vs {fmt.format(b)}{unit} ({verdict})")
         sa, sb = me["storage_bytes"], r["storage_bytes"]
         parts.append(f"storage {_fmt_bytes(sa)} vs {_fmt_bytes(sb)} ("
-                     + (f"sasse {_ratio(sb, sa):.0f}x smaller" if sa < sb else f"**{o} {_ratio(sa, sb):.0f}x smaller**")
+                     + (f"sasse {_times(_ratio(sb, sa))} smaller" if sa < sb
+                        else f"**{o} {_times(_ratio(sa, sb))} smaller**")
                      + ")")
         out.append(f"- vs **{o}**: " + "; ".join(parts) + ".")
     return out
@@ -308,8 +315,8 @@ def write_report(res: DemoResult, out_dir, command: str = "sasse demo") -> dict:
     if rand is not None:
         by = {r["method"]: r for r in res.rows}
         summary.append(f"Against chance (`{rand}`), its median errors are "
-                       f"{_ratio(by[rand]['median_t_m'], by[paper]['median_t_m']):.1f}x (translation) and "
-                       f"{_ratio(by[rand]['median_r_deg'], by[paper]['median_r_deg']):.1f}x (rotation) lower.")
+                       f"{_times(_ratio(by[rand]['median_t_m'], by[paper]['median_t_m']))} (translation) and "
+                       f"{_times(_ratio(by[rand]['median_r_deg'], by[paper]['median_r_deg']))} (rotation) lower.")
     rep.text(" ".join(summary))
     rep.text(f"Without refinement, `{paper}`:\n" + "\n".join(compare_text(res.rows, paper, base)))
     if base_pgo:
