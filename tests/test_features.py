@@ -360,11 +360,21 @@ def test_global_descriptor_cache_key_includes_the_codebook(tmp_path, image_files
     assert extract(image_files[:2], d1, cache_dir=cache, progress=False).cache_hits == 2
 
 
-def test_process_parallel_equals_serial(image_files, capsys):
+def test_process_parallel_equals_serial(image_files, capsys, monkeypatch):
+    import io
+    import sys
+
+    class Terminal(io.StringIO):                 # the bar is drawn on a terminal only
+        def isatty(self):
+            return True
+
     f = LocalFeatures("sift", 150)
     serial = extract(image_files, f, progress=False)
-    par = extract(image_files, f, n_jobs=2, chunk_size=3, progress=True)
-    assert "12/12" in capsys.readouterr().err
+    with monkeypatch.context() as m:
+        m.setattr(sys, "stderr", Terminal())
+        par = extract(image_files, f, n_jobs=2, chunk_size=3, progress=True)
+        assert "12/12" in sys.stderr.getvalue()
+    assert capsys.readouterr().err == ""
     assert len(par.descriptors) == len(serial.descriptors) == 12
     for a, b in zip(serial.descriptors, par.descriptors):
         np.testing.assert_array_equal(a, b)

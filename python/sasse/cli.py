@@ -125,6 +125,9 @@ def _cmd_eval(args) -> int:
         print(json.dumps(rows, indent=2))
     else:
         print(format_table(rows))
+        if args.baselines:
+            print("(query µs: sasse's includes computing the descriptor from the image; the baselines' is the "
+                  "prediction from descriptors only)")
     if plots is not None and not args.json:
         print(f"\nfigures: {plots}")
     return 0
