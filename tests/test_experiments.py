@@ -208,3 +208,35 @@ def test_cli_bad_input(tmp_path, capsys):
     assert "missing: no such dataset folder or file" in capsys.readouterr().err
     assert main(["experiment", "r", str(tmp_path), "--out", str(tmp_path / "o"), "--sizes", "1,x"]) == 2
     assert "--sizes must be comma-separated integers" in capsys.readouterr().err
+
+
+def test_encodings_and_confidence_sections(synthetic_all):
+    res, out = synthetic_all
+    rows = _csv(out / "encodings" / "encodings.csv")
+    sasse_rows = [r for r in rows if r["family"] == "sasse"]
+    assert {r["encoding"] for r in sasse_rows} == {"ieee", "gray", "thermometer", "continuous"}
+    assert {r["decoder"] for r in sasse_rows if r["encoding"] == "ieee"} == {"sign", "range"}
+    assert {r["cluster_on"] for r in sasse_rows} == {"descriptors", "positions"}
+    assert {"retrieval", "direct ridge", "compressed retrieval"} <= {r["family"] for r in rows}
+    md = (out / "encodings" / "encodings.md").read_text()
+    assert "At matched storage" in md and "Partitions" in md
+    conf = _csv(out / "confidence" / "confidence.csv")
+    assert {"method", "auc_t", "auc_r", "median_t_all", "median_t_top50", "status"} <= set(conf[0])
+    ok = [r for r in conf if r["status"] == "ok"]
+    assert len(ok) >= 8 and all(0.0 <= float(r["auc_t"]) <= 1.0 for r in ok)
+    assert all(_png(p) for p in (out / "confidence").glob("*.png"))
+
+
+def test_matched_storage_and_score_by_hand():
+    from sasse.experiments.beyond import matched_storage, score, sparsification
+
+    assert score({"median_t_m": 0.5, "median_r_deg": 8.0}) == 2.0
+    rows = [{"family_label": "a", "method": "a: r=1", "storage_bytes": 10, "median_t_m": 1.0, "median_r_deg": 1.0},
+            {"family_label": "a", "method": "a: r=2", "storage_bytes": 30, "median_t_m": 0.1, "median_r_deg": 1.0},
+            {"family_label": "b", "method": "b: r=1", "storage_bytes": 50, "median_t_m": 0.1, "median_r_deg": 0.1}]
+    table, fams = matched_storage(rows, budgets=(20, 40, 60))
+    assert fams == ["a", "b"]
+    assert [t["a"].split(" (")[1] for t in table] == ["r=1, 10 B)", "r=2, 30 B)", "r=2, 30 B)"]
+    assert [t["b"] for t in table][:2] == ["–", "–"] and "r=1" in table[2]["b"]
+    # Sparsification: the most confident half of the frames has the small errors.
+    np.testing.assert_allclose(sparsification([4, 3, 2, 1], [0.1, 0.2, 5, 6], [0.5, 1.0]), [0.15, 2.6])

@@ -9,6 +9,7 @@ Extending: register ``fn(ctx, out) -> Section`` with :func:`register`; ``ctx`` i
 write into.  ``all`` runs every registered experiment.
 """
 from sasse.experiments import standard  # noqa: F401  (registers r, k, precision, descriptors, frontier, scaling)
+from sasse.experiments import beyond  # noqa: F401  (registers encodings, confidence)
 from sasse.experiments.context import DEFAULT_SASSE, Context, Descriptors, ExperimentError
 from sasse.experiments.fit import PowerLaw, fit_power_law
 from sasse.experiments.registry import EXPERIMENTS, Experiment, Section, register
