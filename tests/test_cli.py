@@ -77,8 +77,10 @@ def test_demo_writes_report_csv_and_pngs(demo_run):
     keys = [k for k, _, _ in RESULT_COLUMNS]
     assert list(next(iter(rows.values())).keys()) == keys
     paper = next(k for k in rows if k.endswith("(paper)"))
+    default = next(k for k in rows if k.endswith("(default)"))
+    assert default.startswith("sasse thermometer b=32 r=20")
     assert {"mean training pose", "random pose", "top-1 retrieval (fp16 db)", "direct ridge (7-D pose)",
-            paper, paper.replace(" (paper)", "") + " + PGO"} <= set(rows)
+            paper, paper.replace(" (paper)", "") + " + PGO", default.replace(" (default)", "") + " + PGO"} <= set(rows)
     for r in rows.values():
         assert all(r[k] != "" for k in keys), r
         shares = [float(r[k]) for k in keys if k.startswith("within_")]
@@ -268,3 +270,25 @@ def test_render_refuses_a_non_empty_folder_without_force(tmp_path, capsys):
 def test_no_command_is_an_error():
     res = subprocess.run([sys.executable, "-m", "sasse"], capture_output=True, text=True)
     assert res.returncode == 2 and "a command is required" in res.stderr
+
+
+def test_train_defaults_recommended_paper_and_overrides():
+    from argparse import Namespace
+
+    from sasse.cli import train_config
+    from sasse.estimator import PAPER, RECOMMENDED
+
+    none = dict(encoding=None, precision=None, r=None, clusters=None, decoder=None)
+    assert train_config(Namespace(paper=False, **none)) == RECOMMENDED
+    assert RECOMMENDED["encoding"] == "thermometer" and PAPER["encoding"] == "ieee" and PAPER["precision"] == 16
+    assert train_config(Namespace(paper=True, **none)) == PAPER
+    got = train_config(Namespace(paper=True, **{**none, "r": 7, "decoder": "range"}))
+    assert got == {**PAPER, "r": 7, "decoder": "range"}
+
+
+def test_train_help_names_both_configurations(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "--paper" in out and "thermometer" in out and "ieee" in out

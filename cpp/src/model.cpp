@@ -299,12 +299,16 @@ double Model::confidence(const float* s, int part, double margin) const {
     }
     u = std::abs(std::sqrt(q2) - 1.0) + std::sqrt(out2) / span;
   } else if (encoding_ == Encoding::thermometer) {
-    // Any flipped bit moves the count by one, the value by one step (hi - lo) / b.
+    // A thermometer code's scores fall from +1 to -1 along the thresholds; every rise
+    // s[j+1] > s[j] contradicts the code, and e = step * (sum of the rises).  Bit-flip
+    // expectations (as below) ranked errors inversely for this code: ambiguous bits at
+    // the transition are normal (docs/architecture.md).
     const int b = bits_;
     double eq2 = 0.0, et2 = 0.0;
     for (int c = 0; c < 7; ++c) {
       double e = 0.0;
-      for (int j = 0; j < b; ++j) e += flip_probability(s[c * b + j]);
+      const float* sc = s + c * b;
+      for (int j = 0; j + 1 < b; ++j) e += std::max(0.0, static_cast<double>(sc[j + 1]) - sc[j]);
       e *= (p.hi[c] - p.lo[c]) / b;
       (c < 4 ? eq2 : et2) += e * e;
     }

@@ -5,7 +5,7 @@
 >>> model.predict(X_query)                       # (n, 7) [qw qx qy qz tx ty tz]  # doctest: +SKIP
 """
 from sasse._core import FormatError, __version__
-from sasse.estimator import SASSE
+from sasse.estimator import PAPER, RECOMMENDED, SASSE
 from sasse.localizer import Localizer
 from sasse.model_io import load
 from sasse.pose import (as_poses, matrix_to_pose, pose_to_matrix, poses_from_matrices,
@@ -14,6 +14,8 @@ from sasse.pose import (as_poses, matrix_to_pose, pose_to_matrix, poses_from_mat
 __all__ = [
     "__version__",
     "SASSE",
+    "PAPER",
+    "RECOMMENDED",
     "FormatError",
     "Localizer",
     "load",

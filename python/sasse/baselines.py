@@ -243,11 +243,16 @@ class CompressedRetrieval(_Peer):
         if backend == "faiss":
             import faiss
 
-            pq = faiss.ProductQuantizer(dp, m, nb)
-            pq.cp.seed = int(self.random_state or 0)
-            pq.train(Y)
-            codes = pq.compute_codes(Y)
+            # IndexPQ searches asymmetrically (exact query sub-vectors against the
+            # centroids), the same as the numpy path below; faiss does the search too.
+            index = faiss.IndexPQ(dp, m, nb)
+            index.pq.cp.seed = int(self.random_state or 0)
+            index.train(Y)
+            index.add(Y)
+            self.index_ = index
+            pq = index.pq
             self.codebooks_ = faiss.vector_to_array(pq.centroids).reshape(m, 2 ** nb, sub).astype(np.float32)
+            codes = faiss.vector_to_array(index.codes).reshape(n, pq.code_size)
             self.codes_ = self._unpack_faiss_codes(codes, m, nb)
         else:
             from sklearn.cluster import KMeans
@@ -276,6 +281,9 @@ class CompressedRetrieval(_Peer):
         self._fitted()
         X = _normalize_rows(_check_query(X, self.n_features_in_, self.name))
         Y = (X - self.pca_mean_) @ self.pca_components_.T       # (q, d')
+        if getattr(self, "backend_", None) == "faiss":
+            _, idx = self.index_.search(np.ascontiguousarray(Y, np.float32), 1)
+            return idx[:, 0].astype(np.intp)
         m, K, sub = self.codebooks_.shape
         # Lookup tables: squared distance of each query sub-vector to each centroid.
         Yq = Y.reshape(len(Y), m, 1, sub)

@@ -95,6 +95,20 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def train_config(args) -> dict:
+    """SASSE parameters of ``sasse train``: the recommended configuration
+    (``sasse.RECOMMENDED``), or the paper's with ``--paper``; any of --encoding,
+    --precision, --r, --clusters, --decoder given explicitly overrides it."""
+    from sasse.estimator import PAPER, RECOMMENDED
+
+    cfg = dict(PAPER if args.paper else RECOMMENDED)
+    for key, arg in (("encoding", "encoding"), ("precision", "precision"), ("r", "r"),
+                     ("n_clusters", "clusters"), ("decoder", "decoder")):
+        if getattr(args, arg) is not None:
+            cfg[key] = getattr(args, arg)
+    return cfg
+
+
 def _cmd_train(args) -> int:
     from pathlib import Path
 
@@ -103,9 +117,10 @@ def _cmd_train(args) -> int:
     out = Path(args.output)
     if out.exists() and not args.force:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
-    res = train(args.dataset, out, fmt=args.format, descriptor=args.descriptor, r=args.r,
-                clusters=args.clusters, precision=args.precision, encoding=args.encoding,
-                n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
+    cfg = train_config(args)
+    res = train(args.dataset, out, fmt=args.format, descriptor=args.descriptor, r=cfg["r"],
+                clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
+                decoder=cfg["decoder"], n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
                 progress=_progress(args), log=_log(args))
     print(f"{res['model']}: {res['file_bytes']:,} bytes ({res['storage_bytes']:,} of parameters incl. the "
           f"descriptor), trained on {res['train_images']} images in {res['train_s']:.1f} s")
@@ -228,10 +243,21 @@ def main(argv=None) -> int:
     tr.add_argument("-o", "--output", required=True, help="model file to write")
     tr.add_argument("--format", default="auto", choices=FORMATS)
     tr.add_argument("--descriptor", default="vlad-rootsift", choices=DESCRIPTORS)
-    tr.add_argument("--r", type=int, default=50, help="embedding size")
-    tr.add_argument("--clusters", type=int, default=4, help="parts k")
-    tr.add_argument("--precision", type=int, default=16, help="bits per pose component")
-    tr.add_argument("--encoding", default="ieee", choices=["ieee", "gray", "continuous"])
+    from sasse.codec import ENCODINGS
+    from sasse.decoding import DECODERS
+    from sasse.estimator import PAPER, RECOMMENDED
+
+    def _cfg(c):
+        return ", ".join(f"{k} {v}" for k, v in c.items())
+
+    tr.add_argument("--paper", action="store_true",
+                    help=f"the paper's configuration ({_cfg(PAPER)}) instead of the recommended one "
+                         f"({_cfg(RECOMMENDED)}); the options below override either")
+    tr.add_argument("--r", type=int, help="embedding size")
+    tr.add_argument("--clusters", type=int, help="parts k")
+    tr.add_argument("--precision", type=int, help="bits per pose component (thermometer: thresholds)")
+    tr.add_argument("--encoding", choices=ENCODINGS)
+    tr.add_argument("--decoder", choices=DECODERS, help="ieee only: 'range' decodes inside the training range")
     tr.add_argument("--dtype", default="float16", choices=["float16", "float32"], help="weight storage")
     tr.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
     tr.add_argument("--cache", help="folder of the feature cache")

@@ -23,14 +23,16 @@ import numpy as np
 from sasse.baselines import DirectRidge, MeanPose, RandomPose, Retrieval
 from sasse.datasets import load_7scenes
 from sasse.datasets.render import HEIGHT, WIDTH, make_room, render_dataset
-from sasse.estimator import SASSE
+from sasse.estimator import PAPER as PAPER_CONFIG
+from sasse.estimator import RECOMMENDED, SASSE
 from sasse.evaluation import THRESHOLDS, summarize
 from sasse.workflow import PGO_EDGE_WEIGHT, PGO_WINDOW, pgo_refine, write_figures
 
 __all__ = ["run_demo", "write_report", "DemoResult", "compare_text"]
 
-#: The row the paper's configuration produces is named with this suffix.
+#: The rows of the paper's and of the recommended configuration are named with these suffixes.
 PAPER = " (paper)"
+DEFAULT = " (default)"
 #: Local descriptors sampled for the VLAD k-means: 8 centroids need far fewer than the
 #: library default (100,000), which took a third of the demo's time.
 CODEBOOK_SAMPLES = 20_000
@@ -51,6 +53,11 @@ class DemoResult:
     predictions: dict = field(default_factory=dict)
     paper: str = ""                         # name of the paper-configuration row
     baselines: tuple = ()                   # names of the baseline rows (without PGO)
+    default: str = ""                       # name of the recommended-configuration row
+
+
+def _pgo_name(name: str) -> str:
+    return name.replace(PAPER, "").replace(DEFAULT, "") + " + PGO"
 
 
 def _timed(fn, X, repeats=3):
@@ -118,7 +125,7 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
                 t0 = time.perf_counter()
                 Pg = pgo_refine(test, P)
                 pgo_s = (time.perf_counter() - t0) / len(P)
-                name_pgo = name.replace(PAPER, "") + " + PGO"
+                name_pgo = _pgo_name(name)
                 rows.append({"method": name_pgo, "storage_bytes": int(storage), "train_s": train_s,
                              "query_us": (query_s + pgo_s) * 1e6, **summarize(Pg, Pte)})
                 preds[name_pgo] = Pg
@@ -156,8 +163,10 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
                     raise
                 k -= 1
         paper = f"sasse ieee b=16 r=50 k={k}{PAPER}"
+        rec = {**RECOMMENDED, "n_clusters": min(RECOMMENDED["n_clusters"], k)}
         configs = [
-            (paper, dict(encoding="ieee", precision=16, r=50, n_clusters=k)),
+            (f"sasse thermometer b={rec['precision']} r={rec['r']} k={rec['n_clusters']}{DEFAULT}", rec),
+            (paper, {**PAPER_CONFIG, "n_clusters": k}),
             (f"sasse gray b=8 r=50 k={k}", dict(encoding="gray", precision=8, r=50, n_clusters=k)),
             (f"sasse continuous k={k}", dict(encoding="continuous", n_clusters=k)),
         ]
@@ -189,7 +198,7 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
             "machine": f"{platform.machine()}, {_cpu_count()} CPUs, Python {platform.python_version()}",
         }
         return DemoResult(rows, stages, facts, Pte, np.asarray(test.sequences), np.asarray(test.frames),
-                          preds, paper, tuple(baselines))
+                          preds, paper, tuple(baselines), configs[0][0])
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -264,13 +273,16 @@ def write_report(res: DemoResult, out_dir, command: str = "sasse demo") -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    paper, paper_pgo = res.paper, res.paper.replace(PAPER, "") + " + PGO"
+    paper, paper_pgo = res.paper, _pgo_name(res.paper)
+    default = res.default or paper
+    default_pgo = _pgo_name(default)
     base = list(res.baselines)
     base_pgo = [b + " + PGO" for b in base if b + " + PGO" in res.predictions]
-    shown = [paper, paper_pgo] + base
+    shown = list(dict.fromkeys([default, default_pgo, paper, paper_pgo] + base))
     figs = write_figures(out_dir, res.truth, {n: res.predictions[n] for n in shown}, res.sequences, res.frames,
-                         focus=[paper, paper_pgo], trajectory_methods=[paper, paper_pgo],
-                         along_methods=[paper, paper_pgo] + [b for b in base if "retrieval" in b],
+                         focus=list(dict.fromkeys([default, default_pgo, paper])),
+                         trajectory_methods=[default, default_pgo],
+                         along_methods=[default, default_pgo, paper] + [b for b in base if "retrieval" in b],
                          title="demo room")
     csv_path = write_csv(res.rows, out_dir / "results.csv", columns=[k for k, _, _ in RESULT_COLUMNS])
     f = res.facts
@@ -300,28 +312,32 @@ def write_report(res: DemoResult, out_dir, command: str = "sasse demo") -> dict:
              "whole test set and divided by the frames, which favours them; a + PGO row adds the refinement "
              "time per frame. Training time is the fit on the descriptors.")
     rep.heading("How sasse compares")
-    lost_t, lost_r = _losses(res.rows, paper, base)
-    summary = []
-    if not lost_t and not lost_r:
-        summary.append(f"The paper configuration (`{paper}`) has lower median errors than every baseline.")
-    else:
-        if lost_t:
-            summary.append(f"On median translation error, `{paper}` loses to: "
-                           + ", ".join(f"`{o}`" for o in lost_t) + ".")
-        if lost_r:
-            summary.append(f"On median rotation error, `{paper}` loses to: "
-                           + ", ".join(f"`{o}`" for o in lost_r) + ".")
     rand = next((b for b in base if b.startswith("random")), None)
-    if rand is not None:
-        by = {r["method"]: r for r in res.rows}
-        summary.append(f"Against chance (`{rand}`), its median errors are "
-                       f"{_times(_ratio(by[rand]['median_t_m'], by[paper]['median_t_m']))} (translation) and "
-                       f"{_times(_ratio(by[rand]['median_r_deg'], by[paper]['median_r_deg']))} (rotation) lower.")
-    rep.text(" ".join(summary))
-    rep.text(f"Without refinement, `{paper}`:\n" + "\n".join(compare_text(res.rows, paper, base)))
-    if base_pgo:
-        rep.text(f"With PGO on every method that has per-frame predictions, `{paper_pgo}`:\n"
-                 + "\n".join(compare_text(res.rows, paper_pgo, base_pgo)))
+    by = {r["method"]: r for r in res.rows}
+    for who, name, name_pgo in (("The default configuration", default, default_pgo),
+                                ("The paper configuration", paper, paper_pgo)):
+        if who.startswith("The paper") and paper == default:
+            continue
+        lost_t, lost_r = _losses(res.rows, name, base)
+        summary = []
+        if not lost_t and not lost_r:
+            summary.append(f"{who} (`{name}`) has lower median errors than every baseline.")
+        else:
+            if lost_t:
+                summary.append(f"On median translation error, {who.lower()} (`{name}`) loses to: "
+                               + ", ".join(f"`{o}`" for o in lost_t) + ".")
+            if lost_r:
+                summary.append(f"On median rotation error, {who.lower()} (`{name}`) loses to: "
+                               + ", ".join(f"`{o}`" for o in lost_r) + ".")
+        if rand is not None:
+            summary.append(f"Against chance (`{rand}`), its median errors are "
+                           f"{_times(_ratio(by[rand]['median_t_m'], by[name]['median_t_m']))} (translation) and "
+                           f"{_times(_ratio(by[rand]['median_r_deg'], by[name]['median_r_deg']))} (rotation) lower.")
+        rep.text(" ".join(summary))
+        rep.text(f"Without refinement, `{name}`:\n" + "\n".join(compare_text(res.rows, name, base)))
+        if base_pgo and name_pgo in by:
+            rep.text(f"With PGO on every method that has per-frame predictions, `{name_pgo}`:\n"
+                     + "\n".join(compare_text(res.rows, name_pgo, base_pgo)))
     best = min((r for r in res.rows if r["method"].startswith("sasse")), key=lambda r: r["median_t_m"])
     best_all = min(res.rows, key=lambda r: r["median_t_m"])
     rep.text(f"Lowest median translation error among the sasse rows: `{best['method']}` "

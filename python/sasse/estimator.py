@@ -25,11 +25,23 @@ from sasse import _core, codec, decoding, embedding
 from sasse.pose import as_poses, mean_rotation
 from sasse.stats import PartStats, ridge_from_stats
 
-__all__ = ["SASSE", "FittedPart", "MIN_PART_SAMPLES", "STORAGE_DTYPES"]
+__all__ = ["SASSE", "FittedPart", "MIN_PART_SAMPLES", "STORAGE_DTYPES", "RECOMMENDED", "PAPER"]
 
 #: A part (cluster) needs at least this many training samples: fewer cannot support
 #: a ridge fit, a column selection and a training range worth the name.
 MIN_PART_SAMPLES = 10
+
+#: The paper's configuration (Le et al.): IEEE half-precision bits, r = 50, k = 4, sign
+#: decoding.  The estimator's own defaults follow the paper's encoding for
+#: reproducibility; ``sasse train --paper`` and the demo's "(paper)" row use this.
+PAPER = dict(encoding="ieee", precision=16, r=50, n_clusters=4, decoder="sign")
+#: The library's recommended configuration, the default of ``sasse train`` and the
+#: first row of ``sasse demo``: thermometer code with 32 thresholds, r = 20, k = 4.
+#: Chosen by ``sasse experiment encodings demo`` (docs/results.md): on the demo scene
+#: it gives 0.327 m / 7.4 deg at 210 kB, against 0.368 m / 14.8 deg at 464 kB for
+#: PAPER, and has the best sqrt(t * r) score of every configuration up to 256 kB
+#: (r = 50 gains 4 % more for 2.4x the storage).
+RECOMMENDED = dict(encoding="thermometer", precision=32, r=20, n_clusters=4, decoder="sign")
 STORAGE_DTYPES = ("float16", "float32")
 CLUSTER_ON = ("descriptors", "positions")
 

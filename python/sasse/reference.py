@@ -121,9 +121,14 @@ def confidence(arrays: dict, part: dict, s: np.ndarray, margin: np.ndarray) -> n
         out = s - np.clip(s, part["lo"], part["hi"])
         u = np.abs(np.linalg.norm(s[:, :4], axis=1) - 1.0) + np.linalg.norm(out, axis=1) / span
     elif arrays["encoding"] == "thermometer":
-        # Any flipped bit moves the count by one: the value by one step (hi - lo) / b.
+        # A thermometer code's scores fall from +1 to -1 along the thresholds; every rise
+        # s[j+1] > s[j] contradicts the code.  E = step * (sum of the rises) per component
+        # (Model::confidence).  Bit-flip expectations, as for ieee/gray, ranked errors
+        # *inversely* here (AUC 0.42-0.50 on the demo scene): ambiguous bits near the
+        # transition are normal for this code; the rises gave 0.54-0.63.
         bits = arrays["bits"]
-        E = flip_probability(s).reshape(-1, 7, bits).sum(axis=2) * ((part["hi"] - part["lo"]) / bits)
+        sb = s.reshape(-1, 7, bits)
+        E = np.clip(np.diff(sb, axis=2), 0.0, None).sum(axis=2) * ((part["hi"] - part["lo"]) / bits)
         u = np.linalg.norm(E[:, 4:], axis=1) / span + ROTATION_WEIGHT * np.linalg.norm(E[:, :4], axis=1) / 2.0
     else:
         bits = arrays["bits"]

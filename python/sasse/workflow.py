@@ -75,7 +75,7 @@ def _check_same_size(paths):
 
 
 def train(dataset_path, out, *, fmt="auto", descriptor="vlad-rootsift", r=50, clusters=4,
-          precision=16, encoding="ieee", n_jobs=2, cache_dir=None, seed=0, dtype="float16",
+          precision=16, encoding="ieee", decoder="sign", n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=1000, progress=False, log=print) -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
     ``progress`` draws the extraction's bar (on a terminal only)."""
@@ -87,7 +87,8 @@ def train(dataset_path, out, *, fmt="auto", descriptor="vlad-rootsift", r=50, cl
     _check_same_size(tr.image_paths)
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
-    est = SASSE(r=r, n_clusters=clusters, precision=precision, encoding=encoding, random_state=seed)
+    est = SASSE(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder,
+                random_state=seed)
     loc = Localizer.fit(tr.image_paths, tr.poses, make_descriptor(descriptor, max_features, seed), est,
                         n_jobs=n_jobs, cache_dir=cache_dir, progress=progress)
     path = loc.save(out, dtype=dtype, dataset=ds.name, metadata={"descriptor_name": descriptor})
