@@ -239,11 +239,13 @@ def frontier_configs(quick: bool):
     """SASSE configurations of the frontier: (encoding, b, r, k)."""
     if quick:
         return [dict(encoding="ieee", precision=16, r=r, n_clusters=1) for r in (10, 50)] + \
-            [dict(encoding="gray", precision=8, r=20, n_clusters=1), dict(encoding="continuous", n_clusters=1)]
+            [dict(encoding="gray", precision=8, r=20, n_clusters=1), dict(encoding="continuous", n_clusters=1),
+             dict(encoding="thermometer", precision=32, r=10, n_clusters=1)]
     out = [dict(encoding="ieee", precision=16, r=r, n_clusters=k) for k in (1, 4) for r in (5, 10, 20, 50, 100)]
     out += [dict(encoding="ieee", precision=32, r=r, n_clusters=1) for r in (20, 50)]
     out += [dict(encoding="gray", precision=8, r=r, n_clusters=k) for k in (1, 4) for r in (10, 20, 50)]
     out += [dict(encoding="continuous", n_clusters=k) for k in (1, 4, 8)]
+    out += [dict(encoding="thermometer", precision=32, r=r, n_clusters=k) for k in (1, 4) for r in (10, 20, 50)]
     return out
 
 
@@ -368,14 +370,17 @@ def sasse_storage_estimate(p, d):
 
 def scaling_grid(quick: bool):
     """Search space of the scaling study: (name, configs).  ``sasse (ieee)`` is the paper's
-    (r, k, b) space; ``sasse (any encoding)`` adds Gray fixed point and continuous targets."""
+    (r, k, b) space; ``sasse (thermometer)`` the library's default encoding over (r, k);
+    ``sasse (any encoding)`` all of them with Gray fixed point and continuous targets."""
     rs = [4, 16, 64] if quick else [4, 8, 16, 32, 64, 100]
     ks = [1, 2] if quick else [1, 4]
     bs = [16] if quick else [16, 32]
     ieee = [dict(encoding="ieee", precision=b, r=r, n_clusters=k) for b in bs for k in ks for r in rs]
     gray = [dict(encoding="gray", precision=8, r=r, n_clusters=k) for k in ks for r in rs if r <= 56]
     cont = [dict(encoding="continuous", n_clusters=k) for k in (ks if quick else [1, 2, 4, 8])]
-    return [("sasse (ieee, paper)", ieee), ("sasse (any encoding)", ieee + gray + cont)]
+    thermo = [dict(encoding="thermometer", precision=32, r=r, n_clusters=k) for k in ks for r in rs if r <= 64]
+    return [("sasse (ieee, paper)", ieee), ("sasse (thermometer)", thermo),
+            ("sasse (any encoding)", ieee + gray + cont + thermo)]
 
 
 def _passes(row, target):
@@ -519,7 +524,7 @@ def experiment_scaling(ctx, out):
              f"test frames fixed), the smallest storage whose median errors over seeds {list(ctx.seeds)} are at "
              f"most **{target[0]:g} m and {target[1]:g}°**.  Search: SASSE configurations are tried in order of "
              "their storage formula (float16) until one reaches the target; `sasse (ieee, paper)` searches "
-             "r, k and b of the paper's IEEE encoding, `sasse (any encoding)` adds Gray b = 8 and continuous "
+             "r, k and b of the paper's IEEE encoding, `sasse (thermometer)` r and k of the default encoding (b = 32), `sasse (any encoding)` all of them with Gray b = 8 and continuous "
              "targets; subsampled retrieval searches the step m, compressed retrieval the PCA size and PQ "
              "code; top-1 retrieval and direct ridge have one configuration each.  'not reached' means no "
              "configuration of the search space reached the target at that n; '≤' marks the cheapest "
