@@ -247,6 +247,9 @@ class CompressedRetrieval(_Peer):
             # centroids), the same as the numpy path below; faiss does the search too.
             index = faiss.IndexPQ(dp, m, nb)
             index.pq.cp.seed = int(self.random_state or 0)
+            # Small scenes have fewer than faiss's 39 points per centroid: that is the
+            # experiment's choice (stated by the peer's name), not worth a warning line.
+            index.pq.cp.min_points_per_centroid = 1
             index.train(Y)
             index.add(Y)
             self.index_ = index
