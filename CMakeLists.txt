@@ -3,7 +3,7 @@ cmake_minimum_required(VERSION 3.18)
 # The version below is the single source of truth: pyproject.toml reads it with a
 # regex (scikit-build-core), CMake writes it into sasse/version.hpp, and the
 # Python package reports it from the compiled extension.
-project(sasse VERSION 0.1.0 LANGUAGES CXX)
+project(sasse VERSION 0.2.0 LANGUAGES CXX)
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)

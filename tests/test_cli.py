@@ -13,7 +13,7 @@ GOLDEN = Path(__file__).parent / "data" / "golden_v1.sasse"
 def test_info_on_golden_file(capsys):
     assert main(["info", str(GOLDEN)]) == 0
     out = capsys.readouterr().out
-    assert "d = 16, k = 2, encoding = ieee, b = 16" in out
+    assert "d = 16, k = 2, encoding = ieee, b = 16, decoder sign" in out
     # paper formula at float64 for k=2, r=6, d=16, b=16: 8 (2*6*(16+112) + 1*17) = 12,424
     assert "= 12,424 bytes at float64" in out
     assert f"file {GOLDEN.stat().st_size:,}" in out
@@ -292,3 +292,13 @@ def test_train_help_names_both_configurations(capsys):
     assert e.value.code == 0
     out = capsys.readouterr().out
     assert "--paper" in out and "thermometer" in out and "ieee" in out
+
+
+def test_format_table_aligns_long_method_names():
+    from sasse.cli import format_table
+
+    row = dict(median_t_m=0.3, median_r_deg=7.0, **{"within_0.5m_5deg": 0.2}, storage_bytes=10, query_us=1.0,
+               train_s=0.5)
+    lines = format_table([{**row, "method": "a" * 45}, {**row, "method": "b"}]).splitlines()
+    assert len({len(l) for l in lines}) == 1                     # every line equally wide
+    assert lines[2].startswith("b" + " " * 44 + "  ")

@@ -50,7 +50,7 @@ def test_localizer_fits_and_beats_the_mean_pose(fitted, scene):
     assert np.median(err) < 0.8 * np.median(base)
 
 
-def test_save_load_round_trip(fitted, scene, tmp_path):
+def test_save_load_round_trip(fitted, scene, tmp_path, capsys):
     imgs, _, paths = scene
     path = fitted.save(tmp_path / "m.sasse", dtype="float32")
     m = sasse.load(path)
@@ -74,6 +74,13 @@ def test_save_load_round_trip(fitted, scene, tmp_path):
     assert st["total"] == m.storage_bytes()["total"] + st["descriptor"]
     assert loc.storage_bytes(as_float64=True)["descriptor"] == 2 * st["descriptor"]
     assert describe(path)["extra_sections"] == {tag: len(m.extra_sections[tag])}
+    # sasse info counts the descriptor section next to the pose model
+    from sasse.cli import main
+
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    want = m.storage_bytes()["total"] + len(m.extra_sections[tag])
+    assert f"pose model + sections {want:,} bytes" in out and "decoder sign" in out
 
 
 def test_cpp_vlad_encoder_from_the_model_file(fitted, scene, tmp_path):

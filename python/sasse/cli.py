@@ -7,7 +7,7 @@ import sys
 
 from sasse import __version__
 
-COLUMNS = [("method", "{:<34}"), ("median_t_m", "{:>8.3f}"), ("median_r_deg", "{:>8.2f}"),
+COLUMNS = [("method", "{}"), ("median_t_m", "{:>8.3f}"), ("median_r_deg", "{:>8.2f}"),
            ("within_0.5m_5deg", "{:>9.1%}"), ("storage_bytes", "{:>10,d}"), ("query_us", "{:>9.1f}"),
            ("train_s", "{:>8.2f}")]
 HEADERS = ["method", "med t m", "med r °", "≤.5m,5°", "bytes", "query µs", "train s"]
@@ -16,13 +16,15 @@ DEMO_DIR = "sasse-demo"
 
 
 def format_table(rows) -> str:
-    widths = [34, 8, 8, 9, 10, 9, 8]
+    rows = list(rows)
+    widths = [max([34] + [len(str(r["method"])) for r in rows]), 8, 8, 9, 10, 9, 8]
     lines = ["  ".join(h.ljust(w) if i == 0 else h.rjust(w) for i, (h, w) in enumerate(zip(HEADERS, widths)))]
     for row in rows:
         cells = []
         for key, fmt in COLUMNS:
             v = row[key]
             cells.append(fmt.format(int(v) if key == "storage_bytes" else v))
+        cells[0] = cells[0].ljust(widths[0])
         lines.append("  ".join(cells))
     return "\n".join(lines)
 
@@ -165,7 +167,8 @@ def _cmd_info(args) -> int:
     st = info["storage_bytes"]
     print(f"{info['path']}: sasse model, {info['file_bytes']:,} bytes on disk")
     print(f"  d = {info['dim']}, k = {info['parts']}, encoding = {info['encoding']}, b = {info['bits']}, "
-          f"L = {info['label_dim']}, weights {info['storage']}, descriptor {info['descriptor']}, "
+          f"decoder {info['decoder']}, L = {info['label_dim']}, weights {info['storage']}, "
+          f"descriptor {info['descriptor']}, "
           f"kernel {info['kernel']}")
     print(f"  {'part':>4} {'r':>4} {'W':>10} {'Z':>10} {'biases':>8} {'bounds':>7}")
     for p in info["per_part"]:
@@ -175,7 +178,9 @@ def _cmd_info(args) -> int:
     print(f"  paper formula 8(k r (d+7b) + (k-1)(d+1)) = {info['paper_formula_bytes']:,} bytes at float64; "
           f"{info['paper_formula_at_storage_dtype']:,} at {info['storage']}; file {info['file_bytes']:,}")
     if info["extra_sections"]:
-        print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in info["extra_sections"].items()))
+        extra = info["extra_sections"]
+        print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items())
+              + f"; pose model + sections {st['total'] + sum(extra.values()):,} bytes")
     print("  metadata: " + json.dumps(info["metadata"], indent=2, sort_keys=True).replace("\n", "\n  "))
     return 0
 
