@@ -240,3 +240,17 @@ def test_matched_storage_and_score_by_hand():
     assert [t["b"] for t in table][:2] == ["–", "–"] and "r=1" in table[2]["b"]
     # Sparsification: the most confident half of the frames has the small errors.
     np.testing.assert_allclose(sparsification([4, 3, 2, 1], [0.1, 0.2, 5, 6], [0.5, 1.0]), [0.15, 2.6])
+
+
+def test_demo_cache_is_keyed_by_the_renderer_version(tmp_path):
+    from sasse.datasets.render import RENDER_VERSION
+    from sasse.experiments import open_dataset
+
+    # A complete-looking cache of an older renderer (the name without the version) is ignored.
+    old = tmp_path / "demo-2x12-seed0"
+    old.mkdir()
+    (old / ".complete").write_text("old renderer\n")
+    ds = open_dataset("demo", tmp_path, demo_sequences=2, demo_frames=12, log=lambda m: None)
+    assert ds.root == tmp_path / f"demo-2x12-seed0-r{RENDER_VERSION}"
+    assert len(ds) == 24 and (ds.root / ".complete").is_file()
+    assert sorted(p.name for p in old.iterdir()) == [".complete"]       # left as it was

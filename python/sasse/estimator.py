@@ -20,6 +20,7 @@ from sklearn.cluster import KMeans
 from sklearn.exceptions import NotFittedError
 from sklearn.svm import LinearSVC
 from sklearn.utils.validation import check_array
+from threadpoolctl import threadpool_limits
 
 from sasse import _core, codec, decoding, embedding
 from sasse.pose import as_poses, mean_rotation
@@ -201,7 +202,13 @@ class SASSE(BaseEstimator):
             self.router_ = np.zeros((0, d + 1))
         else:
             feats = X if self.cluster_on == "descriptors" else P[:, 4:]
-            km = KMeans(n_clusters=k, n_init="auto", random_state=part_seeds[k]).fit(feats)
+            # k-means on one OpenMP thread: at the sizes of a scene the threads save nothing
+            # measurable on an idle 2-core machine (n = 2000, d = 1024, k = 4 fit: 1.11 s
+            # default / 1.03 s one thread in bench/test_bench_training.py, 1.18 / 1.24 s in
+            # a 5-run timeit: within noise) and spin against any other work on a busy one
+            # (13.5 s against 2.1 s measured under load; bench/README.md).
+            with threadpool_limits(limits=1, user_api="openmp"):
+                km = KMeans(n_clusters=k, n_init="auto", random_state=part_seeds[k]).fit(feats)
             labels = km.labels_.astype(np.intp)
             self.cluster_centers_ = km.cluster_centers_
         counts = np.bincount(labels, minlength=k)

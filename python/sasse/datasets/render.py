@@ -30,6 +30,10 @@ __all__ = ["Plane", "Room", "make_room", "camera_rotation", "project", "render",
            "render_dataset", "DEFAULT_K", "texture_dir"]
 
 WIDTH, HEIGHT = 640, 480
+#: Bumped whenever the same arguments would render different pixels or poses, so that
+#: caches keyed by it (``sasse experiment ... demo``) are not reused across renderers.
+#: 2: per-frame noise streams and one noise draw per pixel (sasse 0.2.0).
+RENDER_VERSION = 2
 #: Intrinsics of the demo camera (7-Scenes-like, 640 x 480).
 DEFAULT_K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
 NEAR = 0.05

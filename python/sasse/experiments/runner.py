@@ -28,16 +28,17 @@ def experiment_names():
 
 def open_dataset(spec, cache_dir, *, fmt="auto", demo_sequences=4, demo_frames=250, seed=0, log=print):
     """The Dataset of a folder (``workflow.load_dataset``) or of ``demo``: the demo scene
-    rendered once into ``cache_dir/demo-<S>x<F>-seed<seed>`` (a ``.complete`` marker is
-    written last, so an interrupted render is redone)."""
+    rendered once into ``cache_dir/demo-<S>x<F>-seed<seed>-r<RENDER_VERSION>`` (a
+    ``.complete`` marker is written last, so an interrupted render is redone; the
+    renderer's version in the name keeps a cache of another renderer from being reused)."""
     from sasse.datasets import load_7scenes
     from sasse.workflow import load_dataset
 
     if str(spec) != DEMO:
         return load_dataset(spec, fmt)
-    from sasse.datasets.render import render_dataset
+    from sasse.datasets.render import RENDER_VERSION, render_dataset
 
-    root = Path(cache_dir) / f"demo-{demo_sequences}x{demo_frames}-seed{seed}"
+    root = Path(cache_dir) / f"demo-{demo_sequences}x{demo_frames}-seed{seed}-r{RENDER_VERSION}"
     marker = root / ".complete"
     if not marker.is_file():
         t0 = time.perf_counter()
