@@ -298,37 +298,28 @@ double Model::confidence(const float* s, int part, double margin) const {
       out2 += d * d;
     }
     u = std::abs(std::sqrt(q2) - 1.0) + std::sqrt(out2) / span;
-  } else if (encoding_ == Encoding::thermometer) {
-    // A thermometer code's scores fall from +1 to -1 along the thresholds; every rise
-    // s[j+1] > s[j] contradicts the code, and e = step * (sum of the rises).  Bit-flip
-    // expectations (as below) ranked errors inversely for this code: ambiguous bits at
-    // the transition are normal (docs/architecture.md).
-    const int b = bits_;
-    double eq2 = 0.0, et2 = 0.0;
-    for (int c = 0; c < 7; ++c) {
-      double e = 0.0;
-      const float* sc = s + c * b;
-      for (int j = 0; j + 1 < b; ++j) e += std::max(0.0, static_cast<double>(sc[j + 1]) - sc[j]);
-      e *= (p.hi[c] - p.lo[c]) / b;
-      (c < 4 ? eq2 : et2) += e * e;
-    }
-    u = std::sqrt(et2) / span + kRotationWeight * std::sqrt(eq2) / 2.0;
   } else {
+    // Per component, e = the expected change of its value; u weighs translation and
+    // quaternion changes relative to their ranges.
     const int b = bits_;
-    auto value = [&](std::uint64_t w, int c) {
-      double v = encoding_ == Encoding::ieee ? decode_ieee_word(w, b) : decode_gray_word(w, b, p.lo[c], p.hi[c]);
-      if (std::isnan(v)) v = p.center[c];
-      return std::min(std::max(v, p.lo[c]), p.hi[c]);
-    };
     double eq2 = 0.0, et2 = 0.0;
     for (int c = 0; c < 7; ++c) {
       const float* sc = s + c * b;
-      const std::uint64_t w = decode_word(s, part, c);
-      const double base = value(w, c);
       double e = 0.0;
-      for (int j = 0; j < b; ++j) {
-        const double pf = flip_probability(sc[j]);
-        if (pf > 0.0) e += pf * std::abs(value(w ^ (std::uint64_t{1} << (b - 1 - j)), c) - base);
+      if (encoding_ == Encoding::thermometer) {
+        // A thermometer code's scores fall from +1 to -1 along the thresholds; every rise
+        // s[j+1] > s[j] contradicts the code, and e = step * (sum of the rises).  Bit-flip
+        // expectations (as below) ranked errors inversely for this code: ambiguous bits at
+        // the transition are normal (docs/architecture.md).
+        for (int j = 0; j + 1 < b; ++j) e += std::max(0.0, static_cast<double>(sc[j + 1]) - sc[j]);
+        e *= (p.hi[c] - p.lo[c]) / b;
+      } else {
+        const std::uint64_t w = decode_word(s, part, c);
+        const double base = safe_word_value(w, part, c);
+        for (int j = 0; j < b; ++j) {
+          const double pf = flip_probability(sc[j]);
+          if (pf > 0.0) e += pf * std::abs(safe_word_value(w ^ (std::uint64_t{1} << (b - 1 - j)), part, c) - base);
+        }
       }
       (c < 4 ? eq2 : et2) += e * e;
     }
@@ -349,26 +340,35 @@ std::uint64_t Model::decode_word(const float* s, int part, int c) const {
   return best_word_in_range(sc, bits_, ranges_[part][c]);
 }
 
+namespace {
+// Safe decode of one component value: a bit pattern may spell NaN, Inf, or a huge/tiny
+// exponent.  NaN has no order, so it takes the part's fallback value; everything else
+// is clamped into the range this part saw in training.
+double safe_component(double val, const Part& p, int c) {
+  if (std::isnan(val)) val = p.center[c];
+  return std::min(std::max(val, p.lo[c]), p.hi[c]);
+}
+}  // namespace
+
+double Model::safe_word_value(std::uint64_t w, int part, int c) const {
+  const Part& p = parts_[part];
+  return safe_component(encoding_ == Encoding::ieee ? decode_ieee_word(w, bits_)
+                                                    : decode_gray_word(w, bits_, p.lo[c], p.hi[c]),
+                        p, c);
+}
+
 Pose Model::decode_scores(const float* s, int part) const {
   const Part& p = parts_[part];
   Pose v;
   const int b = bits_;
   for (int c = 0; c < 7; ++c) {
-    double val;
     if (encoding_ == Encoding::continuous) {
-      val = static_cast<double>(s[c]);
+      v[c] = safe_component(static_cast<double>(s[c]), p, c);
     } else if (encoding_ == Encoding::thermometer) {
-      val = decode_thermometer(s + c * b, b, p.lo[c], p.hi[c]);
+      v[c] = safe_component(decode_thermometer(s + c * b, b, p.lo[c], p.hi[c]), p, c);
     } else {
-      const std::uint64_t word = decode_word(s, part, c);
-      val = encoding_ == Encoding::ieee ? decode_ieee_word(word, b)
-                                             : decode_gray_word(word, b, p.lo[c], p.hi[c]);
+      v[c] = safe_word_value(decode_word(s, part, c), part, c);
     }
-    // Safe decode: a bit pattern may spell NaN, Inf, or a huge/tiny exponent.  NaN has
-    // no order, so it takes the part's fallback value; everything else is clamped into
-    // the range this part saw in training.
-    if (std::isnan(val)) val = p.center[c];
-    v[c] = std::min(std::max(val, p.lo[c]), p.hi[c]);
   }
   const double n = v.head<4>().norm();
   if (!(n >= 1e-6) || !std::isfinite(n)) {

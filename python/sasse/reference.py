@@ -58,15 +58,23 @@ def decode_values(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
         return np.array(s, dtype=np.float64)
     if enc == "thermometer":       # counts, not words; every count is in range
         return codec.thermometer_values(codec.scores_to_bits(s), bits, part["lo"], part["hi"])
-    words = decode_words(arrays, part, s)
+    return _word_values(arrays, part, decode_words(arrays, part, s))
+
+
+def _word_values(arrays, part, words):
+    """Values of ieee/gray words ``(n, 7)`` (ieee may be NaN/Inf)."""
+    enc, bits = arrays["encoding"], arrays["bits"]
     return codec.ieee_values(words, bits) if enc == "ieee" else codec.gray_values(words, bits, part["lo"], part["hi"])
+
+
+def _safe(part, v):
+    """NaN -> the part's center, then clamp into [lo, hi] (``safe_component`` in C++)."""
+    return np.clip(np.where(np.isnan(v), part["center"], v), part["lo"], part["hi"])
 
 
 def safe_decode(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
     """Scores ``(n, L)`` to poses: decoder, NaN -> center, clamp to [lo, hi], renormalize q."""
-    v = decode_values(arrays, part, s)
-    v = np.where(np.isnan(v), part["center"], v)
-    v = np.clip(v, part["lo"], part["hi"])
+    v = _safe(part, decode_values(arrays, part, s))
     n = np.linalg.norm(v[:, :4], axis=1)
     small = ~(n >= 1e-6) | ~np.isfinite(n)
     v[:, :4] = np.where(small[:, None], part["center"][:4], v[:, :4] / np.where(small, 1.0, n)[:, None])
@@ -98,12 +106,6 @@ def router_margin(arrays: dict, X: np.ndarray) -> np.ndarray:
     return top2[:, 1] - top2[:, 0]
 
 
-def _safe_values(arrays, part, words):
-    enc, bits = arrays["encoding"], arrays["bits"]
-    v = codec.ieee_values(words, bits) if enc == "ieee" else codec.gray_values(words, bits, part["lo"], part["hi"])
-    return np.clip(np.where(np.isnan(v), part["center"], v), part["lo"], part["hi"])
-
-
 def flip_probability(s: np.ndarray) -> np.ndarray:
     """Flip-probability proxy of bits with scores ``s``: ``0.5 min(1, ||s| - 1|)``
     (``sasse::flip_probability``): ambiguous near 0, extrapolating beyond +-1."""
@@ -129,16 +131,16 @@ def confidence(arrays: dict, part: dict, s: np.ndarray, margin: np.ndarray) -> n
         bits = arrays["bits"]
         sb = s.reshape(-1, 7, bits)
         E = np.clip(np.diff(sb, axis=2), 0.0, None).sum(axis=2) * ((part["hi"] - part["lo"]) / bits)
-        u = np.linalg.norm(E[:, 4:], axis=1) / span + ROTATION_WEIGHT * np.linalg.norm(E[:, :4], axis=1) / 2.0
     else:
         bits = arrays["bits"]
         words = decode_words(arrays, part, s)
-        base = _safe_values(arrays, part, words)
+        base = _safe(part, _word_values(arrays, part, words))
         p_flip = flip_probability(s).reshape(-1, 7, bits)
         E = np.zeros((s.shape[0], 7))
         for j in range(bits):
-            flipped = _safe_values(arrays, part, words ^ np.uint64(1 << (bits - 1 - j)))
+            flipped = _safe(part, _word_values(arrays, part, words ^ np.uint64(1 << (bits - 1 - j))))
             E += p_flip[:, :, j] * np.abs(flipped - base)
+    if arrays["encoding"] != "continuous":   # E (n, 7): expected change of each component
         u = np.linalg.norm(E[:, 4:], axis=1) / span + ROTATION_WEIGHT * np.linalg.norm(E[:, :4], axis=1) / 2.0
     margin = np.asarray(margin, dtype=np.float64)
     router = np.where(np.isinf(margin), 1.0, 1.0 - 0.5 * np.exp(-2.0 * np.where(np.isinf(margin), 0.0, margin)))

@@ -161,6 +161,9 @@ class Model {
   /// Word of component c (0..6) of a score row of part `part` under the model's
   /// decoder (ieee, gray; 0 for continuous).
   std::uint64_t decode_word(const float* scores, int part, int c) const;
+  /// Safe value of word w of component c (ieee/gray): decoded, NaN -> center, clamped
+  /// into [lo, hi].  Shared by decode_scores and the confidence's flipped words.
+  double safe_word_value(std::uint64_t w, int part, int c) const;
 
   /// Bytes of each stored array; as_float64 counts W, Z and router at 8 bytes each.
   StorageBreakdown storage_bytes(bool as_float64 = false) const;
