@@ -123,3 +123,32 @@ def test_detect_format(scene, tmp_path):
     assert detect_format(tmp_path) == "cambridge"
     with pytest.raises(DatasetError, match="must be a .csv or .json"):
         detect_format(tmp_path / "dataset_train.txt")
+
+
+def test_vo_and_relative_pose_files_parse_and_name_bad_lines(tmp_path):
+    import numpy as np
+
+    from sasse.datasets import DatasetError
+    from sasse.workflow import read_relative_poses, read_vo
+
+    (tmp_path / "vo.txt").write_text("# frame qw qx qy qz tx ty tz\n1 1 0 0 0 0.5 0 0\n\n2 1 0 0 0 0 0.25 0\n")
+    vo = read_vo(tmp_path, 3)
+    assert np.isnan(vo[0]).all()
+    np.testing.assert_array_equal(vo[1:], [[1, 0, 0, 0, 0.5, 0, 0], [1, 0, 0, 0, 0, 0.25, 0]])
+    rel = tmp_path / "rel.txt"
+    rel.write_text("seq-01 1 1 0 0 0 0.5 0 0\nseq-02 4 1 0 0 0 0 0 2\n")
+    got = read_relative_poses(rel)
+    assert set(got) == {"seq-01", "seq-02"} and set(got["seq-02"]) == {4}
+    np.testing.assert_array_equal(got["seq-02"][4], [1, 0, 0, 0, 0, 0, 2])
+    (tmp_path / "vo.txt").write_text("1 1 0 0 0 x 0 0\n")
+    with pytest.raises(DatasetError, match=r"vo.txt:1: not a number in '1 1 0 0 0 x 0 0'"):
+        read_vo(tmp_path, 3)
+    (tmp_path / "vo.txt").write_text("1 1 0 0 0 0 0\n")
+    with pytest.raises(DatasetError, match=r"vo.txt:1: expected 'frame qw qx qy qz tx ty tz'"):
+        read_vo(tmp_path, 3)
+    rel.write_text("# c\nseq-01 1 1 0 0 0 0.5 0\n")
+    with pytest.raises(DatasetError, match=r"rel.txt:2: expected 'sequence frame qw qx qy qz tx ty tz'"):
+        read_relative_poses(rel)
+    rel.write_text("seq-01 one 1 0 0 0 0.5 0 0\n")
+    with pytest.raises(DatasetError, match=r"rel.txt:1: not a number"):
+        read_relative_poses(rel)

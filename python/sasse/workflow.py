@@ -96,21 +96,32 @@ def train(dataset_path, out, *, fmt="auto", descriptor="vlad-rootsift", r=50, cl
             "storage_bytes": loc.storage_bytes()["total"], "file_bytes": Path(path).stat().st_size}
 
 
+def _pose_lines(f: Path, layout: str):
+    """``(sequence or None, frame, 7-vector)`` of each line ``[sequence] frame qw qx qy qz
+    tx ty tz`` of ``f`` (``#`` comments and blank lines skipped); ``layout`` is the
+    expected line, named in the errors."""
+    n_fields = len(layout.split())
+    for i, line in enumerate(f.read_text().splitlines(), 1):
+        if line.startswith("#") or not line.strip():
+            continue
+        vals = line.split()
+        if len(vals) != n_fields:
+            raise DatasetError(f"{f}:{i}: expected '{layout}', found {line!r}")
+        try:
+            yield (vals[0] if n_fields == 9 else None), int(vals[-8]), np.array([float(v) for v in vals[-7:]])
+        except ValueError:
+            raise DatasetError(f"{f}:{i}: not a number in {line!r}") from None
+
+
 def read_vo(seq_dir: Path, n_frames: int) -> np.ndarray:
     """``vo.txt`` of a sequence (lines ``frame qw qx qy qz tx ty tz``) as ``(n_frames, 7)``."""
     f = Path(seq_dir, "vo.txt")
     if not f.is_file():
         raise DatasetError(f"{f}: no visual-odometry file for --pgo")
     out = np.full((n_frames, 7), np.nan)
-    for i, line in enumerate(f.read_text().splitlines(), 1):
-        if line.startswith("#") or not line.strip():
-            continue
-        vals = line.split()
-        if len(vals) != 8:
-            raise DatasetError(f"{f}:{i}: expected 'frame qw qx qy qz tx ty tz', found {line!r}")
-        j = int(vals[0])
+    for _, j, pose in _pose_lines(f, "frame qw qx qy qz tx ty tz"):
         if 0 <= j < n_frames:
-            out[j] = [float(v) for v in vals[1:]]
+            out[j] = pose
     return out
 
 
@@ -123,16 +134,8 @@ def read_relative_poses(path) -> dict:
     if not f.is_file():
         raise DatasetError(f"{f}: no such relative-pose file")
     out: dict = {}
-    for i, line in enumerate(f.read_text().splitlines(), 1):
-        if line.startswith("#") or not line.strip():
-            continue
-        vals = line.split()
-        if len(vals) != 9:
-            raise DatasetError(f"{f}:{i}: expected 'sequence frame qw qx qy qz tx ty tz', found {line!r}")
-        try:
-            out.setdefault(vals[0], {})[int(vals[1])] = np.array([float(v) for v in vals[2:]])
-        except ValueError:
-            raise DatasetError(f"{f}:{i}: not a number in {line!r}") from None
+    for seq, j, pose in _pose_lines(f, "sequence frame qw qx qy qz tx ty tz"):
+        out.setdefault(seq, {})[j] = pose
     return out
 
 
