@@ -11,6 +11,7 @@ import pytest
 
 import sasse
 from sasse.features import FisherVector, ImageDescriptor, LocalFeatures, VLAD, extract, vlad_numpy
+from sasse.synthetic import sift_like_locals
 
 
 def canvas(seed, h, w, shapes):
@@ -42,10 +43,7 @@ def crops(world, n, seed, h=480, w=640):
 
 @pytest.fixture(scope="module")
 def sift_1000():
-    rng = np.random.default_rng(0)
-    C = (rng.random((8, 128)) * 60).astype(np.float32)
-    X = (C[rng.integers(0, 8, 1000)] + rng.normal(0, 15, (1000, 128))).clip(0, 255).astype(np.float32)
-    return X, C
+    return sift_like_locals(1000, seed=0)
 
 
 def test_vlad_cpp_1000_sift_k8(benchmark, sift_1000):

@@ -15,6 +15,7 @@ from sklearn.mixture import GaussianMixture
 from sasse import _core
 from sasse.features import (FisherVector, ImageDescriptor, ImageReadError, LocalFeatures, VLAD, extract,
                             load_descriptors, vlad_numpy)
+from sasse.synthetic import sift_like_locals
 
 
 # ------------------------------------------------------------------ images
@@ -83,10 +84,7 @@ OPTIONS = [(i, p, l) for i in (False, True) for p in (False, True) for l in (Fal
 
 @pytest.fixture(scope="module")
 def sift_like():
-    rng = np.random.default_rng(3)
-    C = (rng.random((8, 128)) * 60).astype(np.float32)
-    X = (C[rng.integers(0, 8, 400)] + rng.normal(0, 15, (400, 128))).clip(0, 255).astype(np.float32)
-    return X, C
+    return sift_like_locals(400, seed=3)
 
 
 # ------------------------------------------------------------------- VLAD

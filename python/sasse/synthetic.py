@@ -16,7 +16,7 @@ import numpy as np
 
 from sasse.pose import quat_to_rotmat, rotmat_to_quat
 
-__all__ = ["SyntheticScene", "make_scene"]
+__all__ = ["SyntheticScene", "make_scene", "sift_like_locals"]
 
 
 @dataclass
@@ -73,3 +73,13 @@ def make_scene(n_train: int, n_test: int, d: int = 256, *, room: float = 4.0,
     Ptr, rtr = _sample_poses(rng, n_train, room, n_regions, region_spacing, yaw_range, tilt_deg)
     Pte, rte = _sample_poses(rng, n_test, room, n_regions, region_spacing, yaw_range, tilt_deg)
     return SyntheticScene(feats(Ptr), Ptr, feats(Pte), Pte, rtr, rte)
+
+
+def sift_like_locals(n: int, seed: int = 0, n_centres: int = 8, dim: int = 128):
+    """``(X, C)``: n SIFT-like local descriptors (float32 in [0, 255]) drawn around
+    ``n_centres`` random centres ``C`` (uniform in [0, 60)) with noise sigma 15, for VLAD
+    and Fisher tests and benchmarks."""
+    rng = np.random.default_rng(seed)
+    C = (rng.random((n_centres, dim)) * 60).astype(np.float32)
+    X = (C[rng.integers(0, n_centres, n)] + rng.normal(0, 15, (n, dim))).clip(0, 255).astype(np.float32)
+    return X, C
