@@ -101,7 +101,6 @@ class RandomPose(_Peer):
     def fit(self, X, poses):
         _, P = _check_fit_input(X, poses, self.name)
         self.lo_, self.hi_ = P[:, 4:].min(0), P[:, 4:].max(0)
-        self.pose_ = self.lo_
         self.n_features_in_ = np.asarray(X).shape[1]
         self._rng = np.random.default_rng(self.random_state)
         return self

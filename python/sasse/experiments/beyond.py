@@ -18,6 +18,7 @@ import numpy as np
 from sasse import plots
 from sasse.experiments.registry import Section, register
 from sasse.experiments.standard import TABLE_COLUMNS, _ok, _peer_points, fmt_bytes, table_rows, write_rows
+from sasse.report import write_csv
 
 __all__ = ["ENCODING_FAMILIES", "encoding_grid", "score", "matched_storage", "experiment_encodings",
            "experiment_confidence", "sparsification"]
@@ -212,8 +213,6 @@ def experiment_confidence(ctx, out):
             curves_t[label] = sparsification(conf, t, fr)
             curves_r[label] = sparsification(conf, r, fr)
     sec = Section("Per-query confidence (beyond the paper)")
-    from sasse.report import write_csv
-
     write_csv(rows, out / "confidence.csv")
     if curves_t:
         sec.image(plots.lines(fr, curves_t, out / "confidence_t.png", "fraction of frames kept (most confident first)",
