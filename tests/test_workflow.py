@@ -8,7 +8,7 @@ import pytest
 from sasse.cli import main
 from sasse.datasets import DatasetError
 from sasse.datasets.render import render_dataset
-from sasse.workflow import detect_format
+from sasse.datasets import detect_format
 
 
 @pytest.fixture(scope="module")
@@ -129,7 +129,7 @@ def test_vo_and_relative_pose_files_parse_and_name_bad_lines(tmp_path):
     import numpy as np
 
     from sasse.datasets import DatasetError
-    from sasse.workflow import read_relative_poses, read_vo
+    from sasse.pgo import read_relative_poses, read_vo
 
     (tmp_path / "vo.txt").write_text("# frame qw qx qy qz tx ty tz\n1 1 0 0 0 0.5 0 0\n\n2 1 0 0 0 0 0.25 0\n")
     vo = read_vo(tmp_path, 3)

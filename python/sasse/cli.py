@@ -241,7 +241,8 @@ def main(argv=None) -> int:
     render.add_argument("--jobs", type=int, default=2, help="rendering processes (the output is the same)")
     render.add_argument("--force", action="store_true", help="allow a non-empty output folder")
     render.set_defaults(func=_cmd_render)
-    from sasse.workflow import DESCRIPTORS, FORMATS
+    from sasse.datasets import FORMATS
+    from sasse.features.descriptor import DESCRIPTORS
 
     tr = sub.add_parser("train", parents=[quiet], help="fit a model on a dataset's training split and save it")
     tr.add_argument("dataset", help="7-Scenes or Cambridge scene folder, or a .csv/.json image list")

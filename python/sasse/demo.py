@@ -26,7 +26,8 @@ from sasse.datasets.render import HEIGHT, WIDTH, make_room, render_dataset
 from sasse.estimator import PAPER as PAPER_CONFIG
 from sasse.estimator import RECOMMENDED, SASSE
 from sasse.evaluation import THRESHOLDS, summarize
-from sasse.workflow import PGO_EDGE_WEIGHT, PGO_WINDOW, pgo_refine, write_figures
+from sasse.pgo import PGO_EDGE_WEIGHT, PGO_WINDOW, refine_dataset
+from sasse.plots import write_figures
 
 __all__ = ["run_demo", "write_report", "DemoResult", "compare_text"]
 
@@ -123,7 +124,7 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
             preds[name] = P
             if pgo:
                 t0 = time.perf_counter()
-                Pg = pgo_refine(test, P)
+                Pg = refine_dataset(test, P)
                 pgo_s = (time.perf_counter() - t0) / len(P)
                 name_pgo = _pgo_name(name)
                 rows.append({"method": name_pgo, "storage_bytes": int(storage), "train_s": train_s,

@@ -23,9 +23,12 @@ negative or non-PSD weights, an unconstrained frame, an unobservable scale).
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from sasse._core import pgo as _pgo
+from sasse.datasets.base import Dataset, DatasetError
 from sasse.pose import as_poses, quat_to_rotmat
 
 __all__ = [
@@ -35,6 +38,11 @@ __all__ = [
     "refine_poses",
     "refine_sequence",
     "refine_translations",
+    "refine_dataset",
+    "read_vo",
+    "read_relative_poses",
+    "PGO_EDGE_WEIGHT",
+    "PGO_WINDOW",
 ]
 
 #: ``refine_translations(R, t_hat, edges, t_rel, prior_weights=None, edge_weights=None, *,
@@ -125,3 +133,79 @@ def refine_online(R, t_hat, t_rel, window: int = 10, prior_weights=None, edge_we
             out[k] = sm.push(R[k], t_hat[k], t_rel[k - 1], pw[k], ew[k - 1])
         scales[k] = sm.scale
     return (out, scales) if estimate_scale else out
+
+
+# --- visual odometry files and the per-sequence refinement of ``sasse eval --pgo`` -------
+
+#: Relative weight of a VO edge against an absolute prior in the PGO (VO noise of the
+#: demo scene is 5 mm a frame against decimetres for one-image predictions).
+PGO_EDGE_WEIGHT = 100.0
+PGO_WINDOW = 10
+
+
+def _pose_lines(f: Path, layout: str):
+    """``(sequence or None, frame, 7-vector)`` of each line ``[sequence] frame qw qx qy qz
+    tx ty tz`` of ``f`` (``#`` comments and blank lines skipped); ``layout`` is the
+    expected line, named in the errors."""
+    n_fields = len(layout.split())
+    for i, line in enumerate(f.read_text().splitlines(), 1):
+        if line.startswith("#") or not line.strip():
+            continue
+        vals = line.split()
+        if len(vals) != n_fields:
+            raise DatasetError(f"{f}:{i}: expected '{layout}', found {line!r}")
+        try:
+            yield (vals[0] if n_fields == 9 else None), int(vals[-8]), np.array([float(v) for v in vals[-7:]])
+        except ValueError:
+            raise DatasetError(f"{f}:{i}: not a number in {line!r}") from None
+
+
+def read_vo(seq_dir: Path, n_frames: int) -> np.ndarray:
+    """``vo.txt`` of a sequence (lines ``frame qw qx qy qz tx ty tz``) as ``(n_frames, 7)``."""
+    f = Path(seq_dir, "vo.txt")
+    if not f.is_file():
+        raise DatasetError(f"{f}: no visual-odometry file for --pgo")
+    out = np.full((n_frames, 7), np.nan)
+    for _, j, pose in _pose_lines(f, "frame qw qx qy qz tx ty tz"):
+        if 0 <= j < n_frames:
+            out[j] = pose
+    return out
+
+
+def read_relative_poses(path) -> dict:
+    """A relative-pose file for ``sasse eval --pgo --relative-poses FILE``: lines
+    ``sequence frame qw qx qy qz tx ty tz`` (``#`` comments), the pose of ``frame`` in
+    the previous frame of its sequence, as ``vo.txt`` but with the sequence name first.
+    Returns ``{sequence: {frame: 7-vector}}``."""
+    f = Path(path)
+    if not f.is_file():
+        raise DatasetError(f"{f}: no such relative-pose file")
+    out: dict = {}
+    for seq, j, pose in _pose_lines(f, "sequence frame qw qx qy qz tx ty tz"):
+        out.setdefault(seq, {})[j] = pose
+    return out
+
+
+def refine_dataset(ds: Dataset, P: np.ndarray, relative_poses=None) -> np.ndarray:
+    """Causal sliding-window PGO (window 10) of predictions ``P`` per sequence of ``ds``,
+    with the VO of ``relative_poses`` (a file, see :func:`read_relative_poses`) or else
+    of each sequence folder's ``vo.txt``."""
+    rel = read_relative_poses(relative_poses) if relative_poses is not None else None
+    out = P.copy()
+    for seq in map(str, np.unique(ds.sequences)):
+        idx = np.flatnonzero(ds.sequences == seq)
+        idx = idx[np.argsort(ds.frames[idx])]
+        if rel is None:
+            vo = read_vo(Path(ds.image_paths[idx[0]]).parent, int(ds.frames[idx].max()) + 1)[ds.frames[idx]]
+        else:
+            if seq not in rel:
+                raise DatasetError(f"{relative_poses}: no relative poses for sequence {seq!r}")
+            vo = np.array([rel[seq].get(int(f), np.full(7, np.nan)) for f in ds.frames[idx]])
+        if np.isnan(vo[1:, 4:]).any():
+            missing = int(ds.frames[idx][1:][np.isnan(vo[1:, 4]).argmax()])
+            raise DatasetError(f"{relative_poses or Path(ds.image_paths[idx[0]]).parent / 'vo.txt'}: "
+                               f"no relative pose for frame {missing} of sequence {seq!r}")
+        R = quat_to_rotmat(P[idx, :4])
+        w = np.full(len(idx) - 1, PGO_EDGE_WEIGHT)
+        out[idx, 4:] = refine_online(R, P[idx, 4:], vo[1:, 4:], window=PGO_WINDOW, edge_weights=w)
+    return out

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["error_cdf", "trajectory_topdown", "errors_along_sequence", "lines", "sweep", "frontier", "scaling", "boxes",
-           "topdown_axes"]
+           "topdown_axes", "write_figures"]
 
 _DPI = 110
 
@@ -297,3 +297,51 @@ def boxes(samples: dict, path, ylabel: str, logy: bool = True, title: str | None
     if title:
         ax.set_title(title)
     return _save(fig, path)
+
+
+def write_figures(out_dir, truth, preds: dict, sequences, frames, *, focus=None, trajectory_methods=None,
+                  along_methods=None, title: str = "") -> dict:
+    """The comparison figures of ``sasse demo`` and ``sasse eval --plots`` as PNGs in
+    ``out_dir``: translation- and rotation-error CDFs of every method in ``preds``
+    (``{name: (n, 7)}``), a top-down trajectory (``trajectory_methods``, default the
+    first) and the errors along the sequences (``along_methods``, default all).
+    ``truth (n, 7)``, ``sequences`` and ``frames`` (n,) describe the test frames; the CDF
+    axes end at the 95th percentile of the ``focus`` methods (default all).
+    Returns ``{"cdf_translation", "cdf_rotation", "trajectory", "errors_along_sequence": path}``."""
+    from sasse.evaluation import pose_errors
+
+    out_dir = Path(out_dir)
+    names = list(preds)
+    if not names:
+        raise ValueError("write_figures: no predictions given")
+    truth = np.asarray(truth, float)
+    seqs, frs = np.asarray(sequences), np.asarray(frames)
+    if len(seqs) != len(truth) or len(frs) != len(truth):
+        raise ValueError(f"sequences and frames must have {len(truth)} entries, got {len(seqs)} and {len(frs)}")
+    order = np.lexsort((frs, seqs))                    # sequence order, then frame order
+    errs = {n: pose_errors(preds[n], truth) for n in names}
+    focus = focus or names
+    pfx = f"{title}: " if title else ""
+    # (a floor keeps the axis valid when the focus methods are exact)
+    tmax = max(max(np.percentile(errs[n][0], 95) for n in focus), 1e-3)
+    rmax = max(max(np.percentile(errs[n][1], 95) for n in focus), 1e-2)
+    out = {
+        "cdf_translation": error_cdf({n: e[0] for n, e in errs.items()}, out_dir / "cdf_translation.png",
+                                           "translation error (m)", xmax=1.05 * tmax,
+                                           title=f"{pfx}translation error"),
+        "cdf_rotation": error_cdf({n: e[1] for n, e in errs.items()}, out_dir / "cdf_rotation.png",
+                                        "rotation error (°)", xmax=1.05 * rmax, title=f"{pfx}rotation error"),
+        "trajectory": trajectory_topdown(truth[order], {n: np.asarray(preds[n])[order]
+                                                              for n in (trajectory_methods or names[:1])},
+                                               out_dir / "trajectory.png", sequences=seqs[order],
+                                               title=f"{pfx}test trajectory from above"),
+    }
+    along = along_methods or names
+    _, starts = np.unique(seqs[order], return_index=True)
+    # log axis: exact frames are drawn at 0.1 mm / 0.001 deg
+    out["errors_along_sequence"] = errors_along_sequence(
+        {n: np.maximum(errs[n][0][order], 1e-4) for n in along},
+        {n: np.maximum(errs[n][1][order], 1e-3) for n in along},
+        out_dir / "errors_along_sequence.png", boundaries=sorted(starts[starts > 0]),
+        title=f"{pfx}errors along the test sequences")
+    return out

@@ -8,6 +8,7 @@ from sasse.datasets.base import Dataset, DatasetError
 from sasse.datasets.cambridge import load_cambridge
 from sasse.datasets.generic import load_generic
 from sasse.datasets.sevenscenes import SEVEN_SCENES_INTRINSICS, load_7scenes
+from sasse.datasets.detect import FORMATS, check_same_size, detect_format, load_dataset
 
 __all__ = ["Dataset", "DatasetError", "load_7scenes", "load_cambridge", "load_generic",
-           "SEVEN_SCENES_INTRINSICS"]
+           "SEVEN_SCENES_INTRINSICS", "FORMATS", "detect_format", "load_dataset", "check_same_size"]

@@ -19,7 +19,8 @@ def _floats(text):
 def add_parser(sub):
     """Add the ``experiment`` subparser to ``sasse``'s subparsers."""
     from sasse.experiments.runner import experiment_names
-    from sasse.workflow import DESCRIPTORS, FORMATS
+    from sasse.datasets import FORMATS
+    from sasse.features.descriptor import DESCRIPTORS
 
     names = experiment_names()
     p = sub.add_parser("experiment", help="the paper's experiments and the peer comparison (CSV, PNG, markdown)",

@@ -97,7 +97,7 @@ class Context:
     Parameters
     ----------
     dataset : sasse.datasets.Dataset
-    descriptor : default descriptor name (``workflow.DESCRIPTORS`` or ``"external"``)
+    descriptor : default descriptor name (``features.DESCRIPTORS`` or ``"external"``)
     seeds : number of SASSE seeds per configuration
     quick : smaller grids (tests, a first look)
     cache_dir : folder of the local-feature and descriptor caches (None: no cache)
@@ -109,7 +109,7 @@ class Context:
     def __init__(self, dataset, *, descriptor: str = "vlad-rootsift", seeds: int = 3, quick: bool = False,
                  cache_dir=None, n_jobs: int = 2, external=None, target=(0.2, 5.0), sizes=None,
                  max_features: int = 1000, log=print):
-        from sasse.workflow import DESCRIPTORS
+        from sasse.features.descriptor import DESCRIPTORS
 
         if descriptor not in DESCRIPTORS + (EXTERNAL,):
             raise ExperimentError(f"descriptor must be one of {DESCRIPTORS + (EXTERNAL,)}, got {descriptor!r}")
@@ -204,7 +204,7 @@ class Context:
 
     def _image_descriptors(self, name) -> Descriptors:
         from sasse.features.extract import extract
-        from sasse.workflow import make_descriptor
+        from sasse.features.descriptor import make_descriptor
 
         paths = [str(p) for p in self.dataset.image_paths]
         f = self._cache_file(name, {"descriptor": name, "max_features": self.max_features, "seed": 0,

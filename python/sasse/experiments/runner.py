@@ -27,12 +27,12 @@ def experiment_names():
 
 
 def open_dataset(spec, cache_dir, *, fmt="auto", demo_sequences=4, demo_frames=250, seed=0, log=print):
-    """The Dataset of a folder (``workflow.load_dataset``) or of ``demo``: the demo scene
+    """The Dataset of a folder (``datasets.load_dataset``) or of ``demo``: the demo scene
     rendered once into ``cache_dir/demo-<S>x<F>-seed<seed>-r<RENDER_VERSION>`` (a
     ``.complete`` marker is written last, so an interrupted render is redone; the
     renderer's version in the name keeps a cache of another renderer from being reused)."""
     from sasse.datasets import load_7scenes
-    from sasse.workflow import load_dataset
+    from sasse.datasets import load_dataset
 
     if str(spec) != DEMO:
         return load_dataset(spec, fmt)

@@ -10,7 +10,10 @@ from sasse.features.fisher import FISHER_TAG, FisherVector
 from sasse.features.local import LOCAL_CODES, LOCAL_KINDS, LocalFeatures
 from sasse.features.vlad import VLAD, VLAD_TAG
 
-__all__ = ["ImageDescriptor"]
+__all__ = ["ImageDescriptor", "DESCRIPTORS", "make_descriptor"]
+
+#: Descriptor names of the CLI: aggregator-localfeatures.
+DESCRIPTORS = ("vlad-sift", "vlad-rootsift", "vlad-orb", "fisher-sift", "fisher-rootsift")
 
 _AGGREGATORS = {VLAD_TAG: VLAD, FISHER_TAG: FisherVector}
 
@@ -90,3 +93,13 @@ class ImageDescriptor:
 
     def __repr__(self):
         return f"ImageDescriptor({self.local!r}, {json.dumps(self.aggregator.params())})"
+
+
+def make_descriptor(name: str, max_features: int = 1000, seed: int = 0) -> "ImageDescriptor":
+    """The :class:`ImageDescriptor` of a CLI descriptor name (:data:`DESCRIPTORS`), VLAD
+    with 8 codewords or a Fisher vector, ``max_features`` local features per image."""
+    if name not in DESCRIPTORS:
+        raise ValueError(f"descriptor must be one of {DESCRIPTORS}, got {name!r}")
+    agg, local = name.split("-")
+    aggregator = VLAD(n_clusters=8, random_state=seed) if agg == "vlad" else FisherVector(random_state=seed)
+    return ImageDescriptor(LocalFeatures(local, max_features), aggregator)
