@@ -2,14 +2,18 @@
 
 Every peer has ``fit(X, poses)``, ``predict(X) -> (n, 7)`` and ``storage_bytes()``,
 so a table or a frontier plot can put them next to SASSE (see :mod:`sasse.demo` and
-:mod:`sasse.experiments`).  Storage conventions, stated once here:
+:mod:`sasse.experiments`).  Peers get the same advantages as SASSE and are counted at
+the same precision.  Conventions, stated once here:
 
-- poses of a retrieval database are stored as float32, 7 x 4 = 28 bytes per image;
-- descriptors of the full-retrieval database are float16 (2 bytes per value), the
-  same storage type as SASSE's default weights;
-- the ridge peer's weights are float16, (d + 1) x 7 values, for the same reason;
-- compressed retrieval counts its codes, its PQ codebooks (float32), its PCA matrix and
-  mean (float32) and the database poses.
+- every stored real number of a peer is counted at its ``dtype`` (default float16, the
+  storage type of SASSE's default weights), and the peer predicts with the values
+  rounded to that type, so what is counted is what is used;
+- database poses are stored relative to the database centre (one float32 centre,
+  12 bytes): 7 values per image at ``dtype`` (:func:`pose_bytes`), quaternions
+  renormalized after rounding;
+- full retrieval stores its L2-normalized descriptors; compressed retrieval its codes,
+  PQ codebooks, PCA matrix and mean; the ridge peer its weights and intercepts plus the
+  clamp bounds (2 values per output) that give it the same safe decode as SASSE.
 
 Retrieval scores are inner products of L2-normalized descriptors (cosine similarity),
 which for the L2-normalized VLAD/Fisher vectors of :mod:`sasse.features` is the same
@@ -19,13 +23,46 @@ from __future__ import annotations
 
 import numpy as np
 
-from sasse.pose import as_poses, mean_rotation
+from sasse.pose import as_poses, mean_rotation, nearest_rotation, quat_to_rotmat, rotmat_to_quat
 
-__all__ = ["MeanPose", "RandomPose", "Retrieval", "CompressedRetrieval", "DirectRidge",
-           "POSE_BYTES", "faiss_available"]
+__all__ = ["MeanPose", "RandomPose", "Retrieval", "InterpolatedRetrieval", "CompressedRetrieval",
+           "DirectRidge", "POSE_BYTES", "ROTATIONS", "pose_bytes", "faiss_available"]
 
-#: Bytes of one stored database pose (7 float32).
+#: Bytes of one pose stored as 7 float32 (the mean-pose peer's single pose).
 POSE_BYTES = 28
+#: Rotation targets of the ridge peer: the canonical quaternion (qw >= 0), the quaternion
+#: with its sign taken nearest the training mean rotation (one hemisphere, no flip
+#: discontinuity near qw = 0), or the 9 entries of the rotation matrix projected back
+#: onto SO(3).
+ROTATIONS = ("quaternion", "hemisphere", "matrix")
+_DTYPES = ("float16", "float32")
+
+
+def _check_dtype(dtype):
+    if dtype not in _DTYPES:
+        raise ValueError(f"dtype must be 'float16' or 'float32', got {dtype!r}")
+    return np.dtype(dtype)
+
+
+def pose_bytes(n_poses: int, dtype="float16") -> int:
+    """Bytes of ``n_poses`` database poses stored at ``dtype`` relative to a float32 centre."""
+    return int(n_poses * 7 * _check_dtype(dtype).itemsize + 12)
+
+
+def _stored_poses(P: np.ndarray, dtype) -> np.ndarray:
+    """The poses a database at ``dtype`` holds: the centre (float32) plus the rounded
+    offsets, quaternions rounded and renormalized (canonical qw >= 0)."""
+    c = P[:, 4:].mean(0).astype(np.float32).astype(np.float64)
+    q = P[:, :4].astype(dtype).astype(np.float64)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 0] < 0] *= -1
+    t = c + (P[:, 4:] - c).astype(dtype).astype(np.float64)
+    return np.concatenate([q, t], axis=1)
+
+
+def _rounded(a, dtype) -> np.ndarray:
+    """``a`` rounded to the storage ``dtype``, held as float32 for the search."""
+    return np.asarray(a).astype(dtype).astype(np.float32)
 
 
 def _check_fit_input(X, poses, name):
@@ -127,7 +164,7 @@ class Retrieval(_Peer):
         Keep every ``subsample``-th training image (in the given order) as the database:
         the subsampled-retrieval peer, whose storage shrinks by the same factor.
     dtype : {"float16", "float32"}, default "float16"
-        Storage type of the database descriptors (searched as float32).
+        Storage type of the database descriptors and poses (searched as float32).
     """
 
     def __init__(self, subsample: int = 1, dtype: str = "float16"):
@@ -143,28 +180,70 @@ class Retrieval(_Peer):
         if isinstance(self.subsample, bool) or not isinstance(self.subsample, (int, np.integer)) \
                 or self.subsample < 1:
             raise ValueError(f"subsample must be a positive integer, got {self.subsample!r}")
-        if self.dtype not in ("float16", "float32"):
-            raise ValueError(f"dtype must be 'float16' or 'float32', got {self.dtype!r}")
+        _check_dtype(self.dtype)
         X, P = _check_fit_input(X, poses, self.name)
         keep = slice(None, None, int(self.subsample))
-        db = _normalize_rows(X[keep]).astype(self.dtype)
-        self.db_ = db.astype(np.float32)                 # the stored values, searched in float32
-        self.poses_ = P[keep].copy()
+        self.db_ = _rounded(_normalize_rows(X[keep]), self.dtype)   # the stored values, searched in float32
+        self.poses_ = _stored_poses(P[keep], self.dtype)
         self.n_features_in_ = X.shape[1]
         return self
 
+    def similarities(self, X) -> np.ndarray:
+        """Cosine similarity ``(m, n_db)`` of each query to each database descriptor."""
+        self._fitted()
+        return _normalize_rows(_check_query(X, self.n_features_in_, self.name)) @ self.db_.T
+
     def neighbours(self, X) -> np.ndarray:
         """Index into the database of each query's nearest descriptor."""
-        self._fitted()
-        X = _normalize_rows(_check_query(X, self.n_features_in_, self.name))
-        return np.argmax(X @ self.db_.T, axis=1)
+        return np.argmax(self.similarities(X), axis=1)
 
     def predict(self, X):
         return self.poses_[self.neighbours(X)]
 
     def storage_bytes(self):
         self._fitted()
-        return int(self.db_.size * np.dtype(self.dtype).itemsize + len(self.poses_) * POSE_BYTES)
+        return int(self.db_.size * np.dtype(self.dtype).itemsize + pose_bytes(len(self.poses_), self.dtype))
+
+
+class InterpolatedRetrieval(Retrieval):
+    """Top-k retrieval with similarity-weighted pose interpolation.
+
+    The ``k`` most similar database images vote with weights ``max(s_i - s_{k+1}, 0)``
+    (cosine similarity above the first excluded neighbour's, so a clear winner
+    dominates and near-ties share; equal weights when all ``k + 1`` tie): the centre is
+    the weighted mean of their centres, the rotation their weighted chordal mean
+    (:func:`sasse.pose.mean_rotation`).  ``k = 1`` is top-1 retrieval.  Storage is the
+    same database as :class:`Retrieval`'s.
+    """
+
+    def __init__(self, k: int = 3, subsample: int = 1, dtype: str = "float16"):
+        super().__init__(subsample=subsample, dtype=dtype)
+        self.k = k
+
+    @property
+    def name(self):
+        base = f"top-{self.k} interpolated retrieval ({'fp16' if self.dtype == 'float16' else 'fp32'} db)"
+        return base if self.subsample == 1 else f"{base}, every {_ordinal(self.subsample)}"
+
+    def fit(self, X, poses):
+        if isinstance(self.k, bool) or not isinstance(self.k, (int, np.integer)) or self.k < 1:
+            raise ValueError(f"k must be a positive integer, got {self.k!r}")
+        return super().fit(X, poses)
+
+    def predict(self, X):
+        S = self.similarities(X)
+        k = min(int(self.k), S.shape[1])
+        order = np.argsort(-S, axis=1, kind="stable")
+        top = order[:, :k]
+        s = np.take_along_axis(S, top, axis=1)
+        ref = np.take_along_axis(S, order[:, k:k + 1], axis=1) if k < S.shape[1] else s[:, -1:] - 1.0
+        w = np.maximum(s - ref, 0.0)
+        w[w.sum(1) <= 0] = 1.0
+        w /= w.sum(1, keepdims=True)
+        P = self.poses_[top]                                  # (m, k, 7)
+        t = np.einsum("mk,mkc->mc", w, P[..., 4:])
+        q = np.stack([mean_rotation(P[i, :, :4], weights=w[i]) for i in range(len(P))])
+        return np.concatenate([q, t], axis=1)
 
 
 def _ordinal(m: int) -> str:
@@ -192,15 +271,20 @@ class CompressedRetrieval(_Peer):
         faiss (``pip install sasse[bench]``) when available; "numpy" uses scikit-learn
         k-means per sub-space and a lookup-table search, the same algorithm.  "auto"
         picks faiss if it imports.
+    dtype : {"float16", "float32"}, default "float16"
+        Storage type of the PCA matrix and mean, the codebooks and the poses; the
+        search uses the rounded values (the database is encoded with the rounded
+        codebooks and PCA).
     """
 
     def __init__(self, n_components: int = 64, n_subquantizers: int = 8, nbits: int = 8,
-                 backend: str = "auto", random_state=0):
+                 backend: str = "auto", random_state=0, dtype: str = "float16"):
         self.n_components = n_components
         self.n_subquantizers = n_subquantizers
         self.nbits = nbits
         self.backend = backend
         self.random_state = random_state
+        self.dtype = dtype
 
     @property
     def name(self):
@@ -227,6 +311,7 @@ class CompressedRetrieval(_Peer):
                              "centroids of each sub-quantizer; lower nbits")
         if self.backend not in ("auto", "faiss", "numpy"):
             raise ValueError(f"backend must be 'auto', 'faiss' or 'numpy', got {self.backend!r}")
+        _check_dtype(self.dtype)
         backend = self.backend
         if backend == "auto":
             backend = "faiss" if faiss_available() else "numpy"
@@ -234,9 +319,9 @@ class CompressedRetrieval(_Peer):
             raise ImportError("backend='faiss' needs faiss-cpu: pip install 'sasse[bench]'")
         Xn = _normalize_rows(X)
         pca = PCA(n_components=dp, random_state=self.random_state).fit(Xn)
-        Y = np.ascontiguousarray(pca.transform(Xn), np.float32)
-        self.pca_mean_ = pca.mean_.astype(np.float32)
-        self.pca_components_ = pca.components_.astype(np.float32)   # (d', d)
+        self.pca_mean_ = _rounded(pca.mean_, self.dtype)
+        self.pca_components_ = _rounded(pca.components_, self.dtype)   # (d', d)
+        Y = np.ascontiguousarray((Xn - self.pca_mean_) @ self.pca_components_.T, np.float32)
         self.backend_ = backend
         sub = dp // m
         if backend == "faiss":
@@ -250,10 +335,12 @@ class CompressedRetrieval(_Peer):
             # experiment's choice (stated by the peer's name), not worth a warning line.
             index.pq.cp.min_points_per_centroid = 1
             index.train(Y)
+            pq = index.pq
+            # The stored (rounded) codebooks encode the database and answer the queries.
+            self.codebooks_ = _rounded(faiss.vector_to_array(pq.centroids).reshape(m, 2 ** nb, sub), self.dtype)
+            faiss.copy_array_to_vector(self.codebooks_.ravel(), pq.centroids)
             index.add(Y)
             self.index_ = index
-            pq = index.pq
-            self.codebooks_ = faiss.vector_to_array(pq.centroids).reshape(m, 2 ** nb, sub).astype(np.float32)
             codes = faiss.vector_to_array(index.codes).reshape(n, pq.code_size)
             self.codes_ = self._unpack_faiss_codes(codes, m, nb)
         else:
@@ -262,11 +349,12 @@ class CompressedRetrieval(_Peer):
             self.codebooks_ = np.zeros((m, 2 ** nb, sub), np.float32)
             self.codes_ = np.zeros((n, m), np.int64)
             for j in range(m):
-                km = KMeans(n_clusters=2 ** nb, n_init=1, max_iter=25,
-                            random_state=self.random_state).fit(Y[:, j * sub:(j + 1) * sub])
-                self.codebooks_[j] = km.cluster_centers_
-                self.codes_[:, j] = km.labels_
-        self.poses_ = P.copy()
+                Yj = Y[:, j * sub:(j + 1) * sub]
+                km = KMeans(n_clusters=2 ** nb, n_init=1, max_iter=25, random_state=self.random_state).fit(Yj)
+                self.codebooks_[j] = _rounded(km.cluster_centers_, self.dtype)
+                # nearest rounded centroid (ties: lowest index)
+                self.codes_[:, j] = np.argmin(((Yj[:, None, :] - self.codebooks_[j][None]) ** 2).sum(-1), axis=1)
+        self.poses_ = _stored_poses(P, self.dtype)
         self.n_features_in_ = d
         return self
 
@@ -302,40 +390,81 @@ class CompressedRetrieval(_Peer):
         self._fitted()
         m, K, sub = self.codebooks_.shape
         code_bytes = -(-len(self.codes_) * m * int(self.nbits) // 8)
-        return int(code_bytes + self.codebooks_.size * 4 + self.pca_components_.size * 4
-                   + self.pca_mean_.size * 4 + len(self.poses_) * POSE_BYTES)
+        item = np.dtype(self.dtype).itemsize
+        return int(code_bytes + (self.codebooks_.size + self.pca_components_.size + self.pca_mean_.size) * item
+                   + pose_bytes(len(self.poses_), self.dtype))
 
 
 class DirectRidge(_Peer):
-    """Ridge regression of the 7-D pose (quaternion renormalized, qw >= 0).
+    """Ridge regression of the pose, with SASSE's safe decode.
 
-    The same ridge penalty as SASSE (``alpha = 0.1``); weights counted as float16.
+    Targets: the centre and the rotation in the ``rotation`` representation of
+    :data:`ROTATIONS` (4 quaternion values, or 9 matrix entries).  Predictions are
+    clamped into the training range of each output (as SASSE's safe decode clamps
+    into its part's range); the quaternion is renormalized (the mean rotation below
+    norm 1e-6), the matrix projected onto SO(3) (SVD, det +1).  The same ridge
+    penalty as SASSE (``alpha = 0.1``); weights, intercepts and bounds counted and
+    used at ``dtype``.
     """
 
-    name = "direct ridge (7-D pose)"
-
-    def __init__(self, alpha: float = 0.1):
+    def __init__(self, alpha: float = 0.1, rotation: str = "quaternion", clamp: bool = True,
+                 dtype: str = "float16"):
         self.alpha = alpha
+        self.rotation = rotation
+        self.clamp = clamp
+        self.dtype = dtype
+
+    @property
+    def name(self):
+        target = {"quaternion": "7-D pose", "hemisphere": "hemisphere quaternion", "matrix": "rotation matrix"}
+        return f"direct ridge ({target.get(self.rotation, self.rotation)}{'' if self.clamp else ', no clamp'})"
+
+    def _targets(self, P):
+        if self.rotation == "matrix":
+            return np.concatenate([quat_to_rotmat(P[:, :4]).reshape(-1, 9), P[:, 4:]], axis=1)
+        q = P[:, :4].copy()
+        if self.rotation == "hemisphere":
+            q[q @ self.center_[:4] < 0] *= -1
+        return np.concatenate([q, P[:, 4:]], axis=1)
 
     def fit(self, X, poses):
         from sklearn.linear_model import Ridge
 
+        if self.rotation not in ROTATIONS:
+            raise ValueError(f"rotation must be one of {ROTATIONS}, got {self.rotation!r}")
+        _check_dtype(self.dtype)
         X, P = _check_fit_input(X, poses, self.name)
-        self.model_ = Ridge(alpha=self.alpha).fit(X.astype(np.float64), P)
         self.center_ = np.r_[mean_rotation(P[:, :4]), P[:, 4:].mean(0)]
+        T = self._targets(P)
+        m = Ridge(alpha=self.alpha).fit(X.astype(np.float64), T)
+        # the stored weights; the intercept re-derived from them (as SASSE's export does)
+        self.coef_ = m.coef_.astype(self.dtype).astype(np.float64)          # (L, d)
+        x_mean = X.astype(np.float64).mean(0)
+        self.intercept_ = (T.mean(0) - self.coef_ @ x_mean).astype(self.dtype).astype(np.float64)
+        self.lo_ = T.min(0).astype(self.dtype).astype(np.float64)
+        self.hi_ = T.max(0).astype(self.dtype).astype(np.float64)
         self.n_features_in_ = X.shape[1]
         return self
 
     def predict(self, X):
         self._fitted()
         X = _check_query(X, self.n_features_in_, self.name)
-        V = self.model_.predict(X.astype(np.float64))
-        n = np.linalg.norm(V[:, :4], axis=1, keepdims=True)
-        small = n[:, 0] < 1e-6                            # degenerate: fall back to the mean rotation
-        V[:, :4] = np.where(small[:, None], self.center_[:4], V[:, :4] / np.where(small[:, None], 1.0, n))
-        V[V[:, 0] < 0, :4] *= -1
-        return V
+        V = X.astype(np.float64) @ self.coef_.T + self.intercept_
+        if self.clamp:
+            V = np.clip(np.nan_to_num(V, nan=0.0), self.lo_, self.hi_)
+        t = V[:, -3:]
+        if self.rotation == "matrix":
+            q = rotmat_to_quat(nearest_rotation(V[:, :9].reshape(-1, 3, 3)))
+        else:
+            q = V[:, :4]
+            n = np.linalg.norm(q, axis=1, keepdims=True)
+            small = n[:, 0] < 1e-6                            # degenerate: fall back to the mean rotation
+            q = np.where(small[:, None], self.center_[:4], q / np.where(small[:, None], 1.0, n))
+            q[q[:, 0] < 0] *= -1
+        return np.concatenate([q, t], axis=1)
 
     def storage_bytes(self):
         self._fitted()
-        return int((self.n_features_in_ + 1) * 7 * 2)
+        L = self.coef_.shape[0]
+        bounds = 2 * L if self.clamp else 0
+        return int(((self.n_features_in_ + 1) * L + bounds) * np.dtype(self.dtype).itemsize)

@@ -210,9 +210,15 @@ def translation_error(t_pred: np.ndarray, t_true: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.asarray(t_pred, float) - np.asarray(t_true, float), axis=-1)
 
 
-def mean_rotation(q: np.ndarray) -> np.ndarray:
-    """Chordal L2 mean of unit quaternions ``(n, 4)``: the top eigenvector of ``sum q q^T``, canonical."""
+def mean_rotation(q: np.ndarray, weights=None) -> np.ndarray:
+    """Chordal L2 mean of unit quaternions ``(n, 4)``: the top eigenvector of
+    ``sum w_i q_i q_i^T`` (``weights`` >= 0, default all 1), canonical."""
     q = np.asarray(q, dtype=np.float64)
+    if weights is not None:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != q.shape[:1] or not np.isfinite(w).all() or (w < 0).any() or w.sum() <= 0:
+            raise ValueError(f"weights must be {q.shape[0]} finite non-negative values, not all zero")
+        q = q * np.sqrt(w)[:, None]
     w, v = np.linalg.eigh(q.T @ q)
     m = v[:, np.argmax(w)]
     return canonicalize(m / np.linalg.norm(m))
