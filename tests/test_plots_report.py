@@ -68,3 +68,53 @@ def test_report_links_images_relative(tmp_path):
     text = p.read_text()
     assert text.startswith("# demo\n") and "![cdf](fig/cdf.png)" in text and "| a | 1.000 |" in text
     assert not (tmp_path / "report.md.tmp").exists()
+
+
+def test_merge_identical_groups_equal_series_in_order():
+    from sasse.plots import merge_identical
+
+    a, b = np.arange(5.0), np.arange(5.0) + 1
+    got = merge_identical({"sasse": a, "ridge": b, "sasse + PGO": a.copy(), "other": b[:4]})
+    assert [names for names, _ in got] == [["sasse", "sasse + PGO"], ["ridge"], ["other"]]
+
+
+def test_frontier_and_cdf_draw_peers_apart_without_reusing_colours(tmp_path):
+    from matplotlib import image
+
+    from sasse.plots import distinct_colors, error_cdf, frontier
+
+    cols = [distinct_colors(n) for n in (3, 15, 27)]
+    for c in cols:
+        assert len(set(map(tuple, c))) == len(c)
+    pts = {f"sasse {i}": ([1e3 * (i + 1), 2e3 * (i + 1)], [0.5, 0.4]) for i in range(8)}
+    pts.update({f"peer {i}": ([5e3 * (i + 1)], [0.3]) for i in range(6)})
+    p = frontier(pts, tmp_path / "f.png", peers={f"peer {i}" for i in range(6)})
+    assert image.imread(p).shape[1] > 900               # room for the legend outside the axes
+    e = np.linspace(0, 1, 50)
+    error_cdf({"a": e, "a + PGO": e.copy(), "b": e ** 2}, tmp_path / "c.png")
+
+
+def test_failure_regions_against_a_brute_force_scan():
+    from sasse.evaluation import failure_regions
+
+    rng = np.random.default_rng(0)
+    n = 120
+    seqs = np.array(["s1"] * 60 + ["s2"] * 60)
+    frames = np.r_[np.arange(60), np.arange(60)]
+    t = {m: rng.uniform(0, 0.5, n) for m in ("a", "b")}
+    r = {m: rng.uniform(0, 10, n) for m in ("a", "b")}
+    for m in ("a", "b"):                                # every method fails on s1 frames 20..29
+        t[m][20:30] = 2.0 + rng.uniform(0, 1, 10)
+    t["a"][70:80] = 3.0                                 # only one method fails on s2: not a region
+    r["a"][100:103] = 90.0                              # too short
+    r["b"][100:103] = 90.0
+    got = failure_regions({m: (t[m], r[m]) for m in ("a", "b")}, seqs, frames)
+    assert len(got) == 1
+    g = got[0]
+    assert (g["sequence"], g["first_frame"], g["last_frame"], g["frames"]) == ("s1", 20, 29, 10)
+    assert g["t_range"] == (min(t["a"][20:30].min(), t["b"][20:30].min()),
+                            max(t["a"][20:30].max(), t["b"][20:30].max()))
+    # shuffled rows give the same regions (frames are ordered within each sequence)
+    perm = rng.permutation(n)
+    again = failure_regions({m: (t[m][perm], r[m][perm]) for m in ("a", "b")}, seqs[perm], frames[perm])
+    assert again == got

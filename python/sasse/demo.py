@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sasse.baselines import DirectRidge, MeanPose, RandomPose, Retrieval
+from sasse.baselines import DirectRidge, InterpolatedRetrieval, MeanPose, RandomPose, Retrieval
 from sasse.datasets import load_7scenes
 from sasse.datasets.render import HEIGHT, WIDTH, make_room, render_dataset
 from sasse.estimator import PAPER as PAPER_CONFIG
 from sasse.estimator import RECOMMENDED, SASSE
-from sasse.evaluation import THRESHOLDS, summarize
+from sasse.evaluation import THRESHOLDS, failure_regions, pose_errors, summarize
 from sasse.pgo import PGO_EDGE_WEIGHT, PGO_WINDOW, refine_dataset
 from sasse.plots import write_figures
 
@@ -136,7 +136,9 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
         t_stage = time.perf_counter()
         baselines = []
         for peer, needs_codebook, pgo in ((MeanPose(), False, False), (RandomPose(random_state=seed), False, False),
-                                          (Retrieval(dtype="float16"), True, True), (DirectRidge(), True, True)):
+                                          (Retrieval(dtype="float16"), True, True),
+                                          (InterpolatedRetrieval(dtype="float16"), True, True),
+                                          (DirectRidge(), True, True)):
             t0 = time.perf_counter()
             peer.fit(Xtr, Ptr)
             fit_s = time.perf_counter() - t0
@@ -279,12 +281,17 @@ def write_report(res: DemoResult, out_dir, command: str = "sasse demo") -> dict:
     default_pgo = _pgo_name(default)
     base = list(res.baselines)
     base_pgo = [b + " + PGO" for b in base if b + " + PGO" in res.predictions]
-    shown = list(dict.fromkeys([default, default_pgo, paper, paper_pgo] + base))
+    # Every row is in the CDFs (the strongest ones included); the axes end at the 95th
+    # percentile of every method better than chance.
+    chance = [b for b in base if b.startswith(("random", "mean"))]
+    shown = list(dict.fromkeys([default, default_pgo, paper, paper_pgo, *res.predictions]))
     figs = write_figures(out_dir, res.truth, {n: res.predictions[n] for n in shown}, res.sequences, res.frames,
-                         focus=list(dict.fromkeys([default, default_pgo, paper])),
+                         focus=[n for n in shown if n not in chance],
                          trajectory_methods=[default, default_pgo],
                          along_methods=[default, default_pgo, paper] + [b for b in base if "retrieval" in b],
                          title="demo room")
+    regions = failure_regions({n: pose_errors(res.predictions[n], res.truth) for n in shown if n not in chance},
+                              res.sequences, res.frames)
     csv_path = write_csv(res.rows, out_dir / "results.csv", columns=[k for k, _, _ in RESULT_COLUMNS])
     f = res.facts
     rep = Report("sasse demo")
@@ -307,7 +314,7 @@ def write_report(res: DemoResult, out_dir, command: str = "sasse demo") -> dict:
     rep.text(f"Errors: translation is the distance between camera centres, rotation `2 acos|<q1, q2>|`. The "
              f"shares are of test frames within both thresholds ({thr}). Storage counts every parameter a "
              "method keeps at its storage type (sasse and ridge weights float16, the retrieval database fp16 "
-             "descriptors plus float32 poses) plus the VLAD codebook for the descriptor-based methods. Query "
+             "descriptors and poses) plus the VLAD codebook for the descriptor-based methods. Query "
              "time excludes the descriptor extraction common to all methods (see the stage timings): sasse is "
              "timed one query at a time through the C++ core; the baselines are timed vectorized over the "
              "whole test set and divided by the frames, which favours them; a + PGO row adds the refinement "
@@ -343,6 +350,16 @@ def write_report(res: DemoResult, out_dir, command: str = "sasse demo") -> dict:
     best_all = min(res.rows, key=lambda r: r["median_t_m"])
     rep.text(f"Lowest median translation error among the sasse rows: `{best['method']}` "
              f"({best['median_t_m']:.3f} m); over all rows: `{best_all['method']}` ({best_all['median_t_m']:.3f} m).")
+    rep.heading("Where every method fails")
+    if regions:
+        rep.text("Runs of at least 5 consecutive test frames where every method better than chance is off "
+                 "by more than 1 m or 30° (the errors along the sequences figure shows them):\n" + "\n".join(
+                     f"- {r['sequence']}, frames {r['first_frame']}–{r['last_frame']} ({r['frames']} frames): "
+                     f"{r['t_range'][0]:.2f}–{r['t_range'][1]:.2f} m, {r['r_range'][0]:.0f}–{r['r_range'][1]:.0f}°"
+                     for r in regions))
+    else:
+        rep.text("No run of 5 or more consecutive test frames where every method better than chance is off by "
+                 "more than 1 m or 30°.")
     rep.heading("Stage timings")
     total = sum(res.stages.values())
     n_all = f["train_frames"] + f["test_frames"]

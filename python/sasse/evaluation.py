@@ -5,7 +5,7 @@ import numpy as np
 
 from sasse.pose import rotation_error_deg, translation_error
 
-__all__ = ["THRESHOLDS", "pose_errors", "summarize", "confidence_auc"]
+__all__ = ["THRESHOLDS", "pose_errors", "summarize", "confidence_auc", "failure_regions"]
 
 #: (metres, degrees) accuracy thresholds reported as the share of frames within both.
 THRESHOLDS = ((0.05, 5.0), (0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
@@ -65,3 +65,37 @@ def confidence_auc(confidence, t_err, r_err=None) -> dict:
             raise ValueError(f"{name} has no frame below its median (all {e.size} errors equal?): AUC undefined")
         out[key] = float(roc_auc_score(good, conf))
     return out
+
+
+def failure_regions(errors: dict, sequences, frames, *, t_fail: float = 1.0, r_fail: float = 30.0,
+                    min_frames: int = 5) -> list:
+    """Runs of consecutive test frames (within one sequence, in frame order) where EVERY
+    method of ``errors`` (``{name: (t_err, r_err)}``, each ``(n,)``) fails: translation
+    above ``t_fail`` metres or rotation above ``r_fail`` degrees.  Runs shorter than
+    ``min_frames`` are dropped.  Returns ``[{"sequence", "first_frame", "last_frame",
+    "frames", "t_range", "r_range"}]`` (error ranges over the methods and frames of the
+    run), longest first."""
+    if not errors:
+        raise ValueError("failure_regions: no methods given")
+    seqs, frs = np.asarray(sequences), np.asarray(frames)
+    n = len(seqs)
+    if frs.shape != (n,):
+        raise ValueError(f"frames must have shape ({n},), got {frs.shape}")
+    T = np.stack([_error_vector(f"{k} t_err", v[0], n) for k, v in errors.items()])
+    R = np.stack([_error_vector(f"{k} r_err", v[1], n) for k, v in errors.items()])
+    fail = ((T > t_fail) | (R > r_fail)).all(axis=0)
+    out = []
+    for s in dict.fromkeys(seqs.tolist()):
+        idx = np.flatnonzero(seqs == s)
+        idx = idx[np.argsort(frs[idx], kind="stable")]
+        run = []
+        for i in list(idx) + [None]:
+            if i is not None and fail[i] and (not run or frs[i] == frs[run[-1]] + 1):
+                run.append(i)
+                continue
+            if len(run) >= min_frames:
+                out.append({"sequence": s, "first_frame": int(frs[run[0]]), "last_frame": int(frs[run[-1]]),
+                            "frames": len(run), "t_range": (float(T[:, run].min()), float(T[:, run].max())),
+                            "r_range": (float(R[:, run].min()), float(R[:, run].max()))})
+            run = [i] if i is not None and fail[i] else []
+    return sorted(out, key=lambda r: -r["frames"])

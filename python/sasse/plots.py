@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["error_cdf", "trajectory_topdown", "errors_along_sequence", "lines", "sweep", "frontier", "scaling", "boxes",
-           "topdown_axes", "write_figures"]
+           "topdown_axes", "write_figures", "distinct_colors", "merge_identical"]
 
 _DPI = 110
 
@@ -55,23 +55,42 @@ def _top_axis(ax, top_axis, fontsize=7, rotation=0):
 
 def error_cdf(errors: dict, path, xlabel: str = "translation error (m)", xmax: float | None = None,
               title: str | None = None) -> Path:
-    """Cumulative share of frames below each error, one line per method."""
+    """Cumulative share of frames below each error, one line per method.  Methods with
+    identical errors (e.g. a PGO row's rotations, which PGO keeps) are drawn once,
+    labelled with every name joined by " = "; the legend sits outside the axes."""
     errors = _check_series(errors, "error_cdf")
-    fig = _figure()
+    fig = _figure(8.6, 4.2)
     ax = fig.add_subplot()
     top = xmax if xmax is not None else max(np.percentile(e[np.isfinite(e)], 95) for e in errors.values())
-    for name, e in errors.items():
+    groups = merge_identical(errors)
+    colors = distinct_colors(len(groups))
+    for i, (names, e) in enumerate(groups):
         s = np.sort(e)
-        ax.step(np.r_[0.0, s], np.r_[0.0, np.arange(1, s.size + 1) / s.size], where="post", label=name)
+        ax.step(np.r_[0.0, s], np.r_[0.0, np.arange(1, s.size + 1) / s.size], where="post",
+                label=" = ".join(names), color=colors[i], lw=1.2, ls="-" if i < 10 else "--")
     ax.set_xlim(0, top)
     ax.set_ylim(0, 1)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("share of frames")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     if title:
         ax.set_title(title)
     return _save(fig, path)
+
+
+def merge_identical(series: dict) -> list:
+    """``[(names, values)]``: the series of ``series`` grouped by equal values, in first
+    appearance order (what one drawn curve stands for)."""
+    groups = []
+    for name, v in series.items():
+        for names, w in groups:
+            if w.shape == v.shape and np.array_equal(w, v):
+                names.append(name)
+                break
+        else:
+            groups.append(([name], v))
+    return groups
 
 
 def topdown_axes(centres: np.ndarray) -> tuple[int, int]:
@@ -85,8 +104,9 @@ def topdown_axes(centres: np.ndarray) -> tuple[int, int]:
 
 
 def trajectory_topdown(truth: np.ndarray, preds: dict, path, sequences=None, title: str | None = None) -> Path:
-    """Camera centres seen from above: ground truth as lines (per sequence), each
-    method's predictions as dots."""
+    """Camera centres seen from above: ground truth as lines (per sequence) with a start
+    (circle) and an end (square) marker, each method's predictions as dots joined to
+    their true centre by a thin line (the error of each frame)."""
     truth = np.asarray(truth, float)
     if truth.ndim != 2 or truth.shape[1] not in (3, 7):
         raise ValueError(f"truth must have shape (n, 7) or (n, 3), got {truth.shape}")
@@ -97,19 +117,26 @@ def trajectory_topdown(truth: np.ndarray, preds: dict, path, sequences=None, tit
     a, b = topdown_axes(T)
     fig = _figure(6.4, 5.6)
     ax = fig.add_subplot()
+    from matplotlib.collections import LineCollection
+
     for i, s in enumerate(np.unique(seqs)):
         m = seqs == s
         ax.plot(T[m, a], T[m, b], "-", color="k", lw=1.2, label="ground truth" if i == 0 else None)
-    for name, P in preds.items():
+        ax.plot(T[m, a][:1], T[m, b][:1], "o", color="k", ms=6, mfc="none", label="start" if i == 0 else None)
+        ax.plot(T[m, a][-1:], T[m, b][-1:], "s", color="k", ms=6, mfc="none", label="end" if i == 0 else None)
+    colors = distinct_colors(len(preds))
+    for j, (name, P) in enumerate(preds.items()):
         P = np.asarray(P, float)
         if P.shape[0] != len(T) or P.shape[1] not in (3, 7):
             raise ValueError(f"predictions {name!r} have shape {P.shape}; expected ({len(T)}, 7)")
-        ax.plot(P[:, -3 + a], P[:, -3 + b], ".", ms=2.5, alpha=0.6, label=name)
+        seg = np.stack([T[:, [a, b]], P[:, [-3 + a, -3 + b]]], axis=1)      # (n, 2, 2)
+        ax.add_collection(LineCollection(seg, colors=[colors[j]], linewidths=0.4, alpha=0.35))
+        ax.plot(P[:, -3 + a], P[:, -3 + b], ".", ms=2.5, alpha=0.7, color=colors[j], label=name)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel(f"{'xyz'[a]} (m)")
     ax.set_ylabel(f"{'xyz'[b]} (m)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, markerscale=3)
+    ax.legend(fontsize=7, markerscale=2, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     if title:
         ax.set_title(title)
     return _save(fig, path)
@@ -120,12 +147,12 @@ def errors_along_sequence(t_err: dict, r_err: dict, path, boundaries=(), title: 
     ``boundaries`` are the frame indices where a new sequence starts."""
     t_err = _check_series(t_err, "errors_along_sequence")
     r_err = _check_series(r_err, "errors_along_sequence")
-    fig = _figure(8.0, 5.0)
+    fig = _figure(10.0, 5.0)
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
-    for name, e in t_err.items():
-        ax1.plot(e, lw=0.8, label=name)
-    for name, e in r_err.items():
-        ax2.plot(e, lw=0.8, label=name)
+    colors = {n: c for n, c in zip(dict.fromkeys([*t_err, *r_err]), distinct_colors(len({*t_err, *r_err})))}
+    for ax, series in ((ax1, t_err), (ax2, r_err)):
+        for names, e in merge_identical(series):
+            ax.plot(e, lw=0.8, color=colors[names[0]], label=" = ".join(names))
     for ax in (ax1, ax2):
         for x in boundaries:
             ax.axvline(x, color="0.6", lw=0.6, ls="--")
@@ -134,7 +161,8 @@ def errors_along_sequence(t_err: dict, r_err: dict, path, boundaries=(), title: 
     ax1.set_ylabel("translation error (m)")
     ax2.set_ylabel("rotation error (°)")
     ax2.set_xlabel("test frame (sequence order)")
-    ax1.legend(fontsize=7)
+    ax1.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    ax2.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     if title:
         ax1.set_title(title)
     return _save(fig, path)
@@ -178,24 +206,45 @@ def lines(x, ys: dict, path, xlabel: str, ylabel: str, *, y2: dict | None = None
     return _save(fig, path)
 
 
+def distinct_colors(n: int) -> list:
+    """``n`` colours, none used twice: tab10, then tab20, then evenly spaced hues."""
+    from matplotlib import colormaps
+
+    if n <= 10:
+        return [colormaps["tab10"](i) for i in range(n)]
+    if n <= 20:
+        return [colormaps["tab20"](i) for i in range(n)]
+    return [colormaps["hsv"](i / n) for i in range(n)]
+
+
 def frontier(points: dict, path, ylabel: str = "median translation error (m)",
              xlabel: str = "storage (bytes)", title: str | None = None, spread: dict | None = None,
-             logy: bool = False) -> Path:
+             logy: bool = False, peers=()) -> Path:
     """Accuracy against storage: ``points[name] = (storage_bytes, error)`` arrays, one
     marker line per method, log storage axis.  ``spread[name] = (lo, hi)`` arrays add
-    vertical bars (e.g. min and max over seeds)."""
+    vertical bars (e.g. min and max over seeds).  Names in ``peers`` are drawn as a
+    second marker family (hollow markers, dashed lines) so SASSE and its peers stay
+    apart; no colour is used twice.  The legend sits outside the axes."""
     if not points:
         raise ValueError("frontier: nothing to plot (no methods given)")
-    fig = _figure(7.4, 4.8)
+    peers = set(peers)
+    fig = _figure(9.0, 4.8)
     ax = fig.add_subplot()
+    colors = distinct_colors(len(points))
+    n_own = n_peer = 0
     for i, (name, (s, e)) in enumerate(points.items()):
         s, e = np.asarray(s, float).ravel(), np.asarray(e, float).ravel()
         if s.size != e.size or s.size == 0:
             raise ValueError(f"frontier: {name!r} has {s.size} storage values and {e.size} errors")
         o = np.argsort(s)
-        color = f"C{i % 10}"
-        marker = "os^Dv<>ph*"[(i // 10) % 10]
-        ax.plot(s[o], e[o], marker + ("-" if s.size > 1 else ""), ms=4, color=color, label=name)
+        color = colors[i]
+        if name in peers:
+            marker, line, face = "s^Dv<>ph*X"[n_peer % 10], "--", "none"
+            n_peer += 1
+        else:
+            marker, line, face = "o.P*hHd8"[n_own % 8], "-", color
+            n_own += 1
+        ax.plot(s[o], e[o], marker + (line if s.size > 1 else ""), ms=5, color=color, mfc=face, label=name)
         if spread and name in spread:
             lo, hi = (np.asarray(v, float).ravel() for v in spread[name])
             if lo.size != s.size or hi.size != s.size:
@@ -207,7 +256,7 @@ def frontier(points: dict, path, ylabel: str = "median translation error (m)",
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=6, loc="best")
+    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     if title:
         ax.set_title(title)
     return _save(fig, path)

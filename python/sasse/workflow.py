@@ -85,7 +85,7 @@ def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, relative_poses=
     if pgo:
         add_pgo("sasse", P, rows[0])
     if baselines:
-        from sasse.baselines import DirectRidge, MeanPose, RandomPose, Retrieval
+        from sasse.baselines import DirectRidge, InterpolatedRetrieval, MeanPose, RandomPose, Retrieval
 
         tr = ds.split("train")
         check_same_size(tr.image_paths)
@@ -93,7 +93,7 @@ def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, relative_poses=
                                            progress_desc="descriptors (train)").stacked(), np.float32)
         desc_bytes = int(loc.descriptor.parameter_bytes(False))
         for peer, uses_desc in ((MeanPose(), False), (RandomPose(), False), (Retrieval(), True),
-                                (DirectRidge(), True)):
+                                (InterpolatedRetrieval(), True), (DirectRidge(), True)):
             t0 = time.perf_counter()
             peer.fit(Xtr, tr.poses)
             fit_s = time.perf_counter() - t0

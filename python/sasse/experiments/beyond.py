@@ -104,7 +104,7 @@ def experiment_encodings(ctx, out):
             if fr:
                 pts[f] = ([r["storage_bytes"] for r in fr], [r[key] for r in fr])
         pts.update(_peer_points(peers, key))
-        sec.image(plots.frontier(pts, out / fname, ylabel=yl,
+        sec.image(plots.frontier(pts, out / fname, peers=set(_peer_points(peers)), ylabel=yl,
                                  title=f"{ctx.dataset.name}: encodings, accuracy vs storage"), f"{yl} vs storage")
     sec.text(
         "Every encoding at r in the grid and k in {1, 4} (descriptor parts; the position-part variants are in "
@@ -131,7 +131,7 @@ def experiment_encodings(ctx, out):
                          f"configuration at least as good in both errors is {small['method']} at "
                          f"{fmt_bytes(small['storage_bytes'])} ({pp['storage_bytes'] / small['storage_bytes']:.1f}x "
                          "less storage).")
-        for fam in ("retrieval", "direct ridge"):
+        for fam in ("retrieval", "interpolated retrieval", "direct ridge"):
             pr = [p for p in _ok(peers) if p["family"] == fam]
             if pr:
                 p = pr[0]

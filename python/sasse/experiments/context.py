@@ -377,15 +377,15 @@ class Context:
 
     def peer_specs(self, n_train: int | None = None, descriptor: str | None = None):
         """``(family, peer)`` of every peer at a training size: mean pose (the floor),
-        top-1 retrieval fp16, subsampled retrieval, PCA+PQ compressed retrieval at a few
+        top-1 retrieval fp16, top-3 interpolated retrieval, subsampled retrieval, PCA+PQ compressed retrieval at a few
         code sizes, direct ridge.  PQ sizes shrink to fit tiny scenes (fewer than 256
         frames: fewer centroids; fewer frames or dimensions than the PCA: fewer
         components); the peer's name states what was fitted."""
-        from sasse.baselines import CompressedRetrieval, DirectRidge, MeanPose, Retrieval
+        from sasse.baselines import CompressedRetrieval, DirectRidge, InterpolatedRetrieval, MeanPose, Retrieval
 
         n = self.train_subset(n_train).size
         d = self.descriptors(descriptor).dim
-        specs = [("floor", MeanPose()), ("retrieval", Retrieval())]
+        specs = [("floor", MeanPose()), ("retrieval", Retrieval()), ("interpolated retrieval", InterpolatedRetrieval())]
         for m in ((4,) if self.quick else (2, 4, 8)):
             if n // m >= 1:
                 specs.append(("subsampled retrieval", Retrieval(subsample=m)))

@@ -73,7 +73,8 @@ def _peer_refs(peers, key):
     table and the frontier figure)."""
     out = {}
     ok = _ok(peers)
-    for fam, pick in (("retrieval", min), ("compressed retrieval", min), ("subsampled retrieval", min),
+    for fam, pick in (("retrieval", min), ("interpolated retrieval", min), ("compressed retrieval", min),
+                      ("subsampled retrieval", min),
                       ("direct ridge", min)):
         rows = [r for r in ok if r["family"] == fam]
         if rows:
@@ -113,7 +114,8 @@ def _sweep_section(ctx, out, name, title, xname, xs, rows, peers, note):
                   f"median errors vs {xname}")
         pts = {label: ([r["storage_bytes"] for r in rr], [r["median_t_m"] for r in rr]), **_peer_points(peers)}
         spread = {label: ts[label]}
-        sec.image(plots.frontier(pts, out / f"{name}_frontier.png", spread=spread,
+        sec.image(plots.frontier(pts, out / f"{name}_frontier.png", peers=set(_peer_points(peers)),
+                                 spread=spread,
                                  title=f"{ctx.dataset.name}: {xname} sweep and peers"),
                   f"{xname} sweep against the peers by storage")
     sec.text(note)
@@ -169,7 +171,7 @@ def experiment_precision(ctx, out):
                 pts[nm] = ([r["storage_bytes"] for r in rb], [r[key] for r in rb])
                 spread[nm] = ([r[lo_key] for r in rb], [r[hi_key] for r in rb])
         pts.update(_peer_points(peers, key))
-        sec.image(plots.frontier(pts, out / fname, ylabel=yl, spread=spread,
+        sec.image(plots.frontier(pts, out / fname, peers=set(_peer_points(peers)), ylabel=yl, spread=spread,
                                  title=f"{ctx.dataset.name}: precision b, accuracy vs storage"), f"{yl} vs storage")
     sec.text(_descriptor_note(ctx) + " k = 1.  b sets the label bits (L = 7b), so Z (r x 7b) and the "
              "biases grow with b while W (d x r) does not.")
@@ -307,7 +309,7 @@ def experiment_frontier(ctx, out):
             lo.append(r[lo_key])
             hi.append(r[hi_key])
         pts.update(_peer_points(peers, key))
-        sec.image(plots.frontier(pts, out / fname, ylabel=yl, spread=spread,
+        sec.image(plots.frontier(pts, out / fname, peers=set(_peer_points(peers)), ylabel=yl, spread=spread,
                                  title=f"{ctx.dataset.name}: accuracy vs storage, n = {ctx.train_idx.size}"),
                   f"{yl} vs storage, every method")
     lines = []
@@ -435,7 +437,7 @@ def crossover(n, s_sasse, s_peer):
 
 def experiment_scaling(ctx, out):
     """Smallest storage reaching the target errors vs n; S = a0 n^a + b fits; crossover."""
-    from sasse.baselines import CompressedRetrieval, DirectRidge, Retrieval
+    from sasse.baselines import CompressedRetrieval, DirectRidge, InterpolatedRetrieval, Retrieval, pose_bytes
     from sasse.experiments.context import _pq_config
 
     target = ctx.target
@@ -449,8 +451,9 @@ def experiment_scaling(ctx, out):
             memo[key] = ctx.evaluate_sasse(n_train=n, stop_above=target, **p)
         return memo[key]
 
-    methods = [name for name, _ in scaling_grid(ctx.quick)] + [
-        "top-1 retrieval fp16", "subsampled retrieval", "compressed retrieval (PCA+PQ)", "direct ridge"]
+    peers = ["top-1 retrieval fp16", "top-k interpolated retrieval", "subsampled retrieval",
+             "compressed retrieval (PCA+PQ)", "direct ridge"]
+    methods = [name for name, _ in scaling_grid(ctx.quick)] + peers
     found = {m: [] for m in methods}
     evaluated = []
     for n in sizes:
@@ -462,8 +465,11 @@ def experiment_scaling(ctx, out):
         top1 = ctx.evaluate_peer(Retrieval(), family="retrieval", n_train=n)
         evaluated.append(top1)
         found["top-1 retrieval fp16"].append(top1 if _passes(top1, target) else None)
+        topk = ctx.evaluate_peer(InterpolatedRetrieval(), family="interpolated retrieval", n_train=n)
+        evaluated.append(topk)
+        found["top-k interpolated retrieval"].append(topk if _passes(topk, target) else None)
         subs = [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128]
-        cands = [((n // m + 1) * (2 * d + 28), (lambda m=m: ctx.evaluate_peer(
+        cands = [((n // m + 1) * 2 * d + pose_bytes(n // m + 1), (lambda m=m: ctx.evaluate_peer(
             Retrieval(subsample=m), family="subsampled retrieval", n_train=n))) for m in subs if n // m >= 1]
         best, _ = _min_storage(cands, target)
         found["subsampled retrieval"].append(best)
@@ -472,7 +478,7 @@ def experiment_scaling(ctx, out):
                       (64, 32)):
             c = _pq_config(n, d, dp, m)
             if c is not None and c not in [q for q, _ in pq]:
-                est = n * (c[1] * c[2] // 8 + 28) + 4 * (c[0] * d + d + 2 ** c[2] * c[0])
+                est = n * c[1] * c[2] // 8 + pose_bytes(n) + 2 * (c[0] * d + d + 2 ** c[2] * c[0])
                 pq.append((c, est))
         cands = [(est, (lambda c=c: ctx.evaluate_peer(CompressedRetrieval(*c), family="compressed retrieval",
                                                       n_train=n))) for c, est in pq]
@@ -526,7 +532,8 @@ def experiment_scaling(ctx, out):
              "their storage formula (float16) until one reaches the target; `sasse (ieee, paper)` searches "
              "r, k and b of the paper's IEEE encoding, `sasse (thermometer)` r and k of the default encoding (b = 32), `sasse (any encoding)` all of them with Gray b = 8 and continuous "
              "targets; subsampled retrieval searches the step m, compressed retrieval the PCA size and PQ "
-             "code; top-1 retrieval and direct ridge have one configuration each.  'not reached' means no "
+             "code; top-1 retrieval, top-3 interpolated retrieval and direct ridge (clamped) have one "
+             "configuration each; every peer is counted at float16, poses included.  'not reached' means no "
              "configuration of the search space reached the target at that n; '≤' marks the cheapest "
              "configuration of the search space (a smaller one outside it might reach the target too).  Descriptor: "
              f"{ctx.descriptors().name} (d = {d}).")
@@ -535,7 +542,7 @@ def experiment_scaling(ctx, out):
              "a = 0.28 for SASSE, 0.4 for BTRF):\n\n" + "\n".join(fit_lines))
     cx_lines = []
     for m in [nm for nm, _ in scaling_grid(ctx.quick)]:
-        for peer in ("compressed retrieval (PCA+PQ)", "top-1 retrieval fp16", "subsampled retrieval"):
+        for peer in peers:
             c = crossover(sizes, S[m], S[peer])
             desc = {"none": "no crossover", "below range": "crossover below the measured range",
                     "at": f"crossover at n = {c.get('n_star', 0):.0f} (interpolated {c.get('n_interp', 0):.0f})",
