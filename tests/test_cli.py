@@ -120,12 +120,15 @@ def test_demo_report_says_where_sasse_loses(demo_run):
     rows = _csv_rows(out / "results.csv")
     report = (out / "report.md").read_text(encoding="utf-8")
     paper = next(k for k in rows if k.endswith("(paper)"))
-    peers = ["mean training pose", "random pose", "top-1 retrieval (fp16 db)", "direct ridge (7-D pose)"]
+    peers = ["mean training pose", "random pose", "top-1 retrieval (fp16 db)",
+             "top-3 interpolated retrieval (fp16 db)", "direct ridge (7-D pose)"]
     for key, what in (("median_t_m", "translation"), ("median_r_deg", "rotation")):
         better = [p for p in peers if float(rows[p][key]) < float(rows[paper][key])]
-        line = next((ln for ln in report.splitlines() if f"On median {what} error" in ln), "")
-        for p in peers:
-            assert (f"`{p}`" in line.split("loses to:")[-1].split(". ")[0]) == (p in better), (what, p, line)
+        # the paper configuration's paragraph (the default configuration has its own)
+        para = next(ln for ln in report.splitlines() if f"`{paper}`" in ln and "the paper configuration" in ln)
+        part = next((s for s in para.split(". ") if f"On median {what} error" in s), "")
+        lost = [x.strip(" `.") for x in part.split("loses to:")[-1].split(",")] if part else []
+        assert sorted(lost) == sorted(better), (what, para)
 
 
 def test_demo_refuses_to_overwrite_without_force(demo_run, capsys):
@@ -265,6 +268,20 @@ def test_render_refuses_a_non_empty_folder_without_force(tmp_path, capsys):
     assert main(["render", str(tmp_path), "--frames", "2", "--sequences", "1", "--force"]) == 0
     assert (tmp_path / "seq-01" / "frame-000001.color.png").is_file()
     assert (tmp_path / "mine.txt").read_text() == "keep me"
+
+
+def test_render_scene_option_writes_the_hall(tmp_path, capsys):
+    from sasse.datasets import load_7scenes
+
+    assert main(["render", str(tmp_path / "h"), "--scene", "hall", "--frames", "2", "--sequences", "2",
+                 "--jobs", "1"]) == 0
+    assert "hall, 2 sequences x 2 frames" in capsys.readouterr().out
+    P = load_7scenes(tmp_path / "h").poses
+    x, y = P[:, 4], P[:, 5]                           # on the hall's loop (a superellipse 3 m inside)
+    assert np.all((np.abs((x - 12) / 9) ** 4 + np.abs((y - 6) / 3) ** 4 > 0.6) & (x > 2.5) & (x < 21.5))
+    with pytest.raises(SystemExit):
+        main(["render", str(tmp_path / "c"), "--scene", "cave"])
+    assert "invalid choice: 'cave'" in capsys.readouterr().err
 
 
 def test_no_command_is_an_error():

@@ -67,10 +67,11 @@ def test_scaling_outputs_and_fit(synthetic_all):
     assert {"n_train", "method", "storage_bytes", "config", "median_t_m", "median_r_deg", "reached"} <= set(rows[0])
     assert sorted({int(r["n_train"]) for r in rows}) == [60, 100, 140, 190, 240]
     top1 = [r for r in rows if r["method"] == "top-1 retrieval fp16"]
-    # Reached at every size with this loose target, and its storage is exactly linear in n.
+    # Reached at every size with this loose target, and its storage is exactly affine in n:
+    # n (fp16 descriptor + fp16 pose) plus one float32 centre.
     assert all(r["reached"] == "True" for r in top1)
     S = np.array([float(r["storage_bytes"]) for r in top1])
-    assert np.allclose(np.diff(S) / np.diff([60, 100, 140, 190, 240]), S[0] / 60)
+    assert np.allclose(np.diff(S) / np.diff([60, 100, 140, 190, 240]), (S[0] - 12) / 60)
     fit = res["sections"]["scaling"].data["fits"]["top-1 retrieval fp16"]
     assert fit.a == pytest.approx(1.0, abs=1e-3)
     assert _png(out / "scaling" / "scaling.png")
@@ -254,3 +255,15 @@ def test_demo_cache_is_keyed_by_the_renderer_version(tmp_path):
     assert ds.root == tmp_path / f"demo-2x12-seed0-r{RENDER_VERSION}"
     assert len(ds) == 24 and (ds.root / ".complete").is_file()
     assert sorted(p.name for p in old.iterdir()) == [".complete"]       # left as it was
+
+
+def test_demo_colon_name_renders_that_built_in_scene(tmp_path):
+    from sasse.datasets.render import RENDER_VERSION
+    from sasse.experiments import ExperimentError, open_dataset
+
+    ds = open_dataset("demo:hall", tmp_path, demo_sequences=2, demo_frames=3, log=lambda m: None)
+    assert ds.root == tmp_path / f"demo-hall-2x3-seed0-r{RENDER_VERSION}" and ds.name == "demo-hall"
+    x, y = ds.poses[:, 4], ds.poses[:, 5]            # on the hall's loop (a superellipse 3 m inside)
+    assert np.all((np.abs((x - 12) / 9) ** 4 + np.abs((y - 6) / 3) ** 4 > 0.6) & (x > 2.5) & (x < 21.5))
+    with pytest.raises(ExperimentError, match=r"demo:cave: scene must be one of"):
+        open_dataset("demo:cave", tmp_path, log=lambda m: None)

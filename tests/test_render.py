@@ -140,3 +140,52 @@ def test_photometric_variation_is_within_its_stated_ranges():
         assert np.array_equal(out[..., 0], out[..., 2])      # one noise draw per pixel for all channels
     assert 0.74 < min(gains) and max(gains) < 1.26 and np.ptp(gains) > 0.2   # exposure in [0.75, 1.25]
     assert max(noise) < 2.8 and np.median(noise) > 0.3                      # sigma 2 before blur and gain
+
+
+def test_hall_is_another_kind_of_scene():
+    hall, room = rd.make_hall(), rd.make_room()
+    (x0, y0, z0), (x1, y1, z1) = hall.bounds
+    assert (x1 - x0, y1 - y0) == (24.0, 12.0)           # at least 20 x 10 m
+    # a different texture set: no hall texture is one of the room's
+    room_tex = {t.tobytes() for t in (p.texture for p in room.planes)}
+    assert not any(p.texture.tobytes() in room_tex for p in hall.planes)
+    assert len({p.texture.tobytes() for p in hall.planes}) >= 25
+    # every surface lies inside the hall
+    pts = np.concatenate([p.corners() for p in hall.planes])
+    assert pts.min(0).tolist() == [0, 0, 0] and np.all(pts.max(0) <= [24, 12, 4])
+    assert rd.scene_spec("hall") is rd.SCENES["hall"]
+    with pytest.raises(ValueError, match=r"scene must be one of \('room', 'hall'\), got 'cave'"):
+        rd.scene_spec("cave")
+
+
+def test_hall_trajectory_turns_over_the_whole_yaw_circle_inside_the_hall():
+    hall = rd.make_hall()
+    P = rd.hall_trajectory(hall, 600, seed=2)
+    assert np.all((P[:, 4] > 1.5) & (P[:, 4] < 22.5) & (P[:, 5] > 1.5) & (P[:, 5] < 10.5))
+    assert np.all((P[:, 6] > 1.3) & (P[:, 6] < 1.9))
+    # the pillars (0.6 m squares) are never entered
+    for x in np.linspace(24 / 5, 4 * 24 / 5, 4):
+        for y in (6 - 1.6, 6 + 1.6):
+            assert np.all(np.maximum(np.abs(P[:, 4] - x), np.abs(P[:, 5] - y)) > 0.3 + 0.2)
+    speed = np.linalg.norm(np.diff(P[:, 4:], axis=0), axis=1) * 10
+    assert 0.5 < np.median(speed) < 1.6                 # m/s at 10 Hz, a walk
+    fwd = quat_to_rotmat(P[:, :4])[:, :, 2]
+    yaw = np.degrees(np.arctan2(fwd[:, 1], fwd[:, 0]))
+    hist = np.histogram(yaw, bins=12, range=(-180, 180))[0]
+    assert (hist > 0).all()                             # every 30° sector of yaw is seen
+    covered = np.ptp(np.unwrap(np.radians(yaw)))
+    assert covered > 2 * np.pi                          # at least one whole turn in 60 s
+
+
+def test_hall_renders_deterministically_in_the_7scenes_layout(tmp_path):
+    a = rd.render_dataset(tmp_path / "a", n_sequences=2, frames_per_sequence=3, seed=4, scene="hall",
+                          size=(160, 120))
+    b = rd.render_dataset(tmp_path / "b", n_sequences=2, frames_per_sequence=3, seed=4, scene="hall",
+                          size=(160, 120))
+    for f in sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file()):
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+    ds = load_7scenes(a)
+    assert len(ds.split("train")) == 3 and ds.poses[:, 4].max() > 3
+    room = rd.render_dataset(tmp_path / "r", n_sequences=2, frames_per_sequence=3, seed=4, size=(160, 120))
+    assert (room / "seq-01" / "frame-000000.color.png").read_bytes() != \
+        (a / "seq-01" / "frame-000000.color.png").read_bytes()

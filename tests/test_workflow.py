@@ -73,6 +73,7 @@ def test_eval_with_baselines_and_plots(scene, tmp_path, capsys):
     rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}
     assert list(rows) == ["sasse", "sasse + PGO", "mean training pose", "random pose",
                           "top-1 retrieval (fp16 db)", "top-1 retrieval (fp16 db) + PGO",
+                          "top-3 interpolated retrieval (fp16 db)", "top-3 interpolated retrieval (fp16 db) + PGO",
                           "direct ridge (7-D pose)", "direct ridge (7-D pose) + PGO"]
     assert rows["sasse"]["median_t_m"] == alone[0]["median_t_m"]       # the baselines change nothing of it
     # the mean-pose peer, recomputed from the pose files: mean training centre vs test centres
@@ -80,7 +81,7 @@ def test_eval_with_baselines_and_plots(scene, tmp_path, capsys):
     ref = np.median(np.linalg.norm(_centres(scene / "seq-03") - mean_c, axis=1))
     assert rows["mean training pose"]["median_t_m"] == pytest.approx(ref, rel=1e-6)
     # retrieval stores the 80 training descriptors (fp16, d = 2048) and poses, plus the codebook
-    assert rows["top-1 retrieval (fp16 db)"]["storage_bytes"] == 80 * 2048 * 2 + 80 * 28 + 8 * 256 * 4
+    assert rows["top-1 retrieval (fp16 db)"]["storage_bytes"] == 80 * 2048 * 2 + 80 * 14 + 12 + 8 * 256 * 4
     for name in ("cdf_translation.png", "cdf_rotation.png", "trajectory.png", "errors_along_sequence.png"):
         assert (plots / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     before = (plots / "trajectory.png").read_bytes()

@@ -82,7 +82,8 @@ def _cmd_demo(args) -> int:
     log(f"writing into {out}")
     try:
         res = run_demo(scene_dir=scene, n_sequences=args.sequences, frames=args.frames, seed=args.seed,
-                       n_jobs=args.jobs, local=args.features, progress=_progress(args), log=log)
+                       n_jobs=args.jobs, local=args.features, progress=_progress(args), log=log,
+                       scene=args.scene)
     except BaseException:
         if created and out.is_dir() and not any(out.iterdir()):
             out.rmdir()                                  # leave nothing behind of a failed run
@@ -155,8 +156,8 @@ def _cmd_render(args) -> int:
 
     out = _check_out_dir(args.out, args.force)
     render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed,
-                   n_jobs=args.jobs, progress=_progress(args))
-    print(f"{out}: {args.sequences} sequences x {args.frames} frames in the 7-Scenes layout")
+                   n_jobs=args.jobs, progress=_progress(args), scene=args.scene)
+    print(f"{out}: {args.scene}, {args.sequences} sequences x {args.frames} frames in the 7-Scenes layout")
     return 0
 
 
@@ -221,6 +222,8 @@ def main(argv=None) -> int:
                           description="Render the built-in scene, extract descriptors, fit sasse and the "
                                       "baselines, evaluate; print the table and write report.md, "
                                       "results.csv and PNG figures.")
+    demo.add_argument("--scene", default="room", choices=["room", "hall"],
+                      help="built-in scene: room (6 x 5 m) or hall (24 x 12 m, turning cameras)")
     demo.add_argument("--sequences", type=int, default=4, help="rendered sequences (the last is the test)")
     demo.add_argument("--frames", type=int, default=250, help="frames per sequence (30 Hz)")
     demo.add_argument("--seed", type=int, default=0)
@@ -235,6 +238,8 @@ def main(argv=None) -> int:
     demo.set_defaults(func=_cmd_demo)
     render = sub.add_parser("render", parents=[quiet], help="render the demo scene into a folder (7-Scenes layout)")
     render.add_argument("out")
+    render.add_argument("--scene", default="room", choices=["room", "hall"],
+                        help="built-in scene: room (6 x 5 m) or hall (24 x 12 m, turning cameras)")
     render.add_argument("--frames", type=int, default=250, help="frames per sequence (30 Hz)")
     render.add_argument("--sequences", type=int, default=4)
     render.add_argument("--seed", type=int, default=0)

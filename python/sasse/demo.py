@@ -22,7 +22,7 @@ import numpy as np
 
 from sasse.baselines import DirectRidge, InterpolatedRetrieval, MeanPose, RandomPose, Retrieval
 from sasse.datasets import load_7scenes
-from sasse.datasets.render import HEIGHT, WIDTH, make_room, render_dataset
+from sasse.datasets.render import HEIGHT, WIDTH, render_dataset, scene_spec
 from sasse.estimator import PAPER as PAPER_CONFIG
 from sasse.estimator import RECOMMENDED, SASSE
 from sasse.evaluation import THRESHOLDS, failure_regions, pose_errors, summarize
@@ -73,9 +73,11 @@ def _timed(fn, X, repeats=3):
 
 def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int = 0, n_jobs: int = 2,
              local: str = "rootsift", max_features: int = 1000, progress: bool = False,
-             log=print) -> DemoResult:
-    """Render (into ``scene_dir``, a temporary folder removed afterwards if None), extract
+             log=print, scene: str = "room") -> DemoResult:
+    """Render the built-in ``scene`` (``"room"`` or ``"hall"``, :data:`sasse.datasets.render.SCENES`)
+    into ``scene_dir`` (a temporary folder removed afterwards if None), extract
     descriptors, fit and evaluate every method; see the module docstring."""
+    spec = scene_spec(scene)
     from sasse.features.descriptor import ImageDescriptor
     from sasse.features.extract import extract
     from sasse.features.local import LocalFeatures
@@ -90,12 +92,12 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
         stages = {}
         t0 = time.perf_counter()
         render_dataset(scene_dir, n_sequences=n_sequences, frames_per_sequence=frames, seed=seed,
-                       n_jobs=n_jobs, progress=progress)
+                       n_jobs=n_jobs, progress=progress, scene=scene)
         stages["render"] = time.perf_counter() - t0
-        ds = load_7scenes(scene_dir, name="demo-room")
+        ds = load_7scenes(scene_dir, name=f"demo-{scene}")
         train, test = ds.split("train"), ds.split("test")
         n_frames = n_sequences * frames
-        log(f"scene: rendered room, {len(train)} train / {len(test)} test frames "
+        log(f"scene: rendered {scene}, {len(train)} train / {len(test)} test frames "
             f"({n_sequences} sequences of {frames}), seed {seed}; rendered in {stages['render']:.1f} s "
             f"({n_frames / stages['render']:.0f} frames/s, {n_jobs} process{'es' if n_jobs > 1 else ''})")
 
@@ -186,8 +188,9 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
         stages["sasse"] = time.perf_counter() - t_stage
         log("stages (s): " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()))
         n_local = np.array([len(a) for a in loc_tr + loc_te])
-        (x0, y0, z0), (x1, y1, z1) = make_room(seed=seed).bounds
+        (x0, y0, z0), (x1, y1, z1) = spec.make(seed=seed).bounds
         facts = {
+            "scene": scene, "scene_description": spec.description,
             "room": f"{x1 - x0:g} x {y1 - y0:g} x {z1 - z0:g} m",
             "seed": seed, "sequences": n_sequences, "frames_per_sequence": frames,
             "train_sequences": sorted(map(str, np.unique(train.sequences))),
@@ -289,7 +292,7 @@ def write_report(res: DemoResult, out_dir, command: str = "sasse demo") -> dict:
                          focus=[n for n in shown if n not in chance],
                          trajectory_methods=[default, default_pgo],
                          along_methods=[default, default_pgo, paper] + [b for b in base if "retrieval" in b],
-                         title="demo room")
+                         title=f"demo {res.facts.get('scene', 'room')}")
     regions = failure_regions({n: pose_errors(res.predictions[n], res.truth) for n in shown if n not in chance},
                               res.sequences, res.frames)
     csv_path = write_csv(res.rows, out_dir / "results.csv", columns=[k for k, _, _ in RESULT_COLUMNS])
@@ -299,8 +302,8 @@ def write_report(res: DemoResult, out_dir, command: str = "sasse demo") -> dict:
              "sequences and evaluated on the test sequences; numbers are computed in this run, on this machine.")
     rep.heading("Scene and descriptors")
     rep.text("\n".join([
-        f"- Scene: the built-in rendered room ({f['room']}), {f['sequences']} sequences of "
-        f"{f['frames_per_sequence']} frames at 30 Hz, {f['image_size']} pixels, seed {f['seed']}.",
+        f"- Scene: the built-in rendered {f.get('scene', 'room')} ({f.get('scene_description', f['room'])}), "
+        f"{f['sequences']} sequences of {f['frames_per_sequence']} frames, {f['image_size']} pixels, seed {f['seed']}.",
         f"- Split: {f['train_frames']} training frames ({', '.join(f['train_sequences'])}), "
         f"{f['test_frames']} test frames ({', '.join(f['test_sequences'])}).",
         f"- Descriptor: {f['local_features']} (at most {f['max_features']} per image, median "

@@ -1,8 +1,16 @@
-"""The built-in demo scene: a textured room rendered on the CPU, written as 7-Scenes.
+"""The built-in scenes, textured and rendered on the CPU, written as 7-Scenes.
 
-A box-shaped room (walls, floor, ceiling) and a few boxes and posters, every surface
-textured with a real photograph from the images that ship inside the installed
-scikit-image package (``skimage/data``: nothing is fetched).  Each planar surface is
+Two scenes (:data:`SCENES`), every surface textured with a real photograph from the
+images that ship inside the installed scikit-image package (``skimage/data``: nothing is
+fetched):
+
+- ``room`` (the demo scene): a 6 x 5 x 3 m room (walls, floor, ceiling), a few boxes and
+  posters; a handheld walk around its centre looking outwards (:func:`trajectory`).
+- ``hall``: a 24 x 12 x 4 m hall, walls in 4 m panels of their own texture, a tiled
+  floor, two rows of pillars and free-standing boards, with a different texture set
+  (the images the room does not use, face mosaics from scikit-image's LFW subset, and
+  cropped, flipped and recoloured variants of the others); a walk along a loop around
+  the pillars with the camera turning over the whole yaw circle (:func:`hall_trajectory`).  Each planar surface is
 drawn with the homography ``H = K R_w2c [U/w_px, V/h_px, O - C]`` that maps its texture
 pixels to the image; clipping at the near plane and a per-pixel z-buffer (the depth of
 each surface is analytic) give correct occlusion.  Camera axes are OpenCV's (x right,
@@ -26,8 +34,8 @@ import numpy as np
 
 from sasse.pose import quat_to_rotmat, rotmat_to_quat
 
-__all__ = ["Plane", "Room", "make_room", "camera_rotation", "project", "render", "trajectory",
-           "render_dataset", "DEFAULT_K", "texture_dir"]
+__all__ = ["Plane", "Room", "make_room", "make_hall", "camera_rotation", "project", "render", "trajectory",
+           "hall_trajectory", "render_dataset", "DEFAULT_K", "texture_dir", "SCENES", "Scene", "scene_spec"]
 
 WIDTH, HEIGHT = 640, 480
 #: Bumped whenever the same arguments would render different pixels or poses, so that
@@ -119,6 +127,116 @@ def make_room(width: float = 6.0, depth: float = 5.0, height: float = 3.0, seed:
         Plane(np.array([W - 2.0, D - eps, 1.3]), np.array([-1.3, 0, 0.0]), np.array([0, 0, 0.8]), t[7]),
     ]
     return Room(p, ((0.0, 0.0, 0.0), (W, D, H)))
+
+
+#: Images of ``skimage/data`` the room does not use, for the hall.
+HALL_ORIGINALS = ["cell.png", "clock_motion.png", "color.png", "horse.png", "logo.png", "phantom.png"]
+
+
+def _variant(img: np.ndarray, rng) -> np.ndarray:
+    """A different-looking texture from a photograph: a random half-size crop, flipped
+    and/or turned, recoloured (a colour map of its grey levels, or a hue rotation)."""
+    h, w = img.shape[:2]
+    ch, cw = max(h // 2, 32), max(w // 2, 32)
+    y, x = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
+    out = img[y:y + ch, x:x + cw]
+    out = cv2.resize(out, (2 * cw, 2 * ch), interpolation=cv2.INTER_CUBIC)
+    if rng.random() < 0.5:
+        out = out[:, ::-1]
+    out = np.ascontiguousarray(np.rot90(out, int(rng.integers(0, 4))))
+    grey = cv2.cvtColor(out, cv2.COLOR_BGR2GRAY)
+    if float(np.std(out.astype(np.float32) - grey[..., None])) < 4.0:          # a grey photograph
+        maps = (cv2.COLORMAP_JET, cv2.COLORMAP_VIRIDIS, cv2.COLORMAP_PLASMA, cv2.COLORMAP_TURBO,
+                cv2.COLORMAP_OCEAN, cv2.COLORMAP_PINK)
+        return cv2.applyColorMap(grey, maps[int(rng.integers(len(maps)))])
+    hsv = cv2.cvtColor(out, cv2.COLOR_BGR2HSV)
+    hsv[..., 0] = (hsv[..., 0].astype(np.int32) + int(rng.integers(30, 150))) % 180
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)
+
+
+def _face_mosaic(rng, grid: int = 8) -> np.ndarray:
+    """A grid of ``grid x grid`` faces of scikit-image's LFW subset (25 x 25 grey each),
+    recoloured by a colour map: a poster of faces."""
+    faces = np.load(texture_dir() / "lfw_subset.npy")                     # (200, 25, 25) in [0, 1]
+    pick = rng.choice(len(faces), grid * grid, replace=False)
+    tiles = (faces[pick] * 255).astype(np.uint8).reshape(grid, grid, 25, 25)
+    mosaic = tiles.transpose(0, 2, 1, 3).reshape(grid * 25, grid * 25)
+    mosaic = cv2.resize(mosaic, (16 * grid * 2, 16 * grid * 2), interpolation=cv2.INTER_CUBIC)
+    maps = (cv2.COLORMAP_BONE, cv2.COLORMAP_AUTUMN, cv2.COLORMAP_WINTER, cv2.COLORMAP_SPRING)
+    return cv2.applyColorMap(mosaic, maps[int(rng.integers(len(maps)))])
+
+
+def _hall_textures(rng) -> list:
+    tex = [_texture(n) for n in HALL_ORIGINALS]
+    tex += [_face_mosaic(rng) for _ in range(4)]
+    tex += [_variant(_texture(n), rng) for n in TEXTURES + TEXTURES[:8]]
+    order = rng.permutation(len(tex))
+    return [tex[i] for i in order]
+
+
+def make_hall(length: float = 24.0, width: float = 12.0, height: float = 4.0, seed: int = 0) -> Room:
+    """The ``hall`` scene: walls in panels of about 4 m (one texture each), a floor of
+    4 x 4 m tiles, a ceiling, two rows of four pillars and four free-standing boards."""
+    rng = np.random.default_rng([seed, 7])
+    t = _hall_textures(rng)
+    it = iter(range(10 ** 6))
+
+    def tex():
+        return t[next(it) % len(t)]
+
+    L, W, H = length, width, height
+    p = []
+    # walls: (start corner, direction, length) walked counter-clockwise, normals inwards
+    for o, u, n in (((0, 0), (1, 0), L), ((L, 0), (0, 1), W), ((L, W), (-1, 0), L), ((0, W), (0, -1), W)):
+        k = max(1, int(round(n / 4.0)))
+        step = n / k
+        for j in range(k):
+            a = np.array([o[0] + u[0] * j * step, o[1] + u[1] * j * step, 0.0])
+            p.append(Plane(a, np.array([u[0] * step, u[1] * step, 0.0]), np.array([0, 0, H]), tex()))
+    for x in np.arange(0, L, 4.0):
+        for y in np.arange(0, W, 4.0):
+            p.append(Plane(np.array([x, y, 0.0]), np.array([min(4.0, L - x), 0, 0.0]),
+                           np.array([0, min(4.0, W - y), 0.0]), tex()))
+    p.append(Plane(np.array([0, 0, H]), np.array([L, 0, 0.0]), np.array([0, W, 0.0]), tex()))
+    for x in np.linspace(L / 5, 4 * L / 5, 4):
+        for y in (W / 2 - 1.6, W / 2 + 1.6):
+            p += _box((x, y, H / 2), (0.6, 0.6, H), [tex(), tex(), tex(), tex(), tex()])[:4]
+    for x, y, yaw in ((3.0, 3.2, 0.3), (L - 3.0, W - 3.2, 0.3), (L / 2, 1.8, -0.2), (L / 2, W - 1.8, 0.2)):
+        d = np.array([np.cos(yaw), np.sin(yaw), 0.0]) * 1.8
+        o = np.array([x, y, 0.4]) - d / 2
+        p.append(Plane(o, d, np.array([0, 0, 1.6]), tex()))                 # front
+        p.append(Plane(o + d, -d, np.array([0, 0, 1.6]), tex()))            # back
+    return Room(p, ((0.0, 0.0, 0.0), (L, W, H)))
+
+
+def hall_trajectory(room: Room, n_frames: int, seed: int, fps: float = 10.0, phase: float | None = None):
+    """Walk-through camera poses ``(n, 7)`` of the hall: a loop around the pillar rows
+    (a rounded rectangle 3 m inside the walls, sway +-0.3 m) at about 1 m/s, height
+    1.4-1.8 m, the camera turning over the whole yaw circle (one turn every 12-20 s on
+    top of the walking direction, either sense), small pitch and roll.  ``phase`` in
+    [0, 2 pi) is where on the loop the walk starts (random if None)."""
+    rng = np.random.default_rng(seed)
+    (x0, y0, _), (x1, y1, _) = room.bounds
+    a, b = (x1 - x0) / 2 - 3.0, (y1 - y0) / 2 - 3.0
+    c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    tau = np.arange(n_frames) / fps
+    perimeter = 2 * np.pi * np.sqrt((a * a + b * b) / 2)
+    start = rng.uniform(0, 2 * np.pi) if phase is None else phase
+    theta = start + 2 * np.pi * rng.uniform(0.85, 1.15) * tau / perimeter
+    # superellipse (exponent 4): a rounded rectangle around the pillars
+    ct, st = np.cos(theta), np.sin(theta)
+    ex, ey = np.sign(ct) * np.abs(ct) ** 0.5, np.sign(st) * np.abs(st) ** 0.5
+    sway = 0.3 * np.sin(2 * np.pi * rng.uniform(0.03, 0.08) * tau + rng.uniform(0, 6.3))
+    pos = np.stack([c[0] + (a + sway) * ex, c[1] + (b + sway) * ey,
+                    1.6 + 0.2 * np.sin(2 * np.pi * rng.uniform(0.03, 0.08) * tau + rng.uniform(0, 6.3))], axis=1)
+    d = np.gradient(pos[:, :2], axis=0) if n_frames > 1 else np.array([[1.0, 0.0]])
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    spin = rng.choice([-1, 1]) * 2 * np.pi / rng.uniform(12, 20)
+    yaw = heading + rng.uniform(0, 2 * np.pi) + spin * tau + np.radians(10) * np.sin(2 * np.pi * 0.3 * tau)
+    pitch = np.radians(6) * np.sin(2 * np.pi * rng.uniform(0.1, 0.3) * tau + rng.uniform(0, 6.3))
+    roll = np.radians(3) * np.sin(2 * np.pi * rng.uniform(0.1, 0.3) * tau + rng.uniform(0, 6.3))
+    R = np.stack([camera_rotation(y, p, r) for y, p, r in zip(yaw, pitch, roll)])
+    return np.concatenate([rotmat_to_quat(R), pos], axis=1)
 
 
 def camera_rotation(yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
@@ -237,6 +355,34 @@ def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0, phase: f
     return np.concatenate([rotmat_to_quat(R), pos], axis=1)
 
 
+@dataclass(frozen=True)
+class Scene:
+    """A built-in scene: its builder ``make(seed) -> Room``, its trajectory
+    ``trajectory(room, n, seed, phase=...)`` and how far apart the sequences start
+    (a fraction of the loop: they revisit each other's ground)."""
+
+    name: str
+    make: object
+    trajectory: object
+    start_spread: float
+    description: str
+
+
+SCENES = {
+    "room": Scene("room", make_room, trajectory, 0.4,
+                  "6 x 5 x 3 m room, boxes and posters; handheld walk at 30 Hz looking outwards"),
+    "hall": Scene("hall", make_hall, hall_trajectory, 2 * np.pi * 0.75,
+                  "24 x 12 x 4 m hall, pillars and boards; walk-through at 10 Hz turning over the whole yaw circle"),
+}
+
+
+def scene_spec(name: str) -> Scene:
+    """The :class:`Scene` of a built-in scene name (:data:`SCENES`)."""
+    if name not in SCENES:
+        raise ValueError(f"scene must be one of {tuple(SCENES)}, got {name!r}")
+    return SCENES[name]
+
+
 def _photometric(img: np.ndarray, rng) -> np.ndarray:
     """Exposure gain in [0.75, 1.25]; Gaussian sensor noise, one draw per pixel added to
     the three channels (sigma 2 grey levels: in the grey image the features see, as much
@@ -278,8 +424,8 @@ def relative_poses(P: np.ndarray, rng, sigma_t: float = 0.005, sigma_r_deg: floa
 
 
 @functools.lru_cache(maxsize=2)
-def _cached_room(seed: int) -> Room:
-    return make_room(seed=seed)
+def _cached_room(seed: int, scene: str = "room") -> Room:
+    return scene_spec(scene).make(seed=seed)
 
 
 def _frame_rng(seed: int, sequence: int, frame: int):
@@ -288,9 +434,9 @@ def _frame_rng(seed: int, sequence: int, frame: int):
     return np.random.default_rng(np.random.SeedSequence([seed, sequence], spawn_key=(frame,)))
 
 
-def _render_frames(seed: int, size, frames) -> int:
+def _render_frames(seed: int, size, frames, scene: str = "room") -> int:
     """Worker: render and write ``frames`` = [(png path, sequence, frame, pose 7)]."""
-    room = _cached_room(seed)
+    room = _cached_room(seed, scene)
     for path, s, i, p in frames:
         img = render(room, quat_to_rotmat(p[:4]), p[4:], size=size)
         if not cv2.imwrite(path, _photometric(img, _frame_rng(seed, s, i))):
@@ -304,8 +450,9 @@ def _worker_init():
 
 def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, seed: int = 0,
                    test_sequences=None, size=(WIDTH, HEIGHT), n_jobs: int = 1, progress: bool = False,
-                   chunk_size: int = 16) -> Path:
-    """Render sequences into ``out`` in the 7-Scenes layout; returns ``out``.
+                   chunk_size: int = 16, scene: str = "room") -> Path:
+    """Render sequences of the built-in ``scene`` (:data:`SCENES`) into ``out`` in the
+    7-Scenes layout; returns ``out``.
 
     Writes ``seq-XX/frame-XXXXXX.color.png`` and ``.pose.txt``, ``TrainSplit.txt`` and
     ``TestSplit.txt`` (CRLF, as the real files), and per sequence ``vo.txt`` with lines
@@ -322,6 +469,7 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
                     ("n_jobs", n_jobs), ("chunk_size", chunk_size)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    spec = scene_spec(scene)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if test_sequences is None:
@@ -329,14 +477,15 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
     train = [s for s in range(1, n_sequences + 1) if s not in test_sequences]
     (out / "TrainSplit.txt").write_bytes("".join(f"sequence{s}\r\n" for s in train).encode())
     (out / "TestSplit.txt").write_bytes("".join(f"sequence{s}\r\n" for s in test_sequences).encode())
-    room = _cached_room(seed)
+    room = _cached_room(seed, scene)
     frames = []
     for s in range(1, n_sequences + 1):
         rng = np.random.default_rng([seed, s])
-        # Starts spread over a quarter of the ellipse: the sequences revisit each other's
-        # ground (as 7-Scenes' test sequences revisit the training ones).
-        start = float(np.random.default_rng(seed).uniform(0, 2 * np.pi)) + 0.4 * (s - 1) / max(n_sequences - 1, 1)
-        P = trajectory(room, frames_per_sequence, seed=int(rng.integers(2**31)), phase=start)
+        # Starts spread over part of the loop: the sequences revisit each other's ground
+        # (as 7-Scenes' test sequences revisit the training ones).
+        start = float(np.random.default_rng(seed).uniform(0, 2 * np.pi)) \
+            + spec.start_spread * (s - 1) / max(n_sequences - 1, 1)
+        P = spec.trajectory(room, frames_per_sequence, seed=int(rng.integers(2**31)), phase=start)
         d = out / f"seq-{s:02d}"
         d.mkdir(exist_ok=True)
         vo = relative_poses(P, rng)
@@ -353,14 +502,14 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
     with ProgressBar(len(frames), desc="render", enabled=progress, unit="frame") as bar:
         if workers == 1:
             for c in chunks:
-                bar.update(_render_frames(seed, size, c))
+                bar.update(_render_frames(seed, size, c, scene))
         else:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
             with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                                      initializer=_worker_init) as pool:
-                futs = [pool.submit(_render_frames, seed, size, c) for c in chunks]
+                futs = [pool.submit(_render_frames, seed, size, c, scene) for c in chunks]
                 try:
                     for f in futs:
                         bar.update(f.result())

@@ -28,7 +28,7 @@ def add_parser(sub):
                        + "; all: every one of them and report.md.")
     p.add_argument("name", metavar="NAME", help=f"one of {', '.join(names)}")
     p.add_argument("dataset", metavar="DATASET",
-                   help="a 7-Scenes / Cambridge folder, a .csv/.json list, or 'demo' (renders the built-in scene)")
+                   help="a 7-Scenes / Cambridge folder, a .csv/.json list, or 'demo' / 'demo:hall' (renders a built-in scene)")
     p.add_argument("--out", default="sasse-experiments", help="output folder (default: sasse-experiments)")
     p.add_argument("--descriptor", default="vlad-rootsift", choices=list(DESCRIPTORS) + ["external"],
                    help="descriptor of every experiment but 'descriptors' (default vlad-rootsift)")

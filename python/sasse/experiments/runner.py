@@ -27,25 +27,33 @@ def experiment_names():
 
 
 def open_dataset(spec, cache_dir, *, fmt="auto", demo_sequences=4, demo_frames=250, seed=0, log=print):
-    """The Dataset of a folder (``datasets.load_dataset``) or of ``demo``: the demo scene
-    rendered once into ``cache_dir/demo-<S>x<F>-seed<seed>-r<RENDER_VERSION>`` (a
+    """The Dataset of a folder (``datasets.load_dataset``) or of a built-in scene,
+    ``demo`` (the room) or ``demo:NAME`` (:data:`sasse.datasets.render.SCENES`), rendered
+    once into ``cache_dir/demo[-NAME]-<S>x<F>-seed<seed>-r<RENDER_VERSION>`` (a
     ``.complete`` marker is written last, so an interrupted render is redone; the
     renderer's version in the name keeps a cache of another renderer from being reused)."""
     from sasse.datasets import load_7scenes
     from sasse.datasets import load_dataset
 
-    if str(spec) != DEMO:
+    spec = str(spec)
+    if spec != DEMO and not spec.startswith(DEMO + ":"):
         return load_dataset(spec, fmt)
-    from sasse.datasets.render import RENDER_VERSION, render_dataset
+    from sasse.datasets.render import RENDER_VERSION, render_dataset, scene_spec
 
-    root = Path(cache_dir) / f"demo-{demo_sequences}x{demo_frames}-seed{seed}-r{RENDER_VERSION}"
+    scene = spec.partition(":")[2] or "room"
+    try:
+        scene_spec(scene)
+    except ValueError as e:
+        raise ExperimentError(f"{spec}: {e}") from None
+    tag = "demo" if scene == "room" else f"demo-{scene}"
+    root = Path(cache_dir) / f"{tag}-{demo_sequences}x{demo_frames}-seed{seed}-r{RENDER_VERSION}"
     marker = root / ".complete"
     if not marker.is_file():
         t0 = time.perf_counter()
-        log(f"rendering the demo scene ({demo_sequences} sequences x {demo_frames} frames) into {root}")
-        render_dataset(root, n_sequences=demo_sequences, frames_per_sequence=demo_frames, seed=seed)
+        log(f"rendering the {scene} scene ({demo_sequences} sequences x {demo_frames} frames) into {root}")
+        render_dataset(root, n_sequences=demo_sequences, frames_per_sequence=demo_frames, seed=seed, scene=scene)
         marker.write_text(f"rendered in {time.perf_counter() - t0:.1f} s\n")
-    return load_7scenes(root, name="demo-room")
+    return load_7scenes(root, name=f"demo-{scene}")
 
 
 def run_experiment(name: str, ctx: Context, out) -> "Section":  # noqa: F821
