@@ -1,4 +1,4 @@
-"""The ``sasse`` command.  Parsing and printing only; the work is in the library."""
+"""The ``sasse`` command line (argument parsing and printing; the work is done in the library)."""
 from __future__ import annotations
 
 import argparse
@@ -120,7 +120,8 @@ def _cmd_train(args) -> int:
     if out.exists() and not args.force:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
     cfg = train_config(args)
-    res = train(args.dataset, out, fmt=args.format, descriptor=args.descriptor, r=cfg["r"],
+    res = train(args.dataset, out, fmt=args.format, images_dir=args.images, test_list=args.test_list,
+                descriptor=args.descriptor, r=cfg["r"],
                 clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
                 decoder=cfg["decoder"], n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
                 progress=_progress(args), log=_log(args))
@@ -135,7 +136,8 @@ def _cmd_eval(args) -> int:
     if args.relative_poses and not args.pgo:
         raise ValueError("--relative-poses needs --pgo")
     plots = _check_out_dir(args.plots, args.force) if args.plots else None
-    rows = evaluate(args.model, args.dataset, fmt=args.format, pgo=args.pgo,
+    rows = evaluate(args.model, args.dataset, fmt=args.format, images_dir=args.images, test_list=args.test_list,
+                    pgo=args.pgo,
                     relative_poses=args.relative_poses, n_jobs=args.jobs, baselines=args.baselines,
                     plots=plots, progress=_progress(args))
     if args.json:
@@ -187,45 +189,117 @@ def _cmd_info(args) -> int:
 
 def _cmd_localize(args) -> int:
     from sasse.localizer import Localizer
+    from sasse.results import check_output, format_for_path, format_results, resolve_convention, write_results
 
+    fmt = args.format or (format_for_path(args.output) if args.output else "text")
+    if args.descriptors is not None and args.images:
+        raise ValueError("give images or --descriptors, not both")
+    if args.descriptors is None and not args.images:
+        raise ValueError("no images given")
+    conv = resolve_convention(fmt, args.convention, args.confidence)      # errors before any work
+    if args.output:
+        check_output(args.output, args.force)
     loc = Localizer.load(args.model)
     if args.descriptors is not None:
-        if args.images:
-            raise ValueError("give images or --descriptors, not both")
         poses, conf = loc.localize_descriptors_with_confidence(args.descriptors)
         names = [f"{args.descriptors}[{i}]" for i in range(len(poses))]
     else:
-        if not args.images:
-            raise ValueError("no images given")
         poses, conf = loc.localize_batch_with_confidence(args.images, n_jobs=args.jobs, progress=False)
         names = args.images
-    print("# image qw qx qy qz tx ty tz" + (" confidence" if args.confidence else ""))
-    for name, p, c in zip(names, poses, conf):
-        print(name, " ".join(f"{v:.6f}" for v in p) + (f" {c:.4f}" if args.confidence else ""))
+    conf = conf if args.confidence else None
+    if args.output:
+        path = write_results(args.output, names, poses, fmt, conv, conf, force=args.force)
+        print(f"{path}: {len(poses)} poses ({fmt}, {conv})")
+    else:
+        sys.stdout.write(format_results(names, poses, fmt, conv, conf))
     return 0
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="sasse", description=__doc__)
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Shows each option's default (unless its help states it, or it is an off flag or
+    None) and keeps the hand-made layout of descriptions."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("default" in text or not action.option_strings or action.default in (None, False)
+                or action.default is argparse.SUPPRESS):
+            return text
+        return text + " (default: %(default)s)"
+
+
+#: (group, command, one line): ``sasse --help`` and a bare ``sasse`` list them so, in
+#: the order a user needs them.
+COMMANDS = [
+    ("start here", "demo", "render the built-in scene, train, evaluate and compare with baselines"),
+    ("your own scenes", "train", "fit a model on a dataset's training split and save it"),
+    ("your own scenes", "eval", "errors of a model on a dataset's test split (with baselines, PGO, figures)"),
+    ("your own scenes", "localize", "poses of new images, or of your own descriptors, with a model file"),
+    ("your own scenes", "info", "what a model file holds: dimensions, storage, metadata"),
+    ("more", "render", "render the demo scene into a folder (7-Scenes layout)"),
+    ("more", "experiment", "the paper's experiments and the peer comparison (CSV, PNG, markdown)"),
+]
+
+
+def command_list() -> str:
+    lines, group = ["commands:"], None
+    width = max(len(c) for _, c, _ in COMMANDS) + 2
+    for g, cmd, text in COMMANDS:
+        if g != group:
+            lines.append(f"  {g}:")
+            group = g
+        lines.append(f"    {cmd.ljust(width)}{text}")
+    return "\n".join(lines)
+
+
+DESCRIPTION = ("sasse finds the position and orientation of a camera from one image, with a model\n"
+               "of a few hundred kilobytes (SASSE, Le et al.).  Datasets: 7-Scenes, Cambridge Landmarks,\n"
+               "COLMAP models, kapture folders, or a CSV/JSON list of images and poses (docs/datasets.md).")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``sasse`` argument parser (every option with a help line and its default)."""
+    parser = argparse.ArgumentParser(
+        prog="sasse", formatter_class=HelpFormatter, description=DESCRIPTION + "\n\n" + command_list(),
+        epilog="Run 'sasse COMMAND --help' for the options of a command.")
     parser.add_argument("--version", action="version", version=f"sasse {__version__}")
     parser.add_argument("--cmake-dir", action="store_true",
                         help="print the folder of sasseConfig.cmake (for -Dsasse_DIR=) and exit")
     parser.add_argument("--cmake-prefix-path", action="store_true",
                         help="print CMAKE_PREFIX_PATH entries for find_package(sasse) and exit")
-    sub = parser.add_subparsers(dest="command")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="command",
+                                help="one of the commands listed above")
+    summary = {cmd: text for _, cmd, text in COMMANDS}
+
+    def command(name, parents=(), **kw):
+        return sub.add_parser(name, parents=list(parents), formatter_class=HelpFormatter,
+                              description=kw.pop("description", summary[name][0].upper() + summary[name][1:] + "."),
+                              **kw)
+
     quiet = argparse.ArgumentParser(add_help=False)
     quiet.add_argument("-q", "--quiet", action="store_true",
                        help="no progress bars nor log lines (bars are drawn only on a terminal anyway)")
-    demo = sub.add_parser("demo", parents=[quiet],
-                          help="render the built-in scene, train, evaluate, compare with baselines",
-                          description="Render the built-in scene, extract descriptors, fit sasse and the "
-                                      "baselines, evaluate; print the table and write report.md, "
-                                      "results.csv and PNG figures.")
+    from sasse.datasets import FORMATS
+    from sasse.features.descriptor import DESCRIPTORS
+
+    def dataset_options(p):
+        p.add_argument("--format", default="auto", choices=FORMATS,
+                       help="dataset format; auto recognizes each by its files (docs/datasets.md)")
+        p.add_argument("--images", metavar="DIR",
+                       help="COLMAP only: the folder the model's image names are relative to (default: "
+                            "images/ in, beside or above the model folder)")
+        p.add_argument("--test-list", metavar="FILE",
+                       help="COLMAP and single kapture folders: image names of the test split, one per line "
+                            "(hloc's query lists work); default: every 8th image in name order")
+
+    demo = command("demo", [quiet],
+                   description="Render the built-in scene, extract descriptors, fit sasse and the baselines, "
+                               "evaluate;\nprint the table and write report.md, results.csv and PNG figures.")
     demo.add_argument("--sequences", type=int, default=4, help="rendered sequences (the last is the test)")
     demo.add_argument("--frames", type=int, default=250, help="frames per sequence (30 Hz)")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=int, default=0, help="seed of the scene, the features and the fits")
     demo.add_argument("--jobs", type=int, default=2, help="processes for rendering and feature extraction")
-    demo.add_argument("--features", default="rootsift", choices=["sift", "rootsift", "orb"])
+    demo.add_argument("--features", default="rootsift", choices=["sift", "rootsift", "orb"],
+                      help="local features of the VLAD descriptors")
     demo.add_argument("--out", metavar="DIR",
                       help=f"folder of the report, table and figures (default: a new {DEMO_DIR}/run-N)")
     demo.add_argument("--force", action="store_true", help="allow --out to be a non-empty folder")
@@ -233,22 +307,7 @@ def main(argv=None) -> int:
                       help="keep the rendered images in OUT/scene (default: a temporary folder, deleted; "
                            "the default scene takes about 370 MB)")
     demo.set_defaults(func=_cmd_demo)
-    render = sub.add_parser("render", parents=[quiet], help="render the demo scene into a folder (7-Scenes layout)")
-    render.add_argument("out")
-    render.add_argument("--frames", type=int, default=250, help="frames per sequence (30 Hz)")
-    render.add_argument("--sequences", type=int, default=4)
-    render.add_argument("--seed", type=int, default=0)
-    render.add_argument("--jobs", type=int, default=2, help="rendering processes (the output is the same)")
-    render.add_argument("--force", action="store_true", help="allow a non-empty output folder")
-    render.set_defaults(func=_cmd_render)
-    from sasse.datasets import FORMATS
-    from sasse.features.descriptor import DESCRIPTORS
 
-    tr = sub.add_parser("train", parents=[quiet], help="fit a model on a dataset's training split and save it")
-    tr.add_argument("dataset", help="7-Scenes or Cambridge scene folder, or a .csv/.json image list")
-    tr.add_argument("-o", "--output", required=True, help="model file to write")
-    tr.add_argument("--format", default="auto", choices=FORMATS)
-    tr.add_argument("--descriptor", default="vlad-rootsift", choices=DESCRIPTORS)
     from sasse.codec import ENCODINGS
     from sasse.decoding import DECODERS
     from sasse.estimator import PAPER, RECOMMENDED
@@ -256,24 +315,35 @@ def main(argv=None) -> int:
     def _cfg(c):
         return ", ".join(f"{k} {v}" for k, v in c.items())
 
+    tr = command("train", [quiet])
+    tr.add_argument("dataset", help="a dataset folder (7-Scenes, Cambridge, COLMAP, kapture) or a .csv/.json "
+                                    "image list")
+    tr.add_argument("-o", "--output", required=True, metavar="MODEL",
+                    help="model file to write (required; see --force)")
+    dataset_options(tr)
+    tr.add_argument("--descriptor", default="vlad-rootsift", choices=DESCRIPTORS,
+                    help="image descriptor: aggregation (VLAD or Fisher vector) of local features")
     tr.add_argument("--paper", action="store_true",
                     help=f"the paper's configuration ({_cfg(PAPER)}) instead of the recommended one "
                          f"({_cfg(RECOMMENDED)}); the options below override either")
-    tr.add_argument("--r", type=int, help="embedding size")
-    tr.add_argument("--clusters", type=int, help="parts k")
-    tr.add_argument("--precision", type=int, help="bits per pose component (thermometer: thresholds)")
-    tr.add_argument("--encoding", choices=ENCODINGS)
-    tr.add_argument("--decoder", choices=DECODERS, help="ieee only: 'range' decodes inside the training range")
+    tr.add_argument("--r", type=int, help="embedding size r (default: from the configuration)")
+    tr.add_argument("--clusters", type=int, help="parts k (default: from the configuration)")
+    tr.add_argument("--precision", type=int,
+                    help="bits per pose component, thresholds for thermometer (default: from the configuration)")
+    tr.add_argument("--encoding", choices=ENCODINGS, help="label encoding (default: from the configuration)")
+    tr.add_argument("--decoder", choices=DECODERS,
+                    help="ieee only: 'range' decodes inside the training range (default: from the configuration)")
     tr.add_argument("--dtype", default="float16", choices=["float16", "float32"], help="weight storage")
     tr.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
-    tr.add_argument("--cache", help="folder of the feature cache")
-    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--cache", metavar="DIR", help="folder of the feature cache (default: no cache)")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the descriptor codebook and the fit")
     tr.add_argument("--force", action="store_true", help="overwrite an existing model file")
     tr.set_defaults(func=_cmd_train)
-    ev = sub.add_parser("eval", parents=[quiet], help="errors of a model on a dataset's test split")
-    ev.add_argument("model")
-    ev.add_argument("dataset")
-    ev.add_argument("--format", default="auto", choices=FORMATS)
+
+    ev = command("eval", [quiet])
+    ev.add_argument("model", help="a model file written by 'sasse train'")
+    ev.add_argument("dataset", help="the dataset folder or .csv/.json list; its test split is evaluated")
+    dataset_options(ev)
     ev.add_argument("--pgo", action="store_true",
                     help="also refine with sliding-window PGO on each sequence's vo.txt")
     ev.add_argument("--relative-poses", metavar="FILE",
@@ -283,27 +353,67 @@ def main(argv=None) -> int:
                     help="also fit mean pose, random pose, top-1 retrieval and direct ridge on the training "
                          "split, with the model's own descriptor, and print them next to sasse")
     ev.add_argument("--plots", metavar="DIR",
-                    help="write the error CDFs, top-down trajectory and errors-along-sequence PNGs into DIR")
+                    help="write the error CDFs, top-down trajectory and errors-along-sequence PNGs into DIR "
+                         "(default: no figures)")
     ev.add_argument("--force", action="store_true", help="allow --plots to be a non-empty folder")
     ev.add_argument("--json", action="store_true", help="print the rows as JSON")
-    ev.add_argument("--jobs", type=int, default=2)
+    ev.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
     ev.set_defaults(func=_cmd_eval)
-    info = sub.add_parser("info", help="dimensions, storage breakdown and metadata of a model file")
-    info.add_argument("model")
-    info.set_defaults(func=_cmd_info)
-    loc = sub.add_parser("localize", help="poses of images (or of user descriptors) with a model file")
-    loc.add_argument("model")
-    loc.add_argument("images", nargs="*", help="image files")
+
+    from sasse.results import CONVENTIONS, RESULT_FORMATS
+
+    loc = command("localize", description=(
+        "Poses of images (or of descriptors computed elsewhere) with a model file.\n"
+        "Without --output the poses are printed as a table: 'image qw qx qy qz tx ty tz', camera-to-world\n"
+        "quaternion and camera centre in metres.  --output writes a file for other tools, e.g. hloc's\n"
+        "'name qw qx qy qz tx ty tz' world-to-camera lines (--format hloc)."))
+    loc.add_argument("model", help="a model file written by 'sasse train'")
+    loc.add_argument("images", nargs="*", help="image files; each name is written as given (before or after "
+                                               "the options)")
     loc.add_argument("--descriptors", metavar="X.npy",
-                     help="(n, d) float array of descriptors computed elsewhere, instead of images")
-    loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
+                     help="(n, d) float array of descriptors computed elsewhere, instead of images "
+                          "(default: compute them from the images)")
+    loc.add_argument("--output", metavar="FILE", help="write the poses to FILE (default: print them)")
+    loc.add_argument("--format", choices=RESULT_FORMATS,
+                     help="hloc: 'name qw qx qy qz tx ty tz' lines as hloc writes and reads; json; csv; text: "
+                          "the printed table (default: from the --output suffix, .json, .csv, else hloc; "
+                          "text when printing)")
+    loc.add_argument("--convention", choices=CONVENTIONS,
+                     help="world-to-camera (COLMAP, hloc, kapture: x_cam = R x_world + t) or camera-to-world "
+                          "(the library's: rotation to world, t = camera centre) (default: world-to-camera "
+                          "for hloc, which is defined so, camera-to-world otherwise)")
     loc.add_argument("--confidence", action="store_true",
-                     help="append each pose's confidence in (0, 1] (higher = more trustworthy)")
+                     help="append each pose's confidence in (0, 1] (higher = more trustworthy; not in hloc)")
+    loc.add_argument("--force", action="store_true", help="overwrite an existing --output file")
+    loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
     loc.set_defaults(func=_cmd_localize)
+
+    info = command("info")
+    info.add_argument("model", help="a model file")
+    info.set_defaults(func=_cmd_info)
+
+    render = command("render", [quiet])
+    render.add_argument("out", help="output folder (created; see --force)")
+    render.add_argument("--frames", type=int, default=250, help="frames per sequence (30 Hz)")
+    render.add_argument("--sequences", type=int, default=4, help="sequences (the last quarter are the test split)")
+    render.add_argument("--seed", type=int, default=0, help="seed of the room, the trajectories and the noise")
+    render.add_argument("--jobs", type=int, default=2, help="rendering processes (the output is the same)")
+    render.add_argument("--force", action="store_true", help="allow a non-empty output folder")
+    render.set_defaults(func=_cmd_render)
+
     from sasse.experiments.cli import add_parser as add_experiment_parser
 
-    add_experiment_parser(sub)
-    args = parser.parse_args(argv)
+    add_experiment_parser(sub, formatter_class=HelpFormatter)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra and getattr(args, "command", None) == "localize" and not any(e.startswith("-") for e in extra):
+        args.images = list(args.images) + extra         # images after the options
+    elif extra:
+        parser.error("unrecognized arguments: " + " ".join(extra))
     args.argv = list(sys.argv[2:] if argv is None else argv[1:])
     if args.cmake_dir or args.cmake_prefix_path:
         from sasse import cmake
@@ -311,7 +421,9 @@ def main(argv=None) -> int:
         print(cmake.cmake_dir() if args.cmake_dir else cmake.cmake_prefix_path())
         return 0
     if args.command is None:
-        parser.error("a command is required (demo, render, train, eval, info, localize)")
+        parser.print_usage(sys.stderr)
+        print("\n" + command_list() + "\n", file=sys.stderr)
+        parser.exit(2, "sasse: error: a command is required (see the list above; 'sasse --help' for more)\n")
     try:
         return args.func(args)
     except ValueError as e:       # bad input: a clear message and a non-zero exit, no traceback

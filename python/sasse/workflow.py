@@ -17,15 +17,16 @@ from sasse.features.descriptor import make_descriptor
 __all__ = ["train", "evaluate"]
 
 
-def train(dataset_path, out, *, fmt="auto", descriptor="vlad-rootsift", r=50, clusters=4,
+def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=50, clusters=4,
           precision=16, encoding="ieee", decoder="sign", n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=1000, progress=False, log=print) -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
-    ``progress`` draws the extraction's bar (on a terminal only)."""
+    ``progress`` draws the extraction's bar (on a terminal only); ``images_dir`` and
+    ``test_list`` go to :func:`sasse.datasets.load_dataset`."""
     from sasse.estimator import SASSE
     from sasse.localizer import Localizer
 
-    ds = load_dataset(dataset_path, fmt)
+    ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list)
     tr = ds.split("train")
     check_same_size(tr.image_paths)
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
@@ -39,7 +40,7 @@ def train(dataset_path, out, *, fmt="auto", descriptor="vlad-rootsift", r=50, cl
             "storage_bytes": loc.storage_bytes()["total"], "file_bytes": Path(path).stat().st_size}
 
 
-def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, relative_poses=None, n_jobs=2,
+def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list=None, pgo=False, relative_poses=None, n_jobs=2,
              baselines=False, plots=None, progress=False) -> list[dict]:
     """Rows of errors on the test split: sasse, and sasse + PGO with ``pgo``.
 
@@ -60,7 +61,7 @@ def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, relative_poses=
 
     loc = Localizer.load(model_path)
     loc._need_descriptor()                                # evaluation starts from images
-    ds = load_dataset(dataset_path, fmt)
+    ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list)
     te = ds.split("test")
     check_same_size(te.image_paths)
     t0 = time.perf_counter()

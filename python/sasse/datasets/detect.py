@@ -5,16 +5,22 @@ from pathlib import Path
 
 from sasse.datasets.base import Dataset, DatasetError
 from sasse.datasets.cambridge import load_cambridge
+from sasse.datasets.colmap import find_model_dir, load_colmap
 from sasse.datasets.generic import load_generic
+from sasse.datasets.kapture import is_kapture, load_kapture
 from sasse.datasets.sevenscenes import load_7scenes
 
 __all__ = ["FORMATS", "detect_format", "load_dataset", "check_same_size"]
 
-FORMATS = ("auto", "7scenes", "cambridge", "generic")
+FORMATS = ("auto", "7scenes", "cambridge", "generic", "colmap", "kapture")
+#: Formats without a split of their own, which take a test list (sasse.datasets.splits).
+SPLIT_BY_LIST = ("colmap", "kapture")
 
 
 def detect_format(path) -> str:
-    """7scenes (TrainSplit.txt), cambridge (dataset_train.txt) or generic (.csv/.json)."""
+    """7scenes (TrainSplit.txt), cambridge (dataset_train.txt), kapture (sensors/sensors.txt
+    or mapping/sensors/sensors.txt), colmap (cameras + images .bin/.txt in the folder, in
+    sparse/0 or in sparse) or generic (a .csv/.json file), checked in this order."""
     p = Path(path)
     if not p.exists():
         raise DatasetError(f"{p}: no such dataset folder or file")
@@ -26,14 +32,31 @@ def detect_format(path) -> str:
         return "7scenes"
     if (p / "dataset_train.txt").is_file():
         return "cambridge"
-    raise DatasetError(f"{p}: not a 7-Scenes scene (no TrainSplit.txt) nor a Cambridge scene "
-                       "(no dataset_train.txt); pass --format or a .csv/.json list")
+    if is_kapture(p):
+        return "kapture"
+    if find_model_dir(p) is not None:
+        return "colmap"
+    raise DatasetError(f"{p}: not a 7-Scenes scene (no TrainSplit.txt), a Cambridge scene (no "
+                       "dataset_train.txt), a kapture folder (no sensors/sensors.txt) nor a COLMAP model "
+                       "(no cameras and images .bin/.txt); pass --format or a .csv/.json list")
 
 
-def load_dataset(path, fmt: str = "auto") -> Dataset:
+def load_dataset(path, fmt: str = "auto", *, images_dir=None, test_list=None) -> Dataset:
+    """The Dataset at ``path`` in format ``fmt`` (``auto``: :func:`detect_format`).
+    ``images_dir`` (COLMAP only) and ``test_list`` (COLMAP and kapture) are passed to
+    :func:`load_colmap` / :func:`load_kapture`; for other formats they are errors."""
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
     fmt = detect_format(path) if fmt == "auto" else fmt
+    if images_dir is not None and fmt != "colmap":
+        raise DatasetError(f"{path}: --images applies to COLMAP models only, this is a {fmt} dataset")
+    if test_list is not None and fmt not in SPLIT_BY_LIST:
+        raise DatasetError(f"{path}: --test-list applies to COLMAP and kapture only; a {fmt} dataset "
+                           "has its own split")
+    if fmt == "colmap":
+        return load_colmap(path, images_dir, test_list=test_list)
+    if fmt == "kapture":
+        return load_kapture(path, test_list=test_list)
     return {"7scenes": load_7scenes, "cambridge": load_cambridge, "generic": load_generic}[fmt](path)
 
 

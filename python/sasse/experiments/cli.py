@@ -16,31 +16,40 @@ def _floats(text):
         raise ValueError(f"--sizes must be comma-separated integers, got {text!r}") from None
 
 
-def add_parser(sub):
-    """Add the ``experiment`` subparser to ``sasse``'s subparsers."""
+def add_parser(sub, formatter_class=None):
+    """Add the ``experiment`` subparser to ``sasse``'s subparsers (``sasse.cli`` lists it
+    among the commands; ``formatter_class`` is the CLI's help formatter)."""
     from sasse.experiments.runner import experiment_names
     from sasse.datasets import FORMATS
     from sasse.features.descriptor import DESCRIPTORS
 
     names = experiment_names()
-    p = sub.add_parser("experiment", help="the paper's experiments and the peer comparison (CSV, PNG, markdown)",
-                       description="Experiments: " + "; ".join(f"{n}: {e.summary}" for n, e in EXPERIMENTS.items())
-                       + "; all: every one of them and report.md.")
+    width = max(len(n) for n in list(EXPERIMENTS) + ["all"]) + 2
+    listing = "\n".join(f"  {n.ljust(width)}{e.summary.rstrip('.,;: ')}" for n, e in EXPERIMENTS.items())
+    kw = {"formatter_class": formatter_class} if formatter_class is not None else {}
+    p = sub.add_parser("experiment", **kw,
+                       description="The paper's experiments and the peer comparison; each writes CSV tables, PNG\n"
+                                   "figures and a markdown section into OUT/NAME.  Experiments:\n" + listing
+                                   + f"\n  {'all'.ljust(width)}every one of them, and report.md")
     p.add_argument("name", metavar="NAME", help=f"one of {', '.join(names)}")
     p.add_argument("dataset", metavar="DATASET",
-                   help="a 7-Scenes / Cambridge folder, a .csv/.json list, or 'demo' (renders the built-in scene)")
+                   help="a dataset folder (7-Scenes, Cambridge, COLMAP, kapture), a .csv/.json list, or 'demo' "
+                        "(renders the built-in scene)")
     p.add_argument("--out", default="sasse-experiments", help="output folder (default: sasse-experiments)")
     p.add_argument("--descriptor", default="vlad-rootsift", choices=list(DESCRIPTORS) + ["external"],
                    help="descriptor of every experiment but 'descriptors' (default vlad-rootsift)")
-    p.add_argument("--external", help="a .npy (len(dataset), d) of your own descriptors, row i = frame i")
+    p.add_argument("--external", metavar="X.npy",
+                   help="with --descriptor external: a .npy (len(dataset), d) of your own descriptors, row i = "
+                        "frame i (default: none)")
     p.add_argument("--seeds", type=int, default=3, help="SASSE seeds per configuration (default 3)")
     p.add_argument("--quick", action="store_true", help="small grids: a first look in a fraction of the time")
     p.add_argument("--target-t", type=float, default=0.2, help="scaling target, median metres (default 0.2)")
     p.add_argument("--target-r", type=float, default=5.0, help="scaling target, median degrees (default 5)")
     p.add_argument("--sizes", help="scaling training sizes, e.g. 300,400,500,600,750 (default: 5 sizes)")
-    p.add_argument("--cache", help="cache folder (default OUT/cache): demo scene, local features, descriptors")
-    p.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
-    p.add_argument("--format", default="auto", choices=list(FORMATS))
+    p.add_argument("--cache", metavar="DIR", help="cache folder (default OUT/cache): demo scene, local features, descriptors")
+    p.add_argument("--jobs", type=int, default=2, help="processes for feature extraction (default 2)")
+    p.add_argument("--format", default="auto", choices=list(FORMATS),
+                   help="dataset format; auto recognizes each by its files (default auto)")
     p.add_argument("--demo-sequences", type=int, default=4, help="with DATASET=demo (default 4)")
     p.add_argument("--demo-frames", type=int, default=250, help="with DATASET=demo, per sequence (default 250)")
     p.set_defaults(func=_cmd_experiment)

@@ -1,0 +1,227 @@
+"""kapture folders (NAVER LABS' pivot format, version 1.x).
+
+Read here, under ``sensors/``:
+
+- ``sensors.txt``: ``sensor_id, name, sensor_type, [model, model params...]``; for
+  cameras the model is a COLMAP model name and its parameters start with the image
+  width and height (``PINHOLE, w, h, fx, fy, cx, cy``).
+- ``trajectories.txt``: ``timestamp, device_id, qw, qx, qy, qz, tx, ty, tz``, the
+  world-to-device pose (as COLMAP's), of a camera or of a rig.
+- ``rigs.txt`` (optional): ``rig_id, sensor_id, qw, qx, qy, qz, tx, ty, tz``, the
+  rig-to-sensor pose; a camera's pose is then ``cam_from_rig * rig_from_world``.
+- ``records_camera.txt``: ``timestamp, device_id, image_path``, the path relative to
+  ``sensors/records_data/``.
+
+Text rules of the format: UTF-8, comma-separated values with the spaces around commas
+ignored, ``#`` lines are comments (the first one, ``# kapture format: 1.x``, gives the
+version), blank lines ignored.
+
+Splits: a folder holding ``mapping/`` and ``query/`` kaptures (kapture-localization's
+layout) gives the mapping images as the training split and the query images as the
+test split.  A single kapture (``sensors/`` at the top) is split by the first folder of
+the image paths when they are ``mapping/...`` and ``query/...`` (the spec's example),
+else by a test list or every 8th image (:mod:`sasse.datasets.splits`).  Images without
+a pose (a query kapture often has none) are left out and listed in
+``info["without_pose"]``.  Sequences are the camera ids (``mapping/cam0``, ``query/cam0`` with the two
+kaptures), frames the timestamp order.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from sasse.datasets.base import Dataset, DatasetError
+from sasse.datasets.splits import assign_splits, sequences_and_frames
+
+__all__ = ["load_kapture", "is_kapture", "read_kapture_csv"]
+
+SUPPORTED_VERSIONS = ("1.0", "1.1")
+_VERSION = re.compile(r"#\s*kapture format\s*:\s*(\S+)")
+
+
+def read_kapture_csv(path: Path, min_fields: int, required: bool = True):
+    """``(line number, fields)`` of a kapture text file; DatasetError naming file:line."""
+    if not path.is_file():
+        if required:
+            raise DatasetError(f"{path}: kapture file not found")
+        return []
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise DatasetError(f"{path}: not UTF-8 text (byte {e.start})") from None
+    rows = []
+    for i, line in enumerate(text.splitlines(), 1):
+        if i == 1:
+            m = _VERSION.match(line.strip())
+            if m and m.group(1) not in SUPPORTED_VERSIONS:
+                raise DatasetError(f"{path}:1: kapture format {m.group(1)} is not supported "
+                                   f"(this reader knows {', '.join(SUPPORTED_VERSIONS)})")
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        fields = [f.strip() for f in line.split(",")]
+        if len(fields) < min_fields:
+            raise DatasetError(f"{path}:{i}: expected at least {min_fields} comma-separated fields, "
+                               f"found {len(fields)}: {line.strip()!r}")
+        rows.append((i, fields))
+    return rows
+
+
+def _floats(fields, where, what):
+    try:
+        vals = np.array([float(v) for v in fields])
+    except ValueError:
+        raise DatasetError(f"{where}: not a number in {what}: {', '.join(fields)!r}") from None
+    if not np.all(np.isfinite(vals)):
+        raise DatasetError(f"{where}: NaN or Inf in {what}")
+    return vals
+
+
+def _timestamp(text, where):
+    try:
+        return int(text)
+    except ValueError:
+        raise DatasetError(f"{where}: timestamp must be an integer, got {text!r}") from None
+
+
+def _cameras(path: Path) -> dict:
+    from sasse.datasets.colmap import CAMERA_MODELS
+
+    models = {name: n for name, n, _ in CAMERA_MODELS.values()}
+    cams = {}
+    for i, f in read_kapture_csv(path, 3):
+        where = f"{path}:{i}"
+        if f[2] != "camera":
+            continue                              # depth, lidar, wifi, ...: not read
+        if len(f) < 6:
+            raise DatasetError(f"{where}: a camera needs 'model, width, height, params...', found {f[3:]}")
+        model = f[3]
+        vals = _floats(f[4:], where, "camera parameters")
+        if model != "UNKNOWN_CAMERA":
+            if model not in models:
+                raise DatasetError(f"{where}: unknown camera model {model!r}")
+            if vals.size != 2 + models[model]:
+                raise DatasetError(f"{where}: {model} needs width, height and {models[model]} parameters, "
+                                   f"found {vals.size} numbers")
+        cams[f[0]] = (model, vals)
+    return cams
+
+
+def _intrinsics(model, vals) -> dict:
+    from sasse.datasets.colmap import ColmapCamera, camera_intrinsics
+
+    if model == "UNKNOWN_CAMERA":
+        return {"model": model, "width": int(vals[0]), "height": int(vals[1]), "params": []}
+    return camera_intrinsics(ColmapCamera(0, model, int(vals[0]), int(vals[1]), vals[2:]))
+
+
+def _compose(a, b) -> np.ndarray:
+    """``a * b`` of world-to-X poses ``[q, t]``: ``R = R_a R_b``, ``t = R_a t_b + t_a``."""
+    from sasse.pose import quat_to_rotmat, rotmat_to_quat
+
+    Ra, Rb = quat_to_rotmat(a[:4] / np.linalg.norm(a[:4])), quat_to_rotmat(b[:4] / np.linalg.norm(b[:4]))
+    return np.r_[rotmat_to_quat(Ra @ Rb), Ra @ b[4:] + a[4:]]
+
+
+def is_kapture(path) -> bool:
+    p = Path(path)
+    return (p / "sensors" / "sensors.txt").is_file() or (p / "mapping" / "sensors" / "sensors.txt").is_file()
+
+
+def _read_one(root: Path):
+    """Records ``[(image path, name, sensor id, timestamp, w2c pose or None)]`` and cameras."""
+    s = root / "sensors"
+    cams = _cameras(s / "sensors.txt")
+    traj = {}
+    for i, f in read_kapture_csv(s / "trajectories.txt", 9, required=False):
+        where = f"{s / 'trajectories.txt'}:{i}"
+        if len(f) != 9:
+            raise DatasetError(f"{where}: expected 'timestamp, device_id, qw, qx, qy, qz, tx, ty, tz', "
+                               f"found {len(f)} fields")
+        traj[(_timestamp(f[0], where), f[1])] = _floats(f[2:], where, "qw, qx, qy, qz, tx, ty, tz")
+    rig_of = {}
+    for i, f in read_kapture_csv(s / "rigs.txt", 9, required=False):
+        where = f"{s / 'rigs.txt'}:{i}"
+        if len(f) != 9:
+            raise DatasetError(f"{where}: expected 'rig_id, sensor_id, qw, qx, qy, qz, tx, ty, tz', "
+                               f"found {len(f)} fields")
+        rig_of[f[1]] = (f[0], _floats(f[2:], where, "qw, qx, qy, qz, tx, ty, tz"))
+    records = []
+    rec_file = s / "records_camera.txt"
+    for i, f in read_kapture_csv(rec_file, 3):
+        where = f"{rec_file}:{i}"
+        if len(f) != 3:
+            raise DatasetError(f"{where}: expected 'timestamp, device_id, image_path', found {len(f)} fields")
+        ts, dev, rel = _timestamp(f[0], where), f[1], f[2]
+        if dev not in cams:
+            raise DatasetError(f"{where}: camera {dev!r} is not a camera of {s / 'sensors.txt'}")
+        pose = traj.get((ts, dev))
+        if pose is None and dev in rig_of and (ts, rig_of[dev][0]) in traj:
+            pose = _compose(rig_of[dev][1], traj[(ts, rig_of[dev][0])])
+        if not (s / "records_data" / rel).is_file():
+            raise DatasetError(f"{where}: image {s / 'records_data' / rel} not found")
+        records.append((s / "records_data" / rel, rel, dev, ts, pose))
+    if not records:
+        raise DatasetError(f"{rec_file}: no camera records")
+    return records, cams
+
+
+def load_kapture(folder, *, test_list=None, name: str | None = None) -> Dataset:
+    """A kapture folder as a Dataset (layout, conventions and split rule: module docstring)."""
+    from sasse.results import camera_to_world
+
+    root = Path(folder)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: no such kapture folder")
+    if (root / "mapping" / "sensors" / "sensors.txt").is_file():
+        if test_list is not None:
+            raise DatasetError(f"{root}: the mapping/ and query/ kaptures are the splits; a test list "
+                               "applies only to a single kapture")
+        parts = [("train", root / "mapping")]
+        if (root / "query" / "sensors" / "sensors.txt").is_file():
+            parts.append(("test", root / "query"))
+        layout = "kapture (mapping + query)"
+    elif (root / "sensors" / "sensors.txt").is_file():
+        parts, layout = [(None, root)], "kapture"
+    else:
+        raise DatasetError(f"{root}: not a kapture folder (no sensors/sensors.txt, nor "
+                           "mapping/sensors/sensors.txt)")
+    rows, without, intr = [], [], {}
+    for split, r in parts:
+        records, cams = _read_one(r)
+        for path, rel, dev, ts, pose in records:
+            if pose is None:
+                without.append(str(path))
+                continue
+            rows.append((path, rel, dev, ts, pose, split))
+            intr[str(path)] = _intrinsics(*cams[dev])
+    if not rows:
+        raise DatasetError(f"{root}: no camera record has a pose in trajectories.txt")
+    order = sorted(range(len(rows)), key=lambda k: (rows[k][5] == "test", rows[k][2], rows[k][3], rows[k][1]))
+    rows = [rows[k] for k in order]
+    try:
+        poses = camera_to_world(np.array([r[4] for r in rows]))
+    except ValueError as e:
+        raise DatasetError(f"{root}: trajectories: {e}") from None
+    rels = [r[1] for r in rows]
+    if parts[0][0] is not None:
+        splits = np.array([r[5] for r in rows], dtype="<U5")
+    else:
+        top = {rel.split("/", 1)[0] for rel in rels}
+        if test_list is None and top <= {"mapping", "query"} and len(top) == 2:
+            splits = np.array(["test" if rel.startswith("query/") else "train" for rel in rels], dtype="<U5")
+        else:
+            splits = assign_splits(rels, test_list)
+    folder = {"train": "mapping/", "test": "query/", None: ""}
+    seqs, frames = sequences_and_frames(rels, keys=[(r[3], r[1]) for r in rows],
+                                        sequences=[folder[r[5]] + r[2] for r in rows])
+    paths = [r[0] for r in rows]
+    info = {"layout": layout, "without_pose": without, "timestamps": [r[3] for r in rows]}
+    distinct = {tuple(sorted((k, str(v)) for k, v in d.items())) for d in intr.values()}
+    intrinsics = None
+    if len(distinct) == 1:
+        intrinsics = next(iter(intr.values()))
+    else:
+        info["intrinsics_by_image"] = {str(p): intr[str(p)] for p in paths}
+    return Dataset(name or root.resolve().name, root, paths, poses, seqs, frames, splits, intrinsics, info=info)
