@@ -41,8 +41,9 @@ SUPPORTED_VERSIONS = ("1.0", "1.1")
 _VERSION = re.compile(r"#\s*kapture format\s*:\s*(\S+)")
 
 
-def read_kapture_csv(path: Path, min_fields: int, required: bool = True):
-    """``(line number, fields)`` of a kapture text file; DatasetError naming file:line."""
+def read_kapture_csv(path: Path, min_fields: int, required: bool = True, syntax: str | None = None):
+    """``(line number, fields)`` of a kapture text file; DatasetError naming file:line
+    (and the expected ``syntax`` of a line) when a line has fewer than ``min_fields``."""
     if not path.is_file():
         if required:
             raise DatasetError(f"{path}: kapture file not found")
@@ -62,8 +63,8 @@ def read_kapture_csv(path: Path, min_fields: int, required: bool = True):
             continue
         fields = [f.strip() for f in line.split(",")]
         if len(fields) < min_fields:
-            raise DatasetError(f"{path}:{i}: expected at least {min_fields} comma-separated fields, "
-                               f"found {len(fields)}: {line.strip()!r}")
+            want = f"'{syntax}'" if syntax else f"at least {min_fields} comma-separated fields"
+            raise DatasetError(f"{path}:{i}: expected {want}, found {len(fields)} fields: {line.strip()!r}")
         rows.append((i, fields))
     return rows
 
@@ -90,7 +91,7 @@ def _cameras(path: Path) -> dict:
 
     models = {name: n for name, n, _ in CAMERA_MODELS.values()}
     cams = {}
-    for i, f in read_kapture_csv(path, 3):
+    for i, f in read_kapture_csv(path, 3, syntax="sensor_id, name, sensor_type, [params]"):
         where = f"{path}:{i}"
         if f[2] != "camera":
             continue                              # depth, lidar, wifi, ...: not read
@@ -134,25 +135,26 @@ def _read_one(root: Path):
     s = root / "sensors"
     cams = _cameras(s / "sensors.txt")
     traj = {}
-    for i, f in read_kapture_csv(s / "trajectories.txt", 9, required=False):
+    syntax = "timestamp, device_id, qw, qx, qy, qz, tx, ty, tz"
+    for i, f in read_kapture_csv(s / "trajectories.txt", 9, required=False, syntax=syntax):
         where = f"{s / 'trajectories.txt'}:{i}"
         if len(f) != 9:
-            raise DatasetError(f"{where}: expected 'timestamp, device_id, qw, qx, qy, qz, tx, ty, tz', "
-                               f"found {len(f)} fields")
+            raise DatasetError(f"{where}: expected '{syntax}', found {len(f)} fields")
         traj[(_timestamp(f[0], where), f[1])] = _floats(f[2:], where, "qw, qx, qy, qz, tx, ty, tz")
     rig_of = {}
-    for i, f in read_kapture_csv(s / "rigs.txt", 9, required=False):
+    syntax = "rig_id, sensor_id, qw, qx, qy, qz, tx, ty, tz"
+    for i, f in read_kapture_csv(s / "rigs.txt", 9, required=False, syntax=syntax):
         where = f"{s / 'rigs.txt'}:{i}"
         if len(f) != 9:
-            raise DatasetError(f"{where}: expected 'rig_id, sensor_id, qw, qx, qy, qz, tx, ty, tz', "
-                               f"found {len(f)} fields")
+            raise DatasetError(f"{where}: expected '{syntax}', found {len(f)} fields")
         rig_of[f[1]] = (f[0], _floats(f[2:], where, "qw, qx, qy, qz, tx, ty, tz"))
     records = []
     rec_file = s / "records_camera.txt"
-    for i, f in read_kapture_csv(rec_file, 3):
+    syntax = "timestamp, device_id, image_path"
+    for i, f in read_kapture_csv(rec_file, 3, syntax=syntax):
         where = f"{rec_file}:{i}"
         if len(f) != 3:
-            raise DatasetError(f"{where}: expected 'timestamp, device_id, image_path', found {len(f)} fields")
+            raise DatasetError(f"{where}: expected '{syntax}', found {len(f)} fields")
         ts, dev, rel = _timestamp(f[0], where), f[1], f[2]
         if dev not in cams:
             raise DatasetError(f"{where}: camera {dev!r} is not a camera of {s / 'sensors.txt'}")
