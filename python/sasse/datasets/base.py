@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Dataset", "DatasetError", "parse_floats"]
+__all__ = ["Dataset", "DatasetError", "parse_floats", "floats_at"]
 
 
 class DatasetError(ValueError):
@@ -53,15 +53,22 @@ class Dataset:
         return sub
 
 
+def floats_at(tokens, where: str, what: str, shown: str | None = None) -> np.ndarray:
+    """Finite floats of ``tokens``; DatasetError naming ``where`` (file:line or byte) and
+    ``what``, quoting ``shown`` (default: the tokens)."""
+    shown = " ".join(str(t) for t in tokens) if shown is None else shown
+    try:
+        vals = np.array([float(t) for t in tokens], dtype=np.float64)
+    except ValueError:
+        raise DatasetError(f"{where}: not a number in {what}: {shown!r}") from None
+    if not np.all(np.isfinite(vals)):
+        raise DatasetError(f"{where}: NaN or Inf in {what}: {shown!r}")
+    return vals
+
+
 def parse_floats(text: str, count: int, path: Path, line_no: int, what: str) -> np.ndarray:
     """``count`` floats from whitespace-separated ``text``; DatasetError naming path:line."""
     parts = text.split()
     if len(parts) != count:
         raise DatasetError(f"{path}:{line_no}: expected {count} numbers ({what}), found {len(parts)}: {text.strip()!r}")
-    try:
-        vals = np.array([float(p) for p in parts])
-    except ValueError:
-        raise DatasetError(f"{path}:{line_no}: not a number in {what}: {text.strip()!r}") from None
-    if not np.all(np.isfinite(vals)):
-        raise DatasetError(f"{path}:{line_no}: NaN or Inf in {what}: {text.strip()!r}")
-    return vals
+    return floats_at(parts, f"{path}:{line_no}", what, text.strip())

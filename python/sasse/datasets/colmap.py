@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sasse.datasets.base import Dataset, DatasetError
+from sasse.datasets.base import Dataset, DatasetError, floats_at
 from sasse.datasets.splits import assign_splits, sequences_and_frames
 
 __all__ = ["CAMERA_MODELS", "ColmapCamera", "ColmapImage", "ColmapPoint3D", "ColmapModel",
@@ -159,13 +159,6 @@ class _Reader:
             self.fail(f"{len(self.data) - self.pos} unexpected bytes after the last record")
 
 
-def _finite(values, where: str, what: str) -> np.ndarray:
-    arr = np.asarray(values, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
-        raise DatasetError(f"{where}: NaN or Inf in {what}: {arr.tolist()}")
-    return arr
-
-
 def _read_cameras_bin(path: Path) -> dict:
     r = _Reader(path)
     cams = {}
@@ -176,7 +169,7 @@ def _read_cameras_bin(path: Path) -> dict:
             r.fail(f"unknown camera model id {mid} (known: 0..{max(CAMERA_MODELS)})", at + 4)
         name, n, _ = CAMERA_MODELS[mid]
         params = np.array(r.unpack(f"{n}d", f"{name} parameters"))
-        cams[cid] = ColmapCamera(cid, name, int(w), int(h), _finite(params, f"{path}: byte {at}", "camera parameters"))
+        cams[cid] = ColmapCamera(cid, name, int(w), int(h), floats_at(params, f"{path}: byte {at}", "camera parameters"))
     r.finish()
     return cams
 
@@ -190,8 +183,8 @@ def _read_images_bin(path: Path) -> dict:
         name = r.cstring("image name")
         m = r.count("2D points", _POINT2D.itemsize)
         pts = r.array(_POINT2D, m, "2D points")
-        q = _finite([qw, qx, qy, qz], f"{path}: byte {at}", "qvec")
-        t = _finite([tx, ty, tz], f"{path}: byte {at}", "tvec")
+        q = floats_at([qw, qx, qy, qz], f"{path}: byte {at}", "qvec")
+        t = floats_at([tx, ty, tz], f"{path}: byte {at}", "tvec")
         images[iid] = ColmapImage(iid, name, q, t, cid, np.stack([pts["x"], pts["y"]], axis=1),
                                   pts["point3D_id"].astype(np.int64))
     r.finish()
@@ -224,11 +217,11 @@ def _text_lines(path: Path, keep_blank: bool = False):
         yield i, line
 
 
-def _numbers(tokens, kind, where, what):
+def _ints(tokens, where, what):
     try:
-        return [kind(v) for v in tokens]
+        return [int(v) for v in tokens]
     except ValueError:
-        raise DatasetError(f"{where}: not a number in {what}: {' '.join(tokens)!r}") from None
+        raise DatasetError(f"{where}: not an integer in {what}: {' '.join(tokens)!r}") from None
 
 
 def _read_cameras_txt(path: Path) -> dict:
@@ -243,8 +236,8 @@ def _read_cameras_txt(path: Path) -> dict:
         _, n, _ = _MODEL_BY_NAME[tok[1]]
         if len(tok) != 4 + n:
             raise DatasetError(f"{where}: {tok[1]} needs {n} parameters, found {len(tok) - 4}")
-        cid, w, h = _numbers(tok[:1] + tok[2:4], int, where, "CAMERA_ID WIDTH HEIGHT")
-        params = _finite(_numbers(tok[4:], float, where, "camera parameters"), where, "camera parameters")
+        cid, w, h = _ints(tok[:1] + tok[2:4], where, "CAMERA_ID WIDTH HEIGHT")
+        params = floats_at(tok[4:], where, "camera parameters")
         cams[cid] = ColmapCamera(cid, tok[1], w, h, params)
     return cams
 
@@ -259,8 +252,8 @@ def _read_images_txt(path: Path) -> dict:
         tok = line.split(maxsplit=9)
         if len(tok) != 10:
             raise DatasetError(f"{where}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', found {line!r}")
-        iid, cid = _numbers([tok[0], tok[8]], int, where, "IMAGE_ID CAMERA_ID")
-        qt = _finite(_numbers(tok[1:8], float, where, "QW QX QY QZ TX TY TZ"), where, "QW QX QY QZ TX TY TZ")
+        iid, cid = _ints([tok[0], tok[8]], where, "IMAGE_ID CAMERA_ID")
+        qt = floats_at(tok[1:8], where, "QW QX QY QZ TX TY TZ")
         nxt = next(lines, None)
         if nxt is None:
             raise DatasetError(f"{where}: image {iid} has no POINTS2D line (each image takes two lines)")
@@ -268,9 +261,9 @@ def _read_images_txt(path: Path) -> dict:
         vals = pline.split()
         if len(vals) % 3:
             raise DatasetError(f"{path}:{j}: POINTS2D must be triples 'X Y POINT3D_ID', found {len(vals)} values")
-        xy = np.array(_numbers(vals[0::3], float, f"{path}:{j}", "X"), float).reshape(-1)
-        yy = np.array(_numbers(vals[1::3], float, f"{path}:{j}", "Y"), float).reshape(-1)
-        ids = np.array(_numbers(vals[2::3], int, f"{path}:{j}", "POINT3D_ID"), np.int64).reshape(-1)
+        xy = floats_at(vals[0::3], f"{path}:{j}", "X").reshape(-1)
+        yy = floats_at(vals[1::3], f"{path}:{j}", "Y").reshape(-1)
+        ids = np.array(_ints(vals[2::3], f"{path}:{j}", "POINT3D_ID"), np.int64).reshape(-1)
         images[iid] = ColmapImage(iid, tok[9].rstrip("\r\n"), qt[:4], qt[4:], cid, np.stack([xy, yy], axis=1), ids)
     return images
 
@@ -283,13 +276,13 @@ def _read_points3D_txt(path: Path) -> dict:
         if len(tok) < 8 or (len(tok) - 8) % 2:
             raise DatasetError(f"{where}: expected 'POINT3D_ID X Y Z R G B ERROR (IMAGE_ID POINT2D_IDX)...', "
                                f"found {len(tok)} values")
-        pid = _numbers(tok[:1], int, where, "POINT3D_ID")[0]
-        xyz = _finite(_numbers(tok[1:4], float, where, "X Y Z"), where, "X Y Z")
-        rgb = _numbers(tok[4:7], int, where, "R G B")
+        pid = _ints(tok[:1], where, "POINT3D_ID")[0]
+        xyz = floats_at(tok[1:4], where, "X Y Z")
+        rgb = _ints(tok[4:7], where, "R G B")
         if not all(0 <= c <= 255 for c in rgb):
             raise DatasetError(f"{where}: colour must be 0..255, got {rgb}")
-        err = _numbers(tok[7:8], float, where, "ERROR")[0]
-        track = np.array(_numbers(tok[8:], int, where, "TRACK"), np.int64).reshape(-1, 2)
+        err = float(floats_at(tok[7:8], where, "ERROR")[0])
+        track = np.array(_ints(tok[8:], where, "TRACK"), np.int64).reshape(-1, 2)
         points[pid] = ColmapPoint3D(pid, xyz, np.array(rgb, np.uint8), err, track[:, 0], track[:, 1])
     return points
 

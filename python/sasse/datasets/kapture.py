@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sasse.datasets.base import Dataset, DatasetError
+from sasse.datasets.base import Dataset, DatasetError, floats_at
 from sasse.datasets.splits import assign_splits, sequences_and_frames
 
 __all__ = ["load_kapture", "is_kapture", "read_kapture_csv"]
@@ -70,13 +70,7 @@ def read_kapture_csv(path: Path, min_fields: int, required: bool = True, syntax:
 
 
 def _floats(fields, where, what):
-    try:
-        vals = np.array([float(v) for v in fields])
-    except ValueError:
-        raise DatasetError(f"{where}: not a number in {what}: {', '.join(fields)!r}") from None
-    if not np.all(np.isfinite(vals)):
-        raise DatasetError(f"{where}: NaN or Inf in {what}")
-    return vals
+    return floats_at(fields, where, what, ", ".join(fields))
 
 
 def _timestamp(text, where):
@@ -130,24 +124,23 @@ def is_kapture(path) -> bool:
     return (p / "sensors" / "sensors.txt").is_file() or (p / "mapping" / "sensors" / "sensors.txt").is_file()
 
 
+def _pose_rows(path: Path, keys: str):
+    """``(where, fields, pose)`` of an optional file of ``keys, qw, qx, qy, qz, tx, ty, tz`` lines."""
+    syntax = keys + ", qw, qx, qy, qz, tx, ty, tz"
+    for i, f in read_kapture_csv(path, 9, required=False, syntax=syntax):
+        where = f"{path}:{i}"
+        if len(f) != 9:
+            raise DatasetError(f"{where}: expected '{syntax}', found {len(f)} fields")
+        yield where, f, _floats(f[2:], where, "qw, qx, qy, qz, tx, ty, tz")
+
+
 def _read_one(root: Path):
     """Records ``[(image path, name, sensor id, timestamp, w2c pose or None)]`` and cameras."""
     s = root / "sensors"
     cams = _cameras(s / "sensors.txt")
-    traj = {}
-    syntax = "timestamp, device_id, qw, qx, qy, qz, tx, ty, tz"
-    for i, f in read_kapture_csv(s / "trajectories.txt", 9, required=False, syntax=syntax):
-        where = f"{s / 'trajectories.txt'}:{i}"
-        if len(f) != 9:
-            raise DatasetError(f"{where}: expected '{syntax}', found {len(f)} fields")
-        traj[(_timestamp(f[0], where), f[1])] = _floats(f[2:], where, "qw, qx, qy, qz, tx, ty, tz")
-    rig_of = {}
-    syntax = "rig_id, sensor_id, qw, qx, qy, qz, tx, ty, tz"
-    for i, f in read_kapture_csv(s / "rigs.txt", 9, required=False, syntax=syntax):
-        where = f"{s / 'rigs.txt'}:{i}"
-        if len(f) != 9:
-            raise DatasetError(f"{where}: expected '{syntax}', found {len(f)} fields")
-        rig_of[f[1]] = (f[0], _floats(f[2:], where, "qw, qx, qy, qz, tx, ty, tz"))
+    traj = {(_timestamp(f[0], where), f[1]): pose
+            for where, f, pose in _pose_rows(s / "trajectories.txt", "timestamp, device_id")}
+    rig_of = {f[1]: (f[0], pose) for _, f, pose in _pose_rows(s / "rigs.txt", "rig_id, sensor_id")}
     records = []
     rec_file = s / "records_camera.txt"
     syntax = "timestamp, device_id, image_path"
