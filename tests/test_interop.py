@@ -372,6 +372,22 @@ def test_kapture_without_poses_and_list_with_two_kaptures(tmp_path):
         load_dataset(KAPTURE, images_dir=COLMAP / "images")
 
 
+def test_the_generic_examples_of_docs_datasets_md_load(tmp_path):
+    import re
+
+    from sasse.datasets import load_generic
+
+    doc = (Path(__file__).parent.parent / "docs" / "datasets.md").read_text()
+    blocks = dict(re.findall(r"```(csv|json)\n(.*?)```", doc, re.S))
+    assert set(blocks) == {"csv", "json"}
+    for kind, text in blocks.items():
+        (tmp_path / f"frames.{kind}").write_text(text)
+        ds = load_generic(tmp_path / f"frames.{kind}")
+        assert len(ds) >= 2 and set(ds.splits) == {"train", "test"}
+    # the JSON matrix is Ry(90 degrees) = [[0,0,1],[0,1,0],[-1,0,0]]: q = [cos 45, 0, sin 45, 0]
+    np.testing.assert_allclose(ds.poses[1], [np.sqrt(0.5), 0, np.sqrt(0.5), 0, 2.0, 1.0, 1.4], atol=1e-12)
+
+
 # ------------------------------------------------------------------ results
 def test_conversions_hand_computed_and_against_matrix_inverse():
     c2w = np.array([HAND[n] for n in sorted(HAND)])
