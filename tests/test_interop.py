@@ -254,6 +254,16 @@ def test_colmap_text_errors_name_file_and_line(tmp_path, fname, old, new, msg):
         read_colmap_model(d)
 
 
+def test_colmap_pose_that_is_not_a_rotation_is_an_error(tmp_path):
+    d = tmp_path / "m"
+    shutil.copytree(COLMAP / "sparse_txt", d)
+    text = (d / "images.txt").read_text()
+    (d / "images.txt").write_text(text.replace("2 1 0 0 0 0.5 -0.25 2 1 seq1/b.png", "2 2 0 0 0 0.5 -0.25 2 1 seq1/b.png"))
+    with pytest.raises(DatasetError, match=r"/m: image 2 \(seq1/b\.png\): quaternion \[2\.0, 0\.0, 0\.0, 0\.0\] "
+                                           r"has norm 2, not 1"):
+        load_colmap(d, COLMAP / "images")
+
+
 def test_colmap_missing_lines_files_images_and_bad_lists(tmp_path):
     d = tmp_path / "m"
     shutil.copytree(COLMAP / "sparse_txt", d)
@@ -346,7 +356,7 @@ def test_kapture_single_folder_split_rules(tmp_path):
     ("trajectories.txt", "0, cam, 1, 0, 0, 0, 0, 0\n", r"trajectories\.txt:1: expected 'timestamp, device_id, qw"),
     ("trajectories.txt", "0, cam, 1, 0, 0, 0, 0, zero, 0\n", r"trajectories\.txt:1: not a number in qw"),
     ("trajectories.txt", "t0, cam, 1, 0, 0, 0, 0, 0, 0\n", r"trajectories\.txt:1: timestamp must be an integer"),
-    ("trajectories.txt", "0, cam, 2, 0, 0, 0, 0, 0, 0\n", r"quaternion has norm 2"),
+    ("trajectories.txt", "0, cam, 2, 0, 0, 0, 0, 0, 0\n", r"trajectories\.txt:1: quaternion .* has norm 2, not 1"),
     ("records_camera.txt", "0, other, a.jpg\n", r"records_camera\.txt:1: camera 'other' is not a camera of"),
     ("records_camera.txt", "0, cam, missing.jpg\n", r"records_camera\.txt:1: image .*missing\.jpg not found"),
     ("records_camera.txt", "# only comments\n", r"records_camera\.txt: no camera records"),
@@ -566,6 +576,7 @@ def test_every_option_has_help_and_its_default_is_shown():
                 rendered = p._get_formatter()._get_help_string(a) % {"default": a.default}
                 assert "default" in rendered, f"{name} {a.option_strings}: default not shown"
                 assert rendered.split()[0] in " ".join(text.split()), f"{name} {a.option_strings}"
+        assert "``" not in text and "Parsing and printing only" not in text, name
     train = commands["train"].format_help()
     assert "--seed SEED" in train and "(default: 0)" in " ".join(train.split())
 
@@ -681,12 +692,15 @@ def test_colmap_and_kapture_train_and_evaluate_through_the_cli(rendered, tmp_pat
         assert list(ds.splits) == list(ref.splits) and len(ds) == 90
     assert set(load_dataset(tmp_path / "kapture").split("test").sequences) == {"query/cam"} and test_seqs == {"seq-03"}
     rows = {}
-    for kind, path, extra in (("colmap", ws, ["--test-list", str(lst)]), ("kapture", tmp_path / "kapture", [])):
+    # COLMAP: trained from the workspace, evaluated from the bare model folder with --images
+    colmap_eval = [str(ws / "sparse" / "0"), "--images", str(rendered), "--test-list", str(lst)]
+    for kind, path, extra, ev in (("colmap", ws, ["--test-list", str(lst)], colmap_eval),
+                                  ("kapture", tmp_path / "kapture", [], [str(tmp_path / "kapture")])):
         model = tmp_path / f"{kind}.sasse"
         assert main(["train", str(path), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
                      "--jobs", "1", "-q"] + extra) == 0
         assert "trained on 60 images" in capsys.readouterr().out
-        assert main(["eval", str(model), str(path), "--json", "--jobs", "1", "-q"] + extra) == 0
+        assert main(["eval", str(model)] + ev + ["--json", "--jobs", "1", "-q"]) == 0
         rows[kind] = json.loads(capsys.readouterr().out)[0]
         assert rows[kind]["frames"] == 30 and np.isfinite(rows[kind]["median_t_m"])
     # same images, poses and order: the same model, the same errors

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Dataset", "DatasetError", "parse_floats", "floats_at"]
+__all__ = ["Dataset", "DatasetError", "parse_floats", "floats_at", "check_unit_quaternion"]
 
 
 class DatasetError(ValueError):
@@ -72,3 +72,13 @@ def parse_floats(text: str, count: int, path: Path, line_no: int, what: str) -> 
     if len(parts) != count:
         raise DatasetError(f"{path}:{line_no}: expected {count} numbers ({what}), found {len(parts)}: {text.strip()!r}")
     return floats_at(parts, f"{path}:{line_no}", what, text.strip())
+
+
+def check_unit_quaternion(q, where: str) -> None:
+    """DatasetError naming ``where`` unless ``|‖q‖ - 1| <= pose.QUAT_NORM_TOL``."""
+    from sasse.pose import QUAT_NORM_TOL
+
+    norm = float(np.linalg.norm(q))
+    if not abs(norm - 1.0) <= QUAT_NORM_TOL:
+        raise DatasetError(f"{where}: quaternion {np.asarray(q).tolist()} has norm {norm:.6g}, not 1 "
+                           f"(within {QUAT_NORM_TOL:g}); is the order qw qx qy qz?")

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sasse.datasets.base import Dataset, DatasetError, floats_at
+from sasse.datasets.base import Dataset, DatasetError, check_unit_quaternion, floats_at
 from sasse.datasets.splits import assign_splits, sequences_and_frames
 
 __all__ = ["CAMERA_MODELS", "ColmapCamera", "ColmapImage", "ColmapPoint3D", "ColmapModel",
@@ -395,6 +395,8 @@ def load_colmap(model_dir, images_dir=None, *, test_list=None, name: str | None 
         raise DatasetError(f"{root}: no such images folder")
     imgs = sorted(model.images.values(), key=lambda im: im.name)
     names = [im.name for im in imgs]
+    for im in imgs:
+        check_unit_quaternion(im.qvec, f"{found}: image {im.image_id} ({im.name})")
     try:
         poses = camera_to_world(np.array([np.r_[im.qvec, im.tvec] for im in imgs]))
     except ValueError as e:

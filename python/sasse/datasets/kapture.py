@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sasse.datasets.base import Dataset, DatasetError, floats_at
+from sasse.datasets.base import Dataset, DatasetError, check_unit_quaternion, floats_at
 from sasse.datasets.splits import assign_splits, sequences_and_frames
 
 __all__ = ["load_kapture", "is_kapture", "read_kapture_csv"]
@@ -131,7 +131,9 @@ def _pose_rows(path: Path, keys: str):
         where = f"{path}:{i}"
         if len(f) != 9:
             raise DatasetError(f"{where}: expected '{syntax}', found {len(f)} fields")
-        yield where, f, _floats(f[2:], where, "qw, qx, qy, qz, tx, ty, tz")
+        pose = _floats(f[2:], where, "qw, qx, qy, qz, tx, ty, tz")
+        check_unit_quaternion(pose[:4], where)
+        yield where, f, pose
 
 
 def _read_one(root: Path):
