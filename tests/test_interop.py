@@ -199,7 +199,8 @@ def test_colmap_binary_errors_name_file_and_offset(tmp_path):
         read_colmap_model(tmp_path / "t1")
     _truncate(COLMAP / "sparse_bin", tmp_path / "t2", len(data) - 3)
     _truncate(COLMAP / "sparse_bin", tmp_path / "t3", 8 + 64 + len("seq1/a.png") + 1 + 8 + 8)
-    (tmp_path / "t3" / "images.bin").write_bytes(struct.pack("<Q", 1) + (tmp_path / "t3" / "images.bin").read_bytes()[8:])
+    t3 = tmp_path / "t3" / "images.bin"
+    t3.write_bytes(struct.pack("<Q", 1) + t3.read_bytes()[8:])
     # the last image (c, no keypoints) ends with its u64 number of 2D points
     with pytest.raises(DatasetError, match=rf"images\.bin: byte {len(data) - 8}: truncated number of 2D points: "
                                            r"expected 8 bytes, found 5"):
@@ -258,7 +259,8 @@ def test_colmap_pose_that_is_not_a_rotation_is_an_error(tmp_path):
     d = tmp_path / "m"
     shutil.copytree(COLMAP / "sparse_txt", d)
     text = (d / "images.txt").read_text()
-    (d / "images.txt").write_text(text.replace("2 1 0 0 0 0.5 -0.25 2 1 seq1/b.png", "2 2 0 0 0 0.5 -0.25 2 1 seq1/b.png"))
+    (d / "images.txt").write_text(text.replace("2 1 0 0 0 0.5 -0.25 2 1 seq1/b.png",
+                                               "2 2 0 0 0 0.5 -0.25 2 1 seq1/b.png"))
     with pytest.raises(DatasetError, match=r"/m: image 2 \(seq1/b\.png\): quaternion \[2\.0, 0\.0, 0\.0, 0\.0\] "
                                            r"has norm 2, not 1"):
         load_colmap(d, COLMAP / "images")
@@ -435,7 +437,8 @@ def test_hloc_output_matches_the_hand_written_file_byte_for_byte(tmp_path):
     # hloc writes ' '.join(map(str, qvec)) of numpy float64 arrays: the same text
     rng = np.random.default_rng(1)
     q = rng.normal(size=(20, 4))
-    P = np.c_[q / np.linalg.norm(q, axis=1, keepdims=True), rng.normal(0, 3, (20, 3)) * 10.0 ** rng.integers(-6, 17, (20, 1))]
+    scale = 10.0 ** rng.integers(-6, 17, (20, 1))                 # small, large and exponent notation
+    P = np.c_[q / np.linalg.norm(q, axis=1, keepdims=True), rng.normal(0, 3, (20, 3)) * scale]
     W = world_to_camera(P)
     hloc = "".join(f"im{i}.jpg {' '.join(map(str, W[i, :4]))} {' '.join(map(str, W[i, 4:]))}\n" for i in range(20))
     assert format_results([f"im{i}.jpg" for i in range(20)], P, "hloc") == hloc
@@ -663,7 +666,8 @@ def _write_colmap(scene, model_dir):
 def _write_kapture(scene, root):
     test = {f"seq-{int(s.strip()[8:]):02d}" for s in (scene / "TestSplit.txt").read_text().split()}
     rows = _w2c_from_pose_files(scene)
-    for part, keep in (("mapping", lambda n: n.split("/")[0] not in test), ("query", lambda n: n.split("/")[0] in test)):
+    for part, keep in (("mapping", lambda n: n.split("/")[0] not in test),
+                       ("query", lambda n: n.split("/")[0] in test)):
         s = root / part / "sensors"
         s.mkdir(parents=True)
         os.symlink(scene, s / "records_data")

@@ -169,7 +169,8 @@ def _read_cameras_bin(path: Path) -> dict:
             r.fail(f"unknown camera model id {mid} (known: 0..{max(CAMERA_MODELS)})", at + 4)
         name, n, _ = CAMERA_MODELS[mid]
         params = np.array(r.unpack(f"{n}d", f"{name} parameters"))
-        cams[cid] = ColmapCamera(cid, name, int(w), int(h), floats_at(params, f"{path}: byte {at}", "camera parameters"))
+        params = floats_at(params, f"{path}: byte {at}", "camera parameters")
+        cams[cid] = ColmapCamera(cid, name, int(w), int(h), params)
     r.finish()
     return cams
 
@@ -416,4 +417,5 @@ def load_colmap(model_dir, images_dir=None, *, test_list=None, name: str | None 
     else:
         info["intrinsics_by_image"] = {str(p): camera_intrinsics(model.cameras[im.camera_id])
                                        for p, im in zip(paths, imgs)}
-    return Dataset(name or _scene_name(Path(model_dir)), root, paths, poses, seqs, frames, splits, intrinsics, info=info)
+    return Dataset(name or _scene_name(Path(model_dir)), root, paths, poses, seqs, frames, splits, intrinsics,
+                   info=info)

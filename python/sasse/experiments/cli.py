@@ -46,7 +46,8 @@ def add_parser(sub, formatter_class=None):
     p.add_argument("--target-t", type=float, default=0.2, help="scaling target, median metres (default 0.2)")
     p.add_argument("--target-r", type=float, default=5.0, help="scaling target, median degrees (default 5)")
     p.add_argument("--sizes", help="scaling training sizes, e.g. 300,400,500,600,750 (default: 5 sizes)")
-    p.add_argument("--cache", metavar="DIR", help="cache folder (default OUT/cache): demo scene, local features, descriptors")
+    p.add_argument("--cache", metavar="DIR",
+                   help="cache folder (default OUT/cache): demo scene, local features, descriptors")
     p.add_argument("--jobs", type=int, default=2, help="processes for feature extraction (default 2)")
     p.add_argument("--format", default="auto", choices=list(FORMATS),
                    help="dataset format; auto recognizes each by its files (default auto)")
