@@ -56,7 +56,9 @@ def test_colmap_fixture_gives_the_hand_computed_poses(kind):
     assert list(ds.sequences) == ["seq1", "seq1", "seq2"] and list(ds.frames) == [0, 1, 0]
     assert list(ds.splits) == ["test", "train", "train"]          # every 8th in name order: the 1st
     assert ds.info["layout"] == "colmap" and ds.info["binary"] == (kind == "bin")
-    assert ds.info["image_ids"] == [5, 2, 9]
+    assert [ds.info["image_ids"][str(p)] for p in ds.image_paths] == [5, 2, 9]
+    sub = ds.split("train")                                       # per-image info is keyed by path
+    assert [sub.info["image_ids"][str(p)] for p in sub.image_paths] == [2, 9]
     by = ds.info["intrinsics_by_image"]                           # two cameras: per image
     assert ds.intrinsics is None
     assert by[str(ds.image_paths[0])] == {"model": "PINHOLE", "width": 8, "height": 8,
@@ -313,7 +315,7 @@ def test_kapture_fixture_gives_the_hand_computed_poses():
                                atol=1e-15)
     assert list(ds.splits) == ["train", "train", "test"]
     assert list(ds.sequences) == ["mapping/cam0", "mapping/cam0", "query/cam1"] and list(ds.frames) == [0, 1, 0]
-    assert ds.info["timestamps"] == [10, 20, 3]
+    assert [ds.info["timestamps"][str(p)] for p in ds.image_paths] == [10, 20, 3]
     assert [Path(p).name for p in ds.info["without_pose"]] == ["0004.png"]
     by = ds.info["intrinsics_by_image"]
     assert by[str(ds.image_paths[2])] == {"model": "SIMPLE_PINHOLE", "width": 8, "height": 8,

@@ -380,7 +380,9 @@ def load_colmap(model_dir, images_dir=None, *, test_list=None, name: str | None 
     Poses are converted to camera-to-world quaternions and camera centres; frames are
     in name order; the sequence of a frame is the folder part of its name.
     ``intrinsics`` is the camera dict when all images share one camera, else None and
-    ``info["intrinsics_by_image"]`` maps every image path to its camera.
+    ``info["intrinsics_by_image"]`` maps every image path to its camera;
+    ``info["image_ids"]`` maps every image path to its COLMAP image id (per-image facts
+    in ``info`` are keyed by path, so they stay valid in ``Dataset.subset``).
     """
     from sasse.results import camera_to_world
 
@@ -411,7 +413,7 @@ def load_colmap(model_dir, images_dir=None, *, test_list=None, name: str | None 
     splits = assign_splits(names, test_list)
     cams = {im.camera_id for im in imgs}
     intrinsics, info = None, {"layout": "colmap", "model_dir": str(found), "binary": model.binary,
-                              "image_ids": [im.image_id for im in imgs]}
+                              "image_ids": {str(p): im.image_id for p, im in zip(paths, imgs)}}
     if len(cams) == 1:
         intrinsics = camera_intrinsics(model.cameras[cams.pop()])
     else:

@@ -22,7 +22,8 @@ test split.  A single kapture (``sensors/`` at the top) is split by the first fo
 the image paths when they are ``mapping/...`` and ``query/...`` (the spec's example),
 else by a test list or every 8th image (:mod:`sasse.datasets.splits`).  Images without
 a pose (a query kapture often has none) are left out and listed in
-``info["without_pose"]``.  Sequences are the camera ids (``mapping/cam0``, ``query/cam0`` with the two
+``info["without_pose"]``; ``info["timestamps"]`` maps each image path to its
+timestamp.  Sequences are the camera ids (``mapping/cam0``, ``query/cam0`` with the two
 kaptures), frames the timestamp order.
 """
 from __future__ import annotations
@@ -214,7 +215,7 @@ def load_kapture(folder, *, test_list=None, name: str | None = None) -> Dataset:
     seqs, frames = sequences_and_frames(rels, keys=[(r[3], r[1]) for r in rows],
                                         sequences=[folder[r[5]] + r[2] for r in rows])
     paths = [r[0] for r in rows]
-    info = {"layout": layout, "without_pose": without, "timestamps": [r[3] for r in rows]}
+    info = {"layout": layout, "without_pose": without, "timestamps": {str(r[0]): r[3] for r in rows}}
     distinct = {tuple(sorted((k, str(v)) for k, v in d.items())) for d in intr.values()}
     intrinsics = None
     if len(distinct) == 1:
