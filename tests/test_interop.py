@@ -618,10 +618,10 @@ def test_gitignore_ignores_the_demo_folder():
     from sasse.cli import DEMO_DIR
 
     root = Path(__file__).parent.parent
-    if not (root / ".git").exists():
-        pytest.skip("not a git checkout")
-    res = subprocess.run(["git", "check-ignore", "-q", f"{DEMO_DIR}/run-1/report.md"], cwd=root)
-    assert res.returncode == 0
+    assert f"{DEMO_DIR}/" in (root / ".gitignore").read_text().splitlines()
+    if (root / ".git").exists():                                  # and git agrees, in a checkout
+        res = subprocess.run(["git", "check-ignore", "-q", f"{DEMO_DIR}/run-1/report.md"], cwd=root)
+        assert res.returncode == 0
 
 
 # ------------------------------------------------------------------ CLI: train and eval on COLMAP and kapture
