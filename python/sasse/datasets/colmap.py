@@ -22,6 +22,7 @@ OpenCV's (x right, y down, z forward), as in the rest of the library.
 """
 from __future__ import annotations
 
+import functools
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -111,6 +112,11 @@ class ColmapModel:
     binary: bool = True
 
 
+@functools.lru_cache(maxsize=None)
+def _struct(fmt: str) -> struct.Struct:
+    return struct.Struct("<" + fmt)
+
+
 class _Reader:
     """Bounds-checked little-endian reads; errors name the file and the byte offset."""
 
@@ -130,7 +136,8 @@ class _Reader:
         return out
 
     def unpack(self, fmt: str, what: str):
-        return struct.unpack("<" + fmt, self.take(struct.calcsize("<" + fmt), what))
+        st = _struct(fmt)
+        return st.unpack(self.take(st.size, what))
 
     def count(self, what: str, item_bytes: int) -> int:
         at = self.pos
