@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Dataset", "DatasetError", "parse_floats"]
+__all__ = ["Dataset", "DatasetError", "parse_floats", "floats_at", "check_unit_quaternion"]
 
 
 class DatasetError(ValueError):
@@ -53,15 +53,32 @@ class Dataset:
         return sub
 
 
+def floats_at(tokens, where: str, what: str, shown: str | None = None) -> np.ndarray:
+    """Finite floats of ``tokens``; DatasetError naming ``where`` (file:line or byte) and
+    ``what``, quoting ``shown`` (default: the tokens)."""
+    shown = " ".join(str(t) for t in tokens) if shown is None else shown
+    try:
+        vals = np.array([float(t) for t in tokens], dtype=np.float64)
+    except ValueError:
+        raise DatasetError(f"{where}: not a number in {what}: {shown!r}") from None
+    if not np.all(np.isfinite(vals)):
+        raise DatasetError(f"{where}: NaN or Inf in {what}: {shown!r}")
+    return vals
+
+
 def parse_floats(text: str, count: int, path: Path, line_no: int, what: str) -> np.ndarray:
     """``count`` floats from whitespace-separated ``text``; DatasetError naming path:line."""
     parts = text.split()
     if len(parts) != count:
         raise DatasetError(f"{path}:{line_no}: expected {count} numbers ({what}), found {len(parts)}: {text.strip()!r}")
-    try:
-        vals = np.array([float(p) for p in parts])
-    except ValueError:
-        raise DatasetError(f"{path}:{line_no}: not a number in {what}: {text.strip()!r}") from None
-    if not np.all(np.isfinite(vals)):
-        raise DatasetError(f"{path}:{line_no}: NaN or Inf in {what}: {text.strip()!r}")
-    return vals
+    return floats_at(parts, f"{path}:{line_no}", what, text.strip())
+
+
+def check_unit_quaternion(q, where: str) -> None:
+    """DatasetError naming ``where`` unless ``|‖q‖ - 1| <= pose.QUAT_NORM_TOL``."""
+    from sasse.pose import QUAT_NORM_TOL
+
+    norm = float(np.linalg.norm(q))
+    if not abs(norm - 1.0) <= QUAT_NORM_TOL:
+        raise DatasetError(f"{where}: quaternion {np.asarray(q).tolist()} has norm {norm:.6g}, not 1 "
+                           f"(within {QUAT_NORM_TOL:g}); is the order qw qx qy qz?")
