@@ -16,6 +16,7 @@ set(SASSE_PUBLIC_HEADERS
   include/sasse/sasse.hpp
   include/sasse/codec.hpp
   include/sasse/decode.hpp
+  include/sasse/encoding.hpp
   include/sasse/format.hpp
   include/sasse/model.hpp
   include/sasse/vlad.hpp
@@ -26,6 +27,7 @@ set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.
 add_library(sasse
   src/codec.cpp
   src/decode.cpp
+  src/encoding.cpp
   src/format.cpp
   src/kernels.cpp
   src/model.cpp

@@ -7,6 +7,7 @@
 #include "../src/kernels.hpp"
 #include "bindings.hpp"
 #include "sasse/codec.hpp"
+#include "sasse/encoding.hpp"
 
 namespace {
 
@@ -37,6 +38,33 @@ const sasse::detail::Kernels& kernels_by_name(const std::string& name) {
 }  // namespace
 
 void bind_codec(py::module_& m) {
+  m.def(
+      "encodings",
+      []() {
+        py::list rows;
+        for (const sasse::EncodingInfo& e : sasse::kEncodings) {
+          py::list bits;
+          py::dict widths;
+          for (int b = e.bits.min; b <= e.bits.max; ++b)
+            if (sasse::valid_bits(e, b)) {
+              bits.append(b);
+              widths[py::int_(b)] = e.label_width(b);
+            }
+          py::dict row;
+          row["name"] = e.name;
+          row["code"] = static_cast<int>(e.code);
+          row["valid_bits"] = py::tuple(bits);
+          row["bits_rule"] = sasse::bits_rule_text(e);
+          row["label_width"] = widths;
+          row["words"] = e.word_value != nullptr;
+          row["range_decoder"] = e.word_range != nullptr;
+          rows.append(row);
+        }
+        return rows;
+      },
+      "The encoding table (sasse/encoding.hpp), one dict per row in code order: name, code "
+      "(the file's encoding byte), valid_bits, bits_rule, label_width (labels per component "
+      "for each valid b), words (decodes b-bit words), range_decoder (range differs from sign).");
   m.def("half_to_float",
         [](const py::array_t<std::uint16_t, py::array::c_style | py::array::forcecast>& a) {
           return map_array<std::uint16_t, float>(a, sasse::half_to_float);

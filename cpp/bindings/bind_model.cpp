@@ -15,11 +15,8 @@ using sasse::Encoding;
 using sasse::WeightStorage;
 
 Encoding parse_encoding(const std::string& s) {
-  if (s == "ieee") return Encoding::ieee;
-  if (s == "gray") return Encoding::gray;
-  if (s == "continuous") return Encoding::continuous;
-  if (s == "thermometer") return Encoding::thermometer;
-  throw py::value_error("encoding must be 'ieee', 'gray', 'continuous' or 'thermometer', got '" + s + "'");
+  if (const sasse::EncodingInfo* e = sasse::find_encoding(s)) return e->code;
+  throw py::value_error("encoding must be " + sasse::encoding_names_text() + ", got '" + s + "'");
 }
 
 sasse::Decoder parse_decoder(const std::string& s) {

@@ -130,14 +130,4 @@ double decode_thermometer(const float* scores, int bits, double lo, double hi) {
   return lo + (hi - lo) * (static_cast<double>(count) / bits);
 }
 
-const char* encoding_name(Encoding e) noexcept {
-  switch (e) {
-    case Encoding::ieee: return "ieee";
-    case Encoding::gray: return "gray";
-    case Encoding::continuous: return "continuous";
-    case Encoding::thermometer: return "thermometer";
-  }
-  return "unknown";
-}
-
 }  // namespace sasse

@@ -231,7 +231,8 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
   if (parts < 1 || parts > kMaxParts)
     rd.fail(16, "num_parts: expected 1 <= k <= " + std::to_string(kMaxParts) + ", found " +
                     std::to_string(parts));
-  if (encoding > 3) rd.fail(24, "encoding: expected 0, 1, 2 or 3, found " + std::to_string(encoding));
+  const EncodingInfo* enc = find_encoding(encoding);
+  if (!enc) rd.fail(24, "encoding: expected " + encoding_codes_text() + ", found " + std::to_string(encoding));
   if (storage > 1) rd.fail(25, "storage dtype: expected 0 (float16) or 1 (float32), found " + std::to_string(storage));
   if (descriptor > 2) rd.fail(26, "descriptor kind: expected 0, 1 or 2, found " + std::to_string(descriptor));
   if (decoder > 1) rd.fail(27, "decoder: expected 0 (sign) or 1 (range), found " + std::to_string(decoder));
@@ -241,18 +242,10 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
   s.decoder = static_cast<Decoder>(decoder);
   s.dim = static_cast<int>(dim);
   mf.descriptor = static_cast<DescriptorKind>(descriptor);
-  const bool bits_ok = s.encoding == Encoding::ieee          ? (bits == 16 || bits == 32 || bits == 64)
-                       : s.encoding == Encoding::gray        ? (bits >= 1 && bits <= 32)
-                       : s.encoding == Encoding::thermometer ? (bits >= 1 && bits <= 64)
-                                                             : bits == 0;
-  if (!bits_ok)
-    rd.fail(20, "bits: " + std::string(s.encoding == Encoding::ieee          ? "expected 16, 32 or 64"
-                                       : s.encoding == Encoding::gray        ? "expected 1..32"
-                                       : s.encoding == Encoding::thermometer ? "expected 1..64"
-                                                                             : "expected 0") +
-                    " for this encoding, found " + std::to_string(bits));
+  if (!valid_bits(*enc, static_cast<int>(bits)))
+    rd.fail(20, "bits: expected " + bits_rule_text(*enc, true) + " for this encoding, found " + std::to_string(bits));
   s.bits = static_cast<int>(bits);
-  const std::uint64_t L = s.encoding == Encoding::continuous ? 7 : 7ull * bits;
+  const std::uint64_t L = 7ull * enc->label_width(s.bits);
   const std::uint64_t wbytes = s.storage == WeightStorage::float16 ? 2 : 4;
 
   rd.seek(header_size);

@@ -37,31 +37,12 @@ Model::Model(ModelSpec spec) : Model(std::move(spec), true) {}
 
 Model::Model(ModelSpec s, bool check_half_exact)
     : encoding_(s.encoding), decoder_(s.decoder), bits_(s.bits), dim_(s.dim), storage_(s.storage) {
-  const std::string enc = encoding_name(s.encoding);
-  switch (s.encoding) {
-    case Encoding::ieee:
-      if (s.bits != 16 && s.bits != 32 && s.bits != 64)
-        fail("ieee encoding needs bits in {16, 32, 64}, got " + std::to_string(s.bits));
-      label_dim_ = 7 * s.bits;
-      break;
-    case Encoding::gray:
-      if (s.bits < 1 || s.bits > 32)
-        fail("gray encoding needs bits in [1, 32], got " + std::to_string(s.bits));
-      label_dim_ = 7 * s.bits;
-      break;
-    case Encoding::thermometer:
-      if (s.bits < 1 || s.bits > 64)
-        fail("thermometer encoding needs bits in [1, 64], got " + std::to_string(s.bits));
-      label_dim_ = 7 * s.bits;
-      break;
-    case Encoding::continuous:
-      if (s.bits != 0) fail("continuous encoding has no bits: bits must be 0, got " +
-                            std::to_string(s.bits));
-      label_dim_ = 7;
-      break;
-    default:
-      fail("unknown encoding " + std::to_string(static_cast<int>(s.encoding)));
-  }
+  info_ = find_encoding(static_cast<std::uint8_t>(s.encoding));
+  if (!info_) fail("unknown encoding " + std::to_string(static_cast<int>(s.encoding)));
+  if (!valid_bits(*info_, s.bits))
+    fail(std::string(info_->name) + " encoding needs bits in " + bits_rule_text(*info_) + ", got " +
+         std::to_string(s.bits));
+  label_dim_ = 7 * info_->label_width(s.bits);
   if (s.dim < 1 || s.dim > (1 << 24))
     fail("dim must be in [1, 2^24], got " + std::to_string(s.dim));
   if (s.decoder != Decoder::sign && s.decoder != Decoder::range)
@@ -122,13 +103,13 @@ Model::Model(ModelSpec s, bool check_half_exact)
     router_b_ = s.router.col(s.dim);
   }
   parts_ = std::move(s.parts);
-  // Only ieee needs the admissible words: every gray word decodes into [lo, hi], so
-  // range decoding is sign decoding there.
-  if (encoding_ == Encoding::ieee && decoder_ == Decoder::range) {
+  // Only encodings with a word_range need the admissible words (ieee): every gray word
+  // decodes into [lo, hi], so range decoding is sign decoding there.
+  if (info_->word_range && decoder_ == Decoder::range) {
     ranges_.resize(parts_.size());
     for (std::size_t p = 0; p < parts_.size(); ++p)
       for (int c = 0; c < 7; ++c)
-        ranges_[p][c] = ieee_word_range(parts_[p].lo[c], parts_[p].hi[c], bits_);
+        ranges_[p][c] = info_->word_range(parts_[p].lo[c], parts_[p].hi[c], bits_);
   }
 }
 
@@ -278,97 +259,45 @@ Prediction Model::predict_with_confidence(const float* x, std::size_t size) cons
 }
 
 namespace {
-// Weight of the quaternion term against the translation term of u (both relative to
-// their range): 0.25 cost 0.006-0.045 translation-error AUC against translation alone
-// and added 0.01-0.07 rotation-error AUC (docs/architecture.md).
-constexpr double kRotationWeight = 0.25;
 constexpr double kMinSpan = 1e-6;  // metres: a part trained on one position
 }  // namespace
+
+ComponentContext Model::context(int part, int c) const {
+  const Part& p = parts_[part];
+  return {bits_, p.lo[c], p.hi[c], p.center[c], ranges_.empty() ? nullptr : &ranges_[part][c]};
+}
 
 double Model::confidence(const float* s, int part, double margin) const {
   const Part& p = parts_[part];
   const double span = std::max((p.hi.tail<3>() - p.lo.tail<3>()).norm(), kMinSpan);
-  double u;
-  if (encoding_ == Encoding::continuous) {
-    double q2 = 0.0, out2 = 0.0;
-    for (int c = 0; c < 7; ++c) {
-      const double v = s[c];
-      if (c < 4) q2 += v * v;
-      const double d = v - std::min(std::max(v, p.lo[c]), p.hi[c]);
-      out2 += d * d;
-    }
-    u = std::abs(std::sqrt(q2) - 1.0) + std::sqrt(out2) / span;
-  } else {
-    // Per component, e = the expected change of its value; u weighs translation and
-    // quaternion changes relative to their ranges.
-    const int b = bits_;
-    double eq2 = 0.0, et2 = 0.0;
-    for (int c = 0; c < 7; ++c) {
-      const float* sc = s + c * b;
-      double e = 0.0;
-      if (encoding_ == Encoding::thermometer) {
-        // A thermometer code's scores fall from +1 to -1 along the thresholds; every rise
-        // s[j+1] > s[j] contradicts the code, and e = step * (sum of the rises).  Bit-flip
-        // expectations (as below) ranked errors inversely for this code: ambiguous bits at
-        // the transition are normal (docs/architecture.md).
-        for (int j = 0; j + 1 < b; ++j) e += std::max(0.0, static_cast<double>(sc[j + 1]) - sc[j]);
-        e *= (p.hi[c] - p.lo[c]) / b;
-      } else {
-        const std::uint64_t w = decode_word(s, part, c);
-        const double base = safe_word_value(w, part, c);
-        for (int j = 0; j < b; ++j) {
-          const double pf = flip_probability(sc[j]);
-          if (pf > 0.0) e += pf * std::abs(safe_word_value(w ^ (std::uint64_t{1} << (b - 1 - j)), part, c) - base);
-        }
-      }
-      (c < 4 ? eq2 : et2) += e * e;
-    }
-    u = std::sqrt(et2) / span + kRotationWeight * std::sqrt(eq2) / 2.0;
+  const int w = label_dim_ / 7;
+  double E[7], v[7];
+  for (int c = 0; c < 7; ++c) {
+    const ComponentContext ctx = context(part, c);
+    E[c] = info_->confidence_term(s + c * w, ctx);
+    v[c] = info_->decode(s + c * w, ctx);
   }
-  // A query near the router's decision boundary may be in the wrong part: at most a
-  // halving, gone by a margin of about 2 (router scores are SVM decision values).
-  const double router = std::isinf(margin) ? 1.0 : 1.0 - 0.5 * std::exp(-2.0 * margin);
-  return std::exp(-u) * router;
+  return confidence_from(info_->uncertainty(E, v, span), margin);
 }
 
 std::uint64_t Model::decode_word(const float* s, int part, int c) const {
-  if (encoding_ == Encoding::continuous) return 0;
-  const float* sc = s + c * bits_;
-  // Label convention: bit = 1 iff score > 0 (labels are +-1, threshold 0; a score of
-  // exactly 0 reads as bit 0).  Bits are MSB first within each component.
-  if (ranges_.empty()) return sign_word(sc, bits_);
-  return best_word_in_range(sc, bits_, ranges_[part][c]);
+  if (!info_->word_value) return 0;
+  return decode_component_word(s + c * bits_, context(part, c));
 }
-
-namespace {
-// Safe decode of one component value: a bit pattern may spell NaN, Inf, or a huge/tiny
-// exponent.  NaN has no order, so it takes the part's fallback value; everything else
-// is clamped into the range this part saw in training.
-double safe_component(double val, const Part& p, int c) {
-  if (std::isnan(val)) val = p.center[c];
-  return std::min(std::max(val, p.lo[c]), p.hi[c]);
-}
-}  // namespace
 
 double Model::safe_word_value(std::uint64_t w, int part, int c) const {
-  const Part& p = parts_[part];
-  return safe_component(encoding_ == Encoding::ieee ? decode_ieee_word(w, bits_)
-                                                    : decode_gray_word(w, bits_, p.lo[c], p.hi[c]),
-                        p, c);
+  if (!info_->word_value) fail(std::string(info_->name) + " encoding decodes no words");
+  const ComponentContext ctx = context(part, c);
+  return safe_value(info_->word_value(w, ctx), ctx);
 }
 
 Pose Model::decode_scores(const float* s, int part) const {
   const Part& p = parts_[part];
   Pose v;
-  const int b = bits_;
+  const int w = label_dim_ / 7;
   for (int c = 0; c < 7; ++c) {
-    if (encoding_ == Encoding::continuous) {
-      v[c] = safe_component(static_cast<double>(s[c]), p, c);
-    } else if (encoding_ == Encoding::thermometer) {
-      v[c] = safe_component(decode_thermometer(s + c * b, b, p.lo[c], p.hi[c]), p, c);
-    } else {
-      v[c] = safe_word_value(decode_word(s, part, c), part, c);
-    }
+    const ComponentContext ctx = context(part, c);
+    v[c] = safe_value(info_->decode(s + c * w, ctx), ctx);
   }
   const double n = v.head<4>().norm();
   if (!(n >= 1e-6) || !std::isfinite(n)) {

@@ -6,18 +6,8 @@
 
 namespace sasse {
 
-/// Label encodings supported by the model (recorded in the model file).
-///  - ieee:       the paper's h(p): IEEE-754 bit pattern of each component, b in {16, 32, 64}.
-///  - gray:       b-bit fixed point over the part's training range [lo, hi], Gray-coded,
-///                1 <= b <= 32.  Never decodes to NaN; one flipped bit moves the value by a
-///                bounded amount.
-///  - continuous: no bits: the 7 pose components are regressed directly (ablation).
-///  - thermometer: b thresholds evenly spaced over the part's training range; bit j of a
-///                component is 1 iff its level round((v - lo) / (hi - lo) b) exceeds j,
-///                1 <= b <= 64.  Decoded by counting ones (decode_thermometer).  Not in
-///                the paper: each bit is a half-space of the value, which the linear
-///                regressor can learn.
-enum class Encoding : std::uint8_t { ieee = 0, gray = 1, continuous = 2, thermometer = 3 };
+// The encodings themselves (names, file bytes, valid bits) are the table of
+// sasse/encoding.hpp; these are the word decoders its rows use.
 
 /// Class of an IEEE-754 value, identical in meaning to std::fpclassify.
 enum class FloatClass : std::uint8_t { zero, subnormal, normal, infinite, nan };
@@ -57,8 +47,5 @@ double decode_gray_word(std::uint64_t word, int bits, double lo, double hi);
 /// finding the first zero) makes a non-monotone pattern decode too, each wrong bit
 /// moving the value by one step.  Throws std::invalid_argument for b outside [1, 64].
 double decode_thermometer(const float* scores, int bits, double lo, double hi);
-
-/// Name of an encoding ("ieee", "gray", "continuous", "thermometer").
-const char* encoding_name(Encoding e) noexcept;
 
 }  // namespace sasse

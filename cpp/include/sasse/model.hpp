@@ -14,6 +14,7 @@
 
 #include "sasse/codec.hpp"
 #include "sasse/decode.hpp"
+#include "sasse/encoding.hpp"
 
 namespace sasse {
 
@@ -49,7 +50,7 @@ struct Part {
 /// (for float16: exactly representable in binary16).
 struct ModelSpec {
   Encoding encoding = Encoding::ieee;
-  int bits = 16;         ///< b: ieee 16/32/64, gray 1..32, thermometer 1..64, continuous 0
+  int bits = 16;         ///< b, valid as the encoding's row says (sasse/encoding.hpp)
   Decoder decoder = Decoder::sign;  ///< scores -> words (sasse/decode.hpp)
   int dim = 0;           ///< d, descriptor length
   WeightStorage storage = WeightStorage::float32;
@@ -138,10 +139,13 @@ class Model {
   PoseMatrix predict_batch_with_confidence(const Eigen::Ref<const RowMatrixXf>& X,
                                            Eigen::VectorXd& confidence, int num_threads = 0) const;
   /// Confidence in (0, 1] of a score row (length L) of part `part`:
-  ///   exp(-u) * (1 - exp(-2 m) / 2),  m = router_margin (>= 0; +Inf when k = 1).
+  ///   confidence_from(u, m) = exp(-u) * (1 - exp(-2 m) / 2), floored at the smallest
+  ///   normal double; m = router_margin (>= 0; +Inf when k = 1).  u is the encoding
+  ///   row's uncertainty of its per-component terms (sasse/encoding.hpp):
   /// ieee / gray:  E_c = sum_j p(s_j) |g(w ^ bit_j) - g(w)|, the expected change of
   ///   component c if its bits flip with p(s) = flip_probability(s) (decode.hpp), w
   ///   the decoded word, g the safe value (NaN -> center, clamped to [lo, hi]);
+  ///   thermometer: E_c = step * (sum of the rises of the scores);
   ///   u = |E_t| / span + 0.25 |E_q| / 2.
   /// continuous:  u = | |q| - 1 | + |v - clamp(v, lo, hi)| / span  (raw scores v).
   /// span = |hi_t - lo_t| (at least 1e-6 m).  Measured in docs/architecture.md.
@@ -159,10 +163,10 @@ class Model {
   /// qw >= 0.
   Pose decode_scores(const float* scores, int part) const;
   /// Word of component c (0..6) of a score row of part `part` under the model's
-  /// decoder (ieee, gray; 0 for continuous).
+  /// decoder (encodings that decode words: ieee, gray; 0 for the others).
   std::uint64_t decode_word(const float* scores, int part, int c) const;
   /// Safe value of word w of component c (ieee/gray): decoded, NaN -> center, clamped
-  /// into [lo, hi].  Shared by decode_scores and the confidence's flipped words.
+  /// into [lo, hi].  Throws std::invalid_argument for an encoding without words.
   double safe_word_value(std::uint64_t w, int part, int c) const;
 
   /// Bytes of each stored array; as_float64 counts W, Z and router at 8 bytes each.
@@ -180,10 +184,14 @@ class Model {
   PoseMatrix predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* confidence,
                           int num_threads) const;
   int argmax_route(const float* router_scores) const;
+  /// What the encoding row's functions see of component c of part `part`.
+  ComponentContext context(int part, int c) const;
 
   Encoding encoding_ = Encoding::ieee;
+  const EncodingInfo* info_ = nullptr;  // the row of encoding_
   Decoder decoder_ = Decoder::sign;
-  // ieee + range decoder: the admissible words of each part's 7 components.
+  // Range decoder of an encoding with a word_range: the admissible words of each
+  // part's 7 components.
   std::vector<std::array<WordRange, 7>> ranges_;
   int bits_ = 0, dim_ = 0, label_dim_ = 0;
   WeightStorage storage_ = WeightStorage::float32;
