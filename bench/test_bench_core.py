@@ -5,7 +5,7 @@ Run: python -m pytest bench --benchmark-only
 import numpy as np
 import pytest
 
-from sasse import reference
+from sasse import _reference as reference
 from sasse.estimator import SASSE
 
 

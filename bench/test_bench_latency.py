@@ -22,7 +22,8 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 import sasse
-from sasse import pgo, reference
+from sasse import _reference as reference
+from sasse import pgo
 from sasse.baselines import CompressedRetrieval, Retrieval
 from sasse.features import FisherVector, ImageDescriptor, LocalFeatures, VLAD, extract
 from sasse.pose import quat_to_rotmat

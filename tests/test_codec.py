@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from sasse import _core, codec
+from sasse._reference import codec as refcodec
 
 ALL_HALF = np.arange(1 << 16, dtype=np.uint32).astype(np.uint16)
 
@@ -98,7 +99,7 @@ def test_msb_first_layout_hand_example():
 def test_ieee_encode_decode_roundtrip(bits, rng):
     P = rng.uniform(-3, 3, size=(500, 7))
     labels = codec.encode(P, "ieee", bits)
-    back = codec.decode_bits(codec.scores_to_bits(labels), "ieee", bits)
+    back = refcodec.decode_bits(refcodec.scores_to_bits(labels), "ieee", bits)
     ftype = {16: np.float16, 32: np.float32, 64: np.float64}[bits]
     np.testing.assert_array_equal(back, P.astype(ftype).astype(np.float64))
 
@@ -106,7 +107,7 @@ def test_ieee_encode_decode_roundtrip(bits, rng):
 @pytest.mark.parametrize("bits", [16, 32, 64])
 def test_cpp_ieee_word_decoder_matches_numpy(bits, rng):
     words = rng.integers(0, 2 ** min(bits, 63), size=3000, dtype=np.uint64)
-    ref = codec.ieee_values(words[:, None], bits)[:, 0]
+    ref = refcodec.ieee_values(words[:, None], bits)[:, 0]
     got = np.array([_core.decode_ieee_word(int(w), bits) for w in words])
     nan = np.isnan(ref)
     np.testing.assert_array_equal(np.isnan(got), nan)
@@ -124,7 +125,7 @@ def test_gray_roundtrip_and_single_bit_steps(bits, rng):
     lo, hi = -np.arange(1, 8, dtype=float), np.arange(1, 8, dtype=float) * 2
     P = rng.uniform(lo, hi, size=(1000, 7))
     labels = codec.encode(P, "gray", bits, lo, hi)
-    back = codec.decode_bits(codec.scores_to_bits(labels), "gray", bits, lo, hi)
+    back = refcodec.decode_bits(refcodec.scores_to_bits(labels), "gray", bits, lo, hi)
     step = (hi - lo) / (2 ** bits - 1)
     assert np.all(np.abs(back - P) <= step / 2 * (1 + 1e-9))
     levels = np.arange(min(2 ** bits, 4096), dtype=np.uint64)
@@ -137,7 +138,7 @@ def test_gray_roundtrip_and_single_bit_steps(bits, rng):
 def test_cpp_gray_word_decoder_matches_numpy(rng):
     for bits in (3, 10, 32):
         words = rng.integers(0, 2 ** bits, size=500, dtype=np.uint64)
-        ref = codec.gray_values(words[:, None], bits, np.array([-1.5]), np.array([2.25]))[:, 0]
+        ref = refcodec.gray_values(words[:, None], bits, np.array([-1.5]), np.array([2.25]))[:, 0]
         got = np.array([_core.decode_gray_word(int(w), bits, -1.5, 2.25) for w in words])
         np.testing.assert_array_equal(got, ref)
 
@@ -151,7 +152,7 @@ def test_thermometer_labels_by_hand():
     want = [[-1, -1, -1, -1], [1, -1, -1, -1], [1, 1, -1, -1], [1, 1, 1, -1], [1, 1, 1, 1],
             [1, -1, -1, -1], [1, 1, 1, -1]]
     np.testing.assert_array_equal(labels.reshape(7, 4), want)
-    back = codec.decode_bits(codec.scores_to_bits(labels), "thermometer", 4, lo, hi)
+    back = refcodec.decode_bits(refcodec.scores_to_bits(labels), "thermometer", 4, lo, hi)
     np.testing.assert_array_equal(back, [[0.0, 1, 2, 3, 4, 1, 3]])
 
 
@@ -160,16 +161,16 @@ def test_thermometer_roundtrip_bubbles_and_cpp(bits, rng):
     lo, hi = -np.arange(1, 8, dtype=float), np.arange(1, 8, dtype=float) * 2
     P = rng.uniform(lo, hi, size=(500, 7))
     labels = codec.encode(P, "thermometer", bits, lo, hi)
-    back = codec.decode_bits(codec.scores_to_bits(labels), "thermometer", bits, lo, hi)
+    back = refcodec.decode_bits(refcodec.scores_to_bits(labels), "thermometer", bits, lo, hi)
     step = (hi - lo) / bits
     assert np.all(np.abs(back - P) <= step / 2 * (1 + 1e-9))
     # Any bit vector decodes to lo + step * (number of ones), e.g. a "bubble" 1 0 1 ...
     b = rng.integers(0, 2, size=(200, 7 * bits)).astype(np.uint8)
     ones = b.reshape(200, 7, bits).sum(-1)
-    np.testing.assert_allclose(codec.decode_bits(b, "thermometer", bits, lo, hi), lo + step * ones, rtol=1e-14)
+    np.testing.assert_allclose(refcodec.decode_bits(b, "thermometer", bits, lo, hi), lo + step * ones, rtol=1e-14)
     # The C++ decoder, fed scores whose signs are these bits, agrees exactly with numpy.
     s = np.where(b == 1, 1.0, -1.0).astype(np.float32) * rng.uniform(1e-3, 5, b.shape).astype(np.float32)
-    ref = codec.thermometer_values(b, bits, lo, hi)
+    ref = refcodec.thermometer_values(b, bits, lo, hi)
     for i in range(20):
         for c in range(7):
             got = _core.decode_thermometer(s[i, c * bits:(c + 1) * bits], bits, lo[c], hi[c])

@@ -3,7 +3,8 @@ errors (ROC AUC), evaluation.confidence_auc, the Localizer and the CLI column.""
 import numpy as np
 import pytest
 
-from sasse import Localizer, _core, reference
+from sasse import Localizer, _core
+from sasse import _reference as reference
 from sasse.cli import main
 from sasse.estimator import SASSE
 from sasse.evaluation import confidence_auc, pose_errors

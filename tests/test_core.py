@@ -4,7 +4,9 @@ import threading
 import numpy as np
 import pytest
 
-from sasse import _core, codec, reference
+from sasse import _core, codec
+from sasse import _reference as reference
+from sasse._reference import codec as refcodec
 from sasse.estimator import SASSE
 
 U32 = 2.0 ** -24  # unit roundoff of float32
@@ -60,7 +62,7 @@ def test_cpp_bits_equal_numpy_reference(fitted, scene, name, dtype):
     ref_pose, ref_parts, ref_S = reference.predict(arrays, X)
     # Routing: equal except where the reference's two best router scores tie within rounding.
     np.testing.assert_array_equal(parts, ref_parts)
-    bits, ref_bits = codec.scores_to_bits(S), codec.scores_to_bits(ref_S)
+    bits, ref_bits = refcodec.scores_to_bits(S), refcodec.scores_to_bits(ref_S)
     differ = bits != ref_bits
     # A bit may differ only where its exact score is within float32 rounding of 0.
     bound = _score_error_bound(arrays, ref_parts, X)

@@ -9,7 +9,10 @@ import numpy as np
 import pytest
 
 import sasse
-from sasse import _core, codec, decoding, model_io, reference
+from sasse import _core, codec, model_io
+from sasse import _reference as reference
+from sasse._reference import codec as refcodec
+from sasse._reference import decoding
 from sasse.estimator import SASSE
 
 HALF_WORDS = np.arange(1 << 16, dtype=np.uint64)
@@ -180,7 +183,7 @@ def test_cpp_and_numpy_range_decoders_agree(bits, rng):
         np.testing.assert_allclose(m.decode_scores(S[i], 0), ref[i], rtol=0, atol=1e-15)
         for c in range(7):
             assert _core.best_word_in_range(S[i, c * bits:(c + 1) * bits], lo[c], hi[c], bits) == words[i, c]
-    vals = codec.ieee_values(words, bits)
+    vals = refcodec.ieee_values(words, bits)
     assert np.all(np.isfinite(vals))
     for c in range(7):
         iv = decoding.ieee_word_range(lo[c], hi[c], bits)
@@ -232,12 +235,12 @@ def test_gray_and_continuous_range_decoding_equal_sign(scene):
 
 def test_decoder_is_stored_in_the_file_and_loads_back(fitted, scene, tmp_path):
     X = np.ascontiguousarray(scene.X_test[:100], np.float32)
-    for dec in decoding.DECODERS:
+    for dec in codec.DECODERS:
         fitted.set_params(decoder=dec)
         path = fitted.save(tmp_path / f"{dec}.sasse", dtype="float16")
         data = path.read_bytes()
         assert struct.unpack_from("<HH", data, 4) == (1, 1)
-        assert data[27] == decoding.DECODERS.index(dec)
+        assert data[27] == codec.DECODERS.index(dec)
         m = sasse.load(path)
         assert m.decoder == dec
         assert model_io.describe(path)["decoder"] == dec
@@ -273,7 +276,7 @@ def test_bad_decoder_names_are_errors(scene):
     with pytest.raises(ValueError, match="decoder must be 'sign' or 'range', got 'Range'"):
         _core.Model("ieee", 16, 4, "float32", np.zeros((0, 5), np.float32), [part], decoder="Range")
     with pytest.raises(ValueError, match=r"decoder must be one of"):
-        decoding.check_decoder(None)
+        codec.check_decoder(None)
 
 
 def test_decoder_set_after_fit_is_checked_at_predict(fitted, scene):

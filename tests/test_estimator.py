@@ -7,7 +7,9 @@ from sklearn.base import clone
 from sklearn.exceptions import NotFittedError
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from sasse import codec, reference
+from sasse import codec
+from sasse import _reference as reference
+from sasse._reference import codec as refcodec
 from sasse.estimator import MIN_PART_SAMPLES, SASSE
 from sasse.pose import mean_rotation, pose_to_matrix, rotation_error_deg, translation_error
 from sasse.synthetic import make_scene
@@ -95,7 +97,7 @@ def test_constant_label_columns_come_back_exactly(scene, rng):
         assert const.size >= 5                 # measured: 8 here (top exponent bits)
         np.testing.assert_array_equal(part.Z[:, const], 0.0)
         sel = parts == j
-        np.testing.assert_array_equal(codec.scores_to_bits(S[sel][:, const]),
+        np.testing.assert_array_equal(refcodec.scores_to_bits(S[sel][:, const]),
                                       np.broadcast_to((Y[0, const] > 0).astype(np.uint8), (sel.sum(), const.size)))
 
 

@@ -260,6 +260,7 @@ Prediction Model::predict_with_confidence(const float* x, std::size_t size) cons
 
 namespace {
 constexpr double kMinSpan = 1e-6;  // metres: a part trained on one position
+constexpr double kInf = std::numeric_limits<double>::infinity();
 }  // namespace
 
 ComponentContext Model::context(int part, int c) const {
@@ -270,6 +271,9 @@ ComponentContext Model::context(int part, int c) const {
 double Model::confidence(const float* s, int part, double margin) const {
   const Part& p = parts_[part];
   const double span = std::max((p.hi.tail<3>() - p.lo.tail<3>()).norm(), kMinSpan);
+  // Scores that overflowed float32 (descriptors ~1e37) carry no information: the
+  // least confidence, whatever the encoding's terms would make of NaN.
+  if (!Eigen::Map<const Eigen::VectorXf>(s, label_dim_).allFinite()) return confidence_from(kInf, margin);
   const int w = label_dim_ / 7;
   double E[7], v[7];
   for (int c = 0; c < 7; ++c) {

@@ -5,7 +5,7 @@
 >>> model.predict(X_query)                       # (n, 7) [qw qx qy qz tx ty tz]  # doctest: +SKIP
 """
 from sasse._core import FormatError, __version__
-from sasse.estimator import PAPER, RECOMMENDED, SASSE
+from sasse.estimator import PAPER, RECOMMENDED, SASSE, PartTooSmallError
 from sasse.localizer import Localizer
 from sasse.model_io import load
 from sasse.pose import (as_poses, matrix_to_pose, pose_to_matrix, poses_from_matrices,
@@ -17,6 +17,7 @@ __all__ = [
     "PAPER",
     "RECOMMENDED",
     "FormatError",
+    "PartTooSmallError",
     "Localizer",
     "load",
     "as_poses",

@@ -249,8 +249,7 @@ def main(argv=None) -> int:
     tr.add_argument("-o", "--output", required=True, help="model file to write")
     tr.add_argument("--format", default="auto", choices=FORMATS)
     tr.add_argument("--descriptor", default="vlad-rootsift", choices=DESCRIPTORS)
-    from sasse.codec import ENCODINGS
-    from sasse.decoding import DECODERS
+    from sasse.codec import DECODERS, ENCODINGS
     from sasse.estimator import PAPER, RECOMMENDED
 
     def _cfg(c):

@@ -1,8 +1,12 @@
-"""Label codecs: pose components to binary labels and back (numpy reference).
+"""Label codecs: pose components to binary labels (training side).
 
 The paper's ``h(p)`` writes each of the 7 pose components as its IEEE-754 bit
 pattern, most significant bit first, and concatenates them to ``7b`` labels.  The
-C++ core decodes the same words (``sasse/codec.hpp``); tests hold the two equal.
+encodings themselves -- names, file bytes, valid bits, label width -- are the C++
+table ``sasse/encoding.hpp``, read here through ``sasse._core.encodings()``; this
+module validates from it and holds the encoders (training is Python).  The decoders
+are C++ (``sasse._core.Model``); their numpy mirrors are in the private
+``sasse._reference``, for tests only.
 
 Label convention (the one place it is decided): a bit ``1`` is the label ``+1`` and
 a bit ``0`` is ``-1``; a predicted score is read as bit 1 iff it is ``> 0``.  The
@@ -14,74 +18,79 @@ from __future__ import annotations
 
 import numpy as np
 
+from sasse import _core
+
 __all__ = [
     "ENCODINGS",
-    "IEEE_BITS",
-    "GRAY_MAX_BITS",
-    "THERMOMETER_MAX_BITS",
+    "ENCODING_CODES",
+    "DECODERS",
+    "encoding_row",
     "check_precision",
+    "check_decoder",
     "label_dim",
     "bits_to_labels",
-    "scores_to_bits",
     "ieee_words",
-    "ieee_values",
     "gray_levels",
-    "gray_values",
     "thermometer_levels",
-    "thermometer_values",
     "words_to_bits",
-    "bits_to_words",
     "encode",
-    "decode_bits",
 ]
 
-ENCODINGS = ("ieee", "gray", "continuous", "thermometer")
-IEEE_BITS = (16, 32, 64)
-GRAY_MAX_BITS = 32
-#: Thresholds per component of the thermometer code; 7 x 64 = 448 labels is the
-#: core's label-dimension cap, the same as 64-bit ieee.
-THERMOMETER_MAX_BITS = 64
+#: The rows of the C++ encoding table, by name (``sasse._core.encodings()``).
+_ROWS = {row["name"]: row for row in _core.encodings()}
+#: Encoding names, in the order of their file byte.
+ENCODINGS = tuple(_ROWS)
+#: Encoding name -> the model file's encoding byte.
+ENCODING_CODES = {name: row["code"] for name, row in _ROWS.items()}
+#: Decoder names, in the order of the model-file header byte 27 (0 sign, 1 range).
+DECODERS = ("sign", "range")
 
 _UINT = {16: np.uint16, 32: np.uint32, 64: np.uint64}
 _FLOAT = {16: np.float16, 32: np.float32, 64: np.float64}
 
 
+def encoding_row(encoding) -> dict:
+    """The table row of ``encoding`` (see ``sasse._core.encodings``); ValueError if unknown."""
+    if not isinstance(encoding, str) or encoding not in _ROWS:
+        raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
+    return _ROWS[encoding]
+
+
+def check_decoder(decoder) -> str:
+    """``decoder`` if it is one of :data:`DECODERS`, else ValueError naming it."""
+    if not isinstance(decoder, str) or decoder not in DECODERS:
+        raise ValueError(f"decoder must be one of {DECODERS}, got {decoder!r}")
+    return decoder
+
+
 def check_precision(encoding: str, precision) -> int:
     """Return the number of bits per component for ``encoding`` (0 for continuous).
 
-    ieee: ``precision`` in {16, 32, 64}; gray: an integer in [1, 32]; continuous has
-    no bits and ignores ``precision`` (its labels are the real pose values).
+    The valid ``precision`` is the table row's: {16, 32, 64} for ieee, [1, 32] for gray,
+    [1, 64] for thermometer; an encoding without bits (continuous) ignores it.
     """
-    if encoding not in ENCODINGS:
-        raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
-    if encoding == "continuous":
+    valid = encoding_row(encoding)["valid_bits"]
+    if valid == (0,):
         return 0
     if isinstance(precision, (bool, np.bool_)) or not isinstance(precision, (int, np.integer)):
         raise ValueError(f"precision must be an integer, got {precision!r}")
     precision = int(precision)
-    if encoding == "ieee" and precision not in IEEE_BITS:
-        raise ValueError(f"precision must be one of {IEEE_BITS} for encoding='ieee', got {precision}")
-    if encoding == "gray" and not 1 <= precision <= GRAY_MAX_BITS:
-        raise ValueError(f"precision must be in [1, {GRAY_MAX_BITS}] for encoding='gray', got {precision}")
-    if encoding == "thermometer" and not 1 <= precision <= THERMOMETER_MAX_BITS:
-        raise ValueError(f"precision must be in [1, {THERMOMETER_MAX_BITS}] for encoding='thermometer', "
-                         f"got {precision}")
+    if precision not in valid:
+        contiguous = valid == tuple(range(valid[0], valid[-1] + 1))
+        rule = f"in [{valid[0]}, {valid[-1]}]" if contiguous else f"one of {valid}"
+        raise ValueError(f"precision must be {rule} for encoding={encoding!r}, got {precision}")
     return precision
 
 
 def label_dim(encoding: str, bits: int) -> int:
-    """Number of label columns L: ``7 b`` for bit encodings, 7 for continuous."""
-    return 7 if encoding == "continuous" else 7 * bits
+    """Number of label columns L: 7 times the row's label width (``7 b`` for bit
+    encodings, 7 for continuous)."""
+    return 7 * encoding_row(encoding)["label_width"][int(bits)]
 
 
 def bits_to_labels(bits: np.ndarray) -> np.ndarray:
     """Bits {0, 1} to labels {-1, +1} (int8)."""
     return (2 * np.asarray(bits, dtype=np.int8) - 1).astype(np.int8)
-
-
-def scores_to_bits(scores: np.ndarray) -> np.ndarray:
-    """Scores to bits: 1 iff score > 0 (a score of exactly 0 reads as 0)."""
-    return (np.asarray(scores) > 0).astype(np.uint8)
 
 
 def words_to_bits(words: np.ndarray, bits: int) -> np.ndarray:
@@ -90,14 +99,6 @@ def words_to_bits(words: np.ndarray, bits: int) -> np.ndarray:
     shifts = np.arange(bits - 1, -1, -1, dtype=np.uint64)
     out = (w[..., None] >> shifts) & np.uint64(1)
     return out.reshape(w.shape[:-1] + (w.shape[-1] * bits,)).astype(np.uint8)
-
-
-def bits_to_words(b: np.ndarray, bits: int) -> np.ndarray:
-    """Bits ``(n, 7 b)`` (MSB first per component) to unsigned words ``(n, 7)`` (uint64)."""
-    b = np.asarray(b).astype(np.uint64)
-    b = b.reshape(b.shape[:-1] + (b.shape[-1] // bits, bits))
-    shifts = np.arange(bits - 1, -1, -1, dtype=np.uint64)
-    return np.bitwise_or.reduce(b << shifts, axis=-1)
 
 
 def ieee_words(P: np.ndarray, bits: int) -> np.ndarray:
@@ -117,24 +118,8 @@ def ieee_words(P: np.ndarray, bits: int) -> np.ndarray:
     return f.view(_UINT[bits]).astype(np.uint64)
 
 
-def ieee_values(words: np.ndarray, bits: int) -> np.ndarray:
-    """Inverse of :func:`ieee_words`: uint words to float64 values (may be NaN/Inf)."""
-    w = np.asarray(words, dtype=np.uint64).astype(_UINT[bits])
-    with np.errstate(invalid="ignore"):   # NaN patterns are expected here
-        return w.view(_FLOAT[bits]).astype(np.float64)
-
-
 def _gray(levels: np.ndarray) -> np.ndarray:
     return levels ^ (levels >> np.uint64(1))
-
-
-def _ungray(g: np.ndarray) -> np.ndarray:
-    g = np.asarray(g, dtype=np.uint64).copy()
-    s = 1
-    while s < 64:
-        g ^= g >> np.uint64(s)
-        s <<= 1
-    return g
 
 
 def _levels(P, top: int, lo, hi) -> np.ndarray:
@@ -161,28 +146,6 @@ def thermometer_levels(P: np.ndarray, bits: int, lo: np.ndarray, hi: np.ndarray)
     return _levels(P, bits, lo, hi)
 
 
-def thermometer_values(b: np.ndarray, bits: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Thermometer bits ``(n, 7 b)`` to values ``lo + (hi - lo) count / b``.
-
-    Decoding counts the ones of each component instead of looking for the first zero:
-    a bit vector that is not a thermometer code (a "bubble", e.g. 1 1 0 1 0) still
-    decodes, and every wrong bit moves the value by exactly one step (hi - lo) / b.
-    Measured on the demo scene (RootSIFT VLAD-8, full ridge), counting beat the
-    maximum-agreement codeword (argmax over levels of the soft scores' agreement):
-    0.280 m / 8.42 deg against 0.289 m / 8.41 deg at b = 32.
-    """
-    b = np.asarray(b)
-    count = b.reshape(b.shape[:-1] + (b.shape[-1] // bits, bits)).sum(axis=-1).astype(np.float64)
-    return np.asarray(lo, float) + (np.asarray(hi, float) - np.asarray(lo, float)) * (count / bits)
-
-
-def gray_values(words: np.ndarray, bits: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Gray words ``(n, 7)`` to values ``lo + (hi - lo) level / (2^b - 1)``."""
-    level = _ungray(words).astype(np.float64)
-    top = float((1 << bits) - 1)
-    return np.asarray(lo, float) + (np.asarray(hi, float) - np.asarray(lo, float)) * (level / top)
-
-
 def encode(P: np.ndarray, encoding: str, bits: int, lo=None, hi=None) -> np.ndarray:
     """Label matrix of poses ``(n, 7)``.
 
@@ -197,28 +160,29 @@ def encode(P: np.ndarray, encoding: str, bits: int, lo=None, hi=None) -> np.ndar
     learn; the bits of ieee and Gray words are parity-like functions of the value that
     it cannot.  Never NaN, always in range, one wrong bit = one step.
     """
-    if encoding == "continuous":
-        return np.asarray(P, dtype=np.float64)
-    if encoding == "thermometer":
-        lev = thermometer_levels(P, bits, lo, hi).astype(np.int64)
-        b = (np.arange(bits)[None, None, :] < lev[:, :, None]).astype(np.uint8)
-        return bits_to_labels(b.reshape(lev.shape[0], 7 * bits))
-    if encoding == "ieee":
-        words = ieee_words(P, bits)
-    elif encoding == "gray":
-        words = _gray(gray_levels(P, bits, lo, hi))
-    else:
-        raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
-    return bits_to_labels(words_to_bits(words, bits))
+    encoding_row(encoding)
+    return _ENCODERS[encoding](P, bits, lo, hi)
 
 
-def decode_bits(b: np.ndarray, encoding: str, bits: int, lo=None, hi=None) -> np.ndarray:
-    """Bits ``(n, 7 b)`` to raw component values ``(n, 7)`` (no clamping; ieee may be NaN/Inf)."""
-    if encoding == "thermometer":
-        return thermometer_values(b, bits, lo, hi)
-    words = bits_to_words(b, bits)
-    if encoding == "ieee":
-        return ieee_values(words, bits)
-    if encoding == "gray":
-        return gray_values(words, bits, lo, hi)
-    raise ValueError(f"decode_bits needs a bit encoding ('ieee', 'gray' or 'thermometer'), got {encoding!r}")
+def _encode_ieee(P, bits, lo, hi):
+    return bits_to_labels(words_to_bits(ieee_words(P, bits), bits))
+
+
+def _encode_gray(P, bits, lo, hi):
+    return bits_to_labels(words_to_bits(_gray(gray_levels(P, bits, lo, hi)), bits))
+
+
+def _encode_thermometer(P, bits, lo, hi):
+    lev = thermometer_levels(P, bits, lo, hi).astype(np.int64)
+    b = (np.arange(bits)[None, None, :] < lev[:, :, None]).astype(np.uint8)
+    return bits_to_labels(b.reshape(lev.shape[0], 7 * bits))
+
+
+def _encode_continuous(P, bits, lo, hi):
+    return np.asarray(P, dtype=np.float64)
+
+
+#: The encoder of every row of the C++ table (tests/test_encodings.py checks that
+#: every row has one): training is Python, the decoders are the table's.
+_ENCODERS = {"ieee": _encode_ieee, "gray": _encode_gray, "continuous": _encode_continuous,
+             "thermometer": _encode_thermometer}

@@ -24,7 +24,7 @@ from sasse.baselines import DirectRidge, MeanPose, RandomPose, Retrieval
 from sasse.datasets import load_7scenes
 from sasse.datasets.render import HEIGHT, WIDTH, make_room, render_dataset
 from sasse.estimator import PAPER as PAPER_CONFIG
-from sasse.estimator import RECOMMENDED, SASSE
+from sasse.estimator import RECOMMENDED, SASSE, PartTooSmallError
 from sasse.evaluation import THRESHOLDS, summarize
 from sasse.pgo import PGO_EDGE_WEIGHT, PGO_WINDOW, refine_dataset
 from sasse.plots import write_figures
@@ -159,8 +159,8 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
                 probe = SASSE(encoding="continuous", n_clusters=k, random_state=seed).fit(Xtr, Ptr)
                 probe_s = time.perf_counter() - t0
                 break
-            except ValueError as e:
-                if k == 1 or "training samples; each cluster needs" not in str(e):
+            except PartTooSmallError:
+                if k == 1:
                     raise
                 k -= 1
         paper = f"sasse ieee b=16 r=50 k={k}{PAPER}"

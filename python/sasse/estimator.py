@@ -22,11 +22,11 @@ from sklearn.svm import LinearSVC
 from sklearn.utils.validation import check_array
 from threadpoolctl import threadpool_limits
 
-from sasse import _core, codec, decoding, embedding
+from sasse import _core, codec, embedding
 from sasse.pose import as_poses, mean_rotation
 from sasse.stats import PartStats, ridge_from_stats
 
-__all__ = ["SASSE", "FittedPart", "MIN_PART_SAMPLES", "STORAGE_DTYPES", "RECOMMENDED", "PAPER"]
+__all__ = ["SASSE", "FittedPart", "PartTooSmallError", "MIN_PART_SAMPLES", "STORAGE_DTYPES", "RECOMMENDED", "PAPER"]
 
 #: A part (cluster) needs at least this many training samples: fewer cannot support
 #: a ridge fit, a column selection and a training range worth the name.
@@ -45,6 +45,24 @@ PAPER = dict(encoding="ieee", precision=16, r=50, n_clusters=4, decoder="sign")
 RECOMMENDED = dict(encoding="thermometer", precision=32, r=20, n_clusters=4, decoder="sign")
 STORAGE_DTYPES = ("float16", "float32")
 CLUSTER_ON = ("descriptors", "positions")
+
+
+class PartTooSmallError(ValueError):
+    """A part of the partition received fewer training samples than ``minimum``.
+
+    Fields: ``part`` (its index), ``size`` (samples it received), ``minimum``
+    (:data:`MIN_PART_SAMPLES`), ``n_clusters`` (the k that was asked for).  Callers
+    that can retry with fewer parts catch this class, never the message.
+    """
+
+    def __init__(self, part: int, size: int, minimum: int, n_clusters: int):
+        self.part, self.size, self.minimum, self.n_clusters = int(part), int(size), int(minimum), int(n_clusters)
+        super().__init__(
+            f"cluster {self.part} received {self.size} training samples; each cluster needs at "
+            f"least {self.minimum}. Lower n_clusters (now {self.n_clusters}) or add data")
+
+    def __reduce__(self):      # picklable across process pools
+        return type(self), (self.part, self.size, self.minimum, self.n_clusters)
 
 
 @dataclass
@@ -123,7 +141,7 @@ class SASSE(BaseEstimator):
     random_state : int, RandomState, Generator or None
         Seeds k-means, the router and the leverage sampler.
     decoder : {"sign", "range"}, default "sign"
-        Scores to words (:mod:`sasse.decoding`): ``sign`` takes each bit separately (the
+        Scores to words (``sasse/decode.hpp``): ``sign`` takes each bit separately (the
         paper), ``range`` the best-scoring ieee word whose value lies in the part's
         training range.  For gray (every word is in range) and continuous (no bits) both
         give the same poses.  An inference-time choice: it is read when predicting,
@@ -148,7 +166,7 @@ class SASSE(BaseEstimator):
     # ----------------------------------------------------------------- fitting
     def _validate_params(self):
         bits = codec.check_precision(self.encoding, self.precision)
-        decoding.check_decoder(self.decoder)
+        codec.check_decoder(self.decoder)
         r = _check_int("r", self.r, 1)
         k = _check_int("n_clusters", self.n_clusters, 1)
         _check_int("chunk_size", self.chunk_size, 1)
@@ -214,9 +232,7 @@ class SASSE(BaseEstimator):
         counts = np.bincount(labels, minlength=k)
         if counts.min() < MIN_PART_SAMPLES:
             j = int(np.argmin(counts))
-            raise ValueError(
-                f"cluster {j} received {counts[j]} training samples; each cluster needs at "
-                f"least {MIN_PART_SAMPLES}. Lower n_clusters (now {k}) or add data")
+            raise PartTooSmallError(j, counts[j], MIN_PART_SAMPLES, k)
         if k > 1:
             self.router_ = self._fit_router(X, labels, part_seeds[k])
 
@@ -285,8 +301,8 @@ class SASSE(BaseEstimator):
     def export_arrays(self, dtype: str = "float32") -> dict:
         """The model as stored: weights (W, Z, router) rounded to ``dtype``, biases float32.
 
-        This is exactly what the C++ core computes with; :mod:`sasse.reference` and the
-        model file use the same arrays.
+        This is exactly what the C++ core computes with; the model file and the tests'
+        numpy mirror (``sasse._reference``) use the same arrays.
         """
         self._check_fitted()
         if dtype not in STORAGE_DTYPES:
@@ -306,7 +322,7 @@ class SASSE(BaseEstimator):
 
         return {
             "encoding": self.encoding_, "bits": int(self.bits_), "dim": int(self.n_features_in_),
-            "storage": dtype, "decoder": decoding.check_decoder(self.decoder), "router": w(self.router_),
+            "storage": dtype, "decoder": codec.check_decoder(self.decoder), "router": w(self.router_),
             "parts": [part(p) for p in self.parts_],
         }
 
@@ -315,7 +331,7 @@ class SASSE(BaseEstimator):
         decoding with the current ``decoder``."""
         self._check_fitted()
         cache = self.__dict__.setdefault("_core_cache", {})
-        key = (dtype, decoding.check_decoder(self.decoder))
+        key = (dtype, codec.check_decoder(self.decoder))
         if key not in cache:
             a = self.export_arrays(dtype)
             parts = [_core.Part(p["W"], p["c"], p["Z"], p["mu"], p["lo"], p["hi"], p["center"])

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from sasse import _core
-from sasse.decoding import DECODERS
+from sasse.codec import DECODERS, ENCODING_CODES, label_dim
 
 __all__ = ["MAGIC", "FORMAT_VERSION", "HEADER_BYTES", "DESCRIPTOR_KINDS", "encode_model", "save", "load",
            "describe", "paper_storage_bytes"]
@@ -27,7 +27,7 @@ MAGIC = b"SASS"
 #: 1.1 gave header byte 27 (reserved zero in 1.0) the decoder; 1.0 files read as sign.
 FORMAT_VERSION = (1, 1)
 HEADER_BYTES = 64
-_ENCODINGS = {"ieee": 0, "gray": 1, "continuous": 2, "thermometer": 3}
+_ENCODINGS = ENCODING_CODES
 _STORAGE = {"float16": 0, "float32": 1}
 _DECODERS = {name: i for i, name in enumerate(DECODERS)}
 DESCRIPTOR_KINDS = {"external": 0, "vlad": 1, "fisher": 2}
@@ -57,7 +57,7 @@ def encode_model(arrays: dict, metadata: dict | None = None, descriptor: str = "
     storage = arrays["storage"]
     k = len(arrays["parts"])
     d = int(arrays["dim"])
-    L = 7 if arrays["encoding"] == "continuous" else 7 * int(arrays["bits"])
+    L = label_dim(arrays["encoding"], arrays["bits"])
     sections = []
     if k > 1:
         sections.append(_section(b"ROUT", _weights(arrays["router"], storage), REQUIRED))

@@ -11,8 +11,10 @@
 //      word_range if it decodes b-bit words) and one row in kEncodings;
 //   3. its encoder in python/sasse/codec.py (`_ENCODERS`: training is Python);
 //   4. its numpy mirror in python/sasse/_reference (decode and confidence term);
-//   5. nothing in the tests' lists: tests/test_encodings.py runs every row of
-//      `_core.encodings()` (C++ = numpy, round trip, far-off confidence, file).
+//   5. its documented bits rule and a b to fit with in tests/test_encodings.py, whose
+//      tests then run on every row of `_core.encodings()` (validation by the model,
+//      the reader and Python; C++ = numpy decode; far-off confidence);
+//   6. its byte in docs/model-format.md.
 // A rotation representation (issue #11) would be a second table of the same kind,
 // over the components; this one stays per component.
 #include <algorithm>

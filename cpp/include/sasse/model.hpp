@@ -148,7 +148,8 @@ class Model {
   ///   thermometer: E_c = step * (sum of the rises of the scores);
   ///   u = |E_t| / span + 0.25 |E_q| / 2.
   /// continuous:  u = | |q| - 1 | + |v - clamp(v, lo, hi)| / span  (raw scores v).
-  /// span = |hi_t - lo_t| (at least 1e-6 m).  Measured in docs/architecture.md.
+  /// span = |hi_t - lo_t| (at least 1e-6 m); a row with a non-finite score (float32
+  /// overflow) has u = +Inf.  Measured in docs/architecture.md.
   double confidence(const float* scores, int part, double router_margin) const;
   /// Top router score minus the runner-up (the last part's implicit 0 included) for
   /// router scores of length k-1; +Inf when k = 1.

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sasse.estimator import PartTooSmallError
 from sasse.evaluation import pose_errors, summarize
 
 __all__ = ["Context", "Descriptors", "ExperimentError", "DEFAULT_SASSE", "EXTERNAL", "TINY_IMAGE_SIZE",
@@ -325,7 +326,7 @@ class Context:
                 est = SASSE(random_state=s, **p).fit(Xtr, Ptr)
             except ValueError as e:
                 return {**row, **_nan_summary(), "storage_bytes": np.nan, "status": f"refused: {e}",
-                        "_t": np.zeros(0), "_r": np.zeros(0)}
+                        "_t": np.zeros(0), "_r": np.zeros(0), "_error": e}
             train_s.append(time.perf_counter() - t0)
             core = est.core_model("float16")
             t0 = time.perf_counter()
@@ -409,7 +410,7 @@ class Context:
         p = {**DEFAULT_SASSE, **override}
         while True:
             row = self.evaluate_sasse(descriptor=descriptor, n_train=n_train, **p)
-            if row["status"] == "ok" or p["n_clusters"] == 1 or "each cluster needs" not in row["status"]:
+            if p["n_clusters"] == 1 or not isinstance(row.get("_error"), PartTooSmallError):
                 return row
             p["n_clusters"] = max(1, p["n_clusters"] // 2)
 

@@ -1,4 +1,5 @@
-"""Decoders from label scores to words (numpy reference of ``sasse/decode.hpp``).
+"""Decoders from label scores to words (numpy mirror of ``sasse/decode.hpp``; tests and
+benchmarks only).
 
 The bit score of a b-bit word ``w`` for the scores ``s`` of one component (MSB first)
 is ``sum_j s_j (+1 if bit j of w is 1 else -1)``.  ``sign`` decoding (the paper) takes
@@ -15,22 +16,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["DECODERS", "check_decoder", "ieee_word_range", "sign_words", "word_scores",
+__all__ = ["ieee_word_range", "sign_words", "word_scores",
            "best_words_in_interval", "best_words_in_range", "range_decode_words"]
-
-#: Decoder names, in the order of the model-file header byte 27 (0 sign, 1 range).
-DECODERS = ("sign", "range")
 
 _FLOAT = {16: np.float16, 32: np.float32, 64: np.float64}
 _UINT = {16: np.uint16, 32: np.uint32, 64: np.uint64}
 _MAX_FINITE = {16: 0x7BFF, 32: 0x7F7FFFFF, 64: 0x7FEFFFFFFFFFFFFF}
-
-
-def check_decoder(decoder) -> str:
-    """``decoder`` if it is one of :data:`DECODERS`, else ValueError naming it."""
-    if not isinstance(decoder, str) or decoder not in DECODERS:
-        raise ValueError(f"decoder must be one of {DECODERS}, got {decoder!r}")
-    return decoder
 
 
 def _check_ieee_bits(bits):

@@ -1,4 +1,5 @@
-"""Pure-numpy prediction, kept to cross-check the C++ core (never on a hot path).
+"""Pure-numpy prediction and confidence, kept to cross-check the C++ core (tests and
+benchmarks only).
 
 It takes the arrays of :meth:`SASSE.export_arrays` -- the same stored weights the
 core uses -- and computes in float64, so differences to the core come only from
@@ -9,15 +10,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from sasse import codec, decoding
+from sasse import codec
+from sasse._reference import codec as refcodec
+from sasse._reference import decoding
 
 __all__ = ["route", "scores", "decode_words", "decode_values", "safe_decode", "predict", "router_margin",
-           "flip_probability", "confidence", "predict_with_confidence", "ROTATION_WEIGHT", "MIN_SPAN"]
+           "flip_probability", "confidence", "predict_with_confidence", "ROTATION_WEIGHT", "MIN_SPAN",
+           "CONFIDENCE_FLOOR"]
 
 #: Weight of the quaternion term of the confidence (``Model::confidence``).
 ROTATION_WEIGHT = 0.25
 #: Smallest translation span (metres) the confidence divides by.
 MIN_SPAN = 1e-6
+#: Smallest confidence (``sasse::confidence_from``): the smallest positive normal double.
+CONFIDENCE_FLOOR = float(np.finfo(np.float64).tiny)
 
 
 def _router_scores(arrays: dict, X: np.ndarray) -> np.ndarray:
@@ -43,12 +49,12 @@ def decode_words(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
     """Words ``(n, 7)`` of score rows ``(n, L)`` under the model's decoder (ieee, gray).
 
     ``range`` applies to ieee only: every gray word decodes into [lo, hi], so there
-    the range decoder is the sign decoder (see :mod:`sasse.decoding`).
+    the range decoder is the sign decoder (see :mod:`sasse._reference.decoding`).
     """
     enc, bits = arrays["encoding"], arrays["bits"]
     if enc == "ieee" and arrays.get("decoder", "sign") == "range":
         return decoding.range_decode_words(s, bits, part["lo"], part["hi"])
-    return codec.bits_to_words(codec.scores_to_bits(s), bits)
+    return refcodec.bits_to_words(refcodec.scores_to_bits(s), bits)
 
 
 def decode_values(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
@@ -57,14 +63,14 @@ def decode_values(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
     if enc == "continuous":
         return np.array(s, dtype=np.float64)
     if enc == "thermometer":       # counts, not words; every count is in range
-        return codec.thermometer_values(codec.scores_to_bits(s), bits, part["lo"], part["hi"])
+        return refcodec.thermometer_values(refcodec.scores_to_bits(s), bits, part["lo"], part["hi"])
     return _word_values(arrays, part, decode_words(arrays, part, s))
 
 
 def _word_values(arrays, part, words):
     """Values of ieee/gray words ``(n, 7)`` (ieee may be NaN/Inf)."""
     enc, bits = arrays["encoding"], arrays["bits"]
-    return codec.ieee_values(words, bits) if enc == "ieee" else codec.gray_values(words, bits, part["lo"], part["hi"])
+    return refcodec.ieee_values(words, bits) if enc == "ieee" else refcodec.gray_values(words, bits, part["lo"], part["hi"])
 
 
 def _safe(part, v):
@@ -114,7 +120,8 @@ def flip_probability(s: np.ndarray) -> np.ndarray:
 
 def confidence(arrays: dict, part: dict, s: np.ndarray, margin: np.ndarray) -> np.ndarray:
     """Confidences ``(n,)`` in (0, 1] of score rows ``s (n, L)`` of one part with router
-    margins ``margin (n,)``: ``exp(-u) (1 - exp(-2 m) / 2)``, u as in ``Model::confidence``
+    margins ``margin (n,)``: ``exp(-u) (1 - exp(-2 m) / 2)`` floored at
+    :data:`CONFIDENCE_FLOOR`, u as in ``Model::confidence``
     (expected value change under bit flips for ieee/gray, quaternion norm defect and
     distance outside the training range for continuous)."""
     s = np.asarray(s, dtype=np.float64)
@@ -144,7 +151,12 @@ def confidence(arrays: dict, part: dict, s: np.ndarray, margin: np.ndarray) -> n
         u = np.linalg.norm(E[:, 4:], axis=1) / span + ROTATION_WEIGHT * np.linalg.norm(E[:, :4], axis=1) / 2.0
     margin = np.asarray(margin, dtype=np.float64)
     router = np.where(np.isinf(margin), 1.0, 1.0 - 0.5 * np.exp(-2.0 * np.where(np.isinf(margin), 0.0, margin)))
-    return np.exp(-u) * router
+    u = np.where(np.isfinite(s).all(axis=1), u, np.inf)    # overflowed scores: least confidence
+    with np.errstate(under="ignore", invalid="ignore"):
+        c = np.exp(-u) * router
+    # exp(-u) underflows for far-off queries: floored, so the range stays (0, 1] and
+    # every normal value keeps its order (NaN from overflowing scores floors too).
+    return np.where(c >= CONFIDENCE_FLOOR, c, CONFIDENCE_FLOOR)
 
 
 def predict_with_confidence(arrays: dict, X: np.ndarray):
