@@ -71,8 +71,9 @@ def test_model_and_python_accept_exactly_the_documented_bits(enc):
             if ok:
                 assert codec.check_precision(enc, bits) == bits
             else:
-                with pytest.raises(ValueError, match=rf"precision must be .* for encoding='{enc}', got {bits}$"):
-                    codec.check_precision(enc, bits)
+                for f in (codec.check_precision, codec.label_dim):
+                    with pytest.raises(ValueError, match=rf"precision must be .* for encoding='{enc}', got {bits}$"):
+                        f(enc, bits)
 
 
 @pytest.fixture(scope="module")

@@ -84,8 +84,8 @@ def check_precision(encoding: str, precision) -> int:
 
 def label_dim(encoding: str, bits: int) -> int:
     """Number of label columns L: 7 times the row's label width (``7 b`` for bit
-    encodings, 7 for continuous)."""
-    return 7 * encoding_row(encoding)["label_width"][int(bits)]
+    encodings, 7 for continuous); ValueError for bits the row does not allow."""
+    return 7 * encoding_row(encoding)["label_width"][check_precision(encoding, bits)]
 
 
 def bits_to_labels(bits: np.ndarray) -> np.ndarray:

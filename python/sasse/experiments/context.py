@@ -304,7 +304,8 @@ class Context:
         and the pooled per-frame errors under the private keys ``_t`` / ``_r``.
 
         A configuration the estimator refuses (e.g. a k-means part below the minimum
-        size) gives a row with NaN errors and the reason in ``status``.  With
+        size) gives a row with NaN errors, the reason in ``status`` and the exception
+        under the private key ``_error`` (callers branch on its type).  With
         ``stop_above = (metres, degrees)`` the seeds stop as soon as more than half of
         them exceed either bound (the median over seeds then must too): status
         ``"stopped: ..."``, the medians of the seeds run so far.
