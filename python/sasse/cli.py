@@ -311,8 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "the default scene takes about 370 MB)")
     demo.set_defaults(func=_cmd_demo)
 
-    from sasse.codec import ENCODINGS
-    from sasse.decoding import DECODERS
+    from sasse.codec import DECODERS, ENCODINGS
     from sasse.estimator import PAPER, RECOMMENDED
 
     def _cfg(c):
