@@ -21,7 +21,7 @@ CONFIGS = {
 
 @pytest.fixture(scope="module")
 def fitted(scene):
-    return {name: SASSE(random_state=0, **kw).fit(scene.X_train, scene.poses_train) for name, kw in CONFIGS.items()}
+    return {name: SASSE(random_state=0, dtype="float32", **kw).fit(scene.X_train, scene.poses_train) for name, kw in CONFIGS.items()}
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
@@ -148,7 +148,7 @@ def test_predict_with_confidence_validates_input(fitted):
 def test_localizer_and_cli_report_confidence(fitted, scene, tmp_path, capsys):
     est = fitted["ieee"]
     X = np.ascontiguousarray(scene.X_test[:5], np.float32)
-    path = Localizer(est).save(tmp_path / "m.sasse", dtype="float32")
+    path = Localizer(est).save(tmp_path / "m.sasse")
     loc = Localizer.load(path)
     poses, conf = loc.localize_descriptors_with_confidence(X)
     want_p, want_c = est.predict_with_confidence(X)

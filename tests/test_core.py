@@ -75,7 +75,7 @@ def test_cpp_bits_equal_numpy_reference(fitted, scene, name, dtype):
 def test_continuous_core_equals_reference(fitted, scene):
     est = fitted["continuous"]
     X = np.ascontiguousarray(scene.X_test, dtype=np.float32)
-    ref_pose, _, _ = reference.predict(est.export_arrays("float32"), X)
+    ref_pose, _, _ = reference.predict(est.export_arrays(est.dtype), X)
     np.testing.assert_allclose(est.predict(X), ref_pose, atol=1e-5)
 
 

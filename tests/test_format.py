@@ -5,6 +5,7 @@ Corrupt inputs are built from real files; where a structural check must be the o
 that fires, both CRC-32s (and the payload size) are recomputed with ``zlib.crc32`` as
 the spec defines them, so the checksums do not mask the check under test.
 """
+import errno
 import json
 import os
 import re
@@ -562,19 +563,18 @@ def test_empty_file_on_disk(tmp_path):
 
 
 def test_directory_path(tmp_path):
-    with pytest.raises(sasse.FormatError, match=r"is a directory, expected a model file$") as info:
+    with pytest.raises(IsADirectoryError, match=r"Is a directory \(EISDIR\)") as info:
         sasse.load(tmp_path)
-    assert info.value.source == str(tmp_path)
-    assert str(info.value).startswith(f"{tmp_path}: byte 0: ")
+    assert (info.value.errno, info.value.filename) == (errno.EISDIR, str(tmp_path))
 
 
 def test_missing_path(tmp_path):
     p = tmp_path / "no" / "such.sasse"
-    with pytest.raises(sasse.FormatError, match=r"no such file$") as info:
+    with pytest.raises(FileNotFoundError, match=r"No such file or directory \(ENOENT\)") as info:
         sasse.load(p)
-    assert info.value.source == str(p)
-    assert str(info.value).startswith(f"{p}: byte 0: ")
-    with pytest.raises(sasse.FormatError, match=re.escape(str(p))):
+    assert (info.value.errno, info.value.filename) == (errno.ENOENT, str(p))
+    assert "byte 0" not in str(info.value)
+    with pytest.raises(FileNotFoundError, match=re.escape(str(p))):
         _core.Model.load(str(p))
 
 
@@ -610,7 +610,7 @@ def test_save_with_bad_dtype_keeps_existing_file(fitted, queries, tmp_path):
     good, other = fitted("gray", 8, 1), fitted("ieee", 16, 3)
     p = good.save(tmp_path / "m.sasse", dtype="float16")
     before = p.read_bytes()
-    for dtype in ("float64", "f16", None):
+    for dtype in ("float64", "f16", ""):
         with pytest.raises(ValueError, match="dtype must be one of"):
             other.save(p, dtype=dtype)
     assert p.read_bytes() == before

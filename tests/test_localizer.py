@@ -52,7 +52,7 @@ def test_localizer_fits_and_beats_the_mean_pose(fitted, scene):
 
 def test_save_load_round_trip(fitted, scene, tmp_path, capsys):
     imgs, _, paths = scene
-    path = fitted.save(tmp_path / "m.sasse", dtype="float32")
+    path = fitted.save(tmp_path / "m.sasse")
     m = sasse.load(path)
     kind = fitted.descriptor.kind
     tag = {"vlad": "VLAD", "fisher": "FISH"}[kind]

@@ -80,9 +80,16 @@ void bind_model(py::module_& m) {
            }),
            py::arg("encoding"), py::arg("bits"), py::arg("dim"), py::arg("storage"),
            py::arg("router"), py::arg("parts"), py::arg("decoder") = "sign")
-      .def_static("load", &sasse::Model::load, py::arg("path"),
-                  py::call_guard<py::gil_scoped_release>(),
-                  "Load a .sasse model file; raises FormatError (a ValueError).")
+      .def_static("load",
+                  [](const py::object& path) {
+                    const std::string p = fs_encode(path);
+                    py::gil_scoped_release release;
+                    return sasse::Model::load(p);
+                  },
+                  py::arg("path"),
+                  "Load a .sasse model file (str, bytes or os.PathLike path); raises FormatError "
+                  "(a ValueError) for content, OSError (FileNotFoundError, PermissionError, ...) "
+                  "for a path that cannot be opened.")
       .def_static("from_bytes",
                   [](const py::bytes& b, const std::string& source) {
                     // Read the bytes object in place: it is immutable and `b` keeps it

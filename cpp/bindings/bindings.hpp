@@ -3,6 +3,13 @@
 
 namespace py = pybind11;
 
+#include <string>
+
+/// os.fsdecode of a path or message (surrogateescape: never fails on a non-UTF-8 path).
+py::object fs_decode(const std::string& s);
+/// os.fsencode of any str / bytes / os.PathLike path.
+std::string fs_encode(const py::object& path);
+
 void bind_codec(py::module_& m);
 void bind_decode(py::module_& m);
 void bind_format(py::module_& m);

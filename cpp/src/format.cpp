@@ -3,10 +3,15 @@
 #include <algorithm>
 #include <array>
 #include <cstdio>
+#include <cctype>
+#include <cerrno>
 #include <cstring>
+#include <filesystem>
+#include <memory>
+#include <system_error>
+#include <utility>
 #include <fstream>
 #include <limits>
-#include <sys/stat.h>
 
 #include "kernels.hpp"
 #include "sasse/codec.hpp"
@@ -156,6 +161,121 @@ std::size_t utf8_error(const std::uint8_t* p, std::size_t n) {
   return n;
 }
 
+// Strict JSON (RFC 8259) validator: returns the offset of the first byte that breaks
+// the grammar, or n when p[0, n) is one JSON object.  Nesting deeper than
+// kMaxMetaDepth is an error (at the opening bracket); NaN / Infinity are not JSON.
+// The input is already valid UTF-8, so strings only need their escapes checked.
+class JsonCheck {
+ public:
+  JsonCheck(const std::uint8_t* p, std::size_t n) : p_(p), n_(n) {}
+  // (offset, reason) of the first error; reason empty when valid.
+  std::pair<std::size_t, const char*> run() {
+    ws();
+    if (i_ >= n_ || p_[i_] != '{') return {i_, "expected a JSON object"};
+    if (!value(1)) return {i_, why_};
+    ws();
+    if (i_ != n_) return {i_, "trailing characters after the JSON object"};
+    return {n_, ""};
+  }
+
+ private:
+  bool fail(const char* why) { why_ = why; return false; }
+  void ws() {
+    while (i_ < n_ && (p_[i_] == ' ' || p_[i_] == '\t' || p_[i_] == '\n' || p_[i_] == '\r')) ++i_;
+  }
+  bool lit(const char* w) {
+    const std::size_t len = std::strlen(w);
+    if (n_ - i_ < len || std::memcmp(p_ + i_, w, len) != 0) return fail("invalid JSON value");
+    i_ += len;
+    return true;
+  }
+  bool digits() {
+    const std::size_t s = i_;
+    while (i_ < n_ && p_[i_] >= '0' && p_[i_] <= '9') ++i_;
+    return i_ > s || fail("invalid JSON number");
+  }
+  bool number() {
+    if (p_[i_] == '-') ++i_;
+    if (i_ < n_ && p_[i_] == '0') {
+      ++i_;
+    } else if (!digits()) {
+      return false;
+    }
+    if (i_ < n_ && p_[i_] == '.') { ++i_; if (!digits()) return false; }
+    if (i_ < n_ && (p_[i_] == 'e' || p_[i_] == 'E')) {
+      ++i_;
+      if (i_ < n_ && (p_[i_] == '+' || p_[i_] == '-')) ++i_;
+      if (!digits()) return false;
+    }
+    return true;
+  }
+  bool string() {
+    ++i_;  // opening quote
+    while (i_ < n_) {
+      const std::uint8_t c = p_[i_];
+      if (c == '"') { ++i_; return true; }
+      if (c < 0x20) return fail("control character in a JSON string");
+      if (c == '\\') {
+        if (++i_ >= n_) break;
+        const std::uint8_t e = p_[i_];
+        if (e == 'u') {
+          for (int k = 1; k <= 4; ++k)
+            if (i_ + k >= n_ || !std::isxdigit(p_[i_ + k])) return fail("invalid \\u escape in a JSON string");
+          i_ += 4;
+        } else if (!std::strchr("\"\\/bfnrt", e) || e == 0) {
+          return fail("invalid escape in a JSON string");
+        }
+      }
+      ++i_;
+    }
+    return fail("unterminated JSON string");
+  }
+  bool value(int depth) {
+    ws();
+    if (i_ >= n_) return fail("truncated JSON");
+    const std::uint8_t c = p_[i_];
+    if (c == '{' || c == '[') {
+      if (depth > kMaxMetaDepth) return fail("JSON nested deeper than the cap of 64 levels");
+      const std::uint8_t close = c == '{' ? '}' : ']';
+      ++i_;
+      ws();
+      if (i_ < n_ && p_[i_] == close) { ++i_; return true; }
+      while (true) {
+        if (c == '{') {
+          ws();
+          if (i_ >= n_ || p_[i_] != '"') return fail("expected a string key in a JSON object");
+          if (!string()) return false;
+          ws();
+          if (i_ >= n_ || p_[i_] != ':') return fail("expected ':' in a JSON object");
+          ++i_;
+        }
+        if (!value(depth + 1)) return false;
+        ws();
+        if (i_ < n_ && p_[i_] == ',') { ++i_; continue; }
+        if (i_ < n_ && p_[i_] == close) { ++i_; return true; }
+        return fail(c == '{' ? "expected ',' or '}' in a JSON object" : "expected ',' or ']' in a JSON array");
+      }
+    }
+    if (c == '"') return string();
+    if (c == '-' || (c >= '0' && c <= '9')) return number();
+    if (c == 't') return lit("true");
+    if (c == 'f') return lit("false");
+    if (c == 'n') return lit("null");
+    return fail("invalid JSON value");
+  }
+
+  const std::uint8_t* p_;
+  std::size_t n_;
+  std::size_t i_ = 0;
+  const char* why_ = "";
+};
+
+bool printable_ascii_tag(const std::uint8_t* p) {
+  for (int i = 0; i < 4; ++i)
+    if (p[i] <= 0x20 || p[i] >= 0x7f) return false;
+  return true;
+}
+
 }  // namespace
 
 std::uint32_t crc32(const std::uint8_t* data, std::size_t size, std::uint32_t crc) noexcept {
@@ -175,8 +295,24 @@ std::uint32_t crc32(const std::uint8_t* data, std::size_t size, std::uint32_t cr
   return ~crc;
 }
 
-ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::string& source) {
-  Reader rd(data, size, source);
+namespace {
+
+// The fixed header, every check that needs only its bytes and the file size done:
+// size cap, magic, major version, header CRC, header size, payload size.  `data` holds
+// the first `avail` bytes of a file of `size` bytes (avail = min(size, 64) when called
+// on a file's first bytes, so a huge file is refused before its payload is read).
+struct Header {
+  std::uint16_t version_major, version_minor;
+  std::uint32_t header_size, dim, parts, bits;
+  std::uint8_t encoding, storage, descriptor, decoder;
+  std::uint32_t num_sections;
+  std::uint64_t payload_size;
+  std::uint32_t payload_crc_stored;
+};
+
+Header parse_header(const std::uint8_t* data, std::size_t avail, std::uint64_t size,
+                    const std::string& source) {
+  Reader rd(data, avail, source);
   if (size == 0) rd.fail(0, "empty file: expected a " + std::to_string(kHeaderBytes) + "-byte header");
   if (size > kMaxModelBytes)
     rd.fail(0, "file of " + std::to_string(size) + " bytes exceeds the cap of " +
@@ -186,12 +322,11 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
     rd.fail(0, "bad magic: expected \"SASS\", found \"" + printable_tag(data) + "\"");
   }
   rd.seek(4);
-  ModelFile mf;
-  mf.version_major = rd.get<std::uint16_t>("header (format version)");
-  mf.version_minor = rd.get<std::uint16_t>("header (format version)");
-  if (mf.version_major != kFormatVersionMajor)
-    rd.fail(4, "unsupported format version " + std::to_string(mf.version_major) + "." +
-                   std::to_string(mf.version_minor) + ": this reader supports " +
+  const auto version_major = rd.get<std::uint16_t>("header (format version)");
+  const auto version_minor = rd.get<std::uint16_t>("header (format version)");
+  if (version_major != kFormatVersionMajor)
+    rd.fail(4, "unsupported format version " + std::to_string(version_major) + "." +
+                   std::to_string(version_minor) + ": this reader supports " +
                    std::to_string(kFormatVersionMajor) + ".x");
   rd.need(kHeaderBytes - rd.pos(), "header");
   const std::uint32_t header_crc_stored =
@@ -222,6 +357,28 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
     rd.fail(32, "payload size: header says " + std::to_string(payload_size) +
                     " bytes, file holds " + std::to_string(size - header_size) +
                     (payload_size > size - header_size ? " (truncated file)" : " (trailing bytes)"));
+  return Header{version_major, version_minor, header_size, dim, parts, bits, encoding, storage,
+                descriptor, decoder, num_sections, payload_size, payload_crc_stored};
+}
+
+}  // namespace
+
+ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::string& source) {
+  const Header h = parse_header(data, size, size, source);
+  Reader rd(data, size, source);
+  ModelFile mf;
+  mf.version_major = h.version_major;
+  mf.version_minor = h.version_minor;
+  const auto header_size = h.header_size;
+  const auto dim = h.dim;
+  const auto parts = h.parts;
+  const auto bits = h.bits;
+  const auto encoding = h.encoding;
+  const auto storage = h.storage;
+  const auto descriptor = h.descriptor;
+  const auto decoder = h.decoder;
+  const auto num_sections = h.num_sections;
+  const auto payload_crc_stored = h.payload_crc_stored;
   const std::uint32_t payload_crc = crc32(data + header_size, size - header_size);
   if (payload_crc != payload_crc_stored)
     rd.fail(40, "payload checksum mismatch: expected " + hex32(payload_crc_stored) +
@@ -264,6 +421,8 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
     rd.need(16, "section header");
     const std::uint8_t* tag = rd.here();
     const std::string tname = printable_tag(tag);
+    if (!printable_ascii_tag(tag))
+      rd.fail(at, "section tag: expected 4 printable ASCII characters, found '" + tname + "'");
     rd.seek(at + 4);
     const auto flags = rd.get<std::uint32_t>("section header");
     const auto length = rd.get<std::uint64_t>("section header");
@@ -319,12 +478,17 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
       const std::size_t bad = utf8_error(rd.here(), static_cast<std::size_t>(length));
       if (bad != static_cast<std::size_t>(length))
         rd.fail(body + bad, "'META' section: expected UTF-8 JSON, found an invalid UTF-8 byte");
+      const auto [jat, jwhy] = JsonCheck(rd.here(), static_cast<std::size_t>(length)).run();
+      if (jat != static_cast<std::size_t>(length) || *jwhy)
+        rd.fail(body + jat, std::string("'META' section: expected a UTF-8 JSON object, found ") + jwhy);
       mf.metadata_json.assign(reinterpret_cast<const char*>(rd.here()), static_cast<std::size_t>(length));
       have_meta = true;
     } else if (flags & 1u) {
       rd.fail(at, "unknown required section '" + tname + "' (flags " + std::to_string(flags) +
                       "): written by a newer sasse");
     } else {
+      for (const Section& seen : mf.extra)
+        if (std::memcmp(seen.tag.data(), tag, 4) == 0) rd.fail(at, "duplicate '" + tname + "' section");
       Section sec;
       sec.tag.assign(reinterpret_cast<const char*>(tag), 4);
       sec.flags = flags;
@@ -342,20 +506,75 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
   return mf;
 }
 
+namespace {
+
+const char* errno_name(int e) {
+  switch (e) {
+    case ENOENT: return "ENOENT";
+    case EACCES: return "EACCES";
+    case EPERM: return "EPERM";
+    case ELOOP: return "ELOOP";
+    case EISDIR: return "EISDIR";
+    case ENOTDIR: return "ENOTDIR";
+    case ENAMETOOLONG: return "ENAMETOOLONG";
+    case EIO: return "EIO";
+    case EMFILE: return "EMFILE";
+    case ENFILE: return "ENFILE";
+    case ENOMEM: return "ENOMEM";
+    default: return nullptr;
+  }
+}
+
+struct FileCloser {
+  void operator()(std::FILE* f) const noexcept { std::fclose(f); }
+};
+
+}  // namespace
+
+std::string describe_os_error(int error_code) {
+  const char* name = errno_name(error_code);
+  return std::string(std::strerror(error_code)) + " (" +
+         (name ? name : "errno " + std::to_string(error_code)) + ")";
+}
+
 ModelFile read_model_file(const std::string& path) {
-  struct stat st {};
-  if (::stat(path.c_str(), &st) != 0) throw FormatError(path, 0, "no such file");
-  if (S_ISDIR(st.st_mode)) throw FormatError(path, 0, "is a directory, expected a model file");
-  if (!S_ISREG(st.st_mode)) throw FormatError(path, 0, "not a regular file");
-  if (static_cast<std::uint64_t>(st.st_size) > kMaxModelBytes)
-    throw FormatError(path, 0, "file of " + std::to_string(st.st_size) +
-                                   " bytes exceeds the cap of " + std::to_string(kMaxModelBytes) + " bytes");
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw FormatError(path, 0, "cannot open for reading");
-  std::vector<std::uint8_t> buf(static_cast<std::size_t>(st.st_size));
-  in.read(reinterpret_cast<char*>(buf.data()), static_cast<std::streamsize>(buf.size()));
-  if (static_cast<std::size_t>(in.gcount()) != buf.size())
-    throw FormatError(path, static_cast<std::uint64_t>(in.gcount()), "read failed");
+  namespace fs = std::filesystem;
+  const std::size_t nul = path.find('\0');
+  if (nul != std::string::npos)
+    throw FileError(path.substr(0, nul) + "\\0" + path.substr(nul + 1), 0,
+                    "path holds a NUL byte at position " + std::to_string(nul));
+  std::error_code ec;
+  const fs::file_status st = fs::status(fs::path(path), ec);
+  if (ec || !fs::exists(st)) {
+    const int e = ec ? ec.value() : ENOENT;
+    throw FileError(path, e, "cannot open: " + describe_os_error(e));
+  }
+  if (fs::is_directory(st)) throw FileError(path, EISDIR, "is a directory, expected a model file");
+  if (!fs::is_regular_file(st)) {
+    const char* kind = fs::is_fifo(st) ? "a FIFO" : fs::is_character_file(st) ? "a character device"
+                       : fs::is_block_file(st) ? "a block device" : fs::is_socket(st) ? "a socket"
+                                                                             : "not a file";
+    throw FileError(path, 0, std::string("not a regular file (") + kind + "), expected a model file");
+  }
+  const std::uint64_t size = fs::file_size(fs::path(path), ec);
+  if (ec) throw FileError(path, ec.value(), "cannot open: " + describe_os_error(ec.value()));
+  errno = 0;
+  std::unique_ptr<std::FILE, FileCloser> f(std::fopen(path.c_str(), "rb"));
+  if (!f) {
+    const int e = errno ? errno : EIO;
+    throw FileError(path, e, "cannot open: " + describe_os_error(e));
+  }
+  // Header first: a huge or foreign file is refused after reading at most 64 bytes.
+  std::vector<std::uint8_t> buf(static_cast<std::size_t>(std::min<std::uint64_t>(size, kHeaderBytes)));
+  if (std::fread(buf.data(), 1, buf.size(), f.get()) != buf.size())
+    throw FileError(path, EIO, "read failed: " + describe_os_error(errno ? errno : EIO));
+  parse_header(buf.data(), buf.size(), size, path);
+  const std::size_t have = buf.size();
+  buf.resize(static_cast<std::size_t>(size));
+  const std::size_t got = std::fread(buf.data() + have, 1, buf.size() - have, f.get());
+  if (got != buf.size() - have)
+    throw FormatError(path, have + got, "file shrank while being read: expected " + std::to_string(size) +
+                                            " bytes, read " + std::to_string(have + got));
   return read_model(buf.data(), buf.size(), path);
 }
 

@@ -31,6 +31,9 @@ __all__ = ["SASSE", "FittedPart", "MIN_PART_SAMPLES", "STORAGE_DTYPES", "RECOMME
 #: A part (cluster) needs at least this many training samples: fewer cannot support
 #: a ridge fit, a column selection and a training range worth the name.
 MIN_PART_SAMPLES = 10
+#: Training descriptors kept by ``fit`` (``check_X_``, evenly spaced rows) for the
+#: save check of :func:`sasse.model_io.save`.
+CHECK_SAMPLES = 128
 
 #: The paper's configuration (Le et al.): IEEE half-precision bits, r = 50, k = 4, sign
 #: decoding.  The estimator's own defaults follow the paper's encoding for
@@ -128,11 +131,15 @@ class SASSE(BaseEstimator):
         training range.  For gray (every word is in range) and continuous (no bits) both
         give the same poses.  An inference-time choice: it is read when predicting,
         exporting and saving, so ``set_params(decoder=...)`` needs no refit.
+    dtype : {"float16", "float32"}, default "float16"
+        Weight storage.  ``predict`` computes with the weights rounded to it and
+        ``save`` writes it, so the model in memory and its file give the same poses.
+        Also an inference-time choice (no refit).
     """
 
     def __init__(self, r=50, n_clusters=1, precision=16, encoding="ieee", alpha=0.1,
                  selection="leverage", cluster_on="descriptors", router_C=1.0,
-                 chunk_size=4096, random_state=None, decoder="sign"):
+                 chunk_size=4096, random_state=None, decoder="sign", dtype="float16"):
         self.r = r
         self.n_clusters = n_clusters
         self.precision = precision
@@ -144,11 +151,13 @@ class SASSE(BaseEstimator):
         self.chunk_size = chunk_size
         self.random_state = random_state
         self.decoder = decoder
+        self.dtype = dtype
 
     # ----------------------------------------------------------------- fitting
     def _validate_params(self):
         bits = codec.check_precision(self.encoding, self.precision)
         decoding.check_decoder(self.decoder)
+        self._check_dtype(self.dtype)
         r = _check_int("r", self.r, 1)
         k = _check_int("n_clusters", self.n_clusters, 1)
         _check_int("chunk_size", self.chunk_size, 1)
@@ -176,7 +185,7 @@ class SASSE(BaseEstimator):
         # A refit that fails must not leave the previous model (or its cached C++
         # model) answering predict().
         for attr in ("parts_", "router_", "router_svms_", "cluster_centers_", "r_", "train_parts_",
-                     "n_features_in_", "bits_", "label_dim_", "encoding_", "_core_cache"):
+                     "n_features_in_", "bits_", "label_dim_", "encoding_", "_core_cache", "check_X_"):
             self.__dict__.pop(attr, None)
         X = _check_X(X)
         P = as_poses(poses)
@@ -231,6 +240,8 @@ class SASSE(BaseEstimator):
         self.encoding_ = self.encoding
         self.r_ = np.array([p.columns.size for p in self.parts_])
         self.train_parts_ = labels
+        rows = np.unique(np.linspace(0, n - 1, min(n, CHECK_SAMPLES)).astype(np.intp))
+        self.check_X_ = np.ascontiguousarray(X[rows], np.float32)
         self._core_cache = {}
         return self
 
@@ -282,6 +293,12 @@ class SASSE(BaseEstimator):
         if not hasattr(self, "parts_"):
             raise NotFittedError("This SASSE instance is not fitted yet; call fit(X, poses) first")
 
+    @staticmethod
+    def _check_dtype(dtype):
+        if dtype not in STORAGE_DTYPES:
+            raise ValueError(f"dtype must be one of {STORAGE_DTYPES}, got {dtype!r}")
+        return dtype
+
     def export_arrays(self, dtype: str = "float32") -> dict:
         """The model as stored: weights (W, Z, router) rounded to ``dtype``, biases float32.
 
@@ -289,18 +306,20 @@ class SASSE(BaseEstimator):
         model file use the same arrays.
         """
         self._check_fitted()
-        if dtype not in STORAGE_DTYPES:
-            raise ValueError(f"dtype must be one of {STORAGE_DTYPES}, got {dtype!r}")
+        self._check_dtype(dtype)
 
         def w(a):
-            return np.ascontiguousarray(np.asarray(a).astype(dtype).astype(np.float32))
+            # Overflow to +-inf is left for the caller to see (model_io.save names it).
+            with np.errstate(over="ignore"):
+                return np.ascontiguousarray(np.asarray(a).astype(dtype).astype(np.float32))
 
         def part(p):
             W = w(p.W)
             # The intercept is re-derived from the *rounded* W: the prediction of the
             # centred labels is (x - mean_x)^T W, so c = -mean_x^T W must use the W that
             # is stored, or rounding error grows with the descriptor mean.
-            c = (-(p.mean_x @ W.astype(np.float64))).astype(np.float32)
+            with np.errstate(over="ignore", invalid="ignore"):
+                c = (-(p.mean_x @ W.astype(np.float64))).astype(np.float32)
             return dict(W=W, c=c, Z=w(p.Z), mu=p.mu.astype(np.float32), lo=p.lo.copy(),
                         hi=p.hi.copy(), center=p.center.copy())
 
@@ -325,10 +344,11 @@ class SASSE(BaseEstimator):
         return cache[key]
 
     def predict(self, X) -> np.ndarray:
-        """Poses ``(n, 7)`` ``[qw qx qy qz tx ty tz]`` for descriptors ``X (n, d)`` (C++ core, float32)."""
+        """Poses ``(n, 7)`` ``[qw qx qy qz tx ty tz]`` for descriptors ``X (n, d)`` (C++ core,
+        weights rounded to ``dtype``: what the saved file predicts)."""
         self._check_fitted()
         X = _check_X(X, n_features=self.n_features_in_)
-        return self.core_model("float32").predict_batch(np.ascontiguousarray(X, dtype=np.float32))
+        return self.core_model(self._check_dtype(self.dtype)).predict_batch(np.ascontiguousarray(X, dtype=np.float32))
 
     def predict_with_confidence(self, X):
         """``(poses (n, 7), confidence (n,))``; confidence in (0, 1], higher = more
@@ -337,28 +357,30 @@ class SASSE(BaseEstimator):
         margin term (``sasse._core.Model.confidence``, docs/architecture.md)."""
         self._check_fitted()
         X = _check_X(X, n_features=self.n_features_in_)
-        return self.core_model("float32").predict_batch_with_confidence(np.ascontiguousarray(X, dtype=np.float32))
+        return self.core_model(self._check_dtype(self.dtype)).predict_batch_with_confidence(np.ascontiguousarray(X, dtype=np.float32))
 
     def route(self, X) -> np.ndarray:
         """Part index of each row of ``X``."""
         self._check_fitted()
         X = _check_X(X, n_features=self.n_features_in_)
-        parts, _ = self.core_model("float32").decision_batch(np.ascontiguousarray(X, dtype=np.float32))
+        parts, _ = self.core_model(self._check_dtype(self.dtype)).decision_batch(np.ascontiguousarray(X, dtype=np.float32))
         return parts
 
-    def storage_bytes(self, dtype: str = "float16", as_float64: bool = False) -> dict:
-        """Storage breakdown in bytes (W, Z, router, biases, bounds, total) at ``dtype``.
+    def storage_bytes(self, dtype: str | None = None, as_float64: bool = False) -> dict:
+        """Storage breakdown in bytes (W, Z, router, biases, bounds, total) at ``dtype``
+        (default: the estimator's ``dtype``, what ``save`` writes).
 
         ``as_float64=True`` counts W, Z and the router at 8 bytes, the paper's
         convention: then ``W + Z + router == 8 (k r (d + 7b) + (k - 1)(d + 1))``.
         """
-        return self.core_model(dtype).storage_bytes(as_float64)
+        return self.core_model(self._check_dtype(self.dtype if dtype is None else dtype)).storage_bytes(as_float64)
 
-    def save(self, path, dtype: str = "float16", metadata: dict | None = None,
+    def save(self, path, dtype: str | None = None, metadata: dict | None = None,
              dataset: str | None = None):
-        """Write the model file (atomically; an existing file survives a failed save).
+        """Write the model file (verified, atomically; an existing file survives a failed
+        save: :func:`sasse.model_io.save`).
 
-        ``dtype`` is the weight storage, "float16" (default) or "float32".
+        ``dtype`` is the weight storage, "float16" or "float32" (default: ``self.dtype``).
         """
         from sasse import model_io
 

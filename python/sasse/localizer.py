@@ -37,7 +37,7 @@ class Localizer:
 
         if isinstance(model, SASSE):
             self.estimator = model
-            self.core = model.core_model("float32")
+            self.core = model.core_model(model._check_dtype(model.dtype))   # what its file predicts
         elif isinstance(model, _core.Model):
             self.estimator = None
             self.core = model
@@ -64,8 +64,9 @@ class Localizer:
                              f"{desc.kind!r} section")
         return cls(m, desc)
 
-    def save(self, path, dtype: str = "float16", metadata: dict | None = None, dataset: str | None = None) -> Path:
-        """Write the model file with the descriptor as an optional section (flags 0)."""
+    def save(self, path, dtype: str | None = None, metadata: dict | None = None, dataset: str | None = None) -> Path:
+        """Write the model file with the descriptor as an optional section (flags 0);
+        ``dtype`` defaults to the estimator's (:func:`sasse.model_io.save`)."""
         if self.estimator is None:
             raise ValueError("save needs the fitted SASSE estimator; this Localizer was loaded from a file")
         meta = {"descriptor": {"kind": "external"} if self.descriptor is None else self.descriptor.metadata()}
@@ -138,10 +139,14 @@ class Localizer:
         return self.core.predict_batch_with_confidence(load_descriptors(X, self.core.dim))
 
     def storage_bytes(self, as_float64: bool = False) -> dict:
-        """The model's breakdown (:meth:`sasse._core.Model.storage_bytes`) plus
-        ``descriptor`` (codebook / GMM) and ``total`` including it; ``as_float64`` counts
-        weights and descriptor parameters at 8 bytes, the paper's convention."""
-        st = dict(self.core.storage_bytes(as_float64))
-        st["descriptor"] = 0 if self.descriptor is None else int(self.descriptor.parameter_bytes(as_float64))
+        """:func:`sasse.model_io.storage`: the parameters at their stored dtype, pose model
+        (``model``) and ``descriptor`` (codebook / GMM) apart, ``total`` both.
+        ``as_float64`` counts weights and descriptor parameters at 8 bytes instead, the
+        paper's convention."""
+        if not as_float64:
+            return model_io.storage(self)
+        st = dict(self.core.storage_bytes(True))
+        st["model"] = st["total"]
+        st["descriptor"] = 0 if self.descriptor is None else int(self.descriptor.parameter_bytes(True))
         st["total"] += st["descriptor"]
         return st

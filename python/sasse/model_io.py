@@ -4,13 +4,33 @@ Layout (docs/model-format.md): a 64-byte little-endian header with the dimension
 and two CRC-32 checksums, then sections ``tag u32-flags u64-length body`` padded to 8
 bytes: ``ROUT`` (router, k > 1), one ``PART`` per part, ``META`` (JSON), and any
 optional sections of the descriptor (later issues).
+
+A save never writes a file that would not load or that predicts differently from the
+model in memory (:func:`save`, docs/bad-input.md):
+
+1. the weights rounded to the storage dtype must be finite (an overflow names the
+   array and suggests float32);
+2. the encoded bytes are read back by the C++ reader (:meth:`sasse._core.Model.from_bytes`);
+3. that model's poses on the estimator's check sample (``SASSE.check_X_``: up to 128
+   training descriptors kept by ``fit``) must agree with the in-memory float32 model:
+   the 90th percentile of the position change at most ``SAVE_TOL_POSITION`` of the
+   training position extent (the diagonal of the bounding box of the training
+   positions), and of the rotation change at most ``SAVE_TOL_DEG`` degrees.  Normal
+   float16 rounding changes no pose at that percentile on the synthetic scenes
+   (measured 0 m / 0 deg); descriptors scaled by 1e8 (70 % of W underflowing) change it by 2 m / 60 deg.
+
+Only then are the bytes written, to a temporary file beside the target (see
+:func:`_atomic_write` for the symlink, hard-link and temp-file policy).
 """
 from __future__ import annotations
 
 import json
 import os
+import secrets
+import signal
+import stat
 import struct
-import tempfile
+import threading
 import time
 import zlib
 from pathlib import Path
@@ -20,8 +40,9 @@ import numpy as np
 from sasse import _core
 from sasse.decoding import DECODERS
 
-__all__ = ["MAGIC", "FORMAT_VERSION", "HEADER_BYTES", "DESCRIPTOR_KINDS", "encode_model", "save", "load",
-           "describe", "paper_storage_bytes"]
+__all__ = ["MAGIC", "FORMAT_VERSION", "HEADER_BYTES", "DESCRIPTOR_KINDS", "RESERVED_TAGS", "ModelSaveError",
+           "encode_model", "save", "load", "describe", "storage", "paper_storage_bytes", "SAVE_TOL_POSITION",
+           "SAVE_TOL_DEG", "TEMP_SUFFIX"]
 
 MAGIC = b"SASS"
 #: 1.1 gave header byte 27 (reserved zero in 1.0) the decoder; 1.0 files read as sign.
@@ -33,6 +54,54 @@ _DECODERS = {name: i for i, name in enumerate(DECODERS)}
 DESCRIPTOR_KINDS = {"external": 0, "vlad": 1, "fisher": 2}
 #: Section flag bit 0: a reader that does not know the tag must refuse the file.
 REQUIRED = 1
+#: Tags the writer owns: ``extra_sections`` may not use them.
+RESERVED_TAGS = (b"ROUT", b"PART", b"META")
+#: Save check (module docstring): tolerated 90th-percentile pose change on the check
+#: sample, as a fraction of the training position extent, and in degrees.
+SAVE_TOL_POSITION = 0.05
+SAVE_TOL_DEG = 5.0
+#: Temporary files of a save are ``.<name>.<pid>-<random>`` + this suffix, beside the
+#: target; a later save to the same folder removes those whose process is gone.
+TEMP_SUFFIX = ".sasse-tmp"
+
+
+class ModelSaveError(ValueError):
+    """A model that must not be written: ``.path`` the target, ``.cause`` one of
+    "overflow", "unloadable", "rounding", "target", "sections"; nothing was written."""
+
+    def __init__(self, path, cause, message):
+        super().__init__(f"{path}: not saved: {message}")
+        self.path = str(path)
+        self.cause = cause
+
+
+def _check_extra_sections(extra_sections, allow_required: bool = False) -> list:
+    """``(tag, body, flags)`` triples with 4 printable-ASCII tags, none reserved, none
+    repeated, and (unless ``allow_required``, for test files of a future minor) no
+    required flag: this reader would refuse such a file."""
+    out, seen = [], set()
+    for item in extra_sections:
+        try:
+            tag, body, flags = item
+        except (TypeError, ValueError):
+            raise ValueError(f"extra_sections entries must be (tag, body, flags), got {item!r}") from None
+        if isinstance(tag, str):
+            tag = tag.encode("ascii", "replace")
+        if not isinstance(tag, bytes) or len(tag) != 4 or not all(0x20 < c < 0x7f for c in tag):
+            raise ValueError(f"section tag must be 4 printable ASCII bytes, got {tag!r}")
+        if tag in RESERVED_TAGS:
+            raise ValueError(f"section tag {tag.decode()!r} is reserved for the writer "
+                             f"({', '.join(t.decode() for t in RESERVED_TAGS)})")
+        if tag in seen:
+            raise ValueError(f"duplicate section tag {tag.decode()!r}: the reader refuses repeated tags")
+        if isinstance(flags, bool) or not isinstance(flags, (int, np.integer)) or not 0 <= flags < 2**32:
+            raise ValueError(f"section {tag.decode()!r} flags must be an integer in [0, 2^32), got {flags!r}")
+        if flags & REQUIRED and not allow_required:
+            raise ValueError(f"section {tag.decode()!r} has the required flag (1), which no reader of this "
+                             f"format knows: the file could not be loaded")
+        seen.add(tag)
+        out.append((tag, bytes(body), int(flags)))
+    return out
 
 
 def _section(tag: bytes, body: bytes, flags: int = 0) -> bytes:
@@ -50,10 +119,12 @@ def encode_model(arrays: dict, metadata: dict | None = None, descriptor: str = "
                  extra_sections=(), version=FORMAT_VERSION) -> bytes:
     """Bytes of a model file from :meth:`SASSE.export_arrays` output.
 
-    ``extra_sections``: ``(tag, body, flags)`` triples appended after the parts.
+    ``extra_sections``: ``(tag, body, flags)`` triples appended after the parts; tags
+    are 4 printable ASCII bytes, not reserved (``RESERVED_TAGS``), not repeated.
     """
     if descriptor not in DESCRIPTOR_KINDS:
         raise ValueError(f"descriptor must be one of {tuple(DESCRIPTOR_KINDS)}, got {descriptor!r}")
+    extra_sections = _check_extra_sections(extra_sections, allow_required=True)
     storage = arrays["storage"]
     k = len(arrays["parts"])
     d = int(arrays["dim"])
@@ -72,7 +143,11 @@ def encode_model(arrays: dict, metadata: dict | None = None, descriptor: str = "
         ])
         sections.append(_section(b"PART", body, REQUIRED))
     if metadata is not None:
-        sections.append(_section(b"META", json.dumps(metadata, sort_keys=True).encode("utf-8")))
+        try:
+            meta = json.dumps(metadata, sort_keys=True, allow_nan=False)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"metadata must be strict JSON (no NaN or Infinity): {e}") from None
+        sections.append(_section(b"META", meta.encode("utf-8")))
     for tag, body, flags in extra_sections:
         sections.append(_section(tag, body, flags))
     payload = b"".join(sections)
@@ -87,34 +162,137 @@ def encode_model(arrays: dict, metadata: dict | None = None, descriptor: str = "
     return head + payload
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write to a temporary file beside ``path``, fsync, then rename over it.
+def check_target(path) -> Path:
+    """The file a save to ``path`` replaces (``path`` with symlinks resolved), after
+    refusing what a save must not replace.  Policy:
 
-    A failure at any point leaves an existing file at ``path`` untouched.
+    * a symlink is written *through*: its target is replaced, the link stays a link;
+    * a FIFO, a device, a socket or a directory is refused (``ModelSaveError``, cause
+      "target"): renaming a file over it would replace the special file;
+    * a file with more than one hard link is refused: an atomic rename would break the
+      link (the other names would keep the old model);
+    * the parent folder must exist and be writable.
     """
-    path = Path(path)
-    if path.is_dir():
-        raise IsADirectoryError(f"{path} is a directory, not a model file path")
+    path = Path(os.fspath(path))
+    real = Path(os.path.realpath(path))
     try:
-        mode = path.stat().st_mode & 0o777          # keep an existing file's permissions
+        st = os.stat(real)
+    except FileNotFoundError:
+        st = None
+    except OSError as e:
+        raise ModelSaveError(path, "target", f"cannot inspect the target: {e.strerror}") from None
+    if st is not None:
+        if stat.S_ISDIR(st.st_mode):
+            raise ModelSaveError(path, "target", "is a directory, expected a model file path")
+        if not stat.S_ISREG(st.st_mode):
+            kind = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a character device" if stat.S_ISCHR(st.st_mode)
+                    else "a block device" if stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
+                    else "not a regular file")
+            raise ModelSaveError(path, "target", f"is {kind}; a model is saved only over a regular file")
+        if st.st_nlink > 1:
+            raise ModelSaveError(path, "target", f"has {st.st_nlink} hard links; saving would break them "
+                                                 "(the other names would keep the old model)")
+    parent = real.parent
+    if not parent.is_dir():
+        raise ModelSaveError(path, "target", f"folder {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ModelSaveError(path, "target", f"folder {parent} is not writable")
+    return real
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_stale_temps(folder, name: str) -> list:
+    """Remove ``.<name>.<pid>-<hex>.sasse-tmp`` files of saves whose process is gone
+    (a save killed by SIGKILL); returns the removed paths."""
+    removed = []
+    prefix = f".{name}."
+    try:
+        entries = os.listdir(folder)
+    except OSError:
+        return removed
+    for e in entries:
+        if not (e.startswith(prefix) and e.endswith(TEMP_SUFFIX)):
+            continue
+        pid = e[len(prefix):-len(TEMP_SUFFIX)].split("-", 1)[0]
+        if pid.isdigit() and not _pid_alive(int(pid)):
+            try:
+                os.unlink(os.path.join(folder, e))
+                removed.append(os.path.join(folder, e))
+            except FileNotFoundError:
+                pass
+    return removed
+
+
+class _Signalled(BaseException):
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path``, fsync, then rename over it.
+
+    A failure at any point leaves an existing file at ``path`` untouched and removes the
+    temporary file: exceptions, KeyboardInterrupt (SIGINT) and, in the main thread,
+    SIGTERM (caught for the duration of the write, the temp file removed, then the
+    signal re-raised with its previous handler).  SIGKILL cannot be caught: the temp
+    file's name (``.<name>.<pid>-<hex>.sasse-tmp``) lets the next save into that folder
+    remove it (:func:`clean_stale_temps`).  Symlinks and special files: :func:`check_target`.
+    """
+    target = check_target(path)
+    clean_stale_temps(target.parent, target.name)
+    try:
+        mode = target.stat().st_mode & 0o777        # keep an existing file's permissions
     except FileNotFoundError:
         umask = os.umask(0)
         os.umask(umask)
         mode = 0o666 & ~umask                       # what open() would have given
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = target.parent / f".{target.name}.{os.getpid()}-{secrets.token_hex(4)}{TEMP_SUFFIX}"
+    main = threading.current_thread() is threading.main_thread()
+    old_term = None
+
+    def on_term(signum, frame):
+        raise _Signalled(signum)
+
+    if main:
+        old_term = signal.signal(signal.SIGTERM, on_term)
     try:
-        os.fchmod(fd, mode)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
         try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o600)
+            try:
+                os.fchmod(fd, mode)
+                with os.fdopen(fd, "wb") as f:
+                    fd = -1
+                    f.write(data)
+                    f.flush()
+                    os.fsync(f.fileno())
+            finally:
+                if fd >= 0:
+                    os.close(fd)
+            os.replace(tmp, target)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
+            raise
+    except _Signalled as e:
+        signal.signal(signal.SIGTERM, old_term)
+        main = False
+        signal.raise_signal(e.signum)              # the previous handler (default: terminate)
+        raise KeyboardInterrupt from None          # reached only if that handler returned
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, old_term)
 
 
 def default_metadata(estimator, dataset: str | None = None) -> dict:
@@ -134,20 +312,109 @@ def default_metadata(estimator, dataset: str | None = None) -> dict:
     }
 
 
-def save(estimator, path, dtype: str = "float16", metadata: dict | None = None,
+def _pose_change(a, b):
+    """Position (metres) and rotation (degrees) differences of two pose arrays (n, 7)."""
+    t = np.linalg.norm(a[:, 4:] - b[:, 4:], axis=1)
+    dot = np.clip(np.abs(np.sum(a[:, :4] * b[:, :4], axis=1)), 0.0, 1.0)
+    return t, np.degrees(2.0 * np.arccos(dot))
+
+
+def verify(data: bytes, estimator, path="<bytes>") -> "_core.Model":
+    """The model ``data`` encodes, read back by the C++ reader and checked against the
+    estimator in memory (module docstring, steps 2-3); raises :class:`ModelSaveError`."""
+    try:
+        m = _core.Model.from_bytes(data, os.fspath(path))
+    except ValueError as e:
+        raise ModelSaveError(path, "unloadable", f"the encoded file would not load: {e}") from None
+    X = getattr(estimator, "check_X_", None)
+    if X is None or len(X) == 0:
+        raise ModelSaveError(path, "unloadable", "the estimator has no check sample (check_X_); refit it "
+                                                 "with this version of sasse")
+    ref = estimator.core_model("float32").predict_batch(X)
+    got = m.predict_batch(X)
+    t, r = _pose_change(got, ref)
+    lo = np.min([p.lo[4:] for p in estimator.parts_], axis=0)
+    hi = np.max([p.hi[4:] for p in estimator.parts_], axis=0)
+    extent = max(float(np.linalg.norm(hi - lo)), 1e-9)
+    t90, r90 = float(np.percentile(t, 90)), float(np.percentile(r, 90))
+    if t90 > SAVE_TOL_POSITION * extent or r90 > SAVE_TOL_DEG:
+        zero = [float(np.mean((np.asarray(p.W).astype(m.storage) == 0) & (p.W != 0))) for p in estimator.parts_]
+        raise ModelSaveError(
+            path, "rounding",
+            f"{m.storage} rounding changes the predictions on the training descriptors: 90th percentile "
+            f"{t90:.3g} m / {r90:.3g} deg, tolerance {SAVE_TOL_POSITION * extent:.3g} m "
+            f"({SAVE_TOL_POSITION:.0%} of the {extent:.3g} m extent) / {SAVE_TOL_DEG:g} deg "
+            f"({max(zero):.0%} of a part's non-zero W rounds to 0); "
+            + ("save with dtype='float32', or rescale the descriptors" if m.storage == "float16"
+               else "rescale the descriptors"))
+    return m
+
+
+def _check_finite_weights(arrays, path):
+    dtype = arrays["storage"]
+    limit = float(np.finfo(dtype).max)
+    named = [("router", None, arrays["router"])] + [
+        (name, j, p[name]) for j, p in enumerate(arrays["parts"]) for name in ("W", "Z", "c")]
+    for name, j, a in named:
+        a = np.asarray(a)
+        bad = ~np.isfinite(a)
+        if bad.any():
+            where = name if j is None else f"{name} of part {j}"
+            raise ModelSaveError(
+                path, "overflow",
+                f"{int(bad.sum()):,} values of {where} overflow {dtype} (beyond ±{limit:.6g})"
+                + ("; save with dtype='float32'" if dtype == "float16" else "; rescale the descriptors"))
+
+
+def save(estimator, path, dtype: str | None = None, metadata: dict | None = None,
          dataset: str | None = None, descriptor: str = "external", extra_sections=()) -> Path:
     """Write a fitted estimator to ``path`` atomically; returns the path.
 
-    ``metadata`` (JSON-serializable) is merged over the default metadata (training
-    parameters, library version, dataset name).
+    ``dtype`` defaults to the estimator's ``dtype`` (what its ``predict`` uses), so the
+    file predicts what the estimator does.  ``metadata`` (JSON-serializable) is merged
+    over the default metadata (training parameters, library version, dataset name).
+    The model is encoded and verified in memory first (module docstring); nothing is
+    written, and an existing file is kept, when a check fails (:class:`ModelSaveError`).
     """
+    path = Path(os.fsdecode(os.fspath(path)))
+    check_target(path)
+    extra_sections = _check_extra_sections(extra_sections)
+    if dtype is None:
+        dtype = getattr(estimator, "dtype", "float16")
     meta = default_metadata(estimator, dataset)
     if metadata:
         meta.update(metadata)
-    data = encode_model(estimator.export_arrays(dtype), meta, descriptor, extra_sections)
-    path = Path(os.fspath(path))
+    arrays = estimator.export_arrays(dtype)
+    _check_finite_weights(arrays, path)
+    data = encode_model(arrays, meta, descriptor, extra_sections)
+    verify(data, estimator, path)
     _atomic_write(path, data)
     return path
+
+
+def storage(model, descriptor=None) -> dict:
+    """Bytes that a model file's parameters take at their stored dtype: ``W``, ``Z``,
+    ``router`` (at the weight dtype), ``biases`` (float32), ``bounds`` (float64),
+    ``model`` (their sum, the pose regressor), ``descriptor`` (the codebook / GMM the
+    file stores, float32), ``total`` = model + descriptor, and ``dtype``.
+
+    ``model``: a loaded :class:`sasse._core.Model`, a fitted ``SASSE`` (counted at its
+    ``dtype``, what ``save`` writes) or a :class:`sasse.Localizer`; ``descriptor``: an
+    :class:`ImageDescriptor`, or None (a Localizer brings its own).  Section headers,
+    the file header and padding are not parameters (``file_bytes`` in :func:`describe`).
+    This is the one storage count of train, info, eval, Localizer and the experiments.
+    """
+    if hasattr(model, "core") and hasattr(model, "descriptor"):          # a Localizer
+        descriptor = model.descriptor if descriptor is None else descriptor
+        model = model.core
+    if not isinstance(model, _core.Model):
+        model = model.core_model(getattr(model, "dtype", "float16"))
+    st = dict(model.storage_bytes())
+    st["model"] = st.pop("total")
+    st["descriptor"] = 0 if descriptor is None else int(descriptor.parameter_bytes(False))
+    st["total"] = st["model"] + st["descriptor"]
+    st["dtype"] = model.storage
+    return st
 
 
 def paper_storage_bytes(d: int, k: int, r, bits: int, label_dim: int) -> int:
@@ -156,9 +423,17 @@ def paper_storage_bytes(d: int, k: int, r, bits: int, label_dim: int) -> int:
     return 8 * (sum(int(x) * (d + label_dim) for x in r) + (k - 1) * (d + 1))
 
 
+def _descriptor_of(m):
+    if m.descriptor_kind == "external":
+        return None
+    from sasse.features.descriptor import ImageDescriptor
+
+    return ImageDescriptor.from_sections(m.extra_sections)
+
+
 def describe(path) -> dict:
     """Dimensions, per-part storage in bytes, the paper's formula and the file size."""
-    path = Path(os.fspath(path))
+    path = Path(os.fsdecode(os.fspath(path)))
     m = load(path)
     k, d = m.num_parts, m.dim
     w = 2 if m.storage == "float16" else 4
@@ -168,7 +443,7 @@ def describe(path) -> dict:
         r = m.rank(j)
         parts.append({"part": j, "r": r, "W": d * r * w, "Z": r * L * w, "biases": 4 * (r + L),
                       "bounds": 3 * 7 * 8})
-    st = m.storage_bytes()
+    st = storage(m, _descriptor_of(m))
     return {
         "path": str(path), "file_bytes": path.stat().st_size, "dim": d, "parts": k,
         "encoding": m.encoding, "bits": m.bits, "decoder": m.decoder, "label_dim": L, "storage": m.storage,
@@ -181,5 +456,7 @@ def describe(path) -> dict:
 
 
 def load(path) -> "_core.Model":
-    """Load a model file through the C++ reader; raises :class:`sasse.FormatError`."""
-    return _core.Model.load(os.fspath(path))
+    """Load a model file (str, bytes or os.PathLike) through the C++ reader; raises
+    :class:`sasse.FormatError` for content, an ``OSError`` subclass for a path that
+    cannot be opened (FileNotFoundError, PermissionError, IsADirectoryError, ELOOP)."""
+    return _core.Model.load(path)

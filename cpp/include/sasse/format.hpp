@@ -20,6 +20,9 @@ inline constexpr std::size_t kHeaderBytes = 64;
 inline constexpr std::uint64_t kMaxModelBytes = std::uint64_t{1} << 30;
 inline constexpr std::uint32_t kMaxDim = 1u << 20;    ///< cap on d
 inline constexpr std::uint32_t kMaxParts = 1u << 16;  ///< cap on k
+/// Cap on the nesting depth of the 'META' JSON (objects and arrays), so that no reader
+/// of the metadata (Python's json module included) can exhaust its stack.
+inline constexpr int kMaxMetaDepth = 64;
 
 /// A corrupt, truncated, unsupported or unreadable model file.
 class FormatError : public std::runtime_error {
@@ -28,10 +31,33 @@ class FormatError : public std::runtime_error {
   const std::string& source() const noexcept { return source_; }
   std::uint64_t offset() const noexcept { return offset_; }
 
+ protected:
+  struct Whole {};  // `message` is the whole message (no "byte N:" part)
+  FormatError(Whole, const std::string& source, const std::string& message)
+      : std::runtime_error(message), source_(source), offset_(0) {}
+
  private:
   std::string source_;
   std::uint64_t offset_;
 };
+
+/// A model path that cannot be read as a file, before any content is looked at:
+/// `error_code()` is the OS error (ENOENT, EACCES, ELOOP, EISDIR, ENOTDIR, ...) or 0
+/// (not a regular file, NUL in the path).  Message "<path>: <what>", no byte offset.
+/// Python raises the matching OSError subclass (errno, strerror, filename) for a
+/// non-zero code, sasse.FormatError with offset None otherwise.
+class FileError : public FormatError {
+ public:
+  FileError(const std::string& path, int error_code, const std::string& what)
+      : FormatError(Whole{}, path, path + ": " + what), error_code_(error_code) {}
+  int error_code() const noexcept { return error_code_; }
+
+ private:
+  int error_code_;
+};
+
+/// "No such file or directory (ENOENT)": strerror plus the symbolic errno name.
+std::string describe_os_error(int error_code);
 
 /// Everything in a model file.
 struct ModelFile {
@@ -48,8 +74,11 @@ std::uint32_t crc32(const std::uint8_t* data, std::size_t size, std::uint32_t cr
 /// Parse a model from memory.  `source` names it in errors.  Throws FormatError.
 ModelFile read_model(const std::uint8_t* data, std::size_t size,
                      const std::string& source = "<memory>");
-/// Read and parse a model file.  Throws FormatError (missing file, directory, too
-/// large, unreadable, or any content error).
+/// Read and parse a model file.  Throws FileError (NUL in the path, missing,
+/// unreadable, a directory or another non-regular file), or FormatError (too large,
+/// or any content error).  The size cap and the whole header (magic, version, header
+/// CRC, payload size against the file size) are checked on the first 64 bytes, before
+/// the payload is read.
 ModelFile read_model_file(const std::string& path);
 
 }  // namespace sasse
