@@ -79,8 +79,9 @@ def test_save_load_round_trip(fitted, scene, tmp_path, capsys):
 
     assert main(["info", str(path)]) == 0
     out = capsys.readouterr().out
-    want = m.storage_bytes()["total"] + len(m.extra_sections[tag])
-    assert f"pose model + sections {want:,} bytes" in out and "decoder sign" in out
+    want = m.storage_bytes()["total"] + st["descriptor"]
+    assert want == st["total"] == describe(path)["storage_bytes"]["total"]
+    assert f"storage {want:,} bytes of parameters at float16" in out and "decoder sign" in out
 
 
 def test_cpp_vlad_encoder_from_the_model_file(fitted, scene, tmp_path):

@@ -29,6 +29,12 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
+def storage_line(st) -> str:
+    """The one storage figure (:func:`sasse.model_io.storage`) as train, info and eval print it."""
+    return (f"storage {st['total']:,} bytes of parameters at {st['dtype']} "
+            f"(pose model {st['model']:,} + descriptor {st['descriptor']:,})")
+
+
 def _check_out_dir(path, force: bool):
     from pathlib import Path
 
@@ -124,8 +130,8 @@ def _cmd_train(args) -> int:
                 clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
                 decoder=cfg["decoder"], n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
                 progress=_progress(args), log=_log(args))
-    print(f"{res['model']}: {res['file_bytes']:,} bytes ({res['storage_bytes']:,} of parameters incl. the "
-          f"descriptor), trained on {res['train_images']} images in {res['train_s']:.1f} s")
+    print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, {storage_line(res['storage'])}; "
+          f"trained on {res['train_images']} images in {res['train_s']:.1f} s")
     return 0
 
 
@@ -173,14 +179,14 @@ def _cmd_info(args) -> int:
     print(f"  {'part':>4} {'r':>4} {'W':>10} {'Z':>10} {'biases':>8} {'bounds':>7}")
     for p in info["per_part"]:
         print(f"  {p['part']:>4} {p['r']:>4} {p['W']:>10,} {p['Z']:>10,} {p['biases']:>8,} {p['bounds']:>7,}")
-    print(f"  router {st['router']:,} bytes; total {st['total']:,} bytes "
+    print(f"  router {st['router']:,} bytes; pose model {st['model']:,} bytes "
           f"(W {st['W']:,}, Z {st['Z']:,}, biases {st['biases']:,}, bounds {st['bounds']:,})")
+    print(f"  {storage_line(st)}")
     print(f"  paper formula 8(k r (d+7b) + (k-1)(d+1)) = {info['paper_formula_bytes']:,} bytes at float64; "
           f"{info['paper_formula_at_storage_dtype']:,} at {info['storage']}; file {info['file_bytes']:,}")
     if info["extra_sections"]:
         extra = info["extra_sections"]
-        print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items())
-              + f"; pose model + sections {st['total'] + sum(extra.values()):,} bytes")
+        print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items()))
     print("  metadata: " + json.dumps(info["metadata"], indent=2, sort_keys=True).replace("\n", "\n  "))
     return 0
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sasse import model_io
 from sasse.datasets import check_same_size, load_dataset
 from sasse.evaluation import summarize
 from sasse.features.descriptor import make_descriptor
@@ -31,12 +32,13 @@ def train(dataset_path, out, *, fmt="auto", descriptor="vlad-rootsift", r=50, cl
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
     est = SASSE(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder,
-                random_state=seed)
+                random_state=seed, dtype=dtype)
     loc = Localizer.fit(tr.image_paths, tr.poses, make_descriptor(descriptor, max_features, seed), est,
                         n_jobs=n_jobs, cache_dir=cache_dir, progress=progress)
-    path = loc.save(out, dtype=dtype, dataset=ds.name, metadata={"descriptor_name": descriptor})
+    path = loc.save(out, dataset=ds.name, metadata={"descriptor_name": descriptor})
+    st = model_io.storage(loc)
     return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
-            "storage_bytes": loc.storage_bytes()["total"], "file_bytes": Path(path).stat().st_size}
+            "storage_bytes": st["total"], "storage": st, "file_bytes": Path(path).stat().st_size}
 
 
 def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, relative_poses=None, n_jobs=2,
@@ -69,7 +71,7 @@ def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, relative_poses=
     Xte = np.ascontiguousarray(Xte, np.float32)
     P = loc.core.predict_batch(Xte)
     per_frame = (time.perf_counter() - t0) / len(te)
-    st = loc.storage_bytes()["total"]
+    st = model_io.storage(loc)["total"]
     preds = {"sasse": P}
     rows = [{"method": "sasse", "storage_bytes": st, "train_s": 0.0, "query_us": per_frame * 1e6,
              "frames": len(te), **summarize(P, te.poses)}]

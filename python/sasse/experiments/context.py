@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sasse import model_io
 from sasse.evaluation import pose_errors, summarize
 
 __all__ = ["Context", "Descriptors", "ExperimentError", "DEFAULT_SASSE", "EXTERNAL", "TINY_IMAGE_SIZE",
@@ -335,7 +336,7 @@ class Context:
             ts.append(t)
             rs.append(r)
             per.append(summarize(P, Pte))
-            storage.append(core.storage_bytes()["total"])
+            storage.append(model_io.storage(core)["model"])
             if stop_above is not None:
                 need = len(seeds) // 2 + 1
                 bad_t = sum(d["median_t_m"] > stop_above[0] for d in per)
