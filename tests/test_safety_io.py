@@ -345,7 +345,6 @@ def test_a_signal_during_save_removes_the_temp_file(est, tmp_path, sig):
     child = subprocess.Popen([sys.executable, "-c", _CHILD, str(p)], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
     assert child.stdout.readline() == "writing\n"
-    assert len(os.listdir(tmp_path)) == 2                       # the temp file exists now
     child.send_signal(sig)
     _, err = child.communicate(timeout=60)
     assert child.returncode == -sig, err                        # died of the signal, as without sasse
@@ -366,3 +365,22 @@ def test_stale_temp_of_a_killed_save_is_cleaned_by_the_next(est, tmp_path):
     unrelated.write_bytes(b"keep")
     est.save(p)
     assert sorted(os.listdir(tmp_path)) == sorted(["m.sasse", alive.name, unrelated.name])
+
+
+def _campaign():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("save_faults", Path(__file__).parents[1] / "bench" / "save_faults.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+def test_save_fault_campaign_reduced(tmp_path, capsys):
+    """kill -9 at random points of repeated saves (bench/save_faults.py runs 100)."""
+    counts = _campaign().run(8, tmp_path, seed=1)
+    with capsys.disabled():
+        print(f"\nsave-fault campaign: {counts}")
+    assert counts["kills"] == 8 and counts["held_A"] + counts["held_B"] == 8
+    assert counts["temp_left_after_next_save"] == 0 and counts["child_errors"] == 0

@@ -238,15 +238,40 @@ class _Signalled(BaseException):
         self.signum = signum
 
 
+def _open_temp(folder: Path, tmp: Path):
+    """``(fd, named)``: an anonymous file in ``folder`` (Linux ``O_TMPFILE``: nothing to
+    leave behind if the process dies while writing), or else the named file ``tmp``."""
+    flags = os.O_WRONLY | getattr(os, "O_CLOEXEC", 0)
+    if hasattr(os, "O_TMPFILE") and os.path.isdir("/proc/self/fd"):
+        try:
+            return os.open(folder, flags | os.O_TMPFILE, 0o600), False
+        except OSError:
+            pass                                    # filesystem without O_TMPFILE
+    return os.open(tmp, flags | os.O_CREAT | os.O_EXCL, 0o600), True
+
+
+def _link_anonymous(fd: int, tmp: Path) -> None:
+    # linkat(AT_SYMLINK_FOLLOW) on /proc/self/fd/N; a dir fd makes os.link call linkat
+    # (with neither, it calls link(2), which does not follow the /proc link).
+    dfd = os.open(tmp.parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        os.link(f"/proc/self/fd/{fd}", tmp.name, dst_dir_fd=dfd, follow_symlinks=True)
+    finally:
+        os.close(dfd)
+
+
 def _atomic_write(path: Path, data: bytes) -> None:
     """Write ``data`` to a temporary file beside ``path``, fsync, then rename over it.
 
     A failure at any point leaves an existing file at ``path`` untouched and removes the
     temporary file: exceptions, KeyboardInterrupt (SIGINT) and, in the main thread,
     SIGTERM (caught for the duration of the write, the temp file removed, then the
-    signal re-raised with its previous handler).  SIGKILL cannot be caught: the temp
-    file's name (``.<name>.<pid>-<hex>.sasse-tmp``) lets the next save into that folder
-    remove it (:func:`clean_stale_temps`).  Symlinks and special files: :func:`check_target`.
+    signal re-raised with its previous handler).  SIGKILL cannot be caught: on Linux the
+    bytes go to an anonymous ``O_TMPFILE`` file that vanishes with the process, and get
+    the temp name only between the fsync and the rename; elsewhere (or where the
+    filesystem lacks O_TMPFILE) the temp file is named from the start.  Either way its
+    name (``.<name>.<pid>-<hex>.sasse-tmp``) lets the next save into that folder remove
+    it (:func:`clean_stale_temps`).  Symlinks and special files: :func:`check_target`.
     """
     target = check_target(path)
     clean_stale_temps(target.parent, target.name)
@@ -267,17 +292,17 @@ def _atomic_write(path: Path, data: bytes) -> None:
         old_term = signal.signal(signal.SIGTERM, on_term)
     try:
         try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o600)
+            fd, named = _open_temp(target.parent, tmp)
             try:
                 os.fchmod(fd, mode)
-                with os.fdopen(fd, "wb") as f:
-                    fd = -1
+                with os.fdopen(fd, "wb", closefd=False) as f:
                     f.write(data)
                     f.flush()
                     os.fsync(f.fileno())
+                if not named:                   # give the anonymous file its temp name now
+                    _link_anonymous(fd, tmp)
             finally:
-                if fd >= 0:
-                    os.close(fd)
+                os.close(fd)
             os.replace(tmp, target)
         except BaseException:
             try:
