@@ -210,11 +210,12 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def clean_stale_temps(folder, name: str) -> list:
-    """Remove ``.<name>.<pid>-<hex>.sasse-tmp`` files of saves whose process is gone
-    (a save killed by SIGKILL); returns the removed paths."""
+def clean_stale_temps(folder, name: str | None = None) -> list:
+    """Remove ``.<name>.<pid>-<hex>.sasse-tmp`` files (any name when None) of writes
+    whose process is gone (killed by SIGKILL); returns the removed paths.  Used by the
+    model save and by the feature cache."""
     removed = []
-    prefix = f".{name}."
+    prefix = "." if name is None else f".{name}."
     try:
         entries = os.listdir(folder)
     except OSError:
@@ -222,7 +223,7 @@ def clean_stale_temps(folder, name: str) -> list:
     for e in entries:
         if not (e.startswith(prefix) and e.endswith(TEMP_SUFFIX)):
             continue
-        pid = e[len(prefix):-len(TEMP_SUFFIX)].split("-", 1)[0]
+        pid = e[len(prefix):-len(TEMP_SUFFIX)].rsplit(".", 1)[-1].split("-", 1)[0]
         if pid.isdigit() and not _pid_alive(int(pid)):
             try:
                 os.unlink(os.path.join(folder, e))

@@ -5,12 +5,29 @@
 :class:`ImageDescriptor` (one ``(d,)`` vector per image).
 
 Cache: one ``.npz`` per image in ``cache_dir``, named by the SHA-256 of the key
-``(absolute path, st_mtime_ns, st_size, fn.params())``; the key is stored in the file
-and checked on reading.  Workers return, and the cache stores, ``fn.compute_compact``
-output where ``fn`` has one (ORB bits packed: 32 bytes a keypoint, not 1 KB).  Touching or rewriting an image, or changing any descriptor
-parameter (or the fitted codebook / GMM), changes the key: a miss.  Array images are
-not cached (they have no path).  Results of the process pool are identical to the
-serial ones (the same code on the same bytes, in input order).
+``(absolute path, st_size, st_mtime_ns, st_ctime_ns, st_ino, st_dev, fn.params())``;
+the key is stored in the file and checked on reading.  Workers return, and the cache
+stores, ``fn.compute_compact`` output where ``fn`` has one (ORB bits packed: 32 bytes a
+keypoint, not 1 KB).  Touching or rewriting an image, or changing any descriptor
+parameter (or the fitted codebook / GMM), changes the key: a miss.
+
+Why the inode and ctime rather than a content hash: a rewrite that restores the mtime
+(``cp -p``, ``rsync -t``, ``touch -r``) cannot restore the ctime, which the kernel sets
+on every write, and a replaced file gets a new inode; so no rewrite through the file
+system keeps the key, at the cost of one ``stat`` per image.  Hashing the content would
+also catch a restored ctime (only possible by changing the clock, or a raw disk write)
+but reads every image in full on every run, about as long as decoding it.  The
+trade-off: ``chmod``, ``chown``, a hard link or a move within the file system also set
+the ctime or change the path, and make a (harmless) miss; a copied dataset misses once.
+
+A cache entry is a *miss*, logged at WARNING on the ``sasse.features`` logger and then
+recomputed and rewritten, when it cannot be read (truncated, not a zip, a bad member),
+holds another key, or holds an array of the wrong dtype, shape or with non-finite
+values.  Entries are written to a temp file and renamed (atomic); a temp file is
+removed on any exception, Ctrl-C included, and those left by a killed process are
+removed by the next extraction into the folder.  Array images are not cached (they
+have no path).  Results of the process pool are identical to the serial ones (the
+same code on the same bytes, in input order).
 
 Errors: an unreadable or corrupt image raises :class:`ImageReadError` naming the file
 (``on_error="raise"``); with ``on_error="skip"`` it is left out and listed in
@@ -58,7 +75,8 @@ def _is_path(x):
 
 
 def cache_key(image, params: dict) -> str | None:
-    """Key of a path image (None for arrays): path, mtime_ns, size, descriptor params."""
+    """Key of a path image (None for arrays): path, size, mtime, ctime, inode, device,
+    descriptor params (module docstring)."""
     if not _is_path(image):
         return None
     p = os.path.abspath(os.fsdecode(os.fspath(image)))
@@ -66,30 +84,79 @@ def cache_key(image, params: dict) -> str | None:
         st = os.stat(p)
     except OSError:
         return None                                  # unreadable: computed (and fails) below
-    return json.dumps({"path": p, "mtime_ns": st.st_mtime_ns, "size": st.st_size, "params": params},
-                      sort_keys=True)
+    return json.dumps({"path": p, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns,
+                       "inode": st.st_ino, "device": st.st_dev, "params": params}, sort_keys=True)
 
 
 def _cache_file(cache_dir: Path, key: str) -> Path:
     return cache_dir / (hashlib.sha256(key.encode()).hexdigest() + ".npz")
 
 
-def _cache_read(cache_dir, key):
-    f = _cache_file(cache_dir, key)
-    try:
-        with np.load(f, allow_pickle=False) as z:
-            if str(z["key"]) == key:
-                return z["desc"]
-    except (OSError, KeyError, ValueError):
-        pass                                         # absent or damaged entry: a miss
+def _layout(fn):
+    """``(dtype, trailing shape)`` of what ``fn`` computes for one image and the cache
+    stores: local features ``(n, D)`` (ORB packed ``(n, 32)`` uint8), a global
+    descriptor ``(d,)`` float32."""
+    from sasse.features.local import LocalFeatures
+
+    if isinstance(fn, LocalFeatures):
+        return (np.dtype(np.uint8), (32,)) if fn.kind == "orb" else (np.dtype(np.float32), (fn.dim,))
+    return np.dtype(np.float32), ()
+
+
+def _entry_problem(a, layout, dim_of_1d=None) -> str | None:
+    dtype, tail = layout
+    if a.dtype != dtype:
+        return f"dtype {a.dtype}, expected {dtype}"
+    if tail:
+        if a.ndim != 2 or a.shape[1:] != tail:
+            return f"shape {a.shape}, expected (n, {tail[0]})"
+    elif a.ndim != 1 or (dim_of_1d is not None and a.shape[0] != dim_of_1d):
+        return f"shape {a.shape}, expected ({dim_of_1d if dim_of_1d is not None else 'd'},)"
+    if a.dtype.kind == "f" and not np.isfinite(a).all():
+        return "non-finite values"
     return None
 
 
-def _cache_write(cache_dir, key, desc):
+def _cache_read(cache_dir, key, layout=None, dim=None):
+    """The cached array, or None (absent, or a damaged / foreign entry: logged miss)."""
     f = _cache_file(cache_dir, key)
-    tmp = f.with_name(f".{f.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, desc=desc, key=np.array(key))
-    os.replace(tmp, f)
+    try:
+        with open(f, "rb") as fh, np.load(fh, allow_pickle=False) as z:
+            if set(z.files) != {"desc", "key"}:
+                raise ValueError(f"members {sorted(z.files)}, expected ['desc', 'key']")
+            stored = z["key"]
+            if stored.dtype.kind != "U" or stored.ndim != 0:
+                raise ValueError(f"key of dtype {stored.dtype}")
+            if str(stored) != key:
+                raise ValueError("the stored key differs (hash collision or a copied entry)")
+            a = z["desc"]
+    except FileNotFoundError:
+        return None
+    except Exception as e:                 # zipfile.BadZipFile, EOFError, zlib.error, OSError, ...
+        log.warning("feature cache: miss on damaged entry %s (%s: %s); recomputing", f, type(e).__name__, e)
+        return None
+    problem = None if layout is None else _entry_problem(a, layout, dim)
+    if problem is not None:
+        log.warning("feature cache: miss on entry %s with %s; recomputing", f, problem)
+        return None
+    return a
+
+
+def _cache_write(cache_dir, key, desc):
+    from sasse.model_io import TEMP_SUFFIX
+
+    f = _cache_file(cache_dir, key)
+    tmp = f.with_name(f".{f.stem}.{os.getpid()}-{os.urandom(4).hex()}{TEMP_SUFFIX}")
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, desc=desc, key=np.array(key))
+        os.replace(tmp, f)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
 
 
 def _compute_chunk(fn, images):
@@ -127,15 +194,20 @@ def extract(images, fn, *, n_jobs: int = 1, cache_dir=None, progress: bool = Tru
     params = fn.params()
     cdir = None
     if cache_dir is not None:
+        from sasse.model_io import clean_stale_temps
+
         cdir = Path(cache_dir)
         cdir.mkdir(parents=True, exist_ok=True)
+        clean_stale_temps(cdir)                      # temp files of killed extractions
     results = [None] * len(images)
     keys = [cache_key(im, params) if cdir is not None else None for im in images]
     bar = ProgressBar(len(images), desc=progress_desc, enabled=progress)
     hits = 0
     todo = []
+    layout = _layout(fn)
+    dim = None if layout[1] else getattr(fn, "dim", None)
     for i, k in enumerate(keys):
-        d = _cache_read(cdir, k) if k is not None else None
+        d = _cache_read(cdir, k, layout, dim) if k is not None else None
         if d is not None:
             results[i] = (True, d)
             hits += 1

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["LOCAL_KINDS", "LOCAL_DIMS", "LocalFeatures", "ImageReadError", "read_image", "to_gray"]
+__all__ = ["LOCAL_KINDS", "LOCAL_DIMS", "LocalFeatures", "ImageReadError", "read_image", "to_gray",
+           "DEFAULT_MAX_PIXELS", "max_image_pixels"]
 
 LOCAL_KINDS = ("sift", "rootsift", "orb")
 LOCAL_DIMS = {"sift": 128, "rootsift": 128, "orb": 256}
@@ -40,20 +41,91 @@ class ImageReadError(ValueError):
         self.reason = reason
 
 
+#: Default cap on the pixels of an image file (100 MP); ``SASSE_MAX_IMAGE_PIXELS`` in the
+#: environment raises it (``sasse ... --max-image-pixels N`` sets it, so extraction
+#: worker processes see it too).
+DEFAULT_MAX_PIXELS = 100_000_000
+#: Cap on an image file's size in bytes, checked before it is read (1 GiB).
+MAX_IMAGE_FILE_BYTES = 1 << 30
+
+
+def max_image_pixels() -> int:
+    v = os.environ.get("SASSE_MAX_IMAGE_PIXELS")
+    if v is None:
+        return DEFAULT_MAX_PIXELS
+    try:
+        n = int(v)
+    except ValueError:
+        raise ValueError(f"SASSE_MAX_IMAGE_PIXELS must be a positive integer, got {v!r}") from None
+    if n < 1:
+        raise ValueError(f"SASSE_MAX_IMAGE_PIXELS must be a positive integer, got {v!r}")
+    return n
+
+
+def _header_size(data: np.ndarray):
+    """(width, height) from a PNG or JPEG header without decoding, or None."""
+    b = data[:1 << 16].tobytes()
+    if b[:8] == b"\x89PNG\r\n\x1a\n" and len(b) >= 24 and b[12:16] == b"IHDR":
+        return int.from_bytes(b[16:20], "big"), int.from_bytes(b[20:24], "big")
+    if b[:2] == b"\xff\xd8":
+        i = 2
+        while i + 9 < len(b):
+            if b[i] != 0xFF:
+                return None
+            marker = b[i + 1]
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+                i += 2
+                continue
+            seg = int.from_bytes(b[i + 2:i + 4], "big")
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                return int.from_bytes(b[i + 7:i + 9], "big"), int.from_bytes(b[i + 5:i + 7], "big")
+            i += 2 + seg
+    return None
+
+
 def read_image(path) -> np.ndarray:
-    """Decode an image file to a grayscale uint8 array; raises :class:`ImageReadError`."""
+    """Decode an image file to a grayscale uint8 array; raises :class:`ImageReadError`:
+    a missing or unreadable path, a non-regular file (a FIFO is never opened: it would
+    block), a file over 1 GiB, an image over :func:`max_image_pixels` (from the PNG /
+    JPEG header before decoding, else after), or bytes OpenCV cannot decode."""
+    import stat
+
     import cv2
 
     path = os.fspath(path)
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        raise ImageReadError(path, e.strerror or str(e)) from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode)
+                else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "a socket")
+        raise ImageReadError(path, f"not a regular file ({kind})")
+    if st.st_size > MAX_IMAGE_FILE_BYTES:
+        raise ImageReadError(path, f"file of {st.st_size:,} bytes exceeds the cap of {MAX_IMAGE_FILE_BYTES:,}")
     try:
         data = np.fromfile(path, dtype=np.uint8)
     except OSError as e:
         raise ImageReadError(path, e.strerror or str(e)) from None
     if data.size == 0:
         raise ImageReadError(path, "empty file")
-    img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+    cap = max_image_pixels()
+
+    def check(w, h):
+        if w * h > cap:
+            raise ImageReadError(path, f"image of {w} x {h} = {w * h:,} pixels exceeds the cap of {cap:,} "
+                                       f"(raise it with --max-image-pixels or SASSE_MAX_IMAGE_PIXELS)")
+
+    wh = _header_size(data)
+    if wh is not None:
+        check(*wh)
+    try:
+        img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+    except cv2.error as e:
+        raise ImageReadError(path, f"OpenCV could not decode it: {str(e).strip().splitlines()[-1]}") from None
     if img is None:
         raise ImageReadError(path, "not a decodable image (corrupt or unsupported format)")
+    check(img.shape[1], img.shape[0])
     return img
 
 
