@@ -22,7 +22,7 @@ def test_info_on_golden_file(capsys):
 
 def test_info_on_missing_and_corrupt_files(tmp_path, capsys):
     assert main(["info", str(tmp_path / "nope.sasse")]) == 2
-    assert "no such file" in capsys.readouterr().err
+    assert "nope.sasse: No such file or directory (ENOENT)" in capsys.readouterr().err
     bad = tmp_path / "bad.sasse"
     bad.write_bytes(b"not a model")
     assert main(["info", str(bad)]) == 2

@@ -114,7 +114,7 @@ def test_empty_split_mixed_sizes_and_corrupt_images(scene, tmp_path, capsys):
     assert "mixed image sizes" in capsys.readouterr().err
     img.write_bytes(b"not a png")
     assert main(["train", str(s), "-o", str(tmp_path / "a.sasse")]) == 2
-    assert "frame-000005.color.png: unreadable or corrupt image" in capsys.readouterr().err
+    assert "frame-000005.color.png: cannot read image: not a decodable image" in capsys.readouterr().err
 
 
 def test_detect_format(scene, tmp_path):

@@ -1,8 +1,18 @@
-"""The ``sasse`` command.  Parsing and printing only; the work is in the library."""
+"""The ``sasse`` command.  Parsing and printing only; the work is in the library.
+
+Errors (docs/bad-input.md): bad input (ValueError: FormatError, DatasetError,
+ImageReadError, ModelSaveError, ...) and OS errors print one line
+``sasse CMD: error: ...`` and exit 2; Ctrl-C prints ``sasse: interrupted`` and exits
+130 (nothing is printed on stdout before a command has its whole result, and files are
+written atomically); anything else is a bug: one line asking for a report, exit 1, and
+``--debug`` shows the traceback.  Warnings print as ``sasse CMD: warning: ...``.
+"""
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 
 from sasse import __version__
@@ -15,6 +25,19 @@ HEADERS = ["method", "med t m", "med r °", "≤.5m,5°", "bytes", "query µs", 
 DEMO_DIR = "sasse-demo"
 
 
+def strict_json(obj):
+    """``obj`` with every non-finite float replaced by None (JSON has no NaN/Infinity)."""
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if hasattr(obj, "item") and getattr(obj, "ndim", None) == 0:      # numpy scalars
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def format_table(rows) -> str:
     rows = list(rows)
     widths = [max([34] + [len(str(r["method"])) for r in rows]), 8, 8, 9, 10, 9, 8]
@@ -23,6 +46,10 @@ def format_table(rows) -> str:
         cells = []
         for key, fmt in COLUMNS:
             v = row[key]
+            if v is None or (isinstance(v, float) and not math.isfinite(v)):
+                width = int("".join(ch for ch in fmt if ch.isdigit()).split(".")[0] or 0) if ">" in fmt else 0
+                cells.append("–".rjust(width))                  # not measured
+                continue
             cells.append(fmt.format(int(v) if key == "storage_bytes" else v))
         cells[0] = cells[0].ljust(widths[0])
         lines.append("  ".join(cells))
@@ -120,16 +147,18 @@ def train_config(args) -> dict:
 def _cmd_train(args) -> int:
     from pathlib import Path
 
+    from sasse.model_io import check_target
     from sasse.workflow import train
 
     out = Path(args.output)
+    check_target(out)                    # folder exists and is writable, not a directory / FIFO / device
     if out.exists() and not args.force:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
     cfg = train_config(args)
     res = train(args.dataset, out, fmt=args.format, descriptor=args.descriptor, r=cfg["r"],
                 clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
                 decoder=cfg["decoder"], n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
-                progress=_progress(args), log=_log(args))
+                progress=_progress(args), log=_log(args), skip_missing=args.skip_missing)
     print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, {storage_line(res['storage'])}; "
           f"trained on {res['train_images']} images in {res['train_s']:.1f} s")
     return 0
@@ -143,9 +172,10 @@ def _cmd_eval(args) -> int:
     plots = _check_out_dir(args.plots, args.force) if args.plots else None
     rows = evaluate(args.model, args.dataset, fmt=args.format, pgo=args.pgo,
                     relative_poses=args.relative_poses, n_jobs=args.jobs, baselines=args.baselines,
-                    plots=plots, progress=_progress(args))
+                    plots=plots, progress=_progress(args), cache_dir=args.cache, skip_missing=args.skip_missing,
+                    warn=lambda msg: print(f"sasse eval: warning: {msg}", file=sys.stderr, flush=True))
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(json.dumps(strict_json(rows), indent=2, allow_nan=False))
     else:
         print(format_table(rows))
         if args.baselines:
@@ -194,6 +224,8 @@ def _cmd_info(args) -> int:
 def _cmd_localize(args) -> int:
     from sasse.localizer import Localizer
 
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     loc = Localizer.load(args.model)
     if args.descriptors is not None:
         if args.images:
@@ -205,9 +237,10 @@ def _cmd_localize(args) -> int:
             raise ValueError("no images given")
         poses, conf = loc.localize_batch_with_confidence(args.images, n_jobs=args.jobs, progress=False)
         names = args.images
-    print("# image qw qx qy qz tx ty tz" + (" confidence" if args.confidence else ""))
+    lines = ["# image qw qx qy qz tx ty tz" + (" confidence" if args.confidence else "")]
     for name, p, c in zip(names, poses, conf):
-        print(name, " ".join(f"{v:.6f}" for v in p) + (f" {c:.4f}" if args.confidence else ""))
+        lines.append(f"{name} " + " ".join(f"{v:.6f}" for v in p) + (f" {c:.4f}" if args.confidence else ""))
+    print("\n".join(lines))                   # all at once: an interrupted run prints nothing
     return 0
 
 
@@ -218,10 +251,18 @@ def main(argv=None) -> int:
                         help="print the folder of sasseConfig.cmake (for -Dsasse_DIR=) and exit")
     parser.add_argument("--cmake-prefix-path", action="store_true",
                         help="print CMAKE_PREFIX_PATH entries for find_package(sasse) and exit")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the Python traceback of an error instead of one line")
     sub = parser.add_subparsers(dest="command")
     quiet = argparse.ArgumentParser(add_help=False)
     quiet.add_argument("-q", "--quiet", action="store_true",
                        help="no progress bars nor log lines (bars are drawn only on a terminal anyway)")
+    images = argparse.ArgumentParser(add_help=False)
+    images.add_argument("--max-image-pixels", type=int, metavar="N",
+                        help="refuse images of more than N pixels (default 100,000,000; env SASSE_MAX_IMAGE_PIXELS)")
+    dataset = argparse.ArgumentParser(add_help=False)
+    dataset.add_argument("--skip-missing", action="store_true",
+                         help="leave out frames whose image is missing (a warning each) instead of failing")
     demo = sub.add_parser("demo", parents=[quiet],
                           help="render the built-in scene, train, evaluate, compare with baselines",
                           description="Render the built-in scene, extract descriptors, fit sasse and the "
@@ -250,7 +291,7 @@ def main(argv=None) -> int:
     from sasse.datasets import FORMATS
     from sasse.features.descriptor import DESCRIPTORS
 
-    tr = sub.add_parser("train", parents=[quiet], help="fit a model on a dataset's training split and save it")
+    tr = sub.add_parser("train", parents=[quiet, images, dataset], help="fit a model on a dataset's training split and save it")
     tr.add_argument("dataset", help="7-Scenes or Cambridge scene folder, or a .csv/.json image list")
     tr.add_argument("-o", "--output", required=True, help="model file to write")
     tr.add_argument("--format", default="auto", choices=FORMATS)
@@ -276,7 +317,7 @@ def main(argv=None) -> int:
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--force", action="store_true", help="overwrite an existing model file")
     tr.set_defaults(func=_cmd_train)
-    ev = sub.add_parser("eval", parents=[quiet], help="errors of a model on a dataset's test split")
+    ev = sub.add_parser("eval", parents=[quiet, images, dataset], help="errors of a model on a dataset's test split")
     ev.add_argument("model")
     ev.add_argument("dataset")
     ev.add_argument("--format", default="auto", choices=FORMATS)
@@ -293,15 +334,17 @@ def main(argv=None) -> int:
     ev.add_argument("--force", action="store_true", help="allow --plots to be a non-empty folder")
     ev.add_argument("--json", action="store_true", help="print the rows as JSON")
     ev.add_argument("--jobs", type=int, default=2)
+    ev.add_argument("--cache", help="folder of the feature cache (as for train)")
     ev.set_defaults(func=_cmd_eval)
     info = sub.add_parser("info", help="dimensions, storage breakdown and metadata of a model file")
     info.add_argument("model")
     info.set_defaults(func=_cmd_info)
-    loc = sub.add_parser("localize", help="poses of images (or of user descriptors) with a model file")
+    loc = sub.add_parser("localize", parents=[images], help="poses of images (or of user descriptors) with a model file")
     loc.add_argument("model")
     loc.add_argument("images", nargs="*", help="image files")
     loc.add_argument("--descriptors", metavar="X.npy",
-                     help="(n, d) float array of descriptors computed elsewhere, instead of images")
+                     help="(n, d) float array (.npy, or .npz with one array or an 'X' member) of descriptors "
+                          "computed elsewhere, instead of images")
     loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
     loc.add_argument("--confidence", action="store_true",
                      help="append each pose's confidence in (0, 1] (higher = more trustworthy)")
@@ -318,11 +361,55 @@ def main(argv=None) -> int:
         return 0
     if args.command is None:
         parser.error("a command is required (demo, render, train, eval, info, localize)")
+    return run_command(args)
+
+
+def _one_line(e) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+def run_command(args) -> int:
+    """The one top-level handler (module docstring): exit 0, 2 (bad input), 130
+    (interrupted) or 1 (a bug)."""
+    import warnings
+
+    name = f"sasse {args.command}"
+    old_show = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"{name}: warning: {_one_line(message)}", file=sys.stderr, flush=True)
+
+    if not args.debug:
+        warnings.showwarning = show
     try:
+        if getattr(args, "max_image_pixels", None) is not None:
+            if args.max_image_pixels < 1:
+                raise ValueError(f"--max-image-pixels must be >= 1, got {args.max_image_pixels}")
+            os.environ["SASSE_MAX_IMAGE_PIXELS"] = str(args.max_image_pixels)   # seen by worker processes too
         return args.func(args)
-    except ValueError as e:       # bad input: a clear message and a non-zero exit, no traceback
-        print(f"sasse {args.command}: error: {e}", file=sys.stderr)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"\n{name}: interrupted", file=sys.stderr, flush=True)
+        return 130
+    except (ValueError, OSError) as e:    # bad input or an OS error: one line, no traceback
+        if args.debug:
+            raise
+        if isinstance(e, OSError) and e.filename is not None and e.strerror:
+            msg = f"{e.filename}: {e.strerror}"
+        else:
+            msg = _one_line(e)
+        print(f"{name}: error: {msg}", file=sys.stderr, flush=True)
         return 2
+    except Exception as e:                # a bug: one line asking for a report
+        if args.debug:
+            raise
+        print(f"{name}: internal error ({type(e).__name__}: {_one_line(e)}). This is a bug in sasse "
+              f"{__version__}: please report it with the command line; --debug shows the traceback.",
+              file=sys.stderr, flush=True)
+        return 1
+    finally:
+        warnings.showwarning = old_show
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ Only then are the bytes written, to a temporary file beside the target (see
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import secrets
@@ -233,6 +234,20 @@ def clean_stale_temps(folder, name: str | None = None) -> list:
     return removed
 
 
+@contextlib.contextmanager
+def removed_on_failure(tmp):
+    """Remove the file ``tmp`` (if it exists) when the block raises anything,
+    KeyboardInterrupt included, then re-raise."""
+    try:
+        yield
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
 class _Signalled(BaseException):
     def __init__(self, signum):
         super().__init__(signum)
@@ -292,7 +307,7 @@ def _atomic_write(path: Path, data: bytes) -> None:
     if main:
         old_term = signal.signal(signal.SIGTERM, on_term)
     try:
-        try:
+        with removed_on_failure(tmp):
             fd, named = _open_temp(target.parent, tmp)
             try:
                 os.fchmod(fd, mode)
@@ -305,12 +320,6 @@ def _atomic_write(path: Path, data: bytes) -> None:
             finally:
                 os.close(fd)
             os.replace(tmp, target)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-            raise
     except _Signalled as e:
         signal.signal(signal.SIGTERM, old_term)
         main = False

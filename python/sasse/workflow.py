@@ -15,34 +15,121 @@ from sasse.datasets import check_same_size, load_dataset
 from sasse.evaluation import summarize
 from sasse.features.descriptor import make_descriptor
 
-__all__ = ["train", "evaluate"]
+__all__ = ["train", "evaluate", "check_train", "metadata_mismatches", "check_pgo_inputs", "MetadataWarning"]
+
+#: eval warns when the test positions' bounding box lies further than this fraction of
+#: the model's training extent outside the training box (union of the parts' ranges).
+POSE_RANGE_SLACK = 0.5
+
+
+class MetadataWarning(UserWarning):
+    """A model evaluated on data that does not look like its training data."""
+
+
+def _check_jobs(n_jobs):
+    if isinstance(n_jobs, bool) or not isinstance(n_jobs, (int, np.integer)) or n_jobs < 1:
+        raise ValueError(f"jobs must be an integer >= 1, got {n_jobs!r}")
+
+
+def check_train(n: int, est, cache_dir=None, n_jobs=1) -> None:
+    """Every constraint that ``fit`` would check, on the number of training images
+    ``n``, before any image is read: the estimator's parameters, then r and k against n,
+    all violations in one ValueError naming the largest r and k that n allows."""
+    from sasse import codec
+    from sasse.estimator import MIN_PART_SAMPLES
+
+    _check_jobs(n_jobs)
+    if cache_dir is not None and Path(cache_dir).exists() and not Path(cache_dir).is_dir():
+        raise ValueError(f"cache {cache_dir} exists and is not a folder")
+    bits, r, k = est._validate_params()
+    L = codec.label_dim(est.encoding, bits)
+    problems = []
+    if n <= min(r, L):
+        problems.append(f"r = {r} needs more than {min(r, L)} training images (largest r allowed: {max(n - 1, 0)})")
+    if n < k * MIN_PART_SAMPLES:
+        problems.append(f"k = {k} parts need at least {k * MIN_PART_SAMPLES} training images, "
+                        f"{MIN_PART_SAMPLES} per part (largest k allowed: {n // MIN_PART_SAMPLES})")
+    if problems:
+        raise ValueError(f"the training split has {n} images: " + "; ".join(problems))
 
 
 def train(dataset_path, out, *, fmt="auto", descriptor="vlad-rootsift", r=50, clusters=4,
           precision=16, encoding="ieee", decoder="sign", n_jobs=2, cache_dir=None, seed=0, dtype="float16",
-          max_features=1000, progress=False, log=print) -> dict:
+          max_features=1000, progress=False, log=print, skip_missing=False) -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
-    ``progress`` draws the extraction's bar (on a terminal only)."""
+    ``progress`` draws the extraction's bar (on a terminal only).  Parameters, the
+    output path and the dataset-size constraints are all checked before extraction."""
     from sasse.estimator import SASSE
     from sasse.localizer import Localizer
 
-    ds = load_dataset(dataset_path, fmt)
+    est = SASSE(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder,
+                random_state=seed, dtype=dtype)
+    est._validate_params()
+    model_io.check_target(out)
+    desc = make_descriptor(descriptor, max_features, seed)
+    ds = load_dataset(dataset_path, fmt, skip_missing=skip_missing)
     tr = ds.split("train")
+    check_train(len(tr), est, cache_dir, n_jobs)
     check_same_size(tr.image_paths)
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
-    est = SASSE(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder,
-                random_state=seed, dtype=dtype)
-    loc = Localizer.fit(tr.image_paths, tr.poses, make_descriptor(descriptor, max_features, seed), est,
-                        n_jobs=n_jobs, cache_dir=cache_dir, progress=progress)
+    loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress)
     path = loc.save(out, dataset=ds.name, metadata={"descriptor_name": descriptor})
     st = model_io.storage(loc)
     return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
             "storage_bytes": st["total"], "storage": st, "file_bytes": Path(path).stat().st_size}
 
 
+def metadata_mismatches(model, ds, test) -> list:
+    """Why the model file may not belong to this dataset: another scene name in its
+    metadata, a descriptor section that disagrees with the metadata, or test positions
+    far outside the training range (by more than ``POSE_RANGE_SLACK`` of its extent)."""
+    out = []
+    meta = model.metadata if hasattr(model, "metadata") else {}
+    name = meta.get("dataset")
+    if name is not None and name != ds.name:
+        out.append(f"the model was trained on {name!r}, evaluated on {ds.name!r}")
+    kind = (meta.get("descriptor") or {}).get("kind")
+    if kind is not None and kind != model.descriptor_kind:
+        out.append(f"the model's metadata names descriptor {kind!r}, its file holds {model.descriptor_kind!r}")
+    lo = np.min([p.lo[4:] for p in model.parts], axis=0)
+    hi = np.max([p.hi[4:] for p in model.parts], axis=0)
+    extent = max(float(np.linalg.norm(hi - lo)), 1e-9)
+    t = test.poses[:, 4:]
+    outside = np.maximum(np.maximum(lo - t, t - hi), 0.0)
+    far = np.linalg.norm(outside, axis=1) > POSE_RANGE_SLACK * extent
+    if far.mean() > 0.5:
+        out.append(f"{far.mean():.0%} of the test positions lie more than {POSE_RANGE_SLACK:.0%} of the training "
+                   f"extent ({extent:.3g} m) outside the model's training range")
+    return out
+
+
+def check_pgo_inputs(test, relative_poses) -> None:
+    """Before extraction: the VO that ``--pgo`` needs exists (a relative-pose file that
+    reads and covers every test sequence, or each sequence folder's vo.txt)."""
+    from sasse.datasets import DatasetError
+    from sasse.pgo import read_relative_poses
+
+    fmt = "'sequence frame qw qx qy qz tx ty tz'"
+    if relative_poses is not None:
+        rel = read_relative_poses(relative_poses)
+        missing = sorted(set(map(str, np.unique(test.sequences))) - set(rel))
+        if missing:
+            raise DatasetError(f"{relative_poses}: no relative poses for test sequence(s) {', '.join(missing)}")
+        return
+    for seq in map(str, np.unique(test.sequences)):
+        first = test.image_paths[int(np.flatnonzero(test.sequences == seq)[0])]
+        vo = Path(first).parent / "vo.txt"
+        if not vo.is_file():
+            raise DatasetError(f"{vo}: no visual-odometry file for --pgo (sequence {seq!r}); give the relative "
+                               f"poses with --relative-poses FILE, one line per frame: {fmt} (the pose of the "
+                               f"frame in the previous frame of its sequence), or put a vo.txt "
+                               f"('frame qw qx qy qz tx ty tz') in each sequence folder")
+
+
 def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, relative_poses=None, n_jobs=2,
-             baselines=False, plots=None, progress=False) -> list[dict]:
+             baselines=False, plots=None, progress=False, cache_dir=None, skip_missing=False,
+             warn=None) -> list[dict]:
     """Rows of errors on the test split: sasse, and sasse + PGO with ``pgo``.
 
     baselines : also fit the peers of :mod:`sasse.baselines` (mean pose, random pose,
@@ -51,6 +138,9 @@ def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, relative_poses=
         retrieval and ridge peers).  Storage of retrieval and ridge includes the
         descriptor's parameters (codebook / GMM), as sasse's does.
     plots : a folder for the figures of :func:`sasse.plots.write_figures`.
+    cache_dir : the feature cache (as for ``train``).  warn : called with each message
+        of :func:`metadata_mismatches` (default: ``warnings.warn(MetadataWarning)``).
+    ``train_s`` is None for sasse (the model was trained elsewhere: not measured).
     Query times are per frame: sasse's includes the descriptor computation (the whole
     image-to-pose path); the baselines' are the batch prediction over the test set per
     frame, descriptors excluded.
@@ -60,20 +150,32 @@ def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, relative_poses=
     from sasse.pgo import refine_dataset
     from sasse.plots import write_figures
 
+    _check_jobs(n_jobs)
     loc = Localizer.load(model_path)
     loc._need_descriptor()                                # evaluation starts from images
-    ds = load_dataset(dataset_path, fmt)
+    ds = load_dataset(dataset_path, fmt, skip_missing=skip_missing)
     te = ds.split("test")
+    if pgo:
+        check_pgo_inputs(te, relative_poses)
+    if warn is None:
+        import warnings
+
+        def warn(msg):
+            warnings.warn(msg, MetadataWarning, stacklevel=3)
+    for msg in metadata_mismatches(loc.core, ds, te):
+        warn(msg)
+    if baselines:
+        ds.split("train")                                 # an empty train split fails now, not later
     check_same_size(te.image_paths)
     t0 = time.perf_counter()
-    Xte = extract(te.image_paths, loc.descriptor, n_jobs=n_jobs, progress=progress,
+    Xte = extract(te.image_paths, loc.descriptor, n_jobs=n_jobs, progress=progress, cache_dir=cache_dir,
                   progress_desc="descriptors (test)").stacked()
     Xte = np.ascontiguousarray(Xte, np.float32)
     P = loc.core.predict_batch(Xte)
     per_frame = (time.perf_counter() - t0) / len(te)
     st = model_io.storage(loc)["total"]
     preds = {"sasse": P}
-    rows = [{"method": "sasse", "storage_bytes": st, "train_s": 0.0, "query_us": per_frame * 1e6,
+    rows = [{"method": "sasse", "storage_bytes": st, "train_s": None, "query_us": per_frame * 1e6,
              "frames": len(te), **summarize(P, te.poses)}]
 
     def add_pgo(name, P, row):
@@ -92,7 +194,8 @@ def evaluate(model_path, dataset_path, *, fmt="auto", pgo=False, relative_poses=
         tr = ds.split("train")
         check_same_size(tr.image_paths)
         Xtr = np.ascontiguousarray(extract(tr.image_paths, loc.descriptor, n_jobs=n_jobs, progress=progress,
-                                           progress_desc="descriptors (train)").stacked(), np.float32)
+                                           cache_dir=cache_dir, progress_desc="descriptors (train)").stacked(),
+                                   np.float32)
         desc_bytes = int(loc.descriptor.parameter_bytes(False))
         for peer, uses_desc in ((MeanPose(), False), (RandomPose(), False), (Retrieval(), True),
                                 (DirectRidge(), True)):

@@ -6,11 +6,26 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Dataset", "DatasetError", "parse_floats"]
+__all__ = ["Dataset", "DatasetError", "DatasetWarning", "parse_floats", "missing_image"]
 
 
 class DatasetError(ValueError):
     """A dataset folder or file that cannot be read as documented; names file and line."""
+
+
+class DatasetWarning(UserWarning):
+    """Frames left out of a dataset on request (``skip_missing``), or a dataset that does
+    not match the model evaluated on it."""
+
+
+def missing_image(message: str, skip_missing: bool) -> None:
+    """A listed or posed frame whose image file is absent: a DatasetError, or with
+    ``skip_missing`` a DatasetWarning (the frame is then left out by the caller)."""
+    if not skip_missing:
+        raise DatasetError(message + "; pass --skip-missing (skip_missing=True) to leave such frames out")
+    import warnings
+
+    warnings.warn(message + "; frame skipped", DatasetWarning, stacklevel=3)
 
 
 @dataclass

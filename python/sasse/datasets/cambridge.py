@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sasse.datasets.base import Dataset, DatasetError, parse_floats
+from sasse.datasets.base import Dataset, DatasetError, missing_image, parse_floats
 from sasse.pose import as_poses
 
 __all__ = ["load_cambridge", "cambridge_line_to_pose"]
@@ -40,18 +40,29 @@ def _read_list(path: Path):
             pose = as_poses(cambridge_line_to_pose(vals)[None], name=f"{path}:{i}: pose")[0]
         except ValueError as e:
             raise DatasetError(str(e)) from None
-        out.append((head, pose))
+        out.append((head, pose, i))
     return out
 
 
-def load_cambridge(root, name: str | None = None) -> Dataset:
-    """Load one Cambridge Landmarks scene folder (both splits)."""
+def load_cambridge(root, name: str | None = None, skip_missing: bool = False) -> Dataset:
+    """Load one Cambridge Landmarks scene folder (both splits).  An image listed twice
+    (in one list or both) is a DatasetError.  A listed image that is absent fails when it
+    is read (ImageReadError naming it), or with ``skip_missing`` is left out with a
+    DatasetWarning."""
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"{root}: no such Cambridge Landmarks scene folder")
     paths, poses, seqs, frames, splits = [], [], [], [], []
+    seen = {}
     for split in ("train", "test"):
-        for img, pose in _read_list(root / f"dataset_{split}.txt"):
+        lst = root / f"dataset_{split}.txt"
+        for img, pose, line in _read_list(lst):
+            if img in seen:
+                raise DatasetError(f"{lst}:{line}: {img} listed twice (first at {seen[img]})")
+            seen[img] = f"{lst.name}:{line}"
+            if skip_missing and not (root / img).is_file():   # else: ImageReadError when read
+                missing_image(f"{lst}:{line}: image {root / img} not found", skip_missing)
+                continue
             paths.append(root / img)
             poses.append(pose)
             seqs.append(img.split("/")[0] if "/" in img else "")

@@ -30,22 +30,21 @@ def detect_format(path) -> str:
                        "(no dataset_train.txt); pass --format or a .csv/.json list")
 
 
-def load_dataset(path, fmt: str = "auto") -> Dataset:
+def load_dataset(path, fmt: str = "auto", skip_missing: bool = False) -> Dataset:
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
     fmt = detect_format(path) if fmt == "auto" else fmt
-    return {"7scenes": load_7scenes, "cambridge": load_cambridge, "generic": load_generic}[fmt](path)
+    return {"7scenes": load_7scenes, "cambridge": load_cambridge, "generic": load_generic}[fmt](
+        path, skip_missing=skip_missing)
 
 
 def check_same_size(paths):
     """All images of a run must share one size (descriptors would not be comparable)."""
-    import cv2
+    from sasse.features.local import read_image   # refuses FIFOs and oversized images
 
     sizes = {}
     for p in paths:
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise DatasetError(f"{p}: unreadable or corrupt image")
+        img = read_image(p)
         sizes.setdefault(img.shape[:2], p)
         if len(sizes) > 1:
             (s1, p1), (s2, p2) = list(sizes.items())[:2]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sasse.datasets.base import Dataset, DatasetError
+from sasse.datasets.base import Dataset, DatasetError, missing_image
 from sasse.pose import as_poses, matrix_to_pose
 
 __all__ = ["load_generic"]
@@ -48,8 +48,10 @@ def _check_split(split, where):
     return split
 
 
-def load_generic(path, name: str | None = None) -> Dataset:
-    """Load a ``.csv`` or ``.json`` image list (see the module docstring)."""
+def load_generic(path, name: str | None = None, skip_missing: bool = False) -> Dataset:
+    """Load a ``.csv`` or ``.json`` image list (see the module docstring).  An image
+    listed twice is a DatasetError.  A listed image that is absent fails when it is read
+    (ImageReadError naming it), or with ``skip_missing`` is left out with a DatasetWarning."""
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: no such image list")
@@ -95,6 +97,20 @@ def load_generic(path, name: str | None = None) -> Dataset:
     if not rows:
         raise DatasetError(f"{path}: no frames listed")
     base = path.parent
+    seen, kept = {}, []
+    for i, row in enumerate(rows):
+        img = Path(row[0]) if Path(row[0]).is_absolute() else base / row[0]
+        where = f"{path}[{i}]" if path.suffix.lower() == ".json" else f"{path}:{i + 2}"
+        if img in seen:
+            raise DatasetError(f"{where}: {row[0]} listed twice (first at {seen[img]})")
+        seen[img] = where
+        if skip_missing and not img.is_file():        # else: ImageReadError when it is read
+            missing_image(f"{where}: image {img} not found", skip_missing)
+            continue
+        kept.append(row)
+    rows = kept
+    if not rows:
+        raise DatasetError(f"{path}: none of the listed images exists")
     images = [Path(img) if Path(img).is_absolute() else base / img for img, *_ in rows]
     seqs = np.array([s for _, _, s, _ in rows])
     frames = np.zeros(len(rows), dtype=int)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sasse.datasets.base import Dataset, DatasetError, parse_floats
+from sasse.datasets.base import Dataset, DatasetError, missing_image, parse_floats
 from sasse.pose import matrix_to_pose
 
 __all__ = ["SEVEN_SCENES_INTRINSICS", "load_7scenes", "read_pose_file"]
@@ -40,9 +40,11 @@ def read_pose_file(path: Path) -> np.ndarray:
 
 
 def _read_split(path: Path) -> list:
+    """Sequence numbers of a split file; a sequence listed twice is an error (its frames
+    would be counted twice)."""
     if not path.is_file():
         raise DatasetError(f"{path}: split file not found")
-    seqs = []
+    seqs, first = [], {}
     for i, line in enumerate(path.read_text().splitlines(), 1):
         line = line.strip()
         if not line:
@@ -50,23 +52,38 @@ def _read_split(path: Path) -> list:
         m = re.fullmatch(r"sequence(\d+)", line)
         if not m:
             raise DatasetError(f"{path}:{i}: expected 'sequenceN', found {line!r}")
-        seqs.append(int(m.group(1)))
+        n = int(m.group(1))
+        if n in first:
+            raise DatasetError(f"{path}:{i}: sequence{n} listed twice (first at line {first[n]})")
+        first[n] = i
+        seqs.append(n)
     return seqs
 
 
-def load_7scenes(root, name: str | None = None) -> Dataset:
-    """Load one 7-Scenes scene folder (both splits; use ``.split("train")``)."""
+def load_7scenes(root, name: str | None = None, skip_missing: bool = False) -> Dataset:
+    """Load one 7-Scenes scene folder (both splits; use ``.split("train")``).
+
+    A sequence in both split files, or listed twice in one, is a DatasetError; so is a
+    ``frame-*.pose.txt`` without its colour image, unless ``skip_missing`` (then a
+    DatasetWarning and the frame is left out)."""
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"{root}: no such 7-Scenes scene folder")
     paths, poses, seqs, frames, splits = [], [], [], [], []
+    listed = {}
     for split, fname in (("train", "TrainSplit.txt"), ("test", "TestSplit.txt")):
         for n in _read_split(root / fname):
+            if n in listed:
+                raise DatasetError(f"{root / fname}: sequence{n} is also in {listed[n]}")
+            listed[n] = fname
             seq_dir = root / f"seq-{n:02d}"
             if not seq_dir.is_dir():
                 raise DatasetError(f"{root / fname}: lists sequence{n} but {seq_dir} does not exist")
             images = {p.name.split(".")[0]: p for p in sorted(seq_dir.glob("frame-*.color.jpg"))}
             images.update({p.name.split(".")[0]: p for p in sorted(seq_dir.glob("frame-*.color.png"))})
+            for pf in sorted(seq_dir.glob("frame-*.pose.txt")):
+                if pf.name.split(".")[0] not in images:
+                    missing_image(f"{pf}: pose file without its image {pf.name.split('.')[0]}.color.png", skip_missing)
             if not images:
                 raise DatasetError(f"{seq_dir}: no frame-XXXXXX.color.png images")
             for stem in sorted(images):

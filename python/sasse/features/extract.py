@@ -143,20 +143,14 @@ def _cache_read(cache_dir, key, layout=None, dim=None):
 
 
 def _cache_write(cache_dir, key, desc):
-    from sasse.model_io import TEMP_SUFFIX
+    from sasse.model_io import TEMP_SUFFIX, removed_on_failure
 
     f = _cache_file(cache_dir, key)
     tmp = f.with_name(f".{f.stem}.{os.getpid()}-{os.urandom(4).hex()}{TEMP_SUFFIX}")
-    try:
+    with removed_on_failure(tmp):
         with open(tmp, "wb") as fh:
             np.savez(fh, desc=desc, key=np.array(key))
         os.replace(tmp, f)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def _compute_chunk(fn, images):
@@ -172,9 +166,14 @@ def _compute_chunk(fn, images):
 
 
 def _worker_init():
+    import signal
+
     import cv2
 
     cv2.setNumThreads(1)        # processes are the parallelism; no oversubscription
+    # Ctrl-C reaches the whole process group: the parent handles it (one "interrupted",
+    # futures cancelled); workers finishing their chunk must not print tracebacks.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def extract(images, fn, *, n_jobs: int = 1, cache_dir=None, progress: bool = True,
