@@ -35,6 +35,7 @@ Errors: an unreadable or corrupt image raises :class:`ImageReadError` naming the
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -165,6 +166,24 @@ def _compute_chunk(fn, images):
     return out
 
 
+@contextlib.contextmanager
+def _workers_ignore_sigint():
+    """SIGINT ignored while the pool starts its processes (the disposition is inherited
+    across spawn's exec, so a Ctrl-C while a worker still imports prints no traceback);
+    the parent's own handler is back as soon as the work is submitted."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def _worker_init():
     import signal
 
@@ -233,7 +252,8 @@ def extract(images, fn, *, n_jobs: int = 1, cache_dir=None, progress: bool = Tru
 
             with ProcessPoolExecutor(max_workers=min(n_jobs, len(chunks)), mp_context=mp.get_context(mp_context),
                                      initializer=_worker_init) as pool:
-                futs = [pool.submit(_compute_chunk, fn, [images[i] for i in c]) for c in chunks]
+                with _workers_ignore_sigint():
+                    futs = [pool.submit(_compute_chunk, fn, [images[i] for i in c]) for c in chunks]
                 try:
                     for c, f in zip(chunks, futs):
                         handle(c, f.result())
