@@ -3,6 +3,7 @@ tags, strict bounded META JSON, the header checked before the payload is read, p
 and the verified, atomic save (docs/bad-input.md lists each case and its error)."""
 import errno
 import json
+import re
 import os
 import signal
 import stat
@@ -384,3 +385,66 @@ def test_save_fault_campaign_reduced(tmp_path, capsys):
         print(f"\nsave-fault campaign: {counts}")
     assert counts["kills"] == 8 and counts["held_A"] + counts["held_B"] == 8
     assert counts["temp_left_after_next_save"] == 0 and counts["child_errors"] == 0
+
+
+def test_reader_mutation_fuzz_of_tags_meta_and_sections(plain, capsys):
+    """Mutations aimed at the new rules (tags, META JSON, duplicate optional sections),
+    CRCs recomputed so they reach the section parser: each input is refused with a
+    FormatError naming an offset, or loads with JSON metadata and ASCII tags that the
+    Python side reads without error."""
+    import zlib
+
+    rng = np.random.default_rng(12)
+    meta = json.dumps({"a": [1, 2.5, {"b": None}], "s": "x\u00e9"}).encode()
+    base = sections_file(plain, [(b"META", 0, meta), (b"VLAD", 0, b"v" * 24), (b"ABCD", 0, b"w" * 16)])
+    counts = {"inputs": 0, "refused": 0, "loaded": 0}
+    reasons = {}
+    n = 4000
+    for it in range(n):
+        b = bytearray(base)
+        op = int(rng.integers(5))
+        if op == 0:                                        # a byte of any section header
+            starts = [HDR]
+            pos = HDR
+            for _ in range(struct.unpack_from("<I", b, 28)[0]):
+                length = struct.unpack_from("<Q", b, pos + 8)[0]
+                pos += 16 + length + (-length) % 8
+                starts.append(pos)
+            at = int(rng.choice(starts[:-1])) + int(rng.integers(16))
+            b[at] = int(rng.integers(256))
+        elif op == 1:                                      # a byte of the META body
+            at = len(plain) + 16 + int(rng.integers(len(meta)))
+            b[at] = int(rng.choice([ord(c) for c in '{}[]",:0-.eE\\ntfu']) if rng.random() < 0.7
+                        else rng.integers(256))
+        elif op == 2:                                      # make a tag repeat another's
+            tags = [b"META", b"VLAD", b"ABCD", b"FISH", b"PART", b"ROUT"]
+            i = int(rng.integers(3))
+            b2 = sections_file(plain, [(b"META", 0, meta), (b"VLAD", 0, b"v" * 24),
+                                       (tags[int(rng.integers(len(tags)))] if i == 2 else b"ABCD", 0, b"w" * 16)])
+            b = bytearray(b2)
+        elif op == 3:                                      # deep or broken nesting
+            d = int(rng.integers(1, 130))
+            body = b'{"k": ' + b"[" * d + b"]" * int(d - rng.integers(0, 2)) + b"}"
+            b = bytearray(sections_file(plain, [(b"META", 0, body)]))
+        else:                                              # random bytes in a tag
+            at = len(plain) + int(rng.choice([0, 16 + 8 * ((len(meta) + 7) // 8)]))
+            b[at:at + 4] = rng.integers(0, 256, 4, dtype=np.uint8).tobytes()
+        struct.pack_into("<I", b, 40, zlib.crc32(bytes(b[HDR:])))
+        struct.pack_into("<I", b, 60, zlib.crc32(bytes(b[:60])))
+        counts["inputs"] += 1
+        try:
+            m = _core.Model.from_bytes(bytes(b), "fz")
+        except sasse.FormatError as e:
+            assert str(e).startswith(f"fz: byte {e.offset}: ")
+            counts["refused"] += 1
+            why = re.sub(r"[0-9]+|'[^']*'", "#", str(e).split(": ", 2)[2])[:50]
+            reasons[why] = reasons.get(why, 0) + 1
+            continue
+        counts["loaded"] += 1
+        assert isinstance(m.metadata, dict)                # JSON, bounded: json.loads never fails
+        tags = list(m.extra_sections)
+        assert len(tags) == len(set(tags)) and all(t.isascii() and t.isprintable() and " " not in t for t in tags)
+    with capsys.disabled():
+        print(f"\nreader fuzz (tags, META, duplicates): {counts}; top refusals: "
+              f"{sorted(reasons.items(), key=lambda kv: -kv[1])[:6]}")
+    assert counts["inputs"] == n and counts["refused"] > 0 and counts["loaded"] > 0
