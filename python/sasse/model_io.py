@@ -281,8 +281,8 @@ def _atomic_write(path: Path, data: bytes) -> None:
 
     A failure at any point leaves an existing file at ``path`` untouched and removes the
     temporary file: exceptions, KeyboardInterrupt (SIGINT) and, in the main thread,
-    SIGTERM (caught for the duration of the write, the temp file removed, then the
-    signal re-raised with its previous handler).  SIGKILL cannot be caught: on Linux the
+    SIGTERM (when its disposition is the default: caught for the duration of the write,
+    the temp file removed, then the signal re-raised, so the process still dies of it).  SIGKILL cannot be caught: on Linux the
     bytes go to an anonymous ``O_TMPFILE`` file that vanishes with the process, and get
     the temp name only between the fsync and the rename; elsewhere (or where the
     filesystem lacks O_TMPFILE) the temp file is named from the start.  Either way its
@@ -298,14 +298,16 @@ def _atomic_write(path: Path, data: bytes) -> None:
         os.umask(umask)
         mode = 0o666 & ~umask                       # what open() would have given
     tmp = target.parent / f".{target.name}.{os.getpid()}-{secrets.token_hex(4)}{TEMP_SUFFIX}"
-    main = threading.current_thread() is threading.main_thread()
-    old_term = None
+    # Only a default SIGTERM (terminate at once) is caught: an ignored one stays ignored,
+    # and a Python handler that raises unwinds through removed_on_failure anyway.
+    main = (threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL)
 
     def on_term(signum, frame):
         raise _Signalled(signum)
 
     if main:
-        old_term = signal.signal(signal.SIGTERM, on_term)
+        signal.signal(signal.SIGTERM, on_term)
     try:
         with removed_on_failure(tmp):
             fd, named = _open_temp(target.parent, tmp)
@@ -321,13 +323,13 @@ def _atomic_write(path: Path, data: bytes) -> None:
                 os.close(fd)
             os.replace(tmp, target)
     except _Signalled as e:
-        signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
         main = False
-        signal.raise_signal(e.signum)              # the previous handler (default: terminate)
-        raise KeyboardInterrupt from None          # reached only if that handler returned
+        signal.raise_signal(e.signum)              # terminate, as the signal would have
+        raise SystemExit(128 + e.signum) from None  # not reached
     finally:
         if main:
-            signal.signal(signal.SIGTERM, old_term)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def default_metadata(estimator, dataset: str | None = None) -> dict:
