@@ -117,11 +117,18 @@ def test_ctrl_c_prints_interrupted_and_exits_130(model, capsys, monkeypatch):
     assert out == "" and err.strip() == "sasse info: interrupted"
 
 
+def _default_sigint():
+    # A test run started in the background of a non-interactive shell inherits SIGINT
+    # ignored; the child must see Ctrl-C as a terminal user's process would.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_during_parallel_extraction_prints_one_line(model, scene, tmp_path):
     imgs = sorted(str(p) for p in scene.glob("seq-*/frame-*.color.png"))
     many = imgs * 20
     child = subprocess.Popen([sys.executable, "-m", "sasse", "localize", str(model), *many, "--jobs", "2"],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                             preexec_fn=_default_sigint)
     time.sleep(6)                                        # workers started and extracting
     assert child.poll() is None, child.communicate()
     os.killpg(child.pid, signal.SIGINT)                  # as a terminal's Ctrl-C: the whole group

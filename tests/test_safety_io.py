@@ -344,7 +344,8 @@ def test_a_signal_during_save_removes_the_temp_file(est, tmp_path, sig):
     p = est.save(tmp_path / "m.sasse", metadata={"which": "old"})
     before = p.read_bytes()
     child = subprocess.Popen([sys.executable, "-c", _CHILD, str(p)], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+                             stderr=subprocess.PIPE, text=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as from a terminal
     assert child.stdout.readline() == "writing\n"
     child.send_signal(sig)
     _, err = child.communicate(timeout=60)
