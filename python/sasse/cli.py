@@ -1,8 +1,18 @@
-"""The ``sasse`` command line (argument parsing and printing; the work is done in the library)."""
+"""The ``sasse`` command line (argument parsing and printing; the work is done in the library).
+
+Errors (docs/bad-input.md): bad input (ValueError: FormatError, DatasetError,
+ImageReadError, ModelSaveError, ...) and OS errors print one line
+``sasse CMD: error: ...`` and exit 2; Ctrl-C prints ``sasse CMD: interrupted`` and exits
+130 (nothing is printed on stdout before a command has its whole result, and files are
+written atomically); anything else is a bug: one line asking for a report, exit 1, and
+``--debug`` shows the traceback.  Warnings print as ``sasse CMD: warning: ...``.
+"""
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 
 from sasse import __version__
@@ -15,6 +25,19 @@ HEADERS = ["method", "med t m", "med r °", "≤.5m,5°", "bytes", "query µs", 
 DEMO_DIR = "sasse-demo"
 
 
+def strict_json(obj):
+    """``obj`` with every non-finite float replaced by None (JSON has no NaN/Infinity)."""
+    if isinstance(obj, dict):
+        return {k: strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if hasattr(obj, "item") and getattr(obj, "ndim", None) == 0:      # numpy scalars
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def format_table(rows) -> str:
     rows = list(rows)
     widths = [max([34] + [len(str(r["method"])) for r in rows]), 8, 8, 9, 10, 9, 8]
@@ -23,10 +46,20 @@ def format_table(rows) -> str:
         cells = []
         for key, fmt in COLUMNS:
             v = row[key]
+            if v is None or (isinstance(v, float) and not math.isfinite(v)):
+                width = int("".join(ch for ch in fmt if ch.isdigit()).split(".")[0] or 0) if ">" in fmt else 0
+                cells.append("–".rjust(width))                  # not measured
+                continue
             cells.append(fmt.format(int(v) if key == "storage_bytes" else v))
         cells[0] = cells[0].ljust(widths[0])
         lines.append("  ".join(cells))
     return "\n".join(lines)
+
+
+def storage_line(st) -> str:
+    """The one storage figure (:func:`sasse.model_io.storage`) as train, info and eval print it."""
+    return (f"storage {st['total']:,} bytes of parameters at {st['dtype']} "
+            f"(pose model {st['model']:,} + descriptor {st['descriptor']:,})")
 
 
 def _check_out_dir(path, force: bool):
@@ -115,9 +148,11 @@ def train_config(args) -> dict:
 def _cmd_train(args) -> int:
     from pathlib import Path
 
+    from sasse.model_io import check_target
     from sasse.workflow import train
 
     out = Path(args.output)
+    check_target(out)                    # folder exists and is writable, not a directory / FIFO / device
     if out.exists() and not args.force:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
     cfg = train_config(args)
@@ -125,9 +160,9 @@ def _cmd_train(args) -> int:
                 descriptor=args.descriptor, r=cfg["r"],
                 clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
                 decoder=cfg["decoder"], n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
-                progress=_progress(args), log=_log(args))
-    print(f"{res['model']}: {res['file_bytes']:,} bytes ({res['storage_bytes']:,} of parameters incl. the "
-          f"descriptor), trained on {res['train_images']} images in {res['train_s']:.1f} s")
+                progress=_progress(args), log=_log(args), skip_missing=args.skip_missing)
+    print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, {storage_line(res['storage'])}; "
+          f"trained on {res['train_images']} images in {res['train_s']:.1f} s")
     return 0
 
 
@@ -140,9 +175,10 @@ def _cmd_eval(args) -> int:
     rows = evaluate(args.model, args.dataset, fmt=args.format, images_dir=args.images, test_list=args.test_list,
                     pgo=args.pgo,
                     relative_poses=args.relative_poses, n_jobs=args.jobs, baselines=args.baselines,
-                    plots=plots, progress=_progress(args))
+                    plots=plots, progress=_progress(args), cache_dir=args.cache, skip_missing=args.skip_missing,
+                    warn=lambda msg: print(f"sasse eval: warning: {msg}", file=sys.stderr, flush=True))
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(json.dumps(strict_json(rows), indent=2, allow_nan=False))
     else:
         print(format_table(rows))
         if args.baselines:
@@ -176,14 +212,14 @@ def _cmd_info(args) -> int:
     print(f"  {'part':>4} {'r':>4} {'W':>10} {'Z':>10} {'biases':>8} {'bounds':>7}")
     for p in info["per_part"]:
         print(f"  {p['part']:>4} {p['r']:>4} {p['W']:>10,} {p['Z']:>10,} {p['biases']:>8,} {p['bounds']:>7,}")
-    print(f"  router {st['router']:,} bytes; total {st['total']:,} bytes "
+    print(f"  router {st['router']:,} bytes; pose model {st['model']:,} bytes "
           f"(W {st['W']:,}, Z {st['Z']:,}, biases {st['biases']:,}, bounds {st['bounds']:,})")
+    print(f"  {storage_line(st)}")
     print(f"  paper formula 8(k r (d+7b) + (k-1)(d+1)) = {info['paper_formula_bytes']:,} bytes at float64; "
           f"{info['paper_formula_at_storage_dtype']:,} at {info['storage']}; file {info['file_bytes']:,}")
     if info["extra_sections"]:
         extra = info["extra_sections"]
-        print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items())
-              + f"; pose model + sections {st['total'] + sum(extra.values()):,} bytes")
+        print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items()))
     print("  metadata: " + json.dumps(info["metadata"], indent=2, sort_keys=True).replace("\n", "\n  "))
     return 0
 
@@ -192,6 +228,8 @@ def _cmd_localize(args) -> int:
     from sasse.localizer import Localizer
     from sasse.results import check_output, format_for_path, format_results, resolve_convention, write_results
 
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     fmt = args.format or (format_for_path(args.output) if args.output else "text")
     if args.descriptors is not None and args.images:
         raise ValueError("give images or --descriptors, not both")
@@ -267,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="print the folder of sasseConfig.cmake (for -Dsasse_DIR=) and exit")
     parser.add_argument("--cmake-prefix-path", action="store_true",
                         help="print CMAKE_PREFIX_PATH entries for find_package(sasse) and exit")
+    parser.add_argument("--debug", action="store_true",
+                        help="show the Python traceback of an error instead of one line")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="command",
                                 help="one of the commands listed above")
     summary = {cmd: text for _, cmd, text in COMMANDS}
@@ -279,6 +319,12 @@ def build_parser() -> argparse.ArgumentParser:
     quiet = argparse.ArgumentParser(add_help=False)
     quiet.add_argument("-q", "--quiet", action="store_true",
                        help="no progress bars nor log lines (bars are drawn only on a terminal anyway)")
+    images = argparse.ArgumentParser(add_help=False)
+    images.add_argument("--max-image-pixels", type=int, metavar="N",
+                        help="refuse images of more than N pixels (default 100,000,000; env SASSE_MAX_IMAGE_PIXELS)")
+    dataset = argparse.ArgumentParser(add_help=False)
+    dataset.add_argument("--skip-missing", action="store_true",
+                         help="leave out frames whose image is missing (a warning each) instead of failing")
     from sasse.datasets import FORMATS
     from sasse.features.descriptor import DESCRIPTORS
 
@@ -317,7 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
     def _cfg(c):
         return ", ".join(f"{k} {v}" for k, v in c.items())
 
-    tr = command("train", [quiet])
+    tr = command("train", [quiet, images, dataset])
     tr.add_argument("dataset", help="a dataset folder (7-Scenes, Cambridge, COLMAP, kapture) or a .csv/.json "
                                     "image list")
     tr.add_argument("-o", "--output", required=True, metavar="MODEL",
@@ -342,7 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--force", action="store_true", help="overwrite an existing model file")
     tr.set_defaults(func=_cmd_train)
 
-    ev = command("eval", [quiet])
+    ev = command("eval", [quiet, images, dataset])
     ev.add_argument("model", help="a model file written by 'sasse train'")
     ev.add_argument("dataset", help="the dataset folder or .csv/.json list; its test split is evaluated")
     dataset_options(ev)
@@ -360,11 +406,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--force", action="store_true", help="allow --plots to be a non-empty folder")
     ev.add_argument("--json", action="store_true", help="print the rows as JSON")
     ev.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
+    ev.add_argument("--cache", metavar="DIR", help="folder of the feature cache, as for train (default: no cache)")
     ev.set_defaults(func=_cmd_eval)
 
     from sasse.results import CONVENTIONS, RESULT_FORMATS
 
-    loc = command("localize", description=(
+    loc = command("localize", [images], description=(
         "Poses of images (or of descriptors computed elsewhere) with a model file.\n"
         "Without --output the poses are printed as a table: 'image qw qx qy qz tx ty tz', camera-to-world\n"
         "quaternion and camera centre in metres.  --output writes a file for other tools, e.g. hloc's\n"
@@ -373,8 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("images", nargs="*", help="image files; each name is written as given (before or after "
                                                "the options)")
     loc.add_argument("--descriptors", metavar="X.npy",
-                     help="(n, d) float array of descriptors computed elsewhere, instead of images "
-                          "(default: compute them from the images)")
+                     help="(n, d) float array (.npy, or .npz with one array or an 'X' member) of descriptors "
+                          "computed elsewhere, instead of images (default: compute them from the images)")
     loc.add_argument("--output", metavar="FILE", help="write the poses to FILE (default: print them)")
     loc.add_argument("--format", choices=RESULT_FORMATS,
                      help="hloc: 'name qw qx qy qz tx ty tz' lines as hloc writes and reads; json; csv; text: "
@@ -428,11 +475,55 @@ def main(argv=None) -> int:
         parser.print_usage(sys.stderr)
         print("\n" + command_list() + "\n", file=sys.stderr)
         parser.exit(2, "sasse: error: a command is required (see the list above; 'sasse --help' for more)\n")
+    return run_command(args)
+
+
+def _one_line(e) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+def run_command(args) -> int:
+    """The one top-level handler (module docstring): exit 0, 2 (bad input), 130
+    (interrupted) or 1 (a bug)."""
+    import warnings
+
+    name = f"sasse {args.command}"
+    old_show = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"{name}: warning: {_one_line(message)}", file=sys.stderr, flush=True)
+
+    if not args.debug:
+        warnings.showwarning = show
     try:
+        if getattr(args, "max_image_pixels", None) is not None:
+            if args.max_image_pixels < 1:
+                raise ValueError(f"--max-image-pixels must be >= 1, got {args.max_image_pixels}")
+            os.environ["SASSE_MAX_IMAGE_PIXELS"] = str(args.max_image_pixels)   # seen by worker processes too
         return args.func(args)
-    except ValueError as e:       # bad input: a clear message and a non-zero exit, no traceback
-        print(f"sasse {args.command}: error: {e}", file=sys.stderr)
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        print(f"\n{name}: interrupted", file=sys.stderr, flush=True)
+        return 130
+    except (ValueError, OSError) as e:    # bad input or an OS error: one line, no traceback
+        if args.debug:
+            raise
+        if isinstance(e, OSError) and e.filename is not None and e.strerror:
+            msg = f"{e.filename}: {e.strerror}"
+        else:
+            msg = _one_line(e)
+        print(f"{name}: error: {msg}", file=sys.stderr, flush=True)
         return 2
+    except Exception as e:                # a bug: one line asking for a report
+        if args.debug:
+            raise
+        print(f"{name}: internal error ({type(e).__name__}: {_one_line(e)}). This is a bug in sasse "
+              f"{__version__}: please report it with the command line; --debug shows the traceback.",
+              file=sys.stderr, flush=True)
+        return 1
+    finally:
+        warnings.showwarning = old_show
 
 
 if __name__ == "__main__":

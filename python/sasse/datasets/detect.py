@@ -41,10 +41,12 @@ def detect_format(path) -> str:
                        "(no cameras and images .bin/.txt); pass --format or a .csv/.json list")
 
 
-def load_dataset(path, fmt: str = "auto", *, images_dir=None, test_list=None) -> Dataset:
+def load_dataset(path, fmt: str = "auto", *, images_dir=None, test_list=None, skip_missing: bool = False) -> Dataset:
     """The Dataset at ``path`` in format ``fmt`` (``auto``: :func:`detect_format`).
     ``images_dir`` (COLMAP only) and ``test_list`` (COLMAP and kapture) are passed to
-    :func:`load_colmap` / :func:`load_kapture`; for other formats they are errors."""
+    :func:`load_colmap` / :func:`load_kapture`; for other formats they are errors.
+    ``skip_missing`` (7-Scenes, Cambridge, generic lists): a listed image that does not
+    exist is left out with a warning instead of an error."""
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
     fmt = detect_format(path) if fmt == "auto" else fmt
@@ -57,18 +59,17 @@ def load_dataset(path, fmt: str = "auto", *, images_dir=None, test_list=None) ->
         return load_colmap(path, images_dir, test_list=test_list)
     if fmt == "kapture":
         return load_kapture(path, test_list=test_list)
-    return {"7scenes": load_7scenes, "cambridge": load_cambridge, "generic": load_generic}[fmt](path)
+    return {"7scenes": load_7scenes, "cambridge": load_cambridge, "generic": load_generic}[fmt](
+        path, skip_missing=skip_missing)
 
 
 def check_same_size(paths):
     """All images of a run must share one size (descriptors would not be comparable)."""
-    import cv2
+    from sasse.features.local import read_image   # refuses FIFOs and oversized images
 
     sizes = {}
     for p in paths:
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise DatasetError(f"{p}: unreadable or corrupt image")
+        img = read_image(p)
         sizes.setdefault(img.shape[:2], p)
         if len(sizes) > 1:
             (s1, p1), (s2, p2) = list(sizes.items())[:2]

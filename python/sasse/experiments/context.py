@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sasse import model_io
 from sasse.estimator import PartTooSmallError
 from sasse.evaluation import pose_errors, summarize
 
@@ -337,7 +338,7 @@ class Context:
             ts.append(t)
             rs.append(r)
             per.append(summarize(P, Pte))
-            storage.append(core.storage_bytes()["total"])
+            storage.append(model_io.storage(core)["model"])
             if stop_above is not None:
                 need = len(seeds) // 2 + 1
                 bad_t = sum(d["median_t_m"] > stop_above[0] for d in per)
