@@ -170,7 +170,7 @@ def _old_formula(arrays, X, monkeypatch):
 @pytest.mark.parametrize("k", [1, 4])
 def test_floor_leaves_ordinary_confidences_and_their_ranking_unchanged(fitted, small, enc, k, monkeypatch):
     est = fitted[enc, k]
-    arrays = est.export_arrays("float32")
+    arrays = est.export_arrays(est.dtype)          # what the estimator's core predicts with
     X = small.X_test.astype(np.float64)
     old = _old_formula(arrays, X, monkeypatch)
     new = reference.predict_with_confidence(arrays, X)[1]

@@ -603,7 +603,8 @@ def test_top_level_help_is_for_users_and_lists_commands_in_order(capsys):
 def test_bare_sasse_lists_every_command_including_experiment():
     res = subprocess.run([sys.executable, "-m", "sasse"], capture_output=True, text=True)
     assert res.returncode == 2 and "a command is required" in res.stderr
-    listed = [ln.split()[0] for ln in res.stderr.splitlines() if ln.startswith("    ")]
+    listing = res.stderr.split("commands:", 1)[1]            # the usage line above may wrap
+    listed = [ln.split()[0] for ln in listing.splitlines() if ln.startswith("    ")]
     assert listed == ["demo", "train", "eval", "localize", "info", "render", "experiment"]
 
 
