@@ -20,6 +20,8 @@ set(SASSE_PUBLIC_HEADERS
   include/sasse/model.hpp
   include/sasse/vlad.hpp
   include/sasse/pgo.hpp
+  include/sasse/absolute_pose.hpp
+  include/sasse/landmarks.hpp
 )
 set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
 
@@ -30,7 +32,9 @@ add_library(sasse
   src/kernels.cpp
   src/model.cpp
   src/vlad.cpp
-  src/pgo.cpp)
+  src/pgo.cpp
+  src/absolute_pose.cpp
+  src/landmarks.cpp)
 add_library(sasse::sasse ALIAS sasse)
 set_target_properties(sasse PROPERTIES
   POSITION_INDEPENDENT_CODE ON
@@ -86,7 +90,9 @@ if(SASSE_BUILD_PYTHON)
     bindings/bind_format.cpp
     bindings/bind_model.cpp
     bindings/bind_vlad.cpp
-    bindings/bind_pgo.cpp)
+    bindings/bind_pgo.cpp
+    bindings/bind_pose.cpp
+    bindings/bind_landmarks.cpp)
   target_link_libraries(_core PRIVATE sasse::sasse)
   sasse_target_flags(_core)
   install(TARGETS _core LIBRARY DESTINATION sasse)

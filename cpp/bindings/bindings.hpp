@@ -9,3 +9,5 @@ void bind_format(py::module_& m);
 void bind_model(py::module_& m);
 void bind_vlad(py::module_& m);
 void bind_pgo(py::module_& m);
+void bind_pose(py::module_& m);
+void bind_landmarks(py::module_& m);

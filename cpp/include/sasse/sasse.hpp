@@ -1,8 +1,10 @@
 #pragma once
 // Umbrella header of the sasse C++ library.
+#include "sasse/absolute_pose.hpp"
 #include "sasse/codec.hpp"
 #include "sasse/decode.hpp"
 #include "sasse/format.hpp"
+#include "sasse/landmarks.hpp"
 #include "sasse/model.hpp"
 #include "sasse/pgo.hpp"
 #include "sasse/version.hpp"

@@ -1,0 +1,148 @@
+#include <Eigen/Dense>
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include <string>
+
+#include "bindings.hpp"
+#include "pose_args.hpp"
+#include "sasse/absolute_pose.hpp"
+
+namespace {
+
+using namespace pose_args;
+
+Eigen::Matrix3d mat33(const py::object& h, const std::string& name) {
+  DArray a = dense(h, name);
+  if (a.ndim() != 2 || a.shape(0) != 3 || a.shape(1) != 3)
+    throw py::value_error(name + " must have shape (3, 3), got " + shape_str(a));
+  return Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(a.data());
+}
+
+Eigen::Vector3d vec3(const py::object& h, const std::string& name) {
+  DArray a = dense(h, name);
+  if (a.ndim() != 1 || a.shape(0) != 3)
+    throw py::value_error(name + " must have shape (3,), got " + shape_str(a));
+  return Eigen::Map<const Eigen::Vector3d>(a.data());
+}
+
+sasse::CameraPose camera(const py::object& R, const py::object& t) {
+  sasse::CameraPose c;
+  c.R = mat33(R, "R");
+  c.t = vec3(t, "t");
+  if (!c.R.allFinite() || !c.t.allFinite()) throw py::value_error("R and t must be finite");
+  if ((c.R.transpose() * c.R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() > 1e-6 ||
+      c.R.determinant() < 0)
+    throw py::value_error("R must be a rotation matrix (R^T R = I, det R = 1)");
+  return c;
+}
+
+using MapX2 = Eigen::Map<const sasse::RowMatrixX2d>;
+using MapX3 = Eigen::Map<const sasse::RowMatrixX3d>;
+
+py::dict ransac(const py::object& kp_in, const py::object& X_in, const py::object& K_in,
+                double threshold, int min_iterations, int max_iterations, double confidence,
+                bool local_optimization, int refine_iterations, std::uint64_t seed) {
+  DArray kp = rows_of(kp_in, "keypoints", 2);
+  DArray X = rows_of(X_in, "points", 3);
+  const sasse::CameraIntrinsics K = intrinsics(K_in);
+  sasse::RansacOptions opt;
+  opt.max_reprojection_error = threshold;
+  opt.min_iterations = min_iterations;
+  opt.max_iterations = max_iterations;
+  opt.confidence = confidence;
+  opt.local_optimization = local_optimization;
+  opt.refine_iterations = refine_iterations;
+  opt.seed = seed;
+  sasse::RansacResult r;
+  {
+    const MapX2 u(kp.data(), kp.shape(0), 2);
+    const MapX3 P(X.data(), X.shape(0), 3);
+    py::gil_scoped_release release;
+    r = sasse::estimate_absolute_pose(u, P, K, opt);
+  }
+  py::array_t<bool> inl(static_cast<py::ssize_t>(r.inliers.size()));
+  for (std::size_t i = 0; i < r.inliers.size(); ++i) inl.mutable_data()[i] = r.inliers[i] != 0;
+  py::dict d;
+  d["success"] = r.success;
+  d["R"] = Eigen::Matrix3d(r.pose.R);
+  d["t"] = Eigen::Vector3d(r.pose.t);
+  d["pose"] = Eigen::VectorXd(sasse::to_pose(r.pose));
+  d["inliers"] = inl;
+  d["num_inliers"] = r.num_inliers;
+  d["iterations"] = r.iterations;
+  d["rms_error"] = r.rms_error;
+  return d;
+}
+
+}  // namespace
+
+void bind_pose(py::module_& parent) {
+  py::module_ m = parent.def_submodule(
+      "pose", "Absolute pose: Lambda Twist P3P, LO-RANSAC, LM refinement (issue #16)");
+
+  m.def(
+      "p3p",
+      [](const py::object& bearings, const py::object& points) {
+        const Eigen::Matrix3d B = mat33(bearings, "bearings").transpose();
+        const Eigen::Matrix3d P = mat33(points, "points").transpose();
+        py::list out;
+        for (const sasse::CameraPose& c : sasse::p3p(B, P))
+          out.append(py::make_tuple(Eigen::Matrix3d(c.R), Eigen::Vector3d(c.t)));
+        return out;
+      },
+      py::arg("bearings"), py::arg("points"),
+      "Lambda Twist P3P.  bearings: (3, 3), row k the camera-frame direction of point k;\n"
+      "points: (3, 3) world points.  Returns a list (<= 4) of (R, t), world-to-camera\n"
+      "X_cam = R X + t, with every point in front of the camera.");
+
+  m.def("estimate_absolute_pose", &ransac, py::arg("keypoints"), py::arg("points"), py::arg("K"),
+        py::kw_only(), py::arg("threshold") = 4.0, py::arg("min_iterations") = 20,
+        py::arg("max_iterations") = 10000, py::arg("confidence") = 0.9999,
+        py::arg("local_optimization") = true, py::arg("refine_iterations") = 30,
+        py::arg("seed") = 0,
+        "LO-RANSAC around P3P, then LM on the inliers.  keypoints: (n, 2) pixels; points:\n"
+        "(n, 3) world (metres); K: (3, 3) or (4,) [fx, fy, cx, cy]; threshold in pixels.\n"
+        "Returns a dict: success, R, t (world-to-camera), pose (7,) [q(R^T), -R^T t],\n"
+        "inliers (n,) bool, num_inliers, iterations, rms_error (pixels).");
+
+  m.def(
+      "refine_absolute_pose",
+      [](const py::object& kp_in, const py::object& X_in, const py::object& K_in,
+         const py::object& R, const py::object& t, int iterations) {
+        DArray kp = rows_of(kp_in, "keypoints", 2);
+        DArray X = rows_of(X_in, "points", 3);
+        const sasse::CameraIntrinsics K = intrinsics(K_in);
+        const sasse::CameraPose c0 = camera(R, t);
+        double cost = 0;
+        const sasse::CameraPose c = sasse::refine_absolute_pose(
+            MapX2(kp.data(), kp.shape(0), 2), MapX3(X.data(), X.shape(0), 3), K, c0, iterations,
+            &cost);
+        return py::make_tuple(Eigen::Matrix3d(c.R), Eigen::Vector3d(c.t), cost);
+      },
+      py::arg("keypoints"), py::arg("points"), py::arg("K"), py::arg("R"), py::arg("t"),
+      py::arg("iterations") = 30,
+      "Levenberg-Marquardt on the squared reprojection error (pixels) of all rows from\n"
+      "(R, t).  Returns (R, t, cost).");
+
+  m.def(
+      "to_pose", [](const py::object& R, const py::object& t) {
+        return Eigen::VectorXd(sasse::to_pose(camera(R, t)));
+      },
+      py::arg("R"), py::arg("t"),
+      "Library pose (7,) [qw qx qy qz c] of world-to-camera (R, t): q of R^T, c = -R^T t.");
+  m.def(
+      "from_pose",
+      [](const py::object& pose) {
+        DArray a = dense(pose, "pose");
+        if (a.ndim() != 1 || a.shape(0) != 7)
+          throw py::value_error("pose must have shape (7,), got " + shape_str(a));
+        const sasse::Pose p = Eigen::Map<const sasse::Pose>(a.data());
+        if (!p.allFinite() || p.head<4>().norm() < 1e-6)
+          throw py::value_error("pose must be finite with a non-zero quaternion");
+        const sasse::CameraPose c = sasse::from_pose(p);
+        return py::make_tuple(Eigen::Matrix3d(c.R), Eigen::Vector3d(c.t));
+      },
+      py::arg("pose"), "World-to-camera (R, t) of a library pose (7,).");
+}

@@ -1,0 +1,106 @@
+#pragma once
+// Landmark map refinement of the SASSE pose (issue #16).  A map holds n landmarks:
+// world positions and local-feature descriptors product-quantized (PQ, Jegou et al.
+// 2011) into m sub-space codes of one byte each.  A query matches its descriptors to
+// the landmarks by asymmetric-distance (ADC) 2-NN search with Lowe's ratio test,
+// optionally only against the landmarks visible from the SASSE prior pose, then runs
+// LO-RANSAC P3P + LM (sasse/absolute_pose.hpp).  When too few inliers remain the
+// prior is returned, flagged as not refined.
+#include <Eigen/Core>
+
+#include <cstdint>
+#include <optional>
+#include <vector>
+
+#include "sasse/absolute_pose.hpp"
+
+namespace sasse {
+
+using RowMatrixX3f = Eigen::Matrix<float, Eigen::Dynamic, 3, Eigen::RowMajor>;
+using CodeMatrix = Eigen::Matrix<std::uint8_t, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+/// PQ codebook: m sub-quantizers of ks <= 256 centroids each over dsub = d / m
+/// consecutive descriptor dimensions.  centroids: m*ks rows x dsub, row j*ks + c is
+/// centroid c of sub-space j.
+class PqCodebook {
+ public:
+  /// Throws std::invalid_argument unless m >= 1, 1 <= ks <= 256, centroids has m*ks
+  /// rows and >= 1 column and is finite.
+  PqCodebook(int m, int ks, const Eigen::Ref<const RowMatrixXf>& centroids);
+  int m() const { return m_; }
+  int ks() const { return ks_; }
+  int dsub() const { return dsub_; }
+  int dim() const { return m_ * dsub_; }
+  const RowMatrixXf& centroids() const { return centroids_; }
+  /// Codes (n x m) of descriptors X (n x dim): nearest centroid per sub-space.
+  CodeMatrix encode(const Eigen::Ref<const RowMatrixXf>& X) const;
+  /// ADC table (m x ks) of a descriptor x (dim): T(j, c) = ||x_j - centroid_jc||^2.
+  RowMatrixXf distance_table(const float* x) const;
+
+ private:
+  int m_, ks_, dsub_;
+  RowMatrixXf centroids_;
+};
+
+/// 2-NN result per query row: indices (-1 when fewer candidates) and squared ADC distances.
+struct NeighborPairs {
+  Eigen::Matrix<std::int64_t, Eigen::Dynamic, 2, Eigen::RowMajor> index;
+  Eigen::Matrix<float, Eigen::Dynamic, 2, Eigen::RowMajor> sq_distance;
+};
+
+/// ADC 2-NN of queries Q (q x dim) among the coded landmarks (n x m) restricted to
+/// `candidates` (indices into the codes; empty: all).  Ties keep the lower index.
+NeighborPairs pq_search_2nn(const PqCodebook& codebook, const Eigen::Ref<const CodeMatrix>& codes,
+                            const Eigen::Ref<const RowMatrixXf>& Q,
+                            const std::vector<std::int64_t>& candidates = {});
+
+struct LandmarkQueryOptions {
+  float ratio = 0.8f;                 ///< keep a match when d1 < ratio * d2 (distances, not squared)
+  bool restrict_to_prior = true;      ///< match only landmarks visible from the prior
+  double visibility_margin = 0.5;     ///< image border margin, fraction of width/height
+  double max_depth = 50.0;            ///< metres; landmarks farther from the prior are skipped
+  int image_width = 0, image_height = 0;  ///< needed by restrict_to_prior (pixels)
+  int min_inliers = 12;               ///< fewer: fall back to the prior
+  RansacOptions ransac;
+};
+
+struct LandmarkQueryResult {
+  Pose pose;              ///< refined pose, or the prior when !refined
+  bool refined = false;
+  int num_candidates = 0;  ///< landmarks searched
+  int num_matches = 0;     ///< matches passing the ratio test
+  int num_inliers = 0;
+  double inlier_ratio = 0.0;  ///< num_inliers / num_matches
+  /// In [0, 1): (1 - exp(-num_inliers / 20)) * inlier_ratio; 0 when not refined.
+  double confidence = 0.0;
+  double seconds_matching = 0.0, seconds_ransac = 0.0;
+};
+
+/// Landmarks: positions (n x 3, metres, world) and their PQ codes (n x m).
+class LandmarkMap {
+ public:
+  LandmarkMap(RowMatrixX3f positions, CodeMatrix codes, PqCodebook codebook);
+  Eigen::Index size() const { return positions_.rows(); }
+  const RowMatrixX3f& positions() const { return positions_; }
+  const CodeMatrix& codes() const { return codes_; }
+  const PqCodebook& codebook() const { return codebook_; }
+
+  /// Indices of landmarks that project within the image grown by margin*size on each
+  /// side, in front of the camera at a depth in (0, max_depth], from `prior`.
+  std::vector<std::int64_t> visible(const Pose& prior, const CameraIntrinsics& K, int width,
+                                    int height, double margin, double max_depth) const;
+
+  /// Refine `prior` from keypoints (q x 2 pixels) with descriptors (q x dim).  Throws
+  /// std::invalid_argument on shape mismatch, non-finite input, bad options.
+  LandmarkQueryResult localize(const Eigen::Ref<const RowMatrixX2d>& keypoints,
+                               const Eigen::Ref<const RowMatrixXf>& descriptors,
+                               const CameraIntrinsics& K, const Pose& prior,
+                               const LandmarkQueryOptions& options = {}) const;
+
+ private:
+  RowMatrixX3f positions_;
+  CodeMatrix codes_;
+  PqCodebook codebook_;
+};
+
+}  // namespace sasse

@@ -1,0 +1,209 @@
+#include "sasse/landmarks.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+
+namespace sasse {
+
+PqCodebook::PqCodebook(int m, int ks, const Eigen::Ref<const RowMatrixXf>& centroids)
+    : m_(m), ks_(ks), dsub_(static_cast<int>(centroids.cols())), centroids_(centroids) {
+  if (m < 1) throw std::invalid_argument("PQ: m must be >= 1, got " + std::to_string(m));
+  if (ks < 1 || ks > 256)
+    throw std::invalid_argument("PQ: ks must be in [1, 256], got " + std::to_string(ks));
+  if (centroids.rows() != static_cast<Eigen::Index>(m) * ks || centroids.cols() < 1)
+    throw std::invalid_argument("PQ: centroids must have shape (m*ks, dsub) = (" +
+                                std::to_string(m * ks) + ", >=1), got (" +
+                                std::to_string(centroids.rows()) + ", " +
+                                std::to_string(centroids.cols()) + ")");
+  if (!centroids.allFinite()) throw std::invalid_argument("PQ: centroids must be finite");
+}
+
+RowMatrixXf PqCodebook::distance_table(const float* x) const {
+  RowMatrixXf T(m_, ks_);
+  for (int j = 0; j < m_; ++j) {
+    const Eigen::Map<const Eigen::RowVectorXf> xj(x + static_cast<std::ptrdiff_t>(j) * dsub_, dsub_);
+    const auto C = centroids_.middleRows(static_cast<Eigen::Index>(j) * ks_, ks_);
+    T.row(j) = (C.rowwise() - xj).rowwise().squaredNorm().transpose();
+  }
+  return T;
+}
+
+CodeMatrix PqCodebook::encode(const Eigen::Ref<const RowMatrixXf>& X) const {
+  if (X.cols() != dim())
+    throw std::invalid_argument("PQ encode: descriptors must have " + std::to_string(dim()) +
+                                " columns, got " + std::to_string(X.cols()));
+  if (!X.allFinite()) throw std::invalid_argument("PQ encode: descriptors must be finite");
+  CodeMatrix codes(X.rows(), m_);
+  for (Eigen::Index i = 0; i < X.rows(); ++i) {
+    const RowMatrixXf T = distance_table(X.row(i).data());
+    for (int j = 0; j < m_; ++j) {
+      Eigen::Index c;
+      T.row(j).minCoeff(&c);  // first minimum: ties keep the lower centroid
+      codes(i, j) = static_cast<std::uint8_t>(c);
+    }
+  }
+  return codes;
+}
+
+NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMatrix>& codes,
+                            const Eigen::Ref<const RowMatrixXf>& Q,
+                            const std::vector<std::int64_t>& candidates) {
+  if (codes.cols() != cb.m())
+    throw std::invalid_argument("PQ search: codes must have m = " + std::to_string(cb.m()) +
+                                " columns, got " + std::to_string(codes.cols()));
+  if (Q.cols() != cb.dim())
+    throw std::invalid_argument("PQ search: queries must have " + std::to_string(cb.dim()) +
+                                " columns, got " + std::to_string(Q.cols()));
+  if (!Q.allFinite()) throw std::invalid_argument("PQ search: queries must be finite");
+  for (Eigen::Index i = 0; i < codes.rows(); ++i)
+    for (Eigen::Index j = 0; j < codes.cols(); ++j)
+      if (codes(i, j) >= cb.ks())
+        throw std::invalid_argument("PQ search: code (" + std::to_string(i) + ", " +
+                                    std::to_string(j) + ") = " + std::to_string(codes(i, j)) +
+                                    " >= ks = " + std::to_string(cb.ks()));
+  for (std::int64_t c : candidates)
+    if (c < 0 || c >= codes.rows())
+      throw std::invalid_argument("PQ search: candidate " + std::to_string(c) +
+                                  " out of range [0, " + std::to_string(codes.rows()) + ")");
+  const bool all = candidates.empty();
+  const Eigen::Index n = all ? codes.rows() : static_cast<Eigen::Index>(candidates.size());
+  const int m = cb.m(), ks = cb.ks();
+  NeighborPairs out;
+  out.index.setConstant(Q.rows(), 2, -1);
+  out.sq_distance.setConstant(Q.rows(), 2, std::numeric_limits<float>::infinity());
+  for (Eigen::Index q = 0; q < Q.rows(); ++q) {
+    const RowMatrixXf T = cb.distance_table(Q.row(q).data());
+    const float* t = T.data();
+    std::int64_t i1 = -1, i2 = -1;
+    float d1 = std::numeric_limits<float>::infinity(), d2 = d1;
+    for (Eigen::Index k = 0; k < n; ++k) {
+      const std::int64_t i = all ? k : candidates[static_cast<std::size_t>(k)];
+      const std::uint8_t* c = codes.row(i).data();
+      float d = 0;
+      for (int j = 0; j < m; ++j) d += t[j * ks + c[j]];
+      if (d < d1 || (d == d1 && i < i1)) {
+        i2 = i1;
+        d2 = d1;
+        i1 = i;
+        d1 = d;
+      } else if (i != i1 && (d < d2 || (d == d2 && i < i2))) {
+        i2 = i;
+        d2 = d;
+      }
+    }
+    out.index(q, 0) = i1;
+    out.index(q, 1) = i2;
+    out.sq_distance(q, 0) = d1;
+    out.sq_distance(q, 1) = d2;
+  }
+  return out;
+}
+
+LandmarkMap::LandmarkMap(RowMatrixX3f positions, CodeMatrix codes, PqCodebook codebook)
+    : positions_(std::move(positions)), codes_(std::move(codes)), codebook_(std::move(codebook)) {
+  if (positions_.rows() != codes_.rows())
+    throw std::invalid_argument("landmarks: positions (n, 3) and codes (n, m) must have the same n, got " +
+                                std::to_string(positions_.rows()) + " and " +
+                                std::to_string(codes_.rows()));
+  if (codes_.cols() != codebook_.m())
+    throw std::invalid_argument("landmarks: codes must have m = " + std::to_string(codebook_.m()) +
+                                " columns, got " + std::to_string(codes_.cols()));
+  if (!positions_.allFinite()) throw std::invalid_argument("landmarks: positions must be finite");
+  for (Eigen::Index i = 0; i < codes_.size(); ++i)
+    if (codes_.data()[i] >= codebook_.ks())
+      throw std::invalid_argument("landmarks: code " + std::to_string(codes_.data()[i]) +
+                                  " at flat index " + std::to_string(i) + " >= ks = " +
+                                  std::to_string(codebook_.ks()));
+}
+
+std::vector<std::int64_t> LandmarkMap::visible(const Pose& prior, const CameraIntrinsics& K,
+                                               int width, int height, double margin,
+                                               double max_depth) const {
+  const CameraPose cam = from_pose(prior);
+  const Eigen::Matrix3f R = cam.R.cast<float>();
+  const Eigen::Vector3f t = cam.t.cast<float>();
+  const double mx = margin * width, my = margin * height;
+  std::vector<std::int64_t> out;
+  for (Eigen::Index i = 0; i < positions_.rows(); ++i) {
+    const Eigen::Vector3f P = R * positions_.row(i).transpose() + t;
+    if (!(P(2) > 0) || P(2) > max_depth) continue;
+    const double u = K.fx * P(0) / P(2) + K.cx, v = K.fy * P(1) / P(2) + K.cy;
+    if (u >= -mx && u <= width + mx && v >= -my && v <= height + my) out.push_back(i);
+  }
+  return out;
+}
+
+LandmarkQueryResult LandmarkMap::localize(const Eigen::Ref<const RowMatrixX2d>& keypoints,
+                                          const Eigen::Ref<const RowMatrixXf>& descriptors,
+                                          const CameraIntrinsics& K, const Pose& prior,
+                                          const LandmarkQueryOptions& opt) const {
+  using clock = std::chrono::steady_clock;
+  if (keypoints.rows() != descriptors.rows())
+    throw std::invalid_argument("keypoints (q, 2) and descriptors (q, d) must have the same q, got " +
+                                std::to_string(keypoints.rows()) + " and " +
+                                std::to_string(descriptors.rows()));
+  if (descriptors.cols() != codebook_.dim())
+    throw std::invalid_argument("descriptors must have d = " + std::to_string(codebook_.dim()) +
+                                " columns, got " + std::to_string(descriptors.cols()));
+  if (!keypoints.allFinite()) throw std::invalid_argument("keypoints must be finite");
+  if (!prior.allFinite() || prior.head<4>().norm() < 1e-6)
+    throw std::invalid_argument("prior pose must be finite with a non-zero quaternion");
+  if (!(opt.ratio > 0 && opt.ratio <= 1))
+    throw std::invalid_argument("ratio must be in (0, 1], got " + std::to_string(opt.ratio));
+  if (opt.min_inliers < 4)
+    throw std::invalid_argument("min_inliers must be >= 4, got " + std::to_string(opt.min_inliers));
+  if (opt.restrict_to_prior && (opt.image_width <= 0 || opt.image_height <= 0))
+    throw std::invalid_argument("restrict_to_prior needs image_width and image_height > 0, got " +
+                                std::to_string(opt.image_width) + " x " +
+                                std::to_string(opt.image_height));
+  if (!(opt.visibility_margin >= 0) || !(opt.max_depth > 0))
+    throw std::invalid_argument("visibility_margin must be >= 0 and max_depth > 0");
+
+  LandmarkQueryResult res;
+  res.pose = prior;
+  const auto t0 = clock::now();
+  std::vector<std::int64_t> cand;
+  if (opt.restrict_to_prior) {
+    cand = visible(prior, K, opt.image_width, opt.image_height, opt.visibility_margin,
+                   opt.max_depth);
+    res.num_candidates = static_cast<int>(cand.size());
+  } else {
+    res.num_candidates = static_cast<int>(size());
+  }
+  std::vector<Eigen::Index> qi, li;
+  if (res.num_candidates >= 2) {
+    // An empty candidate list means "all"; only pass it when restricting.
+    const NeighborPairs nn = pq_search_2nn(codebook_, codes_, descriptors, cand);
+    const float r2 = opt.ratio * opt.ratio;
+    for (Eigen::Index q = 0; q < nn.index.rows(); ++q)
+      if (nn.index(q, 1) >= 0 && nn.sq_distance(q, 0) < r2 * nn.sq_distance(q, 1)) {
+        qi.push_back(q);
+        li.push_back(static_cast<Eigen::Index>(nn.index(q, 0)));
+      }
+  }
+  const auto t1 = clock::now();
+  res.seconds_matching = std::chrono::duration<double>(t1 - t0).count();
+  res.num_matches = static_cast<int>(qi.size());
+  if (res.num_matches < opt.min_inliers) return res;
+  RowMatrixX2d u(res.num_matches, 2);
+  RowMatrixX3d X(res.num_matches, 3);
+  for (int k = 0; k < res.num_matches; ++k) {
+    u.row(k) = keypoints.row(qi[static_cast<std::size_t>(k)]);
+    X.row(k) = positions_.row(li[static_cast<std::size_t>(k)]).cast<double>();
+  }
+  const RansacResult rr = estimate_absolute_pose(u, X, K, opt.ransac);
+  res.seconds_ransac = std::chrono::duration<double>(clock::now() - t1).count();
+  res.num_inliers = rr.num_inliers;
+  res.inlier_ratio = static_cast<double>(rr.num_inliers) / res.num_matches;
+  if (!rr.success || rr.num_inliers < opt.min_inliers) return res;
+  res.refined = true;
+  res.pose = to_pose(rr.pose);
+  res.confidence = (1.0 - std::exp(-rr.num_inliers / 20.0)) * res.inlier_ratio;
+  return res;
+}
+
+}  // namespace sasse

@@ -1,0 +1,193 @@
+"""Absolute pose (issue #16): Lambda Twist P3P, LO-RANSAC and LM refinement in C++,
+checked against the known pose of synthetic correspondences, numpy projections and
+OpenCV (solveP3P, solvePnPRansac, solvePnPRefineLM) on the same matches."""
+import cv2
+import numpy as np
+import pytest
+
+from sasse._core import pose as ap
+from sasse.pose import quat_to_rotmat, rotation_error_deg, rotmat_to_quat
+
+K = np.array([[520.0, 0.0, 320.0], [0.0, 515.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def random_rotation(rng):
+    q = rng.normal(size=4)
+    return quat_to_rotmat(q / np.linalg.norm(q))
+
+
+def random_scene(rng, n, *, noise=0.0, outliers=0.0):
+    """World-to-camera (R, t), n world points in front at 1-6 m, their pixels (with
+    Gaussian noise, sigma px) and a boolean mask of the true inliers; outliers get a
+    uniformly random pixel."""
+    R = random_rotation(rng)
+    c = rng.uniform(-2, 2, size=3)
+    t = -R @ c
+    uv = rng.uniform([0, 0], [640, 480], size=(n, 2))
+    z = rng.uniform(1.0, 6.0, size=n)
+    Xc = np.column_stack([(uv[:, 0] - K[0, 2]) / K[0, 0] * z, (uv[:, 1] - K[1, 2]) / K[1, 1] * z, z])
+    X = (Xc - t) @ R  # R^T (Xc - t)
+    kp = uv + noise * rng.normal(size=uv.shape)
+    inl = rng.uniform(size=n) >= outliers
+    kp[~inl] = rng.uniform([0, 0], [640, 480], size=(int((~inl).sum()), 2))
+    return R, t, X, kp, inl
+
+
+def project(R, t, X):
+    Xc = X @ R.T + t
+    return np.column_stack([K[0, 0] * Xc[:, 0] / Xc[:, 2] + K[0, 2], K[1, 1] * Xc[:, 1] / Xc[:, 2] + K[1, 2]])
+
+
+def rot_angle_deg(Ra, Rb):
+    """Angle of Ra^T Rb (degrees), accurate near 0 (arccos of the trace is not)."""
+    return float(np.degrees(np.linalg.norm(cv2.Rodrigues(Ra.T @ Rb)[0])))
+
+
+def test_p3p_recovers_the_true_pose_of_noise_free_minimal_samples():
+    rng = np.random.default_rng(0)
+    found, trials = 0, 300
+    for _ in range(trials):
+        R, t, X, kp, _ = random_scene(rng, 3)
+        bearings = np.column_stack([(kp - K[[0, 1], [2, 2]]) / K[[0, 1], [0, 1]], np.ones(3)])
+        sols = ap.p3p(bearings, X)
+        assert 1 <= len(sols) <= 4
+        for Rs, ts in sols:
+            # Every solution is a rotation that reprojects the three points exactly.
+            np.testing.assert_allclose(Rs.T @ Rs, np.eye(3), atol=1e-9)
+            assert np.linalg.det(Rs) == pytest.approx(1.0, abs=1e-9)
+            np.testing.assert_allclose(project(Rs, ts, X), kp, atol=1e-6)
+            assert np.all((X @ Rs.T + ts)[:, 2] > 0)
+        err = min(np.abs(Rs - R).max() + np.abs(ts - t).max() for Rs, ts in sols)
+        found += err < 1e-7
+    assert found == trials
+
+
+def test_p3p_finds_every_opencv_solution():
+    """cv2.solveP3P (Gao et al.) is an independent P3P: each of its poses is among ours."""
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        R, t, X, kp, _ = random_scene(rng, 3)
+        bearings = np.column_stack([(kp - K[[0, 1], [2, 2]]) / K[[0, 1], [0, 1]], np.ones(3)])
+        ours = ap.p3p(bearings, X)
+        n, rvecs, tvecs = cv2.solveP3P(X, kp, K, None, flags=cv2.SOLVEPNP_P3P)
+        for rv, tv in zip(rvecs[:n], tvecs[:n]):
+            Rc = cv2.Rodrigues(rv)[0]
+            tc = tv.ravel()
+            if np.abs(project(Rc, tc, X) - kp).max() > 1e-4 or np.any((X @ Rc.T + tc)[:, 2] <= 0):
+                continue  # OpenCV's own inaccurate or behind-camera roots
+            assert min(rot_angle_deg(Rc, Rs) + np.abs(tc - ts).max() for Rs, ts in ours) < 1e-5
+
+
+def test_p3p_degenerate_input_gives_no_solution_not_nan():
+    X = np.array([[0.0, 0, 4], [1, 0, 4], [2, 0, 4]])  # collinear
+    bearings = X / np.linalg.norm(X, axis=1, keepdims=True)
+    assert ap.p3p(bearings, X) == []
+    X2 = np.array([[0.0, 0, 4], [0, 0, 4], [1, 1, 4]])  # repeated point
+    assert ap.p3p(X2, X2) == []
+
+
+@pytest.mark.parametrize("outliers", [0.0, 0.3, 0.6])
+def test_ransac_recovers_the_pose_with_noise_and_outliers(outliers):
+    rng = np.random.default_rng(2)
+    R, t, X, kp, inl = random_scene(rng, 300, noise=1.0, outliers=outliers)
+    r = ap.estimate_absolute_pose(kp, X, K, threshold=4.0, seed=3)
+    assert r["success"]
+    assert rot_angle_deg(r["R"], R) < 0.1
+    c_true, c = -R.T @ t, -r["R"].T @ r["t"]
+    assert np.linalg.norm(c - c_true) < 0.02
+    # Gaussian inliers beyond 4 px (sigma 1, 2-D: P = exp(-8) ~ 3e-4) and outliers that
+    # land within 4 px by chance are the only disagreements.
+    assert np.sum(r["inliers"] != inl) <= 3
+    assert r["num_inliers"] == int(r["inliers"].sum())
+    assert 0.5 < r["rms_error"] < 2.0
+
+
+def test_ransac_agrees_with_opencv_solvepnpransac():
+    rng = np.random.default_rng(4)
+    for trial in range(5):
+        R, t, X, kp, inl = random_scene(rng, 400, noise=0.7, outliers=0.4)
+        ok, rv, tv, cv_inl = cv2.solvePnPRansac(
+            X, kp, K, None, reprojectionError=3.0, iterationsCount=2000, confidence=0.9999,
+            flags=cv2.SOLVEPNP_AP3P)
+        assert ok
+        cv_mask = np.zeros(len(X), bool)
+        cv_mask[cv_inl.ravel()] = True
+        # OpenCV's pose is its minimal/EPnP fit on the inliers; refine it like ours.
+        rv, tv = cv2.solvePnPRefineLM(X[cv_mask], kp[cv_mask], K, None, rv, tv)
+        Rc = cv2.Rodrigues(rv)[0]
+        r = ap.estimate_absolute_pose(kp, X, K, threshold=3.0, seed=trial)
+        assert rot_angle_deg(r["R"], Rc) < 0.1
+        np.testing.assert_allclose(r["t"], tv.ravel(), atol=0.02)
+        # Same inliers within RANSAC noise: points near the threshold may flip.
+        assert np.sum(r["inliers"] != cv_mask) <= 0.02 * len(X)
+
+
+def test_refine_matches_opencv_levenberg_marquardt():
+    rng = np.random.default_rng(5)
+    R, t, X, kp, _ = random_scene(rng, 80, noise=1.5)
+    R0 = cv2.Rodrigues(cv2.Rodrigues(R)[0] + 0.02)[0]
+    t0 = t + 0.05
+    Rr, tr, cost = ap.refine_absolute_pose(kp, X, K, R0, t0, iterations=50)
+    rv, tv = cv2.solvePnPRefineLM(X, kp, K, None, cv2.Rodrigues(R0)[0], t0.reshape(3, 1).copy(),
+                                  criteria=(cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-12))
+    assert rot_angle_deg(Rr, cv2.Rodrigues(rv)[0]) < 1e-4
+    np.testing.assert_allclose(tr, tv.ravel(), atol=1e-5)
+    assert cost == pytest.approx(float(np.sum((project(Rr, tr, X) - kp) ** 2)), rel=1e-9)
+    # Noise-free: converges to the true pose.
+    kp0 = project(R, t, X)
+    Rr, tr, cost = ap.refine_absolute_pose(kp0, X, K, R0, t0)
+    assert rot_angle_deg(Rr, R) < 1e-7 and np.abs(tr - t).max() < 1e-7 and cost < 1e-12
+
+
+def test_library_pose_is_camera_to_world():
+    rng = np.random.default_rng(6)
+    R = random_rotation(rng)
+    t = rng.normal(size=3)
+    p = ap.to_pose(R, t)
+    q_ref = rotmat_to_quat(R.T)
+    assert rotation_error_deg(p[:4][None], q_ref[None])[0] < 1e-6
+    assert p[0] >= 0
+    np.testing.assert_allclose(p[4:], -R.T @ t, atol=1e-12)
+    R2, t2 = ap.from_pose(p)
+    np.testing.assert_allclose(R2, R, atol=1e-12)
+    np.testing.assert_allclose(t2, t, atol=1e-12)
+
+
+def test_too_few_matches_is_a_failure_not_an_error():
+    rng = np.random.default_rng(7)
+    _, _, X, kp, _ = random_scene(rng, 3)
+    r = ap.estimate_absolute_pose(kp, X, K)
+    assert not r["success"] and r["num_inliers"] == 0 and r["inliers"].shape == (3,)
+
+
+def test_bad_input_raises_value_error():
+    rng = np.random.default_rng(8)
+    _, _, X, kp, _ = random_scene(rng, 10)
+    with pytest.raises(ValueError, match=r"keypoints must have shape \(n, 2\), got \(10, 3\)"):
+        ap.estimate_absolute_pose(X, X, K)
+    with pytest.raises(ValueError, match=r"same n, got 10 and 9"):
+        ap.estimate_absolute_pose(kp, X[:9], K)
+    with pytest.raises(ValueError, match=r"K must have shape \(3, 3\) or \(4,\)"):
+        ap.estimate_absolute_pose(kp, X, np.eye(2))
+    with pytest.raises(ValueError, match=r"no skew"):
+        ap.estimate_absolute_pose(kp, X, K + np.array([[0, 1.0, 0], [0, 0, 0], [0, 0, 0]]))
+    with pytest.raises(ValueError, match=r"fx, fy > 0"):
+        ap.estimate_absolute_pose(kp, X, [0.0, 500.0, 320.0, 240.0])
+    with pytest.raises(ValueError, match=r"max_reprojection_error must be a finite value > 0"):
+        ap.estimate_absolute_pose(kp, X, K, threshold=0.0)
+    with pytest.raises(ValueError, match=r"confidence must be in \(0, 1\)"):
+        ap.estimate_absolute_pose(kp, X, K, confidence=1.0)
+    with pytest.raises(ValueError, match=r"min_iterations <= max_iterations"):
+        ap.estimate_absolute_pose(kp, X, K, min_iterations=10, max_iterations=5)
+    bad = kp.copy()
+    bad[2, 1] = np.nan
+    with pytest.raises(ValueError, match=r"keypoints must be finite"):
+        ap.estimate_absolute_pose(bad, X, K)
+    with pytest.raises(ValueError, match=r"R must be a rotation matrix"):
+        ap.refine_absolute_pose(kp, X, K, 2 * np.eye(3), np.zeros(3))
+    with pytest.raises(ValueError, match=r"iterations must be >= 0"):
+        ap.refine_absolute_pose(kp, X, K, np.eye(3), np.zeros(3), iterations=-1)
+    with pytest.raises(ValueError, match=r"pose must have shape \(7,\)"):
+        ap.from_pose(np.zeros(6))
+    with pytest.raises(ValueError, match=r"keypoints must be numeric"):
+        ap.estimate_absolute_pose(np.array([["a", "b"]] * 10), X, K)

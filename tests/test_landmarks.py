@@ -1,0 +1,217 @@
+"""Landmark matching (issue #16): PQ encode / ADC 2-NN search against brute-force
+numpy, PQ training against faiss' product quantizer, visibility against a numpy
+projection, and the query API on synthetic scenes with a known pose."""
+import cv2
+import numpy as np
+import pytest
+
+from sasse._core import landmarks as lmk
+from sasse._core import pose as ap
+from sasse.landmarks.pq import encode_pq, train_pq
+from sasse.pose import quat_to_rotmat
+
+K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+W, H = 640, 480
+
+
+def adc_numpy(C, codes, Q):
+    """Brute-force asymmetric distances (q, n): sum_j ||Q_j - C[j, codes[:, j]]||^2."""
+    m, ks, dsub = C.shape
+    C = C.astype(np.float64)
+    D = np.zeros((len(Q), len(codes)))
+    for j in range(m):
+        q = Q[:, j * dsub:(j + 1) * dsub].astype(np.float64)
+        D += ((q[:, None, :] - C[j][codes[:, j]][None, :, :]) ** 2).sum(-1)
+    return D
+
+
+def test_encode_matches_numpy_nearest_centroid():
+    rng = np.random.default_rng(0)
+    C = rng.normal(size=(4, 16, 8)).astype(np.float32)
+    X = rng.normal(size=(200, 32)).astype(np.float32)
+    codes = encode_pq(C, X)
+    ref = np.stack([((X[:, None, j * 8:(j + 1) * 8] - C[j][None]) ** 2).sum(-1).argmin(1)
+                    for j in range(4)], 1)
+    np.testing.assert_array_equal(codes, ref)
+    assert codes.dtype == np.uint8 and codes.shape == (200, 4)
+
+
+@pytest.mark.parametrize("restricted", [False, True])
+def test_adc_2nn_matches_brute_force(restricted):
+    rng = np.random.default_rng(1)
+    C = rng.normal(size=(8, 32, 4)).astype(np.float32)
+    codes = rng.integers(0, 32, size=(500, 8)).astype(np.uint8)
+    Q = rng.normal(size=(60, 32)).astype(np.float32)
+    cand = np.sort(rng.choice(500, size=120, replace=False)) if restricted else None
+    idx, d2 = lmk.pq_search_2nn(lmk.PqCodebook(C), codes, Q, cand)
+    D = adc_numpy(C, codes, Q)
+    pool = cand if restricted else np.arange(500)
+    order = np.argsort(D[:, pool], axis=1, kind="stable")[:, :2]
+    np.testing.assert_array_equal(idx, pool[order])
+    np.testing.assert_allclose(d2, np.take_along_axis(D[:, pool], order, 1), rtol=1e-5)
+
+
+def test_adc_with_one_candidate_reports_no_second_neighbour():
+    rng = np.random.default_rng(2)
+    C = rng.normal(size=(2, 4, 2)).astype(np.float32)
+    codes = rng.integers(0, 4, size=(5, 2)).astype(np.uint8)
+    idx, d2 = lmk.pq_search_2nn(lmk.PqCodebook(C), codes, rng.normal(size=(3, 4)), np.array([3]))
+    assert (idx[:, 0] == 3).all() and (idx[:, 1] == -1).all() and np.isinf(d2[:, 1]).all()
+
+
+def test_train_pq_distortion_close_to_faiss():
+    faiss = pytest.importorskip("faiss")
+    rng = np.random.default_rng(3)
+    # Clustered data, so that k-means has structure to find.
+    centres = rng.normal(size=(40, 32)).astype(np.float32)
+    X = (centres[rng.integers(0, 40, 3000)] + 0.3 * rng.normal(size=(3000, 32))).astype(np.float32)
+    C = train_pq(X, 8, 4, seed=0)
+    assert C.dtype == np.float16 and C.shape == (8, 16, 4)
+    codes = encode_pq(C, X)
+    rec = np.concatenate([C[j].astype(np.float32)[codes[:, j]] for j in range(8)], 1)
+    ours = float(((X - rec) ** 2).sum(1).mean())
+    pq = faiss.ProductQuantizer(32, 8, 4)
+    pq.train(X)
+    ref = float(((X - pq.decode(pq.compute_codes(X))) ** 2).sum(1).mean())
+    assert ours < 1.05 * ref
+    assert ours < 0.5 * float(((X - X.mean(0)) ** 2).sum(1).mean())
+
+
+def test_train_pq_rejects_bad_input():
+    X = np.zeros((100, 30), np.float32)
+    with pytest.raises(ValueError, match=r"m must be a positive divisor of d = 30, got 4"):
+        train_pq(X, 4)
+    with pytest.raises(ValueError, match=r"nbits must be an integer in \[1, 8\], got 9"):
+        train_pq(X, 5, 9)
+    with pytest.raises(ValueError, match=r"at least 2\*\*nbits = 256 rows, got 100"):
+        train_pq(X, 5, 8)
+    with pytest.raises(ValueError, match=r"X must have shape \(n, d\)"):
+        train_pq(X[0], 5, 2)
+
+
+def test_codebook_and_map_reject_bad_shapes():
+    C = np.zeros((2, 4, 3), np.float32)
+    with pytest.raises(ValueError, match=r"centroids must have shape \(m, ks, dsub\), got \(8, 3\)"):
+        lmk.PqCodebook(C.reshape(8, 3))
+    with pytest.raises(ValueError, match=r"ks must be in \[1, 256\], got 300"):
+        lmk.PqCodebook(np.zeros((1, 300, 2)))
+    cb = lmk.PqCodebook(C)
+    with pytest.raises(ValueError, match=r"descriptors must have shape \(n, 6\), got \(5, 5\)"):
+        cb.encode(np.zeros((5, 5)))
+    with pytest.raises(ValueError, match=r"codes must be a uint8 array"):
+        lmk.LandmarkMap(np.zeros((3, 3)), np.zeros((3, 2), np.int64), cb)
+    with pytest.raises(ValueError, match=r"same n, got 3 and 2"):
+        lmk.LandmarkMap(np.zeros((3, 3)), np.zeros((2, 2), np.uint8), cb)
+    with pytest.raises(ValueError, match=r"code 7 at flat index 1 >= ks = 4"):
+        lmk.LandmarkMap(np.zeros((1, 3)), np.array([[0, 7]], np.uint8), cb)
+    with pytest.raises(ValueError, match=r"candidate 9 out of range \[0, 3\)"):
+        lmk.pq_search_2nn(cb, np.zeros((3, 2), np.uint8), np.zeros((1, 6)), np.array([9]))
+
+
+def look_at(rng, centre, target):
+    """World-to-camera (R, t) of a camera at `centre` looking at `target` (y down)."""
+    z = target - centre
+    z /= np.linalg.norm(z)
+    x = np.cross(np.array([0.0, 0.0, -1.0]) + 0.1 * rng.normal(size=3), z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    return R, -R @ centre
+
+
+def synthetic_map(rng, n=3000, d=32, m=8, nbits=6):
+    """Landmarks on the walls of a 6 x 6 x 3 m room with distinctive descriptors."""
+    P = rng.uniform([-3, -3, 0], [3, 3, 3], size=(n, 3))
+    wall = rng.integers(0, 4, n)
+    P[wall == 0, 0], P[wall == 1, 0], P[wall == 2, 1], P[wall == 3, 1] = -3, 3, -3, 3
+    D = rng.normal(size=(n, d)).astype(np.float32)
+    C = train_pq(D, m, nbits, seed=0)
+    return P, D, C, encode_pq(C, D)
+
+
+def query(rng, P, D, R, t, *, noise=0.5, desc_noise=0.1, extra=100):
+    Xc = P @ R.T + t
+    uv = np.column_stack([K[0, 0] * Xc[:, 0] / Xc[:, 2] + K[0, 2], K[1, 1] * Xc[:, 1] / Xc[:, 2] + K[1, 2]])
+    vis = (Xc[:, 2] > 0.1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    kp = uv[vis] + noise * rng.normal(size=(int(vis.sum()), 2))
+    desc = D[vis] + desc_noise * rng.normal(size=D[vis].shape).astype(np.float32)
+    kp = np.vstack([kp, rng.uniform([0, 0], [W, H], size=(extra, 2))])
+    desc = np.vstack([desc, rng.normal(size=(extra, D.shape[1])).astype(np.float32)])
+    return kp, desc, vis
+
+
+def perturb(rng, pose, metres, degrees):
+    R_wc = quat_to_rotmat(pose[:4])
+    axis = rng.normal(size=3)
+    axis *= np.radians(degrees) / np.linalg.norm(axis)
+    R2 = cv2.Rodrigues(axis)[0] @ R_wc
+    d = rng.normal(size=3)
+    return ap.to_pose(R2.T, -R2.T @ (pose[4:] + metres * d / np.linalg.norm(d)))
+
+
+def test_visible_matches_numpy_projection():
+    rng = np.random.default_rng(4)
+    P, D, C, codes = synthetic_map(rng, n=800)
+    lm = lmk.LandmarkMap(P, codes, lmk.PqCodebook(C))
+    R, t = look_at(rng, np.array([0.5, -0.5, 1.5]), np.array([3.0, 1.0, 1.2]))
+    Xc = P.astype(np.float32).astype(np.float64) @ R.T + t
+    u = K[0, 0] * Xc[:, 0] / Xc[:, 2] + K[0, 2]
+    v = K[1, 1] * Xc[:, 1] / Xc[:, 2] + K[1, 2]
+    ref = np.flatnonzero((Xc[:, 2] > 0) & (Xc[:, 2] <= 4.0) & (u >= -0.25 * W) & (u <= 1.25 * W)
+                         & (v >= -0.25 * H) & (v <= 1.25 * H))
+    got = lm.visible(ap.to_pose(R, t), K, W, H, margin=0.25, max_depth=4.0)
+    # float32 landmark arithmetic in C++: only points within rounding of a border may differ.
+    assert len(np.setxor1d(got, ref)) <= 2 and len(ref) > 50
+
+
+@pytest.mark.parametrize("restrict", [True, False])
+def test_localize_refines_a_decimetre_prior_to_centimetres(restrict):
+    rng = np.random.default_rng(5)
+    P, D, C, codes = synthetic_map(rng)
+    lm = lmk.LandmarkMap(P, codes, lmk.PqCodebook(C))
+    R, t = look_at(rng, np.array([0.0, 0.0, 1.5]), np.array([3.0, 0.5, 1.5]))
+    truth = ap.to_pose(R, t)
+    kp, desc, vis = query(rng, P, D, R, t)
+    prior = perturb(rng, truth, 0.3, 5.0)
+    r = lm.localize(kp, desc, K, prior, restrict_to_prior=restrict, image_size=(W, H),
+                    margin=0.3, ratio=0.8)
+    assert r["refined"]
+    assert np.linalg.norm(r["pose"][4:] - truth[4:]) < 0.01
+    R_est = ap.from_pose(r["pose"])[0]
+    assert np.degrees(np.linalg.norm(cv2.Rodrigues(R_est.T @ R)[0])) < 0.1
+    assert r["num_inliers"] >= 0.8 * vis.sum()
+    assert r["num_matches"] >= r["num_inliers"]
+    assert r["num_candidates"] == (len(lm.visible(prior, K, W, H, 0.3)) if restrict else len(P))
+    assert 0.5 < r["confidence"] < 1
+
+
+def test_localize_falls_back_to_the_prior_when_nothing_matches():
+    rng = np.random.default_rng(6)
+    P, D, C, codes = synthetic_map(rng, n=500)
+    lm = lmk.LandmarkMap(P, codes, lmk.PqCodebook(C))
+    prior = np.array([1.0, 0, 0, 0, 0, 0, 1.5])
+    kp = rng.uniform([0, 0], [W, H], size=(200, 2))
+    desc = rng.normal(size=(200, 32)).astype(np.float32)
+    r = lm.localize(kp, desc, K, prior, restrict_to_prior=False, ratio=0.6)
+    assert not r["refined"] and r["confidence"] == 0.0
+    np.testing.assert_array_equal(r["pose"], prior)
+
+
+def test_localize_rejects_bad_input():
+    rng = np.random.default_rng(7)
+    P, D, C, codes = synthetic_map(rng, n=300)
+    lm = lmk.LandmarkMap(P, codes, lmk.PqCodebook(C))
+    prior = np.array([1.0, 0, 0, 0, 0, 0, 0])
+    kp, desc = np.zeros((5, 2)), np.zeros((5, 32))
+    with pytest.raises(ValueError, match=r"needs image_width and image_height > 0"):
+        lm.localize(kp, desc, K, prior)
+    with pytest.raises(ValueError, match=r"descriptors must have d = 32 columns, got 16"):
+        lm.localize(kp, np.zeros((5, 16)), K, prior, restrict_to_prior=False)
+    with pytest.raises(ValueError, match=r"same q, got 5 and 4"):
+        lm.localize(kp, desc[:4], K, prior, restrict_to_prior=False)
+    with pytest.raises(ValueError, match=r"prior must have shape \(7,\)"):
+        lm.localize(kp, desc, K, prior[:6], restrict_to_prior=False)
+    with pytest.raises(ValueError, match=r"ratio must be in \(0, 1\]"):
+        lm.localize(kp, desc, K, prior, restrict_to_prior=False, ratio=1.5)
+    with pytest.raises(ValueError, match=r"min_inliers must be >= 4"):
+        lm.localize(kp, desc, K, prior, restrict_to_prior=False, min_inliers=3)
