@@ -46,6 +46,9 @@ class Localizer:
         if descriptor is not None and descriptor.dim != self.core.dim:
             raise ValueError(f"descriptor dimension must equal the model's d = {self.core.dim}, got {descriptor.dim}")
         self.descriptor = descriptor
+        #: Optional landmark map (sasse.landmarks.LandmarkMapData): localize refines with it.
+        self.landmarks = None
+        self._landmark_core = None
 
     @property
     def descriptor_kind(self) -> str:
@@ -57,12 +60,22 @@ class Localizer:
         """Model and descriptor from a model file; raises sasse.FormatError / ValueError."""
         m = model_io.load(path)
         if m.descriptor_kind == "external":
-            return cls(m, None)
-        desc = ImageDescriptor.from_sections(m.extra_sections)
-        if desc.kind != m.descriptor_kind:
-            raise ValueError(f"{os.fspath(path)}: descriptor kind {m.descriptor_kind!r} in the header but a "
-                             f"{desc.kind!r} section")
-        return cls(m, desc)
+            loc = cls(m, None)
+        else:
+            desc = ImageDescriptor.from_sections(m.extra_sections)
+            if desc.kind != m.descriptor_kind:
+                raise ValueError(f"{os.fspath(path)}: descriptor kind {m.descriptor_kind!r} in the header but a "
+                                 f"{desc.kind!r} section")
+            loc = cls(m, desc)
+        from sasse.landmarks.mapfile import LandmarkMapData
+
+        loc.set_landmarks(LandmarkMapData.from_sections(m.extra_sections))
+        return loc
+
+    def set_landmarks(self, landmarks) -> None:
+        """Attach (or with None, remove) a landmark map: localize then refines with it."""
+        self.landmarks = landmarks
+        self._landmark_core = None if landmarks is None else landmarks.core()
 
     def save(self, path, dtype: str = "float16", metadata: dict | None = None, dataset: str | None = None) -> Path:
         """Write the model file with the descriptor as an optional section (flags 0)."""
@@ -71,6 +84,8 @@ class Localizer:
         meta = {"descriptor": {"kind": "external"} if self.descriptor is None else self.descriptor.metadata()}
         meta.update(metadata or {})
         extra = [] if self.descriptor is None else [self.descriptor.section()]
+        if self.landmarks is not None:
+            extra += self.landmarks.sections()
         return model_io.save(self.estimator, path, dtype=dtype, metadata=meta, dataset=dataset,
                              descriptor=self.descriptor_kind, extra_sections=extra)
 
@@ -99,10 +114,43 @@ class Localizer:
             raise ValueError("this model was trained on external descriptors (kind 'external'); "
                              "use localize_descriptors(X) with descriptors computed as at training time")
 
-    def localize(self, image) -> np.ndarray:
-        """Pose ``(7,)`` ``[qw qx qy qz tx ty tz]`` of one image (path or array)."""
+    def localize(self, image, refine: bool = True) -> np.ndarray:
+        """Pose ``(7,)`` ``[qw qx qy qz tx ty tz]`` of one image (path or array); refined
+        with the landmark map when the model has one, unless ``refine=False``."""
+        if refine and self.landmarks is not None:
+            return self.localize_refined(image)["pose"]
         self._need_descriptor()
         return self.core.predict(self.descriptor.compute(image))
+
+    def localize_refined(self, image, *, restrict_to_prior: bool = True, margin: float = 0.5,
+                         ratio: float = 0.8, threshold: float = 4.0, min_inliers: int = 12) -> dict:
+        """SASSE pose refined by the landmark map (``sasse._core.landmarks.LandmarkMap
+        .localize``): a dict with ``pose``, ``prior`` (SASSE's), ``refined`` (False: the
+        prior was kept), ``num_matches``, ``num_inliers``, ``confidence`` and per-stage
+        seconds ``seconds_features``, ``seconds_sasse``, ``seconds_matching``,
+        ``seconds_ransac``.  Raises ValueError when the model has no landmark map."""
+        import time
+
+        from sasse.features.local import load_gray
+        from sasse.landmarks.build import rootsift
+
+        self._need_descriptor()
+        if self.landmarks is None:
+            raise ValueError("this model has no landmark map (train with --landmarks)")
+        t0 = time.perf_counter()
+        gray = load_gray(image)
+        kp, desc = rootsift(gray, self.landmarks.max_features)
+        t1 = time.perf_counter()
+        prior = self.core.predict(self.descriptor.compute(gray))
+        t2 = time.perf_counter()
+        i = self.landmarks.intrinsics
+        r = self._landmark_core.localize(kp, desc, self.landmarks.K, prior, restrict_to_prior=restrict_to_prior,
+                                         image_size=(int(i["width"]), int(i["height"])), margin=margin,
+                                         ratio=ratio, threshold=threshold, min_inliers=min_inliers)
+        r["prior"] = prior
+        r["seconds_features"] = t1 - t0
+        r["seconds_sasse"] = t2 - t1
+        return r
 
     def localize_batch(self, images, n_jobs: int = 1, progress: bool = False) -> np.ndarray:
         """Poses ``(n, 7)`` of a list of images; an unreadable image raises ImageReadError."""

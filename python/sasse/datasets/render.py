@@ -27,7 +27,7 @@ import numpy as np
 from sasse.pose import quat_to_rotmat, rotmat_to_quat
 
 __all__ = ["Plane", "Room", "make_room", "camera_rotation", "project", "render", "trajectory",
-           "render_dataset", "DEFAULT_K", "texture_dir"]
+           "render_dataset", "DEFAULT_K", "DEPTH_INVALID", "depth_to_png", "texture_dir"]
 
 WIDTH, HEIGHT = 640, 480
 #: Bumped whenever the same arguments would render different pixels or poses, so that
@@ -163,8 +163,13 @@ def _clip_near(poly_c: np.ndarray) -> np.ndarray:
 
 
 def render(room: Room, R_c2w: np.ndarray, C: np.ndarray, K: np.ndarray = DEFAULT_K,
-           size=(WIDTH, HEIGHT)) -> np.ndarray:
-    """One BGR frame (uint8) of the room from camera pose (R_c2w, C)."""
+           size=(WIDTH, HEIGHT), return_depth: bool = False):
+    """One BGR frame (uint8) of the room from camera pose (R_c2w, C).
+
+    ``return_depth``: also return the z-buffer ``(h, w)`` float32, the analytic camera-z
+    depth (metres, along the optical axis, as 7-Scenes' depth maps) of the surface drawn
+    at each pixel; ``inf`` where nothing is drawn.  The colour image is the same either way.
+    """
     w, h = size
     img = np.zeros((h, w, 3), np.uint8)
     zbuf = np.full((h, w), np.inf, np.float32)
@@ -205,7 +210,19 @@ def render(room: Room, R_c2w: np.ndarray, C: np.ndarray, K: np.ndarray = DEFAULT
                                      borderMode=cv2.BORDER_REPLICATE)
         np.copyto(img[y0:y1, x0:x1], warped, where=closer[..., None])
         np.copyto(zb, z, where=closer)
-    return img
+    return (img, zbuf) if return_depth else img
+
+
+#: Depth PNG value of pixels without a surface (7-Scenes' "invalid" value).
+DEPTH_INVALID = 65535
+
+
+def depth_to_png(z: np.ndarray) -> np.ndarray:
+    """uint16 millimetres of a depth map in metres (7-Scenes ``.depth.png``); no surface,
+    or beyond 65.534 m, is :data:`DEPTH_INVALID`."""
+    mm = np.round(np.asarray(z, np.float64) * 1000.0)
+    ok = np.isfinite(mm) & (mm > 0) & (mm < DEPTH_INVALID)
+    return np.where(ok, mm, DEPTH_INVALID).astype(np.uint16)
 
 
 def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0, phase: float | None = None):
@@ -288,11 +305,17 @@ def _frame_rng(seed: int, sequence: int, frame: int):
     return np.random.default_rng(np.random.SeedSequence([seed, sequence], spawn_key=(frame,)))
 
 
-def _render_frames(seed: int, size, frames) -> int:
-    """Worker: render and write ``frames`` = [(png path, sequence, frame, pose 7)]."""
+def _render_frames(seed: int, size, frames, depth: bool = False) -> int:
+    """Worker: render and write ``frames`` = [(png path, sequence, frame, pose 7)]; with
+    ``depth`` also ``frame-XXXXXX.depth.png`` beside each colour image."""
     room = _cached_room(seed)
     for path, s, i, p in frames:
-        img = render(room, quat_to_rotmat(p[:4]), p[4:], size=size)
+        img = render(room, quat_to_rotmat(p[:4]), p[4:], size=size, return_depth=depth)
+        if depth:
+            img, z = img
+            dpath = path.replace(".color.png", ".depth.png")
+            if not cv2.imwrite(dpath, depth_to_png(z)):
+                raise OSError(f"{dpath}: cannot write the rendered depth")
         if not cv2.imwrite(path, _photometric(img, _frame_rng(seed, s, i))):
             raise OSError(f"{path}: cannot write the rendered frame")
     return len(frames)
@@ -304,7 +327,7 @@ def _worker_init():
 
 def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, seed: int = 0,
                    test_sequences=None, size=(WIDTH, HEIGHT), n_jobs: int = 1, progress: bool = False,
-                   chunk_size: int = 16) -> Path:
+                   chunk_size: int = 16, depth: bool = False) -> Path:
     """Render sequences into ``out`` in the 7-Scenes layout; returns ``out``.
 
     Writes ``seq-XX/frame-XXXXXX.color.png`` and ``.pose.txt``, ``TrainSplit.txt`` and
@@ -315,6 +338,9 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
     most that many processes render chunks of ``chunk_size`` frames, one process per
     :data:`MIN_FRAMES_PER_PROCESS` frames (a worker's start costs about a second).  ``progress`` draws a
     bar on stderr when it is a terminal (:class:`sasse.progress.ProgressBar`).
+    ``depth`` also writes ``frame-XXXXXX.depth.png`` (uint16 millimetres of camera-z,
+    :data:`DEPTH_INVALID` where no surface; registered to the colour camera, unlike
+    7-Scenes' own depth); the colour files are byte-identical with or without it.
     """
     from sasse.progress import ProgressBar
 
@@ -353,14 +379,14 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
     with ProgressBar(len(frames), desc="render", enabled=progress, unit="frame") as bar:
         if workers == 1:
             for c in chunks:
-                bar.update(_render_frames(seed, size, c))
+                bar.update(_render_frames(seed, size, c, depth))
         else:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
             with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                                      initializer=_worker_init) as pool:
-                futs = [pool.submit(_render_frames, seed, size, c) for c in chunks]
+                futs = [pool.submit(_render_frames, seed, size, c, depth) for c in chunks]
                 try:
                     for f in futs:
                         bar.update(f.result())

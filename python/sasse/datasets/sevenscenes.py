@@ -7,6 +7,13 @@ CRLF line endings in the split files; tab-separated pose rows with leading space
 three-digit exponents (``9.3817085e-001``); rotation blocks that are orthonormal only
 to about 1.5e-4 (projected onto the nearest rotation).  Colour frames may also be
 ``.color.jpg`` (re-encoded redistributions), used when the ``.png`` is absent.
+
+Depth: ``frame-XXXXXX.depth.png`` (uint16 millimetres, 65535 or 0 = invalid) where it
+exists; :func:`depth_path` finds it and ``info["depth_frames"]`` counts them.
+Registration caveat: 7-Scenes' depth comes from the Kinect depth camera and is NOT
+registered to the colour camera (a different viewpoint, and focal about 585 px instead of
+525), so back-projecting colour keypoints with it misplaces points by a few pixels at
+depth edges; the built-in renderer's depth is registered (same camera as the colour).
 """
 from __future__ import annotations
 
@@ -18,7 +25,7 @@ import numpy as np
 from sasse.datasets.base import Dataset, DatasetError, parse_floats
 from sasse.pose import matrix_to_pose
 
-__all__ = ["SEVEN_SCENES_INTRINSICS", "load_7scenes", "read_pose_file"]
+__all__ = ["SEVEN_SCENES_INTRINSICS", "depth_path", "load_7scenes", "read_pose_file"]
 
 #: Pinhole intrinsics of the 7-Scenes colour camera (640 x 480).
 SEVEN_SCENES_INTRINSICS = {"fx": 525.0, "fy": 525.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480}
@@ -37,6 +44,13 @@ def read_pose_file(path: Path) -> np.ndarray:
         return matrix_to_pose(T, name=str(path))
     except ValueError as e:
         raise DatasetError(str(e)) from None
+
+
+def depth_path(color_path) -> Path | None:
+    """The ``frame-XXXXXX.depth.png`` beside a colour frame, or None when absent."""
+    p = Path(color_path)
+    d = p.with_name(p.name.split(".")[0] + ".depth.png")
+    return d if d.is_file() else None
 
 
 def _read_split(path: Path) -> list:
@@ -81,4 +95,4 @@ def load_7scenes(root, name: str | None = None) -> Dataset:
                 splits.append(split)
     return Dataset(name or root.name, root, paths, np.array(poses).reshape(-1, 7), np.array(seqs),
                    np.array(frames), np.array(splits), dict(SEVEN_SCENES_INTRINSICS),
-                   info={"layout": "7scenes"})
+                   info={"layout": "7scenes", "depth_frames": sum(depth_path(p) is not None for p in paths)})

@@ -2,9 +2,14 @@
 
 The C++ core (``sasse._core.landmarks``, ``sasse._core.pose``) matches query local
 features to product-quantized landmark descriptors and solves the absolute pose
-(Lambda Twist P3P in LO-RANSAC, then Levenberg-Marquardt); this package trains the
-product quantizer (:mod:`sasse.landmarks.pq`).
+(Lambda Twist P3P in LO-RANSAC, then Levenberg-Marquardt).  This package builds the
+map from the training frames (:mod:`sasse.landmarks.build`: depth or triangulation,
+voxel dedupe, coverage selection), trains the product quantizer
+(:mod:`sasse.landmarks.pq`) and stores it in optional model-file sections
+(:mod:`sasse.landmarks.mapfile`).
 """
+from sasse.landmarks.build import build_map, rootsift
+from sasse.landmarks.mapfile import LandmarkMapData, LandmarkSectionError
 from sasse.landmarks.pq import encode_pq, train_pq
 
-__all__ = ["encode_pq", "train_pq"]
+__all__ = ["LandmarkMapData", "LandmarkSectionError", "build_map", "encode_pq", "rootsift", "train_pq"]
