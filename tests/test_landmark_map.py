@@ -226,3 +226,49 @@ def test_localizer_saves_loads_and_refines(tmp_path):
     plain = tmp_path / "plain.sasse"
     Localizer(est).save(plain)
     assert Localizer.load(plain).landmarks is None
+
+
+def _saved_model(tmp_path, extra):
+    from sasse import model_io
+    from sasse.estimator import SASSE
+    from sasse.synthetic import make_scene
+
+    scene = make_scene(100, 10, d=16, seed=1)
+    est = SASSE(r=8, n_clusters=1).fit(scene.X_train, scene.poses_train)
+    return model_io.load(model_io.save(est, tmp_path / "m.sasse", extra_sections=extra))
+
+
+def test_cpp_reader_agrees_with_the_python_reader(tmp_path):
+    """sasse::landmarks_from_model (the embedded path) parses the sections to the same map."""
+    from sasse._core import landmarks as lmk
+
+    rng = np.random.default_rng(8)
+    data, _ = small_map(rng)
+    m = _saved_model(tmp_path, data.sections())
+    got = lmk.from_model(m)
+    np.testing.assert_array_equal(got["map"].codes, data.codes)
+    np.testing.assert_array_equal(got["map"].positions, data.positions.astype(np.float32))
+    np.testing.assert_array_equal(got["map"].codebook.centroids, data.codebook.astype(np.float32))
+    np.testing.assert_array_equal(got["K"], [525.0, 525.0, 319.5, 239.5])
+    assert (got["width"], got["height"], got["max_features"]) == (640, 480, 1000)
+    assert lmk.from_model(_saved_model(tmp_path, [])) is None
+
+
+def test_cpp_reader_rejects_corrupt_sections(tmp_path):
+    from sasse._core import landmarks as lmk
+
+    rng = np.random.default_rng(9)
+    data, _ = small_map(rng)
+    secs = {t: b for t, b, _ in data.sections()}
+    bad = bytearray(secs[b"LMKS"])
+    bad[-1] = 200
+    m = _saved_model(tmp_path, [(b"CAMK", secs[b"CAMK"], 0), (b"LMPQ", secs[b"LMPQ"], 0), (b"LMKS", bytes(bad), 0)])
+    with pytest.raises(ValueError, match=r"LMKS section, byte 543: expected a code < ks = 16, found 200"):
+        lmk.from_model(m)
+    m = _saved_model(tmp_path, [(b"CAMK", secs[b"CAMK"], 0), (b"LMPQ", secs[b"LMPQ"][:-2], 0),
+                                (b"LMKS", secs[b"LMKS"], 0)])
+    with pytest.raises(ValueError, match=r"LMPQ section, byte 16: expected 528 bytes in all, found 526"):
+        lmk.from_model(m)
+    m = _saved_model(tmp_path, [(b"LMPQ", secs[b"LMPQ"], 0), (b"LMKS", secs[b"LMKS"], 0)])
+    with pytest.raises(ValueError, match=r"CAMK section, byte 0: expected a section"):
+        lmk.from_model(m)

@@ -113,6 +113,25 @@ void bind_landmarks(py::module_& parent) {
       "coded landmarks (n, m); candidates: None (all) or landmark indices.  Index -1 and\n"
       "distance inf when fewer than two candidates.");
 
+  m.def(
+      "from_model",
+      [](const sasse::Model& model) -> py::object {
+        auto s = sasse::landmarks_from_model(model);
+        if (!s) return py::none();
+        py::dict d;
+        d["K"] = Eigen::Vector4d(s->K.fx, s->K.fy, s->K.cx, s->K.cy);
+        d["width"] = s->width;
+        d["height"] = s->height;
+        d["feature_kind"] = s->feature_kind;
+        d["max_features"] = s->max_features;
+        d["map"] = py::cast(std::move(s->map));
+        return d;
+      },
+      py::arg("model"),
+      "The model's landmark map parsed in C++ (sasse::landmarks_from_model): None without an\n"
+      "LMKS section, else a dict map (LandmarkMap), K (4,) [fx, fy, cx, cy], width, height,\n"
+      "feature_kind, max_features.  Raises ValueError naming the section and byte offset.");
+
   py::class_<sasse::LandmarkMap>(m, "LandmarkMap", "Landmark positions with PQ descriptor codes.")
       .def(py::init([](const py::object& positions, const py::object& codes,
                        const sasse::PqCodebook& cb) {

@@ -123,7 +123,7 @@ def _cmd_train(args) -> int:
     res = train(args.dataset, out, fmt=args.format, descriptor=args.descriptor, r=cfg["r"],
                 clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
                 decoder=cfg["decoder"], n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
-                progress=_progress(args), log=_log(args))
+                progress=_progress(args), log=_log(args), landmarks=args.landmarks)
     print(f"{res['model']}: {res['file_bytes']:,} bytes ({res['storage_bytes']:,} of parameters incl. the "
           f"descriptor), trained on {res['train_images']} images in {res['train_s']:.1f} s")
     return 0
@@ -181,6 +181,15 @@ def _cmd_info(args) -> int:
         extra = info["extra_sections"]
         print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items())
               + f"; pose model + sections {st['total'] + sum(extra.values()):,} bytes")
+    if "LMKS" in info["extra_sections"]:
+        from sasse.landmarks.mapfile import LandmarkMapData
+        from sasse.model_io import load
+
+        lm = LandmarkMapData.from_sections(load(args.model).extra_sections)
+        m, ks, _ = lm.codebook.shape
+        print(f"  landmark map: {len(lm):,} landmarks ({lm.feature}), PQ {m} x {ks.bit_length() - 1} bits, "
+              f"{lm.storage_bytes()['total']:,} bytes; camera {lm.intrinsics['width']}x{lm.intrinsics['height']} "
+              f"fx {lm.intrinsics['fx']:g}")
     print("  metadata: " + json.dumps(info["metadata"], indent=2, sort_keys=True).replace("\n", "\n  "))
     return 0
 
@@ -269,6 +278,9 @@ def main(argv=None) -> int:
     tr.add_argument("--cache", help="folder of the feature cache")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--force", action="store_true", help="overwrite an existing model file")
+    tr.add_argument("--landmarks", default="none", choices=["auto", "depth", "triangulate", "none"],
+                    help="add a landmark map that refines the pose (auto: depth images if every training "
+                         "frame has one, else triangulation from the training poses)")
     tr.set_defaults(func=_cmd_train)
     ev = sub.add_parser("eval", parents=[quiet], help="errors of a model on a dataset's test split")
     ev.add_argument("model")

@@ -19,9 +19,11 @@ __all__ = ["train", "evaluate"]
 
 def train(dataset_path, out, *, fmt="auto", descriptor="vlad-rootsift", r=50, clusters=4,
           precision=16, encoding="ieee", decoder="sign", n_jobs=2, cache_dir=None, seed=0, dtype="float16",
-          max_features=1000, progress=False, log=print) -> dict:
+          max_features=1000, progress=False, log=print, landmarks="none") -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
-    ``progress`` draws the extraction's bar (on a terminal only)."""
+    ``progress`` draws the extraction's bar (on a terminal only).  ``landmarks``:
+    'none', or a source of :func:`sasse.landmarks.build.build_for_dataset` for a
+    landmark map in the file."""
     from sasse.estimator import SASSE
     from sasse.localizer import Localizer
 
@@ -34,6 +36,10 @@ def train(dataset_path, out, *, fmt="auto", descriptor="vlad-rootsift", r=50, cl
                 random_state=seed)
     loc = Localizer.fit(tr.image_paths, tr.poses, make_descriptor(descriptor, max_features, seed), est,
                         n_jobs=n_jobs, cache_dir=cache_dir, progress=progress)
+    if landmarks != "none":
+        from sasse.landmarks.build import build_for_dataset
+
+        loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed)[0])
     path = loc.save(out, dtype=dtype, dataset=ds.name, metadata={"descriptor_name": descriptor})
     return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
             "storage_bytes": loc.storage_bytes()["total"], "file_bytes": Path(path).stat().st_size}

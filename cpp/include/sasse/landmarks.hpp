@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "sasse/absolute_pose.hpp"
+#include "sasse/model.hpp"
 
 namespace sasse {
 
@@ -102,5 +103,25 @@ class LandmarkMap {
   CodeMatrix codes_;
   PqCodebook codebook_;
 };
+
+/// Section tags of the landmark map in a model file (docs/model-format.md).
+inline constexpr char kCameraSectionTag[5] = "CAMK";
+inline constexpr char kCodebookSectionTag[5] = "LMPQ";
+inline constexpr char kLandmarksSectionTag[5] = "LMKS";
+
+/// A model file's landmark map: the map, the camera and the query features' settings.
+struct StoredLandmarkMap {
+  LandmarkMap map;
+  CameraIntrinsics K;
+  int width = 0, height = 0;
+  int feature_kind = 1;  ///< 1: RootSIFT
+  int max_features = 0;
+};
+
+/// The landmark map of a model (its CAMK, LMPQ and LMKS sections), or std::nullopt
+/// when it has no LMKS section.  Float16 positions (relative to the stored centre) and
+/// centroids are decoded with half_to_float.  Throws std::invalid_argument
+/// "<TAG> section, byte <offset>: expected <x>, found <y>" on a malformed section.
+std::optional<StoredLandmarkMap> landmarks_from_model(const Model& model);
 
 }  // namespace sasse

@@ -288,3 +288,27 @@ def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "dept
     stats = {"source": source, "observations": raw, "deduped": len(F), "landmarks": len(keep),
              "frames_min_landmarks": int(covered.min()), "frames_median_landmarks": float(np.median(covered))}
     return data, stats
+
+
+def build_for_dataset(train, source: str = "auto", *, log=print, **kwargs):
+    """:func:`build_map` on a dataset's training frames.  source 'auto': 'depth' when
+    every training frame has a depth image (7-Scenes ``.depth.png``), else
+    'triangulate'.  Intrinsics are the dataset's.  Returns (map, stats)."""
+    from sasse.datasets.sevenscenes import depth_path
+
+    if source not in ("auto",) + SOURCES:
+        raise ValueError(f"landmarks must be one of {('auto',) + SOURCES}, got {source!r}")
+    if not train.intrinsics:
+        raise ValueError(f"{train.name}: the dataset has no camera intrinsics; landmarks need them")
+    depths = [depth_path(p) for p in train.image_paths]
+    have_depth = all(d is not None for d in depths)
+    if source == "auto":
+        source = "depth" if have_depth else "triangulate"
+    if source == "depth" and not have_depth:
+        raise ValueError(f"{train.name}: --landmarks depth needs a frame-XXXXXX.depth.png beside every "
+                         f"training image; {sum(d is None for d in depths)} are missing")
+    data, stats = build_map(train.image_paths, train.poses, train.sequences, train.intrinsics, source=source,
+                            depths=depths if source == "depth" else None, **kwargs)
+    log(f"landmarks ({source}): {stats['landmarks']} of {stats['deduped']} after dedupe, "
+        f"{data.storage_bytes()['total']:,} bytes")
+    return data, stats
