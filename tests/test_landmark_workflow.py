@@ -1,0 +1,55 @@
+"""End to end (issue #16): `sasse train --landmarks` on a rendered scene with depth, the
+map in the file, `sasse info`, and Localizer.localize refining against the true poses."""
+import numpy as np
+import pytest
+
+from sasse import Localizer
+from sasse.cli import main
+from sasse.datasets import load_7scenes
+from sasse.datasets import render as rd
+from sasse.pose import rotation_error_deg, translation_error
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lmk")
+    rd.render_dataset(out / "depth", n_sequences=2, frames_per_sequence=16, seed=2, depth=True)
+    rd.render_dataset(out / "plain", n_sequences=2, frames_per_sequence=16, seed=2)
+    return out
+
+
+@pytest.mark.slow
+def test_train_with_depth_landmarks_refines_to_centimetres(scene, tmp_path, capsys):
+    model = tmp_path / "m.sasse"
+    assert main(["train", str(scene / "depth"), "-o", str(model), "--landmarks", "auto", "--r", "8",
+                 "--clusters", "1", "--jobs", "1"]) == 0
+    assert main(["info", str(model)]) == 0
+    out = capsys.readouterr().out
+    assert "landmark map: " in out and "RootSIFT".lower() in out.lower()
+    loc = Localizer.load(model)
+    assert loc.landmarks is not None and len(loc.landmarks) >= 64
+    ds = load_7scenes(scene / "depth").split("train")
+    te, re, prior_te = [], [], []
+    for path, truth in zip(ds.image_paths[::3], ds.poses[::3]):
+        r = loc.localize_refined(path)
+        np.testing.assert_array_equal(loc.localize(path, refine=False), r["prior"])
+        np.testing.assert_array_equal(loc.localize(path), r["pose"])
+        te.append(translation_error(r["pose"][None, 4:], truth[None, 4:])[0])
+        re.append(rotation_error_deg(r["pose"][None, :4], truth[None, :4])[0])
+        prior_te.append(translation_error(r["prior"][None, 4:], truth[None, 4:])[0])
+        assert set(r) >= {"seconds_features", "seconds_sasse", "seconds_matching", "seconds_ransac"}
+    # Training frames seen again: the 0.5 px principal-point offset of the 7-Scenes intrinsics
+    # against the renderer's (320 vs 319.5) is the main error left.
+    assert np.median(te) < 0.02 and np.median(re) < 0.5
+    assert np.median(te) < np.median(prior_te)
+
+
+def test_depth_landmarks_need_depth_files(scene, tmp_path):
+    from sasse.landmarks.build import build_for_dataset
+
+    tr = load_7scenes(scene / "plain").split("train")
+    with pytest.raises(ValueError, match=r"--landmarks depth needs a frame-XXXXXX.depth.png beside every "
+                                         r"training image; 16 are missing"):
+        build_for_dataset(tr, "depth", log=lambda *_: None)
+    with pytest.raises(ValueError, match=r"landmarks must be one of \('auto', 'depth', 'triangulate'\), got 'sfm'"):
+        build_for_dataset(tr, "sfm", log=lambda *_: None)
