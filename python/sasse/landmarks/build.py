@@ -31,10 +31,17 @@ __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "
            "select_landmarks", "read_depth_png"]
 
 
+#: SIFT contrast threshold of landmark features (OpenCV's default is 0.04): the demo
+#: scene's upscaled photographs give 6-120 keypoints per frame at 0.04 and 280-900 at
+#: 0.01 (seq-03 of a 3 x 200-frame render).  Part of feature kind 1 in the LMKS section.
+CONTRAST_THRESHOLD = 0.01
+
+
 def rootsift(image, max_features: int = 1000):
-    """``(keypoints (n, 2) float64 pixels, descriptors (n, 128) float32)`` of an image."""
+    """``(keypoints (n, 2) float64 pixels, descriptors (n, 128) float32)`` of an image
+    (SIFT with :data:`CONTRAST_THRESHOLD`, the strongest ``max_features``)."""
     gray = load_gray(image)
-    sift = cv2.SIFT_create(nfeatures=int(max_features))
+    sift = cv2.SIFT_create(nfeatures=int(max_features), contrastThreshold=CONTRAST_THRESHOLD)
     kps, desc = sift.detectAndCompute(gray, None)
     if desc is None or not kps:
         return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
