@@ -5,6 +5,9 @@ Stages: RootSIFT features on a rendered 640 x 480 frame (1,000 keypoints); ADC 2
 matching of 1,000 query descriptors against 2,000 landmarks (PQ 16 x 6 bits), over all
 landmarks and over those visible from the prior; LO-RANSAC P3P + LM on 300 matches
 with 40% outliers; the whole C++ query (matching + RANSAC).
+Measured (medians, this shared 2-core machine at load ~8, --benchmark-max-time=0.5):
+features 560 ms, matching 156 ms over all landmarks / 77 ms prior-restricted, RANSAC
+0.19 ms, query 149 / 74 ms.  The matching is a scalar ADC loop (no SIMD yet).
 """
 import numpy as np
 import pytest
