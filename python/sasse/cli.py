@@ -160,7 +160,8 @@ def _cmd_train(args) -> int:
                 descriptor=args.descriptor, r=cfg["r"],
                 clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
                 decoder=cfg["decoder"], n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
-                progress=_progress(args), log=_log(args), skip_missing=args.skip_missing)
+                progress=_progress(args), log=_log(args), skip_missing=args.skip_missing,
+                landmarks=args.landmarks)
     print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, {storage_line(res['storage'])}; "
           f"trained on {res['train_images']} images in {res['train_s']:.1f} s")
     return 0
@@ -220,6 +221,15 @@ def _cmd_info(args) -> int:
     if info["extra_sections"]:
         extra = info["extra_sections"]
         print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items()))
+    if "LMKS" in info["extra_sections"]:
+        from sasse.landmarks.mapfile import LandmarkMapData
+        from sasse.model_io import load
+
+        lm = LandmarkMapData.from_sections(load(args.model).extra_sections)
+        m, ks, _ = lm.codebook.shape
+        print(f"  landmark map: {len(lm):,} landmarks ({lm.feature}), PQ {m} x {ks.bit_length() - 1} bits, "
+              f"{lm.storage_bytes()['total']:,} bytes; camera {lm.intrinsics['width']}x{lm.intrinsics['height']} "
+              f"fx {lm.intrinsics['fx']:g}")
     print("  metadata: " + json.dumps(info["metadata"], indent=2, sort_keys=True).replace("\n", "\n  "))
     return 0
 
@@ -386,6 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--cache", metavar="DIR", help="folder of the feature cache (default: no cache)")
     tr.add_argument("--seed", type=int, default=0, help="seed of the descriptor codebook and the fit")
     tr.add_argument("--force", action="store_true", help="overwrite an existing model file")
+    tr.add_argument("--landmarks", default="none", choices=["auto", "depth", "triangulate", "none"],
+                    help="add a landmark map that refines the pose (auto: depth images if every training "
+                         "frame has one, else triangulation from the training poses)")
     tr.set_defaults(func=_cmd_train)
 
     ev = command("eval", [quiet, images, dataset])

@@ -55,11 +55,14 @@ def check_train(n: int, est, cache_dir=None, n_jobs=1) -> None:
 
 def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=50, clusters=4,
           precision=16, encoding="ieee", decoder="sign", n_jobs=2, cache_dir=None, seed=0, dtype="float16",
-          max_features=1000, progress=False, log=print, skip_missing=False) -> dict:
+          max_features=1000, progress=False, log=print, skip_missing=False,
+          landmarks="none") -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
     ``progress`` draws the extraction's bar (on a terminal only); ``images_dir`` and
     ``test_list`` go to :func:`sasse.datasets.load_dataset`.  Parameters, the output
-    path and the dataset-size constraints are all checked before extraction."""
+    path and the dataset-size constraints are all checked before extraction.  ``landmarks``:
+    'none', or a source of :func:`sasse.landmarks.build.build_for_dataset` for a
+    landmark map in the file."""
     from sasse.estimator import SASSE
     from sasse.localizer import Localizer
 
@@ -75,6 +78,10 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
     loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress)
+    if landmarks != "none":
+        from sasse.landmarks.build import build_for_dataset
+
+        loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed)[0])
     path = loc.save(out, dataset=ds.name, metadata={"descriptor_name": descriptor})
     st = model_io.storage(loc)
     return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
