@@ -23,8 +23,8 @@ from sklearn.utils.validation import check_array
 from threadpoolctl import threadpool_limits
 
 from sasse import _core, codec, decoding, embedding
-from sasse.pose import as_poses, mean_rotation
-from sasse.stats import PartStats, ridge_from_stats
+from sasse.pose import as_poses
+from sasse.stats import PartStats, PoseSummary, accumulate, ridge_from_stats
 
 __all__ = ["SASSE", "FittedPart", "MIN_PART_SAMPLES", "STORAGE_DTYPES", "RECOMMENDED", "PAPER"]
 
@@ -73,6 +73,15 @@ def _check_int(name, value, low, high=None):
         rng = f">= {low}" if high is None else f"in [{low}, {high}]"
         raise ValueError(f"{name} must be {rng}, got {value}")
     return int(value)
+
+
+def _check_part_counts(counts):
+    """Each k-means part must hold at least MIN_PART_SAMPLES rows; the error names the part."""
+    if counts.min() < MIN_PART_SAMPLES:
+        j = int(np.argmin(counts))
+        raise ValueError(
+            f"cluster {j} received {counts[j]} training samples; each cluster needs at "
+            f"least {MIN_PART_SAMPLES}. Lower n_clusters (now {counts.size}) or add data")
 
 
 def _check_X(X, name="X", n_features=None):
@@ -173,33 +182,26 @@ class SASSE(BaseEstimator):
     def fit(self, X, poses):
         """Fit on descriptors ``X (n, d)`` and poses ``(n, 7)`` or ``(n, 4, 4)``; returns self."""
         bits, r, k = self._validate_params()
-        # A refit that fails must not leave the previous model (or its cached C++
-        # model) answering predict().
-        for attr in ("parts_", "router_", "router_svms_", "cluster_centers_", "r_", "train_parts_",
-                     "n_features_in_", "bits_", "label_dim_", "encoding_", "_core_cache"):
-            self.__dict__.pop(attr, None)
+        self._reset_fitted()
         X = _check_X(X)
         P = as_poses(poses)
         n, d = X.shape
         if P.shape[0] != n:
             raise ValueError(f"X has {n} rows but poses has {P.shape[0]}")
         L = codec.label_dim(self.encoding, bits)
-        r_cap = min(r, L)
-        if n <= r_cap:
-            raise ValueError(f"n_samples = {n} is too small for r = {r}: need more than {r_cap} samples")
-        if n < k * MIN_PART_SAMPLES:
-            raise ValueError(f"n_samples = {n} is too small for n_clusters = {k}: "
-                             f"need at least {k * MIN_PART_SAMPLES} ({MIN_PART_SAMPLES} per cluster)")
-        seed = self._seed()
-        ss = np.random.SeedSequence(seed if isinstance(seed, (int, np.integer)) else None)
-        part_seeds = [int(s.generate_state(1)[0] % (2**31 - 2**20)) for s in ss.spawn(k + 1)]
+        self._check_sizes(n, r, k, L)
+        from sasse.scale.memory import check_fit_memory
+
+        check_fit_memory(d=d, k=k, L=L, chunk_rows=min(int(self.chunk_size), n), client=None,
+                         resident_bytes=0)
+        part_seeds = self._part_seeds(k)
 
         # Partition and router.
         if k == 1:
             labels = np.zeros(n, dtype=np.intp)
-            self.cluster_centers_ = X.mean(axis=0, keepdims=True) if self.cluster_on == "descriptors" \
+            centers = X.mean(axis=0, keepdims=True) if self.cluster_on == "descriptors" \
                 else P[:, 4:].mean(axis=0, keepdims=True)
-            self.router_ = np.zeros((0, d + 1))
+            router = np.zeros((0, d + 1))
         else:
             feats = X if self.cluster_on == "descriptors" else P[:, 4:]
             # k-means on one OpenMP thread: at the sizes of a scene the threads save nothing
@@ -207,30 +209,71 @@ class SASSE(BaseEstimator):
             # default / 1.03 s one thread in bench/test_bench_training.py, 1.18 / 1.24 s in
             # a 5-run timeit: within noise) and spin against any other work on a busy one
             # (13.5 s against 2.1 s measured under load; bench/README.md).
-            with threadpool_limits(limits=1, user_api="openmp"):
-                km = KMeans(n_clusters=k, n_init="auto", random_state=part_seeds[k]).fit(feats)
+            km = self._kmeans(feats, k, part_seeds[k])
             labels = km.labels_.astype(np.intp)
-            self.cluster_centers_ = km.cluster_centers_
-        counts = np.bincount(labels, minlength=k)
-        if counts.min() < MIN_PART_SAMPLES:
-            j = int(np.argmin(counts))
-            raise ValueError(
-                f"cluster {j} received {counts[j]} training samples; each cluster needs at "
-                f"least {MIN_PART_SAMPLES}. Lower n_clusters (now {k}) or add data")
+            centers = km.cluster_centers_
+        _check_part_counts(np.bincount(labels, minlength=k))
         if k > 1:
-            self.router_ = self._fit_router(X, labels, part_seeds[k])
+            router = self._fit_router(X, labels, part_seeds[k])
 
-        # Per-part regressors (assigned only once all succeeded).
-        parts = [self._fit_part(X, P, np.flatnonzero(labels == j), bits, r, L, part_seeds[j])
-                 for j in range(k)]
+        # Per-part statistics, one part at a time (a generator: one d x d matrix alive).
+        poses = [PoseSummary.from_poses(P[labels == j]) for j in range(k)]
+        stats = (accumulate(PartStats(d, L), X, P, np.flatnonzero(labels == j), self.encoding, bits,
+                            poses[j].lo, poses[j].hi, int(self.chunk_size)) for j in range(k))
+        return self._fit_from_stats(stats, poses, labels=labels, cluster_centers=centers, router=router,
+                                    n_features=d, part_seeds=part_seeds)
+
+    # The steps below are shared with the out-of-core fit (sasse.scale.fit_store), which
+    # accumulates the same statistics over chunks of a descriptor store with Dask.
+    def _reset_fitted(self):
+        # A refit that fails must not leave the previous model (or its cached C++
+        # model) answering predict().
+        for attr in ("parts_", "router_", "router_svms_", "cluster_centers_", "r_", "train_parts_",
+                     "n_features_in_", "bits_", "label_dim_", "encoding_", "_core_cache"):
+            self.__dict__.pop(attr, None)
+
+    def _check_sizes(self, n, r, k, L):
+        r_cap = min(r, L)
+        if n <= r_cap:
+            raise ValueError(f"n_samples = {n} is too small for r = {r}: need more than {r_cap} samples")
+        if n < k * MIN_PART_SAMPLES:
+            raise ValueError(f"n_samples = {n} is too small for n_clusters = {k}: "
+                             f"need at least {k * MIN_PART_SAMPLES} ({MIN_PART_SAMPLES} per cluster)")
+
+    @staticmethod
+    def _kmeans(feats, k, seed):
+        with threadpool_limits(limits=1, user_api="openmp"):
+            return KMeans(n_clusters=k, n_init="auto", random_state=seed).fit(feats)
+
+    def _part_seeds(self, k):
+        """k + 1 seeds from ``random_state``: one per part (column sampling), the last for
+        k-means and the router."""
+        seed = self._seed()
+        ss = np.random.SeedSequence(seed if isinstance(seed, (int, np.integer)) else None)
+        return [int(s.generate_state(1)[0] % (2**31 - 2**20)) for s in ss.spawn(k + 1)]
+
+    def _fit_from_stats(self, stats, poses, *, labels, cluster_centers, router, n_features, part_seeds):
+        """Solve every part from its statistics and set the fitted attributes; returns self.
+
+        stats : iterable of k :class:`PartStats` (may be a generator); poses : k
+        :class:`PoseSummary`; labels : (n,) training part of each row; router :
+        (k-1, d+1) stored router rows.
+        """
+        bits, r, k = self._validate_params()
+        L = codec.label_dim(self.encoding, bits)
+        # Assigned only once every part succeeded.
+        parts = [self._part_from_stats(s, poses[j], r, part_seeds[j]) for j, s in enumerate(stats)]
+        if len(parts) != k:
+            raise ValueError(f"got statistics of {len(parts)} parts for n_clusters = {k}")
+        self.cluster_centers_ = np.asarray(cluster_centers)
+        self.router_ = np.asarray(router, dtype=np.float64)
         self.parts_ = parts
-
-        self.n_features_in_ = d
+        self.n_features_in_ = int(n_features)
         self.bits_ = bits
         self.label_dim_ = L
         self.encoding_ = self.encoding
         self.r_ = np.array([p.columns.size for p in self.parts_])
-        self.train_parts_ = labels
+        self.train_parts_ = np.asarray(labels, dtype=np.intp)
         self._core_cache = {}
         return self
 
@@ -257,24 +300,14 @@ class SASSE(BaseEstimator):
         self.router_svms_ = svms
         return H[:-1] - H[-1]
 
-    def _fit_part(self, X, P, idx, bits, r, L, seed):
-        Pp = P[idx]
-        lo, hi = Pp.min(axis=0), Pp.max(axis=0)
-        center = np.concatenate([mean_rotation(Pp[:, :4]), Pp[:, 4:].mean(axis=0)])
-        center[:4] = np.clip(center[:4], lo[:4], hi[:4])
-        center[:4] /= np.linalg.norm(center[:4])
-        stats = PartStats(X.shape[1], L)
-        step = int(self.chunk_size)
-        for s in range(0, idx.size, step):
-            rows = idx[s:s + step]
-            Y = codec.encode(P[rows], self.encoding, bits, lo, hi)
-            stats.update(X[rows], Y)
+    def _part_from_stats(self, stats, pose_summary, r, seed):
+        """Column selection, ridge and projection of one part from its statistics."""
         cols, obj = embedding.select_columns(stats.Syy, r, self.selection, seed)
         W, c = ridge_from_stats(stats, cols, self.alpha)
         Z = embedding.projection(stats.Syy, cols)
-        return FittedPart(columns=cols, W=W, c=c, Z=Z, mu=stats.mean_y.copy(), lo=lo, hi=hi,
-                          center=center, n_samples=int(idx.size), objective=obj,
-                          label_norm=float(np.sqrt(max(np.trace(stats.Syy), 0.0))),
+        return FittedPart(columns=cols, W=W, c=c, Z=Z, mu=stats.mean_y.copy(), lo=pose_summary.lo.copy(),
+                          hi=pose_summary.hi.copy(), center=pose_summary.center(), n_samples=int(stats.n),
+                          objective=obj, label_norm=float(np.sqrt(max(np.trace(stats.Syy), 0.0))),
                           mean_x=stats.mean_x.copy())
 
     # -------------------------------------------------------------- inference

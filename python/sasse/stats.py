@@ -12,7 +12,10 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-__all__ = ["PartStats", "ridge_from_stats"]
+from sasse import codec
+from sasse.pose import canonicalize
+
+__all__ = ["PartStats", "PoseSummary", "accumulate", "ridge_from_stats"]
 
 
 class PartStats:
@@ -65,6 +68,59 @@ class PartStats:
     def update(self, X: np.ndarray, Y: np.ndarray) -> "PartStats":
         """Accumulate a chunk of rows; returns self."""
         return self.merge(PartStats.from_chunk(X, Y))
+
+
+def accumulate(stats: PartStats, X, P, rows, encoding: str, bits: int, lo, hi, chunk_size: int) -> PartStats:
+    """Add rows ``rows`` of descriptors ``X`` and poses ``P`` to ``stats`` in chunks of
+    ``chunk_size``; labels are ``codec.encode`` with the part's range ``lo, hi``.
+    One code path for the in-memory fit and the chunks of the out-of-core one."""
+    rows = np.asarray(rows, dtype=np.intp)
+    for s in range(0, rows.size, chunk_size):
+        r = rows[s:s + chunk_size]
+        stats.update(X[r], codec.encode(P[r], encoding, bits, lo, hi))
+    return stats
+
+
+class PoseSummary:
+    """Mergeable pose summary of a part: count, per-component range ``lo, hi`` (7),
+    ``sum q q^T`` (4 x 4) and ``sum t`` (3); :meth:`center` is the fallback pose."""
+
+    def __init__(self):
+        self.n = 0
+        self.lo = np.full(7, np.inf)
+        self.hi = np.full(7, -np.inf)
+        self.qq = np.zeros((4, 4))
+        self.tsum = np.zeros(3)
+
+    @classmethod
+    def from_poses(cls, P: np.ndarray) -> "PoseSummary":
+        P = np.asarray(P, dtype=np.float64)
+        s = cls()
+        if P.shape[0]:
+            s.n = P.shape[0]
+            s.lo, s.hi = P.min(axis=0), P.max(axis=0)
+            s.qq = P[:, :4].T @ P[:, :4]
+            s.tsum = P[:, 4:].sum(axis=0)
+        return s
+
+    def merge(self, other: "PoseSummary") -> "PoseSummary":
+        """Combine in place (exact: min, max and sums); returns self."""
+        self.n += other.n
+        self.lo = np.minimum(self.lo, other.lo)
+        self.hi = np.maximum(self.hi, other.hi)
+        self.qq = self.qq + other.qq
+        self.tsum = self.tsum + other.tsum
+        return self
+
+    def center(self) -> np.ndarray:
+        """(7,) mean centre and chordal-mean rotation (top eigenvector of ``sum q q^T``),
+        the quaternion clipped into the training range and renormalized."""
+        if self.n == 0:
+            raise ValueError("the pose summary of an empty part has no centre")
+        w, v = np.linalg.eigh(self.qq)
+        q = canonicalize(v[:, np.argmax(w)] / np.linalg.norm(v[:, np.argmax(w)]))
+        q = np.clip(q, self.lo[:4], self.hi[:4])
+        return np.concatenate([q / np.linalg.norm(q), self.tsum / self.n])
 
 
 def ridge_from_stats(stats: PartStats, cols, alpha: float):

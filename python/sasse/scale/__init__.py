@@ -1,0 +1,35 @@
+"""Training at scale: out-of-core descriptor stores, Dask, incremental updates (issue #13).
+
+- :mod:`sasse.scale.store`: the chunked on-disk descriptor store (npy shards + manifest);
+- :mod:`sasse.scale.extract`: feature extraction as a Dask map over image shards,
+  resumable;
+- :mod:`sasse.scale.fit`: :func:`fit_store`, the fit from a store, statistics as a Dask
+  tree reduction, partition by k-means on a sample or mini-batch k-means, router by a
+  streamed linear SVM;
+- :mod:`sasse.scale.memory`: the memory a fit needs, checked before it runs;
+- :mod:`sasse.scale.incremental`: training statistics in the model file, ``update``,
+  ``strip``.
+
+Dask is an optional dependency (``pip install 'sasse[dask]'``); only the paths given a
+scheduler need it.  Everything else runs in-process without it.
+"""
+from __future__ import annotations
+
+__all__ = ["require_dask", "MissingExtraError"]
+
+
+class MissingExtraError(ImportError):
+    """An optional dependency of sasse is not installed; the message names the extra."""
+
+
+def require_dask():
+    """``(dask, distributed)``, or :class:`MissingExtraError` naming the ``sasse[dask]`` extra."""
+    try:
+        import dask
+        import dask.bag  # noqa: F401
+        import distributed
+    except ImportError as e:
+        raise MissingExtraError(
+            f"this needs Dask ({e.name or e} is not installed): pip install 'sasse[dask]' "
+            f"(dask[distributed]), or run in-process (--scheduler none / client=None)") from e
+    return dask, distributed
