@@ -120,12 +120,46 @@ def _cmd_train(args) -> int:
     if out.exists() and not args.force:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
     cfg = train_config(args)
+    if args.scheduler != "none" or args.keep_stats:
+        from sasse.estimator import SASSE
+        from sasse.features.descriptor import make_descriptor
+        from sasse.scale.workflow import train_scaled
+
+        res = train_scaled(args.dataset, out, estimator=SASSE(random_state=args.seed, **cfg),
+                           descriptor=make_descriptor(args.descriptor, 1000, args.seed), scheduler=args.scheduler,
+                           store_dir=args.store, fmt=args.format, descriptor_name=args.descriptor, dtype=args.dtype, keep_stats=args.keep_stats,
+                           progress=_progress(args), log=_log(args))
+        print(f"{res['model']}: {res['file_bytes']:,} bytes ({res['storage_bytes']:,} of parameters incl. the "
+              f"descriptor), trained on {res['train_images']} images in {res['train_s']:.1f} s; "
+              f"descriptors in {res['store']}")
+        return 0
     res = train(args.dataset, out, fmt=args.format, descriptor=args.descriptor, r=cfg["r"],
                 clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
                 decoder=cfg["decoder"], n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
                 progress=_progress(args), log=_log(args))
     print(f"{res['model']}: {res['file_bytes']:,} bytes ({res['storage_bytes']:,} of parameters incl. the "
           f"descriptor), trained on {res['train_images']} images in {res['train_s']:.1f} s")
+    return 0
+
+
+def _cmd_update(args) -> int:
+    from sasse.scale.incremental import update
+    from sasse.scale.workflow import connect, resolve_scheduler
+
+    with connect(resolve_scheduler(args.scheduler, 0)) as client:
+        res = update(args.model, args.frames, args.output, client=client, progress=_progress(args), log=_log(args))
+    print(f"{res['model']}: added {res['added']:,} frames, {res['total']:,} in all (per part "
+          + ", ".join(f"{n:,}" for n in res["per_part"]) + ")"
+          + (f"; {res['clamped']:,} new poses outside their part's range were clamped" if res["clamped"] else ""))
+    return 0
+
+
+def _cmd_strip(args) -> int:
+    from sasse.scale.incremental import strip
+
+    res = strip(args.model, args.output)
+    print(f"{res['model']}: {res['before']:,} -> {res['after']:,} bytes ({res['removed']:,} of training "
+          f"statistics removed)")
     return 0
 
 
@@ -177,6 +211,9 @@ def _cmd_info(args) -> int:
           f"(W {st['W']:,}, Z {st['Z']:,}, biases {st['biases']:,}, bounds {st['bounds']:,})")
     print(f"  paper formula 8(k r (d+7b) + (k-1)(d+1)) = {info['paper_formula_bytes']:,} bytes at float64; "
           f"{info['paper_formula_at_storage_dtype']:,} at {info['storage']}; file {info['file_bytes']:,}")
+    if "STAT" in info["extra_sections"]:
+        print(f"  training statistics (STAT) {info['extra_sections']['STAT']:,} bytes: for `sasse update`, not "
+              f"needed to localize; `sasse strip` removes them")
     if info["extra_sections"]:
         extra = info["extra_sections"]
         print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items())
@@ -269,7 +306,25 @@ def main(argv=None) -> int:
     tr.add_argument("--cache", help="folder of the feature cache")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--force", action="store_true", help="overwrite an existing model file")
+    tr.add_argument("--scheduler", default="auto", metavar="auto|none|local|tcp://HOST:8786",
+                    help="Dask scheduler of the extraction and the out-of-core fit (docs/cluster.md): none in "
+                         "this process, local a LocalCluster, or a scheduler address; auto is local above "
+                         "50,000 training images, none below")
+    tr.add_argument("--keep-stats", action="store_true",
+                    help="store the training statistics in the model (STAT section) for `sasse update`")
+    tr.add_argument("--store", metavar="DIR", help="descriptor store of --scheduler/--keep-stats runs "
+                                                   "(default OUTPUT.store; an interrupted run resumes from it)")
     tr.set_defaults(func=_cmd_train)
+    up = sub.add_parser("update", parents=[quiet], help="add frames to a model trained with --keep-stats")
+    up.add_argument("model")
+    up.add_argument("frames", help="a descriptor store (with poses) or a dataset folder (its training split)")
+    up.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
+    up.add_argument("--scheduler", default="none", metavar="none|local|tcp://HOST:8786")
+    up.set_defaults(func=_cmd_update)
+    stp = sub.add_parser("strip", help="remove the training statistics (STAT) from a model file")
+    stp.add_argument("model")
+    stp.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
+    stp.set_defaults(func=_cmd_strip)
     ev = sub.add_parser("eval", parents=[quiet], help="errors of a model on a dataset's test split")
     ev.add_argument("model")
     ev.add_argument("dataset")
@@ -311,10 +366,18 @@ def main(argv=None) -> int:
         print(cmake.cmake_dir() if args.cmake_dir else cmake.cmake_prefix_path())
         return 0
     if args.command is None:
-        parser.error("a command is required (demo, render, train, eval, info, localize)")
+        parser.error("a command is required (demo, render, train, eval, info, localize, update, strip)")
     try:
         return args.func(args)
     except ValueError as e:       # bad input: a clear message and a non-zero exit, no traceback
+        print(f"sasse {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except (MemoryError, ImportError) as e:
+        from sasse.scale import MissingExtraError
+        from sasse.scale.memory import InsufficientMemoryError
+
+        if not isinstance(e, (MissingExtraError, InsufficientMemoryError)):
+            raise
         print(f"sasse {args.command}: error: {e}", file=sys.stderr)
         return 2
 

@@ -64,13 +64,15 @@ class Localizer:
                              f"{desc.kind!r} section")
         return cls(m, desc)
 
-    def save(self, path, dtype: str = "float16", metadata: dict | None = None, dataset: str | None = None) -> Path:
-        """Write the model file with the descriptor as an optional section (flags 0)."""
+    def save(self, path, dtype: str = "float16", metadata: dict | None = None, dataset: str | None = None,
+             extra_sections=()) -> Path:
+        """Write the model file with the descriptor as an optional section (flags 0);
+        ``extra_sections``: more ``(tag, body, flags)`` sections (training statistics)."""
         if self.estimator is None:
             raise ValueError("save needs the fitted SASSE estimator; this Localizer was loaded from a file")
         meta = {"descriptor": {"kind": "external"} if self.descriptor is None else self.descriptor.metadata()}
         meta.update(metadata or {})
-        extra = [] if self.descriptor is None else [self.descriptor.section()]
+        extra = ([] if self.descriptor is None else [self.descriptor.section()]) + list(extra_sections)
         return model_io.save(self.estimator, path, dtype=dtype, metadata=meta, dataset=dataset,
                              descriptor=self.descriptor_kind, extra_sections=extra)
 

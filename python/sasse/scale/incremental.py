@@ -1,0 +1,251 @@
+"""Training statistics in the model file (``STAT`` section), incremental update, strip.
+
+``STAT`` is an optional section (flags 0: a reader that does not know it skips it; the
+deployable model is unchanged).  Body, little-endian::
+
+    u32 version (1) | u32 zero | u64 J | J bytes of JSON | zero padding to 8 | arrays
+
+The JSON holds the estimator's parameters, the part seeds, n, d, L, k and the list of
+arrays ``[name, dtype, shape]``, each stored C-order after the previous one (padded to
+8 bytes): ``centers (k, d)``, ``router (k-1, d+1)`` float64, ``labels (n,)`` u2/u4, and
+per part j ``j.mean_x (d)``, ``j.mean_y (L)``, ``j.Sxx`` (upper triangle, d(d+1)/2),
+``j.Sxy (d, L)``, ``j.Syy`` (upper triangle), ``j.lo``, ``j.hi`` (7), ``j.qq (4, 4)``,
+``j.tsum (3)``, all float64; ``j.n`` is in the JSON.  Size: about ``4 k d^2`` bytes.
+
+Update (:func:`update`): the partition and the router stay **fixed**: new frames go to
+the part of the nearest stored k-means centre (the rule that labelled the training
+frames), the router is the stored one, the per-part seeds are the stored ones.  The
+new frames' statistics are merged into the stored ones (exact: the Chan et al. merge)
+and every part is solved again on the client (:meth:`SASSE._fit_from_stats`).  The
+result equals a fit on the union of old and new frames with the same partition and
+router.  Label ranges: ieee and continuous labels do not depend on the part's range,
+so ``lo, hi`` grow to the union's; gray and thermometer labels are levels *of* the
+range, so it stays fixed and new poses outside it are clamped into it (counted in the
+result: refit from scratch when the capture outgrows its parts).
+"""
+from __future__ import annotations
+
+import json
+import os
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from sasse import model_io
+from sasse.scale.fit import TrainingStats, _assign, _Runner
+from sasse.scale.store import DescriptorStore
+from sasse.stats import PartStats, PoseSummary
+
+__all__ = ["STAT_TAG", "StatsSectionError", "stats_section", "read_stats", "update", "strip", "save_with_stats"]
+
+STAT_TAG = b"STAT"
+STAT_VERSION = 1
+#: The reader's cap on a model file (docs/model-format.md, kMaxModelBytes).
+MAX_MODEL_BYTES = 1 << 30
+_RANGE_ENCODINGS = ("gray", "thermometer")
+
+
+class StatsSectionError(ValueError):
+    """A ``STAT`` section that is missing or damaged: names the file and the byte offset."""
+
+    def __init__(self, source, offset, what):
+        self.source, self.offset, self.what = os.fspath(source), offset, what
+        super().__init__(f"{self.source}: STAT byte {offset}: {what}")
+
+
+def _upper(S):
+    return np.concatenate([S[i, i:] for i in range(S.shape[0])]) if S.shape[0] else np.zeros(0)
+
+
+def _from_upper(v, d):
+    A = np.zeros((d, d))
+    o = 0
+    for i in range(d):
+        A[i, i:] = v[o:o + d - i]
+        o += d - i
+    return A + np.triu(A, 1).T
+
+
+def _json_params(params):
+    return {k: v for k, v in params.items() if isinstance(v, (int, float, str, bool, type(None)))}
+
+
+def stats_section(ts: TrainingStats, d: int, L: int) -> tuple:
+    """``(tag, body, flags)`` of the ``STAT`` section for ``model_io.save(extra_sections=)``."""
+    k = len(ts.stats)
+    arrays = [("centers", ts.centers.astype("<f8")), ("router", ts.router.astype("<f8")),
+              ("labels", ts.labels.astype("<u2" if k <= 65535 else "<u4"))]
+    for j, (s, p) in enumerate(zip(ts.stats, ts.poses)):
+        arrays += [(f"{j}.mean_x", s.mean_x), (f"{j}.mean_y", s.mean_y), (f"{j}.Sxx", _upper(s.Sxx)),
+                   (f"{j}.Sxy", s.Sxy), (f"{j}.Syy", _upper(s.Syy)), (f"{j}.lo", p.lo), (f"{j}.hi", p.hi),
+                   (f"{j}.qq", p.qq), (f"{j}.tsum", p.tsum)]
+    arrays = [(name, np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<") if a.dtype.kind == "u" else "<f8"))
+              for name, a in arrays]
+    head = json.dumps({"params": _json_params(ts.params), "part_seeds": ts.part_seeds, "k": k, "d": d, "L": L,
+                       "n": [int(s.n) for s in ts.stats],
+                       "arrays": [[name, a.dtype.str, list(a.shape)] for name, a in arrays]},
+                      sort_keys=True).encode()
+    blob = [struct.pack("<IIQ", STAT_VERSION, 0, len(head)), head, b"\0" * (-len(head) % 8)]
+    for _, a in arrays:
+        b = a.tobytes()
+        blob += [b, b"\0" * (-len(b) % 8)]
+    return STAT_TAG, b"".join(blob), 0
+
+
+def read_stats(model, source="<model>") -> TrainingStats:
+    """The :class:`TrainingStats` of a loaded model's ``STAT`` section (bounds checked)."""
+    body = model.extra_sections.get(STAT_TAG.decode()) if hasattr(model, "extra_sections") else None
+    if body is None:
+        raise StatsSectionError(source, 0, "the model has no training statistics (train with --keep-stats "
+                                           "or fit_store(keep_stats=True)); `sasse update` needs them")
+    body = bytes(body)
+    if len(body) < 16:
+        raise StatsSectionError(source, 0, f"section of {len(body)} bytes: expected at least 16")
+    ver, _, J = struct.unpack_from("<IIQ", body)
+    if ver != STAT_VERSION:
+        raise StatsSectionError(source, 0, f"version: expected {STAT_VERSION}, found {ver}")
+    if J > len(body) - 16:
+        raise StatsSectionError(source, 8, f"JSON length {J} exceeds the section ({len(body) - 16} bytes left)")
+    try:
+        head = json.loads(body[16:16 + J])
+        k, d, L, ns = int(head["k"]), int(head["d"]), int(head["L"]), [int(x) for x in head["n"]]
+        specs = [(str(a), np.dtype(b), tuple(int(x) for x in c)) for a, b, c in head["arrays"]]
+    except (ValueError, KeyError, TypeError) as e:
+        raise StatsSectionError(source, 16, f"bad JSON header: {e}") from None
+    off = 16 + J + (-J % 8)
+    arrays = {}
+    for name, dt, shape in specs:
+        nbytes = dt.itemsize * int(np.prod(shape, dtype=np.int64))
+        if dt.kind not in "fu" or off + nbytes > len(body):
+            raise StatsSectionError(source, off, f"array {name} ({dt}, {shape}): {nbytes} bytes expected, "
+                                                 f"{len(body) - off} left")
+        arrays[name] = np.frombuffer(body, dtype=dt, count=nbytes // dt.itemsize, offset=off).reshape(shape)
+        off += nbytes + (-nbytes % 8)
+    try:
+        stats, poses = [], []
+        for j in range(k):
+            s = PartStats(d, L)
+            s.n = ns[j]
+            s.mean_x, s.mean_y = arrays[f"{j}.mean_x"].copy(), arrays[f"{j}.mean_y"].copy()
+            s.Sxx, s.Sxy = _from_upper(arrays[f"{j}.Sxx"], d), arrays[f"{j}.Sxy"].reshape(d, L).copy()
+            s.Syy = _from_upper(arrays[f"{j}.Syy"], L)
+            p = PoseSummary()
+            p.n, p.lo, p.hi = ns[j], arrays[f"{j}.lo"].copy(), arrays[f"{j}.hi"].copy()
+            p.qq, p.tsum = arrays[f"{j}.qq"].reshape(4, 4).copy(), arrays[f"{j}.tsum"].copy()
+            stats.append(s)
+            poses.append(p)
+        return TrainingStats(stats, poses, arrays["centers"].reshape(k, -1), arrays["router"],
+                             arrays["labels"].astype(np.intp), head["part_seeds"], head["params"])
+    except (KeyError, ValueError) as e:
+        raise StatsSectionError(source, 16, f"inconsistent arrays: {e}") from None
+
+
+def save_with_stats(localizer, path, dtype="float16", metadata=None, dataset=None) -> Path:
+    """Save a :class:`sasse.Localizer` whose estimator has ``training_stats_`` with the
+    ``STAT`` section; refused (ValueError, before writing) beyond the file size cap."""
+    est = localizer.estimator
+    sec = stats_section(est.training_stats_, est.n_features_in_, est.label_dim_)
+    if len(sec[1]) > MAX_MODEL_BYTES - 2**20:
+        raise ValueError(f"training statistics of {len(sec[1]) / 2**30:.2f} GiB exceed the model file's "
+                         f"1 GiB cap; save without them (d = {est.n_features_in_}, k = {len(est.parts_)})")
+    return localizer.save(path, dtype=dtype, metadata=metadata, dataset=dataset, extra_sections=[sec])
+
+
+def update(model_path, new, out=None, *, client=None, progress=False, log=None) -> dict:
+    """Add frames to a model with training statistics; writes ``out`` (default: in place,
+    atomically).  ``new``: a descriptor store with poses, or a dataset folder (its
+    training split, described with the model's own descriptor).  Returns a summary."""
+    from sasse.estimator import SASSE
+    from sasse.localizer import Localizer
+    from sasse.pose import as_poses
+    from sasse.scale.store import StoreError
+
+    model_path = Path(os.fspath(model_path))
+    loc = Localizer.load(model_path)
+    ts = read_stats(loc.core, model_path)
+    try:
+        st = DescriptorStore(new)
+    except StoreError:
+        if not Path(os.fspath(new)).is_dir() or (Path(os.fspath(new)) / "manifest.json").exists():
+            raise
+        from sasse.scale.extract import store_from_dataset
+
+        st = store_from_dataset(new, loc, client=client, progress=progress, log=log)
+    d = loc.core.dim
+    if st.dim != d:
+        raise ValueError(f"{st.root}: descriptors of d = {st.dim}, the model's d = {d}")
+    est = SASSE(**{k: v for k, v in ts.params.items() if k in SASSE().get_params()})
+    est.set_params(decoder=loc.core.decoder)
+    bits, _, k = est._validate_params()
+    run = _Runner(client)
+    P = as_poses(st.poses())
+    specs = [(os.fspath(st.root), name, rows, d, None) for name, rows in st.shards]
+    if k == 1:
+        labels = np.zeros(len(st), dtype=np.intp)
+    else:
+        if est.cluster_on == "positions":
+            c = ts.centers
+            labels = np.argmin(((P[:, None, 4:] - c[None]) ** 2).sum(-1), axis=1)
+        else:
+            labels = np.concatenate(run.map(_assign, specs, centers=ts.centers)) if specs else \
+                np.zeros(0, np.intp)
+    offsets = np.cumsum([0] + [rows for _, rows in st.shards])
+    specs = [s[:4] + (labels[a:b],) for s, a, b in zip(specs, offsets[:-1], offsets[1:])]
+    clamped = 0
+    new_poses = [PoseSummary.from_poses(P[labels == j]) for j in range(k)]
+    if est.encoding in _RANGE_ENCODINGS:
+        for j, p in enumerate(new_poses):
+            m = labels == j
+            clamped += int(((P[m] < ts.poses[j].lo) | (P[m] > ts.poses[j].hi)).any(axis=1).sum())
+    L = ts.stats[0].mean_y.size
+    add = run.reduce_stats(specs, 4, k=k, d=d, L=L, encoding=est.encoding, bits=bits,
+                           lo=[p.lo for p in ts.poses], hi=[p.hi for p in ts.poses]) if specs else \
+        [PartStats(d, L) for _ in range(k)]
+    for j in range(k):
+        lo, hi = ts.poses[j].lo.copy(), ts.poses[j].hi.copy()
+        ts.stats[j].merge(add[j])
+        ts.poses[j].merge(new_poses[j])
+        if est.encoding in _RANGE_ENCODINGS:
+            ts.poses[j].lo, ts.poses[j].hi = lo, hi
+    ts.labels = np.concatenate([ts.labels, labels])
+    est._fit_from_stats(ts.stats, ts.poses, labels=ts.labels, cluster_centers=ts.centers, router=ts.router,
+                        n_features=d, part_seeds=ts.part_seeds)
+    est.training_stats_ = ts
+    meta = dict(loc.core.metadata)
+    meta["updates"] = int(meta.get("updates", 0)) + 1
+    for key in ("library", "library_version", "created_unix", "training_params", "parts", "descriptor"):
+        meta.pop(key, None)
+    target = Path(os.fspath(out)) if out is not None else model_path
+    path = save_with_stats(Localizer(est, loc.descriptor), target, dtype=loc.core.storage, metadata=meta,
+                           dataset=loc.core.metadata.get("dataset"))
+    return {"model": str(path), "added": len(st), "total": int(ts.labels.size), "clamped": clamped,
+            "per_part": [int(s.n) for s in ts.stats], "estimator": est}
+
+
+def strip(model_path, out=None) -> dict:
+    """Remove the ``STAT`` section (byte-level: every other section is kept verbatim);
+    writes ``out`` (default: in place, atomically).  Returns the sizes."""
+    model_path = Path(os.fspath(model_path))
+    model_io.load(model_path)                      # the C++ reader validates the file first
+    data = model_path.read_bytes()
+    hsize = struct.unpack_from("<I", data, 8)[0]
+    off, kept, removed = hsize, [], 0
+    while off < len(data):
+        tag, _, length = struct.unpack_from("<4sIQ", data, off)
+        end = off + 16 + length + (-length % 8)
+        if tag == STAT_TAG:
+            removed += end - off
+        else:
+            kept.append(data[off:end])
+        off = end
+    payload = b"".join(kept)
+    head = bytearray(data[:hsize])
+    struct.pack_into("<I", head, 28, len(kept))
+    struct.pack_into("<QI", head, 32, len(payload), zlib.crc32(payload))
+    struct.pack_into("<I", head, 60, zlib.crc32(bytes(head[:60])))
+    target = Path(os.fspath(out)) if out is not None else model_path
+    model_io._atomic_write(target, bytes(head) + payload)
+    model_io.load(target)
+    return {"model": str(target), "before": len(data), "after": len(head) + len(payload), "removed": removed}
