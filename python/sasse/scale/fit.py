@@ -183,9 +183,9 @@ def fit_store(store, estimator=None, *, client=None, partition="sample", sample_
     n, d = len(st), st.dim
     L = codec.label_dim(est.encoding, bits)
     est._check_sizes(n, r, k, L)
+    run = _Runner(client)
     chunk = max((rows for _, rows in st.shards), default=0)
     check_fit_memory(d=d, k=k, L=L, chunk_rows=chunk, client=client, n=n, split_every=split_every)
-    run = _Runner(client)
     if client is not None and log is not None:
         log(f"dask: {len(client.scheduler_info().get('workers', {}))} workers, dashboard {client.dashboard_link}")
     P = as_poses(st.poses())

@@ -1,0 +1,374 @@
+"""sasse.scale in this process (no cluster): the descriptor store, the out-of-core fit
+against the in-memory one, the memory check, the STAT section, update and strip,
+resumable extraction, and the error without the dask extra.
+
+References: the in-memory SASSE.fit (scikit-learn KMeans / LinearSVC), numpy centred
+products, sasse.features.extract (the existing serial extraction)."""
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from sasse import model_io
+from sasse.estimator import SASSE
+from sasse.localizer import Localizer
+from sasse.scale import MissingExtraError, require_dask
+from sasse.scale.fit import fit_store
+from sasse.scale.incremental import StatsSectionError, read_stats, save_with_stats, strip, update
+from sasse.scale.memory import InsufficientMemoryError, check_fit_memory, predict_memory
+from sasse.scale.store import DescriptorStore, StoreError
+from sasse.synthetic import make_scene
+
+KW = dict(r=20, n_clusters=4, random_state=0, encoding="thermometer", precision=32)
+
+
+@pytest.fixture(scope="module")
+def data():
+    sc = make_scene(1600, 400, d=64, n_regions=4, seed=3)
+    return sc.X_train.astype(np.float32), sc.poses_train, sc.X_test.astype(np.float32), sc.poses_test
+
+
+def make_store(root, X, P, shard=250):
+    st = DescriptorStore.create(root, X.shape[1])
+    for s in range(0, len(X), shard):
+        st.append(X[s:s + shard], P[s:s + shard])
+    return st
+
+
+def assert_same_parts(a, b, tol=1e-8):
+    assert len(a.parts_) == len(b.parts_)
+    for p, q in zip(a.parts_, b.parts_):
+        np.testing.assert_array_equal(p.columns, q.columns)
+        for name in ("W", "c", "Z", "mu", "lo", "hi", "center", "mean_x"):
+            np.testing.assert_allclose(getattr(p, name), getattr(q, name), rtol=0, atol=tol, err_msg=name)
+        assert p.n_samples == q.n_samples
+
+
+# ------------------------------------------------------------------ store
+def test_store_round_trip_and_errors(tmp_path, data):
+    X, P, _, _ = data
+    st = make_store(tmp_path / "s", X, P, shard=333)
+    again = DescriptorStore(tmp_path / "s")
+    assert len(again) == len(X) and again.dim == X.shape[1]
+    np.testing.assert_array_equal(again.descriptors(), X)
+    np.testing.assert_array_equal(again.poses(), P)
+    with pytest.raises(StoreError, match="manifest.json missing"):
+        DescriptorStore(tmp_path / "nothing")
+    with pytest.raises(StoreError, match="a descriptor store exists here"):
+        DescriptorStore.create(tmp_path / "s", X.shape[1])
+    with pytest.raises(ValueError, match=r"X must have shape \(n, 64\), got \(3, 5\)"):
+        st.append(np.zeros((3, 5)), np.zeros((3, 7)))
+    name = st.shards[1][0]
+    (tmp_path / "s" / f"{name}.x.npy").write_bytes(b"\x93NUMPY garbage")
+    with pytest.raises(StoreError, match=rf"{name}.x.npy: unreadable shard"):
+        again.read(name)
+    (tmp_path / "s" / "manifest.json").write_text('{"format": "other"}')
+    with pytest.raises(StoreError, match="not a descriptor store manifest"):
+        DescriptorStore(tmp_path / "s")
+
+
+# ------------------------------------------------------------------ fit
+def test_store_fit_equals_in_memory_fit(tmp_path, data):
+    """Same seed, the whole store as the k-means sample and the LinearSVC router: the
+    partition is the in-memory one and every weight agrees to 1e-8."""
+    X, P, Xte, _ = data
+    ref = SASSE(**KW).fit(X, P)
+    got = fit_store(make_store(tmp_path / "s", X, P), SASSE(**KW), router="svm")
+    np.testing.assert_array_equal(got.train_parts_, ref.train_parts_)
+    np.testing.assert_allclose(got.cluster_centers_, ref.cluster_centers_, atol=1e-6)
+    assert_same_parts(got, ref)
+    # liblinear's router is not bit-reproducible across runs (threads share its RNG):
+    # two in-memory fits differ by ~2e-5 too.
+    np.testing.assert_allclose(got.router_, ref.router_, atol=1e-3)
+    assert (got.route(Xte) == ref.route(Xte)).mean() > 0.99
+
+
+def test_statistics_reduction_matches_numpy(tmp_path, data):
+    X, P, _, _ = data
+    st = make_store(tmp_path / "s", X, P, shard=170)
+    labels = np.arange(len(X)) % 3
+    est = fit_store(st, SASSE(r=10, n_clusters=3, encoding="continuous", random_state=0), labels=labels,
+                    router=np.zeros((2, X.shape[1] + 1)), keep_stats=True)
+    from sasse.pose import as_poses
+
+    Pc = as_poses(P)
+    for j, s in enumerate(est.training_stats_.stats):
+        Xj, Yj = X[labels == j].astype(np.float64), Pc[labels == j]
+        Xc, Yc = Xj - Xj.mean(0), Yj - Yj.mean(0)
+        assert s.n == Xj.shape[0]
+        np.testing.assert_allclose(s.Sxx, Xc.T @ Xc, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(s.Sxy, Xc.T @ Yc, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(s.Syy, Yc.T @ Yc, rtol=1e-10, atol=1e-12)
+
+
+def test_sampled_and_minibatch_partitions_agree_with_kmeans(tmp_path, data):
+    """On clustered descriptors (Gaussian blobs) the sampled and the mini-batch k-means
+    find scikit-learn's in-memory KMeans partition (ARI) and its objective."""
+    from sklearn.cluster import KMeans
+    from sklearn.datasets import make_blobs
+    from sklearn.metrics import adjusted_rand_score
+
+    _, P, _, _ = data
+    X = make_blobs(len(P), n_features=64, centers=4, cluster_std=4.0, random_state=0)[0].astype(np.float32)
+    st = make_store(tmp_path / "s", X, P)
+
+    def inertia(lab):
+        return sum(((X[lab == j] - X[lab == j].mean(0)) ** 2).sum() for j in range(4))
+    km = KMeans(4, n_init="auto", random_state=0).fit(X).labels_
+    for partition in ("sample", "minibatch"):
+        est = fit_store(st, SASSE(**KW), partition=partition, sample_size=300, router="sgd", router_epochs=1)
+        assert adjusted_rand_score(km, est.train_parts_) > 0.95, partition
+        assert inertia(est.train_parts_) < 1.01 * inertia(km), partition
+
+
+def test_streamed_sgd_router_against_linearsvc(tmp_path, data):
+    from sasse.evaluation import summarize
+
+    X, P, Xte, Pte = data
+    st = make_store(tmp_path / "s", X, P)
+    svm = fit_store(st, SASSE(**KW), router="svm")
+    sgd = fit_store(st, SASSE(**KW), router="sgd")
+    agree = (svm.route(Xte) == sgd.route(Xte)).mean()
+    assert agree > 0.93, agree
+    e_svm, e_sgd = summarize(svm.predict(Xte), Pte), summarize(sgd.predict(Xte), Pte)
+    assert e_sgd["median_t_m"] < 1.15 * e_svm["median_t_m"]
+    assert e_sgd["median_r_deg"] < 1.15 * e_svm["median_r_deg"]
+
+
+def test_bad_options(tmp_path, data):
+    X, P, _, _ = data
+    st = make_store(tmp_path / "s", X, P)
+    with pytest.raises(ValueError, match=r"partition must be one of \('sample', 'minibatch'\), got 'x'"):
+        fit_store(st, SASSE(**KW), partition="x")
+    with pytest.raises(ValueError, match=r"router must have shape \(3, 65\), got \(2, 65\)"):
+        fit_store(st, SASSE(**KW), router=np.zeros((2, 65)))
+    with pytest.raises(ValueError, match=r"labels must be \(1600,\) integers in \[0, 4\)"):
+        fit_store(st, SASSE(**KW), labels=np.full(1600, 4))
+
+
+# ------------------------------------------------------------------ memory
+def test_memory_check_refuses_an_impossible_fit_before_allocating(tmp_path):
+    """d = 200,000 and k = 4: 320 GB of X^T X a part.  Refused at once, in memory and
+    out of core, having allocated nothing of that size."""
+    d = 200_000
+    X = np.zeros((40, d), np.float32)
+    P = np.tile([1.0, 0, 0, 0, 0, 0, 0], (40, 1))
+    tracemalloc.start()
+    with pytest.raises(InsufficientMemoryError, match=r"reduce d to at most [\d,]+ \(e\.g\. PCA") as e:
+        SASSE(r=5, n_clusters=4).fit(X, P)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 64 * 2**20
+    assert e.value.d == d and e.value.k == 4 and e.value.where == "this process"
+    assert e.value.needed > 4 * 8 * d * d > e.value.available > 0
+    assert 0 < e.value.d_max < d
+    st = DescriptorStore.create(tmp_path / "big", d)
+    st.append(X, P)
+    tracemalloc.start()
+    with pytest.raises(InsufficientMemoryError, match=r"X\^T X alone is 298.02 GiB a part"):
+        fit_store(st, SASSE(r=5, n_clusters=4))
+    assert tracemalloc.get_traced_memory()[1] < 64 * 2**20
+    tracemalloc.stop()
+
+
+def test_memory_prediction_terms():
+    p = predict_memory(1024, 4, 224, 8192, split_every=4)
+    S = 8 * (1024**2 + 1024 * 224 + 224**2 + 1024 + 224)
+    assert p.stats_bytes == S
+    assert p.task_bytes == max(5 * S + 8192 * (20 * 1024 + 24 * 224), 5 * 4 * S)
+    assert check_fit_memory(d=1024, k=4, L=224, chunk_rows=8192) == p
+
+
+# ------------------------------------------------------------------ STAT, update, strip
+def test_update_equals_full_refit_on_the_union(tmp_path, data):
+    """Old frames fitted with statistics kept; new frames added by `update`: equal (1e-8)
+    to the fit on the union with the same partition (stored centres) and router."""
+    X, P, Xte, _ = data
+    for enc in ("ieee", "thermometer"):
+        kw = dict(KW, encoding=enc, precision=16 if enc == "ieee" else 32)
+        old = make_store(tmp_path / f"old-{enc}", X[:1100], P[:1100])
+        a = fit_store(old, SASSE(**kw), keep_stats=True)
+        model = save_with_stats(Localizer(a), tmp_path / f"m-{enc}.sasse")
+        # new frames: those inside their part's range (thermometer keeps the range fixed)
+        cen = a.training_stats_.centers
+        lab = np.argmin(((X[1100:, None, :].astype(np.float64) - cen[None]) ** 2).sum(-1), axis=1)
+        inside = np.array([np.all((P[1100 + i] >= a.parts_[j].lo) & (P[1100 + i] <= a.parts_[j].hi))
+                           for i, j in enumerate(lab)])
+        Xn, Pn = X[1100:][inside], P[1100:][inside]
+        make_store(tmp_path / f"new-{enc}", Xn, Pn, shard=120)
+        res = update(model, tmp_path / f"new-{enc}", tmp_path / f"m2-{enc}.sasse")
+        assert res["added"] == len(Xn) and res["clamped"] == 0
+        union = make_store(tmp_path / f"union-{enc}", np.r_[X[:1100], Xn], np.r_[P[:1100], Pn])
+        ref = fit_store(union, SASSE(**kw), labels=np.r_[a.train_parts_, lab[inside]], router=a.router_)
+        assert_same_parts(res["estimator"], ref)
+        core = model_io.load(tmp_path / f"m2-{enc}.sasse")
+        np.testing.assert_array_equal(core.predict_batch(Xte), ref.core_model("float16").predict_batch(Xte))
+        again = read_stats(core)
+        assert [s.n for s in again.stats] == [p.n_samples for p in ref.parts_]
+
+
+def test_update_clamps_out_of_range_poses_for_range_encodings(tmp_path, data):
+    X, P, _, _ = data
+    a = fit_store(make_store(tmp_path / "old", X[:800], P[:800]), SASSE(**KW), keep_stats=True)
+    model = save_with_stats(Localizer(a), tmp_path / "m.sasse")
+    Pn = P[800:1000].copy()
+    Pn[:5, 4] = 100.0                                      # far outside every part's range
+    make_store(tmp_path / "new", X[800:1000], Pn)
+    res = update(model, tmp_path / "new")
+    assert res["clamped"] >= 5
+    for p, q in zip(a.parts_, res["estimator"].parts_):
+        np.testing.assert_array_equal(p.lo, q.lo)
+        np.testing.assert_array_equal(p.hi, q.hi)
+
+
+def test_strip_and_storage_report(tmp_path, data, capsys):
+    from sasse.cli import main
+
+    X, P, Xte, _ = data
+    a = fit_store(make_store(tmp_path / "s", X, P), SASSE(**KW), keep_stats=True)
+    m = save_with_stats(Localizer(a), tmp_path / "m.sasse")
+    assert main(["info", str(m)]) == 0
+    out = capsys.readouterr().out
+    assert "training statistics (STAT)" in out and "not needed to localize" in out
+    before = model_io.describe(m)
+    assert main(["strip", str(m), "-o", str(tmp_path / "s.sasse")]) == 0
+    after = model_io.describe(tmp_path / "s.sasse")
+    assert "STAT" in before["extra_sections"] and after["extra_sections"] == {}
+    assert after["file_bytes"] == before["file_bytes"] - 16 - before["extra_sections"]["STAT"] - \
+        (-before["extra_sections"]["STAT"] % 8)
+    np.testing.assert_array_equal(model_io.load(m).predict_batch(Xte),
+                                  model_io.load(tmp_path / "s.sasse").predict_batch(Xte))
+    with pytest.raises(StatsSectionError, match="has no training statistics"):
+        update(tmp_path / "s.sasse", tmp_path / "s")
+    assert main(["update", str(tmp_path / "s.sasse"), str(tmp_path / "s")]) == 2
+    assert "has no training statistics" in capsys.readouterr().err
+
+
+def test_damaged_stat_section_is_named(tmp_path, data):
+    from sasse.scale.incremental import stats_section
+
+    X, P, _, _ = data
+    a = fit_store(make_store(tmp_path / "s", X, P), SASSE(**KW), keep_stats=True)
+    tag, body, _ = stats_section(a.training_stats_, 64, a.label_dim_)
+
+    class M:
+        extra_sections = {"STAT": body[:len(body) // 2]}
+    with pytest.raises(StatsSectionError, match=r"<model>: STAT byte \d+: array \d\.\w+ .* bytes expected"):
+        read_stats(M())
+    M.extra_sections = {"STAT": b"\x02" + body[1:]}
+    with pytest.raises(StatsSectionError, match="STAT byte 0: version: expected 1, found 2"):
+        read_stats(M())
+
+
+# ------------------------------------------------------------------ extraction
+@pytest.fixture(scope="module")
+def images(tmp_path_factory):
+    import cv2
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from test_features import crop, make_canvas
+
+    canvas = make_canvas(0)
+    d = tmp_path_factory.mktemp("imgs")
+    paths = []
+    for i in range(12):
+        p = d / f"im{i:02d}.png"
+        cv2.imwrite(str(p), crop(canvas, 20 * i, 10 * i))
+        paths.append(str(p))
+    rng = np.random.default_rng(0)
+    poses = np.c_[np.ones(12), np.zeros((12, 3)), rng.normal(size=(12, 3))]
+    return paths, poses
+
+
+@pytest.fixture(scope="module")
+def descriptor():
+    from sasse.features import VLAD, ImageDescriptor, LocalFeatures
+    from sasse.synthetic import sift_like_locals
+
+    return ImageDescriptor(LocalFeatures("sift", 100), VLAD().set_codebook(sift_like_locals(10, 0)[1]))
+
+
+def test_killed_extraction_resumes_with_the_same_descriptors(tmp_path, images, descriptor, monkeypatch):
+    """A run killed by SIGKILL after three shards, then resumed: only the other shards
+    are computed, and the store equals the plain serial extraction."""
+    import pickle
+
+    from sasse.features import extract
+    from sasse.scale import extract as sx
+
+    paths, poses = images
+    ref = extract(paths, descriptor, progress=False).stacked()
+    (tmp_path / "job.pkl").write_bytes(pickle.dumps((paths, poses, descriptor)))
+    script = textwrap.dedent(f"""
+        import os, pickle, signal
+        from sasse.scale import extract as sx
+        paths, poses, desc = pickle.loads(open({str(tmp_path / 'job.pkl')!r}, 'rb').read())
+        done, real = [], sx._extract_shard
+        def shard(*a):
+            done.append(real(*a))
+            if len(done) == 3:
+                os.kill(os.getpid(), signal.SIGKILL)
+            return done[-1]
+        sx._extract_shard = shard
+        sx.extract_to_store(paths, poses, desc, {str(tmp_path / 'store')!r}, shard_size=2, progress=False)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()
+    finished = sorted((tmp_path / "store").glob("*.keys.json"))
+    assert len(finished) == 3
+    stamps = {p: p.stat().st_mtime_ns for p in (tmp_path / "store").glob("*.npy")}
+    calls = []
+    real = sx._extract_shard
+    monkeypatch.setattr(sx, "_extract_shard", lambda *a: calls.append(a[3]) or real(*a))
+    st = sx.extract_to_store(paths, poses, descriptor, tmp_path / "store", shard_size=2, progress=False)
+    assert len(calls) == 3 and not {f"{c}.keys.json" for c in calls} & {p.name for p in finished}
+    assert all(p.stat().st_mtime_ns == t for p, t in stamps.items())
+    np.testing.assert_array_equal(st.descriptors(), ref)
+    np.testing.assert_array_equal(DescriptorStore(tmp_path / "store").poses(), poses)
+
+
+def test_interrupted_extraction_resumes(tmp_path, images, descriptor, monkeypatch):
+    """Ctrl-C (KeyboardInterrupt) in the middle: finished shards stay, the rest resume."""
+    from sasse.features import extract
+    from sasse.scale.extract import extract_to_store
+
+    paths, poses = images
+    ref = extract(paths, descriptor, progress=False).stacked()
+    seen = []
+    real = type(descriptor).compute
+
+    def compute(self, im):
+        seen.append(im)
+        if len(seen) == 7:
+            raise KeyboardInterrupt
+        return real(self, im)
+    monkeypatch.setattr(type(descriptor), "compute", compute)
+    with pytest.raises(KeyboardInterrupt):
+        extract_to_store(paths, poses, descriptor, tmp_path / "st", shard_size=3, progress=False)
+    assert len(list((tmp_path / "st").glob("*.keys.json"))) == 2
+    seen.clear()
+    st = extract_to_store(paths, poses, descriptor, tmp_path / "st", shard_size=3, progress=False)
+    assert seen == paths[6:]
+    np.testing.assert_array_equal(st.descriptors(), ref)
+
+
+# ------------------------------------------------------------------ without the extra
+def test_without_the_dask_extra_the_error_names_it(tmp_path, data, monkeypatch):
+    from sasse.scale.workflow import connect
+
+    X, P, _, _ = data
+    st = make_store(tmp_path / "s", X, P)
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    with pytest.raises(MissingExtraError, match=r"pip install 'sasse\[dask\]'"):
+        require_dask()
+    with pytest.raises(MissingExtraError, match=r"sasse\[dask\]"):
+        fit_store(st, SASSE(**KW), client=object())
+    with pytest.raises(MissingExtraError, match=r"sasse\[dask\]"):
+        with connect("local"):
+            pass
+    assert fit_store(st, SASSE(**KW), client=None).parts_        # in-process needs no Dask
