@@ -372,3 +372,27 @@ def test_without_the_dask_extra_the_error_names_it(tmp_path, data, monkeypatch):
         with connect("local"):
             pass
     assert fit_store(st, SASSE(**KW), client=None).parts_        # in-process needs no Dask
+
+
+# ------------------------------------------------------------------ CLI
+def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
+    """train --keep-stats through the store in this process, update with the same
+    frames (doubling every part), strip; a bad scheduler name is a one-line error."""
+    from sasse.cli import main
+    from sasse.datasets.render import render_dataset
+
+    scene = tmp_path / "scene"
+    render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2)
+    m = tmp_path / "m.sasse"
+    assert main(["train", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1",
+                 "--scheduler", "none", "--keep-stats", "-q"]) == 0
+    assert "descriptors in" in capsys.readouterr().out
+    n0 = read_stats(model_io.load(m)).stats[0].n
+    assert n0 == 30
+    assert main(["update", str(m), str(tmp_path / "m.sasse.store"), "-o", str(tmp_path / "u.sasse"), "-q"]) == 0
+    assert "added 30 frames, 60 in all" in capsys.readouterr().out
+    assert read_stats(model_io.load(tmp_path / "u.sasse")).stats[0].n == 60
+    assert main(["strip", str(tmp_path / "u.sasse")]) == 0
+    assert "STAT" not in model_io.describe(tmp_path / "u.sasse")["extra_sections"]
+    assert main(["train", str(scene), "-o", str(tmp_path / "x.sasse"), "--scheduler", "udp:/x"]) == 2
+    assert "scheduler must be auto, none, local or an address" in capsys.readouterr().err

@@ -120,7 +120,9 @@ def _cmd_train(args) -> int:
     if out.exists() and not args.force:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
     cfg = train_config(args)
-    if args.scheduler != "none" or args.keep_stats:
+    from sasse.scale.workflow import uses_store
+
+    if uses_store(args.scheduler, args.dataset, args.format, args.keep_stats, args.store):
         from sasse.estimator import SASSE
         from sasse.features.descriptor import make_descriptor
         from sasse.scale.workflow import train_scaled

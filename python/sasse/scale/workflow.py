@@ -15,14 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["LOCAL_THRESHOLD_IMAGES", "SCHEDULERS", "resolve_scheduler", "connect", "train_scaled"]
+__all__ = ["LOCAL_THRESHOLD_IMAGES", "resolve_scheduler", "uses_store", "connect", "train_scaled"]
 
 #: Above this many training images ``--scheduler auto`` starts a LocalCluster: at the
 #: default VLAD d = 1,024 that is 200 MB of float32 descriptors and about 15 minutes of
 #: extraction on one core (measured ~18 images/s a core for 640 x 480 RootSIFT-VLAD),
 #: where the cluster's start (a few seconds) no longer matters.
 LOCAL_THRESHOLD_IMAGES = 50_000
-SCHEDULERS = ("auto", "none", "local")
 #: Images whose local features fit the codebook (VLAD / GMM) of a scaled training run.
 CODEBOOK_IMAGES = 500
 
@@ -34,6 +33,19 @@ def resolve_scheduler(name: str, n_images: int) -> str:
     if name in ("none", "local") or "://" in name:
         return name
     raise ValueError(f"scheduler must be auto, none, local or an address such as tcp://host:8786, got {name!r}")
+
+
+def uses_store(scheduler: str, dataset_path, fmt="auto", keep_stats=False, store_dir=None) -> bool:
+    """Whether ``sasse train`` goes through a descriptor store (:func:`train_scaled`):
+    asked for by ``--keep-stats`` or ``--store``, a scheduler other than none, or
+    ``auto`` above the threshold; else the in-memory fit (:func:`sasse.workflow.train`)."""
+    if keep_stats or store_dir is not None:
+        return True
+    if scheduler == "auto":
+        from sasse.datasets import load_dataset
+
+        scheduler = resolve_scheduler(scheduler, len(load_dataset(dataset_path, fmt).split("train")))
+    return resolve_scheduler(scheduler, 0) != "none"
 
 
 @contextlib.contextmanager
