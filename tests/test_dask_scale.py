@@ -389,7 +389,7 @@ def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
     assert "descriptors in" in capsys.readouterr().out
     n0 = read_stats(model_io.load(m)).stats[0].n
     assert n0 == 30
-    assert main(["update", str(m), str(tmp_path / "m.sasse.store"), "-o", str(tmp_path / "u.sasse"), "-q"]) == 0
+    assert main(["update", str(m), str(scene), "-o", str(tmp_path / "u.sasse"), "-q"]) == 0   # images
     assert "added 30 frames, 60 in all" in capsys.readouterr().out
     assert read_stats(model_io.load(tmp_path / "u.sasse")).stats[0].n == 60
     assert main(["strip", str(tmp_path / "u.sasse")]) == 0

@@ -106,14 +106,13 @@ def extract_to_store(images, poses, fn, root, *, client=None, shard_size=32, pro
     return st
 
 
-def store_from_dataset(path, localizer, *, store_dir=None, client=None, split="train",
+def store_from_dataset(path, localizer, *, store_dir, client=None, split="train",
                        progress=False, log=None) -> DescriptorStore:
     """The ``split`` frames of a dataset folder, described with a loaded localizer's own
-    descriptor, in a store (default: ``<dataset>/.sasse-store``)."""
+    descriptor, in the store at ``store_dir`` (resumed if it exists)."""
     from sasse.datasets import load_dataset
 
     localizer._need_descriptor()
     ds = load_dataset(path).split(split)
-    root = Path(store_dir) if store_dir is not None else Path(os.fspath(path)) / ".sasse-store"
-    return extract_to_store(ds.image_paths, ds.poses, localizer.descriptor, root, client=client,
+    return extract_to_store(ds.image_paths, ds.poses, localizer.descriptor, store_dir, client=client,
                             progress=progress, log=log)

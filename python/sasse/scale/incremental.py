@@ -172,7 +172,8 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None) 
             raise
         from sasse.scale.extract import store_from_dataset
 
-        st = store_from_dataset(new, loc, client=client, progress=progress, log=log)
+        st = store_from_dataset(new, loc, store_dir=f"{model_path}.update.store", client=client,
+                                progress=progress, log=log)
     d = loc.core.dim
     if st.dim != d:
         raise ValueError(f"{st.root}: descriptors of d = {st.dim}, the model's d = {d}")
