@@ -358,7 +358,7 @@ def test_interrupted_extraction_resumes(tmp_path, images, descriptor, monkeypatc
 
 
 # ------------------------------------------------------------------ without the extra
-def test_without_the_dask_extra_the_error_names_it(tmp_path, data, monkeypatch):
+def test_without_the_dask_extra_the_error_names_it(tmp_path, data, monkeypatch, capsys):
     from sasse.scale.workflow import connect
 
     X, P, _, _ = data
@@ -372,6 +372,10 @@ def test_without_the_dask_extra_the_error_names_it(tmp_path, data, monkeypatch):
         with connect("local"):
             pass
     assert fit_store(st, SASSE(**KW), client=None).parts_        # in-process needs no Dask
+    from sasse.cli import main
+
+    assert main(["update", str(tmp_path / "m.sasse"), str(tmp_path / "s"), "--scheduler", "local"]) == 2
+    assert "sasse update: error: this needs Dask" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ CLI

@@ -185,7 +185,10 @@ def fit_store(store, estimator=None, *, client=None, partition="sample", sample_
     est._check_sizes(n, r, k, L)
     run = _Runner(client)
     chunk = max((rows for _, rows in st.shards), default=0)
-    check_fit_memory(d=d, k=k, L=L, chunk_rows=chunk, client=client, n=n, split_every=split_every)
+    client_rows = 0 if k == 1 or labels is not None else min(n, sample_size) if partition == "sample" else 0
+    client_rows += n if (k > 1 and given_router is None and router == "svm") else 0
+    check_fit_memory(d=d, k=k, L=L, chunk_rows=chunk, client=client, n=n, split_every=split_every,
+                     client_rows=client_rows)
     if client is not None and log is not None:
         log(f"dask: {len(client.scheduler_info().get('workers', {}))} workers, dashboard {client.dashboard_link}")
     P = as_poses(st.poses())

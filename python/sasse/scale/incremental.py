@@ -10,7 +10,7 @@ arrays ``[name, dtype, shape]``, each stored C-order after the previous one (pad
 8 bytes): ``centers (k, d)``, ``router (k-1, d+1)`` float64, ``labels (n,)`` u2/u4, and
 per part j ``j.mean_x (d)``, ``j.mean_y (L)``, ``j.Sxx`` (upper triangle, d(d+1)/2),
 ``j.Sxy (d, L)``, ``j.Syy`` (upper triangle), ``j.lo``, ``j.hi`` (7), ``j.qq (4, 4)``,
-``j.tsum (3)``, all float64; ``j.n`` is in the JSON.  Size: about ``4 k d^2`` bytes.
+``j.tsum (3)``, all float64; ``j.n`` is in the JSON.  Size: about ``k (4 d^2 + 8 d L)`` bytes.
 
 Update (:func:`update`): the partition and the router stay **fixed**: new frames go to
 the part of the nearest stored k-means centre (the rule that labelled the training

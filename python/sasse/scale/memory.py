@@ -10,7 +10,8 @@ The fit's memory is dominated by the per-part statistics (:class:`sasse.stats.Pa
   ``(split_every + 1) k S``;
 - a worker runs ``nthreads`` tasks at once, plus its own baseline (:data:`WORKER_BASELINE`);
 - the client gathers the k parts' statistics and solves each: ``k S + 2 d^2 8``
-  (``Sxx + alpha I`` and its Cholesky factor), plus labels and poses, 64 bytes a row.
+  (``Sxx + alpha I`` and its Cholesky factor), plus labels and poses, 64 bytes a row,
+  plus the descriptors it holds itself (a k-means sample, the LinearSVC router's rows).
 
 The in-memory :meth:`sasse.SASSE.fit` holds one part's statistics at a time (the
 descriptors are already resident): ``2 S + c (20 d + 24 L) + 2 d^2 8``.
@@ -67,12 +68,15 @@ def stats_bytes(d: int, L: int) -> int:
 
 
 def predict_memory(d: int, k: int, L: int, chunk_rows: int, *, n: int = 0, split_every: int = 4,
-                   nthreads: int = 1) -> MemoryPlan:
-    """Peak bytes of the out-of-core fit (see the module docstring for the terms)."""
+                   nthreads: int = 1, client_rows: int = 0) -> MemoryPlan:
+    """Peak bytes of the out-of-core fit (see the module docstring for the terms);
+    ``client_rows`` descriptors held by the client (a k-means sample, the in-memory
+    router's rows), counted at 8 bytes a value (float32 and a copy)."""
     S = stats_bytes(d, L)
     chunk = chunk_rows * (20 * d + 24 * L)
     task = max((k + 1) * S + chunk, (split_every + 1) * k * S)
-    return MemoryPlan(S, task, WORKER_BASELINE + nthreads * task, k * S + 16 * d * d + 64 * n)
+    return MemoryPlan(S, task, WORKER_BASELINE + nthreads * task,
+                      k * S + 16 * d * d + 64 * n + 8 * d * client_rows)
 
 
 def _in_memory_bytes(d, k, L, chunk_rows):
@@ -145,7 +149,7 @@ def _takes_n_workers(client):
 
 
 def check_fit_memory(*, d: int, k: int, L: int, chunk_rows: int, client=None, n: int = 0,
-                     split_every: int = 4, resident_bytes: int | None = None) -> MemoryPlan:
+                     split_every: int = 4, resident_bytes: int | None = None, client_rows: int = 0) -> MemoryPlan:
     """Raise :class:`InsufficientMemoryError` if the fit cannot fit; returns the plan.
 
     client None with ``resident_bytes`` given: the in-memory fit in this process
@@ -153,7 +157,7 @@ def check_fit_memory(*, d: int, k: int, L: int, chunk_rows: int, client=None, n:
     this process (tasks and client in one).  A ``dask.distributed.Client``: every
     worker's free memory and this process's are checked.
     """
-    plan = predict_memory(d, k, L, chunk_rows, n=n, split_every=split_every)
+    plan = predict_memory(d, k, L, chunk_rows, n=n, split_every=split_every, client_rows=client_rows)
     here = available_memory()
     if client is None:
         if resident_bytes is not None:
@@ -165,7 +169,7 @@ def check_fit_memory(*, d: int, k: int, L: int, chunk_rows: int, client=None, n:
             need = plan.task_bytes + plan.client_bytes
 
             def fits(dd):
-                p = predict_memory(dd, k, L, chunk_rows, n=n, split_every=split_every)
+                p = predict_memory(dd, k, L, chunk_rows, n=n, split_every=split_every, client_rows=client_rows)
                 return p.task_bytes + p.client_bytes <= here
         if here is not None and need > here:
             raise InsufficientMemoryError("this process", need, here, d, k, L, _d_max(fits, d))
@@ -173,7 +177,8 @@ def check_fit_memory(*, d: int, k: int, L: int, chunk_rows: int, client=None, n:
     if here is not None and plan.client_bytes > here:
         raise InsufficientMemoryError(
             "the client", plan.client_bytes, here, d, k, L,
-            _d_max(lambda dd: predict_memory(dd, k, L, chunk_rows, n=n).client_bytes <= here, d))
+            _d_max(lambda dd: predict_memory(dd, k, L, chunk_rows, n=n,
+                                             client_rows=client_rows).client_bytes <= here, d))
     for addr, (free, nthreads) in _worker_budgets(client).items():
         need = nthreads * plan.task_bytes
         if free is not None and need > free:
