@@ -321,7 +321,8 @@ def main(argv=None) -> int:
     up.add_argument("model")
     up.add_argument("frames", help="a descriptor store (with poses) or a dataset folder (its training split)")
     up.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
-    up.add_argument("--scheduler", default="none", metavar="none|local|tcp://HOST:8786")
+    up.add_argument("--scheduler", default="none", metavar="none|local|tcp://HOST:8786",
+                    help="Dask scheduler of the new frames' extraction and statistics (docs/cluster.md)")
     up.set_defaults(func=_cmd_update)
     stp = sub.add_parser("strip", help="remove the training statistics (STAT) from a model file")
     stp.add_argument("model")
