@@ -17,7 +17,7 @@ KW = dict(r=20, n_clusters=4, random_state=0, encoding="thermometer", precision=
 
 @pytest.fixture(scope="module")
 def client():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0",
                                   memory_limit="1GiB") as cluster, distributed.Client(cluster) as c:
         yield c
 
