@@ -400,3 +400,21 @@ def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
     assert "STAT" not in model_io.describe(tmp_path / "u.sasse")["extra_sections"]
     assert main(["train", str(scene), "-o", str(tmp_path / "x.sasse"), "--scheduler", "udp:/x"]) == 2
     assert "scheduler must be auto, none, local or an address" in capsys.readouterr().err
+
+
+def test_pose_summary_merge_equals_the_whole(data):
+    """Merged pose summaries give the union's range and the chordal mean of
+    sasse.pose.mean_rotation (numpy eigh on the stacked quaternions)."""
+    from sasse.pose import as_poses, mean_rotation
+    from sasse.stats import PoseSummary
+
+    P = as_poses(data[1])
+    m = PoseSummary.from_poses(P[:700]).merge(PoseSummary.from_poses(P[700:]))
+    np.testing.assert_array_equal(m.lo, P.min(0))
+    np.testing.assert_array_equal(m.hi, P.max(0))
+    c = m.center()
+    q = np.clip(mean_rotation(P[:, :4]), P[:, :4].min(0), P[:, :4].max(0))
+    np.testing.assert_allclose(c[:4], q / np.linalg.norm(q), atol=1e-12)
+    np.testing.assert_allclose(c[4:], P[:, 4:].mean(0), atol=1e-12)
+    with pytest.raises(ValueError, match="empty part has no centre"):
+        PoseSummary().center()
