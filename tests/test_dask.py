@@ -1,6 +1,7 @@
 """sasse.scale on a Dask LocalCluster with 2 workers (threads in this process: fast).
 
 Reference: the in-memory SASSE.fit and sasse.features.extract."""
+import distributed            # the sasse[dask] extra is part of the test extra: no skip
 import numpy as np
 import pytest
 
@@ -9,8 +10,6 @@ from sasse.scale.fit import fit_store
 from sasse.scale.memory import InsufficientMemoryError, check_fit_memory
 from sasse.scale.store import DescriptorStore
 from sasse.synthetic import make_scene
-
-distributed = pytest.importorskip("distributed", reason="the sasse[dask] extra is part of the test extra")
 
 KW = dict(r=20, n_clusters=4, random_state=0, encoding="thermometer", precision=32)
 

@@ -19,7 +19,7 @@ from sasse.estimator import SASSE
 from sasse.localizer import Localizer
 from sasse.scale import MissingExtraError, require_dask
 from sasse.scale.fit import fit_store
-from sasse.scale.incremental import StatsSectionError, read_stats, save_with_stats, strip, update
+from sasse.scale.incremental import StatsSectionError, read_stats, save_with_stats, update
 from sasse.scale.memory import InsufficientMemoryError, check_fit_memory, predict_memory
 from sasse.scale.store import DescriptorStore, StoreError
 from sasse.synthetic import make_scene

@@ -18,7 +18,6 @@ descriptors are already resident): ``2 S + c (20 d + 24 L) + 2 d^2 8``.
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
 __all__ = ["InsufficientMemoryError", "MemoryPlan", "predict_memory", "available_memory",
