@@ -592,7 +592,7 @@ def test_top_level_help_is_for_users_and_lists_commands_in_order(capsys):
     assert e.value.code == 0
     out = capsys.readouterr().out
     assert "Parsing and printing only" not in out and "``" not in out
-    order = ["demo", "train", "eval", "localize", "info", "render", "experiment"]
+    order = ["demo", "train", "eval", "localize", "info", "update", "strip", "render", "experiment"]
     block = out[out.index("commands:"):out.index("options:")].splitlines()
     assert [ln.split()[0] for ln in block if ln.startswith("    ")] == order
     assert "start here:" in out and "your own scenes:" in out
@@ -605,7 +605,7 @@ def test_bare_sasse_lists_every_command_including_experiment():
     assert res.returncode == 2 and "a command is required" in res.stderr
     listing = res.stderr.split("commands:", 1)[1]            # the usage line above may wrap
     listed = [ln.split()[0] for ln in listing.splitlines() if ln.startswith("    ")]
-    assert listed == ["demo", "train", "eval", "localize", "info", "render", "experiment"]
+    assert listed == ["demo", "train", "eval", "localize", "info", "update", "strip", "render", "experiment"]
 
 
 def test_experiment_description_punctuation():

@@ -156,6 +156,22 @@ def _cmd_train(args) -> int:
     if out.exists() and not args.force:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
     cfg = train_config(args)
+    from sasse.scale.workflow import uses_store
+
+    if uses_store(args.scheduler, args.dataset, args.format, args.keep_stats, args.store):
+        from sasse.estimator import SASSE
+        from sasse.features.descriptor import make_descriptor
+        from sasse.scale.workflow import train_scaled
+
+        res = train_scaled(args.dataset, out, estimator=SASSE(random_state=args.seed, dtype=args.dtype, **cfg),
+                           descriptor=make_descriptor(args.descriptor, 1000, args.seed), scheduler=args.scheduler,
+                           store_dir=args.store, fmt=args.format, descriptor_name=args.descriptor, dtype=args.dtype, keep_stats=args.keep_stats,
+                           progress=_progress(args), log=_log(args))
+        st = res.get("storage")
+        print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, "
+              + (storage_line(st) if st else f"{res['storage_bytes']:,} bytes of parameters incl. the descriptor")
+              + f"; trained on {res['train_images']} images in {res['train_s']:.1f} s; descriptors in {res['store']}")
+        return 0
     res = train(args.dataset, out, fmt=args.format, images_dir=args.images, test_list=args.test_list,
                 descriptor=args.descriptor, r=cfg["r"],
                 clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
@@ -164,6 +180,27 @@ def _cmd_train(args) -> int:
                 landmarks=args.landmarks)
     print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, {storage_line(res['storage'])}; "
           f"trained on {res['train_images']} images in {res['train_s']:.1f} s")
+    return 0
+
+
+def _cmd_update(args) -> int:
+    from sasse.scale.incremental import update
+    from sasse.scale.workflow import connect, resolve_scheduler
+
+    with connect(resolve_scheduler(args.scheduler, 0)) as client:
+        res = update(args.model, args.frames, args.output, client=client, progress=_progress(args), log=_log(args))
+    print(f"{res['model']}: added {res['added']:,} frames, {res['total']:,} in all (per part "
+          + ", ".join(f"{n:,}" for n in res["per_part"]) + ")"
+          + (f"; {res['clamped']:,} new poses outside their part's range were clamped" if res["clamped"] else ""))
+    return 0
+
+
+def _cmd_strip(args) -> int:
+    from sasse.scale.incremental import strip
+
+    res = strip(args.model, args.output)
+    print(f"{res['model']}: {res['before']:,} -> {res['after']:,} bytes ({res['removed']:,} of training "
+          f"statistics removed)")
     return 0
 
 
@@ -218,6 +255,9 @@ def _cmd_info(args) -> int:
     print(f"  {storage_line(st)}")
     print(f"  paper formula 8(k r (d+7b) + (k-1)(d+1)) = {info['paper_formula_bytes']:,} bytes at float64; "
           f"{info['paper_formula_at_storage_dtype']:,} at {info['storage']}; file {info['file_bytes']:,}")
+    if "STAT" in info["extra_sections"]:
+        print(f"  training statistics (STAT) {info['extra_sections']['STAT']:,} bytes: for `sasse update`, not "
+              f"needed to localize; `sasse strip` removes them")
     if info["extra_sections"]:
         extra = info["extra_sections"]
         print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items()))
@@ -284,6 +324,8 @@ COMMANDS = [
     ("your own scenes", "eval", "errors of a model on a dataset's test split (with baselines, PGO, figures)"),
     ("your own scenes", "localize", "poses of new images, or of your own descriptors, with a model file"),
     ("your own scenes", "info", "what a model file holds: dimensions, storage, metadata"),
+    ("at scale", "update", "add frames to a model trained with --keep-stats, without the old ones"),
+    ("at scale", "strip", "remove the training statistics (STAT) from a model file"),
     ("more", "render", "render the demo scene into a folder (7-Scenes layout)"),
     ("more", "experiment", "the paper's experiments and the peer comparison (CSV, PNG, markdown)"),
 ]
@@ -399,7 +441,26 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--landmarks", default="none", choices=["auto", "depth", "triangulate", "none"],
                     help="add a landmark map that refines the pose (auto: depth images if every training "
                          "frame has one, else triangulation from the training poses)")
+    tr.add_argument("--scheduler", default="auto", metavar="auto|none|local|tcp://HOST:8786",
+                    help="Dask scheduler of the extraction and the out-of-core fit (docs/cluster.md): none in "
+                         "this process, local a LocalCluster, or a scheduler address; auto is local above "
+                         "50,000 training images, none below")
+    tr.add_argument("--keep-stats", action="store_true",
+                    help="store the training statistics in the model (STAT section) for `sasse update`")
+    tr.add_argument("--store", metavar="DIR", help="descriptor store of --scheduler/--keep-stats runs "
+                                                   "(default OUTPUT.store; an interrupted run resumes from it)")
     tr.set_defaults(func=_cmd_train)
+    up = command("update", [quiet])
+    up.add_argument("model", help="a model file written by 'sasse train --keep-stats'")
+    up.add_argument("frames", help="a descriptor store (with poses) or a dataset folder (its training split)")
+    up.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
+    up.add_argument("--scheduler", default="none", metavar="none|local|tcp://HOST:8786",
+                    help="Dask scheduler of the new frames' extraction and statistics (docs/cluster.md)")
+    up.set_defaults(func=_cmd_update)
+    stp = command("strip")
+    stp.add_argument("model", help="a model file")
+    stp.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
+    stp.set_defaults(func=_cmd_strip)
 
     ev = command("eval", [quiet, images, dataset])
     ev.add_argument("model", help="a model file written by 'sasse train'")
@@ -528,15 +589,27 @@ def run_command(args) -> int:
             msg = _one_line(e)
         print(f"{name}: error: {msg}", file=sys.stderr, flush=True)
         return 2
+    except (MemoryError, ImportError) as e:
+        from sasse.scale import MissingExtraError
+        from sasse.scale.memory import InsufficientMemoryError
+
+        if args.debug or not isinstance(e, (MissingExtraError, InsufficientMemoryError)):
+            return _internal_error(name, e, args.debug)
+        print(f"{name}: error: {_one_line(e)}", file=sys.stderr, flush=True)
+        return 2
     except Exception as e:                # a bug: one line asking for a report
-        if args.debug:
-            raise
-        print(f"{name}: internal error ({type(e).__name__}: {_one_line(e)}). This is a bug in sasse "
-              f"{__version__}: please report it with the command line; --debug shows the traceback.",
-              file=sys.stderr, flush=True)
-        return 1
+        return _internal_error(name, e, args.debug)
     finally:
         warnings.showwarning = old_show
+
+
+def _internal_error(name, e, debug) -> int:
+    if debug:
+        raise e
+    print(f"{name}: internal error ({type(e).__name__}: {_one_line(e)}). This is a bug in sasse "
+          f"{__version__}: please report it with the command line; --debug shows the traceback.",
+          file=sys.stderr, flush=True)
+    return 1
 
 
 if __name__ == "__main__":

@@ -77,9 +77,11 @@ class Localizer:
         self.landmarks = landmarks
         self._landmark_core = None if landmarks is None else landmarks.core()
 
-    def save(self, path, dtype: str | None = None, metadata: dict | None = None, dataset: str | None = None) -> Path:
+    def save(self, path, dtype: str | None = None, metadata: dict | None = None, dataset: str | None = None,
+             extra_sections=()) -> Path:
         """Write the model file with the descriptor as an optional section (flags 0);
-        ``dtype`` defaults to the estimator's (:func:`sasse.model_io.save`)."""
+        ``dtype`` defaults to the estimator's (:func:`sasse.model_io.save`);
+        ``extra_sections``: more ``(tag, body, flags)`` sections (training statistics)."""
         if self.estimator is None:
             raise ValueError("save needs the fitted SASSE estimator; this Localizer was loaded from a file")
         meta = {"descriptor": {"kind": "external"} if self.descriptor is None else self.descriptor.metadata()}
@@ -87,6 +89,7 @@ class Localizer:
         extra = [] if self.descriptor is None else [self.descriptor.section()]
         if self.landmarks is not None:
             extra += self.landmarks.sections()
+        extra += list(extra_sections)
         return model_io.save(self.estimator, path, dtype=dtype, metadata=meta, dataset=dataset,
                              descriptor=self.descriptor_kind, extra_sections=extra)
 
