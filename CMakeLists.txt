@@ -24,5 +24,9 @@ endif()
 list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/cpp/cmake)
 include(SasseEigen)        # find_package(Eigen3), falling back to cmeel-eigen
 include(SasseFlags)        # sasse_target_flags(<target>)
+include(SasseStage)        # sasse_stage_includes(<target> <name>)
+if(SKBUILD)
+  sasse_stage_includes(Eigen3::Eigen eigen)   # stable -I paths for incremental wheel builds
+endif()
 
 add_subdirectory(cpp)

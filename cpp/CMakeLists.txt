@@ -79,6 +79,7 @@ install(FILES
 if(SASSE_BUILD_PYTHON)
   find_package(Python 3.9 REQUIRED COMPONENTS Interpreter Development.Module)
   find_package(pybind11 CONFIG REQUIRED)
+  sasse_stage_includes(pybind11::pybind11_headers pybind11)
   pybind11_add_module(_core
     bindings/module.cpp
     bindings/bind_codec.cpp

@@ -212,7 +212,7 @@ def test_kernel_in_use_is_reported(fitted):
     assert fitted["ieee"].core_model().kernel in _core._kernel_names()
 
 
-def test_predict_accepts_any_float_vector_and_rejects_matrices(fitted, scene):
+def test_predict_accepts_any_float_vector_or_matrix(fitted, scene):
     core = fitted["ieee"].core_model("float32")
     x32 = np.ascontiguousarray(scene.X_test[0], dtype=np.float32)
     want = core.predict(x32)
@@ -220,5 +220,6 @@ def test_predict_accepts_any_float_vector_and_rejects_matrices(fitted, scene):
     strided = np.zeros(512, np.float32)
     strided[::2] = x32
     np.testing.assert_array_equal(core.predict(strided[::2]), want)
-    with pytest.raises(ValueError, match="1-D array of 256 floats, got 2 dimensions"):
-        core.predict(np.zeros((2, 256), np.float32))
+    np.testing.assert_array_equal(core.predict(np.stack([x32, x32])), np.stack([want, want]))
+    with pytest.raises(ValueError, match=r"x must have shape \(256,\) or \(n, 256\), got 3 dimensions"):
+        core.predict(np.zeros((2, 1, 256), np.float32))

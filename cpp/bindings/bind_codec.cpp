@@ -25,13 +25,13 @@ py::array_t<Out> map_array(const py::array_t<In, py::array::c_style | py::array:
 }
 
 const sasse::detail::Kernels& kernels_by_name(const std::string& name) {
-  if (name == "scalar") return sasse::detail::scalar_kernels();
+  if (name == "portable") return sasse::detail::portable_kernels();
   if (name == "avx2") {
     if (const auto* k = sasse::detail::avx2_kernels()) return *k;
     throw py::value_error("kernel set 'avx2' is not available on this CPU/build");
   }
   if (name == "best") return sasse::detail::best_kernels();
-  throw py::value_error("kernel must be 'scalar', 'avx2' or 'best', got '" + name + "'");
+  throw py::value_error("kernel must be 'portable', 'avx2' or 'best', got '" + name + "'");
 }
 
 }  // namespace
@@ -83,10 +83,10 @@ void bind_codec(py::module_& m) {
       py::arg("scores"), py::arg("bits"), py::arg("lo"), py::arg("hi"),
       "lo + (hi - lo) * (number of scores > 0) / bits.");
 
-  // Kernel access for tests: compare the AVX2 kernels against the scalar reference.
+  // Kernel access for tests: compare each kernel set with a float64 product.
   m.def("_kernel_names", []() {
     py::list names;
-    names.append("scalar");
+    names.append("portable");
     if (sasse::detail::avx2_kernels()) names.append("avx2");
     return names;
   });
@@ -108,7 +108,7 @@ void bind_codec(py::module_& m) {
           return out;
         },
         py::arg("B"), py::arg("X"), py::arg("bias"), py::arg("kernel"),
-        "X @ B + bias through one kernel set ('scalar' or 'avx2'), for tests.");
+        "X @ B + bias through one kernel set ('portable' or 'avx2'), for tests.");
   m.def("_kernel_half_to_float",
         [](const py::array_t<std::uint16_t, py::array::c_style | py::array::forcecast>& a,
            const std::string& kernel) {

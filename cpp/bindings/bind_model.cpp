@@ -143,7 +143,11 @@ void bind_model(py::module_& m) {
            // Takes a plain py::array: a float32 C-contiguous vector is read in place
            // (the Eigen caster and array_t's PyArray_FromAny cost about 1 us per call,
            // a quarter of a d = 1024 prediction); anything else is converted once.
-           [](const sasse::Model& mo, const py::array& x) {
+           [](const sasse::Model& mo, const py::array& x, int num_threads) -> py::array {
+             if (x.ndim() != 1 && x.ndim() != 2)
+               throw py::value_error("x must have shape (" + std::to_string(mo.dim()) + ",) or (n, " +
+                                     std::to_string(mo.dim()) + "), got " + std::to_string(x.ndim()) +
+                                     " dimensions");
              py::array_t<float, py::array::c_style> conv;
              const float* data;
              if (py::dtype::of<float>().is(x.dtype()) && (x.flags() & py::array::c_style)) {
@@ -153,15 +157,27 @@ void bind_model(py::module_& m) {
                if (!conv) throw py::value_error("x must be convertible to float32");
                data = conv.data();
              }
-             if (x.ndim() != 1)
-               throw py::value_error("x must be a 1-D array of " + std::to_string(mo.dim()) +
-                                     " floats, got " + std::to_string(x.ndim()) + " dimensions");
-             const sasse::Pose p = mo.predict(data, static_cast<std::size_t>(x.shape(0)));
-             py::array_t<double> out(7);
-             std::copy(p.data(), p.data() + 7, out.mutable_data());
-             return out;
+             if (x.ndim() == 1) {
+               const sasse::Pose p = mo.predict(data, static_cast<std::size_t>(x.shape(0)));
+               py::array_t<double> out(7);
+               std::copy(p.data(), p.data() + 7, out.mutable_data());
+               return out;
+             }
+             if (x.shape(1) != mo.dim())
+               throw py::value_error("x must have shape (n, " + std::to_string(mo.dim()) + "), got (" +
+                                     std::to_string(x.shape(0)) + ", " + std::to_string(x.shape(1)) + ")");
+             const Eigen::Map<const sasse::RowMatrixXf> X(data, x.shape(0), x.shape(1));
+             sasse::PoseMatrix poses;
+             {
+               py::gil_scoped_release release;
+               poses = mo.predict_batch(X, num_threads);
+             }
+             return py::cast(std::move(poses));
            },
-           py::arg("x"), "Pose [qw qx qy qz tx ty tz] of one descriptor x (d,), float32.")
+           py::arg("x"), py::arg("num_threads") = 0,
+           "Pose [qw qx qy qz tx ty tz] (7,) of one descriptor x (d,), or poses (n, 7) of the\n"
+           "rows of x (n, d); float32 (other dtypes are converted).  num_threads: batch threads,\n"
+           "<= 0 for up to the hardware concurrency.")
       .def("predict_with_confidence",
            [](const sasse::Model& mo, const Eigen::Ref<const Eigen::VectorXf>& x) {
              const sasse::Prediction p = mo.predict_with_confidence(x);

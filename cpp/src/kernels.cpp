@@ -1,5 +1,10 @@
 #include "kernels.hpp"
 
+#include <Eigen/Core>
+#include <cstdlib>
+#include <stdexcept>
+#include <string>
+
 #include "sasse/codec.hpp"
 
 #if defined(SASSE_HAVE_AVX2_KERNELS) && (defined(__GNUC__) || defined(__clang__))
@@ -14,28 +19,48 @@ const Kernels& avx2_kernel_table() noexcept;  // kernels_avx2.cpp
 
 namespace {
 
-void gemm_scalar(const float* B, std::size_t ldb, int n, int m, const float* X, std::size_t ldx,
-                 int nq, const float* bias, float* out, std::size_t ldo) {
-  for (int q = 0; q < nq; ++q) {
-    const float* x = X + static_cast<std::size_t>(q) * ldx;
-    float* o = out + static_cast<std::size_t>(q) * ldo;
-    for (int j = 0; j < m; ++j) {
-      float acc = 0.0f;
-      for (int k = 0; k < n; ++k) acc += x[k] * B[static_cast<std::size_t>(k) * ldb + j];
-      o[j] = (bias ? bias[j] : 0.0f) + acc;
-    }
+using RowMajorF = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using ConstStrided = Eigen::Map<const RowMajorF, Eigen::Unaligned, Eigen::OuterStride<>>;
+using Strided = Eigen::Map<RowMajorF, Eigen::Unaligned, Eigen::OuterStride<>>;
+
+// out = X B (+ bias) through Eigen: a GEMV for one query (nq = 1), a blocked GEMM for
+// a batch.  The maps read exactly the n x m block of B and the n columns of X.
+void gemm_portable(const float* B, std::size_t ldb, int n, int m, const float* X, std::size_t ldx,
+                   int nq, const float* bias, float* out, std::size_t ldo) {
+  if (nq <= 0 || m <= 0) return;
+  Strided O(out, nq, m, Eigen::OuterStride<>(static_cast<Eigen::Index>(ldo)));
+  if (n <= 0) {
+    O.setZero();
+  } else {
+    const ConstStrided Bm(B, n, m, Eigen::OuterStride<>(static_cast<Eigen::Index>(ldb)));
+    const ConstStrided Xm(X, nq, n, Eigen::OuterStride<>(static_cast<Eigen::Index>(ldx)));
+    O.noalias() = Xm * Bm;
   }
+  if (bias) O.rowwise() += Eigen::Map<const Eigen::RowVectorXf>(bias, m);
 }
 
 void half_to_float_scalar(const std::uint16_t* in, float* out, std::size_t count) {
   for (std::size_t i = 0; i < count; ++i) out[i] = sasse::half_to_float(in[i]);
 }
 
-const Kernels kScalar{"scalar", gemm_scalar, half_to_float_scalar};
+const Kernels kPortable{"portable", gemm_portable, half_to_float_scalar};
+
+const Kernels& choose_kernels() {
+  const char* env = std::getenv("SASSE_KERNEL");
+  const std::string want = env ? env : "";
+  if (want.empty() || want == "auto") return avx2_kernels() ? *avx2_kernels() : kPortable;
+  if (want == "portable") return kPortable;
+  if (want == "avx2") {
+    if (const Kernels* k = avx2_kernels()) return *k;
+    throw std::invalid_argument(
+        "SASSE_KERNEL=avx2, but the AVX2 kernels are not available on this CPU/build");
+  }
+  throw std::invalid_argument("SASSE_KERNEL must be 'auto', 'portable' or 'avx2', got '" + want + "'");
+}
 
 }  // namespace
 
-const Kernels& scalar_kernels() noexcept { return kScalar; }
+const Kernels& portable_kernels() noexcept { return kPortable; }
 
 #if defined(SASSE_HAVE_AVX2_KERNELS) && (defined(__GNUC__) || defined(__clang__))
 // F16C is CPUID leaf 1, ECX bit 29 (older clang has no "f16c" in __builtin_cpu_supports).
@@ -56,8 +81,9 @@ const Kernels* avx2_kernels() noexcept {
 #endif
 }
 
-const Kernels& best_kernels() noexcept {
-  static const Kernels& k = avx2_kernels() ? *avx2_kernels() : scalar_kernels();
+const Kernels& best_kernels() {
+  // A static initialized by a throwing call is initialized again at the next call.
+  static const Kernels& k = choose_kernels();
   return k;
 }
 

@@ -1,7 +1,8 @@
 #pragma once
 // Private dense kernels of the inference hot path.  Two implementations: portable
-// scalar C++ (the reference) and AVX2/FMA/F16C (kernels_avx2.cpp, compiled with those
-// flags and called only when CPUID reports them).  Tests compare the two.
+// (Eigen's GEMM/GEMV, vectorized by Eigen for the target: SSE2 on any x86-64, NEON on
+// arm64) and AVX2/FMA/F16C (kernels_avx2.cpp, compiled with those flags and called
+// only when CPUID reports them).  Tests compare each with a float64 numpy product.
 #include <cstddef>
 #include <cstdint>
 
@@ -23,10 +24,15 @@ struct Kernels {
   HalfToFloatFn half_to_float;
 };
 
-const Kernels& scalar_kernels() noexcept;
+/// Eigen GEMM/GEMV and the scalar fp16 decoder: every platform.
+const Kernels& portable_kernels() noexcept;
 /// nullptr when the AVX2 kernels were not built or the CPU lacks AVX2/FMA/F16C.
 const Kernels* avx2_kernels() noexcept;
-/// The fastest available set (chosen once, thread-safe).
-const Kernels& best_kernels() noexcept;
+/// The set every Model uses, chosen once (thread-safe): the environment variable
+/// SASSE_KERNEL = "auto" (or unset: avx2 when available, else portable), "portable" or
+/// "avx2".  A build with -DSASSE_PORTABLE_KERNEL=ON has only the portable set.  Throws
+/// std::invalid_argument for any other value, or "avx2" where it is not available
+/// (the choice is retried at the next call, so a Model constructor reports it).
+const Kernels& best_kernels();
 
 }  // namespace sasse::detail

@@ -37,6 +37,7 @@ Model::Model(ModelSpec spec) : Model(std::move(spec), true) {}
 
 Model::Model(ModelSpec s, bool check_half_exact)
     : encoding_(s.encoding), decoder_(s.decoder), bits_(s.bits), dim_(s.dim), storage_(s.storage) {
+  detail::best_kernels();  // a bad SASSE_KERNEL value is reported here, not at predict
   const std::string enc = encoding_name(s.encoding);
   switch (s.encoding) {
     case Encoding::ieee:

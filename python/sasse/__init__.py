@@ -3,26 +3,60 @@
 >>> import sasse
 >>> model = sasse.SASSE(r=50, n_clusters=4, precision=16).fit(X, poses)   # doctest: +SKIP
 >>> model.predict(X_query)                       # (n, 7) [qw qx qy qz tx ty tz]  # doctest: +SKIP
+
+``import sasse`` loads only the C++ core; the estimator (scikit-learn), the localizer
+(OpenCV) and every subpackage (``sasse.datasets``, ``sasse.pgo``, ``sasse.features``,
+``sasse.baselines``, ``sasse.experiments``, ...) are imported on first attribute access
+(PEP 562), so ``import sasse`` stays fast and ``sasse.datasets.load_7scenes`` works
+without a separate import.
 """
-from sasse._core import FormatError, __version__
-from sasse.estimator import PAPER, RECOMMENDED, SASSE
-from sasse.localizer import Localizer
-from sasse.model_io import load
-from sasse.pose import (as_poses, matrix_to_pose, pose_to_matrix, poses_from_matrices,
-                        rotation_error_deg, translation_error)
+from __future__ import annotations
+
+import importlib
+
+from sasse._core import FormatError, Model, __version__
+
+#: Public names defined in a submodule: name -> module, imported on first access.
+_LAZY_NAMES = {
+    "SASSE": "sasse.estimator",
+    "PAPER": "sasse.estimator",
+    "RECOMMENDED": "sasse.estimator",
+    "Localizer": "sasse.localizer",
+    "load": "sasse.model_io",
+    "as_poses": "sasse.pose",
+    "matrix_to_pose": "sasse.pose",
+    "pose_to_matrix": "sasse.pose",
+    "poses_from_matrices": "sasse.pose",
+    "rotation_error_deg": "sasse.pose",
+    "translation_error": "sasse.pose",
+}
+
+#: Subpackages and modules reachable as ``sasse.<name>`` after ``import sasse``.
+_SUBMODULES = frozenset({
+    "baselines", "cli", "cmake", "codec", "datasets", "demo", "embedding", "estimator",
+    "evaluation", "experiments", "features", "localizer", "model_io", "pgo", "plots", "pose",
+    "progress", "report", "stats", "synthetic", "workflow",
+})
 
 __all__ = [
     "__version__",
-    "SASSE",
-    "PAPER",
-    "RECOMMENDED",
+    "Model",
     "FormatError",
-    "Localizer",
-    "load",
-    "as_poses",
-    "matrix_to_pose",
-    "pose_to_matrix",
-    "poses_from_matrices",
-    "rotation_error_deg",
-    "translation_error",
+    *_LAZY_NAMES,
+    *sorted(_SUBMODULES),
 ]
+
+
+def __getattr__(name: str):
+    if name in _LAZY_NAMES:
+        value = getattr(importlib.import_module(_LAZY_NAMES[name]), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f"sasse.{name}")
+    else:
+        raise AttributeError(f"module 'sasse' has no attribute {name!r}")
+    globals()[name] = value   # later accesses skip __getattr__
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -12,6 +12,7 @@ or range decoding), safe decode (C++).
 from __future__ import annotations
 
 import numbers
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,7 +24,7 @@ from sklearn.utils.validation import check_array
 from threadpoolctl import threadpool_limits
 
 from sasse import _core, codec, decoding, embedding
-from sasse.pose import as_poses, mean_rotation
+from sasse.pose import as_poses, mean_rotation, rotation_error_deg, translation_error
 from sasse.stats import PartStats, ridge_from_stats
 
 __all__ = ["SASSE", "FittedPart", "MIN_PART_SAMPLES", "STORAGE_DTYPES", "RECOMMENDED", "PAPER"]
@@ -128,11 +129,17 @@ class SASSE(BaseEstimator):
         training range.  For gray (every word is in range) and continuous (no bits) both
         give the same poses.  An inference-time choice: it is read when predicting,
         exporting and saving, so ``set_params(decoder=...)`` needs no refit.
+    n_jobs : int or None, default None
+        Threads for the router's k binary SVMs in ``fit`` (liblinear releases the GIL)
+        and for batch prediction in the C++ core.  ``None`` or -1: one per CPU core
+        (``os.cpu_count()``; unlike scikit-learn, where None means 1, because threads
+        here cost no process start); a positive int: that many.  Results do not depend
+        on it.
     """
 
     def __init__(self, r=50, n_clusters=1, precision=16, encoding="ieee", alpha=0.1,
                  selection="leverage", cluster_on="descriptors", router_C=1.0,
-                 chunk_size=4096, random_state=None, decoder="sign"):
+                 chunk_size=4096, random_state=None, decoder="sign", n_jobs=None):
         self.r = r
         self.n_clusters = n_clusters
         self.precision = precision
@@ -144,9 +151,12 @@ class SASSE(BaseEstimator):
         self.chunk_size = chunk_size
         self.random_state = random_state
         self.decoder = decoder
+        self.n_jobs = n_jobs
 
     # ----------------------------------------------------------------- fitting
-    def _validate_params(self):
+    # Not named _validate_params: scikit-learn's BaseEstimator has a private method of
+    # that name (checking _parameter_constraints) with a different contract.
+    def _check_params(self):
         bits = codec.check_precision(self.encoding, self.precision)
         decoding.check_decoder(self.decoder)
         r = _check_int("r", self.r, 1)
@@ -160,7 +170,18 @@ class SASSE(BaseEstimator):
             v = getattr(self, name)
             if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        self._threads()
         return bits, r, k
+
+    def _threads(self) -> int:
+        """``n_jobs`` as a thread count >= 1 (None and -1: ``os.cpu_count()``)."""
+        n = self.n_jobs
+        is_int = isinstance(n, numbers.Integral) and not isinstance(n, (bool, np.bool_))
+        if n is None or is_int and n == -1:
+            return os.cpu_count() or 1
+        if not is_int or n < 1:
+            raise ValueError(f"n_jobs must be None, -1 or a positive integer, got {n!r}")
+        return int(n)
 
     def _seed(self):
         rs = self.random_state
@@ -172,7 +193,7 @@ class SASSE(BaseEstimator):
 
     def fit(self, X, poses):
         """Fit on descriptors ``X (n, d)`` and poses ``(n, 7)`` or ``(n, 4, 4)``; returns self."""
-        bits, r, k = self._validate_params()
+        bits, r, k = self._check_params()
         # A refit that fails must not leave the previous model (or its cached C++
         # model) answering predict().
         for attr in ("parts_", "router_", "router_svms_", "cluster_centers_", "r_", "train_parts_",
@@ -251,7 +272,7 @@ class SASSE(BaseEstimator):
             svm = LinearSVC(C=self.router_C, dual=True, max_iter=20000, random_state=seed + j)
             return svm.fit(X, (labels == j).astype(np.int8))
 
-        with ThreadPoolExecutor(max_workers=min(k, 2)) as pool:
+        with ThreadPoolExecutor(max_workers=min(k, self._threads())) as pool:
             svms = list(pool.map(one, range(k)))
         H = np.array([np.r_[s.coef_[0], s.intercept_[0]] for s in svms], dtype=np.float64)
         self.router_svms_ = svms
@@ -324,27 +345,59 @@ class SASSE(BaseEstimator):
                                      decoder=a["decoder"])
         return cache[key]
 
-    def predict(self, X) -> np.ndarray:
-        """Poses ``(n, 7)`` ``[qw qx qy qz tx ty tz]`` for descriptors ``X (n, d)`` (C++ core, float32)."""
+    def _check_query(self, X):
+        """``(X as (n, d) float32 rows, whether X was one (d,) vector)``."""
         self._check_fitted()
-        X = _check_X(X, n_features=self.n_features_in_)
-        return self.core_model("float32").predict_batch(np.ascontiguousarray(X, dtype=np.float32))
+        d = self.n_features_in_
+        single = not hasattr(X, "tocsr") and np.ndim(X) == 1
+        if single and np.shape(X)[0] != d or not single and np.ndim(X) != 2 and not hasattr(X, "tocsr"):
+            raise ValueError(f"X must have shape ({d},) or (n, {d}), got {np.shape(X)}")
+        X = _check_X(np.reshape(X, (1, -1)) if single else X, n_features=d)
+        return np.ascontiguousarray(X, dtype=np.float32), single
+
+    def predict(self, X) -> np.ndarray:
+        """Poses ``[qw qx qy qz tx ty tz]`` for descriptors (C++ core, float32): ``(n, 7)``
+        for ``X (n, d)``, ``(7,)`` for one descriptor ``X (d,)``."""
+        X, single = self._check_query(X)
+        P = self.core_model("float32").predict_batch(X, num_threads=self._threads())
+        return P[0] if single else P
+
+    def score(self, X, poses) -> float:
+        """Minus the median normalized pose error, ``-median_i(||t_i - t̂_i|| / s + θ_i / 180°)``.
+
+        Higher is better and 0 is perfect, as scikit-learn's model selection expects
+        (``GridSearchCV``, ``cross_val_score``).  ``t`` are the camera centres (metres),
+        ``θ`` the rotation errors in degrees (:func:`sasse.pose.rotation_error_deg`), and
+        ``s`` the scene scale: the RMS distance of the true centres of ``poses`` from
+        their mean (1 m if they coincide), so both terms lie in about [0, 1] and a
+        prediction at the mean pose scores about -1.5.  ``poses``: ``(n, 7)`` or
+        ``(n, 4, 4)`` as in ``fit``.
+        """
+        P = as_poses(poses)
+        X, _ = self._check_query(X)
+        if P.shape[0] != X.shape[0]:
+            raise ValueError(f"X has {X.shape[0]} rows but poses has {P.shape[0]}")
+        pred = self.core_model("float32").predict_batch(X, num_threads=self._threads())
+        centres = P[:, 4:]
+        scale = float(np.sqrt(np.mean(np.sum((centres - centres.mean(axis=0)) ** 2, axis=1))))
+        err = (translation_error(pred[:, 4:], centres) / (scale if scale > 0 else 1.0)
+               + rotation_error_deg(pred[:, :4], P[:, :4]) / 180.0)
+        return -float(np.median(err))
 
     def predict_with_confidence(self, X):
         """``(poses (n, 7), confidence (n,))``; confidence in (0, 1], higher = more
         trustworthy: expected value change under bit flips of low-margin bits (ieee,
         gray) or the quaternion norm defect and range excess (continuous), times a router
         margin term (``sasse._core.Model.confidence``, docs/architecture.md)."""
-        self._check_fitted()
-        X = _check_X(X, n_features=self.n_features_in_)
-        return self.core_model("float32").predict_batch_with_confidence(np.ascontiguousarray(X, dtype=np.float32))
+        X, single = self._check_query(X)
+        P, conf = self.core_model("float32").predict_batch_with_confidence(X, num_threads=self._threads())
+        return (P[0], float(conf[0])) if single else (P, conf)
 
     def route(self, X) -> np.ndarray:
-        """Part index of each row of ``X``."""
-        self._check_fitted()
-        X = _check_X(X, n_features=self.n_features_in_)
-        parts, _ = self.core_model("float32").decision_batch(np.ascontiguousarray(X, dtype=np.float32))
-        return parts
+        """Part index of each row of ``X (n, d)`` (an int for one descriptor ``X (d,)``)."""
+        X, single = self._check_query(X)
+        parts, _ = self.core_model("float32").decision_batch(X)
+        return int(parts[0]) if single else parts
 
     def storage_bytes(self, dtype: str = "float16", as_float64: bool = False) -> dict:
         """Storage breakdown in bytes (W, Z, router, biases, bounds, total) at ``dtype``.

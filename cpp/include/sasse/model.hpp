@@ -118,7 +118,7 @@ class Model {
   WeightStorage storage() const noexcept { return storage_; }
   /// The model's arrays back in ModelSpec form (weights widened to float32).
   ModelSpec to_spec() const;
-  /// Name of the kernel set in use ("avx2" or "scalar").
+  /// Name of the kernel set in use ("avx2" or "portable"; env SASSE_KERNEL, kernels.hpp).
   const char* kernel_name() const noexcept;
 
   /// Part index for descriptor x (length d).  0 when k = 1.

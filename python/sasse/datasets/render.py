@@ -355,11 +355,9 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
             for c in chunks:
                 bar.update(_render_frames(seed, size, c))
         else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
+            from sasse._pool import process_pool
 
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                     initializer=_worker_init) as pool:
+            with process_pool(workers, _worker_init) as pool:
                 futs = [pool.submit(_render_frames, seed, size, c) for c in chunks]
                 try:
                     for f in futs:

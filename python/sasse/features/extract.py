@@ -22,12 +22,12 @@ import hashlib
 import json
 import logging
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from sasse._pool import process_pool
 from sasse.features.local import ImageReadError
 from sasse.progress import ProgressBar
 
@@ -158,10 +158,7 @@ def extract(images, fn, *, n_jobs: int = 1, cache_dir=None, progress: bool = Tru
             for c in chunks:
                 handle(c, _compute_chunk(fn, [images[i] for i in c]))
         else:
-            import multiprocessing as mp
-
-            with ProcessPoolExecutor(max_workers=min(n_jobs, len(chunks)), mp_context=mp.get_context(mp_context),
-                                     initializer=_worker_init) as pool:
+            with process_pool(min(n_jobs, len(chunks)), _worker_init, mp_context) as pool:
                 futs = [pool.submit(_compute_chunk, fn, [images[i] for i in c]) for c in chunks]
                 try:
                     for c, f in zip(chunks, futs):
