@@ -22,7 +22,14 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
 endif()
 
 list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/cpp/cmake)
-include(SasseEigen)        # find_package(Eigen3), falling back to cmeel-eigen
+include(SasseEigen)        # sasse_find_eigen(): find_package(Eigen3), falling back to cmeel-eigen
+sasse_find_eigen()
+if(NOT TARGET Eigen3::Eigen)
+  message(FATAL_ERROR
+    "sasse needs Eigen >= 3.3. Install a system Eigen (e.g. apt install libeigen3-dev) "
+    "or `pip install cmeel-eigen`, or pass -DEigen3_DIR=<dir with Eigen3Config.cmake>.")
+endif()
+message(STATUS "sasse: Eigen ${Eigen3_VERSION} from ${Eigen3_DIR}")
 include(SasseFlags)        # sasse_target_flags(<target>)
 include(SasseStage)        # sasse_stage_includes(<target> <name>)
 if(SKBUILD)

@@ -73,6 +73,7 @@ write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/sasseConfigVersion.
 install(FILES
   ${CMAKE_CURRENT_BINARY_DIR}/sasseConfig.cmake
   ${CMAKE_CURRENT_BINARY_DIR}/sasseConfigVersion.cmake
+  cmake/SasseEigen.cmake
   DESTINATION ${SASSE_CMAKE_DIR})
 
 # ---- Python extension: a consumer of the same target a C++ user gets --------

@@ -102,6 +102,23 @@ def test_consumer_of_pip_installed_package_matches_python(model_and_queries, tmp
     np.testing.assert_array_equal(_poses(out), expected)
 
 
+def test_consumer_with_only_sasse_dir_finds_eigen_by_itself(model_and_queries, tmp_path):
+    """The route `--cmake-dir`'s help suggests: -Dsasse_DIR and no prefix path at all.
+
+    The installed config finds Eigen next to the wheel (site-packages/cmeel.prefix) or
+    through the `python` on PATH (`python -m cmeel cmake`), as in an activated venv."""
+    model, desc, expected = model_and_queries
+    sasse_dir = _run([sys.executable, "-m", "sasse", "--cmake-dir"]).stdout.strip()
+    env = {k: v for k, v in os.environ.items() if k not in ("CMAKE_PREFIX_PATH", "Eigen3_DIR")}
+    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
+    build = tmp_path / "consumer_dir"
+    _run([_cmake(), "-S", EXAMPLE, "-B", build, *_generator(), "-DCMAKE_BUILD_TYPE=Release",
+          f"-Dsasse_DIR={sasse_dir}"], env=env)
+    _run([_cmake(), "--build", build], env=env)
+    out = _run([build / "sasse_localize", model, desc]).stdout
+    np.testing.assert_array_equal(_poses(out), expected)
+
+
 def test_python_m_sasse_prints_cmake_locations():
     out = _run([sys.executable, "-m", "sasse", "--cmake-dir"]).stdout.strip()
     assert Path(out) == sasse_cmake.cmake_dir()

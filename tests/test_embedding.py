@@ -58,13 +58,16 @@ def test_selection_close_to_brute_force_optimum(method, L, r, seed):
 def test_constant_columns_are_never_selected_and_r_above_rank_is_safe(rng):
     Y = _pose_like_bits(rng, 200, 10)
     Y = np.concatenate([np.ones((200, 3)), Y, -np.ones((200, 2)), Y[:, :2]], axis=1)  # 17 cols, rank 10
-    _, G = _centred_gram(Y)
+    Yc, G = _centred_gram(Y)
     assert embedding.numerical_rank(G) == 10
     for method in ("leverage", "qr"):
         cols, obj = embedding.select_columns(G, 50, method, random_state=0)
         assert len(cols) == 10
         assert not set(cols.tolist()) & {0, 1, 2, 13, 14}
-        assert obj < 1e-6
+        # Exactly 0 in exact arithmetic; relative to ||Yc||_F (about 45 here), since the
+        # rounding of the Gram's Cholesky grows with it (1.8e-6 absolute on numpy 2.4 /
+        # scipy 1.17, 4e-8 relative).  A wrong selection leaves a residual of order 1.
+        assert obj <= 1e-6 * np.linalg.norm(Yc)
 
 
 def test_all_constant_labels_keep_one_zero_column():

@@ -1,0 +1,263 @@
+"""
+sasse C++ core: bit decoders, model inference, VLAD aggregation, pose-graph refinement
+"""
+from __future__ import annotations
+import collections.abc
+import numpy
+import numpy.typing
+import typing
+from . import pgo
+__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'MAX_DIM', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_thermometer', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'pgo', 'vlad_aggregate', 'word_score']
+class FormatError(ValueError):
+    pass
+class Part:
+    """
+    One part (cluster): scores = Z^T (W^T x + c) + mu.
+    """
+    def __init__(self, W: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], c: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, 1]"], Z: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], mu: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, 1]"], lo: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[7, 1]"], hi: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[7, 1]"], center: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[7, 1]"]) -> None:
+        ...
+    @property
+    def W(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]"]:
+        ...
+    @property
+    def Z(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]"]:
+        ...
+    @property
+    def c(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"]:
+        ...
+    @property
+    def center(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
+        ...
+    @property
+    def hi(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
+        ...
+    @property
+    def lo(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
+        ...
+    @property
+    def mu(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"]:
+        ...
+class Model:
+    """
+    A SASSE model ready for inference (thread-safe).
+    """
+    @staticmethod
+    def from_bytes(data: bytes, source: str = '<bytes>') -> Model:
+        ...
+    @staticmethod
+    def load(path: str) -> Model:
+        """
+        Load a .sasse model file; raises FormatError (a ValueError).
+        """
+    def __init__(self, encoding: str, bits: typing.SupportsInt | typing.SupportsIndex, dim: typing.SupportsInt | typing.SupportsIndex, storage: str, router: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], parts: collections.abc.Sequence[Part], decoder: str = 'sign') -> None:
+        ...
+    def confidence(self, scores: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"], part: typing.SupportsInt | typing.SupportsIndex, router_margin: typing.SupportsFloat | typing.SupportsIndex = ...) -> float:
+        """
+        Confidence of one score row (L,) of a part, given the router margin.
+        """
+    def decision_batch(self, X: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"]) -> tuple[typing.Annotated[numpy.typing.NDArray[numpy.int32], "[m, 1]"], typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]"]]:
+        """
+        (parts (n,), scores (n, L)) for every row of X.
+        """
+    def decode_scores(self, scores: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"], part: typing.SupportsInt | typing.SupportsIndex) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
+        ...
+    def predict(self, x: numpy.ndarray, num_threads: typing.SupportsInt | typing.SupportsIndex = 0) -> numpy.ndarray:
+        """
+        Pose [qw qx qy qz tx ty tz] (7,) of one descriptor x (d,), or poses (n, 7) of the
+        rows of x (n, d); float32 (other dtypes are converted).  num_threads: batch threads,
+        <= 0 for up to the hardware concurrency.
+        """
+    def predict_batch(self, X: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"], num_threads: typing.SupportsInt | typing.SupportsIndex = 0) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 7]"]:
+        """
+        Poses (n, 7) of the rows of X (n, d), float32, C-contiguous.
+        """
+    def predict_batch_with_confidence(self, X: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"], num_threads: typing.SupportsInt | typing.SupportsIndex = 0) -> tuple[typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 7]"], typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"]]:
+        """
+        (poses (n, 7), confidences (n,)) of the rows of X (n, d), float32, C-contiguous.
+        """
+    def predict_with_confidence(self, x: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"]) -> tuple[typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"], float]:
+        """
+        (pose (7,), confidence in (0, 1]) of one descriptor x (d,).
+        """
+    def rank(self, part: typing.SupportsInt | typing.SupportsIndex) -> int:
+        """
+        r of a part.
+        """
+    def route(self, x: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"]) -> int:
+        ...
+    def scores(self, x: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"], part: typing.SupportsInt | typing.SupportsIndex) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"]:
+        ...
+    def storage_bytes(self, as_float64: bool = False) -> dict:
+        ...
+    @property
+    def bits(self) -> int:
+        ...
+    @property
+    def decoder(self) -> str:
+        ...
+    @property
+    def descriptor_kind(self) -> str:
+        ...
+    @property
+    def dim(self) -> int:
+        ...
+    @property
+    def encoding(self) -> str:
+        ...
+    @property
+    def extra_sections(self) -> dict:
+        ...
+    @property
+    def kernel(self) -> str:
+        ...
+    @property
+    def label_dim(self) -> int:
+        ...
+    @property
+    def metadata(self) -> typing.Any:
+        ...
+    @property
+    def metadata_json(self) -> str:
+        ...
+    @property
+    def num_parts(self) -> int:
+        ...
+    @property
+    def parts(self) -> list[Part]:
+        ...
+    @property
+    def router(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]"]:
+        ...
+    @property
+    def storage(self) -> str:
+        ...
+class VladOptions:
+    """
+    VLAD post-processing steps (in this order).
+    """
+    def __init__(self, intra_norm: bool = True, power_norm: bool = True, l2_norm: bool = True) -> None:
+        ...
+    @property
+    def intra_norm(self) -> bool:
+        ...
+    @property
+    def l2_norm(self) -> bool:
+        ...
+    @property
+    def power_norm(self) -> bool:
+        ...
+class VladEncoder:
+    """
+    A VLAD codebook with its options (thread-safe).
+    """
+    @staticmethod
+    def from_model(model: Model) -> VladEncoder:
+        ...
+    @staticmethod
+    def from_section(body: bytes) -> VladEncoder:
+        ...
+    def __init__(self, codebook: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], intra_norm: bool = True, power_norm: bool = True, l2_norm: bool = True, local: typing.SupportsInt | typing.SupportsIndex = 0, max_features: typing.SupportsInt | typing.SupportsIndex = 0, orb_levels: typing.SupportsInt | typing.SupportsIndex = 8) -> None:
+        ...
+    def encode(self, X: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"]) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"]:
+        """
+        VLAD (K*D,) of local descriptors X (n, D), float32 C-contiguous.
+        """
+    def to_section(self) -> bytes:
+        ...
+    @property
+    def codebook(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]"]:
+        ...
+    @property
+    def dim(self) -> int:
+        ...
+    @property
+    def intra_norm(self) -> bool:
+        ...
+    @property
+    def l2_norm(self) -> bool:
+        ...
+    @property
+    def local(self) -> int:
+        ...
+    @property
+    def local_dim(self) -> int:
+        ...
+    @property
+    def max_features(self) -> int:
+        ...
+    @property
+    def num_clusters(self) -> int:
+        ...
+    @property
+    def orb_levels(self) -> int:
+        ...
+    @property
+    def power_norm(self) -> bool:
+        ...
+def _kernel_gemm(B: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], X: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], bias: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], kernel: str) -> numpy.typing.NDArray[numpy.float32]:
+    """
+    X @ B + bias through one kernel set ('portable' or 'avx2'), for tests.
+    """
+def _kernel_half_to_float(bits: typing.Annotated[numpy.typing.ArrayLike, numpy.uint16], kernel: str) -> numpy.typing.NDArray[numpy.float32]:
+    ...
+def _kernel_names() -> list:
+    ...
+def _vlad_accumulate(kernel: str, X: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"], codebook: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"]) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]"]:
+    """
+    Unnormalized residual sums (K, D) through one kernel, for tests.
+    """
+def _vlad_kernels() -> list:
+    ...
+def best_word_in_interval(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], bits: typing.SupportsInt | typing.SupportsIndex, first: typing.SupportsInt | typing.SupportsIndex, last: typing.SupportsInt | typing.SupportsIndex) -> tuple[int, float]:
+    """
+    (word, score): the word of highest bit score in [first, last], ties to the smallest.
+    """
+def best_word_in_range(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], lo: typing.SupportsFloat | typing.SupportsIndex, hi: typing.SupportsFloat | typing.SupportsIndex, bits: typing.SupportsInt | typing.SupportsIndex) -> int:
+    """
+    The range decoder's word for one ieee component with training range [lo, hi].
+    """
+def bits_to_double(bits: typing.Annotated[numpy.typing.ArrayLike, numpy.uint64]) -> numpy.typing.NDArray[numpy.float64]:
+    ...
+def bits_to_float(bits: typing.Annotated[numpy.typing.ArrayLike, numpy.uint32]) -> numpy.typing.NDArray[numpy.float32]:
+    ...
+def classify_half(bits: typing.Annotated[numpy.typing.ArrayLike, numpy.uint16]) -> numpy.typing.NDArray[numpy.uint8]:
+    """
+    0 zero, 1 subnormal, 2 normal, 3 infinite, 4 nan.
+    """
+def crc32(data: bytes) -> int:
+    """
+    CRC-32 as zlib.crc32 (used by the model file).
+    """
+def decode_gray_word(word: typing.SupportsInt | typing.SupportsIndex, bits: typing.SupportsInt | typing.SupportsIndex, lo: typing.SupportsFloat | typing.SupportsIndex, hi: typing.SupportsFloat | typing.SupportsIndex) -> float:
+    ...
+def decode_ieee_word(word: typing.SupportsInt | typing.SupportsIndex, bits: typing.SupportsInt | typing.SupportsIndex) -> float:
+    ...
+def decode_thermometer(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], bits: typing.SupportsInt | typing.SupportsIndex, lo: typing.SupportsFloat | typing.SupportsIndex, hi: typing.SupportsFloat | typing.SupportsIndex) -> float:
+    """
+    lo + (hi - lo) * (number of scores > 0) / bits.
+    """
+def float_to_half(values: typing.Annotated[numpy.typing.ArrayLike, numpy.float32]) -> numpy.typing.NDArray[numpy.uint16]:
+    """
+    float32 -> binary16 bit patterns, round to nearest even.
+    """
+def gray_to_binary(gray: typing.Annotated[numpy.typing.ArrayLike, numpy.uint64]) -> numpy.typing.NDArray[numpy.uint64]:
+    ...
+def half_to_float(bits: typing.Annotated[numpy.typing.ArrayLike, numpy.uint16]) -> numpy.typing.NDArray[numpy.float32]:
+    """
+    binary16 bit patterns (uint16) -> float32, elementwise.
+    """
+def ieee_word_range(lo: typing.SupportsFloat | typing.SupportsIndex, hi: typing.SupportsFloat | typing.SupportsIndex, bits: typing.SupportsInt | typing.SupportsIndex) -> list[tuple[int, int]]:
+    """
+    Word intervals [(first, last), ...] (1 or 2) of the b-bit IEEE words with a value in [lo, hi] rounded outward.
+    """
+def vlad_aggregate(X: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"], codebook: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"], intra_norm: bool = True, power_norm: bool = True, l2_norm: bool = True) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"]:
+    """
+    VLAD (K*D,) of local descriptors X (n, D) against codebook (K, D), float32 C-contiguous.
+    """
+def word_score(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], bits: typing.SupportsInt | typing.SupportsIndex, word: typing.SupportsInt | typing.SupportsIndex) -> float:
+    ...
+FORMAT_VERSION: tuple = (1, 1)
+MAX_DIM: int = 1048576
+MAX_MODEL_BYTES: int = 1073741824
+MAX_PARTS: int = 65536
+__version__: str = '0.2.0'
