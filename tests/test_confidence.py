@@ -124,8 +124,8 @@ def test_predict_with_confidence_validates_input(fitted):
     core = est.core_model("float32")
     with pytest.raises(ValueError, match=r"X must have shape \(n, 256\), got \(3, 100\)"):
         est.predict_with_confidence(np.zeros((3, 100)))
-    with pytest.raises(ValueError, match=r"X must have shape \(n, d\), got \(256,\)"):
-        est.predict_with_confidence(np.zeros(256))
+    with pytest.raises(ValueError, match=r"X must have shape \(256,\) or \(n, 256\), got \(100,\)"):
+        est.predict_with_confidence(np.zeros(100))
     X = np.zeros((4, 256))
     X[2, 5] = np.inf
     with pytest.raises(ValueError, match="row 2 holds NaN or Inf"):

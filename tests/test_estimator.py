@@ -177,8 +177,8 @@ def test_not_fitted():
 def test_wrong_dimension_at_predict(fitted_small):
     with pytest.raises(ValueError, match=r"X must have shape \(n, 64\), got \(5, 63\)"):
         fitted_small.predict(np.zeros((5, 63)))
-    with pytest.raises(ValueError, match=r"X must have shape \(n, d\), got \(64,\)"):
-        fitted_small.predict(np.zeros(64))
+    with pytest.raises(ValueError, match=r"X must have shape \(64,\) or \(n, 64\), got \(63,\)"):
+        fitted_small.predict(np.zeros(63))
 
 
 def test_nan_in_descriptors(small_scene, fitted_small):
