@@ -23,8 +23,12 @@ using RowMajorF = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::Ro
 using ConstStrided = Eigen::Map<const RowMajorF, Eigen::Unaligned, Eigen::OuterStride<>>;
 using Strided = Eigen::Map<RowMajorF, Eigen::Unaligned, Eigen::OuterStride<>>;
 
-// out = X B (+ bias) through Eigen: a GEMV for one query (nq = 1), a blocked GEMM for
-// a batch.  The maps read exactly the n x m block of B and the n columns of X.
+// out = X B (+ bias) through Eigen: one GEMV per query row.  Not a blocked GEMM for a
+// batch: its summation order differs from the GEMV's, so a query's pose would depend on
+// the batch it came in (scores near 0 flip bits; measured), and with B (d x r, at most
+// a few hundred KB) in cache a GEMV per row is no slower (2000 x 1024 x 50: 17-24 ms,
+// GEMM 26-31 ms; docs/architecture.md).  The maps read exactly the n x m block of B and the
+// n columns of each X row.
 void gemm_portable(const float* B, std::size_t ldb, int n, int m, const float* X, std::size_t ldx,
                    int nq, const float* bias, float* out, std::size_t ldo) {
   if (nq <= 0 || m <= 0) return;
@@ -34,7 +38,7 @@ void gemm_portable(const float* B, std::size_t ldb, int n, int m, const float* X
   } else {
     const ConstStrided Bm(B, n, m, Eigen::OuterStride<>(static_cast<Eigen::Index>(ldb)));
     const ConstStrided Xm(X, nq, n, Eigen::OuterStride<>(static_cast<Eigen::Index>(ldx)));
-    O.noalias() = Xm * Bm;
+    for (int q = 0; q < nq; ++q) O.row(q).noalias() = Xm.row(q) * Bm;
   }
   if (bias) O.rowwise() += Eigen::Map<const Eigen::RowVectorXf>(bias, m);
 }

@@ -54,9 +54,28 @@ def texture_dir() -> Path:
     return Path(list(spec.submodule_search_locations)[0]) / "data"
 
 
+def _without_iccp(data: bytes) -> bytes:
+    """A PNG file's bytes without its iCCP (ICC profile) chunks; other files unchanged.
+
+    chelsea.png and astronaut.png carry a profile that the libpng of OpenCV 4.x wheels
+    reports on stderr ("iCCP: known incorrect sRGB profile") at every load; OpenCV ignores
+    profiles, so the decoded pixels are the same.  Chunks: length, type, data, CRC."""
+    sig = b"\x89PNG\r\n\x1a\n"
+    if not data.startswith(sig):
+        return data
+    out, pos = [sig], len(sig)
+    while pos + 8 <= len(data):
+        length = int.from_bytes(data[pos:pos + 4], "big")
+        end = pos + 12 + length
+        if data[pos + 4:pos + 8] != b"iCCP":
+            out.append(data[pos:end])
+        pos = end
+    return b"".join(out)
+
+
 def _texture(name: str) -> np.ndarray:
     path = texture_dir() / name
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    img = cv2.imdecode(np.frombuffer(_without_iccp(path.read_bytes()), np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         raise RuntimeError(f"{path}: cannot read texture image")
     scale = 512.0 / max(img.shape[:2])   # bounded texture size keeps warping cache-friendly
