@@ -13,8 +13,8 @@ dead worker) instead of ``BrokenProcessPool``.
 """
 from __future__ import annotations
 
+import concurrent.futures
 import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 
@@ -42,8 +42,9 @@ def process_pool(max_workers: int, initializer=None, mp_context: str = "spawn"):
         raise SystemExit(f"sasse: a worker process is importing the main script and reached "
                          f"code that starts another process pool; {GUARD_ADVICE}")
     try:
-        with ProcessPoolExecutor(max_workers=max_workers, mp_context=mp.get_context(mp_context),
-                                 initializer=initializer) as pool:
+        # looked up at call time, so tests can observe the pool (tests/test_render.py)
+        with concurrent.futures.ProcessPoolExecutor(max_workers=max_workers, mp_context=mp.get_context(mp_context),
+                                                    initializer=initializer) as pool:
             yield pool
     except BrokenProcessPool:
         raise ProcessPoolError(
