@@ -33,7 +33,7 @@ def test_7scenes_fixture_loads_with_its_quirks():
     i = list(ds.image_paths).index(STAIRS / "seq-01" / "frame-000000.color.jpg")
     T = np.loadtxt(STAIRS / "seq-01" / "frame-000000.pose.txt")
     U, _, Vt = np.linalg.svd(T[:3, :3])
-    ref_q = Rotation.from_matrix(U @ Vt).as_quat(scalar_first=True)
+    ref_q = Rotation.from_matrix(U @ Vt).as_quat()[[3, 0, 1, 2]]   # scalar first (no scalar_first= before scipy 1.14)
     assert rotation_error_deg(ds.poses[i, :4], ref_q) < 1e-6
     np.testing.assert_allclose(ds.poses[i, 4:], [-1.4903377, -0.49737796, -0.054694783])
     assert np.all(ds.poses[:, 0] >= 0)
@@ -100,7 +100,7 @@ def test_cambridge_conversion_hand_computed(tmp_path):
     np.testing.assert_allclose(q, [np.sqrt(0.5), -np.sqrt(0.5), 0, 0], atol=1e-12)
     np.testing.assert_allclose(ds.poses[0, 4:], [1, 2, 3])
     # A world point 2 m ahead of camera 1 projects to the image centre (x = y = 0, z = 2).
-    R_w2c = Rotation.from_quat([0.7071067811865476, 0.7071067811865476, 0, 0], scalar_first=True).as_matrix()
+    R_w2c = Rotation.from_quat([0.7071067811865476, 0, 0, 0.7071067811865476]).as_matrix()   # x y z w
     P_w = np.array([1.0, 2.0, 3.0]) + 2.0 * (quat_to_rotmat(q) @ [0, 0, 1])
     np.testing.assert_allclose(R_w2c @ (P_w - [1, 2, 3]), [0, 0, 2], atol=1e-12)
     assert ds.sequences[0] == "seq1" and ds.frames[1] == 2

@@ -8,7 +8,7 @@ from sasse import pose
 def test_quaternion_matrix_conversions_match_scipy():
     R = Rotation.random(2000, random_state=3)
     q = pose.rotmat_to_quat(R.as_matrix())
-    ref = R.as_quat(scalar_first=True)
+    ref = R.as_quat()[:, [3, 0, 1, 2]]   # scalar first (no scalar_first= before scipy 1.14)
     ref[ref[:, 0] < 0] *= -1
     np.testing.assert_allclose(q, ref, atol=1e-12)
     np.testing.assert_allclose(pose.quat_to_rotmat(q), R.as_matrix(), atol=1e-12)
