@@ -79,12 +79,14 @@ write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/sasseConfigVersion.
 install(FILES
   ${CMAKE_CURRENT_BINARY_DIR}/sasseConfig.cmake
   ${CMAKE_CURRENT_BINARY_DIR}/sasseConfigVersion.cmake
+  cmake/SasseEigen.cmake
   DESTINATION ${SASSE_CMAKE_DIR})
 
 # ---- Python extension: a consumer of the same target a C++ user gets --------
 if(SASSE_BUILD_PYTHON)
   find_package(Python 3.9 REQUIRED COMPONENTS Interpreter Development.Module)
   find_package(pybind11 CONFIG REQUIRED)
+  sasse_stage_includes(pybind11::pybind11_headers pybind11)
   pybind11_add_module(_core
     bindings/module.cpp
     bindings/bind_codec.cpp

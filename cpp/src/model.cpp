@@ -37,6 +37,7 @@ Model::Model(ModelSpec spec) : Model(std::move(spec), true) {}
 
 Model::Model(ModelSpec s, bool check_half_exact)
     : encoding_(s.encoding), decoder_(s.decoder), bits_(s.bits), dim_(s.dim), storage_(s.storage) {
+  detail::best_kernels();  // a bad SASSE_KERNEL value is reported here, not at predict
   info_ = find_encoding(static_cast<std::uint8_t>(s.encoding));
   if (!info_) fail("unknown encoding " + std::to_string(static_cast<int>(s.encoding)));
   if (!valid_bits(*info_, s.bits))

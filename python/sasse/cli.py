@@ -450,17 +450,6 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--store", metavar="DIR", help="descriptor store of --scheduler/--keep-stats runs "
                                                    "(default OUTPUT.store; an interrupted run resumes from it)")
     tr.set_defaults(func=_cmd_train)
-    up = command("update", [quiet])
-    up.add_argument("model", help="a model file written by 'sasse train --keep-stats'")
-    up.add_argument("frames", help="a descriptor store (with poses) or a dataset folder (its training split)")
-    up.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
-    up.add_argument("--scheduler", default="none", metavar="none|local|tcp://HOST:8786",
-                    help="Dask scheduler of the new frames' extraction and statistics (docs/cluster.md)")
-    up.set_defaults(func=_cmd_update)
-    stp = command("strip")
-    stp.add_argument("model", help="a model file")
-    stp.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
-    stp.set_defaults(func=_cmd_strip)
 
     ev = command("eval", [quiet, images, dataset])
     ev.add_argument("model", help="a model file written by 'sasse train'")
@@ -514,6 +503,18 @@ def build_parser() -> argparse.ArgumentParser:
     info = command("info")
     info.add_argument("model", help="a model file")
     info.set_defaults(func=_cmd_info)
+
+    up = command("update", [quiet])
+    up.add_argument("model", help="a model file written by 'sasse train --keep-stats'")
+    up.add_argument("frames", help="a descriptor store (with poses) or a dataset folder (its training split)")
+    up.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
+    up.add_argument("--scheduler", default="none", metavar="none|local|tcp://HOST:8786",
+                    help="Dask scheduler of the new frames' extraction and statistics (docs/cluster.md)")
+    up.set_defaults(func=_cmd_update)
+    stp = command("strip")
+    stp.add_argument("model", help="a model file")
+    stp.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
+    stp.set_defaults(func=_cmd_strip)
 
     render = command("render", [quiet])
     render.add_argument("out", help="output folder (created; see --force)")

@@ -41,7 +41,7 @@ def check_train(n: int, est, cache_dir=None, n_jobs=1) -> None:
     _check_jobs(n_jobs)
     if cache_dir is not None and Path(cache_dir).exists() and not Path(cache_dir).is_dir():
         raise ValueError(f"cache {cache_dir} exists and is not a folder")
-    bits, r, k = est._validate_params()
+    bits, r, k = est._check_params()
     L = codec.label_dim(est.encoding, bits)
     problems = []
     if n <= min(r, L):
@@ -68,7 +68,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
 
     est = SASSE(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder,
                 random_state=seed, dtype=dtype)
-    est._validate_params()
+    est._check_params()
     model_io.check_target(out)
     desc = make_descriptor(descriptor, max_features, seed)
     ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing)

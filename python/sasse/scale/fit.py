@@ -177,7 +177,7 @@ def fit_store(store, estimator=None, *, client=None, partition="sample", sample_
         _check_choice("router", router, ROUTERS)
     st = store if isinstance(store, DescriptorStore) else DescriptorStore(store)
     est = estimator if estimator is not None else SASSE()
-    bits, r, k = est._validate_params()
+    bits, r, k = est._check_params()
     est._reset_fitted()
     est.__dict__.pop("training_stats_", None)
     n, d = len(st), st.dim

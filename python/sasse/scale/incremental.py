@@ -179,7 +179,7 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None) 
         raise ValueError(f"{st.root}: descriptors of d = {st.dim}, the model's d = {d}")
     est = SASSE(**{k: v for k, v in ts.params.items() if k in SASSE().get_params()})
     est.set_params(decoder=loc.core.decoder)
-    bits, _, k = est._validate_params()
+    bits, _, k = est._check_params()
     run = _Runner(client)
     P = as_poses(st.poses())
     specs = [(os.fspath(st.root), name, rows, d, None) for name, rows in st.shards]
