@@ -1,5 +1,5 @@
 """
-sasse C++ core: bit decoders, model inference, VLAD aggregation, pose-graph refinement
+sasse C++ core: bit decoders, model inference, VLAD aggregation, pose-graph refinement, absolute pose, landmark maps
 """
 from __future__ import annotations
 import collections.abc
@@ -7,7 +7,9 @@ import numpy
 import numpy.typing
 import typing
 from . import pgo
-__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'MAX_DIM', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_thermometer', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'pgo', 'vlad_aggregate', 'word_score']
+from . import pose
+from . import landmarks
+__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'MAX_DIM', 'MAX_META_DEPTH', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_thermometer', 'encodings', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'landmarks', 'pgo', 'pose', 'vlad_aggregate', 'word_score']
 class FormatError(ValueError):
     pass
 class Part:
@@ -45,9 +47,9 @@ class Model:
     def from_bytes(data: bytes, source: str = '<bytes>') -> Model:
         ...
     @staticmethod
-    def load(path: str) -> Model:
+    def load(path: typing.Any) -> Model:
         """
-        Load a .sasse model file; raises FormatError (a ValueError).
+        Load a .sasse model file (str, bytes or os.PathLike path); raises FormatError (a ValueError) for content, OSError (FileNotFoundError, PermissionError, ...) for a path that cannot be opened.
         """
     def __init__(self, encoding: str, bits: typing.SupportsInt | typing.SupportsIndex, dim: typing.SupportsInt | typing.SupportsIndex, storage: str, router: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], parts: collections.abc.Sequence[Part], decoder: str = 'sign') -> None:
         ...
@@ -236,6 +238,10 @@ def decode_thermometer(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.fl
     """
     lo + (hi - lo) * (number of scores > 0) / bits.
     """
+def encodings() -> list:
+    """
+    The encoding table (sasse/encoding.hpp), one dict per row in code order: name, code (the file's encoding byte), valid_bits, bits_rule, label_width (labels per component for each valid b), words (decodes b-bit words), range_decoder (range differs from sign).
+    """
 def float_to_half(values: typing.Annotated[numpy.typing.ArrayLike, numpy.float32]) -> numpy.typing.NDArray[numpy.uint16]:
     """
     float32 -> binary16 bit patterns, round to nearest even.
@@ -258,6 +264,7 @@ def word_score(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], 
     ...
 FORMAT_VERSION: tuple = (1, 1)
 MAX_DIM: int = 1048576
+MAX_META_DEPTH: int = 64
 MAX_MODEL_BYTES: int = 1073741824
 MAX_PARTS: int = 65536
 __version__: str = '0.2.0'
