@@ -48,7 +48,7 @@ def test_model_is_public_and_load_returns_it(fitted, tmp_path):
 
 def test_predict_takes_a_vector_or_a_batch_and_matches_numpy(fitted, data):
     Xq = data.X_test
-    ref, _, _ = _reference().predict(fitted.export_arrays("float32"), Xq.astype(np.float32))
+    ref, _, _ = _reference().predict(fitted.export_arrays(fitted.dtype), Xq.astype(np.float32))
     batch = fitted.predict(Xq)
     assert batch.shape == (len(Xq), 7)
     np.testing.assert_allclose(batch, ref, rtol=1e-5, atol=1e-5)

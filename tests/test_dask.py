@@ -77,3 +77,27 @@ def test_extraction_on_the_cluster_equals_serial(tmp_path, client):
     st = extract_to_store(paths, poses, desc, tmp_path / "st", client=client, shard_size=3, progress=False)
     np.testing.assert_array_equal(st.descriptors(), extract(paths, desc, progress=False).stacked())
     assert [r for _, r in st.shards] == [3, 3, 2]
+
+
+def test_cli_train_on_a_scheduler_address_equals_the_in_process_train(tmp_path, capsys):
+    """`sasse train --scheduler tcp://HOST:PORT`: a scheduler reached by its address (on
+    loopback, with its workers in this process) trains the same model as `--scheduler none`."""
+    from sasse import model_io
+    from sasse.cli import main
+    from sasse.datasets.render import render_dataset
+
+    scene = tmp_path / "scene"
+    render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2)
+    common = ["--descriptor", "vlad-orb", "--clusters", "1", "--keep-stats", "-q"]
+    assert main(["train", str(scene), "-o", str(tmp_path / "none.sasse"), "--scheduler", "none", *common]) == 0
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp://",
+                                  host="127.0.0.1", dashboard_address=":0", memory_limit="1GiB") as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        assert main(["train", str(scene), "-o", str(tmp_path / "tcp.sasse"), "--scheduler", address,
+                     "--store", str(tmp_path / "tcp.store"), *common]) == 0
+    capsys.readouterr()
+    X = np.random.default_rng(0).standard_normal((20, model_io.load(tmp_path / "none.sasse").dim)).astype(np.float32)
+    a = model_io.load(tmp_path / "none.sasse").predict_batch(X)
+    b = model_io.load(tmp_path / "tcp.sasse").predict_batch(X)
+    np.testing.assert_allclose(a, b, atol=1e-5)

@@ -189,6 +189,8 @@ def test_unreadable_folder_and_file_say_eacces(tmp_path):
             parent.chmod(parent.stat().st_mode | 0o001)          # pytest's base folders are 0700
     code = textwrap.dedent(f"""
         import os, sasse
+        sasse.load({str(GOLDEN)!r})     # import the load path now: after setuid the interpreter's
+                                        # own stdlib may be unreadable (e.g. under a 0700 /root)
         if os.geteuid() == 0:
             os.setgid(65534); os.setuid(65534)
         for p in ({str(d / 'm.sasse')!r}, {str(f)!r}):

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sasse import model_io
 from sasse.baselines import DirectRidge, InterpolatedRetrieval, MeanPose, RandomPose, Retrieval
 from sasse.datasets import load_7scenes
 from sasse.datasets.render import HEIGHT, WIDTH, render_dataset, scene_spec
@@ -182,9 +183,9 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
                 t0 = time.perf_counter()
                 est = SASSE(random_state=seed, **params).fit(Xtr, Ptr)
                 train_s = time.perf_counter() - t0
-            core = est.core_model("float16")
+            core = est.core_model(est.dtype)               # what the saved file holds and predicts
             P, q = _timed(lambda X: np.array([core.predict(x) for x in X]), Xte, repeats=1)
-            add(name, P, core.storage_bytes()["total"] + codebook_bytes, train_s, q)
+            add(name, P, model_io.storage(core, desc)["total"], train_s, q)
         stages["sasse"] = time.perf_counter() - t_stage
         log("stages (s): " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items()))
         n_local = np.array([len(a) for a in loc_tr + loc_te])

@@ -406,10 +406,12 @@ class SASSE(BaseEstimator):
             "parts": [part(p) for p in self.parts_],
         }
 
-    def core_model(self, dtype: str = "float32") -> "_core.Model":
-        """The C++ :class:`sasse._core.Model` of this estimator, weights stored as ``dtype``,
-        decoding with the current ``decoder``."""
+    def core_model(self, dtype: str | None = None) -> "_core.Model":
+        """The C++ :class:`sasse._core.Model` of this estimator, weights stored as ``dtype``
+        (default: the estimator's ``dtype``, the model ``predict`` uses and ``save``
+        writes), decoding with the current ``decoder``."""
         self._check_fitted()
+        dtype = self._check_dtype(self.dtype if dtype is None else dtype)
         cache = self.__dict__.setdefault("_core_cache", {})
         key = (dtype, codec.check_decoder(self.decoder))
         if key not in cache:
