@@ -54,24 +54,13 @@ def test_worker_memory_is_checked(client):
 
 
 def test_extraction_on_the_cluster_equals_serial(tmp_path, client):
-    import os
-    import sys
-
-    import cv2
-
     from sasse.features import VLAD, ImageDescriptor, LocalFeatures, extract
     from sasse.scale.extract import extract_to_store
     from sasse.synthetic import sift_like_locals
 
-    sys.path.insert(0, os.path.dirname(__file__))
-    from test_features import crop, make_canvas
+    from sasse.synthetic import textured_canvas, write_crops
 
-    canvas = make_canvas(1)
-    paths = []
-    for i in range(8):
-        p = tmp_path / f"im{i}.png"
-        cv2.imwrite(str(p), crop(canvas, 25 * i, 12 * i))
-        paths.append(str(p))
+    paths = write_crops(tmp_path, textured_canvas(1), n=8, dx=25, dy=12)
     poses = np.c_[np.ones(8), np.zeros((8, 6))]
     desc = ImageDescriptor(LocalFeatures("sift", 100), VLAD().set_codebook(sift_like_locals(10, 0)[1]))
     st = extract_to_store(paths, poses, desc, tmp_path / "st", client=client, shard_size=3, progress=False)

@@ -4,7 +4,6 @@ resumable extraction, and the error without the dask extra.
 
 References: the in-memory SASSE.fit (scikit-learn KMeans / LinearSVC), numpy centred
 products, sasse.features.extract (the existing serial extraction)."""
-import os
 import signal
 import subprocess
 import sys
@@ -268,18 +267,9 @@ def test_damaged_stat_section_is_named(tmp_path, data):
 # ------------------------------------------------------------------ extraction
 @pytest.fixture(scope="module")
 def images(tmp_path_factory):
-    import cv2
+    from sasse.synthetic import textured_canvas, write_crops
 
-    sys.path.insert(0, os.path.dirname(__file__))
-    from test_features import crop, make_canvas
-
-    canvas = make_canvas(0)
-    d = tmp_path_factory.mktemp("imgs")
-    paths = []
-    for i in range(12):
-        p = d / f"im{i:02d}.png"
-        cv2.imwrite(str(p), crop(canvas, 20 * i, 10 * i))
-        paths.append(str(p))
+    paths = write_crops(tmp_path_factory.mktemp("imgs"), textured_canvas(0))
     rng = np.random.default_rng(0)
     poses = np.c_[np.ones(12), np.zeros((12, 3)), rng.normal(size=(12, 3))]
     return paths, poses

@@ -15,32 +15,11 @@ from sklearn.mixture import GaussianMixture
 from sasse import _core
 from sasse.features import (FisherVector, ImageDescriptor, ImageReadError, LocalFeatures, VLAD, extract,
                             load_descriptors, vlad_numpy)
-from sasse.synthetic import sift_like_locals
+from sasse.synthetic import crop, sift_like_locals, write_crops
+from sasse.synthetic import textured_canvas as make_canvas
 
 
 # ------------------------------------------------------------------ images
-def make_canvas(seed=0, h=360, w=480):
-    """A textured grayscale scene: random filled shapes and lines, many corners."""
-    rng = np.random.default_rng(seed)
-    img = np.full((h, w), 128, np.uint8)
-    for _ in range(260):
-        c = int(rng.integers(0, 256))
-        x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
-        s = int(rng.integers(4, 30))
-        kind = rng.integers(0, 3)
-        if kind == 0:
-            cv2.rectangle(img, (x, y), (x + s, y + int(rng.integers(4, 30))), c, -1)
-        elif kind == 1:
-            cv2.circle(img, (x, y), s // 2 + 2, c, -1)
-        else:
-            cv2.line(img, (x, y), (x + int(rng.integers(-40, 40)), y + int(rng.integers(-40, 40))), c, 2)
-    return img
-
-
-def crop(canvas, x, y, h=120, w=160):
-    return np.ascontiguousarray(canvas[y:y + h, x:x + w])
-
-
 @pytest.fixture(scope="module")
 def canvas():
     return make_canvas(0)
@@ -48,13 +27,7 @@ def canvas():
 
 @pytest.fixture(scope="module")
 def image_files(tmp_path_factory, canvas):
-    d = tmp_path_factory.mktemp("imgs")
-    paths = []
-    for i in range(12):
-        p = d / f"im{i:02d}.png"
-        cv2.imwrite(str(p), crop(canvas, 20 * i, 10 * i))
-        paths.append(str(p))
-    return paths
+    return write_crops(tmp_path_factory.mktemp("imgs"), canvas)
 
 
 # ------------------------------------------------------------- references

@@ -9,7 +9,8 @@ from sasse.cli import main
 from sasse.features import FisherVector, ImageDescriptor, ImageReadError, LocalFeatures, VLAD
 from sasse.model_io import describe
 
-from test_features import crop, make_canvas
+from sasse.synthetic import crop
+from sasse.synthetic import textured_canvas as make_canvas
 
 
 @pytest.fixture(scope="module")

@@ -171,9 +171,11 @@ class Retrieval(_Peer):
         self.subsample = subsample
         self.dtype = dtype
 
+    _kind = "top-1 retrieval"
+
     @property
     def name(self):
-        base = f"top-1 retrieval ({'fp16' if self.dtype == 'float16' else 'fp32'} db)"
+        base = f"{self._kind} ({'fp16' if self.dtype == 'float16' else 'fp32'} db)"
         return base if self.subsample == 1 else f"{base}, every {_ordinal(self.subsample)}"
 
     def fit(self, X, poses):
@@ -221,9 +223,8 @@ class InterpolatedRetrieval(Retrieval):
         self.k = k
 
     @property
-    def name(self):
-        base = f"top-{self.k} interpolated retrieval ({'fp16' if self.dtype == 'float16' else 'fp32'} db)"
-        return base if self.subsample == 1 else f"{base}, every {_ordinal(self.subsample)}"
+    def _kind(self):
+        return f"top-{self.k} interpolated retrieval"
 
     def fit(self, X, poses):
         if isinstance(self.k, bool) or not isinstance(self.k, (int, np.integer)) or self.k < 1:

@@ -461,8 +461,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="VO for --pgo: lines 'sequence frame qw qx qy qz tx ty tz' (default: "
                          "each sequence folder's vo.txt)")
     ev.add_argument("--baselines", action="store_true",
-                    help="also fit mean pose, random pose, top-1 retrieval and direct ridge on the training "
-                         "split, with the model's own descriptor, and print them next to sasse")
+                    help="also fit mean pose, random pose, top-1 and top-3 interpolated retrieval and direct "
+                         "ridge on the training split, with the model's own descriptor, and print them next to "
+                         "sasse")
     ev.add_argument("--plots", metavar="DIR",
                     help="write the error CDFs, top-down trajectory and errors-along-sequence PNGs into DIR "
                          "(default: no figures)")

@@ -16,7 +16,7 @@ import numpy as np
 
 from sasse.pose import quat_to_rotmat, rotmat_to_quat
 
-__all__ = ["SyntheticScene", "make_scene", "sift_like_locals"]
+__all__ = ["SyntheticScene", "make_scene", "sift_like_locals", "textured_canvas", "crop", "write_crops"]
 
 
 @dataclass
@@ -83,3 +83,45 @@ def sift_like_locals(n: int, seed: int = 0, n_centres: int = 8, dim: int = 128):
     C = (rng.random((n_centres, dim)) * 60).astype(np.float32)
     X = (C[rng.integers(0, n_centres, n)] + rng.normal(0, 15, (n, dim))).clip(0, 255).astype(np.float32)
     return X, C
+
+
+def textured_canvas(seed: int = 0, h: int = 360, w: int = 480) -> np.ndarray:
+    """A textured grayscale picture ``(h, w)`` uint8 drawn with OpenCV: random filled
+    rectangles, circles and lines, many corners (images for feature tests; nothing is
+    read from disk)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    img = np.full((h, w), 128, np.uint8)
+    for _ in range(260):
+        c = int(rng.integers(0, 256))
+        x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+        s = int(rng.integers(4, 30))
+        kind = rng.integers(0, 3)
+        if kind == 0:
+            cv2.rectangle(img, (x, y), (x + s, y + int(rng.integers(4, 30))), c, -1)
+        elif kind == 1:
+            cv2.circle(img, (x, y), s // 2 + 2, c, -1)
+        else:
+            cv2.line(img, (x, y), (x + int(rng.integers(-40, 40)), y + int(rng.integers(-40, 40))), c, 2)
+    return img
+
+
+def crop(canvas: np.ndarray, x: int, y: int, h: int = 120, w: int = 160) -> np.ndarray:
+    """The ``h x w`` window of ``canvas`` at column ``x``, row ``y`` (contiguous)."""
+    return np.ascontiguousarray(canvas[y:y + h, x:x + w])
+
+
+def write_crops(folder, canvas: np.ndarray, n: int = 12, dx: int = 20, dy: int = 10, prefix: str = "im") -> list:
+    """Write ``n`` PNG crops of ``canvas``, the i-th at ``(dx i, dy i)``, as
+    ``folder/<prefix>NN.png``; returns their paths (str)."""
+    import cv2
+    from pathlib import Path
+
+    paths = []
+    for i in range(n):
+        p = Path(folder) / f"{prefix}{i:02d}.png"
+        if not cv2.imwrite(str(p), crop(canvas, dx * i, dy * i)):
+            raise OSError(f"{p}: cannot write the image")
+        paths.append(str(p))
+    return paths
