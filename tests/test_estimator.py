@@ -295,3 +295,26 @@ def test_float16_export_is_robust_to_a_descriptor_offset(small_scene):
     flips = np.mean((exact > 0) != (s16 > 0))
     assert flips < 2e-3, flips
     np.testing.assert_allclose(a16["parts"][0]["c"], -(est.parts_[0].mean_x @ a16["parts"][0]["W"].astype(float)), rtol=1e-6)
+
+
+def test_one_preset_table_behind_every_default():
+    """SASSE() is PAPER without the partition; sasse train's and the experiments'
+    defaults are the table's presets, not copies."""
+    import inspect
+
+    import sasse
+    from sasse.estimator import PAPER, PRESETS, RECOMMENDED, preset_label
+    from sasse.experiments import DEFAULT_SASSE
+    from sasse.workflow import train
+
+    assert PRESETS == {"paper": PAPER, "recommended": RECOMMENDED} and sasse.PRESETS is PRESETS
+    assert PAPER == dict(encoding="ieee", precision=16, r=50, n_clusters=4, decoder="sign")
+    defaults = SASSE().get_params()
+    assert {k: defaults[k] for k in PAPER} == {**PAPER, "n_clusters": 1}
+    assert DEFAULT_SASSE == {k: v for k, v in PAPER.items() if k != "decoder"}
+    # workflow.train leaves the configuration to RECOMMENDED (as the CLI does)
+    sig = inspect.signature(train).parameters
+    assert all(sig[k].default is None for k in ("r", "clusters", "precision", "encoding", "decoder"))
+    assert repr(SASSE(**PAPER)) == "SASSE(n_clusters=4)"
+    assert preset_label(RECOMMENDED) == "sasse thermometer b=32 r=20 k=4"
+    assert preset_label({"encoding": "continuous", "n_clusters": 2}) == "sasse continuous k=2"

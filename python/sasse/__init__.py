@@ -21,6 +21,7 @@ _LAZY_NAMES = {
     "SASSE": "sasse.estimator",
     "PAPER": "sasse.estimator",
     "RECOMMENDED": "sasse.estimator",
+    "PRESETS": "sasse.estimator",
     "PartTooSmallError": "sasse.estimator",
     "Localizer": "sasse.localizer",
     "load": "sasse.model_io",

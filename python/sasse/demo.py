@@ -25,7 +25,7 @@ from sasse.baselines import DirectRidge, InterpolatedRetrieval, MeanPose, Random
 from sasse.datasets import load_7scenes
 from sasse.datasets.render import HEIGHT, WIDTH, render_dataset, scene_spec
 from sasse.estimator import PAPER as PAPER_CONFIG
-from sasse.estimator import RECOMMENDED, SASSE, PartTooSmallError
+from sasse.estimator import RECOMMENDED, SASSE, PartTooSmallError, preset_label
 from sasse.evaluation import THRESHOLDS, failure_regions, pose_errors, summarize
 from sasse.pgo import PGO_EDGE_WEIGHT, PGO_WINDOW, refine_dataset
 from sasse.plots import write_figures
@@ -168,10 +168,10 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
                 if k == 1:
                     raise
                 k -= 1
-        paper = f"sasse ieee b=16 r=50 k={k}{PAPER}"
+        paper = preset_label({**PAPER_CONFIG, "n_clusters": k}) + PAPER
         rec = {**RECOMMENDED, "n_clusters": min(RECOMMENDED["n_clusters"], k)}
         configs = [
-            (f"sasse thermometer b={rec['precision']} r={rec['r']} k={rec['n_clusters']}{DEFAULT}", rec),
+            (preset_label(rec) + DEFAULT, rec),
             (paper, {**PAPER_CONFIG, "n_clusters": k}),
             (f"sasse gray b=8 r=50 k={k}", dict(encoding="gray", precision=8, r=50, n_clusters=k)),
             (f"sasse continuous k={k}", dict(encoding="continuous", n_clusters=k)),

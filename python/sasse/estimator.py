@@ -27,7 +27,8 @@ from sasse import _core, codec, embedding
 from sasse.pose import as_poses, rotation_error_deg, translation_error
 from sasse.stats import PartStats, PoseSummary, accumulate, ridge_from_stats
 
-__all__ = ["SASSE", "FittedPart", "PartTooSmallError", "MIN_PART_SAMPLES", "STORAGE_DTYPES", "RECOMMENDED", "PAPER"]
+__all__ = ["SASSE", "FittedPart", "PartTooSmallError", "MIN_PART_SAMPLES", "STORAGE_DTYPES", "RECOMMENDED", "PAPER",
+           "PRESETS", "preset_label"]
 
 #: A part (cluster) needs at least this many training samples: fewer cannot support
 #: a ridge fit, a column selection and a training range worth the name.
@@ -36,9 +37,13 @@ MIN_PART_SAMPLES = 10
 #: save check of :func:`sasse.model_io.save`.
 CHECK_SAMPLES = 128
 
-#: The paper's configuration (Le et al.): IEEE half-precision bits, r = 50, k = 4, sign
-#: decoding.  The estimator's own defaults follow the paper's encoding for
-#: reproducibility; ``sasse train --paper`` and the demo's "(paper)" row use this.
+# The named configurations, in one table (PRESETS); everything else reads them.
+#: The paper's configuration (Le et al.): IEEE bits with b = 16 ("b = 16 works well for
+#: most of the cases"), lambda = 0.1 (fixed "throughout all the experiments"), r = 50
+#: (its k sweep), sign decoding.  The paper leaves k open (its errors improve with k and
+#: then level off); we take k = 4, where that curve has flattened on our scenes and every
+#: part still gets enough frames of a 7-Scenes-sized split.  ``sasse train --paper``, the
+#: demo's "(paper)" row and the experiments' default use it.
 PAPER = dict(encoding="ieee", precision=16, r=50, n_clusters=4, decoder="sign")
 #: The library's recommended configuration, the default of ``sasse train`` and the
 #: first row of ``sasse demo``: thermometer code with 32 thresholds, r = 20, k = 4.
@@ -47,6 +52,14 @@ PAPER = dict(encoding="ieee", precision=16, r=50, n_clusters=4, decoder="sign")
 #: PAPER, and has the best sqrt(t * r) score of every configuration up to 256 kB
 #: (r = 50 gains 4 % more for 2.4x the storage).
 RECOMMENDED = dict(encoding="thermometer", precision=32, r=20, n_clusters=4, decoder="sign")
+PRESETS = {"paper": PAPER, "recommended": RECOMMENDED}
+
+
+def preset_label(p: dict) -> str:
+    """``"sasse <encoding> b=<b> r=<r> k=<k>"`` (``"sasse continuous k=<k>"``) of a configuration."""
+    if p["encoding"] == "continuous":
+        return f"sasse continuous k={p['n_clusters']}"
+    return f"sasse {p['encoding']} b={p['precision']} r={p['r']} k={p['n_clusters']}"
 STORAGE_DTYPES = ("float16", "float32")
 CLUSTER_ON = ("descriptors", "positions")
 
@@ -175,9 +188,13 @@ class SASSE(BaseEstimator):
         on it.
     """
 
-    def __init__(self, r=50, n_clusters=1, precision=16, encoding="ieee", alpha=0.1,
+    # Defaults: the paper's regressor (PAPER) without the partition (k = 1, the paper's
+    # r sweep; a partition needs MIN_PART_SAMPLES frames per part, so k = 1 fits any
+    # scene).  SASSE(**PAPER) is the paper's configuration, SASSE(**RECOMMENDED) ours.
+    def __init__(self, r=PAPER["r"], n_clusters=1, precision=PAPER["precision"], encoding=PAPER["encoding"],
+                 alpha=0.1,
                  selection="leverage", cluster_on="descriptors", router_C=1.0,
-                 chunk_size=4096, random_state=None, decoder="sign", dtype="float16", n_jobs=None):
+                 chunk_size=4096, random_state=None, decoder=PAPER["decoder"], dtype="float16", n_jobs=None):
         self.r = r
         self.n_clusters = n_clusters
         self.precision = precision

@@ -53,8 +53,8 @@ def check_train(n: int, est, cache_dir=None, n_jobs=1) -> None:
         raise ValueError(f"the training split has {n} images: " + "; ".join(problems))
 
 
-def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=50, clusters=4,
-          precision=16, encoding="ieee", decoder="sign", n_jobs=2, cache_dir=None, seed=0, dtype="float16",
+def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=None,
+          clusters=None, precision=None, encoding=None, decoder=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=1000, progress=False, log=print, skip_missing=False,
           landmarks="none") -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
@@ -62,12 +62,16 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     ``test_list`` go to :func:`sasse.datasets.load_dataset`.  Parameters, the output
     path and the dataset-size constraints are all checked before extraction.  ``landmarks``:
     'none', or a source of :func:`sasse.landmarks.build.build_for_dataset` for a
-    landmark map in the file."""
-    from sasse.estimator import SASSE
+    landmark map in the file.  The configuration is :data:`sasse.estimator.RECOMMENDED`,
+    as for ``sasse train``; ``r``, ``clusters``, ``precision``, ``encoding`` and
+    ``decoder`` override it."""
+    from sasse.estimator import RECOMMENDED, SASSE
     from sasse.localizer import Localizer
 
-    est = SASSE(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder,
-                random_state=seed, dtype=dtype)
+    given = dict(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder)
+    cfg = {**RECOMMENDED, **{k: v for k, v in given.items() if v is not None}}   # as `sasse train`
+    est = SASSE(r=cfg["r"], n_clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
+                decoder=cfg["decoder"], random_state=seed, dtype=dtype)
     est._check_params()
     model_io.check_target(out)
     desc = make_descriptor(descriptor, max_features, seed)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from sasse import model_io
-from sasse.estimator import PartTooSmallError
+from sasse.estimator import PAPER, PartTooSmallError, preset_label
 from sasse.evaluation import pose_errors, summarize
 
 __all__ = ["Context", "Descriptors", "ExperimentError", "DEFAULT_SASSE", "EXTERNAL", "TINY_IMAGE_SIZE",
@@ -38,7 +38,7 @@ __all__ = ["Context", "Descriptors", "ExperimentError", "DEFAULT_SASSE", "EXTERN
 
 #: The default SASSE configuration of the descriptor comparison and the peers' tables:
 #: the paper's encoding, r = 50, k = 4 (lowered when a part would be too small).
-DEFAULT_SASSE = dict(r=50, n_clusters=4, precision=16, encoding="ieee")
+DEFAULT_SASSE = {k: v for k, v in PAPER.items() if k != "decoder"}     # the paper's configuration
 #: Name of the external-descriptor slot (``--external FILE.npy`` or the tiny image).
 EXTERNAL = "external"
 #: The tiny-image descriptor used when no ``--external`` file is given: grey image
@@ -418,9 +418,7 @@ class Context:
 
 
 def sasse_label(p: dict) -> str:
-    enc = p["encoding"]
-    s = "sasse " + (f"continuous k={p['n_clusters']}" if enc == "continuous"
-                    else f"{enc} b={p['precision']} r={p['r']} k={p['n_clusters']}")
+    s = preset_label(p)
     if p.get("cluster_on", "descriptors") != "descriptors":
         s += f" ({p['cluster_on']})"
     return s
