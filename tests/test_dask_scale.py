@@ -388,6 +388,16 @@ def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
     assert read_stats(model_io.load(tmp_path / "u.sasse")).stats[0].n == 60
     assert main(["strip", str(tmp_path / "u.sasse")]) == 0
     assert "STAT" not in model_io.describe(tmp_path / "u.sasse")["extra_sections"]
+    # an existing -o file is replaced only with --force (update and strip alike)
+    keep = tmp_path / "keep.sasse"
+    keep.write_bytes(b"mine")
+    capsys.readouterr()
+    assert main(["strip", str(m), "-o", str(keep)]) == 2
+    assert main(["update", str(m), str(scene), "-o", str(keep), "-q"]) == 2
+    assert capsys.readouterr().err.count(f"{keep} exists; pass --force to overwrite it") == 2
+    assert keep.read_bytes() == b"mine"
+    assert main(["strip", str(m), "-o", str(keep), "--force"]) == 0
+    assert "STAT" not in model_io.describe(keep)["extra_sections"]
     assert main(["train", str(scene), "-o", str(tmp_path / "x.sasse"), "--scheduler", "udp:/x"]) == 2
     assert "scheduler must be auto, none, local or an address" in capsys.readouterr().err
 

@@ -1,5 +1,7 @@
 """End to end (issue #16): `sasse train --landmarks` on a rendered scene with depth, the
 map in the file, `sasse info`, and Localizer.localize refining against the true poses."""
+import json
+
 import numpy as np
 import pytest
 
@@ -42,6 +44,16 @@ def test_train_with_depth_landmarks_refines_to_centimetres(scene, tmp_path, caps
     # against the renderer's (320 vs 319.5) is the main error left.
     assert np.median(te) < 0.02 and np.median(re) < 0.5
     assert np.median(te) < np.median(prior_te)
+    # `sasse localize` refines too (and --no-refine keeps SASSE's poses)
+    paths = [str(p) for p in ds.image_paths[:6:3]]
+    for flag, key in (([], "pose"), (["--no-refine"], "prior")):
+        out_file = tmp_path / f"poses{len(flag)}.json"
+        assert main(["localize", str(model), *paths, "--output", str(out_file), "--convention",
+                     "camera-to-world", *flag]) == 0
+        got = np.array([[row[k] for k in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")]
+                        for row in json.loads(out_file.read_text())["poses"]])
+        want = np.array([loc.localize_refined(p)[key] for p in paths])
+        np.testing.assert_allclose(got, want, atol=1e-5)
 
 
 def test_depth_landmarks_need_depth_files(scene, tmp_path):

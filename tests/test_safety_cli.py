@@ -256,3 +256,37 @@ def test_cambridge_and_generic_duplicates_and_skip_missing(tmp_path):
     csv.write_text("image,split,qw,qx,qy,qz,tx,ty,tz\na.png,train,1,0,0,0,0,0,0\na.png,test,1,0,0,0,1,0,0\n")
     with pytest.raises(DatasetError, match=r"list.csv:3: a.png listed twice \(first at .*list.csv:2\)"):
         load_dataset(csv)
+
+
+
+def test_review_findings_of_the_merged_cli(tmp_path, capsys):
+    """Found by trying the merged CLI as a new user: a not-measured cell keeps the table's
+    column, --seed is checked before any work, render names its options and warns on a
+    lone sequence."""
+    from sasse.cli import HEADERS, format_table
+
+    row = {"method": "sasse", "median_t_m": 0.3, "median_r_deg": 7.0, "within_0.5m_5deg": 0.2,
+           "storage_bytes": 1000, "query_us": 5.0, "train_s": None}
+    lines = format_table([row, {**row, "train_s": 1.25}]).splitlines()
+    assert len(HEADERS) == 7 and len(lines[1]) == len(lines[2]) == len(lines[0])
+    assert lines[1].endswith("–") and lines[2].endswith("1.25")
+    assert main(["train", str(tmp_path / "nowhere"), "-o", str(tmp_path / "m.sasse"), "--seed", "-1"]) == 2
+    assert "--seed must be in [0, 4294967295], got -1" in capsys.readouterr().err
+    assert main(["render", str(tmp_path / "r"), "--frames", "0"]) == 2
+    assert "sasse render: error: --frames must be >= 1, got 0" in capsys.readouterr().err
+    assert main(["render", str(tmp_path / "r1"), "--frames", "2", "--sequences", "1", "--jobs", "1", "-q"]) == 0
+    cap = capsys.readouterr()
+    assert "the training split is empty" in cap.err and "1 sequence x 2 frames" in cap.out
+
+
+def test_a_closed_pipe_ends_quietly(tmp_path):
+    """`sasse info m.sasse | head`: the reader has gone; no error line, exit 141 (SIGPIPE's)."""
+    golden = os.path.join(os.path.dirname(__file__), "data", "golden_v1.sasse")
+    r, w = os.pipe()
+    os.close(r)                                   # every write to w fails with EPIPE
+    try:
+        res = subprocess.run([sys.executable, "-m", "sasse", "info", golden], stdout=w,
+                             stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(w)
+    assert res.returncode == 141 and res.stderr == ""

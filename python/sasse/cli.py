@@ -47,7 +47,7 @@ def format_table(rows) -> str:
         for key, fmt in COLUMNS:
             v = row[key]
             if v is None or (isinstance(v, float) and not math.isfinite(v)):
-                width = int("".join(ch for ch in fmt if ch.isdigit()).split(".")[0] or 0) if ">" in fmt else 0
+                width = int(fmt.split(">", 1)[1].split(".")[0].rstrip("d,}") or 0) if ">" in fmt else 0
                 cells.append("–".rjust(width))                  # not measured
                 continue
             cells.append(fmt.format(int(v) if key == "storage_bytes" else v))
@@ -137,6 +137,8 @@ def train_config(args) -> dict:
     --precision, --r, --clusters, --decoder given explicitly overrides it."""
     from sasse.estimator import PAPER, RECOMMENDED
 
+    if not 0 <= args.seed <= 2**32 - 1:
+        raise ValueError(f"--seed must be in [0, 4294967295], got {args.seed}")
     cfg = dict(PAPER if args.paper else RECOMMENDED)
     for key, arg in (("encoding", "encoding"), ("precision", "precision"), ("r", "r"),
                      ("n_clusters", "clusters"), ("decoder", "decoder")):
@@ -183,9 +185,20 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _refuse_existing_output(args) -> None:
+    """``-o FILE`` of update/strip: an existing file is replaced only with --force (without
+    -o the model itself is replaced, atomically: that is what the command is for)."""
+    from pathlib import Path
+
+    if args.output is not None and Path(args.output).exists() and not args.force:
+        raise ValueError(f"{args.output} exists; pass --force to overwrite it")
+
+
 def _cmd_update(args) -> int:
     from sasse.scale.incremental import update
     from sasse.scale.workflow import connect, resolve_scheduler
+
+    _refuse_existing_output(args)
 
     with connect(resolve_scheduler(args.scheduler, 0)) as client:
         res = update(args.model, args.frames, args.output, client=client, progress=_progress(args), log=_log(args))
@@ -198,6 +211,7 @@ def _cmd_update(args) -> int:
 def _cmd_strip(args) -> int:
     from sasse.scale.incremental import strip
 
+    _refuse_existing_output(args)
     res = strip(args.model, args.output)
     print(f"{res['model']}: {res['before']:,} -> {res['after']:,} bytes ({res['removed']:,} of training "
           f"statistics removed)")
@@ -230,10 +244,17 @@ def _cmd_eval(args) -> int:
 def _cmd_render(args) -> int:
     from sasse.datasets.render import render_dataset
 
+    for opt, v in (("--frames", args.frames), ("--sequences", args.sequences), ("--jobs", args.jobs)):
+        if v < 1:
+            raise ValueError(f"{opt} must be >= 1, got {v}")
     out = _check_out_dir(args.out, args.force)
+    if args.sequences == 1:
+        print(f"sasse render: warning: one sequence is the test split; the training split is empty "
+              f"(use --sequences 2 or more to train on it)", file=sys.stderr, flush=True)
     render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed,
                    n_jobs=args.jobs, progress=_progress(args), scene=args.scene)
-    print(f"{out}: {args.scene}, {args.sequences} sequences x {args.frames} frames in the 7-Scenes layout")
+    seqs = f"{args.sequences} sequence{'s' if args.sequences != 1 else ''}"
+    print(f"{out}: {args.scene}, {seqs} x {args.frames} frames in the 7-Scenes layout")
     return 0
 
 
@@ -295,6 +316,14 @@ def _cmd_localize(args) -> int:
     else:
         poses, conf = loc.localize_batch_with_confidence(args.images, n_jobs=args.jobs, progress=False)
         names = args.images
+        if loc.landmarks is not None and not args.no_refine:
+            # The landmark map refines each SASSE pose; where too few inliers are found the
+            # SASSE pose and its confidence stay (the map's confidence otherwise).
+            poses, conf = poses.copy(), conf.copy()
+            for i, image in enumerate(args.images):
+                r = loc.localize_refined(image)
+                if r["refined"]:
+                    poses[i], conf[i] = r["pose"], max(float(r["confidence"]), 1e-300)
     conf = conf if args.confidence else None
     if args.output:
         path = write_results(args.output, names, poses, fmt, conv, conf, force=args.force)
@@ -432,7 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="bits per pose component, thresholds for thermometer (default: from the configuration)")
     tr.add_argument("--encoding", choices=ENCODINGS, help="label encoding (default: from the configuration)")
     tr.add_argument("--decoder", choices=DECODERS,
-                    help="ieee only: 'range' decodes inside the training range (default: from the configuration)")
+                    help="'range' decodes ieee words inside the training range (for gray and thermometer every "
+                         "word is in range, so it equals 'sign') (default: from the configuration)")
     tr.add_argument("--dtype", default="float16", choices=["float16", "float32"], help="weight storage")
     tr.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
     tr.add_argument("--cache", metavar="DIR", help="folder of the feature cache (default: no cache)")
@@ -498,6 +528,8 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("--confidence", action="store_true",
                      help="append each pose's confidence in (0, 1] (higher = more trustworthy; not in hloc)")
     loc.add_argument("--force", action="store_true", help="overwrite an existing --output file")
+    loc.add_argument("--no-refine", action="store_true",
+                     help="keep SASSE's poses when the model has a landmark map (default: refine with it)")
     loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
     loc.set_defaults(func=_cmd_localize)
 
@@ -511,10 +543,12 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
     up.add_argument("--scheduler", default="none", metavar="none|local|tcp://HOST:8786",
                     help="Dask scheduler of the new frames' extraction and statistics (docs/cluster.md)")
+    up.add_argument("--force", action="store_true", help="overwrite an existing -o file")
     up.set_defaults(func=_cmd_update)
     stp = command("strip")
     stp.add_argument("model", help="a model file")
     stp.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
+    stp.add_argument("--force", action="store_true", help="overwrite an existing -o file")
     stp.set_defaults(func=_cmd_strip)
 
     render = command("render", [quiet])
@@ -582,6 +616,10 @@ def run_command(args) -> int:
             raise
         print(f"\n{name}: interrupted", file=sys.stderr, flush=True)
         return 130
+    except BrokenPipeError:               # `sasse info m.sasse | head`: the reader left; say nothing
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())           # no second error when Python flushes stdout
+        return 141                                      # 128 + SIGPIPE, as a shell reports it
     except (ValueError, OSError) as e:    # bad input or an OS error: one line, no traceback
         if args.debug:
             raise
