@@ -228,9 +228,9 @@ def _run_with_stderr_tty(args, tmp_path):
 
 
 def test_progress_bar_on_a_terminal_only_and_not_with_quiet(tmp_path):
-    args = ["render", "--frames", "3", "--sequences", "1", "--jobs", "1"]
+    args = ["render", "--frames", "3", "--sequences", "2", "--jobs", "1"]
     drawn = _run_with_stderr_tty([*args, str(tmp_path / "a")], tmp_path)
-    assert "render" in drawn and "3/3" in drawn                  # tqdm's bar on a terminal
+    assert "render" in drawn and "6/6" in drawn                  # tqdm's bar on a terminal
     assert _run_with_stderr_tty([*args, "--quiet", str(tmp_path / "b")], tmp_path) == ""
     res = subprocess.run([sys.executable, "-m", "sasse", *args, str(tmp_path / "c")], capture_output=True,
                          text=True)

@@ -137,8 +137,9 @@ def train_config(args) -> dict:
     --precision, --r, --clusters, --decoder given explicitly overrides it."""
     from sasse.estimator import PAPER, RECOMMENDED
 
-    if not 0 <= args.seed <= 2**32 - 1:
-        raise ValueError(f"--seed must be in [0, 4294967295], got {args.seed}")
+    seed = getattr(args, "seed", 0)
+    if not 0 <= seed <= 2**32 - 1:
+        raise ValueError(f"--seed must be in [0, 4294967295], got {seed}")
     cfg = dict(PAPER if args.paper else RECOMMENDED)
     for key, arg in (("encoding", "encoding"), ("precision", "precision"), ("r", "r"),
                      ("n_clusters", "clusters"), ("decoder", "decoder")):
