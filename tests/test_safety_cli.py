@@ -274,6 +274,9 @@ def test_review_findings_of_the_merged_cli(tmp_path, capsys):
     assert "--seed must be in [0, 4294967295], got -1" in capsys.readouterr().err
     assert main(["render", str(tmp_path / "r"), "--frames", "0"]) == 2
     assert "sasse render: error: --frames must be >= 1, got 0" in capsys.readouterr().err
+    assert main(["demo", "--frames", "-1", "--out", str(tmp_path / "d")]) == 2
+    assert "sasse demo: error: --frames must be >= 1, got -1" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
     assert main(["render", str(tmp_path / "r1"), "--frames", "2", "--sequences", "1", "--jobs", "1", "-q"]) == 0
     cap = capsys.readouterr()
     assert "the training split is empty" in cap.err and "1 sequence x 2 frames" in cap.out
@@ -290,3 +293,20 @@ def test_a_closed_pipe_ends_quietly(tmp_path):
     finally:
         os.close(w)
     assert res.returncode == 141 and res.stderr == ""
+
+
+
+def test_ctrl_c_during_render_leaves_no_partial_scene(tmp_path):
+    """A render interrupted into a folder it created removes that folder; one line, 130."""
+    out = tmp_path / "scene"
+    code = ("import signal; signal.signal(signal.SIGINT, signal.default_int_handler); from sasse.cli import main; "
+            f"raise SystemExit(main(['render', {str(out)!r}, '--frames', '400', '--jobs', '1']))")
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (out / "seq-01").is_dir() and time.time() < deadline and p.poll() is None:
+        time.sleep(0.1)
+    time.sleep(1.0)                                     # some frames written
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130 and err.strip() == "sasse render: interrupted"
+    assert not out.exists()

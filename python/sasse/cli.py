@@ -73,6 +73,14 @@ def _check_out_dir(path, force: bool):
     return p
 
 
+def _check_counts(args, *options) -> None:
+    """Each of ``options`` (``"--frames"``, ...) must be an integer >= 1; the error names the option."""
+    for opt in options:
+        v = getattr(args, opt.lstrip("-").replace("-", "_"))
+        if v < 1:
+            raise ValueError(f"{opt} must be >= 1, got {v}")
+
+
 def _next_run_dir(parent):
     """Create and return ``parent/run-N`` for the smallest N above every existing run."""
     from pathlib import Path
@@ -107,6 +115,7 @@ def _cmd_demo(args) -> int:
 
     from sasse.demo import run_demo, write_report
 
+    _check_counts(args, "--frames", "--sequences", "--jobs")
     created = args.out is None or not Path(args.out).exists()
     out = _check_out_dir(args.out, args.force) if args.out else _next_run_dir(DEMO_DIR)
     out.mkdir(parents=True, exist_ok=True)
@@ -245,15 +254,22 @@ def _cmd_eval(args) -> int:
 def _cmd_render(args) -> int:
     from sasse.datasets.render import render_dataset
 
-    for opt, v in (("--frames", args.frames), ("--sequences", args.sequences), ("--jobs", args.jobs)):
-        if v < 1:
-            raise ValueError(f"{opt} must be >= 1, got {v}")
+    import shutil
+    from pathlib import Path
+
+    _check_counts(args, "--frames", "--sequences", "--jobs")
+    created = not Path(args.out).exists()
     out = _check_out_dir(args.out, args.force)
     if args.sequences == 1:
         print(f"sasse render: warning: one sequence is the test split; the training split is empty "
               f"(use --sequences 2 or more to train on it)", file=sys.stderr, flush=True)
-    render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed,
-                   n_jobs=args.jobs, progress=_progress(args), scene=args.scene)
+    try:
+        render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed,
+                       n_jobs=args.jobs, progress=_progress(args), scene=args.scene)
+    except BaseException:
+        if created:
+            shutil.rmtree(out, ignore_errors=True)      # a folder this run made: no partial scene left
+        raise
     seqs = f"{args.sequences} sequence{'s' if args.sequences != 1 else ''}"
     print(f"{out}: {args.scene}, {seqs} x {args.frames} frames in the 7-Scenes layout")
     return 0
