@@ -13,18 +13,16 @@ from __future__ import annotations
 import numpy as np
 
 from sasse import codec
+from sasse._reference import codec as refcodec
 from sasse.datasets import render as rd
 from sasse.evaluation import pose_errors
 
 
 def scene_poses(name, seed=0, n_seq=4, frames=250):
-    spec = rd.scene_spec(name)
-    room = spec.make(seed=seed)
-    P = []
-    for s in range(1, n_seq + 1):
-        rng = np.random.default_rng([seed, s])
-        start = float(np.random.default_rng(seed).uniform(0, 2 * np.pi)) + spec.start_spread * (s - 1) / (n_seq - 1)
-        P.append(spec.trajectory(room, frames, seed=int(rng.integers(2**31)), phase=start))
+    """Training and test poses of the scene as ``render_dataset`` renders it (the last
+    sequence is the test)."""
+    room = rd.scene_spec(name).make(seed=seed)
+    P = [rd.sequence_trajectory(name, room, seed, s, n_seq, frames)[0] for s in range(1, n_seq + 1)]
     return np.concatenate(P[:-1]), P[-1]
 
 
@@ -42,7 +40,7 @@ def outdoor_poses(seed=0, n=1000):
 def floor(Ptr, Pte, b):
     lo, hi = Ptr.min(0), Ptr.max(0)
     Y = codec.encode(np.clip(Pte, lo, hi), "thermometer", b, lo, hi)
-    V = codec.decode_bits(codec.scores_to_bits(Y.astype(float)), "thermometer", b, lo, hi)
+    V = refcodec.decode_bits(refcodec.scores_to_bits(Y.astype(float)), "thermometer", b, lo, hi)
     q = V[:, :4] / np.linalg.norm(V[:, :4], axis=1, keepdims=True)
     q[q[:, 0] < 0] *= -1
     t, r = pose_errors(np.c_[q, V[:, 4:]], Pte)

@@ -36,7 +36,7 @@ from sasse.pose import quat_to_rotmat, rotmat_to_quat
 
 __all__ = ["Plane", "Room", "make_room", "make_hall", "camera_rotation", "project", "render", "trajectory",
            "hall_trajectory", "render_dataset", "DEFAULT_K", "DEPTH_INVALID", "depth_to_png", "texture_dir", "SCENES",
-           "Scene", "scene_spec"]
+           "Scene", "scene_spec", "sequence_trajectory"]
 
 WIDTH, HEIGHT = 640, 480
 #: Bumped whenever the same arguments would render different pixels or poses, so that
@@ -491,6 +491,19 @@ def _worker_init():
     cv2.setNumThreads(1)        # processes are the parallelism
 
 
+def sequence_trajectory(scene: str, room: Room, seed: int, sequence: int, n_sequences: int, frames: int):
+    """Poses ``(frames, 7)`` of sequence ``sequence`` (1-based) of ``n_sequences`` that
+    :func:`render_dataset` renders, and the sequence's random stream after drawing them
+    (it goes on to the VO noise).  Starts are spread over part of the loop, so the
+    sequences revisit each other's ground (as 7-Scenes' test sequences revisit the
+    training ones)."""
+    spec = scene_spec(scene)
+    rng = np.random.default_rng([seed, sequence])
+    start = float(np.random.default_rng(seed).uniform(0, 2 * np.pi)) \
+        + spec.start_spread * (sequence - 1) / max(n_sequences - 1, 1)
+    return spec.trajectory(room, frames, seed=int(rng.integers(2**31)), phase=start), rng
+
+
 def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, seed: int = 0,
                    test_sequences=None, size=(WIDTH, HEIGHT), n_jobs: int = 1, progress: bool = False,
                    chunk_size: int = 16, scene: str = "room", depth: bool = False) -> Path:
@@ -515,7 +528,7 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
                     ("n_jobs", n_jobs), ("chunk_size", chunk_size)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-    spec = scene_spec(scene)
+    scene_spec(scene)                     # an unknown scene fails before anything is written
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if test_sequences is None:
@@ -526,12 +539,7 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
     room = _cached_room(seed, scene)
     frames = []
     for s in range(1, n_sequences + 1):
-        rng = np.random.default_rng([seed, s])
-        # Starts spread over part of the loop: the sequences revisit each other's ground
-        # (as 7-Scenes' test sequences revisit the training ones).
-        start = float(np.random.default_rng(seed).uniform(0, 2 * np.pi)) \
-            + spec.start_spread * (s - 1) / max(n_sequences - 1, 1)
-        P = spec.trajectory(room, frames_per_sequence, seed=int(rng.integers(2**31)), phase=start)
+        P, rng = sequence_trajectory(scene, room, seed, s, n_sequences, frames_per_sequence)
         d = out / f"seq-{s:02d}"
         d.mkdir(exist_ok=True)
         vo = relative_poses(P, rng)
