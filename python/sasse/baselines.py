@@ -52,17 +52,17 @@ def pose_bytes(n_poses: int, dtype="float16") -> int:
 def _stored_poses(P: np.ndarray, dtype) -> np.ndarray:
     """The poses a database at ``dtype`` holds: the centre (float32) plus the rounded
     offsets, quaternions rounded and renormalized (canonical qw >= 0)."""
-    c = P[:, 4:].mean(0).astype(np.float32).astype(np.float64)
-    q = P[:, :4].astype(dtype).astype(np.float64)
+    c = _rounded(P[:, 4:].mean(0), np.float32, np.float64)
+    q = _rounded(P[:, :4], dtype, np.float64)
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     q[q[:, 0] < 0] *= -1
-    t = c + (P[:, 4:] - c).astype(dtype).astype(np.float64)
+    t = c + _rounded(P[:, 4:] - c, dtype, np.float64)
     return np.concatenate([q, t], axis=1)
 
 
-def _rounded(a, dtype) -> np.ndarray:
-    """``a`` rounded to the storage ``dtype``, held as float32 for the search."""
-    return np.asarray(a).astype(dtype).astype(np.float32)
+def _rounded(a, dtype, held=np.float32) -> np.ndarray:
+    """``a`` rounded to the storage ``dtype``, held as ``held`` (float32 for a search)."""
+    return np.asarray(a).astype(dtype).astype(held)
 
 
 def _check_fit_input(X, poses, name):
@@ -439,11 +439,11 @@ class DirectRidge(_Peer):
         T = self._targets(P)
         m = Ridge(alpha=self.alpha).fit(X.astype(np.float64), T)
         # the stored weights; the intercept re-derived from them (as SASSE's export does)
-        self.coef_ = m.coef_.astype(self.dtype).astype(np.float64)          # (L, d)
+        self.coef_ = _rounded(m.coef_, self.dtype, np.float64)          # (L, d)
         x_mean = X.astype(np.float64).mean(0)
-        self.intercept_ = (T.mean(0) - self.coef_ @ x_mean).astype(self.dtype).astype(np.float64)
-        self.lo_ = T.min(0).astype(self.dtype).astype(np.float64)
-        self.hi_ = T.max(0).astype(self.dtype).astype(np.float64)
+        self.intercept_ = _rounded(T.mean(0) - self.coef_ @ x_mean, self.dtype, np.float64)
+        self.lo_ = _rounded(T.min(0), self.dtype, np.float64)
+        self.hi_ = _rounded(T.max(0), self.dtype, np.float64)
         self.n_features_in_ = X.shape[1]
         return self
 
