@@ -254,22 +254,13 @@ def _cmd_eval(args) -> int:
 def _cmd_render(args) -> int:
     from sasse.datasets.render import render_dataset
 
-    import shutil
-    from pathlib import Path
-
     _check_counts(args, "--frames", "--sequences", "--jobs")
-    created = not Path(args.out).exists()
     out = _check_out_dir(args.out, args.force)
     if args.sequences == 1:
-        print(f"sasse render: warning: one sequence is the test split; the training split is empty "
-              f"(use --sequences 2 or more to train on it)", file=sys.stderr, flush=True)
-    try:
-        render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed,
-                       n_jobs=args.jobs, progress=_progress(args), scene=args.scene)
-    except BaseException:
-        if created:
-            shutil.rmtree(out, ignore_errors=True)      # a folder this run made: no partial scene left
-        raise
+        print("sasse render: warning: one sequence is the test split; the training split is empty "
+              "(use --sequences 2 or more to train on it)", file=sys.stderr, flush=True)
+    render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed,
+                   n_jobs=args.jobs, progress=_progress(args), scene=args.scene)   # cleans up a folder it made
     seqs = f"{args.sequences} sequence{'s' if args.sequences != 1 else ''}"
     print(f"{out}: {args.scene}, {seqs} x {args.frames} frames in the 7-Scenes layout")
     return 0

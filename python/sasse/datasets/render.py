@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import functools
 import importlib.util
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -522,7 +521,6 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
     :data:`DEPTH_INVALID` where no surface; registered to the colour camera, unlike
     7-Scenes' own depth); the colour files are byte-identical with or without it.
     """
-    from sasse.progress import ProgressBar
 
     for name, v in (("n_sequences", n_sequences), ("frames_per_sequence", frames_per_sequence),
                     ("n_jobs", n_jobs), ("chunk_size", chunk_size)):
@@ -530,7 +528,23 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
             raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
     scene_spec(scene)                     # an unknown scene fails before anything is written
     out = Path(out)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        _render_into(out, n_sequences, frames_per_sequence, seed, test_sequences, size, n_jobs, progress, chunk_size, scene, depth)
+    except BaseException:
+        if created:                       # a folder this call made: no partial scene is left
+            import shutil
+
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+    return out
+
+
+def _render_into(out, n_sequences, frames_per_sequence, seed, test_sequences, size, n_jobs, progress, chunk_size, scene, depth):
+    """The body of :func:`render_dataset` once ``out`` exists."""
+    from sasse.progress import ProgressBar
+
     if test_sequences is None:
         test_sequences = list(range(n_sequences - max(1, n_sequences // 4) + 1, n_sequences + 1))
     train = [s for s in range(1, n_sequences + 1) if s not in test_sequences]
@@ -569,4 +583,3 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
                     for f in futs:
                         f.cancel()
                     raise
-    return out
