@@ -289,18 +289,32 @@ def test_no_command_is_an_error():
     assert res.returncode == 2 and "a command is required" in res.stderr
 
 
-def test_train_defaults_recommended_paper_and_overrides():
+def test_train_selects_by_default_and_fixes_with_paper_or_explicit_options():
     from argparse import Namespace
 
     from sasse.cli import train_config
     from sasse.estimator import PAPER, RECOMMENDED
+    from sasse.selection import DEFAULT_BUDGET, SearchSpace
 
-    none = dict(encoding=None, precision=None, r=None, clusters=None, decoder=None)
-    assert train_config(Namespace(paper=False, **none)) == RECOMMENDED
+    none = dict(encoding=None, precision=None, r=None, clusters=None, decoder=None, budget=None, objective="both")
+    mode, (budget, space, decoder) = train_config(Namespace(paper=False, **none))
+    assert (mode, budget, space, decoder) == ("select", DEFAULT_BUDGET, SearchSpace(), "sign")
     assert RECOMMENDED["encoding"] == "thermometer" and PAPER["encoding"] == "ieee" and PAPER["precision"] == 16
-    assert train_config(Namespace(paper=True, **none)) == PAPER
+    assert train_config(Namespace(paper=True, **none)) == ("fixed", PAPER)
     got = train_config(Namespace(paper=True, **{**none, "r": 7, "decoder": "range"}))
-    assert got == {**PAPER, "r": 7, "decoder": "range"}
+    assert got == ("fixed", {**PAPER, "r": 7, "decoder": "range"})
+    # explicit options alone fix the configuration, the rest from RECOMMENDED
+    assert train_config(Namespace(paper=False, **{**none, "r": 30})) == ("fixed", {**RECOMMENDED, "r": 30})
+    # with --budget they narrow the search instead
+    mode, (budget, space, _) = train_config(Namespace(paper=False, **{**none, "budget": "100KB",
+                                                                       "encoding": "thermometer", "clusters": 2}))
+    assert mode == "select" and budget == 100_000 and space.n_clusters == (2,)
+    assert {e for e, _ in space.codes} == {"thermometer"} and space.r == SearchSpace().r
+    with pytest.raises(ValueError, match="--paper fixes the configuration and --budget selects"):
+        train_config(Namespace(paper=True, **{**none, "budget": "100KB"}))
+    for bad in ("12 parsecs", "-5KB", "KB", "0"):
+        with pytest.raises(ValueError, match="storage size"):
+            train_config(Namespace(paper=False, **{**none, "budget": bad}))
 
 
 def test_train_help_names_both_configurations(capsys):

@@ -24,6 +24,7 @@ _LAZY_NAMES = {
     "PRESETS": "sasse.estimator",
     "PartTooSmallError": "sasse.estimator",
     "Localizer": "sasse.localizer",
+    "select": "sasse.selection",
     "load": "sasse.model_io",
     "as_poses": "sasse.pose",
     "matrix_to_pose": "sasse.pose",
@@ -37,7 +38,7 @@ _LAZY_NAMES = {
 _SUBMODULES = frozenset({
     "baselines", "cli", "cmake", "codec", "datasets", "demo", "embedding", "estimator",
     "evaluation", "experiments", "features", "localizer", "model_io", "pgo", "plots", "pose",
-    "progress", "report", "results", "scale", "landmarks", "stats", "synthetic", "workflow",
+    "progress", "report", "results", "scale", "landmarks", "selection", "stats", "synthetic", "workflow",
 })
 
 __all__ = [

@@ -140,21 +140,19 @@ def _cmd_demo(args) -> int:
     return 0
 
 
-def train_config(args) -> dict:
-    """SASSE parameters of ``sasse train``: the recommended configuration
-    (``sasse.RECOMMENDED``), or the paper's with ``--paper``; any of --encoding,
-    --precision, --r, --clusters, --decoder given explicitly overrides it."""
-    from sasse.estimator import PAPER, RECOMMENDED
+def train_config(args):
+    """How ``sasse train`` configures the model (:func:`sasse.workflow.train_plan`):
+    ``("fixed", params)`` with --paper or explicit --encoding/--precision/--r/--clusters/
+    --decoder (the rest from ``sasse.RECOMMENDED``), else ``("select", (budget, space,
+    decoder))``: selection under --budget (default ``sasse.selection.DEFAULT_BUDGET``)."""
+    from sasse.workflow import train_plan
 
     seed = getattr(args, "seed", 0)
     if not 0 <= seed <= 2**32 - 1:
         raise ValueError(f"--seed must be in [0, 4294967295], got {seed}")
-    cfg = dict(PAPER if args.paper else RECOMMENDED)
-    for key, arg in (("encoding", "encoding"), ("precision", "precision"), ("r", "r"),
-                     ("n_clusters", "clusters"), ("decoder", "decoder")):
-        if getattr(args, arg) is not None:
-            cfg[key] = getattr(args, arg)
-    return cfg
+    return train_plan(paper=args.paper, budget=getattr(args, "budget", None),
+                      objective=getattr(args, "objective", "both"), r=args.r, clusters=args.clusters,
+                      precision=args.precision, encoding=args.encoding, decoder=args.decoder)
 
 
 def _cmd_train(args) -> int:
@@ -167,15 +165,23 @@ def _cmd_train(args) -> int:
     check_target(out)                    # folder exists and is writable, not a directory / FIFO / device
     if out.exists() and not args.force:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
-    cfg = train_config(args)
+    mode, plan = train_config(args)
     from sasse.scale.workflow import uses_store
 
     if uses_store(args.scheduler, args.dataset, args.format, args.keep_stats, args.store):
-        from sasse.estimator import SASSE
+        from sasse.estimator import RECOMMENDED, SASSE
         from sasse.features.descriptor import make_descriptor
         from sasse.scale.workflow import train_scaled
 
-        res = train_scaled(args.dataset, out, estimator=SASSE(random_state=args.seed, dtype=args.dtype, **cfg),
+        if mode == "select":
+            if args.budget is not None or args.report is not None:
+                raise ValueError("--budget and --report select a configuration in memory; the out-of-core path "
+                                 "(--scheduler, --store, --keep-stats) takes a fixed one: --paper or "
+                                 "--encoding/--precision/--r/--clusters")
+            plan = dict(RECOMMENDED)
+            _log(args)("out-of-core training does not select: the recommended configuration "
+                       + ", ".join(f"{k} {v}" for k, v in plan.items()))
+        res = train_scaled(args.dataset, out, estimator=SASSE(random_state=args.seed, dtype=args.dtype, **plan),
                            descriptor=make_descriptor(args.descriptor, 1000, args.seed), scheduler=args.scheduler,
                            store_dir=args.store, fmt=args.format, descriptor_name=args.descriptor, dtype=args.dtype, keep_stats=args.keep_stats,
                            progress=_progress(args), log=_log(args))
@@ -185,11 +191,15 @@ def _cmd_train(args) -> int:
               + f"; trained on {res['train_images']} images in {res['train_s']:.1f} s; descriptors in {res['store']}")
         return 0
     res = train(args.dataset, out, fmt=args.format, images_dir=args.images, test_list=args.test_list,
-                descriptor=args.descriptor, r=cfg["r"],
-                clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
-                decoder=cfg["decoder"], n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
+                descriptor=args.descriptor, r=args.r, clusters=args.clusters, precision=args.precision,
+                encoding=args.encoding, decoder=args.decoder, paper=args.paper, budget=args.budget,
+                objective=args.objective, report=args.report, force=args.force,
+                n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
                 progress=_progress(args), log=_log(args), skip_missing=args.skip_missing,
                 landmarks=args.landmarks)
+    sel = res.get("selection")
+    if sel is not None:
+        print(f"selected {sel.reason()}")
     print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, {storage_line(res['storage'])}; "
           f"trained on {res['train_images']} images in {res['train_s']:.1f} s")
     return 0
@@ -299,6 +309,13 @@ def _cmd_info(args) -> int:
         print(f"  landmark map: {len(lm):,} landmarks ({lm.feature}), PQ {m} x {ks.bit_length() - 1} bits, "
               f"{lm.storage_bytes()['total']:,} bytes; camera {lm.intrinsics['width']}x{lm.intrinsics['height']} "
               f"fx {lm.intrinsics['fx']:g}")
+    sel = info["metadata"].get("selection") if isinstance(info["metadata"], dict) else None
+    if isinstance(sel, dict) and "chosen" in sel:
+        v = sel.get("validation", {})
+        print(f"  selected: {sel['chosen']}, best validation score ({sel.get('objective')}) "
+              f"{v.get('score', float('nan')):.3g} of {sel.get('within_budget')} candidates within "
+              f"{sel.get('budget_bytes', 0) / 1000:.1f} KB: median {v.get('t_median_m', float('nan')):.3g} m / "
+              f"{v.get('R_median_deg', float('nan')):.3g} deg on {sel.get('split')}")
     print("  metadata: " + json.dumps(info["metadata"], indent=2, sort_keys=True).replace("\n", "\n  "))
     return 0
 
@@ -448,6 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from sasse.codec import DECODERS, ENCODINGS
     from sasse.estimator import PAPER, RECOMMENDED
+    from sasse.selection import DEFAULT_BUDGET, OBJECTIVES
 
     def _cfg(c):
         return ", ".join(f"{k} {v}" for k, v in c.items())
@@ -460,9 +478,21 @@ def build_parser() -> argparse.ArgumentParser:
     dataset_options(tr)
     tr.add_argument("--descriptor", default="vlad-rootsift", choices=DESCRIPTORS,
                     help="image descriptor: aggregation (VLAD or Fisher vector) of local features")
+    tr.add_argument("--budget", metavar="SIZE",
+                    help="select the configuration (encoding, b, r, k, cluster space, VLAD K) with the best "
+                         "validation score whose storage fits SIZE, e.g. 200KB or 1.5MB, on held-out training "
+                         "sequences (never the test split); without --budget, --paper or explicit options "
+                         f"below, the default budget {DEFAULT_BUDGET // 1000} KB applies; with explicit options "
+                         "the search keeps them fixed")
+    tr.add_argument("--objective", default="both", choices=OBJECTIVES,
+                    help="selection score on the validation frames: both = median of t/t_ref * R/R_ref, or "
+                         "the median translation or rotation error alone (t_ref, R_ref: the mean pose's)")
+    tr.add_argument("--report", metavar="CSV", help="write every candidate of the selection, with its "
+                                                     "validation errors and bytes, to CSV (default: none)")
     tr.add_argument("--paper", action="store_true",
-                    help=f"the paper's configuration ({_cfg(PAPER)}) instead of the recommended one "
-                         f"({_cfg(RECOMMENDED)}); the options below override either")
+                    help=f"the paper's configuration ({_cfg(PAPER)}), fixed; explicit options below override "
+                         f"it.  Explicit options alone fix the configuration, the rest from the recommended "
+                         f"one ({_cfg(RECOMMENDED)})")
     tr.add_argument("--r", type=int, help="embedding size r (default: from the configuration)")
     tr.add_argument("--clusters", type=int, help="parts k (default: from the configuration)")
     tr.add_argument("--precision", type=int,

@@ -21,14 +21,44 @@ Two strategies:
 """
 from __future__ import annotations
 
+import functools
+import threading
+
 import numpy as np
 import scipy.linalg
+from threadpoolctl import ThreadpoolController
 
-__all__ = ["SELECTIONS", "numerical_rank", "subset_objective", "projection", "select_columns"]
+__all__ = ["SELECTIONS", "numerical_rank", "subset_objective", "projection", "select_columns", "eig_desc", "columns_kept"]
 
 SELECTIONS = ("leverage", "qr")
 #: Seeded draws of the leverage sampler; the best objective wins.
 LEVERAGE_TRIALS = 16
+
+
+_controller = None
+_limited = threading.local()
+
+
+def _one_blas_thread(fn):
+    """Run ``fn`` with one BLAS thread.  The matrices here are L x L and r x r (L <= 448):
+    threads only add synchronisation, and on a busy machine they cost 10-50x
+    (``subset_objective`` at r = 20, L = 224: 0.8 ms on one thread, 40 ms with the
+    default two, under load).  One ``ThreadpoolController`` (threadpoolctl scans the
+    loaded libraries when it is made: 6 ms); nested calls do not limit again."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        global _controller
+        if getattr(_limited, "on", False):
+            return fn(*args, **kwargs)
+        if _controller is None:
+            _controller = ThreadpoolController()
+        _limited.on = True
+        try:
+            with _controller.limit(limits=1, user_api="blas"):
+                return fn(*args, **kwargs)
+        finally:
+            _limited.on = False
+    return wrapper
 
 
 def _eig_desc(G: np.ndarray):
@@ -45,12 +75,18 @@ def _rank_tol(w: np.ndarray, L: int) -> float:
     return top * L * np.finfo(np.float64).eps * 10.0
 
 
-def numerical_rank(G: np.ndarray) -> int:
-    """Rank of ``Yc`` from its Gram matrix ``G``."""
-    w, _ = _eig_desc(G)
+@_one_blas_thread
+def numerical_rank(G: np.ndarray, eig=None) -> int:
+    """Rank of ``Yc`` from its Gram matrix ``G`` (``eig``: :func:`eig_desc` of G if known)."""
+    w, _ = _eig_desc(G) if eig is None else eig
     if w.size == 0 or w[0] <= 0:
         return 0
     return int(np.sum(w > _rank_tol(w, G.shape[0])))
+
+
+def columns_kept(G: np.ndarray, r: int, eig=None) -> int:
+    """How many columns :func:`select_columns` keeps for ``r``: ``min(r, rank)``, at least 1."""
+    return max(1, min(int(r), numerical_rank(G, eig)))
 
 
 def _pinv_psd(M: np.ndarray) -> np.ndarray:
@@ -61,22 +97,34 @@ def _pinv_psd(M: np.ndarray) -> np.ndarray:
     return (V[:, keep] / w[keep]) @ V[:, keep].T
 
 
+@_one_blas_thread
 def projection(G: np.ndarray, cols) -> np.ndarray:
     """``Z = pinv(Yc_C) Yc = pinv(G_CC) G_{C:}`` (r x L), from the Gram matrix alone."""
     cols = np.asarray(cols, dtype=np.intp)
     return _pinv_psd(G[np.ix_(cols, cols)]) @ G[cols, :]
 
 
+@_one_blas_thread
 def subset_objective(G: np.ndarray, cols) -> float:
     """``||Yc - Yc_C pinv(Yc_C) Yc||_F`` computed from ``G``."""
     cols = np.asarray(cols, dtype=np.intp)
     GC = G[cols, :]
-    explained = np.trace(GC.T @ _pinv_psd(G[np.ix_(cols, cols)]) @ GC)
+    explained = float(np.sum(_pinv_psd(G[np.ix_(cols, cols)]) * (GC @ GC.T)))   # tr(pinv(G_CC) G_C: G_C:^T)
     return float(np.sqrt(max(np.trace(G) - explained, 0.0)))
 
 
-def select_columns(G: np.ndarray, r: int, method: str = "leverage", random_state=None):
+@_one_blas_thread
+def eig_desc(G: np.ndarray):
+    """``(w, V)``: eigenvalues of the Gram matrix in descending order (clipped at 0) and
+    their eigenvectors, what :func:`select_columns` starts from (computed once per part
+    by a model search, whatever r)."""
+    return _eig_desc(np.asarray(G, dtype=np.float64))
+
+
+@_one_blas_thread
+def select_columns(G: np.ndarray, r: int, method: str = "leverage", random_state=None, eig=None):
     """Choose up to ``r`` label columns; returns ``(sorted column indices, objective)``.
+    ``eig``: :func:`eig_desc` of ``G`` if already computed.
 
     At most ``rank(Yc)`` columns are chosen: more cannot lower the objective (they
     would be linear combinations of the chosen ones), so ``r`` larger than the
@@ -87,7 +135,7 @@ def select_columns(G: np.ndarray, r: int, method: str = "leverage", random_state
         raise ValueError(f"selection must be one of {SELECTIONS}, got {method!r}")
     G = np.asarray(G, dtype=np.float64)
     L = G.shape[0]
-    w, V = _eig_desc(G)
+    w, V = _eig_desc(G) if eig is None else eig
     rank = int(np.sum(w > _rank_tol(w, L))) if w.size and w[0] > 0 else 0
     k = min(int(r), rank)
     if k == 0:

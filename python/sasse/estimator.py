@@ -265,25 +265,7 @@ class SASSE(BaseEstimator):
                          resident_bytes=0)
         part_seeds = self._part_seeds(k)
 
-        # Partition and router.
-        if k == 1:
-            labels = np.zeros(n, dtype=np.intp)
-            centers = X.mean(axis=0, keepdims=True) if self.cluster_on == "descriptors" \
-                else P[:, 4:].mean(axis=0, keepdims=True)
-            router = np.zeros((0, d + 1))
-        else:
-            feats = X if self.cluster_on == "descriptors" else P[:, 4:]
-            # k-means on one OpenMP thread: at the sizes of a scene the threads save nothing
-            # measurable on an idle 2-core machine (n = 2000, d = 1024, k = 4 fit: 1.11 s
-            # default / 1.03 s one thread in bench/test_bench_training.py, 1.18 / 1.24 s in
-            # a 5-run timeit: within noise) and spin against any other work on a busy one
-            # (13.5 s against 2.1 s measured under load; bench/README.md).
-            km = self._kmeans(feats, k, part_seeds[k])
-            labels = km.labels_.astype(np.intp)
-            centers = km.cluster_centers_
-        _check_part_counts(np.bincount(labels, minlength=k))
-        if k > 1:
-            router = self._fit_router(X, labels, part_seeds[k])
+        labels, centers, router = self._partition(X, P, k, part_seeds[k])
 
         # Per-part statistics, one part at a time (a generator: one d x d matrix alive).
         poses = [PoseSummary.from_poses(P[labels == j]) for j in range(k)]
@@ -349,6 +331,27 @@ class SASSE(BaseEstimator):
         self._core_cache = {}
         return self
 
+    def _partition(self, X, P, k, seed):
+        """``(labels (n,), cluster centres, router rows (k-1, d+1))`` of the training rows:
+        k-means on the descriptors or positions (``cluster_on``) and the linear-SVM router.
+        Independent of the encoding, so :func:`sasse.select` shares one partition among
+        all the candidates of a k."""
+        n, d = X.shape
+        if k == 1:
+            centers = X.mean(axis=0, keepdims=True) if self.cluster_on == "descriptors" \
+                else P[:, 4:].mean(axis=0, keepdims=True)
+            return np.zeros(n, dtype=np.intp), centers, np.zeros((0, d + 1))
+        feats = X if self.cluster_on == "descriptors" else P[:, 4:]
+        # k-means on one OpenMP thread: at the sizes of a scene the threads save nothing
+        # measurable on an idle 2-core machine (n = 2000, d = 1024, k = 4 fit: 1.11 s
+        # default / 1.03 s one thread in bench/test_bench_training.py, 1.18 / 1.24 s in
+        # a 5-run timeit: within noise) and spin against any other work on a busy one
+        # (13.5 s against 2.1 s measured under load; bench/README.md).
+        km = self._kmeans(feats, k, seed)
+        labels = km.labels_.astype(np.intp)
+        _check_part_counts(np.bincount(labels, minlength=k))
+        return labels, km.cluster_centers_, self._fit_router(X, labels, seed)
+
     def _fit_router(self, X, labels, seed):
         """One-vs-rest linear SVM, stored as (k-1) x (d+1) rows ``h_j - h_{k-1}``.
 
@@ -374,7 +377,8 @@ class SASSE(BaseEstimator):
 
     def _part_from_stats(self, stats, pose_summary, r, seed):
         """Column selection, ridge and projection of one part from its statistics."""
-        cols, obj = embedding.select_columns(stats.Syy, r, self.selection, seed)
+        eig = stats.cached("syy_eig", lambda: embedding.eig_desc(stats.Syy))
+        cols, obj = embedding.select_columns(stats.Syy, r, self.selection, seed, eig=eig)
         W, c = ridge_from_stats(stats, cols, self.alpha)
         Z = embedding.projection(stats.Syy, cols)
         return FittedPart(columns=cols, W=W, c=c, Z=Z, mu=stats.mean_y.copy(), lo=pose_summary.lo.copy(),

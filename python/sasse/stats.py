@@ -15,7 +15,7 @@ import scipy.linalg
 from sasse import codec
 from sasse.pose import canonicalize
 
-__all__ = ["PartStats", "PoseSummary", "accumulate", "ridge_from_stats"]
+__all__ = ["PartStats", "PoseSummary", "accumulate", "ridge_from_stats", "ridge_solver", "ridge_solver_dual"]
 
 
 class PartStats:
@@ -28,6 +28,19 @@ class PartStats:
         self.Sxx = np.zeros((d, d))
         self.Sxy = np.zeros((d, L))
         self.Syy = np.zeros((L, L))
+        self._cache = {}
+
+    def cached(self, key, make):
+        """``make()`` computed once per ``key`` until the statistics change (the ridge
+        factor and the label Gram's eigendecomposition, shared by every r of a model
+        search, :func:`sasse.select`)."""
+        cache = self.__dict__.setdefault("_cache", {})
+        if key not in cache:
+            cache[key] = make()
+        return cache[key]
+
+    def __getstate__(self):                 # the cache is not shipped to Dask workers
+        return {k: v for k, v in self.__dict__.items() if k != "_cache"}
 
     @classmethod
     def from_chunk(cls, X: np.ndarray, Y: np.ndarray) -> "PartStats":
@@ -49,9 +62,10 @@ class PartStats:
         """Combine in place with another part's statistics (same d, L); returns self."""
         if other.n == 0:
             return self
+        self._cache = {}
         if self.n == 0:
             self.__dict__.update({k: np.array(v, copy=True) if isinstance(v, np.ndarray) else v
-                                  for k, v in other.__dict__.items()})
+                                  for k, v in other.__dict__.items() if k != "_cache"})
             return self
         n = self.n + other.n
         dx = other.mean_x - self.mean_x
@@ -123,19 +137,34 @@ class PoseSummary:
         return np.concatenate([q / np.linalg.norm(q), self.tsum / self.n])
 
 
+def ridge_solver(Sxx: np.ndarray, alpha: float):
+    """``solve(B) = (Sxx + alpha I)^-1 B`` by a Cholesky factorization in float64 (never an
+    explicit inverse)."""
+    cf = scipy.linalg.cho_factor(Sxx + float(alpha) * np.eye(Sxx.shape[0]), lower=False, check_finite=False)
+    return lambda B: scipy.linalg.cho_solve(cf, B, check_finite=False)
+
+
+def ridge_solver_dual(Xc: np.ndarray, alpha: float):
+    """The same ``solve`` from the n centred rows ``Xc`` (n x d) themselves, for n < d:
+    by Woodbury, ``(Xc^T Xc + a I)^-1 B = (B - Xc^T (Xc Xc^T + a I)^-1 Xc B) / a``, an
+    n x n factorization instead of d x d (and no d x d Gram matrix)."""
+    a = float(alpha)
+    cf = scipy.linalg.cho_factor(Xc @ Xc.T + a * np.eye(Xc.shape[0]), lower=False, check_finite=False)
+    return lambda B: (B - Xc.T @ scipy.linalg.cho_solve(cf, Xc @ B, check_finite=False)) / a
+
+
 def ridge_from_stats(stats: PartStats, cols, alpha: float):
     """Ridge regression of the selected centred label columns (paper Eq. W_solution).
 
-    ``W = (Xc^T Xc + alpha I)^-1 Xc^T Yc_C`` by a Cholesky factorization in float64
-    (never an explicit inverse).  The intercept is not regularized: the data are
-    centred, which is exactly scikit-learn's ``Ridge(fit_intercept=True)``.  Returns
-    ``(W (d x r), c (r,))`` with ``W^T x + c`` the prediction of the centred labels
-    ``Yc_C`` (so ``c = -mean_x^T W``; add ``mean_y[cols]`` for the raw labels).
+    ``W = (Xc^T Xc + alpha I)^-1 Xc^T Yc_C`` (:func:`ridge_solver`; the solver is cached
+    on ``stats``, so every r of a model search shares one factorization).  The
+    intercept is not regularized: the data are centred, which is exactly
+    scikit-learn's ``Ridge(fit_intercept=True)``.  Returns ``(W (d x r), c (r,))`` with
+    ``W^T x + c`` the prediction of the centred labels ``Yc_C`` (so ``c = -mean_x^T W``;
+    add ``mean_y[cols]`` for the raw labels).
     """
     cols = np.asarray(cols, dtype=np.intp)
-    d = stats.Sxx.shape[0]
-    A = stats.Sxx + float(alpha) * np.eye(d)
-    cf = scipy.linalg.cho_factor(A, lower=False, check_finite=False)
-    W = scipy.linalg.cho_solve(cf, stats.Sxy[:, cols], check_finite=False)
+    solve = stats.cached(("ridge", float(alpha)), lambda: ridge_solver(stats.Sxx, alpha))
+    W = solve(stats.Sxy[:, cols])
     c = -stats.mean_x @ W
     return W, c

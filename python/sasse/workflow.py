@@ -15,7 +15,7 @@ from sasse.datasets import check_same_size, load_dataset
 from sasse.evaluation import summarize
 from sasse.features.descriptor import make_descriptor
 
-__all__ = ["train", "evaluate", "check_train", "metadata_mismatches", "check_pgo_inputs", "MetadataWarning"]
+__all__ = ["train", "train_plan", "evaluate", "check_train", "metadata_mismatches", "check_pgo_inputs", "MetadataWarning"]
 
 #: eval warns when the test positions' bounding box lies further than this fraction of
 #: the model's training extent outside the training box (union of the parts' ranges).
@@ -53,43 +53,128 @@ def check_train(n: int, est, cache_dir=None, n_jobs=1) -> None:
         raise ValueError(f"the training split has {n} images: " + "; ".join(problems))
 
 
+def train_plan(*, paper=False, budget=None, objective="both", r=None, clusters=None, precision=None, encoding=None,
+               decoder=None):
+    """How ``sasse train`` picks its configuration: ``("fixed", params)`` or
+    ``("select", (budget bytes, SearchSpace, decoder))``.
+
+    * ``paper``: the paper's configuration (:data:`sasse.PAPER`), fixed; explicit values
+      override it.
+    * explicit ``r / clusters / precision / encoding / decoder`` without ``budget``: fixed,
+      the rest from :data:`sasse.RECOMMENDED`.
+    * otherwise: :func:`sasse.select` under ``budget`` (default
+      :data:`sasse.selection.DEFAULT_BUDGET`), over the default search space narrowed to
+      the explicit values.
+    """
+    from sasse.estimator import PAPER, RECOMMENDED
+    from sasse.selection import DEFAULT_BUDGET, SearchSpace, _check_objective, parse_bytes
+
+    _check_objective(objective)
+    given = dict(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder)
+    given = {k: v for k, v in given.items() if v is not None}
+    if paper and budget is not None:
+        raise ValueError("--paper fixes the configuration and --budget selects one: give one of them")
+    if paper or (given and budget is None):
+        return "fixed", {**(PAPER if paper else RECOMMENDED), **given}
+    space = SearchSpace()
+    codes = tuple((e, b) for e, b in space.codes
+                  if given.get("encoding", e) == e and (e == "continuous" or given.get("precision", b) == b))
+    if "encoding" in given and "precision" in given and not codes:
+        codes = ((given["encoding"], given["precision"]),)
+    if not codes:
+        raise ValueError(f"no encoding of the search space matches --encoding {given.get('encoding')} "
+                         f"--precision {given.get('precision')}")
+    space = SearchSpace(codes=codes, r=(given["r"],) if "r" in given else space.r,
+                        n_clusters=(given["n_clusters"],) if "n_clusters" in given else space.n_clusters)
+    return "select", (parse_bytes(DEFAULT_BUDGET if budget is None else budget), space,
+                      given.get("decoder", "sign"))
+
+
 def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=None,
           clusters=None, precision=None, encoding=None, decoder=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=1000, progress=False, log=print, skip_missing=False,
-          landmarks="none") -> dict:
+          landmarks="none", paper=False, budget=None, objective="both", report=None, force=False) -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
     ``progress`` draws the extraction's bar (on a terminal only); ``images_dir`` and
     ``test_list`` go to :func:`sasse.datasets.load_dataset`.  Parameters, the output
     path and the dataset-size constraints are all checked before extraction.  ``landmarks``:
     'none', or a source of :func:`sasse.landmarks.build.build_for_dataset` for a
-    landmark map in the file.  The configuration is :data:`sasse.estimator.RECOMMENDED`,
-    as for ``sasse train``; ``r``, ``clusters``, ``precision``, ``encoding`` and
-    ``decoder`` override it."""
-    from sasse.estimator import RECOMMENDED, SASSE
+    landmark map in the file.  The configuration follows :func:`train_plan`: by default
+    it is selected (:func:`sasse.selection.select_images`) under ``budget`` with
+    ``objective`` on a validation split of the training sequences (the test split is
+    never read); ``report``: a CSV file for every candidate of the selection (an existing
+    one is replaced only with ``force``)."""
+    from sasse.estimator import SASSE
     from sasse.localizer import Localizer
 
-    given = dict(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder)
-    cfg = {**RECOMMENDED, **{k: v for k, v in given.items() if v is not None}}   # as `sasse train`
-    est = SASSE(r=cfg["r"], n_clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
-                decoder=cfg["decoder"], random_state=seed, dtype=dtype)
+    mode, plan = train_plan(paper=paper, budget=budget, objective=objective, r=r, clusters=clusters,
+                            precision=precision, encoding=encoding, decoder=decoder)
+    if mode == "fixed":
+        est = SASSE(**plan, random_state=seed, dtype=dtype)
+    else:
+        est = SASSE(random_state=seed, dtype=dtype, decoder=plan[2],
+                    **{k: v[0] for k, v in (("r", plan[1].r), ("n_clusters", plan[1].n_clusters))},
+                    encoding=plan[1].codes[0][0], precision=plan[1].codes[0][1] or 16)
     est._check_params()
     model_io.check_target(out)
+    if report is not None:
+        from sasse.results import check_output
+
+        check_output(report, force)
     desc = make_descriptor(descriptor, max_features, seed)
     ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing)
     tr = ds.split("train")
-    check_train(len(tr), est, cache_dir, n_jobs)
+    if mode == "fixed":
+        check_train(len(tr), est, cache_dir, n_jobs)
+    else:
+        _check_jobs(n_jobs)
+        from sasse.selection import N_BLOCKS, validation_split
+
+        if len(np.unique(tr.sequences)) < 2 and len(tr) < 2 * N_BLOCKS:
+            raise ValueError(f"the training split has {len(tr)} images in one sequence: selection needs at least "
+                             f"{2 * N_BLOCKS} (or give the configuration: --paper, or --encoding/--r/--clusters)")
+        validation_split(len(tr), tr.sequences)
     check_same_size(tr.image_paths)
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
-    loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress)
+    selection = None
+    if mode == "fixed":
+        loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir,
+                            progress=progress)
+    else:
+        from sasse.selection import select_images
+
+        budget_bytes, space, dec = plan
+        loc, selection = select_images(tr.image_paths, tr.poses, desc, budget_bytes, groups=tr.sequences,
+                                       n_jobs=n_jobs, cache_dir=cache_dir, progress=progress, seed=seed,
+                                       log=log, space=space, objective=objective, dtype=dtype, decoder=dec)
+        if report is not None:
+            _write_report(report, selection)
     if landmarks != "none":
         from sasse.landmarks.build import build_for_dataset
 
         loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed)[0])
-    path = loc.save(out, dataset=ds.name, metadata={"descriptor_name": descriptor})
+    meta = {"descriptor_name": descriptor}
+    if selection is not None:
+        meta["selection"] = selection.metadata()
+    path = loc.save(out, dataset=ds.name, metadata=meta)
     st = model_io.storage(loc)
     return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
-            "storage_bytes": st["total"], "storage": st, "file_bytes": Path(path).stat().st_size}
+            "storage_bytes": st["total"], "storage": st, "file_bytes": Path(path).stat().st_size,
+            "selection": selection}
+
+
+def _write_report(path, selection) -> None:
+    """Every candidate of a selection as CSV, best first (written atomically)."""
+    import csv
+    import io
+
+    rows = selection.rows()
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    model_io._atomic_write(Path(path), buf.getvalue().encode("utf-8"))
 
 
 def metadata_mismatches(model, ds, test) -> list:

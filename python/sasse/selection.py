@@ -1,0 +1,515 @@
+"""The best SASSE configuration for a scene and a storage budget, chosen on held-out
+training data (issue #11; docs/architecture.md, "Model selection").
+
+>>> sel = sasse.select(X, poses, budget_bytes=200_000, groups=sequences)   # doctest: +SKIP
+>>> sel.estimator.predict(X_query)          # refit on all of X            # doctest: +SKIP
+>>> print(sel.table())                      # every candidate              # doctest: +SKIP
+
+The rows of ``X`` must be in acquisition order.  The validation split is carved from
+them, never from a test split (the caller passes only training data):
+
+* whole groups (``groups``: the sequence of each row) when there are two or more: about
+  a fifth of the groups, evenly spaced in sorted order, at least one;
+* otherwise contiguous blocks: the rows are cut into ten blocks in order and blocks 2
+  and 7 are held out, with ``gap`` rows on each side of a held-out block dropped from
+  the selection's training rows (neighbouring frames are near-duplicates).
+
+Every candidate is fitted on the rest and scored on the held-out rows; the best
+candidate whose storage fits the budget is refitted on all rows.  The score is
+relative to the mean pose of the selection's training rows (``t_ref``, ``R_ref``: its
+median translation and rotation errors on the held-out rows):
+
+* ``"both"`` (default): ``median_i (t_i / t_ref) (R_i / R_ref)``;
+* ``"translation"``: ``median_i t_i / t_ref``; ``"rotation"``: ``median_i R_i / R_ref``.
+
+Lower is better; 1 is as good as answering the mean pose.  Storage is
+:func:`sasse.model_io.storage` of the model at ``dtype`` plus ``descriptor_bytes``.
+
+Fits share what does not depend on a parameter: the k-means partition and the router
+of a (k, cluster space) serve every encoding and r; per part, the descriptor Gram
+matrix and its ridge Cholesky factor serve every encoding and r; the label statistics
+and their eigendecomposition serve every r.
+"""
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sasse import codec, embedding
+from sasse.pose import as_poses, mean_rotation, rotation_error_deg, translation_error
+
+__all__ = ["select", "select_images", "VLAD_SIZES", "Selection", "SearchSpace", "validation_split", "parse_bytes", "DEFAULT_BUDGET",
+           "OBJECTIVES"]
+
+#: Budget of ``sasse train`` and :func:`select` when none is given: 256 KB for the pose
+#: model and its descriptor's parameters (the landmark map, when there is one, comes on
+#: top and is counted apart).  It holds the paper's configuration on a d = 1,024
+#: descriptor at k = 4 (about 470 KB at float16) out, and everything the demo's table
+#: lists as small in.
+DEFAULT_BUDGET = 256_000
+OBJECTIVES = ("both", "translation", "rotation")
+#: VLAD codebook sizes K that :func:`select_images` (``sasse train``) tries with a VLAD
+#: descriptor: d = 128 K for SIFT.  A larger K gives a longer descriptor, so fewer
+#: weights per dimension fit a budget.
+VLAD_SIZES = (8, 16, 32)
+#: Share of the groups (or blocks) held out for validation.
+VALIDATION_FRACTION = 0.2
+#: Contiguous blocks of the rows when there are fewer than two groups.
+N_BLOCKS = 10
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """The configurations :func:`select` tries: the product of the fields.
+
+    ``codes`` are ``(encoding, b)`` pairs (b is ignored by continuous); ``r`` values
+    above a part's informative label columns give the same model and are tried once.
+    ``cluster_on="positions"`` is tried only for k > 1 (k = 1 has no partition).
+    """
+    codes: tuple = (("ieee", 16), ("gray", 8), ("gray", 16), ("thermometer", 16), ("thermometer", 32),
+                    ("thermometer", 64), ("continuous", 0))
+    r: tuple = (10, 20, 35, 50, 75, 100)
+    n_clusters: tuple = (1, 2, 4, 8)
+    cluster_on: tuple = ("descriptors", "positions")
+
+    def __post_init__(self):
+        from sasse.estimator import CLUSTER_ON
+
+        for enc, b in self.codes:
+            codec.check_precision(enc, b if enc != "continuous" else 16)
+        for name, values, low in (("r", self.r, 1), ("n_clusters", self.n_clusters, 1)):
+            if not values or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low
+                                 for v in values):
+                raise ValueError(f"search space {name} must be a non-empty tuple of integers >= {low}, "
+                                 f"got {values!r}")
+        if not self.codes or not self.cluster_on or any(c not in CLUSTER_ON for c in self.cluster_on):
+            raise ValueError(f"search space needs codes and cluster_on values in {CLUSTER_ON}, "
+                             f"got {self.codes!r}, {self.cluster_on!r}")
+
+    def partitions(self):
+        """``(k, cluster_on)`` pairs, k = 1 once."""
+        out = []
+        for k in sorted(set(int(k) for k in self.n_clusters)):
+            for on in (self.cluster_on[:1] if k == 1 else self.cluster_on):
+                out.append((k, on))
+        return out
+
+
+def parse_bytes(text) -> int:
+    """``"200KB"``, ``"1.5MB"``, ``"256KiB"``, ``"65536"`` -> bytes (KB = 1000, KiB = 1024)."""
+    if isinstance(text, (int, np.integer)) and not isinstance(text, bool):
+        value = int(text)
+    else:
+        s = str(text).strip().replace(" ", "")
+        units = {"": 1, "b": 1, "kb": 1000, "k": 1000, "kib": 1024, "mb": 1000**2, "m": 1000**2, "mib": 1024**2}
+        num = s.rstrip("kKmMiIbB")
+        unit = s[len(num):].lower()
+        try:
+            if unit not in units or not num:
+                raise ValueError
+            value = int(round(float(num) * units[unit]))
+        except ValueError:
+            raise ValueError(f"a storage size must be a number of bytes with an optional unit B, KB, KiB, MB "
+                             f"or MiB (e.g. 200KB), got {text!r}") from None
+    if value <= 0:
+        raise ValueError(f"a storage size must be positive, got {text!r}")
+    return value
+
+
+def validation_split(n: int, groups=None, *, gap: int | None = None):
+    """``(train_rows, validation_rows, description)`` of ``n`` rows in acquisition order.
+
+    Whole groups when ``groups`` has two or more distinct values, else contiguous
+    blocks with ``gap`` rows (default ``max(2, n // 100)``) dropped on each side of a
+    held-out block; see the module docstring.
+    """
+    n = int(n)
+    if groups is not None:
+        groups = np.asarray(groups)
+        if groups.shape != (n,):
+            raise ValueError(f"groups must have one entry per row, shape ({n},), got {groups.shape}")
+        names = np.unique(groups)
+        if names.size >= 2:
+            h = max(1, int(round(VALIDATION_FRACTION * names.size)))
+            held = names[[int((i + 0.5) * names.size / h) for i in range(h)]]
+            val = np.flatnonzero(np.isin(groups, held))
+            train = np.flatnonzero(~np.isin(groups, held))
+            return train, val, f"held-out sequence(s) {', '.join(map(str, held))} ({val.size} of {n} frames)"
+    if n < 2 * N_BLOCKS:
+        raise ValueError(f"selection needs at least {2 * N_BLOCKS} training frames to hold out validation "
+                         f"blocks, got {n}")
+    gap = max(2, n // 100) if gap is None else int(gap)
+    edges = np.linspace(0, n, N_BLOCKS + 1).astype(np.intp)
+    h = max(1, int(round(VALIDATION_FRACTION * N_BLOCKS)))
+    held = [int((i + 0.5) * N_BLOCKS / h) for i in range(h)]
+    val_mask = np.zeros(n, bool)
+    drop = np.zeros(n, bool)
+    for b in held:
+        val_mask[edges[b]:edges[b + 1]] = True
+        drop[max(0, edges[b] - gap):min(n, edges[b + 1] + gap)] = True
+    val = np.flatnonzero(val_mask)
+    train = np.flatnonzero(~drop)
+    blocks = ", ".join(f"{edges[b]}-{edges[b + 1] - 1}" for b in held)
+    return train, val, (f"held-out contiguous blocks of frames {blocks} ({val.size} of {n} frames; "
+                        f"{gap} frames on each side left out)")
+
+
+@dataclass
+class Candidate:
+    """One configuration and its validation result."""
+    params: dict
+    descriptor: object = None          # key of X when select() got several descriptors
+    storage_bytes: int = 0
+    within_budget: bool = True
+    t_median: float = float("nan")     # metres, on the validation rows
+    R_median: float = float("nan")     # degrees
+    score: float = float("nan")        # the objective (lower is better)
+    r_effective: tuple = ()            # r of each part after the rank cap
+    #: False: not fitted, because W and the router alone (``storage_bytes`` then holds
+    #: that lower bound) exceed the budget.
+    evaluated: bool = True
+
+    def label(self) -> str:
+        from sasse.estimator import preset_label
+
+        p = self.params
+        s = preset_label(p)
+        if p.get("cluster_on", "descriptors") != "descriptors" and p["n_clusters"] > 1:
+            s += " (positions)"
+        if self.descriptor is not None:
+            s += f" [{self.descriptor}]"
+        return s
+
+    def row(self) -> dict:
+        return {"configuration": self.label(), **self.params,
+                "descriptor": "" if self.descriptor is None else str(self.descriptor),
+                "storage_bytes": self.storage_bytes, "within_budget": self.within_budget,
+                "evaluated": self.evaluated, "val_t_median_m": self.t_median, "val_R_median_deg": self.R_median, "score": self.score}
+
+
+@dataclass
+class Selection:
+    """What :func:`select` found.  ``estimator``: the best candidate refitted on all rows
+    (None with ``refit=False``); ``candidates``: every configuration tried, best first."""
+    params: dict                 # SASSE parameters of the chosen candidate (with decoder)
+    descriptor: object
+    best: Candidate
+    candidates: list
+    budget_bytes: int
+    objective: str
+    split: str
+    t_ref: float
+    R_ref: float
+    seconds: float
+    estimator: object = None
+    skipped: list = field(default_factory=list)   # (configuration, reason)
+
+    def reason(self) -> str:
+        """One paragraph: what was chosen and why."""
+        within = [c for c in self.candidates if c.within_budget]
+        b = self.best
+        runner = next((c for c in within if c is not b), None)
+        text = (f"{b.label()}: the best validation score ({self.objective}: {b.score:.3g}; median "
+                f"{b.t_median:.3g} m / {b.R_median:.3g} deg, mean pose {self.t_ref:.3g} m / {self.R_ref:.3g} deg) "
+                f"of {len(within)} candidates within {_kb(self.budget_bytes)} ({len(self.candidates)} tried, "
+                f"{self.split}); {_kb(b.storage_bytes)}")
+        if runner is not None:
+            text += (f"; next: {runner.label()}, score {runner.score:.3g} ({runner.t_median:.3g} m / "
+                     f"{runner.R_median:.3g} deg, {_kb(runner.storage_bytes)})")
+        return text
+
+    def table(self, top: int | None = None) -> str:
+        """Markdown table of the candidates, best first (``top``: only the first rows)."""
+        rows = self.candidates if top is None else self.candidates[:top]
+        lines = ["| configuration | storage | within budget | val t (m) | val R (deg) | score |",
+                 "|---|---:|:---:|---:|---:|---:|"]
+        for c in rows:
+            if not c.evaluated:
+                lines.append(f"| {c.label()} | >= {_kb(c.storage_bytes)} | no | not fitted | | |")
+                continue
+            lines.append(f"| {c.label()} | {_kb(c.storage_bytes)} | {'yes' if c.within_budget else 'no'} | "
+                         f"{c.t_median:.3f} | {c.R_median:.2f} | {c.score:.4f} |")
+        return "\n".join(lines)
+
+    def rows(self) -> list[dict]:
+        return [c.row() for c in self.candidates]
+
+    def metadata(self) -> dict:
+        """What the model file's META keeps (``sasse info`` shows it)."""
+        return {"budget_bytes": int(self.budget_bytes), "objective": self.objective, "split": self.split,
+                "chosen": self.best.label(), "params": self.params,
+                "descriptor": None if self.descriptor is None else str(self.descriptor),
+                "validation": {"t_median_m": self.best.t_median, "R_median_deg": self.best.R_median,
+                               "score": self.best.score, "mean_pose_t_m": self.t_ref, "mean_pose_R_deg": self.R_ref},
+                "storage_bytes": int(self.best.storage_bytes), "candidates": len(self.candidates),
+                "within_budget": sum(c.within_budget for c in self.candidates), "seconds": round(self.seconds, 2),
+                "top": [{"configuration": c.label(), "storage_bytes": int(c.storage_bytes), "score": c.score,
+                         "t_median_m": c.t_median, "R_median_deg": c.R_median}
+                        for c in [x for x in self.candidates if x.within_budget][:5]]}
+
+
+def _kb(n) -> str:
+    return f"{n / 1000:.1f} KB"
+
+
+def _score(t, R, t_ref, R_ref, objective):
+    if objective == "translation":
+        return float(np.median(t / t_ref))
+    if objective == "rotation":
+        return float(np.median(R / R_ref))
+    return float(np.median((t / t_ref) * (R / R_ref)))
+
+
+def _check_objective(objective):
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    return objective
+
+
+def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str = "both",
+           space: SearchSpace | None = None, descriptor_bytes=0, dtype: str = "float16", alpha: float = 0.1,
+           decoder: str = "sign", random_state=0, n_jobs=None, refit=True, gap: int | None = None,
+           log=None) -> Selection:
+    """Search ``space`` for the configuration with the best validation score whose
+    storage fits ``budget_bytes``, and refit it on all rows.
+
+    X : (n, d) descriptors in acquisition order, or a dict ``name -> (n, d_name)`` of
+        descriptor candidates of the same frames (e.g. VLAD codebook sizes); then
+        ``descriptor_bytes`` is a dict ``name -> parameter bytes`` of each descriptor.
+    poses : (n, 7) or (n, 4, 4).  groups : (n,) sequence of each row, or None.
+    budget_bytes : int or a string such as "200KB" (:func:`parse_bytes`).
+    refit : True: the best candidate refitted on all rows (``Selection.estimator``);
+        False: none; a callable ``refit(candidate) -> (estimator, storage bytes)`` refits
+        (e.g. with a descriptor codebook refitted on all images, :func:`select_images`).
+        On all rows a part may keep more label columns than on the selection's rows, so
+        the first candidate, best first, whose refit still fits the budget is taken.
+    Raises ValueError when no candidate fits the budget (naming the smallest one).
+    """
+    from sasse.estimator import MIN_PART_SAMPLES, SASSE, PartTooSmallError, _check_X, check_rows
+    from sasse.model_io import storage
+
+    t_start = time.perf_counter()
+    budget = parse_bytes(budget_bytes)
+    _check_objective(objective)
+    space = SearchSpace() if space is None else space
+    if not isinstance(space, SearchSpace):
+        raise ValueError(f"space must be a SearchSpace, got {type(space).__name__}")
+    SASSE._check_dtype(dtype)
+    log = log or (lambda *_: None)
+    Xs = dict(X) if isinstance(X, dict) else {None: X}
+    if not Xs:
+        raise ValueError("X must hold at least one descriptor matrix")
+    dbytes = dict(descriptor_bytes) if isinstance(descriptor_bytes, dict) else {None: descriptor_bytes}
+    P = as_poses(poses)
+    n = P.shape[0]
+    for key in list(Xs):
+        Xs[key] = np.asarray(_check_X(Xs[key], name="X" if key is None else f"X[{key!r}]"), dtype=np.float64)
+        if Xs[key].shape[0] != n:
+            raise ValueError(f"X{'' if key is None else f'[{key!r}]'} has {Xs[key].shape[0]} rows but poses has {n}")
+        if key not in dbytes:
+            raise ValueError(f"descriptor_bytes has no entry for descriptor {key!r}")
+    tr, va, split = validation_split(n, groups, gap=gap)
+    Ptr, Pva = P[tr], P[va]
+    # The reference: the mean pose of the selection's training rows.
+    ref = np.concatenate([mean_rotation(Ptr[:, :4]), Ptr[:, 4:].mean(axis=0)])
+    t_ref = max(float(np.median(translation_error(np.broadcast_to(ref[4:], Pva[:, 4:].shape), Pva[:, 4:]))), 1e-9)
+    R_ref = max(float(np.median(rotation_error_deg(np.broadcast_to(ref[:4], Pva[:, :4].shape), Pva[:, :4]))), 1e-9)
+
+    candidates, skipped = [], []
+    for key, Xall in Xs.items():
+        Xtr, Xva = Xall[tr], np.ascontiguousarray(Xall[va], np.float32)
+        for k, on in space.partitions():
+            tag = f"k={k}" + (" (positions)" if on == "positions" else "") + ("" if key is None else f" [{key}]")
+            proto = SASSE(n_clusters=k, cluster_on=on, alpha=alpha, random_state=random_state, dtype=dtype,
+                          decoder=decoder, n_jobs=n_jobs)
+            if len(tr) < k * MIN_PART_SAMPLES:
+                skipped.append((tag, f"{len(tr)} training frames are too few for {k} parts"))
+                continue
+            d = Xall.shape[1]
+            floor = (k * d + (k - 1) * (d + 1)) * (2 if dtype == "float16" else 4) + int(dbytes[key])
+            if floor > budget:
+                skipped.append((tag, f"the router and one column per part take {_kb(floor)} at least, over "
+                                     f"the budget"))
+                continue
+            seeds = proto._part_seeds(k)
+            try:
+                labels, centers, router = proto._partition(Xtr, Ptr, k, seeds[k])
+            except PartTooSmallError as e:
+                skipped.append((tag, str(e)))
+                continue
+            svms = getattr(proto, "router_svms_", None)
+            parts = [_PartData(Xtr[labels == j], Ptr[labels == j], alpha) for j in range(k)]
+            check_X = Xtr[check_rows(len(tr))]
+            wbytes = 2 if dtype == "float16" else 4
+            d = Xtr.shape[1]
+            for enc, b in space.codes:
+                bits = codec.check_precision(enc, b if enc != "continuous" else 16)
+                stats = [p.label_stats(enc, bits) for p in parts]
+                summaries = [p.summary for p in parts]
+                eigs = [s_.cached("syy_eig", lambda s_=s_: embedding.eig_desc(s_.Syy)) for s_ in stats]
+                seen = set()
+                for r in sorted(set(int(x) for x in space.r)):
+                    # Columns each part keeps (the rank cap); an r above every part's rank
+                    # is the same model as the smallest r that reaches it: tried once.
+                    r_eff = tuple(embedding.columns_kept(s_.Syy, r, e) for s_, e in zip(stats, eigs))
+                    if r_eff in seen:
+                        continue
+                    seen.add(r_eff)
+                    params = dict(encoding=enc, precision=b if enc != "continuous" else 16, r=r,
+                                  n_clusters=k, cluster_on=on)
+                    # W and the router alone, at the storage dtype: a lower bound of the
+                    # storage, so a candidate above the budget by it is not fitted.
+                    floor = (sum(r_eff) * d + (k - 1) * (d + 1)) * wbytes + int(dbytes[key])
+                    if floor > budget:
+                        candidates.append(Candidate(params=params, descriptor=key, storage_bytes=floor,
+                                                    within_budget=False, r_effective=r_eff, evaluated=False))
+                        continue
+                    est = SASSE(**params, alpha=alpha, random_state=random_state, dtype=dtype, decoder=decoder,
+                                n_jobs=n_jobs)
+                    est._fit_from_stats(stats, summaries, labels=labels, cluster_centers=centers, router=router,
+                                        n_features=d, part_seeds=seeds, check_X=check_X)
+                    if svms is not None:
+                        est.router_svms_ = svms
+                    nbytes = int(storage(est)["model"]) + int(dbytes[key])
+                    pred = est.predict(Xva)
+                    t = translation_error(pred[:, 4:], Pva[:, 4:])
+                    R = rotation_error_deg(pred[:, :4], Pva[:, :4])
+                    candidates.append(Candidate(params=params, descriptor=key, storage_bytes=nbytes,
+                                                within_budget=nbytes <= budget, t_median=float(np.median(t)),
+                                                R_median=float(np.median(R)),
+                                                score=_score(t, R, t_ref, R_ref, objective),
+                                                r_effective=tuple(int(x) for x in est.r_)))
+            log(f"selection: {tag} done, {len(candidates)} candidates, {time.perf_counter() - t_start:.1f} s")
+    if not candidates:
+        raise ValueError("no configuration of the search space could be fitted: "
+                         + "; ".join(f"{t}: {why}" for t, why in skipped))
+    candidates.sort(key=lambda c: (not c.within_budget, c.score, c.storage_bytes))
+    if not candidates[0].within_budget:
+        small = min(candidates, key=lambda c: c.storage_bytes)
+        raise ValueError(f"no configuration fits the budget of {_kb(budget)}: the smallest, {small.label()}, "
+                         f"takes {_kb(small.storage_bytes)}")
+    best, estimator = candidates[0], None
+    if refit is True:
+        def refit(c):
+            est = SASSE(**c.params, alpha=alpha, random_state=random_state, dtype=dtype, decoder=decoder,
+                        n_jobs=n_jobs).fit(Xs[c.descriptor], P)
+            return est, int(storage(est)["model"]) + int(dbytes[c.descriptor])
+    if refit:
+        for c in (c for c in candidates if c.within_budget):
+            est, nbytes = refit(c)
+            if nbytes <= budget:
+                best, estimator = c, est
+                break
+            log(f"selection: {c.label()} takes {_kb(nbytes)} refitted on all frames, over the budget; next")
+        else:
+            raise ValueError(f"no configuration fits the budget of {_kb(budget)} once refitted on all frames")
+    sel = Selection(params={**best.params, "decoder": decoder}, descriptor=best.descriptor, best=best, candidates=candidates,
+                    budget_bytes=budget, objective=objective, split=split, t_ref=t_ref, R_ref=R_ref,
+                    seconds=0.0, skipped=skipped, estimator=estimator)
+    sel.seconds = time.perf_counter() - t_start
+    return sel
+
+
+class _PartData:
+    """One part's training rows with what every candidate of its partition shares: the
+    centred descriptors, the ridge solver of their Gram matrix (primal, or dual when the
+    part has fewer rows than d), the pose summary."""
+
+    def __init__(self, X, P, alpha):
+        from sasse.stats import PoseSummary, ridge_solver, ridge_solver_dual
+
+        self.P = P
+        self.summary = PoseSummary.from_poses(P)
+        self.mean_x = X.mean(axis=0)
+        self.Xc = X - self.mean_x
+        n, d = X.shape
+        self.Sxx = None if n < d else self.Xc.T @ self.Xc
+        self.solver = ridge_solver_dual(self.Xc, alpha) if n < d else ridge_solver(self.Sxx, alpha)
+        self.alpha = float(alpha)
+
+    def label_stats(self, encoding, bits):
+        """:class:`PartStats` of this part's labels under an encoding, sharing the
+        descriptor statistics and the ridge solver with every other encoding."""
+        from sasse.stats import PartStats
+
+        Y = np.asarray(codec.encode(self.P, encoding, bits, self.summary.lo, self.summary.hi), np.float64)
+        s = PartStats(self.Xc.shape[1], Y.shape[1])
+        s.n, s.mean_x, s.Sxx = self.Xc.shape[0], self.mean_x, self.Sxx
+        s.mean_y = Y.mean(axis=0)
+        Yc = Y - s.mean_y
+        s.Sxy = self.Xc.T @ Yc
+        s.Syy = Yc.T @ Yc
+        s._cache[("ridge", self.alpha)] = self.solver
+        return s
+
+
+def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, groups=None, vlad_sizes=VLAD_SIZES,
+                  n_jobs: int = 1, cache_dir=None, progress: bool = False, seed: int = 0, log=None, **select_kw):
+    """:func:`select` from training images: ``(Localizer, Selection)``.
+
+    The local features are extracted once (``descriptor.local``).  With a VLAD
+    descriptor every codebook size of ``vlad_sizes`` is a descriptor candidate: its
+    codebook is fitted on the selection's training rows only, so the held-out rows see
+    neither the regressor nor the codebook; the chosen size's codebook and the chosen
+    regressor are then refitted on all images.  Other descriptors (Fisher vectors) are
+    used as given.  ``select_kw`` go to :func:`select`.
+    """
+    from sasse.features.descriptor import ImageDescriptor
+    from sasse.features.extract import extract
+    from sasse.features.vlad import VLAD
+    from sasse.localizer import Localizer
+
+    images = list(images)
+    P = as_poses(poses)
+    if len(images) != P.shape[0]:
+        raise ValueError(f"got {len(images)} images but {P.shape[0]} poses")
+    log = log or (lambda *_: None)
+    tr, _, _ = validation_split(len(images), groups, gap=select_kw.get("gap"))
+    locs = extract(images, descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress).descriptors
+    is_vlad = isinstance(descriptor.aggregator, VLAD)
+    sizes = tuple(vlad_sizes) if is_vlad else (None,)
+    if is_vlad and (not sizes or any(isinstance(K, bool) or not isinstance(K, (int, np.integer)) or K < 1
+                                     for K in sizes)):
+        raise ValueError(f"vlad_sizes must be positive integers, got {vlad_sizes!r}")
+
+    def make(K):
+        if K is None:
+            return descriptor
+        agg = descriptor.aggregator
+        return ImageDescriptor(descriptor.local, VLAD(n_clusters=int(K), intra_norm=agg.intra_norm,
+                                                      power_norm=agg.power_norm, l2_norm=agg.l2_norm,
+                                                      max_samples=agg.max_samples, backend=agg.backend,
+                                                      random_state=seed))
+
+    select_kw.setdefault("random_state", seed)
+    Xs, dbytes, size_of = {}, {}, {}
+    for K in sizes:
+        desc = make(K).fit([locs[i] for i in tr])
+        name = None if K is None else f"VLAD K={int(K)}"
+        Xs[name] = desc.aggregator.transform(locs)
+        dbytes[name] = int(desc.parameter_bytes(False))
+        size_of[name] = K
+        log(f"selection: descriptor {desc.kind if K is None else name}, d = {desc.dim}")
+    final = {}
+
+    def refit(c):
+        desc = make(size_of[c.descriptor]).fit(locs)
+        X = desc.aggregator.transform(locs)
+        est = _sasse(c, select_kw).fit(X, P)
+        final["loc"] = Localizer(est, desc)
+        from sasse.model_io import storage
+
+        return est, int(storage(final["loc"])["total"])
+
+    sel = select(Xs, P, budget_bytes, groups=groups, descriptor_bytes=dbytes, refit=refit, log=log, **select_kw)
+    return final["loc"], sel
+
+
+def _sasse(c, kw):
+    from sasse.estimator import SASSE
+
+    keep = {k: kw[k] for k in ("alpha", "dtype", "decoder", "n_jobs") if k in kw}
+    return SASSE(**c.params, random_state=kw["random_state"], **keep)
