@@ -140,6 +140,17 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def _int_list(text):
+    """``"8,16,32"`` -> (8, 16, 32); argparse reports a ValueError as a usage error."""
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected positive integers separated by commas, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive integers separated by commas, got {text!r}")
+    return values
+
+
 def train_config(args):
     """How ``sasse train`` configures the model (:func:`sasse.workflow.train_plan`):
     ``("fixed", params)`` with --paper or explicit --encoding/--precision/--r/--clusters/
@@ -174,8 +185,8 @@ def _cmd_train(args) -> int:
         from sasse.scale.workflow import train_scaled
 
         if mode == "select":
-            if args.budget is not None or args.report is not None:
-                raise ValueError("--budget and --report select a configuration in memory; the out-of-core path "
+            if args.budget is not None or args.report is not None or args.vlad_sizes is not None:
+                raise ValueError("--budget, --report and --vlad-sizes select a configuration in memory; the out-of-core path "
                                  "(--scheduler, --store, --keep-stats) takes a fixed one: --paper or "
                                  "--encoding/--precision/--r/--clusters")
             plan = dict(RECOMMENDED)
@@ -193,7 +204,7 @@ def _cmd_train(args) -> int:
     res = train(args.dataset, out, fmt=args.format, images_dir=args.images, test_list=args.test_list,
                 descriptor=args.descriptor, r=args.r, clusters=args.clusters, precision=args.precision,
                 encoding=args.encoding, decoder=args.decoder, paper=args.paper, budget=args.budget,
-                objective=args.objective, report=args.report, force=args.force,
+                objective=args.objective, report=args.report, force=args.force, vlad_sizes=args.vlad_sizes,
                 n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
                 progress=_progress(args), log=_log(args), skip_missing=args.skip_missing,
                 landmarks=args.landmarks)
@@ -465,7 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from sasse.codec import DECODERS, ENCODINGS
     from sasse.estimator import PAPER, RECOMMENDED
-    from sasse.selection import DEFAULT_BUDGET, OBJECTIVES
+    from sasse.selection import DEFAULT_BUDGET, OBJECTIVES, VLAD_SIZES
 
     def _cfg(c):
         return ", ".join(f"{k} {v}" for k, v in c.items())
@@ -487,6 +498,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--objective", default="both", choices=OBJECTIVES,
                     help="selection score on the validation frames: both = median of t/t_ref * R/R_ref, or "
                          "the median translation or rotation error alone (t_ref, R_ref: the mean pose's)")
+    tr.add_argument("--vlad-sizes", metavar="K,K,...", type=_int_list,
+                    help="VLAD codebook sizes the selection tries with a VLAD descriptor (default "
+                         f"{','.join(map(str, VLAD_SIZES))}; a fixed configuration uses 8)")
     tr.add_argument("--report", metavar="CSV", help="write every candidate of the selection, with its "
                                                      "validation errors and bytes, to CSV (default: none)")
     tr.add_argument("--paper", action="store_true",

@@ -108,10 +108,10 @@ def parse_bytes(text) -> int:
         num = s.rstrip("kKmMiIbB")
         unit = s[len(num):].lower()
         try:
-            if unit not in units or not num:
+            if unit not in units or not num or not np.isfinite(float(num)):
                 raise ValueError
             value = int(round(float(num) * units[unit]))
-        except ValueError:
+        except (ValueError, OverflowError):
             raise ValueError(f"a storage size must be a number of bytes with an optional unit B, KB, KiB, MB "
                              f"or MiB (e.g. 200KB), got {text!r}") from None
     if value <= 0:
@@ -177,6 +177,9 @@ class Candidate:
 
         p = self.params
         s = preset_label(p)
+        if p["encoding"] == "continuous" and self.r_effective and max(self.r_effective) < codec.label_dim(
+                "continuous", 0):
+            s = s.replace("continuous", f"continuous r={max(self.r_effective)}")   # fewer columns than values
         if p.get("cluster_on", "descriptors") != "descriptors" and p["n_clusters"] > 1:
             s += " (positions)"
         if self.descriptor is not None:
@@ -318,7 +321,7 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
     t_ref = max(float(np.median(translation_error(np.broadcast_to(ref[4:], Pva[:, 4:].shape), Pva[:, 4:]))), 1e-9)
     R_ref = max(float(np.median(rotation_error_deg(np.broadcast_to(ref[:4], Pva[:, :4].shape), Pva[:, :4]))), 1e-9)
 
-    candidates, skipped = [], []
+    candidates, skipped, floors = [], [], []
     for key, Xall in Xs.items():
         Xtr, Xva = Xall[tr], np.ascontiguousarray(Xall[va], np.float32)
         for k, on in space.partitions():
@@ -333,6 +336,7 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
             if floor > budget:
                 skipped.append((tag, f"the router and one column per part take {_kb(floor)} at least, over "
                                      f"the budget"))
+                floors.append((tag, floor))
                 continue
             seeds = proto._part_seeds(k)
             try:
@@ -383,6 +387,10 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
                                                 score=_score(t, R, t_ref, R_ref, objective),
                                                 r_effective=tuple(int(x) for x in est.r_)))
             log(f"selection: {tag} done, {len(candidates)} candidates, {time.perf_counter() - t_start:.1f} s")
+    if not candidates and floors:
+        tag, floor = min(floors, key=lambda f: f[1])
+        raise ValueError(f"no configuration fits the budget of {_kb(budget)}: the smallest, {tag}, takes at least "
+                         f"{_kb(floor)}")
     if not candidates:
         raise ValueError("no configuration of the search space could be fitted: "
                          + "; ".join(f"{t}: {why}" for t, why in skipped))
@@ -451,11 +459,13 @@ def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, gro
     """:func:`select` from training images: ``(Localizer, Selection)``.
 
     The local features are extracted once (``descriptor.local``).  With a VLAD
-    descriptor every codebook size of ``vlad_sizes`` is a descriptor candidate: its
-    codebook is fitted on the selection's training rows only, so the held-out rows see
-    neither the regressor nor the codebook; the chosen size's codebook and the chosen
-    regressor are then refitted on all images.  Other descriptors (Fisher vectors) are
-    used as given.  ``select_kw`` go to :func:`select`.
+    descriptor every codebook size of ``vlad_sizes`` is a descriptor candidate; other
+    descriptors (Fisher vectors) are used as given.  Each codebook is fitted on the
+    selection's training rows only, so the held-out rows see neither the regressor nor
+    the codebook, and the chosen one is kept: the regressor is refitted on all images'
+    descriptors under it.  (A codebook is k-means on at most ``max_samples`` sampled
+    local features, 100,000 by default, so refitting it on all images would change
+    little and cost a k-means per candidate size.)  ``select_kw`` go to :func:`select`.
     """
     from sasse.features.descriptor import ImageDescriptor
     from sasse.features.extract import extract
@@ -485,21 +495,19 @@ def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, gro
                                                       random_state=seed))
 
     select_kw.setdefault("random_state", seed)
-    Xs, dbytes, size_of = {}, {}, {}
+    Xs, dbytes, descs = {}, {}, {}
     for K in sizes:
         desc = make(K).fit([locs[i] for i in tr])
         name = None if K is None else f"VLAD K={int(K)}"
         Xs[name] = desc.aggregator.transform(locs)
         dbytes[name] = int(desc.parameter_bytes(False))
-        size_of[name] = K
+        descs[name] = desc
         log(f"selection: descriptor {desc.kind if K is None else name}, d = {desc.dim}")
     final = {}
 
     def refit(c):
-        desc = make(size_of[c.descriptor]).fit(locs)
-        X = desc.aggregator.transform(locs)
-        est = _sasse(c, select_kw).fit(X, P)
-        final["loc"] = Localizer(est, desc)
+        est = _sasse(c, select_kw).fit(Xs[c.descriptor], P)
+        final["loc"] = Localizer(est, descs[c.descriptor])
         from sasse.model_io import storage
 
         return est, int(storage(final["loc"])["total"])

@@ -93,7 +93,8 @@ def train_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
 def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=None,
           clusters=None, precision=None, encoding=None, decoder=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=1000, progress=False, log=print, skip_missing=False,
-          landmarks="none", paper=False, budget=None, objective="both", report=None, force=False) -> dict:
+          landmarks="none", paper=False, budget=None, objective="both", report=None, force=False,
+          vlad_sizes=None) -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
     ``progress`` draws the extraction's bar (on a terminal only); ``images_dir`` and
     ``test_list`` go to :func:`sasse.datasets.load_dataset`.  Parameters, the output
@@ -103,13 +104,17 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     it is selected (:func:`sasse.selection.select_images`) under ``budget`` with
     ``objective`` on a validation split of the training sequences (the test split is
     never read); ``report``: a CSV file for every candidate of the selection (an existing
-    one is replaced only with ``force``)."""
+    one is replaced only with ``force``); ``vlad_sizes``: the VLAD codebook sizes it tries
+    (default :data:`sasse.selection.VLAD_SIZES`; a fixed configuration uses K = 8)."""
     from sasse.estimator import SASSE
     from sasse.localizer import Localizer
 
     mode, plan = train_plan(paper=paper, budget=budget, objective=objective, r=r, clusters=clusters,
                             precision=precision, encoding=encoding, decoder=decoder)
     if mode == "fixed":
+        if vlad_sizes is not None:
+            raise ValueError("--vlad-sizes sets what the selection tries; a fixed configuration (--paper, or "
+                             "explicit options without --budget) uses VLAD K = 8")
         est = SASSE(**plan, random_state=seed, dtype=dtype)
     else:
         est = SASSE(random_state=seed, dtype=dtype, decoder=plan[2],
@@ -142,10 +147,11 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir,
                             progress=progress)
     else:
-        from sasse.selection import select_images
+        from sasse.selection import VLAD_SIZES, select_images
 
         budget_bytes, space, dec = plan
         loc, selection = select_images(tr.image_paths, tr.poses, desc, budget_bytes, groups=tr.sequences,
+                                       vlad_sizes=VLAD_SIZES if vlad_sizes is None else vlad_sizes,
                                        n_jobs=n_jobs, cache_dir=cache_dir, progress=progress, seed=seed,
                                        log=log, space=space, objective=objective, dtype=dtype, decoder=dec)
         if report is not None:

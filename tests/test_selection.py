@@ -1,0 +1,215 @@
+"""sasse.select and `sasse train --budget`: held-out validation, budget, shared fits."""
+import csv
+import shutil
+
+import numpy as np
+import pytest
+
+import sasse
+from sasse.baselines import MeanPose
+from sasse.cli import main
+from sasse.model_io import storage
+from sasse.pose import rotation_error_deg, translation_error
+from sasse.selection import SearchSpace, parse_bytes, select, validation_split
+from sasse.stats import ridge_solver, ridge_solver_dual
+from sasse.synthetic import make_scene
+
+
+@pytest.fixture(scope="module")
+def data():
+    sc = make_scene(600, 10, d=96, seed=3)
+    return sc.X_train, sc.poses_train
+
+
+SMALL = SearchSpace(codes=(("thermometer", 16), ("gray", 8), ("continuous", 0)), r=(5, 20), n_clusters=(1, 2),
+                    cluster_on=("descriptors", "positions"))
+
+
+def test_validation_split_holds_out_whole_groups():
+    groups = np.repeat(["a", "b", "c", "d", "e", "f", "g", "h", "i", "j"], 30)
+    tr, va, text = validation_split(groups.size, groups)
+    held = set(groups[va])
+    assert len(held) == 2 and held.isdisjoint(groups[tr])          # whole sequences, 20 %
+    assert np.array_equal(np.sort(np.r_[tr, va]), np.arange(groups.size))
+    tr, va, _ = validation_split(60, np.repeat([1, 2], 30))         # two sequences: one held out
+    assert set(np.repeat([1, 2], 30)[va]) == {2} and tr.size == 30
+    with pytest.raises(ValueError, match=r"groups must have one entry per row, shape \(60,\)"):
+        validation_split(60, np.zeros(59))
+
+
+def test_validation_split_blocks_are_contiguous_with_a_gap():
+    n = 1000
+    tr, va, text = validation_split(n)                               # one sequence: blocks 2 and 7
+    assert np.array_equal(va, np.r_[200:300, 700:800]) and "200-299, 700-799" in text
+    gap = n // 100
+    dist = np.min(np.abs(tr[:, None] - va[None, :]), axis=1)
+    assert dist.min() == gap + 1                                     # gap rows on each side left out
+    assert tr.size == n - va.size - 4 * gap
+    _, va1, _ = validation_split(n, np.zeros(n))                     # a single group: blocks too
+    assert np.array_equal(va1, va)
+    with pytest.raises(ValueError, match="at least 20 training frames"):
+        validation_split(19)
+
+
+def test_parse_bytes():
+    assert parse_bytes("200KB") == 200_000 and parse_bytes("256KiB") == 262_144
+    assert parse_bytes("1.5MB") == 1_500_000 and parse_bytes(" 64 kb ") == 64_000 and parse_bytes(4096) == 4096
+    for bad in ("", "KB", "12 parsecs", "-3KB", "0", "1e400", "nan", True):
+        with pytest.raises(ValueError, match="storage size"):
+            parse_bytes(bad)
+
+
+def test_dual_ridge_solver_equals_the_primal_and_numpy(rng):
+    Xc = rng.standard_normal((40, 120))                              # n < d
+    B = Xc.T @ rng.standard_normal((40, 5))
+    ref = np.linalg.solve(Xc.T @ Xc + 0.1 * np.eye(120), B)
+    np.testing.assert_allclose(ridge_solver_dual(Xc, 0.1)(B), ref, rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(ridge_solver(Xc.T @ Xc, 0.1)(B), ref, rtol=1e-7, atol=1e-10)
+
+
+def test_each_candidate_is_the_model_a_direct_fit_gives(data):
+    """Shared partitions, Gram matrices and solvers change nothing: the validation errors
+    of a candidate equal those of SASSE(**params).fit on the selection rows, with the
+    medians computed here; d = 96 uses the primal solver, d = 288 the dual one at k = 2
+    (parts of about 230 rows)."""
+    X, P = data
+    for Xs in (X, np.hstack([X, X[:, ::-1] * 0.5, X ** 2])):        # d = 96 (primal), 288 (dual at k = 2)
+        sel = select(Xs, P, 10**7, space=SMALL, dtype="float32", refit=False)
+        tr, va, _ = validation_split(len(P))
+        fitted = [c for c in sel.candidates if c.evaluated]
+        assert len(fitted) >= 10
+        for c in fitted[:: max(1, len(fitted) // 6)]:
+            est = sasse.SASSE(**c.params, random_state=0, dtype="float32").fit(Xs[tr], P[tr])
+            pred = est.predict(Xs[va])
+            t = np.median(np.linalg.norm(pred[:, 4:] - P[va, 4:], axis=1))
+            R = np.median(rotation_error_deg(pred[:, :4], P[va, :4]))
+            assert c.t_median == pytest.approx(t, rel=1e-4, abs=1e-6), c.label()
+            assert c.R_median == pytest.approx(R, rel=1e-4, abs=1e-5), c.label()
+            assert c.storage_bytes == storage(est)["model"]
+
+
+def test_best_candidate_is_the_lowest_score_within_budget_and_is_refitted(data):
+    X, P = data
+    budget = 8_000
+    sel = select(X, P, budget, space=SMALL)
+    tr, va, _ = validation_split(len(P))
+    # the reference: the mean pose of the selection rows, by the MeanPose peer
+    ref = MeanPose().fit(X[tr], P[tr]).predict(X[va])
+    t_ref = np.median(translation_error(ref[:, 4:], P[va, 4:]))
+    R_ref = np.median(rotation_error_deg(ref[:, :4], P[va, :4]))
+    assert sel.t_ref == pytest.approx(t_ref, rel=1e-6) and sel.R_ref == pytest.approx(R_ref, rel=1e-4)
+    within = [c for c in sel.candidates if c.within_budget]
+    over = [c for c in sel.candidates if not c.within_budget]
+    assert within and over and all(c.storage_bytes <= budget for c in within)
+    assert all(c.storage_bytes > budget for c in over)
+    assert sel.best is min(within, key=lambda c: (c.score, c.storage_bytes))
+    # the refit: the chosen configuration on all rows, within the budget
+    est = sel.estimator
+    assert {k: getattr(est, k) for k in sel.params} == sel.params
+    assert storage(est)["model"] <= budget
+    direct = sasse.SASSE(**sel.params, random_state=0).fit(X, P)
+    np.testing.assert_array_equal(est.predict(X[:50]), direct.predict(X[:50]))
+    assert sel.best.label() in sel.reason() and "within 8.0 KB" in sel.reason()
+    assert sel.table().count("\n") == len(sel.candidates) + 1
+    meta = sel.metadata()
+    assert meta["chosen"] == sel.best.label() and meta["budget_bytes"] == budget
+
+
+def test_objectives_rank_by_their_own_error(data):
+    X, P = data
+    for objective, key in (("translation", "t_median"), ("rotation", "R_median")):
+        sel = select(X, P, 10**7, space=SMALL, objective=objective, refit=False)
+        fitted = [c for c in sel.candidates if c.evaluated]
+        assert getattr(sel.best, key) == min(getattr(c, key) for c in fitted)
+    with pytest.raises(ValueError, match="objective must be one of"):
+        select(X, P, objective="speed")
+
+
+def test_a_budget_nothing_fits_names_the_smallest_candidate(data):
+    X, P = data
+    with pytest.raises(ValueError, match=r"no configuration fits the budget of 1.0 KB: the smallest, sasse "):
+        select(X, P, 1000, space=SMALL)
+
+
+def test_bad_inputs_are_named(data):
+    X, P = data
+    with pytest.raises(ValueError, match="X has 599 rows but poses has 600"):
+        select(X[:-1], P, space=SMALL)
+    with pytest.raises(ValueError, match="descriptor_bytes has no entry for descriptor 'b'"):
+        select({"a": X, "b": X}, P, space=SMALL, descriptor_bytes={"a": 0})
+    with pytest.raises(ValueError, match="search space r must be"):
+        SearchSpace(r=(0,))
+    with pytest.raises(ValueError, match="encoding must be one of"):
+        SearchSpace(codes=(("morse", 8),))
+
+
+def test_a_part_too_small_skips_its_partition_not_the_search(data):
+    X, P = data
+    sel = select(X[:80], P[:80], 10**7, space=SearchSpace(codes=(("continuous", 0),), r=(7,), n_clusters=(1, 8)))
+    assert any("k=8" in tag for tag, _ in sel.skipped)
+    assert {c.params["n_clusters"] for c in sel.candidates} == {1}
+
+
+# ------------------------------------------------------------------ sasse train
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    from sasse.datasets.render import render_dataset
+
+    out = tmp_path_factory.mktemp("sel") / "scene"
+    render_dataset(out, n_sequences=3, frames_per_sequence=30, seed=2)
+    return out
+
+
+TRAIN = ["--descriptor", "vlad-orb", "--jobs", "1", "--budget", "120KB", "--vlad-sizes", "4,8",
+         "--clusters", "1", "--encoding", "thermometer"]
+
+
+def test_train_selection_never_reads_the_test_split(scene, tmp_path, capsys):
+    """The same model, chosen and fitted the same, once the test sequence is deleted."""
+    a, b = tmp_path / "a.sasse", tmp_path / "b.sasse"
+    report = tmp_path / "cands.csv"
+    assert main(["train", str(scene), "-o", str(a), "--report", str(report), *TRAIN]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("selected sasse thermometer") and "held-out sequence(s) seq-02" in out
+    with report.open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) > 1 and {r["descriptor"] for r in rows} == {"VLAD K=4", "VLAD K=8"}
+    blind = tmp_path / "blind"
+    shutil.copytree(scene, blind)
+    shutil.rmtree(blind / "seq-03")                                   # the test sequence
+    (blind / "TestSplit.txt").write_text("")
+    assert main(["train", str(blind), "-o", str(b), *TRAIN]) == 0
+    ma, mb = sasse.load(a), sasse.load(b)
+    sa, sb = ma.metadata["selection"], mb.metadata["selection"]
+    sa.pop("seconds"), sb.pop("seconds")
+    assert sa == sb
+    X = np.random.default_rng(0).standard_normal((20, ma.dim)).astype(np.float32)
+    np.testing.assert_array_equal(ma.predict_batch(X), mb.predict_batch(X))
+    capsys.readouterr()
+    assert main(["info", str(a)]) == 0
+    assert f"selected: {sa['chosen']}" in capsys.readouterr().out
+
+
+def test_train_selection_bad_input_is_one_line(scene, tmp_path, capsys):
+    out = tmp_path / "m.sasse"
+    cases = [(["--budget", "lots"], "storage size"),
+             (["--budget", "1KB", "--vlad-sizes", "4"], "no configuration fits the budget of 1.0 KB"),
+             (["--paper", "--budget", "100KB"], "--paper fixes the configuration and --budget selects"),
+             (["--paper", "--vlad-sizes", "8"], "--vlad-sizes sets what the selection tries"),
+             (["--objective", "speed"], "invalid choice")]
+    for extra, msg in cases:
+        try:
+            code = main(["train", str(scene), "-o", str(out), "--descriptor", "vlad-orb", "--jobs", "1", *extra])
+        except SystemExit as e:                                       # argparse: usage + one error line
+            code = e.code
+        err = capsys.readouterr().err.splitlines()[-1:]
+        err = "\n".join(err) + "\n"
+        assert code == 2 and msg in err and "Traceback" not in err and err.count("\n") == 1, (extra, err)
+        assert not out.exists()
+    existing = tmp_path / "cands.csv"
+    existing.write_text("keep me")
+    assert main(["train", str(scene), "-o", str(out), "--report", str(existing), *TRAIN]) == 2
+    assert "exists; pass --force" in capsys.readouterr().err and existing.read_text() == "keep me"
+    with pytest.raises(SystemExit):
+        main(["train", str(scene), "-o", str(out), "--vlad-sizes", "8,x"])
+    assert "expected positive integers" in capsys.readouterr().err
