@@ -267,3 +267,23 @@ def test_demo_colon_name_renders_that_built_in_scene(tmp_path):
     assert np.all((np.abs((x - 12) / 9) ** 4 + np.abs((y - 6) / 3) ** 4 > 0.6) & (x > 2.5) & (x < 21.5))
     with pytest.raises(ExperimentError, match=r"demo:cave: scene must be one of"):
         open_dataset("demo:cave", tmp_path, log=lambda m: None)
+
+
+def test_select_section_compares_the_selected_model_with_every_peer(synthetic_all):
+    res, out = synthetic_all
+    sec = res["sections"]["select"]
+    rows = _csv(out / "select" / "select.csv")
+    chosen, peers = rows[0], rows[1:]
+    assert chosen["method"].endswith("(selected)") and chosen["family"] == "sasse"
+    assert {"retrieval", "interpolated retrieval", "compressed retrieval", "direct ridge"} <= {p["family"] for p in peers}
+    cands = _csv(out / "select" / "select_candidates.csv")
+    assert cands[0]["configuration"] + " (selected)" == chosen["method"]
+    assert all(int(c["storage_bytes"]) <= 256_000 for c in cands if c["within_budget"] == "True")
+    # the verdicts, recomputed from the CSV
+    by_name = {v["peer"]: v for v in sec.data["verdicts"]}
+    for p in peers:
+        v = by_name[p["method"]]
+        both = float(chosen["median_t_m"]) < float(p["median_t_m"]) and \
+            float(chosen["median_r_deg"]) < float(p["median_r_deg"])
+        assert v["in both"] == ("yes" if both else "no"), p["method"]
+        assert v["no larger"] == ("yes" if float(p["storage_bytes"]) <= float(chosen["storage_bytes"]) else "no")
