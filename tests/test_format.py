@@ -10,7 +10,6 @@ import json
 import os
 import re
 import struct
-import time
 import zlib
 from pathlib import Path
 
@@ -511,24 +510,46 @@ def test_invalid_values_in_well_formed_sections(fitted, what, pattern):
     ("k", 16, 2**16 + 1, r"num_parts: expected 1 <= k <= 65536, found 65537$"),
     ("k", 16, 0, r"num_parts: expected 1 <= k <= 65536, found 0$"),
 ])
-def test_absurd_dimensions_are_refused_quickly(golden, field, offset, value, pattern):
+def test_absurd_dimensions_are_refused_before_allocating(golden, field, offset, value, pattern, tmp_path):
     assert (_core.MAX_DIM, _core.MAX_PARTS) == (2**20, 2**16)
     bad = set_u(golden, offset, "<I", value)
-    t0 = time.perf_counter()
     refused(bad, rf"^<test>: byte {offset}: " + pattern, offset)
-    assert time.perf_counter() - t0 < 0.1
+    _refused_under_a_memory_cap(bad, rf"byte {offset}: " + pattern, tmp_path)
 
 
-def test_dimensions_at_the_caps_fail_on_lengths_before_allocating(golden):
+def _refused_under_a_memory_cap(data, pattern, tmp_path, cap=3 << 30):
+    """The same refusal in a child process whose address space is capped at ``cap``: a
+    reader that allocated what the header claims (gigabytes) before checking would fail
+    there with a memory error instead (not a timing: the cap decides)."""
+    import subprocess
+    import sys
+
+    f = tmp_path / "bad.sasse"
+    f.write_bytes(data)
+    code = ("import resource, sys\n"
+            f"resource.setrlimit(resource.RLIMIT_AS, ({cap}, {cap}))\n"
+            "import sasse\n"
+            "try:\n"
+            f"    sasse.Model.load({str(f)!r})\n"
+            "except sasse.FormatError as e:\n"
+            "    print('FormatError', e)\n"
+            "except MemoryError as e:\n"
+            "    print('MemoryError', e)\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
+    assert res.returncode == 0 and res.stdout.startswith("FormatError"), (res.stdout, res.stderr[-2000:])
+    assert re.search(pattern.rstrip("$"), res.stdout), res.stdout
+
+
+def test_dimensions_at_the_caps_fail_on_lengths_before_allocating(golden, tmp_path):
     # d and k at their caps pass the header checks; the first section's length then
     # disagrees with them, which must be found before (k-1)(d+1) weights are allocated.
-    t0 = time.perf_counter()
     bad = set_u(golden, 12, "<I", 2**20)
     refused(bad, rf"^<test>: byte 72: section 'ROUT' length: expected {(2**20 + 1) * 2} bytes for "
             rf"\(k-1\) x \(d\+1\) = 1 x 1048577 weights, found 34$", 72)
     bad = set_u(golden, 16, "<I", 2**16)
     refused(bad, rf"^<test>: byte 72: section 'ROUT' length: expected {65535 * 17 * 2} bytes", 72)
-    assert time.perf_counter() - t0 < 0.1
+    _refused_under_a_memory_cap(bad, rf"byte 72: section 'ROUT' length: expected {65535 * 17 * 2} bytes", tmp_path)
 
 
 @pytest.mark.parametrize("offset,value,pattern", [

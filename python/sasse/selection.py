@@ -32,7 +32,6 @@ and their eigendecomposition serve every r.
 """
 from __future__ import annotations
 
-import itertools
 import time
 from dataclasses import dataclass, field
 
