@@ -333,3 +333,16 @@ def test_format_table_aligns_long_method_names():
     lines = format_table([{**row, "method": "a" * 45}, {**row, "method": "b"}]).splitlines()
     assert len({len(l) for l in lines}) == 1                     # every line equally wide
     assert lines[2].startswith("b" + " " * 44 + "  ")
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["train", "x", "-o", "y", "--objective", "speed"], "argument --objective: invalid choice: 'speed'"),
+    (["frobnicate"], "argument COMMAND: invalid choice: 'frobnicate'"),
+    (["train", "x"], "the following arguments are required: -o/--output"),
+    (["info", "a.sasse", "--bogus"], "unrecognized arguments: --bogus"),
+    (["train", "x", "-o", "y", "--r", "ten"], "argument --r: invalid int value: 'ten'"),
+])
+def test_usage_errors_are_one_line(argv, msg):
+    res = subprocess.run([sys.executable, "-m", "sasse", *argv], capture_output=True, text=True)
+    assert res.returncode == 2 and res.stdout == ""
+    assert res.stderr.count("\n") == 1 and msg in res.stderr and "usage:" not in res.stderr, res.stderr

@@ -200,10 +200,9 @@ def test_train_selection_bad_input_is_one_line(scene, tmp_path, capsys):
     for extra, msg in cases:
         try:
             code = main(["train", str(scene), "-o", str(out), "--descriptor", "vlad-orb", "--jobs", "1", *extra])
-        except SystemExit as e:                                       # argparse: usage + one error line
+        except SystemExit as e:                                       # argparse errors: one line, exit 2
             code = e.code
-        err = capsys.readouterr().err.splitlines()[-1:]
-        err = "\n".join(err) + "\n"
+        err = capsys.readouterr().err
         assert code == 2 and msg in err and "Traceback" not in err and err.count("\n") == 1, (extra, err)
         assert not out.exists()
     existing = tmp_path / "cands.csv"

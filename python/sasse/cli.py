@@ -412,9 +412,17 @@ DESCRIPTION = ("sasse finds the position and orientation of a camera from one im
                "COLMAP models, kapture folders, or a CSV/JSON list of images and poses (docs/datasets.md).")
 
 
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``sasse train: error: ... (see 'sasse train --help')``
+    and exit 2, without the usage block (the CLI's rule: one line, non-zero exit)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``sasse`` argument parser (every option with a help line and its default)."""
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="sasse", formatter_class=HelpFormatter, description=DESCRIPTION + "\n\n" + command_list(),
         epilog="Run 'sasse COMMAND --help' for the options of a command.")
     parser.add_argument("--version", action="version", version=f"sasse {__version__}")
