@@ -159,3 +159,16 @@ def test_generic_errors(tmp_path, content, suffix, msg):
     p.write_text(content)
     with pytest.raises(DatasetError, match=msg):
         load_generic(p)
+
+
+def test_dataset_repr_is_one_short_line():
+    import numpy as np
+
+    from sasse.datasets.base import Dataset
+
+    n = 5000
+    ds = Dataset("big", Path("/data/big"), [f"/data/big/{i:05d}.png" for i in range(n)], np.zeros((n, 7)),
+                 np.repeat(["a", "b"], n // 2), np.arange(n), np.array(["train"] * 4000 + ["test"] * 1000),
+                 info={"layout": "generic"})
+    assert repr(ds) == ("Dataset('big', root='/data/big', 5000 frames: 4000 train, 1000 test, 2 sequences, "
+                        "layout 'generic')")

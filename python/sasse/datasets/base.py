@@ -52,6 +52,13 @@ class Dataset:
     def __len__(self) -> int:
         return len(self.image_paths)
 
+    def __repr__(self) -> str:          # the dataclass repr would print every path and pose
+        n_train = int(np.sum(self.splits == "train"))
+        layout = self.info.get("layout") if isinstance(self.info, dict) else None
+        return (f"Dataset({self.name!r}, root={str(self.root)!r}, {len(self)} frames: {n_train} train, "
+                f"{len(self) - n_train} test, {len(np.unique(self.sequences))} sequences"
+                + (f", layout {layout!r}" if layout else "") + ")")
+
     def subset(self, mask) -> "Dataset":
         mask = np.asarray(mask)
         idx = np.flatnonzero(mask) if mask.dtype == bool else mask
