@@ -22,7 +22,7 @@ def data():
 
 
 SMALL = SearchSpace(codes=(("thermometer", 16), ("gray", 8), ("continuous", 0)), r=(5, 20), n_clusters=(1, 2),
-                    cluster_on=("descriptors", "positions"))
+                    cluster_on=("descriptors", "positions"), position_clusters=(2,))
 
 
 def test_validation_split_holds_out_whole_groups():

@@ -176,8 +176,22 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
             (f"sasse gray b=8 r=50 k={k}", dict(encoding="gray", precision=8, r=50, n_clusters=k)),
             (f"sasse continuous k={k}", dict(encoding="continuous", n_clusters=k)),
         ]
-        for name, params in configs:
-            if params["encoding"] == "continuous":
+        # The configuration sasse train would choose (a small search space, to keep the
+        # demo's time): validation on the held-out training sequence(s), never the test one.
+        from sasse.selection import DEFAULT_BUDGET, SearchSpace, select
+
+        t0 = time.perf_counter()
+        sel = select(Xtr, Ptr, DEFAULT_BUDGET, groups=np.asarray(train.sequences), random_state=seed,
+                     descriptor_bytes=codebook_bytes,
+                     space=SearchSpace(codes=(("ieee", 16), ("gray", 8), ("thermometer", 32), ("continuous", 0)),
+                                       r=(20, 50), n_clusters=tuple(sorted({1, k}))))
+        selected = (f"{sel.best.label()} (selected at {DEFAULT_BUDGET // 1000} kB)", sel.estimator,
+                    time.perf_counter() - t0)
+        log(f"selected {sel.reason()}")
+        for name, params in configs + [selected[:1] + (None,)]:
+            if params is None:
+                est, train_s = selected[1], selected[2]
+            elif params["encoding"] == "continuous":
                 est, train_s = probe, probe_s
             else:
                 t0 = time.perf_counter()

@@ -66,20 +66,27 @@ class SearchSpace:
 
     ``codes`` are ``(encoding, b)`` pairs (b is ignored by continuous); ``r`` values
     above a part's informative label columns give the same model and are tried once.
-    ``cluster_on="positions"`` is tried only for k > 1 (k = 1 has no partition).
+    Parts by k-means on the descriptors are tried at every ``n_clusters``; on the camera
+    positions (``"positions"`` in ``cluster_on``) at the k of ``position_clusters`` that
+    are also in ``n_clusters`` (k = 1 has no partition).  Each (k, space) costs a k-means,
+    a router and a ridge factorization per part, the bulk of a fit, so the default tries
+    positions at k = 4 only: descriptor parts scored better in 12 of 13 paired
+    configurations on the demo scene (docs/results.md, "Encodings and partitions").
     """
     codes: tuple = (("ieee", 16), ("gray", 8), ("gray", 16), ("thermometer", 16), ("thermometer", 32),
                     ("thermometer", 64), ("continuous", 0))
     r: tuple = (10, 20, 35, 50, 75, 100)
     n_clusters: tuple = (1, 2, 4, 8)
     cluster_on: tuple = ("descriptors", "positions")
+    position_clusters: tuple = (4,)
 
     def __post_init__(self):
         from sasse.estimator import CLUSTER_ON
 
         for enc, b in self.codes:
             codec.check_precision(enc, b if enc != "continuous" else 16)
-        for name, values, low in (("r", self.r, 1), ("n_clusters", self.n_clusters, 1)):
+        for name, values, low in (("r", self.r, 1), ("n_clusters", self.n_clusters, 1),
+                                  ("position_clusters", self.position_clusters or (1,), 1)):
             if not values or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low
                                  for v in values):
                 raise ValueError(f"search space {name} must be a non-empty tuple of integers >= {low}, "
@@ -89,11 +96,14 @@ class SearchSpace:
                              f"got {self.codes!r}, {self.cluster_on!r}")
 
     def partitions(self):
-        """``(k, cluster_on)`` pairs, k = 1 once."""
+        """``(k, cluster_on)`` pairs: k = 1 once, then each k on the descriptors and, where
+        ``position_clusters`` has it, on the positions."""
         out = []
         for k in sorted(set(int(k) for k in self.n_clusters)):
-            for on in (self.cluster_on[:1] if k == 1 else self.cluster_on):
-                out.append((k, on))
+            if k == 1:
+                out.append((1, self.cluster_on[0]))
+                continue
+            out += [(k, on) for on in self.cluster_on if on == "descriptors" or k in self.position_clusters]
         return out
 
 

@@ -84,8 +84,9 @@ def train_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
     if not codes:
         raise ValueError(f"no encoding of the search space matches --encoding {given.get('encoding')} "
                          f"--precision {given.get('precision')}")
-    space = SearchSpace(codes=codes, r=(given["r"],) if "r" in given else space.r,
-                        n_clusters=(given["n_clusters"],) if "n_clusters" in given else space.n_clusters)
+    ks = (given["n_clusters"],) if "n_clusters" in given else space.n_clusters
+    space = SearchSpace(codes=codes, r=(given["r"],) if "r" in given else space.r, n_clusters=ks,
+                        position_clusters=ks if "n_clusters" in given else space.position_clusters)
     return "select", (parse_bytes(DEFAULT_BUDGET if budget is None else budget), space,
                       given.get("decoder", "sign"))
 
