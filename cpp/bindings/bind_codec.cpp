@@ -65,6 +65,51 @@ void bind_codec(py::module_& m) {
       "The encoding table (sasse/encoding.hpp), one dict per row in code order: name, code "
       "(the file's encoding byte), valid_bits, bits_rule, label_width (labels per component "
       "for each valid b), words (decodes b-bit words), range_decoder (range differs from sign).");
+  m.def(
+      "rotations",
+      []() {
+        py::list rows;
+        for (const sasse::RotationInfo& r : sasse::kRotations) {
+          py::dict row;
+          row["name"] = r.name;
+          row["code"] = static_cast<int>(r.code);
+          row["components"] = r.components;
+          rows.append(row);
+        }
+        return rows;
+      },
+      "The rotation table (sasse/encoding.hpp, kRotations), one dict per row in code order: "
+      "name, code (the file's rotation byte), components (rotation values per pose; a pose "
+      "has 3 more).");
+  m.def(
+      "decode_rotation",
+      [](const std::string& name, const py::array_t<double, py::array::c_style | py::array::forcecast>& r,
+         const py::array_t<double, py::array::c_style | py::array::forcecast>& fallback) {
+        const sasse::RotationInfo* row = sasse::find_rotation(name);
+        if (!row) throw py::value_error("rotation must be " + sasse::rotation_names_text() + ", got '" + name + "'");
+        const py::ssize_t c = row->components;
+        if (r.ndim() != 2 || r.shape(1) != c)
+          throw py::value_error("r must have shape (n, " + std::to_string(c) + ")");
+        if (fallback.ndim() != 1 || fallback.shape(0) != c)
+          throw py::value_error("fallback must have shape (" + std::to_string(c) + ",)");
+        py::array_t<double> out({r.shape(0), py::ssize_t{4}});
+        double* o = out.mutable_data();
+        for (py::ssize_t i = 0; i < r.shape(0); ++i) row->to_quaternion(r.data(i, 0), fallback.data(), o + 4 * i);
+        return out;
+      },
+      py::arg("rotation"), py::arg("r"), py::arg("fallback"),
+      "Unit quaternions (n, 4), qw >= 0, of rotation values r (n, components) as the model "
+      "decodes them (renormalized, or projected onto SO(3)); fallback where r is degenerate.");
+  m.def(
+      "nearest_rotation",
+      [](const py::array_t<double, py::array::c_style | py::array::forcecast>& M) {
+        if (M.ndim() != 3 || M.shape(1) != 3 || M.shape(2) != 3)
+          throw py::value_error("M must have shape (n, 3, 3)");
+        py::array_t<double> out({M.shape(0), py::ssize_t{3}, py::ssize_t{3}});
+        for (py::ssize_t i = 0; i < M.shape(0); ++i) sasse::nearest_rotation(M.data(i, 0, 0), out.mutable_data(i, 0, 0));
+        return out;
+      },
+      py::arg("M"), "The rotations (n, 3, 3) nearest (Frobenius) to M, det +1 (3x3 JacobiSVD).");
   m.def("half_to_float",
         [](const py::array_t<std::uint16_t, py::array::c_style | py::array::forcecast>& a) {
           return map_array<std::uint16_t, float>(a, sasse::half_to_float);

@@ -19,6 +19,11 @@ Encoding parse_encoding(const std::string& s) {
   throw py::value_error("encoding must be " + sasse::encoding_names_text() + ", got '" + s + "'");
 }
 
+sasse::Rotation parse_rotation(const std::string& s) {
+  if (const sasse::RotationInfo* r = sasse::find_rotation(s)) return r->code;
+  throw py::value_error("rotation must be " + sasse::rotation_names_text() + ", got '" + s + "'");
+}
+
 sasse::Decoder parse_decoder(const std::string& s) {
   if (s == "sign") return sasse::Decoder::sign;
   if (s == "range") return sasse::Decoder::range;
@@ -47,9 +52,9 @@ py::dict breakdown_dict(const sasse::StorageBreakdown& b) {
 void bind_model(py::module_& m) {
   py::class_<sasse::Part>(m, "Part", "One part (cluster): scores = Z^T (W^T x + c) + mu.")
       .def(py::init([](sasse::RowMatrixXf W, Eigen::VectorXf c, sasse::RowMatrixXf Z,
-                       Eigen::VectorXf mu, sasse::Pose lo, sasse::Pose hi, sasse::Pose center) {
+                       Eigen::VectorXf mu, Eigen::VectorXd lo, Eigen::VectorXd hi, Eigen::VectorXd center) {
              return sasse::Part{std::move(W), std::move(c), std::move(Z), std::move(mu),
-                                lo, hi, center};
+                                std::move(lo), std::move(hi), std::move(center)};
            }),
            py::arg("W"), py::arg("c"), py::arg("Z"), py::arg("mu"), py::arg("lo"), py::arg("hi"),
            py::arg("center"))
@@ -64,9 +69,10 @@ void bind_model(py::module_& m) {
   py::class_<sasse::Model>(m, "Model", "A SASSE model ready for inference (thread-safe).")
       .def(py::init([](const std::string& encoding, int bits, int dim, const std::string& storage,
                        sasse::RowMatrixXf router, std::vector<sasse::Part> parts,
-                       const std::string& decoder) {
+                       const std::string& decoder, const std::string& rotation) {
              sasse::ModelSpec s;
              s.encoding = parse_encoding(encoding);
+             s.rotation = parse_rotation(rotation);
              s.decoder = parse_decoder(decoder);
              s.bits = bits;
              s.dim = dim;
@@ -76,7 +82,8 @@ void bind_model(py::module_& m) {
              return sasse::Model(std::move(s));
            }),
            py::arg("encoding"), py::arg("bits"), py::arg("dim"), py::arg("storage"),
-           py::arg("router"), py::arg("parts"), py::arg("decoder") = "sign")
+           py::arg("router"), py::arg("parts"), py::arg("decoder") = "sign",
+           py::arg("rotation") = "quaternion")
       .def_static("load",
                   [](const py::object& path) {
                     const std::string p = fs_encode(path);
@@ -127,6 +134,11 @@ void bind_model(py::module_& m) {
       .def_property_readonly("label_dim", &sasse::Model::label_dim)
       .def_property_readonly("encoding",
                              [](const sasse::Model& mo) { return encoding_name(mo.encoding()); })
+      .def_property_readonly("rotation",
+                             [](const sasse::Model& mo) {
+                               return sasse::find_rotation(static_cast<std::uint8_t>(mo.rotation()))->name;
+                             })
+      .def_property_readonly("num_components", &sasse::Model::num_components)
       .def_property_readonly("storage",
                              [](const sasse::Model& mo) {
                                return mo.storage() == WeightStorage::float16 ? "float16"

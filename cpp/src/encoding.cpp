@@ -1,5 +1,10 @@
 #include "sasse/encoding.hpp"
 
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <Eigen/LU>
+#include <Eigen/SVD>
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -14,6 +19,23 @@ static_assert(kNumEncodings == 4, "kEncodings and the Encoding enumerators must 
 static_assert(kEncodings[0].code == Encoding::ieee && kEncodings[1].code == Encoding::gray &&
                   kEncodings[2].code == Encoding::continuous && kEncodings[3].code == Encoding::thermometer,
               "kEncodings must be in code order");
+
+static_assert(kNumRotations == 3 && kRotations[0].code == Rotation::quaternion &&
+                  kRotations[1].code == Rotation::hemisphere && kRotations[2].code == Rotation::matrix,
+              "kRotations must be in code order");
+
+void nearest_rotation(const double* m, double* out) noexcept {
+  using M3 = Eigen::Matrix<double, 3, 3, Eigen::RowMajor>;
+  const Eigen::Map<const M3> M(m);
+  const Eigen::JacobiSVD<Eigen::Matrix3d> svd(M, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  const Eigen::Matrix3d& U = svd.matrixU();
+  const Eigen::Matrix3d& V = svd.matrixV();
+  // det(U V^T) is +-1; flipping the direction of the smallest singular value turns a
+  // reflection into the nearest rotation (the Kabsch / orthogonal Procrustes rule).
+  Eigen::Vector3d d(1.0, 1.0, (U * V.transpose()).determinant() < 0.0 ? -1.0 : 1.0);
+  Eigen::Map<M3> R(out);
+  R = U * d.asDiagonal() * V.transpose();
+}
 
 namespace rows {
 namespace {
@@ -74,21 +96,70 @@ double excess_term(const float* s, const ComponentContext& c) {
   return std::abs(v - std::min(std::max(v, c.lo), c.hi));
 }
 
-double bit_change_uncertainty(const double* E, const double*, double span) {
+double bit_change_uncertainty(const double* E, const double*, const RotationInfo& rot, double span) {
   double eq2 = 0.0, et2 = 0.0;
-  for (int k = 0; k < 7; ++k) (k < 4 ? eq2 : et2) += E[k] * E[k];
-  return std::sqrt(et2) / span + kRotationWeight * std::sqrt(eq2) / 2.0;
+  const int n = rot.components + 3;
+  for (int k = 0; k < n; ++k) (k < rot.components ? eq2 : et2) += E[k] * E[k];
+  return std::sqrt(et2) / span + kRotationWeight * rot.change_scale * std::sqrt(eq2) / 2.0;
 }
 
-double range_excess_uncertainty(const double* E, const double* v, double span) {
-  double q2 = 0.0, out2 = 0.0;
-  for (int k = 0; k < 7; ++k) {
-    if (k < 4) q2 += v[k] * v[k];
-    out2 += E[k] * E[k];
-  }
-  return std::abs(std::sqrt(q2) - 1.0) + std::sqrt(out2) / span;
+double range_excess_uncertainty(const double* E, const double* v, const RotationInfo& rot, double span) {
+  double out2 = 0.0;
+  for (int k = 0; k < rot.components + 3; ++k) out2 += E[k] * E[k];
+  return rot.defect(v) + std::sqrt(out2) / span;
+}
+
+void quaternion_of_quaternion(const double* r, const double* fallback, double* q) {
+  // The expression of the format 1.0/1.1 decode (a 7-vector's head), so that old
+  // files decode bit for bit.
+  Eigen::Matrix<double, 7, 1> v = Eigen::Matrix<double, 7, 1>::Zero();
+  v.head<4>() = Eigen::Map<const Eigen::Vector4d>(r);
+  const double n = v.head<4>().norm();
+  // Divided, not multiplied by 1 / n: the decode of format 1.0/1.1 files, bit for bit.
+  const bool degenerate = !(n >= 1e-6) || !std::isfinite(n);
+  for (int i = 0; i < 4; ++i) q[i] = degenerate ? fallback[i] : r[i] / n;
+  if (q[0] < 0.0)
+    for (int i = 0; i < 4; ++i) q[i] = -q[i];
+}
+
+void quaternion_of_matrix(const double* r, const double* fallback, double* q) {
+  double n2 = 0.0;
+  for (int i = 0; i < 9; ++i) n2 += r[i] * r[i];
+  double R[9];
+  nearest_rotation(!(n2 >= 1e-12) || !std::isfinite(n2) ? fallback : r, R);
+  const Eigen::Quaterniond e(Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(R).eval());
+  const double sign = e.w() < 0.0 ? -1.0 : 1.0;
+  const double n = e.norm();
+  q[0] = sign * e.w() / n;
+  q[1] = sign * e.x() / n;
+  q[2] = sign * e.y() / n;
+  q[3] = sign * e.z() / n;
+}
+
+double norm_defect(const double* r) {
+  return std::abs(std::sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3]) - 1.0);
+}
+
+double so3_defect(const double* r) {
+  double R[9];
+  nearest_rotation(r, R);
+  double e2 = 0.0;
+  for (int i = 0; i < 9; ++i) e2 += (r[i] - R[i]) * (r[i] - R[i]);
+  return std::sqrt(e2 / 3.0);
 }
 }  // namespace rows
+
+const RotationInfo* find_rotation(std::uint8_t code) noexcept {
+  for (const RotationInfo& r : kRotations)
+    if (static_cast<std::uint8_t>(r.code) == code) return &r;
+  return nullptr;
+}
+
+const RotationInfo* find_rotation(const std::string& name) noexcept {
+  for (const RotationInfo& r : kRotations)
+    if (name == r.name) return &r;
+  return nullptr;
+}
 
 const EncodingInfo* find_encoding(std::uint8_t code) noexcept {
   for (const EncodingInfo& e : kEncodings)
@@ -146,6 +217,14 @@ std::string encoding_names_text() {
 
 std::string encoding_codes_text() {
   return join(kNumEncodings, [](int i) { return std::to_string(static_cast<int>(kEncodings[i].code)); }, true);
+}
+
+std::string rotation_names_text() {
+  return join(kNumRotations, [](int i) { return std::string("'") + kRotations[i].name + "'"; }, true);
+}
+
+std::string rotation_codes_text() {
+  return join(kNumRotations, [](int i) { return std::to_string(static_cast<int>(kRotations[i].code)); }, true);
 }
 
 double confidence_from(double u, double margin) noexcept {

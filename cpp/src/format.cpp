@@ -304,7 +304,7 @@ namespace {
 struct Header {
   std::uint16_t version_major, version_minor;
   std::uint32_t header_size, dim, parts, bits;
-  std::uint8_t encoding, storage, descriptor, decoder;
+  std::uint8_t encoding, storage, descriptor, decoder, rotation;
   std::uint32_t num_sections;
   std::uint64_t payload_size;
   std::uint32_t payload_crc_stored;
@@ -349,6 +349,9 @@ Header parse_header(const std::uint8_t* data, std::size_t avail, std::uint64_t s
   const auto num_sections = rd.get<std::uint32_t>("header");
   const auto payload_size = rd.get<std::uint64_t>("header");
   const auto payload_crc_stored = rd.get<std::uint32_t>("header");
+  // Byte 44 was reserved (zero) up to 1.1 and is the rotation from 1.2 on: an older
+  // file reads as the canonical quaternion, which is what every older reader did.
+  const auto rotation = rd.get<std::uint8_t>("header");
 
   if (header_size < kHeaderBytes || header_size > size)
     rd.fail(8, "header size: expected " + std::to_string(kHeaderBytes) + " <= size <= " +
@@ -358,7 +361,7 @@ Header parse_header(const std::uint8_t* data, std::size_t avail, std::uint64_t s
                     " bytes, file holds " + std::to_string(size - header_size) +
                     (payload_size > size - header_size ? " (truncated file)" : " (trailing bytes)"));
   return Header{version_major, version_minor, header_size, dim, parts, bits, encoding, storage,
-                descriptor, decoder, num_sections, payload_size, payload_crc_stored};
+                descriptor, decoder, rotation, num_sections, payload_size, payload_crc_stored};
 }
 
 }  // namespace
@@ -377,6 +380,7 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
   const auto storage = h.storage;
   const auto descriptor = h.descriptor;
   const auto decoder = h.decoder;
+  const auto rotation = h.rotation;
   const auto num_sections = h.num_sections;
   const auto payload_crc_stored = h.payload_crc_stored;
   const std::uint32_t payload_crc = crc32(data + header_size, size - header_size);
@@ -393,16 +397,20 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
   if (storage > 1) rd.fail(25, "storage dtype: expected 0 (float16) or 1 (float32), found " + std::to_string(storage));
   if (descriptor > 2) rd.fail(26, "descriptor kind: expected 0, 1 or 2, found " + std::to_string(descriptor));
   if (decoder > 1) rd.fail(27, "decoder: expected 0 (sign) or 1 (range), found " + std::to_string(decoder));
+  const RotationInfo* rot = find_rotation(rotation);
+  if (!rot) rd.fail(44, "rotation: expected " + rotation_codes_text() + ", found " + std::to_string(rotation));
   ModelSpec& s = mf.spec;
   s.encoding = static_cast<Encoding>(encoding);
   s.storage = static_cast<WeightStorage>(storage);
   s.decoder = static_cast<Decoder>(decoder);
+  s.rotation = rot->code;
   s.dim = static_cast<int>(dim);
   mf.descriptor = static_cast<DescriptorKind>(descriptor);
   if (!valid_bits(*enc, static_cast<int>(bits)))
     rd.fail(20, "bits: expected " + bits_rule_text(*enc, true) + " for this encoding, found " + std::to_string(bits));
   s.bits = static_cast<int>(bits);
-  const std::uint64_t L = 7ull * enc->label_width(s.bits);
+  const int C = 3 + rot->components;  // pose components
+  const std::uint64_t L = static_cast<std::uint64_t>(C) * enc->label_width(s.bits);
   const std::uint64_t wbytes = s.storage == WeightStorage::float16 ? 2 : 4;
 
   rd.seek(header_size);
@@ -450,7 +458,7 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
       if (l != L) rd.fail(body + 8, "part label dim: expected " + std::to_string(L) + ", found " + std::to_string(l));
       if (r < 1 || r > L) rd.fail(body + 4, "part r: expected 1 <= r <= " + std::to_string(L) + ", found " + std::to_string(r));
       const std::uint64_t want = 16 + (static_cast<std::uint64_t>(dim) * r + r * L) * wbytes +
-                                 (r + L) * 4 + 21 * 8;
+                                 (r + L) * 4 + 3ull * C * 8;
       expect_len(want, "for d = " + std::to_string(dim) + ", r = " + std::to_string(r) +
                            ", L = " + std::to_string(L));
       Part& p = s.parts[index];
@@ -462,9 +470,12 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
       rd.get_f32_array(p.c.data(), r, "c");
       p.mu.resize(static_cast<Eigen::Index>(L));
       rd.get_f32_array(p.mu.data(), static_cast<std::size_t>(L), "mu");
-      for (int j = 0; j < 7; ++j) p.lo[j] = rd.get_f64("lo");
-      for (int j = 0; j < 7; ++j) p.hi[j] = rd.get_f64("hi");
-      for (int j = 0; j < 7; ++j) p.center[j] = rd.get_f64("center");
+      p.lo.resize(C);
+      p.hi.resize(C);
+      p.center.resize(C);
+      for (int j = 0; j < C; ++j) p.lo[j] = rd.get_f64("lo");
+      for (int j = 0; j < C; ++j) p.hi[j] = rd.get_f64("hi");
+      for (int j = 0; j < C; ++j) p.center[j] = rd.get_f64("center");
       have_part[index] = true;
     } else if (std::memcmp(tag, "META", 4) == 0) {
       if (have_meta) rd.fail(at, "duplicate 'META' section");

@@ -1,5 +1,7 @@
 #include "sasse/model.hpp"
 
+#include <Eigen/LU>
+
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -27,7 +29,8 @@ bool all_finite(const M& m) {
 
 bool is_half_exact(float v) { return half_to_float(float_to_half(v)) == v || std::isnan(v); }
 
-void check_pose_field(const Pose& p, const std::string& name) {
+void check_pose_field(const PoseComponents& p, int n, const std::string& name) {
+  if (p.size() != n) fail(name + " must have " + std::to_string(n) + " entries, got " + std::to_string(p.size()));
   if (!p.allFinite()) fail(name + " must be finite");
 }
 
@@ -36,14 +39,19 @@ void check_pose_field(const Pose& p, const std::string& name) {
 Model::Model(ModelSpec spec) : Model(std::move(spec), true) {}
 
 Model::Model(ModelSpec s, bool check_half_exact)
-    : encoding_(s.encoding), decoder_(s.decoder), bits_(s.bits), dim_(s.dim), storage_(s.storage) {
+    : encoding_(s.encoding), rotation_(s.rotation), decoder_(s.decoder), bits_(s.bits), dim_(s.dim),
+      storage_(s.storage) {
   detail::best_kernels();  // a bad SASSE_KERNEL value is reported here, not at predict
   info_ = find_encoding(static_cast<std::uint8_t>(s.encoding));
   if (!info_) fail("unknown encoding " + std::to_string(static_cast<int>(s.encoding)));
   if (!valid_bits(*info_, s.bits))
     fail(std::string(info_->name) + " encoding needs bits in " + bits_rule_text(*info_) + ", got " +
          std::to_string(s.bits));
-  label_dim_ = 7 * info_->label_width(s.bits);
+  rot_ = find_rotation(static_cast<std::uint8_t>(s.rotation));
+  if (!rot_) fail("unknown rotation " + std::to_string(static_cast<int>(s.rotation)));
+  num_components_ = 3 + rot_->components;
+  const int nr = rot_->components, nc = num_components_;
+  label_dim_ = nc * info_->label_width(s.bits);
   if (s.dim < 1 || s.dim > (1 << 24))
     fail("dim must be in [1, 2^24], got " + std::to_string(s.dim));
   if (s.decoder != Decoder::sign && s.decoder != Decoder::range)
@@ -86,17 +94,23 @@ Model::Model(ModelSpec s, bool check_half_exact)
     check_storage(part.W, at + "W");
     check_storage(part.Z, at + "Z");
     if (!all_finite(part.c) || !all_finite(part.mu)) fail(at + "c and mu must be finite");
-    check_pose_field(part.lo, at + "lo");
-    check_pose_field(part.hi, at + "hi");
-    check_pose_field(part.center, at + "center");
+    check_pose_field(part.lo, nc, at + "lo");
+    check_pose_field(part.hi, nc, at + "hi");
+    check_pose_field(part.center, nc, at + "center");
     if ((part.lo.array() > part.hi.array()).any()) fail(at + "lo must be <= hi");
-    // Quaternion components of unit quaternions lie in [-1, 1]; wider bounds could only
-    // come from a corrupt file and would let the clamped quaternion overflow its norm.
-    if ((part.lo.head<4>().array() < -1.0 - 1e-6).any() ||
-        (part.hi.head<4>().array() > 1.0 + 1e-6).any())
-      fail(at + "quaternion bounds lo[0:4], hi[0:4] must lie in [-1, 1]");
-    if (std::abs(part.center.head<4>().norm() - 1.0) > 1e-6)
+    // Entries of unit quaternions and of rotation matrices lie in [-1, 1]; wider bounds
+    // could only come from a corrupt file and would let the clamped rotation overflow.
+    const std::string rb = "[0:" + std::to_string(nr) + "]";
+    if ((part.lo.head(nr).array() < -1.0 - 1e-6).any() || (part.hi.head(nr).array() > 1.0 + 1e-6).any())
+      fail(at + "rotation bounds lo" + rb + ", hi" + rb + " must lie in [-1, 1]");
+    if (nr == 4 && std::abs(part.center.head<4>().norm() - 1.0) > 1e-6)
       fail(at + "center quaternion must have unit norm");
+    if (nr == 9) {
+      const Eigen::Matrix<double, 3, 3, Eigen::RowMajor> R(part.center.head<9>().data());
+      if (!(((R.transpose() * R) - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() <= 1e-6) ||
+          !(R.determinant() > 0.0))
+        fail(at + "center rotation matrix must be a rotation (R^T R = I, det R = 1)");
+    }
   }
 
   if (k > 1) {
@@ -109,7 +123,7 @@ Model::Model(ModelSpec s, bool check_half_exact)
   if (info_->word_range && decoder_ == Decoder::range) {
     ranges_.resize(parts_.size());
     for (std::size_t p = 0; p < parts_.size(); ++p)
-      for (int c = 0; c < 7; ++c)
+      for (int c = 0; c < num_components_; ++c)
         ranges_[p][c] = info_->word_range(parts_[p].lo[c], parts_[p].hi[c], bits_);
   }
 }
@@ -130,6 +144,7 @@ int Model::rank(int part) const {
 ModelSpec Model::to_spec() const {
   ModelSpec s;
   s.encoding = encoding_;
+  s.rotation = rotation_;
   s.bits = bits_;
   s.decoder = decoder_;
   s.dim = dim_;
@@ -275,14 +290,14 @@ double Model::confidence(const float* s, int part, double margin) const {
   // Scores that overflowed float32 (descriptors ~1e37) carry no information: the
   // least confidence, whatever the encoding's terms would make of NaN.
   if (!Eigen::Map<const Eigen::VectorXf>(s, label_dim_).allFinite()) return confidence_from(kInf, margin);
-  const int w = label_dim_ / 7;
-  double E[7], v[7];
-  for (int c = 0; c < 7; ++c) {
+  const int w = label_dim_ / num_components_;
+  double E[kMaxComponents], v[kMaxComponents];
+  for (int c = 0; c < num_components_; ++c) {
     const ComponentContext ctx = context(part, c);
     E[c] = info_->confidence_term(s + c * w, ctx);
     v[c] = info_->decode(s + c * w, ctx);
   }
-  return confidence_from(info_->uncertainty(E, v, span), margin);
+  return confidence_from(info_->uncertainty(E, v, *rot_, span), margin);
 }
 
 std::uint64_t Model::decode_word(const float* s, int part, int c) const {
@@ -298,20 +313,16 @@ double Model::safe_word_value(std::uint64_t w, int part, int c) const {
 
 Pose Model::decode_scores(const float* s, int part) const {
   const Part& p = parts_[part];
-  Pose v;
-  const int w = label_dim_ / 7;
-  for (int c = 0; c < 7; ++c) {
+  double v[kMaxComponents];
+  const int w = label_dim_ / num_components_;
+  for (int c = 0; c < num_components_; ++c) {
     const ComponentContext ctx = context(part, c);
     v[c] = safe_value(info_->decode(s + c * w, ctx), ctx);
   }
-  const double n = v.head<4>().norm();
-  if (!(n >= 1e-6) || !std::isfinite(n)) {
-    v.head<4>() = p.center.head<4>();
-  } else {
-    v.head<4>() /= n;
-  }
-  if (v[0] < 0.0) v.head<4>() = -v.head<4>();
-  return v;
+  Pose out;
+  rot_->to_quaternion(v, p.center.data(), out.data());
+  for (int c = 0; c < 3; ++c) out[4 + c] = v[rot_->components + c];
+  return out;
 }
 
 void Model::decision_batch(const Eigen::Ref<const RowMatrixXf>& X, Eigen::VectorXi& parts,
@@ -437,7 +448,7 @@ StorageBreakdown Model::storage_bytes(bool as_float64) const {
     b.W += count(p.W) * w;
     b.Z += count(p.Z) * w;
     b.biases += static_cast<std::size_t>(p.c.size() + p.mu.size()) * sizeof(float);
-    b.bounds += 3 * 7 * sizeof(double);
+    b.bounds += 3 * static_cast<std::size_t>(num_components_) * sizeof(double);
   }
   // The router's bias column is part of its (k-1) x (d+1) stored matrix.
   b.router = (count(router_) + static_cast<std::size_t>(router_b_.size())) * w;

@@ -23,18 +23,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from sasse.pose import as_poses, mean_rotation, nearest_rotation, quat_to_rotmat, rotmat_to_quat
+from sasse import codec
+from sasse.pose import as_poses, mean_rotation, nearest_rotation, rotmat_to_quat
 
 __all__ = ["MeanPose", "RandomPose", "Retrieval", "InterpolatedRetrieval", "CompressedRetrieval",
            "DirectRidge", "POSE_BYTES", "ROTATIONS", "pose_bytes", "faiss_available"]
 
 #: Bytes of one pose stored as 7 float32 (the mean-pose peer's single pose).
 POSE_BYTES = 28
-#: Rotation targets of the ridge peer: the canonical quaternion (qw >= 0), the quaternion
-#: with its sign taken nearest the training mean rotation (one hemisphere, no flip
-#: discontinuity near qw = 0), or the 9 entries of the rotation matrix projected back
-#: onto SO(3).
-ROTATIONS = ("quaternion", "hemisphere", "matrix")
+#: Rotation targets of the ridge peer, SASSE's (``sasse.codec.ROTATIONS``, the C++ rotation
+#: table): the canonical quaternion (qw >= 0), the quaternion with its sign taken nearest
+#: the training mean rotation (one hemisphere, no flip discontinuity near qw = 0), or the
+#: 9 entries of the rotation matrix projected back onto SO(3).
+ROTATIONS = codec.ROTATIONS
 _DTYPES = ("float16", "float32")
 
 
@@ -421,18 +422,12 @@ class DirectRidge(_Peer):
         return f"direct ridge ({target.get(self.rotation, self.rotation)}{'' if self.clamp else ', no clamp'})"
 
     def _targets(self, P):
-        if self.rotation == "matrix":
-            return np.concatenate([quat_to_rotmat(P[:, :4]).reshape(-1, 9), P[:, 4:]], axis=1)
-        q = P[:, :4].copy()
-        if self.rotation == "hemisphere":
-            q[q @ self.center_[:4] < 0] *= -1
-        return np.concatenate([q, P[:, 4:]], axis=1)
+        return codec.pose_components(P, self.rotation, self.center_[:4])
 
     def fit(self, X, poses):
         from sklearn.linear_model import Ridge
 
-        if self.rotation not in ROTATIONS:
-            raise ValueError(f"rotation must be one of {ROTATIONS}, got {self.rotation!r}")
+        codec.check_rotation(self.rotation)
         _check_dtype(self.dtype)
         X, P = _check_fit_input(X, poses, self.name)
         self.center_ = np.r_[mean_rotation(P[:, :4]), P[:, 4:].mean(0)]

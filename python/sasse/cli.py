@@ -143,7 +143,7 @@ def _cmd_demo(args) -> int:
 def train_config(args) -> dict:
     """SASSE parameters of ``sasse train``: the recommended configuration
     (``sasse.RECOMMENDED``), or the paper's with ``--paper``; any of --encoding,
-    --precision, --r, --clusters, --decoder given explicitly overrides it."""
+    --precision, --r, --clusters, --decoder, --rotation given explicitly overrides it."""
     from sasse.estimator import PAPER, RECOMMENDED
 
     seed = getattr(args, "seed", 0)
@@ -151,8 +151,8 @@ def train_config(args) -> dict:
         raise ValueError(f"--seed must be in [0, 4294967295], got {seed}")
     cfg = dict(PAPER if args.paper else RECOMMENDED)
     for key, arg in (("encoding", "encoding"), ("precision", "precision"), ("r", "r"),
-                     ("n_clusters", "clusters"), ("decoder", "decoder")):
-        if getattr(args, arg) is not None:
+                     ("n_clusters", "clusters"), ("decoder", "decoder"), ("rotation", "rotation")):
+        if getattr(args, arg, None) is not None:
             cfg[key] = getattr(args, arg)
     return cfg
 
@@ -187,7 +187,7 @@ def _cmd_train(args) -> int:
     res = train(args.dataset, out, fmt=args.format, images_dir=args.images, test_list=args.test_list,
                 descriptor=args.descriptor, r=cfg["r"],
                 clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
-                decoder=cfg["decoder"], n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
+                decoder=cfg["decoder"], rotation=cfg.get("rotation"), n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
                 progress=_progress(args), log=_log(args), skip_missing=args.skip_missing,
                 landmarks=args.landmarks)
     print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, {storage_line(res['storage'])}; "
@@ -272,7 +272,8 @@ def _cmd_info(args) -> int:
     info = describe(args.model)
     st = info["storage_bytes"]
     print(f"{info['path']}: sasse model, {info['file_bytes']:,} bytes on disk")
-    print(f"  d = {info['dim']}, k = {info['parts']}, encoding = {info['encoding']}, b = {info['bits']}, "
+    print(f"  d = {info['dim']}, k = {info['parts']}, encoding = {info['encoding']}, rotation = {info['rotation']}, "
+          f"b = {info['bits']}, "
           f"decoder {info['decoder']}, L = {info['label_dim']}, weights {info['storage']}, "
           f"descriptor {info['descriptor']}, "
           f"kernel {info['kernel']}")
@@ -446,7 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "the default scene takes about 370 MB)")
     demo.set_defaults(func=_cmd_demo)
 
-    from sasse.codec import DECODERS, ENCODINGS
+    from sasse.codec import DECODERS, ENCODINGS, ROTATIONS
     from sasse.estimator import PAPER, RECOMMENDED
 
     def _cfg(c):
@@ -471,6 +472,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--decoder", choices=DECODERS,
                     help="'range' decodes ieee words inside the training range (for gray and thermometer every "
                          "word is in range, so it equals 'sign') (default: from the configuration)")
+    tr.add_argument("--rotation", choices=ROTATIONS,
+                    help="rotation regressed as: the canonical quaternion (the paper), the quaternion aligned to "
+                         "each part's mean rotation ('hemisphere'), or the 9 rotation-matrix entries projected "
+                         "onto SO(3) ('matrix') (default: quaternion)")
     tr.add_argument("--dtype", default="float16", choices=["float16", "float32"], help="weight storage")
     tr.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
     tr.add_argument("--cache", metavar="DIR", help="folder of the feature cache (default: no cache)")

@@ -24,6 +24,12 @@ __all__ = [
     "ENCODINGS",
     "ENCODING_CODES",
     "DECODERS",
+    "ROTATIONS",
+    "ROTATION_CODES",
+    "rotation_row",
+    "check_rotation",
+    "n_components",
+    "pose_components",
     "encoding_row",
     "check_precision",
     "check_decoder",
@@ -44,6 +50,15 @@ ENCODINGS = tuple(_ROWS)
 ENCODING_CODES = {name: row["code"] for name, row in _ROWS.items()}
 #: Decoder names, in the order of the model-file header byte 27 (0 sign, 1 range).
 DECODERS = ("sign", "range")
+#: The rows of the C++ rotation table, by name (``sasse._core.rotations()``).
+_ROTATION_ROWS = {row["name"]: row for row in _core.rotations()}
+#: Rotation representations, in the order of their file byte (header byte 44):
+#: ``quaternion`` (canonical, qw >= 0: the paper), ``hemisphere`` (the sign of each
+#: training quaternion nearest the part's mean rotation), ``matrix`` (the 9 entries of
+#: the rotation matrix, projected back onto SO(3) when decoding).
+ROTATIONS = tuple(_ROTATION_ROWS)
+#: Rotation name -> the model file's rotation byte.
+ROTATION_CODES = {name: row["code"] for name, row in _ROTATION_ROWS.items()}
 
 _UINT = {16: np.uint16, 32: np.uint32, 64: np.uint64}
 _FLOAT = {16: np.float16, 32: np.float32, 64: np.float64}
@@ -54,6 +69,47 @@ def encoding_row(encoding) -> dict:
     if not isinstance(encoding, str) or encoding not in _ROWS:
         raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
     return _ROWS[encoding]
+
+
+def rotation_row(rotation) -> dict:
+    """The table row of ``rotation`` (see ``sasse._core.rotations``); ValueError if unknown."""
+    if not isinstance(rotation, str) or rotation not in _ROTATION_ROWS:
+        raise ValueError(f"rotation must be one of {ROTATIONS}, got {rotation!r}")
+    return _ROTATION_ROWS[rotation]
+
+
+def check_rotation(rotation) -> str:
+    """``rotation`` if it is one of :data:`ROTATIONS`, else ValueError naming it."""
+    rotation_row(rotation)
+    return rotation
+
+
+def n_components(rotation: str = "quaternion") -> int:
+    """Pose components C of a rotation representation: 3 + its rotation values (7 or 12)."""
+    return 3 + rotation_row(rotation)["components"]
+
+
+def pose_components(P: np.ndarray, rotation: str, reference=None) -> np.ndarray:
+    """Poses ``(n, 7)`` as the ``(n, C)`` values regressed in ``rotation``, rotation first.
+
+    quaternion: the poses as they are (canonical, qw >= 0).  hemisphere: each quaternion
+    with the sign that makes ``q . reference >= 0`` (``reference``: the part's mean
+    rotation, a unit quaternion).  matrix: the 9 entries of the rotation matrix,
+    row-major, then the centre.  The one definition of the targets, for SASSE and for
+    the ridge peer (:class:`sasse.baselines.DirectRidge`).
+    """
+    from sasse.pose import quat_to_rotmat
+
+    P = np.asarray(P, dtype=np.float64)
+    rotation = check_rotation(rotation)
+    if rotation == "matrix":
+        return np.concatenate([quat_to_rotmat(P[:, :4]).reshape(-1, 9), P[:, 4:]], axis=1)
+    if rotation == "hemisphere":
+        if reference is None:
+            raise ValueError("rotation='hemisphere' needs the reference quaternion of the part")
+        P = P.copy()
+        P[P[:, :4] @ np.asarray(reference, dtype=np.float64) < 0, :4] *= -1.0
+    return P
 
 
 def check_decoder(decoder) -> str:
@@ -82,10 +138,11 @@ def check_precision(encoding: str, precision) -> int:
     return precision
 
 
-def label_dim(encoding: str, bits: int) -> int:
-    """Number of label columns L: 7 times the row's label width (``7 b`` for bit
-    encodings, 7 for continuous); ValueError for bits the row does not allow."""
-    return 7 * encoding_row(encoding)["label_width"][check_precision(encoding, bits)]
+def label_dim(encoding: str, bits: int, rotation: str = "quaternion") -> int:
+    """Number of label columns L: C (7, or 12 for ``rotation="matrix"``) times the row's
+    label width (``C b`` for bit encodings, C for continuous); ValueError for bits the
+    row does not allow."""
+    return n_components(rotation) * encoding_row(encoding)["label_width"][check_precision(encoding, bits)]
 
 
 def bits_to_labels(bits: np.ndarray) -> np.ndarray:
@@ -94,7 +151,7 @@ def bits_to_labels(bits: np.ndarray) -> np.ndarray:
 
 
 def words_to_bits(words: np.ndarray, bits: int) -> np.ndarray:
-    """Unsigned words ``(n, 7)`` to bits ``(n, 7 b)``, MSB first within each component."""
+    """Unsigned words ``(n, C)`` to bits ``(n, C b)``, MSB first within each component."""
     w = np.asarray(words).astype(np.uint64)
     shifts = np.arange(bits - 1, -1, -1, dtype=np.uint64)
     out = (w[..., None] >> shifts) & np.uint64(1)
@@ -102,7 +159,7 @@ def words_to_bits(words: np.ndarray, bits: int) -> np.ndarray:
 
 
 def ieee_words(P: np.ndarray, bits: int) -> np.ndarray:
-    """IEEE-754 bit patterns of the components, as uint64 ``(n, 7)``.
+    """IEEE-754 bit patterns of the components, as uint64 ``(n, C)``.
 
     Raises ValueError if a component overflows the format (only possible for
     b = 16: |value| > 65504).
@@ -147,11 +204,12 @@ def thermometer_levels(P: np.ndarray, bits: int, lo: np.ndarray, hi: np.ndarray)
 
 
 def encode(P: np.ndarray, encoding: str, bits: int, lo=None, hi=None) -> np.ndarray:
-    """Label matrix of poses ``(n, 7)``.
+    """Label matrix of pose components ``(n, C)`` (poses ``(n, 7)``, or their
+    :func:`pose_components` in another rotation representation).
 
-    ieee/gray/thermometer: ±1 labels ``(n, 7 b)`` int8 (see the module's label
-    convention).  continuous: the poses themselves, float64 ``(n, 7)``.
-    gray and thermometer need the fixed-point range ``lo, hi`` (7,) of the part.
+    ieee/gray/thermometer: ±1 labels ``(n, C b)`` int8 (see the module's label
+    convention).  continuous: the components themselves, float64 ``(n, C)``.
+    gray and thermometer need the fixed-point range ``lo, hi`` (C,) of the part.
 
     thermometer (an encoding designed for this learner, not in the paper): component
     level m in [0, b] is written as b bits, bit j (j = 0..b-1) = 1 iff j < m, i.e. "the
@@ -175,7 +233,7 @@ def _encode_gray(P, bits, lo, hi):
 def _encode_thermometer(P, bits, lo, hi):
     lev = thermometer_levels(P, bits, lo, hi).astype(np.int64)
     b = (np.arange(bits)[None, None, :] < lev[:, :, None]).astype(np.uint8)
-    return bits_to_labels(b.reshape(lev.shape[0], 7 * bits))
+    return bits_to_labels(b.reshape(lev.shape[0], lev.shape[1] * bits))
 
 
 def _encode_continuous(P, bits, lo, hi):

@@ -91,9 +91,9 @@ class FittedPart:
     c: np.ndarray            # (r,)
     Z: np.ndarray            # (r, L)
     mu: np.ndarray           # (L,) mean label row
-    lo: np.ndarray           # (7,) training range, decode clamp / gray range
-    hi: np.ndarray           # (7,)
-    center: np.ndarray       # (7,) fallback pose: mean centre, chordal-mean rotation
+    lo: np.ndarray           # (C,) training range of the components, decode clamp / gray range
+    hi: np.ndarray           # (C,)
+    center: np.ndarray       # (C,) fallback pose: mean centre, chordal-mean rotation
     n_samples: int
     objective: float         # ||Yc - Yc_C Z||_F
     label_norm: float        # ||Yc||_F, so objective / label_norm is the relative residual
@@ -180,6 +180,13 @@ class SASSE(BaseEstimator):
         Weight storage.  ``predict`` computes with the weights rounded to it and
         ``save`` writes it, so the model in memory and its file give the same poses.
         Also an inference-time choice (no refit).
+    rotation : {"quaternion", "hemisphere", "matrix"}, default "quaternion"
+        What the rotation is regressed as (``sasse._core.rotations()``, one table with the
+        model file's rotation byte): ``quaternion`` the canonical quaternion, qw >= 0 (the
+        paper); ``hemisphere`` the quaternion with the sign of each training pose nearest
+        its part's mean rotation (no sign flip within a part); ``matrix`` the 9 entries of
+        the rotation matrix (12 components with the centre, so ``L = 12 b``), projected
+        onto SO(3) when decoding.  Works with every encoding.
     n_jobs : int or None, default None
         Threads for the router's k binary SVMs in ``fit`` (liblinear releases the GIL)
         and for batch prediction in the C++ core.  ``None`` or -1: one per CPU core
@@ -194,7 +201,8 @@ class SASSE(BaseEstimator):
     def __init__(self, r=PAPER["r"], n_clusters=1, precision=PAPER["precision"], encoding=PAPER["encoding"],
                  alpha=0.1,
                  selection="leverage", cluster_on="descriptors", router_C=1.0,
-                 chunk_size=4096, random_state=None, decoder=PAPER["decoder"], dtype="float16", n_jobs=None):
+                 chunk_size=4096, random_state=None, decoder=PAPER["decoder"], dtype="float16", n_jobs=None,
+                 rotation="quaternion"):
         self.r = r
         self.n_clusters = n_clusters
         self.precision = precision
@@ -208,6 +216,7 @@ class SASSE(BaseEstimator):
         self.decoder = decoder
         self.dtype = dtype
         self.n_jobs = n_jobs
+        self.rotation = rotation
 
     # ----------------------------------------------------------------- fitting
     # Not named _validate_params: scikit-learn's BaseEstimator has a private method of
@@ -215,6 +224,7 @@ class SASSE(BaseEstimator):
     def _check_params(self):
         bits = codec.check_precision(self.encoding, self.precision)
         codec.check_decoder(self.decoder)
+        codec.check_rotation(self.rotation)
         self._check_dtype(self.dtype)
         r = _check_int("r", self.r, 1)
         k = _check_int("n_clusters", self.n_clusters, 1)
@@ -257,7 +267,7 @@ class SASSE(BaseEstimator):
         n, d = X.shape
         if P.shape[0] != n:
             raise ValueError(f"X has {n} rows but poses has {P.shape[0]}")
-        L = codec.label_dim(self.encoding, bits)
+        L = codec.label_dim(self.encoding, bits, self.rotation)
         self._check_sizes(n, r, k, L)
         from sasse.scale.memory import check_fit_memory
 
@@ -286,9 +296,10 @@ class SASSE(BaseEstimator):
             router = self._fit_router(X, labels, part_seeds[k])
 
         # Per-part statistics, one part at a time (a generator: one d x d matrix alive).
-        poses = [PoseSummary.from_poses(P[labels == j]) for j in range(k)]
+        poses = [PoseSummary.from_poses(P[labels == j], self.rotation) for j in range(k)]
         stats = (accumulate(PartStats(d, L), X, P, np.flatnonzero(labels == j), self.encoding, bits,
-                            poses[j].lo, poses[j].hi, int(self.chunk_size)) for j in range(k))
+                            poses[j].lo, poses[j].hi, int(self.chunk_size), self.rotation,
+                            poses[j].reference()) for j in range(k))
         return self._fit_from_stats(stats, poses, labels=labels, cluster_centers=centers, router=router,
                                     n_features=d, part_seeds=part_seeds, check_X=X[check_rows(n)])
 
@@ -298,7 +309,7 @@ class SASSE(BaseEstimator):
         # A refit that fails must not leave the previous model (or its cached C++
         # model) answering predict().
         for attr in ("parts_", "router_", "router_svms_", "cluster_centers_", "r_", "train_parts_",
-                     "n_features_in_", "bits_", "label_dim_", "encoding_", "_core_cache", "check_X_"):
+                     "n_features_in_", "bits_", "label_dim_", "encoding_", "rotation_", "_core_cache", "check_X_"):
             self.__dict__.pop(attr, None)
 
     def _check_sizes(self, n, r, k, L):
@@ -331,7 +342,7 @@ class SASSE(BaseEstimator):
         ``check_X_``, the save check's sample (:func:`check_rows` picks them).
         """
         bits, r, k = self._check_params()
-        L = codec.label_dim(self.encoding, bits)
+        L = codec.label_dim(self.encoding, bits, self.rotation)
         # Assigned only once every part succeeded.
         parts = [self._part_from_stats(s, poses[j], r, part_seeds[j]) for j, s in enumerate(stats)]
         if len(parts) != k:
@@ -343,6 +354,7 @@ class SASSE(BaseEstimator):
         self.bits_ = bits
         self.label_dim_ = L
         self.encoding_ = self.encoding
+        self.rotation_ = self.rotation
         self.r_ = np.array([p.columns.size for p in self.parts_])
         self.train_parts_ = np.asarray(labels, dtype=np.intp)
         self.check_X_ = np.ascontiguousarray(check_X, np.float32)
@@ -418,7 +430,7 @@ class SASSE(BaseEstimator):
                         hi=p.hi.copy(), center=p.center.copy())
 
         return {
-            "encoding": self.encoding_, "bits": int(self.bits_), "dim": int(self.n_features_in_),
+            "encoding": self.encoding_, "rotation": self.rotation_, "bits": int(self.bits_), "dim": int(self.n_features_in_),
             "storage": dtype, "decoder": codec.check_decoder(self.decoder), "router": w(self.router_),
             "parts": [part(p) for p in self.parts_],
         }
@@ -436,7 +448,7 @@ class SASSE(BaseEstimator):
             parts = [_core.Part(p["W"], p["c"], p["Z"], p["mu"], p["lo"], p["hi"], p["center"])
                      for p in a["parts"]]
             cache[key] = _core.Model(a["encoding"], a["bits"], a["dim"], dtype, a["router"], parts,
-                                     decoder=a["decoder"])
+                                     decoder=a["decoder"], rotation=a["rotation"])
         return cache[key]
 
     def _check_query(self, X):

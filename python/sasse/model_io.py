@@ -40,15 +40,19 @@ from pathlib import Path
 import numpy as np
 
 from sasse import _core
-from sasse.codec import DECODERS, ENCODING_CODES, label_dim
+from sasse.codec import DECODERS, ENCODING_CODES, ROTATION_CODES, label_dim, n_components
 
 __all__ = ["MAGIC", "FORMAT_VERSION", "HEADER_BYTES", "DESCRIPTOR_KINDS", "RESERVED_TAGS", "ModelSaveError",
            "encode_model", "save", "load", "describe", "storage", "paper_storage_bytes", "SAVE_TOL_POSITION",
-           "SAVE_TOL_DEG", "TEMP_SUFFIX"]
+           "SAVE_TOL_DEG", "TEMP_SUFFIX", "ROTATION_OFFSET"]
 
 MAGIC = b"SASS"
 #: 1.1 gave header byte 27 (reserved zero in 1.0) the decoder; 1.0 files read as sign.
-FORMAT_VERSION = (1, 1)
+#: 1.2 gave header byte 44 (reserved zero before) the rotation representation; older
+#: files read as the canonical quaternion.
+FORMAT_VERSION = (1, 2)
+#: Offset of the rotation byte in the header (``sasse.codec.ROTATION_CODES``).
+ROTATION_OFFSET = 44
 HEADER_BYTES = 64
 _ENCODINGS = ENCODING_CODES
 _STORAGE = {"float16": 0, "float32": 1}
@@ -130,7 +134,8 @@ def encode_model(arrays: dict, metadata: dict | None = None, descriptor: str = "
     storage = arrays["storage"]
     k = len(arrays["parts"])
     d = int(arrays["dim"])
-    L = label_dim(arrays["encoding"], arrays["bits"])
+    rotation = arrays.get("rotation", "quaternion")
+    L = label_dim(arrays["encoding"], arrays["bits"], rotation)
     sections = []
     if k > 1:
         sections.append(_section(b"ROUT", _weights(arrays["router"], storage), REQUIRED))
@@ -158,6 +163,8 @@ def encode_model(arrays: dict, metadata: dict | None = None, descriptor: str = "
                        DESCRIPTOR_KINDS[descriptor], _DECODERS[arrays.get("decoder", "sign")],
                        len(sections), len(payload),
                        zlib.crc32(payload))
+    head += b"\0" * (ROTATION_OFFSET - len(head))
+    head += bytes([ROTATION_CODES[rotation]])
     head += b"\0" * (60 - len(head))
     head += struct.pack("<I", zlib.crc32(head))
     assert len(head) == HEADER_BYTES
@@ -371,8 +378,8 @@ def verify(data: bytes, estimator, path="<bytes>") -> "_core.Model":
     ref = estimator.core_model("float32").predict_batch(X)
     got = m.predict_batch(X)
     t, r = _pose_change(got, ref)
-    lo = np.min([p.lo[4:] for p in estimator.parts_], axis=0)
-    hi = np.max([p.hi[4:] for p in estimator.parts_], axis=0)
+    lo = np.min([p.lo[-3:] for p in estimator.parts_], axis=0)
+    hi = np.max([p.hi[-3:] for p in estimator.parts_], axis=0)
     extent = max(float(np.linalg.norm(hi - lo)), 1e-9)
     t90, r90 = float(np.percentile(t, 90)), float(np.percentile(r, 90))
     if t90 > SAVE_TOL_POSITION * extent or r90 > SAVE_TOL_DEG:
@@ -480,11 +487,11 @@ def describe(path) -> dict:
     for j in range(k):
         r = m.rank(j)
         parts.append({"part": j, "r": r, "W": d * r * w, "Z": r * L * w, "biases": 4 * (r + L),
-                      "bounds": 3 * 7 * 8})
+                      "bounds": 3 * n_components(m.rotation) * 8})
     st = storage(m, _descriptor_of(m))
     return {
         "path": str(path), "file_bytes": path.stat().st_size, "dim": d, "parts": k,
-        "encoding": m.encoding, "bits": m.bits, "decoder": m.decoder, "label_dim": L, "storage": m.storage,
+        "encoding": m.encoding, "rotation": m.rotation, "bits": m.bits, "decoder": m.decoder, "label_dim": L, "storage": m.storage,
         "descriptor": m.descriptor_kind, "kernel": m.kernel, "storage_bytes": st, "per_part": parts,
         "paper_formula_bytes": paper_storage_bytes(d, k, [p["r"] for p in parts], m.bits, L),
         "paper_formula_at_storage_dtype": st["W"] + st["Z"] + st["router"],

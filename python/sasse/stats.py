@@ -13,7 +13,7 @@ import numpy as np
 import scipy.linalg
 
 from sasse import codec
-from sasse.pose import canonicalize
+from sasse.pose import canonicalize, quat_to_rotmat
 
 __all__ = ["PartStats", "PoseSummary", "accumulate", "ridge_from_stats"]
 
@@ -70,41 +70,71 @@ class PartStats:
         return self.merge(PartStats.from_chunk(X, Y))
 
 
-def accumulate(stats: PartStats, X, P, rows, encoding: str, bits: int, lo, hi, chunk_size: int) -> PartStats:
+def accumulate(stats: PartStats, X, P, rows, encoding: str, bits: int, lo, hi, chunk_size: int,
+               rotation: str = "quaternion", reference=None) -> PartStats:
     """Add rows ``rows`` of descriptors ``X`` and poses ``P`` to ``stats`` in chunks of
-    ``chunk_size``; labels are ``codec.encode`` with the part's range ``lo, hi``.
-    One code path for the in-memory fit and the chunks of the out-of-core one."""
+    ``chunk_size``; labels are ``codec.encode`` of the poses' components in ``rotation``
+    (:func:`sasse.codec.pose_components`, ``reference``: the part's mean rotation) with
+    the part's range ``lo, hi``.  One code path for the in-memory fit and the chunks of
+    the out-of-core one."""
     rows = np.asarray(rows, dtype=np.intp)
     for s in range(0, rows.size, chunk_size):
         r = rows[s:s + chunk_size]
-        stats.update(X[r], codec.encode(P[r], encoding, bits, lo, hi))
+        comps = codec.pose_components(P[r], rotation, reference)
+        stats.update(X[r], codec.encode(comps, encoding, bits, lo, hi))
     return stats
 
 
 class PoseSummary:
-    """Mergeable pose summary of a part: count, per-component range ``lo, hi`` (7),
-    ``sum q q^T`` (4 x 4) and ``sum t`` (3); :meth:`center` is the fallback pose."""
+    """Mergeable pose summary of a part: count, per-component range ``lo, hi`` (C: 7, or
+    12 for ``rotation="matrix"``) of the components regressed in ``rotation``
+    (:func:`sasse.codec.pose_components`), ``sum q q^T`` (4 x 4) and ``sum t`` (3);
+    :meth:`reference` is the mean rotation, :meth:`center` the fallback pose."""
 
-    def __init__(self):
+    def __init__(self, rotation: str = "quaternion"):
+        self.rotation = codec.check_rotation(rotation)
+        C = codec.n_components(rotation)
         self.n = 0
-        self.lo = np.full(7, np.inf)
-        self.hi = np.full(7, -np.inf)
+        self.lo = np.full(C, np.inf)
+        self.hi = np.full(C, -np.inf)
         self.qq = np.zeros((4, 4))
         self.tsum = np.zeros(3)
 
     @classmethod
-    def from_poses(cls, P: np.ndarray) -> "PoseSummary":
+    def from_poses(cls, P: np.ndarray, rotation: str = "quaternion") -> "PoseSummary":
         P = np.asarray(P, dtype=np.float64)
-        s = cls()
+        s = cls(rotation)
         if P.shape[0]:
             s.n = P.shape[0]
-            s.lo, s.hi = P.min(axis=0), P.max(axis=0)
             s.qq = P[:, :4].T @ P[:, :4]
             s.tsum = P[:, 4:].sum(axis=0)
+            comps = s.components(P)
+            s.lo, s.hi = comps.min(axis=0), comps.max(axis=0)
         return s
 
+    def reference(self) -> np.ndarray:
+        """(4,) the part's mean rotation: the chordal mean (top eigenvector of
+        ``sum q q^T``, sign-free), canonical (qw >= 0).  The hemisphere of a part."""
+        if self.n == 0:
+            raise ValueError("the pose summary of an empty part has no mean rotation")
+        w, v = np.linalg.eigh(self.qq)
+        m = v[:, np.argmax(w)]
+        return canonicalize(m / np.linalg.norm(m))
+
+    def components(self, P: np.ndarray) -> np.ndarray:
+        """Poses ``(n, 7)`` of this part as its regressed components ``(n, C)``."""
+        ref = self.reference() if self.rotation == "hemisphere" else None
+        return codec.pose_components(P, self.rotation, ref)
+
     def merge(self, other: "PoseSummary") -> "PoseSummary":
-        """Combine in place (exact: min, max and sums); returns self."""
+        """Combine in place (exact: min, max and sums); returns self.  Not for
+        ``rotation="hemisphere"``: its range is of quaternions aligned to the part's mean
+        rotation, which the merge changes (ValueError)."""
+        if self.rotation != other.rotation:
+            raise ValueError(f"cannot merge pose summaries of rotation {self.rotation!r} and {other.rotation!r}")
+        if self.rotation == "hemisphere" and self.n and other.n:
+            raise ValueError("pose summaries of rotation='hemisphere' do not merge: the alignment "
+                             "depends on the part's mean rotation; summarize all poses at once")
         self.n += other.n
         self.lo = np.minimum(self.lo, other.lo)
         self.hi = np.maximum(self.hi, other.hi)
@@ -113,14 +143,18 @@ class PoseSummary:
         return self
 
     def center(self) -> np.ndarray:
-        """(7,) mean centre and chordal-mean rotation (top eigenvector of ``sum q q^T``),
-        the quaternion clipped into the training range and renormalized."""
+        """(C,) fallback pose: the chordal-mean rotation (top eigenvector of ``sum q q^T``)
+        and the mean centre.  quaternion, hemisphere: the quaternion clipped into the
+        training range and renormalized; matrix: its rotation matrix (row-major, not
+        clipped: a clipped matrix is no rotation)."""
         if self.n == 0:
             raise ValueError("the pose summary of an empty part has no centre")
-        w, v = np.linalg.eigh(self.qq)
-        q = canonicalize(v[:, np.argmax(w)] / np.linalg.norm(v[:, np.argmax(w)]))
+        q = self.reference()
+        t = self.tsum / self.n
+        if self.rotation == "matrix":
+            return np.concatenate([quat_to_rotmat(q).reshape(9), t])
         q = np.clip(q, self.lo[:4], self.hi[:4])
-        return np.concatenate([q / np.linalg.norm(q), self.tsum / self.n])
+        return np.concatenate([q / np.linalg.norm(q), t])
 
 
 def ridge_from_stats(stats: PartStats, cols, alpha: float):

@@ -42,7 +42,7 @@ def check_train(n: int, est, cache_dir=None, n_jobs=1) -> None:
     if cache_dir is not None and Path(cache_dir).exists() and not Path(cache_dir).is_dir():
         raise ValueError(f"cache {cache_dir} exists and is not a folder")
     bits, r, k = est._check_params()
-    L = codec.label_dim(est.encoding, bits)
+    L = codec.label_dim(est.encoding, bits, est.rotation)
     problems = []
     if n <= min(r, L):
         problems.append(f"r = {r} needs more than {min(r, L)} training images (largest r allowed: {max(n - 1, 0)})")
@@ -54,7 +54,7 @@ def check_train(n: int, est, cache_dir=None, n_jobs=1) -> None:
 
 
 def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=None,
-          clusters=None, precision=None, encoding=None, decoder=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
+          clusters=None, precision=None, encoding=None, decoder=None, rotation=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=1000, progress=False, log=print, skip_missing=False,
           landmarks="none") -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
@@ -64,14 +64,16 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     'none', or a source of :func:`sasse.landmarks.build.build_for_dataset` for a
     landmark map in the file.  The configuration is :data:`sasse.estimator.RECOMMENDED`,
     as for ``sasse train``; ``r``, ``clusters``, ``precision``, ``encoding`` and
-    ``decoder`` override it."""
+    ``decoder`` override it; ``rotation`` (default "quaternion") is the rotation
+    representation of :class:`sasse.SASSE`."""
     from sasse.estimator import RECOMMENDED, SASSE
     from sasse.localizer import Localizer
 
     given = dict(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder)
     cfg = {**RECOMMENDED, **{k: v for k, v in given.items() if v is not None}}   # as `sasse train`
     est = SASSE(r=cfg["r"], n_clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
-                decoder=cfg["decoder"], random_state=seed, dtype=dtype)
+                decoder=cfg["decoder"], random_state=seed, dtype=dtype,
+                rotation="quaternion" if rotation is None else rotation)
     est._check_params()
     model_io.check_target(out)
     desc = make_descriptor(descriptor, max_features, seed)
@@ -104,8 +106,8 @@ def metadata_mismatches(model, ds, test) -> list:
     kind = (meta.get("descriptor") or {}).get("kind")
     if kind is not None and kind != model.descriptor_kind:
         out.append(f"the model's metadata names descriptor {kind!r}, its file holds {model.descriptor_kind!r}")
-    lo = np.min([p.lo[4:] for p in model.parts], axis=0)
-    hi = np.max([p.hi[4:] for p in model.parts], axis=0)
+    lo = np.min([p.lo[-3:] for p in model.parts], axis=0)
+    hi = np.max([p.hi[-3:] for p in model.parts], axis=0)
     extent = max(float(np.linalg.norm(hi - lo)), 1e-9)
     t = test.poses[:, 4:]
     outside = np.maximum(np.maximum(lo - t, t - hi), 0.0)

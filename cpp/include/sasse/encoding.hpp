@@ -15,8 +15,9 @@
 //      tests then run on every row of `_core.encodings()` (validation by the model,
 //      the reader and Python; C++ = numpy decode; far-off confidence);
 //   6. its byte in docs/model-format.md.
-// A rotation representation (issue #11) would be a second table of the same kind,
-// over the components; this one stays per component.
+// The rotation representation (issue #11) is a second table of the same kind,
+// kRotations below: it says how many components a pose has (3 + 4 or 3 + 9) and how
+// the rotation components become a quaternion; the encoding rows stay per component.
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -39,6 +40,68 @@ namespace sasse {
 ///                regressor can learn.
 enum class Encoding : std::uint8_t { ieee = 0, gray = 1, continuous = 2, thermometer = 3 };
 
+/// Rotation representations of the regressed pose; the value is the file's rotation
+/// byte (header byte 44, since format 1.2).  A pose has 3 + components values, the
+/// rotation first, then the camera centre [tx ty tz]:
+///  - quaternion: [qw qx qy qz], canonical sign qw >= 0 (the paper).
+///  - hemisphere: [qw qx qy qz] with the sign of each training pose taken nearest the
+///                part's mean rotation (q . q_mean >= 0): no sign flip inside a part.
+///                Decoded as quaternion (renormalized, qw >= 0 at output).
+///  - matrix:     the 9 entries of the rotation matrix, row-major, each in [-1, 1];
+///                decoded by projection onto SO(3) (3x3 SVD, det fixed to +1).
+/// Adding one: an enumerator, a row in kRotations (functions in encoding.cpp), its
+/// targets in python/sasse/codec.py (`pose_components`), its numpy decode in
+/// python/sasse/_reference/model.py, and its byte in docs/model-format.md.
+enum class Rotation : std::uint8_t { quaternion = 0, hemisphere = 1, matrix = 2 };
+
+/// Most components of a pose of any rotation row (3 + 9).
+inline constexpr int kMaxComponents = 12;
+
+/// One rotation representation.
+struct RotationInfo {
+  Rotation code;
+  const char* name;
+  int components;  ///< rotation values per pose (4 or 9); a pose has 3 + components
+  /// Unit quaternion q (qw >= 0) of the `components` safe rotation values r; the
+  /// quaternion of `fallback` (the part's centre, same layout) where r is degenerate
+  /// (norm below 1e-6).
+  void (*to_quaternion)(const double* r, const double* fallback, double* q);
+  /// Distance >= 0 of raw rotation values from the rotation manifold, in units of a
+  /// quaternion's norm defect (continuous confidence): | |q| - 1 |, or
+  /// ||M - proj(M)||_F / sqrt(3) (so (1 + e) R and (1 + e) q both give |e|).
+  double (*defect)(const double* r);
+  /// Factor that turns a change of the rotation values into a change of a unit
+  /// quaternion (bit-encodings' confidence): 1, or 1 / (2 sqrt 2) for matrix entries
+  /// (||dR||_F ~ 2 sqrt(2) ||dq|| for small rotations).
+  double change_scale;
+};
+
+/// Row functions of kRotations, defined in encoding.cpp.
+namespace rows {
+void quaternion_of_quaternion(const double* r, const double* fallback, double* q);
+void quaternion_of_matrix(const double* r, const double* fallback, double* q);
+double norm_defect(const double* r);
+double so3_defect(const double* r);
+}  // namespace rows
+
+/// The table, in code order (kRotations[i].code == i).
+inline constexpr RotationInfo kRotations[] = {
+    {Rotation::quaternion, "quaternion", 4, &rows::quaternion_of_quaternion, &rows::norm_defect, 1.0},
+    {Rotation::hemisphere, "hemisphere", 4, &rows::quaternion_of_quaternion, &rows::norm_defect, 1.0},
+    {Rotation::matrix, "matrix", 9, &rows::quaternion_of_matrix, &rows::so3_defect, 0.35355339059327373},
+};
+inline constexpr int kNumRotations = static_cast<int>(sizeof kRotations / sizeof kRotations[0]);
+
+/// Row of a rotation byte / name, nullptr for an unknown one.
+const RotationInfo* find_rotation(std::uint8_t code) noexcept;
+const RotationInfo* find_rotation(const std::string& name) noexcept;
+/// "'quaternion', 'hemisphere' or 'matrix'" and "0, 1 or 2".
+std::string rotation_names_text();
+std::string rotation_codes_text();
+/// The rotation nearest (Frobenius) to the row-major 3x3 matrix m with det +1
+/// (SVD: U diag(1, 1, det(U V^T)) V^T), row-major into out.
+void nearest_rotation(const double* m, double* out) noexcept;
+
 /// One component of one part, as the row functions see it.  Scores s of the component
 /// are its label_width(bits) entries, MSB first.
 struct ComponentContext {
@@ -60,7 +123,7 @@ struct EncodingInfo {
   Encoding code;
   const char* name;
   BitsRule bits;
-  /// Label columns per pose component for b bits (L = 7 label_width(b)).
+  /// Label columns per pose component for b bits (L = components label_width(b)).
   int (*label_width)(int bits);
   /// Raw component value of the scores s (may be NaN or out of range; the caller
   /// applies safe_value).
@@ -69,9 +132,10 @@ struct EncodingInfo {
   /// the expected value change under bit flips (ieee, gray), step times the rises of
   /// the scores (thermometer), the distance outside [lo, hi] (continuous).
   double (*confidence_term)(const float* s, const ComponentContext& c);
-  /// u >= 0 of a whole pose from the 7 terms E and raw values v, span = translation
-  /// range (>= 1 um).  confidence = exp(-u) times the router factor.
-  double (*uncertainty)(const double* E, const double* v, double span);
+  /// u >= 0 of a whole pose from its 3 + rot.components terms E and raw values v
+  /// (rotation first), span = translation range (>= 1 um).  confidence = exp(-u)
+  /// times the router factor.
+  double (*uncertainty)(const double* E, const double* v, const RotationInfo& rot, double span);
   /// Value of one b-bit word (encodings that decode words; may be NaN for ieee).
   double (*word_value)(std::uint64_t word, const ComponentContext& c);
   /// The words of value in [lo, hi] for the range decoder; nullptr: every word is in
@@ -93,10 +157,10 @@ double flip_term_ieee(const float* s, const ComponentContext& c);
 double flip_term_gray(const float* s, const ComponentContext& c);
 double rises_term(const float* s, const ComponentContext& c);
 double excess_term(const float* s, const ComponentContext& c);
-/// Bit encodings: u = |E_t| / span + 0.25 |E_q| / 2.
-double bit_change_uncertainty(const double* E, const double* v, double span);
-/// Regressed values: u = | |v_q| - 1 | + |E| / span.
-double range_excess_uncertainty(const double* E, const double* v, double span);
+/// Bit encodings: u = |E_t| / span + 0.25 change_scale |E_rot| / 2.
+double bit_change_uncertainty(const double* E, const double* v, const RotationInfo& rot, double span);
+/// Regressed values: u = defect(v_rot) + |E| / span.
+double range_excess_uncertainty(const double* E, const double* v, const RotationInfo& rot, double span);
 }  // namespace rows
 
 /// The table, in code order (kEncodings[i].code == i).

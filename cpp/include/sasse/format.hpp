@@ -14,7 +14,7 @@
 namespace sasse {
 
 inline constexpr std::uint16_t kFormatVersionMajor = 1;  ///< a newer major is refused
-inline constexpr std::uint16_t kFormatVersionMinor = 1;  ///< newer minors load (unknown optional sections skipped); 1.1 added the decoder byte
+inline constexpr std::uint16_t kFormatVersionMinor = 2;  ///< newer minors load (unknown optional sections skipped); 1.1 added the decoder byte, 1.2 the rotation byte
 inline constexpr std::size_t kHeaderBytes = 64;
 /// Documented cap on a model file; larger inputs are refused before reading them.
 inline constexpr std::uint64_t kMaxModelBytes = std::uint64_t{1} << 30;

@@ -30,7 +30,12 @@ using PoseMatrix = Eigen::Matrix<double, Eigen::Dynamic, 7, Eigen::RowMajor>;
 /// How weights (W, Z, router) are stored.  Computation is always float32.
 enum class WeightStorage : std::uint8_t { float16 = 0, float32 = 1 };
 
-/// One part (cluster).  With L label columns (7b for ieee/gray/thermometer, 7 for continuous):
+/// Values of one pose in the model's rotation representation (sasse/encoding.hpp,
+/// kRotations): 7 (quaternion, hemisphere: [q t]) or 12 (matrix: [R row-major, t]).
+using PoseComponents = Eigen::VectorXd;
+
+/// One part (cluster).  With C pose components (7, or 12 for the matrix rotation) and
+/// L label columns (C b for ieee/gray/thermometer, C for continuous):
 ///   scores(x) = Z^T (W^T x + c) + mu,      W: d x r, c: r, Z: r x L, mu: L.
 /// mu is the part's mean label row and c = -mean_x^T W, i.e. the unregularized
 /// intercept of a ridge fit on centred data; constant label columns have zero Z columns
@@ -41,15 +46,16 @@ struct Part {
   Eigen::VectorXf c;
   RowMatrixXf Z;
   Eigen::VectorXf mu;
-  Pose lo;
-  Pose hi;
-  Pose center;
+  PoseComponents lo;      ///< C
+  PoseComponents hi;      ///< C
+  PoseComponents center;  ///< C
 };
 
 /// Everything a Model is made of.  Weights must already hold values of `storage`
 /// (for float16: exactly representable in binary16).
 struct ModelSpec {
   Encoding encoding = Encoding::ieee;
+  Rotation rotation = Rotation::quaternion;  ///< what the components are (kRotations)
   int bits = 16;         ///< b, valid as the encoding's row says (sasse/encoding.hpp)
   Decoder decoder = Decoder::sign;  ///< scores -> words (sasse/decode.hpp)
   int dim = 0;           ///< d, descriptor length
@@ -74,7 +80,8 @@ struct Section {
 
 /// Storage of a model in bytes.  weights_total = W + Z + router is the quantity of the
 /// paper's Eq. final_storage, S = 8 (k r (d + 7b) + (k - 1)(d + 1)), when counted as
-/// float64; biases (c, mu: float32) and bounds (lo, hi, center: float64) come on top.
+/// float64 (7b is L: 12b for the matrix rotation); biases (c, mu: float32) and bounds
+/// (lo, hi, center: C float64 each) come on top.
 struct StorageBreakdown {
   std::size_t W = 0, Z = 0, router = 0, biases = 0, bounds = 0, total = 0;
 };
@@ -115,6 +122,9 @@ class Model {
   /// r of part p (columns kept by the embedding).
   int rank(int part) const;
   Encoding encoding() const noexcept { return encoding_; }
+  Rotation rotation() const noexcept { return rotation_; }
+  /// C, the pose components of the rotation representation (7 or 12).
+  int num_components() const noexcept { return num_components_; }
   Decoder decoder() const noexcept { return decoder_; }
   WeightStorage storage() const noexcept { return storage_; }
   /// The model's arrays back in ModelSpec form (weights widened to float32).
@@ -147,7 +157,9 @@ class Model {
   ///   the decoded word, g the safe value (NaN -> center, clamped to [lo, hi]);
   ///   thermometer: E_c = step * (sum of the rises of the scores);
   ///   u = |E_t| / span + 0.25 |E_q| / 2.
-  /// continuous:  u = | |q| - 1 | + |v - clamp(v, lo, hi)| / span  (raw scores v).
+  /// continuous:  u = defect(v_rot) + |v - clamp(v, lo, hi)| / span  (raw scores v;
+  ///   defect = | |q| - 1 |, or ||M - proj(M)||_F / sqrt(3) for the matrix rotation).
+  /// For the matrix rotation E_rot is scaled by 1 / (2 sqrt 2) (a quaternion change).
   /// span = |hi_t - lo_t| (at least 1e-6 m); a row with a non-finite score (float32
   /// overflow) has u = +Inf.  Measured in docs/architecture.md.
   double confidence(const float* scores, int part, double router_margin) const;
@@ -160,10 +172,11 @@ class Model {
                       RowMatrixXf& scores) const;
   /// Safe decode of one score row (length L) of part `part`: decoder -> words ->
   /// values; NaN becomes center, +-Inf and out-of-range values are clamped into
-  /// [lo, hi]; the quaternion is renormalized (center's if its norm is below 1e-6),
-  /// qw >= 0.
+  /// [lo, hi]; then the rotation row's to_quaternion: the quaternion renormalized, or
+  /// the 9 matrix entries projected onto SO(3) (SVD, det +1) and converted (center's
+  /// rotation if the norm is below 1e-6); qw >= 0.
   Pose decode_scores(const float* scores, int part) const;
-  /// Word of component c (0..6) of a score row of part `part` under the model's
+  /// Word of component c (0..C-1) of a score row of part `part` under the model's
   /// decoder (encodings that decode words: ieee, gray; 0 for the others).
   std::uint64_t decode_word(const float* scores, int part, int c) const;
   /// Safe value of word w of component c (ieee/gray): decoded, NaN -> center, clamped
@@ -190,10 +203,13 @@ class Model {
 
   Encoding encoding_ = Encoding::ieee;
   const EncodingInfo* info_ = nullptr;  // the row of encoding_
+  Rotation rotation_ = Rotation::quaternion;
+  const RotationInfo* rot_ = nullptr;  // the row of rotation_
+  int num_components_ = 7;
   Decoder decoder_ = Decoder::sign;
   // Range decoder of an encoding with a word_range: the admissible words of each
-  // part's 7 components.
-  std::vector<std::array<WordRange, 7>> ranges_;
+  // part's C components.
+  std::vector<std::array<WordRange, kMaxComponents>> ranges_;
   int bits_ = 0, dim_ = 0, label_dim_ = 0;
   WeightStorage storage_ = WeightStorage::float32;
   std::vector<Part> parts_;
@@ -204,7 +220,7 @@ class Model {
   std::vector<Section> extra_;
 };
 
-/// Upper bound of L, the label columns of one part: 7 * 64.
-inline constexpr int kMaxLabelDim = 7 * 64;
+/// Upper bound of L, the label columns of one part: 12 components * 64.
+inline constexpr int kMaxLabelDim = kMaxComponents * 64;
 
 }  // namespace sasse

@@ -202,12 +202,13 @@ def best_words_in_range(S, bits: int, intervals) -> np.ndarray:
 
 
 def range_decode_words(S, bits: int, lo, hi) -> np.ndarray:
-    """Range-decoded ieee words ``(n, 7)`` of the score rows ``S (n, 7 b)`` of one part
-    with training range ``lo, hi (7,)``."""
+    """Range-decoded ieee words ``(n, C)`` of the score rows ``S (n, C b)`` of one part
+    with training range ``lo, hi (C,)`` (C = 7, or 12 for the matrix rotation)."""
     b = _check_ieee_bits(bits)
-    S = _check_scores(S, 7 * b)
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
-    if lo.shape != (7,) or hi.shape != (7,):
-        raise ValueError(f"lo and hi must have shape (7,), got {lo.shape} and {hi.shape}")
+    C = lo.shape[0] if lo.ndim == 1 else 7
+    S = _check_scores(S, C * b)
+    if lo.shape != (C,) or hi.shape != (C,):
+        raise ValueError(f"lo and hi must have shape ({C},), got {lo.shape} and {hi.shape}")
     return np.stack([best_words_in_range(S[:, c * b:(c + 1) * b], b, ieee_word_range(lo[c], hi[c], b))
-                     for c in range(7)], axis=1)
+                     for c in range(C)], axis=1)

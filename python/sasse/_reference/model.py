@@ -13,13 +13,17 @@ import numpy as np
 from sasse import codec
 from sasse._reference import codec as refcodec
 from sasse._reference import decoding
+from sasse.pose import nearest_rotation, rotmat_to_quat
 
 __all__ = ["route", "scores", "decode_words", "decode_values", "safe_decode", "predict", "router_margin",
            "flip_probability", "confidence", "predict_with_confidence", "ROTATION_WEIGHT", "MIN_SPAN",
-           "CONFIDENCE_FLOOR"]
+           "CONFIDENCE_FLOOR", "rotation_to_quaternion", "rotation_defect", "ROTATION_CHANGE_SCALE"]
 
 #: Weight of the quaternion term of the confidence (``Model::confidence``).
 ROTATION_WEIGHT = 0.25
+#: Factor from a change of the rotation values to a change of a unit quaternion, per
+#: rotation representation (``RotationInfo::change_scale``): ||dR||_F ~ 2 sqrt(2) ||dq||.
+ROTATION_CHANGE_SCALE = {"quaternion": 1.0, "hemisphere": 1.0, "matrix": 1.0 / (2.0 * np.sqrt(2.0))}
 #: Smallest translation span (metres) the confidence divides by.
 MIN_SPAN = 1e-6
 #: Smallest confidence (``sasse::confidence_from``): the smallest positive normal double.
@@ -73,26 +77,56 @@ def _word_values(arrays, part, words):
     return refcodec.ieee_values(words, bits) if enc == "ieee" else refcodec.gray_values(words, bits, part["lo"], part["hi"])
 
 
+def _rotation(arrays) -> str:
+    return arrays.get("rotation", "quaternion")
+
+
+def rotation_to_quaternion(rotation: str, r: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(n, 4)``, qw >= 0, of safe rotation values ``r (n, 4 or 9)``
+    (``RotationInfo::to_quaternion``): the quaternion renormalized, or the row-major 3x3
+    matrix projected onto SO(3) (SVD, det +1) and converted; ``fallback`` (the part's
+    centre rotation values) where the norm is below 1e-6."""
+    r = np.asarray(r, dtype=np.float64)
+    n = np.linalg.norm(r, axis=1)
+    small = ~(n >= 1e-6) | ~np.isfinite(n)
+    if codec.rotation_row(rotation)["components"] == 9:
+        M = np.where(small[:, None], np.asarray(fallback, float)[None, :9], r)
+        q = rotmat_to_quat(nearest_rotation(M.reshape(-1, 3, 3)))
+    else:
+        q = np.where(small[:, None], np.asarray(fallback, float)[:4], r / np.where(small, 1.0, n)[:, None])
+    q[q[:, 0] < 0] *= -1.0
+    return q
+
+
+def rotation_defect(rotation: str, r: np.ndarray) -> np.ndarray:
+    """Distance ``(n,)`` of raw rotation values from the rotation manifold
+    (``RotationInfo::defect``): ``| |q| - 1 |``, or ``||M - proj(M)||_F / sqrt(3)``."""
+    r = np.asarray(r, dtype=np.float64)
+    if codec.rotation_row(rotation)["components"] == 9:
+        M = r.reshape(-1, 3, 3)
+        return np.linalg.norm((M - nearest_rotation(M)).reshape(-1, 9), axis=1) / np.sqrt(3.0)
+    return np.abs(np.linalg.norm(r, axis=1) - 1.0)
+
+
 def _safe(part, v):
     """NaN -> the part's center, then clamp into [lo, hi] (``safe_component`` in C++)."""
     return np.clip(np.where(np.isnan(v), part["center"], v), part["lo"], part["hi"])
 
 
 def safe_decode(arrays: dict, part: dict, s: np.ndarray) -> np.ndarray:
-    """Scores ``(n, L)`` to poses: decoder, NaN -> center, clamp to [lo, hi], renormalize q."""
+    """Scores ``(n, L)`` to poses ``(n, 7)``: decoder, NaN -> center, clamp to [lo, hi],
+    then the rotation values to a quaternion (:func:`rotation_to_quaternion`)."""
     v = _safe(part, decode_values(arrays, part, s))
-    n = np.linalg.norm(v[:, :4], axis=1)
-    small = ~(n >= 1e-6) | ~np.isfinite(n)
-    v[:, :4] = np.where(small[:, None], part["center"][:4], v[:, :4] / np.where(small, 1.0, n)[:, None])
-    v[v[:, 0] < 0, :4] *= -1.0
-    return v
+    nr = codec.rotation_row(_rotation(arrays))["components"]
+    q = rotation_to_quaternion(_rotation(arrays), v[:, :nr], part["center"][:nr])
+    return np.concatenate([q, v[:, nr:]], axis=1)
 
 
 def predict(arrays: dict, X: np.ndarray):
     """Returns ``(poses (n, 7), parts (n,), scores (n, L))``."""
     X = np.asarray(X, dtype=np.float64)
     parts = route(arrays, X)
-    L = codec.label_dim(arrays["encoding"], arrays["bits"])
+    L = codec.label_dim(arrays["encoding"], arrays["bits"], _rotation(arrays))
     S = np.zeros((X.shape[0], L))
     out = np.zeros((X.shape[0], 7))
     for j, part in enumerate(arrays["parts"]):
@@ -125,10 +159,14 @@ def confidence(arrays: dict, part: dict, s: np.ndarray, margin: np.ndarray) -> n
     (expected value change under bit flips for ieee/gray, quaternion norm defect and
     distance outside the training range for continuous)."""
     s = np.asarray(s, dtype=np.float64)
-    span = max(float(np.linalg.norm(part["hi"][4:] - part["lo"][4:])), MIN_SPAN)
+    rotation = _rotation(arrays)
+    nr = codec.rotation_row(rotation)["components"]
+    C = nr + 3
+    span = max(float(np.linalg.norm(part["hi"][nr:] - part["lo"][nr:])), MIN_SPAN)
     if arrays["encoding"] == "continuous":
         out = s - np.clip(s, part["lo"], part["hi"])
-        u = np.abs(np.linalg.norm(s[:, :4], axis=1) - 1.0) + np.linalg.norm(out, axis=1) / span
+        finite = np.isfinite(s).all(axis=1)[:, None]      # overflowed rows get u = inf below
+        u = rotation_defect(rotation, np.where(finite, s[:, :nr], 0.0)) + np.linalg.norm(out, axis=1) / span
     elif arrays["encoding"] == "thermometer":
         # A thermometer code's scores fall from +1 to -1 along the thresholds; every rise
         # s[j+1] > s[j] contradicts the code.  E = step * (sum of the rises) per component
@@ -136,19 +174,20 @@ def confidence(arrays: dict, part: dict, s: np.ndarray, margin: np.ndarray) -> n
         # *inversely* here (AUC 0.42-0.50 on the demo scene): ambiguous bits near the
         # transition are normal for this code; the rises gave 0.54-0.63.
         bits = arrays["bits"]
-        sb = s.reshape(-1, 7, bits)
+        sb = s.reshape(-1, C, bits)
         E = np.clip(np.diff(sb, axis=2), 0.0, None).sum(axis=2) * ((part["hi"] - part["lo"]) / bits)
     else:
         bits = arrays["bits"]
         words = decode_words(arrays, part, s)
         base = _safe(part, _word_values(arrays, part, words))
-        p_flip = flip_probability(s).reshape(-1, 7, bits)
-        E = np.zeros((s.shape[0], 7))
+        p_flip = flip_probability(s).reshape(-1, C, bits)
+        E = np.zeros((s.shape[0], C))
         for j in range(bits):
             flipped = _safe(part, _word_values(arrays, part, words ^ np.uint64(1 << (bits - 1 - j))))
             E += p_flip[:, :, j] * np.abs(flipped - base)
-    if arrays["encoding"] != "continuous":   # E (n, 7): expected change of each component
-        u = np.linalg.norm(E[:, 4:], axis=1) / span + ROTATION_WEIGHT * np.linalg.norm(E[:, :4], axis=1) / 2.0
+    if arrays["encoding"] != "continuous":   # E (n, C): expected change of each component
+        u = (np.linalg.norm(E[:, nr:], axis=1) / span
+             + ROTATION_WEIGHT * ROTATION_CHANGE_SCALE[rotation] * np.linalg.norm(E[:, :nr], axis=1) / 2.0)
     margin = np.asarray(margin, dtype=np.float64)
     router = np.where(np.isinf(margin), 1.0, 1.0 - 0.5 * np.exp(-2.0 * np.where(np.isinf(margin), 0.0, margin)))
     u = np.where(np.isfinite(s).all(axis=1), u, np.inf)    # overflowed scores: least confidence

@@ -65,13 +65,14 @@ def _assign(spec, centers):
     return np.argmin(d2, axis=1).astype(np.intp)
 
 
-def _chunk_stats(specs, *, k, d, L, encoding, bits, lo, hi):
+def _chunk_stats(specs, *, k, d, L, encoding, bits, lo, hi, rotation="quaternion", references=None):
     """Per-partition step of the reduction: the k parts' statistics of some shards."""
     out = [PartStats(d, L) for _ in range(k)]
     for root, name, rows, dim, labels in specs:
         X, P = read_shard(root, name, dim, rows, True)
         for j in range(k):
-            accumulate(out[j], X, P, np.flatnonzero(labels == j), encoding, bits, lo[j], hi[j], max(rows, 1))
+            accumulate(out[j], X, P, np.flatnonzero(labels == j), encoding, bits, lo[j], hi[j], max(rows, 1),
+                       rotation, None if references is None else references[j])
     return out
 
 
@@ -181,7 +182,7 @@ def fit_store(store, estimator=None, *, client=None, partition="sample", sample_
     est._reset_fitted()
     est.__dict__.pop("training_stats_", None)
     n, d = len(st), st.dim
-    L = codec.label_dim(est.encoding, bits)
+    L = codec.label_dim(est.encoding, bits, est.rotation)
     est._check_sizes(n, r, k, L)
     run = _Runner(client)
     chunk = max((rows for _, rows in st.shards), default=0)
@@ -239,9 +240,10 @@ def fit_store(store, estimator=None, *, client=None, partition="sample", sample_
                          part_seeds[k], int(router_epochs))
 
     # Statistics (tree reduction) and the solve on the client.
-    poses = [PoseSummary.from_poses(P[labels == j]) for j in range(k)]
+    poses = [PoseSummary.from_poses(P[labels == j], est.rotation) for j in range(k)]
     stats = run.reduce_stats(specs, split_every, k=k, d=d, L=L, encoding=est.encoding, bits=bits,
-                             lo=[p.lo for p in poses], hi=[p.hi for p in poses])
+                             lo=[p.lo for p in poses], hi=[p.hi for p in poses], rotation=est.rotation,
+                             references=[p.reference() for p in poses])
     if centers is None:
         centers = np.stack([s.mean_x for s in stats]) if est.cluster_on == "descriptors" else \
             np.stack([p.tsum / p.n for p in poses])

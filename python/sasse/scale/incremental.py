@@ -180,6 +180,11 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None) 
     est = SASSE(**{k: v for k, v in ts.params.items() if k in SASSE().get_params()})
     est.set_params(decoder=loc.core.decoder)
     bits, _, k = est._check_params()
+    if est.rotation != "quaternion":
+        # The hemisphere's alignment follows each part's mean rotation, which new frames
+        # move; the update keeps the quaternion range arithmetic of format 1.1.
+        raise ValueError(f"{model_path}: incremental update supports rotation='quaternion' only, the model "
+                         f"has rotation={est.rotation!r}; refit on all frames (sasse train)")
     run = _Runner(client)
     P = as_poses(st.poses())
     specs = [(os.fspath(st.root), name, rows, d, None) for name, rows in st.shards]
