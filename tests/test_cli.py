@@ -13,7 +13,7 @@ GOLDEN = Path(__file__).parent / "data" / "golden_v1.sasse"
 def test_info_on_golden_file(capsys):
     assert main(["info", str(GOLDEN)]) == 0
     out = capsys.readouterr().out
-    assert "d = 16, k = 2, encoding = ieee, b = 16, decoder sign" in out
+    assert "d = 16, k = 2, encoding = ieee, b = 16, decoder sign, rotation quaternion, L = 112" in out
     # paper formula at float64 for k=2, r=6, d=16, b=16: 8 (2*6*(16+112) + 1*17) = 12,424
     assert "= 12,424 bytes at float64" in out
     assert f"file {GOLDEN.stat().st_size:,}" in out

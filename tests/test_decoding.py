@@ -239,7 +239,7 @@ def test_decoder_is_stored_in_the_file_and_loads_back(fitted, scene, tmp_path):
         fitted.set_params(decoder=dec)
         path = fitted.save(tmp_path / f"{dec}.sasse", dtype="float16")
         data = path.read_bytes()
-        assert struct.unpack_from("<HH", data, 4) == (1, 1)
+        assert struct.unpack_from("<HH", data, 4) == model_io.FORMAT_VERSION == (1, 2)
         assert data[27] == codec.DECODERS.index(dec)
         m = sasse.load(path)
         assert m.decoder == dec

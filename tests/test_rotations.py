@@ -228,7 +228,7 @@ def test_info_shows_the_rotation(fitted, tmp_path, capsys):
 
     path = fitted("ieee", "matrix", 1).save(tmp_path / "m.sasse")
     assert main(["info", str(path)]) == 0
-    assert "rotation = matrix" in capsys.readouterr().out
+    assert "decoder sign, rotation matrix, L = 192" in capsys.readouterr().out
 
 
 def _with_header_byte(data, offset, value):
@@ -304,3 +304,37 @@ def test_scale_fit_honours_the_rotation(small, tmp_path):
                 random_state=0).fit(small.X_train, small.poses_train)
     assert est.label_dim_ == 12 * 16
     np.testing.assert_allclose(est.predict(small.X_test), ref.predict(small.X_test), atol=1e-6)
+
+
+def test_cli_train_rotation_end_to_end_and_update_refuses_it(tmp_path, capsys):
+    """`sasse train --rotation` through the in-memory and the store path; `sasse info`
+    shows it; an incremental update of a hemisphere model is a one-line error."""
+    from argparse import Namespace
+
+    from sasse.cli import main, train_config
+    from sasse.datasets.render import render_dataset
+
+    none = dict(encoding=None, precision=None, r=None, clusters=None, decoder=None)
+    assert train_config(Namespace(paper=True, rotation="matrix", **none))["rotation"] == "matrix"
+    assert "rotation" not in train_config(Namespace(paper=True, rotation=None, **none))
+    scene = tmp_path / "scene"
+    render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2)
+    m = tmp_path / "m.sasse"
+    assert main(["train", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1",
+                 "--rotation", "matrix", "-q"]) == 0
+    assert sasse.load(m).rotation == "matrix" and sasse.load(m).label_dim == 12 * 32
+    capsys.readouterr()
+    assert main(["info", str(m)]) == 0
+    assert "rotation matrix, L = 384" in capsys.readouterr().out
+    h = tmp_path / "h.sasse"
+    assert main(["train", str(scene), "-o", str(h), "--descriptor", "vlad-orb", "--clusters", "1",
+                 "--rotation", "hemisphere", "--scheduler", "none", "--keep-stats", "-q"]) == 0
+    assert sasse.load(h).rotation == "hemisphere"
+    capsys.readouterr()
+    assert main(["update", str(h), str(scene), "-o", str(tmp_path / "u.sasse"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "incremental update supports rotation='quaternion' only" in err and err.count("\n") == 1
+    with pytest.raises(SystemExit) as e:
+        main(["train", str(scene), "-o", str(tmp_path / "x.sasse"), "--rotation", "euler"])
+    assert e.value.code == 2
+    assert "invalid choice: 'euler'" in capsys.readouterr().err

@@ -272,9 +272,8 @@ def _cmd_info(args) -> int:
     info = describe(args.model)
     st = info["storage_bytes"]
     print(f"{info['path']}: sasse model, {info['file_bytes']:,} bytes on disk")
-    print(f"  d = {info['dim']}, k = {info['parts']}, encoding = {info['encoding']}, rotation = {info['rotation']}, "
-          f"b = {info['bits']}, "
-          f"decoder {info['decoder']}, L = {info['label_dim']}, weights {info['storage']}, "
+    print(f"  d = {info['dim']}, k = {info['parts']}, encoding = {info['encoding']}, b = {info['bits']}, "
+          f"decoder {info['decoder']}, rotation {info['rotation']}, L = {info['label_dim']}, weights {info['storage']}, "
           f"descriptor {info['descriptor']}, "
           f"kernel {info['kernel']}")
     print(f"  {'part':>4} {'r':>4} {'W':>10} {'Z':>10} {'biases':>8} {'bounds':>7}")

@@ -9,14 +9,14 @@ import typing
 from . import pgo
 from . import pose
 from . import landmarks
-__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'MAX_DIM', 'MAX_META_DEPTH', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_thermometer', 'encodings', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'landmarks', 'pgo', 'pose', 'vlad_aggregate', 'word_score']
+__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'MAX_DIM', 'MAX_META_DEPTH', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_rotation', 'decode_thermometer', 'encodings', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'landmarks', 'nearest_rotation', 'pgo', 'pose', 'rotations', 'vlad_aggregate', 'word_score']
 class FormatError(ValueError):
     pass
 class Part:
     """
     One part (cluster): scores = Z^T (W^T x + c) + mu.
     """
-    def __init__(self, W: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], c: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, 1]"], Z: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], mu: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, 1]"], lo: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[7, 1]"], hi: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[7, 1]"], center: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[7, 1]"]) -> None:
+    def __init__(self, W: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], c: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, 1]"], Z: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], mu: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, 1]"], lo: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[m, 1]"], hi: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[m, 1]"], center: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[m, 1]"]) -> None:
         ...
     @property
     def W(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]"]:
@@ -28,13 +28,13 @@ class Part:
     def c(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"]:
         ...
     @property
-    def center(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
+    def center(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"]:
         ...
     @property
-    def hi(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
+    def hi(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"]:
         ...
     @property
-    def lo(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
+    def lo(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 1]"]:
         ...
     @property
     def mu(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"]:
@@ -51,7 +51,7 @@ class Model:
         """
         Load a .sasse model file (str, bytes or os.PathLike path); raises FormatError (a ValueError) for content, OSError (FileNotFoundError, PermissionError, ...) for a path that cannot be opened.
         """
-    def __init__(self, encoding: str, bits: typing.SupportsInt | typing.SupportsIndex, dim: typing.SupportsInt | typing.SupportsIndex, storage: str, router: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], parts: collections.abc.Sequence[Part], decoder: str = 'sign') -> None:
+    def __init__(self, encoding: str, bits: typing.SupportsInt | typing.SupportsIndex, dim: typing.SupportsInt | typing.SupportsIndex, storage: str, router: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], parts: collections.abc.Sequence[Part], decoder: str = 'sign', rotation: str = 'quaternion') -> None:
         ...
     def confidence(self, scores: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"], part: typing.SupportsInt | typing.SupportsIndex, router_margin: typing.SupportsFloat | typing.SupportsIndex = ...) -> float:
         """
@@ -122,10 +122,16 @@ class Model:
     def metadata_json(self) -> str:
         ...
     @property
+    def num_components(self) -> int:
+        ...
+    @property
     def num_parts(self) -> int:
         ...
     @property
     def parts(self) -> list[Part]:
+        ...
+    @property
+    def rotation(self) -> str:
         ...
     @property
     def router(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]"]:
@@ -234,6 +240,10 @@ def decode_gray_word(word: typing.SupportsInt | typing.SupportsIndex, bits: typi
     ...
 def decode_ieee_word(word: typing.SupportsInt | typing.SupportsIndex, bits: typing.SupportsInt | typing.SupportsIndex) -> float:
     ...
+def decode_rotation(rotation: str, r: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], fallback: typing.Annotated[numpy.typing.ArrayLike, numpy.float64]) -> numpy.typing.NDArray[numpy.float64]:
+    """
+    Unit quaternions (n, 4), qw >= 0, of rotation values r (n, components) as the model decodes them (renormalized, or projected onto SO(3)); fallback where r is degenerate.
+    """
 def decode_thermometer(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], bits: typing.SupportsInt | typing.SupportsIndex, lo: typing.SupportsFloat | typing.SupportsIndex, hi: typing.SupportsFloat | typing.SupportsIndex) -> float:
     """
     lo + (hi - lo) * (number of scores > 0) / bits.
@@ -256,13 +266,21 @@ def ieee_word_range(lo: typing.SupportsFloat | typing.SupportsIndex, hi: typing.
     """
     Word intervals [(first, last), ...] (1 or 2) of the b-bit IEEE words with a value in [lo, hi] rounded outward.
     """
+def nearest_rotation(M: typing.Annotated[numpy.typing.ArrayLike, numpy.float64]) -> numpy.typing.NDArray[numpy.float64]:
+    """
+    The rotations (n, 3, 3) nearest (Frobenius) to M, det +1 (3x3 JacobiSVD).
+    """
+def rotations() -> list:
+    """
+    The rotation table (sasse/encoding.hpp, kRotations), one dict per row in code order: name, code (the file's rotation byte), components (rotation values per pose; a pose has 3 more).
+    """
 def vlad_aggregate(X: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"], codebook: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"], intra_norm: bool = True, power_norm: bool = True, l2_norm: bool = True) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"]:
     """
     VLAD (K*D,) of local descriptors X (n, D) against codebook (K, D), float32 C-contiguous.
     """
 def word_score(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], bits: typing.SupportsInt | typing.SupportsIndex, word: typing.SupportsInt | typing.SupportsIndex) -> float:
     ...
-FORMAT_VERSION: tuple = (1, 1)
+FORMAT_VERSION: tuple = (1, 2)
 MAX_DIM: int = 1048576
 MAX_META_DEPTH: int = 64
 MAX_MODEL_BYTES: int = 1073741824

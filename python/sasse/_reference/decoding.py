@@ -205,9 +205,9 @@ def range_decode_words(S, bits: int, lo, hi) -> np.ndarray:
     """Range-decoded ieee words ``(n, C)`` of the score rows ``S (n, C b)`` of one part
     with training range ``lo, hi (C,)`` (C = 7, or 12 for the matrix rotation)."""
     b = _check_ieee_bits(bits)
-    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
-    C = lo.shape[0] if lo.ndim == 1 else 7
+    C = 12 if np.ndim(S) == 2 and np.shape(S)[1] == 12 * b else 7
     S = _check_scores(S, C * b)
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     if lo.shape != (C,) or hi.shape != (C,):
         raise ValueError(f"lo and hi must have shape ({C},), got {lo.shape} and {hi.shape}")
     return np.stack([best_words_in_range(S[:, c * b:(c + 1) * b], b, ieee_word_range(lo[c], hi[c], b))

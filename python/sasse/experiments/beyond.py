@@ -20,8 +20,8 @@ from sasse.experiments.registry import Section, register
 from sasse.experiments.standard import TABLE_COLUMNS, _ok, _peer_points, fmt_bytes, table_rows, write_rows
 from sasse.report import write_csv
 
-__all__ = ["ENCODING_FAMILIES", "encoding_grid", "score", "matched_storage", "experiment_encodings",
-           "experiment_confidence", "sparsification"]
+__all__ = ["ENCODING_FAMILIES", "ROTATION_FAMILIES", "encoding_grid", "score", "matched_storage",
+           "experiment_encodings", "experiment_confidence", "experiment_rotation", "rotation_gains", "sparsification"]
 
 #: (label, encoding, precision, decoder) of the encodings compared.  ``gray`` b = 8 and
 #: ``thermometer`` b = 32 are the sizes that measured best per byte on the demo scene
@@ -238,5 +238,83 @@ def experiment_confidence(ctx, out):
     return sec
 
 
+#: (label, encoding, precision) of the rotation comparison (issue #11, item 2): the paper's
+#: bits, the Gray code, the thermometer and continuous targets, each with every rotation
+#: representation of ``sasse.codec.ROTATIONS``.
+ROTATION_FAMILIES = (
+    ("ieee b=16", "ieee", 16),
+    ("gray b=8", "gray", 8),
+    ("thermometer b=32", "thermometer", 32),
+    ("continuous", "continuous", 16),
+)
+
+
+def rotation_gains(rows):
+    """Per (encoding, k) and representation: the median errors and their change against
+    the canonical quaternion of the same encoding and k (negative = smaller error)."""
+    out = []
+    for fam, *_ in ROTATION_FAMILIES:
+        for k in sorted({r["k"] for r in rows}):
+            base = [r for r in rows if r["family_label"] == fam and r["k"] == k and r["rotation"] == "quaternion"]
+            for r in (x for x in rows if x["family_label"] == fam and x["k"] == k):
+                line = {"encoding": fam, "k": k, "rotation": r["rotation"], "median_t_m": r["median_t_m"],
+                        "median_r_deg": r["median_r_deg"], "storage_bytes": r["storage_bytes"],
+                        "status": r.get("status", "ok")}
+                if base and r["rotation"] != "quaternion":
+                    b = base[0]
+                    line["gain_t"] = f"{100 * (r['median_t_m'] / b['median_t_m'] - 1):+.1f}%"
+                    line["gain_r"] = f"{100 * (r['median_r_deg'] / b['median_r_deg'] - 1):+.1f}%"
+                    line["bytes_ratio"] = f"{r['storage_bytes'] / b['storage_bytes']:.2f}x"
+                else:
+                    line["gain_t"] = line["gain_r"] = line["bytes_ratio"] = "–"
+                out.append(line)
+    return out
+
+
+def experiment_rotation(ctx, out):
+    """Rotation representations (quaternion, hemisphere, matrix) per encoding, at the
+    recommended r and k in {1, 4}: median errors, bytes and the change against the
+    canonical quaternion.  A reported comparison: nothing is chosen from it."""
+    from sasse import codec
+    from sasse.estimator import RECOMMENDED
+
+    r = RECOMMENDED["r"]
+    rows = []
+    for family, enc, b in ROTATION_FAMILIES:
+        for k in (1, 4):
+            for rot in codec.ROTATIONS:
+                p = dict(encoding=enc, precision=b, r=r, n_clusters=k, rotation=rot)
+                row = ctx.evaluate_sasse(f"{family} k={k} {rot}", **p)
+                row.update(family_label=family, rotation=rot)
+                rows.append(row)
+    sec = Section("Rotation representations (issue #11)")
+    write_rows(rows, out / "rotation.csv", "rotation")
+    gains = rotation_gains(rows)
+    ok = [g for g in gains if g["status"] == "ok" and g["rotation"] != "quaternion"]
+    sec.text(
+        f"Each encoding at r = {r} (the recommended r; continuous keeps all of its 7 or 12 columns) and k in "
+        "{1, 4}, with the rotation regressed as the canonical quaternion (qw >= 0, the paper), the quaternion "
+        "aligned to its part's mean rotation (`hemisphere`), or the 9 rotation-matrix entries projected onto "
+        "SO(3) (`matrix`, 12 components: L = 12 b).  Median over "
+        f"{len(ctx.seeds)} seeds of the per-seed median test errors; bytes of the float16 model.  `gain` is the "
+        "change of each median against the canonical quaternion of the same encoding and k (negative: "
+        "smaller error).  A reported comparison on the test split: no default is chosen from it.")
+    if ok:
+        better_r = sum(g["median_r_deg"] < [x for x in gains if x["encoding"] == g["encoding"] and x["k"] == g["k"]
+                                              and x["rotation"] == "quaternion"][0]["median_r_deg"] for g in ok)
+        sec.text(f"The rotation error is smaller than the canonical quaternion's in {better_r} of {len(ok)} "
+                 "(encoding, k, representation) rows.")
+    cols = [("encoding", "encoding", "{}"), ("k", "k", "{}"), ("rotation", "rotation", "{}"),
+            ("median_t_m", "median t (m)", "{:.3f}"), ("median_r_deg", "median R (°)", "{:.2f}"),
+            ("gain_t", "gain t", "{}"), ("gain_r", "gain R", "{}"), ("storage_bytes", "bytes", "{:,.0f}"),
+            ("bytes_ratio", "bytes vs quaternion", "{}")]
+    sec.table(gains, cols)
+    sec.csv(out / "rotation.csv")
+    sec.data["rows"] = rows
+    sec.data["gains"] = gains
+    return sec
+
+
 register("encodings", "Encodings and partitions")(experiment_encodings)
 register("confidence", "Per-query confidence")(experiment_confidence)
+register("rotation", "Rotation representations")(experiment_rotation)
