@@ -267,3 +267,24 @@ def test_demo_colon_name_renders_that_built_in_scene(tmp_path):
     assert np.all((np.abs((x - 12) / 9) ** 4 + np.abs((y - 6) / 3) ** 4 > 0.6) & (x > 2.5) & (x < 21.5))
     with pytest.raises(ExperimentError, match=r"demo:cave: scene must be one of"):
         open_dataset("demo:cave", tmp_path, log=lambda m: None)
+
+
+def test_rotation_experiment_compares_every_representation_per_encoding(synthetic_all):
+    res, out = synthetic_all
+    rows = [r for r in _csv(out / "rotation" / "rotation.csv")]
+    assert len(rows) == 4 * 2 * 3
+    by = {(r["family_label"], r["k"], r["rotation"]): r for r in rows}
+    assert {x[2] for x in by} == {"quaternion", "hemisphere", "matrix"}
+    for (fam, k, rot), r in by.items():
+        assert r["status"] == "ok", r
+        if rot == "matrix" and fam != "continuous":
+            q = by[fam, k, "quaternion"]
+            assert float(r["storage_bytes"]) > float(q["storage_bytes"])    # L = 12 b against 7 b
+    gains = res["sections"]["rotation"].data["gains"]
+    for g in gains:
+        base = by[g["encoding"], str(g["k"]), "quaternion"]
+        if g["rotation"] != "quaternion":
+            want = 100 * (g["median_r_deg"] / float(base["median_r_deg"]) - 1)
+            assert g["gain_r"] == f"{want:+.1f}%"
+    md = (out / "rotation" / "rotation.md").read_text()
+    assert md.startswith("## Rotation representations") and "gain R" in md

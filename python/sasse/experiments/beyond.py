@@ -281,7 +281,7 @@ def experiment_rotation(ctx, out):
     r = RECOMMENDED["r"]
     rows = []
     for family, enc, b in ROTATION_FAMILIES:
-        for k in (1, 4):
+        for k in ((1, 2) if ctx.quick else (1, 4)):
             for rot in codec.ROTATIONS:
                 p = dict(encoding=enc, precision=b, r=r, n_clusters=k, rotation=rot)
                 row = ctx.evaluate_sasse(f"{family} k={k} {rot}", **p)
@@ -293,7 +293,7 @@ def experiment_rotation(ctx, out):
     ok = [g for g in gains if g["status"] == "ok" and g["rotation"] != "quaternion"]
     sec.text(
         f"Each encoding at r = {r} (the recommended r; continuous keeps all of its 7 or 12 columns) and k in "
-        "{1, 4}, with the rotation regressed as the canonical quaternion (qw >= 0, the paper), the quaternion "
+        f"{{{', '.join(str(k) for k in sorted({x['k'] for x in rows}))}}}, with the rotation regressed as the canonical quaternion (qw >= 0, the paper), the quaternion "
         "aligned to its part's mean rotation (`hemisphere`), or the 9 rotation-matrix entries projected onto "
         "SO(3) (`matrix`, 12 components: L = 12 b).  Median over "
         f"{len(ctx.seeds)} seeds of the per-seed median test errors; bytes of the float16 model.  `gain` is the "
