@@ -228,7 +228,10 @@ def test_info_shows_the_rotation(fitted, tmp_path, capsys):
 
     path = fitted("ieee", "matrix", 1).save(tmp_path / "m.sasse")
     assert main(["info", str(path)]) == 0
-    assert "decoder sign, rotation matrix, L = 192" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "decoder sign, rotation matrix, L = 192" in out
+    d, r = 64, int(fitted("ieee", "matrix", 1).r_[0])
+    assert f"paper formula 8(k r (d+12b) + (k-1)(d+1)) = {8 * r * (d + 192):,} bytes at float64" in out
 
 
 def _with_header_byte(data, offset, value):

@@ -282,7 +282,8 @@ def _cmd_info(args) -> int:
     print(f"  router {st['router']:,} bytes; pose model {st['model']:,} bytes "
           f"(W {st['W']:,}, Z {st['Z']:,}, biases {st['biases']:,}, bounds {st['bounds']:,})")
     print(f"  {storage_line(st)}")
-    print(f"  paper formula 8(k r (d+7b) + (k-1)(d+1)) = {info['paper_formula_bytes']:,} bytes at float64; "
+    lw = "7b" if info["rotation"] != "matrix" else "12b"            # L per part (docs/architecture.md)
+    print(f"  paper formula 8(k r (d+{lw}) + (k-1)(d+1)) = {info['paper_formula_bytes']:,} bytes at float64; "
           f"{info['paper_formula_at_storage_dtype']:,} at {info['storage']}; file {info['file_bytes']:,}")
     if "STAT" in info["extra_sections"]:
         print(f"  training statistics (STAT) {info['extra_sections']['STAT']:,} bytes: for `sasse update`, not "
