@@ -287,3 +287,24 @@ def test_select_section_compares_the_selected_model_with_every_peer(synthetic_al
             float(chosen["median_r_deg"]) < float(p["median_r_deg"])
         assert v["in both"] == ("yes" if both else "no"), p["method"]
         assert v["no larger"] == ("yes" if float(p["storage_bytes"]) <= float(chosen["storage_bytes"]) else "no")
+
+
+def test_rotation_experiment_compares_every_representation_per_encoding(synthetic_all):
+    res, out = synthetic_all
+    rows = [r for r in _csv(out / "rotation" / "rotation.csv")]
+    assert len(rows) == 4 * 2 * 3
+    by = {(r["family_label"], r["k"], r["rotation"]): r for r in rows}
+    assert {x[2] for x in by} == {"quaternion", "hemisphere", "matrix"}
+    for (fam, k, rot), r in by.items():
+        assert r["status"] == "ok", r
+        if rot == "matrix" and fam != "continuous":
+            q = by[fam, k, "quaternion"]
+            assert float(r["storage_bytes"]) > float(q["storage_bytes"])    # L = 12 b against 7 b
+    gains = res["sections"]["rotation"].data["gains"]
+    for g in gains:
+        base = by[g["encoding"], str(g["k"]), "quaternion"]
+        if g["rotation"] != "quaternion":
+            want = 100 * (g["median_r_deg"] / float(base["median_r_deg"]) - 1)
+            assert g["gain_r"] == f"{want:+.1f}%"
+    md = (out / "rotation" / "rotation.md").read_text()
+    assert md.startswith("## Rotation representations") and "gain R" in md

@@ -199,7 +199,8 @@ def test_train_selection_bad_input_is_one_line(scene, tmp_path, capsys):
              (["--objective", "speed"], "invalid choice")]
     for extra, msg in cases:
         try:
-            code = main(["train", str(scene), "-o", str(out), "--descriptor", "vlad-orb", "--jobs", "1", *extra])
+            code = main(["train", str(scene), "-o", str(out), "--descriptor", "vlad-orb", "--jobs", "1", "--quiet",
+                         *extra])
         except SystemExit as e:                                       # argparse errors: one line, exit 2
             code = e.code
         err = capsys.readouterr().err

@@ -154,7 +154,7 @@ def _int_list(text):
 def train_config(args):
     """How ``sasse train`` configures the model (:func:`sasse.workflow.train_plan`):
     ``("fixed", params)`` with --paper or explicit --encoding/--precision/--r/--clusters/
-    --decoder (the rest from ``sasse.RECOMMENDED``), else ``("select", (budget, space,
+    --decoder/--rotation (the rest from ``sasse.RECOMMENDED``), else ``("select", (budget, space,
     decoder))``: selection under --budget (default ``sasse.selection.DEFAULT_BUDGET``)."""
     from sasse.workflow import train_plan
 
@@ -163,7 +163,8 @@ def train_config(args):
         raise ValueError(f"--seed must be in [0, 4294967295], got {seed}")
     return train_plan(paper=args.paper, budget=getattr(args, "budget", None),
                       objective=getattr(args, "objective", "both"), r=args.r, clusters=args.clusters,
-                      precision=args.precision, encoding=args.encoding, decoder=args.decoder)
+                      precision=args.precision, encoding=args.encoding, decoder=args.decoder,
+                      rotation=getattr(args, "rotation", None))
 
 
 def _cmd_train(args) -> int:
@@ -203,7 +204,8 @@ def _cmd_train(args) -> int:
         return 0
     res = train(args.dataset, out, fmt=args.format, images_dir=args.images, test_list=args.test_list,
                 descriptor=args.descriptor, r=args.r, clusters=args.clusters, precision=args.precision,
-                encoding=args.encoding, decoder=args.decoder, paper=args.paper, budget=args.budget,
+                encoding=args.encoding, decoder=args.decoder, rotation=args.rotation, paper=args.paper,
+                budget=args.budget,
                 objective=args.objective, report=args.report, force=args.force, vlad_sizes=args.vlad_sizes,
                 n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
                 progress=_progress(args), log=_log(args), skip_missing=args.skip_missing,
@@ -294,7 +296,7 @@ def _cmd_info(args) -> int:
     st = info["storage_bytes"]
     print(f"{info['path']}: sasse model, {info['file_bytes']:,} bytes on disk")
     print(f"  d = {info['dim']}, k = {info['parts']}, encoding = {info['encoding']}, b = {info['bits']}, "
-          f"decoder {info['decoder']}, L = {info['label_dim']}, weights {info['storage']}, "
+          f"decoder {info['decoder']}, rotation {info['rotation']}, L = {info['label_dim']}, weights {info['storage']}, "
           f"descriptor {info['descriptor']}, "
           f"kernel {info['kernel']}")
     print(f"  {'part':>4} {'r':>4} {'W':>10} {'Z':>10} {'biases':>8} {'bounds':>7}")
@@ -303,7 +305,8 @@ def _cmd_info(args) -> int:
     print(f"  router {st['router']:,} bytes; pose model {st['model']:,} bytes "
           f"(W {st['W']:,}, Z {st['Z']:,}, biases {st['biases']:,}, bounds {st['bounds']:,})")
     print(f"  {storage_line(st)}")
-    print(f"  paper formula 8(k r (d+7b) + (k-1)(d+1)) = {info['paper_formula_bytes']:,} bytes at float64; "
+    lw = "7b" if info["rotation"] != "matrix" else "12b"            # L per part (docs/architecture.md)
+    print(f"  paper formula 8(k r (d+{lw}) + (k-1)(d+1)) = {info['paper_formula_bytes']:,} bytes at float64; "
           f"{info['paper_formula_at_storage_dtype']:,} at {info['storage']}; file {info['file_bytes']:,}")
     if "STAT" in info["extra_sections"]:
         print(f"  training statistics (STAT) {info['extra_sections']['STAT']:,} bytes: for `sasse update`, not "
@@ -482,7 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "the default scene takes about 370 MB)")
     demo.set_defaults(func=_cmd_demo)
 
-    from sasse.codec import DECODERS, ENCODINGS
+    from sasse.codec import DECODERS, ENCODINGS, ROTATIONS
     from sasse.estimator import PAPER, RECOMMENDED
     from sasse.selection import DEFAULT_BUDGET, OBJECTIVES, VLAD_SIZES
 
@@ -523,6 +526,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--decoder", choices=DECODERS,
                     help="'range' decodes ieee words inside the training range (for gray and thermometer every "
                          "word is in range, so it equals 'sign') (default: from the configuration)")
+    tr.add_argument("--rotation", choices=ROTATIONS,
+                    help="rotation regressed as: the canonical quaternion (the paper), the quaternion aligned to "
+                         "each part's mean rotation ('hemisphere'), or the 9 rotation-matrix entries projected "
+                         "onto SO(3) ('matrix') (default: quaternion)")
     tr.add_argument("--dtype", default="float16", choices=["float16", "float32"], help="weight storage")
     tr.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
     tr.add_argument("--cache", metavar="DIR", help="folder of the feature cache (default: no cache)")

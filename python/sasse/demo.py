@@ -184,7 +184,7 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
         sel = select(Xtr, Ptr, DEFAULT_BUDGET, groups=np.asarray(train.sequences), random_state=seed,
                      descriptor_bytes=codebook_bytes,
                      space=SearchSpace(codes=(("ieee", 16), ("gray", 8), ("thermometer", 32), ("continuous", 0)),
-                                       r=(20, 50), n_clusters=tuple(sorted({1, k}))))
+                                       r=(20, 50), n_clusters=tuple(sorted({1, k})), rotations=("quaternion", "matrix")))
         selected = (f"{sel.best.label()} (selected at {DEFAULT_BUDGET // 1000} kB)", sel.estimator,
                     time.perf_counter() - t0)
         log(f"selected {sel.reason()}")

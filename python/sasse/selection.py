@@ -79,12 +79,17 @@ class SearchSpace:
     n_clusters: tuple = (1, 2, 4, 8)
     cluster_on: tuple = ("descriptors", "positions")
     position_clusters: tuple = (4,)
+    rotations: tuple = ("quaternion", "hemisphere", "matrix")
 
     def __post_init__(self):
         from sasse.estimator import CLUSTER_ON
 
         for enc, b in self.codes:
             codec.check_precision(enc, b if enc != "continuous" else 16)
+        if not self.rotations:
+            raise ValueError("search space rotations must not be empty")
+        for rot in self.rotations:
+            codec.check_rotation(rot)
         for name, values, low in (("r", self.r, 1), ("n_clusters", self.n_clusters, 1),
                                   ("position_clusters", self.position_clusters or (1,), 1)):
             if not values or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low
@@ -186,9 +191,12 @@ class Candidate:
 
         p = self.params
         s = preset_label(p)
+        rot = p.get("rotation", "quaternion")
         if p["encoding"] == "continuous" and self.r_effective and max(self.r_effective) < codec.label_dim(
-                "continuous", 0):
+                "continuous", 0, rot):
             s = s.replace("continuous", f"continuous r={max(self.r_effective)}")   # fewer columns than values
+        if rot != "quaternion":
+            s += f" {rot}"
         if p.get("cluster_on", "descriptors") != "descriptors" and p["n_clusters"] > 1:
             s += " (positions)"
         if self.descriptor is not None:
@@ -358,10 +366,10 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
             check_X = Xtr[check_rows(len(tr))]
             wbytes = 2 if dtype == "float16" else 4
             d = Xtr.shape[1]
-            for enc, b in space.codes:
+            for (enc, b), rot in ((c, rot) for rot in space.rotations for c in space.codes):
                 bits = codec.check_precision(enc, b if enc != "continuous" else 16)
-                stats = [p.label_stats(enc, bits) for p in parts]
-                summaries = [p.summary for p in parts]
+                stats = [p.label_stats(enc, bits, rot) for p in parts]
+                summaries = [p.summary(rot) for p in parts]
                 eigs = [s_.cached("syy_eig", lambda s_=s_: embedding.eig_desc(s_.Syy)) for s_ in stats]
                 seen = set()
                 for r in sorted(set(int(x) for x in space.r)):
@@ -372,7 +380,7 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
                         continue
                     seen.add(r_eff)
                     params = dict(encoding=enc, precision=b if enc != "continuous" else 16, r=r,
-                                  n_clusters=k, cluster_on=on)
+                                  n_clusters=k, cluster_on=on, rotation=rot)
                     # W and the router alone, at the storage dtype: a lower bound of the
                     # storage, so a candidate above the budget by it is not fitted.
                     floor = (sum(r_eff) * d + (k - 1) * (d + 1)) * wbytes + int(dbytes[key])
@@ -433,13 +441,13 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
 class _PartData:
     """One part's training rows with what every candidate of its partition shares: the
     centred descriptors, the ridge solver of their Gram matrix (primal, or dual when the
-    part has fewer rows than d), the pose summary."""
+    part has fewer rows than d), the pose summary of each rotation representation."""
 
     def __init__(self, X, P, alpha):
-        from sasse.stats import PoseSummary, ridge_solver, ridge_solver_dual
+        from sasse.stats import ridge_solver, ridge_solver_dual
 
         self.P = P
-        self.summary = PoseSummary.from_poses(P)
+        self._summaries = {}
         self.mean_x = X.mean(axis=0)
         self.Xc = X - self.mean_x
         n, d = X.shape
@@ -447,12 +455,21 @@ class _PartData:
         self.solver = ridge_solver_dual(self.Xc, alpha) if n < d else ridge_solver(self.Sxx, alpha)
         self.alpha = float(alpha)
 
-    def label_stats(self, encoding, bits):
-        """:class:`PartStats` of this part's labels under an encoding, sharing the
-        descriptor statistics and the ridge solver with every other encoding."""
+    def summary(self, rotation):
+        from sasse.stats import PoseSummary
+
+        if rotation not in self._summaries:
+            self._summaries[rotation] = PoseSummary.from_poses(self.P, rotation)
+        return self._summaries[rotation]
+
+    def label_stats(self, encoding, bits, rotation):
+        """:class:`PartStats` of this part's labels under an encoding and a rotation
+        representation, sharing the descriptor statistics and the ridge solver with
+        every other one (the labels as :func:`sasse.stats.accumulate` makes them)."""
         from sasse.stats import PartStats
 
-        Y = np.asarray(codec.encode(self.P, encoding, bits, self.summary.lo, self.summary.hi), np.float64)
+        sm = self.summary(rotation)
+        Y = np.asarray(codec.encode(sm.components(self.P), encoding, bits, sm.lo, sm.hi), np.float64)
         s = PartStats(self.Xc.shape[1], Y.shape[1])
         s.n, s.mean_x, s.Sxx = self.Xc.shape[0], self.mean_x, self.Sxx
         s.mean_y = Y.mean(axis=0)

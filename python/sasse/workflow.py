@@ -42,7 +42,7 @@ def check_train(n: int, est, cache_dir=None, n_jobs=1) -> None:
     if cache_dir is not None and Path(cache_dir).exists() and not Path(cache_dir).is_dir():
         raise ValueError(f"cache {cache_dir} exists and is not a folder")
     bits, r, k = est._check_params()
-    L = codec.label_dim(est.encoding, bits)
+    L = codec.label_dim(est.encoding, bits, est.rotation)
     problems = []
     if n <= min(r, L):
         problems.append(f"r = {r} needs more than {min(r, L)} training images (largest r allowed: {max(n - 1, 0)})")
@@ -54,13 +54,13 @@ def check_train(n: int, est, cache_dir=None, n_jobs=1) -> None:
 
 
 def train_plan(*, paper=False, budget=None, objective="both", r=None, clusters=None, precision=None, encoding=None,
-               decoder=None):
+               decoder=None, rotation=None):
     """How ``sasse train`` picks its configuration: ``("fixed", params)`` or
     ``("select", (budget bytes, SearchSpace, decoder))``.
 
     * ``paper``: the paper's configuration (:data:`sasse.PAPER`), fixed; explicit values
       override it.
-    * explicit ``r / clusters / precision / encoding / decoder`` without ``budget``: fixed,
+    * explicit ``r / clusters / precision / encoding / decoder / rotation`` without ``budget``: fixed,
       the rest from :data:`sasse.RECOMMENDED`.
     * otherwise: :func:`sasse.select` under ``budget`` (default
       :data:`sasse.selection.DEFAULT_BUDGET`), over the default search space narrowed to
@@ -70,7 +70,7 @@ def train_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
     from sasse.selection import DEFAULT_BUDGET, SearchSpace, _check_objective, parse_bytes
 
     _check_objective(objective)
-    given = dict(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder)
+    given = dict(r=r, n_clusters=clusters, precision=precision, encoding=encoding, decoder=decoder, rotation=rotation)
     given = {k: v for k, v in given.items() if v is not None}
     if paper and budget is not None:
         raise ValueError("--paper fixes the configuration and --budget selects one: give one of them")
@@ -86,13 +86,14 @@ def train_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
                          f"--precision {given.get('precision')}")
     ks = (given["n_clusters"],) if "n_clusters" in given else space.n_clusters
     space = SearchSpace(codes=codes, r=(given["r"],) if "r" in given else space.r, n_clusters=ks,
-                        position_clusters=ks if "n_clusters" in given else space.position_clusters)
+                        position_clusters=ks if "n_clusters" in given else space.position_clusters,
+                        rotations=(given["rotation"],) if "rotation" in given else space.rotations)
     return "select", (parse_bytes(DEFAULT_BUDGET if budget is None else budget), space,
                       given.get("decoder", "sign"))
 
 
 def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=None,
-          clusters=None, precision=None, encoding=None, decoder=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
+          clusters=None, precision=None, encoding=None, decoder=None, rotation=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=1000, progress=False, log=print, skip_missing=False,
           landmarks="none", paper=False, budget=None, objective="both", report=None, force=False,
           vlad_sizes=None) -> dict:
@@ -111,7 +112,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     from sasse.localizer import Localizer
 
     mode, plan = train_plan(paper=paper, budget=budget, objective=objective, r=r, clusters=clusters,
-                            precision=precision, encoding=encoding, decoder=decoder)
+                            precision=precision, encoding=encoding, decoder=decoder, rotation=rotation)
     if mode == "fixed":
         if vlad_sizes is not None:
             raise ValueError("--vlad-sizes sets what the selection tries; a fixed configuration (--paper, or "
@@ -120,7 +121,8 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     else:
         est = SASSE(random_state=seed, dtype=dtype, decoder=plan[2],
                     **{k: v[0] for k, v in (("r", plan[1].r), ("n_clusters", plan[1].n_clusters))},
-                    encoding=plan[1].codes[0][0], precision=plan[1].codes[0][1] or 16)
+                    encoding=plan[1].codes[0][0], precision=plan[1].codes[0][1] or 16,
+                    rotation=plan[1].rotations[0])
     est._check_params()
     model_io.check_target(out)
     if report is not None:
@@ -196,8 +198,8 @@ def metadata_mismatches(model, ds, test) -> list:
     kind = (meta.get("descriptor") or {}).get("kind")
     if kind is not None and kind != model.descriptor_kind:
         out.append(f"the model's metadata names descriptor {kind!r}, its file holds {model.descriptor_kind!r}")
-    lo = np.min([p.lo[4:] for p in model.parts], axis=0)
-    hi = np.max([p.hi[4:] for p in model.parts], axis=0)
+    lo = np.min([p.lo[-3:] for p in model.parts], axis=0)
+    hi = np.max([p.hi[-3:] for p in model.parts], axis=0)
     extent = max(float(np.linalg.norm(hi - lo)), 1e-9)
     t = test.poses[:, 4:]
     outside = np.maximum(np.maximum(lo - t, t - hi), 0.0)
