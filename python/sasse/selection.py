@@ -72,9 +72,12 @@ class SearchSpace:
     a router and a ridge factorization per part, the bulk of a fit, so the default tries
     positions at k = 4 only: descriptor parts scored better in 12 of 13 paired
     configurations on the demo scene (docs/results.md, "Encodings and partitions").
+    The codes are the paper's (ieee b = 16), gray b = 8 and thermometer b = 16 and 32
+    (the sizes that measured best per byte there; docs/results.md); thermometer b = 64 and
+    gray b = 16 double L, hence the cost of the label statistics, and are left to a user
+    who adds them.
     """
-    codes: tuple = (("ieee", 16), ("gray", 8), ("gray", 16), ("thermometer", 16), ("thermometer", 32),
-                    ("thermometer", 64), ("continuous", 0))
+    codes: tuple = (("ieee", 16), ("gray", 8), ("thermometer", 16), ("thermometer", 32), ("continuous", 0))
     r: tuple = (10, 20, 35, 50, 75, 100)
     n_clusters: tuple = (1, 2, 4, 8)
     cluster_on: tuple = ("descriptors", "positions")
