@@ -32,6 +32,7 @@ add_library(sasse
   src/encoding.cpp
   src/format.cpp
   src/kernels.cpp
+  src/thread_pool.cpp
   src/model.cpp
   src/vlad.cpp
   src/pgo.cpp
@@ -58,6 +59,12 @@ if(SASSE_AVX2_FLAGS)
   target_sources(sasse PRIVATE src/kernels_avx2.cpp src/vlad_avx2.cpp)
   set_source_files_properties(src/kernels_avx2.cpp src/vlad_avx2.cpp PROPERTIES COMPILE_OPTIONS "${SASSE_AVX2_FLAGS}")
   target_compile_definitions(sasse PRIVATE SASSE_HAVE_AVX2_KERNELS=1)
+endif()
+
+if(SASSE_CLMUL_FLAGS)
+  target_sources(sasse PRIVATE src/crc32_clmul.cpp)
+  set_source_files_properties(src/crc32_clmul.cpp PROPERTIES COMPILE_OPTIONS "${SASSE_CLMUL_FLAGS}")
+  target_compile_definitions(sasse PRIVATE SASSE_HAVE_CLMUL_CRC=1)
 endif()
 
 find_package(Threads REQUIRED)
@@ -100,4 +107,12 @@ if(SASSE_BUILD_PYTHON)
   target_link_libraries(_core PRIVATE sasse::sasse)
   sasse_target_flags(_core)
   install(TARGETS _core LIBRARY DESTINATION sasse)
+  # Benchmark yardsticks (bench/ only): its own module, built with the AVX2 kernel flags.
+  pybind11_add_module(_bench bindings/bench_floor.cpp)
+  target_link_libraries(_bench PRIVATE Eigen3::Eigen)
+  sasse_target_flags(_bench)
+  if(SASSE_AVX2_FLAGS)
+    target_compile_options(_bench PRIVATE ${SASSE_AVX2_FLAGS})
+  endif()
+  install(TARGETS _bench LIBRARY DESTINATION sasse)
 endif()

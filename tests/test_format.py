@@ -758,3 +758,33 @@ def test_duplicate_and_invalid_utf8_metadata_are_refused():
             _core.Model.from_bytes(_with_meta(plain, bad), "utf8")
     ok = _core.Model.from_bytes(_with_meta(plain, '{"name": "café ☕ 𝄞"}'.encode()), "ok")
     assert ok.metadata == {"name": "café ☕ 𝄞"}
+
+
+# ------------------------------------------------------------------ CRC-32 (issue #15)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_crc32_matches_zlib_at_every_length_and_alignment(seed):
+    """The table path (short tails, < 64 bytes) and the carry-less multiplication path
+    (CPUID-dispatched; 64 bytes and up in 16-byte steps) against zlib.crc32, over lengths
+    0..300 and larger, at 16 start alignments, continuing from a previous value."""
+    rng = np.random.default_rng(seed)
+    buf = bytearray(rng.integers(0, 256, 70_000, dtype=np.uint8).tobytes())
+    mv = memoryview(buf)
+    lengths = list(range(0, 301)) + [511, 512, 513, 1023, 4096 + 7, 65_536, 69_000]
+    for off in range(16):
+        for n in lengths:
+            chunk = mv[off:off + n]
+            assert _core.crc32(chunk) == zlib.crc32(chunk), (off, n)
+        start = int(rng.integers(0, 2**32))
+        assert _core.crc32(mv[off:off + 1000], start) == zlib.crc32(mv[off:off + 1000], start)
+    assert _core.crc32(b"") == 0 and _core.crc32(bytes(buf)) == zlib.crc32(buf)
+
+
+def test_crc32_of_special_patterns():
+    for data in (bytes(4096), b"\xff" * 4096, bytes(range(256)) * 9):
+        for n in (63, 64, 65, 79, 80, 127, 128, 129, len(data)):
+            assert _core.crc32(data[:n]) == zlib.crc32(data[:n])
+
+
+def test_crc32_refuses_a_strided_buffer():
+    with pytest.raises(ValueError, match="C-contiguous"):
+        _core.crc32(memoryview(bytes(100))[::2])

@@ -137,6 +137,22 @@ void bind_codec(py::module_& m) {
         },
         py::arg("B"), py::arg("X"), py::arg("bias"), py::arg("kernel"),
         "X @ B + bias through one kernel set ('portable' or 'avx2'), for tests.");
+  m.def("_kernel_dot",
+        [](const py::array_t<float, py::array::c_style | py::array::forcecast>& A,
+           const py::array_t<float, py::array::c_style | py::array::forcecast>& x,
+           const py::array_t<float, py::array::c_style | py::array::forcecast>& bias,
+           const std::string& kernel) {
+          if (A.ndim() != 2 || x.ndim() != 1 || bias.ndim() != 1 || x.shape(0) != A.shape(1) ||
+              bias.shape(0) != A.shape(0))
+            throw py::value_error("need A (m, n), x (n,), bias (m,)");
+          const auto& K = kernels_by_name(kernel);
+          const int m_ = static_cast<int>(A.shape(0)), n = static_cast<int>(A.shape(1));
+          py::array_t<float> out(A.shape(0));
+          K.dot(A.data(), static_cast<std::size_t>(n), m_, n, x.data(), bias.data(), out.mutable_data());
+          return out;
+        },
+        py::arg("A"), py::arg("x"), py::arg("bias"), py::arg("kernel"),
+        "A @ x + bias (the router's dot products) through one kernel set, for tests.");
   m.def("_kernel_half_to_float",
         [](const py::array_t<std::uint16_t, py::array::c_style | py::array::forcecast>& a,
            const std::string& kernel) {

@@ -54,9 +54,16 @@ void bind_format(py::module_& m) {
   m.attr("MAX_PARTS") = sasse::kMaxParts;
   m.attr("MAX_META_DEPTH") = sasse::kMaxMetaDepth;
   m.def("crc32",
-        [](const py::bytes& b) {
-          const std::string s = b;
-          return sasse::crc32(reinterpret_cast<const std::uint8_t*>(s.data()), s.size());
+        [](const py::buffer& b, std::uint32_t value) {
+          // Read in place (any alignment: memoryview slices test the unaligned heads).
+          const py::buffer_info info = b.request();
+          if (!PyBuffer_IsContiguous(info.view(), 'C'))
+            throw py::value_error("crc32 needs a C-contiguous buffer");
+          const auto* data = static_cast<const std::uint8_t*>(info.ptr);
+          const auto size = static_cast<std::size_t>(info.size * info.itemsize);
+          py::gil_scoped_release release;
+          return sasse::crc32(data, size, value);
         },
-        py::arg("data"), "CRC-32 as zlib.crc32 (used by the model file).");
+        py::arg("data"), py::arg("value") = 0,
+        "CRC-32 as zlib.crc32(data, value) of a bytes-like object (used by the model file).");
 }

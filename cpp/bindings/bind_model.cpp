@@ -6,6 +6,7 @@
 #include <limits>
 #include <string>
 
+#include "../src/thread_pool.hpp"
 #include "bindings.hpp"
 #include "sasse/model.hpp"
 
@@ -29,6 +30,26 @@ WeightStorage parse_storage(const std::string& s) {
   if (s == "float16") return WeightStorage::float16;
   if (s == "float32") return WeightStorage::float32;
   throw py::value_error("storage dtype must be 'float16' or 'float32', got '" + s + "'");
+}
+
+// The data of `out`, a writable C-contiguous float64 numpy array of shape (7,) (n < 0)
+// or (n, 7); ValueError naming what is wrong otherwise.
+double* checked_out(const py::object& out, py::ssize_t n) {
+  const std::string want = n < 0 ? "(7,)" : "(" + std::to_string(n) + ", 7)";
+  if (!py::isinstance<py::array>(out))
+    throw py::value_error("out must be a numpy array of shape " + want + ", got " +
+                          std::string(py::str(py::type::of(out).attr("__name__"))));
+  auto a = py::reinterpret_borrow<py::array>(out);
+  if (!py::dtype::of<double>().is(a.dtype()))
+    throw py::value_error("out must have dtype float64, got " + std::string(py::str(a.dtype())));
+  const bool shape_ok = n < 0 ? (a.ndim() == 1 && a.shape(0) == 7)
+                              : (a.ndim() == 2 && a.shape(0) == n && a.shape(1) == 7);
+  if (!shape_ok)
+    throw py::value_error("out must have shape " + want + ", got " +
+                          std::string(py::str(out.attr("shape"))));
+  if (!(a.flags() & py::array::c_style)) throw py::value_error("out must be C-contiguous");
+  if (!a.writeable()) throw py::value_error("out must be writable");
+  return static_cast<double*>(a.mutable_data());
 }
 
 py::dict breakdown_dict(const sasse::StorageBreakdown& b) {
@@ -60,6 +81,14 @@ void bind_model(py::module_& m) {
       .def_readonly("lo", &sasse::Part::lo)
       .def_readonly("hi", &sasse::Part::hi)
       .def_readonly("center", &sasse::Part::center);
+
+  m.def("_usable_cpus", &sasse::detail::usable_cpus,
+        "CPUs this process may use (affinity mask, cgroup CPU quota): the batch pool's size.");
+  m.def("_batch_threads", &sasse::Model::batch_threads, py::arg("n"), py::arg("num_threads") = 0,
+        "Threads predict_batch uses for n rows.");
+  m.attr("_MIN_ROWS_PER_THREAD") = sasse::Model::kMinRowsPerThread;
+  m.def("_set_min_rows_per_thread", &sasse::detail::set_min_rows_per_thread, py::arg("rows"),
+        "Benchmarks only: rows per batch thread (default _MIN_ROWS_PER_THREAD); returns the old value.");
 
   py::class_<sasse::Model>(m, "Model", "A SASSE model ready for inference (thread-safe).")
       .def(py::init([](const std::string& encoding, int bits, int dim, const std::string& storage,
@@ -147,7 +176,8 @@ void bind_model(py::module_& m) {
            // Takes a plain py::array: a float32 C-contiguous vector is read in place
            // (the Eigen caster and array_t's PyArray_FromAny cost about 1 us per call,
            // a quarter of a d = 1024 prediction); anything else is converted once.
-           [](const sasse::Model& mo, const py::array& x, int num_threads) -> py::array {
+           [](const sasse::Model& mo, const py::array& x, int num_threads,
+              const py::object& out) -> py::object {
              if (x.ndim() != 1 && x.ndim() != 2)
                throw py::value_error("x must have shape (" + std::to_string(mo.dim()) + ",) or (n, " +
                                      std::to_string(mo.dim()) + "), got " + std::to_string(x.ndim()) +
@@ -161,27 +191,43 @@ void bind_model(py::module_& m) {
                if (!conv) throw py::value_error("x must be convertible to float32");
                data = conv.data();
              }
-             if (x.ndim() == 1) {
-               const sasse::Pose p = mo.predict(data, static_cast<std::size_t>(x.shape(0)));
-               py::array_t<double> out(7);
-               std::copy(p.data(), p.data() + 7, out.mutable_data());
-               return out;
-             }
-             if (x.shape(1) != mo.dim())
+             if (x.ndim() == 2 && x.shape(1) != mo.dim())
                throw py::value_error("x must have shape (n, " + std::to_string(mo.dim()) + "), got (" +
                                      std::to_string(x.shape(0)) + ", " + std::to_string(x.shape(1)) + ")");
-             const Eigen::Map<const sasse::RowMatrixXf> X(data, x.shape(0), x.shape(1));
-             sasse::PoseMatrix poses;
-             {
-               py::gil_scoped_release release;
-               poses = mo.predict_batch(X, num_threads);
+             const py::ssize_t n = x.ndim() == 1 ? 1 : x.shape(0);
+             double* dst = nullptr;
+             if (!out.is_none()) dst = checked_out(out, x.ndim() == 1 ? -1 : n);
+             if (x.ndim() == 1) {
+               const sasse::Pose p = mo.predict(data, static_cast<std::size_t>(x.shape(0)));
+               if (dst) {
+                 std::copy(p.data(), p.data() + 7, dst);
+                 return out;
+               }
+               py::array_t<double> res(7);
+               std::copy(p.data(), p.data() + 7, res.mutable_data());
+               return std::move(res);
              }
-             return py::cast(std::move(poses));
+             const Eigen::Map<const sasse::RowMatrixXf> X(data, x.shape(0), x.shape(1));
+             if (dst) {
+               py::gil_scoped_release release;
+               mo.predict_batch_into(X, dst, num_threads);
+             } else {
+               py::array_t<double> res({n, static_cast<py::ssize_t>(7)});
+               dst = res.mutable_data();
+               {
+                 py::gil_scoped_release release;
+                 mo.predict_batch_into(X, dst, num_threads);
+               }
+               return std::move(res);
+             }
+             return out;
            },
-           py::arg("x"), py::arg("num_threads") = 0,
+           py::arg("x"), py::arg("num_threads") = 0, py::arg("out") = py::none(),
            "Pose [qw qx qy qz tx ty tz] (7,) of one descriptor x (d,), or poses (n, 7) of the\n"
            "rows of x (n, d); float32 (other dtypes are converted).  num_threads: batch threads,\n"
-           "<= 0 for up to the hardware concurrency.")
+           "<= 0 for the CPUs this process may use (one thread for small batches).  out: a\n"
+           "writable C-contiguous float64 array of the result's shape, (7,) or (n, 7), written\n"
+           "and returned (no allocation per call).")
       .def("predict_with_confidence",
            [](const sasse::Model& mo, const Eigen::Ref<const Eigen::VectorXf>& x) {
              const sasse::Prediction p = mo.predict_with_confidence(x);

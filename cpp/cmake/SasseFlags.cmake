@@ -23,3 +23,14 @@ if(SASSE_SIMD_DISPATCH AND NOT MSVC
     set(SASSE_AVX2_FLAGS -mavx2 -mfma -mf16c)
   endif()
 endif()
+
+# Flags of the carry-less multiplication CRC-32 (crc32_clmul.cpp), also chosen at run
+# time by CPUID (PCLMULQDQ, SSE4.1).
+set(SASSE_CLMUL_FLAGS "")
+if(SASSE_SIMD_DISPATCH AND NOT MSVC
+   AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64|i[3-6]86)$")
+  check_cxx_compiler_flag("-msse4.1 -mpclmul" SASSE_HAVE_CLMUL_FLAGS)
+  if(SASSE_HAVE_CLMUL_FLAGS)
+    set(SASSE_CLMUL_FLAGS -msse4.1 -mpclmul)
+  endif()
+endif()

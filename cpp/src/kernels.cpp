@@ -43,11 +43,25 @@ void gemm_portable(const float* B, std::size_t ldb, int n, int m, const float* X
   if (bias) O.rowwise() += Eigen::Map<const Eigen::RowVectorXf>(bias, m);
 }
 
+// The rows of A times x through Eigen's GEMV (row-major A: one dot product per row).
+void dot_portable(const float* A, std::size_t lda, int m, int n, const float* x, const float* bias,
+                  float* out) {
+  if (m <= 0) return;
+  Eigen::Map<Eigen::VectorXf> o(out, m);
+  if (n <= 0) {
+    o.setZero();
+  } else {
+    const ConstStrided Am(A, m, n, Eigen::OuterStride<>(static_cast<Eigen::Index>(lda)));
+    o.noalias() = Am * Eigen::Map<const Eigen::VectorXf>(x, n);
+  }
+  if (bias) o += Eigen::Map<const Eigen::VectorXf>(bias, m);
+}
+
 void half_to_float_scalar(const std::uint16_t* in, float* out, std::size_t count) {
   for (std::size_t i = 0; i < count; ++i) out[i] = sasse::half_to_float(in[i]);
 }
 
-const Kernels kPortable{"portable", gemm_portable, half_to_float_scalar};
+const Kernels kPortable{"portable", gemm_portable, dot_portable, half_to_float_scalar};
 
 const Kernels& choose_kernels() {
   const char* env = std::getenv("SASSE_KERNEL");

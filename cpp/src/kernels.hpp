@@ -15,12 +15,20 @@ namespace sasse::detail {
 /// of B stream contiguously.
 using GemmFn = void (*)(const float* B, std::size_t ldb, int n, int m, const float* X,
                         std::size_t ldx, int nq, const float* bias, float* out, std::size_t ldo);
+/// out[j] = bias[j] + sum_k A[j*lda + k] * x[k],  j < m, k < n: m dot products of the
+/// rows of A (row-major, stride lda >= n) with one x; nothing outside the m x n block or
+/// past x[n-1] is read.  bias may be null.  The summation order depends only on n, so a
+/// row's result does not depend on the other rows (the router of a single query and of a
+/// batch row give the same part).
+using DotFn = void (*)(const float* A, std::size_t lda, int m, int n, const float* x,
+                       const float* bias, float* out);
 /// out[i] = half_to_float(in[i]).
 using HalfToFloatFn = void (*)(const std::uint16_t* in, float* out, std::size_t count);
 
 struct Kernels {
   const char* name;
   GemmFn gemm;
+  DotFn dot;
   HalfToFloatFn half_to_float;
 };
 

@@ -141,6 +141,56 @@ void gemm_avx2(const float* B, std::size_t ldb, int n, int m, const float* X, st
               out + static_cast<std::size_t>(q) * ldo);
 }
 
+inline float hsum(__m256 v) {
+  __m128 s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+  s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+  s = _mm_add_ss(s, _mm_movehdup_ps(s));
+  return _mm_cvtss_f32(s);
+}
+
+// RB rows of A against x, two accumulators per row (16 floats a step), the last n % 8
+// elements by a masked load (nothing past the row is read).  The order of the sums
+// depends only on n.
+template <int RB>
+inline void dot_rows(const float* A, std::size_t lda, int n, const float* x, const float* bias,
+                     float* out) {
+  __m256 a0[RB], a1[RB];
+  for (int r = 0; r < RB; ++r) a0[r] = a1[r] = _mm256_setzero_ps();
+  int k = 0;
+  for (; k + 16 <= n; k += 16) {
+    const __m256 x0 = _mm256_loadu_ps(x + k), x1 = _mm256_loadu_ps(x + k + 8);
+    for (int r = 0; r < RB; ++r) {
+      const float* a = A + r * lda + k;
+      a0[r] = _mm256_fmadd_ps(_mm256_loadu_ps(a), x0, a0[r]);
+      a1[r] = _mm256_fmadd_ps(_mm256_loadu_ps(a + 8), x1, a1[r]);
+    }
+  }
+  if (k + 8 <= n) {
+    const __m256 x0 = _mm256_loadu_ps(x + k);
+    for (int r = 0; r < RB; ++r) a0[r] = _mm256_fmadd_ps(_mm256_loadu_ps(A + r * lda + k), x0, a0[r]);
+    k += 8;
+  }
+  if (k < n) {
+    const __m256i mask = tail_mask(n - k);
+    const __m256 x0 = _mm256_maskload_ps(x + k, mask);
+    for (int r = 0; r < RB; ++r)
+      a1[r] = _mm256_fmadd_ps(_mm256_maskload_ps(A + r * lda + k, mask), x0, a1[r]);
+  }
+  for (int r = 0; r < RB; ++r) out[r] = (bias ? bias[r] : 0.0f) + hsum(_mm256_add_ps(a0[r], a1[r]));
+}
+
+void dot_avx2(const float* A, std::size_t lda, int m, int n, const float* x, const float* bias,
+              float* out) {
+  int j = 0;
+  for (; j + 4 <= m; j += 4) dot_rows<4>(A + j * lda, lda, n, x, bias ? bias + j : nullptr, out + j);
+  switch (m - j) {
+    case 1: dot_rows<1>(A + j * lda, lda, n, x, bias ? bias + j : nullptr, out + j); break;
+    case 2: dot_rows<2>(A + j * lda, lda, n, x, bias ? bias + j : nullptr, out + j); break;
+    case 3: dot_rows<3>(A + j * lda, lda, n, x, bias ? bias + j : nullptr, out + j); break;
+    default: break;
+  }
+}
+
 void half_to_float_f16c(const std::uint16_t* in, float* out, std::size_t count) {
   std::size_t i = 0;
   for (; i + 8 <= count; i += 8) {
@@ -150,7 +200,7 @@ void half_to_float_f16c(const std::uint16_t* in, float* out, std::size_t count) 
   for (; i < count; ++i) out[i] = _cvtsh_ss(in[i]);
 }
 
-const Kernels kAvx2{"avx2", gemm_avx2, half_to_float_f16c};
+const Kernels kAvx2{"avx2", gemm_avx2, dot_avx2, half_to_float_f16c};
 
 }  // namespace
 

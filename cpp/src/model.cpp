@@ -7,9 +7,10 @@
 #include <limits>
 #include <stdexcept>
 #include <string>
-#include <thread>
+#include <vector>
 
 #include "kernels.hpp"
+#include "thread_pool.hpp"
 
 namespace sasse {
 namespace {
@@ -100,7 +101,7 @@ Model::Model(ModelSpec s, bool check_half_exact)
   }
 
   if (k > 1) {
-    router_ = s.router.leftCols(s.dim).transpose();
+    router_ = s.router.leftCols(s.dim);
     router_b_ = s.router.col(s.dim);
   }
   parts_ = std::move(s.parts);
@@ -136,7 +137,7 @@ ModelSpec Model::to_spec() const {
   s.storage = storage_;
   if (num_parts() > 1) {
     s.router.resize(num_parts() - 1, dim_ + 1);
-    s.router.leftCols(dim_) = router_.transpose();
+    s.router.leftCols(dim_) = router_;
     s.router.col(dim_) = router_b_;
   }
   s.parts = parts_;
@@ -180,14 +181,15 @@ int Model::route_ptr(const float* x, double* margin) const {
     if (margin) *margin = std::numeric_limits<double>::infinity();
     return 0;
   }
-  std::array<float, 64> small{};
+  std::array<float, 64> small;
   std::vector<float> big;
   float* sc = small.data();
   if (km1 > static_cast<int>(small.size())) {
     big.resize(km1);
     sc = big.data();
   }
-  product(router_, x, 0, 1, router_b_.data(), sc, 0);
+  detail::best_kernels().dot(router_.data(), static_cast<std::size_t>(dim_), km1, dim_, x,
+                             router_b_.data(), sc);
   if (margin) *margin = router_margin(sc);
   return argmax_route(sc);
 }
@@ -339,32 +341,54 @@ PoseMatrix Model::predict_batch_with_confidence(const Eigen::Ref<const RowMatrix
 PoseMatrix Model::predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* conf,
                                int num_threads) const {
   check_batch(X, dim_);
+  PoseMatrix out(X.rows(), 7);
+  predict_rows_into(X, out.data(), conf, num_threads);
+  return out;
+}
+
+void Model::predict_batch_into(const Eigen::Ref<const RowMatrixXf>& X, double* out,
+                               int num_threads) const {
+  check_batch(X, dim_);
+  predict_rows_into(X, out, nullptr, num_threads);
+}
+
+int Model::batch_threads(Eigen::Index n, int num_threads) {
+  const int cap = detail::usable_cpus();
+  const int want = num_threads > 0 ? std::min(num_threads, cap) : cap;
+  return static_cast<int>(std::max<Eigen::Index>(
+      1, std::min<Eigen::Index>(want, n / detail::min_rows_per_thread())));
+}
+
+void Model::predict_rows_into(const Eigen::Ref<const RowMatrixXf>& X, double* out, double* conf,
+                              int num_threads) const {
   const Eigen::Index n = X.rows();
-  PoseMatrix out(n, 7);
-  if (n == 0) return out;
+  if (n == 0) return;
   const int k = num_parts();
   const int d = dim_;
   const Eigen::Index ldx = X.outerStride();
+  const auto& K = detail::best_kernels();
 
-  // Rows are processed in blocks: route the block, gather each part's rows into a
-  // contiguous buffer, then two register-blocked GEMMs (W then Z) and the decode.
+  // Rows are processed in blocks: route each row (the single query's dot products, so a
+  // row is routed as predict(x) routes it), gather each part's rows into a contiguous
+  // buffer, then two register-blocked GEMMs (W then Z) and the decode.
   constexpr int kBlock = 64;
   auto work = [&](Eigen::Index begin, Eigen::Index end) {
-    RowMatrixXf gathered(k > 1 ? kBlock : 0, d);
-    RowMatrixXf ybuf(kBlock, kMaxLabelDim);
-    RowMatrixXf sbuf(kBlock, label_dim_);
-    std::vector<float> rsc(static_cast<std::size_t>(kBlock) * std::max(k - 1, 1));
-    std::vector<int> part_of(kBlock), rows(kBlock);
-    std::vector<double> margin(kBlock, std::numeric_limits<double>::infinity());
+    const int cap = static_cast<int>(std::min<Eigen::Index>(kBlock, end - begin));
+    RowMatrixXf gathered(k > 1 ? cap : 0, d);
+    RowMatrixXf ybuf(cap, kMaxLabelDim);
+    RowMatrixXf sbuf(cap, label_dim_);
+    std::vector<float> rsc(static_cast<std::size_t>(std::max(k - 1, 1)));
+    std::vector<int> part_of(cap), rows(cap);
+    std::vector<double> margin(cap, std::numeric_limits<double>::infinity());
     for (Eigen::Index b0 = begin; b0 < end; b0 += kBlock) {
       const int nb = static_cast<int>(std::min<Eigen::Index>(kBlock, end - b0));
       const float* xb = X.data() + b0 * ldx;
       if (k > 1) {
-        product(router_, xb, ldx, nb, router_b_.data(), rsc.data(), k - 1);
         for (int i = 0; i < nb; ++i) {
-          const float* ri = rsc.data() + static_cast<std::size_t>(i) * (k - 1);
-          part_of[i] = argmax_route(ri);
-          if (conf) margin[i] = router_margin(ri);
+          K.dot(router_.data(), static_cast<std::size_t>(d), k - 1, d, xb + i * ldx,
+                router_b_.data(), rsc.data());
+          part_of[i] = argmax_route(rsc.data());
+          if (conf) margin[i] = router_margin(rsc.data());
         }
       } else {
         std::fill(part_of.begin(), part_of.begin() + nb, 0);
@@ -376,7 +400,9 @@ PoseMatrix Model::predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* c
         if (m == 0) continue;
         const float* src = xb;
         Eigen::Index ld = ldx;
-        if (k > 1) {
+        if (k > 1 && m == 1) {
+          src = xb + rows[0] * ldx;
+        } else if (k > 1) {
           for (int t = 0; t < m; ++t)
             std::copy(xb + rows[t] * ldx, xb + rows[t] * ldx + d, gathered.row(t).data());
           src = gathered.data();
@@ -387,46 +413,28 @@ PoseMatrix Model::predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* c
         product(part.Z, ybuf.data(), ybuf.outerStride(), m, part.mu.data(), sbuf.data(),
                 sbuf.outerStride());
         for (int t = 0; t < m; ++t) {
-          out.row(b0 + rows[t]) = decode_scores(sbuf.row(t).data(), p);
+          const Pose pose = decode_scores(sbuf.row(t).data(), p);
+          std::copy(pose.data(), pose.data() + 7, out + (b0 + rows[t]) * 7);
           if (conf) conf[b0 + rows[t]] = confidence(sbuf.row(t).data(), p, margin[rows[t]]);
         }
       }
     }
   };
 
-  int threads = num_threads > 0 ? num_threads
-                                : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  // A thread is worth starting only for a few blocks of work.
-  threads = static_cast<int>(std::min<Eigen::Index>(threads, (n + 4 * kBlock - 1) / (4 * kBlock)));
+  const int threads = batch_threads(n, num_threads);
   if (threads <= 1) {
     work(0, n);
-    return out;
+    return;
   }
-  // Any exception (a thread that cannot start, bad_alloc in a worker) is carried back
-  // and rethrown after every started thread has been joined: never std::terminate.
-  const Eigen::Index chunk = (n + threads - 1) / threads;
-  std::vector<std::exception_ptr> errors(static_cast<std::size_t>(threads));
-  auto guarded = [&](int t, Eigen::Index b, Eigen::Index e) {
-    try {
-      work(b, e);
-    } catch (...) {
-      errors[static_cast<std::size_t>(t)] = std::current_exception();
-    }
-  };
-  std::vector<std::thread> pool;
-  try {
-    for (int t = 1; t < threads; ++t) {
-      const Eigen::Index b = t * chunk, e = std::min(n, b + chunk);
-      if (b < e) pool.emplace_back(guarded, t, b, e);
-    }
-  } catch (...) {
-    errors[0] = std::current_exception();
-  }
-  if (!errors[0]) guarded(0, 0, std::min(n, chunk));
-  for (auto& th : pool) th.join();
-  for (const auto& err : errors)
-    if (err) std::rethrow_exception(err);
-  return out;
+  // A few tasks per thread, whole blocks each, so that a thread slowed by other load
+  // on a shared machine does not hold up the batch.
+  const Eigen::Index per = std::max<Eigen::Index>(
+      kBlock, (n + 4 * threads - 1) / (4 * threads) / kBlock * kBlock);
+  const int tasks = static_cast<int>((n + per - 1) / per);
+  detail::parallel_for(tasks, threads, [&](int t) {
+    const Eigen::Index b = t * per;
+    work(b, std::min(n, b + per));
+  });
 }
 
 StorageBreakdown Model::storage_bytes(bool as_float64) const {

@@ -443,19 +443,51 @@ class SASSE(BaseEstimator):
         """``(X as (n, d) float32 rows, whether X was one (d,) vector)``."""
         self._check_fitted()
         d = self.n_features_in_
+        # Fast path, the common case: a float32/float64 ndarray of the right shape needs
+        # only the finiteness check (the full check below names the bad row).
+        if type(X) is np.ndarray and X.dtype.char in "fd" and (
+                X.ndim == 1 and X.shape[0] == d or X.ndim == 2 and X.shape[1] == d and X.shape[0] > 0):
+            X2 = X.reshape(1, d) if X.ndim == 1 else X
+            if np.isfinite(X2).all():
+                return np.ascontiguousarray(X2, dtype=np.float32), X.ndim == 1
         single = not hasattr(X, "tocsr") and np.ndim(X) == 1
         if single and np.shape(X)[0] != d or not single and np.ndim(X) != 2 and not hasattr(X, "tocsr"):
             raise ValueError(f"X must have shape ({d},) or (n, {d}), got {np.shape(X)}")
         X = _check_X(np.reshape(X, (1, -1)) if single else X, n_features=d)
         return np.ascontiguousarray(X, dtype=np.float32), single
 
-    def predict(self, X) -> np.ndarray:
+    def _predict_model(self):
+        """The C++ model ``predict`` uses (``core_model()``), from the cache without
+        re-validating the parameters when it is there."""
+        cache = self.__dict__.get("_core_cache")
+        m = cache.get((self.dtype, self.decoder)) if cache else None
+        return self.core_model(self._check_dtype(self.dtype)) if m is None else m
+
+    def _batch_threads(self) -> int:
+        """``num_threads`` for the core: 0 (the CPUs this process may use, the core's
+        persistent pool) for ``n_jobs`` None or -1, else ``n_jobs``."""
+        n = self.n_jobs
+        return 0 if n is None or type(n) is int and n == -1 else self._threads()
+
+    def predict(self, X, out=None) -> np.ndarray:
         """Poses ``[qw qx qy qz tx ty tz]`` for descriptors (C++ core, weights rounded to
         ``dtype``: what the saved file predicts): ``(n, 7)`` for ``X (n, d)``, ``(7,)`` for
-        one descriptor ``X (d,)``."""
+        one descriptor ``X (d,)``.  ``out``: a writable C-contiguous float64 array of that
+        shape to write the poses into (returned; no allocation per call)."""
+        model = self._predict_model()
+        d = self.n_features_in_
+        if type(X) is np.ndarray and X.dtype.char in "fd" and (
+                X.ndim == 1 and X.shape[0] == d or X.ndim == 2 and X.shape[1] == d and X.shape[0] > 0):
+            # The core checks finiteness itself; on an error the full check below gives
+            # the estimator's message (the bad row named).
+            try:
+                return model.predict(X, self._batch_threads(), out)
+            except ValueError as e:
+                err = e
+            self._check_query(X)
+            raise err
         X, single = self._check_query(X)
-        P = self.core_model(self._check_dtype(self.dtype)).predict_batch(X, num_threads=self._threads())
-        return P[0] if single else P
+        return model.predict(X[0] if single else X, self._batch_threads(), out)
 
     def score(self, X, poses) -> float:
         """Minus the median normalized pose error, ``-median_i(||t_i - t̂_i|| / s + θ_i / 180°)``.

@@ -130,8 +130,18 @@ class Model {
   Pose predict(const Eigen::Ref<const Eigen::VectorXf>& x) const;
   /// Same, from a raw pointer to `size` floats (size must equal dim()).
   Pose predict(const float* x, std::size_t size) const;
-  /// Poses of the n rows of X (n x d).  num_threads <= 0: up to hardware_concurrency.
+  /// Poses of the n rows of X (n x d).  Threads: min(num_threads or, if <= 0, the CPUs
+  /// this process may use (affinity, cgroup quota), n / kMinRowsPerThread), from one
+  /// persistent pool; one thread below 2 kMinRowsPerThread rows.
   PoseMatrix predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_threads = 0) const;
+  /// Same, written to out (n x 7 row-major, contiguous; the caller's buffer).
+  void predict_batch_into(const Eigen::Ref<const RowMatrixXf>& X, double* out,
+                          int num_threads = 0) const;
+  /// Threads predict_batch uses for n rows (see there).
+  static int batch_threads(Eigen::Index n, int num_threads);
+  /// Rows a batch thread must have before a second thread is used (measured:
+  /// docs/architecture.md, "Performance").
+  static constexpr int kMinRowsPerThread = 64;
   /// Pose and confidence of descriptor x (length d, finite).
   Prediction predict_with_confidence(const Eigen::Ref<const Eigen::VectorXf>& x) const;
   Prediction predict_with_confidence(const float* x, std::size_t size) const;
@@ -184,6 +194,9 @@ class Model {
   int route_ptr(const float* x, double* margin = nullptr) const;
   PoseMatrix predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* confidence,
                           int num_threads) const;
+  // X checked; out n x 7 row-major, confidence n or null.
+  void predict_rows_into(const Eigen::Ref<const RowMatrixXf>& X, double* out, double* confidence,
+                         int num_threads) const;
   int argmax_route(const float* router_scores) const;
   /// What the encoding row's functions see of component c of part `part`.
   ComponentContext context(int part, int c) const;
@@ -197,7 +210,7 @@ class Model {
   int bits_ = 0, dim_ = 0, label_dim_ = 0;
   WeightStorage storage_ = WeightStorage::float32;
   std::vector<Part> parts_;
-  RowMatrixXf router_;        // d x (k-1): router hyperplanes, transposed
+  RowMatrixXf router_;        // (k-1) x d: router hyperplanes (dot products per query)
   Eigen::VectorXf router_b_;  // k-1
   std::string metadata_json_;
   DescriptorKind descriptor_ = DescriptorKind::external;

@@ -1,0 +1,135 @@
+"""The regression at its floor (issue #15): one pytest run gives every ratio.
+
+    python -m pytest bench/test_bench_floor.py bench/test_bench_format.py --benchmark-only \\
+        --benchmark-json=floor.json
+    python bench/ratios.py floor.json
+
+Group "floor" (per-frame samples, as bench/test_bench_latency.py: one query per round,
+cycling through 1000 distinct test descriptors; d = 1024, r = 50, b = 16, n = 1000):
+- ``Floor``: the plain Eigen float32 gemv ``W^T x + c``, ``Z^T y + mu`` and sign decode
+  (``sasse._bench``, compiled with the flags of the AVX2 kernel), called from Python as
+  ``Model.predict`` is, and timed inside C++ (a loop of 1000 queries);
+- ``Model.predict`` at k = 1 and k = 4, float16 and float32 storage;
+- the resident weight type: the same AVX2 GEMV loop over W held as float32 or float16
+  (F16C widening in the loop), timed inside C++;
+- ``SASSE.predict`` against the core call on 1 and 4 rows at d = 256.
+Group "batch-threshold": ``predict_batch`` of n rows on 1 thread against 2 (the pool),
+the figure behind ``Model::kMinRowsPerThread``.
+"""
+import itertools
+
+import numpy as np
+import pytest
+
+import sasse
+from sasse import _core
+from sasse.synthetic import make_scene
+
+N, N_TEST, D, R, B = 1000, 1000, 1024, 50, 16
+
+pytestmark = pytest.mark.benchmark(group="floor")
+
+if "avx2" not in _core._kernel_names():
+    pytest.skip("sasse._bench is built with the AVX2 kernel flags: this CPU lacks them",
+                allow_module_level=True)
+from sasse import _bench  # noqa: E402  (only after the CPUID check above)
+
+
+def per_frame(benchmark, fn, inputs, label, rounds=2000, frames_per_round=1, **info):
+    it = itertools.cycle(inputs)
+    benchmark.extra_info.update(label=label, frames_per_round=frames_per_round, **info)
+    return benchmark.pedantic(fn, setup=lambda: ((next(it),), {}), rounds=rounds,
+                              warmup_rounds=min(50, rounds // 10))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    s = make_scene(N, N_TEST, d=D, n_regions=4, seed=0)
+    return (np.ascontiguousarray(s.X_train, np.float32), s.poses_train,
+            np.ascontiguousarray(s.X_test, np.float32))
+
+
+@pytest.fixture(scope="module")
+def estimators(scene):
+    X, P, _ = scene
+    return {k: sasse.SASSE(r=R, n_clusters=k, precision=B, random_state=0).fit(X, P) for k in (1, 4)}
+
+
+@pytest.fixture(scope="module")
+def floor(estimators):
+    p = estimators[1].export_arrays("float16")["parts"][0]     # the weights Model.predict uses
+    return _bench.Floor(p["W"], p["c"], p["Z"], p["mu"], B), p
+
+
+def test_floor_from_python(benchmark, floor, scene):
+    per_frame(benchmark, floor[0].predict, scene[2], "floor (Eigen gemv + sign), from Python",
+              flags=_bench.flags)
+
+
+def test_floor_inside_cpp(benchmark, floor, scene):
+    Q = scene[2]
+    per_frame(benchmark, lambda X: floor[0].time_loop(X, len(X)), [Q], "floor, C++ loop", rounds=50,
+              frames_per_round=len(Q), flags=_bench.flags)
+
+
+@pytest.mark.parametrize("storage", ["float16", "float32"])
+@pytest.mark.parametrize("k", [1, 4])
+def test_model_predict(benchmark, estimators, scene, k, storage):
+    core = estimators[k].core_model(storage)
+    per_frame(benchmark, core.predict, scene[2], f"Model.predict, k={k}, {storage}", kernel=core.kernel)
+
+
+def test_model_predict_out(benchmark, estimators, scene):
+    core = estimators[1].core_model("float16")
+    out = np.empty(7)
+    per_frame(benchmark, lambda x: core.predict(x, out=out), scene[2], "Model.predict(out=), k=1, float16")
+
+
+@pytest.mark.parametrize("half", [False, True])
+def test_resident_weights_gemv(benchmark, floor, scene, half):
+    p = floor[1]
+    Q = scene[2]
+    what = "float16" if half else "float32"
+    per_frame(benchmark, lambda X: _bench.time_gemv(p["W"], X, p["c"], half, len(X)), [Q],
+              f"W^T x + c, W resident {what}, C++ loop", rounds=50, frames_per_round=len(Q))
+
+
+# ---------------------------------------------------------------- estimator vs core, d = 256
+@pytest.fixture(scope="module")
+def small():
+    s = make_scene(2000, 200, d=256, seed=0)
+    est = sasse.SASSE(r=50, random_state=0).fit(s.X_train, s.poses_train)
+    return est, np.ascontiguousarray(s.X_test, np.float32)
+
+
+@pytest.mark.parametrize("rows", [1, 4])
+def test_estimator_predict_d256(benchmark, small, rows):
+    est, Q = small
+    inputs = [Q[i] for i in range(len(Q))] if rows == 1 else [Q[i:i + 4] for i in range(0, len(Q) - 4, 4)]
+    per_frame(benchmark, est.predict, inputs, f"SASSE.predict, {rows} row(s), d=256")
+
+
+@pytest.mark.parametrize("rows", [1, 4])
+def test_core_predict_d256(benchmark, small, rows):
+    est, Q = small
+    core = est.core_model()
+    inputs = [Q[i] for i in range(len(Q))] if rows == 1 else [Q[i:i + 4] for i in range(0, len(Q) - 4, 4)]
+    per_frame(benchmark, core.predict, inputs, f"Model.predict, {rows} row(s), d=256")
+
+
+# ---------------------------------------------------------------- batch threshold
+@pytest.mark.benchmark(group="batch-threshold")
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("n", [32, 64, 128, 256, 1000])
+def test_batch_threads(benchmark, estimators, scene, n, threads):
+    """predict_batch of n rows on `threads` threads, the threshold lowered to 1 row per
+    thread for the measurement (so that 2 threads are used at every n)."""
+    core = estimators[1].core_model("float16")
+    X = scene[2][:n]
+    old = _core._set_min_rows_per_thread(1)
+    try:
+        benchmark.extra_info.update(label=f"batch of {n}, {threads} thread(s)", frames_per_round=n,
+                                    threads_used=_core._batch_threads(n, threads))
+        benchmark.pedantic(core.predict_batch, args=(X, threads), rounds=200, warmup_rounds=20)
+    finally:
+        _core._set_min_rows_per_thread(old)
