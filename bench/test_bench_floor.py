@@ -8,7 +8,7 @@ Group "floor" (per-frame samples, as bench/test_bench_latency.py: one query per 
 cycling through 1000 distinct test descriptors; d = 1024, r = 50, b = 16, n = 1000):
 - ``Floor``: the plain Eigen float32 gemv ``W^T x + c``, ``Z^T y + mu`` and sign decode
   (``sasse._bench``, compiled with the flags of the AVX2 kernel), called from Python as
-  ``Model.predict`` is, and timed inside C++ (a loop of 1000 queries);
+  ``Model.predict`` is, and timed inside C++ (rounds of 20 queries);
 - ``Model.predict`` at k = 1 and k = 4, float16 and float32 storage;
 - the resident weight type: the same AVX2 GEMV loop over W held as float32 or float16
   (F16C widening in the loop), timed inside C++;
@@ -26,6 +26,8 @@ from sasse import _core
 from sasse.synthetic import make_scene
 
 N, N_TEST, D, R, B = 1000, 1000, 1024, 50, 16
+LOOP = 20   # queries per round of a C++ loop: short rounds, so that the median of the
+            # rounds leaves out those a busy machine preempted
 
 pytestmark = pytest.mark.benchmark(group="floor")
 
@@ -66,10 +68,13 @@ def test_floor_from_python(benchmark, floor, scene):
               flags=_bench.flags)
 
 
+def _chunks(Q, m=LOOP):
+    return [Q[i:i + m] for i in range(0, len(Q) - m + 1, m)]
+
+
 def test_floor_inside_cpp(benchmark, floor, scene):
-    Q = scene[2]
-    per_frame(benchmark, lambda X: floor[0].time_loop(X, len(X)), [Q], "floor, C++ loop", rounds=50,
-              frames_per_round=len(Q), flags=_bench.flags)
+    per_frame(benchmark, lambda X: floor[0].time_loop(X, len(X)), _chunks(scene[2]), "floor, C++ loop",
+              frames_per_round=LOOP, flags=_bench.flags)
 
 
 @pytest.mark.parametrize("storage", ["float16", "float32"])
@@ -88,10 +93,10 @@ def test_model_predict_out(benchmark, estimators, scene):
 @pytest.mark.parametrize("half", [False, True])
 def test_resident_weights_gemv(benchmark, floor, scene, half):
     p = floor[1]
-    Q = scene[2]
+    gemv = _bench.ResidentGemv(p["W"], p["c"], half)
     what = "float16" if half else "float32"
-    per_frame(benchmark, lambda X: _bench.time_gemv(p["W"], X, p["c"], half, len(X)), [Q],
-              f"W^T x + c, W resident {what}, C++ loop", rounds=50, frames_per_round=len(Q))
+    per_frame(benchmark, lambda X: gemv.time_loop(X, len(X)), _chunks(scene[2]),
+              f"W^T x + c, W resident {what}, C++ loop", frames_per_round=LOOP)
 
 
 # ---------------------------------------------------------------- estimator vs core, d = 256

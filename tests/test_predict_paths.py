@@ -264,3 +264,29 @@ def test_a_forked_child_predicts_batches():
     out = subprocess.run([sys.executable, "-c", FORKED], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "0"
+
+
+# ------------------------------------------------------------------ the bench yardstick
+@pytest.mark.skipif("avx2" not in _core._kernel_names(), reason="sasse._bench is built with AVX2 flags")
+def test_bench_floor_computes_the_plain_query(scene):
+    """The floor of bench/test_bench_floor.py must do the work it stands for: W^T x + c,
+    Z^T y + mu, sign decode of the b = 16 words (numpy float64 here)."""
+    from sasse import _bench
+
+    e = SASSE(r=30, precision=16, random_state=0).fit(scene.X_train, scene.poses_train)
+    p = e.export_arrays("float16")["parts"][0]
+    f = _bench.Floor(p["W"], p["c"], p["Z"], p["mu"], 16)
+    X = np.ascontiguousarray(scene.X_test[:50], np.float32)
+    s = (X.astype(np.float64) @ p["W"] + p["c"]) @ p["Z"] + p["mu"]
+    bits = (s > 0).reshape(len(X), 7, 16)
+    words = (bits * (1 << np.arange(15, -1, -1))).sum(axis=2).astype(np.uint16)
+    want = words.view(np.float16).astype(np.float64)
+    got = np.stack([f.predict(x) for x in X])
+    clear = np.abs(s).reshape(len(X), 7, 16).min(axis=2) > 1e-3      # no score at float32 noise
+    np.testing.assert_array_equal(got[clear], want[clear])
+    assert clear.mean() > 0.9
+    for half in (False, True):
+        g = _bench.ResidentGemv(p["W"], p["c"], half)
+        ref = X[0].astype(np.float64) @ p["W"] + p["c"]
+        bound = 1026 * U32 * (np.abs(X[0]) @ np.abs(p["W"]) + np.abs(p["c"])) * 1.01
+        assert np.all(np.abs(g(X[0]) - ref) <= bound)     # float16 weights: W is half-exact

@@ -8,8 +8,8 @@
 //   Floor:    the plain Eigen float32 query, y = W^T x + c, s = Z^T y + mu, sign decode
 //             of 7 ieee half (b = 16) or single (b = 32) words; no routing, no finiteness
 //             check, no safe decode: the floor a single query cannot go below.
-//   gemv_f32 / gemv_f16: W^T x + c with W resident as float32 or float16 (widened by
-//             F16C in the loop), the same register-blocked axpy loop, to compare the two.
+//   ResidentGemv: W^T x + c with W resident as float32 or float16 (widened by F16C in
+//             the loop), the same register-blocked axpy loop, to compare the two.
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
@@ -140,42 +140,38 @@ void gemv(const void* Wv, int d, int r, const float* x, const float* c, float* o
   }
 }
 
-// Seconds per call of W^T x + c, over `calls` calls cycling through the rows of X.
-double time_gemv(const FArray& W, const FArray& X, const FArray& c, bool half, int calls) {
-  if (W.ndim() != 2 || X.ndim() != 2 || X.shape(1) != W.shape(0) || c.ndim() != 1 ||
-      c.shape(0) != W.shape(1) || W.shape(1) < 8 || calls < 1)
-    throw py::value_error("need W (d, r >= 8), X (n, d), c (r,), calls >= 1");
-  const int d = static_cast<int>(W.shape(0)), r = static_cast<int>(W.shape(1));
-  std::vector<std::uint16_t> Wh(static_cast<std::size_t>(d) * r);
-  for (std::size_t i = 0; i < Wh.size(); ++i)
-    Wh[i] = static_cast<std::uint16_t>(_cvtss_sh(W.data()[i], 0));
-  std::vector<float> out(r);
-  const void* Wp = half ? static_cast<const void*>(Wh.data()) : static_cast<const void*>(W.data());
-  const auto t0 = std::chrono::steady_clock::now();
-  for (int i = 0; i < calls; ++i) {
-    const float* x = X.data() + static_cast<std::size_t>(i % X.shape(0)) * d;
-    if (half) gemv<true>(Wp, d, r, x, c.data(), out.data());
-    else gemv<false>(Wp, d, r, x, c.data(), out.data());
+// W (d x r, r >= 8) held as float32 or as float16 bits, and W^T x + c through gemv<>.
+class ResidentGemv {
+ public:
+  ResidentGemv(const FArray& W, const FArray& c, bool half) : half_(half) {
+    if (W.ndim() != 2 || c.ndim() != 1 || c.shape(0) != W.shape(1) || W.shape(1) < 8)
+      throw py::value_error("need W (d, r >= 8) and c (r,)");
+    d_ = static_cast<int>(W.shape(0));
+    r_ = static_cast<int>(W.shape(1));
+    c_.assign(c.data(), c.data() + r_);
+    const std::size_t n = static_cast<std::size_t>(d_) * r_;
+    if (half) {
+      h_.resize(n);
+      for (std::size_t i = 0; i < n; ++i) h_[i] = static_cast<std::uint16_t>(_cvtss_sh(W.data()[i], 0));
+    } else {
+      f_.assign(W.data(), W.data() + n);
+    }
+    out_.resize(r_);
   }
-  const auto t1 = std::chrono::steady_clock::now();
-  volatile float sink = out[0];
-  (void)sink;
-  return std::chrono::duration<double>(t1 - t0).count() / calls;
-}
+  int dim() const { return d_; }
+  const float* run(const float* x) {
+    if (half_) gemv<true>(h_.data(), d_, r_, x, c_.data(), out_.data());
+    else gemv<false>(f_.data(), d_, r_, x, c_.data(), out_.data());
+    return out_.data();
+  }
+  int rank() const { return r_; }
 
-// W^T x + c through gemv<half>, for the tests of the yardstick itself.
-py::array_t<float> gemv_py(const FArray& W, const FArray& x, const FArray& c, bool half) {
-  const int d = static_cast<int>(W.shape(0)), r = static_cast<int>(W.shape(1));
-  if (W.ndim() != 2 || x.ndim() != 1 || x.shape(0) != d || c.ndim() != 1 || c.shape(0) != r || r < 8)
-    throw py::value_error("need W (d, r >= 8), x (d,), c (r,)");
-  std::vector<std::uint16_t> Wh(static_cast<std::size_t>(d) * r);
-  for (std::size_t i = 0; i < Wh.size(); ++i)
-    Wh[i] = static_cast<std::uint16_t>(_cvtss_sh(W.data()[i], 0));
-  py::array_t<float> out(r);
-  if (half) gemv<true>(Wh.data(), d, r, x.data(), c.data(), out.mutable_data());
-  else gemv<false>(W.data(), d, r, x.data(), c.data(), out.mutable_data());
-  return out;
-}
+ private:
+  bool half_;
+  int d_ = 0, r_ = 0;
+  std::vector<float> f_, c_, out_;
+  std::vector<std::uint16_t> h_;
+};
 #endif
 
 }  // namespace
@@ -214,8 +210,29 @@ PYBIND11_MODULE(_bench, m) {
            py::arg("X"), py::arg("calls"),
            "Seconds per query measured inside C++, cycling through the rows of X.");
 #if defined(SASSE_BENCH_AVX2)
-  m.def("time_gemv", &time_gemv, py::arg("W"), py::arg("X"), py::arg("c"), py::arg("half"),
-        py::arg("calls"), "Seconds per W^T x + c, W resident as float16 (half) or float32.");
-  m.def("gemv", &gemv_py, py::arg("W"), py::arg("x"), py::arg("c"), py::arg("half"));
+  py::class_<ResidentGemv>(m, "ResidentGemv")
+      .def(py::init<const FArray&, const FArray&, bool>(), py::arg("W"), py::arg("c"), py::arg("half"))
+      .def("__call__",
+           [](ResidentGemv& g, const py::array& x) {
+             const float* r = g.run(vector_of(x, g.dim(), "x"));
+             py::array_t<float> out(g.rank());
+             std::copy(r, r + g.rank(), out.mutable_data());
+             return out;
+           },
+           py::arg("x"), "W^T x + c (r,) of one x (d,), float32, C-contiguous.")
+      .def("time_loop",
+           [](ResidentGemv& g, const FArray& X, int calls) {
+             if (X.ndim() != 2 || X.shape(1) != g.dim() || calls < 1)
+               throw py::value_error("need X (n, d) and calls >= 1");
+             float sink = 0;
+             const auto t0 = std::chrono::steady_clock::now();
+             for (int i = 0; i < calls; ++i)
+               sink += g.run(X.data() + static_cast<std::size_t>(i % X.shape(0)) * g.dim())[0];
+             const auto t1 = std::chrono::steady_clock::now();
+             volatile float keep = sink;
+             (void)keep;
+             return std::chrono::duration<double>(t1 - t0).count() / calls;
+           },
+           py::arg("X"), py::arg("calls"), "Seconds per W^T x + c inside C++, cycling the rows of X.");
 #endif
 }

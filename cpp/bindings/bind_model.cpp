@@ -182,14 +182,17 @@ void bind_model(py::module_& m) {
                throw py::value_error("x must have shape (" + std::to_string(mo.dim()) + ",) or (n, " +
                                      std::to_string(mo.dim()) + "), got " + std::to_string(x.ndim()) +
                                      " dimensions");
-             py::array_t<float, py::array::c_style> conv;
+             // The converted copy, if any (a py::object: a default array_t would allocate
+             // an empty numpy array on every call).
+             py::object conv;
              const float* data;
              if (py::dtype::of<float>().is(x.dtype()) && (x.flags() & py::array::c_style)) {
                data = static_cast<const float*>(x.data());
              } else {
-               conv = py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(x);
-               if (!conv) throw py::value_error("x must be convertible to float32");
-               data = conv.data();
+               auto c = py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(x);
+               if (!c) throw py::value_error("x must be convertible to float32");
+               data = c.data();
+               conv = std::move(c);
              }
              if (x.ndim() == 2 && x.shape(1) != mo.dim())
                throw py::value_error("x must have shape (n, " + std::to_string(mo.dim()) + "), got (" +

@@ -2,6 +2,7 @@
 
 #include <Eigen/Core>
 #include <cstdlib>
+#include <cstring>
 #include <stdexcept>
 #include <string>
 
@@ -57,11 +58,23 @@ void dot_portable(const float* A, std::size_t lda, int m, int n, const float* x,
   if (bias) o += Eigen::Map<const Eigen::VectorXf>(bias, m);
 }
 
+// Exponent bits all ones <=> NaN or Inf; an OR over the whole vector (no early exit, so
+// the compiler vectorizes it; Eigen's allFinite took 0.45 us for d = 1024 here).
+bool all_finite_portable(const float* x, std::size_t n) {
+  std::uint32_t bad = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    std::uint32_t b;
+    std::memcpy(&b, x + i, 4);
+    bad |= static_cast<std::uint32_t>((b & 0x7f800000u) == 0x7f800000u);
+  }
+  return bad == 0;
+}
+
 void half_to_float_scalar(const std::uint16_t* in, float* out, std::size_t count) {
   for (std::size_t i = 0; i < count; ++i) out[i] = sasse::half_to_float(in[i]);
 }
 
-const Kernels kPortable{"portable", gemm_portable, dot_portable, half_to_float_scalar};
+const Kernels kPortable{"portable", gemm_portable, dot_portable, all_finite_portable, half_to_float_scalar};
 
 const Kernels& choose_kernels() {
   const char* env = std::getenv("SASSE_KERNEL");

@@ -22,6 +22,8 @@ using GemmFn = void (*)(const float* B, std::size_t ldb, int n, int m, const flo
 /// batch row give the same part).
 using DotFn = void (*)(const float* A, std::size_t lda, int m, int n, const float* x,
                        const float* bias, float* out);
+/// True iff none of x[0..n) is NaN or +-Inf (exponent bits not all ones).
+using AllFiniteFn = bool (*)(const float* x, std::size_t n);
 /// out[i] = half_to_float(in[i]).
 using HalfToFloatFn = void (*)(const std::uint16_t* in, float* out, std::size_t count);
 
@@ -29,6 +31,7 @@ struct Kernels {
   const char* name;
   GemmFn gemm;
   DotFn dot;
+  AllFiniteFn all_finite;
   HalfToFloatFn half_to_float;
 };
 

@@ -191,6 +191,22 @@ void dot_avx2(const float* A, std::size_t lda, int m, int n, const float* x, con
   }
 }
 
+bool all_finite_avx2(const float* x, std::size_t n) {
+  const __m256i e = _mm256_set1_epi32(0x7f800000);
+  __m256i bad = _mm256_setzero_si256();
+  std::size_t i = 0;
+  for (; i + 8 <= n; i += 8) {
+    const __m256i v = _mm256_and_si256(_mm256_castps_si256(_mm256_loadu_ps(x + i)), e);
+    bad = _mm256_or_si256(bad, _mm256_cmpeq_epi32(v, e));
+  }
+  if (i < n) {
+    const __m256i mask = tail_mask(static_cast<int>(n - i));
+    const __m256i v = _mm256_and_si256(_mm256_castps_si256(_mm256_maskload_ps(x + i, mask)), e);
+    bad = _mm256_or_si256(bad, _mm256_cmpeq_epi32(v, e));  // masked-off lanes read 0
+  }
+  return _mm256_testz_si256(bad, bad) != 0;
+}
+
 void half_to_float_f16c(const std::uint16_t* in, float* out, std::size_t count) {
   std::size_t i = 0;
   for (; i + 8 <= count; i += 8) {
@@ -200,7 +216,7 @@ void half_to_float_f16c(const std::uint16_t* in, float* out, std::size_t count) 
   for (; i < count; ++i) out[i] = _cvtsh_ss(in[i]);
 }
 
-const Kernels kAvx2{"avx2", gemm_avx2, dot_avx2, half_to_float_f16c};
+const Kernels kAvx2{"avx2", gemm_avx2, dot_avx2, all_finite_avx2, half_to_float_f16c};
 
 }  // namespace
 

@@ -201,16 +201,20 @@ void Model::score_into(const float* x, int part, float* y, float* s_out) const {
 }
 
 namespace {
+void check_vector(const float* x, std::size_t size, int d) {
+  if (size != static_cast<std::size_t>(d))
+    fail("x must have " + std::to_string(d) + " elements, got " + std::to_string(size));
+  if (!detail::best_kernels().all_finite(x, size)) fail("x must be finite (found NaN or Inf)");
+}
 void check_vector(const Eigen::Ref<const Eigen::VectorXf>& x, int d) {
-  if (x.size() != d)
-    fail("x must have " + std::to_string(d) + " elements, got " + std::to_string(x.size()));
-  if (!x.allFinite()) fail("x must be finite (found NaN or Inf)");
+  check_vector(x.data(), static_cast<std::size_t>(x.size()), d);
 }
 void check_batch(const Eigen::Ref<const RowMatrixXf>& X, int d) {
   if (X.cols() != d)
     fail("X must have shape (n, " + std::to_string(d) + "), got " + shape(X.rows(), X.cols()));
+  const auto finite = detail::best_kernels().all_finite;
   for (Eigen::Index i = 0; i < X.rows(); ++i)
-    if (!X.row(i).allFinite())
+    if (!finite(X.row(i).data(), static_cast<std::size_t>(d)))
       fail("X must be finite: row " + std::to_string(i) + " holds NaN or Inf");
 }
 }  // namespace
@@ -236,7 +240,7 @@ Pose Model::predict(const Eigen::Ref<const Eigen::VectorXf>& x) const {
 }
 
 Pose Model::predict(const float* x, std::size_t size) const {
-  check_vector(Eigen::Map<const Eigen::VectorXf>(x, static_cast<Eigen::Index>(size)), dim_);
+  check_vector(x, size, dim_);
   const int part = route_ptr(x);
   std::array<float, kMaxLabelDim> y;
   std::array<float, kMaxLabelDim> s;
@@ -249,7 +253,7 @@ Prediction Model::predict_with_confidence(const Eigen::Ref<const Eigen::VectorXf
 }
 
 Prediction Model::predict_with_confidence(const float* x, std::size_t size) const {
-  check_vector(Eigen::Map<const Eigen::VectorXf>(x, static_cast<Eigen::Index>(size)), dim_);
+  check_vector(x, size, dim_);
   double margin;
   Prediction out;
   out.part = route_ptr(x, &margin);

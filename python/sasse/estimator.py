@@ -183,9 +183,10 @@ class SASSE(BaseEstimator):
     n_jobs : int or None, default None
         Threads for the router's k binary SVMs in ``fit`` (liblinear releases the GIL)
         and for batch prediction in the C++ core.  ``None`` or -1: one per CPU core
-        (``os.cpu_count()``; unlike scikit-learn, where None means 1, because threads
-        here cost no process start); a positive int: that many.  Results do not depend
-        on it.
+        (``fit``: ``os.cpu_count()``; prediction: the CPUs this process may use, from
+        the core's persistent pool, one thread for small batches; unlike scikit-learn,
+        where None means 1, because threads here cost no process start); a positive int:
+        at most that many.  Results do not depend on it.
     """
 
     # Defaults: the paper's regressor (PAPER) without the partition (k = 1, the paper's
