@@ -125,12 +125,13 @@ def test_core_predict_d256(benchmark, small, rows):
 # ---------------------------------------------------------------- batch threshold
 @pytest.mark.benchmark(group="batch-threshold")
 @pytest.mark.parametrize("threads", [1, 2])
-@pytest.mark.parametrize("n", [32, 64, 128, 256, 1000])
+@pytest.mark.parametrize("n", [128, 256, 1000, 4000])
 def test_batch_threads(benchmark, estimators, scene, n, threads):
     """predict_batch of n rows on `threads` threads, the threshold lowered to 1 row per
-    thread for the measurement (so that 2 threads are used at every n)."""
+    thread for the measurement (work is handed out in blocks of 64 rows, so 2 threads
+    work from 128 rows on)."""
     core = estimators[1].core_model("float16")
-    X = scene[2][:n]
+    X = np.ascontiguousarray(np.tile(scene[2], (4, 1))[:n])
     old = _core._set_min_rows_per_thread(1)
     try:
         benchmark.extra_info.update(label=f"batch of {n}, {threads} thread(s)", frames_per_round=n,

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
 #include <exception>
 #include <limits>
 #include <stdexcept>
@@ -105,6 +106,18 @@ Model::Model(ModelSpec s, bool check_half_exact)
     router_b_ = s.router.col(s.dim);
   }
   parts_ = std::move(s.parts);
+  w_.resize(parts_.size());
+  for (std::size_t p = 0; p < parts_.size(); ++p) {
+    RowMatrixXf& W = parts_[p].W;
+    PaddedRows& P = w_[p];
+    P.rows = static_cast<int>(W.rows());
+    P.cols = static_cast<int>(W.cols());
+    P.ld = (P.cols + 7) / 8 * 8;
+    P.buf.assign(static_cast<std::size_t>(P.rows) * P.ld + 8, 0.0f);
+    float* dst = const_cast<float*>(P.data());
+    for (int i = 0; i < P.rows; ++i) std::copy(W.row(i).data(), W.row(i).data() + P.cols, dst + i * P.ld);
+    W.resize(0, 0);
+  }
   // Only encodings with a word_range need the admissible words (ieee): every gray word
   // decodes into [lo, hi], so range decoding is sign decoding there.
   if (info_->word_range && decoder_ == Decoder::range) {
@@ -122,10 +135,23 @@ void Model::product(const RowMatrixXf& B, const float* X, std::size_t ldx, int n
                               bias, out, ldo);
 }
 
+const float* Model::PaddedRows::data() const noexcept {
+  // std::vector's storage is at least 4-byte aligned: step to the next 32-byte boundary
+  // (buf holds 8 floats of slack).
+  const auto a = reinterpret_cast<std::uintptr_t>(buf.data());
+  return buf.data() + ((32 - a % 32) % 32) / sizeof(float);
+}
+
+void Model::product(const PaddedRows& B, const float* X, std::size_t ldx, int nq,
+                    const float* bias, float* out, std::size_t ldo) {
+  detail::best_kernels().gemm(B.data(), static_cast<std::size_t>(B.ld), B.rows, B.cols, X, ldx, nq,
+                              bias, out, ldo);
+}
+
 int Model::rank(int part) const {
   if (part < 0 || part >= num_parts())
     fail("part must be in [0, " + std::to_string(num_parts()) + "), got " + std::to_string(part));
-  return static_cast<int>(parts_[part].W.cols());
+  return w_[part].cols;
 }
 
 ModelSpec Model::to_spec() const {
@@ -141,6 +167,12 @@ ModelSpec Model::to_spec() const {
     s.router.col(dim_) = router_b_;
   }
   s.parts = parts_;
+  for (std::size_t p = 0; p < parts_.size(); ++p) {
+    const PaddedRows& P = w_[p];
+    s.parts[p].W.resize(P.rows, P.cols);
+    for (int i = 0; i < P.rows; ++i)
+      std::copy(P.data() + i * P.ld, P.data() + i * P.ld + P.cols, s.parts[p].W.row(i).data());
+  }
   return s;
 }
 
@@ -196,7 +228,7 @@ int Model::route_ptr(const float* x, double* margin) const {
 
 void Model::score_into(const float* x, int part, float* y, float* s_out) const {
   const Part& p = parts_[part];
-  product(p.W, x, 0, 1, p.c.data(), y, 0);
+  product(w_[part], x, 0, 1, p.c.data(), y, 0);
   product(p.Z, y, 0, 1, p.mu.data(), s_out, 0);
 }
 
@@ -413,7 +445,7 @@ void Model::predict_rows_into(const Eigen::Ref<const RowMatrixXf>& X, double* ou
           ld = gathered.outerStride();
         }
         const Part& part = parts_[p];
-        product(part.W, src, ld, m, part.c.data(), ybuf.data(), ybuf.outerStride());
+        product(w_[p], src, ld, m, part.c.data(), ybuf.data(), ybuf.outerStride());
         product(part.Z, ybuf.data(), ybuf.outerStride(), m, part.mu.data(), sbuf.data(),
                 sbuf.outerStride());
         for (int t = 0; t < m; ++t) {
@@ -445,8 +477,9 @@ StorageBreakdown Model::storage_bytes(bool as_float64) const {
   StorageBreakdown b;
   const std::size_t w = as_float64 ? 8 : (storage_ == WeightStorage::float16 ? 2 : 4);
   auto count = [](const RowMatrixXf& m) { return static_cast<std::size_t>(m.size()); };
-  for (const Part& p : parts_) {
-    b.W += count(p.W) * w;
+  for (std::size_t i = 0; i < parts_.size(); ++i) {
+    const Part& p = parts_[i];
+    b.W += static_cast<std::size_t>(w_[i].rows) * w_[i].cols * w;
     b.Z += count(p.Z) * w;
     b.biases += static_cast<std::size_t>(p.c.size() + p.mu.size()) * sizeof(float);
     b.bounds += 3 * 7 * sizeof(double);

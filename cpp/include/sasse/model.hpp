@@ -187,8 +187,18 @@ class Model {
   Model(ModelSpec spec, bool check_half_exact);
   static Model from_file(ModelFile&& file, const std::string& source);
 
+  /// A row-major matrix whose rows start 32-byte aligned (row stride a multiple of 8
+  /// floats): no load of the kernels splits a cache line.  data() is recomputed from the
+  /// buffer, so copies stay aligned.
+  struct PaddedRows {
+    std::vector<float> buf;
+    int rows = 0, cols = 0, ld = 0;
+    const float* data() const noexcept;
+  };
   /// out = bias + X B for nq rows of X (B row-major: the kernels' layout).
   static void product(const RowMatrixXf& B, const float* X, std::size_t ldx, int nq,
+                      const float* bias, float* out, std::size_t ldo);
+  static void product(const PaddedRows& B, const float* X, std::size_t ldx, int nq,
                       const float* bias, float* out, std::size_t ldo);
   void score_into(const float* x, int part, float* y_scratch, float* s_out) const;
   int route_ptr(const float* x, double* margin = nullptr) const;
@@ -209,7 +219,9 @@ class Model {
   std::vector<std::array<WordRange, 7>> ranges_;
   int bits_ = 0, dim_ = 0, label_dim_ = 0;
   WeightStorage storage_ = WeightStorage::float32;
-  std::vector<Part> parts_;
+  std::vector<Part> parts_;     // W moved into w_ (empty here; to_spec puts it back)
+  std::vector<PaddedRows> w_;   // W of each part, padded rows (measured: d = 1024, r = 50,
+                                // 1.8 instead of 2.6 us for W^T x, docs/architecture.md)
   RowMatrixXf router_;        // (k-1) x d: router hyperplanes (dot products per query)
   Eigen::VectorXf router_b_;  // k-1
   std::string metadata_json_;
