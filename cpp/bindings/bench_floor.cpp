@@ -109,7 +109,7 @@ class Floor {
 // up to 8 vectors of 8 accumulators, one broadcast of x[k] per row (the library's
 // single-query loop, kernels_avx2.cpp), loads widened by vcvtph2ps for float16.
 template <bool Half>
-void gemv(const void* Wv, int d, int r, const float* x, const float* c, float* out) {
+void gemv(const void* Wv, int d, int r, int ld, const float* x, const float* c, float* out) {
   const int nvec = (r + 7) / 8;
   for (int v0 = 0; v0 < nvec; v0 += 8) {
     const int nv = nvec - v0 < 8 ? nvec - v0 : 8;
@@ -119,13 +119,13 @@ void gemv(const void* Wv, int d, int r, const float* x, const float* c, float* o
       const __m256 xb = _mm256_broadcast_ss(x + k);
       for (int v = 0; v < nv; ++v) {
         // the last vector of a row overlaps the previous one so it ends at the row end
-        const int col = (v0 + v) * 8 + 8 <= r ? (v0 + v) * 8 : r - 8;
+        const int col = (v0 + v) * 8;  // rows padded to ld >= 8 ceil(r / 8), zeros
         __m256 w;
         if (Half) {
-          const auto* W = static_cast<const std::uint16_t*>(Wv) + static_cast<std::size_t>(k) * r;
+          const auto* W = static_cast<const std::uint16_t*>(Wv) + static_cast<std::size_t>(k) * ld;
           w = _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(W + col)));
         } else {
-          const auto* W = static_cast<const float*>(Wv) + static_cast<std::size_t>(k) * r;
+          const auto* W = static_cast<const float*>(Wv) + static_cast<std::size_t>(k) * ld;
           w = _mm256_loadu_ps(W + col);
         }
         acc[v] = _mm256_fmadd_ps(w, xb, acc[v]);
@@ -134,41 +134,55 @@ void gemv(const void* Wv, int d, int r, const float* x, const float* c, float* o
     for (int v = 0; v < nv; ++v) {
       float tmp[8];
       _mm256_storeu_ps(tmp, acc[v]);
-      const int col = (v0 + v) * 8 + 8 <= r ? (v0 + v) * 8 : r - 8;
-      for (int l = 0; l < 8; ++l) out[col + l] = c[col + l] + tmp[l];
+      const int col = (v0 + v) * 8;
+      for (int l = 0; l < 8 && col + l < r; ++l) out[col + l] = c[col + l] + tmp[l];
     }
   }
 }
 
-// W (d x r, r >= 8) held as float32 or as float16 bits, and W^T x + c through gemv<>.
+// W (d x r) held as float32 or as float16 bits, rows padded with zeros to a multiple of 8
+// and 32-byte aligned (the layout of the library's W), and W^T x + c through gemv<>.
 class ResidentGemv {
  public:
   ResidentGemv(const FArray& W, const FArray& c, bool half) : half_(half) {
-    if (W.ndim() != 2 || c.ndim() != 1 || c.shape(0) != W.shape(1) || W.shape(1) < 8)
-      throw py::value_error("need W (d, r >= 8) and c (r,)");
+    if (W.ndim() != 2 || c.ndim() != 1 || c.shape(0) != W.shape(1))
+      throw py::value_error("need W (d, r) and c (r,)");
     d_ = static_cast<int>(W.shape(0));
     r_ = static_cast<int>(W.shape(1));
+    ld_ = (r_ + 7) / 8 * 8;
     c_.assign(c.data(), c.data() + r_);
-    const std::size_t n = static_cast<std::size_t>(d_) * r_;
+    const std::size_t n = static_cast<std::size_t>(d_) * ld_;
     if (half) {
-      h_.resize(n);
-      for (std::size_t i = 0; i < n; ++i) h_[i] = static_cast<std::uint16_t>(_cvtss_sh(W.data()[i], 0));
+      h_.assign(n + 16, 0);
+      for (int k = 0; k < d_; ++k)
+        for (int j = 0; j < r_; ++j)
+          hp()[static_cast<std::size_t>(k) * ld_ + j] =
+              static_cast<std::uint16_t>(_cvtss_sh(W.data()[static_cast<std::size_t>(k) * r_ + j], 0));
     } else {
-      f_.assign(W.data(), W.data() + n);
+      f_.assign(n + 8, 0.0f);
+      for (int k = 0; k < d_; ++k)
+        for (int j = 0; j < r_; ++j) fp()[static_cast<std::size_t>(k) * ld_ + j] = W.data()[static_cast<std::size_t>(k) * r_ + j];
     }
     out_.resize(r_);
   }
   int dim() const { return d_; }
   const float* run(const float* x) {
-    if (half_) gemv<true>(h_.data(), d_, r_, x, c_.data(), out_.data());
-    else gemv<false>(f_.data(), d_, r_, x, c_.data(), out_.data());
+    if (half_) gemv<true>(hp(), d_, r_, ld_, x, c_.data(), out_.data());
+    else gemv<false>(fp(), d_, r_, ld_, x, c_.data(), out_.data());
     return out_.data();
   }
   int rank() const { return r_; }
 
  private:
+  template <class T>
+  static T* aligned32(std::vector<T>& v) {
+    const auto a = reinterpret_cast<std::uintptr_t>(v.data());
+    return v.data() + ((32 - a % 32) % 32) / sizeof(T);
+  }
+  float* fp() { return aligned32(f_); }
+  std::uint16_t* hp() { return aligned32(h_); }
   bool half_;
-  int d_ = 0, r_ = 0;
+  int d_ = 0, r_ = 0, ld_ = 0;
   std::vector<float> f_, c_, out_;
   std::vector<std::uint16_t> h_;
 };

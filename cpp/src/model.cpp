@@ -102,21 +102,14 @@ Model::Model(ModelSpec s, bool check_half_exact)
   }
 
   if (k > 1) {
-    router_ = s.router.leftCols(s.dim);
+    router_ = pad(s.router.leftCols(s.dim));
     router_b_ = s.router.col(s.dim);
   }
   parts_ = std::move(s.parts);
   w_.resize(parts_.size());
   for (std::size_t p = 0; p < parts_.size(); ++p) {
-    RowMatrixXf& W = parts_[p].W;
-    PaddedRows& P = w_[p];
-    P.rows = static_cast<int>(W.rows());
-    P.cols = static_cast<int>(W.cols());
-    P.ld = (P.cols + 7) / 8 * 8;
-    P.buf.assign(static_cast<std::size_t>(P.rows) * P.ld + 8, 0.0f);
-    float* dst = const_cast<float*>(P.data());
-    for (int i = 0; i < P.rows; ++i) std::copy(W.row(i).data(), W.row(i).data() + P.cols, dst + i * P.ld);
-    W.resize(0, 0);
+    w_[p] = pad(parts_[p].W);
+    parts_[p].W.resize(0, 0);
   }
   // Only encodings with a word_range need the admissible words (ieee): every gray word
   // decodes into [lo, hi], so range decoding is sign decoding there.
@@ -133,6 +126,18 @@ void Model::product(const RowMatrixXf& B, const float* X, std::size_t ldx, int n
   detail::best_kernels().gemm(B.data(), static_cast<std::size_t>(B.cols()),
                               static_cast<int>(B.rows()), static_cast<int>(B.cols()), X, ldx, nq,
                               bias, out, ldo);
+}
+
+Model::PaddedRows Model::pad(const Eigen::Ref<const RowMatrixXf>& W) {
+  PaddedRows P;
+  P.rows = static_cast<int>(W.rows());
+  P.cols = static_cast<int>(W.cols());
+  P.ld = (P.cols + 7) / 8 * 8;
+  P.buf.assign(static_cast<std::size_t>(P.rows) * P.ld + 8, 0.0f);
+  float* dst = const_cast<float*>(P.data());
+  for (int i = 0; i < P.rows; ++i)
+    for (int j = 0; j < P.cols; ++j) dst[static_cast<std::size_t>(i) * P.ld + j] = W(i, j);
+  return P;
 }
 
 const float* Model::PaddedRows::data() const noexcept {
@@ -163,7 +168,8 @@ ModelSpec Model::to_spec() const {
   s.storage = storage_;
   if (num_parts() > 1) {
     s.router.resize(num_parts() - 1, dim_ + 1);
-    s.router.leftCols(dim_) = router_;
+    for (int j = 0; j < num_parts() - 1; ++j)
+      for (int i = 0; i < dim_; ++i) s.router(j, i) = router_.data()[static_cast<std::size_t>(j) * router_.ld + i];
     s.router.col(dim_) = router_b_;
   }
   s.parts = parts_;
@@ -220,7 +226,7 @@ int Model::route_ptr(const float* x, double* margin) const {
     big.resize(km1);
     sc = big.data();
   }
-  detail::best_kernels().dot(router_.data(), static_cast<std::size_t>(dim_), km1, dim_, x,
+  detail::best_kernels().dot(router_.data(), static_cast<std::size_t>(router_.ld), km1, dim_, x,
                              router_b_.data(), sc);
   if (margin) *margin = router_margin(sc);
   return argmax_route(sc);
@@ -421,7 +427,7 @@ void Model::predict_rows_into(const Eigen::Ref<const RowMatrixXf>& X, double* ou
       const float* xb = X.data() + b0 * ldx;
       if (k > 1) {
         for (int i = 0; i < nb; ++i) {
-          K.dot(router_.data(), static_cast<std::size_t>(d), k - 1, d, xb + i * ldx,
+          K.dot(router_.data(), static_cast<std::size_t>(router_.ld), k - 1, d, xb + i * ldx,
                 router_b_.data(), rsc.data());
           part_of[i] = argmax_route(rsc.data());
           if (conf) margin[i] = router_margin(rsc.data());
@@ -485,7 +491,8 @@ StorageBreakdown Model::storage_bytes(bool as_float64) const {
     b.bounds += 3 * 7 * sizeof(double);
   }
   // The router's bias column is part of its (k-1) x (d+1) stored matrix.
-  b.router = (count(router_) + static_cast<std::size_t>(router_b_.size())) * w;
+  b.router = (static_cast<std::size_t>(router_.rows) * router_.cols +
+              static_cast<std::size_t>(router_b_.size())) * w;
   b.total = b.W + b.Z + b.router + b.biases + b.bounds;
   return b;
 }

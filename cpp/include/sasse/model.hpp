@@ -195,6 +195,7 @@ class Model {
     int rows = 0, cols = 0, ld = 0;
     const float* data() const noexcept;
   };
+  static PaddedRows pad(const Eigen::Ref<const RowMatrixXf>& W);
   /// out = bias + X B for nq rows of X (B row-major: the kernels' layout).
   static void product(const RowMatrixXf& B, const float* X, std::size_t ldx, int nq,
                       const float* bias, float* out, std::size_t ldo);
@@ -222,7 +223,7 @@ class Model {
   std::vector<Part> parts_;     // W moved into w_ (empty here; to_spec puts it back)
   std::vector<PaddedRows> w_;   // W of each part, padded rows (measured: d = 1024, r = 50,
                                 // 1.8 instead of 2.6 us for W^T x, docs/architecture.md)
-  RowMatrixXf router_;        // (k-1) x d: router hyperplanes (dot products per query)
+  PaddedRows router_;         // (k-1) x d: router hyperplanes (dot products per query)
   Eigen::VectorXf router_b_;  // k-1
   std::string metadata_json_;
   DescriptorKind descriptor_ = DescriptorKind::external;
