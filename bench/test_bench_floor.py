@@ -87,7 +87,7 @@ def test_model_predict(benchmark, estimators, scene, k, storage):
 def test_model_predict_out(benchmark, estimators, scene):
     core = estimators[1].core_model("float16")
     out = np.empty(7)
-    per_frame(benchmark, lambda x: core.predict(x, out=out), scene[2], "Model.predict(out=), k=1, float16")
+    per_frame(benchmark, lambda x: core.predict(x, 0, out), scene[2], "Model.predict(out=), k=1, float16")
 
 
 @pytest.mark.parametrize("half", [False, True])

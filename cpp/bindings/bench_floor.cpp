@@ -108,28 +108,45 @@ class Floor {
 // out = W^T x + c for W (d x r, row-major) resident as float32 or as float16 bits:
 // up to 8 vectors of 8 accumulators, one broadcast of x[k] per row (the library's
 // single-query loop, kernels_avx2.cpp), loads widened by vcvtph2ps for float16.
+template <bool Half, int NV>
+void gemv_block(const void* Wv, int d, int ld, int col0, const float* x, __m256* acc) {
+  for (int v = 0; v < NV; ++v) acc[v] = _mm256_setzero_ps();
+  for (int k = 0; k < d; ++k) {
+    const __m256 xb = _mm256_broadcast_ss(x + k);
+    for (int v = 0; v < NV; ++v) {
+      const int col = col0 + v * 8;  // rows padded with zeros to ld >= 8 ceil(r / 8)
+      __m256 w;
+      if (Half) {
+        const auto* W = static_cast<const std::uint16_t*>(Wv) + static_cast<std::size_t>(k) * ld;
+        w = _mm256_cvtph_ps(_mm_load_si128(reinterpret_cast<const __m128i*>(W + col)));
+      } else {
+        const auto* W = static_cast<const float*>(Wv) + static_cast<std::size_t>(k) * ld;
+        w = _mm256_load_ps(W + col);
+      }
+      acc[v] = _mm256_fmadd_ps(w, xb, acc[v]);
+    }
+  }
+}
+
+// out = W^T x + c, W (d x r, rows padded to ld) resident as float32 or float16 bits:
+// blocks of up to 8 vectors of accumulators (compile-time counts, so they stay in
+// registers), one broadcast of x[k] per row (the library's single-query loop,
+// kernels_avx2.cpp), loads widened by vcvtph2ps for float16.
 template <bool Half>
 void gemv(const void* Wv, int d, int r, int ld, const float* x, const float* c, float* out) {
   const int nvec = (r + 7) / 8;
   for (int v0 = 0; v0 < nvec; v0 += 8) {
     const int nv = nvec - v0 < 8 ? nvec - v0 : 8;
     __m256 acc[8];
-    for (int v = 0; v < 8; ++v) acc[v] = _mm256_setzero_ps();
-    for (int k = 0; k < d; ++k) {
-      const __m256 xb = _mm256_broadcast_ss(x + k);
-      for (int v = 0; v < nv; ++v) {
-        // the last vector of a row overlaps the previous one so it ends at the row end
-        const int col = (v0 + v) * 8;  // rows padded to ld >= 8 ceil(r / 8), zeros
-        __m256 w;
-        if (Half) {
-          const auto* W = static_cast<const std::uint16_t*>(Wv) + static_cast<std::size_t>(k) * ld;
-          w = _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(W + col)));
-        } else {
-          const auto* W = static_cast<const float*>(Wv) + static_cast<std::size_t>(k) * ld;
-          w = _mm256_loadu_ps(W + col);
-        }
-        acc[v] = _mm256_fmadd_ps(w, xb, acc[v]);
-      }
+    switch (nv) {
+      case 1: gemv_block<Half, 1>(Wv, d, ld, v0 * 8, x, acc); break;
+      case 2: gemv_block<Half, 2>(Wv, d, ld, v0 * 8, x, acc); break;
+      case 3: gemv_block<Half, 3>(Wv, d, ld, v0 * 8, x, acc); break;
+      case 4: gemv_block<Half, 4>(Wv, d, ld, v0 * 8, x, acc); break;
+      case 5: gemv_block<Half, 5>(Wv, d, ld, v0 * 8, x, acc); break;
+      case 6: gemv_block<Half, 6>(Wv, d, ld, v0 * 8, x, acc); break;
+      case 7: gemv_block<Half, 7>(Wv, d, ld, v0 * 8, x, acc); break;
+      default: gemv_block<Half, 8>(Wv, d, ld, v0 * 8, x, acc); break;
     }
     for (int v = 0; v < nv; ++v) {
       float tmp[8];

@@ -177,7 +177,7 @@ void bind_model(py::module_& m) {
            // (the Eigen caster and array_t's PyArray_FromAny cost about 1 us per call,
            // a quarter of a d = 1024 prediction); anything else is converted once.
            [](const sasse::Model& mo, const py::array& x, int num_threads,
-              const py::object& out) -> py::object {
+              const py::object& out) -> py::array {
              if (x.ndim() != 1 && x.ndim() != 2)
                throw py::value_error("x must have shape (" + std::to_string(mo.dim()) + ",) or (n, " +
                                      std::to_string(mo.dim()) + "), got " + std::to_string(x.ndim()) +
@@ -204,11 +204,11 @@ void bind_model(py::module_& m) {
                const sasse::Pose p = mo.predict(data, static_cast<std::size_t>(x.shape(0)));
                if (dst) {
                  std::copy(p.data(), p.data() + 7, dst);
-                 return out;
+                 return py::reinterpret_borrow<py::array>(out);
                }
                py::array_t<double> res(7);
                std::copy(p.data(), p.data() + 7, res.mutable_data());
-               return std::move(res);
+               return res;
              }
              const Eigen::Map<const sasse::RowMatrixXf> X(data, x.shape(0), x.shape(1));
              if (dst) {
@@ -221,9 +221,9 @@ void bind_model(py::module_& m) {
                  py::gil_scoped_release release;
                  mo.predict_batch_into(X, dst, num_threads);
                }
-               return std::move(res);
+               return res;
              }
-             return out;
+             return py::reinterpret_borrow<py::array>(out);
            },
            py::arg("x"), py::arg("num_threads") = 0, py::arg("out") = py::none(),
            "Pose [qw qx qy qz tx ty tz] (7,) of one descriptor x (d,), or poses (n, 7) of the\n"

@@ -6,6 +6,7 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
+import typing_extensions
 from . import pgo
 from . import pose
 from . import landmarks
@@ -63,11 +64,13 @@ class Model:
         """
     def decode_scores(self, scores: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"], part: typing.SupportsInt | typing.SupportsIndex) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
         ...
-    def predict(self, x: numpy.ndarray, num_threads: typing.SupportsInt | typing.SupportsIndex = 0) -> numpy.ndarray:
+    def predict(self, x: numpy.ndarray, num_threads: typing.SupportsInt | typing.SupportsIndex = 0, out: typing.Any = None) -> numpy.ndarray:
         """
         Pose [qw qx qy qz tx ty tz] (7,) of one descriptor x (d,), or poses (n, 7) of the
         rows of x (n, d); float32 (other dtypes are converted).  num_threads: batch threads,
-        <= 0 for up to the hardware concurrency.
+        <= 0 for the CPUs this process may use (one thread for small batches).  out: a
+        writable C-contiguous float64 array of the result's shape, (7,) or (n, 7), written
+        and returned (no allocation per call).
         """
     def predict_batch(self, X: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"], num_threads: typing.SupportsInt | typing.SupportsIndex = 0) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 7]"]:
         """
@@ -196,6 +199,14 @@ class VladEncoder:
     @property
     def power_norm(self) -> bool:
         ...
+def _batch_threads(n: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex = 0) -> int:
+    """
+    Threads predict_batch uses for n rows.
+    """
+def _kernel_dot(A: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], x: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], bias: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], kernel: str) -> numpy.typing.NDArray[numpy.float32]:
+    """
+    A @ x + bias (the router's dot products) through one kernel set, for tests.
+    """
 def _kernel_gemm(B: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], X: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], bias: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], kernel: str) -> numpy.typing.NDArray[numpy.float32]:
     """
     X @ B + bias through one kernel set ('portable' or 'avx2'), for tests.
@@ -204,6 +215,14 @@ def _kernel_half_to_float(bits: typing.Annotated[numpy.typing.ArrayLike, numpy.u
     ...
 def _kernel_names() -> list:
     ...
+def _set_min_rows_per_thread(rows: typing.SupportsInt | typing.SupportsIndex) -> int:
+    """
+    Benchmarks only: rows per batch thread (default _MIN_ROWS_PER_THREAD); returns the old value.
+    """
+def _usable_cpus() -> int:
+    """
+    CPUs this process may use (affinity mask, cgroup CPU quota): the batch pool's size.
+    """
 def _vlad_accumulate(kernel: str, X: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"], codebook: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"]) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]"]:
     """
     Unnormalized residual sums (K, D) through one kernel, for tests.
@@ -226,9 +245,9 @@ def classify_half(bits: typing.Annotated[numpy.typing.ArrayLike, numpy.uint16]) 
     """
     0 zero, 1 subnormal, 2 normal, 3 infinite, 4 nan.
     """
-def crc32(data: bytes) -> int:
+def crc32(data: typing_extensions.Buffer, value: typing.SupportsInt | typing.SupportsIndex = 0) -> int:
     """
-    CRC-32 as zlib.crc32 (used by the model file).
+    CRC-32 as zlib.crc32(data, value) of a bytes-like object (used by the model file).
     """
 def decode_gray_word(word: typing.SupportsInt | typing.SupportsIndex, bits: typing.SupportsInt | typing.SupportsIndex, lo: typing.SupportsFloat | typing.SupportsIndex, hi: typing.SupportsFloat | typing.SupportsIndex) -> float:
     ...
@@ -267,4 +286,5 @@ MAX_DIM: int = 1048576
 MAX_META_DEPTH: int = 64
 MAX_MODEL_BYTES: int = 1073741824
 MAX_PARTS: int = 65536
+_MIN_ROWS_PER_THREAD: int = 64
 __version__: str = '0.2.0'
