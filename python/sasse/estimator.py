@@ -475,18 +475,28 @@ class SASSE(BaseEstimator):
         ``dtype``: what the saved file predicts): ``(n, 7)`` for ``X (n, d)``, ``(7,)`` for
         one descriptor ``X (d,)``.  ``out``: a writable C-contiguous float64 array of that
         shape to write the poses into (returned; no allocation per call)."""
-        model = self._predict_model()
-        d = self.n_features_in_
-        if type(X) is np.ndarray and X.dtype.char in "fd" and (
-                X.ndim == 1 and X.shape[0] == d or X.ndim == 2 and X.shape[1] == d and X.shape[0] > 0):
+        # Kept lean: for one row the core call is about a microsecond (docs/architecture.md).
+        cache = self.__dict__.get("_core_cache")
+        model = cache.get((self.dtype, self.decoder)) if cache else None
+        if model is None:
+            model = self._predict_model()
+        if type(X) is np.ndarray and X.dtype.char in "fd":
+            d = self.n_features_in_
+            shape = X.shape
             # The core checks finiteness itself; on an error the full check below gives
             # the estimator's message (the bad row named).
             try:
-                return model.predict(X, self._batch_threads(), out)
+                if len(shape) == 1 and shape[0] == d:
+                    return model.predict(X) if out is None else model.predict(X, 0, out)
+                if len(shape) == 2 and shape[1] == d and shape[0] > 0:
+                    return model.predict(X, self._batch_threads(), out)
             except ValueError as e:
                 err = e
-            self._check_query(X)
-            raise err
+            else:
+                err = None
+            if err is not None:
+                self._check_query(X)
+                raise err
         X, single = self._check_query(X)
         return model.predict(X[0] if single else X, self._batch_threads(), out)
 
