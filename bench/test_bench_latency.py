@@ -71,7 +71,8 @@ def test_cpp_single_query(benchmark, estimators, scene, k):
 
 @pytest.mark.parametrize("threads", [0, 1])
 def test_cpp_batch(benchmark, estimators, scene, threads):
-    """predict_batch of 1000 frames; num_threads=0 is the default (one per core)."""
+    """predict_batch of 1000 frames; num_threads=0 is the default (the persistent pool, one
+    thread per CPU this process may use)."""
     core = estimators[1].core_model("float16")
     Q = scene[2]
     what = "default threads" if threads == 0 else "1 thread"
