@@ -5,13 +5,15 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
 #include <exception>
 #include <limits>
 #include <stdexcept>
 #include <string>
-#include <thread>
+#include <vector>
 
 #include "kernels.hpp"
+#include "thread_pool.hpp"
 
 namespace sasse {
 namespace {
@@ -114,10 +116,15 @@ Model::Model(ModelSpec s, bool check_half_exact)
   }
 
   if (k > 1) {
-    router_ = s.router.leftCols(s.dim).transpose();
+    router_ = pad(s.router.leftCols(s.dim));
     router_b_ = s.router.col(s.dim);
   }
   parts_ = std::move(s.parts);
+  w_.resize(parts_.size());
+  for (std::size_t p = 0; p < parts_.size(); ++p) {
+    w_[p] = pad(parts_[p].W);
+    parts_[p].W.resize(0, 0);
+  }
   // Only encodings with a word_range need the admissible words (ieee): every gray word
   // decodes into [lo, hi], so range decoding is sign decoding there.
   if (info_->word_range && decoder_ == Decoder::range) {
@@ -135,10 +142,35 @@ void Model::product(const RowMatrixXf& B, const float* X, std::size_t ldx, int n
                               bias, out, ldo);
 }
 
+Model::PaddedRows Model::pad(const Eigen::Ref<const RowMatrixXf>& W) {
+  PaddedRows P;
+  P.rows = static_cast<int>(W.rows());
+  P.cols = static_cast<int>(W.cols());
+  P.ld = (P.cols + 7) / 8 * 8;
+  P.buf.assign(static_cast<std::size_t>(P.rows) * P.ld + 8, 0.0f);
+  float* dst = const_cast<float*>(P.data());
+  for (int i = 0; i < P.rows; ++i)
+    for (int j = 0; j < P.cols; ++j) dst[static_cast<std::size_t>(i) * P.ld + j] = W(i, j);
+  return P;
+}
+
+const float* Model::PaddedRows::data() const noexcept {
+  // std::vector's storage is at least 4-byte aligned: step to the next 32-byte boundary
+  // (buf holds 8 floats of slack).
+  const auto a = reinterpret_cast<std::uintptr_t>(buf.data());
+  return buf.data() + ((32 - a % 32) % 32) / sizeof(float);
+}
+
+void Model::product(const PaddedRows& B, const float* X, std::size_t ldx, int nq,
+                    const float* bias, float* out, std::size_t ldo) {
+  detail::best_kernels().gemm(B.data(), static_cast<std::size_t>(B.ld), B.rows, B.cols, X, ldx, nq,
+                              bias, out, ldo);
+}
+
 int Model::rank(int part) const {
   if (part < 0 || part >= num_parts())
     fail("part must be in [0, " + std::to_string(num_parts()) + "), got " + std::to_string(part));
-  return static_cast<int>(parts_[part].W.cols());
+  return w_[part].cols;
 }
 
 ModelSpec Model::to_spec() const {
@@ -151,10 +183,17 @@ ModelSpec Model::to_spec() const {
   s.storage = storage_;
   if (num_parts() > 1) {
     s.router.resize(num_parts() - 1, dim_ + 1);
-    s.router.leftCols(dim_) = router_.transpose();
+    for (int j = 0; j < num_parts() - 1; ++j)
+      for (int i = 0; i < dim_; ++i) s.router(j, i) = router_.data()[static_cast<std::size_t>(j) * router_.ld + i];
     s.router.col(dim_) = router_b_;
   }
   s.parts = parts_;
+  for (std::size_t p = 0; p < parts_.size(); ++p) {
+    const PaddedRows& P = w_[p];
+    s.parts[p].W.resize(P.rows, P.cols);
+    for (int i = 0; i < P.rows; ++i)
+      std::copy(P.data() + i * P.ld, P.data() + i * P.ld + P.cols, s.parts[p].W.row(i).data());
+  }
   return s;
 }
 
@@ -195,35 +234,40 @@ int Model::route_ptr(const float* x, double* margin) const {
     if (margin) *margin = std::numeric_limits<double>::infinity();
     return 0;
   }
-  std::array<float, 64> small{};
+  std::array<float, 64> small;
   std::vector<float> big;
   float* sc = small.data();
   if (km1 > static_cast<int>(small.size())) {
     big.resize(km1);
     sc = big.data();
   }
-  product(router_, x, 0, 1, router_b_.data(), sc, 0);
+  detail::best_kernels().dot(router_.data(), static_cast<std::size_t>(router_.ld), km1, dim_, x,
+                             router_b_.data(), sc);
   if (margin) *margin = router_margin(sc);
   return argmax_route(sc);
 }
 
 void Model::score_into(const float* x, int part, float* y, float* s_out) const {
   const Part& p = parts_[part];
-  product(p.W, x, 0, 1, p.c.data(), y, 0);
+  product(w_[part], x, 0, 1, p.c.data(), y, 0);
   product(p.Z, y, 0, 1, p.mu.data(), s_out, 0);
 }
 
 namespace {
+void check_vector(const float* x, std::size_t size, int d) {
+  if (size != static_cast<std::size_t>(d))
+    fail("x must have " + std::to_string(d) + " elements, got " + std::to_string(size));
+  if (!detail::best_kernels().all_finite(x, size)) fail("x must be finite (found NaN or Inf)");
+}
 void check_vector(const Eigen::Ref<const Eigen::VectorXf>& x, int d) {
-  if (x.size() != d)
-    fail("x must have " + std::to_string(d) + " elements, got " + std::to_string(x.size()));
-  if (!x.allFinite()) fail("x must be finite (found NaN or Inf)");
+  check_vector(x.data(), static_cast<std::size_t>(x.size()), d);
 }
 void check_batch(const Eigen::Ref<const RowMatrixXf>& X, int d) {
   if (X.cols() != d)
     fail("X must have shape (n, " + std::to_string(d) + "), got " + shape(X.rows(), X.cols()));
+  const auto finite = detail::best_kernels().all_finite;
   for (Eigen::Index i = 0; i < X.rows(); ++i)
-    if (!X.row(i).allFinite())
+    if (!finite(X.row(i).data(), static_cast<std::size_t>(d)))
       fail("X must be finite: row " + std::to_string(i) + " holds NaN or Inf");
 }
 }  // namespace
@@ -249,7 +293,7 @@ Pose Model::predict(const Eigen::Ref<const Eigen::VectorXf>& x) const {
 }
 
 Pose Model::predict(const float* x, std::size_t size) const {
-  check_vector(Eigen::Map<const Eigen::VectorXf>(x, static_cast<Eigen::Index>(size)), dim_);
+  check_vector(x, size, dim_);
   const int part = route_ptr(x);
   std::array<float, kMaxLabelDim> y;
   std::array<float, kMaxLabelDim> s;
@@ -262,7 +306,7 @@ Prediction Model::predict_with_confidence(const Eigen::Ref<const Eigen::VectorXf
 }
 
 Prediction Model::predict_with_confidence(const float* x, std::size_t size) const {
-  check_vector(Eigen::Map<const Eigen::VectorXf>(x, static_cast<Eigen::Index>(size)), dim_);
+  check_vector(x, size, dim_);
   double margin;
   Prediction out;
   out.part = route_ptr(x, &margin);
@@ -350,32 +394,54 @@ PoseMatrix Model::predict_batch_with_confidence(const Eigen::Ref<const RowMatrix
 PoseMatrix Model::predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* conf,
                                int num_threads) const {
   check_batch(X, dim_);
+  PoseMatrix out(X.rows(), 7);
+  predict_rows_into(X, out.data(), conf, num_threads);
+  return out;
+}
+
+void Model::predict_batch_into(const Eigen::Ref<const RowMatrixXf>& X, double* out,
+                               int num_threads) const {
+  check_batch(X, dim_);
+  predict_rows_into(X, out, nullptr, num_threads);
+}
+
+int Model::batch_threads(Eigen::Index n, int num_threads) {
+  const int cap = detail::usable_cpus();
+  const int want = num_threads > 0 ? std::min(num_threads, cap) : cap;
+  return static_cast<int>(std::max<Eigen::Index>(
+      1, std::min<Eigen::Index>(want, n / detail::min_rows_per_thread())));
+}
+
+void Model::predict_rows_into(const Eigen::Ref<const RowMatrixXf>& X, double* out, double* conf,
+                              int num_threads) const {
   const Eigen::Index n = X.rows();
-  PoseMatrix out(n, 7);
-  if (n == 0) return out;
+  if (n == 0) return;
   const int k = num_parts();
   const int d = dim_;
   const Eigen::Index ldx = X.outerStride();
+  const auto& K = detail::best_kernels();
 
-  // Rows are processed in blocks: route the block, gather each part's rows into a
-  // contiguous buffer, then two register-blocked GEMMs (W then Z) and the decode.
+  // Rows are processed in blocks: route each row (the single query's dot products, so a
+  // row is routed as predict(x) routes it), gather each part's rows into a contiguous
+  // buffer, then two register-blocked GEMMs (W then Z) and the decode.
   constexpr int kBlock = 64;
   auto work = [&](Eigen::Index begin, Eigen::Index end) {
-    RowMatrixXf gathered(k > 1 ? kBlock : 0, d);
-    RowMatrixXf ybuf(kBlock, kMaxLabelDim);
-    RowMatrixXf sbuf(kBlock, label_dim_);
-    std::vector<float> rsc(static_cast<std::size_t>(kBlock) * std::max(k - 1, 1));
-    std::vector<int> part_of(kBlock), rows(kBlock);
-    std::vector<double> margin(kBlock, std::numeric_limits<double>::infinity());
+    const int cap = static_cast<int>(std::min<Eigen::Index>(kBlock, end - begin));
+    RowMatrixXf gathered(k > 1 ? cap : 0, d);
+    RowMatrixXf ybuf(cap, kMaxLabelDim);
+    RowMatrixXf sbuf(cap, label_dim_);
+    std::vector<float> rsc(static_cast<std::size_t>(std::max(k - 1, 1)));
+    std::vector<int> part_of(cap), rows(cap);
+    std::vector<double> margin(cap, std::numeric_limits<double>::infinity());
     for (Eigen::Index b0 = begin; b0 < end; b0 += kBlock) {
       const int nb = static_cast<int>(std::min<Eigen::Index>(kBlock, end - b0));
       const float* xb = X.data() + b0 * ldx;
       if (k > 1) {
-        product(router_, xb, ldx, nb, router_b_.data(), rsc.data(), k - 1);
         for (int i = 0; i < nb; ++i) {
-          const float* ri = rsc.data() + static_cast<std::size_t>(i) * (k - 1);
-          part_of[i] = argmax_route(ri);
-          if (conf) margin[i] = router_margin(ri);
+          K.dot(router_.data(), static_cast<std::size_t>(router_.ld), k - 1, d, xb + i * ldx,
+                router_b_.data(), rsc.data());
+          part_of[i] = argmax_route(rsc.data());
+          if (conf) margin[i] = router_margin(rsc.data());
         }
       } else {
         std::fill(part_of.begin(), part_of.begin() + nb, 0);
@@ -387,71 +453,57 @@ PoseMatrix Model::predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* c
         if (m == 0) continue;
         const float* src = xb;
         Eigen::Index ld = ldx;
-        if (k > 1) {
+        if (k > 1 && m == 1) {
+          src = xb + rows[0] * ldx;
+        } else if (k > 1) {
           for (int t = 0; t < m; ++t)
             std::copy(xb + rows[t] * ldx, xb + rows[t] * ldx + d, gathered.row(t).data());
           src = gathered.data();
           ld = gathered.outerStride();
         }
         const Part& part = parts_[p];
-        product(part.W, src, ld, m, part.c.data(), ybuf.data(), ybuf.outerStride());
+        product(w_[p], src, ld, m, part.c.data(), ybuf.data(), ybuf.outerStride());
         product(part.Z, ybuf.data(), ybuf.outerStride(), m, part.mu.data(), sbuf.data(),
                 sbuf.outerStride());
         for (int t = 0; t < m; ++t) {
-          out.row(b0 + rows[t]) = decode_scores(sbuf.row(t).data(), p);
+          const Pose pose = decode_scores(sbuf.row(t).data(), p);
+          std::copy(pose.data(), pose.data() + 7, out + (b0 + rows[t]) * 7);
           if (conf) conf[b0 + rows[t]] = confidence(sbuf.row(t).data(), p, margin[rows[t]]);
         }
       }
     }
   };
 
-  int threads = num_threads > 0 ? num_threads
-                                : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  // A thread is worth starting only for a few blocks of work.
-  threads = static_cast<int>(std::min<Eigen::Index>(threads, (n + 4 * kBlock - 1) / (4 * kBlock)));
+  const int threads = batch_threads(n, num_threads);
   if (threads <= 1) {
     work(0, n);
-    return out;
+    return;
   }
-  // Any exception (a thread that cannot start, bad_alloc in a worker) is carried back
-  // and rethrown after every started thread has been joined: never std::terminate.
-  const Eigen::Index chunk = (n + threads - 1) / threads;
-  std::vector<std::exception_ptr> errors(static_cast<std::size_t>(threads));
-  auto guarded = [&](int t, Eigen::Index b, Eigen::Index e) {
-    try {
-      work(b, e);
-    } catch (...) {
-      errors[static_cast<std::size_t>(t)] = std::current_exception();
-    }
-  };
-  std::vector<std::thread> pool;
-  try {
-    for (int t = 1; t < threads; ++t) {
-      const Eigen::Index b = t * chunk, e = std::min(n, b + chunk);
-      if (b < e) pool.emplace_back(guarded, t, b, e);
-    }
-  } catch (...) {
-    errors[0] = std::current_exception();
-  }
-  if (!errors[0]) guarded(0, 0, std::min(n, chunk));
-  for (auto& th : pool) th.join();
-  for (const auto& err : errors)
-    if (err) std::rethrow_exception(err);
-  return out;
+  // A few tasks per thread, whole blocks each, so that a thread slowed by other load
+  // on a shared machine does not hold up the batch.
+  const Eigen::Index per = std::max<Eigen::Index>(
+      kBlock, (n + 4 * threads - 1) / (4 * threads) / kBlock * kBlock);
+  const int tasks = static_cast<int>((n + per - 1) / per);
+  detail::parallel_for(tasks, threads, [&](int t) {
+    const Eigen::Index b = t * per;
+    work(b, std::min(n, b + per));
+  });
 }
 
 StorageBreakdown Model::storage_bytes(bool as_float64) const {
   StorageBreakdown b;
   const std::size_t w = as_float64 ? 8 : (storage_ == WeightStorage::float16 ? 2 : 4);
   auto count = [](const RowMatrixXf& m) { return static_cast<std::size_t>(m.size()); };
-  for (const Part& p : parts_) {
-    b.W += count(p.W) * w;
+  for (std::size_t i = 0; i < parts_.size(); ++i) {
+    const Part& p = parts_[i];
+    b.W += static_cast<std::size_t>(w_[i].rows) * w_[i].cols * w;
     b.Z += count(p.Z) * w;
     b.biases += static_cast<std::size_t>(p.c.size() + p.mu.size()) * sizeof(float);
     b.bounds += 3 * static_cast<std::size_t>(num_components_) * sizeof(double);
   }
   // The router's bias column is part of its (k-1) x (d+1) stored matrix.
-  b.router = (count(router_) + static_cast<std::size_t>(router_b_.size())) * w;
+  b.router = (static_cast<std::size_t>(router_.rows) * router_.cols +
+              static_cast<std::size_t>(router_b_.size())) * w;
   b.total = b.W + b.Z + b.router + b.biases + b.bounds;
   return b;
 }

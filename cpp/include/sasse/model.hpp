@@ -140,8 +140,18 @@ class Model {
   Pose predict(const Eigen::Ref<const Eigen::VectorXf>& x) const;
   /// Same, from a raw pointer to `size` floats (size must equal dim()).
   Pose predict(const float* x, std::size_t size) const;
-  /// Poses of the n rows of X (n x d).  num_threads <= 0: up to hardware_concurrency.
+  /// Poses of the n rows of X (n x d).  Threads: min(num_threads or, if <= 0, the CPUs
+  /// this process may use (affinity, cgroup quota), n / kMinRowsPerThread), from one
+  /// persistent pool; one thread below 2 kMinRowsPerThread rows.
   PoseMatrix predict_batch(const Eigen::Ref<const RowMatrixXf>& X, int num_threads = 0) const;
+  /// Same, written to out (n x 7 row-major, contiguous; the caller's buffer).
+  void predict_batch_into(const Eigen::Ref<const RowMatrixXf>& X, double* out,
+                          int num_threads = 0) const;
+  /// Threads predict_batch uses for n rows (see there).
+  static int batch_threads(Eigen::Index n, int num_threads);
+  /// Rows a batch thread must have before a second thread is used (measured:
+  /// docs/architecture.md, "Performance").
+  static constexpr int kMinRowsPerThread = 64;
   /// Pose and confidence of descriptor x (length d, finite).
   Prediction predict_with_confidence(const Eigen::Ref<const Eigen::VectorXf>& x) const;
   Prediction predict_with_confidence(const float* x, std::size_t size) const;
@@ -190,13 +200,27 @@ class Model {
   Model(ModelSpec spec, bool check_half_exact);
   static Model from_file(ModelFile&& file, const std::string& source);
 
+  /// A row-major matrix whose rows start 32-byte aligned (row stride a multiple of 8
+  /// floats): no load of the kernels splits a cache line.  data() is recomputed from the
+  /// buffer, so copies stay aligned.
+  struct PaddedRows {
+    std::vector<float> buf;
+    int rows = 0, cols = 0, ld = 0;
+    const float* data() const noexcept;
+  };
+  static PaddedRows pad(const Eigen::Ref<const RowMatrixXf>& W);
   /// out = bias + X B for nq rows of X (B row-major: the kernels' layout).
   static void product(const RowMatrixXf& B, const float* X, std::size_t ldx, int nq,
+                      const float* bias, float* out, std::size_t ldo);
+  static void product(const PaddedRows& B, const float* X, std::size_t ldx, int nq,
                       const float* bias, float* out, std::size_t ldo);
   void score_into(const float* x, int part, float* y_scratch, float* s_out) const;
   int route_ptr(const float* x, double* margin = nullptr) const;
   PoseMatrix predict_rows(const Eigen::Ref<const RowMatrixXf>& X, double* confidence,
                           int num_threads) const;
+  // X checked; out n x 7 row-major, confidence n or null.
+  void predict_rows_into(const Eigen::Ref<const RowMatrixXf>& X, double* out, double* confidence,
+                         int num_threads) const;
   int argmax_route(const float* router_scores) const;
   /// What the encoding row's functions see of component c of part `part`.
   ComponentContext context(int part, int c) const;
@@ -212,8 +236,10 @@ class Model {
   std::vector<std::array<WordRange, kMaxComponents>> ranges_;
   int bits_ = 0, dim_ = 0, label_dim_ = 0;
   WeightStorage storage_ = WeightStorage::float32;
-  std::vector<Part> parts_;
-  RowMatrixXf router_;        // d x (k-1): router hyperplanes, transposed
+  std::vector<Part> parts_;     // W moved into w_ (empty here; to_spec puts it back)
+  std::vector<PaddedRows> w_;   // W of each part, padded rows (measured: d = 1024, r = 50,
+                                // 1.8 instead of 2.6 us for W^T x, docs/architecture.md)
+  PaddedRows router_;         // (k-1) x d: router hyperplanes (dot products per query)
   Eigen::VectorXf router_b_;  // k-1
   std::string metadata_json_;
   DescriptorKind descriptor_ = DescriptorKind::external;
