@@ -83,6 +83,11 @@ class SearchSpace:
     cluster_on: tuple = ("descriptors", "positions")
     position_clusters: tuple = (4,)
     rotations: tuple = ("quaternion", "hemisphere", "matrix")
+    #: Successive halving over the labels: the first partition (k = 1) tries every
+    #: (encoding, b, rotation); the others only the ``keep_codes`` of them with the best
+    #: validation score there (None: all).  Per partition, the label statistics and the
+    #: r sweep of each kept code are most of the work that does not depend on k.
+    keep_codes: int | None = 4
 
     def __post_init__(self):
         from sasse.estimator import CLUSTER_ON
@@ -91,6 +96,9 @@ class SearchSpace:
             codec.check_precision(enc, b if enc != "continuous" else 16)
         if not self.rotations:
             raise ValueError("search space rotations must not be empty")
+        if self.keep_codes is not None and (isinstance(self.keep_codes, bool) or
+                                            not isinstance(self.keep_codes, (int, np.integer)) or self.keep_codes < 1):
+            raise ValueError(f"search space keep_codes must be None or an integer >= 1, got {self.keep_codes!r}")
         for rot in self.rotations:
             codec.check_rotation(rot)
         for name, values, low in (("r", self.r, 1), ("n_clusters", self.n_clusters, 1),
@@ -342,9 +350,11 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
     R_ref = max(float(np.median(rotation_error_deg(np.broadcast_to(ref[:4], Pva[:, :4].shape), Pva[:, :4]))), 1e-9)
 
     candidates, skipped, floors = [], [], []
+    all_codes = [(c, rot) for rot in space.rotations for c in space.codes]
     for key, Xall in Xs.items():
         Xtr, Xva = Xall[tr], np.ascontiguousarray(Xall[va], np.float32)
-        for k, on in space.partitions():
+        codes = all_codes
+        for i_part, (k, on) in enumerate(space.partitions()):
             tag = f"k={k}" + (" (positions)" if on == "positions" else "") + ("" if key is None else f" [{key}]")
             proto = SASSE(n_clusters=k, cluster_on=on, alpha=alpha, random_state=random_state, dtype=dtype,
                           decoder=decoder, n_jobs=n_jobs)
@@ -369,7 +379,12 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
             check_X = Xtr[check_rows(len(tr))]
             wbytes = 2 if dtype == "float16" else 4
             d = Xtr.shape[1]
-            for (enc, b), rot in ((c, rot) for rot in space.rotations for c in space.codes):
+            if codes is not all_codes and len(codes) < len(all_codes):
+                left = [c for c in all_codes if c not in codes]
+                skipped.append((tag, f"not tried with {len(left)} of {len(all_codes)} (encoding, b, rotation): "
+                                     f"outside the {len(codes)} best of the first partition"))
+            first = len(candidates)
+            for (enc, b), rot in codes:
                 bits = codec.check_precision(enc, b if enc != "continuous" else 16)
                 stats = [p.label_stats(enc, bits, rot) for p in parts]
                 summaries = [p.summary(rot) for p in parts]
@@ -406,6 +421,8 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
                                                 R_median=float(np.median(R)),
                                                 score=_score(t, R, t_ref, R_ref, objective),
                                                 r_effective=tuple(int(x) for x in est.r_)))
+            if codes is all_codes and space.keep_codes is not None and len(all_codes) > space.keep_codes:
+                codes = _best_codes(candidates[first:], all_codes, space.keep_codes)
             log(f"selection: {tag} done, {len(candidates)} candidates, {time.perf_counter() - t_start:.1f} s")
     if not candidates and floors:
         tag, floor = min(floors, key=lambda f: f[1])
@@ -439,6 +456,24 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
                     seconds=0.0, skipped=skipped, estimator=estimator)
     sel.seconds = time.perf_counter() - t_start
     return sel
+
+
+def _best_codes(cands, all_codes, keep):
+    """The ``keep`` (code, rotation) pairs of ``all_codes`` with the lowest best score
+    among ``cands`` (those within the budget if any, else every fitted one), in their
+    order in ``all_codes``."""
+    def key_of(enc, b, rot):
+        return enc, 16 if enc == "continuous" else int(b), rot
+
+    fitted = [c for c in cands if c.evaluated]
+    pool = [c for c in fitted if c.within_budget] or fitted
+    best = {}
+    for c in pool:
+        key = key_of(c.params["encoding"], c.params["precision"], c.params.get("rotation", "quaternion"))
+        best[key] = min(best.get(key, np.inf), c.score)
+    scored = [(best[key_of(e, b, rot)], i) for i, ((e, b), rot) in enumerate(all_codes) if key_of(e, b, rot) in best]
+    chosen = sorted(i for _, i in sorted(scored)[:keep])
+    return [all_codes[i] for i in chosen] or list(all_codes)
 
 
 class _PartData:
