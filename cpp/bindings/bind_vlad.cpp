@@ -80,8 +80,8 @@ void bind_vlad(py::module_& m) {
   py::class_<sasse::VladEncoder>(m, "VladEncoder", "A VLAD codebook with its options (thread-safe).")
       .def(py::init([](RowMatrixXf C, bool intra, bool power, bool l2, int local, int max_features,
                        int orb_levels) {
-             if (local < 0 || local > 2)
-               throw py::value_error("local must be 0 (sift), 1 (rootsift) or 2 (orb), got " +
+             if (local < 0 || local > static_cast<int>(sasse::kMaxLocalFeatureKind))
+               throw py::value_error("local must be 0 (sift), 1 (rootsift), 2 (orb), 3 (akaze) or 4 (brisk), got " +
                                      std::to_string(local));
              return sasse::VladEncoder(std::move(C), {intra, power, l2},
                                        static_cast<sasse::LocalFeatureKind>(local), max_features, orb_levels);

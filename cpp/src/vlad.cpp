@@ -81,8 +81,9 @@ VladEncoder::VladEncoder(RowMatrixXf codebook, VladOptions options, LocalFeature
                                 std::to_string(codebook_.rows()) + ", " +
                                 std::to_string(codebook_.cols()) + ")");
   if (!codebook_.allFinite()) throw std::invalid_argument("codebook must be finite");
-  if (static_cast<std::uint32_t>(local) > 2)
-    throw std::invalid_argument("local feature kind must be 0 (sift), 1 (rootsift) or 2 (orb), got " +
+  if (static_cast<std::uint32_t>(local) > kMaxLocalFeatureKind)
+    throw std::invalid_argument("local feature kind must be 0 (sift), 1 (rootsift), 2 (orb), 3 (akaze) or "
+                                "4 (brisk), got " +
                                 std::to_string(static_cast<std::uint32_t>(local)));
   if (max_features < 0)
     throw std::invalid_argument("max_features must be >= 0, got " + std::to_string(max_features));
@@ -105,8 +106,8 @@ VladEncoder VladEncoder::from_section(const std::uint8_t* body, std::size_t size
   if (flags & ~(kOptIntra | kOptPower | kOptL2))
     throw std::invalid_argument("VLAD section: unknown option bits: expected a subset of 0x7, found 0x" +
                                 std::to_string(flags));
-  if (local > 2)
-    throw std::invalid_argument("VLAD section: local feature kind must be 0, 1 or 2, found " +
+  if (local > kMaxLocalFeatureKind)
+    throw std::invalid_argument("VLAD section: local feature kind must be in [0, 4], found " +
                                 std::to_string(local));
   if (levels < 1 || levels > 32)
     throw std::invalid_argument("VLAD section: orb_levels must be in [1, 32], found " + std::to_string(levels));

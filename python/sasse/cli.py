@@ -160,9 +160,11 @@ def train_config(args) -> dict:
 def _cmd_train(args) -> int:
     from pathlib import Path
 
+    from sasse.features.descriptor import check_descriptor_name
     from sasse.model_io import check_target
     from sasse.workflow import train
 
+    check_descriptor_name(args.descriptor)
     out = Path(args.output)
     check_target(out)                    # folder exists and is writable, not a directory / FIFO / device
     if out.exists() and not args.force:
@@ -176,7 +178,7 @@ def _cmd_train(args) -> int:
         from sasse.scale.workflow import train_scaled
 
         res = train_scaled(args.dataset, out, estimator=SASSE(random_state=args.seed, dtype=args.dtype, **cfg),
-                           descriptor=make_descriptor(args.descriptor, 1000, args.seed), scheduler=args.scheduler,
+                           descriptor=make_descriptor(args.descriptor, seed=args.seed), scheduler=args.scheduler,
                            store_dir=args.store, fmt=args.format, descriptor_name=args.descriptor, dtype=args.dtype, keep_stats=args.keep_stats,
                            progress=_progress(args), log=_log(args))
         st = res.get("storage")
@@ -458,8 +460,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("-o", "--output", required=True, metavar="MODEL",
                     help="model file to write (required; see --force)")
     dataset_options(tr)
-    tr.add_argument("--descriptor", default="vlad-rootsift", choices=DESCRIPTORS,
-                    help="image descriptor: aggregation (VLAD or Fisher vector) of local features")
+    tr.add_argument("--descriptor", default="vlad-rootsift", metavar="NAME",
+                    help="image descriptor: aggregation (VLAD or Fisher vector) of local features, one of "
+                         f"{', '.join(DESCRIPTORS)}; or a preset: 'fast' (ORB-VLAD at half resolution, "
+                         "under 5 ms a 640 x 480 query on one core; docs/results.md); stored in the model, "
+                         "so localize computes the same")
     tr.add_argument("--paper", action="store_true",
                     help=f"the paper's configuration ({_cfg(PAPER)}) instead of the recommended one "
                          f"({_cfg(RECOMMENDED)}); the options below override either")

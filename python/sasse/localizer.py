@@ -86,7 +86,7 @@ class Localizer:
             raise ValueError("save needs the fitted SASSE estimator; this Localizer was loaded from a file")
         meta = {"descriptor": {"kind": "external"} if self.descriptor is None else self.descriptor.metadata()}
         meta.update(metadata or {})
-        extra = [] if self.descriptor is None else [self.descriptor.section()]
+        extra = [] if self.descriptor is None else self.descriptor.sections()
         if self.landmarks is not None:
             extra += self.landmarks.sections()
         extra += list(extra_sections)

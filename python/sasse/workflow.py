@@ -55,7 +55,7 @@ def check_train(n: int, est, cache_dir=None, n_jobs=1) -> None:
 
 def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=None,
           clusters=None, precision=None, encoding=None, decoder=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
-          max_features=1000, progress=False, log=print, skip_missing=False,
+          max_features=None, progress=False, log=print, skip_missing=False,
           landmarks="none") -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
     ``progress`` draws the extraction's bar (on a terminal only); ``images_dir`` and

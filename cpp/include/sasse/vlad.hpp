@@ -26,8 +26,11 @@ struct VladOptions {
   bool l2_norm = true;     ///< v <- v / ||v||_2 (skipped for the zero vector)
 };
 
-/// Local feature type the codebook was trained on (VLAD section field `local`).
-enum class LocalFeatureKind : std::uint32_t { sift = 0, rootsift = 1, orb = 2 };
+/// Local feature type the codebook was trained on (VLAD section field `local`); binary
+/// kinds (orb, akaze, brisk) are their bits unpacked to {0, 1} floats (D = 256, 488, 512).
+enum class LocalFeatureKind : std::uint32_t { sift = 0, rootsift = 1, orb = 2, akaze = 3, brisk = 4 };
+/// Largest LocalFeatureKind code.
+inline constexpr std::uint32_t kMaxLocalFeatureKind = 4;
 
 /// VLAD of n local descriptors X (n x D, row-major) against K codewords C (K x D):
 ///   v_k = sum_{i : a(i) = k} (x_i - c_k),  a(i) = argmin_k ||x_i - c_k||^2 (lowest k on

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import struct
 
 import numpy as np
 
@@ -10,10 +11,30 @@ from sasse.features.fisher import FISHER_TAG, FisherVector
 from sasse.features.local import LOCAL_CODES, LOCAL_KINDS, LocalFeatures
 from sasse.features.vlad import VLAD, VLAD_TAG
 
-__all__ = ["ImageDescriptor", "DESCRIPTORS", "make_descriptor"]
+__all__ = ["ImageDescriptor", "DESCRIPTORS", "PRESETS", "DESCRIPTOR_CHOICES", "LOCF_TAG", "make_descriptor",
+           "check_descriptor_name"]
 
 #: Descriptor names of the CLI: aggregator-localfeatures.
-DESCRIPTORS = ("vlad-sift", "vlad-rootsift", "vlad-orb", "fisher-sift", "fisher-rootsift")
+DESCRIPTORS = ("vlad-sift", "vlad-rootsift", "vlad-orb", "vlad-akaze", "vlad-brisk", "fisher-sift",
+               "fisher-rootsift")
+
+#: Named descriptor presets: overrides of :func:`make_descriptor`'s arguments, chosen on
+#: a validation split of both demo scenes by ``sasse experiment latency`` (docs/results.md,
+#: "Accuracy-latency frontier of the image path").  ``fast``: at most twice the default
+#: descriptor's (vlad-rootsift, 1000 features) median errors at <= 5 ms per 640 x 480
+#: query on one core.
+PRESETS = {
+    "fast": {"descriptor": "vlad-orb", "max_features": 500, "orb_levels": 4, "downscale": 2, "n_clusters": 8},
+}
+#: What ``sasse train --descriptor`` accepts: a descriptor name or a preset.
+DESCRIPTOR_CHOICES = DESCRIPTORS + tuple(PRESETS)
+
+#: Optional section of the scale settings a VLAD / FISH head has no field for
+#: (docs/model-format.md): u32 version (1), u32 local kind code, u32 octaves (0xFFFFFFFF:
+#: OpenCV's default), u32 downscale.  Written only when they differ from the defaults.
+LOCF_TAG = b"LOCF"
+_LOCF = struct.Struct("<IIII")
+_LOCF_DEFAULT_OCTAVES = 0xFFFFFFFF
 
 _AGGREGATORS = {VLAD_TAG: VLAD, FISHER_TAG: FisherVector}
 
@@ -68,15 +89,27 @@ class ImageDescriptor:
                 "fitted_sha256": hashlib.sha256(body).hexdigest()}
 
     def metadata(self) -> dict:
-        return {**self.aggregator.params(), "local": self.local.kind, "max_features": self.local.max_features,
-                "orb_levels": self.local.orb_levels, "dim": int(self.dim)}
+        m = {**self.aggregator.params(), "local": self.local.kind, "max_features": self.local.max_features,
+             "orb_levels": self.local.orb_levels, "dim": int(self.dim)}
+        if not self.local.default_scales:
+            m.update(octaves=self.local.octaves, downscale=self.local.downscale)
+        return m
 
     def section(self):
-        """``(tag, body, flags)`` for :func:`sasse.model_io.save`'s ``extra_sections``
-        (optional section, flags 0)."""
+        """``(tag, body, flags)`` of the aggregator for :func:`sasse.model_io.save`'s
+        ``extra_sections`` (optional section, flags 0)."""
         return (self.aggregator.tag,
                 self.aggregator.to_section(LOCAL_CODES[self.local.kind], self.local.max_features,
                                            self.local.orb_levels), 0)
+
+    def sections(self) -> list:
+        """Every section the descriptor needs: :meth:`section`, plus ``LOCF`` when the
+        local features' octaves or downscale are not the defaults."""
+        out = [self.section()]
+        if not self.local.default_scales:
+            o = _LOCF_DEFAULT_OCTAVES if self.local.octaves is None else self.local.octaves
+            out.append((LOCF_TAG, _LOCF.pack(1, LOCAL_CODES[self.local.kind], o, self.local.downscale), 0))
+        return out
 
     def parameter_bytes(self, as_float64=False) -> int:
         return self.aggregator.parameter_bytes(as_float64)
@@ -89,17 +122,51 @@ class ImageDescriptor:
             raise ValueError(f"model must hold exactly one descriptor section (VLAD or FISH), "
                              f"found {sorted(t for t in sections)}")
         agg, local, maxf, levels = _AGGREGATORS[found[0]].from_section(sections[found[0].decode()])
-        return cls(LocalFeatures(LOCAL_KINDS[local], maxf, levels), agg)
+        octaves, downscale = _read_locf(sections.get(LOCF_TAG.decode()), local)
+        try:
+            lf = LocalFeatures(LOCAL_KINDS[local], maxf, levels, octaves=octaves, downscale=downscale)
+        except ValueError as e:
+            raise ValueError(f"descriptor sections: {e}") from None
+        return cls(lf, agg)
 
     def __repr__(self):
         return f"ImageDescriptor({self.local!r}, {json.dumps(self.aggregator.params())})"
 
 
-def make_descriptor(name: str, max_features: int = 1000, seed: int = 0) -> "ImageDescriptor":
-    """The :class:`ImageDescriptor` of a CLI descriptor name (:data:`DESCRIPTORS`), VLAD
-    with 8 codewords or a Fisher vector, ``max_features`` local features per image."""
-    if name not in DESCRIPTORS:
-        raise ValueError(f"descriptor must be one of {DESCRIPTORS}, got {name!r}")
+def _read_locf(body, local_code):
+    """(octaves, downscale) of a ``LOCF`` section body (None: the defaults)."""
+    if body is None:
+        return None, 1
+    if len(body) != _LOCF.size:
+        raise ValueError(f"LOCF section must hold {_LOCF.size} bytes, found {len(body)}")
+    version, code, octaves, downscale = _LOCF.unpack(body)
+    if version != 1:
+        raise ValueError(f"LOCF section: version must be 1, found {version}")
+    if code != local_code:
+        raise ValueError(f"LOCF section: local kind {code} differs from the descriptor section's {local_code}")
+    return (None if octaves == _LOCF_DEFAULT_OCTAVES else int(octaves)), int(downscale)
+
+
+def check_descriptor_name(name) -> str:
+    """``name`` if it is a descriptor or a preset (:data:`DESCRIPTOR_CHOICES`), else ValueError."""
+    if name not in DESCRIPTOR_CHOICES:
+        raise ValueError(f"descriptor must be one of {DESCRIPTOR_CHOICES}, got {name!r}")
+    return name
+
+
+def make_descriptor(name: str, max_features: int | None = None, seed: int = 0, *, orb_levels: int = 8,
+                    octaves=None, downscale: int = 1, n_clusters: int = 8) -> "ImageDescriptor":
+    """The :class:`ImageDescriptor` of a CLI descriptor name (:data:`DESCRIPTORS`: VLAD
+    with ``n_clusters`` codewords or a Fisher vector of ``max_features`` local features
+    per image, default 1000) or of a preset (:data:`PRESETS`, whose settings replace the
+    keyword arguments; ``max_features`` still overrides the preset's when given)."""
+    if name in PRESETS:
+        p = dict(PRESETS[name])
+        if max_features is not None:
+            p["max_features"] = max_features
+        return make_descriptor(p.pop("descriptor"), seed=seed, **p)
+    check_descriptor_name(name)
     agg, local = name.split("-")
-    aggregator = VLAD(n_clusters=8, random_state=seed) if agg == "vlad" else FisherVector(random_state=seed)
-    return ImageDescriptor(LocalFeatures(local, max_features), aggregator)
+    aggregator = VLAD(n_clusters=n_clusters, random_state=seed) if agg == "vlad" else FisherVector(random_state=seed)
+    return ImageDescriptor(LocalFeatures(local, 1000 if max_features is None else max_features, orb_levels,
+                                         octaves=octaves, downscale=downscale), aggregator)

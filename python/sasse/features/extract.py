@@ -7,8 +7,8 @@
 Cache: one ``.npz`` per image in ``cache_dir``, named by the SHA-256 of the key
 ``(absolute path, st_size, st_mtime_ns, st_ctime_ns, st_ino, st_dev, fn.params())``;
 the key is stored in the file and checked on reading.  Workers return, and the cache
-stores, ``fn.compute_compact`` output where ``fn`` has one (ORB bits packed: 32 bytes a
-keypoint, not 1 KB).  Touching or rewriting an image, or changing any descriptor
+stores, ``fn.compute_compact`` output where ``fn`` has one (binary descriptors packed: 32
+bytes an ORB keypoint, not 1 KB).  Touching or rewriting an image, or changing any descriptor
 parameter (or the fitted codebook / GMM), changes the key: a miss.
 
 Why the inode and ctime rather than a content hash: a rewrite that restores the mtime
@@ -100,7 +100,9 @@ def _layout(fn):
     from sasse.features.local import LocalFeatures
 
     if isinstance(fn, LocalFeatures):
-        return (np.dtype(np.uint8), (32,)) if fn.kind == "orb" else (np.dtype(np.float32), (fn.dim,))
+        from sasse.features.local import PACKED_BYTES
+
+        return (np.dtype(np.uint8), (PACKED_BYTES[fn.kind],)) if fn.binary else (np.dtype(np.float32), (fn.dim,))
     return np.dtype(np.float32), ()
 
 

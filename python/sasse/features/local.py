@@ -1,4 +1,4 @@
-"""Local features through OpenCV: SIFT (default), RootSIFT and ORB.
+"""Local features through OpenCV: SIFT (default), RootSIFT, ORB, AKAZE and BRISK.
 
 Every kind returns float32 descriptors ``(n, D)``:
 
@@ -10,6 +10,15 @@ Every kind returns float32 descriptors ``(n, D)``:
   and nearest-codeword assignment on the unpacked bits respect ORB's metric, while
   codewords (bit frequencies in [0, 1]) and residuals are ordinary real vectors that
   VLAD and Fisher vectors can aggregate.
+* ``akaze``: OpenCV AKAZE (MLDB descriptor, 61 bytes) unpacked the same way, D = 488
+  (the last 2 bits of OpenCV's 486-bit string are always 0).
+* ``brisk``: OpenCV BRISK (64 bytes) unpacked, D = 512.
+
+None needs learned weights.  SIFT and ORB are in every OpenCV; AKAZE and BRISK are in
+OpenCV 4's main module and in opencv-contrib 5 (OpenCV 5.x's main package dropped them):
+where absent, using them raises :class:`FeatureUnavailableError` (:func:`available_kinds`).  Scale knobs:
+``orb_levels`` (ORB), ``octaves`` (the others) and ``downscale`` (every kind: the image
+is shrunk before detection).
 
 Images are paths or numpy arrays: 2-D grayscale, or H x W x 3 (BGR, as ``cv2.imread``
 gives) / H x W x 4 (BGRA) colour, converted to grayscale with ``cv2.cvtColor``.  uint8
@@ -23,13 +32,20 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["LOCAL_KINDS", "LOCAL_DIMS", "LocalFeatures", "ImageReadError", "read_image", "to_gray",
+__all__ = ["LOCAL_KINDS", "LOCAL_DIMS", "PACKED_BYTES", "DOWNSCALES", "FeatureUnavailableError", "available_kinds", "LocalFeatures", "ImageReadError", "read_image", "to_gray",
            "DEFAULT_MAX_PIXELS", "max_image_pixels"]
 
-LOCAL_KINDS = ("sift", "rootsift", "orb")
-LOCAL_DIMS = {"sift": 128, "rootsift": 128, "orb": 256}
+LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk")
+#: Bytes of a packed binary descriptor (OpenCV's layout), 8 bits each once unpacked.
+PACKED_BYTES = {"orb": 32, "akaze": 61, "brisk": 64}
+LOCAL_DIMS = {"sift": 128, "rootsift": 128, **{k: 8 * b for k, b in PACKED_BYTES.items()}}
 #: Codes of the kinds in the model file (VLAD / FISH section field ``local``).
-LOCAL_CODES = {"sift": 0, "rootsift": 1, "orb": 2}
+LOCAL_CODES = {"sift": 0, "rootsift": 1, "orb": 2, "akaze": 3, "brisk": 4}
+#: OpenCV's default scale levels of each detector (``octaves``) and the accepted range.
+DEFAULT_OCTAVES = {"sift": 3, "rootsift": 3, "akaze": 4, "brisk": 3}
+OCTAVE_RANGE = {"sift": (1, 8), "rootsift": (1, 8), "akaze": (1, 8), "brisk": (0, 8)}
+#: Image shrink factors before detection.
+DOWNSCALES = (1, 2, 4)
 
 
 class ImageReadError(ValueError):
@@ -160,22 +176,70 @@ def load_gray(image) -> np.ndarray:
     return to_gray(image)
 
 
+_FACTORIES = {"akaze": "AKAZE_create", "brisk": "BRISK_create"}
+
+
+class FeatureUnavailableError(ValueError):
+    """A local feature kind the installed OpenCV does not provide (``.kind`` names it)."""
+
+    def __init__(self, kind, version):
+        super().__init__(f"local features {kind!r} need cv2.{_FACTORIES[kind]}, which OpenCV {version} does not "
+                         f"provide (OpenCV 5 moved AKAZE and BRISK to opencv-contrib-python; OpenCV 4.x has them)")
+        self.kind = kind
+
+
+def opencv_factory(kind):
+    """OpenCV's ``*_create`` of AKAZE / BRISK (main module in OpenCV 4, ``xfeatures2d`` in
+    opencv-contrib 5); raises :class:`FeatureUnavailableError` when absent."""
+    import cv2
+
+    name = _FACTORIES[kind]
+    for mod in (cv2, getattr(cv2, "xfeatures2d", None)):
+        f = getattr(mod, name, None) if mod is not None else None
+        if f is not None:
+            return f
+    raise FeatureUnavailableError(kind, cv2.__version__)
+
+
+def available_kinds() -> tuple:
+    """The kinds of :data:`LOCAL_KINDS` the installed OpenCV provides."""
+    out = []
+    for k in LOCAL_KINDS:
+        try:
+            if k in _FACTORIES:
+                opencv_factory(k)
+            out.append(k)
+        except FeatureUnavailableError:
+            pass
+    return tuple(out)
+
+
 class LocalFeatures:
     """Detector + descriptor of one kind, capped at ``max_features`` per image.
 
     Parameters
     ----------
-    kind : {"sift", "rootsift", "orb"}, default "sift"
+    kind : {"sift", "rootsift", "orb", "akaze", "brisk"}, default "sift"
     max_features : int, default 1000
-        Cap on keypoints per image (the strongest are kept: SIFT's ``nfeatures``,
-        ORB's ``nfeatures``).  0 means no cap for SIFT; ORB needs a positive cap.
+        Cap on keypoints per image (the strongest are kept: SIFT's and ORB's
+        ``nfeatures``; AKAZE and BRISK keypoints sorted by response).  0 means no cap
+        (not for ORB, which needs a positive cap).
     orb_levels : int, default 8
         ORB's pyramid levels (``nlevels``; OpenCV's default 8).  Fewer levels are
         faster (4 levels: about 30% less time at 640 x 480) and less scale invariant.
-        Must stay 8 for SIFT/RootSIFT (not used by them).
+        Must stay 8 for the other kinds (not used by them).
+    octaves : int or None, default None
+        Scale levels of the other detectors, None for OpenCV's default: SIFT/RootSIFT
+        ``nOctaveLayers`` (layers per octave, default 3, in [1, 8]), AKAZE ``nOctaves``
+        (default 4, in [1, 8]), BRISK ``octaves`` (default 3, in [0, 8]).  Must be None
+        for ORB (``orb_levels`` is its knob).
+    downscale : {1, 2, 4}, default 1
+        The grayscale image is shrunk by this factor (``cv2.resize``, area averaging)
+        before detection: 640 x 480 becomes 320 x 240 at 2.
     """
 
-    def __init__(self, kind: str = "sift", max_features: int = 1000, orb_levels: int = 8):
+    def __init__(self, kind: str = "sift", max_features: int = 1000, orb_levels: int = 8, octaves=None,
+                 downscale: int = 1):
         if kind not in LOCAL_KINDS:
             raise ValueError(f"kind must be one of {LOCAL_KINDS}, got {kind!r}")
         if isinstance(max_features, bool) or not isinstance(max_features, (int, np.integer)) or max_features < 0:
@@ -186,24 +250,50 @@ class LocalFeatures:
             raise ValueError(f"orb_levels must be an integer in [1, 32], got {orb_levels!r}")
         if kind != "orb" and orb_levels != 8:
             raise ValueError(f"orb_levels applies to orb only; must be 8 for {kind}, got {orb_levels}")
+        if octaves is not None:
+            lo, hi = OCTAVE_RANGE.get(kind, (None, None))
+            if lo is None:
+                raise ValueError(f"octaves does not apply to {kind} (use orb_levels); must be None, got {octaves!r}")
+            if isinstance(octaves, bool) or not isinstance(octaves, (int, np.integer)) or not lo <= octaves <= hi:
+                raise ValueError(f"octaves must be an integer in [{lo}, {hi}] for {kind}, got {octaves!r}")
+        if isinstance(downscale, bool) or downscale not in DOWNSCALES:
+            raise ValueError(f"downscale must be one of {DOWNSCALES}, got {downscale!r}")
         self.kind = kind
         self.max_features = int(max_features)
         self.orb_levels = int(orb_levels)
+        self.octaves = None if octaves is None or int(octaves) == DEFAULT_OCTAVES[kind] else int(octaves)
+        self.downscale = int(downscale)
         self._detector = None
 
     @property
     def dim(self) -> int:
         return LOCAL_DIMS[self.kind]
 
+    @property
+    def binary(self) -> bool:
+        """Binary descriptors (ORB, AKAZE, BRISK): packed bytes, unpacked to {0, 1} floats."""
+        return self.kind in PACKED_BYTES
+
+    @property
+    def default_scales(self) -> bool:
+        """True when octaves and downscale are OpenCV's / 1 (the VLAD section alone
+        describes the features; otherwise the model file also holds a ``LOCF`` section)."""
+        return self.octaves is None and self.downscale == 1
+
     def params(self) -> dict:
-        return {"kind": self.kind, "max_features": self.max_features, "orb_levels": self.orb_levels}
+        p = {"kind": self.kind, "max_features": self.max_features, "orb_levels": self.orb_levels}
+        if not self.default_scales:      # absent at the defaults: older caches and files keep their keys
+            p.update(octaves=self.octaves, downscale=self.downscale)
+        return p
 
     def __repr__(self):
-        return (f"LocalFeatures(kind={self.kind!r}, max_features={self.max_features}"
-                + (f", orb_levels={self.orb_levels})" if self.kind == "orb" else ")"))
+        extra = (f", orb_levels={self.orb_levels}" if self.kind == "orb" else "") + \
+            (f", octaves={self.octaves}" if self.octaves is not None else "") + \
+            (f", downscale={self.downscale}" if self.downscale != 1 else "")
+        return f"LocalFeatures(kind={self.kind!r}, max_features={self.max_features}{extra})"
 
     def __getstate__(self):             # OpenCV detectors do not pickle; rebuilt lazily
-        return self.params()
+        return {**self.params(), "octaves": self.octaves, "downscale": self.downscale}
 
     def __setstate__(self, state):
         self.__init__(**state)
@@ -212,11 +302,47 @@ class LocalFeatures:
         if self._detector is None:
             import cv2
 
+            o = DEFAULT_OCTAVES.get(self.kind) if self.octaves is None else self.octaves
             if self.kind == "orb":
                 self._detector = cv2.ORB_create(nfeatures=self.max_features, nlevels=self.orb_levels)
+            elif self.kind == "akaze":
+                self._detector = opencv_factory("akaze")(nOctaves=o)
+            elif self.kind == "brisk":
+                self._detector = opencv_factory("brisk")(octaves=o)
             else:
-                self._detector = cv2.SIFT_create(nfeatures=self.max_features)
+                self._detector = cv2.SIFT_create(nfeatures=self.max_features, nOctaveLayers=o)
         return self._detector
+
+    def prepare(self, gray) -> np.ndarray:
+        """The grayscale image the detector sees (shrunk by ``downscale``)."""
+        import cv2
+
+        if self.downscale == 1:
+            return gray
+        h, w = gray.shape[:2]
+        return cv2.resize(gray, (max(1, w // self.downscale), max(1, h // self.downscale)),
+                          interpolation=cv2.INTER_AREA)
+
+    def detect(self, gray) -> list:
+        """Keypoints of a prepared image (:meth:`prepare`), strongest ``max_features``;
+        for timing the detector alone (:meth:`compute_compact` does the whole)."""
+        kps = self._get_detector().detect(gray, None)
+        return self._strongest(kps)
+
+    def _strongest(self, kps):
+        if self.kind in ("akaze", "brisk") and self.max_features and len(kps) > self.max_features:
+            order = sorted(range(len(kps)), key=lambda i: -kps[i].response)     # stable: ties keep order
+            kps = [kps[i] for i in order[:self.max_features]]
+        return kps
+
+    def _detect_and_describe(self, gray):
+        det = self._get_detector()
+        if self.kind in ("akaze", "brisk"):
+            kps = self.detect(gray)
+            if not kps:
+                return None
+            return det.compute(gray, kps)[1]
+        return det.detectAndCompute(gray, None)[1]
 
     def compute(self, image) -> np.ndarray:
         """Descriptors ``(n, D)`` float32 of an image (path or array); ``(0, D)`` if none."""
@@ -224,17 +350,22 @@ class LocalFeatures:
 
     def expand(self, compact) -> np.ndarray:
         """float32 ``(n, D)`` from :meth:`compute_compact` output (ORB: unpack the bits)."""
-        if self.kind == "orb":
-            return np.unpackbits(np.asarray(compact, np.uint8).reshape(-1, 32), axis=1).astype(np.float32)
+        if self.binary:
+            B = PACKED_BYTES[self.kind]
+            return np.unpackbits(np.asarray(compact, np.uint8).reshape(-1, B), axis=1).astype(np.float32)
         return compact
 
     def compute_compact(self, image) -> np.ndarray:
-        """As :meth:`compute`, but ORB stays packed (``(n, 32)`` uint8, 32x smaller): what
-        extraction workers send back and what the cache stores."""
-        gray = load_gray(image)
-        _, desc = self._get_detector().detectAndCompute(gray, None)
-        if self.kind == "orb":
-            return np.zeros((0, 32), np.uint8) if desc is None else np.ascontiguousarray(desc, np.uint8)
+        """As :meth:`compute`, but binary descriptors stay packed (``(n, B)`` uint8, B =
+        32 ORB, 61 AKAZE, 64 BRISK: 32x smaller): what extraction workers send back and
+        what the cache stores."""
+        return self.finish(self._detect_and_describe(self.prepare(load_gray(image))))
+
+    def finish(self, desc) -> np.ndarray:
+        """OpenCV's descriptor array (or None) to :meth:`compute_compact`'s layout."""
+        if self.binary:
+            B = PACKED_BYTES[self.kind]
+            return np.zeros((0, B), np.uint8) if desc is None else np.ascontiguousarray(desc, np.uint8).reshape(-1, B)
         if desc is None or len(desc) == 0:
             return np.zeros((0, self.dim), np.float32)
         desc = desc.astype(np.float32)
