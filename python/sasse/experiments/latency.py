@@ -17,7 +17,10 @@ default descriptor and the presets of :data:`sasse.features.descriptor.PRESETS`,
 end of the section.
 
 Stage times, per query frame on ONE core (``cv2.setNumThreads(1)``, BLAS limited to one
-thread), medians over the validation and test frames: *decode* (read the file and
+thread, so all work runs in the calling thread), medians over the validation and test
+frames, as the CPU time of that thread (``time.thread_time``: what a query costs on one
+core when it has the core; wall time on a shared machine adds the time other processes
+hold it, reported as ``wall_ms`` for the query): *decode* (read the file and
 decode it to grayscale, ``read_image``), *detect* (downscale and the detector alone),
 *describe* (``detectAndCompute`` (AKAZE/BRISK: detect + compute) minus the detector-only
 time, plus RootSIFT's normalisation / unpacking the bits), *aggregate* (VLAD encode),
@@ -55,7 +58,7 @@ LATENCY_COLUMNS = [
     ("decode_ms", "decode ms", "{:.2f}"), ("detect_ms", "detect ms", "{:.2f}"),
     ("describe_ms", "describe ms", "{:.2f}"), ("aggregate_ms", "aggregate ms", "{:.3f}"),
     ("regress_ms", "regress ms", "{:.3f}"), ("total_ms", "query ms", "{:.2f}"),
-    ("with_decode_ms", "+ decode ms", "{:.2f}"),
+    ("with_decode_ms", "+ decode ms", "{:.2f}"), ("wall_ms", "query wall ms", "{:.2f}"),
     ("val_t_m", "val median m", "{:.3f}"), ("val_r_deg", "val median °", "{:.2f}"),
     ("model_bytes", "model bytes", "{:,}"), ("descriptor_bytes", "descriptor bytes", "{:,}"),
     ("pareto", "Pareto", "{}"),
@@ -146,21 +149,32 @@ def _local(c):
                          octaves=None if kind == "orb" else c["levels"], downscale=c["downscale"])
 
 
+def _clock():
+    """(wall, CPU time of this thread) in seconds."""
+    return time.perf_counter(), time.thread_time()
+
+
+def _timed(fn, *args):
+    """``(fn(*args), (wall s, thread CPU s))``."""
+    w0, c0 = _clock()
+    out = fn(*args)
+    w1, c1 = _clock()
+    return out, (w1 - w0, c1 - c0)
+
+
 def _timed_locals(lf, paths):
-    """Local descriptors of each path and per-frame stage times (s): decode, detect, describe."""
+    """Local descriptors of each path and per-frame stage times (s), shape (n, 3, 2):
+    decode, detect, describe x (wall, thread CPU)."""
     from sasse.features.local import read_image
 
     out, times = [], []
     for p in paths:
-        t0 = time.perf_counter()
-        gray = read_image(p)
-        t1 = time.perf_counter()
-        lf.detect(lf.prepare(gray))
-        t2 = time.perf_counter()
-        desc = lf.expand(lf.finish(lf._detect_and_describe(lf.prepare(gray))))
-        t3 = time.perf_counter()
+        gray, t_dec = _timed(read_image, p)
+        _, t_det = _timed(lambda g: lf.detect(lf.prepare(g)), gray)
+        desc, t_all = _timed(lambda g: lf.expand(lf.finish(lf._detect_and_describe(lf.prepare(g)))), gray)
         out.append(desc)
-        times.append((t1 - t0, t2 - t1, max(0.0, (t3 - t2) - (t2 - t1))))
+        t_des = tuple(max(0.0, a - d) for a, d in zip(t_all, t_det))
+        times.append((t_dec, t_det, t_des))
     return out, np.asarray(times)
 
 
@@ -263,18 +277,16 @@ def experiment_latency(ctx, out) -> Section:
                 Xtr = desc.aggregator.transform(tr)
                 Xq, agg_t = [], []
                 for loc in q:
-                    t0 = time.perf_counter()
-                    Xq.append(desc.encode(loc))
-                    agg_t.append(time.perf_counter() - t0)
+                    v, t = _timed(desc.encode, loc)
+                    Xq.append(v)
+                    agg_t.append(t)
                 Xq = np.ascontiguousarray(np.stack(Xq), np.float32)
                 est = _fit_sasse(Xtr, P[fit_idx])
                 core = est.core_model("float16")
-                reg_t = []
-                for x in Xq:
-                    t0 = time.perf_counter()
-                    core.predict(x)
-                    reg_t.append(time.perf_counter() - t0)
-                stages = np.column_stack([qt, agg_t, reg_t]) * 1e3          # ms, (frames, 5)
+                reg_t = [_timed(core.predict, x)[1] for x in Xq]
+                # ms, (frames, 5 stages, (wall, cpu))
+                allt = np.concatenate([qt, np.asarray(agg_t)[:, None], np.asarray(reg_t)[:, None]], axis=1) * 1e3
+                stages = allt[:, :, 1]
                 Pq = core.predict_batch(Xq)
                 nv = val_idx.size
                 tv, rv = pose_errors(Pq[:nv], P[val_idx])
@@ -284,6 +296,7 @@ def experiment_latency(ctx, out) -> Section:
                        **{f"{s}_ms": float(np.median(stages[:, j])) for j, s in enumerate(STAGES)},
                        "total_ms": float(np.median(stages[:, 1:].sum(1))),
                        "with_decode_ms": float(np.median(stages.sum(1))),
+                       "wall_ms": float(np.median(allt[:, 1:, 0].sum(1))),
                        "val_t_m": float(np.median(tv)), "val_r_deg": float(np.median(rv)),
                        "model_bytes": int(st["model"]), "descriptor_bytes": int(st["descriptor"]),
                        "n_fit": int(fit_idx.size), "n_val": int(nv), "n_timed": int(timed_idx.size)}
@@ -310,8 +323,8 @@ def experiment_latency(ctx, out) -> Section:
     sec.text(f"{ds.name}: SASSE {_recommended()} (seed 0) on {fit_idx.size} training frames evenly spaced "
              f"over the training sequences but the last; validation: {val_idx.size} frames evenly spaced over "
              f"the last training sequence; test: {test_idx.size} frames evenly spaced over the test split.  "
-             f"Stage times per query on one core, medians over the {timed_idx.size} validation and test "
-             f"frames (module docstring of `sasse.experiments.latency`).  Errors: validation medians."
+             f"Stage times per query: CPU time of one thread (one core), medians over the {timed_idx.size} "
+             f"validation and test frames (module docstring of `sasse.experiments.latency`).  Errors: validation medians."
              + (f"  Not in this OpenCV ({cv2.__version__}), left out: {', '.join(missing)}." if missing else ""))
     cols = [c for c in LATENCY_COLUMNS]
     csv = write_csv(rows, out / "latency.csv", columns=[c[0] for c in cols] + ["n_fit", "n_val", "n_timed"])
