@@ -170,7 +170,10 @@ def test_latency_experiment_end_to_end(tiny_scene, tmp_path):
     header = (tmp_path / "out" / "latency" / "latency.csv").read_text().splitlines()[0].split(",")
     assert header[:len(LATENCY_COLUMNS)] == [c[0] for c in LATENCY_COLUMNS]
     assert (tmp_path / "out" / "latency" / "latency.png").stat().st_size > 0
-    assert [t["descriptor"] for t in sec.data["test_rows"]] == list(PRESETS)     # the preset is in the grid
+    # the test split only for the presets (always in the grid), the default and the fast candidates
+    names = [t["descriptor"] for t in sec.data["test_rows"]]
+    assert set(PRESETS) <= set(names) <= set(PRESETS) | {"default (vlad-rootsift)", "fast candidate"}
+    assert all(np.isfinite(t["test_t_m"]) for t in sec.data["test_rows"])
     # validation is the last training sequence, disjoint from the fitted frames and the test split
     ctx = res["context"]
     fit, val = carve_validation(ctx.dataset, ctx.train_idx)

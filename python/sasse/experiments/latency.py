@@ -178,6 +178,34 @@ def _timed_locals(lf, paths):
     return out, np.asarray(times)
 
 
+def _timed_cached(ctx, lf, paths):
+    """:func:`_timed_locals`, kept in ``ctx.cache_dir/latency`` (key: the features'
+    parameters and the files' digest), so a second run re-fits without re-timing."""
+    import hashlib
+    import json
+    import os
+
+    from sasse.experiments.context import _files_digest
+
+    if ctx.cache_dir is None:
+        return _timed_locals(lf, paths)
+    key = hashlib.sha256(json.dumps({"local": lf.params(), "octaves": lf.octaves, "downscale": lf.downscale,
+                                     "files": _files_digest(paths), "v": 1}, sort_keys=True).encode())
+    f = ctx.cache_dir / "latency" / f"{key.hexdigest()[:24]}.npz"
+    if f.is_file():
+        with np.load(f, allow_pickle=False) as z:
+            n = z["counts"]
+            flat = z["desc"]
+            return np.split(flat, np.cumsum(n)[:-1]) if len(n) else [], z["times"]
+    q, qt = _timed_locals(lf, paths)
+    f.parent.mkdir(parents=True, exist_ok=True)
+    tmp = f.with_name(f".{f.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, desc=np.concatenate(q) if q else np.zeros((0, lf.dim), np.float32),
+             counts=np.array([len(a) for a in q]), times=qt)
+    os.replace(tmp, f)
+    return q, qt
+
+
 def _fit_sasse(Xtr, Ptr):
     """SASSE at RECOMMENDED, k halved while a part is too small (tiny scenes)."""
     from sasse.estimator import RECOMMENDED, SASSE
@@ -269,7 +297,7 @@ def experiment_latency(ctx, out) -> Section:
                     t0 = time.perf_counter()
                     tr = extract([paths[i] for i in fit_idx], lf, n_jobs=1, cache_dir=local_cache,
                                  progress=False).descriptors
-                    q, qt = _timed_locals(lf, [paths[i] for i in timed_idx])
+                    q, qt = _timed_cached(ctx, lf, [paths[i] for i in timed_idx])
                     memo[key] = (tr, q, qt)
                     ctx.log(f"latency: {key}: {time.perf_counter() - t0:.1f} s")
                 tr, q, qt = memo[key]
@@ -300,16 +328,9 @@ def experiment_latency(ctx, out) -> Section:
                        "val_t_m": float(np.median(tv)), "val_r_deg": float(np.median(rv)),
                        "model_bytes": int(st["model"]), "descriptor_bytes": int(st["descriptor"]),
                        "n_fit": int(fit_idx.size), "n_val": int(nv), "n_timed": int(timed_idx.size)}
+                tt, rt = pose_errors(Pq[nv:], P[test_idx])      # read only for the rows chosen below
+                row["_test"] = (float(np.median(tt)), float(np.median(rt)))
                 rows.append(row)
-                names = [n for n in PRESETS if config_label(preset_config(n)) == row["config"]]
-                if row["config"] == config_label(DEFAULT_CONFIG):
-                    names.insert(0, "default (vlad-rootsift)")
-                for name in names:
-                    tt, rt = pose_errors(Pq[nv:], P[test_idx])
-                    test_rows.append({"descriptor": name, "config": row["config"], "total_ms": row["total_ms"],
-                                      "test_t_m": float(np.median(tt)), "test_r_deg": float(np.median(rt)),
-                                      "model_bytes": row["model_bytes"],
-                                      "descriptor_bytes": row["descriptor_bytes"], "n_test": int(test_idx.size)})
     finally:
         cv2.setNumThreads(old_threads)
     for r, f in zip(rows, _pareto([(r["total_ms"], score(r)) for r in rows])):
@@ -347,7 +368,24 @@ def experiment_latency(ctx, out) -> Section:
                  + (", ".join(dom) if dom else "none") + ".")
         sec.data.update(default=default, fast_candidates=[r["config"] for r in ok],
                         fast_best=None if best is None else best["config"], dominating=dom)
-    sec.text("Test split (evaluated only for the default and the presets, after the choice):")
+    else:
+        ok = []
+    # The test split, last: the default, the presets, and the candidates picked on validation.
+    chosen = {config_label(DEFAULT_CONFIG): ["default (vlad-rootsift)"]}
+    for n in PRESETS:
+        chosen.setdefault(config_label(preset_config(n)), []).append(n)
+    for r in ok:
+        chosen.setdefault(r["config"], []).append("fast candidate")
+    for r in rows:
+        for name in chosen.get(r["config"], []):
+            test_rows.append({"descriptor": name, "config": r["config"], "total_ms": r["total_ms"],
+                              "test_t_m": r["_test"][0], "test_r_deg": r["_test"][1],
+                              "model_bytes": r["model_bytes"], "descriptor_bytes": r["descriptor_bytes"],
+                              "n_test": int(test_idx.size)})
+    for r in rows:
+        del r["_test"]
+    sec.text("Test split, evaluated last and only for the default, the presets and the `fast` candidates "
+             "picked on validation:")
     tcols = [("descriptor", "descriptor", "{}"), ("config", "config", "{}"), ("total_ms", "query ms", "{:.2f}"),
              ("test_t_m", "test median m", "{:.3f}"), ("test_r_deg", "test median °", "{:.2f}"),
              ("model_bytes", "model bytes", "{:,}"), ("descriptor_bytes", "descriptor bytes", "{:,}")]
