@@ -179,3 +179,14 @@ def test_latency_experiment_end_to_end(tiny_scene, tmp_path):
     fit, val = carve_validation(ctx.dataset, ctx.train_idx)
     assert set(ctx.dataset.sequences[val]) == {"seq-02"} and not set(fit) & set(val)
     assert not set(val) & set(ctx.test_idx)
+
+
+def test_latency_on_a_context_without_images_says_so(tmp_path):
+    from sasse.experiments import Context, run_context
+    from sasse.synthetic import make_scene
+
+    s = make_scene(60, 20, d=16, seed=0)
+    ctx = Context.from_descriptors(s.X_train, s.poses_train, s.X_test, s.poses_test, seeds=1, quick=True,
+                                   log=lambda m: None)
+    sec = run_context("latency", ctx, tmp_path)["sections"]["latency"]
+    assert sec.data["rows"] == [] and "Not run: the frontier times the image path" in sec.markdown(tmp_path)

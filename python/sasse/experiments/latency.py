@@ -276,6 +276,12 @@ def experiment_latency(ctx, out) -> Section:
     from sasse.features.extract import extract
     from sasse.features.vlad import VLAD
 
+    if getattr(ctx, "_fixed", None):
+        sec = Section("Accuracy-latency frontier of the image path")
+        sec.text("Not run: the frontier times the image path and needs a dataset of image files; this "
+                 "context was built from descriptors (`Context.from_descriptors`).")
+        sec.data.update(rows=[], test_rows=[], skipped="no images")
+        return sec
     ds = ctx.dataset
     n_train, n_val, n_test = (24, 8, 8) if ctx.quick else (120, 40, 40)
     fit_all, val_all = carve_validation(ds, ctx.train_idx)
