@@ -106,7 +106,8 @@ def latency_grid(quick: bool) -> list:
                  _cfg("orb", 1000, 8, 1, 16)]
         grid += [_cfg("akaze", downscale=2), _cfg("brisk", downscale=2)]
         grid += [_cfg("orb", 500, 4, 2, 8), _cfg("orb", 500, 4, 2, 16), _cfg("orb", 300, 4, 2, 8),
-                 _cfg("orb", 1000, 4, 2, 8), _cfg("orb", 500, 2, 4, 16), _cfg("rootsift", 500, None, 2, 8)]
+                 _cfg("orb", 1000, 4, 2, 8), _cfg("orb", 500, 2, 4, 16), _cfg("rootsift", 500, None, 2, 8),
+                 _cfg("orb", 500, 4, 2, 4), _cfg("orb", 300, 4, 2, 4), _cfg("orb", 1000, 4, 2, 4)]
         grid.append(dict(DEFAULT_CONFIG))
     for name in PRESETS:
         grid.append(preset_config(name))
