@@ -32,9 +32,9 @@ ROUNDS = {"vlad-rootsift": 30, "fast": 150}
 
 @pytest.fixture(scope="module")
 def path_data(demo_room, frames_of, one_cv2_thread, tmp_path_factory):
-    """60 training frames, 40 query frames (another trajectory), the queries also as PNG
+    """120 training frames, 40 query frames (another trajectory), the queries also as PNG
     files, and per descriptor a fitted Localizer (SASSE at RECOMMENDED)."""
-    train, P = frames_of(demo_room, 60, seed=1, stride=20)
+    train, P = frames_of(demo_room, 120, seed=1, stride=10)
     queries, _ = frames_of(demo_room, 40, seed=2, stride=15)
     folder = tmp_path_factory.mktemp("queries")
     files = []
