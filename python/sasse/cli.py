@@ -462,8 +462,8 @@ def build_parser() -> argparse.ArgumentParser:
     dataset_options(tr)
     tr.add_argument("--descriptor", default="vlad-rootsift", metavar="NAME",
                     help="image descriptor: aggregation (VLAD or Fisher vector) of local features, one of "
-                         f"{', '.join(DESCRIPTORS)}; or a preset: 'fast' (ORB-VLAD at half resolution, "
-                         "under 5 ms a 640 x 480 query on one core; docs/results.md); stored in the model, "
+                         f"{', '.join(DESCRIPTORS)}; or a preset: 'fast' (ORB-VLAD on the image shrunk to 1/4, "
+                         "about 1-2 ms a 640 x 480 query on one core; docs/results.md); stored in the model, "
                          "so localize computes the same")
     tr.add_argument("--paper", action="store_true",
                     help=f"the paper's configuration ({_cfg(PAPER)}) instead of the recommended one "

@@ -19,12 +19,15 @@ DESCRIPTORS = ("vlad-sift", "vlad-rootsift", "vlad-orb", "vlad-akaze", "vlad-bri
                "fisher-rootsift")
 
 #: Named descriptor presets: overrides of :func:`make_descriptor`'s arguments, chosen on
-#: a validation split of both demo scenes by ``sasse experiment latency`` (docs/results.md,
-#: "Accuracy-latency frontier of the image path").  ``fast``: at most twice the default
-#: descriptor's (vlad-rootsift, 1000 features) median errors at <= 5 ms per 640 x 480
-#: query on one core.
+#: the validation split of both demo scenes by ``sasse experiment latency`` (docs/results.md,
+#: "Accuracy-latency frontier of the image path").  ``fast``: ORB-VLAD (1000 features, 8
+#: levels, K = 8, d = 2048) on the image shrunk to 1/4 (160 x 120 for 640 x 480).  Rule,
+#: fixed before reading the test split: among the configurations with a query (decoded
+#: frame to pose) <= 5 ms of one core and both validation median errors <= 2x the
+#: default's on both scenes, the lowest mean over the scenes of sqrt(t r) / the default's.
+#: Measured: 1.07 / 1.79 ms a query (room / hall) against 79 / 112 ms for the default.
 PRESETS = {
-    "fast": {"descriptor": "vlad-orb", "max_features": 500, "orb_levels": 4, "downscale": 2, "n_clusters": 8},
+    "fast": {"descriptor": "vlad-orb", "max_features": 1000, "orb_levels": 8, "downscale": 4, "n_clusters": 8},
 }
 #: What ``sasse train --descriptor`` accepts: a descriptor name or a preset.
 DESCRIPTOR_CHOICES = DESCRIPTORS + tuple(PRESETS)
