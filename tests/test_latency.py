@@ -25,6 +25,12 @@ def img():
 
 
 @pytest.fixture(scope="module")
+def img640():
+    """A 640 x 480 frame (the canvas scaled up), the size the presets are for."""
+    return cv2.resize(make_canvas(0), (640, 480), interpolation=cv2.INTER_LINEAR)
+
+
+@pytest.fixture(scope="module")
 def tiny_scene(tmp_path_factory):
     from sasse.datasets.render import render_dataset
 
@@ -79,7 +85,8 @@ def test_local_feature_parameter_errors():
 
 
 # ------------------------------------------------------------------ presets
-def test_fast_preset_shape_and_vlad_formula(img):
+def test_fast_preset_shape_and_vlad_formula(img640):
+    img = img640
     desc = make_descriptor("fast")
     p = PRESETS["fast"]
     assert desc.local.kind == p["descriptor"].split("-")[1] and desc.local.downscale == p["downscale"]
