@@ -28,8 +28,8 @@ time, plus RootSIFT's normalisation / unpacking the bits), *aggregate* (VLAD enc
 query) is the median of the per-frame sums of detect .. regress: a decoded 640 x 480
 frame to a pose, what ``bench/test_bench_latency.py::test_image_to_pose`` times and what
 the ``fast`` budget applies to; ``with_decode_ms`` adds reading and decoding the file
-(PNG here; it depends on the file format, not on the descriptor).  Storage: :func:`sasse.model_io.storage` (pose model and
-descriptor codebook).
+(PNG here; it depends on the file format, not on the descriptor).  Storage:
+:func:`sasse.model_io.storage` (pose model and descriptor codebook).
 """
 from __future__ import annotations
 
@@ -238,9 +238,14 @@ def score(row, prefix="val") -> float:
 
 def frontier_plot(rows, path, budget_ms=FAST_BUDGET_MS, title=None):
     """Validation median errors against the per-query time (log x), one marker per
-    detector, the Pareto front of ``sqrt(t r)`` against time drawn, the budget dashed."""
+    detector, the Pareto front of ``sqrt(t r)`` against time drawn, the budget dashed,
+    the default and the presets labelled."""
     from sasse.plots import _figure, _save
 
+    from sasse.features.descriptor import PRESETS
+
+    marked = {config_label(DEFAULT_CONFIG): "default"}
+    marked.update({config_label(preset_config(n)): n for n in PRESETS})
     fig = _figure(9.0, 3.8)
     axes = fig.subplots(1, 2)
     kinds = list(dict.fromkeys(r["kind"] for r in rows))
@@ -254,8 +259,12 @@ def frontier_plot(rows, path, budget_ms=FAST_BUDGET_MS, title=None):
         ax.plot([r["total_ms"] for r in front], [r[key] for r in front], color="0.4", lw=0.8,
                 label="Pareto front (√(t·r))")
         ax.axvline(budget_ms, color="0.5", ls="--", lw=0.8)
+        for r in rows:
+            if r["config"] in marked:
+                ax.annotate(marked[r["config"]], (r["total_ms"], r[key]), fontsize=7, xytext=(4, 4),
+                            textcoords="offset points")
         ax.set_xscale("log")
-        ax.set_xlabel("ms per query, one core (decode … regress)")
+        ax.set_xlabel("ms per query (decoded frame), one core")
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
@@ -348,13 +357,14 @@ def experiment_latency(ctx, out) -> Section:
     from sasse.features.local import LOCAL_KINDS, available_kinds
 
     missing = [k for k in LOCAL_KINDS if k not in available_kinds()]
-    sec.text(f"{ds.name}: SASSE {_recommended()} (seed 0) on {fit_idx.size} training frames evenly spaced "
-             f"over the training sequences but the last; validation: {val_idx.size} frames evenly spaced over "
+    sec.text(f"{ds.name}: SASSE at RECOMMENDED ({_recommended()}, seed 0) on {fit_idx.size} training frames "
+             f"evenly spaced over the training sequences but the last; validation: {val_idx.size} frames evenly spaced over "
              f"the last training sequence; test: {test_idx.size} frames evenly spaced over the test split.  "
              f"Stage times per query: CPU time of one thread (one core), medians over the {timed_idx.size} "
-             f"validation and test frames (module docstring of `sasse.experiments.latency`).  Errors: validation medians."
+             f"validation and test frames (module docstring of `sasse.experiments.latency`).  Errors: "
+             f"validation medians."
              + (f"  Not in this OpenCV ({cv2.__version__}), left out: {', '.join(missing)}." if missing else ""))
-    cols = [c for c in LATENCY_COLUMNS]
+    cols = list(LATENCY_COLUMNS)
     csv = write_csv(rows, out / "latency.csv", columns=[c[0] for c in cols] + ["n_fit", "n_val", "n_timed"])
     sec.table(rows, cols)
     sec.csv(csv)
@@ -371,7 +381,7 @@ def experiment_latency(ctx, out) -> Section:
                  f"both errors <= 2x the default's): {len(ok)}"
                  + (f"; the most accurate (lowest √(t·r)) is {best['config']} at {best['total_ms']:.2f} ms, "
                     f"{best['val_t_m']:.3f} m / {best['val_r_deg']:.2f}°." if best else ".")
-                 + f"  Configurations no slower than the default at no worse validation errors: "
+                 + "  Configurations no slower than the default at no worse validation errors: "
                  + (", ".join(dom) if dom else "none") + ".")
         sec.data.update(default=default, fast_candidates=[r["config"] for r in ok],
                         fast_best=None if best is None else best["config"], dominating=dom)

@@ -25,7 +25,7 @@ DESCRIPTORS = ("vlad-sift", "vlad-rootsift", "vlad-orb", "vlad-akaze", "vlad-bri
 #: fixed before reading the test split: among the configurations with a query (decoded
 #: frame to pose) <= 5 ms of one core and both validation median errors <= 2x the
 #: default's on both scenes, the lowest mean over the scenes of sqrt(t r) / the default's.
-#: Measured: 1.07 / 1.79 ms a query (room / hall) against 79 / 112 ms for the default.
+#: Measured: 1.07 / 1.74 ms a query (room / hall) against 79 / 112 ms for the default.
 PRESETS = {
     "fast": {"descriptor": "vlad-orb", "max_features": 1000, "orb_levels": 8, "downscale": 4, "n_clusters": 8},
 }

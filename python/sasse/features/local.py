@@ -32,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["LOCAL_KINDS", "LOCAL_DIMS", "PACKED_BYTES", "DOWNSCALES", "FeatureUnavailableError", "available_kinds", "LocalFeatures", "ImageReadError", "read_image", "to_gray",
+__all__ = ["LOCAL_KINDS", "LOCAL_DIMS", "PACKED_BYTES", "DOWNSCALES", "FeatureUnavailableError", "available_kinds",
+           "LocalFeatures", "ImageReadError", "read_image", "to_gray",
            "DEFAULT_MAX_PIXELS", "max_image_pixels"]
 
 LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk")
