@@ -5,6 +5,7 @@
 References are OpenCV called directly (cv2.resize, cv2.ORB_create, cv2.SIFT_create) and
 the VLAD formula in numpy; no test asserts a timing.
 """
+import pickle
 import subprocess
 import sys
 
@@ -58,8 +59,8 @@ def test_new_kinds_have_documented_shape_or_a_clear_error(img):
     opencv-contrib 5); otherwise the typed error naming the missing factory."""
     for kind, D, B in (("akaze", 488, 61), ("brisk", 512, 64)):
         assert LOCAL_DIMS[kind] == D
-        lf = LocalFeatures(kind, max_features=80)
         if kind in available_kinds():
+            lf = LocalFeatures(kind, max_features=80)
             d = lf.compute(img)
             assert d.dtype == np.float32 and d.shape[1] == D and 0 < len(d) <= 80
             assert set(np.unique(d)) <= {0.0, 1.0}
@@ -67,8 +68,11 @@ def test_new_kinds_have_documented_shape_or_a_clear_error(img):
             V = ImageDescriptor(lf, VLAD(n_clusters=4)).fit([d]).compute(img)
             assert V.shape == (4 * D,)
         else:
-            with pytest.raises(FeatureUnavailableError, match=rf"{kind!r} need cv2\.\w+_create, which OpenCV"):
-                lf.compute(img)
+            with pytest.raises(FeatureUnavailableError, match=rf"{kind!r} need cv2\.\w+_create, which OpenCV") as e:
+                LocalFeatures(kind, max_features=80)
+            assert e.value.kind == kind
+            back = pickle.loads(pickle.dumps(e.value))          # as it crosses a process pool
+            assert type(back) is FeatureUnavailableError and str(back) == str(e.value)
             with pytest.raises(FeatureUnavailableError):
                 opencv_factory(kind)
 

@@ -8,7 +8,7 @@ import struct
 import numpy as np
 
 from sasse.features.fisher import FISHER_TAG, FisherVector
-from sasse.features.local import LOCAL_CODES, LOCAL_KINDS, LocalFeatures
+from sasse.features.local import LOCAL_CODES, LOCAL_KINDS, FeatureUnavailableError, LocalFeatures
 from sasse.features.vlad import VLAD, VLAD_TAG
 
 __all__ = ["ImageDescriptor", "DESCRIPTORS", "PRESETS", "DESCRIPTOR_CHOICES", "LOCF_TAG", "make_descriptor",
@@ -128,6 +128,8 @@ class ImageDescriptor:
         octaves, downscale = _read_locf(sections.get(LOCF_TAG.decode()), local)
         try:
             lf = LocalFeatures(LOCAL_KINDS[local], maxf, levels, octaves=octaves, downscale=downscale)
+        except FeatureUnavailableError:
+            raise
         except ValueError as e:
             raise ValueError(f"descriptor sections: {e}") from None
         return cls(lf, agg)

@@ -16,7 +16,8 @@ Every kind returns float32 descriptors ``(n, D)``:
 
 None needs learned weights.  SIFT and ORB are in every OpenCV; AKAZE and BRISK are in
 OpenCV 4's main module and in opencv-contrib 5 (OpenCV 5.x's main package dropped them):
-where absent, using them raises :class:`FeatureUnavailableError` (:func:`available_kinds`).  Scale knobs:
+where absent, ``LocalFeatures("akaze")`` raises :class:`FeatureUnavailableError`
+(:func:`available_kinds` lists what this OpenCV has).  Scale knobs:
 ``orb_levels`` (ORB), ``octaves`` (the others) and ``downscale`` (every kind: the image
 is shrunk before detection).
 
@@ -187,6 +188,10 @@ class FeatureUnavailableError(ValueError):
         super().__init__(f"local features {kind!r} need cv2.{_FACTORIES[kind]}, which OpenCV {version} does not "
                          f"provide (OpenCV 5 moved AKAZE and BRISK to opencv-contrib-python; OpenCV 4.x has them)")
         self.kind = kind
+        self.version = version
+
+    def __reduce__(self):               # crosses process pools intact
+        return (type(self), (self.kind, self.version))
 
 
 def opencv_factory(kind):
@@ -259,6 +264,8 @@ class LocalFeatures:
                 raise ValueError(f"octaves must be an integer in [{lo}, {hi}] for {kind}, got {octaves!r}")
         if isinstance(downscale, bool) or downscale not in DOWNSCALES:
             raise ValueError(f"downscale must be one of {DOWNSCALES}, got {downscale!r}")
+        if kind in _FACTORIES:
+            opencv_factory(kind)        # FeatureUnavailableError now, not in an extraction worker
         self.kind = kind
         self.max_features = int(max_features)
         self.orb_levels = int(orb_levels)
