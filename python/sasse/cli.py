@@ -170,9 +170,11 @@ def train_config(args):
 def _cmd_train(args) -> int:
     from pathlib import Path
 
+    from sasse.features.descriptor import check_descriptor_name
     from sasse.model_io import check_target
     from sasse.workflow import train
 
+    check_descriptor_name(args.descriptor)
     out = Path(args.output)
     check_target(out)                    # folder exists and is writable, not a directory / FIFO / device
     if out.exists() and not args.force:
@@ -194,7 +196,7 @@ def _cmd_train(args) -> int:
             _log(args)("out-of-core training does not select: the recommended configuration "
                        + ", ".join(f"{k} {v}" for k, v in plan.items()))
         res = train_scaled(args.dataset, out, estimator=SASSE(random_state=args.seed, dtype=args.dtype, **plan),
-                           descriptor=make_descriptor(args.descriptor, 1000, args.seed), scheduler=args.scheduler,
+                           descriptor=make_descriptor(args.descriptor, seed=args.seed), scheduler=args.scheduler,
                            store_dir=args.store, fmt=args.format, descriptor_name=args.descriptor, dtype=args.dtype, keep_stats=args.keep_stats,
                            progress=_progress(args), log=_log(args))
         st = res.get("storage")
@@ -498,8 +500,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("-o", "--output", required=True, metavar="MODEL",
                     help="model file to write (required; see --force)")
     dataset_options(tr)
-    tr.add_argument("--descriptor", default="vlad-rootsift", choices=DESCRIPTORS,
-                    help="image descriptor: aggregation (VLAD or Fisher vector) of local features")
+    tr.add_argument("--descriptor", default="vlad-rootsift", metavar="NAME",
+                    help="image descriptor: aggregation (VLAD or Fisher vector) of local features, one of "
+                         f"{', '.join(DESCRIPTORS)}; or a preset: 'fast' (ORB-VLAD on the image shrunk to 1/4, "
+                         "about 1-2 ms a 640 x 480 query on one core; docs/results.md); stored in the model, "
+                         "so localize computes the same")
     tr.add_argument("--budget", metavar="SIZE",
                     help="select the configuration (encoding, b, r, k, cluster space, VLAD K) with the best "
                          "validation score whose storage fits SIZE, e.g. 200KB or 1.5MB, on held-out training "

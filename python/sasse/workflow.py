@@ -94,7 +94,7 @@ def train_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
 
 def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=None,
           clusters=None, precision=None, encoding=None, decoder=None, rotation=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
-          max_features=1000, progress=False, log=print, skip_missing=False,
+          max_features=None, progress=False, log=print, skip_missing=False,
           landmarks="none", paper=False, budget=None, objective="both", report=None, force=False,
           vlad_sizes=None) -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
