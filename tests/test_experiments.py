@@ -287,6 +287,8 @@ def test_select_section_compares_the_selected_model_with_every_peer(synthetic_al
             float(chosen["median_r_deg"]) < float(p["median_r_deg"])
         assert v["in both"] == ("yes" if both else "no"), p["method"]
         assert v["no larger"] == ("yes" if float(p["storage_bytes"]) <= float(chosen["storage_bytes"]) else "no")
+    md = (out / "select" / "select.md").read_text()
+    assert "| peer | family |" in md and md.count("| yes |") + md.count("| no |") >= len(peers)
 
 
 def test_rotation_experiment_compares_every_representation_per_encoding(synthetic_all):

@@ -75,7 +75,8 @@ def experiment_select(ctx, out) -> Section:
              "the same descriptors:")
     sec.table(table_rows(rows), TABLE_COLUMNS)
     sec.text("Peer by peer (\"no larger\": the peer's storage is at most the chosen model's):")
-    sec.table(verdicts)
+    if verdicts:
+        sec.table(verdicts, [(k, k, "{}") for k in verdicts[0]])
     if small:
         sec.text(f"Of the {len(small)} peers no larger than the chosen model (the mean pose aside), it beats "
                  f"{len(small) - len(lost)} in both median errors"
