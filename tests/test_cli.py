@@ -78,7 +78,9 @@ def test_demo_writes_report_csv_and_pngs(demo_run):
     assert list(next(iter(rows.values())).keys()) == keys
     paper = next(k for k in rows if k.endswith("(paper)"))
     default = next(k for k in rows if k.endswith("(default)"))
-    assert default.startswith("sasse thermometer b=32 r=20")
+    assert default.startswith("sasse thermometer b=16 r=20") and "matrix (positions)" in default
+    selected = [k for k in rows if k.endswith("(selected at 256 kB)")]     # what sasse train would pick
+    assert len(selected) == 1 and selected[0].startswith("sasse ")
     assert {"mean training pose", "random pose", "top-1 retrieval (fp16 db)", "direct ridge (7-D pose)",
             paper, paper.replace(" (paper)", "") + " + PGO", default.replace(" (default)", "") + " + PGO"} <= set(rows)
     for r in rows.values():

@@ -316,5 +316,5 @@ def test_one_preset_table_behind_every_default():
     sig = inspect.signature(train).parameters
     assert all(sig[k].default is None for k in ("r", "clusters", "precision", "encoding", "decoder"))
     assert repr(SASSE(**PAPER)) == "SASSE(n_clusters=4)"
-    assert preset_label(RECOMMENDED) == "sasse thermometer b=32 r=20 k=4"
+    assert preset_label(RECOMMENDED) == "sasse thermometer b=16 r=20 k=4 matrix (positions)"
     assert preset_label({"encoding": "continuous", "n_clusters": 2}) == "sasse continuous k=2"

@@ -193,8 +193,12 @@ def _cmd_train(args) -> int:
                                  "(--scheduler, --store, --keep-stats) takes a fixed one: --paper or "
                                  "--encoding/--precision/--r/--clusters")
             plan = dict(RECOMMENDED)
-            _log(args)("out-of-core training does not select: the recommended configuration "
-                       + ", ".join(f"{k} {v}" for k, v in plan.items()))
+            _log(args)("out-of-core training does not select: the recommended configuration, with quaternions "
+                       "unless --rotation says otherwise (sasse update needs them)")
+        if args.rotation is None:
+            # `sasse update` keeps the quaternion arithmetic (scale/incremental.py), so the
+            # out-of-core path regresses the canonical quaternion unless told otherwise.
+            plan = {**plan, "rotation": "quaternion"}
         res = train_scaled(args.dataset, out, estimator=SASSE(random_state=args.seed, dtype=args.dtype, **plan),
                            descriptor=make_descriptor(args.descriptor, seed=args.seed), scheduler=args.scheduler,
                            store_dir=args.store, fmt=args.format, descriptor_name=args.descriptor, dtype=args.dtype, keep_stats=args.keep_stats,

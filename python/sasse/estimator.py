@@ -45,21 +45,35 @@ CHECK_SAMPLES = 128
 #: part still gets enough frames of a 7-Scenes-sized split.  ``sasse train --paper``, the
 #: demo's "(paper)" row and the experiments' default use it.
 PAPER = dict(encoding="ieee", precision=16, r=50, n_clusters=4, decoder="sign")
-#: The library's recommended configuration, the default of ``sasse train`` and the
-#: first row of ``sasse demo``: thermometer code with 32 thresholds, r = 20, k = 4.
-#: Chosen by ``sasse experiment encodings demo`` (docs/results.md): on the demo scene
-#: it gives 0.327 m / 7.4 deg at 210 kB, against 0.368 m / 14.8 deg at 464 kB for
-#: PAPER, and has the best sqrt(t * r) score of every configuration up to 256 kB
-#: (r = 50 gains 4 % more for 2.4x the storage).
-RECOMMENDED = dict(encoding="thermometer", precision=32, r=20, n_clusters=4, decoder="sign")
+#: The library's recommended fixed configuration (``SASSE(**sasse.RECOMMENDED)``, the
+#: demo's "(default)" row, what explicit ``sasse train`` options leave open):
+#: thermometer code with 16 thresholds of the 9 rotation-matrix entries and the centre,
+#: r = 20, k = 4 parts by k-means on the camera positions.  Chosen on validation data,
+#: never a test split: of the configurations that :func:`sasse.select` fitted within its
+#: default budget on both built-in scenes (``sasse experiment select demo`` and
+#: ``demo:hall``, validation on the held-out training sequence seq-02), the one with the
+#: lowest geometric mean of the two validation scores (0.0513; the previous preset,
+#: thermometer b = 32 with quaternions on descriptor parts, had been picked from the demo
+#: scene's test split; docs/results.md, "Selection").  ``sasse train`` itself selects per
+#: scene (docs/architecture.md, "Model selection").
+RECOMMENDED = dict(encoding="thermometer", precision=16, r=20, n_clusters=4, decoder="sign", cluster_on="positions",
+                   rotation="matrix")
 PRESETS = {"paper": PAPER, "recommended": RECOMMENDED}
 
 
 def preset_label(p: dict) -> str:
-    """``"sasse <encoding> b=<b> r=<r> k=<k>"`` (``"sasse continuous k=<k>"``) of a configuration."""
+    """``"sasse <encoding> b=<b> r=<r> k=<k>"`` (``"sasse continuous k=<k>"``) of a
+    configuration, then `` <rotation>`` unless quaternion and `` (positions)`` for parts
+    by camera positions (k > 1)."""
     if p["encoding"] == "continuous":
-        return f"sasse continuous k={p['n_clusters']}"
-    return f"sasse {p['encoding']} b={p['precision']} r={p['r']} k={p['n_clusters']}"
+        s = f"sasse continuous k={p['n_clusters']}"
+    else:
+        s = f"sasse {p['encoding']} b={p['precision']} r={p['r']} k={p['n_clusters']}"
+    if p.get("rotation", "quaternion") != "quaternion":
+        s += f" {p['rotation']}"
+    if p.get("cluster_on", "descriptors") != "descriptors" and p["n_clusters"] > 1:
+        s += " (positions)"
+    return s
 STORAGE_DTYPES = ("float16", "float32")
 CLUSTER_ON = ("descriptors", "positions")
 

@@ -206,10 +206,6 @@ class Candidate:
         if p["encoding"] == "continuous" and self.r_effective and max(self.r_effective) < codec.label_dim(
                 "continuous", 0, rot):
             s = s.replace("continuous", f"continuous r={max(self.r_effective)}")   # fewer columns than values
-        if rot != "quaternion":
-            s += f" {rot}"
-        if p.get("cluster_on", "descriptors") != "descriptors" and p["n_clusters"] > 1:
-            s += " (positions)"
         if self.descriptor is not None:
             s += f" [{self.descriptor}]"
         return s
