@@ -58,8 +58,11 @@ def format_table(rows) -> str:
 
 def storage_line(st) -> str:
     """The one storage figure (:func:`sasse.model_io.storage`) as train, info and eval print it."""
-    return (f"storage {st['total']:,} bytes of parameters at {st['dtype']} "
+    line = (f"storage {st['total']:,} bytes of parameters at {st['dtype']} "
             f"(pose model {st['model']:,} + descriptor {st['descriptor']:,})")
+    if st.get("landmarks"):
+        line += f", landmark map {st['landmarks']:,} bytes ({st['all']:,} in all)"
+    return line
 
 
 def _check_out_dir(path, force: bool):
@@ -189,7 +192,7 @@ def _cmd_train(args) -> int:
                 clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
                 decoder=cfg["decoder"], n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
                 progress=_progress(args), log=_log(args), skip_missing=args.skip_missing,
-                landmarks=args.landmarks)
+                landmarks=args.landmarks, map_budget=args.map_budget)
     print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, {storage_line(res['storage'])}; "
           f"trained on {res['train_images']} images in {res['train_s']:.1f} s")
     return 0
@@ -238,7 +241,7 @@ def _cmd_eval(args) -> int:
                     pgo=args.pgo,
                     relative_poses=args.relative_poses, n_jobs=args.jobs, baselines=args.baselines,
                     plots=plots, progress=_progress(args), cache_dir=args.cache, skip_missing=args.skip_missing,
-                    warn=lambda msg: print(f"sasse eval: warning: {msg}", file=sys.stderr, flush=True))
+                    refine=not args.no_refine, warn=lambda msg: print(f"sasse eval: warning: {msg}", file=sys.stderr, flush=True))
     if args.json:
         print(json.dumps(strict_json(rows), indent=2, allow_nan=False))
     else:
@@ -476,9 +479,14 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--cache", metavar="DIR", help="folder of the feature cache (default: no cache)")
     tr.add_argument("--seed", type=int, default=0, help="seed of the descriptor codebook and the fit")
     tr.add_argument("--force", action="store_true", help="overwrite an existing model file")
-    tr.add_argument("--landmarks", default="none", choices=["auto", "depth", "triangulate", "none"],
+    tr.add_argument("--landmarks", default="none", choices=["auto", "depth", "sfm", "triangulate", "none"],
                     help="add a landmark map that refines the pose (auto: depth images if every training "
-                         "frame has one, else triangulation from the training poses)")
+                         "frame has one, else the 3-D points of a COLMAP model, else triangulation from the "
+                         "training poses)")
+    tr.add_argument("--map-budget", metavar="BYTES",
+                    help="with --landmarks: bytes of the landmark map, e.g. 128KB; the landmark count and PQ "
+                         "size are chosen on a validation split of the training sequences (default: 2,000 "
+                         "landmarks, PQ 16 x 6 bits)")
     tr.add_argument("--scheduler", default="auto", metavar="auto|none|local|tcp://HOST:8786",
                     help="Dask scheduler of the extraction and the out-of-core fit (docs/cluster.md): none in "
                          "this process, local a LocalCluster, or a scheduler address; auto is local above "
@@ -507,6 +515,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "(default: no figures)")
     ev.add_argument("--force", action="store_true", help="allow --plots to be a non-empty folder")
     ev.add_argument("--json", action="store_true", help="print the rows as JSON")
+    ev.add_argument("--no-refine", action="store_true",
+                    help="when the model has a landmark map, do not add the refined 'sasse + landmarks' row "
+                         "(default: add it)")
     ev.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
     ev.add_argument("--cache", metavar="DIR", help="folder of the feature cache, as for train (default: no cache)")
     ev.set_defaults(func=_cmd_eval)

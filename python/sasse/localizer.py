@@ -136,24 +136,43 @@ class Localizer:
         import time
 
         from sasse.features.local import load_gray
-        from sasse.landmarks.build import rootsift
 
         self._need_descriptor()
         if self.landmarks is None:
             raise ValueError("this model has no landmark map (train with --landmarks)")
-        t0 = time.perf_counter()
         gray = load_gray(image)
-        kp, desc = rootsift(gray, self.landmarks.max_features)
-        t1 = time.perf_counter()
+        t0 = time.perf_counter()
         prior = self.core.predict(self.descriptor.compute(gray))
-        t2 = time.perf_counter()
+        seconds_sasse = time.perf_counter() - t0
+        r = self.refine_prior(gray, prior, restrict_to_prior=restrict_to_prior, margin=margin, ratio=ratio,
+                              threshold=threshold, min_inliers=min_inliers)
+        r["seconds_sasse"] = seconds_sasse
+        return r
+
+    def refine_prior(self, image, prior, *, restrict_to_prior: bool = True, margin: float = 0.5,
+                     ratio: float = 0.8, threshold: float = 4.0, min_inliers: int = 12) -> dict:
+        """A given prior pose ``(7,)`` refined by the landmark map from one image's
+        RootSIFT features: the dict of :meth:`localize_refined` (without
+        ``seconds_sasse``).  Raises ValueError when the model has no landmark map."""
+        import time
+
+        from sasse.features.local import load_gray
+        from sasse.landmarks.build import rootsift
+
+        if self.landmarks is None:
+            raise ValueError("this model has no landmark map (train with --landmarks)")
+        prior = np.asarray(prior, float)
+        if prior.shape != (7,):
+            raise ValueError(f"prior must have shape (7,), got {prior.shape}")
+        t0 = time.perf_counter()
+        kp, desc = rootsift(load_gray(image), self.landmarks.max_features)
+        t1 = time.perf_counter()
         i = self.landmarks.intrinsics
         r = self._landmark_core.localize(kp, desc, self.landmarks.K, prior, restrict_to_prior=restrict_to_prior,
                                          image_size=(int(i["width"]), int(i["height"])), margin=margin,
                                          ratio=ratio, threshold=threshold, min_inliers=min_inliers)
         r["prior"] = prior
         r["seconds_features"] = t1 - t0
-        r["seconds_sasse"] = t2 - t1
         return r
 
     def localize_batch(self, images, n_jobs: int = 1, progress: bool = False) -> np.ndarray:

@@ -440,17 +440,30 @@ def storage(model, descriptor=None) -> dict:
     ``dtype``, what ``save`` writes) or a :class:`sasse.Localizer`; ``descriptor``: an
     :class:`ImageDescriptor`, or None (a Localizer brings its own).  Section headers,
     the file header and padding are not parameters (``file_bytes`` in :func:`describe`).
+    ``landmarks``: bytes of the landmark map's sections (``CAMK``, ``LMPQ``, ``LMKS``
+    bodies; 0 without a map), kept apart from ``total`` (the SASSE part); ``all`` =
+    total + landmarks.
     This is the one storage count of train, info, eval, Localizer and the experiments.
     """
+    landmarks = 0
     if hasattr(model, "core") and hasattr(model, "descriptor"):          # a Localizer
         descriptor = model.descriptor if descriptor is None else descriptor
+        lm = getattr(model, "landmarks", None)
+        landmarks = 0 if lm is None else int(lm.storage_bytes()["total"])
         model = model.core
+    elif isinstance(model, _core.Model):
+        tags = ("CAMK", "LMPQ", "LMKS")
+        sections = {(t.decode() if isinstance(t, bytes) else t): b for t, b in model.extra_sections.items()}
+        if "LMKS" in sections:
+            landmarks = sum(len(sections[t]) for t in tags if t in sections)
     if not isinstance(model, _core.Model):
         model = model.core_model(getattr(model, "dtype", "float16"))
     st = dict(model.storage_bytes())
     st["model"] = st.pop("total")
     st["descriptor"] = 0 if descriptor is None else int(descriptor.parameter_bytes(False))
     st["total"] = st["model"] + st["descriptor"]
+    st["landmarks"] = landmarks
+    st["all"] = st["total"] + landmarks
     st["dtype"] = model.storage
     return st
 

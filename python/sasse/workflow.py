@@ -56,13 +56,15 @@ def check_train(n: int, est, cache_dir=None, n_jobs=1) -> None:
 def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=None,
           clusters=None, precision=None, encoding=None, decoder=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=1000, progress=False, log=print, skip_missing=False,
-          landmarks="none") -> dict:
+          landmarks="none", map_budget=None) -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
     ``progress`` draws the extraction's bar (on a terminal only); ``images_dir`` and
     ``test_list`` go to :func:`sasse.datasets.load_dataset`.  Parameters, the output
     path and the dataset-size constraints are all checked before extraction.  ``landmarks``:
     'none', or a source of :func:`sasse.landmarks.build.build_for_dataset` for a
-    landmark map in the file.  The configuration is :data:`sasse.estimator.RECOMMENDED`,
+    landmark map in the file; ``map_budget`` (bytes or ``"128KB"``) chooses its landmark
+    count and PQ layout on a validation split of the training sequences
+    (:func:`sasse.landmarks.budget.select_map`).  The configuration is :data:`sasse.estimator.RECOMMENDED`,
     as for ``sasse train``; ``r``, ``clusters``, ``precision``, ``encoding`` and
     ``decoder`` override it."""
     from sasse.estimator import RECOMMENDED, SASSE
@@ -73,6 +75,12 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     est = SASSE(r=cfg["r"], n_clusters=cfg["n_clusters"], precision=cfg["precision"], encoding=cfg["encoding"],
                 decoder=cfg["decoder"], random_state=seed, dtype=dtype)
     est._check_params()
+    if map_budget is not None:
+        from sasse.landmarks.budget import parse_bytes
+
+        if landmarks == "none":
+            raise ValueError("--map-budget needs --landmarks (auto, depth, sfm or triangulate)")
+        map_budget = parse_bytes(map_budget)
     model_io.check_target(out)
     desc = make_descriptor(descriptor, max_features, seed)
     ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing)
@@ -82,7 +90,15 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
     loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress)
-    if landmarks != "none":
+    if landmarks != "none" and map_budget is not None:
+        from sasse.landmarks.budget import select_map
+
+        lm, rep = select_map(tr, map_budget, source=landmarks, seed=seed)
+        c = rep["chosen"]
+        log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
+            f"bytes (budget {map_budget:,}, chosen on {rep['validation_frames']} validation frames)")
+        loc.set_landmarks(lm)
+    elif landmarks != "none":
         from sasse.landmarks.build import build_for_dataset
 
         loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed)[0])
@@ -141,8 +157,10 @@ def check_pgo_inputs(test, relative_poses) -> None:
 
 def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list=None, pgo=False,
              relative_poses=None, n_jobs=2, baselines=False, plots=None, progress=False, cache_dir=None,
-             skip_missing=False, warn=None) -> list[dict]:
-    """Rows of errors on the test split: sasse, and sasse + PGO with ``pgo``.
+             skip_missing=False, warn=None, refine=True) -> list[dict]:
+    """Rows of errors on the test split: sasse, and sasse + PGO with ``pgo``; when the
+    model has a landmark map and ``refine``, also ``sasse + landmarks`` (each SASSE pose
+    refined, :meth:`Localizer.refine_prior`; storage counts the map too).
 
     baselines : also fit the peers of :mod:`sasse.baselines` (mean pose, random pose,
         top-1 retrieval, direct ridge) on the training split's descriptors, computed
@@ -200,6 +218,16 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
 
     if pgo:
         add_pgo("sasse", P, rows[0])
+    if refine and loc.landmarks is not None:
+        # the landmark map refines each SASSE pose (a frame with too few inliers keeps it)
+        t0 = time.perf_counter()
+        out = [loc.refine_prior(path, prior) for path, prior in zip(te.image_paths, P)]
+        Pr = np.array([r["pose"] for r in out])
+        per = (time.perf_counter() - t0) / len(te)
+        preds["sasse + landmarks"] = Pr
+        rows.append({"method": "sasse + landmarks", "storage_bytes": model_io.storage(loc)["all"], "train_s": None,
+                     "query_us": (per_frame + per) * 1e6, "frames": len(te),
+                     "refined": float(np.mean([r["refined"] for r in out])), **summarize(Pr, te.poses)})
     if baselines:
         from sasse.baselines import DirectRidge, InterpolatedRetrieval, MeanPose, RandomPose, Retrieval
 

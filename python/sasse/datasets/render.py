@@ -550,6 +550,9 @@ def _render_into(out, n_sequences, frames_per_sequence, seed, test_sequences, si
     train = [s for s in range(1, n_sequences + 1) if s not in test_sequences]
     (out / "TrainSplit.txt").write_bytes("".join(f"sequence{s}\r\n" for s in train).encode())
     (out / "TestSplit.txt").write_bytes("".join(f"sequence{s}\r\n" for s in test_sequences).encode())
+    K = DEFAULT_K   # the loader reads the camera from here (7-Scenes' own is cx = 320, cy = 240)
+    (out / "intrinsics.txt").write_text(f"# fx fy cx cy width height\n{K[0, 0]:g} {K[1, 1]:g} {K[0, 2]:g} "
+                                        f"{K[1, 2]:g} {size[0]} {size[1]}\n")
     room = _cached_room(seed, scene)
     frames = []
     for s in range(1, n_sequences + 1):

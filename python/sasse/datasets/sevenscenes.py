@@ -27,8 +27,23 @@ from sasse.pose import matrix_to_pose
 
 __all__ = ["SEVEN_SCENES_INTRINSICS", "depth_path", "load_7scenes", "read_pose_file"]
 
-#: Pinhole intrinsics of the 7-Scenes colour camera (640 x 480).
+#: Pinhole intrinsics of the 7-Scenes colour camera (640 x 480), see docs/datasets.md.
 SEVEN_SCENES_INTRINSICS = {"fx": 525.0, "fy": 525.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480}
+#: Optional file at a scene's root (a sasse extension, written by ``sasse render``):
+#: one line ``fx fy cx cy width height`` that replaces :data:`SEVEN_SCENES_INTRINSICS`.
+INTRINSICS_FILE = "intrinsics.txt"
+
+
+def read_intrinsics_file(path: Path) -> dict:
+    """The camera of an :data:`INTRINSICS_FILE`; DatasetError naming the file otherwise."""
+    try:
+        tok = [t for ln in Path(path).read_text().splitlines() if not ln.startswith("#") for t in ln.split()]
+        fx, fy, cx, cy, w, h = (float(t) for t in tok)
+    except (OSError, ValueError):
+        raise DatasetError(f"{path}: expected one line 'fx fy cx cy width height'") from None
+    if not (fx > 0 and fy > 0 and w >= 1 and h >= 1 and w == int(w) and h == int(h) and np.isfinite([cx, cy]).all()):
+        raise DatasetError(f"{path}: expected fx, fy > 0, finite cx, cy and integer width, height >= 1")
+    return {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "width": int(w), "height": int(h)}
 
 
 def read_pose_file(path: Path) -> np.ndarray:
@@ -77,6 +92,8 @@ def _read_split(path: Path) -> list:
 def load_7scenes(root, name: str | None = None, skip_missing: bool = False) -> Dataset:
     """Load one 7-Scenes scene folder (both splits; use ``.split("train")``).
 
+    Intrinsics: the scene's ``intrinsics.txt`` when there is one (:data:`INTRINSICS_FILE`,
+    the rendered scenes'), else :data:`SEVEN_SCENES_INTRINSICS`.
     A sequence in both split files, or listed twice in one, is a DatasetError; so is a
     ``frame-*.pose.txt`` without its colour image, unless ``skip_missing`` (then a
     DatasetWarning and the frame is left out)."""
@@ -110,6 +127,8 @@ def load_7scenes(root, name: str | None = None, skip_missing: bool = False) -> D
                 seqs.append(f"seq-{n:02d}")
                 frames.append(int(stem.split("-")[1]))
                 splits.append(split)
+    intr = root / INTRINSICS_FILE
+    intrinsics = read_intrinsics_file(intr) if intr.is_file() else dict(SEVEN_SCENES_INTRINSICS)
     return Dataset(name or root.name, root, paths, np.array(poses).reshape(-1, 7), np.array(seqs),
-                   np.array(frames), np.array(splits), dict(SEVEN_SCENES_INTRINSICS),
+                   np.array(frames), np.array(splits), intrinsics,
                    info={"layout": "7scenes", "depth_frames": sum(depth_path(p) is not None for p in paths)})

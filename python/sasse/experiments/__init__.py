@@ -10,6 +10,7 @@ write into.  ``all`` runs every registered experiment.
 """
 from sasse.experiments import standard  # noqa: F401  (registers r, k, precision, descriptors, frontier, scaling)
 from sasse.experiments import beyond  # noqa: F401  (registers encodings, confidence)
+from sasse.experiments import refine  # noqa: F401  (registers refine: the landmark map, issue #16)
 from sasse.experiments.context import DEFAULT_SASSE, Context, Descriptors, ExperimentError
 from sasse.experiments.fit import PowerLaw, fit_power_law
 from sasse.experiments.registry import EXPERIMENTS, Experiment, Section, register

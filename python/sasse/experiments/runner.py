@@ -31,7 +31,8 @@ def open_dataset(spec, cache_dir, *, fmt="auto", demo_sequences=4, demo_frames=2
     ``demo`` (the room) or ``demo:NAME`` (:data:`sasse.datasets.render.SCENES`), rendered
     once into ``cache_dir/demo[-NAME]-<S>x<F>-seed<seed>-r<RENDER_VERSION>`` (a
     ``.complete`` marker is written last, so an interrupted render is redone; the
-    renderer's version in the name keeps a cache of another renderer from being reused)."""
+    renderer's version in the name keeps a cache of another renderer from being reused).
+    The scene is rendered with its depth images (``.depth.png``, for ``refine``)."""
     from sasse.datasets import load_7scenes
     from sasse.datasets import load_dataset
 
@@ -51,7 +52,8 @@ def open_dataset(spec, cache_dir, *, fmt="auto", demo_sequences=4, demo_frames=2
     if not marker.is_file():
         t0 = time.perf_counter()
         log(f"rendering the {scene} scene ({demo_sequences} sequences x {demo_frames} frames) into {root}")
-        render_dataset(root, n_sequences=demo_sequences, frames_per_sequence=demo_frames, seed=seed, scene=scene)
+        render_dataset(root, n_sequences=demo_sequences, frames_per_sequence=demo_frames, seed=seed, scene=scene,
+                       depth=True)  # the depth images feed the landmark map of `refine`
         marker.write_text(f"rendered in {time.perf_counter() - t0:.1f} s\n")
     return load_7scenes(root, name=f"demo-{scene}")
 

@@ -28,7 +28,8 @@ from sasse.features.local import load_gray
 from sasse.pose import quat_to_rotmat
 
 __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "voxel_dedupe",
-           "select_landmarks", "read_depth_png"]
+           "select_landmarks", "read_depth_png", "landmark_pool", "map_from_pool", "build_map",
+           "build_for_dataset", "dataset_sources", "intrinsics_matrix", "SOURCES"]
 
 
 #: SIFT contrast threshold of landmark features (OpenCV's default is 0.04): the demo
@@ -251,56 +252,107 @@ def select_landmarks(frames, n_frames: int, n_landmarks: int, min_per_frame: int
     return np.flatnonzero(chosen)
 
 
-SOURCES = ("depth", "triangulate")
+SOURCES = ("depth", "sfm", "triangulate")
 
 
-def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "depth", depths=None,
+def intrinsics_matrix(intrinsics: dict) -> np.ndarray:
+    """K (3, 3) of an intrinsics dict (fx, fy, cx, cy)."""
+    i = intrinsics
+    return np.array([[i["fx"], 0, i["cx"]], [0, i["fy"], i["cy"]], [0, 0, 1.0]])
+
+
+def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str = "depth", depths=None,
+                  sfm=None, voxel: float = 0.02):
+    """Every candidate landmark of a source, deduplicated: (positions (N, 3),
+    descriptors (N, D), frames: list of N arrays of observing frames, raw observation
+    count).  features: :func:`rootsift` output per frame; 'depth' needs ``depths``
+    (depth-PNG paths or (h, w) arrays in metres), 'sfm' a
+    :class:`sasse.landmarks.sfm.SfmTracks` (``sfm``), 'triangulate' the poses only."""
+    if source not in SOURCES:
+        raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+    K = intrinsics_matrix(intrinsics)
+    poses = np.asarray(poses, float)
+    if source == "depth":
+        if depths is None or len(depths) != len(poses):
+            raise ValueError("source 'depth' needs one depth map per frame")
+        zs = [read_depth_png(d) if not isinstance(d, np.ndarray) else d for d in depths]
+        P, D, F = landmarks_from_depth(features, zs, poses, K)
+    elif source == "sfm":
+        from sasse.landmarks.sfm import landmarks_from_sfm
+
+        if sfm is None:
+            raise ValueError("source 'sfm' needs the SfM tracks (sfm=)")
+        P, D, F = landmarks_from_sfm(features, sfm)
+    else:
+        P, D, F = landmarks_from_triangulation(features, poses, np.asarray(sequences), K)
+    raw = len(P)
+    P, D, F = voxel_dedupe(P, D, F, voxel)
+    return P, D, F, raw
+
+
+def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = 2000, pq_m: int = 16,
+                  pq_bits: int = 6, min_per_frame: int = 20, max_features: int = 1000, seed: int = 0):
+    """(:class:`~sasse.landmarks.mapfile.LandmarkMapData`, stats) of the coverage-first
+    selection of ``n_landmarks`` from a :func:`landmark_pool`, PQ ``pq_m`` x ``pq_bits``."""
+    from sasse.landmarks.mapfile import LandmarkMapData
+    from sasse.landmarks.pq import encode_pq, train_pq
+
+    P, D, F, raw = pool
+    if len(P) < 2 ** pq_bits:
+        raise ValueError(f"only {len(P)} landmarks; PQ with {pq_bits} bits needs >= {2 ** pq_bits}")
+    keep = select_landmarks(F, n_frames, n_landmarks, min_per_frame)
+    codebook = train_pq(D[keep], pq_m, pq_bits, seed=seed)
+    data = LandmarkMapData.from_arrays(P[keep], encode_pq(codebook, D[keep]), codebook, intrinsics,
+                                       max_features=max_features)
+    covered = np.zeros(n_frames, int)
+    for k in keep:
+        covered[F[k]] += 1
+    stats = {"observations": raw, "deduped": len(F), "landmarks": len(keep), "pq_m": pq_m, "pq_bits": pq_bits,
+             "frames_min_landmarks": int(covered.min()) if n_frames else 0,
+             "frames_median_landmarks": float(np.median(covered)) if n_frames else 0.0}
+    return data, stats
+
+
+def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "depth", depths=None, sfm=None,
               n_landmarks: int = 2000, pq_m: int = 16, pq_bits: int = 6, max_features: int = 1000,
               voxel: float = 0.02, min_per_frame: int = 20, seed: int = 0, features=None):
     """A :class:`~sasse.landmarks.mapfile.LandmarkMapData` from training frames.
 
     images: T paths or arrays; poses (T, 7); sequences (T,); intrinsics: fx, fy, cx, cy,
     width, height.  source 'depth' needs ``depths`` (T depth-PNG paths or (h, w) arrays
-    in metres); 'triangulate' uses the poses only.  ``features``: precomputed
-    :func:`rootsift` output per frame (else extracted here).  Returns (map, stats dict).
+    in metres); 'sfm' the tracks of an SfM model (``sfm``, :mod:`sasse.landmarks.sfm`);
+    'triangulate' uses the poses only.  ``features``: precomputed :func:`rootsift`
+    output per frame (else extracted here).  Returns (map, stats dict).
     """
-    from sasse.landmarks.mapfile import LandmarkMapData
-    from sasse.landmarks.pq import encode_pq, train_pq
-
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
-    i = intrinsics
-    K = np.array([[i["fx"], 0, i["cx"]], [0, i["fy"], i["cy"]], [0, 0, 1.0]])
-    poses = np.asarray(poses, float)
     feats = features if features is not None else [rootsift(im, max_features) for im in images]
-    if source == "depth":
-        if depths is None or len(depths) != len(poses):
-            raise ValueError("source 'depth' needs one depth map per frame")
-        zs = [read_depth_png(d) if not isinstance(d, np.ndarray) else d for d in depths]
-        P, D, F = landmarks_from_depth(feats, zs, poses, K)
-    else:
-        P, D, F = landmarks_from_triangulation(feats, poses, np.asarray(sequences), K)
-    raw = len(P)
-    P, D, F = voxel_dedupe(P, D, F, voxel)
-    if len(P) < 2 ** pq_bits:
-        raise ValueError(f"only {len(P)} landmarks from {source}; PQ with {pq_bits} bits needs "
+    pool = landmark_pool(feats, poses, sequences, intrinsics, source=source, depths=depths, sfm=sfm, voxel=voxel)
+    if len(pool[0]) < 2 ** pq_bits:
+        raise ValueError(f"only {len(pool[0])} landmarks from {source}; PQ with {pq_bits} bits needs "
                          f">= {2 ** pq_bits}")
-    keep = select_landmarks(F, len(poses), n_landmarks, min_per_frame)
-    P, D = P[keep], D[keep]
-    codebook = train_pq(D, pq_m, pq_bits, seed=seed)
-    data = LandmarkMapData.from_arrays(P, encode_pq(codebook, D), codebook, i, max_features=max_features)
-    covered = np.zeros(len(poses), int)
-    for k in keep:
-        covered[F[k]] += 1
-    stats = {"source": source, "observations": raw, "deduped": len(F), "landmarks": len(keep),
-             "frames_min_landmarks": int(covered.min()), "frames_median_landmarks": float(np.median(covered))}
-    return data, stats
+    data, stats = map_from_pool(pool, len(poses), intrinsics, n_landmarks=n_landmarks, pq_m=pq_m,
+                                pq_bits=pq_bits, min_per_frame=min_per_frame, max_features=max_features,
+                                seed=seed)
+    return data, {"source": source, **stats}
 
 
 def build_for_dataset(train, source: str = "auto", *, log=print, **kwargs):
-    """:func:`build_map` on a dataset's training frames.  source 'auto': 'depth' when
-    every training frame has a depth image (7-Scenes ``.depth.png``), else
-    'triangulate'.  Intrinsics are the dataset's.  Returns (map, stats)."""
+    """:func:`build_map` on a dataset's training frames.  source 'auto', in this order:
+    'depth' when every training frame has a depth image (7-Scenes ``.depth.png``),
+    'sfm' when the dataset is a COLMAP model with 3-D points, else 'triangulate'.
+    Intrinsics are the dataset's.  Returns (map, stats)."""
+    source, inputs = dataset_sources(train, source)
+    data, stats = build_map(train.image_paths, train.poses, train.sequences, train.intrinsics, source=source,
+                            **inputs, **kwargs)
+    log(f"landmarks ({source}): {stats['landmarks']} of {stats['deduped']} after dedupe, "
+        f"{data.storage_bytes()['total']:,} bytes")
+    return data, stats
+
+
+def dataset_sources(train, source: str = "auto") -> tuple:
+    """(source, kwargs) that :func:`landmark_pool` needs for a dataset: the depth files,
+    the SfM tracks or nothing; 'auto' resolved as in :func:`build_for_dataset`."""
     from sasse.datasets.sevenscenes import depth_path
 
     if source not in ("auto",) + SOURCES:
@@ -309,13 +361,17 @@ def build_for_dataset(train, source: str = "auto", *, log=print, **kwargs):
         raise ValueError(f"{train.name}: the dataset has no camera intrinsics; landmarks need them")
     depths = [depth_path(p) for p in train.image_paths]
     have_depth = all(d is not None for d in depths)
+    have_sfm = "model_dir" in (train.info or {})
     if source == "auto":
-        source = "depth" if have_depth else "triangulate"
+        source = "depth" if have_depth else "sfm" if have_sfm else "triangulate"
     if source == "depth" and not have_depth:
         raise ValueError(f"{train.name}: --landmarks depth needs a frame-XXXXXX.depth.png beside every "
                          f"training image; {sum(d is None for d in depths)} are missing")
-    data, stats = build_map(train.image_paths, train.poses, train.sequences, train.intrinsics, source=source,
-                            depths=depths if source == "depth" else None, **kwargs)
-    log(f"landmarks ({source}): {stats['landmarks']} of {stats['deduped']} after dedupe, "
-        f"{data.storage_bytes()['total']:,} bytes")
-    return data, stats
+    if source == "depth":
+        return source, {"depths": depths}
+    if source == "sfm":
+        from sasse.landmarks.sfm import tracks_for_dataset
+
+        return source, {"sfm": tracks_for_dataset(train)}
+    return source, {}
+

@@ -1,0 +1,208 @@
+"""Landmarks from an SfM model (issue #16): a tiny COLMAP model of a rendered scene.
+
+The fixture is a COLMAP sparse model written by pycolmap (COLMAP's own writer, so the
+exact on-disk format, binary and text): the images are the rendered training frames
+with their known poses; the 3-D points are SIFT keypoints of the training frames
+back-projected with the rendered depth (numpy), each observed in every training frame
+where it projects inside the image and agrees with that frame's depth within 1 cm
+(its track, the observation at the projection).  References: pycolmap's reader for the
+tracks, numpy brute force for the descriptor lookup, the renderer's poses for the
+localization.
+"""
+import os
+
+import cv2
+import numpy as np
+import pytest
+
+from sasse.datasets import load_7scenes, load_dataset
+from sasse.datasets import render as rd
+from sasse.pose import quat_to_rotmat, rotation_error_deg, translation_error
+
+pycolmap = pytest.importorskip("pycolmap")
+
+
+def _points_and_tracks(ds, K, n_max=1500, seed=0):
+    """(xyz (N, 3), per frame a list of (point index, x, y)) of the training frames."""
+    rng = np.random.default_rng(seed)
+    Kinv = np.linalg.inv(K)
+    sift = cv2.SIFT_create(nfeatures=300, contrastThreshold=0.01)
+    depths, cams = [], []
+    for p, pose in zip(ds.image_paths, ds.poses):
+        z = cv2.imread(str(p).replace(".color.png", ".depth.png"), cv2.IMREAD_UNCHANGED).astype(float) / 1000
+        depths.append(z)
+        cams.append((quat_to_rotmat(pose[:4]), pose[4:]))
+    pts = []
+    for f, p in enumerate(ds.image_paths):
+        kps = sift.detect(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), None)
+        uv = np.array([k.pt for k in kps])
+        z = depths[f][np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)]
+        ok = z > 0
+        R, c = cams[f]
+        rays = np.column_stack([uv[ok], np.ones(ok.sum())]) @ Kinv.T
+        pts.append((rays * z[ok, None]) @ R.T + c)
+    xyz = np.concatenate(pts)
+    xyz = xyz[rng.permutation(len(xyz))[:n_max]]
+    obs = []
+    for f, (R, c) in enumerate(cams):
+        xc = (xyz - c) @ R                      # R_c2w^T (X - c)
+        uvw = xc @ K.T
+        uv = uvw[:, :2] / uvw[:, 2:3]
+        inside = (xc[:, 2] > 0.1) & (uv[:, 0] >= 1) & (uv[:, 0] < 639) & (uv[:, 1] >= 1) & (uv[:, 1] < 479)
+        idx = np.flatnonzero(inside)
+        zd = depths[f][np.round(uv[idx, 1]).astype(int), np.round(uv[idx, 0]).astype(int)]
+        idx = idx[np.abs(zd - xc[idx, 2]) < 0.01]
+        obs.append([(int(i), *uv[i]) for i in idx])
+    return xyz, obs
+
+
+def _write_model(ds, K, model_dir, binary=True):
+    """Every image registered with its pose; 3-D points from the training frames only."""
+    ds_train = ds.split("train")
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=640, height=480,
+                                                    params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=1))
+    xyz, obs = _points_and_tracks(ds_train, K)
+    test = ds.split("test")
+    obs = obs + [[] for _ in range(len(test))]
+    paths = list(ds_train.image_paths) + list(test.image_paths)
+    poses = np.concatenate([ds_train.poses, test.poses])
+    for i, (p, pose) in enumerate(zip(paths, poses), 1):
+        R_wc = quat_to_rotmat(pose[:4])
+        R_cw = R_wc.T
+        t = -R_cw @ pose[4:]
+        name = f"{p.parent.name}/{p.name}"
+        kp = np.array([[x, y] for _, x, y in obs[i - 1]], float).reshape(-1, 2)
+        img = pycolmap.Image(name=name, keypoints=kp, camera_id=1, image_id=i)
+        rec.add_image_with_trivial_frame(img, pycolmap.Rigid3d(pycolmap.Rotation3d(R_cw), t))
+    for k, X in enumerate(xyz):
+        track = pycolmap.Track()
+        for i in range(len(obs)):
+            for j, (pi, _, _) in enumerate(obs[i]):
+                if pi == k:
+                    track.add_element(i + 1, j)
+        if track.length() >= 2:
+            rec.add_point3D(X, track, np.zeros(3, np.uint8))
+    model_dir.mkdir(parents=True)
+    (rec.write_binary if binary else rec.write_text)(str(model_dir))
+    return rec
+
+
+@pytest.fixture(scope="module")
+def colmap_scene(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sfm")
+    scene = root / "scene"
+    rd.render_dataset(scene, n_sequences=2, frames_per_sequence=14, seed=2, depth=True)
+    ds = load_7scenes(scene)
+    ws = root / "ws"
+    _write_model(ds, rd.DEFAULT_K, ws / "sparse" / "0")
+    _write_model(ds, rd.DEFAULT_K, root / "txt" / "sparse" / "0", binary=False)
+    os.symlink(scene, ws / "images")
+    return root, scene, ds
+
+
+def test_tracks_match_pycolmap(colmap_scene):
+    from sasse.datasets.colmap import read_colmap_model
+    from sasse.landmarks.sfm import tracks_from_colmap
+
+    root, _, _ = colmap_scene
+    for kind in ("ws", "txt"):
+        d = root / kind / "sparse" / "0"
+        ref = pycolmap.Reconstruction(str(d))
+        model = read_colmap_model(d)
+        tracks = tracks_from_colmap(model, {i: i - 1 for i in model.images})
+        want = sorted(ref.points3D.items())
+        assert len(tracks) == len(want) > 200
+        np.testing.assert_allclose(tracks.xyz, np.array([p.xyz for _, p in want]))
+        assert len(tracks.frame) == sum(p.track.length() for _, p in want)
+        # every observation is the image's keypoint of pycolmap's track element
+        k = 0
+        for _, p in want[:50]:
+            for el in p.track.elements:
+                row = np.flatnonzero((tracks.point == k) & (tracks.frame == el.image_id - 1))
+                assert len(row) == 1
+                np.testing.assert_allclose(tracks.xy[row[0]], ref.images[el.image_id].points2D[el.point2D_idx].xy)
+            k += 1
+
+
+def test_sfm_descriptors_are_the_nearest_detected_keypoints():
+    from sasse.landmarks.sfm import SfmTracks, landmarks_from_sfm
+
+    rng = np.random.default_rng(1)
+    feats = [(rng.uniform(0, 640, (40, 2)), rng.random((40, 8)).astype(np.float32)) for _ in range(3)]
+    xyz = rng.normal(size=(5, 3))
+    # point 0: seen in frames 0 and 1 near keypoints 3 and 7; point 1: only far from any keypoint
+    xy = [feats[0][0][3] + 0.5, feats[1][0][7] - 0.3, np.array([-50.0, -50.0]), feats[2][0][5]]
+    tr = SfmTracks(xyz, np.array([0, 0, 1, 2]), np.array([0, 1, 2, 2]), np.array(xy))
+    P, D, F = landmarks_from_sfm(feats, tr, radius=2.0)
+    np.testing.assert_allclose(P, xyz[[0, 2]])
+    # brute force: the medoid of the two described observations of point 0
+    cand = np.stack([feats[0][1][3], feats[1][1][7]])
+    med = cand[np.argmin(((cand - cand.mean(0)) ** 2).sum(1))]
+    np.testing.assert_array_equal(D[0], med)
+    np.testing.assert_array_equal(D[1], feats[2][1][5])
+    assert [f.tolist() for f in F] == [[0, 1], [2]]
+    with pytest.raises(ValueError, match="radius must be > 0"):
+        landmarks_from_sfm(feats, tr, radius=0)
+    with pytest.raises(ValueError, match="frame 2, but features has 2 frames"):
+        landmarks_from_sfm(feats[:2], tr)
+
+
+def test_sfm_map_localizes_the_test_frames(colmap_scene):
+    from sasse._core import pose as ap  # noqa: F401  (the extension is importable)
+    from sasse.landmarks.build import build_for_dataset, rootsift
+
+    root, scene, ref = colmap_scene
+    lst = root / "test_list.txt"
+    lst.write_text("".join(f"{p.parent.name}/{p.name}\n" for p, s in zip(ref.image_paths, ref.splits) if s == "test"))
+    ds = load_dataset(root / "ws", test_list=lst)
+    tr, te = ds.split("train"), ds.split("test")
+    from sasse.landmarks.build import dataset_sources
+
+    assert dataset_sources(tr, "auto")[0] == "depth"        # depth first: the rendered depth is beside
+    data, stats = build_for_dataset(tr, "sfm", log=lambda m: None, n_landmarks=600, pq_m=16, pq_bits=6)
+    assert stats["source"] == "sfm" and len(data) >= 200
+    core, K = data.core(), data.K
+    errs = []
+    for p, truth in zip(te.image_paths, te.poses):
+        kp, desc = rootsift(p)
+        prior = truth.copy()
+        prior[4:] += 0.2                                  # a decimetre prior
+        r = core.localize(kp, desc, K, prior, restrict_to_prior=False, image_size=(640, 480))
+        errs.append((translation_error(r["pose"][None, 4:], truth[None, 4:])[0],
+                     rotation_error_deg(r["pose"][None, :4], truth[None, :4])[0], r["refined"], r["num_inliers"]))
+    errs = np.array(errs)
+    # seq-02 leaves seq-01's ground at its end: a frame or two fall back (measured 13 of 14 refined)
+    assert errs[:, 2].mean() >= 0.8
+    te_m, re_deg = np.median(errs[:, :2], axis=0)
+    assert te_m < 0.02 and re_deg < 0.5
+
+
+def test_sfm_source_needs_a_colmap_model(colmap_scene):
+    from sasse.landmarks.build import build_for_dataset
+
+    _, scene, ds = colmap_scene
+    with pytest.raises(ValueError, match="--landmarks sfm needs a COLMAP model"):
+        build_for_dataset(ds.split("train"), "sfm", log=lambda m: None)
+
+
+def test_cli_train_with_sfm_landmarks_and_a_budget(colmap_scene, tmp_path, capsys):
+    from sasse.cli import main
+    from sasse.landmarks.budget import map_bytes
+    from sasse.model_io import load
+
+    root, _, ref = colmap_scene
+    lst = root / "test_list.txt"
+    lst.write_text("".join(f"{p.parent.name}/{p.name}\n" for p, s in zip(ref.image_paths, ref.splits) if s == "test"))
+    model = tmp_path / "m.sasse"
+    assert main(["train", str(root / "ws"), "-o", str(model), "--test-list", str(lst), "--landmarks", "sfm",
+                 "--map-budget", "20KB", "--r", "4", "--clusters", "1", "--jobs", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "landmark map " in out
+    from sasse.landmarks.mapfile import LandmarkMapData
+
+    lm = LandmarkMapData.from_sections(load(model).extra_sections)
+    m, ks, _ = lm.codebook.shape
+    total = lm.storage_bytes()["total"]
+    assert total <= 20 * 1024 and total == map_bytes(len(lm), m, ks.bit_length() - 1)
+    assert f"landmark map {total:,} bytes" in out
