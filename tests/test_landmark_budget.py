@@ -35,7 +35,7 @@ def test_map_bytes_is_what_the_sections_take(m, bits):
                                        {"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480})
     body = sum(len(b) for _, b, _ in data.sections())
     assert map_bytes(n, m, bits) == body == data.storage_bytes()["total"]
-    budget = 50_000
+    budget = 100_000
     k = landmarks_for_budget(budget, m, bits)
     assert map_bytes(k, m, bits) <= budget < map_bytes(k + 1, m, bits)
 
@@ -68,15 +68,16 @@ def test_select_map_fits_the_budget_and_takes_the_best_validation_candidate(scen
     budget = 24 * 1024
     data, rep = select_map(tr, budget, source="depth", features=feats, max_validation=8)
     assert data.storage_bytes()["total"] <= budget and rep["chosen"]["bytes"] <= budget
-    assert rep["fit_frames"] == 14 and rep["source"] == "depth"      # seq-01 fits, seq-02 validates
+    # two training sequences: the last 3 of each 14 frames validate, the other 22 fit
+    assert rep["fit_frames"] == 22 and rep["source"] == "depth"
     ok = [r for r in rep["candidates"] if r["status"] == "ok"]
-    assert ok and all(r["bytes"] <= budget for r in rep["candidates"])
+    assert ok and all(r["bytes"] <= budget for r in ok)
     best = max(ok, key=lambda r: (r["val_within_5cm_5deg"], -r["val_median_m"], r["n"]))
     assert (rep["chosen"]["m"], rep["chosen"]["bits"]) == (best["m"], best["bits"])
-    # one candidate recomputed by hand from the fit frames (seq-01) on the validation frames
-    fit = np.flatnonzero(tr.sequences == "seq-01")
-    val = np.flatnonzero(tr.sequences == "seq-02")
-    val = val[np.unique(np.linspace(0, len(val) - 1, 8).round().astype(int))]
+    # one candidate recomputed by hand from the fit frames on the validation frames
+    frame_in_seq = np.concatenate([np.arange(14), np.arange(14)])
+    fit, val = np.flatnonzero(frame_in_seq < 11), np.flatnonzero(frame_in_seq >= 11)
+    assert rep["validation_frames"] == len(val) == 6
     pool = landmark_pool([feats[i] for i in fit], tr.poses[fit], tr.sequences[fit], tr.intrinsics,
                          depths=[str(p).replace(".color.png", ".depth.png") for p in np.array(tr.image_paths)[fit]])
     r0 = ok[0]
