@@ -1,13 +1,14 @@
 """Per-stage query time of the landmark refinement (issue #16).
 
 Run: python -m pytest bench/test_bench_landmarks.py --benchmark-only
-Stages: RootSIFT features on a rendered 640 x 480 frame (1,000 keypoints); ADC 2-NN
+Stages: RootSIFT features on a rendered 640 x 480 frame (1,000 keypoints); the SASSE
+stage (VLAD-RootSIFT descriptor of the frame + the regression); ADC 2-NN
 matching of 1,000 query descriptors against 2,000 landmarks (PQ 16 x 6 bits), over all
 landmarks and over those visible from the prior; LO-RANSAC P3P + LM on 300 matches
 with 40% outliers; the whole C++ query (matching + RANSAC).
-Measured (medians, this shared 2-core machine at load ~8, --benchmark-max-time=0.5):
-features 560 ms, matching 156 ms over all landmarks / 77 ms prior-restricted, RANSAC
-0.19 ms, query 149 / 74 ms.  The matching is a scalar ADC loop (no SIMD yet).
+Measured (medians, this shared 2-core machine at load ~13, --benchmark-max-time=0.5,
+2026-12-16): features 424 ms, SASSE 352 ms, matching 94.8 ms over all landmarks / 39.0 ms
+prior-restricted, RANSAC 0.26 ms, query 112 / 60.3 ms (bench/README.md).
 """
 import numpy as np
 import pytest
@@ -56,6 +57,26 @@ def scene():
 
 def test_stage_features_rootsift(benchmark, frame):
     benchmark(rootsift, frame, 1000)
+
+
+def test_stage_sasse(benchmark, frame):
+    """The SASSE stage: the VLAD-RootSIFT descriptor of the image and the pose regression
+    (recommended configuration, r = 20, k = 4, fitted on random descriptors of d = 1024)."""
+    from sasse.estimator import RECOMMENDED, SASSE
+    from sasse.features.descriptor import make_descriptor
+
+    room = rd.make_room(seed=0)
+    from sasse.pose import quat_to_rotmat
+
+    P = rd.trajectory(room, 4, seed=1)
+    imgs = [rd.render(room, quat_to_rotmat(p[:4]), p[4:]) for p in P]
+    desc = make_descriptor("vlad-rootsift", 1000, seed=0)
+    desc.fit([desc.local.compute(im) for im in imgs])
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(400, desc.dim)).astype(np.float32)
+    poses = np.column_stack([np.ones(400), np.zeros((400, 3)), rng.uniform(-2, 2, (400, 3))])
+    core = SASSE(**RECOMMENDED, random_state=0).fit(X, poses).core_model("float16")
+    benchmark(lambda: core.predict(desc.compute(frame)))
 
 
 @pytest.mark.parametrize("restrict", [False, True])

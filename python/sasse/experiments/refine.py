@@ -30,6 +30,15 @@ __all__ = ["BUDGETS", "SMALL_SASSE", "refine_rows"]
 
 #: Map budgets (bytes) of the study.
 BUDGETS = (32 * 1024, 64 * 1024, 128 * 1024, 256 * 1024)
+#: PQ layouts the study's budget search tries (a subset of ``budget.PQ_GRID``, for time:
+#: the 8-bit codebooks take 64 KB, a poor use of the small budgets).
+STUDY_PQ_GRID = ((8, 4), (16, 4), (16, 6), (32, 6))
+#: Localized frames per scene: test frames (evenly spaced), validation frames per
+#: candidate layout, and the test frames of the uncompressed map (exact float32 2-NN
+#: over every landmark costs seconds per query on this machine).
+N_TEST, N_VALIDATION, N_UNCOMPRESSED = 50, 20, 20
+#: Every MAP_STEP-th training frame builds the map (features and triangulation).
+MAP_STEP = 2
 #: The SASSE part of the "256 KB in all" model: the recommended encoding, fewer parts.
 SMALL_SASSE = dict(encoding="thermometer", precision=32, r=5, n_clusters=1, decoder="sign")
 IN_ALL = 256 * 1024
@@ -117,9 +126,13 @@ def _uncompressed(pool, intr, feats, priors, ratio=0.8, min_inliers=12):
 
 def _sasse(ctx, params, Xtr, Ptr, Xte):
     from sasse import model_io
-    from sasse.estimator import SASSE
+    from sasse.estimator import SASSE, PartTooSmallError
 
-    est = SASSE(**params, random_state=0).fit(Xtr, Ptr)
+    try:
+        est = SASSE(**params, random_state=0).fit(Xtr, Ptr)
+    except PartTooSmallError:                 # a small dataset: one part
+        params = {**params, "n_clusters": 1}
+        est = SASSE(**params, random_state=0).fit(Xtr, Ptr)
     core = est.core_model(est.dtype)
     t0 = time.perf_counter()
     P = np.array([core.predict(x) for x in Xte])
@@ -162,23 +175,26 @@ def _failures(name, P, truth, feats, data, train_poses):
             "fail_farther_than_0.5m": int((bad & (near > 0.5)).sum())}
 
 
-def refine_rows(ctx, *, budgets=BUDGETS, step: int = 1, sources=None, log=print):
+def refine_rows(ctx, *, budgets=BUDGETS, n_test: int = N_TEST, map_step: int = MAP_STEP, sources=None,
+                pq_grid=STUDY_PQ_GRID, n_validation: int = N_VALIDATION, n_uncompressed: int = N_UNCOMPRESSED,
+                log=print):
     """(rows, failure rows, notes) of the study on a :class:`Context`'s dataset."""
     from sasse.estimator import RECOMMENDED
     from sasse.landmarks.budget import select_map
     from sasse.landmarks.build import SOURCES, dataset_sources, landmark_pool
 
     ds = ctx.dataset
-    train, test = ds.split("train"), ds.split("test")
+    train_all, test = ds.split("train"), ds.split("test")
+    train = train_all.subset(np.arange(0, len(train_all), map_step))
     if not train.intrinsics:
         raise ValueError(f"{ds.name}: the dataset has no camera intrinsics; landmarks need them")
     intr = dict(train.intrinsics)
-    q = np.arange(0, len(test), step)
+    q = np.unique(np.linspace(0, len(test) - 1, min(n_test, len(test))).round().astype(int))
     truth = test.poses[q]
     X = ctx.descriptors().X
     Xtr, Xte = X[ctx.train_idx], X[ctx.test_idx][q]
     desc_bytes = ctx.descriptors().param_bytes
-    t_desc = _descriptor_seconds(ctx, list(train.image_paths), [test.image_paths[i] for i in q])
+    t_desc = _descriptor_seconds(ctx, list(train.image_paths), [test.image_paths[i] for i in q], n=5)
     log("refine: landmark features of the training and test frames")
     tr_feats, _ = _features(ctx, train.image_paths, "train")
     te_all, te_secs = _features(ctx, test.image_paths, "test")
@@ -187,7 +203,7 @@ def refine_rows(ctx, *, budgets=BUDGETS, step: int = 1, sources=None, log=print)
     rows, fails = [], []
     priors = {}
     for label, params in (("SASSE", {k: v for k, v in RECOMMENDED.items()}), ("SASSE small", SMALL_SASSE)):
-        P, b, per = _sasse(ctx, params, Xtr, train.poses, Xte)
+        P, b, per = _sasse(ctx, params, Xtr, train_all.poses, Xte)
         priors[label] = (P, b + desc_bytes)
         rows.append(_row(f"{label} alone (r={params['r']}, k={params['n_clusters']})", P, truth,
                          source="-", budget_kb="-", restrict="-", bytes_sasse=b + desc_bytes, bytes_map=0,
@@ -206,7 +222,7 @@ def refine_rows(ctx, *, budgets=BUDGETS, step: int = 1, sources=None, log=print)
         for budget in budgets:
             try:
                 data, rep = select_map(train, budget, source=src, features=tr_feats, seed=0, pools=pools,
-                                       log=log)
+                                       pq_grid=pq_grid, max_validation=n_validation, log=log)
             except ValueError as e:
                 notes.append(f"{src} at {budget // 1024} KB: {e}")
                 continue
@@ -223,12 +239,13 @@ def refine_rows(ctx, *, budgets=BUDGETS, step: int = 1, sources=None, log=print)
                                  ms_ransac=1e3 * float(np.median(trs))))
                 if budget == budgets[-1]:
                     fails.append(_failures(f"{src} {budget // 1024} KB {'prior' if restrict else 'all'}",
-                                           Pr, truth, te_feats, data, train.poses))
+                                           Pr, truth, te_feats, data, train_all.poses))
         # the "256 KB in all" model: the small SASSE and the map of the budget left
         P_small, small_bytes = priors["SASSE small"]
         left = IN_ALL - small_bytes
         try:
-            data, rep = select_map(train, left, source=src, features=tr_feats, seed=0, pools=pools, log=log)
+            data, rep = select_map(train, left, source=src, features=tr_feats, seed=0, pools=pools,
+                                   pq_grid=pq_grid, max_validation=n_validation, log=log)
             mb = data.storage_bytes()["total"]
             for restrict in (True, False):
                 Pr, tm, trs, ref, inl = _localize_all(data, te_feats, P_small, restrict)
@@ -243,15 +260,18 @@ def refine_rows(ctx, *, budgets=BUDGETS, step: int = 1, sources=None, log=print)
             notes.append(f"{src}, {IN_ALL // 1024} KB in all: {e}")
         # the uncompressed structure-based map: every landmark, float32 RootSIFT
         pool = pools.get("all") or landmark_pool(tr_feats, train.poses, train.sequences, intr, source=src, **kw)
-        Pu, tm, trs, ref = _uncompressed(pool, intr, te_feats, P_sasse)
+        u = np.unique(np.linspace(0, len(q) - 1, min(n_uncompressed, len(q))).round().astype(int))
+        Pu, tm, trs, ref = _uncompressed(pool, intr, [te_feats[i] for i in u], P_sasse[u])
         ub = len(pool[0]) * (12 + 4 * pool[1].shape[1])
-        rows.append(_row(f"uncompressed {src} map (float32 SIFT)", Pu, truth, source=src, budget_kb="-",
+        rows.append(_row(f"uncompressed {src} map (float32 SIFT, {len(u)} frames)", Pu, truth[u], source=src,
+                         budget_kb="-",
                          restrict="all", bytes_sasse=sasse_bytes, bytes_map=ub, bytes_total=sasse_bytes + ub,
                          landmarks=len(pool[0]), pq="none", refined=float(np.mean(ref)), ms_features=ms_feat,
                          ms_sasse=rows[0]["ms_sasse"], ms_matching=1e3 * float(np.median(tm)),
                          ms_ransac=1e3 * float(np.median(trs))))
-    if step > 1:
-        notes.append(f"test frames subsampled: every {step}th, {len(q)} of {len(test)}")
+    notes.append(f"{len(q)} of {len(test)} test frames localized (evenly spaced); the map is built from one in "
+                 f"{map_step} training frames ({len(train)} of {len(train_all)}), SASSE from all of them; "
+                 f"PQ layouts tried {list(pq_grid)} on {n_validation} validation frames")
     return rows, fails, notes
 
 
@@ -284,13 +304,12 @@ def _write_csv(path, rows):
 @register("refine", "Landmark map refinement", "SASSE pose refined by a compact landmark map, per budget")
 def refine(ctx, out) -> Section:
     """SASSE pose refined by a compact landmark map, per source and map budget."""
-    step = max(1, len(ctx.test_idx) // (60 if ctx.quick else 150))
-    budgets = BUDGETS[:2] if ctx.quick else BUDGETS
-    rows, fails, notes = refine_rows(ctx, budgets=budgets, step=step, log=ctx.log)
+    kw = dict(budgets=BUDGETS[:2], n_test=20, n_validation=10, n_uncompressed=5) if ctx.quick else {}
+    rows, fails, notes = refine_rows(ctx, log=ctx.log, **kw)
     sec = Section("Landmark map refinement")
-    sec.text(f"{ctx.dataset.name}: {ctx.train_idx.size} training frames, {len(ctx.test_idx)} test frames "
-             f"(every {step}th localized).  Map layout chosen per budget on a validation split of the "
-             "training sequences (`sasse.landmarks.budget.select_map`).")
+    sec.text(f"{ctx.dataset.name}: {ctx.train_idx.size} training frames, {len(ctx.test_idx)} test frames.  "
+             "Map layout chosen per budget on a validation split of the training sequences "
+             "(`sasse.landmarks.budget.select_map`).")
     sec.table(rows, COLUMNS)
     _write_csv(out / "refine.csv", rows)
     sec.csv(out / "refine.csv")
