@@ -191,3 +191,36 @@ def test_bad_input_raises_value_error():
         ap.from_pose(np.zeros(6))
     with pytest.raises(ValueError, match=r"keypoints must be numeric"):
         ap.estimate_absolute_pose(np.array([["a", "b"]] * 10), X, K)
+
+
+def test_ransac_agrees_with_opencv_on_real_sift_matches():
+    """Matches of a rendered frame against depth landmarks of a neighbouring one (RootSIFT,
+    Lowe's ratio by OpenCV's brute force): both solvers on the same matches, each against
+    the renderer's true pose and against each other."""
+    from sasse.datasets import render as rd
+    from sasse.landmarks.build import landmarks_from_depth, rootsift
+
+    room = rd.make_room(seed=0)
+    P = rd.trajectory(room, 12, seed=0)
+    Kr = rd.DEFAULT_K
+    (img_a, z_a), img_b = (rd.render(room, quat_to_rotmat(P[0, :4]), P[0, 4:], return_depth=True),
+                           rd.render(room, quat_to_rotmat(P[8, :4]), P[8, 4:]))
+    fa, fb = rootsift(img_a), rootsift(img_b)
+    X, D, _ = landmarks_from_depth([fa], [z_a], P[:1], Kr)
+    m = cv2.BFMatcher(cv2.NORM_L2).knnMatch(fb[1], D, k=2)
+    pairs = np.array([(a.queryIdx, a.trainIdx) for a, b in m if a.distance < 0.8 * b.distance])
+    kp, Xm = fb[0][pairs[:, 0]], X[pairs[:, 1]]
+    assert len(pairs) > 50
+    R_true = quat_to_rotmat(P[8, :4]).T
+    r = ap.estimate_absolute_pose(kp, Xm, Kr, threshold=3.0, seed=0)
+    ok, rv, tv, cv_inl = cv2.solvePnPRansac(Xm, kp, Kr, None, reprojectionError=3.0, iterationsCount=5000,
+                                            confidence=0.9999, flags=cv2.SOLVEPNP_AP3P)
+    assert ok and r["success"]
+    cv_mask = np.zeros(len(kp), bool)
+    cv_mask[cv_inl.ravel()] = True
+    rv, tv = cv2.solvePnPRefineLM(Xm[cv_mask], kp[cv_mask], Kr, None, rv, tv)
+    Rc = cv2.Rodrigues(rv)[0]
+    assert rot_angle_deg(r["R"], Rc) < 0.1
+    assert rot_angle_deg(r["R"], R_true) < 0.5
+    assert np.linalg.norm(-r["R"].T @ r["t"] - P[8, 4:]) < 0.02
+    assert np.sum(r["inliers"] != cv_mask) <= max(3, 0.03 * len(kp))
