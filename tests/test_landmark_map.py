@@ -37,6 +37,29 @@ def rendered(tmp_path_factory):
     return out
 
 
+def test_rendered_scene_loads_with_the_renderer_camera(rendered, tmp_path):
+    from sasse.datasets import DatasetError
+
+    ds = load_7scenes(rendered / "depth")
+    K = rd.DEFAULT_K
+    assert ds.intrinsics == {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": rd.WIDTH,
+                             "height": rd.HEIGHT}
+    assert ds.intrinsics["cx"] == 319.5              # pixel centres at integers: (640 - 1) / 2
+    # without the file: the 7-Scenes colour camera
+    import shutil
+
+    bare = tmp_path / "bare"
+    shutil.copytree(rendered / "plain", bare)
+    (bare / "intrinsics.txt").unlink()
+    assert load_7scenes(bare).intrinsics["cx"] == 320.0
+    (bare / "intrinsics.txt").write_text("525 525 319.5\n")
+    with pytest.raises(DatasetError, match="intrinsics.txt: expected one line 'fx fy cx cy width height'"):
+        load_7scenes(bare)
+    (bare / "intrinsics.txt").write_text("-1 525 319.5 239.5 640 480\n")
+    with pytest.raises(DatasetError, match="fx, fy > 0"):
+        load_7scenes(bare)
+
+
 def test_depth_rendering_leaves_colour_bytes_unchanged(rendered):
     plain, depth = rendered / "plain", rendered / "depth"
     colour = sorted(p.relative_to(plain) for p in plain.rglob("*.color.png"))

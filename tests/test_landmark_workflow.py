@@ -40,8 +40,7 @@ def test_train_with_depth_landmarks_refines_to_centimetres(scene, tmp_path, caps
         re.append(rotation_error_deg(r["pose"][None, :4], truth[None, :4])[0])
         prior_te.append(translation_error(r["prior"][None, 4:], truth[None, 4:])[0])
         assert set(r) >= {"seconds_features", "seconds_sasse", "seconds_matching", "seconds_ransac"}
-    # Training frames seen again: the 0.5 px principal-point offset of the 7-Scenes intrinsics
-    # against the renderer's (320 vs 319.5) is the main error left.
+    # Training frames seen again (the scene's intrinsics.txt gives the renderer's camera).
     assert np.median(te) < 0.02 and np.median(re) < 0.5
     assert np.median(te) < np.median(prior_te)
     # `sasse localize` refines too (and --no-refine keeps SASSE's poses)

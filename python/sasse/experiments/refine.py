@@ -197,9 +197,8 @@ def refine_rows(ctx, *, budgets=BUDGETS, n_test: int = N_TEST, map_step: int = M
     t_desc = _descriptor_seconds(ctx, list(train.image_paths), [test.image_paths[i] for i in q], n=5)
     log("refine: landmark features of the training and test frames")
     tr_feats, _ = _features(ctx, train.image_paths, "train")
-    te_all, te_secs = _features(ctx, test.image_paths, "test")
-    te_feats = [te_all[i] for i in q]
-    ms_feat = 1e3 * float(np.median(te_secs[q]))
+    te_feats, te_secs = _features(ctx, [test.image_paths[i] for i in q], "test")
+    ms_feat = 1e3 * float(np.median(te_secs))
     rows, fails = [], []
     priors = {}
     for label, params in (("SASSE", {k: v for k, v in RECOMMENDED.items()}), ("SASSE small", SMALL_SASSE)):
