@@ -113,3 +113,25 @@ def test_map_budget_needs_landmarks(scene, tmp_path, capsys):
     assert main(["train", str(scene), "-o", str(tmp_path / "m.sasse"), "--landmarks", "depth",
                  "--map-budget", "lots"]) != 0
     assert "byte budget" in capsys.readouterr().err
+
+
+def test_refine_experiment_rows(scene, tmp_path):
+    from sasse.experiments import run
+
+    res = run("refine", scene, tmp_path / "out", quick=True, seeds=1, n_jobs=1, log=lambda m: None)
+    sec = res["sections"]["refine"]
+    rows = sec.data["rows"]
+    assert rows[0]["method"].startswith("SASSE alone") and rows[0]["bytes_map"] == 0
+    maps = [r for r in rows if r["method"].startswith("SASSE + ")]
+    assert {r["source"] for r in maps} == {"depth", "triangulate"}
+    assert {r["budget_kb"] for r in maps} == {32, 64} and {r["restrict"] for r in maps} == {"prior", "all", "prior, then all"}
+    for r in maps:
+        assert r["bytes_map"] <= r["budget_kb"] * 1024 and r["bytes_total"] == r["bytes_sasse"] + r["bytes_map"]
+    in_all = [r for r in rows if "in all" in r["method"]]
+    assert in_all and all(r["bytes_total"] <= 256 * 1024 for r in in_all)
+    assert any(r["method"].startswith("uncompressed depth") for r in rows)
+    assert any("sfm: not available" in n for n in sec.data["notes"])
+    assert (tmp_path / "out" / "refine" / "refine.csv").is_file()
+    # the depth map refines a rendered scene to centimetres
+    best = min(maps, key=lambda r: r["median_cm"])
+    assert best["median_cm"] < 2 and rows[0]["median_cm"] > 5

@@ -64,3 +64,28 @@ def test_depth_landmarks_need_depth_files(scene, tmp_path):
         build_for_dataset(tr, "depth", log=lambda *_: None)
     with pytest.raises(ValueError, match=r"landmarks must be one of \('auto', 'depth', 'triangulate'\), got 'sfm'"):
         build_for_dataset(tr, "sfm", log=lambda *_: None)
+
+
+def test_refine_prior_retries_all_landmarks_when_the_prior_is_off(scene):
+    """A prior turned half a turn sees none of the frame's landmarks: restricted matching
+    falls back to it; retry_all matches again over every landmark and refines."""
+    from sasse.estimator import SASSE
+    from sasse.landmarks.build import build_for_dataset
+    from sasse.pose import quat_to_rotmat, rotmat_to_quat
+    from sasse.synthetic import make_scene
+
+    syn = make_scene(60, 5, d=16, seed=0)
+    loc = Localizer(SASSE(r=4, n_clusters=1).fit(syn.X_train, syn.poses_train))
+    ds = load_7scenes(scene / "depth").split("train")
+    loc.set_landmarks(build_for_dataset(ds, "depth", log=lambda m: None, n_landmarks=800)[0])
+    path, truth = ds.image_paths[5], ds.poses[5]
+    R = quat_to_rotmat(truth[:4]) @ np.diag([-1.0, 1.0, -1.0])     # 180 degrees about the camera y axis
+    prior = np.r_[rotmat_to_quat(R), truth[4:]]
+    off = loc.refine_prior(path, prior, retry_all=False)
+    assert not off["refined"] and off["num_candidates"] < 12
+    np.testing.assert_array_equal(off["pose"], prior)
+    r = loc.refine_prior(path, prior)
+    assert r["refined"] and translation_error(r["pose"][None, 4:], truth[None, 4:])[0] < 0.02
+    assert r["seconds_matching"] > off["seconds_matching"]
+    with pytest.raises(ValueError, match=r"prior must have shape \(7,\)"):
+        loc.refine_prior(path, prior[:4])

@@ -127,7 +127,8 @@ class Localizer:
         return self.core.predict(self.descriptor.compute(image))
 
     def localize_refined(self, image, *, restrict_to_prior: bool = True, margin: float = 0.5,
-                         ratio: float = 0.8, threshold: float = 4.0, min_inliers: int = 12) -> dict:
+                         ratio: float = 0.8, threshold: float = 4.0, min_inliers: int = 12,
+                         retry_all: bool = True) -> dict:
         """SASSE pose refined by the landmark map (``sasse._core.landmarks.LandmarkMap
         .localize``): a dict with ``pose``, ``prior`` (SASSE's), ``refined`` (False: the
         prior was kept), ``num_matches``, ``num_inliers``, ``confidence`` and per-stage
@@ -145,15 +146,19 @@ class Localizer:
         prior = self.core.predict(self.descriptor.compute(gray))
         seconds_sasse = time.perf_counter() - t0
         r = self.refine_prior(gray, prior, restrict_to_prior=restrict_to_prior, margin=margin, ratio=ratio,
-                              threshold=threshold, min_inliers=min_inliers)
+                              threshold=threshold, min_inliers=min_inliers, retry_all=retry_all)
         r["seconds_sasse"] = seconds_sasse
         return r
 
     def refine_prior(self, image, prior, *, restrict_to_prior: bool = True, margin: float = 0.5,
-                     ratio: float = 0.8, threshold: float = 4.0, min_inliers: int = 12) -> dict:
+                     ratio: float = 0.8, threshold: float = 4.0, min_inliers: int = 12,
+                     retry_all: bool = True) -> dict:
         """A given prior pose ``(7,)`` refined by the landmark map from one image's
         RootSIFT features: the dict of :meth:`localize_refined` (without
-        ``seconds_sasse``).  Raises ValueError when the model has no landmark map."""
+        ``seconds_sasse``).  With ``restrict_to_prior`` and ``retry_all``, a frame that
+        falls back is matched again against every landmark (a prior off by more than
+        the margin; stage times add up).  Raises ValueError when the model has no
+        landmark map."""
         import time
 
         from sasse.features.local import load_gray
@@ -168,9 +173,14 @@ class Localizer:
         kp, desc = rootsift(load_gray(image), self.landmarks.max_features)
         t1 = time.perf_counter()
         i = self.landmarks.intrinsics
-        r = self._landmark_core.localize(kp, desc, self.landmarks.K, prior, restrict_to_prior=restrict_to_prior,
-                                         image_size=(int(i["width"]), int(i["height"])), margin=margin,
-                                         ratio=ratio, threshold=threshold, min_inliers=min_inliers)
+        kw = dict(image_size=(int(i["width"]), int(i["height"])), margin=margin, ratio=ratio, threshold=threshold,
+                  min_inliers=min_inliers)
+        r = self._landmark_core.localize(kp, desc, self.landmarks.K, prior, restrict_to_prior=restrict_to_prior, **kw)
+        if restrict_to_prior and retry_all and not r["refined"]:
+            r2 = self._landmark_core.localize(kp, desc, self.landmarks.K, prior, restrict_to_prior=False, **kw)
+            r2["seconds_matching"] += r["seconds_matching"]
+            r2["seconds_ransac"] += r["seconds_ransac"]
+            r = r2
         r["prior"] = prior
         r["seconds_features"] = t1 - t0
         return r

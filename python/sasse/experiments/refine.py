@@ -81,12 +81,22 @@ def _features(ctx, paths, tag, max_features=1000):
     return feats, np.array(secs)
 
 
-def _localize_all(data, feats, priors, restrict):
+#: Candidate modes: the landmarks visible from the prior, all of them, or the visible
+#: ones first and all of them when that falls back (``Localizer.refine_prior(retry_all=)``).
+MODES = ("prior", "all", "prior, then all")
+
+
+def _localize_all(data, feats, priors, mode):
     core, K = data.core(), data.K
     size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
     out, tm, tr, ref, inl = [], [], [], [], []
     for (kp, desc), prior in zip(feats, priors):
-        r = core.localize(kp, desc, K, prior, restrict_to_prior=restrict, image_size=size)
+        r = core.localize(kp, desc, K, prior, restrict_to_prior=mode != "all", image_size=size)
+        if mode == "prior, then all" and not r["refined"]:
+            r2 = core.localize(kp, desc, K, prior, restrict_to_prior=False, image_size=size)
+            r2["seconds_matching"] += r["seconds_matching"]
+            r2["seconds_ransac"] += r["seconds_ransac"]
+            r = r2
         out.append(r["pose"])
         tm.append(r["seconds_matching"])
         tr.append(r["seconds_ransac"])
@@ -227,17 +237,17 @@ def refine_rows(ctx, *, budgets=BUDGETS, n_test: int = N_TEST, map_step: int = M
                 continue
             mb = data.storage_bytes()["total"]
             ch = rep["chosen"]
-            for restrict in (True, False):
-                Pr, tm, trs, ref, inl = _localize_all(data, te_feats, P_sasse, restrict)
+            for mode in MODES:
+                Pr, tm, trs, ref, inl = _localize_all(data, te_feats, P_sasse, mode)
                 rows.append(_row(f"SASSE + {src} map", Pr, truth, source=src, budget_kb=budget // 1024,
-                                 restrict="prior" if restrict else "all", bytes_sasse=sasse_bytes,
+                                 restrict=mode, bytes_sasse=sasse_bytes,
                                  bytes_map=mb, bytes_total=sasse_bytes + mb, landmarks=len(data),
                                  pq=f"{ch['m']}x{ch['bits']}", refined=float(np.mean(ref)),
                                  median_inliers=float(np.median(inl)), ms_features=ms_feat,
                                  ms_sasse=rows[0]["ms_sasse"], ms_matching=1e3 * float(np.median(tm)),
                                  ms_ransac=1e3 * float(np.median(trs))))
                 if budget == budgets[-1]:
-                    fails.append(_failures(f"{src} {budget // 1024} KB {'prior' if restrict else 'all'}",
+                    fails.append(_failures(f"{src} {budget // 1024} KB, {mode}",
                                            Pr, truth, te_feats, data, train_all.poses))
         # the "256 KB in all" model: the small SASSE and the map of the budget left
         P_small, small_bytes = priors["SASSE small"]
@@ -246,10 +256,10 @@ def refine_rows(ctx, *, budgets=BUDGETS, n_test: int = N_TEST, map_step: int = M
             data, rep = select_map(train, left, source=src, features=tr_feats, seed=0, pools=pools,
                                    pq_grid=pq_grid, max_validation=n_validation, log=log)
             mb = data.storage_bytes()["total"]
-            for restrict in (True, False):
-                Pr, tm, trs, ref, inl = _localize_all(data, te_feats, P_small, restrict)
+            for mode in MODES:
+                Pr, tm, trs, ref, inl = _localize_all(data, te_feats, P_small, mode)
                 rows.append(_row(f"SASSE small + {src} map, {IN_ALL // 1024} KB in all", Pr, truth, source=src,
-                                 budget_kb=round(left / 1024, 1), restrict="prior" if restrict else "all",
+                                 budget_kb=round(left / 1024, 1), restrict=mode,
                                  bytes_sasse=small_bytes, bytes_map=mb, bytes_total=small_bytes + mb,
                                  landmarks=len(data), pq=f"{rep['chosen']['m']}x{rep['chosen']['bits']}",
                                  refined=float(np.mean(ref)), median_inliers=float(np.median(inl)),
