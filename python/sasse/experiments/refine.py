@@ -313,9 +313,16 @@ def _write_csv(path, rows):
 @register("refine", "Landmark map refinement", "SASSE pose refined by a compact landmark map, per budget")
 def refine(ctx, out) -> Section:
     """SASSE pose refined by a compact landmark map, per source and map budget."""
+    from pathlib import Path
+
+    sec = Section("Landmark map refinement")
+    ds = ctx.dataset
+    if not ds.intrinsics or not all(Path(p).is_file() for p in ds.image_paths[:1]):
+        sec.text(f"Not run: {ds.name} has no images with camera intrinsics (a landmark map needs both).")
+        sec.data.update(rows=[], failures=[], notes=["no images with intrinsics"])
+        return sec
     kw = dict(budgets=BUDGETS[:2], n_test=20, n_validation=10, n_uncompressed=5) if ctx.quick else {}
     rows, fails, notes = refine_rows(ctx, log=ctx.log, **kw)
-    sec = Section("Landmark map refinement")
     sec.text(f"{ctx.dataset.name}: {ctx.train_idx.size} training frames, {len(ctx.test_idx)} test frames.  "
              "Map layout chosen per budget on a validation split of the training sequences "
              "(`sasse.landmarks.budget.select_map`).")
