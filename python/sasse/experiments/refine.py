@@ -173,6 +173,7 @@ def _failures(name, P, truth, feats, data, train_poses):
     w, h = int(data.intrinsics["width"]), int(data.intrinsics["height"])
     visible = np.array([len(core.visible(p, K, w, h, margin=0.0)) for p in truth])
     near = np.array([np.min(np.linalg.norm(train_poses[:, 4:] - p[4:], axis=1)) for p in truth])
+    view = _nearest_view(truth, train_poses)
 
     def med(a, m):
         return float(np.median(a[m])) if m.any() else float("nan")
@@ -181,8 +182,25 @@ def _failures(name, P, truth, feats, data, train_poses):
             "keypoints_fail": med(n_kp, bad), "keypoints_ok": med(n_kp, ~bad),
             "visible_fail": med(visible, bad), "visible_ok": med(visible, ~bad),
             "nearest_train_m_fail": med(near, bad), "nearest_train_m_ok": med(near, ~bad),
+            "view_deg_fail": med(view, bad), "view_deg_ok": med(view, ~bad),
             "fail_with_lt_100_keypoints": int((bad & (n_kp < 100)).sum()),
-            "fail_farther_than_0.5m": int((bad & (near > 0.5)).sum())}
+            "fail_farther_than_0.5m": int((bad & (near > 0.5)).sum()),
+            "fail_no_training_view_within_1m_30deg": int((bad & (view > 30)).sum())}
+
+
+def _nearest_view(truth, train_poses, radius=1.0):
+    """Per query: the smallest angle (degrees) between its optical axis and that of a
+    training camera within ``radius`` metres (180 when none is that close)."""
+    from sasse.pose import quat_to_rotmat
+
+    z_tr = quat_to_rotmat(train_poses[:, :4])[:, :, 2]
+    out = np.full(len(truth), 180.0)
+    for k, p in enumerate(truth):
+        close = np.linalg.norm(train_poses[:, 4:] - p[4:], axis=1) <= radius
+        if close.any():
+            z = quat_to_rotmat(p[:4])[:, 2]
+            out[k] = float(np.degrees(np.arccos(np.clip(z_tr[close] @ z, -1, 1))).min())
+    return out
 
 
 def refine_rows(ctx, *, budgets=BUDGETS, n_test: int = N_TEST, map_step: int = MAP_STEP, sources=None,
@@ -298,8 +316,11 @@ FAIL_COLUMNS = [("method", "map", "{}"), ("failures", "failures", "{}"), ("frame
                 ("visible_ok", "visible landmarks (ok)", "{:.0f}"),
                 ("nearest_train_m_fail", "nearest training camera m (fail)", "{:.2f}"),
                 ("nearest_train_m_ok", "nearest training camera m (ok)", "{:.2f}"),
+                ("view_deg_fail", "nearest training view ° (fail)", "{:.0f}"),
+                ("view_deg_ok", "nearest training view ° (ok)", "{:.0f}"),
                 ("fail_with_lt_100_keypoints", "fail, < 100 keypoints", "{}"),
-                ("fail_farther_than_0.5m", "fail, > 0.5 m from training", "{}")]
+                ("fail_farther_than_0.5m", "fail, > 0.5 m from training", "{}"),
+                ("fail_no_training_view_within_1m_30deg", "fail, no training view within 1 m / 30°", "{}")]
 
 
 def _write_csv(path, rows):
