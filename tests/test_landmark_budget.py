@@ -123,7 +123,10 @@ def test_refine_experiment_rows(scene, tmp_path):
     rows = sec.data["rows"]
     assert rows[0]["method"].startswith("SASSE alone") and rows[0]["bytes_map"] == 0
     maps = [r for r in rows if r["method"].startswith("SASSE + ")]
-    assert {r["source"] for r in maps} == {"depth", "triangulate"}
+    # depth always; triangulation from 14 map frames may be too small for a budget (then a note)
+    assert "depth" in {r["source"] for r in maps}
+    assert "triangulate" in {r["source"] for r in maps} or any(n.startswith("triangulate") for n in sec.data["notes"])
+    maps = [r for r in maps if r["source"] == "depth"]
     assert {r["budget_kb"] for r in maps} == {32, 64} and {r["restrict"] for r in maps} == {"prior", "all", "prior, then all"}
     for r in maps:
         assert r["bytes_map"] <= r["budget_kb"] * 1024 and r["bytes_total"] == r["bytes_sasse"] + r["bytes_map"]

@@ -136,11 +136,13 @@ def _uncompressed(pool, intr, feats, priors, ratio=0.8, min_inliers=12):
 
 def _sasse(ctx, params, Xtr, Ptr, Xte):
     from sasse import model_io
-    from sasse.estimator import SASSE, PartTooSmallError
+    from sasse.estimator import MIN_PART_SAMPLES, SASSE, PartTooSmallError
 
+    # a small dataset: fewer parts (each needs MIN_PART_SAMPLES frames), down to one
+    params = {**params, "n_clusters": max(1, min(params["n_clusters"], len(Xtr) // MIN_PART_SAMPLES))}
     try:
         est = SASSE(**params, random_state=0).fit(Xtr, Ptr)
-    except PartTooSmallError:                 # a small dataset: one part
+    except PartTooSmallError:
         params = {**params, "n_clusters": 1}
         est = SASSE(**params, random_state=0).fit(Xtr, Ptr)
     core = est.core_model(est.dtype)
