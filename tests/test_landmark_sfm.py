@@ -206,3 +206,16 @@ def test_cli_train_with_sfm_landmarks_and_a_budget(colmap_scene, tmp_path, capsy
     total = lm.storage_bytes()["total"]
     assert total <= 20 * 1024 and total == map_bytes(len(lm), m, ks.bit_length() - 1)
     assert f"landmark map {total:,} bytes" in out
+
+
+def test_track_element_outside_its_image_is_an_error():
+    from sasse.datasets.colmap import ColmapImage, ColmapModel, ColmapPoint3D
+    from sasse.landmarks.sfm import tracks_from_colmap
+
+    img = ColmapImage(1, "a.png", np.array([1.0, 0, 0, 0]), np.zeros(3), 1, np.zeros((3, 2)), np.full(3, -1))
+    pt = ColmapPoint3D(7, np.zeros(3), np.zeros(3, np.uint8), 0.5, np.array([1]), np.array([5]))
+    model = ColmapModel(images={1: img}, points3D={7: pt})
+    with pytest.raises(ValueError, match=r"point3D 7: track element \(image 1, keypoint 5\) is outside its image "
+                                         r"\(3 keypoints\)"):
+        tracks_from_colmap(model, {1: 0})
+    assert len(tracks_from_colmap(model, {}).frame) == 0        # images not in the training split are left out
