@@ -62,8 +62,9 @@ def test_depth_landmarks_need_depth_files(scene, tmp_path):
     with pytest.raises(ValueError, match=r"--landmarks depth needs a frame-XXXXXX.depth.png beside every "
                                          r"training image; 16 are missing"):
         build_for_dataset(tr, "depth", log=lambda *_: None)
-    with pytest.raises(ValueError, match=r"landmarks must be one of \('auto', 'depth', 'triangulate'\), got 'sfm'"):
-        build_for_dataset(tr, "sfm", log=lambda *_: None)
+    with pytest.raises(ValueError, match=r"landmarks must be one of \('auto', 'depth', 'sfm', 'triangulate'\), "
+                                         r"got 'lidar'"):
+        build_for_dataset(tr, "lidar", log=lambda *_: None)
 
 
 def test_refine_prior_retries_all_landmarks_when_the_prior_is_off(scene):
