@@ -66,12 +66,13 @@ def tiny(tmp_path_factory):
 def test_render_is_deterministic_and_reads_as_7scenes(tiny):
     a, b = tiny / "a", tiny / "b"
     files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
-    assert len(files) == 2 * (6 * 2 + 1) + 2
+    assert len(files) == 2 * (6 * 2 + 1) + 3          # + the two split files and intrinsics.txt
     for f in files:
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
     ds = load_7scenes(a)
     assert len(ds.split("train")) == 6 and len(ds.split("test")) == 6
     assert (a / "TestSplit.txt").read_bytes() == b"sequence2\r\n"
+    assert (ds.intrinsics["cx"], ds.intrinsics["cy"]) == (rd.DEFAULT_K[0, 2], rd.DEFAULT_K[1, 2])
 
 
 def test_trajectory_is_handheld_like():
