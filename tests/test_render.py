@@ -120,7 +120,7 @@ def test_two_processes_write_the_same_bytes_as_one(tmp_path, monkeypatch):
     assert used == [2]
     one = sorted(p.relative_to(tmp_path / "one") for p in (tmp_path / "one").rglob("*") if p.is_file())
     two = sorted(p.relative_to(tmp_path / "two") for p in (tmp_path / "two").rglob("*") if p.is_file())
-    assert one == two and len(one) == 2 * (2 * 7 + 1) + 2
+    assert one == two and len(one) == 2 * (2 * 7 + 1) + 3        # splits and intrinsics.txt
     for f in one:
         assert (tmp_path / "one" / f).read_bytes() == (tmp_path / "two" / f).read_bytes(), f
 
