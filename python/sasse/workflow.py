@@ -96,13 +96,15 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
           clusters=None, precision=None, encoding=None, decoder=None, rotation=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=None, progress=False, log=print, skip_missing=False,
           landmarks="none", paper=False, budget=None, objective="both", report=None, force=False,
-          vlad_sizes=None) -> dict:
+          vlad_sizes=None, map_budget=None) -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
     ``progress`` draws the extraction's bar (on a terminal only); ``images_dir`` and
     ``test_list`` go to :func:`sasse.datasets.load_dataset`.  Parameters, the output
     path and the dataset-size constraints are all checked before extraction.  ``landmarks``:
     'none', or a source of :func:`sasse.landmarks.build.build_for_dataset` for a
-    landmark map in the file.  The configuration follows :func:`train_plan`: by default
+    landmark map in the file; ``map_budget`` (bytes or ``"128KB"``) chooses its landmark
+    count and PQ layout on a validation split of the training sequences
+    (:func:`sasse.landmarks.budget.select_map`).  The configuration follows :func:`train_plan`: by default
     it is selected (:func:`sasse.selection.select_images`) under ``budget`` with
     ``objective`` on a validation split of the training sequences (the test split is
     never read); ``report``: a CSV file for every candidate of the selection (an existing
@@ -124,6 +126,12 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
                     encoding=plan[1].codes[0][0], precision=plan[1].codes[0][1] or 16,
                     rotation=plan[1].rotations[0])
     est._check_params()
+    if map_budget is not None:
+        from sasse.selection import parse_bytes
+
+        if landmarks == "none":
+            raise ValueError("--map-budget needs --landmarks (auto, depth, sfm or triangulate)")
+        map_budget = parse_bytes(map_budget)
     model_io.check_target(out)
     if report is not None:
         from sasse.results import check_output
@@ -159,7 +167,15 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
                                        log=log, space=space, objective=objective, dtype=dtype, decoder=dec)
         if report is not None:
             _write_report(report, selection)
-    if landmarks != "none":
+    if landmarks != "none" and map_budget is not None:
+        from sasse.landmarks.budget import select_map
+
+        lm, rep = select_map(tr, map_budget, source=landmarks, seed=seed)
+        c = rep["chosen"]
+        log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
+            f"bytes (budget {map_budget:,}, chosen on {rep['validation_frames']} validation frames)")
+        loc.set_landmarks(lm)
+    elif landmarks != "none":
         from sasse.landmarks.build import build_for_dataset
 
         loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed)[0])
@@ -235,8 +251,10 @@ def check_pgo_inputs(test, relative_poses) -> None:
 
 def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list=None, pgo=False,
              relative_poses=None, n_jobs=2, baselines=False, plots=None, progress=False, cache_dir=None,
-             skip_missing=False, warn=None) -> list[dict]:
-    """Rows of errors on the test split: sasse, and sasse + PGO with ``pgo``.
+             skip_missing=False, warn=None, refine=True) -> list[dict]:
+    """Rows of errors on the test split: sasse, and sasse + PGO with ``pgo``; when the
+    model has a landmark map and ``refine``, also ``sasse + landmarks`` (each SASSE pose
+    refined, :meth:`Localizer.refine_prior`; storage counts the map too).
 
     baselines : also fit the peers of :mod:`sasse.baselines` (mean pose, random pose,
         top-1 retrieval, direct ridge) on the training split's descriptors, computed
@@ -294,6 +312,16 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
 
     if pgo:
         add_pgo("sasse", P, rows[0])
+    if refine and loc.landmarks is not None:
+        # the landmark map refines each SASSE pose (a frame with too few inliers keeps it)
+        t0 = time.perf_counter()
+        out = [loc.refine_prior(path, prior) for path, prior in zip(te.image_paths, P)]
+        Pr = np.array([r["pose"] for r in out])
+        per = (time.perf_counter() - t0) / len(te)
+        preds["sasse + landmarks"] = Pr
+        rows.append({"method": "sasse + landmarks", "storage_bytes": model_io.storage(loc)["all"], "train_s": None,
+                     "query_us": (per_frame + per) * 1e6, "frames": len(te),
+                     "refined": float(np.mean([r["refined"] for r in out])), **summarize(Pr, te.poses)})
     if baselines:
         from sasse.baselines import DirectRidge, InterpolatedRetrieval, MeanPose, RandomPose, Retrieval
 
