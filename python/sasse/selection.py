@@ -350,7 +350,7 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
     for key, Xall in Xs.items():
         Xtr, Xva = Xall[tr], np.ascontiguousarray(Xall[va], np.float32)
         codes = all_codes
-        for i_part, (k, on) in enumerate(space.partitions()):
+        for k, on in space.partitions():
             tag = f"k={k}" + (" (positions)" if on == "positions" else "") + ("" if key is None else f" [{key}]")
             proto = SASSE(n_clusters=k, cluster_on=on, alpha=alpha, random_state=random_state, dtype=dtype,
                           decoder=decoder, n_jobs=n_jobs)
