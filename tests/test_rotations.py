@@ -327,10 +327,11 @@ def test_cli_train_rotation_end_to_end_and_update_refuses_it(tmp_path, capsys):
     m = tmp_path / "m.sasse"
     assert main(["train", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--rotation", "matrix", "-q"]) == 0
-    assert sasse.load(m).rotation == "matrix" and sasse.load(m).label_dim == 12 * 32
+    # explicit options fix the configuration, the rest (b included) from RECOMMENDED
+    assert sasse.load(m).rotation == "matrix" and sasse.load(m).label_dim == 12 * sasse.RECOMMENDED["precision"]
     capsys.readouterr()
     assert main(["info", str(m)]) == 0
-    assert "rotation matrix, L = 384" in capsys.readouterr().out
+    assert f"rotation matrix, L = {12 * sasse.RECOMMENDED['precision']}" in capsys.readouterr().out
     h = tmp_path / "h.sasse"
     assert main(["train", str(scene), "-o", str(h), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--rotation", "hemisphere", "--scheduler", "none", "--keep-stats", "-q"]) == 0

@@ -54,9 +54,11 @@ void bind_format(py::module_& m) {
   m.attr("MAX_PARTS") = sasse::kMaxParts;
   m.attr("MAX_META_DEPTH") = sasse::kMaxMetaDepth;
   m.def("crc32",
-        [](const py::buffer& b, std::uint32_t value) {
+        [](const py::object& obj, std::uint32_t value) {
+          // Any object with the buffer protocol (py::object, not py::buffer, so that the
+          // stubs need no typing_extensions.Buffer); a non-buffer raises TypeError here.
           // Read in place (any alignment: memoryview slices test the unaligned heads).
-          const py::buffer_info info = b.request();
+          const py::buffer_info info = py::reinterpret_borrow<py::buffer>(obj).request();
           if (!PyBuffer_IsContiguous(info.view(), 'C'))
             throw py::value_error("crc32 needs a C-contiguous buffer");
           const auto* data = static_cast<const std::uint8_t*>(info.ptr);

@@ -6,7 +6,6 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-import typing_extensions
 from . import pgo
 from . import pose
 from . import landmarks
@@ -251,7 +250,7 @@ def classify_half(bits: typing.Annotated[numpy.typing.ArrayLike, numpy.uint16]) 
     """
     0 zero, 1 subnormal, 2 normal, 3 infinite, 4 nan.
     """
-def crc32(data: typing_extensions.Buffer, value: typing.SupportsInt | typing.SupportsIndex = 0) -> int:
+def crc32(data: typing.Any, value: typing.SupportsInt | typing.SupportsIndex = 0) -> int:
     """
     CRC-32 as zlib.crc32(data, value) of a bytes-like object (used by the model file).
     """
