@@ -71,7 +71,9 @@ class SearchSpace:
     are also in ``n_clusters`` (k = 1 has no partition).  Each (k, space) costs a k-means,
     a router and a ridge factorization per part, the bulk of a fit, so the default tries
     positions at k = 4 only: descriptor parts scored better in 12 of 13 paired
-    configurations on the demo scene (docs/results.md, "Encodings and partitions").
+    configurations on the demo scene (docs/results.md, "Encodings and partitions"); and
+    k = 2 is left out (its router and parts cost about a fit; on the built-in scenes its
+    best candidate ranked 4th and 9th on validation, never first).
     The codes are the paper's (ieee b = 16), gray b = 8 and thermometer b = 16 and 32
     (the sizes that measured best per byte there; docs/results.md); thermometer b = 64 and
     gray b = 16 double L, hence the cost of the label statistics, and are left to a user
@@ -79,7 +81,7 @@ class SearchSpace:
     """
     codes: tuple = (("ieee", 16), ("gray", 8), ("thermometer", 16), ("thermometer", 32), ("continuous", 0))
     r: tuple = (10, 20, 35, 50, 75, 100)
-    n_clusters: tuple = (1, 2, 4, 8)
+    n_clusters: tuple = (1, 4, 8)
     cluster_on: tuple = ("descriptors", "positions")
     position_clusters: tuple = (4,)
     rotations: tuple = ("quaternion", "hemisphere", "matrix")

@@ -174,7 +174,9 @@ class PoseSummary:
 def ridge_solver(Sxx: np.ndarray, alpha: float):
     """``solve(B) = (Sxx + alpha I)^-1 B`` by a Cholesky factorization in float64 (never an
     explicit inverse)."""
-    cf = scipy.linalg.cho_factor(Sxx + float(alpha) * np.eye(Sxx.shape[0]), lower=False, check_finite=False)
+    A = Sxx.copy()
+    A.flat[::A.shape[0] + 1] += float(alpha)                 # + alpha I without a d x d identity
+    cf = scipy.linalg.cho_factor(A, lower=False, check_finite=False, overwrite_a=True)
     return lambda B: scipy.linalg.cho_solve(cf, B, check_finite=False)
 
 
@@ -183,7 +185,9 @@ def ridge_solver_dual(Xc: np.ndarray, alpha: float):
     by Woodbury, ``(Xc^T Xc + a I)^-1 B = (B - Xc^T (Xc Xc^T + a I)^-1 Xc B) / a``, an
     n x n factorization instead of d x d (and no d x d Gram matrix)."""
     a = float(alpha)
-    cf = scipy.linalg.cho_factor(Xc @ Xc.T + a * np.eye(Xc.shape[0]), lower=False, check_finite=False)
+    K = Xc @ Xc.T
+    K.flat[::K.shape[0] + 1] += a
+    cf = scipy.linalg.cho_factor(K, lower=False, check_finite=False, overwrite_a=True)
     return lambda B: (B - Xc.T @ scipy.linalg.cho_solve(cf, Xc @ B, check_finite=False)) / a
 
 
