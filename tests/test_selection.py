@@ -217,15 +217,16 @@ def test_train_selection_bad_input_is_one_line(scene, tmp_path, capsys):
 
 def test_later_partitions_try_the_best_codes_of_the_first(data):
     X, P = data
-    sel = select(X, P, 10**7, space=SMALL, refit=False)          # 3 codes x 3 rotations, keep 4
+    sel = select(X, P, 10**7, space=SMALL, refit=False)          # 3 codes x 3 rotations, keep the best few
+    keep = SMALL.keep_codes
     key = lambda c: (c.params["encoding"], c.params["precision"], c.params["rotation"])  # noqa: E731
     k1 = [c for c in sel.candidates if c.params["n_clusters"] == 1 and c.evaluated]
     best = {}
     for c in k1:
         best[key(c)] = min(best.get(key(c), np.inf), c.score)
-    top4 = set(sorted(best, key=best.get)[:4])
+    top = set(sorted(best, key=best.get)[:keep])
     later = {key(c) for c in sel.candidates if c.params["n_clusters"] > 1}
-    assert len(best) == 9 and later == top4
-    assert any("outside the 4 best of the first partition" in why for _, why in sel.skipped)
+    assert len(best) == 9 and 1 <= keep < 9 and later == top
+    assert any(f"outside the {keep} best of the first partition" in why for _, why in sel.skipped)
     full = select(X, P, 10**7, space=SearchSpace(**{**SMALL.__dict__, "keep_codes": None}), refit=False)
     assert {key(c) for c in full.candidates if c.params["n_clusters"] > 1} == set(best)

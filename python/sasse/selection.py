@@ -89,7 +89,7 @@ class SearchSpace:
     #: (encoding, b, rotation); the others only the ``keep_codes`` of them with the best
     #: validation score there (None: all).  Per partition, the label statistics and the
     #: r sweep of each kept code are most of the work that does not depend on k.
-    keep_codes: int | None = 4
+    keep_codes: int | None = 3
 
     def __post_init__(self):
         from sasse.estimator import CLUSTER_ON
