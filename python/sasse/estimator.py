@@ -52,9 +52,10 @@ PAPER = dict(encoding="ieee", precision=16, r=50, n_clusters=4, decoder="sign")
 #: never a test split: of the configurations that :func:`sasse.select` fitted within its
 #: default budget on both built-in scenes (``sasse experiment select demo`` and
 #: ``demo:hall``, validation on the held-out training sequence seq-02), the one with the
-#: lowest geometric mean of the two validation scores (0.0513; the previous preset,
-#: thermometer b = 32 with quaternions on descriptor parts, had been picked from the demo
-#: scene's test split; docs/results.md, "Selection").  ``sasse train`` itself selects per
+#: lowest geometric mean of the two validation scores (``python bench/choose_recommended.py``,
+#: the full search: 0.0513, against 0.0531 for thermometer b = 32 with quaternions on
+#: position parts; the previous preset, thermometer b = 32 with quaternions on descriptor
+#: parts, had been picked from the demo scene's test split).  ``sasse train`` itself selects per
 #: scene (docs/architecture.md, "Model selection").
 RECOMMENDED = dict(encoding="thermometer", precision=16, r=20, n_clusters=4, decoder="sign", cluster_on="positions",
                    rotation="matrix")
