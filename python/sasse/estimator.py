@@ -49,11 +49,11 @@ PAPER = dict(encoding="ieee", precision=16, r=50, n_clusters=4, decoder="sign")
 #: demo's "(default)" row, what explicit ``sasse train`` options leave open):
 #: thermometer code with 16 thresholds of the 9 rotation-matrix entries and the centre,
 #: r = 20, k = 4 parts by k-means on the camera positions.  Chosen on validation data,
-#: never a test split: of the configurations that :func:`sasse.select` fitted within its
-#: default budget on both built-in scenes (``sasse experiment select demo`` and
-#: ``demo:hall``, validation on the held-out training sequence seq-02), the one with the
-#: lowest geometric mean of the two validation scores (``python bench/choose_recommended.py``,
-#: the full search: 0.0513, against 0.0531 for thermometer b = 32 with quaternions on
+#: never a test split: of the configurations that :func:`sasse.select` fits within its
+#: default budget on both built-in scenes with the full search (every code at every
+#: k in {1, 2, 4, 8}; validation on the held-out training sequence seq-02), the one with
+#: the lowest geometric mean of the two validation scores (``python
+#: bench/choose_recommended.py``: 0.0513, against 0.0531 for thermometer b = 32 with quaternions on
 #: position parts; the previous preset, thermometer b = 32 with quaternions on descriptor
 #: parts, had been picked from the demo scene's test split).  ``sasse train`` itself selects per
 #: scene (docs/architecture.md, "Model selection").
