@@ -31,6 +31,22 @@ def models(big_scene):
 
 
 @pytest.fixture(scope="session")
+def query_scene():
+    """``(X_train, poses_train, X_test)``: n = 1000 training and 1000 query frames,
+    d = 1024 (float32), four rooms: the single-query benchmarks (floor, latency)."""
+    s = make_scene(1000, 1000, d=D, n_regions=4, seed=0)
+    return (np.ascontiguousarray(s.X_train, np.float32), s.poses_train,
+            np.ascontiguousarray(s.X_test, np.float32))
+
+
+@pytest.fixture(scope="session")
+def query_estimators(query_scene):
+    """SASSE at r = 50, b = 16, k in {1, 4} on :func:`query_scene`."""
+    X, P, _ = query_scene
+    return {k: SASSE(r=R, n_clusters=k, precision=B, random_state=0).fit(X, P) for k in (1, 4)}
+
+
+@pytest.fixture(scope="session")
 def queries(big_scene):
     return np.ascontiguousarray(big_scene.X_test, dtype=np.float32)
 

@@ -25,7 +25,7 @@ import sasse
 from sasse import _core
 from sasse.synthetic import make_scene
 
-N, N_TEST, D, R, B = 1000, 1000, 1024, 50, 16
+B = 16                       # the query scene of bench/conftest.py: n = 1000, d = 1024, r = 50
 LOOP = 20   # queries per round of a C++ loop: short rounds, so that the median of the
             # rounds leaves out those a busy machine preempted
 
@@ -45,26 +45,13 @@ def per_frame(benchmark, fn, inputs, label, rounds=2000, frames_per_round=1, **i
 
 
 @pytest.fixture(scope="module")
-def scene():
-    s = make_scene(N, N_TEST, d=D, n_regions=4, seed=0)
-    return (np.ascontiguousarray(s.X_train, np.float32), s.poses_train,
-            np.ascontiguousarray(s.X_test, np.float32))
-
-
-@pytest.fixture(scope="module")
-def estimators(scene):
-    X, P, _ = scene
-    return {k: sasse.SASSE(r=R, n_clusters=k, precision=B, random_state=0).fit(X, P) for k in (1, 4)}
-
-
-@pytest.fixture(scope="module")
-def floor(estimators):
-    p = estimators[1].export_arrays("float16")["parts"][0]     # the weights Model.predict uses
+def floor(query_estimators):
+    p = query_estimators[1].export_arrays("float16")["parts"][0]     # the weights Model.predict uses
     return _bench.Floor(p["W"], p["c"], p["Z"], p["mu"], B), p
 
 
-def test_floor_from_python(benchmark, floor, scene):
-    per_frame(benchmark, floor[0].predict, scene[2], "floor (Eigen gemv + sign), from Python",
+def test_floor_from_python(benchmark, floor, query_scene):
+    per_frame(benchmark, floor[0].predict, query_scene[2], "floor (Eigen gemv + sign), from Python",
               flags=_bench.flags)
 
 
@@ -72,30 +59,30 @@ def _chunks(Q, m=LOOP):
     return [Q[i:i + m] for i in range(0, len(Q) - m + 1, m)]
 
 
-def test_floor_inside_cpp(benchmark, floor, scene):
-    per_frame(benchmark, lambda X: floor[0].time_loop(X, len(X)), _chunks(scene[2]), "floor, C++ loop",
+def test_floor_inside_cpp(benchmark, floor, query_scene):
+    per_frame(benchmark, lambda X: floor[0].time_loop(X, len(X)), _chunks(query_scene[2]), "floor, C++ loop",
               frames_per_round=LOOP, flags=_bench.flags)
 
 
 @pytest.mark.parametrize("storage", ["float16", "float32"])
 @pytest.mark.parametrize("k", [1, 4])
-def test_model_predict(benchmark, estimators, scene, k, storage):
-    core = estimators[k].core_model(storage)
-    per_frame(benchmark, core.predict, scene[2], f"Model.predict, k={k}, {storage}", kernel=core.kernel)
+def test_model_predict(benchmark, query_estimators, query_scene, k, storage):
+    core = query_estimators[k].core_model(storage)
+    per_frame(benchmark, core.predict, query_scene[2], f"Model.predict, k={k}, {storage}", kernel=core.kernel)
 
 
-def test_model_predict_out(benchmark, estimators, scene):
-    core = estimators[1].core_model("float16")
+def test_model_predict_out(benchmark, query_estimators, query_scene):
+    core = query_estimators[1].core_model("float16")
     out = np.empty(7)
-    per_frame(benchmark, lambda x: core.predict(x, 0, out), scene[2], "Model.predict(out=), k=1, float16")
+    per_frame(benchmark, lambda x: core.predict(x, 0, out), query_scene[2], "Model.predict(out=), k=1, float16")
 
 
 @pytest.mark.parametrize("half", [False, True])
-def test_resident_weights_gemv(benchmark, floor, scene, half):
+def test_resident_weights_gemv(benchmark, floor, query_scene, half):
     p = floor[1]
     gemv = _bench.ResidentGemv(p["W"], p["c"], half)
     what = "float16" if half else "float32"
-    per_frame(benchmark, lambda X: gemv.time_loop(X, len(X)), _chunks(scene[2]),
+    per_frame(benchmark, lambda X: gemv.time_loop(X, len(X)), _chunks(query_scene[2]),
               f"W^T x + c, W resident {what}, C++ loop", frames_per_round=LOOP)
 
 
@@ -126,12 +113,12 @@ def test_core_predict_d256(benchmark, small, rows):
 @pytest.mark.benchmark(group="batch-threshold")
 @pytest.mark.parametrize("threads", [1, 2])
 @pytest.mark.parametrize("n", [128, 256, 1000, 4000])
-def test_batch_threads(benchmark, estimators, scene, n, threads):
+def test_batch_threads(benchmark, query_estimators, query_scene, n, threads):
     """predict_batch of n rows on `threads` threads, the threshold lowered to 1 row per
     thread for the measurement (work is handed out in blocks of 64 rows, so 2 threads
     work from 128 rows on)."""
-    core = estimators[1].core_model("float16")
-    X = np.ascontiguousarray(np.tile(scene[2], (4, 1))[:n])
+    core = query_estimators[1].core_model("float16")
+    X = np.ascontiguousarray(np.tile(query_scene[2], (4, 1))[:n])
     old = _core._set_min_rows_per_thread(1)
     try:
         benchmark.extra_info.update(label=f"batch of {n}, {threads} thread(s)", frames_per_round=n,

@@ -27,9 +27,8 @@ from sasse import pgo
 from sasse.baselines import CompressedRetrieval, Retrieval
 from sasse.features import FisherVector, ImageDescriptor, LocalFeatures, VLAD, extract
 from sasse.pose import quat_to_rotmat
-from sasse.synthetic import make_scene
 
-N, N_TEST, D, R, B = 1000, 1000, 1024, 50, 16
+R, B = 50, 16               # the query scene of bench/conftest.py: n = 1000, d = 1024
 
 pytestmark = pytest.mark.benchmark(group="latency")
 
@@ -48,59 +47,46 @@ def per_frame(benchmark, fn, inputs, label, rounds, frames_per_round=1, **info):
                                   warmup_rounds=min(10, max(1, rounds // 10)))
 
 
-@pytest.fixture(scope="module")
-def scene():
-    s = make_scene(N, N_TEST, d=D, n_regions=4, seed=0)
-    return (np.ascontiguousarray(s.X_train, np.float32), s.poses_train,
-            np.ascontiguousarray(s.X_test, np.float32))
-
-
-@pytest.fixture(scope="module")
-def estimators(scene):
-    X, P, _ = scene
-    return {k: sasse.SASSE(r=R, n_clusters=k, precision=B, random_state=0).fit(X, P) for k in (1, 4)}
-
-
 # ------------------------------------------------------------------ SASSE, descriptor in
 @pytest.mark.parametrize("k", [1, 4])
-def test_cpp_single_query(benchmark, estimators, scene, k):
-    core = estimators[k].core_model("float16")
-    per_frame(benchmark, core.predict, scene[2], f"C++ single, k={k}", 1000,
-              kernel=core.kernel, storage_bytes=estimators[k].storage_bytes("float16")["total"])
+def test_cpp_single_query(benchmark, query_estimators, query_scene, k):
+    core = query_estimators[k].core_model("float16")
+    per_frame(benchmark, core.predict, query_scene[2], f"C++ single, k={k}", 1000,
+              kernel=core.kernel, storage_bytes=query_estimators[k].storage_bytes("float16")["total"])
 
 
 @pytest.mark.parametrize("threads", [0, 1])
-def test_cpp_batch(benchmark, estimators, scene, threads):
+def test_cpp_batch(benchmark, query_estimators, query_scene, threads):
     """predict_batch of 1000 frames; num_threads=0 is the default (the persistent pool, one
     thread per CPU this process may use)."""
-    core = estimators[1].core_model("float16")
-    Q = scene[2]
+    core = query_estimators[1].core_model("float16")
+    Q = query_scene[2]
     what = "default threads" if threads == 0 else "1 thread"
     per_frame(benchmark, lambda X: core.predict_batch(X, threads), [Q],
               f"C++ batch of {len(Q)} ({what}), k=1", 30, frames_per_round=len(Q), kernel=core.kernel,
               num_threads=threads)
 
 
-def test_numpy_reference_single(benchmark, estimators, scene):
-    arrays = estimators[1].export_arrays("float16")
-    per_frame(benchmark, lambda x: reference.predict(arrays, x[None]), scene[2],
+def test_numpy_reference_single(benchmark, query_estimators, query_scene):
+    arrays = query_estimators[1].export_arrays("float16")
+    per_frame(benchmark, lambda x: reference.predict(arrays, x[None]), query_scene[2],
               "numpy reference, k=1", 1000)
 
 
-def test_numpy_reference_batch(benchmark, estimators, scene):
-    arrays = estimators[1].export_arrays("float16")
-    Q = scene[2]
+def test_numpy_reference_batch(benchmark, query_estimators, query_scene):
+    arrays = query_estimators[1].export_arrays("float16")
+    Q = query_scene[2]
     per_frame(benchmark, lambda X: reference.predict(arrays, X), [Q],
               f"numpy reference batch of {len(Q)}, k=1", 10, frames_per_round=len(Q))
 
 
 # ------------------------------------------------------------------ retrieval peers
 @pytest.fixture(scope="module")
-def peers(scene, estimators):
-    X, P, _ = scene
+def peers(query_scene, query_estimators):
+    X, P, _ = query_scene
     full = Retrieval(dtype="float16").fit(X, P)
     # Subsampled to SASSE's storage (k=1, float16): the smallest m that fits.
-    m = math.ceil(full.storage_bytes() / estimators[1].storage_bytes("float16")["total"])
+    m = math.ceil(full.storage_bytes() / query_estimators[1].storage_bytes("float16")["total"])
     return {
         "top-1 retrieval, fp16": full,
         "PCA64+PQ8x8 retrieval": CompressedRetrieval(64, 8, 8, random_state=0).fit(X, P),
@@ -109,12 +95,12 @@ def peers(scene, estimators):
 
 
 @pytest.mark.parametrize("which", [0, 1, 2], ids=["full_fp16", "pca_pq", "subsampled"])
-def test_retrieval_single_query(benchmark, peers, scene, which):
+def test_retrieval_single_query(benchmark, peers, query_scene, which):
     label, peer = list(peers.items())[which]
     info = {"storage_bytes": peer.storage_bytes(), "database": len(peer.poses_)}
     if isinstance(peer, CompressedRetrieval):
         info["backend"] = peer.backend_
-    per_frame(benchmark, peer.predict, scene[2], label, 1000, **info)
+    per_frame(benchmark, peer.predict, query_scene[2], label, 1000, **info)
 
 
 # ------------------------------------------------------------------ image -> pose
