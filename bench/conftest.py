@@ -86,3 +86,20 @@ def one_cv2_thread():
     cv2.setNumThreads(1)
     yield
     cv2.setNumThreads(n)
+
+
+@pytest.fixture(scope="session")
+def write_pngs():
+    """``write(folder, images, name)``: ``images`` written as PNG files ``folder / name.format(i)``;
+    returns their paths (str), in order."""
+    import cv2
+
+    def write(folder, images, name):
+        paths = []
+        for i, im in enumerate(images):
+            path = folder / name.format(i)
+            cv2.imwrite(str(path), im)
+            paths.append(str(path))
+        return paths
+
+    return write

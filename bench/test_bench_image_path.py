@@ -14,7 +14,6 @@ keypoints alone would build it again), as ``sasse experiment latency`` reports i
 """
 import itertools
 
-import cv2
 import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
@@ -31,17 +30,12 @@ ROUNDS = {"vlad-rootsift": 30, "fast": 150}
 
 
 @pytest.fixture(scope="module")
-def path_data(demo_room, frames_of, one_cv2_thread, tmp_path_factory):
+def path_data(demo_room, frames_of, one_cv2_thread, tmp_path_factory, write_pngs):
     """120 training frames, 40 query frames (another trajectory), the queries also as PNG
     files, and per descriptor a fitted Localizer (SASSE at RECOMMENDED)."""
     train, P = frames_of(demo_room, 120, seed=1, stride=10)
     queries, _ = frames_of(demo_room, 40, seed=2, stride=15)
-    folder = tmp_path_factory.mktemp("queries")
-    files = []
-    for i, q in enumerate(queries):
-        f = folder / f"q{i:02d}.png"
-        cv2.imwrite(str(f), q)
-        files.append(str(f))
+    files = write_pngs(tmp_path_factory.mktemp("queries"), queries, "q{:02d}.png")
     locs = {}
     with threadpool_limits(1):
         for name in NAMES:

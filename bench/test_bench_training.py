@@ -11,7 +11,6 @@
 Run:  python -m pytest bench/test_bench_training.py --benchmark-only --benchmark-json=training.json
       python bench/tables.py training.json
 """
-import cv2
 import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
@@ -63,16 +62,10 @@ def test_fit_descriptors_n2000_k4_one_openmp_thread(benchmark, scenes):
 
 
 @pytest.fixture(scope="module")
-def frame_files(demo_room, frames_of, tmp_path_factory):
+def frame_files(demo_room, frames_of, tmp_path_factory, write_pngs):
     """240 demo frames written as PNG, spread over an 80 s trajectory, and their poses."""
     frames, P = frames_of(demo_room, 240, seed=4, stride=10)
-    folder = tmp_path_factory.mktemp("training_frames")
-    paths = []
-    for i, im in enumerate(frames):
-        p = folder / f"frame-{i:06d}.png"
-        cv2.imwrite(str(p), im)
-        paths.append(str(p))
-    return paths, P
+    return write_pngs(tmp_path_factory.mktemp("training_frames"), frames, "frame-{:06d}.png"), P
 
 
 @pytest.mark.benchmark(group="training-extraction")
