@@ -349,8 +349,10 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
 
     candidates, skipped, floors = [], [], []
     all_codes = [(c, rot) for rot in space.rotations for c in space.codes]
+    wbytes = 2 if dtype == "float16" else 4          # W and router bytes per weight
     for key, Xall in Xs.items():
         Xtr, Xva = Xall[tr], np.ascontiguousarray(Xall[va], np.float32)
+        d = Xall.shape[1]
         codes = all_codes
         for k, on in space.partitions():
             tag = f"k={k}" + (" (positions)" if on == "positions" else "") + ("" if key is None else f" [{key}]")
@@ -359,8 +361,7 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
             if len(tr) < k * MIN_PART_SAMPLES:
                 skipped.append((tag, f"{len(tr)} training frames are too few for {k} parts"))
                 continue
-            d = Xall.shape[1]
-            floor = (k * d + (k - 1) * (d + 1)) * (2 if dtype == "float16" else 4) + int(dbytes[key])
+            floor = (k * d + (k - 1) * (d + 1)) * wbytes + int(dbytes[key])
             if floor > budget:
                 skipped.append((tag, f"the router and one column per part take {_kb(floor)} at least, over "
                                      f"the budget"))
@@ -375,8 +376,6 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
             svms = getattr(proto, "router_svms_", None)
             parts = [_PartData(Xtr[labels == j], Ptr[labels == j], alpha) for j in range(k)]
             check_X = Xtr[check_rows(len(tr))]
-            wbytes = 2 if dtype == "float16" else 4
-            d = Xtr.shape[1]
             if codes is not all_codes and len(codes) < len(all_codes):
                 left = [c for c in all_codes if c not in codes]
                 skipped.append((tag, f"not tried with {len(left)} of {len(all_codes)} (encoding, b, rotation): "

@@ -110,6 +110,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     never read); ``report``: a CSV file for every candidate of the selection (an existing
     one is replaced only with ``force``); ``vlad_sizes``: the VLAD codebook sizes it tries
     (default :data:`sasse.selection.VLAD_SIZES`; a fixed configuration uses K = 8)."""
+    from sasse import codec
     from sasse.estimator import SASSE
     from sasse.localizer import Localizer
 
@@ -120,12 +121,10 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
             raise ValueError("--vlad-sizes sets what the selection tries; a fixed configuration (--paper, or "
                              "explicit options without --budget) uses VLAD K = 8")
         est = SASSE(**plan, random_state=seed, dtype=dtype)
-    else:
-        est = SASSE(random_state=seed, dtype=dtype, decoder=plan[2],
-                    **{k: v[0] for k, v in (("r", plan[1].r), ("n_clusters", plan[1].n_clusters))},
-                    encoding=plan[1].codes[0][0], precision=plan[1].codes[0][1] or 16,
-                    rotation=plan[1].rotations[0])
-    est._check_params()
+        est._check_params()
+    else:                                  # the search space validated itself in train_plan
+        SASSE._check_dtype(dtype)
+        codec.check_decoder(plan[2])
     if map_budget is not None:
         from sasse.selection import parse_bytes
 
