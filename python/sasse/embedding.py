@@ -136,7 +136,7 @@ def select_columns(G: np.ndarray, r: int, method: str = "leverage", random_state
     G = np.asarray(G, dtype=np.float64)
     L = G.shape[0]
     w, V = _eig_desc(G) if eig is None else eig
-    rank = int(np.sum(w > _rank_tol(w, L))) if w.size and w[0] > 0 else 0
+    rank = numerical_rank(G, (w, V))
     k = min(int(r), rank)
     if k == 0:
         col = np.array([int(np.argmax(np.diag(G)))], dtype=np.intp)
