@@ -65,8 +65,10 @@ def _features(ctx, paths, tag, max_features=1000):
                                             "contrast": CONTRAST_THRESHOLD})
     if f is not None and f.is_file():
         with np.load(f, allow_pickle=False) as z:
-            starts = z["starts"]
-            feats = [(z["kp"][a:b], z["desc"][a:b]) for a, b in zip(starts[:-1], starts[1:])]
+            # Each z[...] reads (and decompresses) the whole array again: read each once,
+            # and copy the slices so that no frame keeps the whole array alive.
+            starts, kp, desc = z["starts"], z["kp"], z["desc"]
+            feats = [(kp[a:b].copy(), desc[a:b].copy()) for a, b in zip(starts[:-1], starts[1:])]
             return feats, z["seconds"]
     feats, secs = [], []
     for p in paths:
