@@ -499,6 +499,33 @@ def test_invalid_values_in_well_formed_sections(fitted, what, pattern):
     refused(model_io.encode_model(a, None), "^<test>: byte 64: " + pattern, 64)
 
 
+
+@pytest.mark.parametrize("value", [np.inf, -np.inf, np.nan])
+@pytest.mark.parametrize("row", [0, "last"])
+def test_non_finite_float16_W_is_refused(fitted, value, row):
+    """float16 W is widened straight into the model's rows: a non-finite half in any
+    row (the first, the last) is refused with the same message as float32."""
+    est = fitted("gray", 8, 3)
+    a = est.export_arrays("float16")
+    W = a["parts"][1]["W"]
+    i = 0 if row == 0 else W.shape[0] - 1
+    W[i, W.shape[1] - 1] = value
+    data = model_io.encode_model(a, None)
+    assert data[25] == 0                                            # storage byte: float16
+    refused(data, r"^<test>: byte 64: invalid model content: part 1: W must be finite$", 64)
+
+
+def test_float16_W_loads_as_numpy_widens_it(fitted):
+    """The reader's widening of W, against numpy's float16 -> float32 conversion."""
+    est = fitted("gray", 8, 3)
+    a = est.export_arrays("float16")
+    m = _core.Model.from_bytes(model_io.encode_model(a, None))
+    assert len(m.parts) == len(a["parts"]) == 3
+    for p, q in zip(a["parts"], m.parts):
+        want = p["W"].astype(np.float16).astype(np.float32)     # numpy's widening
+        np.testing.assert_array_equal(q.W, want)
+
+
 # ----------------------------------------------------------- 8. absurd dims
 @pytest.mark.parametrize("field,offset,value,pattern", [
     ("d", 12, 2**31, r"dim: expected 1 <= d <= 1048576, found 2147483648$"),

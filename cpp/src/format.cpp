@@ -392,7 +392,13 @@ Header parse_header(const std::uint8_t* data, std::size_t avail, std::uint64_t s
 
 }  // namespace
 
-ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::string& source) {
+namespace {
+
+// read_model, and with `w_at` the parts' W are not widened: their byte offsets in `data`
+// are stored in (*w_at)[part] and spec W left 0 x 0 (Model::from_file widens them
+// straight into the model's padded layout).
+ModelFile read_model_impl(const std::uint8_t* data, std::size_t size, const std::string& source,
+                          std::vector<std::size_t>* w_at) {
   const Header h = parse_header(data, size, size, source);
   Reader rd(data, size, source);
   ModelFile mf;
@@ -440,6 +446,7 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
   const std::uint64_t wbytes = s.storage == WeightStorage::float16 ? 2 : 4;
 
   rd.seek(header_size);
+  if (w_at) w_at->assign(parts, 0);
   bool have_router = false, have_meta = false;
   std::vector<bool> have_part(parts, false);
   s.parts.resize(parts);
@@ -488,8 +495,15 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
       expect_len(want, "for d = " + std::to_string(dim) + ", r = " + std::to_string(r) +
                            ", L = " + std::to_string(L));
       Part& p = s.parts[index];
-      p.W.resize(dim, r);
-      rd.get_weights(s.storage, p.W.data(), static_cast<std::size_t>(dim) * r, "W");
+      const std::uint64_t wlen = static_cast<std::uint64_t>(dim) * r * wbytes;
+      if (w_at) {
+        rd.need(wlen, "W");
+        (*w_at)[index] = rd.pos();
+        rd.seek(rd.pos() + static_cast<std::size_t>(wlen));
+      } else {
+        p.W.resize(dim, r);
+        rd.get_weights(s.storage, p.W.data(), static_cast<std::size_t>(dim) * r, "W");
+      }
       p.Z.resize(r, static_cast<Eigen::Index>(L));
       rd.get_weights(s.storage, p.Z.data(), static_cast<std::size_t>(r * L), "Z");
       p.c.resize(r);
@@ -536,6 +550,12 @@ ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::stri
   return mf;
 }
 
+}  // namespace
+
+ModelFile read_model(const std::uint8_t* data, std::size_t size, const std::string& source) {
+  return read_model_impl(data, size, source, nullptr);
+}
+
 namespace {
 
 const char* errno_name(int e) {
@@ -567,7 +587,11 @@ std::string describe_os_error(int error_code) {
          (name ? name : "errno " + std::to_string(error_code)) + ")";
 }
 
-ModelFile read_model_file(const std::string& path) {
+namespace {
+
+// The bytes of a model file, its header checked on the first 64 bytes (FileError or
+// FormatError as read_model_file documents).
+std::unique_ptr<std::uint8_t[]> read_file_bytes(const std::string& path, std::size_t& size_out) {
   namespace fs = std::filesystem;
   const std::size_t nul = path.find('\0');
   if (nul != std::string::npos)
@@ -595,37 +619,94 @@ ModelFile read_model_file(const std::string& path) {
     throw FileError(path, e, "cannot open: " + describe_os_error(e));
   }
   // Header first: a huge or foreign file is refused after reading at most 64 bytes.
-  std::vector<std::uint8_t> buf(static_cast<std::size_t>(std::min<std::uint64_t>(size, kHeaderBytes)));
-  if (std::fread(buf.data(), 1, buf.size(), f.get()) != buf.size())
+  const std::size_t head = static_cast<std::size_t>(std::min<std::uint64_t>(size, kHeaderBytes));
+  std::uint8_t first[kHeaderBytes];
+  if (std::fread(first, 1, head, f.get()) != head)
     throw FileError(path, EIO, "read failed: " + describe_os_error(errno ? errno : EIO));
-  parse_header(buf.data(), buf.size(), size, path);
-  const std::size_t have = buf.size();
-  buf.resize(static_cast<std::size_t>(size));
-  const std::size_t got = std::fread(buf.data() + have, 1, buf.size() - have, f.get());
-  if (got != buf.size() - have)
-    throw FormatError(path, have + got, "file shrank while being read: expected " + std::to_string(size) +
-                                            " bytes, read " + std::to_string(have + got));
-  return read_model(buf.data(), buf.size(), path);
+  parse_header(first, head, size, path);
+  // Not a std::vector: its zero-fill would write every byte once more before fread.
+  std::unique_ptr<std::uint8_t[]> buf(new std::uint8_t[static_cast<std::size_t>(size)]);
+  std::memcpy(buf.get(), first, head);
+  const std::size_t rest = static_cast<std::size_t>(size) - head;
+  const std::size_t got = rest ? std::fread(buf.get() + head, 1, rest, f.get()) : 0;
+  if (got != rest)
+    throw FormatError(path, head + got, "file shrank while being read: expected " + std::to_string(size) +
+                                            " bytes, read " + std::to_string(head + got));
+  size_out = static_cast<std::size_t>(size);
+  return buf;
 }
 
-Model Model::from_file(ModelFile&& mf, const std::string& source) {
-  try {
-    // Weights widened from binary16 are half-exact by construction: skip that check.
-    Model m(std::move(mf.spec), /*check_half_exact=*/false);
-    m.metadata_json_ = std::move(mf.metadata_json);
-    m.descriptor_ = mf.descriptor;
-    m.extra_ = std::move(mf.extra);
-    return m;
-  } catch (const std::invalid_argument& e) {
-    // Well-formed sections whose values a model cannot hold (lo > hi, NaN weights, ...).
-    throw FormatError(source, kHeaderBytes, std::string("invalid model content: ") + e.what());
+}  // namespace
+
+ModelFile read_model_file(const std::string& path) {
+  std::size_t size = 0;
+  const auto buf = read_file_bytes(path, size);
+  return read_model(buf.get(), size, path);
+}
+
+
+Model Model::from_file(ModelFile&& mf, const std::string& source, const std::uint8_t* data,
+                       const std::vector<std::size_t>& w_at) {
+  const bool half = mf.spec.storage == WeightStorage::float16;
+  const int d = mf.spec.dim;
+  Model m = [&] {
+    try {
+      // Weights widened from binary16 are half-exact by construction: skip that check.
+      return Model(std::move(mf.spec), /*check_half_exact=*/false, /*w_deferred=*/true);
+    } catch (const std::invalid_argument& e) {
+      // Well-formed sections whose values a model cannot hold (lo > hi, NaN weights, ...).
+      throw FormatError(source, kHeaderBytes, std::string("invalid model content: ") + e.what());
+    }
+  }();
+  // W straight from the file bytes into the padded rows, row by row (a row is checked
+  // for NaN and Inf while it is still in L1).
+  const detail::Kernels& kern = detail::best_kernels();
+  for (std::size_t p = 0; p < m.parts_.size(); ++p) {
+    const int r = static_cast<int>(m.parts_[p].c.size());
+    PaddedRows P = padded(d, r);
+    const std::uint8_t* src = data + w_at[p];
+    // The F16C kernel reads uint16 lanes: only from an even address (a caller's buffer
+    // may start anywhere), else byte by byte.
+    const bool fast16 = half && kLittleEndianHost && reinterpret_cast<std::uintptr_t>(src) % 2 == 0;
+    for (int i = 0; i < d; ++i) {
+      float* dst = row(P, i);
+      if (fast16) {
+        kern.half_to_float(reinterpret_cast<const std::uint16_t*>(src), dst, static_cast<std::size_t>(r));
+        src += 2 * static_cast<std::size_t>(r);
+      } else if (half) {
+        for (int j = 0; j < r; ++j, src += 2)
+          dst[j] = half_to_float(static_cast<std::uint16_t>(src[0] | src[1] << 8));
+      } else if (kLittleEndianHost) {
+        std::memcpy(dst, src, 4 * static_cast<std::size_t>(r));
+        src += 4 * static_cast<std::size_t>(r);
+      } else {
+        for (int j = 0; j < r; ++j, src += 4)
+          dst[j] = bits_to_float(static_cast<std::uint32_t>(src[0]) | static_cast<std::uint32_t>(src[1]) << 8 |
+                                 static_cast<std::uint32_t>(src[2]) << 16 |
+                                 static_cast<std::uint32_t>(src[3]) << 24);
+      }
+      if (!kern.all_finite(dst, static_cast<std::size_t>(r)))
+        throw FormatError(source, kHeaderBytes, "invalid model content: part " + std::to_string(p) +
+                                                    ": W must be finite");
+    }
+    m.w_[p] = std::move(P);
   }
+  m.metadata_json_ = std::move(mf.metadata_json);
+  m.descriptor_ = mf.descriptor;
+  m.extra_ = std::move(mf.extra);
+  return m;
 }
 
-Model Model::load(const std::string& path) { return from_file(read_model_file(path), path); }
+Model Model::load(const std::string& path) {
+  std::size_t size = 0;
+  const auto buf = read_file_bytes(path, size);
+  return from_bytes(buf.get(), size, path);
+}
 
 Model Model::from_bytes(const std::uint8_t* data, std::size_t size, const std::string& source) {
-  return from_file(read_model(data, size, source), source);
+  std::vector<std::size_t> w_at;
+  ModelFile mf = read_model_impl(data, size, source, &w_at);
+  return from_file(std::move(mf), source, data, w_at);
 }
 
 }  // namespace sasse

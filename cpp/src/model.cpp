@@ -40,7 +40,7 @@ void check_pose_field(const PoseComponents& p, int n, const std::string& name) {
 
 Model::Model(ModelSpec spec) : Model(std::move(spec), true) {}
 
-Model::Model(ModelSpec s, bool check_half_exact)
+Model::Model(ModelSpec s, bool check_half_exact, bool w_deferred)
     : encoding_(s.encoding), rotation_(s.rotation), decoder_(s.decoder), bits_(s.bits), dim_(s.dim),
       storage_(s.storage) {
   detail::best_kernels();  // a bad SASSE_KERNEL value is reported here, not at predict
@@ -80,8 +80,10 @@ Model::Model(ModelSpec s, bool check_half_exact)
   for (int p = 0; p < k; ++p) {
     const Part& part = s.parts[p];
     const std::string at = "part " + std::to_string(p) + ": ";
-    const Eigen::Index r = part.W.cols();
-    if (part.W.rows() != s.dim || r < 1 || r > label_dim_)
+    // A deferred W (the file reader's) has r = c.size() columns by construction.
+    const Eigen::Index r = w_deferred ? part.c.size() : part.W.cols();
+    if (w_deferred ? (part.W.size() != 0 || r < 1 || r > label_dim_)
+                   : (part.W.rows() != s.dim || r < 1 || r > label_dim_))
       fail(at + "W must have shape (" + std::to_string(s.dim) + ", r) with 1 <= r <= " +
            std::to_string(label_dim_) + ", got " + shape(part.W.rows(), part.W.cols()));
     if (part.c.size() != r)
@@ -93,7 +95,7 @@ Model::Model(ModelSpec s, bool check_half_exact)
     if (part.mu.size() != label_dim_)
       fail(at + "mu must have " + std::to_string(label_dim_) + " entries, got " +
            std::to_string(part.mu.size()));
-    check_storage(part.W, at + "W");
+    if (!w_deferred) check_storage(part.W, at + "W");
     check_storage(part.Z, at + "Z");
     if (!all_finite(part.c) || !all_finite(part.mu)) fail(at + "c and mu must be finite");
     check_pose_field(part.lo, nc, at + "lo");
@@ -121,10 +123,11 @@ Model::Model(ModelSpec s, bool check_half_exact)
   }
   parts_ = std::move(s.parts);
   w_.resize(parts_.size());
-  for (std::size_t p = 0; p < parts_.size(); ++p) {
-    w_[p] = pad(parts_[p].W);
-    parts_[p].W.resize(0, 0);
-  }
+  if (!w_deferred)
+    for (std::size_t p = 0; p < parts_.size(); ++p) {
+      w_[p] = pad(parts_[p].W);
+      parts_[p].W.resize(0, 0);
+    }
   // Only encodings with a word_range need the admissible words (ieee): every gray word
   // decodes into [lo, hi], so range decoding is sign decoding there.
   if (info_->word_range && decoder_ == Decoder::range) {
@@ -142,15 +145,21 @@ void Model::product(const RowMatrixXf& B, const float* X, std::size_t ldx, int n
                               bias, out, ldo);
 }
 
-Model::PaddedRows Model::pad(const Eigen::Ref<const RowMatrixXf>& W) {
+Model::PaddedRows Model::padded(int rows, int cols) {
   PaddedRows P;
-  P.rows = static_cast<int>(W.rows());
-  P.cols = static_cast<int>(W.cols());
-  P.ld = (P.cols + 7) / 8 * 8;
-  P.buf.assign(static_cast<std::size_t>(P.rows) * P.ld + 8, 0.0f);
-  float* dst = const_cast<float*>(P.data());
+  P.rows = rows;
+  P.cols = cols;
+  P.ld = (cols + 7) / 8 * 8;
+  P.buf.resize(static_cast<std::size_t>(rows) * P.ld + 8);  // uninitialized (NoInitAllocator)
+  if (P.ld != cols)
+    for (int i = 0; i < rows; ++i) std::fill(row(P, i) + cols, row(P, i) + P.ld, 0.0f);
+  return P;
+}
+
+Model::PaddedRows Model::pad(const Eigen::Ref<const RowMatrixXf>& W) {
+  PaddedRows P = padded(static_cast<int>(W.rows()), static_cast<int>(W.cols()));
   for (int i = 0; i < P.rows; ++i)
-    for (int j = 0; j < P.cols; ++j) dst[static_cast<std::size_t>(i) * P.ld + j] = W(i, j);
+    for (int j = 0; j < P.cols; ++j) row(P, i)[j] = W(i, j);
   return P;
 }
 

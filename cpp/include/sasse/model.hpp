@@ -9,7 +9,9 @@
 #include <array>
 #include <cstddef>
 #include <cstdint>
+#include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "sasse/codec.hpp"
@@ -97,6 +99,30 @@ struct Prediction {
 /// A loaded model.  Weights are held as float32 whatever their storage type (float16
 /// values widen exactly; on the machines measured, float32 kernels were twice as fast
 /// as widening on every load).  All const members are safe to call concurrently.
+namespace detail {
+/// std::allocator whose value-initialization (vector::resize) leaves floats
+/// uninitialized: buffers that are written whole right after (the padded weights the
+/// file reader widens into) are then written once, not twice.
+template <class T>
+struct NoInitAllocator : std::allocator<T> {
+  template <class U>
+  struct rebind {
+    using other = NoInitAllocator<U>;
+  };
+  NoInitAllocator() = default;
+  template <class U>
+  NoInitAllocator(const NoInitAllocator<U>&) noexcept {}
+  template <class U>
+  void construct(U* p) noexcept {
+    ::new (static_cast<void*>(p)) U;
+  }
+  template <class U, class... A>
+  void construct(U* p, A&&... a) {
+    ::new (static_cast<void*>(p)) U(std::forward<A>(a)...);
+  }
+};
+}  // namespace detail
+
 class Model {
  public:
   /// Validates every shape and value; throws std::invalid_argument naming the field.
@@ -197,18 +223,29 @@ class Model {
   StorageBreakdown storage_bytes(bool as_float64 = false) const;
 
  private:
-  Model(ModelSpec spec, bool check_half_exact);
-  static Model from_file(ModelFile&& file, const std::string& source);
+  /// check_half_exact: float16 storage requires half-exact W, Z and router.
+  /// w_deferred: the parts' W are absent (0 x 0); the caller fills w_ (the file reader
+  /// widens them straight into the padded layout, format.cpp).
+  Model(ModelSpec spec, bool check_half_exact, bool w_deferred = false);
+  /// A model from a parsed file whose parts' W were left in `data` at byte offsets
+  /// `w_at` (one per part; widened and checked here).
+  static Model from_file(ModelFile&& file, const std::string& source, const std::uint8_t* data,
+                         const std::vector<std::size_t>& w_at);
 
   /// A row-major matrix whose rows start 32-byte aligned (row stride a multiple of 8
   /// floats): no load of the kernels splits a cache line.  data() is recomputed from the
   /// buffer, so copies stay aligned.
   struct PaddedRows {
-    std::vector<float> buf;
+    std::vector<float, detail::NoInitAllocator<float>> buf;
     int rows = 0, cols = 0, ld = 0;
     const float* data() const noexcept;
   };
   static PaddedRows pad(const Eigen::Ref<const RowMatrixXf>& W);
+  /// rows x cols, uninitialized but for the padding columns (zero).
+  static PaddedRows padded(int rows, int cols);
+  static float* row(PaddedRows& P, int i) noexcept {
+    return const_cast<float*>(P.data()) + static_cast<std::size_t>(i) * P.ld;
+  }
   /// out = bias + X B for nq rows of X (B row-major: the kernels' layout).
   static void product(const RowMatrixXf& B, const float* X, std::size_t ldx, int nq,
                       const float* bias, float* out, std::size_t ldo);
