@@ -51,6 +51,77 @@ def test_adc_2nn_matches_brute_force(restricted):
     np.testing.assert_allclose(d2, np.take_along_axis(D[:, pool], order, 1), rtol=1e-5)
 
 
+
+def _distinct_second_reference(D, pool, P, sep, K=8):
+    """Brute force: rank the pool by (distance, index); the second is the first of the K
+    nearest farther than sep from the first, else the K-th (when there are K), else none."""
+    idx = np.full((len(D), 2), -1)
+    d2 = np.full((len(D), 2), np.inf, np.float32)
+    for q in range(len(D)):
+        order = pool[np.lexsort((pool, D[q, pool]))][:K]
+        idx[q, 0], d2[q, 0] = order[0], D[q, order[0]]
+        far = [j for j in order[1:] if np.linalg.norm(P[j] - P[order[0]]) > sep]
+        pick = far[0] if far else (order[-1] if len(order) == K else None)
+        if pick is not None:
+            idx[q, 1], d2[q, 1] = pick, D[q, pick]
+    return idx, d2
+
+
+@pytest.mark.parametrize("restricted", [False, True])
+@pytest.mark.parametrize("sep", [0.05, 0.3, 100.0])
+def test_adc_2nn_with_separation_matches_brute_force(restricted, sep):
+    """The ratio test's second neighbour at least `sep` from the first: near-duplicate
+    landmarks (clusters of 4 within 2 cm, with almost the same codes) do not count."""
+    rng = np.random.default_rng(4)
+    C = rng.normal(size=(8, 32, 4)).astype(np.float32)
+    base = rng.integers(0, 32, size=(125, 8))
+    codes = np.repeat(base, 4, axis=0)
+    flip = rng.random(codes.shape) < 0.1
+    codes[flip] = rng.integers(0, 32, size=int(flip.sum()))
+    codes = codes.astype(np.uint8)
+    P = (np.repeat(rng.uniform(-3, 3, size=(125, 3)), 4, axis=0)
+         + rng.uniform(-0.01, 0.01, size=(500, 3))).astype(np.float32)
+    Q = rng.normal(size=(40, 32)).astype(np.float32)
+    cand = np.sort(rng.choice(500, size=200, replace=False)) if restricted else None
+    pool = cand if restricted else np.arange(500)
+    idx, d2 = lmk.pq_search_2nn(lmk.PqCodebook(C), codes, Q, cand, positions=P, separation=sep)
+    ref_idx, ref_d2 = _distinct_second_reference(adc_numpy(C, codes, Q), pool, P.astype(float), sep)
+    np.testing.assert_array_equal(idx, ref_idx)
+    np.testing.assert_allclose(d2, ref_d2, rtol=1e-5)
+    if sep == 0.05:         # the plain 2-NN's second is often a twin within 2 cm: here never
+        plain, _ = lmk.pq_search_2nn(lmk.PqCodebook(C), codes, Q, cand)
+        twin = np.linalg.norm(P[plain[:, 1]] - P[plain[:, 0]], axis=1) < 0.05
+        assert twin.any()
+        assert (np.linalg.norm(P[idx[:, 1]] - P[idx[:, 0]], axis=1) > 0.05).all()
+    if sep == 100.0:        # nothing is 100 m away: the 8th nearest stands in
+        assert (idx[:, 1] >= 0).all()
+
+
+def test_adc_separation_with_few_candidates_all_close():
+    """Fewer than 8 candidates, all within the separation: no second (ratio test passes)."""
+    rng = np.random.default_rng(5)
+    C = rng.normal(size=(2, 4, 2)).astype(np.float32)
+    codes = rng.integers(0, 4, size=(6, 2)).astype(np.uint8)
+    P = np.zeros((6, 3), np.float32)
+    idx, d2 = lmk.pq_search_2nn(lmk.PqCodebook(C), codes, rng.normal(size=(3, 4)), np.array([0, 2, 4]),
+                                positions=P, separation=0.1)
+    assert np.isin(idx[:, 0], [0, 2, 4]).all() and (idx[:, 1] == -1).all() and np.isinf(d2[:, 1]).all()
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(separation=0.1), r"separation > 0 needs the positions \(n, 3\) of the 5 landmarks, got none"),
+    (dict(separation=0.1, positions=np.zeros((4, 3))), r"needs the positions .* of the 5 landmarks, got 4 rows"),
+    (dict(separation=-1.0, positions=np.zeros((5, 3))), r"separation must be finite and >= 0, got -1"),
+    (dict(separation=float("nan"), positions=np.zeros((5, 3))), r"separation must be finite and >= 0"),
+])
+def test_adc_separation_bad_arguments(kw, match):
+    rng = np.random.default_rng(6)
+    C = rng.normal(size=(2, 4, 2)).astype(np.float32)
+    codes = rng.integers(0, 4, size=(5, 2)).astype(np.uint8)
+    with pytest.raises(ValueError, match=match):
+        lmk.pq_search_2nn(lmk.PqCodebook(C), codes, rng.normal(size=(3, 4)), **kw)
+
+
 def test_adc_with_one_candidate_reports_no_second_neighbour():
     rng = np.random.default_rng(2)
     C = rng.normal(size=(2, 4, 2)).astype(np.float32)

@@ -95,23 +95,31 @@ void bind_landmarks(py::module_& parent) {
   m.def(
       "pq_search_2nn",
       [](const sasse::PqCodebook& cb, const py::object& codes, const py::object& Q,
-         const py::object& candidates) {
+         const py::object& candidates, const py::object& positions, float separation) {
         const sasse::CodeMatrix C = codes_of(codes);
         FArray q = float_rows(Q, "queries", cb.dim());
         const std::vector<std::int64_t> cand = candidates_of(candidates);
+        sasse::RowMatrixX3f P;
+        if (!positions.is_none()) {
+          FArray p = float_rows(positions, "positions", 3);
+          P = Eigen::Map<const sasse::RowMatrixX3f>(p.data(), p.shape(0), 3);
+        }
         sasse::NeighborPairs nn;
         {
           py::gil_scoped_release release;
           nn = sasse::pq_search_2nn(cb, C,
                                     Eigen::Map<const sasse::RowMatrixXf>(q.data(), q.shape(0), q.shape(1)),
-                                    cand);
+                                    cand, positions.is_none() ? nullptr : &P, separation);
         }
         return py::make_tuple(nn.index, nn.sq_distance);
       },
       py::arg("codebook"), py::arg("codes"), py::arg("queries"), py::arg("candidates") = py::none(),
+      py::kw_only(), py::arg("positions") = py::none(), py::arg("separation") = 0.0f,
       "ADC 2-NN: (index (q, 2) int64, squared distance (q, 2) float32) of queries among\n"
       "coded landmarks (n, m); candidates: None (all) or landmark indices.  Index -1 and\n"
-      "distance inf when fewer than two candidates.");
+      "distance inf when fewer than two candidates.  separation > 0 (metres, with the\n"
+      "landmark positions (n, 3)): the second is the nearest landmark that far from the\n"
+      "first, among the 8 nearest (the 8th stands in when none is).");
 
   m.def(
       "from_model",
@@ -161,7 +169,7 @@ void bind_landmarks(py::module_& parent) {
       .def(
           "localize",
           [](const sasse::LandmarkMap& lm, const py::object& kp_in, const py::object& desc_in,
-             const py::object& K_in, const py::object& prior_in, float ratio,
+             const py::object& K_in, const py::object& prior_in, float ratio, float separation,
              bool restrict_to_prior, py::object image_size, double margin, double max_depth,
              int min_inliers, double threshold, int max_iterations, std::uint64_t seed) {
             DArray kp = rows_of(kp_in, "keypoints", 2);
@@ -170,6 +178,7 @@ void bind_landmarks(py::module_& parent) {
             const sasse::Pose prior = pose_of(prior_in);
             sasse::LandmarkQueryOptions opt;
             opt.ratio = ratio;
+            opt.separation = separation;
             opt.restrict_to_prior = restrict_to_prior;
             if (!image_size.is_none()) {
               const auto wh = image_size.cast<std::pair<int, int>>();
@@ -203,13 +212,15 @@ void bind_landmarks(py::module_& parent) {
             return d;
           },
           py::arg("keypoints"), py::arg("descriptors"), py::arg("K"), py::arg("prior"),
-          py::kw_only(), py::arg("ratio") = 0.8f, py::arg("restrict_to_prior") = true,
+          py::kw_only(), py::arg("ratio") = sasse::LandmarkQueryOptions{}.ratio,
+          py::arg("separation") = sasse::LandmarkQueryOptions{}.separation,
+          py::arg("restrict_to_prior") = true,
           py::arg("image_size") = py::none(), py::arg("margin") = 0.5,
           py::arg("max_depth") = 50.0, py::arg("min_inliers") = 12, py::arg("threshold") = 4.0,
           py::arg("max_iterations") = 10000, py::arg("seed") = 0,
           "Refine the prior pose (7,) from keypoints (q, 2) pixels and descriptors (q, d):\n"
-          "ADC 2-NN + ratio test (among landmarks visible from the prior when\n"
-          "restrict_to_prior; image_size = (width, height) is then required), LO-RANSAC P3P,\n"
+          "ADC 2-NN + ratio test, the second neighbour at least `separation` metres from the\n"
+          "first (among landmarks visible from the prior when restrict_to_prior; image_size = (width, height) is then required), LO-RANSAC P3P,\n"
           "LM.  Returns a dict: pose (the prior when not refined), refined, num_candidates,\n"
           "num_matches, num_inliers, inlier_ratio, confidence, seconds_matching, seconds_ransac.");
 }

@@ -3,6 +3,7 @@
 #include "sasse/codec.hpp"
 
 #include <algorithm>
+#include <array>
 #include <cstring>
 #include <chrono>
 #include <cmath>
@@ -54,7 +55,8 @@ CodeMatrix PqCodebook::encode(const Eigen::Ref<const RowMatrixXf>& X) const {
 
 NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMatrix>& codes,
                             const Eigen::Ref<const RowMatrixXf>& Q,
-                            const std::vector<std::int64_t>& candidates) {
+                            const std::vector<std::int64_t>& candidates,
+                            const RowMatrixX3f* positions, float separation) {
   if (codes.cols() != cb.m())
     throw std::invalid_argument("PQ search: codes must have m = " + std::to_string(cb.m()) +
                                 " columns, got " + std::to_string(codes.cols()));
@@ -72,12 +74,59 @@ NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMat
     if (c < 0 || c >= codes.rows())
       throw std::invalid_argument("PQ search: candidate " + std::to_string(c) +
                                   " out of range [0, " + std::to_string(codes.rows()) + ")");
+  if (!(separation >= 0) || !std::isfinite(separation))
+    throw std::invalid_argument("PQ search: separation must be finite and >= 0, got " +
+                                std::to_string(separation));
+  if (separation > 0 && (!positions || positions->rows() != codes.rows()))
+    throw std::invalid_argument("PQ search: separation > 0 needs the positions (n, 3) of the " +
+                                std::to_string(codes.rows()) + " landmarks, got " +
+                                (positions ? std::to_string(positions->rows()) + " rows" : "none"));
   const bool all = candidates.empty();
   const Eigen::Index n = all ? codes.rows() : static_cast<Eigen::Index>(candidates.size());
   const int m = cb.m(), ks = cb.ks();
   NeighborPairs out;
   out.index.setConstant(Q.rows(), 2, -1);
   out.sq_distance.setConstant(Q.rows(), 2, std::numeric_limits<float>::infinity());
+  if (separation > 0) {
+    const float sep2 = separation * separation;
+    constexpr int K = kDistinctNeighbours;
+    for (Eigen::Index q = 0; q < Q.rows(); ++q) {
+      const RowMatrixXf T = cb.distance_table(Q.row(q).data());
+      const float* t = T.data();
+      // The K nearest, sorted by (distance, index): insertion below the current last.
+      std::array<float, K> d;
+      std::array<std::int64_t, K> id;
+      int have = 0;
+      for (Eigen::Index k = 0; k < n; ++k) {
+        const std::int64_t i = all ? k : candidates[static_cast<std::size_t>(k)];
+        const std::uint8_t* c = codes.row(i).data();
+        float dist = 0;
+        for (int j = 0; j < m; ++j) dist += t[j * ks + c[j]];
+        if (have == K && !(dist < d[K - 1] || (dist == d[K - 1] && i < id[K - 1]))) continue;
+        int at = have < K ? have++ : K - 1;
+        while (at > 0 && (dist < d[at - 1] || (dist == d[at - 1] && i < id[at - 1]))) {
+          d[at] = d[at - 1];
+          id[at] = id[at - 1];
+          --at;
+        }
+        d[at] = dist;
+        id[at] = i;
+      }
+      if (have == 0) continue;
+      out.index(q, 0) = id[0];
+      out.sq_distance(q, 0) = d[0];
+      const auto p0 = positions->row(id[0]);
+      int second = -1;
+      for (int j = 1; j < have && second < 0; ++j)
+        if ((positions->row(id[j]) - p0).squaredNorm() > sep2) second = j;
+      if (second < 0 && have == K) second = K - 1;  // stand-in: a lower bound
+      if (second > 0) {
+        out.index(q, 1) = id[second];
+        out.sq_distance(q, 1) = d[second];
+      }
+    }
+    return out;
+  }
   for (Eigen::Index q = 0; q < Q.rows(); ++q) {
     const RowMatrixXf T = cb.distance_table(Q.row(q).data());
     const float* t = T.data();
@@ -155,6 +204,8 @@ LandmarkQueryResult LandmarkMap::localize(const Eigen::Ref<const RowMatrixX2d>& 
   if (!keypoints.allFinite()) throw std::invalid_argument("keypoints must be finite");
   if (!prior.allFinite() || prior.head<4>().norm() < 1e-6)
     throw std::invalid_argument("prior pose must be finite with a non-zero quaternion");
+  if (!(opt.separation >= 0) || !std::isfinite(opt.separation))
+    throw std::invalid_argument("separation must be finite and >= 0 metres, got " + std::to_string(opt.separation));
   if (!(opt.ratio > 0 && opt.ratio <= 1))
     throw std::invalid_argument("ratio must be in (0, 1], got " + std::to_string(opt.ratio));
   if (opt.min_inliers < 4)
@@ -180,7 +231,7 @@ LandmarkQueryResult LandmarkMap::localize(const Eigen::Ref<const RowMatrixX2d>& 
   std::vector<Eigen::Index> qi, li;
   if (res.num_candidates >= 2) {
     // An empty candidate list means "all"; only pass it when restricting.
-    const NeighborPairs nn = pq_search_2nn(codebook_, codes_, descriptors, cand);
+    const NeighborPairs nn = pq_search_2nn(codebook_, codes_, descriptors, cand, &positions_, opt.separation);
     const float r2 = opt.ratio * opt.ratio;
     for (Eigen::Index q = 0; q < nn.index.rows(); ++q)
       if (nn.index(q, 1) >= 0 && nn.sq_distance(q, 0) < r2 * nn.sq_distance(q, 1)) {

@@ -49,14 +49,29 @@ struct NeighborPairs {
   Eigen::Matrix<float, Eigen::Dynamic, 2, Eigen::RowMajor> sq_distance;
 };
 
+/// Nearest landmarks looked at for a spatially distinct second neighbour.
+inline constexpr int kDistinctNeighbours = 8;
+
 /// ADC 2-NN of queries Q (q x dim) among the coded landmarks (n x m) restricted to
 /// `candidates` (indices into the codes; empty: all).  Ties keep the lower index.
+///
+/// With `positions` (n x 3) and `separation` > 0 (metres) the second neighbour is the
+/// nearest landmark farther than `separation` from the first, so that landmarks of one
+/// physical point (kept from several training views) do not veto each other in the
+/// ratio test.  It is looked for among the kDistinctNeighbours nearest; when all of
+/// those are within `separation` of the first, the last of them stands in (its distance
+/// is a lower bound on the true one: a stricter ratio test).  When fewer candidates
+/// exist and none is far enough, the second is -1 at infinite distance.
 NeighborPairs pq_search_2nn(const PqCodebook& codebook, const Eigen::Ref<const CodeMatrix>& codes,
                             const Eigen::Ref<const RowMatrixXf>& Q,
-                            const std::vector<std::int64_t>& candidates = {});
+                            const std::vector<std::int64_t>& candidates = {},
+                            const RowMatrixX3f* positions = nullptr, float separation = 0.0f);
 
 struct LandmarkQueryOptions {
   float ratio = 0.8f;                 ///< keep a match when d1 < ratio * d2 (distances, not squared)
+  /// metres: the ratio test's second neighbour is the nearest landmark this far from the
+  /// first (pq_search_2nn); 0: the plain second nearest.
+  float separation = 0.0f;
   bool restrict_to_prior = true;      ///< match only landmarks visible from the prior
   double visibility_margin = 0.5;     ///< image border margin, fraction of width/height
   double max_depth = 50.0;            ///< metres; landmarks farther from the prior are skipped
