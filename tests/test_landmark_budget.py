@@ -129,9 +129,9 @@ def test_refine_experiment_rows(scene, tmp_path):
     maps = [r for r in maps if r["source"] == "depth"]
     assert {r["budget_kb"] for r in maps} == {32, 64} and {r["restrict"] for r in maps} == {"prior", "all", "prior, then all"}
     for r in maps:
-        assert r["bytes_map"] <= r["budget_kb"] * 1024 and r["bytes_total"] == r["bytes_sasse"] + r["bytes_map"]
+        assert r["bytes_map"] <= r["budget_kb"] * 1000 and r["bytes_total"] == r["bytes_sasse"] + r["bytes_map"]
     in_all = [r for r in rows if "in all" in r["method"]]
-    assert in_all and all(r["bytes_total"] <= 256 * 1024 for r in in_all)
+    assert in_all and all(r["bytes_total"] <= 256_000 for r in in_all)
     assert any(r["method"].startswith("uncompressed depth") for r in rows)
     assert any("sfm: not available" in n for n in sec.data["notes"])
     assert (tmp_path / "out" / "refine" / "refine.csv").is_file()

@@ -286,3 +286,56 @@ def test_localize_rejects_bad_input():
         lm.localize(kp, desc, K, prior, restrict_to_prior=False, ratio=1.5)
     with pytest.raises(ValueError, match=r"min_inliers must be >= 4"):
         lm.localize(kp, desc, K, prior, restrict_to_prior=False, min_inliers=3)
+    with pytest.raises(ValueError, match=r"separation must be finite and >= 0 metres, got -0.5"):
+        lm.localize(kp, desc, K, prior, restrict_to_prior=False, separation=-0.5)
+    with pytest.raises(ValueError, match=r"separation must be finite and >= 0 metres"):
+        lm.localize(kp, desc, K, prior, restrict_to_prior=False, separation=float("inf"))
+
+
+@pytest.mark.parametrize("retry", [True, False])
+def test_a_prior_off_by_more_than_the_margin_retries_all_landmarks(retry):
+    """The prior looks the other way: no true landmark is visible from it, the
+    restricted query falls back, and retry_all (the default) matches all landmarks."""
+    rng = np.random.default_rng(8)
+    P, D, C, codes = synthetic_map(rng)
+    lm = lmk.LandmarkMap(P, codes, lmk.PqCodebook(C))
+    R, t = look_at(rng, np.array([0.0, 0.0, 1.5]), np.array([3.0, 0.5, 1.5]))
+    truth = ap.to_pose(R, t)
+    kp, desc, vis = query(rng, P, D, R, t)
+    Rb, tb = look_at(rng, np.array([0.0, 0.0, 1.5]), np.array([-3.0, -0.5, 1.5]))
+    prior = ap.to_pose(Rb, tb)
+    restricted = lm.localize(kp, desc, K, prior, image_size=(W, H), margin=0.1, retry_all=False)
+    assert not restricted["refined"] and not restricted["retried_all"]
+    kw = {} if retry else dict(retry_all=False)
+    r = lm.localize(kp, desc, K, prior, image_size=(W, H), margin=0.1, **kw)
+    assert r["retried_all"] is retry and r["refined"] is retry
+    if retry:
+        assert np.linalg.norm(r["pose"][4:] - truth[4:]) < 0.01
+        assert r["num_candidates"] == len(P)
+        assert r["seconds_matching"] > restricted["seconds_matching"] * 0.5
+    else:
+        np.testing.assert_array_equal(r["pose"], prior)
+
+
+@pytest.mark.parametrize("sep", [0.0, 0.05, 100.0])
+def test_uncompressed_peer_applies_the_same_ratio_test(sep):
+    """The uncompressed peer of ``sasse experiment refine`` (exact OpenCV k-NN) keeps the
+    pairs that the C++ rule keeps (brute-force reference above), separation included."""
+    from sasse.experiments.refine import _distinct_pairs
+
+    rng = np.random.default_rng(9)
+    base = rng.normal(size=(60, 16)).astype(np.float32)
+    D = np.repeat(base, 3, axis=0) + 0.05 * rng.normal(size=(180, 16)).astype(np.float32)
+    P = np.repeat(rng.uniform(-3, 3, size=(60, 3)), 3, axis=0) + rng.uniform(-0.01, 0.01, size=(180, 3))
+    Q = (base[rng.integers(0, 60, 50)] + 0.9 * rng.normal(size=(50, 16))).astype(np.float32)
+    k = 8 if sep > 0 else 2
+    got = _distinct_pairs(cv2.BFMatcher(cv2.NORM_L2).knnMatch(Q, D, k=k), P, 0.9, sep, k)
+    D2 = ((Q[:, None, :].astype(float) - D[None].astype(float)) ** 2).sum(-1)
+    if sep > 0:
+        idx, d2 = _distinct_second_reference(D2, np.arange(len(D)), P, sep)
+    else:
+        order = np.argsort(D2, axis=1, kind="stable")[:, :2]
+        idx, d2 = order, np.take_along_axis(D2, order, 1)
+    want = [(q, int(idx[q, 0])) for q in range(len(Q)) if not (d2[q, 0] >= 0.81 * d2[q, 1])]
+    assert got == want and len(got) < len(Q)
+    assert (len(got) > 10) if sep > 0 else not got     # twins within 2 cm veto every plain 2-NN match

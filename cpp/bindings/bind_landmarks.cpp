@@ -92,6 +92,10 @@ void bind_landmarks(py::module_& parent) {
           },
           py::arg("descriptors"), "Codes (n, m) uint8 of descriptors (n, dim).");
 
+  m.attr("DEFAULT_RATIO") = sasse::LandmarkQueryOptions{}.ratio;
+  m.attr("DEFAULT_SEPARATION") = sasse::LandmarkQueryOptions{}.separation;
+  m.attr("DISTINCT_NEIGHBOURS") = sasse::kDistinctNeighbours;
+
   m.def(
       "pq_search_2nn",
       [](const sasse::PqCodebook& cb, const py::object& codes, const py::object& Q,
@@ -170,7 +174,7 @@ void bind_landmarks(py::module_& parent) {
           "localize",
           [](const sasse::LandmarkMap& lm, const py::object& kp_in, const py::object& desc_in,
              const py::object& K_in, const py::object& prior_in, float ratio, float separation,
-             bool restrict_to_prior, py::object image_size, double margin, double max_depth,
+             bool restrict_to_prior, bool retry_all, py::object image_size, double margin, double max_depth,
              int min_inliers, double threshold, int max_iterations, std::uint64_t seed) {
             DArray kp = rows_of(kp_in, "keypoints", 2);
             FArray desc = float_rows(desc_in, "descriptors", -1);
@@ -180,6 +184,7 @@ void bind_landmarks(py::module_& parent) {
             opt.ratio = ratio;
             opt.separation = separation;
             opt.restrict_to_prior = restrict_to_prior;
+            opt.retry_all = retry_all;
             if (!image_size.is_none()) {
               const auto wh = image_size.cast<std::pair<int, int>>();
               opt.image_width = wh.first;
@@ -202,6 +207,7 @@ void bind_landmarks(py::module_& parent) {
             py::dict d;
             d["pose"] = Eigen::VectorXd(r.pose);
             d["refined"] = r.refined;
+            d["retried_all"] = r.retried_all;
             d["num_candidates"] = r.num_candidates;
             d["num_matches"] = r.num_matches;
             d["num_inliers"] = r.num_inliers;
@@ -214,13 +220,16 @@ void bind_landmarks(py::module_& parent) {
           py::arg("keypoints"), py::arg("descriptors"), py::arg("K"), py::arg("prior"),
           py::kw_only(), py::arg("ratio") = sasse::LandmarkQueryOptions{}.ratio,
           py::arg("separation") = sasse::LandmarkQueryOptions{}.separation,
-          py::arg("restrict_to_prior") = true,
+          py::arg("restrict_to_prior") = true, py::arg("retry_all") = sasse::LandmarkQueryOptions{}.retry_all,
           py::arg("image_size") = py::none(), py::arg("margin") = 0.5,
           py::arg("max_depth") = 50.0, py::arg("min_inliers") = 12, py::arg("threshold") = 4.0,
           py::arg("max_iterations") = 10000, py::arg("seed") = 0,
           "Refine the prior pose (7,) from keypoints (q, 2) pixels and descriptors (q, d):\n"
           "ADC 2-NN + ratio test, the second neighbour at least `separation` metres from the\n"
-          "first (among landmarks visible from the prior when restrict_to_prior; image_size = (width, height) is then required), LO-RANSAC P3P,\n"
-          "LM.  Returns a dict: pose (the prior when not refined), refined, num_candidates,\n"
-          "num_matches, num_inliers, inlier_ratio, confidence, seconds_matching, seconds_ransac.");
+          "first, among the landmarks visible from the prior when restrict_to_prior\n"
+          "(image_size = (width, height) is then required; with retry_all a restricted query\n"
+          "that falls back is matched again against all of them), LO-RANSAC P3P, LM.\n"
+          "Returns a dict: pose (the prior when not refined), refined, retried_all,\n"
+          "num_candidates, num_matches, num_inliers, inlier_ratio, confidence,\n"
+          "seconds_matching, seconds_ransac.");
 }

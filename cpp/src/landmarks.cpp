@@ -193,7 +193,6 @@ LandmarkQueryResult LandmarkMap::localize(const Eigen::Ref<const RowMatrixX2d>& 
                                           const Eigen::Ref<const RowMatrixXf>& descriptors,
                                           const CameraIntrinsics& K, const Pose& prior,
                                           const LandmarkQueryOptions& opt) const {
-  using clock = std::chrono::steady_clock;
   if (keypoints.rows() != descriptors.rows())
     throw std::invalid_argument("keypoints (q, 2) and descriptors (q, d) must have the same q, got " +
                                 std::to_string(keypoints.rows()) + " and " +
@@ -217,11 +216,26 @@ LandmarkQueryResult LandmarkMap::localize(const Eigen::Ref<const RowMatrixX2d>& 
   if (!(opt.visibility_margin >= 0) || !(opt.max_depth > 0))
     throw std::invalid_argument("visibility_margin must be >= 0 and max_depth > 0");
 
+  if (!opt.restrict_to_prior) return localize_once(keypoints, descriptors, K, prior, opt, false);
+  LandmarkQueryResult res = localize_once(keypoints, descriptors, K, prior, opt, true);
+  if (res.refined || !opt.retry_all) return res;
+  LandmarkQueryResult all = localize_once(keypoints, descriptors, K, prior, opt, false);
+  all.retried_all = true;
+  all.seconds_matching += res.seconds_matching;
+  all.seconds_ransac += res.seconds_ransac;
+  return all;
+}
+
+LandmarkQueryResult LandmarkMap::localize_once(const Eigen::Ref<const RowMatrixX2d>& keypoints,
+                                               const Eigen::Ref<const RowMatrixXf>& descriptors,
+                                               const CameraIntrinsics& K, const Pose& prior,
+                                               const LandmarkQueryOptions& opt, bool restrict) const {
+  using clock = std::chrono::steady_clock;
   LandmarkQueryResult res;
   res.pose = prior;
   const auto t0 = clock::now();
   std::vector<std::int64_t> cand;
-  if (opt.restrict_to_prior) {
+  if (restrict) {
     cand = visible(prior, K, opt.image_width, opt.image_height, opt.visibility_margin,
                    opt.max_depth);
     res.num_candidates = static_cast<int>(cand.size());

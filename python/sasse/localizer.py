@@ -127,8 +127,8 @@ class Localizer:
         return self.core.predict(self.descriptor.compute(image))
 
     def localize_refined(self, image, *, restrict_to_prior: bool = True, margin: float = 0.5,
-                         ratio: float = 0.8, threshold: float = 4.0, min_inliers: int = 12,
-                         retry_all: bool = True) -> dict:
+                         ratio: float | None = None, separation: float | None = None,
+                         threshold: float = 4.0, min_inliers: int = 12, retry_all: bool = True) -> dict:
         """SASSE pose refined by the landmark map (``sasse._core.landmarks.LandmarkMap
         .localize``): a dict with ``pose``, ``prior`` (SASSE's), ``refined`` (False: the
         prior was kept), ``num_matches``, ``num_inliers``, ``confidence`` and per-stage
@@ -146,19 +146,22 @@ class Localizer:
         prior = self.core.predict(self.descriptor.compute(gray))
         seconds_sasse = time.perf_counter() - t0
         r = self.refine_prior(gray, prior, restrict_to_prior=restrict_to_prior, margin=margin, ratio=ratio,
-                              threshold=threshold, min_inliers=min_inliers, retry_all=retry_all)
+                              separation=separation, threshold=threshold, min_inliers=min_inliers,
+                              retry_all=retry_all)
         r["seconds_sasse"] = seconds_sasse
         return r
 
     def refine_prior(self, image, prior, *, restrict_to_prior: bool = True, margin: float = 0.5,
-                     ratio: float = 0.8, threshold: float = 4.0, min_inliers: int = 12,
-                     retry_all: bool = True) -> dict:
+                     ratio: float | None = None, separation: float | None = None,
+                     threshold: float = 4.0, min_inliers: int = 12, retry_all: bool = True) -> dict:
         """A given prior pose ``(7,)`` refined by the landmark map from one image's
         RootSIFT features: the dict of :meth:`localize_refined` (without
         ``seconds_sasse``).  With ``restrict_to_prior`` and ``retry_all``, a frame that
         falls back is matched again against every landmark (a prior off by more than
-        the margin; stage times add up).  Raises ValueError when the model has no
-        landmark map."""
+        the margin; stage times add up; ``retried_all`` says so).  ``ratio`` (Lowe's
+        ratio test) and ``separation`` (metres: the test's second neighbour is the
+        nearest landmark that far from the first) default to the C++ core's
+        ``LandmarkQueryOptions``.  Raises ValueError when the model has no landmark map."""
         import time
 
         from sasse.features.local import load_gray
@@ -173,14 +176,10 @@ class Localizer:
         kp, desc = rootsift(load_gray(image), self.landmarks.max_features)
         t1 = time.perf_counter()
         i = self.landmarks.intrinsics
-        kw = dict(image_size=(int(i["width"]), int(i["height"])), margin=margin, ratio=ratio, threshold=threshold,
-                  min_inliers=min_inliers)
+        kw = dict(image_size=(int(i["width"]), int(i["height"])), margin=margin, threshold=threshold,
+                  min_inliers=min_inliers, retry_all=retry_all)
+        kw.update({k: v for k, v in (("ratio", ratio), ("separation", separation)) if v is not None})
         r = self._landmark_core.localize(kp, desc, self.landmarks.K, prior, restrict_to_prior=restrict_to_prior, **kw)
-        if restrict_to_prior and retry_all and not r["refined"]:
-            r2 = self._landmark_core.localize(kp, desc, self.landmarks.K, prior, restrict_to_prior=False, **kw)
-            r2["seconds_matching"] += r["seconds_matching"]
-            r2["seconds_ransac"] += r["seconds_ransac"]
-            r = r2
         r["prior"] = prior
         r["seconds_features"] = t1 - t0
         return r

@@ -73,6 +73,9 @@ struct LandmarkQueryOptions {
   /// first (pq_search_2nn); 0: the plain second nearest.
   float separation = 0.0f;
   bool restrict_to_prior = true;      ///< match only landmarks visible from the prior
+  /// With restrict_to_prior: a query that falls back is matched again against every
+  /// landmark (a prior off by more than the margin); stage times add up.
+  bool retry_all = true;
   double visibility_margin = 0.5;     ///< image border margin, fraction of width/height
   double max_depth = 50.0;            ///< metres; landmarks farther from the prior are skipped
   int image_width = 0, image_height = 0;  ///< needed by restrict_to_prior (pixels)
@@ -83,6 +86,7 @@ struct LandmarkQueryOptions {
 struct LandmarkQueryResult {
   Pose pose;              ///< refined pose, or the prior when !refined
   bool refined = false;
+  bool retried_all = false;  ///< the restricted query fell back and all landmarks were tried
   int num_candidates = 0;  ///< landmarks searched
   int num_matches = 0;     ///< matches passing the ratio test
   int num_inliers = 0;
@@ -114,6 +118,10 @@ class LandmarkMap {
                                const LandmarkQueryOptions& options = {}) const;
 
  private:
+  LandmarkQueryResult localize_once(const Eigen::Ref<const RowMatrixX2d>& keypoints,
+                                    const Eigen::Ref<const RowMatrixXf>& descriptors,
+                                    const CameraIntrinsics& K, const Pose& prior,
+                                    const LandmarkQueryOptions& options, bool restrict) const;
   RowMatrixX3f positions_;
   CodeMatrix codes_;
   PqCodebook codebook_;

@@ -8,7 +8,7 @@ table) is localized with and without the prior restriction.  Peers: SASSE alone 
 library's recommended configuration) and the uncompressed structure-based map (every
 deduplicated landmark, float32 RootSIFT, exact 2-NN by OpenCV's brute-force matcher,
 the same LO-RANSAC).  The "in all" rows put a small SASSE (:data:`SMALL_SASSE`) and the
-map into 256 KiB (262,144 bytes) together.
+map into 256 kB (256,000 bytes) together.
 
 Per-stage query times are medians per frame: features (RootSIFT, 1,000 keypoints),
 SASSE (its VLAD descriptor from the image plus the regression), matching (ADC 2-NN) and
@@ -29,9 +29,9 @@ from sasse.experiments.registry import Section, register
 __all__ = ["BUDGETS", "SMALL_SASSE", "refine_rows"]
 
 #: Map budgets (bytes) of the study.
-BUDGETS = (32 * 1024, 64 * 1024, 128 * 1024, 256 * 1024)
+BUDGETS = (32_000, 64_000, 128_000, 256_000)
 #: PQ layouts the study's budget search tries (a subset of ``budget.PQ_GRID``, for time:
-#: the 8-bit codebooks take 64 KiB, a poor use of the small budgets).
+#: the 8-bit codebooks take 65,536 B (64 KiB), a poor use of the small budgets).
 STUDY_PQ_GRID = ((8, 4), (16, 4), (16, 6), (32, 6))
 #: Localized frames per scene: test frames (evenly spaced), validation frames per
 #: candidate layout, and the test frames of the uncompressed map (exact float32 2-NN
@@ -39,9 +39,9 @@ STUDY_PQ_GRID = ((8, 4), (16, 4), (16, 6), (32, 6))
 N_TEST, N_VALIDATION, N_UNCOMPRESSED = 50, 20, 20
 #: Every MAP_STEP-th training frame builds the map (features and triangulation).
 MAP_STEP = 2
-#: The SASSE part of the "256 KiB in all" model: the recommended encoding, fewer parts.
+#: The SASSE part of the "256 kB in all" model: the recommended encoding, fewer parts.
 SMALL_SASSE = dict(encoding="thermometer", precision=32, r=5, n_clusters=1, decoder="sign")
-IN_ALL = 256 * 1024
+IN_ALL = 256_000
 
 
 def _errors(P, truth):
@@ -93,12 +93,8 @@ def _localize_all(data, feats, priors, mode):
     size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
     out, tm, tr, ref, inl = [], [], [], [], []
     for (kp, desc), prior in zip(feats, priors):
-        r = core.localize(kp, desc, K, prior, restrict_to_prior=mode != "all", image_size=size)
-        if mode == "prior, then all" and not r["refined"]:
-            r2 = core.localize(kp, desc, K, prior, restrict_to_prior=False, image_size=size)
-            r2["seconds_matching"] += r["seconds_matching"]
-            r2["seconds_ransac"] += r["seconds_ransac"]
-            r = r2
+        r = core.localize(kp, desc, K, prior, restrict_to_prior=mode != "all", image_size=size,
+                          retry_all=mode == "prior, then all")
         out.append(r["pose"])
         tm.append(r["seconds_matching"])
         tr.append(r["seconds_ransac"])
@@ -107,21 +103,47 @@ def _localize_all(data, feats, priors, mode):
     return np.array(out), np.array(tm), np.array(tr), np.array(ref), np.array(inl)
 
 
-def _uncompressed(pool, intr, feats, priors, ratio=0.8, min_inliers=12):
-    """Every landmark with its float32 descriptor, exact 2-NN (OpenCV), the same RANSAC."""
+def _distinct_pairs(knn, P, ratio, separation, K=8):
+    """(query, landmark) pairs passing the ratio test of the C++ matcher
+    (``sasse::pq_search_2nn`` with ``separation``) on exact k-NN lists: the second
+    neighbour is the nearest of the K that lies farther than ``separation`` from the
+    first, else the K-th (when there are K), else none (the test passes)."""
+    pairs = []
+    for row in knn:
+        if not row:
+            continue
+        first = row[0]
+        second = None
+        if separation > 0:
+            p0 = P[first.trainIdx]
+            second = next((b for b in row[1:] if np.linalg.norm(P[b.trainIdx] - p0) > separation), None)
+            if second is None and len(row) == K:
+                second = row[-1]
+        elif len(row) > 1:
+            second = row[1]
+        if second is None or first.distance < ratio * second.distance:
+            pairs.append((first.queryIdx, first.trainIdx))
+    return pairs
+
+
+def _uncompressed(pool, intr, feats, priors, min_inliers=12):
+    """Every landmark with its float32 descriptor, exact k-NN (OpenCV), the compact
+    map's ratio test and separation (the core's defaults), the same RANSAC."""
     import cv2
 
+    from sasse._core import landmarks as lmk
     from sasse._core import pose as ap
     from sasse.landmarks.build import intrinsics_matrix
 
+    ratio, separation = lmk.DEFAULT_RATIO, lmk.DEFAULT_SEPARATION
     P, D = pool[0].astype(np.float64), np.ascontiguousarray(pool[1], np.float32)
     K = intrinsics_matrix(intr)
     bf = cv2.BFMatcher(cv2.NORM_L2)
     out, tm, tr, ref = [], [], [], []
     for (kp, desc), prior in zip(feats, priors):
         t0 = time.perf_counter()
-        pairs = [(a.queryIdx, a.trainIdx) for a, b in bf.knnMatch(np.float32(desc), D, k=2)
-                 if a.distance < ratio * b.distance] if len(desc) else []
+        k = lmk.DISTINCT_NEIGHBOURS if separation > 0 else 2
+        pairs = _distinct_pairs(bf.knnMatch(np.float32(desc), D, k=k), P, ratio, separation, k) if len(desc) else []
         t1 = time.perf_counter()
         pose, ok = prior, False
         if len(pairs) >= min_inliers:
@@ -255,13 +277,13 @@ def refine_rows(ctx, *, budgets=BUDGETS, n_test: int = N_TEST, map_step: int = M
                 data, rep = select_map(train, budget, source=src, features=tr_feats, seed=0, pools=pools,
                                        pq_grid=pq_grid, max_validation=n_validation, log=log)
             except ValueError as e:
-                notes.append(f"{src} at {budget // 1024} KiB: {e}")
+                notes.append(f"{src} at {budget // 1000} kB: {e}")
                 continue
             mb = data.storage_bytes()["total"]
             ch = rep["chosen"]
             for mode in MODES:
                 Pr, tm, trs, ref, inl = _localize_all(data, te_feats, P_sasse, mode)
-                rows.append(_row(f"SASSE + {src} map", Pr, truth, source=src, budget_kb=budget // 1024,
+                rows.append(_row(f"SASSE + {src} map", Pr, truth, source=src, budget_kb=budget // 1000,
                                  restrict=mode, bytes_sasse=sasse_bytes,
                                  bytes_map=mb, bytes_total=sasse_bytes + mb, landmarks=len(data),
                                  pq=f"{ch['m']}x{ch['bits']}", refined=float(np.mean(ref)),
@@ -269,9 +291,9 @@ def refine_rows(ctx, *, budgets=BUDGETS, n_test: int = N_TEST, map_step: int = M
                                  ms_sasse=rows[0]["ms_sasse"], ms_matching=1e3 * float(np.median(tm)),
                                  ms_ransac=1e3 * float(np.median(trs))))
                 if budget == budgets[-1]:
-                    fails.append(_failures(f"{src} {budget // 1024} KiB, {mode}",
+                    fails.append(_failures(f"{src} {budget // 1000} kB, {mode}",
                                            Pr, truth, te_feats, data, train_all.poses))
-        # the "256 KiB in all" model: the small SASSE and the map of the budget left
+        # the "256 kB in all" model: the small SASSE and the map of the budget left
         P_small, small_bytes = priors["SASSE small"]
         left = IN_ALL - small_bytes
         try:
@@ -280,15 +302,15 @@ def refine_rows(ctx, *, budgets=BUDGETS, n_test: int = N_TEST, map_step: int = M
             mb = data.storage_bytes()["total"]
             for mode in MODES:
                 Pr, tm, trs, ref, inl = _localize_all(data, te_feats, P_small, mode)
-                rows.append(_row(f"SASSE small + {src} map, {IN_ALL // 1024} KiB in all", Pr, truth, source=src,
-                                 budget_kb=round(left / 1024, 1), restrict=mode,
+                rows.append(_row(f"SASSE small + {src} map, {IN_ALL // 1000} kB in all", Pr, truth, source=src,
+                                 budget_kb=round(left / 1000, 1), restrict=mode,
                                  bytes_sasse=small_bytes, bytes_map=mb, bytes_total=small_bytes + mb,
                                  landmarks=len(data), pq=f"{rep['chosen']['m']}x{rep['chosen']['bits']}",
                                  refined=float(np.mean(ref)), median_inliers=float(np.median(inl)),
                                  ms_features=ms_feat, ms_sasse=rows[1]["ms_sasse"],
                                  ms_matching=1e3 * float(np.median(tm)), ms_ransac=1e3 * float(np.median(trs))))
         except ValueError as e:
-            notes.append(f"{src}, {IN_ALL // 1024} KiB in all: {e}")
+            notes.append(f"{src}, {IN_ALL // 1000} kB in all: {e}")
         # the uncompressed structure-based map: every landmark, float32 RootSIFT
         pool = pools.get("all") or landmark_pool(tr_feats, train.poses, train.sequences, intr, source=src, **kw)
         u = np.unique(np.linspace(0, len(q) - 1, min(n_uncompressed, len(q))).round().astype(int))
@@ -306,7 +328,7 @@ def refine_rows(ctx, *, budgets=BUDGETS, n_test: int = N_TEST, map_step: int = M
     return rows, fails, notes
 
 
-COLUMNS = [("method", "method", "{}"), ("source", "source", "{}"), ("budget_kb", "map budget KiB", "{}"),
+COLUMNS = [("method", "method", "{}"), ("source", "source", "{}"), ("budget_kb", "map budget kB", "{}"),
            ("restrict", "candidates", "{}"), ("landmarks", "landmarks", "{}"), ("pq", "PQ m x bits", "{}"),
            ("median_cm", "median cm", "{:.2f}"), ("median_deg", "median °", "{:.2f}"),
            ("within_5cm_5deg", "5 cm / 5°", "{:.1%}"), ("within_2cm_2deg", "2 cm / 2°", "{:.1%}"),
