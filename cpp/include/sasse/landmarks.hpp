@@ -68,10 +68,14 @@ NeighborPairs pq_search_2nn(const PqCodebook& codebook, const Eigen::Ref<const C
                             const RowMatrixX3f* positions = nullptr, float separation = 0.0f);
 
 struct LandmarkQueryOptions {
-  float ratio = 0.8f;                 ///< keep a match when d1 < ratio * d2 (distances, not squared)
-  /// metres: the ratio test's second neighbour is the nearest landmark this far from the
-  /// first (pq_search_2nn); 0: the plain second nearest.
-  float separation = 0.0f;
+  /// Keep a match when d1 < ratio * d2 (distances, not squared).  ratio and separation
+  /// were chosen on validation frames of the built-in hall (bench/choose_matcher.py,
+  /// docs/results.md): the best mean share within 5 cm / 5 deg over three PQ layouts,
+  /// 0.71 against 0.49 for Lowe's 0.8 with the plain second neighbour.
+  float ratio = 0.95f;
+  /// Metres: the ratio test's second neighbour is the nearest landmark this far from
+  /// the first (pq_search_2nn); 0: the plain second nearest.
+  float separation = 0.05f;
   bool restrict_to_prior = true;      ///< match only landmarks visible from the prior
   /// With restrict_to_prior: a query that falls back is matched again against every
   /// landmark (a prior off by more than the margin); stage times add up.

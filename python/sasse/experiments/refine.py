@@ -36,7 +36,7 @@ STUDY_PQ_GRID = ((8, 4), (16, 4), (16, 6), (32, 6))
 #: Localized frames per scene: test frames (evenly spaced), validation frames per
 #: candidate layout, and the test frames of the uncompressed map (exact float32 2-NN
 #: over every landmark costs seconds per query on this machine).
-N_TEST, N_VALIDATION, N_UNCOMPRESSED = 50, 20, 20
+N_TEST, N_VALIDATION, N_UNCOMPRESSED = 200, 50, 20
 #: Every MAP_STEP-th training frame builds the map (features and triangulation).
 MAP_STEP = 2
 #: The SASSE part of the "256 kB in all" model: the recommended encoding, fewer parts.
