@@ -71,6 +71,10 @@ def main(argv=None) -> int:
         for b in loads:
             extra = b.get("extra_info", {})
             size = f" ({extra['file_bytes'] / 1e6:.2f} MB)" if "file_bytes" in extra else ""
+            if "first_load_median_s" in extra:       # timed inside a new process
+                print(f"| first load in a fresh process{size} | {extra['first_load_median_s'] * 1e3:.3f} ms |")
+                print(f"| second load, the first model alive | {extra['second_load_median_s'] * 1e3:.3f} ms |")
+                continue
             print(f"| {b['name']}{size} | {b['stats']['median'] * 1e3:.3f} ms |")
     return 0
 
