@@ -46,6 +46,8 @@ def main(argv=None) -> int:
         ratio(f"Model.predict k=1 {st} / floor from Python", f"Model.predict, k=1, {st}", floor_py)
         ratio(f"Model.predict k=1 {st} / floor C++ loop", f"Model.predict, k=1, {st}", "floor, C++ loop")
         ratio(f"k=4 / k=1, {st}", f"Model.predict, k=4, {st}", f"Model.predict, k=1, {st}")
+    ratio("k=4 / k=1, float16, queries in part order", "Model.predict, k=4, float16, queries in part order",
+          "Model.predict, k=1, float16, queries in part order")
     ratio("floor from Python / floor C++ loop", floor_py, "floor, C++ loop")
     ratio("Model.predict(out=) / Model.predict, k=1", "Model.predict(out=), k=1, float16", "Model.predict, k=1, float16")
     ratio("GEMV, W resident float16 / float32", "W^T x + c, W resident float16, C++ loop",
@@ -53,6 +55,13 @@ def main(argv=None) -> int:
     for rows in (1, 4):
         ratio(f"SASSE.predict / Model.predict, {rows} row(s), d=256", f"SASSE.predict, {rows} row(s), d=256",
               f"Model.predict, {rows} row(s), d=256")
+
+    inter = [b for b in doc.get("benchmarks", []) if "ratio_median" in b.get("extra_info", {})]
+    if inter:
+        print("\n| k=4 against k=1 in the same rounds | k=1 | k=4 | median of per-round ratios |\n|---|---|---|---|")
+        for b in inter:
+            e = b["extra_info"]
+            print(f"| {e['label']} | {_us(e['k1_median_s'])} | {_us(e['k4_median_s'])} | {e['ratio_median']:.3f} |")
 
     try:
         batch = {k: float(np.median(v)) for k, v in per_frame_samples(doc, "batch-threshold").items()}

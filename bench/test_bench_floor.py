@@ -71,6 +71,56 @@ def test_model_predict(benchmark, query_estimators, query_scene, k, storage):
     per_frame(benchmark, core.predict, query_scene[2], f"Model.predict, k={k}, {storage}", kernel=core.kernel)
 
 
+@pytest.mark.parametrize("k", [1, 4])
+def test_model_predict_in_part_order(benchmark, query_estimators, query_scene, k):
+    """The same 1000 queries ordered by the part k = 4 routes them to, as a trajectory
+    that stays in one region for a while: the k = 4 query then pays the router but finds
+    its part's weights where the previous query left them (the cycling order above makes
+    every query fetch a different part's 230 KB of W)."""
+    c4 = query_estimators[4].core_model("float16")
+    Q = query_scene[2]
+    order = np.argsort([c4.route(q) for q in Q], kind="stable")
+    core = query_estimators[k].core_model("float16")
+    per_frame(benchmark, core.predict, Q[order], f"Model.predict, k={k}, float16, queries in part order")
+
+
+@pytest.mark.parametrize("order", ["cycling", "part order"])
+def test_k4_against_k1_interleaved(benchmark, query_estimators, query_scene, order):
+    """k = 4 against k = 1 in the same rounds, so that the machine's drift between two
+    benchmarks (the sequential tests above) cancels: each round times a block of LOOP
+    queries on k = 1, then the same block on k = 4 (from Python, one call per query);
+    ``extra_info`` holds the median of the per-round ratios.  The blocks come from the
+    1000 test descriptors cycled in their order, or ordered by part."""
+    import time
+
+    c1 = query_estimators[1].core_model("float16")
+    c4 = query_estimators[4].core_model("float16")
+    Q = query_scene[2]
+    if order == "part order":
+        Q = Q[np.argsort([c4.route(q) for q in Q], kind="stable")]
+    blocks = itertools.cycle(_chunks(Q))
+    ratios, t1s, t4s = [], [], []
+
+    def one_round():
+        block = next(blocks)
+        p1, p4 = c1.predict, c4.predict
+        t0 = time.perf_counter()
+        for x in block:
+            p1(x)
+        t1 = time.perf_counter()
+        for x in block:
+            p4(x)
+        t2 = time.perf_counter()
+        t1s.append((t1 - t0) / len(block))
+        t4s.append((t2 - t1) / len(block))
+        ratios.append((t2 - t1) / (t1 - t0))
+
+    benchmark.pedantic(one_round, rounds=2000, warmup_rounds=50)
+    benchmark.extra_info.update(label=f"k=4 / k=1 interleaved, {order}", frames_per_round=2 * LOOP,
+                                ratio_median=float(np.median(ratios)), k1_median_s=float(np.median(t1s)),
+                                k4_median_s=float(np.median(t4s)))
+
+
 def test_model_predict_out(benchmark, query_estimators, query_scene):
     core = query_estimators[1].core_model("float16")
     out = np.empty(7)

@@ -84,7 +84,9 @@ def test_stage_matching(benchmark, scene, restrict):
     m, kp, desc, prior = scene
     cand = m.visible(prior, K, W, H, 0.5) if restrict else None
     benchmark.extra_info["candidates"] = len(m) if cand is None else len(cand)
-    benchmark(lmk.pq_search_2nn, m.codebook, m.codes, desc, cand)
+    # what LandmarkMap.localize runs: the distinct second neighbour at the default separation
+    benchmark(lmk.pq_search_2nn, m.codebook, m.codes, desc, cand, positions=m.positions,
+              separation=lmk.DEFAULT_SEPARATION)
 
 
 def test_stage_ransac(benchmark):
