@@ -104,5 +104,6 @@ def test_stage_ransac(benchmark):
 @pytest.mark.parametrize("restrict", [False, True])
 def test_query_matching_and_ransac(benchmark, scene, restrict):
     m, kp, desc, prior = scene
-    r = benchmark(m.localize, kp, desc, K, prior, restrict_to_prior=restrict, image_size=(W, H))
+    r = benchmark(m.localize, kp, desc, K, prior, restrict_to_prior=restrict, retry_all=False,
+                  image_size=(W, H))
     assert r["refined"]

@@ -836,3 +836,27 @@ def test_crc32_of_special_patterns():
 def test_crc32_refuses_a_strided_buffer():
     with pytest.raises(ValueError, match="C-contiguous"):
         _core.crc32(memoryview(bytes(100))[::2])
+
+
+def test_a_copied_model_predicts_as_the_original():
+    """Model's C++ copy constructor: the padded weight rows are laid out again from the
+    copy's own 32-byte boundary.  Copies made while other buffers of varying sizes are
+    alive land at varying alignments; each must predict exactly as the original."""
+    import copy
+
+    from sasse import SASSE
+    from sasse.synthetic import make_scene
+
+    s = make_scene(600, 16, d=1024, n_regions=2, seed=0)       # W of 1024 x 24 floats: 100 KB a part
+    est = SASSE(r=20, n_clusters=2, random_state=0).fit(s.X_train, s.poses_train)
+    m = _core.Model.from_bytes(model_io.encode_model(est.export_arrays("float32"), None))
+    X = np.ascontiguousarray(s.X_test, np.float32)
+    want = m.predict_batch(X)
+    keep = []
+    for i in range(40):
+        keep.append(np.empty(1 + 3 * i, np.float32))        # shifts the allocator's next block
+        c = copy.deepcopy(m) if i % 2 else copy.copy(m)
+        np.testing.assert_array_equal(c.predict_batch(X), want)
+        for p, q in zip(c.parts, m.parts):
+            np.testing.assert_array_equal(p.W, q.W)
+        keep.append(c)

@@ -97,8 +97,40 @@ def test_adc_2nn_with_separation_matches_brute_force(restricted, sep):
         assert (idx[:, 1] >= 0).all()
 
 
+def test_adc_separation_counts_a_repeated_candidate_once():
+    rng = np.random.default_rng(10)
+    C = rng.normal(size=(2, 4, 2)).astype(np.float32)
+    codes = rng.integers(0, 4, size=(6, 2)).astype(np.uint8)
+    P = rng.uniform(-5, 5, size=(6, 3)).astype(np.float32)
+    idx, _ = lmk.pq_search_2nn(lmk.PqCodebook(C), codes, rng.normal(size=(4, 4)), np.array([3] * 9 + [1]),
+                               positions=P, separation=0.01)
+    assert (idx[:, 0] != idx[:, 1]).all() and set(idx.ravel()) <= {1, 3}
+
+
+def test_localize_keeps_an_unambiguous_match_and_passes_separation_through():
+    """Landmarks in twins 1 cm apart with near-equal codes: the plain second neighbour
+    (separation 0) is the twin and vetoes almost every match; at the default separation
+    the twins do not count.  With every landmark at one point there is no second
+    neighbour at all and the match is kept (fewer than 8 candidates)."""
+    rng = np.random.default_rng(11)
+    P, D, C, codes = synthetic_map(rng, n=1500)
+    P2 = np.repeat(P, 2, axis=0) + np.tile([[0, 0, 0], [0.01, 0, 0]], (len(P), 1))
+    lm = lmk.LandmarkMap(P2, np.repeat(codes, 2, axis=0), lmk.PqCodebook(C))
+    R, t = look_at(rng, np.array([0.0, 0.0, 1.5]), np.array([3.0, 0.5, 1.5]))
+    kp, desc, vis = query(rng, P, D, R, t)
+    prior = ap.to_pose(R, t)
+    plain = lm.localize(kp, desc, K, prior, restrict_to_prior=False, separation=0.0)
+    distinct = lm.localize(kp, desc, K, prior, restrict_to_prior=False)
+    assert lmk.DEFAULT_SEPARATION > 0.01
+    assert plain["num_matches"] < 0.1 * vis.sum() and not plain["refined"]
+    assert distinct["num_matches"] >= 0.8 * vis.sum() and distinct["refined"]
+    one = lmk.LandmarkMap(np.zeros((5, 3)), codes[:5], lmk.PqCodebook(C))
+    r = one.localize(kp[:20], desc[:20], K, prior, restrict_to_prior=False, min_inliers=4)
+    assert r["num_matches"] == 20
+
+
 def test_adc_separation_with_few_candidates_all_close():
-    """Fewer than 8 candidates, all within the separation: no second (ratio test passes)."""
+    """Fewer than 8 candidates, all within the separation: no second neighbour."""
     rng = np.random.default_rng(5)
     C = rng.normal(size=(2, 4, 2)).astype(np.float32)
     codes = rng.integers(0, 4, size=(6, 2)).astype(np.uint8)
@@ -110,8 +142,12 @@ def test_adc_separation_with_few_candidates_all_close():
 
 @pytest.mark.parametrize("kw,match", [
     (dict(separation=0.1), r"separation > 0 needs the positions \(n, 3\) of the 5 landmarks, got none"),
-    (dict(separation=0.1, positions=np.zeros((4, 3))), r"needs the positions .* of the 5 landmarks, got 4 rows"),
-    (dict(separation=-1.0, positions=np.zeros((5, 3))), r"separation must be finite and >= 0, got -1"),
+    (dict(separation=0.1, positions=np.zeros((4, 3))), r"positions must have one row per landmark \(n = 5\), got 4 rows"),
+    (dict(positions=np.zeros((4, 3))), r"positions must have one row per landmark \(n = 5\), got 4 rows"),
+    (dict(separation=0.1, positions=np.full((5, 3), np.nan)), r"PQ search: positions must be finite"),
+    (dict(separation=0.1, positions=np.array([[0, 0, 0]] * 4 + [[np.inf, 0, 0]])), r"positions must be finite"),
+    (dict(separation=-1.0, positions=np.zeros((5, 3))), r"separation must be finite and >= 0, got -1$"),
+    (dict(separation=-1e-9, positions=np.zeros((5, 3))), r"separation must be finite and >= 0, got -1e-09$"),
     (dict(separation=float("nan"), positions=np.zeros((5, 3))), r"separation must be finite and >= 0"),
 ])
 def test_adc_separation_bad_arguments(kw, match):
@@ -339,3 +375,30 @@ def test_uncompressed_peer_applies_the_same_ratio_test(sep):
     want = [(q, int(idx[q, 0])) for q in range(len(Q)) if not (d2[q, 0] >= 0.81 * d2[q, 1])]
     assert got == want and len(got) < len(Q)
     assert (len(got) > 10) if sep > 0 else not got     # twins within 2 cm veto every plain 2-NN match
+
+
+def test_a_cast_that_warns_under_warnings_as_errors_raises_not_crashes():
+    """float64 positions of 1e300 overflow float32: numpy warns, and with warnings as
+    errors the cast fails inside the binding; that is a Python exception, not a crash."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, warnings\n"
+        "from sasse._core import landmarks as lmk\n"
+        "rng = np.random.default_rng(6)\n"
+        "C = rng.normal(size=(2, 4, 2)).astype(np.float32)\n"
+        "codes = rng.integers(0, 4, size=(5, 2)).astype(np.uint8)\n"
+        "P = np.array([[0.0, 0, 0]] * 4 + [[1e300, 0, 0]])\n"
+        "warnings.simplefilter('error')\n"
+        "try:\n"
+        "    lmk.pq_search_2nn(lmk.PqCodebook(C), codes, rng.normal(size=(3, 4)), positions=P, separation=0.1)\n"
+        "except RuntimeWarning as e:\n"
+        "    print('raised', e)\n"
+        "try:\n"
+        "    lmk.PqCodebook(np.full((2, 4, 2), 1e300))\n"
+        "except RuntimeWarning as e:\n"
+        "    print('raised', e)\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.count("raised") == 2 and "overflow" in res.stdout

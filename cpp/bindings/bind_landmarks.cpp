@@ -17,7 +17,7 @@ using FArray = py::array_t<float, py::array::c_style | py::array::forcecast>;
 
 FArray float_rows(const py::object& h, const std::string& name, py::ssize_t cols) {
   DArray checked = dense(h, name);  // dtype check and message
-  FArray a = FArray::ensure(checked);
+  FArray a = converted<FArray>(checked, "float32", name);
   if (a.ndim() != 2 || (cols >= 0 && a.shape(1) != cols))
     throw py::value_error(name + " must have shape (n, " +
                           (cols >= 0 ? std::to_string(cols) : std::string("d")) + "), got " +
@@ -30,7 +30,7 @@ sasse::CodeMatrix codes_of(const py::object& h) {
   if (!raw || raw.dtype().kind() != 'u' || raw.itemsize() != 1)
     throw py::value_error("codes must be a uint8 array");
   if (raw.ndim() != 2) throw py::value_error("codes must have shape (n, m), got " + shape_str(raw));
-  auto a = py::array_t<std::uint8_t, py::array::c_style | py::array::forcecast>::ensure(raw);
+  auto a = converted<py::array_t<std::uint8_t, py::array::c_style | py::array::forcecast>>(raw, "uint8", "codes");
   return Eigen::Map<const sasse::CodeMatrix>(a.data(), a.shape(0), a.shape(1));
 }
 
@@ -39,14 +39,14 @@ std::vector<std::int64_t> candidates_of(const py::object& h) {
   py::array raw = py::array::ensure(h);
   if (!raw || (raw.dtype().kind() != 'i' && raw.dtype().kind() != 'u') || raw.ndim() != 1)
     throw py::value_error("candidates must be None or a 1-D integer array");
-  auto a = py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>::ensure(raw);
+  auto a = converted<py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>>(raw, "int64", "candidates");
   if (a.shape(0) == 0) throw py::value_error("candidates must not be empty (None searches all)");
   return std::vector<std::int64_t>(a.data(), a.data() + a.shape(0));
 }
 
 sasse::PqCodebook make_codebook(const py::object& centroids) {
   DArray checked = dense(centroids, "centroids");
-  FArray a = FArray::ensure(checked);
+  FArray a = converted<FArray>(checked, "float32", "centroids");
   if (a.ndim() != 3)
     throw py::value_error("centroids must have shape (m, ks, dsub), got " + shape_str(a));
   const auto m = a.shape(0), ks = a.shape(1), dsub = a.shape(2);

@@ -113,6 +113,10 @@ void bind_model(py::module_& m) {
            py::arg("encoding"), py::arg("bits"), py::arg("dim"), py::arg("storage"),
            py::arg("router"), py::arg("parts"), py::arg("decoder") = "sign",
            py::arg("rotation") = "quaternion")
+      .def("__copy__", [](const sasse::Model& mo) { return sasse::Model(mo); },
+           "A copy (the C++ copy constructor): the same weights, metadata and sections.")
+      .def("__deepcopy__", [](const sasse::Model& mo, const py::dict&) { return sasse::Model(mo); },
+           py::arg("memo"))
       .def_static("load",
                   [](const py::object& path) {
                     const std::string p = fs_encode(path);

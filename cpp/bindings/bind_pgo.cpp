@@ -38,7 +38,7 @@ py::array as_array(const py::handle& h, const std::string& name) {
 
 DArray as_double(const py::handle& h, const std::string& name) {
   if (DArray::check_(h)) return py::reinterpret_borrow<DArray>(h);  // float64, C order
-  return DArray::ensure(as_array(h, name));
+  return converted<DArray>(as_array(h, name), "float64", name);
 }
 
 bool is_shape(const py::array& a, std::initializer_list<py::ssize_t> s) {

@@ -24,7 +24,7 @@ inline DArray dense(const py::object& h, const std::string& name) {
   const char kind = raw.dtype().kind();
   if (kind != 'f' && kind != 'i' && kind != 'u')
     throw py::value_error(name + " must be numeric, got dtype " + std::string(py::str(raw.dtype())));
-  return DArray::ensure(raw);
+  return converted<DArray>(raw, "float64", name);
 }
 
 inline DArray rows_of(const py::object& h, const std::string& name, py::ssize_t cols) {

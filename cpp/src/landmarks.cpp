@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <array>
+#include <cstdio>
 #include <cstring>
 #include <chrono>
 #include <cmath>
@@ -12,6 +13,13 @@
 #include <string>
 
 namespace sasse {
+namespace {
+std::string number(double v) {  // %g: -1e-09, not std::to_string's "-0.000000"
+  char b[32];
+  std::snprintf(b, sizeof b, "%g", v);
+  return b;
+}
+}  // namespace
 
 PqCodebook::PqCodebook(int m, int ks, const Eigen::Ref<const RowMatrixXf>& centroids)
     : m_(m), ks_(ks), dsub_(static_cast<int>(centroids.cols())), centroids_(centroids) {
@@ -75,12 +83,16 @@ NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMat
       throw std::invalid_argument("PQ search: candidate " + std::to_string(c) +
                                   " out of range [0, " + std::to_string(codes.rows()) + ")");
   if (!(separation >= 0) || !std::isfinite(separation))
-    throw std::invalid_argument("PQ search: separation must be finite and >= 0, got " +
-                                std::to_string(separation));
-  if (separation > 0 && (!positions || positions->rows() != codes.rows()))
+    throw std::invalid_argument("PQ search: separation must be finite and >= 0, got " + number(separation));
+  if (separation > 0 && !positions)
     throw std::invalid_argument("PQ search: separation > 0 needs the positions (n, 3) of the " +
-                                std::to_string(codes.rows()) + " landmarks, got " +
-                                (positions ? std::to_string(positions->rows()) + " rows" : "none"));
+                                std::to_string(codes.rows()) + " landmarks, got none");
+  if (positions && positions->rows() != codes.rows())
+    throw std::invalid_argument("PQ search: positions must have one row per landmark (n = " +
+                                std::to_string(codes.rows()) + "), got " +
+                                std::to_string(positions->rows()) + " rows");
+  if (positions && !positions->allFinite())
+    throw std::invalid_argument("PQ search: positions must be finite");
   const bool all = candidates.empty();
   const Eigen::Index n = all ? codes.rows() : static_cast<Eigen::Index>(candidates.size());
   const int m = cb.m(), ks = cb.ks();
@@ -103,6 +115,8 @@ NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMat
         float dist = 0;
         for (int j = 0; j < m; ++j) dist += t[j * ks + c[j]];
         if (have == K && !(dist < d[K - 1] || (dist == d[K - 1] && i < id[K - 1]))) continue;
+        // A candidate listed twice is one landmark: kept once (as the plain search does).
+        if (std::find(id.begin(), id.begin() + have, i) != id.begin() + have) continue;
         int at = have < K ? have++ : K - 1;
         while (at > 0 && (dist < d[at - 1] || (dist == d[at - 1] && i < id[at - 1]))) {
           d[at] = d[at - 1];
@@ -204,7 +218,7 @@ LandmarkQueryResult LandmarkMap::localize(const Eigen::Ref<const RowMatrixX2d>& 
   if (!prior.allFinite() || prior.head<4>().norm() < 1e-6)
     throw std::invalid_argument("prior pose must be finite with a non-zero quaternion");
   if (!(opt.separation >= 0) || !std::isfinite(opt.separation))
-    throw std::invalid_argument("separation must be finite and >= 0 metres, got " + std::to_string(opt.separation));
+    throw std::invalid_argument("separation must be finite and >= 0 metres, got " + number(opt.separation));
   if (!(opt.ratio > 0 && opt.ratio <= 1))
     throw std::invalid_argument("ratio must be in (0, 1], got " + std::to_string(opt.ratio));
   if (opt.min_inliers < 4)
@@ -245,10 +259,13 @@ LandmarkQueryResult LandmarkMap::localize_once(const Eigen::Ref<const RowMatrixX
   std::vector<Eigen::Index> qi, li;
   if (res.num_candidates >= 2) {
     // An empty candidate list means "all"; only pass it when restricting.
-    const NeighborPairs nn = pq_search_2nn(codebook_, codes_, descriptors, cand, &positions_, opt.separation);
+    const NeighborPairs nn = pq_search_2nn(codebook_, codes_, descriptors, cand,
+                                           opt.separation > 0 ? &positions_ : nullptr, opt.separation);
     const float r2 = opt.ratio * opt.ratio;
     for (Eigen::Index q = 0; q < nn.index.rows(); ++q)
-      if (nn.index(q, 1) >= 0 && nn.sq_distance(q, 0) < r2 * nn.sq_distance(q, 1)) {
+      // No second neighbour (every candidate within `separation` of the first, fewer
+      // than kDistinctNeighbours of them): the match is unambiguous and kept.
+      if (nn.index(q, 0) >= 0 && (nn.index(q, 1) < 0 || nn.sq_distance(q, 0) < r2 * nn.sq_distance(q, 1))) {
         qi.push_back(q);
         li.push_back(static_cast<Eigen::Index>(nn.index(q, 0)));
       }

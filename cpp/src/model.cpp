@@ -163,6 +163,18 @@ Model::PaddedRows Model::pad(const Eigen::Ref<const RowMatrixXf>& W) {
   return P;
 }
 
+Model::PaddedRows::PaddedRows(const PaddedRows& other)
+    : rows(other.rows), cols(other.cols), ld(other.ld) {
+  buf.resize(other.buf.size());
+  const std::size_t n = static_cast<std::size_t>(rows) * ld;  // rows, padding included
+  if (n) std::copy(other.data(), other.data() + n, const_cast<float*>(data()));
+}
+
+Model::PaddedRows& Model::PaddedRows::operator=(const PaddedRows& other) {
+  if (this != &other) *this = PaddedRows(other);
+  return *this;
+}
+
 const float* Model::PaddedRows::data() const noexcept {
   // std::vector's storage is at least 4-byte aligned: step to the next 32-byte boundary
   // (buf holds 8 floats of slack).

@@ -61,7 +61,10 @@ inline constexpr int kDistinctNeighbours = 8;
 /// ratio test.  It is looked for among the kDistinctNeighbours nearest; when all of
 /// those are within `separation` of the first, the last of them stands in (its distance
 /// is a lower bound on the true one: a stricter ratio test).  When fewer candidates
-/// exist and none is far enough, the second is -1 at infinite distance.
+/// exist and none is far enough, the second is -1 at infinite distance (the match is
+/// unambiguous: LandmarkMap::localize keeps it).  A candidate listed twice counts once.
+/// Throws std::invalid_argument unless separation is finite and >= 0, positions (when
+/// given; required for separation > 0) have one finite row per landmark.
 NeighborPairs pq_search_2nn(const PqCodebook& codebook, const Eigen::Ref<const CodeMatrix>& codes,
                             const Eigen::Ref<const RowMatrixXf>& Q,
                             const std::vector<std::int64_t>& candidates = {},

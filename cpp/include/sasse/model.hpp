@@ -239,6 +239,13 @@ class Model {
     std::vector<float, detail::NoInitAllocator<float>> buf;
     int rows = 0, cols = 0, ld = 0;
     const float* data() const noexcept;
+    PaddedRows() = default;
+    PaddedRows(PaddedRows&&) noexcept = default;  // the buffer moves: data() keeps its offset
+    PaddedRows& operator=(PaddedRows&&) noexcept = default;
+    /// A copy lays the rows out again from the new buffer's own 32-byte boundary (an
+    /// element-wise copy of buf would shift them when the two buffers' alignments differ).
+    PaddedRows(const PaddedRows& other);
+    PaddedRows& operator=(const PaddedRows& other);
   };
   static PaddedRows pad(const Eigen::Ref<const RowMatrixXf>& W);
   /// rows x cols, uninitialized but for the padding columns (zero).

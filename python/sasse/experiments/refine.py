@@ -107,10 +107,11 @@ def _distinct_pairs(knn, P, ratio, separation, K=8):
     """(query, landmark) pairs passing the ratio test of the C++ matcher
     (``sasse::pq_search_2nn`` with ``separation``) on exact k-NN lists: the second
     neighbour is the nearest of the K that lies farther than ``separation`` from the
-    first, else the K-th (when there are K), else none (the test passes)."""
+    first, else the K-th (when there are K), else none: the match is unambiguous and
+    kept, as ``LandmarkMap::localize`` keeps it."""
     pairs = []
     for row in knn:
-        if not row:
+        if len(row) < 2:            # the C++ query searches only with >= 2 candidates
             continue
         first = row[0]
         second = None

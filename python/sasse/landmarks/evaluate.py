@@ -81,7 +81,7 @@ def evaluate_refinement(dataset, *, sources=("depth", "triangulate"), intrinsics
         for r in restrict:
             out, tm, tr, ref, inl = [], [], [], [], []
             for (kp, desc), prior in zip(q_feats, priors):
-                res = core.localize(kp, desc, K, prior, restrict_to_prior=r,
+                res = core.localize(kp, desc, K, prior, restrict_to_prior=r, retry_all=False,
                                     image_size=(int(intr["width"]), int(intr["height"])))
                 out.append(res["pose"])
                 tm.append(res["seconds_matching"])
