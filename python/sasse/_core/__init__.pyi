@@ -51,6 +51,12 @@ class Model:
         """
         Load a .sasse model file (str, bytes or os.PathLike path); raises FormatError (a ValueError) for content, OSError (FileNotFoundError, PermissionError, ...) for a path that cannot be opened.
         """
+    def __copy__(self) -> Model:
+        """
+        A copy (the C++ copy constructor): the same weights, metadata and sections.
+        """
+    def __deepcopy__(self, memo: dict) -> Model:
+        ...
     def __init__(self, encoding: str, bits: typing.SupportsInt | typing.SupportsIndex, dim: typing.SupportsInt | typing.SupportsIndex, storage: str, router: typing.Annotated[numpy.typing.ArrayLike, numpy.float32, "[m, n]"], parts: collections.abc.Sequence[Part], decoder: str = 'sign', rotation: str = 'quaternion') -> None:
         ...
     def confidence(self, scores: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"], part: typing.SupportsInt | typing.SupportsIndex, router_margin: typing.SupportsFloat | typing.SupportsIndex = ...) -> float:
