@@ -74,7 +74,9 @@ struct LandmarkQueryOptions {
   /// Keep a match when d1 < ratio * d2 (distances, not squared).  ratio and separation
   /// were chosen on validation frames of the built-in hall (bench/choose_matcher.py,
   /// docs/results.md): the best mean share within 5 cm / 5 deg over three PQ layouts,
-  /// 0.71 against 0.49 for Lowe's 0.8 with the plain second neighbour.
+  /// 0.71 against 0.49 for Lowe's 0.8 with the plain second neighbour.  Re-run at the
+  /// final map budget, ratio 0.95 still ranks first (0.65-0.66 for every separation);
+  /// the separation matters at ratios <= 0.9 (0.64 against 0.57 at 0.9).
   float ratio = 0.95f;
   /// Metres: the ratio test's second neighbour is the nearest landmark this far from
   /// the first (pq_search_2nn); 0: the plain second nearest.
