@@ -646,9 +646,8 @@ ModelFile read_model_file(const std::string& path) {
 
 
 Model Model::from_file(ModelFile&& mf, const std::string& source, const std::uint8_t* data,
-                       const std::vector<std::size_t>& w_at) {
-  const bool half = mf.spec.storage == WeightStorage::float16;
-  const int d = mf.spec.dim;
+                       std::size_t size, const std::vector<std::size_t>& w_at) {
+  const WeightStorage storage = mf.spec.storage;
   Model m = [&] {
     try {
       // Weights widened from binary16 are half-exact by construction: skip that check.
@@ -658,33 +657,17 @@ Model Model::from_file(ModelFile&& mf, const std::string& source, const std::uin
       throw FormatError(source, kHeaderBytes, std::string("invalid model content: ") + e.what());
     }
   }();
-  // W straight from the file bytes into the padded rows, row by row (a row is checked
-  // for NaN and Inf while it is still in L1).
+  // W straight from the file bytes into the padded rows, row by row, through the
+  // reader's own widening (a row is checked for NaN and Inf while it is still in L1).
   const detail::Kernels& kern = detail::best_kernels();
+  Reader rd(data, size, source);
   for (std::size_t p = 0; p < m.parts_.size(); ++p) {
     const int r = static_cast<int>(m.parts_[p].c.size());
-    PaddedRows P = padded(d, r);
-    const std::uint8_t* src = data + w_at[p];
-    // The F16C kernel reads uint16 lanes: only from an even address (a caller's buffer
-    // may start anywhere), else byte by byte.
-    const bool fast16 = half && kLittleEndianHost && reinterpret_cast<std::uintptr_t>(src) % 2 == 0;
-    for (int i = 0; i < d; ++i) {
+    PaddedRows P = padded(m.dim_, r);
+    rd.seek(w_at[p]);
+    for (int i = 0; i < P.rows; ++i) {
       float* dst = row(P, i);
-      if (fast16) {
-        kern.half_to_float(reinterpret_cast<const std::uint16_t*>(src), dst, static_cast<std::size_t>(r));
-        src += 2 * static_cast<std::size_t>(r);
-      } else if (half) {
-        for (int j = 0; j < r; ++j, src += 2)
-          dst[j] = half_to_float(static_cast<std::uint16_t>(src[0] | src[1] << 8));
-      } else if (kLittleEndianHost) {
-        std::memcpy(dst, src, 4 * static_cast<std::size_t>(r));
-        src += 4 * static_cast<std::size_t>(r);
-      } else {
-        for (int j = 0; j < r; ++j, src += 4)
-          dst[j] = bits_to_float(static_cast<std::uint32_t>(src[0]) | static_cast<std::uint32_t>(src[1]) << 8 |
-                                 static_cast<std::uint32_t>(src[2]) << 16 |
-                                 static_cast<std::uint32_t>(src[3]) << 24);
-      }
+      rd.get_weights(storage, dst, static_cast<std::size_t>(r), "W");
       if (!kern.all_finite(dst, static_cast<std::size_t>(r)))
         throw FormatError(source, kHeaderBytes, "invalid model content: part " + std::to_string(p) +
                                                     ": W must be finite");
@@ -706,7 +689,7 @@ Model Model::load(const std::string& path) {
 Model Model::from_bytes(const std::uint8_t* data, std::size_t size, const std::string& source) {
   std::vector<std::size_t> w_at;
   ModelFile mf = read_model_impl(data, size, source, &w_at);
-  return from_file(std::move(mf), source, data, w_at);
+  return from_file(std::move(mf), source, data, size, w_at);
 }
 
 }  // namespace sasse

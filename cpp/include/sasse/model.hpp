@@ -227,10 +227,10 @@ class Model {
   /// w_deferred: the parts' W are absent (0 x 0); the caller fills w_ (the file reader
   /// widens them straight into the padded layout, format.cpp).
   Model(ModelSpec spec, bool check_half_exact, bool w_deferred = false);
-  /// A model from a parsed file whose parts' W were left in `data` at byte offsets
-  /// `w_at` (one per part; widened and checked here).
+  /// A model from a parsed file whose parts' W were left in `data` (`size` bytes) at
+  /// byte offsets `w_at` (one per part; widened and checked here).
   static Model from_file(ModelFile&& file, const std::string& source, const std::uint8_t* data,
-                         const std::vector<std::size_t>& w_at);
+                         std::size_t size, const std::vector<std::size_t>& w_at);
 
   /// A row-major matrix whose rows start 32-byte aligned (row stride a multiple of 8
   /// floats): no load of the kernels splits a cache line.  data() is recomputed from the
