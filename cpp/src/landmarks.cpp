@@ -61,6 +61,36 @@ CodeMatrix PqCodebook::encode(const Eigen::Ref<const RowMatrixXf>& X) const {
   return codes;
 }
 
+namespace {
+// The (at most) K nearest candidates by ADC distance from table t (m x ks), sorted by
+// (distance, index), into d and id; a candidate listed twice is one landmark, kept once.
+// candidates empty: all n rows of codes.  Returns how many were found.
+template <int K>
+int nearest(const float* t, int ks, const Eigen::Ref<const CodeMatrix>& codes,
+            const std::vector<std::int64_t>& candidates, Eigen::Index n, float* d, std::int64_t* id) {
+  const bool all = candidates.empty();
+  const auto m = codes.cols();
+  int have = 0;
+  for (Eigen::Index k = 0; k < n; ++k) {
+    const std::int64_t i = all ? k : candidates[static_cast<std::size_t>(k)];
+    const std::uint8_t* c = codes.row(i).data();
+    float dist = 0;
+    for (Eigen::Index j = 0; j < m; ++j) dist += t[j * ks + c[j]];
+    if (have == K && !(dist < d[K - 1] || (dist == d[K - 1] && i < id[K - 1]))) continue;
+    if (std::find(id, id + have, i) != id + have) continue;
+    int at = have < K ? have++ : K - 1;
+    while (at > 0 && (dist < d[at - 1] || (dist == d[at - 1] && i < id[at - 1]))) {
+      d[at] = d[at - 1];
+      id[at] = id[at - 1];
+      --at;
+    }
+    d[at] = dist;
+    id[at] = i;
+  }
+  return have;
+}
+}  // namespace
+
 NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMatrix>& codes,
                             const Eigen::Ref<const RowMatrixXf>& Q,
                             const std::vector<std::int64_t>& candidates,
@@ -93,78 +123,36 @@ NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMat
                                 std::to_string(positions->rows()) + " rows");
   if (positions && !positions->allFinite())
     throw std::invalid_argument("PQ search: positions must be finite");
-  const bool all = candidates.empty();
-  const Eigen::Index n = all ? codes.rows() : static_cast<Eigen::Index>(candidates.size());
-  const int m = cb.m(), ks = cb.ks();
+  const Eigen::Index n = candidates.empty() ? codes.rows() : static_cast<Eigen::Index>(candidates.size());
+  const int ks = cb.ks();
   NeighborPairs out;
   out.index.setConstant(Q.rows(), 2, -1);
   out.sq_distance.setConstant(Q.rows(), 2, std::numeric_limits<float>::infinity());
-  if (separation > 0) {
-    const float sep2 = separation * separation;
+  const float sep2 = separation * separation;
+  for (Eigen::Index q = 0; q < Q.rows(); ++q) {
+    const RowMatrixXf T = cb.distance_table(Q.row(q).data());
+    // The plain search needs the 2 nearest; the distinct second neighbour is looked for
+    // among the kDistinctNeighbours nearest.
     constexpr int K = kDistinctNeighbours;
-    for (Eigen::Index q = 0; q < Q.rows(); ++q) {
-      const RowMatrixXf T = cb.distance_table(Q.row(q).data());
-      const float* t = T.data();
-      // The K nearest, sorted by (distance, index): insertion below the current last.
-      std::array<float, K> d;
-      std::array<std::int64_t, K> id;
-      int have = 0;
-      for (Eigen::Index k = 0; k < n; ++k) {
-        const std::int64_t i = all ? k : candidates[static_cast<std::size_t>(k)];
-        const std::uint8_t* c = codes.row(i).data();
-        float dist = 0;
-        for (int j = 0; j < m; ++j) dist += t[j * ks + c[j]];
-        if (have == K && !(dist < d[K - 1] || (dist == d[K - 1] && i < id[K - 1]))) continue;
-        // A candidate listed twice is one landmark: kept once (as the plain search does).
-        if (std::find(id.begin(), id.begin() + have, i) != id.begin() + have) continue;
-        int at = have < K ? have++ : K - 1;
-        while (at > 0 && (dist < d[at - 1] || (dist == d[at - 1] && i < id[at - 1]))) {
-          d[at] = d[at - 1];
-          id[at] = id[at - 1];
-          --at;
-        }
-        d[at] = dist;
-        id[at] = i;
-      }
-      if (have == 0) continue;
-      out.index(q, 0) = id[0];
-      out.sq_distance(q, 0) = d[0];
+    std::array<float, K> d;
+    std::array<std::int64_t, K> id;
+    const int have = separation > 0 ? nearest<K>(T.data(), ks, codes, candidates, n, d.data(), id.data())
+                                    : nearest<2>(T.data(), ks, codes, candidates, n, d.data(), id.data());
+    if (have == 0) continue;
+    int second = have > 1 ? 1 : -1;
+    if (separation > 0) {
       const auto p0 = positions->row(id[0]);
-      int second = -1;
+      second = -1;
       for (int j = 1; j < have && second < 0; ++j)
         if ((positions->row(id[j]) - p0).squaredNorm() > sep2) second = j;
       if (second < 0 && have == K) second = K - 1;  // stand-in: a lower bound
-      if (second > 0) {
-        out.index(q, 1) = id[second];
-        out.sq_distance(q, 1) = d[second];
-      }
     }
-    return out;
-  }
-  for (Eigen::Index q = 0; q < Q.rows(); ++q) {
-    const RowMatrixXf T = cb.distance_table(Q.row(q).data());
-    const float* t = T.data();
-    std::int64_t i1 = -1, i2 = -1;
-    float d1 = std::numeric_limits<float>::infinity(), d2 = d1;
-    for (Eigen::Index k = 0; k < n; ++k) {
-      const std::int64_t i = all ? k : candidates[static_cast<std::size_t>(k)];
-      const std::uint8_t* c = codes.row(i).data();
-      float d = 0;
-      for (int j = 0; j < m; ++j) d += t[j * ks + c[j]];
-      if (d < d1 || (d == d1 && i < i1)) {
-        i2 = i1;
-        d2 = d1;
-        i1 = i;
-        d1 = d;
-      } else if (i != i1 && (d < d2 || (d == d2 && i < i2))) {
-        i2 = i;
-        d2 = d;
-      }
+    out.index(q, 0) = id[0];
+    out.sq_distance(q, 0) = d[0];
+    if (second > 0) {
+      out.index(q, 1) = id[second];
+      out.sq_distance(q, 1) = d[second];
     }
-    out.index(q, 0) = i1;
-    out.index(q, 1) = i2;
-    out.sq_distance(q, 0) = d1;
-    out.sq_distance(q, 1) = d2;
   }
   return out;
 }
