@@ -207,6 +207,20 @@ class ResidentGemv {
 
 }  // namespace
 
+// Seconds per call of run(x) inside C++, cycling through the rows of X (n, dim); the
+// results are summed into a volatile so that the calls cannot be optimized away.
+template <class Run>
+double seconds_per_call(const FArray& X, Eigen::Index dim, int calls, Run&& run) {
+  if (X.ndim() != 2 || X.shape(1) != dim || calls < 1) throw py::value_error("need X (n, d) and calls >= 1");
+  float sink = 0;
+  const auto t0 = std::chrono::steady_clock::now();
+  for (int i = 0; i < calls; ++i) sink += run(X.data() + static_cast<std::size_t>(i % X.shape(0)) * dim);
+  const auto t1 = std::chrono::steady_clock::now();
+  volatile float keep = sink;
+  (void)keep;
+  return std::chrono::duration<double>(t1 - t0).count() / calls;
+}
+
 PYBIND11_MODULE(_bench, m) {
   m.doc() = "Benchmark yardsticks (bench/ only): the plain Eigen floor of a single query, float16 vs float32 GEMV";
 #if defined(SASSE_BENCH_AVX2)
@@ -227,16 +241,11 @@ PYBIND11_MODULE(_bench, m) {
            py::arg("x"), "The 7 sign-decoded words of one descriptor x (d,), float32, C-contiguous.")
       .def("time_loop",
            [](Floor& f, const FArray& X, int calls) {
-             if (X.ndim() != 2 || X.shape(1) != f.dim() || calls < 1)
-               throw py::value_error("need X (n, d) and calls >= 1");
              double pose[7];
-             const auto t0 = std::chrono::steady_clock::now();
-             for (int i = 0; i < calls; ++i)
-               f.run(X.data() + static_cast<std::size_t>(i % X.shape(0)) * f.dim(), pose);
-             const auto t1 = std::chrono::steady_clock::now();
-             volatile double sink = pose[0];
-             (void)sink;
-             return std::chrono::duration<double>(t1 - t0).count() / calls;
+             return seconds_per_call(X, f.dim(), calls, [&](const float* x) {
+               f.run(x, pose);
+               return static_cast<float>(pose[0]);
+             });
            },
            py::arg("X"), py::arg("calls"),
            "Seconds per query measured inside C++, cycling through the rows of X.");
@@ -253,16 +262,7 @@ PYBIND11_MODULE(_bench, m) {
            py::arg("x"), "W^T x + c (r,) of one x (d,), float32, C-contiguous.")
       .def("time_loop",
            [](ResidentGemv& g, const FArray& X, int calls) {
-             if (X.ndim() != 2 || X.shape(1) != g.dim() || calls < 1)
-               throw py::value_error("need X (n, d) and calls >= 1");
-             float sink = 0;
-             const auto t0 = std::chrono::steady_clock::now();
-             for (int i = 0; i < calls; ++i)
-               sink += g.run(X.data() + static_cast<std::size_t>(i % X.shape(0)) * g.dim())[0];
-             const auto t1 = std::chrono::steady_clock::now();
-             volatile float keep = sink;
-             (void)keep;
-             return std::chrono::duration<double>(t1 - t0).count() / calls;
+             return seconds_per_call(X, g.dim(), calls, [&](const float* x) { return g.run(x)[0]; });
            },
            py::arg("X"), py::arg("calls"), "Seconds per W^T x + c inside C++, cycling the rows of X.");
 #endif
