@@ -149,29 +149,26 @@ double so3_defect(const double* r) {
 }
 }  // namespace rows
 
-const RotationInfo* find_rotation(std::uint8_t code) noexcept {
-  for (const RotationInfo& r : kRotations)
+namespace {
+// The row of a code table (kRotations, kEncodings) with this code or name, or null.
+template <class Row, std::size_t N>
+const Row* row_by_code(const Row (&table)[N], std::uint8_t code) noexcept {
+  for (const Row& r : table)
     if (static_cast<std::uint8_t>(r.code) == code) return &r;
   return nullptr;
 }
-
-const RotationInfo* find_rotation(const std::string& name) noexcept {
-  for (const RotationInfo& r : kRotations)
+template <class Row, std::size_t N>
+const Row* row_by_name(const Row (&table)[N], const std::string& name) noexcept {
+  for (const Row& r : table)
     if (name == r.name) return &r;
   return nullptr;
 }
+}  // namespace
 
-const EncodingInfo* find_encoding(std::uint8_t code) noexcept {
-  for (const EncodingInfo& e : kEncodings)
-    if (static_cast<std::uint8_t>(e.code) == code) return &e;
-  return nullptr;
-}
-
-const EncodingInfo* find_encoding(const std::string& name) noexcept {
-  for (const EncodingInfo& e : kEncodings)
-    if (name == e.name) return &e;
-  return nullptr;
-}
+const RotationInfo* find_rotation(std::uint8_t code) noexcept { return row_by_code(kRotations, code); }
+const RotationInfo* find_rotation(const std::string& name) noexcept { return row_by_name(kRotations, name); }
+const EncodingInfo* find_encoding(std::uint8_t code) noexcept { return row_by_code(kEncodings, code); }
+const EncodingInfo* find_encoding(const std::string& name) noexcept { return row_by_name(kEncodings, name); }
 
 const EncodingInfo& encoding_info(Encoding e) {
   if (const EncodingInfo* row = find_encoding(static_cast<std::uint8_t>(e))) return *row;
