@@ -247,6 +247,16 @@ def query(rng, P, D, R, t, *, noise=0.5, desc_noise=0.1, extra=100):
     return kp, desc, vis
 
 
+def wall_query(rng):
+    """The synthetic map, a camera at 1.5 m looking at a wall, its true pose and its
+    query (keypoints, descriptors, which landmarks it sees)."""
+    P, D, C, codes = synthetic_map(rng)
+    lm = lmk.LandmarkMap(P, codes, lmk.PqCodebook(C))
+    R, t = look_at(rng, np.array([0.0, 0.0, 1.5]), np.array([3.0, 0.5, 1.5]))
+    kp, desc, vis = query(rng, P, D, R, t)
+    return lm, P, R, t, ap.to_pose(R, t), kp, desc, vis
+
+
 def perturb(rng, pose, metres, degrees):
     R_wc = quat_to_rotmat(pose[:4])
     axis = rng.normal(size=3)
@@ -274,11 +284,7 @@ def test_visible_matches_numpy_projection():
 @pytest.mark.parametrize("restrict", [True, False])
 def test_localize_refines_a_decimetre_prior_to_centimetres(restrict):
     rng = np.random.default_rng(5)
-    P, D, C, codes = synthetic_map(rng)
-    lm = lmk.LandmarkMap(P, codes, lmk.PqCodebook(C))
-    R, t = look_at(rng, np.array([0.0, 0.0, 1.5]), np.array([3.0, 0.5, 1.5]))
-    truth = ap.to_pose(R, t)
-    kp, desc, vis = query(rng, P, D, R, t)
+    lm, P, R, t, truth, kp, desc, vis = wall_query(rng)
     prior = perturb(rng, truth, 0.3, 5.0)
     r = lm.localize(kp, desc, K, prior, restrict_to_prior=restrict, image_size=(W, H),
                     margin=0.3, ratio=0.8)
@@ -333,11 +339,7 @@ def test_a_prior_off_by_more_than_the_margin_retries_all_landmarks(retry):
     """The prior looks the other way: no true landmark is visible from it, the
     restricted query falls back, and retry_all (the default) matches all landmarks."""
     rng = np.random.default_rng(8)
-    P, D, C, codes = synthetic_map(rng)
-    lm = lmk.LandmarkMap(P, codes, lmk.PqCodebook(C))
-    R, t = look_at(rng, np.array([0.0, 0.0, 1.5]), np.array([3.0, 0.5, 1.5]))
-    truth = ap.to_pose(R, t)
-    kp, desc, vis = query(rng, P, D, R, t)
+    lm, P, R, t, truth, kp, desc, vis = wall_query(rng)
     Rb, tb = look_at(rng, np.array([0.0, 0.0, 1.5]), np.array([-3.0, -0.5, 1.5]))
     prior = ap.to_pose(Rb, tb)
     restricted = lm.localize(kp, desc, K, prior, image_size=(W, H), margin=0.1, retry_all=False)
