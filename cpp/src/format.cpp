@@ -144,6 +144,15 @@ class Reader {
     if (st == WeightStorage::float32) return get_f32_array(dst, n, what);
     need(static_cast<std::uint64_t>(n) * 2, what);
     const auto widen = detail::best_kernels().half_to_float;  // F16C where available
+    if (kLittleEndianHost && reinterpret_cast<std::uintptr_t>(data_ + pos_) % alignof(std::uint16_t) == 0) {
+      // In place: the file's little-endian halves are the host's (the model reader
+      // widens every row of W here, so no copy through a buffer).
+      widen(reinterpret_cast<const std::uint16_t*>(data_ + pos_), dst, n);
+      pos_ += n * 2;
+      return;
+    }
+    // A big-endian host, or halves at an odd address (a caller's buffer may start
+    // anywhere): through an aligned buffer, byte order fixed by get<>.
     std::uint16_t h[1024];
     for (std::size_t i0 = 0; i0 < n; i0 += 1024) {
       const std::size_t m = std::min<std::size_t>(1024, n - i0);
