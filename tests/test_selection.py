@@ -129,6 +129,8 @@ def test_a_budget_nothing_fits_names_the_smallest_candidate(data):
     X, P = data
     with pytest.raises(ValueError, match=r"no configuration fits the budget of 1.0 KB: the smallest, sasse "):
         select(X, P, 1000, space=SMALL)
+    with pytest.raises(ValueError, match=r"no configuration fits the budget of 10 B: the smallest, k=1, takes at least 192 B"):
+        select(X, P, 10, space=SMALL)
 
 
 def test_bad_inputs_are_named(data):

@@ -281,7 +281,8 @@ class Selection:
 
 
 def _kb(n) -> str:
-    return f"{n / 1000:.1f} KB"
+    """'30.2 KB'; below 1 KB the bytes ('10 B', not '0.0 KB')."""
+    return f"{n / 1000:.1f} KB" if n >= 1000 else f"{int(n)} B"
 
 
 def _score(t, R, t_ref, R_ref, objective):
