@@ -1,5 +1,5 @@
 """The best SASSE configuration for a scene and a storage budget, chosen on held-out
-training data (issue #11; docs/architecture.md, "Model selection").
+training data (docs/architecture.md, "Model selection").
 
 >>> sel = sasse.select(X, poses, budget_bytes=200_000, groups=sequences)   # doctest: +SKIP
 >>> sel.estimator.predict(X_query)          # refit on all of X            # doctest: +SKIP

@@ -15,7 +15,7 @@
 //      tests then run on every row of `_core.encodings()` (validation by the model,
 //      the reader and Python; C++ = numpy decode; far-off confidence);
 //   6. its byte in docs/model-format.md.
-// The rotation representation (issue #11) is a second table of the same kind,
+// The rotation representation is a second table of the same kind,
 // kRotations below: it says how many components a pose has (3 + 4 or 3 + 9) and how
 // the rotation components become a quaternion; the encoding rows stay per component.
 #include <algorithm>

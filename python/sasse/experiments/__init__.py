@@ -12,7 +12,7 @@ from sasse.experiments import standard  # noqa: F401  (registers r, k, precision
 from sasse.experiments import beyond  # noqa: F401  (registers encodings, confidence)
 from sasse.experiments import choice  # noqa: F401  (registers select)
 from sasse.experiments import latency  # noqa: F401  (registers latency)
-from sasse.experiments import refine  # noqa: F401  (registers refine: the landmark map, issue #16)
+from sasse.experiments import refine  # noqa: F401  (registers refine: the landmark map)
 from sasse.experiments.context import DEFAULT_SASSE, Context, Descriptors, ExperimentError
 from sasse.experiments.fit import PowerLaw, fit_power_law
 from sasse.experiments.registry import EXPERIMENTS, Experiment, Section, register

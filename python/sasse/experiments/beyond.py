@@ -1,4 +1,4 @@
-"""Beyond the paper (issue #7, items 6 and 7): label encodings and partitions at matched
+"""Beyond the paper: label encodings and partitions at matched
 storage, and the per-query confidence.
 
 Registered as ``sasse experiment encodings`` and ``sasse experiment confidence``; see
@@ -238,7 +238,7 @@ def experiment_confidence(ctx, out):
     return sec
 
 
-#: (label, encoding, precision) of the rotation comparison (issue #11, item 2): the paper's
+#: (label, encoding, precision) of the rotation comparison: the paper's
 #: bits, the Gray code, the thermometer and continuous targets, each with every rotation
 #: representation of ``sasse.codec.ROTATIONS``.
 ROTATION_FAMILIES = (
@@ -287,7 +287,7 @@ def experiment_rotation(ctx, out):
                 row = ctx.evaluate_sasse(f"{family} k={k} {rot}", **p)
                 row.update(family_label=family, rotation=rot)
                 rows.append(row)
-    sec = Section("Rotation representations (issue #11)")
+    sec = Section("Rotation representations")
     write_rows(rows, out / "rotation.csv", "rotation")
     gains = rotation_gains(rows)
     ok = [g for g in gains if g["status"] == "ok" and g["rotation"] != "quaternion"]

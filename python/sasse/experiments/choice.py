@@ -1,6 +1,6 @@
 """``sasse experiment select``: the configuration :func:`sasse.select` picks at the
 default budget, chosen on held-out training sequences, against every peer on the test
-split (issue #11, "Must show").
+split.
 
 The selection sees the training frames only (its validation split is carved from the
 training sequences); the test frames are used once, at the end, to evaluate the chosen

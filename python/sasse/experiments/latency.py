@@ -1,4 +1,4 @@
-"""The accuracy-latency frontier of the image path (issue #15): ``sasse experiment latency``.
+"""The accuracy-latency frontier of the image path: ``sasse experiment latency``.
 
 Every configuration is a local-feature detector/descriptor (SIFT, RootSIFT, ORB, AKAZE,
 BRISK: all in OpenCV's main package, no learned weights), its feature cap, its scale

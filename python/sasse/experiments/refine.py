@@ -1,4 +1,4 @@
-"""``sasse experiment refine DATASET``: the landmark map refining the SASSE pose (issue #16).
+"""``sasse experiment refine DATASET``: the landmark map refining the SASSE pose.
 
 Per landmark source (depth images, an SfM model, triangulation from the training
 poses; each where the dataset allows) and per map budget (:data:`BUDGETS`), the map is

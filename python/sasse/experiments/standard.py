@@ -1,4 +1,4 @@
-"""The paper's experiments and the peer comparison (issue #7, items 1-5 and the frontier).
+"""The paper's experiments and the peer comparison, and the frontier.
 
 Each function is ``fn(ctx, out) -> Section`` and is registered under its name; see
 :mod:`sasse.experiments.registry`.  Every accuracy table holds the peers of

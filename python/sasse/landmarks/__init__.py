@@ -1,4 +1,4 @@
-"""Landmark map refinement of the SASSE pose (issue #16).
+"""Landmark map refinement of the SASSE pose.
 
 The C++ core (``sasse._core.landmarks``, ``sasse._core.pose``) matches query local
 features to product-quantized landmark descriptors and solves the absolute pose

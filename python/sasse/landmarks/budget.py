@@ -1,4 +1,4 @@
-"""A landmark map that fits a byte budget (issue #16): the landmark count and the PQ
+"""A landmark map that fits a byte budget: the landmark count and the PQ
 layout are chosen on a validation split carved from the training sequences.
 
 Bytes of a map (section bodies, :meth:`LandmarkMapData.storage_bytes`):

@@ -1,4 +1,4 @@
-"""Landmark refinement against SASSE alone on one 7-Scenes-layout dataset (issue #16).
+"""Landmark refinement against SASSE alone on one 7-Scenes-layout dataset.
 
 ``python -m sasse.landmarks.evaluate DATASET [--sources depth triangulate]`` trains
 SASSE (VLAD-RootSIFT, the library defaults) on the train split, builds a landmark map

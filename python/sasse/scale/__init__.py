@@ -1,4 +1,4 @@
-"""Training at scale: out-of-core descriptor stores, Dask, incremental updates (issue #13).
+"""Training at scale: out-of-core descriptor stores, Dask, incremental updates.
 
 - :mod:`sasse.scale.store`: the chunked on-disk descriptor store (npy shards + manifest);
 - :mod:`sasse.scale.extract`: feature extraction as a Dask map over image shards,
