@@ -1,0 +1,82 @@
+"""Child process of the campaign: reads model paths from the file named by its
+argument, one a line; for each
+prints one JSON line: the verdict of :func:`oracle.strict_load`, the content summary of
+an accepted file and its write-read round trip (load, write with the Python writers,
+load again: same content, same predictions)."""
+import json
+import os
+import sys
+import tempfile
+import traceback
+
+import numpy as np
+
+import oracle
+
+
+def rewrite(loc, stats) -> bytes:
+    """The bytes the Python writers give for what was loaded."""
+    from sasse import model_io
+    from sasse.scale.incremental import stats_section
+
+    m = loc.core
+    arrays = {"encoding": m.encoding, "rotation": m.rotation, "bits": m.bits, "dim": m.dim, "storage": m.storage,
+              "decoder": m.decoder, "router": np.asarray(m.router, np.float32),
+              "parts": [dict(W=np.asarray(p.W), c=np.asarray(p.c), Z=np.asarray(p.Z), mu=np.asarray(p.mu),
+                             lo=np.asarray(p.lo), hi=np.asarray(p.hi), center=np.asarray(p.center)) for p in m.parts]}
+    consumed, extra = set(), []
+    if loc.descriptor is not None:
+        extra += loc.descriptor.sections()
+        consumed |= {"VLAD", "FISH", "LOCF"}
+    if loc.landmarks is not None:
+        extra += loc.landmarks.sections()
+        consumed |= {"CAMK", "LMPQ", "LMKS"}
+    if stats is not None:
+        extra.append(stats_section(stats, m.dim, m.label_dim))
+        consumed.add("STAT")
+    extra += [(t.encode(), bytes(b), 0) for t, b in m.extra_sections.items() if t not in consumed]
+    return model_io.encode_model(arrays, m.metadata if m.metadata_json else None, m.descriptor_kind, extra)
+
+
+def one(path):
+    try:
+        loc, stats = oracle.strict_load(path)
+    except Exception as e:          # the parent judges the type
+        return {"status": "refused", "error_type": type(e).__name__, "message": str(e)[:400],
+                "trace": traceback.format_exc()[-1500:] if not isinstance(e, ValueError) else None}
+    r = {"status": "accepted", "summary": oracle.summary_of_library(loc, stats), "roundtrip": None}
+    try:
+        data = rewrite(loc, stats)
+        with tempfile.NamedTemporaryFile(suffix=".sasse", delete=False) as f:
+            f.write(data)
+        try:
+            loc2, stats2 = oracle.strict_load(f.name)
+        finally:
+            os.unlink(f.name)
+        s1, s2 = dict(r["summary"]), oracle.summary_of_library(loc2, stats2)
+        s1.pop("extra"), s2.pop("extra")
+        diff = oracle.differences(s1, s2)
+        X = np.random.default_rng(0).standard_normal((8, loc.core.dim)).astype(np.float32)
+        same = np.array_equal(loc.core.predict_batch(X), loc2.core.predict_batch(X), equal_nan=True)
+        if diff or not same:
+            r["roundtrip"] = f"after a write and a read: {diff} differ" + ("" if same else ", predictions differ")
+    except Exception as e:
+        r["roundtrip"] = f"{type(e).__name__}: {str(e)[:300]}"
+    return r
+
+
+def main():
+    with open(sys.argv[1]) as f:
+        listing = f.read().splitlines()
+    for line in listing:
+        path = line.rstrip("\n")
+        if not path:
+            continue
+        r = one(path)
+        r["path"] = path
+        sys.stdout.write(json.dumps(r) + "\n")
+        sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,72 @@
+"""Small valid model files, one per kind of section, from tiny synthetic data (about
+one second in all): the bases the campaign mutates."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+#: base name -> the section types its mutations aim at
+TARGETS = {
+    "plain": (b"HEAD", b"ROUT", b"PART", b"META"),
+    "matrix": (b"HEAD", b"PART"),
+    "vlad": (b"VLAD",),
+    "fisher": (b"FISH",),
+    "locf": (b"LOCF", b"VLAD"),
+    "landmarks": (b"CAMK", b"LMPQ", b"LMKS"),
+    "stat": (b"STAT",),
+}
+
+
+def _fit(d, **kw):
+    from sasse import SASSE
+    from sasse.synthetic import make_scene
+
+    sc = make_scene(240, 10, d=d, seed=1)
+    return SASSE(random_state=0, **kw).fit(sc.X_train, sc.poses_train)
+
+
+def build(folder: Path) -> dict:
+    """``{name: bytes}`` of every base, written in ``folder``."""
+    from sasse import Localizer, model_io
+    from sasse.features.descriptor import ImageDescriptor
+    from sasse.features.fisher import FisherVector
+    from sasse.features.local import LocalFeatures
+    from sasse.features.vlad import VLAD
+    from sasse.landmarks import LandmarkMapData
+    from sasse.scale.fit import fit_store
+    from sasse.scale.incremental import save_with_stats
+    from sasse.scale.store import DescriptorStore
+    from sasse.synthetic import make_scene
+    from sasse import SASSE
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    model_io.save(_fit(32, r=4, n_clusters=2, encoding="gray", precision=4), folder / "plain.sasse")
+    model_io.save(_fit(24, r=3, encoding="continuous", rotation="matrix", dtype="float32"), folder / "matrix.sasse")
+    vlad = ImageDescriptor(LocalFeatures("rootsift", 500),
+                           VLAD(n_clusters=2).set_codebook(rng.random((2, 128)).astype(np.float32)))
+    ev = _fit(256, r=4, n_clusters=2, encoding="ieee", precision=16, decoder="range")
+    Localizer(ev, vlad).save(folder / "vlad.sasse")
+    fv = FisherVector(n_components=1).set_gmm(np.ones(1), rng.random((1, 128)), rng.random((1, 128)) + 0.5)
+    Localizer(_fit(256, r=4, encoding="thermometer", precision=3), ImageDescriptor(LocalFeatures("sift", 300), fv)
+              ).save(folder / "fisher.sasse")
+    # The fast preset's local features (ORB, 1000 features, 8 levels, downscale 4), K = 1.
+    orb = VLAD(n_clusters=1).set_codebook((rng.random((1, 256)) > 0.5).astype(np.float32))
+    Localizer(_fit(256, r=4, rotation="hemisphere"), ImageDescriptor(LocalFeatures("orb", 1000, 8, downscale=4), orb)
+              ).save(folder / "locf.sasse")
+    n, m, ks, dsub = 40, 8, 16, 16
+    lm = LandmarkMapData.from_arrays(rng.normal(size=(n, 3)), rng.integers(0, ks, (n, m)),
+                                     rng.random((m, ks, dsub)).astype(np.float16),
+                                     {"fx": 500.0, "fy": 510.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480},
+                                     max_features=800)
+    loc = Localizer(ev, vlad)
+    loc.set_landmarks(lm)
+    loc.save(folder / "landmarks.sasse")
+    sc = make_scene(300, 10, d=16, seed=2)
+    st = DescriptorStore.create(folder / "store", 16)
+    st.append(sc.X_train, sc.poses_train)
+    est = fit_store(st, SASSE(r=3, n_clusters=2, encoding="gray", precision=3, random_state=0), keep_stats=True)
+    save_with_stats(Localizer(est, None), folder / "stat.sasse")
+    return {name: (folder / f"{name}.sasse").read_bytes() for name in TARGETS}

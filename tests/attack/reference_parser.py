@@ -1,0 +1,508 @@
+"""An independent reader of the ``.sasse`` model file, for the mutation campaign.
+
+Written from docs/model-format.md (and, for ``STAT``, the layout in the docstring of
+``sasse.scale.incremental``) with ``struct``, ``zlib``, ``json`` and numpy only: it
+imports nothing from ``sasse``; every constant below is re-derived from the doc.
+:func:`parse` returns what a file holds or raises :class:`Refused` with the rule that
+broke, the byte offset (in the file) and the reason.
+
+A few rules go beyond today's doc; each says so where it is checked (``beyond the
+doc``) and the campaign lists the files they refuse that the library accepts.
+"""
+from __future__ import annotations
+
+import json
+import math
+import struct
+import zlib
+
+import numpy as np
+
+MAGIC = b"SASS"
+HEADER_BYTES = 64
+MAX_FILE_BYTES = 1 << 30
+MAX_DIM = 1 << 20
+MAX_PARTS = 1 << 16
+#: The newest minor version this reader knows; reserved bytes are zero up to it.
+KNOWN_MINOR = 2
+REQUIRED = 1
+
+#: encoding byte -> (name, allowed bits, label columns per component as a function of b)
+ENCODINGS = {0: ("ieee", {16, 32, 64}), 1: ("gray", set(range(1, 33))), 2: ("continuous", {0}),
+             3: ("thermometer", set(range(1, 65)))}
+#: rotation byte -> (name, rotation components)
+ROTATIONS = {0: ("quaternion", 4), 1: ("hemisphere", 4), 2: ("matrix", 9)}
+STORAGE = {0: ("float16", "<f2", 2), 1: ("float32", "<f4", 4)}
+DESCRIPTOR_KINDS = {0: "external", 1: "vlad", 2: "fisher"}
+DECODERS = {0: "sign", 1: "range"}
+CORE_TAGS = (b"ROUT", b"PART", b"META")
+
+#: local feature code -> (name, descriptor length D once unpacked)
+LOCAL_KINDS = {0: ("sift", 128), 1: ("rootsift", 128), 2: ("orb", 256), 3: ("akaze", 488), 4: ("brisk", 512)}
+ORB = 2
+#: LOCF octaves: OpenCV's default, and the range of each kind (ORB has none: orb_levels).
+DEFAULT_OCTAVES = 0xFFFFFFFF
+OCTAVE_RANGE = {0: (1, 8), 1: (1, 8), 3: (1, 8), 4: (0, 8)}
+DOWNSCALES = (1, 2, 4)
+MAX_MAP_FEATURES = 1 << 24
+MAX_CAMERA_SIDE = 1 << 20
+ROOTSIFT_DIM = 128
+STAT_NAMES = ("mean_x", "mean_y", "Sxx", "Sxy", "Syy", "lo", "hi", "qq", "tsum")
+ROTATION_TOL = 1e-6
+
+
+class Refused(Exception):
+    """The file breaks ``rule`` at byte ``offset`` of the file (None: not located)."""
+
+    def __init__(self, rule: str, offset, why: str):
+        self.rule, self.offset, self.why = rule, offset, why
+        super().__init__(f"{rule} at byte {offset}: {why}")
+
+
+def _refuse(rule, offset, why):
+    raise Refused(rule, offset, why)
+
+
+def _u32(b, o):
+    return struct.unpack_from("<I", b, o)[0]
+
+
+def _strict_json(text: bytes, rule: str, at: int, max_depth: int | None):
+    """A JSON object (RFC 8259: no NaN / Infinity, nothing after it) of UTF-8 bytes."""
+    try:
+        s = text.decode("utf-8")
+    except UnicodeDecodeError as e:
+        _refuse(rule, at + e.start, "not UTF-8")
+
+    def no_constant(name):
+        raise ValueError(f"{name} is not JSON")
+
+    try:
+        obj = json.loads(s, parse_constant=no_constant)
+    except (ValueError, RecursionError) as e:
+        _refuse(rule, at, f"not strict JSON: {e}")
+    if not isinstance(obj, dict):
+        _refuse(rule, at, f"expected a JSON object, found {type(obj).__name__}")
+    if max_depth is not None:
+        def depth(v):
+            if isinstance(v, dict):
+                return 1 + max((depth(x) for x in v.values()), default=0)
+            if isinstance(v, list):
+                return 1 + max((depth(x) for x in v), default=0)
+            return 0
+        if depth(obj) > max_depth:
+            _refuse(rule, at, f"JSON nested deeper than {max_depth} levels")
+    return obj
+
+
+# --------------------------------------------------------------------------- header
+def parse_header(data: bytes) -> dict:
+    size = len(data)
+    if size < HEADER_BYTES:
+        _refuse("header.size", 0, f"{size} bytes, expected at least a {HEADER_BYTES}-byte header")
+    if size > MAX_FILE_BYTES:
+        _refuse("header.cap", 0, "file over 1 GiB")
+    if data[:4] != MAGIC:
+        _refuse("header.magic", 0, f"magic {data[:4]!r}")
+    major, minor = struct.unpack_from("<HH", data, 4)
+    if major != 1:
+        _refuse("header.major", 4, f"major version {major}")
+    if zlib.crc32(data[:60]) != _u32(data, 60):
+        _refuse("header.crc", 60, "header CRC")
+    hsize, d, k, b = struct.unpack_from("<IIII", data, 8)
+    enc, sto, desc, dec = data[24], data[25], data[26], data[27]
+    nsec, psize, pcrc = struct.unpack_from("<IQI", data, 28)
+    rot = data[44]
+    if not HEADER_BYTES <= hsize <= size:
+        _refuse("header.header_size", 8, f"header size {hsize}")
+    if psize != size - hsize:
+        _refuse("header.payload_size", 32, f"payload size {psize}, file holds {size - hsize}")
+    if zlib.crc32(data[hsize:]) != pcrc:
+        _refuse("header.payload_crc", 40, "payload CRC")
+    if not 1 <= d <= MAX_DIM:
+        _refuse("header.d", 12, f"d = {d}")
+    if not 1 <= k <= MAX_PARTS:
+        _refuse("header.k", 16, f"k = {k}")
+    if enc not in ENCODINGS:
+        _refuse("header.encoding", 24, f"encoding {enc}")
+    if sto not in STORAGE:
+        _refuse("header.storage", 25, f"storage {sto}")
+    if desc not in DESCRIPTOR_KINDS:
+        _refuse("header.descriptor", 26, f"descriptor kind {desc}")
+    if dec not in DECODERS:
+        _refuse("header.decoder", 27, f"decoder {dec}")
+    if rot not in ROTATIONS:
+        _refuse("header.rotation", 44, f"rotation {rot}")
+    if b not in ENCODINGS[enc][1]:
+        _refuse("header.bits", 20, f"b = {b} for {ENCODINGS[enc][0]}")
+    # Reserved bytes are zero where the file's own minor version says so (docs: byte 27
+    # reserved in 1.0, byte 44 before 1.2, bytes 45..59 in every known minor).  A newer
+    # minor may use them.  Today's C++ reader does not look at them.
+    if minor <= KNOWN_MINOR:
+        if minor == 0 and dec != 0:
+            _refuse("reserved.header", 27, f"byte 27 = {dec} in a 1.0 file (reserved zero)")
+        if minor < 2 and rot != 0:
+            _refuse("reserved.header", 44, f"byte 44 = {rot} in a 1.{minor} file (reserved zero)")
+        if any(data[45:60]):
+            _refuse("reserved.header", 45 + next(i for i, x in enumerate(data[45:60]) if x),
+                    "reserved header bytes 45..59 must be zero")
+    C = 3 + ROTATIONS[rot][1]
+    L = C if ENCODINGS[enc][0] == "continuous" else C * b
+    return {"version": (major, minor), "header_size": hsize, "d": d, "k": k, "bits": b,
+            "encoding": ENCODINGS[enc][0], "storage": STORAGE[sto][0], "descriptor": DESCRIPTOR_KINDS[desc],
+            "decoder": DECODERS[dec], "rotation": ROTATIONS[rot][0], "num_sections": nsec, "C": C, "L": L,
+            "nrot": ROTATIONS[rot][1], "_wdtype": STORAGE[sto][1], "_wsize": STORAGE[sto][2]}
+
+
+# ------------------------------------------------------------------------ sections
+def split_sections(data: bytes, h: dict) -> list:
+    """``[(tag, flags, body, offset_of_section)]`` of the container, framing checked."""
+    out = []
+    pos = h["header_size"]
+    for _ in range(h["num_sections"]):
+        if len(data) - pos < 16:
+            _refuse("section.header", pos, "truncated section header")
+        tag = data[pos:pos + 4]
+        if not all(0x21 <= c <= 0x7E for c in tag):
+            _refuse("section.tag", pos, f"tag {tag!r} is not 4 printable ASCII characters")
+        flags, length = struct.unpack_from("<IQ", data, pos + 4)
+        body_at = pos + 16
+        if length > len(data) - body_at:
+            _refuse("section.length", pos + 8, f"{tag!r} length {length} beyond the file")
+        pad = -length % 8
+        end = body_at + length
+        # The doc: "then zero padding to the next multiple of 8".  Today's C++ reader
+        # accepts a last section whose padding is cut off, and never reads padding bytes.
+        if len(data) - end < pad:
+            _refuse("padding.missing", end, f"{tag!r}: {pad} padding bytes expected, {len(data) - end} left")
+        if any(data[end:end + pad]):
+            _refuse("padding.nonzero", end, f"{tag!r}: padding bytes must be zero")
+        out.append((bytes(tag), flags, bytes(data[body_at:end]), pos))
+        pos = end + pad
+    if pos != len(data):
+        _refuse("section.trailing", pos, f"{len(data) - pos} bytes after {h['num_sections']} sections")
+    return out
+
+
+def _weights(body, off, n, h, what, at):
+    a = np.frombuffer(body, h["_wdtype"], count=n, offset=off).astype(np.float32)
+    if not np.isfinite(a).all():
+        _refuse("value.finite", at + off, f"{what} must be finite")
+    return a
+
+
+def parse_router(body, h, at):
+    k, d = h["k"], h["d"]
+    if k == 1:
+        _refuse("rout.k1", at, "ROUT in a model with one part")
+    n = (k - 1) * (d + 1)
+    if len(body) != n * h["_wsize"]:
+        _refuse("rout.length", at + 8, f"ROUT length {len(body)}, expected {n * h['_wsize']}")
+    return _weights(body, 0, n, h, "router", at + 16).reshape(k - 1, d + 1)
+
+
+def parse_part(body, h, at):
+    if len(body) < 16:
+        _refuse("part.length", at + 8, f"PART of {len(body)} bytes")
+    index, r, L, reserved = struct.unpack_from("<IIII", body, 0)
+    b = at + 16
+    if index >= h["k"]:
+        _refuse("part.index", b, f"part index {index} >= k = {h['k']}")
+    if L != h["L"]:
+        _refuse("part.L", b + 8, f"L = {L}, expected {h['L']}")
+    if not 1 <= r <= L:
+        _refuse("part.r", b + 4, f"r = {r}")
+    d, C, ws = h["d"], h["C"], h["_wsize"]
+    want = 16 + (d * r + r * L) * ws + 4 * (r + L) + 24 * C
+    if len(body) != want:
+        _refuse("part.length", at + 8, f"PART length {len(body)}, expected {want}")
+    if reserved and h["version"][1] <= KNOWN_MINOR:
+        _refuse("reserved.part", b + 12, f"reserved PART field = {reserved}")
+    o = 16
+    W = _weights(body, o, d * r, h, "W", b).reshape(d, r)
+    o += d * r * ws
+    Z = _weights(body, o, r * L, h, "Z", b).reshape(r, L)
+    o += r * L * ws
+    c = np.frombuffer(body, "<f4", r, o).astype(np.float32)
+    o += 4 * r
+    mu = np.frombuffer(body, "<f4", L, o).astype(np.float32)
+    o += 4 * L
+    lo, hi, center = (np.frombuffer(body, "<f8", C, o + 8 * C * i).astype(np.float64) for i in range(3))
+    for name, v in (("c", c), ("mu", mu), ("lo", lo), ("hi", hi), ("center", center)):
+        if not np.isfinite(v).all():
+            _refuse("value.finite", b, f"part {index}: {name} must be finite")
+    nr = h["nrot"]
+    if (lo > hi).any():
+        _refuse("value.bounds", b, f"part {index}: lo > hi")
+    if (lo[:nr] < -1 - ROTATION_TOL).any() or (hi[:nr] > 1 + ROTATION_TOL).any():
+        _refuse("value.rotation_bounds", b, f"part {index}: rotation bounds outside [-1, 1]")
+    if nr == 4 and abs(math.sqrt(float(center[:4] @ center[:4])) - 1.0) > ROTATION_TOL:
+        _refuse("value.centre", b, f"part {index}: centre quaternion of norm != 1")
+    if nr == 9:
+        R = center[:9].reshape(3, 3)
+        if not (np.abs(R.T @ R - np.eye(3)).max() <= ROTATION_TOL and np.linalg.det(R) > 0):
+            _refuse("value.centre", b, f"part {index}: centre is not a rotation")
+    return index, {"W": W, "Z": Z, "c": c, "mu": mu, "lo": lo, "hi": hi, "center": center}
+
+
+# ----------------------------------------------------------------- descriptor sections
+def _aggregator_head(body, tag, at):
+    if len(body) < 24:
+        _refuse(f"{tag}.length", at, f"{tag} of {len(body)} bytes, expected at least 24")
+    K, D, opts, local, maxf, levels = struct.unpack_from("<IIIIII", body)
+    if not (1 <= K <= 65536 and 1 <= D <= 65536):
+        _refuse(f"{tag}.K_D", at, f"K = {K}, D = {D}")
+    if local not in LOCAL_KINDS:
+        _refuse(f"{tag}.local", at + 12, f"local kind {local}")
+    if not 1 <= levels <= 32:
+        _refuse(f"{tag}.orb_levels", at + 20, f"orb_levels {levels}")
+    # The doc: "8 for SIFT/RootSIFT"; LocalFeatures refuses any other value for every
+    # kind but ORB, and nfeatures = 0 for ORB.
+    if local != ORB and levels != 8:
+        _refuse(f"{tag}.orb_levels", at + 20, f"orb_levels {levels} for a non-ORB kind (must be 8)")
+    if maxf > 2**31 - 1:
+        _refuse(f"{tag}.max_features", at + 16, f"max_features {maxf} >= 2^31")
+    if local == ORB and maxf == 0:
+        _refuse(f"{tag}.max_features", at + 16, "max_features 0 for ORB")
+    # Beyond the doc: D is the local feature's length (128, 128, 256, 488, 512), else no
+    # image can be described.
+    if D != LOCAL_KINDS[local][1]:
+        _refuse(f"{tag}.D_local", at + 4, f"D = {D} for {LOCAL_KINDS[local][0]} (D = {LOCAL_KINDS[local][1]})")
+    return K, D, opts, local, maxf, levels
+
+
+def parse_vlad(body, h, at):
+    K, D, opts, local, maxf, levels = _aggregator_head(body, "VLAD", at)
+    if opts & ~7:
+        _refuse("VLAD.options", at + 8, f"option bits 0x{opts:x}")
+    if len(body) != 24 + 4 * K * D:
+        _refuse("VLAD.length", at, f"VLAD length {len(body)}, expected {24 + 4 * K * D}")
+    if K * D != h["d"]:
+        _refuse("VLAD.dim", at, f"K D = {K * D}, d = {h['d']}")
+    C = np.frombuffer(body, "<f4", K * D, 24).reshape(K, D)
+    # Beyond the doc (the C++ encoder refuses it): a finite codebook.
+    if not np.isfinite(C).all():
+        _refuse("VLAD.finite", at + 24, "codebook must be finite")
+    return {"kind": "vlad", "K": K, "D": D, "options": opts, "local": local, "max_features": maxf,
+            "orb_levels": levels, "codebook": C.astype(np.float32)}
+
+
+def parse_fisher(body, h, at):
+    K, D, opts, local, maxf, levels = _aggregator_head(body, "FISH", at)
+    if opts & ~3:
+        _refuse("FISH.options", at + 8, f"option bits 0x{opts:x}")
+    if len(body) != 24 + 4 * K * (1 + 2 * D):
+        _refuse("FISH.length", at, f"FISH length {len(body)}")
+    if 2 * K * D != h["d"]:
+        _refuse("FISH.dim", at, f"2 K D = {2 * K * D}, d = {h['d']}")
+    a = np.frombuffer(body, "<f4", K * (1 + 2 * D), 24).astype(np.float32)
+    w, mu, var = a[:K], a[K:K + K * D].reshape(K, D), a[K + K * D:].reshape(K, D)
+    # A GMM: positive finite weights and variances, finite means.
+    if not (np.isfinite(a).all() and (w > 0).all() and (var > 0).all()):
+        _refuse("FISH.gmm", at + 24, "weights and variances must be positive and finite, means finite")
+    return {"kind": "fisher", "K": K, "D": D, "options": opts, "local": local, "max_features": maxf,
+            "orb_levels": levels, "weights": w, "means": mu, "variances": var}
+
+
+def parse_locf(body, local, at):
+    if len(body) != 16:
+        _refuse("LOCF.length", at, f"LOCF of {len(body)} bytes")
+    version, code, octaves, downscale = struct.unpack("<IIII", body)
+    if version != 1:
+        _refuse("LOCF.version", at, f"version {version}")
+    if code != local:
+        _refuse("LOCF.local", at + 4, f"local {code}, the descriptor's {local}")
+    if octaves != DEFAULT_OCTAVES:
+        if local == ORB:
+            _refuse("LOCF.octaves", at + 8, "octaves given for ORB")
+        lo, hi = OCTAVE_RANGE[local]
+        if not lo <= octaves <= hi:
+            _refuse("LOCF.octaves", at + 8, f"octaves {octaves} outside [{lo}, {hi}]")
+    if downscale not in DOWNSCALES:
+        _refuse("LOCF.downscale", at + 12, f"downscale {downscale}")
+    return {"octaves": None if octaves == DEFAULT_OCTAVES else octaves, "downscale": downscale}
+
+
+# ------------------------------------------------------------------- landmark sections
+def parse_landmarks(secs, at):
+    for tag in (b"CAMK", b"LMPQ"):
+        if tag not in secs:
+            _refuse("LMKS.companions", None, f"LMKS without {tag.decode()}")
+    cam, cam_at = secs[b"CAMK"]
+    if len(cam) != 40:
+        _refuse("CAMK.length", cam_at, f"CAMK of {len(cam)} bytes")
+    w, hgt, fx, fy, cx, cy = struct.unpack("<IIdddd", cam)
+    if not (w > 0 and hgt > 0):
+        _refuse("CAMK.size", cam_at, f"width {w}, height {hgt}")
+    if not all(math.isfinite(v) for v in (fx, fy, cx, cy)):
+        _refuse("CAMK.finite", cam_at + 8, "intrinsics must be finite")
+    if not (fx > 0 and fy > 0):
+        _refuse("CAMK.focal", cam_at + 8, f"fx {fx}, fy {fy}")
+    # Beyond the doc (C++ refuses it, Python did not): sides below 2^20 pixels.
+    if not (w < MAX_CAMERA_SIDE and hgt < MAX_CAMERA_SIDE):
+        _refuse("CAMK.side_cap", cam_at, f"width {w}, height {hgt} >= 2^20")
+    pq, pq_at = secs[b"LMPQ"]
+    if len(pq) < 16:
+        _refuse("LMPQ.length", pq_at, f"LMPQ of {len(pq)} bytes")
+    ver, m, ks, dsub = struct.unpack_from("<IIII", pq)
+    if ver != 1:
+        _refuse("LMPQ.version", pq_at, f"version {ver}")
+    if not (1 <= m <= 4096 and 1 <= ks <= 256 and 1 <= dsub <= 4096):
+        _refuse("LMPQ.shape", pq_at + 4, f"m {m}, ks {ks}, dsub {dsub}")
+    if len(pq) != 16 + 2 * m * ks * dsub:
+        _refuse("LMPQ.length", pq_at, f"LMPQ length {len(pq)}")
+    cb = np.frombuffer(pq, "<f2", m * ks * dsub, 16).reshape(m, ks, dsub).astype(np.float16)
+    if not np.isfinite(cb).all():
+        _refuse("LMPQ.finite", pq_at + 16, "centroids must be finite")
+    # Beyond the doc: the queries are RootSIFT (128 values), so m dsub = 128.
+    if m * dsub != ROOTSIFT_DIM:
+        _refuse("LMPQ.dim", pq_at + 4, f"m dsub = {m * dsub}, the RootSIFT queries have {ROOTSIFT_DIM}")
+    lm, lm_at = secs[b"LMKS"]
+    if len(lm) < 44:
+        _refuse("LMKS.length", lm_at, f"LMKS of {len(lm)} bytes")
+    ver, n, m2, kind, maxf = struct.unpack_from("<IIIII", lm)
+    centre = np.array(struct.unpack_from("<ddd", lm, 20))
+    if ver != 1:
+        _refuse("LMKS.version", lm_at, f"version {ver}")
+    if m2 != m:
+        _refuse("LMKS.m", lm_at + 8, f"m {m2}, LMPQ's {m}")
+    if kind != 1:
+        _refuse("LMKS.feature", lm_at + 12, f"feature kind {kind}")
+    if maxf > MAX_MAP_FEATURES:
+        _refuse("LMKS.max_features", lm_at + 16, f"max_features {maxf} > 2^24")
+    # Beyond the doc: 0 keypoints per query refines nothing (every localize fails).
+    if maxf == 0:
+        _refuse("LMKS.max_features_zero", lm_at + 16, "max_features 0")
+    if len(lm) != 44 + 6 * n + m * n:
+        _refuse("LMKS.length", lm_at, f"LMKS length {len(lm)} for n = {n}")
+    if not np.isfinite(centre).all():
+        _refuse("LMKS.finite", lm_at + 20, "centre must be finite")
+    pos = np.frombuffer(lm, "<f2", 3 * n, 44).reshape(n, 3).astype(np.float16)
+    if not np.isfinite(pos).all():
+        _refuse("LMKS.finite", lm_at + 44, "positions must be finite")
+    codes = np.frombuffer(lm, np.uint8, n * m, 44 + 6 * n).reshape(n, m).copy()
+    if n and codes.max() >= ks:
+        _refuse("LMKS.codes", lm_at + 44 + 6 * n, f"a code >= ks = {ks}")
+    with np.errstate(over="ignore", invalid="ignore"):
+        world32 = (pos.astype(np.float64) + centre).astype(np.float32)
+    if not np.isfinite(world32).all():
+        _refuse("LMKS.float32", lm_at + 20, "centre + position overflows float32")
+    return {"width": w, "height": hgt, "fx": fx, "fy": fy, "cx": cx, "cy": cy, "max_features": maxf,
+            "feature": kind, "centre": centre, "positions16": pos, "codes": codes, "codebook": cb}
+
+
+# --------------------------------------------------------------------------- STAT
+def parse_stat(body, h, at):
+    """``STAT`` (layout: the docstring of sasse.scale.incremental): checks the framing
+    and that the arrays are the documented ones for this model's d, k and L."""
+    if len(body) < 16:
+        _refuse("STAT.length", at, f"STAT of {len(body)} bytes")
+    ver, zero, J = struct.unpack_from("<IIQ", body)
+    if ver != 1:
+        _refuse("STAT.version", at, f"version {ver}")
+    if zero:
+        _refuse("STAT.reserved", at + 4, f"reserved u32 = {zero}")
+    if J > len(body) - 16:
+        _refuse("STAT.json_length", at + 8, f"JSON length {J}")
+    head = _strict_json(body[16:16 + J], "STAT.json", at + 16, None)
+    try:
+        k, d, L = (head[x] for x in ("k", "d", "L"))
+        ns, specs, seeds, params = head["n"], head["arrays"], head["part_seeds"], head["params"]
+    except KeyError as e:
+        _refuse("STAT.json_keys", at + 16, f"missing {e}")
+    ints = lambda v: isinstance(v, int) and not isinstance(v, bool)   # noqa: E731
+    if not (ints(k) and ints(d) and ints(L) and isinstance(ns, list) and all(ints(x) and x >= 0 for x in ns)
+            and isinstance(seeds, list) and all(ints(x) for x in seeds) and isinstance(params, dict)
+            and isinstance(specs, list)):
+        _refuse("STAT.json_types", at + 16, "k, d, L, n, part_seeds, params or arrays of the wrong type")
+    if (k, d, L) != (h["k"], h["d"], h["L"]) or len(ns) != k:
+        _refuse("STAT.model", at + 16, f"k, d, L = {k}, {d}, {L}; the model's {h['k']}, {h['d']}, {h['L']}")
+    centers_cols = 3 if params.get("cluster_on") == "positions" else d
+    want = [("centers", "<f8", [k, centers_cols]), ("router", "<f8", [k - 1, d + 1]),
+            ("labels", "<u2" if k <= 65535 else "<u4", [sum(ns)])]
+    for j in range(k):
+        want += [(f"{j}.mean_x", "<f8", [d]), (f"{j}.mean_y", "<f8", [L]), (f"{j}.Sxx", "<f8", [d * (d + 1) // 2]),
+                 (f"{j}.Sxy", "<f8", [d, L]), (f"{j}.Syy", "<f8", [L * (L + 1) // 2]), (f"{j}.lo", "<f8", [7]),
+                 (f"{j}.hi", "<f8", [7]), (f"{j}.qq", "<f8", [4, 4]), (f"{j}.tsum", "<f8", [3])]
+    if [list(s) if isinstance(s, list) else s for s in specs] != [list(w) for w in want]:
+        _refuse("STAT.arrays", at + 16, "the array list is not the documented one for this d, k, L")
+    off = 16 + J
+    if any(body[off:off + (-J % 8)]):
+        _refuse("STAT.padding", at + off, "padding after the JSON must be zero")
+    off += -J % 8
+    arrays = {}
+    for name, dt, shape in want:
+        n = int(np.prod(shape))
+        nbytes = np.dtype(dt).itemsize * n
+        if off + nbytes + (-nbytes % 8) > len(body):
+            _refuse("STAT.truncated", at + off, f"array {name} runs past the section")
+        a = np.frombuffer(body, dt, n, off).reshape(shape)
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            _refuse("STAT.finite", at + off, f"array {name} must be finite")
+        arrays[name] = a.copy()
+        if any(body[off + nbytes:off + nbytes + (-nbytes % 8)]):
+            _refuse("STAT.padding", at + off + nbytes, "padding after an array must be zero")
+        off += nbytes + (-nbytes % 8)
+    if off != len(body):
+        _refuse("STAT.trailing", at + off, f"{len(body) - off} bytes after the arrays")
+    if len(arrays["labels"]) and int(arrays["labels"].max()) >= k:
+        _refuse("STAT.labels", at, "a label >= k")
+    return {"k": k, "d": d, "L": L, "n": list(ns), "part_seeds": list(seeds), "params": params,
+            "arrays": arrays}
+
+
+# ------------------------------------------------------------------------------ all
+def parse(data: bytes) -> dict:
+    """Everything the file holds, or :class:`Refused`."""
+    with np.errstate(all="ignore"):          # huge values are judged, not warned about
+        return _parse(bytes(data))
+
+
+def _parse(data: bytes) -> dict:
+    h = parse_header(data)
+    secs = split_sections(data, h)
+    router, parts, meta, extra, where = None, {}, None, {}, {}
+    seen = set()
+    for tag, flags, body, at in secs:
+        key = tag
+        if tag == b"PART" and len(body) >= 4:
+            key = (tag, _u32(body, 0))
+        if key in seen:
+            _refuse("section.duplicate", at, f"duplicate {tag!r}")
+        seen.add(key)
+        if tag == b"ROUT":
+            router = parse_router(body, h, at)
+        elif tag == b"PART":
+            j, p = parse_part(body, h, at)
+            parts[j] = p
+        elif tag == b"META":
+            meta = _strict_json(body, "META.json", at + 16, 64)
+        elif flags & REQUIRED:
+            _refuse("section.required", at, f"unknown required section {tag!r}")
+        else:
+            extra[tag] = body
+            where[tag] = at
+    if h["k"] > 1 and router is None:
+        _refuse("rout.missing", len(data), "no ROUT for k > 1")
+    missing = [j for j in range(h["k"]) if j not in parts]
+    if missing:
+        _refuse("part.missing", len(data), f"missing parts {missing[:5]}")
+    out = {"header": h, "router": router, "parts": [parts[j] for j in range(h["k"])], "meta": meta,
+           "extra": extra, "descriptor": None, "locf": None, "landmarks": None, "stat": None}
+    if h["descriptor"] != "external":
+        found = [t for t in (b"VLAD", b"FISH") if t in extra]
+        if len(found) != 1:
+            _refuse("descriptor.sections", None, f"descriptor kind {h['descriptor']} with sections {found}")
+        tag = found[0]
+        if {b"VLAD": "vlad", b"FISH": "fisher"}[tag] != h["descriptor"]:
+            _refuse("descriptor.kind", 26, f"descriptor kind {h['descriptor']} but a {tag!r} section")
+        parse_agg = parse_vlad if tag == b"VLAD" else parse_fisher
+        out["descriptor"] = parse_agg(extra[tag], h, where[tag])
+        if b"LOCF" in extra:
+            out["locf"] = parse_locf(extra[b"LOCF"], out["descriptor"]["local"], where[b"LOCF"] + 16)
+    if b"LMKS" in extra:
+        out["landmarks"] = parse_landmarks({t: (extra[t], where[t] + 16) for t in (b"CAMK", b"LMPQ", b"LMKS")
+                                            if t in extra}, where[b"LMKS"] + 16)
+    if b"STAT" in extra:
+        out["stat"] = parse_stat(extra[b"STAT"], h, where[b"STAT"] + 16)
+    return out

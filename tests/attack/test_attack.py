@@ -1,0 +1,301 @@
+"""The standing attack on the model file: seeded mutations of small valid files of every
+section type go through the library's strictest loading path (oracle.strict_load, in a
+child process) and through an independent parser kept here (reference_parser.py).
+Both must give the same verdict, accepted files the same content and a lossless
+write-read round trip, and no file may crash, hang or raise an untyped error.
+
+Known disagreements (campaign.KNOWN_LAX / KNOWN_STRICT) are counted, not failed, by the
+campaigns; each has a strict-xfail case below that flips when the readers are fixed.
+"""
+from __future__ import annotations
+
+import json
+import struct
+import textwrap
+
+import numpy as np
+import pytest
+
+import campaign
+import mutate
+import oracle
+import reference_parser as rp
+
+
+# ------------------------------------------------------------------ file editing
+def edit(data: bytes, tag: bytes, off: int, fmt: str, value) -> bytes:
+    """``data`` with the field at ``off`` of the first ``tag`` section body (``b"HEAD"``:
+    the header) set to ``value``; counts and CRCs recomputed."""
+    c = mutate.Container.split(data)
+    if tag == b"HEAD":
+        h = bytearray(c.head)
+        struct.pack_into(fmt, h, off, value)
+        c.head = bytes(h)
+    else:
+        s = next(s for s in c.sections if s[0] == tag)
+        b = bytearray(s[2])
+        struct.pack_into(fmt, b, off, value)
+        s[2] = bytes(b)
+    return c.join()
+
+
+def with_body(data: bytes, tag: bytes, fn) -> bytes:
+    c = mutate.Container.split(data)
+    s = next(s for s in c.sections if s[0] == tag)
+    s[2] = fn(s[2])
+    return c.join()
+
+
+def stat_json(data: bytes, fn) -> bytes:
+    """``data`` with the STAT section's JSON head replaced by ``fn(head)``."""
+    def body(b):
+        J = struct.unpack_from("<Q", b, 8)[0]
+        head = json.loads(b[16:16 + J])
+        fn(head)
+        text = json.dumps(head, sort_keys=True).encode()
+        return struct.pack("<IIQ", 1, 0, len(text)) + text + b"\0" * (-len(text) % 8) + b[16 + J + (-J % 8):]
+    return with_body(data, b"STAT", body)
+
+
+def unpadded(data: bytes) -> bytes:
+    """The last section's padding cut off (the body's length is not a multiple of 8)."""
+    c = mutate.Container.split(data)
+    s = c.sections[-1]
+    assert len(s[2]) % 8, "the last section is already a multiple of 8"
+    return mutate.fix_crcs(c.join()[:-(-len(s[2]) % 8)])
+
+
+def nonzero_padding(data: bytes) -> bytes:
+    c = mutate.Container.split(data)
+    raw = bytearray(c.join())
+    pos = len(c.head)
+    for t, f, b in c.sections:
+        pos += 16 + len(b)
+        if len(b) % 8:
+            raw[pos] = 0xAB
+            return mutate.fix_crcs(bytes(raw))
+        pos += -len(b) % 8
+    raise AssertionError("no section has padding")
+
+
+# ---------------------------------------------------------- the reference itself
+def test_reference_parser_reads_every_base_as_the_library_does(bases, tmp_path):
+    paths = []
+    for name, data in bases.items():
+        (tmp_path / f"{name}.sasse").write_bytes(data)
+        paths.append(tmp_path / f"{name}.sasse")
+    for name, r in zip(bases, oracle.run_files(paths)):
+        assert r["status"] == "accepted", (name, r)
+        assert r["roundtrip"] is None, (name, r["roundtrip"])
+        assert oracle.differences(oracle.summary_of_reference(rp.parse(bases[name])), r["summary"]) == [], name
+
+
+def test_reference_parser_reads_the_golden_file_by_hand_numbers():
+    from pathlib import Path
+
+    data = (Path(__file__).parents[1] / "data" / "golden_v1.sasse").read_bytes()
+    ref = rp.parse(data)
+    h = ref["header"]
+    # Header fields read with struct here, independently of the parser's own offsets.
+    magic, major, minor, hsize, d, k, b = struct.unpack_from("<4sHHIIII", data)
+    assert (magic, major, minor, hsize) == (b"SASS", 1, 0, 64)
+    assert (h["version"], h["d"], h["k"], h["bits"]) == ((1, 0), d, k, b)
+    assert len(ref["parts"]) == k and all(p["W"].shape[0] == d for p in ref["parts"])
+    assert ref["router"] is None or ref["router"].shape == (k - 1, d + 1)
+
+
+@pytest.mark.parametrize("damage, rule", [
+    (lambda b: b[:63], "header.size"),
+    (lambda b: b"SASX" + b[4:], "header.magic"),
+    (lambda b: edit(b, b"HEAD", 4, "<H", 2), "header.major"),
+    (lambda b: b[:60] + bytes([b[60] ^ 1]) + b[61:], "header.crc"),
+    (lambda b: edit(b, b"HEAD", 20, "<I", 33), "header.bits"),
+    (lambda b: edit(b, b"HEAD", 44, "<B", 3), "header.rotation"),
+    (lambda b: edit(b, b"PART", 4, "<I", 0), "part.r"),
+    (lambda b: edit(b, b"PART", 0, "<I", 7), "part.index"),
+    (lambda b: with_body(b, b"META", lambda m: b'{"a": NaN}'), "META.json"),
+    (lambda b: with_body(b, b"META", lambda m: b"[" * 70 + b"]" * 70), "META.json"),
+    (lambda b: mutate.Container(mutate.Container.split(b).head,
+                                mutate.Container.split(b).sections * 2).join(), "section.duplicate"),
+])
+def test_reference_parser_refuses_hand_damaged_files(bases, damage, rule):
+    with pytest.raises(rp.Refused) as e:
+        rp.parse(damage(bases["plain"]))
+    assert e.value.rule == rule
+
+
+# --------------------------------------------------------------- the oracle itself
+def test_the_oracle_reports_a_crash_a_hang_and_an_untyped_error_and_goes_on(tmp_path, bases):
+    worker = tmp_path / "fake_worker.py"
+    worker.write_text(textwrap.dedent("""
+        import json, os, sys, time
+        for p in open(sys.argv[1]).read().split():
+            if "crash" in p:
+                os.abort()
+            if "hang" in p:
+                time.sleep(60)
+            err = "KeyError" if "keyerror" in p else "FormatError"
+            print(json.dumps({"status": "refused", "error_type": err, "message": "x", "path": p}), flush=True)
+    """))
+    names = ["a", "crash", "b", "hang", "keyerror", "c"]
+    paths = []
+    for n in names:
+        (tmp_path / f"{n}.sasse").write_bytes(bases["plain"][:10])
+        paths.append(tmp_path / f"{n}.sasse")
+    got = oracle.run_files(paths, timeout=2, worker=worker)
+    assert [r["status"] for r in got] == ["refused", "crash", "refused", "hang", "refused", "refused"]
+    assert got[1]["signal"] == 6
+    kinds = [campaign.judge(mutate.Mutation((0,), n, bases["plain"][:10]), r)[0] for n, r in zip(names, got)]
+    assert kinds == ["ok", "fail", "ok", "fail", "fail", "ok"]
+
+
+def test_mutations_reproduce_from_their_seed(bases):
+    a = list(mutate.mutations(bases["landmarks"], b"LMKS", 30, 11))
+    b = [mutate.mutate(bases["landmarks"], m.seed, b"LMKS") for m in a]
+    assert [(m.op, m.data) for m in a] == [(m.op, m.data) for m in b]
+    assert len({m.data for m in a}) > 20          # they differ
+
+
+# ---------------------------------------------------------------- the campaigns
+def _assert_campaign(bases, tmp_path, per_target, root):
+    res = campaign.run(bases, tmp_path / "m", per_target, root)
+    text = campaign.report(res)
+    print("\n" + text)
+    assert not res["failures"], text
+    assert res["counts"][("ok", "accepted")] > 0 and res["counts"][("ok", "refused")] > 0
+
+
+def test_default_campaign(bases, tmp_path):
+    """20 mutations per section type (340 files, about 6 s here)."""
+    _assert_campaign(bases, tmp_path, 20, 2026)
+
+
+@pytest.mark.campaign
+def test_campaign(bases, tmp_path):
+    """400 mutations per section type (6,800 files, about 40 s here)."""
+    _assert_campaign(bases, tmp_path, 400, 1)
+
+
+# ------------------------------------------------------- known disagreements, one each
+def _stat_arrays_at(data: bytes) -> int:
+    body = next(s for s in mutate.Container.split(data).sections if s[0] == b"STAT")[2]
+    J = struct.unpack_from("<Q", body, 8)[0]
+    return 16 + J + (-J % 8)
+
+
+def _set_in_stat(data, rel, fmt, value):
+    return edit(data, b"STAT", _stat_arrays_at(data) + rel, fmt, value)
+
+
+def _landmarks_of_dsub(data, dsub):
+    """The landmarks base with a PQ codebook of sub-vectors of ``dsub`` (m = 8)."""
+    from sasse.landmarks import LandmarkMapData
+
+    rng = np.random.default_rng(3)
+    lm = LandmarkMapData.from_arrays(rng.normal(size=(40, 3)), rng.integers(0, 16, (40, 8)),
+                                     rng.random((8, 16, dsub)).astype(np.float16),
+                                     {"fx": 500.0, "fy": 500.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480})
+    c = mutate.Container.split(data)
+    new = {t: b for t, b, _ in lm.sections()}
+    for s in c.sections:
+        s[2] = new.get(s[0], s[2])
+    return c.join()
+
+
+def _fisher_of_kind(local, D, tmp):
+    """A model with a hand-written FISH section of local kind ``local`` (K = 1)."""
+    from sasse import model_io
+    from base_files import _fit
+
+    rng = np.random.default_rng(4)
+    body = struct.pack("<IIIIII", 1, D, 3, local, 300, 8) + np.concatenate(
+        [[1.0], rng.random(D), rng.random(D) + 0.5]).astype("<f4").tobytes()
+    model_io.save(_fit(2 * D, r=4), tmp / "fish.sasse", descriptor="fisher", extra_sections=[(b"FISH", body, 0)])
+    return (tmp / "fish.sasse").read_bytes()
+
+
+STAT_LABELS = 2 * 16 * 8 + 136          # after centers (2, 16) and router (1, 17), padded
+CASES = {
+    # name: (build(bases, tmp), xfail reason or None)
+    "header reserved byte 50 = 1": (lambda B, t: edit(B["plain"], b"HEAD", 50, "<B", 1),
+                                    "reserved header bytes 45..59 are not checked"),
+    "a 1.0 file with decoder byte 27 = 1": (lambda B, t: edit(B["vlad"], b"HEAD", 6, "<H", 0),
+                                            "byte 27 is read as the decoder in a 1.0 file, where it is reserved"),
+    "a 1.1 file with rotation byte 44 = 1": (lambda B, t: edit(B["locf"], b"HEAD", 6, "<H", 1),
+                                             "byte 44 is read as the rotation in a 1.1 file, where it is reserved"),
+    "PART reserved u32 = 1": (lambda B, t: edit(B["plain"], b"PART", 12, "<I", 1),
+                              "the reserved u32 of PART is not checked"),
+    "last section without its padding": (lambda B, t: unpadded(B["plain"]),
+                                         "the C++ reader takes a last section whose padding is cut off"),
+    "nonzero padding byte": (lambda B, t: nonzero_padding(B["plain"]), "padding bytes are never read"),
+    "VLAD of ORB with D = 128": (lambda B, t: edit(B["vlad"], b"VLAD", 12, "<I", 2),
+                                 "VLAD's D is not checked against the local feature's length (ORB: 256)"),
+    "FISH of ORB with D = 128": (lambda B, t: edit(B["fisher"], b"FISH", 12, "<I", 2),
+                                 "FISH's D is not checked against the local feature's length (ORB: 256)"),
+    "LMKS max_features = 0": (lambda B, t: edit(B["landmarks"], b"LMKS", 16, "<I", 0),
+                              "max_features = 0 loads in both readers; every localize then fails"),
+    "LMPQ of m dsub = 64": (lambda B, t: _landmarks_of_dsub(B["landmarks"], 8),
+                            "m dsub is not checked against the 128 values of the RootSIFT queries"),
+    "FISH of AKAZE (D = 488)": (lambda B, t: _fisher_of_kind(3, 488, t),
+                                "Python's FISH reader refuses local kinds 3 and 4, which the doc and the "
+                                "writer allow"),
+    "STAT reserved u32 = 1": (lambda B, t: edit(B["stat"], b"STAT", 4, "<I", 1),
+                              "read_stats does not check the reserved u32"),
+    "STAT n of k + 1 parts": (lambda B, t: stat_json(B["stat"], lambda h: h["n"].append(5)),
+                              "read_stats does not check len(n) against k"),
+    "STAT 8 bytes after the arrays": (lambda B, t: with_body(B["stat"], b"STAT", lambda b: b + b"\0" * 8),
+                                      "read_stats takes bytes after the arrays"),
+    "STAT centers[0] = NaN": (lambda B, t: _set_in_stat(B["stat"], 0, "<d", float("nan")),
+                              "read_stats takes NaN statistics"),
+    "STAT label 7 for k = 2": (lambda B, t: _set_in_stat(B["stat"], STAT_LABELS, "<H", 7),
+                               "read_stats takes labels >= k"),
+    "STAT 0.mean_x of shape (4, 4)": (lambda B, t: stat_json(B["stat"], lambda h: h["arrays"][3].__setitem__(2, [4, 4])),
+                                      "read_stats takes any shapes it can reshape"),
+    "STAT n shorter than k": (lambda B, t: stat_json(B["stat"], lambda h: h["n"].pop()),
+                              "read_stats raises IndexError (untyped) when n is shorter than k"),
+    "STAT d = 10^9 in the JSON": (lambda B, t: stat_json(B["stat"], lambda h: h.update(d=10**9)),
+                                  "read_stats allocates PartStats(d, L) from the JSON: MemoryError (untyped)"),
+    # Agreements today, kept so that a regression shows (the strict path has C++'s
+    # landmark reader, which refuses what Python's takes).
+    "CAMK fx = inf": (lambda B, t: edit(B["landmarks"], b"CAMK", 8, "<d", float("inf")), None),
+    "CAMK width = 2^31": (lambda B, t: edit(B["landmarks"], b"CAMK", 0, "<I", 2**31), None),
+    "LMKS max_features = 2^24 + 1": (lambda B, t: edit(B["landmarks"], b"LMKS", 16, "<I", 2**24 + 1), None),
+    "VLAD max_features = 2^31": (lambda B, t: edit(B["vlad"], b"VLAD", 16, "<I", 2**31), None),
+}
+
+
+@pytest.fixture(scope="module")
+def targeted(bases, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("targeted")
+    built = {name: build(bases, tmp) for name, (build, _) in CASES.items()}
+    paths = []
+    for i, (name, data) in enumerate(built.items()):
+        (tmp / f"case{i}.sasse").write_bytes(data)
+        paths.append(tmp / f"case{i}.sasse")
+    return {name: (built[name], r) for name, r in zip(built, oracle.run_files(paths))}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=why) if why else ())
+                                  for n, (_, why) in CASES.items()])
+def test_known_disagreement(targeted, name):
+    data, r = targeted[name]
+    kind, text = campaign.judge(mutate.Mutation((name,), name, data), r)
+    assert kind == "ok", f"{name}: {kind}: {text}"
+
+
+@pytest.mark.parametrize("name, damage", [
+    ("CAMK fx = inf", lambda B: edit(B["landmarks"], b"CAMK", 8, "<d", float("inf"))),
+    ("CAMK width = 2^31", lambda B: edit(B["landmarks"], b"CAMK", 0, "<I", 2**31)),
+    ("LMKS max_features = 2^24 + 1", lambda B: edit(B["landmarks"], b"LMKS", 16, "<I", 2**24 + 1)),
+])
+@pytest.mark.xfail(strict=True, reason="Localizer.load reads the landmark map with Python's reader, which takes "
+                                       "what the C++ reader refuses")
+def test_localizer_load_alone_refuses_what_the_cpp_landmark_reader_refuses(bases, tmp_path, name, damage):
+    import sasse
+
+    p = tmp_path / "m.sasse"
+    p.write_bytes(damage(bases))
+    with pytest.raises(rp.Refused):
+        rp.parse(p.read_bytes())
+    with pytest.raises(ValueError, match=r"CAMK|LMKS"):
+        sasse.Localizer.load(p)
