@@ -21,6 +21,7 @@ KNOWN_LAX = {
     "padding.nonzero": "padding bytes are not checked",
     "VLAD.D_local": "the VLAD's D is not checked against its local feature's length",
     "FISH.D_local": "the FISH's D is not checked against its local feature's length",
+    "FISH.max_features": "Python's FISH reader takes max_features >= 2^31 (then OpenCV fails at localize)",
     "CAMK.finite": "Python's CAMK reader takes an infinite fx or fy",
     "CAMK.side_cap": "Python's CAMK reader takes a width or height >= 2^20",
     "LMKS.max_features": "Python's LMKS reader takes max_features > 2^24",
@@ -94,9 +95,9 @@ def judge(m, r: dict) -> tuple:
     return "ok", "both accept"
 
 
-def run(bases: dict, folder: Path, per_target: int, root: int) -> dict:
-    """Mutate every base ``per_target`` times per target section, judge each file.
-    Returns ``{"n", "failures": [text], "known": {rule: [case]}, "counts": Counter}``."""
+def prepare(bases: dict, folder: Path, per_target: int, root: int) -> list:
+    """``[(base name, Mutation, path)]``: ``per_target`` mutations of every base per
+    target section (base_files.TARGETS), written in ``folder``."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     cases = []
@@ -106,7 +107,11 @@ def run(bases: dict, folder: Path, per_target: int, root: int) -> dict:
                 p = folder / f"{name}-{len(cases)}.sasse"
                 p.write_bytes(m.data)
                 cases.append((name, m, p))
-    results = oracle.run_files([p for _, _, p in cases])
+    return cases
+
+
+def judge_all(cases: list, results: list) -> dict:
+    """``{"n", "failures": [text], "known": {rule: [case]}, "counts": Counter}``."""
     failures, known, counts = [], defaultdict(list), Counter()
     for (name, m, p), r in zip(cases, results):
         kind, text = judge(m, r)
@@ -115,8 +120,16 @@ def run(bases: dict, folder: Path, per_target: int, root: int) -> dict:
             failures.append(f"{name} {m}: {text}")
         elif kind == "known":
             known[text].append(f"{name} {m}")
-        p.unlink()
     return {"n": len(cases), "failures": failures, "known": dict(known), "counts": counts}
+
+
+def run(bases: dict, folder: Path, per_target: int, root: int) -> dict:
+    """Mutate, load in child processes, judge (:func:`prepare`, :func:`judge_all`)."""
+    cases = prepare(bases, folder, per_target, root)
+    res = judge_all(cases, oracle.run_files([p for _, _, p in cases]))
+    for _, _, p in cases:
+        p.unlink()
+    return res
 
 
 def report(res: dict) -> str:

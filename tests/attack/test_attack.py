@@ -78,13 +78,36 @@ def nonzero_padding(data: bytes) -> bytes:
     raise AssertionError("no section has padding")
 
 
-# ---------------------------------------------------------- the reference itself
-def test_reference_parser_reads_every_base_as_the_library_does(bases, tmp_path):
-    paths = []
+# ------------------------------------------------- one child run for the default tests
+DEFAULT_PER_TARGET, DEFAULT_ROOT = 20, 2026
+
+
+@pytest.fixture(scope="module")
+def default_run(bases, tmp_path_factory):
+    """The bases, the targeted cases (CASES) and the default campaign's mutations,
+    loaded by one series of child processes (their start-up dominates): ``{"bases":
+    {name: result}, "targeted": {name: (bytes, result)}, "campaign": judged}``."""
+    tmp = tmp_path_factory.mktemp("default-run")
+    groups = {"bases": [], "targeted": [], "campaign": []}
     for name, data in bases.items():
-        (tmp_path / f"{name}.sasse").write_bytes(data)
-        paths.append(tmp_path / f"{name}.sasse")
-    for name, r in zip(bases, oracle.run_files(paths)):
+        groups["bases"].append((name, data, tmp / f"base-{name}.sasse"))
+    for i, (name, (build, _)) in enumerate(CASES.items()):
+        groups["targeted"].append((name, build(bases, tmp), tmp / f"case{i}.sasse"))
+    for name, data, p in groups["bases"] + groups["targeted"]:
+        p.write_bytes(data)
+    mutated = campaign.prepare(bases, tmp / "campaign", DEFAULT_PER_TARGET, DEFAULT_ROOT)
+    paths = [p for _, _, p in groups["bases"] + groups["targeted"]] + [p for _, _, p in mutated]
+    results = oracle.run_files(paths)
+    nb, nt = len(groups["bases"]), len(groups["targeted"])
+    return {"bases": {name: r for (name, _, _), r in zip(groups["bases"], results[:nb])},
+            "targeted": {name: (data, r) for (name, data, _), r in zip(groups["targeted"], results[nb:nb + nt])},
+            "campaign": campaign.judge_all(mutated, results[nb + nt:])}
+
+
+# ---------------------------------------------------------- the reference itself
+@pytest.mark.slow
+def test_reference_parser_reads_every_base_as_the_library_does(bases, default_run):
+    for name, r in default_run["bases"].items():
         assert r["status"] == "accepted", (name, r)
         assert r["roundtrip"] is None, (name, r["roundtrip"])
         assert oracle.differences(oracle.summary_of_reference(rp.parse(bases[name])), r["summary"]) == [], name
@@ -142,7 +165,7 @@ def test_the_oracle_reports_a_crash_a_hang_and_an_untyped_error_and_goes_on(tmp_
     for n in names:
         (tmp_path / f"{n}.sasse").write_bytes(bases["plain"][:10])
         paths.append(tmp_path / f"{n}.sasse")
-    got = oracle.run_files(paths, timeout=2, worker=worker)
+    got = oracle.run_files(paths, timeout=1, worker=worker)
     assert [r["status"] for r in got] == ["refused", "crash", "refused", "hang", "refused", "refused"]
     assert got[1]["signal"] == 6
     kinds = [campaign.judge(mutate.Mutation((0,), n, bases["plain"][:10]), r)[0] for n, r in zip(names, got)]
@@ -157,23 +180,24 @@ def test_mutations_reproduce_from_their_seed(bases):
 
 
 # ---------------------------------------------------------------- the campaigns
-def _assert_campaign(bases, tmp_path, per_target, root):
-    res = campaign.run(bases, tmp_path / "m", per_target, root)
+def _assert_campaign(res):
     text = campaign.report(res)
     print("\n" + text)
     assert not res["failures"], text
     assert res["counts"][("ok", "accepted")] > 0 and res["counts"][("ok", "refused")] > 0
 
 
-def test_default_campaign(bases, tmp_path):
-    """20 mutations per section type (340 files, about 6 s here)."""
-    _assert_campaign(bases, tmp_path, 20, 2026)
+@pytest.mark.slow
+def test_default_campaign(default_run):
+    """20 mutations per target section (280 files; with the other default cases in one
+    child run, about 10 s here)."""
+    _assert_campaign(default_run["campaign"])
 
 
 @pytest.mark.campaign
 def test_campaign(bases, tmp_path):
-    """400 mutations per section type (6,800 files, about 40 s here)."""
-    _assert_campaign(bases, tmp_path, 400, 1)
+    """500 mutations per target section (7,000 files, about 50 s here)."""
+    _assert_campaign(campaign.run(bases, tmp_path / "m", 500, 1))
 
 
 # ------------------------------------------------------- known disagreements, one each
@@ -239,6 +263,8 @@ CASES = {
     "FISH of AKAZE (D = 488)": (lambda B, t: _fisher_of_kind(3, 488, t),
                                 "Python's FISH reader refuses local kinds 3 and 4, which the doc and the "
                                 "writer allow"),
+    "FISH max_features = 2^31": (lambda B, t: edit(B["fisher"], b"FISH", 16, "<I", 2**31),
+                                 "Python's FISH reader takes max_features >= 2^31; localize then raises cv2.error"),
     "STAT reserved u32 = 1": (lambda B, t: edit(B["stat"], b"STAT", 4, "<I", 1),
                               "read_stats does not check the reserved u32"),
     "STAT n of k + 1 parts": (lambda B, t: stat_json(B["stat"], lambda h: h["n"].append(5)),
@@ -264,21 +290,11 @@ CASES = {
 }
 
 
-@pytest.fixture(scope="module")
-def targeted(bases, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("targeted")
-    built = {name: build(bases, tmp) for name, (build, _) in CASES.items()}
-    paths = []
-    for i, (name, data) in enumerate(built.items()):
-        (tmp / f"case{i}.sasse").write_bytes(data)
-        paths.append(tmp / f"case{i}.sasse")
-    return {name: (built[name], r) for name, r in zip(built, oracle.run_files(paths))}
-
-
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=why) if why else ())
                                   for n, (_, why) in CASES.items()])
-def test_known_disagreement(targeted, name):
-    data, r = targeted[name]
+@pytest.mark.slow
+def test_known_disagreement(default_run, name):
+    data, r = default_run["targeted"][name]
     kind, text = campaign.judge(mutate.Mutation((name,), name, data), r)
     assert kind == "ok", f"{name}: {kind}: {text}"
 
