@@ -256,8 +256,7 @@ def _aggregator_head(body, tag, at):
         _refuse(f"{tag}.local", at + 12, f"local kind {local}")
     if not 1 <= levels <= 32:
         _refuse(f"{tag}.orb_levels", at + 20, f"orb_levels {levels}")
-    # The doc: "8 for SIFT/RootSIFT"; LocalFeatures refuses any other value for every
-    # kind but ORB, and nfeatures = 0 for ORB.
+    # orb_levels is 8 for every kind but ORB; ORB needs max_features > 0.
     if local != ORB and levels != 8:
         _refuse(f"{tag}.orb_levels", at + 20, f"orb_levels {levels} for a non-ORB kind (must be 8)")
     if maxf > 2**31 - 1:
@@ -280,7 +279,6 @@ def parse_vlad(body, h, at):
     if K * D != h["d"]:
         _refuse("VLAD.dim", at, f"K D = {K * D}, d = {h['d']}")
     C = np.frombuffer(body, "<f4", K * D, 24).reshape(K, D)
-    # Beyond the doc (the C++ encoder refuses it): a finite codebook.
     if not np.isfinite(C).all():
         _refuse("VLAD.finite", at + 24, "codebook must be finite")
     return {"kind": "vlad", "K": K, "D": D, "options": opts, "local": local, "max_features": maxf,
@@ -338,7 +336,6 @@ def parse_landmarks(secs, at):
         _refuse("CAMK.finite", cam_at + 8, "intrinsics must be finite")
     if not (fx > 0 and fy > 0):
         _refuse("CAMK.focal", cam_at + 8, f"fx {fx}, fy {fy}")
-    # Beyond the doc (C++ refuses it, Python did not): sides below 2^20 pixels.
     if not (w < MAX_CAMERA_SIDE and hgt < MAX_CAMERA_SIDE):
         _refuse("CAMK.side_cap", cam_at, f"width {w}, height {hgt} >= 2^20")
     pq, pq_at = secs[b"LMPQ"]
