@@ -10,7 +10,7 @@ import numpy as np
 TARGETS = {
     "plain": (b"HEAD", b"ROUT", b"PART", b"META"),
     "matrix": (b"HEAD", b"PART"),
-    "vlad": (b"VLAD",),
+    "vlad": (b"VLAD", b"HEAD"),
     "fisher": (b"FISH",),
     "locf": (b"LOCF", b"VLAD"),
     "landmarks": (b"CAMK", b"LMPQ", b"LMKS"),

@@ -50,6 +50,24 @@ KNOWN_UNTYPED = [
      "read_stats allocates PartStats(d, L) from the JSON's d and L before checking them (MemoryError)"),
 ]
 
+#: A refusal names what was wrong: a FormatError the file and the byte offset
+#: (``<file>: byte <n>: ...``), any other error the file or the section it comes from.
+NAMES_A_SECTION = re.compile(r"\b(VLAD|FISH|LOCF|CAMK|LMPQ|LMKS|STAT)\b|descriptor section")
+#: Refusals known to name neither: (message pattern, why).
+KNOWN_VAGUE = [
+    (r"^codebook must be finite$", "the C++ VLAD reader says 'codebook must be finite': no section, no file"),
+    (r"^GMM weights and variances must be positive", "Python's FISH reader says 'GMM weights ...': no section"),
+    (r"^landmarks: positions must be finite$",
+     "an LMKS centre that overflows float32 is refused by the LandmarkMap constructor: no section, no byte"),
+    (r"^cannot reshape array", "read_stats lets numpy's reshape error out: no section, no byte"),
+]
+
+
+def vague(r: dict) -> bool:
+    if r["error_type"] == "FormatError":
+        return not r["message"].startswith(f"{r['path']}: byte ")
+    return not (NAMES_A_SECTION.search(r["message"]) or r["message"].startswith(f"{r['path']}: "))
+
 
 def reference_verdict(data: bytes):
     """``("accepted", summary)`` or ``("refused", rule)``; a parser bug is ``("error", text)``."""
@@ -77,6 +95,11 @@ def judge(m, r: dict) -> tuple:
                 return "known", t
         if et not in oracle.ALLOWED_ERRORS:
             return "fail", f"untyped error {et}: {r['message']} {r.get('trace') or ''}"
+        if vague(r):
+            for pat, _ in KNOWN_VAGUE:
+                if re.search(pat, r["message"]):
+                    return "known", pat
+            return "fail", f"a refusal that does not say where: {et}: {r['message']}"
         if ref == "refused":
             return "ok", "both refuse"
         for pat, _ in KNOWN_STRICT:
@@ -101,9 +124,9 @@ def prepare(bases: dict, folder: Path, per_target: int, root: int) -> list:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     cases = []
-    for name, targets in base_files.TARGETS.items():
+    for number, (name, targets) in enumerate(base_files.TARGETS.items()):
         for tag in targets:
-            for m in mutate.mutations(bases[name], tag, per_target, root):
+            for m in mutate.mutations(bases[name], tag, per_target, (root, number)):
                 p = folder / f"{name}-{len(cases)}.sasse"
                 p.write_bytes(m.data)
                 cases.append((name, m, p))
@@ -135,7 +158,7 @@ def run(bases: dict, folder: Path, per_target: int, root: int) -> dict:
 def report(res: dict) -> str:
     lines = [f"{res['n']} mutated files: " + ", ".join(f"{k[0]}/{k[1]} {v}" for k, v in sorted(res["counts"].items()))]
     for rule, cases in sorted(res["known"].items()):
-        why = KNOWN_LAX.get(rule) or dict((p, w) for p, w in KNOWN_STRICT).get(rule) or \
+        why = KNOWN_LAX.get(rule) or dict(KNOWN_STRICT + KNOWN_VAGUE).get(rule) or \
             dict((t, w) for t, _, w in KNOWN_UNTYPED).get(rule, rule)
         lines.append(f"known ({len(cases)}): {why}; e.g. {cases[0]}")
     lines += [f"FAIL {f}" for f in res["failures"]]

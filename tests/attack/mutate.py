@@ -310,8 +310,10 @@ def mutate(base: bytes, seed: tuple, tag: bytes) -> Mutation:
     return Mutation(seed, desc, c.join(fix=not stale))
 
 
-def mutations(base: bytes, tag: bytes, n: int, root: int):
-    """``n`` mutations of ``base`` aimed at ``tag``, seeds ``(root, tag, i)``."""
+def mutations(base: bytes, tag: bytes, n: int, root):
+    """``n`` mutations of ``base`` aimed at ``tag``, seeds ``(*root, tag as u32, i)``
+    (``root``: an int or a tuple of ints)."""
+    root = tuple(root) if isinstance(root, tuple) else (root,)
     code = int.from_bytes(tag, "little")
     for i in range(n):
-        yield mutate(base, (root, code, i), tag)
+        yield mutate(base, root + (code, i), tag)

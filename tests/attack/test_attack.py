@@ -158,7 +158,8 @@ def test_the_oracle_reports_a_crash_a_hang_and_an_untyped_error_and_goes_on(tmp_
             if "hang" in p:
                 time.sleep(60)
             err = "KeyError" if "keyerror" in p else "FormatError"
-            print(json.dumps({"status": "refused", "error_type": err, "message": "x", "path": p}), flush=True)
+            print(json.dumps({"status": "refused", "error_type": err, "message": p + ": byte 0: x", "path": p}),
+                  flush=True)
     """))
     names = ["a", "crash", "b", "hang", "keyerror", "c"]
     paths = []
@@ -189,14 +190,14 @@ def _assert_campaign(res):
 
 @pytest.mark.slow
 def test_default_campaign(default_run):
-    """20 mutations per target section (280 files; with the other default cases in one
-    child run, about 10 s here)."""
+    """20 mutations per target section (300 files; with the other default cases in one
+    child run, 10-20 s here)."""
     _assert_campaign(default_run["campaign"])
 
 
 @pytest.mark.campaign
 def test_campaign(bases, tmp_path):
-    """500 mutations per target section (7,000 files, about 50 s here)."""
+    """500 mutations per target section (7,500 files, 28-50 s here)."""
     _assert_campaign(campaign.run(bases, tmp_path / "m", 500, 1))
 
 
@@ -265,6 +266,15 @@ CASES = {
                                 "writer allow"),
     "FISH max_features = 2^31": (lambda B, t: edit(B["fisher"], b"FISH", 16, "<I", 2**31),
                                  "Python's FISH reader takes max_features >= 2^31; localize then raises cv2.error"),
+    "VLAD codebook[0] = NaN": (lambda B, t: edit(B["vlad"], b"VLAD", 24, "<f", float("nan")),
+                               "refused with 'codebook must be finite', which names neither the section nor the file"),
+    "FISH variance[0] = 0": (lambda B, t: edit(B["fisher"], b"FISH", 24 + 4 + 4 * 128, "<f", 0.0),
+                             "refused with 'GMM weights and variances must be positive ...', which names no section"),
+    "LMKS centre x = 1e300": (lambda B, t: edit(B["landmarks"], b"LMKS", 20, "<d", 1e300),
+                              "refused by the LandmarkMap constructor ('landmarks: positions must be finite'), "
+                              "which names neither the section nor the byte"),
+    "STAT 0.Sxy of shape (16, -1)": (lambda B, t: stat_json(B["stat"], lambda h: h["arrays"][6].__setitem__(2, [16, -1])),
+                                     "read_stats lets numpy's 'cannot reshape array' out: no section, no byte"),
     "STAT reserved u32 = 1": (lambda B, t: edit(B["stat"], b"STAT", 4, "<I", 1),
                               "read_stats does not check the reserved u32"),
     "STAT n of k + 1 parts": (lambda B, t: stat_json(B["stat"], lambda h: h["n"].append(5)),
