@@ -1,5 +1,5 @@
 """Small valid model files, one per kind of section, from tiny synthetic data (about
-one second in all): the bases the campaign mutates."""
+one second in all), and the golden 1.0 file: the bases the campaign mutates."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,6 +9,7 @@ import numpy as np
 #: base name -> the section types its mutations aim at
 TARGETS = {
     "plain": (b"HEAD", b"ROUT", b"PART", b"META"),
+    "golden": (b"HEAD", b"PART"),          # tests/data/golden_v1.sasse, format 1.0
     "matrix": (b"HEAD", b"PART"),
     "vlad": (b"VLAD", b"HEAD"),
     "fisher": (b"FISH",),
@@ -69,4 +70,6 @@ def build(folder: Path) -> dict:
     st.append(sc.X_train, sc.poses_train)
     est = fit_store(st, SASSE(r=3, n_clusters=2, encoding="gray", precision=3, random_state=0), keep_stats=True)
     save_with_stats(Localizer(est, None), folder / "stat.sasse")
+    golden = Path(__file__).parents[1] / "data" / "golden_v1.sasse"
+    (folder / "golden.sasse").write_bytes(golden.read_bytes())
     return {name: (folder / f"{name}.sasse").read_bytes() for name in TARGETS}

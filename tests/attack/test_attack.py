@@ -190,14 +190,14 @@ def _assert_campaign(res):
 
 @pytest.mark.slow
 def test_default_campaign(default_run):
-    """20 mutations per target section (300 files; with the other default cases in one
+    """20 mutations per target section (340 files; with the other default cases in one
     child run, 10-20 s here)."""
     _assert_campaign(default_run["campaign"])
 
 
 @pytest.mark.campaign
 def test_campaign(bases, tmp_path):
-    """500 mutations per target section (7,500 files, 28-50 s here)."""
+    """500 mutations per target section (8,500 files, 30-50 s here)."""
     _assert_campaign(campaign.run(bases, tmp_path / "m", 500, 1))
 
 
