@@ -242,9 +242,11 @@ def mutate(base: bytes, seed: tuple, tag: bytes) -> Mutation:
             n = (e - s) // SIZES[kind]
             if n:
                 off = s + SIZES[kind] * int(rng.integers(n))
-                body, what = _overwrite(rng, body, off, kind if kind != "u8" else "u8")
+                body, what = _overwrite(rng, body, off, kind)
                 desc += f" element {what}"
-    elif op == "bitflip" and body:
+    if op in ("field", "array") and body == c.sections[i][2] and body:
+        op = "bitflip"                     # a section without fields or arrays (META)
+    if op == "bitflip" and body:
         off = int(rng.integers(len(body)))
         bit = int(rng.integers(8))
         body = body[:off] + bytes([body[off] ^ (1 << bit)]) + body[off + 1:]
