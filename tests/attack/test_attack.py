@@ -4,8 +4,10 @@ child process) and through an independent parser kept here (reference_parser.py)
 Both must give the same verdict, accepted files the same content and a lossless
 write-read round trip, and no file may crash, hang or raise an untyped error.
 
-Known disagreements (campaign.KNOWN_LAX / KNOWN_STRICT) are counted, not failed, by the
-campaigns; each has a strict-xfail case below that flips when the readers are fixed.
+Known disagreements (campaign.KNOWN_LAX, KNOWN_STRICT, KNOWN_UNTYPED, KNOWN_VAGUE) are
+counted, not failed, by the campaigns; each has a strict-xfail case below (CASES) that
+flips when the readers are fixed.  A failing case prints its base, seed and mutation:
+``mutate.mutate(base, seed, tag)`` rebuilds the file.
 """
 from __future__ import annotations
 
