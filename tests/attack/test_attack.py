@@ -149,6 +149,27 @@ def test_reference_parser_refuses_hand_damaged_files(bases, damage, rule):
     assert e.value.rule == rule
 
 
+@pytest.mark.parametrize("base, tag, off, fmt, value, rule", [
+    ("vlad", b"VLAD", 8, "<I", 8, "VLAD.options"),
+    ("vlad", b"VLAD", 0, "<I", 3, "VLAD.length"),
+    ("vlad", b"VLAD", 20, "<I", 4, "VLAD.orb_levels"),
+    ("fisher", b"FISH", 24, "<f", -1.0, "FISH.gmm"),
+    ("locf", b"LOCF", 12, "<I", 3, "LOCF.downscale"),
+    ("locf", b"LOCF", 8, "<I", 3, "LOCF.octaves"),
+    ("locf", b"LOCF", 4, "<I", 1, "LOCF.local"),
+    ("landmarks", b"CAMK", 16, "<d", -1.0, "CAMK.focal"),
+    ("landmarks", b"LMPQ", 8, "<I", 257, "LMPQ.shape"),
+    ("landmarks", b"LMKS", 44 + 6 * 40, "<B", 16, "LMKS.codes"),
+    ("landmarks", b"LMKS", 12, "<I", 2, "LMKS.feature"),
+    ("stat", b"STAT", 0, "<I", 2, "STAT.version"),
+    ("stat", b"STAT", 8, "<Q", 10**6, "STAT.json_length"),
+])
+def test_reference_parser_refuses_each_section_rule(bases, base, tag, off, fmt, value, rule):
+    with pytest.raises(rp.Refused) as e:
+        rp.parse(edit(bases[base], tag, off, fmt, value))
+    assert e.value.rule == rule
+
+
 # --------------------------------------------------------------- the oracle itself
 def test_the_oracle_reports_a_crash_a_hang_and_an_untyped_error_and_goes_on(tmp_path, bases):
     worker = tmp_path / "fake_worker.py"
