@@ -22,6 +22,9 @@ set(SASSE_PUBLIC_HEADERS
   include/sasse/vlad.hpp
   include/sasse/pgo.hpp
   include/sasse/absolute_pose.hpp
+  include/sasse/pose.hpp
+  include/sasse/p3p.hpp
+  include/sasse/ransac.hpp
   include/sasse/landmarks.hpp
 )
 set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
@@ -37,6 +40,9 @@ add_library(sasse
   src/vlad.cpp
   src/pgo.cpp
   src/absolute_pose.cpp
+  src/pose.cpp
+  src/p3p.cpp
+  src/pose_refinement.cpp
   src/landmarks.cpp)
 add_library(sasse::sasse ALIAS sasse)
 set_target_properties(sasse PROPERTIES

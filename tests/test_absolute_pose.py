@@ -1,4 +1,4 @@
-"""Absolute pose (issue #16): Lambda Twist P3P, LO-RANSAC and LM refinement in C++,
+"""Absolute pose: Lambda Twist P3P, LO-RANSAC and LM refinement in C++,
 checked against the known pose of synthetic correspondences, numpy projections and
 OpenCV (solveP3P, solvePnPRansac, solvePnPRefineLM) on the same matches."""
 import cv2
@@ -224,3 +224,81 @@ def test_ransac_agrees_with_opencv_on_real_sift_matches():
     assert rot_angle_deg(r["R"], R_true) < 0.5
     assert np.linalg.norm(-r["R"].T @ r["t"] - P[8, 4:]) < 0.02
     assert np.sum(r["inliers"] != cv_mask) <= max(3, 0.03 * len(kp))
+
+
+# ------------------------------------------- the RANSAC template with a second estimator
+def line_points(rng, n, *, a=0.7, b=0.3, noise=0.01, outliers=0.4):
+    """n points near y = a x + b (Gaussian noise in y), a fraction uniform in the box."""
+    x = rng.uniform(-5, 5, n)
+    y = a * x + b + noise * rng.normal(size=n)
+    out = rng.uniform(size=n) < outliers
+    y[out] = rng.uniform(-6, 6, out.sum())
+    return np.column_stack([x, y]), out
+
+
+def numpy_line_fixed_point(P, start, thr):
+    """Least squares on the points within thr of the line (vertical residual), repeated
+    from `start` until the inlier set is stable: the refinement's fixed point."""
+    line = np.asarray(start, float)
+    for _ in range(50):
+        inl = np.abs(P[:, 1] - (line[0] * P[:, 0] + line[1])) < thr
+        line = np.linalg.lstsq(np.column_stack([P[inl, 0], np.ones(inl.sum())]), P[inl, 1], rcond=None)[0]
+        if np.array_equal(np.abs(P[:, 1] - (line[0] * P[:, 0] + line[1])) < thr, inl):
+            return line, inl
+    raise AssertionError("no fixed point")
+
+
+@pytest.mark.parametrize("outliers", [0.0, 0.4, 0.7])
+@pytest.mark.parametrize("local_optimization", [True, False])
+def test_ransac_template_fits_a_line_as_numpy_least_squares(outliers, local_optimization):
+    rng = np.random.default_rng(int(outliers * 10) + 2 * local_optimization)
+    P, out = line_points(rng, 300, outliers=outliers)
+    thr = 0.05
+    r = ap.fit_line_ransac(P, threshold=thr, local_optimization=local_optimization, seed=1)
+    want, inl = numpy_line_fixed_point(P, [0.7, 0.3], thr)
+    assert r["found"]
+    np.testing.assert_allclose(r["line"], want, rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(r["inliers"], inl)
+    assert r["num_inliers"] == inl.sum()
+    e2 = (P[:, 1] - (want[0] * P[:, 0] + want[1])) ** 2
+    assert r["cost"] == pytest.approx(np.minimum(e2, thr * thr).sum(), rel=1e-9)   # MSAC
+    assert (inl & out).sum() <= 0.05 * out.sum() + 2 and inl[~out].mean() > 0.95
+
+
+def test_ransac_template_stopping_rule_and_determinism():
+    # Every point on the line: the first sample has inlier ratio 1, so no more samples
+    # are needed and the loop stops at min_iterations.
+    x = np.linspace(-1, 1, 50)
+    exact = np.column_stack([x, 2 * x - 1])
+    r = ap.fit_line_ransac(exact, threshold=1e-6, min_iterations=7)
+    assert r["iterations"] == 7 and r["num_inliers"] == 50
+    np.testing.assert_allclose(r["line"], [2.0, -1.0], atol=1e-12)
+    # Pure noise: the inlier ratio stays low, log(1 - 0.9999) / log(1 - w^2) exceeds
+    # the cap, and every allowed sample is drawn.
+    noise = np.random.default_rng(0).uniform(-1, 1, (200, 2))
+    r = ap.fit_line_ransac(noise, threshold=1e-3, max_iterations=300)
+    w = r["num_inliers"] / 200
+    assert np.log(1e-4) / np.log(1 - w * w) > 300 and r["iterations"] == 300
+    P, _ = line_points(np.random.default_rng(5), 100)
+    a, b = (ap.fit_line_ransac(P, threshold=0.05, seed=s) for s in (3, 3))
+    assert a["iterations"] == b["iterations"] and np.array_equal(a["line"], b["line"])
+
+
+@pytest.mark.parametrize("kwargs,msg", [
+    (dict(points=np.zeros((5, 3)), threshold=0.1), r"points must have shape \(n, 2\), got \(5, 3\)"),
+    (dict(points=np.zeros((1, 2)), threshold=0.1), r"points must have at least 2 rows, got \(1, 2\)"),
+    (dict(points=np.full((4, 2), np.nan), threshold=0.1), "points must be finite"),
+    (dict(points=np.zeros((4, 2)), threshold=0.0), "threshold must be a finite value > 0"),
+    (dict(points=np.zeros((4, 2)), threshold=1.0, min_iterations=5, max_iterations=2),
+     "need 0 <= min_iterations <= max_iterations"),
+    (dict(points=np.zeros((4, 2)), threshold=1.0, confidence=1.0), r"confidence must be in \(0, 1\)"),
+])
+def test_line_fit_bad_input_raises_value_error(kwargs, msg):
+    with pytest.raises(ValueError, match=msg):
+        ap.fit_line_ransac(**kwargs)
+
+
+def test_vertical_samples_give_no_line_not_nan():
+    r = ap.fit_line_ransac(np.array([[1.0, 0.0], [1.0, 1.0], [1.0, 2.0]]), threshold=0.1, max_iterations=50)
+    assert not r["found"] and r["num_inliers"] == 0 and not r["inliers"].any()
+    assert np.isnan(r["line"]).all() and r["iterations"] == 50

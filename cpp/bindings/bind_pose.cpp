@@ -3,11 +3,16 @@
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
+#include <cmath>
+#include <cstddef>
+#include <limits>
 #include <string>
+#include <vector>
 
 #include "bindings.hpp"
 #include "pose_args.hpp"
 #include "sasse/absolute_pose.hpp"
+#include "sasse/ransac.hpp"
 
 namespace {
 
@@ -76,11 +81,115 @@ py::dict ransac(const py::object& kp_in, const py::object& X_in, const py::objec
   return d;
 }
 
+// Line y = a x + b through 2-D points (n x 2): the second estimator of the RANSAC
+// template (sasse/ransac.hpp), which keeps the template independent of the absolute
+// pose.  Residual |y - (a x + b)|; LO and refinement: least squares on the inliers,
+// the refinement repeated until the inlier set is stable (at most 20 passes).
+class LineEstimator {
+ public:
+  using Model = Eigen::Vector2d;  // (a, b)
+  static constexpr int kSampleSize = 2;
+  LineEstimator(const Eigen::Ref<const sasse::RowMatrixX2d>& p, double threshold)
+      : p_(p), thr2_(threshold * threshold) {}
+  std::size_t num_data() const { return static_cast<std::size_t>(p_.rows()); }
+  void solve(const sasse::Sample<2>& rows, std::vector<Model>& models) const {
+    const double dx = p_(rows[1], 0) - p_(rows[0], 0);
+    if (dx == 0) return;  // vertical: not a line y = a x + b
+    const double a = (p_(rows[1], 1) - p_(rows[0], 1)) / dx;
+    models.emplace_back(a, p_(rows[0], 1) - a * p_(rows[0], 0));
+  }
+  double error2(const Model& m, Eigen::Index i) const {
+    const double e = p_(i, 1) - (m(0) * p_(i, 0) + m(1));
+    return e * e;
+  }
+  sasse::RansacScore score(const Model& m) const {
+    sasse::RansacScore s;
+    s.cost = 0;
+    for (Eigen::Index i = 0; i < p_.rows(); ++i) {
+      const double e2 = error2(m, i);
+      s.cost += e2 < thr2_ ? e2 : thr2_;
+      s.inliers += e2 < thr2_;
+    }
+    return s;
+  }
+  void local_optimize(Model& m, sasse::RansacScore& s) const {
+    Model fit;
+    if (!least_squares(m, fit)) return;
+    const sasse::RansacScore s2 = score(fit);
+    if (s2.cost < s.cost) {
+      m = fit;
+      s = s2;
+    }
+  }
+  void refine(Model& m, sasse::RansacScore& s) const {
+    for (int pass = 0; pass < 20; ++pass) {
+      const std::vector<bool> before = inliers(m);
+      Model fit;
+      if (!least_squares(m, fit)) return;
+      m = fit;
+      s = score(m);
+      if (inliers(m) == before) return;
+    }
+  }
+  std::vector<bool> inliers(const Model& m) const {
+    std::vector<bool> in(static_cast<std::size_t>(p_.rows()));
+    for (Eigen::Index i = 0; i < p_.rows(); ++i) in[static_cast<std::size_t>(i)] = error2(m, i) < thr2_;
+    return in;
+  }
+
+ private:
+  // Least-squares line through the inliers of m; false if they do not fix one.
+  bool least_squares(const Model& m, Model& fit) const {
+    Eigen::MatrixXd A(p_.rows(), 2);
+    Eigen::VectorXd y(p_.rows());
+    Eigen::Index k = 0;
+    for (Eigen::Index i = 0; i < p_.rows(); ++i)
+      if (error2(m, i) < thr2_) {
+        A.row(k) << p_(i, 0), 1.0;
+        y(k++) = p_(i, 1);
+      }
+    if (k < 2) return false;
+    const Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(A.topRows(k));
+    if (qr.rank() < 2) return false;
+    fit = qr.solve(y.head(k));
+    return fit.allFinite();
+  }
+
+  Eigen::Ref<const sasse::RowMatrixX2d> p_;
+  double thr2_;
+};
+
+py::dict fit_line(const py::object& points_in, double threshold, int min_iterations,
+                  int max_iterations, double confidence, bool local_optimization, std::uint64_t seed) {
+  DArray a = rows_of(points_in, "points", 2);
+  if (!(threshold > 0) || !std::isfinite(threshold))
+    throw py::value_error("threshold must be a finite value > 0, got " + std::to_string(threshold));
+  const sasse::RansacLoopOptions opt{min_iterations, max_iterations, confidence, local_optimization, seed};
+  sasse::check_loop_options(opt);
+  if (a.shape(0) < 2) throw py::value_error("points must have at least 2 rows, got " + shape_str(a));
+  const MapX2 P(a.data(), a.shape(0), 2);
+  if (!P.allFinite()) throw py::value_error("points must be finite");
+  const LineEstimator est(P, threshold);
+  const sasse::RansacOutput<Eigen::Vector2d> r = sasse::ransac(est, opt);
+  const std::vector<bool> in = r.found ? est.inliers(r.model) : std::vector<bool>(a.shape(0), false);
+  py::array_t<bool> inl(static_cast<py::ssize_t>(in.size()));
+  for (std::size_t i = 0; i < in.size(); ++i) inl.mutable_data()[i] = in[i];
+  py::dict d;
+  d["found"] = r.found;
+  d["line"] = r.found ? Eigen::Vector2d(r.model)
+                      : Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
+  d["inliers"] = inl;
+  d["num_inliers"] = r.score.inliers;
+  d["cost"] = r.score.cost;
+  d["iterations"] = r.iterations;
+  return d;
+}
+
 }  // namespace
 
 void bind_pose(py::module_& parent) {
   py::module_ m = parent.def_submodule(
-      "pose", "Absolute pose: Lambda Twist P3P, LO-RANSAC, LM refinement (issue #16)");
+      "pose", "Absolute pose: Lambda Twist P3P, LO-RANSAC, LM refinement");
 
   m.def(
       "p3p",
@@ -125,6 +234,16 @@ void bind_pose(py::module_& parent) {
       py::arg("iterations") = 30,
       "Levenberg-Marquardt on the squared reprojection error (pixels) of all rows from\n"
       "(R, t).  Returns (R, t, cost).");
+
+  m.def("fit_line_ransac", &fit_line, py::arg("points"), py::kw_only(), py::arg("threshold"),
+        py::arg("min_iterations") = 20, py::arg("max_iterations") = 10000,
+        py::arg("confidence") = 0.9999, py::arg("local_optimization") = true,
+        py::arg("seed") = 0,
+        "Line y = a x + b through points (n, 2) by the LO-RANSAC template (sasse/ransac.hpp)\n"
+        "with a 2-point solver, residual |y - (a x + b)| < threshold, least squares on the\n"
+        "inliers for LO and refinement; the second estimator that tests the template.\n"
+        "Returns a dict: found, line (2,) [a, b] (NaN if not found), inliers (n,) bool, num_inliers, cost (MSAC),\n"
+        "iterations.");
 
   m.def(
       "to_pose", [](const py::object& R, const py::object& t) {

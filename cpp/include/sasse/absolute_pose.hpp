@@ -1,21 +1,21 @@
 #pragma once
-// Absolute camera pose from 2D-3D correspondences (issue #16: the landmark refinement
-// of the SASSE pose).  A minimal P3P solver (Lambda Twist, Persson & Nordberg, ECCV
-// 2018), LO-RANSAC around it and a Levenberg-Marquardt refinement of the reprojection
-// error on the inliers, all in Eigen.
-//
-// Frames.  The solvers work in the world-to-camera frame of computer vision:
-//   X_cam = R X_world + t,  pixel = (fx x/z + cx, fy y/z + cy),  z > 0 in front,
-// with x right, y down, z forward (OpenCV, 7-Scenes, the built-in renderer).  The
-// library's pose (sasse::Pose, [qw qx qy qz cx cy cz]) is camera-to-world:
-//   R_wc = R^T  (quaternion of R^T, qw >= 0),  centre c = -R^T t  (metres).
-// to_pose / from_pose convert between the two.
+// Absolute camera pose from 2D-3D correspondences (the landmark refinement of the
+// SASSE pose), split as PoseLib splits it:
+// - minimal solver: Lambda Twist P3P (sasse/p3p.hpp, src/p3p.cpp);
+// - robust estimation: the LO-RANSAC template (sasse/ransac.hpp) around an
+//   absolute-pose estimator (src/absolute_pose.cpp);
+// - non-linear refinement: Levenberg-Marquardt on the reprojection error of the
+//   inliers (src/pose_refinement.cpp).
+// All in Eigen.  Frames: sasse/pose.hpp.  The solvers work in the world-to-camera
+// frame (CameraPose), pixel = (fx x/z + cx, fy y/z + cy), z > 0 in front.
 #include <Eigen/Core>
 
 #include <cstdint>
 #include <vector>
 
-#include "sasse/model.hpp"  // Pose
+#include "sasse/p3p.hpp"
+#include "sasse/pose.hpp"
+#include "sasse/ransac.hpp"
 
 namespace sasse {
 
@@ -27,24 +27,6 @@ struct CameraIntrinsics {
   double fx = 1.0, fy = 1.0, cx = 0.0, cy = 0.0;
 };
 
-/// World-to-camera rigid motion X_cam = R X_world + t (R a rotation).
-struct CameraPose {
-  Eigen::Matrix3d R = Eigen::Matrix3d::Identity();
-  Eigen::Vector3d t = Eigen::Vector3d::Zero();
-};
-
-/// Library pose [q(R^T), -R^T t] of a world-to-camera motion (qw >= 0).
-Pose to_pose(const CameraPose& cam);
-/// World-to-camera motion of a library pose (quaternion normalized).
-CameraPose from_pose(const Pose& pose);
-
-/// Lambda Twist P3P.  bearings: 3 x 3, column k the direction of observation k in the
-/// camera frame (any positive scale); points: 3 x 3, column k its world point.  Returns
-/// every pose (up to 4) with all three points in front of the camera whose
-/// bearings match exactly (to rounding).  Degenerate input (collinear or repeated
-/// points, parallel bearings) gives fewer or no solutions, never NaN.
-std::vector<CameraPose> p3p(const Eigen::Matrix3d& bearings, const Eigen::Matrix3d& points);
-
 struct RansacOptions {
   double max_reprojection_error = 4.0;  ///< inlier threshold (pixels)
   int min_iterations = 20;
@@ -53,6 +35,10 @@ struct RansacOptions {
   bool local_optimization = true;  ///< LO step: refine each new best on its inliers
   int refine_iterations = 30;      ///< LM iterations of the final refinement (0: none)
   std::uint64_t seed = 0;          ///< sampling is deterministic for a given seed
+  /// The settings of the RANSAC loop itself (sasse/ransac.hpp).
+  RansacLoopOptions loop() const {
+    return {min_iterations, max_iterations, confidence, local_optimization, seed};
+  }
 };
 
 struct RansacResult {

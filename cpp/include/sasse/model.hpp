@@ -17,17 +17,14 @@
 #include "sasse/codec.hpp"
 #include "sasse/decode.hpp"
 #include "sasse/encoding.hpp"
+#include "sasse/pose.hpp"
 
 namespace sasse {
 
 struct ModelFile;  // sasse/format.hpp
 
-/// A camera pose [qw qx qy qz tx ty tz]: unit quaternion (camera-to-world rotation,
-/// qw >= 0) and camera centre in world coordinates (metres).
-using Pose = Eigen::Matrix<double, 7, 1>;
 using RowMatrixXf = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using PoseMatrix = Eigen::Matrix<double, Eigen::Dynamic, 7, Eigen::RowMajor>;
 
 /// How weights (W, Z, router) are stored.  Computation is always float32.
 enum class WeightStorage : std::uint8_t { float16 = 0, float32 = 1 };

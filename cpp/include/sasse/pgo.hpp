@@ -13,7 +13,7 @@
 #include <optional>
 #include <vector>
 
-#include "sasse/model.hpp"  // Pose
+#include "sasse/pose.hpp"
 
 namespace sasse {
 
