@@ -5,6 +5,7 @@ import pytest
 
 from sasse import Localizer, _core
 from sasse import _reference as reference
+from sasse._reference import model as reference_model
 from sasse.cli import main
 from sasse.estimator import SASSE
 from sasse.evaluation import confidence_auc, pose_errors
@@ -165,3 +166,74 @@ def test_localizer_and_cli_report_confidence(fitted, scene, tmp_path, capsys):
     assert lines[0] == "# image qw qx qy qz tx ty tz" and len(lines[1].split()) == 8
     with pytest.raises(ValueError, match="trained on external descriptors"):
         loc.localize_with_confidence(np.zeros((4, 4), np.uint8))
+
+
+# ------------------------------------------------------------ far-off inputs
+FAR_CONFIGS = {
+    "ieee": dict(r=20, n_clusters=2, precision=16),
+    "gray": dict(r=20, n_clusters=2, encoding="gray", precision=10),
+    "thermometer": dict(r=20, n_clusters=2, encoding="thermometer", precision=16),
+    "continuous": dict(n_clusters=2, encoding="continuous"),
+}
+ROTATIONS = ["quaternion", "hemisphere", "matrix"]
+
+
+@pytest.fixture(scope="module")
+def far_scene():
+    return make_scene(1200, 300, d=64, seed=5)
+
+
+def _far_sets(X):
+    """Inputs no query should be trusted on: the test queries scaled by 10^k (k = 3..30),
+    random vectors (entries N(0, 1)) and zeros."""
+    rng = np.random.default_rng(11)
+    sets = {f"X*1e{k}": X[:100] * 10.0 ** k for k in range(3, 31)}
+    sets["random N(0, 1)"] = rng.standard_normal((200, X.shape[1]))
+    sets["zeros"] = np.zeros((4, X.shape[1]))
+    return {what: np.ascontiguousarray(A, np.float32) for what, A in sets.items()}
+
+
+@pytest.mark.parametrize("rotation", ROTATIONS)
+@pytest.mark.parametrize("name", list(FAR_CONFIGS))
+def test_far_random_and_zero_inputs_rank_below_the_queries(far_scene, name, rotation):
+    """The median confidence of every far-off set is at most the 10th percentile of the
+    real test queries', in the core and in the float64 mirror.  (The flip term of ieee
+    and gray is bounded, so before the score overshoot entered u, the queries scaled by
+    1e3 .. 1e30 and random vectors scored above most real queries.)"""
+    sc = far_scene
+    est = SASSE(random_state=0, dtype="float32", rotation=rotation, **FAR_CONFIGS[name]).fit(sc.X_train, sc.poses_train)
+    arrays = est.export_arrays("float32")
+    X = np.ascontiguousarray(sc.X_test, np.float32)
+    p10 = np.percentile(est.predict_with_confidence(X)[1], 10)
+    ref_p10 = np.percentile(reference.predict_with_confidence(arrays, X.astype(np.float64))[1], 10)
+    for what, A in _far_sets(X).items():
+        conf = est.predict_with_confidence(A)[1]
+        assert np.median(conf) <= p10, (what, np.median(conf), p10)
+        ref = reference.predict_with_confidence(arrays, A.astype(np.float64))[1]
+        assert np.median(ref) <= ref_p10, (what, np.median(ref), ref_p10)
+
+
+def test_score_overshoot_hand_computed():
+    s = np.array([[0.5, -2.0, 3.0, -6.0], [1.0, 1.0, -1.0, 0.0]])
+    # excesses over |s| = 2: (0, 0, 1, 4) -> sqrt((1 + 16) / 4); none in the second row
+    np.testing.assert_allclose(reference_model.score_overshoot(s), [np.sqrt(17 / 4), 0.0], rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("name", ["ieee", "gray"])
+def test_overshoot_multiplies_the_confidence_of_the_row_clipped_to_2(fitted, name):
+    """A sign-decoded word encoding: clipping scores to +-2 keeps every word (same signs)
+    and every flip probability (capped at 1/2 from |s| = 2 on), so the confidence of s
+    is that of clip(s, -2, 2) times exp(-RMS(max(0, |s| - 2))); C++ equals the mirror."""
+    est = fitted[name]
+    core = est.core_model("float32")
+    arrays = est.export_arrays("float32")
+    rng = np.random.default_rng(3)
+    S = (rng.standard_normal((20, core.label_dim)) * 4).astype(np.float32)
+    for s in S:
+        clipped = np.clip(s, -2, 2).astype(np.float32)
+        over = np.sqrt(np.mean(np.maximum(np.abs(s.astype(np.float64)) - 2, 0) ** 2))
+        assert over > 0
+        got = core.confidence(s, 0, float("inf"))
+        assert got == pytest.approx(core.confidence(clipped, 0, float("inf")) * np.exp(-over), rel=1e-12)
+        want = reference.confidence(arrays, arrays["parts"][0], s[None].astype(np.float64), np.array([np.inf]))[0]
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-300)

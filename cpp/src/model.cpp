@@ -342,6 +342,21 @@ Prediction Model::predict_with_confidence(const float* x, std::size_t size) cons
 namespace {
 constexpr double kMinSpan = 1e-6;  // metres: a part trained on one position
 constexpr double kInf = std::numeric_limits<double>::infinity();
+// |s| at which flip_probability reaches its cap of 1/2 as scores overshoot the labels
+// (+-1): beyond it the flip term of a word encoding grows no more.
+constexpr double kFlipSaturation = 2.0;
+
+// RMS over the L scores of max(0, |s_j| - 2): how far a word encoding's scores
+// extrapolate past the point where its flip term saturates.  0 for 97-99 % of
+// ordinary queries (docs/architecture.md, "Decoders and confidence").
+double score_overshoot(const float* s, int L) {
+  double e2 = 0.0;
+  for (int j = 0; j < L; ++j) {
+    const double e = std::fabs(static_cast<double>(s[j])) - kFlipSaturation;
+    if (e > 0.0) e2 += e * e;
+  }
+  return std::sqrt(e2 / L);
+}
 }  // namespace
 
 ComponentContext Model::context(int part, int c) const {
@@ -362,7 +377,12 @@ double Model::confidence(const float* s, int part, double margin) const {
     E[c] = info_->confidence_term(s + c * w, ctx);
     v[c] = info_->decode(s + c * w, ctx);
   }
-  return confidence_from(info_->uncertainty(E, v, *rot_, span), margin);
+  double u = info_->uncertainty(E, v, *rot_, span);
+  // The flip term of a word encoding is bounded (p <= 1/2, changes clamped into
+  // [lo, hi]), so far-off descriptors, whose scores grow with their scale, would
+  // otherwise look as certain as ambiguous ordinary ones.
+  if (info_->word_value) u += score_overshoot(s, label_dim_);
+  return confidence_from(u, margin);
 }
 
 std::uint64_t Model::decode_word(const float* s, int part, int c) const {

@@ -189,7 +189,9 @@ class Model {
   ///   component c if its bits flip with p(s) = flip_probability(s) (decode.hpp), w
   ///   the decoded word, g the safe value (NaN -> center, clamped to [lo, hi]);
   ///   thermometer: E_c = step * (sum of the rises of the scores);
-  ///   u = |E_t| / span + 0.25 |E_q| / 2.
+  ///   u = |E_t| / span + 0.25 |E_q| / 2, plus for ieee / gray the score overshoot
+  ///   sqrt(mean_j max(0, |s_j| - 2)^2) (the flip term is bounded; far-off descriptors
+  ///   overshoot the +-1 labels by their scale).
   /// continuous:  u = defect(v_rot) + |v - clamp(v, lo, hi)| / span  (raw scores v;
   ///   defect = | |q| - 1 |, or ||M - proj(M)||_F / sqrt(3) for the matrix rotation).
   /// For the matrix rotation E_rot is scaled by 1 / (2 sqrt 2) (a quaternion change).

@@ -17,7 +17,7 @@ from sasse.pose import nearest_rotation, rotmat_to_quat
 
 __all__ = ["route", "scores", "decode_words", "decode_values", "safe_decode", "predict", "router_margin",
            "flip_probability", "confidence", "predict_with_confidence", "ROTATION_WEIGHT", "MIN_SPAN",
-           "CONFIDENCE_FLOOR", "rotation_to_quaternion", "rotation_defect", "ROTATION_CHANGE_SCALE"]
+           "CONFIDENCE_FLOOR", "FLIP_SATURATION", "score_overshoot", "rotation_to_quaternion", "rotation_defect", "ROTATION_CHANGE_SCALE"]
 
 #: Weight of the quaternion term of the confidence (``Model::confidence``).
 ROTATION_WEIGHT = 0.25
@@ -28,6 +28,9 @@ ROTATION_CHANGE_SCALE = {"quaternion": 1.0, "hemisphere": 1.0, "matrix": 1.0 / (
 MIN_SPAN = 1e-6
 #: Smallest confidence (``sasse::confidence_from``): the smallest positive normal double.
 CONFIDENCE_FLOOR = float(np.finfo(np.float64).tiny)
+#: |s| from which :func:`flip_probability` stays at its cap of 1/2; the score overshoot
+#: of the word encodings counts from here (``Model::confidence``).
+FLIP_SATURATION = 2.0
 
 
 def _router_scores(arrays: dict, X: np.ndarray) -> np.ndarray:
@@ -152,12 +155,22 @@ def flip_probability(s: np.ndarray) -> np.ndarray:
     return 0.5 * np.minimum(1.0, np.abs(np.abs(np.asarray(s, dtype=np.float64)) - 1.0))
 
 
+def score_overshoot(s: np.ndarray) -> np.ndarray:
+    """``(n,)``: RMS over each score row ``s (n, L)`` of ``max(0, |s_j| - 2)``, how far the
+    scores extrapolate past the point where the flip probability is capped.  The
+    expected bit-flip change is bounded (p <= 1/2, values clamped into [lo, hi]), so
+    without this term descriptors scaled far off score as high as ordinary ones."""
+    over = np.maximum(np.abs(np.asarray(s, dtype=np.float64)) - FLIP_SATURATION, 0.0)
+    return np.sqrt(np.mean(over * over, axis=1))
+
+
 def confidence(arrays: dict, part: dict, s: np.ndarray, margin: np.ndarray) -> np.ndarray:
     """Confidences ``(n,)`` in (0, 1] of score rows ``s (n, L)`` of one part with router
     margins ``margin (n,)``: ``exp(-u) (1 - exp(-2 m) / 2)`` floored at
     :data:`CONFIDENCE_FLOOR`, u as in ``Model::confidence``
-    (expected value change under bit flips for ieee/gray, quaternion norm defect and
-    distance outside the training range for continuous)."""
+    (expected value change under bit flips plus :func:`score_overshoot` for ieee/gray,
+    rises for thermometer, quaternion norm defect and distance outside the training
+    range for continuous)."""
     s = np.asarray(s, dtype=np.float64)
     rotation = _rotation(arrays)
     nr = codec.rotation_row(rotation)["components"]
@@ -188,6 +201,9 @@ def confidence(arrays: dict, part: dict, s: np.ndarray, margin: np.ndarray) -> n
     if arrays["encoding"] != "continuous":   # E (n, C): expected change of each component
         u = (np.linalg.norm(E[:, nr:], axis=1) / span
              + ROTATION_WEIGHT * ROTATION_CHANGE_SCALE[rotation] * np.linalg.norm(E[:, :nr], axis=1) / 2.0)
+    if arrays["encoding"] in ("ieee", "gray"):
+        with np.errstate(invalid="ignore", over="ignore"):   # overflowed rows get u = inf below
+            u = u + score_overshoot(np.where(np.isfinite(s), s, 0.0))
     margin = np.asarray(margin, dtype=np.float64)
     router = np.where(np.isinf(margin), 1.0, 1.0 - 0.5 * np.exp(-2.0 * np.where(np.isinf(margin), 0.0, margin)))
     u = np.where(np.isfinite(s).all(axis=1), u, np.inf)    # overflowed scores: least confidence
