@@ -302,3 +302,28 @@ def test_vertical_samples_give_no_line_not_nan():
     r = ap.fit_line_ransac(np.array([[1.0, 0.0], [1.0, 1.0], [1.0, 2.0]]), threshold=0.1, max_iterations=50)
     assert not r["found"] and r["num_inliers"] == 0 and not r["inliers"].any()
     assert np.isnan(r["line"]).all() and r["iterations"] == 50
+
+
+# ------------------------------------------------------------ installed headers
+def _reached(include_dir, header):
+    """Every sasse header that `header` includes, transitively (quoted or angled)."""
+    import re
+    seen, todo = set(), [header]
+    while todo:
+        name = todo.pop()
+        for inc in re.findall(r'^\s*#\s*include\s*[<"]sasse/([\w.]+)[>"]', (include_dir / name).read_text(), re.M):
+            if inc not in seen:
+                seen.add(inc)
+                todo.append(inc)
+    return seen
+
+
+@pytest.mark.parametrize("header", ["pose.hpp", "p3p.hpp", "ransac.hpp", "absolute_pose.hpp", "pgo.hpp"])
+def test_pose_headers_are_installed_and_do_not_include_the_regressor(header):
+    from sasse import cmake as sasse_cmake
+    include_dir = sasse_cmake.prefix() / "include" / "sasse"
+    assert (include_dir / header).is_file()
+    reached = _reached(include_dir, header)
+    assert "model.hpp" not in reached, sorted(reached)
+    assert all((include_dir / h).is_file() for h in reached)   # nothing private leaks in
+    assert "pose.hpp" in reached | {header} or header == "ransac.hpp"
