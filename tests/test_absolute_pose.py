@@ -284,7 +284,31 @@ def test_ransac_template_stopping_rule_and_determinism():
     assert a["iterations"] == b["iterations"] and np.array_equal(a["line"], b["line"])
 
 
+def test_ransac_template_draws_from_the_sampler_policy_it_is_given():
+    rng = np.random.default_rng(9)
+    P, out = line_points(rng, 120, outliers=0.5)
+    thr = 0.05
+    bad = np.flatnonzero(out)[:2]                  # two outliers: a wrong line
+    good = np.flatnonzero(~out)[[0, -1]]           # two inliers far apart
+    kw = dict(threshold=thr, min_iterations=2, max_iterations=2, local_optimization=False)
+    r = ap.fit_line_ransac(P, samples=[bad, good], **kw)
+    want, inl = numpy_line_fixed_point(P, np.polyfit(P[good, 0], P[good, 1], 1), thr)
+    assert r["iterations"] == 2
+    np.testing.assert_allclose(r["line"], want, rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(r["inliers"], inl)
+    # Only the outlier pair: the winner is what refining that pair's line gives.
+    r = ap.fit_line_ransac(P, samples=[bad], **kw)
+    want, inl = numpy_line_fixed_point(P, np.polyfit(P[bad, 0], P[bad, 1], 1), thr)
+    np.testing.assert_allclose(r["line"], want, rtol=0, atol=1e-10)
+    assert r["num_inliers"] == inl.sum() < 0.5 * (~out).sum()
+
+
 @pytest.mark.parametrize("kwargs,msg", [
+    (dict(points=np.zeros((4, 2)), threshold=0.1, samples=[[0, 4]]),
+     r"samples row 0 must hold two distinct rows of points, got \(0, 4\)"),
+    (dict(points=np.zeros((4, 2)), threshold=0.1, samples=[[0, 1], [2, 2]]),
+     r"samples row 1 must hold two distinct rows of points, got \(2, 2\)"),
+    (dict(points=np.zeros((4, 2)), threshold=0.1, samples=[0, 1]), r"samples must have shape \(m, 2\) with m >= 1, got \(2,\)"),
     (dict(points=np.zeros((5, 3)), threshold=0.1), r"points must have shape \(n, 2\), got \(5, 3\)"),
     (dict(points=np.zeros((1, 2)), threshold=0.1), r"points must have at least 2 rows, got \(1, 2\)"),
     (dict(points=np.full((4, 2), np.nan), threshold=0.1), "points must be finite"),

@@ -5,8 +5,10 @@
 
 #include <cmath>
 #include <cstddef>
+#include <cstdint>
 #include <limits>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "bindings.hpp"
@@ -159,8 +161,21 @@ class LineEstimator {
   double thr2_;
 };
 
+// Draws the caller's samples in order, cycling (a sampler policy other than the
+// uniform one, for tests of the template).
+class ListSampler {
+ public:
+  explicit ListSampler(std::vector<sasse::Sample<2>> samples) : samples_(std::move(samples)) {}
+  void draw(sasse::Sample<2>& rows) { rows = samples_[next_++ % samples_.size()]; }
+
+ private:
+  std::vector<sasse::Sample<2>> samples_;
+  std::size_t next_ = 0;
+};
+
 py::dict fit_line(const py::object& points_in, double threshold, int min_iterations,
-                  int max_iterations, double confidence, bool local_optimization, std::uint64_t seed) {
+                  int max_iterations, double confidence, bool local_optimization, std::uint64_t seed,
+                  const py::object& samples_in) {
   DArray a = rows_of(points_in, "points", 2);
   if (!(threshold > 0) || !std::isfinite(threshold))
     throw py::value_error("threshold must be a finite value > 0, got " + std::to_string(threshold));
@@ -170,7 +185,27 @@ py::dict fit_line(const py::object& points_in, double threshold, int min_iterati
   const MapX2 P(a.data(), a.shape(0), 2);
   if (!P.allFinite()) throw py::value_error("points must be finite");
   const LineEstimator est(P, threshold);
-  const sasse::RansacOutput<Eigen::Vector2d> r = sasse::ransac(est, opt);
+  std::vector<sasse::Sample<2>> samples;
+  if (!samples_in.is_none()) {
+    const auto S = converted<py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>>(
+        samples_in, "int64", "samples");
+    if (S.ndim() != 2 || S.shape(1) != 2 || S.shape(0) < 1)
+      throw py::value_error("samples must have shape (m, 2) with m >= 1, got " + shape_str(S));
+    for (py::ssize_t i = 0; i < S.shape(0); ++i) {
+      const std::int64_t a0 = S.at(i, 0), a1 = S.at(i, 1);
+      if (a0 < 0 || a1 < 0 || a0 >= a.shape(0) || a1 >= a.shape(0) || a0 == a1)
+        throw py::value_error("samples row " + std::to_string(i) + " must hold two distinct rows of points, got (" +
+                              std::to_string(a0) + ", " + std::to_string(a1) + ")");
+      samples.push_back({static_cast<Eigen::Index>(a0), static_cast<Eigen::Index>(a1)});
+    }
+  }
+  sasse::RansacOutput<Eigen::Vector2d> r;
+  if (samples.empty()) {
+    r = sasse::ransac(est, opt);
+  } else {
+    ListSampler sampler(std::move(samples));
+    r = sasse::ransac(est, opt, sampler);
+  }
   const std::vector<bool> in = r.found ? est.inliers(r.model) : std::vector<bool>(a.shape(0), false);
   py::array_t<bool> inl(static_cast<py::ssize_t>(in.size()));
   for (std::size_t i = 0; i < in.size(); ++i) inl.mutable_data()[i] = in[i];
@@ -238,10 +273,12 @@ void bind_pose(py::module_& parent) {
   m.def("fit_line_ransac", &fit_line, py::arg("points"), py::kw_only(), py::arg("threshold"),
         py::arg("min_iterations") = 20, py::arg("max_iterations") = 10000,
         py::arg("confidence") = 0.9999, py::arg("local_optimization") = true,
-        py::arg("seed") = 0,
+        py::arg("seed") = 0, py::arg("samples") = py::none(),
         "Line y = a x + b through points (n, 2) by the LO-RANSAC template (sasse/ransac.hpp)\n"
         "with a 2-point solver, residual |y - (a x + b)| < threshold, least squares on the\n"
         "inliers for LO and refinement; the second estimator that tests the template.\n"
+        "samples: None (uniform sampling from seed) or (m, 2) row pairs drawn in order,\n"
+        "cycling (a second sampler policy).\n"
         "Returns a dict: found, line (2,) [a, b] (NaN if not found), inliers (n,) bool, num_inliers, cost (MSAC),\n"
         "iterations.");
 

@@ -16,13 +16,14 @@
 //   void refine(Model& m, RansacScore& s) const;          // once, on the winner
 // Both may leave (m, s) unchanged; they must return the score of the model they leave.
 //
-// Sampler policy (S): constructed as S(n, seed); `void draw(Sample<k>& rows)` fills k
-// distinct indices in [0, n).  UniformSampler is the default.  The sampler is a policy
-// so that ordered sampling can replace it without touching the loop: a PROSAC sampler
-// (Chum & Matas, CVPR 2005) draws from the m best rows by match quality, m growing
-// with the draws, and would be handed the ordering at construction.  The stopping
-// rule is one function (iterations_needed), the place for PROSAC's non-randomness
-// criterion and for an early exit.  Neither is implemented yet.
+// Sampler policy (S): `void draw(Sample<k>& rows)` fills k distinct indices in [0, n).
+// ransac(estimator, options) draws with UniformSampler(n, options.seed);
+// ransac(estimator, options, sampler) with the caller's sampler.  The sampler is a
+// policy so that ordered sampling can replace it without touching the loop: a PROSAC
+// sampler (Chum & Matas, CVPR 2005) draws from the m best rows by match quality, m
+// growing with the draws, and is handed that ordering when the caller constructs it.
+// The stopping rule is one function (iterations_needed), the place for PROSAC's
+// non-randomness criterion and for an early exit.  Neither is implemented yet.
 #include <Eigen/Core>
 
 #include <array>
@@ -128,18 +129,18 @@ struct has_refine<E, std::void_t<decltype(std::declval<const E&>().refine(
     : std::true_type {};
 }  // namespace detail
 
-/// LO-RANSAC: draw minimal samples until max(iterations_needed, min_iterations) or
-/// max_iterations; every model whose cost beats the best is locally optimized (if
-/// options.local_optimization and E has local_optimize) and becomes the best; the
-/// winner is refined once (if E has refine).  Needs num_data() >= kSampleSize (the
-/// caller checks: the sampler could not draw otherwise).
-template <class E, class S = UniformSampler>
-RansacOutput<typename E::Model> ransac(const E& estimator, const RansacLoopOptions& options) {
+/// LO-RANSAC: draw minimal samples from `sampler` until max(iterations_needed,
+/// min_iterations) or max_iterations; every model whose cost beats the best is locally
+/// optimized (if options.local_optimization and E has local_optimize) and becomes the
+/// best; the winner is refined once (if E has refine).  Needs num_data() >= kSampleSize
+/// (the caller checks: the sampler could not draw otherwise).  options.seed is not used
+/// here (it seeds the default sampler of the overload below).
+template <class E, class S>
+RansacOutput<typename E::Model> ransac(const E& estimator, const RansacLoopOptions& options, S& sampler) {
   constexpr int K = E::kSampleSize;
   using Model = typename E::Model;
   const std::size_t n = estimator.num_data();
   RansacOutput<Model> out;
-  S sampler(n, options.seed);
   Sample<K> rows;
   std::vector<Model> models;
   int needed = options.max_iterations;
@@ -163,6 +164,13 @@ RansacOutput<typename E::Model> ransac(const E& estimator, const RansacLoopOptio
   if constexpr (detail::has_refine<E>::value)
     if (out.found) estimator.refine(out.model, out.score);
   return out;
+}
+
+/// The same with UniformSampler(num_data(), options.seed).
+template <class E>
+RansacOutput<typename E::Model> ransac(const E& estimator, const RansacLoopOptions& options) {
+  UniformSampler sampler(estimator.num_data(), options.seed);
+  return ransac(estimator, options, sampler);
 }
 
 }  // namespace sasse

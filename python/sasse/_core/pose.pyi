@@ -13,11 +13,13 @@ def estimate_absolute_pose(keypoints: typing.Any, points: typing.Any, K: typing.
     Returns a dict: success, R, t (world-to-camera), pose (7,) [q(R^T), -R^T t],
     inliers (n,) bool, num_inliers, iterations, rms_error (pixels).
     """
-def fit_line_ransac(points: typing.Any, *, threshold: typing.SupportsFloat | typing.SupportsIndex, min_iterations: typing.SupportsInt | typing.SupportsIndex = 20, max_iterations: typing.SupportsInt | typing.SupportsIndex = 10000, confidence: typing.SupportsFloat | typing.SupportsIndex = 0.9999, local_optimization: bool = True, seed: typing.SupportsInt | typing.SupportsIndex = 0) -> dict:
+def fit_line_ransac(points: typing.Any, *, threshold: typing.SupportsFloat | typing.SupportsIndex, min_iterations: typing.SupportsInt | typing.SupportsIndex = 20, max_iterations: typing.SupportsInt | typing.SupportsIndex = 10000, confidence: typing.SupportsFloat | typing.SupportsIndex = 0.9999, local_optimization: bool = True, seed: typing.SupportsInt | typing.SupportsIndex = 0, samples: typing.Any = None) -> dict:
     """
     Line y = a x + b through points (n, 2) by the LO-RANSAC template (sasse/ransac.hpp)
     with a 2-point solver, residual |y - (a x + b)| < threshold, least squares on the
     inliers for LO and refinement; the second estimator that tests the template.
+    samples: None (uniform sampling from seed) or (m, 2) row pairs drawn in order,
+    cycling (a second sampler policy).
     Returns a dict: found, line (2,) [a, b] (NaN if not found), inliers (n,) bool, num_inliers, cost (MSAC),
     iterations.
     """
