@@ -26,6 +26,7 @@
 // non-randomness criterion and for an early exit.  Neither is implemented yet.
 #include <Eigen/Core>
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstddef>
