@@ -17,17 +17,14 @@
 #include "sasse/codec.hpp"
 #include "sasse/decode.hpp"
 #include "sasse/encoding.hpp"
+#include "sasse/pose.hpp"
 
 namespace sasse {
 
 struct ModelFile;  // sasse/format.hpp
 
-/// A camera pose [qw qx qy qz tx ty tz]: unit quaternion (camera-to-world rotation,
-/// qw >= 0) and camera centre in world coordinates (metres).
-using Pose = Eigen::Matrix<double, 7, 1>;
 using RowMatrixXf = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using PoseMatrix = Eigen::Matrix<double, Eigen::Dynamic, 7, Eigen::RowMajor>;
 
 /// How weights (W, Z, router) are stored.  Computation is always float32.
 enum class WeightStorage : std::uint8_t { float16 = 0, float32 = 1 };
@@ -192,7 +189,9 @@ class Model {
   ///   component c if its bits flip with p(s) = flip_probability(s) (decode.hpp), w
   ///   the decoded word, g the safe value (NaN -> center, clamped to [lo, hi]);
   ///   thermometer: E_c = step * (sum of the rises of the scores);
-  ///   u = |E_t| / span + 0.25 |E_q| / 2.
+  ///   u = |E_t| / span + 0.25 |E_q| / 2, plus for ieee / gray the score overshoot
+  ///   sqrt(mean_j max(0, |s_j| - 2)^2) (the flip term is bounded; far-off descriptors
+  ///   overshoot the +-1 labels by their scale).
   /// continuous:  u = defect(v_rot) + |v - clamp(v, lo, hi)| / span  (raw scores v;
   ///   defect = | |q| - 1 |, or ||M - proj(M)||_F / sqrt(3) for the matrix rotation).
   /// For the matrix rotation E_rot is scaled by 1 / (2 sqrt 2) (a quaternion change).
