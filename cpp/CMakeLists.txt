@@ -23,6 +23,7 @@ set(SASSE_PUBLIC_HEADERS
   include/sasse/pgo.hpp
   include/sasse/absolute_pose.hpp
   include/sasse/landmarks.hpp
+  include/sasse/camera.hpp
 )
 set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
 
@@ -37,7 +38,8 @@ add_library(sasse
   src/vlad.cpp
   src/pgo.cpp
   src/absolute_pose.cpp
-  src/landmarks.cpp)
+  src/landmarks.cpp
+  src/camera.cpp)
 add_library(sasse::sasse ALIAS sasse)
 set_target_properties(sasse PROPERTIES
   POSITION_INDEPENDENT_CODE ON
@@ -103,7 +105,8 @@ if(SASSE_BUILD_PYTHON)
     bindings/bind_vlad.cpp
     bindings/bind_pgo.cpp
     bindings/bind_pose.cpp
-    bindings/bind_landmarks.cpp)
+    bindings/bind_landmarks.cpp
+    bindings/bind_camera.cpp)
   target_link_libraries(_core PRIVATE sasse::sasse)
   sasse_target_flags(_core)
   install(TARGETS _core LIBRARY DESTINATION sasse)

@@ -88,31 +88,19 @@ def test_read_colmap_model_fixture_fields(kind):
     assert m.images[2].point3D_ids.tolist() == [p1.point3D_id]
 
 
-def test_camera_model_table_matches_pycolmap():
-    pycolmap = pytest.importorskip("pycolmap")
-    from sasse.datasets.colmap import CAMERA_MODELS
-
-    ref = {int(m): m.name for m in pycolmap.CameraModelId.__members__.values() if int(m) >= 0}
-    assert {k: v[0] for k, v in CAMERA_MODELS.items()} == ref
-    for mid, (name, n, focal) in CAMERA_MODELS.items():
-        cam = pycolmap.Camera.create_from_model_id(1, getattr(pycolmap.CameraModelId, name), 100.0, 10, 10)
-        assert cam.params.size == n, name
-        info = cam.params_info.replace(" ", "").split(",")
-        assert focal == ("f" if info[0] == "f" else "fxfy" if info[:2] == ["fx", "fy"] else None), name
-
-
 def _random_reconstruction(pycolmap, rng, n_images=12, n_points=40, sep=" "):
     rec = pycolmap.Reconstruction()
-    models = [("SIMPLE_PINHOLE", 3), ("OPENCV", 8), ("FULL_OPENCV", 12), ("RADIAL", 5)]
+    # every supported model (the others are refused: tests/test_dataset_checks.py)
+    models = [("SIMPLE_PINHOLE", 3), ("OPENCV", 8), ("SIMPLE_RADIAL", 4), ("RADIAL", 5), ("PINHOLE", 4)]
     for cid, (model, n) in enumerate(models, 3):
         rec.add_camera_with_trivial_rig(pycolmap.Camera(model=model, width=640 + cid, height=480,
-                                                        params=rng.normal(100, 30, n), camera_id=cid))
+                                                        params=rng.uniform(50, 150, n), camera_id=cid))
     for k in range(n_images):
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
         m = int(rng.integers(0, 6))
         img = pycolmap.Image(name=f"dir{k % 3}/img{sep}{k:03d}.jpg", keypoints=rng.uniform(0, 640, (m, 2)),
-                             camera_id=3 + k % 4, image_id=100 + 7 * k)
+                             camera_id=3 + k % 5, image_id=100 + 7 * k)
         rec.add_image_with_trivial_frame(img, pycolmap.Rigid3d(pycolmap.Rotation3d(q), rng.normal(0, 5, 3)))
     free = [(iid, j) for iid, im in rec.images.items() for j in range(im.num_points2D())]
     rng.shuffle(free)
@@ -223,7 +211,8 @@ def test_colmap_binary_errors_name_file_and_offset(tmp_path):
     cams = bytearray((COLMAP / "sparse_bin" / "cameras.bin").read_bytes())
     cams[12:16] = struct.pack("<i", 99)
     (tmp_path / "model" / "cameras.bin").write_bytes(bytes(cams))
-    with pytest.raises(DatasetError, match=r"cameras\.bin: byte 12: unknown camera model id 99"):
+    with pytest.raises(DatasetError, match=r"cameras\.bin: byte 12: camera 1: camera model id 99 is not a COLMAP "
+                                           r"camera model; supported: SIMPLE_PINHOLE, PINHOLE, "):
         read_colmap_model(tmp_path / "model")
     shutil.copytree(COLMAP / "sparse_bin", tmp_path / "nul")
     assert data[-19:-8] == b"seq2/c.png\0"                        # the last record: name, then 0 points
@@ -233,10 +222,12 @@ def test_colmap_binary_errors_name_file_and_offset(tmp_path):
 
 
 @pytest.mark.parametrize("fname, old, new, msg", [
-    ("cameras.txt", "1 PINHOLE 8 8 500 510 4 3.5", "1 PINHOLE 8 8 500 510 4", r"cameras\.txt:\d+: PINHOLE needs 4 "
-                                                                              r"parameters, found 3"),
-    ("cameras.txt", "1 PINHOLE 8 8", "1 PINHOLE_X 8 8", r"cameras\.txt:\d+: unknown camera model 'PINHOLE_X'"),
-    ("cameras.txt", "1 PINHOLE 8 8 500", "1 PINHOLE 8 8 nan", r"cameras\.txt:\d+: NaN or Inf in camera parameters"),
+    ("cameras.txt", "1 PINHOLE 8 8 500 510 4 3.5", "1 PINHOLE 8 8 500 510 4",
+     r"cameras\.txt:\d+: camera 1: PINHOLE needs 4 parameters \(fx, fy, cx, cy\), got 3"),
+    ("cameras.txt", "1 PINHOLE 8 8", "1 PINHOLE_X 8 8",
+     r"cameras\.txt:\d+: camera 1: camera model 'PINHOLE_X' is not a COLMAP camera model; supported: "),
+    ("cameras.txt", "1 PINHOLE 8 8 500", "1 PINHOLE 8 8 nan",
+     r"cameras\.txt:\d+: camera 1: PINHOLE parameter fx must be finite, got nan"),
     ("images.txt", "5 0.5 0.5 -0.5 0.5 2 3 -1 1 seq1/a.png", "5 0.5 0.5 -0.5 0.5 2 x -1 1 seq1/a.png",
      r"images\.txt:5: not a number in QW QX QY QZ TX TY TZ"),
     ("images.txt", "1 2 2 3.5 4.25 1", "1 2 2 3.5 4.25", r"images\.txt:6: POINTS2D must be triples"),
@@ -355,8 +346,9 @@ def test_kapture_single_folder_split_rules(tmp_path):
     ("sensors.txt", "# kapture format: 2.0\ncam, , camera, SIMPLE_PINHOLE, 8, 8, 400, 4, 4\n",
      r"sensors\.txt:1: kapture format 2\.0 is not supported \(this reader knows 1\.0, 1\.1\)"),
     ("sensors.txt", "cam, , camera, SIMPLE_PINHOLE, 8, 8, 400, 4\n",
-     r"sensors\.txt:1: SIMPLE_PINHOLE needs width, height and 3 parameters, found 4 numbers"),
-    ("sensors.txt", "cam, , camera, FANCY, 8, 8, 400\n", r"sensors\.txt:1: unknown camera model 'FANCY'"),
+     r"sensors\.txt:1: camera 'cam': SIMPLE_PINHOLE needs 3 parameters \(f, cx, cy\), got 2"),
+    ("sensors.txt", "cam, , camera, FANCY, 8, 8, 400\n",
+     r"sensors\.txt:1: camera 'cam': camera model 'FANCY' is not a COLMAP camera model"),
     ("trajectories.txt", "0, cam, 1, 0, 0, 0, 0, 0\n", r"trajectories\.txt:1: expected 'timestamp, device_id, qw"),
     ("trajectories.txt", "0, cam, 1, 0, 0, 0, 0, zero, 0\n", r"trajectories\.txt:1: not a number in qw"),
     ("trajectories.txt", "t0, cam, 1, 0, 0, 0, 0, 0, 0\n", r"trajectories\.txt:1: timestamp must be an integer"),

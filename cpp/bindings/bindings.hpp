@@ -28,3 +28,4 @@ void bind_vlad(py::module_& m);
 void bind_pgo(py::module_& m);
 void bind_pose(py::module_& m);
 void bind_landmarks(py::module_& m);
+void bind_camera(py::module_& m);

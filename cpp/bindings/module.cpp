@@ -13,4 +13,5 @@ PYBIND11_MODULE(_core, m) {
   bind_pgo(m);
   bind_pose(m);
   bind_landmarks(m);
+  bind_camera(m);
 }

@@ -185,7 +185,7 @@ def _cmd_train(args) -> int:
     mode, plan = train_config(args)
     from sasse.scale.workflow import uses_store
 
-    if uses_store(args.scheduler, args.dataset, args.format, args.keep_stats, args.store):
+    if uses_store(args.scheduler, args.dataset, args.format, args.keep_stats, args.store, args.dedupe):
         from sasse.estimator import RECOMMENDED, SASSE
         from sasse.features.descriptor import make_descriptor
         from sasse.scale.workflow import train_scaled
@@ -218,7 +218,7 @@ def _cmd_train(args) -> int:
                 objective=args.objective, report=args.report, force=args.force, vlad_sizes=args.vlad_sizes,
                 n_jobs=args.jobs, cache_dir=args.cache, seed=args.seed, dtype=args.dtype,
                 progress=_progress(args), log=_log(args), skip_missing=args.skip_missing,
-                landmarks=args.landmarks, map_budget=args.map_budget)
+                landmarks=args.landmarks, map_budget=args.map_budget, dedupe=args.dedupe)
     sel = res.get("selection")
     if sel is not None:
         print(f"selected {sel.reason()}")
@@ -270,7 +270,7 @@ def _cmd_eval(args) -> int:
                     pgo=args.pgo,
                     relative_poses=args.relative_poses, n_jobs=args.jobs, baselines=args.baselines,
                     plots=plots, progress=_progress(args), cache_dir=args.cache, skip_missing=args.skip_missing,
-                    refine=not args.no_refine, warn=lambda msg: print(f"sasse eval: warning: {msg}", file=sys.stderr, flush=True))
+                    refine=not args.no_refine, dedupe=args.dedupe, warn=lambda msg: print(f"sasse eval: warning: {msg}", file=sys.stderr, flush=True))
     if args.json:
         print(json.dumps(strict_json(rows), indent=2, allow_nan=False))
     else:
@@ -462,6 +462,8 @@ def build_parser() -> argparse.ArgumentParser:
     dataset = argparse.ArgumentParser(add_help=False)
     dataset.add_argument("--skip-missing", action="store_true",
                          help="leave out frames whose image is missing (a warning each) instead of failing")
+    dataset.add_argument("--dedupe", action="store_true",
+                         help="COLMAP and kapture: keep the first of duplicate records (a warning) instead of failing")
     from sasse.datasets import FORMATS
     from sasse.features.descriptor import DESCRIPTORS
 

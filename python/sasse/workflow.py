@@ -96,7 +96,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
           clusters=None, precision=None, encoding=None, decoder=None, rotation=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=None, progress=False, log=print, skip_missing=False,
           landmarks="none", paper=False, budget=None, objective="both", report=None, force=False,
-          vlad_sizes=None, map_budget=None) -> dict:
+          vlad_sizes=None, map_budget=None, dedupe=False) -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
     ``progress`` draws the extraction's bar (on a terminal only); ``images_dir`` and
     ``test_list`` go to :func:`sasse.datasets.load_dataset`.  Parameters, the output
@@ -137,8 +137,13 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
 
         check_output(report, force)
     desc = make_descriptor(descriptor, max_features, seed)
-    ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing)
+    ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing,
+                      dedupe=dedupe)
     tr = ds.split("train")
+    if landmarks != "none":
+        from sasse.landmarks.build import landmark_camera
+
+        landmark_camera(tr)                # a camera the map can use, before extraction
     if mode == "fixed":
         check_train(len(tr), est, cache_dir, n_jobs)
     else:
@@ -250,7 +255,7 @@ def check_pgo_inputs(test, relative_poses) -> None:
 
 def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list=None, pgo=False,
              relative_poses=None, n_jobs=2, baselines=False, plots=None, progress=False, cache_dir=None,
-             skip_missing=False, warn=None, refine=True) -> list[dict]:
+             skip_missing=False, warn=None, refine=True, dedupe=False) -> list[dict]:
     """Rows of errors on the test split: sasse, and sasse + PGO with ``pgo``; when the
     model has a landmark map and ``refine``, also ``sasse + landmarks`` (each SASSE pose
     refined, :meth:`Localizer.refine_prior`; storage counts the map too).
@@ -276,7 +281,8 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
     _check_jobs(n_jobs)
     loc = Localizer.load(model_path)
     loc._need_descriptor()                                # evaluation starts from images
-    ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing)
+    ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing,
+                      dedupe=dedupe)
     te = ds.split("test")
     if pgo:
         check_pgo_inputs(te, relative_poses)

@@ -1,6 +1,7 @@
 #pragma once
 // Umbrella header of the sasse C++ library.
 #include "sasse/absolute_pose.hpp"
+#include "sasse/camera.hpp"
 #include "sasse/codec.hpp"
 #include "sasse/decode.hpp"
 #include "sasse/encoding.hpp"

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["Dataset", "DatasetError", "DatasetWarning", "parse_floats", "floats_at", "check_unit_quaternion",
-           "missing_image"]
+           "missing_image", "Duplicates"]
 
 
 class DatasetError(ValueError):
@@ -27,6 +27,42 @@ def missing_image(message: str, skip_missing: bool) -> None:
     import warnings
 
     warnings.warn(message + "; frame skipped", DatasetWarning, stacklevel=3)
+
+
+class Duplicates:
+    """Records keyed by what must be unique in one file (an image id, an image name, a
+    timestamp and device): a repeated key is a DatasetError naming both places, or with
+    ``dedupe`` the later record is dropped and :meth:`warn` reports how many were.
+
+    ``first(key, where, what)`` is True for the first record of a key (keep it) and
+    False for a repeat (drop it; only with ``dedupe``); ``what`` names the key in the
+    message (``"image id 3"``), ``where`` the place (``"line 7"``, ``"record 2 (byte 120)"``)."""
+
+    def __init__(self, path, dedupe: bool = False):
+        self.path, self.dedupe = path, dedupe
+        self.seen: dict = {}
+        self.dropped: list = []
+
+    def first(self, key, where: str, what: str) -> bool:
+        if key not in self.seen:
+            self.seen[key] = where
+            return True
+        msg = f"{what} at {where} repeats {what} at {self.seen[key]}"
+        if not self.dedupe:
+            raise DatasetError(f"{self.path}: {msg} (pass --dedupe (dedupe=True) to keep the first "
+                               "and drop the repeats)")
+        self.dropped.append(msg)
+        return False
+
+    def warn(self) -> None:
+        """One DatasetWarning with the number of records dropped and the first of them."""
+        if self.dropped:
+            import warnings
+
+            n = len(self.dropped)
+            warnings.warn(f"{self.path}: dropped {n} duplicate record{'s' if n > 1 else ''}, keeping the "
+                          f"first of each ({self.dropped[0]}{', ...' if n > 1 else ''})", DatasetWarning,
+                          stacklevel=3)
 
 
 @dataclass

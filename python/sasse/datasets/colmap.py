@@ -15,6 +15,18 @@ Binary layout (all little-endian):
 - ``points3D.bin``: ``u64 n``, then per point ``u64 point3D_id, f64 x y z,
   u8 r g b, f64 error, u64 t``, then ``t`` times ``u32 image_id, u32 point2D_idx``.
 
+Cameras are validated as they are read, by the camera table of the C++ core
+(``sasse._core.camera``, ``cpp/include/sasse/camera.hpp``): a model it does not support
+(EQUIRECTANGULAR, FOV, the fisheye models, ...), a wrong parameter count, a size outside
+[1, 2^31 - 1], a focal length that is not finite and plausible, or a non-finite
+principal point or distortion is a DatasetError naming the file and the line or byte.
+
+Duplicates are errors naming both places (lines of a text file, records and byte
+offsets of a binary one): two camera records with one camera id, two image records
+with one image id, two image ids naming one image file, two 3D points with one id.
+With ``dedupe=True`` the first record of each is kept and a DatasetWarning says how
+many were dropped.
+
 Poses: ``q, t`` map world to camera, ``x_cam = R(q) x_world + t`` (Hamilton
 quaternion, w first); the camera centre is ``C = -R^T t`` and the camera-to-world
 quaternion of the library is the conjugate ``[qw, -qx, -qy, -qz]``.  Camera axes are
@@ -29,36 +41,14 @@ from pathlib import Path
 
 import numpy as np
 
-from sasse.datasets.base import Dataset, DatasetError, check_unit_quaternion, floats_at
+from sasse.datasets.base import Dataset, DatasetError, Duplicates, check_unit_quaternion, floats_at
+from sasse.datasets.camera import camera_intrinsics as _intrinsics_of
+from sasse.datasets.camera import make_camera, model_row, parse_camera
 from sasse.datasets.splits import assign_splits, sequences_and_frames
 
-__all__ = ["CAMERA_MODELS", "ColmapCamera", "ColmapImage", "ColmapPoint3D", "ColmapModel",
+__all__ = ["ColmapCamera", "ColmapImage", "ColmapPoint3D", "ColmapModel",
            "read_colmap_model", "load_colmap", "find_model_dir", "camera_intrinsics"]
 
-#: COLMAP's camera models: id -> (name, number of parameters, focal layout).  The focal
-#: layout says how the parameters start: "f" (f, cx, cy, ...), "fxfy" (fx, fy, cx, cy,
-#: ...) or None (no pinhole focal length).
-CAMERA_MODELS = {
-    0: ("SIMPLE_PINHOLE", 3, "f"),
-    1: ("PINHOLE", 4, "fxfy"),
-    2: ("SIMPLE_RADIAL", 4, "f"),
-    3: ("RADIAL", 5, "f"),
-    4: ("OPENCV", 8, "fxfy"),
-    5: ("OPENCV_FISHEYE", 8, "fxfy"),
-    6: ("FULL_OPENCV", 12, "fxfy"),
-    7: ("FOV", 5, "fxfy"),
-    8: ("SIMPLE_RADIAL_FISHEYE", 4, "f"),
-    9: ("RADIAL_FISHEYE", 5, "f"),
-    10: ("THIN_PRISM_FISHEYE", 12, "fxfy"),
-    11: ("RAD_TAN_THIN_PRISM_FISHEYE", 16, "fxfy"),
-    12: ("SIMPLE_DIVISION", 4, "f"),
-    13: ("DIVISION", 5, "fxfy"),
-    14: ("SIMPLE_FISHEYE", 3, "f"),
-    15: ("FISHEYE", 4, "fxfy"),
-    16: ("EUCM", 6, "fxfy"),
-    17: ("EQUIRECTANGULAR", 2, None),
-}
-_MODEL_BY_NAME = {name: (mid, n, focal) for mid, (name, n, focal) in CAMERA_MODELS.items()}
 #: An upper bound on any count read from a file before anything is allocated for it.
 _MAX_COUNT = 1 << 40
 _POINT2D = np.dtype([("x", "<f8"), ("y", "<f8"), ("point3D_id", "<i8")])
@@ -67,11 +57,25 @@ _TRACK = np.dtype([("image_id", "<u4"), ("point2D_idx", "<u4")])
 
 @dataclass
 class ColmapCamera:
+    """One camera record: its id and the validated ``sasse._core.camera.Camera``."""
     camera_id: int
-    model: str
-    width: int
-    height: int
-    params: np.ndarray
+    camera: object
+
+    @property
+    def model(self) -> str:
+        return self.camera.model
+
+    @property
+    def width(self) -> int:
+        return int(self.camera.width)
+
+    @property
+    def height(self) -> int:
+        return int(self.camera.height)
+
+    @property
+    def params(self) -> np.ndarray:
+        return np.array(self.camera.params, dtype=np.float64)
 
 
 @dataclass
@@ -166,26 +170,26 @@ class _Reader:
             self.fail(f"{len(self.data) - self.pos} unexpected bytes after the last record")
 
 
-def _read_cameras_bin(path: Path) -> dict:
+def _read_cameras_bin(path: Path, dedupe: bool = False) -> dict:
     r = _Reader(path)
-    cams = {}
-    for _ in range(r.count("cameras", 24)):
+    cams, ids = {}, Duplicates(path, dedupe)
+    for k in range(r.count("cameras", 24)):
         at = r.pos
         cid, mid, w, h = r.unpack("IiQQ", "camera record")
-        if mid not in CAMERA_MODELS:
-            r.fail(f"unknown camera model id {mid} (known: 0..{max(CAMERA_MODELS)})", at + 4)
-        name, n, _ = CAMERA_MODELS[mid]
-        params = np.array(r.unpack(f"{n}d", f"{name} parameters"))
-        params = floats_at(params, f"{path}: byte {at}", "camera parameters")
-        cams[cid] = ColmapCamera(cid, name, int(w), int(h), params)
+        n = model_row(mid, f"{path}: byte {at + 4}: camera {cid}")["num_params"]
+        params = r.unpack(f"{n}d", f"camera {cid} parameters")
+        cam = make_camera(f"{path}: byte {at}: camera {cid}", mid, w, h, params)
+        if ids.first(cid, f"record {k} (byte {at})", f"camera id {cid}"):
+            cams[cid] = ColmapCamera(cid, cam)
     r.finish()
+    ids.warn()
     return cams
 
 
-def _read_images_bin(path: Path) -> dict:
+def _read_images_bin(path: Path, dedupe: bool = False) -> dict:
     r = _Reader(path)
-    images = {}
-    for _ in range(r.count("images", 73)):
+    images, ids, names = {}, Duplicates(path, dedupe), Duplicates(path, dedupe)
+    for k in range(r.count("images", 73)):
         at = r.pos
         iid, qw, qx, qy, qz, tx, ty, tz, cid = r.unpack("I7dI", "image record")
         name = r.cstring("image name")
@@ -193,22 +197,29 @@ def _read_images_bin(path: Path) -> dict:
         pts = r.array(_POINT2D, m, "2D points")
         q = floats_at([qw, qx, qy, qz], f"{path}: byte {at}", "qvec")
         t = floats_at([tx, ty, tz], f"{path}: byte {at}", "tvec")
-        images[iid] = ColmapImage(iid, name, q, t, cid, np.stack([pts["x"], pts["y"]], axis=1),
-                                  pts["point3D_id"].astype(np.int64))
+        where = f"record {k} (byte {at}, image id {iid})"
+        if ids.first(iid, where, f"image id {iid}") and names.first(name, where, f"image name {name!r}"):
+            images[iid] = ColmapImage(iid, name, q, t, cid, np.stack([pts["x"], pts["y"]], axis=1),
+                                      pts["point3D_id"].astype(np.int64))
     r.finish()
+    ids.warn()
+    names.warn()
     return images
 
 
-def _read_points3D_bin(path: Path) -> dict:
+def _read_points3D_bin(path: Path, dedupe: bool = False) -> dict:
     r = _Reader(path)
-    points = {}
-    for _ in range(r.count("3D points", 43 + 8)):
+    points, ids = {}, Duplicates(path, dedupe)
+    for k in range(r.count("3D points", 43 + 8)):
+        at = r.pos
         pid, x, y, z, cr, cg, cb, err = r.unpack("Q3d3Bd", "3D point record")
         t = r.count("track elements", _TRACK.itemsize)
         track = r.array(_TRACK, t, "track")
-        points[pid] = ColmapPoint3D(pid, np.array([x, y, z]), np.array([cr, cg, cb], np.uint8), float(err),
-                                    track["image_id"].astype(np.int64), track["point2D_idx"].astype(np.int64))
+        if ids.first(pid, f"record {k} (byte {at})", f"point3D id {pid}"):
+            points[pid] = ColmapPoint3D(pid, np.array([x, y, z]), np.array([cr, cg, cb], np.uint8), float(err),
+                                        track["image_id"].astype(np.int64), track["point2D_idx"].astype(np.int64))
     r.finish()
+    ids.warn()
     return points
 
 
@@ -232,26 +243,23 @@ def _ints(tokens, where, what):
         raise DatasetError(f"{where}: not an integer in {what}: {' '.join(tokens)!r}") from None
 
 
-def _read_cameras_txt(path: Path) -> dict:
-    cams = {}
+def _read_cameras_txt(path: Path, dedupe: bool = False) -> dict:
+    cams, ids = {}, Duplicates(path, dedupe)
     for i, line in _text_lines(path):
         where = f"{path}:{i}"
-        tok = line.split()
-        if len(tok) < 4:
+        tok = line.split(maxsplit=1)
+        if len(tok) < 2:
             raise DatasetError(f"{where}: expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...', found {line!r}")
-        if tok[1] not in _MODEL_BY_NAME:
-            raise DatasetError(f"{where}: unknown camera model {tok[1]!r} (known: {', '.join(_MODEL_BY_NAME)})")
-        _, n, _ = _MODEL_BY_NAME[tok[1]]
-        if len(tok) != 4 + n:
-            raise DatasetError(f"{where}: {tok[1]} needs {n} parameters, found {len(tok) - 4}")
-        cid, w, h = _ints(tok[:1] + tok[2:4], where, "CAMERA_ID WIDTH HEIGHT")
-        params = floats_at(tok[4:], where, "camera parameters")
-        cams[cid] = ColmapCamera(cid, tok[1], w, h, params)
+        cid = _ints(tok[:1], where, "CAMERA_ID")[0]
+        cam = parse_camera(f"{where}: camera {cid}", tok[1])
+        if ids.first(cid, f"line {i}", f"camera id {cid}"):
+            cams[cid] = ColmapCamera(cid, cam)
+    ids.warn()
     return cams
 
 
-def _read_images_txt(path: Path) -> dict:
-    images = {}
+def _read_images_txt(path: Path, dedupe: bool = False) -> dict:
+    images, ids, names = {}, Duplicates(path, dedupe), Duplicates(path, dedupe)
     lines = _text_lines(path, keep_blank=True)
     for i, line in lines:
         if not line.strip():
@@ -271,13 +279,18 @@ def _read_images_txt(path: Path) -> dict:
             raise DatasetError(f"{path}:{j}: POINTS2D must be triples 'X Y POINT3D_ID', found {len(vals)} values")
         xy = floats_at(vals[0::3], f"{path}:{j}", "X").reshape(-1)
         yy = floats_at(vals[1::3], f"{path}:{j}", "Y").reshape(-1)
-        ids = np.array(_ints(vals[2::3], f"{path}:{j}", "POINT3D_ID"), np.int64).reshape(-1)
-        images[iid] = ColmapImage(iid, tok[9].rstrip("\r\n"), qt[:4], qt[4:], cid, np.stack([xy, yy], axis=1), ids)
+        pids = np.array(_ints(vals[2::3], f"{path}:{j}", "POINT3D_ID"), np.int64).reshape(-1)
+        name = tok[9].rstrip("\r\n")
+        here = f"line {i} (image id {iid})"
+        if ids.first(iid, here, f"image id {iid}") and names.first(name, here, f"image name {name!r}"):
+            images[iid] = ColmapImage(iid, name, qt[:4], qt[4:], cid, np.stack([xy, yy], axis=1), pids)
+    ids.warn()
+    names.warn()
     return images
 
 
-def _read_points3D_txt(path: Path) -> dict:
-    points = {}
+def _read_points3D_txt(path: Path, dedupe: bool = False) -> dict:
+    points, ids = {}, Duplicates(path, dedupe)
     for i, line in _text_lines(path):
         where = f"{path}:{i}"
         tok = line.split()
@@ -291,7 +304,9 @@ def _read_points3D_txt(path: Path) -> dict:
             raise DatasetError(f"{where}: colour must be 0..255, got {rgb}")
         err = float(floats_at(tok[7:8], where, "ERROR")[0])
         track = np.array(_ints(tok[8:], where, "TRACK"), np.int64).reshape(-1, 2)
-        points[pid] = ColmapPoint3D(pid, xyz, np.array(rgb, np.uint8), err, track[:, 0], track[:, 1])
+        if ids.first(pid, f"line {i}", f"point3D id {pid}"):
+            points[pid] = ColmapPoint3D(pid, xyz, np.array(rgb, np.uint8), err, track[:, 0], track[:, 1])
+    ids.warn()
     return points
 
 
@@ -307,13 +322,15 @@ def _model_kind(d: Path, points3D: bool = True) -> str | None:
     return None
 
 
-def read_colmap_model(model_dir, points3D: bool = True) -> ColmapModel:
+def read_colmap_model(model_dir, points3D: bool = True, *, dedupe: bool = False) -> ColmapModel:
     """Read a COLMAP sparse model folder (binary preferred over text, as COLMAP does).
 
     Returns cameras (model, size, parameters), images (name, world-to-camera ``qvec``
     and ``tvec``, camera id, keypoints with their 3D point ids) and, unless
-    ``points3D=False``, the 3D points (xyz, colour, error, track).  Malformed files
-    raise DatasetError naming the file and the line or byte offset."""
+    ``points3D=False``, the 3D points (xyz, colour, error, track).  Malformed files,
+    cameras the camera table refuses and duplicate records raise DatasetError naming
+    the file and the line or byte offset (``dedupe``: keep the first of each, with a
+    DatasetWarning; module docstring)."""
     d = Path(model_dir)
     if not d.is_dir():
         raise DatasetError(f"{d}: no such COLMAP model folder")
@@ -323,9 +340,9 @@ def read_colmap_model(model_dir, points3D: bool = True) -> ColmapModel:
         found = sorted(p.name for p in d.iterdir() if p.suffix in (".bin", ".txt"))
         raise DatasetError(f"{d}: not a COLMAP model: needs {need} as .bin or .txt files, found {found or 'none'}")
     rc, ri, rp = _READERS[kind]
-    model = ColmapModel(rc(d / f"cameras.{kind}"), ri(d / f"images.{kind}"), {}, d, kind == "bin")
+    model = ColmapModel(rc(d / f"cameras.{kind}", dedupe), ri(d / f"images.{kind}", dedupe), {}, d, kind == "bin")
     if points3D:
-        model.points3D = rp(d / f"points3D.{kind}")
+        model.points3D = rp(d / f"points3D.{kind}", dedupe)
     for img in model.images.values():
         if img.camera_id not in model.cameras:
             raise DatasetError(f"{d / f'images.{kind}'}: image {img.image_id} ({img.name}) uses camera "
@@ -334,17 +351,9 @@ def read_colmap_model(model_dir, points3D: bool = True) -> ColmapModel:
 
 
 def camera_intrinsics(cam: ColmapCamera) -> dict:
-    """The camera as a dict: ``model``, ``width``, ``height``, ``params`` and, for models
-    with a pinhole focal length, ``fx fy cx cy`` (the keys of the 7-Scenes intrinsics)."""
-    out = {"model": cam.model, "width": int(cam.width), "height": int(cam.height),
-           "params": [float(v) for v in cam.params]}
-    focal = _MODEL_BY_NAME.get(cam.model, (None, None, None))[2]
-    p = out["params"]
-    if focal == "f":
-        out.update(fx=p[0], fy=p[0], cx=p[1], cy=p[2])
-    elif focal == "fxfy":
-        out.update(fx=p[0], fy=p[1], cx=p[2], cy=p[3])
-    return out
+    """The camera as a dict: ``model``, ``width``, ``height``, ``params`` and ``fx fy cx
+    cy`` (the keys of the 7-Scenes intrinsics; every supported model has them)."""
+    return _intrinsics_of(cam.camera)
 
 
 def find_model_dir(path) -> Path | None:
@@ -373,7 +382,8 @@ def _scene_name(path: Path) -> str:
     return parts[-1]
 
 
-def load_colmap(model_dir, images_dir=None, *, test_list=None, name: str | None = None) -> Dataset:
+def load_colmap(model_dir, images_dir=None, *, test_list=None, name: str | None = None,
+                dedupe: bool = False) -> Dataset:
     """A COLMAP model as a Dataset of its registered images.
 
     model_dir : the model folder, or a workspace holding ``sparse/0`` or ``sparse``.
@@ -390,6 +400,9 @@ def load_colmap(model_dir, images_dir=None, *, test_list=None, name: str | None 
     ``info["intrinsics_by_image"]`` maps every image path to its camera;
     ``info["image_ids"]`` maps every image path to its COLMAP image id (per-image facts
     in ``info`` are keyed by path, so they stay valid in ``Dataset.subset``).
+    Cameras are validated and duplicates refused (or with ``dedupe`` dropped) as
+    :func:`read_colmap_model` does; ``info["dedupe"]`` keeps the choice for the
+    readers of the same model later (the SfM landmarks).
     """
     from sasse.results import camera_to_world
 
@@ -397,7 +410,7 @@ def load_colmap(model_dir, images_dir=None, *, test_list=None, name: str | None 
     if found is None:
         raise DatasetError(f"{model_dir}: no COLMAP model (cameras and images .bin/.txt) in it, "
                            "in sparse/0 or in sparse")
-    model = read_colmap_model(found, points3D=False)
+    model = read_colmap_model(found, points3D=False, dedupe=dedupe)
     if not model.images:
         raise DatasetError(f"{found}: the COLMAP model has no registered images")
     root = Path(images_dir) if images_dir is not None else _find_images_dir(found)
@@ -420,7 +433,7 @@ def load_colmap(model_dir, images_dir=None, *, test_list=None, name: str | None 
     splits = assign_splits(names, test_list)
     cams = {im.camera_id for im in imgs}
     intrinsics, info = None, {"layout": "colmap", "model_dir": str(found), "binary": model.binary,
-                              "image_ids": {str(p): im.image_id for p, im in zip(paths, imgs)}}
+                              "image_ids": {str(p): im.image_id for p, im in zip(paths, imgs)}, "dedupe": dedupe}
     if len(cams) == 1:
         intrinsics = camera_intrinsics(model.cameras[cams.pop()])
     else:

@@ -41,12 +41,14 @@ def detect_format(path) -> str:
                        "(no cameras and images .bin/.txt); pass --format or a .csv/.json list")
 
 
-def load_dataset(path, fmt: str = "auto", *, images_dir=None, test_list=None, skip_missing: bool = False) -> Dataset:
+def load_dataset(path, fmt: str = "auto", *, images_dir=None, test_list=None, skip_missing: bool = False,
+                 dedupe: bool = False) -> Dataset:
     """The Dataset at ``path`` in format ``fmt`` (``auto``: :func:`detect_format`).
     ``images_dir`` (COLMAP only) and ``test_list`` (COLMAP and kapture) are passed to
     :func:`load_colmap` / :func:`load_kapture`; for other formats they are errors.
     ``skip_missing`` (7-Scenes, Cambridge, generic lists): a listed image that does not
-    exist is left out with a warning instead of an error."""
+    exist is left out with a warning instead of an error.  ``dedupe`` (COLMAP and
+    kapture): duplicate records keep the first, with a warning, instead of an error."""
     if fmt not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
     fmt = detect_format(path) if fmt == "auto" else fmt
@@ -55,10 +57,13 @@ def load_dataset(path, fmt: str = "auto", *, images_dir=None, test_list=None, sk
     if test_list is not None and fmt not in SPLIT_BY_LIST:
         raise DatasetError(f"{path}: --test-list applies to COLMAP and kapture only; a {fmt} dataset "
                            "has its own split")
+    if dedupe and fmt not in SPLIT_BY_LIST:
+        raise DatasetError(f"{path}: --dedupe applies to COLMAP and kapture only; a {fmt} dataset refuses "
+                           "duplicates")
     if fmt == "colmap":
-        return load_colmap(path, images_dir, test_list=test_list)
+        return load_colmap(path, images_dir, test_list=test_list, dedupe=dedupe)
     if fmt == "kapture":
-        return load_kapture(path, test_list=test_list)
+        return load_kapture(path, test_list=test_list, dedupe=dedupe)
     return {"7scenes": load_7scenes, "cambridge": load_cambridge, "generic": load_generic}[fmt](
         path, skip_missing=skip_missing)
 

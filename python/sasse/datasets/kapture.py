@@ -12,6 +12,15 @@ Read here, under ``sensors/``:
 - ``records_camera.txt``: ``timestamp, device_id, image_path``, the path relative to
   ``sensors/records_data/``.
 
+Cameras are validated as they are read, by the camera table of the C++ core
+(:mod:`sasse.datasets.camera`): an unsupported model, a wrong parameter count, a size
+or a focal length out of range is a DatasetError naming the line (``UNKNOWN_CAMERA``,
+which has no parameters, is kept as a size only: enough to train, not for landmarks).
+Duplicates are errors naming both lines: two sensors with one id, two poses for one
+timestamp and device (trajectories) or rig and sensor (rigs), a repeated record line
+or one image in two records.  With ``dedupe=True`` the first of each is kept and a
+DatasetWarning says how many were dropped.
+
 Text rules of the format: UTF-8, comma-separated values with the spaces around commas
 ignored, ``#`` lines are comments (the first one, ``# kapture format: 1.x``, gives the
 version), blank lines ignored.
@@ -33,7 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sasse.datasets.base import Dataset, DatasetError, check_unit_quaternion, floats_at
+from sasse.datasets.base import Dataset, DatasetError, Duplicates, check_unit_quaternion, floats_at
+from sasse.datasets.camera import camera_intrinsics, make_camera
 from sasse.datasets.splits import assign_splits, sequences_and_frames
 
 __all__ = ["load_kapture", "is_kapture", "read_kapture_csv"]
@@ -81,35 +91,33 @@ def _timestamp(text, where):
         raise DatasetError(f"{where}: timestamp must be an integer, got {text!r}") from None
 
 
-def _cameras(path: Path) -> dict:
-    from sasse.datasets.colmap import CAMERA_MODELS
+def _size(v: float, where: str, what: str) -> int:
+    if not float(v).is_integer():
+        raise DatasetError(f"{where}: camera {what} must be a whole number of pixels, got {v:g}")
+    return int(v)
 
-    models = {name: n for name, n, _ in CAMERA_MODELS.values()}
-    cams = {}
+
+def _cameras(path: Path, dedupe: bool = False) -> dict:
+    """sensor id -> intrinsics dict of the cameras of sensors.txt (validated)."""
+    cams, ids = {}, Duplicates(path, dedupe)
     for i, f in read_kapture_csv(path, 3, syntax="sensor_id, name, sensor_type, [params]"):
         where = f"{path}:{i}"
-        if f[2] != "camera":
+        if not ids.first(f[0], f"line {i}", f"sensor id {f[0]!r}") or f[2] != "camera":
             continue                              # depth, lidar, wifi, ...: not read
         if len(f) < 6:
             raise DatasetError(f"{where}: a camera needs 'model, width, height, params...', found {f[3:]}")
         model = f[3]
         vals = _floats(f[4:], where, "camera parameters")
-        if model != "UNKNOWN_CAMERA":
-            if model not in models:
-                raise DatasetError(f"{where}: unknown camera model {model!r}")
-            if vals.size != 2 + models[model]:
-                raise DatasetError(f"{where}: {model} needs width, height and {models[model]} parameters, "
-                                   f"found {vals.size} numbers")
-        cams[f[0]] = (model, vals)
+        w, h = _size(vals[0], where, "width"), _size(vals[1], where, "height")
+        if model == "UNKNOWN_CAMERA":
+            if not (w >= 1 and h >= 1) or vals.size != 2:
+                raise DatasetError(f"{where}: UNKNOWN_CAMERA needs a width and a height >= 1 and nothing "
+                                   f"else, found {', '.join(f[4:])}")
+            cams[f[0]] = {"model": model, "width": w, "height": h, "params": []}
+        else:
+            cams[f[0]] = camera_intrinsics(make_camera(f"{where}: camera {f[0]!r}", model, w, h, vals[2:]))
+    ids.warn()
     return cams
-
-
-def _intrinsics(model, vals) -> dict:
-    from sasse.datasets.colmap import ColmapCamera, camera_intrinsics
-
-    if model == "UNKNOWN_CAMERA":
-        return {"model": model, "width": int(vals[0]), "height": int(vals[1]), "params": []}
-    return camera_intrinsics(ColmapCamera(0, model, int(vals[0]), int(vals[1]), vals[2:]))
 
 
 def _compose(a, b) -> np.ndarray:
@@ -125,33 +133,44 @@ def is_kapture(path) -> bool:
     return (p / "sensors" / "sensors.txt").is_file() or (p / "mapping" / "sensors" / "sensors.txt").is_file()
 
 
-def _pose_rows(path: Path, keys: str):
-    """``(where, fields, pose)`` of an optional file of ``keys, qw, qx, qy, qz, tx, ty, tz`` lines."""
+def _pose_rows(path: Path, keys: str, dedupe: bool = False):
+    """``(where, fields, pose)`` of an optional file of ``keys, qw, qx, qy, qz, tx, ty, tz``
+    lines; two lines with the same two keys are a DatasetError naming both lines (with
+    ``dedupe``, the later one is dropped with a warning)."""
     syntax = keys + ", qw, qx, qy, qz, tx, ty, tz"
+    names = keys.split(", ")
+    seen = Duplicates(path, dedupe)
     for i, f in read_kapture_csv(path, 9, required=False, syntax=syntax):
         where = f"{path}:{i}"
         if len(f) != 9:
             raise DatasetError(f"{where}: expected '{syntax}', found {len(f)} fields")
         pose = _floats(f[2:], where, "qw, qx, qy, qz, tx, ty, tz")
         check_unit_quaternion(pose[:4], where)
-        yield where, f, pose
+        key = (_timestamp(f[0], where) if names[0] == "timestamp" else f[0], f[1])
+        if seen.first(key, f"line {i}", f"the pose of {names[0]} {f[0]}, {names[1]} {f[1]!r}"):
+            yield where, f, pose
+    seen.warn()
 
 
-def _read_one(root: Path):
+def _read_one(root: Path, dedupe: bool = False):
     """Records ``[(image path, name, sensor id, timestamp, w2c pose or None)]`` and cameras."""
     s = root / "sensors"
-    cams = _cameras(s / "sensors.txt")
+    cams = _cameras(s / "sensors.txt", dedupe)
     traj = {(_timestamp(f[0], where), f[1]): pose
-            for where, f, pose in _pose_rows(s / "trajectories.txt", "timestamp, device_id")}
-    rig_of = {f[1]: (f[0], pose) for _, f, pose in _pose_rows(s / "rigs.txt", "rig_id, sensor_id")}
+            for where, f, pose in _pose_rows(s / "trajectories.txt", "timestamp, device_id", dedupe)}
+    rig_of = {f[1]: (f[0], pose) for _, f, pose in _pose_rows(s / "rigs.txt", "rig_id, sensor_id", dedupe)}
     records = []
     rec_file = s / "records_camera.txt"
     syntax = "timestamp, device_id, image_path"
+    lines, images = Duplicates(rec_file, dedupe), Duplicates(rec_file, dedupe)
     for i, f in read_kapture_csv(rec_file, 3, syntax=syntax):
         where = f"{rec_file}:{i}"
         if len(f) != 3:
             raise DatasetError(f"{where}: expected '{syntax}', found {len(f)} fields")
         ts, dev, rel = _timestamp(f[0], where), f[1], f[2]
+        if not (lines.first((ts, dev, rel), f"line {i}", f"the record ({ts}, {dev}, {rel})")
+                and images.first(rel, f"line {i} (timestamp {ts}, device {dev!r})", f"image {rel!r}")):
+            continue
         if dev not in cams:
             raise DatasetError(f"{where}: camera {dev!r} is not a camera of {s / 'sensors.txt'}")
         pose = traj.get((ts, dev))
@@ -160,13 +179,16 @@ def _read_one(root: Path):
         if not (s / "records_data" / rel).is_file():
             raise DatasetError(f"{where}: image {s / 'records_data' / rel} not found")
         records.append((s / "records_data" / rel, rel, dev, ts, pose))
+    lines.warn()
+    images.warn()
     if not records:
         raise DatasetError(f"{rec_file}: no camera records")
     return records, cams
 
 
-def load_kapture(folder, *, test_list=None, name: str | None = None) -> Dataset:
-    """A kapture folder as a Dataset (layout, conventions and split rule: module docstring)."""
+def load_kapture(folder, *, test_list=None, name: str | None = None, dedupe: bool = False) -> Dataset:
+    """A kapture folder as a Dataset (layout, conventions, checks and split rule: module
+    docstring; ``dedupe``: keep the first of duplicate records, with a warning)."""
     from sasse.results import camera_to_world
 
     root = Path(folder)
@@ -187,13 +209,13 @@ def load_kapture(folder, *, test_list=None, name: str | None = None) -> Dataset:
                            "mapping/sensors/sensors.txt)")
     rows, without, intr = [], [], {}
     for split, r in parts:
-        records, cams = _read_one(r)
+        records, cams = _read_one(r, dedupe)
         for path, rel, dev, ts, pose in records:
             if pose is None:
                 without.append(str(path))
                 continue
             rows.append((path, rel, dev, ts, pose, split))
-            intr[str(path)] = _intrinsics(*cams[dev])
+            intr[str(path)] = cams[dev]
     if not rows:
         raise DatasetError(f"{root}: no camera record has a pose in trajectories.txt")
     order = sorted(range(len(rows)), key=lambda k: (rows[k][5] == "test", rows[k][2], rows[k][3], rows[k][1]))

@@ -29,7 +29,7 @@ from sasse.pose import quat_to_rotmat
 
 __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "voxel_dedupe",
            "select_landmarks", "read_depth_png", "landmark_pool", "map_from_pool", "build_map",
-           "build_for_dataset", "dataset_sources", "intrinsics_matrix", "SOURCES"]
+           "build_for_dataset", "dataset_sources", "intrinsics_matrix", "landmark_camera", "SOURCES"]
 
 
 #: SIFT contrast threshold of landmark features (OpenCV's default is 0.04): the demo
@@ -256,9 +256,25 @@ SOURCES = ("depth", "sfm", "triangulate")
 
 
 def intrinsics_matrix(intrinsics: dict) -> np.ndarray:
-    """K (3, 3) of an intrinsics dict (fx, fy, cx, cy)."""
-    i = intrinsics
-    return np.array([[i["fx"], 0, i["cx"]], [0, i["fy"], i["cy"]], [0, 0, 1.0]])
+    """K (3, 3) of an intrinsics dict, taken from its validated camera
+    (:func:`sasse.datasets.camera.camera_of`: the dict's model and parameters, or
+    fx fy cx cy width height); ValueError for a dict without a usable camera."""
+    from sasse.datasets.camera import camera_of
+
+    return np.array(camera_of(intrinsics).K)
+
+
+def landmark_camera(train):
+    """The validated camera of a dataset for its landmark map; ValueError naming the
+    dataset when its images do not share one camera or it has none with a focal length
+    (kapture's UNKNOWN_CAMERA).  Cheap: the training commands call it before extraction."""
+    from sasse.datasets.camera import camera_of
+
+    if not train.intrinsics:
+        raise ValueError(f"{train.name}: the dataset has no camera intrinsics"
+                         + (" shared by all images" if (train.info or {}).get("intrinsics_by_image") else "")
+                         + "; landmarks need them")
+    return camera_of(train.intrinsics, f"{train.name}: the dataset's camera")
 
 
 def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str = "depth", depths=None,
@@ -357,8 +373,7 @@ def dataset_sources(train, source: str = "auto") -> tuple:
 
     if source not in ("auto",) + SOURCES:
         raise ValueError(f"landmarks must be one of {('auto',) + SOURCES}, got {source!r}")
-    if not train.intrinsics:
-        raise ValueError(f"{train.name}: the dataset has no camera intrinsics; landmarks need them")
+    landmark_camera(train)
     depths = [depth_path(p) for p in train.image_paths]
     have_depth = all(d is not None for d in depths)
     have_sfm = "model_dir" in (train.info or {})

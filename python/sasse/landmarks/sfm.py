@@ -67,7 +67,13 @@ def tracks_for_dataset(train) -> SfmTracks:
     if "model_dir" not in info or "image_ids" not in info:
         raise ValueError(f"{train.name}: --landmarks sfm needs a COLMAP model (points3D with tracks); "
                          "this dataset was not loaded from one")
-    model = read_colmap_model(info["model_dir"], points3D=True)
+    import warnings
+
+    from sasse.datasets.base import DatasetWarning
+
+    with warnings.catch_warnings():        # the dataset's load already warned of what dedupe dropped
+        warnings.simplefilter("ignore", DatasetWarning)
+        model = read_colmap_model(info["model_dir"], points3D=True, dedupe=bool(info.get("dedupe")))
     ids = info["image_ids"]
     frame_of_image = {int(ids[str(p)]): i for i, p in enumerate(train.image_paths) if str(p) in ids}
     return tracks_from_colmap(model, frame_of_image)

@@ -35,16 +35,20 @@ def resolve_scheduler(name: str, n_images: int) -> str:
     raise ValueError(f"scheduler must be auto, none, local or an address such as tcp://host:8786, got {name!r}")
 
 
-def uses_store(scheduler: str, dataset_path, fmt="auto", keep_stats=False, store_dir=None) -> bool:
+def uses_store(scheduler: str, dataset_path, fmt="auto", keep_stats=False, store_dir=None, dedupe=False) -> bool:
     """Whether ``sasse train`` goes through a descriptor store (:func:`train_scaled`):
     asked for by ``--keep-stats`` or ``--store``, a scheduler other than none, or
     ``auto`` above the threshold; else the in-memory fit (:func:`sasse.workflow.train`)."""
     if keep_stats or store_dir is not None:
         return True
     if scheduler == "auto":
-        from sasse.datasets import load_dataset
+        import warnings
 
-        scheduler = resolve_scheduler(scheduler, len(load_dataset(dataset_path, fmt).split("train")))
+        from sasse.datasets import DatasetWarning, load_dataset
+
+        with warnings.catch_warnings():    # only counted here: the training's own load warns
+            warnings.simplefilter("ignore", DatasetWarning)
+            scheduler = resolve_scheduler(scheduler, len(load_dataset(dataset_path, fmt, dedupe=dedupe).split("train")))
     return resolve_scheduler(scheduler, 0) != "none"
 
 
