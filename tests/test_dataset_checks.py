@@ -307,3 +307,17 @@ def test_dedupe_applies_to_colmap_and_kapture_only_and_the_cli_passes_it(tmp_pat
     assert main(["eval", str(tmp_path / "m.sasse"), str(ws), "--dedupe", "-q"]) == 2
     assert main(["eval", str(tmp_path / "m.sasse"), str(ws), "-q"]) == 2
     assert seen == [True, True, False]
+
+
+def test_cameras_of_an_hloc_query_list_are_validated(tmp_path):
+    ws, names = _colmap(tmp_path, "bin")
+    lst = tmp_path / "queries_with_intrinsics.txt"
+    lst.write_text(f"# name MODEL W H PARAMS\n{names[1]} SIMPLE_RADIAL 16 12 20 8 6 -0.01\n{names[2]}\n")
+    assert list(load_colmap(ws, test_list=lst).splits) == ["train", "test", "test", "train", "train", "train"]
+    lst.write_text(f"{names[1]} SIMPLE_RADIAL 16 12 20 8 6 -0.01\n{names[2]} EQUIRECTANGULAR 16 12 16 12\n")
+    with pytest.raises(DatasetError, match=rf"queries_with_intrinsics\.txt:2: {names[2]}: camera model EQUIRECTANGULAR "
+                                           "is not supported; " + SUPPORTED):
+        load_colmap(ws, test_list=lst)
+    lst.write_text(f"{names[1]} PINHOLE 16 12 -20 20 8 6\n")
+    with pytest.raises(DatasetError, match=r"queries_with_intrinsics\.txt:1: .*PINHOLE focal length fx must be > 0"):
+        load_colmap(ws, test_list=lst)

@@ -3,7 +3,8 @@
 
 - With a test list (a text file, one image name per line; only the first
   whitespace-separated token counts, so hloc's query lists with intrinsics
-  ``name MODEL W H PARAMS...`` work as they are; ``#`` lines are comments), the
+  ``name MODEL W H PARAMS...`` work as they are, their cameras validated by the
+  camera table as a model's are; ``#`` lines are comments), the
   listed images are the test split and all others the training split.  A listed
   name that is not an image of the dataset is an error (a typo would otherwise
   silently move nothing).
@@ -26,7 +27,9 @@ TEST_EVERY = 8
 
 
 def read_name_list(path) -> list[str]:
-    """Image names of a list file (first token of each non-comment line)."""
+    """Image names of a list file (first token of each non-comment line); the camera
+    after a name (hloc's ``MODEL W H PARAMS...``) must be one the camera table accepts
+    (DatasetError naming the line otherwise)."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -34,7 +37,16 @@ def read_name_list(path) -> list[str]:
         raise DatasetError(f"{p}: test list not found") from None
     except UnicodeDecodeError as e:
         raise DatasetError(f"{p}: test list is not UTF-8 text (byte {e.start})") from None
-    names = [ln.split()[0] for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
+    from sasse.datasets.camera import parse_camera
+
+    names = []
+    for i, ln in enumerate(text.splitlines(), 1):
+        if not ln.strip() or ln.startswith("#"):
+            continue
+        tok = ln.split(maxsplit=1)
+        if len(tok) > 1:                  # hloc's camera of the query: validated as the model's are
+            parse_camera(f"{p}:{i}: {tok[0]}", tok[1])
+        names.append(tok[0])
     if not names:
         raise DatasetError(f"{p}: the test list names no image")
     return names
