@@ -3,7 +3,9 @@ the known poses, voxel dedupe and coverage-driven selection (issue #16).
 
 Features are RootSIFT (OpenCV SIFT, L1-normalized, square-rooted), keypoints in pixels.
 Poses are the library's (camera-to-world quaternion, camera centre); cameras are
-pinhole with OpenCV axes.
+those of the camera table (``sasse._core.camera``, OpenCV axes): triangulation
+undistorts the keypoints first, depth back-projection and the stored map use the
+pinhole part (fx fy cx cy).
 
 * **Depth**: each keypoint with a valid depth ``z`` (and no depth edge in its 3 x 3
   neighbourhood) gives ``X = R_wc z K^-1 [u, v, 1] + c``.
@@ -29,7 +31,8 @@ from sasse.pose import quat_to_rotmat
 
 __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "voxel_dedupe",
            "select_landmarks", "read_depth_png", "landmark_pool", "map_from_pool", "build_map",
-           "build_for_dataset", "dataset_sources", "intrinsics_matrix", "landmark_camera", "SOURCES"]
+           "build_for_dataset", "dataset_sources", "intrinsics_matrix", "landmark_camera", "undistorted",
+           "SOURCES"]
 
 
 #: SIFT contrast threshold of landmark features (OpenCV's default is 0.04): the demo
@@ -277,16 +280,36 @@ def landmark_camera(train):
     return camera_of(train.intrinsics, f"{train.name}: the dataset's camera")
 
 
+def undistorted(features, camera) -> list:
+    """Features with their keypoints moved to the camera's pinhole part (K of the same
+    fx fy cx cy, distortion removed: ``Camera.undistort``), keypoints that do not
+    undistort (beyond the fold of a strong distortion) dropped; unchanged for a camera
+    without distortion."""
+    if not camera.has_distortion:
+        return features
+    out = []
+    for kp, desc in features:
+        u = camera.undistort(np.asarray(kp, float).reshape(-1, 2))
+        ok = np.isfinite(u).all(1)
+        out.append((u[ok], desc[ok]))
+    return out
+
+
 def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str = "depth", depths=None,
                   sfm=None, voxel: float = 0.02):
     """Every candidate landmark of a source, deduplicated: (positions (N, 3),
     descriptors (N, D), frames: list of N arrays of observing frames, raw observation
     count).  features: :func:`rootsift` output per frame; 'depth' needs ``depths``
     (depth-PNG paths or (h, w) arrays in metres), 'sfm' a
-    :class:`sasse.landmarks.sfm.SfmTracks` (``sfm``), 'triangulate' the poses only."""
+    :class:`sasse.landmarks.sfm.SfmTracks` (``sfm``), 'triangulate' the poses only
+    (its keypoints undistorted first, :func:`undistorted`).  K is the pinhole part of
+    the intrinsics' validated camera."""
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
-    K = intrinsics_matrix(intrinsics)
+    from sasse.datasets.camera import camera_of
+
+    camera = camera_of(intrinsics)
+    K = np.array(camera.K)
     poses = np.asarray(poses, float)
     if source == "depth":
         if depths is None or len(depths) != len(poses):
@@ -300,7 +323,7 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
             raise ValueError("source 'sfm' needs the SfM tracks (sfm=)")
         P, D, F = landmarks_from_sfm(features, sfm)
     else:
-        P, D, F = landmarks_from_triangulation(features, poses, np.asarray(sequences), K)
+        P, D, F = landmarks_from_triangulation(undistorted(features, camera), poses, np.asarray(sequences), K)
     raw = len(P)
     P, D, F = voxel_dedupe(P, D, F, voxel)
     return P, D, F, raw
