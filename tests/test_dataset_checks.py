@@ -307,6 +307,15 @@ def test_dedupe_applies_to_colmap_and_kapture_only_and_the_cli_passes_it(tmp_pat
     assert main(["eval", str(tmp_path / "m.sasse"), str(ws), "--dedupe", "-q"]) == 2
     assert main(["eval", str(tmp_path / "m.sasse"), str(ws), "-q"]) == 2
     assert seen == [True, True, False]
+    import sasse.scale.workflow                      # the out-of-core path (--keep-stats, --scheduler)
+
+    def fake_scaled(*args, **kwargs):
+        seen.append(("scaled", kwargs.get("dedupe")))
+        raise DatasetError("stop here")
+
+    monkeypatch.setattr(sasse.scale.workflow, "train_scaled", fake_scaled)
+    assert main(["train", str(ws), "-o", str(tmp_path / "m.sasse"), "--keep-stats", "--dedupe", "-q"]) == 2
+    assert seen[-1] == ("scaled", True)
 
 
 def test_cameras_of_an_hloc_query_list_are_validated(tmp_path):
@@ -321,3 +330,21 @@ def test_cameras_of_an_hloc_query_list_are_validated(tmp_path):
     lst.write_text(f"{names[1]} PINHOLE 16 12 -20 20 8 6\n")
     with pytest.raises(DatasetError, match=r"queries_with_intrinsics\.txt:1: .*PINHOLE focal length fx must be > 0"):
         load_colmap(ws, test_list=lst)
+
+
+def test_kapture_two_sensors_with_one_id_and_two_rig_poses_for_one_sensor(tmp_path):
+    root = _kapture_folder(tmp_path)
+    s = root / "sensors"
+    rows = _data_lines(s / "sensors.txt")
+    with (s / "sensors.txt").open("a") as fh:
+        fh.write("cam0, other, camera, SIMPLE_PINHOLE, 16, 12, 30, 8, 6\n")
+    with pytest.raises(DatasetError, match=rf"sensors\.txt: sensor id 'cam0' at line {rows[-1] + 1} repeats sensor id "
+                                           rf"'cam0' at line {rows[0]}"):
+        load_kapture(root)
+    with pytest.warns(DatasetWarning, match=r"sensors\.txt: dropped 1 duplicate record"):
+        assert load_kapture(root, dedupe=True).intrinsics["fx"] == 20.0            # the first camera
+    root = _kapture_folder(tmp_path / "rig")
+    (root / "sensors" / "rigs.txt").write_text("rig, cam0, 1, 0, 0, 0, 0, 0, 0\n# a comment\nrig, cam0, 1, 0, 0, 0, 1, 0, 0\n")
+    with pytest.raises(DatasetError, match=r"rigs\.txt: the pose of rig_id rig, sensor_id 'cam0' at line 3 repeats the "
+                                           r"pose of rig_id rig, sensor_id 'cam0' at line 1"):
+        load_kapture(root)

@@ -205,7 +205,7 @@ def _cmd_train(args) -> int:
         res = train_scaled(args.dataset, out, estimator=SASSE(random_state=args.seed, dtype=args.dtype, **plan),
                            descriptor=make_descriptor(args.descriptor, seed=args.seed), scheduler=args.scheduler,
                            store_dir=args.store, fmt=args.format, descriptor_name=args.descriptor, dtype=args.dtype, keep_stats=args.keep_stats,
-                           progress=_progress(args), log=_log(args))
+                           progress=_progress(args), log=_log(args), dedupe=args.dedupe)
         st = res.get("storage")
         print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, "
               + (storage_line(st) if st else f"{res['storage_bytes']:,} bytes of parameters incl. the descriptor")

@@ -75,11 +75,13 @@ def connect(scheduler: str):
 
 
 def train_scaled(dataset_path, out, *, estimator, descriptor, scheduler="auto", store_dir=None, fmt="auto",
-                 dtype="float16", keep_stats=False, descriptor_name=None, progress=False, log=print) -> dict:
+                 dtype="float16", keep_stats=False, descriptor_name=None, progress=False, log=print,
+                 dedupe=False) -> dict:
     """Fit a Localizer through a descriptor store (resumable extraction, out-of-core fit).
 
     The descriptor's codebook is fitted on the local features of at most
-    :data:`CODEBOOK_IMAGES` training images (evenly spaced), in this process."""
+    :data:`CODEBOOK_IMAGES` training images (evenly spaced), in this process.  ``dedupe``:
+    as :func:`sasse.datasets.load_dataset`'s."""
     from sasse.datasets import check_same_size, load_dataset
     from sasse.features.extract import extract
     from sasse.localizer import Localizer
@@ -87,7 +89,7 @@ def train_scaled(dataset_path, out, *, estimator, descriptor, scheduler="auto", 
     from sasse.scale.fit import fit_store
     from sasse.scale.incremental import save_with_stats
 
-    ds = load_dataset(dataset_path, fmt)
+    ds = load_dataset(dataset_path, fmt, dedupe=dedupe)
     tr = ds.split("train")
     check_same_size(tr.image_paths)
     sched = resolve_scheduler(scheduler, len(tr))
