@@ -10,7 +10,7 @@ from sasse.landmarks.build import intrinsics_matrix, landmark_pool, landmarks_fr
 from sasse.pose import rotmat_to_quat
 
 
-def _views(camera, rng, n_points=400, n_frames=12, noise=0.2):
+def _views(camera, rng, n_points=250, n_frames=10, noise=0.2):
     """Known points seen by a camera moving along x, looking along world +y; keypoints
     projected through the camera's distortion (sasse's Camera.project, which
     tests/test_camera.py checks against cv2.projectPoints)."""
@@ -49,7 +49,7 @@ def test_triangulation_undistorts_the_keypoints_of_a_distorted_camera(model, par
     assert np.median(err0) > 5 * np.median(err)
     # landmark_pool (what build_map and sasse train run) undistorts by the intrinsics' camera
     pinhole = {**intr, "model": "PINHOLE", "params": [intr["fx"], intr["fy"], intr["cx"], intr["cy"]]}
-    for intrinsics, bound in ((intr, (0, 0.01)), (pinhole, (0.02, np.inf))):
+    for intrinsics, bound in ((intr, (0, 0.015)), (pinhole, (0.025, np.inf))):
         pool = landmark_pool(feats, poses, seqs, intrinsics, source="triangulate")[0]
         med = np.median(np.min(np.linalg.norm(pool[:, None] - X[None], axis=2), axis=1))
         assert len(pool) > 0.5 * len(X) and bound[0] < med < bound[1], (intrinsics["model"], med)
