@@ -1,5 +1,5 @@
 """Landmarks from the training frames: depth back-projection or triangulation from
-the known poses, voxel dedupe and coverage-driven selection (issue #16).
+the known poses, voxel dedupe and coverage-driven selection.
 
 Features are RootSIFT (OpenCV SIFT, L1-normalized, square-rooted), keypoints in pixels.
 Poses are the library's (camera-to-world quaternion, camera centre); cameras are

@@ -1,4 +1,4 @@
-"""Landmarks from an SfM model's 3D points and tracks (COLMAP ``points3D``; issue #16).
+"""Landmarks from an SfM model's 3D points and tracks (COLMAP ``points3D``).
 
 A COLMAP track lists, per observation, the image and the index of its 2-D keypoint
 (``images``: ``xys``).  COLMAP's files keep the keypoint position only, not the scale
