@@ -111,6 +111,10 @@ def test_parse_round_trip_and_hloc_query_lines():
         c = cam.Camera(model, 640, 480, [v + 1e-13 for v in p])
         assert cam.Camera.parse(c.to_string()) == c and cam.Camera.parse(str(c)).params == c.params
     assert cam.Camera.parse("  PINHOLE\t640 480 +500 5e2 320 240 ").params == [500.0, 500.0, 320.0, 240.0]
+    import pickle
+
+    c = cam.Camera("OPENCV", 641, 479, [500.1, 499.9, 320.3, 240.7, -0.1, 0.01, 1e-3, -2e-3])
+    assert pickle.loads(pickle.dumps(c)) == c                     # for process pools
     assert cam.Camera.from_model_id(1, 640, 480, [500, 500, 320, 240]) == cam.Camera.parse("PINHOLE 640 480 500 500 320 240")
 
 

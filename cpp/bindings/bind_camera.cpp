@@ -170,6 +170,8 @@ void bind_camera(py::module_& parent) {
           "Pixels (n, 2) of the same camera without distortion, as cv2.undistortPoints(..., P=K).")
       .def("to_string", &sasse::Camera::to_string, "'MODEL WIDTH HEIGHT PARAMS...' (parse gives it back).")
       .def("__str__", &sasse::Camera::to_string)
+      .def(py::pickle([](const sasse::Camera& c) { return c.to_string(); },      // exact: 17 digits
+                      [](const std::string& line) { return sasse::Camera::parse(line); }))
       .def("__repr__", [](const sasse::Camera& c) { return "Camera.parse('" + c.to_string() + "')"; })
       .def("__eq__", [](const sasse::Camera& a, const sasse::Camera& b) {
         return a.model().id == b.model().id && a.width() == b.width() && a.height() == b.height() &&
