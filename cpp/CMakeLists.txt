@@ -26,6 +26,7 @@ set(SASSE_PUBLIC_HEADERS
   include/sasse/p3p.hpp
   include/sasse/ransac.hpp
   include/sasse/landmarks.hpp
+  include/sasse/camera.hpp
 )
 set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
 
@@ -43,7 +44,8 @@ add_library(sasse
   src/pose.cpp
   src/p3p.cpp
   src/pose_refinement.cpp
-  src/landmarks.cpp)
+  src/landmarks.cpp
+  src/camera.cpp)
 add_library(sasse::sasse ALIAS sasse)
 set_target_properties(sasse PROPERTIES
   POSITION_INDEPENDENT_CODE ON
@@ -109,7 +111,8 @@ if(SASSE_BUILD_PYTHON)
     bindings/bind_vlad.cpp
     bindings/bind_pgo.cpp
     bindings/bind_pose.cpp
-    bindings/bind_landmarks.cpp)
+    bindings/bind_landmarks.cpp
+    bindings/bind_camera.cpp)
   target_link_libraries(_core PRIVATE sasse::sasse)
   sasse_target_flags(_core)
   install(TARGETS _core LIBRARY DESTINATION sasse)

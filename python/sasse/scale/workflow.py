@@ -35,16 +35,20 @@ def resolve_scheduler(name: str, n_images: int) -> str:
     raise ValueError(f"scheduler must be auto, none, local or an address such as tcp://host:8786, got {name!r}")
 
 
-def uses_store(scheduler: str, dataset_path, fmt="auto", keep_stats=False, store_dir=None) -> bool:
+def uses_store(scheduler: str, dataset_path, fmt="auto", keep_stats=False, store_dir=None, dedupe=False) -> bool:
     """Whether ``sasse train`` goes through a descriptor store (:func:`train_scaled`):
     asked for by ``--keep-stats`` or ``--store``, a scheduler other than none, or
     ``auto`` above the threshold; else the in-memory fit (:func:`sasse.workflow.train`)."""
     if keep_stats or store_dir is not None:
         return True
     if scheduler == "auto":
-        from sasse.datasets import load_dataset
+        import warnings
 
-        scheduler = resolve_scheduler(scheduler, len(load_dataset(dataset_path, fmt).split("train")))
+        from sasse.datasets import DatasetWarning, load_dataset
+
+        with warnings.catch_warnings():    # only counted here: the training's own load warns
+            warnings.simplefilter("ignore", DatasetWarning)
+            scheduler = resolve_scheduler(scheduler, len(load_dataset(dataset_path, fmt, dedupe=dedupe).split("train")))
     return resolve_scheduler(scheduler, 0) != "none"
 
 
@@ -71,11 +75,13 @@ def connect(scheduler: str):
 
 
 def train_scaled(dataset_path, out, *, estimator, descriptor, scheduler="auto", store_dir=None, fmt="auto",
-                 dtype="float16", keep_stats=False, descriptor_name=None, progress=False, log=print) -> dict:
+                 dtype="float16", keep_stats=False, descriptor_name=None, progress=False, log=print,
+                 dedupe=False) -> dict:
     """Fit a Localizer through a descriptor store (resumable extraction, out-of-core fit).
 
     The descriptor's codebook is fitted on the local features of at most
-    :data:`CODEBOOK_IMAGES` training images (evenly spaced), in this process."""
+    :data:`CODEBOOK_IMAGES` training images (evenly spaced), in this process.  ``dedupe``:
+    as :func:`sasse.datasets.load_dataset`'s."""
     from sasse.datasets import check_same_size, load_dataset
     from sasse.features.extract import extract
     from sasse.localizer import Localizer
@@ -83,7 +89,7 @@ def train_scaled(dataset_path, out, *, estimator, descriptor, scheduler="auto", 
     from sasse.scale.fit import fit_store
     from sasse.scale.incremental import save_with_stats
 
-    ds = load_dataset(dataset_path, fmt)
+    ds = load_dataset(dataset_path, fmt, dedupe=dedupe)
     tr = ds.split("train")
     check_same_size(tr.image_paths)
     sched = resolve_scheduler(scheduler, len(tr))
