@@ -61,6 +61,7 @@ def _csv_rows(path):
         return {r["method"]: r for r in csv.DictReader(f)}
 
 
+@pytest.mark.slow
 def test_demo_writes_report_csv_and_pngs(demo_run):
     code, out, stdout, _ = demo_run
     assert code == 0

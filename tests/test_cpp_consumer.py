@@ -13,6 +13,8 @@ import sasse
 from sasse import cmake as sasse_cmake
 from sasse.synthetic import make_scene
 
+pytestmark = pytest.mark.slow   # every test builds or runs a C++ program (CMake)
+
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "cpp"
 

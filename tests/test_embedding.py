@@ -42,6 +42,7 @@ def test_gram_objective_equals_direct_residual(rng):
 
 @pytest.mark.parametrize("method", ["leverage", "qr"])
 @pytest.mark.parametrize("L,r,seed", [(12, 3, 0), (16, 5, 1), (20, 3, 2), (18, 5, 3)])
+@pytest.mark.slow
 def test_selection_close_to_brute_force_optimum(method, L, r, seed):
     rng = np.random.default_rng(seed)
     Y = _pose_like_bits(rng, 400, L)

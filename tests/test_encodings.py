@@ -94,6 +94,7 @@ def fitted(small):
 
 
 @pytest.mark.parametrize("enc", NAMES)
+@pytest.mark.slow
 def test_reader_rejects_bits_outside_each_rows_rule(fitted, enc):
     data = bytearray(model_io.encode_model(fitted[enc, 1].export_arrays("float32")))
     bad = 0 if enc != "continuous" else 3
@@ -244,6 +245,7 @@ def _production_modules():
     return root, names
 
 
+@pytest.mark.slow
 def test_production_code_never_imports_the_reference():
     root, names = _production_modules()
     assert "sasse.estimator" in names and "sasse.experiments.context" in names

@@ -45,6 +45,7 @@ def test_model_really_learns(scene, params, seed):
     assert t < 0.5 * base_t and r < 0.5 * base_r, (t, r, base_t, base_r)
 
 
+@pytest.mark.slow
 def test_all_informative_columns_at_least_as_good_as_r10(scene):
     full = SASSE(r=112, random_state=0).fit(scene.X_train, scene.poses_train)
     small = SASSE(r=10, random_state=0).fit(scene.X_train, scene.poses_train)
@@ -60,6 +61,7 @@ def regions():
     return make_scene(4000, 1000, d=256, n_regions=4, region_spacing=8.0, seed=2)
 
 
+@pytest.mark.slow
 def test_clusters_beat_one_part_on_separated_regions(regions):
     one = SASSE(r=50, n_clusters=1, random_state=0).fit(regions.X_train, regions.poses_train)
     eight = SASSE(r=50, n_clusters=8, random_state=0).fit(regions.X_train, regions.poses_train)
@@ -69,6 +71,7 @@ def test_clusters_beat_one_part_on_separated_regions(regions):
     assert t8 < 0.5 * t1 and r8 < r1
 
 
+@pytest.mark.slow
 def test_router_equals_linear_svc_argmax(regions):
     est = SASSE(r=20, n_clusters=5, random_state=0).fit(regions.X_train, regions.poses_train)
     X = regions.X_test
@@ -85,6 +88,7 @@ def test_router_equals_linear_svc_argmax(regions):
     assert np.mean(est.route(regions.X_train) == est.train_parts_) > 0.95
 
 
+@pytest.mark.slow
 def test_constant_label_columns_come_back_exactly(scene, rng):
     est = SASSE(r=30, n_clusters=2, random_state=0).fit(scene.X_train, scene.poses_train)
     Xq = np.concatenate([scene.X_test, 50 * rng.standard_normal((200, 256))])
@@ -102,6 +106,7 @@ def test_constant_label_columns_come_back_exactly(scene, rng):
 
 
 @pytest.mark.parametrize("encoding,precision", [("ieee", 16), ("gray", 8), ("continuous", 16), ("thermometer", 32)])
+@pytest.mark.slow
 def test_predictions_never_nan_even_far_off_distribution(scene, rng, encoding, precision):
     est = SASSE(r=40, n_clusters=3, encoding=encoding, precision=precision, random_state=0)
     est.fit(scene.X_train, scene.poses_train)

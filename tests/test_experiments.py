@@ -39,6 +39,7 @@ def synthetic_all(tmp_path_factory):
     return run_context("all", ctx, out), out
 
 
+@pytest.mark.slow
 def test_all_writes_every_experiment(synthetic_all):
     res, out = synthetic_all
     assert list(res["sections"]) == list(EXPERIMENTS)
@@ -61,6 +62,7 @@ def test_all_writes_every_experiment(synthetic_all):
         assert (out / link).is_file(), link
 
 
+@pytest.mark.slow
 def test_scaling_outputs_and_fit(synthetic_all):
     res, out = synthetic_all
     rows = _csv(out / "scaling" / "scaling.csv")
@@ -78,6 +80,7 @@ def test_scaling_outputs_and_fit(synthetic_all):
     assert "Crossover" in (out / "scaling" / "scaling.md").read_text()
 
 
+@pytest.mark.slow
 def test_scaling_says_when_nothing_reaches_the_target(tmp_path):
     s = make_scene(120, 40, d=24, seed=1)
     ctx = Context.from_descriptors(s.X_train, s.poses_train, s.X_test, s.poses_test, seeds=1, quick=True,
@@ -177,6 +180,7 @@ def tiny_scene(tmp_path_factory):
     return render_dataset(tmp_path_factory.mktemp("scene"), n_sequences=2, frames_per_sequence=24, size=(160, 120))
 
 
+@pytest.mark.slow
 def test_cli_descriptors_on_a_rendered_scene(tiny_scene, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["experiment", "descriptors", str(tiny_scene), "--out", str(out), "--quick", "--seeds", "1",
@@ -243,6 +247,7 @@ def test_matched_storage_and_score_by_hand():
     np.testing.assert_allclose(sparsification([4, 3, 2, 1], [0.1, 0.2, 5, 6], [0.5, 1.0]), [0.15, 2.6])
 
 
+@pytest.mark.slow
 def test_demo_cache_is_keyed_by_the_renderer_version(tmp_path):
     from sasse.datasets.render import RENDER_VERSION
     from sasse.experiments import open_dataset

@@ -331,6 +331,7 @@ def test_global_descriptor_cache_key_includes_the_codebook(tmp_path, image_files
     assert extract(image_files[:2], d1, cache_dir=cache, progress=False).cache_hits == 2
 
 
+@pytest.mark.slow
 def test_process_parallel_equals_serial(image_files, capsys, monkeypatch):
     import io
     import sys

@@ -592,6 +592,7 @@ def test_top_level_help_is_for_users_and_lists_commands_in_order(capsys):
     assert list(commands) == order                                 # argparse's own order too
 
 
+@pytest.mark.slow
 def test_bare_sasse_lists_every_command_including_experiment():
     res = subprocess.run([sys.executable, "-m", "sasse"], capture_output=True, text=True)
     assert res.returncode == 2 and "a command is required" in res.stderr
@@ -675,6 +676,7 @@ def _write_kapture(scene, root):
     return test
 
 
+@pytest.mark.slow
 def test_colmap_and_kapture_train_and_evaluate_through_the_cli(rendered, tmp_path, capsys):
     from sasse.datasets import load_7scenes
 

@@ -51,6 +51,7 @@ def _run(code, kernel):
 
 
 @pytest.mark.parametrize("kernel", _core._kernel_names())
+@pytest.mark.slow
 def test_whole_predict_through_each_kernel_matches_numpy(kernel):
     import json
 
@@ -65,6 +66,7 @@ def test_whole_predict_through_each_kernel_matches_numpy(kernel):
         assert r["batch_vs_single"] <= 1e-6, (enc, r)
 
 
+@pytest.mark.slow
 def test_portable_is_always_available_and_auto_picks_the_fastest():
     names = _core._kernel_names()
     assert "portable" in names
@@ -75,6 +77,7 @@ def test_portable_is_always_available_and_auto_picks_the_fastest():
     assert out.stdout.strip() == ("avx2" if "avx2" in names else "portable")
 
 
+@pytest.mark.slow
 def test_unknown_kernel_name_is_an_error_at_model_construction():
     code = "from sasse.synthetic import make_scene; from sasse.estimator import SASSE; " \
            "s = make_scene(200, 5, d=16, seed=0); SASSE(r=5).fit(s.X_train, s.poses_train).core_model()"

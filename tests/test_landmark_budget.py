@@ -59,6 +59,7 @@ def scene(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_select_map_fits_the_budget_and_takes_the_best_validation_candidate(scene):
     from sasse.landmarks.budget import _score
     from sasse.landmarks.build import landmark_pool, map_from_pool, rootsift
@@ -87,6 +88,7 @@ def test_select_map_fits_the_budget_and_takes_the_best_validation_candidate(scen
         select_map(tr, 3000, source="depth", features=feats)
 
 
+@pytest.mark.slow
 def test_train_with_a_map_budget_and_eval_refines(scene, tmp_path, capsys):
     model = tmp_path / "m.sasse"
     assert main(["train", str(scene), "-o", str(model), "--landmarks", "depth", "--map-budget", "24KB",
@@ -115,6 +117,7 @@ def test_map_budget_needs_landmarks(scene, tmp_path, capsys):
     assert "storage size" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_refine_experiment_rows(scene, tmp_path):
     from sasse.experiments import run
 

@@ -101,6 +101,7 @@ def colmap_scene(tmp_path_factory):
     return root, scene, ds
 
 
+@pytest.mark.slow
 def test_tracks_match_pycolmap(colmap_scene):
     from sasse.datasets.colmap import read_colmap_model
     from sasse.landmarks.sfm import tracks_from_colmap
@@ -148,6 +149,7 @@ def test_sfm_descriptors_are_the_nearest_detected_keypoints():
         landmarks_from_sfm(feats[:2], tr)
 
 
+@pytest.mark.slow
 def test_sfm_map_localizes_the_test_frames(colmap_scene):
     from sasse._core import pose as ap  # noqa: F401  (the extension is importable)
     from sasse.landmarks.build import build_for_dataset, rootsift
@@ -186,6 +188,7 @@ def test_sfm_source_needs_a_colmap_model(colmap_scene):
         build_for_dataset(ds.split("train"), "sfm", log=lambda m: None)
 
 
+@pytest.mark.slow
 def test_cli_train_with_sfm_landmarks_and_a_budget(colmap_scene, tmp_path, capsys):
     from sasse.cli import main
     from sasse.landmarks.budget import map_bytes

@@ -113,6 +113,7 @@ def test_bad_descriptor_names_are_clear_errors():
     assert len(lines) == 1 and "descriptor must be one of" in lines[0] and "'fastest'" in lines[0]
 
 
+@pytest.mark.slow
 def test_preset_round_trips_through_the_model_file(tiny_scene, tmp_path):
     from sasse import Localizer
     from sasse.datasets import load_7scenes
@@ -166,6 +167,7 @@ def test_vlad_section_accepts_the_new_kind_codes():
 
 
 # --------------------------------------------------------------- experiment
+@pytest.mark.slow
 def test_latency_experiment_end_to_end(tiny_scene, tmp_path):
     from sasse.experiments import run
     from sasse.experiments.latency import LATENCY_COLUMNS, STAGES, carve_validation

@@ -309,6 +309,7 @@ def test_scale_fit_honours_the_rotation(small, tmp_path):
     np.testing.assert_allclose(est.predict(small.X_test), ref.predict(small.X_test), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_cli_train_rotation_end_to_end_and_update_refuses_it(tmp_path, capsys):
     """`sasse train --rotation` through the in-memory and the store path; `sasse info`
     shows it; an incremental update of a hemisphere model is a one-line error."""

@@ -116,6 +116,7 @@ def test_an_interrupted_write_leaves_no_temp_file(tmp_path, images, monkeypatch)
     assert os.listdir(cache) == []
 
 
+@pytest.mark.slow
 def test_a_killed_extraction_leaves_a_temp_file_that_the_next_removes(tmp_path, images):
     cache = tmp_path / "c"
     code = (f"import time, importlib, numpy as np\nm = importlib.import_module('sasse.features.extract')\n"
@@ -131,6 +132,7 @@ def test_a_killed_extraction_leaves_a_temp_file_that_the_next_removes(tmp_path, 
     assert len(os.listdir(cache)) == 3 and all(p.endswith(".npz") for p in os.listdir(cache))
 
 
+@pytest.mark.slow
 def test_cache_mutation_fuzz(tmp_path, images, capsys):
     """Random byte mutations of real entries: every one is a hit with the right
     features or a logged miss that recomputes them; never an exception."""

@@ -88,6 +88,7 @@ def test_each_candidate_is_the_model_a_direct_fit_gives(data):
             assert c.storage_bytes == storage(est)["model"]
 
 
+@pytest.mark.slow
 def test_best_candidate_is_the_lowest_score_within_budget_and_is_refitted(data):
     X, P = data
     budget = 8_000
@@ -115,6 +116,7 @@ def test_best_candidate_is_the_lowest_score_within_budget_and_is_refitted(data):
     assert meta["chosen"] == sel.best.label() and meta["budget_bytes"] == budget
 
 
+@pytest.mark.slow
 def test_objectives_rank_by_their_own_error(data):
     X, P = data
     for objective, key in (("translation", "t_median"), ("rotation", "R_median")):
@@ -166,6 +168,7 @@ TRAIN = ["--descriptor", "vlad-orb", "--jobs", "1", "--budget", "120KB", "--vlad
          "--clusters", "1", "--encoding", "thermometer"]
 
 
+@pytest.mark.slow
 def test_train_selection_never_reads_the_test_split(scene, tmp_path, capsys):
     """The same model, chosen and fitted the same, once the test sequence is deleted."""
     a, b = tmp_path / "a.sasse", tmp_path / "b.sasse"
@@ -192,6 +195,7 @@ def test_train_selection_never_reads_the_test_split(scene, tmp_path, capsys):
     assert f"selected: {sa['chosen']}" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_train_selection_bad_input_is_one_line(scene, tmp_path, capsys):
     out = tmp_path / "m.sasse"
     cases = [(["--budget", "lots"], "storage size"),

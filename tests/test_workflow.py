@@ -18,6 +18,7 @@ def scene(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_train_then_eval_with_pgo_and_json(scene, tmp_path, capsys):
     model = tmp_path / "m.sasse"
     assert main(["train", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
@@ -34,6 +35,7 @@ def test_train_then_eval_with_pgo_and_json(scene, tmp_path, capsys):
     assert model.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_eval_with_a_relative_pose_file_matches_vo_txt(scene, tmp_path, capsys):
     model = tmp_path / "m.sasse"
     assert main(["train", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
@@ -60,6 +62,7 @@ def _centres(seq_dir):
     return np.stack([np.loadtxt(f)[:3, 3] for f in sorted(seq_dir.glob("frame-*.pose.txt"))])
 
 
+@pytest.mark.slow
 def test_eval_with_baselines_and_plots(scene, tmp_path, capsys):
     model = tmp_path / "m.sasse"
     assert main(["train", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
