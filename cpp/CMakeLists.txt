@@ -23,6 +23,8 @@ set(SASSE_PUBLIC_HEADERS
   include/sasse/pgo.hpp
   include/sasse/absolute_pose.hpp
   include/sasse/landmarks.hpp
+  include/sasse/sections.hpp
+  include/sasse/local_features.hpp
 )
 set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
 
@@ -30,7 +32,12 @@ add_library(sasse
   src/codec.cpp
   src/decode.cpp
   src/encoding.cpp
-  src/format.cpp
+  src/crc32.cpp
+  src/json.cpp
+  src/file_io.cpp
+  src/container.cpp
+  src/sections.cpp
+  src/local_features.cpp
   src/kernels.cpp
   src/thread_pool.cpp
   src/model.cpp

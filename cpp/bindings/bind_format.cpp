@@ -1,9 +1,15 @@
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
 #include <string>
+#include <vector>
 
+#include "../src/json.hpp"
 #include "bindings.hpp"
 #include "sasse/format.hpp"
+#include "sasse/local_features.hpp"
+#include "sasse/sections.hpp"
 
 py::object fs_decode(const std::string& s) {
   PyObject* o = PyUnicode_DecodeFSDefaultAndSize(s.data(), static_cast<Py_ssize_t>(s.size()));
@@ -16,6 +22,204 @@ std::string fs_encode(const py::object& path) {
   // the reader, which names it).
   return py::module_::import("os").attr("fsencode")(path).cast<py::bytes>();
 }
+
+namespace {
+
+std::string bytes_of(const py::bytes& b) { return std::string(b); }
+const std::uint8_t* u8(const std::string& s) { return reinterpret_cast<const std::uint8_t*>(s.data()); }
+
+py::object from_json(const sasse::detail::JsonValue& v) {
+  using T = sasse::detail::JsonValue::Type;
+  switch (v.type) {
+    case T::null: return py::none();
+    case T::boolean: return py::bool_(v.boolean);
+    case T::number: return v.is_integer ? py::object(py::int_(v.integer)) : py::object(py::float_(v.number));
+    case T::string: return py::str(v.text);
+    case T::array: {
+      py::list l;
+      for (const auto& x : v.items) l.append(from_json(x));
+      return l;
+    }
+    case T::object: {
+      py::dict d;
+      for (const auto& kv : v.members) d[py::str(kv.first)] = from_json(kv.second);
+      return d;
+    }
+  }
+  return py::none();
+}
+
+py::array half_array(const std::vector<std::uint16_t>& bits, std::vector<py::ssize_t> shape) {
+  return py::array(py::dtype("float16"), shape, bits.data());
+}
+
+py::dict kind_row(const sasse::LocalFeatureRow& r) {
+  py::dict d;
+  d["code"] = r.code;
+  d["name"] = r.name;
+  d["dim"] = r.dim;
+  d["binary"] = r.binary;
+  d["contrast_threshold"] = r.contrast_threshold;
+  d["user"] = r.user;
+  const sasse::LocalFeatureInfo* f = sasse::find_local_feature(r.code);
+  d["default_octaves"] = f && f->default_octaves >= 0 ? py::object(py::int_(f->default_octaves)) : py::none();
+  d["octave_range"] = f && f->min_octaves >= 0 ? py::object(py::make_tuple(f->min_octaves, f->max_octaves))
+                                               : py::none();
+  return d;
+}
+
+py::dict head_dict(const sasse::AggregatorHead& h) {
+  py::dict d;
+  d["K"] = h.K;
+  d["D"] = h.D;
+  d["options"] = h.options;
+  d["local"] = h.local;
+  d["max_features"] = h.max_features;
+  d["orb_levels"] = h.orb_levels;
+  return d;
+}
+
+void bind_sections(py::module_& m) {
+  m.def("section_table", []() {
+    py::list l;
+    for (const auto& s : sasse::kSections) {
+      py::dict d;
+      d["tag"] = std::string(s.tag);
+      d["version"] = s.version;
+      d["required"] = s.required;
+      d["what"] = std::string(s.what);
+      l.append(d);
+    }
+    return l;
+  }, "The model file's section table: one dict (tag, version, required, what) per known section.");
+  m.def("local_features", [](const py::object& model) {
+    py::list l;
+    for (const auto& r : sasse::builtin_local_features()) l.append(kind_row(r));
+    if (!model.is_none())
+      for (const auto& r : sasse::user_feature_kinds(model.cast<const sasse::Model&>().extra_sections()))
+        l.append(kind_row(r));
+    return l;
+  }, py::arg("model") = py::none(),
+     "The local-feature kind table (sasse/local_features.hpp): one dict (code, name, dim, binary,\n"
+     "contrast_threshold, user, default_octaves, octave_range) per row; with a model, its 'LKND' rows too.");
+  m.def("list_sections", [](const py::bytes& data, const py::object& source) {
+    const std::string b = bytes_of(data);
+    py::list l;
+    for (const auto& e : sasse::list_sections(u8(b), b.size(), fs_encode(source)))
+      l.append(py::make_tuple(e.tag, e.flags, e.offset, e.length));
+    return l;
+  }, py::arg("data"), py::arg("source") = "<memory>",
+     "(tag, flags, offset of the section header, body length) of every section of a model file's\n"
+     "bytes, in file order, after the file is validated as Model.from_bytes does.");
+  m.def("without_sections", [](const py::bytes& data, const std::vector<std::string>& tags, const py::object& source) {
+    const std::string b = bytes_of(data);
+    const auto out = sasse::without_sections(u8(b), b.size(), tags, fs_encode(source));
+    return py::bytes(reinterpret_cast<const char*>(out.data()), out.size());
+  }, py::arg("data"), py::arg("tags"), py::arg("source") = "<memory>",
+     "The model file's bytes without the optional sections of these tags (every other byte kept,\n"
+     "header counts and CRCs rewritten); the input is validated first.");
+  m.def("validate_sections",
+        [](const py::dict& sections, std::uint32_t dim, std::uint32_t parts, int descriptor, const py::object& source) {
+          std::vector<sasse::Section> secs;
+          for (const auto& kv : sections) {
+            sasse::Section s;
+            s.tag = kv.first.cast<std::string>();
+            const std::string b = kv.second.cast<py::bytes>();
+            s.body.assign(u8(b), u8(b) + b.size());
+            secs.push_back(std::move(s));
+          }
+          if (descriptor < 0 || descriptor > 2) throw py::value_error("descriptor must be 0, 1 or 2");
+          sasse::validate_sections(secs, fs_encode(source), dim, parts, static_cast<sasse::DescriptorKind>(descriptor));
+        },
+        py::arg("sections"), py::arg("dim") = 0, py::arg("parts") = 0, py::arg("descriptor") = 0,
+        py::arg("source") = "<sections>",
+        "Validate optional sections {tag: body} as the reader does at load (offsets within each\n"
+        "body); dim = 0 skips the checks against a model.  Raises sasse.FormatError.");
+  m.def("descriptor_section", [](const sasse::Model& model) -> py::object {
+    const auto& secs = model.extra_sections();
+    const auto user = sasse::user_feature_kinds(secs);
+    py::dict d;
+    if (const sasse::Section* s = sasse::find_section(secs, sasse::section_tag(sasse::SectionId::vlad))) {
+      const sasse::VladSection v = sasse::parse_vlad(sasse::view_of(*s), user);
+      d = head_dict(v.head);
+      d["kind"] = "vlad";
+      d["codebook"] = v.codebook;
+    } else if (const sasse::Section* f = sasse::find_section(secs, sasse::section_tag(sasse::SectionId::fisher))) {
+      const sasse::FisherSection v = sasse::parse_fisher(sasse::view_of(*f), user);
+      d = head_dict(v.head);
+      d["kind"] = "fisher";
+      d["weights"] = v.weights;
+      d["means"] = v.means;
+      d["variances"] = v.variances;
+    } else {
+      return py::none();
+    }
+    d["octaves"] = py::none();
+    d["downscale"] = 1;
+    if (const sasse::Section* l = sasse::find_section(secs, sasse::section_tag(sasse::SectionId::local_scales))) {
+      const sasse::LocalScaleSection ls = sasse::parse_local_scales(sasse::view_of(*l));
+      if (ls.octaves != sasse::kDefaultOctaves) d["octaves"] = ls.octaves;
+      d["downscale"] = ls.downscale;
+    }
+    return d;
+  }, py::arg("model"),
+     "The model's descriptor sections (VLAD or FISH, and LOCF) parsed in C++: None without one, else\n"
+     "a dict kind, K, D, options, local, max_features, orb_levels, octaves (None: default), downscale\n"
+     "and codebook (K, D) or weights (K,), means, variances (K, D), float32.");
+  m.def("landmark_sections", [](const sasse::Model& model) -> py::object {
+    const auto& secs = model.extra_sections();
+    const sasse::Section* lm = sasse::find_section(secs, sasse::section_tag(sasse::SectionId::landmarks));
+    if (!lm) return py::none();
+    const sasse::Section* cam = sasse::find_section(secs, sasse::section_tag(sasse::SectionId::camera));
+    const sasse::Section* pq = sasse::find_section(secs, sasse::section_tag(sasse::SectionId::pq_codebook));
+    if (!cam || !pq) throw sasse::FormatError("<model>", lm->offset, "'LMKS' section: expected 'CAMK' and 'LMPQ' beside it");
+    const auto c = sasse::parse_camera(sasse::view_of(*cam));
+    const auto q = sasse::parse_pq_codebook(sasse::view_of(*pq));
+    const auto l = sasse::parse_landmarks(sasse::view_of(*lm), q, sasse::user_feature_kinds(secs));
+    py::dict d;
+    d["width"] = c.width;
+    d["height"] = c.height;
+    d["fx"] = c.fx;
+    d["fy"] = c.fy;
+    d["cx"] = c.cx;
+    d["cy"] = c.cy;
+    d["codebook"] = half_array(q.centroids, {static_cast<py::ssize_t>(q.m), static_cast<py::ssize_t>(q.ks),
+                                             static_cast<py::ssize_t>(q.dsub)});
+    d["version"] = l.version;
+    d["feature"] = l.feature;
+    d["max_features"] = l.max_features;
+    d["centre"] = py::make_tuple(l.centre[0], l.centre[1], l.centre[2]);
+    d["positions16"] = half_array(l.positions, {static_cast<py::ssize_t>(l.n), 3});
+    d["codes"] = py::array(py::dtype("uint8"), std::vector<py::ssize_t>{static_cast<py::ssize_t>(l.n),
+                                                                        static_cast<py::ssize_t>(l.m)},
+                           l.codes.data());
+    return d;
+  }, py::arg("model"),
+     "The model's landmark-map sections (CAMK, LMPQ, LMKS) parsed in C++: None without LMKS, else a\n"
+     "dict width, height, fx, fy, cx, cy, codebook (m, ks, dsub) float16, version, feature (a kind\n"
+     "code), max_features, centre (3,), positions16 (n, 3) float16, codes (n, m) uint8.");
+  m.def("stat_section", [](const sasse::Model& model) -> py::object {
+    const sasse::Section* s = sasse::find_section(model.extra_sections(), sasse::section_tag(sasse::SectionId::stats));
+    if (!s) return py::none();
+    const sasse::StatSection st = sasse::parse_stats(sasse::view_of(*s));
+    sasse::detail::JsonValue head;
+    sasse::detail::json_parse_object(sasse::view_of(*s).body + 16, st.header_json.size(), &head);
+    py::dict arrays;
+    for (const auto& a : st.arrays) {
+      std::vector<py::ssize_t> shape(a.shape.begin(), a.shape.end());
+      const char* dt = a.dtype == "<f8" ? "<f8" : a.dtype == "<u4" ? "<u4" : "<u2";
+      arrays[py::str(a.name)] = py::array(py::dtype(dt), shape, s->body.data() + a.offset);
+    }
+    py::dict d;
+    d["header"] = from_json(head);
+    d["arrays"] = arrays;
+    return d;
+  }, py::arg("model"),
+     "The model's STAT section parsed in C++: None without one, else a dict header (the JSON header\n"
+     "as Python objects) and arrays {name: ndarray (copied, little-endian dtype as stored)}.");
+}
+
+}  // namespace
 
 void bind_format(py::module_& m) {
   // sasse.FormatError is a ValueError: a corrupt file is bad input.
@@ -68,4 +272,5 @@ void bind_format(py::module_& m) {
         },
         py::arg("data"), py::arg("value") = 0,
         "CRC-32 as zlib.crc32(data, value) of a bytes-like object (used by the model file).");
+  bind_sections(m);
 }

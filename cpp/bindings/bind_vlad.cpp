@@ -78,13 +78,9 @@ void bind_vlad(py::module_& m) {
         "Unnormalized residual sums (K, D) through one kernel, for tests.");
 
   py::class_<sasse::VladEncoder>(m, "VladEncoder", "A VLAD codebook with its options (thread-safe).")
-      .def(py::init([](RowMatrixXf C, bool intra, bool power, bool l2, int local, int max_features,
+      .def(py::init([](RowMatrixXf C, bool intra, bool power, bool l2, std::uint32_t local, int max_features,
                        int orb_levels) {
-             if (local < 0 || local > static_cast<int>(sasse::kMaxLocalFeatureKind))
-               throw py::value_error("local must be 0 (sift), 1 (rootsift), 2 (orb), 3 (akaze) or 4 (brisk), got " +
-                                     std::to_string(local));
-             return sasse::VladEncoder(std::move(C), {intra, power, l2},
-                                       static_cast<sasse::LocalFeatureKind>(local), max_features, orb_levels);
+             return sasse::VladEncoder(std::move(C), {intra, power, l2}, local, max_features, orb_levels);
            }),
            py::arg("codebook"), py::arg("intra_norm") = true, py::arg("power_norm") = true,
            py::arg("l2_norm") = true, py::arg("local") = 0, py::arg("max_features") = 0,

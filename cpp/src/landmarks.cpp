@@ -282,111 +282,31 @@ LandmarkQueryResult LandmarkMap::localize_once(const Eigen::Ref<const RowMatrixX
 }  // namespace sasse
 
 namespace sasse {
-namespace {
-
-std::uint32_t le_u32(const std::uint8_t* p) {
-  return std::uint32_t{p[0]} | std::uint32_t{p[1]} << 8 | std::uint32_t{p[2]} << 16 |
-         std::uint32_t{p[3]} << 24;
-}
-double le_f64(const std::uint8_t* p) {
-  std::uint64_t u = 0;
-  for (int i = 0; i < 8; ++i) u |= std::uint64_t{p[i]} << (8 * i);
-  double d;
-  std::memcpy(&d, &u, 8);
-  return d;
-}
-float le_f16(const std::uint8_t* p) {
-  return half_to_float(static_cast<std::uint16_t>(p[0] | p[1] << 8));
-}
-
-[[noreturn]] void section_error(const char* tag, std::size_t offset, const std::string& expected,
-                                const std::string& found) {
-  throw std::invalid_argument(std::string(tag) + " section, byte " + std::to_string(offset) +
-                              ": expected " + expected + ", found " + found);
-}
-
-const Section* find_section(const Model& model, const char* tag) {
-  for (const auto& s : model.extra_sections())
-    if (s.tag == tag) return &s;
-  return nullptr;
-}
-
-}  // namespace
 
 std::optional<StoredLandmarkMap> landmarks_from_model(const Model& model) {
-  const Section* lm = find_section(model, kLandmarksSectionTag);
+  const auto& sections = model.extra_sections();
+  const Section* lm = find_section(sections, kLandmarksSectionTag);
   if (!lm) return std::nullopt;
-  const Section* cam = find_section(model, kCameraSectionTag);
-  const Section* pq = find_section(model, kCodebookSectionTag);
-  if (!cam) section_error(kCameraSectionTag, 0, "a section (LMKS needs CAMK and LMPQ)", "none");
-  if (!pq) section_error(kCodebookSectionTag, 0, "a section (LMKS needs CAMK and LMPQ)", "none");
-
-  const auto& cb = cam->body;
-  if (cb.size() != 40) section_error(kCameraSectionTag, 0, "40 bytes", std::to_string(cb.size()));
-  const std::uint32_t w = le_u32(cb.data()), h = le_u32(cb.data() + 4);
-  CameraIntrinsics K{le_f64(cb.data() + 8), le_f64(cb.data() + 16), le_f64(cb.data() + 24),
-                     le_f64(cb.data() + 32)};
-  if (!(w > 0 && h > 0 && w < (1u << 20) && h < (1u << 20) && K.fx > 0 && K.fy > 0 &&
-        std::isfinite(K.fx) && std::isfinite(K.fy) && std::isfinite(K.cx) && std::isfinite(K.cy)))
-    section_error(kCameraSectionTag, 0, "width, height, fx, fy > 0 and finite cx, cy", "other values");
-
-  const auto& pb = pq->body;
-  if (pb.size() < 16) section_error(kCodebookSectionTag, 0, ">= 16 bytes", std::to_string(pb.size()));
-  const std::uint32_t ver = le_u32(pb.data()), m = le_u32(pb.data() + 4), ks = le_u32(pb.data() + 8),
-                      dsub = le_u32(pb.data() + 12);
-  if (ver != 1) section_error(kCodebookSectionTag, 0, "version 1", std::to_string(ver));
-  if (!(m >= 1 && m <= 4096 && ks >= 1 && ks <= 256 && dsub >= 1 && dsub <= 4096))
-    section_error(kCodebookSectionTag, 4, "m, dsub in [1, 4096] and ks in [1, 256]",
-                  "m=" + std::to_string(m) + ", ks=" + std::to_string(ks) + ", dsub=" + std::to_string(dsub));
-  const std::size_t ncent = std::size_t{m} * ks * dsub;
-  if (pb.size() != 16 + 2 * ncent)
-    section_error(kCodebookSectionTag, 16, std::to_string(16 + 2 * ncent) + " bytes in all",
-                  std::to_string(pb.size()));
-  RowMatrixXf C(static_cast<Eigen::Index>(m) * ks, dsub);
-  for (std::size_t i = 0; i < ncent; ++i) {
-    C.data()[i] = le_f16(pb.data() + 16 + 2 * i);
-    if (!std::isfinite(C.data()[i]))
-      section_error(kCodebookSectionTag, 16 + 2 * i, "a finite float16 centroid", "NaN or Inf");
-  }
-
-  const auto& lb = lm->body;
-  constexpr std::size_t kHead = 44;
-  if (lb.size() < kHead) section_error(kLandmarksSectionTag, 0, ">= 44 bytes", std::to_string(lb.size()));
-  const std::uint32_t lver = le_u32(lb.data()), n = le_u32(lb.data() + 4), m2 = le_u32(lb.data() + 8),
-                      kind = le_u32(lb.data() + 12), maxf = le_u32(lb.data() + 16);
-  if (lver != 1) section_error(kLandmarksSectionTag, 0, "version 1", std::to_string(lver));
-  if (m2 != m)
-    section_error(kLandmarksSectionTag, 8, "m = " + std::to_string(m) + " (the LMPQ codebook's)",
-                  std::to_string(m2));
-  if (kind != 1) section_error(kLandmarksSectionTag, 12, "feature kind in [1]", std::to_string(kind));
-  if (maxf > (1u << 24)) section_error(kLandmarksSectionTag, 16, "max_features <= 2^24", std::to_string(maxf));
-  const std::size_t need = kHead + 6 * std::size_t{n} + std::size_t{m} * n;
-  if (lb.size() != need)
-    section_error(kLandmarksSectionTag, kHead,
-                  std::to_string(need) + " bytes in all for n = " + std::to_string(n),
-                  std::to_string(lb.size()));
-  const Eigen::Vector3d centre(le_f64(lb.data() + 20), le_f64(lb.data() + 28), le_f64(lb.data() + 36));
-  if (!centre.allFinite()) section_error(kLandmarksSectionTag, 20, "a finite centre", "NaN or Inf");
-  RowMatrixX3f P(n, 3);
-  for (std::size_t i = 0; i < n; ++i)
-    for (int k = 0; k < 3; ++k) {
-      const std::size_t off = kHead + 2 * (3 * i + static_cast<std::size_t>(k));
-      const float v = le_f16(lb.data() + off);
-      if (!std::isfinite(v)) section_error(kLandmarksSectionTag, off, "a finite position", "NaN or Inf");
-      P(static_cast<Eigen::Index>(i), k) = static_cast<float>(centre(k) + v);
-    }
-  CodeMatrix codes(n, m);
-  const std::uint8_t* cp = lb.data() + kHead + 6 * std::size_t{n};
-  for (std::size_t i = 0; i < std::size_t{n} * m; ++i) {
-    if (cp[i] >= ks)
-      section_error(kLandmarksSectionTag, kHead + 6 * std::size_t{n} + i,
-                    "a code < ks = " + std::to_string(ks), std::to_string(cp[i]));
-    codes.data()[i] = cp[i];
-  }
+  const Section* cam = find_section(sections, kCameraSectionTag);
+  const Section* pq = find_section(sections, kCodebookSectionTag);
+  if (!cam || !pq)
+    throw FormatError("<model>", lm->offset, std::string("'LMKS' section: expected the 'CAMK' and 'LMPQ' sections "
+                                                         "beside it, found no '") + (cam ? "LMPQ" : "CAMK") + "'");
+  const CameraSection c = parse_camera(view_of(*cam));
+  const PqSection q = parse_pq_codebook(view_of(*pq));
+  const LandmarksSection l = parse_landmarks(view_of(*lm), q, user_feature_kinds(sections));
+  RowMatrixXf C(static_cast<Eigen::Index>(q.m) * q.ks, q.dsub);
+  for (std::size_t i = 0; i < q.centroids.size(); ++i) C.data()[i] = half_to_float(q.centroids[i]);
+  RowMatrixX3f P(l.n, 3);
+  for (std::size_t i = 0; i < l.n; ++i)
+    for (int k = 0; k < 3; ++k)
+      P(static_cast<Eigen::Index>(i), k) = static_cast<float>(l.centre[k] + half_to_float(l.positions[3 * i + k]));
+  CodeMatrix codes(l.n, l.m);
+  std::copy(l.codes.begin(), l.codes.end(), codes.data());
   return StoredLandmarkMap{LandmarkMap(std::move(P), std::move(codes),
-                                       PqCodebook(static_cast<int>(m), static_cast<int>(ks), C)),
-                           K, static_cast<int>(w), static_cast<int>(h), static_cast<int>(kind),
-                           static_cast<int>(maxf)};
+                                       PqCodebook(static_cast<int>(q.m), static_cast<int>(q.ks), C)),
+                           CameraIntrinsics{c.fx, c.fy, c.cx, c.cy}, static_cast<int>(c.width),
+                           static_cast<int>(c.height), static_cast<int>(l.feature), static_cast<int>(l.max_features)};
 }
 
 }  // namespace sasse

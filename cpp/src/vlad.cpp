@@ -16,11 +16,6 @@ namespace {
 
 constexpr std::size_t kVladHeaderBytes = 24;
 constexpr std::uint32_t kOptIntra = 1, kOptPower = 2, kOptL2 = 4;
-
-std::uint32_t read_u32(const std::uint8_t* p) {
-  return std::uint32_t{p[0]} | std::uint32_t{p[1]} << 8 | std::uint32_t{p[2]} << 16 |
-         std::uint32_t{p[3]} << 24;
-}
 void put_u32(std::vector<std::uint8_t>& out, std::uint32_t v) {
   for (int i = 0; i < 4; ++i) out.push_back(static_cast<std::uint8_t>(v >> (8 * i)));
 }
@@ -69,8 +64,8 @@ void vlad_aggregate(const float* X, std::size_t n, const float* C, int K, int D,
   aggregate(X, n, C, hn.data(), K, D, opt, out, detail::vlad_accumulate_best(D));
 }
 
-VladEncoder::VladEncoder(RowMatrixXf codebook, VladOptions options, LocalFeatureKind local,
-                         int max_features, int orb_levels)
+VladEncoder::VladEncoder(RowMatrixXf codebook, VladOptions options, std::uint32_t local, int max_features,
+                         int orb_levels)
     : codebook_(std::move(codebook)),
       options_(options),
       local_(local),
@@ -81,62 +76,31 @@ VladEncoder::VladEncoder(RowMatrixXf codebook, VladOptions options, LocalFeature
                                 std::to_string(codebook_.rows()) + ", " +
                                 std::to_string(codebook_.cols()) + ")");
   if (!codebook_.allFinite()) throw std::invalid_argument("codebook must be finite");
-  if (static_cast<std::uint32_t>(local) > kMaxLocalFeatureKind)
-    throw std::invalid_argument("local feature kind must be 0 (sift), 1 (rootsift), 2 (orb), 3 (akaze) or "
-                                "4 (brisk), got " +
-                                std::to_string(static_cast<std::uint32_t>(local)));
-  if (max_features < 0)
-    throw std::invalid_argument("max_features must be >= 0, got " + std::to_string(max_features));
+  if (!find_local_feature(local) && local < kFirstUserFeatureCode)
+    throw std::invalid_argument("local feature kind must be one of " + local_feature_codes_text() +
+                                " or a user code >= " + std::to_string(kFirstUserFeatureCode) + ", got " +
+                                std::to_string(local));
+  if (max_features < 0 || static_cast<std::uint32_t>(max_features) > kMaxFeatures)
+    throw std::invalid_argument("max_features must be in [0, 2^24], got " + std::to_string(max_features));
   if (orb_levels < 1 || orb_levels > 32)
     throw std::invalid_argument("orb_levels must be in [1, 32], got " + std::to_string(orb_levels));
   half_norms_ = half_norms_of(codebook_);
   accumulate_ = detail::vlad_accumulate_best(local_dim());
 }
 
+VladEncoder::VladEncoder(const VladSection& s)
+    : VladEncoder(s.codebook, VladOptions{(s.head.options & kOptIntra) != 0, (s.head.options & kOptPower) != 0,
+                                          (s.head.options & kOptL2) != 0},
+                  s.head.local, static_cast<int>(s.head.max_features), static_cast<int>(s.head.orb_levels)) {}
+
 VladEncoder VladEncoder::from_section(const std::uint8_t* body, std::size_t size) {
-  if (size < kVladHeaderBytes)
-    throw std::invalid_argument("VLAD section must hold at least " + std::to_string(kVladHeaderBytes) +
-                                " bytes, found " + std::to_string(size));
-  const std::uint32_t K = read_u32(body), D = read_u32(body + 4), flags = read_u32(body + 8);
-  const std::uint32_t local = read_u32(body + 12), maxf = read_u32(body + 16);
-  const std::uint32_t levels = read_u32(body + 20);
-  if (K < 1 || K > (1u << 16) || D < 1 || D > (1u << 16))
-    throw std::invalid_argument("VLAD section: K and D must be in [1, 65536], found K = " +
-                                std::to_string(K) + ", D = " + std::to_string(D));
-  if (flags & ~(kOptIntra | kOptPower | kOptL2))
-    throw std::invalid_argument("VLAD section: unknown option bits: expected a subset of 0x7, found 0x" +
-                                std::to_string(flags));
-  if (local > kMaxLocalFeatureKind)
-    throw std::invalid_argument("VLAD section: local feature kind must be in [0, 4], found " +
-                                std::to_string(local));
-  if (levels < 1 || levels > 32)
-    throw std::invalid_argument("VLAD section: orb_levels must be in [1, 32], found " + std::to_string(levels));
-  if (maxf > static_cast<std::uint32_t>(std::numeric_limits<int>::max()))
-    throw std::invalid_argument("VLAD section: max_features out of range");
-  const std::size_t expect = kVladHeaderBytes + 4 * std::size_t{K} * D;
-  if (size != expect)
-    throw std::invalid_argument("VLAD section length must be 24 + 4 K D = " + std::to_string(expect) +
-                                " bytes, found " + std::to_string(size));
-  RowMatrixXf C(K, D);
-  for (std::size_t i = 0; i < std::size_t{K} * D; ++i) {
-    const std::uint32_t u = read_u32(body + kVladHeaderBytes + 4 * i);
-    std::memcpy(C.data() + i, &u, 4);
-  }
-  VladOptions opt{(flags & kOptIntra) != 0, (flags & kOptPower) != 0, (flags & kOptL2) != 0};
-  return VladEncoder(std::move(C), opt, static_cast<LocalFeatureKind>(local), static_cast<int>(maxf),
-                     static_cast<int>(levels));
+  return VladEncoder(parse_vlad(SectionView{body, size, 0, "<VLAD section>"}));
 }
 
 VladEncoder VladEncoder::from_model(const Model& model) {
-  for (const auto& s : model.extra_sections()) {
-    if (s.tag != kVladSectionTag) continue;
-    VladEncoder e = from_section(s.body.data(), s.body.size());
-    if (e.dim() != model.dim())
-      throw std::invalid_argument("VLAD section gives K * D = " + std::to_string(e.dim()) +
-                                  ", expected the model's d = " + std::to_string(model.dim()));
-    return e;
-  }
-  throw std::invalid_argument("model has no VLAD section (descriptor kind is not vlad)");
+  const Section* s = find_section(model.extra_sections(), kVladSectionTag);
+  if (!s) throw std::invalid_argument("model has no VLAD section (descriptor kind is not vlad)");
+  return VladEncoder(parse_vlad(view_of(*s), user_feature_kinds(model.extra_sections())));
 }
 
 std::vector<std::uint8_t> VladEncoder::to_section() const {

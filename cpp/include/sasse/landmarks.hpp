@@ -14,6 +14,7 @@
 
 #include "sasse/absolute_pose.hpp"
 #include "sasse/model.hpp"
+#include "sasse/sections.hpp"
 
 namespace sasse {
 
@@ -136,24 +137,25 @@ class LandmarkMap {
   PqCodebook codebook_;
 };
 
-/// Section tags of the landmark map in a model file (docs/model-format.md).
-inline constexpr char kCameraSectionTag[5] = "CAMK";
-inline constexpr char kCodebookSectionTag[5] = "LMPQ";
-inline constexpr char kLandmarksSectionTag[5] = "LMKS";
+/// Section tags of the landmark map in a model file (from the section table).
+inline constexpr const char* kCameraSectionTag = section_tag(SectionId::camera);
+inline constexpr const char* kCodebookSectionTag = section_tag(SectionId::pq_codebook);
+inline constexpr const char* kLandmarksSectionTag = section_tag(SectionId::landmarks);
 
 /// A model file's landmark map: the map, the camera and the query features' settings.
 struct StoredLandmarkMap {
   LandmarkMap map;
   CameraIntrinsics K;
   int width = 0, height = 0;
-  int feature_kind = 1;  ///< 1: RootSIFT
+  int feature_kind = 5;  ///< a local-feature table code; 5: the map's RootSIFT
   int max_features = 0;
 };
 
-/// The landmark map of a model (its CAMK, LMPQ and LMKS sections), or std::nullopt
-/// when it has no LMKS section.  Float16 positions (relative to the stored centre) and
-/// centroids are decoded with half_to_float.  Throws std::invalid_argument
-/// "<TAG> section, byte <offset>: expected <x>, found <y>" on a malformed section.
+/// The landmark map of a model (its CAMK, LMPQ and LMKS sections, parsed by the section
+/// table's parsers), or std::nullopt when it has no LMKS section.  Float16 positions
+/// (relative to the stored centre) and centroids are decoded with half_to_float.  A
+/// loaded model was validated at load; otherwise a malformed section throws FormatError
+/// naming the tag, the field and its byte offset.
 std::optional<StoredLandmarkMap> landmarks_from_model(const Model& model);
 
 }  // namespace sasse

@@ -78,6 +78,7 @@ struct Section {
   std::string tag;  ///< four ASCII characters
   std::uint32_t flags = 0;
   std::vector<std::uint8_t> body;
+  std::uint64_t offset = 0;  ///< absolute byte offset of the body in its file (0: not from a file)
 };
 
 /// Storage of a model in bytes.  weights_total = W + Z + router is the quantity of the

@@ -8,5 +8,7 @@
 #include "sasse/landmarks.hpp"
 #include "sasse/model.hpp"
 #include "sasse/pgo.hpp"
+#include "sasse/local_features.hpp"
+#include "sasse/sections.hpp"
 #include "sasse/version.hpp"
 #include "sasse/vlad.hpp"

@@ -12,12 +12,14 @@
 #include <cstdint>
 #include <vector>
 
+#include "sasse/local_features.hpp"
 #include "sasse/model.hpp"
+#include "sasse/sections.hpp"
 
 namespace sasse {
 
-/// Four-byte tag of the VLAD section in a model file.
-inline constexpr char kVladSectionTag[5] = "VLAD";
+/// Four-byte tag of the VLAD section in a model file (from the section table).
+inline constexpr const char* kVladSectionTag = section_tag(SectionId::vlad);
 
 /// Post-processing steps of VLAD, applied in this order after residual aggregation.
 struct VladOptions {
@@ -25,12 +27,6 @@ struct VladOptions {
   bool power_norm = true;  ///< v <- sign(v) sqrt(|v|), elementwise
   bool l2_norm = true;     ///< v <- v / ||v||_2 (skipped for the zero vector)
 };
-
-/// Local feature type the codebook was trained on (VLAD section field `local`); binary
-/// kinds (orb, akaze, brisk) are their bits unpacked to {0, 1} floats (D = 256, 488, 512).
-enum class LocalFeatureKind : std::uint32_t { sift = 0, rootsift = 1, orb = 2, akaze = 3, brisk = 4 };
-/// Largest LocalFeatureKind code.
-inline constexpr std::uint32_t kMaxLocalFeatureKind = 4;
 
 /// VLAD of n local descriptors X (n x D, row-major) against K codewords C (K x D):
 ///   v_k = sum_{i : a(i) = k} (x_i - c_k),  a(i) = argmin_k ||x_i - c_k||^2 (lowest k on
@@ -42,18 +38,20 @@ void vlad_aggregate(const float* X, std::size_t n, const float* C, int K, int D,
 /// A codebook with its options; encode() is const and thread-safe.
 class VladEncoder {
  public:
-  /// codebook: K x D, finite, K >= 1, D >= 1; local, max_features (0 = no cap) and
+  /// codebook: K x D, finite, K >= 1, D >= 1; local (a code of the local-feature
+  /// table, sasse/local_features.hpp), max_features (0 = no cap, at most 2^24) and
   /// orb_levels (1..32) describe the local features the codebook was trained on (for
   /// the caller's extractor; not used by encode).  Throws std::invalid_argument.
-  VladEncoder(RowMatrixXf codebook, VladOptions options,
-              LocalFeatureKind local = LocalFeatureKind::sift, int max_features = 0,
+  VladEncoder(RowMatrixXf codebook, VladOptions options, std::uint32_t local = 0, int max_features = 0,
               int orb_levels = 8);
 
-  /// Parse a 'VLAD' section body (docs/model-format.md).  Throws std::invalid_argument
-  /// stating expected vs found.
+  /// The encoder of a parsed 'VLAD' section (parse_vlad, sasse/sections.hpp).
+  explicit VladEncoder(const VladSection& section);
+  /// Parse a 'VLAD' section body (docs/model-format.md) through the section table's
+  /// parser.  Throws FormatError naming the field and its offset in the body.
   static VladEncoder from_section(const std::uint8_t* body, std::size_t size);
   /// The encoder stored in a loaded model; throws std::invalid_argument if the model
-  /// has no 'VLAD' section or its K * D differs from the model's d.
+  /// has no 'VLAD' section (its K * D = d was checked at load).
   static VladEncoder from_model(const Model& model);
   /// The section body that from_section() reads.
   std::vector<std::uint8_t> to_section() const;
@@ -63,7 +61,7 @@ class VladEncoder {
   int dim() const noexcept { return num_clusters() * local_dim(); }
   const RowMatrixXf& codebook() const noexcept { return codebook_; }
   const VladOptions& options() const noexcept { return options_; }
-  LocalFeatureKind local_kind() const noexcept { return local_; }
+  std::uint32_t local_kind() const noexcept { return local_; }
   int max_features() const noexcept { return max_features_; }
   int orb_levels() const noexcept { return orb_levels_; }
 
@@ -77,7 +75,7 @@ class VladEncoder {
   Eigen::VectorXf half_norms_;   // -||c_k||^2 / 2
   void (*accumulate_)(const float*, std::size_t, const float*, const float*, int, int, float*) = nullptr;
   VladOptions options_;
-  LocalFeatureKind local_;
+  std::uint32_t local_;
   int max_features_;
   int orb_levels_;
 };

@@ -1,0 +1,477 @@
+#include "sasse/sections.hpp"
+
+#include <cfloat>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <string>
+
+#include "json.hpp"
+#include "reader.hpp"
+
+namespace sasse {
+
+using detail::Reader;
+
+const SectionInfo* find_section_info(const char* tag4) noexcept {
+  for (const auto& s : kSections)
+    if (std::memcmp(s.tag, tag4, 4) == 0) return &s;
+  return nullptr;
+}
+
+SectionView view_of(const Section& s, const std::string& source) {
+  return SectionView{s.body.data(), s.body.size(), s.offset, source};
+}
+
+const Section* find_section(const std::vector<Section>& sections, const char* tag) {
+  for (const auto& s : sections)
+    if (s.tag.size() == 4 && std::memcmp(s.tag.data(), tag, 4) == 0) return &s;
+  return nullptr;
+}
+
+namespace {
+
+// A cursor over a section body whose errors read "'TAG' section: <what>" at the
+// absolute offset.
+class BodyReader : public Reader {
+ public:
+  BodyReader(const SectionView& v, const char* tag)
+      : Reader(v.body, v.size, v.source, v.offset), tag_(tag) {}
+  [[noreturn]] void bad(std::uint64_t at, const std::string& what) const {
+    fail(at, std::string("'") + tag_ + "' section: " + what);
+  }
+  // The length field sits 8 bytes before the body in the section header.
+  [[noreturn]] void bad_length(const std::string& expected) const {
+    throw FormatError(source(), base() >= 8 ? base() - 8 : base(),
+                      std::string("'") + tag_ + "' section length: expected " + expected + ", found " +
+                          std::to_string(size()));
+  }
+  void at_least(std::size_t n) const {
+    if (size() < n) bad_length("at least " + std::to_string(n) + " bytes");
+  }
+  std::uint32_t u32_in(const char* field, std::uint64_t lo, std::uint64_t hi) {
+    const std::size_t at = pos();
+    const auto v = get<std::uint32_t>(field);
+    if (v < lo || v > hi)
+      bad(at, std::string(field) + ": expected " + std::to_string(lo) + " <= " + field + " <= " +
+                  std::to_string(hi) + ", found " + std::to_string(v));
+    return v;
+  }
+  std::uint32_t version(std::uint32_t lo, std::uint32_t hi) { return u32_in("version", lo, hi); }
+  double f64_finite(const char* field, bool positive) {
+    const std::size_t at = pos();
+    const double v = get_f64(field);
+    if (!std::isfinite(v) || (positive && !(v > 0)))
+      bad(at, std::string(field) + ": expected a finite" + (positive ? " positive" : "") + " value, found " +
+                  number(v));
+    return v;
+  }
+  static std::string number(double v) {
+    char buf[32];
+    std::snprintf(buf, sizeof buf, "%.17g", v);
+    return buf;
+  }
+  const char* tag() const { return tag_; }
+
+ private:
+  const char* tag_;
+};
+
+const char* tag_of(SectionId id) { return section_info(id).tag; }
+
+std::uint32_t local_kind(BodyReader& rd, const std::vector<LocalFeatureRow>& user) {
+  const std::size_t at = rd.pos();
+  const auto v = rd.get<std::uint32_t>("local");
+  if (!find_local_feature(v, user))
+    rd.bad(at, "local feature kind: expected " + local_feature_codes_text() +
+                   (user.empty() ? "" : " or a code of the 'LKND' section") + ", found " + std::to_string(v));
+  return v;
+}
+
+AggregatorHead aggregator_head(BodyReader& rd, std::uint32_t option_mask, const std::vector<LocalFeatureRow>& user) {
+  rd.at_least(24);
+  AggregatorHead h;
+  h.K = rd.u32_in("K", 1, 65536);
+  h.D = rd.u32_in("D", 1, 65536);
+  const std::size_t at = rd.pos();
+  h.options = rd.get<std::uint32_t>("options");
+  if (h.options & ~option_mask)
+    rd.bad(at, "options: expected a subset of the bits " + detail::hex32(option_mask) + ", found " +
+                   detail::hex32(h.options));
+  h.local = local_kind(rd, user);
+  h.max_features = rd.u32_in("max_features", 0, kMaxFeatures);
+  h.orb_levels = rd.u32_in("orb_levels", 1, 32);
+  return h;
+}
+
+// n float32 values, each finite (and > 0 when `positive`), into dst.
+void finite_f32(BodyReader& rd, float* dst, std::size_t n, const char* what, bool positive) {
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::size_t at = rd.pos();
+    const float v = rd.get_f32(what);
+    if (!std::isfinite(v) || (positive && !(v > 0)))
+      rd.bad(at, std::string(what) + " " + std::to_string(i) + ": expected a finite" +
+                     (positive ? " positive" : "") + " float32, found " + BodyReader::number(v));
+    dst[i] = v;
+  }
+}
+
+}  // namespace
+
+VladSection parse_vlad(const SectionView& v, const std::vector<LocalFeatureRow>& user) {
+  BodyReader rd(v, tag_of(SectionId::vlad));
+  VladSection s;
+  s.head = aggregator_head(rd, 0x7u, user);
+  const std::uint64_t want = 24 + 4ull * s.head.K * s.head.D;
+  if (v.size != want) rd.bad_length("24 + 4 K D = " + std::to_string(want) + " bytes");
+  s.codebook.resize(s.head.K, s.head.D);
+  finite_f32(rd, s.codebook.data(), static_cast<std::size_t>(s.codebook.size()), "codebook value", false);
+  return s;
+}
+
+FisherSection parse_fisher(const SectionView& v, const std::vector<LocalFeatureRow>& user) {
+  BodyReader rd(v, tag_of(SectionId::fisher));
+  FisherSection s;
+  s.head = aggregator_head(rd, 0x3u, user);
+  const std::uint64_t K = s.head.K, D = s.head.D;
+  const std::uint64_t want = 24 + 4 * K * (1 + 2 * D);
+  if (v.size != want) rd.bad_length("24 + 4 K (1 + 2 D) = " + std::to_string(want) + " bytes");
+  s.weights.resize(static_cast<Eigen::Index>(K));
+  s.means.resize(static_cast<Eigen::Index>(K), static_cast<Eigen::Index>(D));
+  s.variances.resize(static_cast<Eigen::Index>(K), static_cast<Eigen::Index>(D));
+  finite_f32(rd, s.weights.data(), K, "weight", true);
+  finite_f32(rd, s.means.data(), K * D, "mean", false);
+  finite_f32(rd, s.variances.data(), K * D, "variance", true);
+  return s;
+}
+
+LocalScaleSection parse_local_scales(const SectionView& v) {
+  BodyReader rd(v, tag_of(SectionId::local_scales));
+  if (v.size != 16) rd.bad_length("16 bytes");
+  rd.version(1, 1);
+  LocalScaleSection s;
+  s.local = local_kind(rd, {});
+  const LocalFeatureInfo* f = find_local_feature(s.local);
+  const std::size_t at = rd.pos();
+  s.octaves = rd.get<std::uint32_t>("octaves");
+  if (s.octaves != kDefaultOctaves) {
+    if (f->min_octaves < 0)
+      rd.bad(at, std::string("octaves: expected 0xffffffff (") + f->name + " has no octaves), found " +
+                     std::to_string(s.octaves));
+    if (s.octaves < static_cast<std::uint32_t>(f->min_octaves) || s.octaves > static_cast<std::uint32_t>(f->max_octaves))
+      rd.bad(at, "octaves: expected " + std::to_string(f->min_octaves) + " <= octaves <= " +
+                     std::to_string(f->max_octaves) + " for " + f->name + " or 0xffffffff, found " +
+                     std::to_string(s.octaves));
+  }
+  const std::size_t at2 = rd.pos();
+  s.downscale = rd.get<std::uint32_t>("downscale");
+  if (s.downscale != 1 && s.downscale != 2 && s.downscale != 4)
+    rd.bad(at2, "downscale: expected 1, 2 or 4, found " + std::to_string(s.downscale));
+  return s;
+}
+
+std::vector<LocalFeatureRow> parse_feature_kinds(const SectionView& v) {
+  BodyReader rd(v, tag_of(SectionId::feature_kinds));
+  rd.at_least(8);
+  rd.version(1, 1);
+  const std::uint32_t count = rd.u32_in("count", 1, 256);
+  std::vector<LocalFeatureRow> rows;
+  for (std::uint32_t i = 0; i < count; ++i) {
+    LocalFeatureRow r;
+    r.user = true;
+    const std::size_t at = rd.pos();
+    r.code = rd.get<std::uint32_t>("row");
+    if (r.code < kFirstUserFeatureCode)
+      rd.bad(at, "code: expected >= " + std::to_string(kFirstUserFeatureCode) + " (below: built-in kinds), found " +
+                     std::to_string(r.code));
+    for (const auto& o : rows)
+      if (o.code == r.code) rd.bad(at, "code: expected each code once, found " + std::to_string(r.code) + " twice");
+    r.dim = static_cast<int>(rd.u32_in("dim", 1, kMaxUserFeatureDim));
+    const std::size_t fat = rd.pos();
+    const auto flags = rd.get<std::uint32_t>("row");
+    if (flags > 1) rd.bad(fat, "flags: expected 0 or 1 (binary), found " + std::to_string(flags));
+    r.binary = flags == 1;
+    const auto len = rd.u32_in("name length", 1, kMaxUserFeatureName);
+    rd.need(len, "name");
+    const std::size_t nat = rd.pos();
+    r.name.assign(reinterpret_cast<const char*>(rd.here()), len);
+    for (char c : r.name)
+      if (!((c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '-' || c == '_'))
+        rd.bad(nat, "name: expected lower-case letters, digits, '-' or '_', found '" + r.name + "'");
+    if (find_local_feature(r.name)) rd.bad(nat, "name: expected a name no built-in kind has, found '" + r.name + "'");
+    for (const auto& o : rows)
+      if (o.name == r.name) rd.bad(nat, "name: expected each name once, found '" + r.name + "' twice");
+    rd.seek(nat + (len + 3) / 4 * 4);
+    if (rd.pos() > v.size) rd.bad_length("the rows' bytes with their padding");
+    rows.push_back(std::move(r));
+  }
+  if (rd.pos() != v.size) rd.bad_length(std::to_string(rd.pos()) + " bytes for " + std::to_string(count) + " rows");
+  return rows;
+}
+
+CameraSection parse_camera(const SectionView& v) {
+  BodyReader rd(v, tag_of(SectionId::camera));
+  if (v.size != 40) rd.bad_length("40 bytes");
+  CameraSection c;
+  c.width = rd.u32_in("width", 1, kMaxImageSide);
+  c.height = rd.u32_in("height", 1, kMaxImageSide);
+  c.fx = rd.f64_finite("fx", true);
+  c.fy = rd.f64_finite("fy", true);
+  c.cx = rd.f64_finite("cx", false);
+  c.cy = rd.f64_finite("cy", false);
+  return c;
+}
+
+PqSection parse_pq_codebook(const SectionView& v) {
+  BodyReader rd(v, tag_of(SectionId::pq_codebook));
+  rd.at_least(16);
+  rd.version(1, 1);
+  PqSection s;
+  s.m = rd.u32_in("m", 1, 4096);
+  s.ks = rd.u32_in("ks", 1, 256);
+  s.dsub = rd.u32_in("dsub", 1, 4096);
+  const std::uint64_t n = std::uint64_t{s.m} * s.ks * s.dsub;
+  if (v.size != 16 + 2 * n) rd.bad_length("16 + 2 m ks dsub = " + std::to_string(16 + 2 * n) + " bytes");
+  s.centroids.resize(static_cast<std::size_t>(n));
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::size_t at = rd.pos();
+    s.centroids[i] = rd.get<std::uint16_t>("centroid");
+    if (!std::isfinite(half_to_float(s.centroids[i])))
+      rd.bad(at, "centroid value " + std::to_string(i) + ": expected a finite float16, found NaN or Inf");
+  }
+  return s;
+}
+
+LandmarksSection parse_landmarks(const SectionView& v, const PqSection& pq, const std::vector<LocalFeatureRow>& user) {
+  BodyReader rd(v, tag_of(SectionId::landmarks));
+  rd.at_least(44);
+  LandmarksSection s;
+  s.version = rd.version(1, section_info(SectionId::landmarks).version);
+  s.n = rd.get<std::uint32_t>("n");
+  const std::size_t mat = rd.pos();
+  s.m = rd.get<std::uint32_t>("m");
+  if (s.m != pq.m)
+    rd.bad(mat, "m: expected " + std::to_string(pq.m) + " (the 'LMPQ' codebook's), found " + std::to_string(s.m));
+  const std::size_t fat = rd.pos();
+  s.feature = rd.get<std::uint32_t>("feature");
+  if (s.version == 1) {
+    // Version 1 wrote 1 for the map's RootSIFT (contrast threshold 0.01), now its own row.
+    if (s.feature != 1) rd.bad(fat, "feature: expected 1 (RootSIFT) in a version-1 section, found " + std::to_string(s.feature));
+    s.feature = 5;
+  } else {
+    const LocalFeatureRow* f = find_local_feature(s.feature, user);
+    if (!f || f->binary)
+      rd.bad(fat, "feature: expected a real-valued kind of " + local_feature_codes_text() +
+                      " or the 'LKND' section, found " + std::to_string(s.feature));
+  }
+  s.max_features = rd.u32_in("max_features", 1, kMaxFeatures);
+  const std::uint64_t want = 44 + 6ull * s.n + std::uint64_t{s.m} * s.n;
+  if (v.size != want)
+    rd.bad_length("44 + 6 n + m n = " + std::to_string(want) + " bytes for n = " + std::to_string(s.n));
+  const char* axes[3] = {"centre x", "centre y", "centre z"};
+  for (int k = 0; k < 3; ++k) {
+    const std::size_t at = rd.pos();
+    s.centre[k] = rd.f64_finite(axes[k], false);
+    // Positions are held as float32 (centre + offset): the centre must leave room for them.
+    if (std::fabs(s.centre[k]) > static_cast<double>(FLT_MAX) - 65504.0)
+      rd.bad(at, std::string(axes[k]) + ": expected |centre| within float32's range, found " +
+                     BodyReader::number(s.centre[k]));
+  }
+  s.positions.resize(3 * std::size_t{s.n});
+  for (std::size_t i = 0; i < s.positions.size(); ++i) {
+    const std::size_t at = rd.pos();
+    s.positions[i] = rd.get<std::uint16_t>("positions");
+    if (!std::isfinite(half_to_float(s.positions[i])))
+      rd.bad(at, "position " + std::to_string(i / 3) + ": expected a finite float16, found NaN or Inf");
+  }
+  s.codes.resize(std::size_t{s.n} * s.m);
+  for (std::size_t i = 0; i < s.codes.size(); ++i) {
+    const std::size_t at = rd.pos();
+    s.codes[i] = rd.get<std::uint8_t>("codes");
+    if (s.codes[i] >= pq.ks)
+      rd.bad(at, "code of landmark " + std::to_string(i / s.m) + ": expected a code < ks = " +
+                     std::to_string(pq.ks) + ", found " + std::to_string(s.codes[i]));
+  }
+  return s;
+}
+
+namespace {
+
+const detail::JsonValue* stat_member(BodyReader& rd, const detail::JsonValue& head, const char* key,
+                                     detail::JsonValue::Type type) {
+  const detail::JsonValue* v = head.find(key);
+  if (!v || v->type != type)
+    rd.bad(16, std::string("JSON header: expected a member '") + key + "' of type " +
+                   (type == detail::JsonValue::Type::array    ? "array"
+                    : type == detail::JsonValue::Type::object ? "object"
+                                                              : "number") +
+                   ", found " + (v ? "another type" : "none"));
+  return v;
+}
+
+std::uint32_t stat_count(BodyReader& rd, const detail::JsonValue& head, const char* key, std::uint64_t hi) {
+  const auto* v = stat_member(rd, head, key, detail::JsonValue::Type::number);
+  if (!v->is_integer || v->integer < 1 || static_cast<std::uint64_t>(v->integer) > hi)
+    rd.bad(16, std::string("JSON header: ") + key + ": expected an integer in [1, " + std::to_string(hi) +
+                   "], found " + BodyReader::number(v->number));
+  return static_cast<std::uint32_t>(v->integer);
+}
+
+}  // namespace
+
+StatSection parse_stats(const SectionView& v) {
+  BodyReader rd(v, tag_of(SectionId::stats));
+  rd.at_least(16);
+  rd.version(1, 1);
+  const std::size_t zat = rd.pos();
+  if (rd.get<std::uint32_t>("reserved") != 0) rd.bad(zat, "reserved: expected 0, found another value");
+  const auto J = rd.get<std::uint64_t>("JSON length");
+  if (J > v.size - 16)
+    rd.bad(8, "JSON length: expected at most " + std::to_string(v.size - 16) + " bytes, found " + std::to_string(J));
+  const std::size_t jn = static_cast<std::size_t>(J);
+  const std::size_t bad_utf8 = detail::utf8_error(v.body + 16, jn);
+  if (bad_utf8 != jn) rd.bad(16 + bad_utf8, "JSON header: expected UTF-8, found an invalid UTF-8 byte");
+  detail::JsonValue head;
+  const auto [jat, jwhy] = detail::json_parse_object(v.body + 16, jn, &head);
+  if (*jwhy) rd.bad(16 + jat, std::string("JSON header: expected a JSON object, found ") + jwhy);
+  StatSection s;
+  s.header_json.assign(reinterpret_cast<const char*>(v.body + 16), jn);
+  s.k = stat_count(rd, head, "k", kMaxParts);
+  s.d = stat_count(rd, head, "d", kMaxDim);
+  s.L = stat_count(rd, head, "L", 1u << 20);
+  const auto* n = stat_member(rd, head, "n", detail::JsonValue::Type::array);
+  if (n->items.size() != s.k)
+    rd.bad(16, "JSON header: n: expected " + std::to_string(s.k) + " counts, found " + std::to_string(n->items.size()));
+  for (const auto& x : n->items)
+    if (x.type != detail::JsonValue::Type::number || !x.is_integer || x.integer < 0)
+      rd.bad(16, "JSON header: n: expected non-negative integers");
+  stat_member(rd, head, "params", detail::JsonValue::Type::object);
+  stat_member(rd, head, "part_seeds", detail::JsonValue::Type::array);
+  const auto* arrays = stat_member(rd, head, "arrays", detail::JsonValue::Type::array);
+  std::uint64_t off = 16 + J + (-J & 7u);
+  for (const auto& a : arrays->items) {
+    using T = detail::JsonValue::Type;
+    if (a.type != T::array || a.items.size() != 3 || a.items[0].type != T::string || a.items[1].type != T::string ||
+        a.items[2].type != T::array)
+      rd.bad(16, "JSON header: arrays: expected [name, dtype, shape] entries");
+    StatArray sa;
+    sa.name = a.items[0].text;
+    sa.dtype = a.items[1].text;
+    const std::uint64_t item = sa.dtype == "<f8" ? 8 : sa.dtype == "<u4" ? 4 : sa.dtype == "<u2" ? 2 : 0;
+    if (!item) rd.bad(16, "JSON header: array " + sa.name + ": expected dtype <f8, <u4 or <u2, found " + sa.dtype);
+    std::uint64_t count = 1;
+    for (const auto& e : a.items[2].items) {
+      if (e.type != T::number || !e.is_integer || e.integer < 0 || e.integer > (std::int64_t{1} << 40))
+        rd.bad(16, "JSON header: array " + sa.name + ": expected a shape of non-negative integers");
+      sa.shape.push_back(static_cast<std::uint64_t>(e.integer));
+      if (e.integer && count > (std::uint64_t{1} << 40) / static_cast<std::uint64_t>(e.integer))
+        rd.bad(16, "JSON header: array " + sa.name + ": shape too large");
+      count *= static_cast<std::uint64_t>(e.integer);
+    }
+    const std::uint64_t bytes = count * item;
+    if (off > v.size || bytes > v.size - off)
+      rd.bad(std::min<std::uint64_t>(off, v.size), "array " + sa.name + ": expected " + std::to_string(bytes) +
+                                                       " bytes, found " + std::to_string(off > v.size ? 0 : v.size - off));
+    sa.offset = static_cast<std::size_t>(off);
+    sa.bytes = static_cast<std::size_t>(bytes);
+    for (const auto& o : s.arrays)
+      if (o.name == sa.name) rd.bad(16, "JSON header: array " + sa.name + ": expected each name once");
+    s.arrays.push_back(std::move(sa));
+    off += bytes + (-bytes & 7u);
+  }
+  if (std::min<std::uint64_t>(off, v.size) != v.size)
+    rd.bad(off, "trailing bytes after the arrays: found " + std::to_string(v.size - off));
+  // The arrays the update needs, with their element counts.
+  auto need = [&](const std::string& name, std::uint64_t count) {
+    for (const auto& a : s.arrays)
+      if (a.name == name) {
+        std::uint64_t c = 1;
+        for (auto e : a.shape) c *= e;
+        if (count && c != count)
+          rd.bad(16, "array " + name + ": expected " + std::to_string(count) + " values, found " + std::to_string(c));
+        return;
+      }
+    rd.bad(16, "JSON header: arrays: expected an array '" + name + "', found none");
+  };
+  const std::uint64_t d = s.d, L = s.L;
+  need("centers", 0);
+  need("router", 0);
+  need("labels", 0);
+  for (std::uint32_t j = 0; j < s.k; ++j) {
+    const std::string p = std::to_string(j) + ".";
+    need(p + "mean_x", d);
+    need(p + "mean_y", L);
+    need(p + "Sxx", d * (d + 1) / 2);
+    need(p + "Sxy", d * L);
+    need(p + "Syy", L * (L + 1) / 2);
+    need(p + "lo", 0);
+    need(p + "hi", 0);
+    need(p + "qq", 16);
+    need(p + "tsum", 3);
+  }
+  return s;
+}
+
+std::vector<LocalFeatureRow> user_feature_kinds(const std::vector<Section>& sections, const std::string& source) {
+  const Section* s = find_section(sections, tag_of(SectionId::feature_kinds));
+  return s ? parse_feature_kinds(view_of(*s, source)) : std::vector<LocalFeatureRow>{};
+}
+
+void validate_sections(const std::vector<Section>& sections, const std::string& source, std::uint32_t dim,
+                       std::uint32_t parts, DescriptorKind descriptor) {
+  const std::vector<LocalFeatureRow> user = user_feature_kinds(sections, source);
+  const Section* vlad = find_section(sections, tag_of(SectionId::vlad));
+  const Section* fish = find_section(sections, tag_of(SectionId::fisher));
+  const bool check_header = dim != 0 && parts != 0;
+  auto fail = [&](const Section* s, const std::string& what) {
+    throw FormatError(source, s->offset >= 16 ? s->offset - 16 : s->offset, "'" + s->tag + "' section: " + what);
+  };
+  if (vlad && fish) fail(fish, "expected one descriptor section, found 'VLAD' too");
+  std::optional<std::uint32_t> local;
+  if (vlad) {
+    const VladSection v = parse_vlad(view_of(*vlad, source), user);
+    local = v.head.local;
+    if (check_header && std::uint64_t{v.head.K} * v.head.D != dim)
+      fail(vlad, "K D: expected the model's d = " + std::to_string(dim) + ", found " +
+                     std::to_string(std::uint64_t{v.head.K} * v.head.D));
+  }
+  if (fish) {
+    const FisherSection f = parse_fisher(view_of(*fish, source), user);
+    local = f.head.local;
+    if (check_header && 2ull * f.head.K * f.head.D != dim)
+      fail(fish, "2 K D: expected the model's d = " + std::to_string(dim) + ", found " +
+                     std::to_string(2ull * f.head.K * f.head.D));
+  }
+  if (check_header && descriptor != DescriptorKind::external) {
+    const bool is_vlad = descriptor == DescriptorKind::vlad;
+    if (!(is_vlad ? vlad : fish))
+      throw FormatError(source, 26, std::string("descriptor kind: expected a '") + (is_vlad ? "VLAD" : "FISH") +
+                                        "' section for kind " + (is_vlad ? "1 (vlad)" : "2 (fisher)") + ", found none");
+  }
+  if (const Section* s = find_section(sections, tag_of(SectionId::local_scales))) {
+    const LocalScaleSection l = parse_local_scales(view_of(*s, source));
+    if (!local) fail(s, "expected a 'VLAD' or 'FISH' section beside it, found none");
+    if (l.local != *local)
+      fail(s, "local: expected the descriptor section's kind " + std::to_string(*local) + ", found " +
+                  std::to_string(l.local));
+  }
+  const Section* cam = find_section(sections, tag_of(SectionId::camera));
+  const Section* pq = find_section(sections, tag_of(SectionId::pq_codebook));
+  const Section* lm = find_section(sections, tag_of(SectionId::landmarks));
+  if (cam) parse_camera(view_of(*cam, source));
+  std::optional<PqSection> codebook;
+  if (pq) codebook = parse_pq_codebook(view_of(*pq, source));
+  if (lm) {
+    if (!cam) fail(lm, "expected a 'CAMK' section beside it, found none");
+    if (!pq) fail(lm, "expected an 'LMPQ' section beside it, found none");
+    parse_landmarks(view_of(*lm, source), *codebook, user);
+  }
+  if (const Section* s = find_section(sections, tag_of(SectionId::stats))) {
+    const StatSection st = parse_stats(view_of(*s, source));
+    if (check_header && (st.k != parts || st.d != dim))
+      fail(s, "k, d: expected the model's " + std::to_string(parts) + ", " + std::to_string(dim) + ", found " +
+                  std::to_string(st.k) + ", " + std::to_string(st.d));
+  }
+}
+
+}  // namespace sasse
