@@ -18,7 +18,7 @@ from sasse.estimator import SASSE
 from sasse.localizer import Localizer
 from sasse.scale import MissingExtraError, require_dask
 from sasse.scale.fit import fit_store
-from sasse.scale.incremental import StatsSectionError, read_stats, save_with_stats, update
+from sasse.scale.incremental import StatsSectionError, save_with_stats, stats_from_model, update
 from sasse.scale.memory import InsufficientMemoryError, check_fit_memory, predict_memory
 from sasse.scale.store import DescriptorStore, StoreError
 from sasse.synthetic import make_scene
@@ -207,7 +207,7 @@ def test_update_equals_full_refit_on_the_union(tmp_path, data):
         assert_same_parts(res["estimator"], ref)
         core = model_io.load(tmp_path / f"m2-{enc}.sasse")
         np.testing.assert_array_equal(core.predict_batch(Xte), ref.core_model("float16").predict_batch(Xte))
-        again = read_stats(core)
+        again = stats_from_model(core)
         assert [s.n for s in again.stats] == [p.n_samples for p in ref.parts_]
 
 
@@ -249,19 +249,40 @@ def test_strip_and_storage_report(tmp_path, data, capsys):
 
 
 def test_damaged_stat_section_is_named(tmp_path, data):
-    from sasse.scale.incremental import stats_section
+    """A damaged STAT section is refused by the C++ reader at load, naming the section,
+    the field and the absolute byte offset (the file's sections found with struct)."""
+    import struct
+    import zlib
+
+    import sasse
 
     X, P, _, _ = data
     a = fit_store(make_store(tmp_path / "s", X, P), SASSE(**KW), keep_stats=True)
-    tag, body, _ = stats_section(a.training_stats_, 64, a.label_dim_)
+    m = save_with_stats(Localizer(a), tmp_path / "m.sasse")
+    data_ = bytearray(m.read_bytes())
+    off = 64
+    while data_[off:off + 4] != b"STAT":
+        off += 16 + struct.unpack_from("<Q", data_, off + 8)[0] + (-struct.unpack_from("<Q", data_, off + 8)[0] % 8)
+    body = off + 16
 
-    class M:
-        extra_sections = {"STAT": body[:len(body) // 2]}
-    with pytest.raises(StatsSectionError, match=r"<model>: STAT byte \d+: array \d\.\w+ .* bytes expected"):
-        read_stats(M())
-    M.extra_sections = {"STAT": b"\x02" + body[1:]}
-    with pytest.raises(StatsSectionError, match="STAT byte 0: version: expected 1, found 2"):
-        read_stats(M())
+    def refix(b):
+        struct.pack_into("<I", b, 40, zlib.crc32(bytes(b[64:])))
+        struct.pack_into("<I", b, 60, zlib.crc32(bytes(b[:60])))
+        return bytes(b)
+
+    bad = bytearray(data_)
+    bad[body] = 2
+    with pytest.raises(sasse.FormatError, match=rf"byte {body}: 'STAT' section: version: expected 1 <= version <= 1, "
+                                                r"found 2"):
+        model_io._core.Model.from_bytes(refix(bad), "m")
+    J = struct.unpack_from("<Q", data_, body + 8)[0]
+    bad = bytearray(data_)
+    bad[body + 16 + J - 1:body + 16 + J] = b"]"             # the JSON object's closing brace
+    with pytest.raises(sasse.FormatError, match=rf"byte {body + 16 + J - 1}: 'STAT' section: JSON header: expected "
+                                                r"a JSON object"):
+        model_io._core.Model.from_bytes(refix(bad), "m")
+    with pytest.raises(StatsSectionError, match="has no training statistics"):
+        stats_from_model(model_io._core.Model.from_bytes(model_io.encode_model(a.export_arrays("float16")), "x"))
 
 
 # ------------------------------------------------------------------ extraction
@@ -381,11 +402,11 @@ def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
     assert main(["train", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--scheduler", "none", "--keep-stats", "-q"]) == 0
     assert "descriptors in" in capsys.readouterr().out
-    n0 = read_stats(model_io.load(m)).stats[0].n
+    n0 = stats_from_model(model_io.load(m)).stats[0].n
     assert n0 == 30
     assert main(["update", str(m), str(scene), "-o", str(tmp_path / "u.sasse"), "-q"]) == 0   # images
     assert "added 30 frames, 60 in all" in capsys.readouterr().out
-    assert read_stats(model_io.load(tmp_path / "u.sasse")).stats[0].n == 60
+    assert stats_from_model(model_io.load(tmp_path / "u.sasse")).stats[0].n == 60
     assert main(["strip", str(tmp_path / "u.sasse")]) == 0
     assert "STAT" not in model_io.describe(tmp_path / "u.sasse")["extra_sections"]
     # an existing -o file is replaced only with --force (update and strip alike)

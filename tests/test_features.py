@@ -157,20 +157,28 @@ def test_vlad_estimator_fit_is_seeded_and_backends_agree(sift_like):
 
 
 def test_vlad_section_round_trip_and_validation(sift_like):
+    import struct
+
+    import sasse
+
     X, C = sift_like
     v = VLAD(power_norm=False).set_codebook(C)
     body = v.to_section(2, 500, 4)
     assert len(body) == 24 + 4 * 8 * 128
-    w, local, maxf, levels = VLAD.from_section(body)
-    assert (local, maxf, levels, w.power_norm, w.intra_norm, w.l2_norm) == (2, 500, 4, False, True, True)
-    np.testing.assert_array_equal(w.codebook_, C)
-    assert _core.VladEncoder.from_section(body).to_section() == body
-    with pytest.raises(ValueError, match=r"length must be 24 \+ 4 K D = 4120 bytes, found 4116"):
-        VLAD.from_section(body[:-4])
-    with pytest.raises(ValueError, match="unknown option bits"):
-        VLAD.from_section(body[:8] + b"\x09\0\0\0" + body[12:])
-    with pytest.raises(ValueError, match="orb_levels must be in"):
-        VLAD.from_section(body[:20] + b"\0\0\0\0" + body[24:])
+    # independent: the documented layout, read with struct / numpy
+    assert struct.unpack_from("<6I", body) == (8, 128, 0b101, 2, 500, 4)
+    np.testing.assert_array_equal(np.frombuffer(body, "<f4", offset=24).reshape(8, 128), C)
+    w = _core.VladEncoder.from_section(body)                 # the one reader (C++ section table)
+    assert (w.local, w.max_features, w.orb_levels, w.power_norm, w.intra_norm, w.l2_norm) == (2, 500, 4, False, True, True)
+    np.testing.assert_array_equal(w.codebook, C)
+    assert w.to_section() == body
+    with pytest.raises(sasse.FormatError, match=r"'VLAD' section length: expected 24 \+ 4 K D = 4120 bytes, found 4116"):
+        _core.VladEncoder.from_section(body[:-4])
+    with pytest.raises(sasse.FormatError, match=r"byte 8: 'VLAD' section: options: expected a subset of the bits "
+                                                r"0x00000007, found 0x00000009"):
+        _core.VladEncoder.from_section(body[:8] + b"\x09\0\0\0" + body[12:])
+    with pytest.raises(sasse.FormatError, match=r"byte 20: 'VLAD' section: orb_levels: expected 1 <= orb_levels <= 32"):
+        _core.VladEncoder.from_section(body[:20] + b"\0\0\0\0" + body[24:])
 
 
 # ----------------------------------------------------------------- Fisher
@@ -211,15 +219,22 @@ def test_fisher_vector_matches_the_formula(sift_like, power, l2):
 
 
 def test_fisher_section_round_trip(sift_like):
+    import struct
+
+    import sasse
+
     X, _ = sift_like
     fv = FisherVector(n_components=3, random_state=0).fit(X / 50)
     body = fv.to_section(1, 300)
     assert len(body) == 24 + 4 * 3 * (1 + 2 * 128)
-    g, local, maxf, levels = FisherVector.from_section(body)
-    assert (local, maxf, levels) == (1, 300, 8)
-    np.testing.assert_array_equal(g.encode(X[:50] / 50), fv.encode(X[:50] / 50))
-    with pytest.raises(ValueError, match="FISH section length must be"):
-        FisherVector.from_section(body + b"\0\0\0\0")
+    assert struct.unpack_from("<6I", body) == (3, 128, 0b11, 1, 300, 8)      # the documented layout
+    a = np.frombuffer(body, "<f4", offset=24)
+    np.testing.assert_array_equal(a[:3], fv.weights_)
+    np.testing.assert_array_equal(a[3:3 + 384].reshape(3, 128), fv.means_)
+    np.testing.assert_array_equal(a[3 + 384:].reshape(3, 128), fv.variances_)
+    _core.validate_sections({"FISH": body})                  # the C++ reader accepts it
+    with pytest.raises(sasse.FormatError, match=r"'FISH' section length: expected 24 \+ 4 K \(1 \+ 2 D\) = 3108 bytes, found 3112"):
+        _core.validate_sections({"FISH": body + b"\0\0\0\0"})
 
 
 # ---------------------------------------------------------- local features

@@ -1,7 +1,7 @@
 """Landmark map building and storage (issue #16): renderer depth against the analytic
 room geometry, depth back-projection and triangulation against known 3-D points,
-voxel dedupe against a dict reference, coverage selection, the model-file sections
-(round trip, corrupt bodies) and Localizer refinement."""
+voxel dedupe against a dict reference, coverage selection and Localizer refinement (the
+model-file sections: tests/test_section_table.py)."""
 import cv2
 import numpy as np
 import pytest
@@ -9,7 +9,7 @@ import pytest
 from sasse.datasets import load_7scenes
 from sasse.datasets import render as rd
 from sasse.datasets.sevenscenes import depth_path
-from sasse.landmarks import LandmarkMapData, LandmarkSectionError
+from sasse.landmarks import LandmarkMapData
 from sasse.landmarks.build import (landmarks_from_depth, landmarks_from_triangulation, read_depth_png,
                                    select_landmarks, voxel_dedupe)
 from sasse.pose import quat_to_rotmat, rotmat_to_quat
@@ -190,45 +190,6 @@ def small_map(rng, n=50):
     return LandmarkMapData.from_arrays(P, encode_pq(C, D), C, intr), P
 
 
-def test_sections_round_trip():
-    rng = np.random.default_rng(5)
-    data, P = small_map(rng)
-    secs = {t: b for t, b, f in data.sections()}
-    assert all(f == 0 for _, _, f in data.sections())
-    back = LandmarkMapData.from_sections(secs)
-    np.testing.assert_array_equal(back.codes, data.codes)
-    np.testing.assert_array_equal(back.codebook, data.codebook)
-    np.testing.assert_array_equal(back.positions16, data.positions16)
-    assert back.intrinsics == data.intrinsics and back.max_features == data.max_features
-    # float16 relative to the centre: within half a unit in the last place of 4 m
-    assert np.abs(back.positions - P).max() < 2 ** -9
-    assert data.storage_bytes()["LMKS"] == 44 + 50 * (6 + 4)
-    assert LandmarkMapData.from_sections({}) is None
-
-
-def test_corrupt_sections_raise_typed_errors():
-    rng = np.random.default_rng(6)
-    data, _ = small_map(rng)
-    secs = {t: b for t, b, f in data.sections()}
-    with pytest.raises(LandmarkSectionError, match=r"LMKS section, byte 44: expected 544 bytes in all for n = 50, found 543"):
-        LandmarkMapData.from_sections({**secs, b"LMKS": secs[b"LMKS"][:-1]})
-    bad = bytearray(secs[b"LMKS"])
-    bad[-1] = 200
-    with pytest.raises(LandmarkSectionError, match=r"byte 543: expected a code < ks = 16, found 200") as e:
-        LandmarkMapData.from_sections({**secs, b"LMKS": bytes(bad)})
-    assert e.value.tag == b"LMKS" and e.value.offset == 543
-    with pytest.raises(LandmarkSectionError, match=r"CAMK section, byte 0: expected a section"):
-        LandmarkMapData.from_sections({b"LMKS": secs[b"LMKS"], b"LMPQ": secs[b"LMPQ"]})
-    with pytest.raises(LandmarkSectionError, match=r"LMPQ section, byte 0: expected version 1, found 7"):
-        LandmarkMapData.from_sections({**secs, b"LMPQ": b"\x07" + secs[b"LMPQ"][1:]})
-    with pytest.raises(LandmarkSectionError, match=r"CAMK section, byte 0: expected 40 bytes, found 39"):
-        LandmarkMapData.from_sections({**secs, b"CAMK": secs[b"CAMK"][:-1]})
-    with pytest.raises(LandmarkSectionError, match=r"LMKS section, byte 8: expected m = 4"):
-        other = bytearray(secs[b"LMKS"])
-        other[8] = 5
-        LandmarkMapData.from_sections({**secs, b"LMKS": bytes(other)})
-
-
 def test_localizer_saves_loads_and_refines(tmp_path):
     """A Localizer with a landmark map survives the model file, and refine=False gives
     the SASSE pose of the same file."""
@@ -249,52 +210,6 @@ def test_localizer_saves_loads_and_refines(tmp_path):
     plain = tmp_path / "plain.sasse"
     Localizer(est).save(plain)
     assert Localizer.load(plain).landmarks is None
-
-
-def _saved_model(tmp_path, extra):
-    from sasse import model_io
-    from sasse.estimator import SASSE
-    from sasse.synthetic import make_scene
-
-    scene = make_scene(100, 10, d=16, seed=1)
-    est = SASSE(r=8, n_clusters=1).fit(scene.X_train, scene.poses_train)
-    return model_io.load(model_io.save(est, tmp_path / "m.sasse", extra_sections=extra))
-
-
-def test_cpp_reader_agrees_with_the_python_reader(tmp_path):
-    """sasse::landmarks_from_model (the embedded path) parses the sections to the same map."""
-    from sasse._core import landmarks as lmk
-
-    rng = np.random.default_rng(8)
-    data, _ = small_map(rng)
-    m = _saved_model(tmp_path, data.sections())
-    got = lmk.from_model(m)
-    np.testing.assert_array_equal(got["map"].codes, data.codes)
-    np.testing.assert_array_equal(got["map"].positions, data.positions.astype(np.float32))
-    np.testing.assert_array_equal(got["map"].codebook.centroids, data.codebook.astype(np.float32))
-    np.testing.assert_array_equal(got["K"], [525.0, 525.0, 319.5, 239.5])
-    assert (got["width"], got["height"], got["max_features"]) == (640, 480, 1000)
-    assert lmk.from_model(_saved_model(tmp_path, [])) is None
-
-
-def test_cpp_reader_rejects_corrupt_sections(tmp_path):
-    from sasse._core import landmarks as lmk
-
-    rng = np.random.default_rng(9)
-    data, _ = small_map(rng)
-    secs = {t: b for t, b, _ in data.sections()}
-    bad = bytearray(secs[b"LMKS"])
-    bad[-1] = 200
-    m = _saved_model(tmp_path, [(b"CAMK", secs[b"CAMK"], 0), (b"LMPQ", secs[b"LMPQ"], 0), (b"LMKS", bytes(bad), 0)])
-    with pytest.raises(ValueError, match=r"LMKS section, byte 543: expected a code < ks = 16, found 200"):
-        lmk.from_model(m)
-    m = _saved_model(tmp_path, [(b"CAMK", secs[b"CAMK"], 0), (b"LMPQ", secs[b"LMPQ"][:-2], 0),
-                                (b"LMKS", secs[b"LMKS"], 0)])
-    with pytest.raises(ValueError, match=r"LMPQ section, byte 16: expected 528 bytes in all, found 526"):
-        lmk.from_model(m)
-    m = _saved_model(tmp_path, [(b"LMPQ", secs[b"LMPQ"], 0), (b"LMKS", secs[b"LMKS"], 0)])
-    with pytest.raises(ValueError, match=r"CAMK section, byte 0: expected a section"):
-        lmk.from_model(m)
 
 
 def test_refine_prior_passes_the_matcher_options_to_the_core(monkeypatch):

@@ -201,7 +201,7 @@ def test_cli_train_with_sfm_landmarks_and_a_budget(colmap_scene, tmp_path, capsy
     assert "landmark map " in out
     from sasse.landmarks.mapfile import LandmarkMapData
 
-    lm = LandmarkMapData.from_sections(load(model).extra_sections)
+    lm = LandmarkMapData.from_model(load(model))
     m, ks, _ = lm.codebook.shape
     total = lm.storage_bytes()["total"]
     assert total <= 20 * 1024 and total == map_bytes(len(lm), m, ks.bit_length() - 1)

@@ -141,17 +141,23 @@ def test_preset_round_trips_through_the_model_file(tiny_scene, tmp_path):
 
 
 def test_corrupt_locf_section_is_refused():
+    import struct
+
+    import sasse
+    from sasse import _core
+
     desc = make_descriptor("fast").fit([np.random.default_rng(0).integers(0, 2, (40, 256)).astype(np.float32)])
     secs = {t.decode(): b for t, b, _ in desc.sections()}
-    back = ImageDescriptor.from_sections(secs)
-    assert back.local.downscale == desc.local.downscale and back.local.orb_levels == desc.local.orb_levels
     body = secs["LOCF"]
-    for bad, msg in ((body[:8], "LOCF section must hold 16 bytes, found 8"),
-                     (b"\x02" + body[1:], "LOCF section: version must be 1, found 2"),
-                     (body[:4] + b"\x00" + body[5:], "local kind 0 differs from the descriptor section's 2"),
-                     (body[:12] + b"\x03\0\0\0", r"downscale must be one of \(1, 2, 4\), got 3")):
-        with pytest.raises(ValueError, match=msg):
-            ImageDescriptor.from_sections({**secs, "LOCF": bad})
+    assert struct.unpack("<IIII", body) == (1, 2, 0xFFFFFFFF, 4)      # version, ORB, default octaves, downscale
+    _core.validate_sections(secs)
+    for bad, msg in ((body[:8], "'LOCF' section length: expected 16 bytes, found 8"),
+                     (b"\x02" + body[1:], r"byte 0: 'LOCF' section: version: expected 1 <= version <= 1, found 2"),
+                     (body[:4] + b"\x00" + body[5:], "byte 4: 'LOCF' section: local: expected the descriptor section's "
+                                                     "kind 2, found 0"),
+                     (body[:12] + b"\x03\0\0\0", "byte 12: 'LOCF' section: downscale: expected 1, 2 or 4, found 3")):
+        with pytest.raises(sasse.FormatError, match=msg):
+            _core.validate_sections({**secs, "LOCF": bad})
 
 
 def test_vlad_section_accepts_the_new_kind_codes():
@@ -161,8 +167,9 @@ def test_vlad_section_accepts_the_new_kind_codes():
     enc = _core.VladEncoder(C, local=3)
     assert enc.local == 3
     assert _core.VladEncoder.from_section(enc.to_section()).local == 3
-    with pytest.raises(ValueError, match=r"local must be 0 \(sift\).*4 \(brisk\), got 5"):
-        _core.VladEncoder(C, local=5)
+    with pytest.raises(ValueError, match=r"local feature kind must be one of 0 \(sift\).*5 \(rootsift-map\) or a "
+                                         r"user code >= 256, got 6"):
+        _core.VladEncoder(C, local=6)
 
 
 # --------------------------------------------------------------- experiment

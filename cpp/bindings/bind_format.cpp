@@ -135,7 +135,8 @@ void bind_sections(py::module_& m) {
         py::arg("source") = "<sections>",
         "Validate optional sections {tag: body} as the reader does at load (offsets within each\n"
         "body); dim = 0 skips the checks against a model.  Raises sasse.FormatError.");
-  m.def("descriptor_section", [](const sasse::Model& model) -> py::object {
+  m.def("descriptor_section", [](const py::object& obj) -> py::object {
+    const sasse::Model& model = obj.cast<const sasse::Model&>();  // registered later (bind_model)
     const auto& secs = model.extra_sections();
     const auto user = sasse::user_feature_kinds(secs);
     py::dict d;
@@ -166,7 +167,8 @@ void bind_sections(py::module_& m) {
      "The model's descriptor sections (VLAD or FISH, and LOCF) parsed in C++: None without one, else\n"
      "a dict kind, K, D, options, local, max_features, orb_levels, octaves (None: default), downscale\n"
      "and codebook (K, D) or weights (K,), means, variances (K, D), float32.");
-  m.def("landmark_sections", [](const sasse::Model& model) -> py::object {
+  m.def("landmark_sections", [](const py::object& obj) -> py::object {
+    const sasse::Model& model = obj.cast<const sasse::Model&>();  // registered later (bind_model)
     const auto& secs = model.extra_sections();
     const sasse::Section* lm = sasse::find_section(secs, sasse::section_tag(sasse::SectionId::landmarks));
     if (!lm) return py::none();
@@ -198,7 +200,8 @@ void bind_sections(py::module_& m) {
      "The model's landmark-map sections (CAMK, LMPQ, LMKS) parsed in C++: None without LMKS, else a\n"
      "dict width, height, fx, fy, cx, cy, codebook (m, ks, dsub) float16, version, feature (a kind\n"
      "code), max_features, centre (3,), positions16 (n, 3) float16, codes (n, m) uint8.");
-  m.def("stat_section", [](const sasse::Model& model) -> py::object {
+  m.def("stat_section", [](const py::object& obj) -> py::object {
+    const sasse::Model& model = obj.cast<const sasse::Model&>();  // registered later (bind_model)
     const sasse::Section* s = sasse::find_section(model.extra_sections(), sasse::section_tag(sasse::SectionId::stats));
     if (!s) return py::none();
     const sasse::StatSection st = sasse::parse_stats(sasse::view_of(*s));

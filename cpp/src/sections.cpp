@@ -2,6 +2,7 @@
 
 #include <cfloat>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <limits>
 #include <string>
@@ -66,9 +67,13 @@ class BodyReader : public Reader {
                   number(v));
     return v;
   }
+  // The shortest %g form that reads back as v (1e+39, not 9.9999999999999994e+38).
   static std::string number(double v) {
     char buf[32];
-    std::snprintf(buf, sizeof buf, "%.17g", v);
+    for (int prec = 1; prec <= 17; ++prec) {
+      std::snprintf(buf, sizeof buf, "%.*g", prec, v);
+      if (!std::isfinite(v) || std::strtod(buf, nullptr) == v) break;
+    }
     return buf;
   }
   const char* tag() const { return tag_; }
@@ -423,8 +428,12 @@ void validate_sections(const std::vector<Section>& sections, const std::string& 
   const Section* vlad = find_section(sections, tag_of(SectionId::vlad));
   const Section* fish = find_section(sections, tag_of(SectionId::fisher));
   const bool check_header = dim != 0 && parts != 0;
+  // At the section's header (the section as a whole), or at a field of its body.
   auto fail = [&](const Section* s, const std::string& what) {
     throw FormatError(source, s->offset >= 16 ? s->offset - 16 : s->offset, "'" + s->tag + "' section: " + what);
+  };
+  auto fail_field = [&](const Section* s, std::uint64_t at, const std::string& what) {
+    throw FormatError(source, s->offset + at, "'" + s->tag + "' section: " + what);
   };
   if (vlad && fish) fail(fish, "expected one descriptor section, found 'VLAD' too");
   std::optional<std::uint32_t> local;
@@ -432,14 +441,14 @@ void validate_sections(const std::vector<Section>& sections, const std::string& 
     const VladSection v = parse_vlad(view_of(*vlad, source), user);
     local = v.head.local;
     if (check_header && std::uint64_t{v.head.K} * v.head.D != dim)
-      fail(vlad, "K D: expected the model's d = " + std::to_string(dim) + ", found " +
+      fail_field(vlad, 0, "K D: expected the model's d = " + std::to_string(dim) + ", found " +
                      std::to_string(std::uint64_t{v.head.K} * v.head.D));
   }
   if (fish) {
     const FisherSection f = parse_fisher(view_of(*fish, source), user);
     local = f.head.local;
     if (check_header && 2ull * f.head.K * f.head.D != dim)
-      fail(fish, "2 K D: expected the model's d = " + std::to_string(dim) + ", found " +
+      fail_field(fish, 0, "2 K D: expected the model's d = " + std::to_string(dim) + ", found " +
                      std::to_string(2ull * f.head.K * f.head.D));
   }
   if (check_header && descriptor != DescriptorKind::external) {
@@ -452,7 +461,7 @@ void validate_sections(const std::vector<Section>& sections, const std::string& 
     const LocalScaleSection l = parse_local_scales(view_of(*s, source));
     if (!local) fail(s, "expected a 'VLAD' or 'FISH' section beside it, found none");
     if (l.local != *local)
-      fail(s, "local: expected the descriptor section's kind " + std::to_string(*local) + ", found " +
+      fail_field(s, 4, "local: expected the descriptor section's kind " + std::to_string(*local) + ", found " +
                   std::to_string(l.local));
   }
   const Section* cam = find_section(sections, tag_of(SectionId::camera));
@@ -469,7 +478,7 @@ void validate_sections(const std::vector<Section>& sections, const std::string& 
   if (const Section* s = find_section(sections, tag_of(SectionId::stats))) {
     const StatSection st = parse_stats(view_of(*s, source));
     if (check_header && (st.k != parts || st.d != dim))
-      fail(s, "k, d: expected the model's " + std::to_string(parts) + ", " + std::to_string(dim) + ", found " +
+      fail_field(s, 16, "k, d: expected the model's " + std::to_string(parts) + ", " + std::to_string(dim) + ", found " +
                   std::to_string(st.k) + ", " + std::to_string(st.d));
   }
 }

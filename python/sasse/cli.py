@@ -327,7 +327,7 @@ def _cmd_info(args) -> int:
         from sasse.landmarks.mapfile import LandmarkMapData
         from sasse.model_io import load
 
-        lm = LandmarkMapData.from_sections(load(args.model).extra_sections)
+        lm = LandmarkMapData.from_model(load(args.model))
         m, ks, _ = lm.codebook.shape
         print(f"  landmark map: {len(lm):,} landmarks ({lm.feature}), PQ {m} x {ks.bit_length() - 1} bits, "
               f"{lm.storage_bytes()['total']:,} bytes; camera {lm.intrinsics['width']}x{lm.intrinsics['height']} "

@@ -8,7 +8,6 @@ file's optional section, so the descriptor is computed exactly as at training ti
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -58,24 +57,25 @@ class Localizer:
     @classmethod
     def load(cls, path) -> "Localizer":
         """Model and descriptor from a model file; raises sasse.FormatError / ValueError."""
-        m = model_io.load(path)
+        m = model_io.load(path)                     # the C++ reader validates every section
         if m.descriptor_kind == "external":
             loc = cls(m, None)
         else:
-            desc = ImageDescriptor.from_sections(m.extra_sections)
-            if desc.kind != m.descriptor_kind:
-                raise ValueError(f"{os.fspath(path)}: descriptor kind {m.descriptor_kind!r} in the header but a "
-                                 f"{desc.kind!r} section")
-            loc = cls(m, desc)
+            loc = cls(m, ImageDescriptor.from_model(m))   # the header's kind has its section (checked at load)
         from sasse.landmarks.mapfile import LandmarkMapData
 
-        loc.set_landmarks(LandmarkMapData.from_sections(m.extra_sections))
+        loc.set_landmarks(LandmarkMapData.from_model(m))
         return loc
 
     def set_landmarks(self, landmarks) -> None:
-        """Attach (or with None, remove) a landmark map: localize then refines with it."""
-        self.landmarks = landmarks
-        self._landmark_core = None if landmarks is None else landmarks.core()
+        """Attach (or with None, remove) a landmark map: localize then refines with it.
+        The map's sections are validated by the C++ reader first (sasse.FormatError
+        naming the field); on any error the localizer keeps its previous map."""
+        core = None
+        if landmarks is not None:
+            landmarks.check()
+            core = landmarks.core()
+        self.landmarks, self._landmark_core = landmarks, core
 
     def save(self, path, dtype: str | None = None, metadata: dict | None = None, dataset: str | None = None,
              extra_sections=()) -> Path:

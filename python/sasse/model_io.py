@@ -486,7 +486,7 @@ def _descriptor_of(m):
         return None
     from sasse.features.descriptor import ImageDescriptor
 
-    return ImageDescriptor.from_sections(m.extra_sections)
+    return ImageDescriptor.from_model(m)
 
 
 def describe(path) -> dict:

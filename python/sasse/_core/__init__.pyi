@@ -9,7 +9,7 @@ import typing
 from . import pgo
 from . import pose
 from . import landmarks
-__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'MAX_DIM', 'MAX_META_DEPTH', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_rotation', 'decode_thermometer', 'encodings', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'landmarks', 'nearest_rotation', 'pgo', 'pose', 'rotations', 'vlad_aggregate', 'word_score']
+__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'MAX_DIM', 'MAX_META_DEPTH', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_rotation', 'decode_thermometer', 'descriptor_section', 'encodings', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'landmark_sections', 'landmarks', 'list_sections', 'local_features', 'nearest_rotation', 'pgo', 'pose', 'rotations', 'section_table', 'stat_section', 'validate_sections', 'vlad_aggregate', 'without_sections', 'word_score']
 class FormatError(ValueError):
     pass
 class Part:
@@ -272,6 +272,12 @@ def decode_thermometer(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.fl
     """
     lo + (hi - lo) * (number of scores > 0) / bits.
     """
+def descriptor_section(model: typing.Any) -> typing.Any:
+    """
+    The model's descriptor sections (VLAD or FISH, and LOCF) parsed in C++: None without one, else
+    a dict kind, K, D, options, local, max_features, orb_levels, octaves (None: default), downscale
+    and codebook (K, D) or weights (K,), means, variances (K, D), float32.
+    """
 def encodings() -> list:
     """
     The encoding table (sasse/encoding.hpp), one dict per row in code order: name, code (the file's encoding byte), valid_bits, bits_rule, label_width (labels per component for each valid b), words (decodes b-bit words), range_decoder (range differs from sign).
@@ -290,6 +296,22 @@ def ieee_word_range(lo: typing.SupportsFloat | typing.SupportsIndex, hi: typing.
     """
     Word intervals [(first, last), ...] (1 or 2) of the b-bit IEEE words with a value in [lo, hi] rounded outward.
     """
+def landmark_sections(model: typing.Any) -> typing.Any:
+    """
+    The model's landmark-map sections (CAMK, LMPQ, LMKS) parsed in C++: None without LMKS, else a
+    dict width, height, fx, fy, cx, cy, codebook (m, ks, dsub) float16, version, feature (a kind
+    code), max_features, centre (3,), positions16 (n, 3) float16, codes (n, m) uint8.
+    """
+def list_sections(data: bytes, source: typing.Any = '<memory>') -> list:
+    """
+    (tag, flags, offset of the section header, body length) of every section of a model file's
+    bytes, in file order, after the file is validated as Model.from_bytes does.
+    """
+def local_features(model: typing.Any = None) -> list:
+    """
+    The local-feature kind table (sasse/local_features.hpp): one dict (code, name, dim, binary,
+    contrast_threshold, user, default_octaves, octave_range) per row; with a model, its 'LKND' rows too.
+    """
 def nearest_rotation(M: typing.Annotated[numpy.typing.ArrayLike, numpy.float64]) -> numpy.typing.NDArray[numpy.float64]:
     """
     The rotations (n, 3, 3) nearest (Frobenius) to M, det +1 (3x3 JacobiSVD).
@@ -298,9 +320,28 @@ def rotations() -> list:
     """
     The rotation table (sasse/encoding.hpp, kRotations), one dict per row in code order: name, code (the file's rotation byte), components (rotation values per pose; a pose has 3 more).
     """
+def section_table() -> list:
+    """
+    The model file's section table: one dict (tag, version, required, what) per known section.
+    """
+def stat_section(model: typing.Any) -> typing.Any:
+    """
+    The model's STAT section parsed in C++: None without one, else a dict header (the JSON header
+    as Python objects) and arrays {name: ndarray (copied, little-endian dtype as stored)}.
+    """
+def validate_sections(sections: dict, dim: typing.SupportsInt | typing.SupportsIndex = 0, parts: typing.SupportsInt | typing.SupportsIndex = 0, descriptor: typing.SupportsInt | typing.SupportsIndex = 0, source: typing.Any = '<sections>') -> None:
+    """
+    Validate optional sections {tag: body} as the reader does at load (offsets within each
+    body); dim = 0 skips the checks against a model.  Raises sasse.FormatError.
+    """
 def vlad_aggregate(X: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"], codebook: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, n]", "flags.c_contiguous"], intra_norm: bool = True, power_norm: bool = True, l2_norm: bool = True) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 1]"]:
     """
     VLAD (K*D,) of local descriptors X (n, D) against codebook (K, D), float32 C-contiguous.
+    """
+def without_sections(data: bytes, tags: collections.abc.Sequence[str], source: typing.Any = '<memory>') -> bytes:
+    """
+    The model file's bytes without the optional sections of these tags (every other byte kept,
+    header counts and CRCs rewritten); the input is validated first.
     """
 def word_score(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], bits: typing.SupportsInt | typing.SupportsIndex, word: typing.SupportsInt | typing.SupportsIndex) -> float:
     ...

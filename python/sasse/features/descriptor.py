@@ -7,9 +7,10 @@ import struct
 
 import numpy as np
 
-from sasse.features.fisher import FISHER_TAG, FisherVector
-from sasse.features.local import LOCAL_CODES, LOCAL_KINDS, FeatureUnavailableError, LocalFeatures
-from sasse.features.vlad import VLAD, VLAD_TAG
+from sasse.features.fisher import FisherVector
+from sasse import _core
+from sasse.features.local import LOCAL_CODES, FeatureUnavailableError, LocalFeatures
+from sasse.features.vlad import VLAD
 
 __all__ = ["ImageDescriptor", "DESCRIPTORS", "PRESETS", "DESCRIPTOR_CHOICES", "LOCF_TAG", "make_descriptor",
            "check_descriptor_name"]
@@ -38,8 +39,6 @@ DESCRIPTOR_CHOICES = DESCRIPTORS + tuple(PRESETS)
 LOCF_TAG = b"LOCF"
 _LOCF = struct.Struct("<IIII")
 _LOCF_DEFAULT_OCTAVES = 0xFFFFFFFF
-
-_AGGREGATORS = {VLAD_TAG: VLAD, FISHER_TAG: FisherVector}
 
 
 class ImageDescriptor:
@@ -118,16 +117,27 @@ class ImageDescriptor:
         return self.aggregator.parameter_bytes(as_float64)
 
     @classmethod
-    def from_sections(cls, sections: dict) -> "ImageDescriptor":
-        """The descriptor stored in a model's ``extra_sections`` (tag -> bytes)."""
-        found = [t for t in _AGGREGATORS if t.decode() in sections]
-        if len(found) != 1:
-            raise ValueError(f"model must hold exactly one descriptor section (VLAD or FISH), "
-                             f"found {sorted(t for t in sections)}")
-        agg, local, maxf, levels = _AGGREGATORS[found[0]].from_section(sections[found[0].decode()])
-        octaves, downscale = _read_locf(sections.get(LOCF_TAG.decode()), local)
+    def from_model(cls, model) -> "ImageDescriptor | None":
+        """The descriptor stored in a loaded model (``sasse._core.Model``), None without a
+        VLAD / FISH section.  The sections are parsed and validated by the C++ reader
+        (``_core.descriptor_section``); this only builds the Python objects."""
+        d = _core.descriptor_section(model)
+        if d is None:
+            return None
+        o = d["options"]
+        if d["kind"] == "vlad":
+            agg = VLAD(n_clusters=d["K"], intra_norm=bool(o & 1), power_norm=bool(o & 2),
+                       l2_norm=bool(o & 4)).set_codebook(d["codebook"])
+        else:
+            agg = FisherVector(n_components=d["K"], power_norm=bool(o & 1), l2_norm=bool(o & 2))
+            agg.set_gmm(d["weights"], d["means"], d["variances"])
+        kinds = {v: k for k, v in LOCAL_CODES.items()}
+        if d["local"] not in kinds:
+            raise ValueError(f"descriptor sections: local feature kind {d['local']} has no extractor here "
+                             f"(this version extracts {', '.join(f'{c} ({k})' for k, c in LOCAL_CODES.items())})")
         try:
-            lf = LocalFeatures(LOCAL_KINDS[local], maxf, levels, octaves=octaves, downscale=downscale)
+            lf = LocalFeatures(kinds[d["local"]], d["max_features"], d["orb_levels"], octaves=d["octaves"],
+                               downscale=d["downscale"])
         except FeatureUnavailableError:
             raise
         except ValueError as e:
@@ -136,20 +146,6 @@ class ImageDescriptor:
 
     def __repr__(self):
         return f"ImageDescriptor({self.local!r}, {json.dumps(self.aggregator.params())})"
-
-
-def _read_locf(body, local_code):
-    """(octaves, downscale) of a ``LOCF`` section body (None: the defaults)."""
-    if body is None:
-        return None, 1
-    if len(body) != _LOCF.size:
-        raise ValueError(f"LOCF section must hold {_LOCF.size} bytes, found {len(body)}")
-    version, code, octaves, downscale = _LOCF.unpack(body)
-    if version != 1:
-        raise ValueError(f"LOCF section: version must be 1, found {version}")
-    if code != local_code:
-        raise ValueError(f"LOCF section: local kind {code} differs from the descriptor section's {local_code}")
-    return (None if octaves == _LOCF_DEFAULT_OCTAVES else int(octaves)), int(downscale)
 
 
 def check_descriptor_name(name) -> str:

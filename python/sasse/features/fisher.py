@@ -156,22 +156,3 @@ class FisherVector(BaseEstimator):
         bits = int(self.power_norm) | int(self.l2_norm) << 1
         return (_HEAD.pack(K, D, bits, local_code, max_features, orb_levels) + self.weights_.astype("<f4").tobytes()
                 + self.means_.astype("<f4").tobytes() + self.variances_.astype("<f4").tobytes())
-
-    @classmethod
-    def from_section(cls, body: bytes):
-        """(fitted FisherVector, local kind code, max_features, orb_levels) from a section body."""
-        if len(body) < _HEAD.size:
-            raise ValueError(f"FISH section must hold at least {_HEAD.size} bytes, found {len(body)}")
-        K, D, bits, local, maxf, levels = _HEAD.unpack_from(body)
-        if not (1 <= K <= 65536 and 1 <= D <= 65536):
-            raise ValueError(f"FISH section: K and D must be in [1, 65536], found K = {K}, D = {D}")
-        if bits & ~3 or local > 2 or not 1 <= levels <= 32:
-            raise ValueError(f"FISH section: option bits must be a subset of 0x3, local kind in 0..2 and orb_levels "
-                             f"in 1..32, found 0x{bits:x}, {local} and {levels}")
-        expect = _HEAD.size + 4 * K * (1 + 2 * D)
-        if len(body) != expect:
-            raise ValueError(f"FISH section length must be 24 + 4 K (1 + 2 D) = {expect} bytes, found {len(body)}")
-        a = np.frombuffer(body, "<f4", offset=_HEAD.size).astype(np.float32)
-        fv = cls(n_components=K, power_norm=bool(bits & 1), l2_norm=bool(bits & 2))
-        fv.set_gmm(a[:K], a[K:K + K * D].reshape(K, D), a[K + K * D:].reshape(K, D))
-        return fv, local, maxf, levels

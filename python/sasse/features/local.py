@@ -33,19 +33,28 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["LOCAL_KINDS", "LOCAL_DIMS", "PACKED_BYTES", "DOWNSCALES", "FeatureUnavailableError", "available_kinds",
+from sasse import _core
+
+__all__ = ["LOCAL_KINDS", "KIND_TABLE", "LOCAL_DIMS", "PACKED_BYTES", "DOWNSCALES", "FeatureUnavailableError", "available_kinds",
            "LocalFeatures", "ImageReadError", "read_image", "to_gray",
            "DEFAULT_MAX_PIXELS", "max_image_pixels"]
 
+#: The kinds this module extracts (the global descriptor's settings); the landmark map's
+#: RootSIFT is its own row of the table (``rootsift-map``, sasse.landmarks.build).
 LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk")
+#: The C++ local-feature table (sasse/local_features.hpp), one row per extractor setting:
+#: name -> row (code, dim, binary, contrast_threshold, default_octaves, octave_range).
+KIND_TABLE = {row["name"]: row for row in _core.local_features()}
 #: Bytes of a packed binary descriptor (OpenCV's layout), 8 bits each once unpacked.
-PACKED_BYTES = {"orb": 32, "akaze": 61, "brisk": 64}
-LOCAL_DIMS = {"sift": 128, "rootsift": 128, **{k: 8 * b for k, b in PACKED_BYTES.items()}}
-#: Codes of the kinds in the model file (VLAD / FISH section field ``local``).
-LOCAL_CODES = {"sift": 0, "rootsift": 1, "orb": 2, "akaze": 3, "brisk": 4}
+PACKED_BYTES = {k: KIND_TABLE[k]["dim"] // 8 for k in LOCAL_KINDS if KIND_TABLE[k]["binary"]}
+LOCAL_DIMS = {k: KIND_TABLE[k]["dim"] for k in LOCAL_KINDS}
+#: Codes of the kinds in the model file (VLAD / FISH / LOCF field ``local``).
+LOCAL_CODES = {k: KIND_TABLE[k]["code"] for k in LOCAL_KINDS}
 #: OpenCV's default scale levels of each detector (``octaves``) and the accepted range.
-DEFAULT_OCTAVES = {"sift": 3, "rootsift": 3, "akaze": 4, "brisk": 3}
-OCTAVE_RANGE = {"sift": (1, 8), "rootsift": (1, 8), "akaze": (1, 8), "brisk": (0, 8)}
+DEFAULT_OCTAVES = {k: KIND_TABLE[k]["default_octaves"] for k in LOCAL_KINDS
+                   if KIND_TABLE[k]["default_octaves"] is not None}
+OCTAVE_RANGE = {k: tuple(KIND_TABLE[k]["octave_range"]) for k in LOCAL_KINDS
+                if KIND_TABLE[k]["octave_range"] is not None}
 #: Image shrink factors before detection.
 DOWNSCALES = (1, 2, 4)
 

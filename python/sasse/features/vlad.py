@@ -188,15 +188,6 @@ class VLAD(BaseEstimator):
         bits = int(self.intra_norm) | int(self.power_norm) << 1 | int(self.l2_norm) << 2
         return _HEAD.pack(K, D, bits, local_code, max_features, orb_levels) + self.codebook_.astype("<f4").tobytes()
 
-    @classmethod
-    def from_section(cls, body: bytes):
-        """(fitted VLAD, local kind code, max_features, orb_levels) from a section body;
-        validated by C++."""
-        enc = _core.VladEncoder.from_section(body)
-        v = cls(n_clusters=enc.num_clusters, intra_norm=enc.intra_norm, power_norm=enc.power_norm,
-                l2_norm=enc.l2_norm).set_codebook(enc.codebook)
-        return v, enc.local, enc.max_features, enc.orb_levels
-
     def __getstate__(self):
         state = self.__dict__.copy()
         state.pop("_encoder", None)

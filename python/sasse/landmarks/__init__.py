@@ -11,8 +11,8 @@ voxel dedupe, coverage selection), trains the product quantizer
 """
 from sasse.landmarks.budget import select_map
 from sasse.landmarks.build import build_map, rootsift
-from sasse.landmarks.mapfile import LandmarkMapData, LandmarkSectionError
+from sasse.landmarks.mapfile import LandmarkMapData
 from sasse.landmarks.pq import encode_pq, train_pq
 
-__all__ = ["LandmarkMapData", "LandmarkSectionError", "build_map", "encode_pq", "rootsift", "select_map",
+__all__ = ["LandmarkMapData", "build_map", "encode_pq", "rootsift", "select_map",
            "train_pq"]

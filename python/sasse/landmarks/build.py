@@ -24,7 +24,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from sasse.features.local import load_gray
+from sasse.features.local import KIND_TABLE, load_gray
 from sasse.pose import quat_to_rotmat
 
 __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "voxel_dedupe",
@@ -34,8 +34,9 @@ __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "
 
 #: SIFT contrast threshold of landmark features (OpenCV's default is 0.04): the demo
 #: scene's upscaled photographs give 6-120 keypoints per frame at 0.04 and 280-900 at
-#: 0.01 (seq-03 of a 3 x 200-frame render).  Part of feature kind 1 in the LMKS section.
-CONTRAST_THRESHOLD = 0.01
+#: 0.01 (seq-03 of a 3 x 200-frame render).  The ``rootsift-map`` row of the C++
+#: local-feature table (sasse/local_features.hpp), the LMKS section's feature kind.
+CONTRAST_THRESHOLD = KIND_TABLE["rootsift-map"]["contrast_threshold"]
 
 
 def rootsift(image, max_features: int = 1000):

@@ -28,17 +28,17 @@ from __future__ import annotations
 import json
 import os
 import struct
-import zlib
 from pathlib import Path
 
 import numpy as np
 
-from sasse import model_io
+from sasse import _core, model_io
 from sasse.scale.fit import TrainingStats, _assign, _Runner, _sample_rows
 from sasse.scale.store import DescriptorStore
 from sasse.stats import PartStats, PoseSummary
 
-__all__ = ["STAT_TAG", "StatsSectionError", "stats_section", "read_stats", "update", "strip", "save_with_stats"]
+__all__ = ["STAT_TAG", "StatsSectionError", "stats_section", "stats_from_model", "update", "strip",
+           "save_with_stats"]
 
 STAT_TAG = b"STAT"
 STAT_VERSION = 1
@@ -94,52 +94,32 @@ def stats_section(ts: TrainingStats, d: int, L: int) -> tuple:
     return STAT_TAG, b"".join(blob), 0
 
 
-def read_stats(model, source="<model>") -> TrainingStats:
-    """The :class:`TrainingStats` of a loaded model's ``STAT`` section (bounds checked)."""
-    body = model.extra_sections.get(STAT_TAG.decode()) if hasattr(model, "extra_sections") else None
-    if body is None:
+def stats_from_model(model, source="<model>") -> TrainingStats:
+    """The :class:`TrainingStats` of a loaded model's ``STAT`` section.  The section is
+    parsed and validated by the C++ reader (at load, and ``_core.stat_section``); this
+    only assembles the Python objects.  Raises :class:`StatsSectionError` when the
+    model has none."""
+    st = _core.stat_section(model) if isinstance(model, _core.Model) else None
+    if st is None:
         raise StatsSectionError(source, 0, "the model has no training statistics (train with --keep-stats "
                                            "or fit_store(keep_stats=True)); `sasse update` needs them")
-    body = bytes(body)
-    if len(body) < 16:
-        raise StatsSectionError(source, 0, f"section of {len(body)} bytes: expected at least 16")
-    ver, _, J = struct.unpack_from("<IIQ", body)
-    if ver != STAT_VERSION:
-        raise StatsSectionError(source, 0, f"version: expected {STAT_VERSION}, found {ver}")
-    if J > len(body) - 16:
-        raise StatsSectionError(source, 8, f"JSON length {J} exceeds the section ({len(body) - 16} bytes left)")
-    try:
-        head = json.loads(body[16:16 + J])
-        k, d, L, ns = int(head["k"]), int(head["d"]), int(head["L"]), [int(x) for x in head["n"]]
-        specs = [(str(a), np.dtype(b), tuple(int(x) for x in c)) for a, b, c in head["arrays"]]
-    except (ValueError, KeyError, TypeError) as e:
-        raise StatsSectionError(source, 16, f"bad JSON header: {e}") from None
-    off = 16 + J + (-J % 8)
-    arrays = {}
-    for name, dt, shape in specs:
-        nbytes = dt.itemsize * int(np.prod(shape, dtype=np.int64))
-        if dt.kind not in "fu" or off + nbytes > len(body):
-            raise StatsSectionError(source, off, f"array {name} ({dt}, {shape}): {nbytes} bytes expected, "
-                                                 f"{len(body) - off} left")
-        arrays[name] = np.frombuffer(body, dtype=dt, count=nbytes // dt.itemsize, offset=off).reshape(shape)
-        off += nbytes + (-nbytes % 8)
-    try:
-        stats, poses = [], []
-        for j in range(k):
-            s = PartStats(d, L)
-            s.n = ns[j]
-            s.mean_x, s.mean_y = arrays[f"{j}.mean_x"].copy(), arrays[f"{j}.mean_y"].copy()
-            s.Sxx, s.Sxy = _from_upper(arrays[f"{j}.Sxx"], d), arrays[f"{j}.Sxy"].reshape(d, L).copy()
-            s.Syy = _from_upper(arrays[f"{j}.Syy"], L)
-            p = PoseSummary()
-            p.n, p.lo, p.hi = ns[j], arrays[f"{j}.lo"].copy(), arrays[f"{j}.hi"].copy()
-            p.qq, p.tsum = arrays[f"{j}.qq"].reshape(4, 4).copy(), arrays[f"{j}.tsum"].copy()
-            stats.append(s)
-            poses.append(p)
-        return TrainingStats(stats, poses, arrays["centers"].reshape(k, -1), arrays["router"],
-                             arrays["labels"].astype(np.intp), head["part_seeds"], head["params"])
-    except (KeyError, ValueError) as e:
-        raise StatsSectionError(source, 16, f"inconsistent arrays: {e}") from None
+    head, arrays = st["header"], st["arrays"]
+    k, d, L, ns = head["k"], head["d"], head["L"], head["n"]
+    stats, poses = [], []
+    for j in range(k):
+        s = PartStats(d, L)
+        s.n = ns[j]
+        s.mean_x, s.mean_y = arrays[f"{j}.mean_x"].astype(np.float64), arrays[f"{j}.mean_y"].astype(np.float64)
+        s.Sxx, s.Sxy = _from_upper(arrays[f"{j}.Sxx"], d), arrays[f"{j}.Sxy"].reshape(d, L).astype(np.float64)
+        s.Syy = _from_upper(arrays[f"{j}.Syy"], L)
+        p = PoseSummary()
+        p.n, p.lo, p.hi = ns[j], arrays[f"{j}.lo"].astype(np.float64), arrays[f"{j}.hi"].astype(np.float64)
+        p.qq, p.tsum = arrays[f"{j}.qq"].reshape(4, 4).astype(np.float64), arrays[f"{j}.tsum"].astype(np.float64)
+        stats.append(s)
+        poses.append(p)
+    return TrainingStats(stats, poses, arrays["centers"].astype(np.float64).reshape(k, -1),
+                         arrays["router"].astype(np.float64), arrays["labels"].astype(np.intp),
+                         head["part_seeds"], head["params"])
 
 
 def save_with_stats(localizer, path, dtype="float16", metadata=None, dataset=None) -> Path:
@@ -164,7 +144,7 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None) 
 
     model_path = Path(os.fspath(model_path))
     loc = Localizer.load(model_path)
-    ts = read_stats(loc.core, model_path)
+    ts = stats_from_model(loc.core, model_path)
     try:
         st = DescriptorStore(new)
     except StoreError:
@@ -235,27 +215,14 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None) 
 
 
 def strip(model_path, out=None) -> dict:
-    """Remove the ``STAT`` section (byte-level: every other section is kept verbatim);
-    writes ``out`` (default: in place, atomically).  Returns the sizes."""
+    """Remove the ``STAT`` section (every other section kept byte for byte by the C++
+    container, ``_core.without_sections``, which validates the file first); writes
+    ``out`` (default: in place, atomically).  Returns the sizes."""
     model_path = Path(os.fspath(model_path))
-    model_io.load(model_path)                      # the C++ reader validates the file first
+    model_io.load(model_path)                      # path errors and the size cap, as every load names them
     data = model_path.read_bytes()
-    hsize = struct.unpack_from("<I", data, 8)[0]
-    off, kept, removed = hsize, [], 0
-    while off < len(data):
-        tag, _, length = struct.unpack_from("<4sIQ", data, off)
-        end = off + 16 + length + (-length % 8)
-        if tag == STAT_TAG:
-            removed += end - off
-        else:
-            kept.append(data[off:end])
-        off = end
-    payload = b"".join(kept)
-    head = bytearray(data[:hsize])
-    struct.pack_into("<I", head, 28, len(kept))
-    struct.pack_into("<QI", head, 32, len(payload), zlib.crc32(payload))
-    struct.pack_into("<I", head, 60, zlib.crc32(bytes(head[:60])))
+    stripped = _core.without_sections(data, [STAT_TAG.decode()], os.fspath(model_path))
     target = Path(os.fspath(out)) if out is not None else model_path
-    model_io._atomic_write(target, bytes(head) + payload)
+    model_io._atomic_write(target, stripped)
     model_io.load(target)
-    return {"model": str(target), "before": len(data), "after": len(head) + len(payload), "removed": removed}
+    return {"model": str(target), "before": len(data), "after": len(stripped), "removed": len(data) - len(stripped)}
