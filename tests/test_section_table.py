@@ -455,3 +455,18 @@ def test_set_landmarks_that_raises_leaves_the_localizer_as_it_was(tmp_path, est,
     with pytest.raises(ModelSaveError, match=msg):
         loc.save(path)
     assert _md5(path) == after and len(Localizer.load(path).landmarks) == 30
+
+
+def test_set_codebook_that_raises_keeps_the_previous_codebook():
+    from sasse.features import VLAD
+
+    v = VLAD().set_codebook(np.ones((2, 4)))
+    bad = np.ones((2, 4))
+    bad[1, 2] = np.nan
+    with pytest.raises(ValueError, match=r"codebook must be finite"):
+        v.set_codebook(bad)
+    with pytest.raises(ValueError, match=r"codebook must have shape \(K, D\) with K, D in \[1, 65536\], got \(0, 4\)"):
+        v.set_codebook(np.ones((0, 4)))
+    np.testing.assert_array_equal(v.codebook_, np.ones((2, 4), np.float32))
+    with pytest.raises(ValueError, match=r"codebook must be finite"), np.errstate(over="ignore"):
+        VLAD().set_codebook(np.full((1, 2), 1e39))                 # overflows float32

@@ -132,8 +132,10 @@ class VLAD(BaseEstimator):
 
     def set_codebook(self, codebook):
         C = np.ascontiguousarray(codebook, np.float32)
-        if C.ndim != 2:
-            raise ValueError(f"codebook must have shape (K, D), got {C.shape}")
+        if C.ndim != 2 or not (1 <= C.shape[0] <= 65536 and 1 <= C.shape[1] <= 65536):
+            raise ValueError(f"codebook must have shape (K, D) with K, D in [1, 65536], got {C.shape}")
+        if not np.isfinite(C).all():
+            raise ValueError("codebook must be finite (after rounding to float32)")
         self.codebook_ = C
         self.n_features_in_ = C.shape[1]
         self._encoder = None
