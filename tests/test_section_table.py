@@ -84,20 +84,23 @@ def locf(local=0, octaves=0xFFFFFFFF, downscale=2):
     return struct.pack("<IIII", 1, local, octaves, downscale)
 
 
-def stat_body(k=1, d=D, L=112, drop=None, J_extra=0):
-    """A STAT body laid out as docs/model-format.md and scale/incremental.py describe."""
+def stat_body(k=1, d=D, L=112, drop=None, J_extra=0, shapes=None, values=None):
+    """A STAT body laid out as docs/model-format.md and scale/incremental.py describe;
+    ``shapes`` / ``values`` replace the shape / the values of named arrays."""
     arrays = [("centers", (k, d)), ("router", (0, d + 1)), ("labels", (10,))]
     for j in range(k):
         arrays += [(f"{j}.mean_x", (d,)), (f"{j}.mean_y", (L,)), (f"{j}.Sxx", (d * (d + 1) // 2,)),
                    (f"{j}.Sxy", (d, L)), (f"{j}.Syy", (L * (L + 1) // 2,)), (f"{j}.lo", (7,)), (f"{j}.hi", (7,)),
                    (f"{j}.qq", (4, 4)), (f"{j}.tsum", (3,))]
-    arrays = [a for a in arrays if a[0] != drop]
+    arrays = [(n, (shapes or {}).get(n, sh)) for n, sh in arrays if n != drop]
     specs = [[n, "<u2" if n == "labels" else "<f8", list(s)] for n, s in arrays]
     head = json.dumps({"params": {"r": 4}, "part_seeds": [0] * k, "k": k, "d": d, "L": L, "n": [10] * k,
                        "arrays": specs}).encode()
     out = [struct.pack("<IIQ", 1, 0, len(head) + J_extra), head, b"\0" * (-len(head) % 8)]
     for (name, shape), (_, dt, _) in zip(arrays, specs):
-        a = np.arange(int(np.prod(shape)), dtype=dt)
+        a = np.zeros(int(np.prod(shape)), dt) if name == "labels" else np.arange(int(np.prod(shape)), dtype=dt)
+        if name in (values or {}):
+            a = np.asarray(values[name], dt)
         out += [a.tobytes(), b"\0" * (-a.nbytes % 8)]
     return b"".join(out)
 
@@ -350,6 +353,26 @@ def test_stat_section_is_parsed_in_cpp(plain, est):
     data = with_sections(plain, [(b"STAT", stat_body(L=L, J_extra=10 ** 9))])
     with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'STAT'] + 8}: 'STAT' section: JSON length"):
         loads(data)
+    data = with_sections(plain, [(b"STAT", stat_body(L=L, shapes={"0.mean_x": (4, 2)}))])
+    with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'STAT'] + 16}: 'STAT' section: JSON header: "
+                                                r"array 0.mean_x: expected shape \(8\), found \(4, 2\)"):
+        loads(data)
+    sxx = np.arange(D * (D + 1) // 2, dtype=float)
+    sxx[3] = np.nan
+    body = stat_body(L=L, values={"0.Sxx": sxx})
+    data = with_sections(plain, [(b"STAT", body)])
+    head_end = 16 + struct.unpack_from("<Q", body, 8)[0]
+    names = [a[0] for a in json.loads(body[16:head_end])["arrays"]]
+    sizes = {"centers": 8 * D, "router": 0, "labels": 24, "0.mean_x": 8 * D, "0.mean_y": 8 * L}
+    at = head_end + (-head_end % 8) + sum(sizes[n] for n in names[:names.index("0.Sxx")]) + 8 * 3
+    with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'STAT'] + at}: 'STAT' section: array 0.Sxx "
+                                                r"value 3: expected a finite float64"):
+        loads(data)
+    labels = np.zeros(10)
+    labels[6] = 1                                                     # k = 1
+    data = with_sections(plain, [(b"STAT", stat_body(L=L, values={"labels": labels}))])
+    with pytest.raises(sasse.FormatError, match=r"'STAT' section: label 6: expected a part < k = 1, found 1"):
+        loads(data)
     data = with_sections(plain, [(b"STAT", stat_body(d=D + 1, L=L))])
     with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'STAT'] + 16}: 'STAT' section: k, d: expected "
                                                 r"the model's 1, 8, found 1, 9"):
@@ -368,6 +391,20 @@ def test_reserved_header_bytes_are_refused_where_the_minor_says_zero(plain, at):
     m = loads(refix(b))
     np.testing.assert_array_equal(m.predict_batch(np.eye(3, D, dtype=np.float32)),
                                   loads(plain).predict_batch(np.eye(3, D, dtype=np.float32)))
+
+
+@pytest.mark.parametrize("minor, at", [(0, 27), (0, 44), (1, 44)])
+def test_bytes_reserved_in_older_minors_are_refused_there(plain, minor, at):
+    """Byte 27 (the decoder from 1.1 on) is reserved in 1.0, byte 44 (the rotation from
+    1.2 on) up to 1.1: nonzero there is refused, not read as a decoder or a rotation."""
+    b = bytearray(plain)
+    b[at] = 1
+    struct.pack_into("<H", b, 6, minor)
+    with pytest.raises(sasse.FormatError, match=rf"^t: byte {at}: reserved header byte {at}: expected 0 in format "
+                                                rf"1\.{minor}, found 1"):
+        loads(refix(b))
+    struct.pack_into("<H", b, 6, 2)                                   # 1.2 reads both bytes
+    assert loads(refix(b)).num_parts == 1
 
 
 def test_part_reserved_field_is_refused_where_the_minor_says_zero(plain):

@@ -122,17 +122,23 @@ ModelFile read_model_impl(const std::uint8_t* data, std::size_t size, const std:
   if (!enc) rd.fail(24, "encoding: expected " + encoding_codes_text() + ", found " + std::to_string(encoding));
   if (storage > 1) rd.fail(25, "storage dtype: expected 0 (float16) or 1 (float32), found " + std::to_string(storage));
   if (descriptor > 2) rd.fail(26, "descriptor kind: expected 0, 1 or 2, found " + std::to_string(descriptor));
+  // Reserved bytes are zero up to the file's own minor: 27 in 1.0 (the decoder from 1.1
+  // on), 44 up to 1.1 (the rotation from 1.2 on), 45..59 up to this reader's 1.2.  A
+  // newer minor may use 45..59 and loads.
+  const bool reserved_zero = h.version_minor <= kFormatVersionMinor;
+  auto reserved = [&](std::size_t b) {
+    if (data[b] != 0)
+      rd.fail(b, "reserved header byte " + std::to_string(b) + ": expected 0 in format " +
+                     std::to_string(h.version_major) + "." + std::to_string(h.version_minor) + ", found " +
+                     std::to_string(data[b]));
+  };
+  if (h.version_minor == 0) reserved(27);
+  if (h.version_minor <= 1) reserved(44);
+  if (reserved_zero)
+    for (std::size_t b = 45; b < 60; ++b) reserved(b);
   if (decoder > 1) rd.fail(27, "decoder: expected 0 (sign) or 1 (range), found " + std::to_string(decoder));
   const RotationInfo* rot = find_rotation(rotation);
   if (!rot) rd.fail(44, "rotation: expected " + rotation_codes_text() + ", found " + std::to_string(rotation));
-  // Bytes 45..59 are reserved zero up to this reader's minor; a newer minor may use them.
-  const bool reserved_zero = h.version_minor <= kFormatVersionMinor;
-  if (reserved_zero)
-    for (std::size_t b = 45; b < 60; ++b)
-      if (data[b] != 0)
-        rd.fail(b, "reserved header byte " + std::to_string(b) + ": expected 0 in format " +
-                       std::to_string(h.version_major) + "." + std::to_string(h.version_minor) + ", found " +
-                       std::to_string(data[b]));
   ModelSpec& s = mf.spec;
   s.encoding = static_cast<Encoding>(encoding);
   s.storage = static_cast<WeightStorage>(storage);

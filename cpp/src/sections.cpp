@@ -386,33 +386,54 @@ StatSection parse_stats(const SectionView& v) {
   }
   if (std::min<std::uint64_t>(off, v.size) != v.size)
     rd.bad(off, "trailing bytes after the arrays: found " + std::to_string(v.size - off));
-  // The arrays the update needs, with their element counts.
-  auto need = [&](const std::string& name, std::uint64_t count) {
+  // The arrays the update needs, with their shapes (an empty shape: any), then their
+  // values: float64 statistics finite, labels below k.
+  auto need = [&](const std::string& name, const std::vector<std::uint64_t>& shape) {
     for (const auto& a : s.arrays)
       if (a.name == name) {
-        std::uint64_t c = 1;
-        for (auto e : a.shape) c *= e;
-        if (count && c != count)
-          rd.bad(16, "array " + name + ": expected " + std::to_string(count) + " values, found " + std::to_string(c));
+        if (!shape.empty() && a.shape != shape) {
+          std::string want, got;
+          for (auto e : shape) want += (want.empty() ? "" : ", ") + std::to_string(e);
+          for (auto e : a.shape) got += (got.empty() ? "" : ", ") + std::to_string(e);
+          rd.bad(16, "JSON header: array " + name + ": expected shape (" + want + "), found (" + got + ")");
+        }
         return;
       }
     rd.bad(16, "JSON header: arrays: expected an array '" + name + "', found none");
   };
   const std::uint64_t d = s.d, L = s.L;
-  need("centers", 0);
-  need("router", 0);
-  need("labels", 0);
+  need("centers", {});
+  need("router", {});
+  need("labels", {});
   for (std::uint32_t j = 0; j < s.k; ++j) {
     const std::string p = std::to_string(j) + ".";
-    need(p + "mean_x", d);
-    need(p + "mean_y", L);
-    need(p + "Sxx", d * (d + 1) / 2);
-    need(p + "Sxy", d * L);
-    need(p + "Syy", L * (L + 1) / 2);
-    need(p + "lo", 0);
-    need(p + "hi", 0);
-    need(p + "qq", 16);
-    need(p + "tsum", 3);
+    need(p + "mean_x", {d});
+    need(p + "mean_y", {L});
+    need(p + "Sxx", {d * (d + 1) / 2});
+    need(p + "Sxy", {d, L});
+    need(p + "Syy", {L * (L + 1) / 2});
+    need(p + "lo", {});
+    need(p + "hi", {});
+    need(p + "qq", {4, 4});
+    need(p + "tsum", {3});
+  }
+  for (const auto& a : s.arrays) {
+    rd.seek(a.offset);
+    if (a.dtype == "<f8") {
+      for (std::size_t i = 0; i < a.bytes / 8; ++i) {
+        const std::size_t at = rd.pos();
+        if (!std::isfinite(rd.get_f64("array")))
+          rd.bad(at, "array " + a.name + " value " + std::to_string(i) + ": expected a finite float64");
+      }
+    } else if (a.name == "labels") {
+      for (std::size_t i = 0; i < a.bytes / (a.dtype == "<u2" ? 2 : 4); ++i) {
+        const std::size_t at = rd.pos();
+        const std::uint32_t v = a.dtype == "<u2" ? rd.get<std::uint16_t>("labels") : rd.get<std::uint32_t>("labels");
+        if (v >= s.k)
+          rd.bad(at, "label " + std::to_string(i) + ": expected a part < k = " + std::to_string(s.k) + ", found " +
+                         std::to_string(v));
+      }
+    }
   }
   return s;
 }
