@@ -246,9 +246,9 @@ def _mutated(tag, at, value):
     (b"CAMK", 16, -1.0, r"fy: expected a finite positive value, found -1"),
     (b"CAMK", 24, math.inf, r"cx: expected a finite value, found inf"),
     (b"CAMK", 32, math.nan, r"cy: expected a finite value, found nan"),
-    (b"CAMK", 0, 0, r"width: expected 1 <= width <= 1048576, found 0"),
-    (b"CAMK", 0, 2 ** 31, r"width: expected 1 <= width <= 1048576, found 2147483648"),
-    (b"CAMK", 4, 2 ** 20 + 1, r"height: expected 1 <= height <= 1048576, found 1048577"),
+    (b"CAMK", 0, 0, r"width: expected 1 <= width <= 1048575, found 0"),
+    (b"CAMK", 0, 2 ** 31, r"width: expected 1 <= width <= 1048575, found 2147483648"),
+    (b"CAMK", 4, 2 ** 20, r"height: expected 1 <= height <= 1048575, found 1048576"),
     (b"LMKS", 16, 0, r"max_features: expected 1 <= max_features <= 16777216, found 0"),
     (b"LMKS", 16, 2 ** 24 + 1, r"max_features: expected 1 <= max_features <= 16777216, found 16777217"),
     (b"LMKS", 16, 2 ** 31, r"max_features: expected 1 <= max_features <= 16777216, found 2147483648"),
@@ -303,6 +303,9 @@ def test_landmark_values_are_checked_one_by_one(plain):
     (b"VLAD", vlad(local=7), 12, r"local feature kind: expected 0 \(sift\)"),
     (b"VLAD", vlad(K=2, Dl=D), -8, r"length: expected 24 \+ 4 K D = 88 bytes, found 56"),
     (b"VLAD", vlad(levels=0), 20, r"orb_levels: expected 1 <= orb_levels <= 32, found 0"),
+    (b"VLAD", vlad(local=2, maxf=0, levels=8), 16, r"max_features: expected >= 1 for orb, found 0"),
+    (b"VLAD", vlad(local=1, maxf=100, levels=4), 20, r"orb_levels: expected 8 for rootsift \(it applies to orb "
+                                                    r"only\), found 4"),
     (b"FISH", fish()[:24] + struct.pack("<f", 0.0) + fish()[28:], 24, r"weight 0: expected a finite positive float32"),
     (b"FISH", fish()[:-4] + struct.pack("<f", -1.0), 24 + 4 * 9 - 4, r"variance 3: expected a finite positive"),
 ])
@@ -327,7 +330,7 @@ def test_descriptor_sections_agree_with_the_header(plain):
     b[26] = 1                                                         # descriptor kind vlad, no VLAD section
     with pytest.raises(sasse.FormatError, match=r"byte 26: descriptor kind: expected a 'VLAD' section for kind 1"):
         loads(refix(b))
-    data = with_sections(plain, [(b"VLAD", vlad(local=2, Dl=D)), (b"LOCF", locf(local=0))])
+    data = with_sections(plain, [(b"VLAD", vlad(local=2, Dl=D, maxf=100)), (b"LOCF", locf(local=0))])
     with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'LOCF'] + 4}: 'LOCF' section: local: expected the "
                                                 r"descriptor section's kind 2, found 0"):
         loads(data)
@@ -470,7 +473,7 @@ def _good_map(rng, fx=525.0, width=640):
 
 @pytest.mark.parametrize("bad, msg", [
     ({"fx": math.nan}, r"'CAMK' section: fx: expected a finite positive value, found nan"),
-    ({"width": 0}, r"'CAMK' section: width: expected 1 <= width <= 1048576, found 0"),
+    ({"width": 0}, r"'CAMK' section: width: expected 1 <= width <= 1048575, found 0"),
 ])
 def test_set_landmarks_that_raises_leaves_the_localizer_as_it_was(tmp_path, est, bad, msg):
     from sasse import Localizer
@@ -494,6 +497,16 @@ def test_set_landmarks_that_raises_leaves_the_localizer_as_it_was(tmp_path, est,
     assert _md5(path) == after and len(Localizer.load(path).landmarks) == 30
 
 
+def test_vlad_encoder_refuses_the_settings_the_reader_refuses():
+    C = np.ones((2, 256), np.float32)
+    with pytest.raises(ValueError, match=r"max_features: expected >= 1 for orb, found 0"):
+        _core.VladEncoder(C, local=2)
+    with pytest.raises(ValueError, match=r"orb_levels: expected 8 for sift \(it applies to orb only\), found 4"):
+        _core.VladEncoder(C, local=0, orb_levels=4)
+    enc = _core.VladEncoder(C, local=2, max_features=50, orb_levels=4)
+    assert _core.VladEncoder.from_section(enc.to_section()).orb_levels == 4
+
+
 def test_set_codebook_that_raises_keeps_the_previous_codebook():
     from sasse.features import VLAD
 
@@ -507,3 +520,20 @@ def test_set_codebook_that_raises_keeps_the_previous_codebook():
     np.testing.assert_array_equal(v.codebook_, np.ones((2, 4), np.float32))
     with pytest.raises(ValueError, match=r"codebook must be finite"), np.errstate(over="ignore"):
         VLAD().set_codebook(np.full((1, 2), 1e39))                 # overflows float32
+
+
+def test_section_padding_is_zero_and_present_where_the_minor_says_so(plain):
+    data = with_sections(plain, [(b"ABCD", b"abc")])                 # 5 bytes of padding
+    at = bodies(data)[b"ABCD"] + 3
+    b = bytearray(data)
+    b[at + 2] = 9
+    with pytest.raises(sasse.FormatError, match=rf"^t: byte {at + 2}: section 'ABCD' padding byte: expected 0, found 9$"):
+        loads(refix(b))
+    cut = bytearray(data[:-5])                                       # the last section without its padding
+    struct.pack_into("<Q", cut, 32, len(cut) - HDR)
+    with pytest.raises(sasse.FormatError, match=rf"^t: byte {at}: section 'ABCD' padding: expected 5 zero bytes to the "
+                                                r"next multiple of 8, found 0$"):
+        loads(refix(cut))
+    for f in (b, cut):                                               # a newer minor may use them
+        struct.pack_into("<H", f, 6, 3)
+        assert loads(refix(f)).extra_sections["ABCD"] == b"abc"

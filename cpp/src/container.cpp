@@ -254,6 +254,15 @@ ModelFile read_model_impl(const std::uint8_t* data, std::size_t size, const std:
       sec.offset = body;
       mf.extra.push_back(std::move(sec));
     }
+    // Padding to the next multiple of 8 is zero and present, up to this reader's minor.
+    if (reserved_zero) {
+      if (padded_len > size - body)
+        rd.fail(body + length, "section '" + tname + "' padding: expected " + std::to_string(padded_len - length) +
+                                   " zero bytes to the next multiple of 8, found " + std::to_string(size - body - length));
+      for (std::size_t b = body + static_cast<std::size_t>(length); b < next; ++b)
+        if (data[b] != 0)
+          rd.fail(b, "section '" + tname + "' padding byte: expected 0, found " + std::to_string(data[b]));
+    }
     rd.seek(next);
   }
   if (rd.remaining() != 0)

@@ -23,6 +23,16 @@ std::string local_feature_codes_text() {
   return s;
 }
 
+std::string local_settings_error(std::uint32_t code, std::uint32_t max_features, std::uint32_t orb_levels) {
+  const LocalFeatureInfo* f = find_local_feature(code);
+  const bool pyramid = f && f->default_octaves < 0;  // ORB: orb_levels instead of octaves
+  const std::string name = f ? f->name : "user kind " + std::to_string(code);
+  if (pyramid && max_features == 0) return "max_features: expected >= 1 for " + name + ", found 0";
+  if (!pyramid && orb_levels != 8)
+    return "orb_levels: expected 8 for " + name + " (it applies to orb only), found " + std::to_string(orb_levels);
+  return "";
+}
+
 std::vector<LocalFeatureRow> builtin_local_features() {
   std::vector<LocalFeatureRow> rows;
   for (const auto& f : kLocalFeatures) rows.push_back({f.code, f.name, f.dim, f.binary, f.contrast_threshold, false});

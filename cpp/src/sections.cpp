@@ -104,8 +104,11 @@ AggregatorHead aggregator_head(BodyReader& rd, std::uint32_t option_mask, const 
     rd.bad(at, "options: expected a subset of the bits " + detail::hex32(option_mask) + ", found " +
                    detail::hex32(h.options));
   h.local = local_kind(rd, user);
+  const std::size_t mat = rd.pos();
   h.max_features = rd.u32_in("max_features", 0, kMaxFeatures);
   h.orb_levels = rd.u32_in("orb_levels", 1, 32);
+  const std::string why = local_settings_error(h.local, h.max_features, h.orb_levels);
+  if (!why.empty()) rd.bad(why[0] == 'm' ? mat : mat + 4, why);
   return h;
 }
 

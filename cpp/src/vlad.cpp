@@ -84,6 +84,9 @@ VladEncoder::VladEncoder(RowMatrixXf codebook, VladOptions options, std::uint32_
     throw std::invalid_argument("max_features must be in [0, 2^24], got " + std::to_string(max_features));
   if (orb_levels < 1 || orb_levels > 32)
     throw std::invalid_argument("orb_levels must be in [1, 32], got " + std::to_string(orb_levels));
+  const std::string why = local_settings_error(local, static_cast<std::uint32_t>(max_features),
+                                               static_cast<std::uint32_t>(orb_levels));
+  if (!why.empty()) throw std::invalid_argument(why);
   half_norms_ = half_norms_of(codebook_);
   accumulate_ = detail::vlad_accumulate_best(local_dim());
 }

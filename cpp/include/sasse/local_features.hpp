@@ -65,6 +65,12 @@ std::string local_feature_codes_text();
 /// The row of `code` among the built-in rows and `user` (a file's 'LKND' rows), or nullptr.
 const LocalFeatureRow* find_local_feature(std::uint32_t code, const std::vector<LocalFeatureRow>& user);
 
+/// Why the extractor settings of a descriptor section (VLAD / FISH head) do not fit
+/// the kind `code`, or "" when they do: ORB (the kind without octaves, whose knob is
+/// its pyramid levels) needs max_features >= 1; every other kind, a user's included,
+/// has orb_levels 8.
+std::string local_settings_error(std::uint32_t code, std::uint32_t max_features, std::uint32_t orb_levels);
+
 /// The built-in rows as LocalFeatureRow values (the table Python reads).
 std::vector<LocalFeatureRow> builtin_local_features();
 

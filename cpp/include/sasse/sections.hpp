@@ -99,8 +99,8 @@ struct CameraSection {
   std::uint32_t width = 0, height = 0;
   double fx = 0, fy = 0, cx = 0, cy = 0;
 };
-/// Cap on CAMK's width and height (pixels).
-inline constexpr std::uint32_t kMaxImageSide = 1u << 20;
+/// Cap on CAMK's width and height (pixels): below 2^20.
+inline constexpr std::uint32_t kMaxImageSide = (1u << 20) - 1;
 /// 'LMPQ': the PQ codebook, float16 bits as stored.
 struct PqSection {
   std::uint32_t m = 0, ks = 0, dsub = 0;
