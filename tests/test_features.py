@@ -163,13 +163,13 @@ def test_vlad_section_round_trip_and_validation(sift_like):
 
     X, C = sift_like
     v = VLAD(power_norm=False).set_codebook(C)
-    body = v.to_section(2, 500, 4)
+    body = v.to_section(1, 500, 8)                            # RootSIFT (D = 128)
     assert len(body) == 24 + 4 * 8 * 128
     # independent: the documented layout, read with struct / numpy
-    assert struct.unpack_from("<6I", body) == (8, 128, 0b101, 2, 500, 4)
+    assert struct.unpack_from("<6I", body) == (8, 128, 0b101, 1, 500, 8)
     np.testing.assert_array_equal(np.frombuffer(body, "<f4", offset=24).reshape(8, 128), C)
     w = _core.VladEncoder.from_section(body)                 # the one reader (C++ section table)
-    assert (w.local, w.max_features, w.orb_levels, w.power_norm, w.intra_norm, w.l2_norm) == (2, 500, 4, False, True, True)
+    assert (w.local, w.max_features, w.orb_levels, w.power_norm, w.intra_norm, w.l2_norm) == (1, 500, 8, False, True, True)
     np.testing.assert_array_equal(w.codebook, C)
     assert w.to_section() == body
     with pytest.raises(sasse.FormatError, match=r"'VLAD' section length: expected 24 \+ 4 K D = 4120 bytes, found 4116"):
@@ -179,6 +179,9 @@ def test_vlad_section_round_trip_and_validation(sift_like):
         _core.VladEncoder.from_section(body[:8] + b"\x09\0\0\0" + body[12:])
     with pytest.raises(sasse.FormatError, match=r"byte 20: 'VLAD' section: orb_levels: expected 1 <= orb_levels <= 32"):
         _core.VladEncoder.from_section(body[:20] + b"\0\0\0\0" + body[24:])
+    with pytest.raises(sasse.FormatError, match=r"byte 4: 'VLAD' section: D: expected 256 \(the length of local "
+                                                r"feature orb\), found 128"):
+        _core.VladEncoder.from_section(body[:12] + b"\2\0\0\0" + body[16:])
 
 
 # ----------------------------------------------------------------- Fisher

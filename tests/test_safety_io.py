@@ -41,14 +41,21 @@ def sections_file(base: bytes, extra) -> bytes:
     return bytes(head) + bytes(payload)
 
 
+#: An LKND section (docs/model-format.md) with user feature kinds 256 (D = 8) and 257
+#: (D = 4), for well-formed descriptor sections of the d = 8 model below.
+KINDS = (b"LKND", 0, struct.pack("<II", 1, 2) + struct.pack("<IIII", 256, 8, 0, 2) + b"u8\0\0"
+         + struct.pack("<IIII", 257, 4, 0, 2) + b"u4\0\0")
+
+
 def valid_body(tag: bytes, d: int = 8) -> bytes:
-    """A well-formed VLAD (K = 1, D = d) or FISH (K = 1, D = d / 2) body for a model of
-    dimension d (the reader validates every known section at load); other tags: junk."""
+    """A well-formed VLAD (K = 1, D = d, user kind 256) or FISH (K = 1, D = d / 2, user
+    kind 257) body for a model of dimension d = 8 with the KINDS section (the reader
+    validates every known section at load); other tags: junk."""
     if tag == b"VLAD":
-        return struct.pack("<6I", 1, d, 7, 0, 0, 8) + np.arange(d, dtype="<f4").tobytes()
+        return struct.pack("<6I", 1, d, 7, 256, 0, 8) + np.arange(d, dtype="<f4").tobytes()
     if tag == b"FISH":
         D = d // 2
-        return struct.pack("<6I", 1, D, 3, 0, 0, 8) + np.ones(1 + 2 * D, "<f4").tobytes()
+        return struct.pack("<6I", 1, D, 3, 257, 0, 8) + np.ones(1 + 2 * D, "<f4").tobytes()
     return b"x" * 24
 
 
@@ -75,11 +82,11 @@ def other(small_scene):
 @pytest.mark.parametrize("tag", [b"VLAD", b"FISH", b"ABCD"])
 def test_duplicate_optional_sections_are_refused(plain, tag):
     # Two VLAD sections: C++ VladEncoder.from_model would take the first, Python the last.
-    data = sections_file(plain, [(tag, 0, valid_body(tag)), (tag, 0, valid_body(tag))])
+    data = sections_file(plain, [KINDS, (tag, 0, valid_body(tag)), (tag, 0, valid_body(tag))])
     with pytest.raises(sasse.FormatError, match=f"duplicate '{tag.decode()}' section") as info:
         _core.Model.from_bytes(data, "dup")
     assert info.value.offset > HDR
-    _core.Model.from_bytes(sections_file(plain, [(tag, 0, valid_body(tag))]), "one")   # one is fine
+    _core.Model.from_bytes(sections_file(plain, [KINDS, (tag, 0, valid_body(tag))]), "one")   # one is fine
 
 
 @pytest.mark.parametrize("tag", [b"\xffABC", b"AB\x00C", b"AB C", b"\xc3\xa9AB"])
@@ -410,7 +417,8 @@ def test_reader_mutation_fuzz_of_tags_meta_and_sections(plain, capsys):
 
     rng = np.random.default_rng(12)
     meta = json.dumps({"a": [1, 2.5, {"b": None}], "s": "x\u00e9"}).encode()
-    base = sections_file(plain, [(b"META", 0, meta), (b"VLAD", 0, valid_body(b"VLAD")), (b"ABCD", 0, b"w" * 16)])
+    base = sections_file(plain, [(b"META", 0, meta), (b"VLAD", 0, valid_body(b"VLAD")), (b"ABCD", 0, b"w" * 16),
+                                 KINDS])
     counts = {"inputs": 0, "refused": 0, "loaded": 0}
     reasons = {}
     n = 4000
@@ -434,7 +442,8 @@ def test_reader_mutation_fuzz_of_tags_meta_and_sections(plain, capsys):
             tags = [b"META", b"VLAD", b"ABCD", b"FISH", b"PART", b"ROUT"]
             i = int(rng.integers(3))
             b2 = sections_file(plain, [(b"META", 0, meta), (b"VLAD", 0, valid_body(b"VLAD")),
-                                       (tags[int(rng.integers(len(tags)))] if i == 2 else b"ABCD", 0, b"w" * 16)])
+                                       (tags[int(rng.integers(len(tags)))] if i == 2 else b"ABCD", 0, b"w" * 16),
+                                       KINDS])
             b = bytearray(b2)
         elif op == 3:                                      # deep or broken nesting
             d = int(rng.integers(1, 130))

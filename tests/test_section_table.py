@@ -21,7 +21,7 @@ from sasse.model_io import ModelSaveError
 from sasse.synthetic import make_scene
 
 HDR = 64
-D = 8
+D = 256          # a VLAD of 2 x 128 (SIFT) or a Fisher vector of 1 x 128 fits
 
 
 # ------------------------------------------------------------------ helpers
@@ -71,11 +71,11 @@ def lmks(n=5, m=2, ks=4, version=2, feature=5, maxf=1000, centre=(1.0, 2.0, 3.0)
     return struct.pack("<IIIIIddd", version, n, m, feature, maxf, *centre) + pos.tobytes() + codes.tobytes()
 
 
-def vlad(K=1, Dl=D, local=0, maxf=0, levels=8, options=7):
+def vlad(K=2, Dl=128, local=0, maxf=0, levels=8, options=7):
     return struct.pack("<6I", K, Dl, options, local, maxf, levels) + np.linspace(0, 1, K * Dl, dtype="<f4").tobytes()
 
 
-def fish(K=1, Dl=D // 2, local=0):
+def fish(K=1, Dl=128, local=0):
     return (struct.pack("<6I", K, Dl, 3, local, 0, 8) + np.full(K, 1.0, "<f4").tobytes()
             + np.zeros(K * Dl, "<f4").tobytes() + np.ones(K * Dl, "<f4").tobytes())
 
@@ -158,9 +158,9 @@ def lknd(rows):
 
 
 def test_a_user_feature_row_is_read_from_the_file(plain):
-    m = loads(with_sections(plain, [(b"LKND", lknd([(256, D, False, "my-desc")])), (b"VLAD", vlad(local=256))]))
+    m = loads(with_sections(plain, [(b"LKND", lknd([(256, 128, False, "my-desc")])), (b"VLAD", vlad(local=256))]))
     row = [r for r in _core.local_features(m) if r["user"]]
-    assert row == [{"code": 256, "name": "my-desc", "dim": D, "binary": False, "contrast_threshold": 0.0,
+    assert row == [{"code": 256, "name": "my-desc", "dim": 128, "binary": False, "contrast_threshold": 0.0,
                     "user": True, "default_octaves": None, "octave_range": None}]
     assert _core.VladEncoder.from_model(m).local == 256
     # without the row, code 256 names nothing
@@ -301,13 +301,16 @@ def test_landmark_values_are_checked_one_by_one(plain):
 @pytest.mark.parametrize("tag, body, at, msg", [
     (b"VLAD", vlad(maxf=2 ** 24 + 1), 16, r"max_features: expected 0 <= max_features <= 16777216, found 16777217"),
     (b"VLAD", vlad(local=7), 12, r"local feature kind: expected 0 \(sift\)"),
-    (b"VLAD", vlad(K=2, Dl=D), -8, r"length: expected 24 \+ 4 K D = 88 bytes, found 56"),
+    (b"VLAD", vlad(), -8, r"length: expected 24 \+ 4 K D = 1048 bytes, found 56"),
+    (b"VLAD", vlad(K=1, Dl=128, local=2, maxf=10), 4, r"D: expected 256 \(the length of local feature orb\), "
+                                                      r"found 128"),
+    (b"FISH", fish(Dl=128, local=3), 4, r"D: expected 488 \(the length of local feature akaze\), found 128"),
     (b"VLAD", vlad(levels=0), 20, r"orb_levels: expected 1 <= orb_levels <= 32, found 0"),
-    (b"VLAD", vlad(local=2, maxf=0, levels=8), 16, r"max_features: expected >= 1 for orb, found 0"),
+    (b"VLAD", vlad(K=1, Dl=256, local=2, maxf=0, levels=8), 16, r"max_features: expected >= 1 for orb, found 0"),
     (b"VLAD", vlad(local=1, maxf=100, levels=4), 20, r"orb_levels: expected 8 for rootsift \(it applies to orb "
                                                     r"only\), found 4"),
     (b"FISH", fish()[:24] + struct.pack("<f", 0.0) + fish()[28:], 24, r"weight 0: expected a finite positive float32"),
-    (b"FISH", fish()[:-4] + struct.pack("<f", -1.0), 24 + 4 * 9 - 4, r"variance 3: expected a finite positive"),
+    (b"FISH", fish()[:-4] + struct.pack("<f", -1.0), 24 + 4 * 257 - 4, r"variance 127: expected a finite positive"),
 ])
 def test_descriptor_rules_are_refused_at_load(plain, tag, body, at, msg):
     if tag == b"VLAD" and at == -8:
@@ -319,9 +322,9 @@ def test_descriptor_rules_are_refused_at_load(plain, tag, body, at, msg):
 
 
 def test_descriptor_sections_agree_with_the_header(plain):
-    data = with_sections(plain, [(b"VLAD", vlad(K=2, Dl=D // 2 + 1))])
+    data = with_sections(plain, [(b"VLAD", vlad(K=3))])
     with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'VLAD']}: 'VLAD' section: K D: expected the "
-                                                r"model's d = 8, found 10"):
+                                                r"model's d = 256, found 384"):
         loads(data)
     data = with_sections(plain, [(b"VLAD", vlad()), (b"FISH", fish())])
     with pytest.raises(sasse.FormatError, match=r"'FISH' section: expected one descriptor section, found 'VLAD' too"):
@@ -330,7 +333,7 @@ def test_descriptor_sections_agree_with_the_header(plain):
     b[26] = 1                                                         # descriptor kind vlad, no VLAD section
     with pytest.raises(sasse.FormatError, match=r"byte 26: descriptor kind: expected a 'VLAD' section for kind 1"):
         loads(refix(b))
-    data = with_sections(plain, [(b"VLAD", vlad(local=2, Dl=D, maxf=100)), (b"LOCF", locf(local=0))])
+    data = with_sections(plain, [(b"VLAD", vlad(K=1, Dl=256, local=2, maxf=100)), (b"LOCF", locf(local=0))])
     with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'LOCF'] + 4}: 'LOCF' section: local: expected the "
                                                 r"descriptor section's kind 2, found 0"):
         loads(data)
@@ -356,9 +359,9 @@ def test_stat_section_is_parsed_in_cpp(plain, est):
     data = with_sections(plain, [(b"STAT", stat_body(L=L, J_extra=10 ** 9))])
     with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'STAT'] + 8}: 'STAT' section: JSON length"):
         loads(data)
-    data = with_sections(plain, [(b"STAT", stat_body(L=L, shapes={"0.mean_x": (4, 2)}))])
+    data = with_sections(plain, [(b"STAT", stat_body(L=L, shapes={"0.mean_x": (16, 16)}))])
     with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'STAT'] + 16}: 'STAT' section: JSON header: "
-                                                r"array 0.mean_x: expected shape \(8\), found \(4, 2\)"):
+                                                r"array 0.mean_x: expected shape \(256\), found \(16, 16\)"):
         loads(data)
     sxx = np.arange(D * (D + 1) // 2, dtype=float)
     sxx[3] = np.nan
@@ -378,7 +381,7 @@ def test_stat_section_is_parsed_in_cpp(plain, est):
         loads(data)
     data = with_sections(plain, [(b"STAT", stat_body(d=D + 1, L=L))])
     with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'STAT'] + 16}: 'STAT' section: k, d: expected "
-                                                r"the model's 1, 8, found 1, 9"):
+                                                r"the model's 1, 256, found 1, 257"):
         loads(data)
 
 

@@ -104,6 +104,10 @@ AggregatorHead aggregator_head(BodyReader& rd, std::uint32_t option_mask, const 
     rd.bad(at, "options: expected a subset of the bits " + detail::hex32(option_mask) + ", found " +
                    detail::hex32(h.options));
   h.local = local_kind(rd, user);
+  const LocalFeatureRow* row = find_local_feature(h.local, user);
+  if (static_cast<std::uint32_t>(row->dim) != h.D)
+    rd.bad(4, "D: expected " + std::to_string(row->dim) + " (the length of local feature " + row->name +
+                  "), found " + std::to_string(h.D));
   const std::size_t mat = rd.pos();
   h.max_features = rd.u32_in("max_features", 0, kMaxFeatures);
   h.orb_levels = rd.u32_in("orb_levels", 1, 32);
