@@ -12,5 +12,7 @@
 #include "sasse/pgo.hpp"
 #include "sasse/pose.hpp"
 #include "sasse/ransac.hpp"
+#include "sasse/local_features.hpp"
+#include "sasse/sections.hpp"
 #include "sasse/version.hpp"
 #include "sasse/vlad.hpp"

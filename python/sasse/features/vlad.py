@@ -132,8 +132,10 @@ class VLAD(BaseEstimator):
 
     def set_codebook(self, codebook):
         C = np.ascontiguousarray(codebook, np.float32)
-        if C.ndim != 2:
-            raise ValueError(f"codebook must have shape (K, D), got {C.shape}")
+        if C.ndim != 2 or not (1 <= C.shape[0] <= 65536 and 1 <= C.shape[1] <= 65536):
+            raise ValueError(f"codebook must have shape (K, D) with K, D in [1, 65536], got {C.shape}")
+        if not np.isfinite(C).all():
+            raise ValueError("codebook must be finite (after rounding to float32)")
         self.codebook_ = C
         self.n_features_in_ = C.shape[1]
         self._encoder = None
@@ -187,15 +189,6 @@ class VLAD(BaseEstimator):
         K, D = self.codebook_.shape
         bits = int(self.intra_norm) | int(self.power_norm) << 1 | int(self.l2_norm) << 2
         return _HEAD.pack(K, D, bits, local_code, max_features, orb_levels) + self.codebook_.astype("<f4").tobytes()
-
-    @classmethod
-    def from_section(cls, body: bytes):
-        """(fitted VLAD, local kind code, max_features, orb_levels) from a section body;
-        validated by C++."""
-        enc = _core.VladEncoder.from_section(body)
-        v = cls(n_clusters=enc.num_clusters, intra_norm=enc.intra_norm, power_norm=enc.power_norm,
-                l2_norm=enc.l2_norm).set_codebook(enc.codebook)
-        return v, enc.local, enc.max_features, enc.orb_levels
 
     def __getstate__(self):
         state = self.__dict__.copy()
