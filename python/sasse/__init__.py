@@ -4,20 +4,23 @@
 >>> model = sasse.SASSE(r=50, n_clusters=4, precision=16).fit(X, poses)   # doctest: +SKIP
 >>> model.predict(X_query)                       # (n, 7) [qw qx qy qz tx ty tz]  # doctest: +SKIP
 
-``import sasse`` loads only the C++ core; the estimator (scikit-learn), the localizer
+``import sasse`` loads nothing: the C++ core (``Model``, ``FormatError``,
+``__version__``), the estimator (scikit-learn), the localizer
 (OpenCV) and every subpackage (``sasse.datasets``, ``sasse.pgo``, ``sasse.features``,
 ``sasse.baselines``, ``sasse.experiments``, ...) are imported on first attribute access
-(PEP 562), so ``import sasse`` stays fast and ``sasse.datasets.load_7scenes`` works
+(PEP 562), so ``import sasse`` stays fast (the ``sasse`` command's Ctrl-C handling starts
+before any of it: sasse._entry), and ``sasse.datasets.load_7scenes`` works
 without a separate import.
 """
 from __future__ import annotations
 
 import importlib
 
-from sasse._core import FormatError, Model, __version__
-
 #: Public names defined in a submodule: name -> module, imported on first access.
 _LAZY_NAMES = {
+    "__version__": "sasse._core",
+    "Model": "sasse._core",
+    "FormatError": "sasse._core",
     "SASSE": "sasse.estimator",
     "PAPER": "sasse.estimator",
     "RECOMMENDED": "sasse.estimator",
@@ -42,9 +45,6 @@ _SUBMODULES = frozenset({
 })
 
 __all__ = [
-    "__version__",
-    "Model",
-    "FormatError",
     *_LAZY_NAMES,
     *sorted(_SUBMODULES),
 ]

@@ -1,5 +1,5 @@
 import sys
 
-from sasse.cli import main
+from sasse._entry import main
 
 sys.exit(main())

@@ -701,8 +701,9 @@ def run_command(args) -> int:
     except KeyboardInterrupt:
         if args.debug:
             raise
-        print(f"\n{name}: interrupted", file=sys.stderr, flush=True)
-        return 130
+        from sasse._entry import interrupted
+
+        return interrupted(name)
     except BrokenPipeError:               # `sasse info m.sasse | head`: the reader left; say nothing
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())           # no second error when Python flushes stdout
