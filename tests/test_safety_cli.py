@@ -170,6 +170,57 @@ def test_localize_descriptor_files(model, tmp_path, capsys):
     assert "empty file" in err_of(capsys)[1]                                           # EOFError before
 
 
+def _poses_of_text(text):
+    """The 7 numbers of each data line of the 'text' results table (header skipped)."""
+    return np.array([[float(v) for v in ln.split()[1:8]] for ln in text.splitlines()[1:]])
+
+
+def _localize_argv(model, tmp_path):
+    m = sasse.load(model)
+    X = np.random.default_rng(1).random((4, m.dim)).astype(np.float32)
+    np.save(tmp_path / "x.npy", X)
+    return m, X, ["localize", str(model), "--descriptors", str(tmp_path / "x.npy"), "--format", "text"]
+
+
+@pytest.mark.slow
+def test_output_to_dev_stdout_is_written_in_place(model, tmp_path):
+    """`--output /dev/stdout` (was: an error naming a temp file under /proc/PID/fd), to a
+    pipe and redirected to a regular file (no --force, no rename over the shell's file)."""
+    m, X, argv = _localize_argv(model, tmp_path)
+    res = subprocess.run([sys.executable, "-m", "sasse", *argv, "--output", "/dev/stdout"], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+    np.testing.assert_allclose(_poses_of_text(res.stdout), m.predict_batch(X), atol=1e-6)   # no summary line
+    with open(tmp_path / "redirected.txt", "w") as f:                # `... --output /dev/stdout > file`
+        res = subprocess.run([sys.executable, "-m", "sasse", *argv, "--output", "/dev/stdout"], stdout=f,
+                             stderr=subprocess.PIPE, text=True, timeout=120)
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+    np.testing.assert_allclose(_poses_of_text((tmp_path / "redirected.txt").read_text()), m.predict_batch(X),
+                               atol=1e-6)
+
+
+def test_output_to_a_fifo_or_a_device_names_the_users_path(model, tmp_path, capsys):
+    """A FIFO and /dev/null are written in place without --force; /dev/full's error names
+    /dev/full (never the temporary file of an atomic write)."""
+    import threading
+
+    m, X, argv = _localize_argv(model, tmp_path)
+    fifo = tmp_path / "poses.fifo"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_text()), daemon=True)
+    reader.start()
+    assert main([*argv, "--output", str(fifo)]) == 0
+    reader.join(30)
+    np.testing.assert_allclose(_poses_of_text(got[0]), m.predict_batch(X), atol=1e-6)
+    assert fifo.exists() and not fifo.is_file()                        # still the FIFO, not replaced
+    assert err_of(capsys)[0] == f"{fifo}: 4 poses (text, camera-to-world)\n"
+    assert main([*argv, "--output", os.devnull]) == 0
+    assert main([*argv, "--output", "/dev/full"]) == 2
+    out, err = err_of(capsys)
+    assert err == "sasse localize: error: /dev/full: No space left on device\n" and "sasse-tmp" not in err
+
+
 # ----------------------------------------------------------- eval and storage
 def test_storage_json_cache_and_metadata(model, scene, tmp_path, capsys):
     loc = sasse.Localizer.load(model)

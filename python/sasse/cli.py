@@ -355,7 +355,8 @@ def _cmd_localize(args) -> int:
     if args.descriptors is None and not args.images:
         raise ValueError("no images given")
     conv = resolve_convention(fmt, args.convention, args.confidence)      # errors before any work
-    if args.output:
+    stream = _output_stream(args.output) if args.output else None
+    if args.output and stream is None:
         check_output(args.output, args.force)
     loc = Localizer.load(args.model)
     if args.descriptors is not None:
@@ -373,12 +374,56 @@ def _cmd_localize(args) -> int:
                 if r["refined"]:
                     poses[i], conf[i] = r["pose"], max(float(r["confidence"]), 1e-300)
     conf = conf if args.confidence else None
-    if args.output:
+    if stream is not None:
+        _write_stream(args.output, stream, format_results(names, poses, fmt, conv, conf))
+        if stream != "stdout":
+            print(f"{args.output}: {len(poses)} poses ({fmt}, {conv})")
+    elif args.output:
         path = write_results(args.output, names, poses, fmt, conv, conf, force=args.force)
         print(f"{path}: {len(poses)} poses ({fmt}, {conv})")
     else:
         sys.stdout.write(format_results(names, poses, fmt, conv, conf))
     return 0
+
+
+def _output_stream(path):
+    """How ``--output PATH`` is written when it is not a results file to replace atomically:
+    ``"stdout"`` / ``"stderr"`` when it is this process's own stream (``/dev/stdout``, also
+    when that is redirected to a file), ``"special"`` for another file that is not regular
+    (a FIFO, a terminal, ``/dev/null``): written in place, no --force needed, nothing can be
+    lost; None for a regular file or a new path (``results.write_results``)."""
+    import stat
+
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        raise OSError(e.errno, e.strerror, os.fspath(path)) from None
+    for name, stream in (("stdout", sys.stdout), ("stderr", sys.stderr)):
+        try:
+            if os.path.samestat(st, os.fstat(stream.fileno())):
+                return name
+        except (OSError, ValueError, AttributeError):
+            continue                   # closed or replaced (a test's capture): not this file
+    return None if stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode) else "special"
+
+
+def _write_stream(path, stream, text):
+    """Write ``text`` to the ``--output`` ``path`` that :func:`_output_stream` classified;
+    an OS error names ``path`` as the user gave it."""
+    try:
+        if stream in ("stdout", "stderr"):
+            f = getattr(sys, stream)
+            f.write(text)
+            f.flush()
+        else:
+            with open(path, "w", encoding="utf-8") as f:
+                f.write(text)
+    except BrokenPipeError:
+        raise
+    except OSError as e:
+        raise OSError(e.errno, e.strerror, os.fspath(path)) from None
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -603,7 +648,8 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("--descriptors", metavar="X.npy",
                      help="(n, d) float array (.npy, or .npz with one array or an 'X' member) of descriptors "
                           "computed elsewhere, instead of images (default: compute them from the images)")
-    loc.add_argument("--output", metavar="FILE", help="write the poses to FILE (default: print them)")
+    loc.add_argument("--output", metavar="FILE", help="write the poses to FILE, atomically; a FIFO, /dev/stdout or another "
+                                                    "non-regular file is written in place (default: print them)")
     loc.add_argument("--format", choices=RESULT_FORMATS,
                      help="hloc: 'name qw qx qy qz tx ty tz' lines as hloc writes and reads; json; csv; text: "
                           "the printed table (default: from the --output suffix, .json, .csv, else hloc; "
