@@ -89,13 +89,14 @@ def extract_to_store(images, poses, fn, root, *, client=None, shard_size=32, pro
                 bar.update(_extract_shard(fn, ims, P, root, name, keys))
         else:
             from sasse.scale import require_dask
+            from sasse.scale.workflow import completed, scatter
 
-            _, distributed = require_dask()
-            fut_fn = client.scatter(fn, broadcast=True)
+            require_dask()
+            fut_fn = scatter(client, fn)
             futs = [client.submit(_extract_shard, fut_fn, ims, P, root, name, keys, pure=False)
                     for name, ims, P, keys in todo]
             try:
-                for f in distributed.as_completed(futs):
+                for f in completed(client, futs):
                     bar.update(f.result())
             except BaseException:
                 client.cancel(futs)

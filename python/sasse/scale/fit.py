@@ -132,17 +132,25 @@ class _Runner:
 
             require_dask()
 
+    def _wait(self, futures):
+        from sasse.scale.workflow import completed
+
+        for _ in completed(self.client, futures):      # a silent scheduler fails here, in one line
+            pass
+        return futures
+
     def map(self, fn, items, **kw):
         if self.client is None:
             return [fn(x, **kw) for x in items]
-        kw = {key: (self.client.scatter(v, broadcast=True) if isinstance(v, np.ndarray) else v)
-              for key, v in kw.items()}
-        return self.client.gather(self.client.map(fn, items, pure=False, **kw))
+        from sasse.scale.workflow import scatter
+
+        kw = {key: (scatter(self.client, v) if isinstance(v, np.ndarray) else v) for key, v in kw.items()}
+        return self.client.gather(self._wait(self.client.map(fn, items, pure=False, **kw)))
 
     def one(self, fn, *args):
         if self.client is None:
             return fn(*args)
-        return self.client.submit(fn, *args, pure=False).result()
+        return self._wait([self.client.submit(fn, *args, pure=False)])[0].result()
 
     def reduce_stats(self, specs, split_every, **kw):
         per = functools.partial(_chunk_stats, **kw)
@@ -152,7 +160,7 @@ class _Runner:
 
         bag = db.from_sequence(specs, npartitions=len(specs))
         red = bag.reduction(per, _merge_stats, split_every=split_every)
-        return self.client.compute(red, sync=True)
+        return self._wait([self.client.compute(red)])[0].result()
 
 
 def _check_choice(name, v, options):

@@ -5,6 +5,14 @@ Scheduler names: ``none`` (this process, no Dask), ``local`` (a
 :class:`distributed.LocalCluster` of one single-threaded worker process per core) or a
 scheduler address ``tcp://host:8786``.  ``auto`` is ``local`` when the training split
 has more than :data:`LOCAL_THRESHOLD_IMAGES` images, ``none`` below.
+
+An address is probed before any work (:func:`probe_scheduler`): nothing listening, a
+server that accepts and never answers (:data:`HANDSHAKE_TIMEOUT`), one that answers
+something other than the Dask protocol, or a scheduler without workers is a
+:class:`SchedulerError` (one line in the CLI).  Once connected, every wait on the cluster
+goes through :func:`completed`, which pings the scheduler while it waits: no reply for
+:data:`SILENCE_TIMEOUT` seconds is a :class:`SchedulerError` too (a long task on a live
+scheduler is no error).
 """
 from __future__ import annotations
 
@@ -15,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["LOCAL_THRESHOLD_IMAGES", "resolve_scheduler", "uses_store", "connect", "train_scaled"]
+__all__ = ["LOCAL_THRESHOLD_IMAGES", "HANDSHAKE_TIMEOUT", "SILENCE_TIMEOUT", "SchedulerError", "resolve_scheduler",
+           "uses_store", "probe_scheduler", "connect", "completed", "scatter", "train_scaled"]
 
 #: Above this many training images ``--scheduler auto`` starts a LocalCluster: at the
 #: default VLAD d = 1,024 that is 200 MB of float32 descriptors and about 15 minutes of
@@ -24,6 +33,23 @@ __all__ = ["LOCAL_THRESHOLD_IMAGES", "resolve_scheduler", "uses_store", "connect
 LOCAL_THRESHOLD_IMAGES = 50_000
 #: Images whose local features fit the codebook (VLAD / GMM) of a scaled training run.
 CODEBOOK_IMAGES = 500
+
+#: Seconds a scheduler address has to accept the connection and answer the handshake.
+HANDSHAKE_TIMEOUT = 10.0
+#: Seconds without any reply from a connected scheduler after which a wait fails.
+SILENCE_TIMEOUT = 60.0
+#: Seconds between the pings of a wait (each bounded by as much).
+PING_INTERVAL = 5.0
+
+
+class SchedulerError(ValueError):
+    """A Dask scheduler address that cannot be used: unreachable, silent, not a Dask
+    scheduler, without workers, or silent for :data:`SILENCE_TIMEOUT` s in the middle of
+    the work.  ``.address``, ``.what``."""
+
+    def __init__(self, address, what):
+        self.address, self.what = address, what
+        super().__init__(f"Dask scheduler {address}: {what}")
 
 
 def resolve_scheduler(name: str, n_images: int) -> str:
@@ -48,9 +74,116 @@ def uses_store(scheduler: str, dataset_path, fmt="auto", keep_stats=False, store
     return resolve_scheduler(scheduler, 0) != "none"
 
 
+def _tcp_refuses(address, timeout) -> str | None:
+    """Why a plain TCP connection to a ``tcp://host:port`` address fails at once (refused,
+    unknown host), else None; other schemes are left to Dask's own connect."""
+    import socket
+
+    if not address.startswith("tcp://"):
+        return None
+    host, _, port = address[len("tcp://"):].rpartition(":")
+    if not host or not port.isdigit():
+        return f"expected tcp://HOST:PORT, got {address!r}"
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            return None
+    except socket.timeout:
+        return None                         # slow network: Dask's connect has the deadline
+    except OSError as e:
+        return f"cannot connect ({e.strerror or e}); is a scheduler running there (dask scheduler)?"
+
+
+def probe_scheduler(address: str, timeout: float | None = None) -> dict:
+    """The scheduler's ``identity`` (type, address, workers), asked over a fresh
+    connection whose TCP connect, handshake and reply together must take less than
+    ``timeout`` seconds (default :data:`HANDSHAKE_TIMEOUT`); :class:`SchedulerError`
+    otherwise, or when the reply is not a scheduler's or it has no workers."""
+    import asyncio
+
+    from sasse.scale import require_dask
+
+    require_dask()
+    from distributed.comm import connect as comm_connect
+
+    timeout = HANDSHAKE_TIMEOUT if timeout is None else float(timeout)
+    why = _tcp_refuses(address, timeout)
+    if why is not None:
+        raise SchedulerError(address, why)
+
+    async def ask():
+        comm = await comm_connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    async def bounded():
+        return await asyncio.wait_for(ask(), timeout)
+
+    try:
+        reply = asyncio.run(bounded())
+    except asyncio.TimeoutError:
+        raise SchedulerError(address, f"no answer within {timeout:g} s (the connection is accepted but the "
+                                      f"Dask handshake gets no reply: is this a Dask scheduler's port?)") from None
+    except OSError as e:          # Dask's CommClosedError too: the peer hung up
+        raise SchedulerError(address, f"cannot talk to it: {' '.join(str(e).split()) or type(e).__name__}") from None
+    except Exception as e:        # junk bytes: a huge frame length (MemoryError), bad msgpack, ...
+        raise SchedulerError(address, f"answers something that is not the Dask protocol ({type(e).__name__}: "
+                                      f"{' '.join(str(e).split())[:120]})") from None
+    if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
+        raise SchedulerError(address, f"is not a Dask scheduler (its identity: {str(reply)[:120]})")
+    if not reply.get("workers"):
+        raise SchedulerError(address, "has no workers; start some (dask worker ADDRESS) or use --scheduler local")
+    return reply
+
+
+def _alive(client) -> bool:
+    """Whether the scheduler answers an ``identity`` call within :data:`PING_INTERVAL` s."""
+    try:
+        client.sync(client.scheduler.identity, callback_timeout=PING_INTERVAL)
+        return True
+    except (TimeoutError, OSError):
+        return False
+
+
+def completed(client, futures, silence: float | None = None):
+    """Yield ``futures`` as they finish, pinging the scheduler while none does; a
+    :class:`SchedulerError` when it answered nothing for ``silence`` seconds (default
+    :data:`SILENCE_TIMEOUT`)."""
+    import distributed
+
+    silence = SILENCE_TIMEOUT if silence is None else silence
+    pending, heard = set(futures), time.monotonic()
+    while pending:
+        try:
+            done, pending = distributed.wait(list(pending), timeout=PING_INTERVAL, return_when="FIRST_COMPLETED")
+        except TimeoutError:
+            done = set()
+        if done:
+            heard = time.monotonic()
+            yield from done
+        elif _alive(client):
+            heard = time.monotonic()
+        elif time.monotonic() - heard > silence:
+            raise SchedulerError(getattr(client.scheduler, "address", "?"),
+                                 f"no reply for {silence:g} s (the scheduler stopped answering); the finished "
+                                 f"shards of an extraction are kept, run the command again to resume")
+
+
+def scatter(client, value):
+    """``client.scatter(value, broadcast=True)`` within :data:`SILENCE_TIMEOUT` seconds."""
+    try:
+        return client.scatter(value, broadcast=True, timeout=SILENCE_TIMEOUT)
+    except TimeoutError:
+        raise SchedulerError(getattr(client.scheduler, "address", "?"),
+                             f"scattering data got no reply for {SILENCE_TIMEOUT:g} s") from None
+
+
 @contextlib.contextmanager
 def connect(scheduler: str):
-    """A ``distributed.Client`` for ``local`` or an address, None for ``none``."""
+    """A ``distributed.Client`` for ``local`` or an address (probed first:
+    :func:`probe_scheduler`), None for ``none``."""
     if scheduler == "none":
         yield None
         return
@@ -62,10 +195,11 @@ def connect(scheduler: str):
                 distributed.Client(cluster) as client:
             yield client
     else:
+        probe_scheduler(scheduler)
         try:
-            client = distributed.Client(scheduler, timeout="10s")
+            client = distributed.Client(scheduler, timeout=f"{HANDSHAKE_TIMEOUT:g}s")
         except OSError as e:
-            raise ValueError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
+            raise SchedulerError(scheduler, f"cannot connect: {e}") from None
         with client:
             yield client
 
@@ -89,12 +223,12 @@ def train_scaled(dataset_path, out, *, estimator, descriptor, scheduler="auto", 
     sched = resolve_scheduler(scheduler, len(tr))
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')}); scheduler {sched}")
     t0 = time.perf_counter()
-    pick = np.unique(np.linspace(0, len(tr) - 1, min(len(tr), CODEBOOK_IMAGES)).astype(int))
-    locs = extract([tr.image_paths[i] for i in pick], descriptor.local, progress=progress,
-                   progress_desc="codebook features").descriptors
-    descriptor.fit(locs)
     store = Path(store_dir) if store_dir is not None else Path(f"{out}.store")
-    with connect(sched) as client:
+    with connect(sched) as client:          # the scheduler is checked before any extraction
+        pick = np.unique(np.linspace(0, len(tr) - 1, min(len(tr), CODEBOOK_IMAGES)).astype(int))
+        locs = extract([tr.image_paths[i] for i in pick], descriptor.local, progress=progress,
+                       progress_desc="codebook features").descriptors
+        descriptor.fit(locs)
         st = extract_to_store(tr.image_paths, tr.poses, descriptor, store, client=client, progress=progress,
                               log=log)
         est = fit_store(st, estimator, client=client, keep_stats=keep_stats, log=log)
