@@ -4,6 +4,7 @@ resumable extraction, and the error without the dask extra.
 
 References: the in-memory SASSE.fit (scikit-learn KMeans / LinearSVC), numpy centred
 products, sasse.features.extract (the existing serial extraction)."""
+import re
 import signal
 import subprocess
 import sys
@@ -386,6 +387,10 @@ def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
     assert main(["update", str(m), str(scene), "-o", str(tmp_path / "u.sasse"), "-q"]) == 0   # images
     assert "added 30 frames, 60 in all" in capsys.readouterr().out
     assert read_stats(model_io.load(tmp_path / "u.sasse")).stats[0].n == 60
+    # the store train wrote passes update's checks: same scene, same descriptor parameters
+    # read back from the model file (codebook SHA-256 included)
+    assert main(["update", str(m), f"{m}.store", "-o", str(tmp_path / "u2.sasse"), "-q"]) == 0
+    assert "added 30 frames, 60 in all" in capsys.readouterr().out
     assert main(["strip", str(tmp_path / "u.sasse")]) == 0
     assert "STAT" not in model_io.describe(tmp_path / "u.sasse")["extra_sections"]
     # an existing -o file is replaced only with --force (update and strip alike)
@@ -418,3 +423,101 @@ def test_pose_summary_merge_equals_the_whole(data):
     np.testing.assert_allclose(c[4:], P[:, 4:].mean(0), atol=1e-12)
     with pytest.raises(ValueError, match="empty part has no centre"):
         PoseSummary().center()
+
+
+# ------------------------------------------------------------------ update refuses foreign frames
+def _md5(path):
+    import hashlib
+
+    from pathlib import Path
+
+    return hashlib.md5(Path(path).read_bytes()).hexdigest()
+
+
+def _vlad_descriptor(seed, kind="sift"):
+    from sasse.features import VLAD, ImageDescriptor, LocalFeatures
+    from sasse.synthetic import sift_like_locals
+
+    codebook = sift_like_locals(4, seed, n_centres=2)[1]
+    if kind == "orb":
+        codebook = codebook[:, :32]
+    return ImageDescriptor(LocalFeatures(kind, 100), VLAD(n_clusters=2).set_codebook(codebook))
+
+
+def test_update_refuses_another_scene_another_codebook_and_a_landmark_map(tmp_path, capsys):
+    """The model's META dataset against the store manifest's dataset; the store's
+    descriptor parameters (fitted_sha256: SHA-256 of the descriptor section) against
+    the model's own descriptor (reference: hashlib over the VLAD section the model file
+    holds); a landmark map update cannot extend.  Each refusal is one CLI line, exit 2,
+    the model file unchanged (md5); --force merges (the map kept as it was)."""
+    import hashlib
+    import json
+
+    from sasse.cli import main
+    from sasse.scale.incremental import ForeignFramesError
+
+    desc = _vlad_descriptor(0)
+    rng = np.random.default_rng(0)
+    X = rng.random((300, desc.dim)).astype(np.float32)
+    P = make_scene(300, 10, d=8, seed=4).poses_train
+    kw = dict(r=10, n_clusters=1, random_state=0)
+    old = DescriptorStore.create(tmp_path / "old", desc.dim, params=desc.params(), dataset="sceneA")
+    old.append(X[:200], P[:200])
+    a = fit_store(old, SASSE(**kw), keep_stats=True)
+    model = save_with_stats(Localizer(a, desc), tmp_path / "m.sasse", dataset="sceneA")
+    loaded = Localizer.load(model)
+    section = model_io.load(model).extra_sections["VLAD"]
+    assert loaded.descriptor.params()["fitted_sha256"] == hashlib.sha256(bytes(section)).hexdigest()
+    before = _md5(model)
+
+    def store(name, params, dataset):
+        st = DescriptorStore.create(tmp_path / name, desc.dim, params=params, dataset=dataset)
+        st.append(X[200:], P[200:])
+        assert json.loads((tmp_path / name / "manifest.json").read_text())["dataset"] == dataset
+        return tmp_path / name
+
+    cases = [
+        (store("other-scene", desc.params(), "sceneB"), r"frames of the scene 'sceneB', the model was trained on "
+                                                        r"'sceneA'"),
+        (store("other-codebook", _vlad_descriptor(1).params(), "sceneA"),
+         r"descriptors made with another codebook [0-9a-f]{12}, the model's is "
+         + loaded.descriptor.params()["fitted_sha256"][:12] + r" \(SHA-256 of its descriptor section\)"),
+        (store("other-descriptor", _vlad_descriptor(0, "orb").params(), "sceneA"),
+         r"descriptors made with another descriptor: local \{.*\"kind\": \"orb\".*\}, the model's \{.*\"kind\": "
+         r"\"sift\""),
+        (store("no-params", None, "sceneA"), r"the store records no descriptor parameters"),
+    ]
+    for path, pattern in cases:
+        with pytest.raises(ForeignFramesError, match=pattern + r".*pass --force to merge anyway\)$") as e:
+            update(model, path)
+        assert e.value.path == str(path)
+        assert main(["update", str(model), str(path), "-q"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and re.search(pattern, err) and err.startswith("sasse update: error: "), err
+        assert _md5(model) == before                      # the model is not replaced
+    same = store("same", desc.params(), "sceneA")
+    assert update(model, same, tmp_path / "ok.sasse")["added"] == 100          # the same source merges
+    assert update(model, cases[0][0], tmp_path / "forced.sasse", force=True)["total"] == 300
+    assert read_stats(model_io.load(tmp_path / "forced.sasse")).stats[0].n == 300
+
+    # a landmark map: refused, and kept as it was with --force
+    from sasse.landmarks.mapfile import LandmarkMapData
+    from sasse.landmarks.pq import encode_pq, train_pq
+
+    D = rng.normal(size=(50, 16)).astype(np.float32)
+    C = train_pq(D, 4, 4)
+    lm = LandmarkMapData.from_arrays(rng.uniform(-3, 3, (50, 3)), encode_pq(C, D), C,
+                                     {"fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5, "width": 640,
+                                      "height": 480})
+    with_map = Localizer(a, desc)
+    with_map.set_landmarks(lm)
+    mapped = save_with_stats(with_map, tmp_path / "map.sasse", dataset="sceneA")
+    kept = _md5(mapped)
+    with pytest.raises(ForeignFramesError, match=r"the model has a landmark map \(50 landmarks\) that `update` "
+                                                 r"cannot extend"):
+        update(mapped, same)
+    assert _md5(mapped) == kept
+    update(mapped, same, force=True)
+    back = Localizer.load(mapped).landmarks
+    np.testing.assert_array_equal(back.codes, lm.codes)
+    np.testing.assert_array_equal(back.positions, lm.positions)

@@ -243,7 +243,8 @@ def _cmd_update(args) -> int:
     _refuse_existing_output(args)
 
     with connect(resolve_scheduler(args.scheduler, 0)) as client:
-        res = update(args.model, args.frames, args.output, client=client, progress=_progress(args), log=_log(args))
+        res = update(args.model, args.frames, args.output, client=client, progress=_progress(args), log=_log(args),
+                     force=args.force)
     print(f"{res['model']}: added {res['added']:,} frames, {res['total']:,} in all (per part "
           + ", ".join(f"{n:,}" for n in res["per_part"]) + ")"
           + (f"; {res['clamped']:,} new poses outside their part's range were clamped" if res["clamped"] else ""))
@@ -676,7 +677,10 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
     up.add_argument("--scheduler", default="none", metavar="none|local|tcp://HOST:8786",
                     help="Dask scheduler of the new frames' extraction and statistics (docs/cluster.md)")
-    up.add_argument("--force", action="store_true", help="overwrite an existing -o file")
+    up.add_argument("--force", action="store_true",
+                    help="overwrite an existing -o file, and merge frames the checks refuse: of another scene, "
+                         "described with another descriptor or codebook, or for a model with a landmark map "
+                         "(kept as it is)")
     up.set_defaults(func=_cmd_update)
     stp = command("strip")
     stp.add_argument("model", help="a model file")

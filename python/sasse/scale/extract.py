@@ -50,9 +50,10 @@ def _extract_shard(fn, images, poses, root, name, keys):
 
 
 def extract_to_store(images, poses, fn, root, *, client=None, shard_size=32, progress=True,
-                     log=None) -> DescriptorStore:
+                     log=None, dataset=None) -> DescriptorStore:
     """Describe image files with a fitted ``fn`` (``.compute(path) -> (d,)``, ``.params()``,
     ``.dim``) into the store at ``root``, resuming a previous run; returns the store.
+    ``dataset``: the scene's name, recorded in the manifest (``sasse update`` checks it).
 
     An unreadable image raises :class:`sasse.features.ImageReadError` naming it (the
     finished shards stay)."""
@@ -63,7 +64,7 @@ def extract_to_store(images, poses, fn, root, *, client=None, shard_size=32, pro
     if isinstance(shard_size, bool) or not isinstance(shard_size, (int, np.integer)) or shard_size < 1:
         raise ValueError(f"shard_size must be an integer >= 1, got {shard_size!r}")
     params = fn.params()
-    st = DescriptorStore.create(root, int(fn.dim), params=params, exist_ok=True)
+    st = DescriptorStore.create(root, int(fn.dim), params=params, exist_ok=True, dataset=dataset)
     if st.params != json.loads(json.dumps(params)):
         from sasse.scale.store import StoreError
 
@@ -116,4 +117,4 @@ def store_from_dataset(path, localizer, *, store_dir, client=None, split="train"
     localizer._need_descriptor()
     ds = load_dataset(path).split(split)
     return extract_to_store(ds.image_paths, ds.poses, localizer.descriptor, store_dir, client=client,
-                            progress=progress, log=log)
+                            progress=progress, log=log, dataset=ds.name)

@@ -153,10 +153,60 @@ def save_with_stats(localizer, path, dtype="float16", metadata=None, dataset=Non
     return localizer.save(path, dtype=dtype, metadata=metadata, dataset=dataset, extra_sections=[sec])
 
 
-def update(model_path, new, out=None, *, client=None, progress=False, log=None) -> dict:
+class ForeignFramesError(ValueError):
+    """New frames that :func:`update` refuses to merge (``force=True`` merges them):
+    ``.path`` (the store or dataset), ``.what``."""
+
+    def __init__(self, path, what):
+        self.path, self.what = os.fspath(path), what
+        super().__init__(f"{self.path}: {what}; `sasse update` replaces the model, so it refuses them "
+                         f"(pass --force to merge anyway)")
+
+
+def _check_new_frames(loc, new, scene, params, from_store):
+    """The checks of :func:`update` (its docstring): the same scene, the same descriptor
+    and codebook, no landmark map left behind.  ``scene``: the new frames' scene name
+    or None; ``params``: the store's descriptor parameters or None; ``from_store``:
+    whether the frames come from a store (a dataset folder is described with the
+    model's own descriptor)."""
+    old = loc.core.metadata.get("dataset") if isinstance(loc.core.metadata, dict) else None
+    if isinstance(old, str) and isinstance(scene, str) and old != scene:
+        raise ForeignFramesError(new, f"frames of the scene {scene!r}, the model was trained on {old!r}")
+    if from_store and loc.descriptor is not None:
+        mine = json.loads(json.dumps(loc.descriptor.params()))
+        if params is None:
+            raise ForeignFramesError(new, "the store records no descriptor parameters, so its descriptors cannot "
+                                          "be checked against the model's own descriptor")
+        theirs = params if isinstance(params, dict) else {"params": params}
+        differ = [k for k in sorted(set(theirs) | set(mine)) if k != "fitted_sha256" and theirs.get(k) != mine.get(k)]
+        if differ:
+            what = "descriptor: " + "; ".join(f"{k} {json.dumps(theirs.get(k), sort_keys=True)}, the model's "
+                                              f"{json.dumps(mine.get(k), sort_keys=True)}" for k in differ)
+            raise ForeignFramesError(new, f"descriptors made with another {what}")
+        if theirs.get("fitted_sha256") != mine["fitted_sha256"]:
+            raise ForeignFramesError(new, f"descriptors made with another codebook {str(theirs.get('fitted_sha256'))[:12]}"
+                                          f", the model's is {mine['fitted_sha256'][:12]} (SHA-256 of its "
+                                          f"descriptor section)")
+    if loc.landmarks is not None:
+        raise ForeignFramesError(new, f"the model has a landmark map ({len(loc.landmarks):,} landmarks) that "
+                                      f"`update` cannot extend (descriptor stores keep no local features), so the "
+                                      f"map would not cover the new frames; with --force the pose model takes "
+                                      f"them and the map is kept as it is")
+
+
+def update(model_path, new, out=None, *, client=None, progress=False, log=None, force=False) -> dict:
     """Add frames to a model with training statistics; writes ``out`` (default: in place,
     atomically).  ``new``: a descriptor store with poses, or a dataset folder (its
-    training split, described with the model's own descriptor).  Returns a summary."""
+    training split, described with the model's own descriptor).  Returns a summary.
+
+    Refused (:class:`ForeignFramesError`, before any extraction) unless ``force``:
+    frames of another scene (the model's META ``dataset`` against the store manifest's
+    ``dataset`` or the dataset folder's name; unknown on either side: not checked); a
+    store made with another descriptor or codebook (its manifest's ``params``, which
+    hold ``fitted_sha256``, the SHA-256 of the descriptor section, against the model's
+    own descriptor), or a store without ``params`` for a model that has a descriptor;
+    a model with a landmark map, which update cannot extend.  With ``force`` the
+    landmark map is kept as it was."""
     from sasse.estimator import SASSE, check_rows
     from sasse.localizer import Localizer
     from sasse.pose import as_poses
@@ -170,10 +220,16 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None) 
     except StoreError:
         if not Path(os.fspath(new)).is_dir() or (Path(os.fspath(new)) / "manifest.json").exists():
             raise
+        from sasse.datasets import load_dataset
         from sasse.scale.extract import store_from_dataset
 
+        if not force:
+            _check_new_frames(loc, new, load_dataset(new).name, None, from_store=False)
         st = store_from_dataset(new, loc, store_dir=f"{model_path}.update.store", client=client,
                                 progress=progress, log=log)
+    else:
+        if not force:
+            _check_new_frames(loc, new, st.dataset, st.params, from_store=True)
     d = loc.core.dim
     if st.dim != d:
         raise ValueError(f"{st.root}: descriptors of d = {st.dim}, the model's d = {d}")
@@ -228,7 +284,10 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None) 
     for key in ("library", "library_version", "created_unix", "training_params", "parts", "descriptor"):
         meta.pop(key, None)
     target = Path(os.fspath(out)) if out is not None else model_path
-    path = save_with_stats(Localizer(est, loc.descriptor), target, dtype=loc.core.storage, metadata=meta,
+    updated = Localizer(est, loc.descriptor)
+    if loc.landmarks is not None:                   # only with force: the map as it was
+        updated.set_landmarks(loc.landmarks)
+    path = save_with_stats(updated, target, dtype=loc.core.storage, metadata=meta,
                            dataset=loc.core.metadata.get("dataset"))
     return {"model": str(path), "added": len(st), "total": int(ts.labels.size), "clamped": clamped,
             "per_part": [int(s.n) for s in ts.stats], "estimator": est}

@@ -4,6 +4,7 @@ Layout of a store folder::
 
     manifest.json        {"format": "sasse-descriptor-store", "version": 1, "dim": d,
                           "params": descriptor parameters or null,
+                          "dataset": the scene's name or null (absent in older stores),
                           "shards": [{"name": ..., "rows": n_i}, ...]}   (row order)
     <name>.x.npy         (n_i, d) float32 descriptors
     <name>.poses.npy     (n_i, 7) float64 poses [qw qx qy qz tx ty tz] (training stores)
@@ -91,13 +92,17 @@ class DescriptorStore:
             raise StoreError(mf, "shards must be a list of {name, rows}")
         self.dim = d
         self.params = m.get("params")
+        #: Name of the scene the frames come from (``Dataset.name``), or None if unknown.
+        self.dataset = m.get("dataset") if isinstance(m.get("dataset"), str) else None
         self.shards = [(s["name"], s["rows"]) for s in shards]
         self.has_poses = bool(m.get("poses", True))
 
     @classmethod
-    def create(cls, root, dim: int, params=None, poses: bool = True, exist_ok: bool = False) -> "DescriptorStore":
+    def create(cls, root, dim: int, params=None, poses: bool = True, exist_ok: bool = False,
+               dataset: str | None = None) -> "DescriptorStore":
         """A new, empty store (an existing store is refused unless ``exist_ok``, which
-        opens it; its dim must match)."""
+        opens it; its dim must match).  ``dataset``: the scene's name, kept in the
+        manifest (an opened store takes the new name at its next manifest write)."""
         root = Path(os.fspath(root))
         if (root / "manifest.json").exists():
             if not exist_ok:
@@ -105,10 +110,11 @@ class DescriptorStore:
             st = cls(root)
             if st.dim != dim:
                 raise StoreError(root / "manifest.json", f"dim must be {dim}, found {st.dim}")
+            st.dataset = dataset if dataset is not None else st.dataset
             return st
         root.mkdir(parents=True, exist_ok=True)
         save_json(root / "manifest.json", {"format": FORMAT, "version": VERSION, "dim": int(dim),
-                                           "params": params, "poses": bool(poses), "shards": []})
+                                           "params": params, "poses": bool(poses), "dataset": dataset, "shards": []})
         return cls(root)
 
     def __len__(self):
@@ -120,7 +126,8 @@ class DescriptorStore:
     def _write_manifest(self):
         save_json(self.root / "manifest.json", {
             "format": FORMAT, "version": VERSION, "dim": self.dim, "params": self.params,
-            "poses": self.has_poses, "shards": [{"name": n, "rows": r} for n, r in self.shards]})
+            "poses": self.has_poses, "dataset": self.dataset,
+            "shards": [{"name": n, "rows": r} for n, r in self.shards]})
 
     def append(self, X, poses=None, name: str | None = None) -> str:
         """Add one shard of rows ``X (n, d)`` (stored float32) and ``poses (n, 7)``."""

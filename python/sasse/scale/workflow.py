@@ -230,7 +230,7 @@ def train_scaled(dataset_path, out, *, estimator, descriptor, scheduler="auto", 
                        progress_desc="codebook features").descriptors
         descriptor.fit(locs)
         st = extract_to_store(tr.image_paths, tr.poses, descriptor, store, client=client, progress=progress,
-                              log=log)
+                              log=log, dataset=ds.name)
         est = fit_store(st, estimator, client=client, keep_stats=keep_stats, log=log)
     loc = Localizer(est, descriptor)
     meta = {"descriptor_name": descriptor_name}
