@@ -16,6 +16,7 @@ import os
 import sys
 
 from sasse import __version__
+from sasse._entry import caused_by_interrupt, interrupted, raise_if_interrupted
 
 COLUMNS = [("method", "{}"), ("median_t_m", "{:>8.3f}"), ("median_r_deg", "{:>8.2f}"),
            ("within_0.5m_5deg", "{:>9.1%}"), ("storage_bytes", "{:>10,d}"), ("query_us", "{:>9.1f}"),
@@ -707,6 +708,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     parser = build_parser()
+    raise_if_interrupted()                              # a Ctrl-C that an import swallowed
     args, extra = parser.parse_known_args(argv)
     if extra and getattr(args, "command", None) == "localize" and not any(e.startswith("-") for e in extra):
         args.images = list(args.images) + extra         # images after the options
@@ -751,8 +753,6 @@ def run_command(args) -> int:
     except KeyboardInterrupt:
         if args.debug:
             raise
-        from sasse._entry import interrupted
-
         return interrupted(name)
     except BrokenPipeError:               # `sasse info m.sasse | head`: the reader left; say nothing
         devnull = os.open(os.devnull, os.O_WRONLY)
@@ -761,6 +761,8 @@ def run_command(args) -> int:
     except (ValueError, OSError) as e:    # bad input or an OS error: one line, no traceback
         if args.debug:
             raise
+        if caused_by_interrupt(e):        # a cleanup that failed while a Ctrl-C unwound
+            return interrupted(name)
         if isinstance(e, OSError) and e.filename is not None and e.strerror:
             msg = f"{e.filename}: {e.strerror}"
         else:
@@ -784,6 +786,8 @@ def run_command(args) -> int:
 def _internal_error(name, e, debug) -> int:
     if debug:
         raise e
+    if caused_by_interrupt(e):            # e.g. a RuntimeError wrapping a Ctrl-C in an import
+        return interrupted(name)
     print(f"{name}: internal error ({type(e).__name__}: {_one_line(e)}). This is a bug in sasse "
           f"{__version__}: please report it with the command line; --debug shows the traceback.",
           file=sys.stderr, flush=True)

@@ -187,12 +187,22 @@ def connect(scheduler: str):
     if scheduler == "none":
         yield None
         return
+    from sasse._pool import sigint_blocked
     from sasse.scale import require_dask
 
-    _, distributed = require_dask()
+    # --scheduler local: the worker processes must never see a terminal's Ctrl-C (they
+    # would print tracebacks); only this process handles it (one line, the cluster
+    # closed).  Dask spawns them from its event-loop thread, which `import distributed`
+    # starts: imported with SIGINT blocked, that thread and every process it starts keep
+    # it blocked, and a Ctrl-C meanwhile is delivered here right after.  (A library caller
+    # that imported distributed before gets workers that see SIGINT, as Dask's own.)
+    with sigint_blocked() if scheduler == "local" else contextlib.nullcontext():
+        _, distributed = require_dask()
     if scheduler == "local":
-        with distributed.LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1) as cluster, \
-                distributed.Client(cluster) as client:
+        with sigint_blocked():
+            cluster = distributed.LocalCluster(n_workers=os.cpu_count() or 1, threads_per_worker=1,
+                                               silence_logs="ERROR")
+        with cluster, distributed.Client(cluster) as client:
             yield client
     else:
         probe_scheduler(scheduler)
