@@ -10,6 +10,7 @@ import subprocess
 import sys
 import textwrap
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -391,6 +392,16 @@ def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
     # read back from the model file (codebook SHA-256 included)
     assert main(["update", str(m), f"{m}.store", "-o", str(tmp_path / "u2.sasse"), "-q"]) == 0
     assert "added 30 frames, 60 in all" in capsys.readouterr().out
+    # a dataset folder of another scene (here: the same images under another name) is
+    # refused before its extraction
+    import shutil
+
+    shutil.copytree(scene, tmp_path / "elsewhere")
+    shutil.rmtree(f"{m}.update.store")
+    assert main(["update", str(m), str(tmp_path / "elsewhere"), "-o", str(tmp_path / "u3.sasse"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "frames of the scene 'elsewhere', the model was trained on 'scene'" in err, err
+    assert not (tmp_path / "u3.sasse").exists() and not Path(f"{m}.update.store").exists()
     assert main(["strip", str(tmp_path / "u.sasse")]) == 0
     assert "STAT" not in model_io.describe(tmp_path / "u.sasse")["extra_sections"]
     # an existing -o file is replaced only with --force (update and strip alike)
