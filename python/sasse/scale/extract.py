@@ -90,7 +90,7 @@ def extract_to_store(images, poses, fn, root, *, client=None, shard_size=32, pro
                 bar.update(_extract_shard(fn, ims, P, root, name, keys))
         else:
             from sasse.scale import require_dask
-            from sasse.scale.workflow import completed, scatter
+            from sasse.scale.workflow import completed, result, scatter
 
             require_dask()
             fut_fn = scatter(client, fn)
@@ -98,7 +98,7 @@ def extract_to_store(images, poses, fn, root, *, client=None, shard_size=32, pro
                     for name, ims, P, keys in todo]
             try:
                 for f in completed(client, futs):
-                    bar.update(f.result())
+                    bar.update(result(client, f))
             except BaseException:
                 client.cancel(futs)
                 raise

@@ -132,12 +132,10 @@ class _Runner:
 
             require_dask()
 
-    def _wait(self, futures):
-        from sasse.scale.workflow import completed
+    def _results(self, futures):
+        from sasse.scale.workflow import results
 
-        for _ in completed(self.client, futures):      # a silent scheduler fails here, in one line
-            pass
-        return futures
+        return results(self.client, futures)        # a silent scheduler fails here, in one line
 
     def map(self, fn, items, **kw):
         if self.client is None:
@@ -145,12 +143,12 @@ class _Runner:
         from sasse.scale.workflow import scatter
 
         kw = {key: (scatter(self.client, v) if isinstance(v, np.ndarray) else v) for key, v in kw.items()}
-        return self.client.gather(self._wait(self.client.map(fn, items, pure=False, **kw)))
+        return self._results(self.client.map(fn, items, pure=False, **kw))
 
     def one(self, fn, *args):
         if self.client is None:
             return fn(*args)
-        return self._wait([self.client.submit(fn, *args, pure=False)])[0].result()
+        return self._results([self.client.submit(fn, *args, pure=False)])[0]
 
     def reduce_stats(self, specs, split_every, **kw):
         per = functools.partial(_chunk_stats, **kw)
@@ -160,7 +158,7 @@ class _Runner:
 
         bag = db.from_sequence(specs, npartitions=len(specs))
         red = bag.reduction(per, _merge_stats, split_every=split_every)
-        return self._wait([self.client.compute(red)])[0].result()
+        return self._results([self.client.compute(red)])[0]
 
 
 def _check_choice(name, v, options):

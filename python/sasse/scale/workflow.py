@@ -16,6 +16,7 @@ scheduler is no error).
 """
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import os
 import time
@@ -24,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["LOCAL_THRESHOLD_IMAGES", "HANDSHAKE_TIMEOUT", "SILENCE_TIMEOUT", "SchedulerError", "resolve_scheduler",
-           "uses_store", "probe_scheduler", "connect", "completed", "scatter", "train_scaled"]
+           "uses_store", "probe_scheduler", "connect", "completed", "result", "results", "scatter", "train_scaled"]
 
 #: Above this many training images ``--scheduler auto`` starts a LocalCluster: at the
 #: default VLAD d = 1,024 that is 200 MB of float32 descriptors and about 15 minutes of
@@ -40,6 +41,8 @@ HANDSHAKE_TIMEOUT = 10.0
 SILENCE_TIMEOUT = 60.0
 #: Seconds between the pings of a wait (each bounded by as much).
 PING_INTERVAL = 5.0
+#: What a timed-out Dask call raises (one class from Python 3.11 on, two before).
+_TIMEOUTS = (TimeoutError, asyncio.TimeoutError)
 
 
 class SchedulerError(ValueError):
@@ -98,8 +101,6 @@ def probe_scheduler(address: str, timeout: float | None = None) -> dict:
     connection whose TCP connect, handshake and reply together must take less than
     ``timeout`` seconds (default :data:`HANDSHAKE_TIMEOUT`); :class:`SchedulerError`
     otherwise, or when the reply is not a scheduler's or it has no workers."""
-    import asyncio
-
     from sasse.scale import require_dask
 
     require_dask()
@@ -143,7 +144,7 @@ def _alive(client) -> bool:
     try:
         client.sync(client.scheduler.identity, callback_timeout=PING_INTERVAL)
         return True
-    except (TimeoutError, OSError):
+    except (*_TIMEOUTS, OSError):
         return False
 
 
@@ -158,7 +159,7 @@ def completed(client, futures, silence: float | None = None):
     while pending:
         try:
             done, pending = distributed.wait(list(pending), timeout=PING_INTERVAL, return_when="FIRST_COMPLETED")
-        except TimeoutError:
+        except _TIMEOUTS:
             done = set()
         if done:
             heard = time.monotonic()
@@ -171,11 +172,29 @@ def completed(client, futures, silence: float | None = None):
                                  f"shards of an extraction are kept, run the command again to resume")
 
 
+def result(client, future):
+    """``future.result()`` within :data:`SILENCE_TIMEOUT` seconds (the data of a finished
+    task, fetched from its worker)."""
+    try:
+        return future.result(timeout=SILENCE_TIMEOUT)
+    except _TIMEOUTS:
+        raise SchedulerError(getattr(client.scheduler, "address", "?"),
+                             f"fetching a result got no reply for {SILENCE_TIMEOUT:g} s") from None
+
+
+def results(client, futures) -> list:
+    """The results of ``futures`` in their order, each waited for by :func:`completed`
+    and fetched by :func:`result`."""
+    for _ in completed(client, futures):
+        pass
+    return [result(client, f) for f in futures]
+
+
 def scatter(client, value):
     """``client.scatter(value, broadcast=True)`` within :data:`SILENCE_TIMEOUT` seconds."""
     try:
         return client.scatter(value, broadcast=True, timeout=SILENCE_TIMEOUT)
-    except TimeoutError:
+    except _TIMEOUTS:
         raise SchedulerError(getattr(client.scheduler, "address", "?"),
                              f"scattering data got no reply for {SILENCE_TIMEOUT:g} s") from None
 
