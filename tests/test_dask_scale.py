@@ -388,20 +388,6 @@ def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
     assert main(["update", str(m), str(scene), "-o", str(tmp_path / "u.sasse"), "-q"]) == 0   # images
     assert "added 30 frames, 60 in all" in capsys.readouterr().out
     assert read_stats(model_io.load(tmp_path / "u.sasse")).stats[0].n == 60
-    # the store train wrote passes update's checks: same scene, same descriptor parameters
-    # read back from the model file (codebook SHA-256 included)
-    assert main(["update", str(m), f"{m}.store", "-o", str(tmp_path / "u2.sasse"), "-q"]) == 0
-    assert "added 30 frames, 60 in all" in capsys.readouterr().out
-    # a dataset folder of another scene (here: the same images under another name) is
-    # refused before its extraction
-    import shutil
-
-    shutil.copytree(scene, tmp_path / "elsewhere")
-    shutil.rmtree(f"{m}.update.store")
-    assert main(["update", str(m), str(tmp_path / "elsewhere"), "-o", str(tmp_path / "u3.sasse"), "-q"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "frames of the scene 'elsewhere', the model was trained on 'scene'" in err, err
-    assert not (tmp_path / "u3.sasse").exists() and not Path(f"{m}.update.store").exists()
     assert main(["strip", str(tmp_path / "u.sasse")]) == 0
     assert "STAT" not in model_io.describe(tmp_path / "u.sasse")["extra_sections"]
     # an existing -o file is replaced only with --force (update and strip alike)
@@ -416,6 +402,20 @@ def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
     assert "STAT" not in model_io.describe(keep)["extra_sections"]
     assert main(["train", str(scene), "-o", str(tmp_path / "x.sasse"), "--scheduler", "udp:/x"]) == 2
     assert "scheduler must be auto, none, local or an address" in capsys.readouterr().err
+    # the store train wrote passes update's checks: same scene, same descriptor parameters
+    # read back from the model file (codebook SHA-256 included)
+    assert main(["update", str(m), f"{m}.store", "-o", str(tmp_path / "u2.sasse"), "-q"]) == 0
+    assert "added 30 frames, 60 in all" in capsys.readouterr().out
+    # a dataset folder of another scene (here: the same images under another name) is
+    # refused before its extraction
+    import shutil
+
+    shutil.copytree(scene, tmp_path / "elsewhere")
+    shutil.rmtree(f"{m}.update.store")
+    assert main(["update", str(m), str(tmp_path / "elsewhere"), "-o", str(tmp_path / "u3.sasse"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "frames of the scene 'elsewhere', the model was trained on 'scene'" in err, err
+    assert not (tmp_path / "u3.sasse").exists() and not Path(f"{m}.update.store").exists()
 
 
 def test_pose_summary_merge_equals_the_whole(data):
