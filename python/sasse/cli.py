@@ -16,6 +16,7 @@ import os
 import sys
 
 from sasse import __version__
+from sasse._entry import caused_by_interrupt, interrupted, raise_if_interrupted
 
 COLUMNS = [("method", "{}"), ("median_t_m", "{:>8.3f}"), ("median_r_deg", "{:>8.2f}"),
            ("within_0.5m_5deg", "{:>9.1%}"), ("storage_bytes", "{:>10,d}"), ("query_us", "{:>9.1f}"),
@@ -243,7 +244,8 @@ def _cmd_update(args) -> int:
     _refuse_existing_output(args)
 
     with connect(resolve_scheduler(args.scheduler, 0)) as client:
-        res = update(args.model, args.frames, args.output, client=client, progress=_progress(args), log=_log(args))
+        res = update(args.model, args.frames, args.output, client=client, progress=_progress(args), log=_log(args),
+                     force=args.force)
     print(f"{res['model']}: added {res['added']:,} frames, {res['total']:,} in all (per part "
           + ", ".join(f"{n:,}" for n in res["per_part"]) + ")"
           + (f"; {res['clamped']:,} new poses outside their part's range were clamped" if res["clamped"] else ""))
@@ -355,7 +357,8 @@ def _cmd_localize(args) -> int:
     if args.descriptors is None and not args.images:
         raise ValueError("no images given")
     conv = resolve_convention(fmt, args.convention, args.confidence)      # errors before any work
-    if args.output:
+    stream = _output_stream(args.output) if args.output else None
+    if args.output and stream is None:
         check_output(args.output, args.force)
     loc = Localizer.load(args.model)
     if args.descriptors is not None:
@@ -373,12 +376,56 @@ def _cmd_localize(args) -> int:
                 if r["refined"]:
                     poses[i], conf[i] = r["pose"], max(float(r["confidence"]), 1e-300)
     conf = conf if args.confidence else None
-    if args.output:
+    if stream is not None:
+        _write_stream(args.output, stream, format_results(names, poses, fmt, conv, conf))
+        if stream != "stdout":
+            print(f"{args.output}: {len(poses)} poses ({fmt}, {conv})")
+    elif args.output:
         path = write_results(args.output, names, poses, fmt, conv, conf, force=args.force)
         print(f"{path}: {len(poses)} poses ({fmt}, {conv})")
     else:
         sys.stdout.write(format_results(names, poses, fmt, conv, conf))
     return 0
+
+
+def _output_stream(path):
+    """How ``--output PATH`` is written when it is not a results file to replace atomically:
+    ``"stdout"`` / ``"stderr"`` when it is this process's own stream (``/dev/stdout``, also
+    when that is redirected to a file), ``"special"`` for another file that is not regular
+    (a FIFO, a terminal, ``/dev/null``): written in place, no --force needed, nothing can be
+    lost; None for a regular file or a new path (``results.write_results``)."""
+    import stat
+
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        raise OSError(e.errno, e.strerror, os.fspath(path)) from None
+    for name, stream in (("stdout", sys.stdout), ("stderr", sys.stderr)):
+        try:
+            if os.path.samestat(st, os.fstat(stream.fileno())):
+                return name
+        except (OSError, ValueError, AttributeError):
+            continue                   # closed or replaced (a test's capture): not this file
+    return None if stat.S_ISREG(st.st_mode) or stat.S_ISDIR(st.st_mode) else "special"
+
+
+def _write_stream(path, stream, text):
+    """Write ``text`` to the ``--output`` ``path`` that :func:`_output_stream` classified;
+    an OS error names ``path`` as the user gave it."""
+    try:
+        if stream in ("stdout", "stderr"):
+            f = getattr(sys, stream)
+            f.write(text)
+            f.flush()
+        else:
+            with open(path, "w", encoding="utf-8") as f:
+                f.write(text)
+    except BrokenPipeError:
+        raise
+    except OSError as e:
+        raise OSError(e.errno, e.strerror, os.fspath(path)) from None
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -605,7 +652,8 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("--descriptors", metavar="X.npy",
                      help="(n, d) float array (.npy, or .npz with one array or an 'X' member) of descriptors "
                           "computed elsewhere, instead of images (default: compute them from the images)")
-    loc.add_argument("--output", metavar="FILE", help="write the poses to FILE (default: print them)")
+    loc.add_argument("--output", metavar="FILE", help="write the poses to FILE, atomically; a FIFO, /dev/stdout or another "
+                                                    "non-regular file is written in place (default: print them)")
     loc.add_argument("--format", choices=RESULT_FORMATS,
                      help="hloc: 'name qw qx qy qz tx ty tz' lines as hloc writes and reads; json; csv; text: "
                           "the printed table (default: from the --output suffix, .json, .csv, else hloc; "
@@ -632,7 +680,10 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
     up.add_argument("--scheduler", default="none", metavar="none|local|tcp://HOST:8786",
                     help="Dask scheduler of the new frames' extraction and statistics (docs/cluster.md)")
-    up.add_argument("--force", action="store_true", help="overwrite an existing -o file")
+    up.add_argument("--force", action="store_true",
+                    help="overwrite an existing -o file, and merge frames the checks refuse: of another scene, "
+                         "described with another descriptor or codebook, or for a model with a landmark map "
+                         "(kept as it is)")
     up.set_defaults(func=_cmd_update)
     stp = command("strip")
     stp.add_argument("model", help="a model file")
@@ -659,6 +710,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     parser = build_parser()
+    raise_if_interrupted()                              # a Ctrl-C that an import swallowed
     args, extra = parser.parse_known_args(argv)
     if extra and getattr(args, "command", None) == "localize" and not any(e.startswith("-") for e in extra):
         args.images = list(args.images) + extra         # images after the options
@@ -703,8 +755,7 @@ def run_command(args) -> int:
     except KeyboardInterrupt:
         if args.debug:
             raise
-        print(f"\n{name}: interrupted", file=sys.stderr, flush=True)
-        return 130
+        return interrupted(name)
     except BrokenPipeError:               # `sasse info m.sasse | head`: the reader left; say nothing
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())           # no second error when Python flushes stdout
@@ -712,6 +763,8 @@ def run_command(args) -> int:
     except (ValueError, OSError) as e:    # bad input or an OS error: one line, no traceback
         if args.debug:
             raise
+        if caused_by_interrupt(e):        # a cleanup that failed while a Ctrl-C unwound
+            return interrupted(name)
         if isinstance(e, OSError) and e.filename is not None and e.strerror:
             msg = f"{e.filename}: {e.strerror}"
         else:
@@ -735,6 +788,8 @@ def run_command(args) -> int:
 def _internal_error(name, e, debug) -> int:
     if debug:
         raise e
+    if caused_by_interrupt(e):            # e.g. a RuntimeError wrapping a Ctrl-C in an import
+        return interrupted(name)
     print(f"{name}: internal error ({type(e).__name__}: {_one_line(e)}). This is a bug in sasse "
           f"{__version__}: please report it with the command line; --debug shows the traceback.",
           file=sys.stderr, flush=True)
