@@ -2,6 +2,7 @@
 one second in all), and the golden 1.0 file: the bases the campaign mutates."""
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +17,21 @@ TARGETS = {
     "locf": (b"LOCF", b"VLAD"),
     "landmarks": (b"CAMK", b"LMPQ", b"LMKS"),
     "stat": (b"STAT",),
+    "lknd": (b"LKND", b"VLAD", b"LMKS"),   # user feature rows named by VLAD and LMKS
 }
+
+#: The LKND rows of the "lknd" base: (code, dim, flags, name); the VLAD names 256, the
+#: landmark map 258.
+USER_ROWS = ((256, 8, 0, b"desc8"), (257, 256, 1, b"bits-x"), (258, 128, 0, b"my_feat"))
+
+
+def lknd_body(rows) -> bytes:
+    """An LKND body as docs/model-format.md lays it out: u32 version 1, u32 count, then
+    per row u32 code, dim, flags, name length and the name zero-padded to 4."""
+    out = struct.pack("<II", 1, len(rows))
+    for code, dim, flags, name in rows:
+        out += struct.pack("<IIII", code, dim, flags, len(name)) + name + b"\0" * (-len(name) % 4)
+    return out
 
 
 def _fit(d, **kw):
@@ -70,6 +85,15 @@ def build(folder: Path) -> dict:
     st.append(sc.X_train, sc.poses_train)
     est = fit_store(st, SASSE(r=3, n_clusters=2, encoding="gray", precision=3, random_state=0), keep_stats=True)
     save_with_stats(Localizer(est, None), folder / "stat.sasse")
+    # User feature rows: a VLAD of user kind 256 (D = 8, K = 2, d = 16) and a landmark
+    # map of user kind 258 (a version-2 LMKS, m dsub = 128).
+    vb = struct.pack("<IIIIII", 2, 8, 7, 256, 500, 8) + rng.random((2, 8)).astype("<f4").tobytes()
+    secs = {t: b for t, b, _ in lm.sections()}
+    lmks = bytearray(secs[b"LMKS"])
+    struct.pack_into("<I", lmks, 12, 258)
+    model_io.save(_fit(16, r=4), folder / "lknd.sasse", descriptor="vlad",
+                  extra_sections=[(b"LKND", lknd_body(USER_ROWS), 0), (b"VLAD", vb, 0), (b"CAMK", secs[b"CAMK"], 0),
+                                  (b"LMPQ", secs[b"LMPQ"], 0), (b"LMKS", bytes(lmks), 0)])
     golden = Path(__file__).parents[1] / "data" / "golden_v1.sasse"
     (folder / "golden.sasse").write_bytes(golden.read_bytes())
     return {name: (folder / f"{name}.sasse").read_bytes() for name in TARGETS}

@@ -10,63 +10,24 @@ import mutate
 import oracle
 import reference_parser as rp
 
-#: Rules of the reference parser that today's library readers do not check: a file
+#: Rules of the reference parser that the library's reader does not check: a file
 #: that breaks one of them and loads is a *known* disagreement, listed and counted but
 #: not a failure; each has its own strict-xfail test in test_attack.py, which flips
-#: when the readers move into C++.  Any other disagreement fails the campaign.
+#: when the reader checks it.  Any other disagreement fails the campaign.
 KNOWN_LAX = {
-    "reserved.header": "reserved header bytes (45..59; 27 in 1.0; 44 before 1.2) are not checked",
-    "reserved.part": "the reserved u32 of PART is not checked",
-    "padding.missing": "a last section without its padding loads",
-    "padding.nonzero": "padding bytes are not checked",
-    "VLAD.D_local": "the VLAD's D is not checked against its local feature's length",
-    "FISH.D_local": "the FISH's D is not checked against its local feature's length",
-    "FISH.max_features": "Python's FISH reader takes max_features >= 2^31 (then OpenCV fails at localize)",
-    "CAMK.finite": "Python's CAMK reader takes an infinite fx or fy",
-    "CAMK.side_cap": "Python's CAMK reader takes a width or height >= 2^20",
-    "LMKS.max_features": "Python's LMKS reader takes max_features > 2^24",
-    "LMKS.max_features_zero": "max_features = 0 loads; every localize then fails",
-    "LMPQ.dim": "the PQ codebook's m dsub is not checked against RootSIFT's 128",
-    "STAT.reserved": "read_stats does not check the reserved u32",
-    "STAT.model": "read_stats does not check k, d, L against the model",
-    "STAT.arrays": "read_stats takes any array list it can reshape",
-    "STAT.json_types": "read_stats takes JSON values of the wrong type",
-    "STAT.trailing": "read_stats takes bytes after the arrays",
-    "STAT.padding": "read_stats does not check padding",
-    "STAT.finite": "read_stats takes NaN and Inf statistics",
-    "STAT.labels": "read_stats takes labels >= k",
+    "LMPQ.dim": "the PQ codebook's m dsub is not checked against the map feature's dimension",
 }
 #: Refusals by the library of files the reference accepts, known: (message pattern, why).
-KNOWN_STRICT = [
-    (r"FISH section: option bits must be a subset of 0x3, local kind in 0\.\.2",
-     "Python's FISH reader refuses local kinds 3 (AKAZE) and 4 (BRISK), which the doc allows"),
-]
-
+KNOWN_STRICT: list = []
 #: Untyped errors the library is known to raise: (type, pattern in the traceback, why).
-KNOWN_UNTYPED = [
-    ("IndexError", r"incremental\.py.*read_stats[\s\S]*s\.n = ns\[j\]",
-     "read_stats indexes the JSON's n by part before checking its length (IndexError)"),
-    ("MemoryError", r"incremental\.py.*read_stats[\s\S]*PartStats\(d, L\)",
-     "read_stats allocates PartStats(d, L) from the JSON's d and L before checking them (MemoryError)"),
-]
-
-#: A refusal names what was wrong: a FormatError the file and the byte offset
-#: (``<file>: byte <n>: ...``), any other error the file or the section it comes from.
-NAMES_A_SECTION = re.compile(r"\b(VLAD|FISH|LOCF|CAMK|LMPQ|LMKS|STAT)\b|descriptor section")
-#: Refusals known to name neither: (message pattern, why).
-KNOWN_VAGUE = [
-    (r"^codebook must be finite$", "the C++ VLAD reader says 'codebook must be finite': no section, no file"),
-    (r"^GMM weights and variances must be positive", "Python's FISH reader says 'GMM weights ...': no section"),
-    (r"^landmarks: positions must be finite$",
-     "an LMKS centre that overflows float32 is refused by the LandmarkMap constructor: no section, no byte"),
-    (r"^cannot reshape array", "read_stats lets numpy's reshape error out: no section, no byte"),
-]
+KNOWN_UNTYPED: list = []
+#: Refusals known not to name the file and the byte: (message pattern, why).
+KNOWN_VAGUE: list = []
 
 
 def vague(r: dict) -> bool:
-    if r["error_type"] == "FormatError":
-        return not r["message"].startswith(f"{r['path']}: byte ")
-    return not (NAMES_A_SECTION.search(r["message"]) or r["message"].startswith(f"{r['path']}: "))
+    """A refusal names the file and the byte offset: ``<file>: byte <n>: ...``."""
+    return not r["message"].startswith(f"{r['path']}: byte ")
 
 
 def reference_verdict(data: bytes):

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-U32_VALUES = (0, 1, 2, 3, 4, 7, 8, 9, 16, 32, 33, 64, 65, 127, 128, 255, 256, 65535, 65536, 65537,
+U32_VALUES = (0, 1, 2, 3, 4, 5, 7, 8, 9, 16, 32, 33, 64, 65, 127, 128, 255, 256, 257, 258, 65535, 65536, 65537,
               1 << 20, 1 << 24, (1 << 24) + 1, 2**31 - 1, 2**31, 2**32 - 1)
 F64_VALUES = (float("nan"), float("inf"), float("-inf"), 1e300, -1e300, 1e30, -1.0, 0.0, -0.0, 1e-300, 2.0, 1.5)
 F32_VALUES = (float("nan"), float("inf"), float("-inf"), 3e38, -3e38, 1e30, -1.0, 0.0, -0.0, 1e-45, 2.0)
@@ -34,6 +34,9 @@ FIELDS = {
     b"LMPQ": [(0, "u32"), (4, "u32"), (8, "u32"), (12, "u32")],
     b"LMKS": [(0, "u32"), (4, "u32"), (8, "u32"), (12, "u32"), (16, "u32"), (20, "f64"), (28, "f64"), (36, "f64")],
     b"STAT": [(0, "u32"), (4, "u32"), (8, "u64")],
+    # version, count, then the first two rows' code, dim, flags, name length
+    b"LKND": [(0, "u32"), (4, "u32"), (8, "u32"), (12, "u32"), (16, "u32"), (20, "u32"), (32, "u32"), (36, "u32"),
+              (40, "u32"), (44, "u32")],
 }
 SIZES = {"u8": 1, "u16": 2, "u32": 4, "u64": 8, "f16": 2, "f32": 4, "f64": 8}
 
@@ -98,6 +101,8 @@ def _arrays(tag: bytes, body: bytes, header: bytes):
     if tag == b"LMKS" and len(body) >= 44:
         n = struct.unpack_from("<I", body, 4)[0]
         return [(44, 44 + 6 * n, "f16"), (44 + 6 * n, len(body), "u8")]
+    if tag == b"LKND":
+        return [(8, len(body), "u8")]          # the rows, names included, byte by byte
     if tag == b"STAT" and len(body) >= 16:
         J = struct.unpack_from("<Q", body, 8)[0]
         return [(16 + J + (-J % 8), len(body), "f64")]
@@ -272,7 +277,7 @@ def mutate(base: bytes, seed: tuple, tag: bytes) -> Mutation:
         desc += f" length field {len(body)} -> {(len(body) + delta) % 2**64}"
         return Mutation(seed, desc, data if stale else fix_crcs(bytes(data), payload_size=False))
     elif op == "tag":
-        others = [b"VLAD", b"FISH", b"LOCF", b"CAMK", b"LMPQ", b"LMKS", b"STAT", b"META", b"ROUT", b"PART",
+        others = [b"VLAD", b"FISH", b"LOCF", b"CAMK", b"LMPQ", b"LMKS", b"STAT", b"LKND", b"META", b"ROUT", b"PART",
                   b"vlad", b"V\x00AD", b"V AD", b"ZZZZ"]
         t = others[rng.integers(len(others))]
         desc += f" renamed {t!r}"

@@ -2,11 +2,11 @@
 public loading path in a child process (a crash or a hang is a finding, not a dead
 pytest), and its verdict and content are compared with :mod:`reference_parser`.
 
-:func:`strict_load` is the one place that names the library's readers.  Today it is
-``Localizer.load`` (C++ container and VLAD codebook; Python FISH, LOCF and landmark
-readers) plus the C++ per-section readers the bindings expose (``VladEncoder
-.from_model``, ``landmarks.from_model``) and, with a ``STAT`` section, Python's
-``read_stats``.  When every section reader is in C++, switch it to those alone.
+:func:`strict_load` is the one place that names the library's readers: the C++ model
+reader alone (``sasse.load``, which runs the section table's parser on every known
+section at load), then the section bindings (``_core.descriptor_section``,
+``landmark_sections``, ``stat_section``, ``local_features(model)``) for the content
+the comparison needs.  No Python reader is involved.
 """
 from __future__ import annotations
 
@@ -22,10 +22,8 @@ from pathlib import Path
 import numpy as np
 
 #: The typed errors a refusal may raise (names: the child reports the class name).
-#: ValueError covers what today's Python readers raise (``descriptor sections: ...``,
-#: ``LandmarkSectionError``, ``StatsSectionError``, the C++ ``std::invalid_argument``);
-#: the C++ container raises FormatError.
-ALLOWED_ERRORS = ("FormatError", "LandmarkSectionError", "StatsSectionError", "ValueError")
+#: Every refusal of a file's content is a ``sasse.FormatError`` naming the byte offset.
+ALLOWED_ERRORS = ("FormatError",)
 #: Refusals that say the local feature needs an OpenCV this machine lacks (not a verdict).
 ENVIRONMENT_ERRORS = ("FeatureUnavailableError",)
 PER_FILE_TIMEOUT_S = 20.0
@@ -33,24 +31,16 @@ WORKER = Path(__file__).with_name("_worker.py")
 
 
 def strict_load(path):
-    """``(localizer, training stats or None)`` of a model file through the strictest
-    public readers, or the reader's exception."""
+    """``(model, content)`` of a model file through the C++ reader, or its exception;
+    ``content`` holds what the section bindings return: ``descriptor``, ``landmarks``,
+    ``stat`` (each None without the section) and ``kinds`` (the file's user rows)."""
     import sasse
     from sasse import _core
 
-    loc = sasse.Localizer.load(path)
-    m = loc.core
-    secs = m.extra_sections
-    if m.descriptor_kind == "vlad":
-        _core.VladEncoder.from_model(m)
-    if "LMKS" in secs:
-        _core.landmarks.from_model(m)
-    stats = None
-    if "STAT" in secs:
-        from sasse.scale.incremental import read_stats
-
-        stats = read_stats(m, os.fspath(path))
-    return loc, stats
+    m = sasse.load(path)
+    content = {"descriptor": _core.descriptor_section(m), "landmarks": _core.landmark_sections(m),
+               "stat": _core.stat_section(m), "kinds": [r for r in _core.local_features(m) if r["user"]]}
+    return m, content
 
 
 # ------------------------------------------------------------------- summaries
@@ -72,7 +62,9 @@ def _f64(a):
     return digest(np.asarray(a, "<f8"))
 
 
-DEFAULT_OCTAVES = {0: 3, 1: 3, 3: 4, 4: 3}
+#: OpenCV's default octaves of the kinds that have them (LOCF 0xFFFFFFFF means these).
+DEFAULT_OCTAVES = {0: 3, 1: 3, 3: 4, 4: 3, 5: 3}
+STAT_PART_ARRAYS = ("mean_x", "mean_y", "Sxx", "Sxy", "Syy", "lo", "hi", "qq", "tsum")
 
 
 def _scales(local, octaves, downscale):
@@ -81,19 +73,33 @@ def _scales(local, octaves, downscale):
     return [octaves, downscale]
 
 
-def _stat_summary(k, d, L, n, seeds, params, centers, router, labels, parts):
-    """parts: per part (mean_x, mean_y, Sxx upper, Sxy, Syy upper, lo, hi, qq, tsum)."""
-    return {"k": k, "d": d, "L": L, "n": [int(x) for x in n], "part_seeds": [int(x) for x in seeds],
-            "params": json.dumps(params, sort_keys=True), "centers": _f64(np.reshape(centers, (k, -1))),
-            "router": _f64(router), "labels": digest(np.asarray(labels, "<i8")),
-            "parts": [[_f64(np.ravel(a)) for a in p] for p in parts]}
+def _stat_summary(head, arrays):
+    """The STAT content from its JSON header and ``{name: array}`` (arrays as stored)."""
+    k = head["k"]
+    return {"k": k, "d": head["d"], "L": head["L"], "n": [int(x) for x in head["n"]],
+            "part_seeds": [int(x) for x in head["part_seeds"]], "params": json.dumps(head["params"], sort_keys=True),
+            "centers": _f64(arrays["centers"]), "router": _f64(arrays["router"]),
+            "labels": digest(np.asarray(arrays["labels"], "<i8")),
+            "parts": [[_f64(np.ravel(arrays[f"{j}.{n}"])) for n in STAT_PART_ARRAYS] for j in range(k)]}
 
 
-def summary_of_library(loc, stats) -> dict:
-    """What the library loaded, in the terms of :func:`summary_of_reference`."""
-    from sasse.features.local import LOCAL_CODES
+def _descriptor_summary(dsc, octaves, downscale):
+    arrays = [_f32(dsc["codebook"])] if dsc["kind"] == "vlad" else \
+        [_f32(dsc["weights"]), _f32(dsc["means"]), _f32(dsc["variances"])]
+    return ([dsc["kind"], int(dsc["options"]), int(dsc["local"]), int(dsc["max_features"]), int(dsc["orb_levels"]),
+             arrays], _scales(dsc["local"], octaves, downscale))
 
-    m = loc.core
+
+def _landmark_summary(lm):
+    return [[int(lm["width"]), int(lm["height"]), float(lm["fx"]), float(lm["fy"]), float(lm["cx"]),
+             float(lm["cy"])], int(lm["max_features"]), int(lm["feature"]), _f64(lm["centre"]),
+            digest(np.asarray(lm["positions16"], "<f2")), digest(np.asarray(lm["codes"], np.uint8)),
+            digest(np.asarray(lm["codebook"], "<f2"))]
+
+
+def summary_of_library(m, content) -> dict:
+    """What the library loaded (``strict_load``'s model and content), in the terms of
+    :func:`summary_of_reference`."""
     s = {"d": m.dim, "k": m.num_parts, "bits": m.bits, "encoding": m.encoding, "storage": m.storage,
          "decoder": m.decoder, "rotation": m.rotation, "descriptor_kind": m.descriptor_kind,
          "router": _f32(m.router) if m.num_parts > 1 else None,
@@ -101,33 +107,15 @@ def summary_of_library(loc, stats) -> dict:
                    for p in m.parts],
          "meta": json.dumps(m.metadata, sort_keys=True),
          "extra": {t: hashlib.sha256(bytes(b)).hexdigest()[:24] for t, b in m.extra_sections.items()},
-         "descriptor": None, "scales": None, "landmarks": None, "stat": None}
-    if loc.descriptor is not None:
-        agg, lf = loc.descriptor.aggregator, loc.descriptor.local
-        local = LOCAL_CODES[lf.kind]
-        if agg.kind == "vlad":
-            opts = int(agg.intra_norm) | int(agg.power_norm) << 1 | int(agg.l2_norm) << 2
-            arrays = [_f32(agg.codebook_)]
-        else:
-            opts = int(agg.power_norm) | int(agg.l2_norm) << 1
-            arrays = [_f32(agg.weights_), _f32(agg.means_), _f32(agg.variances_)]
-        s["descriptor"] = [agg.kind, opts, local, lf.max_features, lf.orb_levels, arrays]
-        s["scales"] = _scales(local, lf.octaves, lf.downscale)
-    if loc.landmarks is not None:
-        lm = loc.landmarks
-        i = lm.intrinsics
-        s["landmarks"] = [[int(i["width"]), int(i["height"]), float(i["fx"]), float(i["fy"]), float(i["cx"]),
-                           float(i["cy"])], int(lm.max_features), lm.feature, _f64(lm.centre),
-                          digest(np.asarray(lm.positions16, "<f2")), digest(np.asarray(lm.codes, np.uint8)),
-                          digest(np.asarray(lm.codebook, "<f2"))]
-    if stats is not None:
-        k = len(stats.stats)
-        parts = []
-        for st, p in zip(stats.stats, stats.poses):
-            iu, iv = np.triu_indices(st.Sxx.shape[0]), np.triu_indices(st.Syy.shape[0])
-            parts.append((st.mean_x, st.mean_y, st.Sxx[iu], st.Sxy, st.Syy[iv], p.lo, p.hi, p.qq, p.tsum))
-        s["stat"] = _stat_summary(k, m.dim, stats.stats[0].mean_y.size if k else 0, [st.n for st in stats.stats],
-                                  stats.part_seeds, stats.params, stats.centers, stats.router, stats.labels, parts)
+         "descriptor": None, "scales": None, "landmarks": None, "stat": None,
+         "kinds": sorted([int(r["code"]), r["name"], int(r["dim"]), bool(r["binary"])] for r in content["kinds"])}
+    dsc = content["descriptor"]
+    if dsc is not None:
+        s["descriptor"], s["scales"] = _descriptor_summary(dsc, dsc["octaves"], dsc["downscale"])
+    if content["landmarks"] is not None:
+        s["landmarks"] = _landmark_summary(content["landmarks"])
+    if content["stat"] is not None:
+        s["stat"] = _stat_summary(content["stat"]["header"], content["stat"]["arrays"])
     return s
 
 
@@ -140,26 +128,17 @@ def summary_of_reference(ref: dict) -> dict:
                     _f64(p["center"])] for p in ref["parts"]],
          "meta": json.dumps(ref["meta"] or {}, sort_keys=True),
          "extra": {t.decode(): hashlib.sha256(b).hexdigest()[:24] for t, b in ref["extra"].items()},
-         "descriptor": None, "scales": None, "landmarks": None, "stat": None}
+         "descriptor": None, "scales": None, "landmarks": None, "stat": None,
+         "kinds": sorted([r["code"], r["name"], r["dim"], r["binary"]] for r in ref["kinds"])}
     dsc = ref["descriptor"]
     if dsc is not None:
-        arrays = [_f32(dsc["codebook"])] if dsc["kind"] == "vlad" else \
-            [_f32(dsc["weights"]), _f32(dsc["means"]), _f32(dsc["variances"])]
-        s["descriptor"] = [dsc["kind"], dsc["options"], dsc["local"], dsc["max_features"], dsc["orb_levels"], arrays]
         lc = ref["locf"] or {"octaves": None, "downscale": 1}
-        s["scales"] = _scales(dsc["local"], lc["octaves"], lc["downscale"])
-    lm = ref["landmarks"]
-    if lm is not None:
-        s["landmarks"] = [[lm["width"], lm["height"], lm["fx"], lm["fy"], lm["cx"], lm["cy"]], lm["max_features"],
-                          {1: "rootsift"}.get(lm["feature"]), _f64(lm["centre"]), digest(lm["positions16"]),
-                          digest(lm["codes"]), digest(lm["codebook"])]
+        s["descriptor"], s["scales"] = _descriptor_summary(dsc, lc["octaves"], lc["downscale"])
+    if ref["landmarks"] is not None:
+        s["landmarks"] = _landmark_summary(ref["landmarks"])
     st = ref["stat"]
     if st is not None:
-        a = st["arrays"]
-        parts = [tuple(a[f"{j}.{n}"] for n in ("mean_x", "mean_y", "Sxx", "Sxy", "Syy", "lo", "hi", "qq", "tsum"))
-                 for j in range(st["k"])]
-        s["stat"] = _stat_summary(st["k"], st["d"], st["L"], st["n"], st["part_seeds"], st["params"], a["centers"],
-                                  a["router"], a["labels"], parts)
+        s["stat"] = _stat_summary(st, st["arrays"])
     return s
 
 

@@ -1,13 +1,14 @@
 """An independent reader of the ``.sasse`` model file, for the mutation campaign.
 
-Written from docs/model-format.md (and, for ``STAT``, the layout in the docstring of
-``sasse.scale.incremental``) with ``struct``, ``zlib``, ``json`` and numpy only: it
-imports nothing from ``sasse``; every constant below is re-derived from the doc.
-:func:`parse` returns what a file holds or raises :class:`Refused` with the rule that
-broke, the byte offset (in the file) and the reason.
+Written from docs/model-format.md (format 1.2: the local-feature kind table, ``LKND``,
+``LMKS`` version 2, reserved bytes by minor, ``STAT``) with ``struct``, ``zlib``, ``json``
+and numpy only: it imports nothing from ``sasse``; every constant below is re-derived
+from the doc.  :func:`parse` returns what a file holds or raises :class:`Refused` with
+the rule that broke, the byte offset (in the file) and the reason.
 
-A few rules go beyond today's doc; each says so where it is checked (``beyond the
-doc``) and the campaign lists the files they refuse that the library accepts.
+One rule goes beyond the doc's explicit rules (``LMPQ.dim``: m dsub is the map
+feature's dimension, which the doc implies with "descriptor d = m·dsub"); the campaign
+lists the files it refuses that the library accepts (campaign.KNOWN_LAX).
 """
 from __future__ import annotations
 
@@ -36,17 +37,30 @@ STORAGE = {0: ("float16", "<f2", 2), 1: ("float32", "<f4", 4)}
 DESCRIPTOR_KINDS = {0: "external", 1: "vlad", 2: "fisher"}
 DECODERS = {0: "sign", 1: "range"}
 CORE_TAGS = (b"ROUT", b"PART", b"META")
+#: The optional sections the doc defines: a reader that knows a tag reads it whatever
+#: its required flag says (the flag binds a reader that does not know the tag).
+KNOWN_TAGS = (b"VLAD", b"FISH", b"LOCF", b"LKND", b"CAMK", b"LMPQ", b"LMKS", b"STAT")
 
-#: local feature code -> (name, descriptor length D once unpacked)
-LOCAL_KINDS = {0: ("sift", 128), 1: ("rootsift", 128), 2: ("orb", 256), 3: ("akaze", 488), 4: ("brisk", 512)}
+#: The built-in rows of the local-feature kind table: code -> (name, D once unpacked, binary)
+LOCAL_KINDS = {0: ("sift", 128, False), 1: ("rootsift", 128, False), 2: ("orb", 256, True),
+               3: ("akaze", 488, True), 4: ("brisk", 512, True), 5: ("rootsift-map", 128, False)}
 ORB = 2
 #: LOCF octaves: OpenCV's default, and the range of each kind (ORB has none: orb_levels).
 DEFAULT_OCTAVES = 0xFFFFFFFF
-OCTAVE_RANGE = {0: (1, 8), 1: (1, 8), 3: (1, 8), 4: (0, 8)}
+OCTAVE_RANGE = {0: (1, 8), 1: (1, 8), 3: (1, 8), 4: (0, 8), 5: (1, 8)}
 DOWNSCALES = (1, 2, 4)
-MAX_MAP_FEATURES = 1 << 24
+#: max_features of VLAD, FISH and LMKS, at most 2^24.
+MAX_FEATURES = 1 << 24
 MAX_CAMERA_SIDE = 1 << 20
-ROOTSIFT_DIM = 128
+#: LKND: user codes from 256, at most 256 rows, dim 1..65536, names 1..64 bytes of [a-z0-9_-].
+FIRST_USER_CODE = 256
+MAX_USER_ROWS = 256
+MAX_USER_DIM = 1 << 16
+MAX_USER_NAME = 64
+NAME_CHARS = frozenset(b"abcdefghijklmnopqrstuvwxyz0123456789_-")
+#: |centre| of LMKS: float32's largest value less float16's (positions are held as float32).
+FLT_MAX = float(np.finfo(np.float32).max)
+MAX_CENTRE = FLT_MAX - 65504.0
 STAT_NAMES = ("mean_x", "mean_y", "Sxx", "Sxy", "Syy", "lo", "hi", "qq", "tsum")
 ROTATION_TOL = 1e-6
 
@@ -246,32 +260,31 @@ def parse_part(body, h, at):
 
 
 # ----------------------------------------------------------------- descriptor sections
-def _aggregator_head(body, tag, at):
+def _aggregator_head(body, tag, at, kinds):
     if len(body) < 24:
         _refuse(f"{tag}.length", at, f"{tag} of {len(body)} bytes, expected at least 24")
     K, D, opts, local, maxf, levels = struct.unpack_from("<IIIIII", body)
     if not (1 <= K <= 65536 and 1 <= D <= 65536):
         _refuse(f"{tag}.K_D", at, f"K = {K}, D = {D}")
-    if local not in LOCAL_KINDS:
-        _refuse(f"{tag}.local", at + 12, f"local kind {local}")
+    if local not in kinds:
+        _refuse(f"{tag}.local", at + 12, f"local kind {local} (neither built-in nor a row of LKND)")
     if not 1 <= levels <= 32:
         _refuse(f"{tag}.orb_levels", at + 20, f"orb_levels {levels}")
     # orb_levels is 8 for every kind but ORB; ORB needs max_features > 0.
     if local != ORB and levels != 8:
         _refuse(f"{tag}.orb_levels", at + 20, f"orb_levels {levels} for a non-ORB kind (must be 8)")
-    if maxf > 2**31 - 1:
-        _refuse(f"{tag}.max_features", at + 16, f"max_features {maxf} >= 2^31")
+    if maxf > MAX_FEATURES:
+        _refuse(f"{tag}.max_features", at + 16, f"max_features {maxf} > 2^24")
     if local == ORB and maxf == 0:
         _refuse(f"{tag}.max_features", at + 16, "max_features 0 for ORB")
-    # Beyond the doc: D is the local feature's length (128, 128, 256, 488, 512), else no
-    # image can be described.
-    if D != LOCAL_KINDS[local][1]:
-        _refuse(f"{tag}.D_local", at + 4, f"D = {D} for {LOCAL_KINDS[local][0]} (D = {LOCAL_KINDS[local][1]})")
+    # D is the local kind's dimension (a user row's dim).
+    if D != kinds[local][1]:
+        _refuse(f"{tag}.D_local", at + 4, f"D = {D} for {kinds[local][0]} (D = {kinds[local][1]})")
     return K, D, opts, local, maxf, levels
 
 
-def parse_vlad(body, h, at):
-    K, D, opts, local, maxf, levels = _aggregator_head(body, "VLAD", at)
+def parse_vlad(body, h, at, kinds):
+    K, D, opts, local, maxf, levels = _aggregator_head(body, "VLAD", at, kinds)
     if opts & ~7:
         _refuse("VLAD.options", at + 8, f"option bits 0x{opts:x}")
     if len(body) != 24 + 4 * K * D:
@@ -285,8 +298,8 @@ def parse_vlad(body, h, at):
             "orb_levels": levels, "codebook": C.astype(np.float32)}
 
 
-def parse_fisher(body, h, at):
-    K, D, opts, local, maxf, levels = _aggregator_head(body, "FISH", at)
+def parse_fisher(body, h, at, kinds):
+    K, D, opts, local, maxf, levels = _aggregator_head(body, "FISH", at, kinds)
     if opts & ~3:
         _refuse("FISH.options", at + 8, f"option bits 0x{opts:x}")
     if len(body) != 24 + 4 * K * (1 + 2 * D):
@@ -308,6 +321,9 @@ def parse_locf(body, local, at):
     version, code, octaves, downscale = struct.unpack("<IIII", body)
     if version != 1:
         _refuse("LOCF.version", at, f"version {version}")
+    # The octave ranges are the built-in rows' (a user row has none): a built-in code.
+    if code not in LOCAL_KINDS:
+        _refuse("LOCF.local", at + 4, f"local {code} is not a built-in kind")
     if code != local:
         _refuse("LOCF.local", at + 4, f"local {code}, the descriptor's {local}")
     if octaves != DEFAULT_OCTAVES:
@@ -321,12 +337,49 @@ def parse_locf(body, local, at):
     return {"octaves": None if octaves == DEFAULT_OCTAVES else octaves, "downscale": downscale}
 
 
+# ------------------------------------------------------------------- LKND
+def parse_kinds(body, at):
+    """``LKND``: the user's rows, ``[{code, name, dim, binary}]``."""
+    if len(body) < 8:
+        _refuse("LKND.length", at, f"LKND of {len(body)} bytes")
+    version, count = struct.unpack_from("<II", body)
+    if version != 1:
+        _refuse("LKND.version", at, f"version {version}")
+    if not 1 <= count <= MAX_USER_ROWS:
+        _refuse("LKND.count", at + 4, f"count {count}")
+    rows, o = [], 8
+    for _ in range(count):
+        if len(body) - o < 16:
+            _refuse("LKND.length", at + o, "a row runs past the section")
+        code, dim, flags, n = struct.unpack_from("<IIII", body, o)
+        if code < FIRST_USER_CODE or any(r["code"] == code for r in rows):
+            _refuse("LKND.code", at + o, f"code {code} (>= 256, each once)")
+        if not 1 <= dim <= MAX_USER_DIM:
+            _refuse("LKND.dim", at + o + 4, f"dim {dim}")
+        if flags & ~1:
+            _refuse("LKND.flags", at + o + 8, f"flags 0x{flags:x}")
+        if not 1 <= n <= MAX_USER_NAME:
+            _refuse("LKND.name", at + o + 12, f"name length {n}")
+        o += 16
+        padded = n + (-n % 4)
+        if len(body) - o < padded:
+            _refuse("LKND.length", at + o, "a name runs past the section")
+        raw = body[o:o + n]
+        if not set(raw) <= NAME_CHARS:
+            _refuse("LKND.name", at + o, f"name {raw!r} outside [a-z0-9_-]")
+        name = raw.decode()
+        if name in {v[0] for v in LOCAL_KINDS.values()} or any(r["name"] == name for r in rows):
+            _refuse("LKND.name", at + o, f"name {name!r} is built-in or repeated")
+        # The doc says zero-padded (as the section padding); the reader skips the bytes.
+        o += padded
+        rows.append({"code": code, "name": name, "dim": dim, "binary": bool(flags & 1)})
+    if o != len(body):
+        _refuse("LKND.length", at + o, f"{len(body) - o} bytes after the last row")
+    return rows
+
+
 # ------------------------------------------------------------------- landmark sections
-def parse_landmarks(secs, at):
-    for tag in (b"CAMK", b"LMPQ"):
-        if tag not in secs:
-            _refuse("LMKS.companions", None, f"LMKS without {tag.decode()}")
-    cam, cam_at = secs[b"CAMK"]
+def parse_camera(cam, cam_at):
     if len(cam) != 40:
         _refuse("CAMK.length", cam_at, f"CAMK of {len(cam)} bytes")
     w, hgt, fx, fy, cx, cy = struct.unpack("<IIdddd", cam)
@@ -338,7 +391,10 @@ def parse_landmarks(secs, at):
         _refuse("CAMK.focal", cam_at + 8, f"fx {fx}, fy {fy}")
     if not (w < MAX_CAMERA_SIDE and hgt < MAX_CAMERA_SIDE):
         _refuse("CAMK.side_cap", cam_at, f"width {w}, height {hgt} >= 2^20")
-    pq, pq_at = secs[b"LMPQ"]
+    return {"width": w, "height": hgt, "fx": fx, "fy": fy, "cx": cx, "cy": cy}
+
+
+def parse_pq(pq, pq_at):
     if len(pq) < 16:
         _refuse("LMPQ.length", pq_at, f"LMPQ of {len(pq)} bytes")
     ver, m, ks, dsub = struct.unpack_from("<IIII", pq)
@@ -351,41 +407,45 @@ def parse_landmarks(secs, at):
     cb = np.frombuffer(pq, "<f2", m * ks * dsub, 16).reshape(m, ks, dsub).astype(np.float16)
     if not np.isfinite(cb).all():
         _refuse("LMPQ.finite", pq_at + 16, "centroids must be finite")
-    # Beyond the doc: the queries are RootSIFT (128 values), so m dsub = 128.
-    if m * dsub != ROOTSIFT_DIM:
-        _refuse("LMPQ.dim", pq_at + 4, f"m dsub = {m * dsub}, the RootSIFT queries have {ROOTSIFT_DIM}")
-    lm, lm_at = secs[b"LMKS"]
+    return {"m": m, "ks": ks, "dsub": dsub, "codebook": cb, "at": pq_at}
+
+
+def parse_landmarks(lm, lm_at, cam, pq, kinds):
+    """``LMKS`` beside the parsed ``CAMK`` (``cam``) and ``LMPQ`` (``pq``)."""
+    m, ks, dsub, cb, pq_at = pq["m"], pq["ks"], pq["dsub"], pq["codebook"], pq["at"]
     if len(lm) < 44:
         _refuse("LMKS.length", lm_at, f"LMKS of {len(lm)} bytes")
     ver, n, m2, kind, maxf = struct.unpack_from("<IIIII", lm)
     centre = np.array(struct.unpack_from("<ddd", lm, 20))
-    if ver != 1:
+    if ver not in (1, 2):
         _refuse("LMKS.version", lm_at, f"version {ver}")
     if m2 != m:
         _refuse("LMKS.m", lm_at + 8, f"m {m2}, LMPQ's {m}")
-    if kind != 1:
-        _refuse("LMKS.feature", lm_at + 12, f"feature kind {kind}")
-    if maxf > MAX_MAP_FEATURES:
-        _refuse("LMKS.max_features", lm_at + 16, f"max_features {maxf} > 2^24")
-    # Beyond the doc: 0 keypoints per query refines nothing (every localize fails).
-    if maxf == 0:
-        _refuse("LMKS.max_features_zero", lm_at + 16, "max_features 0")
+    # Version 1 wrote 1 for the map's RootSIFT: read as 5; version 2 names a real-valued kind.
+    if ver == 1:
+        if kind != 1:
+            _refuse("LMKS.feature", lm_at + 12, f"feature kind {kind} in a version-1 LMKS (only 1)")
+        kind = 5
+    elif kind not in kinds or kinds[kind][2]:
+        _refuse("LMKS.feature", lm_at + 12, f"feature kind {kind} (a real-valued kind of the table)")
+    if not 1 <= maxf <= MAX_FEATURES:
+        _refuse("LMKS.max_features", lm_at + 16, f"max_features {maxf} outside 1..2^24")
     if len(lm) != 44 + 6 * n + m * n:
         _refuse("LMKS.length", lm_at, f"LMKS length {len(lm)} for n = {n}")
     if not np.isfinite(centre).all():
         _refuse("LMKS.finite", lm_at + 20, "centre must be finite")
+    if (np.abs(centre) > MAX_CENTRE).any():
+        _refuse("LMKS.centre", lm_at + 20, "|centre| beyond FLT_MAX - 65504")
+    # Beyond the doc's explicit rules: "descriptor d = m dsub" is the feature's dimension.
+    if m * dsub != kinds[kind][1]:
+        _refuse("LMPQ.dim", pq_at + 4, f"m dsub = {m * dsub}, the feature {kinds[kind][0]} has {kinds[kind][1]}")
     pos = np.frombuffer(lm, "<f2", 3 * n, 44).reshape(n, 3).astype(np.float16)
     if not np.isfinite(pos).all():
         _refuse("LMKS.finite", lm_at + 44, "positions must be finite")
     codes = np.frombuffer(lm, np.uint8, n * m, 44 + 6 * n).reshape(n, m).copy()
     if n and codes.max() >= ks:
         _refuse("LMKS.codes", lm_at + 44 + 6 * n, f"a code >= ks = {ks}")
-    with np.errstate(over="ignore", invalid="ignore"):
-        world32 = (pos.astype(np.float64) + centre).astype(np.float32)
-    if not np.isfinite(world32).all():
-        _refuse("LMKS.float32", lm_at + 20, "centre + position overflows float32")
-    return {"width": w, "height": hgt, "fx": fx, "fy": fy, "cx": cx, "cy": cy, "max_features": maxf,
-            "feature": kind, "centre": centre, "positions16": pos, "codes": codes, "codebook": cb}
+    return {**cam, "max_features": maxf, "feature": kind, "centre": centre, "positions16": pos, "codes": codes, "codebook": cb}
 
 
 # --------------------------------------------------------------------------- STAT
@@ -459,6 +519,7 @@ def _parse(data: bytes) -> dict:
     h = parse_header(data)
     secs = split_sections(data, h)
     router, parts, meta, extra, where = None, {}, None, {}, {}
+    kinds = dict(LOCAL_KINDS)
     seen = set()
     for tag, flags, body, at in secs:
         key = tag
@@ -474,7 +535,7 @@ def _parse(data: bytes) -> dict:
             parts[j] = p
         elif tag == b"META":
             meta = _strict_json(body, "META.json", at + 16, 64)
-        elif flags & REQUIRED:
+        elif flags & REQUIRED and tag not in KNOWN_TAGS:
             _refuse("section.required", at, f"unknown required section {tag!r}")
         else:
             extra[tag] = body
@@ -485,21 +546,33 @@ def _parse(data: bytes) -> dict:
     if missing:
         _refuse("part.missing", len(data), f"missing parts {missing[:5]}")
     out = {"header": h, "router": router, "parts": [parts[j] for j in range(h["k"])], "meta": meta,
-           "extra": extra, "descriptor": None, "locf": None, "landmarks": None, "stat": None}
-    if h["descriptor"] != "external":
-        found = [t for t in (b"VLAD", b"FISH") if t in extra]
-        if len(found) != 1:
-            _refuse("descriptor.sections", None, f"descriptor kind {h['descriptor']} with sections {found}")
+           "extra": extra, "descriptor": None, "locf": None, "landmarks": None, "stat": None, "kinds": []}
+    # LKND first: the other sections may name its rows.
+    if b"LKND" in extra:
+        out["kinds"] = parse_kinds(extra[b"LKND"], where[b"LKND"] + 16)
+        kinds.update({r["code"]: (r["name"], r["dim"], r["binary"]) for r in out["kinds"]})
+    # At most one of VLAD / FISH, parsed whatever the header's kind; the header's
+    # kind (not external) needs its own.
+    found = [t for t in (b"VLAD", b"FISH") if t in extra]
+    if len(found) > 1:
+        _refuse("descriptor.sections", where[b"FISH"], "both VLAD and FISH")
+    if found:
         tag = found[0]
-        if {b"VLAD": "vlad", b"FISH": "fisher"}[tag] != h["descriptor"]:
-            _refuse("descriptor.kind", 26, f"descriptor kind {h['descriptor']} but a {tag!r} section")
         parse_agg = parse_vlad if tag == b"VLAD" else parse_fisher
-        out["descriptor"] = parse_agg(extra[tag], h, where[tag])
-        if b"LOCF" in extra:
-            out["locf"] = parse_locf(extra[b"LOCF"], out["descriptor"]["local"], where[b"LOCF"] + 16)
+        out["descriptor"] = parse_agg(extra[tag], h, where[tag], kinds)
+    if h["descriptor"] != "external" and {"vlad": b"VLAD", "fisher": b"FISH"}[h["descriptor"]] not in found:
+        _refuse("descriptor.kind", 26, f"descriptor kind {h['descriptor']} without its section")
+    if b"LOCF" in extra:
+        if out["descriptor"] is None:
+            _refuse("LOCF.alone", where[b"LOCF"], "LOCF without VLAD or FISH")
+        out["locf"] = parse_locf(extra[b"LOCF"], out["descriptor"]["local"], where[b"LOCF"] + 16)
+    # CAMK and LMPQ are checked wherever they are; LMKS needs both.
+    cam = parse_camera(extra[b"CAMK"], where[b"CAMK"] + 16) if b"CAMK" in extra else None
+    pq = parse_pq(extra[b"LMPQ"], where[b"LMPQ"] + 16) if b"LMPQ" in extra else None
     if b"LMKS" in extra:
-        out["landmarks"] = parse_landmarks({t: (extra[t], where[t] + 16) for t in (b"CAMK", b"LMPQ", b"LMKS")
-                                            if t in extra}, where[b"LMKS"] + 16)
+        if cam is None or pq is None:
+            _refuse("LMKS.companions", where[b"LMKS"], "LMKS without CAMK and LMPQ")
+        out["landmarks"] = parse_landmarks(extra[b"LMKS"], where[b"LMKS"] + 16, cam, pq, kinds)
     if b"STAT" in extra:
         out["stat"] = parse_stat(extra[b"STAT"], h, where[b"STAT"] + 16)
     return out

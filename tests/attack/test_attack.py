@@ -163,6 +163,19 @@ def test_reference_parser_refuses_hand_damaged_files(bases, damage, rule):
     ("landmarks", b"LMKS", 12, "<I", 2, "LMKS.feature"),
     ("stat", b"STAT", 0, "<I", 2, "STAT.version"),
     ("stat", b"STAT", 8, "<Q", 10**6, "STAT.json_length"),
+    ("lknd", b"LKND", 0, "<I", 2, "LKND.version"),
+    ("lknd", b"LKND", 4, "<I", 0, "LKND.count"),
+    ("lknd", b"LKND", 8, "<I", 5, "LKND.code"),
+    ("lknd", b"LKND", 12, "<I", 0, "LKND.dim"),
+    ("lknd", b"LKND", 16, "<I", 2, "LKND.flags"),
+    ("lknd", b"LKND", 20, "<I", 65, "LKND.name"),
+    ("lknd", b"LKND", 24, "<B", ord("A"), "LKND.name"),
+    ("lknd", b"VLAD", 12, "<I", 259, "VLAD.local"),
+    ("lknd", b"VLAD", 4, "<I", 9, "VLAD.D_local"),
+    ("lknd", b"LMKS", 12, "<I", 257, "LMKS.feature"),
+    ("landmarks", b"LMKS", 0, "<I", 3, "LMKS.version"),
+    ("landmarks", b"LMKS", 16, "<I", 0, "LMKS.max_features"),
+    ("vlad", b"VLAD", 16, "<I", 2**24 + 1, "VLAD.max_features"),
 ])
 def test_reference_parser_refuses_each_section_rule(bases, base, tag, off, fmt, value, rule):
     with pytest.raises(rp.Refused) as e:
@@ -213,14 +226,14 @@ def _assert_campaign(res):
 
 @pytest.mark.slow
 def test_default_campaign(default_run):
-    """20 mutations per target section (340 files; with the other default cases in one
-    child run, 10-20 s here)."""
+    """20 mutations per target section (400 files; with the other default cases in one
+    child run, about 25 s here)."""
     _assert_campaign(default_run["campaign"])
 
 
 @pytest.mark.campaign
 def test_campaign(bases, tmp_path):
-    """500 mutations per target section (8,500 files, 30-50 s here)."""
+    """500 mutations per target section (10,000 files)."""
     _assert_campaign(campaign.run(bases, tmp_path / "m", 500, 1))
 
 
@@ -262,64 +275,89 @@ def _fisher_of_kind(local, D, tmp):
     return (tmp / "fish.sasse").read_bytes()
 
 
+def _lknd_variant(data, rows=None, lmks_feature=None, lmks_version=None, drop=()):
+    """The lknd base with other LKND rows, another LMKS feature or version, or
+    sections dropped."""
+    import base_files
+
+    c = mutate.Container.split(data)
+    c.sections = [s for s in c.sections if s[0] not in drop]
+    for s in c.sections:
+        if s[0] == b"LKND" and rows is not None:
+            s[2] = base_files.lknd_body(rows)
+        if s[0] == b"LMKS":
+            b = bytearray(s[2])
+            if lmks_feature is not None:
+                struct.pack_into("<I", b, 12, lmks_feature)
+            if lmks_version is not None:
+                struct.pack_into("<I", b, 0, lmks_version)
+            s[2] = bytes(b)
+    return c.join()
+
+
 STAT_LABELS = 2 * 16 * 8 + 136          # after centers (2, 16) and router (1, 17), padded
+#: The rows of the known disagreements of the first campaign (the Python readers), each
+#: now a refusal by the C++ reader, or an acceptance where the doc allows the file; and
+#: the rules of LKND and LMKS version 2.  name: (build(bases, tmp), xfail reason or None).
 CASES = {
-    # name: (build(bases, tmp), xfail reason or None)
-    "header reserved byte 50 = 1": (lambda B, t: edit(B["plain"], b"HEAD", 50, "<B", 1),
-                                    "reserved header bytes 45..59 are not checked"),
-    "a 1.0 file with decoder byte 27 = 1": (lambda B, t: edit(B["vlad"], b"HEAD", 6, "<H", 0),
-                                            "byte 27 is read as the decoder in a 1.0 file, where it is reserved"),
-    "a 1.1 file with rotation byte 44 = 1": (lambda B, t: edit(B["locf"], b"HEAD", 6, "<H", 1),
-                                             "byte 44 is read as the rotation in a 1.1 file, where it is reserved"),
-    "PART reserved u32 = 1": (lambda B, t: edit(B["plain"], b"PART", 12, "<I", 1),
-                              "the reserved u32 of PART is not checked"),
-    "last section without its padding": (lambda B, t: unpadded(B["plain"]),
-                                         "the C++ reader takes a last section whose padding is cut off"),
-    "nonzero padding byte": (lambda B, t: nonzero_padding(B["plain"]), "padding bytes are never read"),
-    "VLAD of ORB with D = 128": (lambda B, t: edit(B["vlad"], b"VLAD", 12, "<I", 2),
-                                 "VLAD's D is not checked against the local feature's length (ORB: 256)"),
-    "FISH of ORB with D = 128": (lambda B, t: edit(B["fisher"], b"FISH", 12, "<I", 2),
-                                 "FISH's D is not checked against the local feature's length (ORB: 256)"),
-    "LMKS max_features = 0": (lambda B, t: edit(B["landmarks"], b"LMKS", 16, "<I", 0),
-                              "max_features = 0 loads in both readers; every localize then fails"),
+    "header reserved byte 50 = 1": (lambda B, t: edit(B["plain"], b"HEAD", 50, "<B", 1), None),
+    "a 1.0 file with decoder byte 27 = 1": (lambda B, t: edit(B["vlad"], b"HEAD", 6, "<H", 0), None),
+    "a 1.1 file with rotation byte 44 = 1": (lambda B, t: edit(B["locf"], b"HEAD", 6, "<H", 1), None),
+    "PART reserved u32 = 1": (lambda B, t: edit(B["plain"], b"PART", 12, "<I", 1), None),
+    "last section without its padding": (lambda B, t: unpadded(B["plain"]), None),
+    "nonzero padding byte": (lambda B, t: nonzero_padding(B["plain"]), None),
+    "VLAD of ORB with D = 128": (lambda B, t: edit(B["vlad"], b"VLAD", 12, "<I", 2), None),
+    "FISH of ORB with D = 128": (lambda B, t: edit(B["fisher"], b"FISH", 12, "<I", 2), None),
+    "LMKS max_features = 0": (lambda B, t: edit(B["landmarks"], b"LMKS", 16, "<I", 0), None),
     "LMPQ of m dsub = 64": (lambda B, t: _landmarks_of_dsub(B["landmarks"], 8),
-                            "m dsub is not checked against the 128 values of the RootSIFT queries"),
-    "FISH of AKAZE (D = 488)": (lambda B, t: _fisher_of_kind(3, 488, t),
-                                "Python's FISH reader refuses local kinds 3 and 4, which the doc and the "
-                                "writer allow"),
-    "FISH max_features = 2^31": (lambda B, t: edit(B["fisher"], b"FISH", 16, "<I", 2**31),
-                                 "Python's FISH reader takes max_features >= 2^31; localize then raises cv2.error"),
-    "VLAD codebook[0] = NaN": (lambda B, t: edit(B["vlad"], b"VLAD", 24, "<f", float("nan")),
-                               "refused with 'codebook must be finite', which names neither the section nor the file"),
-    "FISH variance[0] = 0": (lambda B, t: edit(B["fisher"], b"FISH", 24 + 4 + 4 * 128, "<f", 0.0),
-                             "refused with 'GMM weights and variances must be positive ...', which names no section"),
-    "LMKS centre x = 1e300": (lambda B, t: edit(B["landmarks"], b"LMKS", 20, "<d", 1e300),
-                              "refused by the LandmarkMap constructor ('landmarks: positions must be finite'), "
-                              "which names neither the section nor the byte"),
+                            "m dsub is not checked against the map feature's dimension (rootsift-map: 128)"),
+    "FISH of AKAZE (D = 488)": (lambda B, t: _fisher_of_kind(3, 488, t), None),
+    "FISH max_features = 2^31": (lambda B, t: edit(B["fisher"], b"FISH", 16, "<I", 2**31), None),
+    "VLAD max_features = 2^24 + 1": (lambda B, t: edit(B["vlad"], b"VLAD", 16, "<I", 2**24 + 1), None),
+    "VLAD codebook[0] = NaN": (lambda B, t: edit(B["vlad"], b"VLAD", 24, "<f", float("nan")), None),
+    "FISH variance[0] = 0": (lambda B, t: edit(B["fisher"], b"FISH", 24 + 4 + 4 * 128, "<f", 0.0), None),
+    "LMKS centre x = 1e300": (lambda B, t: edit(B["landmarks"], b"LMKS", 20, "<d", 1e300), None),
     "STAT 0.Sxy of shape (16, -1)": (lambda B, t: stat_json(B["stat"], lambda h: h["arrays"][6].__setitem__(2, [16, -1])),
-                                     "read_stats lets numpy's 'cannot reshape array' out: no section, no byte"),
-    "STAT reserved u32 = 1": (lambda B, t: edit(B["stat"], b"STAT", 4, "<I", 1),
-                              "read_stats does not check the reserved u32"),
-    "STAT n of k + 1 parts": (lambda B, t: stat_json(B["stat"], lambda h: h["n"].append(5)),
-                              "read_stats does not check len(n) against k"),
-    "STAT 8 bytes after the arrays": (lambda B, t: with_body(B["stat"], b"STAT", lambda b: b + b"\0" * 8),
-                                      "read_stats takes bytes after the arrays"),
-    "STAT centers[0] = NaN": (lambda B, t: _set_in_stat(B["stat"], 0, "<d", float("nan")),
-                              "read_stats takes NaN statistics"),
-    "STAT label 7 for k = 2": (lambda B, t: _set_in_stat(B["stat"], STAT_LABELS, "<H", 7),
-                               "read_stats takes labels >= k"),
+                                     None),
+    "STAT reserved u32 = 1": (lambda B, t: edit(B["stat"], b"STAT", 4, "<I", 1), None),
+    "STAT n of k + 1 parts": (lambda B, t: stat_json(B["stat"], lambda h: h["n"].append(5)), None),
+    "STAT 8 bytes after the arrays": (lambda B, t: with_body(B["stat"], b"STAT", lambda b: b + b"\0" * 8), None),
+    "STAT centers[0] = NaN": (lambda B, t: _set_in_stat(B["stat"], 0, "<d", float("nan")), None),
+    "STAT label 7 for k = 2": (lambda B, t: _set_in_stat(B["stat"], STAT_LABELS, "<H", 7), None),
     "STAT 0.mean_x of shape (4, 4)": (lambda B, t: stat_json(B["stat"], lambda h: h["arrays"][3].__setitem__(2, [4, 4])),
-                                      "read_stats takes any shapes it can reshape"),
-    "STAT n shorter than k": (lambda B, t: stat_json(B["stat"], lambda h: h["n"].pop()),
-                              "read_stats raises IndexError (untyped) when n is shorter than k"),
-    "STAT d = 10^9 in the JSON": (lambda B, t: stat_json(B["stat"], lambda h: h.update(d=10**9)),
-                                  "read_stats allocates PartStats(d, L) from the JSON: MemoryError (untyped)"),
-    # Agreements today, kept so that a regression shows (the strict path has C++'s
-    # landmark reader, which refuses what Python's takes).
+                                      None),
+    "STAT n shorter than k": (lambda B, t: stat_json(B["stat"], lambda h: h["n"].pop()), None),
+    "STAT d = 10^9 in the JSON": (lambda B, t: stat_json(B["stat"], lambda h: h.update(d=10**9)), None),
     "CAMK fx = inf": (lambda B, t: edit(B["landmarks"], b"CAMK", 8, "<d", float("inf")), None),
     "CAMK width = 2^31": (lambda B, t: edit(B["landmarks"], b"CAMK", 0, "<I", 2**31), None),
+    "CAMK width = 2^20": (lambda B, t: edit(B["landmarks"], b"CAMK", 0, "<I", 2**20), None),
     "LMKS max_features = 2^24 + 1": (lambda B, t: edit(B["landmarks"], b"LMKS", 16, "<I", 2**24 + 1), None),
     "VLAD max_features = 2^31": (lambda B, t: edit(B["vlad"], b"VLAD", 16, "<I", 2**31), None),
+    "VLAD of SIFT with orb_levels 4": (lambda B, t: edit(B["vlad"], b"VLAD", 20, "<I", 4), None),
+    "VLAD of ORB with max_features 0": (lambda B, t: edit(B["locf"], b"VLAD", 16, "<I", 0), None),
+    # LKND and LMKS version 2
+    "a version-1 LMKS of feature 1 (read as 5)": (lambda B, t: edit(B["landmarks"], b"LMKS", 0, "<I", 1), None),
+    "a version-1 LMKS of feature 5": (lambda B, t: edit(edit(B["landmarks"], b"LMKS", 0, "<I", 1), b"LMKS", 12,
+                                                         "<I", 5), None),
+    "a version-2 LMKS of feature 1 (rootsift)": (lambda B, t: edit(B["landmarks"], b"LMKS", 12, "<I", 1), None),
+    "a version-2 LMKS of ORB (binary)": (lambda B, t: edit(B["landmarks"], b"LMKS", 12, "<I", 2), None),
+    "LMKS version 3": (lambda B, t: edit(B["landmarks"], b"LMKS", 0, "<I", 3), None),
+    "a VLAD of user kind 256 without LKND": (lambda B, t: _lknd_variant(B["lknd"], drop=(b"LKND",)), None),
+    "an LMKS of the binary user kind 257": (lambda B, t: _lknd_variant(B["lknd"], lmks_feature=257), None),
+    "an LKND row named 'orb'": (lambda B, t: _lknd_variant(B["lknd"], rows=((256, 8, 0, b"orb"),
+                                                                            (258, 128, 0, b"my_feat"))), None),
+    "an LKND row of code 255": (lambda B, t: _lknd_variant(B["lknd"], rows=((255, 8, 0, b"desc8"),
+                                                                            (258, 128, 0, b"my_feat"))), None),
+    "two LKND rows of code 256": (lambda B, t: _lknd_variant(B["lknd"], rows=((256, 8, 0, b"desc8"),
+                                                                              (256, 128, 0, b"my_feat"))), None),
+    "an LKND row of dim 9 named by a VLAD of D = 8": (
+        lambda B, t: _lknd_variant(B["lknd"], rows=((256, 9, 0, b"desc8"), (258, 128, 0, b"my_feat"))), None),
+    "an LKND row with flags 2": (lambda B, t: _lknd_variant(B["lknd"], rows=((256, 8, 2, b"desc8"),
+                                                                             (258, 128, 0, b"my_feat"))), None),
+    "an LKND row named 'Upper'": (lambda B, t: _lknd_variant(B["lknd"], rows=((256, 8, 0, b"Upper"),
+                                                                              (258, 128, 0, b"my_feat"))), None),
+    "an LKND row (258) that no section names": (lambda B, t: _lknd_variant(B["lknd"], drop=(b"CAMK", b"LMPQ", b"LMKS")),
+                                            None),
 }
 
 
@@ -337,14 +375,14 @@ def test_known_disagreement(default_run, name):
     ("CAMK width = 2^31", lambda B: edit(B["landmarks"], b"CAMK", 0, "<I", 2**31)),
     ("LMKS max_features = 2^24 + 1", lambda B: edit(B["landmarks"], b"LMKS", 16, "<I", 2**24 + 1)),
 ])
-@pytest.mark.xfail(strict=True, reason="Localizer.load reads the landmark map with Python's reader, which takes "
-                                       "what the C++ reader refuses")
-def test_localizer_load_alone_refuses_what_the_cpp_landmark_reader_refuses(bases, tmp_path, name, damage):
+def test_localizer_load_alone_refuses_what_the_landmark_reader_refuses(bases, tmp_path, name, damage):
+    """``Localizer.load`` has no reader of its own: the C++ reader refuses the file,
+    naming the file, the byte and the section."""
     import sasse
 
     p = tmp_path / "m.sasse"
     p.write_bytes(damage(bases))
     with pytest.raises(rp.Refused):
         rp.parse(p.read_bytes())
-    with pytest.raises(ValueError, match=r"CAMK|LMKS"):
+    with pytest.raises(sasse.FormatError, match=rf"^{p}: byte \d+: '(CAMK|LMKS)' section: "):
         sasse.Localizer.load(p)
