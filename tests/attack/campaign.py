@@ -49,8 +49,6 @@ def judge(m, r: dict) -> tuple:
         return "fail", f"the reference parser raised {detail}"
     if r["status"] == "refused":
         et = r["error_type"]
-        if et in oracle.ENVIRONMENT_ERRORS:
-            return "ok", "environment"
         for t, pat, _ in KNOWN_UNTYPED:
             if et == t and re.search(pat, r.get("trace") or ""):
                 return "known", t

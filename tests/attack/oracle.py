@@ -24,8 +24,6 @@ import numpy as np
 #: The typed errors a refusal may raise (names: the child reports the class name).
 #: Every refusal of a file's content is a ``sasse.FormatError`` naming the byte offset.
 ALLOWED_ERRORS = ("FormatError",)
-#: Refusals that say the local feature needs an OpenCV this machine lacks (not a verdict).
-ENVIRONMENT_ERRORS = ("FeatureUnavailableError",)
 PER_FILE_TIMEOUT_S = 20.0
 WORKER = Path(__file__).with_name("_worker.py")
 
