@@ -1,4 +1,4 @@
-"""The issue #15 ratios from one pytest-benchmark run (bench/test_bench_floor.py and
+"""The floor ratios from one pytest-benchmark run (bench/test_bench_floor.py and
 bench/test_bench_format.py):
 
     python -m pytest bench/test_bench_floor.py bench/test_bench_format.py --benchmark-only \\

@@ -1,4 +1,4 @@
-"""Save-fault campaign (issue #12): kill -9 a process at random points while it saves
+"""Save-fault campaign: kill -9 a process at random points while it saves
 models over one path, then check that the path holds the old or the new complete file.
 
     python bench/save_faults.py --kills 100          # prints the counts (about 2 min here)

@@ -1,4 +1,4 @@
-"""Out-of-core training benchmark (issue #13): 10^6 synthetic descriptors at d = 1,024.
+"""Out-of-core training benchmark: 10^6 synthetic descriptors at d = 1,024.
 
 1. Writes a descriptor store of ``--n`` rows (float32, 4 GB at 10^6 x 1,024), chunk by
    chunk, never holding more than one chunk: descriptors are a random Fourier feature

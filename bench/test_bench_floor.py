@@ -1,4 +1,4 @@
-"""The regression at its floor (issue #15): one pytest run gives every ratio.
+"""The regression at its floor: one pytest run gives every ratio.
 
     python -m pytest bench/test_bench_floor.py bench/test_bench_format.py --benchmark-only \\
         --benchmark-json=floor.json

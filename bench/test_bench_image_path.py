@@ -1,4 +1,4 @@
-"""Stage times of the image path on one core (issue #15): decode, detect, detect+describe,
+"""Stage times of the image path on one core: decode, detect, detect+describe,
 aggregate, regress and the whole query, for the default descriptor (vlad-rootsift, 1000
 features) and the ``fast`` preset (:data:`sasse.features.descriptor.PRESETS`).
 

@@ -1,4 +1,4 @@
-"""Per-stage query time of the landmark refinement (issue #16).
+"""Per-stage query time of the landmark refinement.
 
 Run: python -m pytest bench/test_bench_landmarks.py --benchmark-only
 Stages: RootSIFT features on a rendered 640 x 480 frame (1,000 keypoints); the SASSE

@@ -1,4 +1,4 @@
-"""Overhead of the out-of-core fit and of Dask at n = 7,000 (issue #13).
+"""Overhead of the out-of-core fit and of Dask at n = 7,000.
 
 The same fit three ways on the ``big_scene`` descriptors (n = 7,000, d = 1,024, four
 rooms), ``sasse.RECOMMENDED`` (thermometer b = 32, r = 20, k = 4), seed 0:

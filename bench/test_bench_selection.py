@@ -1,4 +1,4 @@
-"""Selection time against one fit (issue #11): ``sasse.select`` over the default search
+"""Selection time against one fit: ``sasse.select`` over the default search
 space at its default budget, and one ``SASSE.fit`` of the recommended configuration, on
 the same n = 7,000, d = 1,024 synthetic descriptors (four rooms, ``big_scene``), in one
 run so that the ratio is measured under the same load.

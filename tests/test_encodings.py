@@ -188,7 +188,7 @@ def test_old_formula_underflowed_where_the_floor_now_holds(fitted, small, enc, m
     arrays = fitted[enc, 4].export_arrays("float32")
     X = small.X_test[:40] * 1e6
     old = _old_formula(arrays, X, monkeypatch)
-    assert np.any(old < TINY)                   # the bug of issue #12: 0.0 or subnormal
+    assert np.any(old < TINY)                   # the old bug: 0.0 or subnormal
     new = reference.predict_with_confidence(arrays, X)[1]
     assert np.all(new[old < TINY] == TINY)
 

@@ -808,7 +808,7 @@ def test_duplicate_and_invalid_utf8_metadata_are_refused():
     assert ok.metadata == {"name": "café ☕ 𝄞"}
 
 
-# ------------------------------------------------------------------ CRC-32 (issue #15)
+# ------------------------------------------------------------------ CRC-32
 @pytest.mark.parametrize("seed", [0, 1])
 def test_crc32_matches_zlib_at_every_length_and_alignment(seed):
     """The table path (short tails, < 64 bytes) and the carry-less multiplication path

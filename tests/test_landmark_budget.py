@@ -1,4 +1,4 @@
-"""The landmark map's byte budget (issue #16): the byte formula against the written
+"""The landmark map's byte budget: the byte formula against the written
 sections, the validation split carved from training sequences, select_map's choice
 against its own candidate table recomputed independently, and the CLI options."""
 import json

@@ -1,4 +1,4 @@
-"""Landmark map building and storage (issue #16): renderer depth against the analytic
+"""Landmark map building and storage: renderer depth against the analytic
 room geometry, depth back-projection and triangulation against known 3-D points,
 voxel dedupe against a dict reference, coverage selection and Localizer refinement (the
 model-file sections: tests/test_section_table.py)."""

@@ -1,4 +1,4 @@
-"""Landmarks from an SfM model (issue #16): a tiny COLMAP model of a rendered scene.
+"""Landmarks from an SfM model: a tiny COLMAP model of a rendered scene.
 
 The fixture is a COLMAP sparse model written by pycolmap (COLMAP's own writer, so the
 exact on-disk format, binary and text): the images are the rendered training frames

@@ -1,4 +1,4 @@
-"""End to end (issue #16): `sasse train --landmarks` on a rendered scene with depth, the
+"""End to end: `sasse train --landmarks` on a rendered scene with depth, the
 map in the file, `sasse info`, and Localizer.localize refining against the true poses."""
 import json
 

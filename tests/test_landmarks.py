@@ -1,4 +1,4 @@
-"""Landmark matching (issue #16): PQ encode / ADC 2-NN search against brute-force
+"""Landmark matching: PQ encode / ADC 2-NN search against brute-force
 numpy, PQ training against faiss' product quantizer, visibility against a numpy
 projection, and the query API on synthetic scenes with a known pose."""
 import cv2

@@ -1,4 +1,4 @@
-"""Issue #15, the image path: new local features (AKAZE, BRISK, octaves, downscale), the
+"""The image path: new local features (AKAZE, BRISK, octaves, downscale), the
 ``fast`` descriptor preset and its ``LOCF`` section, ``sasse train --descriptor``, and
 ``sasse experiment latency`` end to end on a tiny rendered scene.
 

@@ -1,4 +1,4 @@
-"""Prediction paths of issue #15: the router's dot kernel, ``out=`` buffers, the
+"""Prediction paths: the router's dot kernel, ``out=`` buffers, the
 estimator's fast input path, the batch pool and the CPUs it is sized by.
 
 No test here times anything (benchmarks live in bench/)."""

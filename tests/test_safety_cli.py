@@ -1,4 +1,4 @@
-"""Issue #12, the command line and the dataset loaders: one top-level handler, every
+"""The command line and the dataset loaders: one top-level handler, every
 check before extraction, strict JSON, metadata warnings, the PGO hint, eval --cache,
 duplicate split entries and missing images, one storage figure (docs/bad-input.md)."""
 import json

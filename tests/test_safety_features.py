@@ -1,4 +1,4 @@
-"""Issue #12, features: the feature cache (damaged / foreign entries are logged misses,
+"""Features: the feature cache (damaged / foreign entries are logged misses,
 keys that see a rewrite with a restored mtime, no temp file after an interruption, a
 mutation fuzz), image files (non-regular, pixel cap) and user descriptor files."""
 import io

@@ -1,4 +1,4 @@
-"""Issue #12, model files: the reader's format-level rules (duplicate and non-ASCII
+"""Model files: the reader's format-level rules (duplicate and non-ASCII
 tags, strict bounded META JSON, the header checked before the payload is read, paths)
 and the verified, atomic save (docs/bad-input.md lists each case and its error)."""
 import errno

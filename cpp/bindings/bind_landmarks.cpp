@@ -65,7 +65,7 @@ sasse::Pose pose_of(const py::object& h) {
 
 void bind_landmarks(py::module_& parent) {
   py::module_ m = parent.def_submodule(
-      "landmarks", "Landmark map: PQ descriptors, ADC 2-NN matching, pose refinement (issue #16)");
+      "landmarks", "Landmark map: PQ descriptors, ADC 2-NN matching, pose refinement");
 
   py::class_<sasse::PqCodebook>(m, "PqCodebook",
                                 "Product quantizer: m sub-spaces of ks centroids over dsub dims.")

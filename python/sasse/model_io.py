@@ -18,7 +18,7 @@ model in memory (:func:`save`, docs/bad-input.md):
    positions), and of the rotation change at most ``SAVE_TOL_DEG`` degrees.  Normal
    float16 rounding changes no pose at that percentile on the synthetic scenes
    (measured 0 m / 0 deg); descriptors scaled by 1e8 change it by 2.06 m / 59.5 deg
-   (docs/architecture.md, issue #12 section).
+   (docs/architecture.md, "Bad input: nothing lost, nothing misleading").
 
 Only then are the bytes written, to a temporary file beside the target (see
 :func:`_atomic_write` for the symlink, hard-link and temp-file policy).

@@ -1,5 +1,5 @@
 #pragma once
-// Landmark map refinement of the SASSE pose (issue #16).  A map holds n landmarks:
+// Landmark map refinement of the SASSE pose.  A map holds n landmarks:
 // world positions and local-feature descriptors product-quantized (PQ, Jegou et al.
 // 2011) into m sub-space codes of one byte each.  A query matches its descriptors to
 // the landmarks by asymmetric-distance (ADC) 2-NN search with Lowe's ratio test,

@@ -1,5 +1,5 @@
 """
-Landmark map: PQ descriptors, ADC 2-NN matching, pose refinement (issue #16)
+Landmark map: PQ descriptors, ADC 2-NN matching, pose refinement
 """
 from __future__ import annotations
 import numpy
