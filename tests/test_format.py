@@ -204,6 +204,7 @@ def test_round_trip_is_exact(fitted, queries, tmp_path, encoding, bits, k, dtype
 
 
 # ------------------------------------------------------ 3. float16 vs float32
+@pytest.mark.slow
 def test_float16_file_is_as_accurate_as_float32(scene, tmp_path):
     est = SASSE(r=50, n_clusters=4, random_state=0).fit(scene.X_train, scene.poses_train)
     X = np.ascontiguousarray(scene.X_test, dtype=np.float32)
@@ -289,6 +290,7 @@ def test_unknown_required_section_is_refused(fitted, flags):
             r"written by a newer sasse$", offsets[-1])
 
 
+@pytest.mark.slow
 def test_flipped_payload_byte_fails_the_payload_checksum(golden):
     stored = struct.unpack_from("<I", golden, 40)[0]
     for i in range(HDR, len(golden)):
@@ -838,6 +840,7 @@ def test_crc32_refuses_a_strided_buffer():
         _core.crc32(memoryview(bytes(100))[::2])
 
 
+@pytest.mark.slow
 def test_a_copied_model_predicts_as_the_original():
     """Model's C++ copy constructor: the padded weight rows are laid out again from the
     copy's own 32-byte boundary.  Copies made while other buffers of varying sizes are

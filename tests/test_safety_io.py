@@ -360,6 +360,7 @@ est.save(sys.argv[1], metadata={"which": "new"})
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.slow
 def test_a_signal_during_save_removes_the_temp_file(est, tmp_path, sig):
     p = est.save(tmp_path / "m.sasse", metadata={"which": "old"})
     before = p.read_bytes()
