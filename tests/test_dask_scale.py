@@ -530,7 +530,7 @@ def test_update_refuses_another_scene_another_codebook_and_a_landmark_map(tmp_pa
     same = store("same", desc.params(), "sceneA")
     assert update(model, same, tmp_path / "ok.sasse")["added"] == 100          # the same source merges
     assert update(model, cases[0][0], tmp_path / "forced.sasse", force=True)["total"] == 300
-    assert read_stats(model_io.load(tmp_path / "forced.sasse")).stats[0].n == 300
+    assert stats_from_model(model_io.load(tmp_path / "forced.sasse")).stats[0].n == 300
 
     # a landmark map: refused, and kept as it was with --force
     from sasse.landmarks.mapfile import LandmarkMapData
