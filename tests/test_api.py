@@ -138,6 +138,7 @@ def test_scikit_learn_private_validate_params_is_not_shadowed():
         assert SASSE._validate_params is BaseEstimator._validate_params
 
 
+@pytest.mark.slow
 def test_subpackages_load_lazily_on_attribute_access():
     code = (
         "import sys, sasse\n"

@@ -98,6 +98,7 @@ def test_demo_writes_report_csv_and_pngs(demo_run):
     assert "80 training frames" in report and "40 test frames" in report and "d = 1024" in report
 
 
+@pytest.mark.slow
 def test_demo_beats_random_poses_by_a_wide_margin(demo_run):
     _, out, _, _ = demo_run
     rows = _csv_rows(out / "results.csv")
@@ -118,6 +119,7 @@ def test_demo_beats_random_poses_by_a_wide_margin(demo_run):
     assert t < 0.5 * chance_t and r < 0.25 * RANDOM_ROTATION_MEDIAN_DEG, (t, r, chance_t)
 
 
+@pytest.mark.slow
 def test_demo_report_says_where_sasse_loses(demo_run):
     _, out, _, _ = demo_run
     rows = _csv_rows(out / "results.csv")
@@ -134,6 +136,7 @@ def test_demo_report_says_where_sasse_loses(demo_run):
         assert sorted(lost) == sorted(better), (what, para)
 
 
+@pytest.mark.slow
 def test_demo_refuses_to_overwrite_without_force(demo_run, capsys):
     _, out, _, _ = demo_run
     before = {p: (p.read_bytes(), p.stat().st_mtime_ns) for p in out.iterdir() if p.is_file()}
@@ -171,6 +174,7 @@ def _fake_result():
                       facts, truth, np.array(["seq-02"] * n), np.arange(n), preds, names[4], tuple(names[:4]))
 
 
+@pytest.mark.slow
 def test_demo_without_out_writes_a_fresh_numbered_folder(tmp_path, monkeypatch, capsys):
     import sasse.demo
 
@@ -230,6 +234,7 @@ def _run_with_stderr_tty(args, tmp_path):
     return b"".join(chunks).decode(errors="replace")
 
 
+@pytest.mark.slow
 def test_progress_bar_on_a_terminal_only_and_not_with_quiet(tmp_path):
     args = ["render", "--frames", "3", "--sequences", "2", "--jobs", "1"]
     drawn = _run_with_stderr_tty([*args, str(tmp_path / "a")], tmp_path)
@@ -287,6 +292,7 @@ def test_render_scene_option_writes_the_hall(tmp_path, capsys):
     assert "invalid choice: 'cave'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_no_command_is_an_error():
     res = subprocess.run([sys.executable, "-m", "sasse"], capture_output=True, text=True)
     assert res.returncode == 2 and "a command is required" in res.stderr
@@ -345,6 +351,7 @@ def test_format_table_aligns_long_method_names():
     (["info", "a.sasse", "--bogus"], "unrecognized arguments: --bogus"),
     (["train", "x", "-o", "y", "--r", "ten"], "argument --r: invalid int value: 'ten'"),
 ])
+@pytest.mark.slow
 def test_usage_errors_are_one_line(argv, msg):
     res = subprocess.run([sys.executable, "-m", "sasse", *argv], capture_output=True, text=True)
     assert res.returncode == 2 and res.stdout == ""

@@ -198,3 +198,35 @@ def test_an_error_raised_by_a_ctrl_c_is_the_interrupted_line(monkeypatch, capsys
     with pytest.raises(RuntimeError, match="__set_name__"):
         monkeypatch.setattr(model_io, "describe", wrapped)
         main(["--debug", "info", str(GOLDEN)])
+
+
+_WEAKREF_CB = """
+import sys, weakref
+from sasse import _entry
+if sys.argv[1] == "hook":
+    sys.unraisablehook = _entry._unraisable
+class A:
+    pass
+a = A()
+def cb(ref):
+    raise KeyboardInterrupt          # as the SIGINT handler does inside the import lock's callback
+r = weakref.ref(a, cb)
+del a
+class B:
+    def __del__(self):
+        raise ValueError("other unraisable")
+b = B()
+del b
+print("alive")
+"""
+
+
+@pytest.mark.parametrize("hook", ["hook", "default"])
+def test_a_keyboard_interrupt_python_cannot_raise_is_recorded_not_printed(hook):
+    """A KeyboardInterrupt raised in a weakref callback (the import machinery's module-lock
+    callback, seen under load) is not printed as 'Exception ignored'; other unraisable
+    errors still are, as with Python's own hook."""
+    p = subprocess.run([sys.executable, "-c", _WEAKREF_CB, hook], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and p.stdout == "alive\n", p
+    assert "ValueError: other unraisable" in p.stderr
+    assert ("KeyboardInterrupt" in p.stderr) == (hook == "default"), p.stderr

@@ -29,6 +29,7 @@ def data():
     return sc.X_train.astype(np.float32), sc.poses_train, sc.X_test.astype(np.float32)
 
 
+@pytest.mark.slow
 def test_local_cluster_fit_equals_in_memory_fit(tmp_path, data, client):
     X, P, Xte = data
     st = DescriptorStore.create(tmp_path / "s", X.shape[1])
@@ -70,6 +71,7 @@ def test_extraction_on_the_cluster_equals_serial(tmp_path, client):
     assert [r for _, r in st.shards] == [3, 3, 2]
 
 
+@pytest.mark.slow
 def test_cli_train_on_a_scheduler_address_equals_the_in_process_train(tmp_path, capsys):
     """`sasse train --scheduler tcp://HOST:PORT`: a scheduler reached by its address (on
     loopback, with its workers in this process) trains the same model as `--scheduler none`."""

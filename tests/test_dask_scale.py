@@ -74,6 +74,7 @@ def test_store_round_trip_and_errors(tmp_path, data):
 
 
 # ------------------------------------------------------------------ fit
+@pytest.mark.slow
 def test_store_fit_equals_in_memory_fit(tmp_path, data):
     """Same seed, the whole store as the k-means sample and the LinearSVC router: the
     partition is the in-memory one and every weight agrees to 1e-8."""
@@ -107,6 +108,7 @@ def test_statistics_reduction_matches_numpy(tmp_path, data):
         np.testing.assert_allclose(s.Syy, Yc.T @ Yc, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_sampled_and_minibatch_partitions_agree_with_kmeans(tmp_path, data):
     """On clustered descriptors (Gaussian blobs) the sampled and the mini-batch k-means
     find scikit-learn's in-memory KMeans partition (ARI) and its objective."""
@@ -127,6 +129,7 @@ def test_sampled_and_minibatch_partitions_agree_with_kmeans(tmp_path, data):
         assert inertia(est.train_parts_) < 1.01 * inertia(km), partition
 
 
+@pytest.mark.slow
 def test_streamed_sgd_router_against_linearsvc(tmp_path, data):
     from sasse.evaluation import summarize
 
@@ -186,6 +189,7 @@ def test_memory_prediction_terms():
 
 
 # ------------------------------------------------------------------ STAT, update, strip
+@pytest.mark.slow
 def test_update_equals_full_refit_on_the_union(tmp_path, data):
     """Old frames fitted with statistics kept; new frames added by `update`: equal (1e-8)
     to the fit on the union with the same partition (stored centres) and router."""
@@ -306,6 +310,7 @@ def descriptor():
     return ImageDescriptor(LocalFeatures("sift", 100), VLAD().set_codebook(sift_like_locals(10, 0)[1]))
 
 
+@pytest.mark.slow
 def test_killed_extraction_resumes_with_the_same_descriptors(tmp_path, images, descriptor, monkeypatch):
     """A run killed by SIGKILL after three shards, then resumed: only the other shards
     are computed, and the store equals the plain serial extraction."""
@@ -392,6 +397,7 @@ def test_without_the_dask_extra_the_error_names_it(tmp_path, data, monkeypatch, 
 
 
 # ------------------------------------------------------------------ CLI
+@pytest.mark.slow
 def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
     """train --keep-stats through the store in this process, update with the same
     frames (doubling every part), strip; a bad scheduler name is a one-line error."""

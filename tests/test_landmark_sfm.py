@@ -180,6 +180,7 @@ def test_sfm_map_localizes_the_test_frames(colmap_scene):
     assert te_m < 0.02 and re_deg < 0.5
 
 
+@pytest.mark.slow
 def test_sfm_source_needs_a_colmap_model(colmap_scene):
     from sasse.landmarks.build import build_for_dataset
 

@@ -55,6 +55,7 @@ def test_train_with_depth_landmarks_refines_to_centimetres(scene, tmp_path, caps
         np.testing.assert_allclose(got, want, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_depth_landmarks_need_depth_files(scene, tmp_path):
     from sasse.landmarks.build import build_for_dataset
 
@@ -67,6 +68,7 @@ def test_depth_landmarks_need_depth_files(scene, tmp_path):
         build_for_dataset(tr, "lidar", log=lambda *_: None)
 
 
+@pytest.mark.slow
 def test_refine_prior_retries_all_landmarks_when_the_prior_is_off(scene):
     """A prior turned half a turn sees none of the frame's landmarks: restricted matching
     falls back to it; retry_all matches again over every landmark and refines."""

@@ -260,6 +260,7 @@ FORKED = textwrap.dedent("""\
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="POSIX fork")
+@pytest.mark.slow
 def test_a_forked_child_predicts_batches():
     out = subprocess.run([sys.executable, "-c", FORKED], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr

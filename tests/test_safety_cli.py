@@ -64,6 +64,7 @@ def err_of(capsys):
                                        r"images \(largest r allowed: 59\); k = 9 parts need at least 90 training "
                                        r"images, 10 per part \(largest k allowed: 6\)"),
 ])
+@pytest.mark.slow
 def test_train_checks_every_parameter_before_extraction(scene, tmp_path, capsys, no_extraction, argv, pattern):
     assert main(["train", str(scene), "-o", str(tmp_path / "m.sasse"), "--descriptor", "vlad-orb"] + argv) == 2
     out, err = err_of(capsys)
@@ -82,6 +83,7 @@ def test_train_checks_the_output_path_before_extraction(scene, tmp_path, capsys,
     assert "is a FIFO" in err_of(capsys)[1]
 
 
+@pytest.mark.slow
 def test_pgo_without_vo_names_relative_poses_before_extraction(model, scene, tmp_path, capsys, no_extraction):
     bare = tmp_path / "bare"
     shutil.copytree(scene, bare)
@@ -123,6 +125,7 @@ def _default_sigint():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_parallel_extraction_prints_one_line(model, scene, tmp_path):
     imgs = sorted(str(p) for p in scene.glob("seq-*/frame-*.color.png"))
     many = imgs * 20
@@ -222,6 +225,7 @@ def test_output_to_a_fifo_or_a_device_names_the_users_path(model, tmp_path, caps
 
 
 # ----------------------------------------------------------- eval and storage
+@pytest.mark.slow
 def test_storage_json_cache_and_metadata(model, scene, tmp_path, capsys):
     loc = sasse.Localizer.load(model)
     total = loc.storage_bytes()["total"]
@@ -250,6 +254,7 @@ def test_storage_json_cache_and_metadata(model, scene, tmp_path, capsys):
                         r"extent \(.* m\) outside the model's training range", err[1])
 
 
+@pytest.mark.slow
 def test_train_prints_the_same_storage(scene, tmp_path, capsys):
     p = tmp_path / "m.sasse"
     assert main(["train", str(scene), "-o", str(p), "--descriptor", "vlad-orb", "--clusters", "1", "--jobs", "1",
@@ -333,6 +338,7 @@ def test_review_findings_of_the_merged_cli(tmp_path, capsys):
     assert "the training split is empty" in cap.err and "1 sequence x 2 frames" in cap.out
 
 
+@pytest.mark.slow
 def test_a_closed_pipe_ends_quietly(tmp_path):
     """`sasse info m.sasse | head`: the reader has gone; no error line, exit 141 (SIGPIPE's)."""
     golden = os.path.join(os.path.dirname(__file__), "data", "golden_v1.sasse")
@@ -347,6 +353,7 @@ def test_a_closed_pipe_ends_quietly(tmp_path):
 
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_render_leaves_no_partial_scene(tmp_path):
     """A render interrupted into a folder it created removes that folder; one line, 130."""
     out = tmp_path / "scene"

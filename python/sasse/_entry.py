@@ -29,6 +29,16 @@ def _on_sigint(signum, frame):
     raise KeyboardInterrupt
 
 
+def _unraisable(info):
+    """A KeyboardInterrupt raised where Python cannot propagate it (a weakref callback of
+    the import machinery, a ``__del__``) is recorded, not printed: the pending flag raises
+    it again (:func:`raise_if_interrupted`, or the next handled signal).  Anything else
+    goes to the default hook."""
+    if isinstance(info.exc_value, KeyboardInterrupt) or info.exc_type is KeyboardInterrupt:
+        return
+    sys.__unraisablehook__(info)
+
+
 def raise_if_interrupted() -> None:
     """Raise KeyboardInterrupt if a SIGINT arrived and its KeyboardInterrupt was swallowed
     (a bare ``except`` in a library, an extension whose import clears Python errors):
@@ -83,6 +93,7 @@ def _exit_on_sigint(signum, frame):
 def main() -> int:
     try:
         if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            sys.unraisablehook = _unraisable
             signal.signal(signal.SIGINT, _on_sigint)
         from sasse import cli
 
