@@ -106,7 +106,7 @@ def _group(pgid):
 
 
 def _spawned_workers(pgid):
-    res = subprocess.run(["ps", "-o", "args=", "-g", str(pgid)], capture_output=True, text=True)
+    res = subprocess.run(["ps", "-ww", "-o", "args=", "-g", str(pgid)]   # -ww: a long venv path must not cut "spawn_main" off at 80 columns, capture_output=True, text=True)
     return sum("spawn_main" in line for line in res.stdout.splitlines())
 
 
@@ -230,3 +230,16 @@ def test_a_keyboard_interrupt_python_cannot_raise_is_recorded_not_printed(hook):
     assert p.returncode == 0 and p.stdout == "alive\n", p
     assert "ValueError: other unraisable" in p.stderr
     assert ("KeyboardInterrupt" in p.stderr) == (hook == "default"), p.stderr
+
+
+def test_any_error_after_a_sigint_reached_the_handler_counts_as_the_interrupt(monkeypatch):
+    """numpy's C import turns a KeyboardInterrupt into an ImportError with no cause
+    ('PyCapsule_Import could not import module "datetime"', seen at 0.1 s in CI): once the
+    handler has seen a SIGINT, the error is the interrupt, not an internal error."""
+    from sasse import _entry
+
+    err = ImportError('PyCapsule_Import could not import module "datetime"')
+    monkeypatch.setattr(_entry, "_pending", False)
+    assert not _entry.caused_by_interrupt(err)
+    monkeypatch.setattr(_entry, "_pending", True)
+    assert _entry.caused_by_interrupt(err)

@@ -61,10 +61,13 @@ def interrupted(name: str) -> int:
 
 
 def caused_by_interrupt(e: BaseException) -> bool:
-    """Whether ``e`` is a KeyboardInterrupt or was raised while one unwound, or from one:
+    """Whether ``e`` is a KeyboardInterrupt, follows a SIGINT that reached the handler, or
+    was raised while one unwound, or from one:
     Python 3.11 turns a KeyboardInterrupt inside ``__set_name__`` (while a module
     that is being imported creates a class) into a RuntimeError caused by it, and a
     cleanup that fails during the unwinding chains its error to it."""
+    if _pending:                    # a SIGINT reached the handler: an extension's import
+        return True                 # (numpy's) may have turned it into an ImportError
     seen = set()
     while e is not None and id(e) not in seen:
         if isinstance(e, KeyboardInterrupt):
