@@ -106,7 +106,8 @@ def _group(pgid):
 
 
 def _spawned_workers(pgid):
-    res = subprocess.run(["ps", "-ww", "-o", "args=", "-g", str(pgid)]   # -ww: a long venv path must not cut "spawn_main" off at 80 columns, capture_output=True, text=True)
+    # -ww: a long venv path must not cut "spawn_main" off at 80 columns
+    res = subprocess.run(["ps", "-ww", "-o", "args=", "-g", str(pgid)], capture_output=True, text=True)
     return sum("spawn_main" in line for line in res.stdout.splitlines())
 
 
