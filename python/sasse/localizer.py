@@ -64,17 +64,20 @@ class Localizer:
             loc = cls(m, ImageDescriptor.from_model(m))   # the header's kind has its section (checked at load)
         from sasse.landmarks.mapfile import LandmarkMapData
 
-        loc.set_landmarks(LandmarkMapData.from_model(m))
+        loc._attach_landmarks(LandmarkMapData.from_model(m))   # validated by the load already
         return loc
 
     def set_landmarks(self, landmarks) -> None:
         """Attach (or with None, remove) a landmark map: localize then refines with it.
         The map's sections are validated by the C++ reader first (sasse.FormatError
         naming the field); on any error the localizer keeps its previous map."""
-        core = None
         if landmarks is not None:
             landmarks.check()
-            core = landmarks.core()
+        self._attach_landmarks(landmarks)
+
+    def _attach_landmarks(self, landmarks) -> None:
+        # Builds the C++ map before anything is replaced, so an error keeps the old map.
+        core = None if landmarks is None else landmarks.core()
         self.landmarks, self._landmark_core = landmarks, core
 
     def save(self, path, dtype: str | None = None, metadata: dict | None = None, dataset: str | None = None,
