@@ -52,6 +52,7 @@ add_library(sasse
   src/p3p.cpp
   src/pose_refinement.cpp
   src/landmarks.cpp
+  src/binary_landmarks.cpp
   src/camera.cpp)
 add_library(sasse::sasse ALIAS sasse)
 set_target_properties(sasse PROPERTIES

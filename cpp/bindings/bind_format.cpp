@@ -2,6 +2,7 @@
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -174,10 +175,12 @@ void bind_sections(py::module_& m) {
     if (!lm) return py::none();
     const sasse::Section* cam = sasse::find_section(secs, sasse::section_tag(sasse::SectionId::camera));
     const sasse::Section* pq = sasse::find_section(secs, sasse::section_tag(sasse::SectionId::pq_codebook));
-    if (!cam || !pq) throw sasse::FormatError("<model>", lm->offset, "'LMKS' section: expected 'CAMK' and 'LMPQ' beside it");
+    if (!cam) throw sasse::FormatError("<model>", lm->offset, "'LMKS' section: expected 'CAMK' beside it");
     const auto c = sasse::parse_camera(sasse::view_of(*cam));
-    const auto q = sasse::parse_pq_codebook(sasse::view_of(*pq));
-    const auto l = sasse::parse_landmarks(sasse::view_of(*lm), q, sasse::user_feature_kinds(secs));
+    // No 'LMPQ': a binary kind's raw bits (parse_landmarks refuses any other kind).
+    const std::optional<sasse::PqSection> q =
+        pq ? std::optional<sasse::PqSection>(sasse::parse_pq_codebook(sasse::view_of(*pq))) : std::nullopt;
+    const auto l = sasse::parse_landmarks(sasse::view_of(*lm), q ? &*q : nullptr, sasse::user_feature_kinds(secs));
     py::dict d;
     d["width"] = c.width;
     d["height"] = c.height;
@@ -185,8 +188,11 @@ void bind_sections(py::module_& m) {
     d["fy"] = c.fy;
     d["cx"] = c.cx;
     d["cy"] = c.cy;
-    d["codebook"] = half_array(q.centroids, {static_cast<py::ssize_t>(q.m), static_cast<py::ssize_t>(q.ks),
-                                             static_cast<py::ssize_t>(q.dsub)});
+    if (q)
+      d["codebook"] = half_array(q->centroids, {static_cast<py::ssize_t>(q->m), static_cast<py::ssize_t>(q->ks),
+                                                static_cast<py::ssize_t>(q->dsub)});
+    else
+      d["codebook"] = py::none();
     d["version"] = l.version;
     d["feature"] = l.feature;
     d["max_features"] = l.max_features;
@@ -198,7 +204,7 @@ void bind_sections(py::module_& m) {
     return d;
   }, py::arg("model"),
      "The model's landmark-map sections (CAMK, LMPQ, LMKS) parsed in C++: None without LMKS, else a\n"
-     "dict width, height, fx, fy, cx, cy, codebook (m, ks, dsub) float16, version, feature (a kind\n"
+     "dict width, height, fx, fy, cx, cy, codebook (m, ks, dsub) float16 (None: binary bits), version, feature (a kind\n"
      "code), max_features, centre (3,), positions16 (n, 3) float16, codes (n, m) uint8.");
   m.def("stat_section", [](const py::object& obj) -> py::object {
     const sasse::Model& model = obj.cast<const sasse::Model&>();  // registered later (bind_model)

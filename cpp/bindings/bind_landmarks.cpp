@@ -44,6 +44,13 @@ std::vector<std::int64_t> candidates_of(const py::object& h) {
   return std::vector<std::int64_t>(a.data(), a.data() + a.shape(0));
 }
 
+// Landmark positions (n, 3) of a search, or an empty matrix for None.
+sasse::RowMatrixX3f positions_of(const py::object& positions) {
+  if (positions.is_none()) return {};
+  FArray p = float_rows(positions, "positions", 3);
+  return Eigen::Map<const sasse::RowMatrixX3f>(p.data(), p.shape(0), 3);
+}
+
 sasse::PqCodebook make_codebook(const py::object& centroids) {
   DArray checked = dense(centroids, "centroids");
   FArray a = converted<FArray>(checked, "float32", "centroids");
@@ -103,11 +110,7 @@ void bind_landmarks(py::module_& parent) {
         const sasse::CodeMatrix C = codes_of(codes);
         FArray q = float_rows(Q, "queries", cb.dim());
         const std::vector<std::int64_t> cand = candidates_of(candidates);
-        sasse::RowMatrixX3f P;
-        if (!positions.is_none()) {
-          FArray p = float_rows(positions, "positions", 3);
-          P = Eigen::Map<const sasse::RowMatrixX3f>(p.data(), p.shape(0), 3);
-        }
+        const sasse::RowMatrixX3f P = positions_of(positions);
         sasse::NeighborPairs nn;
         {
           py::gil_scoped_release release;
@@ -232,4 +235,46 @@ void bind_landmarks(py::module_& parent) {
           "Returns a dict: pose (the prior when not refined), refined, retried_all,\n"
           "num_candidates, num_matches, num_inliers, inlier_ratio, confidence,\n"
           "seconds_matching, seconds_ransac.");
+  // ---- binary descriptors: raw bits, Hamming 2-NN (cpp/src/binary_landmarks.cpp)
+  auto lm_class = py::reinterpret_borrow<py::class_<sasse::LandmarkMap>>(m.attr("LandmarkMap"));
+  lm_class
+      .def_static(
+          "binary",
+          [](const py::object& positions, const py::object& bits) {
+            FArray p = float_rows(positions, "positions", 3);
+            return sasse::LandmarkMap::binary(Eigen::Map<const sasse::RowMatrixX3f>(p.data(), p.shape(0), 3),
+                                              codes_of(bits));
+          },
+          py::arg("positions"), py::arg("bits"),
+          "A map of binary descriptors: positions (n, 3) world metres, bits (n, m) uint8\n"
+          "packed (numpy.packbits order).  Queries give the D = 8 m bits as 0 / 1 floats and\n"
+          "are matched by Hamming 2-NN.")
+      .def_property_readonly("is_binary", &sasse::LandmarkMap::is_binary)
+      .def_property_readonly("dim", &sasse::LandmarkMap::dim);
+  m.def(
+      "pack_bits",
+      [](const py::object& bits) {
+        FArray b = float_rows(bits, "bits", -1);
+        return sasse::pack_bits(Eigen::Map<const sasse::RowMatrixXf>(b.data(), b.shape(0), b.shape(1)));
+      },
+      py::arg("bits"), "Bits (n, D) of 0 / 1 packed to (n, D / 8) uint8, as numpy.packbits(axis=1).");
+  m.def(
+      "hamming_search_2nn",
+      [](const py::object& codes, const py::object& Q, const py::object& candidates, const py::object& positions,
+         float separation) {
+        const sasse::CodeMatrix C = codes_of(codes);
+        const sasse::CodeMatrix q = codes_of(Q);
+        const std::vector<std::int64_t> cand = candidates_of(candidates);
+        const sasse::RowMatrixX3f P = positions_of(positions);
+        sasse::NeighborPairs nn;
+        {
+          py::gil_scoped_release release;
+          nn = sasse::hamming_search_2nn(C, q, cand, positions.is_none() ? nullptr : &P, separation);
+        }
+        return py::make_tuple(nn.index, nn.sq_distance);
+      },
+      py::arg("codes"), py::arg("queries"), py::arg("candidates") = py::none(), py::kw_only(),
+      py::arg("positions") = py::none(), py::arg("separation") = 0.0f,
+      "Hamming 2-NN: (index (q, 2) int64, Hamming distance (q, 2) float32) of packed queries\n"
+      "(q, m) uint8 among packed landmarks (n, m); candidates and separation as pq_search_2nn.");
 }

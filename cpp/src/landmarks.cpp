@@ -2,6 +2,8 @@
 
 #include "sasse/codec.hpp"
 
+#include "neighbours.hpp"
+
 #include <algorithm>
 #include <array>
 #include <cstdio>
@@ -61,35 +63,6 @@ CodeMatrix PqCodebook::encode(const Eigen::Ref<const RowMatrixXf>& X) const {
   return codes;
 }
 
-namespace {
-// The (at most) K nearest candidates by ADC distance from table t (m x ks), sorted by
-// (distance, index), into d and id; a candidate listed twice is one landmark, kept once.
-// candidates empty: all n rows of codes.  Returns how many were found.
-template <int K>
-int nearest(const float* t, int ks, const Eigen::Ref<const CodeMatrix>& codes,
-            const std::vector<std::int64_t>& candidates, Eigen::Index n, float* d, std::int64_t* id) {
-  const bool all = candidates.empty();
-  const auto m = codes.cols();
-  int have = 0;
-  for (Eigen::Index k = 0; k < n; ++k) {
-    const std::int64_t i = all ? k : candidates[static_cast<std::size_t>(k)];
-    const std::uint8_t* c = codes.row(i).data();
-    float dist = 0;
-    for (Eigen::Index j = 0; j < m; ++j) dist += t[j * ks + c[j]];
-    if (have == K && !(dist < d[K - 1] || (dist == d[K - 1] && i < id[K - 1]))) continue;
-    if (std::find(id, id + have, i) != id + have) continue;
-    int at = have < K ? have++ : K - 1;
-    while (at > 0 && (dist < d[at - 1] || (dist == d[at - 1] && i < id[at - 1]))) {
-      d[at] = d[at - 1];
-      id[at] = id[at - 1];
-      --at;
-    }
-    d[at] = dist;
-    id[at] = i;
-  }
-  return have;
-}
-}  // namespace
 
 NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMatrix>& codes,
                             const Eigen::Ref<const RowMatrixXf>& Q,
@@ -128,50 +101,43 @@ NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMat
   NeighborPairs out;
   out.index.setConstant(Q.rows(), 2, -1);
   out.sq_distance.setConstant(Q.rows(), 2, std::numeric_limits<float>::infinity());
-  const float sep2 = separation * separation;
-  for (Eigen::Index q = 0; q < Q.rows(); ++q) {
-    const RowMatrixXf T = cb.distance_table(Q.row(q).data());
-    // The plain search needs the 2 nearest; the distinct second neighbour is looked for
-    // among the kDistinctNeighbours nearest.
-    constexpr int K = kDistinctNeighbours;
-    std::array<float, K> d;
-    std::array<std::int64_t, K> id;
-    const int have = separation > 0 ? nearest<K>(T.data(), ks, codes, candidates, n, d.data(), id.data())
-                                    : nearest<2>(T.data(), ks, codes, candidates, n, d.data(), id.data());
-    if (have == 0) continue;
-    int second = have > 1 ? 1 : -1;
-    if (separation > 0) {
-      const auto p0 = positions->row(id[0]);
-      second = -1;
-      for (int j = 1; j < have && second < 0; ++j)
-        if ((positions->row(id[j]) - p0).squaredNorm() > sep2) second = j;
-      if (second < 0 && have == K) second = K - 1;  // stand-in: a lower bound
-    }
-    out.index(q, 0) = id[0];
-    out.sq_distance(q, 0) = d[0];
-    if (second > 0) {
-      out.index(q, 1) = id[second];
-      out.sq_distance(q, 1) = d[second];
-    }
-  }
+  const std::uint8_t* base = codes.data();
+  const Eigen::Index m = codes.cols(), stride = codes.outerStride();
+  detail::search_2nn_rows<float>(Q.rows(), candidates, n, positions, separation, [&](Eigen::Index q) {
+    return [T = cb.distance_table(Q.row(q).data()), base, m, stride, ks](std::int64_t i) {
+      const std::uint8_t* c = base + i * stride;
+      float dist = 0;
+      for (Eigen::Index j = 0; j < m; ++j) dist += T.data()[j * ks + c[j]];
+      return dist;
+    };
+  }, out);
   return out;
 }
 
 LandmarkMap::LandmarkMap(RowMatrixX3f positions, CodeMatrix codes, PqCodebook codebook)
+    : LandmarkMap(std::move(positions), std::move(codes), std::optional<PqCodebook>(std::move(codebook))) {}
+
+LandmarkMap::LandmarkMap(RowMatrixX3f positions, CodeMatrix codes, std::optional<PqCodebook> codebook)
     : positions_(std::move(positions)), codes_(std::move(codes)), codebook_(std::move(codebook)) {
   if (positions_.rows() != codes_.rows())
     throw std::invalid_argument("landmarks: positions (n, 3) and codes (n, m) must have the same n, got " +
                                 std::to_string(positions_.rows()) + " and " +
                                 std::to_string(codes_.rows()));
-  if (codes_.cols() != codebook_.m())
-    throw std::invalid_argument("landmarks: codes must have m = " + std::to_string(codebook_.m()) +
-                                " columns, got " + std::to_string(codes_.cols()));
   if (!positions_.allFinite()) throw std::invalid_argument("landmarks: positions must be finite");
+  if (!codebook_) return;  // binary: every byte is valid
+  if (codes_.cols() != codebook_->m())
+    throw std::invalid_argument("landmarks: codes must have m = " + std::to_string(codebook_->m()) +
+                                " columns, got " + std::to_string(codes_.cols()));
   for (Eigen::Index i = 0; i < codes_.size(); ++i)
-    if (codes_.data()[i] >= codebook_.ks())
+    if (codes_.data()[i] >= codebook_->ks())
       throw std::invalid_argument("landmarks: code " + std::to_string(codes_.data()[i]) +
                                   " at flat index " + std::to_string(i) + " >= ks = " +
-                                  std::to_string(codebook_.ks()));
+                                  std::to_string(codebook_->ks()));
+}
+
+const PqCodebook& LandmarkMap::codebook() const {
+  if (!codebook_) throw std::invalid_argument("landmarks: a binary map has no PQ codebook");
+  return *codebook_;
 }
 
 std::vector<std::int64_t> LandmarkMap::visible(const Pose& prior, const CameraIntrinsics& K,
@@ -199,9 +165,10 @@ LandmarkQueryResult LandmarkMap::localize(const Eigen::Ref<const RowMatrixX2d>& 
     throw std::invalid_argument("keypoints (q, 2) and descriptors (q, d) must have the same q, got " +
                                 std::to_string(keypoints.rows()) + " and " +
                                 std::to_string(descriptors.rows()));
-  if (descriptors.cols() != codebook_.dim())
-    throw std::invalid_argument("descriptors must have d = " + std::to_string(codebook_.dim()) +
-                                " columns, got " + std::to_string(descriptors.cols()));
+  if (descriptors.cols() != dim())
+    throw std::invalid_argument("descriptors must have d = " + std::to_string(dim()) +
+                                (is_binary() ? " columns (bits of the binary map), got " : " columns, got ") +
+                                std::to_string(descriptors.cols()));
   if (!keypoints.allFinite()) throw std::invalid_argument("keypoints must be finite");
   if (!prior.allFinite() || prior.head<4>().norm() < 1e-6)
     throw std::invalid_argument("prior pose must be finite with a non-zero quaternion");
@@ -247,8 +214,7 @@ LandmarkQueryResult LandmarkMap::localize_once(const Eigen::Ref<const RowMatrixX
   std::vector<Eigen::Index> qi, li;
   if (res.num_candidates >= 2) {
     // An empty candidate list means "all"; only pass it when restricting.
-    const NeighborPairs nn = pq_search_2nn(codebook_, codes_, descriptors, cand,
-                                           opt.separation > 0 ? &positions_ : nullptr, opt.separation);
+    const NeighborPairs nn = search_2nn(descriptors, cand, opt.separation);
     const float r2 = opt.ratio * opt.ratio;
     for (Eigen::Index q = 0; q < nn.index.rows(); ++q)
       // No second neighbour (every candidate within `separation` of the first, fewer
@@ -289,22 +255,25 @@ std::optional<StoredLandmarkMap> landmarks_from_model(const Model& model) {
   if (!lm) return std::nullopt;
   const Section* cam = find_section(sections, kCameraSectionTag);
   const Section* pq = find_section(sections, kCodebookSectionTag);
-  if (!cam || !pq)
-    throw FormatError("<model>", lm->offset, std::string("'LMKS' section: expected the 'CAMK' and 'LMPQ' sections "
-                                                         "beside it, found no '") + (cam ? "LMPQ" : "CAMK") + "'");
+  if (!cam)
+    throw FormatError("<model>", lm->offset, "'LMKS' section: expected the 'CAMK' section beside it, found none");
   const CameraSection c = parse_camera(view_of(*cam));
-  const PqSection q = parse_pq_codebook(view_of(*pq));
-  const LandmarksSection l = parse_landmarks(view_of(*lm), q, user_feature_kinds(sections));
-  RowMatrixXf C(static_cast<Eigen::Index>(q.m) * q.ks, q.dsub);
-  for (std::size_t i = 0; i < q.centroids.size(); ++i) C.data()[i] = half_to_float(q.centroids[i]);
+  const std::optional<PqSection> q = pq ? std::optional<PqSection>(parse_pq_codebook(view_of(*pq))) : std::nullopt;
+  // Without 'LMPQ' the kind must be binary (raw bits): parse_landmarks says so.
+  const LandmarksSection l = parse_landmarks(view_of(*lm), q ? &*q : nullptr, user_feature_kinds(sections));
   RowMatrixX3f P(l.n, 3);
   for (std::size_t i = 0; i < l.n; ++i)
     for (int k = 0; k < 3; ++k)
       P(static_cast<Eigen::Index>(i), k) = static_cast<float>(l.centre[k] + half_to_float(l.positions[3 * i + k]));
   CodeMatrix codes(l.n, l.m);
   std::copy(l.codes.begin(), l.codes.end(), codes.data());
-  return StoredLandmarkMap{LandmarkMap(std::move(P), std::move(codes),
-                                       PqCodebook(static_cast<int>(q.m), static_cast<int>(q.ks), C)),
+  auto map_of = [&]() {
+    if (!q) return LandmarkMap::binary(std::move(P), std::move(codes));
+    RowMatrixXf C(static_cast<Eigen::Index>(q->m) * q->ks, q->dsub);
+    for (std::size_t i = 0; i < q->centroids.size(); ++i) C.data()[i] = half_to_float(q->centroids[i]);
+    return LandmarkMap(std::move(P), std::move(codes), PqCodebook(static_cast<int>(q->m), static_cast<int>(q->ks), C));
+  };
+  return StoredLandmarkMap{map_of(),
                            CameraIntrinsics{c.fx, c.fy, c.cx, c.cy}, static_cast<int>(c.width),
                            static_cast<int>(c.height), static_cast<int>(l.feature), static_cast<int>(l.max_features)};
 }

@@ -255,6 +255,10 @@ PqSection parse_pq_codebook(const SectionView& v) {
 }
 
 LandmarksSection parse_landmarks(const SectionView& v, const PqSection& pq, const std::vector<LocalFeatureRow>& user) {
+  return parse_landmarks(v, &pq, user);
+}
+
+LandmarksSection parse_landmarks(const SectionView& v, const PqSection* pq, const std::vector<LocalFeatureRow>& user) {
   BodyReader rd(v, tag_of(SectionId::landmarks));
   rd.at_least(44);
   LandmarksSection s;
@@ -262,20 +266,31 @@ LandmarksSection parse_landmarks(const SectionView& v, const PqSection& pq, cons
   s.n = rd.get<std::uint32_t>("n");
   const std::size_t mat = rd.pos();
   s.m = rd.get<std::uint32_t>("m");
-  if (s.m != pq.m)
-    rd.bad(mat, "m: expected " + std::to_string(pq.m) + " (the 'LMPQ' codebook's), found " + std::to_string(s.m));
   const std::size_t fat = rd.pos();
   s.feature = rd.get<std::uint32_t>("feature");
+  const LocalFeatureRow* f = s.version == 1 ? nullptr : find_local_feature(s.feature, user);
+  // A binary kind stores raw bits (no codebook); every other kind, PQ codes of 'LMPQ'.
   if (s.version == 1) {
     // Version 1 wrote 1 for the map's RootSIFT (contrast threshold 0.01), now its own row.
     if (s.feature != 1) rd.bad(fat, "feature: expected 1 (RootSIFT) in a version-1 section, found " + std::to_string(s.feature));
     s.feature = 5;
-  } else {
-    const LocalFeatureRow* f = find_local_feature(s.feature, user);
-    if (!f || f->binary)
-      rd.bad(fat, "feature: expected a real-valued kind of " + local_feature_codes_text() +
-                      " or the 'LKND' section, found " + std::to_string(s.feature));
+  } else if (pq && (!f || f->binary)) {
+    rd.bad(fat, "feature: expected a real-valued kind of " + local_feature_codes_text() +
+                    " or the 'LKND' section beside the 'LMPQ' codebook, found " + std::to_string(s.feature) +
+                    (f ? " (binary " + f->name + ": its landmarks are raw bits, without 'LMPQ')" : ""));
+  } else if (!pq && !f) {
+    rd.bad(fat, "feature: expected a binary kind of " + local_feature_codes_text() +
+                    " or the 'LKND' section (no 'LMPQ' codebook), found " + std::to_string(s.feature));
   }
+  const bool binary = f && f->binary;
+  if (!binary && !pq)
+    throw FormatError(v.source, v.offset >= 16 ? v.offset - 16 : v.offset,
+                      "'LMKS' section: expected an 'LMPQ' section beside it, found none");
+  if (binary && std::uint64_t{s.m} * 8 != static_cast<std::uint64_t>(f->dim))
+    rd.bad(mat, "m: expected " + std::to_string(f->dim / 8) + " (the bytes of binary kind " + f->name + ", D = " +
+                    std::to_string(f->dim) + "), found " + std::to_string(s.m));
+  if (!binary && s.m != pq->m)
+    rd.bad(mat, "m: expected " + std::to_string(pq->m) + " (the 'LMPQ' codebook's), found " + std::to_string(s.m));
   s.max_features = rd.u32_in("max_features", 1, kMaxFeatures);
   const std::uint64_t want = 44 + 6ull * s.n + std::uint64_t{s.m} * s.n;
   if (v.size != want)
@@ -300,9 +315,9 @@ LandmarksSection parse_landmarks(const SectionView& v, const PqSection& pq, cons
   for (std::size_t i = 0; i < s.codes.size(); ++i) {
     const std::size_t at = rd.pos();
     s.codes[i] = rd.get<std::uint8_t>("codes");
-    if (s.codes[i] >= pq.ks)
+    if (pq && s.codes[i] >= pq->ks)
       rd.bad(at, "code of landmark " + std::to_string(i / s.m) + ": expected a code < ks = " +
-                     std::to_string(pq.ks) + ", found " + std::to_string(s.codes[i]));
+                     std::to_string(pq->ks) + ", found " + std::to_string(s.codes[i]));
   }
   return s;
 }
@@ -500,8 +515,7 @@ void validate_sections(const std::vector<Section>& sections, const std::string& 
   if (pq) codebook = parse_pq_codebook(view_of(*pq, source));
   if (lm) {
     if (!cam) fail(lm, "expected a 'CAMK' section beside it, found none");
-    if (!pq) fail(lm, "expected an 'LMPQ' section beside it, found none");
-    parse_landmarks(view_of(*lm, source), *codebook, user);
+    parse_landmarks(view_of(*lm, source), codebook ? &*codebook : nullptr, user);
   }
   if (const Section* s = find_section(sections, tag_of(SectionId::stats))) {
     const StatSection st = parse_stats(view_of(*s, source));

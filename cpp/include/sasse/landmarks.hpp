@@ -106,14 +106,22 @@ struct LandmarkQueryResult {
   double seconds_matching = 0.0, seconds_ransac = 0.0;
 };
 
-/// Landmarks: positions (n x 3, metres, world) and their PQ codes (n x m).
+/// Landmarks: positions (n x 3, metres, world) and their PQ codes (n x m), or for a
+/// binary kind their raw bits (n x m bytes, LandmarkMap::binary).
 class LandmarkMap {
  public:
   LandmarkMap(RowMatrixX3f positions, CodeMatrix codes, PqCodebook codebook);
+  /// A map of binary descriptors: bits (n x m bytes, numpy.packbits order), matched by
+  /// Hamming 2-NN (hamming_search_2nn); queries give the D = 8 m bits as 0 / 1 floats.
+  static LandmarkMap binary(RowMatrixX3f positions, CodeMatrix bits);
   Eigen::Index size() const { return positions_.rows(); }
   const RowMatrixX3f& positions() const { return positions_; }
   const CodeMatrix& codes() const { return codes_; }
-  const PqCodebook& codebook() const { return codebook_; }
+  bool is_binary() const { return !codebook_.has_value(); }
+  /// Descriptor length D of the queries: the codebook's, or 8 m bits.
+  int dim() const { return codebook_ ? codebook_->dim() : static_cast<int>(8 * codes_.cols()); }
+  /// Throws std::invalid_argument for a binary map (it has none).
+  const PqCodebook& codebook() const;
 
   /// Indices of landmarks that project within the image grown by margin*size on each
   /// side, in front of the camera at a depth in (0, max_depth], from `prior`.
@@ -132,10 +140,28 @@ class LandmarkMap {
                                     const Eigen::Ref<const RowMatrixXf>& descriptors,
                                     const CameraIntrinsics& K, const Pose& prior,
                                     const LandmarkQueryOptions& options, bool restrict) const;
+  LandmarkMap(RowMatrixX3f positions, CodeMatrix codes, std::optional<PqCodebook> codebook);
+  // ADC (PQ) or Hamming (binary) 2-NN of the descriptors among `candidates`.
+  NeighborPairs search_2nn(const Eigen::Ref<const RowMatrixXf>& descriptors,
+                           const std::vector<std::int64_t>& candidates, float separation) const;
   RowMatrixX3f positions_;
   CodeMatrix codes_;
-  PqCodebook codebook_;
+  std::optional<PqCodebook> codebook_;  ///< none: binary descriptors
 };
+
+// ---- binary descriptors (cpp/src/binary_landmarks.cpp)
+
+/// Bits (n x D, each 0 or 1, D a multiple of 8) packed to n x D/8 bytes, most
+/// significant bit first (numpy.packbits).  Throws std::invalid_argument otherwise.
+CodeMatrix pack_bits(const Eigen::Ref<const RowMatrixXf>& bits);
+
+/// Hamming 2-NN of packed queries Q (q x m bytes) among packed landmarks (n x m), with
+/// the candidates, ties and spatially distinct second neighbour of pq_search_2nn.
+/// sq_distance holds the Hamming distances: the squared Euclidean distances of the
+/// unpacked bits, so LandmarkMap::localize's ratio test reads as for PQ.
+NeighborPairs hamming_search_2nn(const Eigen::Ref<const CodeMatrix>& codes, const Eigen::Ref<const CodeMatrix>& Q,
+                                 const std::vector<std::int64_t>& candidates = {},
+                                 const RowMatrixX3f* positions = nullptr, float separation = 0.0f);
 
 /// Section tags of the landmark map in a model file (from the section table).
 inline constexpr const char* kCameraSectionTag = section_tag(SectionId::camera);

@@ -137,6 +137,11 @@ PqSection parse_pq_codebook(const SectionView& v);
 /// Needs the codebook (m, ks: codes below ks, dimension of the feature).
 LandmarksSection parse_landmarks(const SectionView& v, const PqSection& pq,
                                  const std::vector<LocalFeatureRow>& user_kinds = {});
+/// The same with the codebook optional: a binary kind's landmarks are their raw bits
+/// (no 'LMPQ': pq must be nullptr, m = dim / 8, every byte valid); a real-valued kind
+/// needs the codebook.
+LandmarksSection parse_landmarks(const SectionView& v, const PqSection* pq,
+                                 const std::vector<LocalFeatureRow>& user_kinds = {});
 StatSection parse_stats(const SectionView& v);
 
 /// Every known optional section of `sections` parsed and checked against the others

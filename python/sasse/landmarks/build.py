@@ -331,23 +331,36 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
 
 
 def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = 2000, pq_m: int = 16,
-                  pq_bits: int = 6, min_per_frame: int = 20, max_features: int = 1000, seed: int = 0):
+                  pq_bits: int = 6, min_per_frame: int = 20, max_features: int = 1000, seed: int = 0,
+                  feature=None):
     """(:class:`~sasse.landmarks.mapfile.LandmarkMapData`, stats) of the coverage-first
-    selection of ``n_landmarks`` from a :func:`landmark_pool`, PQ ``pq_m`` x ``pq_bits``."""
+    selection of ``n_landmarks`` from a :func:`landmark_pool`, PQ ``pq_m`` x ``pq_bits``.
+    ``feature``: None (the map's RootSIFT) or a user's kind
+    (:class:`sasse.features.hloc.UserKind`); a binary kind keeps its raw bits (D / 8
+    bytes a landmark; ``pq_m`` and ``pq_bits`` unused)."""
     from sasse.landmarks.mapfile import LandmarkMapData
     from sasse.landmarks.pq import encode_pq, train_pq
 
     P, D, F, raw = pool
-    if len(P) < 2 ** pq_bits:
+    binary = feature is not None and feature.binary
+    if feature is not None and D.shape[1] != feature.dim:
+        raise ValueError(f"descriptors have D = {D.shape[1]}, expected {feature.dim} for feature {feature.name!r}")
+    if not binary and len(P) < 2 ** pq_bits:
         raise ValueError(f"only {len(P)} landmarks; PQ with {pq_bits} bits needs >= {2 ** pq_bits}")
     keep = select_landmarks(F, n_frames, n_landmarks, min_per_frame)
-    codebook = train_pq(D[keep], pq_m, pq_bits, seed=seed)
-    data = LandmarkMapData.from_arrays(P[keep], encode_pq(codebook, D[keep]), codebook, intrinsics,
-                                       max_features=max_features)
+    kind = {} if feature is None else {"feature": feature}
+    if binary:
+        data = LandmarkMapData.from_arrays(P[keep], np.packbits(D[keep] > 0.5, axis=1), None, intrinsics,
+                                           max_features=max_features, **kind)
+    else:
+        codebook = train_pq(D[keep], pq_m, pq_bits, seed=seed)
+        data = LandmarkMapData.from_arrays(P[keep], encode_pq(codebook, D[keep]), codebook, intrinsics,
+                                           max_features=max_features, **kind)
     covered = np.zeros(n_frames, int)
     for k in keep:
         covered[F[k]] += 1
-    stats = {"observations": raw, "deduped": len(F), "landmarks": len(keep), "pq_m": pq_m, "pq_bits": pq_bits,
+    stats = {"observations": raw, "deduped": len(F), "landmarks": len(keep),
+             "pq_m": None if binary else pq_m, "pq_bits": None if binary else pq_bits,
              "frames_min_landmarks": int(covered.min()) if n_frames else 0,
              "frames_median_landmarks": float(np.median(covered)) if n_frames else 0.0}
     return data, stats
@@ -355,26 +368,58 @@ def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = 2
 
 def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "depth", depths=None, sfm=None,
               n_landmarks: int = 2000, pq_m: int = 16, pq_bits: int = 6, max_features: int = 1000,
-              voxel: float = 0.02, min_per_frame: int = 20, seed: int = 0, features=None):
+              voxel: float = 0.02, min_per_frame: int = 20, seed: int = 0, features=None, feature=None):
     """A :class:`~sasse.landmarks.mapfile.LandmarkMapData` from training frames.
 
     images: T paths or arrays; poses (T, 7); sequences (T,); intrinsics: fx, fy, cx, cy,
     width, height.  source 'depth' needs ``depths`` (T depth-PNG paths or (h, w) arrays
     in metres); 'sfm' the tracks of an SfM model (``sfm``, :mod:`sasse.landmarks.sfm`);
     'triangulate' uses the poses only.  ``features``: precomputed :func:`rootsift`
-    output per frame (else extracted here).  Returns (map, stats dict).
+    output per frame (else extracted here), or with ``feature`` (a user's kind,
+    :class:`sasse.features.hloc.UserKind`) the user's own (keypoints (n_i, 2) pixels,
+    descriptors (n_i, D); binary as 0 / 1 bits: :func:`sasse.features.hloc.user_features`
+    / :func:`~sasse.features.hloc.read_features`).  Returns (map, stats dict).
     """
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
-    feats = features if features is not None else [rootsift(im, max_features) for im in images]
+    if feature is not None:
+        feats = _user_features(features, feature, len(poses))
+    else:
+        feats = features if features is not None else [rootsift(im, max_features) for im in images]
     pool = landmark_pool(feats, poses, sequences, intrinsics, source=source, depths=depths, sfm=sfm, voxel=voxel)
+    if feature is not None and feature.binary:
+        data, stats = map_from_pool(pool, len(poses), intrinsics, n_landmarks=n_landmarks,
+                                    min_per_frame=min_per_frame, max_features=max_features, feature=feature)
+        return data, {"source": source, **stats}
     if len(pool[0]) < 2 ** pq_bits:
         raise ValueError(f"only {len(pool[0])} landmarks from {source}; PQ with {pq_bits} bits needs "
                          f">= {2 ** pq_bits}")
     data, stats = map_from_pool(pool, len(poses), intrinsics, n_landmarks=n_landmarks, pq_m=pq_m,
                                 pq_bits=pq_bits, min_per_frame=min_per_frame, max_features=max_features,
-                                seed=seed)
+                                seed=seed, feature=feature)
     return data, {"source": source, **stats}
+
+
+def _user_features(features, feature, n_frames: int) -> list:
+    """The user's (keypoints, descriptors) per frame, checked against their kind."""
+    from sasse.features.hloc import UserFeatureError
+
+    if features is None:
+        raise ValueError(f"feature {feature.name!r} is the user's own: build_map needs its features= per frame")
+    features = list(features)
+    if len(features) != n_frames:
+        raise UserFeatureError("features", f"got features of {len(features)} images for {n_frames} poses")
+    out = []
+    for i, (kp, desc) in enumerate(features):
+        kp, desc = np.asarray(kp, float), np.asarray(desc, np.float32)
+        if desc.ndim != 2 or desc.shape[1] != feature.dim:
+            raise UserFeatureError("features", f"descriptors must have shape (n, {feature.dim}) (the kind "
+                                               f"{feature.name!r}), got {desc.shape}", i)
+        if len(kp) != len(desc):
+            raise UserFeatureError("features", f"keypoints and descriptors must have the same count n, got "
+                                               f"{len(kp)} keypoints and {len(desc)} descriptors", i)
+        out.append((kp, desc))
+    return out
 
 
 def build_for_dataset(train, source: str = "auto", *, log=print, **kwargs):

@@ -13,6 +13,11 @@ readers still load the SASSE part):
   version 1 wrote 1 for the map's RootSIFT, read as ``rootsift-map``), max_features;
   ``<ddd`` the scene centre (metres); ``n * 3`` float16 positions relative to the centre;
   ``n * m`` uint8 codes (row-major).
+
+A map of a **binary** kind (a built-in binary row or a user's, ``LKND``) stores each
+landmark's raw bits instead: m = D / 8 bytes per landmark (numpy.packbits order) in
+the codes, and no ``LMPQ`` section; it is matched by Hamming 2-NN.  A map of a user's
+kind (:class:`sasse.features.hloc.UserKind`) writes its ``LKND`` row first.
 """
 from __future__ import annotations
 
@@ -48,18 +53,46 @@ class LandmarkMapData:
     intrinsics: dict            # fx, fy, cx, cy, width, height
     feature: str = "rootsift-map"
     max_features: int = 1000
+    #: A user's kind (sasse.features.hloc.UserKind) when ``feature`` names one; its row
+    #: is written to the file's LKND section.
+    user_kind: object = None
 
     @classmethod
     def from_arrays(cls, positions, codes, codebook, intrinsics, *, feature="rootsift-map", max_features=1000):
+        """``feature``: a name of :data:`MAP_FEATURES` or a user's kind
+        (:class:`sasse.features.hloc.UserKind`); a binary user kind takes ``codebook``
+        None and ``codes`` (n, D / 8) of packed bits."""
+        from sasse.features.hloc import UserKind
+
         positions = np.asarray(positions, float)
         if positions.ndim != 2 or positions.shape[1] != 3:
             raise ValueError(f"positions must have shape (n, 3), got {positions.shape}")
         lo, hi = positions.min(0), positions.max(0)
         centre = (lo + hi) / 2 if len(positions) else np.zeros(3)
-        if feature not in MAP_FEATURES:
-            raise ValueError(f"feature must be one of {tuple(MAP_FEATURES)}, got {feature!r}")
-        return cls(centre, (positions - centre).astype(np.float16), np.asarray(codes, np.uint8),
-                   np.asarray(codebook, np.float16), dict(intrinsics), feature, int(max_features))
+        user = feature if isinstance(feature, UserKind) else None
+        if user is None and feature not in MAP_FEATURES:
+            raise ValueError(f"feature must be one of {tuple(MAP_FEATURES)} or a UserKind, got {feature!r}")
+        codes = np.asarray(codes, np.uint8)
+        if user is not None and user.binary:
+            if codebook is not None:
+                raise ValueError(f"a binary kind ({user.name}) stores raw bits: codebook must be None")
+            if codes.ndim != 2 or codes.shape[1] != user.packed_bytes:
+                raise ValueError(f"codes of binary kind {user.name} must have shape (n, {user.packed_bytes}) "
+                                 f"(D = {user.dim} bits packed), got {codes.shape}")
+        elif codebook is None:
+            raise ValueError("a real-valued kind needs its PQ codebook (m, ks, dsub)")
+        return cls(centre, (positions - centre).astype(np.float16), codes,
+                   None if codebook is None else np.asarray(codebook, np.float16), dict(intrinsics),
+                   user.name if user else feature, int(max_features), user)
+
+    @property
+    def binary(self) -> bool:
+        """True for raw bits (Hamming matching, no PQ codebook)."""
+        return self.codebook is None
+
+    @property
+    def feature_code(self) -> int:
+        return int(self.user_kind.code) if self.user_kind is not None else MAP_FEATURES[self.feature]
 
     @property
     def positions(self) -> np.ndarray:
@@ -76,6 +109,8 @@ class LandmarkMapData:
 
     def core(self) -> "_core.landmarks.LandmarkMap":
         """The C++ map (float32 positions, float32 codebook decoded from float16)."""
+        if self.binary:
+            return _core.landmarks.LandmarkMap.binary(self.positions.astype(np.float32), self.codes)
         cb = _core.landmarks.PqCodebook(self.codebook.astype(np.float32))
         return _core.landmarks.LandmarkMap(self.positions.astype(np.float32), self.codes, cb)
 
@@ -85,16 +120,24 @@ class LandmarkMapData:
         i = self.intrinsics
         cam = _CAM.pack(int(i["width"]), int(i["height"]), float(i["fx"]), float(i["fy"]),
                         float(i["cx"]), float(i["cy"]))
-        m, ks, dsub = self.codebook.shape
-        pq = _PQ.pack(_PQ_VERSION, m, ks, dsub) + np.ascontiguousarray(self.codebook, "<f2").tobytes()
-        n = len(self.codes)
-        lm = (_LM.pack(_LM_VERSION, n, m, MAP_FEATURES[self.feature], self.max_features, *map(float, self.centre))
+        n, m = self.codes.shape
+        lm = (_LM.pack(_LM_VERSION, n, m, self.feature_code, self.max_features, *map(float, self.centre))
               + np.ascontiguousarray(self.positions16, "<f2").tobytes()
               + np.ascontiguousarray(self.codes, np.uint8).tobytes())
-        return [(CAMERA_TAG, cam, 0), (CODEBOOK_TAG, pq, 0), (LANDMARKS_TAG, lm, 0)]
+        out = []
+        if self.user_kind is not None:
+            from sasse.features.hloc import feature_kinds_section
+
+            out.append(feature_kinds_section([self.user_kind]))
+        out.append((CAMERA_TAG, cam, 0))
+        if not self.binary:
+            mq, ks, dsub = self.codebook.shape
+            out.append((CODEBOOK_TAG, _PQ.pack(_PQ_VERSION, mq, ks, dsub)
+                        + np.ascontiguousarray(self.codebook, "<f2").tobytes(), 0))
+        return out + [(LANDMARKS_TAG, lm, 0)]
 
     def storage_bytes(self) -> dict:
-        """Bytes of the three section bodies (without the 16-byte section headers)."""
+        """Bytes of the section bodies (without the 16-byte section headers)."""
         s = {t.decode(): len(b) for t, b, _ in self.sections()}
         s["total"] = sum(s.values())
         return s
@@ -112,8 +155,14 @@ class LandmarkMapData:
         if d is None:
             return None
         names = {code: name for name, code in MAP_FEATURES.items()}
+        user = None
         if d["feature"] not in names:
-            raise ValueError(f"landmark map: feature kind {d['feature']} has no extractor here")
+            row = next((r for r in _core.local_features(model) if r["code"] == d["feature"] and r["user"]), None)
+            if row is None:
+                raise ValueError(f"landmark map: feature kind {d['feature']} has no extractor here")
+            from sasse.features.hloc import UserKind
+
+            user = UserKind(row["name"], int(row["dim"]), bool(row["binary"]), int(row["code"]))
         return cls(np.array(d["centre"], float), d["positions16"], d["codes"], d["codebook"],
                    {k: d[k] for k in ("fx", "fy", "cx", "cy", "width", "height")},
-                   names[d["feature"]], int(d["max_features"]))
+                   user.name if user else names[d["feature"]], int(d["max_features"]), user)

@@ -1,0 +1,218 @@
+"""``sasse experiment user-features DATASET``: a map from features sasse does not compute.
+
+scikit-image's ORB (``skimage.feature.ORB``, 1,000 keypoints, 256 bits) is extracted
+for the training and test frames and written to an hloc-style ``features.h5``
+(:mod:`sasse.features.hloc`; cached: a frame already in the file is not extracted
+again).  From that file alone -- keypoints and descriptors, the images are not read
+again -- a model is built as a user would: the VLAD codebook (K = 8) is fitted on the
+user's bits (0 / 1 floats, as the built-in ORB), SASSE regresses the pose from that
+VLAD, and the landmark map (depth back-projection) stores the landmarks' raw bits
+(32 bytes each, Hamming 2-NN).  A test query gives its features from the same file:
+one extraction for both the global descriptor and the matcher.
+
+The peer is the project's own: ``vlad-rootsift`` for SASSE and the map's RootSIFT
+(PQ 16 x 6 bits), as ``sasse train --landmarks depth`` builds them today.  Both use the
+same frames, the same SASSE configuration (:data:`SASSE_PARAMS`, the "256 kB in all"
+one of the refine study) and the same budget on disk (:data:`BUDGET` bytes, the whole
+file): the landmark count of each is the largest whose file fits.
+
+Frames: every :data:`TRAIN_STEP`-th training frame and every :data:`TEST_STEP`-th test
+frame (skimage's ORB takes about 10 s a 640 x 480 frame on this loaded machine).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sasse.experiments.registry import Section, register
+
+__all__ = ["BUDGET", "SASSE_PARAMS", "TRAIN_STEP", "TEST_STEP", "EXTRACTOR", "skimage_orb_h5", "user_feature_rows",
+           "run_scene"]
+
+BUDGET = 256_000
+SASSE_PARAMS = dict(encoding="thermometer", precision=32, r=5, n_clusters=1, decoder="sign")
+TRAIN_STEP, TEST_STEP = 8, 4
+#: The extractor of the cached features (checked against the cache's attribute).
+EXTRACTOR = "skimage.feature.ORB(n_keypoints=1000, fast_threshold=0.05)"
+FEATURE_NAME = "skimage-orb"
+
+
+def skimage_orb_h5(root, names, out) -> Path:
+    """Extract scikit-image's ORB for the images ``names`` (relative to ``root``) into
+    the hloc-style ``out`` (packed bits, uint8 (32, n)); images already there are kept."""
+    import h5py
+    from skimage.feature import ORB
+
+    from sasse.features.local import read_image
+
+    out = Path(out)
+    with h5py.File(out, "a") as f:
+        if f.attrs.get("extractor", EXTRACTOR) != EXTRACTOR:
+            raise ValueError(f"{out}: holds features of {f.attrs['extractor']!r}, not {EXTRACTOR!r}")
+        f.attrs.update({"sasse_feature": FEATURE_NAME, "sasse_binary": 1, "extractor": EXTRACTOR})
+        todo = [n for n in names if n not in f]
+    for n in todo:
+        img = read_image(Path(root) / n)
+        o = ORB(n_keypoints=1000, fast_threshold=0.05)
+        o.detect_and_extract(img.astype(np.float64) / 255.0)
+        with h5py.File(out, "a") as f:
+            g = f.create_group(n)
+            g.create_dataset("keypoints", data=o.keypoints[:, ::-1].astype(np.float32))   # (row, col) -> (x, y)
+            g.create_dataset("descriptors", data=np.packbits(o.descriptors.astype(np.uint8), axis=1).T.copy())
+            g.create_dataset("scores", data=o.responses.astype(np.float32))
+            g.create_dataset("image_size", data=np.array([img.shape[1], img.shape[0]]))
+    return out
+
+
+def _names(ds, idx):
+    return [Path(ds.image_paths[i]).relative_to(ds.root).as_posix() for i in idx]
+
+
+def _errors(P, truth):
+    from sasse.pose import rotation_error_deg, translation_error
+
+    return translation_error(P[:, 4:], truth[:, 4:]), rotation_error_deg(P[:, :4], truth[:, :4])
+
+
+def _row(scene, method, P, truth, refined, file_bytes, n_landmarks, seconds):
+    te, re = _errors(P, truth)
+    ok = (te < 0.05) & (re < 5)
+    bad = refined & ((te > 0.25) | (re > 5))
+    return {"scene": scene, "method": method, "file_bytes": int(file_bytes), "landmarks": int(n_landmarks),
+            "frames": len(P), "median_cm": 100 * float(np.median(te)), "median_deg": float(np.median(re)),
+            "within_5cm_5deg": float(np.mean(ok)), "refined": float(np.mean(refined)),
+            "refined_wrong": int(bad.sum()),
+            "refined_wrong_share": float(bad.sum() / max(1, refined.sum())),
+            "median_query_ms": 1000 * float(np.median(seconds))}   # the user's: from features; sasse's: from the image
+
+
+#: Where the features.h5 caches live (one per scene: SCENE-skimage-orb.h5).
+FEATURES_DIR = Path("/work/scratch/features")
+
+
+def run_scene(root, work, *, budget: int = BUDGET, features_dir=FEATURES_DIR, log=print) -> list:
+    """Both pipelines on one 7-Scenes folder: rows of :func:`_row` per method."""
+    from sasse import _core, model_io
+    from sasse.datasets import load_7scenes
+    from sasse.datasets.sevenscenes import depth_path
+    from sasse.estimator import SASSE
+    from sasse.features.descriptor import make_descriptor
+    from sasse.features.extract import extract
+    from sasse.features.hloc import check_query_features, most_landmarks_within, read_features, train_with_features
+    from sasse.features.vlad import VLAD
+    from sasse.landmarks.build import landmark_pool, map_from_pool, rootsift
+    from sasse.landmarks.mapfile import LandmarkMapData
+    from sasse.localizer import Localizer
+
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    ds = load_7scenes(root)
+    scene = ds.name
+    train_idx = np.flatnonzero(ds.splits == "train")[::TRAIN_STEP]
+    test_idx = np.flatnonzero(ds.splits == "test")[::TEST_STEP]
+    h5 = Path(features_dir) / f"{scene}-skimage-orb.h5"
+    skimage_orb_h5(ds.root, _names(ds, train_idx) + _names(ds, test_idx), h5)
+    Ptr, Pte = ds.poses[train_idx], ds.poses[test_idx]
+    seqs = ds.sequences[train_idx]
+    intr = ds.intrinsics
+    K = np.array([[intr["fx"], 0, intr["cx"]], [0, intr["fy"], intr["cy"]], [0, 0, 1.0]])
+    rows = []
+
+    # ---- the user's features: skimage ORB from features.h5, trained as `sasse train --features` does
+    train = ds.subset(np.isin(np.arange(len(ds)), train_idx))
+    path = work / f"{scene}-user.sasse"
+    res = train_with_features(train, h5, path, landmarks="depth", budget=budget, sasse_params=SASSE_PARAMS, log=log)
+    size, lm = res.file_bytes, res.landmarks
+    m = model_io.load(path)                                   # as a user loads it: the C++ reader
+    d = _core.descriptor_section(m)
+    qvlad = VLAD(n_clusters=d["K"]).set_codebook(d["codebook"])
+    stored = LandmarkMapData.from_model(m)
+    core_map = stored.core()
+    P, refined, secs = [], [], []
+    qfeats = read_features(h5, _names(ds, test_idx))[1]
+    for f in qfeats:
+        t0 = time.perf_counter()
+        check_query_features(stored.user_kind, f)
+        prior = m.predict(qvlad.encode(f.descriptors))
+        r = core_map.localize(f.keypoints, f.descriptors, K, prior, image_size=(intr["width"], intr["height"]))
+        secs.append(time.perf_counter() - t0)
+        P.append(r["pose"])
+        refined.append(r["refined"])
+    rows.append(_row(scene, "skimage ORB (features.h5), binary map", np.array(P), Pte, np.array(refined), size,
+                     len(lm), secs))
+
+    # ---- the project's own: vlad-rootsift + the map's RootSIFT, PQ
+    desc = make_descriptor("vlad-rootsift", seed=0)
+    train_paths = [ds.image_paths[i] for i in train_idx]
+    locs = extract(train_paths, desc.local, n_jobs=1).descriptors
+    desc.fit(locs)
+    est2 = SASSE(**SASSE_PARAMS, random_state=0).fit(desc.aggregator.transform(locs), Ptr)
+    loc = Localizer(est2, desc)
+    rs = [rootsift(p) for p in train_paths]
+    pool2 = landmark_pool(rs, Ptr, seqs, intr, source="depth", depths=[depth_path(p) for p in train_paths])
+    path2 = work / f"{scene}-own.sasse"
+
+    def save_own(lm2):
+        loc.set_landmarks(lm2)
+        loc.save(path2)
+        return path2.stat().st_size
+
+    lm2, size2 = most_landmarks_within(budget, lambda n: map_from_pool(pool2, len(train_idx), intr, n_landmarks=n)[0],
+                                       save_own, 64, len(pool2[0]))
+    log(f"{scene}: own map {len(lm2)} landmarks, {size2:,} bytes on disk")
+    loc2 = Localizer.load(path2)
+    P, refined, secs = [], [], []
+    for i in test_idx:
+        t0 = time.perf_counter()
+        r = loc2.localize_refined(ds.image_paths[i])
+        secs.append(time.perf_counter() - t0)
+        P.append(r["pose"])
+        refined.append(r["refined"])
+    rows.append(_row(scene, "sasse's own (vlad-rootsift + rootsift-map PQ 16x6)", np.array(P), Pte,
+                     np.array(refined), size2, len(lm2), secs))
+    return rows
+
+
+def user_feature_rows(roots, out, *, log=print) -> list:
+    rows = []
+    for root in roots:
+        rows += run_scene(root, Path(out) / "work", log=log)
+    return rows
+
+
+def write_results(rows, out) -> tuple:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path, json_path = out / "user_features.csv", out / "user_features.json"
+    with open(csv_path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    json_path.write_text(json.dumps({"budget_bytes": BUDGET, "train_step": TRAIN_STEP, "test_step": TEST_STEP,
+                                     "extractor": EXTRACTOR, "sasse": SASSE_PARAMS, "rows": rows}, indent=1))
+    return csv_path, json_path
+
+
+@register("user-features", "A map from the user's own local features",
+          "skimage ORB from an hloc features.h5 against sasse's own features, same budget on disk")
+def experiment_user_features(ctx, out) -> Section:
+    """``ctx.dataset``'s scene (a 7-Scenes folder with depth): both pipelines."""
+    rows = run_scene(ctx.dataset.root, Path(out) / "work")
+    csv_path, _ = write_results(rows, out)
+    sec = Section("A map from the user's own local features")
+    sec.text(__doc__.split("\n\n", 1)[1])
+    sec.table(rows)
+    sec.csv(csv_path)
+    return sec
+
+
+if __name__ == "__main__":                     # the must-show run: both built-in scenes
+    import sys
+
+    res = user_feature_rows(sys.argv[1:-1], sys.argv[-1])
+    for p in write_results(res, sys.argv[-1]):
+        print(p)
