@@ -6,7 +6,7 @@ import numpy
 import numpy.typing
 import sasse._core
 import typing
-__all__: list[str] = ['DEFAULT_RATIO', 'DEFAULT_SEPARATION', 'DISTINCT_NEIGHBOURS', 'LandmarkMap', 'PqCodebook', 'from_model', 'pq_search_2nn']
+__all__: list[str] = ['DEFAULT_RATIO', 'DEFAULT_SEPARATION', 'DISTINCT_NEIGHBOURS', 'LandmarkMap', 'PqCodebook', 'from_model', 'hamming_search_2nn', 'pack_bits', 'pq_search_2nn']
 class PqCodebook:
     """
     Product quantizer: m sub-spaces of ks centroids over dsub dims.
@@ -38,6 +38,13 @@ class LandmarkMap:
     """
     Landmark positions with PQ descriptor codes.
     """
+    @staticmethod
+    def binary(positions: typing.Any, bits: typing.Any) -> LandmarkMap:
+        """
+        A map of binary descriptors: positions (n, 3) world metres, bits (n, m) uint8
+        packed (numpy.packbits order).  Queries give the D = 8 m bits as 0 / 1 floats and
+        are matched by Hamming 2-NN.
+        """
     def __init__(self, positions: typing.Any, codes: typing.Any, codebook: PqCodebook) -> None:
         """
         positions: (n, 3) world metres; codes: (n, m) uint8.
@@ -67,6 +74,12 @@ class LandmarkMap:
     def codes(self) -> typing.Annotated[numpy.typing.NDArray[numpy.uint8], "[m, n]"]:
         ...
     @property
+    def dim(self) -> int:
+        ...
+    @property
+    def is_binary(self) -> bool:
+        ...
+    @property
     def positions(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 3]"]:
         ...
 def from_model(model: sasse._core.Model) -> typing.Any:
@@ -74,6 +87,15 @@ def from_model(model: sasse._core.Model) -> typing.Any:
     The model's landmark map parsed in C++ (sasse::landmarks_from_model): None without an
     LMKS section, else a dict map (LandmarkMap), K (4,) [fx, fy, cx, cy], width, height,
     feature_kind, max_features.  Raises ValueError naming the section and byte offset.
+    """
+def hamming_search_2nn(codes: typing.Any, queries: typing.Any, candidates: typing.Any = None, *, positions: typing.Any = None, separation: typing.SupportsFloat | typing.SupportsIndex = 0.0) -> tuple[typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 2]"], typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 2]"]]:
+    """
+    Hamming 2-NN: (index (q, 2) int64, Hamming distance (q, 2) float32) of packed queries
+    (q, m) uint8 among packed landmarks (n, m); candidates and separation as pq_search_2nn.
+    """
+def pack_bits(bits: typing.Any) -> typing.Annotated[numpy.typing.NDArray[numpy.uint8], "[m, n]"]:
+    """
+    Bits (n, D) of 0 / 1 packed to (n, D / 8) uint8, as numpy.packbits(axis=1).
     """
 def pq_search_2nn(codebook: PqCodebook, codes: typing.Any, queries: typing.Any, candidates: typing.Any = None, *, positions: typing.Any = None, separation: typing.SupportsFloat | typing.SupportsIndex = 0.0) -> tuple[typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 2]"], typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 2]"]]:
     """
