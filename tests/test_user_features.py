@@ -322,3 +322,68 @@ def test_image_query_to_a_user_feature_map_is_refused(tmp_path):
         with pytest.raises(UserFeatureError, match=r"^query: this model's local features are the user's own kind "
                                                    r"'my-orb' \(D = 256, binary\), which sasse cannot compute"):
             check_query_features(kind, image)
+
+
+# ------------------------------------------------------------------ sasse train --features
+@pytest.fixture(scope="module")
+def rendered_with_features(tmp_path_factory):
+    """A small rendered scene with depth and an hloc features.h5 of OpenCV's ORB (a
+    feature the map builder does not extract), written by h5py in hloc's layout."""
+    import cv2
+
+    from sasse.datasets import load_7scenes
+    from sasse.datasets import render as rd
+
+    out = tmp_path_factory.mktemp("userfeat")
+    rd.render_dataset(out / "scene", n_sequences=2, frames_per_sequence=12, seed=5, depth=True)
+    ds = load_7scenes(out / "scene")
+    orb = cv2.ORB_create(500)
+    imgs = {}
+    for p in ds.image_paths:
+        kps, desc = orb.detectAndCompute(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), None)
+        imgs[p.relative_to(ds.root).as_posix()] = (np.array([k.pt for k in kps]), desc)
+    return out / "scene", hloc_file(out / "orb.h5", imgs), imgs
+
+
+@pytest.mark.slow
+def test_train_with_an_hloc_features_file(rendered_with_features, tmp_path, capsys):
+    from sasse.cli import main
+
+    scene, h5, imgs = rendered_with_features
+    model = tmp_path / "m.sasse"
+    assert main(["train", str(scene), "-o", str(model), "--features", str(h5), "--landmarks", "depth",
+                 "--budget", "60KB"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert line.startswith(f"{model}: ") and "of the user's user-orb (D = 256, bits)" in line
+    assert model.stat().st_size <= 60_000
+    m = model_io.load(model)
+    assert [r["name"] for r in _core.local_features(m) if r["user"]] == ["user-orb"]      # orb.h5: not the built-in
+    back = LandmarkMapData.from_model(m)
+    assert back.binary and back.user_kind.dim == 256 and back.user_kind.code == 256
+    d = _core.descriptor_section(m)
+    assert d["local"] == 256 and d["K"] * d["D"] == m.dim
+    # a test frame's own features refine against the map (the query engineer's path aside)
+    name = next(n for n in imgs if n.startswith("seq-02"))
+    kind, (f,) = read_features(h5, [name])
+    check_query_features(back.user_kind, f)
+    from sasse.features.vlad import VLAD
+
+    prior = m.predict(VLAD(n_clusters=d["K"]).set_codebook(d["codebook"]).encode(f.descriptors))
+    r = back.core().localize(f.keypoints, f.descriptors, back.K, prior, image_size=(640, 480))
+    assert r["num_candidates"] > 0
+
+
+@pytest.mark.slow
+def test_train_with_features_refuses_bad_input_in_one_line(rendered_with_features, tmp_path, capsys):
+    from sasse.cli import main
+
+    scene, h5, imgs = rendered_with_features
+    partial = hloc_file(tmp_path / "partial.h5", dict(list(imgs.items())[:3]))
+    assert main(["train", str(scene), "-o", str(tmp_path / "a.sasse"), "--features", str(partial),
+                 "--landmarks", "depth"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "partial.h5: no group for image 'seq-01/frame-000003.color.png'" in err[0]
+    assert main(["train", str(scene), "-o", str(tmp_path / "b.sasse"), "--features", str(h5)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "needs its landmark map: --landmarks auto, depth, sfm or triangulate" in err[0]
+    assert not (tmp_path / "a.sasse").exists() and not (tmp_path / "b.sasse").exists()

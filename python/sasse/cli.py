@@ -184,6 +184,18 @@ def _cmd_train(args) -> int:
     if out.exists() and not args.force:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
     mode, plan = train_config(args)
+    if args.features is not None:       # the user's own local features: an hloc features.h5
+        from sasse.datasets import load_dataset
+        from sasse.features.hloc import train_with_features
+        from sasse.selection import parse_bytes
+
+        res = train_with_features(load_dataset(args.dataset, args.format, skip_missing=args.skip_missing).split("train"),
+                                  args.features, out, landmarks=args.landmarks,
+                                  budget=None if args.budget is None else parse_bytes(args.budget),
+                                  sasse_params=plan if mode == "fixed" else None, seed=args.seed, log=_log(args))
+        print(f"{res.path}: {res.file_bytes:,} bytes on disk, {len(res.landmarks):,} landmarks of the user's "
+              f"{res.kind.name} (D = {res.kind.dim}{', bits' if res.kind.binary else ''})")
+        return 0
     from sasse.scale.workflow import uses_store
 
     if uses_store(args.scheduler, args.dataset, args.format, args.keep_stats, args.store, args.dedupe):
@@ -600,6 +612,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="add a landmark map that refines the pose (auto: depth images if every training "
                          "frame has one, else the 3-D points of a COLMAP model, else triangulation from the "
                          "training poses)")
+    tr.add_argument("--features", metavar="FEATURES.h5",
+                    help="the user's own local features in hloc's features.h5 layout (a group per training "
+                         "image name with keypoints, descriptors D x n, image_size; needs h5py): the VLAD and "
+                         "the landmark map are built from them, and queries must give features of that kind; "
+                         "with --budget the whole file fits it on disk (default: sasse extracts its own)")
     tr.add_argument("--map-budget", metavar="BYTES",
                     help="with --landmarks: bytes of the landmark map, e.g. 128KB; the landmark count and PQ "
                          "size are chosen on a validation split of the training sequences (default: 2,000 "

@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from sasse.experiments.registry import Section, register
+from sasse.features.hloc import USER_SASSE as SASSE_PARAMS
 
 __all__ = ["BUDGET", "SASSE_PARAMS", "TRAIN_STEP", "TEST_STEP", "EXTRACTOR", "skimage_orb_h5", "user_feature_rows",
            "run_scene"]
 
 BUDGET = 256_000
-SASSE_PARAMS = dict(encoding="thermometer", precision=32, r=5, n_clusters=1, decoder="sign")
 TRAIN_STEP, TEST_STEP = 8, 4
 #: The extractor of the cached features (checked against the cache's attribute).
 EXTRACTOR = "skimage.feature.ORB(n_keypoints=1000, fast_threshold=0.05)"

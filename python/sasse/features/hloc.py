@@ -184,7 +184,8 @@ def read_features(path, names, *, name: str | None = None, binary: bool | None =
     """(:class:`UserKind`, list of :class:`UserFeatures`) of the images ``names`` (the
     group names: paths relative to the image folder, as hloc writes them) from an
     hloc ``features.h5``.  The kind's name is ``name``, else the file's
-    ``sasse_feature`` attribute, else the file's stem; ``binary`` None: the file's
+    ``sasse_feature`` attribute, else the file's stem (``user-`` before a built-in name:
+    ``orb.h5`` gives ``user-orb``); ``binary`` None: the file's
     ``sasse_binary`` attribute, else ``bool`` / ``uint8`` descriptors are binary.
     :class:`UserFeatureError` names the file and the image: a missing image, a group
     without ``keypoints`` / ``descriptors``, counts that disagree, dimensions that differ."""
@@ -225,7 +226,11 @@ def read_features(path, names, *, name: str | None = None, binary: bool | None =
     dims = {ft.descriptors.shape[1] for ft in feats}
     if len(dims) > 1:
         raise UserFeatureError(path, f"every image must have the same descriptor dimension D, got {sorted(dims)}")
-    kind_name = name or attr_name or re.sub(r"[^a-z0-9_-]", "-", path.stem.lower())[:64] or "user"
+    kind_name = name or attr_name
+    if not kind_name:                   # from the file's stem, never a built-in kind's name
+        kind_name = re.sub(r"[^a-z0-9_-]", "-", path.stem.lower())[:59] or "user"
+        if kind_name in {r["name"] for r in _core.local_features()}:
+            kind_name = "user-" + kind_name
     return UserKind(kind_name, dims.pop(), bool(binary if binary is not None else is_bin)), feats
 
 
@@ -365,6 +370,11 @@ def most_landmarks_within(budget: int, build, save, lo: int, hi: int) -> tuple:
     return best
 
 
+#: SASSE's configuration of a model on user features unless told otherwise: the small
+#: one that leaves most of a 256 kB file to the landmark map (the refine study's "in all").
+USER_SASSE = dict(encoding="thermometer", precision=32, r=5, n_clusters=1, decoder="sign")
+
+
 def train_with_features(train, features, out, *, landmarks: str = "auto", budget: int | None = None,
                         n_landmarks: int = 2000, sasse_params: dict | None = None, n_clusters: int = 8,
                         name: str | None = None, binary: bool | None = None, seed: int = 0,
@@ -374,7 +384,8 @@ def train_with_features(train, features, out, *, landmarks: str = "auto", budget
     ``features``: an hloc ``features.h5`` (groups named by :func:`image_names`) or a
     list of :class:`UserFeatures` per training frame (with the kind as ``name`` /
     ``binary``, :func:`user_features`).  The VLAD (``n_clusters`` codewords) is fitted
-    on those descriptors (binary ones as 0 / 1 floats), SASSE (``sasse_params``) on its
+    on those descriptors (binary ones as 0 / 1 floats), SASSE (``sasse_params``, default
+    :data:`USER_SASSE`) on its
     encodings, and the landmark map (``landmarks``: a source of
     :func:`sasse.landmarks.build.dataset_sources`) keeps ``n_landmarks`` landmarks, or
     with ``budget`` the most whose whole file fits that many bytes on disk.  Binary
@@ -398,7 +409,8 @@ def train_with_features(train, features, out, *, landmarks: str = "auto", budget
     source, inputs = dataset_sources(train, landmarks)
     descs = [f.descriptors for f in feats]
     vlad = VLAD(n_clusters=n_clusters, random_state=seed).fit(descs)
-    est = SASSE(**(sasse_params or {}), random_state=seed).fit(vlad.transform(descs), train.poses)
+    est = SASSE(**(USER_SASSE if sasse_params is None else sasse_params), random_state=seed).fit(
+        vlad.transform(descs), train.poses)
     pool = landmark_pool([tuple(f) for f in feats], train.poses, train.sequences, train.intrinsics, source=source,
                          **inputs)
 
