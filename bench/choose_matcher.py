@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 
+from sasse._core.landmarks import LandmarkQueryOptions
 from sasse.experiments import refine as R
 from sasse.experiments.context import Context
 from sasse.experiments.runner import open_dataset
@@ -67,11 +68,12 @@ def main(argv=None):
             ok = []
             for i in val:
                 kp, desc = feats[i]
-                r = core.localize(kp, desc, K, poses[i], restrict_to_prior=False, image_size=size,
-                                  ratio=ratio, separation=sep)
-                te = translation_error(r["pose"][None, 4:], poses[i][None, 4:])[0]
-                re = rotation_error_deg(r["pose"][None, :4], poses[i][None, :4])[0]
-                ok.append(bool(r["refined"] and te < 0.05 and re < 5))
+                r = core.localize(kp, desc, K, poses[i], LandmarkQueryOptions(
+                    restrict_to_prior=False, image_width=size[0], image_height=size[1], ratio=ratio,
+                    separation=sep))
+                te = translation_error(r.pose[None, 4:], poses[i][None, 4:])[0]
+                re = rotation_error_deg(r.pose[None, :4], poses[i][None, :4])[0]
+                ok.append(bool(r.refined and te < 0.05 and re < 5))
             row = dict(m=m, bits=bits, n=n, separation=sep, ratio=ratio, val_within=float(np.mean(ok)),
                        frames=len(val), seconds=time.perf_counter() - t0)
             print(row, flush=True)

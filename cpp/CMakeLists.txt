@@ -29,6 +29,7 @@ set(SASSE_PUBLIC_HEADERS
   include/sasse/camera.hpp
   include/sasse/sections.hpp
   include/sasse/local_features.hpp
+  include/sasse/localizer.hpp
 )
 set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
 
@@ -52,7 +53,8 @@ add_library(sasse
   src/p3p.cpp
   src/pose_refinement.cpp
   src/landmarks.cpp
-  src/camera.cpp)
+  src/camera.cpp
+  src/localizer.cpp)
 add_library(sasse::sasse ALIAS sasse)
 set_target_properties(sasse PROPERTIES
   POSITION_INDEPENDENT_CODE ON
@@ -119,7 +121,8 @@ if(SASSE_BUILD_PYTHON)
     bindings/bind_pgo.cpp
     bindings/bind_pose.cpp
     bindings/bind_landmarks.cpp
-    bindings/bind_camera.cpp)
+    bindings/bind_camera.cpp
+    bindings/bind_localizer.cpp)
   target_link_libraries(_core PRIVATE sasse::sasse)
   sasse_target_flags(_core)
   install(TARGETS _core LIBRARY DESTINATION sasse)

@@ -37,13 +37,16 @@ def fitted(data):
     return SASSE(r=20, n_clusters=2, random_state=0).fit(data.X_train, data.poses_train)
 
 
-def test_model_is_public_and_load_returns_it(fitted, tmp_path):
+def test_model_is_public_and_load_returns_the_localizer(fitted, tmp_path):
     assert sasse.Model is _core.Model
-    assert "Model" in sasse.__all__
+    assert "Model" in sasse.__all__ and "Localizer" in sasse.__all__ and "Features" in sasse.__all__
     fitted.save(tmp_path / "m.sasse")
-    m = sasse.load(tmp_path / "m.sasse")
-    assert type(m) is sasse.Model
+    loc = sasse.load(tmp_path / "m.sasse")
+    assert type(loc) is sasse.Localizer and type(loc.model) is sasse.Model
     assert isinstance(fitted.core_model(), sasse.Model)
+    assert sasse.LocalizerOptions is _core.LocalizerOptions and sasse.LocalizationResult is _core.LocalizationResult
+    assert sasse.LandmarkQueryOptions is _core.landmarks.LandmarkQueryOptions
+    assert sasse.RansacOptions is _core.landmarks.RansacOptions
 
 
 def test_predict_takes_a_vector_or_a_batch_and_matches_numpy(fitted, data):

@@ -152,7 +152,8 @@ def test_localizer_and_cli_report_confidence(fitted, scene, tmp_path, capsys):
     X = np.ascontiguousarray(scene.X_test[:5], np.float32)
     path = Localizer(est).save(tmp_path / "m.sasse")
     loc = Localizer.load(path)
-    poses, conf = loc.localize_descriptors_with_confidence(X)
+    res = loc.localize(X)
+    poses, conf = np.array([r.pose for r in res]), np.array([r.prior_confidence for r in res])
     want_p, want_c = est.predict_with_confidence(X)
     np.testing.assert_array_equal(poses, want_p)
     np.testing.assert_array_equal(conf, want_c)
@@ -165,7 +166,7 @@ def test_localizer_and_cli_report_confidence(fitted, scene, tmp_path, capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[0] == "# image qw qx qy qz tx ty tz" and len(lines[1].split()) == 8
     with pytest.raises(ValueError, match="trained on external descriptors"):
-        loc.localize_with_confidence(np.zeros((4, 4), np.uint8))
+        loc.localize(np.zeros((4, 4), np.uint8))
 
 
 # ------------------------------------------------------------ far-off inputs

@@ -71,7 +71,7 @@ def model_and_queries(tmp_path_factory):
     X = np.ascontiguousarray(sc.X_test, dtype="<f4")
     desc = tmp / "descriptors.bin"
     X.tofile(desc)
-    model = sasse.load(path)
+    model = sasse.Model.load(path)
     expected = np.array([model.predict(x) for x in X])
     return path, desc, expected
 
@@ -138,3 +138,41 @@ def test_consumer_reports_a_corrupt_model(installed_prefix, model_and_queries, t
     res = subprocess.run([str(exe), str(bad), str(desc)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 1
     assert "model file error" in res.stderr and "payload checksum mismatch" in res.stderr
+
+
+@pytest.fixture(scope="module")
+def scene_model_and_features(tmp_path_factory):
+    """A model with a landmark map trained on a small built-in scene (rendered with
+    depth), and the local features of one test image written by Python."""
+    from sasse.cli import main
+    from sasse.datasets import load_7scenes
+    from sasse.datasets import render as rd
+
+    tmp = tmp_path_factory.mktemp("scene")
+    rd.render_dataset(tmp / "room", n_sequences=2, frames_per_sequence=16, seed=2, depth=True)
+    model = tmp / "room.sasse"
+    assert main(["train", str(tmp / "room"), "-o", str(model), "--landmarks", "depth", "--r", "8",
+                 "--clusters", "1", "--jobs", "1"]) == 0
+    loc = sasse.load(model)
+    assert loc.shared_extraction
+    image = load_7scenes(tmp / "room").split("test").image_paths[3]
+    kp, desc = loc.extractor.keypoints_and_descriptors(image)
+    feats = tmp / "features.bin"
+    with open(feats, "wb") as f:
+        f.write(np.array([len(kp), desc.shape[1]], "<u4").tobytes())
+        f.write(np.ascontiguousarray(kp, "<f8").tobytes())
+        f.write(np.ascontiguousarray(desc, "<f4").tobytes())
+    h, w = __import__("cv2").imread(str(image)).shape[:2]
+    want = loc.localize(sasse.Features(kp, desc, (w, h)))
+    return model, feats, want
+
+
+def test_consumer_localizes_python_features_of_a_scene_image(installed_prefix, scene_model_and_features, tmp_path):
+    """sasse::Localizer in a C++ program: keypoints and descriptors of a test image
+    (written by Python) to the pose that Python's Localizer.localize(Features) gives."""
+    model, feats, want = scene_model_and_features
+    exe = _build_consumer(tmp_path / "consumer_features", f"{installed_prefix};{_eigen_prefix()}")
+    lines = _run([exe, model, "--features", feats]).stdout.strip().splitlines()
+    np.testing.assert_allclose([float(v) for v in lines[0].split()], want.pose, atol=1e-6)
+    refined, inliers = map(int, lines[1].split())
+    assert bool(refined) == want.refined and inliers == want.num_inliers

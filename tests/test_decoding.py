@@ -241,7 +241,7 @@ def test_decoder_is_stored_in_the_file_and_loads_back(fitted, scene, tmp_path):
         data = path.read_bytes()
         assert struct.unpack_from("<HH", data, 4) == model_io.FORMAT_VERSION == (1, 2)
         assert data[27] == codec.DECODERS.index(dec)
-        m = sasse.load(path)
+        m = sasse.Model.load(path)
         assert m.decoder == dec
         assert model_io.describe(path)["decoder"] == dec
         np.testing.assert_array_equal(m.predict_batch(X), fitted.core_model("float16").predict_batch(X))
@@ -263,7 +263,7 @@ def test_unknown_decoder_byte_is_refused(fitted, tmp_path):
 
 
 def test_golden_v1_reads_as_sign_decoder():
-    m = sasse.load(model_io.Path(__file__).parent / "data" / "golden_v1.sasse")
+    m = sasse.Model.load(model_io.Path(__file__).parent / "data" / "golden_v1.sasse")
     assert m.decoder == "sign"
 
 

@@ -161,7 +161,7 @@ def cont1(fitted):
 def test_golden_v1_still_loads_and_predicts(golden):
     expected = np.load(GOLDEN_EXPECTED)
     X, poses = expected["X"], expected["poses"]
-    model = sasse.load(GOLDEN)
+    model = sasse.Model.load(GOLDEN)
     assert (model.encoding, model.bits, model.storage, model.num_parts, model.dim) == \
         ("ieee", 16, "float16", 2, X.shape[1])
     np.testing.assert_array_equal(model.predict_batch(X), poses)
@@ -181,7 +181,7 @@ def test_golden_v1_still_loads_and_predicts(golden):
 def test_round_trip_is_exact(fitted, queries, tmp_path, encoding, bits, k, dtype):
     est = fitted(encoding, bits or 16, k)
     path = est.save(tmp_path / "m.sasse", dtype=dtype)
-    model = sasse.load(path)
+    model = sasse.Model.load(path)
     assert (model.encoding, model.bits, model.storage, model.num_parts, model.dim) == \
         (encoding, bits, dtype, k, queries.shape[1])
 
@@ -212,7 +212,7 @@ def test_float16_file_is_as_accurate_as_float32(scene, tmp_path):
     for dtype in ("float32", "float16"):
         path = est.save(tmp_path / f"{dtype}.sasse", dtype=dtype)
         size[dtype] = path.stat().st_size
-        res[dtype] = summarize(sasse.load(path).predict_batch(X), scene.poses_test)
+        res[dtype] = summarize(sasse.Model.load(path).predict_batch(X), scene.poses_test)
     print()
     for dtype in ("float32", "float16"):
         print(f"{dtype}: median {res[dtype]['median_t_m']:.4f} m, "
@@ -641,7 +641,7 @@ def test_failed_save_keeps_existing_file(fitted, queries, tmp_path, monkeypatch,
     good, other = fitted("gray", 8, 1), fitted("ieee", 16, 3)
     p = good.save(tmp_path / "m.sasse", dtype="float32")
     before = p.read_bytes()
-    expected = sasse.load(p).predict_batch(queries)
+    expected = sasse.Model.load(p).predict_batch(queries)
 
     def boom(*args, **kwargs):
         raise OSError(28, "No space left on device (test)")
@@ -652,7 +652,7 @@ def test_failed_save_keeps_existing_file(fitted, queries, tmp_path, monkeypatch,
     monkeypatch.undo()
 
     assert p.read_bytes() == before
-    np.testing.assert_array_equal(sasse.load(p).predict_batch(queries), expected)
+    np.testing.assert_array_equal(sasse.Model.load(p).predict_batch(queries), expected)
     assert sorted(os.listdir(tmp_path)) == ["m.sasse"]
 
 
@@ -664,7 +664,7 @@ def test_save_with_bad_dtype_keeps_existing_file(fitted, queries, tmp_path):
         with pytest.raises(ValueError, match="dtype must be one of"):
             other.save(p, dtype=dtype)
     assert p.read_bytes() == before
-    assert sasse.load(p).num_parts == 1
+    assert sasse.Model.load(p).num_parts == 1
     assert sorted(os.listdir(tmp_path)) == ["m.sasse"]
 
 

@@ -210,32 +210,3 @@ def test_localizer_saves_loads_and_refines(tmp_path):
     plain = tmp_path / "plain.sasse"
     Localizer(est).save(plain)
     assert Localizer.load(plain).landmarks is None
-
-
-def test_refine_prior_passes_the_matcher_options_to_the_core(monkeypatch):
-    """Localizer.refine_prior: ratio and separation reach LandmarkMap.localize when given
-    and are left to the core's defaults otherwise; retry_all is passed through."""
-    from sasse import Localizer
-    from sasse._core import landmarks as lmk
-    from sasse.estimator import SASSE
-    from sasse.synthetic import make_scene
-
-    scene = make_scene(200, 20, d=32, seed=0)
-    loc = Localizer(SASSE(r=16, n_clusters=1).fit(scene.X_train, scene.poses_train))
-    data, _ = small_map(np.random.default_rng(7))
-    loc.set_landmarks(data)
-    seen = []
-
-    class Recorder:
-        def localize(self, kp, desc, K, prior, **kw):
-            seen.append(kw)
-            return {"pose": prior, "refined": False}
-
-    loc._landmark_core = Recorder()
-    image = np.random.default_rng(0).integers(0, 255, size=(120, 160), dtype=np.uint8)
-    prior = np.array([1.0, 0, 0, 0, 0, 0, 0])
-    loc.refine_prior(image, prior)
-    loc.refine_prior(image, prior, ratio=0.7, separation=0.2, retry_all=False)
-    assert "ratio" not in seen[0] and "separation" not in seen[0] and seen[0]["retry_all"] is True
-    assert (seen[1]["ratio"], seen[1]["separation"], seen[1]["retry_all"]) == (0.7, 0.2, False)
-    assert lmk.DEFAULT_RATIO == pytest.approx(0.95) and lmk.DEFAULT_SEPARATION == pytest.approx(0.05)

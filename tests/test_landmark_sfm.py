@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
+from sasse._core import landmarks as lmk
 from sasse.datasets import load_7scenes, load_dataset
 from sasse.datasets import render as rd
 from sasse.pose import quat_to_rotmat, rotation_error_deg, translation_error
@@ -170,9 +171,10 @@ def test_sfm_map_localizes_the_test_frames(colmap_scene):
         kp, desc = rootsift(p)
         prior = truth.copy()
         prior[4:] += 0.2                                  # a decimetre prior
-        r = core.localize(kp, desc, K, prior, restrict_to_prior=False, image_size=(640, 480))
-        errs.append((translation_error(r["pose"][None, 4:], truth[None, 4:])[0],
-                     rotation_error_deg(r["pose"][None, :4], truth[None, :4])[0], r["refined"], r["num_inliers"]))
+        r = core.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(
+            restrict_to_prior=False, image_width=640, image_height=480))
+        errs.append((translation_error(r.pose[None, 4:], truth[None, 4:])[0],
+                     rotation_error_deg(r.pose[None, :4], truth[None, :4])[0], r.refined, r.num_inliers))
     errs = np.array(errs)
     # seq-02 leaves seq-01's ground at its end: a frame or two fall back (measured 13 of 14 refined)
     assert errs[:, 2].mean() >= 0.8

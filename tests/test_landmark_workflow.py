@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from sasse import Localizer
+from sasse import LandmarkQueryOptions, Localizer, LocalizerOptions
 from sasse.cli import main
 from sasse.datasets import load_7scenes
 from sasse.datasets import render as rd
@@ -32,14 +32,14 @@ def test_train_with_depth_landmarks_refines_to_centimetres(scene, tmp_path, caps
     assert loc.landmarks is not None and len(loc.landmarks) >= 64
     ds = load_7scenes(scene / "depth").split("train")
     te, re, prior_te = [], [], []
+    no_refine = LocalizerOptions(refine=False)
     for path, truth in zip(ds.image_paths[::3], ds.poses[::3]):
-        r = loc.localize_refined(path)
-        np.testing.assert_array_equal(loc.localize(path, refine=False), r["prior"])
-        np.testing.assert_array_equal(loc.localize(path), r["pose"])
-        te.append(translation_error(r["pose"][None, 4:], truth[None, 4:])[0])
-        re.append(rotation_error_deg(r["pose"][None, :4], truth[None, :4])[0])
-        prior_te.append(translation_error(r["prior"][None, 4:], truth[None, 4:])[0])
-        assert set(r) >= {"seconds_features", "seconds_sasse", "seconds_matching", "seconds_ransac"}
+        r = loc.localize(path)
+        np.testing.assert_array_equal(loc.localize(path, options=no_refine).pose, r.prior)
+        te.append(translation_error(r.pose[None, 4:], truth[None, 4:])[0])
+        re.append(rotation_error_deg(r.pose[None, :4], truth[None, :4])[0])
+        prior_te.append(translation_error(r.prior[None, 4:], truth[None, 4:])[0])
+        assert r.refined and r.seconds_features > 0 and r.seconds_matching > 0 and r.seconds_ransac > 0
     # Training frames seen again (the scene's intrinsics.txt gives the renderer's camera).
     assert np.median(te) < 0.02 and np.median(re) < 0.5
     assert np.median(te) < np.median(prior_te)
@@ -51,7 +51,7 @@ def test_train_with_depth_landmarks_refines_to_centimetres(scene, tmp_path, caps
                      "camera-to-world", *flag]) == 0
         got = np.array([[row[k] for k in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")]
                         for row in json.loads(out_file.read_text())["poses"]])
-        want = np.array([loc.localize_refined(p)[key] for p in paths])
+        want = np.array([getattr(r, key) for r in loc.localize(paths)])
         np.testing.assert_allclose(got, want, atol=1e-5)
 
 
@@ -69,7 +69,7 @@ def test_depth_landmarks_need_depth_files(scene, tmp_path):
 
 
 @pytest.mark.slow
-def test_refine_prior_retries_all_landmarks_when_the_prior_is_off(scene):
+def test_a_query_retries_all_landmarks_when_the_prior_is_off(scene):
     """A prior turned half a turn sees none of the frame's landmarks: restricted matching
     falls back to it; retry_all matches again over every landmark and refines."""
     from sasse.estimator import SASSE
@@ -84,11 +84,14 @@ def test_refine_prior_retries_all_landmarks_when_the_prior_is_off(scene):
     path, truth = ds.image_paths[5], ds.poses[5]
     R = quat_to_rotmat(truth[:4]) @ np.diag([-1.0, 1.0, -1.0])     # 180 degrees about the camera y axis
     prior = np.r_[rotmat_to_quat(R), truth[4:]]
-    off = loc.refine_prior(path, prior, retry_all=False)
-    assert not off["refined"] and off["num_candidates"] < 12
-    np.testing.assert_array_equal(off["pose"], prior)
-    r = loc.refine_prior(path, prior)
-    assert r["refined"] and translation_error(r["pose"][None, 4:], truth[None, 4:])[0] < 0.02
-    assert r["seconds_matching"] > off["seconds_matching"]
+    kp, desc = loc.extractor.keypoints_and_descriptors(path)
+    w, h = int(loc.landmarks.intrinsics["width"]), int(loc.landmarks.intrinsics["height"])
+    core, K = loc.landmarks.core(), loc.landmarks.K
+    off = core.localize(kp, desc, K, prior, LandmarkQueryOptions(retry_all=False, image_width=w, image_height=h))
+    assert not off.refined and off.num_candidates < 12
+    np.testing.assert_array_equal(off.pose, prior)
+    r = core.localize(kp, desc, K, prior, LandmarkQueryOptions(image_width=w, image_height=h))
+    assert r.retried_all and r.refined and translation_error(r.pose[None, 4:], truth[None, 4:])[0] < 0.02
+    assert r.seconds_matching > off.seconds_matching
     with pytest.raises(ValueError, match=r"prior must have shape \(7,\)"):
-        loc.refine_prior(path, prior[:4])
+        core.localize(kp, desc, K, prior[:4])

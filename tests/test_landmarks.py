@@ -119,14 +119,15 @@ def test_localize_keeps_an_unambiguous_match_and_passes_separation_through():
     R, t = look_at(rng, np.array([0.0, 0.0, 1.5]), np.array([3.0, 0.5, 1.5]))
     kp, desc, vis = query(rng, P, D, R, t)
     prior = ap.to_pose(R, t)
-    plain = lm.localize(kp, desc, K, prior, restrict_to_prior=False, separation=0.0)
-    distinct = lm.localize(kp, desc, K, prior, restrict_to_prior=False)
+    plain = lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False, separation=0.0))
+    distinct = lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False))
     assert lmk.DEFAULT_SEPARATION > 0.01
-    assert plain["num_matches"] < 0.1 * vis.sum() and not plain["refined"]
-    assert distinct["num_matches"] >= 0.8 * vis.sum() and distinct["refined"]
+    assert plain.num_matches < 0.1 * vis.sum() and not plain.refined
+    assert distinct.num_matches >= 0.8 * vis.sum() and distinct.refined
     one = lmk.LandmarkMap(np.zeros((5, 3)), codes[:5], lmk.PqCodebook(C))
-    r = one.localize(kp[:20], desc[:20], K, prior, restrict_to_prior=False, min_inliers=4)
-    assert r["num_matches"] == 20
+    r = one.localize(kp[:20], desc[:20], K, prior, lmk.LandmarkQueryOptions(
+        restrict_to_prior=False, min_inliers=4))
+    assert r.num_matches == 20
 
 
 def test_adc_separation_with_few_candidates_all_close():
@@ -286,16 +287,16 @@ def test_localize_refines_a_decimetre_prior_to_centimetres(restrict):
     rng = np.random.default_rng(5)
     lm, P, R, t, truth, kp, desc, vis = wall_query(rng)
     prior = perturb(rng, truth, 0.3, 5.0)
-    r = lm.localize(kp, desc, K, prior, restrict_to_prior=restrict, image_size=(W, H),
-                    margin=0.3, ratio=0.8)
-    assert r["refined"]
-    assert np.linalg.norm(r["pose"][4:] - truth[4:]) < 0.01
-    R_est = ap.from_pose(r["pose"])[0]
+    r = lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(
+        restrict_to_prior=restrict, image_width=W, image_height=H, visibility_margin=0.3, ratio=0.8))
+    assert r.refined
+    assert np.linalg.norm(r.pose[4:] - truth[4:]) < 0.01
+    R_est = ap.from_pose(r.pose)[0]
     assert np.degrees(np.linalg.norm(cv2.Rodrigues(R_est.T @ R)[0])) < 0.1
-    assert r["num_inliers"] >= 0.8 * vis.sum()
-    assert r["num_matches"] >= r["num_inliers"]
-    assert r["num_candidates"] == (len(lm.visible(prior, K, W, H, 0.3)) if restrict else len(P))
-    assert 0.5 < r["confidence"] < 1
+    assert r.num_inliers >= 0.8 * vis.sum()
+    assert r.num_matches >= r.num_inliers
+    assert r.num_candidates == (len(lm.visible(prior, K, W, H, 0.3)) if restrict else len(P))
+    assert 0.5 < r.confidence < 1
 
 
 def test_localize_falls_back_to_the_prior_when_nothing_matches():
@@ -305,9 +306,9 @@ def test_localize_falls_back_to_the_prior_when_nothing_matches():
     prior = np.array([1.0, 0, 0, 0, 0, 0, 1.5])
     kp = rng.uniform([0, 0], [W, H], size=(200, 2))
     desc = rng.normal(size=(200, 32)).astype(np.float32)
-    r = lm.localize(kp, desc, K, prior, restrict_to_prior=False, ratio=0.6)
-    assert not r["refined"] and r["confidence"] == 0.0
-    np.testing.assert_array_equal(r["pose"], prior)
+    r = lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False, ratio=0.6))
+    assert not r.refined and r.confidence == 0.0
+    np.testing.assert_array_equal(r.pose, prior)
 
 
 def test_localize_rejects_bad_input():
@@ -319,19 +320,19 @@ def test_localize_rejects_bad_input():
     with pytest.raises(ValueError, match=r"needs image_width and image_height > 0"):
         lm.localize(kp, desc, K, prior)
     with pytest.raises(ValueError, match=r"descriptors must have d = 32 columns, got 16"):
-        lm.localize(kp, np.zeros((5, 16)), K, prior, restrict_to_prior=False)
+        lm.localize(kp, np.zeros((5, 16)), K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False))
     with pytest.raises(ValueError, match=r"same q, got 5 and 4"):
-        lm.localize(kp, desc[:4], K, prior, restrict_to_prior=False)
+        lm.localize(kp, desc[:4], K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False))
     with pytest.raises(ValueError, match=r"prior must have shape \(7,\)"):
-        lm.localize(kp, desc, K, prior[:6], restrict_to_prior=False)
+        lm.localize(kp, desc, K, prior[:6], lmk.LandmarkQueryOptions(restrict_to_prior=False))
     with pytest.raises(ValueError, match=r"ratio must be in \(0, 1\]"):
-        lm.localize(kp, desc, K, prior, restrict_to_prior=False, ratio=1.5)
+        lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False, ratio=1.5))
     with pytest.raises(ValueError, match=r"min_inliers must be >= 4"):
-        lm.localize(kp, desc, K, prior, restrict_to_prior=False, min_inliers=3)
+        lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False, min_inliers=3))
     with pytest.raises(ValueError, match=r"separation must be finite and >= 0 metres, got -0.5"):
-        lm.localize(kp, desc, K, prior, restrict_to_prior=False, separation=-0.5)
+        lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False, separation=-0.5))
     with pytest.raises(ValueError, match=r"separation must be finite and >= 0 metres"):
-        lm.localize(kp, desc, K, prior, restrict_to_prior=False, separation=float("inf"))
+        lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False, separation=float("inf")))
 
 
 @pytest.mark.parametrize("retry", [True, False])
@@ -342,17 +343,19 @@ def test_a_prior_off_by_more_than_the_margin_retries_all_landmarks(retry):
     lm, P, R, t, truth, kp, desc, vis = wall_query(rng)
     Rb, tb = look_at(rng, np.array([0.0, 0.0, 1.5]), np.array([-3.0, -0.5, 1.5]))
     prior = ap.to_pose(Rb, tb)
-    restricted = lm.localize(kp, desc, K, prior, image_size=(W, H), margin=0.1, retry_all=False)
-    assert not restricted["refined"] and not restricted["retried_all"]
+    restricted = lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(
+        image_width=W, image_height=H, visibility_margin=0.1, retry_all=False))
+    assert not restricted.refined and not restricted.retried_all
     kw = {} if retry else dict(retry_all=False)
-    r = lm.localize(kp, desc, K, prior, image_size=(W, H), margin=0.1, **kw)
-    assert r["retried_all"] is retry and r["refined"] is retry
+    r = lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(
+        image_width=W, image_height=H, visibility_margin=0.1, **kw))
+    assert r.retried_all is retry and r.refined is retry
     if retry:
-        assert np.linalg.norm(r["pose"][4:] - truth[4:]) < 0.01
-        assert r["num_candidates"] == len(P)
-        assert r["seconds_matching"] > restricted["seconds_matching"] * 0.5
+        assert np.linalg.norm(r.pose[4:] - truth[4:]) < 0.01
+        assert r.num_candidates == len(P)
+        assert r.seconds_matching > restricted.seconds_matching * 0.5
     else:
-        np.testing.assert_array_equal(r["pose"], prior)
+        np.testing.assert_array_equal(r.pose, prior)
 
 
 @pytest.mark.parametrize("sep", [0.0, 0.05, 100.0])

@@ -130,7 +130,7 @@ def test_preset_round_trips_through_the_model_file(tiny_scene, tmp_path):
     np.testing.assert_array_equal(back.descriptor.aggregator.codebook_, loc.descriptor.aggregator.codebook_)
     q = ds.split("test").image_paths[0]
     np.testing.assert_array_equal(back.descriptor.compute(q), loc.descriptor.compute(q))
-    np.testing.assert_allclose(back.localize(q), loc.core.predict(loc.descriptor.compute(q)), atol=1e-6)
+    np.testing.assert_allclose(back.localize(q).pose, loc.core.predict(loc.descriptor.compute(q)), atol=1e-6)
     from sasse.model_io import load
 
     m = load(path)

@@ -83,7 +83,7 @@ def _localizer_prelude(scene: Path) -> str:
 LOCALIZER_CHECKS = """
 if __name__ == "__main__":
     import numpy as np
-    _q = Localizer.load("scene.sasse").localize("query.png")
+    _q = Localizer.load("scene.sasse").localize("query.png").pose
     assert _q.shape == (7,) and np.isfinite(_q).all()
     print("README localizer: ok")
 """

@@ -213,7 +213,7 @@ def test_round_trip_records_the_rotation_and_predicts_identically(fitted, small,
     data = path.read_bytes()
     assert struct.unpack_from("<HH", data, 4) == (1, 2)
     assert data[44] == codec.ROTATION_CODES[rot]
-    m = sasse.load(path)
+    m = sasse.Model.load(path)
     assert m.rotation == rot
     X = np.ascontiguousarray(small.X_test, np.float32)
     np.testing.assert_array_equal(m.predict_batch(X), est.predict(X))
@@ -329,14 +329,14 @@ def test_cli_train_rotation_end_to_end_and_update_refuses_it(tmp_path, capsys):
     assert main(["train", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--rotation", "matrix", "-q"]) == 0
     # explicit options fix the configuration, the rest (b included) from RECOMMENDED
-    assert sasse.load(m).rotation == "matrix" and sasse.load(m).label_dim == 12 * sasse.RECOMMENDED["precision"]
+    assert sasse.Model.load(m).rotation == "matrix" and sasse.Model.load(m).label_dim == 12 * sasse.RECOMMENDED["precision"]
     capsys.readouterr()
     assert main(["info", str(m)]) == 0
     assert f"rotation matrix, L = {12 * sasse.RECOMMENDED['precision']}" in capsys.readouterr().out
     h = tmp_path / "h.sasse"
     assert main(["train", str(scene), "-o", str(h), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--rotation", "hemisphere", "--scheduler", "none", "--keep-stats", "-q"]) == 0
-    assert sasse.load(h).rotation == "hemisphere"
+    assert sasse.Model.load(h).rotation == "hemisphere"
     capsys.readouterr()
     assert main(["update", str(h), str(scene), "-o", str(tmp_path / "u.sasse"), "-q"]) == 2
     err = capsys.readouterr().err

@@ -157,7 +157,7 @@ def test_localize_refuses_a_fifo_and_a_huge_image(model, tmp_path, capsys, monke
 
 
 def test_localize_descriptor_files(model, tmp_path, capsys):
-    m = sasse.load(model)
+    m = sasse.Model.load(model)
     X = np.random.default_rng(0).random((3, m.dim)).astype(np.float32)
     np.savez(tmp_path / "x.npz", X=X)
     assert main(["localize", str(model), "--descriptors", str(tmp_path / "x.npz")]) == 0   # AttributeError before
@@ -179,7 +179,7 @@ def _poses_of_text(text):
 
 
 def _localize_argv(model, tmp_path):
-    m = sasse.load(model)
+    m = sasse.Model.load(model)
     X = np.random.default_rng(1).random((4, m.dim)).astype(np.float32)
     np.save(tmp_path / "x.npy", X)
     return m, X, ["localize", str(model), "--descriptors", str(tmp_path / "x.npy"), "--format", "text"]

@@ -166,9 +166,9 @@ def test_any_pathlike_or_bytes_path_loads(tmp_path):
     raw = os.fsencode(tmp_path) + b"/caf\xe9.sasse"              # not UTF-8
     with open(raw, "wb") as f:
         f.write(GOLDEN.read_bytes())
-    want = sasse.load(GOLDEN).predict_batch(np.zeros((2, 16), np.float32))
+    want = sasse.Model.load(GOLDEN).predict_batch(np.zeros((2, 16), np.float32))
     for p in (raw, os.fsdecode(raw), Path(os.fsdecode(raw))):
-        np.testing.assert_array_equal(sasse.load(p).predict_batch(np.zeros((2, 16), np.float32)), want)
+        np.testing.assert_array_equal(sasse.Model.load(p).predict_batch(np.zeros((2, 16), np.float32)), want)
     missing = os.fsdecode(os.fsencode(tmp_path) + b"/no\xe9.sasse")
     with pytest.raises(FileNotFoundError, match="ENOENT") as info:
         sasse.load(missing)
@@ -228,17 +228,17 @@ def test_saved_file_predicts_what_the_estimator_predicts(est, small_scene, tmp_p
     X = small_scene.X_test
     for dtype in ("float16", "float32"):
         e = SASSE(**{**est.get_params(), "dtype": dtype}).fit(small_scene.X_train, small_scene.poses_train)
-        m = sasse.load(e.save(tmp_path / f"{dtype}.sasse"))
+        m = sasse.Model.load(e.save(tmp_path / f"{dtype}.sasse"))
         assert m.storage == dtype
         np.testing.assert_array_equal(m.predict_batch(X.astype(np.float32)), e.predict(X))
-        np.testing.assert_array_equal(sasse.Localizer.load(tmp_path / f"{dtype}.sasse").localize_descriptors(X),
-                                      sasse.Localizer(e).localize_descriptors(X))
+        np.testing.assert_array_equal([r.pose for r in sasse.Localizer.load(tmp_path / f"{dtype}.sasse").localize(X)],
+                                      [r.pose for r in sasse.Localizer(e).localize(X)])
 
 
 def test_storage_is_one_count_at_the_stored_dtype(est, tmp_path):
     path = est.save(tmp_path / "m.sasse")
     st = model_io.storage(est)
-    assert st == model_io.storage(sasse.load(path)) == model_io.describe(path)["storage_bytes"]
+    assert st == model_io.storage(sasse.Model.load(path)) == model_io.describe(path)["storage_bytes"]
     assert st == sasse.Localizer(est).storage_bytes() == sasse.Localizer.load(path).storage_bytes()
     # independent count from the exported arrays, float16 weights
     a = est.export_arrays("float16")
@@ -267,7 +267,7 @@ def test_overflowing_float16_weights_are_not_saved(small_scene, tmp_path, other)
     assert e.value.cause == "overflow"
     _keeps(p, before)
     bad.save(p, dtype="float32")                                # float32 holds it
-    np.testing.assert_array_equal(sasse.load(p).predict_batch(X[:20].astype(np.float32)),
+    np.testing.assert_array_equal(sasse.Model.load(p).predict_batch(X[:20].astype(np.float32)),
                                   bad.core_model("float32").predict_batch(X[:20].astype(np.float32)))
 
 
@@ -334,7 +334,7 @@ def test_symlinks_are_written_through(est, other, tmp_path):
     link.symlink_to("real.sasse")
     est.save(link)
     assert link.is_symlink() and os.readlink(link) == "real.sasse"
-    assert sasse.load(real).num_parts == 2                      # the target got the new model
+    assert sasse.Model.load(real).num_parts == 2                      # the target got the new model
     dangling = tmp_path / "dangling.sasse"
     dangling.symlink_to("new.sasse")
     est.save(dangling)

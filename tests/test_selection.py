@@ -184,7 +184,7 @@ def test_train_selection_never_reads_the_test_split(scene, tmp_path, capsys):
     shutil.rmtree(blind / "seq-03")                                   # the test sequence
     (blind / "TestSplit.txt").write_text("")
     assert main(["train", str(blind), "-o", str(b), *TRAIN]) == 0
-    ma, mb = sasse.load(a), sasse.load(b)
+    ma, mb = sasse.Model.load(a), sasse.Model.load(b)
     sa, sb = ma.metadata["selection"], mb.metadata["selection"]
     sa.pop("seconds"), sb.pop("seconds")
     assert sa == sb

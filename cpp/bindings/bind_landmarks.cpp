@@ -9,6 +9,7 @@
 #include "bindings.hpp"
 #include "pose_args.hpp"
 #include "sasse/landmarks.hpp"
+#include "struct_binding.hpp"
 
 namespace {
 
@@ -92,6 +93,49 @@ void bind_landmarks(py::module_& parent) {
           },
           py::arg("descriptors"), "Codes (n, m) uint8 of descriptors (n, dim).");
 
+  StructBinding<sasse::RansacOptions>(m, "RansacOptions", "LO-RANSAC absolute pose settings (sasse/absolute_pose.hpp).")
+      .field("max_reprojection_error", &sasse::RansacOptions::max_reprojection_error, "inlier threshold (pixels)")
+      .field("min_iterations", &sasse::RansacOptions::min_iterations, "minimal samples drawn at least")
+      .field("max_iterations", &sasse::RansacOptions::max_iterations, "minimal samples drawn at most")
+      .field("confidence", &sasse::RansacOptions::confidence, "stop when P(all-inlier sample drawn) reaches this")
+      .field("local_optimization", &sasse::RansacOptions::local_optimization, "LO step on each new best")
+      .field("refine_iterations", &sasse::RansacOptions::refine_iterations, "LM iterations of the final refinement")
+      .field("seed", &sasse::RansacOptions::seed, "sampling is deterministic for a given seed")
+      .finish();
+
+  StructBinding<sasse::LandmarkQueryOptions>(m, "LandmarkQueryOptions",
+                                             "Matching and RANSAC settings of a landmark query (sasse/landmarks.hpp).")
+      .field("ratio", &sasse::LandmarkQueryOptions::ratio, "keep a match when d1 < ratio * d2")
+      .field("separation", &sasse::LandmarkQueryOptions::separation,
+             "metres: the ratio test's second neighbour is this far from the first")
+      .field("restrict_to_prior", &sasse::LandmarkQueryOptions::restrict_to_prior,
+             "match only landmarks visible from the prior")
+      .field("retry_all", &sasse::LandmarkQueryOptions::retry_all,
+             "a restricted query that falls back is matched again against every landmark")
+      .field("visibility_margin", &sasse::LandmarkQueryOptions::visibility_margin,
+             "image border margin, fraction of width / height")
+      .field("max_depth", &sasse::LandmarkQueryOptions::max_depth, "metres; landmarks farther are skipped")
+      .field("image_width", &sasse::LandmarkQueryOptions::image_width, "pixels (restrict_to_prior)")
+      .field("image_height", &sasse::LandmarkQueryOptions::image_height, "pixels (restrict_to_prior)")
+      .field("min_inliers", &sasse::LandmarkQueryOptions::min_inliers, "fewer: fall back to the prior")
+      .field("ransac", &sasse::LandmarkQueryOptions::ransac, "RansacOptions")
+      .finish();
+
+  StructBinding<sasse::LandmarkQueryResult>(m, "LandmarkQueryResult", "A landmark query's answer.")
+      .field("pose", &sasse::LandmarkQueryResult::pose, "(7,) refined pose, or the prior when not refined")
+      .field("refined", &sasse::LandmarkQueryResult::refined, "False: too few inliers, the prior was kept")
+      .field("retried_all", &sasse::LandmarkQueryResult::retried_all,
+             "the restricted query fell back and all landmarks were tried")
+      .field("num_candidates", &sasse::LandmarkQueryResult::num_candidates, "landmarks searched")
+      .field("num_matches", &sasse::LandmarkQueryResult::num_matches, "matches passing the ratio test")
+      .field("num_inliers", &sasse::LandmarkQueryResult::num_inliers, "RANSAC inliers")
+      .field("inlier_ratio", &sasse::LandmarkQueryResult::inlier_ratio, "num_inliers / num_matches")
+      .field("confidence", &sasse::LandmarkQueryResult::confidence,
+             "(1 - exp(-num_inliers / 20)) * inlier_ratio; 0 when not refined")
+      .field("seconds_matching", &sasse::LandmarkQueryResult::seconds_matching, "seconds")
+      .field("seconds_ransac", &sasse::LandmarkQueryResult::seconds_ransac, "seconds")
+      .finish();
+
   m.attr("DEFAULT_RATIO") = sasse::LandmarkQueryOptions{}.ratio;
   m.attr("DEFAULT_SEPARATION") = sasse::LandmarkQueryOptions{}.separation;
   m.attr("DISTINCT_NEIGHBOURS") = sasse::kDistinctNeighbours;
@@ -173,63 +217,25 @@ void bind_landmarks(py::module_& parent) {
       .def(
           "localize",
           [](const sasse::LandmarkMap& lm, const py::object& kp_in, const py::object& desc_in,
-             const py::object& K_in, const py::object& prior_in, float ratio, float separation,
-             bool restrict_to_prior, bool retry_all, py::object image_size, double margin, double max_depth,
-             int min_inliers, double threshold, int max_iterations, std::uint64_t seed) {
+             const py::object& K_in, const py::object& prior_in, const py::object& options) {
             DArray kp = rows_of(kp_in, "keypoints", 2);
             FArray desc = float_rows(desc_in, "descriptors", -1);
             const sasse::CameraIntrinsics K = intrinsics(K_in);
             const sasse::Pose prior = pose_of(prior_in);
-            sasse::LandmarkQueryOptions opt;
-            opt.ratio = ratio;
-            opt.separation = separation;
-            opt.restrict_to_prior = restrict_to_prior;
-            opt.retry_all = retry_all;
-            if (!image_size.is_none()) {
-              const auto wh = image_size.cast<std::pair<int, int>>();
-              opt.image_width = wh.first;
-              opt.image_height = wh.second;
-            }
-            opt.visibility_margin = margin;
-            opt.max_depth = max_depth;
-            opt.min_inliers = min_inliers;
-            opt.ransac.max_reprojection_error = threshold;
-            opt.ransac.max_iterations = max_iterations;
-            opt.ransac.min_iterations = std::min(opt.ransac.min_iterations, max_iterations);
-            opt.ransac.seed = seed;
-            sasse::LandmarkQueryResult r;
-            {
-              const Eigen::Map<const sasse::RowMatrixX2d> u(kp.data(), kp.shape(0), 2);
-              const Eigen::Map<const sasse::RowMatrixXf> D(desc.data(), desc.shape(0), desc.shape(1));
-              py::gil_scoped_release release;
-              r = lm.localize(u, D, K, prior, opt);
-            }
-            py::dict d;
-            d["pose"] = Eigen::VectorXd(r.pose);
-            d["refined"] = r.refined;
-            d["retried_all"] = r.retried_all;
-            d["num_candidates"] = r.num_candidates;
-            d["num_matches"] = r.num_matches;
-            d["num_inliers"] = r.num_inliers;
-            d["inlier_ratio"] = r.inlier_ratio;
-            d["confidence"] = r.confidence;
-            d["seconds_matching"] = r.seconds_matching;
-            d["seconds_ransac"] = r.seconds_ransac;
-            return d;
+            const sasse::LandmarkQueryOptions opt =
+                options.is_none() ? sasse::LandmarkQueryOptions{} : options.cast<sasse::LandmarkQueryOptions>();
+            const Eigen::Map<const sasse::RowMatrixX2d> u(kp.data(), kp.shape(0), 2);
+            const Eigen::Map<const sasse::RowMatrixXf> D(desc.data(), desc.shape(0), desc.shape(1));
+            py::gil_scoped_release release;
+            return lm.localize(u, D, K, prior, opt);
           },
           py::arg("keypoints"), py::arg("descriptors"), py::arg("K"), py::arg("prior"),
-          py::kw_only(), py::arg("ratio") = sasse::LandmarkQueryOptions{}.ratio,
-          py::arg("separation") = sasse::LandmarkQueryOptions{}.separation,
-          py::arg("restrict_to_prior") = true, py::arg("retry_all") = sasse::LandmarkQueryOptions{}.retry_all,
-          py::arg("image_size") = py::none(), py::arg("margin") = 0.5,
-          py::arg("max_depth") = 50.0, py::arg("min_inliers") = 12, py::arg("threshold") = 4.0,
-          py::arg("max_iterations") = 10000, py::arg("seed") = 0,
+          py::arg("options") = py::none(),
           "Refine the prior pose (7,) from keypoints (q, 2) pixels and descriptors (q, d):\n"
           "ADC 2-NN + ratio test, the second neighbour at least `separation` metres from the\n"
-          "first, among the landmarks visible from the prior when restrict_to_prior\n"
-          "(image_size = (width, height) is then required; with retry_all a restricted query\n"
-          "that falls back is matched again against all of them), LO-RANSAC P3P, LM.\n"
-          "Returns a dict: pose (the prior when not refined), refined, retried_all,\n"
-          "num_candidates, num_matches, num_inliers, inlier_ratio, confidence,\n"
-          "seconds_matching, seconds_ransac.");
+          "first, among the landmarks visible from the prior when options.restrict_to_prior\n"
+          "(options.image_width / image_height are then required; with retry_all a restricted\n"
+          "query that falls back is matched again against all of them), LO-RANSAC P3P, LM.\n"
+          "options: a LandmarkQueryOptions (None: its defaults).  Returns a LandmarkQueryResult\n"
+          "(pose is the prior when not refined).");
 }

@@ -29,3 +29,4 @@ void bind_pgo(py::module_& m);
 void bind_pose(py::module_& m);
 void bind_landmarks(py::module_& m);
 void bind_camera(py::module_& m);
+void bind_localizer(py::module_& m);

@@ -14,4 +14,5 @@ PYBIND11_MODULE(_core, m) {
   bind_pose(m);
   bind_landmarks(m);
   bind_camera(m);
+  bind_localizer(m);
 }

@@ -3,6 +3,8 @@
 >>> import sasse
 >>> model = sasse.SASSE(r=50, n_clusters=4, precision=16).fit(X, poses)   # doctest: +SKIP
 >>> model.predict(X_query)                       # (n, 7) [qw qx qy qz tx ty tz]  # doctest: +SKIP
+>>> loc = sasse.load("scene.sasse")              # a sasse.Localizer; its pose model: loc.model  # doctest: +SKIP
+>>> loc.localize("query.png").pose               # (7,), refined by the file's landmark map  # doctest: +SKIP
 
 ``import sasse`` loads nothing: the C++ core (``Model``, ``FormatError``,
 ``__version__``), the estimator (scikit-learn), the localizer
@@ -27,8 +29,13 @@ _LAZY_NAMES = {
     "PRESETS": "sasse.estimator",
     "PartTooSmallError": "sasse.estimator",
     "Localizer": "sasse.localizer",
+    "Features": "sasse.features.query",
+    "LocalizerOptions": "sasse.localizer",
+    "LocalizationResult": "sasse.localizer",
+    "LandmarkQueryOptions": "sasse.localizer",
+    "RansacOptions": "sasse.localizer",
     "select": "sasse.selection",
-    "load": "sasse.model_io",
+    "load": "sasse.localizer",
     "as_poses": "sasse.pose",
     "matrix_to_pose": "sasse.pose",
     "pose_to_matrix": "sasse.pose",

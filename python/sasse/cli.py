@@ -178,6 +178,10 @@ def _cmd_train(args) -> int:
     from sasse.model_io import check_target
     from sasse.workflow import train
 
+    from sasse.workflow import default_descriptor
+
+    if args.descriptor is None:
+        args.descriptor = default_descriptor(args.landmarks)
     check_descriptor_name(args.descriptor)
     out = Path(args.output)
     check_target(out)                    # folder exists and is writable, not a directory / FIFO / device
@@ -345,7 +349,25 @@ def _cmd_info(args) -> int:
     return 0
 
 
+def _core_camera(text):
+    """The camera of ``--camera 'MODEL W H PARAMS...'`` (None without): CameraError naming the field."""
+    if text is None:
+        return None
+    from sasse._core.camera import Camera
+
+    return Camera.parse(text)
+
+
+def sasse_options(*, refine=True):
+    """The query options of the CLI's flags (``--no-refine``: refine False)."""
+    from sasse.localizer import LocalizerOptions
+
+    return LocalizerOptions(refine=bool(refine))
+
+
 def _cmd_localize(args) -> int:
+    import numpy as np
+
     from sasse.localizer import Localizer
     from sasse.results import check_output, format_for_path, format_results, resolve_convention, write_results
 
@@ -360,21 +382,20 @@ def _cmd_localize(args) -> int:
     stream = _output_stream(args.output) if args.output else None
     if args.output and stream is None:
         check_output(args.output, args.force)
+    camera = _core_camera(args.camera)
+    options = sasse_options(refine=not args.no_refine)
     loc = Localizer.load(args.model)
     if args.descriptors is not None:
-        poses, conf = loc.localize_descriptors_with_confidence(args.descriptors)
-        names = [f"{args.descriptors}[{i}]" for i in range(len(poses))]
+        from sasse.features.external import load_descriptors
+
+        results = loc.localize(load_descriptors(args.descriptors, loc.model.dim))
+        names = [f"{args.descriptors}[{i}]" for i in range(len(results))]
     else:
-        poses, conf = loc.localize_batch_with_confidence(args.images, n_jobs=args.jobs, progress=False)
+        results = loc.localize(list(args.images), camera=camera, options=options)
         names = args.images
-        if loc.landmarks is not None and not args.no_refine:
-            # The landmark map refines each SASSE pose; where too few inliers are found the
-            # SASSE pose and its confidence stay (the map's confidence otherwise).
-            poses, conf = poses.copy(), conf.copy()
-            for i, image in enumerate(args.images):
-                r = loc.localize_refined(image)
-                if r["refined"]:
-                    poses[i], conf[i] = r["pose"], max(float(r["confidence"]), 1e-300)
+    poses = np.array([r.pose for r in results]).reshape(-1, 7)
+    # the map's confidence where the pose was refined, SASSE's otherwise
+    conf = np.array([max(float(r.confidence), 1e-300) if r.refined else r.prior_confidence for r in results])
     conf = conf if args.confidence else None
     if stream is not None:
         _write_stream(args.output, stream, format_results(names, poses, fmt, conv, conf))
@@ -556,11 +577,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("-o", "--output", required=True, metavar="MODEL",
                     help="model file to write (required; see --force)")
     dataset_options(tr)
-    tr.add_argument("--descriptor", default="vlad-rootsift", metavar="NAME",
+    tr.add_argument("--descriptor", default=None, metavar="NAME",
                     help="image descriptor: aggregation (VLAD or Fisher vector) of local features, one of "
                          f"{', '.join(DESCRIPTORS)}; or a preset: 'fast' (ORB-VLAD on the image shrunk to 1/4, "
                          "about 1-2 ms a 640 x 480 query on one core; docs/results.md); stored in the model, "
-                         "so localize computes the same")
+                         "so localize computes the same (default: vlad-rootsift-map with --landmarks, the map's "
+                         "own RootSIFT, so that a query extracts its features once; else vlad-rootsift)")
     tr.add_argument("--budget", metavar="SIZE",
                     help="select the configuration (encoding, b, r, k, cluster space, VLAD K) with the best "
                          "validation score whose storage fits SIZE, e.g. 200KB or 1.5MB, on held-out training "
@@ -667,6 +689,9 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("--force", action="store_true", help="overwrite an existing --output file")
     loc.add_argument("--no-refine", action="store_true",
                      help="keep SASSE's poses when the model has a landmark map (default: refine with it)")
+    loc.add_argument("--camera", metavar="'MODEL W H PARAMS...'",
+                     help="the query images' camera in COLMAP's syntax, e.g. 'PINHOLE 800 600 fx fy cx cy' "
+                          "(default: the mapping camera; an image of another size is refused)")
     loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
     loc.set_defaults(func=_cmd_localize)
 

@@ -1,23 +1,41 @@
-"""From an image to a pose: the model file's descriptor + the SASSE regressor.
+"""From a query to a pose: the model file's descriptor, the SASSE regressor and the
+landmark map, through one typed path.
 
->>> loc = sasse.Localizer.load("model.sasse")          # doctest: +SKIP
->>> loc.localize("query.png")                         # (7,) [qw qx qy qz tx ty tz]  # doctest: +SKIP
+>>> loc = sasse.load("model.sasse")                       # doctest: +SKIP
+>>> r = loc.localize("query.png")                          # doctest: +SKIP
+>>> r.pose, r.refined, r.seconds_total                     # doctest: +SKIP
 
-The descriptor (local features, VLAD codebook or Fisher GMM) is read from the model
-file's optional section, so the descriptor is computed exactly as at training time.
+A query is an image (a path, or an integer array H x W / H x W x 3), a
+:class:`sasse.Features` (keypoints, descriptors, image size) or float global
+descriptors ``(d,)`` / ``(n, d)`` (SASSE's prior alone); a list gives a list.  The
+answer is a :class:`sasse.LocalizationResult` (``sasse._core.LocalizationResult``),
+the options a :class:`sasse.LocalizerOptions`, both the C++ structs of
+``sasse/localizer.hpp``.  One extraction per query: when the global descriptor was
+trained on the map's features, its VLAD is computed from the matched keypoints'
+descriptors (:mod:`sasse.features.query`).
 """
 from __future__ import annotations
 
+import os
+import time
 from pathlib import Path
 
 import numpy as np
 
 from sasse import _core, model_io
 from sasse.features.descriptor import ImageDescriptor
-from sasse.features.external import load_descriptors
 from sasse.features.extract import extract
+from sasse.features.query import (Features, keypoints_in_original, query_extractor, resize_for_camera,
+                                  shares_extraction)
 
-__all__ = ["Localizer"]
+__all__ = ["Localizer", "Features", "LocalizerOptions", "LocalizationResult", "LandmarkQueryOptions",
+           "RansacOptions", "load"]
+
+#: The C++ structs of sasse/localizer.hpp and sasse/landmarks.hpp (defaults there only).
+LocalizerOptions = _core.LocalizerOptions
+LocalizationResult = _core.LocalizationResult
+LandmarkQueryOptions = _core.landmarks.LandmarkQueryOptions
+RansacOptions = _core.landmarks.RansacOptions
 
 
 class Localizer:
@@ -27,8 +45,8 @@ class Localizer:
     ----------
     model : sasse.SASSE (fitted) or sasse._core.Model
     descriptor : ImageDescriptor (fitted) or None
-        None for models on external (user) descriptors: then only
-        :meth:`localize_descriptors` applies.
+        None for models on external (user) descriptors: then :meth:`localize` takes
+        global descriptors only.
     """
 
     def __init__(self, model, descriptor: ImageDescriptor | None = None):
@@ -48,6 +66,8 @@ class Localizer:
         #: Optional landmark map (sasse.landmarks.LandmarkMapData): localize refines with it.
         self.landmarks = None
         self._landmark_core = None
+        self._query = None            # the C++ query path (sasse._core.Localizer), built on first use
+        self._extractor = None
 
     @property
     def descriptor_kind(self) -> str:
@@ -79,6 +99,7 @@ class Localizer:
         # Builds the C++ map before anything is replaced, so an error keeps the old map.
         core = None if landmarks is None else landmarks.core()
         self.landmarks, self._landmark_core = landmarks, core
+        self._query = self._extractor = None
 
     def save(self, path, dtype: str | None = None, metadata: dict | None = None, dataset: str | None = None,
              extra_sections=()) -> Path:
@@ -116,109 +137,184 @@ class Localizer:
         return cls(estimator, descriptor)
 
     # ------------------------------------------------------------- inference
+    @property
+    def model(self) -> "_core.Model":
+        """The pose model (``sasse._core.Model``)."""
+        return self.core
+
+    @property
+    def mapping_camera(self):
+        """The camera of the landmark map (``sasse._core.camera.Camera``), or None
+        without a map: a query image without ``camera=`` must have its size."""
+        if self.landmarks is None:
+            return None
+        from sasse.datasets.camera import camera_of
+
+        return camera_of(self.landmarks.intrinsics)
+
+    @property
+    def extractor(self):
+        """The query's local features (:func:`sasse.features.query.query_extractor`): the
+        map's when the model has one, else the global descriptor's; None for external
+        descriptors without a map."""
+        if self._extractor is None:
+            self._extractor = query_extractor(self.landmarks, self.descriptor)
+        return self._extractor
+
+    @property
+    def shared_extraction(self) -> bool:
+        """True when one extraction feeds the global descriptor and the matcher."""
+        return shares_extraction(self.extractor, self.descriptor)
+
+    def _query_core(self) -> "_core.Localizer":
+        if self._query is None:
+            vlad = None
+            if self.descriptor is not None and self.descriptor.kind == "vlad":
+                vlad = self.descriptor.aggregator.encoder()
+            lm = None
+            if self.landmarks is not None:
+                from sasse.landmarks.mapfile import MAP_FEATURES
+
+                i = self.landmarks.intrinsics
+                lm = {"map": self._landmark_core, "K": self.landmarks.K, "width": int(i["width"]),
+                      "height": int(i["height"]), "feature_kind": MAP_FEATURES[self.landmarks.feature],
+                      "max_features": int(self.landmarks.max_features)}
+            self._query = _core.Localizer.from_parts(self.core, vlad, lm)
+        return self._query
+
+    def localize(self, query, *, camera=None, options=None):
+        """Localize a query: a :class:`sasse.LocalizationResult`, or a list of them for a
+        list (or an ``(n, d)`` array of global descriptors).
+
+        query : an image (a path, or an integer array H x W, H x W x 3 BGR, H x W x 4),
+            a :class:`sasse.Features` (the map's local features), or float global
+            descriptors ``(d,)`` / ``(n, d)`` (SASSE's prior alone, ``refined`` False).
+        camera : None, a COLMAP camera string ``"MODEL W H PARAMS..."`` or a
+            ``sasse._core.camera.Camera``.  None: the query comes from the mapping
+            camera, so an image (or features) of another size is refused; an image of
+            the same size is taken to be from the mapping camera.  With a camera, the
+            image is resized by the focal ratio to the mapping camera's scale before
+            extraction, and the keypoints are undistorted through the camera and
+            re-projected with the map's K before matching.
+        options : a :class:`sasse.LocalizerOptions` (None: its defaults): ``refine``,
+            ``landmarks`` (matching, ``landmarks.ransac``).
+
+        Errors: ValueError naming the shape and d for a float array that is neither
+        ``(d,)`` nor ``(n, d)``, both dimensions for features of another dimension
+        than the map's, both sizes for an image or features whose size is not the
+        camera's; ``sasse._core.camera.CameraError`` (a ValueError, ``.field``) for a
+        camera string that does not parse; :class:`~sasse.features.local.ImageReadError`
+        for an unreadable image; TypeError for another kind of query, camera or options.
+        """
+        options = _check_options(options)
+        camera = _check_camera(camera)
+        if isinstance(query, (list, tuple)):
+            return [self._localize_one(q, camera, options) for q in query]
+        if isinstance(query, np.ndarray) and query.dtype.kind == "f":
+            X = self._check_global(query)
+            if X.ndim == 2:
+                return [self._query_core().localize_descriptor(x) for x in X]
+            return self._query_core().localize_descriptor(X)
+        return self._localize_one(query, camera, options)
+
+    def _check_global(self, X) -> np.ndarray:
+        d = self.core.dim
+        if X.ndim not in (1, 2) or X.shape[-1] != d:
+            raise ValueError(f"global descriptors must have shape ({d},) or (n, {d}) (d = {d}, the model's), got "
+                             f"{X.shape}; an image must be an integer array")
+        return np.ascontiguousarray(X, np.float32)
+
+    def _localize_one(self, q, camera, options):
+        if isinstance(q, Features):
+            return self._from_features(q, camera, options)
+        if isinstance(q, (str, bytes, Path, os.PathLike)) or (isinstance(q, np.ndarray) and q.dtype.kind in "iu"):
+            return self._from_image(q, camera, options)
+        if isinstance(q, np.ndarray) and q.dtype.kind == "f":
+            X = self._check_global(q)
+            if X.ndim != 1:
+                raise ValueError(f"a list item of global descriptors must have shape ({self.core.dim},), got {X.shape}")
+            return self._query_core().localize_descriptor(X)
+        raise TypeError(f"query must be an image (a path or an integer array), sasse.Features or float global "
+                        f"descriptors, got {type(q).__name__}")
+
+    def _check_size(self, size, camera, what):
+        want = None
+        if camera is not None:
+            want, whose = (int(camera.width), int(camera.height)), "the camera's"
+        elif self.mapping_camera is not None:
+            mc = self.mapping_camera
+            want, whose = (int(mc.width), int(mc.height)), "the mapping camera's"
+        if want is not None and tuple(size) != want:
+            hint = "" if camera is not None else "; give the query's camera (camera=\"MODEL W H PARAMS...\")"
+            raise ValueError(f"{what} is {size[0]} x {size[1]} pixels, {whose} is {want[0]} x {want[1]}{hint}")
+
     def _need_descriptor(self):
         if self.descriptor is None:
-            raise ValueError("this model was trained on external descriptors (kind 'external'); "
-                             "use localize_descriptors(X) with descriptors computed as at training time")
+            raise ValueError("this model was trained on external descriptors (kind 'external'): query it with "
+                             "global descriptors (d,) / (n, d) computed as at training time")
 
-    def localize(self, image, refine: bool = True) -> np.ndarray:
-        """Pose ``(7,)`` ``[qw qx qy qz tx ty tz]`` of one image (path or array); refined
-        with the landmark map when the model has one, unless ``refine=False``."""
-        if refine and self.landmarks is not None:
-            return self.localize_refined(image)["pose"]
-        self._need_descriptor()
-        return self.core.predict(self.descriptor.compute(image))
-
-    def localize_refined(self, image, *, restrict_to_prior: bool = True, margin: float = 0.5,
-                         ratio: float | None = None, separation: float | None = None,
-                         threshold: float = 4.0, min_inliers: int = 12, retry_all: bool = True) -> dict:
-        """SASSE pose refined by the landmark map (``sasse._core.landmarks.LandmarkMap
-        .localize``): a dict with ``pose``, ``prior`` (SASSE's), ``refined`` (False: the
-        prior was kept), ``num_matches``, ``num_inliers``, ``confidence`` and per-stage
-        seconds ``seconds_features``, ``seconds_sasse``, ``seconds_matching``,
-        ``seconds_ransac``.  Raises ValueError when the model has no landmark map."""
-        import time
-
-        from sasse.features.local import load_gray
+    def _from_image(self, image, camera, options):
+        from sasse.features.local import load_gray, read_image, to_gray
 
         self._need_descriptor()
-        if self.landmarks is None:
-            raise ValueError("this model has no landmark map (train with --landmarks)")
-        gray = load_gray(image)
-        t0 = time.perf_counter()
-        prior = self.core.predict(self.descriptor.compute(gray))
-        seconds_sasse = time.perf_counter() - t0
-        r = self.refine_prior(gray, prior, restrict_to_prior=restrict_to_prior, margin=margin, ratio=ratio,
-                              separation=separation, threshold=threshold, min_inliers=min_inliers,
-                              retry_all=retry_all)
-        r["seconds_sasse"] = seconds_sasse
+        if isinstance(image, np.ndarray):
+            t0 = time.perf_counter()
+            gray = to_gray(image)
+        else:
+            gray = read_image(image)                  # decoding is not a stage of the query
+            t0 = time.perf_counter()
+        h, w = gray.shape[:2]
+        self._check_size((w, h), camera, "the image")
+        mc = self.mapping_camera
+        scale = (1.0, 1.0)
+        if camera is not None and mc is not None:
+            gray, scale = resize_for_camera(gray, camera, mc)
+        if not self.shared_extraction and not (options.refine and self.landmarks is not None):
+            x = self.descriptor.compute(gray)          # the prior alone: the map's features are not needed
+            r = self._query_core().localize_descriptor(np.ascontiguousarray(x, np.float32))
+            r.seconds_descriptor += time.perf_counter() - t0
+            return r
+        kp, desc = self.extractor.keypoints_and_descriptors(gray)
+        kp = keypoints_in_original(kp, scale)
+        seconds_features = time.perf_counter() - t0
+        x, seconds_descriptor = None, 0.0
+        if not self.shared_extraction or self.descriptor.kind != "vlad":
+            t1 = time.perf_counter()
+            x = self.descriptor.encode(desc) if self.shared_extraction else self.descriptor.compute(gray)
+            seconds_descriptor = time.perf_counter() - t1
+        r = self._run(kp, desc, camera, options, x)
+        r.seconds_features += seconds_features
+        r.seconds_descriptor += seconds_descriptor
         return r
 
-    def refine_prior(self, image, prior, *, restrict_to_prior: bool = True, margin: float = 0.5,
-                     ratio: float | None = None, separation: float | None = None,
-                     threshold: float = 4.0, min_inliers: int = 12, retry_all: bool = True) -> dict:
-        """A given prior pose ``(7,)`` refined by the landmark map from one image's
-        RootSIFT features: the dict of :meth:`localize_refined` (without
-        ``seconds_sasse``).  With ``restrict_to_prior`` and ``retry_all``, a frame that
-        falls back is matched again against every landmark (a prior off by more than
-        the margin; stage times add up; ``retried_all`` says so).  ``ratio`` (Lowe's
-        ratio test) and ``separation`` (metres: the test's second neighbour is the
-        nearest landmark that far from the first) default to the C++ core's
-        ``LandmarkQueryOptions``.  Raises ValueError when the model has no landmark map."""
-        import time
-
-        from sasse.features.local import load_gray
-        from sasse.landmarks.build import rootsift
-
-        if self.landmarks is None:
-            raise ValueError("this model has no landmark map (train with --landmarks)")
-        prior = np.asarray(prior, float)
-        if prior.shape != (7,):
-            raise ValueError(f"prior must have shape (7,), got {prior.shape}")
-        t0 = time.perf_counter()
-        kp, desc = rootsift(load_gray(image), self.landmarks.max_features)
-        t1 = time.perf_counter()
-        i = self.landmarks.intrinsics
-        kw = dict(image_size=(int(i["width"]), int(i["height"])), margin=margin, threshold=threshold,
-                  min_inliers=min_inliers, retry_all=retry_all)
-        kw.update({k: v for k, v in (("ratio", ratio), ("separation", separation)) if v is not None})
-        r = self._landmark_core.localize(kp, desc, self.landmarks.K, prior, restrict_to_prior=restrict_to_prior, **kw)
-        r["prior"] = prior
-        r["seconds_features"] = t1 - t0
+    def _from_features(self, f, camera, options):
+        self._check_size(f.image_size, camera, "the features' image")
+        ext = self.extractor
+        if ext is None:
+            self._need_descriptor()
+        if f.dim != ext.dim:
+            whose = "map's" if self.landmarks is not None else "descriptor's"
+            raise ValueError(f"features have D = {f.dim}, the model's {whose} local features {ext.kind!r} have "
+                             f"D = {ext.dim}")
+        if self.descriptor is None:
+            self._need_descriptor()
+        x, seconds_descriptor = None, 0.0
+        if not self.shared_extraction:
+            raise ValueError(f"this model's global descriptor uses {self.descriptor.local.kind!r} features and its "
+                             f"map {ext.kind!r}: features alone cannot give the prior; query with the image")
+        if self.descriptor.kind != "vlad":
+            t1 = time.perf_counter()
+            x = self.descriptor.encode(f.descriptors)
+            seconds_descriptor = time.perf_counter() - t1
+        r = self._run(f.keypoints, f.descriptors, camera, options, x)
+        r.seconds_descriptor += seconds_descriptor
         return r
 
-    def localize_batch(self, images, n_jobs: int = 1, progress: bool = False) -> np.ndarray:
-        """Poses ``(n, 7)`` of a list of images; an unreadable image raises ImageReadError."""
-        self._need_descriptor()
-        images = list(images)
-        if not images:
-            return np.zeros((0, 7))
-        X = extract(images, self.descriptor, n_jobs=n_jobs, progress=progress).stacked()
-        return self.core.predict_batch(np.ascontiguousarray(X, np.float32))
-
-    def localize_descriptors(self, X) -> np.ndarray:
-        """Poses ``(n, 7)`` of descriptors ``X (n, d)`` (an array or a .npy path)."""
-        X = load_descriptors(X, self.core.dim)
-        return self.core.predict_batch(X)
-
-    def localize_with_confidence(self, image):
-        """``(pose (7,), confidence)`` of one image; confidence in (0, 1], higher = more
-        trustworthy (:meth:`sasse.SASSE.predict_with_confidence`)."""
-        self._need_descriptor()
-        return self.core.predict_with_confidence(self.descriptor.compute(image))
-
-    def localize_batch_with_confidence(self, images, n_jobs: int = 1, progress: bool = False):
-        """``(poses (n, 7), confidences (n,))`` of a list of images."""
-        self._need_descriptor()
-        images = list(images)
-        if not images:
-            return np.zeros((0, 7)), np.zeros(0)
-        X = extract(images, self.descriptor, n_jobs=n_jobs, progress=progress).stacked()
-        return self.core.predict_batch_with_confidence(np.ascontiguousarray(X, np.float32))
-
-    def localize_descriptors_with_confidence(self, X):
-        """``(poses (n, 7), confidences (n,))`` of descriptors ``X (n, d)`` (array or .npy path)."""
-        return self.core.predict_batch_with_confidence(load_descriptors(X, self.core.dim))
+    def _run(self, kp, desc, camera, options, x):
+        if camera is None and self.mapping_camera is not None and self.mapping_camera.has_distortion:
+            camera = self.mapping_camera              # the map's K is its pinhole part: undistort
+        return self._query_core().localize(kp, desc, camera=camera, options=options,
+                                           x=None if x is None else np.ascontiguousarray(x, np.float32))
 
     def storage_bytes(self, as_float64: bool = False) -> dict:
         """:func:`sasse.model_io.storage`: the parameters at their stored dtype, pose model
@@ -232,3 +328,27 @@ class Localizer:
         st["descriptor"] = 0 if self.descriptor is None else int(self.descriptor.parameter_bytes(True))
         st["total"] += st["descriptor"]
         return st
+
+
+def _check_options(options):
+    if options is None:
+        return _core.LocalizerOptions()
+    if not isinstance(options, _core.LocalizerOptions):
+        raise TypeError(f"options must be a sasse.LocalizerOptions, got {type(options).__name__}")
+    return options
+
+
+def _check_camera(camera):
+    if camera is None or isinstance(camera, _core.camera.Camera):
+        return camera
+    if isinstance(camera, str):
+        return _core.camera.Camera.parse(camera)        # CameraError naming the field
+    raise TypeError(f"camera must be None, a COLMAP camera string 'MODEL W H PARAMS...' or a "
+                    f"sasse._core.camera.Camera, got {type(camera).__name__}")
+
+
+def load(path) -> Localizer:
+    """The :class:`Localizer` of a model file (``sasse.load``): its pose model is
+    ``.model``; raises :class:`sasse.FormatError` for content, an ``OSError`` subclass
+    for a path that cannot be opened."""
+    return Localizer.load(path)

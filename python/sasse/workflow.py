@@ -15,7 +15,7 @@ from sasse.datasets import check_same_size, load_dataset
 from sasse.evaluation import summarize
 from sasse.features.descriptor import make_descriptor
 
-__all__ = ["train", "train_plan", "evaluate", "check_train", "metadata_mismatches", "check_pgo_inputs", "MetadataWarning"]
+__all__ = ["train", "default_descriptor", "train_plan", "evaluate", "stage_medians", "STAGES", "check_train", "metadata_mismatches", "check_pgo_inputs", "MetadataWarning"]
 
 #: eval warns when the test positions' bounding box lies further than this fraction of
 #: the model's training extent outside the training box (union of the parts' ranges).
@@ -92,7 +92,14 @@ def train_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
                       given.get("decoder", "sign"))
 
 
-def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor="vlad-rootsift", r=None,
+def default_descriptor(landmarks: str = "none") -> str:
+    """The descriptor ``sasse train`` uses when none is named: with a landmark map, VLAD of
+    the map's own RootSIFT (``vlad-rootsift-map``), so a query runs one extraction for
+    both; without one, ``vlad-rootsift``."""
+    return "vlad-rootsift" if landmarks == "none" else "vlad-rootsift-map"
+
+
+def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor=None, r=None,
           clusters=None, precision=None, encoding=None, decoder=None, rotation=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=None, progress=False, log=print, skip_missing=False,
           landmarks="none", paper=False, budget=None, objective="both", report=None, force=False,
@@ -109,7 +116,8 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     ``objective`` on a validation split of the training sequences (the test split is
     never read); ``report``: a CSV file for every candidate of the selection (an existing
     one is replaced only with ``force``); ``vlad_sizes``: the VLAD codebook sizes it tries
-    (default :data:`sasse.selection.VLAD_SIZES`; a fixed configuration uses K = 8)."""
+    (default :data:`sasse.selection.VLAD_SIZES`; a fixed configuration uses K = 8);
+    ``descriptor`` None: :func:`default_descriptor`."""
     from sasse import codec
     from sasse.estimator import SASSE
     from sasse.localizer import Localizer
@@ -136,6 +144,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         from sasse.results import check_output
 
         check_output(report, force)
+    descriptor = default_descriptor(landmarks) if descriptor is None else descriptor
     desc = make_descriptor(descriptor, max_features, seed)
     ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing,
                       dedupe=dedupe)
@@ -191,6 +200,19 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
             "storage_bytes": st["total"], "storage": st, "file_bytes": Path(path).stat().st_size,
             "selection": selection}
+
+
+#: The stages of a :class:`sasse.LocalizationResult`, in query order.
+STAGES = ("features", "descriptor", "prior", "matching", "ransac", "total")
+
+
+def stage_medians(results) -> dict:
+    """``{"median_ms_<stage>": ...}`` over query results, for each of :data:`STAGES`."""
+    out = {}
+    for st in STAGES:
+        v = [getattr(r, f"seconds_{st}") for r in results]
+        out[f"median_ms_{st}"] = float(np.median(v)) * 1e3 if v else float("nan")
+    return out
 
 
 def _write_report(path, selection) -> None:
@@ -258,7 +280,8 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
              skip_missing=False, warn=None, refine=True, dedupe=False) -> list[dict]:
     """Rows of errors on the test split: sasse, and sasse + PGO with ``pgo``; when the
     model has a landmark map and ``refine``, also ``sasse + landmarks`` (each SASSE pose
-    refined, :meth:`Localizer.refine_prior`; storage counts the map too).
+    refined by :meth:`Localizer.localize`, one query each that gives both rows; storage
+    counts the map too; its row has the per-stage medians of :func:`stage_medians`).
 
     baselines : also fit the peers of :mod:`sasse.baselines` (mean pose, random pose,
         top-1 retrieval, direct ridge) on the training split's descriptors, computed
@@ -269,8 +292,8 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
     cache_dir : the feature cache (as for ``train``).  warn : called with each message
         of :func:`metadata_mismatches` (default: ``warnings.warn(MetadataWarning)``).
     ``train_s`` is None for sasse (the model was trained elsewhere: not measured).
-    Query times are per frame: sasse's includes the descriptor computation (the whole
-    image-to-pose path); the baselines' are the batch prediction over the test set per
+    Query times are per frame (means): sasse's includes the descriptor computation (the
+    whole image-to-pose path, decoding excluded); the baselines' are the batch prediction over the test set per
     frame, descriptors excluded.
     """
     from sasse.features.extract import extract
@@ -296,12 +319,15 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
     if baselines:
         ds.split("train")                                 # an empty train split fails now, not later
     check_same_size(te.image_paths)
-    t0 = time.perf_counter()
-    Xte = extract(te.image_paths, loc.descriptor, n_jobs=n_jobs, progress=progress, cache_dir=cache_dir,
-                  progress_desc="descriptors (test)").stacked()
-    Xte = np.ascontiguousarray(Xte, np.float32)
-    P = loc.core.predict_batch(Xte)
-    per_frame = (time.perf_counter() - t0) / len(te)
+    from sasse.localizer import LocalizerOptions
+
+    do_refine = bool(refine) and loc.landmarks is not None
+    results = loc.localize(list(te.image_paths), options=LocalizerOptions(refine=do_refine))
+    P = np.array([r.prior for r in results]).reshape(-1, 7)
+    # SASSE's stages: its descriptor (with the extraction when it is shared) and the prior
+    shared = loc.shared_extraction
+    prior_s = [r.seconds_descriptor + r.seconds_prior + (r.seconds_features if shared else 0.0) for r in results]
+    per_frame = float(np.mean(prior_s))
     st = model_io.storage(loc)["total"]
     preds = {"sasse": P}
     rows = [{"method": "sasse", "storage_bytes": st, "train_s": None, "query_us": per_frame * 1e6,
@@ -317,21 +343,22 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
 
     if pgo:
         add_pgo("sasse", P, rows[0])
-    if refine and loc.landmarks is not None:
+    if do_refine:
         # the landmark map refines each SASSE pose (a frame with too few inliers keeps it)
-        t0 = time.perf_counter()
-        out = [loc.refine_prior(path, prior) for path, prior in zip(te.image_paths, P)]
-        Pr = np.array([r["pose"] for r in out])
-        per = (time.perf_counter() - t0) / len(te)
+        Pr = np.array([r.pose for r in results]).reshape(-1, 7)
         preds["sasse + landmarks"] = Pr
         rows.append({"method": "sasse + landmarks", "storage_bytes": model_io.storage(loc)["all"], "train_s": None,
-                     "query_us": (per_frame + per) * 1e6, "frames": len(te),
-                     "refined": float(np.mean([r["refined"] for r in out])), **summarize(Pr, te.poses)})
+                     "query_us": float(np.mean([r.seconds_total for r in results])) * 1e6, "frames": len(te),
+                     "refined": float(np.mean([r.refined for r in results])), **summarize(Pr, te.poses),
+                     **stage_medians(results)})
     if baselines:
         from sasse.baselines import DirectRidge, InterpolatedRetrieval, MeanPose, RandomPose, Retrieval
 
         tr = ds.split("train")
         check_same_size(tr.image_paths)
+        Xte = np.ascontiguousarray(extract(te.image_paths, loc.descriptor, n_jobs=n_jobs, progress=progress,
+                                           cache_dir=cache_dir, progress_desc="descriptors (test)").stacked(),
+                                   np.float32)
         Xtr = np.ascontiguousarray(extract(tr.image_paths, loc.descriptor, n_jobs=n_jobs, progress=progress,
                                            cache_dir=cache_dir, progress_desc="descriptors (train)").stacked(),
                                    np.float32)

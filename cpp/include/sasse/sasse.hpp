@@ -7,6 +7,7 @@
 #include "sasse/encoding.hpp"
 #include "sasse/format.hpp"
 #include "sasse/landmarks.hpp"
+#include "sasse/localizer.hpp"
 #include "sasse/model.hpp"
 #include "sasse/p3p.hpp"
 #include "sasse/pgo.hpp"

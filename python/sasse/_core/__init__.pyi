@@ -10,7 +10,7 @@ from . import pgo
 from . import pose
 from . import landmarks
 from . import camera
-__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'MAX_DIM', 'MAX_META_DEPTH', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'camera', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_rotation', 'decode_thermometer', 'descriptor_section', 'encodings', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'landmark_sections', 'landmarks', 'list_sections', 'local_features', 'nearest_rotation', 'pgo', 'pose', 'rotations', 'section_table', 'stat_section', 'validate_sections', 'vlad_aggregate', 'without_sections', 'word_score']
+__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'LocalizationResult', 'Localizer', 'LocalizerOptions', 'MAX_DIM', 'MAX_META_DEPTH', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'camera', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_rotation', 'decode_thermometer', 'descriptor_section', 'encodings', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'landmark_sections', 'landmarks', 'list_sections', 'local_features', 'nearest_rotation', 'pgo', 'pose', 'rotations', 'section_table', 'stat_section', 'validate_sections', 'vlad_aggregate', 'without_sections', 'word_score']
 class FormatError(ValueError):
     pass
 class Part:
@@ -210,6 +210,258 @@ class VladEncoder:
         ...
     @property
     def power_norm(self) -> bool:
+        ...
+class LocalizerOptions:
+    """
+    What a query does (sasse/localizer.hpp).
+    """
+    __hash__: typing.ClassVar[None] = None
+    def __copy__(self) -> LocalizerOptions:
+        ...
+    def __deepcopy__(self, memo: dict) -> LocalizerOptions:
+        ...
+    def __eq__(self, arg0: typing.Any) -> bool:
+        ...
+    def __getstate__(self) -> dict:
+        ...
+    @typing.overload
+    def __init__(self) -> None:
+        """
+        Defaults of the C++ struct.
+        """
+    @typing.overload
+    def __init__(self, **kwargs) -> None:
+        """
+        Defaults of the C++ struct, with the given fields replaced (unknown names: TypeError).
+        """
+    def __repr__(self) -> str:
+        ...
+    def __setstate__(self, arg0: dict) -> None:
+        ...
+    def todict(self) -> dict:
+        """
+        The fields as a dict (nested options as dicts).
+        """
+    @property
+    def landmarks(self) -> landmarks.LandmarkQueryOptions:
+        """
+        LandmarkQueryOptions; image_width / image_height 0: the mapping camera's size
+        """
+    @landmarks.setter
+    def landmarks(self, arg0: landmarks.LandmarkQueryOptions) -> None:
+        ...
+    @property
+    def refine(self) -> bool:
+        """
+        refine with the landmark map when the file has one
+        """
+    @refine.setter
+    def refine(self, arg0: bool) -> None:
+        ...
+class LocalizationResult:
+    """
+    One query's answer; poses (7,) [qw qx qy qz tx ty tz] camera-to-world.
+    """
+    __hash__: typing.ClassVar[None] = None
+    def __copy__(self) -> LocalizationResult:
+        ...
+    def __deepcopy__(self, memo: dict) -> LocalizationResult:
+        ...
+    def __eq__(self, arg0: typing.Any) -> bool:
+        ...
+    def __getstate__(self) -> dict:
+        ...
+    @typing.overload
+    def __init__(self) -> None:
+        """
+        Defaults of the C++ struct.
+        """
+    @typing.overload
+    def __init__(self, **kwargs) -> None:
+        """
+        Defaults of the C++ struct, with the given fields replaced (unknown names: TypeError).
+        """
+    def __repr__(self) -> str:
+        ...
+    def __setstate__(self, arg0: dict) -> None:
+        ...
+    def todict(self) -> dict:
+        """
+        The fields as a dict (nested options as dicts).
+        """
+    @property
+    def confidence(self) -> float:
+        """
+        the refinement's confidence; 0 when not refined
+        """
+    @confidence.setter
+    def confidence(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def inlier_ratio(self) -> float:
+        """
+        num_inliers / num_matches
+        """
+    @inlier_ratio.setter
+    def inlier_ratio(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def num_candidates(self) -> int:
+        """
+        landmarks searched
+        """
+    @num_candidates.setter
+    def num_candidates(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def num_inliers(self) -> int:
+        """
+        RANSAC inliers
+        """
+    @num_inliers.setter
+    def num_inliers(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def num_matches(self) -> int:
+        """
+        matches passing the ratio test
+        """
+    @num_matches.setter
+    def num_matches(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def pose(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
+        """
+        (7,) refined pose, or the prior when not refined
+        """
+    @pose.setter
+    def pose(self, arg0: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[7, 1]"]) -> None:
+        ...
+    @property
+    def prior(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
+        """
+        (7,) SASSE's pose
+        """
+    @prior.setter
+    def prior(self, arg0: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[7, 1]"]) -> None:
+        ...
+    @property
+    def prior_confidence(self) -> float:
+        """
+        SASSE's confidence in (0, 1]
+        """
+    @prior_confidence.setter
+    def prior_confidence(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def refined(self) -> bool:
+        """
+        False: no map, refine off, or too few inliers
+        """
+    @refined.setter
+    def refined(self, arg0: bool) -> None:
+        ...
+    @property
+    def retried_all(self) -> bool:
+        """
+        the prior-restricted match fell back and all landmarks were tried
+        """
+    @retried_all.setter
+    def retried_all(self, arg0: bool) -> None:
+        ...
+    @property
+    def seconds_descriptor(self) -> float:
+        """
+        global descriptor
+        """
+    @seconds_descriptor.setter
+    def seconds_descriptor(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def seconds_features(self) -> float:
+        """
+        local features: extraction and the keypoints' camera mapping
+        """
+    @seconds_features.setter
+    def seconds_features(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def seconds_matching(self) -> float:
+        """
+        landmark matching
+        """
+    @seconds_matching.setter
+    def seconds_matching(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def seconds_prior(self) -> float:
+        """
+        SASSE prior
+        """
+    @seconds_prior.setter
+    def seconds_prior(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def seconds_ransac(self) -> float:
+        """
+        RANSAC and refinement
+        """
+    @seconds_ransac.setter
+    def seconds_ransac(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def seconds_total(self) -> float:
+        """
+        sum of the stages
+        """
+class Localizer:
+    """
+    A model file ready to localize (sasse::Localizer): local features -> global descriptor -> SASSE prior -> landmark refinement.
+    """
+    @staticmethod
+    def from_parts(model: Model, vlad: VladEncoder | None, landmarks: typing.Any) -> Localizer:
+        """
+        From the parts: a Model, a VladEncoder or None, and None or a landmark dict as
+        landmarks.from_model gives it (map, K, width, height, feature_kind, max_features).
+        """
+    @staticmethod
+    def load(path: typing.Any) -> Localizer:
+        """
+        Load a model file; FormatError / OSError as Model.load.
+        """
+    def __init__(self, model: Model) -> None:
+        """
+        From a loaded Model (its VLAD section and landmark map, if any).
+        """
+    def localize(self, keypoints: typing.Any, descriptors: typing.Any, *, camera: typing.Any = None, options: typing.Any = None, x: typing.Any = None) -> LocalizationResult:
+        """
+        The whole query: keypoints (n, 2) pixels of `camera` (None: the mapping camera) and
+        descriptors (n, D).  Without x, the VLAD of the descriptors is the global descriptor;
+        with x (d,), that one is (a Fisher vector, or a VLAD of other local features), and
+        the features are the map's.  Returns a LocalizationResult.
+        """
+    def localize_descriptor(self, x: typing.Any) -> LocalizationResult:
+        """
+        SASSE's prior alone of a global descriptor x (d,): a LocalizationResult, refined False.
+        """
+    def to_mapping_pixels(self, keypoints: typing.Any, camera: camera.Camera) -> tuple[typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 2]"], numpy.typing.NDArray[numpy.int64]]:
+        """
+        (pixels (m, 2) of the mapping camera, rows (m,) kept) of keypoints (n, 2) of `camera`:
+        undistorted, re-projected with the map's K; rows that do not undistort are dropped.
+        """
+    @property
+    def has_landmarks(self) -> bool:
+        ...
+    @property
+    def has_vlad(self) -> bool:
+        ...
+    @property
+    def mapping_camera(self) -> camera.Camera | None:
+        """
+        PINHOLE camera of the landmark map, or None without a map.
+        """
+    @property
+    def model(self) -> Model:
         ...
 def _batch_threads(n: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex = 0) -> int:
     """

@@ -6,7 +6,7 @@ import numpy
 import numpy.typing
 import sasse._core
 import typing
-__all__: list[str] = ['DEFAULT_RATIO', 'DEFAULT_SEPARATION', 'DISTINCT_NEIGHBOURS', 'LandmarkMap', 'PqCodebook', 'from_model', 'pq_search_2nn']
+__all__: list[str] = ['DEFAULT_RATIO', 'DEFAULT_SEPARATION', 'DISTINCT_NEIGHBOURS', 'LandmarkMap', 'LandmarkQueryOptions', 'LandmarkQueryResult', 'PqCodebook', 'RansacOptions', 'from_model', 'pq_search_2nn']
 class PqCodebook:
     """
     Product quantizer: m sub-spaces of ks centroids over dsub dims.
@@ -34,6 +34,315 @@ class PqCodebook:
     @property
     def m(self) -> int:
         ...
+class RansacOptions:
+    """
+    LO-RANSAC absolute pose settings (sasse/absolute_pose.hpp).
+    """
+    __hash__: typing.ClassVar[None] = None
+    def __copy__(self) -> RansacOptions:
+        ...
+    def __deepcopy__(self, memo: dict) -> RansacOptions:
+        ...
+    def __eq__(self, arg0: typing.Any) -> bool:
+        ...
+    def __getstate__(self) -> dict:
+        ...
+    @typing.overload
+    def __init__(self) -> None:
+        """
+        Defaults of the C++ struct.
+        """
+    @typing.overload
+    def __init__(self, **kwargs) -> None:
+        """
+        Defaults of the C++ struct, with the given fields replaced (unknown names: TypeError).
+        """
+    def __repr__(self) -> str:
+        ...
+    def __setstate__(self, arg0: dict) -> None:
+        ...
+    def todict(self) -> dict:
+        """
+        The fields as a dict (nested options as dicts).
+        """
+    @property
+    def confidence(self) -> float:
+        """
+        stop when P(all-inlier sample drawn) reaches this
+        """
+    @confidence.setter
+    def confidence(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def local_optimization(self) -> bool:
+        """
+        LO step on each new best
+        """
+    @local_optimization.setter
+    def local_optimization(self, arg0: bool) -> None:
+        ...
+    @property
+    def max_iterations(self) -> int:
+        """
+        minimal samples drawn at most
+        """
+    @max_iterations.setter
+    def max_iterations(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def max_reprojection_error(self) -> float:
+        """
+        inlier threshold (pixels)
+        """
+    @max_reprojection_error.setter
+    def max_reprojection_error(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def min_iterations(self) -> int:
+        """
+        minimal samples drawn at least
+        """
+    @min_iterations.setter
+    def min_iterations(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def refine_iterations(self) -> int:
+        """
+        LM iterations of the final refinement
+        """
+    @refine_iterations.setter
+    def refine_iterations(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def seed(self) -> int:
+        """
+        sampling is deterministic for a given seed
+        """
+    @seed.setter
+    def seed(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+class LandmarkQueryOptions:
+    """
+    Matching and RANSAC settings of a landmark query (sasse/landmarks.hpp).
+    """
+    __hash__: typing.ClassVar[None] = None
+    def __copy__(self) -> LandmarkQueryOptions:
+        ...
+    def __deepcopy__(self, memo: dict) -> LandmarkQueryOptions:
+        ...
+    def __eq__(self, arg0: typing.Any) -> bool:
+        ...
+    def __getstate__(self) -> dict:
+        ...
+    @typing.overload
+    def __init__(self) -> None:
+        """
+        Defaults of the C++ struct.
+        """
+    @typing.overload
+    def __init__(self, **kwargs) -> None:
+        """
+        Defaults of the C++ struct, with the given fields replaced (unknown names: TypeError).
+        """
+    def __repr__(self) -> str:
+        ...
+    def __setstate__(self, arg0: dict) -> None:
+        ...
+    def todict(self) -> dict:
+        """
+        The fields as a dict (nested options as dicts).
+        """
+    @property
+    def image_height(self) -> int:
+        """
+        pixels (restrict_to_prior)
+        """
+    @image_height.setter
+    def image_height(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def image_width(self) -> int:
+        """
+        pixels (restrict_to_prior)
+        """
+    @image_width.setter
+    def image_width(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def max_depth(self) -> float:
+        """
+        metres; landmarks farther are skipped
+        """
+    @max_depth.setter
+    def max_depth(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def min_inliers(self) -> int:
+        """
+        fewer: fall back to the prior
+        """
+    @min_inliers.setter
+    def min_inliers(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def ransac(self) -> RansacOptions:
+        """
+        RansacOptions
+        """
+    @ransac.setter
+    def ransac(self, arg0: RansacOptions) -> None:
+        ...
+    @property
+    def ratio(self) -> float:
+        """
+        keep a match when d1 < ratio * d2
+        """
+    @ratio.setter
+    def ratio(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def restrict_to_prior(self) -> bool:
+        """
+        match only landmarks visible from the prior
+        """
+    @restrict_to_prior.setter
+    def restrict_to_prior(self, arg0: bool) -> None:
+        ...
+    @property
+    def retry_all(self) -> bool:
+        """
+        a restricted query that falls back is matched again against every landmark
+        """
+    @retry_all.setter
+    def retry_all(self, arg0: bool) -> None:
+        ...
+    @property
+    def separation(self) -> float:
+        """
+        metres: the ratio test's second neighbour is this far from the first
+        """
+    @separation.setter
+    def separation(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def visibility_margin(self) -> float:
+        """
+        image border margin, fraction of width / height
+        """
+    @visibility_margin.setter
+    def visibility_margin(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+class LandmarkQueryResult:
+    """
+    A landmark query's answer.
+    """
+    __hash__: typing.ClassVar[None] = None
+    def __copy__(self) -> LandmarkQueryResult:
+        ...
+    def __deepcopy__(self, memo: dict) -> LandmarkQueryResult:
+        ...
+    def __eq__(self, arg0: typing.Any) -> bool:
+        ...
+    def __getstate__(self) -> dict:
+        ...
+    @typing.overload
+    def __init__(self) -> None:
+        """
+        Defaults of the C++ struct.
+        """
+    @typing.overload
+    def __init__(self, **kwargs) -> None:
+        """
+        Defaults of the C++ struct, with the given fields replaced (unknown names: TypeError).
+        """
+    def __repr__(self) -> str:
+        ...
+    def __setstate__(self, arg0: dict) -> None:
+        ...
+    def todict(self) -> dict:
+        """
+        The fields as a dict (nested options as dicts).
+        """
+    @property
+    def confidence(self) -> float:
+        """
+        (1 - exp(-num_inliers / 20)) * inlier_ratio; 0 when not refined
+        """
+    @confidence.setter
+    def confidence(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def inlier_ratio(self) -> float:
+        """
+        num_inliers / num_matches
+        """
+    @inlier_ratio.setter
+    def inlier_ratio(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def num_candidates(self) -> int:
+        """
+        landmarks searched
+        """
+    @num_candidates.setter
+    def num_candidates(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def num_inliers(self) -> int:
+        """
+        RANSAC inliers
+        """
+    @num_inliers.setter
+    def num_inliers(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def num_matches(self) -> int:
+        """
+        matches passing the ratio test
+        """
+    @num_matches.setter
+    def num_matches(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def pose(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
+        """
+        (7,) refined pose, or the prior when not refined
+        """
+    @pose.setter
+    def pose(self, arg0: typing.Annotated[numpy.typing.ArrayLike, numpy.float64, "[7, 1]"]) -> None:
+        ...
+    @property
+    def refined(self) -> bool:
+        """
+        False: too few inliers, the prior was kept
+        """
+    @refined.setter
+    def refined(self, arg0: bool) -> None:
+        ...
+    @property
+    def retried_all(self) -> bool:
+        """
+        the restricted query fell back and all landmarks were tried
+        """
+    @retried_all.setter
+    def retried_all(self, arg0: bool) -> None:
+        ...
+    @property
+    def seconds_matching(self) -> float:
+        """
+        seconds
+        """
+    @seconds_matching.setter
+    def seconds_matching(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def seconds_ransac(self) -> float:
+        """
+        seconds
+        """
+    @seconds_ransac.setter
+    def seconds_ransac(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
 class LandmarkMap:
     """
     Landmark positions with PQ descriptor codes.
@@ -44,16 +353,15 @@ class LandmarkMap:
         """
     def __len__(self) -> int:
         ...
-    def localize(self, keypoints: typing.Any, descriptors: typing.Any, K: typing.Any, prior: typing.Any, *, ratio: typing.SupportsFloat | typing.SupportsIndex = 0.949999988079071, separation: typing.SupportsFloat | typing.SupportsIndex = 0.05000000074505806, restrict_to_prior: bool = True, retry_all: bool = True, image_size: typing.Any = None, margin: typing.SupportsFloat | typing.SupportsIndex = 0.5, max_depth: typing.SupportsFloat | typing.SupportsIndex = 50.0, min_inliers: typing.SupportsInt | typing.SupportsIndex = 12, threshold: typing.SupportsFloat | typing.SupportsIndex = 4.0, max_iterations: typing.SupportsInt | typing.SupportsIndex = 10000, seed: typing.SupportsInt | typing.SupportsIndex = 0) -> dict:
+    def localize(self, keypoints: typing.Any, descriptors: typing.Any, K: typing.Any, prior: typing.Any, options: typing.Any = None) -> LandmarkQueryResult:
         """
         Refine the prior pose (7,) from keypoints (q, 2) pixels and descriptors (q, d):
         ADC 2-NN + ratio test, the second neighbour at least `separation` metres from the
-        first, among the landmarks visible from the prior when restrict_to_prior
-        (image_size = (width, height) is then required; with retry_all a restricted query
-        that falls back is matched again against all of them), LO-RANSAC P3P, LM.
-        Returns a dict: pose (the prior when not refined), refined, retried_all,
-        num_candidates, num_matches, num_inliers, inlier_ratio, confidence,
-        seconds_matching, seconds_ransac.
+        first, among the landmarks visible from the prior when options.restrict_to_prior
+        (options.image_width / image_height are then required; with retry_all a restricted
+        query that falls back is matched again against all of them), LO-RANSAC P3P, LM.
+        options: a LandmarkQueryOptions (None: its defaults).  Returns a LandmarkQueryResult
+        (pose is the prior when not refined).
         """
     def visible(self, prior: typing.Any, K: typing.Any, width: typing.SupportsInt | typing.SupportsIndex, height: typing.SupportsInt | typing.SupportsIndex, margin: typing.SupportsFloat | typing.SupportsIndex = 0.5, max_depth: typing.SupportsFloat | typing.SupportsIndex = 50.0) -> numpy.typing.NDArray[numpy.int64]:
         """

@@ -84,22 +84,25 @@ def _features(ctx, paths, tag, max_features=1000):
 
 
 #: Candidate modes: the landmarks visible from the prior, all of them, or the visible
-#: ones first and all of them when that falls back (``Localizer.refine_prior(retry_all=)``).
+#: ones first and all of them when that falls back (``LandmarkQueryOptions.retry_all``).
 MODES = ("prior", "all", "prior, then all")
 
 
 def _localize_all(data, feats, priors, mode):
+    from sasse._core import landmarks as lmk
+
     core, K = data.core(), data.K
     size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
     out, tm, tr, ref, inl = [], [], [], [], []
     for (kp, desc), prior in zip(feats, priors):
-        r = core.localize(kp, desc, K, prior, restrict_to_prior=mode != "all", image_size=size,
-                          retry_all=mode == "prior, then all")
-        out.append(r["pose"])
-        tm.append(r["seconds_matching"])
-        tr.append(r["seconds_ransac"])
-        ref.append(r["refined"])
-        inl.append(r["num_inliers"])
+        r = core.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(
+            restrict_to_prior=mode != "all", image_width=size[0], image_height=size[1],
+            retry_all=mode == "prior, then all"))
+        out.append(r.pose)
+        tm.append(r.seconds_matching)
+        tr.append(r.seconds_ransac)
+        ref.append(r.refined)
+        inl.append(r.num_inliers)
     return np.array(out), np.array(tm), np.array(tr), np.array(ref), np.array(inl)
 
 

@@ -17,7 +17,7 @@ __all__ = ["ImageDescriptor", "DESCRIPTORS", "PRESETS", "DESCRIPTOR_CHOICES", "L
 
 #: Descriptor names of the CLI: aggregator-localfeatures.
 DESCRIPTORS = ("vlad-sift", "vlad-rootsift", "vlad-orb", "vlad-akaze", "vlad-brisk", "fisher-sift",
-               "fisher-rootsift")
+               "fisher-rootsift", "vlad-rootsift-map")
 
 #: Named descriptor presets: overrides of :func:`make_descriptor`'s arguments, chosen on
 #: the validation split of both demo scenes by ``sasse experiment latency`` (docs/results.md,
@@ -167,7 +167,7 @@ def make_descriptor(name: str, max_features: int | None = None, seed: int = 0, *
             p["max_features"] = max_features
         return make_descriptor(p.pop("descriptor"), seed=seed, **p)
     check_descriptor_name(name)
-    agg, local = name.split("-")
+    agg, local = name.split("-", 1)
     aggregator = VLAD(n_clusters=n_clusters, random_state=seed) if agg == "vlad" else FisherVector(random_state=seed)
     return ImageDescriptor(LocalFeatures(local, 1000 if max_features is None else max_features, orb_levels,
                                          octaves=octaves, downscale=downscale), aggregator)

@@ -39,9 +39,10 @@ __all__ = ["LOCAL_KINDS", "KIND_TABLE", "LOCAL_DIMS", "PACKED_BYTES", "DOWNSCALE
            "LocalFeatures", "ImageReadError", "read_image", "to_gray",
            "DEFAULT_MAX_PIXELS", "max_image_pixels"]
 
-#: The kinds this module extracts (the global descriptor's settings); the landmark map's
-#: RootSIFT is its own row of the table (``rootsift-map``, sasse.landmarks.build).
-LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk")
+#: The kinds this module extracts; ``rootsift-map`` is RootSIFT at the landmark map's
+#: contrast threshold (0.01), the one extraction a query shares between its global
+#: descriptor and the map's matcher.
+LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map")
 #: The C++ local-feature table (sasse/local_features.hpp), one row per extractor setting:
 #: name -> row (code, dim, binary, contrast_threshold, default_octaves, octave_range).
 KIND_TABLE = {row["name"]: row for row in _core.local_features()}
@@ -234,7 +235,7 @@ class LocalFeatures:
 
     Parameters
     ----------
-    kind : {"sift", "rootsift", "orb", "akaze", "brisk"}, default "sift"
+    kind : {"sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map"}, default "sift"
     max_features : int, default 1000
         Cap on keypoints per image (the strongest are kept: SIFT's and ORB's
         ``nfeatures``; AKAZE and BRISK keypoints sorted by response).  0 means no cap
@@ -327,7 +328,8 @@ class LocalFeatures:
             elif self.kind == "brisk":
                 self._detector = opencv_factory("brisk")(octaves=o)
             else:
-                self._detector = cv2.SIFT_create(nfeatures=self.max_features, nOctaveLayers=o)
+                self._detector = cv2.SIFT_create(nfeatures=self.max_features, nOctaveLayers=o,
+                                                 contrastThreshold=KIND_TABLE[self.kind]["contrast_threshold"])
         return self._detector
 
     def prepare(self, gray) -> np.ndarray:
@@ -378,6 +380,24 @@ class LocalFeatures:
         what the cache stores."""
         return self.finish(self._detect_and_describe(self.prepare(load_gray(image))))
 
+    def keypoints_and_descriptors(self, image) -> tuple:
+        """``(keypoints (n, 2) float64, descriptors (n, D) float32)`` of an image (path or
+        array): keypoints in the pixels of the image as given (OpenCV's convention, the
+        centre of the top-left pixel at (0, 0); with ``downscale`` s, ``(u + 0.5) s - 0.5``),
+        descriptors as :meth:`compute` gives them, row for row."""
+        gray = self.prepare(load_gray(image))
+        det = self._get_detector()
+        if self.kind in ("akaze", "brisk"):
+            kps = self.detect(gray)
+            kps, desc = det.compute(gray, kps) if kps else ((), None)
+        else:
+            kps, desc = det.detectAndCompute(gray, None)
+        desc = self.expand(self.finish(desc))
+        kp = np.array([k.pt for k in kps[:len(desc)]], np.float64).reshape(-1, 2)
+        if self.downscale != 1:
+            kp = (kp + 0.5) * self.downscale - 0.5
+        return kp, desc
+
     def finish(self, desc) -> np.ndarray:
         """OpenCV's descriptor array (or None) to :meth:`compute_compact`'s layout."""
         if self.binary:
@@ -389,7 +409,7 @@ class LocalFeatures:
         if self.max_features and len(desc) > self.max_features:
             # SIFT may return a few more than nfeatures (ties in response)
             desc = desc[:self.max_features]
-        if self.kind == "rootsift":
+        if self.kind in ("rootsift", "rootsift-map"):
             desc /= np.maximum(desc.sum(axis=1, keepdims=True), np.float32(1e-12))
             np.sqrt(desc, out=desc)
         return np.ascontiguousarray(desc)

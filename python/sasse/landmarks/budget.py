@@ -65,6 +65,7 @@ def validation_split(sequences, fraction: float = 0.2):
 
 
 def _score(data, feats, truth, threshold_m=0.05, threshold_deg=5.0):
+    from sasse._core.landmarks import LandmarkQueryOptions
     from sasse.pose import rotation_error_deg, translation_error
 
     core, K = data.core(), data.K
@@ -72,10 +73,11 @@ def _score(data, feats, truth, threshold_m=0.05, threshold_deg=5.0):
     te = np.full(len(truth), np.inf)
     re = np.full(len(truth), np.inf)
     for k, ((kp, desc), pose) in enumerate(zip(feats, truth)):
-        r = core.localize(kp, desc, K, pose, restrict_to_prior=False, image_size=size)
-        if r["refined"]:
-            te[k] = translation_error(r["pose"][None, 4:], pose[None, 4:])[0]
-            re[k] = rotation_error_deg(r["pose"][None, :4], pose[None, :4])[0]
+        r = core.localize(kp, desc, K, pose, LandmarkQueryOptions(restrict_to_prior=False, image_width=size[0],
+                                                                  image_height=size[1]))
+        if r.refined:
+            te[k] = translation_error(r.pose[None, 4:], pose[None, 4:])[0]
+            re[k] = rotation_error_deg(r.pose[None, :4], pose[None, :4])[0]
     return float(np.mean((te < threshold_m) & (re < threshold_deg))), float(np.median(te))
 
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from sasse.features.local import KIND_TABLE, load_gray
+from sasse.features.local import KIND_TABLE
 from sasse.pose import quat_to_rotmat
 
 __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "voxel_dedupe",
@@ -44,15 +44,11 @@ CONTRAST_THRESHOLD = KIND_TABLE["rootsift-map"]["contrast_threshold"]
 
 def rootsift(image, max_features: int = 1000):
     """``(keypoints (n, 2) float64 pixels, descriptors (n, 128) float32)`` of an image
-    (SIFT with :data:`CONTRAST_THRESHOLD`, the strongest ``max_features``)."""
-    gray = load_gray(image)
-    sift = cv2.SIFT_create(nfeatures=int(max_features), contrastThreshold=CONTRAST_THRESHOLD)
-    kps, desc = sift.detectAndCompute(gray, None)
-    if desc is None or not kps:
-        return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
-    kps, desc = kps[:max_features], desc[:max_features]
-    desc = desc / np.maximum(desc.sum(1, keepdims=True), 1e-12)
-    return np.array([k.pt for k in kps], np.float64), np.sqrt(desc).astype(np.float32)
+    (SIFT with :data:`CONTRAST_THRESHOLD`, the strongest ``max_features``): the query's
+    extractor, ``LocalFeatures("rootsift-map")`` (:mod:`sasse.features.query`)."""
+    from sasse.features.local import LocalFeatures
+
+    return LocalFeatures("rootsift-map", int(max_features)).keypoints_and_descriptors(image)
 
 
 def read_depth_png(path) -> np.ndarray:

@@ -78,16 +78,19 @@ def evaluate_refinement(dataset, *, sources=("depth", "triangulate"), intrinsics
         timing[f"build_{src}_s"] = time.perf_counter() - t0
         core = data.core()
         K = data.K
+        from sasse._core.landmarks import LandmarkQueryOptions
+
         for r in restrict:
             out, tm, tr, ref, inl = [], [], [], [], []
             for (kp, desc), prior in zip(q_feats, priors):
-                res = core.localize(kp, desc, K, prior, restrict_to_prior=r, retry_all=False,
-                                    image_size=(int(intr["width"]), int(intr["height"])))
-                out.append(res["pose"])
-                tm.append(res["seconds_matching"])
-                tr.append(res["seconds_ransac"])
-                ref.append(res["refined"])
-                inl.append(res["num_inliers"])
+                res = core.localize(kp, desc, K, prior, LandmarkQueryOptions(
+                    restrict_to_prior=r, retry_all=False, image_width=int(intr["width"]),
+                    image_height=int(intr["height"])))
+                out.append(res.pose)
+                tm.append(res.seconds_matching)
+                tr.append(res.seconds_ransac)
+                ref.append(res.refined)
+                inl.append(res.num_inliers)
             rows.append(_summary(
                 f"SASSE + {src} landmarks" + (" (prior-restricted)" if r else " (all landmarks)"),
                 np.array(out), truth,
