@@ -125,12 +125,13 @@ def test_binary_map_localizes_to_the_true_pose():
     m = L.LandmarkMap.binary(X.astype(np.float32), np.packbits(bits.astype(np.uint8), axis=1))
     assert m.is_binary and m.dim == 256 and len(m) == len(X)
     prior = truth + np.r_[0, 0, 0, 0, 0.3, -0.2, 0.2]
-    r = m.localize(kp, q, K, prior, image_size=(640, 480))
-    assert r["refined"] and r["num_inliers"] >= 0.9 * len(kp)
-    assert np.linalg.norm(r["pose"][4:] - truth[4:]) < 0.01
-    assert min(np.linalg.norm(r["pose"][:4] - truth[:4]), np.linalg.norm(r["pose"][:4] + truth[:4])) < 1e-3
+    opt = L.LandmarkQueryOptions(image_width=640, image_height=480)
+    r = m.localize(kp, q, K, prior, opt)
+    assert r.refined and r.num_inliers >= 0.9 * len(kp)
+    assert np.linalg.norm(r.pose[4:] - truth[4:]) < 0.01
+    assert min(np.linalg.norm(r.pose[:4] - truth[:4]), np.linalg.norm(r.pose[:4] + truth[:4])) < 1e-3
     with pytest.raises(ValueError, match=r"descriptors must have d = 256 columns \(bits of the binary map\), got 128"):
-        m.localize(kp, q[:, :128], K, prior, image_size=(640, 480))
+        m.localize(kp, q[:, :128], K, prior, opt)
     with pytest.raises(ValueError, match=r"a binary map has no PQ codebook"):
         m.codebook
 
@@ -369,8 +370,21 @@ def test_train_with_an_hloc_features_file(rendered_with_features, tmp_path, caps
     from sasse.features.vlad import VLAD
 
     prior = m.predict(VLAD(n_clusters=d["K"]).set_codebook(d["codebook"]).encode(f.descriptors))
-    r = back.core().localize(f.keypoints, f.descriptors, back.K, prior, image_size=(640, 480))
-    assert r["num_candidates"] > 0
+    r = back.core().localize(f.keypoints, f.descriptors, back.K, prior,
+                             L.LandmarkQueryOptions(image_width=640, image_height=480))
+    # the one query path: the same features give the same pose, one extraction for both
+    loc = sasse.load(model)
+    assert loc.shared_extraction and loc.extractor.dim == 256
+    res = loc.localize(sasse.Features(f.keypoints, f.descriptors, f.image_size))
+    np.testing.assert_allclose(res.prior, prior, atol=1e-5)
+    assert res.refined == r.refined and res.num_matches == r.num_matches
+    np.testing.assert_allclose(res.pose, r.pose, atol=1e-6)
+    with pytest.raises(UserFeatureError, match=r"^query: this model's local features are the user's own kind "
+                                               r"'user-orb' \(D = 256, binary\), which sasse cannot compute"):
+        loc.localize(scene / name)
+    with pytest.raises(ValueError, match=r"features have D = 128, the model's map's local features 'user-orb' have "
+                                         r"D = 256"):
+        loc.localize(sasse.Features(f.keypoints, f.descriptors[:, :128], f.image_size))
 
 
 @pytest.mark.slow

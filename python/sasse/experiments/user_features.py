@@ -35,7 +35,7 @@ __all__ = ["BUDGET", "SASSE_PARAMS", "TRAIN_STEP", "TEST_STEP", "EXTRACTOR", "sk
            "run_scene"]
 
 BUDGET = 256_000
-TRAIN_STEP, TEST_STEP = 8, 4
+TRAIN_STEP, TEST_STEP = 4, 2
 #: The extractor of the cached features (checked against the cache's attribute).
 EXTRACTOR = "skimage.feature.ORB(n_keypoints=1000, fast_threshold=0.05)"
 FEATURE_NAME = "skimage-orb"
@@ -87,7 +87,7 @@ def _row(scene, method, P, truth, refined, file_bytes, n_landmarks, seconds):
             "within_5cm_5deg": float(np.mean(ok)), "refined": float(np.mean(refined)),
             "refined_wrong": int(bad.sum()),
             "refined_wrong_share": float(bad.sum() / max(1, refined.sum())),
-            "median_query_ms": 1000 * float(np.median(seconds))}   # the user's: from features; sasse's: from the image
+            "median_query_ms": 1000 * float(np.median(seconds))}   # seconds_total: the user's from its features
 
 
 #: Where the features.h5 caches live (one per scene: SCENE-skimage-orb.h5).
@@ -96,16 +96,14 @@ FEATURES_DIR = Path("/work/scratch/features")
 
 def run_scene(root, work, *, budget: int = BUDGET, features_dir=FEATURES_DIR, log=print) -> list:
     """Both pipelines on one 7-Scenes folder: rows of :func:`_row` per method."""
-    from sasse import _core, model_io
+    import sasse
     from sasse.datasets import load_7scenes
     from sasse.datasets.sevenscenes import depth_path
     from sasse.estimator import SASSE
     from sasse.features.descriptor import make_descriptor
     from sasse.features.extract import extract
-    from sasse.features.hloc import check_query_features, most_landmarks_within, read_features, train_with_features
-    from sasse.features.vlad import VLAD
+    from sasse.features.hloc import most_landmarks_within, read_features, train_with_features
     from sasse.landmarks.build import landmark_pool, map_from_pool, rootsift
-    from sasse.landmarks.mapfile import LandmarkMapData
     from sasse.localizer import Localizer
 
     work = Path(work)
@@ -119,7 +117,6 @@ def run_scene(root, work, *, budget: int = BUDGET, features_dir=FEATURES_DIR, lo
     Ptr, Pte = ds.poses[train_idx], ds.poses[test_idx]
     seqs = ds.sequences[train_idx]
     intr = ds.intrinsics
-    K = np.array([[intr["fx"], 0, intr["cx"]], [0, intr["fy"], intr["cy"]], [0, 0, 1.0]])
     rows = []
 
     # ---- the user's features: skimage ORB from features.h5, trained as `sasse train --features` does
@@ -127,21 +124,13 @@ def run_scene(root, work, *, budget: int = BUDGET, features_dir=FEATURES_DIR, lo
     path = work / f"{scene}-user.sasse"
     res = train_with_features(train, h5, path, landmarks="depth", budget=budget, sasse_params=SASSE_PARAMS, log=log)
     size, lm = res.file_bytes, res.landmarks
-    m = model_io.load(path)                                   # as a user loads it: the C++ reader
-    d = _core.descriptor_section(m)
-    qvlad = VLAD(n_clusters=d["K"]).set_codebook(d["codebook"])
-    stored = LandmarkMapData.from_model(m)
-    core_map = stored.core()
+    loc = sasse.load(path)                                    # as a user loads it: the one query path
     P, refined, secs = [], [], []
-    qfeats = read_features(h5, _names(ds, test_idx))[1]
-    for f in qfeats:
-        t0 = time.perf_counter()
-        check_query_features(stored.user_kind, f)
-        prior = m.predict(qvlad.encode(f.descriptors))
-        r = core_map.localize(f.keypoints, f.descriptors, K, prior, image_size=(intr["width"], intr["height"]))
-        secs.append(time.perf_counter() - t0)
-        P.append(r["pose"])
-        refined.append(r["refined"])
+    for f in read_features(h5, _names(ds, test_idx))[1]:
+        r = loc.localize(sasse.Features(f.keypoints, f.descriptors, f.image_size))
+        secs.append(r.seconds_total)
+        P.append(r.pose)
+        refined.append(r.refined)
     rows.append(_row(scene, "skimage ORB (features.h5), binary map", np.array(P), Pte, np.array(refined), size,
                      len(lm), secs))
 
@@ -164,14 +153,13 @@ def run_scene(root, work, *, budget: int = BUDGET, features_dir=FEATURES_DIR, lo
     lm2, size2 = most_landmarks_within(budget, lambda n: map_from_pool(pool2, len(train_idx), intr, n_landmarks=n)[0],
                                        save_own, 64, len(pool2[0]))
     log(f"{scene}: own map {len(lm2)} landmarks, {size2:,} bytes on disk")
-    loc2 = Localizer.load(path2)
+    loc2 = sasse.load(path2)
     P, refined, secs = [], [], []
     for i in test_idx:
-        t0 = time.perf_counter()
-        r = loc2.localize_refined(ds.image_paths[i])
-        secs.append(time.perf_counter() - t0)
-        P.append(r["pose"])
-        refined.append(r["refined"])
+        r = loc2.localize(ds.image_paths[i])
+        secs.append(r.seconds_total)
+        P.append(r.pose)
+        refined.append(r.refined)
     rows.append(_row(scene, "sasse's own (vlad-rootsift + rootsift-map PQ 16x6)", np.array(P), Pte,
                      np.array(refined), size2, len(lm2), secs))
     return rows

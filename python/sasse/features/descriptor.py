@@ -17,7 +17,7 @@ __all__ = ["ImageDescriptor", "DESCRIPTORS", "PRESETS", "DESCRIPTOR_CHOICES", "L
 
 #: Descriptor names of the CLI: aggregator-localfeatures.
 DESCRIPTORS = ("vlad-sift", "vlad-rootsift", "vlad-orb", "vlad-akaze", "vlad-brisk", "fisher-sift",
-               "fisher-rootsift")
+               "fisher-rootsift", "vlad-rootsift-map")
 
 #: Named descriptor presets: overrides of :func:`make_descriptor`'s arguments, chosen on
 #: the validation split of both demo scenes by ``sasse experiment latency`` (docs/results.md,
@@ -132,6 +132,11 @@ class ImageDescriptor:
             agg = FisherVector(n_components=d["K"], power_norm=bool(o & 1), l2_norm=bool(o & 2))
             agg.set_gmm(d["weights"], d["means"], d["variances"])
         kinds = {v: k for k, v in LOCAL_CODES.items()}
+        user = next((r for r in _core.local_features(model) if r["user"] and r["code"] == d["local"]), None)
+        if user is not None:                 # a user's own kind: sasse has no extractor for it
+            from sasse.features.hloc import UserLocalFeatures, user_kind_of
+
+            return cls(UserLocalFeatures(user_kind_of(user), d["max_features"]), agg)
         if d["local"] not in kinds:
             raise ValueError(f"descriptor sections: local feature kind {d['local']} has no extractor here "
                              f"(this version extracts {', '.join(f'{c} ({k})' for k, c in LOCAL_CODES.items())})")
@@ -167,7 +172,7 @@ def make_descriptor(name: str, max_features: int | None = None, seed: int = 0, *
             p["max_features"] = max_features
         return make_descriptor(p.pop("descriptor"), seed=seed, **p)
     check_descriptor_name(name)
-    agg, local = name.split("-")
+    agg, local = name.split("-", 1)
     aggregator = VLAD(n_clusters=n_clusters, random_state=seed) if agg == "vlad" else FisherVector(random_state=seed)
     return ImageDescriptor(LocalFeatures(local, 1000 if max_features is None else max_features, orb_levels,
                                          octaves=octaves, downscale=downscale), aggregator)

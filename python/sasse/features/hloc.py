@@ -35,10 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from sasse import _core
+from sasse.features.local import LocalFeatures
 
 __all__ = ["UserKind", "UserFeatures", "UserFeatureError", "read_features", "write_features", "user_features",
            "feature_kinds_section", "check_query_features", "train_with_features", "UserFeatureModel",
-           "most_landmarks_within", "image_names",
+           "most_landmarks_within", "image_names", "UserLocalFeatures", "user_kind_of",
            "FEATURE_KINDS_TAG", "FIRST_USER_CODE"]
 
 FEATURE_KINDS_TAG = b"LKND"
@@ -285,6 +286,58 @@ def feature_kinds_section(kinds) -> tuple:
         nb = k.name.encode()
         body += struct.pack("<IIII", int(k.code), int(k.dim), int(k.binary), len(nb)) + nb + b"\0" * (-len(nb) % 4)
     return FEATURE_KINDS_TAG, body, 0
+
+
+def user_kind_of(row) -> UserKind:
+    """The :class:`UserKind` of a row of ``_core.local_features(model)``."""
+    return UserKind(row["name"], int(row["dim"]), bool(row["binary"]), int(row["code"]))
+
+
+class UserLocalFeatures(LocalFeatures):
+    """The local features of a model built on a user's kind, where the query path
+    expects an extractor (``ImageDescriptor.local``, ``query_extractor``): it has the
+    kind's name, D and binary flag, and refuses to extract, since sasse cannot compute
+    a user's features (:func:`check_query_features`)."""
+
+    def __init__(self, kind: UserKind, max_features: int = 1000):       # no OpenCV detector
+        self.user_kind = kind
+        self.kind = kind.name
+        self.max_features = int(max_features)
+        self.orb_levels = 8
+        self.octaves = None
+        self.downscale = 1
+        self._detector = None
+
+    @property
+    def dim(self) -> int:
+        return self.user_kind.dim
+
+    @property
+    def binary(self) -> bool:
+        return self.user_kind.binary
+
+    def params(self) -> dict:
+        k = self.user_kind
+        return {"user_kind": k.name, "code": k.code, "dim": k.dim, "binary": k.binary,
+                "max_features": self.max_features}
+
+    def __repr__(self):
+        return f"UserLocalFeatures({self.user_kind!r})"
+
+    def prepare(self, gray):
+        check_query_features(self.user_kind, gray)
+
+    def detect(self, gray):
+        check_query_features(self.user_kind, gray)
+
+    def compute_compact(self, image):
+        check_query_features(self.user_kind, image)
+
+    def compute(self, image):
+        check_query_features(self.user_kind, image)
+
+    def keypoints_and_descriptors(self, image):
+        check_query_features(self.user_kind, image)
 
 
 def check_query_features(stored_kind, features) -> None:
