@@ -401,3 +401,15 @@ def test_train_with_features_refuses_bad_input_in_one_line(rendered_with_feature
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "needs its landmark map: --landmarks auto, depth, sfm or triangulate" in err[0]
     assert not (tmp_path / "a.sasse").exists() and not (tmp_path / "b.sasse").exists()
+
+
+def test_user_features_experiment_is_registered_and_skips_what_it_cannot_run():
+    from types import SimpleNamespace
+
+    from sasse.experiments.registry import EXPERIMENTS
+
+    fn = EXPERIMENTS["user-features"].fn
+    sec = fn(SimpleNamespace(quick=True, dataset=None, cache_dir=None), None)
+    assert sec.parts[0][1].startswith("Not run: a quick run")
+    sec = fn(SimpleNamespace(quick=False, dataset=None, cache_dir=None), None)
+    assert sec.parts[0][1].startswith("Not run: the dataset is not a 7-Scenes folder with depth images")

@@ -90,12 +90,10 @@ def _row(scene, method, P, truth, refined, file_bytes, n_landmarks, seconds):
             "median_query_ms": 1000 * float(np.median(seconds))}   # seconds_total: the user's from its features
 
 
-#: Where the features.h5 caches live (one per scene: SCENE-skimage-orb.h5).
-FEATURES_DIR = Path("/work/scratch/features")
-
-
-def run_scene(root, work, *, budget: int = BUDGET, features_dir=FEATURES_DIR, log=print) -> list:
-    """Both pipelines on one 7-Scenes folder: rows of :func:`_row` per method."""
+def run_scene(root, work, *, budget: int = BUDGET, features_dir=None, log=print) -> list:
+    """``features_dir``: where the features.h5 caches live (SCENE-skimage-orb.h5; default
+    ``work/features``)."""
+    # Both pipelines on one 7-Scenes folder: rows of _row per method.
     import sasse
     from sasse.datasets import load_7scenes
     from sasse.datasets.sevenscenes import depth_path
@@ -112,7 +110,9 @@ def run_scene(root, work, *, budget: int = BUDGET, features_dir=FEATURES_DIR, lo
     scene = ds.name
     train_idx = np.flatnonzero(ds.splits == "train")[::TRAIN_STEP]
     test_idx = np.flatnonzero(ds.splits == "test")[::TEST_STEP]
-    h5 = Path(features_dir) / f"{scene}-skimage-orb.h5"
+    features_dir = Path(work) / "features" if features_dir is None else Path(features_dir)
+    features_dir.mkdir(parents=True, exist_ok=True)
+    h5 = features_dir / f"{scene}-skimage-orb.h5"
     skimage_orb_h5(ds.root, _names(ds, train_idx) + _names(ds, test_idx), h5)
     Ptr, Pte = ds.poses[train_idx], ds.poses[test_idx]
     seqs = ds.sequences[train_idx]
@@ -165,10 +165,10 @@ def run_scene(root, work, *, budget: int = BUDGET, features_dir=FEATURES_DIR, lo
     return rows
 
 
-def user_feature_rows(roots, out, *, log=print) -> list:
+def user_feature_rows(roots, out, *, features_dir=None, log=print) -> list:
     rows = []
     for root in roots:
-        rows += run_scene(root, Path(out) / "work", log=log)
+        rows += run_scene(root, Path(out) / "work", features_dir=features_dir, log=log)
     return rows
 
 
@@ -189,18 +189,29 @@ def write_results(rows, out) -> tuple:
           "skimage ORB from an hloc features.h5 against sasse's own features, same budget on disk")
 def experiment_user_features(ctx, out) -> Section:
     """``ctx.dataset``'s scene (a 7-Scenes folder with depth): both pipelines."""
-    rows = run_scene(ctx.dataset.root, Path(out) / "work")
-    csv_path, _ = write_results(rows, out)
+    from sasse.datasets.sevenscenes import depth_path
+
     sec = Section("A map from the user's own local features")
+    ds = ctx.dataset
+    why = None
+    if ctx.quick:
+        why = "a quick run (scikit-image's ORB takes seconds a frame)"
+    elif ds is None or (ds.info or {}).get("layout") != "7scenes" or depth_path(ds.image_paths[0]) is None:
+        why = "the dataset is not a 7-Scenes folder with depth images"
+    else:
+        try:
+            import h5py  # noqa: F401
+            import skimage  # noqa: F401
+        except ImportError as e:
+            why = f"{e.name} is not installed"
+    if why:
+        sec.text(f"Not run: {why}.")
+        return sec
+    rows = run_scene(ds.root, Path(out) / "work",
+                     features_dir=None if ctx.cache_dir is None else ctx.cache_dir / "features")
+    csv_path, _ = write_results(rows, out)
     sec.text(__doc__.split("\n\n", 1)[1])
     sec.table(rows)
     sec.csv(csv_path)
     return sec
 
-
-if __name__ == "__main__":                     # the must-show run: both built-in scenes
-    import sys
-
-    res = user_feature_rows(sys.argv[1:-1], sys.argv[-1])
-    for p in write_results(res, sys.argv[-1]):
-        print(p)
