@@ -357,6 +357,8 @@ def test_train_with_an_hloc_features_file(rendered_with_features, tmp_path, caps
     line = capsys.readouterr().out.strip().splitlines()[-1]
     assert line.startswith(f"{model}: ") and "of the user's user-orb (D = 256, bits)" in line
     assert model.stat().st_size <= 60_000
+    assert main(["info", str(model)]) == 0
+    assert "landmarks (user-orb), raw bits, 32 bytes each, the user's own kind" in capsys.readouterr().out
     m = model_io.load(model)
     assert [r["name"] for r in _core.local_features(m) if r["user"]] == ["user-orb"]      # orb.h5: not the built-in
     back = LandmarkMapData.from_model(m)

@@ -346,8 +346,12 @@ def _cmd_info(args) -> int:
         from sasse.model_io import load
 
         lm = LandmarkMapData.from_model(load(args.model))
-        m, ks, _ = lm.codebook.shape
-        print(f"  landmark map: {len(lm):,} landmarks ({lm.feature}), PQ {m} x {ks.bit_length() - 1} bits, "
+        if lm.binary:                   # raw bits of a binary kind (no PQ codebook)
+            layout = f"raw bits, {lm.codes.shape[1]} bytes each" + (", the user's own kind" if lm.user_kind else "")
+        else:
+            m, ks, _ = lm.codebook.shape
+            layout = f"PQ {m} x {ks.bit_length() - 1} bits"
+        print(f"  landmark map: {len(lm):,} landmarks ({lm.feature}), {layout}, "
               f"{lm.storage_bytes()['total']:,} bytes; camera {lm.intrinsics['width']}x{lm.intrinsics['height']} "
               f"fx {lm.intrinsics['fx']:g}")
     sel = info["metadata"].get("selection") if isinstance(info["metadata"], dict) else None
