@@ -215,3 +215,75 @@ def experiment_user_features(ctx, out) -> Section:
     sec.csv(csv_path)
     return sec
 
+
+
+#: The acceptance grid of :func:`choose_acceptance`: (min_inliers, ratio).
+ACCEPTANCE_GRID = tuple((n, r) for n in (12, 20, 30, 50) for r in (0.95, 0.9, 0.8))
+
+
+def _share(loc, feats, truth, options):
+    P, refined = [], []
+    for f in feats:
+        r = loc.localize(f, options=options)
+        P.append(r.pose)
+        refined.append(r.refined)
+    te, re = _errors(np.array(P), truth)
+    refined = np.array(refined)
+    bad = refined & ((te > 0.25) | (re > 5))
+    return float(np.mean((te < 0.05) & (re < 5))), float(bad.sum() / max(1, refined.sum()))
+
+
+def _options(min_inliers, ratio):
+    import sasse
+
+    o = sasse.LocalizerOptions()
+    o.landmarks.min_inliers, o.landmarks.ratio = int(min_inliers), float(ratio)
+    return o
+
+
+def choose_acceptance(root, work, *, features_dir, budget: int = BUDGET, log=print) -> dict:
+    """The user map's acceptance (min_inliers, ratio) chosen on validation only: a map
+    from the first two training sequences' frames (every TRAIN_STEP-th) localizes the
+    third's; the best share within 5 cm / 5 deg among the settings whose refined frames
+    are at most 1 % more than 25 cm or 5 deg off (ties: the grid's order, the default
+    first).  Then the full model of :func:`run_scene` (already written under ``work``) is
+    queried on the test frames with it.  Returns the grid and the test row."""
+    import sasse
+    from sasse.datasets import load_7scenes
+    from sasse.features.hloc import read_features, train_with_features
+
+    work = Path(work)
+    ds = load_7scenes(root)
+    h5 = Path(features_dir) / f"{ds.name}-skimage-orb.h5"
+    tr = np.flatnonzero(ds.splits == "train")[::TRAIN_STEP]
+    seqs = np.unique(ds.sequences[tr])
+    fit, val = tr[np.isin(ds.sequences[tr], seqs[:-1])], tr[ds.sequences[tr] == seqs[-1]]
+    path = work / f"{ds.name}-user-validation.sasse"
+    train_with_features(ds.subset(np.isin(np.arange(len(ds)), fit)), h5, path, landmarks="depth", budget=budget,
+                        sasse_params=SASSE_PARAMS, log=log)
+    loc = sasse.load(path)
+
+    def features(idx):
+        return [sasse.Features(f.keypoints, f.descriptors, f.image_size) for f in read_features(h5, _names(ds, idx))[1]]
+
+    vf = features(val)
+    grid = []
+    for n, r in ACCEPTANCE_GRID:
+        share, wrong = _share(loc, vf, ds.poses[val], _options(n, r))
+        grid.append({"scene": ds.name, "min_inliers": n, "ratio": r, "validation_within_5cm_5deg": share,
+                     "validation_refined_wrong_share": wrong})
+        log(f"{ds.name} validation: min_inliers {n}, ratio {r}: {share:.3f} within, {wrong:.3f} refined wrong")
+    ok = [g for g in grid if g["validation_refined_wrong_share"] <= 0.01] or grid
+    best = max(ok, key=lambda g: g["validation_within_5cm_5deg"])        # max keeps the first of ties
+    te = np.flatnonzero(ds.splits == "test")[::TEST_STEP]
+    full = sasse.load(work / f"{ds.name}-user.sasse")
+    P, refined, secs = [], [], []
+    for f in features(te):
+        res = full.localize(f, options=_options(best["min_inliers"], best["ratio"]))
+        P.append(res.pose)
+        refined.append(res.refined)
+        secs.append(res.seconds_total)
+    row = _row(ds.name, f"skimage ORB, binary map, min_inliers {best['min_inliers']} ratio {best['ratio']} "
+               f"(chosen on validation)", np.array(P), ds.poses[te], np.array(refined),
+               (work / f"{ds.name}-user.sasse").stat().st_size, len(full.landmarks), secs)
+    return {"grid": grid, "chosen": best, "test": row}
