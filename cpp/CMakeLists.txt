@@ -30,6 +30,7 @@ set(SASSE_PUBLIC_HEADERS
   include/sasse/sections.hpp
   include/sasse/local_features.hpp
   include/sasse/localizer.hpp
+  include/sasse/tracker.hpp
 )
 set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
 
@@ -54,7 +55,8 @@ add_library(sasse
   src/pose_refinement.cpp
   src/landmarks.cpp
   src/camera.cpp
-  src/localizer.cpp)
+  src/localizer.cpp
+  src/tracker.cpp)
 add_library(sasse::sasse ALIAS sasse)
 set_target_properties(sasse PROPERTIES
   POSITION_INDEPENDENT_CODE ON
@@ -122,7 +124,8 @@ if(SASSE_BUILD_PYTHON)
     bindings/bind_pose.cpp
     bindings/bind_landmarks.cpp
     bindings/bind_camera.cpp
-    bindings/bind_localizer.cpp)
+    bindings/bind_localizer.cpp
+    bindings/bind_tracker.cpp)
   target_link_libraries(_core PRIVATE sasse::sasse)
   sasse_target_flags(_core)
   install(TARGETS _core LIBRARY DESTINATION sasse)

@@ -55,13 +55,6 @@ sasse::PqCodebook make_codebook(const py::object& centroids) {
   return sasse::PqCodebook(static_cast<int>(m), static_cast<int>(ks), C);
 }
 
-sasse::Pose pose_of(const py::object& h) {
-  DArray a = dense(h, "prior");
-  if (a.ndim() != 1 || a.shape(0) != 7)
-    throw py::value_error("prior must have shape (7,) [qw qx qy qz tx ty tz], got " + shape_str(a));
-  return Eigen::Map<const sasse::Pose>(a.data());
-}
-
 }  // namespace
 
 void bind_landmarks(py::module_& parent) {

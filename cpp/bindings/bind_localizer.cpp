@@ -63,6 +63,8 @@ void bind_localizer(py::module_& m) {
       .field("num_inliers", &sasse::LocalizationResult::num_inliers, "RANSAC inliers")
       .field("inlier_ratio", &sasse::LocalizationResult::inlier_ratio, "num_inliers / num_matches")
       .field("confidence", &sasse::LocalizationResult::confidence, "the refinement's confidence; 0 when not refined")
+      .field("tracked", &sasse::LocalizationResult::tracked,
+             "Tracker.track: the prior was the previous frame's refined pose (no SASSE prior)")
       .field("seconds_features", &sasse::LocalizationResult::seconds_features,
              "local features: extraction and the keypoints' camera mapping")
       .field("seconds_descriptor", &sasse::LocalizationResult::seconds_descriptor, "global descriptor")
@@ -126,6 +128,24 @@ void bind_localizer(py::module_& m) {
           "descriptors (n, D).  Without x, the VLAD of the descriptors is the global descriptor;\n"
           "with x (d,), that one is (a Fisher vector, or a VLAD of other local features), and\n"
           "the features are the map's.  Returns a LocalizationResult.")
+      .def(
+          "localize_from_prior",
+          [](const sasse::Localizer& loc, const py::object& prior_in, const py::object& kp_in,
+             const py::object& desc_in, const py::object& camera, const py::object& options) {
+            const sasse::Pose prior = pose_of(prior_in);
+            DArray kp = rows_of(kp_in, "keypoints", 2);
+            FArray desc = descriptor_rows(desc_in);
+            const sasse::LocalizerOptions opt = options_of(options);
+            const sasse::Camera* cam = camera_of(camera);
+            const Eigen::Map<const sasse::RowMatrixX2d> u(kp.data(), kp.shape(0), 2);
+            const Eigen::Map<const sasse::RowMatrixXf> D(desc.data(), desc.shape(0), desc.shape(1));
+            py::gil_scoped_release release;
+            return loc.localize_from_prior(prior, u, D, cam, opt);
+          },
+          py::arg("prior"), py::arg("keypoints"), py::arg("descriptors"), py::kw_only(),
+          py::arg("camera") = py::none(), py::arg("options") = py::none(),
+          "The refinement alone from a given prior (7,), e.g. the previous frame's pose: no\n"
+          "global descriptor or SASSE prior is computed.  A LocalizationResult.")
       .def(
           "localize_descriptor",
           [](const sasse::Localizer& loc, const py::object& x_in) {

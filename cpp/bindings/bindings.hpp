@@ -30,3 +30,4 @@ void bind_pose(py::module_& m);
 void bind_landmarks(py::module_& m);
 void bind_camera(py::module_& m);
 void bind_localizer(py::module_& m);
+void bind_tracker(py::module_& m);

@@ -15,4 +15,5 @@ PYBIND11_MODULE(_core, m) {
   bind_landmarks(m);
   bind_camera(m);
   bind_localizer(m);
+  bind_tracker(m);
 }

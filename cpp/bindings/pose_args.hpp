@@ -36,6 +36,14 @@ inline DArray rows_of(const py::object& h, const std::string& name, py::ssize_t 
 }
 
 // K: (3, 3) pinhole matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] or (4,) [fx, fy, cx, cy].
+/// A prior pose (7,) [qw qx qy qz tx ty tz]; ValueError naming the shape.
+inline sasse::Pose pose_of(const py::object& h) {
+  DArray a = dense(h, "prior");
+  if (a.ndim() != 1 || a.shape(0) != 7)
+    throw py::value_error("prior must have shape (7,) [qw qx qy qz tx ty tz], got " + shape_str(a));
+  return Eigen::Map<const sasse::Pose>(a.data());
+}
+
 inline sasse::CameraIntrinsics intrinsics(const py::object& h) {
   DArray a = dense(h, "K");
   sasse::CameraIntrinsics K;

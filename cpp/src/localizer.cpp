@@ -110,6 +110,19 @@ LocalizationResult Localizer::localize(const Eigen::Ref<const Eigen::VectorXf>& 
   return refine(localize_descriptor(x), keypoints, descriptors, camera, options);
 }
 
+LocalizationResult Localizer::localize_from_prior(const Pose& prior, const Eigen::Ref<const RowMatrixX2d>& keypoints,
+                                                  const Eigen::Ref<const RowMatrixXf>& descriptors,
+                                                  const Camera* camera, const LocalizerOptions& options) const {
+  if (!prior.allFinite()) throw std::invalid_argument("prior must be finite");
+  if (keypoints.rows() != descriptors.rows())
+    throw std::invalid_argument("keypoints (n, 2) and descriptors (n, D) must have the same n, got " +
+                                std::to_string(keypoints.rows()) + " and " + std::to_string(descriptors.rows()));
+  if (!descriptors.allFinite()) throw std::invalid_argument("descriptors must be finite");
+  LocalizationResult res;
+  res.prior = res.pose = prior;
+  return refine(std::move(res), keypoints, descriptors, camera, options);
+}
+
 LocalizationResult Localizer::refine(LocalizationResult res, const Eigen::Ref<const RowMatrixX2d>& keypoints,
                                      const Eigen::Ref<const RowMatrixXf>& descriptors, const Camera* camera,
                                      const LocalizerOptions& options) const {

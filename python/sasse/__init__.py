@@ -34,6 +34,7 @@ _LAZY_NAMES = {
     "LocalizationResult": "sasse.localizer",
     "LandmarkQueryOptions": "sasse.localizer",
     "RansacOptions": "sasse.localizer",
+    "TrackerOptions": "sasse.localizer",
     "select": "sasse.selection",
     "load": "sasse.localizer",
     "as_poses": "sasse.pose",

@@ -29,13 +29,14 @@ from sasse.features.query import (Features, keypoints_in_original, query_extract
                                   shares_extraction)
 
 __all__ = ["Localizer", "Features", "LocalizerOptions", "LocalizationResult", "LandmarkQueryOptions",
-           "RansacOptions", "load"]
+           "RansacOptions", "TrackerOptions", "load"]
 
 #: The C++ structs of sasse/localizer.hpp and sasse/landmarks.hpp (defaults there only).
 LocalizerOptions = _core.LocalizerOptions
 LocalizationResult = _core.LocalizationResult
 LandmarkQueryOptions = _core.landmarks.LandmarkQueryOptions
 RansacOptions = _core.landmarks.RansacOptions
+TrackerOptions = _core.TrackerOptions
 
 
 class Localizer:
@@ -254,7 +255,22 @@ class Localizer:
                              "global descriptors (d,) / (n, d) computed as at training time")
 
     def _from_image(self, image, camera, options):
-        from sasse.features.local import load_gray, read_image, to_gray
+        gray, scale, t0 = self._gray(image, camera)
+        if not self.shared_extraction and not (options.refine and self.landmarks is not None):
+            x = self.descriptor.compute(gray)          # the prior alone: the map's features are not needed
+            r = self._query_core().localize_descriptor(np.ascontiguousarray(x, np.float32))
+            r.seconds_descriptor += time.perf_counter() - t0
+            return r
+        kp, desc, x, seconds_features, seconds_descriptor = self._image_features(gray, scale, t0)
+        r = self._run(kp, desc, camera, options, x)
+        r.seconds_features += seconds_features
+        r.seconds_descriptor += seconds_descriptor
+        return r
+
+    def _gray(self, image, camera):
+        """(grey image at the mapping camera's scale, the scale, the time the query
+        started: after decoding a file)."""
+        from sasse.features.local import read_image, to_gray
 
         self._need_descriptor()
         if isinstance(image, np.ndarray):
@@ -269,11 +285,12 @@ class Localizer:
         scale = (1.0, 1.0)
         if camera is not None and mc is not None:
             gray, scale = resize_for_camera(gray, camera, mc)
-        if not self.shared_extraction and not (options.refine and self.landmarks is not None):
-            x = self.descriptor.compute(gray)          # the prior alone: the map's features are not needed
-            r = self._query_core().localize_descriptor(np.ascontiguousarray(x, np.float32))
-            r.seconds_descriptor += time.perf_counter() - t0
-            return r
+        return gray, scale, t0
+
+    def _image_features(self, gray, scale, t0):
+        """(keypoints in the query's pixels, descriptors, the global descriptor or None
+        when the C++ path computes it from the descriptors, seconds of the features,
+        seconds of the global descriptor)."""
         kp, desc = self.extractor.keypoints_and_descriptors(gray)
         kp = keypoints_in_original(kp, scale)
         seconds_features = time.perf_counter() - t0
@@ -282,12 +299,17 @@ class Localizer:
             t1 = time.perf_counter()
             x = self.descriptor.encode(desc) if self.shared_extraction else self.descriptor.compute(gray)
             seconds_descriptor = time.perf_counter() - t1
+        return kp, desc, x, seconds_features, seconds_descriptor
+
+    def _from_features(self, f, camera, options):
+        kp, desc, x, seconds_descriptor = self._feature_query(f, camera)
         r = self._run(kp, desc, camera, options, x)
-        r.seconds_features += seconds_features
         r.seconds_descriptor += seconds_descriptor
         return r
 
-    def _from_features(self, f, camera, options):
+    def _feature_query(self, f, camera):
+        """(keypoints, descriptors, global descriptor or None, its seconds) of a
+        :class:`Features` query, checked against the model's features."""
         self._check_size(f.image_size, camera, "the features' image")
         ext = self.extractor
         if ext is None:
@@ -306,9 +328,55 @@ class Localizer:
             t1 = time.perf_counter()
             x = self.descriptor.encode(f.descriptors)
             seconds_descriptor = time.perf_counter() - t1
-        r = self._run(f.keypoints, f.descriptors, camera, options, x)
-        r.seconds_descriptor += seconds_descriptor
-        return r
+        return f.keypoints, f.descriptors, x, seconds_descriptor
+
+    def track(self, frames, *, camera=None, options=None) -> list:
+        """Localize a sequence, frame after frame, each frame's prior the previous
+        frame's refined pose (``sasse._core.Tracker``, sasse/tracker.hpp): a list of
+        :class:`sasse.LocalizationResult`, ``tracked`` True where the previous pose was
+        the prior.
+
+        While tracking, a frame is matched only against the landmarks visible from the
+        previous pose (no global descriptor, no SASSE prior); a frame that refines with
+        fewer than ``min_inliers`` inliers, or moved more than ``max_step_m`` /
+        ``max_step_deg`` from the previous pose, loses tracking and is relocalized
+        globally (:meth:`localize`'s path), which starts tracking again when it refines.
+
+        frames : images or :class:`sasse.Features` of one sequence, in order (any
+            iterable; each is read when its turn comes).
+        camera : as :meth:`localize`, for every frame.
+        options : a :class:`sasse.TrackerOptions` (tracking settings, with the global
+            relocalization's ``LocalizerOptions`` as ``.localizer``), or a
+            :class:`sasse.LocalizerOptions` (then the default tracking settings).
+        Raises ValueError when the model has no landmark map, and as :meth:`localize`
+        for a frame (the frames before it are not returned)."""
+        if isinstance(options, _core.TrackerOptions):
+            topt = options
+        else:
+            topt = _core.TrackerOptions(localizer=_check_options(options))
+        camera = _check_camera(camera)
+        if self.landmarks is None:
+            raise ValueError("tracking needs a landmark map: this model has none (train it with --landmarks)")
+        tracker = _core.Tracker(self._query_core(), topt)
+        run_camera = camera
+        if camera is None and self.mapping_camera is not None and self.mapping_camera.has_distortion:
+            run_camera = self.mapping_camera
+        out = []
+        for f in frames:
+            if isinstance(f, Features):
+                kp, desc, x, seconds_descriptor = self._feature_query(f, camera)
+                seconds_features = 0.0
+            elif isinstance(f, (str, bytes, Path, os.PathLike)) or (isinstance(f, np.ndarray) and f.dtype.kind in "iu"):
+                gray, scale, t0 = self._gray(f, camera)
+                kp, desc, x, seconds_features, seconds_descriptor = self._image_features(gray, scale, t0)
+            else:
+                raise TypeError(f"a frame must be an image (a path or an integer array) or sasse.Features, got "
+                                f"{type(f).__name__}")
+            r = tracker.track(kp, desc, camera=run_camera, x=None if x is None else np.ascontiguousarray(x, np.float32))
+            r.seconds_features += seconds_features
+            r.seconds_descriptor += seconds_descriptor
+            out.append(r)
+        return out
 
     def _run(self, kp, desc, camera, options, x):
         if camera is None and self.mapping_camera is not None and self.mapping_camera.has_distortion:

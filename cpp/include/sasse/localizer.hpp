@@ -44,6 +44,8 @@ struct LocalizationResult {
   int num_inliers = 0;
   double inlier_ratio = 0.0;      ///< num_inliers / num_matches
   double confidence = 0.0;        ///< LandmarkQueryResult::confidence; 0 when !refined
+  /// Tracker::track: the prior was the previous frame's refined pose (no SASSE prior).
+  bool tracked = false;
   /// Per-stage seconds: local features (Python's extraction, plus the keypoints'
   /// camera mapping here), global descriptor, SASSE prior, matching, RANSAC.
   double seconds_features = 0.0, seconds_descriptor = 0.0, seconds_prior = 0.0;
@@ -90,6 +92,13 @@ class Localizer {
                               const Eigen::Ref<const RowMatrixX2d>& keypoints,
                               const Eigen::Ref<const RowMatrixXf>& descriptors,
                               const Camera* camera = nullptr, const LocalizerOptions& options = {}) const;
+  /// The refinement alone from a given prior (a tracked frame: the previous refined
+  /// pose): keypoints and descriptors are the map's features; no global descriptor or
+  /// SASSE prior is computed (`prior` is the given one, prior_confidence 0).  Throws
+  /// std::invalid_argument as localize, or unless the prior is finite.
+  LocalizationResult localize_from_prior(const Pose& prior, const Eigen::Ref<const RowMatrixX2d>& keypoints,
+                                         const Eigen::Ref<const RowMatrixXf>& descriptors,
+                                         const Camera* camera = nullptr, const LocalizerOptions& options = {}) const;
   /// SASSE's prior alone from a global descriptor x (length d): refined = false.
   LocalizationResult localize_descriptor(const Eigen::Ref<const Eigen::VectorXf>& x) const;
 

@@ -8,6 +8,7 @@
 #include "sasse/format.hpp"
 #include "sasse/landmarks.hpp"
 #include "sasse/localizer.hpp"
+#include "sasse/tracker.hpp"
 #include "sasse/model.hpp"
 #include "sasse/p3p.hpp"
 #include "sasse/pgo.hpp"

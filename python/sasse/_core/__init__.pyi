@@ -10,7 +10,7 @@ from . import pgo
 from . import pose
 from . import landmarks
 from . import camera
-__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'LocalizationResult', 'Localizer', 'LocalizerOptions', 'MAX_DIM', 'MAX_META_DEPTH', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'camera', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_rotation', 'decode_thermometer', 'descriptor_section', 'encodings', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'landmark_sections', 'landmarks', 'list_sections', 'local_features', 'nearest_rotation', 'pgo', 'pose', 'rotations', 'section_table', 'stat_section', 'validate_sections', 'vlad_aggregate', 'without_sections', 'word_score']
+__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'LocalizationResult', 'Localizer', 'LocalizerOptions', 'MAX_DIM', 'MAX_META_DEPTH', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'Tracker', 'TrackerOptions', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'camera', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_rotation', 'decode_thermometer', 'descriptor_section', 'encodings', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'landmark_sections', 'landmarks', 'list_sections', 'local_features', 'nearest_rotation', 'pgo', 'pose', 'rotations', 'section_table', 'stat_section', 'validate_sections', 'vlad_aggregate', 'without_sections', 'word_score']
 class FormatError(ValueError):
     pass
 class Part:
@@ -414,6 +414,14 @@ class LocalizationResult:
         """
         sum of the stages
         """
+    @property
+    def tracked(self) -> bool:
+        """
+        Tracker.track: the prior was the previous frame's refined pose (no SASSE prior)
+        """
+    @tracked.setter
+    def tracked(self, arg0: bool) -> None:
+        ...
 class Localizer:
     """
     A model file ready to localize (sasse::Localizer): local features -> global descriptor -> SASSE prior -> landmark refinement.
@@ -444,6 +452,11 @@ class Localizer:
         """
         SASSE's prior alone of a global descriptor x (d,): a LocalizationResult, refined False.
         """
+    def localize_from_prior(self, prior: typing.Any, keypoints: typing.Any, descriptors: typing.Any, *, camera: typing.Any = None, options: typing.Any = None) -> LocalizationResult:
+        """
+        The refinement alone from a given prior (7,), e.g. the previous frame's pose: no
+        global descriptor or SASSE prior is computed.  A LocalizationResult.
+        """
     def to_mapping_pixels(self, keypoints: typing.Any, camera: camera.Camera) -> tuple[typing.Annotated[numpy.typing.NDArray[numpy.float64], "[m, 2]"], numpy.typing.NDArray[numpy.int64]]:
         """
         (pixels (m, 2) of the mapping camera, rows (m,) kept) of keypoints (n, 2) of `camera`:
@@ -462,6 +475,103 @@ class Localizer:
         """
     @property
     def model(self) -> Model:
+        ...
+class TrackerOptions:
+    """
+    How a sequence is tracked (sasse/tracker.hpp).
+    """
+    __hash__: typing.ClassVar[None] = None
+    def __copy__(self) -> TrackerOptions:
+        ...
+    def __deepcopy__(self, memo: dict) -> TrackerOptions:
+        ...
+    def __eq__(self, arg0: typing.Any) -> bool:
+        ...
+    def __getstate__(self) -> dict:
+        ...
+    @typing.overload
+    def __init__(self) -> None:
+        """
+        Defaults of the C++ struct.
+        """
+    @typing.overload
+    def __init__(self, **kwargs) -> None:
+        """
+        Defaults of the C++ struct, with the given fields replaced (unknown names: TypeError).
+        """
+    def __repr__(self) -> str:
+        ...
+    def __setstate__(self, arg0: dict) -> None:
+        ...
+    def todict(self) -> dict:
+        """
+        The fields as a dict (nested options as dicts).
+        """
+    @property
+    def localizer(self) -> LocalizerOptions:
+        """
+        LocalizerOptions of the global relocalization (and the matcher of tracked frames)
+        """
+    @localizer.setter
+    def localizer(self, arg0: LocalizerOptions) -> None:
+        ...
+    @property
+    def max_step_deg(self) -> float:
+        """
+        a larger rotation from the previous pose: lost
+        """
+    @max_step_deg.setter
+    def max_step_deg(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def max_step_m(self) -> float:
+        """
+        a larger move from the previous pose: lost
+        """
+    @max_step_m.setter
+    def max_step_m(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def min_inliers(self) -> int:
+        """
+        fewer inliers while tracking: lost, relocalize
+        """
+    @min_inliers.setter
+    def min_inliers(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    @property
+    def visibility_margin(self) -> float:
+        """
+        image border margin of a tracked frame's candidates (fraction of width / height)
+        """
+    @visibility_margin.setter
+    def visibility_margin(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+class Tracker:
+    """
+    Tracks one sequence (sasse::Tracker): the previous refined pose is the next
+    frame's prior; a frame that does not track is relocalized globally.
+    """
+    def __init__(self, localizer: Localizer, options: typing.Any = None) -> None:
+        """
+        ValueError naming the field for bad options, or when the model has no landmark map.
+        """
+    def reset(self) -> None:
+        """
+        Forget the previous pose: the next frame is relocalized.
+        """
+    def track(self, keypoints: typing.Any, descriptors: typing.Any, *, camera: typing.Any = None, x: typing.Any = None) -> LocalizationResult:
+        """
+        The next frame's LocalizationResult (tracked True when the previous pose was its prior).
+        """
+    @property
+    def last_pose(self) -> typing.Annotated[numpy.typing.NDArray[numpy.float64], "[7, 1]"]:
+        ...
+    @property
+    def options(self) -> TrackerOptions:
+        ...
+    @property
+    def tracking(self) -> bool:
         ...
 def _batch_threads(n: typing.SupportsInt | typing.SupportsIndex, num_threads: typing.SupportsInt | typing.SupportsIndex = 0) -> int:
     """
