@@ -351,3 +351,80 @@ def test_pose_headers_are_installed_and_do_not_include_the_regressor(header):
     assert "model.hpp" not in reached, sorted(reached)
     assert all((include_dir / h).is_file() for h in reached)   # nothing private leaks in
     assert "pose.hpp" in reached | {header} or header == "ransac.hpp"
+
+
+def ordered_scene(rng, n, outliers):
+    """A random_scene whose rows come best match first: a quality score that ranks the
+    true inliers ahead of most outliers (inliers U(0, 1), outliers U(0.5, 1.5)),
+    as the ratio test's d1 / d2 does on real matches."""
+    R, t, X, kp, inl = random_scene(rng, n, noise=0.7, outliers=outliers)
+    score = np.where(inl, rng.uniform(0, 1, n), rng.uniform(0.5, 1.5, n))
+    o = np.argsort(score, kind="stable")
+    return R, t, X[o], kp[o], inl[o]
+
+
+@pytest.mark.parametrize("outliers", [0.5, 0.7])
+def test_ordered_sampling_reaches_the_uniform_pose_in_fewer_iterations(outliers):
+    """PROSAC with its early exit: the same pose as uniform sampling (and as the true
+    one), in fewer minimal samples, on every seed."""
+    rng = np.random.default_rng(11)
+    for seed in range(5):
+        R, t, X, kp, inl = ordered_scene(rng, 400, outliers)
+        u = ap.estimate_absolute_pose(kp, X, K, threshold=3.0, seed=seed)
+        o = ap.estimate_absolute_pose(kp, X, K, threshold=3.0, seed=seed, ordered_sampling=True)
+        assert u["success"] and o["success"]
+        assert o["iterations"] < u["iterations"], (o["iterations"], u["iterations"])
+        assert rot_angle_deg(o["R"], u["R"]) < 0.05 and rot_angle_deg(o["R"], R) < 0.1
+        assert np.linalg.norm(-o["R"].T @ o["t"] + u["R"].T @ u["t"]) < 0.005
+        assert np.sum(o["inliers"] != u["inliers"]) <= 0.01 * len(X)
+        assert np.sum(o["inliers"] != inl) <= 0.02 * len(X)
+
+
+def test_ordered_sampling_stops_at_min_iterations_on_clean_top_matches():
+    """The 60 best rows all inliers, three quarters of the other 240 outliers: the whole
+    set's inlier ratio (about 0.4) asks uniform sampling for log(1e-4) / log(1 - 0.4^3),
+    about 140 samples; the clean prefix asks for none, so the ordered loop stops at
+    min_iterations."""
+    rng = np.random.default_rng(12)
+    R, t, X, kp, inl = random_scene(rng, 300, noise=0.5, outliers=0.0)
+    bad = np.zeros(300, bool)
+    bad[60:] = rng.uniform(size=240) < 0.75
+    kp = kp.copy()
+    kp[bad] = rng.uniform([0, 0], [640, 480], size=(int(bad.sum()), 2))
+    o = ap.estimate_absolute_pose(kp, X, K, threshold=3.0, seed=0, ordered_sampling=True, min_iterations=20)
+    u = ap.estimate_absolute_pose(kp, X, K, threshold=3.0, seed=0, min_iterations=20)
+    assert o["success"] and rot_angle_deg(o["R"], R) < 0.1
+    assert u["iterations"] > 100
+    assert o["iterations"] == 20
+
+
+def test_ordered_sampling_agrees_with_poselib():
+    """The same matches through poselib's estimate_absolute_pose (its LO-RANSAC, P3P,
+    Cauchy-free truncated refinement): the same pose within a few millimetres."""
+    poselib = pytest.importorskip("poselib")
+    rng = np.random.default_rng(13)
+    for trial in range(4):
+        R, t, X, kp, inl = ordered_scene(rng, 400, 0.6)
+        o = ap.estimate_absolute_pose(kp, X, K, threshold=3.0, seed=trial, ordered_sampling=True)
+        cam = {"model": "PINHOLE", "width": 640, "height": 480,
+               "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+        pose, info = poselib.estimate_absolute_pose(kp, X, cam, {"max_reproj_error": 3.0, "seed": trial}, {})
+        assert rot_angle_deg(o["R"], pose.R) < 0.05
+        np.testing.assert_allclose(-o["R"].T @ o["t"], -pose.R.T @ pose.t, atol=0.005)
+        assert np.sum(o["inliers"] != np.asarray(info["inliers"], bool)) <= 0.02 * len(X)
+
+
+@pytest.mark.parametrize("kwargs,msg", [
+    (dict(min_iterations=-1), r"need 0 <= min_iterations <= max_iterations.*got -1, 10000"),
+    (dict(max_iterations=0, min_iterations=0), r"max_iterations >= 1; got 0, 0"),
+    (dict(confidence=0.0), r"confidence must be in \(0, 1\), got 0"),
+    (dict(confidence=1.5), r"confidence must be in \(0, 1\), got 1.5"),
+    (dict(confidence=float("nan")), r"confidence must be in \(0, 1\), got nan"),
+    (dict(refine_iterations=-3), r"refine_iterations must be >= 0, got -3"),
+])
+@pytest.mark.parametrize("ordered", [False, True])
+def test_ransac_options_that_cannot_be_honoured_raise_value_error(kwargs, msg, ordered):
+    rng = np.random.default_rng(14)
+    _, _, X, kp, _ = random_scene(rng, 20)
+    with pytest.raises(ValueError, match=msg):
+        ap.estimate_absolute_pose(kp, X, K, ordered_sampling=ordered, **kwargs)

@@ -239,3 +239,64 @@ def test_refine_prior_passes_the_matcher_options_to_the_core(monkeypatch):
     assert "ratio" not in seen[0] and "separation" not in seen[0] and seen[0]["retry_all"] is True
     assert (seen[1]["ratio"], seen[1]["separation"], seen[1]["retry_all"]) == (0.7, 0.2, False)
     assert lmk.DEFAULT_RATIO == pytest.approx(0.95) and lmk.DEFAULT_SEPARATION == pytest.approx(0.05)
+
+
+def _adc_reference(C, codes, Q):
+    """Brute-force ADC distances (q, n) in float64: sum_j ||Q_j - C[j, codes[:, j]]||^2."""
+    m, ks, dsub = C.shape
+    D = np.zeros((len(Q), len(codes)))
+    for j in range(m):
+        q = Q[:, j * dsub:(j + 1) * dsub].astype(np.float64)
+        D += ((q[:, None, :] - C[j].astype(np.float64)[codes[:, j]][None]) ** 2).sum(-1)
+    return D
+
+
+@pytest.mark.parametrize("m", [4, 6, 16])
+@pytest.mark.parametrize("restricted", [False, True])
+@pytest.mark.parametrize("sep", [0.0, 0.05])
+def test_pruned_adc_scan_equals_numpy_brute_force_with_ties(m, restricted, sep):
+    """The scan that drops a landmark once a partial sum passes the K-th distance gives
+    the brute-force neighbours exactly, ties (lower index first) included: integer
+    centroids and queries make every distance an exact small integer in float32, with
+    many ties; m = 6 leaves a tail after the blocks of four sub-spaces."""
+    from sasse._core import landmarks as lmk
+
+    rng = np.random.default_rng(m + 10 * restricted)
+    ks, dsub, n = 4, 2, 3000
+    C = rng.integers(-2, 3, size=(m, ks, dsub)).astype(np.float32)
+    codes = rng.integers(0, ks, size=(n, m)).astype(np.uint8)
+    Q = rng.integers(-2, 3, size=(50, m * dsub)).astype(np.float32)
+    P = rng.uniform(-3, 3, size=(n, 3)).astype(np.float32)
+    pool = np.sort(rng.choice(n, size=900, replace=False)) if restricted else np.arange(n)
+    idx, d2 = lmk.pq_search_2nn(lmk.PqCodebook(C), codes, Q, pool if restricted else None,
+                                positions=P, separation=sep)
+    D = _adc_reference(C, codes, Q)
+    for q in range(len(Q)):
+        order = pool[np.lexsort((pool, D[q, pool]))][:8]
+        if sep == 0:
+            want = order[:2]
+        else:
+            far = [j for j in order[1:] if np.linalg.norm(P[j].astype(float) - P[order[0]]) > sep]
+            want = [order[0], far[0] if far else order[-1]]
+        np.testing.assert_array_equal(idx[q], want)
+        np.testing.assert_array_equal(d2[q], D[q, want].astype(np.float32))
+
+
+@pytest.mark.parametrize("kwargs,msg", [
+    (dict(max_iterations=-5), r"need 0 <= min_iterations <= max_iterations.*got -5, -5"),
+    (dict(max_iterations=0), r"max_iterations >= 1; got 0, 0"),
+    (dict(threshold=-1.0), r"max_reprojection_error must be a finite value > 0"),
+])
+@pytest.mark.parametrize("ordered", [False, True])
+def test_localize_rejects_ransac_options_it_cannot_honour(kwargs, msg, ordered):
+    from sasse._core import landmarks as lmk
+
+    rng = np.random.default_rng(3)
+    C = rng.normal(size=(4, 16, 8)).astype(np.float32)
+    D = rng.normal(size=(100, 32)).astype(np.float32)
+    lm = lmk.LandmarkMap(rng.uniform(-1, 1, (100, 3)) + [0, 0, 5], lmk.PqCodebook(C).encode(D), lmk.PqCodebook(C))
+    K = np.array([500.0, 500.0, 320.0, 240.0])
+    kp = rng.uniform(0, 480, (100, 2))
+    with pytest.raises(ValueError, match=msg):
+        lm.localize(kp, D, K, np.array([1.0, 0, 0, 0, 0, 0, 0]), restrict_to_prior=False, separation=0.0,
+                    ratio=1.0, min_inliers=4, ordered_sampling=ordered, **kwargs)

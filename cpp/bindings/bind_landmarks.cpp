@@ -175,7 +175,7 @@ void bind_landmarks(py::module_& parent) {
           [](const sasse::LandmarkMap& lm, const py::object& kp_in, const py::object& desc_in,
              const py::object& K_in, const py::object& prior_in, float ratio, float separation,
              bool restrict_to_prior, bool retry_all, py::object image_size, double margin, double max_depth,
-             int min_inliers, double threshold, int max_iterations, std::uint64_t seed) {
+             int min_inliers, double threshold, int max_iterations, std::uint64_t seed, bool ordered_sampling) {
             DArray kp = rows_of(kp_in, "keypoints", 2);
             FArray desc = float_rows(desc_in, "descriptors", -1);
             const sasse::CameraIntrinsics K = intrinsics(K_in);
@@ -197,6 +197,7 @@ void bind_landmarks(py::module_& parent) {
             opt.ransac.max_iterations = max_iterations;
             opt.ransac.min_iterations = std::min(opt.ransac.min_iterations, max_iterations);
             opt.ransac.seed = seed;
+            opt.ransac.ordered_sampling = ordered_sampling;
             sasse::LandmarkQueryResult r;
             {
               const Eigen::Map<const sasse::RowMatrixX2d> u(kp.data(), kp.shape(0), 2);
@@ -224,6 +225,7 @@ void bind_landmarks(py::module_& parent) {
           py::arg("image_size") = py::none(), py::arg("margin") = 0.5,
           py::arg("max_depth") = 50.0, py::arg("min_inliers") = 12, py::arg("threshold") = 4.0,
           py::arg("max_iterations") = 10000, py::arg("seed") = 0,
+          py::arg("ordered_sampling") = sasse::RansacOptions{}.ordered_sampling,
           "Refine the prior pose (7,) from keypoints (q, 2) pixels and descriptors (q, d):\n"
           "ADC 2-NN + ratio test, the second neighbour at least `separation` metres from the\n"
           "first, among the landmarks visible from the prior when restrict_to_prior\n"
@@ -231,5 +233,6 @@ void bind_landmarks(py::module_& parent) {
           "that falls back is matched again against all of them), LO-RANSAC P3P, LM.\n"
           "Returns a dict: pose (the prior when not refined), refined, retried_all,\n"
           "num_candidates, num_matches, num_inliers, inlier_ratio, confidence,\n"
-          "seconds_matching, seconds_ransac.");
+          "seconds_matching, seconds_ransac.  ordered_sampling: PROSAC on the matches sorted\n"
+          "by the ratio test's d1 / d2, with its early exit.");
 }

@@ -50,7 +50,7 @@ using MapX3 = Eigen::Map<const sasse::RowMatrixX3d>;
 
 py::dict ransac(const py::object& kp_in, const py::object& X_in, const py::object& K_in,
                 double threshold, int min_iterations, int max_iterations, double confidence,
-                bool local_optimization, int refine_iterations, std::uint64_t seed) {
+                bool local_optimization, int refine_iterations, std::uint64_t seed, bool ordered_sampling) {
   DArray kp = rows_of(kp_in, "keypoints", 2);
   DArray X = rows_of(X_in, "points", 3);
   const sasse::CameraIntrinsics K = intrinsics(K_in);
@@ -62,6 +62,7 @@ py::dict ransac(const py::object& kp_in, const py::object& X_in, const py::objec
   opt.local_optimization = local_optimization;
   opt.refine_iterations = refine_iterations;
   opt.seed = seed;
+  opt.ordered_sampling = ordered_sampling;
   sasse::RansacResult r;
   {
     const MapX2 u(kp.data(), kp.shape(0), 2);
@@ -245,11 +246,12 @@ void bind_pose(py::module_& parent) {
         py::kw_only(), py::arg("threshold") = 4.0, py::arg("min_iterations") = 20,
         py::arg("max_iterations") = 10000, py::arg("confidence") = 0.9999,
         py::arg("local_optimization") = true, py::arg("refine_iterations") = 30,
-        py::arg("seed") = 0,
+        py::arg("seed") = 0, py::arg("ordered_sampling") = false,
         "LO-RANSAC around P3P, then LM on the inliers.  keypoints: (n, 2) pixels; points:\n"
         "(n, 3) world (metres); K: (3, 3) or (4,) [fx, fy, cx, cy]; threshold in pixels.\n"
         "Returns a dict: success, R, t (world-to-camera), pose (7,) [q(R^T), -R^T t],\n"
-        "inliers (n,) bool, num_inliers, iterations, rms_error (pixels).");
+        "inliers (n,) bool, num_inliers, iterations, rms_error (pixels).\n"
+        "ordered_sampling: PROSAC with its early exit, the rows taken best match first.");
 
   m.def(
       "refine_absolute_pose",

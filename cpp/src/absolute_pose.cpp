@@ -104,6 +104,11 @@ class AbsolutePoseEstimator {
     }
   }
 
+  void inlier_flags(const Model& cam, std::vector<std::uint8_t>& f) const {
+    f.resize(static_cast<std::size_t>(u_.rows()));
+    for (Eigen::Index i = 0; i < u_.rows(); ++i) f[static_cast<std::size_t>(i)] = error2(cam, i) < thr2_;
+  }
+
   double error2(const CameraPose& cam, Eigen::Index i) const {
     return detail::sq_error(cam, K_, u_.row(i).data(), X_.row(i).data());
   }
@@ -146,10 +151,7 @@ CameraPose refine_absolute_pose(const Eigen::Ref<const RowMatrixX2d>& keypoints,
   return detail::lm_refine(keypoints, points, K, initial, iterations, cost);
 }
 
-RansacResult estimate_absolute_pose(const Eigen::Ref<const RowMatrixX2d>& keypoints,
-                                    const Eigen::Ref<const RowMatrixX3d>& points,
-                                    const CameraIntrinsics& K, const RansacOptions& opt) {
-  check_inputs(keypoints, points, K);
+void check_ransac_options(const RansacOptions& opt) {
   if (!(opt.max_reprojection_error > 0) || !std::isfinite(opt.max_reprojection_error))
     throw std::invalid_argument("max_reprojection_error must be a finite value > 0 (pixels), got " +
                                 std::to_string(opt.max_reprojection_error));
@@ -157,6 +159,13 @@ RansacResult estimate_absolute_pose(const Eigen::Ref<const RowMatrixX2d>& keypoi
   if (opt.refine_iterations < 0)
     throw std::invalid_argument("refine_iterations must be >= 0, got " +
                                 std::to_string(opt.refine_iterations));
+}
+
+RansacResult estimate_absolute_pose(const Eigen::Ref<const RowMatrixX2d>& keypoints,
+                                    const Eigen::Ref<const RowMatrixX3d>& points,
+                                    const CameraIntrinsics& K, const RansacOptions& opt) {
+  check_inputs(keypoints, points, K);
+  check_ransac_options(opt);
   const Eigen::Index n = keypoints.rows();
   RansacResult res;
   res.inliers.assign(static_cast<std::size_t>(n), 0);
@@ -164,7 +173,13 @@ RansacResult estimate_absolute_pose(const Eigen::Ref<const RowMatrixX2d>& keypoi
   const RowMatrixX2d u = keypoints;
   const RowMatrixX3d X = points;
   const AbsolutePoseEstimator est(u, X, K, opt.max_reprojection_error, opt.refine_iterations);
-  const RansacOutput<CameraPose> best = ransac(est, opt.loop());
+  RansacOutput<CameraPose> best;
+  if (opt.ordered_sampling) {
+    ProsacSampler sampler(static_cast<std::size_t>(n), AbsolutePoseEstimator::kSampleSize, opt.seed);
+    best = ransac(est, opt.loop(), sampler);
+  } else {
+    best = ransac(est, opt.loop());
+  }
   res.iterations = best.iterations;
   if (!best.found || best.score.inliers < 4) return res;
   const double thr2 = opt.max_reprojection_error * opt.max_reprojection_error;

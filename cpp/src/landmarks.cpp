@@ -62,30 +62,65 @@ CodeMatrix PqCodebook::encode(const Eigen::Ref<const RowMatrixXf>& X) const {
 }
 
 namespace {
-// The (at most) K nearest candidates by ADC distance from table t (m x ks), sorted by
-// (distance, index), into d and id; a candidate listed twice is one landmark, kept once.
-// candidates empty: all n rows of codes.  Returns how many were found.
+// Inserts (dist, i) into the sorted (distance, index) list d, id of `have` <= K entries
+// when it belongs there; a landmark already listed (a candidate given twice) is skipped.
 template <int K>
-int nearest(const float* t, int ks, const Eigen::Ref<const CodeMatrix>& codes,
-            const std::vector<std::int64_t>& candidates, Eigen::Index n, float* d, std::int64_t* id) {
-  const bool all = candidates.empty();
-  const auto m = codes.cols();
+inline void insert(float dist, std::int64_t i, int& have, float* d, std::int64_t* id) {
+  if (have == K && !(dist < d[K - 1] || (dist == d[K - 1] && i < id[K - 1]))) return;
+  if (std::find(id, id + have, i) != id + have) return;
+  int at = have < K ? have++ : K - 1;
+  while (at > 0 && (dist < d[at - 1] || (dist == d[at - 1] && i < id[at - 1]))) {
+    d[at] = d[at - 1];
+    id[at] = id[at - 1];
+    --at;
+  }
+  d[at] = dist;
+  id[at] = i;
+}
+
+// The (at most) K nearest of the n coded rows `codes` (n x m, row-major, contiguous;
+// row k is landmark index[k], or k when index is null) by ADC distance from table t
+// (m x ks), sorted by (distance, index), into d and id.  Returns how many were found.
+//
+// Rows go in blocks of kBlock: one sub-space at a time for the whole block, so the
+// kBlock sums are independent chains of additions (one row's sum is a chain of m
+// dependent adds, whose latency, not the table loads, bounded the one-row-at-a-time
+// loop).  Each sum is still accumulated in the order j = 0..m-1, so every distance is
+// bit-identical to the plain loop's.  Partial-distance pruning: once K are held, a block
+// stops as soon as every partial sum in it (checked every kStep sub-spaces) exceeds the
+// K-th distance; exact, since the terms are >= 0 and adding a term >= 0 never decreases
+// a float sum.
+template <int K>
+int nearest(const float* t, int ks, const std::uint8_t* codes, int m, Eigen::Index n,
+            const std::int64_t* index, float* d, std::int64_t* id) {
+  constexpr int kBlock = 8, kStep = 4;
   int have = 0;
-  for (Eigen::Index k = 0; k < n; ++k) {
-    const std::int64_t i = all ? k : candidates[static_cast<std::size_t>(k)];
-    const std::uint8_t* c = codes.row(i).data();
-    float dist = 0;
-    for (Eigen::Index j = 0; j < m; ++j) dist += t[j * ks + c[j]];
-    if (have == K && !(dist < d[K - 1] || (dist == d[K - 1] && i < id[K - 1]))) continue;
-    if (std::find(id, id + have, i) != id + have) continue;
-    int at = have < K ? have++ : K - 1;
-    while (at > 0 && (dist < d[at - 1] || (dist == d[at - 1] && i < id[at - 1]))) {
-      d[at] = d[at - 1];
-      id[at] = id[at - 1];
-      --at;
+  Eigen::Index k = 0;
+  for (; k + kBlock <= n; k += kBlock) {
+    const std::uint8_t* c = codes + k * m;
+    float dist[kBlock] = {};
+    const float bound = have == K ? d[K - 1] : std::numeric_limits<float>::infinity();
+    bool alive = true;
+    int j = 0;
+    while (j < m && alive) {
+      const int stop = std::min(m, j + kStep);
+      for (; j < stop; ++j) {
+        const float* tj = t + static_cast<std::ptrdiff_t>(j) * ks;
+        for (int b = 0; b < kBlock; ++b) dist[b] += tj[c[b * m + j]];
+      }
+      alive = false;
+      for (int b = 0; b < kBlock; ++b) alive = alive || !(dist[b] > bound);
     }
-    d[at] = dist;
-    id[at] = i;
+    if (!alive) continue;
+    for (int b = 0; b < kBlock; ++b)
+      if (!(dist[b] > bound))
+        insert<K>(dist[b], index ? index[k + b] : static_cast<std::int64_t>(k + b), have, d, id);
+  }
+  for (; k < n; ++k) {
+    const std::uint8_t* c = codes + k * m;
+    float dist = 0;
+    for (int j = 0; j < m; ++j) dist += t[static_cast<std::ptrdiff_t>(j) * ks + c[j]];
+    insert<K>(dist, index ? index[k] : static_cast<std::int64_t>(k), have, d, id);
   }
   return have;
 }
@@ -124,11 +159,22 @@ NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMat
   if (positions && !positions->allFinite())
     throw std::invalid_argument("PQ search: positions must be finite");
   const Eigen::Index n = candidates.empty() ? codes.rows() : static_cast<Eigen::Index>(candidates.size());
-  const int ks = cb.ks();
+  const int ks = cb.ks(), m = cb.m();
   NeighborPairs out;
   out.index.setConstant(Q.rows(), 2, -1);
   out.sq_distance.setConstant(Q.rows(), 2, std::numeric_limits<float>::infinity());
   const float sep2 = separation * separation;
+  // The scanned codes as one contiguous n x m block (the candidates gathered once, not
+  // once per query).
+  CodeMatrix gathered;
+  const std::uint8_t* block = codes.data();
+  if (!candidates.empty() || codes.outerStride() != m) {
+    gathered.resize(n, m);
+    for (Eigen::Index k = 0; k < n; ++k)
+      gathered.row(k) = codes.row(candidates.empty() ? k : candidates[static_cast<std::size_t>(k)]);
+    block = gathered.data();
+  }
+  const std::int64_t* index = candidates.empty() ? nullptr : candidates.data();
   for (Eigen::Index q = 0; q < Q.rows(); ++q) {
     const RowMatrixXf T = cb.distance_table(Q.row(q).data());
     // The plain search needs the 2 nearest; the distinct second neighbour is looked for
@@ -136,8 +182,8 @@ NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMat
     constexpr int K = kDistinctNeighbours;
     std::array<float, K> d;
     std::array<std::int64_t, K> id;
-    const int have = separation > 0 ? nearest<K>(T.data(), ks, codes, candidates, n, d.data(), id.data())
-                                    : nearest<2>(T.data(), ks, codes, candidates, n, d.data(), id.data());
+    const int have = separation > 0 ? nearest<K>(T.data(), ks, block, m, n, index, d.data(), id.data())
+                                    : nearest<2>(T.data(), ks, block, m, n, index, d.data(), id.data());
     if (have == 0) continue;
     int second = have > 1 ? 1 : -1;
     if (separation > 0) {
@@ -217,6 +263,7 @@ LandmarkQueryResult LandmarkMap::localize(const Eigen::Ref<const RowMatrixX2d>& 
                                 std::to_string(opt.image_height));
   if (!(opt.visibility_margin >= 0) || !(opt.max_depth > 0))
     throw std::invalid_argument("visibility_margin must be >= 0 and max_depth > 0");
+  check_ransac_options(opt.ransac);
 
   if (!opt.restrict_to_prior) return localize_once(keypoints, descriptors, K, prior, opt, false);
   LandmarkQueryResult res = localize_once(keypoints, descriptors, K, prior, opt, true);
@@ -245,6 +292,7 @@ LandmarkQueryResult LandmarkMap::localize_once(const Eigen::Ref<const RowMatrixX
     res.num_candidates = static_cast<int>(size());
   }
   std::vector<Eigen::Index> qi, li;
+  std::vector<float> score;  // d1^2 / d2^2 of each match (0: no second neighbour)
   if (res.num_candidates >= 2) {
     // An empty candidate list means "all"; only pass it when restricting.
     const NeighborPairs nn = pq_search_2nn(codebook_, codes_, descriptors, cand,
@@ -256,8 +304,15 @@ LandmarkQueryResult LandmarkMap::localize_once(const Eigen::Ref<const RowMatrixX
       if (nn.index(q, 0) >= 0 && (nn.index(q, 1) < 0 || nn.sq_distance(q, 0) < r2 * nn.sq_distance(q, 1))) {
         qi.push_back(q);
         li.push_back(static_cast<Eigen::Index>(nn.index(q, 0)));
+        score.push_back(nn.index(q, 1) < 0 ? 0.0f : nn.sq_distance(q, 0) / nn.sq_distance(q, 1));
       }
   }
+  // Ordered sampling takes the matches best first: by the ratio test's score, ties in
+  // query order.
+  std::vector<std::size_t> order(qi.size());
+  for (std::size_t k = 0; k < order.size(); ++k) order[k] = k;
+  if (opt.ransac.ordered_sampling)
+    std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) { return score[a] < score[b]; });
   const auto t1 = clock::now();
   res.seconds_matching = std::chrono::duration<double>(t1 - t0).count();
   res.num_matches = static_cast<int>(qi.size());
@@ -265,8 +320,9 @@ LandmarkQueryResult LandmarkMap::localize_once(const Eigen::Ref<const RowMatrixX
   RowMatrixX2d u(res.num_matches, 2);
   RowMatrixX3d X(res.num_matches, 3);
   for (int k = 0; k < res.num_matches; ++k) {
-    u.row(k) = keypoints.row(qi[static_cast<std::size_t>(k)]);
-    X.row(k) = positions_.row(li[static_cast<std::size_t>(k)]).cast<double>();
+    const std::size_t o = order[static_cast<std::size_t>(k)];
+    u.row(k) = keypoints.row(qi[o]);
+    X.row(k) = positions_.row(li[o]).cast<double>();
   }
   const RansacResult rr = estimate_absolute_pose(u, X, K, opt.ransac);
   res.seconds_ransac = std::chrono::duration<double>(clock::now() - t1).count();

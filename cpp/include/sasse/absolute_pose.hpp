@@ -35,6 +35,9 @@ struct RansacOptions {
   bool local_optimization = true;  ///< LO step: refine each new best on its inliers
   int refine_iterations = 30;      ///< LM iterations of the final refinement (0: none)
   std::uint64_t seed = 0;          ///< sampling is deterministic for a given seed
+  /// PROSAC (sasse/ransac.hpp ProsacSampler and its early exit): the rows are taken
+  /// as sorted best match first; false: uniform sampling, rows in any order.
+  bool ordered_sampling = false;
   /// The settings of the RANSAC loop itself (sasse/ransac.hpp).
   RansacLoopOptions loop() const {
     return {min_iterations, max_iterations, confidence, local_optimization, seed};
@@ -50,11 +53,17 @@ struct RansacResult {
   double rms_error = 0.0;             ///< RMS reprojection error of the inliers (pixels)
 };
 
+/// Throws std::invalid_argument naming the field unless max_reprojection_error is finite
+/// and > 0, 0 <= min_iterations <= max_iterations, max_iterations >= 1, 0 < confidence
+/// < 1 and refine_iterations >= 0.
+void check_ransac_options(const RansacOptions& options);
+
 /// LO-RANSAC absolute pose.  keypoints: n x 2 pixels; points: n x 3 world points
 /// (metres).  The model with the lowest MSAC cost sum min(e^2, thr^2) wins; inliers
 /// have e < thr and positive depth.  Throws std::invalid_argument on shape mismatch,
 /// non-finite input, non-positive focal lengths or threshold, bad iteration counts.
-/// n < 4 returns success = false.
+/// n < 4 returns success = false.  With options.ordered_sampling the rows must come
+/// best match first (LandmarkMap::localize sorts them by the ratio test's d1 / d2).
 RansacResult estimate_absolute_pose(const Eigen::Ref<const RowMatrixX2d>& keypoints,
                                     const Eigen::Ref<const RowMatrixX3d>& points,
                                     const CameraIntrinsics& K, const RansacOptions& options = {});

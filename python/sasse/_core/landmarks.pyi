@@ -44,7 +44,7 @@ class LandmarkMap:
         """
     def __len__(self) -> int:
         ...
-    def localize(self, keypoints: typing.Any, descriptors: typing.Any, K: typing.Any, prior: typing.Any, *, ratio: typing.SupportsFloat | typing.SupportsIndex = 0.949999988079071, separation: typing.SupportsFloat | typing.SupportsIndex = 0.05000000074505806, restrict_to_prior: bool = True, retry_all: bool = True, image_size: typing.Any = None, margin: typing.SupportsFloat | typing.SupportsIndex = 0.5, max_depth: typing.SupportsFloat | typing.SupportsIndex = 50.0, min_inliers: typing.SupportsInt | typing.SupportsIndex = 12, threshold: typing.SupportsFloat | typing.SupportsIndex = 4.0, max_iterations: typing.SupportsInt | typing.SupportsIndex = 10000, seed: typing.SupportsInt | typing.SupportsIndex = 0) -> dict:
+    def localize(self, keypoints: typing.Any, descriptors: typing.Any, K: typing.Any, prior: typing.Any, *, ratio: typing.SupportsFloat | typing.SupportsIndex = 0.949999988079071, separation: typing.SupportsFloat | typing.SupportsIndex = 0.05000000074505806, restrict_to_prior: bool = True, retry_all: bool = True, image_size: typing.Any = None, margin: typing.SupportsFloat | typing.SupportsIndex = 0.5, max_depth: typing.SupportsFloat | typing.SupportsIndex = 50.0, min_inliers: typing.SupportsInt | typing.SupportsIndex = 12, threshold: typing.SupportsFloat | typing.SupportsIndex = 4.0, max_iterations: typing.SupportsInt | typing.SupportsIndex = 10000, seed: typing.SupportsInt | typing.SupportsIndex = 0, ordered_sampling: bool = False) -> dict:
         """
         Refine the prior pose (7,) from keypoints (q, 2) pixels and descriptors (q, d):
         ADC 2-NN + ratio test, the second neighbour at least `separation` metres from the
@@ -53,7 +53,8 @@ class LandmarkMap:
         that falls back is matched again against all of them), LO-RANSAC P3P, LM.
         Returns a dict: pose (the prior when not refined), refined, retried_all,
         num_candidates, num_matches, num_inliers, inlier_ratio, confidence,
-        seconds_matching, seconds_ransac.
+        seconds_matching, seconds_ransac.  ordered_sampling: PROSAC on the matches sorted
+        by the ratio test's d1 / d2, with its early exit.
         """
     def visible(self, prior: typing.Any, K: typing.Any, width: typing.SupportsInt | typing.SupportsIndex, height: typing.SupportsInt | typing.SupportsIndex, margin: typing.SupportsFloat | typing.SupportsIndex = 0.5, max_depth: typing.SupportsFloat | typing.SupportsIndex = 50.0) -> numpy.typing.NDArray[numpy.int64]:
         """

@@ -6,12 +6,13 @@ import numpy
 import numpy.typing
 import typing
 __all__: list[str] = ['estimate_absolute_pose', 'fit_line_ransac', 'from_pose', 'p3p', 'refine_absolute_pose', 'to_pose']
-def estimate_absolute_pose(keypoints: typing.Any, points: typing.Any, K: typing.Any, *, threshold: typing.SupportsFloat | typing.SupportsIndex = 4.0, min_iterations: typing.SupportsInt | typing.SupportsIndex = 20, max_iterations: typing.SupportsInt | typing.SupportsIndex = 10000, confidence: typing.SupportsFloat | typing.SupportsIndex = 0.9999, local_optimization: bool = True, refine_iterations: typing.SupportsInt | typing.SupportsIndex = 30, seed: typing.SupportsInt | typing.SupportsIndex = 0) -> dict:
+def estimate_absolute_pose(keypoints: typing.Any, points: typing.Any, K: typing.Any, *, threshold: typing.SupportsFloat | typing.SupportsIndex = 4.0, min_iterations: typing.SupportsInt | typing.SupportsIndex = 20, max_iterations: typing.SupportsInt | typing.SupportsIndex = 10000, confidence: typing.SupportsFloat | typing.SupportsIndex = 0.9999, local_optimization: bool = True, refine_iterations: typing.SupportsInt | typing.SupportsIndex = 30, seed: typing.SupportsInt | typing.SupportsIndex = 0, ordered_sampling: bool = False) -> dict:
     """
     LO-RANSAC around P3P, then LM on the inliers.  keypoints: (n, 2) pixels; points:
     (n, 3) world (metres); K: (3, 3) or (4,) [fx, fy, cx, cy]; threshold in pixels.
     Returns a dict: success, R, t (world-to-camera), pose (7,) [q(R^T), -R^T t],
     inliers (n,) bool, num_inliers, iterations, rms_error (pixels).
+    ordered_sampling: PROSAC with its early exit, the rows taken best match first.
     """
 def fit_line_ransac(points: typing.Any, *, threshold: typing.SupportsFloat | typing.SupportsIndex, min_iterations: typing.SupportsInt | typing.SupportsIndex = 20, max_iterations: typing.SupportsInt | typing.SupportsIndex = 10000, confidence: typing.SupportsFloat | typing.SupportsIndex = 0.9999, local_optimization: bool = True, seed: typing.SupportsInt | typing.SupportsIndex = 0, samples: typing.Any = None) -> dict:
     """
