@@ -300,3 +300,25 @@ def test_localize_rejects_ransac_options_it_cannot_honour(kwargs, msg, ordered):
     with pytest.raises(ValueError, match=msg):
         lm.localize(kp, D, K, np.array([1.0, 0, 0, 0, 0, 0, 0]), restrict_to_prior=False, separation=0.0,
                     ratio=1.0, min_inliers=4, ordered_sampling=ordered, **kwargs)
+
+
+def test_realtime_validation_carve_leaves_a_gap_before_the_held_out_block():
+    from sasse.experiments.realtime import carve_validation
+
+    seqs = np.repeat(["seq-01", "seq-02", "seq-03"], 50)
+    fit, val = carve_validation(seqs, fraction=0.2, gap=10)
+    np.testing.assert_array_equal(val, np.arange(140, 150))
+    np.testing.assert_array_equal(fit, np.arange(130))          # frames 130..139 in neither
+    with pytest.raises(ValueError, match="cannot carve a validation split from 3 training frames"):
+        carve_validation(["a", "a", "a"], fraction=0.5, gap=10)
+
+
+def test_realtime_preset_rule_is_the_most_accurate_within_the_budget():
+    from sasse.experiments.realtime import choose_preset
+
+    rows = [dict(name="slow", total_ms=90.0, within_5cm_5deg=1.0, median_m=0.002),
+            dict(name="a", total_ms=19.0, within_5cm_5deg=0.9, median_m=0.010),
+            dict(name="b", total_ms=12.0, within_5cm_5deg=0.9, median_m=0.004),
+            dict(name="c", total_ms=5.0, within_5cm_5deg=0.6, median_m=0.001)]
+    assert choose_preset(rows, 20.0)["name"] == "b"
+    assert choose_preset(rows, 4.0) is None
