@@ -62,9 +62,8 @@ def test_stage_refine(benchmark, scene, config):
     kp, desc = rt.extract(scene.frames[0], f)
     prior = part["core"].predict(np.ascontiguousarray(part["vlad"].transform([desc]), np.float32)[0])
     lm = part["maps"][layout][0]
-    r = benchmark(lm.localize, kp, desc, scene.K, prior, restrict_to_prior=mode == "prior", image_size=scene.size,
-                  ordered_sampling=True)
-    benchmark.extra_info.update(candidates=r["num_candidates"], matches=r["num_matches"], inliers=r["num_inliers"])
+    r = benchmark(lm.localize, kp, desc, scene.K, prior, rt.query_options(scene, mode, True))
+    benchmark.extra_info.update(candidates=r.num_candidates, matches=r.num_matches, inliers=r.num_inliers)
 
 
 @pytest.mark.parametrize("config", list(CONFIGS))

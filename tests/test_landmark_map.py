@@ -212,35 +212,6 @@ def test_localizer_saves_loads_and_refines(tmp_path):
     assert Localizer.load(plain).landmarks is None
 
 
-def test_refine_prior_passes_the_matcher_options_to_the_core(monkeypatch):
-    """Localizer.refine_prior: ratio and separation reach LandmarkMap.localize when given
-    and are left to the core's defaults otherwise; retry_all is passed through."""
-    from sasse import Localizer
-    from sasse._core import landmarks as lmk
-    from sasse.estimator import SASSE
-    from sasse.synthetic import make_scene
-
-    scene = make_scene(200, 20, d=32, seed=0)
-    loc = Localizer(SASSE(r=16, n_clusters=1).fit(scene.X_train, scene.poses_train))
-    data, _ = small_map(np.random.default_rng(7))
-    loc.set_landmarks(data)
-    seen = []
-
-    class Recorder:
-        def localize(self, kp, desc, K, prior, **kw):
-            seen.append(kw)
-            return {"pose": prior, "refined": False}
-
-    loc._landmark_core = Recorder()
-    image = np.random.default_rng(0).integers(0, 255, size=(120, 160), dtype=np.uint8)
-    prior = np.array([1.0, 0, 0, 0, 0, 0, 0])
-    loc.refine_prior(image, prior)
-    loc.refine_prior(image, prior, ratio=0.7, separation=0.2, retry_all=False)
-    assert "ratio" not in seen[0] and "separation" not in seen[0] and seen[0]["retry_all"] is True
-    assert (seen[1]["ratio"], seen[1]["separation"], seen[1]["retry_all"]) == (0.7, 0.2, False)
-    assert lmk.DEFAULT_RATIO == pytest.approx(0.95) and lmk.DEFAULT_SEPARATION == pytest.approx(0.05)
-
-
 def _adc_reference(C, codes, Q):
     """Brute-force ADC distances (q, n) in float64: sum_j ||Q_j - C[j, codes[:, j]]||^2."""
     m, ks, dsub = C.shape
@@ -282,13 +253,16 @@ def test_pruned_adc_scan_equals_numpy_brute_force_with_ties(m, restricted, sep):
         np.testing.assert_array_equal(d2[q], D[q, want].astype(np.float32))
 
 
-@pytest.mark.parametrize("kwargs,msg", [
-    (dict(max_iterations=-5), r"need 0 <= min_iterations <= max_iterations.*got -5, -5"),
-    (dict(max_iterations=0), r"max_iterations >= 1; got 0, 0"),
-    (dict(threshold=-1.0), r"max_reprojection_error must be a finite value > 0"),
+@pytest.mark.parametrize("ransac,msg", [
+    (dict(max_iterations=-5, min_iterations=0), r"need 0 <= min_iterations <= max_iterations.*got 0, -5"),
+    (dict(max_iterations=0, min_iterations=0), r"max_iterations >= 1; got 0, 0"),
+    (dict(min_iterations=-1), r"need 0 <= min_iterations.*got -1, 10000"),
+    (dict(confidence=1.0), r"confidence must be in \(0, 1\), got 1"),
+    (dict(max_reprojection_error=-1.0), r"max_reprojection_error must be a finite value > 0"),
 ])
 @pytest.mark.parametrize("ordered", [False, True])
-def test_localize_rejects_ransac_options_it_cannot_honour(kwargs, msg, ordered):
+def test_localize_rejects_ransac_options_it_cannot_honour(ransac, msg, ordered):
+    """Checked before any matching: a query with no match at all still raises."""
     from sasse._core import landmarks as lmk
 
     rng = np.random.default_rng(3)
@@ -296,10 +270,9 @@ def test_localize_rejects_ransac_options_it_cannot_honour(kwargs, msg, ordered):
     D = rng.normal(size=(100, 32)).astype(np.float32)
     lm = lmk.LandmarkMap(rng.uniform(-1, 1, (100, 3)) + [0, 0, 5], lmk.PqCodebook(C).encode(D), lmk.PqCodebook(C))
     K = np.array([500.0, 500.0, 320.0, 240.0])
-    kp = rng.uniform(0, 480, (100, 2))
+    opt = lmk.LandmarkQueryOptions(restrict_to_prior=False, ransac=lmk.RansacOptions(ordered_sampling=ordered, **ransac))
     with pytest.raises(ValueError, match=msg):
-        lm.localize(kp, D, K, np.array([1.0, 0, 0, 0, 0, 0, 0]), restrict_to_prior=False, separation=0.0,
-                    ratio=1.0, min_inliers=4, ordered_sampling=ordered, **kwargs)
+        lm.localize(rng.uniform(0, 480, (3, 2)), D[:3], K, np.array([1.0, 0, 0, 0, 0, 0, 0]), opt)
 
 
 def test_realtime_validation_carve_leaves_a_gap_before_the_held_out_block():

@@ -214,16 +214,21 @@ def _query(scene, f, layout, mode, gray, ordered: bool):
     c2 = time.thread_time()
     prior = part["core"].predict(x)
     c3 = time.thread_time()
-    if len(kp) >= 4:
-        r = lm.localize(kp, desc, scene.K, prior, restrict_to_prior=mode == "prior", retry_all=True,
-                        image_size=scene.size, ordered_sampling=ordered)
-    else:
-        r = {"pose": prior, "refined": False, "seconds_matching": 0.0, "seconds_ransac": 0.0, "num_inliers": 0}
+    r = lm.localize(kp, desc, scene.K, prior, query_options(scene, mode, ordered))
     c4 = time.thread_time()
     ms = {"features": 1e3 * (c1 - c0), "descriptor": 1e3 * (c2 - c1), "prior": 1e3 * (c3 - c2),
-          "matching_wall": 1e3 * r["seconds_matching"], "ransac_wall": 1e3 * r["seconds_ransac"],
+          "matching_wall": 1e3 * r.seconds_matching, "ransac_wall": 1e3 * r.seconds_ransac,
           "refine": 1e3 * (c4 - c3), "total": 1e3 * (c4 - c0), "keypoints": len(kp)}
-    return np.asarray(r["pose"]), bool(r["refined"]), ms
+    return np.asarray(r.pose), bool(r.refined), ms
+
+
+def query_options(scene, mode: str, ordered: bool):
+    """The C++ LandmarkQueryOptions of a candidate mode (``prior``: restricted, then all
+    on a fall-back; ``all``), the C++ defaults otherwise."""
+    from sasse._core import landmarks as lmk
+
+    return lmk.LandmarkQueryOptions(restrict_to_prior=mode == "prior", retry_all=True, image_width=scene.size[0],
+                                    image_height=scene.size[1], ransac=lmk.RansacOptions(ordered_sampling=ordered))
 
 
 def _errors(P, truth):
@@ -337,7 +342,13 @@ def _register():
               "features x map layout x candidate mode: per-stage latency on one core against the share within 5 cm")
     def experiment_realtime(ctx, out) -> Section:
         """:func:`main` on the experiment's scene (a 7-Scenes folder with depth PNGs)."""
-        root = Path(ctx.dataset.root)
+        root = None if getattr(ctx, "_fixed", None) else Path(ctx.dataset.root)
+        if root is None or not (root / "TrainSplit.txt").is_file():
+            sec = Section("The refined query in real time")
+            sec.text("Not run: the study times the refined query from images and builds maps from depth; it "
+                     "needs a 7-Scenes scene folder with depth PNGs, and this context has none.")
+            sec.data.update(rows=[], skipped="no 7-Scenes images")
+            return sec
         argv = [str(root), "--out", str(out), "--val", "10" if ctx.quick else "20",
                 "--cache", str((ctx.cache_dir or Path(out)) / "realtime")]
         main(argv)
