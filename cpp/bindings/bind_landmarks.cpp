@@ -101,6 +101,8 @@ void bind_landmarks(py::module_& parent) {
       .field("local_optimization", &sasse::RansacOptions::local_optimization, "LO step on each new best")
       .field("refine_iterations", &sasse::RansacOptions::refine_iterations, "LM iterations of the final refinement")
       .field("seed", &sasse::RansacOptions::seed, "sampling is deterministic for a given seed")
+      .field("ordered_sampling", &sasse::RansacOptions::ordered_sampling,
+             "PROSAC with its early exit, the rows taken best match first")
       .finish();
 
   StructBinding<sasse::LandmarkQueryOptions>(m, "LandmarkQueryOptions",

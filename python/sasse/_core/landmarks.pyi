@@ -106,6 +106,14 @@ class RansacOptions:
     def min_iterations(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
         ...
     @property
+    def ordered_sampling(self) -> bool:
+        """
+        PROSAC with its early exit, the rows taken best match first
+        """
+    @ordered_sampling.setter
+    def ordered_sampling(self, arg0: bool) -> None:
+        ...
+    @property
     def refine_iterations(self) -> int:
         """
         LM iterations of the final refinement
