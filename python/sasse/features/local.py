@@ -21,6 +21,14 @@ where absent, ``LocalFeatures("akaze")`` raises :class:`FeatureUnavailableError`
 ``orb_levels`` (ORB), ``octaves`` (the others) and ``downscale`` (every kind: the image
 is shrunk before detection).
 
+Contrast normalisation (``contrast``, every kind): SIFT's contrast threshold and the
+other detectors' thresholds are absolute grey-level differences, so a dark, low-contrast
+image (dusk, under-exposure) loses most of its keypoints.  :func:`normalize_contrast`
+maps the grey image, before detection, to a fixed contrast (see :data:`CONTRAST_MODES`),
+which makes the thresholds relative to the image's contrast; the descriptors
+(gradient histograms normalised to unit length, binary intensity comparisons) are
+invariant to such an affine change, and only the detection sees it.
+
 Images are paths or numpy arrays: 2-D grayscale, or H x W x 3 (BGR, as ``cv2.imread``
 gives) / H x W x 4 (BGRA) colour, converted to grayscale with ``cv2.cvtColor``.  uint8
 is used as is, uint16 is scaled by 1/257, float images are taken as [0, 1].  An image
@@ -36,6 +44,7 @@ import numpy as np
 from sasse import _core
 
 __all__ = ["LOCAL_KINDS", "KIND_TABLE", "LOCAL_DIMS", "PACKED_BYTES", "DOWNSCALES", "FeatureUnavailableError", "available_kinds",
+           "CONTRAST_MODES", "normalize_contrast",
            "LocalFeatures", "ImageReadError", "read_image", "to_gray",
            "DEFAULT_MAX_PIXELS", "max_image_pixels"]
 
@@ -57,6 +66,50 @@ OCTAVE_RANGE = {k: tuple(KIND_TABLE[k]["octave_range"]) for k in LOCAL_KINDS
                 if KIND_TABLE[k]["octave_range"] is not None}
 #: Image shrink factors before detection.
 DOWNSCALES = (1, 2, 4)
+#: Contrast normalisations of the grey image before detection (:func:`normalize_contrast`).
+CONTRAST_MODES = ("none", "std", "stretch", "clahe")
+#: The "std" mode's target: mean and standard deviation in grey levels.
+STD_TARGET = (128.0, 48.0)
+#: The "stretch" mode's percentiles, mapped to 0 and 255.
+STRETCH_PERCENTILES = (1.0, 99.0)
+#: The "clahe" mode's OpenCV CLAHE clip limit and tile grid.
+CLAHE_SETTINGS = (2.0, (8, 8))
+
+
+def normalize_contrast(gray, mode: str = "std") -> np.ndarray:
+    """A uint8 grey image ``(H, W)`` mapped to a fixed contrast before detection.
+
+    * ``"none"``: unchanged.
+    * ``"std"``: ``clip(round(m + s (x - mean) / max(std, 1)))`` with ``(m, s)`` =
+      :data:`STD_TARGET` (an affine map: every detector threshold becomes relative to
+      the image's standard deviation).
+    * ``"stretch"``: the :data:`STRETCH_PERCENTILES` (p_lo, p_hi) percentiles to 0 and
+      255, ``clip(round(255 (x - p_lo) / max(p_hi - p_lo, 1)))``.
+    * ``"clahe"``: OpenCV's contrast-limited adaptive histogram equalisation
+      (:data:`CLAHE_SETTINGS`), a local, non-affine map.
+    """
+    import cv2
+
+    if mode not in CONTRAST_MODES:
+        raise ValueError(f"contrast must be one of {CONTRAST_MODES}, got {mode!r}")
+    g = np.asarray(gray)
+    if g.dtype != np.uint8 or g.ndim != 2:
+        raise ValueError(f"normalize_contrast needs a 2-D uint8 image, got {g.dtype} of shape {g.shape}")
+    if mode == "none" or g.size == 0:
+        return g
+    if mode == "clahe":
+        return cv2.createCLAHE(clipLimit=CLAHE_SETTINGS[0], tileGridSize=CLAHE_SETTINGS[1]).apply(g)
+    if mode == "std":
+        mean, std = cv2.meanStdDev(g)
+        a = STD_TARGET[1] / max(float(std[0, 0]), 1.0)
+        b = STD_TARGET[0] - a * float(mean[0, 0])
+    else:
+        hist = np.bincount(g.ravel(), minlength=256).cumsum()
+        lo, hi = (int(np.searchsorted(hist, q / 100.0 * g.size)) for q in STRETCH_PERCENTILES)
+        a = 255.0 / max(hi - lo, 1)
+        b = -a * lo
+    lut = np.clip(np.floor(a * np.arange(256) + b + 0.5), 0, 255).astype(np.uint8)
+    return cv2.LUT(g, lut)
 
 
 class ImageReadError(ValueError):
@@ -251,10 +304,13 @@ class LocalFeatures:
     downscale : {1, 2, 4}, default 1
         The grayscale image is shrunk by this factor (``cv2.resize``, area averaging)
         before detection: 640 x 480 becomes 320 x 240 at 2.
+    contrast : {"none", "std", "stretch", "clahe"}, default "none"
+        Contrast normalisation of the (shrunk) grey image before detection
+        (:func:`normalize_contrast`).
     """
 
     def __init__(self, kind: str = "sift", max_features: int = 1000, orb_levels: int = 8, octaves=None,
-                 downscale: int = 1):
+                 downscale: int = 1, contrast: str = "none"):
         if kind not in LOCAL_KINDS:
             raise ValueError(f"kind must be one of {LOCAL_KINDS}, got {kind!r}")
         if isinstance(max_features, bool) or not isinstance(max_features, (int, np.integer)) or max_features < 0:
@@ -273,6 +329,8 @@ class LocalFeatures:
                 raise ValueError(f"octaves must be an integer in [{lo}, {hi}] for {kind}, got {octaves!r}")
         if isinstance(downscale, bool) or downscale not in DOWNSCALES:
             raise ValueError(f"downscale must be one of {DOWNSCALES}, got {downscale!r}")
+        if not isinstance(contrast, str) or contrast not in CONTRAST_MODES:
+            raise ValueError(f"contrast must be one of {CONTRAST_MODES}, got {contrast!r}")
         if kind in _FACTORIES:
             opencv_factory(kind)        # FeatureUnavailableError now, not in an extraction worker
         self.kind = kind
@@ -280,6 +338,7 @@ class LocalFeatures:
         self.orb_levels = int(orb_levels)
         self.octaves = None if octaves is None or int(octaves) == DEFAULT_OCTAVES[kind] else int(octaves)
         self.downscale = int(downscale)
+        self.contrast = contrast
         self._detector = None
 
     @property
@@ -301,16 +360,19 @@ class LocalFeatures:
         p = {"kind": self.kind, "max_features": self.max_features, "orb_levels": self.orb_levels}
         if not self.default_scales:      # absent at the defaults: older caches and files keep their keys
             p.update(octaves=self.octaves, downscale=self.downscale)
+        if self.contrast != "none":
+            p["contrast"] = self.contrast
         return p
 
     def __repr__(self):
         extra = (f", orb_levels={self.orb_levels}" if self.kind == "orb" else "") + \
             (f", octaves={self.octaves}" if self.octaves is not None else "") + \
-            (f", downscale={self.downscale}" if self.downscale != 1 else "")
+            (f", downscale={self.downscale}" if self.downscale != 1 else "") + \
+            (f", contrast={self.contrast!r}" if self.contrast != "none" else "")
         return f"LocalFeatures(kind={self.kind!r}, max_features={self.max_features}{extra})"
 
     def __getstate__(self):             # OpenCV detectors do not pickle; rebuilt lazily
-        return {**self.params(), "octaves": self.octaves, "downscale": self.downscale}
+        return {**self.params(), "octaves": self.octaves, "downscale": self.downscale, "contrast": self.contrast}
 
     def __setstate__(self, state):
         self.__init__(**state)
@@ -331,14 +393,15 @@ class LocalFeatures:
         return self._detector
 
     def prepare(self, gray) -> np.ndarray:
-        """The grayscale image the detector sees (shrunk by ``downscale``)."""
+        """The grayscale image the detector sees: shrunk by ``downscale``, then
+        contrast-normalised (``contrast``)."""
         import cv2
 
-        if self.downscale == 1:
-            return gray
-        h, w = gray.shape[:2]
-        return cv2.resize(gray, (max(1, w // self.downscale), max(1, h // self.downscale)),
-                          interpolation=cv2.INTER_AREA)
+        if self.downscale != 1:
+            h, w = gray.shape[:2]
+            gray = cv2.resize(gray, (max(1, w // self.downscale), max(1, h // self.downscale)),
+                              interpolation=cv2.INTER_AREA)
+        return normalize_contrast(gray, self.contrast)
 
     def detect(self, gray) -> list:
         """Keypoints of a prepared image (:meth:`prepare`), strongest ``max_features``;
