@@ -234,3 +234,16 @@ def test_contrast_is_a_parameter_that_survives_pickling_and_stays_out_of_default
 def test_bad_contrast_input_is_named(call, pattern):
     with pytest.raises(ValueError, match=pattern):
         call()
+
+
+# ------------------------------------------------------------------ the experiment's split
+def test_validation_is_the_last_fifth_of_the_last_sequence_after_a_gap():
+    from sasse.experiments.lighting import carve_validation
+
+    seq = np.array(["a"] * 30 + ["b"] * 100)
+    fit, val = carve_validation(seq, fraction=0.2, gap=10)
+    np.testing.assert_array_equal(val, np.arange(110, 130))
+    np.testing.assert_array_equal(fit, np.r_[np.arange(0, 30), np.arange(30, 100)])
+    assert not set(fit) & set(val) and not set(range(100, 110)) & set(fit)
+    with pytest.raises(ValueError, match="cannot carve a validation split from 1 training frames"):
+        carve_validation(np.array(["a"]))

@@ -189,25 +189,58 @@ def lighting_rows(root, split: str, *, contrasts=CANDIDATES, variants=None, map_
     return rows
 
 
-COLUMNS = [("scene", "scene", "{}"), ("contrast", "contrast", "{}"), ("variant", "variant", "{}"),
-           ("frames", "frames", "{}"), ("within_5cm_5deg", "5 cm / 5°", "{:.1%}"),
-           ("median_cm", "median cm", "{:.2f}"), ("prior_median_m", "prior m", "{:.2f}"),
-           ("prior_median_deg", "prior °", "{:.1f}"), ("refined", "refined", "{:.0%}"),
-           ("wrong_of_refined", "refined > 25 cm or 5°", "{:.1%}"), ("median_keypoints", "keypoints", "{:.0f}")]
+def pivot_markdown(rows) -> str:
+    """Markdown: one line per (scene, contrast), one column per variant: the share within
+    5 cm / 5 deg (and its ratio to the native share), then the prior's medians and the
+    share of refined frames > 25 cm or 5 deg off, and the median keypoints."""
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    keys = list(dict.fromkeys((r["scene"], r["contrast"]) for r in rows))
+    by = {(r["scene"], r["contrast"], r["variant"]): r for r in rows}
+    head = "| scene | contrast | " + " | ".join(variants) + " | worst ratio | refined > 25 cm or 5° (max) |"
+    out = [head, "|---|---|" + "---:|" * (len(variants) + 2)]
+    for sc, c in keys:
+        nat = by.get((sc, c, "native"))
+        cells, ratios, wrong = [], [], []
+        for v in variants:
+            r = by.get((sc, c, v))
+            if r is None:
+                cells.append("-")
+                continue
+            ratio = r["within_5cm_5deg"] / nat["within_5cm_5deg"] if nat and nat["within_5cm_5deg"] else float("nan")
+            if v != "native":
+                ratios.append(ratio)
+            wrong.append(r["wrong_of_refined"])
+            cells.append(f"{r['within_5cm_5deg']:.1%}" + ("" if v == "native" else f" ({ratio:.2f}x)"))
+        out.append(f"| {sc} | {c} | " + " | ".join(cells) + f" | {min(ratios):.2f}x | {max(wrong):.1%} |")
+    out += ["", "| scene | contrast | " + " | ".join(variants) + " |", "|---|---|" + "---|" * len(variants)]
+    for sc, c in keys:
+        cells = []
+        for v in variants:
+            r = by.get((sc, c, v))
+            cells.append("-" if r is None else f"{r['prior_median_m']:.2f} m / {r['prior_median_deg']:.1f}°, "
+                                               f"{r['median_keypoints']:.0f} kp")
+        out.append(f"| {sc} | {c} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
 
 
 @register("lighting", "Any light", "the landmark map's share under dusk, blur, JPEG and gamma query variants")
 def lighting(ctx, out) -> Section:
     """The landmark map's share under dusk, blur, JPEG and gamma query variants."""
+    from sasse.datasets.sevenscenes import depth_path
+
     sec = Section("Any light")
-    root = Path(ctx.dataset.image_paths[0]).parents[1] if len(ctx.dataset) else None
-    if root is None or not ctx.dataset.intrinsics:
-        sec.text(f"Not run: {ctx.dataset.name} has no images with camera intrinsics.")
+    ds = ctx.dataset
+    if not ds.intrinsics or not len(ds) or depth_path(ds.image_paths[0]) is None:
+        sec.text(f"Not run: {ds.name} has no 7-Scenes frames with depth and camera intrinsics (the map needs both).")
+        sec.data.update(rows=[])
         return sec
     kw = dict(map_step=6, n_query=10) if ctx.quick else {}
-    rows = lighting_rows(root, "test", contrasts=("none", CHOSEN), work=Path(out) / "work", log=ctx.log, **kw)
-    sec.text(f"{root.name}: contrast normalisation `{CHOSEN}` (chosen on validation variants) against none.")
-    sec.table(rows, COLUMNS)
+    rows = lighting_rows(Path(ds.root), "test", contrasts=("none", CHOSEN), work=Path(out) / "work", log=ctx.log,
+                         **kw)
+    sec.text(f"{ds.name}: one extraction per frame feeds the VLAD prior and the depth landmark map; contrast "
+             f"normalisation `{CHOSEN}` (chosen on validation variants) against none.  Test variants: "
+             f"{', '.join(TEST_VARIANTS[1:])}.")
+    sec.text(pivot_markdown(rows))
     write_rows(Path(out) / "lighting.csv", rows)
     sec.csv(Path(out) / "lighting.csv")
     sec.data.update(rows=rows)
@@ -219,7 +252,7 @@ def main(argv=None):
     import argparse
 
     ap = argparse.ArgumentParser()
-    ap.add_argument("split", choices=("validation", "test"))
+    ap.add_argument("split", choices=("validation", "test", "markdown"))
     ap.add_argument("out")
     ap.add_argument("roots", nargs="+")
     ap.add_argument("--contrasts", default=",".join(CANDIDATES))
@@ -230,6 +263,10 @@ def main(argv=None):
     import cv2
 
     cv2.setNumThreads(1)
+    if a.split == "markdown":          # lighting markdown OUT.md ROWS.json...
+        rows = [r for f in a.roots for r in json.loads(Path(f).read_text())]
+        Path(a.out).write_text(pivot_markdown(rows))
+        return 0
     rows = []
     for r in a.roots:
         rows += lighting_rows(r, a.split, contrasts=tuple(a.contrasts.split(",")), map_step=a.map_step,
