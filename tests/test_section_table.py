@@ -141,10 +141,15 @@ def test_local_feature_table_gives_each_extractor_setting_its_own_code():
     assert (rows["rootsift"]["contrast_threshold"], rows["rootsift-map"]["contrast_threshold"]) == (0.04, 0.01)
     assert CONTRAST_THRESHOLD == 0.01
     # Python's names are read from the table (the documented codes and OpenCV's sizes)
-    assert LOCAL_CODES == {"sift": 0, "rootsift": 1, "orb": 2, "akaze": 3, "brisk": 4}
-    assert LOCAL_DIMS == {"sift": 128, "rootsift": 128, "orb": 256, "akaze": 488, "brisk": 512}
+    assert LOCAL_CODES == {"sift": 0, "rootsift": 1, "orb": 2, "akaze": 3, "brisk": 4, "rootsift-map": 5,
+                           "rootsift-map-std": 6}
+    assert LOCAL_DIMS == {"sift": 128, "rootsift": 128, "orb": 256, "akaze": 488, "brisk": 512, "rootsift-map": 128,
+                          "rootsift-map-std": 128}
     assert PACKED_BYTES == {"orb": 32, "akaze": 61, "brisk": 64}
-    assert DEFAULT_OCTAVES == {"sift": 3, "rootsift": 3, "akaze": 4, "brisk": 3}
+    assert DEFAULT_OCTAVES == {"sift": 3, "rootsift": 3, "akaze": 4, "brisk": 3, "rootsift-map": 3,
+                               "rootsift-map-std": 3}
+    # the contrast-normalised map kind is a row of its own; no other row normalises
+    assert {n: r["contrast"] for n, r in rows.items() if r["contrast"] != "none"} == {"rootsift-map-std": "std"}
     assert OCTAVE_RANGE["brisk"] == (0, 8) and "orb" not in OCTAVE_RANGE
 
 
@@ -161,7 +166,7 @@ def test_a_user_feature_row_is_read_from_the_file(plain):
     m = loads(with_sections(plain, [(b"LKND", lknd([(256, 128, False, "my-desc")])), (b"VLAD", vlad(local=256))]))
     row = [r for r in _core.local_features(m) if r["user"]]
     assert row == [{"code": 256, "name": "my-desc", "dim": 128, "binary": False, "contrast_threshold": 0.0,
-                    "user": True, "default_octaves": None, "octave_range": None}]
+                    "user": True, "contrast": "none", "default_octaves": None, "octave_range": None}]
     assert _core.VladEncoder.from_model(m).local == 256
     # without the row, code 256 names nothing
     with pytest.raises(sasse.FormatError, match=r"'VLAD' section: local feature kind: expected 0 \(sift\)"):

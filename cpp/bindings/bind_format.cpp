@@ -61,6 +61,7 @@ py::dict kind_row(const sasse::LocalFeatureRow& r) {
   d["binary"] = r.binary;
   d["contrast_threshold"] = r.contrast_threshold;
   d["user"] = r.user;
+  d["contrast"] = r.contrast;
   const sasse::LocalFeatureInfo* f = sasse::find_local_feature(r.code);
   d["default_octaves"] = f && f->default_octaves >= 0 ? py::object(py::int_(f->default_octaves)) : py::none();
   d["octave_range"] = f && f->min_octaves >= 0 ? py::object(py::make_tuple(f->min_octaves, f->max_octaves))
@@ -101,7 +102,7 @@ void bind_sections(py::module_& m) {
     return l;
   }, py::arg("model") = py::none(),
      "The local-feature kind table (sasse/local_features.hpp): one dict (code, name, dim, binary,\n"
-     "contrast_threshold, user, default_octaves, octave_range) per row; with a model, its 'LKND' rows too.");
+     "contrast_threshold, user, contrast, default_octaves, octave_range) per row; with a model, its 'LKND' rows too.");
   m.def("list_sections", [](const py::bytes& data, const py::object& source) {
     const std::string b = bytes_of(data);
     py::list l;

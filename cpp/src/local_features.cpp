@@ -35,7 +35,8 @@ std::string local_settings_error(std::uint32_t code, std::uint32_t max_features,
 
 std::vector<LocalFeatureRow> builtin_local_features() {
   std::vector<LocalFeatureRow> rows;
-  for (const auto& f : kLocalFeatures) rows.push_back({f.code, f.name, f.dim, f.binary, f.contrast_threshold, false});
+  for (const auto& f : kLocalFeatures)
+    rows.push_back({f.code, f.name, f.dim, f.binary, f.contrast_threshold, false, f.contrast});
   return rows;
 }
 

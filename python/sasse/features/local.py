@@ -13,6 +13,10 @@ Every kind returns float32 descriptors ``(n, D)``:
 * ``akaze``: OpenCV AKAZE (MLDB descriptor, 61 bytes) unpacked the same way, D = 488
   (the last 2 bits of OpenCV's 486-bit string are always 0).
 * ``brisk``: OpenCV BRISK (64 bytes) unpacked, D = 512.
+* ``rootsift-map``: RootSIFT at the landmark map's SIFT contrast threshold 0.01 (more,
+  weaker keypoints than OpenCV's 0.04), D = 128.
+* ``rootsift-map-std``: ``rootsift-map`` on the grey image after the ``"std"`` contrast
+  normalisation (below), robust to exposure, D = 128.
 
 None needs learned weights.  SIFT and ORB are in every OpenCV; AKAZE and BRISK are in
 OpenCV 4's main module and in opencv-contrib 5 (OpenCV 5.x's main package dropped them):
@@ -48,9 +52,10 @@ __all__ = ["LOCAL_KINDS", "KIND_TABLE", "LOCAL_DIMS", "PACKED_BYTES", "DOWNSCALE
            "LocalFeatures", "ImageReadError", "read_image", "to_gray",
            "DEFAULT_MAX_PIXELS", "max_image_pixels"]
 
-#: The kinds this module extracts (the global descriptor's settings); the landmark map's
-#: RootSIFT is its own row of the table (``rootsift-map``, sasse.landmarks.build).
-LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk")
+#: The kinds this module extracts; ``rootsift-map`` is RootSIFT at the landmark map's
+#: contrast threshold (0.01), ``rootsift-map-std`` the same after the "std" contrast
+#: normalisation (the table's ``contrast`` column).
+LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map", "rootsift-map-std")
 #: The C++ local-feature table (sasse/local_features.hpp), one row per extractor setting:
 #: name -> row (code, dim, binary, contrast_threshold, default_octaves, octave_range).
 KIND_TABLE = {row["name"]: row for row in _core.local_features()}
@@ -64,6 +69,8 @@ DEFAULT_OCTAVES = {k: KIND_TABLE[k]["default_octaves"] for k in LOCAL_KINDS
                    if KIND_TABLE[k]["default_octaves"] is not None}
 OCTAVE_RANGE = {k: tuple(KIND_TABLE[k]["octave_range"]) for k in LOCAL_KINDS
                 if KIND_TABLE[k]["octave_range"] is not None}
+#: Each kind's contrast normalisation before detection (the table's ``contrast`` column).
+KIND_CONTRAST = {k: KIND_TABLE[k].get("contrast", "none") for k in LOCAL_KINDS}
 #: Image shrink factors before detection.
 DOWNSCALES = (1, 2, 4)
 #: Contrast normalisations of the grey image before detection (:func:`normalize_contrast`).
@@ -287,7 +294,7 @@ class LocalFeatures:
 
     Parameters
     ----------
-    kind : {"sift", "rootsift", "orb", "akaze", "brisk"}, default "sift"
+    kind : {"sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map", "rootsift-map-std"}, default "sift"
     max_features : int, default 1000
         Cap on keypoints per image (the strongest are kept: SIFT's and ORB's
         ``nfeatures``; AKAZE and BRISK keypoints sorted by response).  0 means no cap
@@ -304,13 +311,15 @@ class LocalFeatures:
     downscale : {1, 2, 4}, default 1
         The grayscale image is shrunk by this factor (``cv2.resize``, area averaging)
         before detection: 640 x 480 becomes 320 x 240 at 2.
-    contrast : {"none", "std", "stretch", "clahe"}, default "none"
+    contrast : {"none", "std", "stretch", "clahe"} or None, default None
         Contrast normalisation of the (shrunk) grey image before detection
-        (:func:`normalize_contrast`).
+        (:func:`normalize_contrast`); None: the kind's own (:data:`KIND_CONTRAST`,
+        "std" for ``rootsift-map-std``, else "none").  A model file records the kind
+        only: a file's features are normalised when its kind says so.
     """
 
     def __init__(self, kind: str = "sift", max_features: int = 1000, orb_levels: int = 8, octaves=None,
-                 downscale: int = 1, contrast: str = "none"):
+                 downscale: int = 1, contrast=None):
         if kind not in LOCAL_KINDS:
             raise ValueError(f"kind must be one of {LOCAL_KINDS}, got {kind!r}")
         if isinstance(max_features, bool) or not isinstance(max_features, (int, np.integer)) or max_features < 0:
@@ -329,8 +338,10 @@ class LocalFeatures:
                 raise ValueError(f"octaves must be an integer in [{lo}, {hi}] for {kind}, got {octaves!r}")
         if isinstance(downscale, bool) or downscale not in DOWNSCALES:
             raise ValueError(f"downscale must be one of {DOWNSCALES}, got {downscale!r}")
+        if contrast is None:
+            contrast = KIND_CONTRAST[kind]
         if not isinstance(contrast, str) or contrast not in CONTRAST_MODES:
-            raise ValueError(f"contrast must be one of {CONTRAST_MODES}, got {contrast!r}")
+            raise ValueError(f"contrast must be one of {CONTRAST_MODES} or None, got {contrast!r}")
         if kind in _FACTORIES:
             opencv_factory(kind)        # FeatureUnavailableError now, not in an extraction worker
         self.kind = kind
@@ -360,7 +371,7 @@ class LocalFeatures:
         p = {"kind": self.kind, "max_features": self.max_features, "orb_levels": self.orb_levels}
         if not self.default_scales:      # absent at the defaults: older caches and files keep their keys
             p.update(octaves=self.octaves, downscale=self.downscale)
-        if self.contrast != "none":
+        if self.contrast != KIND_CONTRAST[self.kind]:     # absent at the kind's own
             p["contrast"] = self.contrast
         return p
 
@@ -368,7 +379,7 @@ class LocalFeatures:
         extra = (f", orb_levels={self.orb_levels}" if self.kind == "orb" else "") + \
             (f", octaves={self.octaves}" if self.octaves is not None else "") + \
             (f", downscale={self.downscale}" if self.downscale != 1 else "") + \
-            (f", contrast={self.contrast!r}" if self.contrast != "none" else "")
+            (f", contrast={self.contrast!r}" if self.contrast != KIND_CONTRAST[self.kind] else "")
         return f"LocalFeatures(kind={self.kind!r}, max_features={self.max_features}{extra})"
 
     def __getstate__(self):             # OpenCV detectors do not pickle; rebuilt lazily
@@ -389,7 +400,8 @@ class LocalFeatures:
             elif self.kind == "brisk":
                 self._detector = opencv_factory("brisk")(octaves=o)
             else:
-                self._detector = cv2.SIFT_create(nfeatures=self.max_features, nOctaveLayers=o)
+                self._detector = cv2.SIFT_create(nfeatures=self.max_features, nOctaveLayers=o,
+                                                 contrastThreshold=KIND_TABLE[self.kind]["contrast_threshold"])
         return self._detector
 
     def prepare(self, gray) -> np.ndarray:
@@ -452,7 +464,7 @@ class LocalFeatures:
         if self.max_features and len(desc) > self.max_features:
             # SIFT may return a few more than nfeatures (ties in response)
             desc = desc[:self.max_features]
-        if self.kind == "rootsift":
+        if self.kind in ("rootsift", "rootsift-map", "rootsift-map-std"):
             desc /= np.maximum(desc.sum(axis=1, keepdims=True), np.float32(1e-12))
             np.sqrt(desc, out=desc)
         return np.ascontiguousarray(desc)
