@@ -234,24 +234,24 @@ def test_the_normalised_map_kind_is_a_row_of_the_header_table():
     text = (Path(__file__).parents[1] / "cpp" / "include" / "sasse" / "local_features.hpp").read_text()
     rows = re.findall(r'\{(\d+), "([a-z-]+)", (\d+), (true|false), ([0-9.]+), (-?\d+), (-?\d+), (-?\d+), "(\w+)"\}', text)
     header = {r[1]: (int(r[0]), int(r[2]), float(r[4]), r[8]) for r in rows}
-    assert header["rootsift-map-std"] == (6, 128, 0.01, "std")
-    assert all(c == "none" for n, (_, _, _, c) in header.items() if n != "rootsift-map-std")
+    assert header["rootsift-map-clahe"] == (6, 128, 0.01, "clahe")
+    assert all(c == "none" for n, (_, _, _, c) in header.items() if n != "rootsift-map-clahe")
     bound = {r["name"]: (r["code"], r["dim"], r["contrast_threshold"], r["contrast"]) for r in _core.local_features()}
     assert bound == header
 
 
 def test_the_normalised_map_kind_equals_the_map_kind_on_the_normalised_image():
     g = (_scene_gray(4) * 0.08).astype(np.uint8)      # very dark: most keypoints fall under 0.01
-    lf = LocalFeatures("rootsift-map-std", 500)
-    assert lf.contrast == "std" and "contrast" not in lf.params() and "contrast" not in repr(lf)
+    lf = LocalFeatures("rootsift-map-clahe", 500)
+    assert lf.contrast == "clahe" and "contrast" not in lf.params() and "contrast" not in repr(lf)
     got = lf.compute(g)
-    # reference: OpenCV SIFT at the map's threshold on the numpy-normalised image, RootSIFT by hand
-    ref_img = np.clip(np.floor(128 + 48 * (g - g.mean()) / g.std() + 0.5), 0, 255).astype(np.uint8)
+    # reference: OpenCV SIFT at the map's threshold on OpenCV's CLAHE of the image, RootSIFT by hand
+    ref_img = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8)).apply(g)
     _, d = cv2.SIFT_create(nfeatures=500, contrastThreshold=0.01).detectAndCompute(ref_img, None)
     d = np.sqrt(d[:500] / d[:500].sum(1, keepdims=True))
-    assert got.shape[1] == 128 and abs(len(got) - len(d)) <= 0.05 * len(d)
+    np.testing.assert_allclose(got, d, atol=1e-6)
     assert len(LocalFeatures("rootsift-map", 500).compute(g)) < 0.8 * len(got)
-    assert LocalFeatures("rootsift-map-std", 500, contrast="none").params()["contrast"] == "none"
+    assert LocalFeatures("rootsift-map-clahe", 500, contrast="none").params()["contrast"] == "none"
 
 
 @pytest.mark.parametrize("call,pattern", [

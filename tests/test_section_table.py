@@ -142,14 +142,14 @@ def test_local_feature_table_gives_each_extractor_setting_its_own_code():
     assert CONTRAST_THRESHOLD == 0.01
     # Python's names are read from the table (the documented codes and OpenCV's sizes)
     assert LOCAL_CODES == {"sift": 0, "rootsift": 1, "orb": 2, "akaze": 3, "brisk": 4, "rootsift-map": 5,
-                           "rootsift-map-std": 6}
+                           "rootsift-map-clahe": 6}
     assert LOCAL_DIMS == {"sift": 128, "rootsift": 128, "orb": 256, "akaze": 488, "brisk": 512, "rootsift-map": 128,
-                          "rootsift-map-std": 128}
+                          "rootsift-map-clahe": 128}
     assert PACKED_BYTES == {"orb": 32, "akaze": 61, "brisk": 64}
     assert DEFAULT_OCTAVES == {"sift": 3, "rootsift": 3, "akaze": 4, "brisk": 3, "rootsift-map": 3,
-                               "rootsift-map-std": 3}
+                               "rootsift-map-clahe": 3}
     # the contrast-normalised map kind is a row of its own; no other row normalises
-    assert {n: r["contrast"] for n, r in rows.items() if r["contrast"] != "none"} == {"rootsift-map-std": "std"}
+    assert {n: r["contrast"] for n, r in rows.items() if r["contrast"] != "none"} == {"rootsift-map-clahe": "clahe"}
     assert OCTAVE_RANGE["brisk"] == (0, 8) and "orb" not in OCTAVE_RANGE
 
 

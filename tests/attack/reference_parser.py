@@ -44,7 +44,7 @@ KNOWN_TAGS = (b"VLAD", b"FISH", b"LOCF", b"LKND", b"CAMK", b"LMPQ", b"LMKS", b"S
 #: The built-in rows of the local-feature kind table: code -> (name, D once unpacked, binary)
 LOCAL_KINDS = {0: ("sift", 128, False), 1: ("rootsift", 128, False), 2: ("orb", 256, True),
                3: ("akaze", 488, True), 4: ("brisk", 512, True), 5: ("rootsift-map", 128, False),
-               6: ("rootsift-map-std", 128, False)}
+               6: ("rootsift-map-clahe", 128, False)}
 ORB = 2
 #: LOCF octaves: OpenCV's default, and the range of each kind (ORB has none: orb_levels).
 DEFAULT_OCTAVES = 0xFFFFFFFF

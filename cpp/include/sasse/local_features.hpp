@@ -24,15 +24,15 @@ struct LocalFeatureInfo {
   double contrast_threshold; ///< OpenCV SIFT contrastThreshold of the SIFT-based rows, else 0
   int default_octaves;       ///< OpenCV's default scale levels (`octaves`); -1: none (ORB: orb_levels)
   int min_octaves, max_octaves;  ///< accepted `octaves` (LOCF); -1: none
-  const char* contrast;      ///< grey-image normalisation before detection ("none", "std": features/local.py)
+  const char* contrast;      ///< grey-image normalisation before detection ("none", "clahe": features/local.py)
 };
 
 /// The built-in kinds.  rootsift (1) is the global descriptor's RootSIFT (OpenCV's
 /// default contrast threshold 0.04); rootsift-map (5) is the landmark map's, which
 /// detects at 0.01 for more, weaker keypoints.  A landmark section of version 1 wrote
-/// code 1 for the map's setting: the reader reads it as 5.  rootsift-map-std (6) is
-/// rootsift-map after the "std" contrast normalisation of the grey image (mean 128,
-/// standard deviation 48), robust to exposure; the other rows detect on the image as is.
+/// code 1 for the map's setting: the reader reads it as 5.  rootsift-map-clahe (6) is
+/// rootsift-map after OpenCV's CLAHE of the grey image (clip limit 2, 8 x 8 tiles),
+/// robust to exposure; the other rows detect on the image as is.
 inline constexpr LocalFeatureInfo kLocalFeatures[] = {
     {0, "sift", 128, false, 0.04, 3, 1, 8, "none"},
     {1, "rootsift", 128, false, 0.04, 3, 1, 8, "none"},
@@ -40,7 +40,7 @@ inline constexpr LocalFeatureInfo kLocalFeatures[] = {
     {3, "akaze", 488, true, 0.0, 4, 1, 8, "none"},
     {4, "brisk", 512, true, 0.0, 3, 0, 8, "none"},
     {5, "rootsift-map", 128, false, 0.01, 3, 1, 8, "none"},
-    {6, "rootsift-map-std", 128, false, 0.01, 3, 1, 8, "std"},
+    {6, "rootsift-map-clahe", 128, false, 0.01, 3, 1, 8, "clahe"},
 };
 
 /// Codes from here on name a user's own feature (an 'LKND' row); below, built-in only.

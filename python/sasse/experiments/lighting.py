@@ -34,7 +34,7 @@ VALIDATION_VARIANTS = ("native", "dusk:0.4,1.3", "blur:1.2", "jpeg:40", "gamma:0
 TEST_VARIANTS = ("native", "dusk:0.3,1.4", "blur:1.5", "jpeg:30", "gamma:0.6", "gamma:1.6")
 #: Contrast normalisations compared on validation, and the one chosen there.
 CANDIDATES = ("none", "std", "clahe")
-CHOSEN = "std"
+CHOSEN = "clahe"
 #: Frames left out between the fitting frames and the validation block.
 GAP = 10
 #: A refined frame more than this far off counts as a confident wrong pose (metres, deg).

@@ -15,8 +15,8 @@ Every kind returns float32 descriptors ``(n, D)``:
 * ``brisk``: OpenCV BRISK (64 bytes) unpacked, D = 512.
 * ``rootsift-map``: RootSIFT at the landmark map's SIFT contrast threshold 0.01 (more,
   weaker keypoints than OpenCV's 0.04), D = 128.
-* ``rootsift-map-std``: ``rootsift-map`` on the grey image after the ``"std"`` contrast
-  normalisation (below), robust to exposure, D = 128.
+* ``rootsift-map-clahe``: ``rootsift-map`` on the grey image after the ``"clahe"``
+  contrast normalisation (below), robust to exposure, D = 128.
 
 None needs learned weights.  SIFT and ORB are in every OpenCV; AKAZE and BRISK are in
 OpenCV 4's main module and in opencv-contrib 5 (OpenCV 5.x's main package dropped them):
@@ -53,9 +53,9 @@ __all__ = ["LOCAL_KINDS", "KIND_TABLE", "LOCAL_DIMS", "PACKED_BYTES", "DOWNSCALE
            "DEFAULT_MAX_PIXELS", "max_image_pixels"]
 
 #: The kinds this module extracts; ``rootsift-map`` is RootSIFT at the landmark map's
-#: contrast threshold (0.01), ``rootsift-map-std`` the same after the "std" contrast
+#: contrast threshold (0.01), ``rootsift-map-clahe`` the same after the "clahe" contrast
 #: normalisation (the table's ``contrast`` column).
-LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map", "rootsift-map-std")
+LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map", "rootsift-map-clahe")
 #: The C++ local-feature table (sasse/local_features.hpp), one row per extractor setting:
 #: name -> row (code, dim, binary, contrast_threshold, default_octaves, octave_range).
 KIND_TABLE = {row["name"]: row for row in _core.local_features()}
@@ -294,7 +294,7 @@ class LocalFeatures:
 
     Parameters
     ----------
-    kind : {"sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map", "rootsift-map-std"}, default "sift"
+    kind : {"sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map", "rootsift-map-clahe"}, default "sift"
     max_features : int, default 1000
         Cap on keypoints per image (the strongest are kept: SIFT's and ORB's
         ``nfeatures``; AKAZE and BRISK keypoints sorted by response).  0 means no cap
@@ -314,7 +314,7 @@ class LocalFeatures:
     contrast : {"none", "std", "stretch", "clahe"} or None, default None
         Contrast normalisation of the (shrunk) grey image before detection
         (:func:`normalize_contrast`); None: the kind's own (:data:`KIND_CONTRAST`,
-        "std" for ``rootsift-map-std``, else "none").  A model file records the kind
+        "clahe" for ``rootsift-map-clahe``, else "none").  A model file records the kind
         only: a file's features are normalised when its kind says so.
     """
 
@@ -464,7 +464,7 @@ class LocalFeatures:
         if self.max_features and len(desc) > self.max_features:
             # SIFT may return a few more than nfeatures (ties in response)
             desc = desc[:self.max_features]
-        if self.kind in ("rootsift", "rootsift-map", "rootsift-map-std"):
+        if self.kind in ("rootsift", "rootsift-map", "rootsift-map-clahe"):
             desc /= np.maximum(desc.sum(axis=1, keepdims=True), np.float32(1e-12))
             np.sqrt(desc, out=desc)
         return np.ascontiguousarray(desc)
