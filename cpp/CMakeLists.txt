@@ -29,6 +29,8 @@ set(SASSE_PUBLIC_HEADERS
   include/sasse/camera.hpp
   include/sasse/sections.hpp
   include/sasse/local_features.hpp
+  include/sasse/localizer.hpp
+  include/sasse/tracker.hpp
 )
 set(SASSE_GENERATED_HEADERS ${CMAKE_CURRENT_BINARY_DIR}/generated/sasse/version.hpp)
 
@@ -52,7 +54,9 @@ add_library(sasse
   src/p3p.cpp
   src/pose_refinement.cpp
   src/landmarks.cpp
-  src/camera.cpp)
+  src/camera.cpp
+  src/localizer.cpp
+  src/tracker.cpp)
 add_library(sasse::sasse ALIAS sasse)
 set_target_properties(sasse PROPERTIES
   POSITION_INDEPENDENT_CODE ON
@@ -119,7 +123,9 @@ if(SASSE_BUILD_PYTHON)
     bindings/bind_pgo.cpp
     bindings/bind_pose.cpp
     bindings/bind_landmarks.cpp
-    bindings/bind_camera.cpp)
+    bindings/bind_camera.cpp
+    bindings/bind_localizer.cpp
+    bindings/bind_tracker.cpp)
   target_link_libraries(_core PRIVATE sasse::sasse)
   sasse_target_flags(_core)
   install(TARGETS _core LIBRARY DESTINATION sasse)

@@ -14,4 +14,6 @@ PYBIND11_MODULE(_core, m) {
   bind_pose(m);
   bind_landmarks(m);
   bind_camera(m);
+  bind_localizer(m);
+  bind_tracker(m);
 }

@@ -53,8 +53,9 @@ __all__ = ["LOCAL_KINDS", "KIND_TABLE", "LOCAL_DIMS", "PACKED_BYTES", "DOWNSCALE
            "DEFAULT_MAX_PIXELS", "max_image_pixels"]
 
 #: The kinds this module extracts; ``rootsift-map`` is RootSIFT at the landmark map's
-#: contrast threshold (0.01), ``rootsift-map-clahe`` the same after the "clahe" contrast
-#: normalisation (the table's ``contrast`` column).
+#: contrast threshold (0.01), the one extraction a query shares between its global
+#: descriptor and the map's matcher; ``rootsift-map-clahe`` the same after the "clahe"
+#: contrast normalisation (the table's ``contrast`` column).
 LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map", "rootsift-map-clahe")
 #: The C++ local-feature table (sasse/local_features.hpp), one row per extractor setting:
 #: name -> row (code, dim, binary, contrast_threshold, default_octaves, octave_range).
@@ -452,6 +453,24 @@ class LocalFeatures:
         32 ORB, 61 AKAZE, 64 BRISK: 32x smaller): what extraction workers send back and
         what the cache stores."""
         return self.finish(self._detect_and_describe(self.prepare(load_gray(image))))
+
+    def keypoints_and_descriptors(self, image) -> tuple:
+        """``(keypoints (n, 2) float64, descriptors (n, D) float32)`` of an image (path or
+        array): keypoints in the pixels of the image as given (OpenCV's convention, the
+        centre of the top-left pixel at (0, 0); with ``downscale`` s, ``(u + 0.5) s - 0.5``),
+        descriptors as :meth:`compute` gives them, row for row."""
+        gray = self.prepare(load_gray(image))
+        det = self._get_detector()
+        if self.kind in ("akaze", "brisk"):
+            kps = self.detect(gray)
+            kps, desc = det.compute(gray, kps) if kps else ((), None)
+        else:
+            kps, desc = det.detectAndCompute(gray, None)
+        desc = self.expand(self.finish(desc))
+        kp = np.array([k.pt for k in kps[:len(desc)]], np.float64).reshape(-1, 2)
+        if self.downscale != 1:
+            kp = (kp + 0.5) * self.downscale - 0.5
+        return kp, desc
 
     def finish(self, desc) -> np.ndarray:
         """OpenCV's descriptor array (or None) to :meth:`compute_compact`'s layout."""
