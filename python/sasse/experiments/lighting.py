@@ -94,12 +94,21 @@ def extract(paths, contrast: str, max_features: int = 1000, cache=None):
     return feats, np.array(secs), np.array(norm)
 
 
-def _fit(train, feats, seed=0):
-    """(VLAD, SASSE core model, landmark map data) from one extraction of the training frames."""
+#: The local-feature kind of each contrast mode that has a row of its own (the one
+#: query path extracts by kind); other modes are queried through the low-level pieces.
+KIND_OF_CONTRAST = {"none": "rootsift-map", "clahe": "rootsift-map-clahe"}
+
+
+def _fit(train, feats, contrast: str, seed=0):
+    """A :class:`sasse.Localizer` (SASSE prior, VLAD, depth landmark map) from one
+    extraction of the training frames."""
     from sasse.datasets.sevenscenes import depth_path
     from sasse.estimator import MIN_PART_SAMPLES, RECOMMENDED, SASSE, PartTooSmallError
+    from sasse.features.descriptor import ImageDescriptor
+    from sasse.features.local import LocalFeatures
     from sasse.features.vlad import VLAD
     from sasse.landmarks.build import build_map
+    from sasse.localizer import Localizer
 
     vlad = VLAD(n_clusters=8, random_state=seed).fit([d for _, d in feats])
     X = np.stack([vlad.encode(d) for _, d in feats]).astype(np.float64)
@@ -111,20 +120,41 @@ def _fit(train, feats, seed=0):
     depths = [depth_path(p) for p in train.image_paths]
     data, _ = build_map(list(train.image_paths), train.poses, train.sequences, dict(train.intrinsics),
                         source="depth", depths=depths, features=feats, seed=seed)
-    return vlad, est.core_model(est.dtype), data
+    kind = KIND_OF_CONTRAST.get(contrast, "rootsift-map")
+    data.feature = kind
+    loc = Localizer(est, ImageDescriptor(LocalFeatures(kind, 1000, contrast=contrast), vlad))
+    loc.set_landmarks(data)
+    return loc
 
 
-def _query(vlad, core, data, feats):
+def _query(loc, contrast, paths, feats):
+    """(priors, poses, refined, seconds per query) of query frames: through the one
+    query path ``Localizer.localize(image)`` when the contrast mode has a kind of its
+    own, else the VLAD prior and ``LandmarkMap.localize`` on the given features."""
+    from sasse._core.landmarks import LandmarkQueryOptions
+
+    prior, pose, refined, secs = [], [], [], []
+    if contrast in KIND_OF_CONTRAST:
+        for p in paths:
+            r = loc.localize(str(p))
+            prior.append(np.asarray(r.prior, float))
+            pose.append(np.asarray(r.pose, float))
+            refined.append(bool(r.refined))
+            secs.append(r.seconds_total)
+        return np.array(prior), np.array(pose), np.array(refined), np.array(secs)
+    data = loc.landmarks
     lm, K = data.core(), data.K
-    size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
-    prior, pose, refined = [], [], []
+    vlad = loc.descriptor.aggregator
+    opt = LandmarkQueryOptions()
+    opt.image_width, opt.image_height = int(data.intrinsics["width"]), int(data.intrinsics["height"])
     for kp, desc in feats:
-        p = np.asarray(core.predict(vlad.encode(desc).astype(np.float32)), float)
-        r = lm.localize(kp, desc, K, p, restrict_to_prior=True, image_size=size, retry_all=True)
+        p = np.asarray(loc.core.predict(vlad.encode(desc).astype(np.float32)), float)
+        r = lm.localize(kp, desc, K, p, opt)
         prior.append(p)
-        pose.append(r["pose"])
-        refined.append(bool(r["refined"]))
-    return np.array(prior), np.array(pose), np.array(refined)
+        pose.append(np.asarray(r.pose, float))
+        refined.append(bool(r.refined))
+        secs.append(float("nan"))
+    return np.array(prior), np.array(pose), np.array(refined), np.array(secs)
 
 
 def _row(scene, split, contrast, variant, truth, prior, pose, refined, feats, secs, norm):
@@ -173,15 +203,16 @@ def lighting_rows(root, split: str, *, contrasts=CANDIDATES, variants=None, map_
     for contrast in contrasts:
         log(f"lighting: {scene} {split}: contrast {contrast}, {len(fit_ds)} training frames")
         tr, _, _ = extract(fit_ds.image_paths, contrast, cache=work / "cache" / f"{tag}-train-{contrast}.npz")
-        vlad, core, data = _fit(fit_ds, tr)
+        loc = _fit(fit_ds, tr, contrast)
         for v in variants:
             vdir = work / "variants" / scene / v.replace(":", "_").replace(",", "_")
             paths = [vdir / Path(p).resolve().relative_to(root.resolve()) for p in query.image_paths]
             if not all(p.is_file() for p in paths):
                 write_variant(root, vdir, v, query.image_paths, seed=0, overwrite=True)
             feats, secs, norm = extract(paths, contrast, cache=work / "cache" / f"{tag}-{v}-{contrast}.npz")
-            prior, pose, refined = _query(vlad, core, data, feats)
+            prior, pose, refined, total = _query(loc, contrast, paths, feats)
             rows.append(_row(scene, split, contrast, v, query.poses, prior, pose, refined, feats, secs, norm))
+            rows[-1]["ms_query"] = 1e3 * float(np.median(total))
             r = rows[-1]
             log(f"  {v}: {r['within_5cm_5deg']:.1%} within 5 cm / 5 deg, prior {r['prior_median_m']:.2f} m / "
                 f"{r['prior_median_deg']:.1f} deg, wrong of refined {r['wrong_of_refined']:.1%}, "

@@ -28,7 +28,8 @@ __all__ = ["LandmarkMapData", "CAMERA_TAG", "LANDMARKS_TAG", "CODEBOOK_TAG", "MA
 CAMERA_TAG, LANDMARKS_TAG, CODEBOOK_TAG = b"CAMK", b"LMKS", b"LMPQ"
 #: The kinds of the C++ local-feature table that this package extracts for a map
 #: (sasse.landmarks.build.rootsift), name -> code.  The C++ reader accepts any real-valued row.
-MAP_FEATURES = {row["name"]: row["code"] for row in _core.local_features() if row["name"] == "rootsift-map"}
+MAP_FEATURES = {row["name"]: row["code"] for row in _core.local_features()
+                if row["name"] in ("rootsift-map", "rootsift-map-clahe")}
 _CAM = struct.Struct("<IIdddd")
 _PQ = struct.Struct("<IIII")
 _LM = struct.Struct("<IIIIIddd")
