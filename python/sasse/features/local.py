@@ -13,6 +13,10 @@ Every kind returns float32 descriptors ``(n, D)``:
 * ``akaze``: OpenCV AKAZE (MLDB descriptor, 61 bytes) unpacked the same way, D = 488
   (the last 2 bits of OpenCV's 486-bit string are always 0).
 * ``brisk``: OpenCV BRISK (64 bytes) unpacked, D = 512.
+* ``rootsift-map``: RootSIFT at the landmark map's SIFT contrast threshold 0.01 (more,
+  weaker keypoints than OpenCV's 0.04), D = 128.
+* ``rootsift-map-clahe``: ``rootsift-map`` on the grey image after the ``"clahe"``
+  contrast normalisation (below), robust to exposure, D = 128.
 
 None needs learned weights.  SIFT and ORB are in every OpenCV; AKAZE and BRISK are in
 OpenCV 4's main module and in opencv-contrib 5 (OpenCV 5.x's main package dropped them):
@@ -20,6 +24,14 @@ where absent, ``LocalFeatures("akaze")`` raises :class:`FeatureUnavailableError`
 (:func:`available_kinds` lists what this OpenCV has).  Scale knobs:
 ``orb_levels`` (ORB), ``octaves`` (the others) and ``downscale`` (every kind: the image
 is shrunk before detection).
+
+Contrast normalisation (``contrast``, every kind): SIFT's contrast threshold and the
+other detectors' thresholds are absolute grey-level differences, so a dark, low-contrast
+image (dusk, under-exposure) loses most of its keypoints.  :func:`normalize_contrast`
+maps the grey image, before detection, to a fixed contrast (see :data:`CONTRAST_MODES`),
+which makes the thresholds relative to the image's contrast; the descriptors
+(gradient histograms normalised to unit length, binary intensity comparisons) are
+invariant to such an affine change, and only the detection sees it.
 
 Images are paths or numpy arrays: 2-D grayscale, or H x W x 3 (BGR, as ``cv2.imread``
 gives) / H x W x 4 (BGRA) colour, converted to grayscale with ``cv2.cvtColor``.  uint8
@@ -36,13 +48,15 @@ import numpy as np
 from sasse import _core
 
 __all__ = ["LOCAL_KINDS", "KIND_TABLE", "LOCAL_DIMS", "PACKED_BYTES", "DOWNSCALES", "FeatureUnavailableError", "available_kinds",
+           "CONTRAST_MODES", "normalize_contrast",
            "LocalFeatures", "ImageReadError", "read_image", "to_gray",
            "DEFAULT_MAX_PIXELS", "max_image_pixels"]
 
 #: The kinds this module extracts; ``rootsift-map`` is RootSIFT at the landmark map's
 #: contrast threshold (0.01), the one extraction a query shares between its global
-#: descriptor and the map's matcher.
-LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map")
+#: descriptor and the map's matcher; ``rootsift-map-clahe`` the same after the "clahe"
+#: contrast normalisation (the table's ``contrast`` column).
+LOCAL_KINDS = ("sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map", "rootsift-map-clahe")
 #: The C++ local-feature table (sasse/local_features.hpp), one row per extractor setting:
 #: name -> row (code, dim, binary, contrast_threshold, default_octaves, octave_range).
 KIND_TABLE = {row["name"]: row for row in _core.local_features()}
@@ -56,8 +70,54 @@ DEFAULT_OCTAVES = {k: KIND_TABLE[k]["default_octaves"] for k in LOCAL_KINDS
                    if KIND_TABLE[k]["default_octaves"] is not None}
 OCTAVE_RANGE = {k: tuple(KIND_TABLE[k]["octave_range"]) for k in LOCAL_KINDS
                 if KIND_TABLE[k]["octave_range"] is not None}
+#: Each kind's contrast normalisation before detection (the table's ``contrast`` column).
+KIND_CONTRAST = {k: KIND_TABLE[k].get("contrast", "none") for k in LOCAL_KINDS}
 #: Image shrink factors before detection.
 DOWNSCALES = (1, 2, 4)
+#: Contrast normalisations of the grey image before detection (:func:`normalize_contrast`).
+CONTRAST_MODES = ("none", "std", "stretch", "clahe")
+#: The "std" mode's target: mean and standard deviation in grey levels.
+STD_TARGET = (128.0, 48.0)
+#: The "stretch" mode's percentiles, mapped to 0 and 255.
+STRETCH_PERCENTILES = (1.0, 99.0)
+#: The "clahe" mode's OpenCV CLAHE clip limit and tile grid.
+CLAHE_SETTINGS = (2.0, (8, 8))
+
+
+def normalize_contrast(gray, mode: str = "std") -> np.ndarray:
+    """A uint8 grey image ``(H, W)`` mapped to a fixed contrast before detection.
+
+    * ``"none"``: unchanged.
+    * ``"std"``: ``clip(round(m + s (x - mean) / max(std, 1)))`` with ``(m, s)`` =
+      :data:`STD_TARGET` (an affine map: every detector threshold becomes relative to
+      the image's standard deviation).
+    * ``"stretch"``: the :data:`STRETCH_PERCENTILES` (p_lo, p_hi) percentiles to 0 and
+      255, ``clip(round(255 (x - p_lo) / max(p_hi - p_lo, 1)))``.
+    * ``"clahe"``: OpenCV's contrast-limited adaptive histogram equalisation
+      (:data:`CLAHE_SETTINGS`), a local, non-affine map.
+    """
+    import cv2
+
+    if mode not in CONTRAST_MODES:
+        raise ValueError(f"contrast must be one of {CONTRAST_MODES}, got {mode!r}")
+    g = np.asarray(gray)
+    if g.dtype != np.uint8 or g.ndim != 2:
+        raise ValueError(f"normalize_contrast needs a 2-D uint8 image, got {g.dtype} of shape {g.shape}")
+    if mode == "none" or g.size == 0:
+        return g
+    if mode == "clahe":
+        return cv2.createCLAHE(clipLimit=CLAHE_SETTINGS[0], tileGridSize=CLAHE_SETTINGS[1]).apply(g)
+    if mode == "std":
+        mean, std = cv2.meanStdDev(g)
+        a = STD_TARGET[1] / max(float(std[0, 0]), 1.0)
+        b = STD_TARGET[0] - a * float(mean[0, 0])
+    else:
+        hist = np.bincount(g.ravel(), minlength=256).cumsum()
+        lo, hi = (int(np.searchsorted(hist, q / 100.0 * g.size)) for q in STRETCH_PERCENTILES)
+        a = 255.0 / max(hi - lo, 1)
+        b = -a * lo
+    lut = np.clip(np.floor(a * np.arange(256) + b + 0.5), 0, 255).astype(np.uint8)
+    return cv2.LUT(g, lut)
 
 
 class ImageReadError(ValueError):
@@ -235,7 +295,7 @@ class LocalFeatures:
 
     Parameters
     ----------
-    kind : {"sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map"}, default "sift"
+    kind : {"sift", "rootsift", "orb", "akaze", "brisk", "rootsift-map", "rootsift-map-clahe"}, default "sift"
     max_features : int, default 1000
         Cap on keypoints per image (the strongest are kept: SIFT's and ORB's
         ``nfeatures``; AKAZE and BRISK keypoints sorted by response).  0 means no cap
@@ -252,10 +312,15 @@ class LocalFeatures:
     downscale : {1, 2, 4}, default 1
         The grayscale image is shrunk by this factor (``cv2.resize``, area averaging)
         before detection: 640 x 480 becomes 320 x 240 at 2.
+    contrast : {"none", "std", "stretch", "clahe"} or None, default None
+        Contrast normalisation of the (shrunk) grey image before detection
+        (:func:`normalize_contrast`); None: the kind's own (:data:`KIND_CONTRAST`,
+        "clahe" for ``rootsift-map-clahe``, else "none").  A model file records the kind
+        only: a file's features are normalised when its kind says so.
     """
 
     def __init__(self, kind: str = "sift", max_features: int = 1000, orb_levels: int = 8, octaves=None,
-                 downscale: int = 1):
+                 downscale: int = 1, contrast=None):
         if kind not in LOCAL_KINDS:
             raise ValueError(f"kind must be one of {LOCAL_KINDS}, got {kind!r}")
         if isinstance(max_features, bool) or not isinstance(max_features, (int, np.integer)) or max_features < 0:
@@ -274,6 +339,10 @@ class LocalFeatures:
                 raise ValueError(f"octaves must be an integer in [{lo}, {hi}] for {kind}, got {octaves!r}")
         if isinstance(downscale, bool) or downscale not in DOWNSCALES:
             raise ValueError(f"downscale must be one of {DOWNSCALES}, got {downscale!r}")
+        if contrast is None:
+            contrast = KIND_CONTRAST[kind]
+        if not isinstance(contrast, str) or contrast not in CONTRAST_MODES:
+            raise ValueError(f"contrast must be one of {CONTRAST_MODES} or None, got {contrast!r}")
         if kind in _FACTORIES:
             opencv_factory(kind)        # FeatureUnavailableError now, not in an extraction worker
         self.kind = kind
@@ -281,6 +350,7 @@ class LocalFeatures:
         self.orb_levels = int(orb_levels)
         self.octaves = None if octaves is None or int(octaves) == DEFAULT_OCTAVES[kind] else int(octaves)
         self.downscale = int(downscale)
+        self.contrast = contrast
         self._detector = None
 
     @property
@@ -302,16 +372,19 @@ class LocalFeatures:
         p = {"kind": self.kind, "max_features": self.max_features, "orb_levels": self.orb_levels}
         if not self.default_scales:      # absent at the defaults: older caches and files keep their keys
             p.update(octaves=self.octaves, downscale=self.downscale)
+        if self.contrast != KIND_CONTRAST[self.kind]:     # absent at the kind's own
+            p["contrast"] = self.contrast
         return p
 
     def __repr__(self):
         extra = (f", orb_levels={self.orb_levels}" if self.kind == "orb" else "") + \
             (f", octaves={self.octaves}" if self.octaves is not None else "") + \
-            (f", downscale={self.downscale}" if self.downscale != 1 else "")
+            (f", downscale={self.downscale}" if self.downscale != 1 else "") + \
+            (f", contrast={self.contrast!r}" if self.contrast != KIND_CONTRAST[self.kind] else "")
         return f"LocalFeatures(kind={self.kind!r}, max_features={self.max_features}{extra})"
 
     def __getstate__(self):             # OpenCV detectors do not pickle; rebuilt lazily
-        return {**self.params(), "octaves": self.octaves, "downscale": self.downscale}
+        return {**self.params(), "octaves": self.octaves, "downscale": self.downscale, "contrast": self.contrast}
 
     def __setstate__(self, state):
         self.__init__(**state)
@@ -333,14 +406,15 @@ class LocalFeatures:
         return self._detector
 
     def prepare(self, gray) -> np.ndarray:
-        """The grayscale image the detector sees (shrunk by ``downscale``)."""
+        """The grayscale image the detector sees: shrunk by ``downscale``, then
+        contrast-normalised (``contrast``)."""
         import cv2
 
-        if self.downscale == 1:
-            return gray
-        h, w = gray.shape[:2]
-        return cv2.resize(gray, (max(1, w // self.downscale), max(1, h // self.downscale)),
-                          interpolation=cv2.INTER_AREA)
+        if self.downscale != 1:
+            h, w = gray.shape[:2]
+            gray = cv2.resize(gray, (max(1, w // self.downscale), max(1, h // self.downscale)),
+                              interpolation=cv2.INTER_AREA)
+        return normalize_contrast(gray, self.contrast)
 
     def detect(self, gray) -> list:
         """Keypoints of a prepared image (:meth:`prepare`), strongest ``max_features``;
@@ -409,7 +483,7 @@ class LocalFeatures:
         if self.max_features and len(desc) > self.max_features:
             # SIFT may return a few more than nfeatures (ties in response)
             desc = desc[:self.max_features]
-        if self.kind in ("rootsift", "rootsift-map"):
+        if self.kind in ("rootsift", "rootsift-map", "rootsift-map-clahe"):
             desc /= np.maximum(desc.sum(axis=1, keepdims=True), np.float32(1e-12))
             np.sqrt(desc, out=desc)
         return np.ascontiguousarray(desc)
