@@ -137,6 +137,11 @@ BAD = [
     (("PINHOLE", 640, 480, [0.1, 500, 320, 240]), "fx", "fx = 0.1 is not plausible"),
     (("OPENCV", 640, 480, [500, 500, np.inf, 240, 0, 0, 0, 0]), "cx", "parameter cx must be finite, got inf"),
     (("RADIAL", 640, 480, [500, 320, 240, 0.1, -np.inf]), "k2", "parameter k2 must be finite, got -inf"),
+    (("PINHOLE", 640, 480, [500, 500, 700, 240]), "cx",
+     r"PINHOLE principal point cx = 700 lies outside the 640 x 480 image: expected 0 to 640 pixels"),
+    (("OPENCV", 640, 480, [500, 500, 320, -0.5, 0, 0, 0, 0]), "cy",
+     r"OPENCV principal point cy = -0.5 lies outside the 640 x 480 image: expected 0 to 480 pixels"),
+    (("SIMPLE_RADIAL", 64, 48, [50, 64.01, 24, 0.1]), "cx", r"principal point cx = 64.01 lies outside the 64 x 48"),
 ]
 
 
@@ -172,3 +177,10 @@ def test_model_ids_and_bad_lines():
         cam.Camera("PINHOLE", 640.0, 480, [500, 500, 320, 240])
     with pytest.raises(ValueError, match=r"points must have shape \(n, 3\), got \(4, 2\)"):
         cam.Camera("PINHOLE", 640, 480, [500, 500, 320, 240]).project(np.zeros((4, 2)))
+
+
+def test_a_principal_point_on_the_image_border_is_accepted():
+    """[0, width] x [0, height] holds both conventions (OpenCV's pixel centres at integers, COLMAP's at +0.5)."""
+    for cx, cy in ((0.0, 0.0), (640.0, 480.0), (-0.0, 479.5)):
+        c = cam.Camera("PINHOLE", 640, 480, [500.0, 500.0, cx, cy])
+        assert (c.cx, c.cy) == (cx, cy)

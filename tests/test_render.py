@@ -190,3 +190,134 @@ def test_hall_renders_deterministically_in_the_7scenes_layout(tmp_path):
     room = rd.render_dataset(tmp_path / "r", n_sequences=2, frames_per_sequence=3, seed=4, size=(160, 120))
     assert (room / "seq-01" / "frame-000000.color.png").read_bytes() != \
         (a / "seq-01" / "frame-000000.color.png").read_bytes()
+
+
+# ------------------------------------------------------------------ other cameras
+CAMERAS = ["OPENCV 640 480 525 525 319.5 239.5 -0.25 0.05 0 0",
+           "OPENCV 800 600 700 690 402 297 -0.12 0.01 0.002 -0.001",
+           "RADIAL 640 480 500 320 240 0.1 -0.02",
+           "PINHOLE 640 480 630 525 319.5 239.5",
+           "SIMPLE_PINHOLE 800 600 820.3125 399.5 299.5"]
+
+
+def _cv_project(camera, point_cam):
+    """OpenCV's projection of a camera-frame point (the reference, not sasse's)."""
+    import cv2
+
+    p = camera.params
+    K = np.array(camera.K, float)
+    dist = {"OPENCV": lambda: p[4:8], "RADIAL": lambda: [p[3], p[4], 0, 0],
+            "SIMPLE_RADIAL": lambda: [p[3], 0, 0, 0]}.get(camera.model, lambda: [0, 0, 0, 0])()
+    uv, _ = cv2.projectPoints(np.asarray(point_cam, float).reshape(1, 1, 3), np.zeros(3), np.zeros(3), K,
+                              np.asarray(dist, float))
+    return uv.reshape(2)
+
+
+@pytest.mark.parametrize("line", CAMERAS)
+def test_a_marker_lands_where_opencv_projects_it_through_the_camera(line):
+    """A small white square seen through each camera, at the centre and towards the
+    corners (where the distortion moves it by tens of pixels): the centroid of its
+    pixels is cv2.projectPoints of its centre, within the pinhole renderer's 0.6 px."""
+    from sasse._core.camera import Camera
+
+    camera = Camera.parse(line)
+    R, C = rd.camera_rotation(np.radians(90)), np.zeros(3)       # camera x = world x, y = -world z, z = world y
+    moved = 0.0
+    for x, z in ((0.0, 0.0), (1.55, 1.1), (-1.6, -1.15), (1.6, -1.1), (-1.2, 0.9)):
+        center = np.array([x, 3.0, z])
+        img = rd.render_camera(_square_room(center, size=0.035), R, C, camera)
+        assert img.shape == (camera.height, camera.width, 3)
+        ys, xs = np.nonzero(img[..., 0] > 128)
+        pc = R.T @ (center - C)
+        want = _cv_project(camera, pc)
+        if not (8 < want[0] < camera.width - 8 and 8 < want[1] < camera.height - 8):
+            assert xs.size == 0 or not (8 < xs.mean() < camera.width - 8)
+            continue
+        w = img[ys, xs, 0].astype(float)
+        got = np.array([(xs * w).sum() / w.sum(), (ys * w).sum() / w.sum()])
+        # 0.6 px: the pinhole renderer's own rasterization of a few-pixel square (its
+        # pinhole test's bound); the remap through the distortion adds < 0.05 px to it
+        assert xs.size > 12 and np.abs(got - want).max() < 0.6, (center, got, want)
+        np.testing.assert_allclose(camera.project(pc[None])[0], want, atol=1e-6)
+        moved = max(moved, float(np.abs(want - np.array(camera.K)[:2] @ np.r_[pc / pc[2]]).max()))
+    if camera.has_distortion:
+        assert moved > 5                                          # the distortion really moved the markers
+
+
+def test_depth_through_a_distorted_camera_is_the_camera_z():
+    """A fronto-parallel wall 3 m away: camera-z is 3 m at every pixel it covers, distorted or not."""
+    from sasse._core.camera import Camera
+
+    camera = Camera.parse(CAMERAS[0])
+    tex = np.full((8, 8, 3), 200, np.uint8)
+    wall = rd.Room([rd.Plane(np.array([-20.0, 3.0, -20.0]), np.array([40.0, 0, 0]), np.array([0, 0, 40.0]), tex)],
+                   ((0, 0, 0), (1, 1, 1)))
+    img, z = rd.render_camera(wall, rd.camera_rotation(np.radians(90)), np.zeros(3), camera, return_depth=True)
+    assert z.shape == (480, 640) and np.abs(z - 3.0).max() < 1e-5
+    assert img[2:-2, 2:-2, 0].min() == 200 and img[2:-2, 2:-2, 0].max() == 200    # the canvas covers the border
+
+
+def test_render_dataset_through_a_camera_writes_it_for_the_loader(tmp_path):
+    from sasse._core.camera import Camera
+
+    base = rd.render_dataset(tmp_path / "native", n_sequences=2, frames_per_sequence=3, seed=4)
+    out = rd.render_dataset(tmp_path / "opencv", n_sequences=2, frames_per_sequence=3, seed=4, camera=CAMERAS[1],
+                            depth=True)
+    ds, ref = load_7scenes(out), load_7scenes(base)
+    want = Camera.parse(CAMERAS[1])
+    assert (out / "camera.txt").read_text().splitlines()[1] == want.to_string()
+    assert ds.intrinsics["model"] == "OPENCV" and ds.intrinsics["params"] == list(want.params)
+    assert (ds.intrinsics["width"], ds.intrinsics["height"], ds.intrinsics["fx"]) == (800, 600, 700.0)
+    np.testing.assert_array_equal(ds.poses, ref.poses)              # the same trajectory and frames
+    import cv2
+
+    assert cv2.imread(str(ds.image_paths[0])).shape == (600, 800, 3)
+    assert cv2.imread(str(ds.image_paths[0]).replace(".color.", ".depth."), cv2.IMREAD_UNCHANGED).shape == (600, 800)
+    assert not (base / "camera.txt").exists()                       # the built-in camera: as before
+    # the test trajectory alone: the same test frames, byte for byte
+    only = rd.render_dataset(tmp_path / "test-only", n_sequences=2, frames_per_sequence=3, seed=4,
+                             camera=CAMERAS[1], splits=("test",))
+    t = load_7scenes(only)
+    assert (t.splits == "test").all() and len(t) == 3
+    assert [p.read_bytes() for p in t.image_paths] == [p.read_bytes() for p in ds.split("test").image_paths]
+
+
+def test_render_dataset_refuses_a_bad_camera_before_writing(tmp_path):
+    with pytest.raises(ValueError, match=r"camera: camera model 'PINHOL' is not a COLMAP camera model"):
+        rd.render_dataset(tmp_path / "a", n_sequences=1, frames_per_sequence=1, camera="PINHOL 640 480 5 5 3 3")
+    with pytest.raises(ValueError, match=r"camera: PINHOLE principal point cy = 900 lies outside the 640 x 480 image"):
+        rd.render_dataset(tmp_path / "a", n_sequences=1, frames_per_sequence=1,
+                          camera="PINHOLE 640 480 500 500 320 900")
+    with pytest.raises(ValueError, match=r"size \(640, 480\) contradicts the camera's 800 x 600"):
+        rd.render_dataset(tmp_path / "a", n_sequences=1, frames_per_sequence=1, camera=CAMERAS[1], size=(640, 480))
+    with pytest.raises(ValueError, match=r"splits must be a non-empty subset of \('train', 'test'\), got \('val',\)"):
+        rd.render_dataset(tmp_path / "a", n_sequences=1, frames_per_sequence=1, splits=("val",))
+    assert not (tmp_path / "a").exists()
+
+
+def test_the_loader_refuses_a_camera_file_that_contradicts_the_intrinsics(tmp_path):
+    from sasse.datasets.base import DatasetError
+
+    out = rd.render_dataset(tmp_path / "s", n_sequences=2, frames_per_sequence=1, seed=1, camera=CAMERAS[3])
+    assert load_7scenes(out).intrinsics["fx"] == 630.0
+    (out / "intrinsics.txt").write_text("525 525 319.5 239.5 640 480\n")
+    with pytest.raises(DatasetError, match=r"camera.txt: fx = 630 contradicts intrinsics.txt's 525"):
+        load_7scenes(out)
+    (out / "camera.txt").write_text("PINHOLE 640 480 525 525 319.5 239.5 7\n")
+    with pytest.raises(DatasetError, match=r"camera.txt: PINHOLE needs 4 parameters \(fx, fy, cx, cy\), got 5"):
+        load_7scenes(out)
+    (out / "camera.txt").write_text("# nothing\n")
+    with pytest.raises(DatasetError, match=r"camera.txt: expected one line 'MODEL WIDTH HEIGHT PARAMS...', found 0"):
+        load_7scenes(out)
+
+
+def test_sasse_render_camera_that_does_not_parse_is_one_line_and_exit_2(tmp_path, capsys):
+    from sasse.cli import main
+
+    out = tmp_path / "scene"
+    assert main(["render", str(out), "--frames", "1", "--sequences", "1", "--camera", "OPENCV 640 480 525"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--camera: OPENCV needs 8 parameters (fx, fy, cx, cy, k1, k2, p1, p2), got 1" in err[0]
+    assert "Traceback" not in err[0] and not out.exists()
+    assert main(["render", str(out), "--frames", "1", "--sequences", "1", "--camera", "PINHOLE 64 48 50 50 32"]) == 2
+    assert "--camera: PINHOLE needs 4 parameters" in capsys.readouterr().err

@@ -194,7 +194,8 @@ def test_landmark_sections_round_trip_against_struct(plain):
     data = LandmarkMapData.from_arrays(P, encode_pq(C, Dsc), C, intr)
     secs = {t: b for t, b, _ in data.sections()}
     # the writer's bytes, read with struct (independent of both readers)
-    assert struct.unpack("<IIdddd", secs[b"CAMK"]) == (640, 480, 525.0, 520.0, 319.5, 239.5)
+    # CAMK version 2: version, COLMAP model id (1: PINHOLE), width, height, count, parameters
+    assert struct.unpack("<5I4d", secs[b"CAMK"]) == (2, 1, 640, 480, 4, 525.0, 520.0, 319.5, 239.5)
     ver, n, m, feature, maxf = struct.unpack_from("<IIIII", secs[b"LMKS"])
     centre = np.array(struct.unpack_from("<ddd", secs[b"LMKS"], 20))
     assert (ver, n, m, feature, maxf) == (2, 50, 4, 5, 1000)
@@ -206,7 +207,8 @@ def test_landmark_sections_round_trip_against_struct(plain):
     np.testing.assert_array_equal(back.positions16, pos16)
     np.testing.assert_array_equal(back.centre, centre)
     np.testing.assert_array_equal(back.codebook, np.frombuffer(secs[b"LMPQ"], "<f2", offset=16).reshape(C.shape))
-    assert back.intrinsics == intr and back.feature == "rootsift-map" and back.max_features == 1000
+    assert {k: back.intrinsics[k] for k in intr} == intr and back.camera.model == "PINHOLE"
+    assert back.feature == "rootsift-map" and back.max_features == 1000
     assert np.abs(back.positions - P).max() < 2 ** -9       # float16 within 4 m of the centre
     core = _core.landmarks.from_model(model)                  # the C++ user's path
     np.testing.assert_array_equal(core["map"].positions, (pos16.astype(np.float64) + centre).astype(np.float32))
@@ -293,7 +295,7 @@ def test_landmark_values_are_checked_one_by_one(plain):
         loads(data)
     data = with_sections(plain, [(b"CAMK", camk()[:-1])])
     with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'CAMK'] - 8}: 'CAMK' section length: expected 40 "
-                                                r"bytes, found 39"):
+                                                r"bytes \(version 1\) or 20 \+ 8 p bytes \(version 2\), found 39"):
         loads(data)
 
 
@@ -475,7 +477,7 @@ def _good_map(rng, fx=525.0, width=640):
 
 
 @pytest.mark.parametrize("bad, msg", [
-    ({"fx": math.nan}, r"'CAMK' section: fx: expected a finite positive value, found nan"),
+    ({"fx": math.nan}, r"'CAMK' section: camera fx: PINHOLE parameter fx must be finite, got nan"),
     ({"width": 0}, r"'CAMK' section: width: expected 1 <= width <= 1048575, found 0"),
 ])
 def test_set_landmarks_that_raises_leaves_the_localizer_as_it_was(tmp_path, est, bad, msg):

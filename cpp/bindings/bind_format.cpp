@@ -185,6 +185,8 @@ void bind_sections(py::module_& m) {
     d["fy"] = c.fy;
     d["cx"] = c.cx;
     d["cy"] = c.cy;
+    d["camera"] = c.camera->to_string();
+    d["camera_version"] = c.version;
     d["codebook"] = half_array(q.centroids, {static_cast<py::ssize_t>(q.m), static_cast<py::ssize_t>(q.ks),
                                              static_cast<py::ssize_t>(q.dsub)});
     d["version"] = l.version;
@@ -198,7 +200,9 @@ void bind_sections(py::module_& m) {
     return d;
   }, py::arg("model"),
      "The model's landmark-map sections (CAMK, LMPQ, LMKS) parsed in C++: None without LMKS, else a\n"
-     "dict width, height, fx, fy, cx, cy, codebook (m, ks, dsub) float16, version, feature (a kind\n"
+     "dict width, height, fx, fy, cx, cy (the pinhole part), camera (the whole camera, 'MODEL W H\n"
+     "PARAMS...'), camera_version (CAMK's layout, 1 or 2), codebook (m, ks, dsub) float16, version,\n"
+     "feature (a kind\n"
      "code), max_features, centre (3,), positions16 (n, 3) float16, codes (n, m) uint8.");
   m.def("stat_section", [](const py::object& obj) -> py::object {
     const sasse::Model& model = obj.cast<const sasse::Model&>();  // registered later (bind_model)

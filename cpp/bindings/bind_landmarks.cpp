@@ -137,12 +137,14 @@ void bind_landmarks(py::module_& parent) {
         d["feature_kind"] = s->feature_kind;
         d["max_features"] = s->max_features;
         d["map"] = py::cast(std::move(s->map));
+        d["camera"] = py::cast(*s->camera);
         return d;
       },
       py::arg("model"),
       "The model's landmark map parsed in C++ (sasse::landmarks_from_model): None without an\n"
       "LMKS section, else a dict map (LandmarkMap), K (4,) [fx, fy, cx, cy], width, height,\n"
-      "feature_kind, max_features.  Raises ValueError naming the section and byte offset.");
+      "feature_kind, max_features, camera (the whole mapping camera, sasse._core.camera.Camera).\n"
+      "Raises ValueError naming the section and byte offset.");
 
   py::class_<sasse::LandmarkMap>(m, "LandmarkMap", "Landmark positions with PQ descriptor codes.")
       .def(py::init([](const py::object& positions, const py::object& codes,

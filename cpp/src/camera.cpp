@@ -144,6 +144,16 @@ Camera::Camera(const CameraModelInfo& model, std::int64_t width, std::int64_t he
                                short_fmt(kMaxFocalRatio * side) + " pixels (" + short_fmt(kMinFocalRatio) +
                                " to " + short_fmt(kMaxFocalRatio) + " times the larger side)");
   }
+  // The principal point lies in the image: [0, width] x [0, height] holds both the
+  // OpenCV (pixel centres at integers) and the COLMAP (centres at +0.5) conventions.
+  for (const auto& [index, extent] : {std::pair<int, std::int64_t>{model.cx, width}, {model.cy, height}}) {
+    const double v = params_[index];
+    if (v < 0 || v > static_cast<double>(extent))
+      throw CameraError(param_name(model, index),
+                        name + " principal point " + param_name(model, index) + " = " + short_fmt(v) +
+                            " lies outside the " + std::to_string(width) + " x " + std::to_string(height) +
+                            " image: expected 0 to " + std::to_string(extent) + " pixels");
+  }
 }
 
 Camera Camera::parse(const std::string& line) {

@@ -306,7 +306,8 @@ std::optional<StoredLandmarkMap> landmarks_from_model(const Model& model) {
   return StoredLandmarkMap{LandmarkMap(std::move(P), std::move(codes),
                                        PqCodebook(static_cast<int>(q.m), static_cast<int>(q.ks), C)),
                            CameraIntrinsics{c.fx, c.fy, c.cx, c.cy}, static_cast<int>(c.width),
-                           static_cast<int>(c.height), static_cast<int>(l.feature), static_cast<int>(l.max_features)};
+                           static_cast<int>(c.height), static_cast<int>(l.feature), static_cast<int>(l.max_features),
+                           c.camera};
 }
 
 }  // namespace sasse

@@ -221,16 +221,92 @@ std::vector<LocalFeatureRow> parse_feature_kinds(const SectionView& v) {
   return rows;
 }
 
+namespace {
+
+// Where a 'CAMK' body holds each field a CameraError can name.
+struct CameraOffsets {
+  std::size_t model, width, height, count, params;
+};
+
+// A camera the table refuses, as a FormatError at the offset of the field it names.
+[[noreturn]] void bad_camera(BodyReader& rd, const CameraError& e, const CameraModelInfo& model,
+                             const CameraOffsets& at) {
+  const std::string& f = e.field();
+  std::size_t where = f == "model" ? at.model : f == "width" ? at.width : f == "height" ? at.height : at.count;
+  const std::string info = model.params_info;
+  for (std::size_t start = 0, i = 0; f != "parameters"; ++i) {
+    const std::size_t end = info.find(", ", start);
+    if (info.compare(start, end == std::string::npos ? std::string::npos : end - start, f) == 0) {
+      where = at.params + 8 * i;
+      break;
+    }
+    if (end == std::string::npos) break;
+    start = end + 2;
+  }
+  rd.bad(where, "camera " + f + ": " + e.what());
+}
+
+}  // namespace
+
 CameraSection parse_camera(const SectionView& v) {
   BodyReader rd(v, tag_of(SectionId::camera));
-  if (v.size != 40) rd.bad_length("40 bytes");
   CameraSection c;
+  if (v.size == kCameraSectionV1Bytes) {
+    // Version 1: width, height, fx, fy, cx, cy (a PINHOLE camera), no version field.
+    c.version = 1;
+    c.width = rd.u32_in("width", 1, kMaxImageSide);
+    c.height = rd.u32_in("height", 1, kMaxImageSide);
+    c.fx = rd.f64_finite("fx", true);
+    c.fy = rd.f64_finite("fy", true);
+    c.cx = rd.f64_finite("cx", false);
+    c.cy = rd.f64_finite("cy", false);
+    try {
+      c.camera.emplace("PINHOLE", c.width, c.height, std::vector<double>{c.fx, c.fy, c.cx, c.cy});
+    } catch (const CameraError& e) {
+      bad_camera(rd, e, *find_camera_model("PINHOLE"), CameraOffsets{0, 0, 4, 8, 8});
+    }
+    return c;
+  }
+  // Neither 40 bytes nor 20 + 8 p with a version field: a length error, not a version one.
+  const std::uint32_t newest = section_info(SectionId::camera).version;
+  std::uint32_t first = 0;
+  for (int b = 0; b < 4 && v.size >= 4; ++b) first |= std::uint32_t{v.body[b]} << (8 * b);
+  if (v.size < 20 || ((v.size - 20) % 8 != 0 && (first < 2 || first > newest)))
+    rd.bad_length("40 bytes (version 1) or 20 + 8 p bytes (version 2)");
+  c.version = rd.version(2, newest);
+  const std::size_t mat = rd.pos();
+  const auto id = rd.get<std::uint32_t>("model");
+  const CameraModelInfo* model =
+      id <= static_cast<std::uint32_t>(INT32_MAX) ? find_camera_model(static_cast<int>(id)) : nullptr;
   c.width = rd.u32_in("width", 1, kMaxImageSide);
   c.height = rd.u32_in("height", 1, kMaxImageSide);
-  c.fx = rd.f64_finite("fx", true);
-  c.fy = rd.f64_finite("fy", true);
-  c.cx = rd.f64_finite("cx", false);
-  c.cy = rd.f64_finite("cy", false);
+  const std::size_t pat = rd.pos();
+  const auto p = rd.get<std::uint32_t>("num_params");
+  if (!model) {
+    try {
+      if (id <= static_cast<std::uint32_t>(INT32_MAX)) camera_model(static_cast<int>(id));
+    } catch (const CameraError& e) {
+      rd.bad(mat, std::string("camera model: ") + e.what());
+    }
+    rd.bad(mat, "camera model: id " + std::to_string(id) + " is not a COLMAP camera model; supported: " +
+                    camera_model_names_text());
+  }
+  if (p != static_cast<std::uint32_t>(model->num_params))
+    rd.bad(pat, std::string("num_params: expected ") + std::to_string(model->num_params) + " (" + model->name +
+                    ": " + model->params_info + "), found " + std::to_string(p));
+  if (v.size != 20 + 8 * std::size_t{p})
+    rd.bad_length("20 + 8 num_params = " + std::to_string(20 + 8 * std::size_t{p}) + " bytes");
+  std::vector<double> params(p);
+  for (auto& x : params) x = rd.get_f64("params");
+  try {
+    c.camera.emplace(Camera::from_model_id(static_cast<int>(id), c.width, c.height, std::move(params)));
+  } catch (const CameraError& e) {
+    bad_camera(rd, e, *model, CameraOffsets{4, 8, 12, 16, 20});
+  }
+  c.fx = c.camera->fx();
+  c.fy = c.camera->fy();
+  c.cx = c.camera->cx();
+  c.cy = c.camera->cy();
   return c;
 }
 

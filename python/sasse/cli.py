@@ -289,12 +289,18 @@ def _cmd_render(args) -> int:
     from sasse.datasets.render import render_dataset
 
     _check_counts(args, "--frames", "--sequences", "--jobs")
+    camera = None
+    if args.camera is not None:                     # refused before the folder is made
+        from sasse.datasets.camera import parse_camera
+
+        camera = parse_camera("--camera", args.camera)
     out = _check_out_dir(args.out, args.force)
     if args.sequences == 1:
         print("sasse render: warning: one sequence is the test split; the training split is empty "
               "(use --sequences 2 or more to train on it)", file=sys.stderr, flush=True)
     render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed,
-                   n_jobs=args.jobs, progress=_progress(args), scene=args.scene)   # cleans up a folder it made
+                   n_jobs=args.jobs, progress=_progress(args), scene=args.scene,
+                   camera=camera)   # cleans up a folder it made
     seqs = f"{args.sequences} sequence{'s' if args.sequences != 1 else ''}"
     print(f"{out}: {args.scene}, {seqs} x {args.frames} frames in the 7-Scenes layout")
     return 0
@@ -700,6 +706,9 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--seed", type=int, default=0, help="seed of the room, the trajectories and the noise")
     render.add_argument("--jobs", type=int, default=2, help="rendering processes (the output is the same)")
     render.add_argument("--force", action="store_true", help="allow a non-empty output folder")
+    render.add_argument("--camera", metavar='"MODEL W H PARAMS..."', default=None,
+                        help="render through this camera (COLMAP syntax: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, "
+                             "RADIAL, OPENCV; written to camera.txt); default: the built-in 640 x 480 pinhole")
     render.set_defaults(func=_cmd_render)
 
     from sasse.experiments.cli import add_parser as add_experiment_parser

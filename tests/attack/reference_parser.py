@@ -379,19 +379,56 @@ def parse_kinds(body, at):
 
 
 # ------------------------------------------------------------------- landmark sections
-def parse_camera(cam, cam_at):
-    if len(cam) != 40:
-        _refuse("CAMK.length", cam_at, f"CAMK of {len(cam)} bytes")
-    w, hgt, fx, fy, cx, cy = struct.unpack("<IIdddd", cam)
+#: CAMK version 2's camera models (docs/model-format.md: COLMAP's ids and parameter
+#: orders): id -> (name, parameter names).  fx, fy: "f" for the one-focal models.
+CAMERA_MODELS = {0: ("SIMPLE_PINHOLE", ("f", "cx", "cy")), 1: ("PINHOLE", ("fx", "fy", "cx", "cy")),
+                 2: ("SIMPLE_RADIAL", ("f", "cx", "cy", "k")), 3: ("RADIAL", ("f", "cx", "cy", "k1", "k2")),
+                 4: ("OPENCV", ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"))}
+#: Focal lengths within [1e-3, 1e3] times the larger image side.
+FOCAL_RATIO = (1e-3, 1e3)
+
+
+def _check_camera(w, hgt, names, params, cam_at, params_at):
+    """The camera rules of both CAMK versions: finite parameters, focal lengths > 0 and
+    plausible for the size, the principal point in [0, w] x [0, h]."""
     if not (w > 0 and hgt > 0):
         _refuse("CAMK.size", cam_at, f"width {w}, height {hgt}")
-    if not all(math.isfinite(v) for v in (fx, fy, cx, cy)):
-        _refuse("CAMK.finite", cam_at + 8, "intrinsics must be finite")
-    if not (fx > 0 and fy > 0):
-        _refuse("CAMK.focal", cam_at + 8, f"fx {fx}, fy {fy}")
     if not (w < MAX_CAMERA_SIDE and hgt < MAX_CAMERA_SIDE):
         _refuse("CAMK.side_cap", cam_at, f"width {w}, height {hgt} >= 2^20")
-    return {"width": w, "height": hgt, "fx": fx, "fy": fy, "cx": cx, "cy": cy}
+    for i, (n, v) in enumerate(zip(names, params)):
+        if not math.isfinite(v):
+            _refuse("CAMK.finite", params_at + 8 * i, f"{n} = {v}")
+        if n in ("f", "fx", "fy") and not v > 0:
+            _refuse("CAMK.focal", params_at + 8 * i, f"{n} = {v}")
+        if n in ("f", "fx", "fy") and not FOCAL_RATIO[0] * max(w, hgt) <= v <= FOCAL_RATIO[1] * max(w, hgt):
+            _refuse("CAMK.focal_ratio", params_at + 8 * i, f"{n} = {v} for {w} x {hgt}")
+        if (n == "cx" and not 0 <= v <= w) or (n == "cy" and not 0 <= v <= hgt):
+            _refuse("CAMK.principal_point", params_at + 8 * i, f"{n} = {v} outside {w} x {hgt}")
+    p = dict(zip(names, params))
+    f = p.get("f")
+    return {"width": w, "height": hgt, "fx": p.get("fx", f), "fy": p.get("fy", f), "cx": p["cx"], "cy": p["cy"]}
+
+
+def parse_camera(cam, cam_at):
+    if len(cam) == 40:                     # version 1: no version field, a pinhole camera
+        w, hgt, fx, fy, cx, cy = struct.unpack("<IIdddd", cam)
+        return _check_camera(w, hgt, ("fx", "fy", "cx", "cy"), (fx, fy, cx, cy), cam_at, cam_at + 8)
+    if len(cam) < 20:
+        _refuse("CAMK.length", cam_at, f"CAMK of {len(cam)} bytes")
+    ver, model, w, hgt, count = struct.unpack_from("<5I", cam)
+    if ver != 2:
+        _refuse("CAMK.version", cam_at, f"version {ver}")
+    if model not in CAMERA_MODELS:
+        _refuse("CAMK.model", cam_at + 4, f"model id {model}")
+    if not (w > 0 and hgt > 0 and w < MAX_CAMERA_SIDE and hgt < MAX_CAMERA_SIDE):
+        _refuse("CAMK.size", cam_at + 8, f"width {w}, height {hgt}")
+    names = CAMERA_MODELS[model][1]
+    if count != len(names):
+        _refuse("CAMK.count", cam_at + 16, f"{count} parameters for {CAMERA_MODELS[model][0]}")
+    if len(cam) != 20 + 8 * count:
+        _refuse("CAMK.length", cam_at, f"CAMK of {len(cam)} bytes for {count} parameters")
+    params = struct.unpack_from(f"<{count}d", cam, 20)
+    return _check_camera(w, hgt, names, params, cam_at, cam_at + 20)
 
 
 def parse_pq(pq, pq_at):

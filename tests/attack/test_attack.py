@@ -157,7 +157,7 @@ def test_reference_parser_refuses_hand_damaged_files(bases, damage, rule):
     ("locf", b"LOCF", 12, "<I", 3, "LOCF.downscale"),
     ("locf", b"LOCF", 8, "<I", 3, "LOCF.octaves"),
     ("locf", b"LOCF", 4, "<I", 1, "LOCF.local"),
-    ("landmarks", b"CAMK", 16, "<d", -1.0, "CAMK.focal"),
+    ("landmarks", b"CAMK", 28, "<d", -1.0, "CAMK.focal"),
     ("landmarks", b"LMPQ", 8, "<I", 257, "LMPQ.shape"),
     ("landmarks", b"LMKS", 44 + 6 * 40, "<B", 16, "LMKS.codes"),
     ("landmarks", b"LMKS", 12, "<I", 2, "LMKS.feature"),
@@ -328,9 +328,12 @@ CASES = {
                                       None),
     "STAT n shorter than k": (lambda B, t: stat_json(B["stat"], lambda h: h["n"].pop()), None),
     "STAT d = 10^9 in the JSON": (lambda B, t: stat_json(B["stat"], lambda h: h.update(d=10**9)), None),
-    "CAMK fx = inf": (lambda B, t: edit(B["landmarks"], b"CAMK", 8, "<d", float("inf")), None),
-    "CAMK width = 2^31": (lambda B, t: edit(B["landmarks"], b"CAMK", 0, "<I", 2**31), None),
-    "CAMK width = 2^20": (lambda B, t: edit(B["landmarks"], b"CAMK", 0, "<I", 2**20), None),
+    "CAMK fx = inf": (lambda B, t: edit(B["landmarks"], b"CAMK", 20, "<d", float("inf")), None),
+    "CAMK width = 2^31": (lambda B, t: edit(B["landmarks"], b"CAMK", 8, "<I", 2**31), None),
+    "CAMK width = 2^20": (lambda B, t: edit(B["landmarks"], b"CAMK", 8, "<I", 2**20), None),
+    "CAMK cx = 641 (outside the image)": (lambda B, t: edit(B["landmarks"], b"CAMK", 36, "<d", 641.0), None),
+    "CAMK model id 17 (unsupported)": (lambda B, t: edit(B["landmarks"], b"CAMK", 4, "<I", 17), None),
+    "CAMK of 3 parameters for PINHOLE": (lambda B, t: edit(B["landmarks"], b"CAMK", 16, "<I", 3), None),
     "LMKS max_features = 2^24 + 1": (lambda B, t: edit(B["landmarks"], b"LMKS", 16, "<I", 2**24 + 1), None),
     "VLAD max_features = 2^31": (lambda B, t: edit(B["vlad"], b"VLAD", 16, "<I", 2**31), None),
     "VLAD of SIFT with orb_levels 4": (lambda B, t: edit(B["vlad"], b"VLAD", 20, "<I", 4), None),
@@ -371,8 +374,8 @@ def test_known_disagreement(default_run, name):
 
 
 @pytest.mark.parametrize("name, damage", [
-    ("CAMK fx = inf", lambda B: edit(B["landmarks"], b"CAMK", 8, "<d", float("inf"))),
-    ("CAMK width = 2^31", lambda B: edit(B["landmarks"], b"CAMK", 0, "<I", 2**31)),
+    ("CAMK fx = inf", lambda B: edit(B["landmarks"], b"CAMK", 20, "<d", float("inf"))),
+    ("CAMK width = 2^31", lambda B: edit(B["landmarks"], b"CAMK", 8, "<I", 2**31)),
     ("LMKS max_features = 2^24 + 1", lambda B: edit(B["landmarks"], b"LMKS", 16, "<I", 2**24 + 1)),
 ])
 def test_localizer_load_alone_refuses_what_the_landmark_reader_refuses(bases, tmp_path, name, damage):

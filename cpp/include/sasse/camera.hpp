@@ -119,7 +119,8 @@ using CameraPoints = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>; 
 
 /// A validated camera: a supported model, width and height in [1, 2^31 - 1] pixels,
 /// the model's parameter count, finite focal lengths > 0 within [1e-3, 1e3] times the
-/// larger side, a finite principal point and finite distortion parameters.  Every
+/// larger side, a principal point in the image ([0, width] x [0, height]) and finite
+/// distortion parameters.  Every
 /// constructor validates; a Camera that exists is valid.
 class Camera {
  public:

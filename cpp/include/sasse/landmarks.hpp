@@ -149,6 +149,9 @@ struct StoredLandmarkMap {
   int width = 0, height = 0;
   int feature_kind = 5;  ///< a local-feature table code; 5: the map's RootSIFT
   int max_features = 0;
+  /// The whole mapping camera of CAMK (model, size, distortion); K, width and height
+  /// above are its pinhole part and size.  Always set by landmarks_from_model.
+  std::optional<Camera> camera;
 };
 
 /// The landmark map of a model (its CAMK, LMPQ and LMKS sections, parsed by the section

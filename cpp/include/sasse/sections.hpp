@@ -17,6 +17,7 @@
 #include <string>
 #include <vector>
 
+#include "sasse/camera.hpp"
 #include "sasse/format.hpp"
 #include "sasse/local_features.hpp"
 #include "sasse/model.hpp"
@@ -45,7 +46,7 @@ inline constexpr SectionInfo kSections[] = {
     {SectionId::fisher, "FISH", 0, false, "Fisher-vector GMM"},
     {SectionId::local_scales, "LOCF", 1, false, "local-feature scale settings"},
     {SectionId::feature_kinds, "LKND", 1, false, "user local-feature kinds"},
-    {SectionId::camera, "CAMK", 0, false, "landmark-map camera"},
+    {SectionId::camera, "CAMK", 2, false, "landmark-map camera"},
     {SectionId::pq_codebook, "LMPQ", 1, false, "landmark PQ codebook"},
     {SectionId::landmarks, "LMKS", 2, false, "landmarks"},
     {SectionId::stats, "STAT", 1, false, "training statistics"},
@@ -94,11 +95,18 @@ struct LocalScaleSection {
   std::uint32_t downscale = 1;          ///< 1, 2 or 4
 };
 inline constexpr std::uint32_t kDefaultOctaves = 0xFFFFFFFFu;
-/// 'CAMK': the landmark map's query camera.
+/// 'CAMK': the landmark map's mapping camera, validated by the camera table (camera.hpp).
+/// Version 2 (written): COLMAP model id, width, height, the model's parameters.  Version 1
+/// (40 bytes, no version field: width, height, fx, fy, cx, cy) reads as PINHOLE.
+/// fx fy cx cy: the camera's pinhole part (what the matcher's K holds).
 struct CameraSection {
+  std::uint32_t version = 2;
   std::uint32_t width = 0, height = 0;
   double fx = 0, fy = 0, cx = 0, cy = 0;
+  std::optional<Camera> camera;  ///< always set by parse_camera
 };
+/// Body length of a version-1 'CAMK'; a version-2 body is 20 + 8 p bytes, never this.
+inline constexpr std::size_t kCameraSectionV1Bytes = 40;
 /// Cap on CAMK's width and height (pixels): below 2^20.
 inline constexpr std::uint32_t kMaxImageSide = (1u << 20) - 1;
 /// 'LMPQ': the PQ codebook, float16 bits as stored.

@@ -73,7 +73,8 @@ def from_model(model: sasse._core.Model) -> typing.Any:
     """
     The model's landmark map parsed in C++ (sasse::landmarks_from_model): None without an
     LMKS section, else a dict map (LandmarkMap), K (4,) [fx, fy, cx, cy], width, height,
-    feature_kind, max_features.  Raises ValueError naming the section and byte offset.
+    feature_kind, max_features, camera (the whole mapping camera, sasse._core.camera.Camera).
+    Raises ValueError naming the section and byte offset.
     """
 def pq_search_2nn(codebook: PqCodebook, codes: typing.Any, queries: typing.Any, candidates: typing.Any = None, *, positions: typing.Any = None, separation: typing.SupportsFloat | typing.SupportsIndex = 0.0) -> tuple[typing.Annotated[numpy.typing.NDArray[numpy.int64], "[m, 2]"], typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m, 2]"]]:
     """

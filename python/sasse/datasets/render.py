@@ -35,7 +35,7 @@ from sasse.pose import quat_to_rotmat, rotmat_to_quat
 
 __all__ = ["Plane", "Room", "make_room", "make_hall", "camera_rotation", "project", "render", "trajectory",
            "hall_trajectory", "render_dataset", "DEFAULT_K", "DEPTH_INVALID", "depth_to_png", "texture_dir", "SCENES",
-           "Scene", "scene_spec", "sequence_trajectory"]
+           "Scene", "scene_spec", "sequence_trajectory", "render_camera", "CAMERA_FILE"]
 
 WIDTH, HEIGHT = 640, 480
 #: Bumped whenever the same arguments would render different pixels or poses, so that
@@ -300,13 +300,17 @@ def _clip_near(poly_c: np.ndarray) -> np.ndarray:
 
 
 def render(room: Room, R_c2w: np.ndarray, C: np.ndarray, K: np.ndarray = DEFAULT_K,
-           size=(WIDTH, HEIGHT), return_depth: bool = False):
+           size=(WIDTH, HEIGHT), return_depth: bool = False, camera=None):
     """One BGR frame (uint8) of the room from camera pose (R_c2w, C).
 
     ``return_depth``: also return the z-buffer ``(h, w)`` float32, the analytic camera-z
     depth (metres, along the optical axis, as 7-Scenes' depth maps) of the surface drawn
     at each pixel; ``inf`` where nothing is drawn.  The colour image is the same either way.
+    ``camera``: a ``sasse._core.camera.Camera`` or its string ``"MODEL W H PARAMS..."``;
+    then K and size are the camera's (:func:`render_camera`), distortion included.
     """
+    if camera is not None:
+        return render_camera(room, R_c2w, C, camera, return_depth=return_depth)
     w, h = size
     img = np.zeros((h, w, 3), np.uint8)
     zbuf = np.full((h, w), np.inf, np.float32)
@@ -348,6 +352,61 @@ def render(room: Room, R_c2w: np.ndarray, C: np.ndarray, K: np.ndarray = DEFAULT
         np.copyto(img[y0:y1, x0:x1], warped, where=closer[..., None])
         np.copyto(zb, z, where=closer)
     return (img, zbuf) if return_depth else img
+
+
+@functools.lru_cache(maxsize=4)
+def _distortion_maps(camera: str):
+    """(K of the pinhole canvas, its size (w, h), map_x, map_y) that turn a pinhole
+    render into the image of ``camera``: output pixel (u, v) samples the canvas at
+    ``K_canvas [x, y, 1]``, (x, y) = ``Camera.normalized_of_pixels(u, v)``.  The canvas
+    is the camera's pinhole part grown to hold every sampled pixel with a 2-pixel
+    border (at most 4 times the image side); pixels that do not undistort (beyond the
+    fold of a strong distortion) sample outside it, black."""
+    from sasse import _core
+
+    cam = _core.camera.Camera.parse(camera)
+    w, h = int(cam.width), int(cam.height)
+    gy, gx = np.mgrid[0:h, 0:w]
+    n = np.asarray(cam.normalized_of_pixels(np.column_stack([gx.ravel(), gy.ravel()]).astype(float)))
+    src = n * [cam.fx, cam.fy] + [cam.cx, cam.cy]
+    ok = np.isfinite(src).all(1)
+    if not ok.any():
+        raise ValueError(f"camera {camera}: no pixel of the image undistorts")
+    cap = 4 * max(w, h)
+    lo = np.clip(np.floor(src[ok].min(0)) - 2, -cap, 0).astype(int)
+    hi = np.clip(np.ceil(src[ok].max(0)) + 3, [w, h], [w + cap, h + cap]).astype(int)
+    Kc = np.array(cam.K, float)
+    Kc[0, 2] -= lo[0]
+    Kc[1, 2] -= lo[1]
+    src = np.where(ok[:, None], src - lo, -10.0)
+    map_x = src[:, 0].reshape(h, w).astype(np.float32)
+    map_y = src[:, 1].reshape(h, w).astype(np.float32)
+    for a in (map_x, map_y):
+        a.flags.writeable = False
+    return Kc, (int(hi[0] - lo[0]), int(hi[1] - lo[1])), map_x, map_y
+
+
+def render_camera(room: Room, R_c2w: np.ndarray, C: np.ndarray, camera, return_depth: bool = False):
+    """One BGR frame (uint8) of the room through ``camera`` (a ``sasse._core.camera.Camera``
+    or ``"MODEL W H PARAMS..."``; any model of the camera table).  Without distortion it
+    is :func:`render` with the camera's K and size; with distortion, a pinhole render
+    (the camera's pinhole part, on a canvas grown to cover the image) is remapped: each
+    output pixel is undistorted (``Camera.normalized_of_pixels``) to the canvas pixel it
+    shows, sampled bilinearly (depth: nearest, so no depth is blended across an edge).
+    A point X then appears at ``Camera.project(X)``."""
+    from sasse import _core
+
+    cam = camera if isinstance(camera, _core.camera.Camera) else _core.camera.Camera.parse(str(camera))
+    if not cam.has_distortion:
+        return render(room, R_c2w, C, np.array(cam.K, float), (int(cam.width), int(cam.height)), return_depth)
+    Kc, size, map_x, map_y = _distortion_maps(cam.to_string())
+    out = render(room, R_c2w, C, Kc, size, return_depth)
+    img, z = out if return_depth else (out, None)
+    img = cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    if not return_depth:
+        return img
+    z = cv2.remap(z, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
+    return img, z
 
 
 #: Depth PNG value of pixels without a surface (7-Scenes' "invalid" value).
@@ -470,12 +529,13 @@ def _frame_rng(seed: int, sequence: int, frame: int):
     return np.random.default_rng(np.random.SeedSequence([seed, sequence], spawn_key=(frame,)))
 
 
-def _render_frames(seed: int, size, frames, scene: str = "room", depth: bool = False) -> int:
+def _render_frames(seed: int, size, frames, scene: str = "room", depth: bool = False, camera=None) -> int:
     """Worker: render and write ``frames`` = [(png path, sequence, frame, pose 7)]; with
-    ``depth`` also ``frame-XXXXXX.depth.png`` beside each colour image."""
+    ``depth`` also ``frame-XXXXXX.depth.png`` beside each colour image; ``camera``: a
+    camera string (:func:`render_camera`), else the built-in K at ``size``."""
     room = _cached_room(seed, scene)
     for path, s, i, p in frames:
-        img = render(room, quat_to_rotmat(p[:4]), p[4:], size=size, return_depth=depth)
+        img = render(room, quat_to_rotmat(p[:4]), p[4:], size=size, return_depth=depth, camera=camera)
         if depth:
             img, z = img
             dpath = path.replace(".color.png", ".depth.png")
@@ -504,8 +564,9 @@ def sequence_trajectory(scene: str, room: Room, seed: int, sequence: int, n_sequ
 
 
 def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, seed: int = 0,
-                   test_sequences=None, size=(WIDTH, HEIGHT), n_jobs: int = 1, progress: bool = False,
-                   chunk_size: int = 16, scene: str = "room", depth: bool = False) -> Path:
+                   test_sequences=None, size=None, n_jobs: int = 1, progress: bool = False,
+                   chunk_size: int = 16, scene: str = "room", depth: bool = False, camera=None,
+                   splits=("train", "test")) -> Path:
     """Render sequences of the built-in ``scene`` (:data:`SCENES`) into ``out`` in the
     7-Scenes layout; returns ``out``.
 
@@ -520,6 +581,16 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
     ``depth`` also writes ``frame-XXXXXX.depth.png`` (uint16 millimetres of camera-z,
     :data:`DEPTH_INVALID` where no surface; registered to the colour camera, unlike
     7-Scenes' own depth); the colour files are byte-identical with or without it.
+
+    ``size``: (width, height), default 640 x 480, with the built-in K.  ``camera``: a
+    ``sasse._core.camera.Camera`` or ``"MODEL W H PARAMS..."`` (COLMAP syntax, any model
+    of the camera table) to render through instead (:func:`render_camera`); its size is
+    the image size (a different ``size`` is refused), and :data:`CAMERA_FILE` holds it
+    beside ``intrinsics.txt`` (its pinhole part), so the loader reads the whole camera.
+    The poses and the photometric noise are those of the same call without a camera.
+    ``splits``: the splits whose sequences are rendered (``("test",)``: the test
+    trajectory only, with an empty ``TrainSplit.txt``); the others' are the same
+    whatever is left out.
     """
 
     for name, v in (("n_sequences", n_sequences), ("frames_per_sequence", frames_per_sequence),
@@ -527,11 +598,15 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
     scene_spec(scene)                     # an unknown scene fails before anything is written
+    size, camera = _render_camera_args(size, camera)
+    if isinstance(splits, str) or not set(splits) <= {"train", "test"} or not splits:
+        raise ValueError(f"splits must be a non-empty subset of ('train', 'test'), got {splits!r}")
     out = Path(out)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     try:
-        _render_into(out, n_sequences, frames_per_sequence, seed, test_sequences, size, n_jobs, progress, chunk_size, scene, depth)
+        _render_into(out, n_sequences, frames_per_sequence, seed, test_sequences, size, n_jobs, progress, chunk_size, scene, depth,
+                     camera, tuple(splits))
     except BaseException:
         if created:                       # a folder this call made: no partial scene is left
             import shutil
@@ -541,21 +616,56 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
     return out
 
 
-def _render_into(out, n_sequences, frames_per_sequence, seed, test_sequences, size, n_jobs, progress, chunk_size, scene, depth):
+#: The camera of a rendered scene, one line ``MODEL W H PARAMS...`` (COLMAP syntax),
+#: written by :func:`render_dataset` with a ``camera`` and read by the 7-Scenes loader.
+CAMERA_FILE = "camera.txt"
+
+
+def _render_camera_args(size, camera):
+    """(size, camera string or None) of render_dataset's arguments; ValueError naming
+    the camera field, or a size that contradicts the camera's."""
+    if camera is None:
+        return (WIDTH, HEIGHT) if size is None else tuple(int(v) for v in size), None
+    from sasse import _core
+
+    if not isinstance(camera, _core.camera.Camera):
+        if not isinstance(camera, str):
+            raise TypeError(f"camera must be a Camera or a 'MODEL W H PARAMS...' string, got {type(camera).__name__}")
+        try:
+            camera = _core.camera.Camera.parse(camera)
+        except _core.camera.CameraError as e:
+            raise ValueError(f"camera: {e}") from None
+    own = (int(camera.width), int(camera.height))
+    if size is not None and tuple(int(v) for v in size) != own:
+        raise ValueError(f"size {tuple(size)} contradicts the camera's {own[0]} x {own[1]}; give one of them")
+    return own, camera.to_string()
+
+
+def _render_into(out, n_sequences, frames_per_sequence, seed, test_sequences, size, n_jobs, progress, chunk_size, scene, depth,
+                 camera=None, splits=("train", "test")):
     """The body of :func:`render_dataset` once ``out`` exists."""
     from sasse.progress import ProgressBar
 
     if test_sequences is None:
         test_sequences = list(range(n_sequences - max(1, n_sequences // 4) + 1, n_sequences + 1))
     train = [s for s in range(1, n_sequences + 1) if s not in test_sequences]
+    train = train if "train" in splits else []
+    test_sequences = list(test_sequences) if "test" in splits else []
     (out / "TrainSplit.txt").write_bytes("".join(f"sequence{s}\r\n" for s in train).encode())
     (out / "TestSplit.txt").write_bytes("".join(f"sequence{s}\r\n" for s in test_sequences).encode())
     K = DEFAULT_K   # the loader reads the camera from here (7-Scenes' own is cx = 320, cy = 240)
-    (out / "intrinsics.txt").write_text(f"# fx fy cx cy width height\n{K[0, 0]:g} {K[1, 1]:g} {K[0, 2]:g} "
-                                        f"{K[1, 2]:g} {size[0]} {size[1]}\n")
+    if camera is not None:
+        from sasse import _core
+
+        cam = _core.camera.Camera.parse(camera)
+        K = np.array(cam.K, float)
+        (out / CAMERA_FILE).write_text(f"# MODEL WIDTH HEIGHT PARAMS... (COLMAP)\n{camera}\n")
+    fmt = "g" if camera is None else ".17g"   # the built-in K as before; a camera's exactly
+    (out / "intrinsics.txt").write_text("# fx fy cx cy width height\n" + " ".join(
+        format(v, fmt) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2])) + f" {size[0]} {size[1]}\n")
     room = _cached_room(seed, scene)
     frames = []
-    for s in range(1, n_sequences + 1):
+    for s in sorted(train + test_sequences):
         P, rng = sequence_trajectory(scene, room, seed, s, n_sequences, frames_per_sequence)
         d = out / f"seq-{s:02d}"
         d.mkdir(exist_ok=True)
@@ -573,12 +683,12 @@ def _render_into(out, n_sequences, frames_per_sequence, seed, test_sequences, si
     with ProgressBar(len(frames), desc="render", enabled=progress, unit="frame") as bar:
         if workers == 1:
             for c in chunks:
-                bar.update(_render_frames(seed, size, c, scene, depth))
+                bar.update(_render_frames(seed, size, c, scene, depth, camera))
         else:
             from sasse._pool import process_pool
 
             with process_pool(workers, _worker_init) as pool:
-                futs = [pool.submit(_render_frames, seed, size, c, scene, depth) for c in chunks]
+                futs = [pool.submit(_render_frames, seed, size, c, scene, depth, camera) for c in chunks]
                 try:
                     for f in futs:
                         bar.update(f.result())

@@ -32,6 +32,10 @@ SEVEN_SCENES_INTRINSICS = {"fx": 525.0, "fy": 525.0, "cx": 320.0, "cy": 240.0, "
 #: Optional file at a scene's root (a sasse extension, written by ``sasse render``):
 #: one line ``fx fy cx cy width height`` that replaces :data:`SEVEN_SCENES_INTRINSICS`.
 INTRINSICS_FILE = "intrinsics.txt"
+#: Optional file at a scene's root (written by ``sasse render --camera``): one line
+#: ``MODEL WIDTH HEIGHT PARAMS...`` in COLMAP syntax, the whole camera (distortion
+#: included); the intrinsics file beside it, if any, must hold its pinhole part.
+CAMERA_FILE = "camera.txt"
 
 
 def read_intrinsics_file(path: Path) -> dict:
@@ -44,6 +48,26 @@ def read_intrinsics_file(path: Path) -> dict:
     if not (fx > 0 and fy > 0 and w >= 1 and h >= 1 and w == int(w) and h == int(h) and np.isfinite([cx, cy]).all()):
         raise DatasetError(f"{path}: expected fx, fy > 0, finite cx, cy and integer width, height >= 1")
     return {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "width": int(w), "height": int(h)}
+
+
+def read_camera_file(path: Path, intrinsics: dict | None = None) -> dict:
+    """The intrinsics dict (model, params, fx fy cx cy width height) of a
+    :data:`CAMERA_FILE`; DatasetError naming the file and the field, or naming both files
+    when ``intrinsics`` (the :data:`INTRINSICS_FILE`'s) is not the camera's pinhole part."""
+    from sasse.datasets.camera import camera_intrinsics, parse_camera
+
+    try:
+        lines = [ln for ln in Path(path).read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    except (OSError, UnicodeDecodeError):
+        raise DatasetError(f"{path}: cannot read the camera file") from None
+    if len(lines) != 1:
+        raise DatasetError(f"{path}: expected one line 'MODEL WIDTH HEIGHT PARAMS...', found {len(lines)}")
+    cam = camera_intrinsics(parse_camera(str(path), lines[0]))
+    if intrinsics is not None:
+        for k in ("fx", "fy", "cx", "cy", "width", "height"):
+            if not np.isclose(intrinsics[k], cam[k], rtol=1e-9, atol=1e-9):
+                raise DatasetError(f"{path}: {k} = {cam[k]:g} contradicts {INTRINSICS_FILE}'s {intrinsics[k]:g}")
+    return cam
 
 
 def read_pose_file(path: Path) -> np.ndarray:
@@ -92,8 +116,9 @@ def _read_split(path: Path) -> list:
 def load_7scenes(root, name: str | None = None, skip_missing: bool = False) -> Dataset:
     """Load one 7-Scenes scene folder (both splits; use ``.split("train")``).
 
-    Intrinsics: the scene's ``intrinsics.txt`` when there is one (:data:`INTRINSICS_FILE`,
-    the rendered scenes'), else :data:`SEVEN_SCENES_INTRINSICS`.
+    Intrinsics: the scene's ``camera.txt`` when there is one (:data:`CAMERA_FILE`, the whole
+    camera), else its ``intrinsics.txt`` (:data:`INTRINSICS_FILE`, the rendered scenes'),
+    else :data:`SEVEN_SCENES_INTRINSICS`.
     A sequence in both split files, or listed twice in one, is a DatasetError; so is a
     ``frame-*.pose.txt`` without its colour image, unless ``skip_missing`` (then a
     DatasetWarning and the frame is left out)."""
@@ -129,6 +154,8 @@ def load_7scenes(root, name: str | None = None, skip_missing: bool = False) -> D
                 splits.append(split)
     intr = root / INTRINSICS_FILE
     intrinsics = read_intrinsics_file(intr) if intr.is_file() else dict(SEVEN_SCENES_INTRINSICS)
+    if (root / CAMERA_FILE).is_file():
+        intrinsics = read_camera_file(root / CAMERA_FILE, intrinsics if intr.is_file() else None)
     return Dataset(name or root.name, root, paths, np.array(poses).reshape(-1, 7), np.array(seqs),
                    np.array(frames), np.array(splits), intrinsics,
                    info={"layout": "7scenes", "depth_frames": sum(depth_path(p) is not None for p in paths)})

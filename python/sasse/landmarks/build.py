@@ -3,9 +3,10 @@ the known poses, voxel dedupe and coverage-driven selection.
 
 Features are RootSIFT (OpenCV SIFT, L1-normalized, square-rooted), keypoints in pixels.
 Poses are the library's (camera-to-world quaternion, camera centre); cameras are
-those of the camera table (``sasse._core.camera``, OpenCV axes): triangulation
-undistorts the keypoints first, depth back-projection and the stored map use the
-pinhole part (fx fy cx cy).
+those of the camera table (``sasse._core.camera``, OpenCV axes): the whole camera
+(distortion included) is the dataset's and the stored map's; triangulation undistorts
+the keypoints first and depth back-projection their rays, both then use the pinhole
+part (fx fy cx cy).
 
 * **Depth**: each keypoint with a valid depth ``z`` (and no depth edge in its 3 x 3
   neighbourhood) gives ``X = R_wc z K^-1 [u, v, 1] + c``.
@@ -76,13 +77,16 @@ def _check_K(K) -> np.ndarray:
     return K
 
 
-def landmarks_from_depth(features, depths, poses, K, *, max_edge: float = 0.05):
+def landmarks_from_depth(features, depths, poses, K, *, max_edge: float = 0.05, camera=None):
     """World points from keypoints with depth.
 
     features: list of (keypoints (n_i, 2), descriptors (n_i, D)); depths: list of
     (h, w) depth maps in metres (NaN invalid); poses: (T, 7).  A keypoint is kept when
     the 3 x 3 depths around it are valid and within ``max_edge`` * z of each other.
-    Returns (positions (N, 3), descriptors (N, D), frames (N,) int).
+    ``camera``: the frames' ``sasse._core.camera.Camera`` (K its pinhole part); with
+    distortion, the depth is read where the keypoint was detected and the ray goes
+    through its undistorted pixel (``Camera.undistort``; keypoints that do not undistort
+    are dropped).  Returns (positions (N, 3), descriptors (N, D), frames (N,) int).
     """
     K = _check_K(K)
     if not (len(features) == len(depths) == len(poses)):
@@ -100,9 +104,14 @@ def landmarks_from_depth(features, depths, poses, K, *, max_edge: float = 0.05):
         zc = z[vi, ui]
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(win).all(1) & (np.ptp(win, axis=1) <= max_edge * zc) & (zc > 0)
+        pix = kp
+        if camera is not None and camera.has_distortion:
+            pix = np.full(kp.shape, np.nan)
+            pix[ok] = camera.undistort(np.asarray(kp[ok], float))
+            ok &= np.isfinite(pix).all(1)
         if not ok.any():
             continue
-        rays = np.column_stack([kp[ok], np.ones(int(ok.sum()))]) @ Kinv.T
+        rays = np.column_stack([pix[ok], np.ones(int(ok.sum()))]) @ Kinv.T
         R, c = _camera(pose)
         P.append((rays * zc[ok, None]) @ R.T + c)
         D.append(desc[ok])
@@ -304,7 +313,8 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
     (depth-PNG paths or (h, w) arrays in metres), 'sfm' a
     :class:`sasse.landmarks.sfm.SfmTracks` (``sfm``), 'triangulate' the poses only
     (its keypoints undistorted first, :func:`undistorted`).  K is the pinhole part of
-    the intrinsics' validated camera."""
+    the intrinsics' validated camera; depth back-projection undistorts its rays with
+    the whole camera, and the SfM source takes COLMAP's 3-D points as they are."""
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
     from sasse.datasets.camera import camera_of
@@ -316,7 +326,7 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
         if depths is None or len(depths) != len(poses):
             raise ValueError("source 'depth' needs one depth map per frame")
         zs = [read_depth_png(d) if not isinstance(d, np.ndarray) else d for d in depths]
-        P, D, F = landmarks_from_depth(features, zs, poses, K)
+        P, D, F = landmarks_from_depth(features, zs, poses, K, camera=camera)
     elif source == "sfm":
         from sasse.landmarks.sfm import landmarks_from_sfm
 

@@ -6,7 +6,10 @@
 Three sections, all flags 0 (a reader that does not know them skips them, so older
 readers still load the SASSE part):
 
-* ``CAMK`` (40 bytes): ``<IIdddd`` width, height (pixels), fx, fy, cx, cy.
+* ``CAMK`` (version 2, ``20 + 8 p`` bytes): ``<IIIII`` version (2), COLMAP model id,
+  width, height (pixels), p, then the model's ``p`` parameters ``<d`` in COLMAP's order:
+  the whole mapping camera, validated by the C++ camera table.  Version 1 (40 bytes,
+  ``<IIdddd`` width, height, fx, fy, cx, cy) still reads, as PINHOLE.
 * ``LMPQ``: ``<IIII`` version (1), m, ks, dsub, then the codebook ``m * ks * dsub``
   little-endian float16, sub-space-major (``centroid[j, c, :]``).
 * ``LMKS``: ``<IIIII`` version (2), n, m, feature (a code of the C++ local-feature table;
@@ -23,13 +26,14 @@ import numpy as np
 
 from sasse import _core
 
-__all__ = ["LandmarkMapData", "CAMERA_TAG", "LANDMARKS_TAG", "CODEBOOK_TAG", "MAP_FEATURES"]
+__all__ = ["LandmarkMapData", "camera_dict", "CAMERA_TAG", "LANDMARKS_TAG", "CODEBOOK_TAG", "MAP_FEATURES"]
 
 CAMERA_TAG, LANDMARKS_TAG, CODEBOOK_TAG = b"CAMK", b"LMKS", b"LMPQ"
 #: The kinds of the C++ local-feature table that this package extracts for a map
 #: (sasse.landmarks.build.rootsift), name -> code.  The C++ reader accepts any real-valued row.
 MAP_FEATURES = {row["name"]: row["code"] for row in _core.local_features() if row["name"] == "rootsift-map"}
-_CAM = struct.Struct("<IIdddd")
+_CAM = struct.Struct("<IIIII")
+_CAM_VERSION = 2
 _PQ = struct.Struct("<IIII")
 _LM = struct.Struct("<IIIIIddd")
 _PQ_VERSION = 1
@@ -45,12 +49,15 @@ class LandmarkMapData:
     positions16: np.ndarray     # (n, 3) float16, metres relative to centre
     codes: np.ndarray           # (n, m) uint8
     codebook: np.ndarray        # (m, ks, dsub) float16
-    intrinsics: dict            # fx, fy, cx, cy, width, height
+    intrinsics: dict            # model, width, height, params, fx, fy, cx, cy (camera_intrinsics)
     feature: str = "rootsift-map"
     max_features: int = 1000
 
     @classmethod
     def from_arrays(cls, positions, codes, codebook, intrinsics, *, feature="rootsift-map", max_features=1000):
+        """``intrinsics``: the mapping camera, a ``sasse._core.camera.Camera``, its string
+        ``"MODEL W H PARAMS..."`` or an intrinsics dict (:func:`sasse.datasets.camera.camera_of`);
+        ValueError when it does not validate."""
         positions = np.asarray(positions, float)
         if positions.ndim != 2 or positions.shape[1] != 3:
             raise ValueError(f"positions must have shape (n, 3), got {positions.shape}")
@@ -59,7 +66,7 @@ class LandmarkMapData:
         if feature not in MAP_FEATURES:
             raise ValueError(f"feature must be one of {tuple(MAP_FEATURES)}, got {feature!r}")
         return cls(centre, (positions - centre).astype(np.float16), np.asarray(codes, np.uint8),
-                   np.asarray(codebook, np.float16), dict(intrinsics), feature, int(max_features))
+                   np.asarray(codebook, np.float16), camera_dict(intrinsics), feature, int(max_features))
 
     @property
     def positions(self) -> np.ndarray:
@@ -67,7 +74,15 @@ class LandmarkMapData:
         return self.positions16.astype(np.float64) + self.centre
 
     @property
+    def camera(self) -> "_core.camera.Camera":
+        """The whole mapping camera (model, size, distortion), validated."""
+        from sasse.datasets.camera import camera_of
+
+        return camera_of(self.intrinsics, "landmark map camera")
+
+    @property
     def K(self) -> np.ndarray:
+        """(3, 3) the camera's pinhole part (the matcher's K)."""
         i = self.intrinsics
         return np.array([[i["fx"], 0, i["cx"]], [0, i["fy"], i["cy"]], [0, 0, 1.0]])
 
@@ -82,9 +97,14 @@ class LandmarkMapData:
     # --------------------------------------------------------------- sections
     def sections(self) -> list:
         """``(tag, body, flags)`` triples for ``model_io.save(extra_sections=...)``."""
+        # Packed as given: the C++ reader validates it (check(), and every save's read-back).
         i = self.intrinsics
-        cam = _CAM.pack(int(i["width"]), int(i["height"]), float(i["fx"]), float(i["fy"]),
-                        float(i["cx"]), float(i["cy"]))
+        params = [float(v) for v in i["params"]]
+        w, h = int(i["width"]), int(i["height"])
+        if not (0 <= w < 2 ** 32 and 0 <= h < 2 ** 32):
+            raise ValueError(f"landmark map camera: width and height must be pixels in [1, 2^20), got {w} x {h}")
+        cam = _CAM.pack(_CAM_VERSION, int(_core.camera.camera_model(i["model"])["id"]), w, h, len(params)) \
+            + struct.pack(f"<{len(params)}d", *params)
         m, ks, dsub = self.codebook.shape
         pq = _PQ.pack(_PQ_VERSION, m, ks, dsub) + np.ascontiguousarray(self.codebook, "<f2").tobytes()
         n = len(self.codes)
@@ -115,5 +135,31 @@ class LandmarkMapData:
         if d["feature"] not in names:
             raise ValueError(f"landmark map: feature kind {d['feature']} has no extractor here")
         return cls(np.array(d["centre"], float), d["positions16"], d["codes"], d["codebook"],
-                   {k: d[k] for k in ("fx", "fy", "cx", "cy", "width", "height")},
-                   names[d["feature"]], int(d["max_features"]))
+                   camera_dict(d["camera"]), names[d["feature"]], int(d["max_features"]))
+
+
+def camera_dict(camera) -> dict:
+    """The intrinsics dict (:func:`sasse.datasets.camera.camera_intrinsics`: model, width,
+    height, params, fx fy cx cy) of a Camera, a camera string (ValueError naming the field
+    when the camera table refuses it) or an intrinsics dict (a dict without ``model`` is
+    the PINHOLE camera of its fx fy cx cy; its values are checked where the sections are,
+    by the C++ reader: :meth:`LandmarkMapData.check`)."""
+    from sasse.datasets.camera import camera_intrinsics
+
+    if isinstance(camera, str):
+        try:
+            camera = _core.camera.Camera.parse(camera)
+        except _core.camera.CameraError as e:
+            raise ValueError(f"landmark map camera: {e}") from None
+    elif isinstance(camera, dict):
+        d = dict(camera)
+        need = ("width", "height") + (("params",) if "model" in d else ("fx", "fy", "cx", "cy"))
+        if any(k not in d for k in need):
+            raise ValueError(f"landmark map camera: an intrinsics dict needs {', '.join(need)}, got keys {sorted(d)}")
+        if "model" not in d:
+            d.update(model="PINHOLE", params=[d[k] for k in ("fx", "fy", "cx", "cy")])
+        return d
+    elif not isinstance(camera, _core.camera.Camera):
+        raise TypeError(f"the landmark map camera must be a Camera, a camera string or an intrinsics dict, "
+                        f"got {type(camera).__name__}")
+    return camera_intrinsics(camera)
