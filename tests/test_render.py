@@ -321,3 +321,37 @@ def test_sasse_render_camera_that_does_not_parse_is_one_line_and_exit_2(tmp_path
     assert "Traceback" not in err[0] and not out.exists()
     assert main(["render", str(out), "--frames", "1", "--sequences", "1", "--camera", "PINHOLE 64 48 50 50 32"]) == 2
     assert "--camera: PINHOLE needs 4 parameters" in capsys.readouterr().err
+
+
+def test_the_crop_camera_of_the_cameras_study_is_a_crop_resized():
+    """The study's 'crop' camera images what cropping the central 0.8 of a native frame
+    and resizing it to 800 x 600 (cv2.resize) shows: a marker lands at the same pixel."""
+    import cv2
+
+    from sasse._core.camera import Camera
+    from sasse.experiments.cameras import query_cameras
+
+    native = Camera("PINHOLE", 640, 480, [525.0, 525.0, 319.5, 239.5])
+    cams = query_cameras(native)
+    assert set(cams) == {"native", "crop", "fx-ne-fy", "opencv"}
+    assert cams["fx-ne-fy"] == "PINHOLE 640 480 630 525 319.5 239.5"
+    assert Camera.parse(cams["opencv"]).params[4:] == [-0.25, 0.05, 0.0, 0.0]
+    crop = Camera.parse(cams["crop"])
+    assert (crop.width, crop.height, crop.fx) == (800, 600, 525.0 * 1.5625)
+    R, C = rd.camera_rotation(np.radians(90)), np.zeros(3)
+    for x, z in ((0.3, 0.2), (-0.9, -0.6)):
+        room = _square_room(np.array([x, 3.0, z]), size=0.05)
+        big = cv2.resize(rd.render_camera(room, R, C, native)[48:432, 64:576], (800, 600),
+                         interpolation=cv2.INTER_LINEAR)
+        own = rd.render_camera(room, R, C, crop)
+        cent = [np.array([(np.nonzero(im[..., 0] > 128)[k]).mean() for k in (1, 0)]) for im in (big, own)]
+        assert np.abs(cent[0] - cent[1]).max() < 0.8          # both within the renderer's rasterization
+
+
+def test_the_cameras_study_needs_a_built_in_scene(tmp_path):
+    from sasse.experiments.cameras import built_in_scene
+
+    out = rd.render_dataset(tmp_path / "s", n_sequences=2, frames_per_sequence=2, seed=0, size=(64, 48))
+    assert built_in_scene(load_7scenes(out)) == ("room", 2, 2)
+    with pytest.raises(ValueError, match=r"not a built-in scene rendered with seed 3"):
+        built_in_scene(load_7scenes(out), seed=3)

@@ -13,6 +13,7 @@ from sasse.experiments import beyond  # noqa: F401  (registers encodings, confid
 from sasse.experiments import choice  # noqa: F401  (registers select)
 from sasse.experiments import latency  # noqa: F401  (registers latency)
 from sasse.experiments import refine  # noqa: F401  (registers refine: the landmark map)
+from sasse.experiments import cameras  # noqa: F401  (registers cameras: queries from other cameras)
 from sasse.experiments.context import DEFAULT_SASSE, Context, Descriptors, ExperimentError
 from sasse.experiments.fit import PowerLaw, fit_power_law
 from sasse.experiments.registry import EXPERIMENTS, Experiment, Section, register

@@ -32,7 +32,10 @@ CAMERA_TAG, LANDMARKS_TAG, CODEBOOK_TAG = b"CAMK", b"LMKS", b"LMPQ"
 #: The kinds of the C++ local-feature table that this package extracts for a map
 #: (sasse.landmarks.build.rootsift), name -> code.  The C++ reader accepts any real-valued row.
 MAP_FEATURES = {row["name"]: row["code"] for row in _core.local_features() if row["name"] == "rootsift-map"}
-_CAM = struct.Struct("<IIIII")
+#: CAMK version 2: the 20-byte head, then p float64 parameters.  ``_CAM`` is the whole
+#: body of a pinhole camera (p = 4, 52 bytes), what ``budget.map_bytes`` counts.
+_CAM_HEAD = struct.Struct("<IIIII")
+_CAM = struct.Struct("<IIIII4d")
 _CAM_VERSION = 2
 _PQ = struct.Struct("<IIII")
 _LM = struct.Struct("<IIIIIddd")
@@ -103,7 +106,7 @@ class LandmarkMapData:
         w, h = int(i["width"]), int(i["height"])
         if not (0 <= w < 2 ** 32 and 0 <= h < 2 ** 32):
             raise ValueError(f"landmark map camera: width and height must be pixels in [1, 2^20), got {w} x {h}")
-        cam = _CAM.pack(_CAM_VERSION, int(_core.camera.camera_model(i["model"])["id"]), w, h, len(params)) \
+        cam = _CAM_HEAD.pack(_CAM_VERSION, int(_core.camera.camera_model(i["model"])["id"]), w, h, len(params)) \
             + struct.pack(f"<{len(params)}d", *params)
         m, ks, dsub = self.codebook.shape
         pq = _PQ.pack(_PQ_VERSION, m, ks, dsub) + np.ascontiguousarray(self.codebook, "<f2").tobytes()
