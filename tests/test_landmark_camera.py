@@ -213,3 +213,50 @@ def test_a_camk_of_the_wrong_length_is_refused_at_its_length_field(plain):
         with pytest.raises(sasse.FormatError, match=rf"byte {bodies(data)[b'CAMK'] - 8}: 'CAMK' section length: "
                                                     + expected):
             loads(data)
+
+
+# ------------------------------------------------------------------ a distorted dataset, end to end
+def _plane_distance(P, room):
+    """Distance (metres) of each point to the nearest face of the room that it lies over."""
+    best = np.full(len(P), np.inf)
+    for pl in room.planes:
+        n = np.cross(pl.U, pl.V)
+        A = np.column_stack([pl.U, pl.V, n / np.linalg.norm(n)])
+        uvw = np.linalg.solve(A, (P - pl.origin).T).T
+        inside = (uvw[:, 0] > -0.01) & (uvw[:, 0] < 1.01) & (uvw[:, 1] > -0.01) & (uvw[:, 1] < 1.01)
+        best = np.where(inside, np.minimum(best, np.abs(uvw[:, 2])), best)
+    return best
+
+
+@pytest.mark.slow
+def test_a_dataset_of_a_distorted_camera_builds_a_map_on_the_true_surfaces(tmp_path):
+    """The built-in room rendered through an OPENCV camera (k1 = -0.25) with its depth:
+    the depth map of the dataset (``build_for_dataset``, what ``sasse train --landmarks``
+    runs) has its landmarks on the room's true faces, and the model file stores that
+    whole camera; built as if the camera were its pinhole part, they are centimetres off."""
+    from sasse import Localizer
+    from sasse.datasets import load_7scenes
+    from sasse.datasets.render import make_room, render_dataset
+    from sasse.estimator import SASSE
+    from sasse.landmarks.build import build_for_dataset
+
+    line = "OPENCV 320 240 262.5 262.5 159.5 119.5 -0.25 0.05 0 0"
+    out = render_dataset(tmp_path / "s", n_sequences=2, frames_per_sequence=10, seed=0, camera=line, depth=True)
+    train = load_7scenes(out).split("train")
+    assert train.intrinsics["model"] == "OPENCV"
+    kw = dict(n_landmarks=400, pq_m=8, pq_bits=4, max_features=400, log=lambda *a: None)
+    data, _ = build_for_dataset(train, "depth", **kw)
+    room = make_room(seed=0)
+    d = _plane_distance(data.positions, room)
+    assert len(data) > 200 and np.median(d) < 0.004 and np.mean(d < 0.02) > 0.95, (np.median(d), np.mean(d < 0.02))
+    # the file keeps the dataset's camera, read back by the C++ reader
+    loc = Localizer(SASSE(r=2, n_clusters=1, random_state=0).fit(np.random.default_rng(0).normal(size=(30, 8)),
+                                                                  train.poses[:30].repeat(3, 0)[:30]))
+    loc.set_landmarks(data)
+    back = Localizer.load(loc.save(tmp_path / "m.sasse")).landmarks
+    assert back.camera.to_string() == cam.Camera.parse(line).to_string()
+    # the same frames read through the pinhole part only
+    train.intrinsics = {k: train.intrinsics[k] for k in ("fx", "fy", "cx", "cy", "width", "height")}
+    flat, _ = build_for_dataset(train, "depth", **kw)
+    d0 = _plane_distance(flat.positions, room)
+    assert np.median(np.where(np.isfinite(d0), d0, 1.0)) > 3 * np.median(d)

@@ -338,8 +338,8 @@ def _cmd_info(args) -> int:
         lm = LandmarkMapData.from_model(load(args.model))
         m, ks, _ = lm.codebook.shape
         print(f"  landmark map: {len(lm):,} landmarks ({lm.feature}), PQ {m} x {ks.bit_length() - 1} bits, "
-              f"{lm.storage_bytes()['total']:,} bytes; camera {lm.intrinsics['width']}x{lm.intrinsics['height']} "
-              f"fx {lm.intrinsics['fx']:g}")
+              f"{lm.storage_bytes()['total']:,} bytes; camera {lm.intrinsics['model']} "
+              f"{lm.intrinsics['width']}x{lm.intrinsics['height']} fx {lm.intrinsics['fx']:g}")
     sel = info["metadata"].get("selection") if isinstance(info["metadata"], dict) else None
     if isinstance(sel, dict) and "chosen" in sel:
         v = sel.get("validation", {})
