@@ -72,8 +72,8 @@ class Localizer {
   const VladEncoder* vlad() const noexcept { return vlad_ ? &*vlad_ : nullptr; }
   /// The landmark map, or nullptr when the file has none.
   const StoredLandmarkMap* landmarks() const noexcept { return map_ ? &*map_ : nullptr; }
-  /// The camera the map was built with (PINHOLE width height fx fy cx cy), or
-  /// std::nullopt without a map.
+  /// The camera the map was built with (the file's whole CAMK camera, distortion
+  /// included; a version-1 CAMK's PINHOLE), or std::nullopt without a map.
   std::optional<Camera> mapping_camera() const;
 
   /// The whole query from local features: keypoints (n x 2, pixels of `camera`, or of

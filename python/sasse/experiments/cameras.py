@@ -3,8 +3,8 @@ through other cameras.
 
 DATASET is a built-in scene as ``render_dataset`` (``sasse render``) writes it, with its
 depth images (the map's source).  The model is what ``sasse train DATASET --landmarks
-depth`` makes (the library call, :func:`sasse.workflow.train`, on the training split
-only).  The test trajectory is then rendered again, the same poses and the same
+depth --r 20`` makes (the library call, :func:`sasse.workflow.train`, on the training
+split only; the recommended configuration, fixed).  The test trajectory is then rendered again, the same poses and the same
 photometric noise, through each camera of :func:`query_cameras`:
 
 * ``native``: the dataset's own test frames (the mapping camera);
@@ -13,9 +13,9 @@ photometric noise, through each camera of :func:`query_cameras`:
 * ``fx-ne-fy``: the mapping camera's size with fx = 1.2 fy;
 * ``opencv``: the mapping camera with OPENCV radial distortion k1 = -0.25, k2 = 0.05.
 
-Every query goes through the one query path, ``Localizer.localize(image, camera=...)``
-when the library has it (``sasse.load``), with the query camera given as its COLMAP
-string (``native``: no camera, the mapping camera).  Reported per camera: the share
+Every query goes through the one query path, ``sasse.load(model).localize(image,
+camera=...)``, with the query camera given as its COLMAP string (``native``: no camera,
+the mapping camera).  Reported per camera: the share
 within 5 cm / 5 deg and its ratio to the native share, the median errors, the share of
 frames reported refined, and the share of those refined frames that are more than 25 cm
 or 5 deg off (a confident wrong pose).
@@ -37,6 +37,9 @@ __all__ = ["query_cameras", "built_in_scene", "camera_rows", "WRONG_M", "WRONG_D
 WRONG_M, WRONG_DEG = 0.25, 5.0
 #: Render seed of the built-in scenes under /work/data and ``sasse render``'s default.
 SEED = 0
+#: The model: ``sasse train DATA --landmarks depth --r 20``, the recommended configuration
+#: fixed (no selection search: the study is about the query camera, not the SASSE part).
+TRAIN_R = 20
 
 
 def query_cameras(native) -> dict:
@@ -76,67 +79,17 @@ def built_in_scene(ds, seed: int = SEED) -> tuple:
                      f"built-in trajectory); the cameras study re-renders the test trajectory, so it needs one")
 
 
-def _one_path():
-    """True when the library has the one query path (``sasse.load`` returning a Localizer
-    whose ``localize`` takes ``camera=``)."""
-    import inspect
-
-    import sasse
-    from sasse.localizer import Localizer
-
-    try:
-        return "camera" in inspect.signature(Localizer.localize).parameters and hasattr(sasse, "load")
-    except (TypeError, ValueError):
-        return False
-
-
-def _localize(model_path, images, camera, log=print) -> dict:
-    """Poses (n, 7), priors (n, 7), refined (n,) and seconds (n,) of ``images`` queried
-    through ``camera`` (a camera string, or None for the mapping camera)."""
+def _localize(model_path, images, camera) -> dict:
+    """Poses (n, 7), priors (n, 7), refined (n,), inliers (n,) and seconds (n,, the
+    result's ``seconds_total``) of ``images`` through the one query path,
+    ``Localizer.localize(image, camera=camera)`` (None: the mapping camera)."""
     import sasse
 
-    out = {"pose": [], "prior": [], "refined": [], "seconds": [], "inliers": []}
-    if _one_path():
-        loc = sasse.load(model_path)
-        for im in images:
-            r = loc.localize(str(im), camera=camera)
-            out["pose"].append(np.asarray(r.pose, float))
-            out["prior"].append(np.asarray(r.prior, float))
-            out["refined"].append(bool(r.refined))
-            out["seconds"].append(float(r.seconds_total))
-            out["inliers"].append(int(r.num_inliers))
-        out["path"] = "Localizer.localize(image, camera=...)"
-    else:
-        # Before the one path: SASSE's prior from the image as it is, then the map's
-        # matcher on keypoints undistorted by the query camera and its pinhole K.
-        from sasse._core.camera import Camera
-        from sasse.features.local import load_gray
-        from sasse.landmarks.build import rootsift
-        from sasse.localizer import Localizer
-
-        loc = Localizer.load(model_path)
-        cam = Camera.parse(camera) if camera is not None else loc.landmarks.camera
-        for im in images:
-            t0 = time.perf_counter()
-            gray = load_gray(str(im))
-            if gray.shape != (cam.height, cam.width):
-                raise ValueError(f"{im}: a {gray.shape[1]} x {gray.shape[0]} image for a {cam.width} x "
-                                 f"{cam.height} camera")
-            prior = loc.core.predict(loc.descriptor.compute(gray))
-            kp, desc = rootsift(gray, loc.landmarks.max_features)
-            if cam.has_distortion and len(kp):
-                kp = np.asarray(cam.undistort(kp))
-                ok = np.isfinite(kp).all(1)
-                kp, desc = kp[ok], desc[ok]
-            r = loc._landmark_core.localize(kp, desc, np.array(cam.K), prior, restrict_to_prior=True,
-                                            image_size=(int(cam.width), int(cam.height)), retry_all=True)
-            out["pose"].append(np.asarray(r["pose"], float))
-            out["prior"].append(np.asarray(prior, float))
-            out["refined"].append(bool(r["refined"]))
-            out["seconds"].append(time.perf_counter() - t0)
-            out["inliers"].append(int(r["num_inliers"]))
-        out["path"] = "low-level (Localizer.load, LandmarkMap.localize on undistorted keypoints)"
-    return {k: (np.array(v) if k != "path" else v) for k, v in out.items()}
+    loc = sasse.load(model_path)
+    res = [loc.localize(str(im), camera=camera) for im in images]
+    return {"pose": np.array([r.pose for r in res], float), "prior": np.array([r.prior for r in res], float),
+            "refined": np.array([bool(r.refined) for r in res]), "inliers": np.array([r.num_inliers for r in res]),
+            "seconds": np.array([r.seconds_total for r in res]), "path": "Localizer.localize(image, camera=...)"}
 
 
 def _summary(scene, name, camera, res, truth) -> dict:
@@ -175,9 +128,9 @@ def camera_rows(ds, work, *, step: int = 1, n_jobs: int = 1, model=None, seed: i
         if not model.is_file():
             from sasse.workflow import train
 
-            log(f"cameras: training on {ds.root} (sasse train --landmarks depth) -> {model}")
+            log(f"cameras: training on {ds.root} (sasse train --landmarks depth --r 20) -> {model}")
             t0 = time.perf_counter()
-            train(ds.root, model, landmarks="depth", n_jobs=n_jobs, cache_dir=work / "train-cache", log=log)
+            train(ds.root, model, landmarks="depth", r=TRAIN_R, n_jobs=n_jobs, cache_dir=work / "train-cache", log=log)
             log(f"cameras: trained in {time.perf_counter() - t0:.0f} s")
     native = camera_of(ds.intrinsics, f"{ds.name}: the mapping camera")
     test = ds.split("test")
@@ -200,7 +153,7 @@ def camera_rows(ds, work, *, step: int = 1, n_jobs: int = 1, model=None, seed: i
                 raise ValueError(f"{root}: the re-rendered test poses are not the dataset's")
             images, camera, truth = [qs.image_paths[i] for i in q], cam.to_string(), qs.poses[q]
         log(f"cameras: {scene} / {name}: {len(images)} queries")
-        res = _localize(model, images, camera, log=log)
+        res = _localize(model, images, camera)
         rows.append(_summary(scene, name, line, res, truth))
     native_share = rows[0]["within_5cm_5deg"]
     for r in rows:
@@ -217,7 +170,7 @@ def cameras(ctx, out) -> Section:
     rows, model = camera_rows(ctx.dataset, work / ctx.dataset.name, step=4 if ctx.quick else 1, n_jobs=ctx.n_jobs,
                               log=ctx.log)
     sec = Section("Queries from other cameras")
-    sec.text(f"A model trained on the mapping camera of {ctx.dataset.name} (`sasse train --landmarks depth`, "
+    sec.text(f"A model trained on the mapping camera of {ctx.dataset.name} (`sasse train --landmarks depth --r 20`, "
              f"{Path(model).stat().st_size:,} bytes on disk) queried with the test trajectory rendered through "
              "other cameras.  'wrong refined': frames reported refined but more than "
              f"{100 * WRONG_M:.0f} cm or {WRONG_DEG:g} deg off, as a share of the refined frames.  Query path: "
