@@ -253,8 +253,12 @@ def test_a_dataset_of_a_distorted_camera_builds_a_map_on_the_true_surfaces(tmp_p
     loc = Localizer(SASSE(r=2, n_clusters=1, random_state=0).fit(np.random.default_rng(0).normal(size=(30, 8)),
                                                                   train.poses[:30].repeat(3, 0)[:30]))
     loc.set_landmarks(data)
-    back = Localizer.load(loc.save(tmp_path / "m.sasse")).landmarks
-    assert back.camera.to_string() == cam.Camera.parse(line).to_string()
+    path = loc.save(tmp_path / "m.sasse")
+    want = cam.Camera.parse(line).to_string()
+    assert Localizer.load(path).landmarks.camera.to_string() == want
+    # the query path's mapping camera, from C++ alone and through Python's parts
+    assert _core.Localizer.load(str(path)).mapping_camera.to_string() == want
+    assert sasse.load(path)._query_core().mapping_camera.to_string() == want
     # the same frames read through the pinhole part only
     train.intrinsics = {k: train.intrinsics[k] for k in ("fx", "fy", "cx", "cy", "width", "height")}
     flat, _ = build_for_dataset(train, "depth", **kw)

@@ -87,12 +87,14 @@ void bind_localizer(py::module_& m) {
               map = sasse::StoredLandmarkMap{d["map"].cast<sasse::LandmarkMap>(), K, d["width"].cast<int>(),
                                              d["height"].cast<int>(), d["feature_kind"].cast<int>(),
                                              d["max_features"].cast<int>()};
+              if (d.contains("camera") && !d["camera"].is_none()) map->camera = d["camera"].cast<sasse::Camera>();
             }
             return sasse::Localizer(model, std::move(vlad), std::move(map));
           },
           py::arg("model"), py::arg("vlad"), py::arg("landmarks"),
           "From the parts: a Model, a VladEncoder or None, and None or a landmark dict as\n"
-          "landmarks.from_model gives it (map, K, width, height, feature_kind, max_features).")
+          "landmarks.from_model gives it (map, K, width, height, feature_kind, max_features and\n"
+          "optionally camera, the whole mapping camera).")
       .def_static(
           "load", [](const py::object& path) { return sasse::Localizer::load(fs_encode(path)); }, py::arg("path"),
           "Load a model file; FormatError / OSError as Model.load.")
@@ -100,7 +102,7 @@ void bind_localizer(py::module_& m) {
       .def_property_readonly("has_vlad", [](const sasse::Localizer& l) { return l.vlad() != nullptr; })
       .def_property_readonly("has_landmarks", [](const sasse::Localizer& l) { return l.landmarks() != nullptr; })
       .def_property_readonly("mapping_camera", &sasse::Localizer::mapping_camera,
-                             "PINHOLE camera of the landmark map, or None without a map.")
+                             "The landmark map's camera (the file's whole CAMK camera), or None without a map.")
       .def(
           "localize",
           [](const sasse::Localizer& loc, const py::object& kp_in, const py::object& desc_in,

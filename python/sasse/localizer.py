@@ -178,7 +178,7 @@ class Localizer:
                 i = self.landmarks.intrinsics
                 lm = {"map": self._landmark_core, "K": self.landmarks.K, "width": int(i["width"]),
                       "height": int(i["height"]), "feature_kind": MAP_FEATURES[self.landmarks.feature],
-                      "max_features": int(self.landmarks.max_features)}
+                      "max_features": int(self.landmarks.max_features), "camera": self.landmarks.camera}
             self._query = _core.Localizer.from_parts(self.core, vlad, lm)
         return self._query
 

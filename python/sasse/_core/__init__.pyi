@@ -422,7 +422,8 @@ class Localizer:
     def from_parts(model: Model, vlad: VladEncoder | None, landmarks: typing.Any) -> Localizer:
         """
         From the parts: a Model, a VladEncoder or None, and None or a landmark dict as
-        landmarks.from_model gives it (map, K, width, height, feature_kind, max_features).
+        landmarks.from_model gives it (map, K, width, height, feature_kind, max_features and
+        optionally camera, the whole mapping camera).
         """
     @staticmethod
     def load(path: typing.Any) -> Localizer:
@@ -458,7 +459,7 @@ class Localizer:
     @property
     def mapping_camera(self) -> camera.Camera | None:
         """
-        PINHOLE camera of the landmark map, or None without a map.
+        The landmark map's camera (the file's whole CAMK camera), or None without a map.
         """
     @property
     def model(self) -> Model:
