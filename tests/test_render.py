@@ -355,3 +355,14 @@ def test_the_cameras_study_needs_a_built_in_scene(tmp_path):
     assert built_in_scene(load_7scenes(out)) == ("room", 2, 2)
     with pytest.raises(ValueError, match=r"not a built-in scene rendered with seed 3"):
         built_in_scene(load_7scenes(out), seed=3)
+
+
+def test_the_cameras_experiment_says_not_run_without_a_built_in_scene(tmp_path):
+    from sasse.experiments import Context, run_context
+    from sasse.synthetic import make_scene
+
+    s = make_scene(120, 40, d=16, seed=3)
+    ctx = Context.from_descriptors(s.X_train, s.poses_train, s.X_test, s.poses_test, seeds=1, quick=True,
+                                   log=lambda m: None)
+    sec = run_context("cameras", ctx, tmp_path)["sections"]["cameras"]
+    assert sec.data["rows"] == [] and "Not run: " in sec.markdown(tmp_path)

@@ -64,11 +64,16 @@ def built_in_scene(ds, seed: int = SEED) -> tuple:
     1e-6); ValueError otherwise."""
     from sasse.datasets.render import SCENES, _cached_room, sequence_trajectory
 
+    if not len(ds) or not all(Path(p).is_file() for p in ds.image_paths[:1]):
+        raise ValueError(f"{ds.name}: no images (the cameras study re-renders a built-in scene's test trajectory)")
     seqs = sorted(set(ds.sequences))
     counts = {s: int(np.sum(ds.sequences == s)) for s in seqs}
     frames = max(counts.values())
     test = ds.split("test")
-    want = [(int(str(s).split("-")[-1]), test.poses[test.sequences == s]) for s in sorted(set(test.sequences))]
+    try:
+        want = [(int(str(s).split("-")[-1]), test.poses[test.sequences == s]) for s in sorted(set(test.sequences))]
+    except ValueError:
+        raise ValueError(f"{ds.name}: its sequences are not named seq-NN as render_dataset names them") from None
     for name in SCENES:
         room = _cached_room(seed, name)
         ok = all(len(P) == frames and np.abs(sequence_trajectory(name, room, seed, n, len(seqs), frames)[0] - P).max()
@@ -166,6 +171,13 @@ def camera_rows(ds, work, *, step: int = 1, n_jobs: int = 1, model=None, seed: i
 def cameras(ctx, out) -> Section:
     """Queries from other cameras: share within 5 cm / 5 deg against the native one."""
     out = Path(out)
+    try:
+        built_in_scene(ctx.dataset)
+    except ValueError as e:
+        sec = Section("Queries from other cameras")
+        sec.text(f"Not run: {e}.")
+        sec.data.update(rows=[], notes=[str(e)])
+        return sec
     work = (ctx.cache_dir or out) / "cameras"
     rows, model = camera_rows(ctx.dataset, work / ctx.dataset.name, step=4 if ctx.quick else 1, n_jobs=ctx.n_jobs,
                               log=ctx.log)
