@@ -32,10 +32,9 @@ def strict_load(path):
     """``(model, content)`` of a model file through the C++ reader, or its exception;
     ``content`` holds what the section bindings return: ``descriptor``, ``landmarks``,
     ``stat`` (each None without the section) and ``kinds`` (the file's user rows)."""
-    import sasse
     from sasse import _core
 
-    m = sasse.load(path)
+    m = _core.Model.load(path)          # the C++ reader alone (sasse.load now builds a Localizer)
     content = {"descriptor": _core.descriptor_section(m), "landmarks": _core.landmark_sections(m),
                "stat": _core.stat_section(m), "kinds": [r for r in _core.local_features(m) if r["user"]]}
     return m, content
