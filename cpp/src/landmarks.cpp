@@ -345,7 +345,8 @@ std::optional<StoredLandmarkMap> landmarks_from_model(const Model& model) {
   };
   return StoredLandmarkMap{map_of(),
                            CameraIntrinsics{c.fx, c.fy, c.cx, c.cy}, static_cast<int>(c.width),
-                           static_cast<int>(c.height), static_cast<int>(l.feature), static_cast<int>(l.max_features)};
+                           static_cast<int>(c.height), static_cast<int>(l.feature), static_cast<int>(l.max_features),
+                           c.camera};
 }
 
 }  // namespace sasse
