@@ -1,16 +1,18 @@
-"""The landmark map's byte budget: the byte formula against the written
-sections, the validation split carved from training sequences, select_map's choice
-against its own candidate table recomputed independently, and the CLI options."""
+"""The byte budget on disk and the one map search: the byte formula against the
+written file, select_map's choice against its own candidate table recomputed
+independently (the tie rule by hand), the whole-file split, and the CLI options."""
 import json
+import os
 
 import numpy as np
 import pytest
 
+from sasse import model_io
 from sasse.cli import main
 from sasse.datasets import load_7scenes
 from sasse.datasets import render as rd
-from sasse.landmarks.budget import (PQ_GRID, landmarks_for_budget, map_bytes, parse_bytes, select_map,
-                                    validation_split)
+from sasse.landmarks import budget
+from sasse.landmarks.budget import PQ_GRID, MapSetting, landmarks_for_budget, map_bytes, parse_bytes, select_map
 from sasse.landmarks.mapfile import LandmarkMapData
 
 
@@ -27,35 +29,47 @@ def test_parse_bytes_rejects(text):
 
 
 @pytest.mark.parametrize("m,bits", PQ_GRID)
-def test_map_bytes_is_what_the_sections_take(m, bits):
+def test_map_bytes_is_what_the_sections_take_on_disk(m, bits, tmp_path):
+    from sasse.estimator import SASSE
+
     rng = np.random.default_rng(0)
-    n = 300
+    n = 301
     cb = rng.random((m, 1 << bits, 128 // m)).astype(np.float16)
     data = LandmarkMapData.from_arrays(rng.normal(size=(n, 3)), rng.integers(0, 1 << bits, (n, m)), cb,
                                        {"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480})
-    body = sum(len(b) for _, b, _ in data.sections())
-    assert map_bytes(n, m, bits) == body == data.storage_bytes()["total"]
+    # the reference: what the map adds to a file written with and without it
+    X, P = rng.normal(size=(60, 8)), np.c_[np.ones(60), np.zeros((60, 3)), rng.normal(size=(60, 3))]
+    est = SASSE(r=2, n_clusters=1, encoding="continuous", rotation="quaternion").fit(X, P)
+    model_io.save(est, tmp_path / "a.sasse", metadata={"created_unix": 0})
+    model_io.save(est, tmp_path / "b.sasse", metadata={"created_unix": 0}, extra_sections=data.sections())
+    grown = os.path.getsize(tmp_path / "b.sasse") - os.path.getsize(tmp_path / "a.sasse")
+    assert map_bytes(n, m, bits) == grown == model_io.sections_bytes(data.sections())
     budget = 100_000
     k = landmarks_for_budget(budget, m, bits)
     assert map_bytes(k, m, bits) <= budget < map_bytes(k + 1, m, bits)
 
 
-def test_validation_split_whole_sequence_or_blocks():
-    seq = np.repeat(["a", "b", "c"], [10, 12, 8])
-    fit, val = validation_split(seq)
-    assert set(seq[val]) == {"c"} and len(val) == 8 and set(seq[fit]) == {"a", "b"}
-    seq2 = np.repeat(["a", "b"], [10, 20])
-    fit, val = validation_split(seq2, fraction=0.2)
-    np.testing.assert_array_equal(val, np.r_[8:10, 26:30])       # the last 20% of each, contiguous
-    assert np.intersect1d(fit, val).size == 0 and len(fit) + len(val) == 30
-    with pytest.raises(ValueError, match="fraction"):
-        validation_split(seq2, fraction=1.5)
+def test_map_settings_and_the_tie_rule():
+    with pytest.raises(ValueError, match=r"candidate mode must be one of \('prior', 'prior then all', 'all'\), "
+                                         r"got 'nearest'"):
+        MapSetting(16, 6, 1000, "nearest")
+    # 40 frames: the best share 0.8 has a standard error sqrt(0.8 * 0.2 / 40) = 0.063, so
+    # 0.75 ties with it and the cheaper mode wins; 0.7 does not tie.
+    rows = [budget._row(MapSetting(16, 6, 2000, "all"), 0.8, 0.01, 40, 1000),
+            budget._row(MapSetting(16, 6, 2000, "prior"), 0.75, 0.02, 40, 1000),
+            budget._row(MapSetting(8, 4, 1000, "prior"), 0.70, 0.02, 40, 1000)]
+    assert budget._choose(rows)["setting"] == MapSetting(16, 6, 2000, "prior")
+    rows[1]["val_within_5cm_5deg"] = 0.73
+    assert budget._choose(rows)["setting"] == MapSetting(16, 6, 2000, "all")
+    with pytest.raises(ValueError, match=r"candidate modes \('prior',\) need a SASSE prior"):
+        select_map({"images": [], "poses": np.zeros((0, 7)), "sequences": [], "intrinsics": {}, "depths": []},
+                   10_000, modes=("prior",), features=[])
 
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     out = tmp_path_factory.mktemp("budget") / "depth"
-    rd.render_dataset(out, n_sequences=3, frames_per_sequence=14, seed=2, depth=True)
+    rd.render_dataset(out, n_sequences=4, frames_per_sequence=30, seed=2, depth=True)
     return out
 
 
@@ -68,24 +82,59 @@ def test_select_map_fits_the_budget_and_takes_the_best_validation_candidate(scen
     feats = [rootsift(p) for p in tr.image_paths]
     budget = 24 * 1024
     data, rep = select_map(tr, budget, source="depth", features=feats, max_validation=8)
-    assert data.storage_bytes()["total"] <= budget and rep["chosen"]["bytes"] <= budget
-    # two training sequences: the last 3 of each 14 frames validate, the other 22 fit
-    assert rep["fit_frames"] == 22 and rep["source"] == "depth"
+    assert model_io.sections_bytes(data.sections()) == rep["chosen"]["bytes"] <= budget
+    # three training sequences: the middle one (seq-02) validates, the other 60 fit
+    assert rep["fit_frames"] == 60 and rep["source"] == "depth" and "seq-02" in rep["split"]
     ok = [r for r in rep["candidates"] if r["status"] == "ok"]
-    assert ok and all(r["bytes"] <= budget for r in ok)
-    best = max(ok, key=lambda r: (r["val_within_5cm_5deg"], -r["val_median_m"], r["n"]))
-    assert (rep["chosen"]["m"], rep["chosen"]["bits"]) == (best["m"], best["bits"])
+    assert ok and all(r["bytes"] <= budget for r in ok) and {r["mode"] for r in ok} == {"all"}
+    # the choice recomputed: best share, a tie within one standard error to the fewest landmarks
+    p = max(r["val_within_5cm_5deg"] for r in ok)
+    se = np.sqrt(p * (1 - p) / 8)
+    tied = [r for r in ok if r["val_within_5cm_5deg"] >= p - se - 1e-12]
+    want = min(tied, key=lambda r: (r["n_landmarks"], r["pq_m"], r["pq_bits"], -r["val_within_5cm_5deg"]))
+    assert (rep["chosen"]["m"], rep["chosen"]["bits"]) == (want["pq_m"], want["pq_bits"])
+    assert rep["line"].startswith("map search: PQ ") and "mode 'all'" in rep["line"]
     # one candidate recomputed by hand from the fit frames on the validation frames
-    frame_in_seq = np.concatenate([np.arange(14), np.arange(14)])
-    fit, val = np.flatnonzero(frame_in_seq < 11), np.flatnonzero(frame_in_seq >= 11)
-    assert rep["validation_frames"] == len(val) == 6
+    seq = np.asarray(tr.sequences)
+    fit, val = np.flatnonzero(seq != "seq-02"), np.flatnonzero(seq == "seq-02")
+    assert rep["validation_frames"] == 8
+    val = val[np.unique(np.linspace(0, len(val) - 1, 8).round().astype(int))]
     pool = landmark_pool([feats[i] for i in fit], tr.poses[fit], tr.sequences[fit], tr.intrinsics,
                          depths=[str(p).replace(".color.png", ".depth.png") for p in np.array(tr.image_paths)[fit]])
     r0 = ok[0]
-    m0, _ = map_from_pool(pool, len(fit), tr.intrinsics, n_landmarks=r0["n"], pq_m=r0["m"], pq_bits=r0["bits"])
+    m0, _ = map_from_pool(pool, len(fit), tr.intrinsics, n_landmarks=r0["n_landmarks"], pq_m=r0["pq_m"],
+                          pq_bits=r0["pq_bits"])
     assert _score(m0, [feats[i] for i in val], tr.poses[val])[0] == r0["val_within_5cm_5deg"]
     with pytest.raises(ValueError, match="no PQ layout"):
         select_map(tr, 3000, source="depth", features=feats)
+
+
+@pytest.mark.slow
+def test_the_map_search_splits_a_whole_file_budget_on_disk(scene, tmp_path):
+    from sasse.features.descriptor import make_descriptor
+    from sasse.landmarks.build import rootsift
+    from sasse.selection import SearchSpace
+
+    tr = load_7scenes(scene).split("train")
+    feats = [rootsift(p) for p in tr.image_paths]
+    budget = 100_000
+    space = SearchSpace(codes=(("thermometer", 16),), r=(4, 8), n_clusters=(1,), rotations=("quaternion",))
+    meta = {"descriptor_name": "vlad-orb"}
+    data, rep = select_map(tr, budget, source="depth", features=feats, max_validation=6,
+                           descriptor=make_descriptor("vlad-orb"), sasse_shares=(0.2, 0.4),
+                           pq_grid=((8, 4), (16, 6)), metadata=meta, dataset="scene",
+                           select_kw={"vlad_sizes": (4,), "space": space})
+    rows = [r for r in rep["candidates"] if r["status"] == "ok"]
+    assert {r["sasse_budget"] for r in rows} == {20_000, 40_000}
+    assert {r["mode"] for r in rows} == {"prior", "prior then all", "all"}
+    ch = rep["chosen"]
+    assert (ch["mode"], ch["sasse_budget"]) in {(r["mode"], r["sasse_budget"]) for r in rows}
+    loc, sel = rep["localizer"], rep["selection"]
+    assert loc.landmarks is data and sel.budget_bytes == ch["sasse_budget"]
+    path = tmp_path / "m.sasse"
+    loc.save(path, dataset="scene", metadata={**meta, "selection": sel.metadata(), "map_search": rep["metadata"]})
+    assert os.path.getsize(path) <= budget
+    assert rep["line"].startswith("map search: SASSE <= ") and f"of {budget:,}" in rep["line"]
 
 
 @pytest.mark.slow

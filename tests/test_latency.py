@@ -194,10 +194,14 @@ def test_latency_experiment_end_to_end(tiny_scene, tmp_path):
     names = [t["descriptor"] for t in sec.data["test_rows"]]
     assert set(PRESETS) <= set(names) <= set(PRESETS) | {"default (vlad-rootsift)", "fast candidate"}
     assert all(np.isfinite(t["test_t_m"]) for t in sec.data["test_rows"])
-    # validation is the last training sequence, disjoint from the fitted frames and the test split
+    # validation by the one rule (two training sequences: blocks of each with a gap), disjoint
+    # from the fitted frames and the test split
+    from sasse.selection import validation_split
+
     ctx = res["context"]
     fit, val = carve_validation(ctx.dataset, ctx.train_idx)
-    assert set(ctx.dataset.sequences[val]) == {"seq-02"} and not set(fit) & set(val)
+    tr, va, _ = validation_split(ctx.train_idx.size, ctx.dataset.sequences[ctx.train_idx])
+    assert np.array_equal(val, ctx.train_idx[va]) and not set(fit) & set(val)
     assert not set(val) & set(ctx.test_idx)
 
 

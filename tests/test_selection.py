@@ -1,5 +1,7 @@
 """sasse.select and `sasse train --budget`: held-out validation, budget, shared fits."""
 import csv
+import json
+import os
 import shutil
 
 import numpy as np
@@ -8,9 +10,10 @@ import pytest
 import sasse
 from sasse.baselines import MeanPose
 from sasse.cli import main
+from sasse import model_io
 from sasse.model_io import storage
 from sasse.pose import rotation_error_deg, translation_error
-from sasse.selection import SearchSpace, parse_bytes, select, validation_split
+from sasse.selection import SELECTION_META_BYTES, SearchSpace, parse_bytes, select, validation_split
 from sasse.stats import ridge_solver, ridge_solver_dual
 from sasse.synthetic import make_scene
 
@@ -31,8 +34,10 @@ def test_validation_split_holds_out_whole_groups():
     held = set(groups[va])
     assert len(held) == 2 and held.isdisjoint(groups[tr])          # whole sequences, 20 %
     assert np.array_equal(np.sort(np.r_[tr, va]), np.arange(groups.size))
-    tr, va, _ = validation_split(60, np.repeat([1, 2], 30))         # two sequences: one held out
-    assert set(np.repeat([1, 2], 30)[va]) == {2} and tr.size == 30
+    three = np.repeat(["x", "y", "z"], 20)                         # three: the middle one, whole
+    tr, va, text = validation_split(60, three)
+    assert np.array_equal(va, np.arange(20, 40)) and np.array_equal(tr, np.r_[0:20, 40:60])
+    assert text == "held-out sequence(s) y (20 of 60 frames)"
     with pytest.raises(ValueError, match=r"groups must have one entry per row, shape \(60,\)"):
         validation_split(60, np.zeros(59))
 
@@ -49,6 +54,44 @@ def test_validation_split_blocks_are_contiguous_with_a_gap():
     assert np.array_equal(va1, va)
     with pytest.raises(ValueError, match="at least 20 training frames"):
         validation_split(19)
+    with pytest.raises(ValueError, match=r"gap must be an integer >= 0, got -1"):
+        validation_split(n, gap=-1)
+
+
+def test_validation_split_of_two_sequences_is_blocks_of_each_with_the_gap():
+    # Hand-computed: sequences of 30 and 50 frames (rows 0-29, 30-79), gap 3.  Blocks of
+    # tenths: 30 -> blocks 2 and 7 are frames 6-8 and 21-23; 50 -> frames 10-14, 35-39.
+    seq = np.repeat(["b", "a"], [30, 50])                           # acquisition order, not sorted
+    tr, va, text = validation_split(80, seq, gap=3)
+    want_va = np.r_[6:9, 21:24, 30 + np.r_[10:15, 35:40]]
+    want_drop = np.r_[3:12, 18:27, 30 + np.r_[7:18, 32:43]]
+    assert np.array_equal(va, want_va)
+    assert np.array_equal(tr, np.setdiff1d(np.arange(80), want_drop))
+    assert "3 frames on each side left out" in text and "of each of 2 sequences" in text
+    for s in ("a", "b"):                 # no training frame within 3 frames of a validation frame
+        rows = np.flatnonzero(seq == s)
+        pos = {r: i for i, r in enumerate(rows)}
+        t = np.array([pos[r] for r in tr if r in pos])
+        v = np.array([pos[r] for r in va if r in pos])
+        assert np.min(np.abs(t[:, None] - v[None, :])) > 3
+    # the default gap: max(2, frames of the sequence // 100)
+    tr, va, _ = validation_split(80, seq)
+    assert "2 frames on each side left out" in _
+
+
+def test_the_map_search_and_the_latency_study_use_the_one_rule():
+    from types import SimpleNamespace
+
+    from sasse.experiments.latency import carve_validation
+    from sasse.landmarks import budget
+
+    assert budget.validation_split is validation_split
+    seq = np.repeat(["s1", "s2"], 40)
+    ds = SimpleNamespace(sequences=np.r_[seq, np.repeat(["test"], 10)])
+    train_idx = np.arange(80)
+    fit, val = carve_validation(ds, train_idx)
+    tr, va, _ = validation_split(80, seq)
+    assert np.array_equal(fit, tr) and np.array_equal(val, va)
 
 
 def test_parse_bytes():
@@ -67,7 +110,7 @@ def test_dual_ridge_solver_equals_the_primal_and_numpy(rng):
     np.testing.assert_allclose(ridge_solver(Xc.T @ Xc, 0.1)(B), ref, rtol=1e-7, atol=1e-10)
 
 
-def test_each_candidate_is_the_model_a_direct_fit_gives(data):
+def test_each_candidate_is_the_model_a_direct_fit_gives(data, tmp_path):
     """Shared partitions, Gram matrices and solvers change nothing: the validation errors
     of a candidate equal those of SASSE(**params).fit on the selection rows, with the
     medians computed here; d = 96 uses the primal solver, d = 288 the dual one at k = 2
@@ -85,7 +128,11 @@ def test_each_candidate_is_the_model_a_direct_fit_gives(data):
             R = np.median(rotation_error_deg(pred[:, :4], P[va, :4]))
             assert c.t_median == pytest.approx(t, rel=1e-4, abs=1e-6), c.label()
             assert c.R_median == pytest.approx(R, rel=1e-4, abs=1e-5), c.label()
-            assert c.storage_bytes == storage(est)["model"]
+            # bytes on disk: the file save writes, plus the selection's record; the
+            # metadata's floats (part objectives) may print a digit longer or shorter
+            path = tmp_path / "c.sasse"
+            model_io.save(est, path)
+            assert abs(c.storage_bytes - (os.path.getsize(path) + SELECTION_META_BYTES)) <= 32
 
 
 @pytest.mark.slow
@@ -107,7 +154,7 @@ def test_best_candidate_is_the_lowest_score_within_budget_and_is_refitted(data):
     # the refit: the chosen configuration on all rows, within the budget
     est = sel.estimator
     assert {k: getattr(est, k) for k in sel.params} == sel.params
-    assert storage(est)["model"] <= budget
+    assert model_io.file_bytes(est, metadata={"selection": sel.metadata()}) <= budget
     direct = sasse.SASSE(**sel.params, random_state=0).fit(X, P)
     np.testing.assert_array_equal(est.predict(X[:50]), direct.predict(X[:50]))
     assert sel.best.label() in sel.reason() and "within 8.0 KB" in sel.reason()
@@ -117,6 +164,39 @@ def test_best_candidate_is_the_lowest_score_within_budget_and_is_refitted(data):
 
 
 @pytest.mark.slow
+def test_every_candidate_within_the_budget_writes_a_file_within_it_on_disk(data, tmp_path):
+    """Budget = bytes on disk: each candidate counted within the budget, fitted as the
+    selection fitted it and written with the selection's record, is at most the budget
+    on disk (header, sections, padding, metadata); each over it would be over."""
+    X, P = data
+    budget = 12_000
+    sel = select(X, P, budget, space=SMALL, refit=False)
+    tr, _, _ = validation_split(len(P))
+    record = {"selection": sel.metadata()}
+    assert len(json.dumps(record["selection"], sort_keys=True)) <= SELECTION_META_BYTES - 64
+    fitted = [c for c in sel.candidates if c.evaluated]
+    assert sum(c.within_budget for c in fitted) >= 3 and sum(not c.within_budget for c in fitted) >= 3
+    for i, c in enumerate(fitted):
+        est = sasse.SASSE(**c.params, random_state=0).fit(X[tr], P[tr])
+        path = tmp_path / f"c{i}.sasse"
+        model_io.save(est, path, metadata=record)
+        if c.within_budget:
+            assert os.path.getsize(path) <= budget, c.label()
+        model_io.save(est, path)                  # without the record: what the count adds it to
+        assert abs(c.storage_bytes - (os.path.getsize(path) + SELECTION_META_BYTES)) <= 32, c.label()
+    # the refitted choice, written as a user would, is within the budget on disk
+    sel = select(X, P, budget, space=SMALL)
+    path = tmp_path / "chosen.sasse"
+    model_io.save(sel.estimator, path, metadata={"selection": sel.metadata()})
+    assert os.path.getsize(path) <= budget
+    # a smaller budget answered from the same search: the best candidate within it
+    small = sel.within(9_000, lambda c: (sasse.SASSE(**c.params, random_state=0).fit(X, P), c.storage_bytes))
+    assert small.best.storage_bytes <= 9_000 and small.best is not None
+    assert small.best.score == min(c.score for c in sel.candidates if c.evaluated and c.storage_bytes <= 9_000)
+    with pytest.raises(ValueError, match=r"cannot answer for a larger budget"):
+        sel.within(20_000, lambda c: None)
+
+
 def test_objectives_rank_by_their_own_error(data):
     X, P = data
     for objective, key in (("translation", "t_median"), ("rotation", "R_median")):
@@ -175,7 +255,7 @@ def test_train_selection_never_reads_the_test_split(scene, tmp_path, capsys):
     report = tmp_path / "cands.csv"
     assert main(["train", str(scene), "-o", str(a), "--report", str(report), *TRAIN]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("selected sasse thermometer") and "held-out sequence(s) seq-02" in out
+    assert out.startswith("selected sasse thermometer") and "held-out contiguous blocks" in out
     with report.open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) > 1 and {r["descriptor"] for r in rows} == {"VLAD K=4", "VLAD K=8"}

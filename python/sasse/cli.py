@@ -223,6 +223,8 @@ def _cmd_train(args) -> int:
     sel = res.get("selection")
     if sel is not None:
         print(f"selected {sel.reason()}")
+    if res.get("map_search"):
+        print(res["map_search"])
     print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, {storage_line(res['storage'])}; "
           f"trained on {res['train_images']} images in {res['train_s']:.1f} s")
     return 0
@@ -322,6 +324,8 @@ def _cmd_info(args) -> int:
     if "STAT" in info["extra_sections"]:
         print(f"  training statistics (STAT) {info['extra_sections']['STAT']:,} bytes: for `sasse update`, not "
               f"needed to localize; `sasse strip` removes them")
+        print(f"  sizes: model {info['model_file_bytes']:,} bytes on disk without the statistics (what `sasse "
+              f"strip` writes), file {info['file_bytes']:,} bytes with them")
     if info["extra_sections"]:
         extra = info["extra_sections"]
         print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items()))
@@ -339,8 +343,16 @@ def _cmd_info(args) -> int:
         v = sel.get("validation", {})
         print(f"  selected: {sel['chosen']}, best validation score ({sel.get('objective')}) "
               f"{v.get('score', float('nan')):.3g} of {sel.get('within_budget')} candidates within "
-              f"{sel.get('budget_bytes', 0) / 1000:.1f} KB: median {v.get('t_median_m', float('nan')):.3g} m / "
+              f"{sel.get('budget_bytes', 0):,} bytes: median {v.get('t_median_m', float('nan')):.3g} m / "
               f"{v.get('R_median_deg', float('nan')):.3g} deg on {sel.get('split')}")
+    ms = info["metadata"].get("map_search") if isinstance(info["metadata"], dict) else None
+    if isinstance(ms, dict) and "mode" in ms:
+        budget = ms.get("budget_bytes", 0)
+        print(f"  map search: candidate mode '{ms['mode']}', PQ {'x'.join(map(str, ms.get('pq', [])))}, "
+              f"{ms.get('landmarks', 0):,} landmarks, SASSE part <= {ms.get('sasse_budget') or 0:,} bytes; "
+              f"{ms.get('val_within_5cm_5deg', float('nan')):.0%} within 5 cm / 5 deg on "
+              f"{ms.get('validation_frames')} validation frames; model {info['model_file_bytes']:,} bytes on disk "
+              f"{'within' if info['model_file_bytes'] <= budget else 'over'} the budget of {budget:,}")
     print("  metadata: " + json.dumps(info["metadata"], indent=2, sort_keys=True).replace("\n", "\n  "))
     return 0
 
@@ -563,10 +575,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "so localize computes the same")
     tr.add_argument("--budget", metavar="SIZE",
                     help="select the configuration (encoding, b, r, k, cluster space, VLAD K) with the best "
-                         "validation score whose storage fits SIZE, e.g. 200KB or 1.5MB, on held-out training "
-                         "sequences (never the test split); without --budget, --paper or explicit options "
-                         f"below, the default budget {DEFAULT_BUDGET // 1000} KB applies; with explicit options "
-                         "the search keeps them fixed")
+                         "validation score whose model file fits SIZE bytes on disk (header, sections and "
+                         "metadata included; with --landmarks the map too), e.g. 200KB or 1.5MB, on validation "
+                         "frames carved from the training sequences (never the test split); without --budget, "
+                         f"--paper or explicit options below, the default budget {DEFAULT_BUDGET:,} bytes "
+                         "applies; with explicit options the search keeps them fixed")
     tr.add_argument("--objective", default="both", choices=OBJECTIVES,
                     help="selection score on the validation frames: both = median of t/t_ref * R/R_ref, or "
                          "the median translation or rotation error alone (t_ref, R_ref: the mean pose's)")
@@ -601,8 +614,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "frame has one, else the 3-D points of a COLMAP model, else triangulation from the "
                          "training poses)")
     tr.add_argument("--map-budget", metavar="BYTES",
-                    help="with --landmarks: bytes of the landmark map, e.g. 128KB; the landmark count and PQ "
-                         "size are chosen on a validation split of the training sequences (default: 2,000 "
+                    help="with --landmarks: bytes on disk of the landmark map's sections, e.g. 128KB (a fixed "
+                         "split: the SASSE part gets --budget minus this); the landmark count and PQ size are "
+                         "chosen on validation frames of the training sequences (default: with a selected "
+                         "configuration the map search splits --budget itself; with a fixed one, 2,000 "
                          "landmarks, PQ 16 x 6 bits)")
     tr.add_argument("--scheduler", default="auto", metavar="auto|none|local|tcp://HOST:8786",
                     help="Dask scheduler of the extraction and the out-of-core fit (docs/cluster.md): none in "

@@ -44,7 +44,7 @@ from sasse.codec import DECODERS, ENCODING_CODES, ROTATION_CODES, label_dim, n_c
 
 __all__ = ["MAGIC", "FORMAT_VERSION", "HEADER_BYTES", "DESCRIPTOR_KINDS", "RESERVED_TAGS", "ModelSaveError",
            "encode_model", "save", "load", "describe", "storage", "paper_storage_bytes", "SAVE_TOL_POSITION",
-           "SAVE_TOL_DEG", "TEMP_SUFFIX", "ROTATION_OFFSET"]
+           "SAVE_TOL_DEG", "TEMP_SUFFIX", "ROTATION_OFFSET", "file_bytes", "sections_bytes", "SECTION_HEADER_BYTES"]
 
 MAGIC = b"SASS"
 #: 1.1 gave header byte 27 (reserved zero in 1.0) the decoder; 1.0 files read as sign.
@@ -423,6 +423,14 @@ def save(estimator, path, dtype: str | None = None, metadata: dict | None = None
     """
     path = Path(os.fsdecode(os.fspath(path)))
     check_target(path)
+    data = _encode_for_save(estimator, path, dtype, metadata, dataset, descriptor, extra_sections)
+    verify(data, estimator, path)
+    _atomic_write(path, data)
+    return path
+
+
+def _encode_for_save(estimator, path, dtype, metadata, dataset, descriptor, extra_sections) -> bytes:
+    """The bytes :func:`save` writes (before its read-back check)."""
     extra_sections = _check_extra_sections(extra_sections)
     if dtype is None:
         dtype = getattr(estimator, "dtype", "float16")
@@ -431,10 +439,26 @@ def save(estimator, path, dtype: str | None = None, metadata: dict | None = None
         meta.update(metadata)
     arrays = estimator.export_arrays(dtype)
     _check_finite_weights(arrays, path)
-    data = encode_model(arrays, meta, descriptor, extra_sections)
-    verify(data, estimator, path)
-    _atomic_write(path, data)
-    return path
+    return encode_model(arrays, meta, descriptor, extra_sections)
+
+
+def file_bytes(estimator, dtype: str | None = None, metadata: dict | None = None, dataset: str | None = None,
+               descriptor: str = "external", extra_sections=()) -> int:
+    """Bytes on disk of the file :func:`save` would write with these arguments: the
+    header, the section table (16 bytes a section), every body and its padding to 8
+    bytes, the metadata JSON.  What a storage budget bounds (``budget_bytes=``,
+    ``--budget``)."""
+    return len(_encode_for_save(estimator, "<size>", dtype, metadata, dataset, descriptor, extra_sections))
+
+
+#: Bytes a section takes in the file besides its body: tag, flags and length.
+SECTION_HEADER_BYTES = 16
+
+
+def sections_bytes(sections) -> int:
+    """Bytes on disk of ``(tag, body, flags)`` sections appended to a file: each body with
+    its 16-byte section header and its padding to a multiple of 8 bytes."""
+    return sum(SECTION_HEADER_BYTES + len(body) + (-len(body)) % 8 for _, body, _ in sections)
 
 
 def storage(model, descriptor=None) -> dict:
@@ -490,7 +514,10 @@ def _descriptor_of(m):
 
 
 def describe(path) -> dict:
-    """Dimensions, per-part storage in bytes, the paper's formula and the file size."""
+    """Dimensions, per-part storage in bytes, the paper's formula and the file size:
+    ``file_bytes`` on disk, ``model_file_bytes`` without the training statistics (the
+    ``STAT`` section a file kept for updates carries beyond its budget; what ``sasse
+    strip`` writes)."""
     path = Path(os.fsdecode(os.fspath(path)))
     m = load(path)
     k, d = m.num_parts, m.dim
@@ -502,8 +529,11 @@ def describe(path) -> dict:
         parts.append({"part": j, "r": r, "W": d * r * w, "Z": r * L * w, "biases": 4 * (r + L),
                       "bounds": 3 * n_components(m.rotation) * 8})
     st = storage(m, _descriptor_of(m))
+    size = path.stat().st_size
+    stat_bytes = sum(sections_bytes([(t, b, 0)]) for t, b in m.extra_sections.items()
+                     if (t.decode() if isinstance(t, bytes) else t) == "STAT")
     return {
-        "path": str(path), "file_bytes": path.stat().st_size, "dim": d, "parts": k,
+        "path": str(path), "file_bytes": size, "model_file_bytes": size - stat_bytes, "dim": d, "parts": k,
         "encoding": m.encoding, "rotation": m.rotation, "bits": m.bits, "decoder": m.decoder, "label_dim": L, "storage": m.storage,
         "descriptor": m.descriptor_kind, "kernel": m.kernel, "storage_bytes": st, "per_part": parts,
         "paper_formula_bytes": paper_storage_bytes(d, k, [p["r"] for p in parts], m.bits, L),

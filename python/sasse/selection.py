@@ -6,13 +6,9 @@ training data (docs/architecture.md, "Model selection").
 >>> print(sel.table())                      # every candidate              # doctest: +SKIP
 
 The rows of ``X`` must be in acquisition order.  The validation split is carved from
-them, never from a test split (the caller passes only training data):
-
-* whole groups (``groups``: the sequence of each row) when there are two or more: about
-  a fifth of the groups, evenly spaced in sorted order, at least one;
-* otherwise contiguous blocks: the rows are cut into ten blocks in order and blocks 2
-  and 7 are held out, with ``gap`` rows on each side of a held-out block dropped from
-  the selection's training rows (neighbouring frames are near-duplicates).
+them, never from a test split (the caller passes only training data), by the one rule
+of :func:`validation_split`: whole sequences when there are three or more, else
+contiguous blocks of each sequence with a gap of frames around them.
 
 Every candidate is fitted on the rest and scored on the held-out rows; the best
 candidate whose storage fits the budget is refitted on all rows.  The score is
@@ -22,8 +18,9 @@ median translation and rotation errors on the held-out rows):
 * ``"both"`` (default): ``median_i (t_i / t_ref) (R_i / R_ref)``;
 * ``"translation"``: ``median_i t_i / t_ref``; ``"rotation"``: ``median_i R_i / R_ref``.
 
-Lower is better; 1 is as good as answering the mean pose.  Storage is
-:func:`sasse.model_io.storage` of the model at ``dtype`` plus ``descriptor_bytes``.
+Lower is better; 1 is as good as answering the mean pose.  The budget bounds the bytes
+on disk of the file the result writes (:func:`select`, ``budget_bytes``), not the
+parameters alone.
 
 Fits share what does not depend on a parameter: the k-means partition and the router
 of a (k, cluster space) serve every encoding and r; per part, the descriptor Gram
@@ -33,22 +30,25 @@ and their eigendecomposition serve every r.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from sasse import codec, embedding
 from sasse.pose import as_poses, mean_rotation, rotation_error_deg, translation_error
 
-__all__ = ["select", "select_images", "VLAD_SIZES", "Selection", "SearchSpace", "validation_split", "parse_bytes", "DEFAULT_BUDGET",
+__all__ = ["select", "select_images", "select_images_within", "localizer_file_bytes", "VLAD_SIZES", "Selection", "SearchSpace", "validation_split", "parse_bytes", "DEFAULT_BUDGET",
            "OBJECTIVES"]
 
-#: Budget of ``sasse train`` and :func:`select` when none is given: 256 KB for the pose
-#: model and its descriptor's parameters (the landmark map, when there is one, comes on
-#: top and is counted apart).  It holds the paper's configuration on a d = 1,024
-#: descriptor at k = 4 (about 470 KB at float16) out, and everything the demo's table
-#: lists as small in.
+#: Budget of ``sasse train`` and :func:`select` when none is given: 256,000 bytes on disk
+#: for the whole file (header, sections, metadata; with a landmark map, the map too:
+#: :func:`sasse.landmarks.budget.select_map` splits it).  It holds the paper's
+#: configuration on a d = 1,024 descriptor at k = 4 (about 470 KB at float16) out, and
+#: everything the demo's table lists as small in.
 DEFAULT_BUDGET = 256_000
+#: Bytes of a budget kept for the selection's record (:meth:`Selection.metadata`) in the
+#: file's metadata; a candidate counts its file without the record, plus this.
+SELECTION_META_BYTES = 2048
 OBJECTIVES = ("both", "translation", "rotation")
 #: VLAD codebook sizes K that :func:`select_images` (``sasse train``) tries with a VLAD
 #: descriptor: d = 128 K for SIFT.  A larger K gives a longer descriptor, so fewer
@@ -56,8 +56,11 @@ OBJECTIVES = ("both", "translation", "rotation")
 VLAD_SIZES = (8, 16, 32)
 #: Share of the groups (or blocks) held out for validation.
 VALIDATION_FRACTION = 0.2
-#: Contiguous blocks of the rows when there are fewer than two groups.
+#: Contiguous blocks of each group's rows when there are fewer than MIN_GROUPS_WHOLE groups.
 N_BLOCKS = 10
+#: Groups (sequences) from which whole ones are held out; with fewer, blocks of each
+#: are (holding out one of two sequences would leave half the frames to fit).
+MIN_GROUPS_WHOLE = 3
 
 
 @dataclass(frozen=True)
@@ -147,41 +150,65 @@ def parse_bytes(text) -> int:
 
 
 def validation_split(n: int, groups=None, *, gap: int | None = None):
-    """``(train_rows, validation_rows, description)`` of ``n`` rows in acquisition order.
+    """``(train_rows, validation_rows, description)`` of ``n`` training rows in acquisition
+    order: the one validation rule of the selection, the map search
+    (:func:`sasse.landmarks.budget.select_map`), the latency study and the experiments.
 
-    Whole groups when ``groups`` has two or more distinct values, else contiguous
-    blocks with ``gap`` rows (default ``max(2, n // 100)``) dropped on each side of a
-    held-out block; see the module docstring.
+    * ``groups`` (the sequence of each row) with :data:`MIN_GROUPS_WHOLE` or more distinct
+      values: whole groups, about a fifth of them (:data:`VALIDATION_FRACTION`, at least
+      one), evenly spaced in sorted order;
+    * otherwise within each group (every row one group when ``groups`` is None): its rows
+      cut into :data:`N_BLOCKS` contiguous blocks in order, blocks 2 and 7 held out, and
+      ``gap`` rows (default ``max(2, rows of the group // 100)``) on each side of a
+      held-out block left out of training: neighbouring frames are near-duplicates.
+
+    No training row lies within ``gap`` rows of a validation row of the same group.
+    Raises ValueError for fewer than ``2 * N_BLOCKS`` rows, a ``groups`` of another
+    length, or a negative ``gap``.
     """
     n = int(n)
-    if groups is not None:
-        groups = np.asarray(groups)
-        if groups.shape != (n,):
-            raise ValueError(f"groups must have one entry per row, shape ({n},), got {groups.shape}")
-        names = np.unique(groups)
-        if names.size >= 2:
-            h = max(1, int(round(VALIDATION_FRACTION * names.size)))
-            held = names[[int((i + 0.5) * names.size / h) for i in range(h)]]
-            val = np.flatnonzero(np.isin(groups, held))
-            train = np.flatnonzero(~np.isin(groups, held))
-            return train, val, f"held-out sequence(s) {', '.join(map(str, held))} ({val.size} of {n} frames)"
+    if gap is not None and (isinstance(gap, bool) or not isinstance(gap, (int, np.integer)) or gap < 0):
+        raise ValueError(f"gap must be an integer >= 0, got {gap!r}")
+    g = np.zeros(n, np.intp) if groups is None else np.asarray(groups)
+    if g.shape != (n,):
+        raise ValueError(f"groups must have one entry per row, shape ({n},), got {g.shape}")
+    names = np.unique(g)
+    if names.size >= MIN_GROUPS_WHOLE:
+        h = max(1, int(round(VALIDATION_FRACTION * names.size)))
+        held = names[[int((i + 0.5) * names.size / h) for i in range(h)]]
+        val = np.flatnonzero(np.isin(g, held))
+        train = np.flatnonzero(~np.isin(g, held))
+        return train, val, f"held-out sequence(s) {', '.join(map(str, held))} ({val.size} of {n} frames)"
     if n < 2 * N_BLOCKS:
         raise ValueError(f"selection needs at least {2 * N_BLOCKS} training frames to hold out validation "
                          f"blocks, got {n}")
-    gap = max(2, n // 100) if gap is None else int(gap)
-    edges = np.linspace(0, n, N_BLOCKS + 1).astype(np.intp)
     h = max(1, int(round(VALIDATION_FRACTION * N_BLOCKS)))
     held = [int((i + 0.5) * N_BLOCKS / h) for i in range(h)]
     val_mask = np.zeros(n, bool)
     drop = np.zeros(n, bool)
-    for b in held:
-        val_mask[edges[b]:edges[b + 1]] = True
-        drop[max(0, edges[b] - gap):min(n, edges[b + 1] + gap)] = True
+    gaps = set()
+    for name in names:
+        rows = np.flatnonzero(g == name)                 # acquisition order within the group
+        m = rows.size
+        gp = max(2, m // 100) if gap is None else int(gap)
+        gaps.add(gp)
+        edges = np.linspace(0, m, N_BLOCKS + 1).astype(np.intp)
+        for b in held:
+            val_mask[rows[edges[b]:edges[b + 1]]] = True
+            drop[rows[max(0, edges[b] - gp):min(m, edges[b + 1] + gp)]] = True
     val = np.flatnonzero(val_mask)
     train = np.flatnonzero(~drop)
-    blocks = ", ".join(f"{edges[b]}-{edges[b + 1] - 1}" for b in held)
-    return train, val, (f"held-out contiguous blocks of frames {blocks} ({val.size} of {n} frames; "
-                        f"{gap} frames on each side left out)")
+    if val.size == 0 or train.size == 0:
+        raise ValueError(f"cannot carve validation blocks with a gap of {max(gaps)} frames from {n} training "
+                         f"frames")
+    gap_text = "/".join(str(x) for x in sorted(gaps))
+    if names.size == 1:
+        edges = np.linspace(0, n, N_BLOCKS + 1).astype(np.intp)
+        where = "frames " + ", ".join(f"{edges[b]}-{edges[b + 1] - 1}" for b in held)
+    else:
+        where = f"blocks {', '.join(map(str, held))} (from 0) of {N_BLOCKS} of each of {names.size} sequences"
+    return train, val, (f"held-out contiguous blocks of {where} ({val.size} of {n} frames; "
+                        f"{gap_text} frames on each side left out)")
 
 
 @dataclass
@@ -236,6 +263,25 @@ class Selection:
     estimator: object = None
     skipped: list = field(default_factory=list)   # (configuration, reason)
 
+    def within(self, budget_bytes, refit) -> "Selection":
+        """This search restricted to a smaller budget, without searching again: the best
+        candidate whose file fits ``budget_bytes``, refitted by ``refit(candidate) ->
+        (estimator, bytes on disk)`` (:func:`select`'s ``refit``)."""
+        budget = parse_bytes(budget_bytes)
+        if budget > self.budget_bytes:
+            raise ValueError(f"a selection within {_kb(self.budget_bytes)} cannot answer for a larger budget "
+                             f"({_kb(budget)})")
+        cands = [replace(c, within_budget=c.evaluated and c.storage_bytes <= budget) for c in self.candidates]
+        cands.sort(key=lambda c: (not c.within_budget, c.score, c.storage_bytes))
+        if not cands or not cands[0].within_budget:
+            small = min(self.candidates, key=lambda c: c.storage_bytes)
+            raise ValueError(f"no configuration fits the budget of {_kb(budget)}: the smallest, {small.label()}, "
+                             f"takes {_kb(small.storage_bytes)}")
+        best, est = _refit_first(cands, budget, refit, lambda *_: None)
+        return replace(self, params={**best.params, "decoder": self.params.get("decoder", "sign")},
+                       descriptor=best.descriptor, best=best, candidates=cands, budget_bytes=budget,
+                       estimator=est)
+
     def reason(self) -> str:
         """One paragraph: what was chosen and why."""
         within = [c for c in self.candidates if c.within_budget]
@@ -267,7 +313,17 @@ class Selection:
         return [c.row() for c in self.candidates]
 
     def metadata(self) -> dict:
-        """What the model file's META keeps (``sasse info`` shows it)."""
+        """What the model file's META keeps (``sasse info`` shows it): at most
+        :data:`SELECTION_META_BYTES` - 64 bytes of JSON (the top candidates are cut to
+        fit), so the file stays within the budget the candidates were counted under."""
+        import json
+
+        m = self._metadata()
+        while m["top"] and len(json.dumps(m, sort_keys=True)) > SELECTION_META_BYTES - 64:
+            m["top"].pop()
+        return m
+
+    def _metadata(self) -> dict:
         return {"budget_bytes": int(self.budget_bytes), "objective": self.objective, "split": self.split,
                 "chosen": self.best.label(), "params": self.params,
                 "descriptor": None if self.descriptor is None else str(self.descriptor),
@@ -302,24 +358,33 @@ def _check_objective(objective):
 def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str = "both",
            space: SearchSpace | None = None, descriptor_bytes=0, dtype: str = "float16", alpha: float = 0.1,
            decoder: str = "sign", random_state=0, n_jobs=None, refit=True, gap: int | None = None,
-           log=None) -> Selection:
-    """Search ``space`` for the configuration with the best validation score whose
-    storage fits ``budget_bytes``, and refit it on all rows.
+           log=None, file_bytes=None) -> Selection:
+    """Search ``space`` for the configuration with the best validation score whose file
+    fits ``budget_bytes`` on disk, and refit it on all rows.
 
     X : (n, d) descriptors in acquisition order, or a dict ``name -> (n, d_name)`` of
         descriptor candidates of the same frames (e.g. VLAD codebook sizes); then
-        ``descriptor_bytes`` is a dict ``name -> parameter bytes`` of each descriptor.
+        ``descriptor_bytes`` is a dict ``name -> bytes`` of each descriptor.
     poses : (n, 7) or (n, 4, 4).  groups : (n,) sequence of each row, or None.
-    budget_bytes : int or a string such as "200KB" (:func:`parse_bytes`).
+    budget_bytes : int or a string such as "200KB" (:func:`parse_bytes`): bytes on disk of
+        the file the result writes, header, section table, padding and metadata included.
+        A candidate counts :func:`sasse.model_io.file_bytes` of its model (what
+        ``model_io.save`` writes) plus ``descriptor_bytes`` (bytes the descriptor adds to
+        the file; 0 for external descriptors) plus :data:`SELECTION_META_BYTES` for the
+        selection's record (``Selection.metadata``) in the file's metadata.
+    file_bytes : None, or ``file_bytes(estimator, descriptor key) -> int``, the bytes on
+        disk of the file the caller writes for a candidate (without the selection's
+        record); ``descriptor_bytes`` then serves only the lower bounds that prune
+        candidates before they are fitted.
     refit : True: the best candidate refitted on all rows (``Selection.estimator``);
-        False: none; a callable ``refit(candidate) -> (estimator, storage bytes)`` refits
+        False: none; a callable ``refit(candidate) -> (estimator, bytes on disk)`` refits
         (e.g. with a descriptor codebook refitted on all images, :func:`select_images`).
         On all rows a part may keep more label columns than on the selection's rows, so
         the first candidate, best first, whose refit still fits the budget is taken.
     Raises ValueError when no candidate fits the budget (naming the smallest one).
     """
+    from sasse import model_io
     from sasse.estimator import MIN_PART_SAMPLES, SASSE, PartTooSmallError, _check_X, check_rows
-    from sasse.model_io import storage
 
     t_start = time.perf_counter()
     budget = parse_bytes(budget_bytes)
@@ -341,6 +406,11 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
             raise ValueError(f"X{'' if key is None else f'[{key!r}]'} has {Xs[key].shape[0]} rows but poses has {n}")
         if key not in dbytes:
             raise ValueError(f"descriptor_bytes has no entry for descriptor {key!r}")
+
+    def on_disk(est, key):
+        """Bytes on disk of a candidate's file, the selection's record included."""
+        base = model_io.file_bytes(est) + int(dbytes[key]) if file_bytes is None else int(file_bytes(est, key))
+        return base + SELECTION_META_BYTES
     tr, va, split = validation_split(n, groups, gap=gap)
     Ptr, Pva = P[tr], P[va]
     # The reference: the mean pose of the selection's training rows.
@@ -410,7 +480,7 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
                                         n_features=d, part_seeds=seeds, check_X=check_X)
                     if svms is not None:
                         est.router_svms_ = svms
-                    nbytes = int(storage(est)["model"]) + int(dbytes[key])
+                    nbytes = on_disk(est, key)
                     pred = est.predict(Xva)
                     t = translation_error(pred[:, 4:], Pva[:, 4:])
                     R = rotation_error_deg(pred[:, :4], Pva[:, :4])
@@ -439,21 +509,25 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
         def refit(c):
             est = SASSE(**c.params, alpha=alpha, random_state=random_state, dtype=dtype, decoder=decoder,
                         n_jobs=n_jobs).fit(Xs[c.descriptor], P)
-            return est, int(storage(est)["model"]) + int(dbytes[c.descriptor])
+            return est, on_disk(est, c.descriptor)
     if refit:
-        for c in (c for c in candidates if c.within_budget):
-            est, nbytes = refit(c)
-            if nbytes <= budget:
-                best, estimator = c, est
-                break
-            log(f"selection: {c.label()} takes {_kb(nbytes)} refitted on all frames, over the budget; next")
-        else:
-            raise ValueError(f"no configuration fits the budget of {_kb(budget)} once refitted on all frames")
+        best, estimator = _refit_first(candidates, budget, refit, log)
     sel = Selection(params={**best.params, "decoder": decoder}, descriptor=best.descriptor, best=best, candidates=candidates,
                     budget_bytes=budget, objective=objective, split=split, t_ref=t_ref, R_ref=R_ref,
                     seconds=0.0, skipped=skipped, estimator=estimator)
     sel.seconds = time.perf_counter() - t_start
     return sel
+
+
+def _refit_first(candidates, budget, refit, log):
+    """``(candidate, estimator)``: the first of ``candidates`` (best first) within
+    ``budget`` whose refit (``refit(c) -> (estimator, bytes on disk)``) still fits it."""
+    for c in (c for c in candidates if c.evaluated and c.storage_bytes <= budget):
+        est, nbytes = refit(c)
+        if nbytes <= budget:
+            return c, est
+        log(f"selection: {c.label()} takes {_kb(nbytes)} refitted on all frames, over the budget; next")
+    raise ValueError(f"no configuration fits the budget of {_kb(budget)} once refitted on all frames")
 
 
 def _best_codes(cands, all_codes, keep):
@@ -517,7 +591,8 @@ class _PartData:
 
 
 def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, groups=None, vlad_sizes=VLAD_SIZES,
-                  n_jobs: int = 1, cache_dir=None, progress: bool = False, seed: int = 0, log=None, **select_kw):
+                  n_jobs: int = 1, cache_dir=None, progress: bool = False, seed: int = 0, log=None,
+                  metadata=None, dataset=None, **select_kw):
     """:func:`select` from training images: ``(Localizer, Selection)``.
 
     The local features are extracted once (``descriptor.local``).  With a VLAD
@@ -527,8 +602,23 @@ def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, gro
     the codebook, and the chosen one is kept: the regressor is refitted on all images'
     descriptors under it.  (A codebook is k-means on at most ``max_samples`` sampled
     local features, 100,000 by default, so refitting it on all images would change
-    little and cost a k-means per candidate size.)  ``select_kw`` go to :func:`select`.
+    little and cost a k-means per candidate size.)  ``budget_bytes`` bounds the file
+    ``Localizer.save(path, metadata={**metadata, "selection": sel.metadata()}, dataset=dataset)`` writes
+    (:func:`localizer_file_bytes`).  ``select_kw`` go to :func:`select`.
     """
+    return select_images_within(images, poses, descriptor, [budget_bytes], groups=groups, vlad_sizes=vlad_sizes,
+                                n_jobs=n_jobs, cache_dir=cache_dir, progress=progress, seed=seed, log=log,
+                                metadata=metadata, dataset=dataset, **select_kw)[0]
+
+
+def select_images_within(images, poses, descriptor, budgets, *, groups=None, vlad_sizes=VLAD_SIZES,
+                         n_jobs: int = 1, cache_dir=None, progress: bool = False, seed: int = 0, log=None,
+                         metadata=None, dataset=None, **select_kw):
+    """:func:`select_images` at each budget of ``budgets``: a list of ``(Localizer,
+    Selection)``, from one extraction, one codebook per size and one search (at the
+    largest budget; each smaller one takes the best candidate within it,
+    :meth:`Selection.within`)."""
+    from sasse import model_io
     from sasse.features.descriptor import ImageDescriptor
     from sasse.features.extract import extract
     from sasse.features.vlad import VLAD
@@ -538,6 +628,9 @@ def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, gro
     P = as_poses(poses)
     if len(images) != P.shape[0]:
         raise ValueError(f"got {len(images)} images but {P.shape[0]} poses")
+    budgets = [parse_bytes(b) for b in budgets]
+    if not budgets:
+        raise ValueError("budgets must not be empty")
     log = log or (lambda *_: None)
     tr, _, _ = validation_split(len(images), groups, gap=select_kw.get("gap"))
     locs = extract(images, descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress).descriptors
@@ -562,20 +655,41 @@ def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, gro
         desc = make(K).fit([locs[i] for i in tr])
         name = None if K is None else f"VLAD K={int(K)}"
         Xs[name] = desc.aggregator.transform(locs)
-        dbytes[name] = int(desc.parameter_bytes(False))
+        dbytes[name] = model_io.sections_bytes(desc.sections())       # a lower bound of what it adds
         descs[name] = desc
         log(f"selection: descriptor {desc.kind if K is None else name}, d = {desc.dim}")
-    final = {}
+    meta = dict(metadata or {})
+
+    def file_bytes(est, key):
+        return localizer_file_bytes(est, descs[key], metadata=meta, dataset=dataset)
 
     def refit(c):
         est = _sasse(c, select_kw).fit(Xs[c.descriptor], P)
-        final["loc"] = Localizer(est, descs[c.descriptor])
-        from sasse.model_io import storage
+        return est, file_bytes(est, c.descriptor) + SELECTION_META_BYTES
 
-        return est, int(storage(final["loc"])["total"])
+    top = max(budgets)
+    sel = select(Xs, P, top, groups=groups, descriptor_bytes=dbytes, refit=refit if len(budgets) == 1 else False,
+                 log=log, file_bytes=file_bytes, **select_kw)
+    out = []
+    for b in budgets:
+        s = sel if sel.estimator is not None and b == top else sel.within(b, refit)
+        out.append((Localizer(s.estimator, descs[s.descriptor]), s))
+    return out
 
-    sel = select(Xs, P, budget_bytes, groups=groups, descriptor_bytes=dbytes, refit=refit, log=log, **select_kw)
-    return final["loc"], sel
+
+def localizer_file_bytes(estimator, descriptor=None, landmarks=None, metadata=None, dataset=None) -> int:
+    """Bytes on disk of the file ``Localizer(estimator, descriptor)`` with ``landmarks``
+    writes (``Localizer.save``: the descriptor's metadata and sections, then the map's
+    sections; ``metadata`` merged over them)."""
+    from sasse import model_io
+
+    meta = {"descriptor": {"kind": "external"} if descriptor is None else descriptor.metadata()}
+    meta.update(metadata or {})
+    extra = [] if descriptor is None else descriptor.sections()
+    if landmarks is not None:
+        extra += landmarks.sections()
+    kind = "external" if descriptor is None else descriptor.kind
+    return model_io.file_bytes(estimator, metadata=meta, dataset=dataset, descriptor=kind, extra_sections=extra)
 
 
 def _sasse(c, kw):

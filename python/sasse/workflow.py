@@ -131,6 +131,9 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         if landmarks == "none":
             raise ValueError("--map-budget needs --landmarks (auto, depth, sfm or triangulate)")
         map_budget = parse_bytes(map_budget)
+        if mode == "select" and map_budget >= plan[0]:
+            raise ValueError(f"--map-budget ({map_budget:,} bytes) must leave room for the SASSE part within "
+                             f"--budget ({plan[0]:,} bytes on disk in all)")
     model_io.check_target(out)
     if report is not None:
         from sasse.results import check_output
@@ -157,7 +160,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     check_same_size(tr.image_paths)
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
-    selection = None
+    selection = map_search = None
     if mode == "fixed":
         loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir,
                             progress=progress)
@@ -165,13 +168,27 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         from sasse.selection import VLAD_SIZES, select_images
 
         budget_bytes, space, dec = plan
-        loc, selection = select_images(tr.image_paths, tr.poses, desc, budget_bytes, groups=tr.sequences,
-                                       vlad_sizes=VLAD_SIZES if vlad_sizes is None else vlad_sizes,
-                                       n_jobs=n_jobs, cache_dir=cache_dir, progress=progress, seed=seed,
-                                       log=log, space=space, objective=objective, dtype=dtype, decoder=dec)
+        # The budget bounds the whole file on disk: with a map, select_map splits it (or
+        # --map-budget fixes the map's share).
+        sel_kw = dict(vlad_sizes=VLAD_SIZES if vlad_sizes is None else vlad_sizes, space=space,
+                      objective=objective, dtype=dtype, decoder=dec)
+        file_meta = {"descriptor_name": descriptor}
+        if landmarks != "none" and map_budget is None:
+            from sasse.landmarks.budget import select_map
+
+            _, map_search = select_map(tr, budget_bytes, source=landmarks, descriptor=desc, seed=seed, log=log,
+                                       metadata=file_meta, dataset=ds.name, select_kw=sel_kw, n_jobs=n_jobs,
+                                       cache_dir=cache_dir)
+            loc, selection = map_search["localizer"], map_search["selection"]
+        else:
+            loc, selection = select_images(tr.image_paths, tr.poses, desc,
+                                           budget_bytes - (0 if map_budget is None else map_budget),
+                                           groups=tr.sequences, n_jobs=n_jobs, cache_dir=cache_dir,
+                                           progress=progress, seed=seed, log=log, metadata=file_meta,
+                                           dataset=ds.name, **sel_kw)
         if report is not None:
             _write_report(report, selection)
-    if landmarks != "none" and map_budget is not None:
+    if map_search is None and landmarks != "none" and map_budget is not None:
         from sasse.landmarks.budget import select_map
 
         lm, rep = select_map(tr, map_budget, source=landmarks, seed=seed)
@@ -179,18 +196,20 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
             f"bytes (budget {map_budget:,}, chosen on {rep['validation_frames']} validation frames)")
         loc.set_landmarks(lm)
-    elif landmarks != "none":
+    elif map_search is None and landmarks != "none":
         from sasse.landmarks.build import build_for_dataset
 
         loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed)[0])
     meta = {"descriptor_name": descriptor}
     if selection is not None:
         meta["selection"] = selection.metadata()
+    if map_search is not None:
+        meta["map_search"] = map_search["metadata"]
     path = loc.save(out, dataset=ds.name, metadata=meta)
     st = model_io.storage(loc)
     return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
             "storage_bytes": st["total"], "storage": st, "file_bytes": Path(path).stat().st_size,
-            "selection": selection}
+            "selection": selection, "map_search": None if map_search is None else map_search["line"]}
 
 
 def _write_report(path, selection) -> None:

@@ -7,10 +7,10 @@ levels (ORB ``nlevels``, the others' ``octaves``), the image downscale before de
 (seed 0).  The grid is a one-factor-at-a-time sweep around each detector plus a few
 combinations (:func:`latency_grid`), not the full product.
 
-Held-out discipline.  The training sequences are split once more: the last training
-sequence (whole) is the *validation* split (a dataset with one training sequence: its
-last quarter, one contiguous block); SASSE and the VLAD codebook are fitted on the other
-training frames.  Frames are subsampled evenly (``n_train`` / ``n_val`` / ``n_test``,
+Held-out discipline.  The training frames are split once more by the one validation
+rule (:func:`sasse.selection.validation_split`: whole sequences when there are three
+or more, else blocks of each with a gap of frames around them) into *fit* and
+*validation* frames; SASSE and the VLAD codebook are fitted on the fit frames.  Frames are subsampled evenly (``n_train`` / ``n_val`` / ``n_test``,
 stated in the section).  Rows, the Pareto flags, the preset candidates and the check of
 the default are all on the validation split; the test split is evaluated only for the
 default descriptor and the presets of :data:`sasse.features.descriptor.PRESETS`, at the
@@ -131,15 +131,13 @@ def _even(idx, n):
 
 
 def carve_validation(dataset, train_idx):
-    """``(fit_idx, val_idx)``: the last training sequence (whole) is validation; with a
-    single training sequence, its last quarter (one contiguous block)."""
-    seqs = np.asarray(dataset.sequences)[train_idx]
-    names = list(dict.fromkeys(seqs.tolist()))            # in dataset order
-    if len(names) >= 2:
-        val = seqs == names[-1]
-        return train_idx[~val], train_idx[val]
-    cut = train_idx.size - max(1, train_idx.size // 4)
-    return train_idx[:cut], train_idx[cut:]
+    """``(fit_idx, val_idx)`` of the training frames ``train_idx`` by the one validation
+    rule, :func:`sasse.selection.validation_split` of their sequences."""
+    from sasse.selection import validation_split
+
+    train_idx = np.asarray(train_idx)
+    fit, val, _ = validation_split(train_idx.size, np.asarray(dataset.sequences)[train_idx])
+    return train_idx[fit], train_idx[val]
 
 
 def _local(c):
@@ -358,8 +356,8 @@ def experiment_latency(ctx, out) -> Section:
 
     missing = [k for k in LOCAL_KINDS if k not in available_kinds()]
     sec.text(f"{ds.name}: SASSE at RECOMMENDED ({_recommended()}, seed 0) on {fit_idx.size} training frames "
-             f"evenly spaced over the training sequences but the last; validation: {val_idx.size} frames evenly spaced over "
-             f"the last training sequence; test: {test_idx.size} frames evenly spaced over the test split.  "
+             f"evenly spaced over the fit frames; validation: {val_idx.size} frames evenly spaced over "
+             f"the validation frames (the one validation rule, `sasse.selection.validation_split`); test: {test_idx.size} frames evenly spaced over the test split.  "
              f"Stage times per query: CPU time of one thread (one core), medians over the {timed_idx.size} "
              f"validation and test frames (module docstring of `sasse.experiments.latency`).  Errors: "
              f"validation medians."

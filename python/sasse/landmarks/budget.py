@@ -1,82 +1,137 @@
-"""A landmark map that fits a byte budget: the landmark count and the PQ
-layout are chosen on a validation split carved from the training sequences.
+"""The one validation search over map settings: a model file (or a landmark map) that
+fits a byte budget on disk, its settings chosen on validation frames carved from the
+training sequences (:func:`select_map`).
 
-Bytes of a map (section bodies, :meth:`LandmarkMapData.storage_bytes`):
-``40 (CAMK) + 16 + 2 * 2**bits * D (LMPQ, float16 codebook) + 44 + n (6 + m) (LMKS)``
-with D = 128 (RootSIFT).  For each PQ layout of :data:`PQ_GRID` the budget gives the
-largest n; each candidate map is built from the *fit* frames only and localizes the
-*validation* frames over all landmarks (no prior: the choice does not depend on the
-SASSE part).  Score: the share of validation frames refined *and* within 5 cm / 5°,
-then the lower median translation error (a frame that falls back counts as infinitely
-wrong).  The chosen layout is rebuilt from every training frame.
+A candidate is a :class:`MapSetting`: the split of the budget between the SASSE part
+(pose model, descriptor, metadata) and the map, the map's PQ layout and landmark count,
+and the candidate mode of the query (:data:`CANDIDATE_MODES`).  Later settings (the
+query's feature extractor, shards) are new fields of that dataclass with a default, and
+new values in the list the search tries; not new searches.
 
-Validation split (:func:`validation_split`): with >= 3 training sequences the last one
-whole, else the last ``fraction`` of each sequence as one contiguous block.  Test
-frames are never seen.
+Bytes of a map as written (:func:`map_bytes`, each section with its 16-byte header and
+padding to 8 bytes): ``CAMK`` 40, ``LMPQ`` 16 + 2 * 2**bits * D (float16 codebook),
+``LMKS`` 44 + n (6 + m), D = 128 (RootSIFT); a built map is measured exactly
+(:func:`sasse.model_io.sections_bytes` of its sections) and shrunk if it is over.
+
+Score of a candidate: the share of validation frames refined *and* within 5 cm / 5 deg
+(a frame that falls back counts as infinitely wrong), then the lower median translation
+error.  Candidates whose share is within one standard error (``sqrt(p (1 - p) / V)`` of
+the best share p on V frames) of the best tie, and the tie goes to the cheaper query
+(:meth:`MapSetting.cost`: the candidate mode, then fewer landmarks, then fewer PQ
+sub-quantizers, then the smaller file).
+
+Validation split: the one rule, :func:`sasse.selection.validation_split` (whole
+sequences when there are three or more, else blocks of each with a gap of frames
+around them, so no near-duplicate neighbour of a validation frame is in the map).
+Test frames are never seen.
 """
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from sasse.selection import parse_bytes  # noqa: F401  (the one byte-size parser: KB = 1000, KiB = 1024)
+from sasse.selection import validation_split  # noqa: F401  (the one validation rule)
 
-__all__ = ["PQ_GRID", "map_bytes", "landmarks_for_budget", "validation_split", "select_map", "parse_bytes"]
+__all__ = ["PQ_GRID", "CANDIDATE_MODES", "SASSE_SHARES", "COUNT_FRACTIONS", "MapSetting", "map_bytes",
+           "landmarks_for_budget", "validation_split", "select_map", "parse_bytes"]
 
 #: PQ layouts the budget search tries: (m sub-quantizers, bits per code).
 PQ_GRID = ((8, 4), (16, 4), (8, 6), (16, 6), (32, 6), (16, 8), (32, 8))
 #: The fewest landmarks a candidate may have (below it the layout is skipped).
 MIN_LANDMARKS = 200
+#: Candidate modes of a refined query, cheapest first: the landmarks visible from the
+#: SASSE prior; those, then every landmark when that falls back; every landmark.
+#: Values: the ``LandmarkMap.localize`` options of the mode.
+CANDIDATE_MODES = {"prior": {"restrict_to_prior": True, "retry_all": False},
+                   "prior then all": {"restrict_to_prior": True, "retry_all": True},
+                   "all": {"restrict_to_prior": False, "retry_all": False}}
+#: Shares of a whole-file budget offered to the SASSE part (pose model, descriptor and
+#: metadata) in the split search; the map gets the bytes the chosen SASSE file leaves.
+SASSE_SHARES = (0.1, 0.2, 0.35)
+#: Landmark counts tried per kept layout, as fractions of the largest count that fits.
+COUNT_FRACTIONS = (1.0, 0.5)
+#: Bytes of a whole-file budget kept for the search's record in the file's metadata
+#: (``report["metadata"]``, what ``sasse train`` stores as ``map_search``).
+MAP_META_BYTES = 256
+#: Layouts kept from the first stage (every layout at the largest count, mode "all").
+KEEP_LAYOUTS = 2
+
+
+@dataclass(frozen=True)
+class MapSetting:
+    """One candidate of :func:`select_map`.
+
+    ``sasse_budget``: bytes on disk offered to the SASSE part (None: the map has a budget
+    of its own); ``pq_m`` x ``pq_bits``: the PQ layout; ``n_landmarks``; ``mode``: a key
+    of :data:`CANDIDATE_MODES`.  A field added here (with a default) is a new dimension
+    of the one search.
+    """
+    pq_m: int
+    pq_bits: int
+    n_landmarks: int
+    mode: str = "prior then all"
+    sasse_budget: int | None = None
+
+    def __post_init__(self):
+        if self.mode not in CANDIDATE_MODES:
+            raise ValueError(f"candidate mode must be one of {tuple(CANDIDATE_MODES)}, got {self.mode!r}")
+
+    def cost(self) -> tuple:
+        """The tie order, cheaper first: mode, landmarks, sub-quantizers, SASSE bytes."""
+        return (list(CANDIDATE_MODES).index(self.mode), self.n_landmarks, self.pq_m, self.pq_bits,
+                self.sasse_budget or 0)
+
+    def label(self) -> str:
+        s = f"PQ {self.pq_m}x{self.pq_bits}, {self.n_landmarks} landmarks, mode '{self.mode}'"
+        return s if self.sasse_budget is None else f"SASSE <= {self.sasse_budget:,} B, " + s
 
 
 def map_bytes(n: int, m: int, bits: int, dim: int = 128) -> int:
-    """Bytes of the three map sections for n landmarks, PQ m x bits (see module doc)."""
+    """Bytes on disk of the three map sections for n landmarks, PQ m x bits: bodies,
+    16-byte section headers and padding (see module doc)."""
     from sasse.landmarks.mapfile import _CAM, _LM, _PQ
+    from sasse.model_io import SECTION_HEADER_BYTES as H
 
-    return _CAM.size + _PQ.size + 2 * (1 << bits) * dim + _LM.size + n * (6 + m)
+    def pad(b):
+        return b + (-b) % 8
+
+    return (H + pad(_CAM.size)) + (H + pad(_PQ.size + 2 * (1 << bits) * dim)) + (H + pad(_LM.size + n * (6 + m)))
 
 
 def landmarks_for_budget(budget_bytes: int, m: int, bits: int, dim: int = 128) -> int:
     """The largest n with ``map_bytes(n, m, bits) <= budget_bytes`` (0 if none)."""
-    return max(0, (int(budget_bytes) - map_bytes(0, m, bits, dim)) // (6 + m))
+    n = max(0, (int(budget_bytes) - map_bytes(0, m, bits, dim)) // (6 + m))
+    while map_bytes(n + 1, m, bits, dim) <= budget_bytes:         # padding: a row may fit in it
+        n += 1
+    while n > 0 and map_bytes(n, m, bits, dim) > budget_bytes:
+        n -= 1
+    return n
 
 
-def validation_split(sequences, fraction: float = 0.2):
-    """(fit indices, validation indices) of training frames with sequence labels
-    (frames in dataset order): the last sequence whole when there are >= 3, else the
-    last ``fraction`` of each sequence (a contiguous block)."""
-    seq = np.asarray(sequences)
-    if not (0 < fraction < 1):
-        raise ValueError(f"fraction must be in (0, 1), got {fraction!r}")
-    names = list(dict.fromkeys(seq.tolist()))
-    if len(names) >= 3:
-        val = seq == names[-1]
-    else:
-        val = np.zeros(len(seq), bool)
-        for s in names:
-            idx = np.flatnonzero(seq == s)
-            k = max(1, int(round(fraction * len(idx))))
-            val[idx[-k:]] = True
-    fit, v = np.flatnonzero(~val), np.flatnonzero(val)
-    if fit.size == 0 or v.size == 0:
-        raise ValueError(f"cannot carve a validation split from {len(seq)} training frames")
-    return fit, v
-
-
-def _score(data, feats, truth, threshold_m=0.05, threshold_deg=5.0):
+def _score(data, feats, truth, priors=None, mode="all", threshold_m=0.05, threshold_deg=5.0, per_frame=False):
+    """(share refined and within the thresholds, median translation error; with
+    ``per_frame`` also the boolean per frame) of a map localizing ``feats`` from
+    ``priors`` (default the true poses, used only by the prior modes) in ``mode``."""
     from sasse.pose import rotation_error_deg, translation_error
 
     core, K = data.core(), data.K
     size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
+    priors = truth if priors is None else priors
+    opts = CANDIDATE_MODES[mode]
     te = np.full(len(truth), np.inf)
     re = np.full(len(truth), np.inf)
-    for k, ((kp, desc), pose) in enumerate(zip(feats, truth)):
-        r = core.localize(kp, desc, K, pose, restrict_to_prior=False, image_size=size)
+    for k, ((kp, desc), prior, pose) in enumerate(zip(feats, priors, truth)):
+        r = core.localize(kp, desc, K, np.asarray(prior, float), image_size=size, **opts)
         if r["refined"]:
             te[k] = translation_error(r["pose"][None, 4:], pose[None, 4:])[0]
             re[k] = rotation_error_deg(r["pose"][None, :4], pose[None, :4])[0]
-    return float(np.mean((te < threshold_m) & (re < threshold_deg))), float(np.median(te))
+    ok = (te < threshold_m) & (re < threshold_deg)
+    out = (float(np.mean(ok)), float(np.median(te)))
+    return out + (ok,) if per_frame else out
 
 
 def _inputs(train, source):
@@ -99,39 +154,97 @@ def _inputs(train, source):
         dict(train["intrinsics"]), src, kw
 
 
+def _choose(rows):
+    """The chosen row of scored candidates: the best share within 5 cm / 5 deg, ties
+    within one standard error going to the cheaper setting (module doc)."""
+    ok = [r for r in rows if r["status"] == "ok"]
+    if not ok:
+        return None
+    top = max(ok, key=lambda r: (r["val_within_5cm_5deg"], -r["val_median_m"]))
+    p, v = top["val_within_5cm_5deg"], max(1, top["validation_frames"])
+    se = math.sqrt(p * (1 - p) / v)
+    tied = [r for r in ok if r["val_within_5cm_5deg"] >= p - se - 1e-12]
+    return min(tied, key=lambda r: (r["setting"].cost(), -r["val_within_5cm_5deg"], r["val_median_m"]))
+
+
+def _row(setting, within, med, n_val, nbytes, status="ok"):
+    return {"setting": setting, **asdict(setting), "bytes": nbytes, "validation_frames": n_val,
+            "val_within_5cm_5deg": within, "val_median_m": med, "status": status}
+
+
 def select_map(train, budget_bytes, *, source: str = "auto", validation=None, features=None,
                pq_grid=PQ_GRID, max_validation: int = 60, max_features: int = 1000, voxel: float = 0.02,
-               min_per_frame: int = 20, seed: int = 0, pools=None, log=None):
-    """The best landmark map of at most ``budget_bytes`` (int or ``"128KB"``) and a report.
+               min_per_frame: int = 20, seed: int = 0, pools=None, log=None, descriptor=None,
+               sasse_shares=SASSE_SHARES, count_fractions=COUNT_FRACTIONS, modes=None,
+               keep_layouts: int = KEEP_LAYOUTS, priors=None, metadata=None, dataset=None, select_kw=None,
+               n_jobs: int = 1, cache_dir=None):
+    """The one validation search over map settings, within ``budget_bytes`` on disk (int
+    or ``"256KB"``): ``(map, report)``.
 
     train : the training split (a :class:`sasse.datasets.Dataset`) or a dict with
         ``images, poses, sequences, intrinsics`` and ``depths`` or ``sfm`` (see
         :func:`sasse.landmarks.build.landmark_pool`).
-    validation : (fit indices, validation indices) into ``train``; default
-        :func:`validation_split` of its sequences.  At most ``max_validation``
-        validation frames (evenly spaced) are localized per candidate.
+    descriptor : None: ``budget_bytes`` bounds the map's sections alone (``--map-budget``),
+        and the modes that need a SASSE prior are tried only with ``priors`` (a (T, 7)
+        pose per training frame, from a model that did not see it).  An
+        :class:`~sasse.features.descriptor.ImageDescriptor`: ``budget_bytes`` bounds the
+        whole file, and the split is searched too: the SASSE part is selected
+        (:func:`sasse.selection.select_images_within`) at each share of
+        ``sasse_shares`` on the fit frames, the map gets the bytes it leaves, and its
+        priors are what the candidate modes start from; the chosen share is selected
+        again on every training frame (``report["localizer"]``, ``report["selection"]``;
+        the map is attached; ``metadata`` and ``dataset`` are what the caller's
+        ``Localizer.save`` adds, counted in the file).
+    validation : (fit indices, validation indices) into ``train``; default the one rule,
+        :func:`sasse.selection.validation_split` of its sequences.  At most
+        ``max_validation`` validation frames (evenly spaced) are localized per candidate.
     features : precomputed :func:`~sasse.landmarks.build.rootsift` per training frame.
     pools : a dict that keeps the landmark pools (keys ``fit``, ``all``) between calls on
         the same frames, features and source (a budget sweep builds them once).
 
-    Returns ``(map, report)``: report has ``budget_bytes``, ``source``, ``chosen``
-    (m, bits, n, bytes), ``candidates`` (one row per layout with its validation score)
-    and ``seconds``.  ValueError when no layout fits the budget.
+    The search, pruned before anything is localized twice: (1) every PQ layout of
+    ``pq_grid`` at the largest landmark count that fits the largest map budget, mode
+    "all"; (2) the ``keep_layouts`` best of them at each split, each fraction of
+    ``count_fractions`` of the largest count, each candidate mode of ``modes`` (default
+    every mode a prior allows); one landmark pool and one feature extraction serve every
+    candidate.  The chosen setting (:func:`_choose`) is rebuilt from every training frame.
+
+    Returns ``(map, report)``: report has ``budget_bytes``, ``source``, ``chosen`` (m,
+    bits, n, bytes on disk, mode, sasse_budget, setting), ``line`` (one line saying what
+    was chosen), ``candidates`` (one row per setting with its validation score), ``split``
+    and ``seconds``.  ValueError when no setting fits the budget.
     """
+    from sasse import model_io
     from sasse.landmarks.build import landmark_pool, map_from_pool, rootsift
 
     t0 = time.perf_counter()
     budget = parse_bytes(budget_bytes)
+    log = log or (lambda *_: None)
+    if modes is None:
+        modes = tuple(CANDIDATE_MODES) if (descriptor is not None or priors is not None) else ("all",)
+    for mode in modes:
+        MapSetting(1, 1, 1, mode)                                   # an unknown mode is an error
+    if any(m != "all" for m in modes) and descriptor is None and priors is None:
+        raise ValueError(f"candidate modes {tuple(m for m in modes if m != 'all')} need a SASSE prior: give "
+                         f"descriptor= (the split search) or priors=")
     images, poses, seqs, intr, src, kw = _inputs(train, source)
     T = len(poses)
     feats = features if features is not None else [rootsift(im, max_features) for im in images]
     if len(feats) != T:
         raise ValueError(f"features must have one entry per training frame ({T}), got {len(feats)}")
-    fit, val = validation if validation is not None else validation_split(seqs)
+    if validation is not None:
+        fit, val = validation
+        split = "given fit and validation frames"
+    else:
+        fit, val, split = validation_split(len(seqs), seqs)
     fit, val = np.asarray(fit, int), np.asarray(val, int)
     if np.intersect1d(fit, val).size:
         raise ValueError("the fit and validation frames overlap")
     val_q = val[np.unique(np.linspace(0, len(val) - 1, min(max_validation, len(val))).round().astype(int))]
+    if priors is not None:
+        priors = np.asarray(priors, float)
+        if priors.shape != (T, 7):
+            raise ValueError(f"priors must have shape ({T}, 7), one pose per training frame, got {priors.shape}")
 
     def sub_kw(idx):
         out = {}
@@ -152,32 +265,124 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
         pools["fit"] = landmark_pool([feats[i] for i in fit], poses[fit], seqs[fit], intr, source=src,
                                      voxel=voxel, **sub_kw(fit))
     fit_pool = pools["fit"]
-    rows = []
+    val_feats, val_truth = [feats[i] for i in val_q], poses[val_q]
+
+    def build(pool, n_frames, n, m, bits, limit):
+        """A map of at most ``limit`` bytes on disk (shrunk when the sections say it is over)."""
+        while True:
+            data, stats = map_from_pool(pool, n_frames, intr, n_landmarks=n, pq_m=m, pq_bits=bits,
+                                        min_per_frame=min_per_frame, max_features=max_features, seed=seed)
+            nbytes = model_io.sections_bytes(data.sections())
+            if nbytes <= limit or n <= 1:
+                return data, stats, nbytes
+            n = len(data) - -(-(nbytes - limit) // (6 + m))
+
+    # The split: the SASSE part at each share, fitted on the fit frames; its file bytes
+    # leave the map budget, its poses of the validation frames are the priors.
+    shares = {None: (budget, priors[val_q] if priors is not None else val_truth)}
+    sasse_kw = dict(select_kw or {})
+    if descriptor is not None:
+        from sasse.features.extract import extract
+        from sasse.selection import SELECTION_META_BYTES, localizer_file_bytes, select_images_within
+
+        budgets = sorted({int(round(f * budget)) for f in sasse_shares})
+        fitted = select_images_within([images[i] for i in fit], poses[fit], descriptor, budgets,
+                                      groups=seqs[fit], n_jobs=n_jobs, cache_dir=cache_dir, seed=seed,
+                                      metadata=metadata, dataset=dataset, **sasse_kw)
+        vlocs = extract([images[i] for i in val_q], descriptor.local, n_jobs=n_jobs,
+                        cache_dir=cache_dir).descriptors
+        shares = {}
+        for b, (loc, _) in zip(budgets, fitted):
+            used = localizer_file_bytes(loc.estimator, loc.descriptor, metadata=metadata,
+                                        dataset=dataset) + SELECTION_META_BYTES + MAP_META_BYTES
+            pr = loc.core.predict_batch(np.asarray(loc.descriptor.aggregator.transform(vlocs), np.float32))
+            shares[b] = (budget - used, pr)
+            log(f"  split: SASSE <= {b:,} B takes {used:,} B on disk, {budget - used:,} B left for the map")
+    largest = max(left for left, _ in shares.values())
+    rows, maps, scores = [], {}, {}
+
+    def scored(m, bits, n, mode, b, limit, pr, frac):
+        """The row of one setting; a map is built once per (layout, count), and a mode
+        that does not read the prior ("all") is localized once per map."""
+        if (m, bits, n) not in maps:
+            maps[m, bits, n] = build(fit_pool, len(fit), n, m, bits, limit)
+        data, _, nbytes = maps[m, bits, n]
+        key = (m, bits, n, mode, None if mode == "all" else b)
+        if key not in scores:
+            scores[key] = _score(data, val_feats, val_truth, priors=pr, mode=mode)
+        within, med = scores[key]
+        setting = MapSetting(m, bits, len(data), mode, b)
+        row = _row(setting, within, med, len(val_q), nbytes)
+        row["count_fraction"] = frac
+        log(f"  {setting.label()} (map {nbytes:,} B): {within:.0%} within 5 cm / 5 deg on {len(val_q)} "
+            f"validation frames")
+        return row
+
+    # (1) every layout at the largest count of the largest map budget, mode "all".
+    b_largest = max(shares, key=lambda b: shares[b][0])
+    first = []
     for m, bits in pq_grid:
-        n = min(landmarks_for_budget(budget, m, bits), len(fit_pool[0]))
-        row = {"m": m, "bits": bits, "n": n, "bytes": map_bytes(n, m, bits)}
+        n = min(landmarks_for_budget(largest, m, bits), len(fit_pool[0]))
         if n < max(MIN_LANDMARKS, 1 << bits):
-            rows.append({**row, "status": "too few landmarks in the budget"})
+            rows.append(_row(MapSetting(m, bits, n, "all", b_largest), float("nan"), float("nan"), len(val_q),
+                             map_bytes(n, m, bits), "too few landmarks in the budget"))
             continue
-        data, _ = map_from_pool(fit_pool, len(fit), intr, n_landmarks=n, pq_m=m, pq_bits=bits,
-                                min_per_frame=min_per_frame, max_features=max_features, seed=seed)
-        within, med = _score(data, [feats[i] for i in val_q], poses[val_q])
-        rows.append({**row, "val_within_5cm_5deg": within, "val_median_m": med, "status": "ok"})
-        if log:
-            log(f"  budget {budget:,} B: PQ {m}x{bits}, {n} landmarks: {within:.0%} within 5 cm / 5 deg "
-                f"on {len(val_q)} validation frames")
-    ok = [r for r in rows if r["status"] == "ok"]
-    if not ok:
-        raise ValueError(f"no PQ layout of {tuple(pq_grid)} fits {budget:,} bytes with >= {MIN_LANDMARKS} landmarks")
-    best = max(ok, key=lambda r: (r["val_within_5cm_5deg"], -r["val_median_m"], r["n"]))
+        row = scored(m, bits, n, "all", b_largest, largest, shares[b_largest][1], 1.0)
+        rows.append(row)
+        first.append(row)
+    if not first:
+        raise ValueError(f"no PQ layout of {tuple(pq_grid)} fits {largest:,} bytes with >= {MIN_LANDMARKS} "
+                         f"landmarks")
+    ranked = sorted(first, key=lambda r: (r["val_within_5cm_5deg"], -r["val_median_m"]), reverse=True)
+    kept = [(r["pq_m"], r["pq_bits"]) for r in ranked[:keep_layouts]]
+    # (2) the kept layouts at each split, count and mode.
+    done = {(r["pq_m"], r["pq_bits"], r["n_landmarks"], r["mode"], r["sasse_budget"]) for r in rows}
+    for b, (left, pr) in shares.items():
+        for m, bits in kept:
+            top_n = min(landmarks_for_budget(left, m, bits), len(fit_pool[0]))
+            for frac in count_fractions:
+                n = int(top_n * frac)
+                if n < max(MIN_LANDMARKS, 1 << bits):
+                    continue
+                for mode in modes:
+                    if (m, bits, n, mode, b) not in done:
+                        rows.append(scored(m, bits, n, mode, b, left, pr, frac))
+    rows = [r for r in rows if r["mode"] in modes or r["status"] != "ok"]
+    best = _choose(rows)
+    if best is None:
+        raise ValueError(f"no map setting fits {budget:,} bytes with >= {MIN_LANDMARKS} landmarks")
+    chosen = best["setting"]
+    frac = best["count_fraction"]
+    # The chosen setting from every training frame.
+    report = {"budget_bytes": budget, "source": src, "fit_frames": len(fit), "validation_frames": len(val_q),
+              "split": split}
+    limit = budget
+    if descriptor is not None:
+        from sasse.selection import SELECTION_META_BYTES, localizer_file_bytes, select_images
+
+        loc, sel = select_images(images, poses, descriptor, chosen.sasse_budget, groups=seqs, n_jobs=n_jobs,
+                                 cache_dir=cache_dir, seed=seed, metadata=metadata, dataset=dataset,
+                                 **sasse_kw)
+        limit = budget - (localizer_file_bytes(loc.estimator, loc.descriptor, metadata=metadata, dataset=dataset)
+                          + SELECTION_META_BYTES + MAP_META_BYTES)
+        report.update(localizer=loc, selection=sel)
     if "all" not in pools:
         pools["all"] = landmark_pool(feats, poses, seqs, intr, source=src, voxel=voxel, **kw)
     pool = pools["all"]
-    n = min(landmarks_for_budget(budget, best["m"], best["bits"]), len(pool[0]))
-    data, stats = map_from_pool(pool, T, intr, n_landmarks=n, pq_m=best["m"], pq_bits=best["bits"],
-                                min_per_frame=min_per_frame, max_features=max_features, seed=seed)
-    report = {"budget_bytes": budget, "source": src, "fit_frames": len(fit), "validation_frames": len(val_q),
-              "chosen": {"m": best["m"], "bits": best["bits"], "n": len(data),
-                         "bytes": data.storage_bytes()["total"]},
-              "candidates": rows, "map_stats": stats, "seconds": time.perf_counter() - t0}
+    n = int(frac * min(landmarks_for_budget(limit, chosen.pq_m, chosen.pq_bits), len(pool[0])))
+    data, stats, nbytes = build(pool, T, n, chosen.pq_m, chosen.pq_bits, limit)
+    if descriptor is not None:
+        report["localizer"].set_landmarks(data)
+    report.update(
+        chosen={"m": chosen.pq_m, "bits": chosen.pq_bits, "n": len(data), "bytes": nbytes, "mode": chosen.mode,
+                "sasse_budget": chosen.sasse_budget, "val_within_5cm_5deg": best["val_within_5cm_5deg"],
+                "count_fraction": frac, "setting": asdict(chosen)},
+        candidates=[{k: v for k, v in r.items() if k != "setting"} for r in rows], map_stats=stats, seconds=time.perf_counter() - t0)
+    report["metadata"] = {"mode": chosen.mode, "pq": [chosen.pq_m, chosen.pq_bits], "landmarks": len(data),
+                          "sasse_budget": chosen.sasse_budget, "map_bytes": nbytes, "budget_bytes": budget,
+                          "val_within_5cm_5deg": round(best["val_within_5cm_5deg"], 4),
+                          "validation_frames": len(val_q), "settings_tried": len(rows)}
+    report["line"] = (f"map search: {chosen.label()} ({best['val_within_5cm_5deg']:.0%} within 5 cm / 5 deg on "
+                      f"{len(val_q)} validation frames, {len(rows)} settings tried); rebuilt from {T} frames: "
+                      f"{len(data)} landmarks, map {nbytes:,} B of {budget:,}")
     return data, report
