@@ -617,7 +617,7 @@ def select_images_within(images, poses, descriptor, budgets, *, groups=None, vla
     """:func:`select_images` at each budget of ``budgets``: a list of ``(Localizer,
     Selection)``, from one extraction, one codebook per size and one search (at the
     largest budget; each smaller one takes the best candidate within it,
-    :meth:`Selection.within`)."""
+    :meth:`Selection.within`); None for a budget that nothing fits (of several)."""
     from sasse import model_io
     from sasse.features.descriptor import ImageDescriptor
     from sasse.features.extract import extract
@@ -672,7 +672,14 @@ def select_images_within(images, poses, descriptor, budgets, *, groups=None, vla
                  log=log, file_bytes=file_bytes, **select_kw)
     out = []
     for b in budgets:
-        s = sel if sel.estimator is not None and b == top else sel.within(b, refit)
+        try:
+            s = sel if sel.estimator is not None and b == top else sel.within(b, refit)
+        except ValueError as e:
+            if len(budgets) == 1:
+                raise
+            log(f"selection: nothing within {_kb(b)}: {e}")
+            out.append(None)
+            continue
         out.append((Localizer(s.estimator, descs[s.descriptor]), s))
     return out
 

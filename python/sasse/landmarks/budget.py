@@ -51,7 +51,7 @@ CANDIDATE_MODES = {"prior": {"restrict_to_prior": True, "retry_all": False},
                    "all": {"restrict_to_prior": False, "retry_all": False}}
 #: Shares of a whole-file budget offered to the SASSE part (pose model, descriptor and
 #: metadata) in the split search; the map gets the bytes the chosen SASSE file leaves.
-SASSE_SHARES = (0.1, 0.2, 0.35)
+SASSE_SHARES = (0.12, 0.2, 0.35)
 #: Landmark counts tried per kept layout, as fractions of the largest count that fits.
 COUNT_FRACTIONS = (1.0, 0.5)
 #: Bytes of a whole-file budget kept for the search's record in the file's metadata
@@ -292,12 +292,18 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
         vlocs = extract([images[i] for i in val_q], descriptor.local, n_jobs=n_jobs,
                         cache_dir=cache_dir).descriptors
         shares = {}
-        for b, (loc, _) in zip(budgets, fitted):
+        for b, got in zip(budgets, fitted):
+            if got is None:
+                log(f"  split: no SASSE configuration fits {b:,} B; that share is not tried")
+                continue
+            loc = got[0]
             used = localizer_file_bytes(loc.estimator, loc.descriptor, metadata=metadata,
                                         dataset=dataset) + SELECTION_META_BYTES + MAP_META_BYTES
             pr = loc.core.predict_batch(np.asarray(loc.descriptor.aggregator.transform(vlocs), np.float32))
             shares[b] = (budget - used, pr)
             log(f"  split: SASSE <= {b:,} B takes {used:,} B on disk, {budget - used:,} B left for the map")
+    if not shares:
+        raise ValueError(f"no SASSE configuration fits any share {tuple(sasse_shares)} of {budget:,} bytes")
     largest = max(left for left, _ in shares.values())
     rows, maps, scores = [], {}, {}
 
