@@ -30,6 +30,9 @@ def main(argv=None):
     ap.add_argument("--cache", default=None, help="feature cache folder")
     ap.add_argument("--max-validation", type=int, default=60)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--descriptor", default="vlad-rootsift-map",
+                    help="the global descriptor (sasse train's default with a map; the committed room and hall "
+                         "JSON were measured before it existed, with vlad-rootsift)")
     a = ap.parse_args(argv)
 
     import cv2
@@ -38,17 +41,17 @@ def main(argv=None):
     from sasse.cli import strict_json
     from sasse.datasets import load_7scenes
     from sasse.features.descriptor import make_descriptor
-    from sasse.features.local import load_gray
+    from sasse import LocalizerOptions
+    from sasse._core.landmarks import LandmarkQueryOptions
     from sasse.landmarks.budget import CANDIDATE_MODES, select_map
-    from sasse.landmarks.build import rootsift
     from sasse.pose import rotation_error_deg, translation_error
     from sasse.selection import parse_bytes
 
     budget = parse_bytes(a.budget)
     ds = load_7scenes(a.scene)
     tr, te = ds.split("train"), ds.split("test")
-    desc = make_descriptor("vlad-rootsift", None, a.seed)
-    meta = {"descriptor_name": "vlad-rootsift"}
+    desc = make_descriptor(a.descriptor, None, a.seed)
+    meta = {"descriptor_name": a.descriptor}
     t0 = time.perf_counter()
     data, rep = select_map(tr, budget, source="depth", descriptor=desc, seed=a.seed, metadata=meta,
                            dataset=ds.name, max_validation=a.max_validation, cache_dir=a.cache, log=print)
@@ -59,20 +62,15 @@ def main(argv=None):
     size = os.path.getsize(model)
     print(rep["line"])
     print(f"{model}: {size:,} bytes on disk (budget {budget:,}); search {seconds:.0f} s")
-    # The test split, once, for the chosen file and mode.
+    # The test split, once, for the chosen file and mode, through the one query path.
     ch = rep["chosen"]
-    core, K = data.core(), data.K
-    img = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
+    opts = LocalizerOptions(landmarks=LandmarkQueryOptions(**CANDIDATE_MODES[ch["mode"]]))
     te_t, te_r, refined = [], [], []
     for path, pose in zip(te.image_paths, te.poses):
-        gray = load_gray(path)
-        prior = loc.core.predict(loc.descriptor.compute(gray))
-        kp, d = rootsift(gray, data.max_features)
-        r = core.localize(kp, d, K, prior, image_size=img, **CANDIDATE_MODES[ch["mode"]])
-        p = r["pose"] if r["refined"] else prior
-        refined.append(bool(r["refined"]))
-        te_t.append(float(translation_error(p[None, 4:], pose[None, 4:])[0]))
-        te_r.append(float(rotation_error_deg(p[None, :4], pose[None, :4])[0]))
+        r = loc.localize(str(path), options=opts)
+        refined.append(bool(r.refined))
+        te_t.append(float(translation_error(r.pose[None, 4:], pose[None, 4:])[0]))
+        te_r.append(float(rotation_error_deg(r.pose[None, :4], pose[None, :4])[0]))
     te_t, te_r = np.array(te_t), np.array(te_r)
     within = float(np.mean((te_t < 0.05) & (te_r < 5.0)))
     print(f"test: {within:.1%} within 5 cm / 5 deg of {len(te_t)} frames, median {np.median(te_t) * 1e3:.1f} mm / "

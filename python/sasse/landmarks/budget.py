@@ -116,19 +116,20 @@ def _score(data, feats, truth, priors=None, mode="all", threshold_m=0.05, thresh
     """(share refined and within the thresholds, median translation error; with
     ``per_frame`` also the boolean per frame) of a map localizing ``feats`` from
     ``priors`` (default the true poses, used only by the prior modes) in ``mode``."""
+    from sasse._core.landmarks import LandmarkQueryOptions
     from sasse.pose import rotation_error_deg, translation_error
 
     core, K = data.core(), data.K
     size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
     priors = truth if priors is None else priors
-    opts = CANDIDATE_MODES[mode]
+    opts = LandmarkQueryOptions(image_width=size[0], image_height=size[1], **CANDIDATE_MODES[mode])
     te = np.full(len(truth), np.inf)
     re = np.full(len(truth), np.inf)
     for k, ((kp, desc), prior, pose) in enumerate(zip(feats, priors, truth)):
-        r = core.localize(kp, desc, K, np.asarray(prior, float), image_size=size, **opts)
-        if r["refined"]:
-            te[k] = translation_error(r["pose"][None, 4:], pose[None, 4:])[0]
-            re[k] = rotation_error_deg(r["pose"][None, :4], pose[None, :4])[0]
+        r = core.localize(kp, desc, K, np.asarray(prior, float), opts)
+        if r.refined:
+            te[k] = translation_error(r.pose[None, 4:], pose[None, 4:])[0]
+            re[k] = rotation_error_deg(r.pose[None, :4], pose[None, :4])[0]
     ok = (te < threshold_m) & (re < threshold_deg)
     out = (float(np.mean(ok)), float(np.median(te)))
     return out + (ok,) if per_frame else out
