@@ -29,6 +29,10 @@ def main(argv=None):
     ap.add_argument("--model", default=None)
     ap.add_argument("--cache", default=None, help="feature cache folder")
     ap.add_argument("--max-validation", type=int, default=60)
+    ap.add_argument("--step", type=int, default=1, help="keep one in STEP training frames (a lighter run)")
+    ap.add_argument("--pq-grid", default=None, help="PQ layouts m x bits tried, e.g. 16x4,16x6 (default PQ_GRID)")
+    ap.add_argument("--count-fractions", default=None, help="e.g. 1.0 (default COUNT_FRACTIONS)")
+    ap.add_argument("--keep-layouts", type=int, default=None, help="layouts kept after stage 1 (default 2)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--descriptor", default="vlad-rootsift-map",
                     help="the global descriptor (sasse train's default with a map; the committed room and hall "
@@ -50,11 +54,20 @@ def main(argv=None):
     budget = parse_bytes(a.budget)
     ds = load_7scenes(a.scene)
     tr, te = ds.split("train"), ds.split("test")
+    if a.step > 1:
+        tr = tr.subset(np.arange(len(tr)) % a.step == 0)
+    kw = {}
+    if a.pq_grid:
+        kw["pq_grid"] = tuple(tuple(int(x) for x in g.split("x")) for g in a.pq_grid.split(","))
+    if a.count_fractions:
+        kw["count_fractions"] = tuple(float(x) for x in a.count_fractions.split(","))
+    if a.keep_layouts:
+        kw["keep_layouts"] = a.keep_layouts
     desc = make_descriptor(a.descriptor, None, a.seed)
     meta = {"descriptor_name": a.descriptor}
     t0 = time.perf_counter()
     data, rep = select_map(tr, budget, source="depth", descriptor=desc, seed=a.seed, metadata=meta,
-                           dataset=ds.name, max_validation=a.max_validation, cache_dir=a.cache, log=print)
+                           dataset=ds.name, max_validation=a.max_validation, cache_dir=a.cache, log=print, **kw)
     seconds = time.perf_counter() - t0
     loc, sel = rep["localizer"], rep["selection"]
     model = a.model or f"/tmp/{os.path.splitext(os.path.basename(a.out))[0]}.sasse"
@@ -76,7 +89,7 @@ def main(argv=None):
     print(f"test: {within:.1%} within 5 cm / 5 deg of {len(te_t)} frames, median {np.median(te_t) * 1e3:.1f} mm / "
           f"{np.median(te_r):.2f} deg, {np.mean(refined):.1%} refined")
     out = {"scene": ds.name, "command": "python bench/map_search_budget.py " + " ".join(argv or os.sys.argv[1:]),
-           "budget_bytes": budget, "file_bytes": size, "search_seconds": seconds, "split": rep["split"],
+           "budget_bytes": budget, "file_bytes": size, "train_frames": len(tr), "descriptor": a.descriptor, "search_seconds": seconds, "split": rep["split"],
            "fit_frames": rep["fit_frames"], "validation_frames": rep["validation_frames"],
            "chosen": {k: v for k, v in ch.items()}, "line": rep["line"],
            "selection": sel.metadata(), "candidates": rep["candidates"],
