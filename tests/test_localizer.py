@@ -493,3 +493,27 @@ def test_cli_localize_camera_and_query_lists(synthetic_loc, tmp_path, capsys):
     line = capsys.readouterr().out.strip().splitlines()[1].split()
     want = sasse.load(model).localize(str(img), camera="PINHOLE 800 600 780 780 399.5 299.5").pose
     np.testing.assert_allclose([float(v) for v in line[1:]], want, atol=1e-5)
+
+
+def test_cli_localize_reads_hloc_query_lists_with_intrinsics(synthetic_loc, tmp_path, capsys):
+    loc, _, _ = synthetic_loc
+    model = loc.save(tmp_path / "m.sasse")
+    cv2.imwrite(str(tmp_path / "big.png"), cv2.resize(make_canvas(3, 240, 320), (800, 600)))
+    cv2.imwrite(str(tmp_path / "native.png"), cv2.resize(make_canvas(4, 240, 320), MAP_SIZE))
+    cam = "PINHOLE 800 600 780 780 399.5 299.5"
+    lst = tmp_path / "queries.txt"
+    lst.write_text(f"# hloc query list\nbig.png {cam}\nnative.png\n")
+    out = tmp_path / "poses.txt"
+    assert main(["localize", str(model), "--test-list", str(lst), "--output", str(out)]) == 0
+    capsys.readouterr()
+    rows = [ln.split() for ln in out.read_text().splitlines() if not ln.startswith("#")]
+    assert [Path(r[0]).name for r in rows] == ["big.png", "native.png"]
+    # the list's camera is the first image's own: the same as camera= in Python
+    from sasse.results import world_to_camera
+
+    want = world_to_camera(np.array([sasse.load(model).localize(str(tmp_path / "big.png"), camera=cam).pose]))[0]
+    np.testing.assert_allclose([float(v) for v in rows[0][1:]], want, atol=1e-5)
+    lst.write_text("big.png PINHOLE 800 600 -780 780 399.5 299.5\n")
+    assert main(["localize", str(model), "--test-list", str(lst)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "queries.txt:1: big.png" in err[0] and "fx" in err[0]

@@ -276,11 +276,18 @@ def _cmd_eval(args) -> int:
                     pgo=args.pgo,
                     relative_poses=args.relative_poses, n_jobs=args.jobs, baselines=args.baselines,
                     plots=plots, progress=_progress(args), cache_dir=args.cache, skip_missing=args.skip_missing,
-                    refine=not args.no_refine, dedupe=args.dedupe, warn=lambda msg: print(f"sasse eval: warning: {msg}", file=sys.stderr, flush=True))
+                    refine=not args.no_refine, dedupe=args.dedupe, warn=lambda msg: print(f"sasse eval: warning: {msg}", file=sys.stderr, flush=True),
+                    camera=_core_camera(args.camera))
     if args.json:
         print(json.dumps(strict_json(rows), indent=2, allow_nan=False))
     else:
         print(format_table(rows))
+        for row in rows:
+            if "median_ms_total" in row:
+                from sasse.workflow import STAGES
+
+                print(f"{row['method']}, median ms a query: "
+                      + ", ".join(f"{st} {row[f'median_ms_{st}']:.2f}" for st in STAGES))
         if args.baselines:
             print("(query µs: sasse's includes computing the descriptor from the image; the baselines' is the "
                   "prediction from descriptors only)")
@@ -376,7 +383,17 @@ def _cmd_localize(args) -> int:
     fmt = args.format or (format_for_path(args.output) if args.output else "text")
     if args.descriptors is not None and args.images:
         raise ValueError("give images or --descriptors, not both")
-    if args.descriptors is None and not args.images:
+    listed = []
+    if args.test_list is not None:
+        from pathlib import Path
+
+        from sasse.datasets.splits import read_query_list
+
+        base = Path(args.test_list).parent
+        listed = [(str(base / name), cam) for name, cam in read_query_list(args.test_list)]
+    if args.descriptors is not None and listed:
+        raise ValueError("give --test-list or --descriptors, not both")
+    if args.descriptors is None and not args.images and not listed:
         raise ValueError("no images given")
     conv = resolve_convention(fmt, args.convention, args.confidence)      # errors before any work
     stream = _output_stream(args.output) if args.output else None
@@ -391,8 +408,9 @@ def _cmd_localize(args) -> int:
         results = loc.localize(load_descriptors(args.descriptors, loc.model.dim))
         names = [f"{args.descriptors}[{i}]" for i in range(len(results))]
     else:
-        results = loc.localize(list(args.images), camera=camera, options=options)
-        names = args.images
+        queries = [(p, camera) for p in args.images] + [(p, cam or camera) for p, cam in listed]
+        results = [loc.localize(p, camera=c, options=options) for p, c in queries]
+        names = [p for p, _ in queries]
     poses = np.array([r.pose for r in results]).reshape(-1, 7)
     # the map's confidence where the pose was refined, SASSE's otherwise
     conf = np.array([max(float(r.confidence), 1e-300) if r.refined else r.prior_confidence for r in results])
@@ -657,6 +675,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--no-refine", action="store_true",
                     help="when the model has a landmark map, do not add the refined 'sasse + landmarks' row "
                          "(default: add it)")
+    ev.add_argument("--camera", metavar="'MODEL W H PARAMS...'",
+                    help="the test images' camera in COLMAP's syntax (default: the cameras of an hloc query "
+                         "list given as --test-list, else the mapping camera)")
     ev.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
     ev.add_argument("--cache", metavar="DIR", help="folder of the feature cache, as for train (default: no cache)")
     ev.set_defaults(func=_cmd_eval)
@@ -692,6 +713,9 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("--camera", metavar="'MODEL W H PARAMS...'",
                      help="the query images' camera in COLMAP's syntax, e.g. 'PINHOLE 800 600 fx fy cx cy' "
                           "(default: the mapping camera; an image of another size is refused)")
+    loc.add_argument("--test-list", metavar="FILE",
+                     help="an hloc query list: lines 'name' or 'name MODEL W H PARAMS...' (the image's own "
+                          "camera), names relative to the list's folder; localized after the IMAGES")
     loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
     loc.set_defaults(func=_cmd_localize)
 

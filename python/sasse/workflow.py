@@ -15,7 +15,7 @@ from sasse.datasets import check_same_size, load_dataset
 from sasse.evaluation import summarize
 from sasse.features.descriptor import make_descriptor
 
-__all__ = ["train", "default_descriptor", "train_plan", "evaluate", "stage_medians", "STAGES", "check_train", "metadata_mismatches", "check_pgo_inputs", "MetadataWarning"]
+__all__ = ["train", "default_descriptor", "train_plan", "evaluate", "query_cameras", "stage_medians", "STAGES", "check_train", "metadata_mismatches", "check_pgo_inputs", "MetadataWarning"]
 
 #: eval warns when the test positions' bounding box lies further than this fraction of
 #: the model's training extent outside the training box (union of the parts' ranges).
@@ -202,6 +202,26 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
             "selection": selection}
 
 
+def query_cameras(image_paths, test_list=None, camera=None) -> list:
+    """The camera of each query image: ``camera`` (a string is parsed: CameraError naming
+    the field) for all, else its line's camera in an hloc query list (``name MODEL W H
+    PARAMS...``, matched by the name's tail of the path), else None (the mapping camera)."""
+    from sasse.localizer import _check_camera
+
+    if camera is not None:
+        return [_check_camera(camera)] * len(image_paths)
+    if test_list is None:
+        return [None] * len(image_paths)
+    from sasse.datasets.splits import read_query_list
+
+    listed = {name: cam for name, cam in read_query_list(test_list) if cam is not None}
+    out = []
+    for p in image_paths:
+        posix = Path(p).as_posix()
+        out.append(next((c for n, c in listed.items() if posix == n or posix.endswith("/" + n)), None))
+    return out
+
+
 #: The stages of a :class:`sasse.LocalizationResult`, in query order.
 STAGES = ("features", "descriptor", "prior", "matching", "ransac", "total")
 
@@ -277,7 +297,7 @@ def check_pgo_inputs(test, relative_poses) -> None:
 
 def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list=None, pgo=False,
              relative_poses=None, n_jobs=2, baselines=False, plots=None, progress=False, cache_dir=None,
-             skip_missing=False, warn=None, refine=True, dedupe=False) -> list[dict]:
+             skip_missing=False, warn=None, refine=True, dedupe=False, camera=None) -> list[dict]:
     """Rows of errors on the test split: sasse, and sasse + PGO with ``pgo``; when the
     model has a landmark map and ``refine``, also ``sasse + landmarks`` (each SASSE pose
     refined by :meth:`Localizer.localize`, one query each that gives both rows; storage
@@ -289,6 +309,9 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
         retrieval and ridge peers).  Storage of retrieval and ridge includes the
         descriptor's parameters (codebook / GMM), as sasse's does.
     plots : a folder for the figures of :func:`sasse.plots.write_figures`.
+    camera : the test images' camera (a COLMAP camera string or ``sasse._core.camera.Camera``;
+        default: the mapping camera); the cameras of an hloc query list (``test_list``
+        lines ``name MODEL W H PARAMS...``) are each image's own.
     cache_dir : the feature cache (as for ``train``).  warn : called with each message
         of :func:`metadata_mismatches` (default: ``warnings.warn(MetadataWarning)``).
     ``train_s`` is None for sasse (the model was trained elsewhere: not measured).
@@ -322,7 +345,9 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
     from sasse.localizer import LocalizerOptions
 
     do_refine = bool(refine) and loc.landmarks is not None
-    results = loc.localize(list(te.image_paths), options=LocalizerOptions(refine=do_refine))
+    options = LocalizerOptions(refine=do_refine)
+    cameras = query_cameras(te.image_paths, test_list, camera)
+    results = [loc.localize(p, camera=c, options=options) for p, c in zip(te.image_paths, cameras)]
     P = np.array([r.prior for r in results]).reshape(-1, 7)
     # SASSE's stages: its descriptor (with the extraction when it is shared) and the prior
     shared = loc.shared_extraction

@@ -20,7 +20,7 @@ import numpy as np
 
 from sasse.datasets.base import DatasetError
 
-__all__ = ["TEST_EVERY", "read_name_list", "assign_splits", "sequences_and_frames"]
+__all__ = ["TEST_EVERY", "read_name_list", "read_query_list", "assign_splits", "sequences_and_frames"]
 
 #: Without a test list, images ``0, TEST_EVERY, 2 TEST_EVERY, ...`` in name order are the test split.
 TEST_EVERY = 8
@@ -30,6 +30,13 @@ def read_name_list(path) -> list[str]:
     """Image names of a list file (first token of each non-comment line); the camera
     after a name (hloc's ``MODEL W H PARAMS...``) must be one the camera table accepts
     (DatasetError naming the line otherwise)."""
+    return [name for name, _ in read_query_list(path)]
+
+
+def read_query_list(path) -> list:
+    """``(name, camera or None)`` of each line of a list file (hloc's query lists: ``name``
+    or ``name MODEL W H PARAMS...``); DatasetError naming the file and line for a camera
+    the camera table refuses."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -39,17 +46,16 @@ def read_name_list(path) -> list[str]:
         raise DatasetError(f"{p}: test list is not UTF-8 text (byte {e.start})") from None
     from sasse.datasets.camera import parse_camera
 
-    names = []
+    out = []
     for i, ln in enumerate(text.splitlines(), 1):
         if not ln.strip() or ln.startswith("#"):
             continue
         tok = ln.split(maxsplit=1)
-        if len(tok) > 1:                  # hloc's camera of the query: validated as the model's are
-            parse_camera(f"{p}:{i}: {tok[0]}", tok[1])
-        names.append(tok[0])
-    if not names:
+        # hloc's camera of the query: validated as the model's are
+        out.append((tok[0], parse_camera(f"{p}:{i}: {tok[0]}", tok[1]) if len(tok) > 1 else None))
+    if not out:
         raise DatasetError(f"{p}: the test list names no image")
-    return names
+    return out
 
 
 def assign_splits(names, test_list=None) -> np.ndarray:
