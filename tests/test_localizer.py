@@ -517,3 +517,32 @@ def test_cli_localize_reads_hloc_query_lists_with_intrinsics(synthetic_loc, tmp_
     assert main(["localize", str(model), "--test-list", str(lst)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "queries.txt:1: big.png" in err[0] and "fx" in err[0]
+
+
+@pytest.mark.slow
+def test_a_list_of_images_in_processes_and_through_the_cache(synthetic_loc, tmp_path):
+    """localize(list, n_jobs=2, cache_dir=) gives the poses of the one-by-one queries, and
+    a second run reads every image's features from the cache."""
+    from sasse.features.query import QueryFeatureExtractor
+
+    loc, _, _ = synthetic_loc
+    paths = []
+    for k in range(3):
+        p = tmp_path / f"q{k}.png"
+        cv2.imwrite(str(p), cv2.resize(make_canvas(k, 240, 320), MAP_SIZE))
+        paths.append(str(p))
+    one = [loc.localize(p) for p in paths]
+    for run in range(2):
+        batch = loc.localize(paths, n_jobs=2, cache_dir=tmp_path / "cache")
+        for a, b in zip(one, batch):
+            np.testing.assert_array_equal(a.pose, b.pose)
+            np.testing.assert_array_equal(a.prior, b.prior)
+            assert a.num_matches == b.num_matches and b.seconds_features > 0
+    assert len(list((tmp_path / "cache").glob("*.npz"))) == 3
+    # the cached layout keeps float64 keypoints exactly (two float32 parts)
+    qf = QueryFeatureExtractor(loc.extractor, None, loc.mapping_camera)
+    kp, desc, size, _ = qf.extract(paths[0])
+    f, seconds = qf.compute(paths[0])
+    np.testing.assert_array_equal(f.keypoints, kp)
+    np.testing.assert_array_equal(f.descriptors, desc)
+    assert f.image_size == size == MAP_SIZE and seconds > 0

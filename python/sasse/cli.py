@@ -409,7 +409,10 @@ def _cmd_localize(args) -> int:
         names = [f"{args.descriptors}[{i}]" for i in range(len(results))]
     else:
         queries = [(p, camera) for p in args.images] + [(p, cam or camera) for p, cam in listed]
-        results = [loc.localize(p, camera=c, options=options) for p, c in queries]
+        from sasse.workflow import localize_images
+
+        results = localize_images(loc, [p for p, _ in queries], [c for _, c in queries], options,
+                                  n_jobs=args.jobs)
         names = [p for p, _ in queries]
     poses = np.array([r.pose for r in results]).reshape(-1, 7)
     # the map's confidence where the pose was refined, SASSE's otherwise

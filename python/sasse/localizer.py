@@ -25,8 +25,7 @@ import numpy as np
 from sasse import _core, model_io
 from sasse.features.descriptor import ImageDescriptor
 from sasse.features.extract import extract
-from sasse.features.query import (Features, keypoints_in_original, query_extractor, resize_for_camera,
-                                  shares_extraction)
+from sasse.features.query import Features, QueryFeatureExtractor, check_image_size, query_extractor, shares_extraction
 
 __all__ = ["Localizer", "Features", "LocalizerOptions", "LocalizationResult", "LandmarkQueryOptions",
            "RansacOptions", "load"]
@@ -182,7 +181,7 @@ class Localizer:
             self._query = _core.Localizer.from_parts(self.core, vlad, lm)
         return self._query
 
-    def localize(self, query, *, camera=None, options=None):
+    def localize(self, query, *, camera=None, options=None, n_jobs: int = 1, cache_dir=None, progress: bool = False):
         """Localize a query: a :class:`sasse.LocalizationResult`, or a list of them for a
         list (or an ``(n, d)`` array of global descriptors).
 
@@ -199,6 +198,11 @@ class Localizer:
         options : a :class:`sasse.LocalizerOptions` (None: its defaults): ``refine``,
             ``landmarks`` (matching, ``landmarks.ransac``).
 
+        n_jobs, cache_dir, progress : for a list of images, the query features are
+            extracted by :func:`sasse.features.extract.extract` (``n_jobs`` processes,
+            the feature cache in ``cache_dir``, a progress bar); ``seconds_features`` is
+            then the extraction's own time (as measured when the cache entry was made).
+
         Errors: ValueError naming the shape and d for a float array that is neither
         ``(d,)`` nor ``(n, d)``, both dimensions for features of another dimension
         than the map's, both sizes for an image or features whose size is not the
@@ -209,6 +213,8 @@ class Localizer:
         options = _check_options(options)
         camera = _check_camera(camera)
         if isinstance(query, (list, tuple)):
+            if (n_jobs != 1 or cache_dir is not None) and query and all(_is_image(q) for q in query):
+                return self._localize_images(list(query), camera, options, n_jobs, cache_dir, progress)
             return [self._localize_one(q, camera, options) for q in query]
         if isinstance(query, np.ndarray) and query.dtype.kind == "f":
             X = self._check_global(query)
@@ -216,6 +222,34 @@ class Localizer:
                 return [self._query_core().localize_descriptor(x) for x in X]
             return self._query_core().localize_descriptor(X)
         return self._localize_one(query, camera, options)
+
+    def _localize_images(self, images, camera, options, n_jobs, cache_dir, progress):
+        self._need_descriptor()
+        need_map = options.refine and self.landmarks is not None
+        shared = self.shared_extraction
+        runs = [self.extractor] if shared or need_map else []
+        if not shared:
+            runs.append(self.descriptor.local)
+        ex = [extract(images, self._query_features(camera, lf), n_jobs=n_jobs, cache_dir=cache_dir,
+                      progress=progress, progress_desc="query features").descriptors for lf in runs]
+        out = []
+        for i in range(len(images)):
+            if shared:
+                f, sf = ex[0][i]
+                out.append(self._with_prior(f, camera, options, None, sf, 0.0))
+                continue
+            g, sd = ex[-1][i]
+            t0 = time.perf_counter()
+            x = self.descriptor.encode(g.descriptors)
+            sd += time.perf_counter() - t0
+            if not need_map:
+                r = self._query_core().localize_descriptor(np.ascontiguousarray(x, np.float32))
+                r.seconds_descriptor += sd
+                out.append(r)
+            else:
+                f, sf = ex[0][i]
+                out.append(self._with_prior(f, camera, options, x, sf, sd))
+        return out
 
     def _check_global(self, X) -> np.ndarray:
         d = self.core.dim
@@ -227,7 +261,7 @@ class Localizer:
     def _localize_one(self, q, camera, options):
         if isinstance(q, Features):
             return self._from_features(q, camera, options)
-        if isinstance(q, (str, bytes, Path, os.PathLike)) or (isinstance(q, np.ndarray) and q.dtype.kind in "iu"):
+        if _is_image(q):
             return self._from_image(q, camera, options)
         if isinstance(q, np.ndarray) and q.dtype.kind == "f":
             X = self._check_global(q)
@@ -237,58 +271,35 @@ class Localizer:
         raise TypeError(f"query must be an image (a path or an integer array), sasse.Features or float global "
                         f"descriptors, got {type(q).__name__}")
 
-    def _check_size(self, size, camera, what):
-        want = None
-        if camera is not None:
-            want, whose = (int(camera.width), int(camera.height)), "the camera's"
-        elif self.mapping_camera is not None:
-            mc = self.mapping_camera
-            want, whose = (int(mc.width), int(mc.height)), "the mapping camera's"
-        if want is not None and tuple(size) != want:
-            hint = "" if camera is not None else "; give the query's camera (camera=\"MODEL W H PARAMS...\")"
-            raise ValueError(f"{what} is {size[0]} x {size[1]} pixels, {whose} is {want[0]} x {want[1]}{hint}")
-
     def _need_descriptor(self):
         if self.descriptor is None:
             raise ValueError("this model was trained on external descriptors (kind 'external'): query it with "
                              "global descriptors (d,) / (n, d) computed as at training time")
 
-    def _from_image(self, image, camera, options):
-        from sasse.features.local import load_gray, read_image, to_gray
+    def _query_features(self, camera, local=None) -> QueryFeatureExtractor:
+        return QueryFeatureExtractor(self.extractor if local is None else local, camera, self.mapping_camera)
 
+    def _from_image(self, image, camera, options):
         self._need_descriptor()
-        if isinstance(image, np.ndarray):
-            t0 = time.perf_counter()
-            gray = to_gray(image)
-        else:
-            gray = read_image(image)                  # decoding is not a stage of the query
-            t0 = time.perf_counter()
-        h, w = gray.shape[:2]
-        self._check_size((w, h), camera, "the image")
-        mc = self.mapping_camera
-        scale = (1.0, 1.0)
-        if camera is not None and mc is not None:
-            gray, scale = resize_for_camera(gray, camera, mc)
         if not self.shared_extraction and not (options.refine and self.landmarks is not None):
-            x = self.descriptor.compute(gray)          # the prior alone: the map's features are not needed
-            r = self._query_core().localize_descriptor(np.ascontiguousarray(x, np.float32))
+            # the prior alone: the descriptor's own features, not the map's
+            t0 = time.perf_counter()
+            f, _ = self._query_features(camera, self.descriptor.local).compute(image)
+            r = self._query_core().localize_descriptor(np.ascontiguousarray(self.descriptor.encode(f.descriptors),
+                                                                            np.float32))
             r.seconds_descriptor += time.perf_counter() - t0
             return r
-        kp, desc = self.extractor.keypoints_and_descriptors(gray)
-        kp = keypoints_in_original(kp, scale)
-        seconds_features = time.perf_counter() - t0
+        kp, desc, size, seconds_features = self._query_features(camera).extract(image)
         x, seconds_descriptor = None, 0.0
-        if not self.shared_extraction or self.descriptor.kind != "vlad":
+        if not self.shared_extraction:
             t1 = time.perf_counter()
-            x = self.descriptor.encode(desc) if self.shared_extraction else self.descriptor.compute(gray)
+            g, _ = self._query_features(camera, self.descriptor.local).compute(image)
+            x = self.descriptor.encode(g.descriptors)
             seconds_descriptor = time.perf_counter() - t1
-        r = self._run(kp, desc, camera, options, x)
-        r.seconds_features += seconds_features
-        r.seconds_descriptor += seconds_descriptor
-        return r
+        return self._with_prior(Features(kp, desc, size), camera, options, x, seconds_features, seconds_descriptor)
 
-    def _from_features(self, f, camera, options):
-        self._check_size(f.image_size, camera, "the features' image")
+    def _from_features(self, f, camera, options, seconds_features=0.0):
+        check_image_size(f.image_size, camera, self.mapping_camera, "the features' image")
         ext = self.extractor
         if ext is None:
             self._need_descriptor()
@@ -296,17 +307,21 @@ class Localizer:
             whose = "map's" if self.landmarks is not None else "descriptor's"
             raise ValueError(f"features have D = {f.dim}, the model's {whose} local features {ext.kind!r} have "
                              f"D = {ext.dim}")
-        if self.descriptor is None:
-            self._need_descriptor()
-        x, seconds_descriptor = None, 0.0
+        self._need_descriptor()
         if not self.shared_extraction:
             raise ValueError(f"this model's global descriptor uses {self.descriptor.local.kind!r} features and its "
                              f"map {ext.kind!r}: features alone cannot give the prior; query with the image")
-        if self.descriptor.kind != "vlad":
+        return self._with_prior(f, camera, options, None, seconds_features, 0.0)
+
+    def _with_prior(self, f, camera, options, x, seconds_features, seconds_descriptor):
+        """The C++ query of the map's features ``f``: the VLAD of the same descriptors, or
+        ``x`` (a descriptor computed apart; a Fisher vector is computed here)."""
+        if x is None and self.descriptor.kind != "vlad":
             t1 = time.perf_counter()
             x = self.descriptor.encode(f.descriptors)
-            seconds_descriptor = time.perf_counter() - t1
+            seconds_descriptor += time.perf_counter() - t1
         r = self._run(f.keypoints, f.descriptors, camera, options, x)
+        r.seconds_features += seconds_features
         r.seconds_descriptor += seconds_descriptor
         return r
 
@@ -328,6 +343,10 @@ class Localizer:
         st["descriptor"] = 0 if self.descriptor is None else int(self.descriptor.parameter_bytes(True))
         st["total"] += st["descriptor"]
         return st
+
+
+def _is_image(q) -> bool:
+    return isinstance(q, (str, bytes, Path, os.PathLike)) or (isinstance(q, np.ndarray) and q.dtype.kind in "iu")
 
 
 def _check_options(options):

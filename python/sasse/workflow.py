@@ -15,7 +15,7 @@ from sasse.datasets import check_same_size, load_dataset
 from sasse.evaluation import summarize
 from sasse.features.descriptor import make_descriptor
 
-__all__ = ["train", "default_descriptor", "train_plan", "evaluate", "query_cameras", "stage_medians", "STAGES", "check_train", "metadata_mismatches", "check_pgo_inputs", "MetadataWarning"]
+__all__ = ["train", "default_descriptor", "train_plan", "evaluate", "query_cameras", "localize_images", "stage_medians", "STAGES", "check_train", "metadata_mismatches", "check_pgo_inputs", "MetadataWarning"]
 
 #: eval warns when the test positions' bounding box lies further than this fraction of
 #: the model's training extent outside the training box (union of the parts' ranges).
@@ -202,6 +202,23 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
             "selection": selection}
 
 
+def localize_images(loc, images, cameras, options, *, n_jobs=1, cache_dir=None, progress=False) -> list:
+    """``loc.localize`` of each image with its camera (a list of cameras, one per image):
+    the images that share a camera in one call (features in ``n_jobs`` processes,
+    through the feature cache), results in input order."""
+    _check_jobs(n_jobs)
+    out = [None] * len(images)
+    groups: dict = {}
+    for i, c in enumerate(cameras):
+        groups.setdefault(None if c is None else c.to_string(), []).append(i)
+    for idx in groups.values():
+        res = loc.localize([images[i] for i in idx], camera=cameras[idx[0]], options=options, n_jobs=n_jobs,
+                           cache_dir=cache_dir, progress=progress)
+        for i, r in zip(idx, res):
+            out[i] = r
+    return out
+
+
 def query_cameras(image_paths, test_list=None, camera=None) -> list:
     """The camera of each query image: ``camera`` (a string is parsed: CameraError naming
     the field) for all, else its line's camera in an hloc query list (``name MODEL W H
@@ -347,7 +364,8 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
     do_refine = bool(refine) and loc.landmarks is not None
     options = LocalizerOptions(refine=do_refine)
     cameras = query_cameras(te.image_paths, test_list, camera)
-    results = [loc.localize(p, camera=c, options=options) for p, c in zip(te.image_paths, cameras)]
+    results = localize_images(loc, list(te.image_paths), cameras, options, n_jobs=n_jobs, cache_dir=cache_dir,
+                              progress=progress)
     P = np.array([r.prior for r in results]).reshape(-1, 7)
     # SASSE's stages: its descriptor (with the extraction when it is shared) and the prior
     shared = loc.shared_extraction

@@ -99,6 +99,8 @@ def _layout(fn):
     descriptor ``(d,)`` float32."""
     from sasse.features.local import LocalFeatures
 
+    if getattr(fn, "layout", None) is not None:          # an extractor that declares its own
+        return fn.layout
     if isinstance(fn, LocalFeatures):
         from sasse.features.local import PACKED_BYTES
 

@@ -16,8 +16,8 @@ import numpy as np
 
 from sasse.features.local import KIND_TABLE, LocalFeatures
 
-__all__ = ["Features", "query_extractor", "shares_extraction", "resize_for_camera", "keypoints_in_original",
-           "FOCAL_TOLERANCE"]
+__all__ = ["Features", "QueryFeatureExtractor", "query_extractor", "shares_extraction", "resize_for_camera",
+           "keypoints_in_original", "check_image_size", "FOCAL_TOLERANCE"]
 
 #: Relative focal-length difference below which a query image is not resized.
 FOCAL_TOLERANCE = 1e-3
@@ -131,3 +131,87 @@ def keypoints_in_original(kp, scale) -> np.ndarray:
     if scale == (1.0, 1.0):
         return kp
     return (kp + 0.5) / np.asarray(scale, float) - 0.5
+
+
+def check_image_size(size, camera=None, mapping_camera=None, what="the image") -> None:
+    """ValueError naming both sizes when ``size`` (width, height) is not the camera's, or
+    without a camera the mapping camera's (an image of that size is taken to be from it)."""
+    if camera is not None:
+        want, whose = (int(camera.width), int(camera.height)), "the camera's"
+    elif mapping_camera is not None:
+        want, whose = (int(mapping_camera.width), int(mapping_camera.height)), "the mapping camera's"
+    else:
+        return
+    if tuple(size) != want:
+        hint = "" if camera is not None else '; give the query\'s camera (camera="MODEL W H PARAMS...")'
+        raise ValueError(f"{what} is {size[0]} x {size[1]} pixels, {whose} is {want[0]} x {want[1]}{hint}")
+
+
+class QueryFeatureExtractor:
+    """The query's features of an image as :func:`sasse.features.extract.extract` runs
+    them (processes, the feature cache): the image checked against the camera's size
+    (:func:`check_image_size`), resized to the mapping camera's scale
+    (:func:`resize_for_camera`), ``local.keypoints_and_descriptors``, keypoints back in
+    the image's pixels.
+
+    The cache stores one float32 array ``(1 + n, 4 + D)``: row 0 ``[width, height,
+    seconds, 0, ...]``, then per keypoint ``[x_hi, y_hi, x_lo, y_lo, descriptor]``, the
+    float64 keypoint split into two float32 parts (exact to about 1e-12 px);
+    :meth:`expand` gives ``(Features, seconds)`` back."""
+
+    def __init__(self, local: LocalFeatures, camera=None, mapping_camera=None):
+        self.local = local
+        self.camera = camera
+        self.mapping_camera = mapping_camera
+
+    @property
+    def dim(self) -> int:
+        return self.local.dim
+
+    @property
+    def layout(self):
+        return np.dtype(np.float32), (4 + self.local.dim,)
+
+    def params(self) -> dict:
+        return {"query_features": 1, "local": self.local.params(),
+                "camera": None if self.camera is None else self.camera.to_string(),
+                "mapping_camera": None if self.mapping_camera is None else self.mapping_camera.to_string()}
+
+    def extract(self, image):
+        """``(keypoints, descriptors, (width, height), seconds)`` of one image (path or
+        array); decoding a path is not counted in the seconds."""
+        import time
+
+        from sasse.features.local import read_image, to_gray
+
+        if isinstance(image, np.ndarray):
+            t0 = time.perf_counter()
+            gray = to_gray(image)
+        else:
+            gray = read_image(image)
+            t0 = time.perf_counter()
+        h, w = gray.shape[:2]
+        check_image_size((w, h), self.camera, self.mapping_camera)
+        scale = (1.0, 1.0)
+        if self.camera is not None and self.mapping_camera is not None:
+            gray, scale = resize_for_camera(gray, self.camera, self.mapping_camera)
+        kp, desc = self.local.keypoints_and_descriptors(gray)
+        return keypoints_in_original(kp, scale), desc, (w, h), time.perf_counter() - t0
+
+    def compute_compact(self, image) -> np.ndarray:
+        kp, desc, (w, h), seconds = self.extract(image)
+        out = np.zeros((1 + len(kp), 4 + self.local.dim), np.float32)
+        out[0, :3] = (w, h, seconds)
+        hi = kp.astype(np.float32)
+        out[1:, 0:2] = hi
+        out[1:, 2:4] = kp - hi.astype(np.float64)
+        out[1:, 4:] = desc
+        return out
+
+    def compute(self, image) -> tuple:
+        return self.expand(self.compute_compact(image))
+
+    def expand(self, a) -> tuple:
+        a = np.asarray(a)
+        kp = a[1:, 0:2].astype(np.float64) + a[1:, 2:4].astype(np.float64)
+        return Features(kp, a[1:, 4:], (int(a[0, 0]), int(a[0, 1]))), float(a[0, 2])
