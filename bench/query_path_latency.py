@@ -7,8 +7,11 @@
   path (the same steps on the same C++ core): the global descriptor's own RootSIFT
   (contrast 0.04) and VLAD, the SASSE prior, a second RootSIFT at the map's contrast
   (0.01) for the matcher, ``LandmarkMap.localize`` with the default options.  BEFORE is
-  the model that ``sasse train --landmarks depth --descriptor vlad-rootsift`` writes
-  (the old default descriptor).
+  the model of the old default descriptor (vlad-rootsift): ``--make-before AFTER DATASET
+  OUT`` fits its SASSE part as ``sasse train DATASET --landmarks depth --descriptor
+  vlad-rootsift --r 20`` does (RECOMMENDED with r = 20, VLAD K = 8, seed 0, float16) and
+  gives it AFTER's landmark map, the map that command builds too (the same features,
+  source and seed).
 * ``after``: ``Localizer.localize(gray)`` on AFTER, the model that ``sasse train
   --landmarks depth`` writes now (``vlad-rootsift-map``: one extraction feeds the VLAD
   and the matcher).
@@ -27,7 +30,31 @@ import platform
 import time
 
 
+def make_before(after_path, dataset, out, cache_dir=None) -> None:
+    import sasse
+    from sasse.datasets import load_dataset
+    from sasse.estimator import RECOMMENDED, SASSE
+    from sasse.features.descriptor import make_descriptor
+
+    tr = load_dataset(dataset).split("train")
+    est = SASSE(**{**RECOMMENDED, "r": 20}, random_state=0, dtype="float16")
+    loc = sasse.Localizer.fit(tr.image_paths, tr.poses, make_descriptor("vlad-rootsift", None, 0), est,
+                              cache_dir=cache_dir)
+    import os
+    import time
+
+    while not os.path.exists(after_path):           # AFTER may still be training
+        time.sleep(10)
+    loc.set_landmarks(sasse.load(after_path).landmarks)
+    loc.save(out, dataset=tr.name, metadata={"descriptor_name": "vlad-rootsift"})
+
+
 def main(argv=None) -> int:
+    import sys
+
+    if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--make-before":
+        make_before(*sys.argv[2:5], cache_dir=sys.argv[5] if len(sys.argv) > 5 else None)
+        return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("before")
     ap.add_argument("after")

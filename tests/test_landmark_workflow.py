@@ -95,3 +95,19 @@ def test_a_query_retries_all_landmarks_when_the_prior_is_off(scene):
     assert r.seconds_matching > off.seconds_matching
     with pytest.raises(ValueError, match=r"prior must have shape \(7,\)"):
         core.localize(kp, desc, K, prior[:4])
+
+
+@pytest.mark.slow
+def test_training_extracts_once_for_the_descriptor_and_the_map(scene, tmp_path, monkeypatch):
+    """With a map, the default descriptor is VLAD of the map's RootSIFT, and the map is
+    built from the training extraction's keypoints (no second RootSIFT pass), so the
+    file's query runs one extraction for both."""
+    import sasse.landmarks.build as build
+    from sasse.workflow import train
+
+    monkeypatch.setattr(build, "rootsift", lambda *a, **k: pytest.fail("a second extraction for the map"))
+    res = train(scene / "depth", tmp_path / "m.sasse", landmarks="depth", r=8, clusters=1, n_jobs=1,
+                log=lambda *_: None)
+    loc = Localizer.load(res["model"])
+    assert loc.descriptor.local.kind == "rootsift-map" and loc.landmarks.feature == "rootsift-map"
+    assert loc.shared_extraction and loc.model.metadata["descriptor_name"] == "vlad-rootsift-map"

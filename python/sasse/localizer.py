@@ -118,9 +118,11 @@ class Localizer:
 
     @classmethod
     def fit(cls, images, poses, descriptor: ImageDescriptor | None = None, estimator=None, *, n_jobs: int = 1,
-            cache_dir=None, progress: bool = False) -> "Localizer":
+            cache_dir=None, progress: bool = False, local_descriptors=None) -> "Localizer":
         """Extract local features, fit the aggregator, the global descriptors and the
-        regressor (default ``SASSE()``) on training images and their poses."""
+        regressor (default ``SASSE()``) on training images and their poses;
+        ``local_descriptors``: the images' ``descriptor.local`` features when already
+        extracted (one ``(n_i, D)`` array per image)."""
         from sasse.estimator import SASSE
 
         descriptor = descriptor if descriptor is not None else ImageDescriptor()
@@ -129,7 +131,8 @@ class Localizer:
         poses = np.asarray(poses)
         if len(poses) != len(images):
             raise ValueError(f"got {len(images)} images but {len(poses)} poses")
-        locs = extract(images, descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress).descriptors
+        locs = local_descriptors if local_descriptors is not None else \
+            extract(images, descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress).descriptors
         descriptor.fit(locs)
         X = descriptor.aggregator.transform(locs)
         estimator.fit(X, poses)

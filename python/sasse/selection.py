@@ -517,7 +517,8 @@ class _PartData:
 
 
 def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, groups=None, vlad_sizes=VLAD_SIZES,
-                  n_jobs: int = 1, cache_dir=None, progress: bool = False, seed: int = 0, log=None, **select_kw):
+                  n_jobs: int = 1, cache_dir=None, progress: bool = False, seed: int = 0, log=None,
+                  local_descriptors=None, **select_kw):
     """:func:`select` from training images: ``(Localizer, Selection)``.
 
     The local features are extracted once (``descriptor.local``).  With a VLAD
@@ -527,7 +528,8 @@ def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, gro
     the codebook, and the chosen one is kept: the regressor is refitted on all images'
     descriptors under it.  (A codebook is k-means on at most ``max_samples`` sampled
     local features, 100,000 by default, so refitting it on all images would change
-    little and cost a k-means per candidate size.)  ``select_kw`` go to :func:`select`.
+    little and cost a k-means per candidate size.)  ``local_descriptors``: the images'
+    ``descriptor.local`` features when already extracted.  ``select_kw`` go to :func:`select`.
     """
     from sasse.features.descriptor import ImageDescriptor
     from sasse.features.extract import extract
@@ -540,7 +542,8 @@ def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, gro
         raise ValueError(f"got {len(images)} images but {P.shape[0]} poses")
     log = log or (lambda *_: None)
     tr, _, _ = validation_split(len(images), groups, gap=select_kw.get("gap"))
-    locs = extract(images, descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress).descriptors
+    locs = local_descriptors if local_descriptors is not None else \
+        extract(images, descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress).descriptors
     is_vlad = isinstance(descriptor.aggregator, VLAD)
     sizes = tuple(vlad_sizes) if is_vlad else (None,)
     if is_vlad and (not sizes or any(isinstance(K, bool) or not isinstance(K, (int, np.integer)) or K < 1

@@ -167,9 +167,20 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
     selection = None
+    locals_, map_kw = None, {}
+    if landmarks != "none" and desc.local.kind == "rootsift-map":
+        # one extraction for the descriptor and the map: keypoints with the descriptors
+        from sasse.features.extract import extract
+        from sasse.features.query import QueryFeatureExtractor
+
+        ex = extract(tr.image_paths, QueryFeatureExtractor(desc.local), n_jobs=n_jobs, cache_dir=cache_dir,
+                     progress=progress, progress_desc="features")
+        feats = [f for f, _ in ex.descriptors]
+        locals_ = [f.descriptors for f in feats]
+        map_kw = {"features": [(f.keypoints, f.descriptors) for f in feats], "max_features": desc.local.max_features}
     if mode == "fixed":
         loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir,
-                            progress=progress)
+                            progress=progress, local_descriptors=locals_)
     else:
         from sasse.selection import VLAD_SIZES, select_images
 
@@ -177,13 +188,14 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         loc, selection = select_images(tr.image_paths, tr.poses, desc, budget_bytes, groups=tr.sequences,
                                        vlad_sizes=VLAD_SIZES if vlad_sizes is None else vlad_sizes,
                                        n_jobs=n_jobs, cache_dir=cache_dir, progress=progress, seed=seed,
-                                       log=log, space=space, objective=objective, dtype=dtype, decoder=dec)
+                                       log=log, space=space, objective=objective, dtype=dtype, decoder=dec,
+                                       local_descriptors=locals_)
         if report is not None:
             _write_report(report, selection)
     if landmarks != "none" and map_budget is not None:
         from sasse.landmarks.budget import select_map
 
-        lm, rep = select_map(tr, map_budget, source=landmarks, seed=seed)
+        lm, rep = select_map(tr, map_budget, source=landmarks, seed=seed, **map_kw)
         c = rep["chosen"]
         log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
             f"bytes (budget {map_budget:,}, chosen on {rep['validation_frames']} validation frames)")
@@ -191,7 +203,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     elif landmarks != "none":
         from sasse.landmarks.build import build_for_dataset
 
-        loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed)[0])
+        loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed, **map_kw)[0])
     meta = {"descriptor_name": descriptor}
     if selection is not None:
         meta["selection"] = selection.metadata()
