@@ -1,6 +1,7 @@
 """End to end: `sasse train --landmarks` on a rendered scene with depth, the
 map in the file, `sasse info`, and Localizer.localize refining against the true poses."""
 import json
+from re import search
 
 import numpy as np
 import pytest
@@ -53,6 +54,13 @@ def test_train_with_depth_landmarks_refines_to_centimetres(scene, tmp_path, caps
                         for row in json.loads(out_file.read_text())["poses"]])
         want = np.array([getattr(r, key) for r in loc.localize(paths)])
         np.testing.assert_allclose(got, want, atol=1e-5)
+    # `sasse eval`: one query per frame gives the sasse and the refined rows, with stage times
+    capsys.readouterr()
+    assert main(["eval", str(model), str(scene / "depth"), "--jobs", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "sasse + landmarks" in out
+    assert search(r"sasse \+ landmarks, median ms a query: features [\d.]+, descriptor [\d.]+, prior [\d.]+, "
+                     r"matching [\d.]+, ransac [\d.]+, total [\d.]+", out)
 
 
 @pytest.mark.slow
