@@ -66,7 +66,7 @@ class Localizer:
         self.landmarks = None
         self._landmark_core = None
         self._query = None            # the C++ query path (sasse._core.Localizer), built on first use
-        self._extractor = None
+        self._extractor = self._mapping_camera = None
 
     @property
     def descriptor_kind(self) -> str:
@@ -98,7 +98,7 @@ class Localizer:
         # Builds the C++ map before anything is replaced, so an error keeps the old map.
         core = None if landmarks is None else landmarks.core()
         self.landmarks, self._landmark_core = landmarks, core
-        self._query = self._extractor = None
+        self._query = self._extractor = self._mapping_camera = None
 
     def save(self, path, dtype: str | None = None, metadata: dict | None = None, dataset: str | None = None,
              extra_sections=()) -> Path:
@@ -150,9 +150,11 @@ class Localizer:
         without a map: a query image without ``camera=`` must have its size."""
         if self.landmarks is None:
             return None
-        from sasse.datasets.camera import camera_of
+        if self._mapping_camera is None:
+            from sasse.datasets.camera import camera_of
 
-        return camera_of(self.landmarks.intrinsics)
+            self._mapping_camera = camera_of(self.landmarks.intrinsics)
+        return self._mapping_camera
 
     @property
     def extractor(self):
@@ -301,7 +303,7 @@ class Localizer:
             seconds_descriptor = time.perf_counter() - t1
         return self._with_prior(Features(kp, desc, size), camera, options, x, seconds_features, seconds_descriptor)
 
-    def _from_features(self, f, camera, options, seconds_features=0.0):
+    def _from_features(self, f, camera, options):
         check_image_size(f.image_size, camera, self.mapping_camera, "the features' image")
         ext = self.extractor
         if ext is None:
@@ -314,7 +316,7 @@ class Localizer:
         if not self.shared_extraction:
             raise ValueError(f"this model's global descriptor uses {self.descriptor.local.kind!r} features and its "
                              f"map {ext.kind!r}: features alone cannot give the prior; query with the image")
-        return self._with_prior(f, camera, options, None, seconds_features, 0.0)
+        return self._with_prior(f, camera, options, None, 0.0, 0.0)
 
     def _with_prior(self, f, camera, options, x, seconds_features, seconds_descriptor):
         """The C++ query of the map's features ``f``: the VLAD of the same descriptors, or
