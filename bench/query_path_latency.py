@@ -8,10 +8,12 @@
   (contrast 0.04) and VLAD, the SASSE prior, a second RootSIFT at the map's contrast
   (0.01) for the matcher, ``LandmarkMap.localize`` with the default options.  BEFORE is
   the model of the old default descriptor (vlad-rootsift): ``--make-before AFTER DATASET
-  OUT`` fits its SASSE part as ``sasse train DATASET --landmarks depth --descriptor
-  vlad-rootsift --r 20`` does (RECOMMENDED with r = 20, VLAD K = 8, seed 0, float16) and
-  gives it AFTER's landmark map, the map that command builds too (the same features,
-  source and seed).
+  OUT [CACHE] [STEP]`` fits its SASSE part as ``sasse train DATASET --landmarks depth
+  --descriptor vlad-rootsift --r 20`` does (RECOMMENDED with r = 20, VLAD K = 8, seed 0,
+  float16), on every STEP-th training frame (default 1; 2 in the committed run, for want
+  of CPU on a shared machine: it changes the prior's accuracy, not the work a query
+  does), and gives it AFTER's landmark map, the map that command builds too (the same
+  features, source and seed).
 * ``after``: ``Localizer.localize(gray)`` on AFTER, the model that ``sasse train
   --landmarks depth`` writes now (``vlad-rootsift-map``: one extraction feeds the VLAD
   and the matcher).
@@ -19,7 +21,9 @@
 Frames: ``--frames`` evenly spaced over the test split, decoded (grayscale) before
 timing.  One core: the process is pinned to one CPU, OpenCV and BLAS to one thread.
 Order: per frame A, B, B, A (ABBA), so drift in the machine's load falls on both; every
-figure is a median over the 2 x frames runs of each.
+figure is a median over the 2 x frames runs of each.  Stage times are wall clock (the
+C++ core's own for matching and RANSAC); ``total_cpu`` is the query's CPU time on its
+one thread (``time.thread_time``), which a loaded machine inflates less.
 """
 from __future__ import annotations
 
@@ -30,13 +34,16 @@ import platform
 import time
 
 
-def make_before(after_path, dataset, out, cache_dir=None) -> None:
+def make_before(after_path, dataset, out, cache_dir=None, step=1) -> None:
+    import numpy as np
+
     import sasse
     from sasse.datasets import load_dataset
     from sasse.estimator import RECOMMENDED, SASSE
     from sasse.features.descriptor import make_descriptor
 
     tr = load_dataset(dataset).split("train")
+    tr = tr.subset(np.arange(0, len(tr), int(step)))
     est = SASSE(**{**RECOMMENDED, "r": 20}, random_state=0, dtype="float16")
     loc = sasse.Localizer.fit(tr.image_paths, tr.poses, make_descriptor("vlad-rootsift", None, 0), est,
                               cache_dir=cache_dir)
@@ -53,7 +60,8 @@ def main(argv=None) -> int:
     import sys
 
     if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--make-before":
-        make_before(*sys.argv[2:5], cache_dir=sys.argv[5] if len(sys.argv) > 5 else None)
+        make_before(*sys.argv[2:5], cache_dir=sys.argv[5] if len(sys.argv) > 5 else None,
+                    step=int(sys.argv[6]) if len(sys.argv) > 6 else 1)
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("before")
@@ -90,6 +98,7 @@ def main(argv=None) -> int:
     nfeat = before.landmarks.max_features
 
     def run_before(gray):
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         x = before.descriptor.compute(gray)
         t1 = time.perf_counter()
@@ -100,15 +109,17 @@ def main(argv=None) -> int:
         r = core_b.localize(kp, desc, K_b, prior, opts)
         t4 = time.perf_counter()
         return r.pose, {"descriptor": t1 - t0, "prior": t2 - t1, "features": t3 - t2,
-                        "matching": r.seconds_matching, "ransac": r.seconds_ransac, "total": t4 - t0}
+                        "matching": r.seconds_matching, "ransac": r.seconds_ransac, "total": t4 - t0,
+                        "total_cpu": time.thread_time() - c0}
 
     def run_after(gray):
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         r = after.localize(gray)
         t1 = time.perf_counter()
         return r.pose, {"features": r.seconds_features, "descriptor": r.seconds_descriptor,
                         "prior": r.seconds_prior, "matching": r.seconds_matching, "ransac": r.seconds_ransac,
-                        "total": t1 - t0}
+                        "total": t1 - t0, "total_cpu": time.thread_time() - c0}
 
     runs = {"before": [], "after": []}
     poses = {"before": [None] * len(grays), "after": [None] * len(grays)}
@@ -133,12 +144,13 @@ def main(argv=None) -> int:
                      "median_translation_m": float(np.median(te_m)), "median_rotation_deg": float(np.median(re_d)),
                      "within_5cm_5deg": float(np.mean((te_m < 0.05) & (re_d < 5)))}
     out["speedup_total"] = out["before"]["median_ms"]["total"] / out["after"]["median_ms"]["total"]
+    out["speedup_total_cpu"] = out["before"]["median_ms"]["total_cpu"] / out["after"]["median_ms"]["total_cpu"]
     with open(args.out, "w") as f:
         json.dump(out, f, indent=2)
     for name in runs:
         print(name, {k: round(v, 2) for k, v in out[name]["median_ms"].items()},
               f"{out[name]['within_5cm_5deg']:.0%} within 5 cm / 5 deg")
-    print(f"speed-up of the whole query: {out['speedup_total']:.2f}x")
+    print(f"speed-up of the whole query: {out['speedup_total']:.2f}x wall, {out['speedup_total_cpu']:.2f}x CPU")
     return 0
 
 

@@ -85,7 +85,7 @@ def run(kills: int, folder, seed: int = 0, max_delay_s: float = 0.4) -> dict:
         os.kill(child.pid, signal.SIGKILL)
         child.communicate()
         counts["kills"] += 1
-        m = sasse.load(path)                         # old or new complete file
+        m = sasse.Model.load(path)                         # old or new complete file
         which = m.metadata["which"]
         assert which in want, which
         np.testing.assert_array_equal(m.predict_batch(X), want[which])

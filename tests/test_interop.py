@@ -501,11 +501,11 @@ def test_result_file_errors(tmp_path):
 
 # ------------------------------------------------------------------ CLI: localize
 def test_cli_localize_writes_hloc_json_csv(tmp_path, capsys):
-    from sasse import load
+    from sasse import Model
 
     X = np.load(DATA / "golden_v1_expected.npz")["X"][:4]
     np.save(tmp_path / "X.npy", X)
-    P = load(GOLDEN).predict_batch(X)                             # camera-to-world
+    P = Model.load(GOLDEN).predict_batch(X)                             # camera-to-world
     out = tmp_path / "results.txt"
     assert main(["localize", str(GOLDEN), "--descriptors", str(tmp_path / "X.npy"), "--output", str(out)]) == 0
     assert "4 poses (hloc, world-to-camera)" in capsys.readouterr().out

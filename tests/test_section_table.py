@@ -141,10 +141,10 @@ def test_local_feature_table_gives_each_extractor_setting_its_own_code():
     assert (rows["rootsift"]["contrast_threshold"], rows["rootsift-map"]["contrast_threshold"]) == (0.04, 0.01)
     assert CONTRAST_THRESHOLD == 0.01
     # Python's names are read from the table (the documented codes and OpenCV's sizes)
-    assert LOCAL_CODES == {"sift": 0, "rootsift": 1, "orb": 2, "akaze": 3, "brisk": 4}
-    assert LOCAL_DIMS == {"sift": 128, "rootsift": 128, "orb": 256, "akaze": 488, "brisk": 512}
+    assert LOCAL_CODES == {"sift": 0, "rootsift": 1, "orb": 2, "akaze": 3, "brisk": 4, "rootsift-map": 5}
+    assert LOCAL_DIMS == {"sift": 128, "rootsift": 128, "orb": 256, "akaze": 488, "brisk": 512, "rootsift-map": 128}
     assert PACKED_BYTES == {"orb": 32, "akaze": 61, "brisk": 64}
-    assert DEFAULT_OCTAVES == {"sift": 3, "rootsift": 3, "akaze": 4, "brisk": 3}
+    assert DEFAULT_OCTAVES == {"sift": 3, "rootsift": 3, "akaze": 4, "brisk": 3, "rootsift-map": 3}
     assert OCTAVE_RANGE["brisk"] == (0, 8) and "orb" not in OCTAVE_RANGE
 
 

@@ -3,7 +3,7 @@ public loading path in a child process (a crash or a hang is a finding, not a de
 pytest), and its verdict and content are compared with :mod:`reference_parser`.
 
 :func:`strict_load` is the one place that names the library's readers: the C++ model
-reader alone (``sasse.load``, which runs the section table's parser on every known
+reader alone (``sasse.Model.load``, which runs the section table's parser on every known
 section at load), then the section bindings (``_core.descriptor_section``,
 ``landmark_sections``, ``stat_section``, ``local_features(model)``) for the content
 the comparison needs.  No Python reader is involved.
@@ -35,7 +35,7 @@ def strict_load(path):
     import sasse
     from sasse import _core
 
-    m = sasse.load(path)
+    m = sasse.Model.load(path)
     content = {"descriptor": _core.descriptor_section(m), "landmarks": _core.landmark_sections(m),
                "stat": _core.stat_section(m), "kinds": [r for r in _core.local_features(m) if r["user"]]}
     return m, content
