@@ -167,11 +167,12 @@ def scene_model_and_features(tmp_path_factory):
     return model, feats, want
 
 
-def test_consumer_localizes_python_features_of_a_scene_image(installed_prefix, scene_model_and_features, tmp_path):
-    """sasse::Localizer in a C++ program: keypoints and descriptors of a test image
-    (written by Python) to the pose that Python's Localizer.localize(Features) gives."""
+def test_consumer_localizes_python_features_of_a_scene_image(scene_model_and_features, tmp_path):
+    """sasse::Localizer in a C++ program (linked against the pip-installed package):
+    keypoints and descriptors of a test image (written by Python) to the pose that
+    Python's Localizer.localize(Features) gives."""
     model, feats, want = scene_model_and_features
-    exe = _build_consumer(tmp_path / "consumer_features", f"{installed_prefix};{_eigen_prefix()}")
+    exe = _build_consumer(tmp_path / "consumer_features", sasse_cmake.cmake_prefix_path())
     lines = _run([exe, model, "--features", feats]).stdout.strip().splitlines()
     np.testing.assert_allclose([float(v) for v in lines[0].split()], want.pose, atol=1e-6)
     refined, inliers = map(int, lines[1].split())
