@@ -28,13 +28,14 @@ from sasse.features.extract import extract
 from sasse.features.query import Features, QueryFeatureExtractor, check_image_size, query_extractor, shares_extraction
 
 __all__ = ["Localizer", "Features", "LocalizerOptions", "LocalizationResult", "LandmarkQueryOptions",
-           "RansacOptions", "load"]
+           "RansacOptions", "TrackerOptions", "load"]
 
 #: The C++ structs of sasse/localizer.hpp and sasse/landmarks.hpp (defaults there only).
 LocalizerOptions = _core.LocalizerOptions
 LocalizationResult = _core.LocalizationResult
 LandmarkQueryOptions = _core.landmarks.LandmarkQueryOptions
 RansacOptions = _core.landmarks.RansacOptions
+TrackerOptions = _core.TrackerOptions
 
 
 class Localizer:
@@ -241,7 +242,12 @@ class Localizer:
         for i in range(len(images)):
             if shared:
                 f, sf = ex[0][i]
-                out.append(self._with_prior(f, camera, options, None, sf, 0.0))
+                x, sd = None, 0.0
+                if self.descriptor.kind != "vlad":
+                    t0 = time.perf_counter()
+                    x = self.descriptor.encode(f.descriptors)
+                    sd = time.perf_counter() - t0
+                out.append(self._with_prior(f, x, sf, sd, camera, options))
                 continue
             g, sd = ex[-1][i]
             t0 = time.perf_counter()
@@ -253,7 +259,7 @@ class Localizer:
                 out.append(r)
             else:
                 f, sf = ex[0][i]
-                out.append(self._with_prior(f, camera, options, x, sf, sd))
+                out.append(self._with_prior(f, x, sf, sd, camera, options))
         return out
 
     def _check_global(self, X) -> np.ndarray:
@@ -294,16 +300,13 @@ class Localizer:
                                                                             np.float32))
             r.seconds_descriptor += time.perf_counter() - t0
             return r
-        kp, desc, size, seconds_features = self._query_features(camera).extract(image)
-        x, seconds_descriptor = None, 0.0
-        if not self.shared_extraction:
-            t1 = time.perf_counter()
-            g, _ = self._query_features(camera, self.descriptor.local).compute(image)
-            x = self.descriptor.encode(g.descriptors)
-            seconds_descriptor = time.perf_counter() - t1
-        return self._with_prior(Features(kp, desc, size), camera, options, x, seconds_features, seconds_descriptor)
+        return self._with_prior(*self._frame(image, camera), camera, options)
 
     def _from_features(self, f, camera, options):
+        return self._with_prior(*self._frame(f, camera), camera, options)
+
+    def _check_features(self, f, camera) -> None:
+        """A :class:`Features` query checked against the model's features."""
         check_image_size(f.image_size, camera, self.mapping_camera, "the features' image")
         ext = self.extractor
         if ext is None:
@@ -316,15 +319,76 @@ class Localizer:
         if not self.shared_extraction:
             raise ValueError(f"this model's global descriptor uses {self.descriptor.local.kind!r} features and its "
                              f"map {ext.kind!r}: features alone cannot give the prior; query with the image")
-        return self._with_prior(f, camera, options, None, 0.0, 0.0)
 
-    def _with_prior(self, f, camera, options, x, seconds_features, seconds_descriptor):
-        """The C++ query of the map's features ``f``: the VLAD of the same descriptors, or
-        ``x`` (a descriptor computed apart; a Fisher vector is computed here)."""
+    def _frame(self, frame, camera):
+        """(map features, global descriptor or None when the C++ path computes it from
+        them, seconds of the features, seconds of the global descriptor) of one image or
+        :class:`Features` frame."""
+        if isinstance(frame, Features):
+            self._check_features(frame, camera)
+            f, seconds_features, x, seconds_descriptor = frame, 0.0, None, 0.0
+        elif _is_image(frame):
+            self._need_descriptor()
+            kp, desc, size, seconds_features = self._query_features(camera).extract(frame)
+            f, x, seconds_descriptor = Features(kp, desc, size), None, 0.0
+            if not self.shared_extraction:
+                t1 = time.perf_counter()
+                g, _ = self._query_features(camera, self.descriptor.local).compute(frame)
+                x = self.descriptor.encode(g.descriptors)
+                seconds_descriptor = time.perf_counter() - t1
+        else:
+            raise TypeError(f"a frame must be an image (a path or an integer array) or sasse.Features, got "
+                            f"{type(frame).__name__}")
         if x is None and self.descriptor.kind != "vlad":
             t1 = time.perf_counter()
             x = self.descriptor.encode(f.descriptors)
             seconds_descriptor += time.perf_counter() - t1
+        return f, x, seconds_features, seconds_descriptor
+
+    def track(self, frames, *, camera=None, options=None) -> list:
+        """Localize a sequence, frame after frame, each frame's prior the previous
+        frame's refined pose (``sasse._core.Tracker``, sasse/tracker.hpp): a list of
+        :class:`sasse.LocalizationResult`, ``tracked`` True where the previous pose was
+        the prior.
+
+        While tracking, a frame is matched only against the landmarks visible from the
+        previous pose (no global descriptor, no SASSE prior); a frame that refines with
+        fewer than ``min_inliers`` inliers, or moved more than ``max_step_m`` /
+        ``max_step_deg`` from the previous pose, loses tracking and is relocalized
+        globally (:meth:`localize`'s path), which starts tracking again when it refines.
+
+        frames : images or :class:`sasse.Features` of one sequence, in order (any
+            iterable; each is read when its turn comes).
+        camera : as :meth:`localize`, for every frame.
+        options : a :class:`sasse.TrackerOptions` (tracking settings, with the global
+            relocalization's ``LocalizerOptions`` as ``.localizer``), or a
+            :class:`sasse.LocalizerOptions` (then the default tracking settings).
+        Raises ValueError when the model has no landmark map, and as :meth:`localize`
+        for a frame (the frames before it are not returned)."""
+        if isinstance(options, _core.TrackerOptions):
+            topt = options
+        else:
+            topt = _core.TrackerOptions(localizer=_check_options(options))
+        camera = _check_camera(camera)
+        if self.landmarks is None:
+            raise ValueError("tracking needs a landmark map: this model has none (train it with --landmarks)")
+        tracker = _core.Tracker(self._query_core(), topt)
+        run_camera = camera
+        if camera is None and self.mapping_camera is not None and self.mapping_camera.has_distortion:
+            run_camera = self.mapping_camera
+        out = []
+        for frame in frames:
+            f, x, seconds_features, seconds_descriptor = self._frame(frame, camera)
+            r = tracker.track(f.keypoints, f.descriptors, camera=run_camera,
+                              x=None if x is None else np.ascontiguousarray(x, np.float32))
+            r.seconds_features += seconds_features
+            r.seconds_descriptor += seconds_descriptor
+            out.append(r)
+        return out
+
+    def _with_prior(self, f, x, seconds_features, seconds_descriptor, camera, options):
+        """The C++ query of the map's features ``f``: the VLAD of the same descriptors, or
+        ``x`` (a descriptor computed apart: another feature's VLAD, a Fisher vector)."""
         r = self._run(f.keypoints, f.descriptors, camera, options, x)
         r.seconds_features += seconds_features
         r.seconds_descriptor += seconds_descriptor
