@@ -47,10 +47,11 @@ T = sasse.pose_to_matrix(poses)
 """
 
 USE_CHECKS = """
-assert isinstance(loaded, sasse.Model)
-_p = loaded.predict(X_query)
+assert isinstance(loaded, sasse.Localizer) and isinstance(loaded.model, sasse.Model)
+_p = loaded.model.predict(X_query)
 assert _p.shape == (len(X_query), 7) and np.isfinite(_p).all()
-assert loaded.predict(X_query[0]).shape == (7,)
+assert loaded.model.predict(X_query[0]).shape == (7,)
+np.testing.assert_allclose(loaded.localize(X_query[0]).pose, _p[0], atol=1e-6)
 print("README use: ok")
 """
 
