@@ -178,11 +178,9 @@ class Localizer:
                 vlad = self.descriptor.aggregator.encoder()
             lm = None
             if self.landmarks is not None:
-                from sasse.landmarks.mapfile import MAP_FEATURES
-
                 i = self.landmarks.intrinsics
                 lm = {"map": self._landmark_core, "K": self.landmarks.K, "width": int(i["width"]),
-                      "height": int(i["height"]), "feature_kind": MAP_FEATURES[self.landmarks.feature],
+                      "height": int(i["height"]), "feature_kind": self.landmarks.feature_code,
                       "max_features": int(self.landmarks.max_features)}
             self._query = _core.Localizer.from_parts(self.core, vlad, lm)
         return self._query

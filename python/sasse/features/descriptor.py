@@ -132,6 +132,11 @@ class ImageDescriptor:
             agg = FisherVector(n_components=d["K"], power_norm=bool(o & 1), l2_norm=bool(o & 2))
             agg.set_gmm(d["weights"], d["means"], d["variances"])
         kinds = {v: k for k, v in LOCAL_CODES.items()}
+        user = next((r for r in _core.local_features(model) if r["user"] and r["code"] == d["local"]), None)
+        if user is not None:                 # a user's own kind: sasse has no extractor for it
+            from sasse.features.hloc import UserLocalFeatures, user_kind_of
+
+            return cls(UserLocalFeatures(user_kind_of(user), d["max_features"]), agg)
         if d["local"] not in kinds:
             raise ValueError(f"descriptor sections: local feature kind {d['local']} has no extractor here "
                              f"(this version extracts {', '.join(f'{c} ({k})' for k, c in LOCAL_CODES.items())})")

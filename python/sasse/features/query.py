@@ -94,6 +94,12 @@ def query_extractor(landmarks, descriptor) -> LocalFeatures | None:
     features (``descriptor``: an :class:`~sasse.features.descriptor.ImageDescriptor`),
     None for a model on external descriptors without a map."""
     if landmarks is not None:
+        if getattr(landmarks, "user_kind", None) is not None:      # the user's own: no extractor
+            from sasse.features.hloc import UserLocalFeatures
+
+            if descriptor is not None and getattr(descriptor.local, "user_kind", None) == landmarks.user_kind:
+                return descriptor.local
+            return UserLocalFeatures(landmarks.user_kind, int(landmarks.max_features))
         if landmarks.feature not in KIND_TABLE:
             raise ValueError(f"landmark map: feature kind {landmarks.feature!r} has no extractor here")
         return LocalFeatures(landmarks.feature, int(landmarks.max_features))
