@@ -592,7 +592,7 @@ class _PartData:
 
 def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, groups=None, vlad_sizes=VLAD_SIZES,
                   n_jobs: int = 1, cache_dir=None, progress: bool = False, seed: int = 0, log=None,
-                  metadata=None, dataset=None, **select_kw):
+                  metadata=None, dataset=None, local_descriptors=None, **select_kw):
     """:func:`select` from training images: ``(Localizer, Selection)``.
 
     The local features are extracted once (``descriptor.local``).  With a VLAD
@@ -604,20 +604,23 @@ def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, gro
     local features, 100,000 by default, so refitting it on all images would change
     little and cost a k-means per candidate size.)  ``budget_bytes`` bounds the file
     ``Localizer.save(path, metadata={**metadata, "selection": sel.metadata()}, dataset=dataset)`` writes
-    (:func:`localizer_file_bytes`).  ``select_kw`` go to :func:`select`.
+    (:func:`localizer_file_bytes`).  ``local_descriptors``: the images' ``descriptor.local``
+    features when already extracted.  ``select_kw`` go to :func:`select`.
     """
     return select_images_within(images, poses, descriptor, [budget_bytes], groups=groups, vlad_sizes=vlad_sizes,
                                 n_jobs=n_jobs, cache_dir=cache_dir, progress=progress, seed=seed, log=log,
-                                metadata=metadata, dataset=dataset, **select_kw)[0]
+                                metadata=metadata, dataset=dataset, local_descriptors=local_descriptors,
+                                **select_kw)[0]
 
 
 def select_images_within(images, poses, descriptor, budgets, *, groups=None, vlad_sizes=VLAD_SIZES,
                          n_jobs: int = 1, cache_dir=None, progress: bool = False, seed: int = 0, log=None,
-                         metadata=None, dataset=None, **select_kw):
+                         metadata=None, dataset=None, local_descriptors=None, **select_kw):
     """:func:`select_images` at each budget of ``budgets``: a list of ``(Localizer,
-    Selection)``, from one extraction, one codebook per size and one search (at the
-    largest budget; each smaller one takes the best candidate within it,
-    :meth:`Selection.within`); None for a budget that nothing fits (of several)."""
+    Selection)``, from one extraction (or ``local_descriptors``, the images' features
+    already extracted), one codebook per size and one search (at the largest budget;
+    each smaller one takes the best candidate within it, :meth:`Selection.within`); None
+    for a budget that nothing fits (of several)."""
     from sasse import model_io
     from sasse.features.descriptor import ImageDescriptor
     from sasse.features.extract import extract
@@ -633,7 +636,8 @@ def select_images_within(images, poses, descriptor, budgets, *, groups=None, vla
         raise ValueError("budgets must not be empty")
     log = log or (lambda *_: None)
     tr, _, _ = validation_split(len(images), groups, gap=select_kw.get("gap"))
-    locs = extract(images, descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress).descriptors
+    locs = local_descriptors if local_descriptors is not None else \
+        extract(images, descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress).descriptors
     is_vlad = isinstance(descriptor.aggregator, VLAD)
     sizes = tuple(vlad_sizes) if is_vlad else (None,)
     if is_vlad and (not sizes or any(isinstance(K, bool) or not isinstance(K, (int, np.integer)) or K < 1

@@ -15,7 +15,7 @@ from sasse.datasets import check_same_size, load_dataset
 from sasse.evaluation import summarize
 from sasse.features.descriptor import make_descriptor
 
-__all__ = ["train", "default_descriptor", "train_plan", "evaluate", "stage_medians", "STAGES", "check_train", "metadata_mismatches", "check_pgo_inputs", "MetadataWarning"]
+__all__ = ["train", "default_descriptor", "train_plan", "evaluate", "query_cameras", "localize_images", "stage_medians", "STAGES", "check_train", "metadata_mismatches", "check_pgo_inputs", "MetadataWarning"]
 
 #: eval warns when the test positions' bounding box lies further than this fraction of
 #: the model's training extent outside the training box (union of the parts' ranges).
@@ -170,9 +170,20 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
     selection = map_search = None
+    locals_, map_kw = None, {}
+    if landmarks != "none" and desc.local.kind == "rootsift-map":
+        # one extraction for the descriptor and the map: keypoints with the descriptors
+        from sasse.features.extract import extract
+        from sasse.features.query import QueryFeatureExtractor
+
+        ex = extract(tr.image_paths, QueryFeatureExtractor(desc.local), n_jobs=n_jobs, cache_dir=cache_dir,
+                     progress=progress, progress_desc="features")
+        feats = [f for f, _ in ex.descriptors]
+        locals_ = [f.descriptors for f in feats]
+        map_kw = {"features": [(f.keypoints, f.descriptors) for f in feats], "max_features": desc.local.max_features}
     if mode == "fixed":
         loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir,
-                            progress=progress)
+                            progress=progress, local_descriptors=locals_)
     else:
         from sasse.selection import VLAD_SIZES, select_images
 
@@ -187,20 +198,20 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
 
             _, map_search = select_map(tr, budget_bytes, source=landmarks, descriptor=desc, seed=seed, log=log,
                                        metadata=file_meta, dataset=ds.name, select_kw=sel_kw, n_jobs=n_jobs,
-                                       cache_dir=cache_dir)
+                                       cache_dir=cache_dir, **map_kw)
             loc, selection = map_search["localizer"], map_search["selection"]
         else:
             loc, selection = select_images(tr.image_paths, tr.poses, desc,
                                            budget_bytes - (0 if map_budget is None else map_budget),
                                            groups=tr.sequences, n_jobs=n_jobs, cache_dir=cache_dir,
                                            progress=progress, seed=seed, log=log, metadata=file_meta,
-                                           dataset=ds.name, **sel_kw)
+                                           dataset=ds.name, local_descriptors=locals_, **sel_kw)
         if report is not None:
             _write_report(report, selection)
     if map_search is None and landmarks != "none" and map_budget is not None:
         from sasse.landmarks.budget import select_map
 
-        lm, rep = select_map(tr, map_budget, source=landmarks, seed=seed)
+        lm, rep = select_map(tr, map_budget, source=landmarks, seed=seed, **map_kw)
         c = rep["chosen"]
         log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
             f"bytes (budget {map_budget:,}, chosen on {rep['validation_frames']} validation frames)")
@@ -208,7 +219,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     elif map_search is None and landmarks != "none":
         from sasse.landmarks.build import build_for_dataset
 
-        loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed)[0])
+        loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed, **map_kw)[0])
     meta = {"descriptor_name": descriptor}
     if selection is not None:
         meta["selection"] = selection.metadata()
@@ -219,6 +230,43 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
             "storage_bytes": st["total"], "storage": st, "file_bytes": Path(path).stat().st_size,
             "selection": selection, "map_search": None if map_search is None else map_search["line"]}
+
+
+def localize_images(loc, images, cameras, options, *, n_jobs=1, cache_dir=None, progress=False) -> list:
+    """``loc.localize`` of each image with its camera (a list of cameras, one per image):
+    the images that share a camera in one call (features in ``n_jobs`` processes,
+    through the feature cache), results in input order."""
+    _check_jobs(n_jobs)
+    out = [None] * len(images)
+    groups: dict = {}
+    for i, c in enumerate(cameras):
+        groups.setdefault(None if c is None else c.to_string(), []).append(i)
+    for idx in groups.values():
+        res = loc.localize([images[i] for i in idx], camera=cameras[idx[0]], options=options, n_jobs=n_jobs,
+                           cache_dir=cache_dir, progress=progress)
+        for i, r in zip(idx, res):
+            out[i] = r
+    return out
+
+
+def query_cameras(image_paths, test_list=None, camera=None) -> list:
+    """The camera of each query image: ``camera`` (a string is parsed: CameraError naming
+    the field) for all, else its line's camera in an hloc query list (``name MODEL W H
+    PARAMS...``, matched by the name's tail of the path), else None (the mapping camera)."""
+    from sasse.localizer import _check_camera
+
+    if camera is not None:
+        return [_check_camera(camera)] * len(image_paths)
+    if test_list is None:
+        return [None] * len(image_paths)
+    from sasse.datasets.splits import read_query_list
+
+    listed = {name: cam for name, cam in read_query_list(test_list) if cam is not None}
+    out = []
+    for p in image_paths:
+        posix = Path(p).as_posix()
+        out.append(next((c for n, c in listed.items() if posix == n or posix.endswith("/" + n)), None))
+    return out
 
 
 #: The stages of a :class:`sasse.LocalizationResult`, in query order.
@@ -296,7 +344,7 @@ def check_pgo_inputs(test, relative_poses) -> None:
 
 def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list=None, pgo=False,
              relative_poses=None, n_jobs=2, baselines=False, plots=None, progress=False, cache_dir=None,
-             skip_missing=False, warn=None, refine=True, dedupe=False) -> list[dict]:
+             skip_missing=False, warn=None, refine=True, dedupe=False, camera=None) -> list[dict]:
     """Rows of errors on the test split: sasse, and sasse + PGO with ``pgo``; when the
     model has a landmark map and ``refine``, also ``sasse + landmarks`` (each SASSE pose
     refined by :meth:`Localizer.localize`, one query each that gives both rows; storage
@@ -308,6 +356,9 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
         retrieval and ridge peers).  Storage of retrieval and ridge includes the
         descriptor's parameters (codebook / GMM), as sasse's does.
     plots : a folder for the figures of :func:`sasse.plots.write_figures`.
+    camera : the test images' camera (a COLMAP camera string or ``sasse._core.camera.Camera``;
+        default: the mapping camera); the cameras of an hloc query list (``test_list``
+        lines ``name MODEL W H PARAMS...``) are each image's own.
     cache_dir : the feature cache (as for ``train``).  warn : called with each message
         of :func:`metadata_mismatches` (default: ``warnings.warn(MetadataWarning)``).
     ``train_s`` is None for sasse (the model was trained elsewhere: not measured).
@@ -341,7 +392,10 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
     from sasse.localizer import LocalizerOptions
 
     do_refine = bool(refine) and loc.landmarks is not None
-    results = loc.localize(list(te.image_paths), options=LocalizerOptions(refine=do_refine))
+    options = LocalizerOptions(refine=do_refine)
+    cameras = query_cameras(te.image_paths, test_list, camera)
+    results = localize_images(loc, list(te.image_paths), cameras, options, n_jobs=n_jobs, cache_dir=cache_dir,
+                              progress=progress)
     P = np.array([r.prior for r in results]).reshape(-1, 7)
     # SASSE's stages: its descriptor (with the extraction when it is shared) and the prior
     shared = loc.shared_extraction

@@ -286,12 +286,17 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
         from sasse.features.extract import extract
         from sasse.selection import SELECTION_META_BYTES, localizer_file_bytes, select_images_within
 
+        # One extraction: a descriptor on the map's features takes the map's descriptors.
+        shared = descriptor.local.kind == "rootsift-map" and descriptor.local.max_features == max_features
+        dlocs = [f[1] for f in feats] if shared else None
         budgets = sorted({int(round(f * budget)) for f in sasse_shares})
         fitted = select_images_within([images[i] for i in fit], poses[fit], descriptor, budgets,
                                       groups=seqs[fit], n_jobs=n_jobs, cache_dir=cache_dir, seed=seed,
-                                      metadata=metadata, dataset=dataset, **sasse_kw)
-        vlocs = extract([images[i] for i in val_q], descriptor.local, n_jobs=n_jobs,
-                        cache_dir=cache_dir).descriptors
+                                      metadata=metadata, dataset=dataset,
+                                      local_descriptors=None if dlocs is None else [dlocs[i] for i in fit],
+                                      **sasse_kw)
+        vlocs = [dlocs[i] for i in val_q] if shared else \
+            extract([images[i] for i in val_q], descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir).descriptors
         shares = {}
         for b, got in zip(budgets, fitted):
             if got is None:
@@ -369,7 +374,7 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
 
         loc, sel = select_images(images, poses, descriptor, chosen.sasse_budget, groups=seqs, n_jobs=n_jobs,
                                  cache_dir=cache_dir, seed=seed, metadata=metadata, dataset=dataset,
-                                 **sasse_kw)
+                                 local_descriptors=dlocs, **sasse_kw)
         limit = budget - (localizer_file_bytes(loc.estimator, loc.descriptor, metadata=metadata, dataset=dataset)
                           + SELECTION_META_BYTES + MAP_META_BYTES)
         report.update(localizer=loc, selection=sel)
