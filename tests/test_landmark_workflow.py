@@ -54,6 +54,18 @@ def test_train_with_depth_landmarks_refines_to_centimetres(scene, tmp_path, caps
                         for row in json.loads(out_file.read_text())["poses"]])
         want = np.array([getattr(r, key) for r in loc.localize(paths)])
         np.testing.assert_allclose(got, want, atol=1e-5)
+    # `sasse localize --sequence` tracks a sequence: the poses of Localizer.track, and
+    # within 2 cm of the truth
+    seq_paths = [str(p) for p in ds.image_paths[:8]]
+    out_file = tmp_path / "track.json"
+    assert main(["localize", str(model), *seq_paths, "--sequence", "--output", str(out_file), "--convention",
+                 "camera-to-world"]) == 0
+    got = np.array([[row[k] for k in ("qw", "qx", "qy", "qz", "tx", "ty", "tz")]
+                    for row in json.loads(out_file.read_text())["poses"]])
+    tracked = loc.track(seq_paths)
+    np.testing.assert_allclose(got, np.array([r.pose for r in tracked]), atol=1e-5)
+    assert any(r.tracked for r in tracked)
+    assert np.median(translation_error(got[:, 4:], ds.poses[:8, 4:])) < 0.02
     # `sasse eval`: one query per frame gives the sasse and the refined rows, with stage times
     capsys.readouterr()
     assert main(["eval", str(model), str(scene / "depth"), "--jobs", "1"]) == 0

@@ -546,3 +546,17 @@ def test_a_list_of_images_in_processes_and_through_the_cache(synthetic_loc, tmp_
     np.testing.assert_array_equal(f.keypoints, kp)
     np.testing.assert_array_equal(f.descriptors, desc)
     assert f.image_size == size == MAP_SIZE and seconds > 0
+
+
+@pytest.mark.parametrize("mode, restrict, retry", [("all", False, False), ("prior", True, False),
+                                                   ("prior then all", True, True), (None, True, True)])
+def test_default_options_take_the_candidate_mode_the_map_search_chose(synthetic_loc, tmp_path, mode, restrict, retry):
+    """A file's map-search record (what sasse train stores) sets the default candidates;
+    without one the defaults are the C++ header's (restrict_to_prior, retry_all true)."""
+    loc, _, _ = synthetic_loc
+    meta = {} if mode is None else {"map_search": {"mode": mode}}
+    path = loc.save(tmp_path / "m.sasse", metadata=meta)
+    opts = sasse.load(path).default_options
+    assert (opts.landmarks.restrict_to_prior, opts.landmarks.retry_all) == (restrict, retry)
+    assert opts.landmarks.ratio == LandmarkQueryOptions().ratio      # the rest stays the header's
+    assert (loc.default_options.landmarks.restrict_to_prior, loc.default_options.landmarks.retry_all) == (True, True)

@@ -182,3 +182,17 @@ def test_tracking_errors(wall):
         bare.track([good])
     with pytest.raises(ValueError, match=r"tracking needs a landmark map"):
         _core.Tracker(bare._query_core())
+
+
+def test_cli_localize_sequence(wall, tmp_path, capsys):
+    """sasse localize --sequence tracks the images in order; its bad combinations are one
+    line and exit 2."""
+    from sasse.cli import main
+
+    loc, P, D = wall
+    path = loc.save(tmp_path / "wall.sasse")
+    for bad, match in ((["--descriptors", str(tmp_path / "x.npy")], "--sequence tracks images"),
+                       (["img.png", "--no-refine"], "cannot be combined with --no-refine")):
+        assert main(["localize", str(path), "--sequence", *bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and match in err[0]

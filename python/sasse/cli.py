@@ -399,11 +399,14 @@ def _core_camera(text):
     return Camera.parse(text)
 
 
-def sasse_options(*, refine=True):
-    """The query options of the CLI's flags (``--no-refine``: refine False)."""
+def sasse_options(loc=None, *, refine=True):
+    """The query options of the CLI's flags (``--no-refine``: refine False), over the
+    model's defaults (``Localizer.default_options``: the map search's candidate mode)."""
     from sasse.localizer import LocalizerOptions
 
-    return LocalizerOptions(refine=bool(refine))
+    opts = LocalizerOptions() if loc is None else loc.default_options
+    opts.refine = bool(refine)
+    return opts
 
 
 def _cmd_localize(args) -> int:
@@ -434,9 +437,20 @@ def _cmd_localize(args) -> int:
     if args.output and stream is None:
         check_output(args.output, args.force)
     camera = _core_camera(args.camera)
-    options = sasse_options(refine=not args.no_refine)
+    if args.sequence and args.descriptors is not None:
+        raise ValueError("--sequence tracks images: give images, not --descriptors")
+    if args.sequence and args.no_refine:
+        raise ValueError("--sequence tracks with the landmark map: it cannot be combined with --no-refine")
     loc = Localizer.load(args.model)
-    if args.descriptors is not None:
+    options = sasse_options(loc, refine=not args.no_refine)
+    if args.sequence:
+        queries = [(p, camera) for p in args.images] + [(p, cam or camera) for p, cam in listed]
+        cams = {None if c is None else c.to_string() for _, c in queries}
+        if len(cams) > 1:
+            raise ValueError(f"--sequence tracks one camera: the images have {len(cams)} different cameras")
+        results = loc.track([p for p, _ in queries], camera=queries[0][1], options=options)
+        names = [p for p, _ in queries]
+    elif args.descriptors is not None:
         from sasse.features.external import load_descriptors
 
         results = loc.localize(load_descriptors(args.descriptors, loc.model.dim))
@@ -755,6 +769,9 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("--force", action="store_true", help="overwrite an existing --output file")
     loc.add_argument("--no-refine", action="store_true",
                      help="keep SASSE's poses when the model has a landmark map (default: refine with it)")
+    loc.add_argument("--sequence", action="store_true",
+                     help="the images are one sequence, in order: each frame's prior is the previous refined "
+                          "pose (Localizer.track), relocalizing globally when tracking is lost")
     loc.add_argument("--camera", metavar="'MODEL W H PARAMS...'",
                      help="the query images' camera in COLMAP's syntax, e.g. 'PINHOLE 800 600 fx fy cx cy' "
                           "(default: the mapping camera; an image of another size is refused)")

@@ -185,6 +185,21 @@ class Localizer:
             self._query = _core.Localizer.from_parts(self.core, vlad, lm)
         return self._query
 
+    @property
+    def default_options(self) -> "_core.LocalizerOptions":
+        """The options of a query without ``options=``: the C++ defaults
+        (``sasse.LocalizerOptions()``), with the landmark candidates (``restrict_to_prior``,
+        ``retry_all``) of the mode that the file's map search chose on validation
+        (``sasse train``'s ``map_search`` record; :data:`sasse.landmarks.budget.CANDIDATE_MODES`)."""
+        opts = _core.LocalizerOptions()
+        mode = (self.core.metadata.get("map_search") or {}).get("mode") if self.landmarks is not None else None
+        if mode is not None:
+            from sasse.landmarks.budget import CANDIDATE_MODES
+
+            for k, v in CANDIDATE_MODES.get(mode, {}).items():
+                setattr(opts.landmarks, k, v)
+        return opts
+
     def localize(self, query, *, camera=None, options=None, n_jobs: int = 1, cache_dir=None, progress: bool = False):
         """Localize a query: a :class:`sasse.LocalizationResult`, or a list of them for a
         list (or an ``(n, d)`` array of global descriptors).
@@ -199,8 +214,9 @@ class Localizer:
             image is resized by the focal ratio to the mapping camera's scale before
             extraction, and the keypoints are undistorted through the camera and
             re-projected with the map's K before matching.
-        options : a :class:`sasse.LocalizerOptions` (None: its defaults): ``refine``,
-            ``landmarks`` (matching, ``landmarks.ransac``).
+        options : a :class:`sasse.LocalizerOptions` (None: :attr:`default_options`, the
+            C++ defaults with the candidate mode the file's map search chose):
+            ``refine``, ``landmarks`` (matching, ``landmarks.ransac``).
 
         n_jobs, cache_dir, progress : for a list of images, the query features are
             extracted by :func:`sasse.features.extract.extract` (``n_jobs`` processes,
@@ -214,7 +230,7 @@ class Localizer:
         camera string that does not parse; :class:`~sasse.features.local.ImageReadError`
         for an unreadable image; TypeError for another kind of query, camera or options.
         """
-        options = _check_options(options)
+        options = self.default_options if options is None else _check_options(options)
         camera = _check_camera(camera)
         if isinstance(query, (list, tuple)):
             if (n_jobs != 1 or cache_dir is not None) and query and all(_is_image(q) for q in query):
@@ -366,7 +382,8 @@ class Localizer:
         if isinstance(options, _core.TrackerOptions):
             topt = options
         else:
-            topt = _core.TrackerOptions(localizer=_check_options(options))
+            topt = _core.TrackerOptions(localizer=self.default_options if options is None else
+                                        _check_options(options))
         camera = _check_camera(camera)
         if self.landmarks is None:
             raise ValueError("tracking needs a landmark map: this model has none (train it with --landmarks)")

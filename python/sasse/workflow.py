@@ -389,10 +389,9 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
     if baselines:
         ds.split("train")                                 # an empty train split fails now, not later
     check_same_size(te.image_paths)
-    from sasse.localizer import LocalizerOptions
-
     do_refine = bool(refine) and loc.landmarks is not None
-    options = LocalizerOptions(refine=do_refine)
+    options = loc.default_options              # the candidate mode the file's map search chose
+    options.refine = do_refine
     cameras = query_cameras(te.image_paths, test_list, camera)
     results = localize_images(loc, list(te.image_paths), cameras, options, n_jobs=n_jobs, cache_dir=cache_dir,
                               progress=progress)
