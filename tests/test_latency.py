@@ -168,9 +168,9 @@ def test_vlad_section_accepts_the_new_kind_codes():
     enc = _core.VladEncoder(C, local=3)
     assert enc.local == 3
     assert _core.VladEncoder.from_section(enc.to_section()).local == 3
-    with pytest.raises(ValueError, match=r"local feature kind must be one of 0 \(sift\).*5 \(rootsift-map\) or a "
-                                         r"user code >= 256, got 6"):
-        _core.VladEncoder(C, local=6)
+    with pytest.raises(ValueError, match=r"local feature kind must be one of 0 \(sift\).*5 \(rootsift-map\), "
+                                         r"6 \(rootsift-map-clahe\) or a user code >= 256, got 7"):
+        _core.VladEncoder(C, local=7)
 
 
 # --------------------------------------------------------------- experiment

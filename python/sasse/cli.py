@@ -777,7 +777,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "(default: the mapping camera; an image of another size is refused)")
     loc.add_argument("--test-list", metavar="FILE",
                      help="an hloc query list: lines 'name' or 'name MODEL W H PARAMS...' (the image's own "
-                          "camera), names relative to the list's folder; localized after the IMAGES")
+                          "camera), names relative to the list's folder; localized after the IMAGES (default: none)")
     loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
     loc.set_defaults(func=_cmd_localize)
 

@@ -663,7 +663,9 @@ def ieee_word_range(lo: typing.SupportsFloat | typing.SupportsIndex, hi: typing.
 def landmark_sections(model: typing.Any) -> typing.Any:
     """
     The model's landmark-map sections (CAMK, LMPQ, LMKS) parsed in C++: None without LMKS, else a
-    dict width, height, fx, fy, cx, cy, codebook (m, ks, dsub) float16 (None: binary bits), version, feature (a kind
+    dict width, height, fx, fy, cx, cy (the pinhole part), camera (the whole camera, 'MODEL W H
+    PARAMS...'), camera_version (CAMK's layout, 1 or 2), codebook (m, ks, dsub) float16 (None: binary
+    bits), version, feature (a kind
     code), max_features, centre (3,), positions16 (n, 3) float16, codes (n, m) uint8.
     """
 def list_sections(data: bytes, source: typing.Any = '<memory>') -> list:
@@ -674,7 +676,7 @@ def list_sections(data: bytes, source: typing.Any = '<memory>') -> list:
 def local_features(model: typing.Any = None) -> list:
     """
     The local-feature kind table (sasse/local_features.hpp): one dict (code, name, dim, binary,
-    contrast_threshold, user, default_octaves, octave_range) per row; with a model, its 'LKND' rows too.
+    contrast_threshold, user, contrast, default_octaves, octave_range) per row; with a model, its 'LKND' rows too.
     """
 def nearest_rotation(M: typing.Annotated[numpy.typing.ArrayLike, numpy.float64]) -> numpy.typing.NDArray[numpy.float64]:
     """
