@@ -43,8 +43,8 @@ def rewrite(m, content) -> bytes:
             lm = LandmarkMapData.from_model(m)
         except ValueError:                          # a user's feature: verbatim
             lm = None
-        if lm is not None:
-            extra += lm.sections()
+        if lm is not None:           # the file's LKND is copied verbatim (it may hold more rows)
+            extra += [sec for sec in lm.sections() if sec[0] != b"LKND"]
             consumed |= {"CAMK", "LMPQ", "LMKS"}
     if content["stat"] is not None:
         extra.append(stats_section(stats_from_model(m), m.dim, m.label_dim))

@@ -41,6 +41,13 @@ _LOCF = struct.Struct("<IIII")
 _LOCF_DEFAULT_OCTAVES = 0xFFFFFFFF
 
 
+def _local_code(local) -> int:
+    """The local-feature table code of ``local``: a user's kind (``UserLocalFeatures``,
+    a row of the file's LKND) has its own code, the others the table's."""
+    user = getattr(local, "user_kind", None)
+    return int(user.code) if user is not None else LOCAL_CODES[local.kind]
+
+
 class ImageDescriptor:
     """``compute(image) = aggregator.encode(local.compute(image))``.
 
@@ -85,7 +92,7 @@ class ImageDescriptor:
     def params(self) -> dict:
         """Everything the descriptor depends on, for the extraction cache key (the fitted
         parameters enter as a SHA-256 of their bytes)."""
-        body = self.aggregator.to_section(LOCAL_CODES[self.local.kind], self.local.max_features,
+        body = self.aggregator.to_section(_local_code(self.local), self.local.max_features,
                                            self.local.orb_levels)
         return {"local": self.local.params(), "aggregator": self.aggregator.params(),
                 "fitted_sha256": hashlib.sha256(body).hexdigest()}
@@ -101,7 +108,7 @@ class ImageDescriptor:
         """``(tag, body, flags)`` of the aggregator for :func:`sasse.model_io.save`'s
         ``extra_sections`` (optional section, flags 0)."""
         return (self.aggregator.tag,
-                self.aggregator.to_section(LOCAL_CODES[self.local.kind], self.local.max_features,
+                self.aggregator.to_section(_local_code(self.local), self.local.max_features,
                                            self.local.orb_levels), 0)
 
     def sections(self) -> list:
@@ -110,7 +117,7 @@ class ImageDescriptor:
         out = [self.section()]
         if not self.local.default_scales:
             o = _LOCF_DEFAULT_OCTAVES if self.local.octaves is None else self.local.octaves
-            out.append((LOCF_TAG, _LOCF.pack(1, LOCAL_CODES[self.local.kind], o, self.local.downscale), 0))
+            out.append((LOCF_TAG, _LOCF.pack(1, _local_code(self.local), o, self.local.downscale), 0))
         return out
 
     def parameter_bytes(self, as_float64=False) -> int:
