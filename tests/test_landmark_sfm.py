@@ -198,10 +198,10 @@ def test_cli_train_with_sfm_landmarks_and_a_budget(colmap_scene, tmp_path, capsy
     from sasse.model_io import load
 
     root, _, ref = colmap_scene
-    lst = root / "test_list.txt"
-    lst.write_text("".join(f"{p.parent.name}/{p.name}\n" for p, s in zip(ref.image_paths, ref.splits) if s == "test"))
     model = tmp_path / "m.sasse"
-    assert main(["train", str(root / "ws"), "-o", str(model), "--test-list", str(lst), "--landmarks", "sfm",
+    # COLMAP's default test split (every 8th image) leaves 24 training frames in two
+    # sequences: enough for the one validation rule of the map search (at least 20)
+    assert main(["train", str(root / "ws"), "-o", str(model), "--landmarks", "sfm",
                  "--map-budget", "20KB", "--r", "4", "--clusters", "1", "--jobs", "1"]) == 0
     out = capsys.readouterr().out
     assert "landmark map " in out
@@ -210,7 +210,9 @@ def test_cli_train_with_sfm_landmarks_and_a_budget(colmap_scene, tmp_path, capsy
     lm = LandmarkMapData.from_model(load(model))
     m, ks, _ = lm.codebook.shape
     total = lm.storage_bytes()["total"]
-    assert total <= 20 * 1024 and total == map_bytes(len(lm), m, ks.bit_length() - 1)
+    # the budget counts bytes on disk: the sections with their headers and padding
+    on_disk = sum(16 + len(b) + (-len(b)) % 8 for _, b, _ in lm.sections())
+    assert on_disk <= 20 * 1024 and on_disk == map_bytes(len(lm), m, ks.bit_length() - 1)
     assert f"landmark map {total:,} bytes" in out
 
 
