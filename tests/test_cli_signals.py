@@ -87,7 +87,8 @@ def check_points(argv, times):
 def test_ctrl_c_from_spawn_through_the_imports_gives_one_line():
     """Three points: the interpreter's start, the heavy imports (OpenCV, scikit-learn),
     the work; the console script and ``python -m sasse``."""
-    check_points([str(SCRIPT), "info", str(GOLDEN)], [0.0, 1.5])
+    # 0.5 s falls in the imports, 1.5 s in the work (or after it, on a fast machine)
+    check_points([str(SCRIPT), "info", str(GOLDEN)], [0.0, 0.5, 1.5])
     check_points([sys.executable, "-m", "sasse", "info", str(GOLDEN)], [0.5])
 
 
