@@ -18,3 +18,32 @@ def small_scene():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def wall_localizer(seed: int, n: int, half_width: float):
+    """``(Localizer, P, D)``: a synthetic map of ``n`` landmarks on a wall 3.5-4.5 m ahead
+    (x in +-half_width, y in +-2.6 m), each with a random RootSIFT-like descriptor
+    (kind rootsift-map) coded by PQ 16 x 6, the mapping camera PINHOLE 640 x 480 f 500,
+    and a small SASSE on random descriptors (its prior is not meant to be good)."""
+    import sasse
+    from sasse.features import ImageDescriptor, LocalFeatures, VLAD
+    from sasse.landmarks.mapfile import LandmarkMapData
+    from sasse.landmarks.pq import encode_pq, train_pq
+
+    rng = np.random.default_rng(seed)
+    P = np.column_stack([rng.uniform(-half_width, half_width, n), rng.uniform(-2.6, 2.6, n),
+                         rng.uniform(3.5, 4.5, n)])
+    D = np.abs(rng.normal(size=(n, 128))).astype(np.float32)
+    D /= np.linalg.norm(D, axis=1, keepdims=True)
+    C = train_pq(D, 16, 6)
+    intr = {"fx": 500.0, "fy": 500.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}
+    data = LandmarkMapData.from_arrays(P, encode_pq(C, D), C, intr, feature="rootsift-map", max_features=1000)
+    X = rng.normal(size=(80, 256))
+    poses = np.zeros((80, 7))
+    poses[:, 0] = 1.0
+    poses[:, 4:] = rng.normal(size=(80, 3)) * 0.05
+    est = sasse.SASSE(r=8, encoding="continuous", random_state=0).fit(X, poses)
+    vlad = VLAD(n_clusters=2).set_codebook(np.abs(rng.normal(size=(2, 128))).astype(np.float32))
+    loc = sasse.Localizer(est, ImageDescriptor(LocalFeatures("rootsift-map", 1000), vlad))
+    loc.set_landmarks(data)
+    return loc, P, D

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import sasse
+from conftest import wall_localizer
 from sasse import _core
 from sasse.cli import main
 from sasse.features import FisherVector, ImageDescriptor, ImageReadError, LocalFeatures, VLAD
@@ -258,26 +259,7 @@ def _look(rng):
 
 @pytest.fixture(scope="module")
 def synthetic_loc():
-    from sasse.landmarks.mapfile import LandmarkMapData
-    from sasse.landmarks.pq import encode_pq, train_pq
-
-    rng = np.random.default_rng(11)
-    n = 600
-    P = np.column_stack([rng.uniform(-3.5, 3.5, n), rng.uniform(-2.6, 2.6, n), rng.uniform(3.5, 4.5, n)])
-    D = np.abs(rng.normal(size=(n, 128))).astype(np.float32)
-    D /= np.linalg.norm(D, axis=1, keepdims=True)
-    C = train_pq(D, 16, 6)
-    intr = {"fx": 500.0, "fy": 500.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}
-    data = LandmarkMapData.from_arrays(P, encode_pq(C, D), C, intr, feature="rootsift-map", max_features=1000)
-    X = rng.normal(size=(80, 256))
-    poses = np.zeros((80, 7))
-    poses[:, 0] = 1.0
-    poses[:, 4:] = rng.normal(size=(80, 3)) * 0.05
-    est = sasse.SASSE(r=8, encoding="continuous", random_state=0).fit(X, poses)
-    vlad = VLAD(n_clusters=2).set_codebook(np.abs(rng.normal(size=(2, 128))).astype(np.float32))
-    loc = sasse.Localizer(est, ImageDescriptor(LocalFeatures("rootsift-map", 1000), vlad))
-    loc.set_landmarks(data)
-    return loc, P, D
+    return wall_localizer(11, 600, 3.5)
 
 
 ALL = LocalizerOptions(landmarks=LandmarkQueryOptions(restrict_to_prior=False))

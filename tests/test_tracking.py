@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import sasse
+from conftest import wall_localizer
 from sasse import _core
-from sasse.features import ImageDescriptor, LocalFeatures, VLAD
 from sasse.localizer import Features, LandmarkQueryOptions, LocalizerOptions, TrackerOptions
 from sasse.pose import quat_to_rotmat, rotmat_to_quat
 
@@ -17,26 +17,7 @@ SIZE = (640, 480)
 
 @pytest.fixture(scope="module")
 def wall():
-    from sasse.landmarks.mapfile import LandmarkMapData
-    from sasse.landmarks.pq import encode_pq, train_pq
-
-    rng = np.random.default_rng(5)
-    n = 1500
-    P = np.column_stack([rng.uniform(-8, 8, n), rng.uniform(-2.6, 2.6, n), rng.uniform(3.5, 4.5, n)])
-    D = np.abs(rng.normal(size=(n, 128))).astype(np.float32)
-    D /= np.linalg.norm(D, axis=1, keepdims=True)
-    C = train_pq(D, 16, 6)
-    intr = {"fx": 500.0, "fy": 500.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}
-    data = LandmarkMapData.from_arrays(P, encode_pq(C, D), C, intr, feature="rootsift-map", max_features=1000)
-    X = rng.normal(size=(80, 256))
-    poses = np.zeros((80, 7))
-    poses[:, 0] = 1.0
-    poses[:, 4:] = rng.normal(size=(80, 3)) * 0.05
-    est = sasse.SASSE(r=8, encoding="continuous", random_state=0).fit(X, poses)
-    vlad = VLAD(n_clusters=2).set_codebook(np.abs(rng.normal(size=(2, 128))).astype(np.float32))
-    loc = sasse.Localizer(est, ImageDescriptor(LocalFeatures("rootsift-map", 1000), vlad))
-    loc.set_landmarks(data)
-    return loc, P, D
+    return wall_localizer(5, 1500, 8.0)
 
 
 def _pose(x):
