@@ -20,7 +20,14 @@ def rng():
     return np.random.default_rng(12345)
 
 
-def wall_localizer(seed: int, n: int, half_width: float):
+@pytest.fixture(scope="session")
+def wall_localizer():
+    """The factory ``wall_localizer(seed, n, half_width)``; a fixture, since a test module
+    cannot import ``conftest`` by name when tests/attack has its own conftest."""
+    return _wall_localizer
+
+
+def _wall_localizer(seed: int, n: int, half_width: float):
     """``(Localizer, P, D)``: a synthetic map of ``n`` landmarks on a wall 3.5-4.5 m ahead
     (x in +-half_width, y in +-2.6 m), each with a random RootSIFT-like descriptor
     (kind rootsift-map) coded by PQ 16 x 6, the mapping camera PINHOLE 640 x 480 f 500,

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 import sasse
-from conftest import wall_localizer
 from sasse import _core
 from sasse.cli import main
 from sasse.features import FisherVector, ImageDescriptor, ImageReadError, LocalFeatures, VLAD
@@ -258,7 +257,7 @@ def _look(rng):
 
 
 @pytest.fixture(scope="module")
-def synthetic_loc():
+def synthetic_loc(wall_localizer):
     return wall_localizer(11, 600, 3.5)
 
 

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 import sasse
-from conftest import wall_localizer
 from sasse import _core
 from sasse.localizer import Features, LandmarkQueryOptions, LocalizerOptions, TrackerOptions
 from sasse.pose import quat_to_rotmat, rotmat_to_quat
@@ -16,7 +15,7 @@ SIZE = (640, 480)
 
 
 @pytest.fixture(scope="module")
-def wall():
+def wall(wall_localizer):
     return wall_localizer(5, 1500, 8.0)
 
 
