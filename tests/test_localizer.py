@@ -541,3 +541,21 @@ def test_default_options_take_the_candidate_mode_the_map_search_chose(synthetic_
     assert (opts.landmarks.restrict_to_prior, opts.landmarks.retry_all) == (restrict, retry)
     assert opts.landmarks.ratio == LandmarkQueryOptions().ratio      # the rest stays the header's
     assert (loc.default_options.landmarks.restrict_to_prior, loc.default_options.landmarks.retry_all) == (True, True)
+
+
+def test_a_query_with_fx_ne_fy_is_resampled_to_square_pixels():
+    """A disk facing a camera with fx = 1.2 fy images as a 1.2 : 1 ellipse; resized to a
+    mapping camera with fx = fy it must be round again (second moments of the blob,
+    cv2.moments), at the mapping camera's scale (its radius in pixels f_m rho / Z)."""
+    from sasse.features.query import resize_for_camera
+
+    query, mapping = Camera.parse("PINHOLE 640 480 600 500 319.5 239.5"), Camera.parse("PINHOLE 640 480 500 500 319.5 239.5")
+    img = np.zeros((480, 640), np.uint8)
+    cv2.ellipse(img, (320, 240), (60, 50), 0, 0, 360, 255, -1)    # rho / Z = 0.1
+    out, (sx, sy) = resize_for_camera(img, query, mapping)
+    assert out.shape == (480, round(640 * mapping.fx / 600))
+    np.testing.assert_allclose((sx, sy), (out.shape[1] / 640, 1.0))
+    m = cv2.moments(out.astype(np.float32) / 255)
+    assert m["mu20"] / m["mu02"] == pytest.approx(1.0, abs=0.03)
+    radius = 2 * np.sqrt(m["mu20"] / m["m00"])                    # a disk: var = r^2 / 4
+    assert radius == pytest.approx(0.1 * mapping.fx, rel=0.02)

@@ -115,20 +115,22 @@ def shares_extraction(extractor, descriptor) -> bool:
 
 
 def resize_for_camera(gray, camera, mapping_camera):
-    """``(image, (sx, sy))``: a query image of ``camera`` resized by the focal ratio
-    ``sqrt(fx_m fy_m / (fx fy))`` to the mapping camera's scale (``cv2.resize``;
-    INTER_AREA when shrinking, INTER_LINEAR when growing), so the descriptor sees it as
-    the map's images were seen; ``sx, sy`` are the actual per-axis factors (the new size
-    is rounded), and a pixel ``u`` of the resized image is ``(u + 0.5) / s - 0.5`` of the
-    original.  A ratio within :data:`FOCAL_TOLERANCE` of 1: the image as is, (1, 1)."""
+    """``(image, (sx, sy))``: a query image of ``camera`` resampled per axis by the focal
+    ratios ``fx_m / fx`` and ``fy_m / fy`` to the mapping camera's scale (``cv2.resize``;
+    INTER_AREA when shrinking both axes, INTER_LINEAR otherwise), so the descriptor sees
+    it as the map's images were seen, square pixels included when ``fx != fy``; ``sx, sy``
+    are the actual per-axis factors (the new size is rounded), and a pixel ``u`` of the
+    resized image is ``(u + 0.5) / s - 0.5`` of the original.  Both ratios within
+    :data:`FOCAL_TOLERANCE` of 1: the image as is, (1, 1)."""
     import cv2
 
-    s = float(np.sqrt(mapping_camera.fx * mapping_camera.fy / (camera.fx * camera.fy)))
-    if abs(s - 1.0) <= FOCAL_TOLERANCE:
+    sx = float(mapping_camera.fx / camera.fx)
+    sy = float(mapping_camera.fy / camera.fy)
+    if abs(sx - 1.0) <= FOCAL_TOLERANCE and abs(sy - 1.0) <= FOCAL_TOLERANCE:
         return gray, (1.0, 1.0)
     h, w = gray.shape[:2]
-    size = (max(1, int(round(w * s))), max(1, int(round(h * s))))
-    out = cv2.resize(gray, size, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    size = (max(1, int(round(w * sx))), max(1, int(round(h * sy))))
+    out = cv2.resize(gray, size, interpolation=cv2.INTER_AREA if sx < 1 and sy < 1 else cv2.INTER_LINEAR)
     return out, (size[0] / w, size[1] / h)
 
 
