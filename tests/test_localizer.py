@@ -559,3 +559,25 @@ def test_a_query_with_fx_ne_fy_is_resampled_to_square_pixels():
     assert m["mu20"] / m["mu02"] == pytest.approx(1.0, abs=0.03)
     radius = 2 * np.sqrt(m["mu20"] / m["m00"])                    # a disk: var = r^2 / 4
     assert radius == pytest.approx(0.1 * mapping.fx, rel=0.02)
+
+
+def test_default_options_take_the_acceptance_the_map_search_chose(synthetic_loc, tmp_path):
+    """The map search's acceptance (min_inliers, min_inlier_ratio) becomes the default; a
+    query the header's defaults would refine on 12 inliers of 300 matches then falls back."""
+    loc, P, D = synthetic_loc
+    path = loc.save(tmp_path / "m.sasse", metadata={"map_search": {"mode": "all", "acceptance": [30, 0.5]}})
+    strict = sasse.load(path)
+    opts = strict.default_options
+    assert (opts.landmarks.min_inliers, opts.landmarks.min_inlier_ratio) == (30, 0.5)
+    assert (LandmarkQueryOptions().min_inliers, LandmarkQueryOptions().min_inlier_ratio) == (12, 0.0)
+    rng = np.random.default_rng(8)
+    R, t = _look(rng)
+    kp, desc, _ = _query(P, D, R, t, K_MAP, np.zeros(4), MAP_SIZE, rng)
+    kp, desc = kp[:40], desc[:40]                                # 40 true matches, then 260 outliers
+    kp = np.vstack([kp, rng.uniform([0, 0], MAP_SIZE, size=(260, 2))])
+    desc = np.vstack([desc, D[rng.integers(0, len(D), 260)]]).astype(np.float32)
+    loose = loc.localize(Features(kp, desc, MAP_SIZE), options=ALL)
+    assert loose.refined and loose.inlier_ratio < 0.5
+    got = strict.localize(Features(kp, desc, MAP_SIZE))
+    assert not got.refined and got.num_inliers == loose.num_inliers
+    np.testing.assert_allclose(got.pose, got.prior)

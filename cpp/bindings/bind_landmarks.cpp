@@ -120,6 +120,8 @@ void bind_landmarks(py::module_& parent) {
       .field("image_width", &sasse::LandmarkQueryOptions::image_width, "pixels (restrict_to_prior)")
       .field("image_height", &sasse::LandmarkQueryOptions::image_height, "pixels (restrict_to_prior)")
       .field("min_inliers", &sasse::LandmarkQueryOptions::min_inliers, "fewer: fall back to the prior")
+      .field("min_inlier_ratio", &sasse::LandmarkQueryOptions::min_inlier_ratio,
+             "a smaller share of the matches as inliers: fall back to the prior")
       .field("ransac", &sasse::LandmarkQueryOptions::ransac, "RansacOptions")
       .finish();
 

@@ -238,6 +238,8 @@ LandmarkQueryResult LandmarkMap::localize(const Eigen::Ref<const RowMatrixX2d>& 
     throw std::invalid_argument("ratio must be in (0, 1], got " + std::to_string(opt.ratio));
   if (opt.min_inliers < 4)
     throw std::invalid_argument("min_inliers must be >= 4, got " + std::to_string(opt.min_inliers));
+  if (!(opt.min_inlier_ratio >= 0 && opt.min_inlier_ratio <= 1))
+    throw std::invalid_argument("min_inlier_ratio must be in [0, 1], got " + number(opt.min_inlier_ratio));
   if (opt.restrict_to_prior && (opt.image_width <= 0 || opt.image_height <= 0))
     throw std::invalid_argument("restrict_to_prior needs image_width and image_height > 0, got " +
                                 std::to_string(opt.image_width) + " x " +
@@ -308,7 +310,7 @@ LandmarkQueryResult LandmarkMap::localize_once(const Eigen::Ref<const RowMatrixX
   res.seconds_ransac = std::chrono::duration<double>(clock::now() - t1).count();
   res.num_inliers = rr.num_inliers;
   res.inlier_ratio = static_cast<double>(rr.num_inliers) / res.num_matches;
-  if (!rr.success || rr.num_inliers < opt.min_inliers) return res;
+  if (!rr.success || rr.num_inliers < opt.min_inliers || res.inlier_ratio < opt.min_inlier_ratio) return res;
   res.refined = true;
   res.pose = to_pose(rr.pose);
   res.confidence = (1.0 - std::exp(-rr.num_inliers / 20.0)) * res.inlier_ratio;

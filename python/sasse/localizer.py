@@ -188,16 +188,25 @@ class Localizer:
     @property
     def default_options(self) -> "_core.LocalizerOptions":
         """The options of a query without ``options=``: the C++ defaults
-        (``sasse.LocalizerOptions()``), with the landmark candidates (``restrict_to_prior``,
-        ``retry_all``) of the mode that the file's map search chose on validation
-        (``sasse train``'s ``map_search`` record; :data:`sasse.landmarks.budget.CANDIDATE_MODES`)."""
+        (``sasse.LocalizerOptions()``), with what the file's map search chose on
+        validation (``sasse train``'s ``map_search`` record): the landmark candidates
+        (``restrict_to_prior``, ``retry_all``) of its mode
+        (:data:`sasse.landmarks.budget.CANDIDATE_MODES`) and its acceptance
+        (``min_inliers``, ``min_inlier_ratio``; :mod:`sasse.landmarks.acceptance`)."""
         opts = _core.LocalizerOptions()
-        mode = (self.core.metadata.get("map_search") or {}).get("mode") if self.landmarks is not None else None
+        if self.landmarks is None:
+            return opts
+        core = self.core
+        if getattr(self, "_search_of", None) is not core:       # parse the metadata once per model
+            self._search_of, self._search = core, (core.metadata.get("map_search") or {})
+        mode, acceptance = self._search.get("mode"), self._search.get("acceptance")
         if mode is not None:
             from sasse.landmarks.budget import CANDIDATE_MODES
 
             for k, v in CANDIDATE_MODES.get(mode, {}).items():
                 setattr(opts.landmarks, k, v)
+        if acceptance is not None:
+            opts.landmarks.min_inliers, opts.landmarks.min_inlier_ratio = int(acceptance[0]), float(acceptance[1])
         return opts
 
     def localize(self, query, *, camera=None, options=None, n_jobs: int = 1, cache_dir=None, progress: bool = False):

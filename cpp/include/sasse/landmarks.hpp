@@ -90,6 +90,10 @@ struct LandmarkQueryOptions {
   double max_depth = 50.0;            ///< metres; landmarks farther from the prior are skipped
   int image_width = 0, image_height = 0;  ///< needed by restrict_to_prior (pixels)
   int min_inliers = 12;               ///< fewer: fall back to the prior
+  /// A smaller share of the matches as inliers (num_inliers / num_matches): fall back.
+  /// With min_inliers, the acceptance that a file's map search chose on validation
+  /// (Localizer.default_options applies it); 0 accepts on the count alone.
+  double min_inlier_ratio = 0.0;
   RansacOptions ransac;
 };
 

@@ -185,6 +185,14 @@ class LandmarkQueryOptions:
     def max_depth(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
         ...
     @property
+    def min_inlier_ratio(self) -> float:
+        """
+        a smaller share of the matches as inliers: fall back to the prior
+        """
+    @min_inlier_ratio.setter
+    def min_inlier_ratio(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
+        ...
+    @property
     def min_inliers(self) -> int:
         """
         fewer: fall back to the prior

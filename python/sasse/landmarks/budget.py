@@ -161,6 +161,8 @@ def _choose(rows):
     ok = [r for r in rows if r["status"] == "ok"]
     if not ok:
         return None
+    # settings whose acceptance keeps the wrong refined frames under the cap come first
+    ok = [r for r in ok if r.get("acceptance_met", True)] or ok
     top = max(ok, key=lambda r: (r["val_within_5cm_5deg"], -r["val_median_m"]))
     p, v = top["val_within_5cm_5deg"], max(1, top["validation_frames"])
     se = math.sqrt(p * (1 - p) / v)
@@ -216,6 +218,7 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
     and ``seconds``.  ValueError when no setting fits the budget.
     """
     from sasse import model_io
+    from sasse.landmarks.acceptance import FrameOutcomes, choose_acceptance, matching_outcomes
     from sasse.landmarks.build import landmark_pool, map_from_pool, rootsift
 
     t0 = time.perf_counter()
@@ -319,15 +322,24 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
         if (m, bits, n) not in maps:
             maps[m, bits, n] = build(fit_pool, len(fit), n, m, bits, limit)
         data, _, nbytes = maps[m, bits, n]
-        key = (m, bits, n, mode, None if mode == "all" else b)
-        if key not in scores:
-            scores[key] = _score(data, val_feats, val_truth, priors=pr, mode=mode)
-        within, med = scores[key]
+        # Two localizations per validation frame and map (every landmark; the prior's
+        # visible ones) give every mode under every acceptance rule (landmarks/acceptance.py).
+        if (m, bits, n) not in scores:
+            scores[m, bits, n] = matching_outcomes(data, val_feats, val_truth)
+        restricted = None
+        if mode != "all":
+            if (m, bits, n, b) not in scores:
+                scores[m, bits, n, b] = matching_outcomes(data, val_feats, val_truth, pr)
+            restricted = scores[m, bits, n, b]
+        acc = choose_acceptance(FrameOutcomes(restricted, scores[m, bits, n]), mode)
+        within, med = acc["within"], acc["median_m"]
         setting = MapSetting(m, bits, len(data), mode, b)
         row = _row(setting, within, med, len(val_q), nbytes)
-        row["count_fraction"] = frac
+        row.update(count_fraction=frac, min_inliers=acc["min_inliers"], min_inlier_ratio=acc["min_inlier_ratio"],
+                   val_refined=acc["refined"], val_refined_wrong=acc["wrong"], acceptance_met=acc["met"])
         log(f"  {setting.label()} (map {nbytes:,} B): {within:.0%} within 5 cm / 5 deg on {len(val_q)} "
-            f"validation frames")
+            f"validation frames, accepting >= {acc['min_inliers']} inliers and ratio >= "
+            f"{acc['min_inlier_ratio']:g} ({acc['wrong']} of {acc['refined']} refined wrong)")
         return row
 
     # (1) every layout at the largest count of the largest map budget, mode "all".
@@ -388,13 +400,17 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
     report.update(
         chosen={"m": chosen.pq_m, "bits": chosen.pq_bits, "n": len(data), "bytes": nbytes, "mode": chosen.mode,
                 "sasse_budget": chosen.sasse_budget, "val_within_5cm_5deg": best["val_within_5cm_5deg"],
+                "min_inliers": best["min_inliers"], "min_inlier_ratio": best["min_inlier_ratio"],
                 "count_fraction": frac, "setting": asdict(chosen)},
         candidates=[{k: v for k, v in r.items() if k != "setting"} for r in rows], map_stats=stats, seconds=time.perf_counter() - t0)
-    report["metadata"] = {"mode": chosen.mode, "pq": [chosen.pq_m, chosen.pq_bits], "landmarks": len(data),
+    report["metadata"] = {"mode": chosen.mode, "acceptance": [best["min_inliers"], best["min_inlier_ratio"]],
+                          "pq": [chosen.pq_m, chosen.pq_bits], "landmarks": len(data),
                           "sasse_budget": chosen.sasse_budget, "map_bytes": nbytes, "budget_bytes": budget,
                           "val_within_5cm_5deg": round(best["val_within_5cm_5deg"], 4),
                           "validation_frames": len(val_q), "settings_tried": len(rows)}
-    report["line"] = (f"map search: {chosen.label()} ({best['val_within_5cm_5deg']:.0%} within 5 cm / 5 deg on "
-                      f"{len(val_q)} validation frames, {len(rows)} settings tried); rebuilt from {T} frames: "
+    report["line"] = (f"map search: {chosen.label()}, refined when >= {best['min_inliers']} inliers and inlier "
+                      f"ratio >= {best['min_inlier_ratio']:g} ({best['val_within_5cm_5deg']:.0%} within 5 cm / 5 deg "
+                      f"on {len(val_q)} validation frames, {best['val_refined_wrong']} of {best['val_refined']} refined "
+                      f"more than 25 cm / 5 deg off, {len(rows)} settings tried); rebuilt from {T} frames: "
                       f"{len(data)} landmarks, map {nbytes:,} B of {budget:,}")
     return data, report

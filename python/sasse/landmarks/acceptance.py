@@ -1,0 +1,137 @@
+"""When a refined pose is trusted: the acceptance rule of a landmark query, chosen on
+validation frames by :func:`sasse.landmarks.budget.select_map`.
+
+A query refines when RANSAC finds at least ``min_inliers`` inliers making at least
+``min_inlier_ratio`` of its matches (``LandmarkQueryOptions``); otherwise it returns the
+SASSE prior, flagged (``refined`` False), and in the mode "prior then all" a restricted
+query that is not accepted is matched again against every landmark.  The header's
+defaults (12 inliers, any ratio) accept chance consensus in a scene whose textures
+repeat: the built-in hall reuses each texture on two or three surfaces, and a prior off
+by metres restricts the matching to the wrong copy.
+
+:func:`choose_acceptance` scores every setting of :data:`ACCEPTANCE_GRID` from two
+localizations per validation frame (the prior's visible landmarks alone, and every
+landmark): a mode's outcome under any setting follows from them without localizing
+again, since RANSAC is seeded per query.  The rule: among the settings whose refined
+validation frames are at most :data:`MAX_WRONG_SHARE` more than 25 cm or 5 deg off, the
+best share within 5 cm / 5 deg; ties go to the setting nearest the header's defaults
+(fewest inliers, then the lowest ratio), so a stricter rule is taken only where
+validation shows it pays.  With no setting under the cap, the one with the fewest wrong
+frames (ties: the best share).
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ACCEPTANCE_GRID", "MAX_WRONG_SHARE", "WRONG_M", "WRONG_DEG", "FrameOutcomes", "matching_outcomes", "frame_outcomes",
+           "simulate", "choose_acceptance"]
+
+#: (min_inliers, min_inlier_ratio) settings tried, the header's default first.
+ACCEPTANCE_GRID = tuple((n, r) for n in (12, 16, 20, 25, 30, 40, 50, 70) for r in (0.0, 0.1, 0.15, 0.2, 0.3, 0.4))
+#: Largest share of the refined validation frames allowed to be wrong.
+MAX_WRONG_SHARE = 0.01
+#: A refined pose farther than this from the truth is wrong (the issue's "confident wrong").
+WRONG_M, WRONG_DEG = 0.25, 5.0
+
+
+@dataclass
+class FrameOutcomes:
+    """Per validation frame and per matching (``restricted``: the prior's visible
+    landmarks; ``all``: every landmark), arrays of RANSAC's inliers, inlier ratio, and
+    whether the pose it found is within 5 cm / 5 deg (``ok``) or wrong (``wrong``).  A
+    query that found no pose has 0 inliers.  ``restricted`` is None without a prior."""
+    restricted: dict | None
+    all: dict | None
+
+
+def _one(core, K, feats, priors, truth, opts) -> dict:
+    from sasse.pose import rotation_error_deg, translation_error
+
+    n = len(feats)
+    out = {"inliers": np.zeros(n, int), "ratio": np.zeros(n), "ok": np.zeros(n, bool), "wrong": np.zeros(n, bool),
+           "te": np.full(n, np.inf)}
+    for k, ((kp, desc), prior, pose) in enumerate(zip(feats, priors, truth)):
+        r = core.localize(kp, desc, K, np.asarray(prior, float), opts)
+        if not r.refined:
+            continue
+        te = translation_error(r.pose[None, 4:], pose[None, 4:])[0]
+        re = rotation_error_deg(r.pose[None, :4], pose[None, :4])[0]
+        out["inliers"][k], out["ratio"][k], out["te"][k] = r.num_inliers, r.inlier_ratio, te
+        out["ok"][k] = te < 0.05 and re < 5.0
+        out["wrong"][k] = te > WRONG_M or re > WRONG_DEG
+    return out
+
+
+def matching_outcomes(data, feats, truth, priors=None, *, base_options=None) -> dict:
+    """One localization per frame of a map (``LandmarkMapData``) at the loosest
+    acceptance (4 inliers, any ratio), so that every stricter setting can be read off:
+    restricted to the landmarks visible from ``priors``, or with None every landmark.
+    The arrays of :class:`FrameOutcomes`."""
+    from sasse._core.landmarks import LandmarkQueryOptions
+
+    core, K = data.core(), data.K
+    size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
+    opts = LandmarkQueryOptions() if base_options is None else copy.deepcopy(base_options)
+    opts.image_width, opts.image_height = size
+    opts.min_inliers, opts.min_inlier_ratio, opts.retry_all = 4, 0.0, False
+    opts.restrict_to_prior = priors is not None
+    truth = np.asarray(truth, float)
+    return _one(core, K, feats, truth if priors is None else priors, truth, opts)
+
+
+def frame_outcomes(data, feats, truth, priors=None, *, base_options=None) -> FrameOutcomes:
+    """Both localizations per frame that :func:`choose_acceptance` needs
+    (:func:`matching_outcomes`); ``priors`` None: no restricted run."""
+    every = matching_outcomes(data, feats, truth, None, base_options=base_options)
+    restricted = None if priors is None else matching_outcomes(data, feats, truth, priors,
+                                                               base_options=base_options)
+    return FrameOutcomes(restricted, every)
+
+
+def simulate(outcomes: FrameOutcomes, mode: str, min_inliers: int, min_inlier_ratio: float) -> dict:
+    """Share within 5 cm / 5 deg, median translation error (infinite for a frame not
+    refined), frames refined and frames wrong of ``mode`` (a key of
+    :data:`sasse.landmarks.budget.CANDIDATE_MODES`) under one acceptance setting."""
+    def accepted(o):
+        return (o["inliers"] >= min_inliers) & (o["ratio"] >= min_inlier_ratio - 1e-12)
+
+    if mode == "all":
+        a = accepted(outcomes.all)
+        ok, wrong = a & outcomes.all["ok"], a & outcomes.all["wrong"]
+        te = np.where(a, outcomes.all["te"], np.inf)
+    else:
+        if outcomes.restricted is None:
+            raise ValueError(f"mode {mode!r} needs the restricted outcomes (a prior)")
+        ar = accepted(outcomes.restricted)
+        ok, wrong, a = ar & outcomes.restricted["ok"], ar & outcomes.restricted["wrong"], ar.copy()
+        te = np.where(ar, outcomes.restricted["te"], np.inf)
+        if mode == "prior then all":
+            aa = ~ar & accepted(outcomes.all)
+            ok |= aa & outcomes.all["ok"]
+            wrong |= aa & outcomes.all["wrong"]
+            te = np.where(aa, outcomes.all["te"], te)
+            a |= aa
+    n = len(a)
+    return {"within": float(ok.sum() / max(1, n)), "median_m": float(np.median(te)) if n else float("inf"),
+            "refined": int(a.sum()), "wrong": int(wrong.sum()),
+            "wrong_share": float(wrong.sum() / max(1, a.sum()))}
+
+
+def choose_acceptance(outcomes: FrameOutcomes, mode: str, grid=ACCEPTANCE_GRID,
+                      max_wrong_share: float = MAX_WRONG_SHARE) -> dict:
+    """The acceptance of ``mode`` chosen on the validation outcomes (module doc).
+    Returns ``min_inliers``, ``min_inlier_ratio``, the validation ``within``,
+    ``refined``, ``wrong``, ``wrong_share``, ``met`` (under the cap) and ``rows`` (every
+    setting's scores)."""
+    rows = [{"min_inliers": int(n), "min_inlier_ratio": float(r), **simulate(outcomes, mode, n, r)} for n, r in grid]
+    under = [r for r in rows if r["wrong_share"] <= max_wrong_share + 1e-12]
+    if under:
+        best = max(r["within"] for r in under)
+        pick = min((r for r in under if r["within"] >= best - 1e-12),
+                   key=lambda r: (r["min_inliers"], r["min_inlier_ratio"]))
+    else:
+        pick = min(rows, key=lambda r: (r["wrong_share"], -r["within"], r["min_inliers"], r["min_inlier_ratio"]))
+    return {**pick, "met": bool(under), "rows": rows}
