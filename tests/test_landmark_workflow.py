@@ -16,8 +16,8 @@ from sasse.pose import rotation_error_deg, translation_error
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     out = tmp_path_factory.mktemp("lmk")
-    rd.render_dataset(out / "depth", n_sequences=2, frames_per_sequence=16, seed=2, depth=True)
-    rd.render_dataset(out / "plain", n_sequences=2, frames_per_sequence=16, seed=2)
+    rd.render_dataset(out / "depth", n_sequences=2, frames_per_sequence=24, seed=2, depth=True)
+    rd.render_dataset(out / "plain", n_sequences=2, frames_per_sequence=24, seed=2)
     return out
 
 
@@ -29,7 +29,14 @@ def test_train_with_depth_landmarks_refines_to_centimetres(scene, tmp_path, caps
     assert main(["info", str(model)]) == 0
     out = capsys.readouterr().out
     assert "landmark map: " in out and "RootSIFT".lower() in out.lower()
+    # a fixed SASSE configuration still gets its candidate mode and acceptance chosen on
+    # validation, and the default options are what the file says
+    acc = search(r"map search: candidate mode '([a-z ]+)', refined when >= (\d+) inliers and inlier ratio >= "
+                 r"([\d.]+)", out)
+    assert acc is not None, out
     loc = Localizer.load(model)
+    opts = loc.default_options.landmarks
+    assert (opts.min_inliers, opts.min_inlier_ratio) == (int(acc.group(2)), pytest.approx(float(acc.group(3))))
     assert loc.landmarks is not None and len(loc.landmarks) >= 64
     ds = load_7scenes(scene / "depth").split("train")
     te, re, prior_te = [], [], []
@@ -81,7 +88,7 @@ def test_depth_landmarks_need_depth_files(scene, tmp_path):
 
     tr = load_7scenes(scene / "plain").split("train")
     with pytest.raises(ValueError, match=r"--landmarks depth needs a frame-XXXXXX.depth.png beside every "
-                                         r"training image; 16 are missing"):
+                                         r"training image; 24 are missing"):
         build_for_dataset(tr, "depth", log=lambda *_: None)
     with pytest.raises(ValueError, match=r"landmarks must be one of \('auto', 'depth', 'sfm', 'triangulate'\), "
                                          r"got 'lidar'"):

@@ -381,7 +381,10 @@ def _cmd_info(args) -> int:
     ms = info["metadata"].get("map_search") if isinstance(info["metadata"], dict) else None
     if isinstance(ms, dict) and "mode" in ms:
         budget = ms.get("budget_bytes", 0)
-        print(f"  map search: candidate mode '{ms['mode']}', PQ {'x'.join(map(str, ms.get('pq', [])))}, "
+        acc = ms.get("acceptance")
+        acc_text = (f", refined when >= {acc[0]} inliers and inlier ratio >= {acc[1]:g}"
+                    if isinstance(acc, list) and len(acc) == 2 else "")
+        print(f"  map search: candidate mode '{ms['mode']}'{acc_text}, PQ {'x'.join(map(str, ms.get('pq', [])))}, "
               f"{ms.get('landmarks', 0):,} landmarks, SASSE part <= {ms.get('sasse_budget') or 0:,} bytes; "
               f"{ms.get('val_within_5cm_5deg', float('nan')):.0%} within 5 cm / 5 deg on "
               f"{ms.get('validation_frames')} validation frames; model {info['model_file_bytes']:,} bytes on disk "

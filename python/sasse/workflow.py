@@ -208,6 +208,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
                                            dataset=ds.name, local_descriptors=locals_, **sel_kw)
         if report is not None:
             _write_report(report, selection)
+    search_meta = None if map_search is None else map_search["metadata"]
     if map_search is None and landmarks != "none" and map_budget is not None:
         from sasse.landmarks.budget import select_map
 
@@ -215,21 +216,59 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         c = rep["chosen"]
         log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
             f"bytes (budget {map_budget:,}, chosen on {rep['validation_frames']} validation frames)")
+        log(rep["line"])
         loc.set_landmarks(lm)
+        search_meta = rep["metadata"]
     elif map_search is None and landmarks != "none":
-        from sasse.landmarks.build import build_for_dataset
+        why = None if locals_ is not None else f"descriptor {descriptor} does not share the map's extraction"
+        if why is None:
+            try:
+                lm, rep = _fixed_map_search(tr, est, desc, locals_, landmarks, seed=seed, map_kw=map_kw)
+            except ValueError as e:          # too few frames or landmarks to carve validation
+                why = str(e)
+        if why is None:
+            log(rep["line"])
+            loc.set_landmarks(lm)
+            search_meta = rep["metadata"]
+        else:
+            from sasse.landmarks.build import build_for_dataset
 
-        loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed, **map_kw)[0])
+            log(f"{why}: the builder's default map; the query's candidate mode and acceptance stay the "
+                f"header's (not chosen on validation)")
+            loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed, **map_kw)[0])
     meta = {"descriptor_name": descriptor}
     if selection is not None:
         meta["selection"] = selection.metadata()
-    if map_search is not None:
-        meta["map_search"] = map_search["metadata"]
+    if search_meta is not None:
+        meta["map_search"] = search_meta
     path = loc.save(out, dataset=ds.name, metadata=meta)
     st = model_io.storage(loc)
     return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
             "storage_bytes": st["total"], "storage": st, "file_bytes": Path(path).stat().st_size,
             "selection": selection, "map_search": None if map_search is None else map_search["line"]}
+
+
+def _fixed_map_search(tr, est, desc, locals_, source, *, seed, map_kw):
+    """The map of a fixed SASSE configuration: the builder's default size (2,000
+    landmarks, PQ 16 x 6), its candidate mode and acceptance chosen on validation by the
+    one map search (:func:`sasse.landmarks.budget.select_map`), with the priors of the
+    same configuration fitted on the fit frames of the one validation rule."""
+    import copy
+
+    from sklearn.base import clone
+
+    from sasse.landmarks.budget import map_bytes, select_map
+    from sasse.localizer import Localizer
+    from sasse.selection import validation_split
+
+    fit, val, _ = validation_split(len(tr), tr.sequences)
+    sub = Localizer.fit([tr.image_paths[i] for i in fit], tr.poses[fit], copy.deepcopy(desc),
+                        clone(est), local_descriptors=[locals_[i] for i in fit])
+    priors = np.asarray(tr.poses, float).copy()          # only the validation rows are read
+    X = np.asarray(sub.descriptor.aggregator.transform([locals_[i] for i in val]), np.float32)
+    priors[val] = sub.core.predict_batch(X)
+    return select_map(tr, map_bytes(2000, 16, 6), source=source, validation=(fit, val), priors=priors,
+                      pq_grid=((16, 6),), count_fractions=(1.0,), seed=seed, **map_kw)
 
 
 def localize_images(loc, images, cameras, options, *, n_jobs=1, cache_dir=None, progress=False) -> list:
