@@ -43,9 +43,10 @@ def test_local_cluster_fit_equals_in_memory_fit(tmp_path, data, client):
         for name in ("W", "c", "Z", "mu", "lo", "hi", "center"):
             np.testing.assert_allclose(getattr(p, name), getattr(q, name), rtol=0, atol=1e-8, err_msg=name)
     np.testing.assert_array_equal(got.predict(Xte), ref.predict(Xte))
-    # the streamed router on the cluster, as a check that the Dask paths all run
-    sgd = fit_store(st, SASSE(**KW), client=client, partition="minibatch", router="sgd", router_epochs=1)
-    assert (sgd.route(Xte) >= 0).all() and len(sgd.parts_) == 4
+    # the router trained on the cluster route too: the in-memory one, bit for bit
+    own = fit_store(st, SASSE(**KW), client=client)
+    np.testing.assert_array_equal(own.router_, ref.router_)
+    np.testing.assert_allclose(own.predict(Xte), ref.predict(Xte), rtol=0, atol=1e-6)
 
 
 def test_worker_memory_is_checked(client):

@@ -76,18 +76,17 @@ def test_store_round_trip_and_errors(tmp_path, data):
 # ------------------------------------------------------------------ fit
 @pytest.mark.slow
 def test_store_fit_equals_in_memory_fit(tmp_path, data):
-    """Same seed, the whole store as the k-means sample and the LinearSVC router: the
-    partition is the in-memory one and every weight agrees to 1e-8."""
+    """Same seed, the whole store as the partition's rows: the partition and the router
+    are the in-memory ones (the k LinearSVCs trained one after the other are
+    reproducible), every weight agrees to 1e-8 and the predictions to 1e-6."""
     X, P, Xte, _ = data
     ref = SASSE(**KW).fit(X, P)
     got = fit_store(make_store(tmp_path / "s", X, P), SASSE(**KW), router="svm")
     np.testing.assert_array_equal(got.train_parts_, ref.train_parts_)
     np.testing.assert_allclose(got.cluster_centers_, ref.cluster_centers_, atol=1e-6)
     assert_same_parts(got, ref)
-    # liblinear's router is not bit-reproducible across runs (threads share its RNG):
-    # two in-memory fits differ by ~2e-5 too.
-    np.testing.assert_allclose(got.router_, ref.router_, atol=1e-3)
-    assert (got.route(Xte) == ref.route(Xte)).mean() > 0.99
+    np.testing.assert_array_equal(got.router_, ref.router_)
+    np.testing.assert_allclose(got.predict(Xte), ref.predict(Xte), rtol=0, atol=1e-6)
 
 
 def test_statistics_reduction_matches_numpy(tmp_path, data):
@@ -109,46 +108,42 @@ def test_statistics_reduction_matches_numpy(tmp_path, data):
 
 
 @pytest.mark.slow
-def test_sampled_and_minibatch_partitions_agree_with_kmeans(tmp_path, data):
-    """On clustered descriptors (Gaussian blobs) the sampled and the mini-batch k-means
-    find scikit-learn's in-memory KMeans partition (ARI) and its objective."""
+def test_sampled_partition_is_the_in_memory_one_and_finds_kmeans(tmp_path, data, monkeypatch):
+    """Beyond PARTITION_SAMPLE rows, k-means and the router train on a seeded sample on
+    both routes: the store fit equals the in-memory fit (the same sample rule), and on
+    clustered descriptors (Gaussian blobs) the sampled partition is scikit-learn's
+    KMeans on all rows (ARI, objective) and its router routes as a LinearSVC on all rows."""
+    import sasse.estimator
     from sklearn.cluster import KMeans
     from sklearn.datasets import make_blobs
     from sklearn.metrics import adjusted_rand_score
+    from sklearn.multiclass import OneVsRestClassifier
+    from sklearn.svm import LinearSVC
 
     _, P, _, _ = data
     X = make_blobs(len(P), n_features=64, centers=4, cluster_std=4.0, random_state=0)[0].astype(np.float32)
     st = make_store(tmp_path / "s", X, P)
+    monkeypatch.setattr(sasse.estimator, "PARTITION_SAMPLE", 300)
+    got = fit_store(st, SASSE(**KW))
+    ref = SASSE(**KW).fit(X, P)
+    np.testing.assert_array_equal(got.train_parts_, ref.train_parts_)
+    np.testing.assert_array_equal(got.router_, ref.router_)
+    np.testing.assert_allclose(got.predict(X[:200]), ref.predict(X[:200]), rtol=0, atol=1e-6)
 
     def inertia(lab):
         return sum(((X[lab == j] - X[lab == j].mean(0)) ** 2).sum() for j in range(4))
     km = KMeans(4, n_init="auto", random_state=0).fit(X).labels_
-    for partition in ("sample", "minibatch"):
-        est = fit_store(st, SASSE(**KW), partition=partition, sample_size=300, router="sgd", router_epochs=1)
-        assert adjusted_rand_score(km, est.train_parts_) > 0.95, partition
-        assert inertia(est.train_parts_) < 1.01 * inertia(km), partition
-
-
-@pytest.mark.slow
-def test_streamed_sgd_router_against_linearsvc(tmp_path, data):
-    from sasse.evaluation import summarize
-
-    X, P, Xte, Pte = data
-    st = make_store(tmp_path / "s", X, P)
-    svm = fit_store(st, SASSE(**KW), router="svm")
-    sgd = fit_store(st, SASSE(**KW), router="sgd")
-    agree = (svm.route(Xte) == sgd.route(Xte)).mean()
-    assert agree > 0.93, agree
-    e_svm, e_sgd = summarize(svm.predict(Xte), Pte), summarize(sgd.predict(Xte), Pte)
-    assert e_sgd["median_t_m"] < 1.15 * e_svm["median_t_m"]
-    assert e_sgd["median_r_deg"] < 1.15 * e_svm["median_r_deg"]
+    assert adjusted_rand_score(km, got.train_parts_) > 0.95
+    assert inertia(got.train_parts_) < 1.01 * inertia(km)
+    full = OneVsRestClassifier(LinearSVC(dual=True, max_iter=20000, random_state=0)).fit(X, got.train_parts_)
+    assert (full.predict(X) == got.route(X)).mean() > 0.97
 
 
 def test_bad_options(tmp_path, data):
     X, P, _, _ = data
     st = make_store(tmp_path / "s", X, P)
-    with pytest.raises(ValueError, match=r"partition must be one of \('sample', 'minibatch'\), got 'x'"):
-        fit_store(st, SASSE(**KW), partition="x")
+    with pytest.raises(ValueError, match=r"router must be one of \('svm',\), got 'sgd'"):
+        fit_store(st, SASSE(**KW), router="sgd")
     with pytest.raises(ValueError, match=r"router must have shape \(3, 65\), got \(2, 65\)"):
         fit_store(st, SASSE(**KW), router=np.zeros((2, 65)))
     with pytest.raises(ValueError, match=r"labels must be \(1600,\) integers in \[0, 4\)"):

@@ -27,12 +27,18 @@ from sasse import _core, codec, embedding
 from sasse.pose import as_poses, rotation_error_deg, translation_error
 from sasse.stats import PartStats, PoseSummary, accumulate, ridge_from_stats
 
-__all__ = ["SASSE", "FittedPart", "PartTooSmallError", "MIN_PART_SAMPLES", "STORAGE_DTYPES", "RECOMMENDED", "PAPER",
-           "PRESETS", "preset_label"]
+__all__ = ["SASSE", "FittedPart", "FitSpec", "PartTooSmallError", "MIN_PART_SAMPLES", "PARTITION_SAMPLE",
+           "STORAGE_DTYPES", "RECOMMENDED", "PAPER", "PRESETS", "preset_label", "partition_rows", "nearest_centre",
+           "check_part_counts", "check_rows"]
 
 #: A part (cluster) needs at least this many training samples: fewer cannot support
 #: a ridge fit, a column selection and a training range worth the name.
 MIN_PART_SAMPLES = 10
+#: k-means and the router train on at most this many rows (:func:`partition_rows`), on
+#: every route: all of them up to it, else a seeded sample, so the out-of-core fit keeps
+#: a bounded sample in memory and the in-memory fit takes the same one.  At d = 1,024 the
+#: sample is 80 MB of float32 descriptors.
+PARTITION_SAMPLE = 20_000
 #: Training descriptors kept by ``fit`` (``check_X_``, evenly spaced rows) for the
 #: save check of :func:`sasse.model_io.save`.
 CHECK_SAMPLES = 128
@@ -131,11 +137,45 @@ def check_rows(n: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, CHECK_SAMPLES)).astype(np.intp))
 
 
-def _check_part_counts(counts):
-    """Each k-means part must hold at least MIN_PART_SAMPLES rows; the error names the part."""
+def check_part_counts(counts):
+    """Each part must hold at least MIN_PART_SAMPLES rows (PartTooSmallError naming the
+    part); ``counts``: (k,) rows per part."""
     if counts.min() < MIN_PART_SAMPLES:
         j = int(np.argmin(counts))
         raise PartTooSmallError(j, counts[j], MIN_PART_SAMPLES, counts.size)
+
+
+def partition_rows(n: int, seed: int, sample_size: int | None = None):
+    """Rows (sorted indices into ``n``) that k-means and the router train on: None (all
+    rows) when ``n <= sample_size`` (default :data:`PARTITION_SAMPLE`), else
+    ``sample_size`` rows drawn without replacement by ``numpy.random.default_rng(seed)``,
+    the partition's seed."""
+    sample_size = PARTITION_SAMPLE if sample_size is None else int(sample_size)
+    if n <= sample_size:
+        return None
+    return np.sort(np.random.default_rng(seed).choice(n, sample_size, replace=False))
+
+
+def nearest_centre(F, centers) -> np.ndarray:
+    """``(m,)`` index of the nearest of ``centers (k, f)`` to each row of ``F (m, f)``,
+    by squared Euclidean distance in float64 (ties: the lowest index, as k-means)."""
+    F = np.asarray(F, dtype=np.float64)
+    C = np.asarray(centers, dtype=np.float64)
+    d2 = (F * F).sum(1)[:, None] - 2 * F @ C.T + (C * C).sum(1)[None, :]
+    return np.argmin(d2, axis=1).astype(np.intp)
+
+
+@dataclass(frozen=True)
+class FitSpec:
+    """What :meth:`SASSE.validate` checked: ``bits`` per component, ``r``, ``k`` parts,
+    ``L`` label bits, ``seeds``: k + 1 seeds (one per part's column sampling, the last
+    for the partition)."""
+
+    bits: int
+    r: int
+    k: int
+    L: int
+    seeds: list
 
 
 def _check_X(X, name="X", n_features=None):
@@ -237,7 +277,8 @@ class SASSE(BaseEstimator):
     # ----------------------------------------------------------------- fitting
     # Not named _validate_params: scikit-learn's BaseEstimator has a private method of
     # that name (checking _parameter_constraints) with a different contract.
-    def _check_params(self):
+    def check_params(self):
+        """``(bits, r, k)`` of the parameters, each checked (ValueError naming it)."""
         bits = codec.check_precision(self.encoding, self.precision)
         codec.check_decoder(self.decoder)
         codec.check_rotation(self.rotation)
@@ -255,6 +296,8 @@ class SASSE(BaseEstimator):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
         self._threads()
         return bits, r, k
+
+    _check_params = check_params
 
     def _threads(self) -> int:
         """``n_jobs`` as a thread count >= 1 (None and -1: ``os.cpu_count()``)."""
@@ -275,71 +318,134 @@ class SASSE(BaseEstimator):
         return rs
 
     def fit(self, X, poses):
-        """Fit on descriptors ``X (n, d)`` and poses ``(n, 7)`` or ``(n, 4, 4)``; returns self."""
-        bits, r, k = self._check_params()
+        """Fit on descriptors ``X (n, d)`` and poses ``(n, 7)`` or ``(n, 4, 4)``; returns self.
+
+        The composition of the public stages: :meth:`validate`, :meth:`partition`
+        (:meth:`cluster`, :meth:`assign`, :meth:`fit_router`), :meth:`accumulate`,
+        :meth:`solve`; the out-of-core fit (:func:`sasse.scale.fit.fit_store`) composes
+        the same stages over a descriptor store and gives the same model."""
+        self.check_params()                 # parameter errors first, and no stale model after a failure
         self._reset_fitted()
         X = _check_X(X)
         P = as_poses(poses)
         n, d = X.shape
         if P.shape[0] != n:
             raise ValueError(f"X has {n} rows but poses has {P.shape[0]}")
-        L = codec.label_dim(self.encoding, bits, self.rotation)
-        self._check_sizes(n, r, k, L)
+        spec = self.validate(n, d)
         from sasse.scale.memory import check_fit_memory
 
-        check_fit_memory(d=d, k=k, L=L, chunk_rows=min(int(self.chunk_size), n), client=None,
+        check_fit_memory(d=d, k=spec.k, L=spec.L, chunk_rows=min(int(self.chunk_size), n), client=None,
                          resident_bytes=0)
-        part_seeds = self._part_seeds(k)
+        labels, centers, router = self.partition(X, P, spec.k, spec.seeds[spec.k])
+        poses, stats = self.accumulate(X, P, labels, spec)
+        return self.solve(stats, poses, labels=labels, cluster_centers=centers, router=router,
+                          n_features=d, part_seeds=spec.seeds, check_X=X[check_rows(n)])
 
-        labels, centers, router = self._partition(X, P, k, part_seeds[k])
+    # ------------------------------------------------------------ fit stages
+    # Public, so that every route composes the same code: SASSE.fit (in memory),
+    # sasse.select (one partition and one set of statistics shared by its candidates),
+    # sasse.scale.fit.fit_store (a descriptor store, in this process or on Dask) and
+    # sasse.scale.incremental.update (stored statistics plus new frames).
+    def validate(self, n: int, d: int | None = None) -> FitSpec:
+        """Stage 1: the parameters, then ``n`` training rows against r and k
+        (ValueError naming them); clears any fitted model (a refit that fails must not
+        leave the previous one answering); returns the :class:`FitSpec`, whose
+        ``seeds`` are drawn from ``random_state`` here, once per fit."""
+        bits, r, k = self.check_params()
+        self._reset_fitted()
+        L = codec.label_dim(self.encoding, bits, self.rotation)
+        self._check_sizes(int(n), r, k, L)
+        return FitSpec(bits=bits, r=r, k=k, L=L, seeds=self.part_seeds(k))
 
-        # Per-part statistics, one part at a time (a generator: one d x d matrix alive).
-        poses = [PoseSummary.from_poses(P[labels == j], self.rotation) for j in range(k)]
-        stats = (accumulate(PartStats(d, L), X, P, np.flatnonzero(labels == j), self.encoding, bits,
-                            poses[j].lo, poses[j].hi, int(self.chunk_size), self.rotation,
+    def partition(self, X, P, k: int, seed: int):
+        """Stage 2, in memory: ``(labels (n,), centres, router rows (k-1, d+1))`` of the
+        training rows ``X (n, d)``, poses ``P (n, 7)``.  k-means (:meth:`cluster`) and the
+        router (:meth:`fit_router`) train on :func:`partition_rows` (all rows up to
+        :data:`PARTITION_SAMPLE`, else a seeded sample: the rule the out-of-core fit
+        follows too), every row is then labelled by its nearest centre (:meth:`assign`).
+        Independent of the encoding, so :func:`sasse.select` shares one partition among
+        all the candidates of a k.  PartTooSmallError (before the router is trained)
+        when a part holds fewer than MIN_PART_SAMPLES rows."""
+        n, d = X.shape
+        if k == 1:
+            centers = X.mean(axis=0, keepdims=True) if self.cluster_on == "descriptors" \
+                else P[:, 4:].mean(axis=0, keepdims=True)
+            return np.zeros(n, dtype=np.intp), centers, np.zeros((0, d + 1))
+        rows = partition_rows(n, seed)
+        Xs, Ps = (X, P) if rows is None else (X[rows], P[rows])
+        centers, sample_labels = self.cluster(Xs, Ps, k, seed)
+        labels = sample_labels if rows is None else self.assign(X, P, centers)
+        check_part_counts(np.bincount(labels, minlength=k))
+        return labels, centers, self.fit_router(Xs, sample_labels, seed)
+
+    def cluster(self, X, P, k: int, seed: int):
+        """``(centres (k, d) or (k, 3), labels (m,))``: k-means (scikit-learn, ``n_init="auto"``,
+        seeded) of the rows' descriptors ``X (m, d)`` or camera positions ``P[:, 4:]``
+        (``cluster_on``), on one OpenMP thread."""
+        feats = X if self.cluster_on == "descriptors" else np.asarray(P)[:, 4:]
+        # k-means on one OpenMP thread: at the sizes of a scene the threads save nothing
+        # measurable on an idle 2-core machine (n = 2000, d = 1024, k = 4 fit: 1.11 s
+        # default / 1.03 s one thread in bench/test_bench_training.py, 1.18 / 1.24 s in
+        # a 5-run timeit: within noise) and spin against any other work on a busy one
+        # (13.5 s against 2.1 s measured under load; bench/README.md).
+        km = self._kmeans(feats, k, seed)
+        return km.cluster_centers_, km.labels_.astype(np.intp)
+
+    def assign(self, X, P, centers) -> np.ndarray:
+        """Part of each row: its nearest centre (:func:`nearest_centre` of the
+        descriptors ``X (m, d)`` or the positions ``P[:, 4:]``, ``cluster_on``), the rule
+        for rows beyond the k-means sample and for the new frames of an update."""
+        feats = X if self.cluster_on == "descriptors" else np.asarray(P)[:, 4:]
+        return nearest_centre(feats, centers)
+
+    def fit_router(self, X, labels, seed: int) -> np.ndarray:
+        """One-vs-rest linear SVM, stored as (k-1) x (d+1) rows ``h_j - h_{k-1}``.
+
+        Each part j gets a binary scikit-learn ``LinearSVC`` (part j vs the rest, dual
+        coordinate descent, seeded ``seed + j``); stacked, their ``decision_function``
+        columns are the OvR scores.  Subtracting the last hyperplane from every row
+        leaves the argmax unchanged, so k-1 rows suffice (the paper's (k-1)(d+1) router
+        storage); the last part scores 0.  The k SVMs are trained one after the other:
+        liblinear draws its coordinate order from one process-wide generator, so SVMs
+        trained in threads at once are not reproducible, and the router must be the
+        same on every route (in memory, out of core, on Dask).
+        """
+        labels = np.asarray(labels, dtype=np.intp)
+        k = int(labels.max()) + 1
+        svms = [LinearSVC(C=self.router_C, dual=True, max_iter=20000, random_state=seed + j)
+                .fit(X, (labels == j).astype(np.int8)) for j in range(k)]
+        H = np.array([np.r_[s.coef_[0], s.intercept_[0]] for s in svms], dtype=np.float64)
+        self.router_svms_ = svms
+        return H[:-1] - H[-1]
+
+    def pose_summaries(self, P, labels, k: int) -> list:
+        """The k parts' :class:`PoseSummary` (label ranges, mean rotation, centre) of
+        poses ``P (n, 7)`` with parts ``labels (n,)``."""
+        return [PoseSummary.from_poses(P[labels == j], self.rotation) for j in range(k)]
+
+    def accumulate(self, X, P, labels, spec: FitSpec):
+        """Stage 3: ``(pose summaries, statistics)`` of the k parts: labels encoded
+        over each part's range and :func:`sasse.stats.accumulate` in float64 chunks of
+        ``chunk_size`` rows (a generator of :class:`PartStats`: one d x d matrix alive
+        at a time).  The out-of-core fit accumulates its shards with the same function
+        and merges them (Chan et al.), equal within rounding."""
+        k = spec.k
+        poses = self.pose_summaries(P, labels, k)
+        stats = (accumulate(PartStats(X.shape[1], spec.L), X, P, np.flatnonzero(labels == j), self.encoding,
+                            spec.bits, poses[j].lo, poses[j].hi, int(self.chunk_size), self.rotation,
                             poses[j].reference()) for j in range(k))
-        return self._fit_from_stats(stats, poses, labels=labels, cluster_centers=centers, router=router,
-                                    n_features=d, part_seeds=part_seeds, check_X=X[check_rows(n)])
+        return poses, stats
 
-    # The steps below are shared with the out-of-core fit (sasse.scale.fit_store), which
-    # accumulates the same statistics over chunks of a descriptor store with Dask.
-    def _reset_fitted(self):
-        # A refit that fails must not leave the previous model (or its cached C++
-        # model) answering predict().
-        for attr in ("parts_", "router_", "router_svms_", "cluster_centers_", "r_", "train_parts_",
-                     "n_features_in_", "bits_", "label_dim_", "encoding_", "rotation_", "_core_cache", "check_X_"):
-            self.__dict__.pop(attr, None)
-
-    def _check_sizes(self, n, r, k, L):
-        r_cap = min(r, L)
-        if n <= r_cap:
-            raise ValueError(f"n_samples = {n} is too small for r = {r}: need more than {r_cap} samples")
-        if n < k * MIN_PART_SAMPLES:
-            raise ValueError(f"n_samples = {n} is too small for n_clusters = {k}: "
-                             f"need at least {k * MIN_PART_SAMPLES} ({MIN_PART_SAMPLES} per cluster)")
-
-    @staticmethod
-    def _kmeans(feats, k, seed):
-        with threadpool_limits(limits=1, user_api="openmp"):
-            return KMeans(n_clusters=k, n_init="auto", random_state=seed).fit(feats)
-
-    def _part_seeds(self, k):
-        """k + 1 seeds from ``random_state``: one per part (column sampling), the last for
-        k-means and the router."""
-        seed = self._seed()
-        ss = np.random.SeedSequence(seed if isinstance(seed, (int, np.integer)) else None)
-        return [int(s.generate_state(1)[0] % (2**31 - 2**20)) for s in ss.spawn(k + 1)]
-
-    def _fit_from_stats(self, stats, poses, *, labels, cluster_centers, router, n_features, part_seeds,
-                        check_X):
-        """Solve every part from its statistics and set the fitted attributes; returns self.
+    def solve(self, stats, poses, *, labels, cluster_centers, router, n_features, part_seeds, check_X):
+        """Stage 4: solve every part from its statistics and set the fitted attributes;
+        returns self.
 
         stats : iterable of k :class:`PartStats` (may be a generator); poses : k
         :class:`PoseSummary`; labels : (n,) training part of each row; router :
         (k-1, d+1) stored router rows; check_X : (m, d) training descriptors kept as
         ``check_X_``, the save check's sample (:func:`check_rows` picks them).
         """
-        bits, r, k = self._check_params()
+        bits, r, k = self.check_params()
         L = codec.label_dim(self.encoding, bits, self.rotation)
         # Assigned only once every part succeeded.
         parts = [self._part_from_stats(s, poses[j], r, part_seeds[j]) for j, s in enumerate(stats)]
@@ -359,49 +465,30 @@ class SASSE(BaseEstimator):
         self._core_cache = {}
         return self
 
-    def _partition(self, X, P, k, seed):
-        """``(labels (n,), cluster centres, router rows (k-1, d+1))`` of the training rows:
-        k-means on the descriptors or positions (``cluster_on``) and the linear-SVM router.
-        Independent of the encoding, so :func:`sasse.select` shares one partition among
-        all the candidates of a k."""
-        n, d = X.shape
-        if k == 1:
-            centers = X.mean(axis=0, keepdims=True) if self.cluster_on == "descriptors" \
-                else P[:, 4:].mean(axis=0, keepdims=True)
-            return np.zeros(n, dtype=np.intp), centers, np.zeros((0, d + 1))
-        feats = X if self.cluster_on == "descriptors" else P[:, 4:]
-        # k-means on one OpenMP thread: at the sizes of a scene the threads save nothing
-        # measurable on an idle 2-core machine (n = 2000, d = 1024, k = 4 fit: 1.11 s
-        # default / 1.03 s one thread in bench/test_bench_training.py, 1.18 / 1.24 s in
-        # a 5-run timeit: within noise) and spin against any other work on a busy one
-        # (13.5 s against 2.1 s measured under load; bench/README.md).
-        km = self._kmeans(feats, k, seed)
-        labels = km.labels_.astype(np.intp)
-        _check_part_counts(np.bincount(labels, minlength=k))
-        return labels, km.cluster_centers_, self._fit_router(X, labels, seed)
+    def part_seeds(self, k: int) -> list:
+        """k + 1 seeds from ``random_state``: one per part (column sampling), the last for
+        k-means and the router."""
+        seed = self._seed()
+        ss = np.random.SeedSequence(seed if isinstance(seed, (int, np.integer)) else None)
+        return [int(s.generate_state(1)[0] % (2**31 - 2**20)) for s in ss.spawn(k + 1)]
 
-    def _fit_router(self, X, labels, seed):
-        """One-vs-rest linear SVM, stored as (k-1) x (d+1) rows ``h_j - h_{k-1}``.
+    def _reset_fitted(self):
+        for attr in ("parts_", "router_", "router_svms_", "cluster_centers_", "r_", "train_parts_",
+                     "n_features_in_", "bits_", "label_dim_", "encoding_", "rotation_", "_core_cache", "check_X_"):
+            self.__dict__.pop(attr, None)
 
-        Each part j gets a binary scikit-learn ``LinearSVC`` (part j vs the rest, dual
-        coordinate descent), trained in threads (liblinear releases the GIL); stacked,
-        their ``decision_function`` columns are the OvR scores.  Subtracting the last
-        hyperplane from every row leaves the argmax unchanged, so k-1 rows suffice
-        (the paper's (k-1)(d+1) router storage); the last part scores 0.
-        """
-        from concurrent.futures import ThreadPoolExecutor
+    def _check_sizes(self, n, r, k, L):
+        r_cap = min(r, L)
+        if n <= r_cap:
+            raise ValueError(f"n_samples = {n} is too small for r = {r}: need more than {r_cap} samples")
+        if n < k * MIN_PART_SAMPLES:
+            raise ValueError(f"n_samples = {n} is too small for n_clusters = {k}: "
+                             f"need at least {k * MIN_PART_SAMPLES} ({MIN_PART_SAMPLES} per cluster)")
 
-        k = int(labels.max()) + 1
-
-        def one(j):
-            svm = LinearSVC(C=self.router_C, dual=True, max_iter=20000, random_state=seed + j)
-            return svm.fit(X, (labels == j).astype(np.int8))
-
-        with ThreadPoolExecutor(max_workers=min(k, self._threads())) as pool:
-            svms = list(pool.map(one, range(k)))
-        H = np.array([np.r_[s.coef_[0], s.intercept_[0]] for s in svms], dtype=np.float64)
-        self.router_svms_ = svms
-        return H[:-1] - H[-1]
+    @staticmethod
+    def _kmeans(feats, k, seed):
+        with threadpool_limits(limits=1, user_api="openmp"):
+            return KMeans(n_clusters=k, n_init="auto", random_state=seed).fit(feats)
 
     def _part_from_stats(self, stats, pose_summary, r, seed):
         """Column selection, ridge and projection of one part from its statistics."""

@@ -438,9 +438,9 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
                                      f"the budget"))
                 floors.append((tag, floor))
                 continue
-            seeds = proto._part_seeds(k)
+            seeds = proto.part_seeds(k)
             try:
-                labels, centers, router = proto._partition(Xtr, Ptr, k, seeds[k])
+                labels, centers, router = proto.partition(Xtr, Ptr, k, seeds[k])
             except PartTooSmallError as e:
                 skipped.append((tag, str(e)))
                 continue
@@ -476,8 +476,8 @@ def select(X, poses, budget_bytes=DEFAULT_BUDGET, *, groups=None, objective: str
                         continue
                     est = SASSE(**params, alpha=alpha, random_state=random_state, dtype=dtype, decoder=decoder,
                                 n_jobs=n_jobs)
-                    est._fit_from_stats(stats, summaries, labels=labels, cluster_centers=centers, router=router,
-                                        n_features=d, part_seeds=seeds, check_X=check_X)
+                    est.solve(stats, summaries, labels=labels, cluster_centers=centers, router=router,
+                              n_features=d, part_seeds=seeds, check_X=check_X)
                     if svms is not None:
                         est.router_svms_ = svms
                     nbytes = on_disk(est, key)

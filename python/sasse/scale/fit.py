@@ -1,22 +1,25 @@
 """The fit from a descriptor store, out of core, on Dask or in this process.
 
-:func:`fit_store` runs the same fit as :meth:`sasse.SASSE.fit` with the descriptors on
-disk (:class:`sasse.scale.store.DescriptorStore`):
+:func:`fit_store` composes the public stages of :meth:`sasse.SASSE.fit` with the
+descriptors on disk (:class:`sasse.scale.store.DescriptorStore`), and gives the same
+model as the in-memory fit on the same rows:
 
-1. memory predicted and checked before anything is read (:mod:`sasse.scale.memory`);
-2. partition: k-means on a sample of rows (``partition="sample"``; the whole store when
-   it has at most ``sample_size`` rows, which is then the in-memory fit's k-means) or
-   ``MiniBatchKMeans.partial_fit`` over the shards (``"minibatch"``); every row is then
-   labelled by its nearest centre, a map over the shards;
-3. router: ``SGDClassifier(loss="hinge", alpha=1/(C n))`` (the LinearSVC objective of the
-   in-memory router, one-vs-rest) streamed over the shards in a shuffled order for
-   ``router_epochs`` epochs (``router="sgd"``), or the in-memory ``LinearSVC`` router
-   (``"svm"``, the descriptors must fit in memory);
-4. statistics: per shard, the k parts' :class:`sasse.stats.PartStats` (float64), merged
-   as a Dask tree reduction (``dask.bag`` reduction, ``split_every`` inputs a node);
-5. column selection and solve on the client: :meth:`SASSE._fit_from_stats`, the code of
-   the in-memory fit.
+1. validate (:meth:`SASSE.validate`); memory predicted and checked before anything is
+   read (:mod:`sasse.scale.memory`);
+2. partition: the rows of :func:`sasse.estimator.partition_rows` (the whole store up to
+   :data:`sasse.estimator.PARTITION_SAMPLE` rows, else a seeded sample: the rule of the
+   in-memory fit) are read once into this process; :meth:`SASSE.cluster` (k-means) and
+   :meth:`SASSE.fit_router` (the LinearSVC router) train on them; beyond the sample,
+   every row is labelled by its nearest centre (:meth:`SASSE.assign`), a map over the
+   shards;
+3. statistics: per shard, the k parts' :class:`sasse.stats.PartStats` (float64, the
+   in-memory fit's :func:`sasse.stats.accumulate`), merged as a Dask tree reduction
+   (``dask.bag`` reduction, ``split_every`` inputs a node; the Chan et al. merge, equal
+   to the in-memory statistics within rounding);
+4. column selection and solve on the client: :meth:`SASSE.solve`, the code of the
+   in-memory fit.
 
+So the store is read at most three times (sample, labels, statistics), whatever k.
 ``client``: a :class:`dask.distributed.Client` (the workers read the shards, which must
 be on a filesystem they share), or None: every step in this process, without Dask.
 """
@@ -27,16 +30,18 @@ import os
 
 import numpy as np
 
-from sasse import codec
+from sasse import estimator as _estimator
+from sasse.estimator import check_part_counts, check_rows, nearest_centre, partition_rows
 from sasse.pose import as_poses
 from sasse.scale.memory import check_fit_memory
-from sasse.scale.store import DescriptorStore, read_shard
-from sasse.stats import PartStats, PoseSummary, accumulate
+from sasse.scale.store import DescriptorStore, StoreError, read_shard
+from sasse.stats import PartStats, accumulate
 
-__all__ = ["fit_store", "TrainingStats", "PARTITIONS", "ROUTERS"]
+__all__ = ["fit_store", "TrainingStats", "ROUTERS"]
 
-PARTITIONS = ("sample", "minibatch")
-ROUTERS = ("sgd", "svm")
+#: The router of the out-of-core fit: the in-memory fit's LinearSVC, on the partition's
+#: rows (or given rows ``(k-1, d+1)``).
+ROUTERS = ("svm",)
 
 
 class TrainingStats:
@@ -59,10 +64,8 @@ def _shard_rows(spec):
 
 
 def _assign(spec, centers):
-    """Nearest-centre labels of one shard (ties: lowest index, as k-means)."""
-    X = _shard_rows(spec).astype(np.float64)
-    d2 = (X * X).sum(1)[:, None] - 2 * X @ centers.T + (centers * centers).sum(1)[None, :]
-    return np.argmin(d2, axis=1).astype(np.intp)
+    """Nearest-centre labels of one shard's descriptors (:func:`nearest_centre`)."""
+    return nearest_centre(_shard_rows(spec), centers)
 
 
 def _chunk_stats(specs, *, k, d, L, encoding, bits, lo, hi, rotation="quaternion", references=None):
@@ -86,39 +89,30 @@ def _merge_stats(groups):
     return acc
 
 
+def _shard_sample(spec, rows):
+    """Rows ``rows`` of one shard's descriptors, read through a memory map (only their
+    pages are read); a damaged or resized file is a StoreError, as every read names it."""
+    root, name, n, dim, _ = spec
+    path = os.path.join(root, f"{name}.x.npy")
+    try:
+        a = np.load(path, mmap_mode="r", allow_pickle=False)
+    except FileNotFoundError:
+        raise StoreError(path, "shard file missing") from None
+    except (OSError, ValueError, EOFError) as e:
+        raise StoreError(path, f"unreadable shard: {e}") from None
+    if a.shape != (n, dim) or a.dtype != np.float32:
+        raise StoreError(path, f"expected float32 {(n, dim)}, found {a.dtype} {a.shape}")
+    return np.array(a[rows])
+
+
 def _sample_rows(specs, rows_by_shard):
-    return np.concatenate([_shard_rows(s)[r] for s, r in zip(specs, rows_by_shard) if r.size]) \
+    return np.concatenate([_shard_sample(s, r) for s, r in zip(specs, rows_by_shard) if r.size]) \
         if specs else np.zeros((0, 0), np.float32)
 
 
-def _minibatch_kmeans(specs, k, seed, epochs, batch):
-    from sklearn.cluster import MiniBatchKMeans
-
-    km = MiniBatchKMeans(n_clusters=k, random_state=seed, batch_size=batch, n_init=3)
-    rng = np.random.default_rng(seed)
-    for _ in range(epochs):
-        for i in rng.permutation(len(specs)):
-            X = _shard_rows(specs[i])
-            for s in range(0, X.shape[0], batch):
-                if X[s:s + batch].shape[0] >= k:
-                    km.partial_fit(X[s:s + batch])
-    return km.cluster_centers_.astype(np.float64)
-
-
-def _sgd_router(specs, labels_by_shard, k, C, n, seed, epochs):
-    """Stored router rows ``h_j - h_{k-1}`` of a streamed one-vs-rest hinge-loss SGD."""
-    from sklearn.linear_model import SGDClassifier
-
-    sgd = SGDClassifier(loss="hinge", alpha=1.0 / (C * n), random_state=seed)
-    rng = np.random.default_rng(seed)
-    classes = np.arange(k)
-    for _ in range(epochs):
-        for i in rng.permutation(len(specs)):
-            sgd.partial_fit(_shard_rows(specs[i]), labels_by_shard[i], classes=classes)
-    H = np.c_[sgd.coef_, sgd.intercept_].astype(np.float64)
-    if k == 2:          # one binary hyperplane, positive for part 1: h_0 - h_1 = -h
-        return -H
-    return H[:-1] - H[-1]
+def _by_shard(rows, offsets):
+    """Global row indices ``rows`` (sorted) as per-shard local indices."""
+    return [rows[(rows >= a) & (rows < b)] - a for a, b in zip(offsets[:-1], offsets[1:])]
 
 
 # ------------------------------------------------------------------ the engine
@@ -166,34 +160,32 @@ def _check_choice(name, v, options):
         raise ValueError(f"{name} must be one of {options}, got {v!r}")
 
 
-def fit_store(store, estimator=None, *, client=None, partition="sample", sample_size=20000,
-              router="sgd", router_epochs=5, labels=None, split_every=4, keep_stats=False, log=None):
-    """Fit ``estimator`` (default ``SASSE()``) on a descriptor store; returns it.
+def fit_store(store, estimator=None, *, client=None, router="svm", labels=None, split_every=4,
+              keep_stats=False, log=None):
+    """Fit ``estimator`` (default ``SASSE()``) on a descriptor store; returns it.  The same
+    model as ``estimator.fit`` on the store's rows in memory (the module docstring).
 
-    store : a :class:`DescriptorStore` or its folder (with poses).  partition, router:
-    see the module docstring; router may also be given rows ``(k-1, d+1)``.  labels : (n,) given training parts (skips k-means; the
-    centres are then the parts' descriptor means).  keep_stats : keep the statistics
-    as ``estimator.training_stats_`` (:class:`TrainingStats`, for the model file's
-    ``STAT`` section and ``sasse update``).
+    store : a :class:`DescriptorStore` or its folder (with poses).  router : ``"svm"``
+    (the in-memory fit's router) or given rows ``(k-1, d+1)``.  labels : (n,) given
+    training parts (skips k-means; the centres are then the parts' descriptor means).
+    keep_stats : keep the statistics as ``estimator.training_stats_``
+    (:class:`TrainingStats`, for the model file's ``STAT`` section and ``sasse update``).
     """
-    from sasse.estimator import SASSE, _check_part_counts, check_rows
+    from sasse.estimator import SASSE
 
-    _check_choice("partition", partition, PARTITIONS)
     given_router = router if isinstance(router, np.ndarray) else None
     if given_router is None:
         _check_choice("router", router, ROUTERS)
     st = store if isinstance(store, DescriptorStore) else DescriptorStore(store)
     est = estimator if estimator is not None else SASSE()
-    bits, r, k = est._check_params()
-    est._reset_fitted()
     est.__dict__.pop("training_stats_", None)
     n, d = len(st), st.dim
-    L = codec.label_dim(est.encoding, bits, est.rotation)
-    est._check_sizes(n, r, k, L)
+    spec = est.validate(n, d)
+    k, L, part_seeds = spec.k, spec.L, spec.seeds
     run = _Runner(client)
     chunk = max((rows for _, rows in st.shards), default=0)
-    client_rows = 0 if k == 1 or labels is not None else min(n, sample_size) if partition == "sample" else 0
-    client_rows += n if (k > 1 and given_router is None and router == "svm") else 0
+    # The partition's rows held here: k-means and the router (LinearSVC) train on them.
+    client_rows = 0 if k == 1 else min(n, _estimator.PARTITION_SAMPLE)
     check_fit_memory(d=d, k=k, L=L, chunk_rows=chunk, client=client, n=n, split_every=split_every,
                      client_rows=client_rows)
     if client is not None and log is not None:
@@ -201,36 +193,29 @@ def fit_store(store, estimator=None, *, client=None, partition="sample", sample_
     P = as_poses(st.poses())
     specs = [(os.fspath(st.root), name, rows, d, None) for name, rows in st.shards]
     offsets = np.cumsum([0] + [rows for _, rows in st.shards])
-    part_seeds = est._part_seeds(k)
 
-    # Partition.
+    # Partition: SASSE.partition's stages, with the sample read from the shards.
+    centers = Xs = sample_labels = None
     if labels is not None:
         labels = np.asarray(labels)
         if labels.shape != (n,) or not np.issubdtype(labels.dtype, np.integer) or \
                 (n and (labels.min() < 0 or labels.max() >= k)):
             raise ValueError(f"labels must be ({n},) integers in [0, {k}), got {labels.dtype} {labels.shape}")
         labels = labels.astype(np.intp)
-        centers = None
     elif k == 1:
         labels = np.zeros(n, dtype=np.intp)
-        centers = None
-    elif est.cluster_on == "positions":
-        km = est._kmeans(P[:, 4:], k, part_seeds[k])
-        labels, centers = km.labels_.astype(np.intp), km.cluster_centers_
-    elif partition == "sample" and n <= sample_size:
-        km = est._kmeans(st.descriptors(), k, part_seeds[k])   # the in-memory fit's k-means
-        labels, centers = km.labels_.astype(np.intp), km.cluster_centers_
     else:
-        if partition == "sample":
-            rows = np.sort(np.random.default_rng(part_seeds[k]).choice(n, sample_size, replace=False))
-            by_shard = [rows[(rows >= a) & (rows < b)] - a for a, b in zip(offsets[:-1], offsets[1:])]
-            centers = est._kmeans(_sample_rows(specs, by_shard), k, part_seeds[k]).cluster_centers_
+        rows = partition_rows(n, part_seeds[k])
+        Xs = st.descriptors() if rows is None else _sample_rows(specs, _by_shard(rows, offsets))
+        centers, sample_labels = est.cluster(Xs, P if rows is None else P[rows], k, part_seeds[k])
+        if rows is None:
+            labels = sample_labels
+        elif est.cluster_on == "positions":
+            labels = est.assign(None, P, centers)
         else:
-            centers = run.one(_minibatch_kmeans, specs, k, part_seeds[k], 3, 1024)
-        labels = np.concatenate(run.map(_assign, specs, centers=np.asarray(centers, np.float64)))
-    _check_part_counts(np.bincount(labels, minlength=k))
-    by_shard = [labels[a:b] for a, b in zip(offsets[:-1], offsets[1:])]
-    specs = [s[:4] + (lab,) for s, lab in zip(specs, by_shard)]
+            labels = np.concatenate(run.map(_assign, specs, centers=np.asarray(centers, np.float64)))
+    check_part_counts(np.bincount(labels, minlength=k))
+    specs = [s[:4] + (lab,) for s, lab in zip(specs, (labels[a:b] for a, b in zip(offsets[:-1], offsets[1:])))]
 
     # Router.
     if given_router is not None:
@@ -239,24 +224,25 @@ def fit_store(store, estimator=None, *, client=None, partition="sample", sample_
         router = given_router
     elif k == 1:
         router = np.zeros((0, d + 1))
-    elif router == "svm":
-        router = est._fit_router(st.descriptors(), labels, part_seeds[k])
     else:
-        router = run.one(_sgd_router, specs, [s[4] for s in specs], k, float(est.router_C), n,
-                         part_seeds[k], int(router_epochs))
+        if Xs is None:                      # given labels: the router trains on the partition's rows
+            rows = partition_rows(n, part_seeds[k])
+            Xs = st.descriptors() if rows is None else _sample_rows(specs, _by_shard(rows, offsets))
+            sample_labels = labels if rows is None else labels[rows]
+        router = est.fit_router(Xs, sample_labels, part_seeds[k])
+    del Xs
 
     # Statistics (tree reduction) and the solve on the client.
-    poses = [PoseSummary.from_poses(P[labels == j], est.rotation) for j in range(k)]
-    stats = run.reduce_stats(specs, split_every, k=k, d=d, L=L, encoding=est.encoding, bits=bits,
+    poses = est.pose_summaries(P, labels, k)
+    stats = run.reduce_stats(specs, split_every, k=k, d=d, L=L, encoding=est.encoding, bits=spec.bits,
                              lo=[p.lo for p in poses], hi=[p.hi for p in poses], rotation=est.rotation,
                              references=[p.reference() for p in poses])
     if centers is None:
         centers = np.stack([s.mean_x for s in stats]) if est.cluster_on == "descriptors" else \
             np.stack([p.tsum / p.n for p in poses])
-    rows = check_rows(n)                              # the save check's sample, as the in-memory fit keeps
-    check_X = _sample_rows(specs, [rows[(rows >= a) & (rows < b)] - a for a, b in zip(offsets[:-1], offsets[1:])])
-    est._fit_from_stats(stats, poses, labels=labels, cluster_centers=centers, router=router,
-                        n_features=d, part_seeds=part_seeds, check_X=check_X)
+    check_X = _sample_rows(specs, _by_shard(check_rows(n), offsets))   # the save check's sample, as in memory
+    est.solve(stats, poses, labels=labels, cluster_centers=centers, router=router,
+              n_features=d, part_seeds=part_seeds, check_X=check_X)
     if keep_stats:
         est.training_stats_ = TrainingStats(stats, poses, centers, router, labels, part_seeds, est.get_params())
     return est

@@ -16,7 +16,7 @@ Update (:func:`update`): the partition and the router stay **fixed**: new frames
 the part of the nearest stored k-means centre (the rule that labelled the training
 frames), the router is the stored one, the per-part seeds are the stored ones.  The
 new frames' statistics are merged into the stored ones (exact: the Chan et al. merge)
-and every part is solved again on the client (:meth:`SASSE._fit_from_stats`).  The
+and every part is solved again on the client (:meth:`SASSE.solve`).  The
 result equals a fit on the union of old and new frames with the same partition and
 router.  Label ranges: ieee and continuous labels do not depend on the part's range,
 so ``lo, hi`` grow to the union's; gray and thermometer labels are levels *of* the
@@ -215,7 +215,7 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None, 
         raise ValueError(f"{st.root}: descriptors of d = {st.dim}, the model's d = {d}")
     est = SASSE(**{k: v for k, v in ts.params.items() if k in SASSE().get_params()})
     est.set_params(decoder=loc.core.decoder)
-    bits, _, k = est._check_params()
+    bits, _, k = est.check_params()
     if est.rotation != "quaternion":
         # The hemisphere's alignment follows each part's mean rotation, which new frames
         # move; the update keeps the quaternion range arithmetic of format 1.1.
@@ -228,8 +228,7 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None, 
         labels = np.zeros(len(st), dtype=np.intp)
     else:
         if est.cluster_on == "positions":
-            c = ts.centers
-            labels = np.argmin(((P[:, None, 4:] - c[None]) ** 2).sum(-1), axis=1)
+            labels = est.assign(None, P, ts.centers)
         else:
             labels = np.concatenate(run.map(_assign, specs, centers=ts.centers)) if specs else \
                 np.zeros(0, np.intp)
@@ -256,8 +255,8 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None, 
     rows = check_rows(len(st))
     check_X = _sample_rows(specs, [rows[(rows >= a) & (rows < b)] - a for a, b in zip(offsets[:-1], offsets[1:])]) \
         if len(st) else np.zeros((0, d), np.float32)
-    est._fit_from_stats(ts.stats, ts.poses, labels=ts.labels, cluster_centers=ts.centers, router=ts.router,
-                        n_features=d, part_seeds=ts.part_seeds, check_X=check_X)
+    est.solve(ts.stats, ts.poses, labels=ts.labels, cluster_centers=ts.centers, router=ts.router,
+              n_features=d, part_seeds=ts.part_seeds, check_X=check_X)
     est.training_stats_ = ts
     meta = dict(loc.core.metadata)
     meta["updates"] = int(meta.get("updates", 0)) + 1

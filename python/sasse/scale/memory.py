@@ -11,7 +11,8 @@ The fit's memory is dominated by the per-part statistics (:class:`sasse.stats.Pa
 - a worker runs ``nthreads`` tasks at once, plus its own baseline (:data:`WORKER_BASELINE`);
 - the client gathers the k parts' statistics and solves each: ``k S + 2 d^2 8``
   (``Sxx + alpha I`` and its Cholesky factor), plus labels and poses, 64 bytes a row,
-  plus the descriptors it holds itself (a k-means sample, the LinearSVC router's rows).
+  plus the partition's rows it holds itself (k-means and the LinearSVC router: 28 bytes
+  a value).
 
 The in-memory :meth:`sasse.SASSE.fit` holds one part's statistics at a time (the
 descriptors are already resident): ``2 S + c (20 d + 24 L) + 2 d^2 8``.
@@ -69,13 +70,14 @@ def stats_bytes(d: int, L: int) -> int:
 def predict_memory(d: int, k: int, L: int, chunk_rows: int, *, n: int = 0, split_every: int = 4,
                    nthreads: int = 1, client_rows: int = 0) -> MemoryPlan:
     """Peak bytes of the out-of-core fit (see the module docstring for the terms);
-    ``client_rows`` descriptors held by the client (a k-means sample, the in-memory
-    router's rows), counted at 8 bytes a value (float32 and a copy)."""
+    ``client_rows`` descriptors held by the client (the partition's rows, which k-means
+    and the LinearSVC router train on), counted at 28 bytes a value (float32, the
+    router's float64 copy and liblinear's 16-byte feature nodes)."""
     S = stats_bytes(d, L)
     chunk = chunk_rows * (20 * d + 24 * L)
     task = max((k + 1) * S + chunk, (split_every + 1) * k * S)
     return MemoryPlan(S, task, WORKER_BASELINE + nthreads * task,
-                      k * S + 16 * d * d + 64 * n + 8 * d * client_rows)
+                      k * S + 16 * d * d + 64 * n + 28 * d * client_rows)
 
 
 def _in_memory_bytes(d, k, L, chunk_rows):
