@@ -189,6 +189,9 @@ def _cmd_train(args) -> int:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
     mode, plan = train_config(args)
     if args.features is not None:       # the user's own local features: an hloc features.h5
+        from sasse.scale.workflow import refuse_store_options
+
+        refuse_store_options("--features", args.scheduler, args.keep_stats, args.store)
         from sasse.datasets import load_dataset
         from sasse.features.hloc import train_with_features
         from sasse.selection import parse_bytes
@@ -202,31 +205,23 @@ def _cmd_train(args) -> int:
         return 0
     from sasse.scale.workflow import uses_store
 
-    if uses_store(args.scheduler, args.dataset, args.format, args.keep_stats, args.store, args.dedupe):
-        from sasse.estimator import RECOMMENDED, SASSE
+    if uses_store(args.scheduler, args.dataset, args.format, args.keep_stats, args.store, args.dedupe,
+                  images_dir=args.images, test_list=args.test_list, skip_missing=args.skip_missing):
         from sasse.features.descriptor import make_descriptor
         from sasse.scale.workflow import train_scaled
 
-        if mode == "select":
-            if args.budget is not None or args.report is not None or args.vlad_sizes is not None:
-                raise ValueError("--budget, --report and --vlad-sizes select a configuration in memory; the out-of-core path "
-                                 "(--scheduler, --store, --keep-stats) takes a fixed one: --paper or "
-                                 "--encoding/--precision/--r/--clusters")
-            plan = dict(RECOMMENDED)
-            _log(args)("out-of-core training does not select: the recommended configuration, with quaternions "
-                       "unless --rotation says otherwise (sasse update needs them)")
-        if args.rotation is None:
-            # `sasse update` keeps the quaternion arithmetic (scale/incremental.py), so the
-            # out-of-core path regresses the canonical quaternion unless told otherwise.
-            plan = {**plan, "rotation": "quaternion"}
-        res = train_scaled(args.dataset, out, estimator=SASSE(random_state=args.seed, dtype=args.dtype, **plan),
-                           descriptor=make_descriptor(args.descriptor, seed=args.seed), scheduler=args.scheduler,
-                           store_dir=args.store, fmt=args.format, descriptor_name=args.descriptor, dtype=args.dtype, keep_stats=args.keep_stats,
-                           progress=_progress(args), log=_log(args), dedupe=args.dedupe)
-        st = res.get("storage")
-        print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, "
-              + (storage_line(st) if st else f"{res['storage_bytes']:,} bytes of parameters incl. the descriptor")
-              + f"; trained on {res['train_images']} images in {res['train_s']:.1f} s; descriptors in {res['store']}")
+        res = train_scaled(args.dataset, out, descriptor=make_descriptor(args.descriptor, seed=args.seed),
+                           scheduler=args.scheduler, store_dir=args.store, fmt=args.format,
+                           descriptor_name=args.descriptor, dtype=args.dtype, keep_stats=args.keep_stats,
+                           progress=_progress(args), log=_log(args), dedupe=args.dedupe, images_dir=args.images,
+                           test_list=args.test_list, skip_missing=args.skip_missing, landmarks=args.landmarks,
+                           map_budget=args.map_budget, seed=args.seed, n_jobs=args.jobs, paper=args.paper,
+                           budget=args.budget, objective=args.objective, r=args.r, clusters=args.clusters,
+                           precision=args.precision, encoding=args.encoding, decoder=args.decoder,
+                           rotation=args.rotation, report=args.report, vlad_sizes=args.vlad_sizes,
+                           cache_dir=args.cache)
+        print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, {storage_line(res['storage'])}; trained on "
+              f"{res['train_images']} images in {res['train_s']:.1f} s; descriptors in {res['store']}")
         return 0
     res = train(args.dataset, out, fmt=args.format, images_dir=args.images, test_list=args.test_list,
                 descriptor=args.descriptor, r=args.r, clusters=args.clusters, precision=args.precision,

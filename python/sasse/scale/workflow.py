@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["LOCAL_THRESHOLD_IMAGES", "HANDSHAKE_TIMEOUT", "SILENCE_TIMEOUT", "SchedulerError", "resolve_scheduler",
-           "uses_store", "probe_scheduler", "connect", "completed", "result", "results", "scatter", "train_scaled"]
+           "uses_store", "probe_scheduler", "connect", "completed", "result", "results", "scatter", "train_scaled",
+           "store_plan", "build_landmarks", "refuse_store_options"]
 
 #: Above this many training images ``--scheduler auto`` starts a LocalCluster: at the
 #: default VLAD d = 1,024 that is 200 MB of float32 descriptors and about 15 minutes of
@@ -64,7 +65,8 @@ def resolve_scheduler(name: str, n_images: int) -> str:
     raise ValueError(f"scheduler must be auto, none, local or an address such as tcp://host:8786, got {name!r}")
 
 
-def uses_store(scheduler: str, dataset_path, fmt="auto", keep_stats=False, store_dir=None, dedupe=False) -> bool:
+def uses_store(scheduler: str, dataset_path, fmt="auto", keep_stats=False, store_dir=None, dedupe=False,
+               images_dir=None, test_list=None, skip_missing=False) -> bool:
     """Whether ``sasse train`` goes through a descriptor store (:func:`train_scaled`):
     asked for by ``--keep-stats`` or ``--store``, a scheduler other than none, or
     ``auto`` above the threshold; else the in-memory fit (:func:`sasse.workflow.train`)."""
@@ -77,7 +79,9 @@ def uses_store(scheduler: str, dataset_path, fmt="auto", keep_stats=False, store
 
         with warnings.catch_warnings():    # only counted here: the training's own load warns
             warnings.simplefilter("ignore", DatasetWarning)
-            scheduler = resolve_scheduler(scheduler, len(load_dataset(dataset_path, fmt, dedupe=dedupe).split("train")))
+            ds = load_dataset(dataset_path, fmt, dedupe=dedupe, images_dir=images_dir, test_list=test_list,
+                              skip_missing=skip_missing)
+            scheduler = resolve_scheduler(scheduler, len(ds.split("train")))
     return resolve_scheduler(scheduler, 0) != "none"
 
 
@@ -237,42 +241,155 @@ def connect(scheduler: str):
             yield client
 
 
-def train_scaled(dataset_path, out, *, estimator, descriptor, scheduler="auto", store_dir=None, fmt="auto",
-                 dtype="float16", keep_stats=False, descriptor_name=None, progress=False, log=print,
-                 dedupe=False) -> dict:
-    """Fit a Localizer through a descriptor store (resumable extraction, out-of-core fit).
+def refuse_store_options(option: str, scheduler="auto", keep_stats=False, store_dir=None) -> None:
+    """ValueError naming ``option`` (a route of ``sasse train`` that trains in memory) when
+    the out-of-core route is asked for too: ``keep_stats``, ``store_dir`` or a scheduler
+    other than auto and none."""
+    if keep_stats or store_dir is not None or scheduler not in ("auto", "none"):
+        raise ValueError(f"{option}: the out-of-core route (--scheduler local or an address, --store, --keep-stats) "
+                         f"trains on the dataset's images; leave out --scheduler, --store and --keep-stats")
 
-    The descriptor's codebook is fitted on the local features of at most
-    :data:`CODEBOOK_IMAGES` training images (evenly spaced), in this process.  ``dedupe``:
-    as :func:`sasse.datasets.load_dataset`'s."""
+
+def store_plan(*, paper=False, budget=None, objective="both", r=None, clusters=None, precision=None, encoding=None,
+               decoder=None, rotation=None, keep_stats=False, report=None, vlad_sizes=None, cache_dir=None,
+               map_budget=None, landmarks="none", log=None) -> dict:
+    """The fixed configuration (SASSE parameters) that the out-of-core route trains, from
+    the options of ``sasse train`` (:func:`sasse.workflow.train_plan`: the same rule as
+    the in-memory route, so both give the same model), or ValueError naming the option
+    that this route cannot honour:
+
+    * no configuration, ``budget``, ``report`` or ``vlad_sizes``: the in-memory route
+      selects a configuration on validation (:func:`sasse.selection.select_images`);
+      this route does not, so it asks for one (--paper or --encoding/--precision/--r/
+      --clusters/--rotation) or for ``--scheduler none``;
+    * ``cache_dir``: the in-memory route's feature cache; this route keeps its
+      descriptors in its store (``--store``), resumable;
+    * ``map_budget`` without ``landmarks``.
+
+    With ``keep_stats`` and no ``rotation``, the rotation is the canonical quaternion
+    (logged): ``sasse update`` keeps the quaternion arithmetic of the statistics."""
+    from sasse.workflow import train_plan
+
+    mode, plan = train_plan(paper=paper, budget=budget, objective=objective, r=r, clusters=clusters,
+                            precision=precision, encoding=encoding, decoder=decoder, rotation=rotation)
+    route = "the out-of-core route (--scheduler local or an address, --store, --keep-stats)"
+    if mode == "select" or report is not None or vlad_sizes is not None:
+        what = "--budget" if budget is not None else "--report" if report is not None else \
+            "--vlad-sizes" if vlad_sizes is not None else "no configuration"
+        raise ValueError(f"{what}: {route} trains a fixed configuration and does not run the selection; give "
+                         f"--paper or --encoding/--precision/--r/--clusters/--rotation, or --scheduler none to "
+                         f"select in memory")
+    if cache_dir is not None:
+        raise ValueError(f"--cache: {route} keeps its descriptors in its store (--store DIR, resumable), not in a "
+                         f"feature cache; leave out --cache")
+    if map_budget is not None and landmarks == "none":
+        raise ValueError("--map-budget needs --landmarks (auto, depth, sfm or triangulate)")
+    if keep_stats and rotation is None and plan.get("rotation", "quaternion") != "quaternion":
+        if log is not None:
+            log(f"--keep-stats: rotation quaternion instead of {plan['rotation']} (sasse update regresses quaternions; "
+                f"--rotation to choose)")
+        plan = {**plan, "rotation": "quaternion"}
+    return plan
+
+
+def train_scaled(dataset_path, out, *, descriptor, estimator=None, scheduler="auto", store_dir=None, fmt="auto",
+                 dtype="float16", keep_stats=False, descriptor_name=None, progress=False, log=print,
+                 dedupe=False, images_dir=None, test_list=None, skip_missing=False, landmarks="none",
+                 map_budget=None, seed=0, n_jobs=1, **options) -> dict:
+    """Fit a Localizer through a descriptor store (resumable extraction, out-of-core fit)
+    and save it to ``out``; the same model as :func:`sasse.workflow.train` with the same
+    fixed configuration (docs/architecture.md, "Training").
+
+    ``estimator``: a SASSE to fit, or None: the configuration from ``options`` (those of
+    :func:`store_plan`, which refuses what this route cannot honour), seeded ``seed``,
+    weights ``dtype``.  The descriptor's codebook is fitted on the local features of at
+    most :data:`CODEBOOK_IMAGES` training images (evenly spaced; all of them up to that),
+    in this process.  ``landmarks``: 'none', or a source of
+    :func:`sasse.landmarks.build.build_for_dataset`: the map is built from the training
+    images exactly as the in-memory route builds it (``map_budget``: chosen by
+    :func:`sasse.landmarks.budget.select_map`), and kept with ``keep_stats``.
+    ``dedupe``, ``images_dir``, ``test_list``, ``skip_missing``: as
+    :func:`sasse.datasets.load_dataset`'s; ``n_jobs``: processes of the codebook's and
+    the map's feature extraction (the store's runs on the scheduler's workers)."""
     from sasse.datasets import check_same_size, load_dataset
+    from sasse.estimator import SASSE
     from sasse.features.extract import extract
     from sasse.localizer import Localizer
+    from sasse.model_io import check_target
     from sasse.scale.extract import extract_to_store
     from sasse.scale.fit import fit_store
     from sasse.scale.incremental import save_with_stats
 
-    ds = load_dataset(dataset_path, fmt, dedupe=dedupe)
+    if estimator is None:
+        plan = store_plan(keep_stats=keep_stats, map_budget=map_budget, landmarks=landmarks, log=log, **options)
+        estimator = SASSE(**plan, random_state=seed, dtype=dtype)
+    elif options:
+        raise TypeError(f"train_scaled() takes configuration options or an estimator, not both: {sorted(options)}")
+    estimator.check_params()
+    check_target(out)
+    ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing,
+                      dedupe=dedupe)
     tr = ds.split("train")
     check_same_size(tr.image_paths)
+    if landmarks != "none":
+        from sasse.landmarks.build import landmark_camera
+
+        landmark_camera(tr)                # a camera the map can use, before extraction
     sched = resolve_scheduler(scheduler, len(tr))
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')}); scheduler {sched}")
     t0 = time.perf_counter()
     store = Path(store_dir) if store_dir is not None else Path(f"{out}.store")
     with connect(sched) as client:          # the scheduler is checked before any extraction
         pick = np.unique(np.linspace(0, len(tr) - 1, min(len(tr), CODEBOOK_IMAGES)).astype(int))
-        locs = extract([tr.image_paths[i] for i in pick], descriptor.local, progress=progress,
+        locs = extract([tr.image_paths[i] for i in pick], descriptor.local, n_jobs=n_jobs, progress=progress,
                        progress_desc="codebook features").descriptors
         descriptor.fit(locs)
+        del locs
         st = extract_to_store(tr.image_paths, tr.poses, descriptor, store, client=client, progress=progress,
                               log=log, dataset=ds.name)
         est = fit_store(st, estimator, client=client, keep_stats=keep_stats, log=log)
     loc = Localizer(est, descriptor)
+    if landmarks != "none":
+        loc.set_landmarks(build_landmarks(tr, landmarks, descriptor, map_budget=map_budget, seed=seed, n_jobs=n_jobs,
+                                          progress=progress, log=log))
     meta = {"descriptor_name": descriptor_name}
     if keep_stats:
         path = save_with_stats(loc, out, dtype=dtype, dataset=ds.name, metadata=meta)
     else:
         path = loc.save(out, dtype=dtype, dataset=ds.name, metadata=meta)
+    from sasse import model_io
+
     return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
-            "storage_bytes": loc.storage_bytes()["total"], "file_bytes": Path(path).stat().st_size,
-            "store": str(store)}
+            "storage_bytes": loc.storage_bytes()["total"], "storage": model_io.storage(loc),
+            "file_bytes": Path(path).stat().st_size, "store": str(store)}
+
+
+def build_landmarks(train, source, descriptor, *, map_budget=None, seed=0, n_jobs=1, cache_dir=None,
+                    progress=False, log=print):
+    """The landmark map of a training split as :func:`sasse.workflow.train` builds it
+    for a fixed configuration: from the descriptor's own RootSIFT when it is
+    ``vlad-rootsift-map`` (one extraction, the query's features), else the map's own;
+    ``map_budget``: its landmark count and PQ layout chosen by
+    :func:`sasse.landmarks.budget.select_map`, else :func:`build_for_dataset`."""
+    map_kw = {}
+    if descriptor.local.kind == "rootsift-map":
+        from sasse.features.extract import extract
+        from sasse.features.query import QueryFeatureExtractor
+
+        ex = extract(train.image_paths, QueryFeatureExtractor(descriptor.local), n_jobs=n_jobs, cache_dir=cache_dir,
+                     progress=progress, progress_desc="features")
+        map_kw = {"features": [(f.keypoints, f.descriptors) for f, _ in ex.descriptors],
+                  "max_features": descriptor.local.max_features}
+    if map_budget is not None:
+        from sasse.landmarks.budget import select_map
+        from sasse.selection import parse_bytes
+
+        budget = parse_bytes(map_budget)
+        lm, rep = select_map(train, budget, source=source, seed=seed, **map_kw)
+        c = rep["chosen"]
+        log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
+            f"bytes (budget {budget:,}, chosen on {rep['validation_frames']} validation frames)")
+        return lm
+    from sasse.landmarks.build import build_for_dataset
+
+    return build_for_dataset(train, source, log=log, seed=seed, **map_kw)[0]
