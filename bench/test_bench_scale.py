@@ -9,8 +9,8 @@ rooms), ``sasse.RECOMMENDED`` (thermometer b = 32, r = 20, k = 4), seed 0:
 - ``store_dask``: the same on a ``LocalCluster`` of 2 single-threaded worker processes
   (started once, outside the timing).
 
-All three use the LinearSVC router (``router="svm"`` for the store fits), so the
-difference is the statistics' path.  The streamed SGD router is timed separately.
+All three train the same LinearSVC router on the same rows (the partition rule is one
+for every route), so the difference is the statistics' path.
 
 Run:  python -m pytest bench/test_bench_scale.py --benchmark-only
 Out of core at 10^6 rows: bench/scale_out_of_core.py (bench/README.md).
@@ -59,7 +59,3 @@ def test_fit_store_in_process_n7000(benchmark, store):
 def test_fit_store_dask_n7000(benchmark, store, client):
     benchmark.pedantic(lambda: fit_store(store, est(), client=client, router="svm"), rounds=3, iterations=1)
 
-
-@pytest.mark.benchmark(group="scale-overhead")
-def test_fit_store_dask_sgd_router_n7000(benchmark, store, client):
-    benchmark.pedantic(lambda: fit_store(store, est(), client=client, router="sgd"), rounds=3, iterations=1)

@@ -102,8 +102,9 @@ def test_the_store_route_builds_the_same_landmark_map(scene, tmp_path, capsys):
     (["--r", "20", "--map-budget", "64KB"], r"--map-budget needs --landmarks"),
     (["--r", "20", "--features", "FEATURES"], r"--features: the out-of-core route .* trains on the dataset's "
                                               r"images; leave out --scheduler, --store and --keep-stats"),
-])
-@pytest.mark.parametrize("route", [["--keep-stats"], ["--store", "STORE"], ["--scheduler", "local"]])
+], ids=["no-configuration", "budget", "report", "vlad-sizes", "cache", "map-budget", "features"])
+@pytest.mark.parametrize("route", [["--keep-stats"], ["--store", "STORE"], ["--scheduler", "local"]],
+                         ids=["keep-stats", "store", "local"])
 def test_an_option_the_store_route_cannot_honour_is_refused(scene, tmp_path, capsys, extra, pattern, route):
     import re
 
