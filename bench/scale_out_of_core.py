@@ -7,9 +7,17 @@
    a fresh spawned process (``--scheduler none``: out of core in that process) and
    reports the wall time, the throughput and the process's peak resident memory
    (``ru_maxrss``); then the fitted exponent of time against n (least squares on logs).
+3. In the same process, the fit's floor over the same rows: one sequential read of the
+   store's shards (``read_s``) plus the float64 statistics, ``X^T X`` by BLAS ``dsyrk``
+   shard by shard (``syrk_s``), ``floor_s`` their sum; timed in a balanced order
+   (floor, fit, fit, floor: the medians are reported) with the load average beside it;
+   ``ratio`` = fit / floor; ``fit_stages_s``: the fit's own stage times (its log).
 
 Run (niced, on the shared machine):
     nice python bench/scale_out_of_core.py --store /tmp/sasse-bench-store
+Quick (10^5 x 1,024, the committed figure):
+    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 nice -n 10 python bench/scale_out_of_core.py \
+        --store /work/scratch/pipeline/bench-store --n 100000 --ns 100000 --json bench/results/scale-out-of-core-1e5.json
 """
 from __future__ import annotations
 
@@ -45,6 +53,23 @@ def generate(root, n, d, chunk, seed=0):
     return time.perf_counter() - t0
 
 
+def _floor(st):
+    """``(read_s, syrk_s)``: one sequential read of every shard's descriptors, and the
+    float64 ``X^T X`` of the same rows (BLAS dsyrk, upper triangle), shard by shard."""
+    from scipy.linalg.blas import dsyrk
+
+    t0 = time.perf_counter()
+    shards = [st.read(name)[0] for name, _ in st.shards]
+    read_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    G = np.zeros((st.dim, st.dim))
+    for X in shards:
+        G = dsyrk(1.0, np.asfortranarray(X, dtype=np.float64), beta=1.0, c=G, trans=1, lower=0, overwrite_c=1)
+    syrk_s = time.perf_counter() - t0
+    del shards
+    return read_s, syrk_s
+
+
 def _fit(root, n_shards, q):
     from sasse.estimator import SASSE
     from sasse.scale.fit import fit_store
@@ -52,10 +77,23 @@ def _fit(root, n_shards, q):
 
     st = DescriptorStore(root)
     st.shards = st.shards[:n_shards]
-    t0 = time.perf_counter()
-    est = fit_store(st, SASSE(r=20, n_clusters=4, encoding="thermometer", precision=32, random_state=0))
-    dt = time.perf_counter() - t0
-    q.put({"n": len(st), "fit_s": dt, "rows_per_s": len(st) / dt,
+    floors, fits, loads, stages = [], [], [], []
+    for step in ("floor", "fit", "fit", "floor"):           # balanced order
+        loads.append(os.getloadavg()[0])
+        if step == "floor":
+            floors.append(_floor(st))
+        else:
+            lines = []
+            t0 = time.perf_counter()
+            est = fit_store(st, SASSE(r=20, n_clusters=4, encoding="thermometer", precision=32, random_state=0),
+                            log=lines.append)
+            fits.append(time.perf_counter() - t0)
+            stages.append({ln.split()[1]: float(ln.split()[2]) for ln in lines if ln.startswith("fit: ")})
+    dt = float(np.median(fits))
+    read_s, syrk_s = (float(np.median([f[i] for f in floors])) for i in (0, 1))
+    q.put({"n": len(st), "d": st.dim, "fit_s": dt, "rows_per_s": len(st) / dt, "fit_runs_s": fits,
+           "read_s": read_s, "syrk_s": syrk_s, "floor_s": read_s + syrk_s, "ratio": dt / (read_s + syrk_s),
+           "floor_runs_s": [list(f) for f in floors], "loadavg_1min": loads, "fit_stages_s": stages,
            "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
            "part_sizes": [p.n_samples for p in est.parts_]})
 
@@ -84,6 +122,8 @@ def main():
         p.join()
         rows.append(row)
         print(json.dumps(row), flush=True)
+        print(f"n = {row['n']:,}: fit {row['fit_s']:.1f} s, floor {row['floor_s']:.1f} s (read {row['read_s']:.1f} + "
+              f"syrk {row['syrk_s']:.1f}): x{row['ratio']:.2f}", flush=True)
     if len(rows) > 1:
         slope = np.polyfit(np.log([r["n"] for r in rows]), np.log([r["fit_s"] for r in rows]), 1)[0]
         print(f"fit time ~ n^{slope:.2f} over n = {rows[0]['n']:,} .. {rows[-1]['n']:,}", flush=True)

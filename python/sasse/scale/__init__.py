@@ -3,9 +3,9 @@
 - :mod:`sasse.scale.store`: the chunked on-disk descriptor store (npy shards + manifest);
 - :mod:`sasse.scale.extract`: feature extraction as a Dask map over image shards,
   resumable;
-- :mod:`sasse.scale.fit`: :func:`fit_store`, the fit from a store, statistics as a Dask
-  tree reduction, partition by k-means on a sample or mini-batch k-means, router by a
-  streamed linear SVM;
+- :mod:`sasse.scale.fit`: :func:`fit_store`, the fit from a store by the estimator's
+  own stages (the in-memory partition rule and router), statistics as a Dask tree
+  reduction;
 - :mod:`sasse.scale.memory`: the memory a fit needs, checked before it runs;
 - :mod:`sasse.scale.incremental`: training statistics in the model file, ``update``,
   ``strip``.

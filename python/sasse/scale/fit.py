@@ -34,7 +34,7 @@ from sasse import estimator as _estimator
 from sasse.estimator import check_part_counts, check_rows, nearest_centre, partition_rows
 from sasse.pose import as_poses
 from sasse.scale.memory import check_fit_memory
-from sasse.scale.store import DescriptorStore, StoreError, read_shard
+from sasse.scale.store import DescriptorStore, read_shard
 from sasse.stats import PartStats, accumulate
 
 __all__ = ["fit_store", "TrainingStats", "ROUTERS"]
@@ -91,18 +91,9 @@ def _merge_stats(groups):
 
 def _shard_sample(spec, rows):
     """Rows ``rows`` of one shard's descriptors, read through a memory map (only their
-    pages are read); a damaged or resized file is a StoreError, as every read names it."""
+    pages are read)."""
     root, name, n, dim, _ = spec
-    path = os.path.join(root, f"{name}.x.npy")
-    try:
-        a = np.load(path, mmap_mode="r", allow_pickle=False)
-    except FileNotFoundError:
-        raise StoreError(path, "shard file missing") from None
-    except (OSError, ValueError, EOFError) as e:
-        raise StoreError(path, f"unreadable shard: {e}") from None
-    if a.shape != (n, dim) or a.dtype != np.float32:
-        raise StoreError(path, f"expected float32 {(n, dim)}, found {a.dtype} {a.shape}")
-    return np.array(a[rows])
+    return np.array(read_shard(root, name, dim, n, False, mmap=True)[0][rows])
 
 
 def _sample_rows(specs, rows_by_shard):
@@ -155,6 +146,22 @@ class _Runner:
         return self._results([self.client.compute(red)])[0]
 
 
+class _StageClock:
+    """``clock(stage)`` logs ``fit: <stage> <seconds since the previous call> s`` (no-op
+    without a log)."""
+
+    def __init__(self, log):
+        import time
+
+        self.log, self.now, self.t = log, time.perf_counter, time.perf_counter()
+
+    def __call__(self, stage):
+        if self.log is not None:
+            t = self.now()
+            self.log(f"fit: {stage} {t - self.t:.2f} s")
+            self.t = t
+
+
 def _check_choice(name, v, options):
     if v not in options:
         raise ValueError(f"{name} must be one of {options}, got {v!r}")
@@ -194,6 +201,7 @@ def fit_store(store, estimator=None, *, client=None, router="svm", labels=None, 
     specs = [(os.fspath(st.root), name, rows, d, None) for name, rows in st.shards]
     offsets = np.cumsum([0] + [rows for _, rows in st.shards])
 
+    clock = _StageClock(log)
     # Partition: SASSE.partition's stages, with the sample read from the shards.
     centers = Xs = sample_labels = None
     if labels is not None:
@@ -217,6 +225,7 @@ def fit_store(store, estimator=None, *, client=None, router="svm", labels=None, 
     check_part_counts(np.bincount(labels, minlength=k))
     specs = [s[:4] + (lab,) for s, lab in zip(specs, (labels[a:b] for a, b in zip(offsets[:-1], offsets[1:])))]
 
+    clock("partition")
     # Router.
     if given_router is not None:
         if given_router.shape != (k - 1, d + 1):
@@ -232,6 +241,7 @@ def fit_store(store, estimator=None, *, client=None, router="svm", labels=None, 
         router = est.fit_router(Xs, sample_labels, part_seeds[k])
     del Xs
 
+    clock("router")
     # Statistics (tree reduction) and the solve on the client.
     poses = est.pose_summaries(P, labels, k)
     stats = run.reduce_stats(specs, split_every, k=k, d=d, L=L, encoding=est.encoding, bits=spec.bits,
@@ -241,8 +251,10 @@ def fit_store(store, estimator=None, *, client=None, router="svm", labels=None, 
         centers = np.stack([s.mean_x for s in stats]) if est.cluster_on == "descriptors" else \
             np.stack([p.tsum / p.n for p in poses])
     check_X = _sample_rows(specs, _by_shard(check_rows(n), offsets))   # the save check's sample, as in memory
+    clock("statistics")
     est.solve(stats, poses, labels=labels, cluster_centers=centers, router=router,
               n_features=d, part_seeds=part_seeds, check_X=check_X)
+    clock("solve")
     if keep_stats:
         est.training_stats_ = TrainingStats(stats, poses, centers, router, labels, part_seeds, est.get_params())
     return est

@@ -174,13 +174,14 @@ def write_shard(root, name, X, poses=None):
         save_npy(root / f"{name}.poses.npy", np.ascontiguousarray(poses, dtype=np.float64))
 
 
-def read_shard(root, name, dim, rows, with_poses, x=True):
-    """Load and check one shard's arrays (a damaged or resized file is a StoreError)."""
+def read_shard(root, name, dim, rows, with_poses, x=True, mmap=False):
+    """Load and check one shard's arrays (a damaged or resized file is a StoreError);
+    ``mmap``: the descriptors as a read-only memory map (only the rows used are read)."""
     root = Path(root)
 
     def load(path, shape, dtype):
         try:
-            a = np.load(path, allow_pickle=False)
+            a = np.load(path, allow_pickle=False, mmap_mode="r" if mmap and dtype == np.float32 else None)
         except FileNotFoundError:
             raise StoreError(path, "shard file missing") from None
         except (OSError, ValueError, EOFError) as e:
