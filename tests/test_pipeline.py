@@ -116,3 +116,18 @@ def test_an_option_the_store_route_cannot_honour_is_refused(scene, tmp_path, cap
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and re.search(pattern, err), err
     assert list(tmp_path.iterdir()) == []          # no model, no store, no cluster output
+
+
+def test_the_default_command_above_the_auto_threshold_names_what_to_give(scene, tmp_path, capsys, monkeypatch):
+    """`sasse train DATA -o m.sasse` with no option: above the threshold --scheduler auto
+    takes the out-of-core route, which does not select; one line says so and what to give
+    (before: a silently different, fixed model)."""
+    import sasse.scale.workflow
+
+    monkeypatch.setattr(sasse.scale.workflow, "LOCAL_THRESHOLD_IMAGES", 10)
+    assert main(["train", str(scene), "-o", str(tmp_path / "m.sasse"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no configuration: --scheduler auto above 10 training images (the out-of-core " \
+        "route) trains a fixed configuration and does not run the selection; give --paper or " \
+        "--encoding/--precision/--r/--clusters/--rotation, or --scheduler none to select in memory" in err, err
+    assert list(tmp_path.iterdir()) == []

@@ -252,7 +252,8 @@ def refuse_store_options(option: str, scheduler="auto", keep_stats=False, store_
 
 def store_plan(*, paper=False, budget=None, objective="both", r=None, clusters=None, precision=None, encoding=None,
                decoder=None, rotation=None, keep_stats=False, report=None, vlad_sizes=None, cache_dir=None,
-               map_budget=None, landmarks="none", log=None) -> dict:
+               map_budget=None, landmarks="none", log=None,
+               route="the out-of-core route (--scheduler local or an address, --store, --keep-stats)") -> dict:
     """The fixed configuration (SASSE parameters) that the out-of-core route trains, from
     the options of ``sasse train`` (:func:`sasse.workflow.train_plan`: the same rule as
     the in-memory route, so both give the same model), or ValueError naming the option
@@ -267,12 +268,12 @@ def store_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
     * ``map_budget`` without ``landmarks``.
 
     With ``keep_stats`` and no ``rotation``, the rotation is the canonical quaternion
-    (logged): ``sasse update`` keeps the quaternion arithmetic of the statistics."""
+    (logged): ``sasse update`` keeps the quaternion arithmetic of the statistics.
+    ``route``: how the messages name the route."""
     from sasse.workflow import train_plan
 
     mode, plan = train_plan(paper=paper, budget=budget, objective=objective, r=r, clusters=clusters,
                             precision=precision, encoding=encoding, decoder=decoder, rotation=rotation)
-    route = "the out-of-core route (--scheduler local or an address, --store, --keep-stats)"
     if mode == "select" or report is not None or vlad_sizes is not None:
         what = "--budget" if budget is not None else "--report" if report is not None else \
             "--vlad-sizes" if vlad_sizes is not None else "no configuration"
@@ -321,6 +322,9 @@ def train_scaled(dataset_path, out, *, descriptor, estimator=None, scheduler="au
     from sasse.scale.incremental import save_with_stats
 
     if estimator is None:
+        if scheduler == "auto" and not keep_stats and store_dir is None:
+            options.setdefault("route", f"--scheduler auto above {LOCAL_THRESHOLD_IMAGES:,} training images "
+                                        f"(the out-of-core route)")
         plan = store_plan(keep_stats=keep_stats, map_budget=map_budget, landmarks=landmarks, log=log, **options)
         estimator = SASSE(**plan, random_state=seed, dtype=dtype)
     elif options:
