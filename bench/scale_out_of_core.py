@@ -55,18 +55,19 @@ def generate(root, n, d, chunk, seed=0):
 
 def _floor(st):
     """``(read_s, syrk_s)``: one sequential read of every shard's descriptors, and the
-    float64 ``X^T X`` of the same rows (BLAS dsyrk, upper triangle), shard by shard."""
+    float64 ``X^T X`` of the same rows (BLAS dsyrk, upper triangle), shard by shard (one
+    shard resident at a time, so the peak memory stays the fit's)."""
     from scipy.linalg.blas import dsyrk
 
-    t0 = time.perf_counter()
-    shards = [st.read(name)[0] for name, _ in st.shards]
-    read_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    G = np.zeros((st.dim, st.dim))
-    for X in shards:
+    read_s = syrk_s = 0.0
+    G = np.zeros((st.dim, st.dim), order="F")
+    for name, _ in st.shards:
+        t0 = time.perf_counter()
+        X = st.read(name)[0]
+        t1 = time.perf_counter()
         G = dsyrk(1.0, np.asfortranarray(X, dtype=np.float64), beta=1.0, c=G, trans=1, lower=0, overwrite_c=1)
-    syrk_s = time.perf_counter() - t0
-    del shards
+        t2 = time.perf_counter()
+        read_s, syrk_s = read_s + t1 - t0, syrk_s + t2 - t1
     return read_s, syrk_s
 
 
