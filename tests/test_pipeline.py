@@ -5,6 +5,8 @@ descriptor store, in this process (``--keep-stats``), on a LocalCluster
 (``--scheduler local``) and on a scheduler reached by its tcp address.  Reference: the
 in-memory model's predictions, compared with numpy on the same descriptors (sign-canonical
 quaternions, metres), and the options each route refuses (one line, exit 2, no file)."""
+from pathlib import Path
+
 import distributed            # the sasse[dask] extra is part of the test extra: no skip
 import numpy as np
 import pytest
@@ -12,6 +14,8 @@ import pytest
 from sasse import model_io
 from sasse.cli import main
 
+#: A dataset folder for the refusals, which come before the dataset is read (no rendering).
+STAIRS = Path(__file__).parent / "data" / "7scenes_stairs_sample"
 #: One fixed configuration, the same on every route.
 FIXED = ["--descriptor", "vlad-orb", "--r", "20", "--clusters", "2", "--rotation", "quaternion", "-q"]
 
@@ -50,6 +54,7 @@ def assert_same_predictions(a_path, b_path):
     assert a.descriptor_kind == b.descriptor_kind
 
 
+@pytest.mark.slow
 def test_keep_stats_in_this_process_equals_in_memory(scene, in_memory, tmp_path, capsys):
     out = tmp_path / "store.sasse"
     assert main(["train", str(scene), "-o", str(out), "--scheduler", "none", "--keep-stats", *FIXED]) == 0
@@ -105,29 +110,29 @@ def test_the_store_route_builds_the_same_landmark_map(scene, tmp_path, capsys):
 ], ids=["no-configuration", "budget", "report", "vlad-sizes", "cache", "map-budget", "features"])
 @pytest.mark.parametrize("route", [["--keep-stats"], ["--store", "STORE"], ["--scheduler", "local"]],
                          ids=["keep-stats", "store", "local"])
-def test_an_option_the_store_route_cannot_honour_is_refused(scene, tmp_path, capsys, extra, pattern, route):
+def test_an_option_the_store_route_cannot_honour_is_refused(tmp_path, capsys, extra, pattern, route):
     import re
 
     out = tmp_path / "m.sasse"
     sub = {"REPORT": str(tmp_path / "r.csv"), "CACHE": str(tmp_path / "cache"), "STORE": str(tmp_path / "st"),
            "FEATURES": str(tmp_path / "f.h5")}
-    args = [sub.get(a, a) for a in ["train", str(scene), "-o", str(out), *route, *extra]]
+    args = [sub.get(a, a) for a in ["train", str(STAIRS), "-o", str(out), *route, *extra]]
     assert main(args) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and re.search(pattern, err), err
     assert list(tmp_path.iterdir()) == []          # no model, no store, no cluster output
 
 
-def test_the_default_command_above_the_auto_threshold_names_what_to_give(scene, tmp_path, capsys, monkeypatch):
+def test_the_default_command_above_the_auto_threshold_names_what_to_give(tmp_path, capsys, monkeypatch):
     """`sasse train DATA -o m.sasse` with no option: above the threshold --scheduler auto
     takes the out-of-core route, which does not select; one line says so and what to give
     (before: a silently different, fixed model)."""
     import sasse.scale.workflow
 
-    monkeypatch.setattr(sasse.scale.workflow, "LOCAL_THRESHOLD_IMAGES", 10)
-    assert main(["train", str(scene), "-o", str(tmp_path / "m.sasse"), "-q"]) == 2
+    monkeypatch.setattr(sasse.scale.workflow, "LOCAL_THRESHOLD_IMAGES", 1)
+    assert main(["train", str(STAIRS), "-o", str(tmp_path / "m.sasse"), "-q"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "no configuration: --scheduler auto above 10 training images (the out-of-core " \
+    assert err.count("\n") == 1 and "no configuration: --scheduler auto above 1 training images (the out-of-core " \
         "route) trains a fixed configuration and does not run the selection; give --paper or " \
         "--encoding/--precision/--r/--clusters/--rotation, or --scheduler none to select in memory" in err, err
     assert list(tmp_path.iterdir()) == []
