@@ -33,8 +33,11 @@ __all__ = ["LOCAL_THRESHOLD_IMAGES", "HANDSHAKE_TIMEOUT", "SILENCE_TIMEOUT", "Sc
 #: extraction on one core (measured ~18 images/s a core for 640 x 480 RootSIFT-VLAD),
 #: where the cluster's start (a few seconds) no longer matters.
 LOCAL_THRESHOLD_IMAGES = 50_000
-#: Images whose local features fit the codebook (VLAD / GMM) of a scaled training run.
-CODEBOOK_IMAGES = 500
+#: Images whose local features fit the codebook (VLAD / GMM) of a scaled training run:
+#: all of them up to this many, which is the in-memory route's rule, so both routes fit
+#: the same codebook on scenes of up to 1,000 training images (the built-in scenes have
+#: 600); at most ~0.5 GB of RootSIFT (1,000 features of 128 float32 an image) held here.
+CODEBOOK_IMAGES = 1000
 
 #: Seconds a scheduler address has to accept the connection and answer the handshake.
 HANDSHAKE_TIMEOUT = 10.0
