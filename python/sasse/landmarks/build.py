@@ -9,11 +9,14 @@ pinhole part (fx fy cx cy).
 
 * **Depth**: each keypoint with a valid depth ``z`` (and no depth edge in its 3 x 3
   neighbourhood) gives ``X = R_wc z K^-1 [u, v, 1] + c``.
-* **Triangulation**: frames ``i`` and ``i + o`` (o in ``offsets``, same sequence) are
-  matched (ratio test); matches join into tracks (union-find over the observations);
-  a track seen in >= ``min_views`` frames is triangulated (linear DLT over all its
-  views, then checked) and kept when every view reprojects within ``max_reprojection``
-  pixels, in front of the camera, with a parallax of at least ``min_parallax_deg``.
+* **Triangulation** (:func:`triangulation_tracks`): frames ``i`` and ``i + o`` of a
+  sequence (o in ``offsets``) and each frame's nearest overlapping frames of the other
+  sequences are matched under the epipolar constraint of their known poses (ratio
+  test among the keypoints near the epipolar line, mutual); matches join into tracks
+  by a union-find that never puts two keypoints of one frame in a track; a track of
+  >= ``min_views`` frames is triangulated (N-view DLT, Gauss-Newton on the pixel
+  error), its worst view dropped while one reprojects beyond ``max_reprojection``
+  pixels or lies behind its camera, and kept with a parallax of >= ``min_parallax_deg``.
 * **Dedupe**: observations falling in the same ``voxel`` (metres) cell become one
   landmark at their mean position, with the descriptor nearest their mean (a medoid),
   seen by the union of their frames.
@@ -33,6 +36,8 @@ __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "
            "select_landmarks", "read_depth_png", "landmark_pool", "map_from_pool", "build_map",
            "build_for_dataset", "dataset_sources", "intrinsics_matrix", "landmark_camera", "undistorted",
            "SOURCES"]
+__all__ += ["triangulation_tracks", "triangulation_pairs", "triangulate_views", "fundamental_matrix",
+            "join_tracks"]
 
 
 #: SIFT contrast threshold of landmark features (OpenCV's default is 0.04): the demo
@@ -113,12 +118,37 @@ def landmarks_from_depth(features, depths, poses, K, *, max_edge: float = 0.05):
     return np.concatenate(P), np.concatenate(D), np.concatenate(F)
 
 
-def _match(d1, d2, ratio):
+def _match(d1, d2, ratio, kp1=None, kp2=None, F=None, max_epipolar: float = 2.0):
+    """(m, 2) indices of 2-NN ratio-test matches of d1 (n1, D) against d2 (n2, D).
+
+    With a fundamental matrix F (``x2^T F x1 = 0``, pixels) and the keypoints, matching
+    is guided: only keypoints of image 2 within ``max_epipolar`` pixels of the epipolar
+    line of a keypoint of image 1 are candidates (the ratio test's second neighbour
+    too), and a match must also be the nearest of its keypoint of image 2 among the
+    candidates (mutual)."""
     if len(d1) < 2 or len(d2) < 2:
         return np.zeros((0, 2), int)
-    m = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
-    pairs = [(a.queryIdx, a.trainIdx) for a, b in m if a.distance < ratio * b.distance]
-    return np.array(pairs, int).reshape(-1, 2)
+    if F is None:
+        m = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
+        pairs = [(a.queryIdx, a.trainIdx) for a, b in m if a.distance < ratio * b.distance]
+        return np.array(pairs, int).reshape(-1, 2)
+    a = np.asarray(d1, np.float32)
+    b = np.asarray(d2, np.float32)
+    D = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * (a @ b.T)
+    h1 = np.column_stack([kp1, np.ones(len(kp1))])
+    h2 = np.column_stack([kp2, np.ones(len(kp2))])
+    lines = h1 @ np.asarray(F, float).T                          # epipolar lines in image 2
+    dist = np.abs(lines @ h2.T) / np.maximum(np.hypot(lines[:, :1], lines[:, 1:2]), 1e-12)
+    D = np.where(dist <= max_epipolar, np.maximum(D, 0.0), np.inf)
+    rows = np.arange(len(a))
+    best = np.argmin(D, 1)
+    d_best = D[rows, best]
+    D[rows, best] = np.inf
+    d_second = D.min(1)
+    D[rows, best] = d_best
+    ok = np.isfinite(d_best) & (d_best < ratio * ratio * d_second)
+    ok &= np.argmin(D, 0)[best] == rows                          # mutual nearest within the bands
+    return np.column_stack([rows[ok], best[ok]])
 
 
 def _find(parent, i):
@@ -130,77 +160,204 @@ def _find(parent, i):
     return root
 
 
-def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(3, 6), ratio: float = 0.7,
-                                 max_reprojection: float = 1.5, min_parallax_deg: float = 2.0,
-                                 min_views: int = 3):
-    """World points triangulated from training frames with known poses.
+def fundamental_matrix(pose_1, pose_2, K) -> np.ndarray:
+    """F (3, 3) with ``x2^T F x1 = 0`` for pixels x1 of camera 1 and x2 of camera 2
+    (library poses: camera-to-world quaternion, centre; K (3, 3) shared):
+    ``F = K^-T [t]_x R K^-1`` with ``R = R_2^T R_1``, ``t = R_2^T (c_1 - c_2)``."""
+    (R1, c1), (R2, c2) = _camera(pose_1), _camera(pose_2)
+    R, t = R2.T @ R1, R2.T @ (c1 - c2)
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    Kinv = np.linalg.inv(_check_K(K))
+    return Kinv.T @ tx @ R @ Kinv
 
-    features: list of (keypoints, descriptors) in frame order; poses (T, 7); sequences
-    (T,) labels (frames are matched within a sequence only).  Returns (positions
-    (N, 3), descriptors (N, D) -- the medoid of the track's --, frames: list of N
-    arrays of the frames that see each point).
-    """
+
+def triangulation_pairs(poses, sequences, *, offsets=(1, 2, 4, 8), cross: int = 2,
+                        max_view_angle_deg: float = 30.0) -> np.ndarray:
+    """(m, 2) frame pairs (i < j) to match for triangulation: i and i + o of the same
+    sequence for o in ``offsets``, and for each frame the ``cross`` nearest frames (camera
+    centre distance) of *other* sequences whose optical axis is within
+    ``max_view_angle_deg`` of its own (overlapping views).  Ordered by offset first
+    (short, reliable baselines build the tracks), then cross-sequence pairs."""
+    poses = np.asarray(poses, float)
+    seq = np.asarray(sequences)
+    T = len(poses)
+    pairs = []
+    for o in offsets:
+        if o < 1:
+            raise ValueError(f"offsets must be >= 1 frames, got {o!r}")
+        i = np.arange(max(T - int(o), 0))
+        i = i[seq[i + o] == seq[i]]
+        pairs.append(np.column_stack([i, i + o]))
+    if cross > 0 and T > 1:
+        C = poses[:, 4:]
+        z = np.stack([_camera(p)[0][:, 2] for p in poses])
+        cos_max = np.cos(np.radians(max_view_angle_deg))
+        extra = []
+        for i in range(T):
+            cand = np.flatnonzero((seq != seq[i]) & (z @ z[i] >= cos_max))
+            if len(cand) == 0:
+                continue
+            d = np.linalg.norm(C[cand] - C[i], axis=1)
+            for j in cand[np.argsort(d, kind="stable")[:cross]]:
+                extra.append((min(i, j), max(i, j)))
+        if extra:
+            pairs.append(np.array(sorted(set(extra)), int))
+    pairs = np.concatenate(pairs) if pairs else np.zeros((0, 2), int)
+    _, first = np.unique(pairs, axis=0, return_index=True)
+    return pairs[np.sort(first)]
+
+
+def join_tracks(frame_of, matches) -> np.ndarray:
+    """Track label (n,) of n observations: union-find over ``matches`` (an iterable of
+    (m, 2) observation-index arrays, joined in order) that refuses a join putting two
+    observations of one frame (``frame_of`` (n,)) in a track; labels are root indices."""
+    frame_of = np.asarray(frame_of)
+    parent = list(range(len(frame_of)))
+    frames_of_root = {}                                          # root -> frames, for tracks of >= 2
+    for m in matches:
+        for a, b in np.asarray(m, int).reshape(-1, 2):
+            ra, rb = _find(parent, a), _find(parent, b)
+            if ra == rb:
+                continue
+            fa = frames_of_root.get(ra, {int(frame_of[ra])})
+            fb = frames_of_root.get(rb, {int(frame_of[rb])})
+            if fa & fb:
+                continue
+            parent[ra] = rb
+            frames_of_root[rb] = fa | fb
+            frames_of_root.pop(ra, None)
+    return np.array([_find(parent, i) for i in range(len(parent))], int)
+
+
+def triangulate_views(Ps, uv, *, iterations: int = 3) -> np.ndarray:
+    """X (3,) of one point seen in n >= 2 views: the linear N-view DLT (smallest right
+    singular vector of the stacked ``u P_3 - P_1``, ``v P_3 - P_2`` rows, each row
+    normalized), then ``iterations`` Gauss-Newton steps on the squared pixel
+    reprojection error.  Ps: (n, 3, 4) projection matrices K [R^T | -R^T c]; uv (n, 2)."""
+    Ps = np.asarray(Ps, float)
+    uv = np.asarray(uv, float)
+    A = np.concatenate([uv[:, :1] * Ps[:, 2] - Ps[:, 0], uv[:, 1:] * Ps[:, 2] - Ps[:, 1]])
+    A /= np.maximum(np.linalg.norm(A, axis=1, keepdims=True), 1e-300)
+    Xh = np.linalg.svd(A)[2][-1]
+    if abs(Xh[3]) < 1e-12:
+        return np.full(3, np.nan)
+    X = Xh[:3] / Xh[3]
+    for _ in range(iterations):
+        p = Ps[:, :, :3] @ X + Ps[:, :, 3]                       # (n, 3)
+        if (p[:, 2] <= 0).any():
+            break
+        r = (p[:, :2] / p[:, 2:] - uv).ravel()
+        # d(p_xy / p_z)/dX = (P_xy - (p_xy / p_z) P_z) / p_z
+        J = ((Ps[:, :2, :3] - (p[:, :2] / p[:, 2:])[:, :, None] * Ps[:, 2:3, :3]) / p[:, 2, None, None])
+        J = J.reshape(-1, 3)
+        try:
+            step = np.linalg.solve(J.T @ J, -J.T @ r)
+        except np.linalg.LinAlgError:
+            break
+        X = X + step
+        if np.linalg.norm(step) < 1e-9 * max(1.0, np.linalg.norm(X)):
+            break
+    return X
+
+
+def _reprojection(Ps, X, uv):
+    p = Ps[:, :, :3] @ X + Ps[:, :, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err = np.hypot(p[:, 0] / p[:, 2] - uv[:, 0], p[:, 1] / p[:, 2] - uv[:, 1])
+    return np.where(p[:, 2] > 0, err, np.inf)
+
+
+def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8), cross: int = 2,
+                         pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
+                         max_reprojection: float = 1.5, min_parallax_deg: float = 2.0, min_views: int = 3):
+    """Multi-view tracks of keypoints triangulated with known poses: (positions (N, 3),
+    tracks: list of N (frames, keypoint indices) int arrays of the views kept).
+
+    Frame pairs (:func:`triangulation_pairs`, or ``pairs`` (m, 2)) are matched with the
+    epipolar constraint of their known poses (:func:`_match`, ratio ``ratio``, band
+    ``max_epipolar`` px).  Matches join into tracks by union-find that never joins two
+    keypoints of one frame (such a merge is refused, the track stays consistent).  Each
+    track of >= ``min_views`` frames is triangulated (:func:`triangulate_views`); the
+    view reprojecting worst is dropped while any exceeds ``max_reprojection`` px (or is
+    behind its camera) and re-triangulated, down to ``min_views``; kept when its widest
+    pair of rays spans >= ``min_parallax_deg``."""
     K = _check_K(K)
     T = len(features)
+    poses = np.asarray(poses, float)
     if len(poses) != T or len(sequences) != T:
         raise ValueError(f"features, poses and sequences must have the same length, got "
                          f"{T}, {len(poses)}, {len(sequences)}")
+    if min_views < 2:
+        raise ValueError(f"min_views must be >= 2, got {min_views!r}")
+    if pairs is None:
+        pairs = triangulation_pairs(poses, sequences, offsets=offsets, cross=cross)
+    pairs = np.asarray(pairs, int).reshape(-1, 2)
+    if len(pairs) and (pairs.min() < 0 or pairs.max() >= T or (pairs[:, 0] == pairs[:, 1]).any()):
+        raise ValueError(f"pairs must be (m, 2) indices of two different frames in [0, {T}), got "
+                         f"{pairs[(pairs.min(1) < 0) | (pairs.max(1) >= T) | (pairs[:, 0] == pairs[:, 1])][0].tolist()}")
     start = np.cumsum([0] + [len(f[0]) for f in features])
-    parent = list(range(int(start[-1])))
-    for i in range(T):
-        for o in offsets:
-            j = i + o
-            if j >= T or sequences[j] != sequences[i]:
-                continue
-            for a, b in _match(features[i][1], features[j][1], ratio):
-                ra, rb = _find(parent, start[i] + a), _find(parent, start[j] + b)
-                if ra != rb:
-                    parent[ra] = rb
-    roots = np.array([_find(parent, i) for i in range(len(parent))], int)
     frame_of = np.repeat(np.arange(T), np.diff(start))
+
+    def matches():
+        for i, j in pairs:
+            F = fundamental_matrix(poses[i], poses[j], K)
+            m = _match(features[i][1], features[j][1], ratio, features[i][0], features[j][0], F, max_epipolar)
+            yield np.column_stack([start[i] + m[:, 0], start[j] + m[:, 1]])
+
+    roots = join_tracks(frame_of, matches())
+    cams = [_camera(p) for p in poses]
+    Pm = np.stack([K @ np.column_stack([R.T, -R.T @ c]) for R, c in cams]) if T else np.zeros((0, 3, 4))
     order = np.argsort(roots, kind="stable")
     groups = np.split(order, np.flatnonzero(np.diff(roots[order])) + 1) if len(order) else []
-    cams = [_camera(p) for p in poses]
-    Pm = [K @ np.column_stack([R.T, -R.T @ c]) for R, c in cams]
-    out_P, out_D, out_F = [], [], []
+    cos_min = np.cos(np.radians(min_parallax_deg))
+    out_P, out_T = [], []
     for g in groups:
+        if len(g) < min_views:
+            continue
         fr = frame_of[g]
-        if len(np.unique(fr)) < min_views or len(np.unique(fr)) != len(fr):
-            continue  # too short, or two features of one frame in a track (ambiguous)
         uv = np.stack([features[f][0][k - start[f]] for f, k in zip(fr, g)])
-        A = np.concatenate([np.stack([u * Pm[f][2] - Pm[f][0], v * Pm[f][2] - Pm[f][1]])
-                            for f, (u, v) in zip(fr, uv)])
-        X = np.linalg.svd(A)[2][-1]
-        if abs(X[3]) < 1e-12:
-            continue
-        X = X[:3] / X[3]
-        ok = True
-        rays = []
-        for f, (u, v) in zip(fr, uv):
-            R, c = cams[f]
-            xc = R.T @ (X - c)
-            if xc[2] <= 0:
-                ok = False
+        keep = np.ones(len(g), bool)
+        while True:
+            X = triangulate_views(Pm[fr[keep]], uv[keep])
+            err = _reprojection(Pm[fr[keep]], X, uv[keep]) if np.isfinite(X).all() else np.full(keep.sum(), np.inf)
+            if err.max() <= max_reprojection or keep.sum() <= min_views:
                 break
-            p = K @ xc
-            if np.hypot(p[0] / p[2] - u, p[1] / p[2] - v) > max_reprojection:
-                ok = False
-                break
-            rays.append((X - c) / np.linalg.norm(X - c))
-        if not ok:
+            keep[np.flatnonzero(keep)[np.argmax(err)]] = False
+        if not (err.max() <= max_reprojection):
             continue
-        rays = np.array(rays)
-        parallax = np.degrees(np.arccos(np.clip((rays @ rays.T).min(), -1, 1)))
-        if parallax < min_parallax_deg:
+        rays = X - np.array([cams[f][1] for f in fr[keep]])
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        if (rays @ rays.T).min() > cos_min:
             continue
-        desc = np.stack([features[f][1][k - start[f]] for f, k in zip(fr, g)])
         out_P.append(X)
-        out_D.append(desc[np.argmin(((desc - desc.mean(0)) ** 2).sum(1))])
-        out_F.append(np.unique(fr))
-    d = features[0][1].shape[1] if features else 128
+        out_T.append(np.stack([fr[keep], g[keep] - start[fr[keep]]]))
     if not out_P:
+        return np.zeros((0, 3)), []
+    return np.array(out_P), out_T
+
+
+def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2, 4, 8), cross: int = 2,
+                                 pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
+                                 max_reprojection: float = 1.5, min_parallax_deg: float = 2.0,
+                                 min_views: int = 3):
+    """World points triangulated from training frames with known poses
+    (:func:`triangulation_tracks`, the same parameters).
+
+    features: list of (keypoints, descriptors) in frame order; poses (T, 7); sequences
+    (T,) labels.  Returns (positions (N, 3), descriptors (N, D) -- the medoid of the
+    track's --, frames: list of N arrays of the frames that see each point).
+    """
+    P, tracks = triangulation_tracks(features, poses, sequences, K, offsets=offsets, cross=cross, pairs=pairs,
+                                     ratio=ratio, max_epipolar=max_epipolar, max_reprojection=max_reprojection,
+                                     min_parallax_deg=min_parallax_deg, min_views=min_views)
+    d = features[0][1].shape[1] if features else 128
+    if not tracks:
         return np.zeros((0, 3)), np.zeros((0, d), np.float32), []
-    return np.array(out_P), np.array(out_D, np.float32), out_F
+    out_D = []
+    for fr, k in tracks:
+        desc = np.stack([features[f][1][i] for f, i in zip(fr, k)])
+        out_D.append(desc[np.argmin(((desc - desc.mean(0)) ** 2).sum(1))])
+    return P, np.array(out_D, np.float32), [np.unique(fr) for fr, _ in tracks]
 
 
 def voxel_dedupe(positions, descriptors, frames, voxel: float = 0.02):

@@ -18,7 +18,7 @@ import numpy as np
 
 from sasse.pose import rotation_error_deg, translation_error
 
-__all__ = ["evaluate_refinement"]
+__all__ = ["evaluate_refinement", "holdout_split", "depth_consistency_error", "source_gap"]
 
 
 def _summary(name, P, truth, extra):
@@ -98,6 +98,145 @@ def evaluate_refinement(dataset, *, sources=("depth", "triangulate"), intrinsics
                  "ms_matching": 1e3 * float(np.median(tm)), "ms_ransac": 1e3 * float(np.median(tr)),
                  **{f"map_{k}": v for k, v in stats.items() if k != "source"}}))
     return rows, timing
+
+
+def holdout_split(sequences, *, fraction: float = 0.2, gap: int = 10):
+    """(fit indices, validation indices) of training frames in acquisition order: the
+    last ``fraction`` of each sequence held out, and the ``gap`` frames before each
+    held-out block dropped from the fit set, so that no near-duplicate neighbour of a
+    validation frame is mapped."""
+    seq = np.asarray(sequences)
+    if not (0 < fraction < 1):
+        raise ValueError(f"fraction must be in (0, 1), got {fraction!r}")
+    fit, val = [], []
+    for s in dict.fromkeys(seq.tolist()):
+        idx = np.flatnonzero(seq == s)
+        k = max(1, int(round(fraction * len(idx))))
+        val.append(idx[-k:])
+        fit.append(idx[:max(0, len(idx) - k - int(gap))])
+    fit, val = np.concatenate(fit), np.concatenate(val)
+    if fit.size == 0 or val.size == 0:
+        raise ValueError(f"cannot hold out {fraction:.0%} with a gap of {gap} frames from {len(seq)} frames")
+    return fit, val
+
+
+def depth_consistency_error(positions, frames, depths, poses, K) -> np.ndarray:
+    """Per landmark, the median over its observing frames of the distance (metres)
+    between the landmark and the surface point the frame's depth map shows at its
+    projection (nan where no observing frame has a valid depth there).  A landmark
+    from depth scores its back-projection noise, a triangulated one its error against
+    the rendered geometry.  positions (N, 3); frames: N arrays of frame indices;
+    depths: (h, w) arrays in metres (NaN invalid) per frame; poses (T, 7)."""
+    from sasse.pose import quat_to_rotmat
+
+    K = np.asarray(K, float)
+    Kinv = np.linalg.inv(K)
+    cams = [(quat_to_rotmat(np.asarray(p[:4], float)), np.asarray(p[4:], float)) for p in poses]
+    by_frame = {}
+    for n, fr in enumerate(frames):
+        for f in np.atleast_1d(fr):
+            by_frame.setdefault(int(f), []).append(n)
+    errs = [[] for _ in range(len(positions))]
+    for f, ids in by_frame.items():
+        R, c = cams[f]
+        X = np.asarray(positions, float)[ids]
+        xc = (X - c) @ R
+        p = xc @ K.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = p[:, :2] / p[:, 2:]
+        z = depths[f]
+        h, w = z.shape
+        ui, vi = np.round(uv[:, 0]), np.round(uv[:, 1])
+        ok = (xc[:, 2] > 0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        zs = np.full(len(ids), np.nan)
+        zs[ok] = z[vi[ok].astype(int), ui[ok].astype(int)]
+        surf = (np.column_stack([uv, np.ones(len(ids))]) @ Kinv.T) * zs[:, None] @ R.T + c
+        for n, e in zip(ids, np.linalg.norm(surf - X, axis=1)):
+            if np.isfinite(e):
+                errs[n].append(e)
+    return np.array([np.median(e) if e else np.nan for e in errs])
+
+
+def _share(data, feats, truth, threshold_m=0.05, threshold_deg=5.0):
+    """Share within the thresholds of frames localized over all landmarks (a frame that
+    is not refined counts as a failure), median errors of the refined ones."""
+    core, K = data.core(), data.K
+    size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
+    te = np.full(len(truth), np.inf)
+    re = np.full(len(truth), np.inf)
+    for k, ((kp, desc), pose) in enumerate(zip(feats, truth)):
+        r = core.localize(kp, desc, K, pose, restrict_to_prior=False, image_size=size)
+        if r["refined"]:
+            te[k] = translation_error(r["pose"][None, 4:], pose[None, 4:])[0]
+            re[k] = rotation_error_deg(r["pose"][None, :4], pose[None, :4])[0]
+    ok = np.isfinite(te)
+    return {"within_5cm_5deg": float(np.mean((te < threshold_m) & (re < threshold_deg))),
+            "within_2cm_2deg": float(np.mean((te < 0.02) & (re < 2))), "refined": float(ok.mean()),
+            "median_m": float(np.median(te)), "median_deg": float(np.median(re)), "frames": len(truth)}
+
+
+def source_gap(dataset, features, *, split: str = "validation", budget_bytes: int = 238_340,
+               layouts=((16, 4), (16, 6), (32, 6)), builders=None, seed: int = 0, log=print):
+    """Depth against triangulated landmarks at one byte budget, localized over all
+    landmarks.  features: :func:`~sasse.landmarks.build.rootsift` per frame of the
+    dataset (its order).  split 'validation' maps the fit frames of
+    :func:`holdout_split` on the training sequences and scores its held-out frames;
+    'test' maps every training frame and scores the test split.  builders: name ->
+    ``f(features, poses, sequences, intrinsics, depths)`` giving a
+    :func:`~sasse.landmarks.build.landmark_pool` (default 'depth' and 'triangulate').
+    For each PQ layout (m, bits) the budget gives the landmark count
+    (:func:`~sasse.landmarks.budget.landmarks_for_budget`, at most the pool).  Rows:
+    one per builder and layout, with the pool's size, the seconds to build it, its
+    depth-consistency error quantiles (:func:`depth_consistency_error`, metres) and the
+    share."""
+    from sasse.datasets.sevenscenes import depth_path
+    from sasse.landmarks.budget import landmarks_for_budget
+    from sasse.landmarks.build import landmark_pool, map_from_pool, read_depth_png
+
+    if split not in ("validation", "test"):
+        raise ValueError(f"split must be 'validation' or 'test', got {split!r}")
+    train = np.flatnonzero(dataset.splits == "train")
+    if split == "validation":
+        fit, ev = holdout_split(dataset.sequences[train])
+        fit, ev = train[fit], train[ev]
+    else:
+        fit, ev = train, np.flatnonzero(dataset.splits == "test")
+    intr = dict(dataset.intrinsics)
+    poses, seqs = dataset.poses[fit], dataset.sequences[fit]
+    depths = [read_depth_png(depth_path(dataset.image_paths[i])) for i in fit]
+    feats = [features[i] for i in fit]
+    if builders is None:
+        builders = {
+            "depth": lambda f, p, s, i, d: landmark_pool(f, p, s, i, source="depth", depths=d),
+            "triangulate": lambda f, p, s, i, d: landmark_pool(f, p, s, i, source="triangulate")}
+    rows = []
+    for name, build in builders.items():
+        t0 = time.perf_counter()
+        pool = build(feats, poses, seqs, intr, depths)
+        seconds = time.perf_counter() - t0
+        err = depth_consistency_error(pool[0], pool[2], depths, poses, np.array([[intr["fx"], 0, intr["cx"]],
+                                      [0, intr["fy"], intr["cy"]], [0, 0, 1]]))
+        e = err[np.isfinite(err)]
+        base = {"source": name, "split": split, "fit_frames": len(fit), "eval_frames": len(ev),
+                "pool_observations": int(pool[3]), "pool_landmarks": len(pool[0]), "build_s": seconds,
+                "median_views": float(np.median([len(f) for f in pool[2]])) if pool[2] else 0.0,
+                **{f"error_p{q}_m": float(np.percentile(e, q)) if len(e) else float("nan") for q in (50, 75, 90, 95)},
+                "error_over_5cm": float(np.mean(e > 0.05)) if len(e) else float("nan"),
+                "error_over_20cm": float(np.mean(e > 0.20)) if len(e) else float("nan")}
+        log(f"{dataset.name} {name}: pool {len(pool[0])} landmarks ({pool[3]} observations) in {seconds:.1f} s, "
+            f"depth-consistency error median {base['error_p50_m']:.4f} m, p90 {base['error_p90_m']:.4f} m")
+        for m, bits in layouts:
+            n = min(landmarks_for_budget(budget_bytes, m, bits), len(pool[0]))
+            data, stats = map_from_pool(pool, len(fit), intr, n_landmarks=n, pq_m=m, pq_bits=bits, seed=seed)
+            row = {**base, "pq": f"{m}x{bits}", "landmarks": stats["landmarks"],
+                   "map_bytes": int(data.storage_bytes()["total"]), "budget_bytes": int(budget_bytes),
+                   "frames_min_landmarks": stats["frames_min_landmarks"],
+                   "frames_median_landmarks": stats["frames_median_landmarks"],
+                   **_share(data, [features[i] for i in ev], dataset.poses[ev])}
+            log(f"  {m}x{bits}: {row['landmarks']} landmarks, {row['map_bytes']:,} B: "
+                f"{row['within_5cm_5deg']:.1%} within 5 cm / 5 deg, refined {row['refined']:.1%}")
+            rows.append(row)
+    return rows
 
 
 def main(argv=None):
