@@ -53,6 +53,15 @@ def module_at(rev: str):
     return mod
 
 
+def variant_pool(feats, poses, sequences, intrinsics, opts):
+    """landmark_pool's triangulation branch with other options (the built-in scenes'
+    camera has no distortion)."""
+    from sasse.landmarks.build import intrinsics_matrix, landmarks_from_triangulation, voxel_dedupe
+
+    P, D, F = landmarks_from_triangulation(feats, poses, sequences, intrinsics_matrix(intrinsics), **opts)
+    return (*voxel_dedupe(P, D, F), len(P))
+
+
 def main(argv=None):
     from sasse.datasets import load_7scenes
     from sasse.landmarks.build import landmark_pool
@@ -67,6 +76,9 @@ def main(argv=None):
     ap.add_argument("--budget", type=int, default=238_340, help="map bytes (the map's share of 256 kB in all)")
     ap.add_argument("--layouts", nargs="+", default=["16x4", "16x6", "32x6"], help="PQ m x bits")
     ap.add_argument("--sources", nargs="+", default=["depth", "triangulate"], choices=("depth", "triangulate"))
+    ap.add_argument("--variant", action="append", default=[], metavar="JSON",
+                    help="also a triangulation with these landmarks_from_triangulation options, e.g. "
+                         "'{\"max_uncertainty\": 0.02}' (repeatable)")
     ap.add_argument("--out", type=Path, default=None, help="rows as JSON")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
@@ -80,10 +92,17 @@ def main(argv=None):
         old = module_at(a.baseline_rev)
         builders[f"triangulate@{a.baseline_rev}"] = lambda f, p, s, i, d: old.landmark_pool(f, p, s, i,
                                                                                               source="triangulate")
+    for v in a.variant:
+        opts = json.loads(v)
+        builders[f"triangulate{json.dumps(opts, sort_keys=True)}"] = (
+            lambda f, p, s, i, d, opts=opts: variant_pool(f, p, s, i, opts))
     layouts = [tuple(int(v) for v in L.split("x")) for L in a.layouts]
     rows = source_gap(ds, feats, split=a.split, budget_bytes=a.budget, layouts=layouts, builders=builders,
                       log=lambda m: print(m, file=sys.stderr, flush=True))
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                            cwd=Path(__file__).resolve().parent).stdout.strip()
     meta = {"dataset": str(a.dataset), "split": a.split, "budget_bytes": a.budget, "command": " ".join(sys.argv),
+            "commit": commit,
             "loadavg": list(__import__("os").getloadavg())}
     text = json.dumps({"meta": meta, "rows": rows}, indent=1)
     if a.out:

@@ -134,21 +134,27 @@ def _match(d1, d2, ratio, kp1=None, kp2=None, F=None, max_epipolar: float = 2.0)
         return np.array(pairs, int).reshape(-1, 2)
     a = np.asarray(d1, np.float32)
     b = np.asarray(d2, np.float32)
-    D = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * (a @ b.T)
-    h1 = np.column_stack([kp1, np.ones(len(kp1))])
+    lines = np.column_stack([kp1, np.ones(len(kp1))]) @ np.asarray(F, float).T   # epipolar lines in image 2
+    lines /= np.maximum(np.hypot(lines[:, :1], lines[:, 1:2]), 1e-12)
     h2 = np.column_stack([kp2, np.ones(len(kp2))])
-    lines = h1 @ np.asarray(F, float).T                          # epipolar lines in image 2
-    dist = np.abs(lines @ h2.T) / np.maximum(np.hypot(lines[:, :1], lines[:, 1:2]), 1e-12)
-    D = np.where(dist <= max_epipolar, np.maximum(D, 0.0), np.inf)
-    rows = np.arange(len(a))
-    best = np.argmin(D, 1)
-    d_best = D[rows, best]
-    D[rows, best] = np.inf
-    d_second = D.min(1)
-    D[rows, best] = d_best
-    ok = np.isfinite(d_best) & (d_best < ratio * ratio * d_second)
-    ok &= np.argmin(D, 0)[best] == rows                          # mutual nearest within the bands
-    return np.column_stack([rows[ok], best[ok]])
+    r, c = np.nonzero(np.abs(lines.astype(np.float32) @ h2.T.astype(np.float32)) <= max_epipolar)
+    if len(r) == 0:
+        return np.zeros((0, 2), int)
+    d = ((a[r] - b[c]) ** 2).sum(1)                              # squared distances of the candidates only
+    o = np.lexsort((d, r))                                       # per row, nearest first
+    first = o[np.r_[True, r[o][1:] != r[o][:-1]]]
+    pos = np.searchsorted(r[o], r[first])
+    second = np.full(len(first), np.inf, np.float32)
+    has = (pos + 1 < len(o))
+    has[has] = r[o][pos[has] + 1] == r[first][has]
+    second[has] = d[o][pos[has] + 1]
+    ok = d[first] < ratio * ratio * second
+    oc = np.lexsort((d, c))                                      # per column, nearest first (mutual check)
+    col_best = np.full(len(b), -1)
+    head = oc[np.r_[True, c[oc][1:] != c[oc][:-1]]]
+    col_best[c[head]] = r[head]
+    ok &= col_best[c[first]] == r[first]
+    return np.column_stack([r[first][ok], c[first][ok]])
 
 
 def _find(parent, i):
@@ -211,22 +217,65 @@ def join_tracks(frame_of, matches) -> np.ndarray:
     """Track label (n,) of n observations: union-find over ``matches`` (an iterable of
     (m, 2) observation-index arrays, joined in order) that refuses a join putting two
     observations of one frame (``frame_of`` (n,)) in a track; labels are root indices."""
-    frame_of = np.asarray(frame_of)
+    frame_of = np.asarray(frame_of).tolist()
     parent = list(range(len(frame_of)))
     frames_of_root = {}                                          # root -> frames, for tracks of >= 2
     for m in matches:
-        for a, b in np.asarray(m, int).reshape(-1, 2):
+        for a, b in np.asarray(m, int).reshape(-1, 2).tolist():
             ra, rb = _find(parent, a), _find(parent, b)
             if ra == rb:
                 continue
-            fa = frames_of_root.get(ra, {int(frame_of[ra])})
-            fb = frames_of_root.get(rb, {int(frame_of[rb])})
-            if fa & fb:
+            fa = frames_of_root.get(ra) or {frame_of[ra]}
+            fb = frames_of_root.get(rb) or {frame_of[rb]}
+            if not fa.isdisjoint(fb):
                 continue
-            parent[ra] = rb
-            frames_of_root[rb] = fa | fb
-            frames_of_root.pop(ra, None)
+            if len(fa) < len(fb):                                # the smaller track joins the larger
+                ra, rb, fa, fb = rb, ra, fb, fa
+            parent[rb] = ra
+            fa |= fb
+            frames_of_root[ra] = fa
+            frames_of_root.pop(rb, None)
     return np.array([_find(parent, i) for i in range(len(parent))], int)
+
+
+def _triangulate_batch(Ps, uv, w, iterations: int = 3) -> np.ndarray:
+    """X (g, 3) of g points, each seen in v views with weights w (g, v) in {0, 1} (a view
+    of weight 0 is ignored): Ps (g, v, 3, 4), uv (g, v, 2).  See :func:`triangulate_views`."""
+    w2 = np.concatenate([w, w], 1)[..., None]
+    A = np.concatenate([uv[..., :1] * Ps[:, :, 2] - Ps[:, :, 0], uv[..., 1:] * Ps[:, :, 2] - Ps[:, :, 1]], 1)
+    A = w2 * A / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
+    Xh = np.linalg.svd(A, full_matrices=False)[2][:, -1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = np.where(np.abs(Xh[:, 3:]) > 1e-12, Xh[:, :3] / Xh[:, 3:], np.nan)
+    for _ in range(iterations):
+        p = np.einsum("gvij,gj->gvi", Ps[..., :3], X) + Ps[..., 3]          # (g, v, 3)
+        live = np.isfinite(X).all(1) & ((p[..., 2] > 0) | (w == 0)).all(1)
+        if not live.any():
+            break
+        z = np.where(w > 0, p[..., 2], 1.0)[..., None]
+        q = p[..., :2] / z
+        r = ((q - uv) * w[..., None]).reshape(len(X), -1)
+        # d(p_xy / p_z)/dX = (P_xy - (p_xy / p_z) P_z) / p_z
+        J = (Ps[:, :, :2, :3] - q[..., None] * Ps[:, :, 2:3, :3]) / z[..., None] * w[..., None, None]
+        J = J.reshape(len(X), -1, 3)
+        H = np.einsum("gki,gkj->gij", J, J) + 1e-12 * np.eye(3)
+        step = np.linalg.solve(H[live], -np.einsum("gki,gk->gi", J[live], r[live])[..., None])[..., 0]
+        X[live] += step
+    return X
+
+
+def _uncertainty(Ps, X, w) -> np.ndarray:
+    """Largest standard deviation (metres) of points X (g, 3) for 1 px of keypoint noise in
+    each of their views of weight 1: ``sqrt(lambda_max((J^T J)^-1))``, J the Jacobian of
+    the pixel reprojections (inf where J^T J is singular or a view is behind its camera)."""
+    p = np.einsum("gvij,gj->gvi", Ps[..., :3], X) + Ps[..., 3]
+    z = np.where(w > 0, p[..., 2], 1.0)[..., None]
+    q = p[..., :2] / z
+    J = ((Ps[:, :, :2, :3] - q[..., None] * Ps[:, :, 2:3, :3]) / z[..., None] * w[..., None, None]).reshape(len(X), -1, 3)
+    lam = np.linalg.eigvalsh(np.einsum("gki,gkj->gij", J, J))[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sd = 1.0 / np.sqrt(lam)
+    return np.where((lam > 0) & ((p[..., 2] > 0) | (w == 0)).all(1) & np.isfinite(X).all(1), sd, np.inf)
 
 
 def triangulate_views(Ps, uv, *, iterations: int = 3) -> np.ndarray:
@@ -236,40 +285,23 @@ def triangulate_views(Ps, uv, *, iterations: int = 3) -> np.ndarray:
     reprojection error.  Ps: (n, 3, 4) projection matrices K [R^T | -R^T c]; uv (n, 2)."""
     Ps = np.asarray(Ps, float)
     uv = np.asarray(uv, float)
-    A = np.concatenate([uv[:, :1] * Ps[:, 2] - Ps[:, 0], uv[:, 1:] * Ps[:, 2] - Ps[:, 1]])
-    A /= np.maximum(np.linalg.norm(A, axis=1, keepdims=True), 1e-300)
-    Xh = np.linalg.svd(A)[2][-1]
-    if abs(Xh[3]) < 1e-12:
-        return np.full(3, np.nan)
-    X = Xh[:3] / Xh[3]
-    for _ in range(iterations):
-        p = Ps[:, :, :3] @ X + Ps[:, :, 3]                       # (n, 3)
-        if (p[:, 2] <= 0).any():
-            break
-        r = (p[:, :2] / p[:, 2:] - uv).ravel()
-        # d(p_xy / p_z)/dX = (P_xy - (p_xy / p_z) P_z) / p_z
-        J = ((Ps[:, :2, :3] - (p[:, :2] / p[:, 2:])[:, :, None] * Ps[:, 2:3, :3]) / p[:, 2, None, None])
-        J = J.reshape(-1, 3)
-        try:
-            step = np.linalg.solve(J.T @ J, -J.T @ r)
-        except np.linalg.LinAlgError:
-            break
-        X = X + step
-        if np.linalg.norm(step) < 1e-9 * max(1.0, np.linalg.norm(X)):
-            break
-    return X
+    return _triangulate_batch(Ps[None], uv[None], np.ones((1, len(Ps))), iterations)[0]
 
 
-def _reprojection(Ps, X, uv):
-    p = Ps[:, :, :3] @ X + Ps[:, :, 3]
+def _reprojection(Ps, X, uv, w):
+    """Pixel errors (g, v) of points X (g, 3) in their views; inf behind a camera, 0 for a
+    view of weight 0."""
+    p = np.einsum("gvij,gj->gvi", Ps[..., :3], X) + Ps[..., 3]
     with np.errstate(divide="ignore", invalid="ignore"):
-        err = np.hypot(p[:, 0] / p[:, 2] - uv[:, 0], p[:, 1] / p[:, 2] - uv[:, 1])
-    return np.where(p[:, 2] > 0, err, np.inf)
+        err = np.hypot(p[..., 0] / p[..., 2] - uv[..., 0], p[..., 1] / p[..., 2] - uv[..., 1])
+    err = np.where((p[..., 2] > 0) & np.isfinite(err), err, np.inf)
+    return np.where(w > 0, err, 0.0)
 
 
 def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8), cross: int = 2,
                          pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
-                         max_reprojection: float = 1.5, min_parallax_deg: float = 2.0, min_views: int = 3):
+                         max_reprojection: float = 1.5, min_parallax_deg: float = 2.0, min_views: int = 3,
+                         max_uncertainty: float = np.inf):
     """Multi-view tracks of keypoints triangulated with known poses: (positions (N, 3),
     tracks: list of N (frames, keypoint indices) int arrays of the views kept).
 
@@ -280,7 +312,9 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
     track of >= ``min_views`` frames is triangulated (:func:`triangulate_views`); the
     view reprojecting worst is dropped while any exceeds ``max_reprojection`` px (or is
     behind its camera) and re-triangulated, down to ``min_views``; kept when its widest
-    pair of rays spans >= ``min_parallax_deg``."""
+    pair of rays spans >= ``min_parallax_deg`` and its position's largest standard
+    deviation for 1 px of keypoint noise (:func:`_uncertainty`) is <= ``max_uncertainty``
+    metres."""
     K = _check_K(K)
     T = len(features)
     poses = np.asarray(poses, float)
@@ -309,37 +343,50 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
     Pm = np.stack([K @ np.column_stack([R.T, -R.T @ c]) for R, c in cams]) if T else np.zeros((0, 3, 4))
     order = np.argsort(roots, kind="stable")
     groups = np.split(order, np.flatnonzero(np.diff(roots[order])) + 1) if len(order) else []
+    kp_all = np.concatenate([np.asarray(f[0], float).reshape(-1, 2) for f in features]) if T else np.zeros((0, 2))
+    groups = [g for g in groups if len(g) >= min_views]
     cos_min = np.cos(np.radians(min_parallax_deg))
-    out_P, out_T = [], []
-    for g in groups:
-        if len(g) < min_views:
-            continue
-        fr = frame_of[g]
-        uv = np.stack([features[f][0][k - start[f]] for f, k in zip(fr, g)])
-        keep = np.ones(len(g), bool)
-        while True:
-            X = triangulate_views(Pm[fr[keep]], uv[keep])
-            err = _reprojection(Pm[fr[keep]], X, uv[keep]) if np.isfinite(X).all() else np.full(keep.sum(), np.inf)
-            if err.max() <= max_reprojection or keep.sum() <= min_views:
-                break
-            keep[np.flatnonzero(keep)[np.argmax(err)]] = False
-        if not (err.max() <= max_reprojection):
-            continue
-        rays = X - np.array([cams[f][1] for f in fr[keep]])
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-        if (rays @ rays.T).min() > cos_min:
-            continue
-        out_P.append(X)
-        out_T.append(np.stack([fr[keep], g[keep] - start[fr[keep]]]))
-    if not out_P:
+    centres = np.array([c for _, c in cams]).reshape(-1, 3)
+    out = []
+    for v in np.unique([len(g) for g in groups]):
+        idx = np.array([g for g in groups if len(g) == v])                   # (n, v) observations
+        fr = frame_of[idx]
+        uv = kp_all[idx]
+        Ps = Pm[fr]
+        w = np.ones(idx.shape)
+        X = np.full((len(idx), 3), np.nan)
+        err = np.full(idx.shape, np.inf)
+        todo = np.arange(len(idx))
+        while len(todo):
+            X[todo] = _triangulate_batch(Ps[todo], uv[todo], w[todo])
+            err[todo] = _reprojection(Ps[todo], X[todo], uv[todo], w[todo])
+            worst = err[todo].argmax(1)
+            bad = err[todo, worst] > max_reprojection
+            todo, worst = todo[bad], worst[bad]
+            more = w[todo].sum(1) > min_views
+            todo, worst = todo[more], worst[more]
+            w[todo, worst] = 0.0                                               # drop the worst view, again
+        ok = (err.max(1) <= max_reprojection) & np.isfinite(X).all(1)
+        rays = X[:, None, :] - centres[fr]
+        rays /= np.maximum(np.linalg.norm(rays, axis=2, keepdims=True), 1e-300)
+        cos = np.einsum("gvi,gui->gvu", rays, rays)
+        cos = np.where((w[:, :, None] > 0) & (w[:, None, :] > 0), cos, 1.0)
+        ok &= cos.min((1, 2)) <= cos_min
+        if np.isfinite(max_uncertainty) and ok.any():
+            ok[ok] &= _uncertainty(Ps[ok], X[ok], w[ok]) <= max_uncertainty
+        for k in np.flatnonzero(ok):
+            keep = w[k] > 0
+            out.append((idx[k, keep].min(), X[k], np.stack([fr[k, keep], idx[k, keep] - start[fr[k, keep]]])))
+    out.sort(key=lambda t: t[0])                                              # deterministic: by first observation
+    if not out:
         return np.zeros((0, 3)), []
-    return np.array(out_P), out_T
+    return np.array([x for _, x, _ in out]), [t for _, _, t in out]
 
 
 def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2, 4, 8), cross: int = 2,
                                  pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
                                  max_reprojection: float = 1.5, min_parallax_deg: float = 2.0,
-                                 min_views: int = 3):
+                                 min_views: int = 3, max_uncertainty: float = np.inf):
     """World points triangulated from training frames with known poses
     (:func:`triangulation_tracks`, the same parameters).
 
@@ -349,7 +396,8 @@ def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2
     """
     P, tracks = triangulation_tracks(features, poses, sequences, K, offsets=offsets, cross=cross, pairs=pairs,
                                      ratio=ratio, max_epipolar=max_epipolar, max_reprojection=max_reprojection,
-                                     min_parallax_deg=min_parallax_deg, min_views=min_views)
+                                     min_parallax_deg=min_parallax_deg, min_views=min_views,
+                                     max_uncertainty=max_uncertainty)
     d = features[0][1].shape[1] if features else 128
     if not tracks:
         return np.zeros((0, 3)), np.zeros((0, d), np.float32), []
