@@ -16,6 +16,7 @@ run from the repository) as a third source, e.g. the code before a change.
 import argparse
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 import time
@@ -97,17 +98,20 @@ def main(argv=None):
         builders[f"triangulate{json.dumps(opts, sort_keys=True)}"] = (
             lambda f, p, s, i, d, opts=opts: variant_pool(f, p, s, i, opts))
     layouts = [tuple(int(v) for v in L.split("x")) for L in a.layouts]
-    rows = source_gap(ds, feats, split=a.split, budget_bytes=a.budget, layouts=layouts, builders=builders,
-                      log=lambda m: print(m, file=sys.stderr, flush=True))
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=Path(__file__).resolve().parent).stdout.strip()
     meta = {"dataset": str(a.dataset), "split": a.split, "budget_bytes": a.budget, "command": " ".join(sys.argv),
-            "commit": commit,
-            "loadavg": list(__import__("os").getloadavg())}
-    text = json.dumps({"meta": meta, "rows": rows}, indent=1)
-    if a.out:
-        a.out.write_text(text + "\n")
-    print(text)
+            "commit": commit}
+
+    def save(rows):
+        meta["loadavg"] = list(os.getloadavg())
+        if a.out:
+            a.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
+
+    rows = source_gap(ds, feats, split=a.split, budget_bytes=a.budget, layouts=layouts, builders=builders,
+                      log=lambda m: print(m, file=sys.stderr, flush=True), on_row=save)
+    save(rows)
+    print(json.dumps({"meta": meta, "rows": rows}, indent=1))
 
 
 if __name__ == "__main__":

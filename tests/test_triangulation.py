@@ -279,3 +279,23 @@ def test_bad_input_is_refused_with_a_message_naming_it():
         triangulation_tracks(feats, poses[:3], seqs, K)
     with pytest.raises(ValueError, match=r"K must have shape \(3, 3\), got \(2, 2\)"):
         triangulation_tracks(feats, poses, seqs, np.eye(2))
+
+
+def test_uncertainty_matches_a_finite_difference_jacobian_and_filters_the_worst_points():
+    from sasse.landmarks.build import _uncertainty
+
+    rng = np.random.default_rng(10)
+    X, poses, seqs, feats, ids = _scene(rng, n_frames=8, n_sequences=1)
+    Ps = np.stack([_projection(p) for p in poses])
+    for x in X[:5]:
+        # reference: central differences of cv2.projectPoints in every view
+        J = np.concatenate([np.stack([(_project((x + h)[None], p)[0][0] - _project((x - h)[None], p)[0][0]) / 2e-6
+                                      for h in 1e-6 * np.eye(3)], 1) for p in poses])
+        ref = np.sqrt(np.linalg.eigvalsh(np.linalg.inv(J.T @ J)).max())
+        got = _uncertainty(Ps[None], x[None], np.ones((1, len(poses))))[0]
+        assert got == pytest.approx(ref, rel=1e-4)
+    P0, t0 = triangulation_tracks(feats, poses, seqs, K, min_parallax_deg=1.0)
+    P1, t1 = triangulation_tracks(feats, poses, seqs, K, min_parallax_deg=1.0, max_uncertainty=0.05)
+    e0 = np.linalg.norm(P0 - X[[ids[fr[0]][k[0]] for fr, k in t0]], axis=1)
+    e1 = np.linalg.norm(P1 - X[[ids[fr[0]][k[0]] for fr, k in t1]], axis=1)
+    assert 0.5 * len(P0) < len(P1) < len(P0) and e1.max() < e0.max() and np.quantile(e1, 0.95) < np.quantile(e0, 0.95)

@@ -176,7 +176,7 @@ def _share(data, feats, truth, threshold_m=0.05, threshold_deg=5.0):
 
 
 def source_gap(dataset, features, *, split: str = "validation", budget_bytes: int = 238_340,
-               layouts=((16, 4), (16, 6), (32, 6)), builders=None, seed: int = 0, log=print):
+               layouts=((16, 4), (16, 6), (32, 6)), builders=None, seed: int = 0, log=print, on_row=None):
     """Depth against triangulated landmarks at one byte budget, localized over all
     landmarks.  features: :func:`~sasse.landmarks.build.rootsift` per frame of the
     dataset (its order).  split 'validation' maps the fit frames of
@@ -188,7 +188,7 @@ def source_gap(dataset, features, *, split: str = "validation", budget_bytes: in
     (:func:`~sasse.landmarks.budget.landmarks_for_budget`, at most the pool).  Rows:
     one per builder and layout, with the pool's size, the seconds to build it, its
     depth-consistency error quantiles (:func:`depth_consistency_error`, metres) and the
-    share."""
+    share.  ``on_row(rows)`` is called after each row (to save partial results)."""
     from sasse.datasets.sevenscenes import depth_path
     from sasse.landmarks.budget import landmarks_for_budget
     from sasse.landmarks.build import landmark_pool, map_from_pool, read_depth_png
@@ -236,6 +236,8 @@ def source_gap(dataset, features, *, split: str = "validation", budget_bytes: in
             log(f"  {m}x{bits}: {row['landmarks']} landmarks, {row['map_bytes']:,} B: "
                 f"{row['within_5cm_5deg']:.1%} within 5 cm / 5 deg, refined {row['refined']:.1%}")
             rows.append(row)
+            if on_row is not None:
+                on_row(rows)
     return rows
 
 
