@@ -7,6 +7,8 @@
 #include "sasse/encoding.hpp"
 #include "sasse/format.hpp"
 #include "sasse/landmarks.hpp"
+#include "sasse/localizer.hpp"
+#include "sasse/tracker.hpp"
 #include "sasse/model.hpp"
 #include "sasse/p3p.hpp"
 #include "sasse/pgo.hpp"

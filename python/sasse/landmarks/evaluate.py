@@ -78,16 +78,19 @@ def evaluate_refinement(dataset, *, sources=("depth", "triangulate"), intrinsics
         timing[f"build_{src}_s"] = time.perf_counter() - t0
         core = data.core()
         K = data.K
+        from sasse._core.landmarks import LandmarkQueryOptions
+
         for r in restrict:
             out, tm, tr, ref, inl = [], [], [], [], []
             for (kp, desc), prior in zip(q_feats, priors):
-                res = core.localize(kp, desc, K, prior, restrict_to_prior=r, retry_all=False,
-                                    image_size=(int(intr["width"]), int(intr["height"])))
-                out.append(res["pose"])
-                tm.append(res["seconds_matching"])
-                tr.append(res["seconds_ransac"])
-                ref.append(res["refined"])
-                inl.append(res["num_inliers"])
+                res = core.localize(kp, desc, K, prior, LandmarkQueryOptions(
+                    restrict_to_prior=r, retry_all=False, image_width=int(intr["width"]),
+                    image_height=int(intr["height"])))
+                out.append(res.pose)
+                tm.append(res.seconds_matching)
+                tr.append(res.seconds_ransac)
+                ref.append(res.refined)
+                inl.append(res.num_inliers)
             rows.append(_summary(
                 f"SASSE + {src} landmarks" + (" (prior-restricted)" if r else " (all landmarks)"),
                 np.array(out), truth,
@@ -160,15 +163,18 @@ def depth_consistency_error(positions, frames, depths, poses, K) -> np.ndarray:
 def _share(data, feats, truth, threshold_m=0.05, threshold_deg=5.0):
     """Share within the thresholds of frames localized over all landmarks (a frame that
     is not refined counts as a failure), median errors of the refined ones."""
+    from sasse._core.landmarks import LandmarkQueryOptions
+
     core, K = data.core(), data.K
-    size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
+    options = LandmarkQueryOptions(restrict_to_prior=False, image_width=int(data.intrinsics["width"]),
+                                   image_height=int(data.intrinsics["height"]))
     te = np.full(len(truth), np.inf)
     re = np.full(len(truth), np.inf)
     for k, ((kp, desc), pose) in enumerate(zip(feats, truth)):
-        r = core.localize(kp, desc, K, pose, restrict_to_prior=False, image_size=size)
-        if r["refined"]:
-            te[k] = translation_error(r["pose"][None, 4:], pose[None, 4:])[0]
-            re[k] = rotation_error_deg(r["pose"][None, :4], pose[None, :4])[0]
+        r = core.localize(kp, desc, K, pose, options)
+        if r.refined:
+            te[k] = translation_error(r.pose[None, 4:], pose[None, 4:])[0]
+            re[k] = rotation_error_deg(r.pose[None, :4], pose[None, :4])[0]
     ok = np.isfinite(te)
     return {"within_5cm_5deg": float(np.mean((te < threshold_m) & (re < threshold_deg))),
             "within_2cm_2deg": float(np.mean((te < 0.02) & (re < 2))), "refined": float(ok.mean()),
