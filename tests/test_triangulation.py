@@ -205,6 +205,7 @@ def test_tracks_recover_known_points_across_sequences():
     assert D2.shape == (len(P), 32) and [f.tolist() for f in F2] == [sorted(fr.tolist()) for fr, _ in tracks]
 
 
+@pytest.mark.slow
 def test_outlier_observations_are_dropped_from_their_tracks():
     """Keypoints moved 4-15 px off their point in a quarter of the frames (as a wrong
     match on the epipolar line would be): no kept view is one of them, and the
