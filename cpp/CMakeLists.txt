@@ -54,6 +54,7 @@ add_library(sasse
   src/p3p.cpp
   src/pose_refinement.cpp
   src/landmarks.cpp
+  src/binary_landmarks.cpp
   src/camera.cpp
   src/localizer.cpp
   src/tracker.cpp)

@@ -168,9 +168,9 @@ def test_vlad_section_accepts_the_new_kind_codes():
     enc = _core.VladEncoder(C, local=3)
     assert enc.local == 3
     assert _core.VladEncoder.from_section(enc.to_section()).local == 3
-    with pytest.raises(ValueError, match=r"local feature kind must be one of 0 \(sift\).*5 \(rootsift-map\) or a "
-                                         r"user code >= 256, got 6"):
-        _core.VladEncoder(C, local=6)
+    with pytest.raises(ValueError, match=r"local feature kind must be one of 0 \(sift\).*5 \(rootsift-map\), "
+                                         r"6 \(rootsift-map-clahe\) or a user code >= 256, got 7"):
+        _core.VladEncoder(C, local=7)
 
 
 # --------------------------------------------------------------- experiment
@@ -194,10 +194,14 @@ def test_latency_experiment_end_to_end(tiny_scene, tmp_path):
     names = [t["descriptor"] for t in sec.data["test_rows"]]
     assert set(PRESETS) <= set(names) <= set(PRESETS) | {"default (vlad-rootsift)", "fast candidate"}
     assert all(np.isfinite(t["test_t_m"]) for t in sec.data["test_rows"])
-    # validation is the last training sequence, disjoint from the fitted frames and the test split
+    # validation by the one rule (two training sequences: blocks of each with a gap), disjoint
+    # from the fitted frames and the test split
+    from sasse.selection import validation_split
+
     ctx = res["context"]
     fit, val = carve_validation(ctx.dataset, ctx.train_idx)
-    assert set(ctx.dataset.sequences[val]) == {"seq-02"} and not set(fit) & set(val)
+    tr, va, _ = validation_split(ctx.train_idx.size, ctx.dataset.sequences[ctx.train_idx])
+    assert np.array_equal(val, ctx.train_idx[va]) and not set(fit) & set(val)
     assert not set(val) & set(ctx.test_idx)
 
 

@@ -257,27 +257,8 @@ def _look(rng):
 
 
 @pytest.fixture(scope="module")
-def synthetic_loc():
-    from sasse.landmarks.mapfile import LandmarkMapData
-    from sasse.landmarks.pq import encode_pq, train_pq
-
-    rng = np.random.default_rng(11)
-    n = 600
-    P = np.column_stack([rng.uniform(-3.5, 3.5, n), rng.uniform(-2.6, 2.6, n), rng.uniform(3.5, 4.5, n)])
-    D = np.abs(rng.normal(size=(n, 128))).astype(np.float32)
-    D /= np.linalg.norm(D, axis=1, keepdims=True)
-    C = train_pq(D, 16, 6)
-    intr = {"fx": 500.0, "fy": 500.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}
-    data = LandmarkMapData.from_arrays(P, encode_pq(C, D), C, intr, feature="rootsift-map", max_features=1000)
-    X = rng.normal(size=(80, 256))
-    poses = np.zeros((80, 7))
-    poses[:, 0] = 1.0
-    poses[:, 4:] = rng.normal(size=(80, 3)) * 0.05
-    est = sasse.SASSE(r=8, encoding="continuous", random_state=0).fit(X, poses)
-    vlad = VLAD(n_clusters=2).set_codebook(np.abs(rng.normal(size=(2, 128))).astype(np.float32))
-    loc = sasse.Localizer(est, ImageDescriptor(LocalFeatures("rootsift-map", 1000), vlad))
-    loc.set_landmarks(data)
-    return loc, P, D
+def synthetic_loc(wall_localizer):
+    return wall_localizer(11, 600, 3.5)
 
 
 ALL = LocalizerOptions(landmarks=LandmarkQueryOptions(restrict_to_prior=False))
@@ -493,3 +474,70 @@ def test_cli_localize_camera_and_query_lists(synthetic_loc, tmp_path, capsys):
     line = capsys.readouterr().out.strip().splitlines()[1].split()
     want = sasse.load(model).localize(str(img), camera="PINHOLE 800 600 780 780 399.5 299.5").pose
     np.testing.assert_allclose([float(v) for v in line[1:]], want, atol=1e-5)
+
+
+def test_cli_localize_reads_hloc_query_lists_with_intrinsics(synthetic_loc, tmp_path, capsys):
+    loc, _, _ = synthetic_loc
+    model = loc.save(tmp_path / "m.sasse")
+    cv2.imwrite(str(tmp_path / "big.png"), cv2.resize(make_canvas(3, 240, 320), (800, 600)))
+    cv2.imwrite(str(tmp_path / "native.png"), cv2.resize(make_canvas(4, 240, 320), MAP_SIZE))
+    cam = "PINHOLE 800 600 780 780 399.5 299.5"
+    lst = tmp_path / "queries.txt"
+    lst.write_text(f"# hloc query list\nbig.png {cam}\nnative.png\n")
+    out = tmp_path / "poses.txt"
+    assert main(["localize", str(model), "--test-list", str(lst), "--output", str(out)]) == 0
+    capsys.readouterr()
+    rows = [ln.split() for ln in out.read_text().splitlines() if not ln.startswith("#")]
+    assert [Path(r[0]).name for r in rows] == ["big.png", "native.png"]
+    # the list's camera is the first image's own: the same as camera= in Python
+    from sasse.results import world_to_camera
+
+    want = world_to_camera(np.array([sasse.load(model).localize(str(tmp_path / "big.png"), camera=cam).pose]))[0]
+    np.testing.assert_allclose([float(v) for v in rows[0][1:]], want, atol=1e-5)
+    lst.write_text("big.png PINHOLE 800 600 -780 780 399.5 299.5\n")
+    assert main(["localize", str(model), "--test-list", str(lst)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "queries.txt:1: big.png" in err[0] and "fx" in err[0]
+
+
+@pytest.mark.slow
+def test_a_list_of_images_in_processes_and_through_the_cache(synthetic_loc, tmp_path):
+    """localize(list, n_jobs=2, cache_dir=) gives the poses of the one-by-one queries, and
+    a second run reads every image's features from the cache."""
+    from sasse.features.query import QueryFeatureExtractor
+
+    loc, _, _ = synthetic_loc
+    paths = []
+    for k in range(3):
+        p = tmp_path / f"q{k}.png"
+        cv2.imwrite(str(p), cv2.resize(make_canvas(k, 240, 320), MAP_SIZE))
+        paths.append(str(p))
+    one = [loc.localize(p) for p in paths]
+    for run in range(2):
+        batch = loc.localize(paths, n_jobs=2, cache_dir=tmp_path / "cache")
+        for a, b in zip(one, batch):
+            np.testing.assert_array_equal(a.pose, b.pose)
+            np.testing.assert_array_equal(a.prior, b.prior)
+            assert a.num_matches == b.num_matches and b.seconds_features > 0
+    assert len(list((tmp_path / "cache").glob("*.npz"))) == 3
+    # the cached layout keeps float64 keypoints exactly (two float32 parts)
+    qf = QueryFeatureExtractor(loc.extractor, None, loc.mapping_camera)
+    kp, desc, size, _ = qf.extract(paths[0])
+    f, seconds = qf.compute(paths[0])
+    np.testing.assert_array_equal(f.keypoints, kp)
+    np.testing.assert_array_equal(f.descriptors, desc)
+    assert f.image_size == size == MAP_SIZE and seconds > 0
+
+
+@pytest.mark.parametrize("mode, restrict, retry", [("all", False, False), ("prior", True, False),
+                                                   ("prior then all", True, True), (None, True, True)])
+def test_default_options_take_the_candidate_mode_the_map_search_chose(synthetic_loc, tmp_path, mode, restrict, retry):
+    """A file's map-search record (what sasse train stores) sets the default candidates;
+    without one the defaults are the C++ header's (restrict_to_prior, retry_all true)."""
+    loc, _, _ = synthetic_loc
+    meta = {} if mode is None else {"map_search": {"mode": mode}}
+    path = loc.save(tmp_path / "m.sasse", metadata=meta)
+    opts = sasse.load(path).default_options
+    assert (opts.landmarks.restrict_to_prior, opts.landmarks.retry_all) == (restrict, retry)
+    assert opts.landmarks.ratio == LandmarkQueryOptions().ratio      # the rest stays the header's
+    assert (loc.default_options.landmarks.restrict_to_prior, loc.default_options.landmarks.retry_all) == (True, True)

@@ -7,7 +7,6 @@ import pytest
 
 import sasse
 from sasse import _core
-from sasse.features import ImageDescriptor, LocalFeatures, VLAD
 from sasse.localizer import Features, LandmarkQueryOptions, LocalizerOptions, TrackerOptions
 from sasse.pose import quat_to_rotmat, rotmat_to_quat
 
@@ -16,27 +15,8 @@ SIZE = (640, 480)
 
 
 @pytest.fixture(scope="module")
-def wall():
-    from sasse.landmarks.mapfile import LandmarkMapData
-    from sasse.landmarks.pq import encode_pq, train_pq
-
-    rng = np.random.default_rng(5)
-    n = 1500
-    P = np.column_stack([rng.uniform(-8, 8, n), rng.uniform(-2.6, 2.6, n), rng.uniform(3.5, 4.5, n)])
-    D = np.abs(rng.normal(size=(n, 128))).astype(np.float32)
-    D /= np.linalg.norm(D, axis=1, keepdims=True)
-    C = train_pq(D, 16, 6)
-    intr = {"fx": 500.0, "fy": 500.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}
-    data = LandmarkMapData.from_arrays(P, encode_pq(C, D), C, intr, feature="rootsift-map", max_features=1000)
-    X = rng.normal(size=(80, 256))
-    poses = np.zeros((80, 7))
-    poses[:, 0] = 1.0
-    poses[:, 4:] = rng.normal(size=(80, 3)) * 0.05
-    est = sasse.SASSE(r=8, encoding="continuous", random_state=0).fit(X, poses)
-    vlad = VLAD(n_clusters=2).set_codebook(np.abs(rng.normal(size=(2, 128))).astype(np.float32))
-    loc = sasse.Localizer(est, ImageDescriptor(LocalFeatures("rootsift-map", 1000), vlad))
-    loc.set_landmarks(data)
-    return loc, P, D
+def wall(wall_localizer):
+    return wall_localizer(5, 1500, 8.0)
 
 
 def _pose(x):
@@ -182,3 +162,17 @@ def test_tracking_errors(wall):
         bare.track([good])
     with pytest.raises(ValueError, match=r"tracking needs a landmark map"):
         _core.Tracker(bare._query_core())
+
+
+def test_cli_localize_sequence(wall, tmp_path, capsys):
+    """sasse localize --sequence tracks the images in order; its bad combinations are one
+    line and exit 2."""
+    from sasse.cli import main
+
+    loc, P, D = wall
+    path = loc.save(tmp_path / "wall.sasse")
+    for bad, match in ((["--descriptors", str(tmp_path / "x.npy")], "--sequence tracks images"),
+                       (["img.png", "--no-refine"], "cannot be combined with --no-refine")):
+        assert main(["localize", str(path), "--sequence", *bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and match in err[0]

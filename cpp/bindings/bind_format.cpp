@@ -2,6 +2,7 @@
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -61,6 +62,7 @@ py::dict kind_row(const sasse::LocalFeatureRow& r) {
   d["binary"] = r.binary;
   d["contrast_threshold"] = r.contrast_threshold;
   d["user"] = r.user;
+  d["contrast"] = r.contrast;
   const sasse::LocalFeatureInfo* f = sasse::find_local_feature(r.code);
   d["default_octaves"] = f && f->default_octaves >= 0 ? py::object(py::int_(f->default_octaves)) : py::none();
   d["octave_range"] = f && f->min_octaves >= 0 ? py::object(py::make_tuple(f->min_octaves, f->max_octaves))
@@ -101,7 +103,7 @@ void bind_sections(py::module_& m) {
     return l;
   }, py::arg("model") = py::none(),
      "The local-feature kind table (sasse/local_features.hpp): one dict (code, name, dim, binary,\n"
-     "contrast_threshold, user, default_octaves, octave_range) per row; with a model, its 'LKND' rows too.");
+     "contrast_threshold, user, contrast, default_octaves, octave_range) per row; with a model, its 'LKND' rows too.");
   m.def("list_sections", [](const py::bytes& data, const py::object& source) {
     const std::string b = bytes_of(data);
     py::list l;
@@ -174,10 +176,12 @@ void bind_sections(py::module_& m) {
     if (!lm) return py::none();
     const sasse::Section* cam = sasse::find_section(secs, sasse::section_tag(sasse::SectionId::camera));
     const sasse::Section* pq = sasse::find_section(secs, sasse::section_tag(sasse::SectionId::pq_codebook));
-    if (!cam || !pq) throw sasse::FormatError("<model>", lm->offset, "'LMKS' section: expected 'CAMK' and 'LMPQ' beside it");
+    if (!cam) throw sasse::FormatError("<model>", lm->offset, "'LMKS' section: expected 'CAMK' beside it");
     const auto c = sasse::parse_camera(sasse::view_of(*cam));
-    const auto q = sasse::parse_pq_codebook(sasse::view_of(*pq));
-    const auto l = sasse::parse_landmarks(sasse::view_of(*lm), q, sasse::user_feature_kinds(secs));
+    // No 'LMPQ': a binary kind's raw bits (parse_landmarks refuses any other kind).
+    const std::optional<sasse::PqSection> q =
+        pq ? std::optional<sasse::PqSection>(sasse::parse_pq_codebook(sasse::view_of(*pq))) : std::nullopt;
+    const auto l = sasse::parse_landmarks(sasse::view_of(*lm), q ? &*q : nullptr, sasse::user_feature_kinds(secs));
     py::dict d;
     d["width"] = c.width;
     d["height"] = c.height;
@@ -185,8 +189,13 @@ void bind_sections(py::module_& m) {
     d["fy"] = c.fy;
     d["cx"] = c.cx;
     d["cy"] = c.cy;
-    d["codebook"] = half_array(q.centroids, {static_cast<py::ssize_t>(q.m), static_cast<py::ssize_t>(q.ks),
-                                             static_cast<py::ssize_t>(q.dsub)});
+    d["camera"] = c.camera->to_string();
+    d["camera_version"] = c.version;
+    if (q)
+      d["codebook"] = half_array(q->centroids, {static_cast<py::ssize_t>(q->m), static_cast<py::ssize_t>(q->ks),
+                                                static_cast<py::ssize_t>(q->dsub)});
+    else
+      d["codebook"] = py::none();
     d["version"] = l.version;
     d["feature"] = l.feature;
     d["max_features"] = l.max_features;
@@ -198,7 +207,9 @@ void bind_sections(py::module_& m) {
     return d;
   }, py::arg("model"),
      "The model's landmark-map sections (CAMK, LMPQ, LMKS) parsed in C++: None without LMKS, else a\n"
-     "dict width, height, fx, fy, cx, cy, codebook (m, ks, dsub) float16, version, feature (a kind\n"
+     "dict width, height, fx, fy, cx, cy (the pinhole part), camera (the whole camera, 'MODEL W H\n"
+     "PARAMS...'), camera_version (CAMK's layout, 1 or 2), codebook (m, ks, dsub) float16 (None: binary\n"
+     "bits), version, feature (a kind\n"
      "code), max_features, centre (3,), positions16 (n, 3) float16, codes (n, m) uint8.");
   m.def("stat_section", [](const py::object& obj) -> py::object {
     const sasse::Model& model = obj.cast<const sasse::Model&>();  // registered later (bind_model)

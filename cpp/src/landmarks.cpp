@@ -2,6 +2,8 @@
 
 #include "sasse/codec.hpp"
 
+#include "neighbours.hpp"
+
 #include <algorithm>
 #include <array>
 #include <cstdio>
@@ -62,30 +64,49 @@ CodeMatrix PqCodebook::encode(const Eigen::Ref<const RowMatrixXf>& X) const {
 }
 
 namespace {
-// The (at most) K nearest candidates by ADC distance from table t (m x ks), sorted by
-// (distance, index), into d and id; a candidate listed twice is one landmark, kept once.
-// candidates empty: all n rows of codes.  Returns how many were found.
+// The (at most) K nearest of the n coded rows `codes` (n x m, row-major, contiguous;
+// row k is landmark index[k], or k when index is null) by ADC distance from table t
+// (m x ks), sorted by (distance, index), into d and id.  Returns how many were found.
+//
+// Rows go in blocks of kBlock: one sub-space at a time for the whole block, so the
+// kBlock sums are independent chains of additions (one row's sum is a chain of m
+// dependent adds, whose latency, not the table loads, bounded the one-row-at-a-time
+// loop).  Each sum is still accumulated in the order j = 0..m-1, so every distance is
+// bit-identical to the plain loop's.  Partial-distance pruning: once K are held, a block
+// stops as soon as every partial sum in it (checked every kStep sub-spaces) exceeds the
+// K-th distance; exact, since the terms are >= 0 and adding a term >= 0 never decreases
+// a float sum.
 template <int K>
-int nearest(const float* t, int ks, const Eigen::Ref<const CodeMatrix>& codes,
-            const std::vector<std::int64_t>& candidates, Eigen::Index n, float* d, std::int64_t* id) {
-  const bool all = candidates.empty();
-  const auto m = codes.cols();
+int nearest(const float* t, int ks, const std::uint8_t* codes, int m, Eigen::Index n,
+            const std::int64_t* index, float* d, std::int64_t* id) {
+  constexpr int kBlock = 8, kStep = 4;
   int have = 0;
-  for (Eigen::Index k = 0; k < n; ++k) {
-    const std::int64_t i = all ? k : candidates[static_cast<std::size_t>(k)];
-    const std::uint8_t* c = codes.row(i).data();
-    float dist = 0;
-    for (Eigen::Index j = 0; j < m; ++j) dist += t[j * ks + c[j]];
-    if (have == K && !(dist < d[K - 1] || (dist == d[K - 1] && i < id[K - 1]))) continue;
-    if (std::find(id, id + have, i) != id + have) continue;
-    int at = have < K ? have++ : K - 1;
-    while (at > 0 && (dist < d[at - 1] || (dist == d[at - 1] && i < id[at - 1]))) {
-      d[at] = d[at - 1];
-      id[at] = id[at - 1];
-      --at;
+  Eigen::Index k = 0;
+  for (; k + kBlock <= n; k += kBlock) {
+    const std::uint8_t* c = codes + k * m;
+    float dist[kBlock] = {};
+    const float bound = have == K ? d[K - 1] : std::numeric_limits<float>::infinity();
+    bool alive = true;
+    int j = 0;
+    while (j < m && alive) {
+      const int stop = std::min(m, j + kStep);
+      for (; j < stop; ++j) {
+        const float* tj = t + static_cast<std::ptrdiff_t>(j) * ks;
+        for (int b = 0; b < kBlock; ++b) dist[b] += tj[c[b * m + j]];
+      }
+      alive = false;
+      for (int b = 0; b < kBlock; ++b) alive = alive || !(dist[b] > bound);
     }
-    d[at] = dist;
-    id[at] = i;
+    if (!alive) continue;
+    for (int b = 0; b < kBlock; ++b)
+      if (!(dist[b] > bound))
+        detail::insert_sorted<K>(dist[b], index ? index[k + b] : static_cast<std::int64_t>(k + b), have, d, id);
+  }
+  for (; k < n; ++k) {
+    const std::uint8_t* c = codes + k * m;
+    float dist = 0;
+    for (int j = 0; j < m; ++j) dist += t[static_cast<std::ptrdiff_t>(j) * ks + c[j]];
+    detail::insert_sorted<K>(dist, index ? index[k] : static_cast<std::int64_t>(k), have, d, id);
   }
   return have;
 }
@@ -124,11 +145,21 @@ NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMat
   if (positions && !positions->allFinite())
     throw std::invalid_argument("PQ search: positions must be finite");
   const Eigen::Index n = candidates.empty() ? codes.rows() : static_cast<Eigen::Index>(candidates.size());
-  const int ks = cb.ks();
+  const int ks = cb.ks(), m = cb.m();
   NeighborPairs out;
   out.index.setConstant(Q.rows(), 2, -1);
   out.sq_distance.setConstant(Q.rows(), 2, std::numeric_limits<float>::infinity());
-  const float sep2 = separation * separation;
+  // The scanned codes as one contiguous n x m block (the candidates gathered once, not
+  // once per query).
+  CodeMatrix gathered;
+  const std::uint8_t* block = codes.data();
+  if (!candidates.empty() || codes.outerStride() != m) {
+    gathered.resize(n, m);
+    for (Eigen::Index k = 0; k < n; ++k)
+      gathered.row(k) = codes.row(candidates.empty() ? k : candidates[static_cast<std::size_t>(k)]);
+    block = gathered.data();
+  }
+  const std::int64_t* index = candidates.empty() ? nullptr : candidates.data();
   for (Eigen::Index q = 0; q < Q.rows(); ++q) {
     const RowMatrixXf T = cb.distance_table(Q.row(q).data());
     // The plain search needs the 2 nearest; the distinct second neighbour is looked for
@@ -136,42 +167,37 @@ NeighborPairs pq_search_2nn(const PqCodebook& cb, const Eigen::Ref<const CodeMat
     constexpr int K = kDistinctNeighbours;
     std::array<float, K> d;
     std::array<std::int64_t, K> id;
-    const int have = separation > 0 ? nearest<K>(T.data(), ks, codes, candidates, n, d.data(), id.data())
-                                    : nearest<2>(T.data(), ks, codes, candidates, n, d.data(), id.data());
-    if (have == 0) continue;
-    int second = have > 1 ? 1 : -1;
-    if (separation > 0) {
-      const auto p0 = positions->row(id[0]);
-      second = -1;
-      for (int j = 1; j < have && second < 0; ++j)
-        if ((positions->row(id[j]) - p0).squaredNorm() > sep2) second = j;
-      if (second < 0 && have == K) second = K - 1;  // stand-in: a lower bound
-    }
-    out.index(q, 0) = id[0];
-    out.sq_distance(q, 0) = d[0];
-    if (second > 0) {
-      out.index(q, 1) = id[second];
-      out.sq_distance(q, 1) = d[second];
-    }
+    const int have = separation > 0 ? nearest<K>(T.data(), ks, block, m, n, index, d.data(), id.data())
+                                    : nearest<2>(T.data(), ks, block, m, n, index, d.data(), id.data());
+    detail::set_pair(q, have, d.data(), id.data(), positions, separation, out);
   }
   return out;
 }
 
 LandmarkMap::LandmarkMap(RowMatrixX3f positions, CodeMatrix codes, PqCodebook codebook)
+    : LandmarkMap(std::move(positions), std::move(codes), std::optional<PqCodebook>(std::move(codebook))) {}
+
+LandmarkMap::LandmarkMap(RowMatrixX3f positions, CodeMatrix codes, std::optional<PqCodebook> codebook)
     : positions_(std::move(positions)), codes_(std::move(codes)), codebook_(std::move(codebook)) {
   if (positions_.rows() != codes_.rows())
     throw std::invalid_argument("landmarks: positions (n, 3) and codes (n, m) must have the same n, got " +
                                 std::to_string(positions_.rows()) + " and " +
                                 std::to_string(codes_.rows()));
-  if (codes_.cols() != codebook_.m())
-    throw std::invalid_argument("landmarks: codes must have m = " + std::to_string(codebook_.m()) +
-                                " columns, got " + std::to_string(codes_.cols()));
   if (!positions_.allFinite()) throw std::invalid_argument("landmarks: positions must be finite");
+  if (!codebook_) return;  // binary: every byte is valid
+  if (codes_.cols() != codebook_->m())
+    throw std::invalid_argument("landmarks: codes must have m = " + std::to_string(codebook_->m()) +
+                                " columns, got " + std::to_string(codes_.cols()));
   for (Eigen::Index i = 0; i < codes_.size(); ++i)
-    if (codes_.data()[i] >= codebook_.ks())
+    if (codes_.data()[i] >= codebook_->ks())
       throw std::invalid_argument("landmarks: code " + std::to_string(codes_.data()[i]) +
                                   " at flat index " + std::to_string(i) + " >= ks = " +
-                                  std::to_string(codebook_.ks()));
+                                  std::to_string(codebook_->ks()));
+}
+
+const PqCodebook& LandmarkMap::codebook() const {
+  if (!codebook_) throw std::invalid_argument("landmarks: a binary map has no PQ codebook");
+  return *codebook_;
 }
 
 std::vector<std::int64_t> LandmarkMap::visible(const Pose& prior, const CameraIntrinsics& K,
@@ -199,9 +225,10 @@ LandmarkQueryResult LandmarkMap::localize(const Eigen::Ref<const RowMatrixX2d>& 
     throw std::invalid_argument("keypoints (q, 2) and descriptors (q, d) must have the same q, got " +
                                 std::to_string(keypoints.rows()) + " and " +
                                 std::to_string(descriptors.rows()));
-  if (descriptors.cols() != codebook_.dim())
-    throw std::invalid_argument("descriptors must have d = " + std::to_string(codebook_.dim()) +
-                                " columns, got " + std::to_string(descriptors.cols()));
+  if (descriptors.cols() != dim())
+    throw std::invalid_argument("descriptors must have d = " + std::to_string(dim()) +
+                                (is_binary() ? " columns (bits of the binary map), got " : " columns, got ") +
+                                std::to_string(descriptors.cols()));
   if (!keypoints.allFinite()) throw std::invalid_argument("keypoints must be finite");
   if (!prior.allFinite() || prior.head<4>().norm() < 1e-6)
     throw std::invalid_argument("prior pose must be finite with a non-zero quaternion");
@@ -217,6 +244,7 @@ LandmarkQueryResult LandmarkMap::localize(const Eigen::Ref<const RowMatrixX2d>& 
                                 std::to_string(opt.image_height));
   if (!(opt.visibility_margin >= 0) || !(opt.max_depth > 0))
     throw std::invalid_argument("visibility_margin must be >= 0 and max_depth > 0");
+  check_ransac_options(opt.ransac);
 
   if (!opt.restrict_to_prior) return localize_once(keypoints, descriptors, K, prior, opt, false);
   LandmarkQueryResult res = localize_once(keypoints, descriptors, K, prior, opt, true);
@@ -245,10 +273,10 @@ LandmarkQueryResult LandmarkMap::localize_once(const Eigen::Ref<const RowMatrixX
     res.num_candidates = static_cast<int>(size());
   }
   std::vector<Eigen::Index> qi, li;
+  std::vector<float> score;  // d1^2 / d2^2 of each match (0: no second neighbour)
   if (res.num_candidates >= 2) {
     // An empty candidate list means "all"; only pass it when restricting.
-    const NeighborPairs nn = pq_search_2nn(codebook_, codes_, descriptors, cand,
-                                           opt.separation > 0 ? &positions_ : nullptr, opt.separation);
+    const NeighborPairs nn = search_2nn(descriptors, cand, opt.separation);
     const float r2 = opt.ratio * opt.ratio;
     for (Eigen::Index q = 0; q < nn.index.rows(); ++q)
       // No second neighbour (every candidate within `separation` of the first, fewer
@@ -256,8 +284,15 @@ LandmarkQueryResult LandmarkMap::localize_once(const Eigen::Ref<const RowMatrixX
       if (nn.index(q, 0) >= 0 && (nn.index(q, 1) < 0 || nn.sq_distance(q, 0) < r2 * nn.sq_distance(q, 1))) {
         qi.push_back(q);
         li.push_back(static_cast<Eigen::Index>(nn.index(q, 0)));
+        score.push_back(nn.index(q, 1) < 0 ? 0.0f : nn.sq_distance(q, 0) / nn.sq_distance(q, 1));
       }
   }
+  // Ordered sampling takes the matches best first: by the ratio test's score, ties in
+  // query order.
+  std::vector<std::size_t> order(qi.size());
+  for (std::size_t k = 0; k < order.size(); ++k) order[k] = k;
+  if (opt.ransac.ordered_sampling)
+    std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) { return score[a] < score[b]; });
   const auto t1 = clock::now();
   res.seconds_matching = std::chrono::duration<double>(t1 - t0).count();
   res.num_matches = static_cast<int>(qi.size());
@@ -265,8 +300,9 @@ LandmarkQueryResult LandmarkMap::localize_once(const Eigen::Ref<const RowMatrixX
   RowMatrixX2d u(res.num_matches, 2);
   RowMatrixX3d X(res.num_matches, 3);
   for (int k = 0; k < res.num_matches; ++k) {
-    u.row(k) = keypoints.row(qi[static_cast<std::size_t>(k)]);
-    X.row(k) = positions_.row(li[static_cast<std::size_t>(k)]).cast<double>();
+    const std::size_t o = order[static_cast<std::size_t>(k)];
+    u.row(k) = keypoints.row(qi[o]);
+    X.row(k) = positions_.row(li[o]).cast<double>();
   }
   const RansacResult rr = estimate_absolute_pose(u, X, K, opt.ransac);
   res.seconds_ransac = std::chrono::duration<double>(clock::now() - t1).count();
@@ -289,24 +325,28 @@ std::optional<StoredLandmarkMap> landmarks_from_model(const Model& model) {
   if (!lm) return std::nullopt;
   const Section* cam = find_section(sections, kCameraSectionTag);
   const Section* pq = find_section(sections, kCodebookSectionTag);
-  if (!cam || !pq)
-    throw FormatError("<model>", lm->offset, std::string("'LMKS' section: expected the 'CAMK' and 'LMPQ' sections "
-                                                         "beside it, found no '") + (cam ? "LMPQ" : "CAMK") + "'");
+  if (!cam)
+    throw FormatError("<model>", lm->offset, "'LMKS' section: expected the 'CAMK' section beside it, found none");
   const CameraSection c = parse_camera(view_of(*cam));
-  const PqSection q = parse_pq_codebook(view_of(*pq));
-  const LandmarksSection l = parse_landmarks(view_of(*lm), q, user_feature_kinds(sections));
-  RowMatrixXf C(static_cast<Eigen::Index>(q.m) * q.ks, q.dsub);
-  for (std::size_t i = 0; i < q.centroids.size(); ++i) C.data()[i] = half_to_float(q.centroids[i]);
+  const std::optional<PqSection> q = pq ? std::optional<PqSection>(parse_pq_codebook(view_of(*pq))) : std::nullopt;
+  // Without 'LMPQ' the kind must be binary (raw bits): parse_landmarks says so.
+  const LandmarksSection l = parse_landmarks(view_of(*lm), q ? &*q : nullptr, user_feature_kinds(sections));
   RowMatrixX3f P(l.n, 3);
   for (std::size_t i = 0; i < l.n; ++i)
     for (int k = 0; k < 3; ++k)
       P(static_cast<Eigen::Index>(i), k) = static_cast<float>(l.centre[k] + half_to_float(l.positions[3 * i + k]));
   CodeMatrix codes(l.n, l.m);
   std::copy(l.codes.begin(), l.codes.end(), codes.data());
-  return StoredLandmarkMap{LandmarkMap(std::move(P), std::move(codes),
-                                       PqCodebook(static_cast<int>(q.m), static_cast<int>(q.ks), C)),
+  auto map_of = [&]() {
+    if (!q) return LandmarkMap::binary(std::move(P), std::move(codes));
+    RowMatrixXf C(static_cast<Eigen::Index>(q->m) * q->ks, q->dsub);
+    for (std::size_t i = 0; i < q->centroids.size(); ++i) C.data()[i] = half_to_float(q->centroids[i]);
+    return LandmarkMap(std::move(P), std::move(codes), PqCodebook(static_cast<int>(q->m), static_cast<int>(q->ks), C));
+  };
+  return StoredLandmarkMap{map_of(),
                            CameraIntrinsics{c.fx, c.fy, c.cx, c.cy}, static_cast<int>(c.width),
-                           static_cast<int>(c.height), static_cast<int>(l.feature), static_cast<int>(l.max_features)};
+                           static_cast<int>(c.height), static_cast<int>(l.feature), static_cast<int>(l.max_features),
+                           c.camera};
 }
 
 }  // namespace sasse

@@ -34,6 +34,7 @@ Localizer Localizer::load(const std::string& path) { return Localizer(Model::loa
 
 std::optional<Camera> Localizer::mapping_camera() const {
   if (!map_) return std::nullopt;
+  if (map_->camera) return map_->camera;  // the file's whole camera (CAMK), distortion included
   return Camera("PINHOLE", map_->width, map_->height, {map_->K.fx, map_->K.fy, map_->K.cx, map_->K.cy});
 }
 

@@ -188,6 +188,18 @@ def _cmd_train(args) -> int:
     if out.exists() and not args.force:
         raise ValueError(f"{out} exists; pass --force to overwrite it")
     mode, plan = train_config(args)
+    if args.features is not None:       # the user's own local features: an hloc features.h5
+        from sasse.datasets import load_dataset
+        from sasse.features.hloc import train_with_features
+        from sasse.selection import parse_bytes
+
+        res = train_with_features(load_dataset(args.dataset, args.format, skip_missing=args.skip_missing).split("train"),
+                                  args.features, out, landmarks=args.landmarks,
+                                  budget=None if args.budget is None else parse_bytes(args.budget),
+                                  sasse_params=plan if mode == "fixed" else None, seed=args.seed, log=_log(args))
+        print(f"{res.path}: {res.file_bytes:,} bytes on disk, {len(res.landmarks):,} landmarks of the user's "
+              f"{res.kind.name} (D = {res.kind.dim}{', bits' if res.kind.binary else ''})")
+        return 0
     from sasse.scale.workflow import uses_store
 
     if uses_store(args.scheduler, args.dataset, args.format, args.keep_stats, args.store, args.dedupe):
@@ -227,6 +239,8 @@ def _cmd_train(args) -> int:
     sel = res.get("selection")
     if sel is not None:
         print(f"selected {sel.reason()}")
+    if res.get("map_search"):
+        print(res["map_search"])
     print(f"{res['model']}: {res['file_bytes']:,} bytes on disk, {storage_line(res['storage'])}; "
           f"trained on {res['train_images']} images in {res['train_s']:.1f} s")
     return 0
@@ -276,11 +290,18 @@ def _cmd_eval(args) -> int:
                     pgo=args.pgo,
                     relative_poses=args.relative_poses, n_jobs=args.jobs, baselines=args.baselines,
                     plots=plots, progress=_progress(args), cache_dir=args.cache, skip_missing=args.skip_missing,
-                    refine=not args.no_refine, dedupe=args.dedupe, warn=lambda msg: print(f"sasse eval: warning: {msg}", file=sys.stderr, flush=True))
+                    refine=not args.no_refine, dedupe=args.dedupe, warn=lambda msg: print(f"sasse eval: warning: {msg}", file=sys.stderr, flush=True),
+                    camera=_core_camera(args.camera))
     if args.json:
         print(json.dumps(strict_json(rows), indent=2, allow_nan=False))
     else:
         print(format_table(rows))
+        for row in rows:
+            if "median_ms_total" in row:
+                from sasse.workflow import STAGES
+
+                print(f"{row['method']}, median ms a query: "
+                      + ", ".join(f"{st} {row[f'median_ms_{st}']:.2f}" for st in STAGES))
         if args.baselines:
             print("(query µs: sasse's includes computing the descriptor from the image; the baselines' is the "
                   "prediction from descriptors only)")
@@ -293,12 +314,18 @@ def _cmd_render(args) -> int:
     from sasse.datasets.render import render_dataset
 
     _check_counts(args, "--frames", "--sequences", "--jobs")
+    camera = None
+    if args.camera is not None:                     # refused before the folder is made
+        from sasse.datasets.camera import parse_camera
+
+        camera = parse_camera("--camera", args.camera)
     out = _check_out_dir(args.out, args.force)
     if args.sequences == 1:
         print("sasse render: warning: one sequence is the test split; the training split is empty "
               "(use --sequences 2 or more to train on it)", file=sys.stderr, flush=True)
     render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed,
-                   n_jobs=args.jobs, progress=_progress(args), scene=args.scene)   # cleans up a folder it made
+                   n_jobs=args.jobs, progress=_progress(args), scene=args.scene,
+                   camera=camera)   # cleans up a folder it made
     seqs = f"{args.sequences} sequence{'s' if args.sequences != 1 else ''}"
     print(f"{out}: {args.scene}, {seqs} x {args.frames} frames in the 7-Scenes layout")
     return 0
@@ -326,6 +353,8 @@ def _cmd_info(args) -> int:
     if "STAT" in info["extra_sections"]:
         print(f"  training statistics (STAT) {info['extra_sections']['STAT']:,} bytes: for `sasse update`, not "
               f"needed to localize; `sasse strip` removes them")
+        print(f"  sizes: model {info['model_file_bytes']:,} bytes on disk without the statistics (what `sasse "
+              f"strip` writes), file {info['file_bytes']:,} bytes with them")
     if info["extra_sections"]:
         extra = info["extra_sections"]
         print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items()))
@@ -334,17 +363,29 @@ def _cmd_info(args) -> int:
         from sasse.model_io import load
 
         lm = LandmarkMapData.from_model(load(args.model))
-        m, ks, _ = lm.codebook.shape
-        print(f"  landmark map: {len(lm):,} landmarks ({lm.feature}), PQ {m} x {ks.bit_length() - 1} bits, "
-              f"{lm.storage_bytes()['total']:,} bytes; camera {lm.intrinsics['width']}x{lm.intrinsics['height']} "
-              f"fx {lm.intrinsics['fx']:g}")
+        if lm.binary:                   # raw bits of a binary kind (no PQ codebook)
+            layout = f"raw bits, {lm.codes.shape[1]} bytes each" + (", the user's own kind" if lm.user_kind else "")
+        else:
+            m, ks, _ = lm.codebook.shape
+            layout = f"PQ {m} x {ks.bit_length() - 1} bits"
+        print(f"  landmark map: {len(lm):,} landmarks ({lm.feature}), {layout}, "
+              f"{lm.storage_bytes()['total']:,} bytes; camera {lm.intrinsics['model']} "
+              f"{lm.intrinsics['width']}x{lm.intrinsics['height']} fx {lm.intrinsics['fx']:g}")
     sel = info["metadata"].get("selection") if isinstance(info["metadata"], dict) else None
     if isinstance(sel, dict) and "chosen" in sel:
         v = sel.get("validation", {})
         print(f"  selected: {sel['chosen']}, best validation score ({sel.get('objective')}) "
               f"{v.get('score', float('nan')):.3g} of {sel.get('within_budget')} candidates within "
-              f"{sel.get('budget_bytes', 0) / 1000:.1f} KB: median {v.get('t_median_m', float('nan')):.3g} m / "
+              f"{sel.get('budget_bytes', 0):,} bytes: median {v.get('t_median_m', float('nan')):.3g} m / "
               f"{v.get('R_median_deg', float('nan')):.3g} deg on {sel.get('split')}")
+    ms = info["metadata"].get("map_search") if isinstance(info["metadata"], dict) else None
+    if isinstance(ms, dict) and "mode" in ms:
+        budget = ms.get("budget_bytes", 0)
+        print(f"  map search: candidate mode '{ms['mode']}', PQ {'x'.join(map(str, ms.get('pq', [])))}, "
+              f"{ms.get('landmarks', 0):,} landmarks, SASSE part <= {ms.get('sasse_budget') or 0:,} bytes; "
+              f"{ms.get('val_within_5cm_5deg', float('nan')):.0%} within 5 cm / 5 deg on "
+              f"{ms.get('validation_frames')} validation frames; model {info['model_file_bytes']:,} bytes on disk "
+              f"{'within' if info['model_file_bytes'] <= budget else 'over'} the budget of {budget:,}")
     print("  metadata: " + json.dumps(info["metadata"], indent=2, sort_keys=True).replace("\n", "\n  "))
     return 0
 
@@ -358,11 +399,14 @@ def _core_camera(text):
     return Camera.parse(text)
 
 
-def sasse_options(*, refine=True):
-    """The query options of the CLI's flags (``--no-refine``: refine False)."""
+def sasse_options(loc=None, *, refine=True):
+    """The query options of the CLI's flags (``--no-refine``: refine False), over the
+    model's defaults (``Localizer.default_options``: the map search's candidate mode)."""
     from sasse.localizer import LocalizerOptions
 
-    return LocalizerOptions(refine=bool(refine))
+    opts = LocalizerOptions() if loc is None else loc.default_options
+    opts.refine = bool(refine)
+    return opts
 
 
 def _cmd_localize(args) -> int:
@@ -376,23 +420,48 @@ def _cmd_localize(args) -> int:
     fmt = args.format or (format_for_path(args.output) if args.output else "text")
     if args.descriptors is not None and args.images:
         raise ValueError("give images or --descriptors, not both")
-    if args.descriptors is None and not args.images:
+    listed = []
+    if args.test_list is not None:
+        from pathlib import Path
+
+        from sasse.datasets.splits import read_query_list
+
+        base = Path(args.test_list).parent
+        listed = [(str(base / name), cam) for name, cam in read_query_list(args.test_list)]
+    if args.descriptors is not None and listed:
+        raise ValueError("give --test-list or --descriptors, not both")
+    if args.descriptors is None and not args.images and not listed:
         raise ValueError("no images given")
     conv = resolve_convention(fmt, args.convention, args.confidence)      # errors before any work
     stream = _output_stream(args.output) if args.output else None
     if args.output and stream is None:
         check_output(args.output, args.force)
     camera = _core_camera(args.camera)
-    options = sasse_options(refine=not args.no_refine)
+    if args.sequence and args.descriptors is not None:
+        raise ValueError("--sequence tracks images: give images, not --descriptors")
+    if args.sequence and args.no_refine:
+        raise ValueError("--sequence tracks with the landmark map: it cannot be combined with --no-refine")
     loc = Localizer.load(args.model)
-    if args.descriptors is not None:
+    options = sasse_options(loc, refine=not args.no_refine)
+    if args.sequence:
+        queries = [(p, camera) for p in args.images] + [(p, cam or camera) for p, cam in listed]
+        cams = {None if c is None else c.to_string() for _, c in queries}
+        if len(cams) > 1:
+            raise ValueError(f"--sequence tracks one camera: the images have {len(cams)} different cameras")
+        results = loc.track([p for p, _ in queries], camera=queries[0][1], options=options)
+        names = [p for p, _ in queries]
+    elif args.descriptors is not None:
         from sasse.features.external import load_descriptors
 
         results = loc.localize(load_descriptors(args.descriptors, loc.model.dim))
         names = [f"{args.descriptors}[{i}]" for i in range(len(results))]
     else:
-        results = loc.localize(list(args.images), camera=camera, options=options)
-        names = args.images
+        queries = [(p, camera) for p in args.images] + [(p, cam or camera) for p, cam in listed]
+        from sasse.workflow import localize_images
+
+        results = localize_images(loc, [p for p, _ in queries], [c for _, c in queries], options,
+                                  n_jobs=args.jobs)
+        names = [p for p, _ in queries]
     poses = np.array([r.pose for r in results]).reshape(-1, 7)
     # the map's confidence where the pose was refined, SASSE's otherwise
     conf = np.array([max(float(r.confidence), 1e-300) if r.refined else r.prior_confidence for r in results])
@@ -585,10 +654,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "own RootSIFT, so that a query extracts its features once; else vlad-rootsift)")
     tr.add_argument("--budget", metavar="SIZE",
                     help="select the configuration (encoding, b, r, k, cluster space, VLAD K) with the best "
-                         "validation score whose storage fits SIZE, e.g. 200KB or 1.5MB, on held-out training "
-                         "sequences (never the test split); without --budget, --paper or explicit options "
-                         f"below, the default budget {DEFAULT_BUDGET // 1000} KB applies; with explicit options "
-                         "the search keeps them fixed")
+                         "validation score whose model file fits SIZE bytes on disk (header, sections and "
+                         "metadata included; with --landmarks the map too), e.g. 200KB or 1.5MB, on validation "
+                         "frames carved from the training sequences (never the test split); without --budget, "
+                         f"--paper or explicit options below, the default budget {DEFAULT_BUDGET:,} bytes "
+                         "applies; with explicit options the search keeps them fixed")
     tr.add_argument("--objective", default="both", choices=OBJECTIVES,
                     help="selection score on the validation frames: both = median of t/t_ref * R/R_ref, or "
                          "the median translation or rotation error alone (t_ref, R_ref: the mean pose's)")
@@ -622,9 +692,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="add a landmark map that refines the pose (auto: depth images if every training "
                          "frame has one, else the 3-D points of a COLMAP model, else triangulation from the "
                          "training poses)")
+    tr.add_argument("--features", metavar="FEATURES.h5",
+                    help="the user's own local features in hloc's features.h5 layout (a group per training "
+                         "image name with keypoints, descriptors D x n, image_size; needs h5py): the VLAD and "
+                         "the landmark map are built from them, and queries must give features of that kind; "
+                         "with --budget the whole file fits it on disk (default: sasse extracts its own)")
     tr.add_argument("--map-budget", metavar="BYTES",
-                    help="with --landmarks: bytes of the landmark map, e.g. 128KB; the landmark count and PQ "
-                         "size are chosen on a validation split of the training sequences (default: 2,000 "
+                    help="with --landmarks: bytes on disk of the landmark map's sections, e.g. 128KB (a fixed "
+                         "split: the SASSE part gets --budget minus this); the landmark count and PQ size are "
+                         "chosen on validation frames of the training sequences (default: with a selected "
+                         "configuration the map search splits --budget itself; with a fixed one, 2,000 "
                          "landmarks, PQ 16 x 6 bits)")
     tr.add_argument("--scheduler", default="auto", metavar="auto|none|local|tcp://HOST:8786",
                     help="Dask scheduler of the extraction and the out-of-core fit (docs/cluster.md): none in "
@@ -657,6 +734,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--no-refine", action="store_true",
                     help="when the model has a landmark map, do not add the refined 'sasse + landmarks' row "
                          "(default: add it)")
+    ev.add_argument("--camera", metavar="'MODEL W H PARAMS...'",
+                    help="the test images' camera in COLMAP's syntax (default: the cameras of an hloc query "
+                         "list given as --test-list, else the mapping camera)")
     ev.add_argument("--jobs", type=int, default=2, help="processes for feature extraction")
     ev.add_argument("--cache", metavar="DIR", help="folder of the feature cache, as for train (default: no cache)")
     ev.set_defaults(func=_cmd_eval)
@@ -689,9 +769,15 @@ def build_parser() -> argparse.ArgumentParser:
     loc.add_argument("--force", action="store_true", help="overwrite an existing --output file")
     loc.add_argument("--no-refine", action="store_true",
                      help="keep SASSE's poses when the model has a landmark map (default: refine with it)")
+    loc.add_argument("--sequence", action="store_true",
+                     help="the images are one sequence, in order: each frame's prior is the previous refined "
+                          "pose (Localizer.track), relocalizing globally when tracking is lost")
     loc.add_argument("--camera", metavar="'MODEL W H PARAMS...'",
                      help="the query images' camera in COLMAP's syntax, e.g. 'PINHOLE 800 600 fx fy cx cy' "
                           "(default: the mapping camera; an image of another size is refused)")
+    loc.add_argument("--test-list", metavar="FILE",
+                     help="an hloc query list: lines 'name' or 'name MODEL W H PARAMS...' (the image's own "
+                          "camera), names relative to the list's folder; localized after the IMAGES (default: none)")
     loc.add_argument("--jobs", type=int, default=1, help="processes for feature extraction")
     loc.set_defaults(func=_cmd_localize)
 
@@ -725,6 +811,9 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--seed", type=int, default=0, help="seed of the room, the trajectories and the noise")
     render.add_argument("--jobs", type=int, default=2, help="rendering processes (the output is the same)")
     render.add_argument("--force", action="store_true", help="allow a non-empty output folder")
+    render.add_argument("--camera", metavar='"MODEL W H PARAMS..."', default=None,
+                        help="render through this camera (COLMAP syntax: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, "
+                             "RADIAL, OPENCV; written to camera.txt); default: the built-in 640 x 480 pinhole")
     render.set_defaults(func=_cmd_render)
 
     from sasse.experiments.cli import add_parser as add_experiment_parser

@@ -25,8 +25,7 @@ import numpy as np
 from sasse import _core, model_io
 from sasse.features.descriptor import ImageDescriptor
 from sasse.features.extract import extract
-from sasse.features.query import (Features, keypoints_in_original, query_extractor, resize_for_camera,
-                                  shares_extraction)
+from sasse.features.query import Features, QueryFeatureExtractor, check_image_size, query_extractor, shares_extraction
 
 __all__ = ["Localizer", "Features", "LocalizerOptions", "LocalizationResult", "LandmarkQueryOptions",
            "RansacOptions", "TrackerOptions", "load"]
@@ -68,7 +67,7 @@ class Localizer:
         self.landmarks = None
         self._landmark_core = None
         self._query = None            # the C++ query path (sasse._core.Localizer), built on first use
-        self._extractor = None
+        self._extractor = self._mapping_camera = None
 
     @property
     def descriptor_kind(self) -> str:
@@ -100,7 +99,7 @@ class Localizer:
         # Builds the C++ map before anything is replaced, so an error keeps the old map.
         core = None if landmarks is None else landmarks.core()
         self.landmarks, self._landmark_core = landmarks, core
-        self._query = self._extractor = None
+        self._query = self._extractor = self._mapping_camera = None
 
     def save(self, path, dtype: str | None = None, metadata: dict | None = None, dataset: str | None = None,
              extra_sections=()) -> Path:
@@ -120,9 +119,11 @@ class Localizer:
 
     @classmethod
     def fit(cls, images, poses, descriptor: ImageDescriptor | None = None, estimator=None, *, n_jobs: int = 1,
-            cache_dir=None, progress: bool = False) -> "Localizer":
+            cache_dir=None, progress: bool = False, local_descriptors=None) -> "Localizer":
         """Extract local features, fit the aggregator, the global descriptors and the
-        regressor (default ``SASSE()``) on training images and their poses."""
+        regressor (default ``SASSE()``) on training images and their poses;
+        ``local_descriptors``: the images' ``descriptor.local`` features when already
+        extracted (one ``(n_i, D)`` array per image)."""
         from sasse.estimator import SASSE
 
         descriptor = descriptor if descriptor is not None else ImageDescriptor()
@@ -131,7 +132,8 @@ class Localizer:
         poses = np.asarray(poses)
         if len(poses) != len(images):
             raise ValueError(f"got {len(images)} images but {len(poses)} poses")
-        locs = extract(images, descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress).descriptors
+        locs = local_descriptors if local_descriptors is not None else \
+            extract(images, descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir, progress=progress).descriptors
         descriptor.fit(locs)
         X = descriptor.aggregator.transform(locs)
         estimator.fit(X, poses)
@@ -149,9 +151,11 @@ class Localizer:
         without a map: a query image without ``camera=`` must have its size."""
         if self.landmarks is None:
             return None
-        from sasse.datasets.camera import camera_of
+        if self._mapping_camera is None:
+            from sasse.datasets.camera import camera_of
 
-        return camera_of(self.landmarks.intrinsics)
+            self._mapping_camera = camera_of(self.landmarks.intrinsics)
+        return self._mapping_camera
 
     @property
     def extractor(self):
@@ -174,16 +178,29 @@ class Localizer:
                 vlad = self.descriptor.aggregator.encoder()
             lm = None
             if self.landmarks is not None:
-                from sasse.landmarks.mapfile import MAP_FEATURES
-
                 i = self.landmarks.intrinsics
                 lm = {"map": self._landmark_core, "K": self.landmarks.K, "width": int(i["width"]),
-                      "height": int(i["height"]), "feature_kind": MAP_FEATURES[self.landmarks.feature],
-                      "max_features": int(self.landmarks.max_features)}
+                      "height": int(i["height"]), "feature_kind": self.landmarks.feature_code,
+                      "max_features": int(self.landmarks.max_features), "camera": self.landmarks.camera}
             self._query = _core.Localizer.from_parts(self.core, vlad, lm)
         return self._query
 
-    def localize(self, query, *, camera=None, options=None):
+    @property
+    def default_options(self) -> "_core.LocalizerOptions":
+        """The options of a query without ``options=``: the C++ defaults
+        (``sasse.LocalizerOptions()``), with the landmark candidates (``restrict_to_prior``,
+        ``retry_all``) of the mode that the file's map search chose on validation
+        (``sasse train``'s ``map_search`` record; :data:`sasse.landmarks.budget.CANDIDATE_MODES`)."""
+        opts = _core.LocalizerOptions()
+        mode = (self.core.metadata.get("map_search") or {}).get("mode") if self.landmarks is not None else None
+        if mode is not None:
+            from sasse.landmarks.budget import CANDIDATE_MODES
+
+            for k, v in CANDIDATE_MODES.get(mode, {}).items():
+                setattr(opts.landmarks, k, v)
+        return opts
+
+    def localize(self, query, *, camera=None, options=None, n_jobs: int = 1, cache_dir=None, progress: bool = False):
         """Localize a query: a :class:`sasse.LocalizationResult`, or a list of them for a
         list (or an ``(n, d)`` array of global descriptors).
 
@@ -197,8 +214,14 @@ class Localizer:
             image is resized by the focal ratio to the mapping camera's scale before
             extraction, and the keypoints are undistorted through the camera and
             re-projected with the map's K before matching.
-        options : a :class:`sasse.LocalizerOptions` (None: its defaults): ``refine``,
-            ``landmarks`` (matching, ``landmarks.ransac``).
+        options : a :class:`sasse.LocalizerOptions` (None: :attr:`default_options`, the
+            C++ defaults with the candidate mode the file's map search chose):
+            ``refine``, ``landmarks`` (matching, ``landmarks.ransac``).
+
+        n_jobs, cache_dir, progress : for a list of images, the query features are
+            extracted by :func:`sasse.features.extract.extract` (``n_jobs`` processes,
+            the feature cache in ``cache_dir``, a progress bar); ``seconds_features`` is
+            then the extraction's own time (as measured when the cache entry was made).
 
         Errors: ValueError naming the shape and d for a float array that is neither
         ``(d,)`` nor ``(n, d)``, both dimensions for features of another dimension
@@ -207,9 +230,11 @@ class Localizer:
         camera string that does not parse; :class:`~sasse.features.local.ImageReadError`
         for an unreadable image; TypeError for another kind of query, camera or options.
         """
-        options = _check_options(options)
+        options = self.default_options if options is None else _check_options(options)
         camera = _check_camera(camera)
         if isinstance(query, (list, tuple)):
+            if (n_jobs != 1 or cache_dir is not None) and query and all(_is_image(q) for q in query):
+                return self._localize_images(list(query), camera, options, n_jobs, cache_dir, progress)
             return [self._localize_one(q, camera, options) for q in query]
         if isinstance(query, np.ndarray) and query.dtype.kind == "f":
             X = self._check_global(query)
@@ -217,6 +242,39 @@ class Localizer:
                 return [self._query_core().localize_descriptor(x) for x in X]
             return self._query_core().localize_descriptor(X)
         return self._localize_one(query, camera, options)
+
+    def _localize_images(self, images, camera, options, n_jobs, cache_dir, progress):
+        self._need_descriptor()
+        need_map = options.refine and self.landmarks is not None
+        shared = self.shared_extraction
+        runs = [self.extractor] if shared or need_map else []
+        if not shared:
+            runs.append(self.descriptor.local)
+        ex = [extract(images, self._query_features(camera, lf), n_jobs=n_jobs, cache_dir=cache_dir,
+                      progress=progress, progress_desc="query features").descriptors for lf in runs]
+        out = []
+        for i in range(len(images)):
+            if shared:
+                f, sf = ex[0][i]
+                x, sd = None, 0.0
+                if self.descriptor.kind != "vlad":
+                    t0 = time.perf_counter()
+                    x = self.descriptor.encode(f.descriptors)
+                    sd = time.perf_counter() - t0
+                out.append(self._with_prior(f, x, sf, sd, camera, options))
+                continue
+            g, sd = ex[-1][i]
+            t0 = time.perf_counter()
+            x = self.descriptor.encode(g.descriptors)
+            sd += time.perf_counter() - t0
+            if not need_map:
+                r = self._query_core().localize_descriptor(np.ascontiguousarray(x, np.float32))
+                r.seconds_descriptor += sd
+                out.append(r)
+            else:
+                f, sf = ex[0][i]
+                out.append(self._with_prior(f, x, sf, sd, camera, options))
+        return out
 
     def _check_global(self, X) -> np.ndarray:
         d = self.core.dim
@@ -228,7 +286,7 @@ class Localizer:
     def _localize_one(self, q, camera, options):
         if isinstance(q, Features):
             return self._from_features(q, camera, options)
-        if isinstance(q, (str, bytes, Path, os.PathLike)) or (isinstance(q, np.ndarray) and q.dtype.kind in "iu"):
+        if _is_image(q):
             return self._from_image(q, camera, options)
         if isinstance(q, np.ndarray) and q.dtype.kind == "f":
             X = self._check_global(q)
@@ -238,79 +296,32 @@ class Localizer:
         raise TypeError(f"query must be an image (a path or an integer array), sasse.Features or float global "
                         f"descriptors, got {type(q).__name__}")
 
-    def _check_size(self, size, camera, what):
-        want = None
-        if camera is not None:
-            want, whose = (int(camera.width), int(camera.height)), "the camera's"
-        elif self.mapping_camera is not None:
-            mc = self.mapping_camera
-            want, whose = (int(mc.width), int(mc.height)), "the mapping camera's"
-        if want is not None and tuple(size) != want:
-            hint = "" if camera is not None else "; give the query's camera (camera=\"MODEL W H PARAMS...\")"
-            raise ValueError(f"{what} is {size[0]} x {size[1]} pixels, {whose} is {want[0]} x {want[1]}{hint}")
-
     def _need_descriptor(self):
         if self.descriptor is None:
             raise ValueError("this model was trained on external descriptors (kind 'external'): query it with "
                              "global descriptors (d,) / (n, d) computed as at training time")
 
+    def _query_features(self, camera, local=None) -> QueryFeatureExtractor:
+        return QueryFeatureExtractor(self.extractor if local is None else local, camera, self.mapping_camera)
+
     def _from_image(self, image, camera, options):
-        gray, scale, t0 = self._gray(image, camera)
+        self._need_descriptor()
         if not self.shared_extraction and not (options.refine and self.landmarks is not None):
-            x = self.descriptor.compute(gray)          # the prior alone: the map's features are not needed
-            r = self._query_core().localize_descriptor(np.ascontiguousarray(x, np.float32))
+            # the prior alone: the descriptor's own features, not the map's
+            t0 = time.perf_counter()
+            f, _ = self._query_features(camera, self.descriptor.local).compute(image)
+            r = self._query_core().localize_descriptor(np.ascontiguousarray(self.descriptor.encode(f.descriptors),
+                                                                            np.float32))
             r.seconds_descriptor += time.perf_counter() - t0
             return r
-        kp, desc, x, seconds_features, seconds_descriptor = self._image_features(gray, scale, t0)
-        r = self._run(kp, desc, camera, options, x)
-        r.seconds_features += seconds_features
-        r.seconds_descriptor += seconds_descriptor
-        return r
-
-    def _gray(self, image, camera):
-        """(grey image at the mapping camera's scale, the scale, the time the query
-        started: after decoding a file)."""
-        from sasse.features.local import read_image, to_gray
-
-        self._need_descriptor()
-        if isinstance(image, np.ndarray):
-            t0 = time.perf_counter()
-            gray = to_gray(image)
-        else:
-            gray = read_image(image)                  # decoding is not a stage of the query
-            t0 = time.perf_counter()
-        h, w = gray.shape[:2]
-        self._check_size((w, h), camera, "the image")
-        mc = self.mapping_camera
-        scale = (1.0, 1.0)
-        if camera is not None and mc is not None:
-            gray, scale = resize_for_camera(gray, camera, mc)
-        return gray, scale, t0
-
-    def _image_features(self, gray, scale, t0):
-        """(keypoints in the query's pixels, descriptors, the global descriptor or None
-        when the C++ path computes it from the descriptors, seconds of the features,
-        seconds of the global descriptor)."""
-        kp, desc = self.extractor.keypoints_and_descriptors(gray)
-        kp = keypoints_in_original(kp, scale)
-        seconds_features = time.perf_counter() - t0
-        x, seconds_descriptor = None, 0.0
-        if not self.shared_extraction or self.descriptor.kind != "vlad":
-            t1 = time.perf_counter()
-            x = self.descriptor.encode(desc) if self.shared_extraction else self.descriptor.compute(gray)
-            seconds_descriptor = time.perf_counter() - t1
-        return kp, desc, x, seconds_features, seconds_descriptor
+        return self._with_prior(*self._frame(image, camera), camera, options)
 
     def _from_features(self, f, camera, options):
-        kp, desc, x, seconds_descriptor = self._feature_query(f, camera)
-        r = self._run(kp, desc, camera, options, x)
-        r.seconds_descriptor += seconds_descriptor
-        return r
+        return self._with_prior(*self._frame(f, camera), camera, options)
 
-    def _feature_query(self, f, camera):
-        """(keypoints, descriptors, global descriptor or None, its seconds) of a
-        :class:`Features` query, checked against the model's features."""
-        self._check_size(f.image_size, camera, "the features' image")
+    def _check_features(self, f, camera) -> None:
+        """A :class:`Features` query checked against the model's features."""
+        check_image_size(f.image_size, camera, self.mapping_camera, "the features' image")
         ext = self.extractor
         if ext is None:
             self._need_descriptor()
@@ -318,17 +329,35 @@ class Localizer:
             whose = "map's" if self.landmarks is not None else "descriptor's"
             raise ValueError(f"features have D = {f.dim}, the model's {whose} local features {ext.kind!r} have "
                              f"D = {ext.dim}")
-        if self.descriptor is None:
-            self._need_descriptor()
-        x, seconds_descriptor = None, 0.0
+        self._need_descriptor()
         if not self.shared_extraction:
             raise ValueError(f"this model's global descriptor uses {self.descriptor.local.kind!r} features and its "
                              f"map {ext.kind!r}: features alone cannot give the prior; query with the image")
-        if self.descriptor.kind != "vlad":
+
+    def _frame(self, frame, camera):
+        """(map features, global descriptor or None when the C++ path computes it from
+        them, seconds of the features, seconds of the global descriptor) of one image or
+        :class:`Features` frame."""
+        if isinstance(frame, Features):
+            self._check_features(frame, camera)
+            f, seconds_features, x, seconds_descriptor = frame, 0.0, None, 0.0
+        elif _is_image(frame):
+            self._need_descriptor()
+            kp, desc, size, seconds_features = self._query_features(camera).extract(frame)
+            f, x, seconds_descriptor = Features(kp, desc, size), None, 0.0
+            if not self.shared_extraction:
+                t1 = time.perf_counter()
+                g, _ = self._query_features(camera, self.descriptor.local).compute(frame)
+                x = self.descriptor.encode(g.descriptors)
+                seconds_descriptor = time.perf_counter() - t1
+        else:
+            raise TypeError(f"a frame must be an image (a path or an integer array) or sasse.Features, got "
+                            f"{type(frame).__name__}")
+        if x is None and self.descriptor.kind != "vlad":
             t1 = time.perf_counter()
             x = self.descriptor.encode(f.descriptors)
-            seconds_descriptor = time.perf_counter() - t1
-        return f.keypoints, f.descriptors, x, seconds_descriptor
+            seconds_descriptor += time.perf_counter() - t1
+        return f, x, seconds_features, seconds_descriptor
 
     def track(self, frames, *, camera=None, options=None) -> list:
         """Localize a sequence, frame after frame, each frame's prior the previous
@@ -353,7 +382,8 @@ class Localizer:
         if isinstance(options, _core.TrackerOptions):
             topt = options
         else:
-            topt = _core.TrackerOptions(localizer=_check_options(options))
+            topt = _core.TrackerOptions(localizer=self.default_options if options is None else
+                                        _check_options(options))
         camera = _check_camera(camera)
         if self.landmarks is None:
             raise ValueError("tracking needs a landmark map: this model has none (train it with --landmarks)")
@@ -362,21 +392,22 @@ class Localizer:
         if camera is None and self.mapping_camera is not None and self.mapping_camera.has_distortion:
             run_camera = self.mapping_camera
         out = []
-        for f in frames:
-            if isinstance(f, Features):
-                kp, desc, x, seconds_descriptor = self._feature_query(f, camera)
-                seconds_features = 0.0
-            elif isinstance(f, (str, bytes, Path, os.PathLike)) or (isinstance(f, np.ndarray) and f.dtype.kind in "iu"):
-                gray, scale, t0 = self._gray(f, camera)
-                kp, desc, x, seconds_features, seconds_descriptor = self._image_features(gray, scale, t0)
-            else:
-                raise TypeError(f"a frame must be an image (a path or an integer array) or sasse.Features, got "
-                                f"{type(f).__name__}")
-            r = tracker.track(kp, desc, camera=run_camera, x=None if x is None else np.ascontiguousarray(x, np.float32))
+        for frame in frames:
+            f, x, seconds_features, seconds_descriptor = self._frame(frame, camera)
+            r = tracker.track(f.keypoints, f.descriptors, camera=run_camera,
+                              x=None if x is None else np.ascontiguousarray(x, np.float32))
             r.seconds_features += seconds_features
             r.seconds_descriptor += seconds_descriptor
             out.append(r)
         return out
+
+    def _with_prior(self, f, x, seconds_features, seconds_descriptor, camera, options):
+        """The C++ query of the map's features ``f``: the VLAD of the same descriptors, or
+        ``x`` (a descriptor computed apart: another feature's VLAD, a Fisher vector)."""
+        r = self._run(f.keypoints, f.descriptors, camera, options, x)
+        r.seconds_features += seconds_features
+        r.seconds_descriptor += seconds_descriptor
+        return r
 
     def _run(self, kp, desc, camera, options, x):
         if camera is None and self.mapping_camera is not None and self.mapping_camera.has_distortion:
@@ -396,6 +427,10 @@ class Localizer:
         st["descriptor"] = 0 if self.descriptor is None else int(self.descriptor.parameter_bytes(True))
         st["total"] += st["descriptor"]
         return st
+
+
+def _is_image(q) -> bool:
+    return isinstance(q, (str, bytes, Path, os.PathLike)) or (isinstance(q, np.ndarray) and q.dtype.kind in "iu")
 
 
 def _check_options(options):

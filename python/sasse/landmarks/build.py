@@ -3,9 +3,10 @@ the known poses, voxel dedupe and coverage-driven selection.
 
 Features are RootSIFT (OpenCV SIFT, L1-normalized, square-rooted), keypoints in pixels.
 Poses are the library's (camera-to-world quaternion, camera centre); cameras are
-those of the camera table (``sasse._core.camera``, OpenCV axes): triangulation
-undistorts the keypoints first, depth back-projection and the stored map use the
-pinhole part (fx fy cx cy).
+those of the camera table (``sasse._core.camera``, OpenCV axes): the whole camera
+(distortion included) is the dataset's and the stored map's; triangulation undistorts
+the keypoints first and depth back-projection their rays, both then use the pinhole
+part (fx fy cx cy).
 
 * **Depth**: each keypoint with a valid depth ``z`` (and no depth edge in its 3 x 3
   neighbourhood) gives ``X = R_wc z K^-1 [u, v, 1] + c``.
@@ -77,13 +78,16 @@ def _check_K(K) -> np.ndarray:
     return K
 
 
-def landmarks_from_depth(features, depths, poses, K, *, max_edge: float = 0.05):
+def landmarks_from_depth(features, depths, poses, K, *, max_edge: float = 0.05, camera=None):
     """World points from keypoints with depth.
 
     features: list of (keypoints (n_i, 2), descriptors (n_i, D)); depths: list of
     (h, w) depth maps in metres (NaN invalid); poses: (T, 7).  A keypoint is kept when
     the 3 x 3 depths around it are valid and within ``max_edge`` * z of each other.
-    Returns (positions (N, 3), descriptors (N, D), frames (N,) int).
+    ``camera``: the frames' ``sasse._core.camera.Camera`` (K its pinhole part); with
+    distortion, the depth is read where the keypoint was detected and the ray goes
+    through its undistorted pixel (``Camera.undistort``; keypoints that do not undistort
+    are dropped).  Returns (positions (N, 3), descriptors (N, D), frames (N,) int).
     """
     K = _check_K(K)
     if not (len(features) == len(depths) == len(poses)):
@@ -101,9 +105,14 @@ def landmarks_from_depth(features, depths, poses, K, *, max_edge: float = 0.05):
         zc = z[vi, ui]
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(win).all(1) & (np.ptp(win, axis=1) <= max_edge * zc) & (zc > 0)
+        pix = kp
+        if camera is not None and camera.has_distortion:
+            pix = np.full(kp.shape, np.nan)
+            pix[ok] = camera.undistort(np.asarray(kp[ok], float))
+            ok &= np.isfinite(pix).all(1)
         if not ok.any():
             continue
-        rays = np.column_stack([kp[ok], np.ones(int(ok.sum()))]) @ Kinv.T
+        rays = np.column_stack([pix[ok], np.ones(int(ok.sum()))]) @ Kinv.T
         R, c = _camera(pose)
         P.append((rays * zc[ok, None]) @ R.T + c)
         D.append(desc[ok])
@@ -505,7 +514,8 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
     (depth-PNG paths or (h, w) arrays in metres), 'sfm' a
     :class:`sasse.landmarks.sfm.SfmTracks` (``sfm``), 'triangulate' the poses only
     (its keypoints undistorted first, :func:`undistorted`).  K is the pinhole part of
-    the intrinsics' validated camera."""
+    the intrinsics' validated camera; depth back-projection undistorts its rays with
+    the whole camera, and the SfM source takes COLMAP's 3-D points as they are."""
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
     from sasse.datasets.camera import camera_of
@@ -517,7 +527,7 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
         if depths is None or len(depths) != len(poses):
             raise ValueError("source 'depth' needs one depth map per frame")
         zs = [read_depth_png(d) if not isinstance(d, np.ndarray) else d for d in depths]
-        P, D, F = landmarks_from_depth(features, zs, poses, K)
+        P, D, F = landmarks_from_depth(features, zs, poses, K, camera=camera)
     elif source == "sfm":
         from sasse.landmarks.sfm import landmarks_from_sfm
 
@@ -532,23 +542,36 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
 
 
 def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = 2000, pq_m: int = 16,
-                  pq_bits: int = 6, min_per_frame: int = 20, max_features: int = 1000, seed: int = 0):
+                  pq_bits: int = 6, min_per_frame: int = 20, max_features: int = 1000, seed: int = 0,
+                  feature=None):
     """(:class:`~sasse.landmarks.mapfile.LandmarkMapData`, stats) of the coverage-first
-    selection of ``n_landmarks`` from a :func:`landmark_pool`, PQ ``pq_m`` x ``pq_bits``."""
+    selection of ``n_landmarks`` from a :func:`landmark_pool`, PQ ``pq_m`` x ``pq_bits``.
+    ``feature``: None (the map's RootSIFT) or a user's kind
+    (:class:`sasse.features.hloc.UserKind`); a binary kind keeps its raw bits (D / 8
+    bytes a landmark; ``pq_m`` and ``pq_bits`` unused)."""
     from sasse.landmarks.mapfile import LandmarkMapData
     from sasse.landmarks.pq import encode_pq, train_pq
 
     P, D, F, raw = pool
-    if len(P) < 2 ** pq_bits:
+    binary = feature is not None and feature.binary
+    if feature is not None and D.shape[1] != feature.dim:
+        raise ValueError(f"descriptors have D = {D.shape[1]}, expected {feature.dim} for feature {feature.name!r}")
+    if not binary and len(P) < 2 ** pq_bits:
         raise ValueError(f"only {len(P)} landmarks; PQ with {pq_bits} bits needs >= {2 ** pq_bits}")
     keep = select_landmarks(F, n_frames, n_landmarks, min_per_frame)
-    codebook = train_pq(D[keep], pq_m, pq_bits, seed=seed)
-    data = LandmarkMapData.from_arrays(P[keep], encode_pq(codebook, D[keep]), codebook, intrinsics,
-                                       max_features=max_features)
+    kind = {} if feature is None else {"feature": feature}
+    if binary:
+        data = LandmarkMapData.from_arrays(P[keep], np.packbits(D[keep] > 0.5, axis=1), None, intrinsics,
+                                           max_features=max_features, **kind)
+    else:
+        codebook = train_pq(D[keep], pq_m, pq_bits, seed=seed)
+        data = LandmarkMapData.from_arrays(P[keep], encode_pq(codebook, D[keep]), codebook, intrinsics,
+                                           max_features=max_features, **kind)
     covered = np.zeros(n_frames, int)
     for k in keep:
         covered[F[k]] += 1
-    stats = {"observations": raw, "deduped": len(F), "landmarks": len(keep), "pq_m": pq_m, "pq_bits": pq_bits,
+    stats = {"observations": raw, "deduped": len(F), "landmarks": len(keep),
+             "pq_m": None if binary else pq_m, "pq_bits": None if binary else pq_bits,
              "frames_min_landmarks": int(covered.min()) if n_frames else 0,
              "frames_median_landmarks": float(np.median(covered)) if n_frames else 0.0}
     return data, stats
@@ -556,26 +579,58 @@ def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = 2
 
 def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "depth", depths=None, sfm=None,
               n_landmarks: int = 2000, pq_m: int = 16, pq_bits: int = 6, max_features: int = 1000,
-              voxel: float = 0.02, min_per_frame: int = 20, seed: int = 0, features=None):
+              voxel: float = 0.02, min_per_frame: int = 20, seed: int = 0, features=None, feature=None):
     """A :class:`~sasse.landmarks.mapfile.LandmarkMapData` from training frames.
 
     images: T paths or arrays; poses (T, 7); sequences (T,); intrinsics: fx, fy, cx, cy,
     width, height.  source 'depth' needs ``depths`` (T depth-PNG paths or (h, w) arrays
     in metres); 'sfm' the tracks of an SfM model (``sfm``, :mod:`sasse.landmarks.sfm`);
     'triangulate' uses the poses only.  ``features``: precomputed :func:`rootsift`
-    output per frame (else extracted here).  Returns (map, stats dict).
+    output per frame (else extracted here), or with ``feature`` (a user's kind,
+    :class:`sasse.features.hloc.UserKind`) the user's own (keypoints (n_i, 2) pixels,
+    descriptors (n_i, D); binary as 0 / 1 bits: :func:`sasse.features.hloc.user_features`
+    / :func:`~sasse.features.hloc.read_features`).  Returns (map, stats dict).
     """
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
-    feats = features if features is not None else [rootsift(im, max_features) for im in images]
+    if feature is not None:
+        feats = _user_features(features, feature, len(poses))
+    else:
+        feats = features if features is not None else [rootsift(im, max_features) for im in images]
     pool = landmark_pool(feats, poses, sequences, intrinsics, source=source, depths=depths, sfm=sfm, voxel=voxel)
+    if feature is not None and feature.binary:
+        data, stats = map_from_pool(pool, len(poses), intrinsics, n_landmarks=n_landmarks,
+                                    min_per_frame=min_per_frame, max_features=max_features, feature=feature)
+        return data, {"source": source, **stats}
     if len(pool[0]) < 2 ** pq_bits:
         raise ValueError(f"only {len(pool[0])} landmarks from {source}; PQ with {pq_bits} bits needs "
                          f">= {2 ** pq_bits}")
     data, stats = map_from_pool(pool, len(poses), intrinsics, n_landmarks=n_landmarks, pq_m=pq_m,
                                 pq_bits=pq_bits, min_per_frame=min_per_frame, max_features=max_features,
-                                seed=seed)
+                                seed=seed, feature=feature)
     return data, {"source": source, **stats}
+
+
+def _user_features(features, feature, n_frames: int) -> list:
+    """The user's (keypoints, descriptors) per frame, checked against their kind."""
+    from sasse.features.hloc import UserFeatureError
+
+    if features is None:
+        raise ValueError(f"feature {feature.name!r} is the user's own: build_map needs its features= per frame")
+    features = list(features)
+    if len(features) != n_frames:
+        raise UserFeatureError("features", f"got features of {len(features)} images for {n_frames} poses")
+    out = []
+    for i, (kp, desc) in enumerate(features):
+        kp, desc = np.asarray(kp, float), np.asarray(desc, np.float32)
+        if desc.ndim != 2 or desc.shape[1] != feature.dim:
+            raise UserFeatureError("features", f"descriptors must have shape (n, {feature.dim}) (the kind "
+                                               f"{feature.name!r}), got {desc.shape}", i)
+        if len(kp) != len(desc):
+            raise UserFeatureError("features", f"keypoints and descriptors must have the same count n, got "
+                                               f"{len(kp)} keypoints and {len(desc)} descriptors", i)
+        out.append((kp, desc))
+    return out
 
 
 def build_for_dataset(train, source: str = "auto", *, log=print, **kwargs):
