@@ -6,8 +6,8 @@ byte budget, on a 7-Scenes-layout scene with depth (the built-in renders).
 
 Features: RootSIFT of every frame (``sasse.landmarks.build.rootsift``, 1,000), computed
 once into ``CACHE/feats_<name>.npz``.  ``--split validation`` maps the fit frames of
-``sasse.landmarks.evaluate.holdout_split`` (the last 20 % of each training sequence
-held out, a 10-frame gap before it) and scores the held-out frames; ``test`` maps every
+the one validation rule (``sasse.selection.validation_split``: of three training
+sequences, the middle one held out whole) and scores its frames; ``test`` maps every
 training frame and scores the test split.  Every frame is localized over all landmarks
 (no prior; a frame not refined counts as a failure).  ``--baseline-rev`` adds the
 triangulation of build.py at a git revision (``git show REV:python/sasse/landmarks/build.py``,

@@ -407,3 +407,79 @@ def test_a_cast_that_warns_under_warnings_as_errors_raises_not_crashes():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.count("raised") == 2 and "overflow" in res.stdout
+
+
+# ----------------------------------------------------------- the landmark source 'auto'
+def _fake_split(tmp_path, n=4, depth=0, intrinsics=True, model_dir=None):
+    """A training split as choose_source reads it: colour paths (depth PNGs beside the
+    first ``depth`` of them), intrinsics and info."""
+    from types import SimpleNamespace
+
+    paths = []
+    for i in range(n):
+        p = tmp_path / f"frame-{i:06d}.color.png"
+        p.write_bytes(b"")
+        if i < depth:
+            (tmp_path / f"frame-{i:06d}.depth.png").write_bytes(b"")
+        paths.append(p)
+    intr = {"fx": 500.0, "fy": 500.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480} if intrinsics else {}
+    return SimpleNamespace(name="fake", image_paths=paths, intrinsics=intr,
+                           info={} if model_dir is None else {"model_dir": str(model_dir)})
+
+
+def test_auto_source_prefers_depth_then_sfm_then_triangulation_with_its_reason(tmp_path):
+    import struct
+
+    from sasse.landmarks.build import choose_source
+
+    (tmp_path / "all").mkdir()
+    assert choose_source(_fake_split(tmp_path / "all", 4, depth=4)) == \
+        ("depth", "4 depth images beside the colour")
+    (tmp_path / "none").mkdir()
+    assert choose_source(_fake_split(tmp_path / "none", 4)) == \
+        ("triangulate", "no depth images and no points3D: triangulated from the 4 training poses")
+    (tmp_path / "some").mkdir()
+    assert choose_source(_fake_split(tmp_path / "some", 4, depth=1)) == \
+        ("triangulate", "3 of 4 depth images missing and no points3D: triangulated from the 4 training poses")
+    # a COLMAP model: its points3D count read from the file (binary: the leading u64; text: its lines)
+    model = tmp_path / "sparse"
+    model.mkdir()
+    (model / "points3D.bin").write_bytes(struct.pack("<Q", 7) + b"\0" * 43 * 7)
+    (tmp_path / "sfm").mkdir()
+    assert choose_source(_fake_split(tmp_path / "sfm", 4, model_dir=model)) == \
+        ("sfm", "no depth images; the COLMAP model's 7 points3D")
+    txt = tmp_path / "sparse_txt"
+    txt.mkdir()
+    (txt / "points3D.txt").write_text("# header\n# n\n1 0 0 0 255 255 255 0.5 1 0\n2 1 0 0 0 0 0 0.1 1 1\n")
+    assert choose_source(_fake_split(tmp_path / "sfm", 4, model_dir=txt))[1] == \
+        "no depth images; the COLMAP model's 2 points3D"
+    empty = tmp_path / "sparse_empty"
+    empty.mkdir()
+    (empty / "points3D.bin").write_bytes(struct.pack("<Q", 0))
+    assert choose_source(_fake_split(tmp_path / "sfm", 4, model_dir=empty))[0] == "triangulate"
+    # depth beside every image wins over the model's points
+    assert choose_source(_fake_split(tmp_path / "all", 4, depth=4, model_dir=model))[0] == "depth"
+    # a named source is returned as asked
+    assert choose_source(_fake_split(tmp_path / "none", 4), "depth") == ("depth", "asked for (landmarks='depth')")
+
+
+def test_auto_source_without_any_source_says_why(tmp_path):
+    from types import SimpleNamespace
+
+    from sasse.landmarks.build import build_for_dataset, choose_source, dataset_sources
+
+    ext = SimpleNamespace(name="ext", image_paths=[], intrinsics={}, info={})
+    assert choose_source(ext) == (None, "no training images (external global descriptors): no local features "
+                                        "to map")
+    assert choose_source(_fake_split(tmp_path, 3, intrinsics=False)) == \
+        (None, "no camera intrinsics shared by the training images: landmarks need a camera")
+    (tmp_path / "one").mkdir()
+    assert choose_source(_fake_split(tmp_path / "one", 1))[0] is None
+    with pytest.raises(ValueError, match=r"^ext: no landmark source: no training images \(external global "
+                                         r"descriptors\)"):
+        dataset_sources(ext, "auto")
+    with pytest.raises(ValueError, match=r"^ext: no landmark source"):
+        build_for_dataset(ext, "auto", log=lambda *_: None)
+    with pytest.raises(ValueError, match=r"landmarks must be one of \('auto', 'depth', 'sfm', 'triangulate'\), "
+                                         r"got 'lidar'"):
+        choose_source(ext, "lidar")

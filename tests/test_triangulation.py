@@ -300,3 +300,71 @@ def test_uncertainty_matches_a_finite_difference_jacobian_and_filters_the_worst_
     e0 = np.linalg.norm(P0 - X[[ids[fr[0]][k[0]] for fr, k in t0]], axis=1)
     e1 = np.linalg.norm(P1 - X[[ids[fr[0]][k[0]] for fr, k in t1]], axis=1)
     assert 0.5 * len(P0) < len(P1) < len(P0) and e1.max() < e0.max() and np.quantile(e1, 0.95) < np.quantile(e0, 0.95)
+
+
+# ------------------------------------------------- `sasse train --landmarks auto`, end to end
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    from sasse.datasets import render as rd
+
+    import shutil
+
+    out = tmp_path_factory.mktemp("auto")
+    rd.render_dataset(out / "depth", n_sequences=2, frames_per_sequence=16, seed=2, depth=True)
+    # the same scene without its depth images: what triangulation gets
+    shutil.copytree(out / "depth", out / "plain", ignore=shutil.ignore_patterns("*.depth.png"))
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene, source, reason", [
+    ("plain", "triangulate", "no depth images and no points3D: triangulated from the 32 training poses"),
+    ("depth", "depth", "32 depth images beside the colour")])
+def test_train_landmarks_auto_logs_its_source_and_info_shows_it(rendered, tmp_path, capsys, scene, source,
+                                                                 reason):
+    import json as _json
+
+    from sasse import Localizer
+    from sasse.cli import main
+    from sasse.datasets import load_7scenes
+    from sasse.pose import translation_error
+
+    model = tmp_path / "m.sasse"
+    assert main(["train", str(rendered / scene), "-o", str(model), "--landmarks", "auto", "--r", "8",
+                 "--clusters", "1", "--jobs", "1"]) == 0
+    err = capsys.readouterr().err
+    assert f"landmarks: {source} ({reason})\n" in err
+    assert main(["info", str(model)]) == 0
+    out = capsys.readouterr().out
+    assert f"  landmark source: {source} ({reason})\n" in out
+    loc = Localizer.load(model)
+    assert loc.landmarks is not None and len(loc.landmarks) >= 64
+    meta = loc.core.metadata
+    assert meta["landmark_source"] == {"source": source, "reason": reason}
+    assert _json.loads(_json.dumps(meta))["landmark_source"]["source"] == source
+    ds = load_7scenes(rendered / scene).split("train")
+    r = loc.localize(ds.image_paths[::4])
+    te = translation_error(np.array([x.pose[4:] for x in r]), ds.poses[::4, 4:])
+    assert np.mean([x.refined for x in r]) >= 0.75 and np.median(te) < 0.02
+
+
+@pytest.mark.slow
+def test_train_without_a_landmark_source_proceeds_without_a_map(rendered, tmp_path, monkeypatch):
+    """'auto' with no source: one log line, a model without a map, nothing about the
+    landmark source in its metadata."""
+    import sasse.landmarks.build as build
+    from sasse import Localizer
+    from sasse.workflow import train
+
+    calls = []
+    monkeypatch.setattr(build, "choose_source", lambda tr, source="auto": calls.append(source) or
+                        (None, "no training images (external global descriptors): no local features to map"))
+    lines = []
+    res = train(rendered / "plain", tmp_path / "m.sasse", landmarks="auto", r=8, clusters=1, n_jobs=1,
+                log=lines.append, descriptor="vlad-rootsift")
+    assert calls == ["auto"]
+    said = [m for m in lines if m.startswith("landmarks")]
+    assert said == ["landmarks: none (no training images (external global descriptors): no local features to "
+                    "map); training without a map"]
+    loc = Localizer.load(res["model"])
+    assert loc.landmarks is None and "landmark_source" not in loc.core.metadata

@@ -371,6 +371,9 @@ def _cmd_info(args) -> int:
         print(f"  landmark map: {len(lm):,} landmarks ({lm.feature}), {layout}, "
               f"{lm.storage_bytes()['total']:,} bytes; camera {lm.intrinsics['model']} "
               f"{lm.intrinsics['width']}x{lm.intrinsics['height']} fx {lm.intrinsics['fx']:g}")
+        src = info["metadata"].get("landmark_source") if isinstance(info["metadata"], dict) else None
+        print(f"  landmark source: {src.get('source')} ({src.get('reason')})" if isinstance(src, dict)
+              else "  landmark source: not recorded in this file")
     sel = info["metadata"].get("selection") if isinstance(info["metadata"], dict) else None
     if isinstance(sel, dict) and "chosen" in sel:
         v = sel.get("validation", {})

@@ -152,10 +152,19 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing,
                       dedupe=dedupe)
     tr = ds.split("train")
+    source_meta = {}
     if landmarks != "none":
-        from sasse.landmarks.build import landmark_camera
+        from sasse.landmarks.build import choose_source, landmark_camera
 
-        landmark_camera(tr)                # a camera the map can use, before extraction
+        chosen, reason = choose_source(tr, landmarks)     # 'auto' resolved, with its one-line reason
+        if chosen is None:
+            log(f"landmarks: none ({reason}); training without a map")
+            landmarks, map_budget = "none", None
+        else:
+            log(f"landmarks: {chosen} ({reason})")
+            landmarks = chosen
+            source_meta = {"landmark_source": {"source": chosen, "reason": reason}}
+            landmark_camera(tr)            # a camera the map can use, before extraction
     if mode == "fixed":
         check_train(len(tr), est, cache_dir, n_jobs)
     else:
@@ -192,7 +201,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         # --map-budget fixes the map's share).
         sel_kw = dict(vlad_sizes=VLAD_SIZES if vlad_sizes is None else vlad_sizes, space=space,
                       objective=objective, dtype=dtype, decoder=dec)
-        file_meta = {"descriptor_name": descriptor}
+        file_meta = {"descriptor_name": descriptor, **source_meta}
         if landmarks != "none" and map_budget is None:
             from sasse.landmarks.budget import select_map
 
@@ -220,7 +229,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         from sasse.landmarks.build import build_for_dataset
 
         loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed, **map_kw)[0])
-    meta = {"descriptor_name": descriptor}
+    meta = {"descriptor_name": descriptor, **source_meta}
     if selection is not None:
         meta["selection"] = selection.metadata()
     if map_search is not None:

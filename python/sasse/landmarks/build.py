@@ -36,7 +36,7 @@ from sasse.pose import quat_to_rotmat
 __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "voxel_dedupe",
            "select_landmarks", "read_depth_png", "landmark_pool", "map_from_pool", "build_map",
            "build_for_dataset", "dataset_sources", "intrinsics_matrix", "landmark_camera", "undistorted",
-           "SOURCES"]
+           "SOURCES", "choose_source"]
 __all__ += ["triangulation_tracks", "triangulation_pairs", "triangulate_views", "fundamental_matrix",
             "join_tracks"]
 
@@ -218,13 +218,16 @@ def triangulation_pairs(poses, sequences, *, offsets=(1, 2, 4, 8), cross: int = 
     return pairs[np.sort(first)]
 
 
-def join_tracks(frame_of, matches) -> np.ndarray:
+def join_tracks(frame_of, matches, *, return_conflicts: bool = False):
     """Track label (n,) of n observations: union-find over ``matches`` (an iterable of
     (m, 2) observation-index arrays, joined in order) that refuses a join putting two
-    observations of one frame (``frame_of`` (n,)) in a track; labels are root indices."""
+    observations of one frame (``frame_of`` (n,)) in a track; labels are root indices.
+    With ``return_conflicts``, also a bool (n,): the observation's track had such a join
+    refused (a keypoint matched into two tracks: repeated texture)."""
     frame_of = np.asarray(frame_of).tolist()
     parent = list(range(len(frame_of)))
     frames_of_root = {}                                          # root -> frames, for tracks of >= 2
+    refused = []
     for m in matches:
         for a, b in np.asarray(m, int).reshape(-1, 2).tolist():
             ra, rb = _find(parent, a), _find(parent, b)
@@ -233,6 +236,7 @@ def join_tracks(frame_of, matches) -> np.ndarray:
             fa = frames_of_root.get(ra) or {frame_of[ra]}
             fb = frames_of_root.get(rb) or {frame_of[rb]}
             if not fa.isdisjoint(fb):
+                refused.append((a, b))
                 continue
             if len(fa) < len(fb):                                # the smaller track joins the larger
                 ra, rb, fa, fb = rb, ra, fb, fa
@@ -240,7 +244,13 @@ def join_tracks(frame_of, matches) -> np.ndarray:
             fa |= fb
             frames_of_root[ra] = fa
             frames_of_root.pop(rb, None)
-    return np.array([_find(parent, i) for i in range(len(parent))], int)
+    labels = np.array([_find(parent, i) for i in range(len(parent))], int)
+    if not return_conflicts:
+        return labels
+    bad = np.zeros(len(labels), bool)
+    if refused:
+        bad[np.unique(labels[np.array(refused, int).ravel()])] = True
+    return labels, bad[labels]
 
 
 def _triangulate_batch(Ps, uv, w, iterations: int = 3) -> np.ndarray:
@@ -306,7 +316,8 @@ def _reprojection(Ps, X, uv, w):
 def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8), cross: int = 2,
                          pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
                          max_reprojection: float = 1.5, min_parallax_deg: float = 2.0, min_views: int = 3,
-                         max_uncertainty: float = np.inf):
+                         max_uncertainty: float = np.inf, max_dropped: float = 1.0,
+                         drop_conflicted: bool = False):
     """Multi-view tracks of keypoints triangulated with known poses: (positions (N, 3),
     tracks: list of N (frames, keypoint indices) int arrays of the views kept).
 
@@ -319,7 +330,12 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
     behind its camera) and re-triangulated, down to ``min_views``; kept when its widest
     pair of rays spans >= ``min_parallax_deg`` and its position's largest standard
     deviation for 1 px of keypoint noise (:func:`_uncertainty`) is <= ``max_uncertainty``
-    metres."""
+    metres.  ``max_dropped``: the largest fraction of a track's views that the rejection
+    may drop (0: every view must reproject; a track that needs more is a wrong merge and
+    is dropped whole); ``drop_conflicted``: drop the tracks that had a join refused (a
+    keypoint matched into two tracks, :func:`join_tracks`)."""
+    if not (0.0 <= max_dropped <= 1.0):
+        raise ValueError(f"max_dropped must be a fraction in [0, 1], got {max_dropped!r}")
     K = _check_K(K)
     T = len(features)
     poses = np.asarray(poses, float)
@@ -343,7 +359,9 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
             m = _match(features[i][1], features[j][1], ratio, features[i][0], features[j][0], F, max_epipolar)
             yield np.column_stack([start[i] + m[:, 0], start[j] + m[:, 1]])
 
-    roots = join_tracks(frame_of, matches())
+    roots, conflicted = join_tracks(frame_of, matches(), return_conflicts=True)
+    if drop_conflicted:
+        roots = np.where(conflicted, -1 - np.arange(len(roots)), roots)       # singletons: never triangulated
     cams = [_camera(p) for p in poses]
     Pm = np.stack([K @ np.column_stack([R.T, -R.T @ c]) for R, c in cams]) if T else np.zeros((0, 3, 4))
     order = np.argsort(roots, kind="stable")
@@ -368,7 +386,7 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
             worst = err[todo].argmax(1)
             bad = err[todo, worst] > max_reprojection
             todo, worst = todo[bad], worst[bad]
-            more = w[todo].sum(1) > min_views
+            more = (w[todo].sum(1) > min_views) & (w[todo].sum(1) - 1 >= (1.0 - max_dropped) * v - 1e-9)
             todo, worst = todo[more], worst[more]
             w[todo, worst] = 0.0                                               # drop the worst view, again
         ok = (err.max(1) <= max_reprojection) & np.isfinite(X).all(1)
@@ -391,7 +409,8 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
 def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2, 4, 8), cross: int = 2,
                                  pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
                                  max_reprojection: float = 1.5, min_parallax_deg: float = 2.0,
-                                 min_views: int = 3, max_uncertainty: float = np.inf):
+                                 min_views: int = 3, max_uncertainty: float = np.inf, max_dropped: float = 1.0,
+                                 drop_conflicted: bool = False):
     """World points triangulated from training frames with known poses
     (:func:`triangulation_tracks`, the same parameters).
 
@@ -402,7 +421,8 @@ def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2
     P, tracks = triangulation_tracks(features, poses, sequences, K, offsets=offsets, cross=cross, pairs=pairs,
                                      ratio=ratio, max_epipolar=max_epipolar, max_reprojection=max_reprojection,
                                      min_parallax_deg=min_parallax_deg, min_views=min_views,
-                                     max_uncertainty=max_uncertainty)
+                                     max_uncertainty=max_uncertainty, max_dropped=max_dropped,
+                                     drop_conflicted=drop_conflicted)
     d = features[0][1].shape[1] if features else 128
     if not tracks:
         return np.zeros((0, 3)), np.zeros((0, d), np.float32), []
@@ -634,31 +654,86 @@ def _user_features(features, feature, n_frames: int) -> list:
 
 
 def build_for_dataset(train, source: str = "auto", *, log=print, **kwargs):
-    """:func:`build_map` on a dataset's training frames.  source 'auto', in this order:
-    'depth' when every training frame has a depth image (7-Scenes ``.depth.png``),
-    'sfm' when the dataset is a COLMAP model with 3-D points, else 'triangulate'.
-    Intrinsics are the dataset's.  Returns (map, stats)."""
+    """:func:`build_map` on a dataset's training frames, the source resolved by
+    :func:`choose_source` ('auto': depth, then a COLMAP model's points, then
+    triangulation from the training poses); the choice and its reason are logged.
+    Intrinsics are the dataset's.  Returns (map, stats); stats carry ``source`` and
+    ``reason``.  ValueError when 'auto' finds no source (:func:`choose_source`)."""
     source, inputs = dataset_sources(train, source)
+    reason = choose_source(train, source)[1]
     data, stats = build_map(train.image_paths, train.poses, train.sequences, train.intrinsics, source=source,
                             **inputs, **kwargs)
-    log(f"landmarks ({source}): {stats['landmarks']} of {stats['deduped']} after dedupe, "
+    log(f"landmarks ({source}: {reason}): {stats['landmarks']} of {stats['deduped']} after dedupe, "
         f"{data.storage_bytes()['total']:,} bytes")
-    return data, stats
+    return data, {**stats, "reason": reason}
 
 
-def dataset_sources(train, source: str = "auto") -> tuple:
-    """(source, kwargs) that :func:`landmark_pool` needs for a dataset: the depth files,
-    the SfM tracks or nothing; 'auto' resolved as in :func:`build_for_dataset`."""
+def _points3d_count(model_dir) -> int:
+    """Points in a COLMAP model folder's ``points3D.bin`` (its leading u64) or
+    ``points3D.txt`` (its non-comment lines); 0 without either."""
+    from pathlib import Path
+
+    d = Path(model_dir)
+    if (d / "points3D.bin").is_file():
+        with open(d / "points3D.bin", "rb") as f:
+            head = f.read(8)
+        return int.from_bytes(head, "little") if len(head) == 8 else 0
+    if (d / "points3D.txt").is_file():
+        with open(d / "points3D.txt") as f:
+            return sum(1 for line in f if line.strip() and not line.lstrip().startswith("#"))
+    return 0
+
+
+def choose_source(train, source: str = "auto") -> tuple:
+    """``(source, reason)``: the landmark source of a dataset's training split and one
+    line saying why, without reading any image.  ``source`` 'auto' takes, in order:
+    'depth' when every training image has a 7-Scenes ``.depth.png`` beside it, 'sfm'
+    when the dataset is a COLMAP model with points3D, 'triangulate' (from the known
+    training poses) when there are at least two images of one camera, else None (no
+    map: no images, as with external global descriptors, or no camera intrinsics).
+    A named source is returned as asked, its reason saying so; ValueError for an
+    unknown name."""
     from sasse.datasets.sevenscenes import depth_path
 
     if source not in ("auto",) + SOURCES:
         raise ValueError(f"landmarks must be one of {('auto',) + SOURCES}, got {source!r}")
+    if source != "auto":
+        return source, f"asked for (landmarks={source!r})"
+    paths = list(getattr(train, "image_paths", None) or [])
+    if not paths:
+        return None, "no training images (external global descriptors): no local features to map"
+    if not getattr(train, "intrinsics", None):
+        return None, "no camera intrinsics shared by the training images: landmarks need a camera"
+    n_depth = sum(depth_path(p) is not None for p in paths)
+    if n_depth == len(paths):
+        return "depth", f"{n_depth} depth images beside the colour"
+    info = getattr(train, "info", None) or {}
+    missing = f"{len(paths) - n_depth} of {len(paths)} depth images missing" if n_depth else "no depth images"
+    if "model_dir" in info:
+        n_pts = _points3d_count(info["model_dir"])
+        if n_pts:
+            return "sfm", f"{missing}; the COLMAP model's {n_pts} points3D"
+        missing += " and no points3D"
+    else:
+        missing += " and no points3D"
+    if len(paths) < 2:
+        return None, f"{missing}, and one training image cannot be triangulated"
+    return "triangulate", f"{missing}: triangulated from the {len(paths)} training poses"
+
+
+def dataset_sources(train, source: str = "auto") -> tuple:
+    """(source, kwargs) that :func:`landmark_pool` needs for a dataset: the depth files,
+    the SfM tracks or nothing; 'auto' resolved by :func:`choose_source` (ValueError
+    naming the dataset and the reason when it finds none)."""
+    from sasse.datasets.sevenscenes import depth_path
+
+    chosen, reason = choose_source(train, source)
+    if chosen is None:
+        raise ValueError(f"{getattr(train, 'name', 'dataset')}: no landmark source: {reason}")
+    source = chosen
     landmark_camera(train)
     depths = [depth_path(p) for p in train.image_paths]
     have_depth = all(d is not None for d in depths)
-    have_sfm = "model_dir" in (train.info or {})
-    if source == "auto":
-        source = "depth" if have_depth else "sfm" if have_sfm else "triangulate"
     if source == "depth" and not have_depth:
         raise ValueError(f"{train.name}: --landmarks depth needs a frame-XXXXXX.depth.png beside every "
                          f"training image; {sum(d is None for d in depths)} are missing")
@@ -669,4 +744,3 @@ def dataset_sources(train, source: str = "auto") -> tuple:
 
         return source, {"sfm": tracks_for_dataset(train)}
     return source, {}
-

@@ -18,7 +18,7 @@ import numpy as np
 
 from sasse.pose import rotation_error_deg, translation_error
 
-__all__ = ["evaluate_refinement", "holdout_split", "depth_consistency_error", "source_gap"]
+__all__ = ["evaluate_refinement", "depth_consistency_error", "source_gap"]
 
 
 def _summary(name, P, truth, extra):
@@ -103,26 +103,6 @@ def evaluate_refinement(dataset, *, sources=("depth", "triangulate"), intrinsics
     return rows, timing
 
 
-def holdout_split(sequences, *, fraction: float = 0.2, gap: int = 10):
-    """(fit indices, validation indices) of training frames in acquisition order: the
-    last ``fraction`` of each sequence held out, and the ``gap`` frames before each
-    held-out block dropped from the fit set, so that no near-duplicate neighbour of a
-    validation frame is mapped."""
-    seq = np.asarray(sequences)
-    if not (0 < fraction < 1):
-        raise ValueError(f"fraction must be in (0, 1), got {fraction!r}")
-    fit, val = [], []
-    for s in dict.fromkeys(seq.tolist()):
-        idx = np.flatnonzero(seq == s)
-        k = max(1, int(round(fraction * len(idx))))
-        val.append(idx[-k:])
-        fit.append(idx[:max(0, len(idx) - k - int(gap))])
-    fit, val = np.concatenate(fit), np.concatenate(val)
-    if fit.size == 0 or val.size == 0:
-        raise ValueError(f"cannot hold out {fraction:.0%} with a gap of {gap} frames from {len(seq)} frames")
-    return fit, val
-
-
 def depth_consistency_error(positions, frames, depths, poses, K) -> np.ndarray:
     """Per landmark, the median over its observing frames of the distance (metres)
     between the landmark and the surface point the frame's depth map shows at its
@@ -185,8 +165,9 @@ def source_gap(dataset, features, *, split: str = "validation", budget_bytes: in
                layouts=((16, 4), (16, 6), (32, 6)), builders=None, seed: int = 0, log=print, on_row=None):
     """Depth against triangulated landmarks at one byte budget, localized over all
     landmarks.  features: :func:`~sasse.landmarks.build.rootsift` per frame of the
-    dataset (its order).  split 'validation' maps the fit frames of
-    :func:`holdout_split` on the training sequences and scores its held-out frames;
+    dataset (its order).  split 'validation' maps the fit frames of the one validation
+    rule (:func:`sasse.selection.validation_split` of the training sequences: with three
+    or more, whole held-out sequences) and scores its validation frames;
     'test' maps every training frame and scores the test split.  builders: name ->
     ``f(features, poses, sequences, intrinsics, depths)`` giving a
     :func:`~sasse.landmarks.build.landmark_pool` (default 'depth' and 'triangulate').
@@ -203,7 +184,9 @@ def source_gap(dataset, features, *, split: str = "validation", budget_bytes: in
         raise ValueError(f"split must be 'validation' or 'test', got {split!r}")
     train = np.flatnonzero(dataset.splits == "train")
     if split == "validation":
-        fit, ev = holdout_split(dataset.sequences[train])
+        from sasse.selection import validation_split
+
+        fit, ev, _ = validation_split(len(train), dataset.sequences[train])
         fit, ev = train[fit], train[ev]
     else:
         fit, ev = train, np.flatnonzero(dataset.splits == "test")
