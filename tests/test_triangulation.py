@@ -167,19 +167,32 @@ def test_guided_matching_matches_a_brute_force_reference():
 def test_triangulation_pairs_match_a_brute_force_reference():
     rng = np.random.default_rng(4)
     _, poses, seqs, _, _ = _scene(rng, n_points=10, n_frames=12, n_sequences=3)
-    got = triangulation_pairs(poses, seqs, offsets=(1, 3), cross=2, max_view_angle_deg=10.0)
     axis = np.stack([quat_to_rotmat(p[:4])[:, 2] for p in poses])
-    ref = set()
-    for i in range(len(poses)):
-        for o in (1, 3):
-            if i + o < len(poses) and seqs[i + o] == seqs[i]:
-                ref.add((i, i + o))
-        other = [j for j in range(len(poses)) if seqs[j] != seqs[i]
-                 and np.degrees(np.arccos(np.clip(axis[i] @ axis[j], -1, 1))) <= 10.0]
-        other.sort(key=lambda j: (np.linalg.norm(poses[j, 4:] - poses[i, 4:]), j))
-        ref.update((min(i, j), max(i, j)) for j in other[:2])
-    assert sorted(map(tuple, got.tolist())) == sorted(ref)
-    assert len(got) == len(ref)                         # no pair twice
+
+    def reference(max_distance):
+        ref = set()
+        for i in range(len(poses)):
+            for o in (1, 3):
+                if i + o < len(poses) and seqs[i + o] == seqs[i]:
+                    ref.add((i, i + o))
+        if max_distance is None:          # the 90th percentile of the same-sequence baselines
+            max_distance = np.percentile([np.linalg.norm(poses[j, 4:] - poses[i, 4:]) for i, j in ref], 90)
+        for i in range(len(poses)):
+            other = [j for j in range(len(poses)) if seqs[j] != seqs[i]
+                     and np.degrees(np.arccos(np.clip(axis[i] @ axis[j], -1, 1))) <= 10.0
+                     and np.linalg.norm(poses[j, 4:] - poses[i, 4:]) <= max_distance]
+            other.sort(key=lambda j: (np.linalg.norm(poses[j, 4:] - poses[i, 4:]), j))
+            ref.update((min(i, j), max(i, j)) for j in other[:2])
+        return ref
+
+    for dist in (np.inf, None, 0.07):
+        got = triangulation_pairs(poses, seqs, offsets=(1, 3), cross=2, max_view_angle_deg=10.0,
+                                  max_cross_distance=dist)
+        assert sorted(map(tuple, got.tolist())) == sorted(reference(dist))
+        assert len(got) == len(reference(dist))                         # no pair twice
+    assert len(reference(0.07)) < len(reference(np.inf))
+    with pytest.raises(ValueError, match=r"max_cross_distance must be > 0 metres or None, got 0"):
+        triangulation_pairs(poses, seqs, max_cross_distance=0)
     with pytest.raises(ValueError, match=r"offsets must be >= 1 frames, got 0"):
         triangulation_pairs(poses, seqs, offsets=(0,))
 
@@ -256,6 +269,13 @@ def test_join_tracks_refuses_two_observations_of_one_frame():
         if labels[a] != labels[b]:
             ga, gb = np.flatnonzero(labels == labels[a]), np.flatnonzero(labels == labels[b])
             assert set(frame_of[ga]) & set(frame_of[gb])
+    # conflicts: a track is flagged when one of its observations had a join refused
+    labels2, bad = join_tracks(frame_of, [m], return_conflicts=True)
+    np.testing.assert_array_equal(labels2, labels)
+    refused = {int(x) for a, b in m if labels[a] != labels[b] for x in (a, b)}   # brute force over the matches
+    want = np.array([any(j in refused for j in np.flatnonzero(labels == labels[i])) for i in range(len(labels))])
+    np.testing.assert_array_equal(bad, want)
+    assert not join_tracks(np.arange(3), [np.array([[0, 1], [1, 2]])], return_conflicts=True)[1].any()
 
 
 def test_min_parallax_and_min_views_reject_short_baselines():
@@ -280,6 +300,58 @@ def test_bad_input_is_refused_with_a_message_naming_it():
         triangulation_tracks(feats, poses[:3], seqs, K)
     with pytest.raises(ValueError, match=r"K must have shape \(3, 3\), got \(2, 2\)"):
         triangulation_tracks(feats, poses, seqs, np.eye(2))
+    with pytest.raises(ValueError, match=r"max_dropped must be a fraction in \[0, 1\], got 1.5"):
+        triangulation_tracks(feats, poses, seqs, K, max_dropped=1.5)
+
+
+@pytest.mark.slow
+def test_max_dropped_and_drop_conflicted_keep_only_clean_tracks():
+    """A track that needs more than ``max_dropped`` of its views dropped is dropped whole;
+    ``drop_conflicted`` drops the tracks that had a join refused.  Reference: the truth
+    of the synthetic scene (which keypoint is which point, which one was moved)."""
+    rng = np.random.default_rng(11)
+    X, poses, seqs, feats, ids = _scene(rng, n_points=200, n_frames=10, n_sequences=1)
+    moved = set()
+    for f in range(0, 10, 3):                     # keypoints moved 4-15 px in every third frame
+        kp = feats[f][0].copy()
+        idx = rng.choice(len(kp), len(kp) // 4, replace=False)
+        ang = rng.uniform(0, 2 * np.pi, len(idx))
+        kp[idx] += rng.uniform(4, 15, len(idx))[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+        feats[f] = (kp, feats[f][1])
+        moved |= {(f, int(i)) for i in idx}
+
+    def obs(tracks):
+        return [{(int(f), int(i)) for f, i in zip(fr, k)} for fr, k in tracks]
+
+    kw = dict(min_parallax_deg=1.0, max_epipolar=20.0)
+    _, t1 = triangulation_tracks(feats, poses, seqs, K, **kw)
+    _, t0 = triangulation_tracks(feats, poses, seqs, K, max_dropped=0.0, **kw)
+    # the default drops the moved views and keeps the track; max_dropped = 0 drops such a
+    # track whole, so its tracks are those of the default that lost no view
+    o1, o0 = obs(t1), obs(t0)
+    assert o0 and all(not o & moved for o in o0) and len(o0) < len(o1)
+    assert {frozenset(o) for o in o0} <= {frozenset(o) for o in o1}
+    # drop_conflicted: a repeated texture (points 100-199 take the descriptors of points
+    # 0-99) and a loose band make keypoints match into two tracks; the tracks left are a
+    # subset of the default's, and no less pure
+    rep = []
+    for f, (kp, d) in enumerate(feats):
+        d = d.copy()
+        where = {int(p): i for i, p in enumerate(ids[f])}
+        for i, p in enumerate(ids[f]):
+            if p >= 100 and int(p) - 100 in where:
+                d[i] = d[where[int(p) - 100]] + 0.01 * rng.normal(size=d.shape[1]).astype(np.float32)
+        rep.append((kp, d))
+    loose = dict(min_parallax_deg=1.0, max_epipolar=1000.0, ratio=0.99)
+    _, ta = triangulation_tracks(rep, poses, seqs, K, **loose)
+    _, tb = triangulation_tracks(rep, poses, seqs, K, drop_conflicted=True, **loose)
+    oa, ob = obs(ta), obs(tb)
+    assert ob and len(ob) < len(oa) and {frozenset(o) for o in ob} <= {frozenset(o) for o in oa}
+
+    def impure(o):
+        return len({int(ids[f][i]) for f, i in o}) > 1
+
+    assert np.mean([impure(o) for o in ob]) <= np.mean([impure(o) for o in oa])
 
 
 def test_uncertainty_matches_a_finite_difference_jacobian_and_filters_the_worst_points():
@@ -342,6 +414,11 @@ def test_train_landmarks_auto_logs_its_source_and_info_shows_it(rendered, tmp_pa
     meta = loc.core.metadata
     assert meta["landmark_source"] == {"source": source, "reason": reason}
     assert _json.loads(_json.dumps(meta))["landmark_source"]["source"] == source
+    # a file with a map but no recorded source (written before the source was stored)
+    loc.save(tmp_path / "old.sasse")
+    assert "landmark_source" not in Localizer.load(tmp_path / "old.sasse").core.metadata
+    assert main(["info", str(tmp_path / "old.sasse")]) == 0
+    assert "  landmark source: not recorded in this file\n" in capsys.readouterr().out
     ds = load_7scenes(rendered / scene).split("train")
     r = loc.localize(ds.image_paths[::4])
     te = translation_error(np.array([x.pose[4:] for x in r]), ds.poses[::4, 4:])

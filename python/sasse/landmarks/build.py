@@ -183,12 +183,16 @@ def fundamental_matrix(pose_1, pose_2, K) -> np.ndarray:
 
 
 def triangulation_pairs(poses, sequences, *, offsets=(1, 2, 4, 8), cross: int = 2,
-                        max_view_angle_deg: float = 30.0) -> np.ndarray:
+                        max_view_angle_deg: float = 30.0, max_cross_distance=None) -> np.ndarray:
     """(m, 2) frame pairs (i < j) to match for triangulation: i and i + o of the same
     sequence for o in ``offsets``, and for each frame the ``cross`` nearest frames (camera
     centre distance) of *other* sequences whose optical axis is within
-    ``max_view_angle_deg`` of its own (overlapping views).  Ordered by offset first
-    (short, reliable baselines build the tracks), then cross-sequence pairs."""
+    ``max_view_angle_deg`` of its own and whose centre is within ``max_cross_distance``
+    metres (overlapping views; None: the 90th percentile of the same-sequence pairs'
+    baselines, so that no cross pair is wider than the pairs the sequences already trust;
+    a frame 17 m down a hall that looks the same way sees other walls, and with repeated
+    textures their matches pass the epipolar test).  Ordered by offset first (short,
+    reliable baselines build the tracks), then cross-sequence pairs."""
     poses = np.asarray(poses, float)
     seq = np.asarray(sequences)
     T = len(poses)
@@ -199,13 +203,20 @@ def triangulation_pairs(poses, sequences, *, offsets=(1, 2, 4, 8), cross: int = 
         i = np.arange(max(T - int(o), 0))
         i = i[seq[i + o] == seq[i]]
         pairs.append(np.column_stack([i, i + o]))
+    if max_cross_distance is not None and not (max_cross_distance > 0):
+        raise ValueError(f"max_cross_distance must be > 0 metres or None, got {max_cross_distance!r}")
     if cross > 0 and T > 1:
         C = poses[:, 4:]
+        if max_cross_distance is None:
+            same = np.concatenate(pairs) if pairs else np.zeros((0, 2), int)
+            base = np.linalg.norm(C[same[:, 0]] - C[same[:, 1]], axis=1)
+            max_cross_distance = float(np.percentile(base, 90)) if len(base) else np.inf
         z = np.stack([_camera(p)[0][:, 2] for p in poses])
         cos_max = np.cos(np.radians(max_view_angle_deg))
         extra = []
         for i in range(T):
-            cand = np.flatnonzero((seq != seq[i]) & (z @ z[i] >= cos_max))
+            cand = np.flatnonzero((seq != seq[i]) & (z @ z[i] >= cos_max)
+                                  & (np.linalg.norm(C - C[i], axis=1) <= max_cross_distance))
             if len(cand) == 0:
                 continue
             d = np.linalg.norm(C[cand] - C[i], axis=1)
@@ -314,7 +325,7 @@ def _reprojection(Ps, X, uv, w):
 
 
 def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8), cross: int = 2,
-                         pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
+                         max_cross_distance=None, pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
                          max_reprojection: float = 1.5, min_parallax_deg: float = 2.0, min_views: int = 3,
                          max_uncertainty: float = np.inf, max_dropped: float = 1.0,
                          drop_conflicted: bool = False):
@@ -345,7 +356,8 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
     if min_views < 2:
         raise ValueError(f"min_views must be >= 2, got {min_views!r}")
     if pairs is None:
-        pairs = triangulation_pairs(poses, sequences, offsets=offsets, cross=cross)
+        pairs = triangulation_pairs(poses, sequences, offsets=offsets, cross=cross,
+                                    max_cross_distance=max_cross_distance)
     pairs = np.asarray(pairs, int).reshape(-1, 2)
     if len(pairs) and (pairs.min() < 0 or pairs.max() >= T or (pairs[:, 0] == pairs[:, 1]).any()):
         raise ValueError(f"pairs must be (m, 2) indices of two different frames in [0, {T}), got "
@@ -407,7 +419,7 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
 
 
 def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2, 4, 8), cross: int = 2,
-                                 pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
+                                 max_cross_distance=None, pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
                                  max_reprojection: float = 1.5, min_parallax_deg: float = 2.0,
                                  min_views: int = 3, max_uncertainty: float = np.inf, max_dropped: float = 1.0,
                                  drop_conflicted: bool = False):
@@ -418,7 +430,8 @@ def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2
     (T,) labels.  Returns (positions (N, 3), descriptors (N, D) -- the medoid of the
     track's --, frames: list of N arrays of the frames that see each point).
     """
-    P, tracks = triangulation_tracks(features, poses, sequences, K, offsets=offsets, cross=cross, pairs=pairs,
+    P, tracks = triangulation_tracks(features, poses, sequences, K, offsets=offsets, cross=cross,
+                                     max_cross_distance=max_cross_distance, pairs=pairs,
                                      ratio=ratio, max_epipolar=max_epipolar, max_reprojection=max_reprojection,
                                      min_parallax_deg=min_parallax_deg, min_views=min_views,
                                      max_uncertainty=max_uncertainty, max_dropped=max_dropped,
