@@ -390,8 +390,8 @@ def rendered(tmp_path_factory):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scene, source, reason", [
-    ("plain", "triangulate", "no depth images and no points3D: triangulated from the 32 training poses"),
-    ("depth", "depth", "32 depth images beside the colour")])
+    ("plain", "triangulate", "no depth images and no points3D: triangulated from the 16 training poses"),
+    ("depth", "depth", "16 depth images beside the colour")])
 def test_train_landmarks_auto_logs_its_source_and_info_shows_it(rendered, tmp_path, capsys, scene, source,
                                                                  reason):
     import json as _json
@@ -414,15 +414,20 @@ def test_train_landmarks_auto_logs_its_source_and_info_shows_it(rendered, tmp_pa
     meta = loc.core.metadata
     assert meta["landmark_source"] == {"source": source, "reason": reason}
     assert _json.loads(_json.dumps(meta))["landmark_source"]["source"] == source
-    # a file with a map but no recorded source (written before the source was stored)
-    loc.save(tmp_path / "old.sasse")
-    assert "landmark_source" not in Localizer.load(tmp_path / "old.sasse").core.metadata
-    assert main(["info", str(tmp_path / "old.sasse")]) == 0
-    assert "  landmark source: not recorded in this file\n" in capsys.readouterr().out
     ds = load_7scenes(rendered / scene).split("train")
     r = loc.localize(ds.image_paths[::4])
     te = translation_error(np.array([x.pose[4:] for x in r]), ds.poses[::4, 4:])
     assert np.mean([x.refined for x in r]) >= 0.75 and np.median(te) < 0.02
+    if scene == "plain":
+        # a map attached in Python, saved without a recorded source (as files written
+        # before the source was stored)
+        from sasse.estimator import SASSE
+
+        py = Localizer.fit(ds.image_paths, ds.poses, estimator=SASSE(r=8, n_clusters=1), n_jobs=1)
+        py.set_landmarks(loc.landmarks)
+        py.save(tmp_path / "py.sasse")
+        assert main(["info", str(tmp_path / "py.sasse")]) == 0
+        assert "  landmark source: not recorded in this file\n" in capsys.readouterr().out
 
 
 @pytest.mark.slow

@@ -672,11 +672,14 @@ def build_for_dataset(train, source: str = "auto", *, log=print, **kwargs):
     triangulation from the training poses); the choice and its reason are logged.
     Intrinsics are the dataset's.  Returns (map, stats); stats carry ``source`` and
     ``reason``.  ValueError when 'auto' finds no source (:func:`choose_source`)."""
-    source, inputs = dataset_sources(train, source)
+    asked = source
     reason = choose_source(train, source)[1]
+    source, inputs = dataset_sources(train, source)
+    if asked == "auto":
+        log(f"landmarks: {source} ({reason})")
     data, stats = build_map(train.image_paths, train.poses, train.sequences, train.intrinsics, source=source,
                             **inputs, **kwargs)
-    log(f"landmarks ({source}: {reason}): {stats['landmarks']} of {stats['deduped']} after dedupe, "
+    log(f"landmarks ({source}): {stats['landmarks']} of {stats['deduped']} after dedupe, "
         f"{data.storage_bytes()['total']:,} bytes")
     return data, {**stats, "reason": reason}
 
