@@ -76,7 +76,8 @@ def main(argv=None):
     ap.add_argument("--baseline-rev", default=None, help="also run the triangulation of this git revision")
     ap.add_argument("--budget", type=int, default=238_340, help="map bytes (the map's share of 256 kB in all)")
     ap.add_argument("--layouts", nargs="+", default=["16x4", "16x6", "32x6"], help="PQ m x bits")
-    ap.add_argument("--sources", nargs="+", default=["depth", "triangulate"], choices=("depth", "triangulate"))
+    ap.add_argument("--sources", nargs="*", default=["depth", "triangulate"], choices=("depth", "triangulate"),
+                    help="the built-in sources to run (none: only --variant and --baseline-rev rows)")
     ap.add_argument("--variant", action="append", default=[], metavar="JSON",
                     help="also a triangulation with these landmarks_from_triangulation options, e.g. "
                          "'{\"max_uncertainty\": 0.02}' (repeatable)")

@@ -216,6 +216,12 @@ def test_tracks_recover_known_points_across_sequences():
     P2, D2, F2 = landmarks_from_triangulation(feats, poses, seqs, K, min_parallax_deg=1.0)
     np.testing.assert_array_equal(P2, P)
     assert D2.shape == (len(P), 32) and [f.tolist() for f in F2] == [sorted(fr.tolist()) for fr, _ in tracks]
+    # unguided (a plain ratio test over all keypoints): the same truth holds
+    P3, t3 = triangulation_tracks(feats, poses, seqs, K, min_parallax_deg=1.0, guided=False, ratio=0.7,
+                                  offsets=(3, 6), max_dropped=0.0, drop_conflicted=True)
+    truth3 = np.array([ids[fr[0]][k[0]] for fr, k in t3])
+    assert len(P3) > 0.5 * len(X) and all(all(ids[f][i] == t for f, i in zip(fr, k)) for (fr, k), t in zip(t3, truth3))
+    assert np.median(np.linalg.norm(P3 - X[truth3], axis=1)) < 0.005
 
 
 @pytest.mark.slow

@@ -36,7 +36,7 @@ from sasse.pose import quat_to_rotmat
 __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "voxel_dedupe",
            "select_landmarks", "read_depth_png", "landmark_pool", "map_from_pool", "build_map",
            "build_for_dataset", "dataset_sources", "intrinsics_matrix", "landmark_camera", "undistorted",
-           "SOURCES", "choose_source"]
+           "SOURCES", "TRIANGULATION", "choose_source"]
 __all__ += ["triangulation_tracks", "triangulation_pairs", "triangulate_views", "fundamental_matrix",
             "join_tracks"]
 
@@ -328,7 +328,7 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
                          max_cross_distance=None, pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
                          max_reprojection: float = 1.5, min_parallax_deg: float = 2.0, min_views: int = 3,
                          max_uncertainty: float = np.inf, max_dropped: float = 1.0,
-                         drop_conflicted: bool = False):
+                         drop_conflicted: bool = False, guided: bool = True):
     """Multi-view tracks of keypoints triangulated with known poses: (positions (N, 3),
     tracks: list of N (frames, keypoint indices) int arrays of the views kept).
 
@@ -344,7 +344,8 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
     metres.  ``max_dropped``: the largest fraction of a track's views that the rejection
     may drop (0: every view must reproject; a track that needs more is a wrong merge and
     is dropped whole); ``drop_conflicted``: drop the tracks that had a join refused (a
-    keypoint matched into two tracks, :func:`join_tracks`)."""
+    keypoint matched into two tracks, :func:`join_tracks`); ``guided`` False: a plain
+    2-NN ratio test over all keypoints, without the epipolar band."""
     if not (0.0 <= max_dropped <= 1.0):
         raise ValueError(f"max_dropped must be a fraction in [0, 1], got {max_dropped!r}")
     K = _check_K(K)
@@ -367,8 +368,11 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
 
     def matches():
         for i, j in pairs:
-            F = fundamental_matrix(poses[i], poses[j], K)
-            m = _match(features[i][1], features[j][1], ratio, features[i][0], features[j][0], F, max_epipolar)
+            if guided:
+                F = fundamental_matrix(poses[i], poses[j], K)
+                m = _match(features[i][1], features[j][1], ratio, features[i][0], features[j][0], F, max_epipolar)
+            else:
+                m = _match(features[i][1], features[j][1], ratio)
             yield np.column_stack([start[i] + m[:, 0], start[j] + m[:, 1]])
 
     roots, conflicted = join_tracks(frame_of, matches(), return_conflicts=True)
@@ -422,7 +426,7 @@ def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2
                                  max_cross_distance=None, pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
                                  max_reprojection: float = 1.5, min_parallax_deg: float = 2.0,
                                  min_views: int = 3, max_uncertainty: float = np.inf, max_dropped: float = 1.0,
-                                 drop_conflicted: bool = False):
+                                 drop_conflicted: bool = False, guided: bool = True):
     """World points triangulated from training frames with known poses
     (:func:`triangulation_tracks`, the same parameters).
 
@@ -435,7 +439,7 @@ def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2
                                      ratio=ratio, max_epipolar=max_epipolar, max_reprojection=max_reprojection,
                                      min_parallax_deg=min_parallax_deg, min_views=min_views,
                                      max_uncertainty=max_uncertainty, max_dropped=max_dropped,
-                                     drop_conflicted=drop_conflicted)
+                                     drop_conflicted=drop_conflicted, guided=guided)
     d = features[0][1].shape[1] if features else 128
     if not tracks:
         return np.zeros((0, 3)), np.zeros((0, d), np.float32), []
@@ -500,6 +504,17 @@ def select_landmarks(frames, n_frames: int, n_landmarks: int, min_per_frame: int
 
 
 SOURCES = ("depth", "sfm", "triangulate")
+
+#: The triangulation settings of the 'triangulate' source (:func:`landmark_pool`),
+#: overrides of :func:`triangulation_tracks`' defaults chosen on the validation frames of
+#: both built-in scenes (the one rule, ``sasse.selection.validation_split``: a training
+#: sequence held out whole), at one map budget: ``bench/triangulation_gap.py``, the grid
+#: in docs/results/triangulation/ and docs/results.md "Triangulated landmarks against
+#: depth".  Frames i / i+3, i+6 (and cross-sequence pairs within the sequences' own
+#: baselines), ratio 0.7, every view of a track within 1.5 px (no view dropped: a track
+#: that needs one dropped is a wrong merge) and no track a keypoint was matched into
+#: twice (repeated textures).
+TRIANGULATION = dict(offsets=(3, 6), ratio=0.7, max_dropped=0.0, drop_conflicted=True)
 
 
 def intrinsics_matrix(intrinsics: dict) -> np.ndarray:
@@ -568,7 +583,8 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
             raise ValueError("source 'sfm' needs the SfM tracks (sfm=)")
         P, D, F = landmarks_from_sfm(features, sfm)
     else:
-        P, D, F = landmarks_from_triangulation(undistorted(features, camera), poses, np.asarray(sequences), K)
+        P, D, F = landmarks_from_triangulation(undistorted(features, camera), poses, np.asarray(sequences), K,
+                                               **TRIANGULATION)
     raw = len(P)
     P, D, F = voxel_dedupe(P, D, F, voxel)
     return P, D, F, raw
