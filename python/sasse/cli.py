@@ -694,7 +694,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--landmarks", default="none", choices=["auto", "depth", "sfm", "triangulate", "none"],
                     help="add a landmark map that refines the pose (auto: depth images if every training "
                          "frame has one, else the 3-D points of a COLMAP model, else triangulation from the "
-                         "training poses)")
+                         "training poses, else no map; the choice and its reason are logged and stored)")
     tr.add_argument("--features", metavar="FEATURES.h5",
                     help="the user's own local features in hloc's features.h5 layout (a group per training "
                          "image name with keypoints, descriptors D x n, image_size; needs h5py): the VLAD and "

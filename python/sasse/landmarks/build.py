@@ -189,9 +189,9 @@ def triangulation_pairs(poses, sequences, *, offsets=(1, 2, 4, 8), cross: int = 
     centre distance) of *other* sequences whose optical axis is within
     ``max_view_angle_deg`` of its own and whose centre is within ``max_cross_distance``
     metres (overlapping views; None: the 90th percentile of the same-sequence pairs'
-    baselines, so that no cross pair is wider than the pairs the sequences already trust;
-    a frame 17 m down a hall that looks the same way sees other walls, and with repeated
-    textures their matches pass the epipolar test).  Ordered by offset first (short,
+    baselines, so that no cross pair is wider than the pairs the sequences already trust:
+    unbounded, the hall's cross pairs joined frames up to 17 m apart that look the same
+    way, and the tracks over two sequences were its worst).  Ordered by offset first (short,
     reliable baselines build the tracks), then cross-sequence pairs."""
     poses = np.asarray(poses, float)
     seq = np.asarray(sequences)
