@@ -366,6 +366,9 @@ def _cmd_info(args) -> int:
         print(f"  landmark map: {len(lm):,} landmarks ({lm.feature}), {layout}, "
               f"{lm.storage_bytes()['total']:,} bytes; camera {lm.intrinsics['model']} "
               f"{lm.intrinsics['width']}x{lm.intrinsics['height']} fx {lm.intrinsics['fx']:g}")
+        src = info["metadata"].get("landmark_source") if isinstance(info["metadata"], dict) else None
+        print(f"  landmark source: {src.get('source')} ({src.get('reason')})" if isinstance(src, dict)
+              else "  landmark source: not recorded in this file")
     sel = info["metadata"].get("selection") if isinstance(info["metadata"], dict) else None
     if isinstance(sel, dict) and "chosen" in sel:
         v = sel.get("validation", {})
@@ -689,7 +692,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--landmarks", default="none", choices=["auto", "depth", "sfm", "triangulate", "none"],
                     help="add a landmark map that refines the pose (auto: depth images if every training "
                          "frame has one, else the 3-D points of a COLMAP model, else triangulation from the "
-                         "training poses)")
+                         "training poses, else no map; the choice and its reason are logged and stored)")
     tr.add_argument("--features", metavar="FEATURES.h5",
                     help="the user's own local features in hloc's features.h5 layout (a group per training "
                          "image name with keypoints, descriptors D x n, image_size; needs h5py): the VLAD and "

@@ -10,11 +10,14 @@ part (fx fy cx cy).
 
 * **Depth**: each keypoint with a valid depth ``z`` (and no depth edge in its 3 x 3
   neighbourhood) gives ``X = R_wc z K^-1 [u, v, 1] + c``.
-* **Triangulation**: frames ``i`` and ``i + o`` (o in ``offsets``, same sequence) are
-  matched (ratio test); matches join into tracks (union-find over the observations);
-  a track seen in >= ``min_views`` frames is triangulated (linear DLT over all its
-  views, then checked) and kept when every view reprojects within ``max_reprojection``
-  pixels, in front of the camera, with a parallax of at least ``min_parallax_deg``.
+* **Triangulation** (:func:`triangulation_tracks`): frames ``i`` and ``i + o`` of a
+  sequence (o in ``offsets``) and each frame's nearest overlapping frames of the other
+  sequences are matched under the epipolar constraint of their known poses (ratio
+  test among the keypoints near the epipolar line, mutual); matches join into tracks
+  by a union-find that never puts two keypoints of one frame in a track; a track of
+  >= ``min_views`` frames is triangulated (N-view DLT, Gauss-Newton on the pixel
+  error), its worst view dropped while one reprojects beyond ``max_reprojection``
+  pixels or lies behind its camera, and kept with a parallax of >= ``min_parallax_deg``.
 * **Dedupe**: observations falling in the same ``voxel`` (metres) cell become one
   landmark at their mean position, with the descriptor nearest their mean (a medoid),
   seen by the union of their frames.
@@ -33,7 +36,9 @@ from sasse.pose import quat_to_rotmat
 __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "voxel_dedupe",
            "select_landmarks", "read_depth_png", "landmark_pool", "map_from_pool", "build_map",
            "build_for_dataset", "dataset_sources", "intrinsics_matrix", "landmark_camera", "undistorted",
-           "SOURCES"]
+           "SOURCES", "TRIANGULATION", "choose_source"]
+__all__ += ["triangulation_tracks", "triangulation_pairs", "triangulate_views", "fundamental_matrix",
+            "join_tracks"]
 
 
 #: SIFT contrast threshold of landmark features (OpenCV's default is 0.04): the demo
@@ -118,12 +123,43 @@ def landmarks_from_depth(features, depths, poses, K, *, max_edge: float = 0.05, 
     return np.concatenate(P), np.concatenate(D), np.concatenate(F)
 
 
-def _match(d1, d2, ratio):
+def _match(d1, d2, ratio, kp1=None, kp2=None, F=None, max_epipolar: float = 2.0):
+    """(m, 2) indices of 2-NN ratio-test matches of d1 (n1, D) against d2 (n2, D).
+
+    With a fundamental matrix F (``x2^T F x1 = 0``, pixels) and the keypoints, matching
+    is guided: only keypoints of image 2 within ``max_epipolar`` pixels of the epipolar
+    line of a keypoint of image 1 are candidates (the ratio test's second neighbour
+    too), and a match must also be the nearest of its keypoint of image 2 among the
+    candidates (mutual)."""
     if len(d1) < 2 or len(d2) < 2:
         return np.zeros((0, 2), int)
-    m = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
-    pairs = [(a.queryIdx, a.trainIdx) for a, b in m if a.distance < ratio * b.distance]
-    return np.array(pairs, int).reshape(-1, 2)
+    if F is None:
+        m = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
+        pairs = [(a.queryIdx, a.trainIdx) for a, b in m if a.distance < ratio * b.distance]
+        return np.array(pairs, int).reshape(-1, 2)
+    a = np.asarray(d1, np.float32)
+    b = np.asarray(d2, np.float32)
+    lines = np.column_stack([kp1, np.ones(len(kp1))]) @ np.asarray(F, float).T   # epipolar lines in image 2
+    lines /= np.maximum(np.hypot(lines[:, :1], lines[:, 1:2]), 1e-12)
+    h2 = np.column_stack([kp2, np.ones(len(kp2))])
+    r, c = np.nonzero(np.abs(lines.astype(np.float32) @ h2.T.astype(np.float32)) <= max_epipolar)
+    if len(r) == 0:
+        return np.zeros((0, 2), int)
+    d = ((a[r] - b[c]) ** 2).sum(1)                              # squared distances of the candidates only
+    o = np.lexsort((d, r))                                       # per row, nearest first
+    first = o[np.r_[True, r[o][1:] != r[o][:-1]]]
+    pos = np.searchsorted(r[o], r[first])
+    second = np.full(len(first), np.inf, np.float32)
+    has = (pos + 1 < len(o))
+    has[has] = r[o][pos[has] + 1] == r[first][has]
+    second[has] = d[o][pos[has] + 1]
+    ok = d[first] < ratio * ratio * second
+    oc = np.lexsort((d, c))                                      # per column, nearest first (mutual check)
+    col_best = np.full(len(b), -1)
+    head = oc[np.r_[True, c[oc][1:] != c[oc][:-1]]]
+    col_best[c[head]] = r[head]
+    ok &= col_best[c[first]] == r[first]
+    return np.column_stack([r[first][ok], c[first][ok]])
 
 
 def _find(parent, i):
@@ -135,77 +171,283 @@ def _find(parent, i):
     return root
 
 
-def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(3, 6), ratio: float = 0.7,
-                                 max_reprojection: float = 1.5, min_parallax_deg: float = 2.0,
-                                 min_views: int = 3):
-    """World points triangulated from training frames with known poses.
+def fundamental_matrix(pose_1, pose_2, K) -> np.ndarray:
+    """F (3, 3) with ``x2^T F x1 = 0`` for pixels x1 of camera 1 and x2 of camera 2
+    (library poses: camera-to-world quaternion, centre; K (3, 3) shared):
+    ``F = K^-T [t]_x R K^-1`` with ``R = R_2^T R_1``, ``t = R_2^T (c_1 - c_2)``."""
+    (R1, c1), (R2, c2) = _camera(pose_1), _camera(pose_2)
+    R, t = R2.T @ R1, R2.T @ (c1 - c2)
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    Kinv = np.linalg.inv(_check_K(K))
+    return Kinv.T @ tx @ R @ Kinv
 
-    features: list of (keypoints, descriptors) in frame order; poses (T, 7); sequences
-    (T,) labels (frames are matched within a sequence only).  Returns (positions
-    (N, 3), descriptors (N, D) -- the medoid of the track's --, frames: list of N
-    arrays of the frames that see each point).
-    """
+
+def triangulation_pairs(poses, sequences, *, offsets=(1, 2, 4, 8), cross: int = 2,
+                        max_view_angle_deg: float = 30.0, max_cross_distance=None) -> np.ndarray:
+    """(m, 2) frame pairs (i < j) to match for triangulation: i and i + o of the same
+    sequence for o in ``offsets``, and for each frame the ``cross`` nearest frames (camera
+    centre distance) of *other* sequences whose optical axis is within
+    ``max_view_angle_deg`` of its own and whose centre is within ``max_cross_distance``
+    metres (overlapping views; None: the 90th percentile of the same-sequence pairs'
+    baselines, so that no cross pair is wider than the pairs the sequences already trust:
+    unbounded, the hall's cross pairs joined frames up to 17 m apart that look the same
+    way, and the tracks over two sequences were its worst).  Ordered by offset first (short,
+    reliable baselines build the tracks), then cross-sequence pairs."""
+    poses = np.asarray(poses, float)
+    seq = np.asarray(sequences)
+    T = len(poses)
+    pairs = []
+    for o in offsets:
+        if o < 1:
+            raise ValueError(f"offsets must be >= 1 frames, got {o!r}")
+        i = np.arange(max(T - int(o), 0))
+        i = i[seq[i + o] == seq[i]]
+        pairs.append(np.column_stack([i, i + o]))
+    if max_cross_distance is not None and not (max_cross_distance > 0):
+        raise ValueError(f"max_cross_distance must be > 0 metres or None, got {max_cross_distance!r}")
+    if cross > 0 and T > 1:
+        C = poses[:, 4:]
+        if max_cross_distance is None:
+            same = np.concatenate(pairs) if pairs else np.zeros((0, 2), int)
+            base = np.linalg.norm(C[same[:, 0]] - C[same[:, 1]], axis=1)
+            max_cross_distance = float(np.percentile(base, 90)) if len(base) else np.inf
+        z = np.stack([_camera(p)[0][:, 2] for p in poses])
+        cos_max = np.cos(np.radians(max_view_angle_deg))
+        extra = []
+        for i in range(T):
+            cand = np.flatnonzero((seq != seq[i]) & (z @ z[i] >= cos_max)
+                                  & (np.linalg.norm(C - C[i], axis=1) <= max_cross_distance))
+            if len(cand) == 0:
+                continue
+            d = np.linalg.norm(C[cand] - C[i], axis=1)
+            for j in cand[np.argsort(d, kind="stable")[:cross]]:
+                extra.append((min(i, j), max(i, j)))
+        if extra:
+            pairs.append(np.array(sorted(set(extra)), int))
+    pairs = np.concatenate(pairs) if pairs else np.zeros((0, 2), int)
+    _, first = np.unique(pairs, axis=0, return_index=True)
+    return pairs[np.sort(first)]
+
+
+def join_tracks(frame_of, matches, *, return_conflicts: bool = False):
+    """Track label (n,) of n observations: union-find over ``matches`` (an iterable of
+    (m, 2) observation-index arrays, joined in order) that refuses a join putting two
+    observations of one frame (``frame_of`` (n,)) in a track; labels are root indices.
+    With ``return_conflicts``, also a bool (n,): the observation's track had such a join
+    refused (a keypoint matched into two tracks: repeated texture)."""
+    frame_of = np.asarray(frame_of).tolist()
+    parent = list(range(len(frame_of)))
+    frames_of_root = {}                                          # root -> frames, for tracks of >= 2
+    refused = []
+    for m in matches:
+        for a, b in np.asarray(m, int).reshape(-1, 2).tolist():
+            ra, rb = _find(parent, a), _find(parent, b)
+            if ra == rb:
+                continue
+            fa = frames_of_root.get(ra) or {frame_of[ra]}
+            fb = frames_of_root.get(rb) or {frame_of[rb]}
+            if not fa.isdisjoint(fb):
+                refused.append((a, b))
+                continue
+            if len(fa) < len(fb):                                # the smaller track joins the larger
+                ra, rb, fa, fb = rb, ra, fb, fa
+            parent[rb] = ra
+            fa |= fb
+            frames_of_root[ra] = fa
+            frames_of_root.pop(rb, None)
+    labels = np.array([_find(parent, i) for i in range(len(parent))], int)
+    if not return_conflicts:
+        return labels
+    bad = np.zeros(len(labels), bool)
+    if refused:
+        bad[np.unique(labels[np.array(refused, int).ravel()])] = True
+    return labels, bad[labels]
+
+
+def _triangulate_batch(Ps, uv, w, iterations: int = 3) -> np.ndarray:
+    """X (g, 3) of g points, each seen in v views with weights w (g, v) in {0, 1} (a view
+    of weight 0 is ignored): Ps (g, v, 3, 4), uv (g, v, 2).  See :func:`triangulate_views`."""
+    w2 = np.concatenate([w, w], 1)[..., None]
+    A = np.concatenate([uv[..., :1] * Ps[:, :, 2] - Ps[:, :, 0], uv[..., 1:] * Ps[:, :, 2] - Ps[:, :, 1]], 1)
+    A = w2 * A / np.maximum(np.linalg.norm(A, axis=2, keepdims=True), 1e-300)
+    Xh = np.linalg.svd(A, full_matrices=False)[2][:, -1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = np.where(np.abs(Xh[:, 3:]) > 1e-12, Xh[:, :3] / Xh[:, 3:], np.nan)
+    for _ in range(iterations):
+        p = np.einsum("gvij,gj->gvi", Ps[..., :3], X) + Ps[..., 3]          # (g, v, 3)
+        live = np.isfinite(X).all(1) & ((p[..., 2] > 0) | (w == 0)).all(1)
+        if not live.any():
+            break
+        z = np.where(w > 0, p[..., 2], 1.0)[..., None]
+        q = p[..., :2] / z
+        r = ((q - uv) * w[..., None]).reshape(len(X), -1)
+        # d(p_xy / p_z)/dX = (P_xy - (p_xy / p_z) P_z) / p_z
+        J = (Ps[:, :, :2, :3] - q[..., None] * Ps[:, :, 2:3, :3]) / z[..., None] * w[..., None, None]
+        J = J.reshape(len(X), -1, 3)
+        H = np.einsum("gki,gkj->gij", J, J) + 1e-12 * np.eye(3)
+        step = np.linalg.solve(H[live], -np.einsum("gki,gk->gi", J[live], r[live])[..., None])[..., 0]
+        X[live] += step
+    return X
+
+
+def _uncertainty(Ps, X, w) -> np.ndarray:
+    """Largest standard deviation (metres) of points X (g, 3) for 1 px of keypoint noise in
+    each of their views of weight 1: ``sqrt(lambda_max((J^T J)^-1))``, J the Jacobian of
+    the pixel reprojections (inf where J^T J is singular or a view is behind its camera)."""
+    p = np.einsum("gvij,gj->gvi", Ps[..., :3], X) + Ps[..., 3]
+    z = np.where(w > 0, p[..., 2], 1.0)[..., None]
+    q = p[..., :2] / z
+    J = ((Ps[:, :, :2, :3] - q[..., None] * Ps[:, :, 2:3, :3]) / z[..., None] * w[..., None, None]).reshape(len(X), -1, 3)
+    lam = np.linalg.eigvalsh(np.einsum("gki,gkj->gij", J, J))[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sd = 1.0 / np.sqrt(lam)
+    return np.where((lam > 0) & ((p[..., 2] > 0) | (w == 0)).all(1) & np.isfinite(X).all(1), sd, np.inf)
+
+
+def triangulate_views(Ps, uv, *, iterations: int = 3) -> np.ndarray:
+    """X (3,) of one point seen in n >= 2 views: the linear N-view DLT (smallest right
+    singular vector of the stacked ``u P_3 - P_1``, ``v P_3 - P_2`` rows, each row
+    normalized), then ``iterations`` Gauss-Newton steps on the squared pixel
+    reprojection error.  Ps: (n, 3, 4) projection matrices K [R^T | -R^T c]; uv (n, 2)."""
+    Ps = np.asarray(Ps, float)
+    uv = np.asarray(uv, float)
+    return _triangulate_batch(Ps[None], uv[None], np.ones((1, len(Ps))), iterations)[0]
+
+
+def _reprojection(Ps, X, uv, w):
+    """Pixel errors (g, v) of points X (g, 3) in their views; inf behind a camera, 0 for a
+    view of weight 0."""
+    p = np.einsum("gvij,gj->gvi", Ps[..., :3], X) + Ps[..., 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err = np.hypot(p[..., 0] / p[..., 2] - uv[..., 0], p[..., 1] / p[..., 2] - uv[..., 1])
+    err = np.where((p[..., 2] > 0) & np.isfinite(err), err, np.inf)
+    return np.where(w > 0, err, 0.0)
+
+
+def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8), cross: int = 2,
+                         max_cross_distance=None, pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
+                         max_reprojection: float = 1.5, min_parallax_deg: float = 2.0, min_views: int = 3,
+                         max_uncertainty: float = np.inf, max_dropped: float = 1.0,
+                         drop_conflicted: bool = False, guided: bool = True):
+    """Multi-view tracks of keypoints triangulated with known poses: (positions (N, 3),
+    tracks: list of N (frames, keypoint indices) int arrays of the views kept).
+
+    Frame pairs (:func:`triangulation_pairs`, or ``pairs`` (m, 2)) are matched with the
+    epipolar constraint of their known poses (:func:`_match`, ratio ``ratio``, band
+    ``max_epipolar`` px).  Matches join into tracks by union-find that never joins two
+    keypoints of one frame (such a merge is refused, the track stays consistent).  Each
+    track of >= ``min_views`` frames is triangulated (:func:`triangulate_views`); the
+    view reprojecting worst is dropped while any exceeds ``max_reprojection`` px (or is
+    behind its camera) and re-triangulated, down to ``min_views``; kept when its widest
+    pair of rays spans >= ``min_parallax_deg`` and its position's largest standard
+    deviation for 1 px of keypoint noise (:func:`_uncertainty`) is <= ``max_uncertainty``
+    metres.  ``max_dropped``: the largest fraction of a track's views that the rejection
+    may drop (0: every view must reproject; a track that needs more is a wrong merge and
+    is dropped whole); ``drop_conflicted``: drop the tracks that had a join refused (a
+    keypoint matched into two tracks, :func:`join_tracks`); ``guided`` False: a plain
+    2-NN ratio test over all keypoints, without the epipolar band."""
+    if not (0.0 <= max_dropped <= 1.0):
+        raise ValueError(f"max_dropped must be a fraction in [0, 1], got {max_dropped!r}")
     K = _check_K(K)
     T = len(features)
+    poses = np.asarray(poses, float)
     if len(poses) != T or len(sequences) != T:
         raise ValueError(f"features, poses and sequences must have the same length, got "
                          f"{T}, {len(poses)}, {len(sequences)}")
+    if min_views < 2:
+        raise ValueError(f"min_views must be >= 2, got {min_views!r}")
+    if pairs is None:
+        pairs = triangulation_pairs(poses, sequences, offsets=offsets, cross=cross,
+                                    max_cross_distance=max_cross_distance)
+    pairs = np.asarray(pairs, int).reshape(-1, 2)
+    if len(pairs) and (pairs.min() < 0 or pairs.max() >= T or (pairs[:, 0] == pairs[:, 1]).any()):
+        raise ValueError(f"pairs must be (m, 2) indices of two different frames in [0, {T}), got "
+                         f"{pairs[(pairs.min(1) < 0) | (pairs.max(1) >= T) | (pairs[:, 0] == pairs[:, 1])][0].tolist()}")
     start = np.cumsum([0] + [len(f[0]) for f in features])
-    parent = list(range(int(start[-1])))
-    for i in range(T):
-        for o in offsets:
-            j = i + o
-            if j >= T or sequences[j] != sequences[i]:
-                continue
-            for a, b in _match(features[i][1], features[j][1], ratio):
-                ra, rb = _find(parent, start[i] + a), _find(parent, start[j] + b)
-                if ra != rb:
-                    parent[ra] = rb
-    roots = np.array([_find(parent, i) for i in range(len(parent))], int)
     frame_of = np.repeat(np.arange(T), np.diff(start))
+
+    def matches():
+        for i, j in pairs:
+            if guided:
+                F = fundamental_matrix(poses[i], poses[j], K)
+                m = _match(features[i][1], features[j][1], ratio, features[i][0], features[j][0], F, max_epipolar)
+            else:
+                m = _match(features[i][1], features[j][1], ratio)
+            yield np.column_stack([start[i] + m[:, 0], start[j] + m[:, 1]])
+
+    roots, conflicted = join_tracks(frame_of, matches(), return_conflicts=True)
+    if drop_conflicted:
+        roots = np.where(conflicted, -1 - np.arange(len(roots)), roots)       # singletons: never triangulated
+    cams = [_camera(p) for p in poses]
+    Pm = np.stack([K @ np.column_stack([R.T, -R.T @ c]) for R, c in cams]) if T else np.zeros((0, 3, 4))
     order = np.argsort(roots, kind="stable")
     groups = np.split(order, np.flatnonzero(np.diff(roots[order])) + 1) if len(order) else []
-    cams = [_camera(p) for p in poses]
-    Pm = [K @ np.column_stack([R.T, -R.T @ c]) for R, c in cams]
-    out_P, out_D, out_F = [], [], []
-    for g in groups:
-        fr = frame_of[g]
-        if len(np.unique(fr)) < min_views or len(np.unique(fr)) != len(fr):
-            continue  # too short, or two features of one frame in a track (ambiguous)
-        uv = np.stack([features[f][0][k - start[f]] for f, k in zip(fr, g)])
-        A = np.concatenate([np.stack([u * Pm[f][2] - Pm[f][0], v * Pm[f][2] - Pm[f][1]])
-                            for f, (u, v) in zip(fr, uv)])
-        X = np.linalg.svd(A)[2][-1]
-        if abs(X[3]) < 1e-12:
-            continue
-        X = X[:3] / X[3]
-        ok = True
-        rays = []
-        for f, (u, v) in zip(fr, uv):
-            R, c = cams[f]
-            xc = R.T @ (X - c)
-            if xc[2] <= 0:
-                ok = False
-                break
-            p = K @ xc
-            if np.hypot(p[0] / p[2] - u, p[1] / p[2] - v) > max_reprojection:
-                ok = False
-                break
-            rays.append((X - c) / np.linalg.norm(X - c))
-        if not ok:
-            continue
-        rays = np.array(rays)
-        parallax = np.degrees(np.arccos(np.clip((rays @ rays.T).min(), -1, 1)))
-        if parallax < min_parallax_deg:
-            continue
-        desc = np.stack([features[f][1][k - start[f]] for f, k in zip(fr, g)])
-        out_P.append(X)
-        out_D.append(desc[np.argmin(((desc - desc.mean(0)) ** 2).sum(1))])
-        out_F.append(np.unique(fr))
+    kp_all = np.concatenate([np.asarray(f[0], float).reshape(-1, 2) for f in features]) if T else np.zeros((0, 2))
+    groups = [g for g in groups if len(g) >= min_views]
+    cos_min = np.cos(np.radians(min_parallax_deg))
+    centres = np.array([c for _, c in cams]).reshape(-1, 3)
+    out = []
+    for v in np.unique([len(g) for g in groups]):
+        idx = np.array([g for g in groups if len(g) == v])                   # (n, v) observations
+        fr = frame_of[idx]
+        uv = kp_all[idx]
+        Ps = Pm[fr]
+        w = np.ones(idx.shape)
+        X = np.full((len(idx), 3), np.nan)
+        err = np.full(idx.shape, np.inf)
+        todo = np.arange(len(idx))
+        while len(todo):
+            X[todo] = _triangulate_batch(Ps[todo], uv[todo], w[todo])
+            err[todo] = _reprojection(Ps[todo], X[todo], uv[todo], w[todo])
+            worst = err[todo].argmax(1)
+            bad = err[todo, worst] > max_reprojection
+            todo, worst = todo[bad], worst[bad]
+            more = (w[todo].sum(1) > min_views) & (w[todo].sum(1) - 1 >= (1.0 - max_dropped) * v - 1e-9)
+            todo, worst = todo[more], worst[more]
+            w[todo, worst] = 0.0                                               # drop the worst view, again
+        ok = (err.max(1) <= max_reprojection) & np.isfinite(X).all(1)
+        rays = X[:, None, :] - centres[fr]
+        rays /= np.maximum(np.linalg.norm(rays, axis=2, keepdims=True), 1e-300)
+        cos = np.einsum("gvi,gui->gvu", rays, rays)
+        cos = np.where((w[:, :, None] > 0) & (w[:, None, :] > 0), cos, 1.0)
+        ok &= cos.min((1, 2)) <= cos_min
+        if np.isfinite(max_uncertainty) and ok.any():
+            ok[ok] &= _uncertainty(Ps[ok], X[ok], w[ok]) <= max_uncertainty
+        for k in np.flatnonzero(ok):
+            keep = w[k] > 0
+            out.append((idx[k, keep].min(), X[k], np.stack([fr[k, keep], idx[k, keep] - start[fr[k, keep]]])))
+    out.sort(key=lambda t: t[0])                                              # deterministic: by first observation
+    if not out:
+        return np.zeros((0, 3)), []
+    return np.array([x for _, x, _ in out]), [t for _, _, t in out]
+
+
+def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2, 4, 8), cross: int = 2,
+                                 max_cross_distance=None, pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
+                                 max_reprojection: float = 1.5, min_parallax_deg: float = 2.0,
+                                 min_views: int = 3, max_uncertainty: float = np.inf, max_dropped: float = 1.0,
+                                 drop_conflicted: bool = False, guided: bool = True):
+    """World points triangulated from training frames with known poses
+    (:func:`triangulation_tracks`, the same parameters).
+
+    features: list of (keypoints, descriptors) in frame order; poses (T, 7); sequences
+    (T,) labels.  Returns (positions (N, 3), descriptors (N, D) -- the medoid of the
+    track's --, frames: list of N arrays of the frames that see each point).
+    """
+    P, tracks = triangulation_tracks(features, poses, sequences, K, offsets=offsets, cross=cross,
+                                     max_cross_distance=max_cross_distance, pairs=pairs,
+                                     ratio=ratio, max_epipolar=max_epipolar, max_reprojection=max_reprojection,
+                                     min_parallax_deg=min_parallax_deg, min_views=min_views,
+                                     max_uncertainty=max_uncertainty, max_dropped=max_dropped,
+                                     drop_conflicted=drop_conflicted, guided=guided)
     d = features[0][1].shape[1] if features else 128
-    if not out_P:
+    if not tracks:
         return np.zeros((0, 3)), np.zeros((0, d), np.float32), []
-    return np.array(out_P), np.array(out_D, np.float32), out_F
+    out_D = []
+    for fr, k in tracks:
+        desc = np.stack([features[f][1][i] for f, i in zip(fr, k)])
+        out_D.append(desc[np.argmin(((desc - desc.mean(0)) ** 2).sum(1))])
+    return P, np.array(out_D, np.float32), [np.unique(fr) for fr, _ in tracks]
 
 
 def voxel_dedupe(positions, descriptors, frames, voxel: float = 0.02):
@@ -262,6 +504,17 @@ def select_landmarks(frames, n_frames: int, n_landmarks: int, min_per_frame: int
 
 
 SOURCES = ("depth", "sfm", "triangulate")
+
+#: The triangulation settings of the 'triangulate' source (:func:`landmark_pool`),
+#: overrides of :func:`triangulation_tracks`' defaults chosen on the validation frames of
+#: both built-in scenes (the one rule, ``sasse.selection.validation_split``: a training
+#: sequence held out whole), at one map budget: ``bench/triangulation_gap.py``, the grid
+#: in docs/results/triangulation/ and docs/results.md "Triangulated landmarks against
+#: depth".  Frames i / i+3, i+6 (and cross-sequence pairs within the sequences' own
+#: baselines), ratio 0.7, every view of a track within 1.5 px (no view dropped: a track
+#: that needs one dropped is a wrong merge) and no track a keypoint was matched into
+#: twice (repeated textures).
+TRIANGULATION = dict(offsets=(3, 6), ratio=0.7, max_dropped=0.0, drop_conflicted=True)
 
 
 def intrinsics_matrix(intrinsics: dict) -> np.ndarray:
@@ -330,7 +583,8 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
             raise ValueError("source 'sfm' needs the SfM tracks (sfm=)")
         P, D, F = landmarks_from_sfm(features, sfm)
     else:
-        P, D, F = landmarks_from_triangulation(undistorted(features, camera), poses, np.asarray(sequences), K)
+        P, D, F = landmarks_from_triangulation(undistorted(features, camera), poses, np.asarray(sequences), K,
+                                               **TRIANGULATION)
     raw = len(P)
     P, D, F = voxel_dedupe(P, D, F, voxel)
     return P, D, F, raw
@@ -429,31 +683,89 @@ def _user_features(features, feature, n_frames: int) -> list:
 
 
 def build_for_dataset(train, source: str = "auto", *, log=print, **kwargs):
-    """:func:`build_map` on a dataset's training frames.  source 'auto', in this order:
-    'depth' when every training frame has a depth image (7-Scenes ``.depth.png``),
-    'sfm' when the dataset is a COLMAP model with 3-D points, else 'triangulate'.
-    Intrinsics are the dataset's.  Returns (map, stats)."""
+    """:func:`build_map` on a dataset's training frames, the source resolved by
+    :func:`choose_source` ('auto': depth, then a COLMAP model's points, then
+    triangulation from the training poses); the choice and its reason are logged.
+    Intrinsics are the dataset's.  Returns (map, stats); stats carry ``source`` and
+    ``reason``.  ValueError when 'auto' finds no source (:func:`choose_source`)."""
+    asked = source
+    reason = choose_source(train, source)[1]
     source, inputs = dataset_sources(train, source)
+    if asked == "auto":
+        log(f"landmarks: {source} ({reason})")
     data, stats = build_map(train.image_paths, train.poses, train.sequences, train.intrinsics, source=source,
                             **inputs, **kwargs)
     log(f"landmarks ({source}): {stats['landmarks']} of {stats['deduped']} after dedupe, "
         f"{data.storage_bytes()['total']:,} bytes")
-    return data, stats
+    return data, {**stats, "reason": reason}
 
 
-def dataset_sources(train, source: str = "auto") -> tuple:
-    """(source, kwargs) that :func:`landmark_pool` needs for a dataset: the depth files,
-    the SfM tracks or nothing; 'auto' resolved as in :func:`build_for_dataset`."""
+def _points3d_count(model_dir) -> int:
+    """Points in a COLMAP model folder's ``points3D.bin`` (its leading u64) or
+    ``points3D.txt`` (its non-comment lines); 0 without either."""
+    from pathlib import Path
+
+    d = Path(model_dir)
+    if (d / "points3D.bin").is_file():
+        with open(d / "points3D.bin", "rb") as f:
+            head = f.read(8)
+        return int.from_bytes(head, "little") if len(head) == 8 else 0
+    if (d / "points3D.txt").is_file():
+        with open(d / "points3D.txt") as f:
+            return sum(1 for line in f if line.strip() and not line.lstrip().startswith("#"))
+    return 0
+
+
+def choose_source(train, source: str = "auto") -> tuple:
+    """``(source, reason)``: the landmark source of a dataset's training split and one
+    line saying why, without reading any image.  ``source`` 'auto' takes, in order:
+    'depth' when every training image has a 7-Scenes ``.depth.png`` beside it, 'sfm'
+    when the dataset is a COLMAP model with points3D, 'triangulate' (from the known
+    training poses) when there are at least two images of one camera, else None (no
+    map: no images, as with external global descriptors, or no camera intrinsics).
+    A named source is returned as asked, its reason saying so; ValueError for an
+    unknown name."""
     from sasse.datasets.sevenscenes import depth_path
 
     if source not in ("auto",) + SOURCES:
         raise ValueError(f"landmarks must be one of {('auto',) + SOURCES}, got {source!r}")
+    if source != "auto":
+        return source, f"asked for (landmarks={source!r})"
+    paths = list(getattr(train, "image_paths", None) or [])
+    if not paths:
+        return None, "no training images (external global descriptors): no local features to map"
+    if not getattr(train, "intrinsics", None):
+        return None, "no camera intrinsics shared by the training images: landmarks need a camera"
+    n_depth = sum(depth_path(p) is not None for p in paths)
+    if n_depth == len(paths):
+        return "depth", f"{n_depth} depth images beside the colour"
+    info = getattr(train, "info", None) or {}
+    missing = f"{len(paths) - n_depth} of {len(paths)} depth images missing" if n_depth else "no depth images"
+    if "model_dir" in info:
+        n_pts = _points3d_count(info["model_dir"])
+        if n_pts:
+            return "sfm", f"{missing}; the COLMAP model's {n_pts} points3D"
+        missing += " and no points3D"
+    else:
+        missing += " and no points3D"
+    if len(paths) < 2:
+        return None, f"{missing}, and one training image cannot be triangulated"
+    return "triangulate", f"{missing}: triangulated from the {len(paths)} training poses"
+
+
+def dataset_sources(train, source: str = "auto") -> tuple:
+    """(source, kwargs) that :func:`landmark_pool` needs for a dataset: the depth files,
+    the SfM tracks or nothing; 'auto' resolved by :func:`choose_source` (ValueError
+    naming the dataset and the reason when it finds none)."""
+    from sasse.datasets.sevenscenes import depth_path
+
+    chosen, reason = choose_source(train, source)
+    if chosen is None:
+        raise ValueError(f"{getattr(train, 'name', 'dataset')}: no landmark source: {reason}")
+    source = chosen
     landmark_camera(train)
     depths = [depth_path(p) for p in train.image_paths]
     have_depth = all(d is not None for d in depths)
-    have_sfm = "model_dir" in (train.info or {})
-    if source == "auto":
-        source = "depth" if have_depth else "sfm" if have_sfm else "triangulate"
     if source == "depth" and not have_depth:
         raise ValueError(f"{train.name}: --landmarks depth needs a frame-XXXXXX.depth.png beside every "
                          f"training image; {sum(d is None for d in depths)} are missing")
@@ -464,4 +776,3 @@ def dataset_sources(train, source: str = "auto") -> tuple:
 
         return source, {"sfm": tracks_for_dataset(train)}
     return source, {}
-
