@@ -190,3 +190,52 @@ def test_refine_experiment_rows(scene, tmp_path):
     # the depth map refines a rendered scene to centimetres
     best = min(maps, key=lambda r: r["median_cm"])
     assert best["median_cm"] < 2 and rows[0]["median_cm"] > 5
+
+
+@pytest.mark.slow
+def test_the_streamed_depth_pools_are_landmark_pool_of_the_fit_and_all_frames(scene):
+    from sasse.landmarks.build import landmark_pool, rootsift
+    from sasse.selection import validation_split
+
+    tr = load_7scenes(scene).split("train")
+    feats = [rootsift(p) for p in tr.image_paths]
+    depths = [str(p).replace(".color.png", ".depth.png") for p in tr.image_paths]
+    fit, _, _ = validation_split(len(tr), tr.sequences)
+    got = budget._depth_pools(feats, depths, tr.poses, tr.intrinsics, fit, 0.02)
+    want = {"fit": landmark_pool([feats[i] for i in fit], tr.poses[fit], tr.sequences[fit], tr.intrinsics,
+                                 depths=[depths[i] for i in fit]),
+            "all": landmark_pool(feats, tr.poses, tr.sequences, tr.intrinsics, depths=depths)}
+    for key in ("fit", "all"):
+        (P, D, F, raw), (P0, D0, F0, raw0) = got[key], want[key]
+        assert raw == raw0 and len(F) == len(F0) > 0
+        np.testing.assert_array_equal(P, P0)
+        np.testing.assert_array_equal(D, D0)
+        assert all(np.array_equal(a, b) for a, b in zip(F, F0))
+
+
+@pytest.mark.slow
+def test_successive_halving_localizes_the_survivors_on_every_validation_frame(scene):
+    from sasse.landmarks.build import rootsift
+
+    tr = load_7scenes(scene).split("train")
+    feats = [rootsift(p) for p in tr.image_paths]
+    grid = ((8, 4), (16, 4), (16, 6))
+    _, full = select_map(tr, 24 * 1024, source="depth", features=feats, max_validation=8, pq_grid=grid)
+    data, rep = select_map(tr, 24 * 1024, source="depth", features=feats, max_validation=8, pq_grid=grid,
+                           first_rung=4, keep_final=2, n_jobs=2)
+    ok = [r for r in rep["candidates"] if r["status"] == "ok"]
+    pruned = [r for r in rep["candidates"] if r["status"].startswith("pruned on 4")]
+    assert len(ok) == 2 and pruned and {r["validation_frames"] for r in ok} == {8}
+    assert {r["validation_frames"] for r in pruned} == {4}
+    # a survivor's share on all 8 frames is the one the search without halving measured
+    by_key = {(r["pq_m"], r["pq_bits"], r["n_landmarks"], r["mode"]): r for r in full["candidates"]}
+    for r in ok:
+        f = by_key[(r["pq_m"], r["pq_bits"], r["n_landmarks"], r["mode"])]
+        assert (r["val_within_5cm_5deg"], r["val_median_m"]) == (f["val_within_5cm_5deg"], f["val_median_m"])
+    # the choice is the tie rule over the survivors
+    p = max(r["val_within_5cm_5deg"] for r in ok)
+    tied = [r for r in ok if r["val_within_5cm_5deg"] >= p - np.sqrt(p * (1 - p) / 8) - 1e-12]
+    want = min(tied, key=lambda r: (r["n_landmarks"], r["pq_m"], r["pq_bits"]))
+    got = rep["chosen"]["setting"]
+    assert (got["pq_m"], got["pq_bits"], got["n_landmarks"]) == (want["pq_m"], want["pq_bits"], want["n_landmarks"])
+    assert rep["chosen"]["n"] == len(data)

@@ -316,3 +316,31 @@ def test_later_partitions_try_the_best_codes_of_the_first(data):
     assert any(f"outside the {keep} best of the first partition" in why for _, why in sel.skipped)
     full = select(X, P, 10**7, space=SearchSpace(**{**SMALL.__dict__, "keep_codes": None}), refit=False)
     assert {key(c) for c in full.candidates if c.params["n_clusters"] > 1} == set(best)
+
+
+def test_the_chosen_space_refits_exactly_the_chosen_configuration(data):
+    from sasse.estimator import SASSE
+    from sasse.selection import chosen_space
+
+    X, P = data
+    sel = select(X, P, 10**7, space=SMALL, refit=False)
+    space, sizes = chosen_space(sel)
+    p = sel.best.params
+    assert sizes is None and space.partitions() == [(p["n_clusters"], p["cluster_on"])]
+    again = select(X, P, 10**7, space=space)
+    assert len(again.candidates) == 1 and again.best.params == p
+    # the refit is the direct fit of those parameters on every row
+    ref = SASSE(**p, random_state=0, dtype="float16").fit(X, P)
+    np.testing.assert_allclose(again.estimator.predict(X[:50]), ref.predict(X[:50]), atol=1e-6)
+
+
+@pytest.mark.parametrize("max_samples", [50, 10**6])
+def test_the_codebook_sample_is_the_rows_vlad_draws(max_samples):
+    from sasse.features.vlad import sample_descriptors
+    from sasse.selection import _codebook_sample
+
+    rng = np.random.default_rng(4)
+    locs = [rng.random((n, 8), np.float32) for n in (30, 0, 17, 41, 5)]
+    np.testing.assert_array_equal(_codebook_sample(locs, max_samples, 7), sample_descriptors(locs, max_samples, 7))
+    with pytest.raises(ValueError, match=r"shape \(n_i, D\) with one D"):
+        _codebook_sample([rng.random((3, 8)), rng.random((3, 9))], 10, 0)

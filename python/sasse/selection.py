@@ -37,7 +37,7 @@ import numpy as np
 from sasse import codec, embedding
 from sasse.pose import as_poses, mean_rotation, rotation_error_deg, translation_error
 
-__all__ = ["select", "select_images", "select_images_within", "localizer_file_bytes", "VLAD_SIZES", "Selection", "SearchSpace", "validation_split", "parse_bytes", "DEFAULT_BUDGET",
+__all__ = ["select", "select_images", "select_images_within", "chosen_space", "localizer_file_bytes", "VLAD_SIZES", "Selection", "SearchSpace", "validation_split", "parse_bytes", "DEFAULT_BUDGET",
            "OBJECTIVES"]
 
 #: Budget of ``sasse train`` and :func:`select` when none is given: 256,000 bytes on disk
@@ -615,12 +615,16 @@ def select_images(images, poses, descriptor, budget_bytes=DEFAULT_BUDGET, *, gro
 
 def select_images_within(images, poses, descriptor, budgets, *, groups=None, vlad_sizes=VLAD_SIZES,
                          n_jobs: int = 1, cache_dir=None, progress: bool = False, seed: int = 0, log=None,
-                         metadata=None, dataset=None, local_descriptors=None, **select_kw):
+                         metadata=None, dataset=None, local_descriptors=None, codebook_samples=None,
+                         fitted=None, **select_kw):
     """:func:`select_images` at each budget of ``budgets``: a list of ``(Localizer,
     Selection)``, from one extraction (or ``local_descriptors``, the images' features
     already extracted), one codebook per size and one search (at the largest budget;
     each smaller one takes the best candidate within it, :meth:`Selection.within`); None
-    for a budget that nothing fits (of several)."""
+    for a budget that nothing fits (of several).  ``fitted``: ``{K: fitted
+    ImageDescriptor}`` of codebook sizes already fitted (by an earlier selection), used
+    as they are; ``codebook_samples``: local descriptors sampled for each codebook's
+    k-means (default the descriptor's ``max_samples``)."""
     from sasse import model_io
     from sasse.features.descriptor import ImageDescriptor
     from sasse.features.extract import extract
@@ -650,13 +654,21 @@ def select_images_within(images, poses, descriptor, budgets, *, groups=None, vla
         agg = descriptor.aggregator
         return ImageDescriptor(descriptor.local, VLAD(n_clusters=int(K), intra_norm=agg.intra_norm,
                                                       power_norm=agg.power_norm, l2_norm=agg.l2_norm,
-                                                      max_samples=agg.max_samples, backend=agg.backend,
+                                                      max_samples=agg.max_samples if codebook_samples is None
+                                                      else int(codebook_samples), backend=agg.backend,
                                                       random_state=seed))
 
     select_kw.setdefault("random_state", seed)
     Xs, dbytes, descs = {}, {}, {}
+    # Every codebook size fits on the same sample (the one each VLAD would draw itself),
+    # gathered once without stacking every training descriptor.
+    fitted = dict(fitted or {})
+    sample = None
+    if is_vlad and any(K not in fitted for K in sizes):
+        sample = _codebook_sample([locs[i] for i in tr], make(sizes[0]).aggregator.max_samples, seed)
+        log(f"selection: each VLAD codebook is k-means on the same {len(sample):,} sampled local descriptors")
     for K in sizes:
-        desc = make(K).fit([locs[i] for i in tr])
+        desc = fitted[K] if K in fitted else make(K).fit(sample if is_vlad else [locs[i] for i in tr])
         name = None if K is None else f"VLAD K={int(K)}"
         Xs[name] = desc.aggregator.transform(locs)
         dbytes[name] = model_io.sections_bytes(desc.sections())       # a lower bound of what it adds
@@ -686,6 +698,52 @@ def select_images_within(images, poses, descriptor, budgets, *, groups=None, vla
             continue
         out.append((Localizer(s.estimator, descs[s.descriptor]), s))
     return out
+
+
+def _codebook_sample(locals_, max_samples, seed) -> np.ndarray:
+    """The rows :func:`sasse.features.vlad.sample_descriptors` draws from a list of
+    ``(n_i, D)`` local descriptors (at most ``max_samples``, seeded), gathered from the
+    list without stacking it first: the training's largest temporary (1,000 images of
+    1,000 RootSIFT features stack to 512 MB) becomes the sample's size."""
+    arrs = [np.asarray(a) for a in locals_]
+    if not arrs:
+        raise ValueError("need local descriptors of at least one image, got none")
+    dims = {a.shape[1] for a in arrs if a.ndim == 2}
+    if len(dims) != 1 or any(a.ndim != 2 for a in arrs):
+        raise ValueError(f"local descriptors must all have shape (n_i, D) with one D, got D in {sorted(dims)}")
+    starts = np.cumsum([0] + [len(a) for a in arrs])
+    N = int(starts[-1])
+    rows = np.arange(N) if N <= max_samples else \
+        np.sort(np.random.default_rng(seed).choice(N, max_samples, replace=False))
+    img = np.searchsorted(starts, rows, side="right") - 1
+    out = np.empty((len(rows), dims.pop()), np.float32)
+    for i in np.unique(img):
+        sel = img == i
+        out[sel] = arrs[i][rows[sel] - starts[i]]
+    if not np.isfinite(out).all():
+        raise ValueError("local descriptors must be finite")
+    return out
+
+
+def chosen_space(selection) -> tuple:
+    """``(SearchSpace, vlad_sizes)`` holding only ``selection``'s chosen configuration (its
+    code, r, partition and rotation; its VLAD codebook size, or None for another
+    descriptor): :func:`select_images` over it refits that configuration on other frames
+    without searching again."""
+    p = selection.params
+    k, on = int(p["n_clusters"]), p.get("cluster_on", "descriptors")
+    space = SearchSpace(codes=((p["encoding"], int(p["precision"]) if p["encoding"] != "continuous" else 0),),
+                        r=(int(p["r"]),), n_clusters=(k,), cluster_on=(on,),
+                        position_clusters=(k,) if on == "positions" else (), rotations=(p.get("rotation", "quaternion"),),
+                        keep_codes=None)
+    name = selection.descriptor
+    sizes = None if name is None else (_vlad_size(name),)
+    return space, sizes
+
+
+def _vlad_size(name) -> int:
+    """K of a descriptor candidate's name (``"VLAD K=16"``, as :func:`select_images_within` names them)."""
+    return int(str(name).rsplit("=", 1)[1])
 
 
 def localizer_file_bytes(estimator, descriptor=None, landmarks=None, metadata=None, dataset=None) -> int:

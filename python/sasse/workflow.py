@@ -92,6 +92,29 @@ def train_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
                       given.get("decoder", "sign"))
 
 
+class _Stages:
+    """Wall and CPU seconds (this process and its reaped workers) of each training stage,
+    logged as one line per stage and returned in the summary (``stages``)."""
+
+    def __init__(self, log):
+        self.log, self.seconds = log, {}
+        self._mark = self._now()
+
+    @staticmethod
+    def _now():
+        import resource
+
+        s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.perf_counter(), s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+    def done(self, name):
+        now = self._now()
+        wall, cpu = now[0] - self._mark[0], now[1] - self._mark[1]
+        self._mark = now
+        self.seconds[name] = {"wall_s": round(wall, 2), "cpu_s": round(cpu, 2)}
+        self.log(f"stage {name}: {wall:.1f} s wall, {cpu:.1f} s CPU")
+
+
 def default_descriptor(landmarks: str = "none") -> str:
     """The descriptor ``sasse train`` uses when none is named: with a landmark map, VLAD of
     the map's own RootSIFT (``vlad-rootsift-map``), so a query runs one extraction for
@@ -169,6 +192,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     check_same_size(tr.image_paths)
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
+    stages = _Stages(log)
     selection = map_search = None
     locals_, map_kw = None, {}
     if landmarks != "none" and desc.local.kind == "rootsift-map":
@@ -181,6 +205,8 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         feats = [f for f, _ in ex.descriptors]
         locals_ = [f.descriptors for f in feats]
         map_kw = {"features": [(f.keypoints, f.descriptors) for f in feats], "max_features": desc.local.max_features}
+        del ex, feats                      # the features are held once, in map_kw and locals_
+        stages.done("features")
     if mode == "fixed":
         loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir,
                             progress=progress, local_descriptors=locals_)
@@ -220,14 +246,16 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         from sasse.landmarks.build import build_for_dataset
 
         loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed, **map_kw)[0])
+    stages.done("selection and map" if landmarks != "none" else "selection")
     meta = {"descriptor_name": descriptor}
     if selection is not None:
         meta["selection"] = selection.metadata()
     if map_search is not None:
         meta["map_search"] = map_search["metadata"]
     path = loc.save(out, dataset=ds.name, metadata=meta)
+    stages.done("save")
     st = model_io.storage(loc)
-    return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
+    return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0, "stages": stages.seconds,
             "storage_bytes": st["total"], "storage": st, "file_bytes": Path(path).stat().st_size,
             "selection": selection, "map_search": None if map_search is None else map_search["line"]}
 

@@ -267,6 +267,7 @@ def extract(images, fn, *, n_jobs: int = 1, cache_dir=None, progress: bool = Tru
     expand = getattr(fn, "expand", lambda a: a)
     descs, idx, skipped = [], [], []
     for i, r in enumerate(results):
+        results[i] = None                  # the compact entry goes as its expansion comes: one copy held
         if r[0]:
             descs.append(expand(r[1]))
             idx.append(i)

@@ -18,7 +18,9 @@ Score of a candidate: the share of validation frames refined *and* within 5 cm /
 error.  Candidates whose share is within one standard error (``sqrt(p (1 - p) / V)`` of
 the best share p on V frames) of the best tie, and the tie goes to the cheaper query
 (:meth:`MapSetting.cost`: the candidate mode, then fewer landmarks, then fewer PQ
-sub-quantizers, then the smaller file).
+sub-quantizers, then the smaller file).  Successive halving: every setting is first
+localized on :data:`FIRST_RUNG` of the validation frames, and the choice is made among
+the :data:`KEEP_FINAL` survivors localized on all of them.
 
 Validation split: the one rule, :func:`sasse.selection.validation_split` (whole
 sequences when there are three or more, else blocks of each with a gap of frames
@@ -59,6 +61,10 @@ COUNT_FRACTIONS = (1.0, 0.5)
 MAP_META_BYTES = 256
 #: Layouts kept from the first stage (every layout at the largest count, mode "all").
 KEEP_LAYOUTS = 2
+#: Validation frames of the first rung of the successive halving: every setting is
+#: localized on this many (evenly spaced), the :data:`KEEP_FINAL` survivors on all.
+FIRST_RUNG = 20
+KEEP_FINAL = 4
 
 
 @dataclass(frozen=True)
@@ -112,27 +118,66 @@ def landmarks_for_budget(budget_bytes: int, m: int, bits: int, dim: int = 128) -
     return n
 
 
-def _score(data, feats, truth, priors=None, mode="all", threshold_m=0.05, threshold_deg=5.0, per_frame=False):
-    """(share refined and within the thresholds, median translation error; with
-    ``per_frame`` also the boolean per frame) of a map localizing ``feats`` from
-    ``priors`` (default the true poses, used only by the prior modes) in ``mode``."""
+def _errors(data, feats, truth, priors, mode="all", n_jobs=1):
+    """(translation errors (V,), rotation errors (V,) in metres and degrees; inf where
+    the query falls back) of a map localizing ``feats`` from ``priors`` in ``mode``; in
+    ``n_jobs`` threads (the C++ query releases the GIL; each frame's result is the same
+    in any thread)."""
     from sasse._core.landmarks import LandmarkQueryOptions
     from sasse.pose import rotation_error_deg, translation_error
 
     core, K = data.core(), data.K
     size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
-    priors = truth if priors is None else priors
     opts = LandmarkQueryOptions(image_width=size[0], image_height=size[1], **CANDIDATE_MODES[mode])
+
+    def one(k):
+        (kp, desc), prior = feats[k], priors[k]
+        return core.localize(kp, desc, K, np.asarray(prior, float), opts)
+
+    if n_jobs > 1 and len(feats) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(min(int(n_jobs), len(feats))) as ex:
+            results = list(ex.map(one, range(len(feats))))
+    else:
+        results = [one(k) for k in range(len(feats))]
     te = np.full(len(truth), np.inf)
     re = np.full(len(truth), np.inf)
-    for k, ((kp, desc), prior, pose) in enumerate(zip(feats, priors, truth)):
-        r = core.localize(kp, desc, K, np.asarray(prior, float), opts)
+    for k, (r, pose) in enumerate(zip(results, truth)):
         if r.refined:
             te[k] = translation_error(r.pose[None, 4:], pose[None, 4:])[0]
             re[k] = rotation_error_deg(r.pose[None, :4], pose[None, :4])[0]
+    return te, re
+
+
+def _score(data, feats, truth, priors=None, mode="all", threshold_m=0.05, threshold_deg=5.0, per_frame=False,
+           n_jobs=1):
+    """(share refined and within the thresholds, median translation error; with
+    ``per_frame`` also the boolean per frame) of a map localizing ``feats`` from
+    ``priors`` (default the true poses, used only by the prior modes) in ``mode``."""
+    te, re = _errors(data, feats, truth, truth if priors is None else priors, mode, n_jobs)
     ok = (te < threshold_m) & (re < threshold_deg)
     out = (float(np.mean(ok)), float(np.median(te)))
     return out + (ok,) if per_frame else out
+
+
+def _survivors(rows, keep):
+    """The rows of a first rung that go on to every validation frame: at most ``keep``,
+    half of them the cheapest (:meth:`MapSetting.cost`) of those tied with the best
+    share within one standard error (what the tie rule would take), the rest the best
+    by share, then median error."""
+    if not rows:
+        return []
+    p = max(r["val_within_5cm_5deg"] for r in rows)
+    se = math.sqrt(p * (1 - p) / max(1, rows[0]["validation_frames"]))
+    tied = sorted((r for r in rows if r["val_within_5cm_5deg"] >= p - se - 1e-12), key=lambda r: r["setting"].cost())
+    out = tied[:max(1, keep // 2)]
+    for r in sorted(rows, key=lambda r: (-r["val_within_5cm_5deg"], r["val_median_m"], r["setting"].cost())):
+        if len(out) >= keep:
+            break
+        if all(r is not o for o in out):
+            out.append(r)
+    return out
 
 
 def _inputs(train, source):
@@ -153,6 +198,37 @@ def _inputs(train, source):
     kw = {k: train[k] for k in ("depths", "sfm") if train.get(k) is not None}
     return list(train["images"]), np.asarray(train["poses"], float), np.asarray(train["sequences"]), \
         dict(train["intrinsics"]), src, kw
+
+
+def _depth_pools(feats, depths, poses, intrinsics, fit, voxel):
+    """``{"fit": pool, "all": pool}`` of the depth source (:func:`sasse.landmarks.build.landmark_pool`
+    of the fit frames and of every frame) from one pass over the depth maps, each read,
+    back-projected and dropped in turn (a map of 640 x 480 float32 is 1.2 MB: a thousand
+    of them held at once were most of the training's peak memory).  The observations of
+    a frame do not depend on the others, so the fit pool is the deduplication of the fit
+    frames' observations, frames renumbered in fit order: the pools ``landmark_pool``
+    gives, element for element."""
+    from sasse.datasets.camera import camera_of
+    from sasse.landmarks.build import landmarks_from_depth, read_depth_png, voxel_dedupe
+
+    camera = camera_of(intrinsics)
+    K = np.array(camera.K)
+    if len(depths) != len(poses):
+        raise ValueError("source 'depth' needs one depth map per frame")
+    P, D, F = [], [], []
+    for f, (feat, d, pose) in enumerate(zip(feats, depths, poses)):
+        z = d if isinstance(d, np.ndarray) else read_depth_png(d)
+        p, desc, _ = landmarks_from_depth([feat], [z], pose[None], K, camera=camera)
+        P.append(p)
+        D.append(desc)
+        F.append(np.full(len(p), f))
+    P, D, F = np.concatenate(P), np.concatenate(D), np.concatenate(F)
+    renumber = np.full(len(poses), -1)
+    renumber[fit] = np.arange(len(fit))
+    keep = np.flatnonzero(renumber[F] >= 0)
+    keep = keep[np.argsort(renumber[F[keep]], kind="stable")]
+    fit_pool = voxel_dedupe(P[keep], D[keep], renumber[F[keep]], voxel) + (len(keep),)
+    return {"fit": fit_pool, "all": voxel_dedupe(P, D, F, voxel) + (len(P),)}
 
 
 def _choose(rows):
@@ -178,7 +254,8 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
                min_per_frame: int = 20, seed: int = 0, pools=None, log=None, descriptor=None,
                sasse_shares=SASSE_SHARES, count_fractions=COUNT_FRACTIONS, modes=None,
                keep_layouts: int = KEEP_LAYOUTS, priors=None, metadata=None, dataset=None, select_kw=None,
-               n_jobs: int = 1, cache_dir=None):
+               n_jobs: int = 1, cache_dir=None, refit_chosen: bool = True, first_rung: int = FIRST_RUNG,
+               keep_final: int = KEEP_FINAL):
     """The one validation search over map settings, within ``budget_bytes`` on disk (int
     or ``"256KB"``): ``(map, report)``.
 
@@ -205,10 +282,18 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
 
     The search, pruned before anything is localized twice: (1) every PQ layout of
     ``pq_grid`` at the largest landmark count that fits the largest map budget, mode
-    "all"; (2) the ``keep_layouts`` best of them at each split, each fraction of
+    "all"; (2) the ``keep_layouts`` best of them at each split (a share whose SASSE
+    model is a smaller share's again is not tried twice), each fraction of
     ``count_fractions`` of the largest count, each candidate mode of ``modes`` (default
-    every mode a prior allows); one landmark pool and one feature extraction serve every
-    candidate.  The chosen setting (:func:`_choose`) is rebuilt from every training frame.
+    every mode a prior allows); (1) and (2) are localized on ``first_rung`` evenly spaced
+    validation frames, and only ``keep_final`` survivors (:func:`_survivors`) on every
+    validation frame (successive halving; the others are listed as pruned).  One landmark
+    pool (the depth source: one pass over the depth maps, :func:`_depth_pools`) and one
+    feature extraction serve every candidate; validation frames are localized in
+    ``n_jobs`` threads.  The chosen setting (:func:`_choose`, over the survivors) is
+    rebuilt from every training frame; with ``refit_chosen`` the SASSE configuration
+    chosen at its share is refitted on every training frame instead of searched for
+    again (the search again if the refit no longer fits).
 
     Returns ``(map, report)``: report has ``budget_bytes``, ``source``, ``chosen`` (m,
     bits, n, bytes on disk, mode, sasse_budget, setting), ``line`` (one line saying what
@@ -262,6 +347,8 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
         return out
 
     pools = {} if pools is None else pools
+    if src == "depth" and not ("fit" in pools and "all" in pools):
+        pools.update(_depth_pools(feats, kw["depths"], poses, intr, fit, voxel))
     if "fit" not in pools:
         pools["fit"] = landmark_pool([feats[i] for i in fit], poses[fit], seqs[fit], intr, source=src,
                                      voxel=voxel, **sub_kw(fit))
@@ -298,6 +385,8 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
         vlocs = [dlocs[i] for i in val_q] if shared else \
             extract([images[i] for i in val_q], descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir).descriptors
         shares = {}
+        inner = {b: None if got is None else got[1] for b, got in zip(budgets, fitted)}
+        inner_desc = {b: None if got is None else got[0].descriptor for b, got in zip(budgets, fitted)}
         for b, got in zip(budgets, fitted):
             if got is None:
                 log(f"  split: no SASSE configuration fits {b:,} B; that share is not tried")
@@ -306,27 +395,41 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
             used = localizer_file_bytes(loc.estimator, loc.descriptor, metadata=metadata,
                                         dataset=dataset) + SELECTION_META_BYTES + MAP_META_BYTES
             pr = loc.core.predict_batch(np.asarray(loc.descriptor.aggregator.transform(vlocs), np.float32))
+            same = next((c for c, (left, p) in shares.items() if left == budget - used and np.array_equal(p, pr)), None)
+            if same is not None:               # the smaller share's model again: the same candidates
+                log(f"  split: SASSE <= {b:,} B chose the model of {same:,} B ({used:,} B on disk); not tried again")
+                continue
             shares[b] = (budget - used, pr)
             log(f"  split: SASSE <= {b:,} B takes {used:,} B on disk, {budget - used:,} B left for the map")
     if not shares:
         raise ValueError(f"no SASSE configuration fits any share {tuple(sasse_shares)} of {budget:,} bytes")
     largest = max(left for left, _ in shares.values())
-    rows, maps, scores = [], {}, {}
+    rows, maps, errors = [], {}, {}
+    # Successive halving over the validation frames: every setting is localized on the
+    # first rung (evenly spaced frames), only the survivors (:func:`_survivors`) on all.
+    rung = np.unique(np.linspace(0, len(val_q) - 1, min(first_rung, len(val_q))).round().astype(int))
+    every = np.arange(len(val_q))
 
-    def scored(m, bits, n, mode, b, limit, pr, frac):
-        """The row of one setting; a map is built once per (layout, count), and a mode
-        that does not read the prior ("all") is localized once per map."""
+    def scored(m, bits, n, mode, b, limit, pr, frac, at=rung):
+        """The row of one setting on the validation frames ``at``; a map is built once per
+        (layout, count), and a frame is localized once per map, mode and (for the prior
+        modes) split."""
         if (m, bits, n) not in maps:
             maps[m, bits, n] = build(fit_pool, len(fit), n, m, bits, limit)
         data, _, nbytes = maps[m, bits, n]
-        key = (m, bits, n, mode, None if mode == "all" else b)
-        if key not in scores:
-            scores[key] = _score(data, val_feats, val_truth, priors=pr, mode=mode)
-        within, med = scores[key]
+        done = errors.setdefault((m, bits, n, mode, None if mode == "all" else b), {})
+        todo = [int(i) for i in at if int(i) not in done]
+        if todo:
+            te, re = _errors(data, [val_feats[i] for i in todo], val_truth[todo], np.asarray(pr)[todo], mode,
+                             n_jobs)
+            done.update({i: (a, c) for i, a, c in zip(todo, te, re)})
+        te = np.array([done[int(i)][0] for i in at])
+        ok = (te < 0.05) & (np.array([done[int(i)][1] for i in at]) < 5.0)
+        within, med = float(np.mean(ok)), float(np.median(te))
         setting = MapSetting(m, bits, len(data), mode, b)
-        row = _row(setting, within, med, len(val_q), nbytes)
-        row["count_fraction"] = frac
-        log(f"  {setting.label()} (map {nbytes:,} B): {within:.0%} within 5 cm / 5 deg on {len(val_q)} "
+        row = _row(setting, within, med, len(at), nbytes)
+        row.update(count_fraction=frac, args=(m, bits, n, mode, b, limit, pr, frac))
+        log(f"  {setting.label()} (map {nbytes:,} B): {within:.0%} within 5 cm / 5 deg on {len(at)} "
             f"validation frames")
         return row
 
@@ -359,6 +462,18 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
                 for mode in modes:
                     if (m, bits, n, mode, b) not in done:
                         rows.append(scored(m, bits, n, mode, b, left, pr, frac))
+    if len(rung) < len(val_q):
+        # (3) the survivors of the first rung on every validation frame; the others stay
+        # in the table as pruned.
+        ok = [r for r in rows if r["status"] == "ok" and r["mode"] in modes]
+        keep = {id(r) for r in _survivors(ok, keep_final)}
+        for i, r in enumerate(rows):
+            if id(r) in keep:
+                rows[i] = scored(*r["args"], at=every)
+            elif r["status"] == "ok":
+                r["status"] = f"pruned on {len(rung)} validation frames"
+    for r in rows:
+        r.pop("args", None)
     rows = [r for r in rows if r["mode"] in modes or r["status"] != "ok"]
     best = _choose(rows)
     if best is None:
@@ -370,11 +485,26 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
               "split": split}
     limit = budget
     if descriptor is not None:
-        from sasse.selection import SELECTION_META_BYTES, localizer_file_bytes, select_images
+        from sasse.selection import SELECTION_META_BYTES, chosen_space, localizer_file_bytes, select_images
 
-        loc, sel = select_images(images, poses, descriptor, chosen.sasse_budget, groups=seqs, n_jobs=n_jobs,
-                                 cache_dir=cache_dir, seed=seed, metadata=metadata, dataset=dataset,
-                                 local_descriptors=dlocs, **sasse_kw)
+        common = dict(groups=seqs, n_jobs=n_jobs, cache_dir=cache_dir, seed=seed, metadata=metadata,
+                      dataset=dataset, local_descriptors=dlocs)
+        loc = None
+        if refit_chosen and inner.get(chosen.sasse_budget) is not None:
+            # The configuration chosen on validation at that share, refitted on every
+            # training frame (its codebook too), not searched for again.
+            # The validated codebook is kept: only the regressor sees the new frames.
+            space, sizes = chosen_space(inner[chosen.sasse_budget])
+            given = {} if sizes is None else {"vlad_sizes": sizes,
+                                              "fitted": {sizes[0]: inner_desc[chosen.sasse_budget]}}
+            try:
+                loc, sel = select_images(images, poses, descriptor, chosen.sasse_budget,
+                                         **common, **{**sasse_kw, "space": space, **given})
+                log(f"  refit on all {T} training frames: {sel.best.label()}, chosen on validation, its codebook kept")
+            except ValueError as e:
+                log(f"  the chosen configuration does not fit once refitted on all frames ({e}); searching again")
+        if loc is None:
+            loc, sel = select_images(images, poses, descriptor, chosen.sasse_budget, **common, **sasse_kw)
         limit = budget - (localizer_file_bytes(loc.estimator, loc.descriptor, metadata=metadata, dataset=dataset)
                           + SELECTION_META_BYTES + MAP_META_BYTES)
         report.update(localizer=loc, selection=sel)
