@@ -60,3 +60,20 @@ def test_train_with_a_map_splits_the_budget_and_the_file_is_within_it(scene, tmp
                  "depth", "--map-budget", "60KB"]) == 2
     err = capsys.readouterr().err
     assert "--map-budget (60,000 bytes) must leave room for the SASSE part" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_the_shared_extraction_refuses_mixed_image_sizes_in_one_line(scene, tmp_path, capsys):
+    import shutil
+
+    import cv2
+    import numpy as np
+
+    s = tmp_path / "s"
+    shutil.copytree(scene, s)
+    cv2.imwrite(str(s / "seq-02" / "frame-000004.color.png"), np.zeros((100, 120, 3), np.uint8))
+    assert main(["train", str(s), "-o", str(tmp_path / "m.sasse"), "--paper", "--landmarks", "depth",
+                 "--jobs", "1"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "mixed image sizes: " in err
+    assert "frame-000004.color.png is 120x100" in err and not (tmp_path / "m.sasse").exists()

@@ -92,6 +92,17 @@ def train_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
                       given.get("decoder", "sign"))
 
 
+def _check_sizes(paths, sizes) -> None:
+    """:func:`sasse.datasets.check_same_size` from the sizes an extraction read
+    (``(width, height)`` per image), without decoding every image a second time."""
+    from sasse.datasets import DatasetError
+
+    first = sizes[0] if sizes else None
+    for p, s in zip(paths, sizes):
+        if s != first:
+            raise DatasetError(f"mixed image sizes: {paths[0]} is {first[0]}x{first[1]}, {p} is {s[0]}x{s[1]}")
+
+
 class _Stages:
     """Wall and CPU seconds (this process and its reaped workers) of each training stage,
     logged as one line per stage and returned in the summary (``stages``)."""
@@ -189,13 +200,15 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
             raise ValueError(f"the training split has {len(tr)} images in one sequence: selection needs at least "
                              f"{2 * N_BLOCKS} (or give the configuration: --paper, or --encoding/--r/--clusters)")
         validation_split(len(tr), tr.sequences)
-    check_same_size(tr.image_paths)
+    shared = landmarks != "none" and desc.local.kind == "rootsift-map"
+    if not shared:                         # the shared extraction reads the sizes itself (below)
+        check_same_size(tr.image_paths)
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
     stages = _Stages(log)
     selection = map_search = None
     locals_, map_kw = None, {}
-    if landmarks != "none" and desc.local.kind == "rootsift-map":
+    if shared:
         # one extraction for the descriptor and the map: keypoints with the descriptors
         from sasse.features.extract import extract
         from sasse.features.query import QueryFeatureExtractor
@@ -203,6 +216,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         ex = extract(tr.image_paths, QueryFeatureExtractor(desc.local), n_jobs=n_jobs, cache_dir=cache_dir,
                      progress=progress, progress_desc="features")
         feats = [f for f, _ in ex.descriptors]
+        _check_sizes(tr.image_paths, [f.image_size for f in feats])
         locals_ = [f.descriptors for f in feats]
         map_kw = {"features": [(f.keypoints, f.descriptors) for f in feats], "max_features": desc.local.max_features}
         del ex, feats                      # the features are held once, in map_kw and locals_
