@@ -92,6 +92,40 @@ def train_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
                       given.get("decoder", "sign"))
 
 
+def _check_sizes(paths, sizes) -> None:
+    """:func:`sasse.datasets.check_same_size` from the sizes an extraction read
+    (``(width, height)`` per image), without decoding every image a second time."""
+    from sasse.datasets import DatasetError
+
+    first = sizes[0] if sizes else None
+    for p, s in zip(paths, sizes):
+        if s != first:
+            raise DatasetError(f"mixed image sizes: {paths[0]} is {first[0]}x{first[1]}, {p} is {s[0]}x{s[1]}")
+
+
+class _Stages:
+    """Wall and CPU seconds (this process and its reaped workers) of each training stage,
+    logged as one line per stage and returned in the summary (``stages``)."""
+
+    def __init__(self, log):
+        self.log, self.seconds = log, {}
+        self._mark = self._now()
+
+    @staticmethod
+    def _now():
+        import resource
+
+        s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.perf_counter(), s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+    def done(self, name):
+        now = self._now()
+        wall, cpu = now[0] - self._mark[0], now[1] - self._mark[1]
+        self._mark = now
+        self.seconds[name] = {"wall_s": round(wall, 2), "cpu_s": round(cpu, 2)}
+        self.log(f"stage {name}: {wall:.1f} s wall, {cpu:.1f} s CPU")
+
+
 def default_descriptor(landmarks: str = "none") -> str:
     """The descriptor ``sasse train`` uses when none is named: with a landmark map, VLAD of
     the map's own RootSIFT (``vlad-rootsift-map``), so a query runs one extraction for
@@ -175,12 +209,15 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
             raise ValueError(f"the training split has {len(tr)} images in one sequence: selection needs at least "
                              f"{2 * N_BLOCKS} (or give the configuration: --paper, or --encoding/--r/--clusters)")
         validation_split(len(tr), tr.sequences)
-    check_same_size(tr.image_paths)
+    shared = landmarks != "none" and desc.local.kind == "rootsift-map"
+    if not shared:                         # the shared extraction reads the sizes itself (below)
+        check_same_size(tr.image_paths)
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')})")
     t0 = time.perf_counter()
+    stages = _Stages(log)
     selection = map_search = None
     locals_, map_kw = None, {}
-    if landmarks != "none" and desc.local.kind == "rootsift-map":
+    if shared:
         # one extraction for the descriptor and the map: keypoints with the descriptors
         from sasse.features.extract import extract
         from sasse.features.query import QueryFeatureExtractor
@@ -188,8 +225,11 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         ex = extract(tr.image_paths, QueryFeatureExtractor(desc.local), n_jobs=n_jobs, cache_dir=cache_dir,
                      progress=progress, progress_desc="features")
         feats = [f for f, _ in ex.descriptors]
+        _check_sizes(tr.image_paths, [f.image_size for f in feats])
         locals_ = [f.descriptors for f in feats]
         map_kw = {"features": [(f.keypoints, f.descriptors) for f in feats], "max_features": desc.local.max_features}
+        del ex, feats                      # the features are held once, in map_kw and locals_
+        stages.done("features")
     if mode == "fixed":
         loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir,
                             progress=progress, local_descriptors=locals_)
@@ -221,7 +261,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     if map_search is None and landmarks != "none" and map_budget is not None:
         from sasse.landmarks.budget import select_map
 
-        lm, rep = select_map(tr, map_budget, source=landmarks, seed=seed, **map_kw)
+        lm, rep = select_map(tr, map_budget, source=landmarks, seed=seed, n_jobs=n_jobs, **map_kw)
         c = rep["chosen"]
         log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
             f"bytes (budget {map_budget:,}, chosen on {rep['validation_frames']} validation frames)")
@@ -232,7 +272,8 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         why = None if locals_ is not None else f"descriptor {descriptor} does not share the map's extraction"
         if why is None:
             try:
-                lm, rep = _fixed_map_search(tr, est, desc, locals_, landmarks, seed=seed, map_kw=map_kw)
+                lm, rep = _fixed_map_search(tr, est, desc, locals_, landmarks, seed=seed,
+                                             map_kw={**map_kw, "n_jobs": n_jobs})
             except ValueError as e:          # too few frames or landmarks to carve validation
                 why = str(e)
         if why is None:
@@ -245,14 +286,16 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
             log(f"{why}: the builder's default map; the query's candidate mode and acceptance stay the "
                 f"header's (not chosen on validation)")
             loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed, **map_kw)[0])
+    stages.done("selection and map" if landmarks != "none" else "selection")
     meta = {"descriptor_name": descriptor, **source_meta}
     if selection is not None:
         meta["selection"] = selection.metadata()
     if search_meta is not None:
         meta["map_search"] = search_meta
     path = loc.save(out, dataset=ds.name, metadata=meta)
+    stages.done("save")
     st = model_io.storage(loc)
-    return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0,
+    return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0, "stages": stages.seconds,
             "storage_bytes": st["total"], "storage": st, "file_bytes": Path(path).stat().st_size,
             "selection": selection, "map_search": None if map_search is None else map_search["line"]}
 

@@ -26,11 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ACCEPTANCE_GRID", "MAX_WRONG_SHARE", "WRONG_M", "WRONG_DEG", "FrameOutcomes", "matching_outcomes", "frame_outcomes",
+__all__ = ["OUTCOME_KEYS", "ACCEPTANCE_GRID", "MAX_WRONG_SHARE", "WRONG_M", "WRONG_DEG", "FrameOutcomes", "localize_frames", "matching_outcomes", "frame_outcomes",
            "simulate", "choose_acceptance"]
 
 #: (min_inliers, min_inlier_ratio) settings tried, the header's default first.
 ACCEPTANCE_GRID = tuple((n, r) for n in (12, 16, 20, 25, 30, 40, 50, 70) for r in (0.0, 0.1, 0.15, 0.2, 0.3, 0.4))
+#: The arrays of one matching's outcomes, one entry per frame.
+OUTCOME_KEYS = ("inliers", "ratio", "ok", "wrong", "te")
 #: Largest share of the refined validation frames allowed to be wrong.
 MAX_WRONG_SHARE = 0.01
 #: A refined pose farther than this from the truth is wrong (the issue's "confident wrong").
@@ -47,14 +49,32 @@ class FrameOutcomes:
     all: dict | None
 
 
-def _one(core, K, feats, priors, truth, opts) -> dict:
+def localize_frames(data, feats, priors, opts, n_jobs=1) -> list:
+    """``LandmarkResult`` of each frame's features ``(keypoints, descriptors)`` against a
+    map (``LandmarkMapData``) from its prior, in ``n_jobs`` threads (the C++ query
+    releases the GIL and is seeded per query: the same result in any thread)."""
+    core, K = data.core(), data.K
+
+    def query(k):
+        (kp, desc), prior = feats[k], priors[k]
+        return core.localize(kp, desc, K, np.asarray(prior, float), opts)
+
+    n = len(feats)
+    if n_jobs > 1 and n > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(min(int(n_jobs), n)) as ex:
+            return list(ex.map(query, range(n)))
+    return [query(k) for k in range(n)]
+
+
+def _one(data, feats, priors, truth, opts, n_jobs=1) -> dict:
     from sasse.pose import rotation_error_deg, translation_error
 
     n = len(feats)
     out = {"inliers": np.zeros(n, int), "ratio": np.zeros(n), "ok": np.zeros(n, bool), "wrong": np.zeros(n, bool),
            "te": np.full(n, np.inf)}
-    for k, ((kp, desc), prior, pose) in enumerate(zip(feats, priors, truth)):
-        r = core.localize(kp, desc, K, np.asarray(prior, float), opts)
+    for k, (r, pose) in enumerate(zip(localize_frames(data, feats, priors, opts, n_jobs), truth)):
         if not r.refined:
             continue
         te = translation_error(r.pose[None, 4:], pose[None, 4:])[0]
@@ -65,21 +85,20 @@ def _one(core, K, feats, priors, truth, opts) -> dict:
     return out
 
 
-def matching_outcomes(data, feats, truth, priors=None, *, base_options=None) -> dict:
+def matching_outcomes(data, feats, truth, priors=None, *, base_options=None, n_jobs=1) -> dict:
     """One localization per frame of a map (``LandmarkMapData``) at the loosest
     acceptance (4 inliers, any ratio), so that every stricter setting can be read off:
-    restricted to the landmarks visible from ``priors``, or with None every landmark.
-    The arrays of :class:`FrameOutcomes`."""
+    restricted to the landmarks visible from ``priors``, or with None every landmark; in
+    ``n_jobs`` threads.  The arrays of :class:`FrameOutcomes` (:data:`OUTCOME_KEYS`)."""
     from sasse._core.landmarks import LandmarkQueryOptions
 
-    core, K = data.core(), data.K
     size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
     opts = LandmarkQueryOptions() if base_options is None else copy.deepcopy(base_options)
     opts.image_width, opts.image_height = size
     opts.min_inliers, opts.min_inlier_ratio, opts.retry_all = 4, 0.0, False
     opts.restrict_to_prior = priors is not None
     truth = np.asarray(truth, float)
-    return _one(core, K, feats, truth if priors is None else priors, truth, opts)
+    return _one(data, feats, truth if priors is None else priors, truth, opts, n_jobs)
 
 
 def frame_outcomes(data, feats, truth, priors=None, *, base_options=None) -> FrameOutcomes:
