@@ -118,3 +118,120 @@ def test_failure_regions_against_a_brute_force_scan():
     perm = rng.permutation(n)
     again = failure_regions({m: (t[m][perm], r[m][perm]) for m in ("a", "b")}, seqs[perm], frames[perm])
     assert again == got
+
+
+def _numpy_cdf(e, floor):
+    """The empirical CDF as a step line: (floor, 0), then each sorted error at i / n."""
+    s = np.sort(np.maximum(np.asarray(e, float), floor))
+    return np.r_[floor, s], np.r_[0.0, np.arange(1, s.size + 1) / s.size]
+
+
+def _lines_by_label(fig):
+    return {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
+
+
+def test_log_cdf_lines_are_the_numpy_cdf_of_the_errors():
+    rng = np.random.default_rng(1)
+    errors = {"refined": 10 ** rng.uniform(-3.5, -1.5, 80), "prior": 10 ** rng.uniform(-1.5, 0.5, 80)}
+    fig = plots.error_cdf_figure(errors, "translation error (m)", xmax=10.0, log=True, xmin=1e-3)
+    ax = fig.axes[0]
+    assert ax.get_xscale() == "log" and ax.get_xlim() == pytest.approx((1e-3, 10.0))
+    lines = _lines_by_label(fig)
+    assert set(lines) == set(errors)
+    for name, e in errors.items():
+        x, y = _numpy_cdf(e, 1e-3)
+        np.testing.assert_array_equal(lines[name].get_xdata(), x)
+        np.testing.assert_array_equal(lines[name].get_ydata(), y)
+        # each step's height is the share of errors at or below it (searchsorted, no ties)
+        inside = np.asarray(e) >= 1e-3
+        xs = np.sort(np.asarray(e)[inside])
+        share = np.searchsorted(np.sort(e), xs, side="right") / len(e)
+        np.testing.assert_allclose(lines[name].get_ydata()[1:][-len(xs):], share)
+
+
+def test_log_cdf_needs_a_positive_left_end(tmp_path):
+    with pytest.raises(ValueError, match=r"a log axis needs xmin > 0, got 0.0"):
+        plots.error_cdf({"a": [0.1, 0.2]}, tmp_path / "x.png", log=True, xmin=0.0)
+    assert not (tmp_path / "x.png").exists()
+
+
+def _demo_like(n=60, seed=0):
+    """Test frames along two sequences, a refined method (millimetres), a prior
+    (decimetres) and a map of landmarks spread over a 6 x 3 x 5 m room."""
+    rng = np.random.default_rng(seed)
+    q = rng.standard_normal((n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 0] < 0] *= -1
+    truth = np.c_[q, np.linspace([1.0, 1.4, 1.0], [4.0, 1.6, 3.5], n)]
+    refined, prior = truth.copy(), truth.copy()
+    for P, t_sd, q_sd in ((refined, 0.004, 0.002), (prior, 0.3, 0.05)):
+        P[:, 4:] += rng.normal(0, t_sd, (n, 3))
+        P[:, :4] += rng.normal(0, q_sd, (n, 4))
+        P[:, :4] /= np.linalg.norm(P[:, :4], axis=1, keepdims=True)
+    ok = rng.random(n) > 0.15
+    refined[~ok] = prior[~ok]                       # a fall-back keeps the prior
+    positions = rng.uniform([0, 0, 0], [6, 3, 5], (500, 3))
+    seqs = np.repeat(["seq-03", "seq-04"], n // 2)
+    frames = np.tile(np.arange(n // 2), 2)
+    return truth, {"sasse + landmarks": refined, "sasse": prior}, ok, positions, seqs, frames
+
+
+def _numpy_errors(P, truth):
+    """Translation (m) and rotation (deg) errors, computed here with numpy only."""
+    t = np.linalg.norm(P[:, 4:] - truth[:, 4:], axis=1)
+    dot = np.clip(np.abs(np.sum(P[:, :4] * truth[:, :4], axis=1)), 0, 1)
+    return t, np.degrees(2 * np.arccos(dot))
+
+
+def test_write_figures_draws_log_cdfs_and_the_map_from_above(tmp_path, monkeypatch):
+    truth, preds, ok, positions, seqs, frames = _demo_like()
+    made = {}
+    real_cdf, real_top = plots.error_cdf_figure, plots.landmarks_topdown_figure
+
+    def cdf(errors, xlabel, *a, **kw):
+        made[xlabel] = fig = real_cdf(errors, xlabel, *a, **kw)
+        return fig
+
+    def top(*a, **kw):
+        made["top"] = fig = real_top(*a, **kw)
+        return fig
+
+    monkeypatch.setattr(plots, "error_cdf_figure", cdf)
+    monkeypatch.setattr(plots, "landmarks_topdown_figure", top)
+    out = plots.write_figures(tmp_path, truth, preds, seqs, frames, landmarks=positions, refined=ok)
+    assert set(out) == {"cdf_translation", "cdf_rotation", "trajectory", "errors_along_sequence",
+                        "landmarks_topdown"}
+    assert all(_is_png(p) for p in out.values())
+    assert out["landmarks_topdown"] == tmp_path / "landmarks_topdown.png"
+    t_fig, r_fig = made["translation error (m, log)"], made["rotation error (°, log)"]
+    assert t_fig.axes[0].get_xscale() == "log" and t_fig.axes[0].get_xlim()[0] == pytest.approx(1e-3)
+    assert t_fig.axes[0].get_xlim()[1] >= 1.0                      # millimetres to metres
+    for fig, k, floor in ((t_fig, 0, plots.CDF_MIN_M), (r_fig, 1, plots.CDF_MIN_DEG)):
+        lines = _lines_by_label(fig)
+        for name, P in preds.items():
+            x, y = _numpy_cdf(_numpy_errors(P, truth)[k], floor)
+            np.testing.assert_allclose(lines[name].get_xdata(), x, rtol=1e-9, atol=1e-12)
+            np.testing.assert_array_equal(lines[name].get_ydata(), y)
+    # the map from above: the floor plan's axes (x, z: the room is 3 m high), every landmark
+    ax = made["top"].axes[0]
+    coll = {c.get_gid(): c for c in ax.collections}
+    np.testing.assert_allclose(coll["landmarks"].get_offsets(), positions[:, [0, 2]])
+    order = np.lexsort((frames, seqs))
+    T, R, good = truth[order], preds["sasse + landmarks"][order], ok[order]
+    np.testing.assert_allclose(coll["refined"].get_offsets(), R[good][:, [4, 6]])
+    np.testing.assert_allclose(coll["fell back"].get_offsets(), T[~good][:, [4, 6]])
+    assert f"fell back to SASSE ({int((~ok).sum())})" in coll["fell back"].get_label()
+
+
+def test_landmark_view_names_bad_input(tmp_path):
+    truth, preds, ok, positions, seqs, frames = _demo_like()
+    P = preds["sasse + landmarks"]
+    with pytest.raises(ValueError, match=r"landmark positions must have shape \(N, 3\) with N >= 1, got \(500, 2\)"):
+        plots.landmarks_topdown(positions[:, :2], truth, P, ok, tmp_path / "x.png")
+    with pytest.raises(ValueError, match=r"refined must be a boolean array of shape \(60,\), got bool \(59,\)"):
+        plots.landmarks_topdown(positions, truth, P, ok[:-1], tmp_path / "x.png")
+    with pytest.raises(ValueError, match=r"poses must have shape \(60, 7\), one per truth row, got \(59, 7\)"):
+        plots.landmarks_topdown(positions, truth, P[:-1], ok, tmp_path / "x.png")
+    with pytest.raises(ValueError, match=r"the landmark view needs refined= and the predictions 'sasse \+ landmarks'"):
+        plots.write_figures(tmp_path, truth, preds, seqs, frames, landmarks=positions)
+    assert not (tmp_path / "x.png").exists() and not list(tmp_path.glob("*.png"))

@@ -94,7 +94,7 @@ if __name__ == "__main__":
 def test_localizer_snippet_runs_with_two_processes(tiny_scene, tmp_path):
     block = _block("Localizer.fit")
     assert GUARD in block and "n_jobs=2" in block
-    shutil.copy(sorted(tiny_scene.glob("seq-01/*.png"))[5], tmp_path / "query.png")
+    shutil.copy(sorted(tiny_scene.glob("seq-01/*.color.png"))[5], tmp_path / "query.png")
     out = _run(_localizer_prelude(tiny_scene) + block + LOCALIZER_CHECKS, tmp_path)
     assert out.returncode == 0, out.stderr
     assert "README localizer: ok" in out.stdout

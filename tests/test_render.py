@@ -366,3 +366,51 @@ def test_the_cameras_experiment_says_not_run_without_a_built_in_scene(tmp_path):
                                    log=lambda m: None)
     sec = run_context("cameras", ctx, tmp_path)["sections"]["cameras"]
     assert sec.data["rows"] == [] and "Not run: " in sec.markdown(tmp_path)
+
+
+def test_sasse_render_writes_depth_beside_every_colour_frame_by_default(tmp_path, capsys):
+    """As 7-Scenes has them: a uint16 millimetre depth PNG beside each colour image, the
+    camera-z of the analytic renderer (render(..., return_depth=True)) at each pixel."""
+    import cv2
+
+    from sasse.cli import main
+
+    out = tmp_path / "scene"
+    assert main(["render", str(out), "--frames", "2", "--sequences", "2", "--jobs", "1", "-q"]) == 0
+    assert "colour and depth" in capsys.readouterr().out
+    colour = sorted(out.rglob("*.color.png"))
+    assert len(colour) == 4
+    for c in colour:
+        d = c.with_name(c.name.replace(".color.png", ".depth.png"))
+        z = cv2.imread(str(d), cv2.IMREAD_UNCHANGED)
+        assert z is not None and z.dtype == np.uint16 and z.shape == (rd.HEIGHT, rd.WIDTH), d
+    # the first frame's depth is the renderer's z-buffer in millimetres (an independent render)
+    ds = load_7scenes(out)
+    assert ds.info["depth_frames"] == 4
+    i = next(k for k, p in enumerate(ds.image_paths) if str(p).endswith("seq-01/frame-000000.color.png"))
+    pose = ds.poses[i]
+    _, zbuf = rd.render(rd.make_room(seed=0), quat_to_rotmat(pose[:4]), pose[4:], return_depth=True)
+    want = np.where(np.isfinite(zbuf) & (zbuf > 0), np.round(zbuf.astype(np.float64) * 1000), rd.DEPTH_INVALID)
+    got = cv2.imread(str(out / "seq-01" / "frame-000000.depth.png"), cv2.IMREAD_UNCHANGED).astype(np.float64)
+    # the pose file is read back at 1e-6 precision: a few edge pixels may switch surface
+    assert np.mean(np.abs(got - want) <= 1) > 0.99
+
+
+def test_sasse_render_no_depth_leaves_them_out_and_keeps_the_colour_bytes(tmp_path, capsys):
+    from sasse.cli import main
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["render", str(a), "--frames", "2", "--sequences", "2", "--jobs", "1", "-q", "--no-depth"]) == 0
+    assert "(colour)" in capsys.readouterr().out
+    assert main(["render", str(b), "--frames", "2", "--sequences", "2", "--jobs", "1", "-q"]) == 0
+    assert not list(a.rglob("*.depth.png")) and len(list(b.rglob("*.depth.png"))) == 4
+    assert load_7scenes(a).info["depth_frames"] == 0
+    for c in sorted(a.rglob("*.color.png")):
+        assert c.read_bytes() == (b / c.relative_to(a)).read_bytes(), c
+
+
+def test_render_dataset_writes_depth_by_default(tmp_path):
+    out = rd.render_dataset(tmp_path / "s", n_sequences=2, frames_per_sequence=1, seed=0, size=(64, 48))
+    assert len(list(out.rglob("*.depth.png"))) == 2
+    out = rd.render_dataset(tmp_path / "n", n_sequences=2, frames_per_sequence=1, seed=0, size=(64, 48), depth=False)
+    assert not list(out.rglob("*.depth.png"))

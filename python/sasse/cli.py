@@ -325,9 +325,10 @@ def _cmd_render(args) -> int:
               "(use --sequences 2 or more to train on it)", file=sys.stderr, flush=True)
     render_dataset(out, n_sequences=args.sequences, frames_per_sequence=args.frames, seed=args.seed,
                    n_jobs=args.jobs, progress=_progress(args), scene=args.scene,
-                   camera=camera)   # cleans up a folder it made
+                   camera=camera, depth=not args.no_depth)   # cleans up a folder it made
     seqs = f"{args.sequences} sequence{'s' if args.sequences != 1 else ''}"
-    print(f"{out}: {args.scene}, {seqs} x {args.frames} frames in the 7-Scenes layout")
+    what = "colour" if args.no_depth else "colour and depth"
+    print(f"{out}: {args.scene}, {seqs} x {args.frames} frames ({what}) in the 7-Scenes layout")
     return 0
 
 
@@ -533,14 +534,14 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescript
 #: (group, command, one line): ``sasse --help`` and a bare ``sasse`` list them so, in
 #: the order a user needs them.
 COMMANDS = [
-    ("start here", "demo", "render the built-in scene, train, evaluate and compare with baselines"),
+    ("start here", "demo", "render the built-in scene, train, refine with a landmark map, compare with baselines"),
     ("your own scenes", "train", "fit a model on a dataset's training split and save it"),
     ("your own scenes", "eval", "errors of a model on a dataset's test split (with baselines, PGO, figures)"),
     ("your own scenes", "localize", "poses of new images, or of your own descriptors, with a model file"),
     ("your own scenes", "info", "what a model file holds: dimensions, storage, metadata"),
     ("at scale", "update", "add frames to a model trained with --keep-stats, without the old ones"),
     ("at scale", "strip", "remove the training statistics (STAT) from a model file"),
-    ("more", "render", "render the demo scene into a folder (7-Scenes layout)"),
+    ("more", "render", "render the demo scene into a folder (7-Scenes layout, colour and depth)"),
     ("more", "experiment", "the paper's experiments and the peer comparison (CSV, PNG, markdown)"),
 ]
 
@@ -615,16 +616,19 @@ def build_parser() -> argparse.ArgumentParser:
                             "(hloc's query lists work); default: every 8th image in name order")
 
     demo = command("demo", [quiet],
-                   description="Render the built-in scene, extract descriptors, fit sasse and the baselines, "
-                               "evaluate;\nprint the table and write report.md, results.csv and PNG figures.")
+                   description="Render the built-in scene with depth, extract descriptors, fit sasse and the "
+                               "baselines, build a\nlandmark map in the same model file and localize the test "
+                               "images with it (the 'sasse + landmarks' row);\nprint the table and write "
+                               "report.md, results.csv and PNG figures.")
     demo.add_argument("--scene", default="room", choices=["room", "hall"],
                       help="built-in scene: room (6 x 5 m) or hall (24 x 12 m, turning cameras)")
     demo.add_argument("--sequences", type=int, default=4, help="rendered sequences (the last is the test)")
     demo.add_argument("--frames", type=int, default=250, help="frames per sequence (30 Hz)")
     demo.add_argument("--seed", type=int, default=0, help="seed of the scene, the features and the fits")
     demo.add_argument("--jobs", type=int, default=2, help="processes for rendering and feature extraction")
-    demo.add_argument("--features", default="rootsift", choices=["sift", "rootsift", "orb"],
-                      help="local features of the VLAD descriptors")
+    demo.add_argument("--features", default="rootsift-map", choices=["rootsift-map", "sift", "rootsift", "orb"],
+                      help="local features of the VLAD descriptors (rootsift-map: the landmark map's own, one "
+                           "extraction per image for both; another kind adds the map's extraction)")
     demo.add_argument("--out", metavar="DIR",
                       help=f"folder of the report, table and figures (default: a new {DEMO_DIR}/run-N)")
     demo.add_argument("--force", action="store_true", help="allow --out to be a non-empty folder")
@@ -811,6 +815,9 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--seed", type=int, default=0, help="seed of the room, the trajectories and the noise")
     render.add_argument("--jobs", type=int, default=2, help="rendering processes (the output is the same)")
     render.add_argument("--force", action="store_true", help="allow a non-empty output folder")
+    render.add_argument("--no-depth", action="store_true",
+                        help="leave out the depth images (default: a frame-XXXXXX.depth.png beside every colour "
+                             "image, uint16 millimetres, as 7-Scenes has them; the landmark map is built from them)")
     render.add_argument("--camera", metavar='"MODEL W H PARAMS..."', default=None,
                         help="render through this camera (COLMAP syntax: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, "
                              "RADIAL, OPENCV; written to camera.txt); default: the built-in 640 x 480 pinhole")

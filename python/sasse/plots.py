@@ -10,8 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["error_cdf", "trajectory_topdown", "errors_along_sequence", "lines", "sweep", "frontier", "scaling", "boxes",
-           "topdown_axes", "write_figures", "distinct_colors", "merge_identical"]
+__all__ = ["error_cdf", "error_cdf_figure", "landmarks_topdown", "landmarks_topdown_figure", "trajectory_topdown",
+           "errors_along_sequence", "lines", "sweep", "frontier", "scaling", "boxes", "topdown_axes",
+           "write_figures", "CDF_MIN_M", "CDF_MIN_DEG", "distinct_colors", "merge_identical"]
 
 _DPI = 110
 
@@ -53,30 +54,58 @@ def _top_axis(ax, top_axis, fontsize=7, rotation=0):
     return axt
 
 
-def error_cdf(errors: dict, path, xlabel: str = "translation error (m)", xmax: float | None = None,
-              title: str | None = None) -> Path:
-    """Cumulative share of frames below each error, one line per method.  Methods with
-    identical errors (e.g. a PGO row's rotations, which PGO keeps) are drawn once,
-    labelled with every name joined by " = "; the legend sits outside the axes."""
+def error_cdf_figure(errors: dict, xlabel: str = "translation error (m)", xmax: float | None = None,
+                     title: str | None = None, *, log: bool = False, xmin: float | None = None):
+    """The :func:`error_cdf` figure (a ``matplotlib.figure.Figure``, not saved): one step
+    line per group of :func:`merge_identical` methods, x the sorted errors, y ``i / n``
+    (``i`` = 1..n) after a first point at ``(x0, 0)``, ``x0`` 0 or with ``log`` the left
+    end ``xmin`` (default 1e-3) of the log axis, where errors below it are drawn."""
     errors = _check_series(errors, "error_cdf")
-    fig = _figure(8.6, 4.2)
+    if log:
+        xmin = 1e-3 if xmin is None else float(xmin)
+        if not xmin > 0:
+            raise ValueError(f"error_cdf: a log axis needs xmin > 0, got {xmin!r}")
+    groups = merge_identical(errors)
+    labels = [_merged_label(names) for names, _ in groups]
+    fig = _figure(8.6, max(4.2, 0.6 + 0.13 * sum(lb.count("\n") + 1 for lb in labels)))
     ax = fig.add_subplot()
     top = xmax if xmax is not None else max(np.percentile(e[np.isfinite(e)], 95) for e in errors.values())
-    groups = merge_identical(errors)
     colors = distinct_colors(len(groups))
-    for i, (names, e) in enumerate(groups):
-        s = np.sort(e)
-        ax.step(np.r_[0.0, s], np.r_[0.0, np.arange(1, s.size + 1) / s.size], where="post",
-                label=" = ".join(names), color=colors[i], lw=1.2, ls="-" if i < 10 else "--")
-    ax.set_xlim(0, top)
+    x0 = xmin if log else 0.0
+    for i, ((names, e), label) in enumerate(zip(groups, labels)):
+        s = np.sort(np.maximum(e, x0) if log else e)
+        ax.step(np.r_[x0, s], np.r_[0.0, np.arange(1, s.size + 1) / s.size], where="post",
+                label=label, color=colors[i], lw=1.2, ls="-" if i < 10 else "--")
+    if log:
+        ax.set_xscale("log")
+        ax.set_xlim(xmin, max(top, 10 * xmin))
+    else:
+        ax.set_xlim(0, top)
     ax.set_ylim(0, 1)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("share of frames")
-    ax.grid(alpha=0.3)
+    ax.grid(alpha=0.3, which="both" if log else "major")
     ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     if title:
         ax.set_title(title)
-    return _save(fig, path)
+    return fig
+
+
+def error_cdf(errors: dict, path, xlabel: str = "translation error (m)", xmax: float | None = None,
+              title: str | None = None, *, log: bool = False, xmin: float | None = None) -> Path:
+    """Cumulative share of frames below each error, one line per method.  Methods with
+    identical errors (e.g. a PGO row's rotations, which PGO keeps) are drawn once,
+    labelled with every name joined by " = "; the legend sits outside the axes.  ``log``:
+    a log x axis from ``xmin`` (default 1e-3: a millimetre in metres) to ``xmax``, so
+    millimetre and metre errors show on one figure (:func:`error_cdf_figure`)."""
+    return _save(error_cdf_figure(errors, xlabel, xmax, title, log=log, xmin=xmin), path)
+
+
+def _merged_label(names) -> str:
+    """The legend entry of methods drawn as one curve: ``"a = b"``, one name a line when
+    that is long (a legend wider than the figure collapses constrained layout)."""
+    label = " = ".join(names)
+    return label if len(label) <= 60 else " =\n".join(names)
 
 
 def merge_identical(series: dict) -> list:
@@ -140,6 +169,59 @@ def trajectory_topdown(truth: np.ndarray, preds: dict, path, sequences=None, tit
     if title:
         ax.set_title(title)
     return _save(fig, path)
+
+
+def landmarks_topdown_figure(positions, truth, poses, refined, sequences=None, title: str | None = None):
+    """The :func:`landmarks_topdown` figure (not saved); its artists carry ``gid``
+    ``"landmarks"``, ``"refined"`` and ``"fell back"`` (scatters) and ``"truth"`` (lines)."""
+    P = np.asarray(positions, float)
+    if P.ndim != 2 or P.shape[1] != 3 or len(P) == 0:
+        raise ValueError(f"landmark positions must have shape (N, 3) with N >= 1, got {P.shape}")
+    truth = np.asarray(truth, float)
+    if truth.ndim != 2 or truth.shape[1] not in (3, 7):
+        raise ValueError(f"truth must have shape (n, 7) or (n, 3), got {truth.shape}")
+    T = truth[:, -3:]
+    Q = np.asarray(poses, float)
+    if Q.ndim != 2 or Q.shape[0] != len(T) or Q.shape[1] not in (3, 7):
+        raise ValueError(f"poses must have shape ({len(T)}, 7), one per truth row, got {Q.shape}")
+    ok = np.asarray(refined)
+    if ok.shape != (len(T),) or ok.dtype.kind not in "bui":
+        raise ValueError(f"refined must be a boolean array of shape ({len(T)},), got {ok.dtype} {ok.shape}")
+    ok = ok.astype(bool)
+    seqs = np.zeros(len(T), int) if sequences is None else np.asarray(sequences)
+    if len(seqs) != len(T):
+        raise ValueError(f"sequences has {len(seqs)} entries but truth has {len(T)} rows")
+    a, b = topdown_axes(P)           # the map's floor plan: a short test trajectory may not span it
+    fig = _figure(6.4, 6.4)
+    ax = fig.add_subplot()
+    ax.scatter(P[:, a], P[:, b], s=1.5, c="0.55", alpha=0.6, linewidths=0, rasterized=True,
+               label=f"landmarks ({len(P):,})", gid="landmarks")
+    for i, s in enumerate(np.unique(seqs)):
+        m = seqs == s
+        ax.plot(T[m, a], T[m, b], "-", color="k", lw=1.0, gid="truth",
+                label="test trajectory (truth)" if i == 0 else None)
+    Qc = Q[:, -3:]
+    ax.scatter(Qc[ok, a], Qc[ok, b], s=6, color="tab:blue", linewidths=0, gid="refined",
+               label=f"refined poses ({int(ok.sum())})")
+    ax.scatter(T[~ok, a], T[~ok, b], s=22, marker="x", color="tab:red", linewidths=1.0, gid="fell back",
+               label=f"fell back to SASSE ({int((~ok).sum())}), at the true centre")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel(f"{'xyz'[a]} (m)")
+    ax.set_ylabel(f"{'xyz'[b]} (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, markerscale=1.5, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2)
+    if title:
+        ax.set_title(title)
+    return fig
+
+
+def landmarks_topdown(positions, truth, poses, refined, path, sequences=None, title: str | None = None) -> Path:
+    """The landmark map seen from above (the two axes of :func:`topdown_axes` of the
+    landmarks, the floor plan of a scene wider than it is high): every landmark ``positions (N, 3)`` a small grey point, the test
+    trajectory ``truth (n, 7)`` as lines per sequence, the refined poses of ``poses
+    (n, 7)`` where ``refined (n,)`` is True as dots, and a cross at the true centre of
+    every frame whose refinement fell back to the SASSE prior."""
+    return _save(landmarks_topdown_figure(positions, truth, poses, refined, sequences, title), path)
 
 
 def errors_along_sequence(t_err: dict, r_err: dict, path, boundaries=(), title: str | None = None) -> Path:
@@ -348,15 +430,31 @@ def boxes(samples: dict, path, ylabel: str, logy: bool = True, title: str | None
     return _save(fig, path)
 
 
+#: Left ends of the CDFs' log axes in :func:`write_figures`: a millimetre (metres) and
+#: a hundredth of a degree; errors below them are drawn at them.
+CDF_MIN_M, CDF_MIN_DEG = 1e-3, 1e-2
+
+
+def _decade_above(v: float, floor: float, cap: float | None = None) -> float:
+    """The power of ten at or above ``v``, at least ``floor`` (and at most ``cap``)."""
+    top = max(float(floor), 10.0 ** np.ceil(np.log10(max(float(v), 1e-12))))
+    return top if cap is None else min(top, cap)
+
+
 def write_figures(out_dir, truth, preds: dict, sequences, frames, *, focus=None, trajectory_methods=None,
-                  along_methods=None, title: str = "") -> dict:
+                  along_methods=None, title: str = "", landmarks=None, refined=None,
+                  refined_method: str = "sasse + landmarks") -> dict:
     """The comparison figures of ``sasse demo`` and ``sasse eval --plots`` as PNGs in
     ``out_dir``: translation- and rotation-error CDFs of every method in ``preds``
-    (``{name: (n, 7)}``), a top-down trajectory (``trajectory_methods``, default the
-    first) and the errors along the sequences (``along_methods``, default all).
-    ``truth (n, 7)``, ``sequences`` and ``frames`` (n,) describe the test frames; the CDF
-    axes end at the 95th percentile of the ``focus`` methods (default all).
-    Returns ``{"cdf_translation", "cdf_rotation", "trajectory", "errors_along_sequence": path}``."""
+    (``{name: (n, 7)}``) on log axes from :data:`CDF_MIN_M` / :data:`CDF_MIN_DEG`, a
+    top-down trajectory (``trajectory_methods``, default the first) and the errors along
+    the sequences (``along_methods``, default all).  ``truth (n, 7)``, ``sequences`` and
+    ``frames`` (n,) describe the test frames; the CDF axes end at the decade above the
+    95th percentile of the ``focus`` methods (default all), at least 1 m and 10 degrees.
+    ``landmarks`` (N, 3) with ``refined`` (n,) booleans: also the map seen from above
+    with ``preds[refined_method]`` (:func:`landmarks_topdown`).
+    Returns ``{"cdf_translation", "cdf_rotation", "trajectory", "errors_along_sequence"
+    [, "landmarks_topdown"]: path}``."""
     from sasse.evaluation import pose_errors
 
     out_dir = Path(out_dir)
@@ -371,15 +469,17 @@ def write_figures(out_dir, truth, preds: dict, sequences, frames, *, focus=None,
     errs = {n: pose_errors(preds[n], truth) for n in names}
     focus = focus or names
     pfx = f"{title}: " if title else ""
-    # (a floor keeps the axis valid when the focus methods are exact)
-    tmax = max(max(np.percentile(errs[n][0], 95) for n in focus), 1e-3)
-    rmax = max(max(np.percentile(errs[n][1], 95) for n in focus), 1e-2)
+    if landmarks is not None and (refined is None or refined_method not in preds):
+        raise ValueError(f"write_figures: the landmark view needs refined= and the predictions {refined_method!r}")
+    tmax = _decade_above(1.05 * max(np.percentile(errs[n][0], 95) for n in focus), 1.0)
+    rmax = _decade_above(1.05 * max(np.percentile(errs[n][1], 95) for n in focus), 10.0, 180.0)
     out = {
         "cdf_translation": error_cdf({n: e[0] for n, e in errs.items()}, out_dir / "cdf_translation.png",
-                                           "translation error (m)", xmax=1.05 * tmax,
-                                           title=f"{pfx}translation error"),
+                                     "translation error (m, log)", xmax=tmax, title=f"{pfx}translation error",
+                                     log=True, xmin=CDF_MIN_M),
         "cdf_rotation": error_cdf({n: e[1] for n, e in errs.items()}, out_dir / "cdf_rotation.png",
-                                        "rotation error (°)", xmax=1.05 * rmax, title=f"{pfx}rotation error"),
+                                  "rotation error (°, log)", xmax=rmax, title=f"{pfx}rotation error",
+                                  log=True, xmin=CDF_MIN_DEG),
         "trajectory": trajectory_topdown(truth[order], {n: np.asarray(preds[n])[order]
                                                               for n in (trajectory_methods or names[:1])},
                                                out_dir / "trajectory.png", sequences=seqs[order],
@@ -393,4 +493,12 @@ def write_figures(out_dir, truth, preds: dict, sequences, frames, *, focus=None,
         {n: np.maximum(errs[n][1][order], 1e-3) for n in along},
         out_dir / "errors_along_sequence.png", boundaries=sorted(starts[starts > 0]),
         title=f"{pfx}errors along the test sequences")
+    if landmarks is not None:
+        ok = np.asarray(refined)
+        if ok.shape != (len(truth),):
+            raise ValueError(f"refined must have shape ({len(truth)},), one flag per test frame, got {ok.shape}")
+        out["landmarks_topdown"] = landmarks_topdown(
+            landmarks, truth[order], np.asarray(preds[refined_method])[order], ok[order],
+            out_dir / "landmarks_topdown.png", sequences=seqs[order],
+            title=f"{pfx}landmark map from above, test trajectory")
     return out

@@ -14,6 +14,7 @@ RESULT_COLUMNS = [
     ("median_r_deg", "median r (°)", "{:.2f}"),
     ("mean_t_m", "mean t (m)", "{:.3f}"),
     ("mean_r_deg", "mean r (°)", "{:.2f}"),
+    ("within_0.02m_2deg", "≤2cm,2°", "{:.1%}"),
     ("within_0.05m_5deg", "≤5cm,5°", "{:.1%}"),
     ("within_0.25m_2deg", "≤25cm,2°", "{:.1%}"),
     ("within_0.5m_5deg", "≤50cm,5°", "{:.1%}"),

@@ -451,7 +451,10 @@ def evaluate(model_path, dataset_path, *, fmt="auto", images_dir=None, test_list
                 add_pgo(peer.name, Pb, row)
     if plots is not None:
         focus = [n for n in ("sasse", "sasse + PGO") if n in preds]
+        # with a map: its landmarks from above, the refined poses and where they fell back
+        lm = {"landmarks": loc.landmarks.positions, "refined": np.array([r.refined for r in results])} \
+            if do_refine else {}
         write_figures(plots, te.poses, preds, te.sequences, te.frames, focus=focus, trajectory_methods=focus,
                       along_methods=focus + [n for n in preds if n.startswith("top-1")][:1],
-                      title=f"{ds.name}")
+                      title=f"{ds.name}", **lm)
     return rows

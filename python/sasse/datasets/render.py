@@ -565,7 +565,7 @@ def sequence_trajectory(scene: str, room: Room, seed: int, sequence: int, n_sequ
 
 def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, seed: int = 0,
                    test_sequences=None, size=None, n_jobs: int = 1, progress: bool = False,
-                   chunk_size: int = 16, scene: str = "room", depth: bool = False, camera=None,
+                   chunk_size: int = 16, scene: str = "room", depth: bool = True, camera=None,
                    splits=("train", "test")) -> Path:
     """Render sequences of the built-in ``scene`` (:data:`SCENES`) into ``out`` in the
     7-Scenes layout; returns ``out``.
@@ -578,9 +578,10 @@ def render_dataset(out, n_sequences: int = 4, frames_per_sequence: int = 300, se
     most that many processes render chunks of ``chunk_size`` frames, one process per
     :data:`MIN_FRAMES_PER_PROCESS` frames (a worker's start costs about a second).  ``progress`` draws a
     bar on stderr when it is a terminal (:class:`sasse.progress.ProgressBar`).
-    ``depth`` also writes ``frame-XXXXXX.depth.png`` (uint16 millimetres of camera-z,
-    :data:`DEPTH_INVALID` where no surface; registered to the colour camera, unlike
-    7-Scenes' own depth); the colour files are byte-identical with or without it.
+    ``depth`` (default True, as 7-Scenes has them) also writes ``frame-XXXXXX.depth.png``
+    beside each colour image (uint16 millimetres of camera-z, :data:`DEPTH_INVALID` where
+    no surface; registered to the colour camera, unlike 7-Scenes' own depth); False
+    leaves them out, and the colour files are byte-identical either way.
 
     ``size``: (width, height), default 640 x 480, with the built-in K.  ``camera``: a
     ``sasse._core.camera.Camera`` or ``"MODEL W H PARAMS..."`` (COLMAP syntax, any model
