@@ -235,3 +235,41 @@ def test_landmark_view_names_bad_input(tmp_path):
     with pytest.raises(ValueError, match=r"the landmark view needs refined= and the predictions 'sasse \+ landmarks'"):
         plots.write_figures(tmp_path, truth, preds, seqs, frames, landmarks=positions)
     assert not (tmp_path / "x.png").exists() and not list(tmp_path.glob("*.png"))
+
+
+@pytest.mark.slow
+def test_sasse_eval_plots_draws_the_models_map_from_above(tmp_path, monkeypatch, capsys):
+    """``sasse eval --plots`` of a model with a landmark map: the map's view is written,
+    its points are the file's landmark positions and its crosses the frames whose
+    refinement fell back (the 'sasse + landmarks' row's refined share)."""
+    import json
+
+    import sasse
+    from sasse.cli import main
+    from sasse.datasets import render as rd
+
+    scene = rd.render_dataset(tmp_path / "scene", n_sequences=2, frames_per_sequence=16, seed=2)   # with depth
+    model = tmp_path / "m.sasse"
+    assert main(["train", str(scene), "-o", str(model), "--landmarks", "depth", "--r", "8", "--clusters", "1",
+                 "--jobs", "1", "--quiet"]) == 0
+    drawn = {}
+    real = plots.landmarks_topdown_figure
+
+    def capture(*a, **kw):
+        drawn["fig"] = fig = real(*a, **kw)
+        return fig
+
+    monkeypatch.setattr(plots, "landmarks_topdown_figure", capture)
+    capsys.readouterr()
+    out = tmp_path / "plots"
+    assert main(["eval", str(model), str(scene), "--plots", str(out), "--json", "--jobs", "1"]) == 0
+    rows = {r["method"]: r for r in json.loads(capsys.readouterr().out)}
+    assert _is_png(out / "landmarks_topdown.png") and _is_png(out / "cdf_translation.png")
+    P = sasse.load(model).landmarks.positions
+    a, b = sorted(np.argsort(P.std(0))[::-1][:2])
+    coll = {c.get_gid(): c for c in drawn["fig"].axes[0].collections}
+    np.testing.assert_allclose(coll["landmarks"].get_offsets(), P[:, [a, b]])
+    n = rows["sasse + landmarks"]["frames"]
+    fell = len(coll["fell back"].get_offsets())
+    assert fell + len(coll["refined"].get_offsets()) == n
+    assert fell == round((1 - rows["sasse + landmarks"]["refined"]) * n)

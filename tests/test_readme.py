@@ -120,3 +120,16 @@ def test_localizer_snippet_without_guard_fails_with_one_clear_error(tiny_scene, 
     # the parent's traceback plus one line per worker: far from the 155 lines of Python's
     assert len(out.stderr.splitlines()) < 40, out.stderr
     assert not (tmp_path / "scene.sasse").exists()
+
+
+def test_the_demo_paragraph_names_the_refined_row_and_the_first_block_is_unchanged():
+    """CI runs the first code block's two commands as written; the demo paragraph names
+    the row the demo prints for the model file with its landmark map."""
+    from sasse.demo import REFINED
+
+    text = README.read_text()
+    first = re.search(r"^```bash\n(.*?)^```", text, flags=re.S | re.M).group(1)
+    assert first == 'python -m pip install . && sasse demo\npython -m pip install ".[test]" && python -m pytest -n auto\n'
+    demo = text[text.index("The first line builds the C++ core"):text.index("The second line runs the")]
+    assert f"`{REFINED}`" in demo and "sasse.load(file).localize(image)" in demo
+    assert "`--no-depth`" in text

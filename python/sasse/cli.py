@@ -623,7 +623,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scene", default="room", choices=["room", "hall"],
                       help="built-in scene: room (6 x 5 m) or hall (24 x 12 m, turning cameras)")
     demo.add_argument("--sequences", type=int, default=4, help="rendered sequences (the last is the test)")
-    demo.add_argument("--frames", type=int, default=250, help="frames per sequence (30 Hz)")
+    demo.add_argument("--frames", type=int, default=200, help="frames per sequence (30 Hz)")
     demo.add_argument("--seed", type=int, default=0, help="seed of the scene, the features and the fits")
     demo.add_argument("--jobs", type=int, default=2, help="processes for rendering and feature extraction")
     demo.add_argument("--features", default="rootsift-map", choices=["rootsift-map", "sift", "rootsift", "orb"],

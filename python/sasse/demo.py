@@ -118,7 +118,7 @@ def _refined_file(train, desc, Xtr, map_feats, budget, *, seed, space, name, log
     return loc, sel, stats, meta, map_s, time.perf_counter() - t0
 
 
-def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int = 0, n_jobs: int = 2,
+def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 200, seed: int = 0, n_jobs: int = 2,
              local: str = "rootsift-map", max_features: int = 1000, progress: bool = False,
              log=print, scene: str = "room", budget=None) -> DemoResult:
     """Render the built-in ``scene`` (``"room"`` or ``"hall"``, :data:`sasse.datasets.render.SCENES`)
@@ -201,12 +201,13 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
 
         # The refined file: landmark map + SASSE in one file within the budget on disk,
         # localized through the one query path.
+        t0 = time.perf_counter()
         loc, map_sel, map_stats, meta, map_s, map_sel_s = _refined_file(
             train, desc, Xtr, map_feats, budget, seed=seed, space=space, name=ds.name, log=log)
-        stages["landmarks"] = map_s
         model_path = Path(tmp.name) / "demo.sasse"
         loc.save(model_path, metadata=meta, dataset=ds.name)
         file_bytes = model_path.stat().st_size
+        stages["landmarks"] = time.perf_counter() - t0
         log(f"model file: {file_bytes:,} bytes on disk (budget {budget:,}): {len(loc.landmarks):,} landmarks, "
             f"SASSE {map_sel.best.label()}")
         t0 = time.perf_counter()
@@ -316,6 +317,7 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
             "dim": int(Xtr.shape[1]), "codebook_bytes": codebook_bytes, "parts": k, "jobs": n_jobs,
             "pgo": f"causal sliding window of {PGO_WINDOW} frames, VO edge weight {PGO_EDGE_WEIGHT:g}",
             "machine": f"{platform.machine()}, {_cpu_count()} CPUs, Python {platform.python_version()}",
+            "load": _load_average(),
             "shared_extraction": bool(qloc.shared_extraction),
             "map": {"landmarks": len(qloc.landmarks), "source": "depth", "pq": f"{map_stats['pq_m']} x "
                     f"{map_stats['pq_bits']} bits", "deduped": int(map_stats["deduped"]),
@@ -329,6 +331,17 @@ def run_demo(scene_dir=None, n_sequences: int = 4, frames: int = 250, seed: int 
                           preds, paper, tuple(baselines), configs[0][0], qloc.landmarks.positions, refined)
     finally:
         tmp.cleanup()
+
+
+def _load_average() -> str:
+    """The 1, 5 and 15 minute load averages as text (times on a shared machine are upper
+    bounds), or "unknown" where the OS has none."""
+    import os
+
+    try:
+        return ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    except (AttributeError, OSError):
+        return "unknown"
 
 
 def _cpu_count():
@@ -422,7 +435,8 @@ def _refined_section(rep, res) -> None:
     rep.text(f"`{REFINED_PRIOR}` is the same file's SASSE pose of the same queries (the prior the map refines); "
              f"the results table above counts parameters (map included) as for every method, this one the "
              f"file.  Median query time per stage, one query at a time in this process (extraction in "
-             f"{f['jobs']} worker processes):")
+             f"{f['jobs']} worker process{'es' if f['jobs'] > 1 else ''}, on a machine shared with other "
+             "work: see the load when comparing):")
     rep.table([by[REFINED]], [("method", "method", "{}")] + [(k, h, "{:.2f}") for k, h in STAGE_COLUMNS])
 
 
@@ -470,10 +484,12 @@ def write_report(res: DemoResult, out_dir, command: str = "sasse demo") -> dict:
         *([f"- Landmark map: {f['map']['landmarks']:,} landmarks from the rendered depth of the training frames "
            f"(of {f['map']['deduped']:,} after a 2 cm voxel dedupe), PQ {f['map']['pq']}, "
            f"{f['map']['map_bytes']:,} bytes in the file."] if "map" in f else []),
-        f"- Machine: {f['machine']}; {f['jobs']} worker processes for rendering and features."]))
+        f"- Machine: {f['machine']}; {f['jobs']} worker processes for rendering and features"
+        + (f"; load average (1, 5, 15 min) at the end of the run: {f['load']}." if "load" in f else ".")]))
     rep.heading("Results")
     rep.table(res.rows)
-    thr = ", ".join(f"{m * 100:g} cm / {d:g}°" if m < 1 else f"{m:g} m / {d:g}°" for m, d in THRESHOLDS)
+    thr = ", ".join(f"{m * 100:g} cm / {d:g}°" if m < 1 else f"{m:g} m / {d:g}°"
+                    for m, d in ((0.02, 2.0),) + tuple(THRESHOLDS))
     rep.text(f"Errors: translation is the distance between camera centres, rotation `2 acos|<q1, q2>|`. The "
              f"shares are of test frames within both thresholds ({thr}). Storage counts every parameter a "
              "method keeps at its storage type (sasse and ridge weights float16, the retrieval database fp16 "
@@ -544,7 +560,8 @@ def write_report(res: DemoResult, out_dir, command: str = "sasse demo") -> dict:
     rep.table(stage_rows, [("stage", "stage", "{}"), ("wall_s", "wall time (s)", "{:.1f}"),
                            ("per_frame_ms", "per frame (ms)", "{:.1f}")])
     rep.text("`features` is the local-feature extraction of every training frame; `vlad` the codebook fit and "
-             "the aggregation; `landmarks` the map from the depth; `sasse + landmarks` loading the file and "
+             "the aggregation; `landmarks` the map from the depth, the selection of its SASSE part and writing "
+             "the file; `sasse + landmarks` loading the file and "
              "localizing every test image (their extraction included, which the other methods' test "
              "descriptors reuse); `baselines` and `sasse` the fits, predictions and PGO.")
     rep.heading("Figures")
