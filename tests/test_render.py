@@ -66,7 +66,8 @@ def tiny(tmp_path_factory):
 def test_render_is_deterministic_and_reads_as_7scenes(tiny):
     a, b = tiny / "a", tiny / "b"
     files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
-    assert len(files) == 2 * (6 * 2 + 1) + 3          # + the two split files and intrinsics.txt
+    # colour, depth and pose per frame, vo.txt per sequence, the two split files and intrinsics.txt
+    assert len(files) == 2 * (6 * 3 + 1) + 3
     for f in files:
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
     ds = load_7scenes(a)
@@ -120,7 +121,7 @@ def test_two_processes_write_the_same_bytes_as_one(tmp_path, monkeypatch):
     assert used == [2]
     one = sorted(p.relative_to(tmp_path / "one") for p in (tmp_path / "one").rglob("*") if p.is_file())
     two = sorted(p.relative_to(tmp_path / "two") for p in (tmp_path / "two").rglob("*") if p.is_file())
-    assert one == two and len(one) == 2 * (2 * 7 + 1) + 3        # splits and intrinsics.txt
+    assert one == two and len(one) == 2 * (3 * 7 + 1) + 3        # depth too; splits and intrinsics.txt
     for f in one:
         assert (tmp_path / "one" / f).read_bytes() == (tmp_path / "two" / f).read_bytes(), f
 
