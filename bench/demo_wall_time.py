@@ -36,9 +36,8 @@ def _stages(report: Path) -> dict:
     lines = report.read_text(encoding="utf-8").splitlines()
     if "## Stage timings" not in lines:
         return out
-    for line in lines[lines.index("## Stage timings") + 3:]:
-        if not line.startswith("|"):
-            break
+    rows = [ln for ln in lines[lines.index("## Stage timings") + 1:] if ln.startswith("|")]
+    for line in rows[2:]:                          # after the header and the rule
         cells = [c.strip() for c in line.strip("|").split("|")]
         out[cells[0]] = float(cells[1])
     return out
