@@ -1,6 +1,5 @@
 """The public Python API: sasse.Model, predict on (d,) and (n, d), score, n_jobs, lazy
 subpackages."""
-import concurrent.futures
 import importlib
 import subprocess
 import sys
@@ -112,20 +111,13 @@ def test_score_serves_scikit_learn_model_selection(data):
     assert scores.shape == (2,) and np.all(scores < 0) and np.all(np.isfinite(scores))
 
 
-def test_n_jobs_is_a_parameter_that_sets_the_router_threads(data, monkeypatch):
+def test_n_jobs_is_a_parameter_that_sets_the_prediction_threads(data):
     est = SASSE(r=10, n_clusters=3, random_state=0, n_jobs=1)
     assert est.get_params()["n_jobs"] == 1 and clone(est).n_jobs == 1
-    seen = []
-    real = concurrent.futures.ThreadPoolExecutor
-
-    def recording(max_workers=None, **kw):
-        seen.append(max_workers)
-        return real(max_workers=max_workers, **kw)
-
-    monkeypatch.setattr(concurrent.futures, "ThreadPoolExecutor", recording)
     P1 = est.fit(data.X_train, data.poses_train).predict(data.X_test)
+    assert est._batch_threads() == 1
     P3 = est.set_params(n_jobs=3).fit(data.X_train, data.poses_train).predict(data.X_test)
-    assert seen == [1, 3]
+    assert est._batch_threads() == 3 and est.set_params(n_jobs=None)._batch_threads() == 0   # 0: the core's pool
     np.testing.assert_array_equal(P1, P3)
 
 

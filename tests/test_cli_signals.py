@@ -141,7 +141,7 @@ def small_scene(tmp_path_factory):
     from sasse.datasets.render import render_dataset
 
     out = tmp_path_factory.mktemp("sig") / "scene"
-    render_dataset(out, n_sequences=2, frames_per_sequence=60, seed=2)
+    render_dataset(out, n_sequences=2, frames_per_sequence=60, seed=2, depth=False)
     return out
 
 

@@ -81,7 +81,7 @@ def test_cli_train_on_a_scheduler_address_equals_the_in_process_train(tmp_path, 
     from sasse.datasets.render import render_dataset
 
     scene = tmp_path / "scene"
-    render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2)
+    render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2, depth=False)
     common = ["--descriptor", "vlad-orb", "--clusters", "1", "--keep-stats", "-q"]
     assert main(["train", str(scene), "-o", str(tmp_path / "none.sasse"), "--scheduler", "none", *common]) == 0
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp://",
@@ -163,7 +163,7 @@ def tiny_scene(tmp_path_factory):
     from sasse.datasets.render import render_dataset
 
     out = tmp_path_factory.mktemp("probe") / "scene"
-    render_dataset(out, n_sequences=2, frames_per_sequence=4, seed=2)
+    render_dataset(out, n_sequences=2, frames_per_sequence=4, seed=2, depth=False)
     return out
 
 

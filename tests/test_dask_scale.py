@@ -400,7 +400,7 @@ def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
     from sasse.datasets.render import render_dataset
 
     scene = tmp_path / "scene"
-    render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2)
+    render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2, depth=False)
     m = tmp_path / "m.sasse"
     assert main(["train", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--scheduler", "none", "--keep-stats", "-q"]) == 0

@@ -177,7 +177,7 @@ def test_registry_extension_point(tmp_path):
 def tiny_scene(tmp_path_factory):
     from sasse.datasets.render import render_dataset
 
-    return render_dataset(tmp_path_factory.mktemp("scene"), n_sequences=2, frames_per_sequence=24, size=(160, 120))
+    return render_dataset(tmp_path_factory.mktemp("scene"), n_sequences=2, frames_per_sequence=24, size=(160, 120), depth=False)
 
 
 @pytest.mark.slow

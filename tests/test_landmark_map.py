@@ -32,7 +32,7 @@ def plane_distance(room, X):
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
     out = tmp_path_factory.mktemp("depth")
-    rd.render_dataset(out / "plain", n_sequences=2, frames_per_sequence=3, seed=5)
+    rd.render_dataset(out / "plain", n_sequences=2, frames_per_sequence=3, seed=5, depth=False)
     rd.render_dataset(out / "depth", n_sequences=2, frames_per_sequence=3, seed=5, depth=True)
     return out
 

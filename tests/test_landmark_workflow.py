@@ -17,7 +17,7 @@ from sasse.pose import rotation_error_deg, translation_error
 def scene(tmp_path_factory):
     out = tmp_path_factory.mktemp("lmk")
     rd.render_dataset(out / "depth", n_sequences=2, frames_per_sequence=24, seed=2, depth=True)
-    rd.render_dataset(out / "plain", n_sequences=2, frames_per_sequence=24, seed=2)
+    rd.render_dataset(out / "plain", n_sequences=2, frames_per_sequence=24, seed=2, depth=False)
     return out
 
 

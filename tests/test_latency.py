@@ -36,7 +36,7 @@ def tiny_scene(tmp_path_factory):
     from sasse.datasets.render import render_dataset
 
     root = tmp_path_factory.mktemp("tiny") / "scene"
-    render_dataset(root, n_sequences=3, frames_per_sequence=32, seed=0)
+    render_dataset(root, n_sequences=3, frames_per_sequence=32, seed=0, depth=False)
     return root
 
 

@@ -69,7 +69,7 @@ def tiny_scene(tmp_path_factory):
     from sasse.datasets.render import render_dataset
 
     root = tmp_path_factory.mktemp("scene")
-    render_dataset(root / "room", n_sequences=2, frames_per_sequence=80, size=(320, 240), n_jobs=1)
+    render_dataset(root / "room", n_sequences=2, frames_per_sequence=80, size=(320, 240), n_jobs=1, depth=False)
     return root / "room"
 
 

@@ -324,7 +324,7 @@ def test_cli_train_rotation_end_to_end_and_update_refuses_it(tmp_path, capsys):
     mode, (_, space, _) = train_config(Namespace(paper=False, rotation="matrix", budget="100KB", **none))
     assert mode == "select" and space.rotations == ("matrix",)
     scene = tmp_path / "scene"
-    render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2)
+    render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2, depth=False)
     m = tmp_path / "m.sasse"
     assert main(["train", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--rotation", "matrix", "-q"]) == 0

@@ -25,7 +25,7 @@ from sasse.datasets.render import render_dataset
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     out = tmp_path_factory.mktemp("cli") / "sceneA"
-    render_dataset(out, n_sequences=3, frames_per_sequence=30, seed=2)
+    render_dataset(out, n_sequences=3, frames_per_sequence=30, seed=2, depth=False)
     return out
 
 

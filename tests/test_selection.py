@@ -240,7 +240,7 @@ def scene(tmp_path_factory):
     from sasse.datasets.render import render_dataset
 
     out = tmp_path_factory.mktemp("sel") / "scene"
-    render_dataset(out, n_sequences=3, frames_per_sequence=30, seed=2)
+    render_dataset(out, n_sequences=3, frames_per_sequence=30, seed=2, depth=False)
     return out
 
 

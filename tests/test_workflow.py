@@ -14,7 +14,7 @@ from sasse.datasets import detect_format
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     out = tmp_path_factory.mktemp("wf") / "scene"
-    render_dataset(out, n_sequences=3, frames_per_sequence=40, seed=1)
+    render_dataset(out, n_sequences=3, frames_per_sequence=40, seed=1, depth=False)
     return out
 
 

@@ -243,12 +243,12 @@ class SASSE(BaseEstimator):
         the rotation matrix (12 components with the centre, so ``L = 12 b``), projected
         onto SO(3) when decoding.  Works with every encoding.
     n_jobs : int or None, default None
-        Threads for the router's k binary SVMs in ``fit`` (liblinear releases the GIL)
-        and for batch prediction in the C++ core.  ``None`` or -1: one per CPU core
-        (``fit``: ``os.cpu_count()``; prediction: the CPUs this process may use, from
-        the core's persistent pool, one thread for small batches; unlike scikit-learn,
-        where None means 1, because threads here cost no process start); a positive int:
-        at most that many.  Results do not depend on it.
+        Threads for batch prediction in the C++ core (the router's SVMs are trained
+        one after the other: liblinear's coordinate order comes from one process-wide
+        generator).  ``None`` or -1: the CPUs this process may use, from the core's
+        persistent pool, one thread for small batches (unlike scikit-learn, where None
+        means 1, because threads here cost no process start); a positive int: at most
+        that many.  Results do not depend on it.
     """
 
     # Defaults: the paper's regressor (PAPER) without the partition (k = 1, the paper's
