@@ -2,7 +2,7 @@
 
     python bench/train_cost.py DATA --label after --cold --out bench/results/train_cost.json [-- TRAIN ARGS]
 
-runs ``sasse train DATA -o MODEL --landmarks depth --cache CACHE`` (plus TRAIN ARGS) in a
+runs ``sasse train DATA -o MODEL --landmarks auto --cache CACHE`` (plus TRAIN ARGS) in a
 child process and records:
 
 * per stage (a wrapper around the library function that does it, inclusive, so nested
@@ -43,7 +43,7 @@ STAGES = (
     ("VLAD fit", "sasse.features.vlad", "VLAD.fit"),
     ("VLAD transform", "sasse.features.vlad", "VLAD.transform"),
     ("map build (PQ + selection)", "sasse.landmarks.build", "map_from_pool"),
-    ("map candidates localized", "sasse.landmarks.budget", "_score"),
+    ("map candidates localized", "sasse.landmarks.acceptance", "matching_outcomes"),
     ("save", "sasse.localizer", "Localizer.save"),
 )
 
@@ -184,7 +184,7 @@ def main(argv=None):
     ap.add_argument("--cache", required=True, help="feature cache folder (emptied with --cold)")
     ap.add_argument("--cold", action="store_true")
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--landmarks", default="depth")
+    ap.add_argument("--landmarks", default="auto", help="the default command's source rule (depth on a scene with depth)")
     ap.add_argument("--pythonpath", default=None)
     ap.add_argument("--keep-model", default=None)
     ap.add_argument("--out", required=True)

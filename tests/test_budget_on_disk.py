@@ -22,7 +22,7 @@ def scene(tmp_path_factory):
 @pytest.mark.slow
 def test_info_shows_both_sizes_and_strip_writes_the_model_size(scene, tmp_path, capsys):
     m = tmp_path / "m.sasse"
-    assert main(["train", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1", "--r", "4",
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1", "--r", "4",
                  "--scheduler", "none", "--keep-stats", "-q"]) == 0
     capsys.readouterr()
     assert main(["info", str(m)]) == 0

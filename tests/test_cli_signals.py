@@ -152,7 +152,7 @@ def test_ctrl_c_while_a_local_dask_cluster_runs_prints_one_line(small_scene, tmp
     lines with the workers' tracebacks): one line, 130, no process of the group left
     (the resource tracker exits within about a second of the parent)."""
     rc, out, err, gone = ctrl_c_of_a_terminal(
-        [str(SCRIPT), "train", str(small_scene), "-o", str(tmp_path / "m.sasse"), "--scheduler", "local",
+        [str(SCRIPT), "train", "--landmarks", "none", str(small_scene), "-o", str(tmp_path / "m.sasse"), "--scheduler", "local",
          "--descriptor", "vlad-orb", "--clusters", "1", "-q"], t, tmp_path, workers=workers)
     assert rc == 130 and out == "" and err == "sasse train: interrupted\n", err
     assert gone is not None and gone < 10, gone

@@ -83,12 +83,12 @@ def test_cli_train_on_a_scheduler_address_equals_the_in_process_train(tmp_path, 
     scene = tmp_path / "scene"
     render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2, depth=False)
     common = ["--descriptor", "vlad-orb", "--clusters", "1", "--keep-stats", "-q"]
-    assert main(["train", str(scene), "-o", str(tmp_path / "none.sasse"), "--scheduler", "none", *common]) == 0
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(tmp_path / "none.sasse"), "--scheduler", "none", *common]) == 0
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp://",
                                   host="127.0.0.1", dashboard_address=":0", memory_limit="1GiB") as cluster:
         address = cluster.scheduler_address
         assert address.startswith("tcp://127.0.0.1:")
-        assert main(["train", str(scene), "-o", str(tmp_path / "tcp.sasse"), "--scheduler", address,
+        assert main(["train", "--landmarks", "none", str(scene), "-o", str(tmp_path / "tcp.sasse"), "--scheduler", address,
                      "--store", str(tmp_path / "tcp.store"), *common]) == 0
     capsys.readouterr()
     X = np.random.default_rng(0).standard_normal((20, model_io.load(tmp_path / "none.sasse").dim)).astype(np.float32)
@@ -195,7 +195,7 @@ def test_train_checks_the_scheduler_before_extraction(tiny_scene, tmp_path, caps
 
     with (contextlib.nullcontext(closed_port()) if kind == "closed" else loopback_server(kind)) as address:
         t0 = time.monotonic()
-        code = main(["train", str(tiny_scene), "-o", str(tmp_path / "m.sasse"), "--scheduler", address,
+        code = main(["train", "--landmarks", "none", str(tiny_scene), "-o", str(tmp_path / "m.sasse"), "--scheduler", address,
                      "--descriptor", "vlad-orb", "--clusters", "1", "-q"])
         took = time.monotonic() - t0
     out, err = capsys.readouterr()

@@ -402,7 +402,7 @@ def test_cli_train_keep_stats_update_strip(tmp_path, capsys):
     scene = tmp_path / "scene"
     render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2, depth=False)
     m = tmp_path / "m.sasse"
-    assert main(["train", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1",
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--scheduler", "none", "--keep-stats", "-q"]) == 0
     assert "descriptors in" in capsys.readouterr().out
     n0 = stats_from_model(model_io.load(m)).stats[0].n

@@ -698,7 +698,7 @@ def test_colmap_and_kapture_train_and_evaluate_through_the_cli(rendered, tmp_pat
     for kind, path, extra, ev in (("colmap", ws, ["--test-list", str(lst)], colmap_eval),
                                   ("kapture", tmp_path / "kapture", [], [str(tmp_path / "kapture")])):
         model = tmp_path / f"{kind}.sasse"
-        assert main(["train", str(path), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
+        assert main(["train", "--landmarks", "none", str(path), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
                      "--jobs", "1", "-q"] + extra) == 0
         assert "trained on 60 images" in capsys.readouterr().out
         assert main(["eval", str(model)] + ev + ["--json", "--jobs", "1", "-q"]) == 0

@@ -161,9 +161,11 @@ def test_train_with_a_map_budget_and_eval_refines(scene, tmp_path, capsys):
 
 
 def test_map_budget_needs_landmarks(scene, tmp_path, capsys):
-    assert main(["train", str(scene), "-o", str(tmp_path / "m.sasse"), "--map-budget", "24KB"]) != 0
+    assert main(["train", str(scene), "-o", str(tmp_path / "m.sasse"), "--landmarks", "none",
+                 "--map-budget", "24KB"]) != 0
     err = capsys.readouterr().err
-    assert "--map-budget needs --landmarks" in err and len(err.strip().splitlines()) == 1
+    assert "--map-budget needs a landmark map: leave out --landmarks none" in err
+    assert len(err.strip().splitlines()) == 1
     assert main(["train", str(scene), "-o", str(tmp_path / "m.sasse"), "--landmarks", "depth",
                  "--map-budget", "lots"]) != 0
     assert "storage size" in capsys.readouterr().err

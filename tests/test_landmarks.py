@@ -483,3 +483,41 @@ def test_auto_source_without_any_source_says_why(tmp_path):
     with pytest.raises(ValueError, match=r"landmarks must be one of \('auto', 'depth', 'sfm', 'triangulate'\), "
                                          r"got 'lidar'"):
         choose_source(ext, "lidar")
+
+
+def test_resolve_source_logs_its_choice_and_falls_back_to_no_map_under_auto(tmp_path):
+    from sasse.landmarks.build import resolve_source
+
+    lines = []
+    assert resolve_source(_fake_split(tmp_path, 3), "none", lines.append) == ("none", {}) and lines == []
+    (tmp_path / "d").mkdir()
+    src, meta = resolve_source(_fake_split(tmp_path / "d", 3, depth=3), "auto", lines.append)
+    assert (src, meta) == ("depth", {"landmark_source": {"source": "depth",
+                                                         "reason": "3 depth images beside the colour"}})
+    assert lines == ["landmarks: depth (3 depth images beside the colour)"]
+    # a camera without a focal length (kapture's UNKNOWN_CAMERA): auto trains without a
+    # map and says why; a named source stops with the camera's error
+    (tmp_path / "k").mkdir()
+    unknown = _fake_split(tmp_path / "k", 3)
+    unknown.intrinsics = {"model": "UNKNOWN_CAMERA", "width": 640, "height": 480, "params": []}
+    lines.clear()
+    assert resolve_source(unknown, "auto", lines.append) == ("none", {})
+    assert len(lines) == 1 and lines[0].startswith("landmarks: none (fake: the dataset's camera: no camera model "
+                                                   "with a focal length (model UNKNOWN_CAMERA)")
+    assert lines[0].endswith("; training without a map")
+    with pytest.raises(ValueError, match=r"fake: the dataset's camera: no camera model with a focal length"):
+        resolve_source(unknown, "triangulate", lines.append)
+
+
+def test_map_budget_without_any_landmark_source_is_refused_in_one_line(tmp_path, capsys):
+    from sasse.cli import main
+
+    csv = tmp_path / "frames.csv"          # a generic list: images and poses, no camera
+    csv.write_text("image,split,sequence,qw,qx,qy,qz,tx,ty,tz\n"
+                   + "".join(f"f{i}.png,train,s{i % 2},1,0,0,0,{i},0,0\n" for i in range(8))
+                   + "t.png,test,s0,1,0,0,0,0,0,0\n")
+    assert main(["train", str(csv), "-o", str(tmp_path / "m.sasse"), "--paper", "--map-budget", "60KB",
+                 "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--map-budget needs a landmark map, and " in err
+    assert "has no landmark source (above)" in err and not (tmp_path / "m.sasse").exists()

@@ -32,7 +32,7 @@ def scene(tmp_path_factory):
 @pytest.fixture(scope="module")
 def in_memory(scene, tmp_path_factory):
     out = tmp_path_factory.mktemp("none") / "none.sasse"
-    assert main(["train", str(scene), "-o", str(out), "--scheduler", "none", *FIXED]) == 0
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(out), "--scheduler", "none", *FIXED]) == 0
     return out
 
 
@@ -57,7 +57,7 @@ def assert_same_predictions(a_path, b_path):
 @pytest.mark.slow
 def test_keep_stats_in_this_process_equals_in_memory(scene, in_memory, tmp_path, capsys):
     out = tmp_path / "store.sasse"
-    assert main(["train", str(scene), "-o", str(out), "--scheduler", "none", "--keep-stats", *FIXED]) == 0
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(out), "--scheduler", "none", "--keep-stats", *FIXED]) == 0
     assert "descriptors in" in capsys.readouterr().out
     assert_same_predictions(in_memory, out)
 
@@ -65,7 +65,7 @@ def test_keep_stats_in_this_process_equals_in_memory(scene, in_memory, tmp_path,
 @pytest.mark.slow
 def test_local_cluster_equals_in_memory(scene, in_memory, tmp_path, capsys):
     out = tmp_path / "local.sasse"
-    assert main(["train", str(scene), "-o", str(out), "--scheduler", "local", *FIXED]) == 0
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(out), "--scheduler", "local", *FIXED]) == 0
     assert_same_predictions(in_memory, out)
 
 
@@ -74,7 +74,7 @@ def test_tcp_scheduler_equals_in_memory(scene, in_memory, tmp_path, capsys):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp://",
                                   host="127.0.0.1", dashboard_address=":0", memory_limit="1GiB") as cluster:
         out = tmp_path / "tcp.sasse"
-        assert main(["train", str(scene), "-o", str(out), "--scheduler", cluster.scheduler_address,
+        assert main(["train", "--landmarks", "none", str(scene), "-o", str(out), "--scheduler", cluster.scheduler_address,
                      "--store", str(tmp_path / "tcp.store"), *FIXED]) == 0
     assert_same_predictions(in_memory, out)
 
@@ -90,6 +90,11 @@ def test_the_store_route_builds_the_same_landmark_map(scene, tmp_path, capsys):
     assert main(["train", str(scene), "-o", str(a), "--scheduler", "none", *cfg]) == 0
     assert main(["train", str(scene), "-o", str(b), "--scheduler", "none", "--keep-stats", *cfg]) == 0
     la, lb = Localizer.load(a), Localizer.load(b)
+    # the query's candidate mode and acceptance, chosen on validation, are the same too
+    ma, mb = la.core.metadata, lb.core.metadata
+    assert "acceptance" in ma["map_search"] and ma["map_search"] == mb["map_search"]
+    assert ma["landmark_source"] == mb["landmark_source"] == {"source": "depth", "reason": "asked for "
+                                                                                        "(landmarks='depth')"}
     assert la.landmarks is not None and lb.landmarks is not None and len(la.landmarks) > 0
     assert [(t, bytes(body)) for t, body, *_ in la.landmarks.sections()] == \
         [(t, bytes(body)) for t, body, *_ in lb.landmarks.sections()]
@@ -104,7 +109,8 @@ def test_the_store_route_builds_the_same_landmark_map(scene, tmp_path, capsys):
     (["--r", "20", "--report", "REPORT"], r"--report: the out-of-core route .* does not run the selection"),
     (["--r", "20", "--vlad-sizes", "8"], r"--vlad-sizes: the out-of-core route .* does not run the selection"),
     (["--r", "20", "--cache", "CACHE"], r"--cache: the out-of-core route .* keeps its descriptors in its store"),
-    (["--r", "20", "--map-budget", "64KB"], r"--map-budget needs --landmarks"),
+    (["--r", "20", "--landmarks", "none", "--map-budget", "64KB"],
+     r"--map-budget needs a landmark map: leave out --landmarks none"),
     (["--r", "20", "--features", "FEATURES"], r"--features: the out-of-core route .* trains on the dataset's "
                                               r"images; leave out --scheduler, --store and --keep-stats"),
 ], ids=["no-configuration", "budget", "report", "vlad-sizes", "cache", "map-budget", "features"])

@@ -326,7 +326,7 @@ def test_cli_train_rotation_end_to_end_and_update_refuses_it(tmp_path, capsys):
     scene = tmp_path / "scene"
     render_dataset(scene, n_sequences=2, frames_per_sequence=30, seed=2, depth=False)
     m = tmp_path / "m.sasse"
-    assert main(["train", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1",
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--rotation", "matrix", "-q"]) == 0
     # explicit options fix the configuration, the rest (b included) from RECOMMENDED
     assert sasse.Model.load(m).rotation == "matrix" and sasse.Model.load(m).label_dim == 12 * sasse.RECOMMENDED["precision"]
@@ -334,7 +334,7 @@ def test_cli_train_rotation_end_to_end_and_update_refuses_it(tmp_path, capsys):
     assert main(["info", str(m)]) == 0
     assert f"rotation matrix, L = {12 * sasse.RECOMMENDED['precision']}" in capsys.readouterr().out
     h = tmp_path / "h.sasse"
-    assert main(["train", str(scene), "-o", str(h), "--descriptor", "vlad-orb", "--clusters", "1",
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(h), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--rotation", "hemisphere", "--scheduler", "none", "--keep-stats", "-q"]) == 0
     assert sasse.Model.load(h).rotation == "hemisphere"
     capsys.readouterr()

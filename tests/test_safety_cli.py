@@ -32,7 +32,7 @@ def scene(tmp_path_factory):
 @pytest.fixture(scope="module")
 def model(scene, tmp_path_factory):
     path = tmp_path_factory.mktemp("m") / "m.sasse"
-    assert main(["train", str(scene), "-o", str(path), "--descriptor", "vlad-orb", "--clusters", "1",
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(path), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--jobs", "1", "-q"]) == 0
     return path
 
@@ -257,7 +257,7 @@ def test_storage_json_cache_and_metadata(model, scene, tmp_path, capsys):
 @pytest.mark.slow
 def test_train_prints_the_same_storage(scene, tmp_path, capsys):
     p = tmp_path / "m.sasse"
-    assert main(["train", str(scene), "-o", str(p), "--descriptor", "vlad-orb", "--clusters", "1", "--jobs", "1",
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(p), "--descriptor", "vlad-orb", "--clusters", "1", "--jobs", "1",
                  "-q", "--dtype", "float32"]) == 0
     out = err_of(capsys)[0]
     st = model_io.storage(sasse.Localizer.load(p))

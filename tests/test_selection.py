@@ -253,7 +253,7 @@ def test_train_selection_never_reads_the_test_split(scene, tmp_path, capsys):
     """The same model, chosen and fitted the same, once the test sequence is deleted."""
     a, b = tmp_path / "a.sasse", tmp_path / "b.sasse"
     report = tmp_path / "cands.csv"
-    assert main(["train", str(scene), "-o", str(a), "--report", str(report), *TRAIN]) == 0
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(a), "--report", str(report), *TRAIN]) == 0
     out = capsys.readouterr().out
     assert out.startswith("selected sasse thermometer") and "held-out contiguous blocks" in out
     with report.open() as f:
@@ -263,7 +263,7 @@ def test_train_selection_never_reads_the_test_split(scene, tmp_path, capsys):
     shutil.copytree(scene, blind)
     shutil.rmtree(blind / "seq-03")                                   # the test sequence
     (blind / "TestSplit.txt").write_text("")
-    assert main(["train", str(blind), "-o", str(b), *TRAIN]) == 0
+    assert main(["train", "--landmarks", "none", str(blind), "-o", str(b), *TRAIN]) == 0
     ma, mb = sasse.Model.load(a), sasse.Model.load(b)
     sa, sb = ma.metadata["selection"], mb.metadata["selection"]
     sa.pop("seconds"), sb.pop("seconds")
@@ -285,7 +285,7 @@ def test_train_selection_bad_input_is_one_line(scene, tmp_path, capsys):
              (["--objective", "speed"], "invalid choice")]
     for extra, msg in cases:
         try:
-            code = main(["train", str(scene), "-o", str(out), "--descriptor", "vlad-orb", "--jobs", "1", "--quiet",
+            code = main(["train", "--landmarks", "none", str(scene), "-o", str(out), "--descriptor", "vlad-orb", "--jobs", "1", "--quiet",
                          *extra])
         except SystemExit as e:                                       # argparse errors: one line, exit 2
             code = e.code

@@ -408,8 +408,10 @@ def test_train_landmarks_auto_logs_its_source_and_info_shows_it(rendered, tmp_pa
     from sasse.pose import translation_error
 
     model = tmp_path / "m.sasse"
-    assert main(["train", str(rendered / scene), "-o", str(model), "--landmarks", "auto", "--r", "8",
-                 "--clusters", "1", "--jobs", "1"]) == 0
+    # auto is the default: the depth scene is trained without --landmarks
+    flag = [] if scene == "depth" else ["--landmarks", "auto"]
+    assert main(["train", str(rendered / scene), "-o", str(model), *flag, "--r", "8", "--clusters", "1",
+                 "--jobs", "1"]) == 0
     err = capsys.readouterr().err
     assert f"landmarks: {source} ({reason})\n" in err
     assert main(["info", str(model)]) == 0
@@ -448,11 +450,13 @@ def test_train_without_a_landmark_source_proceeds_without_a_map(rendered, tmp_pa
     monkeypatch.setattr(build, "choose_source", lambda tr, source="auto": calls.append(source) or
                         (None, "no training images (external global descriptors): no local features to map"))
     lines = []
-    res = train(rendered / "plain", tmp_path / "m.sasse", landmarks="auto", r=8, clusters=1, n_jobs=1,
-                log=lines.append, descriptor="vlad-rootsift")
+    # the defaults: landmarks 'auto', and no descriptor named, so without a map the plain
+    # RootSIFT VLAD (not the map's own RootSIFT)
+    res = train(rendered / "plain", tmp_path / "m.sasse", r=8, clusters=1, n_jobs=1, log=lines.append)
     assert calls == ["auto"]
     said = [m for m in lines if m.startswith("landmarks")]
     assert said == ["landmarks: none (no training images (external global descriptors): no local features to "
                     "map); training without a map"]
     loc = Localizer.load(res["model"])
     assert loc.landmarks is None and "landmark_source" not in loc.core.metadata
+    assert loc.core.metadata["descriptor_name"] == "vlad-rootsift" and loc.descriptor.local.kind == "rootsift"

@@ -21,7 +21,7 @@ def scene(tmp_path_factory):
 @pytest.mark.slow
 def test_train_then_eval_with_pgo_and_json(scene, tmp_path, capsys):
     model = tmp_path / "m.sasse"
-    assert main(["train", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--jobs", "1"]) == 0
     assert model.is_file() and "trained on 80 images" in capsys.readouterr().out
     assert main(["eval", str(model), str(scene), "--pgo", "--json", "--jobs", "1"]) == 0
@@ -38,7 +38,7 @@ def test_train_then_eval_with_pgo_and_json(scene, tmp_path, capsys):
 @pytest.mark.slow
 def test_eval_with_a_relative_pose_file_matches_vo_txt(scene, tmp_path, capsys):
     model = tmp_path / "m.sasse"
-    assert main(["train", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--jobs", "1"]) == 0
     capsys.readouterr()
     # the same VO as the test sequence's vo.txt, in the one-file format
@@ -65,7 +65,7 @@ def _centres(seq_dir):
 @pytest.mark.slow
 def test_eval_with_baselines_and_plots(scene, tmp_path, capsys):
     model = tmp_path / "m.sasse"
-    assert main(["train", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
+    assert main(["train", "--landmarks", "none", str(scene), "-o", str(model), "--descriptor", "vlad-orb", "--clusters", "1",
                  "--jobs", "1", "--quiet"]) == 0
     capsys.readouterr()
     assert main(["eval", str(model), str(scene), "--json", "--jobs", "1"]) == 0

@@ -180,9 +180,8 @@ def _cmd_train(args) -> int:
 
     from sasse.workflow import default_descriptor
 
-    if args.descriptor is None:
-        args.descriptor = default_descriptor(args.landmarks)
-    check_descriptor_name(args.descriptor)
+    if args.descriptor is not None:      # None: train's default, which follows the landmark source
+        check_descriptor_name(args.descriptor)
     out = Path(args.output)
     check_target(out)                    # folder exists and is writable, not a directory / FIFO / device
     if out.exists() and not args.force:
@@ -210,9 +209,10 @@ def _cmd_train(args) -> int:
         from sasse.features.descriptor import make_descriptor
         from sasse.scale.workflow import train_scaled
 
-        res = train_scaled(args.dataset, out, descriptor=make_descriptor(args.descriptor, seed=args.seed),
+        name = default_descriptor(args.landmarks) if args.descriptor is None else args.descriptor
+        res = train_scaled(args.dataset, out, descriptor=make_descriptor(name, seed=args.seed),
                            scheduler=args.scheduler, store_dir=args.store, fmt=args.format,
-                           descriptor_name=args.descriptor, dtype=args.dtype, keep_stats=args.keep_stats,
+                           descriptor_name=name, dtype=args.dtype, keep_stats=args.keep_stats,
                            progress=_progress(args), log=_log(args), dedupe=args.dedupe, images_dir=args.images,
                            test_list=args.test_list, skip_missing=args.skip_missing, landmarks=args.landmarks,
                            map_budget=args.map_budget, seed=args.seed, n_jobs=args.jobs, paper=args.paper,
@@ -693,10 +693,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--cache", metavar="DIR", help="folder of the feature cache (default: no cache)")
     tr.add_argument("--seed", type=int, default=0, help="seed of the descriptor codebook and the fit")
     tr.add_argument("--force", action="store_true", help="overwrite an existing model file")
-    tr.add_argument("--landmarks", default="none", choices=["auto", "depth", "sfm", "triangulate", "none"],
-                    help="add a landmark map that refines the pose (auto: depth images if every training "
-                         "frame has one, else the 3-D points of a COLMAP model, else triangulation from the "
-                         "training poses, else no map; the choice and its reason are logged and stored)")
+    tr.add_argument("--landmarks", default="auto", choices=["auto", "depth", "sfm", "triangulate", "none"],
+                    help="the landmark map that refines the pose (default auto: depth images if every "
+                         "training frame has one, else the 3-D points of a COLMAP model, else triangulation "
+                         "from the training poses, else no map; the choice and its reason are logged and "
+                         "stored; none: SASSE alone)")
     tr.add_argument("--features", metavar="FEATURES.h5",
                     help="the user's own local features in hloc's features.h5 layout (a group per training "
                          "image name with keypoints, descriptors D x n, image_size; needs h5py): the VLAD and "

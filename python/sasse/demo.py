@@ -92,11 +92,13 @@ def _within(P, truth, metres, degrees) -> float:
 
 
 def _refined_file(train, desc, Xtr, map_feats, budget, *, seed, space, name, log):
-    """The demo's model file, as ``sasse train --landmarks depth`` makes one: the landmark
-    map from the training frames' depth (:func:`sasse.landmarks.build.build_for_dataset`,
-    its default size), then the SASSE part selected on validation frames of the training
-    sequences within the bytes the map leaves of ``budget`` (the file on disk, every
-    section and the metadata included).  Returns (Localizer, Selection, map stats, meta,
+    """The demo's model file: the landmark map from the training frames' depth
+    (:func:`sasse.landmarks.build.build_for_dataset`, its default size), then the SASSE
+    part selected on validation frames of the training sequences within the bytes the
+    map leaves of ``budget`` (the file on disk, every section and the metadata included).
+    A smaller search than ``sasse train``'s (which also chooses the split, the map's
+    layout, candidate mode and acceptance on validation), to keep the demo's time; the
+    query options are the header's.  Returns (Localizer, Selection, map stats, meta,
     seconds of the map, seconds of the selection)."""
     from sasse.landmarks.build import build_for_dataset
     from sasse.localizer import Localizer

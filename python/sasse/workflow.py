@@ -136,14 +136,15 @@ def default_descriptor(landmarks: str = "none") -> str:
 def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, descriptor=None, r=None,
           clusters=None, precision=None, encoding=None, decoder=None, rotation=None, n_jobs=2, cache_dir=None, seed=0, dtype="float16",
           max_features=None, progress=False, log=print, skip_missing=False,
-          landmarks="none", paper=False, budget=None, objective="both", report=None, force=False,
+          landmarks="auto", paper=False, budget=None, objective="both", report=None, force=False,
           vlad_sizes=None, map_budget=None, dedupe=False) -> dict:
     """Fit a Localizer on the train split and save it to ``out``; returns a summary.
     ``progress`` draws the extraction's bar (on a terminal only); ``images_dir`` and
     ``test_list`` go to :func:`sasse.datasets.load_dataset`.  Parameters, the output
     path and the dataset-size constraints are all checked before extraction.  ``landmarks``:
-    'none', or a source of :func:`sasse.landmarks.build.build_for_dataset` for a
-    landmark map in the file; ``map_budget`` (bytes or ``"128KB"``) chooses its landmark
+    'auto' (the default: :func:`sasse.landmarks.build.choose_source` takes depth, a
+    COLMAP model's points or triangulation, whichever the data allow, or no map, and says
+    which and why), a named source, or 'none' for no landmark map; ``map_budget`` (bytes or ``"128KB"``) chooses its landmark
     count and PQ layout on a validation split of the training sequences
     (:func:`sasse.landmarks.budget.select_map`).  The configuration follows :func:`train_plan`: by default
     it is selected (:func:`sasse.selection.select_images`) under ``budget`` with
@@ -171,7 +172,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         from sasse.selection import parse_bytes
 
         if landmarks == "none":
-            raise ValueError("--map-budget needs --landmarks (auto, depth, sfm or triangulate)")
+            raise ValueError("--map-budget needs a landmark map: leave out --landmarks none")
         map_budget = parse_bytes(map_budget)
         if mode == "select" and map_budget >= plan[0]:
             raise ValueError(f"--map-budget ({map_budget:,} bytes) must leave room for the SASSE part within "
@@ -181,24 +182,21 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         from sasse.results import check_output
 
         check_output(report, force)
-    descriptor = default_descriptor(landmarks) if descriptor is None else descriptor
+    default_desc = descriptor is None
+    descriptor = default_descriptor(landmarks) if default_desc else descriptor
     desc = make_descriptor(descriptor, max_features, seed)
     ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing,
                       dedupe=dedupe)
     tr = ds.split("train")
-    source_meta = {}
-    if landmarks != "none":
-        from sasse.landmarks.build import choose_source, landmark_camera
+    from sasse.landmarks.build import resolve_source
 
-        chosen, reason = choose_source(tr, landmarks)     # 'auto' resolved, with its one-line reason
-        if chosen is None:
-            log(f"landmarks: none ({reason}); training without a map")
-            landmarks, map_budget = "none", None
-        else:
-            log(f"landmarks: {chosen} ({reason})")
-            landmarks = chosen
-            source_meta = {"landmark_source": {"source": chosen, "reason": reason}}
-            landmark_camera(tr)            # a camera the map can use, before extraction
+    landmarks, source_meta = resolve_source(tr, landmarks, log)   # 'auto' resolved, with its reason
+    if landmarks == "none":
+        if map_budget is not None:
+            raise ValueError(f"--map-budget needs a landmark map, and {ds.name} has no landmark source (above)")
+        if default_desc and descriptor != default_descriptor("none"):
+            descriptor = default_descriptor("none")       # no map: the plain RootSIFT VLAD
+            desc = make_descriptor(descriptor, max_features, seed)
     if mode == "fixed":
         check_train(len(tr), est, cache_dir, n_jobs)
     else:
@@ -258,34 +256,10 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
         if report is not None:
             _write_report(report, selection)
     search_meta = None if map_search is None else map_search["metadata"]
-    if map_search is None and landmarks != "none" and map_budget is not None:
-        from sasse.landmarks.budget import select_map
-
-        lm, rep = select_map(tr, map_budget, source=landmarks, seed=seed, n_jobs=n_jobs, **map_kw)
-        c = rep["chosen"]
-        log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
-            f"bytes (budget {map_budget:,}, chosen on {rep['validation_frames']} validation frames)")
-        log(rep["line"])
+    if map_search is None and landmarks != "none":
+        lm, search_meta = fixed_map(tr, landmarks, est if mode == "fixed" else None, desc, locals_, map_kw,
+                                    map_budget=map_budget, seed=seed, n_jobs=n_jobs, log=log)
         loc.set_landmarks(lm)
-        search_meta = rep["metadata"]
-    elif map_search is None and landmarks != "none":
-        why = None if locals_ is not None else f"descriptor {descriptor} does not share the map's extraction"
-        if why is None:
-            try:
-                lm, rep = _fixed_map_search(tr, est, desc, locals_, landmarks, seed=seed,
-                                             map_kw={**map_kw, "n_jobs": n_jobs})
-            except ValueError as e:          # too few frames or landmarks to carve validation
-                why = str(e)
-        if why is None:
-            log(rep["line"])
-            loc.set_landmarks(lm)
-            search_meta = rep["metadata"]
-        else:
-            from sasse.landmarks.build import build_for_dataset
-
-            log(f"{why}: the builder's default map; the query's candidate mode and acceptance stay the "
-                f"header's (not chosen on validation)")
-            loc.set_landmarks(build_for_dataset(tr, landmarks, log=log, seed=seed, **map_kw)[0])
     stages.done("selection and map" if landmarks != "none" else "selection")
     meta = {"descriptor_name": descriptor, **source_meta}
     if selection is not None:
@@ -298,6 +272,45 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     return {"model": str(path), "train_images": len(tr), "train_s": time.perf_counter() - t0, "stages": stages.seconds,
             "storage_bytes": st["total"], "storage": st, "file_bytes": Path(path).stat().st_size,
             "selection": selection, "map_search": None if map_search is None else map_search["line"]}
+
+
+def fixed_map(tr, source, est, desc, locals_, map_kw, *, map_budget=None, seed=0, n_jobs=1, log=print) -> tuple:
+    """``(LandmarkMapData, map_search metadata or None)``: the landmark map of a training
+    split whose SASSE part is already chosen, on every training route.  ``map_budget``:
+    the map's count and PQ layout chosen on validation by the one map search
+    (:func:`sasse.landmarks.budget.select_map`, mode 'all'); otherwise the builder's
+    default size (2,000 landmarks, PQ 16 x 6) with its candidate mode and acceptance
+    chosen by the same search, from the priors of ``est`` (the fixed configuration)
+    fitted on the fit frames of the one validation rule.  ``locals_``: the descriptor's
+    local features of every training frame when they are the map's (``map_kw`` holds the
+    map's features); without them, or with too few frames to validate, the builder's
+    default map and the header's query options, said in one line."""
+    from sasse.landmarks.budget import select_map
+
+    if map_budget is not None:
+        lm, rep = select_map(tr, map_budget, source=source, seed=seed, n_jobs=n_jobs, **map_kw)
+        c = rep["chosen"]
+        log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
+            f"bytes (budget {rep['budget_bytes']:,}, chosen on {rep['validation_frames']} validation frames)")
+        log(rep["line"])
+        return lm, rep["metadata"]
+    why = None
+    if locals_ is None or est is None:
+        why = f"the descriptor's {desc.local.kind} features are not the map's"
+    else:
+        try:
+            lm, rep = _fixed_map_search(tr, est, desc, locals_, source, seed=seed,
+                                        map_kw={**map_kw, "n_jobs": n_jobs})
+        except ValueError as e:          # too few frames or landmarks to carve validation
+            why = str(e)
+    if why is None:
+        log(rep["line"])
+        return lm, rep["metadata"]
+    from sasse.landmarks.build import build_for_dataset
+
+    log(f"{why}: the builder's default map; the query's candidate mode and acceptance stay the header's (not "
+        f"chosen on validation)")
+    return build_for_dataset(tr, source, log=log, seed=seed, **map_kw)[0], None
 
 
 def _fixed_map_search(tr, est, desc, locals_, source, *, seed, map_kw):

@@ -753,6 +753,31 @@ def choose_source(train, source: str = "auto") -> tuple:
     return "triangulate", f"{missing}: triangulated from the {len(paths)} training poses"
 
 
+def resolve_source(train, landmarks: str, log=print) -> tuple:
+    """``(source, metadata)`` of a training command: 'none' stays 'none'; otherwise the
+    source :func:`choose_source` takes, logged in one line with its reason and returned
+    with the file's ``landmark_source`` metadata, its camera checked before any
+    extraction (:func:`landmark_camera`).  'auto' without a usable source (no images, no
+    camera, a camera without a focal length) gives ``('none', {})`` and says so in one
+    line: training proceeds without a map.  A named source whose camera is unusable
+    raises ValueError."""
+    if landmarks == "none":
+        return "none", {}
+    chosen, reason = choose_source(train, landmarks)
+    if chosen is not None:
+        try:
+            landmark_camera(train)
+        except ValueError as e:
+            if landmarks != "auto":
+                raise
+            chosen, reason = None, str(e)
+    if chosen is None:
+        log(f"landmarks: none ({reason}); training without a map")
+        return "none", {}
+    log(f"landmarks: {chosen} ({reason})")
+    return chosen, {"landmark_source": {"source": chosen, "reason": reason}}
+
+
 def dataset_sources(train, source: str = "auto") -> tuple:
     """(source, kwargs) that :func:`landmark_pool` needs for a dataset: the depth files,
     the SfM tracks or nothing; 'auto' resolved by :func:`choose_source` (ValueError

@@ -255,7 +255,7 @@ def refuse_store_options(option: str, scheduler="auto", keep_stats=False, store_
 
 def store_plan(*, paper=False, budget=None, objective="both", r=None, clusters=None, precision=None, encoding=None,
                decoder=None, rotation=None, keep_stats=False, report=None, vlad_sizes=None, cache_dir=None,
-               map_budget=None, landmarks="none", log=None,
+               map_budget=None, landmarks="auto", log=None,
                route="the out-of-core route (--scheduler local or an address, --store, --keep-stats)") -> dict:
     """The fixed configuration (SASSE parameters) that the out-of-core route trains, from
     the options of ``sasse train`` (:func:`sasse.workflow.train_plan`: the same rule as
@@ -287,7 +287,7 @@ def store_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
         raise ValueError(f"--cache: {route} keeps its descriptors in its store (--store DIR, resumable), not in a "
                          f"feature cache; leave out --cache")
     if map_budget is not None and landmarks == "none":
-        raise ValueError("--map-budget needs --landmarks (auto, depth, sfm or triangulate)")
+        raise ValueError("--map-budget needs a landmark map: leave out --landmarks none")
     if keep_stats and rotation is None and plan.get("rotation", "quaternion") != "quaternion":
         if log is not None:
             log(f"--keep-stats: rotation quaternion instead of {plan['rotation']} (sasse update regresses quaternions; "
@@ -298,7 +298,7 @@ def store_plan(*, paper=False, budget=None, objective="both", r=None, clusters=N
 
 def train_scaled(dataset_path, out, *, descriptor, estimator=None, scheduler="auto", store_dir=None, fmt="auto",
                  dtype="float16", keep_stats=False, descriptor_name=None, progress=False, log=print,
-                 dedupe=False, images_dir=None, test_list=None, skip_missing=False, landmarks="none",
+                 dedupe=False, images_dir=None, test_list=None, skip_missing=False, landmarks="auto",
                  map_budget=None, seed=0, n_jobs=1, **options) -> dict:
     """Fit a Localizer through a descriptor store (resumable extraction, out-of-core fit)
     and save it to ``out``; the same model as :func:`sasse.workflow.train` with the same
@@ -308,8 +308,8 @@ def train_scaled(dataset_path, out, *, descriptor, estimator=None, scheduler="au
     :func:`store_plan`, which refuses what this route cannot honour), seeded ``seed``,
     weights ``dtype``.  The descriptor's codebook is fitted on the local features of at
     most :data:`CODEBOOK_IMAGES` training images (evenly spaced; all of them up to that),
-    in this process.  ``landmarks``: 'none', or a source of
-    :func:`sasse.landmarks.build.build_for_dataset`: the map is built from the training
+    in this process.  ``landmarks``: 'auto' (the default), a source or 'none', resolved
+    by :func:`sasse.landmarks.build.resolve_source` as in memory: the map is built from the training
     images exactly as the in-memory route builds it (``map_budget``: chosen by
     :func:`sasse.landmarks.budget.select_map`), and kept with ``keep_stats``.
     ``dedupe``, ``images_dir``, ``test_list``, ``skip_missing``: as
@@ -338,10 +338,11 @@ def train_scaled(dataset_path, out, *, descriptor, estimator=None, scheduler="au
                       dedupe=dedupe)
     tr = ds.split("train")
     check_same_size(tr.image_paths)
-    if landmarks != "none":
-        from sasse.landmarks.build import landmark_camera
+    from sasse.landmarks.build import resolve_source
 
-        landmark_camera(tr)                # a camera the map can use, before extraction
+    landmarks, source_meta = resolve_source(tr, landmarks, log)   # 'auto' resolved, with its reason
+    if landmarks == "none" and map_budget is not None:
+        raise ValueError(f"--map-budget needs a landmark map, and {ds.name} has no landmark source (above)")
     sched = resolve_scheduler(scheduler, len(tr))
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')}); scheduler {sched}")
     t0 = time.perf_counter()
@@ -357,9 +358,12 @@ def train_scaled(dataset_path, out, *, descriptor, estimator=None, scheduler="au
         est = fit_store(st, estimator, client=client, keep_stats=keep_stats, log=log)
     loc = Localizer(est, descriptor)
     if landmarks != "none":
-        loc.set_landmarks(build_landmarks(tr, landmarks, descriptor, map_budget=map_budget, seed=seed, n_jobs=n_jobs,
-                                          progress=progress, log=log))
-    meta = {"descriptor_name": descriptor_name}
+        lm, search_meta = build_landmarks(tr, landmarks, descriptor, estimator=est, map_budget=map_budget, seed=seed,
+                                          n_jobs=n_jobs, progress=progress, log=log)
+        loc.set_landmarks(lm)
+    meta = {"descriptor_name": descriptor_name, **source_meta}
+    if landmarks != "none" and search_meta is not None:
+        meta["map_search"] = search_meta
     if keep_stats:
         path = save_with_stats(loc, out, dtype=dtype, dataset=ds.name, metadata=meta)
     else:
@@ -371,14 +375,17 @@ def train_scaled(dataset_path, out, *, descriptor, estimator=None, scheduler="au
             "file_bytes": Path(path).stat().st_size, "store": str(store)}
 
 
-def build_landmarks(train, source, descriptor, *, map_budget=None, seed=0, n_jobs=1, cache_dir=None,
-                    progress=False, log=print):
-    """The landmark map of a training split as :func:`sasse.workflow.train` builds it
-    for a fixed configuration: from the descriptor's own RootSIFT when it is
+def build_landmarks(train, source, descriptor, *, estimator=None, map_budget=None, seed=0, n_jobs=1,
+                    cache_dir=None, progress=False, log=print) -> tuple:
+    """``(LandmarkMapData, map_search metadata or None)`` of a training split as
+    :func:`sasse.workflow.train` builds them for a fixed configuration
+    (:func:`sasse.workflow.fixed_map`): from the descriptor's own RootSIFT when it is
     ``vlad-rootsift-map`` (one extraction, the query's features), else the map's own;
-    ``map_budget``: its landmark count and PQ layout chosen by
-    :func:`sasse.landmarks.budget.select_map`, else :func:`build_for_dataset`."""
-    map_kw = {}
+    ``estimator``: the fixed configuration whose priors choose the query's candidate mode
+    and acceptance on validation."""
+    from sasse.workflow import fixed_map
+
+    map_kw, locals_ = {}, None
     if descriptor.local.kind == "rootsift-map":
         from sasse.features.extract import extract
         from sasse.features.query import QueryFeatureExtractor
@@ -387,16 +394,6 @@ def build_landmarks(train, source, descriptor, *, map_budget=None, seed=0, n_job
                      progress=progress, progress_desc="features")
         map_kw = {"features": [(f.keypoints, f.descriptors) for f, _ in ex.descriptors],
                   "max_features": descriptor.local.max_features}
-    if map_budget is not None:
-        from sasse.landmarks.budget import select_map
-        from sasse.selection import parse_bytes
-
-        budget = parse_bytes(map_budget)
-        lm, rep = select_map(train, budget, source=source, seed=seed, **map_kw)
-        c = rep["chosen"]
-        log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
-            f"bytes (budget {budget:,}, chosen on {rep['validation_frames']} validation frames)")
-        return lm
-    from sasse.landmarks.build import build_for_dataset
-
-    return build_for_dataset(train, source, log=log, seed=seed, **map_kw)[0]
+        locals_ = [f.descriptors for f, _ in ex.descriptors]
+    return fixed_map(train, source, estimator, descriptor, locals_, map_kw,
+                     map_budget=map_budget, seed=seed, n_jobs=n_jobs, log=log)
