@@ -65,6 +65,12 @@ KEEP_LAYOUTS = 2
 #: localized on this many (evenly spaced), the :data:`KEEP_FINAL` survivors on all.
 FIRST_RUNG = 20
 KEEP_FINAL = 4
+#: Validation frames the survivors are localized on (evenly spaced, at most): enough
+#: for the acceptance's cap of 1 % wrong refined frames to mean something.  On 60
+#: frames that cap is "no wrong frame", which a 5 % wrong rate passes with probability
+#: 0.95^60 = 0.05 and a 2 % rate with 0.30; on 200 it allows 2, which a 5 % rate passes
+#: with probability 0.002 (binomial).
+MAX_VALIDATION = 200
 
 
 @dataclass(frozen=True)
@@ -213,13 +219,45 @@ def _depth_pools(feats, depths, poses, intrinsics, fit, voxel):
         P.append(p)
         D.append(desc)
         F.append(np.full(len(p), f))
-    P, D, F = np.concatenate(P), np.concatenate(D), np.concatenate(F)
+    P, F = np.concatenate(P), np.concatenate(F)
+    D = _stack_dropping(D)
     renumber = np.full(len(poses), -1)
     renumber[fit] = np.arange(len(fit))
     keep = np.flatnonzero(renumber[F] >= 0)
     keep = keep[np.argsort(renumber[F[keep]], kind="stable")]
-    fit_pool = voxel_dedupe(P[keep], D[keep], renumber[F[keep]], voxel) + (len(keep),)
+    # The fit frames' rows are read where they are, not copied out first.
+    fit_pool = voxel_dedupe(P[keep], _Rows(D, keep) if len(keep) else D[keep], renumber[F[keep]], voxel) \
+        + (len(keep),)
     return {"fit": fit_pool, "all": voxel_dedupe(P, D, F, voxel) + (len(P),)}
+
+
+def _stack_dropping(arrays) -> np.ndarray:
+    """``np.concatenate(arrays)`` that empties the list as it copies: one copy held."""
+    out = np.empty((sum(len(a) for a in arrays), arrays[0].shape[1]), arrays[0].dtype)
+    at = 0
+    for i in range(len(arrays)):
+        a = arrays[i]
+        out[at:at + len(a)] = a
+        at += len(a)
+        arrays[i] = None
+    return out
+
+
+class _Rows:
+    """The rows ``index`` of an array, gathered when indexed (``rows[c]`` is
+    ``array[index[c]]``): what :func:`sasse.landmarks.build.voxel_dedupe` reads of its
+    descriptors, without a copy of the subset."""
+
+    def __init__(self, array, index):
+        self.array, self.index = array, np.asarray(index)
+        self.shape = (len(self.index),) + array.shape[1:]
+        self.dtype = array.dtype
+
+    def __len__(self):
+        return len(self.index)
+
+    def __getitem__(self, rows):
+        return self.array[self.index[rows]]
 
 
 def _choose(rows):
@@ -243,7 +281,7 @@ def _row(setting, within, med, n_val, nbytes, status="ok"):
 
 
 def select_map(train, budget_bytes, *, source: str = "auto", validation=None, features=None,
-               pq_grid=PQ_GRID, max_validation: int = 60, max_features: int = 1000, voxel: float = 0.02,
+               pq_grid=PQ_GRID, max_validation: int = MAX_VALIDATION, max_features: int = 1000, voxel: float = 0.02,
                min_per_frame: int = 20, seed: int = 0, pools=None, log=None, descriptor=None,
                sasse_shares=SASSE_SHARES, count_fractions=COUNT_FRACTIONS, modes=None,
                keep_layouts: int = KEEP_LAYOUTS, priors=None, metadata=None, dataset=None, select_kw=None,
