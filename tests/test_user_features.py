@@ -399,7 +399,8 @@ def test_train_with_features_refuses_bad_input_in_one_line(rendered_with_feature
                  "--landmarks", "depth"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "partial.h5: no group for image 'seq-01/frame-000003.color.png'" in err[0]
-    assert main(["train", str(scene), "-o", str(tmp_path / "b.sasse"), "--features", str(h5)]) == 2
+    assert main(["train", str(scene), "-o", str(tmp_path / "b.sasse"), "--features", str(h5),
+                 "--landmarks", "none"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "needs its landmark map: --landmarks auto, depth, sfm or triangulate" in err[0]
     assert not (tmp_path / "a.sasse").exists() and not (tmp_path / "b.sasse").exists()

@@ -201,10 +201,13 @@ def _depth_pools(feats, depths, poses, intrinsics, fit, voxel):
     """``{"fit": pool, "all": pool}`` of the depth source (:func:`sasse.landmarks.build.landmark_pool`
     of the fit frames and of every frame) from one pass over the depth maps, each read,
     back-projected and dropped in turn (a map of 640 x 480 float32 is 1.2 MB: a thousand
-    of them held at once were most of the training's peak memory).  The observations of
-    a frame do not depend on the others, so the fit pool is the deduplication of the fit
-    frames' observations, frames renumbered in fit order: the pools ``landmark_pool``
-    gives, element for element."""
+    of them held at once were most of the training's peak memory).  An observation is
+    kept as (frame, keypoint index), its descriptor read from ``feats`` where the
+    deduplication needs it (:class:`_FeatureRows`), not copied into the pool (the
+    observations of a thousand frames are several hundred MB of float32 descriptors).
+    The observations of a frame do not depend on the others, so the fit pool is the
+    deduplication of the fit frames' observations, frames renumbered in fit order: the
+    pools ``landmark_pool`` gives, element for element."""
     from sasse.datasets.camera import camera_of
     from sasse.landmarks.build import landmarks_from_depth, read_depth_png, voxel_dedupe
 
@@ -212,52 +215,51 @@ def _depth_pools(feats, depths, poses, intrinsics, fit, voxel):
     K = np.array(camera.K)
     if len(depths) != len(poses):
         raise ValueError("source 'depth' needs one depth map per frame")
-    P, D, F = [], [], []
+    P, KI, F = [], [], []
     for f, (feat, d, pose) in enumerate(zip(feats, depths, poses)):
         z = d if isinstance(d, np.ndarray) else read_depth_png(d)
-        p, desc, _ = landmarks_from_depth([feat], [z], pose[None], K, camera=camera)
+        # the keypoints' indices ride along as a one-column "descriptor": the kept rows
+        idx = np.arange(len(feat[0]), dtype=np.float64)[:, None]
+        p, ki, _ = landmarks_from_depth([(feat[0], idx)], [z], pose[None], K, camera=camera)
         P.append(p)
-        D.append(desc)
+        KI.append(ki[:, 0].astype(np.int64))
         F.append(np.full(len(p), f))
-    P, F = np.concatenate(P), np.concatenate(F)
-    D = _stack_dropping(D)
+    P, KI, F = np.concatenate(P), np.concatenate(KI), np.concatenate(F)
     renumber = np.full(len(poses), -1)
     renumber[fit] = np.arange(len(fit))
     keep = np.flatnonzero(renumber[F] >= 0)
     keep = keep[np.argsort(renumber[F[keep]], kind="stable")]
-    # The fit frames' rows are read where they are, not copied out first.
-    fit_pool = voxel_dedupe(P[keep], _Rows(D, keep) if len(keep) else D[keep], renumber[F[keep]], voxel) \
+    fit_pool = voxel_dedupe(P[keep], _FeatureRows(feats, F[keep], KI[keep]), renumber[F[keep]], voxel) \
         + (len(keep),)
-    return {"fit": fit_pool, "all": voxel_dedupe(P, D, F, voxel) + (len(P),)}
+    return {"fit": fit_pool, "all": voxel_dedupe(P, _FeatureRows(feats, F, KI), F, voxel) + (len(P),)}
 
 
-def _stack_dropping(arrays) -> np.ndarray:
-    """``np.concatenate(arrays)`` that empties the list as it copies: one copy held."""
-    out = np.empty((sum(len(a) for a in arrays), arrays[0].shape[1]), arrays[0].dtype)
-    at = 0
-    for i in range(len(arrays)):
-        a = arrays[i]
-        out[at:at + len(a)] = a
-        at += len(a)
-        arrays[i] = None
-    return out
+class _FeatureRows:
+    """Descriptors of observations ``(frame[i], index[i])`` of per-frame features
+    ``feats`` (``(keypoints, descriptors)``), gathered when indexed: ``rows[c]`` is
+    ``[feats[frame[j]][1][index[j]] for j in c]``, what
+    :func:`sasse.landmarks.build.voxel_dedupe` reads, without a stacked copy."""
 
-
-class _Rows:
-    """The rows ``index`` of an array, gathered when indexed (``rows[c]`` is
-    ``array[index[c]]``): what :func:`sasse.landmarks.build.voxel_dedupe` reads of its
-    descriptors, without a copy of the subset."""
-
-    def __init__(self, array, index):
-        self.array, self.index = array, np.asarray(index)
-        self.shape = (len(self.index),) + array.shape[1:]
-        self.dtype = array.dtype
+    def __init__(self, feats, frame, index):
+        self.feats, self.frame, self.index = feats, np.asarray(frame), np.asarray(index)
+        first = next((f[1] for f in feats if len(f[1])), np.zeros((0, 128), np.float32))
+        self.shape, self.dtype = (len(self.frame), first.shape[1]), first.dtype
 
     def __len__(self):
-        return len(self.index)
+        return len(self.frame)
 
     def __getitem__(self, rows):
-        return self.array[self.index[rows]]
+        frame, index = self.frame[rows], self.index[rows]
+        if np.ndim(frame) == 0:
+            return self.feats[int(frame)][1][int(index)]
+        out = np.empty((len(frame),) + self.shape[1:], self.dtype)
+        for j, (f, k) in enumerate(zip(frame, index)):
+            out[j] = self.feats[f][1][k]
+        return out
+
+    def __array__(self, dtype=None, copy=None):
+        out = self[np.arange(len(self))]
+        return out if dtype is None else out.astype(dtype)
 
 
 def _choose(rows):
