@@ -519,5 +519,6 @@ def test_map_budget_without_any_landmark_source_is_refused_in_one_line(tmp_path,
     assert main(["train", str(csv), "-o", str(tmp_path / "m.sasse"), "--paper", "--map-budget", "60KB",
                  "-q"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--map-budget needs a landmark map, and " in err
-    assert "has no landmark source (above)" in err and not (tmp_path / "m.sasse").exists()
+    assert err.count("\n") == 1 and "--map-budget needs a landmark map, and frames has no landmark source: no " \
+                                    "camera intrinsics shared by the training images" in err, err
+    assert not (tmp_path / "m.sasse").exists()

@@ -188,6 +188,13 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     ds = load_dataset(dataset_path, fmt, images_dir=images_dir, test_list=test_list, skip_missing=skip_missing,
                       dedupe=dedupe)
     tr = ds.split("train")
+    from sasse.landmarks.build import resolve_source
+
+    said = []                              # 'auto' resolved, with its reason, logged after the checks
+    landmarks, source_meta = resolve_source(tr, landmarks, said.append, need_map=map_budget is not None)
+    if landmarks == "none" and default_desc and descriptor != default_descriptor("none"):
+        descriptor = default_descriptor("none")           # no map: the plain RootSIFT VLAD
+        desc = make_descriptor(descriptor, max_features, seed)
     if mode == "fixed":
         check_train(len(tr), est, cache_dir, n_jobs)
     else:
@@ -198,16 +205,8 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
             raise ValueError(f"the training split has {len(tr)} images in one sequence: selection needs at least "
                              f"{2 * N_BLOCKS} (or give the configuration: --paper, or --encoding/--r/--clusters)")
         validation_split(len(tr), tr.sequences)
-    # after every parameter check, so that a refusal is the only line a user sees
-    from sasse.landmarks.build import resolve_source
-
-    landmarks, source_meta = resolve_source(tr, landmarks, log)   # 'auto' resolved, with its reason
-    if landmarks == "none":
-        if map_budget is not None:
-            raise ValueError(f"--map-budget needs a landmark map, and {ds.name} has no landmark source (above)")
-        if default_desc and descriptor != default_descriptor("none"):
-            descriptor = default_descriptor("none")       # no map: the plain RootSIFT VLAD
-            desc = make_descriptor(descriptor, max_features, seed)
+    for line in said:                     # after every check: a refusal is the only line a user sees
+        log(line)
     shared = landmarks != "none" and desc.local.kind == "rootsift-map"
     if not shared:                         # the shared extraction reads the sizes itself (below)
         check_same_size(tr.image_paths)

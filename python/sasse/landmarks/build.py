@@ -753,14 +753,15 @@ def choose_source(train, source: str = "auto") -> tuple:
     return "triangulate", f"{missing}: triangulated from the {len(paths)} training poses"
 
 
-def resolve_source(train, landmarks: str, log=print) -> tuple:
+def resolve_source(train, landmarks: str, log=print, *, need_map: bool = False) -> tuple:
     """``(source, metadata)`` of a training command: 'none' stays 'none'; otherwise the
     source :func:`choose_source` takes, logged in one line with its reason and returned
     with the file's ``landmark_source`` metadata, its camera checked before any
     extraction (:func:`landmark_camera`).  'auto' without a usable source (no images, no
     camera, a camera without a focal length) gives ``('none', {})`` and says so in one
-    line: training proceeds without a map.  A named source whose camera is unusable
-    raises ValueError."""
+    line: training proceeds without a map, unless ``need_map`` (``--map-budget`` was
+    given), which makes it a ValueError naming the reason.  A named source whose camera
+    is unusable raises ValueError."""
     if landmarks == "none":
         return "none", {}
     chosen, reason = choose_source(train, landmarks)
@@ -772,6 +773,9 @@ def resolve_source(train, landmarks: str, log=print) -> tuple:
                 raise
             chosen, reason = None, str(e)
     if chosen is None:
+        if need_map:
+            raise ValueError(f"--map-budget needs a landmark map, and {getattr(train, 'name', 'the dataset')} has "
+                             f"no landmark source: {reason}")
         log(f"landmarks: none ({reason}); training without a map")
         return "none", {}
     log(f"landmarks: {chosen} ({reason})")

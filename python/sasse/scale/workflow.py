@@ -340,9 +340,7 @@ def train_scaled(dataset_path, out, *, descriptor, estimator=None, scheduler="au
     check_same_size(tr.image_paths)
     from sasse.landmarks.build import resolve_source
 
-    landmarks, source_meta = resolve_source(tr, landmarks, log)   # 'auto' resolved, with its reason
-    if landmarks == "none" and map_budget is not None:
-        raise ValueError(f"--map-budget needs a landmark map, and {ds.name} has no landmark source (above)")
+    landmarks, source_meta = resolve_source(tr, landmarks, log, need_map=map_budget is not None)
     sched = resolve_scheduler(scheduler, len(tr))
     log(f"{ds.name}: {len(tr)} training images ({ds.info.get('layout')}); scheduler {sched}")
     t0 = time.perf_counter()
