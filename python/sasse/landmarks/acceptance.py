@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["OUTCOME_KEYS", "ACCEPTANCE_GRID", "MAX_WRONG_SHARE", "WRONG_M", "WRONG_DEG", "FrameOutcomes", "localize_frames", "matching_outcomes", "frame_outcomes",
+__all__ = ["OUTCOME_KEYS", "ACCEPTANCE_GRID", "MAX_WRONG_SHARE", "WRONG_M", "WRONG_DEG", "FrameOutcomes", "localize_frames", "refined_errors", "matching_outcomes", "frame_outcomes",
            "simulate", "choose_acceptance"]
 
 #: (min_inliers, min_inlier_ratio) settings tried, the header's default first.
@@ -68,21 +68,29 @@ def localize_frames(data, feats, priors, opts, n_jobs=1) -> list:
     return [query(k) for k in range(n)]
 
 
-def _one(data, feats, priors, truth, opts, n_jobs=1) -> dict:
+def refined_errors(results, truth) -> tuple:
+    """(translation errors (n,) in metres, rotation errors (n,) in degrees) of
+    ``LandmarkResult``s against the true poses ``truth`` (n, 7); infinite where the query
+    was not refined."""
     from sasse.pose import rotation_error_deg, translation_error
 
-    n = len(feats)
-    out = {"inliers": np.zeros(n, int), "ratio": np.zeros(n), "ok": np.zeros(n, bool), "wrong": np.zeros(n, bool),
-           "te": np.full(n, np.inf)}
-    for k, (r, pose) in enumerate(zip(localize_frames(data, feats, priors, opts, n_jobs), truth)):
-        if not r.refined:
-            continue
-        te = translation_error(r.pose[None, 4:], pose[None, 4:])[0]
-        re = rotation_error_deg(r.pose[None, :4], pose[None, :4])[0]
-        out["inliers"][k], out["ratio"][k], out["te"][k] = r.num_inliers, r.inlier_ratio, te
-        out["ok"][k] = te < 0.05 and re < 5.0
-        out["wrong"][k] = te > WRONG_M or re > WRONG_DEG
-    return out
+    truth = np.asarray(truth, float)
+    te, re = np.full(len(results), np.inf), np.full(len(results), np.inf)
+    k = np.array([i for i, r in enumerate(results) if r.refined], int)
+    if len(k):
+        P = np.array([results[i].pose for i in k], float)
+        te[k] = translation_error(P[:, 4:], truth[k, 4:])
+        re[k] = rotation_error_deg(P[:, :4], truth[k, :4])
+    return te, re
+
+
+def _one(data, feats, priors, truth, opts, n_jobs=1) -> dict:
+    results = localize_frames(data, feats, priors, opts, n_jobs)
+    te, re = refined_errors(results, truth)
+    refined = np.isfinite(te)
+    return {"inliers": np.array([r.num_inliers if r.refined else 0 for r in results], int),
+            "ratio": np.array([r.inlier_ratio if r.refined else 0.0 for r in results], float),
+            "ok": (te < 0.05) & (re < 5.0), "wrong": refined & ((te > WRONG_M) | (re > WRONG_DEG)), "te": te}
 
 
 def matching_outcomes(data, feats, truth, priors=None, *, base_options=None, n_jobs=1) -> dict:

@@ -130,20 +130,13 @@ def _errors(data, feats, truth, priors, mode="all", n_jobs=1, acceptance=None):
     refining under ``acceptance`` ``(min_inliers, min_inlier_ratio)`` (None: the
     header's); in ``n_jobs`` threads."""
     from sasse._core.landmarks import LandmarkQueryOptions
-    from sasse.landmarks.acceptance import localize_frames
-    from sasse.pose import rotation_error_deg, translation_error
+    from sasse.landmarks.acceptance import localize_frames, refined_errors
 
     size = (int(data.intrinsics["width"]), int(data.intrinsics["height"]))
     opts = LandmarkQueryOptions(image_width=size[0], image_height=size[1], **CANDIDATE_MODES[mode])
     if acceptance is not None:
         opts.min_inliers, opts.min_inlier_ratio = int(acceptance[0]), float(acceptance[1])
-    te = np.full(len(truth), np.inf)
-    re = np.full(len(truth), np.inf)
-    for k, (r, pose) in enumerate(zip(localize_frames(data, feats, priors, opts, n_jobs), truth)):
-        if r.refined:
-            te[k] = translation_error(r.pose[None, 4:], pose[None, 4:])[0]
-            re[k] = rotation_error_deg(r.pose[None, :4], pose[None, :4])[0]
-    return te, re
+    return refined_errors(localize_frames(data, feats, priors, opts, n_jobs), truth)
 
 
 def _score(data, feats, truth, priors=None, mode="all", threshold_m=0.05, threshold_deg=5.0, per_frame=False,
