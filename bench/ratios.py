@@ -58,10 +58,13 @@ def main(argv=None) -> int:
 
     inter = [b for b in doc.get("benchmarks", []) if "ratio_median" in b.get("extra_info", {})]
     if inter:
-        print("\n| k=4 against k=1 in the same rounds | k=1 | k=4 | median of per-round ratios |\n|---|---|---|---|")
+        print("\n| k=4 against k=1 in the same rounds | k=1 | k=4 | median of per-round ratios | k=1 first | "
+              "k=4 first |\n|---|---|---|---|---|---|")
         for b in inter:
             e = b["extra_info"]
-            print(f"| {e['label']} | {_us(e['k1_median_s'])} | {_us(e['k4_median_s'])} | {e['ratio_median']:.3f} |")
+            print(f"| {e['label']} | {_us(e['k1_median_s'])} | {_us(e['k4_median_s'])} | {e['ratio_median']:.3f} | "
+                  f"{e.get('ratio_median_k1_first', float('nan')):.3f} | "
+                  f"{e.get('ratio_median_k4_first', float('nan')):.3f} |")
 
     try:
         batch = {k: float(np.median(v)) for k, v in per_frame_samples(doc, "batch-threshold").items()}

@@ -88,9 +88,12 @@ def test_model_predict_in_part_order(benchmark, query_estimators, query_scene, k
 def test_k4_against_k1_interleaved(benchmark, query_estimators, query_scene, order):
     """k = 4 against k = 1 in the same rounds, so that the machine's drift between two
     benchmarks (the sequential tests above) cancels: each round times a block of LOOP
-    queries on k = 1, then the same block on k = 4 (from Python, one call per query);
-    ``extra_info`` holds the median of the per-round ratios.  The blocks come from the
-    1000 test descriptors cycled in their order, or ordered by part."""
+    queries on both models (from Python, one call per query), in a balanced order: k = 1
+    first in even rounds, k = 4 first in odd ones (whichever runs second finds the
+    block's descriptors in cache, which favoured k = 4 when k = 1 always ran first).
+    ``extra_info`` holds the median of the per-round ratios, and the medians of each
+    order apart.  The blocks come from the 1000 test descriptors cycled in their order,
+    or ordered by part."""
     import time
 
     c1 = query_estimators[1].core_model("float16")
@@ -99,26 +102,34 @@ def test_k4_against_k1_interleaved(benchmark, query_estimators, query_scene, ord
     if order == "part order":
         Q = Q[np.argsort([c4.route(q) for q in Q], kind="stable")]
     blocks = itertools.cycle(_chunks(Q))
-    ratios, t1s, t4s = [], [], []
+    ratios, t1s, t4s, first = [], [], [], []
+
+    def timed(predict, block):
+        t0 = time.perf_counter()
+        for x in block:
+            predict(x)
+        return (time.perf_counter() - t0) / len(block)
 
     def one_round():
         block = next(blocks)
-        p1, p4 = c1.predict, c4.predict
-        t0 = time.perf_counter()
-        for x in block:
-            p1(x)
-        t1 = time.perf_counter()
-        for x in block:
-            p4(x)
-        t2 = time.perf_counter()
-        t1s.append((t1 - t0) / len(block))
-        t4s.append((t2 - t1) / len(block))
-        ratios.append((t2 - t1) / (t1 - t0))
+        k1_first = len(ratios) % 2 == 0
+        if k1_first:
+            a = timed(c1.predict, block)
+            b = timed(c4.predict, block)
+        else:
+            b = timed(c4.predict, block)
+            a = timed(c1.predict, block)
+        t1s.append(a)
+        t4s.append(b)
+        ratios.append(b / a)
+        first.append(k1_first)
 
     benchmark.pedantic(one_round, rounds=2000, warmup_rounds=50)
+    r, f = np.array(ratios), np.array(first)
     benchmark.extra_info.update(label=f"k=4 / k=1 interleaved, {order}", frames_per_round=2 * LOOP,
-                                ratio_median=float(np.median(ratios)), k1_median_s=float(np.median(t1s)),
-                                k4_median_s=float(np.median(t4s)))
+                                ratio_median=float(np.median(r)), ratio_median_k1_first=float(np.median(r[f])),
+                                ratio_median_k4_first=float(np.median(r[~f])), k1_median_s=float(np.median(t1s)),
+                                k4_median_s=float(np.median(t4s)), order="balanced: k=1 first in even rounds")
 
 
 def test_model_predict_out(benchmark, query_estimators, query_scene):

@@ -142,6 +142,25 @@ def test_pareto_and_budget_winners():
     assert w[50] == "peer" and w[100] == "sasse" and w[1000] == "peer"
 
 
+def test_budget_winners_count_ties_as_ties():
+    """The same estimator on both sides (continuous SASSE k = 1, direct ridge) differs in
+    the fourth digit: a tie, not a win; a peer inside SASSE's range over seeds too."""
+    def rows(sasse, peer, lo=None, hi=None):
+        s = {"method": "s", "family": "sasse", "storage_bytes": 100, "median_t_m": sasse, "status": "ok"}
+        if lo is not None:
+            s.update(median_t_min=lo, median_t_max=hi)
+        return [s, {"method": "p", "family": "direct ridge", "storage_bytes": 90, "median_t_m": peer, "status": "ok"}]
+
+    def winner(rs):
+        return {b["budget"]: b["winner"] for b in budget_winners(rs)}[100]
+
+    assert winner(rows(0.34020829, 0.34024843)) == "tie"
+    assert winner(rows(0.30, 0.34)) == "sasse"                # 12 % apart
+    assert winner(rows(0.38, 0.34)) == "peer"
+    assert winner(rows(0.30, 0.34, lo=0.29, hi=0.35)) == "tie"  # the peer inside the seeds' range
+    assert winner(rows(0.30, 0.34, lo=0.29, hi=0.33)) == "sasse"
+
+
 def test_registry_extension_point(tmp_path):
     s = make_scene(120, 30, d=16, seed=2)
     ctx = Context.from_descriptors(s.X_train, s.poses_train, s.X_test, s.poses_test, seeds=1, quick=True,

@@ -109,8 +109,8 @@ def test_adc_separation_counts_a_repeated_candidate_once():
 
 def test_localize_keeps_an_unambiguous_match_and_passes_separation_through():
     """Landmarks in twins 1 cm apart with near-equal codes: the plain second neighbour
-    (separation 0) is the twin and vetoes almost every match; at the default separation
-    the twins do not count.  With every landmark at one point there is no second
+    (separation 0, the default) is the twin and vetoes almost every match; at a
+    separation of 5 cm the twins do not count.  With every landmark at one point there is no second
     neighbour at all and the match is kept (fewer than 8 candidates)."""
     rng = np.random.default_rng(11)
     P, D, C, codes = synthetic_map(rng, n=1500)
@@ -120,13 +120,12 @@ def test_localize_keeps_an_unambiguous_match_and_passes_separation_through():
     kp, desc, vis = query(rng, P, D, R, t)
     prior = ap.to_pose(R, t)
     plain = lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False, separation=0.0))
-    distinct = lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False))
-    assert lmk.DEFAULT_SEPARATION > 0.01
+    distinct = lm.localize(kp, desc, K, prior, lmk.LandmarkQueryOptions(restrict_to_prior=False, separation=0.05))
     assert plain.num_matches < 0.1 * vis.sum() and not plain.refined
     assert distinct.num_matches >= 0.8 * vis.sum() and distinct.refined
     one = lmk.LandmarkMap(np.zeros((5, 3)), codes[:5], lmk.PqCodebook(C))
     r = one.localize(kp[:20], desc[:20], K, prior, lmk.LandmarkQueryOptions(
-        restrict_to_prior=False, min_inliers=4))
+        restrict_to_prior=False, min_inliers=4, separation=0.05))
     assert r.num_matches == 20
 
 

@@ -460,3 +460,75 @@ def test_train_without_a_landmark_source_proceeds_without_a_map(rendered, tmp_pa
     loc = Localizer.load(res["model"])
     assert loc.landmarks is None and "landmark_source" not in loc.core.metadata
     assert loc.core.metadata["descriptor_name"] == "vlad-rootsift" and loc.descriptor.local.kind == "rootsift"
+
+
+def _brute_force_extension(X, tracks, feats, poses, seqs, window, radius):
+    """The views :func:`extend_tracks` should add, by loops: per track and frame within
+    ``window`` of one of its views in that view's sequence, the nearest keypoint within
+    ``radius`` px of the point's cv2 projection, no track holding it, its descriptor no
+    farther from the track's medoid than the track's own farthest view; a keypoint
+    wanted twice goes to the nearer projection."""
+    held = {(int(f), int(k)) for fr, kp in tracks for f, k in zip(fr, kp)}
+    want = {}
+    for t, (fr, kp) in enumerate(tracks):
+        d = np.stack([feats[f][1][k] for f, k in zip(fr, kp)])
+        med = d[np.argmin(((d - d.mean(0)) ** 2).sum(1))]
+        reach = np.sqrt(((d - med) ** 2).sum(1)).max()
+        frames = {g for f in fr for g in range(f - window, f + window + 1)
+                  if 0 <= g < len(feats) and seqs[g] == seqs[f]} - set(fr.tolist())
+        for g in sorted(frames):
+            uv, z = _project(X[t][None], poses[g])
+            if z[0] <= 0:
+                continue
+            dist = np.linalg.norm(feats[g][0] - uv[0], axis=1)
+            j = int(np.argmin(dist))
+            if dist[j] > radius or (g, j) in held:
+                continue
+            if np.linalg.norm(feats[g][1][j] - med) > reach + 1e-6:
+                continue
+            if (g, j) not in want or dist[j] < want[g, j][1]:
+                want[g, j] = (t, dist[j])
+    out = [set() for _ in tracks]
+    for (g, j), (t, _) in want.items():
+        out[t].add((g, j))
+    return out
+
+
+def test_extend_tracks_adds_the_views_a_brute_force_reference_finds_and_improves_the_points():
+    from sasse.landmarks.build import extend_tracks
+
+    rng = np.random.default_rng(8)
+    X, poses, seqs, feats, ids = _scene(rng, n_points=300, n_frames=16, n_sequences=1, noise=0.3)
+    # short tracks: each point seen in frames 0, 1, 2 (10 cm baseline), triangulated there
+    where = [{int(p): i for i, p in enumerate(v)} for v in ids]
+    pts = [p for p in range(len(X)) if all(p in where[f] for f in (0, 1, 2))][:120]
+    tracks = [np.array([[0, 1, 2], [where[f][p] for f in (0, 1, 2)]]) for p in pts]
+    P0 = np.array([triangulate_views(np.stack([_projection(poses[f]) for f in fr]),
+                                     np.stack([feats[f][0][k] for f, k in zip(fr, kp)])) for fr, kp in tracks])
+    # a decoy in frame 9: the true keypoint of the first point moved 2.5 px (within the
+    # radius, beyond 1.5 px of the point the other views agree on): it must be dropped
+    decoy = where[9][pts[0]]
+    feats[9][0][decoy] += [2.5, 0.0]
+    expected = _brute_force_extension(P0, tracks, feats, poses, seqs, window=12, radius=3.0)
+    assert (9, decoy) in expected[0]                           # the reference offers it
+    P1, t1 = extend_tracks(P0, tracks, feats, poses, seqs, K, window=12, radius=3.0, max_reprojection=1.5)
+    assert len(P1) == len(P0) and len(t1) == len(tracks)
+    n_added = 0
+    for k, ((fr0, kp0), (fr1, kp1)) in enumerate(zip(tracks, t1)):
+        added = set(zip(fr1.tolist(), kp1.tolist())) - set(zip(fr0.tolist(), kp0.tolist()))
+        assert set(zip(fr0.tolist(), kp0.tolist())) <= set(zip(fr1.tolist(), kp1.tolist()))   # own views kept
+        assert added <= expected[k]                             # nothing the reference would not add
+        if k == 0:
+            assert (9, decoy) not in added and added == expected[0] - {(9, decoy)}
+        else:
+            assert added == expected[k]                         # every true view reprojects within 1.5 px
+        assert all(ids[f][i] == pts[k] for f, i in zip(fr1, kp1))  # each view the same true point
+        n_added += len(added)
+    assert n_added > 2 * len(tracks)
+    e0 = np.linalg.norm(P0 - X[pts], axis=1)
+    e1 = np.linalg.norm(P1 - X[pts], axis=1)
+    # a 10 cm baseline at 3-4 m against up to 1.5 m: the error falls several fold
+    assert np.median(e1) < 0.3 * np.median(e0)
+    # window 0: unchanged
+    P2, t2 = extend_tracks(P0, tracks, feats, poses, seqs, K, window=0)
+    assert P2 is P0 and t2 is tracks

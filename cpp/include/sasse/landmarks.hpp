@@ -80,8 +80,11 @@ struct LandmarkQueryOptions {
   /// the separation matters at ratios <= 0.9 (0.64 against 0.57 at 0.9).
   float ratio = 0.95f;
   /// Metres: the ratio test's second neighbour is the nearest landmark this far from
-  /// the first (pq_search_2nn); 0: the plain second nearest.
-  float separation = 0.05f;
+  /// the first (pq_search_2nn); 0: the plain second nearest.  0 by the tie rule on that
+  /// committed grid (docs/results/choose-matcher-hall.json): at ratio 0.95 every
+  /// separation of 0-0.5 m is within one standard error of the best (0.660 on 300
+  /// frames, SE 0.027), so the simplest, none, is the default.
+  float separation = 0.0f;
   bool restrict_to_prior = true;      ///< match only landmarks visible from the prior
   /// With restrict_to_prior: a query that falls back is matched again against every
   /// landmark (a prior off by more than the margin); stage times add up.

@@ -431,5 +431,5 @@ def pq_search_2nn(codebook: PqCodebook, codes: typing.Any, queries: typing.Any, 
     first, among the 8 nearest (the 8th stands in when none is).
     """
 DEFAULT_RATIO: float = 0.949999988079071
-DEFAULT_SEPARATION: float = 0.05000000074505806
+DEFAULT_SEPARATION: float = 0.0
 DISTINCT_NEIGHBOURS: int = 8

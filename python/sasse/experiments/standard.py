@@ -263,9 +263,32 @@ def pareto_front(rows, key="median_t_m"):
     return front
 
 
+#: Relative difference under which two methods' median errors are a tie in
+#: :func:`budget_winners` (continuous SASSE at k = 1 and direct ridge are the same
+#: estimator: their medians differ in the fourth digit).
+TIE_RELATIVE = 0.01
+
+
+def is_tie(sasse_row, peer_row, key) -> bool:
+    """Whether two rows' ``key`` errors are a tie: within :data:`TIE_RELATIVE` of the
+    larger, or the peer's inside the SASSE row's range over seeds (``key`` min-max)."""
+    a, b = float(sasse_row[key]), float(peer_row[key])
+    if abs(a - b) <= TIE_RELATIVE * max(abs(a), abs(b)):
+        return True
+    lo, hi = ("median_t_min", "median_t_max") if key == "median_t_m" else ("median_r_min", "median_r_max")
+    lo, hi = sasse_row.get(lo), sasse_row.get(hi)
+    try:
+        return lo is not None and hi is not None and float(lo) <= b <= float(hi)
+    except (TypeError, ValueError):
+        return False
+
+
 def budget_winners(rows, key="median_t_m"):
     """For storage budgets 1-2-5 x 10^j spanning the rows: the best SASSE row and the
-    best peer (lowest ``key``) within the budget, and which is better."""
+    best peer (lowest ``key``) within the budget, and which is better ('sasse', 'peer',
+    or 'tie' by :func:`is_tie`).  Both sides are the best *on the rows given* (the test
+    split in the frontier): an oracle choice of configuration for SASSE and the peers
+    alike, not what a validation search would pick."""
     ok = _ok(rows)
     if not ok:
         return []
@@ -282,7 +305,10 @@ def budget_winners(rows, key="median_t_m"):
         bp = min(p, key=lambda r: r[key], default=None)
         if bs is None and bp is None:
             continue
-        win = "sasse" if bp is None or (bs is not None and bs[key] < bp[key]) else "peer"
+        if bs is not None and bp is not None and is_tie(bs, bp, key):
+            win = "tie"
+        else:
+            win = "sasse" if bp is None or (bs is not None and bs[key] < bp[key]) else "peer"
         out.append({"budget": b, "sasse": bs, "peer": bp, "winner": win})
     return out
 
@@ -322,6 +348,15 @@ def experiment_frontier(ctx, out):
     sec.text(_descriptor_note(ctx) + "  SASSE points are medians over seeds (bars: min-max).  A point is on "
              "the Pareto front when no other method is at most as large and at most as wrong, in one metric.\n\n"
              + "\n".join(lines))
+    winners_section(sec, allrows)
+    sec.table(table_rows(allrows), TABLE_COLUMNS)
+    sec.csv(out / "frontier.csv")
+    return sec
+
+
+def winners_section(sec, allrows) -> None:
+    """The frontier's table of the best SASSE row and the best peer within each storage
+    budget (:func:`budget_winners`), and the counts, added to ``sec``."""
     bw = budget_winners(allrows, "median_t_m")
     bw_r = {b["budget"]: b for b in budget_winners(allrows, "median_r_deg")}
     table = []
@@ -332,7 +367,10 @@ def experiment_frontier(ctx, out):
                       "win_r": br["winner"] if br else "–",
                       "sasse_r": _short(br["sasse"], "median_r_deg") if br else "–",
                       "peer_r": _short(br["peer"], "median_r_deg") if br else "–"})
-    sec.text("Best method within each storage budget (lowest median error among the methods that fit):")
+    sec.text("Best method within each storage budget (lowest median error among the methods that fit).  Both "
+             "columns take the best configuration *on the test split*: an oracle choice, for SASSE and the peers "
+             "alike; what `sasse train` picks on validation is in the selection section.  A tie: medians within "
+             f"{TIE_RELATIVE:.0%} of each other, or the peer's inside SASSE's range over seeds.")
     sec.table(table, [("budget", "budget", "{}"), ("sasse", "best sasse (t)", "{}"), ("peer", "best peer (t)", "{}"),
                       ("win_t", "t winner", "{}"), ("sasse_r", "best sasse (r)", "{}"),
                       ("peer_r", "best peer (r)", "{}"), ("win_r", "r winner", "{}")])
@@ -341,13 +379,13 @@ def experiment_frontier(ctx, out):
     paper = [r for r in allrows if r["family"] != "sasse" or r.get("encoding") == "ieee"]
     pt = sum(b["winner"] == "sasse" for b in budget_winners(paper, "median_t_m"))
     pr = sum(b["winner"] == "sasse" for b in budget_winners(paper, "median_r_deg"))
-    sec.text(f"SASSE (any encoding) is ahead in translation at {nt} of {len(bw)} budgets and in rotation at "
-             f"{nr} of {len(bw_r)}.  Counting only the paper's IEEE encoding against the same peers: ahead "
-             f"at {pt} budgets in translation and {pr} in rotation.")
-    sec.data.update(budgets_t=nt, budgets_r=nr, budgets_ieee_t=pt, budgets_ieee_r=pr, n_budgets=len(bw))
-    sec.table(table_rows(allrows), TABLE_COLUMNS)
-    sec.csv(out / "frontier.csv")
-    return sec
+    tt = sum(b["winner"] == "tie" for b in bw)
+    tr_ = sum(b["winner"] == "tie" for b in bw_r.values())
+    sec.text(f"SASSE (any encoding) is ahead in translation at {nt} of {len(bw)} budgets (tied at {tt}) and in "
+             f"rotation at {nr} of {len(bw_r)} (tied at {tr_}).  Counting only the paper's IEEE encoding against "
+             f"the same peers: ahead at {pt} budgets in translation and {pr} in rotation.")
+    sec.data.update(budgets_t=nt, budgets_r=nr, budgets_ieee_t=pt, budgets_ieee_r=pr, n_budgets=len(bw),
+                    ties_t=tt, ties_r=tr_)
 
 
 def _short(row, key):

@@ -38,7 +38,7 @@ __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "
            "build_for_dataset", "dataset_sources", "intrinsics_matrix", "landmark_camera", "undistorted",
            "SOURCES", "TRIANGULATION", "choose_source"]
 __all__ += ["triangulation_tracks", "triangulation_pairs", "triangulate_views", "fundamental_matrix",
-            "join_tracks"]
+            "join_tracks", "extend_tracks"]
 
 
 #: SIFT contrast threshold of landmark features (OpenCV's default is 0.04): the demo
@@ -422,13 +422,145 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
     return np.array([x for _, x, _ in out]), [t for _, _, t in out]
 
 
+def _pad_views(tracks):
+    """(frames (N, v), keypoints (N, v), weights (N, v)) of N tracks padded to their
+    longest (padding: frame 0, keypoint 0, weight 0)."""
+    v = max(len(t[0]) for t in tracks)
+    fr = np.zeros((len(tracks), v), int)
+    kp = np.zeros((len(tracks), v), int)
+    w = np.zeros((len(tracks), v))
+    for i, (f, k) in enumerate(tracks):
+        fr[i, :len(f)], kp[i, :len(k)], w[i, :len(f)] = f, k, 1.0
+    return fr, kp, w
+
+
+def extend_tracks(X, tracks, features, poses, sequences, K, *, window: int = 12, radius: float = 3.0,
+                  max_reprojection: float = 1.5):
+    """Tracks continued into the frames their points were not matched in, then
+    re-triangulated over every view (COLMAP's track continuation, with known poses):
+    ``(positions (N, 3), tracks)``, the same landmarks in the same order.
+
+    A track is offered each frame within ``window`` frames of one of its views in that
+    view's sequence: its point is projected there, and the nearest keypoint within
+    ``radius`` px that no track holds joins it when its descriptor is as close to the
+    track's medoid as the track's own farthest view (a keypoint wanted by two tracks
+    goes to the nearer projection).  The point is then triangulated from every view
+    (:func:`triangulate_views`); the added view reprojecting worst is dropped while one
+    exceeds ``max_reprojection`` px, and a track whose own views no longer all do keeps
+    its former point and views.  Longer tracks span wider baselines: a triangulated
+    point's error falls with its parallax and its number of views."""
+    N = len(tracks)
+    if N == 0 or window < 1:
+        return X, tracks
+    K = _check_K(K)
+    X = np.asarray(X, float)
+    seq = np.asarray(sequences)
+    T = len(features)
+    cams = [_camera(p) for p in np.asarray(poses, float)]
+    Pm = np.stack([K @ np.column_stack([R.T, -R.T @ c]) for R, c in cams])
+    medoid, reach = [], np.empty(N)
+    for i, (fr, kp) in enumerate(tracks):
+        d = np.stack([features[f][1][j] for f, j in zip(fr, kp)]).astype(np.float32)
+        m = d[np.argmin(((d - d.mean(0)) ** 2).sum(1))]
+        medoid.append(m)
+        reach[i] = np.sqrt(((d - m) ** 2).sum(1).max())
+    medoid = np.stack(medoid)
+    # candidate (track, frame): within the window of a view, in that view's sequence
+    lens = np.array([len(t[0]) for t in tracks])
+    tk = np.repeat(np.arange(N), lens)
+    g = np.concatenate([t[0] for t in tracks])
+    off = np.arange(-window, window + 1)
+    cf = (g[:, None] + off[None]).ravel()
+    ck = np.repeat(tk, len(off))
+    gg = np.repeat(g, len(off))
+    ok = (cf >= 0) & (cf < T)
+    ok[ok] &= seq[cf[ok]] == seq[gg[ok]]
+    code = np.unique(ck[ok] * T + cf[ok])
+    code = code[~np.isin(code, tk * T + g)]                       # frames the track already holds
+    ck, cf = code // T, code % T
+    held = set(zip(g.tolist(), np.concatenate([t[1] for t in tracks]).tolist()))
+    from scipy.spatial import cKDTree
+
+    add_k, add_f, add_j, add_px = [], [], [], []
+    order = np.argsort(cf, kind="stable")
+    bounds = np.flatnonzero(np.r_[True, np.diff(cf[order]) != 0, True])
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        rows = order[a:b]
+        f = int(cf[rows[0]])
+        kp, desc = features[f]
+        if len(kp) == 0:
+            continue
+        p = X[ck[rows]] @ Pm[f, :, :3].T + Pm[f, :, 3]
+        front = p[:, 2] > 1e-9
+        rows, p = rows[front], p[front]
+        if not len(rows):
+            continue
+        uv = p[:, :2] / p[:, 2:]
+        dist, j = cKDTree(np.asarray(kp, float).reshape(-1, 2)).query(uv, distance_upper_bound=radius)
+        hit = np.isfinite(dist)
+        rows, dist, j = rows[hit], dist[hit], j[hit]
+        if not len(rows):
+            continue
+        dd = np.sqrt(((np.asarray(desc, np.float32)[j] - medoid[ck[rows]]) ** 2).sum(1))
+        good = dd <= reach[ck[rows]] + 1e-6
+        good &= np.array([(f, int(x)) not in held for x in j], bool)
+        rows, dist, j = rows[good], dist[good], j[good]
+        o = np.lexsort((dist, j))                                    # one track per keypoint: the nearest
+        first = o[np.r_[True, j[o][1:] != j[o][:-1]]] if len(o) else o
+        add_k.append(ck[rows[first]])
+        add_f.append(np.full(len(first), f))
+        add_j.append(j[first])
+        add_px.append(dist[first])
+    if not add_k:
+        return X, tracks
+    add_k, add_f, add_j = np.concatenate(add_k), np.concatenate(add_f), np.concatenate(add_j)
+    # a track keeps one view per frame: an added frame is new to it by construction
+    grown = np.unique(add_k)
+    by = np.argsort(add_k, kind="stable")
+    cuts = np.searchsorted(add_k[by], grown)
+    ends = np.r_[cuts[1:], len(by)]
+    new_tracks = [(np.r_[tracks[k][0], add_f[by[a:b]]], np.r_[tracks[k][1], add_j[by[a:b]]])
+                  for k, a, b in zip(grown, cuts, ends)]
+    own = np.array([len(tracks[k][0]) for k in grown])
+    fr, kpi, w = _pad_views(new_tracks)
+    kp_all = np.zeros(fr.shape + (2,))
+    for i, (f_, k_) in enumerate(new_tracks):
+        kp_all[i, :len(f_)] = np.stack([features[a][0][b] for a, b in zip(f_, k_)])
+    Ps = Pm[fr]
+    is_own = np.arange(fr.shape[1])[None] < own[:, None]
+    todo = np.arange(len(grown))
+    Xn = np.full((len(grown), 3), np.nan)
+    while len(todo):
+        Xn[todo] = _triangulate_batch(Ps[todo], kp_all[todo], w[todo])
+        err = _reprojection(Ps[todo], Xn[todo], kp_all[todo], w[todo])
+        added_err = np.where(is_own[todo] | (w[todo] == 0), -1.0, err)
+        worst = added_err.argmax(1)
+        bad = added_err[np.arange(len(todo)), worst] > max_reprojection
+        todo, worst = todo[bad], worst[bad]
+        w[todo, worst] = 0.0
+    err = _reprojection(Ps, Xn, kp_all, w)
+    keep_new = np.isfinite(Xn).all(1) & (np.where(w > 0, err, 0.0).max(1) <= max_reprojection) \
+        & ((w > 0) & ~is_own).any(1)
+    X = X.copy()
+    tracks = list(tracks)
+    for i in np.flatnonzero(keep_new):
+        k = grown[i]
+        v = w[i] > 0
+        X[k] = Xn[i]
+        tracks[k] = np.stack([fr[i, v], kpi[i, v]])
+    return X, tracks
+
+
 def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2, 4, 8), cross: int = 2,
                                  max_cross_distance=None, pairs=None, ratio: float = 0.8, max_epipolar: float = 2.0,
                                  max_reprojection: float = 1.5, min_parallax_deg: float = 2.0,
                                  min_views: int = 3, max_uncertainty: float = np.inf, max_dropped: float = 1.0,
-                                 drop_conflicted: bool = False, guided: bool = True):
+                                 drop_conflicted: bool = False, guided: bool = True, extend: int = 0,
+                                 extend_radius: float = 3.0):
     """World points triangulated from training frames with known poses
-    (:func:`triangulation_tracks`, the same parameters).
+    (:func:`triangulation_tracks`, the same parameters), their tracks continued
+    (:func:`extend_tracks`) into the frames within ``extend`` frames of a view (0: not
+    continued), within ``extend_radius`` px.
 
     features: list of (keypoints, descriptors) in frame order; poses (T, 7); sequences
     (T,) labels.  Returns (positions (N, 3), descriptors (N, D) -- the medoid of the
@@ -440,6 +572,9 @@ def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2
                                      min_parallax_deg=min_parallax_deg, min_views=min_views,
                                      max_uncertainty=max_uncertainty, max_dropped=max_dropped,
                                      drop_conflicted=drop_conflicted, guided=guided)
+    if extend:
+        P, tracks = extend_tracks(P, tracks, features, poses, sequences, K, window=extend, radius=extend_radius,
+                                  max_reprojection=max_reprojection)
     d = features[0][1].shape[1] if features else 128
     if not tracks:
         return np.zeros((0, 3)), np.zeros((0, d), np.float32), []
@@ -513,8 +648,14 @@ SOURCES = ("depth", "sfm", "triangulate")
 #: depth".  Frames i / i+3, i+6 (and cross-sequence pairs within the sequences' own
 #: baselines), ratio 0.7, every view of a track within 1.5 px (no view dropped: a track
 #: that needs one dropped is a wrong merge) and no track a keypoint was matched into
-#: twice (repeated textures).
-TRIANGULATION = dict(offsets=(3, 6), ratio=0.7, max_dropped=0.0, drop_conflicted=True)
+#: twice (repeated textures).  Tracks are then continued (:func:`extend_tracks`) into the
+#: frames within 12 of a view: on the same validation frames (fit frames seq-01 and
+#: seq-03, seq-02 held out, 200 frames, maps of two settings per scene) the share within
+#: 5 cm / 5 deg ties at 99.5-100 %, and the tie goes (as fixed before the run) to the
+#: share within 2 cm: hall 96.0 / 96.5 % against 94.0 / 94.0 % without, room 100 % for
+#: all; windows 12 and 24 tie and the smaller is taken (``bench/triangulation_extend.py``,
+#: docs/results/triangulation/extend-*.json).
+TRIANGULATION = dict(offsets=(3, 6), ratio=0.7, max_dropped=0.0, drop_conflicted=True, extend=12)
 
 
 def intrinsics_matrix(intrinsics: dict) -> np.ndarray:
