@@ -5,6 +5,7 @@
 # training images (5 sequences of 250, seq-05 the test split), cold and warm.
 #
 #   bash bench/default_command.sh WORKDIR
+#   SCENES="hall-nodepth" ROOM1000=0 bash bench/default_command.sh WORKDIR   # a subset
 #
 # Writes bench/results/train_default.json, bench/results/train_cost_room1000.json and
 # WORKDIR/eval-SCENE.json (copied to bench/results/default_command_eval_SCENE.json).
@@ -25,6 +26,7 @@ for s in ${SCENES:-room hall room-nodepth hall-nodepth}; do
   sasse eval $R/$s.sasse $R/$s --json --jobs 2 > $R/eval-$s.json 2> $R/eval-$s.err
   cp $R/eval-$s.json bench/results/default_command_eval_$s.json
 done
+[ "${ROOM1000:-1}" = 1 ] || exit 0          # ROOM1000=0: the four scenes only
 [ -f $R/room1000/.done ] || { rm -rf $R/room1000; sasse render $R/room1000 --scene room --sequences 5 --frames 250 \
     && touch $R/room1000/.done; }
 for c in --cold ""; do

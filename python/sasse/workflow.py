@@ -323,6 +323,7 @@ def _fixed_map_search(tr, est, desc, locals_, source, *, seed, map_kw):
     from sklearn.base import clone
 
     from sasse.landmarks.budget import map_bytes, select_map
+    from sasse.landmarks.build import DEFAULT_LANDMARKS, DEFAULT_PQ_BITS, DEFAULT_PQ_M
     from sasse.localizer import Localizer
     from sasse.selection import validation_split
 
@@ -332,8 +333,9 @@ def _fixed_map_search(tr, est, desc, locals_, source, *, seed, map_kw):
     priors = np.asarray(tr.poses, float).copy()          # only the validation rows are read
     X = np.asarray(sub.descriptor.aggregator.transform([locals_[i] for i in val]), np.float32)
     priors[val] = sub.core.predict_batch(X)
-    return select_map(tr, map_bytes(2000, 16, 6), source=source, validation=(fit, val), priors=priors,
-                      pq_grid=((16, 6),), count_fractions=(1.0,), seed=seed, **map_kw)
+    return select_map(tr, map_bytes(DEFAULT_LANDMARKS, DEFAULT_PQ_M, DEFAULT_PQ_BITS), source=source,
+                      validation=(fit, val), priors=priors, pq_grid=((DEFAULT_PQ_M, DEFAULT_PQ_BITS),),
+                      count_fractions=(1.0,), seed=seed, **map_kw)
 
 
 def localize_images(loc, images, cameras, options, *, n_jobs=1, cache_dir=None, progress=False) -> list:

@@ -36,7 +36,7 @@ from sasse.pose import quat_to_rotmat
 __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "voxel_dedupe",
            "select_landmarks", "read_depth_png", "landmark_pool", "map_from_pool", "build_map",
            "build_for_dataset", "dataset_sources", "intrinsics_matrix", "landmark_camera", "undistorted",
-           "SOURCES", "TRIANGULATION", "choose_source"]
+           "SOURCES", "TRIANGULATION", "choose_source", "DEFAULT_LANDMARKS", "DEFAULT_PQ_M", "DEFAULT_PQ_BITS"]
 __all__ += ["triangulation_tracks", "triangulation_pairs", "triangulate_views", "fundamental_matrix",
             "join_tracks", "extend_tracks"]
 
@@ -639,6 +639,10 @@ def select_landmarks(frames, n_frames: int, n_landmarks: int, min_per_frame: int
 
 
 SOURCES = ("depth", "sfm", "triangulate")
+#: The builder's default map: landmarks, PQ sub-quantizers, bits per code
+#: (:func:`map_from_pool`, :func:`build_map`, and a fixed configuration's map in
+#: :func:`sasse.workflow.fixed_map`).
+DEFAULT_LANDMARKS, DEFAULT_PQ_M, DEFAULT_PQ_BITS = 2000, 16, 6
 
 #: The triangulation settings of the 'triangulate' source (:func:`landmark_pool`),
 #: overrides of :func:`triangulation_tracks`' defaults chosen on the validation frames of
@@ -731,8 +735,8 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
     return P, D, F, raw
 
 
-def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = 2000, pq_m: int = 16,
-                  pq_bits: int = 6, min_per_frame: int = 20, max_features: int = 1000, seed: int = 0,
+def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = DEFAULT_LANDMARKS,
+                  pq_m: int = DEFAULT_PQ_M, pq_bits: int = DEFAULT_PQ_BITS, min_per_frame: int = 20, max_features: int = 1000, seed: int = 0,
                   feature=None):
     """(:class:`~sasse.landmarks.mapfile.LandmarkMapData`, stats) of the coverage-first
     selection of ``n_landmarks`` from a :func:`landmark_pool`, PQ ``pq_m`` x ``pq_bits``.
@@ -768,7 +772,8 @@ def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = 2
 
 
 def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "depth", depths=None, sfm=None,
-              n_landmarks: int = 2000, pq_m: int = 16, pq_bits: int = 6, max_features: int = 1000,
+              n_landmarks: int = DEFAULT_LANDMARKS, pq_m: int = DEFAULT_PQ_M, pq_bits: int = DEFAULT_PQ_BITS,
+              max_features: int = 1000,
               voxel: float = 0.02, min_per_frame: int = 20, seed: int = 0, features=None, feature=None):
     """A :class:`~sasse.landmarks.mapfile.LandmarkMapData` from training frames.
 
