@@ -481,7 +481,7 @@ def test_update_refuses_another_scene_another_codebook_and_a_landmark_map(tmp_pa
     """The model's META dataset against the store manifest's dataset; the store's
     descriptor parameters (fitted_sha256: SHA-256 of the descriptor section) against
     the model's own descriptor (reference: hashlib over the VLAD section the model file
-    holds); a landmark map update cannot extend.  Each refusal is one CLI line, exit 2,
+    holds); a store for a model with a landmark map (no local features to map).  Each refusal is one CLI line, exit 2,
     the model file unchanged (md5); --force merges (the map kept as it was)."""
     import hashlib
     import json
@@ -546,8 +546,10 @@ def test_update_refuses_another_scene_another_codebook_and_a_landmark_map(tmp_pa
     with_map.set_landmarks(lm)
     mapped = save_with_stats(with_map, tmp_path / "map.sasse", dataset="sceneA")
     kept = _md5(mapped)
-    with pytest.raises(ForeignFramesError, match=r"the model has a landmark map \(50 landmarks\) that `update` "
-                                                 r"cannot extend"):
+    from sasse.scale.incremental import MapUpdateError
+
+    with pytest.raises(MapUpdateError, match=r"a descriptor store holds global descriptors only, no local features, "
+                                             r"so the model's landmark map \(50 landmarks\) cannot take its frames"):
         update(mapped, same)
     assert _md5(mapped) == kept
     update(mapped, same, force=True)

@@ -125,7 +125,7 @@ def test_section_table_names_every_section_once():
     rows = _core.section_table()
     tags = [r["tag"] for r in rows]
     assert sorted(tags) == sorted(["ROUT", "PART", "META", "VLAD", "FISH", "LOCF", "LKND", "CAMK", "LMPQ",
-                                   "LMKS", "STAT"])
+                                   "LMKS", "STAT", "LMPL"])
     assert {r["tag"]: r["required"] for r in rows}["PART"] and not {r["tag"]: r["required"] for r in rows}["VLAD"]
     assert {r["tag"]: r["version"] for r in rows}["LMKS"] == 2
 

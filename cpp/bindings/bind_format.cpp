@@ -50,6 +50,24 @@ py::object from_json(const sasse::detail::JsonValue& v) {
   return py::none();
 }
 
+// {header: the JSON header as Python objects, arrays: {name: ndarray copied from the
+// body}} of a section in the STAT framing (STAT, LMPL), parsed by its parser first.
+py::dict array_section(const sasse::Section& s, const std::string& header_json,
+                       const std::vector<sasse::StatArray>& arrays) {
+  sasse::detail::JsonValue head;
+  sasse::detail::json_parse_object(reinterpret_cast<const std::uint8_t*>(header_json.data()), header_json.size(),
+                                   &head);
+  py::dict out;
+  for (const auto& a : arrays) {
+    std::vector<py::ssize_t> shape(a.shape.begin(), a.shape.end());
+    out[py::str(a.name)] = py::array(py::dtype(a.dtype), shape, s.body.data() + a.offset);
+  }
+  py::dict d;
+  d["header"] = from_json(head);
+  d["arrays"] = out;
+  return d;
+}
+
 py::array half_array(const std::vector<std::uint16_t>& bits, std::vector<py::ssize_t> shape) {
   return py::array(py::dtype("float16"), shape, bits.data());
 }
@@ -216,21 +234,22 @@ void bind_sections(py::module_& m) {
     const sasse::Section* s = sasse::find_section(model.extra_sections(), sasse::section_tag(sasse::SectionId::stats));
     if (!s) return py::none();
     const sasse::StatSection st = sasse::parse_stats(sasse::view_of(*s));
-    sasse::detail::JsonValue head;
-    sasse::detail::json_parse_object(sasse::view_of(*s).body + 16, st.header_json.size(), &head);
-    py::dict arrays;
-    for (const auto& a : st.arrays) {
-      std::vector<py::ssize_t> shape(a.shape.begin(), a.shape.end());
-      const char* dt = a.dtype == "<f8" ? "<f8" : a.dtype == "<u4" ? "<u4" : "<u2";
-      arrays[py::str(a.name)] = py::array(py::dtype(dt), shape, s->body.data() + a.offset);
-    }
-    py::dict d;
-    d["header"] = from_json(head);
-    d["arrays"] = arrays;
-    return d;
+    return array_section(*s, st.header_json, st.arrays);
   }, py::arg("model"),
      "The model's STAT section parsed in C++: None without one, else a dict header (the JSON header\n"
      "as Python objects) and arrays {name: ndarray (copied, little-endian dtype as stored)}.");
+  m.def("landmark_pool_section", [](const py::object& obj) -> py::object {
+    const sasse::Model& model = obj.cast<const sasse::Model&>();
+    const sasse::Section* s =
+        sasse::find_section(model.extra_sections(), sasse::section_tag(sasse::SectionId::landmark_pool));
+    if (!s) return py::none();
+    const sasse::LandmarkPoolSection p = sasse::parse_landmark_pool(sasse::view_of(*s));
+    return array_section(*s, p.header_json, p.arrays);
+  }, py::arg("model"),
+     "The model's LMPL section (the landmark pool kept for updates) parsed in C++: None without one,\n"
+     "else a dict header (the JSON header as Python objects) and arrays {name: ndarray (copied):\n"
+     "positions (n, 3) <f8, descriptors (n, dim) <f2, counts (n,) <u4, frame_offsets (n + 1,) <u4,\n"
+     "frames <u4}.");
 }
 
 }  // namespace

@@ -1,5 +1,6 @@
 #include "sasse/sections.hpp"
 
+#include <algorithm>
 #include <cfloat>
 #include <cmath>
 #include <cstdlib>
@@ -407,23 +408,36 @@ const detail::JsonValue* stat_member(BodyReader& rd, const detail::JsonValue& he
     rd.bad(16, std::string("JSON header: expected a member '") + key + "' of type " +
                    (type == detail::JsonValue::Type::array    ? "array"
                     : type == detail::JsonValue::Type::object ? "object"
+                    : type == detail::JsonValue::Type::string ? "string"
                                                               : "number") +
                    ", found " + (v ? "another type" : "none"));
   return v;
 }
 
-std::uint32_t stat_count(BodyReader& rd, const detail::JsonValue& head, const char* key, std::uint64_t hi) {
+std::uint32_t stat_int(BodyReader& rd, const detail::JsonValue& head, const char* key, std::uint64_t lo,
+                       std::uint64_t hi) {
   const auto* v = stat_member(rd, head, key, detail::JsonValue::Type::number);
-  if (!v->is_integer || v->integer < 1 || static_cast<std::uint64_t>(v->integer) > hi)
-    rd.bad(16, std::string("JSON header: ") + key + ": expected an integer in [1, " + std::to_string(hi) +
-                   "], found " + BodyReader::number(v->number));
+  if (!v->is_integer || v->integer < 0 || static_cast<std::uint64_t>(v->integer) < lo ||
+      static_cast<std::uint64_t>(v->integer) > hi)
+    rd.bad(16, std::string("JSON header: ") + key + ": expected an integer in [" + std::to_string(lo) + ", " +
+                   std::to_string(hi) + "], found " + BodyReader::number(v->number));
   return static_cast<std::uint32_t>(v->integer);
 }
 
-}  // namespace
+std::uint32_t stat_count(BodyReader& rd, const detail::JsonValue& head, const char* key, std::uint64_t hi) {
+  return stat_int(rd, head, key, 1, hi);
+}
 
-StatSection parse_stats(const SectionView& v) {
-  BodyReader rd(v, tag_of(SectionId::stats));
+// The framing STAT and LMPL share: u32 version | u32 zero | u64 J | J bytes of a JSON
+// object | zero padding to 8 | the arrays its "arrays" member lists ([name, dtype,
+// shape]), each padded to 8, the last ending the body.  `dtypes`: the section's own.
+struct ArrayBody {
+  detail::JsonValue head;
+  std::string json;
+  std::vector<StatArray> arrays;
+};
+
+ArrayBody parse_array_body(BodyReader& rd, const SectionView& v, const std::vector<std::string>& dtypes) {
   rd.at_least(16);
   rd.version(1, 1);
   const std::size_t zat = rd.pos();
@@ -434,23 +448,14 @@ StatSection parse_stats(const SectionView& v) {
   const std::size_t jn = static_cast<std::size_t>(J);
   const std::size_t bad_utf8 = detail::utf8_error(v.body + 16, jn);
   if (bad_utf8 != jn) rd.bad(16 + bad_utf8, "JSON header: expected UTF-8, found an invalid UTF-8 byte");
-  detail::JsonValue head;
-  const auto [jat, jwhy] = detail::json_parse_object(v.body + 16, jn, &head);
+  ArrayBody s;
+  const auto [jat, jwhy] = detail::json_parse_object(v.body + 16, jn, &s.head);
   if (*jwhy) rd.bad(16 + jat, std::string("JSON header: expected a JSON object, found ") + jwhy);
-  StatSection s;
-  s.header_json.assign(reinterpret_cast<const char*>(v.body + 16), jn);
-  s.k = stat_count(rd, head, "k", kMaxParts);
-  s.d = stat_count(rd, head, "d", kMaxDim);
-  s.L = stat_count(rd, head, "L", 1u << 20);
-  const auto* n = stat_member(rd, head, "n", detail::JsonValue::Type::array);
-  if (n->items.size() != s.k)
-    rd.bad(16, "JSON header: n: expected " + std::to_string(s.k) + " counts, found " + std::to_string(n->items.size()));
-  for (const auto& x : n->items)
-    if (x.type != detail::JsonValue::Type::number || !x.is_integer || x.integer < 0)
-      rd.bad(16, "JSON header: n: expected non-negative integers");
-  stat_member(rd, head, "params", detail::JsonValue::Type::object);
-  stat_member(rd, head, "part_seeds", detail::JsonValue::Type::array);
-  const auto* arrays = stat_member(rd, head, "arrays", detail::JsonValue::Type::array);
+  s.json.assign(reinterpret_cast<const char*>(v.body + 16), jn);
+  const auto* arrays = stat_member(rd, s.head, "arrays", detail::JsonValue::Type::array);
+  std::string allowed;
+  for (std::size_t i = 0; i < dtypes.size(); ++i)
+    allowed += (i == 0 ? "" : i + 1 == dtypes.size() ? " or " : ", ") + dtypes[i];
   std::uint64_t off = 16 + J + (-J & 7u);
   for (const auto& a : arrays->items) {
     using T = detail::JsonValue::Type;
@@ -460,8 +465,9 @@ StatSection parse_stats(const SectionView& v) {
     StatArray sa;
     sa.name = a.items[0].text;
     sa.dtype = a.items[1].text;
-    const std::uint64_t item = sa.dtype == "<f8" ? 8 : sa.dtype == "<u4" ? 4 : sa.dtype == "<u2" ? 2 : 0;
-    if (!item) rd.bad(16, "JSON header: array " + sa.name + ": expected dtype <f8, <u4 or <u2, found " + sa.dtype);
+    const bool known = std::find(dtypes.begin(), dtypes.end(), sa.dtype) != dtypes.end();
+    const std::uint64_t item = !known ? 0 : sa.dtype == "<f8" ? 8 : sa.dtype == "<u4" ? 4 : 2;
+    if (!item) rd.bad(16, "JSON header: array " + sa.name + ": expected dtype " + allowed + ", found " + sa.dtype);
     std::uint64_t count = 1;
     for (const auto& e : a.items[2].items) {
       if (e.type != T::number || !e.is_integer || e.integer < 0 || e.integer > (std::int64_t{1} << 40))
@@ -484,36 +490,64 @@ StatSection parse_stats(const SectionView& v) {
   }
   if (std::min<std::uint64_t>(off, v.size) != v.size)
     rd.bad(off, "trailing bytes after the arrays: found " + std::to_string(v.size - off));
+  return s;
+}
+
+// The array `name` of a parsed body with this shape (empty: any) and, if given, dtype.
+const StatArray& need_array(BodyReader& rd, const std::vector<StatArray>& arrays, const std::string& name,
+                            const std::vector<std::uint64_t>& shape, const char* dtype = nullptr) {
+  for (const auto& a : arrays)
+    if (a.name == name) {
+      if (!shape.empty() && a.shape != shape) {
+        std::string want, got;
+        for (auto e : shape) want += (want.empty() ? "" : ", ") + std::to_string(e);
+        for (auto e : a.shape) got += (got.empty() ? "" : ", ") + std::to_string(e);
+        rd.bad(16, "JSON header: array " + name + ": expected shape (" + want + "), found (" + got + ")");
+      }
+      if (dtype && a.dtype != dtype)
+        rd.bad(16, "JSON header: array " + name + ": expected dtype " + dtype + ", found " + a.dtype);
+      return a;
+    }
+  rd.bad(16, "JSON header: arrays: expected an array '" + name + "', found none");
+}
+
+}  // namespace
+
+StatSection parse_stats(const SectionView& v) {
+  BodyReader rd(v, tag_of(SectionId::stats));
+  ArrayBody body = parse_array_body(rd, v, {"<f8", "<u4", "<u2"});
+  const detail::JsonValue& head = body.head;
+  StatSection s;
+  s.header_json = std::move(body.json);
+  s.k = stat_count(rd, head, "k", kMaxParts);
+  s.d = stat_count(rd, head, "d", kMaxDim);
+  s.L = stat_count(rd, head, "L", 1u << 20);
+  const auto* n = stat_member(rd, head, "n", detail::JsonValue::Type::array);
+  if (n->items.size() != s.k)
+    rd.bad(16, "JSON header: n: expected " + std::to_string(s.k) + " counts, found " + std::to_string(n->items.size()));
+  for (const auto& x : n->items)
+    if (x.type != detail::JsonValue::Type::number || !x.is_integer || x.integer < 0)
+      rd.bad(16, "JSON header: n: expected non-negative integers");
+  stat_member(rd, head, "params", detail::JsonValue::Type::object);
+  stat_member(rd, head, "part_seeds", detail::JsonValue::Type::array);
+  s.arrays = std::move(body.arrays);
   // The arrays the update needs, with their shapes (an empty shape: any), then their
   // values: float64 statistics finite, labels below k.
-  auto need = [&](const std::string& name, const std::vector<std::uint64_t>& shape) {
-    for (const auto& a : s.arrays)
-      if (a.name == name) {
-        if (!shape.empty() && a.shape != shape) {
-          std::string want, got;
-          for (auto e : shape) want += (want.empty() ? "" : ", ") + std::to_string(e);
-          for (auto e : a.shape) got += (got.empty() ? "" : ", ") + std::to_string(e);
-          rd.bad(16, "JSON header: array " + name + ": expected shape (" + want + "), found (" + got + ")");
-        }
-        return;
-      }
-    rd.bad(16, "JSON header: arrays: expected an array '" + name + "', found none");
-  };
   const std::uint64_t d = s.d, L = s.L;
-  need("centers", {});
-  need("router", {});
-  need("labels", {});
+  need_array(rd, s.arrays, "centers", {});
+  need_array(rd, s.arrays, "router", {});
+  need_array(rd, s.arrays, "labels", {});
   for (std::uint32_t j = 0; j < s.k; ++j) {
     const std::string p = std::to_string(j) + ".";
-    need(p + "mean_x", {d});
-    need(p + "mean_y", {L});
-    need(p + "Sxx", {d * (d + 1) / 2});
-    need(p + "Sxy", {d, L});
-    need(p + "Syy", {L * (L + 1) / 2});
-    need(p + "lo", {});
-    need(p + "hi", {});
-    need(p + "qq", {4, 4});
-    need(p + "tsum", {3});
+    need_array(rd, s.arrays, p + "mean_x", {d});
+    need_array(rd, s.arrays, p + "mean_y", {L});
+    need_array(rd, s.arrays, p + "Sxx", {d * (d + 1) / 2});
+    need_array(rd, s.arrays, p + "Sxy", {d, L});
+    need_array(rd, s.arrays, p + "Syy", {L * (L + 1) / 2});
+    need_array(rd, s.arrays, p + "lo", {});
+    need_array(rd, s.arrays, p + "hi", {});
+    need_array(rd, s.arrays, p + "qq", {4, 4});
+    need_array(rd, s.arrays, p + "tsum", {3});
   }
   for (const auto& a : s.arrays) {
     rd.seek(a.offset);
@@ -531,6 +565,88 @@ StatSection parse_stats(const SectionView& v) {
           rd.bad(at, "label " + std::to_string(i) + ": expected a part < k = " + std::to_string(s.k) + ", found " +
                          std::to_string(v));
       }
+    }
+  }
+  return s;
+}
+
+LandmarkPoolSection parse_landmark_pool(const SectionView& v) {
+  BodyReader rd(v, tag_of(SectionId::landmark_pool));
+  ArrayBody body = parse_array_body(rd, v, {"<f8", "<f2", "<u4"});
+  const detail::JsonValue& head = body.head;
+  LandmarkPoolSection s;
+  s.header_json = std::move(body.json);
+  s.n = stat_int(rd, head, "n", 0, 0xFFFFFFFFu);
+  s.dim = stat_count(rd, head, "dim", kMaxUserFeatureDim);
+  s.n_frames = stat_count(rd, head, "n_frames", 0xFFFFFFFFu);
+  stat_count(rd, head, "n_landmarks", 0xFFFFFFFFu);
+  s.pq_m = stat_count(rd, head, "pq_m", 4096);
+  s.pq_bits = stat_count(rd, head, "pq_bits", 8);
+  stat_int(rd, head, "min_per_frame", 0, 0xFFFFFFFFu);
+  stat_count(rd, head, "max_features", kMaxFeatures);
+  stat_int(rd, head, "seed", 0, 0xFFFFFFFFu);
+  stat_int(rd, head, "observations", 0, std::uint64_t{1} << 53);
+  stat_count(rd, head, "map_bytes", std::uint64_t{1} << 40);
+  const auto* voxel = stat_member(rd, head, "voxel", detail::JsonValue::Type::number);
+  if (!(voxel->number > 0) || !std::isfinite(voxel->number))
+    rd.bad(16, "JSON header: voxel: expected a positive number of metres, found " + BodyReader::number(voxel->number));
+  const auto* source = stat_member(rd, head, "source", detail::JsonValue::Type::string);
+  if (source->text != "depth" && source->text != "sfm" && source->text != "triangulate")
+    rd.bad(16, "JSON header: source: expected depth, sfm or triangulate, found " + source->text);
+  s.arrays = std::move(body.arrays);
+  const std::uint64_t n = s.n;
+  const StatArray& pos = need_array(rd, s.arrays, "positions", {n, 3}, "<f8");
+  const StatArray& desc = need_array(rd, s.arrays, "descriptors", {n, s.dim}, "<f2");
+  const StatArray& counts = need_array(rd, s.arrays, "counts", {n}, "<u4");
+  const StatArray& offsets = need_array(rd, s.arrays, "frame_offsets", {n + 1}, "<u4");
+  const StatArray& frames = need_array(rd, s.arrays, "frames", {}, "<u4");
+  if (frames.shape.size() != 1) rd.bad(16, "JSON header: array frames: expected one dimension");
+  rd.seek(pos.offset);
+  for (std::size_t i = 0; i < pos.bytes / 8; ++i) {
+    const std::size_t at = rd.pos();
+    if (!std::isfinite(rd.get_f64("positions")))
+      rd.bad(at, "position " + std::to_string(i / 3) + ": expected finite metres");
+  }
+  rd.seek(desc.offset);
+  for (std::size_t i = 0; i < desc.bytes / 2; ++i) {
+    const std::size_t at = rd.pos();
+    if (!std::isfinite(rd.get_f16("descriptors")))
+      rd.bad(at, "descriptor of landmark " + std::to_string(i / s.dim) + ": expected a finite float16");
+  }
+  rd.seek(counts.offset);
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::size_t at = rd.pos();
+    if (rd.get<std::uint32_t>("counts") == 0)
+      rd.bad(at, "count of landmark " + std::to_string(i) + ": expected >= 1 observation, found 0");
+  }
+  // CSR: offsets from 0, increasing (every landmark seen by a frame), ending at the
+  // frames' length; each landmark's frames strictly increasing and below n_frames.
+  const std::uint64_t nnz = frames.shape[0];
+  std::vector<std::uint32_t> off(n + 1);
+  rd.seek(offsets.offset);
+  for (std::size_t i = 0; i <= n; ++i) {
+    const std::size_t at = rd.pos();
+    off[i] = rd.get<std::uint32_t>("frame_offsets");
+    const bool ok = i == 0 ? off[0] == 0 : off[i] > off[i - 1];
+    if (!ok || off[i] > nnz || (i == n && off[i] != nnz))
+      rd.bad(at, "frame offset " + std::to_string(i) + ": expected " +
+                     (i == 0 ? std::string("0") : i == n ? std::to_string(nnz) + " (the frames' length)"
+                                                        : "more than " + std::to_string(off[i - 1]) +
+                                                              " and at most " + std::to_string(nnz)) +
+                     ", found " + std::to_string(off[i]));
+  }
+  rd.seek(frames.offset);
+  for (std::size_t i = 0; i < n; ++i) {
+    std::uint32_t prev = 0;
+    for (std::uint32_t j = off[i]; j < off[i + 1]; ++j) {
+      const std::size_t at = rd.pos();
+      const std::uint32_t f = rd.get<std::uint32_t>("frames");
+      if (f >= s.n_frames || (j > off[i] && f <= prev))
+        rd.bad(at, "frame " + std::to_string(j - off[i]) + " of landmark " + std::to_string(i) + ": expected " +
+                       (f >= s.n_frames ? "a frame < n_frames = " + std::to_string(s.n_frames)
+                                        : "frames in increasing order, after " + std::to_string(prev)) +
+                       ", found " + std::to_string(f));
+      prev = f;
     }
   }
   return s;
@@ -598,6 +714,17 @@ void validate_sections(const std::vector<Section>& sections, const std::string& 
     if (check_header && (st.k != parts || st.d != dim))
       fail_field(s, 16, "k, d: expected the model's " + std::to_string(parts) + ", " + std::to_string(dim) + ", found " +
                   std::to_string(st.k) + ", " + std::to_string(st.d));
+  }
+  if (const Section* s = find_section(sections, tag_of(SectionId::landmark_pool))) {
+    const LandmarkPoolSection p = parse_landmark_pool(view_of(*s, source));
+    if (!lm || !codebook) fail(s, "expected the landmark map it was selected for ('LMKS' and 'LMPQ') beside it, found none");
+    if (std::uint64_t{codebook->m} * codebook->dsub != p.dim)
+      fail_field(s, 16, "dim: expected the map's m dsub = " + std::to_string(std::uint64_t{codebook->m} * codebook->dsub) +
+                            ", found " + std::to_string(p.dim));
+    if (p.pq_m != codebook->m || (std::uint64_t{1} << p.pq_bits) != codebook->ks)
+      fail_field(s, 16, "pq_m, pq_bits: expected the map's " + std::to_string(codebook->m) + ", 2^bits = " +
+                            std::to_string(codebook->ks) + ", found " + std::to_string(p.pq_m) + ", " +
+                            std::to_string(p.pq_bits));
   }
 }
 

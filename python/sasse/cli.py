@@ -255,13 +255,20 @@ def _cmd_update(args) -> int:
     from sasse.scale.workflow import connect, resolve_scheduler
 
     _refuse_existing_output(args)
+    _check_counts(args, "--jobs")
 
     with connect(resolve_scheduler(args.scheduler, 0)) as client:
         res = update(args.model, args.frames, args.output, client=client, progress=_progress(args), log=_log(args),
-                     force=args.force)
+                     force=args.force, n_jobs=args.jobs)
     print(f"{res['model']}: added {res['added']:,} frames, {res['total']:,} in all (per part "
           + ", ".join(f"{n:,}" for n in res["per_part"]) + ")"
           + (f"; {res['clamped']:,} new poses outside their part's range were clamped" if res["clamped"] else ""))
+    m = res["map"]
+    if m is not None:
+        print(f"  landmark map: {m['landmarks']:,} landmarks selected again from a pool of {m['pool']:,} (was "
+              f"{m['pool_before']:,}; {m['pool_new']:,} from the new frames, {m['source']}), "
+              f"{m['new_frames_covered']:,} of {m['new_frames']:,} new frames see >= {m['min_per_frame']} of them; "
+              f"{m['map_bytes']:,} bytes of its {m['map_budget']:,}")
     return 0
 
 
@@ -271,7 +278,7 @@ def _cmd_strip(args) -> int:
     _refuse_existing_output(args)
     res = strip(args.model, args.output)
     print(f"{res['model']}: {res['before']:,} -> {res['after']:,} bytes ({res['removed']:,} of training "
-          f"statistics removed)")
+          f"statistics and landmark pool removed)")
     return 0
 
 
@@ -349,8 +356,12 @@ def _cmd_info(args) -> int:
     if "STAT" in info["extra_sections"]:
         print(f"  training statistics (STAT) {info['extra_sections']['STAT']:,} bytes: for `sasse update`, not "
               f"needed to localize; `sasse strip` removes them")
-        print(f"  sizes: model {info['model_file_bytes']:,} bytes on disk without the statistics (what `sasse "
-              f"strip` writes), file {info['file_bytes']:,} bytes with them")
+    if "LMPL" in info["extra_sections"]:
+        print(f"  landmark pool (LMPL) {info['extra_sections']['LMPL']:,} bytes: the candidates the map was "
+              f"selected from, for `sasse update`; `sasse strip` removes it")
+    if info["update_bytes"]:
+        print(f"  sizes: model {info['model_file_bytes']:,} bytes on disk without the sections kept for updates "
+              f"(what `sasse strip` writes), file {info['file_bytes']:,} bytes with them")
     if info["extra_sections"]:
         extra = info["extra_sections"]
         print("  optional sections: " + ", ".join(f"{t} {n:,} bytes" for t, n in extra.items()))
@@ -541,7 +552,7 @@ COMMANDS = [
     ("your own scenes", "localize", "poses of new images, or of your own descriptors, with a model file"),
     ("your own scenes", "info", "what a model file holds: dimensions, storage, metadata"),
     ("at scale", "update", "add frames to a model trained with --keep-stats, without the old ones"),
-    ("at scale", "strip", "remove the training statistics (STAT) from a model file"),
+    ("at scale", "strip", "remove the sections kept for updates (STAT, LMPL) from a model file"),
     ("more", "render", "render the demo scene into a folder (7-Scenes layout, colour and depth)"),
     ("more", "experiment", "the paper's experiments and the peer comparison (CSV, PNG, markdown)"),
 ]
@@ -797,10 +808,12 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("-o", "--output", help="model file to write (default: the model, replaced atomically)")
     up.add_argument("--scheduler", default="none", metavar="none|local|tcp://HOST:8786",
                     help="Dask scheduler of the new frames' extraction and statistics (docs/cluster.md)")
+    up.add_argument("--jobs", type=int, default=1, help="processes for the new frames' landmark-map features")
     up.add_argument("--force", action="store_true",
                     help="overwrite an existing -o file, and merge frames the checks refuse: of another scene, "
-                         "described with another descriptor or codebook, or for a model with a landmark map "
-                         "(kept as it is)")
+                         "described with another descriptor or codebook, or that the landmark map cannot take "
+                         "(a store, a model without its landmark pool, another camera, no landmark source: the "
+                         "map is kept as it is)")
     up.set_defaults(func=_cmd_update)
     stp = command("strip")
     stp.add_argument("model", help="a model file")

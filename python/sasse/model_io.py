@@ -62,6 +62,10 @@ DESCRIPTOR_KINDS = {"external": 0, "vlad": 1, "fisher": 2}
 REQUIRED = 1
 #: Tags the writer owns: ``extra_sections`` may not use them.
 RESERVED_TAGS = (b"ROUT", b"PART", b"META")
+#: Optional sections a file carries for `sasse update` only, beyond its budget: the
+#: training statistics and the landmark pool (sasse.scale.incremental); `sasse strip`
+#: removes them and ``describe`` counts the model without them.
+UPDATE_SECTIONS = ("STAT", "LMPL")
 #: Save check (module docstring): tolerated 90th-percentile pose change on the check
 #: sample, as a fraction of the training position extent, and in degrees.
 SAVE_TOL_POSITION = 0.05
@@ -515,9 +519,9 @@ def _descriptor_of(m):
 
 def describe(path) -> dict:
     """Dimensions, per-part storage in bytes, the paper's formula and the file size:
-    ``file_bytes`` on disk, ``model_file_bytes`` without the training statistics (the
-    ``STAT`` section a file kept for updates carries beyond its budget; what ``sasse
-    strip`` writes)."""
+    ``file_bytes`` on disk, ``model_file_bytes`` without the sections a file kept for
+    updates carries beyond its budget (the training statistics ``STAT`` and the
+    landmark pool ``LMPL``; what ``sasse strip`` writes), ``update_bytes`` theirs."""
     path = Path(os.fsdecode(os.fspath(path)))
     m = load(path)
     k, d = m.num_parts, m.dim
@@ -531,9 +535,10 @@ def describe(path) -> dict:
     st = storage(m, _descriptor_of(m))
     size = path.stat().st_size
     stat_bytes = sum(sections_bytes([(t, b, 0)]) for t, b in m.extra_sections.items()
-                     if (t.decode() if isinstance(t, bytes) else t) == "STAT")
+                     if (t.decode() if isinstance(t, bytes) else t) in UPDATE_SECTIONS)
     return {
-        "path": str(path), "file_bytes": size, "model_file_bytes": size - stat_bytes, "dim": d, "parts": k,
+        "path": str(path), "file_bytes": size, "model_file_bytes": size - stat_bytes, "update_bytes": stat_bytes,
+        "dim": d, "parts": k,
         "encoding": m.encoding, "rotation": m.rotation, "bits": m.bits, "decoder": m.decoder, "label_dim": L, "storage": m.storage,
         "descriptor": m.descriptor_kind, "kernel": m.kernel, "storage_bytes": st, "per_part": parts,
         "paper_formula_bytes": paper_storage_bytes(d, k, [p["r"] for p in parts], m.bits, L),

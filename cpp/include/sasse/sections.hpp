@@ -25,7 +25,7 @@
 namespace sasse {
 
 enum class SectionId {
-  router, part, meta, vlad, fisher, local_scales, feature_kinds, camera, pq_codebook, landmarks, stats
+  router, part, meta, vlad, fisher, local_scales, feature_kinds, camera, pq_codebook, landmarks, stats, landmark_pool
 };
 
 /// A row of the section table.  `version`: the layout version this reader writes
@@ -50,6 +50,7 @@ inline constexpr SectionInfo kSections[] = {
     {SectionId::pq_codebook, "LMPQ", 1, false, "landmark PQ codebook"},
     {SectionId::landmarks, "LMKS", 2, false, "landmarks"},
     {SectionId::stats, "STAT", 1, false, "training statistics"},
+    {SectionId::landmark_pool, "LMPL", 1, false, "landmark pool"},
 };
 
 /// The row of a 4-byte tag, or nullptr for a tag this reader does not know.
@@ -123,9 +124,9 @@ struct LandmarksSection {
   std::vector<std::uint16_t> positions;  ///< n x 3, metres relative to the centre
   std::vector<std::uint8_t> codes;       ///< n x m
 };
-/// One array of the 'STAT' section.
+/// One array of a 'STAT' or 'LMPL' section (the same framing: a JSON header, then arrays).
 struct StatArray {
-  std::string name, dtype;           ///< dtype "<f8", "<u2" or "<u4"
+  std::string name, dtype;           ///< dtype "<f8", "<f2", "<u2" or "<u4" (the section's own subset)
   std::vector<std::uint64_t> shape;
   std::size_t offset = 0, bytes = 0; ///< in the body
 };
@@ -133,6 +134,16 @@ struct StatArray {
 struct StatSection {
   std::string header_json;
   std::uint32_t k = 0, d = 0, L = 0;
+  std::vector<StatArray> arrays;
+};
+/// 'LMPL': the landmark pool a map was selected from, kept for `sasse update` beside
+/// STAT (docs/model-format.md).  The framing of STAT; arrays positions (n, 3) <f8,
+/// descriptors (n, dim) <f2, counts (n) <u4 (observations merged into each), frame_offsets
+/// (n + 1) <u4 and frames <u4 (CSR: landmark i is seen by frames[offsets[i], offsets[i+1]),
+/// strictly increasing, each below n_frames).
+struct LandmarkPoolSection {
+  std::string header_json;
+  std::uint32_t n = 0, dim = 0, n_frames = 0, pq_m = 0, pq_bits = 0;
   std::vector<StatArray> arrays;
 };
 
@@ -151,11 +162,12 @@ LandmarksSection parse_landmarks(const SectionView& v, const PqSection& pq,
 LandmarksSection parse_landmarks(const SectionView& v, const PqSection* pq,
                                  const std::vector<LocalFeatureRow>& user_kinds = {});
 StatSection parse_stats(const SectionView& v);
+LandmarkPoolSection parse_landmark_pool(const SectionView& v);
 
 /// Every known optional section of `sections` parsed and checked against the others
 /// and the header: at most one of VLAD / FISH, matching the descriptor kind, K D (2 K D
 /// for FISH) = dim; LOCF's kind = the descriptor's; LMKS needs CAMK and LMPQ; STAT's
-/// k and d = the model's.  dim = 0 or parts = 0 skips the checks against the header.
+/// k and d = the model's; LMPL needs LMKS and LMPQ, its dim their m dsub.  dim = 0 or parts = 0 skips the checks against the header.
 /// Throws FormatError.
 void validate_sections(const std::vector<Section>& sections, const std::string& source, std::uint32_t dim,
                        std::uint32_t parts, DescriptorKind descriptor);

@@ -10,7 +10,7 @@ from . import pgo
 from . import pose
 from . import landmarks
 from . import camera
-__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'LocalizationResult', 'Localizer', 'LocalizerOptions', 'MAX_DIM', 'MAX_META_DEPTH', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'Tracker', 'TrackerOptions', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'camera', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_rotation', 'decode_thermometer', 'descriptor_section', 'encodings', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'landmark_sections', 'landmarks', 'list_sections', 'local_features', 'nearest_rotation', 'pgo', 'pose', 'rotations', 'section_table', 'stat_section', 'validate_sections', 'vlad_aggregate', 'without_sections', 'word_score']
+__all__: list[str] = ['FORMAT_VERSION', 'FormatError', 'LocalizationResult', 'Localizer', 'LocalizerOptions', 'MAX_DIM', 'MAX_META_DEPTH', 'MAX_MODEL_BYTES', 'MAX_PARTS', 'Model', 'Part', 'Tracker', 'TrackerOptions', 'VladEncoder', 'VladOptions', 'best_word_in_interval', 'best_word_in_range', 'bits_to_double', 'bits_to_float', 'camera', 'classify_half', 'crc32', 'decode_gray_word', 'decode_ieee_word', 'decode_rotation', 'decode_thermometer', 'descriptor_section', 'encodings', 'float_to_half', 'gray_to_binary', 'half_to_float', 'ieee_word_range', 'landmark_pool_section', 'landmark_sections', 'landmarks', 'list_sections', 'local_features', 'nearest_rotation', 'pgo', 'pose', 'rotations', 'section_table', 'stat_section', 'validate_sections', 'vlad_aggregate', 'without_sections', 'word_score']
 class FormatError(ValueError):
     pass
 class Part:
@@ -659,6 +659,13 @@ def half_to_float(bits: typing.Annotated[numpy.typing.ArrayLike, numpy.uint16]) 
 def ieee_word_range(lo: typing.SupportsFloat | typing.SupportsIndex, hi: typing.SupportsFloat | typing.SupportsIndex, bits: typing.SupportsInt | typing.SupportsIndex) -> list[tuple[int, int]]:
     """
     Word intervals [(first, last), ...] (1 or 2) of the b-bit IEEE words with a value in [lo, hi] rounded outward.
+    """
+def landmark_pool_section(model: typing.Any) -> typing.Any:
+    """
+    The model's LMPL section (the landmark pool kept for updates) parsed in C++: None without one,
+    else a dict header (the JSON header as Python objects) and arrays {name: ndarray (copied):
+    positions (n, 3) <f8, descriptors (n, dim) <f2, counts (n,) <u4, frame_offsets (n + 1,) <u4,
+    frames <u4}.
     """
 def landmark_sections(model: typing.Any) -> typing.Any:
     """

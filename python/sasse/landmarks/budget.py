@@ -39,7 +39,7 @@ from sasse.selection import parse_bytes  # noqa: F401  (the one byte-size parser
 from sasse.selection import validation_split  # noqa: F401  (the one validation rule)
 
 __all__ = ["PQ_GRID", "CANDIDATE_MODES", "SASSE_SHARES", "COUNT_FRACTIONS", "MapSetting", "map_bytes",
-           "landmarks_for_budget", "validation_split", "select_map", "parse_bytes"]
+           "landmarks_for_budget", "map_within", "validation_split", "select_map", "parse_bytes"]
 
 #: PQ layouts the budget search tries: (m sub-quantizers, bits per code).
 PQ_GRID = ((8, 4), (16, 4), (8, 6), (16, 6), (32, 6), (16, 8), (32, 8))
@@ -124,6 +124,22 @@ def landmarks_for_budget(budget_bytes: int, m: int, bits: int, dim: int = 128) -
     return n
 
 
+def map_within(pool, n_frames, intrinsics, n, m, bits, limit, *, min_per_frame=20, max_features=1000, seed=0):
+    """``(map, stats, bytes on disk)``: :func:`sasse.landmarks.build.map_from_pool` of ``n``
+    landmarks, PQ m x bits, shrunk while its sections (:func:`sasse.model_io.sections_bytes`)
+    are over ``limit`` bytes."""
+    from sasse import model_io
+    from sasse.landmarks.build import map_from_pool
+
+    while True:
+        data, stats = map_from_pool(pool, n_frames, intrinsics, n_landmarks=n, pq_m=m, pq_bits=bits,
+                                    min_per_frame=min_per_frame, max_features=max_features, seed=seed)
+        nbytes = model_io.sections_bytes(data.sections())
+        if nbytes <= limit or n <= 1:
+            return data, stats, nbytes
+        n = len(data) - -(-(nbytes - limit) // (6 + m))
+
+
 def _errors(data, feats, truth, priors, mode="all", n_jobs=1, acceptance=None):
     """(translation errors (V,), rotation errors (V,) in metres and degrees; inf where
     the query falls back) of a map localizing ``feats`` from ``priors`` in ``mode``,
@@ -200,7 +216,7 @@ def _depth_pools(feats, depths, poses, intrinsics, fit, voxel):
     observations of a thousand frames are several hundred MB of float32 descriptors).
     The observations of a frame do not depend on the others, so the fit pool is the
     deduplication of the fit frames' observations, frames renumbered in fit order: the
-    pools ``landmark_pool`` gives, element for element."""
+    pools ``landmark_pool(..., counts=True)`` gives, element for element."""
     from sasse.datasets.camera import camera_of
     from sasse.landmarks.build import landmarks_from_depth, read_depth_png, voxel_dedupe
 
@@ -222,9 +238,9 @@ def _depth_pools(feats, depths, poses, intrinsics, fit, voxel):
     renumber[fit] = np.arange(len(fit))
     keep = np.flatnonzero(renumber[F] >= 0)
     keep = keep[np.argsort(renumber[F[keep]], kind="stable")]
-    fit_pool = voxel_dedupe(P[keep], _FeatureRows(feats, F[keep], KI[keep]), renumber[F[keep]], voxel) \
-        + (len(keep),)
-    return {"fit": fit_pool, "all": voxel_dedupe(P, _FeatureRows(feats, F, KI), F, voxel) + (len(P),)}
+    fit_pool = voxel_dedupe(P[keep], _FeatureRows(feats, F[keep], KI[keep]), renumber[F[keep]], voxel, counts=True)
+    all_pool = voxel_dedupe(P, _FeatureRows(feats, F, KI), F, voxel, counts=True)
+    return {"fit": fit_pool[:3] + (len(keep), fit_pool[3]), "all": all_pool[:3] + (len(P), all_pool[3])}
 
 
 class _FeatureRows:
@@ -281,7 +297,7 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
                sasse_shares=SASSE_SHARES, count_fractions=COUNT_FRACTIONS, modes=None,
                keep_layouts: int = KEEP_LAYOUTS, priors=None, metadata=None, dataset=None, select_kw=None,
                n_jobs: int = 1, cache_dir=None, refit_chosen: bool = True, first_rung: int = FIRST_RUNG,
-               keep_final: int = KEEP_FINAL):
+               keep_final: int = KEEP_FINAL, keep=None):
     """The one validation search over map settings, within ``budget_bytes`` on disk (int
     or ``"256KB"``): ``(map, report)``.
 
@@ -305,6 +321,9 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
     features : precomputed :func:`~sasse.landmarks.build.rootsift` per training frame.
     pools : a dict that keeps the landmark pools (keys ``fit``, ``all``) between calls on
         the same frames, features and source (a budget sweep builds them once).
+    keep : a dict that receives the pool of every training frame the map is selected from
+        and the selection's settings (:func:`sasse.landmarks.build.keep_pool`; for
+        ``sasse update``).
 
     The search, pruned before anything is localized twice: (1) every PQ layout of
     ``pq_grid`` at the largest landmark count that fits the largest map budget, mode
@@ -328,7 +347,7 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
     """
     from sasse import model_io
     from sasse.landmarks.acceptance import OUTCOME_KEYS, FrameOutcomes, choose_acceptance, matching_outcomes
-    from sasse.landmarks.build import landmark_pool, map_from_pool, rootsift
+    from sasse.landmarks.build import keep_pool, landmark_pool, rootsift
 
     t0 = time.perf_counter()
     budget = parse_bytes(budget_bytes)
@@ -384,13 +403,8 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
 
     def build(pool, n_frames, n, m, bits, limit):
         """A map of at most ``limit`` bytes on disk (shrunk when the sections say it is over)."""
-        while True:
-            data, stats = map_from_pool(pool, n_frames, intr, n_landmarks=n, pq_m=m, pq_bits=bits,
-                                        min_per_frame=min_per_frame, max_features=max_features, seed=seed)
-            nbytes = model_io.sections_bytes(data.sections())
-            if nbytes <= limit or n <= 1:
-                return data, stats, nbytes
-            n = len(data) - -(-(nbytes - limit) // (6 + m))
+        return map_within(pool, n_frames, intr, n, m, bits, limit, min_per_frame=min_per_frame,
+                          max_features=max_features, seed=seed)
 
     # The split: the SASSE part at each share, fitted on the fit frames; its file bytes
     # leave the map budget, its poses of the validation frames are the priors.
@@ -547,11 +561,13 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
         limit = budget - (localizer_file_bytes(loc.estimator, loc.descriptor, metadata=metadata, dataset=dataset)
                           + SELECTION_META_BYTES + MAP_META_BYTES)
         report.update(localizer=loc, selection=sel)
-    if "all" not in pools:
-        pools["all"] = landmark_pool(feats, poses, seqs, intr, source=src, voxel=voxel, **kw)
+    if "all" not in pools or (keep is not None and len(pools["all"]) < 5):
+        pools["all"] = landmark_pool(feats, poses, seqs, intr, source=src, voxel=voxel, counts=True, **kw)
     pool = pools["all"]
     n = int(frac * min(landmarks_for_budget(limit, chosen.pq_m, chosen.pq_bits), len(pool[0])))
     data, stats, nbytes = build(pool, T, n, chosen.pq_m, chosen.pq_bits, limit)
+    keep_pool(keep, pool, T, source=src, n_landmarks=n, pq_m=chosen.pq_m, pq_bits=chosen.pq_bits,
+              min_per_frame=min_per_frame, max_features=max_features, seed=seed, voxel=voxel, map_bytes=limit)
     if descriptor is not None:
         report["localizer"].set_landmarks(data)
     report.update(

@@ -35,7 +35,7 @@ from sasse.pose import quat_to_rotmat
 
 __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "voxel_dedupe",
            "select_landmarks", "read_depth_png", "landmark_pool", "map_from_pool", "build_map",
-           "build_for_dataset", "dataset_sources", "intrinsics_matrix", "landmark_camera", "undistorted",
+           "build_for_dataset", "dataset_sources", "merge_pools", "keep_pool", "intrinsics_matrix", "landmark_camera", "undistorted",
            "SOURCES", "TRIANGULATION", "choose_source"]
 __all__ += ["triangulation_tracks", "triangulation_pairs", "triangulate_views", "fundamental_matrix",
             "join_tracks"]
@@ -450,16 +450,23 @@ def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2
     return P, np.array(out_D, np.float32), [np.unique(fr) for fr, _ in tracks]
 
 
-def voxel_dedupe(positions, descriptors, frames, voxel: float = 0.02):
+def voxel_dedupe(positions, descriptors, frames, voxel: float = 0.02, *, weights=None, counts: bool = False):
     """Merge observations per ``voxel`` cell (metres).  frames: (N,) int (one frame per
     observation) or a list of N frame arrays.  Returns (positions (M, 3) mean per cell,
-    descriptors (M, D) medoid per cell, frames: list of M arrays of observing frames)."""
+    descriptors (M, D) medoid per cell, frames: list of M arrays of observing frames);
+    cells in the order of their integer keys ``floor(position / voxel)``.  ``weights``
+    (N,): the observations each row stands for (the rows of pools being merged,
+    :func:`merge_pools`): the position is the weighted mean, the descriptor the row's
+    nearest the weighted mean descriptor (ties: the first row).  ``counts``: also return
+    the observations per cell (M,) int, the sum of the weights."""
     positions = np.asarray(positions, float)
     if not (voxel > 0):
         raise ValueError(f"voxel must be > 0 metres, got {voxel!r}")
     if len(positions) == 0:
-        return positions.reshape(0, 3), np.asarray(descriptors), []
+        out = positions.reshape(0, 3), np.asarray(descriptors), []
+        return out + (np.zeros(0, np.int64),) if counts else out
     frames = [np.atleast_1d(f) for f in frames]
+    w = None if weights is None else np.asarray(weights, np.float64)
     keys = np.floor(positions / voxel).astype(np.int64)
     _, inv = np.unique(keys, axis=0, return_inverse=True)
     inv = inv.ravel()
@@ -467,13 +474,40 @@ def voxel_dedupe(positions, descriptors, frames, voxel: float = 0.02):
     cells = np.split(order, np.flatnonzero(np.diff(inv[order])) + 1)
     P = np.empty((len(cells), 3))
     D = np.empty((len(cells), descriptors.shape[1]), np.float32)
+    C = np.empty(len(cells), np.int64)
     F = []
     for k, c in enumerate(cells):
-        P[k] = positions[c].mean(0)
         d = descriptors[c]
-        D[k] = d[np.argmin(((d - d.mean(0)) ** 2).sum(1))]
+        if w is None:
+            P[k] = positions[c].mean(0)
+            D[k] = d[np.argmin(((d - d.mean(0)) ** 2).sum(1))]
+            C[k] = len(c)
+        else:
+            wc = w[c]
+            P[k] = (wc[:, None] * positions[c]).sum(0) / wc.sum()
+            D[k] = d[np.argmin(((d - (wc[:, None] * d).sum(0) / wc.sum()) ** 2).sum(1))]
+            C[k] = int(wc.sum())
         F.append(np.unique(np.concatenate([frames[i] for i in c])))
-    return P, D, F
+    return (P, D, F, C) if counts else (P, D, F)
+
+
+def merge_pools(old, new, n_old_frames: int, voxel: float = 0.02):
+    """The pool of old and new frames from two pools with their counts (:func:`landmark_pool`
+    with ``counts=True``: positions, descriptors, frames, raw observations, counts), the
+    new pool's frames numbered from 0 and shifted by ``n_old_frames``: their landmarks
+    deduplicated together per ``voxel`` cell (:func:`voxel_dedupe` weighted by the counts,
+    so a cell's position is the mean of all its observations, its frames the union, its
+    descriptor the medoid of the side with more observations, ties the old).  For the
+    depth source, whose observations do not depend on the other frames, this is the pool
+    of every frame built at once, but for the descriptors of cells both sides observe
+    (there the from-scratch medoid may be another observation)."""
+    (P0, D0, F0, r0, C0), (P1, D1, F1, r1, C1) = old, new
+    P = np.concatenate([np.asarray(P0, float).reshape(-1, 3), np.asarray(P1, float).reshape(-1, 3)])
+    D = np.concatenate([np.asarray(D0, np.float32), np.asarray(D1, np.float32)])
+    F = [np.asarray(f) for f in F0] + [np.asarray(f) + int(n_old_frames) for f in F1]
+    P, D, F, C = voxel_dedupe(P, D, F, voxel, weights=np.concatenate([np.asarray(C0), np.asarray(C1)]),
+                              counts=True)
+    return P, D, F, int(r0) + int(r1), C
 
 
 def select_landmarks(frames, n_frames: int, n_landmarks: int, min_per_frame: int = 20) -> np.ndarray:
@@ -555,7 +589,7 @@ def undistorted(features, camera) -> list:
 
 
 def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str = "depth", depths=None,
-                  sfm=None, voxel: float = 0.02):
+                  sfm=None, voxel: float = 0.02, counts: bool = False):
     """Every candidate landmark of a source, deduplicated: (positions (N, 3),
     descriptors (N, D), frames: list of N arrays of observing frames, raw observation
     count).  features: :func:`rootsift` output per frame; 'depth' needs ``depths``
@@ -563,7 +597,9 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
     :class:`sasse.landmarks.sfm.SfmTracks` (``sfm``), 'triangulate' the poses only
     (its keypoints undistorted first, :func:`undistorted`).  K is the pinhole part of
     the intrinsics' validated camera; depth back-projection undistorts its rays with
-    the whole camera, and the SfM source takes COLMAP's 3-D points as they are."""
+    the whole camera, and the SfM source takes COLMAP's 3-D points as they are.
+    ``counts``: also the observations merged into each landmark (N,), fifth (what
+    :func:`merge_pools` weighs an update's pools by)."""
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
     from sasse.datasets.camera import camera_of
@@ -586,8 +622,8 @@ def landmark_pool(features, poses, sequences, intrinsics: dict, *, source: str =
         P, D, F = landmarks_from_triangulation(undistorted(features, camera), poses, np.asarray(sequences), K,
                                                **TRIANGULATION)
     raw = len(P)
-    P, D, F = voxel_dedupe(P, D, F, voxel)
-    return P, D, F, raw
+    P, D, F, C = voxel_dedupe(P, D, F, voxel, counts=True)
+    return (P, D, F, raw, C) if counts else (P, D, F, raw)
 
 
 def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = 2000, pq_m: int = 16,
@@ -601,7 +637,7 @@ def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = 2
     from sasse.landmarks.mapfile import LandmarkMapData
     from sasse.landmarks.pq import encode_pq, train_pq
 
-    P, D, F, raw = pool
+    P, D, F, raw = pool[:4]
     binary = feature is not None and feature.binary
     if feature is not None and D.shape[1] != feature.dim:
         raise ValueError(f"descriptors have D = {D.shape[1]}, expected {feature.dim} for feature {feature.name!r}")
@@ -628,7 +664,8 @@ def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = 2
 
 def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "depth", depths=None, sfm=None,
               n_landmarks: int = 2000, pq_m: int = 16, pq_bits: int = 6, max_features: int = 1000,
-              voxel: float = 0.02, min_per_frame: int = 20, seed: int = 0, features=None, feature=None):
+              voxel: float = 0.02, min_per_frame: int = 20, seed: int = 0, features=None, feature=None,
+              keep=None):
     """A :class:`~sasse.landmarks.mapfile.LandmarkMapData` from training frames.
 
     images: T paths or arrays; poses (T, 7); sequences (T,); intrinsics: fx, fy, cx, cy,
@@ -638,7 +675,9 @@ def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "dept
     output per frame (else extracted here), or with ``feature`` (a user's kind,
     :class:`sasse.features.hloc.UserKind`) the user's own (keypoints (n_i, 2) pixels,
     descriptors (n_i, D); binary as 0 / 1 bits: :func:`sasse.features.hloc.user_features`
-    / :func:`~sasse.features.hloc.read_features`).  Returns (map, stats dict).
+    / :func:`~sasse.features.hloc.read_features`).  ``keep``: a dict that receives the
+    pool and the settings of the selection (:func:`keep_pool`; the map's RootSIFT only).
+    Returns (map, stats dict).
     """
     if source not in SOURCES:
         raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
@@ -646,7 +685,8 @@ def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "dept
         feats = _user_features(features, feature, len(poses))
     else:
         feats = features if features is not None else [rootsift(im, max_features) for im in images]
-    pool = landmark_pool(feats, poses, sequences, intrinsics, source=source, depths=depths, sfm=sfm, voxel=voxel)
+    pool = landmark_pool(feats, poses, sequences, intrinsics, source=source, depths=depths, sfm=sfm, voxel=voxel,
+                         counts=True)
     if feature is not None and feature.binary:
         data, stats = map_from_pool(pool, len(poses), intrinsics, n_landmarks=n_landmarks,
                                     min_per_frame=min_per_frame, max_features=max_features, feature=feature)
@@ -657,7 +697,31 @@ def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "dept
     data, stats = map_from_pool(pool, len(poses), intrinsics, n_landmarks=n_landmarks, pq_m=pq_m,
                                 pq_bits=pq_bits, min_per_frame=min_per_frame, max_features=max_features,
                                 seed=seed, feature=feature)
+    if feature is None:
+        from sasse.landmarks.budget import map_bytes
+        from sasse.model_io import sections_bytes
+
+        keep_pool(keep, pool, len(poses), source=source, n_landmarks=n_landmarks, pq_m=pq_m, pq_bits=pq_bits,
+                  min_per_frame=min_per_frame, max_features=max_features, seed=seed, voxel=voxel,
+                  map_bytes=max(map_bytes(n_landmarks, pq_m, pq_bits), sections_bytes(data.sections())))
     return data, {"source": source, **stats}
+
+
+def keep_pool(keep, pool, n_frames: int, *, source, n_landmarks, pq_m, pq_bits, min_per_frame, max_features, seed,
+              voxel, map_bytes) -> None:
+    """Into the dict ``keep`` (nothing when None): ``pool`` (a :func:`landmark_pool` with
+    counts) and ``settings``, what a later selection from it needs to give a map of the
+    same layout within ``map_bytes`` on disk (``sasse update``: the file's ``LMPL``
+    section, sasse.scale.incremental)."""
+    if keep is None:
+        return
+    if len(pool) != 5:
+        raise ValueError("keep_pool needs a pool with its counts (landmark_pool(..., counts=True))")
+    keep["pool"] = pool
+    keep["settings"] = {"n_frames": int(n_frames), "source": source, "n_landmarks": int(n_landmarks),
+                        "pq_m": int(pq_m), "pq_bits": int(pq_bits), "min_per_frame": int(min_per_frame),
+                        "max_features": int(max_features), "seed": int(seed), "voxel": float(voxel),
+                        "map_bytes": int(map_bytes)}
 
 
 def _user_features(features, feature, n_frames: int) -> list:

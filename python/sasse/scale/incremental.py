@@ -22,6 +22,18 @@ router.  Label ranges: ieee and continuous labels do not depend on the part's ra
 so ``lo, hi`` grow to the union's; gray and thermometer labels are levels *of* the
 range, so it stays fixed and new poses outside it are clamped into it (counted in the
 result: refit from scratch when the capture outgrows its parts).
+
+``LMPL`` (flags 0, the same framing) keeps the landmark pool a model's map was selected
+from (``sasse train --keep-stats`` with a map): positions ``(n, 3)`` float64,
+descriptors ``(n, D)`` float16, ``counts (n,)`` u4 (observations merged into each),
+``frame_offsets (n + 1,)`` and ``frames`` u4 (CSR: the training frames observing each,
+numbered by the pool), and in the JSON what the selection needs again (``n_frames``,
+``source``, ``n_landmarks``, ``pq_m``, ``pq_bits``, ``min_per_frame``, ``max_features``,
+``seed``, ``voxel``, ``map_bytes``: the map's budget on disk, ``observations``, ``n``,
+``dim``).  An update from a dataset folder builds the new frames' pool with the
+dataset's own source, merges it into the stored one (:func:`sasse.landmarks.build.merge_pools`)
+and selects the map again at the same count and PQ layout within ``map_bytes``.
+Both sections are for updates only: ``sasse strip`` removes them.
 """
 from __future__ import annotations
 
@@ -37,11 +49,19 @@ from sasse.scale.fit import TrainingStats, _assign, _Runner, _sample_rows
 from sasse.scale.store import DescriptorStore
 from sasse.stats import PartStats, PoseSummary
 
-__all__ = ["STAT_TAG", "StatsSectionError", "stats_section", "stats_from_model", "update", "strip",
-           "save_with_stats"]
+__all__ = ["STAT_TAG", "POOL_TAG", "UPDATE_TAGS", "StatsSectionError", "MapUpdateError", "stats_section",
+           "stats_from_model", "pool_section", "pool_from_model", "update", "strip", "save_with_stats"]
 
 STAT_TAG = b"STAT"
 STAT_VERSION = 1
+#: The landmark pool of a map, kept for updates beside STAT.
+POOL_TAG = b"LMPL"
+POOL_VERSION = 1
+#: The sections a file carries for `sasse update` only, beyond its budget.
+UPDATE_TAGS = tuple(t.encode() for t in model_io.UPDATE_SECTIONS)
+#: The JSON members of LMPL that a selection from the pool reads again.
+POOL_SETTINGS = ("n_frames", "source", "n_landmarks", "pq_m", "pq_bits", "min_per_frame", "max_features", "seed",
+                 "voxel", "map_bytes")
 #: The reader's cap on a model file (docs/model-format.md, kMaxModelBytes).
 MAX_MODEL_BYTES = 1 << 30
 _RANGE_ENCODINGS = ("gray", "thermometer")
@@ -72,6 +92,18 @@ def _json_params(params):
     return {k: v for k, v in params.items() if isinstance(v, (int, float, str, bool, type(None)))}
 
 
+def _array_body(version: int, head: dict, arrays) -> bytes:
+    """The framing of STAT and LMPL: ``u32 version | u32 zero | u64 J | J bytes of JSON
+    (head and the list of arrays) | zero padding to 8 | each array C-order, padded to 8``."""
+    j = json.dumps({**head, "arrays": [[name, a.dtype.str, list(a.shape)] for name, a in arrays]},
+                   sort_keys=True).encode()
+    blob = [struct.pack("<IIQ", version, 0, len(j)), j, b"\0" * (-len(j) % 8)]
+    for _, a in arrays:
+        b = a.tobytes()
+        blob += [b, b"\0" * (-len(b) % 8)]
+    return b"".join(blob)
+
+
 def stats_section(ts: TrainingStats, d: int, L: int) -> tuple:
     """``(tag, body, flags)`` of the ``STAT`` section for ``model_io.save(extra_sections=)``."""
     k = len(ts.stats)
@@ -83,15 +115,46 @@ def stats_section(ts: TrainingStats, d: int, L: int) -> tuple:
                    (f"{j}.qq", p.qq), (f"{j}.tsum", p.tsum)]
     arrays = [(name, np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<") if a.dtype.kind == "u" else "<f8"))
               for name, a in arrays]
-    head = json.dumps({"params": _json_params(ts.params), "part_seeds": ts.part_seeds, "k": k, "d": d, "L": L,
-                       "n": [int(s.n) for s in ts.stats],
-                       "arrays": [[name, a.dtype.str, list(a.shape)] for name, a in arrays]},
-                      sort_keys=True).encode()
-    blob = [struct.pack("<IIQ", STAT_VERSION, 0, len(head)), head, b"\0" * (-len(head) % 8)]
-    for _, a in arrays:
-        b = a.tobytes()
-        blob += [b, b"\0" * (-len(b) % 8)]
-    return STAT_TAG, b"".join(blob), 0
+    head = {"params": _json_params(ts.params), "part_seeds": ts.part_seeds, "k": k, "d": d, "L": L,
+            "n": [int(s.n) for s in ts.stats]}
+    return STAT_TAG, _array_body(STAT_VERSION, head, arrays), 0
+
+
+def pool_section(pool, settings: dict) -> tuple:
+    """``(tag, body, flags)`` of the ``LMPL`` section: a landmark pool with its counts
+    (:func:`sasse.landmarks.build.landmark_pool` with ``counts=True``) and the settings
+    of its selection (:func:`sasse.landmarks.build.keep_pool`)."""
+    P, D, F, raw, C = pool
+    D = np.asarray(D)
+    offsets = np.concatenate([[0], np.cumsum([len(f) for f in F], dtype=np.int64)])
+    frames = np.concatenate([np.asarray(f, np.int64) for f in F]) if len(F) else np.zeros(0, np.int64)
+    if offsets[-1] >= 2**32 or len(P) >= 2**32:
+        raise ValueError(f"a landmark pool of {len(P):,} landmarks and {offsets[-1]:,} observing frames exceeds "
+                         f"the LMPL section's u32 indices")
+    arrays = [("positions", np.ascontiguousarray(P, "<f8").reshape(-1, 3)),
+              ("descriptors", np.ascontiguousarray(D, "<f2").reshape(len(P), -1)),
+              ("counts", np.ascontiguousarray(C, "<u4")), ("frame_offsets", offsets.astype("<u4")),
+              ("frames", frames.astype("<u4"))]
+    head = {**{k: settings[k] for k in POOL_SETTINGS}, "n": len(P), "dim": int(arrays[1][1].shape[1]),
+            "observations": int(raw)}
+    return POOL_TAG, _array_body(POOL_VERSION, head, arrays), 0
+
+
+def pool_from_model(model):
+    """``(pool, settings)`` of a loaded model's ``LMPL`` section, None without one: the pool
+    as :func:`sasse.landmarks.build.landmark_pool` gives it with counts (positions,
+    float32 descriptors, frames, observations, counts), the settings of its selection.
+    Parsed and validated by the C++ reader (``_core.landmark_pool_section``)."""
+    sec = _core.landmark_pool_section(model) if isinstance(model, _core.Model) else None
+    if sec is None:
+        return None
+    head, a = sec["header"], sec["arrays"]
+    off = a["frame_offsets"].astype(np.int64)
+    frames = a["frames"].astype(np.int64)
+    F = [frames[off[i]:off[i + 1]] for i in range(len(off) - 1)]
+    pool = (a["positions"].astype(np.float64), a["descriptors"].astype(np.float32), F, int(head["observations"]),
+            a["counts"].astype(np.int64))
+    return pool, {k: head[k] for k in POOL_SETTINGS}
 
 
 def stats_from_model(model, source="<model>") -> TrainingStats:
@@ -122,15 +185,23 @@ def stats_from_model(model, source="<model>") -> TrainingStats:
                          head["part_seeds"], head["params"])
 
 
-def save_with_stats(localizer, path, dtype="float16", metadata=None, dataset=None) -> Path:
+def save_with_stats(localizer, path, dtype="float16", metadata=None, dataset=None, pool=None) -> Path:
     """Save a :class:`sasse.Localizer` whose estimator has ``training_stats_`` with the
-    ``STAT`` section; refused (ValueError, before writing) beyond the file size cap."""
+    ``STAT`` section, and with ``pool`` (``{"pool", "settings"}`` of
+    :func:`sasse.landmarks.build.keep_pool`; or an ``LMPL`` section's ``(tag, body, flags)``
+    as it is) its map's ``LMPL``; refused (ValueError, before writing) beyond the file
+    size cap."""
     est = localizer.estimator
-    sec = stats_section(est.training_stats_, est.n_features_in_, est.label_dim_)
-    if len(sec[1]) > MAX_MODEL_BYTES - 2**20:
-        raise ValueError(f"training statistics of {len(sec[1]) / 2**30:.2f} GiB exceed the model file's "
+    secs = [stats_section(est.training_stats_, est.n_features_in_, est.label_dim_)]
+    if isinstance(pool, dict):
+        secs.append(pool_section(pool["pool"], pool["settings"]))
+    elif pool is not None:
+        secs.append(pool)
+    size = sum(len(sec[1]) for sec in secs)
+    if size > MAX_MODEL_BYTES - 2**20:
+        raise ValueError(f"training statistics and landmark pool of {size / 2**30:.2f} GiB exceed the model file's "
                          f"1 GiB cap; save without them (d = {est.n_features_in_}, k = {len(est.parts_)})")
-    return localizer.save(path, dtype=dtype, metadata=metadata, dataset=dataset, extra_sections=[sec])
+    return localizer.save(path, dtype=dtype, metadata=metadata, dataset=dataset, extra_sections=secs)
 
 
 class ForeignFramesError(ValueError):
@@ -167,49 +238,162 @@ def _check_new_frames(loc, new, scene, params, from_store):
             raise ForeignFramesError(new, f"descriptors made with another codebook {str(theirs.get('fitted_sha256'))[:12]}"
                                           f", the model's is {mine['fitted_sha256'][:12]} (SHA-256 of its "
                                           f"descriptor section)")
-    if loc.landmarks is not None:
-        raise ForeignFramesError(new, f"the model has a landmark map ({len(loc.landmarks):,} landmarks) that "
-                                      f"`update` cannot extend (descriptor stores keep no local features), so the "
-                                      f"map would not cover the new frames; with --force the pose model takes "
-                                      f"them and the map is kept as it is")
 
 
-def update(model_path, new, out=None, *, client=None, progress=False, log=None, force=False) -> dict:
+class MapUpdateError(ValueError):
+    """New frames that :func:`update` cannot add to a model's landmark map (``force=True``
+    adds them to the pose model and keeps the map as it is): ``.path`` (the model, store
+    or dataset), ``.what`` (why, and what to do)."""
+
+    def __init__(self, path, what):
+        self.path, self.what = os.fspath(path), what
+        super().__init__(f"{self.path}: {what}")
+
+
+_KEEP_MAP = "or pass --force to add the frames to the pose model and keep the map as it is"
+
+
+def _same_camera(a: dict, b: dict) -> bool:
+    return (a["model"], int(a["width"]), int(a["height"])) == (b["model"], int(b["width"]), int(b["height"])) \
+        and np.allclose(np.asarray(a["params"], float), np.asarray(b["params"], float), rtol=1e-9, atol=0)
+
+
+def _map_plan(model_path, loc, kept, new, train):
+    """How :func:`update` extends the model's map with the training frames ``train`` of
+    the dataset folder ``new`` (None: a store): ``(source, pool kwargs)`` of
+    :func:`sasse.landmarks.build.dataset_sources`.  Raises :class:`MapUpdateError`
+    before any extraction: a store (global descriptors only), a model without its pool
+    (``LMPL``), a map of a user's feature kind, a dataset without a camera or of another
+    camera than the map's, a dataset without any landmark source."""
+    from sasse.landmarks.build import choose_source, dataset_sources, landmark_camera
+    from sasse.landmarks.mapfile import MAP_FEATURES, camera_dict
+
+    lm = loc.landmarks
+    what = f"the model's landmark map ({len(lm):,} landmarks)"
+    if train is None:
+        raise MapUpdateError(new, f"a descriptor store holds global descriptors only, no local features, so "
+                                  f"{what} cannot take its frames; update from the dataset folder, {_KEEP_MAP}")
+    if kept is None:
+        raise MapUpdateError(model_path, f"{what} has no landmark pool (LMPL section) to extend: the model was "
+                                         f"written before `sasse train --keep-stats` kept it; train it again with "
+                                         f"--keep-stats, {_KEEP_MAP}")
+    if lm.feature not in MAP_FEATURES:
+        raise MapUpdateError(model_path, f"{what} is of the user's feature kind {lm.feature!r}, which sasse cannot "
+                                         f"extract from the new images; {_KEEP_MAP}")
+    source, reason = choose_source(train, "auto")
+    if source is None:
+        raise MapUpdateError(new, f"no landmark source for the new frames ({reason}), so {what} cannot take them; "
+                                  f"add depth images or a camera, {_KEEP_MAP}")
+    try:
+        cam = camera_dict(landmark_camera(train))
+    except ValueError as e:
+        raise MapUpdateError(new, f"{' '.join(str(e).split())}; {_KEEP_MAP}") from None
+    if not _same_camera(cam, lm.intrinsics):
+        raise MapUpdateError(new, f"frames of the camera '{landmark_camera(train).to_string()}', {what} has the "
+                                  f"camera '{lm.camera.to_string()}' and a map has one camera; {_KEEP_MAP}")
+    return dataset_sources(train, source)
+
+
+def _extend_map(loc, kept, train, source, inputs, *, n_jobs=1, progress=False, log=None):
+    """``(map, {"pool", "settings"}, summary)``: the new frames' pool (their map features
+    extracted once, the dataset's ``source``), merged into the kept one and selected
+    again at the kept count and PQ layout within the kept ``map_bytes``."""
+    from dataclasses import replace
+
+    from sasse.features.extract import extract
+    from sasse.features.local import LocalFeatures
+    from sasse.features.query import QueryFeatureExtractor
+    from sasse.landmarks.budget import map_within
+    from sasse.landmarks.build import landmark_pool, merge_pools, select_landmarks
+
+    lm = loc.landmarks
+    old, s = kept
+    ex = extract(train.image_paths, QueryFeatureExtractor(LocalFeatures(lm.feature, int(s["max_features"]))),
+                 n_jobs=n_jobs, progress=progress, progress_desc="map features")
+    feats = [(f.keypoints, f.descriptors) for f, _ in ex.descriptors]
+    add = landmark_pool(feats, train.poses, train.sequences, lm.intrinsics, source=source, voxel=s["voxel"],
+                        counts=True, **inputs)
+    pool = merge_pools(old, add, s["n_frames"], s["voxel"])
+    T = int(s["n_frames"]) + len(train)
+    n = min(int(s["n_landmarks"]), len(pool[0]))
+    data, _, nbytes = map_within(pool, T, lm.intrinsics, n, int(s["pq_m"]), int(s["pq_bits"]), int(s["map_bytes"]),
+                                 min_per_frame=int(s["min_per_frame"]), max_features=int(s["max_features"]),
+                                 seed=int(s["seed"]))
+    if nbytes > s["map_bytes"]:
+        raise ValueError(f"the updated landmark map takes {nbytes:,} bytes, over its budget of {s['map_bytes']:,}")
+    data = replace(data, feature=lm.feature)
+    seen = np.zeros(T, int)                          # landmarks of the map each frame observes
+    for i in select_landmarks(pool[2], T, len(data), int(s["min_per_frame"])):
+        seen[pool[2][i]] += 1
+    new_frames = seen[int(s["n_frames"]):]
+    summary = {"source": source, "pool": len(pool[0]), "pool_before": len(old[0]), "pool_new": len(add[0]),
+               "landmarks": len(data), "map_bytes": nbytes, "map_budget": int(s["map_bytes"]),
+               "new_frames_covered": int((new_frames >= int(s["min_per_frame"])).sum()),
+               "new_frames": len(train), "min_per_frame": int(s["min_per_frame"])}
+    if log is not None:
+        log(f"map: {len(add[0]):,} landmarks from the {len(train)} new frames ({source}), {len(pool[0]):,} in the "
+            f"merged pool (was {len(old[0]):,}); {len(data):,} selected, {nbytes:,} bytes of {s['map_bytes']:,}")
+    return data, {"pool": pool, "settings": {**s, "n_frames": T}}, summary
+
+
+def update(model_path, new, out=None, *, client=None, progress=False, log=None, force=False, n_jobs=1) -> dict:
     """Add frames to a model with training statistics; writes ``out`` (default: in place,
     atomically).  ``new``: a descriptor store with poses, or a dataset folder (its
     training split, described with the model's own descriptor).  Returns a summary.
 
-    Refused (:class:`ForeignFramesError`, before any extraction) unless ``force``:
+    A model with a landmark map and its pool (``LMPL``, written by ``sasse train
+    --keep-stats``) takes a dataset folder's frames into the map too: their map features
+    are extracted once (``n_jobs`` processes), their pool built with the dataset's own
+    source (depth, a COLMAP model's points, triangulation among the new frames), merged
+    into the kept pool and the map selected again at its count and PQ layout within its
+    bytes (:func:`_extend_map`); the merged pool is stored again.
+
+    Refused before any extraction unless ``force`` (:class:`ForeignFramesError`):
     frames of another scene (the model's META ``dataset`` against the store manifest's
     ``dataset`` or the dataset folder's name; unknown on either side: not checked); a
     store made with another descriptor or codebook (its manifest's ``params``, which
     hold ``fitted_sha256``, the SHA-256 of the descriptor section, against the model's
-    own descriptor), or a store without ``params`` for a model that has a descriptor;
-    a model with a landmark map, which update cannot extend.  With ``force`` the
-    landmark map is kept as it was."""
+    own descriptor), or a store without ``params`` for a model that has a descriptor.
+    For a model with a map (:class:`MapUpdateError`; with ``force`` the map is kept as
+    it is): a store (no local features), a model without its pool, a map of a user's
+    feature kind, a dataset of another camera, or without a camera or landmark source."""
+    from sasse.datasets import load_dataset
     from sasse.estimator import SASSE, check_rows
     from sasse.localizer import Localizer
     from sasse.pose import as_poses
     from sasse.scale.store import StoreError
 
+    say = log or (lambda *_: None)
     model_path = Path(os.fspath(model_path))
     loc = Localizer.load(model_path)
     ts = stats_from_model(loc.core, model_path)
+    kept = pool_from_model(loc.core)
+    plan = train = None
     try:
         st = DescriptorStore(new)
     except StoreError:
         if not Path(os.fspath(new)).is_dir() or (Path(os.fspath(new)) / "manifest.json").exists():
             raise
-        from sasse.datasets import load_dataset
-        from sasse.scale.extract import store_from_dataset
-
+        ds = load_dataset(new)
+        train = ds.split("train")
         if not force:
-            _check_new_frames(loc, new, load_dataset(new).name, None, from_store=False)
-        st = store_from_dataset(new, loc, store_dir=f"{model_path}.update.store", client=client,
-                                progress=progress, log=log)
+            _check_new_frames(loc, new, ds.name, None, from_store=False)
+        st = None
     else:
         if not force:
             _check_new_frames(loc, new, st.dataset, st.params, from_store=True)
+    if loc.landmarks is not None:
+        try:
+            plan = _map_plan(model_path, loc, kept, new, train)
+        except MapUpdateError as e:
+            if not force:
+                raise
+            say(f"--force: {e.what.split('; ')[0]}; the map is kept as it is")
+    if st is None:
+        from sasse.scale.extract import store_from_dataset
+
+        st = store_from_dataset(new, loc, store_dir=f"{model_path}.update.store", client=client,
+                                progress=progress, log=log)
     d = loc.core.dim
     if st.dim != d:
         raise ValueError(f"{st.root}: descriptors of d = {st.dim}, the model's d = {d}")
@@ -264,22 +448,33 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None, 
         meta.pop(key, None)
     target = Path(os.fspath(out)) if out is not None else model_path
     updated = Localizer(est, loc.descriptor)
-    if loc.landmarks is not None:                   # only with force: the map as it was
+    pool_out, mapped = None, None
+    if plan is not None:
+        lm, pool_out, mapped = _extend_map(loc, kept, train, *plan, n_jobs=n_jobs, progress=progress, log=log)
+        updated.set_landmarks(lm)
+        if isinstance(meta.get("map_search"), dict):
+            meta["map_search"] = {**meta["map_search"], "landmarks": len(lm), "map_bytes": mapped["map_bytes"]}
+    elif loc.landmarks is not None:                 # only with force: the map (and its pool) as they were
         updated.set_landmarks(loc.landmarks)
+        if kept is not None:
+            body = next(b for t, b in loc.core.extra_sections.items()
+                        if (t.encode() if isinstance(t, str) else t) == POOL_TAG)
+            pool_out = (POOL_TAG, bytes(body), 0)
     path = save_with_stats(updated, target, dtype=loc.core.storage, metadata=meta,
-                           dataset=loc.core.metadata.get("dataset"))
+                           dataset=loc.core.metadata.get("dataset"), pool=pool_out)
     return {"model": str(path), "added": len(st), "total": int(ts.labels.size), "clamped": clamped,
-            "per_part": [int(s.n) for s in ts.stats], "estimator": est}
+            "per_part": [int(s.n) for s in ts.stats], "estimator": est, "map": mapped}
 
 
 def strip(model_path, out=None) -> dict:
-    """Remove the ``STAT`` section (every other section kept byte for byte by the C++
-    container, ``_core.without_sections``, which validates the file first); writes
-    ``out`` (default: in place, atomically).  Returns the sizes."""
+    """Remove the sections kept for updates (:data:`UPDATE_TAGS`: ``STAT``, ``LMPL``;
+    every other section kept byte for byte by the C++ container,
+    ``_core.without_sections``, which validates the file first); writes ``out``
+    (default: in place, atomically).  Returns the sizes."""
     model_path = Path(os.fspath(model_path))
     model_io.load(model_path)                      # path errors and the size cap, as every load names them
     data = model_path.read_bytes()
-    stripped = _core.without_sections(data, [STAT_TAG.decode()], os.fspath(model_path))
+    stripped = _core.without_sections(data, [t.decode() for t in UPDATE_TAGS], os.fspath(model_path))
     target = Path(os.fspath(out)) if out is not None else model_path
     model_io._atomic_write(target, stripped)
     model_io.load(target)
