@@ -456,8 +456,8 @@ def voxel_dedupe(positions, descriptors, frames, voxel: float = 0.02, *, weights
     descriptors (M, D) medoid per cell, frames: list of M arrays of observing frames);
     cells in the order of their integer keys ``floor(position / voxel)``.  ``weights``
     (N,): the observations each row stands for (the rows of pools being merged,
-    :func:`merge_pools`): the position is the weighted mean, the descriptor the row's
-    nearest the weighted mean descriptor (ties: the first row).  ``counts``: also return
+    :func:`merge_pools`): the position is the weighted mean, the descriptor that of the
+    row standing for the most observations (ties: the first).  ``counts``: also return
     the observations per cell (M,) int, the sum of the weights."""
     positions = np.asarray(positions, float)
     if not (voxel > 0):
@@ -485,7 +485,7 @@ def voxel_dedupe(positions, descriptors, frames, voxel: float = 0.02, *, weights
         else:
             wc = w[c]
             P[k] = (wc[:, None] * positions[c]).sum(0) / wc.sum()
-            D[k] = d[np.argmin(((d - (wc[:, None] * d).sum(0) / wc.sum()) ** 2).sum(1))]
+            D[k] = d[np.argmax(wc)]
             C[k] = int(wc.sum())
         F.append(np.unique(np.concatenate([frames[i] for i in c])))
     return (P, D, F, C) if counts else (P, D, F)
