@@ -47,6 +47,17 @@ def _split(root, seqs, src, name="scene", frames=None, depth=True, intrinsics=No
     return out
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """scikit-learn's k-means (the PQ codebooks, the VLAD codebook) in one OpenMP thread:
+    its threads contend on a busy machine (train_pq of 2,000 landmarks, PQ 16 x 6: 19.8 s
+    against 2.4 s in one thread at load 7); the results are not what is compared here."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        yield
+
+
 @pytest.fixture(scope="module")
 def hall(tmp_path_factory):
     from sasse.datasets.render import render_dataset

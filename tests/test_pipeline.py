@@ -99,6 +99,15 @@ def test_the_store_route_builds_the_same_landmark_map(scene, tmp_path, capsys):
     assert [(t, bytes(body)) for t, body, *_ in la.landmarks.sections()] == \
         [(t, bytes(body)) for t, body, *_ in lb.landmarks.sections()]
     assert "STAT" in model_io.describe(b)["extra_sections"]
+    # the pool the map was selected from is kept for `sasse update` (LMPL), on the frames
+    # and at the count the map search chose
+    from sasse.scale.incremental import pool_from_model
+
+    (P, D, F, raw, C), kept = pool_from_model(model_io.load(b))
+    assert kept["n_frames"] == 60 and kept["n_landmarks"] >= len(lb.landmarks) and kept["source"] == "depth"
+    assert (kept["pq_m"], kept["pq_bits"]) == tuple(mb["map_search"]["pq"]) and len(P) >= len(lb.landmarks)
+    assert kept["map_bytes"] == mb["map_search"]["budget_bytes"] >= model_io.sections_bytes(lb.landmarks.sections())
+    assert "LMPL" not in model_io.describe(a)["extra_sections"]
     assert_same_predictions(a, b)
 
 

@@ -275,7 +275,7 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
 
 
 def fixed_map(tr, source, est, desc, locals_, map_kw, *, map_budget=None, seed=0, n_jobs=1, log=print,
-              keep=None) -> tuple:
+              pool_out=None) -> tuple:
     """``(LandmarkMapData, map_search metadata or None)``: the landmark map of a training
     split whose SASSE part is already chosen, on every training route.  ``map_budget``:
     the map's count and PQ layout chosen on validation by the one map search
@@ -285,12 +285,12 @@ def fixed_map(tr, source, est, desc, locals_, map_kw, *, map_budget=None, seed=0
     fitted on the fit frames of the one validation rule.  ``locals_``: the descriptor's
     local features of every training frame when they are the map's (``map_kw`` holds the
     map's features); without them, or with too few frames to validate, the builder's
-    default map and the header's query options, said in one line.  ``keep``: a dict that
+    default map and the header's query options, said in one line.  ``pool_out``: a dict that
     receives the pool the map was selected from and its settings (for ``sasse update``)."""
     from sasse.landmarks.budget import select_map
 
     if map_budget is not None:
-        lm, rep = select_map(tr, map_budget, source=source, seed=seed, n_jobs=n_jobs, keep=keep, **map_kw)
+        lm, rep = select_map(tr, map_budget, source=source, seed=seed, n_jobs=n_jobs, pool_out=pool_out, **map_kw)
         c = rep["chosen"]
         log(f"landmarks ({rep['source']}): {c['n']} landmarks, PQ {c['m']} x {c['bits']} bits, {c['bytes']:,} "
             f"bytes (budget {rep['budget_bytes']:,}, chosen on {rep['validation_frames']} validation frames)")
@@ -302,7 +302,7 @@ def fixed_map(tr, source, est, desc, locals_, map_kw, *, map_budget=None, seed=0
     else:
         try:
             lm, rep = _fixed_map_search(tr, est, desc, locals_, source, seed=seed,
-                                        map_kw={**map_kw, "n_jobs": n_jobs, "keep": keep})
+                                        map_kw={**map_kw, "n_jobs": n_jobs, "pool_out": pool_out})
         except ValueError as e:          # too few frames or landmarks to carve validation
             why = str(e)
     if why is None:
@@ -312,7 +312,7 @@ def fixed_map(tr, source, est, desc, locals_, map_kw, *, map_budget=None, seed=0
 
     log(f"{why}: the builder's default map; the query's candidate mode and acceptance stay the header's (not "
         f"chosen on validation)")
-    return build_for_dataset(tr, source, log=log, seed=seed, keep=keep, **map_kw)[0], None
+    return build_for_dataset(tr, source, log=log, seed=seed, pool_out=pool_out, **map_kw)[0], None
 
 
 def _fixed_map_search(tr, est, desc, locals_, source, *, seed, map_kw):

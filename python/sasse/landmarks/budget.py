@@ -297,7 +297,7 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
                sasse_shares=SASSE_SHARES, count_fractions=COUNT_FRACTIONS, modes=None,
                keep_layouts: int = KEEP_LAYOUTS, priors=None, metadata=None, dataset=None, select_kw=None,
                n_jobs: int = 1, cache_dir=None, refit_chosen: bool = True, first_rung: int = FIRST_RUNG,
-               keep_final: int = KEEP_FINAL, keep=None):
+               keep_final: int = KEEP_FINAL, pool_out=None):
     """The one validation search over map settings, within ``budget_bytes`` on disk (int
     or ``"256KB"``): ``(map, report)``.
 
@@ -321,7 +321,7 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
     features : precomputed :func:`~sasse.landmarks.build.rootsift` per training frame.
     pools : a dict that keeps the landmark pools (keys ``fit``, ``all``) between calls on
         the same frames, features and source (a budget sweep builds them once).
-    keep : a dict that receives the pool of every training frame the map is selected from
+    pool_out : a dict that receives the pool of every training frame the map is selected from
         and the selection's settings (:func:`sasse.landmarks.build.keep_pool`; for
         ``sasse update``).
 
@@ -345,7 +345,6 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
     was chosen), ``candidates`` (one row per setting with its validation score), ``split``
     and ``seconds``.  ValueError when no setting fits the budget.
     """
-    from sasse import model_io
     from sasse.landmarks.acceptance import OUTCOME_KEYS, FrameOutcomes, choose_acceptance, matching_outcomes
     from sasse.landmarks.build import keep_pool, landmark_pool, rootsift
 
@@ -561,12 +560,12 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
         limit = budget - (localizer_file_bytes(loc.estimator, loc.descriptor, metadata=metadata, dataset=dataset)
                           + SELECTION_META_BYTES + MAP_META_BYTES)
         report.update(localizer=loc, selection=sel)
-    if "all" not in pools or (keep is not None and len(pools["all"]) < 5):
+    if "all" not in pools or (pool_out is not None and len(pools["all"]) < 5):
         pools["all"] = landmark_pool(feats, poses, seqs, intr, source=src, voxel=voxel, counts=True, **kw)
     pool = pools["all"]
     n = int(frac * min(landmarks_for_budget(limit, chosen.pq_m, chosen.pq_bits), len(pool[0])))
     data, stats, nbytes = build(pool, T, n, chosen.pq_m, chosen.pq_bits, limit)
-    keep_pool(keep, pool, T, source=src, n_landmarks=n, pq_m=chosen.pq_m, pq_bits=chosen.pq_bits,
+    keep_pool(pool_out, pool, T, source=src, n_landmarks=n, pq_m=chosen.pq_m, pq_bits=chosen.pq_bits,
               min_per_frame=min_per_frame, max_features=max_features, seed=seed, voxel=voxel, map_bytes=limit)
     if descriptor is not None:
         report["localizer"].set_landmarks(data)

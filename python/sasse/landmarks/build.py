@@ -665,7 +665,7 @@ def map_from_pool(pool, n_frames: int, intrinsics: dict, *, n_landmarks: int = 2
 def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "depth", depths=None, sfm=None,
               n_landmarks: int = 2000, pq_m: int = 16, pq_bits: int = 6, max_features: int = 1000,
               voxel: float = 0.02, min_per_frame: int = 20, seed: int = 0, features=None, feature=None,
-              keep=None):
+              pool_out=None):
     """A :class:`~sasse.landmarks.mapfile.LandmarkMapData` from training frames.
 
     images: T paths or arrays; poses (T, 7); sequences (T,); intrinsics: fx, fy, cx, cy,
@@ -675,7 +675,7 @@ def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "dept
     output per frame (else extracted here), or with ``feature`` (a user's kind,
     :class:`sasse.features.hloc.UserKind`) the user's own (keypoints (n_i, 2) pixels,
     descriptors (n_i, D); binary as 0 / 1 bits: :func:`sasse.features.hloc.user_features`
-    / :func:`~sasse.features.hloc.read_features`).  ``keep``: a dict that receives the
+    / :func:`~sasse.features.hloc.read_features`).  ``pool_out``: a dict that receives the
     pool and the settings of the selection (:func:`keep_pool`; the map's RootSIFT only).
     Returns (map, stats dict).
     """
@@ -701,24 +701,24 @@ def build_map(images, poses, sequences, intrinsics: dict, *, source: str = "dept
         from sasse.landmarks.budget import map_bytes
         from sasse.model_io import sections_bytes
 
-        keep_pool(keep, pool, len(poses), source=source, n_landmarks=n_landmarks, pq_m=pq_m, pq_bits=pq_bits,
+        keep_pool(pool_out, pool, len(poses), source=source, n_landmarks=n_landmarks, pq_m=pq_m, pq_bits=pq_bits,
                   min_per_frame=min_per_frame, max_features=max_features, seed=seed, voxel=voxel,
                   map_bytes=max(map_bytes(n_landmarks, pq_m, pq_bits), sections_bytes(data.sections())))
     return data, {"source": source, **stats}
 
 
-def keep_pool(keep, pool, n_frames: int, *, source, n_landmarks, pq_m, pq_bits, min_per_frame, max_features, seed,
+def keep_pool(out, pool, n_frames: int, *, source, n_landmarks, pq_m, pq_bits, min_per_frame, max_features, seed,
               voxel, map_bytes) -> None:
-    """Into the dict ``keep`` (nothing when None): ``pool`` (a :func:`landmark_pool` with
+    """Into the dict ``out`` (nothing when None): ``pool`` (a :func:`landmark_pool` with
     counts) and ``settings``, what a later selection from it needs to give a map of the
     same layout within ``map_bytes`` on disk (``sasse update``: the file's ``LMPL``
     section, sasse.scale.incremental)."""
-    if keep is None:
+    if out is None:
         return
     if len(pool) != 5:
         raise ValueError("keep_pool needs a pool with its counts (landmark_pool(..., counts=True))")
-    keep["pool"] = pool
-    keep["settings"] = {"n_frames": int(n_frames), "source": source, "n_landmarks": int(n_landmarks),
+    out["pool"] = pool
+    out["settings"] = {"n_frames": int(n_frames), "source": source, "n_landmarks": int(n_landmarks),
                         "pq_m": int(pq_m), "pq_bits": int(pq_bits), "min_per_frame": int(min_per_frame),
                         "max_features": int(max_features), "seed": int(seed), "voxel": float(voxel),
                         "map_bytes": int(map_bytes)}

@@ -358,7 +358,7 @@ def train_scaled(dataset_path, out, *, descriptor, estimator=None, scheduler="au
     kept = {} if keep_stats else None              # the map's pool, kept for `sasse update`
     if landmarks != "none":
         lm, search_meta = build_landmarks(tr, landmarks, descriptor, estimator=est, map_budget=map_budget, seed=seed,
-                                          n_jobs=n_jobs, progress=progress, log=log, keep=kept)
+                                          n_jobs=n_jobs, progress=progress, log=log, pool_out=kept)
         loc.set_landmarks(lm)
     meta = {"descriptor_name": descriptor_name, **source_meta}
     if landmarks != "none" and search_meta is not None:
@@ -375,13 +375,13 @@ def train_scaled(dataset_path, out, *, descriptor, estimator=None, scheduler="au
 
 
 def build_landmarks(train, source, descriptor, *, estimator=None, map_budget=None, seed=0, n_jobs=1,
-                    cache_dir=None, progress=False, log=print, keep=None) -> tuple:
+                    cache_dir=None, progress=False, log=print, pool_out=None) -> tuple:
     """``(LandmarkMapData, map_search metadata or None)`` of a training split as
     :func:`sasse.workflow.train` builds them for a fixed configuration
     (:func:`sasse.workflow.fixed_map`): from the descriptor's own RootSIFT when it is
     ``vlad-rootsift-map`` (one extraction, the query's features), else the map's own;
     ``estimator``: the fixed configuration whose priors choose the query's candidate mode
-    and acceptance on validation; ``keep``: a dict that receives the map's pool and its
+    and acceptance on validation; ``pool_out``: a dict that receives the map's pool and its
     settings (:func:`sasse.landmarks.build.keep_pool`)."""
     from sasse.workflow import fixed_map
 
@@ -396,4 +396,4 @@ def build_landmarks(train, source, descriptor, *, estimator=None, map_budget=Non
                   "max_features": descriptor.local.max_features}
         locals_ = [f.descriptors for f, _ in ex.descriptors]
     return fixed_map(train, source, estimator, descriptor, locals_, map_kw,
-                     map_budget=map_budget, seed=seed, n_jobs=n_jobs, log=log, keep=keep)
+                     map_budget=map_budget, seed=seed, n_jobs=n_jobs, log=log, pool_out=pool_out)
