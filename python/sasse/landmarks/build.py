@@ -423,18 +423,6 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
     return np.array([x for _, x, _ in out]), [t for _, _, t in out]
 
 
-def _pad_views(tracks):
-    """(frames (N, v), keypoints (N, v), weights (N, v)) of N tracks padded to their
-    longest (padding: frame 0, keypoint 0, weight 0)."""
-    v = max(len(t[0]) for t in tracks)
-    fr = np.zeros((len(tracks), v), int)
-    kp = np.zeros((len(tracks), v), int)
-    w = np.zeros((len(tracks), v))
-    for i, (f, k) in enumerate(tracks):
-        fr[i, :len(f)], kp[i, :len(k)], w[i, :len(f)] = f, k, 1.0
-    return fr, kp, w
-
-
 def extend_tracks(X, tracks, features, poses, sequences, K, *, window: int = 12, radius: float = 3.0,
                   max_reprojection: float = 1.5):
     """Tracks continued into the frames their points were not matched in, then
@@ -466,52 +454,46 @@ def extend_tracks(X, tracks, features, poses, sequences, K, *, window: int = 12,
         medoid.append(m)
         reach[i] = np.sqrt(((d - m) ** 2).sum(1).max())
     medoid = np.stack(medoid)
-    # candidate (track, frame): within the window of a view, in that view's sequence
+    # candidate (track, frame f): a view within the window of f, in f's sequence, and no
+    # view at f yet; frame by frame, from the views sorted by frame
     lens = np.array([len(t[0]) for t in tracks])
     tk = np.repeat(np.arange(N), lens)
     g = np.concatenate([t[0] for t in tracks])
-    off = np.arange(-window, window + 1)
-    cf = (g[:, None] + off[None]).ravel()
-    ck = np.repeat(tk, len(off))
-    gg = np.repeat(g, len(off))
-    ok = (cf >= 0) & (cf < T)
-    ok[ok] &= seq[cf[ok]] == seq[gg[ok]]
-    code = np.unique(ck[ok] * T + cf[ok])
-    code = code[~np.isin(code, tk * T + g)]                       # frames the track already holds
-    ck, cf = code // T, code % T
+    by_frame = np.argsort(g, kind="stable")
+    gs, ts = g[by_frame], tk[by_frame]
+    starts = np.searchsorted(gs, np.arange(T + 1))
     held = set(zip(g.tolist(), np.concatenate([t[1] for t in tracks]).tolist()))
     from scipy.spatial import cKDTree
 
-    add_k, add_f, add_j, add_px = [], [], [], []
-    order = np.argsort(cf, kind="stable")
-    bounds = np.flatnonzero(np.r_[True, np.diff(cf[order]) != 0, True])
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        rows = order[a:b]
-        f = int(cf[rows[0]])
+    add_k, add_f, add_j = [], [], []
+    for f in range(T):
         kp, desc = features[f]
-        if len(kp) == 0:
+        lo, hi = starts[max(0, f - window)], starts[min(T, f + window + 1)]
+        if len(kp) == 0 or lo == hi:
             continue
-        p = X[ck[rows]] @ Pm[f, :, :3].T + Pm[f, :, 3]
+        cand = np.unique(ts[lo:hi][seq[gs[lo:hi]] == seq[f]])
+        cand = cand[~np.isin(cand, ts[starts[f]:starts[f + 1]])]
+        if not len(cand):
+            continue
+        p = X[cand] @ Pm[f, :, :3].T + Pm[f, :, 3]
         front = p[:, 2] > 1e-9
-        rows, p = rows[front], p[front]
-        if not len(rows):
+        cand, p = cand[front], p[front]
+        if not len(cand):
             continue
         uv = p[:, :2] / p[:, 2:]
         dist, j = cKDTree(np.asarray(kp, float).reshape(-1, 2)).query(uv, distance_upper_bound=radius)
         hit = np.isfinite(dist)
-        rows, dist, j = rows[hit], dist[hit], j[hit]
-        if not len(rows):
+        cand, dist, j = cand[hit], dist[hit], j[hit]
+        if not len(cand):
             continue
-        dd = np.sqrt(((np.asarray(desc, np.float32)[j] - medoid[ck[rows]]) ** 2).sum(1))
-        good = dd <= reach[ck[rows]] + 1e-6
-        good &= np.array([(f, int(x)) not in held for x in j], bool)
-        rows, dist, j = rows[good], dist[good], j[good]
+        dd = np.sqrt(((np.asarray(desc, np.float32)[j] - medoid[cand]) ** 2).sum(1))
+        good = (dd <= reach[cand] + 1e-6) & np.array([(f, int(x)) not in held for x in j], bool)
+        cand, dist, j = cand[good], dist[good], j[good]
         o = np.lexsort((dist, j))                                    # one track per keypoint: the nearest
         first = o[np.r_[True, j[o][1:] != j[o][:-1]]] if len(o) else o
-        add_k.append(ck[rows[first]])
+        add_k.append(cand[first])
         add_f.append(np.full(len(first), f))
         add_j.append(j[first])
-        add_px.append(dist[first])
     if not add_k:
         return X, tracks
     add_k, add_f, add_j = np.concatenate(add_k), np.concatenate(add_f), np.concatenate(add_j)
@@ -522,33 +504,37 @@ def extend_tracks(X, tracks, features, poses, sequences, K, *, window: int = 12,
     ends = np.r_[cuts[1:], len(by)]
     new_tracks = [(np.r_[tracks[k][0], add_f[by[a:b]]], np.r_[tracks[k][1], add_j[by[a:b]]])
                   for k, a, b in zip(grown, cuts, ends)]
-    own = np.array([len(tracks[k][0]) for k in grown])
-    fr, kpi, w = _pad_views(new_tracks)
-    kp_all = np.zeros(fr.shape + (2,))
-    for i, (f_, k_) in enumerate(new_tracks):
-        kp_all[i, :len(f_)] = np.stack([features[a][0][b] for a, b in zip(f_, k_)])
-    Ps = Pm[fr]
-    is_own = np.arange(fr.shape[1])[None] < own[:, None]
-    todo = np.arange(len(grown))
-    Xn = np.full((len(grown), 3), np.nan)
-    while len(todo):
-        Xn[todo] = _triangulate_batch(Ps[todo], kp_all[todo], w[todo])
-        err = _reprojection(Ps[todo], Xn[todo], kp_all[todo], w[todo])
-        added_err = np.where(is_own[todo] | (w[todo] == 0), -1.0, err)
-        worst = added_err.argmax(1)
-        bad = added_err[np.arange(len(todo)), worst] > max_reprojection
-        todo, worst = todo[bad], worst[bad]
-        w[todo, worst] = 0.0
-    err = _reprojection(Ps, Xn, kp_all, w)
-    keep_new = np.isfinite(Xn).all(1) & (np.where(w > 0, err, 0.0).max(1) <= max_reprojection) \
-        & ((w > 0) & ~is_own).any(1)
     X = X.copy()
     tracks = list(tracks)
-    for i in np.flatnonzero(keep_new):
-        k = grown[i]
-        v = w[i] > 0
-        X[k] = Xn[i]
-        tracks[k] = np.stack([fr[i, v], kpi[i, v]])
+    # re-triangulated per number of views (a padded batch of every track would hold the
+    # longest track's length for each: gigabytes for a room's tracks of hundreds of views)
+    lens = np.array([len(t[0]) for t in new_tracks])
+    for v in np.unique(lens):
+        sel = np.flatnonzero(lens == v)
+        fr = np.stack([new_tracks[i][0] for i in sel])
+        kpi = np.stack([new_tracks[i][1] for i in sel])
+        uv = np.stack([np.stack([features[a][0][b] for a, b in zip(f_, k_)]) for f_, k_ in zip(fr, kpi)])
+        Ps = Pm[fr]
+        w = np.ones(fr.shape)
+        is_own = np.arange(v)[None] < np.array([len(tracks[grown[i]][0]) for i in sel])[:, None]
+        todo = np.arange(len(sel))
+        Xn = np.full((len(sel), 3), np.nan)
+        while len(todo):
+            Xn[todo] = _triangulate_batch(Ps[todo], uv[todo], w[todo])
+            err = _reprojection(Ps[todo], Xn[todo], uv[todo], w[todo])
+            added_err = np.where(is_own[todo] | (w[todo] == 0), -1.0, err)
+            worst = added_err.argmax(1)
+            bad = added_err[np.arange(len(todo)), worst] > max_reprojection
+            todo, worst = todo[bad], worst[bad]
+            w[todo, worst] = 0.0
+        err = _reprojection(Ps, Xn, uv, w)
+        keep_new = np.isfinite(Xn).all(1) & (np.where(w > 0, err, 0.0).max(1) <= max_reprojection) \
+            & ((w > 0) & ~is_own).any(1)
+        for i in np.flatnonzero(keep_new):
+            k = grown[sel[i]]
+            m = w[i] > 0
+            X[k] = Xn[i]
+            tracks[k] = np.stack([fr[i, m], kpi[i, m]])
     return X, tracks
 
 

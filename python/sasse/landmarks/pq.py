@@ -37,12 +37,19 @@ def train_pq(X, m: int, nbits: int = 8, *, seed: int = 0, max_iter: int = 25) ->
         raise ValueError(f"X needs at least 2**nbits = {ks} rows, got {n}")
     if not np.isfinite(X).all():
         raise ValueError("X must be finite")
+    from threadpoolctl import threadpool_limits
+
     dsub = d // m
     C = np.empty((m, ks, dsub), np.float32)
-    for j in range(m):
-        sub = X[:, j * dsub:(j + 1) * dsub]
-        km = KMeans(n_clusters=ks, n_init=1, max_iter=max_iter, random_state=seed + j).fit(sub)
-        C[j] = km.cluster_centers_
+    # One OpenMP thread: sub-spaces of a few dimensions are too small to share, and
+    # scikit-learn's spinning threads made a codebook 8x slower on a busy 2-core
+    # machine (2.4 s against 19.8 s for 2,000 x 128, PQ 16 x 6); the codebook is then
+    # the same whatever the machine's core count.
+    with threadpool_limits(limits=1, user_api="openmp"):
+        for j in range(m):
+            sub = X[:, j * dsub:(j + 1) * dsub]
+            km = KMeans(n_clusters=ks, n_init=1, max_iter=max_iter, random_state=seed + j).fit(sub)
+            C[j] = km.cluster_centers_
     return C.astype(np.float16)
 
 
