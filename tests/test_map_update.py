@@ -305,3 +305,79 @@ def test_the_reader_refuses_a_damaged_pool(hall):
             _core.validate_sections({**secs, "LMPL": bad})
     with pytest.raises(_core.FormatError, match=r"'LMPL' section: expected the landmark map it was selected for"):
         _core.validate_sections({"LMPL": secs["LMPL"]})
+
+
+# ------------------------------------------------------------------ hostile inputs to update
+def _with_pool(data: bytes, body: bytes) -> bytes:
+    """The model file ``data`` with its LMPL body replaced (LMPL is the last section the
+    writer emits), the section length, payload size and both CRCs made consistent, so
+    the bytes reach the section parsers."""
+    import struct
+    import zlib
+
+    at, length = next((e[2], e[3]) for e in _core.list_sections(data) if e[0] == "LMPL")
+    assert at + 16 + length + (-length % 8) == len(data)
+    b = bytearray(data[:at]) + b"LMPL" + struct.pack("<IQ", 0, len(body)) + body + b"\0" * (-len(body) % 8)
+    struct.pack_into("<QI", b, 32, len(b) - 64, zlib.crc32(bytes(b[64:])))
+    struct.pack_into("<I", b, 60, zlib.crc32(bytes(b[:60])))
+    return bytes(b)
+
+
+def _refused(args, model, out, pattern, capsys):
+    before = model.read_bytes()
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("sasse update: error: ") and "Traceback" not in err, err
+    assert re.search(pattern, err.strip()), err
+    assert model.read_bytes() == before and (out is None or not out.exists())
+
+
+def test_images_of_another_size_than_the_camera_are_refused(hall, capsys):
+    """A dataset whose camera file says the map's camera (320 x 240) while its images are
+    640 x 480: the keypoints would be back-projected through the wrong camera and the
+    map take landmarks that are nowhere (was: accepted, 8 of 8 frames "covered").
+    Refused naming the first image and both sizes; --force keeps the map."""
+    from sasse import load
+
+    root = hall["root"]
+    big = _split(root / "big", [3], hall["full"], frames=2)
+    for f in sorted(big.glob("seq-03/*.png")):
+        im = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        cv2.imwrite(str(f), cv2.resize(im, (2 * W, 2 * H), interpolation=cv2.INTER_NEAREST))
+    out = root / "big.sasse"
+    _refused(["update", str(hall["m"]), str(big), "-o", str(out), "-q"], hall["m"], out,
+             r"seq-03/frame-000000\.color\.png: the image is 640 x 480 pixels \(2 of the 2 new images\), the dataset's "
+             r"camera, the map's 'PINHOLE 320 240 262\.5 262\.5 159\.5 119\.5', is 320 x 240; .*or pass --force",
+             capsys)
+    assert main(["update", str(hall["m"]), str(big), "-o", str(out), "--force", "-q"]) == 0
+    kept, forced = load(hall["m"]).landmarks, load(out).landmarks
+    np.testing.assert_array_equal(kept.codes, forced.codes)
+    np.testing.assert_array_equal(kept.positions16, forced.positions16)
+
+
+def test_a_path_that_is_neither_a_folder_nor_a_store_is_named(hall, capsys):
+    """A dataset path that does not exist or is a file (was: 'nope/manifest.json: no
+    descriptor store here (manifest.json missing)', about a store the user never named)."""
+    root = hall["root"]
+    _refused(["update", str(hall["m"]), str(root / "nope"), "-q"], hall["m"], None,
+             re.escape(f"{root / 'nope'}: No such file or directory") + "$", capsys)
+    _refused(["update", str(hall["m"]), str(hall["u"]), "-q"], hall["m"], None,
+             re.escape(f"{hall['u']}: Not a directory: expected a dataset folder or a descriptor store") + "$", capsys)
+
+
+def test_a_pool_of_more_frames_than_the_statistics_is_refused(hall, tmp_path, capsys):
+    """LMPL's n_frames is bounded by u32 only in the reader; the pool numbers training
+    frames, so it cannot exceed STAT's count.  n_frames = 2^32 - 1 made the update
+    allocate per-frame arrays of 32 GiB (was: 'internal error (MemoryError ...) This is
+    a bug'); refused before extraction, naming the section and both counts."""
+    from sasse.scale.incremental import pool_from_model, pool_section
+
+    pool, settings = pool_from_model(model_io.load(hall["m"]))
+    bad = tmp_path / "frames.sasse"
+    bad.write_bytes(_with_pool(hall["m"].read_bytes(), pool_section(pool, {**settings, "n_frames": 2**32 - 1})[1]))
+    model_io.load(bad)                              # a valid file for the reader
+    out = tmp_path / "o.sasse"
+    _refused(["update", str(bad), str(hall["new"]), "-o", str(out), "-q"], bad, out,
+             r"frames\.sasse: byte \d+: 'LMPL' section: n_frames: expected at most the 16 training frames of the STAT "
+             r"section, found 4,294,967,295; the landmark pool is damaged", capsys)

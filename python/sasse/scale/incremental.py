@@ -37,6 +37,7 @@ Both sections are for updates only: ``sasse strip`` removes them.
 """
 from __future__ import annotations
 
+import errno
 import json
 import os
 import struct
@@ -258,13 +259,15 @@ def _same_camera(a: dict, b: dict) -> bool:
         and np.allclose(np.asarray(a["params"], float), np.asarray(b["params"], float), rtol=1e-9, atol=0)
 
 
-def _map_plan(model_path, loc, kept, new, train):
+def _map_plan(model_path, loc, kept, new, train, stat_frames):
     """How :func:`update` extends the model's map with the training frames ``train`` of
     the dataset folder ``new`` (None: a store): ``(source, pool kwargs)`` of
     :func:`sasse.landmarks.build.dataset_sources`.  Raises :class:`MapUpdateError`
     before any extraction: a store (global descriptors only), a model without its pool
-    (``LMPL``), a map of a user's feature kind, a dataset without a camera or of another
-    camera than the map's, a dataset without any landmark source."""
+    (``LMPL``), a pool numbering more frames than ``stat_frames`` (the ``STAT`` section's:
+    the pool's frames are training frames), a map of a user's feature kind, a dataset
+    without a camera or of another camera than the map's, a dataset without any landmark
+    source."""
     from sasse.landmarks.build import choose_source, dataset_sources, landmark_camera
     from sasse.landmarks.mapfile import MAP_FEATURES, camera_dict
 
@@ -277,6 +280,13 @@ def _map_plan(model_path, loc, kept, new, train):
         raise MapUpdateError(model_path, f"{what} has no landmark pool (LMPL section) to extend: the model was "
                                          f"written before `sasse train --keep-stats` kept it; train it again with "
                                          f"--keep-stats, {_KEEP_MAP}")
+    if int(kept[1]["n_frames"]) > stat_frames:
+        # The reader bounds n_frames by u32 only; an update allocates per-frame arrays.
+        at = next((e[2] for e in _core.list_sections(model_path.read_bytes()) if e[0] == POOL_TAG.decode()), 0)
+        raise MapUpdateError(model_path, f"byte {at}: 'LMPL' section: n_frames: expected at most the "
+                                         f"{stat_frames:,} training frames of the STAT section, found "
+                                         f"{int(kept[1]['n_frames']):,}; the landmark pool is damaged: train it "
+                                         f"again with --keep-stats, {_KEEP_MAP}")
     if lm.feature not in MAP_FEATURES:
         raise MapUpdateError(model_path, f"{what} is of the user's feature kind {lm.feature!r}, which sasse cannot "
                                          f"extract from the new images; {_KEEP_MAP}")
@@ -310,6 +320,15 @@ def _extend_map(loc, kept, train, source, inputs, *, n_jobs=1, progress=False, l
     old, s = kept
     ex = extract(train.image_paths, QueryFeatureExtractor(LocalFeatures(lm.feature, int(s["max_features"]))),
                  n_jobs=n_jobs, progress=progress, progress_desc="map features")
+    # The keypoints are back-projected through the map's camera: an image of another size
+    # than the camera the dataset declares would put its landmarks anywhere.
+    size = (int(lm.intrinsics["width"]), int(lm.intrinsics["height"]))
+    bad = [(p, f.image_size) for p, (f, _) in zip(train.image_paths, ex.descriptors) if tuple(f.image_size) != size]
+    if bad:
+        (path, (w, h)) = bad[0]
+        raise MapUpdateError(path, f"the image is {w} x {h} pixels ({len(bad)} of the {len(train)} new images), the "
+                                   f"dataset's camera, the map's '{lm.camera.to_string()}', is {size[0]} x {size[1]}; "
+                                   f"give the dataset the camera of its images, {_KEEP_MAP}")
     feats = [(f.keypoints, f.descriptors) for f, _ in ex.descriptors]
     add = landmark_pool(feats, train.poses, train.sequences, lm.intrinsics, source=source, voxel=s["voxel"],
                         counts=True, **inputs)
@@ -355,8 +374,10 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None, 
     hold ``fitted_sha256``, the SHA-256 of the descriptor section, against the model's
     own descriptor), or a store without ``params`` for a model that has a descriptor.
     For a model with a map (:class:`MapUpdateError`; with ``force`` the map is kept as
-    it is): a store (no local features), a model without its pool, a map of a user's
-    feature kind, a dataset of another camera, or without a camera or landmark source."""
+    it is): a store (no local features), a model without its pool or with a pool of more
+    frames than its statistics, a map of a user's feature kind, a dataset of another
+    camera, or without a camera or landmark source; after the extraction, images of
+    another size than the dataset's camera."""
     from sasse.datasets import load_dataset
     from sasse.estimator import SASSE, check_rows
     from sasse.localizer import Localizer
@@ -372,7 +393,13 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None, 
     try:
         st = DescriptorStore(new)
     except StoreError:
-        if not Path(os.fspath(new)).is_dir() or (Path(os.fspath(new)) / "manifest.json").exists():
+        where = Path(os.fspath(new))
+        if not where.exists():          # neither a store nor a folder: say so, not "manifest.json missing"
+            raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), os.fspath(new)) from None
+        if not where.is_dir():
+            raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR) + ": expected a dataset folder or a "
+                                     "descriptor store", os.fspath(new)) from None
+        if (where / "manifest.json").exists():
             raise
         ds = load_dataset(new)
         train = ds.split("train")
@@ -384,7 +411,7 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None, 
             _check_new_frames(loc, new, st.dataset, st.params, from_store=True)
     if loc.landmarks is not None:
         try:
-            plan = _map_plan(model_path, loc, kept, new, train)
+            plan = _map_plan(model_path, loc, kept, new, train, int(ts.labels.size))
         except MapUpdateError as e:
             if not force:
                 raise
@@ -450,11 +477,18 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None, 
     updated = Localizer(est, loc.descriptor)
     pool_out, mapped = None, None
     if plan is not None:
-        lm, pool_out, mapped = _extend_map(loc, kept, train, *plan, n_jobs=n_jobs, progress=progress, log=log)
-        updated.set_landmarks(lm)
-        if isinstance(meta.get("map_search"), dict):
-            meta["map_search"] = {**meta["map_search"], "landmarks": len(lm), "map_bytes": mapped["map_bytes"]}
-    elif loc.landmarks is not None:                 # only with force: the map (and its pool) as they were
+        try:
+            lm, pool_out, mapped = _extend_map(loc, kept, train, *plan, n_jobs=n_jobs, progress=progress, log=log)
+        except MapUpdateError as e:                 # the new images' sizes
+            if not force:
+                raise
+            say(f"--force: {e.what.split('; ')[0]}; the map is kept as it is")
+            plan = None
+        else:
+            updated.set_landmarks(lm)
+            if isinstance(meta.get("map_search"), dict):
+                meta["map_search"] = {**meta["map_search"], "landmarks": len(lm), "map_bytes": mapped["map_bytes"]}
+    if plan is None and loc.landmarks is not None:  # only with force: the map (and its pool) as they were
         updated.set_landmarks(loc.landmarks)
         if kept is not None:
             body = next(b for t, b in loc.core.extra_sections.items()
