@@ -381,3 +381,15 @@ def test_a_pool_of_more_frames_than_the_statistics_is_refused(hall, tmp_path, ca
     _refused(["update", str(bad), str(hall["new"]), "-o", str(out), "-q"], bad, out,
              r"frames\.sasse: byte \d+: 'LMPL' section: n_frames: expected at most the 16 training frames of the STAT "
              r"section, found 4,294,967,295; the landmark pool is damaged", capsys)
+
+
+@pytest.mark.xfail(strict=True, reason="the model keeps no identity of its frames (STAT has counts, LMPL frame numbers): "
+                                       "the same frames added again are merged a second time, the pose statistics "
+                                       "and the pool's observations counted twice; refusing them needs the frames' "
+                                       "keys in the file (a format change)")
+def test_the_same_frames_added_twice_are_refused(hall, tmp_path, capsys):
+    """hall['u'] already holds the new sequence (the fixture's update): adding it again
+    should be refused in one line, not double its weight (it is: exit 0, 32 frames)."""
+    out = tmp_path / "twice.sasse"
+    _refused(["update", str(hall["u"]), str(hall["new"]), "-o", str(out), "-q"], hall["u"], out,
+             r"already", capsys)
