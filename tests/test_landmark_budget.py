@@ -208,11 +208,12 @@ def test_the_streamed_depth_pools_are_landmark_pool_of_the_fit_and_all_frames(sc
     fit, _, _ = validation_split(len(tr), tr.sequences)
     got = budget._depth_pools(feats, depths, tr.poses, tr.intrinsics, fit, 0.02)
     want = {"fit": landmark_pool([feats[i] for i in fit], tr.poses[fit], tr.sequences[fit], tr.intrinsics,
-                                 depths=[depths[i] for i in fit]),
-            "all": landmark_pool(feats, tr.poses, tr.sequences, tr.intrinsics, depths=depths)}
+                                 depths=[depths[i] for i in fit], counts=True),
+            "all": landmark_pool(feats, tr.poses, tr.sequences, tr.intrinsics, depths=depths, counts=True)}
     for key in ("fit", "all"):
-        (P, D, F, raw), (P0, D0, F0, raw0) = got[key], want[key]
+        (P, D, F, raw, C), (P0, D0, F0, raw0, C0) = got[key], want[key]
         assert raw == raw0 and len(F) == len(F0) > 0
+        np.testing.assert_array_equal(C, C0)
         np.testing.assert_array_equal(P, P0)
         np.testing.assert_array_equal(D, D0)
         assert all(np.array_equal(a, b) for a, b in zip(F, F0))

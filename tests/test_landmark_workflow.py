@@ -34,6 +34,11 @@ def test_train_with_depth_landmarks_refines_to_centimetres(scene, tmp_path, caps
     acc = search(r"map search: candidate mode '([a-z ]+)', refined when >= (\d+) inliers and inlier ratio >= "
                  r"([\d.]+)", out)
     assert acc is not None, out
+    # the fixed configuration's map had a budget of its own: info compares the map with it
+    # (it compared the whole file, and said "over")
+    meta = Localizer.load(model).core.metadata["map_search"]
+    assert meta["sasse_budget"] is None and meta["map_bytes"] <= meta["budget_bytes"]
+    assert f"map {meta['map_bytes']:,} bytes on disk within its budget of {meta['budget_bytes']:,}" in out, out
     loc = Localizer.load(model)
     opts = loc.default_options.landmarks
     assert (opts.min_inliers, opts.min_inlier_ratio) == (int(acc.group(2)), pytest.approx(float(acc.group(3))))

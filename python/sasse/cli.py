@@ -394,11 +394,20 @@ def _cmd_info(args) -> int:
         acc = ms.get("acceptance")
         acc_text = (f", refined when >= {acc[0]} inliers and inlier ratio >= {acc[1]:g}"
                     if isinstance(acc, list) and len(acc) == 2 else "")
+        if ms.get("sasse_budget") is None:
+            # the map had a budget of its own (--map-budget, or a fixed configuration's map)
+            got = ms.get("map_bytes", 0)
+            split = "the map's own budget"
+            size = (f"map {got:,} bytes on disk {'within' if got <= budget else 'over'} its budget of "
+                    f"{budget:,}")
+        else:
+            split = f"SASSE part <= {ms['sasse_budget']:,} bytes"
+            size = (f"model {info['model_file_bytes']:,} bytes on disk "
+                    f"{'within' if info['model_file_bytes'] <= budget else 'over'} the budget of {budget:,}")
         print(f"  map search: candidate mode '{ms['mode']}'{acc_text}, PQ {'x'.join(map(str, ms.get('pq', [])))}, "
-              f"{ms.get('landmarks', 0):,} landmarks, SASSE part <= {ms.get('sasse_budget') or 0:,} bytes; "
+              f"{ms.get('landmarks', 0):,} landmarks, {split}; "
               f"{ms.get('val_within_5cm_5deg', float('nan')):.0%} within 5 cm / 5 deg on "
-              f"{ms.get('validation_frames')} validation frames; model {info['model_file_bytes']:,} bytes on disk "
-              f"{'within' if info['model_file_bytes'] <= budget else 'over'} the budget of {budget:,}")
+              f"{ms.get('validation_frames')} validation frames; {size}")
     print("  metadata: " + json.dumps(info["metadata"], indent=2, sort_keys=True).replace("\n", "\n  "))
     return 0
 
