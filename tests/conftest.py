@@ -27,6 +27,18 @@ def wall_localizer():
     return _wall_localizer
 
 
+@pytest.fixture(scope="session")
+def export_scene():
+    """bench/export_scene.py as a module (its writers of COLMAP and kapture exports)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("export_scene", Path(__file__).parents[1] / "bench" / "export_scene.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def _wall_localizer(seed: int, n: int, half_width: float):
     """``(Localizer, P, D)``: a synthetic map of ``n`` landmarks on a wall 3.5-4.5 m ahead
     (x in +-half_width, y in +-2.6 m), each with a random RootSIFT-like descriptor

@@ -3,9 +3,6 @@ and as mapping/query kaptures (the kapture package's writer) reads back, through
 loaders, with the poses of the 7-Scenes pose files (numpy, projected onto SO(3) by SVD),
 the scene's intrinsics and its split; pycolmap and kapture read the files back too.
 """
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -15,13 +12,6 @@ from sasse.pose import quat_to_rotmat
 
 pycolmap = pytest.importorskip("pycolmap")
 kapture = pytest.importorskip("kapture")
-
-
-def export_module():
-    spec = importlib.util.spec_from_file_location("export_scene", Path(__file__).parents[1] / "bench" / "export_scene.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _pose_files(scene):
@@ -42,10 +32,10 @@ def _check_poses(ds, truth):
 
 
 @pytest.fixture(scope="module")
-def exported(tmp_path_factory):
+def exported(tmp_path_factory, export_scene):
     root = tmp_path_factory.mktemp("exports")
-    scene = rd.render_dataset(root / "scene", n_sequences=2, frames_per_sequence=10, seed=3, depth=True)
-    ex = export_module()
+    scene = rd.render_dataset(root / "scene", n_sequences=3, frames_per_sequence=8, seed=3, depth=True)
+    ex = export_scene
     ex.write_colmap(scene, root / "colmap")
     ex.write_colmap(scene, root / "colmap-text", binary=False)
     ex.write_colmap(scene, root / "colmap-nopoints", points=False)
@@ -64,15 +54,15 @@ def test_colmap_export_reads_back(exported):
         ws = root / kind
         ds = load_dataset(ws, test_list=ws / "test_list.txt")
         assert ds.info["layout"] == "colmap" and ds.info["binary"] == (kind != "colmap-text")
-        assert len(ds) == 20 and {f"{p.parent.name}/{p.name}": s for p, s in zip(ds.image_paths, ds.splits)} == want
-        assert set(ds.split("train").sequences) == {"seq-01"} and set(ds.split("test").sequences) == {"seq-02"}
+        assert len(ds) == 24 and {f"{p.parent.name}/{p.name}": s for p, s in zip(ds.image_paths, ds.splits)} == want
+        assert set(ds.split("train").sequences) == {"seq-01", "seq-02"} and set(ds.split("test").sequences) == {"seq-03"}
         _check_poses(ds, truth)
         for k in ("fx", "fy", "cx", "cy", "width", "height"):
             assert ds.intrinsics[k] == ref.intrinsics[k], k
         assert choose_source(ds.split("train"))[0] == source
         # pycolmap's own reader: the poses (world-to-camera), the camera, the tracks
         rec = pycolmap.Reconstruction(str(ws / "sparse" / "0"))
-        assert rec.num_reg_images() == 20
+        assert rec.num_reg_images() == 24
         for im in rec.images.values():
             R, c = truth[im.name]
             cw = im.cam_from_world() if callable(im.cam_from_world) else im.cam_from_world
@@ -106,6 +96,12 @@ def test_kapture_export_reads_back(exported):
     for k in ("fx", "fy", "cx", "cy", "width", "height"):
         assert ds.intrinsics[k] == ref.intrinsics[k], k
     assert choose_source(ds.split("train"))[0] == "triangulate"
+    # one camera, the sequences in folders of records_data (as kapture's 7-Scenes importer
+    # lays them out): one sequence each, in frame order, as the source has them
+    names = [f"{p.parent.name}/{p.name}" for p in ds.image_paths]
+    assert list(ds.sequences) == [("query/cam0" if n.startswith("seq-03") else f"mapping/cam0/{n[:6]}") for n in names]
+    src_frame = {f"{p.parent.name}/{p.name}": f for p, f in zip(ref.image_paths, ref.frames)}
+    assert list(ds.frames) == [src_frame[n] for n in names]
     # kapture's own reader: world-to-camera poses of the records, the camera
     for part, split in (("mapping", "train"), ("query", "test")):
         kd = kcsv.kapture_from_dir(str(root / "kapture" / part))
@@ -119,8 +115,8 @@ def test_kapture_export_reads_back(exported):
             np.testing.assert_allclose(quat_to_rotmat(np.array(pose.r_raw)), R.T, atol=1e-9, rtol=0)
 
 
-def test_sfm_points_merge_by_position_and_keep_one_observation_per_frame():
-    ex = export_module()
+def test_sfm_points_merge_by_position_and_keep_one_observation_per_frame(export_scene):
+    ex = export_scene
     K = np.array([[100.0, 0, 50], [0, 100, 40], [0, 0, 1]])
     poses = np.array([[1.0, 0, 0, 0, 0, 0, 0], [1.0, 0, 0, 0, 0.1, 0, 0], [1.0, 0, 0, 0, 0.2, 0, 0]])
     z = 2.01

@@ -33,7 +33,9 @@ else by a test list or every 8th image (:mod:`sasse.datasets.splits`).  Images w
 a pose (a query kapture often has none) are left out and listed in
 ``info["without_pose"]``; ``info["timestamps"]`` maps each image path to its
 timestamp.  Sequences are the camera ids (``mapping/cam0``, ``query/cam0`` with the two
-kaptures), frames the timestamp order.
+kaptures), and the folder of the image path too when one camera's records lie in
+several folders (``mapping/kinect_rgb/seq-01``: kapture's 7-Scenes importer keeps every
+sequence under one camera), frames the timestamp order.
 """
 from __future__ import annotations
 
@@ -186,6 +188,20 @@ def _read_one(root: Path, dedupe: bool = False):
     return records, cams
 
 
+def _sequences(rows) -> list:
+    """The sequence of each record ``(path, image path, camera, timestamp, pose, split)``:
+    its camera id, after ``mapping/`` or ``query/`` with two kaptures; when one camera's
+    records lie in several folders of ``records_data`` (kapture's own 7-Scenes importer
+    keeps ``seq-01/``, ``seq-02/``, ... under one camera), that folder too."""
+    part = {"train": "mapping/", "test": "query/", None: ""}
+    folder = [r[1].rsplit("/", 1)[0] if "/" in r[1] else "" for r in rows]
+    folders = {}
+    for r, d in zip(rows, folder):
+        folders.setdefault((r[5], r[2]), set()).add(d)
+    return [part[r[5]] + r[2] + (f"/{d}" if d and len(folders[(r[5], r[2])]) > 1 else "")
+            for r, d in zip(rows, folder)]
+
+
 def load_kapture(folder, *, test_list=None, name: str | None = None, dedupe: bool = False) -> Dataset:
     """A kapture folder as a Dataset (layout, conventions, checks and split rule: module
     docstring; ``dedupe``: keep the first of duplicate records, with a warning)."""
@@ -233,9 +249,7 @@ def load_kapture(folder, *, test_list=None, name: str | None = None, dedupe: boo
             splits = np.array(["test" if rel.startswith("query/") else "train" for rel in rels], dtype="<U5")
         else:
             splits = assign_splits(rels, test_list)
-    folder = {"train": "mapping/", "test": "query/", None: ""}
-    seqs, frames = sequences_and_frames(rels, keys=[(r[3], r[1]) for r in rows],
-                                        sequences=[folder[r[5]] + r[2] for r in rows])
+    seqs, frames = sequences_and_frames(rels, keys=[(r[3], r[1]) for r in rows], sequences=_sequences(rows))
     paths = [r[0] for r in rows]
     info = {"layout": layout, "without_pose": without, "timestamps": {str(r[0]): r[3] for r in rows}}
     distinct = {tuple(sorted((k, str(v)) for k, v in d.items())) for d in intr.values()}
