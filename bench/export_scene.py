@@ -25,8 +25,9 @@ timestamps in sequence and frame order, as kapture's own 7-Scenes importer numbe
 
 Intrinsics are the scene's (``intrinsics.txt``, sasse's convention: the centre of the
 top-left pixel at (0, 0)), written unchanged; keypoints are OpenCV's, written unchanged.
-A model made by COLMAP itself would measure both from the pixel corner (+0.5 px); this
-export does not, so that its files differ from the source in format only.
+A model made by COLMAP itself measures both from the pixel corner (+0.5 px); this
+export does so only with ``--colmap-pixels``, so that by default its files differ from
+the source in format only (sasse's loaders read cameras and keypoints as written).
 """
 from __future__ import annotations
 
@@ -143,9 +144,11 @@ def _link(src: Path, dst: Path):
         shutil.copy2(src, dst)
 
 
-def write_colmap(scene, out, *, points: bool = True, binary: bool = True) -> Path:
+def write_colmap(scene, out, *, points: bool = True, binary: bool = True, colmap_pixels: bool = False) -> Path:
     """The COLMAP workspace ``out`` of a 7-Scenes-layout scene (module docstring); returns
-    the model folder.  ``points`` needs the scene's depth images."""
+    the model folder.  ``points`` needs the scene's depth images.  ``colmap_pixels``:
+    principal point and keypoints measured from the corner of the top-left pixel, as
+    COLMAP's own files are (+0.5 px each; the scene's are from its centre)."""
     import pycolmap
 
     from sasse.datasets import load_7scenes
@@ -153,6 +156,7 @@ def write_colmap(scene, out, *, points: bool = True, binary: bool = True) -> Pat
 
     ds = load_7scenes(scene)
     K, w, h = _pinhole(ds)
+    shift = 0.5 if colmap_pixels else 0.0
     out = Path(out)
     model_dir = out / "sparse" / "0"
     model_dir.mkdir(parents=True)
@@ -173,10 +177,11 @@ def write_colmap(scene, out, *, points: bool = True, binary: bool = True) -> Pat
         obs[:, 1] = train[obs[:, 1]]                        # training frame -> dataset row
     rec = pycolmap.Reconstruction()
     rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=w, height=h,
-                                                    params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=1))
+                                                    params=[K[0, 0], K[1, 1], K[0, 2] + shift, K[1, 2] + shift],
+                                                    camera_id=1))
     for i, (p, pose) in enumerate(zip(ds.image_paths, ds.poses)):
         R, c = _c2w(pose)
-        img = pycolmap.Image(name=_name(p), keypoints=feats[i][0], camera_id=1, image_id=i + 1)
+        img = pycolmap.Image(name=_name(p), keypoints=feats[i][0] + shift, camera_id=1, image_id=i + 1)
         rec.add_image_with_trivial_frame(img, pycolmap.Rigid3d(pycolmap.Rotation3d(R.T), -R.T @ c))
     if points:
         starts = np.r_[0, np.flatnonzero(np.diff(obs[:, 0])) + 1, len(obs)]
@@ -187,7 +192,7 @@ def write_colmap(scene, out, *, points: bool = True, binary: bool = True) -> Pat
         rec.update_point_3d_errors()
     (rec.write_binary if binary else rec.write_text)(str(model_dir))
     i = ds.intrinsics
-    cam = f"PINHOLE {w} {h} {i['fx']:.17g} {i['fy']:.17g} {i['cx']:.17g} {i['cy']:.17g}"
+    cam = f"PINHOLE {w} {h} {i['fx']:.17g} {i['fy']:.17g} {i['cx'] + shift:.17g} {i['cy'] + shift:.17g}"
     (out / "test_list.txt").write_text("".join(f"{_name(p)} {cam}\n" for p, s in zip(ds.image_paths, ds.splits)
                                                if s == "test"))
     return model_dir
@@ -231,13 +236,16 @@ def main(argv=None):
     ap.add_argument("--format", required=True, choices=("colmap", "kapture"))
     ap.add_argument("--no-points", action="store_true", help="colmap: an empty points3D")
     ap.add_argument("--text", action="store_true", help="colmap: text files instead of binary")
+    ap.add_argument("--colmap-pixels", action="store_true",
+                    help="colmap: principal point and keypoints from the pixel corner (+0.5 px), as COLMAP writes them")
     args = ap.parse_args(argv)
     out = Path(args.out)
     if out.exists():
         ap.error(f"{out} exists")
     t0 = time.perf_counter()
     if args.format == "colmap":
-        d = write_colmap(args.scene, out, points=not args.no_points, binary=not args.text)
+        d = write_colmap(args.scene, out, points=not args.no_points, binary=not args.text,
+                         colmap_pixels=args.colmap_pixels)
         import pycolmap
 
         rec = pycolmap.Reconstruction(str(d))

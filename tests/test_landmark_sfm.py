@@ -1,104 +1,33 @@
 """Landmarks from an SfM model: a tiny COLMAP model of a rendered scene.
 
-The fixture is a COLMAP sparse model written by pycolmap (COLMAP's own writer, so the
-exact on-disk format, binary and text): the images are the rendered training frames
-with their known poses; the 3-D points are SIFT keypoints of the training frames
-back-projected with the rendered depth (numpy), each observed in every training frame
-where it projects inside the image and agrees with that frame's depth within 1 cm
-(its track, the observation at the projection).  References: pycolmap's reader for the
+The fixture is a COLMAP workspace written by pycolmap (COLMAP's own writer, so the
+exact on-disk format, binary and text) through bench/export_scene.py: every rendered
+frame registered with its known pose; the 3-D points are SIFT keypoints of the training
+frames back-projected with the rendered depth and merged into tracks by their 3-D
+position, each observation a detected keypoint.  References: pycolmap's reader for the
 tracks, numpy brute force for the descriptor lookup, the renderer's poses for the
 localization.
 """
-import os
 
-import cv2
 import numpy as np
 import pytest
 
 from sasse._core import landmarks as lmk
 from sasse.datasets import load_7scenes, load_dataset
 from sasse.datasets import render as rd
-from sasse.pose import quat_to_rotmat, rotation_error_deg, translation_error
+from sasse.pose import rotation_error_deg, translation_error
 
 pycolmap = pytest.importorskip("pycolmap")
 
 
-def _points_and_tracks(ds, K, n_max=1500, seed=0):
-    """(xyz (N, 3), per frame a list of (point index, x, y)) of the training frames."""
-    rng = np.random.default_rng(seed)
-    Kinv = np.linalg.inv(K)
-    sift = cv2.SIFT_create(nfeatures=300, contrastThreshold=0.01)
-    depths, cams = [], []
-    for p, pose in zip(ds.image_paths, ds.poses):
-        z = cv2.imread(str(p).replace(".color.png", ".depth.png"), cv2.IMREAD_UNCHANGED).astype(float) / 1000
-        depths.append(z)
-        cams.append((quat_to_rotmat(pose[:4]), pose[4:]))
-    pts = []
-    for f, p in enumerate(ds.image_paths):
-        kps = sift.detect(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), None)
-        uv = np.array([k.pt for k in kps])
-        z = depths[f][np.round(uv[:, 1]).astype(int), np.round(uv[:, 0]).astype(int)]
-        ok = z > 0
-        R, c = cams[f]
-        rays = np.column_stack([uv[ok], np.ones(ok.sum())]) @ Kinv.T
-        pts.append((rays * z[ok, None]) @ R.T + c)
-    xyz = np.concatenate(pts)
-    xyz = xyz[rng.permutation(len(xyz))[:n_max]]
-    obs = []
-    for f, (R, c) in enumerate(cams):
-        xc = (xyz - c) @ R                      # R_c2w^T (X - c)
-        uvw = xc @ K.T
-        uv = uvw[:, :2] / uvw[:, 2:3]
-        inside = (xc[:, 2] > 0.1) & (uv[:, 0] >= 1) & (uv[:, 0] < 639) & (uv[:, 1] >= 1) & (uv[:, 1] < 479)
-        idx = np.flatnonzero(inside)
-        zd = depths[f][np.round(uv[idx, 1]).astype(int), np.round(uv[idx, 0]).astype(int)]
-        idx = idx[np.abs(zd - xc[idx, 2]) < 0.01]
-        obs.append([(int(i), *uv[i]) for i in idx])
-    return xyz, obs
-
-
-def _write_model(ds, K, model_dir, binary=True):
-    """Every image registered with its pose; 3-D points from the training frames only."""
-    ds_train = ds.split("train")
-    rec = pycolmap.Reconstruction()
-    rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=640, height=480,
-                                                    params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], camera_id=1))
-    xyz, obs = _points_and_tracks(ds_train, K)
-    test = ds.split("test")
-    obs = obs + [[] for _ in range(len(test))]
-    paths = list(ds_train.image_paths) + list(test.image_paths)
-    poses = np.concatenate([ds_train.poses, test.poses])
-    for i, (p, pose) in enumerate(zip(paths, poses), 1):
-        R_wc = quat_to_rotmat(pose[:4])
-        R_cw = R_wc.T
-        t = -R_cw @ pose[4:]
-        name = f"{p.parent.name}/{p.name}"
-        kp = np.array([[x, y] for _, x, y in obs[i - 1]], float).reshape(-1, 2)
-        img = pycolmap.Image(name=name, keypoints=kp, camera_id=1, image_id=i)
-        rec.add_image_with_trivial_frame(img, pycolmap.Rigid3d(pycolmap.Rotation3d(R_cw), t))
-    for k, X in enumerate(xyz):
-        track = pycolmap.Track()
-        for i in range(len(obs)):
-            for j, (pi, _, _) in enumerate(obs[i]):
-                if pi == k:
-                    track.add_element(i + 1, j)
-        if track.length() >= 2:
-            rec.add_point3D(X, track, np.zeros(3, np.uint8))
-    model_dir.mkdir(parents=True)
-    (rec.write_binary if binary else rec.write_text)(str(model_dir))
-    return rec
-
-
 @pytest.fixture(scope="module")
-def colmap_scene(tmp_path_factory):
+def colmap_scene(tmp_path_factory, export_scene):
     root = tmp_path_factory.mktemp("sfm")
     scene = root / "scene"
     rd.render_dataset(scene, n_sequences=2, frames_per_sequence=14, seed=2, depth=True)
     ds = load_7scenes(scene)
-    ws = root / "ws"
-    _write_model(ds, rd.DEFAULT_K, ws / "sparse" / "0")
-    _write_model(ds, rd.DEFAULT_K, root / "txt" / "sparse" / "0", binary=False)
-    os.symlink(scene, ws / "images")
+    export_scene.write_colmap(scene, root / "ws")
+    export_scene.write_colmap(scene, root / "txt", binary=False)
     return root, scene, ds
 
 
@@ -155,14 +84,12 @@ def test_sfm_map_localizes_the_test_frames(colmap_scene):
     from sasse._core import pose as ap  # noqa: F401  (the extension is importable)
     from sasse.landmarks.build import build_for_dataset, rootsift
 
-    root, scene, ref = colmap_scene
-    lst = root / "test_list.txt"
-    lst.write_text("".join(f"{p.parent.name}/{p.name}\n" for p, s in zip(ref.image_paths, ref.splits) if s == "test"))
-    ds = load_dataset(root / "ws", test_list=lst)
+    root, _, _ = colmap_scene
+    ds = load_dataset(root / "ws", test_list=root / "ws" / "test_list.txt")
     tr, te = ds.split("train"), ds.split("test")
     from sasse.landmarks.build import dataset_sources
 
-    assert dataset_sources(tr, "auto")[0] == "depth"        # depth first: the rendered depth is beside
+    assert dataset_sources(tr, "auto")[0] == "sfm"          # the workspace's images/ has no depth beside
     data, stats = build_for_dataset(tr, "sfm", log=lambda m: None, n_landmarks=600, pq_m=16, pq_bits=6)
     assert stats["source"] == "sfm" and len(data) >= 200
     core, K = data.core(), data.K
