@@ -153,7 +153,7 @@ def run(args, extra):
            "peak_tree_rss_mb": round(peak / 2**20, 1),
            "max_process_rss_mb": round(after.ru_maxrss / 1024, 1),
            "loadavg_before": [round(x, 2) for x in load0], "loadavg_after": [round(x, 2) for x in load1],
-           "log": lines[-12:]}
+           "landmarks": next((ln for ln in lines if ln.startswith("landmarks:")), None), "log": lines[-12:]}
     if stages_json.exists():
         st = json.loads(stages_json.read_text())
         rec["stages"] = {k: {"calls": v["calls"], "wall_s": round(v["wall_s"], 2), "cpu_s": round(v["cpu_s"], 2)}
@@ -162,7 +162,8 @@ def run(args, extra):
         rec["file_bytes"] = model.stat().st_size
         code = ("import json, sys, sasse; m = sasse.load(sys.argv[1]).model.metadata; "
                 "print(json.dumps({'map_search': m.get('map_search'), 'selection': (m.get('selection') or {}).get('chosen'), "
-                "'descriptor': (m.get('selection') or {}).get('descriptor')}))")
+                "'descriptor': (m.get('selection') or {}).get('descriptor'), "
+                "'landmark_source': m.get('landmark_source')}))")
         out = subprocess.run([sys.executable, "-c", code, str(model)], env=env, capture_output=True, text=True)
         if out.returncode == 0:
             rec.update(json.loads(out.stdout))
