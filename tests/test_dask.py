@@ -18,8 +18,15 @@ KW = dict(r=20, n_clusters=4, random_state=0, encoding="thermometer", precision=
 
 @pytest.fixture(scope="module")
 def client():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0",
-                                  memory_limit="1GiB") as cluster, distributed.Client(cluster) as c:
+    # 1 GiB workers: test_worker_memory_is_checked reads the limit.  The workers are
+    # threads of this test process, whose RSS the memory monitor would measure: it is
+    # told not to pause, spill or terminate them.
+    import dask
+
+    with dask.config.set({"distributed.worker.memory.target": False, "distributed.worker.memory.spill": False,
+                          "distributed.worker.memory.pause": False, "distributed.worker.memory.terminate": False}), \
+            distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0",
+                                     memory_limit="1GiB") as cluster, distributed.Client(cluster) as c:
         yield c
 
 
@@ -85,7 +92,7 @@ def test_cli_train_on_a_scheduler_address_equals_the_in_process_train(tmp_path, 
     common = ["--descriptor", "vlad-orb", "--clusters", "1", "--keep-stats", "-q"]
     assert main(["train", "--landmarks", "none", str(scene), "-o", str(tmp_path / "none.sasse"), "--scheduler", "none", *common]) == 0
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp://",
-                                  host="127.0.0.1", dashboard_address=":0", memory_limit="1GiB") as cluster:
+                                  host="127.0.0.1", dashboard_address=":0", memory_limit=0) as cluster:
         address = cluster.scheduler_address
         assert address.startswith("tcp://127.0.0.1:")
         assert main(["train", "--landmarks", "none", str(scene), "-o", str(tmp_path / "tcp.sasse"), "--scheduler", address,
@@ -247,7 +254,7 @@ def test_a_scheduler_that_stops_answering_fails_a_wait_in_one_line(monkeypatch):
     monkeypatch.setattr(workflow, "PING_INTERVAL", 0.3)
     _RELEASE.clear()
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://",
-                                  host="127.0.0.1", dashboard_address=":0", memory_limit="1GiB") as cluster, \
+                                  host="127.0.0.1", dashboard_address=":0", memory_limit=0) as cluster, \
             freezable_proxy(cluster.scheduler_address) as (address, frozen):
         assert workflow.probe_scheduler(address)["type"] == "Scheduler"
         client = distributed.Client(address, timeout="10s")

@@ -71,8 +71,10 @@ def test_local_cluster_equals_in_memory(scene, in_memory, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_tcp_scheduler_equals_in_memory(scene, in_memory, tmp_path, capsys):
+    # memory_limit=0: the workers are threads of this test process, whose RSS (every
+    # earlier test of this xdist worker) a limit would measure, pausing them at 80 %
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp://",
-                                  host="127.0.0.1", dashboard_address=":0", memory_limit="1GiB") as cluster:
+                                  host="127.0.0.1", dashboard_address=":0", memory_limit=0) as cluster:
         out = tmp_path / "tcp.sasse"
         assert main(["train", "--landmarks", "none", str(scene), "-o", str(out), "--scheduler", cluster.scheduler_address,
                      "--store", str(tmp_path / "tcp.store"), *FIXED]) == 0

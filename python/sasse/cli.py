@@ -268,7 +268,8 @@ def _cmd_update(args) -> int:
         print(f"  landmark map: {m['landmarks']:,} landmarks selected again from a pool of {m['pool']:,} (was "
               f"{m['pool_before']:,}; {m['pool_new']:,} from the new frames, {m['source']}), "
               f"{m['new_frames_covered']:,} of {m['new_frames']:,} new frames see >= {m['min_per_frame']} of them; "
-              f"{m['map_bytes']:,} bytes of its {m['map_budget']:,}")
+              f"map sections {m['map_bytes']:,} bytes on disk (headers and padding included) of its budget of "
+              f"{m['map_budget']:,}")
     return 0
 
 
