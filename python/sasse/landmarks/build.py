@@ -37,7 +37,7 @@ __all__ = ["rootsift", "landmarks_from_depth", "landmarks_from_triangulation", "
            "select_landmarks", "read_depth_png", "landmark_pool", "map_from_pool", "build_map",
            "build_for_dataset", "dataset_sources", "merge_pools", "keep_pool", "intrinsics_matrix",
            "landmark_camera", "undistorted", "SOURCES", "TRIANGULATION", "choose_source", "DEFAULT_LANDMARKS",
-           "DEFAULT_PQ_M", "DEFAULT_PQ_BITS"]
+           "DEFAULT_PQ_M", "DEFAULT_PQ_BITS", "medoid"]
 __all__ += ["triangulation_tracks", "triangulation_pairs", "triangulate_views", "fundamental_matrix",
             "join_tracks", "extend_tracks"]
 
@@ -70,6 +70,17 @@ def read_depth_png(path) -> np.ndarray:
 
 def _camera(pose):
     return quat_to_rotmat(np.asarray(pose[:4], float)), np.asarray(pose[4:], float)
+
+
+def _projections(cams, K) -> np.ndarray:
+    """Projection matrices (T, 3, 4) ``K [R^T | -R^T c]`` of cameras ``(R, c)`` (:func:`_camera`)."""
+    return np.stack([K @ np.column_stack([R.T, -R.T @ c]) for R, c in cams]) if len(cams) else np.zeros((0, 3, 4))
+
+
+def medoid(rows) -> np.ndarray:
+    """The row of ``rows`` (n, D) nearest (squared L2) to their mean: a landmark's
+    descriptor among its observations' (ties: the first)."""
+    return rows[np.argmin(((rows - rows.mean(0)) ** 2).sum(1))]
 
 
 def _check_K(K) -> np.ndarray:
@@ -380,7 +391,7 @@ def triangulation_tracks(features, poses, sequences, K, *, offsets=(1, 2, 4, 8),
     if drop_conflicted:
         roots = np.where(conflicted, -1 - np.arange(len(roots)), roots)       # singletons: never triangulated
     cams = [_camera(p) for p in poses]
-    Pm = np.stack([K @ np.column_stack([R.T, -R.T @ c]) for R, c in cams]) if T else np.zeros((0, 3, 4))
+    Pm = _projections(cams, K)
     order = np.argsort(roots, kind="stable")
     groups = np.split(order, np.flatnonzero(np.diff(roots[order])) + 1) if len(order) else []
     kp_all = np.concatenate([np.asarray(f[0], float).reshape(-1, 2) for f in features]) if T else np.zeros((0, 2))
@@ -445,15 +456,14 @@ def extend_tracks(X, tracks, features, poses, sequences, K, *, window: int = 12,
     X = np.asarray(X, float)
     seq = np.asarray(sequences)
     T = len(features)
-    cams = [_camera(p) for p in np.asarray(poses, float)]
-    Pm = np.stack([K @ np.column_stack([R.T, -R.T @ c]) for R, c in cams])
-    medoid, reach = [], np.empty(N)
+    Pm = _projections([_camera(p) for p in np.asarray(poses, float)], K)
+    medoids, reach = [], np.empty(N)
     for i, (fr, kp) in enumerate(tracks):
         d = np.stack([features[f][1][j] for f, j in zip(fr, kp)]).astype(np.float32)
-        m = d[np.argmin(((d - d.mean(0)) ** 2).sum(1))]
-        medoid.append(m)
+        m = medoid(d)
+        medoids.append(m)
         reach[i] = np.sqrt(((d - m) ** 2).sum(1).max())
-    medoid = np.stack(medoid)
+    medoids = np.stack(medoids)
     # candidate (track, frame f): a view within the window of f, in f's sequence, and no
     # view at f yet; frame by frame, from the views sorted by frame
     lens = np.array([len(t[0]) for t in tracks])
@@ -486,7 +496,7 @@ def extend_tracks(X, tracks, features, poses, sequences, K, *, window: int = 12,
         cand, dist, j = cand[hit], dist[hit], j[hit]
         if not len(cand):
             continue
-        dd = np.sqrt(((np.asarray(desc, np.float32)[j] - medoid[cand]) ** 2).sum(1))
+        dd = np.sqrt(((np.asarray(desc, np.float32)[j] - medoids[cand]) ** 2).sum(1))
         good = (dd <= reach[cand] + 1e-6) & np.array([(f, int(x)) not in held for x in j], bool)
         cand, dist, j = cand[good], dist[good], j[good]
         o = np.lexsort((dist, j))                                    # one track per keypoint: the nearest
@@ -567,8 +577,7 @@ def landmarks_from_triangulation(features, poses, sequences, K, *, offsets=(1, 2
         return np.zeros((0, 3)), np.zeros((0, d), np.float32), []
     out_D = []
     for fr, k in tracks:
-        desc = np.stack([features[f][1][i] for f, i in zip(fr, k)])
-        out_D.append(desc[np.argmin(((desc - desc.mean(0)) ** 2).sum(1))])
+        out_D.append(medoid(np.stack([features[f][1][i] for f, i in zip(fr, k)])))
     return P, np.array(out_D, np.float32), [np.unique(fr) for fr, _ in tracks]
 
 
@@ -602,7 +611,7 @@ def voxel_dedupe(positions, descriptors, frames, voxel: float = 0.02, *, weights
         d = descriptors[c]
         if w is None:
             P[k] = positions[c].mean(0)
-            D[k] = d[np.argmin(((d - d.mean(0)) ** 2).sum(1))]
+            D[k] = medoid(d)
             C[k] = len(c)
         else:
             wc = w[c]

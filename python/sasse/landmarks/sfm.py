@@ -87,6 +87,8 @@ def landmarks_from_sfm(features, tracks: SfmTracks, *, radius: float = 2.0):
     arrays of the frames whose observation found a keypoint within ``radius`` px)."""
     from scipy.spatial import cKDTree
 
+    from sasse.landmarks.build import medoid
+
     if not (radius > 0):
         raise ValueError(f"radius must be > 0 pixels, got {radius!r}")
     if len(tracks.frame) and (tracks.frame.min() < 0 or tracks.frame.max() >= len(features)):
@@ -114,6 +116,6 @@ def landmarks_from_sfm(features, tracks: SfmTracks, *, radius: float = 2.0):
     for k, g in enumerate(groups):
         desc = np.stack([features[f][1][i] for f, i in zip(tracks.frame[g], desc_of[g])])
         P[k] = tracks.xyz[tracks.point[g[0]]]
-        D[k] = desc[np.argmin(((desc - desc.mean(0)) ** 2).sum(1))]
+        D[k] = medoid(desc)
         F.append(np.unique(tracks.frame[g]))
     return P, D, F
