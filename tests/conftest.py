@@ -4,6 +4,19 @@ import pytest
 from sasse.synthetic import make_scene
 
 
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """With ``-n``, the tests of one ``xdist_group`` run on one worker (the others are
+    spread one by one, as ``--dist load`` does): a module whose fixture renders, trains
+    or builds (the demo, the C++ install) marks its tests with a group, so that its
+    fixture runs once, not once per worker.  An explicit ``--dist`` is left alone."""
+    if config.getoption("dist") == "load":
+        from xdist.scheduler import LoadGroupScheduling
+
+        return LoadGroupScheduling(config, log)
+    return None
+
+
 @pytest.fixture(scope="session")
 def scene():
     """One room, 4 m, any yaw; d = 256 random-Fourier-feature descriptors."""

@@ -59,7 +59,7 @@ def _brute(data, feats, truth, priors, mode, n, r):
     core = data.core()
     o = LandmarkQueryOptions(image_width=640, image_height=480, min_inliers=n, min_inlier_ratio=r,
                              **CANDIDATE_MODES[mode])
-    ok = wrong = refined = 0
+    ok = ok2 = wrong = refined = 0
     errors = []
     for (kp, desc), pose, prior in zip(feats, truth, priors):
         res = core.localize(kp, desc, K, prior, o)
@@ -72,8 +72,9 @@ def _brute(data, feats, truth, priors, mode, n, r):
         re = rotation_error_deg(res.pose[None, :4], pose[None, :4])[0]
         errors.append(te)
         ok += te < 0.05 and re < 5
+        ok2 += te < 0.02 and re < 2
         wrong += te > 0.25 or re > 5
-    return {"within": ok / len(feats), "median_m": float(np.median(errors)), "refined": refined, "wrong": wrong}
+    return {"within": ok / len(feats), "within_2cm": ok2 / len(feats), "median_m": float(np.median(errors)), "refined": refined, "wrong": wrong}
 
 
 @pytest.mark.slow
@@ -92,7 +93,8 @@ def test_the_simulated_acceptance_is_what_the_query_does(wall, mode):
 
 
 def _outcomes(inliers, ratio, ok, wrong):
-    a = {"inliers": np.array(inliers), "ratio": np.array(ratio), "ok": np.array(ok), "wrong": np.array(wrong),
+    a = {"inliers": np.array(inliers), "ratio": np.array(ratio), "ok": np.array(ok), "ok2": np.array(ok),
+         "wrong": np.array(wrong),
          "te": np.where(np.array(ok), 0.01, 1.0)}
     return FrameOutcomes(None, a)
 

@@ -41,8 +41,9 @@ def test_info_shows_both_sizes_and_strip_writes_the_model_size(scene, tmp_path, 
 def test_train_with_a_map_splits_the_budget_and_the_file_is_within_it(scene, tmp_path, capsys):
     m = tmp_path / "m.sasse"
     budget = 100_000
+    cache = ["--cache", str(tmp_path / "cache")]          # the second train extracts nothing again
     assert main(["train", str(scene), "-o", str(m), "--descriptor", "vlad-orb", "--jobs", "1", "--budget",
-                 str(budget), "--vlad-sizes", "4", "--landmarks", "depth", "-q"]) == 0
+                 str(budget), "--vlad-sizes", "4", "--landmarks", "depth", "-q", *cache]) == 0
     out = capsys.readouterr().out
     search = [x for x in out.splitlines() if x.startswith("map search: ")]
     assert len(search) == 1 and "mode '" in search[0] and f"of {budget:,}" in search[0]
@@ -53,7 +54,7 @@ def test_train_with_a_map_splits_the_budget_and_the_file_is_within_it(scene, tmp
     # a fixed split: the map's share on disk, the SASSE part the rest, the file within --budget
     m2 = tmp_path / "m2.sasse"
     assert main(["train", str(scene), "-o", str(m2), "--descriptor", "vlad-orb", "--jobs", "1", "--budget",
-                 str(budget), "--vlad-sizes", "4", "--landmarks", "depth", "--map-budget", "60KB", "-q"]) == 0
+                 str(budget), "--vlad-sizes", "4", "--landmarks", "depth", "--map-budget", "60KB", "-q", *cache]) == 0
     assert os.path.getsize(m2) <= budget
     capsys.readouterr()
     assert main(["train", str(scene), "-o", str(tmp_path / "m3.sasse"), "--budget", "50KB", "--landmarks",

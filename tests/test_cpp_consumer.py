@@ -13,7 +13,8 @@ import sasse
 from sasse import cmake as sasse_cmake
 from sasse.synthetic import make_scene
 
-pytestmark = pytest.mark.slow   # every test builds or runs a C++ program (CMake)
+# every test builds or runs a C++ program (CMake); one worker builds the install once
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("cpp_consumer")]
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "cpp"

@@ -12,6 +12,10 @@ from sasse.experiments.registry import EXPERIMENTS
 from sasse.experiments.standard import budget_winners, crossover, pareto_front
 from sasse.synthetic import make_scene
 
+#: One worker runs this module: its fixtures (every experiment on synthetic descriptors,
+#: a rendered scene) are built once.
+pytestmark = pytest.mark.xdist_group("experiments")
+
 PNG = b"\x89PNG\r\n\x1a\n"
 ROW_COLUMNS = {"experiment", "method", "family", "descriptor", "n_train", "r", "k", "b", "encoding", "seeds",
                "median_t_m", "median_r_deg", "median_t_min", "median_t_max", "storage_bytes", "status"}

@@ -55,15 +55,33 @@ def test_map_settings_and_the_tie_rule():
         MapSetting(16, 6, 1000, "nearest")
     # 40 frames: the best share 0.8 has a standard error sqrt(0.8 * 0.2 / 40) = 0.063, so
     # 0.75 ties with it and the cheaper mode wins; 0.7 does not tie.
-    rows = [budget._row(MapSetting(16, 6, 2000, "all"), 0.8, 0.01, 40, 1000),
-            budget._row(MapSetting(16, 6, 2000, "prior"), 0.75, 0.02, 40, 1000),
-            budget._row(MapSetting(8, 4, 1000, "prior"), 0.70, 0.02, 40, 1000)]
+    rows = [budget._row(MapSetting(16, 6, 2000, "all"), 0.8, 0.01, 40, 1000, within_2cm=0.5),
+            budget._row(MapSetting(16, 6, 2000, "prior"), 0.75, 0.02, 40, 1000, within_2cm=0.5),
+            budget._row(MapSetting(8, 4, 1000, "prior"), 0.70, 0.02, 40, 1000, within_2cm=0.5)]
     assert budget._choose(rows)["setting"] == MapSetting(16, 6, 2000, "prior")
     rows[1]["val_within_5cm_5deg"] = 0.73
     assert budget._choose(rows)["setting"] == MapSetting(16, 6, 2000, "all")
+    # Saturated at 100 % within 5 cm / 5 deg (an empty band: all three tie), the share
+    # within 2 cm / 2 deg decides: on 200 frames 0.95 has a standard error of 0.015, so
+    # 0.94 ties with it and the cheaper of those two wins; 0.80 (the cheapest) does not.
+    rows = [budget._row(MapSetting(16, 6, 4000, "all"), 1.0, 0.008, 200, 1000, within_2cm=0.95),
+            budget._row(MapSetting(16, 6, 2000, "all"), 1.0, 0.010, 200, 1000, within_2cm=0.94),
+            budget._row(MapSetting(8, 4, 1000, "prior"), 1.0, 0.015, 200, 1000, within_2cm=0.80)]
+    assert budget._choose(rows)["setting"] == MapSetting(16, 6, 2000, "all")
+    rows[1]["val_within_2cm_2deg"] = 0.93
+    assert budget._choose(rows)["setting"] == MapSetting(16, 6, 4000, "all")
     with pytest.raises(ValueError, match=r"candidate modes \('prior',\) need a SASSE prior"):
         select_map({"images": [], "poses": np.zeros((0, 7)), "sequences": [], "intrinsics": {}, "depths": []},
                    10_000, modes=("prior",), features=[])
+
+
+def _tie_by_hand(rows, v):
+    """The rows within one standard error sqrt(p (1 - p) / v) of the best share within
+    5 cm / 5 deg, and of those, within one of the best share within 2 cm / 2 deg."""
+    for key in ("val_within_5cm_5deg", "val_within_2cm_2deg"):
+        p = max(r[key] for r in rows)
+        rows = [r for r in rows if r[key] >= p - np.sqrt(p * (1 - p) / v) - 1e-12]
+    return rows
 
 
 @pytest.fixture(scope="module")
@@ -87,11 +105,10 @@ def test_select_map_fits_the_budget_and_takes_the_best_validation_candidate(scen
     assert rep["fit_frames"] == 60 and rep["source"] == "depth" and "seq-02" in rep["split"]
     ok = [r for r in rep["candidates"] if r["status"] == "ok"]
     assert ok and all(r["bytes"] <= budget for r in ok) and {r["mode"] for r in ok} == {"all"}
-    # the choice recomputed: best share, a tie within one standard error to the fewest landmarks
-    p = max(r["val_within_5cm_5deg"] for r in ok)
-    se = np.sqrt(p * (1 - p) / 8)
-    tied = [r for r in ok if r["val_within_5cm_5deg"] >= p - se - 1e-12]
-    want = min(tied, key=lambda r: (r["n_landmarks"], r["pq_m"], r["pq_bits"], -r["val_within_5cm_5deg"]))
+    # the choice recomputed: best share within 5 cm / 5 deg, then within 2 cm / 2 deg, each
+    # tie within one standard error, to the fewest landmarks
+    want = min(_tie_by_hand(ok, 8), key=lambda r: (r["n_landmarks"], r["pq_m"], r["pq_bits"],
+                                                   -r["val_within_5cm_5deg"]))
     assert (rep["chosen"]["m"], rep["chosen"]["bits"]) == (want["pq_m"], want["pq_bits"])
     assert rep["line"].startswith("map search: PQ ") and "mode 'all'" in rep["line"]
     # one candidate recomputed by hand from the fit frames on the validation frames
@@ -175,7 +192,9 @@ def test_map_budget_needs_landmarks(scene, tmp_path, capsys):
 def test_refine_experiment_rows(scene, tmp_path):
     from sasse.experiments import run
 
-    res = run("refine", scene, tmp_path / "out", quick=True, seeds=1, n_jobs=1, log=lambda m: None)
+    # quick: two budgets, two PQ layouts; ORB-VLAD priors (the map's RootSIFT is its own)
+    res = run("refine", scene, tmp_path / "out", quick=True, seeds=1, n_jobs=1, descriptor="vlad-orb",
+              log=lambda m: None)
     sec = res["sections"]["refine"]
     rows = sec.data["rows"]
     assert rows[0]["method"].startswith("SASSE alone") and rows[0]["bytes_map"] == 0
@@ -239,9 +258,7 @@ def test_successive_halving_localizes_the_survivors_on_every_validation_frame(sc
         f = by_key[(r["pq_m"], r["pq_bits"], r["n_landmarks"], r["mode"])]
         assert (r["val_within_5cm_5deg"], r["val_median_m"]) == (f["val_within_5cm_5deg"], f["val_median_m"])
     # the choice is the tie rule over the survivors
-    p = max(r["val_within_5cm_5deg"] for r in ok)
-    tied = [r for r in ok if r["val_within_5cm_5deg"] >= p - np.sqrt(p * (1 - p) / 8) - 1e-12]
-    want = min(tied, key=lambda r: (r["n_landmarks"], r["pq_m"], r["pq_bits"]))
+    want = min(_tie_by_hand(ok, 8), key=lambda r: (r["n_landmarks"], r["pq_m"], r["pq_bits"]))
     got = rep["chosen"]["setting"]
     assert (got["pq_m"], got["pq_bits"], got["n_landmarks"]) == (want["pq_m"], want["pq_bits"], want["n_landmarks"])
     assert rep["chosen"]["n"] == len(data)

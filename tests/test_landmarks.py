@@ -184,6 +184,34 @@ def test_train_pq_distortion_close_to_faiss():
     assert ours < 0.5 * float(((X - X.mean(0)) ** 2).sum(1).mean())
 
 
+def test_lloyd_is_scikit_learns_lloyd_from_the_same_start():
+    from sklearn.cluster import KMeans
+
+    from sasse.landmarks.pq import lloyd
+
+    rng = np.random.default_rng(5)
+    centres = rng.normal(size=(12, 4))
+    X = (centres[rng.integers(0, 12, 2000)] + 0.2 * rng.normal(size=(2000, 4))).astype(np.float32)
+    C0 = X[rng.choice(2000, 16, replace=False)]
+    ours = lloyd(X, C0, max_iter=300)
+    ref = KMeans(16, init=C0, n_init=1, max_iter=300, tol=0, algorithm="lloyd").fit(X).cluster_centers_
+    np.testing.assert_allclose(ours, ref, atol=1e-4)
+    # one iteration: the means of the rows nearest each start, by brute force
+    one = lloyd(X, C0, max_iter=1)
+    near = ((X[:, None, :] - C0[None]) ** 2).sum(2).argmin(1)
+    np.testing.assert_allclose(one, np.stack([X[near == c].mean(0) for c in range(16)]), atol=1e-5)
+
+
+def test_lloyd_moves_an_empty_centroid_to_the_farthest_row():
+    from sasse.landmarks.pq import lloyd
+
+    X = np.array([[0.0, 0.0], [0.1, 0.0], [5.0, 5.0], [9.0, 0.0]], np.float32)
+    # two identical starts: the second owns no row and moves to the row farthest from its centroid
+    # (ties go to the first); (9, 0) is the row farthest (sqrt 41) from the start it was nearest
+    C = lloyd(X, X[[0, 0, 2]], max_iter=1)
+    np.testing.assert_allclose(C, [[0.05, 0.0], [9.0, 0.0], [7.0, 2.5]], rtol=1e-6)
+
+
 def test_train_pq_rejects_bad_input():
     X = np.zeros((100, 30), np.float32)
     with pytest.raises(ValueError, match=r"m must be a positive divisor of d = 30, got 4"):

@@ -14,6 +14,9 @@ import pytest
 from sasse import model_io
 from sasse.cli import main
 
+#: One worker runs this module: the rendered scene and the in-memory model are built once.
+pytestmark = pytest.mark.xdist_group("pipeline")
+
 #: A dataset folder for the refusals, which come before the dataset is read (no rendering).
 STAIRS = Path(__file__).parent / "data" / "7scenes_stairs_sample"
 #: One fixed configuration, the same on every route.

@@ -372,7 +372,8 @@ def refine(ctx, out) -> Section:
         sec.text(f"Not run: {ds.name} has no images with camera intrinsics (a landmark map needs both).")
         sec.data.update(rows=[], failures=[], notes=["no images with intrinsics"])
         return sec
-    kw = dict(budgets=BUDGETS[:2], n_test=20, n_validation=10, n_uncompressed=5) if ctx.quick else {}
+    kw = dict(budgets=BUDGETS[:2], n_test=20, n_validation=10, n_uncompressed=5, pq_grid=STUDY_PQ_GRID[:2]) \
+        if ctx.quick else {}
     rows, fails, notes = refine_rows(ctx, log=ctx.log, **kw)
     sec.text(f"{ctx.dataset.name}: {ctx.train_idx.size} training frames, {len(ctx.test_idx)} test frames.  "
              "Map layout chosen per budget on a validation split of the training sequences "

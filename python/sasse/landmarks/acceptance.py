@@ -32,7 +32,7 @@ __all__ = ["OUTCOME_KEYS", "ACCEPTANCE_GRID", "MAX_WRONG_SHARE", "WRONG_M", "WRO
 #: (min_inliers, min_inlier_ratio) settings tried, the header's default first.
 ACCEPTANCE_GRID = tuple((n, r) for n in (12, 16, 20, 25, 30, 40, 50, 70) for r in (0.0, 0.1, 0.15, 0.2, 0.3, 0.4))
 #: The arrays of one matching's outcomes, one entry per frame.
-OUTCOME_KEYS = ("inliers", "ratio", "ok", "wrong", "te")
+OUTCOME_KEYS = ("inliers", "ratio", "ok", "ok2", "wrong", "te")
 #: Largest share of the refined validation frames allowed to be wrong.
 MAX_WRONG_SHARE = 0.01
 #: A refined pose farther than this from the truth is wrong (the issue's "confident wrong").
@@ -43,7 +43,8 @@ WRONG_M, WRONG_DEG = 0.25, 5.0
 class FrameOutcomes:
     """Per validation frame and per matching (``restricted``: the prior's visible
     landmarks; ``all``: every landmark), arrays of RANSAC's inliers, inlier ratio, and
-    whether the pose it found is within 5 cm / 5 deg (``ok``) or wrong (``wrong``).  A
+    whether the pose it found is within 5 cm / 5 deg (``ok``), within 2 cm / 2 deg
+    (``ok2``) or wrong (``wrong``).  A
     query that found no pose has 0 inliers.  ``restricted`` is None without a prior."""
     restricted: dict | None
     all: dict | None
@@ -90,7 +91,7 @@ def _one(data, feats, priors, truth, opts, n_jobs=1) -> dict:
     refined = np.isfinite(te)
     return {"inliers": np.array([r.num_inliers if r.refined else 0 for r in results], int),
             "ratio": np.array([r.inlier_ratio if r.refined else 0.0 for r in results], float),
-            "ok": (te < 0.05) & (re < 5.0), "wrong": refined & ((te > WRONG_M) | (re > WRONG_DEG)), "te": te}
+            "ok": (te < 0.05) & (re < 5.0), "ok2": (te < 0.02) & (re < 2.0), "wrong": refined & ((te > WRONG_M) | (re > WRONG_DEG)), "te": te}
 
 
 def matching_outcomes(data, feats, truth, priors=None, *, base_options=None, n_jobs=1) -> dict:
@@ -119,30 +120,32 @@ def frame_outcomes(data, feats, truth, priors=None, *, base_options=None) -> Fra
 
 
 def simulate(outcomes: FrameOutcomes, mode: str, min_inliers: int, min_inlier_ratio: float) -> dict:
-    """Share within 5 cm / 5 deg, median translation error (infinite for a frame not
-    refined), frames refined and frames wrong of ``mode`` (a key of
+    """Shares within 5 cm / 5 deg and 2 cm / 2 deg, median translation error (infinite
+    for a frame not refined), frames refined and frames wrong of ``mode`` (a key of
     :data:`sasse.landmarks.budget.CANDIDATE_MODES`) under one acceptance setting."""
     def accepted(o):
         return (o["inliers"] >= min_inliers) & (o["ratio"] >= min_inlier_ratio - 1e-12)
 
     if mode == "all":
         a = accepted(outcomes.all)
-        ok, wrong = a & outcomes.all["ok"], a & outcomes.all["wrong"]
+        ok, ok2, wrong = a & outcomes.all["ok"], a & outcomes.all["ok2"], a & outcomes.all["wrong"]
         te = np.where(a, outcomes.all["te"], np.inf)
     else:
         if outcomes.restricted is None:
             raise ValueError(f"mode {mode!r} needs the restricted outcomes (a prior)")
         ar = accepted(outcomes.restricted)
         ok, wrong, a = ar & outcomes.restricted["ok"], ar & outcomes.restricted["wrong"], ar.copy()
+        ok2 = ar & outcomes.restricted["ok2"]
         te = np.where(ar, outcomes.restricted["te"], np.inf)
         if mode == "prior then all":
             aa = ~ar & accepted(outcomes.all)
             ok |= aa & outcomes.all["ok"]
+            ok2 |= aa & outcomes.all["ok2"]
             wrong |= aa & outcomes.all["wrong"]
             te = np.where(aa, outcomes.all["te"], te)
             a |= aa
     n = len(a)
-    return {"within": float(ok.sum() / max(1, n)), "median_m": float(np.median(te)) if n else float("inf"),
+    return {"within": float(ok.sum() / max(1, n)), "within_2cm": float(ok2.sum() / max(1, n)), "median_m": float(np.median(te)) if n else float("inf"),
             "refined": int(a.sum()), "wrong": int(wrong.sum()),
             "wrong_share": float(wrong.sum() / max(1, a.sum()))}
 

@@ -16,9 +16,12 @@ padding to 8 bytes): ``CAMK`` 40, ``LMPQ`` 16 + 2 * 2**bits * D (float16 codeboo
 Score of a candidate: the share of validation frames refined *and* within 5 cm / 5 deg
 (a frame that falls back counts as infinitely wrong), then the lower median translation
 error.  Candidates whose share is within one standard error (``sqrt(p (1 - p) / V)`` of
-the best share p on V frames) of the best tie, and the tie goes to the cheaper query
-(:meth:`MapSetting.cost`: the candidate mode, then fewer landmarks, then fewer PQ
-sub-quantizers, then the smaller file).  Successive halving: every setting is first
+the best share p on V frames) of the best tie; among them, those within one standard
+error of the best share within 2 cm / 2 deg tie again (the finer threshold decides
+where the coarse one saturates: at 100 % its band is empty and every setting that
+reaches it ties), and that tie goes to the cheaper query (:meth:`MapSetting.cost`: the
+candidate mode, then fewer landmarks, then fewer PQ sub-quantizers, then the smaller
+file).  Successive halving: every setting is first
 localized on :data:`FIRST_RUNG` of the validation frames, and the choice is made among
 the :data:`KEEP_FINAL` survivors localized on all of them.
 
@@ -167,18 +170,31 @@ def _score(data, feats, truth, priors=None, mode="all", threshold_m=0.05, thresh
     return out + (ok,) if per_frame else out
 
 
+def _tied(rows, key):
+    """The rows whose share ``key`` is within one standard error (``sqrt(p (1 - p) / V)``,
+    V the validation frames) of the best share p among them."""
+    p = max(r[key] for r in rows)
+    se = math.sqrt(p * (1 - p) / max(1, max(r["validation_frames"] for r in rows)))
+    return [r for r in rows if r[key] >= p - se - 1e-12]
+
+
+def _tie(rows):
+    """The rows the tie rule chooses among (module doc): tied within 5 cm / 5 deg, then
+    among those, tied within 2 cm / 2 deg."""
+    return _tied(_tied(rows, "val_within_5cm_5deg"), "val_within_2cm_2deg")
+
+
 def _survivors(rows, keep):
     """The rows of a first rung that go on to every validation frame: at most ``keep``,
-    half of them the cheapest (:meth:`MapSetting.cost`) of those tied with the best
-    share within one standard error (what the tie rule would take), the rest the best
-    by share, then median error."""
+    half of them the cheapest (:meth:`MapSetting.cost`) of the tie (:func:`_tie`, what
+    the tie rule would take), the rest the best by share, then share within 2 cm / 2 deg,
+    then median error."""
     if not rows:
         return []
-    p = max(r["val_within_5cm_5deg"] for r in rows)
-    se = math.sqrt(p * (1 - p) / max(1, rows[0]["validation_frames"]))
-    tied = sorted((r for r in rows if r["val_within_5cm_5deg"] >= p - se - 1e-12), key=lambda r: r["setting"].cost())
+    tied = sorted(_tie(rows), key=lambda r: r["setting"].cost())
     out = tied[:max(1, keep // 2)]
-    for r in sorted(rows, key=lambda r: (-r["val_within_5cm_5deg"], r["val_median_m"], r["setting"].cost())):
+    for r in sorted(rows, key=lambda r: (-r["val_within_5cm_5deg"], -r["val_within_2cm_2deg"], r["val_median_m"],
+                                         r["setting"].cost())):
         if len(out) >= keep:
             break
         if all(r is not o for o in out):
@@ -272,23 +288,21 @@ class _FeatureRows:
 
 
 def _choose(rows):
-    """The chosen row of scored candidates: the best share within 5 cm / 5 deg, ties
-    within one standard error going to the cheaper setting (module doc)."""
+    """The chosen row of scored candidates: the best share within 5 cm / 5 deg, then
+    within 2 cm / 2 deg, ties within one standard error going to the cheaper setting
+    (module doc)."""
     ok = [r for r in rows if r["status"] == "ok"]
     if not ok:
         return None
     # settings whose acceptance keeps the wrong refined frames under the cap come first
     ok = [r for r in ok if r.get("acceptance_met", True)] or ok
-    top = max(ok, key=lambda r: (r["val_within_5cm_5deg"], -r["val_median_m"]))
-    p, v = top["val_within_5cm_5deg"], max(1, top["validation_frames"])
-    se = math.sqrt(p * (1 - p) / v)
-    tied = [r for r in ok if r["val_within_5cm_5deg"] >= p - se - 1e-12]
-    return min(tied, key=lambda r: (r["setting"].cost(), -r["val_within_5cm_5deg"], r["val_median_m"]))
+    return min(_tie(ok), key=lambda r: (r["setting"].cost(), -r["val_within_5cm_5deg"], -r["val_within_2cm_2deg"],
+                                        r["val_median_m"]))
 
 
-def _row(setting, within, med, n_val, nbytes, status="ok"):
+def _row(setting, within, med, n_val, nbytes, status="ok", within_2cm=float("nan")):
     return {"setting": setting, **asdict(setting), "bytes": nbytes, "validation_frames": n_val,
-            "val_within_5cm_5deg": within, "val_median_m": med, "status": status}
+            "val_within_5cm_5deg": within, "val_within_2cm_2deg": within_2cm, "val_median_m": med, "status": status}
 
 
 def select_map(train, budget_bytes, *, source: str = "auto", validation=None, features=None,
@@ -476,12 +490,12 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
         acc = choose_acceptance(FrameOutcomes(restricted, every_), mode)
         within, med = acc["within"], acc["median_m"]
         setting = MapSetting(m, bits, len(data), mode, b)
-        row = _row(setting, within, med, len(at), nbytes)
+        row = _row(setting, within, med, len(at), nbytes, within_2cm=acc["within_2cm"])
         row.update(count_fraction=frac, min_inliers=acc["min_inliers"], min_inlier_ratio=acc["min_inlier_ratio"],
                    val_refined=acc["refined"], val_refined_wrong=acc["wrong"], acceptance_met=acc["met"],
                    args=(m, bits, n, mode, b, limit, pr, frac))
-        log(f"  {setting.label()} (map {nbytes:,} B): {within:.0%} within 5 cm / 5 deg on {len(at)} "
-            f"validation frames, accepting >= {acc['min_inliers']} inliers and ratio >= "
+        log(f"  {setting.label()} (map {nbytes:,} B): {within:.0%} within 5 cm / 5 deg ({acc['within_2cm']:.0%} "
+            f"within 2 cm / 2 deg) on {len(at)} validation frames, accepting >= {acc['min_inliers']} inliers and ratio >= "
             f"{acc['min_inlier_ratio']:g} ({acc['wrong']} of {acc['refined']} refined wrong)")
         return row
 
@@ -500,7 +514,8 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
     if not first:
         raise ValueError(f"no PQ layout of {tuple(pq_grid)} fits {largest:,} bytes with >= {MIN_LANDMARKS} "
                          f"landmarks")
-    ranked = sorted(first, key=lambda r: (r["val_within_5cm_5deg"], -r["val_median_m"]), reverse=True)
+    ranked = sorted(first, key=lambda r: (r["val_within_5cm_5deg"], r["val_within_2cm_2deg"], -r["val_median_m"]),
+                    reverse=True)
     kept = [(r["pq_m"], r["pq_bits"]) for r in ranked[:keep_layouts]]
     # (2) the kept layouts at each split, count and mode.
     done = {(r["pq_m"], r["pq_bits"], r["n_landmarks"], r["mode"], r["sasse_budget"]) for r in rows}
@@ -572,6 +587,7 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
     report.update(
         chosen={"m": chosen.pq_m, "bits": chosen.pq_bits, "n": len(data), "bytes": nbytes, "mode": chosen.mode,
                 "sasse_budget": chosen.sasse_budget, "val_within_5cm_5deg": best["val_within_5cm_5deg"],
+                "val_within_2cm_2deg": best["val_within_2cm_2deg"],
                 "min_inliers": best["min_inliers"], "min_inlier_ratio": best["min_inlier_ratio"],
                 "count_fraction": frac, "setting": asdict(chosen)},
         candidates=[{k: v for k, v in r.items() if k != "setting"} for r in rows], map_stats=stats, seconds=time.perf_counter() - t0)
@@ -581,8 +597,8 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
                           "val_within_5cm_5deg": round(best["val_within_5cm_5deg"], 4),
                           "validation_frames": len(val_q), "settings_tried": len(rows)}
     report["line"] = (f"map search: {chosen.label()}, refined when >= {best['min_inliers']} inliers and inlier "
-                      f"ratio >= {best['min_inlier_ratio']:g} ({best['val_within_5cm_5deg']:.0%} within 5 cm / 5 deg "
-                      f"on {len(val_q)} validation frames, {best['val_refined_wrong']} of {best['val_refined']} refined "
+                      f"ratio >= {best['min_inlier_ratio']:g} ({best['val_within_5cm_5deg']:.0%} within 5 cm / 5 deg, "
+                      f"{best['val_within_2cm_2deg']:.0%} within 2 cm / 2 deg on {len(val_q)} validation frames, {best['val_refined_wrong']} of {best['val_refined']} refined "
                       f"more than 25 cm / 5 deg off, {len(rows)} settings tried); rebuilt from {T} frames: "
                       f"{len(data)} landmarks, map {nbytes:,} B of {budget:,}")
     return data, report

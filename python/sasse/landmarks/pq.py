@@ -2,7 +2,8 @@
 
 A descriptor ``x`` (d,) is cut into ``m`` consecutive sub-vectors of ``dsub = d / m``
 dimensions; sub-space ``j`` has ``ks = 2**nbits`` centroids from k-means over the
-training sub-vectors, and ``x`` is stored as the ``m`` indices of the nearest
+training sub-vectors (Lloyd's iterations from distinct training rows drawn at random,
+faiss's initialization: k-means++ seeding cost scikit-learn 4x the iterations), and ``x`` is stored as the ``m`` indices of the nearest
 centroids (one byte each).  The codebook is stored in float16 (``m * ks * dsub * 2``
 bytes): training rounds it to float16 before encoding, so the codes are those of the
 stored codebook.  Search (asymmetric distance, the query left unquantized) runs in C++
@@ -11,15 +12,43 @@ stored codebook.  Search (asymmetric distance, the query left unquantized) runs 
 from __future__ import annotations
 
 import numpy as np
-from sklearn.cluster import KMeans
 
 from sasse import _core
 
-__all__ = ["train_pq", "encode_pq"]
+__all__ = ["train_pq", "encode_pq", "lloyd"]
+
+
+def lloyd(X, centroids, max_iter: int = 25) -> np.ndarray:
+    """Centroids ``(k, d)`` float32 after at most ``max_iter`` Lloyd iterations on rows
+    ``X (n, d)`` from ``centroids``, stopping when no row changes its centroid.  A
+    centroid left empty moves to the row farthest from its own centroid (the farthest
+    first, one row per empty centroid), as faiss splits clusters rather than keep an
+    empty one."""
+    X = np.ascontiguousarray(X, dtype=np.float32)
+    C = np.array(centroids, dtype=np.float32)
+    k, d = C.shape
+    x2 = np.einsum("ij,ij->i", X, X)
+    labels = None
+    for _ in range(int(max_iter)):
+        dist = x2[:, None] - 2.0 * (X @ C.T) + np.einsum("ij,ij->i", C, C)[None, :]
+        new = dist.argmin(1)
+        if labels is not None and np.array_equal(new, labels):
+            break
+        labels = new
+        count = np.bincount(labels, minlength=k)
+        sums = np.stack([np.bincount(labels, weights=X[:, j], minlength=k) for j in range(d)], 1)
+        full = count > 0
+        C[full] = (sums[full] / count[full, None]).astype(np.float32)
+        if not full.all():
+            far = np.argsort(-dist[np.arange(len(X)), labels], kind="stable")[:int((~full).sum())]
+            C[~full] = X[far]
+    return C
 
 
 def train_pq(X, m: int, nbits: int = 8, *, seed: int = 0, max_iter: int = 25) -> np.ndarray:
-    """Codebook ``(m, 2**nbits, d / m)`` float16 from training descriptors ``X (n, d)``.
+    """Codebook ``(m, 2**nbits, d / m)`` float16 from training descriptors ``X (n, d)``:
+    per sub-space, :func:`lloyd` from ``2**nbits`` distinct training rows drawn at random
+    (seeded by ``seed`` and the sub-space), faiss's initialization.
 
     Raises ValueError unless X is finite with shape (n, d), d divisible by m, 1 <= nbits
     <= 8 and n >= 2**nbits.
@@ -41,15 +70,14 @@ def train_pq(X, m: int, nbits: int = 8, *, seed: int = 0, max_iter: int = 25) ->
 
     dsub = d // m
     C = np.empty((m, ks, dsub), np.float32)
-    # One OpenMP thread: sub-spaces of a few dimensions are too small to share, and
-    # scikit-learn's spinning threads made a codebook 8x slower on a busy 2-core
-    # machine (2.4 s against 19.8 s for 2,000 x 128, PQ 16 x 6); the codebook is then
-    # the same whatever the machine's core count.
-    with threadpool_limits(limits=1, user_api="openmp"):
+    # One BLAS thread: sub-spaces of a few dimensions are too small to share (a busy
+    # 2-core machine made scikit-learn's threaded k-means 8x slower), and the codebook
+    # is the same whatever the machine's core count.
+    with threadpool_limits(limits=1):
         for j in range(m):
-            sub = X[:, j * dsub:(j + 1) * dsub]
-            km = KMeans(n_clusters=ks, n_init=1, max_iter=max_iter, random_state=seed + j).fit(sub)
-            C[j] = km.cluster_centers_
+            sub = np.ascontiguousarray(X[:, j * dsub:(j + 1) * dsub])
+            start = np.random.default_rng([seed, j]).choice(n, ks, replace=False)
+            C[j] = lloyd(sub, sub[np.sort(start)], max_iter)
     return C.astype(np.float16)
 
 
