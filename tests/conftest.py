@@ -4,17 +4,18 @@ import pytest
 from sasse.synthetic import make_scene
 
 
-@pytest.hookimpl(optionalhook=True)
-def pytest_xdist_make_scheduler(config, log):
-    """With ``-n``, the tests of one ``xdist_group`` run on one worker (the others are
-    spread one by one, as ``--dist load`` does): a module whose fixture renders, trains
-    or builds (the demo, the C++ install) marks its tests with a group, so that its
-    fixture runs once, not once per worker.  An explicit ``--dist`` is left alone."""
-    if config.getoption("dist") == "load":
-        from xdist.scheduler import LoadGroupScheduling
-
-        return LoadGroupScheduling(config, log)
-    return None
+@pytest.hookimpl(tryfirst=True)
+def pytest_configure(config):
+    """With ``-n`` (xdist's ``load`` distribution), the tests of one ``xdist_group`` run
+    on one worker and the others are spread one by one (``loadgroup``): a module whose
+    fixture renders, trains or builds (the demo, the C++ install) marks its tests with a
+    group, so that its fixture runs once, not once per worker.  A worker parses the
+    command line itself (``-n`` alone reads as no distribution there), so it is told to
+    send its tests' groups, which every scheduler but ``loadgroup`` ignores."""
+    if hasattr(config, "workerinput"):
+        config.option.loadgroup = True
+    elif getattr(config.option, "dist", None) == "load":
+        config.option.dist = "loadgroup"
 
 
 @pytest.fixture(scope="session")
