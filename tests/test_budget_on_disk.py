@@ -64,7 +64,8 @@ def test_train_with_a_map_splits_the_budget_and_the_file_is_within_it(scene, tmp
 
 
 @pytest.mark.slow
-def test_the_shared_extraction_refuses_mixed_image_sizes_in_one_line(scene, tmp_path, capsys):
+@pytest.mark.parametrize("route", [[], ["--keep-stats"]], ids=["in-memory", "store"])
+def test_the_shared_extraction_refuses_mixed_image_sizes_in_one_line(scene, tmp_path, capsys, route):
     import shutil
 
     import cv2
@@ -74,7 +75,7 @@ def test_the_shared_extraction_refuses_mixed_image_sizes_in_one_line(scene, tmp_
     shutil.copytree(scene, s)
     cv2.imwrite(str(s / "seq-02" / "frame-000004.color.png"), np.zeros((100, 120, 3), np.uint8))
     assert main(["train", str(s), "-o", str(tmp_path / "m.sasse"), "--paper", "--landmarks", "depth",
-                 "--jobs", "1", "-q"]) == 2
+                 "--jobs", "1", "-q", *route]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "mixed image sizes: " in err
     assert "frame-000004.color.png is 120x100" in err and not (tmp_path / "m.sasse").exists()

@@ -103,6 +103,23 @@ def _check_sizes(paths, sizes) -> None:
             raise DatasetError(f"mixed image sizes: {paths[0]} is {first[0]}x{first[1]}, {p} is {s[0]}x{s[1]}")
 
 
+def shared_extraction(image_paths, local, *, n_jobs=1, cache_dir=None, progress=False) -> tuple:
+    """``(local descriptors per image, map keywords)`` of one extraction per image for the
+    global descriptor and the landmark map (``local``: the ``rootsift-map`` features):
+    the VLAD's descriptors, and ``{"features": [(keypoints, descriptors)],
+    "max_features"}`` for :func:`sasse.landmarks.budget.select_map` and
+    :func:`fixed_map`.  Mixed image sizes are refused (:func:`_check_sizes`)."""
+    from sasse.features.extract import extract
+    from sasse.features.query import QueryFeatureExtractor
+
+    ex = extract(image_paths, QueryFeatureExtractor(local), n_jobs=n_jobs, cache_dir=cache_dir,
+                 progress=progress, progress_desc="features")
+    feats = [f for f, _ in ex.descriptors]
+    _check_sizes(image_paths, [f.image_size for f in feats])
+    return ([f.descriptors for f in feats],
+            {"features": [(f.keypoints, f.descriptors) for f in feats], "max_features": local.max_features})
+
+
 class _Stages:
     """Wall and CPU seconds (this process and its reaped workers) of each training stage,
     logged as one line per stage and returned in the summary (``stages``)."""
@@ -217,16 +234,8 @@ def train(dataset_path, out, *, fmt="auto", images_dir=None, test_list=None, des
     locals_, map_kw = None, {}
     if shared:
         # one extraction for the descriptor and the map: keypoints with the descriptors
-        from sasse.features.extract import extract
-        from sasse.features.query import QueryFeatureExtractor
-
-        ex = extract(tr.image_paths, QueryFeatureExtractor(desc.local), n_jobs=n_jobs, cache_dir=cache_dir,
-                     progress=progress, progress_desc="features")
-        feats = [f for f, _ in ex.descriptors]
-        _check_sizes(tr.image_paths, [f.image_size for f in feats])
-        locals_ = [f.descriptors for f in feats]
-        map_kw = {"features": [(f.keypoints, f.descriptors) for f in feats], "max_features": desc.local.max_features}
-        del ex, feats                      # the features are held once, in map_kw and locals_
+        locals_, map_kw = shared_extraction(tr.image_paths, desc.local, n_jobs=n_jobs, cache_dir=cache_dir,
+                                            progress=progress)
         stages.done("features")
     if mode == "fixed":
         loc = Localizer.fit(tr.image_paths, tr.poses, desc, est, n_jobs=n_jobs, cache_dir=cache_dir,

@@ -383,17 +383,11 @@ def build_landmarks(train, source, descriptor, *, estimator=None, map_budget=Non
     ``estimator``: the fixed configuration whose priors choose the query's candidate mode
     and acceptance on validation; ``pool_out``: a dict that receives the map's pool and its
     settings (:func:`sasse.landmarks.build.keep_pool`)."""
-    from sasse.workflow import fixed_map
+    from sasse.workflow import fixed_map, shared_extraction
 
     map_kw, locals_ = {}, None
     if descriptor.local.kind == "rootsift-map":
-        from sasse.features.extract import extract
-        from sasse.features.query import QueryFeatureExtractor
-
-        ex = extract(train.image_paths, QueryFeatureExtractor(descriptor.local), n_jobs=n_jobs, cache_dir=cache_dir,
-                     progress=progress, progress_desc="features")
-        map_kw = {"features": [(f.keypoints, f.descriptors) for f, _ in ex.descriptors],
-                  "max_features": descriptor.local.max_features}
-        locals_ = [f.descriptors for f, _ in ex.descriptors]
+        locals_, map_kw = shared_extraction(train.image_paths, descriptor.local, n_jobs=n_jobs, cache_dir=cache_dir,
+                                            progress=progress)
     return fixed_map(train, source, estimator, descriptor, locals_, map_kw,
                      map_budget=map_budget, seed=seed, n_jobs=n_jobs, log=log, pool_out=pool_out)
