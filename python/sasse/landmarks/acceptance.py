@@ -44,8 +44,8 @@ class FrameOutcomes:
     """Per validation frame and per matching (``restricted``: the prior's visible
     landmarks; ``all``: every landmark), arrays of RANSAC's inliers, inlier ratio, and
     whether the pose it found is within 5 cm / 5 deg (``ok``), within 2 cm / 2 deg
-    (``ok2``) or wrong (``wrong``).  A
-    query that found no pose has 0 inliers.  ``restricted`` is None without a prior."""
+    (``ok2``) or wrong (``wrong``).  A query that found no pose has 0 inliers.
+    ``restricted`` is None without a prior."""
     restricted: dict | None
     all: dict | None
 
@@ -91,7 +91,8 @@ def _one(data, feats, priors, truth, opts, n_jobs=1) -> dict:
     refined = np.isfinite(te)
     return {"inliers": np.array([r.num_inliers if r.refined else 0 for r in results], int),
             "ratio": np.array([r.inlier_ratio if r.refined else 0.0 for r in results], float),
-            "ok": (te < 0.05) & (re < 5.0), "ok2": (te < 0.02) & (re < 2.0), "wrong": refined & ((te > WRONG_M) | (re > WRONG_DEG)), "te": te}
+            "ok": (te < 0.05) & (re < 5.0), "ok2": (te < 0.02) & (re < 2.0),
+            "wrong": refined & ((te > WRONG_M) | (re > WRONG_DEG)), "te": te}
 
 
 def matching_outcomes(data, feats, truth, priors=None, *, base_options=None, n_jobs=1) -> dict:
@@ -145,7 +146,8 @@ def simulate(outcomes: FrameOutcomes, mode: str, min_inliers: int, min_inlier_ra
             te = np.where(aa, outcomes.all["te"], te)
             a |= aa
     n = len(a)
-    return {"within": float(ok.sum() / max(1, n)), "within_2cm": float(ok2.sum() / max(1, n)), "median_m": float(np.median(te)) if n else float("inf"),
+    return {"within": float(ok.sum() / max(1, n)), "within_2cm": float(ok2.sum() / max(1, n)),
+            "median_m": float(np.median(te)) if n else float("inf"),
             "refined": int(a.sum()), "wrong": int(wrong.sum()),
             "wrong_share": float(wrong.sum() / max(1, a.sum()))}
 

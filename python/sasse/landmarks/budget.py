@@ -21,9 +21,9 @@ error of the best share within 2 cm / 2 deg tie again (the finer threshold decid
 where the coarse one saturates: at 100 % its band is empty and every setting that
 reaches it ties), and that tie goes to the cheaper query (:meth:`MapSetting.cost`: the
 candidate mode, then fewer landmarks, then fewer PQ sub-quantizers, then the smaller
-file).  Successive halving: every setting is first
-localized on :data:`FIRST_RUNG` of the validation frames, and the choice is made among
-the :data:`KEEP_FINAL` survivors localized on all of them.
+file).  Successive halving: every setting is first localized on :data:`FIRST_RUNG` of
+the validation frames, and the choice is made among the :data:`KEEP_FINAL` survivors
+localized on all of them.
 
 Validation split: the one rule, :func:`sasse.selection.validation_split` (whole
 sequences when there are three or more, else blocks of each with a gap of frames
@@ -495,8 +495,8 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
                    val_refined=acc["refined"], val_refined_wrong=acc["wrong"], acceptance_met=acc["met"],
                    args=(m, bits, n, mode, b, limit, pr, frac))
         log(f"  {setting.label()} (map {nbytes:,} B): {within:.0%} within 5 cm / 5 deg ({acc['within_2cm']:.0%} "
-            f"within 2 cm / 2 deg) on {len(at)} validation frames, accepting >= {acc['min_inliers']} inliers and ratio >= "
-            f"{acc['min_inlier_ratio']:g} ({acc['wrong']} of {acc['refined']} refined wrong)")
+            f"within 2 cm / 2 deg) on {len(at)} validation frames, accepting >= {acc['min_inliers']} inliers "
+            f"and ratio >= {acc['min_inlier_ratio']:g} ({acc['wrong']} of {acc['refined']} refined wrong)")
         return row
 
     # (1) every layout at the largest count of the largest map budget, mode "all".
@@ -598,7 +598,7 @@ def select_map(train, budget_bytes, *, source: str = "auto", validation=None, fe
                           "validation_frames": len(val_q), "settings_tried": len(rows)}
     report["line"] = (f"map search: {chosen.label()}, refined when >= {best['min_inliers']} inliers and inlier "
                       f"ratio >= {best['min_inlier_ratio']:g} ({best['val_within_5cm_5deg']:.0%} within 5 cm / 5 deg, "
-                      f"{best['val_within_2cm_2deg']:.0%} within 2 cm / 2 deg on {len(val_q)} validation frames, {best['val_refined_wrong']} of {best['val_refined']} refined "
-                      f"more than 25 cm / 5 deg off, {len(rows)} settings tried); rebuilt from {T} frames: "
+                      f"{best['val_within_2cm_2deg']:.0%} within 2 cm / 2 deg on {len(val_q)} validation frames, "
+                      f"{best['val_refined_wrong']} of {best['val_refined']} refined more than 25 cm / 5 deg off, {len(rows)} settings tried); rebuilt from {T} frames: "
                       f"{len(data)} landmarks, map {nbytes:,} B of {budget:,}")
     return data, report

@@ -3,10 +3,10 @@
 A descriptor ``x`` (d,) is cut into ``m`` consecutive sub-vectors of ``dsub = d / m``
 dimensions; sub-space ``j`` has ``ks = 2**nbits`` centroids from k-means over the
 training sub-vectors (Lloyd's iterations from distinct training rows drawn at random,
-faiss's initialization: k-means++ seeding cost scikit-learn 4x the iterations), and ``x`` is stored as the ``m`` indices of the nearest
-centroids (one byte each).  The codebook is stored in float16 (``m * ks * dsub * 2``
-bytes): training rounds it to float16 before encoding, so the codes are those of the
-stored codebook.  Search (asymmetric distance, the query left unquantized) runs in C++
+faiss's initialization; scikit-learn's k-means++ seeding cost more than twice its
+iterations), and ``x`` is stored as the ``m`` indices of the nearest centroids (one
+byte each).  The codebook is stored in float16 (``m * ks * dsub * 2`` bytes): training
+rounds it to float16 before encoding, so the codes are those of the stored codebook.  Search (asymmetric distance, the query left unquantized) runs in C++
 (``sasse._core.landmarks.pq_search_2nn``).
 """
 from __future__ import annotations
@@ -22,8 +22,8 @@ def lloyd(X, centroids, max_iter: int = 25) -> np.ndarray:
     """Centroids ``(k, d)`` float32 after at most ``max_iter`` Lloyd iterations on rows
     ``X (n, d)`` from ``centroids``, stopping when no row changes its centroid.  A
     centroid left empty moves to the row farthest from its own centroid (the farthest
-    first, one row per empty centroid), as faiss splits clusters rather than keep an
-    empty one."""
+    first, one row per empty centroid; faiss splits a large cluster instead: either way
+    no centroid stays empty)."""
     X = np.ascontiguousarray(X, dtype=np.float32)
     C = np.array(centroids, dtype=np.float32)
     k, d = C.shape
