@@ -6,7 +6,8 @@ training sub-vectors (Lloyd's iterations from distinct training rows drawn at ra
 faiss's initialization; scikit-learn's k-means++ seeding cost more than twice its
 iterations), and ``x`` is stored as the ``m`` indices of the nearest centroids (one
 byte each).  The codebook is stored in float16 (``m * ks * dsub * 2`` bytes): training
-rounds it to float16 before encoding, so the codes are those of the stored codebook.  Search (asymmetric distance, the query left unquantized) runs in C++
+rounds it to float16 before encoding, so the codes are those of the stored codebook.
+Search (asymmetric distance, the query left unquantized) runs in C++
 (``sasse._core.landmarks.pq_search_2nn``).
 """
 from __future__ import annotations
