@@ -44,4 +44,4 @@ for s in ${SCENES:-room hall}; do
     sasse eval $R/$s-$f.sasse $R/$s-$f "${split[@]}" --json --jobs 2 > $R/eval-$s-$f.json 2> $R/eval-$s-$f.err
   done
 done
-python bench/exports_table.py $R --out bench/results/default_command_exports.json
+python bench/exports_table.py $R --out bench/results/default_command_exports.json --formats ${FORMATS:-colmap colmap-nopoints kapture}

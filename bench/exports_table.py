@@ -1,7 +1,7 @@
 """The table of bench/default_command_exports.sh: each export's training record and
 evaluation beside its source's on the 7-Scenes layout (bench/default_command.sh).
 
-    python bench/exports_table.py WORKDIR --out bench/results/default_command_exports.json
+    python bench/exports_table.py WORKDIR --out bench/results/default_command_exports.json [--formats colmap ...]
 
 Reads bench/results/default_command_exports_train.json (the last record of each label
 ``SCENE FORMAT``), WORKDIR/eval-SCENE-FORMAT.json, and for the sources
@@ -34,12 +34,12 @@ def _last(records, key, value):
     return found[-1] if found else None
 
 
-def rows(workdir: Path) -> list:
+def rows(workdir: Path, formats=FORMATS) -> list:
     train = json.loads((RESULTS / "default_command_exports_train.json").read_text())
     source_train = json.loads((RESULTS / "train_default.json").read_text())
     out = []
     for scene in ("room", "hall"):
-        for fmt in FORMATS:
+        for fmt in formats:
             rec = _last(train, "label", f"{scene} {fmt}")
             ev = workdir / f"eval-{scene}-{fmt}.json"
             if rec is None or not ev.is_file():
@@ -80,8 +80,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("workdir", type=Path)
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--formats", nargs="+", choices=FORMATS, default=FORMATS,
+                    help="the exports to tabulate (default all; a run of some exports leaves the others' "
+                         "records as the code that ran them made them)")
     args = ap.parse_args(argv)
-    rs = rows(args.workdir)
+    rs = rows(args.workdir, args.formats)
     args.out.write_text(json.dumps(rs, indent=1) + "\n")
     print(table(rs), end="")
     return 0
