@@ -137,7 +137,9 @@ void bind_sections(py::module_& m) {
     return py::bytes(reinterpret_cast<const char*>(out.data()), out.size());
   }, py::arg("data"), py::arg("tags"), py::arg("source") = "<memory>",
      "The model file's bytes without the optional sections of these tags (every other byte kept,\n"
-     "header counts and CRCs rewritten); the input is validated first.");
+     "header counts and CRCs rewritten).  The input is validated as a load does but for those\n"
+     "sections, which are only framed (a damaged body is removed all the same); the result is\n"
+     "loaded whole before it is returned.  Raises sasse.FormatError.");
   m.def("validate_sections",
         [](const py::dict& sections, std::uint32_t dim, std::uint32_t parts, int descriptor, const py::object& source) {
           std::vector<sasse::Section> secs;

@@ -90,9 +90,12 @@ namespace {
 
 // read_model, and with `w_at` the parts' W are not widened: their byte offsets in `data`
 // are stored in (*w_at)[part] and spec W left 0 x 0 (Model::from_file widens them
-// straight into the model's padded layout).
+// straight into the model's padded layout).  The optional sections whose tags are in
+// `unparsed` are framed (header, tag, length, padding) and listed, nothing more: their
+// bodies are neither parsed nor seen by the rules between sections (without_sections).
 ModelFile read_model_impl(const std::uint8_t* data, std::size_t size, const std::string& source,
-                          std::vector<std::size_t>* w_at, std::vector<SectionEntry>* entries) {
+                          std::vector<std::size_t>* w_at, std::vector<SectionEntry>* entries,
+                          const std::vector<std::string>* unparsed = nullptr) {
   const detail::Header h = detail::parse_header(data, size, size, source);
   Reader rd(data, size, source);
   ModelFile mf;
@@ -182,6 +185,7 @@ ModelFile read_model_impl(const std::uint8_t* data, std::size_t size, const std:
                             " bytes " + why + ", found " + std::to_string(length));
     };
     if (entries) entries->push_back({tname, flags, at, length});
+    const bool framed_only = unparsed && std::find(unparsed->begin(), unparsed->end(), tname) != unparsed->end();
     if (info && id == SectionId::router) {
       if (have_router) rd.fail(at, "duplicate 'ROUT' section");
       if (parts == 1) rd.fail(at, "'ROUT' section in a model with one part");
@@ -231,6 +235,11 @@ ModelFile read_model_impl(const std::uint8_t* data, std::size_t size, const std:
       for (int j = 0; j < C; ++j) p.hi[j] = rd.get_f64("hi");
       for (int j = 0; j < C; ++j) p.center[j] = rd.get_f64("center");
       have_part[index] = true;
+    } else if (!info && (flags & 1u)) {
+      rd.fail(at, "unknown required section '" + tname + "' (flags " + std::to_string(flags) +
+                      "): written by a newer sasse");
+    } else if (framed_only) {
+      // dropped by without_sections: its body is not read
     } else if (info && id == SectionId::meta) {
       if (have_meta) rd.fail(at, "duplicate 'META' section");
       const std::size_t bad = detail::utf8_error(rd.here(), static_cast<std::size_t>(length));
@@ -241,9 +250,6 @@ ModelFile read_model_impl(const std::uint8_t* data, std::size_t size, const std:
         rd.fail(body + jat, std::string("'META' section: expected a UTF-8 JSON object, found ") + jwhy);
       mf.metadata_json.assign(reinterpret_cast<const char*>(rd.here()), static_cast<std::size_t>(length));
       have_meta = true;
-    } else if (!info && (flags & 1u)) {
-      rd.fail(at, "unknown required section '" + tname + "' (flags " + std::to_string(flags) +
-                      "): written by a newer sasse");
     } else {
       for (const Section& seen : mf.extra)
         if (std::memcmp(seen.tag.data(), tag, 4) == 0) rd.fail(at, "duplicate '" + tname + "' section");
@@ -336,7 +342,11 @@ std::vector<std::uint8_t> without_sections(const std::uint8_t* data, std::size_t
     if (t.size() != 4 || (info && (info->id == SectionId::router || info->id == SectionId::part)))
       throw std::invalid_argument("cannot drop section '" + t + "': expected the tag of an optional section");
   }
-  const std::vector<SectionEntry> entries = list_sections(data, size, source);
+  // Every kept section is read and checked as a load does (the same errors, at the
+  // input's offsets); the dropped ones only framed, so a damaged STAT or LMPL body does
+  // not stop its own removal.  The result is then loaded whole before it is returned.
+  std::vector<SectionEntry> entries;
+  read_model_impl(data, size, source, nullptr, &entries, &drop);
   const std::uint32_t header_size = static_cast<std::uint32_t>(data[8]) | static_cast<std::uint32_t>(data[9]) << 8 |
                                     static_cast<std::uint32_t>(data[10]) << 16 | static_cast<std::uint32_t>(data[11]) << 24;
   std::vector<std::uint8_t> out(data, data + header_size);
@@ -359,6 +369,7 @@ std::vector<std::uint8_t> without_sections(const std::uint8_t* data, std::size_t
   put(32, out.size() - header_size, 8);
   put(40, crc32(out.data() + header_size, out.size() - header_size), 4);
   put(60, crc32(out.data(), 60), 4);
+  Model::from_bytes(out.data(), out.size(), source);
   return out;
 }
 

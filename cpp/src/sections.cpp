@@ -430,7 +430,8 @@ std::uint32_t stat_count(BodyReader& rd, const detail::JsonValue& head, const ch
 
 // The framing STAT and LMPL share: u32 version | u32 zero | u64 J | J bytes of a JSON
 // object | zero padding to 8 | the arrays its "arrays" member lists ([name, dtype,
-// shape]), each padded to 8, the last ending the body.  `dtypes`: the section's own.
+// shape]), each zero-padded to 8, the last's padding ending the body.  `dtypes`: the
+// section's own.
 struct ArrayBody {
   detail::JsonValue head;
   std::string json;
@@ -456,7 +457,20 @@ ArrayBody parse_array_body(BodyReader& rd, const SectionView& v, const std::vect
   std::string allowed;
   for (std::size_t i = 0; i < dtypes.size(); ++i)
     allowed += (i == 0 ? "" : i + 1 == dtypes.size() ? " or " : ", ") + dtypes[i];
-  std::uint64_t off = 16 + J + (-J & 7u);
+  // The padding to 8 after the JSON and after each array, the last's included, is
+  // there and zero: an array list that does not match the body (two arrays swapped in
+  // it) then fails here instead of loading other bytes as the arrays.
+  auto padding = [&](std::uint64_t from, const std::string& after) {
+    const std::uint64_t to = from + (-from & 7u);
+    if (to > v.size)
+      rd.bad(from, "padding after " + after + ": expected " + std::to_string(to - from) +
+                       " zero bytes to the next multiple of 8, found " + std::to_string(v.size - from));
+    for (std::uint64_t b = from; b < to; ++b)
+      if (v.body[b] != 0)
+        rd.bad(b, "padding byte after " + after + ": expected 0, found " + std::to_string(v.body[b]));
+    return to;
+  };
+  std::uint64_t off = padding(16 + J, "the JSON header");
   for (const auto& a : arrays->items) {
     using T = detail::JsonValue::Type;
     if (a.type != T::array || a.items.size() != 3 || a.items[0].type != T::string || a.items[1].type != T::string ||
@@ -485,11 +499,10 @@ ArrayBody parse_array_body(BodyReader& rd, const SectionView& v, const std::vect
     sa.bytes = static_cast<std::size_t>(bytes);
     for (const auto& o : s.arrays)
       if (o.name == sa.name) rd.bad(16, "JSON header: array " + sa.name + ": expected each name once");
+    off = padding(off + bytes, "array " + sa.name);
     s.arrays.push_back(std::move(sa));
-    off += bytes + (-bytes & 7u);
   }
-  if (std::min<std::uint64_t>(off, v.size) != v.size)
-    rd.bad(off, "trailing bytes after the arrays: found " + std::to_string(v.size - off));
+  if (off != v.size) rd.bad(off, "trailing bytes after the arrays: found " + std::to_string(v.size - off));
   return s;
 }
 

@@ -279,7 +279,8 @@ def _cmd_strip(args) -> int:
     _refuse_existing_output(args)
     res = strip(args.model, args.output)
     print(f"{res['model']}: {res['before']:,} -> {res['after']:,} bytes ({res['removed']:,} of training "
-          f"statistics and landmark pool removed)")
+          f"statistics and landmark pool removed)"
+          + (f"; the file did not load with them: {res['damaged']}" if res["damaged"] else ""))
     return 0
 
 
@@ -562,7 +563,7 @@ COMMANDS = [
     ("your own scenes", "localize", "poses of new images, or of your own descriptors, with a model file"),
     ("your own scenes", "info", "what a model file holds: dimensions, storage, metadata"),
     ("at scale", "update", "add frames to a model trained with --keep-stats, without the old ones"),
-    ("at scale", "strip", "remove the sections kept for updates (STAT, LMPL) from a model file"),
+    ("at scale", "strip", "remove the sections kept for updates (STAT, LMPL) from a model file, damaged ones too"),
     ("more", "render", "render the demo scene into a folder (7-Scenes layout, colour and depth)"),
     ("more", "experiment", "the paper's experiments and the peer comparison (CSV, PNG, markdown)"),
 ]

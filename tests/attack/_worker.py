@@ -17,13 +17,14 @@ import oracle
 def rewrite(m, content) -> bytes:
     """The bytes the Python writers give for what was loaded: the SASSE part, the
     descriptor (``ImageDescriptor.sections``), the landmark map
-    (``LandmarkMapData.sections``) and ``STAT`` (``stats_section``); a section no
+    (``LandmarkMapData.sections``), ``STAT`` (``stats_section``) and ``LMPL``
+    (``pool_section`` of ``pool_from_model``); a section no
     Python writer writes (``LKND``, a descriptor or map of a kind this package does
     not extract) is copied verbatim."""
     from sasse import model_io
     from sasse.features.descriptor import ImageDescriptor
     from sasse.landmarks.mapfile import LandmarkMapData
-    from sasse.scale.incremental import stats_from_model, stats_section
+    from sasse.scale.incremental import pool_from_model, pool_section, stats_from_model, stats_section
 
     arrays = {"encoding": m.encoding, "rotation": m.rotation, "bits": m.bits, "dim": m.dim, "storage": m.storage,
               "decoder": m.decoder, "router": np.asarray(m.router, np.float32),
@@ -49,6 +50,9 @@ def rewrite(m, content) -> bytes:
     if content["stat"] is not None:
         extra.append(stats_section(stats_from_model(m), m.dim, m.label_dim))
         consumed.add("STAT")
+    if content["pool"] is not None:
+        extra.append(pool_section(*pool_from_model(m)))
+        consumed.add("LMPL")
     extra += [(t.encode(), bytes(b), 0) for t, b in m.extra_sections.items() if t not in consumed]
     return model_io.encode_model(arrays, m.metadata if m.metadata_json else None, m.descriptor_kind, extra)
 

@@ -17,6 +17,7 @@ TARGETS = {
     "locf": (b"LOCF", b"VLAD"),
     "landmarks": (b"CAMK", b"LMPQ", b"LMKS"),
     "stat": (b"STAT",),
+    "lmpl": (b"LMPL",),                    # the landmark pool beside STAT and its map
     "lknd": (b"LKND", b"VLAD", b"LMKS"),   # user feature rows named by VLAD and LMKS
 }
 
@@ -32,6 +33,22 @@ def lknd_body(rows) -> bytes:
     for code, dim, flags, name in rows:
         out += struct.pack("<IIII", code, dim, flags, len(name)) + name + b"\0" * (-len(name) % 4)
     return out
+
+
+#: The selection settings of the "lmpl" base's pool (a map of m = 8, ks = 16).
+LMPL_SETTINGS = {"n_frames": 10, "source": "depth", "n_landmarks": 40, "pq_m": 8, "pq_bits": 4, "min_per_frame": 20,
+                 "max_features": 800, "seed": 0, "voxel": 0.02, "map_bytes": 1500}
+
+
+def lmpl_pool(rng, n=29, dim=128, n_frames=10):
+    """A landmark pool with counts (positions, descriptors, frames, observations, counts)
+    of ``n`` landmarks, each seen by 1 to 3 of ``n_frames`` frames; an odd n and an odd
+    number of frames leave padding after the counts and after the last array."""
+    F = [np.sort(rng.choice(n_frames, int(rng.integers(1, 4)), replace=False)) for _ in range(n)]
+    if sum(map(len, F)) % 2 == 0:
+        F[0] = F[0][:-1] if len(F[0]) > 1 else np.arange(2)
+    C = rng.integers(1, 5, n)
+    return rng.normal(size=(n, 3)), rng.random((n, dim)).astype(np.float32), F, int(C.sum()) + 3, C
 
 
 def _fit(d, **kw):
@@ -85,6 +102,11 @@ def build(folder: Path) -> dict:
     st.append(sc.X_train, sc.poses_train)
     est = fit_store(st, SASSE(r=3, n_clusters=2, encoding="gray", precision=3, random_state=0), keep_stats=True)
     save_with_stats(Localizer(est, None), folder / "stat.sasse")
+    # What `sasse train --keep-stats` with a map writes: STAT, the map and the pool it
+    # was selected from (LMPL; dim = the map's m dsub = 128, pq_bits = log2 ks).
+    loc = Localizer(est, None)
+    loc.set_landmarks(lm)
+    save_with_stats(loc, folder / "lmpl.sasse", pool={"pool": lmpl_pool(rng), "settings": LMPL_SETTINGS})
     # User feature rows: a VLAD of user kind 256 (D = 8, K = 2, d = 16) and a landmark
     # map of user kind 258 (a version-2 LMKS, m dsub = 128).
     vb = struct.pack("<IIIIII", 2, 8, 7, 256, 500, 8) + rng.random((2, 8)).astype("<f4").tobytes()

@@ -36,6 +36,7 @@ FIELDS = {
     b"LMPQ": [(0, "u32"), (4, "u32"), (8, "u32"), (12, "u32")],
     b"LMKS": [(0, "u32"), (4, "u32"), (8, "u32"), (12, "u32"), (16, "u32"), (20, "f64"), (28, "f64"), (36, "f64")],
     b"STAT": [(0, "u32"), (4, "u32"), (8, "u64")],
+    b"LMPL": [(0, "u32"), (4, "u32"), (8, "u64")],      # STAT's framing: version, reserved, JSON length
     # version, count, then the first two rows' code, dim, flags, name length
     b"LKND": [(0, "u32"), (4, "u32"), (8, "u32"), (12, "u32"), (16, "u32"), (20, "u32"), (32, "u32"), (36, "u32"),
               (40, "u32"), (44, "u32")],
@@ -108,7 +109,28 @@ def _arrays(tag: bytes, body: bytes, header: bytes):
     if tag == b"STAT" and len(body) >= 16:
         J = struct.unpack_from("<Q", body, 8)[0]
         return [(16 + J + (-J % 8), len(body), "f64")]
+    if tag == b"LMPL" and len(body) >= 16:
+        return _pool_regions(body)
     return []
+
+
+def _pool_regions(body: bytes) -> list:
+    """The arrays of an LMPL body as its JSON head lists them (``[]`` when it does not
+    parse), each with the kind of its dtype."""
+    import json
+
+    J = struct.unpack_from("<Q", body, 8)[0]
+    try:
+        specs = json.loads(body[16:16 + J])["arrays"]
+    except (ValueError, KeyError, TypeError):
+        return []
+    kinds = {"<f8": "f64", "<f2": "f16", "<u4": "u32"}
+    out, off = [], 16 + J + (-J % 8)
+    for _, dt, shape in specs:
+        n = SIZES[kinds[dt]] * int(np.prod(shape))
+        out.append((off, min(off + n, len(body)), kinds[dt]))
+        off += n + (-n % 8)
+    return out
 
 
 def _value(rng, kind, old: int | float):
@@ -194,6 +216,55 @@ def _stat_json_op(rng, body):
     return struct.pack("<IIQ", 1, 0, len(text)) + text + b"\0" * (-len(text) % 8) + rest, op
 
 
+#: Values an LMPL JSON member is set to: each member's edges and wrong types.
+POOL_MEMBER_VALUES = (0, 1, -1, 2, 7, 8, 9, 16, 128, 4096, 4097, 65536, 65537, 2**24, 2**24 + 1, 2**31, 2**32 - 1,
+                      2**32, 2**40, 2**40 + 1, 2**53, 2**53 + 1, 10**30, 1.5, 0.5, -0.02, 1e308, 3.0, True, None, "8",
+                      "depth", "sfm", "lidar", [], {})
+
+
+def _pool_json_op(rng, body):
+    """Re-serialize the LMPL JSON head with one change: a member set to another value,
+    a member dropped, or an array's shape, dtype or place in the list changed."""
+    import json
+
+    J = struct.unpack_from("<Q", body, 8)[0]
+    try:
+        head = json.loads(body[16:16 + J])
+        specs = head["arrays"]
+    except (ValueError, KeyError):
+        return body, "LMPL json unparsable (unchanged)"
+    rest = body[16 + J + (-J % 8):]
+    what = rng.integers(6)
+    keys = sorted(k for k in head if k != "arrays")
+    if what <= 1:
+        key = keys[rng.integers(len(keys))]
+        head[key] = POOL_MEMBER_VALUES[rng.integers(len(POOL_MEMBER_VALUES))]
+        op = f"json {key} = {head[key]!r}"
+    elif what == 2:
+        key = (keys + ["arrays"])[rng.integers(len(keys) + 1)]
+        head.pop(key)
+        op = f"json without {key}"
+    elif what == 3:
+        i = int(rng.integers(len(specs)))
+        shape = specs[i][2]
+        if shape:
+            shape[int(rng.integers(len(shape)))] = int((0, 1, -1, 2**31, 10**12, shape[0] + 1, shape[0] - 1)
+                                                       [rng.integers(7)])
+        else:
+            shape.append(1)
+        op = f"json array {specs[i][0]} shape = {shape}"
+    elif what == 4:
+        i = int(rng.integers(len(specs)))
+        specs[i][1] = ("<f4", "<f8", "<f2", "<u4", "<u2", ">f8", "|O")[rng.integers(7)]
+        op = f"json array {specs[i][0]} dtype = {specs[i][1]}"
+    else:
+        i, j = (int(x) for x in rng.choice(len(specs), 2, replace=False))
+        specs[i], specs[j] = specs[j], specs[i]
+        op = f"json arrays {specs[j][0]} and {specs[i][0]} swapped in the list"
+    text = json.dumps(head, sort_keys=bool(rng.integers(2))).encode()
+    return struct.pack("<IIQ", 1, 0, len(text)) + text + b"\0" * (-len(text) % 8) + rest, op
+
+
 def mutate(base: bytes, seed: tuple, tag: bytes) -> Mutation:
     """One mutation of ``base`` aimed at the ``tag`` sections (``b"HEAD"``: the header),
     chosen by ``seed`` alone."""
@@ -205,6 +276,8 @@ def mutate(base: bytes, seed: tuple, tag: bytes) -> Mutation:
                                            "duplicate", "reorder", "drop", "file_truncate", "file_extend"]
     if tag == b"STAT":
         ops += ["stat_json"] * 3
+    if tag == b"LMPL":
+        ops += ["pool_json"] * 4
     if tag == b"HEAD":
         ops = ["field"] * 6 + ["bitflip", "byte", "file_truncate", "file_extend", "reorder"]
     op = ops[rng.integers(len(ops))]
@@ -301,6 +374,9 @@ def mutate(base: bytes, seed: tuple, tag: bytes) -> Mutation:
         return Mutation(seed, desc, c.join(fix=not stale))
     elif op == "stat_json":
         body, what = _stat_json_op(rng, body)
+        desc += f" {what}"
+    elif op == "pool_json":
+        body, what = _pool_json_op(rng, body)
         desc += f" {what}"
     elif op in ("file_truncate", "file_extend"):
         data = c.join()

@@ -5,7 +5,7 @@ pytest), and its verdict and content are compared with :mod:`reference_parser`.
 :func:`strict_load` is the one place that names the library's readers: the C++ model
 reader alone (``sasse.Model.load``, which runs the section table's parser on every known
 section at load), then the section bindings (``_core.descriptor_section``,
-``landmark_sections``, ``stat_section``, ``local_features(model)``) for the content
+``landmark_sections``, ``stat_section``, ``landmark_pool_section``, ``local_features(model)``) for the content
 the comparison needs.  No Python reader is involved.
 """
 from __future__ import annotations
@@ -31,12 +31,12 @@ WORKER = Path(__file__).with_name("_worker.py")
 def strict_load(path):
     """``(model, content)`` of a model file through the C++ reader, or its exception;
     ``content`` holds what the section bindings return: ``descriptor``, ``landmarks``,
-    ``stat`` (each None without the section) and ``kinds`` (the file's user rows)."""
+    ``stat``, ``pool`` (each None without the section) and ``kinds`` (the file's user rows)."""
     from sasse import _core
 
     m = _core.Model.load(path)          # the C++ reader alone (sasse.load now builds a Localizer)
     content = {"descriptor": _core.descriptor_section(m), "landmarks": _core.landmark_sections(m),
-               "stat": _core.stat_section(m), "kinds": [r for r in _core.local_features(m) if r["user"]]}
+               "stat": _core.stat_section(m), "pool": _core.landmark_pool_section(m), "kinds": [r for r in _core.local_features(m) if r["user"]]}
     return m, content
 
 
@@ -62,6 +62,10 @@ def _f64(a):
 #: OpenCV's default octaves of the kinds that have them (LOCF 0xFFFFFFFF means these).
 DEFAULT_OCTAVES = {0: 3, 1: 3, 3: 4, 4: 3, 5: 3}
 STAT_PART_ARRAYS = ("mean_x", "mean_y", "Sxx", "Sxy", "Syy", "lo", "hi", "qq", "tsum")
+#: LMPL's documented JSON members and arrays (docs/model-format.md).
+POOL_MEMBERS = ("n", "dim", "n_frames", "n_landmarks", "pq_m", "pq_bits", "min_per_frame", "max_features", "seed",
+                "observations", "map_bytes", "voxel", "source")
+POOL_ARRAYS = ("positions", "descriptors", "counts", "frame_offsets", "frames")
 
 
 def _scales(local, octaves, downscale):
@@ -78,6 +82,12 @@ def _stat_summary(head, arrays):
             "centers": _f64(arrays["centers"]), "router": _f64(arrays["router"]),
             "labels": digest(np.asarray(arrays["labels"], "<i8")),
             "parts": [[_f64(np.ravel(arrays[f"{j}.{n}"])) for n in STAT_PART_ARRAYS] for j in range(k)]}
+
+
+def _pool_summary(head, arrays):
+    """The LMPL content: its documented members (voxel as a float) and arrays as stored."""
+    members = [float(head[k]) if k == "voxel" else head[k] for k in POOL_MEMBERS]
+    return [members, [digest(np.asarray(arrays[k])) for k in POOL_ARRAYS]]
 
 
 def _descriptor_summary(dsc, octaves, downscale):
@@ -104,7 +114,7 @@ def summary_of_library(m, content) -> dict:
                    for p in m.parts],
          "meta": json.dumps(m.metadata, sort_keys=True),
          "extra": {t: hashlib.sha256(bytes(b)).hexdigest()[:24] for t, b in m.extra_sections.items()},
-         "descriptor": None, "scales": None, "landmarks": None, "stat": None,
+         "descriptor": None, "scales": None, "landmarks": None, "stat": None, "pool": None,
          "kinds": sorted([int(r["code"]), r["name"], int(r["dim"]), bool(r["binary"])] for r in content["kinds"])}
     dsc = content["descriptor"]
     if dsc is not None:
@@ -113,6 +123,8 @@ def summary_of_library(m, content) -> dict:
         s["landmarks"] = _landmark_summary(content["landmarks"])
     if content["stat"] is not None:
         s["stat"] = _stat_summary(content["stat"]["header"], content["stat"]["arrays"])
+    if content["pool"] is not None:
+        s["pool"] = _pool_summary(content["pool"]["header"], content["pool"]["arrays"])
     return s
 
 
@@ -125,7 +137,7 @@ def summary_of_reference(ref: dict) -> dict:
                     _f64(p["center"])] for p in ref["parts"]],
          "meta": json.dumps(ref["meta"] or {}, sort_keys=True),
          "extra": {t.decode(): hashlib.sha256(b).hexdigest()[:24] for t, b in ref["extra"].items()},
-         "descriptor": None, "scales": None, "landmarks": None, "stat": None,
+         "descriptor": None, "scales": None, "landmarks": None, "stat": None, "pool": None,
          "kinds": sorted([r["code"], r["name"], r["dim"], r["binary"]] for r in ref["kinds"])}
     dsc = ref["descriptor"]
     if dsc is not None:
@@ -136,6 +148,8 @@ def summary_of_reference(ref: dict) -> dict:
     st = ref["stat"]
     if st is not None:
         s["stat"] = _stat_summary(st, st["arrays"])
+    if ref["pool"] is not None:
+        s["pool"] = _pool_summary(ref["pool"]["header"], ref["pool"]["arrays"])
     return s
 
 

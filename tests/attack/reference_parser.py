@@ -1,7 +1,7 @@
 """An independent reader of the ``.sasse`` model file, for the mutation campaign.
 
 Written from docs/model-format.md (format 1.2: the local-feature kind table, ``LKND``,
-``LMKS`` version 2, reserved bytes by minor, ``STAT``) with ``struct``, ``zlib``, ``json``
+``LMKS`` version 2, reserved bytes by minor, ``STAT``, ``LMPL``) with ``struct``, ``zlib``, ``json``
 and numpy only: it imports nothing from ``sasse``; every constant below is re-derived
 from the doc.  :func:`parse` returns what a file holds or raises :class:`Refused` with
 the rule that broke, the byte offset (in the file) and the reason.
@@ -39,7 +39,7 @@ DECODERS = {0: "sign", 1: "range"}
 CORE_TAGS = (b"ROUT", b"PART", b"META")
 #: The optional sections the doc defines: a reader that knows a tag reads it whatever
 #: its required flag says (the flag binds a reader that does not know the tag).
-KNOWN_TAGS = (b"VLAD", b"FISH", b"LOCF", b"LKND", b"CAMK", b"LMPQ", b"LMKS", b"STAT")
+KNOWN_TAGS = (b"VLAD", b"FISH", b"LOCF", b"LKND", b"CAMK", b"LMPQ", b"LMKS", b"STAT", b"LMPL")
 
 #: The built-in rows of the local-feature kind table: code -> (name, D once unpacked, binary)
 LOCAL_KINDS = {0: ("sift", 128, False), 1: ("rootsift", 128, False), 2: ("orb", 256, True),
@@ -62,6 +62,14 @@ NAME_CHARS = frozenset(b"abcdefghijklmnopqrstuvwxyz0123456789_-")
 #: |centre| of LMKS: float32's largest value less float16's (positions are held as float32).
 FLT_MAX = float(np.finfo(np.float32).max)
 MAX_CENTRE = FLT_MAX - 65504.0
+#: LMPL's JSON members: name -> (lowest, highest) integer, or the type of a non-integer.
+POOL_INTS = {"n": (0, 2**32 - 1), "dim": (1, 1 << 16), "n_frames": (1, 2**32 - 1), "n_landmarks": (1, 2**32 - 1),
+             "pq_m": (1, 4096), "pq_bits": (1, 8), "min_per_frame": (0, 2**32 - 1), "max_features": (1, 1 << 24),
+             "seed": (0, 2**32 - 1), "observations": (0, 2**53), "map_bytes": (1, 2**40)}
+POOL_SOURCES = ("depth", "sfm", "triangulate")
+POOL_DTYPES = {"<f8": 8, "<f2": 2, "<u4": 4}
+#: Each dimension of an array's shape, and each product of its first dimensions, at most 2^40.
+MAX_ARRAY_ELEMENTS = 1 << 40
 STAT_NAMES = ("mean_x", "mean_y", "Sxx", "Sxy", "Syy", "lo", "hi", "qq", "tsum")
 ROTATION_TOL = 1e-6
 
@@ -487,19 +495,25 @@ def parse_landmarks(lm, lm_at, cam, pq, kinds):
 
 
 # --------------------------------------------------------------------------- STAT
+def _array_framing(body, tag, at):
+    """``(J, JSON head)`` of the framing STAT and LMPL share: u32 version (1), u32 zero,
+    u64 J, then J bytes of a strict JSON object (META's parser: nesting at most 64)."""
+    if len(body) < 16:
+        _refuse(f"{tag}.length", at, f"{tag} of {len(body)} bytes")
+    ver, zero, J = struct.unpack_from("<IIQ", body)
+    if ver != 1:
+        _refuse(f"{tag}.version", at, f"version {ver}")
+    if zero:
+        _refuse(f"{tag}.reserved", at + 4, f"reserved u32 = {zero}")
+    if J > len(body) - 16:
+        _refuse(f"{tag}.json_length", at + 8, f"JSON length {J} in a body of {len(body)}")
+    return J, _strict_json(body[16:16 + J], f"{tag}.json", at + 16, 64)
+
+
 def parse_stat(body, h, at):
     """``STAT`` (layout: the docstring of sasse.scale.incremental): checks the framing
     and that the arrays are the documented ones for this model's d, k and L."""
-    if len(body) < 16:
-        _refuse("STAT.length", at, f"STAT of {len(body)} bytes")
-    ver, zero, J = struct.unpack_from("<IIQ", body)
-    if ver != 1:
-        _refuse("STAT.version", at, f"version {ver}")
-    if zero:
-        _refuse("STAT.reserved", at + 4, f"reserved u32 = {zero}")
-    if J > len(body) - 16:
-        _refuse("STAT.json_length", at + 8, f"JSON length {J}")
-    head = _strict_json(body[16:16 + J], "STAT.json", at + 16, None)
+    J, head = _array_framing(body, "STAT", at)
     try:
         k, d, L = (head[x] for x in ("k", "d", "L"))
         ns, specs, seeds, params = head["n"], head["arrays"], head["part_seeds"], head["params"]
@@ -546,6 +560,95 @@ def parse_stat(body, h, at):
             "arrays": arrays}
 
 
+# --------------------------------------------------------------------------- LMPL
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def parse_pool(body, at, pq, have_map):
+    """``LMPL`` (docs/model-format.md, "LMPL — landmark pool"): STAT's framing, the JSON
+    members of the doc's table, the five arrays and their values, and the rules against
+    the map beside it (``pq``: the parsed LMPQ, ``have_map``: an LMKS is there)."""
+    J, head = _array_framing(body, "LMPL", at)
+    for key, (lo, hi) in POOL_INTS.items():
+        v = head.get(key)
+        if not (_is_int(v) and lo <= v <= hi):
+            _refuse("LMPL.member", at + 16, f"{key} = {v!r}: expected an integer in [{lo}, {hi}]")
+    voxel = head.get("voxel")
+    if not (isinstance(voxel, (int, float)) and not isinstance(voxel, bool) and math.isfinite(voxel) and voxel > 0):
+        _refuse("LMPL.member", at + 16, f"voxel = {voxel!r}: expected a finite number > 0")
+    if not (isinstance(head.get("source"), str) and head["source"] in POOL_SOURCES):
+        _refuse("LMPL.member", at + 16, f"source = {head.get('source')!r}")
+    specs = head.get("arrays")
+    if not isinstance(specs, list):
+        _refuse("LMPL.member", at + 16, "arrays: expected a list")
+    # Each array where the previous ends, padded to 8 with zeros; the last ends the body.
+    off = 16 + J
+    pad = -J % 8
+    if off + pad > len(body) or any(body[off:off + pad]):
+        _refuse("LMPL.padding", at + off, "the JSON's padding to 8 must be there and zero")
+    off += pad
+    arrays = {}
+    for spec in specs:
+        if not (isinstance(spec, list) and len(spec) == 3 and isinstance(spec[0], str) and isinstance(spec[1], str)
+                and isinstance(spec[2], list)):
+            _refuse("LMPL.arrays", at + 16, f"array entry {spec!r}: expected [name, dtype, shape]")
+        name, dt, shape = spec
+        if dt not in POOL_DTYPES:
+            _refuse("LMPL.dtype", at + 16, f"array {name}: dtype {dt!r}")
+        if not all(_is_int(e) and e >= 0 for e in shape):
+            _refuse("LMPL.shape", at + 16, f"array {name}: shape {shape!r}")
+        count = 1
+        for e in shape:                    # the product so far, dimension by dimension
+            count *= e
+            if e > MAX_ARRAY_ELEMENTS or count > MAX_ARRAY_ELEMENTS:
+                _refuse("LMPL.shape", at + 16, f"array {name}: shape {shape!r} beyond 2^40 elements")
+        if name in arrays:
+            _refuse("LMPL.arrays", at + 16, f"array {name} listed twice")
+        nbytes = count * POOL_DTYPES[dt]
+        apad = -nbytes % 8
+        if off + nbytes + apad > len(body):
+            _refuse("LMPL.truncated", at + off, f"array {name} (and its padding) runs past the section")
+        if any(body[off + nbytes:off + nbytes + apad]):
+            _refuse("LMPL.padding", at + off + nbytes, f"padding after array {name} must be zero")
+        arrays[name] = np.frombuffer(body, dt, count, off).reshape(shape).copy()
+        off += nbytes + apad
+    if off != len(body):
+        _refuse("LMPL.trailing", at + off, f"{len(body) - off} bytes after the arrays")
+    n, dim = head["n"], head["dim"]
+    want = {"positions": ("<f8", (n, 3)), "descriptors": ("<f2", (n, dim)), "counts": ("<u4", (n,)),
+            "frame_offsets": ("<u4", (n + 1,)), "frames": ("<u4", None)}
+    for name, (dt, shape) in want.items():
+        a = arrays.get(name)
+        if a is None:
+            _refuse("LMPL.missing", at + 16, f"no array {name}")
+        if a.dtype.str != dt or (shape is not None and a.shape != shape) or (shape is None and a.ndim != 1):
+            _refuse("LMPL.array_shape", at + 16, f"array {name}: {a.dtype.str} {a.shape}")
+    P, D, C, off_, fr = (arrays[k] for k in want)
+    if not np.isfinite(P).all():
+        _refuse("LMPL.finite", at, "positions must be finite")
+    if not np.isfinite(D).all():
+        _refuse("LMPL.finite", at, "descriptors must be finite")
+    if (C == 0).any():
+        _refuse("LMPL.counts", at, "a landmark of zero observations")
+    o = off_.astype(np.int64)
+    if o[0] != 0 or (np.diff(o) <= 0).any() or o[-1] != len(fr):
+        _refuse("LMPL.offsets", at, "frame offsets: 0 first, strictly increasing, the last the frames' length")
+    for i in range(n):
+        f = fr[o[i]:o[i + 1]].astype(np.int64)
+        if (f >= head["n_frames"]).any() or (np.diff(f) <= 0).any():
+            _refuse("LMPL.frames", at, f"frames of landmark {i}: strictly increasing and < n_frames")
+    if pq is None or not have_map:
+        _refuse("LMPL.companions", at - 16, "LMPL without the LMKS and LMPQ of its map")
+    if dim != pq["m"] * pq["dsub"]:
+        _refuse("LMPL.dim", at + 16, f"dim {dim}, the map's m dsub = {pq['m'] * pq['dsub']}")
+    if head["pq_m"] != pq["m"] or 2 ** head["pq_bits"] != pq["ks"]:
+        _refuse("LMPL.pq", at + 16, f"pq_m, pq_bits = {head['pq_m']}, {head['pq_bits']}; the map's m {pq['m']}, "
+                                    f"ks {pq['ks']}")
+    members = {k: head[k] for k in POOL_INTS} | {"voxel": float(voxel), "source": head["source"]}
+    return {"header": members, "arrays": {k: arrays[k] for k in want}}
+
+
 # ------------------------------------------------------------------------------ all
 def parse(data: bytes) -> dict:
     """Everything the file holds, or :class:`Refused`."""
@@ -584,7 +687,8 @@ def _parse(data: bytes) -> dict:
     if missing:
         _refuse("part.missing", len(data), f"missing parts {missing[:5]}")
     out = {"header": h, "router": router, "parts": [parts[j] for j in range(h["k"])], "meta": meta,
-           "extra": extra, "descriptor": None, "locf": None, "landmarks": None, "stat": None, "kinds": []}
+           "extra": extra, "descriptor": None, "locf": None, "landmarks": None, "stat": None, "pool": None,
+           "kinds": []}
     # LKND first: the other sections may name its rows.
     if b"LKND" in extra:
         out["kinds"] = parse_kinds(extra[b"LKND"], where[b"LKND"] + 16)
@@ -613,4 +717,6 @@ def _parse(data: bytes) -> dict:
         out["landmarks"] = parse_landmarks(extra[b"LMKS"], where[b"LMKS"] + 16, cam, pq, kinds)
     if b"STAT" in extra:
         out["stat"] = parse_stat(extra[b"STAT"], h, where[b"STAT"] + 16)
+    if b"LMPL" in extra:
+        out["pool"] = parse_pool(extra[b"LMPL"], where[b"LMPL"] + 16, pq, b"LMKS" in extra)
     return out

@@ -191,8 +191,11 @@ std::vector<SectionEntry> list_sections(const std::uint8_t* data, std::size_t si
                                         const std::string& source = "<memory>");
 /// The file's bytes without the sections whose tags are in `drop` (optional sections
 /// only: ROUT, PART and required sections are refused), header counts and CRCs
-/// rewritten; every other byte kept.  The input is validated first.  Throws FormatError,
-/// std::invalid_argument for a tag that cannot be dropped.
+/// rewritten; every other byte kept.  The input is validated as a load does, but for the
+/// dropped sections, which are only framed (header, tag, length, padding): a body that
+/// its parser would refuse is removed all the same.  The result is validated by a full
+/// load (Model::from_bytes) before it is returned.  Throws FormatError (the input's, or
+/// the result's), std::invalid_argument for a tag that cannot be dropped.
 std::vector<std::uint8_t> without_sections(const std::uint8_t* data, std::size_t size,
                                            const std::vector<std::string>& drop,
                                            const std::string& source = "<memory>");

@@ -714,7 +714,9 @@ def vlad_aggregate(X: typing.Annotated[numpy.typing.NDArray[numpy.float32], "[m,
 def without_sections(data: bytes, tags: collections.abc.Sequence[str], source: typing.Any = '<memory>') -> bytes:
     """
     The model file's bytes without the optional sections of these tags (every other byte kept,
-    header counts and CRCs rewritten); the input is validated first.
+    header counts and CRCs rewritten).  The input is validated as a load does but for those
+    sections, which are only framed (a damaged body is removed all the same); the result is
+    loaded whole before it is returned.  Raises sasse.FormatError.
     """
 def word_score(scores: typing.Annotated[numpy.typing.ArrayLike, numpy.float32], bits: typing.SupportsInt | typing.SupportsIndex, word: typing.SupportsInt | typing.SupportsIndex) -> float:
     ...

@@ -503,13 +503,29 @@ def update(model_path, new, out=None, *, client=None, progress=False, log=None, 
 def strip(model_path, out=None) -> dict:
     """Remove the sections kept for updates (:data:`UPDATE_TAGS`: ``STAT``, ``LMPL``;
     every other section kept byte for byte by the C++ container,
-    ``_core.without_sections``, which validates the file first); writes ``out``
-    (default: in place, atomically).  Returns the sizes."""
+    ``_core.without_sections``); writes ``out`` (default: in place, atomically).
+    Returns the sizes, and in ``"damaged"`` the error of a file that did not load as it
+    was (None if it did).
+
+    ``without_sections`` checks every kept section as a load does but only frames the
+    removed ones, so a model whose only damage is in its ``STAT`` or ``LMPL`` body (or in
+    a rule between them and the map) is stripped back to a valid file; the result is
+    loaded whole before anything is written.  A file damaged elsewhere (the header, a
+    checksum, another section) is refused with the error its load gives (with damage in
+    the removed sections too: the other damage's), and nothing is written."""
     model_path = Path(os.fspath(model_path))
-    model_io.load(model_path)                      # path errors and the size cap, as every load names them
+    try:
+        model_io.load(model_path)                  # path errors and the size cap, as every load names them
+        damaged = None
+    except _core.FormatError as e:
+        if e.offset is None or e.offset < model_io.HEADER_BYTES:
+            raise                                  # the path, the header or a checksum: nothing to strip around
+        damaged = e
     data = model_path.read_bytes()
+    # Raises the error of damage beyond the removed sections: for damage there alone,
+    # the very error of the load above (the same parsers at the same offsets).
     stripped = _core.without_sections(data, [t.decode() for t in UPDATE_TAGS], os.fspath(model_path))
     target = Path(os.fspath(out)) if out is not None else model_path
     model_io._atomic_write(target, stripped)
-    model_io.load(target)
-    return {"model": str(target), "before": len(data), "after": len(stripped), "removed": len(data) - len(stripped)}
+    return {"model": str(target), "before": len(data), "after": len(stripped), "removed": len(data) - len(stripped),
+            "damaged": None if damaged is None else str(damaged)}
