@@ -444,6 +444,42 @@ def test_without_sections_keeps_every_other_byte(plain):
         _core.without_sections(data[:-1] + b"\1", ["ABCD"])
 
 
+def test_without_sections_removes_a_body_its_parser_refuses(plain, est):
+    """STAT and LMPL bodies the reader refuses (NaN statistics, a version 2, garbage, an
+    LMPL without its map) are removed by their framing alone, every other byte kept; a
+    kept section's damage is the load's error, and the result is loaded whole."""
+    L = est.label_dim_
+    nan = np.arange(D * (D + 1) // 2, dtype=float)
+    nan[0] = np.nan
+    for stat, pool in ((stat_body(L=L, values={"0.Sxx": nan}), b"\1\0\0\0" * 5),
+                       (b"\2" + stat_body(L=L)[1:], bytes(range(40)))):
+        data = with_sections(plain, [(b"STAT", stat), (b"LMPL", pool)])
+        with pytest.raises(sasse.FormatError, match="'STAT' section"):
+            loads(data)
+        assert _core.without_sections(data, ["STAT", "LMPL"], "t") == plain
+    with pytest.raises(sasse.FormatError) as alone:
+        loads(with_sections(plain, [(b"CAMK", camk(w=0))]))
+    with pytest.raises(sasse.FormatError) as e:
+        _core.without_sections(with_sections(plain, [(b"CAMK", camk(w=0)), (b"LMPL", b"junk")]), ["LMPL"], "t")
+    assert str(e.value) == str(alone.value) and "'CAMK' section" in str(e.value)
+    mapped = with_sections(plain, [(b"CAMK", camk()), (b"LMPQ", lmpq()), (b"LMKS", lmks())])
+    loads(mapped)
+    with pytest.raises(sasse.FormatError, match=r"^t: byte \d+: 'LMKS' section"):
+        _core.without_sections(mapped, ["LMPQ"], "t")       # the map without its codebook
+
+
+def test_the_padding_inside_stat_is_there_and_zero(plain, est):
+    """After the JSON header and after each array (the labels: 10 u2, 4 bytes of padding)."""
+    body = bytearray(stat_body(L=est.label_dim_))
+    head_end = 16 + struct.unpack_from("<Q", body, 8)[0]
+    at = head_end + (-head_end % 8) + 8 * D + 20                   # centers (1, D), router (0, D + 1), labels
+    body[at + 1] = 7
+    data = with_sections(plain, [(b"STAT", bytes(body))])
+    with pytest.raises(sasse.FormatError, match=rf"^t: byte {bodies(data)[b'STAT'] + at + 1}: 'STAT' section: "
+                                                r"padding byte after array labels: expected 0, found 7"):
+        loads(data)
+
+
 # ------------------------------------------------------------------ saves validate every section
 def _md5(p):
     return hashlib.md5(p.read_bytes()).hexdigest()

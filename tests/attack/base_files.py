@@ -106,7 +106,8 @@ def build(folder: Path) -> dict:
     # was selected from (LMPL; dim = the map's m dsub = 128, pq_bits = log2 ks).
     loc = Localizer(est, None)
     loc.set_landmarks(lm)
-    save_with_stats(loc, folder / "lmpl.sasse", pool={"pool": lmpl_pool(rng), "settings": LMPL_SETTINGS})
+    save_with_stats(loc, folder / "lmpl.sasse", pool={"pool": lmpl_pool(np.random.default_rng(5)),
+                                                      "settings": LMPL_SETTINGS})
     # User feature rows: a VLAD of user kind 256 (D = 8, K = 2, d = 16) and a landmark
     # map of user kind 258 (a version-2 LMKS, m dsub = 128).
     vb = struct.pack("<IIIIII", 2, 8, 7, 256, 500, 8) + rng.random((2, 8)).astype("<f4").tobytes()

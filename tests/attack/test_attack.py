@@ -48,15 +48,37 @@ def with_body(data: bytes, tag: bytes, fn) -> bytes:
     return c.join()
 
 
-def stat_json(data: bytes, fn) -> bytes:
-    """``data`` with the STAT section's JSON head replaced by ``fn(head)``."""
+def stat_json(data: bytes, fn, tag=b"STAT") -> bytes:
+    """``data`` with the JSON head of its STAT (or LMPL: the same framing) section replaced
+    by ``fn(head)``, the arrays as they were."""
     def body(b):
         J = struct.unpack_from("<Q", b, 8)[0]
         head = json.loads(b[16:16 + J])
         fn(head)
         text = json.dumps(head, sort_keys=True).encode()
         return struct.pack("<IIQ", 1, 0, len(text)) + text + b"\0" * (-len(text) % 8) + b[16 + J + (-J % 8):]
-    return with_body(data, b"STAT", body)
+    return with_body(data, tag, body)
+
+
+def pool_json(data: bytes, fn) -> bytes:
+    return stat_json(data, fn, b"LMPL")
+
+
+def pool_layout(data: bytes) -> tuple:
+    """``(J, {name: (offset in the body, bytes)})`` of the LMPL section's arrays, from its
+    JSON head (each array padded to 8 after the padded JSON)."""
+    body = next(s for s in mutate.Container.split(data).sections if s[0] == b"LMPL")[2]
+    J = struct.unpack_from("<Q", body, 8)[0]
+    off, out = 16 + J + (-J % 8), {}
+    for name, dt, shape in json.loads(body[16:16 + J])["arrays"]:
+        n = int(np.prod(shape)) * np.dtype(dt).itemsize
+        out[name] = (off, n)
+        off += n + (-n % 8)
+    return J, out
+
+
+def _pool_with(data: bytes, fn) -> bytes:
+    return with_body(data, b"LMPL", fn)
 
 
 def unpadded(data: bytes) -> bytes:
@@ -176,11 +198,78 @@ def test_reference_parser_refuses_hand_damaged_files(bases, damage, rule):
     ("landmarks", b"LMKS", 0, "<I", 3, "LMKS.version"),
     ("landmarks", b"LMKS", 16, "<I", 0, "LMKS.max_features"),
     ("vlad", b"VLAD", 16, "<I", 2**24 + 1, "VLAD.max_features"),
+    ("lmpl", b"LMPL", 0, "<I", 2, "LMPL.version"),
+    ("lmpl", b"LMPL", 4, "<I", 1, "LMPL.reserved"),
+    ("lmpl", b"LMPL", 8, "<Q", 10**6, "LMPL.json_length"),
 ])
 def test_reference_parser_refuses_each_section_rule(bases, base, tag, off, fmt, value, rule):
     with pytest.raises(rp.Refused) as e:
         rp.parse(edit(bases[base], tag, off, fmt, value))
     assert e.value.rule == rule
+
+
+@pytest.mark.parametrize("damage, rule", [
+    (lambda b: pool_json(b, lambda h: h.update(seed=2**32)), "LMPL.member"),
+    (lambda b: pool_json(b, lambda h: h.update(n_frames=0)), "LMPL.member"),
+    (lambda b: pool_json(b, lambda h: h.update(pq_bits=True)), "LMPL.member"),
+    (lambda b: pool_json(b, lambda h: h.update(voxel=0)), "LMPL.member"),
+    (lambda b: pool_json(b, lambda h: h.update(source="lidar")), "LMPL.member"),
+    (lambda b: pool_json(b, lambda h: h["arrays"][1].__setitem__(1, "<f4")), "LMPL.dtype"),
+    (lambda b: pool_json(b, lambda h: h["arrays"][1].__setitem__(2, [2**41, 0])), "LMPL.shape"),
+    (lambda b: pool_json(b, lambda h: h["arrays"].append(list(h["arrays"][0]))), "LMPL.arrays"),
+    (lambda b: pool_json(b, lambda h: h["arrays"].pop()), "LMPL.trailing"),
+    (lambda b: pool_json(b, lambda h: h.update(n=h["n"] - 1)), "LMPL.array_shape"),
+    (lambda b: pool_json(b, lambda h: h.update(dim=64)), "LMPL.array_shape"),
+    (lambda b: pool_json(b, lambda h: h["arrays"].__setitem__(slice(1, 3), h["arrays"][2:0:-1])), "LMPL.padding"),
+    (lambda b: _pool_with(b, lambda p: p[:-4]), "LMPL.truncated"),
+    (lambda b: edit(b, b"LMPL", pool_layout(b)[1]["counts"][0] + 4 * 3, "<I", 0), "LMPL.counts"),
+    (lambda b: edit(b, b"LMPL", pool_layout(b)[1]["frame_offsets"][0] + 4, "<I", 0), "LMPL.offsets"),
+    (lambda b: edit(b, b"LMPL", pool_layout(b)[1]["frames"][0], "<I", 10), "LMPL.frames"),
+    (lambda b: edit(b, b"LMPL", pool_layout(b)[1]["positions"][0], "<d", float("nan")), "LMPL.finite"),
+    (lambda b: pool_json(b, lambda h: h.update(pq_bits=5)), "LMPL.pq"),
+    (lambda b: _lknd_variant(b, drop=(b"LMKS",)), "LMPL.companions"),
+])
+def test_reference_parser_refuses_each_pool_rule(bases, damage, rule):
+    with pytest.raises(rp.Refused) as e:
+        rp.parse(damage(bases["lmpl"]))
+    assert e.value.rule == rule
+
+
+def test_the_reference_pool_is_the_written_pool(bases):
+    """The reference's LMPL content is what base_files wrote (pool_section of lmpl_pool)."""
+    import base_files
+
+    P, D, F, raw, C = base_files.lmpl_pool(np.random.default_rng(5))
+    got = rp.parse(bases["lmpl"])["pool"]
+    assert got["header"] == {**base_files.LMPL_SETTINGS, "n": len(P), "dim": D.shape[1], "observations": raw}
+    a = got["arrays"]
+    assert np.array_equal(a["positions"], P) and np.array_equal(a["descriptors"], D.astype(np.float16))
+    assert np.array_equal(a["counts"], C)
+    assert np.array_equal(a["frame_offsets"], np.cumsum([0] + [len(f) for f in F]))
+    assert np.array_equal(a["frames"], np.concatenate(F))
+    assert len(a["frames"]) % 2 == 1 and len(P) % 2 == 1            # padding after counts and after frames
+
+
+@pytest.mark.parametrize("damage, msg", [
+    (lambda b: pool_json(b, lambda h: h["arrays"].__setitem__(slice(1, 3), h["arrays"][2:0:-1])),
+     r"'LMPL' section: padding byte after array counts: expected 0, found \d+"),
+    (lambda b: _pool_with(b, lambda p: p[:-4]),
+     r"'LMPL' section: padding after array frames: expected 4 zero bytes to the next multiple of 8, found 0"),
+    (lambda b: edit(b, b"LMPL", pool_layout(b)[1]["counts"][0] + pool_layout(b)[1]["counts"][1], "<B", 9),
+     r"'LMPL' section: padding byte after array counts: expected 0, found 9"),
+    (lambda b: edit(b, b"LMPL", 16 + pool_layout(b)[0], "<B", 32),
+     r"'LMPL' section: padding byte after the JSON header: expected 0, found 32"),
+])
+def test_the_padding_inside_lmpl_is_there_and_zero(bases, damage, msg):
+    """The reader checks the padding STAT and LMPL put after their JSON and each array (it
+    never read it: two arrays swapped in the list loaded the descriptors' bytes as counts)."""
+    from sasse import _core
+
+    data = damage(bases["lmpl"])
+    with pytest.raises(rp.Refused):
+        rp.parse(data)
+    with pytest.raises(_core.FormatError, match=r"^m: byte \d+: " + msg):
+        _core.Model.from_bytes(data, "m")
 
 
 # --------------------------------------------------------------- the oracle itself
@@ -361,7 +450,39 @@ CASES = {
                                                                               (258, 128, 0, b"my_feat"))), None),
     "an LKND row (258) that no section names": (lambda B, t: _lknd_variant(B["lknd"], drop=(b"CAMK", b"LMPQ", b"LMKS")),
                                             None),
+    # LMPL: the padding the reader did not read, the rules between it and its map, and
+    # files the doc allows
+    "LMPL counts and descriptors swapped in the list": (
+        lambda B, t: pool_json(B["lmpl"], lambda h: h["arrays"].__setitem__(slice(1, 3), h["arrays"][2:0:-1])), None),
+    "LMPL without the last array's padding": (lambda B, t: _pool_with(B["lmpl"], lambda p: p[:-4]), None),
+    "LMPL a nonzero byte in the JSON's padding": (
+        lambda B, t: edit(B["lmpl"], b"LMPL", 16 + pool_layout(B["lmpl"])[0], "<B", 1), None),
+    "LMPL without its LMKS": (lambda B, t: _lknd_variant(B["lmpl"], drop=(b"LMKS",)), None),
+    "LMPL without its map": (lambda B, t: _lknd_variant(B["lmpl"], drop=(b"CAMK", b"LMPQ", b"LMKS")), None),
+    "LMPL pq_bits 6 beside ks = 16": (lambda B, t: pool_json(B["lmpl"], lambda h: h.update(pq_bits=6)), None),
+    "LMPL dim 64 beside m dsub = 128": (lambda B, t: pool_json(B["lmpl"], lambda h: h.update(dim=64)), None),
+    "LMPL seed = 2^32": (lambda B, t: pool_json(B["lmpl"], lambda h: h.update(seed=2**32)), None),
+    "LMPL map_bytes = 2^40 + 1": (lambda B, t: pool_json(B["lmpl"], lambda h: h.update(map_bytes=2**40 + 1)), None),
+    "LMPL frame 10 of n_frames = 10": (
+        lambda B, t: edit(B["lmpl"], b"LMPL", pool_layout(B["lmpl"])[1]["frames"][0], "<I", 10), None),
+    "LMPL n_landmarks above n (loads)": (lambda B, t: pool_json(B["lmpl"], lambda h: h.update(n_landmarks=10**6)),
+                                         None),
+    "LMPL voxel the integer 1 (loads)": (lambda B, t: pool_json(B["lmpl"], lambda h: h.update(voxel=1)), None),
+    "LMPL a member of another name (loads)": (lambda B, t: pool_json(B["lmpl"], lambda h: h.update(note="x")), None),
+    "LMPL an array of another name (loads)": (
+        lambda B, t: _pool_with(pool_json(B["lmpl"], lambda h: h["arrays"].append(["extra", "<f8", [2]])),
+                                lambda p: p + np.array([1.0, 2.0], "<f8").tobytes()), None),
+    "LMPL a flagged-required LMPL (loads: the tag is known)": (
+        lambda B, t: _flags(B["lmpl"], b"LMPL", 1), None),
 }
+
+
+def _flags(data: bytes, tag: bytes, flags: int) -> bytes:
+    c = mutate.Container.split(data)
+    for s in c.sections:
+        if s[0] == tag:
+            s[1] = flags
+    return c.join()
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=why) if why else ())
