@@ -17,8 +17,8 @@ TARGETS = {
     "locf": (b"LOCF", b"VLAD"),
     "landmarks": (b"CAMK", b"LMPQ", b"LMKS"),
     "stat": (b"STAT",),
-    "lmpl": (b"LMPL",),                    # the landmark pool beside STAT and its map
     "lknd": (b"LKND", b"VLAD", b"LMKS"),   # user feature rows named by VLAD and LMKS
+    "lmpl": (b"LMPL",),                    # the landmark pool beside STAT and its map (last: the others keep their seeds)
 }
 
 #: The LKND rows of the "lknd" base: (code, dim, flags, name); the VLAD names 256, the

@@ -62,7 +62,7 @@ NAME_CHARS = frozenset(b"abcdefghijklmnopqrstuvwxyz0123456789_-")
 #: |centre| of LMKS: float32's largest value less float16's (positions are held as float32).
 FLT_MAX = float(np.finfo(np.float32).max)
 MAX_CENTRE = FLT_MAX - 65504.0
-#: LMPL's JSON members: name -> (lowest, highest) integer, or the type of a non-integer.
+#: LMPL's integer JSON members: name -> (lowest, highest) (the doc's table; voxel and source apart).
 POOL_INTS = {"n": (0, 2**32 - 1), "dim": (1, 1 << 16), "n_frames": (1, 2**32 - 1), "n_landmarks": (1, 2**32 - 1),
              "pq_m": (1, 4096), "pq_bits": (1, 8), "min_per_frame": (0, 2**32 - 1), "max_features": (1, 1 << 24),
              "seed": (0, 2**32 - 1), "observations": (0, 2**53), "map_bytes": (1, 2**40)}
