@@ -315,14 +315,14 @@ def _assert_campaign(res):
 
 @pytest.mark.slow
 def test_default_campaign(default_run):
-    """20 mutations per target section (400 files; with the other default cases in one
+    """20 mutations per target section (420 files; with the other default cases in one
     child run, about 25 s here)."""
     _assert_campaign(default_run["campaign"])
 
 
 @pytest.mark.campaign
 def test_campaign(bases, tmp_path):
-    """500 mutations per target section (10,000 files)."""
+    """500 mutations per target section (10,500 files)."""
     _assert_campaign(campaign.run(bases, tmp_path / "m", 500, 1))
 
 
